@@ -1,0 +1,125 @@
+"""Command-line interface: `tumbler-ode COMMAND ...`.
+
+Every command validates its input and, on bad input, exits non-zero with a one-line
+message (`tumbler-ode: error: ...`), never a traceback. Commands of later subsystems are
+registered here from their own modules' public functions; this module holds no physics.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Annotated
+
+import numpy as np
+import typer
+
+try:  # typer >= 0.26 vendors click as typer._click
+    from typer._click import exceptions as _click_exc
+except ImportError:  # pragma: no cover - older typer uses click itself
+    import click.exceptions as _click_exc
+
+app = typer.Typer(
+    name="tumbler-ode",
+    help="Continuum model of granular flow in a half-full blinking spherical tumbler.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+class CLIError(Exception):
+    """An error to report to the user as one line (exit code 2)."""
+
+
+def parse_point(text: str) -> tuple[float, float, float]:
+    """Parse `"x,y,z"` into three floats, or raise `CLIError`."""
+    parts = text.split(",")
+    try:
+        vals = tuple(float(p) for p in parts)
+    except ValueError:
+        raise CLIError(f"--point {text!r}: expected three numbers 'x,y,z'") from None
+    if len(vals) != 3:
+        raise CLIError(f"--point {text!r}: expected three numbers 'x,y,z', got {len(vals)}")
+    return vals  # type: ignore[return-value]
+
+
+@app.command()
+def version() -> None:
+    """Print the versions of tumbler_ode and of the numerical stack."""
+    import diffrax
+    import equinox
+    import jax
+    import jaxlib
+    import optimistix
+
+    from . import __version__
+
+    typer.echo(f"tumbler_ode {__version__}")
+    for mod in (jax, jaxlib, diffrax, equinox, optimistix, np):
+        typer.echo(f"  {mod.__name__} {mod.__version__}")
+    typer.echo(f"  float64 enabled: {jax.config.jax_enable_x64}")
+
+
+@app.command("map")
+def map_points(
+    point: Annotated[
+        list[str], typer.Option("--point", help="A point 'x,y,z' (repeat for several).")
+    ],
+    theta_z_deg: Annotated[float, typer.Option(help="Rotation angle about z, degrees.")] = 45.0,
+    theta_x_deg: Annotated[float, typer.Option(help="Rotation angle about x, degrees.")] = 65.0,
+    eps: Annotated[float, typer.Option(help="Layer depth (both rotations).")] = 0.15,
+    eps_z: Annotated[float | None, typer.Option(help="Layer depth of the z-rotation.")] = None,
+    eps_x: Annotated[float | None, typer.Option(help="Layer depth of the x-rotation.")] = None,
+    periods: Annotated[int, typer.Option(help="Number of periods.")] = 1,
+    every: Annotated[int, typer.Option(help="Print every k-th period.")] = 1,
+) -> None:
+    """Map points with the exact solution and print a table of their positions."""
+    from . import exact
+
+    pts = np.array([parse_point(p) for p in point], dtype=np.float64)
+    ez = eps if eps_z is None else eps_z
+    ex = eps if eps_x is None else eps_x
+    if every < 1:
+        raise CLIError(f"--every must be >= 1, got {every}")
+    traj = np.asarray(
+        exact.trajectory(pts, ez, ex, np.deg2rad(theta_z_deg), np.deg2rad(theta_x_deg), periods)
+    )
+    typer.echo(
+        f"exact map: theta_z = {theta_z_deg:g} deg, theta_x = {theta_x_deg:g} deg, "
+        f"eps_z = {ez:g}, eps_x = {ex:g}"
+    )
+    typer.echo(f"{'point':>5} {'period':>6} {'x':>20} {'y':>20} {'z':>20}")
+    for i in range(len(pts)):
+        for n in range(0, periods + 1):
+            if n % every and n != periods:
+                continue
+            x, y, z = traj[n, i]
+            typer.echo(f"{i:>5} {n:>6} {x:>20.15f} {y:>20.15f} {z:>20.15f}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the `tumbler-ode` console script; returns the exit code."""
+    try:
+        app(args=argv, standalone_mode=False)
+    except (CLIError, ValueError) as e:
+        typer.echo(f"tumbler-ode: error: {e}", err=True)
+        return 2
+    except (KeyboardInterrupt, typer.Abort):
+        typer.echo("tumbler-ode: interrupted", err=True)
+        return 130
+    except typer.Exit as e:
+        return e.exit_code
+    except _click_exc.ClickException as e:
+        msg = e.format_message().replace("\n", " ").strip()
+        if msg:  # (a bare `tumbler-ode` prints the help, no error line)
+            typer.echo(f"tumbler-ode: error: {msg}", err=True)
+        return e.exit_code
+    return 0
+
+
+def _console() -> None:  # pragma: no cover
+    sys.exit(main())
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,257 @@
+"""The closed-form solution of the blinking tumbler (JAX, float64).
+
+Each cross-section `w = const` of one rotation is a planar flow whose orbits are closed:
+a bulk circle of radius `rho` joined to a flowing-layer streamline with label `r`,
+`r^2 = (rho^2 - eps^2 L^2) / (1 - eps^2)`. A rotation by `theta` is a shift of the cyclic
+phase `s in [0, T)` along the orbit, with orbit period `T = eps*pi + pi - 2*beta`,
+`tan(beta) = delta(r) / r` (see `shared/MODEL.md`). The layer depth and the region test
+come from `tumbler_ode.model`.
+
+Numerics (all checked against an adaptive integrator with event location and against a
+50-digit reference, see `tests/` and `validation/`):
+
+- the phase angles use `atan2` of two components (never `arcsin` of a ratio, which loses
+  half the digits near the layer's ends and near the orbit's turning points);
+- one `atan2`, one `sincos` and five square roots per map: both regions share the same
+  transcendental calls, selected by `jnp.where`, so the map vectorises without branches;
+- square roots go through `model.safe_sqrt`, so the map is finite and differentiable
+  (`jax.jvp`, `jax.jacfwd`) everywhere except on the measure-zero places where the
+  derivative really is singular (poles, orbit centre, region boundary).
+
+Public functions validate concrete inputs (`ValueError` naming the problem); inside a
+caller's `jax.jit` or `jax.vmap` they run unchecked. The `*_unchecked` functions are the
+jit-friendly cores for library code.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from . import model
+from .model import check_axis, from_plane, half_length_sq, safe_sqrt, to_plane
+
+__all__ = [
+    "Orbit",
+    "orbit",
+    "orbit_plane",
+    "rotate",
+    "rotate_plane",
+    "rotate_unchecked",
+    "period_map",
+    "period_map_unchecked",
+    "trajectory",
+    "crossings",
+]
+
+_PI = jnp.pi
+
+
+class Orbit(NamedTuple):
+    """Orbit quantities of points under one rotation (all arrays of shape `(...)`).
+
+    - `layer`: the point is in the flowing layer;
+    - `r`: layer-streamline label, `0 <= r <= L`;
+    - `rho`: radius of the bulk circle of the orbit, `eps*L <= rho <= L`;
+    - `beta`: angle below the free surface of the layer's exit point, `tan(beta) = delta(r)/r`;
+    - `s`: phase along the orbit, `0 <= s < T` (`s = 0` at the layer entry `(-r, -delta(r))`,
+      `s = eps*pi` at the layer exit `(r, -delta(r))`);
+    - `period`: orbit period `T = eps*pi + pi - 2*beta` (time to return to the start);
+    - `L`: half-length of the cross-section, `sqrt(1 - w^2)`.
+    """
+
+    layer: jax.Array
+    r: jax.Array
+    rho: jax.Array
+    beta: jax.Array
+    s: jax.Array
+    period: jax.Array
+    L: jax.Array
+
+
+def orbit_plane(u, y, w, eps) -> Orbit:
+    """Orbit quantities in plane coordinates `(u, y, w)` (see `model.to_plane`)."""
+    L2 = half_length_sq(w)
+    e2 = eps * eps
+    d = model.delta_plane(u, w, eps)
+    layer = y > -d
+    # Layer: r cos(psi) = (y + delta)/eps >= 0, r sin(psi) = u.
+    c = (y + d) / eps
+    r_layer = jnp.sqrt(u * u + c * c)
+    rho_b2 = u * u + y * y
+    r_bulk = safe_sqrt((rho_b2 - e2 * L2) / (1.0 - e2))
+    r = jnp.minimum(jnp.where(layer, r_layer, r_bulk), jnp.sqrt(L2))
+    rho = jnp.where(layer, jnp.sqrt(r * r * (1.0 - e2) + e2 * L2), jnp.sqrt(rho_b2))
+    d_exit = eps * safe_sqrt(L2 - r * r)
+    beta = jnp.arctan2(d_exit, r)
+    # One atan2 for both regions: psi = atan2(u, c) in the layer, phi = atan2(y, u) in the
+    # bulk (y <= 0 there; -|y| sends y = +0 at the wall u = -L to phi = -pi, not +pi).
+    ang = jnp.arctan2(jnp.where(layer, u, -jnp.abs(y)), jnp.where(layer, jnp.maximum(c, 0.0), u))
+    s = jnp.where(layer, eps * (ang + 0.5 * _PI), eps * _PI - beta - ang)
+    period = eps * _PI + _PI - 2.0 * beta
+    return Orbit(layer, r, rho, beta, s, period, jnp.sqrt(L2))
+
+
+def _position(o: Orbit, s, w, eps):
+    """Point of the orbit `o` at phase `s` (`0 <= s <= T`), in plane coordinates."""
+    t_layer = eps * _PI
+    in_l = s < t_layer
+    # One sincos for both regions: layer angle psi, bulk angle phi = -beta - (s - eps*pi),
+    # written as a sine argument: cos(phi) = sin(phi + pi/2).
+    ang = jnp.where(in_l, s / eps - 0.5 * _PI, -o.beta - (s - t_layer) + 0.5 * _PI)
+    sn, cs = jnp.sin(ang), jnp.cos(ang)
+    # Layer: u = r sin(psi), y = eps r cos(psi) - delta(u).
+    u_l = o.r * sn
+    y_l = eps * o.r * cs - model.delta_plane(u_l, w, eps)
+    # Bulk: u = rho cos(phi) = rho sin(ang), y = rho sin(phi) = -rho cos(ang).
+    u_b = o.rho * sn
+    y_b = -o.rho * cs
+    return jnp.where(in_l, u_l, u_b), jnp.where(in_l, y_l, y_b)
+
+
+def rotate_plane(u, y, w, eps, theta):
+    """Exact rotation by `theta` in plane coordinates; returns `(u', y')` (`w` is unchanged)."""
+    o = orbit_plane(u, y, w, eps)
+    s1 = jnp.mod(o.s + theta, o.period)
+    return _position(o, s1, w, eps)
+
+
+def rotate_unchecked(points, axis: str, eps, theta):
+    """`rotate` without input checks (for use inside `jit`, `vmap`, `grad`)."""
+    u, y, w = to_plane(points, axis)
+    u1, y1 = rotate_plane(u, y, w, eps, theta)
+    return from_plane(u1, y1, jnp.broadcast_to(w, u1.shape), axis)
+
+
+@functools.partial(jax.jit, static_argnames=("axis",))
+def _rotate_jit(points, axis, eps, theta):
+    return rotate_unchecked(points, axis, eps, theta)
+
+
+def _as_f64(a):
+    return jnp.asarray(a, dtype=jnp.float64)
+
+
+def rotate(points, axis: str, eps, theta):
+    """Rotate points about `axis` by the angle `theta` with the exact solution.
+
+    **Arguments:**
+
+    - `points`: array of shape `(..., 3)`, points `(x, y, z)` of the half-full tumbler.
+    - `axis`: `"z"` or `"x"`.
+    - `eps`: layer depth parameter in `(0, 1)`.
+    - `theta`: rotation angle in radians, `>= 0`, any size (many orbits are fine).
+
+    **Returns:** the rotated points, same shape, float64.
+
+    **Raises:** `ValueError` for an unknown axis, points outside the tumbler or not finite,
+    `eps` outside `(0, 1)`, a negative or non-finite `theta`.
+    """
+    check_axis(axis)
+    model.check_points(points)
+    model.check_eps(eps)
+    model.check_theta(theta)
+    return _rotate_jit(_as_f64(points), axis, _as_f64(eps), _as_f64(theta))
+
+
+def period_map_unchecked(points, eps_z, eps_x, theta_z, theta_x, periods: int = 1):
+    """`period_map` without input checks; `periods` may be traced."""
+
+    def one(_, p):
+        p = rotate_unchecked(p, "z", eps_z, theta_z)
+        return rotate_unchecked(p, "x", eps_x, theta_x)
+
+    return lax.fori_loop(0, periods, one, points)
+
+
+_period_map_jit = jax.jit(period_map_unchecked)
+
+
+def _check_protocol(points, eps_z, eps_x, theta_z, theta_x, periods):
+    model.check_points(points)
+    model.check_eps(eps_z, "eps_z")
+    model.check_eps(eps_x, "eps_x")
+    model.check_theta(theta_z, "theta_z")
+    model.check_theta(theta_x, "theta_x")
+    if int(periods) != periods or periods < 0:
+        raise ValueError(f"periods must be a whole number >= 0, got {periods!r}")
+
+
+def period_map(points, eps_z, eps_x, theta_z, theta_x, periods: int = 1):
+    """Apply `periods` periods of the blinking protocol (rotate about z, then about x).
+
+    **Arguments:**
+
+    - `points`: array of shape `(..., 3)`.
+    - `eps_z`, `eps_x`: layer depth parameters of the two rotations, in `(0, 1)`.
+    - `theta_z`, `theta_x`: rotation angles in radians, `>= 0`.
+    - `periods`: number of periods, a whole number `>= 0` (changing it does not recompile).
+
+    **Returns:** the points after the last period, same shape.
+    """
+    _check_protocol(points, eps_z, eps_x, theta_z, theta_x, periods)
+    return _period_map_jit(
+        _as_f64(points), _as_f64(eps_z), _as_f64(eps_x), _as_f64(theta_z), _as_f64(theta_x),
+        int(periods),
+    )
+
+
+@functools.partial(jax.jit, static_argnames=("periods",))
+def _trajectory_jit(points, eps_z, eps_x, theta_z, theta_x, periods):
+    def one(p, _):
+        p = rotate_unchecked(p, "z", eps_z, theta_z)
+        p = rotate_unchecked(p, "x", eps_x, theta_x)
+        return p, p
+
+    _, ps = lax.scan(one, points, None, length=periods)
+    return jnp.concatenate([points[None], ps], axis=0)
+
+
+def trajectory(points, eps_z, eps_x, theta_z, theta_x, periods: int):
+    """Stroboscopic trajectory: the points after each whole period.
+
+    **Returns:** array of shape `(periods + 1, ..., 3)`; index `n` holds the points after
+    `n` periods (index 0 is the input).
+    """
+    _check_protocol(points, eps_z, eps_x, theta_z, theta_x, periods)
+    return _trajectory_jit(
+        _as_f64(points), _as_f64(eps_z), _as_f64(eps_x), _as_f64(theta_z), _as_f64(theta_x),
+        int(periods),
+    )
+
+
+def orbit(points, axis: str, eps) -> Orbit:
+    """Orbit quantities (label `r`, bulk radius `rho`, phase `s`, period `T`, ...) of points
+    under the rotation about `axis`; see `Orbit`."""
+    check_axis(axis)
+    model.check_points(points)
+    model.check_eps(eps)
+    u, y, w = to_plane(_as_f64(points), axis)
+    return orbit_plane(u, y, w, _as_f64(eps))
+
+
+def crossings(points, axis: str, eps, theta):
+    """Exact number of layer/bulk boundary crossings during a rotation by `theta`.
+
+    A crossing happens each time the phase passes `s = 0` (bulk to layer, mod `T`) or
+    `s = eps*pi` (layer to bulk). Used to check the event-located integrators.
+
+    **Returns:** integer array of shape `(...)`.
+    """
+    o = orbit(points, axis, eps)
+    model.check_theta(theta)
+    theta = _as_f64(theta)
+    t_layer = eps * _PI
+
+    def count(mark):
+        # number of k >= 0 with s < mark + k*T <= s + theta (passing the mark)
+        first = jnp.where(o.s < mark, mark, mark + o.period)
+        return jnp.where(
+            first <= o.s + theta, jnp.floor((o.s + theta - first) / o.period) + 1, 0.0
+        )
+
+    return (count(0.0) + count(t_layer)).astype(jnp.int64)

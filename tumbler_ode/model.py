@@ -1,0 +1,281 @@
+"""The continuum model: the single home of the model's formulas.
+
+Everything that describes the *physics* of the half-full blinking spherical tumbler lives
+here: the flowing-layer depth `delta`, the region test (flowing layer or bulk), the
+piecewise velocity field of a rotation about `"z"` or `"x"`, and the domain of the
+half-full ball. The exact solution (`tumbler_ode.exact`) and the integrators
+(`tumbler_ode.integrate`) both build on these functions; neither writes them again.
+
+Conventions (see `shared/MODEL.md`): dimensionless units, tumbler radius 1, free surface
+`y = 0`, material in `x^2 + y^2 + z^2 <= 1, y <= 0`. A rotation about `"z"` acts in the
+cross-sections `z = const`; a rotation about `"x"` is the same flow with `x` and `z`
+exchanged. All formulas are written once, in *plane coordinates* `(u, y, w)`:
+
+- `u`: the in-plane streamwise coordinate (`x` for the z-rotation, `z` for the x-rotation);
+- `y`: the vertical coordinate;
+- `w`: the coordinate along the rotation axis (`z` for the z-rotation, `x` for the x-rotation),
+  which the rotation leaves unchanged.
+
+Functions accept JAX or NumPy arrays and broadcast elementwise, so they work for one point
+and batch with `jax.vmap` or plain broadcasting.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = [
+    "AXES",
+    "DOMAIN_TOL",
+    "to_plane",
+    "from_plane",
+    "safe_sqrt",
+    "half_length_sq",
+    "delta",
+    "delta_plane",
+    "in_layer",
+    "in_layer_plane",
+    "velocity",
+    "velocity_plane",
+    "check_axis",
+    "check_eps",
+    "check_theta",
+    "check_points",
+    "in_domain",
+]
+
+#: The two rotation axes of the blinking protocol.
+AXES = ("z", "x")
+
+#: Points at most this far outside the half ball (in `|p| - 1` or in `y`) are accepted as
+#: rounding errors and mapped; farther ones are rejected by `check_points`.
+DOMAIN_TOL = 1e-9
+
+
+# --------------------------------------------------------------------------------------
+# Axis bookkeeping
+# --------------------------------------------------------------------------------------
+
+
+def check_axis(axis: str) -> str:
+    """Return `axis` if it names a rotation axis (`"z"` or `"x"`), else raise `ValueError`."""
+    if axis not in AXES:
+        raise ValueError(f"unknown rotation axis {axis!r}: expected one of {AXES}")
+    return axis
+
+
+def to_plane(points, axis: str):
+    """Split points of shape `(..., 3)` into plane coordinates `(u, y, w)` for `axis`.
+
+    **Arguments:**
+
+    - `points`: array of shape `(..., 3)` holding `(x, y, z)`.
+    - `axis`: `"z"` or `"x"`.
+
+    **Returns:** the tuple `(u, y, w)` of arrays of shape `(...)`: `(x, y, z)` for `"z"`,
+    `(z, y, x)` for `"x"`.
+    """
+    check_axis(axis)
+    x, y, z = points[..., 0], points[..., 1], points[..., 2]
+    return (x, y, z) if axis == "z" else (z, y, x)
+
+
+def from_plane(u, y, w, axis: str):
+    """Inverse of `to_plane`: stack plane coordinates back into `(..., 3)` points."""
+    check_axis(axis)
+    xp = jnp if any(isinstance(a, jax.Array) for a in (u, y, w)) else np
+    return xp.stack((u, y, w) if axis == "z" else (w, y, u), axis=-1)
+
+
+# --------------------------------------------------------------------------------------
+# Elementary formulas
+# --------------------------------------------------------------------------------------
+
+
+@jax.custom_jvp
+def safe_sqrt(a):
+    """`sqrt(max(a, 0))`, with derivative 0 (not NaN or inf) where `a <= 0`.
+
+    Used wherever a square root can meet a zero or a rounding-negative argument (the
+    layer ends `delta -> 0`, the poles `L -> 0`, the grazing orbit), so that forward-mode
+    and reverse-mode derivatives of branches masked out by `jnp.where` stay finite.
+    """
+    return jnp.sqrt(jnp.maximum(a, 0.0))
+
+
+@safe_sqrt.defjvp
+def _safe_sqrt_jvp(primals, tangents):
+    (a,), (da,) = primals, tangents
+    s = safe_sqrt(a)
+    pos = a > 0
+    ds = jnp.where(pos, da / (2.0 * jnp.where(pos, s, 1.0)), 0.0)
+    return s, ds
+
+
+def half_length_sq(w):
+    """`L^2 = 1 - w^2`: squared half-length of the cross-section at axial coordinate `w`
+    (clamped at 0 for points a rounding error beyond the poles)."""
+    return jnp.maximum(1.0 - w * w, 0.0)
+
+
+def delta_plane(u, w, eps):
+    """Layer depth in plane coordinates: `delta = eps * sqrt(L^2 - u^2)`, `L^2 = 1 - w^2`."""
+    return eps * safe_sqrt(half_length_sq(w) - u * u)
+
+
+def delta(points, axis: str, eps):
+    """Depth of the flowing layer below the free surface at the points' positions.
+
+    **Arguments:**
+
+    - `points`: array of shape `(..., 3)`.
+    - `axis`: `"z"` (then `delta_z = eps*sqrt(1 - x^2 - z^2)`) or `"x"` (the same function:
+      the two depths differ only through `eps`).
+    - `eps`: layer depth parameter in `(0, 1)`.
+
+    **Returns:** array of shape `(...)`.
+    """
+    u, _, w = to_plane(points, axis)
+    return delta_plane(u, w, eps)
+
+
+def in_layer_plane(u, y, w, eps):
+    """Region test in plane coordinates: `True` in the flowing layer `y > -delta`."""
+    return y > -delta_plane(u, w, eps)
+
+
+def in_layer(points, axis: str, eps):
+    """`True` where a point is in the flowing layer of rotation `axis` (`-delta < y <= 0`),
+    `False` in the bulk (`y <= -delta`; points exactly on the boundary belong to the bulk)."""
+    u, y, w = to_plane(points, axis)
+    return in_layer_plane(u, y, w, eps)
+
+
+# --------------------------------------------------------------------------------------
+# The velocity field
+# --------------------------------------------------------------------------------------
+
+
+def velocity_plane(u, y, w, eps, layer=None):
+    """Piecewise velocity field of one rotation in plane coordinates.
+
+    Bulk (solid-body rotation, clockwise): `u' = y`, `y' = -u`.
+    Flowing layer: `u' = (delta + y)/eps^2`, `y' = u*y/delta`. Always `w' = 0`.
+
+    **Arguments:**
+
+    - `u, y, w`: plane coordinates (arrays of one shape).
+    - `eps`: layer depth parameter in `(0, 1)`.
+    - `layer`: optional boolean array forcing the region (`True`: layer formula, `False`:
+      bulk formula) whatever the position. The event-located integrator uses it to
+      integrate one region at a time; `None` applies the region test.
+
+    **Returns:** the tuple `(du, dy, dw)`.
+    """
+    d = delta_plane(u, w, eps)
+    if layer is None:
+        layer = y > -d
+    d_safe = jnp.where(d > 0, d, 1.0)
+    du_layer = (d + y) / (eps * eps)
+    dy_layer = jnp.where(d > 0, u * y / d_safe, 0.0)
+    du = jnp.where(layer, du_layer, y)
+    dy = jnp.where(layer, dy_layer, -u)
+    return du, dy, jnp.zeros_like(w)
+
+
+def velocity(points, axis: str, eps, layer=None):
+    """Velocity of the rotation about `axis` at `points` (shape `(..., 3)` in and out).
+
+    **Arguments:**
+
+    - `points`: array of shape `(..., 3)`.
+    - `axis`: `"z"` or `"x"`.
+    - `eps`: layer depth parameter in `(0, 1)`.
+    - `layer`: optional boolean array of shape `(...)` forcing the region (see
+      `velocity_plane`).
+
+    **Returns:** array of shape `(..., 3)`: `(xdot, ydot, zdot)`.
+    """
+    u, y, w = to_plane(points, axis)
+    du, dy, dw = velocity_plane(u, y, w, eps, layer)
+    return from_plane(jnp.asarray(du), jnp.asarray(dy), jnp.asarray(dw), axis)
+
+
+# --------------------------------------------------------------------------------------
+# Domain and input checks (host side, for concrete inputs)
+# --------------------------------------------------------------------------------------
+
+
+def in_domain(points, tol: float = DOMAIN_TOL):
+    """`True` where a point lies in the half ball `|p| <= 1, y <= 0` up to `tol`."""
+    p = np.asarray(points, dtype=np.float64)
+    return (np.linalg.norm(p, axis=-1) <= 1.0 + tol) & (p[..., 1] <= tol)
+
+
+def _is_concrete(a) -> bool:
+    return not isinstance(a, jax.core.Tracer)
+
+
+def check_points(points, tol: float = DOMAIN_TOL, name: str = "points"):
+    """Validate points of the half-full tumbler; return them as a float64 array.
+
+    Raises `ValueError` naming the problem and the first offending index and value:
+    a wrong shape, NaN or inf, a point outside the ball `|p| <= 1` or above the free surface
+    `y <= 0` (beyond `tol`). Abstract values (inside a caller's `jit`/`vmap`) are returned
+    unchecked.
+    """
+    if not _is_concrete(points):
+        return points
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim == 0 or p.shape[-1] != 3:
+        raise ValueError(f"{name} must have shape (..., 3), got shape {p.shape}")
+    bad = ~np.isfinite(p).all(axis=-1)
+    if bad.any():
+        i = _first(bad)
+        raise ValueError(f"{name} contain NaN or inf: index {i} is {p[i].tolist()}")
+    r = np.linalg.norm(p, axis=-1)
+    bad = r > 1.0 + tol
+    if bad.any():
+        i = _first(bad)
+        raise ValueError(
+            f"{name} outside the tumbler (|p| > 1): index {i} is {p[i].tolist()} "
+            f"with |p| = {r[i]:.17g}"
+        )
+    bad = p[..., 1] > tol
+    if bad.any():
+        i = _first(bad)
+        raise ValueError(
+            f"{name} above the free surface (y > 0): index {i} is {p[i].tolist()}"
+        )
+    return points
+
+
+def _first(mask):
+    idx = np.argwhere(mask)[0]
+    return tuple(int(k) for k in idx) if len(idx) > 1 else int(idx[0])
+
+
+def check_eps(eps, name: str = "eps"):
+    """Validate a layer depth parameter: finite and strictly inside `(0, 1)`."""
+    if not _is_concrete(eps):
+        return eps
+    e = np.asarray(eps, dtype=np.float64)
+    bad = ~(np.isfinite(e) & (e > 0.0) & (e < 1.0))
+    if bad.any():
+        v = e[bad].ravel()[0] if e.ndim else e
+        raise ValueError(f"{name} must lie in the open interval (0, 1), got {float(v)!r}")
+    return eps
+
+
+def check_theta(theta, name: str = "theta"):
+    """Validate a rotation angle (radians): finite and `>= 0`."""
+    if not _is_concrete(theta):
+        return theta
+    t = np.asarray(theta, dtype=np.float64)
+    bad = ~(np.isfinite(t) & (t >= 0.0))
+    if bad.any():
+        v = t[bad].ravel()[0] if t.ndim else t
+        raise ValueError(f"{name} must be finite and >= 0 (radians), got {float(v)!r}")
+    return theta
