@@ -16,8 +16,9 @@ exchanged. All formulas are written once, in *plane coordinates* `(u, y, w)`:
 - `w`: the coordinate along the rotation axis (`z` for the z-rotation, `x` for the x-rotation),
   which the rotation leaves unchanged.
 
-Functions accept JAX or NumPy arrays and broadcast elementwise, so they work for one point
-and batch with `jax.vmap` or plain broadcasting.
+Functions accept JAX or NumPy arrays (NumPy in, NumPy out: cheap scalar calls for scipy
+right-hand sides) and broadcast elementwise, so they work for one point and batch with
+`jax.vmap` or plain broadcasting.
 """
 
 from __future__ import annotations
@@ -85,7 +86,7 @@ def to_plane(points, axis: str):
 def from_plane(u, y, w, axis: str):
     """Inverse of `to_plane`: stack plane coordinates back into `(..., 3)` points."""
     check_axis(axis)
-    xp = jnp if any(isinstance(a, jax.Array) for a in (u, y, w)) else np
+    xp, _ = _namespace(u, y, w)
     return xp.stack((u, y, w) if axis == "z" else (w, y, u), axis=-1)
 
 
@@ -114,15 +115,29 @@ def _safe_sqrt_jvp(primals, tangents):
     return s, ds
 
 
+def _is_jax(*arrays) -> bool:
+    return any(isinstance(a, jax.Array | jax.core.Tracer) for a in arrays)
+
+
+def _namespace(*arrays):
+    """`(xp, sqrt0)`: NumPy for NumPy/Python inputs (fast scalar calls in scipy loops),
+    JAX otherwise; `sqrt0(a) = sqrt(max(a, 0))`."""
+    if _is_jax(*arrays):
+        return jnp, safe_sqrt
+    return np, lambda a: np.sqrt(np.maximum(a, 0.0))
+
+
 def half_length_sq(w):
     """`L^2 = 1 - w^2`: squared half-length of the cross-section at axial coordinate `w`
     (clamped at 0 for points a rounding error beyond the poles)."""
-    return jnp.maximum(1.0 - w * w, 0.0)
+    xp, _ = _namespace(w)
+    return xp.maximum(1.0 - w * w, 0.0)
 
 
 def delta_plane(u, w, eps):
     """Layer depth in plane coordinates: `delta = eps * sqrt(L^2 - u^2)`, `L^2 = 1 - w^2`."""
-    return eps * safe_sqrt(half_length_sq(w) - u * u)
+    _, sqrt0 = _namespace(u, w, eps)
+    return eps * sqrt0(half_length_sq(w) - u * u)
 
 
 def delta(points, axis: str, eps):
@@ -174,15 +189,16 @@ def velocity_plane(u, y, w, eps, layer=None):
 
     **Returns:** the tuple `(du, dy, dw)`.
     """
+    xp, _ = _namespace(u, y, w, eps)
     d = delta_plane(u, w, eps)
     if layer is None:
         layer = y > -d
-    d_safe = jnp.where(d > 0, d, 1.0)
+    d_safe = xp.where(d > 0, d, 1.0)
     du_layer = (d + y) / (eps * eps)
-    dy_layer = jnp.where(d > 0, u * y / d_safe, 0.0)
-    du = jnp.where(layer, du_layer, y)
-    dy = jnp.where(layer, dy_layer, -u)
-    return du, dy, jnp.zeros_like(w)
+    dy_layer = xp.where(d > 0, u * y / d_safe, 0.0)
+    du = xp.where(layer, du_layer, y)
+    dy = xp.where(layer, dy_layer, -u)
+    return du, dy, xp.zeros_like(w)
 
 
 def velocity(points, axis: str, eps, layer=None):
@@ -200,7 +216,7 @@ def velocity(points, axis: str, eps, layer=None):
     """
     u, y, w = to_plane(points, axis)
     du, dy, dw = velocity_plane(u, y, w, eps, layer)
-    return from_plane(jnp.asarray(du), jnp.asarray(dy), jnp.asarray(dw), axis)
+    return from_plane(du, dy, dw, axis)
 
 
 # --------------------------------------------------------------------------------------

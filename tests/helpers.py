@@ -1,0 +1,44 @@
+"""Shared test helpers: random points in the tumbler, hard cases, and tolerances.
+
+Tolerances are stated once here, scaled to what each method promises.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Exact map against its own ODE / group property / periodicity (round-off level).
+EXACT_RTOL = 1e-10
+#: Exact map against an independent adaptive integration at rtol 1e-12.
+EXACT_VS_SCIPY_ATOL = 1e-9
+#: Group property and orbit periodicity of the exact map.
+GROUP_ATOL = 1e-12
+
+EPS_VALUES = (0.5, 0.15, 0.05, 0.01)
+
+
+def random_points(n: int, seed: int = 0) -> np.ndarray:
+    """`n` points uniform in volume in the half ball `|p| <= 1, y <= 0`."""
+    rng = np.random.default_rng(seed)
+    p = rng.normal(size=(n, 3))
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    p *= rng.uniform(0.0, 1.0, (n, 1)) ** (1.0 / 3.0)
+    p[:, 1] = -np.abs(p[:, 1])
+    return p
+
+
+def region_points(n: int, axis: str, eps: float, layer: bool, seed: int = 0) -> np.ndarray:
+    """`n` random points that lie in the flowing layer (`layer=True`) or in the bulk of
+    the rotation about `axis`."""
+    from tumbler_ode import model
+
+    rng = np.random.default_rng(seed)
+    out = []
+    while sum(len(o) for o in out) < n:
+        p = random_points(4 * n, int(rng.integers(1 << 30)))
+        if layer:  # squeeze y into the layer: y = -t*delta, 0 <= t < 1
+            d = np.asarray(model.delta(p, axis, eps))
+            p[:, 1] = -rng.uniform(0.0, 0.999, len(p)) * d
+        m = np.asarray(model.in_layer(p, axis, eps)) == layer
+        out.append(p[m])
+    return np.concatenate(out)[:n]

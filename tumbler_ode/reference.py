@@ -1,0 +1,163 @@
+"""scipy reference integrator: `solve_ivp` with terminal events at `y = -delta` and restarts.
+
+This is the baseline a user would otherwise write, and an integration path fully
+independent of JAX: one region at a time (the field of that region is smooth), a
+terminal event on `g = y + delta(u, w)` stops the solve at the boundary, and the solve
+restarts in the other region from the located point. The right-hand side is
+`tumbler_ode.model.velocity_plane` evaluated with NumPy scalars.
+
+Methods: any `solve_ivp` method; the project uses `"RK45"`, `"DOP853"`, `"Radau"`, `"LSODA"`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from . import model
+
+__all__ = ["METHODS", "RotationStats", "rotate", "period_map", "rotate_point_plane"]
+
+METHODS = ("RK45", "DOP853", "Radau", "LSODA")
+
+#: Upper bound on region segments in one rotation (guards against chattering).
+MAX_SEGMENTS = 100_000
+
+
+@dataclass
+class RotationStats:
+    """Per-point cost and outcome of scipy solves (arrays of shape `(n_points,)`).
+
+    `nfev`: right-hand-side evaluations; `njev`: Jacobian evaluations (implicit methods);
+    `crossings`: located boundary crossings; `success`: every segment succeeded;
+    `wall_time`: seconds of the whole call; `crossing_residual`: the largest `|y + delta|`
+    at a located crossing, per point (0 where there was none).
+    """
+
+    nfev: np.ndarray
+    njev: np.ndarray
+    crossings: np.ndarray
+    success: np.ndarray
+    crossing_residual: np.ndarray
+    wall_time: float = 0.0
+    messages: list[str] = field(default_factory=list)
+
+    @classmethod
+    def empty(cls, n: int) -> RotationStats:
+        z = np.zeros(n, dtype=np.int64)
+        return cls(z.copy(), z.copy(), z.copy(), np.ones(n, bool), np.zeros(n))
+
+    def __iadd__(self, other: RotationStats) -> RotationStats:
+        self.nfev += other.nfev
+        self.njev += other.njev
+        self.crossings += other.crossings
+        self.success &= other.success
+        self.crossing_residual = np.maximum(self.crossing_residual, other.crossing_residual)
+        self.wall_time += other.wall_time
+        self.messages += other.messages
+        return self
+
+
+def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e-14):
+    """Integrate one point through a rotation by `theta` in plane coordinates.
+
+    **Returns:** `(u, y, nfev, njev, crossings, success, max_residual, message)`.
+    """
+    t, state = 0.0, np.array([u, y], dtype=np.float64)
+    layer = bool(model.in_layer_plane(u, y, w, eps))
+    nfev = njev = ncross = 0
+    resid = 0.0
+    ok, msg = True, ""
+
+    def g(_t, s):
+        return s[1] + model.delta_plane(s[0], w, eps)
+
+    g.terminal = True
+    for _ in range(MAX_SEGMENTS):
+        if t >= theta:
+            break
+        region = layer
+
+        def rhs(_t, s, region=region):
+            du, dy, _ = model.velocity_plane(s[0], s[1], w, eps, region)
+            return np.array([du, dy])
+
+        # bulk -> layer: g increases through 0; layer -> bulk: g decreases through 0.
+        g.direction = -1.0 if region else 1.0
+        sol = solve_ivp(
+            rhs, (t, theta), state, method=method, rtol=rtol, atol=atol, events=g,
+            dense_output=False,
+        )
+        nfev += sol.nfev
+        njev += getattr(sol, "njev", 0)
+        if sol.status < 0:
+            ok, msg = False, sol.message
+            state = sol.y[:, -1]
+            break
+        if sol.status == 1 and sol.t_events[0].size:
+            t = float(sol.t_events[0][0])
+            state = sol.y_events[0][0].copy()
+            ncross += 1
+            resid = max(resid, abs(g(t, state)))
+            layer = not region
+        else:
+            t = theta
+            state = sol.y[:, -1]
+    else:
+        ok, msg = False, f"more than {MAX_SEGMENTS} region segments"
+    return state[0], state[1], nfev, njev, ncross, ok, resid, msg
+
+
+def rotate(points, axis: str, eps, theta, *, method="DOP853", rtol=1e-10, atol=1e-12,
+           return_stats=False):
+    """Rotate points about `axis` by `theta` with scipy `solve_ivp` and event location.
+
+    **Arguments:** as `tumbler_ode.exact.rotate`, plus `method` (a `solve_ivp` method),
+    `rtol`, `atol`, and `return_stats` (also return a `RotationStats`).
+
+    **Returns:** the rotated points (NumPy, same shape), and the stats if asked.
+    A failed solve raises `RuntimeError` unless `return_stats=True`, in which case the
+    failure is reported in `stats.success` and `stats.messages`.
+    """
+    model.check_axis(axis)
+    model.check_points(points)
+    model.check_eps(eps)
+    model.check_theta(theta)
+    p = np.array(points, dtype=np.float64)
+    flat = p.reshape(-1, 3)
+    stats = RotationStats.empty(len(flat))
+    t0 = time.perf_counter()
+    u, y, w = model.to_plane(flat, axis)
+    out = flat.copy()
+    ou, oy = np.empty(len(flat)), np.empty(len(flat))
+    for i in range(len(flat)):
+        res = rotate_point_plane(u[i], y[i], w[i], float(eps), float(theta), method, rtol, atol)
+        ou[i], oy[i] = res[0], res[1]
+        stats.nfev[i], stats.njev[i], stats.crossings[i] = res[2], res[3], res[4]
+        stats.success[i], stats.crossing_residual[i] = res[5], res[6]
+        if not res[5]:
+            stats.messages.append(f"point {i}: {res[7]}")
+    out = model.from_plane(ou, oy, w, axis)
+    stats.wall_time = time.perf_counter() - t0
+    if not stats.success.all() and not return_stats:
+        raise RuntimeError("scipy solve failed: " + "; ".join(stats.messages[:3]))
+    out = out.reshape(p.shape)
+    return (out, stats) if return_stats else out
+
+
+def period_map(points, eps_z, eps_x, theta_z, theta_x, periods=1, *, method="DOP853",
+               rtol=1e-10, atol=1e-12, return_stats=False):
+    """`periods` blinking periods (z then x) with the scipy integrator; see `rotate`."""
+    p = np.array(points, dtype=np.float64)
+    stats = RotationStats.empty(p.reshape(-1, 3).shape[0])
+    for _ in range(int(periods)):
+        for axis, eps, theta in (("z", eps_z, theta_z), ("x", eps_x, theta_x)):
+            p, st = rotate(p, axis, eps, theta, method=method, rtol=rtol, atol=atol,
+                           return_stats=True)
+            stats += st
+    if not stats.success.all() and not return_stats:
+        raise RuntimeError("scipy solve failed: " + "; ".join(stats.messages[:3]))
+    return (p, stats) if return_stats else p
