@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from . import model
+from . import fastmath, model
 from .model import check_axis, from_plane, half_length_sq, safe_sqrt, to_plane
 
 __all__ = [
@@ -44,6 +44,7 @@ __all__ = [
     "rotate_unchecked",
     "period_map",
     "period_map_unchecked",
+    "period_map_components",
     "trajectory",
     "crossings",
 ]
@@ -87,10 +88,12 @@ def orbit_plane(u, y, w, eps) -> Orbit:
     r = jnp.minimum(jnp.where(layer, r_layer, r_bulk), jnp.sqrt(L2))
     rho = jnp.where(layer, jnp.sqrt(r * r * (1.0 - e2) + e2 * L2), jnp.sqrt(rho_b2))
     d_exit = eps * safe_sqrt(L2 - r * r)
-    beta = jnp.arctan2(d_exit, r)
+    beta = fastmath.atan2(d_exit, r)
     # One atan2 for both regions: psi = atan2(u, c) in the layer, phi = atan2(y, u) in the
     # bulk (y <= 0 there; -|y| sends y = +0 at the wall u = -L to phi = -pi, not +pi).
-    ang = jnp.arctan2(jnp.where(layer, u, -jnp.abs(y)), jnp.where(layer, jnp.maximum(c, 0.0), u))
+    ang = fastmath.atan2(
+        jnp.where(layer, u, -jnp.abs(y)), jnp.where(layer, jnp.maximum(c, 0.0), u)
+    )
     s = jnp.where(layer, eps * (ang + 0.5 * _PI), eps * _PI - beta - ang)
     period = eps * _PI + _PI - 2.0 * beta
     return Orbit(layer, r, rho, beta, s, period, jnp.sqrt(L2))
@@ -103,7 +106,7 @@ def _position(o: Orbit, s, w, eps):
     # One sincos for both regions: layer angle psi, bulk angle phi = -beta - (s - eps*pi),
     # written as a sine argument: cos(phi) = sin(phi + pi/2).
     ang = jnp.where(in_l, s / eps - 0.5 * _PI, -o.beta - (s - t_layer) + 0.5 * _PI)
-    sn, cs = jnp.sin(ang), jnp.cos(ang)
+    sn, cs = fastmath.sincos(ang)
     # Layer: u = r sin(psi), y = eps r cos(psi) - delta(u).
     u_l = o.r * sn
     y_l = eps * o.r * cs - model.delta_plane(u_l, w, eps)
@@ -158,14 +161,28 @@ def rotate(points, axis: str, eps, theta):
     return _rotate_jit(_as_f64(points), axis, _as_f64(eps), _as_f64(theta))
 
 
-def period_map_unchecked(points, eps_z, eps_x, theta_z, theta_x, periods: int = 1):
+def period_map_components(x, y, z, eps_z, eps_x, theta_z, theta_x, periods=1):
+    """`periods` blinking periods on separate coordinate arrays; returns `(x, y, z)`.
+
+    The structure-of-arrays form is the fast path (about 2x faster on CPU than slicing
+    `(..., 3)` arrays in every period): batch code such as the mixing sweep calls this.
+    """
+
+    def one(_, c):
+        x, y, z = c
+        x, y = rotate_plane(x, y, z, eps_z, theta_z)
+        z, y = rotate_plane(z, y, x, eps_x, theta_x)
+        return x, y, z
+
+    return lax.fori_loop(0, periods, one, (x, y, z))
+
+
+def period_map_unchecked(points, eps_z, eps_x, theta_z, theta_x, periods=1):
     """`period_map` without input checks; `periods` may be traced."""
-
-    def one(_, p):
-        p = rotate_unchecked(p, "z", eps_z, theta_z)
-        return rotate_unchecked(p, "x", eps_x, theta_x)
-
-    return lax.fori_loop(0, periods, one, points)
+    x, y, z = period_map_components(
+        points[..., 0], points[..., 1], points[..., 2], eps_z, eps_x, theta_z, theta_x, periods
+    )
+    return jnp.stack((x, y, z), axis=-1)
 
 
 _period_map_jit = jax.jit(period_map_unchecked)
@@ -202,13 +219,13 @@ def period_map(points, eps_z, eps_x, theta_z, theta_x, periods: int = 1):
 
 @functools.partial(jax.jit, static_argnames=("periods",))
 def _trajectory_jit(points, eps_z, eps_x, theta_z, theta_x, periods):
-    def one(p, _):
-        p = rotate_unchecked(p, "z", eps_z, theta_z)
-        p = rotate_unchecked(p, "x", eps_x, theta_x)
-        return p, p
+    def one(c, _):
+        c = period_map_components(*c, eps_z, eps_x, theta_z, theta_x, 1)
+        return c, c
 
-    _, ps = lax.scan(one, points, None, length=periods)
-    return jnp.concatenate([points[None], ps], axis=0)
+    c0 = (points[..., 0], points[..., 1], points[..., 2])
+    _, (xs, ys, zs) = lax.scan(one, c0, None, length=periods)
+    return jnp.concatenate([points[None], jnp.stack((xs, ys, zs), axis=-1)], axis=0)
 
 
 def trajectory(points, eps_z, eps_x, theta_z, theta_x, periods: int):
