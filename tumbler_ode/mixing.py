@@ -1,0 +1,488 @@
+"""Mixing on invariant shells: intensity of segregation and its tau-bias fit.
+
+Conventions are those of `shared/MODEL.md` (bins, tracers, initial condition, layer tracers
+at sampling time), implemented by `tumbler_ode.shells`:
+
+- the bulk zone of shell `Rbar` is cut into `N x N` equal-area bins; `M x M` tracers per bin,
+  gray where `x >= 0`;
+- after each whole period the tracers in the flowing layer are left out (no bin), empty
+  bins are skipped; `c_i` is the gray fraction of bin `i`, `<c>` the mean over non-empty
+  bins and `I = mean((c_i - <c>)^2) / (<c>(1 - <c>))`;
+- the fit `I(n) ~ (I(0) - bias) exp(-n/tau) + bias` over `n = 0..p` (least squares).
+
+`intensity_curve_batch` is the fast core for parameter studies: one compilation per
+`(periods, N, M)`, vmapped over runs, streaming over periods with `lax.scan` (only `I(n)`
+and the left-out count are kept, never a trajectory). `intensity_curve` is the checked,
+single-run entry point; it can also stream through an integrator (`method="diffrax"` or
+`"scipy"`) period by period.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from . import exact, model, shells
+
+__all__ = [
+    "METHODS",
+    "FIT_STATUSES",
+    "bin_counts",
+    "intensity",
+    "intensity_curve_batch",
+    "IntensityCurve",
+    "intensity_curve",
+    "TauBiasFit",
+    "fit_tau_bias",
+    "tau_bias_model",
+]
+
+#: Paths of `intensity_curve`: the closed-form map, or integration of the velocity field.
+METHODS = ("exact", "diffrax", "scipy")
+
+
+# --------------------------------------------------------------------------------------
+# Intensity of segregation of one configuration
+# --------------------------------------------------------------------------------------
+
+
+def bin_counts(points, gray, rbar, eps, N: int = 14):
+    """Tracer counts per bin of shell `rbar`.
+
+    **Arguments:**
+
+    - `points`: tracer positions, shape `(T, 3)`, on shell `rbar`.
+    - `gray`: boolean array of shape `(T,)`, the colour of each tracer.
+    - `rbar`, `eps`: shell label and layer depth (may be traced).
+    - `N`: bins per direction (Python int).
+
+    **Returns:** `(n, g, left_out)`: float arrays of shape `(N^2,)` with the number of
+    tracers and of gray tracers in each bin (`shells.bin_index` order), and the number of
+    tracers in the flowing layer (in no bin).
+    """
+    b = shells.bin_index(points, rbar, eps, N)
+    seg = jnp.where(b < 0, N * N, b)
+    ones = jnp.ones(seg.shape, jnp.float64)
+    n = jax.ops.segment_sum(ones, seg, num_segments=N * N + 1)
+    g = jax.ops.segment_sum(jnp.asarray(gray, jnp.float64), seg, num_segments=N * N + 1)
+    return n[:-1], g[:-1], n[-1]
+
+
+def _intensity_from_counts(n, g):
+    occ = n > 0
+    c = jnp.where(occ, g / jnp.where(occ, n, 1.0), 0.0)
+    nb = jnp.sum(occ)
+    cm = jnp.sum(c) / nb
+    var = jnp.sum(jnp.where(occ, (c - cm) ** 2, 0.0)) / nb
+    return var / (cm * (1.0 - cm))
+
+
+def _intensity_left(points, gray, rbar, eps, N):
+    n, g, left = bin_counts(points, gray, rbar, eps, N)
+    return _intensity_from_counts(n, g), left
+
+
+def intensity(points, gray, rbar, eps, N: int = 14):
+    """Intensity of segregation `I` of tracers on shell `rbar` (MODEL.md conventions).
+
+    Tracers in the flowing layer are left out, empty bins are skipped; `I` is `NaN` when
+    every counted tracer has the same colour (`<c>` is 0 or 1). Traceable (jit/vmap) in
+    `points`, `gray`, `rbar`, `eps`; `N` is static.
+
+    **Returns:** a scalar array.
+    """
+    return _intensity_left(points, gray, rbar, eps, N)[0]
+
+
+# --------------------------------------------------------------------------------------
+# Intensity curves: the fast exact core
+# --------------------------------------------------------------------------------------
+
+
+def _period_exact(p, eps, tz, tx):
+    p = exact.rotate_unchecked(p, "z", eps, tz)
+    return exact.rotate_unchecked(p, "x", eps, tx)
+
+
+def _advance(points, gray, tz, tx, rbar, eps, periods, N):
+    """Stream `periods` exact periods; returns the final points and `I, left` per period."""
+
+    def step(p, _):
+        p = _period_exact(p, eps, tz, tx)
+        return p, _intensity_left(p, gray, rbar, eps, N)
+
+    return lax.scan(step, points, None, length=periods)
+
+
+def _curve_one(tz, tx, rbar, eps, periods, N, M):
+    pts, gray = shells.seed_tracers(rbar, eps, N, M)
+    i0, l0 = _intensity_left(pts, gray, rbar, eps, N)
+    _, (i_n, l_n) = _advance(pts, gray, tz, tx, rbar, eps, periods, N)
+    return jnp.concatenate([i0[None], i_n]), jnp.concatenate([l0[None], l_n])
+
+
+@functools.partial(jax.jit, static_argnames=("periods", "N", "M"))
+def _curve_batch_jit(tz, tx, rbar, eps, periods, N, M):
+    run = functools.partial(_curve_one, periods=periods, N=N, M=M)
+    return jax.vmap(run)(tz, tx, rbar, eps)
+
+
+def intensity_curve_batch(theta_z, theta_x, rbar, eps, *, periods: int, N: int = 14,
+                          M: int = 10):
+    """Intensity curves `I(0..periods)` of many runs with the exact map (symmetric case).
+
+    Each run seeds the paper's tracers (`shells.seed_tracers`) on its shell inside the
+    compiled function and streams over periods with `lax.scan` (z-rotation by `theta_z`,
+    then x-rotation by `theta_x`, both with layer depth `eps`), keeping only `I(n)` and the
+    number of tracers in the flowing layer. Compiled once per `(periods, N, M)`; the run
+    parameters are traced (changing them does not recompile, a new batch size does).
+    No input checks (parameter studies check their grids once).
+
+    **Arguments:**
+
+    - `theta_z`, `theta_x`: rotation angles in radians, 1-D arrays of length `B` (or
+      scalars, broadcast).
+    - `rbar`: shell labels in `(eps, 1)`, length `B`; `eps`: layer depths in `(0, 1)`, length `B`.
+    - `periods`, `N`, `M`: Python ints.
+
+    **Returns:** `(I, left_out)`: float64 and int64 JAX arrays of shape `(B, periods + 1)`.
+    """
+    args = jnp.broadcast_arrays(*(jnp.atleast_1d(jnp.asarray(a, jnp.float64))
+                                  for a in (theta_z, theta_x, rbar, eps)))
+    i_c, l_c = _curve_batch_jit(*args, periods=int(periods), N=int(N), M=int(M))
+    return i_c, l_c.astype(jnp.int64)
+
+
+# --------------------------------------------------------------------------------------
+# Intensity curves: the checked single-run entry point
+# --------------------------------------------------------------------------------------
+
+
+class IntensityCurve(NamedTuple):
+    """One intensity curve (NumPy arrays) and how it was computed.
+
+    - `I`: `I(n)`, shape `(periods + 1,)`;
+    - `left_out`: tracers in the flowing layer at each sample, shape `(periods + 1,)`;
+    - `n_tracers`: tracers in all (`N^2 M^2`);
+    - the parameters `theta_z`, `theta_x` (radians), `rbar`, `eps`, `N`, `M`, `method`.
+    """
+
+    I: np.ndarray
+    left_out: np.ndarray
+    n_tracers: int
+    theta_z: float
+    theta_x: float
+    rbar: float
+    eps: float
+    N: int
+    M: int
+    method: str
+
+    @property
+    def left_out_fraction(self) -> np.ndarray:
+        """`left_out / n_tracers` at each sample."""
+        return self.left_out / self.n_tracers
+
+
+@functools.partial(jax.jit, static_argnames=("N",))
+def _intensity_left_jit(points, gray, rbar, eps, N):
+    return _intensity_left(points, gray, rbar, eps, N)
+
+
+@functools.partial(jax.jit, static_argnames=("chunk", "N"))
+def _advance_jit(points, gray, tz, tx, rbar, eps, chunk, N):
+    return _advance(points, gray, tz, tx, rbar, eps, chunk, N)
+
+
+def _check_int(v, name, lo):
+    if isinstance(v, bool) or int(v) != v or v < lo:
+        raise ValueError(f"{name} must be a whole number >= {lo}, got {v!r}")
+    return int(v)
+
+
+def _progress_bar(total, enabled, desc):
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, unit="period", leave=False)
+
+
+def intensity_curve(theta_z, theta_x, rbar, eps, periods: int = 200, N: int = 14, M: int = 10,
+                    method: str = "exact", progress: bool = False,
+                    **solver_opts) -> IntensityCurve:
+    """Intensity of segregation `I(0..periods)` on shell `rbar` (symmetric case).
+
+    **Arguments:**
+
+    - `theta_z`, `theta_x`: rotation angles in radians (`>= 0`).
+    - `rbar`: shell label in `(eps, 1)`; `eps`: layer depth of both rotations in `(0, 1)`.
+    - `periods`: number of periods `p`; `N`: bins per direction (even `N` gives `I(0) = 1`);
+      `M`: tracers per bin and direction.
+    - `method`: `"exact"` (closed-form map, `intensity_curve_batch` with one run),
+      `"diffrax"` (`tumbler_ode.integrate.period_map`, one period at a time; `solver_opts`
+      such as `solver`, `rtol`, `atol` are passed on) or `"scipy"`
+      (`tumbler_ode.reference.period_map`; `method`-of-scipy as `scipy_method`, `rtol`,
+      `atol`; very slow, for small `N, M`).
+    - `progress`: show a progress bar (tqdm) over periods.
+
+    **Returns:** an `IntensityCurve`.
+
+    **Raises:** `ValueError` for invalid angles, `eps`, `rbar`, counts or method.
+    """
+    model.check_theta(theta_z, "theta_z")
+    model.check_theta(theta_x, "theta_x")
+    model.check_eps(eps)
+    for name, v in (("theta_z", theta_z), ("theta_x", theta_x), ("rbar", rbar), ("eps", eps)):
+        if np.ndim(v) != 0:
+            raise ValueError(f"{name} must be a scalar, got shape {np.shape(v)}")
+    shells.check_rbar(rbar, eps)
+    periods = _check_int(periods, "periods", 0)
+    N = _check_int(N, "N", 1)
+    M = _check_int(M, "M", 1)
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}: expected one of {METHODS}")
+    if method == "exact" and solver_opts:
+        raise ValueError(f"method 'exact' takes no solver options, got {sorted(solver_opts)}")
+    tz, tx, rb, ep = (float(v) for v in (theta_z, theta_x, rbar, eps))
+    meta = dict(n_tracers=N * N * M * M, theta_z=tz, theta_x=tx, rbar=rb, eps=ep, N=N, M=M,
+                method=method)
+
+    if method == "exact" and not progress:
+        i_c, l_c = intensity_curve_batch(tz, tx, rb, ep, periods=periods, N=N, M=M)
+        return IntensityCurve(np.asarray(i_c[0]), np.asarray(l_c[0]), **meta)
+
+    pts, gray = shells.seed_tracers(rb, ep, N, M)
+    i0, l0 = _intensity_left_jit(pts, gray, rb, ep, N)
+    i_out, l_out = [float(i0)], [int(l0)]
+    bar = _progress_bar(periods, progress, f"I(n) [{method}]")
+    try:
+        if method == "exact":
+            chunk = 10
+            done = 0
+            while done < periods:
+                k = min(chunk, periods - done)
+                # one compilation for chunk = 10, one more for a shorter last chunk
+                pts, (i_k, l_k) = _advance_jit(pts, gray, tz, tx, rb, ep, k, N)
+                i_out += np.asarray(i_k).tolist()
+                l_out += np.asarray(l_k).astype(int).tolist()
+                done += k
+                if bar is not None:
+                    bar.update(k)
+        else:
+            step = _integrated_step(method, ep, tz, tx, solver_opts)
+            for _ in range(periods):
+                pts = step(pts)
+                i_n, l_n = _intensity_left_jit(jnp.asarray(pts), gray, rb, ep, N)
+                i_out.append(float(i_n))
+                l_out.append(int(l_n))
+                if bar is not None:
+                    bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    return IntensityCurve(np.asarray(i_out), np.asarray(l_out, dtype=np.int64), **meta)
+
+
+def _integrated_step(method, eps, tz, tx, solver_opts):
+    """One period of the blinking protocol through an integrator: `points -> points`."""
+    if method == "diffrax":
+        try:
+            from . import integrate
+        except ImportError as e:  # pragma: no cover - depends on the integrate module
+            raise ValueError(f"method 'diffrax' needs tumbler_ode.integrate: {e}") from None
+
+        def step(p):
+            out = integrate.period_map(p, eps, eps, tz, tx, periods=1, **solver_opts)
+            return out[0] if isinstance(out, tuple) else out
+
+        return step
+
+    from . import reference
+
+    opts = dict(solver_opts)
+    if "scipy_method" in opts:
+        opts["method"] = opts.pop("scipy_method")
+
+    def step(p):
+        out = reference.period_map(np.asarray(p), eps, eps, tz, tx, periods=1, **opts)
+        return out[0] if isinstance(out, tuple) else out
+
+    return step
+
+
+# --------------------------------------------------------------------------------------
+# tau-bias fit
+# --------------------------------------------------------------------------------------
+
+#: Statuses of `fit_tau_bias`, most severe first.
+FIT_STATUSES = ("invalid", "not_converged", "no_decay", "instant", "poor_fit", "ok")
+
+_MESSAGES = {
+    "ok": "fit ok",
+    "invalid": "curve has NaN/inf values or fewer than 3 samples, or I(0) <= 0: no fit",
+    "not_converged": "the least-squares refinement did not reach a stationary point",
+    "no_decay": "tau exceeds the fit window (or the curve does not decay): the decay is not "
+                "resolved, read tau only as a lower bound (longer than the window) and bias "
+                "as an extrapolation",
+    "instant": "I reaches its plateau within 1-2 periods: tau < 1 is poorly determined "
+               "(read it as 'below one period'); bias is reliable",
+    "poor_fit": "the exponential ansatz describes the curve poorly (R^2 below r2_min)",
+}
+
+
+class TauBiasFit(NamedTuple):
+    """Result of `fit_tau_bias` (floats and str for one curve, arrays for several).
+
+    - `tau`: decay time in periods; `bias`: asymptotic intensity;
+    - `r2`: coefficient of determination over `n = 0..p`;
+    - `rmse`: root-mean-squared error, `sqrt(SSE / (n_samples - 2))` (the standard error
+      of Matlab's Curve Fitting Toolbox, which the paper used; two fitted parameters);
+    - `status`: one of `FIT_STATUSES` (`"ok"` only when nothing is flagged);
+    - `message`: what the status means for this fit.
+    """
+
+    tau: float | np.ndarray
+    bias: float | np.ndarray
+    r2: float | np.ndarray
+    rmse: float | np.ndarray
+    status: str | np.ndarray
+    message: str | np.ndarray
+
+
+def tau_bias_model(n, i0, tau, bias):
+    """The ansatz `(I(0) - bias) exp(-n/tau) + bias` (NumPy, broadcasting)."""
+    n = np.asarray(n, dtype=np.float64)
+    return (i0 - bias) * np.exp(-n / tau) + bias
+
+
+def _profile_bias(I, i0, e):
+    """Best bias for given `exp(-n/tau)` rows `e` (shape `(B, P)`), clipped to `[0, I(0)]`,
+    and the sum of squared residuals."""
+    a = I - i0[:, None] * e
+    v = 1.0 - e
+    vv = np.sum(v * v, axis=1)
+    b = np.sum(a * v, axis=1) / np.where(vv > 0, vv, 1.0)
+    b = np.clip(b, 0.0, i0)
+    r = a - b[:, None] * v
+    return b, np.sum(r * r, axis=1)
+
+
+def fit_tau_bias(I, periods: int | None = None, *, tau_min: float = 0.05,
+                 tau_max: float | None = None, r2_min: float = 0.8,
+                 grid_points: int = 400) -> TauBiasFit:
+    """Least-squares fit of `I(n) ~ (I(0) - bias) exp(-n/tau) + bias` over `n = 0..p`.
+
+    Bounded: `tau in [tau_min, tau_max]`, `bias in [0, I(0)]`; `I(0)` is the curve's first
+    value. The fit is separable (for fixed `tau` the best `bias` is a clipped linear
+    least-squares solution), so `tau` is found by a global search on a log grid followed by
+    golden-section refinement of the profile: no starting value can trap it in a local
+    minimum. Vectorised over curves (a 2-D `I` of shape `(B, P)` costs about one `B x P x
+    grid` matrix product).
+
+    Statuses (see `FIT_STATUSES`): `"invalid"` (NaN/inf, fewer than 3 samples, `I(0) <= 0`:
+    all numbers NaN), `"not_converged"` (refinement not stationary), `"no_decay"` (`tau`
+    beyond the window `p`, or `bias` at its upper bound: the decay is not resolved),
+    `"instant"` (`tau < 1`: plateau reached within 1-2 periods, `tau` poorly determined),
+    `"poor_fit"` (`R^2 < r2_min`), `"ok"`. Flagged fits keep their numbers, so the caller
+    decides; the status says how far to trust them.
+
+    **Arguments:**
+
+    - `I`: one curve `I(0..p)` (1-D) or several (2-D, one per row).
+    - `periods`: fit only `n = 0..periods` (default: the whole curve).
+    - `tau_min`, `tau_max`: bounds of `tau` (default `tau_max`: 100 x the window).
+    - `r2_min`: below this `R^2` a fit is flagged `"poor_fit"`.
+    - `grid_points`: size of the global log-grid search.
+
+    **Returns:** a `TauBiasFit` (scalars for a 1-D `I`, arrays of shape `(B,)` for 2-D).
+    """
+    arr = np.asarray(I, dtype=np.float64)
+    one = arr.ndim == 1
+    if arr.ndim not in (1, 2):
+        raise ValueError(f"I must be 1-D or 2-D, got shape {arr.shape}")
+    arr = np.atleast_2d(arr)
+    if periods is not None:
+        periods = _check_int(periods, "periods", 0)
+        if periods + 1 > arr.shape[1]:
+            raise ValueError(f"periods={periods} but the curve has {arr.shape[1]} samples")
+        arr = arr[:, : periods + 1]
+    B, P = arr.shape
+    window = max(P - 1, 1)
+    if tau_max is None:
+        tau_max = 100.0 * window
+    if not (0 < tau_min < tau_max):
+        raise ValueError(f"need 0 < tau_min < tau_max, got {tau_min!r}, {tau_max!r}")
+
+    n = np.arange(P, dtype=np.float64)
+    valid = np.isfinite(arr).all(axis=1) & (P >= 3) & (arr[:, 0] > 0)
+    data = np.where(valid[:, None], arr, 0.5)
+    i0 = data[:, 0]
+
+    # Global search on a log grid of tau (expanded SSE via one matrix product).
+    lg = np.linspace(np.log(tau_min), np.log(tau_max), grid_points)
+    E = np.exp(-n[None, :] / np.exp(lg)[:, None])  # (G, P)
+    V = 1.0 - E
+    IE, IV, II = data @ E.T, data @ V.T, np.sum(data * data, axis=1)
+    EE, EV, VV = np.sum(E * E, 1), np.sum(E * V, 1), np.sum(V * V, 1)
+    av = IV - i0[:, None] * EV[None, :]
+    aa = II[:, None] - 2 * i0[:, None] * IE + (i0 * i0)[:, None] * EE[None, :]
+    bg = np.clip(av / VV[None, :], 0.0, i0[:, None])
+    sse_g = aa - 2 * bg * av + bg * bg * VV[None, :]
+    k = np.argmin(sse_g, axis=1)
+
+    # Golden-section refinement of the profile SSE(log tau) in the neighbouring cells.
+    lo = lg[np.maximum(k - 1, 0)]
+    hi = lg[np.minimum(k + 1, grid_points - 1)]
+
+    def sse_at(lt):
+        return _profile_bias(data, i0, np.exp(-n[None, :] / np.exp(lt)[:, None]))
+
+    g = (np.sqrt(5.0) - 1.0) / 2.0
+    c, d = hi - g * (hi - lo), lo + g * (hi - lo)
+    fc, fd = sse_at(c)[1], sse_at(d)[1]
+    for _ in range(50):
+        left = fc < fd  # keep [lo, d] (else [c, hi]); one new evaluation per iteration
+        lo, hi = np.where(left, lo, c), np.where(left, d, hi)
+        c, d = np.where(left, hi - g * (hi - lo), d), np.where(left, c, lo + g * (hi - lo))
+        f_new = sse_at(np.where(left, c, d))[1]
+        fc, fd = np.where(left, f_new, fd), np.where(left, fc, f_new)
+    cand = np.stack([lo, hi, c, d, lg[k]], axis=1)
+    sse_cand = np.stack([sse_at(cand[:, j])[1] for j in range(cand.shape[1])], axis=1)
+    best = np.argmin(sse_cand, axis=1)
+    lt = cand[np.arange(B), best]
+    bias, sse = sse_at(lt)
+    tau = np.exp(lt)
+
+    # Stationarity check: a small step either way must not lower the SSE (up to rounding).
+    scale = np.maximum(sse, 1e-300) * 1e-9 + 1e-28 * P
+    at_lo, at_hi = lt <= lg[0] + 1e-12, lt >= lg[-1] - 1e-12
+    s_minus = sse_at(np.maximum(lt - 1e-4, lg[0]))[1]
+    s_plus = sse_at(np.minimum(lt + 1e-4, lg[-1]))[1]
+    stationary = (s_minus >= sse - scale) & (s_plus >= sse - scale)
+    finite = np.isfinite(sse) & np.isfinite(tau) & np.isfinite(bias)
+
+    sst = np.sum((data - data.mean(axis=1, keepdims=True)) ** 2, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r2 = np.where(sst > 0, 1.0 - sse / np.where(sst > 0, sst, 1.0), np.nan)
+    rmse = np.sqrt(sse / max(P - 2, 1))
+
+    status = np.full(B, "ok", dtype=object)
+    status[r2 < r2_min] = "poor_fit"
+    status[(tau < 1.0) | at_lo] = "instant"
+    no_decay = (tau > window) | at_hi | (bias >= i0 * (1 - 1e-9)) | ~(sst > 0)
+    status[no_decay] = "no_decay"
+    status[~(stationary & finite)] = "not_converged"
+    status[~valid] = "invalid"
+    for a in (tau, bias, r2, rmse):
+        a[~valid] = np.nan
+    message = np.array([_MESSAGES[s] for s in status], dtype=object)
+    if one:
+        return TauBiasFit(float(tau[0]), float(bias[0]), float(r2[0]), float(rmse[0]),
+                          str(status[0]), str(message[0]))
+    return TauBiasFit(tau, bias, r2, rmse, status.astype(str), message.astype(str))
