@@ -65,7 +65,12 @@ def bin_counts(points, gray, rbar, eps, N: int = 14):
     tracers and of gray tracers in each bin (`shells.bin_index` order), and the number of
     tracers in the flowing layer (in no bin).
     """
-    b = shells.bin_index(points, rbar, eps, N)
+    p = jnp.asarray(points)
+    return _bin_counts_xyz(p[..., 0], p[..., 1], p[..., 2], gray, rbar, eps, N)
+
+
+def _bin_counts_xyz(x, y, z, gray, rbar, eps, N):
+    b = shells.bin_index_components(x, y, z, rbar, eps, N)
     seg = jnp.where(b < 0, N * N, b)
     ones = jnp.ones(seg.shape, jnp.float64)
     n = jax.ops.segment_sum(ones, seg, num_segments=N * N + 1)
@@ -83,7 +88,12 @@ def _intensity_from_counts(n, g):
 
 
 def _intensity_left(points, gray, rbar, eps, N):
-    n, g, left = bin_counts(points, gray, rbar, eps, N)
+    p = jnp.asarray(points)
+    return _intensity_left_xyz(p[..., 0], p[..., 1], p[..., 2], gray, rbar, eps, N)
+
+
+def _intensity_left_xyz(x, y, z, gray, rbar, eps, N):
+    n, g, left = _bin_counts_xyz(x, y, z, gray, rbar, eps, N)
     return _intensity_from_counts(n, g), left
 
 
@@ -104,25 +114,22 @@ def intensity(points, gray, rbar, eps, N: int = 14):
 # --------------------------------------------------------------------------------------
 
 
-def _period_exact(p, eps, tz, tx):
-    p = exact.rotate_unchecked(p, "z", eps, tz)
-    return exact.rotate_unchecked(p, "x", eps, tx)
+def _advance(xyz, gray, tz, tx, rbar, eps, periods, N):
+    """Stream `periods` exact periods from the coordinate arrays `xyz = (x, y, z)`;
+    returns the final `(x, y, z)` and `(I, left)` after each period."""
 
+    def step(c, _):
+        c = exact.period_map_components(*c, eps, eps, tz, tx, 1)
+        return c, _intensity_left_xyz(*c, gray, rbar, eps, N)
 
-def _advance(points, gray, tz, tx, rbar, eps, periods, N):
-    """Stream `periods` exact periods; returns the final points and `I, left` per period."""
-
-    def step(p, _):
-        p = _period_exact(p, eps, tz, tx)
-        return p, _intensity_left(p, gray, rbar, eps, N)
-
-    return lax.scan(step, points, None, length=periods)
+    return lax.scan(step, tuple(xyz), None, length=periods)
 
 
 def _curve_one(tz, tx, rbar, eps, periods, N, M):
     pts, gray = shells.seed_tracers(rbar, eps, N, M)
     i0, l0 = _intensity_left(pts, gray, rbar, eps, N)
-    _, (i_n, l_n) = _advance(pts, gray, tz, tx, rbar, eps, periods, N)
+    xyz = (pts[:, 0], pts[:, 1], pts[:, 2])
+    _, (i_n, l_n) = _advance(xyz, gray, tz, tx, rbar, eps, periods, N)
     return jnp.concatenate([i0[None], i_n]), jnp.concatenate([l0[None], l_n])
 
 
@@ -195,8 +202,8 @@ def _intensity_left_jit(points, gray, rbar, eps, N):
 
 
 @functools.partial(jax.jit, static_argnames=("chunk", "N"))
-def _advance_jit(points, gray, tz, tx, rbar, eps, chunk, N):
-    return _advance(points, gray, tz, tx, rbar, eps, chunk, N)
+def _advance_jit(xyz, gray, tz, tx, rbar, eps, chunk, N):
+    return _advance(xyz, gray, tz, tx, rbar, eps, chunk, N)
 
 
 def _check_int(v, name, lo):
@@ -263,12 +270,13 @@ def intensity_curve(theta_z, theta_x, rbar, eps, periods: int = 200, N: int = 14
     bar = _progress_bar(periods, progress, f"I(n) [{method}]")
     try:
         if method == "exact":
+            xyz = (pts[:, 0], pts[:, 1], pts[:, 2])
             chunk = 10
             done = 0
             while done < periods:
                 k = min(chunk, periods - done)
                 # one compilation for chunk = 10, one more for a shorter last chunk
-                pts, (i_k, l_k) = _advance_jit(pts, gray, tz, tx, rb, ep, k, N)
+                xyz, (i_k, l_k) = _advance_jit(xyz, gray, tz, tx, rb, ep, k, N)
                 i_out += np.asarray(i_k).tolist()
                 l_out += np.asarray(l_k).astype(int).tolist()
                 done += k

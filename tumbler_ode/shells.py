@@ -42,6 +42,7 @@ __all__ = [
     "in_bulk_zone",
     "seed_tracers",
     "bin_index",
+    "bin_index_components",
     "check_rbar",
 ]
 
@@ -182,6 +183,17 @@ def seed_tracers(rbar, eps, N: int = 14, M: int = 10):
     return pts, pts[:, 0] >= 0.0
 
 
+def bin_index_components(x, y, z, rbar, eps, N: int = 14):
+    """`bin_index` on separate coordinate arrays (the structure-of-arrays fast path)."""
+    phi = jnp.arctan2(x, z)
+    yc = y_c(rbar, eps)
+    j = jnp.floor((phi + jnp.pi) * (N / (2.0 * jnp.pi))).astype(jnp.int32)
+    j = jnp.where(j >= N, j - N, jnp.maximum(j, 0))
+    k = jnp.floor((y + rbar) / (yc + rbar) * N).astype(jnp.int32)
+    k = jnp.clip(k, 0, N - 1)
+    return jnp.where(y <= yc, k * N + j, -1)
+
+
 def bin_index(points, rbar, eps, N: int = 14):
     """Bin of each point of shell `rbar`: `k*N + j` (height bin `k`, longitude bin `j`), or
     `-1` for points in the flowing layer (above `y_c`: not in the bulk zone).
@@ -191,10 +203,5 @@ def bin_index(points, rbar, eps, N: int = 14):
 
     **Returns:** int array of shape `(...)`.
     """
-    phi, y = shell_coords(points)
-    yc = y_c(rbar, eps)
-    j = jnp.floor((phi + jnp.pi) * (N / (2.0 * jnp.pi))).astype(jnp.int32)
-    j = jnp.where(j >= N, j - N, jnp.maximum(j, 0))
-    k = jnp.floor((y + rbar) / (yc + rbar) * N).astype(jnp.int32)
-    k = jnp.clip(k, 0, N - 1)
-    return jnp.where(y <= yc, k * N + j, -1)
+    p = jnp.asarray(points)
+    return bin_index_components(p[..., 0], p[..., 1], p[..., 2], rbar, eps, N)
