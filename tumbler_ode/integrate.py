@@ -1,0 +1,543 @@
+"""Numerical integration of the piecewise velocity field with diffrax and event location.
+
+The velocity field of one rotation (`tumbler_ode.model.velocity_plane`) is smooth inside
+each region (flowing layer, bulk) and discontinuous across the boundary `y = -delta`.
+A high-order solver integrated straight through the jump loses its order (and its error
+control wastes steps around the jump). This module integrates **one region at a time**:
+
+- the right-hand side is `model.velocity_plane(u, y, w, eps, layer=region)` with the
+  region forced, so each segment sees a smooth field;
+- a `diffrax.Event` with the real-valued condition `+-(y + delta(u, w))` (sign chosen per
+  region, `direction=True`, so a restart on the boundary cannot fire again at once) and an
+  optimistix root finder (`Newton` by default, `Bisection` on request, tolerance 1e-14 in
+  time) stops the solve at the crossing;
+- the solve restarts in the other region from the located point; a `lax.while_loop` over
+  segments runs until the rotation angle `theta` is used up.
+
+One whole rotation of one point is one function (`rotate_plane_unchecked`), batched with
+`jax.vmap` and compiled once per (solver, step-size mode, events on/off, `max_steps`,
+root finder). `eps`, `theta`, `rtol`, `atol`, `dt` and the segment cap are traced values:
+changing them does not recompile (`compile_count()` counts the traces).
+
+Integration is in plane coordinates `(u, y)` with `w` fixed (`model.to_plane`), so the
+z- and x-rotations share one compiled function.
+
+Failures are never silent: each point gets a result code; points whose solve failed
+(diffrax error, `max_steps` reached in a segment, more than `max_segments` segments) are
+returned as NaN and flagged in `success`, and the public functions raise `RuntimeError`
+unless `raise_on_failure=False`.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jax import lax
+
+from . import model
+from .model import from_plane, to_plane
+
+__all__ = [
+    "SOLVERS",
+    "ADAPTIVE_SOLVERS",
+    "FIXED_STEP_SOLVERS",
+    "RESULT_MESSAGES",
+    "IntegrationResult",
+    "rotate",
+    "rotate_with_stats",
+    "period_map",
+    "period_map_with_stats",
+    "rotate_plane_unchecked",
+    "compile_count",
+    "evaluations_per_step",
+]
+
+#: Solvers by name: `(diffrax class, has an error estimate, RHS evaluations per step
+#: attempt, RHS evaluations at the start of a segment)`. The counts are those of diffrax
+#: 0.7.2 (FSAL solvers evaluate once at a segment's start and reuse the last stage),
+#: checked against a counting callback in `tests/test_integrate.py`. The PID controller's
+#: initial step-size selection adds 0 to 2 evaluations per segment (XLA merges them with the
+#: first one for Tsit5/Dopri5/Dopri8); they are not included. `None` for the implicit
+#: Kvaerno5, whose Newton iterations diffrax does not report.
+_SOLVER_TABLE = {
+    "euler": (diffrax.Euler, False, 1, 0),
+    "heun": (diffrax.Heun, False, 2, 0),
+    "midpoint": (diffrax.Midpoint, False, 2, 0),
+    "ralston": (diffrax.Ralston, False, 2, 0),
+    "bosh3": (diffrax.Bosh3, True, 3, 1),
+    "tsit5": (diffrax.Tsit5, True, 6, 1),
+    "dopri5": (diffrax.Dopri5, True, 6, 1),
+    "dopri8": (diffrax.Dopri8, True, 13, 1),
+    "kvaerno5": (diffrax.Kvaerno5, True, None, None),
+}
+SOLVERS = tuple(_SOLVER_TABLE)
+#: Solvers with an embedded error estimate: usable with the PID controller (`dt=None`).
+ADAPTIVE_SOLVERS = tuple(k for k, v in _SOLVER_TABLE.items() if v[1])
+#: Solvers without an error estimate: need a fixed step `dt` (any solver accepts one).
+FIXED_STEP_SOLVERS = tuple(k for k, v in _SOLVER_TABLE.items() if not v[1])
+
+#: Root-finder tolerance (in time) of the event location.
+ROOT_RTOL = 1e-14
+ROOT_ATOL = 1e-14
+
+#: Crossing-point modes (see `rotate_with_stats`).
+LOCATE_MODES = ("resolve", "interpolate")
+
+#: Default caps: solver steps per segment (static: a compile-time loop bound) and region
+#: segments per rotation (traced).
+MAX_STEPS = 100_000
+MAX_SEGMENTS = 10_000
+
+# Result codes: 0 success; 1..99 the diffrax RESULTS index of the failing segment
+# (+1 so that "successful" stays 0 after the event code is folded in); 100: more segments
+# than `max_segments`.
+_N_DIFFRAX = len(diffrax.RESULTS._index_to_message)
+_EVENT_CODE = diffrax.RESULTS._name_to_item["event_occurred"]._value
+CODE_TOO_MANY_SEGMENTS = 100
+
+#: Message for each result code of `IntegrationResult.result`.
+RESULT_MESSAGES = {0: "successful"}
+RESULT_MESSAGES.update(
+    {
+        i: "diffrax: " + m.split("\n")[0]
+        for i, m in enumerate(diffrax.RESULTS._index_to_message)
+        if i not in (0, _EVENT_CODE)
+    }
+)
+RESULT_MESSAGES[CODE_TOO_MANY_SEGMENTS] = "more region segments than max_segments"
+
+
+class IntegrationResult(NamedTuple):
+    """Integrated points and per-point statistics (arrays of shape `(...)` for points of
+    shape `(..., 3)`; summed over segments, rotations and periods).
+
+    - `points`: the integrated points, shape `(..., 3)`; NaN where the solve failed;
+    - `success`: `True` where every segment succeeded;
+    - `result`: result code (0: success; see `RESULT_MESSAGES`);
+    - `accepted_steps`, `rejected_steps`: solver steps (fixed-step solvers reject none);
+    - `nfev`: right-hand-side evaluations (-1 for Kvaerno5: not reported by diffrax);
+    - `crossings`: located layer/bulk boundary crossings (0 with `events=False`);
+    - `segments`: region segments integrated (1 per rotation with `events=False`);
+    - `crossing_residual`: the largest `|y + delta|` at a located crossing (0 if none).
+    """
+
+    points: np.ndarray
+    success: np.ndarray
+    result: np.ndarray
+    accepted_steps: np.ndarray
+    rejected_steps: np.ndarray
+    nfev: np.ndarray
+    crossings: np.ndarray
+    segments: np.ndarray
+    crossing_residual: np.ndarray
+
+    def messages(self) -> list[str]:
+        """One line per failed point: `"point i: message"`."""
+        flat = np.asarray(self.result).ravel()
+        return [
+            f"point {i}: {RESULT_MESSAGES.get(int(c), f'code {int(c)}')}"
+            for i, c in enumerate(flat)
+            if c != 0
+        ]
+
+
+# --------------------------------------------------------------------------------------
+# Core: one rotation of one point in plane coordinates
+# --------------------------------------------------------------------------------------
+
+_TRACES: dict[tuple, int] = {}
+
+
+def compile_count(key: tuple | None = None) -> int:
+    """Number of times the batched core was traced (compiled), for one static
+    configuration `(solver, adaptive, events, max_steps, root_finder, locate)` or in
+    total."""
+    if key is None:
+        return sum(_TRACES.values())
+    return _TRACES.get(key, 0)
+
+
+def evaluations_per_step(solver: str) -> tuple[int, int] | None:
+    """`(RHS evaluations per step attempt, RHS evaluations at a segment's start)` of a
+    solver in diffrax 0.7.2 (`None` for the implicit Kvaerno5)."""
+    _check_solver(solver)
+    _, _, per_step, per_start = _SOLVER_TABLE[solver]
+    return None if per_step is None else (per_step, per_start)
+
+
+def _forced_field(t, s, args):
+    w, eps, layer = args
+    du, dy, _ = model.velocity_plane(s[0], s[1], w, eps, layer)
+    return jnp.stack([du, dy])
+
+
+def _plain_field(t, s, args):
+    w, eps, _ = args
+    du, dy, _ = model.velocity_plane(s[0], s[1], w, eps)
+    return jnp.stack([du, dy])
+
+
+def _event_condition(t, y, args, **kwargs):
+    # g = y + delta rises through 0 from bulk into layer, falls from layer into bulk;
+    # the sign flip makes every crossing an up-crossing (direction=True).
+    w, eps, layer = args
+    g = y[1] + model.delta_plane(y[0], w, eps)
+    return jnp.where(layer, -g, g)
+
+
+def _root_finder(name: str):
+    if name == "newton":
+        return optx.Newton(rtol=ROOT_RTOL, atol=ROOT_ATOL)
+    if name == "bisection":
+        return optx.Bisection(rtol=ROOT_RTOL, atol=ROOT_ATOL)
+    raise ValueError(f"unknown root finder {name!r}: expected 'newton' or 'bisection'")
+
+
+def rotate_plane_unchecked(
+    u, y, w, eps, theta, rtol, atol, dt, max_segments, *, solver: str = "tsit5",
+    adaptive: bool = True, events: bool = True, max_steps: int = MAX_STEPS,
+    root_finder: str = "newton", locate: str = "interpolate",
+):
+    """Integrate one point (scalars `u, y, w`) through a rotation by `theta`.
+
+    No input checks; jit/vmap-friendly. `eps, theta, rtol, atol, dt, max_segments` may be
+    traced; `solver, adaptive, events, max_steps, root_finder, locate` are static. With
+    `adaptive=True` the PID controller uses `rtol, atol` (`dt` ignored; the initial step is
+    chosen by diffrax); with `adaptive=False` the step is the constant `dt`.
+
+    **Returns:** a dict of scalars: `u, y, result, accepted, rejected, nfev, crossings,
+    segments, residual`.
+    """
+    cls, _, per_step, per_start = _SOLVER_TABLE[solver]
+    solv = cls()
+    if adaptive:
+        ctrl = diffrax.PIDController(rtol=rtol, atol=atol)
+        dt0 = None
+    else:
+        ctrl = diffrax.ConstantStepSize()
+        dt0 = dt
+    term = diffrax.ODETerm(_forced_field if events else _plain_field)
+    event = (
+        diffrax.Event(_event_condition, root_finder=_root_finder(root_finder), direction=True)
+        if events
+        else None
+    )
+    f64 = jnp.float64
+    theta = jnp.asarray(theta, f64)
+
+    def solve(t, s, layer, t_end, with_event):
+        return diffrax.diffeqsolve(
+            term, solv, t0=t, t1=t_end, dt0=dt0, y0=s, args=(w, eps, layer),
+            stepsize_controller=ctrl, event=event if with_event else None,
+            max_steps=max_steps, throw=False, adjoint=diffrax.ForwardMode(),
+            saveat=diffrax.SaveAt(t1=True),
+        )
+
+    def boundary_gap(s):
+        return s[1] + model.delta_plane(s[0], w, eps)
+
+    def onto_boundary(t, s, layer):
+        # One Newton step in time along the flow of the current region:
+        # dt = -g / (grad g . f), s += f dt. Moves the point onto y = -delta with an error
+        # O(dt^2) (dt is the event-time error, ~ the dense-output error).
+        for _ in range(2):
+            f = _forced_field(t, s, (w, eps, layer))
+            g, gdot = jax.jvp(boundary_gap, (s,), (f,))
+            dt_fix = jnp.where(gdot != 0, -g / jnp.where(gdot != 0, gdot, 1.0), 0.0)
+            t, s = t + dt_fix, s + f * dt_fix
+        return t, s
+
+    zero_i = jnp.zeros((), jnp.int64)
+    init = dict(
+        t=jnp.zeros((), f64), s=jnp.stack([u, y]).astype(f64),
+        layer=model.in_layer_plane(u, y, w, eps), result=zero_i, accepted=zero_i,
+        rejected=zero_i, crossings=zero_i, segments=zero_i, extra_starts=zero_i,
+        extra_evals=zero_i, residual=jnp.zeros((), f64),
+    )
+
+    def cond(c):
+        return (c["t"] < theta) & (c["result"] == 0)
+
+    def steps(sol):
+        return (sol.stats["num_accepted_steps"].astype(jnp.int64),
+                sol.stats["num_rejected_steps"].astype(jnp.int64))
+
+    def body(c):
+        sol = solve(c["t"], c["s"], c["layer"], theta, events)
+        code = sol.result._value.astype(jnp.int64)
+        hit = code == _EVENT_CODE
+        ok = (code == 0) | hit
+        acc, rej = steps(sol)
+        s1 = sol.ys[-1]
+        t1 = jnp.where(hit, sol.ts[-1], theta)
+        extra_starts, extra_evals = c["extra_starts"], c["extra_evals"]
+        if events and locate == "resolve":
+            # Re-integrate the segment up to the located time (no dense output), then
+            # step onto the boundary: the crossing point gets the solver's step accuracy.
+            t_stop = jnp.where(hit, t1, c["t"])
+            sol2 = solve(c["t"], c["s"], c["layer"], t_stop, False)
+            code2 = sol2.result._value.astype(jnp.int64)
+            acc2, rej2 = steps(sol2)
+            t_fix, s_fix = onto_boundary(t_stop, sol2.ys[-1], c["layer"])
+            s1 = jnp.where(hit, s_fix, s1)
+            t1 = jnp.where(hit, jnp.clip(t_fix, c["t"], theta), t1)
+            acc, rej = acc + acc2, rej + rej2
+            extra_starts = extra_starts + hit.astype(jnp.int64)
+            extra_evals = extra_evals + 2 * hit.astype(jnp.int64)
+            ok = ok & (code2 == 0)
+            code = jnp.where(code2 != 0, code2, code)
+        g = boundary_gap(s1)
+        segments = c["segments"] + 1
+        result = jnp.where(ok, 0, code)
+        result = jnp.where(
+            ok & hit & (segments >= max_segments) & (t1 < theta), CODE_TOO_MANY_SEGMENTS, result
+        )
+        return dict(
+            t=t1, s=s1, layer=jnp.where(hit, ~c["layer"], c["layer"]), result=result,
+            accepted=c["accepted"] + acc, rejected=c["rejected"] + rej,
+            crossings=c["crossings"] + hit.astype(jnp.int64), segments=segments,
+            extra_starts=extra_starts, extra_evals=extra_evals,
+            residual=jnp.where(hit, jnp.maximum(c["residual"], jnp.abs(g)), c["residual"]),
+        )
+
+    if events:
+        out = lax.while_loop(cond, body, init)
+    else:
+        out = body(init)
+    if per_step is None:
+        nfev = -jnp.ones((), jnp.int64)
+    else:
+        nfev = (
+            per_step * (out["accepted"] + out["rejected"])
+            + per_start * (out["segments"] + out["extra_starts"]) + out["extra_evals"]
+        )
+    ok = out["result"] == 0
+    nan = jnp.array(jnp.nan, f64)
+    return dict(
+        u=jnp.where(ok, out["s"][0], nan), y=jnp.where(ok, out["s"][1], nan),
+        result=out["result"], accepted=out["accepted"], rejected=out["rejected"], nfev=nfev,
+        crossings=out["crossings"], segments=out["segments"], residual=out["residual"],
+    )
+
+
+_STATIC = ("solver", "adaptive", "events", "max_steps", "root_finder", "locate")
+
+
+def _plane_batch(u, y, w, eps, theta, rtol, atol, dt, max_segments, **static):
+    key = tuple(static[k] for k in _STATIC)
+    _TRACES[key] = _TRACES.get(key, 0) + 1
+    one = functools.partial(rotate_plane_unchecked, **static)
+    return jax.vmap(one, in_axes=(0, 0, 0) + (None,) * 6)(
+        u, y, w, eps, theta, rtol, atol, dt, max_segments
+    )
+
+
+_plane_batch_jit = jax.jit(_plane_batch, static_argnames=_STATIC)
+
+
+def _period_batch(pts, eps_z, eps_x, theta_z, theta_x, periods, rtol, atol, dt, max_segments,
+                  **static):
+    key = ("period",) + tuple(static[k] for k in _STATIC)
+    _TRACES[key] = _TRACES.get(key, 0) + 1
+    one = functools.partial(rotate_plane_unchecked, **static)
+    vone = jax.vmap(one, in_axes=(0, 0, 0) + (None,) * 6)
+    zero = jnp.zeros(pts.shape[0], jnp.int64)
+    stats0 = dict(result=zero, accepted=zero, rejected=zero, nfev=zero, crossings=zero,
+                  segments=zero, residual=jnp.zeros(pts.shape[0]))
+
+    def rot(p, st, axis, eps, theta):
+        u, yy, w = to_plane(p, axis)
+        r = vone(u, yy, w, eps, theta, rtol, atol, dt, max_segments)
+        st = dict(
+            result=jnp.where(st["result"] != 0, st["result"], r["result"]),
+            residual=jnp.maximum(st["residual"], r["residual"]),
+            **{k: st[k] + r[k] for k in ("accepted", "rejected", "nfev", "crossings",
+                                         "segments")},
+        )
+        return from_plane(r["u"], r["y"], w, axis), st
+
+    def one_period(_, carry):
+        p, st = carry
+        p, st = rot(p, st, "z", eps_z, theta_z)
+        return rot(p, st, "x", eps_x, theta_x)
+
+    p, st = lax.fori_loop(0, periods, one_period, (pts, stats0))
+    if _SOLVER_TABLE[static["solver"]][2] is None:
+        st["nfev"] = -jnp.ones_like(st["nfev"])
+    return p, st
+
+
+_period_batch_jit = jax.jit(_period_batch, static_argnames=_STATIC)
+
+
+# --------------------------------------------------------------------------------------
+# Public API
+# --------------------------------------------------------------------------------------
+
+
+def _check_solver(solver: str) -> str:
+    if solver not in _SOLVER_TABLE:
+        raise ValueError(f"unknown solver {solver!r}: expected one of {SOLVERS}")
+    return solver
+
+
+def _options(solver, rtol, atol, dt, events, max_steps, max_segments, root_finder, locate):
+    _check_solver(solver)
+    _root_finder(root_finder)
+    if locate is None:
+        locate = "resolve" if solver == "dopri8" else "interpolate"
+    if locate not in LOCATE_MODES:
+        raise ValueError(f"unknown locate mode {locate!r}: expected one of {LOCATE_MODES}")
+    if dt is None:
+        if not _SOLVER_TABLE[solver][1]:
+            raise ValueError(
+                f"solver {solver!r} has no error estimate: give a fixed step dt, or use one "
+                f"of {ADAPTIVE_SOLVERS}"
+            )
+        for name, v in (("rtol", rtol), ("atol", atol)):
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        if rtol < 1e-15:
+            raise ValueError(f"rtol must be >= 1e-15 in float64, got {rtol!r}")
+    elif not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be finite and > 0, got {dt!r}")
+    if int(max_steps) != max_steps or max_steps < 1:
+        raise ValueError(f"max_steps must be a whole number >= 1, got {max_steps!r}")
+    if int(max_segments) != max_segments or max_segments < 1:
+        raise ValueError(f"max_segments must be a whole number >= 1, got {max_segments!r}")
+    static = dict(solver=solver, adaptive=dt is None, events=bool(events),
+                  max_steps=int(max_steps), root_finder=root_finder, locate=locate)
+    f64 = lambda v: jnp.asarray(v, jnp.float64)
+    traced = (f64(rtol), f64(atol), f64(1.0 if dt is None else dt),
+              jnp.asarray(int(max_segments), jnp.int64))
+    return static, traced
+
+
+def _finish(pts_shape, points, st, raise_on_failure) -> IntegrationResult:
+    lead = pts_shape[:-1]
+    res = IntegrationResult(
+        points=np.asarray(points).reshape(pts_shape),
+        success=(np.asarray(st["result"]) == 0).reshape(lead),
+        result=np.asarray(st["result"]).reshape(lead),
+        accepted_steps=np.asarray(st["accepted"]).reshape(lead),
+        rejected_steps=np.asarray(st["rejected"]).reshape(lead),
+        nfev=np.asarray(st["nfev"]).reshape(lead),
+        crossings=np.asarray(st["crossings"]).reshape(lead),
+        segments=np.asarray(st["segments"]).reshape(lead),
+        crossing_residual=np.asarray(st["residual"]).reshape(lead),
+    )
+    if raise_on_failure and not res.success.all():
+        msgs = res.messages()
+        raise RuntimeError(
+            f"diffrax integration failed for {len(msgs)} of {res.success.size} points: "
+            + "; ".join(msgs[:3])
+        )
+    return res
+
+
+def rotate_with_stats(
+    points, axis: str, eps, theta, *, solver: str = "tsit5", rtol=1e-10, atol=1e-12,
+    events: bool = True, dt=None, max_steps: int = MAX_STEPS,
+    max_segments: int = MAX_SEGMENTS, root_finder: str = "newton",
+    locate: str | None = None, raise_on_failure: bool = True,
+) -> IntegrationResult:
+    """Integrate points through a rotation about `axis`; return points and statistics.
+
+    **Arguments:**
+
+    - `points`: array of shape `(..., 3)`, points of the half-full tumbler.
+    - `axis`: `"z"` or `"x"`; `eps`: layer depth in `(0, 1)`; `theta`: angle (radians) `>= 0`.
+    - `solver`: one of `SOLVERS` (`"tsit5"`, `"dopri5"`, `"dopri8"`, `"kvaerno5"`, `"bosh3"`
+      adaptive; `"euler"`, `"heun"`, `"midpoint"`, `"ralston"` fixed-step only).
+    - `rtol`, `atol`: PID controller tolerances (used when `dt is None`).
+    - `events`: `True` (default) integrates one region at a time with event location;
+      `False` integrates the discontinuous field straight through (for comparison).
+    - `dt`: a fixed step size: if given, the solve uses `ConstantStepSize` with this step
+      (the step before a crossing is shortened by the event location).
+    - `max_steps`: solver steps per segment (static; a new value recompiles).
+    - `max_segments`: region segments per rotation (about two crossings per orbit period).
+    - `root_finder`: `"newton"` (default) or `"bisection"`, tolerance 1e-14 in time.
+    - `locate`: how the crossing point is computed once the event time is found:
+      `"interpolate"` takes diffrax's dense-output value (cheap); `"resolve"` re-integrates
+      the segment up to that time and steps onto the boundary along the flow (two Newton
+      steps in time), so the point gets the solver's step accuracy, at about twice the
+      steps of the segments that end in a crossing. `None` (default): `"resolve"` for
+      Dopri8, whose dense output is of lower order than its steps (with `"interpolate"`
+      its error at rtol 1e-12 is ~4e-9), `"interpolate"` for the others.
+    - `raise_on_failure`: raise `RuntimeError` if any point failed (default); otherwise
+      failed points are NaN and flagged in the result.
+
+    **Returns:** an `IntegrationResult`.
+    """
+    model.check_axis(axis)
+    model.check_points(points)
+    model.check_eps(eps)
+    model.check_theta(theta)
+    static, (rt, at, dtv, ms) = _options(solver, rtol, atol, dt, events, max_steps,
+                                         max_segments, root_finder, locate)
+    p = np.asarray(points, dtype=np.float64)
+    flat = jnp.asarray(p.reshape(-1, 3))
+    u, y, w = to_plane(flat, axis)
+    r = _plane_batch_jit(u, y, w, jnp.float64(eps), jnp.float64(theta), rt, at, dtv, ms,
+                         **static)
+    out = from_plane(r["u"], r["y"], w, axis)
+    return _finish(p.shape, out, r, raise_on_failure)
+
+
+def rotate(points, axis: str, eps, theta, *, solver: str = "tsit5", rtol=1e-10, atol=1e-12,
+           events: bool = True, **options):
+    """Integrate points through a rotation about `axis` by `theta` (see
+    `rotate_with_stats` for the options). Raises `RuntimeError` if a solve failed.
+
+    **Returns:** the integrated points (NumPy float64, same shape as `points`).
+    """
+    options["raise_on_failure"] = True
+    return rotate_with_stats(points, axis, eps, theta, solver=solver, rtol=rtol, atol=atol,
+                             events=events, **options).points
+
+
+def period_map_with_stats(
+    points, eps_z, eps_x, theta_z, theta_x, periods: int = 1, *, solver: str = "tsit5",
+    rtol=1e-10, atol=1e-12, events: bool = True, dt=None, max_steps: int = MAX_STEPS,
+    max_segments: int = MAX_SEGMENTS, root_finder: str = "newton",
+    locate: str | None = None, raise_on_failure: bool = True,
+) -> IntegrationResult:
+    """`periods` periods of the blinking protocol (rotate about z by `theta_z`, then about
+    x by `theta_x`), integrated; statistics summed over all rotations. `periods` is traced
+    (changing it does not recompile). Options as in `rotate_with_stats`.
+
+    **Returns:** an `IntegrationResult`.
+    """
+    model.check_points(points)
+    model.check_eps(eps_z, "eps_z")
+    model.check_eps(eps_x, "eps_x")
+    model.check_theta(theta_z, "theta_z")
+    model.check_theta(theta_x, "theta_x")
+    if int(periods) != periods or periods < 0:
+        raise ValueError(f"periods must be a whole number >= 0, got {periods!r}")
+    static, (rt, at, dtv, ms) = _options(solver, rtol, atol, dt, events, max_steps,
+                                         max_segments, root_finder, locate)
+    p = np.asarray(points, dtype=np.float64)
+    f64 = jnp.float64
+    out, st = _period_batch_jit(
+        jnp.asarray(p.reshape(-1, 3)), f64(eps_z), f64(eps_x), f64(theta_z), f64(theta_x),
+        jnp.asarray(int(periods), jnp.int64), rt, at, dtv, ms, **static,
+    )
+    return _finish(p.shape, out, st, raise_on_failure)
+
+
+def period_map(points, eps_z, eps_x, theta_z, theta_x, periods: int = 1, *,
+               solver: str = "tsit5", rtol=1e-10, atol=1e-12, events: bool = True,
+               **options):
+    """Integrated `periods` periods of the blinking protocol; raises `RuntimeError` if a
+    solve failed. **Returns:** the points (NumPy float64, same shape)."""
+    options["raise_on_failure"] = True
+    return period_map_with_stats(points, eps_z, eps_x, theta_z, theta_x, periods,
+                                 solver=solver, rtol=rtol, atol=atol, events=events,
+                                 **options).points
