@@ -137,7 +137,7 @@ def test_traceable_in_rbar_and_eps():
     p1, g1 = f(0.62, 0.15, 6, 4)
     p0, g0 = shells.seed_tracers(0.62, 0.15, 6, 4)
     np.testing.assert_array_equal(np.asarray(g1), np.asarray(g0))
-    np.testing.assert_allclose(np.asarray(p1), np.asarray(p0), rtol=1e-15, atol=1e-16)
+    np.testing.assert_allclose(np.asarray(p1), np.asarray(p0), rtol=0, atol=1e-15)
     rb = jnp.array([0.3, 0.6, 0.9])
     ep = jnp.array([0.15, 0.05, 0.15])
     pts = jax.vmap(lambda r, e: shells.seed_tracers(r, e, 4, 3)[0])(rb, ep)
