@@ -483,7 +483,9 @@ def fit_tau_bias(I, periods: int | None = None, *, tau_min: float = 0.05,
     status = np.full(B, "ok", dtype=object)
     status[r2 < r2_min] = "poor_fit"
     status[(tau < 1.0) | at_lo] = "instant"
-    no_decay = (tau > window) | at_hi | (bias >= i0 * (1 - 1e-9)) | ~(sst > 0)
+    flat = bias >= i0 * (1 - 1e-9)  # the model is the constant I(0): any tau fits alike
+    tau = np.where(flat, tau_max, tau)
+    no_decay = (tau > window) | at_hi | flat | ~(sst > 0)
     status[no_decay] = "no_decay"
     status[~(stationary & finite)] = "not_converged"
     status[~valid] = "invalid"

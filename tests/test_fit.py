@@ -1,0 +1,119 @@
+"""The tau-bias fit (`tumbler_ode.mixing.fit_tau_bias`) on synthetic curves."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tumbler_ode.mixing import FIT_STATUSES, fit_tau_bias, tau_bias_model
+
+P = 200
+n = np.arange(P + 1)
+
+
+def _curve(tau, bias, i0=1.0, sigma=0.0, seed=0):
+    rng = np.random.default_rng(seed)
+    c = tau_bias_model(n, i0, tau, bias)
+    c[1:] += sigma * rng.normal(size=P)
+    return c
+
+
+@pytest.mark.parametrize("tau", [2.0, 7.0, 25.0, 60.0])
+@pytest.mark.parametrize("bias", [0.0, 0.01, 0.15, 0.5])
+def test_noiseless_recovery(tau, bias):
+    f = fit_tau_bias(_curve(tau, bias))
+    assert f.status == "ok", f
+    np.testing.assert_allclose(f.tau, tau, rtol=1e-7)
+    assert abs(f.bias - bias) < 1e-8
+    assert f.r2 > 1 - 1e-12 and f.rmse < 1e-8
+
+
+@pytest.mark.parametrize("tau,bias", [(3.0, 0.01), (10.0, 0.05), (40.0, 0.2), (15.0, 0.3)])
+def test_noisy_recovery(tau, bias):
+    sigma = 0.005  # about the sampling noise of I for 100 tracers per bin near the floor
+    taus, biases, rmses = [], [], []
+    for seed in range(20):
+        f = fit_tau_bias(_curve(tau, bias, sigma=sigma, seed=seed))
+        assert f.status == "ok", f
+        assert 0.0 <= f.bias <= 1.0
+        taus.append(f.tau)
+        biases.append(f.bias)
+        rmses.append(f.rmse)
+    taus, biases = np.array(taus), np.array(biases)
+    # unbiased on average, scatter at the level the noise allows
+    assert abs(taus.mean() / tau - 1) < 0.03
+    assert abs(biases.mean() - bias) < 2e-3
+    assert taus.std() / tau < 0.08 and biases.std() < 3e-3
+    # RMSE estimates the noise level (two fitted parameters)
+    np.testing.assert_allclose(np.mean(rmses), sigma, rtol=0.05)
+
+
+def test_no_decay_flagged():
+    # tau far beyond the window: the decay is not resolved
+    f = fit_tau_bias(_curve(5000.0, 0.0, sigma=0.002))
+    assert f.status == "no_decay" and f.tau > P
+    # a curve that does not decay at all
+    f = fit_tau_bias(np.ones(P + 1) + np.r_[0, 0.002 * np.random.default_rng(3).normal(size=P)])
+    assert f.status == "no_decay"
+    f = fit_tau_bias(np.ones(P + 1))
+    assert f.status == "no_decay" and f.bias == pytest.approx(1.0)
+    # a curve that rises above I(0): bias is held at its bound I(0)
+    c = np.full(P + 1, 0.8)
+    c[0] = 0.5
+    f = fit_tau_bias(c)
+    assert f.status == "no_decay" and f.bias <= 0.5
+
+
+@pytest.mark.parametrize("tau", [0.1, 0.3, 0.7])
+def test_instant_decay_flagged(tau):
+    f = fit_tau_bias(_curve(tau, 0.012, sigma=0.001, seed=4))
+    assert f.status == "instant"
+    assert f.tau < 1.0
+    assert abs(f.bias - 0.012) < 1e-3  # the plateau itself is well determined
+
+
+def test_invalid_and_poor_fits_flagged():
+    c = _curve(10.0, 0.05)
+    c[17] = np.nan
+    f = fit_tau_bias(c)
+    assert f.status == "invalid" and np.isnan(f.tau) and np.isnan(f.bias)
+    assert fit_tau_bias(np.array([1.0, 0.5])).status == "invalid"
+    assert fit_tau_bias(np.zeros(P + 1)).status == "invalid"
+    # an oscillating curve is no exponential decay
+    osc = 0.5 + 0.4 * np.cos(n / 6.0)
+    osc[0] = 0.9
+    f = fit_tau_bias(osc)
+    assert f.status == "poor_fit" and f.r2 < 0.8
+    with pytest.raises(ValueError):
+        fit_tau_bias(np.ones((2, 3, 4)))
+    with pytest.raises(ValueError):
+        fit_tau_bias(c, periods=P + 5)
+
+
+def test_vectorised_matches_single_and_respects_bounds():
+    rng = np.random.default_rng(11)
+    curves = [_curve(t, b, sigma=0.004, seed=s) for s, (t, b) in
+              enumerate(zip(rng.uniform(0.5, 300, 40), rng.uniform(0, 0.6, 40), strict=True))]
+    curves.append(rng.uniform(0, 1, P + 1))  # pure noise
+    many = fit_tau_bias(np.array(curves))
+    assert many.tau.shape == (41,)
+    for i, c in enumerate(curves):
+        one = fit_tau_bias(c)
+        assert one.status == many.status[i]
+        np.testing.assert_allclose([one.tau, one.bias, one.r2, one.rmse],
+                                   [many.tau[i], many.bias[i], many.r2[i], many.rmse[i]],
+                                   rtol=1e-10)
+    assert set(many.status) <= set(FIT_STATUSES)
+    i0 = np.array(curves)[:, 0]
+    assert (many.bias >= 0).all() and (many.bias <= i0).all()
+    assert (many.tau >= 0.05).all() and (many.tau <= 100 * P).all()
+    ok = many.status == "ok"
+    assert ok.sum() >= 25  # most of the well-posed synthetic curves are plain "ok"
+
+
+def test_fit_window():
+    c = _curve(8.0, 0.1)
+    c[51:] = 0.9  # garbage after the window
+    f = fit_tau_bias(c, periods=50)
+    assert f.status == "ok"
+    np.testing.assert_allclose([f.tau, f.bias], [8.0, 0.1], rtol=1e-7)
