@@ -1,0 +1,507 @@
+"""The parametric study of the seed paper (Figs. 3 and 6) on Dask, into a resumable store.
+
+The paper's study (`shared/MODEL.md`): `eps in {0.15, 0.05}`, `theta_z, theta_x in {5, 30,
+..., 355}` degrees, 10 shells `Rbar` equispaced from `eps + 0.1` to `0.95`, `N = 14`,
+`M = 10`, `p = 200` periods: 4,500 runs, 3.5e10 single-rotation maps.
+
+Execution:
+
+- a *task* is one `(eps, theta_z, theta_x)` with all its shells: one call of
+  `mixing.intensity_curve_batch` on a batch of `shells` runs (10 x 19,600 tracers for the
+  paper), so every task has the same shapes and each worker compiles once (warmed with
+  `client.run` before the first task);
+- tasks run on a `dask.distributed` cluster: a `LocalCluster` sized to the machine by
+  default, an existing cluster by address, or in this process (`scheduler="none"`);
+- the client fits `tau, bias` (`mixing.fit_tau_bias`) as results arrive and persists each
+  finished task at once (`tumbler_ode.store`): rerunning resumes, skipping finished tasks;
+  an interruption loses no finished task and never leaves a corrupt store.
+
+Numbers do not depend on where a task runs: 1 worker, 2 workers and no cluster give the
+same store bit for bit (tested), and a cell equals `mixing.intensity_curve`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import threading
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from . import store as _store
+
+__all__ = [
+    "PAPER_EPS",
+    "PAPER_THETA_DEG",
+    "PAPER_SHELLS",
+    "STUDY_METHODS",
+    "theta_grid",
+    "paper_rbar",
+    "StudyParams",
+    "study_params",
+    "StudySummary",
+    "run_study",
+    "task_curves",
+]
+
+PAPER_EPS = (0.15, 0.05)
+PAPER_THETA_DEG = tuple(float(t) for t in range(5, 356, 25))
+PAPER_SHELLS = 10
+#: `"exact"`: closed-form map, batched; `"diffrax"`, `"scipy"`: integrated, one run at a time.
+STUDY_METHODS = ("exact", "diffrax", "scipy")
+CONVENTIONS = ("shared/MODEL.md: N x N equal-area bins of the bulk zone (phi = atan2(x, z), "
+               "equal heights in y), M x M tracers per bin, gray where x >= 0, layer tracers "
+               "left out at sampling, empty bins skipped; fit (I(0) - bias) exp(-n/tau) + bias "
+               "over n = 0..p; angles in degrees; symmetric eps_z = eps_x = eps")
+
+
+def theta_grid(start: float = 5.0, step: float = 25.0, stop: float = 355.0) -> tuple:
+    """Angles `start, start + step, ..., <= stop` in degrees (`stop` included when on the grid).
+
+    **Raises:** `ValueError` unless `step > 0` and `0 <= start <= stop`.
+    """
+    if not (np.isfinite(step) and step > 0):
+        raise ValueError(f"angle step must be > 0, got {step!r}")
+    if not (np.isfinite(start) and np.isfinite(stop) and 0 <= start <= stop):
+        raise ValueError(f"need 0 <= angle start <= angle stop, got {start!r}, {stop!r}")
+    n = int(np.floor((stop - start) / step + 1e-9)) + 1
+    return tuple(float(round(start + i * step, 12)) for i in range(n))
+
+
+def paper_rbar(eps: float, n_shells: int = PAPER_SHELLS) -> tuple:
+    """The paper's shells: `n_shells` equispaced `Rbar` from `eps + 0.1` to `0.95`."""
+    if n_shells == 1:
+        return (round(float(eps) + 0.1, 12),)
+    return tuple(float(round(r, 12)) for r in np.linspace(eps + 0.1, 0.95, n_shells))
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyParams:
+    """The parameters of a study (validated by `study_params`; JSON in the store).
+
+    - `eps`: layer depths; `theta_z_deg`, `theta_x_deg`: angle grids in degrees;
+    - `rbar`: the shells per `eps` (one tuple of equal length per `eps`);
+    - `periods`, `N`, `M`: periods `p`, bins and tracers per direction;
+    - `method`: one of `STUDY_METHODS`; `solver_opts`: options of an integrated method.
+    """
+
+    eps: tuple
+    theta_z_deg: tuple
+    theta_x_deg: tuple
+    rbar: tuple
+    periods: int = 200
+    N: int = 14
+    M: int = 10
+    method: str = "exact"
+    solver_opts: tuple = ()
+
+    def to_dict(self) -> dict:
+        """JSON-serialisable dictionary (what the store records and compares)."""
+        d = dataclasses.asdict(self)
+        d["eps"] = list(self.eps)
+        d["theta_z_deg"] = list(self.theta_z_deg)
+        d["theta_x_deg"] = list(self.theta_x_deg)
+        d["rbar"] = [list(r) for r in self.rbar]
+        d["solver_opts"] = {k: v for k, v in self.solver_opts}
+        return d
+
+    @property
+    def shape(self) -> tuple:
+        """`(eps, theta_z, theta_x, shell)` sizes."""
+        return (len(self.eps), len(self.theta_z_deg), len(self.theta_x_deg), len(self.rbar[0]))
+
+    @property
+    def n_runs(self) -> int:
+        return int(np.prod(self.shape))
+
+    @property
+    def n_tasks(self) -> int:
+        return int(np.prod(self.shape[:3]))
+
+    @property
+    def maps_per_run(self) -> int:
+        """Single-rotation maps of one run: tracers x periods x 2 rotations."""
+        return self.N**2 * self.M**2 * self.periods * 2
+
+
+def _positive_int(v, name, lo=1):
+    if isinstance(v, bool) or not float(v).is_integer() or v < lo:
+        raise ValueError(f"{name} must be a whole number >= {lo}, got {v!r}")
+    return int(v)
+
+
+def study_params(eps: Sequence[float] = PAPER_EPS,
+                 theta_z_deg: Sequence[float] = PAPER_THETA_DEG,
+                 theta_x_deg: Sequence[float] | None = None,
+                 n_shells: int = PAPER_SHELLS,
+                 rbar: Sequence[float] | None = None,
+                 periods: int = 200, N: int = 14, M: int = 10,
+                 method: str = "exact", solver_opts: dict | None = None) -> StudyParams:
+    """Validated study parameters (the paper's study by default).
+
+    **Arguments:**
+
+    - `eps`: layer depths in `(0, 1)` (distinct).
+    - `theta_z_deg`, `theta_x_deg`: angle grids in degrees, `>= 0`, distinct (`theta_x_deg`
+      defaults to `theta_z_deg`).
+    - `n_shells`: number of the paper's shells per `eps` (`paper_rbar`), used unless `rbar`.
+    - `rbar`: explicit shells, the same for every `eps`, each in `(max(eps), 1)`.
+    - `periods`, `N`, `M`: whole numbers `>= 1`.
+    - `method`: `"exact"` or an integrated method (`"diffrax"`, `"scipy"`), with
+      `solver_opts` passed to `mixing.intensity_curve`.
+
+    **Raises:** `ValueError` with a one-line message for every invalid argument.
+    """
+    from . import model
+
+    def floats(seq, name):
+        try:
+            vals = tuple(float(v) for v in np.atleast_1d(np.asarray(seq, dtype=np.float64)))
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} must be a list of numbers, got {seq!r}") from None
+        if not vals:
+            raise ValueError(f"{name} must not be empty")
+        if len(set(vals)) != len(vals):
+            raise ValueError(f"{name} has repeated values: {list(vals)}")
+        return vals
+
+    eps_t = floats(eps, "eps")
+    for e in eps_t:
+        model.check_eps(e)
+    tz = floats(theta_z_deg, "theta_z")
+    tx = tz if theta_x_deg is None else floats(theta_x_deg, "theta_x")
+    for name, vals in (("theta_z", tz), ("theta_x", tx)):
+        if any(not np.isfinite(v) or v < 0 for v in vals):
+            raise ValueError(f"{name} angles must be finite and >= 0 degrees, got {list(vals)}")
+    if rbar is None:
+        n_shells = _positive_int(n_shells, "number of shells")
+        rb = tuple(paper_rbar(e, n_shells) for e in eps_t)
+        for e, r in zip(eps_t, rb, strict=True):
+            if r[0] >= 1.0:
+                raise ValueError(f"eps = {e:g}: the paper's shells start at eps + 0.1 >= 1")
+    else:
+        r = floats(rbar, "rbar")
+        for e in eps_t:
+            bad = [v for v in r if not (e < v < 1.0)]
+            if bad:
+                raise ValueError(f"rbar must lie in (eps, 1) for every eps; eps = {e:g} "
+                                 f"has {bad}")
+        rb = tuple(r for _ in eps_t)
+    periods = _positive_int(periods, "periods")
+    N = _positive_int(N, "N")
+    M = _positive_int(M, "M")
+    if method not in STUDY_METHODS:
+        raise ValueError(f"unknown method {method!r}: expected one of {STUDY_METHODS}")
+    opts = dict(solver_opts or {})
+    if method == "exact" and opts:
+        raise ValueError(f"method 'exact' takes no solver options, got {sorted(opts)}")
+    try:
+        json.dumps(opts)
+    except TypeError:
+        raise ValueError(f"solver options must be numbers or strings, got {opts!r}") from None
+    return StudyParams(eps_t, tz, tx, rb, periods, N, M, method, tuple(sorted(opts.items())))
+
+
+# --------------------------------------------------------------------------------------
+# One task (runs on a worker)
+# --------------------------------------------------------------------------------------
+
+
+def task_curves(theta_z_deg: float, theta_x_deg: float, rbar: Sequence[float], eps: float,
+                periods: int, N: int, M: int, method: str = "exact",
+                solver_opts: dict | None = None):
+    """Intensity curves of all shells of one `(eps, theta_z, theta_x)` (a study task).
+
+    `"exact"`: one call of `mixing.intensity_curve_batch` (one compilation per process for
+    a given batch size and `(periods, N, M)`); integrated methods: `mixing.intensity_curve`
+    run by run.
+
+    **Returns:** `(I, left_out)`: NumPy arrays of shape `(len(rbar), periods + 1)`.
+    """
+    from . import mixing
+
+    tz, tx = np.deg2rad(float(theta_z_deg)), np.deg2rad(float(theta_x_deg))
+    rb = np.asarray(rbar, np.float64)
+    if method == "exact":
+        n = len(rb)
+        i_c, l_c = mixing.intensity_curve_batch(np.full(n, tz), np.full(n, tx), rb,
+                                                np.full(n, float(eps)), periods=periods,
+                                                N=N, M=M)
+        return np.asarray(i_c), np.asarray(l_c)
+    curves = [mixing.intensity_curve(tz, tx, float(r), float(eps), periods=periods, N=N, M=M,
+                                     method=method, **(solver_opts or {})) for r in rb]
+    return np.stack([c.I for c in curves]), np.stack([c.left_out for c in curves])
+
+
+def _warm_worker(n_shells, periods, N, M, method):
+    """Compile the task function once in this process (a worker), with the task's shapes."""
+    if method == "exact":
+        task_curves(5.0, 5.0, np.linspace(0.3, 0.9, n_shells), 0.15, periods, N, M)
+    return os.getpid()
+
+
+# --------------------------------------------------------------------------------------
+# Peak memory of this process and its children
+# --------------------------------------------------------------------------------------
+
+
+class _PeakRSS:
+    """Samples the resident memory of this process tree (client, scheduler, workers)."""
+
+    def __init__(self, interval: float = 0.5):
+        self.interval, self.peak, self._stop = interval, 0, threading.Event()
+        self._thread = None
+
+    def sample(self):
+        try:
+            import psutil
+        except ImportError:  # pragma: no cover - psutil comes with distributed
+            return 0
+        me = psutil.Process()
+        total = 0
+        for p in [me, *me.children(recursive=True)]:
+            try:
+                total += p.memory_info().rss
+            except (psutil.NoSuchProcess, psutil.AccessDenied):
+                pass
+        self.peak = max(self.peak, total)
+        return total
+
+    def __enter__(self):
+        def loop():
+            while not self._stop.wait(self.interval):
+                self.sample()
+
+        self.sample()
+        self._thread = threading.Thread(target=loop, daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+        self.sample()
+
+
+# --------------------------------------------------------------------------------------
+# The study
+# --------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class StudySummary:
+    """What `run_study` did.
+
+    - `runs_total`, `runs_skipped` (already in the store), `runs_computed` (this call);
+    - `complete`: every run of the study is in the store;
+    - `wall_s`: wall time of this call (cluster start included), `compute_s`: from the
+      first submitted task to the last persisted one;
+    - `maps`: single-rotation maps computed, `maps_per_s = maps / compute_s`;
+    - `peak_rss_bytes`: peak resident memory of this process and its children (a local
+      cluster's scheduler and workers; not of a remote cluster);
+    - `workers`: number of workers (0: in process).
+    """
+
+    store: str
+    runs_total: int
+    runs_skipped: int
+    runs_computed: int
+    complete: bool
+    wall_s: float
+    compute_s: float
+    maps: int
+    maps_per_s: float
+    peak_rss_bytes: int
+    workers: int
+
+    def text(self) -> str:
+        """A one-paragraph summary for the terminal and logs."""
+        return (f"study store {self.store}: {self.runs_computed} runs computed, "
+                f"{self.runs_skipped} already done, "
+                f"{self.runs_skipped + self.runs_computed}/{self.runs_total} in the store"
+                f"{'' if self.complete else ' (incomplete: rerun to resume)'}; "
+                f"wall {self.wall_s:.1f} s (compute {self.compute_s:.1f} s), "
+                f"{self.maps:.3g} maps, {self.maps_per_s:.3g} maps/s, "
+                f"{self.workers} worker(s), peak memory {self.peak_rss_bytes / 2**20:.0f} MiB")
+
+
+def _local_cluster(n_workers, threads_per_worker):
+    from dask.distributed import LocalCluster
+
+    cores = os.cpu_count() or 1
+    if n_workers is None:
+        n_workers = cores
+    if threads_per_worker is None:
+        threads_per_worker = max(1, cores // n_workers)
+    env = {"OMP_NUM_THREADS": str(threads_per_worker)}
+    if threads_per_worker == 1:
+        # one single-threaded XLA per worker: the workers share the cores, not one task
+        env["XLA_FLAGS"] = ("--xla_cpu_multi_thread_eigen=false "
+                            "intra_op_parallelism_threads=1")
+    # Each task holds one JAX call; dask's own threads stay at 1 per worker so that one
+    # worker never runs two tasks (and two XLA thread pools) at once.
+    return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                        dashboard_address=None, env=env, memory_limit="1.5GiB",
+                        silence_logs=40)
+
+
+def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,
+              client=None, scheduler: str | None = "local", n_workers: int | None = None,
+              threads_per_worker: int | None = None, max_runs: int | None = None,
+              progress: bool = True, log=None) -> StudySummary:
+    """Run (or resume) a parametric study into the zarr store `store`.
+
+    **Arguments:**
+
+    - `store`: path of the zarr store; created if missing, else resumed (it must hold the
+      same parameters).
+    - `params`: a `StudyParams` (default: the paper's study, `study_params()`).
+    - `client`: an existing `dask.distributed.Client` (then `scheduler` is ignored).
+    - `scheduler`: `"local"` (a `LocalCluster` of `n_workers` processes, default one per
+      core, `threads_per_worker` XLA threads each), a scheduler address (`tcp://...`) of an
+      existing cluster, or `"none"`/`None` (run the tasks in this process).
+    - `max_runs`: compute at most this many runs in this call (whole tasks; for tests and
+      partial runs); the store stays resumable.
+    - `progress`: show a tqdm progress bar (runs, ETA).
+    - `log`: a callable taking a line of text (e.g. `print`), or `None`.
+
+    **Returns:** a `StudySummary`.
+
+    **Raises:** `ValueError` for invalid arguments or a store of other parameters.
+    """
+    from . import __version__, mixing
+
+    t_start = time.perf_counter()
+    params = study_params() if params is None else params
+    if not isinstance(params, StudyParams):
+        raise ValueError("params must be a StudyParams (see study.study_params)")
+    if max_runs is not None:
+        max_runs = _positive_int(max_runs, "max_runs", 0)
+    if n_workers is not None:
+        n_workers = _positive_int(n_workers, "n_workers")
+    if threads_per_worker is not None:
+        threads_per_worker = _positive_int(threads_per_worker, "threads_per_worker")
+    sched = "none" if scheduler is None else str(scheduler)
+    if client is None and sched not in ("local", "none") and "://" not in sched:
+        raise ValueError(f"scheduler must be 'local', 'none' or an address like "
+                         f"'tcp://host:8786', got {scheduler!r}")
+    say = log or (lambda s: None)
+    pdict = params.to_dict()
+    attrs = {"tumbler_ode_version": __version__, "conventions": CONVENTIONS,
+             "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    group, created = _store.create_or_open_store(store, pdict, attrs)
+    done = _store.done_mask(group)
+    S = params.shape[3]
+    todo = [tuple(int(v) for v in ix) for ix in np.argwhere(~done)]
+    skipped = int(done.sum()) * S
+    if max_runs is not None:
+        todo = todo[: -(-max_runs // S) if max_runs else 0]
+    say(f"{'created' if created else 'resuming'} {store}: {params.n_runs} runs in "
+        f"{params.n_tasks} tasks of {S} shells, {skipped} runs done, {len(todo) * S} to run")
+
+    own_cluster = None
+    n_used = 0
+    computed = 0
+    t0 = time.perf_counter()
+    bar = None
+    opts = dict(params.solver_opts)
+    args = (params.periods, params.N, params.M, params.method, opts)
+
+    def persist(ix, res):
+        nonlocal computed
+        I, left = res
+        fit = mixing.fit_tau_bias(I)
+        _store.write_task(group, ix, I, left, fit)
+        computed += S
+        if bar is not None:
+            bar.update(S)
+
+    def task_args(ix):
+        ie, iz, ix_ = ix
+        return (params.theta_z_deg[iz], params.theta_x_deg[ix_], params.rbar[ie],
+                params.eps[ie])
+
+    with _PeakRSS() as mem:
+        try:
+            if todo and client is None and sched != "none":
+                from dask.distributed import Client
+
+                if sched == "local":
+                    own_cluster = _local_cluster(n_workers, threads_per_worker)
+                    client = Client(own_cluster)
+                else:
+                    try:
+                        client = Client(sched, timeout="10s")
+                    except OSError as e:
+                        raise ValueError(f"cannot reach the Dask scheduler {sched!r}: {e}") \
+                            from None
+                    own_cluster = client  # close our connection at the end
+            if progress and todo:
+                from tqdm.auto import tqdm
+
+                bar = tqdm(total=params.n_runs, initial=skipped, unit="run", desc="study",
+                           smoothing=0.05, dynamic_ncols=True)
+            t0 = time.perf_counter()
+            if not todo:
+                pass
+            elif client is None:
+                for ix in todo:
+                    persist(ix, task_curves(*task_args(ix), *args))
+            else:
+                from dask.distributed import as_completed
+
+                workers = client.run(_warm_worker, S, params.periods, params.N, params.M,
+                                     params.method)
+                n_used = len(workers)
+                say(f"{n_used} worker(s) warmed (compiled) in "
+                    f"{time.perf_counter() - t0:.1f} s")
+                t0 = time.perf_counter()
+                key = _store.params_hash(pdict)
+                futs = {}
+                for ix in todo:
+                    f = client.submit(task_curves, *task_args(ix), *args, pure=False,
+                                      key=f"study-{key}-{ix[0]}-{ix[1]}-{ix[2]}")
+                    futs[f.key] = (f, ix)
+                try:
+                    for f in as_completed([f for f, _ in futs.values()]):
+                        persist(futs.pop(f.key)[1], f.result())
+                finally:
+                    if futs:  # interrupted: drop the tasks still queued
+                        client.cancel([f for f, _ in futs.values()])
+        finally:
+            if bar is not None:
+                bar.close()
+            if own_cluster is not None:
+                try:
+                    client.close()
+                finally:
+                    if own_cluster is not client:
+                        own_cluster.close()
+    t_end = time.perf_counter()
+    compute_s = max(t_end - t0, 1e-9)
+    maps = computed * params.maps_per_run
+    now_done = _store.done_mask(group)
+    summary = StudySummary(str(store), params.n_runs, skipped, computed, bool(now_done.all()),
+                           t_end - t_start, compute_s, maps, maps / compute_s if computed else 0.0,
+                           mem.peak, n_used)
+    say(summary.text())
+    return summary
+
+
+def load_study(store):
+    """The study store as an `xarray.Dataset` (see `tumbler_ode.store`)."""
+    return _store.open_dataset(store)
+
+
+def study_params_of(store) -> StudyParams:
+    """The `StudyParams` recorded in a store."""
+    d = _store.read_store_params(store)
+    return StudyParams(tuple(d["eps"]), tuple(d["theta_z_deg"]), tuple(d["theta_x_deg"]),
+                       tuple(tuple(r) for r in d["rbar"]), d["periods"], d["N"], d["M"],
+                       d["method"], tuple(sorted(d["solver_opts"].items())))
+
+
+__all__ += ["load_study", "study_params_of", "CONVENTIONS"]
