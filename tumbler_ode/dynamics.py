@@ -1,0 +1,624 @@
+"""Why protocols mix: Jacobians, Lyapunov exponents, FTLE fields and periodic points.
+
+The closed-form map (`tumbler_ode.exact`) is differentiable away from a measure-zero set
+(region boundaries, poles, orbit centres), so its Jacobians come from JAX forward-mode
+autodiff (`jax.jacfwd` / `jax.jvp`), not from finite differences or variational equations
+(the tests check them against both).
+
+What this module computes (symmetric case `eps_z == eps_x == eps` unless said otherwise):
+
+- `rotation_jacobian`, `period_map_jacobian`: 3x3 Jacobians of one rotation and of `n`
+  periods. Their determinant is 1 bulk to bulk, `1 - eps^2` layer to bulk and
+  `1/(1 - eps^2)` bulk to layer (MODEL.md).
+- `lyapunov`: Lyapunov exponents per period on a shell by the standard QR
+  (renormalisation) method: two tangent vectors, pushed by the Jacobian every period,
+  projected on the tangent plane of the invariant shell (the normal of the shell label's
+  level set), re-orthonormalised. `lambda_1 + lambda_2 -> 0` (area preservation) is a
+  built-in check. `lyapunov_3d` does the same in the volume (non-symmetric tumbler, three
+  exponents); `lyapunov_of_map` for any differentiable map (e.g. a rigid rotation).
+- `ftle`, `ftle_field`: the finite-time Lyapunov exponent after `n` periods,
+  `log(sigma_max(DP^n restricted to the tangent plane)) / n` (per period; Euclidean metric of
+  the ambient space), on points or on an equal-area `(phi, y)` grid of a shell's bulk zone.
+- `periodic_points`: period-`k` points of the period map restricted to a shell, found by
+  Newton's method (optimistix) from a grid of seeds, deduplicated (modulo orbit images),
+  residuals `|P^k(p) - p|` reported, classified by the trace of the 2x2 Jacobian of `P^k`
+  in a chart of the shell: elliptic `|tr| < 2`, hyperbolic `|tr| > 2`, parabolic otherwise
+  (the 2x2 determinant is 1 at a periodic point in the bulk zone).
+- `regular_fraction`: the fraction of a shell's bulk-zone area whose FTLE stays below a
+  threshold (regular, unmixed orbits: KAM islands), and the part of it in islands around
+  the elliptic points found.
+
+**Chart of a shell.** Newton works in the *bowl chart* `(x, z)` of the bulk zone: the bulk
+zone is the graph `y = -sqrt(Rbar^2 - x^2 - z^2)` over the disc `x^2 + z^2 <= h_max^2`
+(`h_max < Rbar`), so the chart is smooth everywhere on the bulk zone, bottom pole included
+(the binning chart `(phi, y)` is singular at the bottom pole). Points whose image lands in the
+layer cap at sampling time have no chart value there; Newton iterates that leave the bulk
+zone are discarded. The trace and determinant of a periodic point's Jacobian do not depend on
+the chart (similar matrices); results are reported in `(x, y, z)` and `(phi, y)` as well.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from . import exact, model, shells
+
+__all__ = [
+    "KINDS",
+    "rotation_jacobian",
+    "period_map_jacobian",
+    "shell_normal",
+    "tangent_basis",
+    "chart_point",
+    "chart_jacobian",
+    "Lyapunov",
+    "lyapunov",
+    "lyapunov_3d",
+    "lyapunov_of_map",
+    "ftle",
+    "ftle_field",
+    "FTLEField",
+    "classify",
+    "PeriodicPoints",
+    "periodic_points",
+    "RegularFraction",
+    "regular_fraction",
+]
+
+#: Classes of a periodic point by the trace of its 2x2 Jacobian on the shell.
+KINDS = ("elliptic", "parabolic", "hyperbolic")
+
+
+def _f64(a):
+    return jnp.asarray(a, dtype=jnp.float64)
+
+
+# --------------------------------------------------------------------------------------
+# Jacobians of the exact map
+# --------------------------------------------------------------------------------------
+
+
+def _jac_rotation_one(p, axis, eps, theta):
+    return jax.jacfwd(lambda q: exact.rotate_unchecked(q, axis, eps, theta))(p)
+
+
+@functools.partial(jax.jit, static_argnames=("axis",))
+def _jac_rotation_jit(points, axis, eps, theta):
+    f = jnp.vectorize(lambda p: _jac_rotation_one(p, axis, eps, theta), signature="(3)->(3,3)")
+    return f(points)
+
+
+def _jac_period_one(p, eps_z, eps_x, theta_z, theta_x, periods):
+    f = lambda q: exact.period_map_unchecked(q, eps_z, eps_x, theta_z, theta_x, periods)
+    return jax.jacfwd(f)(p)
+
+
+@jax.jit
+def _jac_period_jit(points, eps_z, eps_x, theta_z, theta_x, periods):
+    f = jnp.vectorize(
+        lambda p: _jac_period_one(p, eps_z, eps_x, theta_z, theta_x, periods),
+        signature="(3)->(3,3)",
+    )
+    return f(points)
+
+
+def rotation_jacobian(points, axis: str, eps, theta):
+    """Jacobian `d p' / d p` of one exact rotation, by forward-mode autodiff.
+
+    **Arguments:**
+
+    - `points`: array of shape `(..., 3)` (generic points: not on a region boundary, a
+      pole or an orbit centre, where the map is not differentiable).
+    - `axis`: `"z"` or `"x"`; `eps`: layer depth in `(0, 1)`; `theta`: angle (radians) `>= 0`.
+
+    **Returns:** array of shape `(..., 3, 3)`, `J[..., i, j] = d p'_i / d p_j`.
+    """
+    model.check_axis(axis)
+    model.check_points(points)
+    model.check_eps(eps)
+    model.check_theta(theta)
+    return _jac_rotation_jit(_f64(points), axis, _f64(eps), _f64(theta))
+
+
+def period_map_jacobian(points, eps_z, eps_x, theta_z, theta_x, periods: int = 1):
+    """Jacobian of `periods` periods of the blinking protocol (z-rotation, then x-rotation).
+
+    **Arguments:** as `exact.period_map` (`periods` is traced: changing it does not
+    recompile). The product of many Jacobians grows like `exp(lambda * periods)`; for long
+    times use `lyapunov` or `ftle`, which renormalise.
+
+    **Returns:** array of shape `(..., 3, 3)`.
+    """
+    exact._check_protocol(points, eps_z, eps_x, theta_z, theta_x, periods)
+    return _jac_period_jit(
+        _f64(points), _f64(eps_z), _f64(eps_x), _f64(theta_z), _f64(theta_x), int(periods)
+    )
+
+
+# --------------------------------------------------------------------------------------
+# Shell geometry for tangent vectors and charts
+# --------------------------------------------------------------------------------------
+
+
+def shell_normal(point, eps):
+    """Unit normal of the invariant shell through `point` (shape `(3,)`): the normalised
+    gradient of `shells.shell_label` (the sphere's radial direction in the bulk zone, the
+    cap's normal in the flowing layer). Traceable; batch with `jax.vmap`."""
+    g = jax.grad(lambda q: shells.shell_label(q, eps))(point)
+    return g / jnp.linalg.norm(g)
+
+
+def tangent_basis(point, eps):
+    """Orthonormal basis `(3, 2)` of the tangent plane of the shell through `point`.
+
+    Built from the shell normal `n` and the horizontal direction `n x e_y` (falls back to
+    `e_x` at the bottom pole). Traceable.
+    """
+    n = shell_normal(point, eps)
+    a = jnp.cross(n, jnp.array([0.0, 1.0, 0.0]))
+    na = jnp.linalg.norm(a)
+    a = jnp.where(na > 1e-12, a / jnp.where(na > 1e-12, na, 1.0), jnp.array([1.0, 0.0, 0.0]))
+    a = a - n * jnp.dot(n, a)
+    a = a / jnp.linalg.norm(a)
+    b = jnp.cross(n, a)
+    return jnp.stack((a, b), axis=1)
+
+
+def chart_point(q, rbar):
+    """Bulk-zone point of shell `rbar` at bowl-chart coordinates `q = (x, z)`:
+    `(x, -sqrt(Rbar^2 - x^2 - z^2), z)`. Traceable; shape `(..., 2) -> (..., 3)`."""
+    x, z = q[..., 0], q[..., 1]
+    y = -model.safe_sqrt(rbar * rbar - x * x - z * z)
+    return jnp.stack((x, y, z), axis=-1)
+
+
+def _chart_map(q, rbar, eps, theta_z, theta_x, periods):
+    p = exact.period_map_unchecked(chart_point(q, rbar), eps, eps, theta_z, theta_x, periods)
+    return jnp.stack((p[..., 0], p[..., 2]), axis=-1)
+
+
+def chart_jacobian(q, rbar, eps, theta_z, theta_x, periods=1):
+    """2x2 Jacobian of `periods` periods of the shell map in the bowl chart `(x, z)`,
+    at chart points `q` of shape `(..., 2)` (traceable, vectorised).
+
+    Valid where `q` and its image lie in the bulk zone. At a periodic point its trace and
+    determinant are chart independent (det 1: the bulk-to-bulk map preserves area)."""
+    f = lambda a: _chart_map(a, rbar, eps, theta_z, theta_x, periods)
+    return jnp.vectorize(jax.jacfwd(f), signature="(2)->(2,2)")(q)
+
+
+# --------------------------------------------------------------------------------------
+# Tangent dynamics: Lyapunov exponents and FTLE (QR renormalisation)
+# --------------------------------------------------------------------------------------
+
+
+def _push(step, x, V):
+    """`(step(x), J(x) @ V)` by forward-mode autodiff (one JVP per column of `V`)."""
+    y, JV = jax.vmap(lambda v: jax.jvp(step, (x,), (v,)), in_axes=1, out_axes=(None, 1))(V)
+    return y, JV
+
+
+def _qr_pos(V):
+    """QR with a positive diagonal of R."""
+    Q, R = jnp.linalg.qr(V)
+    d = jnp.diagonal(R)
+    sg = jnp.where(d < 0, -1.0, 1.0)
+    return Q * sg[None, :], R * sg[:, None]
+
+
+def _tangent_run(step, project, x0, V0, periods):
+    """Iterate `periods` steps of `step`, carrying tangent vectors `V0` (`(d, k)`) with QR
+    renormalisation. Returns `(x_n, sum of log diag R (k,), log sigma_max of the product)`.
+
+    `project(x, V)` removes components the caller does not want (the shell normal)."""
+    k = V0.shape[1]
+    Q0, R0 = _qr_pos(project(x0, V0))
+
+    def body(_, c):
+        x, Q, logs, P, lscale = c
+        x1, V = _push(step, x, Q)
+        Q1, R = _qr_pos(project(x1, V))
+        P = R @ P
+        s = jnp.max(jnp.abs(P))
+        return x1, Q1, logs + jnp.log(jnp.abs(jnp.diagonal(R))), P / s, lscale + jnp.log(s)
+
+    init = (x0, Q0, jnp.zeros(k), R0 / jnp.max(jnp.abs(R0)), jnp.log(jnp.max(jnp.abs(R0))))
+    x, _, logs, P, lscale = lax.fori_loop(0, periods, body, init)
+    smax = jnp.linalg.svd(P, compute_uv=False)[0]
+    return x, logs, lscale + jnp.log(smax)
+
+
+def _project_shell(eps):
+    def project(x, V):
+        n = shell_normal(x, eps)
+        return V - n[:, None] * (n @ V)[None, :]
+
+    return project
+
+
+def _no_project(x, V):
+    return V
+
+
+def _period_step(eps_z, eps_x, theta_z, theta_x):
+    return lambda p: exact.period_map_unchecked(p, eps_z, eps_x, theta_z, theta_x, 1)
+
+
+def _shell_tangent_one(p, eps, theta_z, theta_x, periods):
+    step = _period_step(eps, eps, theta_z, theta_x)
+    return _tangent_run(step, _project_shell(eps), p, tangent_basis(p, eps), periods)
+
+
+@jax.jit
+def _shell_tangent_jit(points, eps, theta_z, theta_x, periods):
+    f = lambda p: _shell_tangent_one(p, eps, theta_z, theta_x, periods)
+    flat = points.reshape(-1, 3)
+    x, logs, lsig = jax.vmap(f)(flat)
+    sh = points.shape[:-1]
+    return x.reshape(points.shape), logs.reshape(sh + (2,)), lsig.reshape(sh)
+
+
+@jax.jit
+def _volume_tangent_jit(points, eps_z, eps_x, theta_z, theta_x, periods):
+    step = _period_step(eps_z, eps_x, theta_z, theta_x)
+    f = lambda p: _tangent_run(step, _no_project, p, jnp.eye(3), periods)
+    flat = points.reshape(-1, 3)
+    x, logs, lsig = jax.vmap(f)(flat)
+    sh = points.shape[:-1]
+    return x.reshape(points.shape), logs.reshape(sh + (3,)), lsig.reshape(sh)
+
+
+class Lyapunov(NamedTuple):
+    """Lyapunov exponents (natural log, per period), largest first.
+
+    - `exponents`: array `(..., k)` (`k = 2` on a shell, 3 in the volume);
+    - `periods`: number of periods averaged over (after `transient` discarded ones);
+    - `final`: the points after the last period, `(..., 3)`.
+    """
+
+    exponents: np.ndarray
+    periods: int
+    final: np.ndarray
+
+
+def _check_periods(periods, name="periods", lo=1):
+    if isinstance(periods, bool) or int(periods) != periods or periods < lo:
+        raise ValueError(f"{name} must be a whole number >= {lo}, got {periods!r}")
+    return int(periods)
+
+
+def _check_sym(points, eps, theta_z, theta_x):
+    model.check_points(points)
+    model.check_eps(eps)
+    model.check_theta(theta_z, "theta_z")
+    model.check_theta(theta_x, "theta_x")
+
+
+def lyapunov(points, eps, theta_z, theta_x, periods: int = 1000, transient: int = 0) -> Lyapunov:
+    """Lyapunov exponents on the invariant shells of the symmetric tumbler.
+
+    Two tangent vectors of the shell through each point are pushed by the Jacobian of the
+    period map (`jax.jvp`) every period, projected on the shell's tangent plane and
+    re-orthonormalised (QR); the exponents are the averages of `log diag R`.
+    Area preservation makes `lambda_1 + lambda_2 -> 0` (a check of convergence);
+    `lambda_1 > 0` means chaos, `lambda_1 -> 0` (like `log(n)/n`) a regular orbit.
+
+    **Arguments:**
+
+    - `points`: starting points `(..., 3)`; `eps`: layer depth of both rotations.
+    - `theta_z`, `theta_x`: rotation angles (radians).
+    - `periods`: periods averaged over; `transient`: periods run first and discarded.
+
+    **Returns:** a `Lyapunov` with `exponents` of shape `(..., 2)`.
+    """
+    _check_sym(points, eps, theta_z, theta_x)
+    periods = _check_periods(periods)
+    transient = _check_periods(transient, "transient", 0)
+    p = _f64(points)
+    args = (_f64(eps), _f64(theta_z), _f64(theta_x))
+    if transient:
+        p = exact.period_map_unchecked(p, args[0], args[0], args[1], args[2], transient)
+    x, logs, _ = _shell_tangent_jit(p, *args, periods)
+    return Lyapunov(np.asarray(logs) / periods, periods, np.asarray(x))
+
+
+def lyapunov_3d(points, eps_z, eps_x, theta_z, theta_x, periods: int = 1000,
+                transient: int = 0) -> Lyapunov:
+    """The three Lyapunov exponents per period of the period map in the volume (any
+    `eps_z`, `eps_x`; the non-symmetric tumbler has no invariant shells). In the symmetric
+    case one exponent is 0 (the direction across shells) and the other two are those of
+    `lyapunov`. QR method as in `lyapunov`, without projection.
+
+    **Returns:** a `Lyapunov` with `exponents` of shape `(..., 3)`.
+    """
+    exact._check_protocol(points, eps_z, eps_x, theta_z, theta_x, 0)
+    periods = _check_periods(periods)
+    transient = _check_periods(transient, "transient", 0)
+    a = tuple(_f64(v) for v in (eps_z, eps_x, theta_z, theta_x))
+    p = _f64(points)
+    if transient:
+        p = exact.period_map_unchecked(p, *a, transient)
+    x, logs, _ = _volume_tangent_jit(p, *a, periods)
+    return Lyapunov(np.asarray(logs) / periods, periods, np.asarray(x))
+
+
+def lyapunov_of_map(step, point, periods: int, tangents=None, project=None):
+    """Lyapunov exponents (per step) of any differentiable map `step: (d,) -> (d,)`.
+
+    Used for known cases (a rigid rotation: all exponents 0) and for maps built by the
+    caller. `tangents`: initial tangent vectors `(d, k)` (default: the identity);
+    `project(x, V)`: optional projection applied after each step.
+
+    **Returns:** array `(k,)` of exponents, largest first (by the QR method they come
+    out ordered for generic starting vectors).
+    """
+    periods = _check_periods(periods)
+    x0 = _f64(point)
+    V0 = jnp.eye(x0.shape[0]) if tangents is None else _f64(tangents)
+    proj = _no_project if project is None else project
+    _, logs, _ = jax.jit(lambda x, V: _tangent_run(step, proj, x, V, periods))(x0, V0)
+    return np.asarray(logs) / periods
+
+
+def ftle(points, eps, theta_z, theta_x, periods: int):
+    """Finite-time Lyapunov exponent on the shell after `periods` periods (per period):
+    `log(sigma_max(DP^n E)) / n`, `E` an orthonormal basis of the shell's tangent plane at
+    the start (Euclidean norms in space; the product is accumulated with QR
+    renormalisation, so long times do not overflow).
+
+    **Returns:** NumPy array of shape `(...)`.
+    """
+    _check_sym(points, eps, theta_z, theta_x)
+    periods = _check_periods(periods)
+    _, _, lsig = _shell_tangent_jit(_f64(points), _f64(eps), _f64(theta_z), _f64(theta_x),
+                                    periods)
+    return np.asarray(lsig) / periods
+
+
+class FTLEField(NamedTuple):
+    """FTLE on an equal-area `(phi, y)` grid of a shell's bulk zone.
+
+    - `phi`: longitudes of the cell centres `(n_phi,)`; `y`: heights `(n_y,)`;
+    - `ftle`: array `(n_y, n_phi)` (per period); `points`: the grid points `(n_y, n_phi, 3)`;
+    - `rbar`, `eps`, `theta_z`, `theta_x`, `periods`.
+    """
+
+    phi: np.ndarray
+    y: np.ndarray
+    ftle: np.ndarray
+    points: np.ndarray
+    rbar: float
+    eps: float
+    theta_z: float
+    theta_x: float
+    periods: int
+
+
+def _area_grid(rbar, eps, n_phi, n_y):
+    phi = -np.pi + 2 * np.pi * (np.arange(n_phi) + 0.5) / n_phi
+    yc = float(shells.y_c(rbar, eps))
+    y = -rbar + (yc + rbar) * (np.arange(n_y) + 0.5) / n_y
+    yy, pp = np.meshgrid(y, phi, indexing="ij")
+    return phi, y, np.asarray(shells.shell_point(pp, yy, rbar))
+
+
+def ftle_field(rbar, eps, theta_z, theta_x, periods: int = 20, n_phi: int = 120,
+               n_y: int = 60) -> FTLEField:
+    """FTLE map after `periods` periods on the bulk zone of shell `rbar`.
+
+    Grid: cell centres of an even `n_phi x n_y` grid in `(phi, y)` over `[-pi, pi) x
+    [-Rbar, y_c]`: uniform in area (the binning chart of MODEL.md), so fractions of grid
+    points are fractions of the bulk zone's area.
+    """
+    shells.check_rbar(rbar, eps)
+    n_phi, n_y = _check_periods(n_phi, "n_phi"), _check_periods(n_y, "n_y")
+    phi, y, pts = _area_grid(float(rbar), float(eps), n_phi, n_y)
+    f = ftle(pts, eps, theta_z, theta_x, periods)
+    return FTLEField(phi, y, f, pts, float(rbar), float(eps), float(theta_z), float(theta_x),
+                     int(periods))
+
+
+# --------------------------------------------------------------------------------------
+# Periodic points
+# --------------------------------------------------------------------------------------
+
+
+def classify(trace, tol: float = 1e-6):
+    """Class of a periodic point of an area-preserving map from the trace of its 2x2
+    Jacobian: `"elliptic"` (`|tr| < 2 - tol`: eigenvalues on the unit circle, a centre
+    surrounded by an island), `"hyperbolic"` (`|tr| > 2 + tol`: a saddle), else
+    `"parabolic"`. Works on scalars and arrays (returns a NumPy string array)."""
+    t = np.abs(np.asarray(trace, dtype=np.float64))
+    out = np.where(t < 2 - tol, "elliptic", np.where(t > 2 + tol, "hyperbolic", "parabolic"))
+    return out if out.ndim else str(out)
+
+
+class PeriodicPoints(NamedTuple):
+    """Periodic points of prime period `period` on shell `rbar` (one row per orbit).
+
+    - `points`: `(m, 3)` in `(x, y, z)`; `phi_y`: `(m, 2)` in the binning chart;
+    - `orbit`: `(m, period, 3)`, the orbit `p, P(p), ...`;
+    - `residual`: `|P^period(p) - p|` (Euclidean, `(m,)`);
+    - `trace`, `det`: of the 2x2 Jacobian of `P^period` on the shell (chart independent);
+    - `kind`: `"elliptic"`, `"parabolic"` or `"hyperbolic"` (see `classify`);
+    - `eigenvalues`: `(m, 2)` complex; `rotation`: `arccos(tr/2)/(2 pi)` for elliptic
+      points (rotation number of the linearisation), NaN otherwise;
+    - `n_seeds`, `n_converged`: seeds tried and Newton runs that met the tolerance;
+    - the parameters `rbar`, `eps`, `theta_z`, `theta_x`, `period`, `tol`.
+    """
+
+    points: np.ndarray
+    phi_y: np.ndarray
+    orbit: np.ndarray
+    residual: np.ndarray
+    trace: np.ndarray
+    det: np.ndarray
+    kind: np.ndarray
+    eigenvalues: np.ndarray
+    rotation: np.ndarray
+    n_seeds: int
+    n_converged: int
+    rbar: float
+    eps: float
+    theta_z: float
+    theta_x: float
+    period: int
+    tol: float
+
+
+@jax.jit
+def _newton_jit(q0, rbar, eps, theta_z, theta_x, period):
+    import optimistix as optx
+
+    def fn(q, args):
+        return _chart_map(q, rbar, eps, theta_z, theta_x, period) - q
+
+    solver = optx.Newton(rtol=1e-14, atol=1e-14)
+
+    def one(q):
+        sol = optx.root_find(fn, solver, q, max_steps=60, throw=False)
+        return sol.value
+
+    return jax.vmap(one)(q0)
+
+
+@jax.jit
+def _periodic_report_jit(q, rbar, eps, theta_z, theta_x, period):
+    p = chart_point(q, rbar)
+    img = exact.period_map_unchecked(p, eps, eps, theta_z, theta_x, period)
+    res = jnp.linalg.norm(img - p, axis=-1)
+    J = chart_jacobian(q, rbar, eps, theta_z, theta_x, period)
+    img1 = exact.period_map_unchecked(p, eps, eps, theta_z, theta_x, 1)
+    return p, res, J, jnp.linalg.norm(img1 - p, axis=-1)
+
+
+def _seed_grid(rbar, eps, n):
+    """About `n^2 * pi/4` seeds on a square grid of the bowl chart's disc (bulk zone)."""
+    hm = float(shells.h_max(rbar, eps))
+    g = hm * (np.arange(n) + 0.5) / n * 2 - hm
+    xx, zz = np.meshgrid(g, g, indexing="ij")
+    m = xx**2 + zz**2 < hm**2
+    return np.stack((xx[m], zz[m]), axis=-1)
+
+
+def periodic_points(rbar, eps, theta_z, theta_x, period: int = 1, seeds: int = 24,
+                    tol: float = 1e-10, dedup: float = 1e-7) -> PeriodicPoints:
+    """Period-`period` points of the period map restricted to shell `rbar` (symmetric case).
+
+    Newton's method (`optimistix.Newton`, vmapped) on `P^k(q) - q` in the bowl chart `(x, z)`
+    of the bulk zone, from a `seeds x seeds` grid over the chart's disc. A solution is kept
+    when it lies in the bulk zone (`y <= y_c`) and `|P^k(p) - p| < tol`; solutions closer than
+    `dedup` (chart distance), images of a kept point under `P` (the same orbit) and points of
+    lower period (for `period = 2`: fixed points) are dropped. Each kept orbit is classified
+    by the trace of the 2x2 Jacobian of `P^k` on the shell (`classify`).
+
+    Newton finds points that lie in the bulk zone at sampling time; an orbit with all its
+    points in the layer cap at sampling time is not found (its points have no chart value).
+
+    **Returns:** a `PeriodicPoints`.
+    """
+    shells.check_rbar(rbar, eps)
+    model.check_theta(theta_z, "theta_z")
+    model.check_theta(theta_x, "theta_x")
+    period = _check_periods(period, "period")
+    seeds = _check_periods(seeds, "seeds")
+    rb, ep, tz, tx = (float(v) for v in (rbar, eps, theta_z, theta_x))
+    q0 = _seed_grid(rb, ep, seeds)
+    args = (_f64(rb), _f64(ep), _f64(tz), _f64(tx))
+    q = np.asarray(_newton_jit(_f64(q0), *args, period))
+    ok = np.isfinite(q).all(axis=1)
+    q = np.where(ok[:, None], q, 0.0)
+    p, res, J, res1 = (np.asarray(a) for a in _periodic_report_jit(_f64(q), *args, period))
+    yc = float(shells.y_c(rb, ep))
+    hm = float(shells.h_max(rb, ep))
+    inside = ok & (np.hypot(q[:, 0], q[:, 1]) < hm) & (p[:, 1] <= yc)
+    good = inside & (res < tol)
+    if period > 1:
+        good &= res1 > dedup  # not a point of lower period (fixed point)
+    n_conv = int(good.sum())
+    idx = np.flatnonzero(good)
+    idx = idx[np.argsort(res[idx], kind="stable")]
+    kept: list[int] = []
+    orbit_pts: list[np.ndarray] = []
+    traj = np.asarray(exact.trajectory(p[idx], ep, ep, tz, tx, period)) if len(idx) else None
+    for a, i in enumerate(idx):
+        orb = traj[:period, a]  # p, P(p), ..., P^{k-1}(p)
+        if any(np.min(np.linalg.norm(o - p[i], axis=1)) < dedup for o in orbit_pts):
+            continue
+        kept.append(i)
+        orbit_pts.append(orb)
+    kept_a = np.asarray(kept, dtype=int)
+    Jk = J[kept_a] if len(kept) else np.zeros((0, 2, 2))
+    tr = np.trace(Jk, axis1=1, axis2=2)
+    det = np.linalg.det(Jk) if len(kept) else np.zeros(0)
+    eig = np.linalg.eigvals(Jk) if len(kept) else np.zeros((0, 2), complex)
+    kind = np.asarray(classify(tr), dtype=str) if len(kept) else np.zeros(0, dtype=str)
+    rot = np.where(kind == "elliptic", np.arccos(np.clip(tr / 2, -1, 1)) / (2 * np.pi), np.nan)
+    pk = p[kept_a] if len(kept) else np.zeros((0, 3))
+    phi_y = np.stack((np.arctan2(pk[:, 0], pk[:, 2]), pk[:, 1]), axis=-1)
+    orbit = np.asarray(orbit_pts) if len(kept) else np.zeros((0, period, 3))
+    return PeriodicPoints(pk, phi_y, orbit, res[kept_a], tr, det, kind, eig, rot, len(q0),
+                          n_conv, rb, ep, tz, tx, period, float(tol))
+
+
+# --------------------------------------------------------------------------------------
+# Regular (unmixed) area from the FTLE field
+# --------------------------------------------------------------------------------------
+
+
+class RegularFraction(NamedTuple):
+    """Unmixed area of a shell's bulk zone implied by the FTLE field.
+
+    - `regular`: fraction of the bulk zone's area with `FTLE < threshold` (regular orbits);
+    - `island`: fraction in the connected low-FTLE regions (islands) that contain an
+      elliptic periodic point or one of its orbit images (0 when there are none);
+    - `threshold`, `field` (the `FTLEField`), `labels` (island label per grid cell, 0 = none).
+    """
+
+    regular: float
+    island: float
+    threshold: float
+    field: FTLEField
+    labels: np.ndarray
+
+
+def regular_fraction(rbar, eps, theta_z, theta_x, periods: int = 40,
+                     threshold: float | None = None, elliptic=None, n_phi: int = 120,
+                     n_y: int = 60) -> RegularFraction:
+    """Fraction of shell `rbar`'s bulk zone covered by regular (non-mixing) orbits.
+
+    A grid point is regular when its FTLE after `periods` periods is below `threshold`
+    (default `3 * log(periods) / periods`: the FTLE of a regular orbit decays like
+    `log(n)/n` from linear shear, a chaotic one tends to `lambda_1 > 0`). `elliptic`: points
+    `(m, 3)` (e.g. the orbits of elliptic periodic points); the connected regular regions
+    of the `(phi, y)` grid (periodic in `phi`) that contain one of them make up `island`.
+    """
+    from scipy import ndimage
+
+    field = ftle_field(rbar, eps, theta_z, theta_x, periods, n_phi, n_y)
+    thr = 3.0 * np.log(periods) / periods if threshold is None else float(threshold)
+    reg = field.ftle < thr
+    lab, nlab = ndimage.label(reg)
+    # join labels across the periodic phi boundary
+    for a, b in zip(lab[:, 0], lab[:, -1], strict=True):
+        if a and b and a != b:
+            lab[lab == b] = a
+    island = np.zeros_like(reg)
+    if elliptic is not None and len(elliptic):
+        e = np.asarray(elliptic, dtype=np.float64).reshape(-1, 3)
+        yc = float(shells.y_c(rbar, eps))
+        e = e[e[:, 1] <= yc]
+        if len(e):
+            phi_e = np.arctan2(e[:, 0], e[:, 2])
+            j = np.clip(((phi_e + np.pi) / (2 * np.pi) * n_phi).astype(int), 0, n_phi - 1)
+            k = np.clip(((e[:, 1] + rbar) / (yc + rbar) * n_y).astype(int), 0, n_y - 1)
+            ids = {int(lab[kk, jj]) for kk, jj in zip(k, j, strict=True)} - {0}
+            island = np.isin(lab, list(ids))
+    return RegularFraction(float(reg.mean()), float(island.mean()), thr, field,
+                           np.where(island, lab, 0))
