@@ -52,6 +52,21 @@ __all__ = [
 _PI = jnp.pi
 
 
+class _LibmMath:
+    """`atan2`/`sincos` from XLA's elementwise library calls (slower on CPU; kept to check
+    that the vectorised `fastmath` versions change results only at round-off level)."""
+
+    atan2 = staticmethod(jnp.arctan2)
+
+    @staticmethod
+    def sincos(a):
+        return jnp.sin(a), jnp.cos(a)
+
+
+#: Transcendental back-ends of the exact map: `"fast"` (default) or `"libm"`.
+MATH = {"fast": fastmath, "libm": _LibmMath}
+
+
 class Orbit(NamedTuple):
     """Orbit quantities of points under one rotation (all arrays of shape `(...)`).
 
@@ -62,7 +77,10 @@ class Orbit(NamedTuple):
     - `s`: phase along the orbit, `0 <= s < T` (`s = 0` at the layer entry `(-r, -delta(r))`,
       `s = eps*pi` at the layer exit `(r, -delta(r))`);
     - `period`: orbit period `T = eps*pi + pi - 2*beta` (time to return to the start);
-    - `L`: half-length of the cross-section, `sqrt(1 - w^2)`.
+    - `L`: half-length of the cross-section, `sqrt(1 - w^2)`;
+    - `gap`: `L^2 - r^2`, computed without cancellation (`-y (2 delta + y) / eps^2` in the
+      layer, `(L^2 - rho^2) / (1 - eps^2)` in the bulk): it sets the layer depth at the
+      orbit's ends, `delta(r) = eps sqrt(gap)`, accurately near the wall.
     """
 
     layer: jax.Array
@@ -72,10 +90,13 @@ class Orbit(NamedTuple):
     s: jax.Array
     period: jax.Array
     L: jax.Array
+    gap: jax.Array
 
 
-def orbit_plane(u, y, w, eps) -> Orbit:
-    """Orbit quantities in plane coordinates `(u, y, w)` (see `model.to_plane`)."""
+def orbit_plane(u, y, w, eps, math=fastmath) -> Orbit:
+    """Orbit quantities in plane coordinates `(u, y, w)` (see `model.to_plane`).
+
+    `math` supplies `atan2` and `sincos` (`MATH["fast"]` or `MATH["libm"]`)."""
     L2 = half_length_sq(w)
     e2 = eps * eps
     d = model.delta_plane(u, w, eps)
@@ -87,40 +108,52 @@ def orbit_plane(u, y, w, eps) -> Orbit:
     r_bulk = safe_sqrt((rho_b2 - e2 * L2) / (1.0 - e2))
     r = jnp.minimum(jnp.where(layer, r_layer, r_bulk), jnp.sqrt(L2))
     rho = jnp.where(layer, jnp.sqrt(r * r * (1.0 - e2) + e2 * L2), jnp.sqrt(rho_b2))
-    d_exit = eps * safe_sqrt(L2 - r * r)
-    beta = fastmath.atan2(d_exit, r)
+    # gap = L^2 - r^2 without cancellation: in the layer L^2 - u^2 = (delta/eps)^2 and
+    # c = (y + delta)/eps, so L^2 - r^2 = (delta/eps)^2 - c^2 = -y (2 delta + y) / eps^2.
+    gap = jnp.maximum(
+        jnp.where(layer, -y * (2.0 * d + y) / e2, (L2 - rho_b2) / (1.0 - e2)), 0.0
+    )
+    d_exit = eps * safe_sqrt(gap)
+    beta = math.atan2(d_exit, r)
     # One atan2 for both regions: psi = atan2(u, c) in the layer, phi = atan2(y, u) in the
     # bulk (y <= 0 there; -|y| sends y = +0 at the wall u = -L to phi = -pi, not +pi).
-    ang = fastmath.atan2(
+    ang = math.atan2(
         jnp.where(layer, u, -jnp.abs(y)), jnp.where(layer, jnp.maximum(c, 0.0), u)
     )
     s = jnp.where(layer, eps * (ang + 0.5 * _PI), eps * _PI - beta - ang)
     period = eps * _PI + _PI - 2.0 * beta
-    return Orbit(layer, r, rho, beta, s, period, jnp.sqrt(L2))
+    return Orbit(layer, r, rho, beta, s, period, jnp.sqrt(L2), gap)
 
 
-def _position(o: Orbit, s, w, eps):
+def _position(o: Orbit, s, w, eps, math=fastmath):
     """Point of the orbit `o` at phase `s` (`0 <= s <= T`), in plane coordinates."""
     t_layer = eps * _PI
     in_l = s < t_layer
     # One sincos for both regions: layer angle psi, bulk angle phi = -beta - (s - eps*pi),
     # written as a sine argument: cos(phi) = sin(phi + pi/2).
     ang = jnp.where(in_l, s / eps - 0.5 * _PI, -o.beta - (s - t_layer) + 0.5 * _PI)
-    sn, cs = fastmath.sincos(ang)
-    # Layer: u = r sin(psi), y = eps r cos(psi) - delta(u).
+    sn, cs = math.sincos(ang)
+    # Layer: u = r sin(psi), y = eps (r cos(psi) - sqrt(L^2 - u^2)). With
+    # L^2 - u^2 = gap + (r cos(psi))^2 this is -eps gap / (r cos(psi) + sqrt(gap + (r cos psi)^2)):
+    # no cancellation near the layer's ends at the wall, where both terms -> 0.
     u_l = o.r * sn
-    y_l = eps * o.r * cs - model.delta_plane(u_l, w, eps)
+    rc = o.r * jnp.maximum(cs, 0.0)
+    den = rc + safe_sqrt(o.gap + rc * rc)
+    y_l = jnp.where(den > 0, -eps * o.gap / jnp.where(den > 0, den, 1.0), 0.0)
     # Bulk: u = rho cos(phi) = rho sin(ang), y = rho sin(phi) = -rho cos(ang).
     u_b = o.rho * sn
     y_b = -o.rho * cs
     return jnp.where(in_l, u_l, u_b), jnp.where(in_l, y_l, y_b)
 
 
-def rotate_plane(u, y, w, eps, theta):
-    """Exact rotation by `theta` in plane coordinates; returns `(u', y')` (`w` is unchanged)."""
-    o = orbit_plane(u, y, w, eps)
+def rotate_plane(u, y, w, eps, theta, math=fastmath):
+    """Exact rotation by `theta` in plane coordinates; returns `(u', y')` (`w` is unchanged).
+
+    This is the core every other function of the module calls. `math` selects the
+    transcendental back-end (see `MATH`)."""
+    o = orbit_plane(u, y, w, eps, math)
     s1 = jnp.mod(o.s + theta, o.period)
-    return _position(o, s1, w, eps)
+    return _position(o, s1, w, eps, math)
 
 
 def rotate_unchecked(points, axis: str, eps, theta):

@@ -1,0 +1,91 @@
+"""Arbitrary-precision reference of the closed-form rotation (mpmath, default 50 digits).
+
+An independent transcription of `shared/MODEL.md`'s closed form (phases through `asin`,
+as the document writes them), evaluated with `mpmath` at `dps` digits. It is slow (a few
+hundred microseconds a point) and exists only to arbitrate: where the float64 exact map
+(`tumbler_ode.exact`) and another float64 implementation disagree, this says which one
+is right to the last digit. Inputs are rounded to float64 first, so it answers for the
+same float64 input the fast map sees.
+"""
+
+from __future__ import annotations
+
+import mpmath as mp
+import numpy as np
+
+__all__ = ["rotate", "period_map"]
+
+
+def _rotate_plane(u, y, w, eps, theta):
+    pi = mp.pi
+    L2 = max(1 - w * w, mp.mpf(0))
+    d = eps * mp.sqrt(max(L2 - u * u, mp.mpf(0)))
+    layer = y > -d
+    if layer:
+        r = mp.sqrt(u * u + ((y + d) / eps) ** 2)
+        rho = mp.sqrt(r * r * (1 - eps**2) + eps**2 * L2)
+    else:
+        rho = mp.sqrt(u * u + y * y)
+        r = mp.sqrt(max((rho**2 - eps**2 * L2) / (1 - eps**2), mp.mpf(0)))
+    r = min(r, mp.sqrt(L2))
+    if rho == 0:
+        return u, y
+    d_r = eps * mp.sqrt(max(L2 - r * r, mp.mpf(0)))
+    beta = mp.asin(min(d_r / rho, mp.mpf(1)))
+    if layer:
+        s = eps * (mp.asin(max(min(u / r, mp.mpf(1)), mp.mpf(-1))) + pi / 2) if r > 0 else eps * pi / 2
+    else:
+        phi = mp.atan2(y, u)
+        if phi > 0:
+            phi -= 2 * pi
+        s = eps * pi - beta - phi
+    T = eps * pi + 2 * mp.asin(min(r / rho, mp.mpf(1)))
+    s1 = mp.fmod(s + theta, T)
+    if s1 < 0:
+        s1 += T
+    if s1 < eps * pi:
+        psi = s1 / eps - pi / 2
+        u1 = r * mp.sin(psi)
+        y1 = eps * (r * mp.cos(psi) - mp.sqrt(max(L2 - u1 * u1, mp.mpf(0))))
+    else:
+        phi = -beta - (s1 - eps * pi)
+        u1, y1 = rho * mp.cos(phi), rho * mp.sin(phi)
+    return u1, y1
+
+
+def rotate(points, axis: str, eps, theta, dps: int = 50):
+    """Rotate points (array `(n, 3)` or `(3,)`) about `axis` at `dps` digits.
+
+    **Returns:** float64 NumPy array of the same shape (the high-precision result rounded).
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    flat = pts.reshape(-1, 3)
+    out = np.empty_like(flat)
+    with mp.workdps(dps):
+        e, th = mp.mpf(float(eps)), mp.mpf(float(theta))
+        for i, (x, y, z) in enumerate(flat):
+            x, y, z = mp.mpf(float(x)), mp.mpf(float(y)), mp.mpf(float(z))
+            if axis == "z":
+                x, y = _rotate_plane(x, y, z, e, th)
+            else:
+                z, y = _rotate_plane(z, y, x, e, th)
+            out[i] = (float(x), float(y), float(z))
+    return out.reshape(pts.shape)
+
+
+def period_map(points, eps_z, eps_x, theta_z, theta_x, periods: int = 1, dps: int = 50):
+    """`periods` blinking periods at `dps` digits, carrying full precision between
+    rotations (no rounding to float64 until the end)."""
+    pts = np.asarray(points, dtype=np.float64)
+    flat = pts.reshape(-1, 3)
+    out = np.empty_like(flat)
+    with mp.workdps(dps):
+        ez, ex = mp.mpf(float(eps_z)), mp.mpf(float(eps_x))
+        tz, tx = mp.mpf(float(theta_z)), mp.mpf(float(theta_x))
+        for i, (x, y, z) in enumerate(flat):
+            x, y, z = mp.mpf(float(x)), mp.mpf(float(y)), mp.mpf(float(z))
+            for _ in range(int(periods)):
+                x, y = _rotate_plane(x, y, z, ez, tz)
+                z, y = _rotate_plane(z, y, x, ex, tx)
+            out[i] = (float(x), float(y), float(z))
+    return out.reshape(pts.shape)
