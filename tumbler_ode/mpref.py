@@ -33,7 +33,8 @@ def _rotate_plane(u, y, w, eps, theta):
     d_r = eps * mp.sqrt(max(L2 - r * r, mp.mpf(0)))
     beta = mp.asin(min(d_r / rho, mp.mpf(1)))
     if layer:
-        s = eps * (mp.asin(max(min(u / r, mp.mpf(1)), mp.mpf(-1))) + pi / 2) if r > 0 else eps * pi / 2
+        ratio = max(min(u / r, mp.mpf(1)), mp.mpf(-1)) if r > 0 else mp.mpf(0)
+        s = eps * (mp.asin(ratio) + pi / 2)
     else:
         phi = mp.atan2(y, u)
         if phi > 0:
