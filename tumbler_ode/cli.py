@@ -97,6 +97,89 @@ def map_points(
             typer.echo(f"{i:>5} {n:>6} {x:>20.15f} {y:>20.15f} {z:>20.15f}")
 
 
+# --- study, study-plot (issue 5: the parametric study; owner: tumbler_ode/study.py) ---
+
+
+def _parse_floats(text: str | None, name: str) -> list[float] | None:
+    """Parse `"a,b,c"` into floats, or raise `CLIError`; `None` stays `None`."""
+    if text is None:
+        return None
+    try:
+        vals = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise CLIError(f"{name} {text!r}: expected comma-separated numbers") from None
+    if not vals:
+        raise CLIError(f"{name} {text!r}: expected at least one number")
+    return vals
+
+
+@app.command("study")
+def study_cmd(
+    store: Annotated[str, typer.Argument(help="zarr store (created, or resumed if it exists).")],
+    eps: Annotated[str, typer.Option(help="Layer depths, comma-separated.")] = "0.15,0.05",
+    theta_start: Annotated[float, typer.Option(help="First angle, degrees (both axes).")] = 5.0,
+    theta_step: Annotated[float, typer.Option(help="Angle step, degrees.")] = 25.0,
+    theta_stop: Annotated[float, typer.Option(help="Last angle, degrees (included).")] = 355.0,
+    theta_z: Annotated[str | None, typer.Option(help="Explicit theta_z list, degrees.")] = None,
+    theta_x: Annotated[str | None, typer.Option(help="Explicit theta_x list, degrees.")] = None,
+    shells: Annotated[int, typer.Option(help="Shells per eps: Rbar from eps+0.1 to 0.95.")] = 10,
+    rbar: Annotated[str | None, typer.Option(help="Explicit Rbar list (all eps).")] = None,
+    periods: Annotated[int, typer.Option(help="Periods p.")] = 200,
+    n_bins: Annotated[int, typer.Option("--N", help="Bins per direction.")] = 14,
+    m_tracers: Annotated[int, typer.Option("--M", help="Tracers per bin and direction.")] = 10,
+    method: Annotated[str, typer.Option(help="exact | diffrax | scipy (integrated).")] = "exact",
+    solver: Annotated[str | None, typer.Option(help="Solver of an integrated method.")] = None,
+    rtol: Annotated[float | None, typer.Option(help="rtol of an integrated method.")] = None,
+    atol: Annotated[float | None, typer.Option(help="atol of an integrated method.")] = None,
+    scheduler: Annotated[str, typer.Option(
+        help="'local' (LocalCluster), 'none' (in process) or a scheduler address.")] = "local",
+    workers: Annotated[int | None, typer.Option(help="Local workers (default: cores).")] = None,
+    threads_per_worker: Annotated[int | None, typer.Option(
+        help="XLA threads per local worker (default: cores / workers).")] = None,
+    max_runs: Annotated[int | None, typer.Option(help="Stop after about this many runs.")] = None,
+    progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+) -> None:
+    """Run (or resume) the parametric study (the paper's by default) into a zarr store."""
+    from . import study
+
+    if theta_z is None and theta_x is None:
+        tz = tx = study.theta_grid(theta_start, theta_step, theta_stop)
+    else:
+        grid = study.theta_grid(theta_start, theta_step, theta_stop)
+        tz = _parse_floats(theta_z, "--theta-z") or grid
+        tx = _parse_floats(theta_x, "--theta-x") or grid
+    opts = {}
+    if solver is not None:
+        opts["scipy_method" if method == "scipy" else "solver"] = solver
+    if rtol is not None:
+        opts["rtol"] = rtol
+    if atol is not None:
+        opts["atol"] = atol
+    params = study.study_params(
+        eps=_parse_floats(eps, "--eps"), theta_z_deg=tz, theta_x_deg=tx, n_shells=shells,
+        rbar=_parse_floats(rbar, "--rbar"), periods=periods, N=n_bins, M=m_tracers,
+        method=method, solver_opts=opts)
+    study.run_study(store, params, scheduler=scheduler, n_workers=workers,
+                    threads_per_worker=threads_per_worker, max_runs=max_runs,
+                    progress=progress, log=typer.echo)
+
+
+@app.command("study-plot")
+def study_plot_cmd(
+    store: Annotated[str, typer.Argument(help="A study store written by 'tumbler-ode study'.")],
+    out: Annotated[str, typer.Option(help="Output directory.")] = "study_out",
+) -> None:
+    """Figures, per-run CSV table and findings table from a study store."""
+    from . import study_plots
+
+    paths = study_plots.study_report(store, out)
+    for p in paths:
+        typer.echo(p)
+
+
+# --- end study, study-plot ---
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `tumbler-ode` console script; returns the exit code."""
     try:
