@@ -254,10 +254,21 @@ def rotate_plane_unchecked(
         return t, s
 
     zero_i = jnp.zeros((), jnp.int64)
+    s0 = jnp.stack([u, y]).astype(f64)
+    layer0 = model.in_layer_plane(u, y, w, eps)
+    if events:
+        # A point exactly on the boundary belongs to the bulk; where the bulk flow carries
+        # it into the layer (the layer entry, u < 0) it starts in the layer, with one
+        # crossing at t = 0 (diffrax does not fire an event whose condition starts at 0).
+        _, gdot_bulk = jax.jvp(boundary_gap, (s0,), (_forced_field(0.0, s0, (w, eps, False)),))
+        enters = ~layer0 & (boundary_gap(s0) == 0) & (gdot_bulk > 0) & (theta > 0)
+        layer0 = layer0 | enters
+        crossings0 = enters.astype(jnp.int64)
+    else:
+        crossings0 = zero_i
     init = dict(
-        t=jnp.zeros((), f64), s=jnp.stack([u, y]).astype(f64),
-        layer=model.in_layer_plane(u, y, w, eps), result=zero_i, accepted=zero_i,
-        rejected=zero_i, crossings=zero_i, segments=zero_i, extra_starts=zero_i,
+        t=jnp.zeros((), f64), s=s0, layer=layer0, result=zero_i, accepted=zero_i,
+        rejected=zero_i, crossings=crossings0, segments=zero_i, extra_starts=zero_i,
         extra_evals=zero_i, residual=jnp.zeros((), f64),
     )
 
