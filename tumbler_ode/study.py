@@ -291,6 +291,28 @@ class _PeakRSS:
 # --------------------------------------------------------------------------------------
 
 
+class _interrupt_on_sigterm:
+    """Turn SIGTERM into `KeyboardInterrupt` (in the main thread), so that `kill` stops a
+    study as cleanly as Ctrl-C: queued tasks cancelled, the cluster closed."""
+
+    def __enter__(self):
+        import signal
+
+        self._prev = None
+        if threading.current_thread() is threading.main_thread():
+            def handler(signum, frame):
+                raise KeyboardInterrupt("SIGTERM")
+
+            self._prev = signal.signal(signal.SIGTERM, handler)
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+
+        if self._prev is not None:
+            signal.signal(signal.SIGTERM, self._prev)
+
+
 @dataclasses.dataclass
 class StudySummary:
     """What `run_study` did.
@@ -395,7 +417,11 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,
     group, created = _store.create_or_open_store(store, pdict, attrs)
     done = _store.done_mask(group)
     S = params.shape[3]
-    todo = [tuple(int(v) for v in ix) for ix in np.argwhere(~done)]
+    # Tasks in a fixed pseudo-random order: a partial store is an unbiased subsample of
+    # the study (both eps, all angles), not its first rows.
+    order = np.random.default_rng(0).permutation(params.n_tasks)
+    flat = np.ravel(~done)
+    todo = [tuple(int(v) for v in np.unravel_index(t, done.shape)) for t in order if flat[t]]
     skipped = int(done.sum()) * S
     if max_runs is not None:
         todo = todo[: -(-max_runs // S) if max_runs else 0]
@@ -424,7 +450,7 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,
         return (params.theta_z_deg[iz], params.theta_x_deg[ix_], params.rbar[ie],
                 params.eps[ie])
 
-    with _PeakRSS() as mem:
+    with _PeakRSS() as mem, _interrupt_on_sigterm():
         try:
             if todo and client is None and sched != "none":
                 from dask.distributed import Client

@@ -1,0 +1,295 @@
+"""Figures, per-run table and findings of a parametric study store (`tumbler_ode.study`).
+
+- `study_table`: one row per finished run (angles, shell, tau, bias, R^2, RMSE, fit status,
+  left-out fraction), as a `pandas.DataFrame` (written as CSV by `study_report`);
+- `scatter_figure`: tau-bias scatterplots per `eps` with the paper's colour code
+  (R, G, B) = (`theta_z/2pi`, `theta_x/2pi`, `Rbar`) (paper Fig. 3);
+- `statistics_figure`: histograms of tau and bias, and their averages over the angle
+  pairs against `Rbar` (paper Fig. 6);
+- `findings`: the study's summary against the paper's claims, as a Markdown table;
+- `study_report`: all of the above from a store into a directory.
+
+A store that is not complete is summarised from its finished runs, and every output says
+so ("PARTIAL: k of n runs").
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "study_table",
+    "scatter_figure",
+    "statistics_figure",
+    "findings",
+    "study_report",
+]
+
+#: Runs with tau or bias above this quantile (per eps) count as outliers in `findings`.
+OUTLIER_QUANTILE = 0.95
+#: "Small angles" in `findings`: both angles at most this many degrees.
+SMALL_ANGLE_DEG = 55.0
+
+
+def _open(ds_or_store):
+    from . import store as _store
+
+    if isinstance(ds_or_store, str | Path):
+        return _store.open_dataset(ds_or_store)
+    return ds_or_store
+
+
+def study_table(ds_or_store):
+    """Per-run table of the finished runs of a study (a `pandas.DataFrame`).
+
+    Columns: `eps, theta_z_deg, theta_x_deg, shell, rbar, tau, bias, r2, rmse, fit_status`
+    (name), `I_final` (`I(p)`), `left_out_mean` (mean fraction of tracers in the flowing
+    layer over `n = 1..p`).
+    """
+    import pandas as pd
+
+    from .mixing import FIT_STATUSES
+
+    ds = _open(ds_or_store).load()
+    params = json.loads(ds.attrs["study_params"])
+    n_tracers = params["N"] ** 2 * params["M"] ** 2
+    done = ds["done"].values
+    rows = []
+    for ie, iz, ix in np.argwhere(done):
+        for s in range(ds.sizes["shell"]):
+            code = int(ds["fit_status"].values[ie, iz, ix, s])
+            left = ds["left_out"].values[ie, iz, ix, s, 1:]
+            rows.append({
+                "eps": float(ds["eps"].values[ie]),
+                "theta_z_deg": float(ds["theta_z"].values[iz]),
+                "theta_x_deg": float(ds["theta_x"].values[ix]),
+                "shell": s,
+                "rbar": float(ds["rbar"].values[ie, s]),
+                "tau": float(ds["tau"].values[ie, iz, ix, s]),
+                "bias": float(ds["bias"].values[ie, iz, ix, s]),
+                "r2": float(ds["r2"].values[ie, iz, ix, s]),
+                "rmse": float(ds["rmse"].values[ie, iz, ix, s]),
+                "fit_status": FIT_STATUSES[code] if code >= 0 else "missing",
+                "I_final": float(ds["I"].values[ie, iz, ix, s, -1]),
+                "left_out_mean": float(left.mean() / n_tracers) if left.size else 0.0,
+            })
+    cols = ["eps", "theta_z_deg", "theta_x_deg", "shell", "rbar", "tau", "bias", "r2", "rmse",
+            "fit_status", "I_final", "left_out_mean"]
+    return pd.DataFrame(rows, columns=cols)
+
+
+def _partial_label(ds):
+    done = ds["done"].values
+    k, n = int(done.sum()) * ds.sizes["shell"], done.size * ds.sizes["shell"]
+    return "" if k == n else f"PARTIAL: {k} of {n} runs"
+
+
+def _colours(df):
+    rgb = np.stack([df["theta_z_deg"] / 360.0, df["theta_x_deg"] / 360.0, df["rbar"]], axis=1)
+    return np.clip(rgb, 0.0, 1.0)
+
+
+def scatter_figure(ds_or_store, path=None):
+    """tau-bias scatterplots, one panel per `eps`, colour (R, G, B) = (`theta_z/2pi`,
+    `theta_x/2pi`, `Rbar`) as in the paper; fits flagged `no_decay` are drawn as crosses
+    (their tau is a lower bound). `tau` on a log axis (it spans several decades).
+
+    **Returns:** the matplotlib `Figure` (saved to `path` when given).
+    """
+    import matplotlib.pyplot as plt
+
+    ds = _open(ds_or_store)
+    df = study_table(ds)
+    eps_vals = [float(e) for e in ds["eps"].values]
+    fig, axes = plt.subplots(1, len(eps_vals), figsize=(5.2 * len(eps_vals), 4.4),
+                             squeeze=False)
+    for ax, e in zip(axes[0], eps_vals, strict=True):
+        d = df[(df["eps"] == e) & np.isfinite(df["tau"])]
+        nd = d["fit_status"] == "no_decay"
+        ax.set_facecolor("0.93")
+        ax.scatter(d.loc[~nd, "tau"], d.loc[~nd, "bias"], c=_colours(d[~nd]), s=9,
+                   edgecolors="none")
+        if nd.any():
+            ax.scatter(d.loc[nd, "tau"], d.loc[nd, "bias"], c=_colours(d[nd]), s=16,
+                       marker="x", linewidths=0.8, label="no_decay (tau lower bound)")
+            ax.legend(loc="upper left", fontsize=8)
+        ax.set_xscale("log")
+        ax.set_xlabel(r"$\tau$ (periods)")
+        ax.set_ylabel(r"$bias$")
+        ax.set_title(rf"$\epsilon_z=\epsilon_x={e:g}$, {len(d)} runs")
+    part = _partial_label(ds)
+    fig.suptitle(r"$\tau$-$bias$ scatterplots, colour $(\theta_z/2\pi, \theta_x/2\pi, \bar R)$"
+                 + (f"  [{part}]" if part else ""), fontsize=10)
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=130)
+    return fig
+
+
+def _rbar_averages(df, e):
+    d = df[(df["eps"] == e) & np.isfinite(df["tau"])]
+    g = d.groupby("shell")
+    return (g["rbar"].first().values, g["tau"].mean().values, g["bias"].mean().values,
+            g["tau"].median().values, g["bias"].median().values)
+
+
+def statistics_figure(ds_or_store, path=None, tau_hist_max: float | None = None):
+    """Statistics of the scatterplots (paper Fig. 6): per `eps` a row with the histogram of
+    tau, the histogram of bias, and the averages of tau (black, solid) and bias (gray,
+    dashed) over the angle pairs against `Rbar` (medians thin dotted).
+
+    `tau_hist_max`: upper end of the tau histogram (default: the 98th percentile over all
+    runs; larger values are counted in the last bin and the count is noted).
+
+    **Returns:** the matplotlib `Figure` (saved to `path` when given).
+    """
+    import matplotlib.pyplot as plt
+
+    ds = _open(ds_or_store)
+    df = study_table(ds)
+    ok = df[np.isfinite(df["tau"])]
+    eps_vals = [float(e) for e in ds["eps"].values]
+    if tau_hist_max is None:
+        tau_hist_max = float(np.quantile(ok["tau"], 0.98)) if len(ok) else 1.0
+    tedges = np.linspace(0.0, max(tau_hist_max, 1.0), 41)
+    bedges = np.linspace(0.0, max(float(ok["bias"].max()) if len(ok) else 1.0, 0.05), 41)
+    fig, axes = plt.subplots(len(eps_vals), 3, figsize=(13, 3.4 * len(eps_vals)),
+                             squeeze=False)
+    for row, e in zip(axes, eps_vals, strict=True):
+        d = ok[ok["eps"] == e]
+        over = int((d["tau"] > tedges[-1]).sum())
+        row[0].hist(np.minimum(d["tau"], tedges[-1]), bins=tedges, color="0.3")
+        row[0].set_xlabel(r"$\tau$ (periods)")
+        row[0].set_ylabel("runs")
+        row[0].set_title(rf"$\epsilon={e:g}$: $\tau$ ({over} runs $>$ {tedges[-1]:.0f} "
+                         "in the last bin)", fontsize=9)
+        row[1].hist(d["bias"], bins=bedges, color="0.5")
+        row[1].set_xlabel(r"$bias$")
+        row[1].set_title(rf"$\epsilon={e:g}$: $bias$", fontsize=9)
+        rb, tm, bm, tmed, bmed = _rbar_averages(df, e)
+        ax = row[2]
+        ax.plot(rb, tm, "k-", marker="o", ms=3, label=r"mean $\tau$")
+        ax.plot(rb, tmed, "k:", lw=1, label=r"median $\tau$")
+        ax.set_xlabel(r"$\bar R$")
+        ax.set_ylabel(r"$\langle\tau\rangle$ (periods)")
+        ax2 = ax.twinx()
+        ax2.plot(rb, bm, "--", color="0.55", marker="s", ms=3, label=r"mean $bias$")
+        ax2.plot(rb, bmed, ":", color="0.55", lw=1, label=r"median $bias$")
+        ax2.set_ylabel(r"$\langle bias\rangle$")
+        h1, l1 = ax.get_legend_handles_labels()
+        h2, l2 = ax2.get_legend_handles_labels()
+        ax.legend(h1 + h2, l1 + l2, fontsize=7, loc="upper left")
+        ax.set_title(rf"$\epsilon={e:g}$: averages over $(\theta_z, \theta_x)$", fontsize=9)
+    part = _partial_label(ds)
+    if part:
+        fig.suptitle(part, fontsize=10)
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=130)
+    return fig
+
+
+def _spearman(a, b):
+    from scipy.stats import spearmanr
+
+    if len(a) < 3:
+        return float("nan")
+    return float(spearmanr(a, b).statistic)
+
+
+def findings(ds_or_store) -> str:
+    """The study's summary against the paper's claims (Markdown).
+
+    Claims checked (paper, Sec. 3): (1) the tau distribution's peak moves to larger tau for
+    the thinner layer; (2) tau and bias averaged over the angle pairs grow with `Rbar`;
+    (3) the outliers sit at small angles. Outliers: runs with tau or bias above the
+    `OUTLIER_QUANTILE` of their `eps`; "small angles": both angles `<= SMALL_ANGLE_DEG`.
+    """
+    ds = _open(ds_or_store)
+    df = study_table(ds)
+    ok = df[np.isfinite(df["tau"])]
+    eps_vals = sorted({float(e) for e in ds["eps"].values}, reverse=True)  # thick first
+    part = _partial_label(ds)
+    lines = ["| claim (paper) | measured | agrees |", "|---|---|---|"]
+
+    def mode(t, edges):
+        h, _ = np.histogram(t, bins=edges)
+        i = int(np.argmax(h))
+        return 0.5 * (edges[i] + edges[i + 1])
+
+    if len(eps_vals) >= 2 and len(ok):
+        hi = float(np.quantile(ok["tau"], 0.95))
+        edges = np.linspace(0.0, max(hi, 1.0), 41)
+        thick, thin = eps_vals[0], eps_vals[-1]
+        mt, mn = mode(ok[ok.eps == thick]["tau"], edges), mode(ok[ok.eps == thin]["tau"], edges)
+        medt = float(ok[ok.eps == thick]["tau"].median())
+        medn = float(ok[ok.eps == thin]["tau"].median())
+        lines.append(
+            f"| tau peak at larger tau for the thinner layer | histogram peak (bin "
+            f"{edges[1]:.2g} wide) eps={thick:g}: {mt:.3g}, eps={thin:g}: {mn:.3g}; median "
+            f"{medt:.3g} vs {medn:.3g} | {'yes' if (mn > mt and medn > medt) else 'no'} |")
+    for e in eps_vals:
+        rb, tm, bm, tmed, bmed = _rbar_averages(df, e)
+        if not len(rb):
+            continue
+        rt, rbias = _spearman(rb, tm), _spearman(rb, bm)
+        agree = "yes" if (rt > 0.5 and rbias > 0.5) else "no"
+        lines.append(
+            f"| eps={e:g}: averaged tau and bias grow with Rbar | mean tau {tm[0]:.3g} -> "
+            f"{tm[-1]:.3g}, mean bias {bm[0]:.3g} -> {bm[-1]:.3g} (Rbar {rb[0]:.2f} -> "
+            f"{rb[-1]:.2f}); Spearman rho {rt:.2f} (tau), {rbias:.2f} (bias); median tau "
+            f"{tmed[0]:.3g} -> {tmed[-1]:.3g} | {agree} |")
+    for e in eps_vals:
+        d = ok[ok.eps == e]
+        if not len(d):
+            continue
+        qt, qb = d["tau"].quantile(OUTLIER_QUANTILE), d["bias"].quantile(OUTLIER_QUANTILE)
+        out = d[(d["tau"] > qt) | (d["bias"] > qb)]
+        small = (d["theta_z_deg"] <= SMALL_ANGLE_DEG) & (d["theta_x_deg"] <= SMALL_ANGLE_DEG)
+        small_out = (out["theta_z_deg"] <= SMALL_ANGLE_DEG) & \
+            (out["theta_x_deg"] <= SMALL_ANGLE_DEG)
+        base, frac = float(small.mean()), float(small_out.mean()) if len(out) else 0.0
+        tz5 = float((out["theta_z_deg"] == out["theta_z_deg"].min()).mean()) if len(out) else 0
+        lines.append(
+            f"| eps={e:g}: outliers sit at small angles | {len(out)} outliers (tau > "
+            f"{qt:.3g} or bias > {qb:.3g}); {100 * frac:.0f}% have both angles <= "
+            f"{SMALL_ANGLE_DEG:g} deg (vs {100 * base:.0f}% of all runs, x{frac / base:.1f}); "
+            f"{100 * tz5:.0f}% have the smallest theta_z | "
+            f"{'yes' if frac > 3 * base else 'no'} |")
+    stat = df["fit_status"].value_counts()
+    n = len(df)
+    head = [f"# Parametric study: findings{' (' + part + ')' if part else ''}", "",
+            f"Generated by `tumbler_ode.study_plots.findings` from the study store "
+            f"({n} runs; parameters: see the store's attributes).", ""]
+    tail = ["", "Fit statuses: " + ", ".join(f"{k} {v}" for k, v in stat.items()) + ".",
+            f"Median R^2 {float(ok['r2'].median()):.3f}; median RMSE "
+            f"{float(ok['rmse'].median()):.3g}." if len(ok) else ""]
+    return "\n".join(head + lines + tail) + "\n"
+
+
+def study_report(store, out) -> list[str]:
+    """Write `runs.csv`, `scatter.png`, `statistics.png` and `findings.md` of a study store
+    into the directory `out` (created). **Returns:** the paths written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ds = _open(store).load()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    p = out / "runs.csv"
+    study_table(ds).to_csv(p, index=False, float_format="%.10g")
+    paths.append(p)
+    for name, f in (("scatter.png", scatter_figure), ("statistics.png", statistics_figure)):
+        fig = f(ds, out / name)
+        plt.close(fig)
+        paths.append(out / name)
+    p = out / "findings.md"
+    p.write_text(findings(ds))
+    paths.append(p)
+    return [str(p) for p in paths]
