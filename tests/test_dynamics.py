@@ -1,0 +1,236 @@
+"""Jacobians, Lyapunov exponents, FTLE and periodic points (`tumbler_ode.dynamics`).
+
+References: central finite differences of the exact map, the integrated variational
+equations of the model's velocity field (scipy), the determinant rules of MODEL.md,
+area preservation on shells, rigid rotations, and the behaviour of tracers near the
+periodic points found (Poincare-section behaviour).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import random_points, region_points
+from scipy.integrate import solve_ivp
+
+from tumbler_ode import dynamics, exact, model, shells
+
+DEG = np.pi / 180
+
+
+def _fd_jacobian(f, p, h):
+    cols = []
+    for j in range(3):
+        e = np.zeros(3)
+        e[j] = h
+        cols.append((f(p + e) - f(p - e)) / (2 * h))
+    return np.stack(cols, axis=-1)
+
+
+def _signature(p, eps, tz, tx):
+    """Region at the start of each rotation and number of boundary crossings: the map is
+    smooth where this does not change."""
+    q = np.asarray(exact.rotate(p, "z", eps, tz))
+    return np.stack([
+        np.asarray(model.in_layer(p, "z", eps)), np.asarray(exact.crossings(p, "z", eps, tz)),
+        np.asarray(model.in_layer(q, "x", eps)), np.asarray(exact.crossings(q, "x", eps, tx)),
+    ], axis=-1)
+
+
+def test_period_map_jacobian_against_finite_differences():
+    eps, tz, tx = 0.15, 45 * DEG, 65 * DEG
+    p = random_points(60, seed=3) * 0.98
+    p[:, 1] = np.minimum(p[:, 1], -1e-3)
+    J = np.asarray(dynamics.period_map_jacobian(p, eps, eps, tz, tx, 1))
+    f = lambda q: np.asarray(exact.period_map(q, eps, eps, tz, tx, 1))
+    h = 1e-6
+    Jfd = _fd_jacobian(f, p, h)
+    # keep points whose stencil stays in one smooth piece of the map
+    sig = _signature(p, eps, tz, tx)
+    smooth = np.ones(len(p), bool)
+    for j in range(3):
+        for s in (-h, h):
+            e = np.zeros(3)
+            e[j] = s
+            smooth &= (_signature(p + e, eps, tz, tx) == sig).all(axis=1)
+    assert smooth.sum() >= 50
+    err = np.linalg.norm(J - Jfd, axis=(1, 2)) / np.linalg.norm(J, axis=(1, 2))
+    assert np.all(np.isfinite(J))
+    assert err[smooth].max() < 1e-6
+
+
+@pytest.mark.parametrize("axis", ["z", "x"])
+def test_rotation_jacobian_determinant_rules(axis):
+    """det J = 1 bulk->bulk, 1 - eps^2 layer->bulk, 1/(1 - eps^2) bulk->layer (MODEL.md)."""
+    eps, th = 0.15, 0.7
+    p = np.concatenate([random_points(300, seed=5),
+                        region_points(100, axis, eps, layer=True, seed=6)])
+    q = np.asarray(exact.rotate(p, axis, eps, th))
+    det = np.linalg.det(np.asarray(dynamics.rotation_jacobian(p, axis, eps, th)))
+    l0 = np.asarray(model.in_layer(p, axis, eps))
+    l1 = np.asarray(model.in_layer(q, axis, eps))
+    cases = {(False, False): 1.0, (True, False): 1 - eps**2, (False, True): 1 / (1 - eps**2)}
+    for (a, b), want in cases.items():
+        m = (l0 == a) & (l1 == b)
+        assert m.sum() >= 10
+        np.testing.assert_allclose(det[m], want, rtol=0, atol=1e-8)
+
+
+def test_rotation_jacobian_against_variational_equations():
+    """Inside one region (no crossing during the rotation) the Jacobian solves
+    `dJ/dt = Dv(x) J` with the model's velocity field (scipy DOP853, rtol 1e-12)."""
+    eps = 0.15
+
+    def rhs(layer):
+        dv = jax.jit(jax.jacfwd(lambda q: model.velocity(q, "z", eps, layer=jnp.bool_(layer))))
+
+        def f(t, s):
+            x = s[:3]
+            v = np.asarray(model.velocity(x, "z", eps, layer=layer))
+            return np.concatenate([v, (np.asarray(dv(jnp.asarray(x))) @ s[3:].reshape(3, 3))
+                                   .ravel()])
+        return f
+
+    cases = [(True, np.array([-0.3, -0.5 * 0.15 * np.sqrt(1 - 0.09 - 0.04), 0.2]), 0.02),
+             (False, np.array([0.3, -0.7, 0.2]), 0.3)]
+    for layer, p, th in cases:
+        assert bool(model.in_layer(p, "z", eps)) == layer
+        assert int(exact.crossings(p, "z", eps, th)) == 0
+        sol = solve_ivp(rhs(layer), (0, th), np.concatenate([p, np.eye(3).ravel()]),
+                        method="DOP853", rtol=1e-12, atol=1e-14)
+        Jv = sol.y[3:, -1].reshape(3, 3)
+        J = np.asarray(dynamics.rotation_jacobian(p, "z", eps, th))
+        np.testing.assert_allclose(J, Jv, rtol=0, atol=1e-9 * np.abs(Jv).max())
+
+
+def test_shell_map_preserves_area_in_the_binning_chart():
+    """Bulk zone to bulk zone, the shell map has Jacobian determinant 1 in the equal-area
+    chart `(phi, y)` (MODEL.md)."""
+    rbar, eps, tz, tx = 0.62, 0.15, 180 * DEG, 180 * DEG
+    rng = np.random.default_rng(2)
+    phi = rng.uniform(-3, 3, 40)
+    y = -rbar + rng.uniform(0.02, 0.98, 40) * (float(shells.y_c(rbar, eps)) + rbar)
+
+    def chart_map(a):
+        q = exact.period_map_unchecked(shells.shell_point(a[0], a[1], rbar), eps, eps, tz, tx, 1)
+        return jnp.stack(shells.shell_coords(q))
+
+    a = jnp.stack([phi, y], axis=1)
+    J, img = jax.jit(lambda a: (jax.vmap(jax.jacfwd(chart_map))(a), jax.vmap(chart_map)(a)))(a)
+    img = np.asarray(img)
+    bulk = img[:, 1] <= float(shells.y_c(rbar, eps))
+    assert bulk.sum() >= 20
+    np.testing.assert_allclose(np.linalg.det(np.asarray(J))[bulk], 1.0, atol=1e-8)
+
+
+def test_lyapunov_of_rigid_rotation_is_zero():
+    """The solid-body part of the flow (no layer): a rotation about z then about x."""
+
+    def rot(a, axis):
+        c, s = jnp.cos(a), jnp.sin(a)
+        if axis == "z":
+            return jnp.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+        return jnp.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+    M = rot(65 * DEG, "x") @ rot(45 * DEG, "z")
+    lam = dynamics.lyapunov_of_map(lambda p: M @ p, np.array([0.1, -0.5, 0.2]), 2000)
+    np.testing.assert_allclose(lam, 0.0, atol=1e-12)
+
+
+def test_lyapunov_chaotic_case_converges():
+    """(305, 55) deg, Rbar 0.23, eps 0.05 (paper Fig. 4b, fully chaotic): a positive
+    largest exponent that settles as the period count grows, the same for every starting
+    point of the chaotic sea, and lambda_1 + lambda_2 = 0 (area preservation)."""
+    rbar, eps, tz, tx = 0.23, 0.05, 305 * DEG, 55 * DEG
+    rng = np.random.default_rng(4)
+    pts = np.asarray(shells.shell_point(rng.uniform(-3, 3, 12), -rbar * rng.uniform(0.5, 0.95, 12),
+                                        rbar))
+    lam = {n: dynamics.lyapunov(pts, eps, tz, tx, n).exponents for n in (500, 2000, 8000)}
+    m = {n: lam[n][:, 0].mean() for n in lam}
+    assert m[8000] > 0.3
+    assert abs(m[8000] - m[2000]) < 0.03 * m[8000]
+    assert lam[8000][:, 0].std() < lam[500][:, 0].std()
+    assert lam[8000][:, 0].std() < 0.05 * m[8000]
+    assert np.median(np.abs(lam[8000].sum(axis=1))) < 1e-3
+    # in the volume: the exponent across shells is zero, the other two are the shell's
+    l3 = dynamics.lyapunov_3d(pts[:4], eps, eps, tz, tx, 2000).exponents
+    np.testing.assert_allclose(np.sort(l3, axis=1)[:, 1], 0.0, atol=2e-3)
+    np.testing.assert_allclose(l3[:, 0], lam[2000][:4, 0], rtol=0.02)
+
+
+def test_ftle_matches_direct_jacobian_product():
+    rbar, eps, tz, tx, n = 0.5, 0.15, 45 * DEG, 65 * DEG, 4
+    pts = np.asarray(shells.shell_point(np.array([0.4, -1.2, 2.5]), np.array([-0.45, -0.3, -0.2]),
+                                        rbar))
+    f = dynamics.ftle(pts, eps, tz, tx, n)
+    J = np.asarray(dynamics.period_map_jacobian(pts, eps, eps, tz, tx, n))
+    E = np.stack([np.asarray(dynamics.tangent_basis(jnp.asarray(p), eps)) for p in pts])
+    s = np.linalg.svd(J @ E, compute_uv=False)[:, 0]
+    np.testing.assert_allclose(f, np.log(s) / n, rtol=1e-9)
+
+
+def _spread(orbit, rbar, eps, tz, tx, r0, periods):
+    """Max distance of 8 tracers started at distance `r0` from the periodic point
+    `center = orbit[0]` (period `k = len(orbit)`) on the shell from its orbit point at the
+    same phase (`P^n(center) = orbit[n mod k]`), over `periods` periods."""
+    center = orbit[0]
+    B = np.asarray(dynamics.tangent_basis(jnp.asarray(center), eps))
+    a = np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    p = center + r0 * (B[:, :1] * np.cos(a) + B[:, 1:] * np.sin(a)).T
+    p *= rbar / np.linalg.norm(p, axis=1, keepdims=True)  # back on the sphere
+    traj = np.asarray(exact.trajectory(p, eps, eps, tz, tx, periods))
+    ref = orbit[np.arange(periods + 1) % len(orbit)][:, None, :]
+    return np.linalg.norm(traj - ref, axis=-1).max()
+
+
+def test_periodic_points_180_180():
+    """(180, 180) deg, Rbar 0.62, eps 0.15 (paper Fig. 3a): a period-1 elliptic point
+    inside its unmixed island; tracers near it stay near, tracers near a hyperbolic one
+    leave."""
+    rbar, eps, tz, tx = 0.62, 0.15, 180 * DEG, 180 * DEG
+    pp = dynamics.periodic_points(rbar, eps, tz, tx, period=1, seeds=12)
+    assert len(pp.points) >= 1
+    img = np.asarray(exact.period_map(pp.points, eps, eps, tz, tx, 1))
+    assert np.linalg.norm(img - pp.points, axis=1).max() < 1e-10
+    np.testing.assert_allclose(np.linalg.norm(pp.points, axis=1), rbar, atol=1e-12)
+    np.testing.assert_allclose(pp.det, 1.0, atol=1e-8)
+    assert np.all(pp.points[:, 1] <= float(shells.y_c(rbar, eps)))
+    assert "elliptic" in set(pp.kind)
+    k = list(pp.kind).index("elliptic")
+    e = pp.points[k]
+    assert _spread(pp.orbit[k], rbar, eps, tz, tx, 1e-3, 300) < 1e-2
+    # the linearisation at an elliptic point does not grow: Lyapunov exponent ~ 0
+    assert abs(dynamics.lyapunov(e, eps, tz, tx, 2000).exponents[0]) < 5e-3
+    if "hyperbolic" in set(pp.kind):
+        k = list(pp.kind).index("hyperbolic")
+        assert _spread(pp.orbit[k], rbar, eps, tz, tx, 1e-3, 300) > 5e-2
+
+
+def test_periodic_points_85_85_period_two():
+    """(85, 85) deg, Rbar 0.4, eps 0.05 (paper Fig. 5a): period-2 elliptic points."""
+    rbar, eps, tz, tx = 0.4, 0.05, 85 * DEG, 85 * DEG
+    pp = dynamics.periodic_points(rbar, eps, tz, tx, period=2, seeds=12)
+    assert "elliptic" in set(pp.kind)
+    assert pp.residual.max() < 1e-10
+    img2 = np.asarray(exact.period_map(pp.points, eps, eps, tz, tx, 2))
+    img1 = np.asarray(exact.period_map(pp.points, eps, eps, tz, tx, 1))
+    assert np.linalg.norm(img2 - pp.points, axis=1).max() < 1e-10
+    assert np.linalg.norm(img1 - pp.points, axis=1).min() > 1e-6  # prime period 2
+    k = list(pp.kind).index("elliptic")
+    assert _spread(pp.orbit[k], rbar, eps, tz, tx, 1e-3, 200) < 2e-2
+    # classification agrees with the Jacobian's eigenvalues: on the unit circle
+    np.testing.assert_allclose(np.abs(pp.eigenvalues[k]), 1.0, atol=1e-8)
+
+
+def test_classify_and_input_checks():
+    assert dynamics.classify(1.0) == "elliptic"
+    assert dynamics.classify(-2.5) == "hyperbolic"
+    assert dynamics.classify(2.0) == "parabolic"
+    with pytest.raises(ValueError):
+        dynamics.periodic_points(0.1, 0.15, 1.0, 1.0)
+    with pytest.raises(ValueError):
+        dynamics.lyapunov(np.array([0.0, 0.5, 0.0]), 0.15, 1.0, 1.0, 10)
+    with pytest.raises(ValueError):
+        dynamics.ftle(np.array([0.0, -0.5, 0.0]), 0.15, 1.0, 1.0, 0)
