@@ -1,0 +1,219 @@
+"""The eight example cases of the seed paper (Figs. 2, 4, 5, 7): panels and a table.
+
+For each case of `shared/MODEL.md` (theta_z, theta_x, Rbar at eps 0.15 and 0.05) this
+computes, with the exact map and MODEL.md's conventions (N = 14, M = 10, 19,600 tracers,
+p = 200 periods as in the study):
+
+- `I(0..200)` and the tau-bias fit (tau, bias, R^2, RMSE, status), the fraction of tracers
+  left out (in the flowing layer) at the samples, and for comparison the fit over the first
+  100 periods (the paper's figures show 100 iterations);
+- a panel per case (mixing pattern after 100 periods with 313,600 tracers, Poincare
+  section of 16 seeds over 1,000 periods, I(n) with its fit) in `validation/figures/`;
+- `validation/results/cases.json` and the Markdown table `validation/results/cases.md`,
+  with the paper's stated behaviour beside our numbers and a plain verdict per case.
+
+The verdict criteria are fixed here, before looking at the numbers, from the paper's
+words: "mixes quickly/completely, bias almost 0" -> bias < 0.05; "mixes slowly but
+eventually homogenises most of the mixture" -> bias < 0.05 and tau > 10; "KAM islands,
+bias significant" -> bias > 0.1; "mixes to some extent but not completely, bias 0.15"
+-> |bias - 0.15| < 0.05. Nothing in the conventions is tuned to match.
+
+Usage: `python validation/fig_cases.py [--quick] [--no-figures]` (`--quick`: 40 periods,
+M = 6, small pictures; for trying the script, not for the committed results).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import subprocess
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+import tumbler_ode
+from tumbler_ode import mixing, plotting
+
+HERE = Path(__file__).resolve().parent
+FIGURES = HERE / "figures"
+RESULTS = HERE / "results"
+
+#: (figure, theta_z deg, theta_x deg, Rbar, eps, the paper's words, criterion, test)
+CASES = [
+    ("Fig. 2(a)", 30, 5, 0.9, 0.15,
+     "mixes to some extent but not completely after 100 iterations, relatively large bias "
+     "of 0.15; 'lots of cutting but no shuffling'; Poincare section shows a great deal of "
+     "regularity",
+     "|bias - 0.15| < 0.05", lambda f: abs(f["bias"] - 0.15) < 0.05),
+    ("Fig. 2(b)", 45, 65, 0.5, 0.15,
+     "mixes quickly and completely: smaller tau than Fig. 2(a) and a bias of almost 0; "
+     "Poincare section shows no regularity",
+     "bias < 0.05", lambda f: f["bias"] < 0.05),
+    ("Fig. 4(a)", 180, 180, 0.62, 0.15,
+     "period-one KAM islands: bias significant, tau not very large (a chaotic sea between "
+     "the islands is quickly homogenised)",
+     "bias > 0.1", lambda f: f["bias"] > 0.1),
+    ("Fig. 4(b)", 355, 180, 0.88, 0.15,
+     "mixes very slowly but eventually homogenises most of the mixture; no KAM islands "
+     "('suboptimal' re-orientation, theta_z near 360 deg)",
+     "bias < 0.05 and tau > 10", lambda f: f["bias"] < 0.05 and f["tau"] > 10),
+    ("Fig. 5(a)", 30, 180, 0.71, 0.05,
+     "thin-layer example of 'lots of cutting but no shuffling' (small theta_z): incomplete "
+     "mixing, regular Poincare section",
+     "bias > 0.1", lambda f: f["bias"] > 0.1),
+    ("Fig. 5(b)", 305, 55, 0.23, 0.05,
+     "fully chaotic: mixes, no KAM islands or other barriers; Poincare section without "
+     "regularity",
+     "bias < 0.05", lambda f: f["bias"] < 0.05),
+    ("Fig. 7(a)", 85, 85, 0.4, 0.05,
+     "period-two KAM islands: bias significant, tau not very large",
+     "bias > 0.1", lambda f: f["bias"] > 0.1),
+    ("Fig. 7(b)", 355, 205, 0.88, 0.05,
+     "mixes very slowly but eventually homogenises most of the mixture; no KAM islands",
+     "bias < 0.05 and tau > 10", lambda f: f["bias"] < 0.05 and f["tau"] > 10),
+]
+
+
+def _git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=HERE, text=True,
+                              capture_output=True, check=True).stdout.strip()
+    except Exception:  # pragma: no cover
+        return "unknown"
+
+
+def _fit_dict(fit):
+    return {k: (float(v) if isinstance(v, float | np.floating) else str(v))
+            for k, v in fit._asdict().items()}
+
+
+def compute(periods=200, N=14, M=10):
+    """Intensity curves of the eight cases (one batched, compiled call) and their fits."""
+    deg = np.pi / 180.0
+    tz = np.array([c[1] for c in CASES]) * deg
+    tx = np.array([c[2] for c in CASES]) * deg
+    rb = np.array([c[3] for c in CASES], dtype=np.float64)
+    ep = np.array([c[4] for c in CASES], dtype=np.float64)
+    t0 = time.perf_counter()
+    I, left = mixing.intensity_curve_batch(tz, tx, rb, ep, periods=periods, N=N, M=M)
+    I, left = np.asarray(I), np.asarray(left)
+    wall = time.perf_counter() - t0
+    fits = mixing.fit_tau_bias(I)
+    fits100 = mixing.fit_tau_bias(I, periods=min(100, periods))
+    return I, left, fits, fits100, wall
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="40 periods, M = 6, small pictures")
+    ap.add_argument("--no-figures", action="store_true", help="numbers only")
+    args = ap.parse_args(argv)
+    periods, M = (40, 6) if args.quick else (200, 10)
+    N = 14
+    pattern_M, poincare_periods = (12, 200) if args.quick else (40, 1000)
+    suffix = "_quick" if args.quick else ""
+
+    I, left, fits, fits100, wall = compute(periods, N, M)
+    T = N * N * M * M
+    rows = []
+    for i, (figref, a_z, a_x, rbar, eps, words, crit, test) in enumerate(CASES):
+        f = {k: (v[i].item() if hasattr(v[i], "item") else v[i])
+             for k, v in fits._asdict().items()}
+        f100 = {k: (v[i].item() if hasattr(v[i], "item") else v[i])
+                for k, v in fits100._asdict().items()}
+        agrees = bool(test(f))
+        rows.append(dict(
+            figure=figref, theta_z_deg=a_z, theta_x_deg=a_x, rbar=rbar, eps=eps,
+            N=N, M=M, periods=periods,
+            tau=f["tau"], bias=f["bias"], r2=f["r2"], rmse=f["rmse"], status=f["status"],
+            fit_message=f["message"],
+            fit_100=dict(tau=f100["tau"], bias=f100["bias"], r2=f100["r2"],
+                         rmse=f100["rmse"], status=f100["status"]),
+            left_out_fraction_mean=float(left[i, 1:].mean() / T),
+            left_out_fraction_final=float(left[i, -1] / T),
+            I=[float(v) for v in I[i]], left_out=[int(v) for v in left[i]],
+            paper_statement=words, criterion=crit, agrees_with_paper=agrees,
+        ))
+
+    if not args.no_figures:
+        for i, r in enumerate(rows):
+            deg = np.pi / 180.0
+            curve = mixing.IntensityCurve(I[i], left[i], T, r["theta_z_deg"] * deg,
+                                          r["theta_x_deg"] * deg, r["rbar"], r["eps"], N, M,
+                                          "exact")
+            panel = plotting.case_panel(
+                r["theta_z_deg"] * deg, r["theta_x_deg"] * deg, r["rbar"], r["eps"],
+                curve=curve, pattern_M=pattern_M, poincare_periods=poincare_periods,
+                title=(rf"{r['figure']} of the paper: $\theta_z$ = {r['theta_z_deg']}°, "
+                       rf"$\theta_x$ = {r['theta_x_deg']}°, $\bar R$ = {r['rbar']}, "
+                       rf"$\epsilon$ = {r['eps']}"),
+            )
+            stem = (f"case_{i + 1}_tz{r['theta_z_deg']}_tx{r['theta_x_deg']}"
+                    f"_R{r['rbar']}_eps{r['eps']}{suffix}")
+            paths = plotting.save_figure(panel.figure, FIGURES / stem)
+            r["figures"] = [str(p.relative_to(HERE.parent)) for p in paths]
+            print(f"wrote {', '.join(r['figures'])}")
+
+    meta = dict(
+        description="Eight example cases of the seed paper (Figs. 2, 4, 5, 7), exact map, "
+                    "MODEL.md conventions",
+        method="exact", N=N, M=M, periods=periods, n_tracers=T,
+        batch_wall_s=wall, git_commit=_git_commit(),
+        tumbler_ode=tumbler_ode.__version__, jax=jax.__version__,
+        backend=jax.default_backend(), machine=platform.machine(),
+        date=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        rmse_definition="sqrt(SSE / (n_samples - 2)) over n = 0..p",
+        verdict_rule="criterion fixed from the paper's words before computing; see "
+                     "validation/fig_cases.py",
+    )
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / f"cases{suffix}.json").write_text(
+        json.dumps(dict(meta=meta, cases=rows), indent=1) + "\n")
+    md = _markdown(rows, meta)
+    (RESULTS / f"cases{suffix}.md").write_text(md)
+    print(md)
+
+
+def _markdown(rows, meta):
+    out = [
+        f"# The eight example cases (exact map, N = {meta['N']}, M = {meta['M']}, "
+        f"p = {meta['periods']} periods)",
+        "",
+        "Fit `I(n) ~ (I(0) - bias) exp(-n/tau) + bias` over n = 0..p; RMSE = "
+        "sqrt(SSE/(n - 2)); 'left out' = mean fraction of tracers in the flowing layer at "
+        "the samples n >= 1. 'fit 100' = the same fit over n = 0..100 (the paper's figures "
+        "show 100 iterations). Verdict criteria are fixed from the paper's words (see "
+        "`validation/fig_cases.py`).",
+        "",
+        "| case | theta_z, theta_x (deg) | Rbar | eps | tau | bias | [R^2, RMSE] | status "
+        "| left out | fit 100: tau, bias | paper says | criterion | agrees |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        f1 = r["fit_100"]
+        out.append(
+            f"| {r['figure']} | {r['theta_z_deg']}, {r['theta_x_deg']} | {r['rbar']} | "
+            f"{r['eps']} | {r['tau']:.3g} | {r['bias']:.3f} | [{r['r2']:.4f}, "
+            f"{r['rmse']:.4f}] | {r['status']} | {100 * r['left_out_fraction_mean']:.1f}% | "
+            f"{f1['tau']:.3g}, {f1['bias']:.3f} | {r['paper_statement']} | {r['criterion']} "
+            f"| {'yes' if r['agrees_with_paper'] else '**NO**'} |"
+        )
+    bad = [r for r in rows if not r["agrees_with_paper"]]
+    out.append("")
+    if bad:
+        out.append("Disagreements with the paper's statements:")
+        for r in bad:
+            out.append(f"- {r['figure']} ({r['theta_z_deg']}, {r['theta_x_deg']}, "
+                       f"Rbar {r['rbar']}, eps {r['eps']}): we find tau = {r['tau']:.3g}, "
+                       f"bias = {r['bias']:.3f}; the paper says: {r['paper_statement']}.")
+    else:
+        out.append("All eight cases agree with the paper's stated behaviour.")
+    out.append("")
+    return "\n".join(out)
+
+
+if __name__ == "__main__":
+    main()
