@@ -366,7 +366,7 @@ def _local_cluster(n_workers, threads_per_worker):
     # Each task holds one JAX call; dask's own threads stay at 1 per worker so that one
     # worker never runs two tasks (and two XLA thread pools) at once.
     return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                        dashboard_address=None, env=env, memory_limit="1.5GiB",
+                        dashboard_address=":0", env=env, memory_limit="1.5GiB",
                         silence_logs=40)
 
 

@@ -1,0 +1,242 @@
+"""The parametric study: Dask execution, the resumable zarr store, figures and findings.
+
+Tiny sweeps (2 eps x 2 x 2 angles x 2 shells, 5 periods, N = 4, M = 3) on a real
+LocalCluster (2 worker processes, shared by the module), on 1 worker and in process;
+the store must be the same bit for bit whatever executes it, a cell must equal
+`mixing.intensity_curve`, and a resumed sweep must equal an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+xr = pytest.importorskip("xarray")
+pytest.importorskip("zarr")
+pytest.importorskip("dask.distributed")
+
+from tumbler_ode import cli, mixing, store, study, study_plots  # noqa: E402
+
+TINY = dict(eps=[0.15, 0.05], theta_z_deg=[5, 30], theta_x_deg=[30, 55], n_shells=2,
+            periods=5, N=4, M=3)
+
+
+@pytest.fixture(scope="module")
+def params():
+    return study.study_params(**TINY)
+
+
+@pytest.fixture(scope="module")
+def client():
+    from dask.distributed import Client
+
+    cluster = study._local_cluster(2, 1)
+    c = Client(cluster)
+    yield c
+    c.close()
+    cluster.close()
+
+
+@pytest.fixture(scope="module")
+def reference_store(tmp_path_factory, params):
+    """The tiny sweep, uninterrupted, in process (no cluster)."""
+    path = tmp_path_factory.mktemp("study") / "ref.zarr"
+    s = study.run_study(path, params, scheduler="none", progress=False)
+    assert s.complete and s.runs_computed == params.n_runs == 16
+    return path
+
+
+def _science(path):
+    """The store as a Dataset without the creation time stamp."""
+    ds = study.load_study(path).load()
+    ds.attrs.pop("created_utc")
+    return ds
+
+
+def test_store_opens_in_xarray(reference_store, params):
+    ds = xr.open_zarr(str(reference_store), consolidated=False)
+    assert dict(ds.sizes) == {"eps": 2, "theta_z": 2, "theta_x": 2, "shell": 2, "period": 6}
+    assert ds["I"].dims == ("eps", "theta_z", "theta_x", "shell", "period")
+    assert ds["rbar"].dims == ("eps", "shell")
+    np.testing.assert_allclose(ds["rbar"].values, [[0.25, 0.95], [0.15, 0.95]])
+    assert bool(ds["done"].all())
+    # even N: every bin starts all gray or all black (MODEL.md), so I(0) = 1 exactly
+    assert np.all(ds["I"].values[..., 0] == 1.0)
+    assert ds["fit_status"].dtype == np.int8 and ds["left_out"].dtype == np.int32
+    assert store.read_store_params(reference_store) == params.to_dict()
+
+
+def test_two_workers_give_the_same_store(reference_store, params, client, tmp_path):
+    s = study.run_study(tmp_path / "two.zarr", params, client=client, progress=False)
+    assert s.workers == 2 and s.complete and s.runs_computed == 16
+    assert s.maps == 16 * params.maps_per_run and s.peak_rss_bytes > 0
+    xr.testing.assert_identical(_science(tmp_path / "two.zarr"), _science(reference_store))
+
+
+def test_one_worker_gives_the_same_store(reference_store, params, tmp_path):
+    s = study.run_study(tmp_path / "one.zarr", params, scheduler="local", n_workers=1,
+                        progress=False)
+    assert s.workers == 1 and s.complete
+    xr.testing.assert_identical(_science(tmp_path / "one.zarr"), _science(reference_store))
+
+
+def test_cell_equals_intensity_curve(reference_store):
+    ds = study.load_study(reference_store).load()
+    ie, iz, ix, s = 1, 1, 1, 0  # eps 0.05, theta (30, 55) deg, Rbar 0.15
+    eps, rbar = float(ds.eps[ie]), float(ds.rbar[ie, s])
+    tz, tx = np.deg2rad(float(ds.theta_z[iz])), np.deg2rad(float(ds.theta_x[ix]))
+    ref = mixing.intensity_curve(tz, tx, rbar, eps, periods=5, N=4, M=3)
+    np.testing.assert_allclose(ds["I"].values[ie, iz, ix, s], ref.I, rtol=1e-12, atol=1e-14)
+    np.testing.assert_array_equal(ds["left_out"].values[ie, iz, ix, s], ref.left_out)
+    assert not np.allclose(ref.I[1:], 1.0)  # the cell really mixes (not a trivial curve)
+    fit = mixing.fit_tau_bias(ref.I)
+    np.testing.assert_allclose(ds["tau"].values[ie, iz, ix, s], fit.tau, rtol=1e-9)
+    np.testing.assert_allclose(ds["bias"].values[ie, iz, ix, s], fit.bias, rtol=1e-9,
+                               atol=1e-12)
+    code = int(ds["fit_status"].values[ie, iz, ix, s])
+    assert mixing.FIT_STATUSES[code] == fit.status
+
+
+def test_resume_after_stop_and_torn_task(reference_store, params, client, tmp_path):
+    path = tmp_path / "resume.zarr"
+    # stop after 4 runs (2 tasks), on the cluster
+    s1 = study.run_study(path, params, client=client, max_runs=4, progress=False)
+    assert s1.runs_computed == 4 and not s1.complete
+    g = store.create_or_open_store(path, params.to_dict())[0]
+    done = store.done_mask(g)
+    assert done.sum() == 2
+    # a task killed between its data and its done flag: data written, not marked done
+    ie, iz, ix = (int(v) for v in np.argwhere(~done)[0])
+    g["I"][ie, iz, ix] = np.full((2, 6), 7.0)
+    g["tau"][ie, iz, ix] = np.full(2, -1.0)
+    # resume in process: skips the finished tasks, recomputes the torn one
+    s2 = study.run_study(path, params, scheduler="none", progress=False)
+    assert s2.runs_skipped == 4 and s2.runs_computed == 12 and s2.complete
+    xr.testing.assert_identical(_science(path), _science(reference_store))
+    s3 = study.run_study(path, params, scheduler="none", progress=False)
+    assert s3.runs_computed == 0 and s3.complete
+
+
+def test_mismatched_store_is_refused(reference_store, params, tmp_path):
+    other = study.study_params(**{**TINY, "periods": 6})
+    with pytest.raises(ValueError, match=r"other parameters \(periods: store 5 vs requested 6"):
+        study.run_study(reference_store, other, scheduler="none", progress=False)
+    other = study.study_params(**{**TINY, "eps": [0.15]})
+    with pytest.raises(ValueError, match="other parameters.*eps"):
+        study.run_study(reference_store, other, scheduler="none", progress=False)
+    (tmp_path / "junk").mkdir()
+    (tmp_path / "junk" / "file.txt").write_text("x")
+    with pytest.raises(ValueError, match="not a"):
+        study.run_study(tmp_path / "junk", params, scheduler="none", progress=False)
+    with pytest.raises(ValueError, match="does not exist"):
+        study.run_study(tmp_path / "no" / "such.zarr", params, scheduler="none")
+    with pytest.raises(ValueError, match="no study store"):
+        study.load_study(tmp_path / "missing.zarr")
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(eps=[1.2]), "eps"),
+    (dict(eps=[]), "empty"),
+    (dict(eps=[0.15, 0.15]), "repeated"),
+    (dict(theta_z_deg=[-5.0]), ">= 0"),
+    (dict(rbar=[0.1, 0.5]), r"rbar must lie in \(eps, 1\)"),
+    (dict(n_shells=0), "shells"),
+    (dict(periods=0), "periods"),
+    (dict(N=2.5), "N must be"),
+    (dict(method="rk4"), "unknown method"),
+    (dict(solver_opts={"rtol": 1e-8}), "takes no solver options"),
+])
+def test_bad_parameters(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        study.study_params(**{**TINY, **kwargs})
+
+
+def test_bad_run_arguments_and_grid(params, tmp_path):
+    assert study.theta_grid() == study.PAPER_THETA_DEG and len(study.PAPER_THETA_DEG) == 15
+    assert study.theta_grid(0, 90, 360) == (0.0, 90.0, 180.0, 270.0, 360.0)
+    with pytest.raises(ValueError, match="step"):
+        study.theta_grid(5, 0, 355)
+    with pytest.raises(ValueError, match="start"):
+        study.theta_grid(50, 5, 10)
+    with pytest.raises(ValueError, match="scheduler"):
+        study.run_study(tmp_path / "s.zarr", params, scheduler="bogus")
+    with pytest.raises(ValueError, match="max_runs"):
+        study.run_study(tmp_path / "s.zarr", params, scheduler="none", max_runs=-1)
+    assert not (tmp_path / "s.zarr").exists()  # argument errors come before the store
+    # the paper's default study
+    p = study.study_params()
+    assert p.n_runs == 4500 and p.n_tasks == 450
+    assert p.n_runs * p.maps_per_run == pytest.approx(3.528e10, rel=1e-3)
+    np.testing.assert_allclose((p.rbar[0][0], p.rbar[0][-1], p.rbar[1][0]), (0.25, 0.95, 0.15))
+
+
+def test_cli_study_and_plot(reference_store, tmp_path, capsys):
+    path = tmp_path / "cli.zarr"
+    args = ["study", str(path), "--eps", "0.15,0.05", "--theta-z", "5,30", "--theta-x",
+            "30,55", "--shells", "2", "--periods", "5", "--N", "4", "--M", "3",
+            "--scheduler", "none", "--no-progress"]
+    assert cli.main(args) == 0
+    assert "16 runs computed" in capsys.readouterr().out
+    xr.testing.assert_identical(_science(path), _science(reference_store))
+    assert cli.main([*args[:-3], "--periods", "6", "--scheduler", "none"]) == 2
+    assert "other parameters" in capsys.readouterr().err
+    assert cli.main(["study", str(tmp_path / "x.zarr"), "--eps", "0.15,abc"]) == 2
+    assert "comma-separated" in capsys.readouterr().err
+    assert cli.main(["study", str(tmp_path / "x.zarr"), "--theta-step", "0"]) == 2
+    assert cli.main(["study-plot", str(tmp_path / "none.zarr")]) == 2
+
+    out = tmp_path / "report"
+    assert cli.main(["study-plot", str(path), "--out", str(out)]) == 0
+    for name in ("runs.csv", "scatter.png", "statistics.png", "findings.md"):
+        assert (out / name).stat().st_size > 0
+    import pandas as pd
+
+    table = pd.read_csv(out / "runs.csv")
+    ds = study.load_study(path).load()
+    assert len(table) == 16
+    row = table[(table.eps == 0.05) & (table.theta_z_deg == 30) & (table.theta_x_deg == 55)
+                & (table.shell == 1)].iloc[0]
+    np.testing.assert_allclose(row.tau, float(ds.tau.sel(eps=0.05, theta_z=30, theta_x=55)
+                                              .isel(shell=1)), rtol=1e-9)
+    text = (out / "findings.md").read_text()
+    assert "| claim (paper) | measured | agrees |" in text and "PARTIAL" not in text
+
+
+def test_partial_store_is_labelled(params, tmp_path):
+    path = tmp_path / "part.zarr"
+    study.run_study(path, params, scheduler="none", max_runs=6, progress=False)
+    table = study_plots.study_table(path)
+    assert len(table) == 6 and set(table.fit_status) <= set(mixing.FIT_STATUSES)
+    assert "PARTIAL: 6 of 16 runs" in study_plots.findings(path)
+
+
+@pytest.mark.slow
+def test_kill9_loses_no_finished_run(reference_store, tmp_path):
+    """A sweep killed with SIGKILL mid-run resumes to exactly the uninterrupted store."""
+    path = tmp_path / "killed.zarr"
+    cmd = [sys.executable, "-m", "tumbler_ode.cli", "study", str(path), "--eps", "0.15,0.05",
+           "--theta-z", "5,30", "--theta-x", "30,55", "--shells", "2", "--periods", "5",
+           "--N", "4", "--M", "3", "--scheduler", "none", "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        t0 = time.time()
+        while time.time() - t0 < 120:
+            if path.exists():
+                done = store.done_mask(store.create_or_open_store(
+                    path, store.read_store_params(path))[0])
+                if 1 <= done.sum() < done.size:
+                    break
+            time.sleep(0.02)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    params = study.study_params(**TINY)
+    s = study.run_study(path, params, scheduler="none", progress=False)
+    assert s.complete and s.runs_skipped >= 2
+    xr.testing.assert_identical(_science(path), _science(reference_store))
