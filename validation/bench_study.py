@@ -1,0 +1,156 @@
+"""Benchmark: the parametric-study pipeline (Dask + JAX + zarr store) on a reduced sweep.
+
+Measures, in one run:
+
+- the reduced sweep (default: eps 0.15 and 0.05, theta_z in {30, 180}, theta_x in {55, 205}
+  degrees, the paper's 10 shells, N = 14, M = 10, 200 periods: 80 runs, 6.3e8 maps) through
+  `study.run_study` with (a) a LocalCluster of 2 single-threaded workers (the default on
+  this machine), (b) a LocalCluster of 1 worker with 2 XLA threads, (c) no cluster (in
+  process); wall time (cluster start included), compute time (first task to last
+  persisted), maps/s, peak memory of the process tree (client + scheduler + workers);
+- the baseline: a plain NumPy loop over runs (the map of `validation/bench_exact.py`'s
+  NumPy transcription, binning with `np.bincount`), timed on a subset of runs and periods
+  and extrapolated per map (the ratio is per single-rotation map, same machine, same run);
+- a check that the NumPy loop's I(n) equals the store's over the first periods (before
+  chaos separates two correct implementations).
+
+The machine is shared: the 1-minute load average at start and end is recorded; under load
+the numbers are lower bounds of what the pipeline does on an idle machine.
+
+Usage: `python validation/bench_study.py [--periods 200] [--json PATH] [--skip-configs b,c]`
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+import tumbler_ode  # noqa: E402,F401
+from tumbler_ode import shells, study  # noqa: E402
+
+
+def numpy_curve(theta_z_deg, theta_x_deg, rbar, eps, periods, N=14, M=10, seeds=None):
+    """I(0..periods) of one run by a plain NumPy loop (baseline); `seeds`: the tracers
+    and colours (`shells.seed_tracers`, as NumPy arrays), seeded outside the timing."""
+    from bench_exact import numpy_rotate_plane
+
+    pts, gray = seeds if seeds is not None else shells.seed_tracers(rbar, eps, N, M)
+    x, y, z = (np.array(pts[:, i]) for i in range(3))
+    gray = np.asarray(gray)
+    tz, tx = np.deg2rad(theta_z_deg), np.deg2rad(theta_x_deg)
+    yc = float(shells.y_c(rbar, eps))
+
+    def intensity(x, y, z):
+        phi = np.arctan2(x, z)
+        j = np.floor((phi + np.pi) * (N / (2 * np.pi))).astype(np.int64)
+        j = np.where(j >= N, j - N, np.maximum(j, 0))
+        k = np.clip(np.floor((y + rbar) / (yc + rbar) * N).astype(np.int64), 0, N - 1)
+        b = np.where(y <= yc, k * N + j, N * N)
+        n = np.bincount(b, minlength=N * N + 1)[: N * N]
+        g = np.bincount(b, weights=gray, minlength=N * N + 1)[: N * N]
+        occ = n > 0
+        c = g[occ] / n[occ]
+        cm = c.mean()
+        return np.mean((c - cm) ** 2) / (cm * (1 - cm))
+
+    out = [intensity(x, y, z)]
+    for _ in range(periods):
+        x, y = numpy_rotate_plane(x, y, z, eps, tz)
+        z, y = numpy_rotate_plane(z, y, x, eps, tx)
+        out.append(intensity(x, y, z))
+    return np.array(out)
+
+
+def run_config(name, params, **kw):
+    d = Path(tempfile.mkdtemp(prefix="bench_study_"))
+    try:
+        s = study.run_study(d / "s.zarr", params, progress=False, **kw)
+        ds = study.load_study(d / "s.zarr").load()
+    finally:
+        shutil.rmtree(d, ignore_errors=True)
+    r = {"wall_s": s.wall_s, "compute_s": s.compute_s, "runs": s.runs_computed,
+         "maps": s.maps, "maps_per_s": s.maps_per_s, "peak_rss_MiB": s.peak_rss_bytes / 2**20,
+         "workers": s.workers}
+    print(f"[{name}] {s.text()}", flush=True)
+    return r, ds
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--periods", type=int, default=200)
+    ap.add_argument("--numpy-runs", type=int, default=2)
+    ap.add_argument("--numpy-periods", type=int, default=20)
+    ap.add_argument("--skip-configs", default="", help="comma list of a,b,c to skip")
+    ap.add_argument("--json", default=str(HERE / "study" / "bench_study.json"))
+    args = ap.parse_args(argv)
+    skip = set(filter(None, args.skip_configs.split(",")))
+
+    params = study.study_params(eps=[0.15, 0.05], theta_z_deg=[30, 180],
+                                theta_x_deg=[55, 205], periods=args.periods)
+    res = {"machine": platform.platform(), "cpu_count": os.cpu_count(),
+           "loadavg_start": os.getloadavg()[0], "utc_start": time.strftime("%H:%M:%SZ",
+                                                                          time.gmtime()),
+           "sweep": {"eps": list(params.eps), "theta_z_deg": list(params.theta_z_deg),
+                     "theta_x_deg": list(params.theta_x_deg), "shells": params.shape[3],
+                     "periods": params.periods, "N": params.N, "M": params.M,
+                     "runs": params.n_runs, "maps": params.n_runs * params.maps_per_run}}
+    ds = None
+    configs = {"a": ("2 workers x 1 thread", dict(scheduler="local", n_workers=2,
+                                                   threads_per_worker=1)),
+               "b": ("1 worker x 2 threads", dict(scheduler="local", n_workers=1,
+                                                   threads_per_worker=2)),
+               "c": ("in process", dict(scheduler="none"))}
+    for key, (name, kw) in configs.items():
+        if key in skip:
+            continue
+        res[name], ds_k = run_config(name, params, **kw)
+        if ds is not None:
+            res[name]["identical_to_first"] = bool(
+                ds_k.drop_attrs().identical(ds.drop_attrs()))
+        ds = ds_k if ds is None else ds
+
+    # NumPy loop over runs: a subset, extrapolated per map
+    P = args.numpy_periods
+    runs = [(30.0, 55.0, float(params.rbar[0][s]), 0.15) for s in range(args.numpy_runs)]
+    seeds = [tuple(np.asarray(a) for a in shells.seed_tracers(r[2], r[3], params.N, params.M))
+             for r in runs]
+    t0 = time.perf_counter()
+    curves = [numpy_curve(*r, periods=P, seeds=sd) for r, sd in zip(runs, seeds, strict=True)]
+    t_np = time.perf_counter() - t0
+    maps_np = len(runs) * params.maps_per_run // params.periods * P
+    res["numpy_loop"] = {"runs": len(runs), "periods": P, "maps": maps_np, "seconds": t_np,
+                         "maps_per_s": maps_np / t_np,
+                         "extrapolated_full_default_study_s":
+                             3.528e10 / (maps_np / t_np),
+                         "note": "subset of runs and periods, extrapolated per map"}
+    print(f"[numpy loop] {len(runs)} runs x {P} periods: {t_np:.1f} s, "
+          f"{maps_np / t_np:.3g} maps/s", flush=True)
+    if ds is not None:
+        k = 5
+        ref = ds["I"].sel(eps=0.15, theta_z=30.0, theta_x=55.0).values[: len(runs), : k + 1]
+        diff = float(np.max(np.abs(np.stack(curves)[:, : k + 1] - ref)))
+        res["numpy_vs_store_max_abs_diff_I_first_5_periods"] = diff
+        print(f"[check] NumPy loop vs store, I(0..{k}): max |diff| = {diff:.3g}")
+        for name in [c[0] for c in configs.values()]:
+            if name in res:
+                res[name]["speedup_vs_numpy_loop"] = res[name]["maps_per_s"] / (maps_np / t_np)
+    res["loadavg_end"] = os.getloadavg()[0]
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
+    print(json.dumps(res, indent=2))
+
+
+if __name__ == "__main__":
+    main()
