@@ -269,6 +269,8 @@ def check_points(points, tol: float = DOMAIN_TOL, name: str = "points"):
 
 
 def _first(mask):
+    if np.ndim(mask) == 0:  # a single point of shape (3,)
+        return 0
     idx = np.argwhere(mask)[0]
     return tuple(int(k) for k in idx) if len(idx) > 1 else int(idx[0])
 
