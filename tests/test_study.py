@@ -240,3 +240,23 @@ def test_kill9_loses_no_finished_run(reference_store, tmp_path):
     s = study.run_study(path, params, scheduler="none", progress=False)
     assert s.complete and s.runs_skipped >= 2
     xr.testing.assert_identical(_science(path), _science(reference_store))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method, opts", [("diffrax", {"rtol": 1e-10, "atol": 1e-12}),
+                                          ("scipy", {"rtol": 1e-10, "atol": 1e-12})])
+def test_integrated_method_matches_exact(method, opts, tmp_path):
+    """An integrated sweep gives the exact sweep's I(n) over a few periods (before chaos
+    separates them): the same tracers fall into the same bins."""
+    kw = dict(eps=[0.15], theta_z_deg=[30], theta_x_deg=[55], rbar=[0.5, 0.8], periods=3,
+              N=2, M=3)
+    ex = study.run_study(tmp_path / "ex.zarr", study.study_params(**kw), scheduler="none",
+                         progress=False)
+    it = study.run_study(tmp_path / "it.zarr", study.study_params(**kw, method=method,
+                                                                    solver_opts=opts),
+                         scheduler="none", progress=False)
+    assert ex.complete and it.complete
+    a, b = study.load_study(tmp_path / "ex.zarr"), study.load_study(tmp_path / "it.zarr")
+    np.testing.assert_allclose(b["I"].values, a["I"].values, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(b["left_out"].values, a["left_out"].values)
+    assert store.read_store_params(tmp_path / "it.zarr")["solver_opts"] == opts
