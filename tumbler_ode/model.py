@@ -247,32 +247,34 @@ def check_points(points, tol: float = DOMAIN_TOL, name: str = "points"):
     p = np.asarray(points, dtype=np.float64)
     if p.ndim == 0 or p.shape[-1] != 3:
         raise ValueError(f"{name} must have shape (..., 3), got shape {p.shape}")
-    bad = ~np.isfinite(p).all(axis=-1)
+    lead = p.shape[:-1]
+    flat = p.reshape(-1, 3)
+
+    def where(mask):
+        k = int(np.argmax(mask))
+        if not lead:
+            return "(single point)", flat[k]
+        idx = np.unravel_index(k, lead)
+        i = int(idx[0]) if len(idx) == 1 else tuple(int(j) for j in idx)
+        return f"index {i}", flat[k]
+
+    bad = ~np.isfinite(flat).all(axis=-1)
     if bad.any():
-        i = _first(bad)
-        raise ValueError(f"{name} contain NaN or inf: index {i} is {p[i].tolist()}")
-    r = np.linalg.norm(p, axis=-1)
+        i, v = where(bad)
+        raise ValueError(f"{name} contain NaN or inf: {i} is {v.tolist()}")
+    r = np.linalg.norm(flat, axis=-1)
     bad = r > 1.0 + tol
     if bad.any():
-        i = _first(bad)
+        i, v = where(bad)
         raise ValueError(
-            f"{name} outside the tumbler (|p| > 1): index {i} is {p[i].tolist()} "
-            f"with |p| = {r[i]:.17g}"
+            f"{name} outside the tumbler (|p| > 1): {i} is {v.tolist()} "
+            f"with |p| = {np.linalg.norm(v):.17g}"
         )
-    bad = p[..., 1] > tol
+    bad = flat[:, 1] > tol
     if bad.any():
-        i = _first(bad)
-        raise ValueError(
-            f"{name} above the free surface (y > 0): index {i} is {p[i].tolist()}"
-        )
+        i, v = where(bad)
+        raise ValueError(f"{name} above the free surface (y > 0): {i} is {v.tolist()}")
     return points
-
-
-def _first(mask):
-    if np.ndim(mask) == 0:  # a single point of shape (3,)
-        return 0
-    idx = np.argwhere(mask)[0]
-    return tuple(int(k) for k in idx) if len(idx) > 1 else int(idx[0])
 
 
 def check_eps(eps, name: str = "eps"):
