@@ -180,6 +180,149 @@ def study_plot_cmd(
 # --- end study, study-plot ---
 
 
+# --- lyapunov, periodic-points, ftle (issue 8: dynamics; owner: tumbler_ode/dynamics.py) ---
+
+
+def _shell_seed_points(rbar: float, eps: float, n: int):
+    """`n` points spread evenly in area over the bulk zone of shell `rbar` (Fibonacci)."""
+    from . import shells
+
+    shells.check_rbar(rbar, eps)
+    k = np.arange(n) + 0.5
+    yc = float(shells.y_c(rbar, eps))
+    y = -rbar + (yc + rbar) * k / n
+    phi = np.mod(k * np.pi * (3.0 - np.sqrt(5.0)) + np.pi, 2 * np.pi) - np.pi
+    return np.asarray(shells.shell_point(phi, y, rbar))
+
+
+@app.command("lyapunov")
+def lyapunov_cmd(
+    theta_z_deg: Annotated[float, typer.Option(help="Rotation angle about z, degrees.")] = 305.0,
+    theta_x_deg: Annotated[float, typer.Option(help="Rotation angle about x, degrees.")] = 55.0,
+    rbar: Annotated[float, typer.Option(help="Shell label (symmetric case).")] = 0.23,
+    eps: Annotated[float, typer.Option(help="Layer depth (both rotations).")] = 0.05,
+    eps_z: Annotated[float | None, typer.Option(help="z layer depth (volume mode).")] = None,
+    eps_x: Annotated[float | None, typer.Option(help="x layer depth (volume mode).")] = None,
+    point: Annotated[list[str] | None, typer.Option(
+        "--point", help="Start point 'x,y,z' (repeat); default: --seeds points on the shell.")
+    ] = None,
+    seeds: Annotated[int, typer.Option(help="Points spread over the shell's bulk zone.")] = 8,
+    periods: Annotated[int, typer.Option(help="Periods averaged over.")] = 2000,
+    transient: Annotated[int, typer.Option(help="Periods discarded first.")] = 0,
+) -> None:
+    """Lyapunov exponents per period (QR method): on the shell through each point
+    (symmetric case), or the three exponents in the volume when --eps-z/--eps-x differ."""
+    from . import dynamics
+
+    ez = eps if eps_z is None else eps_z
+    ex = eps if eps_x is None else eps_x
+    if seeds < 1:
+        raise CLIError(f"--seeds must be >= 1, got {seeds}")
+    pts = (np.array([parse_point(p) for p in point]) if point
+           else _shell_seed_points(rbar, ez, seeds))
+    tz, tx = np.deg2rad(theta_z_deg), np.deg2rad(theta_x_deg)
+    if ez == ex:
+        res = dynamics.lyapunov(pts, ez, tz, tx, periods, transient)
+        mode = "on shells (tangent plane)"
+    else:
+        res = dynamics.lyapunov_3d(pts, ez, ex, tz, tx, periods, transient)
+        mode = "in the volume"
+    typer.echo(f"Lyapunov exponents per period {mode}: theta_z = {theta_z_deg:g} deg, "
+               f"theta_x = {theta_x_deg:g} deg, eps_z = {ez:g}, eps_x = {ex:g}, "
+               f"{periods} periods after {transient}")
+    k = res.exponents.shape[-1]
+    head = " ".join(f"{'lambda_' + str(i + 1):>12}" for i in range(k))
+    typer.echo(f"{'point':>5} {'x':>10} {'y':>10} {'z':>10} {head} {'sum':>10}")
+    for i, (p, lam) in enumerate(zip(pts, res.exponents, strict=True)):
+        vals = " ".join(f"{v:>12.6f}" for v in lam)
+        typer.echo(f"{i:>5} {p[0]:>10.6f} {p[1]:>10.6f} {p[2]:>10.6f} {vals} "
+                   f"{lam.sum():>10.2e}")
+    lam1 = res.exponents[:, 0]
+    typer.echo(f"largest exponent: mean {lam1.mean():.6f}, min {lam1.min():.6f}, "
+               f"max {lam1.max():.6f}")
+
+
+@app.command("periodic-points")
+def periodic_points_cmd(
+    theta_z_deg: Annotated[float, typer.Option(help="Rotation angle about z, degrees.")] = 180.0,
+    theta_x_deg: Annotated[float, typer.Option(help="Rotation angle about x, degrees.")] = 180.0,
+    rbar: Annotated[float, typer.Option(help="Shell label.")] = 0.62,
+    eps: Annotated[float, typer.Option(help="Layer depth (both rotations).")] = 0.15,
+    period: Annotated[list[int] | None, typer.Option(
+        "--period", help="Period k (repeat for several; default 1 and 2).")] = None,
+    seeds: Annotated[int, typer.Option(help="Newton seeds per direction of the chart.")] = 24,
+    tol: Annotated[float, typer.Option(help="Keep points with |P^k(p) - p| below this.")] = 1e-10,
+) -> None:
+    """Period-k points on a shell (Newton from a grid of seeds), with residuals and their
+    class (elliptic / hyperbolic / parabolic from the trace of the 2x2 Jacobian)."""
+    from . import dynamics
+
+    typer.echo(f"periodic points: theta_z = {theta_z_deg:g} deg, theta_x = {theta_x_deg:g} deg, "
+               f"Rbar = {rbar:g}, eps = {eps:g}")
+    typer.echo(f"{'k':>2} {'x':>10} {'y':>10} {'z':>10} {'phi':>9} {'residual':>9} "
+               f"{'trace':>10} {'det-1':>9} {'rot.no':>7} kind")
+    for k in period or [1, 2]:
+        pp = dynamics.periodic_points(rbar, eps, np.deg2rad(theta_z_deg),
+                                      np.deg2rad(theta_x_deg), k, seeds, tol)
+        for i in range(len(pp.points)):
+            x, y, z = pp.points[i]
+            typer.echo(f"{k:>2} {x:>10.6f} {y:>10.6f} {z:>10.6f} {pp.phi_y[i, 0]:>9.5f} "
+                       f"{pp.residual[i]:>9.1e} {pp.trace[i]:>10.5f} {pp.det[i] - 1:>9.1e} "
+                       f"{pp.rotation[i]:>7.4f} {pp.kind[i]}")
+        typer.echo(f"   period {k}: {len(pp.points)} orbit(s) from {pp.n_seeds} seeds "
+                   f"({pp.n_converged} converged)")
+
+
+@app.command("ftle")
+def ftle_cmd(
+    theta_z_deg: Annotated[float, typer.Option(help="Rotation angle about z, degrees.")] = 180.0,
+    theta_x_deg: Annotated[float, typer.Option(help="Rotation angle about x, degrees.")] = 180.0,
+    rbar: Annotated[float, typer.Option(help="Shell label.")] = 0.62,
+    eps: Annotated[float, typer.Option(help="Layer depth (both rotations).")] = 0.15,
+    periods: Annotated[int, typer.Option(help="Number of periods n.")] = 200,
+    n_phi: Annotated[int, typer.Option(help="Grid cells in longitude.")] = 120,
+    n_y: Annotated[int, typer.Option(help="Grid cells in height.")] = 60,
+    out: Annotated[str | None, typer.Option(help="Write the field to this .npz file.")] = None,
+    figure: Annotated[str | None, typer.Option(help="Write a PNG map of the field here.")] = None,
+) -> None:
+    """FTLE field after n periods on a shell's bulk zone (equal-area grid), with the
+    regular (unmixed) area fraction it implies."""
+    from . import dynamics
+
+    if out is not None and not out.endswith(".npz"):
+        raise CLIError(f"--out {out!r}: expected a .npz path")
+    rf = dynamics.regular_fraction(rbar, eps, np.deg2rad(theta_z_deg), np.deg2rad(theta_x_deg),
+                                   periods, n_phi=n_phi, n_y=n_y)
+    f = rf.field.ftle
+    typer.echo(f"FTLE after {periods} periods: theta_z = {theta_z_deg:g} deg, "
+               f"theta_x = {theta_x_deg:g} deg, Rbar = {rbar:g}, eps = {eps:g}, "
+               f"{f.size} grid points")
+    q = np.percentile(f, [5, 25, 50, 75, 95])
+    typer.echo("  percentiles 5/25/50/75/95: " + " ".join(f"{v:.4f}" for v in q))
+    typer.echo(f"  mean {f.mean():.4f}; regular fraction (FTLE < {rf.threshold:.4f}): "
+               f"{rf.regular:.4f}")
+    if out is not None:
+        np.savez(out, phi=rf.field.phi, y=rf.field.y, ftle=f, threshold=rf.threshold)
+        typer.echo(f"  wrote {out}")
+    if figure is not None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(7, 3.2), constrained_layout=True)
+        im = ax.pcolormesh(rf.field.phi, rf.field.y, f, shading="nearest", cmap="magma")
+        fig.colorbar(im, ax=ax, label="FTLE per period")
+        ax.set_xlabel(r"$\varphi$ = atan2(x, z)")
+        ax.set_ylabel("y")
+        fig.savefig(figure, dpi=150)
+        plt.close(fig)
+        typer.echo(f"  wrote {figure}")
+
+
+# --- end lyapunov, periodic-points, ftle ---
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `tumbler-ode` console script; returns the exit code."""
     try:

@@ -588,21 +588,23 @@ class RegularFraction(NamedTuple):
     labels: np.ndarray
 
 
-def regular_fraction(rbar, eps, theta_z, theta_x, periods: int = 40,
+def regular_fraction(rbar, eps, theta_z, theta_x, periods: int = 200,
                      threshold: float | None = None, elliptic=None, n_phi: int = 120,
                      n_y: int = 60) -> RegularFraction:
     """Fraction of shell `rbar`'s bulk zone covered by regular (non-mixing) orbits.
 
     A grid point is regular when its FTLE after `periods` periods is below `threshold`
-    (default `3 * log(periods) / periods`: the FTLE of a regular orbit decays like
-    `log(n)/n` from linear shear, a chaotic one tends to `lambda_1 > 0`). `elliptic`: points
+    (default `2 * log(periods) / periods`, 0.053 for 200 periods: the FTLE of a regular orbit
+    decays like `log(n)/n` from linear shear, a chaotic one tends to `lambda_1 > 0`; the
+    fraction depends on `periods` and `threshold` for weakly chaotic and sticky regions, so
+    report them with it). `elliptic`: points
     `(m, 3)` (e.g. the orbits of elliptic periodic points); the connected regular regions
     of the `(phi, y)` grid (periodic in `phi`) that contain one of them make up `island`.
     """
     from scipy import ndimage
 
     field = ftle_field(rbar, eps, theta_z, theta_x, periods, n_phi, n_y)
-    thr = 3.0 * np.log(periods) / periods if threshold is None else float(threshold)
+    thr = 2.0 * np.log(periods) / periods if threshold is None else float(threshold)
     reg = field.ftle < thr
     lab, nlab = ndimage.label(reg)
     # join labels across the periodic phi boundary
