@@ -180,6 +180,82 @@ def study_plot_cmd(
 # --- end study, study-plot ---
 
 
+# --- mix (issue 4: mixing on invariant shells; owner: tumbler_ode/mixing.py) ---
+
+
+@app.command("mix")
+def mix_cmd(
+    theta_z_deg: Annotated[float, typer.Option(help="Rotation angle about z, degrees.")] = 45.0,
+    theta_x_deg: Annotated[float, typer.Option(help="Rotation angle about x, degrees.")] = 65.0,
+    rbar: Annotated[float, typer.Option(help="Shell label Rbar, in (eps, 1).")] = 0.5,
+    eps: Annotated[float, typer.Option(help="Layer depth of both rotations.")] = 0.15,
+    periods: Annotated[int, typer.Option(help="Periods p of I(n).")] = 200,
+    n_bins: Annotated[int, typer.Option("--N", help="Bins per direction.")] = 14,
+    m_tracers: Annotated[int, typer.Option("--M", help="Tracers per bin and direction.")] = 10,
+    method: Annotated[str, typer.Option(help="exact | diffrax | scipy (integrated).")] = "exact",
+    solver: Annotated[str | None, typer.Option(help="Solver of an integrated method.")] = None,
+    rtol: Annotated[float | None, typer.Option(help="rtol of an integrated method.")] = None,
+    atol: Annotated[float | None, typer.Option(help="atol of an integrated method.")] = None,
+    out: Annotated[str | None, typer.Option(
+        help="Panel file stem (writes .png and .pdf); default mix_tz.._tx.._R.._eps..")] = None,
+    plot: Annotated[bool, typer.Option(help="Write the combined panel.")] = True,
+    pattern_periods: Annotated[int, typer.Option(help="Periods of the pattern.")] = 100,
+    pattern_m: Annotated[int, typer.Option(
+        "--pattern-M", help="Tracers per bin and direction of the pattern.")] = 40,
+    poincare_periods: Annotated[int, typer.Option(help="Periods of the Poincare section.")] = 1000,
+    progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+) -> None:
+    """Intensity of segregation on one shell: print tau, bias, R^2, RMSE; write the panel."""
+    from . import mixing
+
+    for name, v in (("--periods", periods), ("--pattern-periods", pattern_periods),
+                    ("--poincare-periods", poincare_periods)):
+        if v < 0:
+            raise CLIError(f"{name} must be >= 0, got {v}")
+    if plot and (pattern_m < 1 or poincare_periods < 1):
+        raise CLIError("--pattern-M and --poincare-periods must be >= 1")
+    if periods < 2:
+        raise CLIError(f"--periods must be >= 2 for a fit, got {periods}")
+    opts = {}
+    if solver is not None:
+        opts["scipy_method" if method == "scipy" else "solver"] = solver
+    if rtol is not None:
+        opts["rtol"] = rtol
+    if atol is not None:
+        opts["atol"] = atol
+    tz, tx = np.deg2rad(theta_z_deg), np.deg2rad(theta_x_deg)
+    curve = mixing.intensity_curve(tz, tx, rbar, eps, periods=periods, N=n_bins, M=m_tracers,
+                                   method=method, progress=progress, **opts)
+    fit = mixing.fit_tau_bias(curve.I)
+    typer.echo(
+        f"mix: theta_z = {theta_z_deg:g} deg, theta_x = {theta_x_deg:g} deg, Rbar = {rbar:g}, "
+        f"eps = {eps:g}, p = {periods}, N = {n_bins}, M = {m_tracers}, method = {method}"
+    )
+    typer.echo(f"tau    = {fit.tau:.6g}")
+    typer.echo(f"bias   = {fit.bias:.6g}")
+    typer.echo(f"R^2    = {fit.r2:.6g}")
+    typer.echo(f"RMSE   = {fit.rmse:.6g}")
+    typer.echo(f"status = {fit.status} ({fit.message})")
+    lo = 100 * curve.left_out_fraction[1:].mean()
+    typer.echo(f"left out (in the flowing layer): mean {lo:.2f}% of {curve.n_tracers} tracers; "
+               f"I({periods}) = {curve.I[-1]:.6g}")
+    if plot:
+        from . import plotting
+
+        if out is None:
+            out = f"mix_tz{theta_z_deg:g}_tx{theta_x_deg:g}_R{rbar:g}_eps{eps:g}"
+        if progress:
+            typer.echo("drawing the panel (pattern, Poincare section, I(n)) ...", err=True)
+        panel = plotting.case_panel(tz, tx, rbar, eps, curve=curve,
+                                    pattern_periods=pattern_periods, pattern_M=pattern_m,
+                                    poincare_periods=poincare_periods)
+        for p in plotting.save_figure(panel.figure, out):
+            typer.echo(f"wrote {p}")
+
+
+# --- end mix ---
+
+
 # --- lyapunov, periodic-points, ftle (issue 8: dynamics; owner: tumbler_ode/dynamics.py) ---
 
 
@@ -321,6 +397,36 @@ def ftle_cmd(
 
 
 # --- end lyapunov, periodic-points, ftle ---
+
+
+# --- run (issue 7: scenes; owner: tumbler_ode/scenes.py) ---
+
+
+@app.command("run")
+def run_cmd(
+    scene: Annotated[str, typer.Argument(help="A scene file (TOML), e.g. scenes/fig2b.toml.")],
+    out: Annotated[str, typer.Option(help="Output folder: the scene writes OUT/<name>/.")] = "out",
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Print the plan, compute nothing.")
+                       ] = False,
+    set_: Annotated[list[str] | None, typer.Option(
+        "--set", help="Override a key, 'table.key=value' (repeatable).")] = None,
+) -> None:
+    """Validate a scene, plan it, and compute only the outputs it asks for."""
+    from . import scenes
+
+    sc = scenes.load_scene(scene, set_ or ())
+    typer.echo(scenes.format_plan(sc, scenes.plan_scene(sc)))
+    if dry_run:
+        return
+    try:
+        res = scenes.run_scene(sc, out, log=typer.echo)
+    except RuntimeError as e:
+        raise CLIError(f"{sc.source}: run failed (no output written): {e}") from None
+    typer.echo(f"wrote {res.directory}/ ({', '.join(res.files)}) in "
+               f"{res.manifest['timings']['total_s']:.1f} s")
+
+
+# --- end run ---
 
 
 def main(argv: list[str] | None = None) -> int:
