@@ -202,3 +202,49 @@ def test_intensity_curve_rejects_bad_input(kw):
     args.update(kw)
     with pytest.raises(ValueError):
         mixing.intensity_curve(**args)
+
+
+def test_cli_mix_prints_fit(capsys, tmp_path):
+    from tumbler_ode import cli
+
+    argv = ["mix", "--theta-z-deg", "45", "--theta-x-deg", "65", "--rbar", "0.5", "--eps",
+            "0.15", "--periods", "10", "--N", "14", "--M", "5", "--no-progress"]
+    assert cli.main(argv + ["--no-plot"]) == 0
+    text = capsys.readouterr().out
+    vals = {line.split("=")[0].strip(): line.split("=")[1].split()[0]
+            for line in text.splitlines() if line.split("=")[0].strip() in
+            ("tau", "bias", "R^2", "RMSE", "status")}
+    c = mixing.intensity_curve(45 * DEG, 65 * DEG, 0.5, 0.15, periods=10, N=14, M=5)
+    f = mixing.fit_tau_bias(c.I)
+    np.testing.assert_allclose([float(vals[k]) for k in ("tau", "bias", "R^2", "RMSE")],
+                               [f.tau, f.bias, f.r2, f.rmse], rtol=1e-5)
+    assert vals["status"] == f.status
+    # the panel: PNG and PDF are written
+    stem = tmp_path / "panel_R0.5"
+    assert cli.main(argv + ["--out", str(stem), "--pattern-M", "6", "--pattern-periods", "3",
+                            "--poincare-periods", "20"]) == 0
+    png, pdf = tmp_path / "panel_R0.5.png", tmp_path / "panel_R0.5.pdf"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and pdf.read_bytes()[:5] == b"%PDF-"
+    # bad input: one line on stderr, exit code 2
+    capsys.readouterr()
+    assert cli.main(["mix", "--rbar", "0.1", "--eps", "0.15", "--no-plot"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("tumbler-ode: error:") and len(err.strip().splitlines()) == 1
+
+
+def test_plotting_projection_is_equal_area_and_counts_layer():
+    from tumbler_ode import plotting
+
+    rbar, eps = 0.62, 0.15
+    pts, gray = shells.seed_tracers(rbar, eps, 14, 4)
+    X, Z = plotting.lambert_projection(pts, rbar)
+    # equal-area bins map to rings of equal area: rho^2 = 2 Rbar (Rbar + y) is linear in y
+    rho2 = X**2 + Z**2
+    np.testing.assert_allclose(rho2, 2 * rbar * (rbar + np.asarray(pts)[:, 1]), rtol=1e-12)
+    q = np.asarray(exact.period_map(pts, eps, eps, 180 * DEG, 180 * DEG, 3))
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots()
+    hidden = plotting.plot_pattern(ax, q, gray, rbar, eps)
+    plt.close(fig)
+    assert hidden == int(np.asarray(model.in_layer(q, "z", eps)).sum()) > 0

@@ -168,11 +168,13 @@ def study_cmd(
 def study_plot_cmd(
     store: Annotated[str, typer.Argument(help="A study store written by 'tumbler-ode study'.")],
     out: Annotated[str, typer.Option(help="Output directory.")] = "study_out",
+    fit_periods: Annotated[int | None, typer.Option(
+        help="Refit tau, bias over n = 0..FIT_PERIODS from the stored I(n).")] = None,
 ) -> None:
     """Figures, per-run CSV table and findings table from a study store."""
     from . import study_plots
 
-    paths = study_plots.study_report(store, out)
+    paths = study_plots.study_report(store, out, fit_periods)
     for p in paths:
         typer.echo(p)
 

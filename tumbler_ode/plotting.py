@@ -9,7 +9,7 @@ right, `+z` up): a point at height `y` and longitude `phi = atan2(x, z)` goes to
 rings of equal area and a uniform tracer cloud looks uniform. The whole bulk zone is the
 disk `rho <= sqrt(2*Rbar*(Rbar + y_c))`; tracers in the flowing layer are not drawn.
 
-Figures are written as PNG (raster, 200 dpi) and PDF (vector; dense scatter layers are
+Figures are written as PNG (raster, 150 dpi) and PDF (vector; dense scatter layers are
 rasterized inside it at 300 dpi to keep the file small).
 """
 
@@ -126,11 +126,18 @@ def plot_pattern(ax, points, gray, rbar, eps, *, title: str | None = None,
         ax.scatter(X[mask], Z[mask], s=marker_size, c=colour, marker=".", linewidths=0,
                    rasterized=True)
     _disk_axes(ax, rbar, eps, title)
+    from matplotlib.patches import Patch
+
+    handles = [Patch(color=GRAY, label="gray ($x \\geq 0$ at $n = 0$)"),
+               Patch(color=BLACK, label="black"),
+               Patch(facecolor="white", edgecolor="0.5", lw=0.5, label="no tracer")]
+    ax.legend(handles=handles, fontsize=6.5, loc="upper center", bbox_to_anchor=(0.5, -0.2),
+              ncol=3, frameon=False, handlelength=1.0, columnspacing=1.0)
     return int((~bulk).sum())
 
 
 def plot_poincare(ax, iterates, rbar, eps, *, title: str | None = None,
-                  marker_size: float = 0.6):
+                  marker_size: float = 1.0):
     """Draw a Poincare section (iterates of shape `(periods + 1, seeds, 3)`) on `ax`,
     coloured by seed; iterates in the flowing layer are not drawn."""
     it = np.asarray(iterates)
@@ -165,7 +172,7 @@ def plot_intensity(ax, I, fit: mixing.TauBiasFit | None = None, *, M: int | None
     ax.set_ylim(0, 1.05 * max(1.0, float(np.nanmax(I))))
     ax.set_xlabel("period $n$")
     ax.set_ylabel(r"intensity of segregation $\mathcal{I}$")
-    ax.legend(fontsize=7, frameon=False, loc="upper right")
+    ax.legend(fontsize=7, frameon=True, framealpha=0.85, edgecolor="none", loc="best")
     ax.tick_params(labelsize=7)
     if title:
         ax.set_title(title, fontsize=9)
@@ -217,7 +224,7 @@ def case_panel(theta_z, theta_x, rbar, eps, *, periods: int = 200,
     return CasePanel(fig, curve, fit, left)
 
 
-def save_figure(fig, path, formats=("png", "pdf"), dpi: int = 200):
+def save_figure(fig, path, formats=("png", "pdf"), dpi: int = 150):
     """Save `fig` as `path` with each suffix of `formats` (PNG at `dpi`, vector formats with
     rasterized scatter layers at 300 dpi); closes the figure.
 
