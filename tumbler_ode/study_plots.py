@@ -42,12 +42,34 @@ def _open(ds_or_store):
     return ds_or_store
 
 
-def study_table(ds_or_store):
+def _refit(ds, fit_periods):
+    """`(tau, bias, r2, rmse, status code)` arrays refitted over `n = 0..fit_periods`."""
+    from .mixing import FIT_STATUSES, fit_tau_bias
+
+    P = ds.sizes["period"] - 1
+    if not (isinstance(fit_periods, int) and 3 <= fit_periods + 1 <= P + 1):
+        raise ValueError(f"fit_periods must be a whole number in 2..{P}, got {fit_periods!r}")
+    I = ds["I"].values
+    flat = I.reshape(-1, P + 1)[:, : fit_periods + 1]
+    good = np.isfinite(flat).all(axis=1)
+    shp = I.shape[:-1]
+    out = [np.full(flat.shape[0], np.nan) for _ in range(4)]
+    code = np.full(flat.shape[0], -1, np.int8)
+    if good.any():
+        f = fit_tau_bias(flat[good])
+        for a, v in zip(out, (f.tau, f.bias, f.r2, f.rmse), strict=True):
+            a[good] = v
+        code[good] = [FIT_STATUSES.index(str(st)) for st in f.status]
+    return tuple(a.reshape(shp) for a in out) + (code.reshape(shp),)
+
+
+def study_table(ds_or_store, fit_periods: int | None = None):
     """Per-run table of the finished runs of a study (a `pandas.DataFrame`).
 
     Columns: `eps, theta_z_deg, theta_x_deg, shell, rbar, tau, bias, r2, rmse, fit_status`
     (name), `I_final` (`I(p)`), `left_out_mean` (mean fraction of tracers in the flowing
-    layer over `n = 1..p`).
+    layer over `n = 1..p`). `fit_periods`: refit `tau, bias` over `n = 0..fit_periods` from
+    the stored `I(n)` (e.g. 100, the paper's window) instead of the stored fits.
     """
     import pandas as pd
 
@@ -57,10 +79,15 @@ def study_table(ds_or_store):
     params = json.loads(ds.attrs["study_params"])
     n_tracers = params["N"] ** 2 * params["M"] ** 2
     done = ds["done"].values
+    if fit_periods is None:
+        fits = tuple(ds[k].values for k in ("tau", "bias", "r2", "rmse", "fit_status"))
+    else:
+        fits = _refit(ds, fit_periods)
+    tau_a, bias_a, r2_a, rmse_a, code_a = fits
     rows = []
     for ie, iz, ix in np.argwhere(done):
         for s in range(ds.sizes["shell"]):
-            code = int(ds["fit_status"].values[ie, iz, ix, s])
+            code = int(code_a[ie, iz, ix, s])
             left = ds["left_out"].values[ie, iz, ix, s, 1:]
             rows.append({
                 "eps": float(ds["eps"].values[ie]),
@@ -68,10 +95,10 @@ def study_table(ds_or_store):
                 "theta_x_deg": float(ds["theta_x"].values[ix]),
                 "shell": s,
                 "rbar": float(ds["rbar"].values[ie, s]),
-                "tau": float(ds["tau"].values[ie, iz, ix, s]),
-                "bias": float(ds["bias"].values[ie, iz, ix, s]),
-                "r2": float(ds["r2"].values[ie, iz, ix, s]),
-                "rmse": float(ds["rmse"].values[ie, iz, ix, s]),
+                "tau": float(tau_a[ie, iz, ix, s]),
+                "bias": float(bias_a[ie, iz, ix, s]),
+                "r2": float(r2_a[ie, iz, ix, s]),
+                "rmse": float(rmse_a[ie, iz, ix, s]),
                 "fit_status": FIT_STATUSES[code] if code >= 0 else "missing",
                 "I_final": float(ds["I"].values[ie, iz, ix, s, -1]),
                 "left_out_mean": float(left.mean() / n_tracers) if left.size else 0.0,
@@ -92,7 +119,7 @@ def _colours(df):
     return np.clip(rgb, 0.0, 1.0)
 
 
-def scatter_figure(ds_or_store, path=None):
+def scatter_figure(ds_or_store, path=None, fit_periods: int | None = None):
     """tau-bias scatterplots, one panel per `eps`, colour (R, G, B) = (`theta_z/2pi`,
     `theta_x/2pi`, `Rbar`) as in the paper; fits flagged `no_decay` are drawn as crosses
     (their tau is a lower bound). `tau` on a log axis (it spans several decades).
@@ -102,7 +129,7 @@ def scatter_figure(ds_or_store, path=None):
     import matplotlib.pyplot as plt
 
     ds = _open(ds_or_store)
-    df = study_table(ds)
+    df = study_table(ds, fit_periods)
     eps_vals = [float(e) for e in ds["eps"].values]
     fig, axes = plt.subplots(1, len(eps_vals), figsize=(5.2 * len(eps_vals), 4.4),
                              squeeze=False)
@@ -121,8 +148,10 @@ def scatter_figure(ds_or_store, path=None):
         ax.set_ylabel(r"$bias$")
         ax.set_title(rf"$\epsilon_z=\epsilon_x={e:g}$, {len(d)} runs")
     part = _partial_label(ds)
+    window = ds.sizes["period"] - 1 if fit_periods is None else fit_periods
     fig.suptitle(r"$\tau$-$bias$ scatterplots, colour $(\theta_z/2\pi, \theta_x/2\pi, \bar R)$"
-                 + (f"  [{part}]" if part else ""), fontsize=10)
+                 + f", fit over n = 0..{window}" + (f"  [{part}]" if part else ""),
+                 fontsize=10)
     fig.tight_layout()
     if path is not None:
         fig.savefig(path, dpi=130)
@@ -136,7 +165,8 @@ def _rbar_averages(df, e):
             g["tau"].median().values, g["bias"].median().values)
 
 
-def statistics_figure(ds_or_store, path=None, tau_hist_max: float | None = None):
+def statistics_figure(ds_or_store, path=None, tau_hist_max: float | None = None,
+                      fit_periods: int | None = None):
     """Statistics of the scatterplots (paper Fig. 6): per `eps` a row with the histogram of
     tau, the histogram of bias, and the averages of tau (black, solid) and bias (gray,
     dashed) over the angle pairs against `Rbar` (medians thin dotted).
@@ -149,7 +179,7 @@ def statistics_figure(ds_or_store, path=None, tau_hist_max: float | None = None)
     import matplotlib.pyplot as plt
 
     ds = _open(ds_or_store)
-    df = study_table(ds)
+    df = study_table(ds, fit_periods)
     ok = df[np.isfinite(df["tau"])]
     eps_vals = [float(e) for e in ds["eps"].values]
     if tau_hist_max is None:
@@ -184,8 +214,8 @@ def statistics_figure(ds_or_store, path=None, tau_hist_max: float | None = None)
         ax.legend(h1 + h2, l1 + l2, fontsize=7, loc="upper left")
         ax.set_title(rf"$\epsilon={e:g}$: averages over $(\theta_z, \theta_x)$", fontsize=9)
     part = _partial_label(ds)
-    if part:
-        fig.suptitle(part, fontsize=10)
+    window = ds.sizes["period"] - 1 if fit_periods is None else fit_periods
+    fig.suptitle(f"fits over n = 0..{window}" + (f"  [{part}]" if part else ""), fontsize=10)
     fig.tight_layout()
     if path is not None:
         fig.savefig(path, dpi=130)
@@ -200,7 +230,7 @@ def _spearman(a, b):
     return float(spearmanr(a, b).statistic)
 
 
-def findings(ds_or_store) -> str:
+def findings(ds_or_store, fit_periods: int | None = None) -> str:
     """The study's summary against the paper's claims (Markdown).
 
     Claims checked (paper, Sec. 3): (1) the tau distribution's peak moves to larger tau for
@@ -209,7 +239,7 @@ def findings(ds_or_store) -> str:
     `OUTLIER_QUANTILE` of their `eps`; "small angles": both angles `<= SMALL_ANGLE_DEG`.
     """
     ds = _open(ds_or_store)
-    df = study_table(ds)
+    df = study_table(ds, fit_periods)
     ok = df[np.isfinite(df["tau"])]
     eps_vals = sorted({float(e) for e in ds["eps"].values}, reverse=True)  # thick first
     part = _partial_label(ds)
@@ -252,27 +282,36 @@ def findings(ds_or_store) -> str:
         small_out = (out["theta_z_deg"] <= SMALL_ANGLE_DEG) & \
             (out["theta_x_deg"] <= SMALL_ANGLE_DEG)
         base, frac = float(small.mean()), float(small_out.mean()) if len(out) else 0.0
-        tz5 = float((out["theta_z_deg"] == out["theta_z_deg"].min()).mean()) if len(out) else 0
+        tz_min = float(ds["theta_z"].min())
+        tz5 = float((out["theta_z_deg"] == tz_min).mean()) if len(out) else 0.0
         lines.append(
             f"| eps={e:g}: outliers sit at small angles | {len(out)} outliers (tau > "
             f"{qt:.3g} or bias > {qb:.3g}); {100 * frac:.0f}% have both angles <= "
-            f"{SMALL_ANGLE_DEG:g} deg (vs {100 * base:.0f}% of all runs, x{frac / base:.1f}); "
-            f"{100 * tz5:.0f}% have the smallest theta_z | "
-            f"{'yes' if frac > 3 * base else 'no'} |")
+            f"{SMALL_ANGLE_DEG:g} deg (vs {100 * base:.0f}% of all runs"
+            f"{f', x{frac / base:.1f}' if base > 0 else ''}); "
+            f"{100 * tz5:.0f}% have theta_z = {tz_min:g} deg | "
+            f"{'yes' if base > 0 and frac > 3 * base else 'no'} |")
     stat = df["fit_status"].value_counts()
     n = len(df)
+    P = ds.sizes["period"] - 1
+    window = P if fit_periods is None else fit_periods
     head = [f"# Parametric study: findings{' (' + part + ')' if part else ''}", "",
             f"Generated by `tumbler_ode.study_plots.findings` from the study store "
-            f"({n} runs; parameters: see the store's attributes).", ""]
+            f"({n} runs, I(n) for n = 0..{P}; tau-bias fits over n = 0..{window}"
+            f"{'' if fit_periods is None else ', refitted from the stored I(n)'}; "
+            "parameters: see the store's attributes). Outliers: tau or bias above the "
+            f"{100 * OUTLIER_QUANTILE:.0f}th percentile of their eps.", ""]
     tail = ["", "Fit statuses: " + ", ".join(f"{k} {v}" for k, v in stat.items()) + ".",
             f"Median R^2 {float(ok['r2'].median()):.3f}; median RMSE "
             f"{float(ok['rmse'].median()):.3g}." if len(ok) else ""]
     return "\n".join(head + lines + tail) + "\n"
 
 
-def study_report(store, out) -> list[str]:
+def study_report(store, out, fit_periods: int | None = None) -> list[str]:
     """Write `runs.csv`, `scatter.png`, `statistics.png` and `findings.md` of a study store
-    into the directory `out` (created). **Returns:** the paths written."""
+    into the directory `out` (created). With `fit_periods`, the fits are redone over
+    `n = 0..fit_periods` and the names get a suffix `_p{fit_periods}`.
+    **Returns:** the paths written."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -281,15 +320,16 @@ def study_report(store, out) -> list[str]:
     ds = _open(store).load()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    sfx = "" if fit_periods is None else f"_p{fit_periods}"
     paths = []
-    p = out / "runs.csv"
-    study_table(ds).to_csv(p, index=False, float_format="%.10g")
+    p = out / f"runs{sfx}.csv"
+    study_table(ds, fit_periods).to_csv(p, index=False, float_format="%.10g")
     paths.append(p)
-    for name, f in (("scatter.png", scatter_figure), ("statistics.png", statistics_figure)):
-        fig = f(ds, out / name)
+    for name, f in (("scatter", scatter_figure), ("statistics", statistics_figure)):
+        fig = f(ds, out / f"{name}{sfx}.png", fit_periods=fit_periods)
         plt.close(fig)
-        paths.append(out / name)
-    p = out / "findings.md"
-    p.write_text(findings(ds))
+        paths.append(out / f"{name}{sfx}.png")
+    p = out / f"findings{sfx}.md"
+    p.write_text(findings(ds, fit_periods))
     paths.append(p)
     return [str(p) for p in paths]
