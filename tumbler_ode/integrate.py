@@ -430,10 +430,45 @@ def _options(solver, rtol, atol, dt, events, max_steps, max_segments, root_finde
     return static, traced
 
 
+#: Batch shapes: at most `MIN_BATCH` points run as one batch of `MIN_BATCH`, up to
+#: `CHUNK` as the next power of two, more in chunks of `CHUNK` (the last one padded), so
+#: that a new number of points rarely means a new compilation.
+MIN_BATCH = 128
+CHUNK = 4096
+
+
+def _batch_size(n: int) -> int:
+    if n <= MIN_BATCH:
+        return MIN_BATCH
+    if n <= CHUNK:
+        return 1 << (n - 1).bit_length()
+    return CHUNK
+
+
+def _batched(run, flat):
+    """Apply `run` (padded batch -> (points, stats dict)) to `flat` `(n, 3)` in padded
+    batches; return the points and stats of the `n` real points."""
+    n = len(flat)
+    size = _batch_size(n)
+    outs, stats = [], []
+    for start in range(0, max(n, 1), size):
+        chunk = flat[start:start + size]
+        m = len(chunk)
+        pad = np.broadcast_to(chunk[:1] if m else np.array([[0.0, -0.5, 0.0]]),
+                              (size - m, 3))
+        o, st = run(np.concatenate([chunk, pad]) if size > m else chunk)
+        outs.append(o[:m])
+        stats.append({k: np.asarray(v)[:m] for k, v in st.items() if k not in ("u", "y")})
+    out = np.concatenate(outs)
+    return out, {k: np.concatenate([st[k] for st in stats]) for k in stats[0]}
+
+
 def _finish(pts_shape, points, st, raise_on_failure) -> IntegrationResult:
     lead = pts_shape[:-1]
+    points = np.array(points, dtype=np.float64)
+    points[np.asarray(st["result"]) != 0] = np.nan
     res = IntegrationResult(
-        points=np.asarray(points).reshape(pts_shape),
+        points=points.reshape(pts_shape),
         success=(np.asarray(st["result"]) == 0).reshape(lead),
         result=np.asarray(st["result"]).reshape(lead),
         accepted_steps=np.asarray(st["accepted"]).reshape(lead),
@@ -493,11 +528,15 @@ def rotate_with_stats(
     static, (rt, at, dtv, ms) = _options(solver, rtol, atol, dt, events, max_steps,
                                          max_segments, root_finder, locate)
     p = np.asarray(points, dtype=np.float64)
-    flat = jnp.asarray(p.reshape(-1, 3))
-    u, y, w = to_plane(flat, axis)
-    r = _plane_batch_jit(u, y, w, jnp.float64(eps), jnp.float64(theta), rt, at, dtv, ms,
-                         **static)
-    out = from_plane(r["u"], r["y"], w, axis)
+    flat = p.reshape(-1, 3)
+
+    def run(chunk):
+        u, y, w = to_plane(jnp.asarray(chunk), axis)
+        r = _plane_batch_jit(u, y, w, jnp.float64(eps), jnp.float64(theta), rt, at, dtv, ms,
+                             **static)
+        return np.asarray(from_plane(r["u"], r["y"], w, axis)), r
+
+    out, r = _batched(run, flat)
     return _finish(p.shape, out, r, raise_on_failure)
 
 
@@ -536,10 +575,15 @@ def period_map_with_stats(
                                          max_segments, root_finder, locate)
     p = np.asarray(points, dtype=np.float64)
     f64 = jnp.float64
-    out, st = _period_batch_jit(
-        jnp.asarray(p.reshape(-1, 3)), f64(eps_z), f64(eps_x), f64(theta_z), f64(theta_x),
-        jnp.asarray(int(periods), jnp.int64), rt, at, dtv, ms, **static,
-    )
+
+    def run(chunk):
+        out, st = _period_batch_jit(
+            jnp.asarray(chunk), f64(eps_z), f64(eps_x), f64(theta_z), f64(theta_x),
+            jnp.asarray(int(periods), jnp.int64), rt, at, dtv, ms, **static,
+        )
+        return np.asarray(out), st
+
+    out, st = _batched(run, p.reshape(-1, 3))
     return _finish(p.shape, out, st, raise_on_failure)
 
 

@@ -1,0 +1,316 @@
+"""diffrax integration with event location, checked against the exact solution.
+
+Compiled configurations (each compiles once, ~3-10 s): Tsit5, Dopri5, Dopri8, Kvaerno5
+(adaptive, events), Tsit5 without events, Heun fixed-step (with and without events), the
+Tsit5 period map, and two unbatched copies with a counting callback (nfev check).
+
+Error constants (maximum final-point error after one rotation of ~5 rad, divided by rtol,
+with atol = rtol; measured on 128 random points, eps 0.15 and 0.01, both axes):
+Tsit5 <= ~130, Dopri5 <= ~230, Dopri8 <= ~35, Kvaerno5 <= ~4.5e3. The tests use
+`C = ERR_CONST[solver]`, about 4x these.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import random_points
+
+from tumbler_ode import exact, integrate, model, shells
+
+ERR_CONST = {"tsit5": 500.0, "dopri5": 1000.0, "dopri8": 150.0, "kvaerno5": 2e4}
+THETA = 5.0
+
+
+def _err(a, b):
+    return np.linalg.norm(np.asarray(a) - np.asarray(b), axis=-1)
+
+
+def hard_points(eps: float) -> np.ndarray:
+    """Hard cases of MODEL.md for the z-rotation (w = z), all with a unique ODE solution:
+    on the layer boundary (entry, exit, near the centre) and 1e-9 either side of it,
+    1e-6 below the free surface, near the pole (w = 0.999), in the layer 1e-3 from the
+    wall ends, 1e-2 from the orbit centre, in the bulk next to the wall."""
+    w = 0.3
+    L = np.sqrt(1 - w * w)
+    on = lambda u: -eps * np.sqrt(L * L - u * u)
+    pts = [[u, on(u), w] for u in (-0.5, 0.5, -0.05)]
+    pts += [[-0.5, on(-0.5) + 1e-9, w], [-0.5, on(-0.5) - 1e-9, w]]
+    pts += [[0.2, -1e-6, w], [-0.7, -1e-6, 0.0]]
+    pw = 0.999
+    Lw = np.sqrt(1 - pw * pw)
+    pts += [[0.5 * Lw, -0.5 * Lw, pw], [0.0, -0.9 * Lw, pw]]
+    uu = 0.999 * L
+    d = eps * np.sqrt(L * L - uu * uu)
+    pts += [[uu, -0.5 * d, w], [-uu, -0.5 * d, w]]
+    pts += [[1e-2, -eps * L, w], [0.0, -0.999999 * L, w], [-0.99 * L, -0.1, w]]
+    p = np.array(pts)
+    assert model.in_domain(p).all()
+    return p
+
+
+# ------------------------------------------------------------------------------------------
+# Accuracy scales with the tolerance
+# ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("solver", ["tsit5", "dopri5", "dopri8", "kvaerno5"])
+def test_error_scales_with_rtol(solver):
+    n = 32 if solver == "kvaerno5" else 128
+    rtols = (1e-6, 1e-8, 1e-10) if solver == "kvaerno5" else (1e-6, 1e-8, 1e-10, 1e-12)
+    pts = random_points(n, seed=11)
+    C = ERR_CONST[solver]
+    for axis, eps in (("z", 0.15), ("x", 0.01)):
+        ex = exact.rotate(pts, axis, eps, THETA)
+        for rtol in rtols:
+            r = integrate.rotate_with_stats(pts, axis, eps, THETA, solver=solver, rtol=rtol,
+                                            atol=rtol)
+            err = _err(r.points, ex)
+            assert r.success.all()
+            assert err.max() <= C * rtol, (axis, eps, rtol, err.max() / rtol)
+
+
+@pytest.mark.slow
+def test_kvaerno5_error_at_rtol_1e12():
+    pts = random_points(32, seed=11)
+    ex = exact.rotate(pts, "z", 0.15, THETA)
+    r = integrate.rotate_with_stats(pts, "z", 0.15, THETA, solver="kvaerno5", rtol=1e-12,
+                                    atol=1e-12)
+    assert _err(r.points, ex).max() <= ERR_CONST["kvaerno5"] * 1e-12
+
+
+@pytest.mark.parametrize("solver", ["tsit5", "dopri8"])
+@pytest.mark.parametrize("eps", [0.15, 0.01])
+def test_hard_cases(solver, eps):
+    pts = hard_points(eps)
+    C = ERR_CONST[solver]
+    for rtol in (1e-8, 1e-12):
+        r = integrate.rotate_with_stats(pts, "z", eps, THETA, solver=solver, rtol=rtol,
+                                        atol=rtol)
+        ex = exact.rotate(pts, "z", eps, THETA)
+        err = _err(r.points, ex)
+        assert r.success.all()
+        assert err.max() <= C * rtol, (rtol, err / rtol)
+        np.testing.assert_array_equal(r.crossings, exact.crossings(pts, "z", eps, THETA))
+        assert r.crossing_residual.max() <= 1e-12
+
+
+# ------------------------------------------------------------------------------------------
+# Crossings
+# ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("solver", ["tsit5", "dopri8"])
+def test_crossings_counted_and_on_boundary(solver):
+    pts = random_points(128, seed=5)
+    for axis, eps, theta in (("z", 0.15, 9.0), ("x", 0.05, 2.5)):
+        r = integrate.rotate_with_stats(pts, axis, eps, theta, solver=solver, rtol=1e-10,
+                                        atol=1e-12)
+        n_exact = np.asarray(exact.crossings(pts, axis, eps, theta))
+        np.testing.assert_array_equal(r.crossings, n_exact)
+        assert (n_exact > 0).mean() > 0.5  # the test does exercise crossings
+        # every located crossing lies on y = -delta
+        assert r.crossing_residual.max() <= 1e-12
+        assert (r.segments == r.crossings + 1).all()
+
+
+def test_points_on_boundary_start_in_the_right_region():
+    eps, w = 0.15, 0.3
+    L = np.sqrt(1 - w * w)
+    u = np.array([-0.6, -0.2, 0.2, 0.6])
+    pts = np.stack([u, -eps * np.sqrt(L * L - u * u), np.full(4, w)], axis=-1)
+    for theta in (1e-3, 0.5, 4.0):
+        r = integrate.rotate_with_stats(pts, "z", eps, theta, rtol=1e-11, atol=1e-11)
+        np.testing.assert_array_equal(r.crossings, exact.crossings(pts, "z", eps, theta))
+        assert _err(r.points, exact.rotate(pts, "z", eps, theta)).max() <= 1e-8
+
+
+# ------------------------------------------------------------------------------------------
+# What the events buy
+# ------------------------------------------------------------------------------------------
+
+
+def test_events_beat_integrating_through_the_jump():
+    pts = random_points(128, seed=2)
+    ex = exact.rotate(pts, "z", 0.15, THETA)
+    on = integrate.rotate_with_stats(pts, "z", 0.15, THETA, rtol=1e-8, atol=1e-8)
+    off = integrate.rotate_with_stats(pts, "z", 0.15, THETA, rtol=1e-8, atol=1e-8,
+                                      events=False)
+    e_on, e_off = _err(on.points, ex), _err(off.points, ex)
+    # at equal tolerance: >= 10x more accurate (max and median) ...
+    assert e_off.max() >= 10 * e_on.max()
+    assert np.median(e_off) >= 10 * np.median(e_on)
+    # ... and cheaper: fewer evaluations and far fewer rejected steps
+    assert on.nfev.mean() < off.nfev.mean()
+    assert on.rejected_steps.mean() * 3 < off.rejected_steps.mean()
+    assert (off.crossings == 0).all() and (off.segments == 1).all()
+
+
+def test_fixed_step_order_with_and_without_events():
+    """Heun is 2nd order: with events the error falls 4x per halving of dt; integrated
+    through the jump it falls only ~2x (first order) and is >= 3x larger at dt = 1e-3."""
+    pts = random_points(48, seed=3)
+    ex = exact.rotate(pts, "z", 0.15, 2.0)
+    def err(dt, events):
+        r = integrate.rotate_with_stats(pts, "z", 0.15, 2.0, solver="heun", dt=dt,
+                                        events=events)
+        return _err(r.points, ex).max()
+    e1, e2 = err(2e-3, True), err(1e-3, True)
+    assert 3.0 < e1 / e2 < 5.0
+    f1, f2 = err(2e-3, False), err(1e-3, False)
+    assert f1 / f2 < 2.8
+    assert f2 > 3 * e2
+
+
+# ------------------------------------------------------------------------------------------
+# Invariants along integrated trajectories
+# ------------------------------------------------------------------------------------------
+
+
+def test_invariants_along_trajectory():
+    pts = random_points(64, seed=8)
+    eps = 0.15
+    o0 = exact.orbit(pts, "z", eps)
+    for theta in (0.7, 2.1, 4.4):
+        r = integrate.rotate_with_stats(pts, "z", eps, theta, rtol=1e-10, atol=1e-10)
+        # the axial coordinate is untouched, the orbit label r is conserved
+        np.testing.assert_array_equal(r.points[:, 2], pts[:, 2])
+        o = exact.orbit(r.points, "z", eps)
+        assert np.abs(np.asarray(o.r) - np.asarray(o0.r)).max() <= 1e-7
+
+
+def test_shell_label_conserved_symmetric_protocol():
+    eps = 0.15
+    pts = random_points(64, seed=9)
+    rb0 = np.asarray(shells.shell_label(pts, eps))
+    r = integrate.period_map_with_stats(pts, eps, eps, np.deg2rad(45), np.deg2rad(65), 4,
+                                        rtol=1e-10, atol=1e-10)
+    rb = np.asarray(shells.shell_label(r.points, eps))
+    assert np.abs(rb - rb0).max() <= 1e-7
+
+
+def test_period_map_matches_exact_and_does_not_recompile():
+    pts = random_points(64, seed=10)
+    args = (0.15, 0.05, np.deg2rad(30), np.deg2rad(180))
+    r = integrate.period_map_with_stats(pts, *args, 2, rtol=1e-11, atol=1e-11)
+    before = integrate.compile_count()
+    r3 = integrate.period_map_with_stats(pts, *args, 3, rtol=1e-11, atol=1e-11)
+    assert integrate.compile_count() == before
+    for res, n in ((r, 2), (r3, 3)):
+        ex = exact.period_map(pts, *args, n)
+        # a few periods: chaotic amplification is still mild
+        assert _err(res.points, ex).max() <= 1e-6
+        assert np.median(_err(res.points, ex)) <= 1e-8
+    # stats are summed over the rotations
+    assert (r3.crossings >= r.crossings).all()
+    assert (r3.accepted_steps > r.accepted_steps).all()
+
+
+# ------------------------------------------------------------------------------------------
+# Batching, compilation, cost, failures
+# ------------------------------------------------------------------------------------------
+
+
+def test_vmap_matches_point_by_point():
+    """The batched result on 1,000 points equals point-by-point solves (a Python loop over
+    20 of them, each a batch of one) to round-off."""
+    pts = random_points(1000, seed=12)
+    big = integrate.rotate_with_stats(pts, "x", 0.15, 3.0, rtol=1e-9, atol=1e-9)
+    assert big.success.all()
+    idx = np.linspace(0, 999, 20).astype(int)
+    for i in idx:
+        one = integrate.rotate_with_stats(pts[i], "x", 0.15, 3.0, rtol=1e-9, atol=1e-9)
+        assert one.points.shape == (3,)
+        np.testing.assert_allclose(one.points, big.points[i], rtol=0, atol=1e-13)
+        assert one.accepted_steps == big.accepted_steps[i]
+        assert one.crossings == big.crossings[i]
+
+
+def test_traced_parameters_do_not_recompile():
+    pts = random_points(16, seed=1)
+    integrate.rotate_with_stats(pts, "z", 0.15, 1.0, rtol=1e-8, atol=1e-10)
+    key = ("tsit5", True, True, integrate.MAX_STEPS, "newton", "interpolate")
+    n = integrate.compile_count(key)
+    assert n >= 1
+    for eps, theta, rtol, atol, axis in ((0.05, 2.0, 1e-6, 1e-7, "x"),
+                                         (0.3, 0.1, 1e-11, 1e-13, "z")):
+        integrate.rotate_with_stats(pts, axis, eps, theta, rtol=rtol, atol=atol,
+                                    max_segments=50)
+    assert integrate.compile_count(key) == n
+
+
+def test_cost_bounds_at_rtol_1e8():
+    pts = random_points(128, seed=4)
+    r = integrate.rotate_with_stats(pts, "z", 0.15, THETA, rtol=1e-8, atol=1e-8)
+    # ~0.8 of a rotation with ~2 crossings: a few hundred evaluations per point
+    assert r.nfev.mean() <= 600
+    assert (r.nfev == 6 * (r.accepted_steps + r.rejected_steps) + r.segments).all()
+    d8 = integrate.rotate_with_stats(pts, "z", 0.15, THETA, solver="dopri8", rtol=1e-8,
+                                     atol=1e-8)
+    assert d8.nfev.mean() <= 900
+
+
+@pytest.mark.parametrize("solver,adaptive", [("tsit5", True), ("euler", False)])
+def test_nfev_matches_counted_evaluations(monkeypatch, solver, adaptive):
+    counter = [0]
+    orig = integrate._forced_field
+
+    def bump():
+        counter[0] += 1
+
+    def counted(t, s, args):
+        jax.debug.callback(bump)
+        return orig(t, s, args)
+
+    monkeypatch.setattr(integrate, "_forced_field", counted)
+    f = jax.jit(functools.partial(integrate.rotate_plane_unchecked, solver=solver,
+                                  adaptive=adaptive, events=True))
+    r = f(jnp.float64(-0.3), jnp.float64(-0.5), jnp.float64(0.2), 0.15, 3.0, 1e-8, 1e-10,
+          0.01, 1000)
+    jax.effects_barrier()
+    assert int(r["crossings"]) == int(exact.crossings(np.array([-0.3, -0.5, 0.2]), "z",
+                                                      0.15, 3.0))
+    # the formula counts every evaluation of the steps; the initial step-size selection
+    # may add up to 2 per segment (merged by XLA for Tsit5)
+    extra = counter[0] - int(r["nfev"])
+    assert 0 <= extra <= 2 * int(r["segments"])
+
+
+def test_failures_are_reported():
+    pts = random_points(8, seed=6)
+    # too many segments for a long rotation: code 100
+    r = integrate.rotate_with_stats(pts, "z", 0.15, 30.0, max_segments=3,
+                                    raise_on_failure=False)
+    bad = ~r.success
+    assert bad.any()
+    assert np.isnan(r.points[bad]).all() and np.isfinite(r.points[~bad]).all()
+    assert (r.result[bad] == integrate.CODE_TOO_MANY_SEGMENTS).all()
+    assert "max_segments" in r.messages()[0]
+    with pytest.raises(RuntimeError, match="failed"):
+        integrate.rotate(pts, "z", 0.15, 30.0, max_segments=3)
+    # max_steps reached in a segment (fixed step far too small)
+    r = integrate.rotate_with_stats(pts[:2], "z", 0.15, 1.0, solver="heun", dt=1e-6,
+                                    raise_on_failure=False)
+    assert not r.success.any()
+    assert "maximum number of solver steps" in r.messages()[0]
+    assert (r.result == 1).all()
+
+
+def test_bad_options_raise():
+    p = random_points(2)
+    with pytest.raises(ValueError, match="unknown solver"):
+        integrate.rotate(p, "z", 0.15, 1.0, solver="rk99")
+    with pytest.raises(ValueError, match="fixed step"):
+        integrate.rotate(p, "z", 0.15, 1.0, solver="euler")
+    with pytest.raises(ValueError, match="rtol"):
+        integrate.rotate(p, "z", 0.15, 1.0, rtol=-1.0)
+    with pytest.raises(ValueError, match="eps"):
+        integrate.rotate(p, "z", 1.5, 1.0)
+    with pytest.raises(ValueError, match="outside"):
+        integrate.rotate(p * 3, "z", 0.15, 1.0)
+    with pytest.raises(ValueError, match="locate"):
+        integrate.rotate(p, "z", 0.15, 1.0, locate="guess")
