@@ -79,6 +79,16 @@ def test_two_workers_give_the_same_store(reference_store, params, client, tmp_pa
     xr.testing.assert_identical(_science(tmp_path / "two.zarr"), _science(reference_store))
 
 
+def test_scheduler_address_gives_the_same_store(reference_store, params, client, tmp_path):
+    """`scheduler=ADDRESS` (`--scheduler tcp://...`): the same study on an existing cluster."""
+    address = client.scheduler.address
+    assert address.startswith("tcp://")
+    s = study.run_study(tmp_path / "addr.zarr", params, scheduler=address, progress=False)
+    assert s.workers == 2 and s.complete
+    xr.testing.assert_identical(_science(tmp_path / "addr.zarr"), _science(reference_store))
+    assert len(client.scheduler_info()["workers"]) == 2  # the cluster is left running
+
+
 def test_one_worker_gives_the_same_store(reference_store, params, tmp_path):
     s = study.run_study(tmp_path / "one.zarr", params, scheduler="local", n_workers=1,
                         progress=False)
