@@ -61,10 +61,16 @@ class RotationStats:
         return self
 
 
+def _check_method(method):
+    if not isinstance(method, str) or method not in METHODS:
+        raise ValueError(f"unknown scipy method {method!r}: expected one of {METHODS}")
+
+
 def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e-14):
     """Integrate one point through a rotation by `theta` in plane coordinates.
 
-    **Returns:** `(u, y, nfev, njev, crossings, success, max_residual, message)`.
+    **Returns:** `(u, y, nfev, njev, crossings, success, max_residual, message)`; `u, y`
+    are NaN if the solve failed.
     """
     t, state = 0.0, np.array([u, y], dtype=np.float64)
     layer = bool(model.in_layer_plane(u, y, w, eps))
@@ -106,8 +112,10 @@ def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e
         else:
             t = theta
             state = sol.y[:, -1]
-    else:
+    if ok and t < theta:
         ok, msg = False, f"more than {MAX_SEGMENTS} region segments"
+    if not ok:
+        state = np.full(2, np.nan)
     return state[0], state[1], nfev, njev, ncross, ok, resid, msg
 
 
@@ -120,12 +128,13 @@ def rotate(points, axis: str, eps, theta, *, method="DOP853", rtol=1e-10, atol=1
 
     **Returns:** the rotated points (NumPy, same shape), and the stats if asked.
     A failed solve raises `RuntimeError` unless `return_stats=True`, in which case the
-    failure is reported in `stats.success` and `stats.messages`.
+    failure is reported in `stats.success` and `stats.messages` and the point is NaN.
     """
     model.check_axis(axis)
     model.check_points(points)
     model.check_eps(eps)
     model.check_theta(theta)
+    _check_method(method)
     p = np.array(points, dtype=np.float64)
     flat = p.reshape(-1, 3)
     stats = RotationStats.empty(len(flat))
@@ -141,6 +150,7 @@ def rotate(points, axis: str, eps, theta, *, method="DOP853", rtol=1e-10, atol=1
         if not res[5]:
             stats.messages.append(f"point {i}: {res[7]}")
     out = model.from_plane(ou, oy, w, axis)
+    out[~stats.success] = np.nan
     stats.wall_time = time.perf_counter() - t0
     if not stats.success.all() and not return_stats:
         raise RuntimeError("scipy solve failed: " + "; ".join(stats.messages[:3]))
@@ -151,13 +161,23 @@ def rotate(points, axis: str, eps, theta, *, method="DOP853", rtol=1e-10, atol=1
 def period_map(points, eps_z, eps_x, theta_z, theta_x, periods=1, *, method="DOP853",
                rtol=1e-10, atol=1e-12, return_stats=False):
     """`periods` blinking periods (z then x) with the scipy integrator; see `rotate`."""
+    model.check_points(points)
     p = np.array(points, dtype=np.float64)
-    stats = RotationStats.empty(p.reshape(-1, 3).shape[0])
+    shape = p.shape
+    p = p.reshape(-1, 3)
+    stats = RotationStats.empty(len(p))
     for _ in range(int(periods)):
         for axis, eps, theta in (("z", eps_z, theta_z), ("x", eps_x, theta_x)):
-            p, st = rotate(p, axis, eps, theta, method=method, rtol=rtol, atol=atol,
+            alive = stats.success.copy()  # failed points stay NaN, are not integrated on
+            q, st = rotate(p[alive], axis, eps, theta, method=method, rtol=rtol, atol=atol,
                            return_stats=True)
-            stats += st
+            p[alive] = q
+            full = RotationStats.empty(len(p))
+            for name in ("nfev", "njev", "crossings", "success", "crossing_residual"):
+                getattr(full, name)[alive] = getattr(st, name)
+            full.wall_time, full.messages = st.wall_time, st.messages
+            stats += full
+    p = p.reshape(shape)
     if not stats.success.all() and not return_stats:
         raise RuntimeError("scipy solve failed: " + "; ".join(stats.messages[:3]))
     return (p, stats) if return_stats else p
