@@ -77,6 +77,30 @@ CASES = [
 ]
 
 
+#: Visual reading of the committed panels (by the author of this script, 2026-12-13, from
+#: `validation/figures/case_*.png`). Not computed: it is printed beside the numbers so that
+#: qualitative disagreements with the paper are stated too.
+VISUAL_NOTES = {
+    "Fig. 2(a)": "Poincare section regular (wavy invariant curves across the shell), as the "
+                 "paper says; pattern of thin filaments with large empty regions (material "
+                 "from the initially empty layer cap); but the bias is ~4x the paper's 0.15 "
+                 "(0.57 over 200 periods, 0.72 over 100).",
+    "Fig. 2(b)": "No regularity visible; I(n) reaches the 1/M^2 floor: agrees.",
+    "Fig. 4(a)": "Two elliptic islands in pattern (one gray, one black) and Poincare section; "
+                 "chaotic sea around them: agrees.",
+    "Fig. 4(b)": "No islands visible; slow, complete decay: agrees.",
+    "Fig. 5(a)": "Pattern keeps large gray and black regions, but the Poincare section (16 "
+                 "seeds x 1000 periods) shows no regular curves, unlike the paper's "
+                 "'regular' Poincare section; I(n) alternates from period to period "
+                 "(theta_x = 180 deg).",
+    "Fig. 5(b)": "No regularity visible; fast, complete mixing: agrees.",
+    "Fig. 7(a)": "Pairs of small islands and two large unvisited regions in the Poincare "
+                 "section (consistent with period-two islands); I(n) still decreasing at "
+                 "n = 200, so tau and bias depend on the window (R^2 0.92).",
+    "Fig. 7(b)": "No islands visible; slow, complete decay: agrees.",
+}
+
+
 def _git_commit() -> str:
     try:
         return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=HERE, text=True,
@@ -110,7 +134,14 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="40 periods, M = 6, small pictures")
     ap.add_argument("--no-figures", action="store_true", help="numbers only")
+    ap.add_argument("--table-only", action="store_true",
+                    help="rewrite cases.md from the existing cases.json (no computation)")
     args = ap.parse_args(argv)
+    if args.table_only:
+        data = json.loads((RESULTS / "cases.json").read_text())
+        (RESULTS / "cases.md").write_text(_markdown(data["cases"], data["meta"]))
+        print((RESULTS / "cases.md").read_text())
+        return
     periods, M = (40, 6) if args.quick else (200, 10)
     N = 14
     pattern_M, poincare_periods = (12, 200) if args.quick else (40, 1000)
@@ -201,10 +232,13 @@ def _markdown(rows, meta):
             f"{f1['tau']:.3g}, {f1['bias']:.3f} | {r['paper_statement']} | {r['criterion']} "
             f"| {'yes' if r['agrees_with_paper'] else '**NO**'} |"
         )
+    out += ["", "Visual reading of the panels (`validation/figures/case_*`; not computed):", ""]
+    out += [f"- {r['figure']}: {VISUAL_NOTES[r['figure']]}" for r in rows
+            if r["figure"] in VISUAL_NOTES]
     bad = [r for r in rows if not r["agrees_with_paper"]]
     out.append("")
     if bad:
-        out.append("Disagreements with the paper's statements:")
+        out.append("Disagreements with the paper's statements (by the criteria above):")
         for r in bad:
             out.append(f"- {r['figure']} ({r['theta_z_deg']}, {r['theta_x_deg']}, "
                        f"Rbar {r['rbar']}, eps {r['eps']}): we find tau = {r['tau']:.3g}, "
