@@ -212,8 +212,11 @@ def _label(table: str) -> str:
 
 
 def _suggest(name: str, known: Iterable[str]) -> str:
-    m = difflib.get_close_matches(name, list(known), n=1, cutoff=0.6)
-    return f"; did you mean {m[0]!r}?" if m else f"; expected one of {sorted(known)}"
+    """`"; did you mean 'x'?"` for a close match (ignoring case), else the list."""
+    known = list(known)
+    low = {k.lower(): k for k in known}
+    m = difflib.get_close_matches(str(name).lower(), list(low), n=1, cutoff=0.6)
+    return f"; did you mean {low[m[0]]!r}?" if m else f"; expected one of {sorted(known)}"
 
 
 def _check_value(v, key: Key, where: str):

@@ -1,0 +1,483 @@
+"""Scenes (`tumbler_ode.scenes`, `tumbler-ode run`): validation, planning, outputs.
+
+Every example scene runs in a small variant and writes exactly the files it asks for; the
+planner's promises are checked with spies (an exact-only scene never touches an integrator,
+an intensity-only scene never materialises a trajectory, a Poincare section advects only its
+seeds); malformed scenes give one-line errors naming the key; the rigid-rotation sanity scene
+matches the rigid rotation to 1e-12.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tumbler_ode import cli, exact, mixing, model, scenes
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENES = ROOT / "scenes"
+PAPER = ["fig2a", "fig2b", "fig4a", "fig4b", "fig5a", "fig5b", "fig6a", "fig6b"]
+#: The paper's eight example cases (theta_z deg, theta_x deg, Rbar, eps): MODEL.md.
+PAPER_CASES = {(30, 5, 0.9, 0.15), (45, 65, 0.5, 0.15), (180, 180, 0.62, 0.15),
+               (355, 180, 0.88, 0.15), (30, 180, 0.71, 0.05), (305, 55, 0.23, 0.05),
+               (85, 85, 0.4, 0.05), (355, 205, 0.88, 0.05)}
+#: Small variant of a paper scene for CI.
+SMALL = ["protocol.periods=3", "tracers.N=4", "tracers.M=2", "outputs.pattern.M=2",
+         "outputs.poincare.periods=4", "outputs.poincare.seeds=3", "outputs.pattern.periods=2"]
+
+
+def _written(run_dir: Path) -> set[str]:
+    return {p.name for p in run_dir.iterdir()}
+
+
+def _expected(steps) -> set[str]:
+    return {f for st in steps for f in st.files} | {"manifest.json"}
+
+
+def _base(**over) -> dict:
+    """A valid raw scene (as read from TOML), with table overrides."""
+    raw = {
+        "tumbler": {"eps": 0.15},
+        "protocol": {"theta_z_deg": 45.0, "theta_x_deg": 65.0, "periods": 3},
+        "tracers": {"kind": "shell", "rbar": 0.5, "N": 4, "M": 2},
+        "outputs": {"intensity": {"plot": False}},
+    }
+    for k, v in over.items():
+        if v is None:
+            raw.pop(k, None)
+        else:
+            raw[k] = v
+    return raw
+
+
+# --------------------------------------------------------------------------------------
+# Example scenes
+# --------------------------------------------------------------------------------------
+
+
+def test_paper_scenes_are_the_papers_cases():
+    got = set()
+    for name in PAPER:
+        s = scenes.load_scene(SCENES / f"{name}.toml")
+        p = s["protocol"]
+        got.add((p["theta_z_deg"], p["theta_x_deg"], s.tracers["rbar"], s.eps_z))
+        assert s.eps_z == s.eps_x and s.periods == 200
+        assert (s.tracers["N"], s.tracers["M"]) == (14, 10)
+        assert set(s.outputs) == {"intensity", "pattern", "poincare"}
+    assert got == PAPER_CASES
+
+
+def test_every_example_scene_validates_and_plans():
+    files = sorted(SCENES.glob("*.toml"))
+    assert {f.stem for f in files} >= set(PAPER) | {"exact_vs_diffrax", "rigid_rotation"}
+    for f in files:
+        s = scenes.load_scene(f)
+        steps = scenes.plan_scene(s)
+        assert [st.name for st in steps] == [k for k in scenes.OUTPUT_KINDS if k in s.outputs]
+        text = scenes.format_plan(s, steps)
+        assert s.name in text and "manifest.json" in text
+
+
+@pytest.mark.parametrize("name", PAPER)
+def test_paper_scene_small_variant_writes_exactly_its_outputs(name, tmp_path):
+    s = scenes.load_scene(SCENES / f"{name}.toml", SMALL)
+    res = scenes.run_scene(s, tmp_path)
+    assert res.directory == tmp_path / name
+    assert _written(res.directory) == _expected(scenes.plan_scene(s)) == set(res.files)
+    m = json.loads((res.directory / "manifest.json").read_text())
+    assert m["complete"] is True and m["integrator_used"] is False
+    assert [st["name"] for st in m["steps"]] == ["intensity", "pattern", "poincare"]
+    data = np.loadtxt(res.directory / "intensity.csv", delimiter=",", skiprows=1)
+    assert data.shape == (4, 3)
+    assert data[0, 1] == 1.0  # even N: the segregated initial condition has I(0) = 1
+    # the scene's intensity curve is the library's (angles in degrees -> radians)
+    c = mixing.intensity_curve(np.deg2rad(s["protocol"]["theta_z_deg"]),
+                               np.deg2rad(s["protocol"]["theta_x_deg"]), s.tracers["rbar"],
+                               s.eps_z, periods=3, N=4, M=2)
+    np.testing.assert_array_equal(data[:, 1], c.I)
+    np.testing.assert_array_equal(data[:, 2], c.left_out)
+    it = np.load(res.directory / "poincare.npz")["iterates"]
+    assert it.shape == (5, 3, 3)
+
+
+def test_rigid_rotation_scene_matches_the_rigid_rotation(tmp_path):
+    s = scenes.load_scene(SCENES / "rigid_rotation.toml", ["protocol.periods=4"])
+    res = scenes.run_scene(s, tmp_path)
+    assert _written(res.directory) == _expected(scenes.plan_scene(s))
+    summary = json.loads((res.directory / "comparison.json").read_text())
+    assert len(summary["period_max"]) == 4
+    assert summary["max_error"] < 1e-12
+    # the trajectories against an independent rigid rotation (scipy.spatial rotations):
+    # clockwise about z by theta is a rotation by -theta about +z; about x, by +theta
+    from scipy.spatial.transform import Rotation
+
+    tz, tx = s.theta_z, s.theta_x
+    R = Rotation.from_rotvec([tx, 0, 0]) * Rotation.from_rotvec([0, 0, -tz])
+    t = np.load(res.directory / "trajectories.npz")
+    p0 = t["points"][0]
+    assert np.abs(p0[:, 1]).min() > 0 and (p0[:, 1] < 0).all()
+    for n in range(5):
+        ref = (R**n).apply(p0)
+        assert np.max(np.abs(t["points"][n] - ref)) < 1e-12
+    # material is carried above the free surface: a full-sphere check
+    assert (t["points"][1:, :, 1] > 0).any()
+
+
+def test_rigid_rotation_is_the_flow_of_the_bulk_field():
+    p = np.random.default_rng(1).normal(size=(20, 3)) * 0.4
+    for axis in ("z", "x"):
+        h = 1e-6
+        d = (scenes.rigid_rotate(p, axis, h) - scenes.rigid_rotate(p, axis, -h)) / (2 * h)
+        v = np.asarray(model.velocity(p, axis, 0.3, layer=np.zeros(20, bool)))
+        np.testing.assert_allclose(d, v, atol=1e-9)
+    # scipy backend of the integrated solid-body rotation
+    q = scenes.rigid_rotate_integrated(p, "x", 2.5, backend="scipy", rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(q, scenes.rigid_rotate(p, "x", 2.5), atol=1e-12)
+
+
+def test_comparison_scene_small_variant_scipy(tmp_path):
+    s = scenes.load_scene(SCENES / "exact_vs_diffrax.toml",
+                          ["protocol.periods=1", "outputs.comparison.max_points=4",
+                           "method.kind=scipy", "method.solver=DOP853", "method.events=true"])
+    res = scenes.run_scene(s, tmp_path)
+    assert _written(res.directory) == _expected(scenes.plan_scene(s))
+    summary = json.loads((res.directory / "comparison.json").read_text())
+    assert summary["points"] == 4
+    assert max(summary["rotation_max"]) < 1e-9  # DOP853 at rtol 1e-12 with events
+    assert summary["crossing_mismatch"] == [0, 0]
+
+
+@pytest.mark.slow  # one diffrax compilation (~15-25 s)
+def test_comparison_scene_small_variant_diffrax(tmp_path):
+    s = scenes.load_scene(SCENES / "exact_vs_diffrax.toml",
+                          ["protocol.periods=1", "outputs.comparison.max_points=3",
+                           "method.solver=tsit5", "method.rtol=1e-10",
+                           "outputs.comparison.plot=false"])
+    res = scenes.run_scene(s, tmp_path)
+    assert _written(res.directory) == {"comparison.json", "comparison.txt", "manifest.json"}
+    summary = json.loads((res.directory / "comparison.json").read_text())
+    assert max(summary["rotation_max"]) < 1e-7
+    assert summary["crossing_mismatch"] == [0, 0]
+    m = json.loads((res.directory / "manifest.json").read_text())
+    assert m["integrator_used"] and "diffrax" in m["versions"]
+
+
+# --------------------------------------------------------------------------------------
+# The planner computes only what is needed (spies)
+# --------------------------------------------------------------------------------------
+
+
+def _forbid(monkeypatch, module, names):
+    for n in names:
+        def boom(*a, _n=n, **k):
+            raise AssertionError(f"{module.__name__}.{_n} must not be called")
+        monkeypatch.setattr(module, n, boom)
+
+
+def _forbid_integrators(monkeypatch):
+    from tumbler_ode import integrate, reference
+
+    _forbid(monkeypatch, integrate, ["rotate", "rotate_with_stats", "period_map",
+                                     "period_map_with_stats"])
+    _forbid(monkeypatch, reference, ["rotate", "period_map"])
+    _forbid(monkeypatch, scenes, ["rigid_rotate_integrated"])
+    return integrate.compile_count()
+
+
+def test_exact_only_scene_never_calls_an_integrator(monkeypatch, tmp_path):
+    from tumbler_ode import integrate
+
+    before = _forbid_integrators(monkeypatch)
+    s = scenes.load_scene(SCENES / "fig2b.toml", SMALL)
+    steps = scenes.plan_scene(s)
+    assert not any(st.integrator for st in steps)
+    scenes.run_scene(s, tmp_path)
+    assert integrate.compile_count() == before
+
+
+def test_intensity_only_scene_streams_and_stores_no_trajectory(monkeypatch, tmp_path):
+    calls = []
+    real = mixing.intensity_curve
+    monkeypatch.setattr(mixing, "intensity_curve", lambda *a, **k: calls.append(k) or real(*a, **k))
+    _forbid(monkeypatch, exact, ["trajectory"])
+    _forbid(monkeypatch, scenes._Engine, ["trajectory"])
+    _forbid_integrators(monkeypatch)
+    s = scenes.parse_scene(_base(), "scene.toml")
+    res = scenes.run_scene(s, tmp_path)
+    assert calls == [dict(periods=3, N=4, M=2)]
+    assert _written(res.directory) == {"intensity.csv", "intensity_fit.json", "manifest.json"}
+    assert "no trajectory" in scenes.plan_scene(s)[0].stores
+
+
+def test_intensity_generic_path_streams_one_period_at_a_time(monkeypatch, tmp_path):
+    """x-rotation first: the generic path; it advances the tracers one period at a time
+    and matches an explicit composition of exact rotations (x, then z)."""
+    seen = []
+    real = scenes._Engine.advance
+
+    def spy(self, p, k):
+        seen.append((np.shape(p), k))
+        return real(self, p, k)
+
+    monkeypatch.setattr(scenes._Engine, "advance", spy)
+    _forbid(monkeypatch, exact, ["trajectory"])
+    s = scenes.parse_scene(_base(protocol={"theta_z_deg": 45.0, "theta_x_deg": 65.0,
+                                           "periods": 3, "order": "xz"}), "scene.toml")
+    res = scenes.run_scene(s, tmp_path)
+    assert seen == [((64, 3), 1)] * 3
+    I = np.loadtxt(res.directory / "intensity.csv", delimiter=",", skiprows=1)[:, 1]
+    from tumbler_ode import shells
+
+    pts, gray = shells.seed_tracers(0.5, 0.15, 4, 2)
+    ref = [float(mixing.intensity(pts, gray, 0.5, 0.15, 4))]
+    for _ in range(3):
+        pts = exact.rotate(exact.rotate(pts, "x", 0.15, s.theta_x), "z", 0.15, s.theta_z)
+        ref.append(float(mixing.intensity(pts, gray, 0.5, 0.15, 4)))
+    np.testing.assert_allclose(I, ref, rtol=0, atol=1e-12)
+
+
+def test_poincare_only_scene_advects_only_its_seeds(monkeypatch, tmp_path):
+    shapes = []
+    real = exact.trajectory
+    monkeypatch.setattr(exact, "trajectory",
+                        lambda p, *a, **k: shapes.append(np.shape(p)) or real(p, *a, **k))
+    _forbid(monkeypatch, exact, ["period_map"])
+    _forbid(monkeypatch, mixing, ["intensity_curve", "intensity_curve_batch"])
+    _forbid_integrators(monkeypatch)
+    s = scenes.parse_scene(_base(outputs={"poincare": {"seeds": 5, "periods": 7}}), "scene.toml")
+    (step,) = scenes.plan_scene(s)
+    assert (step.points, step.periods, step.maps) == (5, 7, 70)
+    res = scenes.run_scene(s, tmp_path)
+    assert shapes == [(5, 3)]
+    assert _written(res.directory) == {"poincare.npz", "poincare.png", "manifest.json"}
+
+
+def test_pattern_keeps_only_final_positions(monkeypatch, tmp_path):
+    shapes = []
+    real = exact.period_map
+    monkeypatch.setattr(exact, "period_map",
+                        lambda p, *a, **k: shapes.append((np.shape(p), a[-1])) or real(p, *a, **k))
+    _forbid(monkeypatch, exact, ["trajectory"])
+    s = scenes.parse_scene(_base(outputs={"pattern": {"M": 3, "periods": 4,
+                                                      "save_points": True}}), "scene.toml")
+    res = scenes.run_scene(s, tmp_path)
+    assert shapes == [((4 * 4 * 9, 3), 4)]
+    z = np.load(res.directory / "pattern.npz")
+    assert z["points"].shape == (144, 3)
+
+
+def test_order_xz_is_x_first(tmp_path):
+    pts = [[0.3, -0.5, 0.2], [-0.1, -0.05, 0.6], [0.0, -0.9, 0.1]]
+    raw = _base(tumbler={"eps_z": 0.15, "eps_x": 0.3},
+                effects={"layer_depths": "independent"},
+                protocol={"theta_z_deg": 40.0, "theta_x_deg": 100.0, "periods": 3,
+                          "order": "xz"},
+                tracers={"kind": "points", "points": pts},
+                outputs={"trajectories": {}})
+    res = scenes.run_scene(scenes.parse_scene(raw, "s.toml"), tmp_path)
+    t = np.load(res.directory / "trajectories.npz")["points"]
+    p = np.asarray(pts)
+    tz, tx = np.deg2rad(40.0), np.deg2rad(100.0)
+    for n in range(1, 4):
+        p = np.asarray(exact.rotate(exact.rotate(p, "x", 0.3, tx), "z", 0.15, tz))
+        np.testing.assert_allclose(t[n], p, rtol=0, atol=1e-13)
+
+
+def test_trajectories_every(tmp_path):
+    raw = _base(tracers={"kind": "grid", "n": 4},
+                outputs={"trajectories": {"every": 2, "periods": 5}})
+    res = scenes.run_scene(scenes.parse_scene(raw, "s.toml"), tmp_path)
+    t = np.load(res.directory / "trajectories.npz")
+    assert t["periods"].tolist() == [0, 2, 4, 5]
+    full = np.asarray(exact.trajectory(t["points"][0], 0.15, 0.15, np.deg2rad(45),
+                                       np.deg2rad(65), 5))
+    np.testing.assert_allclose(t["points"], full[[0, 2, 4, 5]], rtol=0, atol=1e-13)
+
+
+# --------------------------------------------------------------------------------------
+# Malformed scenes
+# --------------------------------------------------------------------------------------
+
+MALFORMED = [
+    # (raw-scene edit, the key named, part of the problem)
+    (dict(protocol={"theta_z": 45, "theta_x_deg": 65}), "[protocol] theta_z:",
+     "did you mean 'theta_z_deg'"),
+    (dict(protocol={"theta_z_deg": "abc", "theta_x_deg": 65}), "[protocol] theta_z_deg:",
+     "expected a number, got 'abc'"),
+    (dict(protocol={"theta_z_deg": 45, "theta_x_deg": -5}), "[protocol] theta_x_deg:",
+     "must be >= 0"),
+    (dict(protocol={"theta_z_deg": 45}), "[protocol] theta_x_deg:", "missing"),
+    (dict(protocol={"theta_z_deg": 45, "theta_x_deg": 65, "periods": 2.5}),
+     "[protocol] periods:", "whole number"),
+    (dict(protocol={"theta_z_deg": 45, "theta_x_deg": 65, "order": "yz"}),
+     "[protocol] order:", "expected one of ['zx', 'xz']"),
+    (dict(tumbler={"eps": 1.5}), "[tumbler] eps:", "must be < 1"),
+    (dict(tumbler={"eps_z": 0.15, "eps_x": 0.05}), "[tumbler] eps_x:",
+     "needs eps_z == eps_x"),
+    (dict(tumbler={"eps_z": 0.15, "eps_x": 0.05}, effects={"layer_depths": "independent"}),
+     "[tracers] kind:", "invariant shells exist only for symmetric layer depths"),
+    (dict(tumbler=None), "[tumbler] eps:", "missing"),
+    (dict(tracer={"kind": "shell"}), "[tracer]:", "did you mean 'tracers'"),
+    (dict(tracers={"kind": "shell", "rbar": 0.1}), "[tracers] rbar:", "(eps, 1)"),
+    (dict(tracers={"kind": "points", "points": [[0, 0.5, 0]]}), "[tracers] points:",
+     "above the free surface"),
+    (dict(tracers={"kind": "points", "points": [[0, -0.5, 0]], "M": 3}), "[tracers] M:",
+     "only used with kind = 'shell'"),
+    (dict(tracers={"kind": "grid", "n": 4}), "[outputs.intensity]:", "needs shell tracers"),
+    (dict(effects={"flowing_layer": "yes"}), "[effects] flowing_layer:",
+     "expected true or false"),
+    (dict(effects={"flowing_layer": False}), "[tracers] kind:", "needs the flowing layer"),
+    (dict(method={"kind": "difrax"}), "[method] kind:", "did you mean 'diffrax'"),
+    (dict(method={"solver": "dopri8"}), "[method] solver:", "only used with kind"),
+    (dict(method={"kind": "scipy", "events": False}), "[method] events:",
+     "always locates the crossings"),
+    (dict(method={"kind": "scipy", "solver": "dop853"}), "[method] solver:",
+     "did you mean 'DOP853'"),
+    (dict(method={"kind": "diffrax", "solver": "euler"}), "[method] dt:", "fixed step"),
+    (dict(method={"kind": "diffrax", "rtol": 0.0}), "[method] rtol:", "must be >="),
+    (dict(outputs={"intensty": {}}), "[outputs.intensty]:", "did you mean 'intensity'"),
+    (dict(outputs={}), "[outputs]:", "no output requested"),
+    (dict(outputs={"comparison": {}}), "[outputs.comparison]:", "set [method] kind"),
+    (dict(outputs={"intensity": {"fit": 1}}), "[outputs.intensity] fit:", "true or false"),
+    (dict(outputs={"pattern": {"formats": ["jpg"]}}), "[outputs.pattern] formats:",
+     "unknown image format 'jpg'"),
+    (dict(outputs={"comparison": {"periods": 0}}, method={"kind": "scipy"}),
+     "[outputs.comparison] periods:", "must be >= 1"),
+    (dict(naem="x"), "naem:", "did you mean 'name'"),
+]
+
+
+@pytest.mark.parametrize("edit,key,problem", MALFORMED, ids=[m[1] for m in MALFORMED])
+def test_malformed_scene_one_line_error_naming_the_key(edit, key, problem):
+    with pytest.raises(scenes.SceneError) as e:
+        scenes.parse_scene(_base(**edit), source="scene.toml")
+    msg = str(e.value)
+    assert isinstance(e.value, ValueError)
+    assert "\n" not in msg
+    assert msg.startswith(f"scene.toml: {key}"), msg
+    assert problem in msg, msg
+
+
+def _toml(d: dict, prefix="") -> str:
+    """A tiny TOML writer for the test scenes (tables, numbers, strings, bools, lists)."""
+    def val(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, list):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        return repr(v)
+
+    lines = [f"{k} = {val(v)}" for k, v in d.items() if not isinstance(v, dict)]
+    for k, v in d.items():
+        if isinstance(v, dict):
+            name = f"{prefix}{k}"
+            if any(not isinstance(x, dict) for x in v.values()) or not v:
+                lines.append(f"[{name}]")
+            lines.append(_toml(v, name + "."))
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.parametrize("edit,key,problem", MALFORMED[::3], ids=[m[1] for m in MALFORMED[::3]])
+def test_cli_malformed_scene_exit_2_one_line_no_output(edit, key, problem, tmp_path, capsys):
+    f = tmp_path / "bad.toml"
+    f.write_text(_toml(_base(**edit)))
+    assert tomllib.loads(f.read_text()) == json.loads(json.dumps(_base(**edit)))
+    out = tmp_path / "out"
+    rc = cli.main(["run", str(f), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert err.startswith(f"tumbler-ode: error: bad.toml: {key}"), err
+    assert not out.exists()
+
+
+def test_cli_invalid_toml_and_bad_set(tmp_path, capsys):
+    f = tmp_path / "broken.toml"
+    f.write_text("[protocol]\ntheta_z_deg = = 3\n")
+    assert cli.main(["run", str(f), "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("tumbler-ode: error: broken.toml: invalid TOML") and err.count("\n") == 1
+    assert cli.main(["run", str(SCENES / "fig2b.toml"), "--set", "protocol.periods"]) == 2
+    assert "expected 'table.key=value'" in capsys.readouterr().err
+    assert cli.main(["run", str(SCENES / "fig2b.toml"), "--set", "protocol.periods=x",
+                     "--dry-run"]) == 2
+    assert "[protocol] periods: expected a whole number, got 'x'" in capsys.readouterr().err
+
+
+def test_cli_dry_run_prints_the_plan_and_computes_nothing(monkeypatch, tmp_path, capsys):
+    _forbid(monkeypatch, scenes, ["run_scene"])
+    rc = cli.main(["run", str(SCENES / "fig2a.toml"), "--dry-run", "--out", str(tmp_path / "o"),
+                   "--set", "protocol.periods=50"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "1. intensity: I(n), n = 0..50" in out and "no integrator is built" in out
+    assert "313600 points x 100 periods" in out  # the pattern's own periods and M
+    assert not (tmp_path / "o").exists()
+
+
+def test_failed_run_leaves_no_output_looking_complete(monkeypatch, tmp_path, capsys):
+    out = tmp_path / "out"
+    args = ["run", str(SCENES / "fig2b.toml"), "--out", str(out)] + sum(
+        (["--set", s] for s in SMALL), [])
+    assert cli.main(args) == 0
+    good = json.loads((out / "fig2b" / "manifest.json").read_text())
+    capsys.readouterr()
+
+    def fail(*a, **k):
+        raise RuntimeError("simulated solver failure")
+
+    monkeypatch.setitem(scenes._RUNNERS, "poincare", fail)  # after intensity and pattern
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err
+    assert "run failed" in err and "simulated solver failure" in err and err.count("\n") == 1
+    # the earlier complete output is untouched, and no partial folder is left behind
+    assert json.loads((out / "fig2b" / "manifest.json").read_text()) == good
+    assert sorted(p.name for p in out.iterdir()) == ["fig2b"]
+    # a first run that fails leaves nothing at all
+    assert cli.main(args[:3] + [str(tmp_path / "fresh")] + args[4:]) == 2
+    assert list((tmp_path / "fresh").iterdir()) == []
+
+
+def test_out_folder_that_is_not_a_scene_output_is_refused(tmp_path):
+    (tmp_path / "fig2b").mkdir()
+    (tmp_path / "fig2b" / "precious.txt").write_text("keep me")
+    s = scenes.load_scene(SCENES / "fig2b.toml", SMALL)
+    with pytest.raises(scenes.SceneError, match=r"--out: .* not the output folder of a scene"):
+        scenes.run_scene(s, tmp_path)
+    assert (tmp_path / "fig2b" / "precious.txt").read_text() == "keep me"
+
+
+def test_overrides_parse_toml_values_or_strings():
+    raw = scenes.apply_overrides({"method": {}}, ["method.kind=diffrax", "method.rtol=1e-8",
+                                                  "method.events=false",
+                                                  "outputs.pattern.formats=['png', 'pdf']"])
+    assert raw == {"method": {"kind": "diffrax", "rtol": 1e-8, "events": False},
+                   "outputs": {"pattern": {"formats": ["png", "pdf"]}}}
+
+
+def test_manifest_records_scene_versions_plan_timings(tmp_path):
+    s = scenes.parse_scene(_base(description="demo"), "scene.toml")
+    res = scenes.run_scene(s, tmp_path)
+    m = json.loads((res.directory / "manifest.json").read_text())
+    assert m["scene"]["protocol"]["theta_z_deg"] == 45.0 and m["scene"][""]["description"] == "demo"
+    assert m["versions"]["tumbler_ode"] and m["versions"]["jax"]
+    assert m["plan"][0]["name"] == "intensity" and m["steps"][0]["maps"] == 2 * 3 * 64
+    assert set(m["timings"]) == {"total_s", "intensity"}
+    assert m["files"][-1] == "manifest.json" and m["complete"] is True
+
+
+def test_docs_list_every_key():
+    doc = (ROOT / "docs" / "SCENES.md").read_text()
+    block = re.search(r"<!-- BEGIN KEYS.*?-->\n(.*)<!-- END KEYS -->", doc, re.S)
+    assert block is not None
+    assert block.group(1).strip() == scenes.schema_reference().strip()
+    for table, keys in scenes.SCHEMA.items():
+        for k in keys:
+            assert f"`{k}`" in block.group(1), (table, k)
