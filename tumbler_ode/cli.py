@@ -431,6 +431,68 @@ def run_cmd(
 # --- end run ---
 
 
+# --- compare (issue 3: integrated vs exact; owner: tumbler_ode/compare.py) ---
+
+
+@app.command("compare")
+def compare_cmd(
+    solver: Annotated[
+        list[str] | None,
+        typer.Option(help="Integrator (repeat for several): a diffrax solver (tsit5, dopri5, "
+                     "dopri8, kvaerno5, bosh3, euler, heun, midpoint, ralston) or a scipy "
+                     "method (RK45, DOP853, Radau, LSODA)."),
+    ] = None,
+    rtol: Annotated[list[float] | None, typer.Option(help="Relative tolerance (repeat).")] = None,
+    atol_factor: Annotated[float, typer.Option(help="atol = rtol * this.")] = 1e-2,
+    dt: Annotated[float | None, typer.Option(help="Fixed step (diffrax only).")] = None,
+    events: Annotated[bool, typer.Option(help="Locate the layer crossings.")] = True,
+    eps: Annotated[float, typer.Option(help="Layer depth (both rotations).")] = 0.15,
+    eps_z: Annotated[float | None, typer.Option(help="Layer depth of the z-rotation.")] = None,
+    eps_x: Annotated[float | None, typer.Option(help="Layer depth of the x-rotation.")] = None,
+    theta_z_deg: Annotated[float, typer.Option(help="Rotation angle about z, degrees.")] = 45.0,
+    theta_x_deg: Annotated[float, typer.Option(help="Rotation angle about x, degrees.")] = 65.0,
+    periods: Annotated[int, typer.Option(help="Number of periods.")] = 1,
+    points: Annotated[int, typer.Option(help="Number of random points.")] = 256,
+    scipy_points: Annotated[
+        int, typer.Option(help="Points for scipy methods (a subsample: scipy loops in Python).")
+    ] = 32,
+    seed: Annotated[int, typer.Option(help="Random seed of the points.")] = 0,
+) -> None:
+    """Integrate random points with diffrax or scipy and print errors against the exact map
+    (per rotation and per period), crossing mismatches and cost (nfev, steps, wall time per
+    trajectory, compile time apart)."""
+    from . import compare, integrate, reference
+
+    solvers = solver or ["tsit5"]
+    rtols = rtol or [1e-8]
+    for s in solvers:
+        if s not in integrate.SOLVERS and s not in reference.METHODS:
+            raise CLIError(f"--solver {s!r}: expected one of "
+                           f"{integrate.SOLVERS + reference.METHODS}")
+    if points < 1 or scipy_points < 1:
+        raise CLIError("--points and --scipy-points must be >= 1")
+    if periods < 1:
+        raise CLIError(f"--periods must be >= 1, got {periods}")
+    ez = eps if eps_z is None else eps_z
+    ex = eps if eps_x is None else eps_x
+    pts = compare.random_points(points, seed)
+    for s in solvers:
+        backend = "scipy" if s in reference.METHODS else "diffrax"
+        p = pts[: min(points, scipy_points)] if backend == "scipy" else pts
+        for rt in ([None] if (dt is not None and backend == "diffrax") else rtols):
+            r = 1e-8 if rt is None else rt
+            c = compare.compare(
+                p, ez, ex, np.deg2rad(theta_z_deg), np.deg2rad(theta_x_deg), periods,
+                backend=backend, solver=s, rtol=r, atol=r * atol_factor, events=events,
+                dt=dt if backend == "diffrax" else None,
+            )
+            typer.echo(compare.format_table(c) + ("" if dt is None else f"  (dt = {dt:g})"))
+            typer.echo("")
+
+
+# --- end compare ---
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `tumbler-ode` console script; returns the exit code."""
     try:

@@ -101,7 +101,7 @@ def _integrate_rotation(points, axis, eps, theta, backend, solver, rtol, atol, e
         out, st = reference.rotate(points, axis, eps, theta, method=solver, rtol=rtol,
                                    atol=atol, return_stats=True)
         nan = np.full(len(points), np.nan)
-        return out, st.nfev, nan, nan, st.crossings, st.success
+        return out, st.nfev, st.steps, nan, st.crossings, st.success
     r = integrate.rotate_with_stats(points, axis, eps, theta, solver=solver, rtol=rtol,
                                     atol=atol, events=events, dt=dt, raise_on_failure=False)
     return (r.points, r.nfev, r.accepted_steps + r.rejected_steps, r.rejected_steps,
@@ -181,7 +181,8 @@ class Comparison:
     - `period_error[n, i]`: error of the integrated trajectory after period `n + 1`;
     - `crossing_mismatch[k]`: points whose located crossing count in rotation `k` differs
       from the exact count;
-    - `nfev`, `steps`: per point, summed over the rotations of the per-rotation runs;
+    - `nfev`, `steps`: per point, summed over the rotations of the per-rotation runs
+      (steps: accepted + rejected for diffrax, accepted for scipy);
     - `wall_per_trajectory`: seconds per point for the whole protocol (per-rotation runs,
       after warm-up); `compile_time`: seconds, apart; `failures`: failed point-rotations.
     """
@@ -217,7 +218,7 @@ class Comparison:
         return dict(
             rotation_max=rmax, rotation_median=rmed, period_max=pmax, period_median=pmed,
             crossing_mismatch=self.crossing_mismatch.tolist(),
-            nfev_mean=float(np.mean(self.nfev)), steps_mean=float(np.nanmean(self.steps)),
+            nfev_mean=float(np.mean(self.nfev)), steps_mean=float(np.mean(self.steps)),
             wall_per_trajectory=self.wall_per_trajectory, compile_time=self.compile_time,
             failures=self.failures,
         )

@@ -34,7 +34,7 @@ class RotationStats:
     `nfev`: right-hand-side evaluations; `njev`: Jacobian evaluations (implicit methods);
     `crossings`: located boundary crossings; `success`: every segment succeeded;
     `wall_time`: seconds of the whole call; `crossing_residual`: the largest `|y + delta|`
-    at a located crossing, per point (0 where there was none).
+    at a located crossing, per point (0 where there was none); `steps`: accepted steps.
     """
 
     nfev: np.ndarray
@@ -44,6 +44,11 @@ class RotationStats:
     crossing_residual: np.ndarray
     wall_time: float = 0.0
     messages: list[str] = field(default_factory=list)
+    steps: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.steps is None:
+            self.steps = np.zeros(len(self.nfev), dtype=np.int64)
 
     @classmethod
     def empty(cls, n: int) -> RotationStats:
@@ -52,6 +57,7 @@ class RotationStats:
 
     def __iadd__(self, other: RotationStats) -> RotationStats:
         self.nfev += other.nfev
+        self.steps += other.steps
         self.njev += other.njev
         self.crossings += other.crossings
         self.success &= other.success
@@ -69,12 +75,12 @@ def _check_method(method):
 def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e-14):
     """Integrate one point through a rotation by `theta` in plane coordinates.
 
-    **Returns:** `(u, y, nfev, njev, crossings, success, max_residual, message)`; `u, y`
-    are NaN if the solve failed.
+    **Returns:** `(u, y, nfev, njev, crossings, success, max_residual, message, steps)`;
+    `u, y` are NaN if the solve failed.
     """
     t, state = 0.0, np.array([u, y], dtype=np.float64)
     layer = bool(model.in_layer_plane(u, y, w, eps))
-    nfev = njev = ncross = 0
+    nfev = njev = ncross = nsteps = 0
     resid = 0.0
     ok, msg = True, ""
 
@@ -98,6 +104,7 @@ def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e
             dense_output=False,
         )
         nfev += sol.nfev
+        nsteps += len(sol.t) - 1
         njev += getattr(sol, "njev", 0)
         if sol.status < 0:
             ok, msg = False, sol.message
@@ -116,7 +123,7 @@ def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e
         ok, msg = False, f"more than {MAX_SEGMENTS} region segments"
     if not ok:
         state = np.full(2, np.nan)
-    return state[0], state[1], nfev, njev, ncross, ok, resid, msg
+    return state[0], state[1], nfev, njev, ncross, ok, resid, msg, nsteps
 
 
 def rotate(points, axis: str, eps, theta, *, method="DOP853", rtol=1e-10, atol=1e-12,
@@ -147,6 +154,7 @@ def rotate(points, axis: str, eps, theta, *, method="DOP853", rtol=1e-10, atol=1
         ou[i], oy[i] = res[0], res[1]
         stats.nfev[i], stats.njev[i], stats.crossings[i] = res[2], res[3], res[4]
         stats.success[i], stats.crossing_residual[i] = res[5], res[6]
+        stats.steps[i] = res[8]
         if not res[5]:
             stats.messages.append(f"point {i}: {res[7]}")
     out = model.from_plane(ou, oy, w, axis)
@@ -173,7 +181,8 @@ def period_map(points, eps_z, eps_x, theta_z, theta_x, periods=1, *, method="DOP
                            return_stats=True)
             p[alive] = q
             full = RotationStats.empty(len(p))
-            for name in ("nfev", "njev", "crossings", "success", "crossing_residual"):
+            for name in ("nfev", "njev", "crossings", "success", "crossing_residual",
+                         "steps"):
                 getattr(full, name)[alive] = getattr(st, name)
             full.wall_time, full.messages = st.wall_time, st.messages
             stats += full
