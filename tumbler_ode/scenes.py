@@ -70,8 +70,10 @@ __all__ = [
     "format_plan",
     "run_scene",
     "schema_reference",
+    "grid_points",
     "rigid_rotate",
     "rigid_period_map",
+    "rigid_rotate_integrated",
 ]
 
 
