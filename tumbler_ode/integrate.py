@@ -11,21 +11,33 @@ control wastes steps around the jump). This module integrates **one region at a 
   region, `direction=True`, so a restart on the boundary cannot fire again at once) and an
   optimistix root finder (`Newton` by default, `Bisection` on request, tolerance 1e-14 in
   time) stops the solve at the crossing;
+- the crossing point is diffrax's dense output at the event time (`locate="interpolate"`)
+  or, for Dopri8 by default, the segment re-integrated up to the event time and moved onto
+  the boundary along the flow (`locate="resolve"`: Dopri8's dense output is of lower
+  order than its steps and would otherwise dominate the error);
 - the solve restarts in the other region from the located point; a `lax.while_loop` over
-  segments runs until the rotation angle `theta` is used up.
+  segments runs until the rotation angle `theta` is used up. A start point exactly on the
+  boundary that the bulk flow carries into the layer starts in the layer.
 
 One whole rotation of one point is one function (`rotate_plane_unchecked`), batched with
 `jax.vmap` and compiled once per (solver, step-size mode, events on/off, `max_steps`,
-root finder). `eps`, `theta`, `rtol`, `atol`, `dt` and the segment cap are traced values:
-changing them does not recompile (`compile_count()` counts the traces).
-
-Integration is in plane coordinates `(u, y)` with `w` fixed (`model.to_plane`), so the
-z- and x-rotations share one compiled function.
+root finder, locate mode) and batch shape: batches are padded to 128 points, to the next
+power of two up to 4096, and run in chunks of 4096 beyond. `eps`, `theta`, `rtol`, `atol`,
+`dt` and the segment cap are traced values: changing them does not recompile
+(`compile_count()` counts the traces). Integration is in plane coordinates `(u, y)` with
+`w` fixed (`model.to_plane`), so the z- and x-rotations share one compiled function.
 
 Failures are never silent: each point gets a result code; points whose solve failed
-(diffrax error, `max_steps` reached in a segment, more than `max_segments` segments) are
-returned as NaN and flagged in `success`, and the public functions raise `RuntimeError`
-unless `raise_on_failure=False`.
+(diffrax error, `max_steps` reached in a segment, the root finder not converging, more
+than `max_segments` segments) are returned as NaN and flagged in `success`, and the public
+functions raise `RuntimeError` unless `raise_on_failure=False`.
+
+Known limits (degenerate places of MODEL.md): within ~1e-3 of an orbit centre
+`(0, -eps*L)` the crossings are nearly tangent and the Newton root finder may not converge
+(reported as a failure); on the free surface `y = 0` the ODE solution is not unique (the
+corner `(L, 0)` is a fixed point of the layer field, the exact map moves on), so the
+integrated and exact maps legitimately differ there. Kvaerno5's cost (nfev) is not
+reported by diffrax (`nfev = -1`).
 """
 
 from __future__ import annotations
@@ -56,6 +68,10 @@ __all__ = [
     "rotate_plane_unchecked",
     "compile_count",
     "evaluations_per_step",
+    "LOCATE_MODES",
+    "MAX_STEPS",
+    "MAX_SEGMENTS",
+    "CODE_TOO_MANY_SEGMENTS",
 ]
 
 #: Solvers by name: `(diffrax class, has an error estimate, RHS evaluations per step
