@@ -271,6 +271,21 @@ def test_pattern_keeps_only_final_positions(monkeypatch, tmp_path):
     assert z["points"].shape == (144, 3)
 
 
+def test_ftle_output(tmp_path, monkeypatch):
+    _forbid_integrators(monkeypatch)
+    s = scenes.parse_scene(_base(outputs={"ftle": {"periods": 6, "n_phi": 8, "n_y": 4},
+                                          "intensity": False}), "scene.toml")
+    res = scenes.run_scene(s, tmp_path)
+    assert _written(res.directory) == {"ftle.npz", "ftle.png", "manifest.json"}
+    z = np.load(res.directory / "ftle.npz")
+    assert z["ftle"].shape == (4, 8) and np.isfinite(z["ftle"]).all()
+    assert float(z["threshold"]) == pytest.approx(2 * np.log(6) / 6)
+    m = json.loads((res.directory / "manifest.json").read_text())
+    summ = m["steps"][0]["summary"]
+    assert summ["regular_fraction"] == pytest.approx(np.mean(z["ftle"] < z["threshold"]))
+    assert summ["ftle_max"] >= summ["ftle_mean"] > 0  # a mixing protocol stretches
+
+
 def test_order_xz_is_x_first(tmp_path):
     pts = [[0.3, -0.5, 0.2], [-0.1, -0.05, 0.6], [0.0, -0.9, 0.1]]
     raw = _base(tumbler={"eps_z": 0.15, "eps_x": 0.3},
@@ -329,6 +344,8 @@ MALFORMED = [
     (dict(tracers={"kind": "points", "points": [[0, -0.5, 0]], "M": 3}), "[tracers] M:",
      "only used with kind = 'shell'"),
     (dict(tracers={"kind": "grid", "n": 4}), "[outputs.intensity]:", "needs shell tracers"),
+    (dict(tracers={"kind": "points", "points": [[0, -0.5, 0]]}, outputs={"ftle": {}}),
+     "[outputs.ftle]:", "needs shell tracers"),
     (dict(effects={"flowing_layer": "yes"}), "[effects] flowing_layer:",
      "expected true or false"),
     (dict(effects={"flowing_layer": False}), "[tracers] kind:", "needs the flowing layer"),

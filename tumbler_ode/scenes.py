@@ -195,6 +195,16 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "periods": Key("int", _OUT_PERIODS, lo=0),
         "every": Key("int", "keep every k-th period (and the last)", default=1, lo=1),
     },
+    "outputs.ftle": {
+        "periods": Key("int", "finite time n of the FTLE (always the exact map's Jacobians, "
+                       "whatever [method])", default=20, lo=1),
+        "n_phi": Key("int", "grid cells in longitude (equal-area grid of the bulk zone)",
+                     default=120, lo=1),
+        "n_y": Key("int", "grid cells in height", default=60, lo=1),
+        "threshold": Key("number", "FTLE below which a cell counts as regular (default "
+                         "2 log(n)/n)", lo=0.0),
+        "formats": Key("formats", "image formats", default=("png",)),
+    },
     "outputs.comparison": {
         "periods": Key("int", _OUT_PERIODS, lo=1),
         "max_points": Key("int", "compare at most this many tracers (evenly spaced subset)",
@@ -573,7 +583,7 @@ def _check_consistency(d: dict, given: dict, source: str) -> None:
             err("[method] dt", "the scipy reference has no fixed-step mode (dt is diffrax "
                 "only)")
     # outputs
-    for o in ("intensity", "pattern"):
+    for o in ("intensity", "pattern", "ftle"):
         if o in outs and kind != "shell":
             err(f"[outputs.{o}]", f"needs shell tracers ([tracers] kind = 'shell'), got "
                 f"{kind!r}")
@@ -915,6 +925,16 @@ def plan_scene(scene: Scene) -> list[Step]:
             f"0..{s['periods']}", "[outputs.trajectories]", how, n_tr, s["periods"],
             2 * n_tr * s["periods"], f"{k} x {n_tr} x 3 positions", integ,
             ("trajectories.npz",)))
+    if "ftle" in o:
+        s = o["ftle"]
+        n_f = s["n_phi"] * s["n_y"]
+        steps.append(Step(
+            "ftle", f"FTLE after {s['periods']} periods on a {s['n_phi']} x {s['n_y']} "
+            f"equal-area grid of shell Rbar = {tr['rbar']:g}, and its regular fraction",
+            "[outputs.ftle]", "exact map, Jacobians by forward-mode autodiff "
+            "(dynamics.ftle_field)", n_f, s["periods"], 2 * n_f * s["periods"],
+            "the FTLE field (n_y x n_phi)", False,
+            ("ftle.npz",) + tuple(f"ftle.{f}" for f in s["formats"])))
     if "comparison" in o:
         s = o["comparison"]
         n_c = min(n_tr, s["max_points"])
@@ -1097,6 +1117,32 @@ def _run_trajectories(scene, step, eng, tmp):
     return ["trajectories.npz"], {"shape": list(traj.shape)}
 
 
+def _run_ftle(scene, step, eng, tmp):
+    import matplotlib.pyplot as plt
+
+    from . import dynamics
+
+    s, tr = scene.outputs["ftle"], scene.tracers
+    rbar, eps, n = tr["rbar"], scene.eps_z, s["periods"]
+    f = dynamics.ftle_field(rbar, eps, scene.theta_z, scene.theta_x, n, s["n_phi"], s["n_y"])
+    thr = s.get("threshold", 2.0 * np.log(n) / n if n > 1 else 0.0)
+    regular = float(np.mean(f.ftle < thr))
+    np.savez_compressed(tmp / "ftle.npz", phi=f.phi, y=f.y, ftle=f.ftle, threshold=thr)
+    fig, ax = plt.subplots(figsize=(6.0, 3.4), constrained_layout=True)
+    yc = float(shells.y_c(rbar, eps))
+    im = ax.imshow(f.ftle, origin="lower", aspect="auto", cmap="magma",
+                   extent=(-np.pi, np.pi, -rbar, yc))
+    fig.colorbar(im, ax=ax, label="FTLE per period")
+    ax.set_xlabel(r"longitude $\varphi = \mathrm{atan2}(x, z)$")
+    ax.set_ylabel("height $y$")
+    ax.set_title(f"{scene.name}: FTLE after {n} periods; regular fraction {regular:.3f}",
+                 fontsize=9)
+    files = ["ftle.npz"] + _save_fig(fig, tmp, "ftle", s["formats"])
+    eng.maps += 2 * n * f.ftle.size
+    return files, {"regular_fraction": regular, "threshold": thr,
+                   "ftle_mean": float(np.nanmean(f.ftle)), "ftle_max": float(np.nanmax(f.ftle))}
+
+
 def _subset(n: int, m: int) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, min(n, m)).round().astype(int))
 
@@ -1161,6 +1207,7 @@ _RUNNERS: dict[str, Callable] = {
     "pattern": _run_pattern,
     "poincare": _run_poincare,
     "trajectories": _run_trajectories,
+    "ftle": _run_ftle,
     "comparison": _run_comparison,
 }
 
