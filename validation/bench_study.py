@@ -15,7 +15,9 @@ Measures, in one run:
   chaos separates two correct implementations).
 
 The machine is shared: the 1-minute load average at start and end is recorded; under load
-the numbers are lower bounds of what the pipeline does on an idle machine.
+the wall-clock numbers are lower bounds of what the pipeline does on an idle machine, so
+CPU time (`maps_per_cpu_s`: this process and its waited-for children, i.e. the local
+cluster's scheduler and workers) is reported as well: it depends much less on the load.
 
 Usage: `python validation/bench_study.py [--periods 200] [--json PATH] [--skip-configs b,c]`
 """
@@ -26,6 +28,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import shutil
 import sys
 import tempfile
@@ -73,17 +76,29 @@ def numpy_curve(theta_z_deg, theta_x_deg, rbar, eps, periods, N=14, M=10, seeds=
     return np.array(out)
 
 
+def cpu_seconds():
+    """CPU time of this process and of its finished (waited-for) children: a local
+    cluster's workers count once the cluster is closed."""
+    me, ch = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(
+        resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + ch.ru_utime + ch.ru_stime
+
+
 def run_config(name, params, **kw):
     d = Path(tempfile.mkdtemp(prefix="bench_study_"))
+    c0 = cpu_seconds()
     try:
         s = study.run_study(d / "s.zarr", params, progress=False, **kw)
+        cpu = cpu_seconds() - c0
         ds = study.load_study(d / "s.zarr").load()
     finally:
         shutil.rmtree(d, ignore_errors=True)
     r = {"wall_s": s.wall_s, "compute_s": s.compute_s, "runs": s.runs_computed,
          "maps": s.maps, "maps_per_s": s.maps_per_s, "peak_rss_MiB": s.peak_rss_bytes / 2**20,
-         "workers": s.workers}
-    print(f"[{name}] {s.text()}", flush=True)
+         "workers": s.workers, "cpu_s": cpu, "maps_per_cpu_s": s.maps / cpu,
+         "note_cpu": "CPU time of the whole job (client, scheduler, workers, start-up and "
+                     "compilation included)"}
+    print(f"[{name}] {s.text()}; {cpu:.1f} CPU-s, {s.maps / cpu:.3g} maps/CPU-s", flush=True)
     return r, ds
 
 
@@ -126,12 +141,13 @@ def main(argv=None):
     runs = [(30.0, 55.0, float(params.rbar[0][s]), 0.15) for s in range(args.numpy_runs)]
     seeds = [tuple(np.asarray(a) for a in shells.seed_tracers(r[2], r[3], params.N, params.M))
              for r in runs]
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     curves = [numpy_curve(*r, periods=P, seeds=sd) for r, sd in zip(runs, seeds, strict=True)]
-    t_np = time.perf_counter() - t0
+    t_np, c_np = time.perf_counter() - t0, time.process_time() - c0
     maps_np = len(runs) * params.maps_per_run // params.periods * P
     res["numpy_loop"] = {"runs": len(runs), "periods": P, "maps": maps_np, "seconds": t_np,
-                         "maps_per_s": maps_np / t_np,
+                         "maps_per_s": maps_np / t_np, "cpu_s": c_np,
+                         "maps_per_cpu_s": maps_np / c_np,
                          "extrapolated_full_default_study_s":
                              3.528e10 / (maps_np / t_np),
                          "note": "subset of runs and periods, extrapolated per map"}
@@ -146,6 +162,8 @@ def main(argv=None):
         for name in [c[0] for c in configs.values()]:
             if name in res:
                 res[name]["speedup_vs_numpy_loop"] = res[name]["maps_per_s"] / (maps_np / t_np)
+                res[name]["speedup_vs_numpy_loop_per_cpu_s"] = (res[name]["maps_per_cpu_s"]
+                                                                / (maps_np / c_np))
     res["loadavg_end"] = os.getloadavg()[0]
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
