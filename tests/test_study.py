@@ -70,6 +70,7 @@ def test_store_opens_in_xarray(reference_store, params):
     assert np.all(ds["I"].values[..., 0] == 1.0)
     assert ds["fit_status"].dtype == np.int8 and ds["left_out"].dtype == np.int32
     assert store.read_store_params(reference_store) == params.to_dict()
+    assert study.study_params_of(reference_store) == params
 
 
 def test_two_workers_give_the_same_store(reference_store, params, client, tmp_path):
