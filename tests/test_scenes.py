@@ -483,11 +483,14 @@ def test_manifest_records_scene_versions_plan_timings(tmp_path):
     s = scenes.parse_scene(_base(description="demo"), "scene.toml")
     res = scenes.run_scene(s, tmp_path)
     m = json.loads((res.directory / "manifest.json").read_text())
-    assert m["scene"]["protocol"]["theta_z_deg"] == 45.0 and m["scene"][""]["description"] == "demo"
+    assert m["scene"]["protocol"]["theta_z_deg"] == 45.0 and m["scene"]["description"] == "demo"
+    assert m["scene"]["name"] == "scene" and m["scene"]["method"] == {"kind": "exact"}
     assert m["versions"]["tumbler_ode"] and m["versions"]["jax"]
     assert m["plan"][0]["name"] == "intensity" and m["steps"][0]["maps"] == 2 * 3 * 64
     assert set(m["timings"]) == {"total_s", "intensity"}
     assert m["files"][-1] == "manifest.json" and m["complete"] is True
+    # the recorded scene is a complete, valid scene that reproduces itself
+    assert scenes.parse_scene(m["scene"], "manifest.json").as_dict() == m["scene"]
 
 
 def test_docs_list_every_key():

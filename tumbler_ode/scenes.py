@@ -373,8 +373,10 @@ class Scene:
         return self.data["tracers"]
 
     def as_dict(self) -> dict:
-        """The scene as plain JSON-able data (for the manifest)."""
-        return json.loads(json.dumps(self.data, default=list))
+        """The scene as parsed, as plain JSON-able data (top-level keys and tables, defaults
+        filled in): what the manifest records."""
+        d = {k: v for k, v in self.data.items() if k}
+        return json.loads(json.dumps({**self.data[""], **d}))
 
 
 def load_scene(path, overrides: Sequence[str] = ()) -> Scene:
@@ -444,12 +446,12 @@ def parse_scene(raw: dict, source: str = "scene", default_name: str = "scene") -
     for k in top:
         if k in _TABLES:
             raise SceneError(f"{source}: {k}: expected a table [{k}], got {top[k]!r}")
-    data: dict[str, Any] = {"": _check_table(top, "", source)}
-    for t in ("tumbler", "protocol", "effects", "method"):
-        data[t] = _check_table(raw.get(t, {}), t, source)
     if "protocol" not in raw:
         raise SceneError(f"{source}: [protocol]: missing table (theta_z_deg, theta_x_deg, "
                          "periods)")
+    data: dict[str, Any] = {"": _check_table(top, "", source)}
+    for t in ("tumbler", "protocol", "effects", "method"):
+        data[t] = _check_table(raw.get(t, {}), t, source)
     if "tracers" not in raw:
         raise SceneError(f"{source}: [tracers]: missing table (kind = 'shell', 'points' "
                          "or 'grid')")
@@ -484,7 +486,7 @@ def parse_scene(raw: dict, source: str = "scene", default_name: str = "scene") -
 def _check_consistency(d: dict, given: dict, source: str) -> None:
     """Contradictions between tables (`given`: the keys the file gave, per table)."""
 
-    def _given(_d, table):
+    def _given(table):
         return given.get(table, set())
 
     def err(where, msg):
@@ -519,7 +521,7 @@ def _check_consistency(d: dict, given: dict, source: str) -> None:
                     err(f"[tumbler] {k}", "missing: [effects] layer_depths = 'independent' "
                         "needs both eps_z and eps_x")
     else:
-        if "layer_depths" in _given(d, "effects"):
+        if "layer_depths" in _given("effects"):
             err("[effects] layer_depths", "has no meaning without the flowing layer "
                 "(flowing_layer = false)")
         tum.clear()  # no layer: the depths play no part (documented)
@@ -528,7 +530,7 @@ def _check_consistency(d: dict, given: dict, source: str) -> None:
     for k in list(tr):
         key = SCHEMA["tracers"][k]
         if key.only and kind not in key.only:
-            if k in _given(d, "tracers"):
+            if k in _given("tracers"):
                 err(f"[tracers] {k}", f"only used with kind = {key.only[0]!r} (kind is "
                     f"{kind!r})")
             del tr[k]
@@ -551,7 +553,7 @@ def _check_consistency(d: dict, given: dict, source: str) -> None:
             f"{tr['r_max']:g}")
     # method
     mk = met["kind"]
-    given_m = _given(d, "method")
+    given_m = _given("method")
     if mk == "exact":
         for k in ("solver", "rtol", "atol", "events", "dt"):
             if k in given_m:
@@ -587,7 +589,7 @@ def _check_consistency(d: dict, given: dict, source: str) -> None:
         if o in outs and kind != "shell":
             err(f"[outputs.{o}]", f"needs shell tracers ([tracers] kind = 'shell'), got "
                 f"{kind!r}")
-    if "poincare" in outs and kind != "shell" and "seeds" in _given(d, "outputs.poincare"):
+    if "poincare" in outs and kind != "shell" and "seeds" in _given("outputs.poincare"):
         err("[outputs.poincare] seeds", "only with shell tracers (with points or grid "
             "tracers, the tracers are the seeds)")
     if "poincare" in outs and kind != "shell":
@@ -599,7 +601,7 @@ def _check_consistency(d: dict, given: dict, source: str) -> None:
         spec.setdefault("periods", proto["periods"])
         lo = SCHEMA[f"outputs.{o}"]["periods"].lo
         if spec["periods"] < lo:
-            src = "here" if "periods" in _given(d, f"outputs.{o}") else "[protocol] periods"
+            src = "here" if "periods" in _given(f"outputs.{o}") else "[protocol] periods"
             err(f"[outputs.{o}] periods", f"must be >= {lo:g}, got {spec['periods']} (from "
                 f"{src})")
 
