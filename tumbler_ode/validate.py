@@ -1,0 +1,461 @@
+"""The validation suite: run every validation script, collect the numbers, write one report.
+
+`run_validation(mode, out_dir)` (CLI: `tumbler-ode validate [--quick | --full] [--out DIR]`)
+runs the scripts `validation/val_*.py` in this process (so compiled functions are shared
+between them), each through its `run(mode, out_dir) -> dict`, then the benchmark and figure
+scripts of the other subsystems (`validation/bench_*.py`, `fig_*.py`; full mode runs them,
+quick mode reads their committed JSON in `validation/results/`), and writes to `out_dir`:
+
+- `report.md`: one section per script (what was measured, tables, figures, checks);
+- `results.json`: every number, every check;
+- the PNG figures;
+- `regression/<name>.json`: the numbers behind each figure with their regression
+  tolerances (`validation/regression/` holds the committed quick-mode copies that
+  `tests/test_validation.py` compares with).
+
+A script's result is a dict with `name`, `title`, `mode`, `markdown` (the section text,
+tables included), `figures` (file names in `out_dir`), `checks` (list of `Check` dicts:
+`name`, `passed`, `value`, `criterion`), `numbers` (anything JSON-able) and `regression`
+(a dict of `Regression` entries). A failed check names its case.
+
+This module also holds `hard_cases`, the catalogue of the model's singular and degenerate
+places used by the hard-case validation (and reusable by tests).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "MODES",
+    "SCRIPTS",
+    "VALIDATION_DIR",
+    "check",
+    "failed",
+    "regression",
+    "compare_regression",
+    "hard_cases",
+    "md_table",
+    "load_script",
+    "run_script",
+    "run_validation",
+    "script_main",
+]
+
+MODES = ("quick", "full")
+
+#: The repository's `validation/` folder (scripts, committed report and regression data).
+VALIDATION_DIR = Path(__file__).resolve().parents[1] / "validation"
+
+#: The validation scripts of this suite, in report order.
+SCRIPTS = (
+    "val_work_precision",
+    "val_convergence",
+    "val_hard_cases",
+    "val_chaos",
+    "val_paper",
+)
+
+#: Scripts of other subsystems: (file, arguments in full mode). Quick mode reads the JSON
+#: they committed under `validation/results/`.
+EXTERNAL = (
+    ("bench_exact.py", ["--json", "{out}/external/bench_exact.json"]),
+    ("bench_integrate.py", []),
+    ("fig_cases.py", []),
+    ("bench_study.py", []),
+    ("fig_dynamics.py", []),
+    ("fig_volume.py", []),
+)
+
+
+# --------------------------------------------------------------------------------------
+# Building blocks for the scripts
+# --------------------------------------------------------------------------------------
+
+
+def _num(v):
+    """A JSON-able version of `v` (NumPy scalars and arrays to Python; NaN/inf as str)."""
+    if isinstance(v, dict):
+        return {str(k): _num(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_num(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _num(v.tolist())
+    if isinstance(v, (np.bool_, bool)):
+        return bool(v)
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, (np.floating, float)):
+        f = float(v)
+        return f if math.isfinite(f) else str(f)
+    return v
+
+
+def check(name: str, passed, value, criterion: str, known: str | None = None) -> dict:
+    """One pass/fail check: `name` names the case, `criterion` states the pass condition.
+
+    `known`: for a failure that is a documented limitation of the code under test (not of
+    the suite), the explanation; such a check is reported as **KNOWN** (listed in the
+    report's "Known limitations") and does not fail the run. A passing check ignores it.
+    """
+    passed = bool(passed)
+    return dict(name=str(name), passed=passed, value=_num(value), criterion=str(criterion),
+                known=None if passed or known is None else str(known))
+
+
+def failed(c: dict) -> bool:
+    """A check that failed and is not a known limitation."""
+    return not c["passed"] and not c.get("known")
+
+
+def regression(value, kind: str, tol: float = 0.0, floor: float = 0.0) -> dict:
+    """A regression entry: how a later run's `value` must relate to this one.
+
+    - `"upper"`: new `<= tol * value + floor` (errors: an upper bound, `tol` a factor);
+    - `"rel"`: `|new - value| <= tol * |value| + floor`;
+    - `"abs"`: `|new - value| <= tol`;
+    - `"equal"`: equal (integers, flags, strings).
+
+    Timings are never regression entries.
+    """
+    if kind not in ("upper", "rel", "abs", "equal"):
+        raise ValueError(f"unknown regression kind {kind!r}")
+    return dict(value=_num(value), kind=kind, tol=float(tol), floor=float(floor))
+
+
+def compare_regression(new: dict, ref: dict) -> list[str]:
+    """Compare the regression numbers of a new run (`{key: entry}`) with committed ones.
+
+    **Returns:** one line per violation (`"key: new ... vs committed ... (criterion)"`);
+    empty when every committed entry is matched. Keys missing from `new` are violations.
+    """
+    bad = []
+    for key, r in ref.items():
+        if key not in new:
+            bad.append(f"{key}: missing from the new run")
+            continue
+        a, b, tol, floor = new[key]["value"], r["value"], r["tol"], r["floor"]
+        kind = r["kind"]
+        if kind == "equal":
+            ok = a == b
+            crit = "equal"
+        else:
+            a, b = float(a), float(b)
+            if kind == "upper":
+                ok = a <= tol * b + floor
+                crit = f"<= {tol:g} x committed + {floor:g}"
+            elif kind == "rel":
+                ok = abs(a - b) <= tol * abs(b) + floor
+                crit = f"within {tol:g} relative + {floor:g}"
+            else:
+                ok = abs(a - b) <= tol
+                crit = f"within {tol:g}"
+            ok = ok or (math.isnan(a) and math.isnan(b))
+        if not ok:
+            bad.append(f"{key}: new {a!r} vs committed {b!r} ({crit})")
+    return bad
+
+
+def md_table(header, rows) -> str:
+    """A Markdown table from a header and rows (cells formatted with `str`)."""
+    def cell(v):
+        if isinstance(v, float):
+            return f"{v:.3g}"
+        return str(v)
+
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(cell(v) for v in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def hard_cases(eps: float, axis: str = "z") -> dict[str, np.ndarray]:
+    """The model's singular and degenerate places for the rotation about `axis`, by category.
+
+    Categories (MODEL.md, "Singular and degenerate places"): `"layer ends"` (the layer's
+    ends at the wall, `delta -> 0`, on `y = 0` and just below), `"poles"` (`L -> 0`: the
+    rotation axis through the wall, and points a hair from it), `"orbit centre"`
+    (`(0, -eps L)`, `r = 0`), `"on y=-delta"` (exactly on the layer/bulk boundary, float64
+    rounding of `-delta`), `"on y=0"` (the free surface), `"grazing orbit"` (bulk orbits
+    with `rho` just above `eps*L`, the innermost orbit, which touches the layer at one
+    point), `"near boundary"` (a relative `1e-12` on either side of `y = -delta`) and
+    `"wall circle"` (the outermost orbit `rho = L`). Each at several cross-sections `w`.
+
+    **Returns:** `{category: points (n, 3)}` in `(x, y, z)` (plane `(u, y, w)` for the
+    z-rotation; `u` and `w` exchanged for the x-rotation), all inside the tumbler.
+    """
+    w = np.array([0.0, 0.3, -0.7, 0.95])
+    L = np.sqrt(1 - w**2)
+    c = {}
+    c["layer ends"] = np.concatenate(
+        [np.stack([s * L * (1 - 1e-15), 0.0 * L, w], -1) for s in (-1, 1)]
+        + [np.stack([s * L * (1 - 1e-9), -1e-6 * L, w], -1) for s in (-1, 1)]
+    )
+    c["poles"] = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0], [1e-9, -1e-9, 1 - 1e-18],
+                           [-1e-7, -1e-8, -(1 - 1e-14)]])
+    c["orbit centre"] = np.stack([0 * w, -eps * L, w], -1)
+    # (u = 0 on y = -delta is the orbit centre, a category of its own)
+    u = np.array([-0.6, -0.2, 0.3, 0.55])[:, None] * L[None, :]
+    ww = np.broadcast_to(w, u.shape)
+    d = eps * np.sqrt(np.maximum(1 - ww**2 - u**2, 0))
+    c["on y=-delta"] = np.stack([u, -d, ww], -1).reshape(-1, 3)
+    c["near boundary"] = np.concatenate([
+        np.stack([u, -d * (1 + 1e-12), ww], -1).reshape(-1, 3),
+        np.stack([u, -d * (1 - 1e-12), ww], -1).reshape(-1, 3),
+    ])
+    c["on y=0"] = np.stack([u, 0 * u, ww], -1).reshape(-1, 3)
+    ang = np.array([-0.5, -1.5, -2.5])[:, None]
+    rho = eps * L[None, :] * (1 + np.array([1e-12, 1e-6, 1e-3])[:, None])
+    g = np.stack([0.0 * rho, -rho, np.broadcast_to(w, rho.shape)], -1)
+    # rho just above eps*L on the axis of the orbit (u = 0, the only bulk point of the
+    # innermost circle) and rotated slightly along the circle
+    tilt = np.stack([rho * np.sin(1e-3 * ang), -rho * np.cos(1e-3 * ang),
+                     np.broadcast_to(w, rho.shape)], -1)
+    c["grazing orbit"] = np.concatenate([g.reshape(-1, 3), tilt.reshape(-1, 3)])
+    c["wall circle"] = np.stack([L * np.cos(-2.0), L * np.sin(-2.0), w], -1)
+    out = {}
+    for k, v in c.items():
+        v = np.asarray(v, dtype=np.float64)
+        out[k] = v if axis == "z" else v[:, [2, 1, 0]]
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# Running scripts
+# --------------------------------------------------------------------------------------
+
+
+def _check_mode(mode: str) -> str:
+    if mode not in MODES:
+        raise ValueError(f"unknown mode {mode!r}: expected one of {MODES}")
+    return mode
+
+
+def load_script(name: str, directory: Path | str | None = None):
+    """Import `validation/<name>.py` as a module (the folder is not a package)."""
+    d = Path(directory) if directory is not None else VALIDATION_DIR
+    path = d / f"{name}.py"
+    if not path.exists():
+        raise ValueError(f"validation script {path} not found")
+    spec = importlib.util.spec_from_file_location(f"tumbler_validation_{name}", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def run_script(name: str, mode: str, out_dir: Path | str) -> dict:
+    """Run one validation script in this process; never raises for a failing script.
+
+    **Returns:** its result dict, with `wall_s` added; a script that raised gets one failed
+    check naming the exception.
+    """
+    _check_mode(mode)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    try:
+        res = load_script(name).run(mode, out)
+    except Exception as e:  # a crashing script is a failed validation, reported as such
+        tb = traceback.format_exc()
+        res = dict(name=name, title=name, mode=mode, figures=[], numbers={}, regression={},
+                   markdown=f"**The script raised an exception:**\n\n```\n{tb[-3000:]}\n```\n",
+                   checks=[check(f"{name} runs", False, repr(e), "no exception")])
+    res["wall_s"] = time.perf_counter() - t0
+    res = _num(res)
+    (out / "regression").mkdir(exist_ok=True)
+    (out / "regression" / f"{name}.json").write_text(
+        json.dumps(dict(name=name, mode=mode, regression=res.get("regression", {})),
+                   indent=1) + "\n")
+    return res
+
+
+def _summarise_json(path: Path, limit: int = 24) -> list[tuple[str, str]]:
+    """Up to `limit` scalar (key path, value) pairs of a JSON file, for the report."""
+    try:
+        data = json.loads(path.read_text())
+    except Exception as e:
+        return [("(unreadable)", repr(e))]
+    rows: list[tuple[str, str]] = []
+
+    def walk(v, key):
+        if len(rows) >= limit:
+            return
+        if isinstance(v, dict):
+            for k, x in v.items():
+                walk(x, f"{key}.{k}" if key else str(k))
+        elif isinstance(v, (int, float, bool)) or (isinstance(v, str) and len(v) < 80):
+            rows.append((key, f"{v:.4g}" if isinstance(v, float) else str(v)))
+
+    walk(data, "")
+    return rows
+
+
+def _external(mode: str, out: Path, timeout: float, log) -> dict:
+    """Run (full) or read (quick) the other subsystems' benchmark and figure scripts."""
+    rows, md, checks = [], [], []
+    results_dir = VALIDATION_DIR / "results"
+    for fname, args in EXTERNAL:
+        path = VALIDATION_DIR / fname
+        if not path.exists():
+            rows.append((fname, "not in the repository", "-", "-"))
+            continue
+        if mode == "full":
+            (out / "external").mkdir(exist_ok=True)
+            cmd = [sys.executable, str(path)] + [a.format(out=out) for a in args]
+            log(f"[validate] running {fname} ...")
+            t0 = time.perf_counter()
+            try:
+                p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
+                                   cwd=VALIDATION_DIR.parent)
+                rc, tail = p.returncode, (p.stdout + p.stderr)[-1500:]
+            except subprocess.TimeoutExpired:
+                rc, tail = "timeout", f"stopped after {timeout:.0f} s"
+            wall = time.perf_counter() - t0
+            (out / "external" / f"{fname}.log").write_text(str(tail))
+            rows.append((fname, f"ran (rc {rc})", f"{wall:.0f} s", " ".join(cmd[2:]) or "defaults"))
+            checks.append(check(f"{fname} runs", rc == 0, rc, "exit code 0"))
+        else:
+            rows.append((fname, "committed results read", "-", "-"))
+    md.append(md_table(["script", "status", "wall time", "arguments"], rows))
+    jsons = sorted(results_dir.glob("*.json")) if results_dir.exists() else []
+    if mode == "full":
+        jsons = sorted((out / "external").glob("*.json")) + jsons
+    for j in jsons:
+        md.append(f"\n**`{j.relative_to(out) if out in j.parents else j.name}`** "
+                  f"(first scalar entries):\n")
+        md.append(md_table(["key", "value"], _summarise_json(j)))
+    return dict(name="external", title="Benchmarks and figures of the other subsystems",
+                mode=mode, markdown="\n".join(md) + "\n", figures=[], checks=checks,
+                numbers={}, regression={})
+
+
+def _write_report(results: list[dict], mode: str, out: Path, meta: dict) -> Path:
+    n_fail = sum(failed(c) for r in results for c in r["checks"])
+    n_known = sum(bool(c.get("known")) for r in results for c in r["checks"])
+    n_all = sum(len(r["checks"]) for r in results)
+    lines = [
+        "# tumbler_ode validation report",
+        "",
+        f"Mode **{mode}**, written {meta['date']} on {meta['machine']}; total wall time "
+        f"{meta['wall_s']:.0f} s. Checks: **{n_all - n_fail - n_known} of {n_all} passed**"
+        + (f", {n_known} known limitations" if n_known else "")
+        + (f", **{n_fail} FAILED**." if n_fail else "."),
+        "",
+        "Produced by `tumbler-ode validate --" + mode + "` (`tumbler_ode/validate.py`); "
+        "the scripts and their pass criteria are listed in `validation/README.md`. "
+        "Numbers: `results.json`; regression data: `regression/`.",
+        "",
+        md_table(["section", "checks passed", "wall time"],
+                 [(f"[{r['title']}](#{r['name']})", f"{sum(c['passed'] for c in r['checks'])}"
+                   f"/{len(r['checks'])}", f"{r.get('wall_s', 0):.0f} s") for r in results]),
+        "",
+    ]
+    if n_fail:
+        lines += ["## Failed checks", ""]
+        lines += [f"- **{r['name']}**: {c['name']}: value {c['value']} (criterion: "
+                  f"{c['criterion']})" for r in results for c in r["checks"] if failed(c)]
+        lines.append("")
+    if n_known:
+        lines += ["## Known limitations (failed checks of the code under test, documented)", ""]
+        lines += [f"- **{r['name']}**: {c['name']}: value {c['value']} (criterion: "
+                  f"{c['criterion']}). {c['known']}" for r in results for c in r["checks"]
+                  if c.get("known")]
+        lines.append("")
+    for r in results:
+        lines += [f'<a id="{r["name"]}"></a>', "", f"## {r['title']}", "", r["markdown"], ""]
+        for f in r.get("figures", []):
+            lines += [f"![{f}]({f})", ""]
+        if r["checks"]:
+            lines += ["Checks:", "", md_table(
+                ["", "check", "value", "criterion"],
+                [("PASS" if c["passed"] else ("KNOWN" if c.get("known") else "**FAIL**"),
+                  c["name"],
+                  c["value"] if not isinstance(c["value"], float) else f"{c['value']:.3g}",
+                  c["criterion"]) for c in r["checks"]]), ""]
+    path = out / "report.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def run_validation(mode: str = "quick", out_dir: Path | str = "validation_report", *,
+                   only: list[str] | None = None, external: bool = True,
+                   external_timeout: float = 900.0, log=print) -> dict:
+    """Run the validation suite and write the report.
+
+    **Arguments:**
+
+    - `mode`: `"quick"` (CI: reduced point sets, tolerances and periods; a few minutes on
+      two cores) or `"full"` (the report committed under `validation/report/`).
+    - `out_dir`: the report folder (created).
+    - `only`: run only these scripts (names from `SCRIPTS`, with or without `val_`).
+    - `external`: include the other subsystems' scripts (full mode runs them, each with
+      `external_timeout` seconds; quick mode reads their committed JSON).
+    - `log`: a `print`-like function for progress lines.
+
+    **Returns:** `{"report": path, "results": [...], "failed": [lines], "wall_s": s}`.
+    """
+    _check_mode(mode)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    names = list(SCRIPTS)
+    if only:
+        want = [n if n.startswith("val_") else f"val_{n}" for n in only]
+        unknown = [n for n in want if n not in SCRIPTS]
+        if unknown:
+            raise ValueError(f"unknown validation script(s) {unknown}: expected {SCRIPTS}")
+        names = want
+    t0 = time.perf_counter()
+    results = []
+    for name in names:
+        log(f"[validate] {name} ({mode}) ...")
+        r = run_script(name, mode, out)
+        nf = sum(failed(c) for c in r["checks"])
+        nk = sum(bool(c.get("known")) for c in r["checks"])
+        log(f"[validate] {name}: {len(r['checks']) - nf - nk}/{len(r['checks'])} checks "
+            f"passed, {nk} known limitations, {nf} failed, {r['wall_s']:.0f} s")
+        results.append(r)
+    if external and not only:
+        t1 = time.perf_counter()
+        r = _external(mode, out, external_timeout, log)
+        r["wall_s"] = time.perf_counter() - t1
+        results.append(r)
+    wall = time.perf_counter() - t0
+    meta = dict(date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+                machine=f"{platform.machine()}, {os.cpu_count()} logical cores, "
+                        f"{platform.python_implementation()} {platform.python_version()}",
+                wall_s=wall)
+    report = _write_report(results, mode, out, meta)
+    (out / "results.json").write_text(json.dumps(_num(dict(meta=meta, mode=mode,
+                                                            results=results)), indent=1) + "\n")
+    bad = [f"{r['name']}: {c['name']} (value {c['value']}; {c['criterion']})"
+           for r in results for c in r["checks"] if failed(c)]
+    known = [f"{r['name']}: {c['name']}" for r in results for c in r["checks"]
+             if c.get("known")]
+    return dict(report=str(report), results=results, failed=bad, known=known, wall_s=wall)
+
+
+def script_main(name: str, argv=None) -> int:
+    """Command line of a single validation script: `python validation/<name>.py
+    [--quick | --full] [--out DIR]`; writes that script's section as a report."""
+    ap = argparse.ArgumentParser(description=f"validation script {name}")
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--quick", action="store_const", const="quick", dest="mode")
+    g.add_argument("--full", action="store_const", const="full", dest="mode")
+    ap.add_argument("--out", default=f"validation_out/{name}")
+    a = ap.parse_args(argv)
+    res = run_validation(a.mode or "quick", a.out, only=[name])
+    print(res["report"])
+    for f in res["failed"]:
+        print("FAILED:", f)
+    return 1 if res["failed"] else 0

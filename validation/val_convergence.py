@@ -1,0 +1,149 @@
+"""Convergence order of fixed-step solvers, with and without event location.
+
+One rotation (eps 0.15, theta 3 rad, about z and about x) of random points, integrated
+with a constant step `dt` (`tumbler_ode.integrate`, `dt=...`: the step before a crossing is
+shortened by the event location), error against the exact map (max over the points).
+The fitted slope of log(error) against log(dt) must be within 0.5 of the solver's nominal
+order with events; integrated straight through the discontinuous field (no events) the
+order collapses to about 1 (the local error of a step across the jump is O(dt)).
+
+Usage: `python validation/val_convergence.py [--quick | --full] [--out DIR]`
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import tumbler_ode  # noqa: F401
+from tumbler_ode import compare, exact, integrate
+from tumbler_ode import validate as V
+
+NAME = "val_convergence"
+TITLE = "Convergence order of fixed-step solvers (with and without events)"
+
+EPS, THETA = 0.15, 3.0
+#: Fitted slope must lie within this of the nominal order (with events).
+ORDER_TOL = 0.5
+#: Without events: slope in this range ("about 1").
+NO_EVENTS_RANGE = (0.5, 1.5)
+
+#: (solver, nominal order, events, dt values)
+RUNS_QUICK = [
+    ("euler", 1, True, (0.02, 0.01, 0.005, 0.0025)),
+    ("heun", 2, True, (0.04, 0.02, 0.01, 0.005)),
+    ("tsit5", 5, True, (0.1, 0.05, 0.025, 0.0125)),
+    ("tsit5", 5, False, (0.1, 0.05, 0.025, 0.0125)),
+]
+RUNS_FULL = [
+    ("euler", 1, True, (0.02, 0.01, 0.005, 0.0025, 0.00125)),
+    ("heun", 2, True, (0.04, 0.02, 0.01, 0.005, 0.0025)),
+    ("ralston", 2, True, (0.04, 0.02, 0.01, 0.005, 0.0025)),
+    ("bosh3", 3, True, (0.08, 0.04, 0.02, 0.01, 0.005)),
+    ("tsit5", 5, True, (0.1, 0.05, 0.025, 0.0125, 0.00625)),
+    ("dopri5", 5, True, (0.1, 0.05, 0.025, 0.0125, 0.00625)),
+    ("dopri8", 8, True, (0.2, 0.1, 0.05, 0.025)),
+    ("heun", 2, False, (0.04, 0.02, 0.01, 0.005, 0.0025)),
+    ("tsit5", 5, False, (0.1, 0.05, 0.025, 0.0125, 0.00625)),
+]
+
+#: Errors below this are round-off, left out of the fit.
+FLOOR = 1e-12
+
+
+def fitted_order(dts, errs) -> float:
+    """Least-squares slope of log(err) against log(dt), points above `FLOOR` only."""
+    dts, errs = np.asarray(dts, float), np.asarray(errs, float)
+    m = np.isfinite(errs) & (errs > FLOOR)
+    if m.sum() < 2:
+        return float("nan")
+    return float(np.polyfit(np.log(dts[m]), np.log(errs[m]), 1)[0])
+
+
+def run(mode: str, out: Path) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = RUNS_QUICK if mode == "quick" else RUNS_FULL
+    n_pts = 32 if mode == "quick" else 200
+    pts = compare.random_points(n_pts, seed=11)
+    results = []
+    checks, reg, rows = [], {}, []
+    t_all = time.perf_counter()
+    for solver, order, events, dts in runs:
+        emax = {ax: [] for ax in ("z", "x")}
+        emed = {ax: [] for ax in ("z", "x")}
+        t0 = time.perf_counter()
+        for ax in ("z", "x"):
+            ex = np.asarray(exact.rotate(pts, ax, EPS, THETA))
+            for dt in dts:
+                r = integrate.rotate_with_stats(pts, ax, EPS, THETA, solver=solver, dt=dt,
+                                                events=events, raise_on_failure=False)
+                e = np.linalg.norm(r.points - ex, axis=1)
+                e = np.where(r.success, e, np.inf)
+                emax[ax].append(float(np.max(e)))
+                emed[ax].append(float(np.median(e)))
+        slope = {ax: fitted_order(dts, emax[ax]) for ax in emax}
+        slope_med = {ax: fitted_order(dts, emed[ax]) for ax in emed}
+        wall = time.perf_counter() - t0
+        label = f"{solver} ({'events' if events else 'no events'})"
+        results.append(dict(solver=solver, order=order, events=events, dt=list(dts),
+                            max_error=emax, median_error=emed, slope=slope,
+                            slope_median=slope_med, wall_s=wall))
+        for ax in ("z", "x"):
+            s = slope[ax]
+            if events:
+                ok = abs(s - order) <= ORDER_TOL
+                crit = f"|slope - {order}| <= {ORDER_TOL}"
+            else:
+                ok = NO_EVENTS_RANGE[0] <= s <= NO_EVENTS_RANGE[1]
+                crit = f"{NO_EVENTS_RANGE[0]} <= slope <= {NO_EVENTS_RANGE[1]} (order collapses)"
+            checks.append(V.check(f"{label}, axis {ax}: fitted order", ok, s, crit))
+            reg[f"{solver}|{events}|{ax}|slope"] = V.regression(s, "abs", 0.3)
+            for dt, e in zip(dts, emax[ax], strict=True):
+                reg[f"{solver}|{events}|{ax}|dt={dt:g}|max_error"] = V.regression(
+                    e, "upper", 3.0, 1e-14)
+            rows.append((label, ax, order if events else "(1)", f"{s:.2f}",
+                         f"{slope_med[ax]:.2f}", f"{emax[ax][0]:.1e} .. {emax[ax][-1]:.1e}",
+                         "PASS" if ok else "**FAIL**"))
+
+    fig, axs = plt.subplots(1, 2, figsize=(11, 4.5), sharey=True)
+    for a, ax in zip(axs, ("z", "x"), strict=True):
+        for i, r in enumerate(results):
+            ls = "-" if r["events"] else "--"
+            a.loglog(r["dt"], r["max_error"][ax], ls, marker="o", color=f"C{i % 10}",
+                     label=f"{r['solver']} {'ev' if r['events'] else 'no ev'} "
+                           f"(p={r['order']}, fit {r['slope'][ax]:.2f})")
+        a.set_xlabel("fixed step dt")
+        a.set_title(f"rotation about {ax}, eps={EPS}, theta={THETA} rad, {n_pts} points")
+        a.grid(True, which="both", alpha=0.3)
+    axs[0].set_ylabel("max error vs exact map")
+    axs[1].legend(fontsize=7)
+    fig.tight_layout()
+    fname = "convergence.png"
+    fig.savefig(out / fname, dpi=110)
+    plt.close(fig)
+
+    md = [
+        f"What: one rotation (eps {EPS}, theta {THETA} rad) of {n_pts} random points with a "
+        "constant step dt (event location shortens the step before each crossing); error = "
+        "max over points of the distance to the exact map. Slope fitted by least squares on "
+        f"log-log over the errors above {FLOOR:g}. Pass: with events, within {ORDER_TOL} of "
+        f"the nominal order; without events, between {NO_EVENTS_RANGE[0]} and "
+        f"{NO_EVENTS_RANGE[1]}.",
+        "",
+        V.md_table(["solver", "axis", "nominal order", "fitted (max error)",
+                    "fitted (median error)", "max error range", "result"], rows),
+    ]
+    return dict(name=NAME, title=TITLE, mode=mode, markdown="\n".join(md), figures=[fname],
+                checks=checks, regression=reg,
+                numbers=dict(runs=results, wall_s=time.perf_counter() - t_all))
+
+
+if __name__ == "__main__":
+    sys.exit(V.script_main(NAME))

@@ -1,0 +1,311 @@
+"""Work-precision: what accuracy costs in time, for every integrator, with and without events.
+
+Points: random points uniform in the half ball plus every hard point of
+`tumbler_ode.validate.hard_cases` (eps 0.15, z-rotation). Error: distance to the exact map
+(max and median over the points) after one rotation (eps 0.15, theta 3 rad about z), and
+after k periods of the protocol (45 deg, 65 deg) with the integrated trajectory never reset
+(`tumbler_ode.compare.compare`). Cost: wall time per trajectory after a warm-up call
+(minimum of repeats; compile time reported apart) and right-hand-side evaluations (nfev).
+
+Methods: diffrax Tsit5, Dopri5, Dopri8, Kvaerno5 with event location and the same
+integrated straight through the discontinuity; scipy RK45, DOP853, Radau, LSODA with
+terminal events (`tumbler_ode.reference`, a Python loop over points, so on a subsample);
+the exact map as the reference point. Tolerance sweep: rtol 1e-3 ... 1e-12,
+atol = rtol * 1e-2.
+
+diffrax runs the points as one `vmap`-ed batch: a while loop over steps runs in lockstep
+until the slowest point is done, so the wall time per trajectory is the batch time over the
+number of points (the throughput a user gets for a batch), not a single point's time.
+
+Usage: `python validation/val_work_precision.py [--quick | --full] [--out DIR]`
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import tumbler_ode  # noqa: F401
+from tumbler_ode import compare, exact, mpref
+from tumbler_ode import validate as V
+
+NAME = "val_work_precision"
+TITLE = "Work-precision: accuracy against wall time and vector-field evaluations"
+
+EPS, THETA, AXIS = 0.15, 3.0, "z"
+TZ, TX = np.deg2rad(45.0), np.deg2rad(65.0)
+ATOL_FACTOR = 1e-2
+TARGETS = (1e-6, 1e-9, 1e-12)
+
+
+def _config(mode):
+    if mode == "quick":
+        return dict(n_random=200, rtols=(1e-3, 1e-6, 1e-9, 1e-12), repeats=1, n_scipy=16,
+                    n_kvaerno=40, k=3, n_k=200, n_k_scipy=6,
+                    events=("tsit5", "dopri5", "dopri8", "kvaerno5"),
+                    no_events=("tsit5", "dopri8"), scipy=("RK45", "DOP853", "Radau", "LSODA"))
+    return dict(n_random=1000, rtols=tuple(10.0 ** -np.arange(3, 13)), repeats=2, n_scipy=200,
+                n_kvaerno=200, k=5, n_k=1000, n_k_scipy=40,
+                events=("tsit5", "dopri5", "dopri8", "kvaerno5"),
+                no_events=("tsit5", "dopri5", "dopri8", "kvaerno5"),
+                scipy=("RK45", "DOP853", "Radau", "LSODA"))
+
+
+def wp_points(n_random: int, seed: int = 3) -> np.ndarray:
+    """The work-precision point set: `n_random` random points, then all hard cases."""
+    hc = V.hard_cases(EPS, AXIS)
+    return np.concatenate([compare.random_points(n_random, seed)] + [hc[k] for k in hc])
+
+
+def _subsample(p, n, seed=5):
+    """`n` points: a random subsample of the random part plus a spread of hard points."""
+    if n >= len(p):
+        return p
+    rng = np.random.default_rng(seed)
+    n_hard = min(max(n // 5, 1), len(p))
+    hard = p[-n_hard * 4:][:: 4][:n_hard] if n_hard * 4 <= len(p) else p[-n_hard:]
+    rnd = p[rng.choice(len(p) - 140, n - n_hard, replace=False)]
+    return np.concatenate([rnd, hard])
+
+
+def cost_at(rows, target, key="max_error"):
+    """Cheapest measured wall time per trajectory (and its rtol) reaching `err <= target`;
+    `(nan, nan)` if no tolerance of the sweep reaches it."""
+    ok = [r for r in rows if np.isfinite(r[key]) and r[key] <= target and r["failures"] == 0]
+    if not ok:
+        return float("nan"), float("nan")
+    best = min(ok, key=lambda r: r["wall_per_point"])
+    return best["wall_per_point"], best["rtol"]
+
+
+def run(mode: str, out: Path) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cfg = _config(mode)
+    t_all = time.perf_counter()
+    pts = wp_points(cfg["n_random"])
+    sub_s = _subsample(pts, cfg["n_scipy"])
+    sub_k = _subsample(pts, cfg["n_kvaerno"])
+    log = print
+
+    # ---- the exact map: reference point -------------------------------------------------
+    exact.rotate(pts, AXIS, EPS, THETA).block_until_ready()
+    best = np.inf
+    for _ in range(5):
+        t0 = time.perf_counter()
+        exact.rotate(pts, AXIS, EPS, THETA).block_until_ready()
+        best = min(best, time.perf_counter() - t0)
+    mp_sub = pts[:: max(1, len(pts) // 60)]
+    e_mp = np.linalg.norm(np.asarray(exact.rotate(mp_sub, AXIS, EPS, THETA))
+                          - mpref.rotate(mp_sub, AXIS, EPS, THETA), axis=1)
+    exact_row = dict(method="exact map", wall_per_point=best / len(pts),
+                     max_error=float(e_mp.max()), median_error=float(np.median(e_mp)),
+                     n_points=len(pts), n_mp=len(mp_sub))
+
+    # ---- one rotation: all methods x rtols ------------------------------------------------
+    configs = ([("diffrax", s, True) for s in cfg["events"]]
+               + [("diffrax", s, False) for s in cfg["no_events"]]
+               + [("scipy", s, True) for s in cfg["scipy"]])
+    one = []
+    for backend, solver, events in configs:
+        p = sub_s if backend == "scipy" else (sub_k if solver == "kvaerno5" else pts)
+        t0 = time.perf_counter()
+        for rt in cfg["rtols"]:
+            m = compare.measure(p, AXIS, EPS, THETA, backend=backend, solver=solver, rtol=rt,
+                                atol=rt * ATOL_FACTOR, events=events, repeats=cfg["repeats"])
+            d = m.as_dict()
+            d["method"] = f"{backend} {solver}" + ("" if events else " (no events)")
+            one.append(d)
+        log(f"[wp] {backend} {solver} events={events}: {time.perf_counter() - t0:.1f} s")
+
+    # ---- k periods: the integrated trajectory against the exact one -------------------------
+    kp = []
+    pk = pts[: cfg["n_k"]] if cfg["n_k"] < len(pts) else pts
+    for backend, solver, events in configs:
+        p = (_subsample(pts, cfg["n_k_scipy"]) if backend == "scipy"
+             else (sub_k if solver == "kvaerno5" else pk))
+        rts = cfg["rtols"] if backend == "diffrax" else cfg["rtols"][::2] + cfg["rtols"][-1:]
+        for rt in sorted(set(rts), reverse=True):
+            c = compare.compare(p, EPS, EPS, TZ, TX, cfg["k"], backend=backend, solver=solver,
+                                rtol=rt, atol=rt * ATOL_FACTOR, events=events)
+            s = c.summary()
+            kp.append(dict(method=f"{backend} {solver}" + ("" if events else " (no events)"),
+                           backend=backend, solver=solver, events=events, rtol=rt,
+                           n_points=len(p), max_error=s["period_max"][-1],
+                           median_error=s["period_median"][-1],
+                           max_error_per_period=s["period_max"],
+                           median_error_per_period=s["period_median"],
+                           nfev_mean=s["nfev_mean"], wall_per_point=c.wall_per_trajectory,
+                           compile_time=c.compile_time, failures=c.failures))
+    t0 = time.perf_counter()
+    exact.period_map(pk, EPS, EPS, TZ, TX, cfg["k"]).block_until_ready()
+    t0 = time.perf_counter()
+    exact.period_map(pk, EPS, EPS, TZ, TX, cfg["k"]).block_until_ready()
+    exact_k_wall = (time.perf_counter() - t0) / len(pk)
+
+    # ---- figures -------------------------------------------------------------------------
+    methods = list(dict.fromkeys(r["method"] for r in one))
+    style = {}
+    for i, mth in enumerate(methods):
+        style[mth] = dict(color=f"C{i % 10}", ls="--" if "no events" in mth else
+                          (":" if mth.startswith("scipy") else "-"),
+                          marker="os^vD<>ph*"[i % 10])
+
+    def panel(ax, rows, xkey, ykey, title, ref=None):
+        for mth in methods:
+            rr = [r for r in rows if r["method"] == mth and r[xkey] > 0 and r["failures"] == 0]
+            if not rr:
+                continue
+            ax.loglog([r[xkey] for r in rr], [max(r[ykey], 1e-17) for r in rr],
+                      label=mth, ms=4, **style[mth])
+        if ref is not None:
+            ax.loglog([ref[0]], [max(ref[1], 1e-17)], "k*", ms=14, label="exact map (vs mpmath)")
+        ax.set_title(title, fontsize=9)
+        ax.grid(True, which="both", alpha=0.3)
+
+    fig, axs = plt.subplots(2, 2, figsize=(12, 9))
+    panel(axs[0, 0], one, "wall_per_point", "max_error", "max error, one rotation",
+          (exact_row["wall_per_point"], exact_row["max_error"]))
+    panel(axs[0, 1], one, "wall_per_point", "median_error", "median error, one rotation",
+          (exact_row["wall_per_point"], exact_row["median_error"]))
+    panel(axs[1, 0], one, "nfev_mean", "max_error", "max error against RHS evaluations")
+    panel(axs[1, 1], one, "nfev_mean", "median_error", "median error against RHS evaluations")
+    for a in axs[0]:
+        a.set_xlabel("wall time per trajectory [s] (after warm-up)")
+    for a in axs[1]:
+        a.set_xlabel("RHS evaluations per trajectory (mean)")
+    for a in axs[:, 0]:
+        a.set_ylabel("error vs exact map")
+    axs[0, 1].legend(fontsize=7)
+    fig.suptitle(f"one rotation about {AXIS}, eps={EPS}, theta={THETA} rad; {len(pts)} points "
+                 f"({len(pts) - cfg['n_random']} hard); scipy on {len(sub_s)}, Kvaerno5 on "
+                 f"{len(sub_k)}; rtol {cfg['rtols'][0]:g}..{cfg['rtols'][-1]:g}, "
+                 f"atol = rtol x {ATOL_FACTOR:g}", fontsize=9)
+    fig.tight_layout()
+    f1 = "work_precision_one_rotation.png"
+    fig.savefig(out / f1, dpi=110)
+    plt.close(fig)
+
+    fig, axs = plt.subplots(1, 2, figsize=(12, 4.8))
+    panel(axs[0], kp, "wall_per_point", "max_error", f"max error after {cfg['k']} periods")
+    panel(axs[1], kp, "wall_per_point", "median_error", f"median error after {cfg['k']} periods")
+    for a in axs:
+        a.axvline(exact_k_wall, color="k", lw=0.8)
+        a.set_xlabel(f"wall time per trajectory of {cfg['k']} periods [s] (vertical: exact map)")
+    axs[0].set_ylabel("error vs exact trajectory")
+    axs[1].legend(fontsize=7)
+    fig.suptitle(f"{cfg['k']} periods of (45 deg, 65 deg), eps {EPS}, integrated trajectory "
+                 f"never reset (chaotic amplification included)", fontsize=9)
+    fig.tight_layout()
+    f2 = "work_precision_k_periods.png"
+    fig.savefig(out / f2, dpi=110)
+    plt.close(fig)
+
+    # ---- cost of accuracy, checks, regression -------------------------------------------
+    groups = {
+        "diffrax, events": [m for m in methods if m.startswith("diffrax") and "no ev" not in m],
+        "diffrax, no events": [m for m in methods if "no events" in m],
+        "scipy, events": [m for m in methods if m.startswith("scipy")],
+    }
+    cost_rows, headline = [], {}
+    for key in ("max_error", "median_error"):
+        for gname, ms in groups.items():
+            for tgt in TARGETS:
+                cands = []
+                for mth in ms:
+                    w, rt = cost_at([r for r in one if r["method"] == mth], tgt, key)
+                    if np.isfinite(w):
+                        cands.append((w, mth, rt))
+                if cands:
+                    w, mth, rt = min(cands)
+                    cost_rows.append((key.replace("_", " "), gname, f"{tgt:g}", mth,
+                                      f"{rt:.0e}", f"{1e6 * w:.1f}"))
+                else:
+                    w, mth, rt = float("nan"), "not reached", float("nan")
+                    cost_rows.append((key.replace("_", " "), gname, f"{tgt:g}", "not reached",
+                                      "-", "-"))
+                headline[f"{key}|{gname}|{tgt:g}"] = dict(wall_per_point=w, method=mth, rtol=rt)
+
+    checks, reg = [], {}
+    for r in one:
+        tag = f"one|{r['method']}|{r['rtol']:.0e}"
+        reg[tag + "|max_error"] = V.regression(r["max_error"], "upper", 10.0, 1e-13)
+        reg[tag + "|median_error"] = V.regression(r["median_error"], "upper", 10.0, 1e-14)
+        if r["nfev_mean"] > 0:
+            reg[tag + "|nfev_mean"] = V.regression(r["nfev_mean"], "rel", 0.2)
+        reg[tag + "|failures"] = V.regression(r["failures"], "upper", 1.0, 0)
+    for r in kp:
+        reg[f"k|{r['method']}|{r['rtol']:.0e}|median_error"] = V.regression(
+            r["median_error"], "upper", 100.0, 1e-12)
+    for mth in methods:
+        rr = sorted((r for r in one if r["method"] == mth), key=lambda r: -r["rtol"])
+        tight = rr[-1]
+        checks.append(V.check(f"{mth}: no failed solves", sum(r["failures"] for r in rr) == 0,
+                              sum(r["failures"] for r in rr), "0"))
+        if "no events" in mth:
+            checks.append(V.check(
+                f"{mth}: error stalls without event location (max error at rtol "
+                f"{tight['rtol']:.0e})", tight["max_error"] > 1e-9, tight["max_error"],
+                "> 1e-9 (first-order error at the discontinuity)"))
+        elif mth.startswith("diffrax") or mth.startswith("scipy"):
+            checks.append(V.check(
+                f"{mth}: max error at rtol {tight['rtol']:.0e}", tight["max_error"] <= 1e-8,
+                tight["max_error"], "<= 1e-8 (tolerance proportionality at tight rtol)"))
+            mm = [r["crossing_mismatches"] for r in rr if r["rtol"] <= 1e-6]
+            checks.append(V.check(f"{mth}: crossing counts match the exact count (rtol <= 1e-6)",
+                                  max(mm, default=0) == 0, max(mm, default=0), "0 mismatches"))
+    checks.append(V.check("exact map vs 50-digit mpmath (work-precision points)",
+                          exact_row["max_error"] <= 1e-13, exact_row["max_error"], "<= 1e-13"))
+
+    wp_rows = [(r["method"], f"{r['rtol']:.0e}", r["n_points"], f"{r['max_error']:.1e}",
+                f"{r['median_error']:.1e}",
+                f"{r['nfev_mean']:.0f}" if r["nfev_mean"] > 0 else "n/a",
+                f"{1e6 * r['wall_per_point']:.1f}", f"{r['compile_time']:.1f}",
+                r["crossing_mismatches"], r["failures"]) for r in one]
+    compile_rows = sorted({(r["method"], f"{r['compile_time']:.1f}") for r in one
+                           if r["rtol"] == cfg["rtols"][0] and r["compile_time"] > 0})
+    md = [
+        f"What: {len(pts)} points ({cfg['n_random']} random, {len(pts) - cfg['n_random']} hard "
+        f"cases); scipy on a subsample of {len(sub_s)} and Kvaerno5 on {len(sub_k)} (slow "
+        f"per point). One rotation about {AXIS} (eps {EPS}, theta {THETA} rad) and "
+        f"{cfg['k']} periods of (45 deg, 65 deg). rtol "
+        f"{', '.join(f'{r:.0e}' for r in cfg['rtols'])}, "
+        f"atol = rtol x {ATOL_FACTOR:g}. Wall time per trajectory: after a warm-up call, "
+        f"minimum of {cfg['repeats']} repeat(s); compile time apart. Exact map: "
+        f"{1e6 * exact_row['wall_per_point']:.3f} us per rotation per point, max error "
+        f"{exact_row['max_error']:.1e} against 50-digit mpmath ({exact_row['n_mp']} points).",
+        "",
+        "**Cost of accuracy** (cheapest configuration of the sweep whose error over the "
+        "point set is below the target; wall time per trajectory of one rotation, "
+        "microseconds, this machine):",
+        "",
+        V.md_table(["error", "group", "target", "best method", "rtol", "us / trajectory"],
+                   cost_rows),
+        "",
+        "Compile times (first call, seconds): "
+        + ", ".join(f"{m} {t}" for m, t in compile_rows) + ".",
+        "",
+        "<details><summary>All one-rotation measurements</summary>",
+        "",
+        V.md_table(["method", "rtol", "points", "max err", "median err", "nfev", "us/traj",
+                    "compile s", "crossing mismatches", "failures"], wp_rows),
+        "",
+        "</details>",
+    ]
+    return dict(name=NAME, title=TITLE, mode=mode, markdown="\n".join(md), figures=[f1, f2],
+                checks=checks, regression=reg,
+                numbers=dict(exact=exact_row, one_rotation=one, k_periods=kp,
+                             exact_k_wall_per_point=exact_k_wall, cost_of_accuracy=headline,
+                             config={k: list(v) if isinstance(v, tuple) else v
+                                     for k, v in cfg.items()},
+                             wall_s=time.perf_counter() - t_all))
+
+
+if __name__ == "__main__":
+    sys.exit(V.script_main(NAME))
