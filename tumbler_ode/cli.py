@@ -493,6 +493,39 @@ def compare_cmd(
 # --- end compare ---
 
 
+# --- validate (issue 6: the validation suite; owner: tumbler_ode/validate.py) ---
+
+
+@app.command("validate")
+def validate_cmd(
+    quick: Annotated[bool, typer.Option("--quick", help="CI mode (default): minutes.")] = False,
+    full: Annotated[bool, typer.Option("--full", help="Full mode: the committed report.")] = False,
+    out: Annotated[str, typer.Option(help="Report folder.")] = "validation_report",
+    only: Annotated[str | None, typer.Option(
+        help="Comma-separated scripts (work_precision, convergence, hard_cases, chaos, "
+             "paper).")] = None,
+    external: Annotated[bool, typer.Option(
+        help="Include the other subsystems' benchmark/figure scripts.")] = True,
+) -> None:
+    """Run every validation script; write report.md, PNG figures and results.json to --out."""
+    from . import validate
+
+    if quick and full:
+        raise CLIError("give --quick or --full, not both")
+    names = [n.strip() for n in only.split(",") if n.strip()] if only else None
+    res = validate.run_validation("full" if full else "quick", out, only=names,
+                                  external=external, log=typer.echo)
+    typer.echo(f"report: {res['report']} ({res['wall_s']:.0f} s)")
+    for k in res["known"]:
+        typer.echo(f"known limitation: {k}")
+    if res["failed"]:
+        raise CLIError(f"{len(res['failed'])} validation check(s) failed: "
+                       + "; ".join(res["failed"][:5]))
+
+
+# --- end validate ---
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `tumbler-ode` console script; returns the exit code."""
     try:
