@@ -68,15 +68,17 @@ SCRIPTS = (
     "val_paper",
 )
 
-#: Scripts of other subsystems: (file, arguments in full mode). Quick mode reads the JSON
-#: they committed under `validation/results/`.
+#: Scripts of other subsystems: (file, arguments in full mode, or `None`: not run by the
+#: suite, because the script writes its committed outputs in place (`validation/results/`,
+#: `validation/figures/`) or starts a cluster; its committed JSON is read instead). Quick
+#: mode reads the committed JSON of all of them.
 EXTERNAL = (
     ("bench_exact.py", ["--json", "{out}/external/bench_exact.json"]),
-    ("bench_integrate.py", []),
-    ("fig_cases.py", []),
-    ("bench_study.py", []),
-    ("fig_dynamics.py", []),
-    ("fig_volume.py", []),
+    ("bench_integrate.py", ["--quick", "--json", "{out}/external/bench_integrate_quick.json"]),
+    ("fig_cases.py", None),
+    ("bench_study.py", None),
+    ("fig_dynamics.py", None),
+    ("fig_volume.py", None),
 )
 
 
@@ -263,7 +265,7 @@ def run_script(name: str, mode: str, out_dir: Path | str) -> dict:
     _check_mode(mode)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu_s()
     try:
         res = load_script(name).run(mode, out)
     except Exception as e:  # a crashing script is a failed validation, reported as such
@@ -272,12 +274,29 @@ def run_script(name: str, mode: str, out_dir: Path | str) -> dict:
                    markdown=f"**The script raised an exception:**\n\n```\n{tb[-3000:]}\n```\n",
                    checks=[check(f"{name} runs", False, repr(e), "no exception")])
     res["wall_s"] = time.perf_counter() - t0
+    res["cpu_s"] = _cpu_s() - c0
     res = _num(res)
     (out / "regression").mkdir(exist_ok=True)
     (out / "regression" / f"{name}.json").write_text(
         json.dumps(dict(name=name, mode=mode, regression=res.get("regression", {})),
                    indent=1) + "\n")
     return res
+
+
+def _cpu_s() -> float:
+    """CPU seconds of this process (user + system, all threads): on a shared machine the
+    wall time says little, the CPU time is what the run would cost on idle cores."""
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def _load() -> str:
+    try:
+        return ", ".join(f"{v:.1f}" for v in os.getloadavg())
+    except OSError:  # pragma: no cover
+        return "n/a"
 
 
 def _summarise_json(path: Path, limit: int = 24) -> list[tuple[str, str]]:
@@ -310,7 +329,7 @@ def _external(mode: str, out: Path, timeout: float, log) -> dict:
         if not path.exists():
             rows.append((fname, "not in the repository", "-", "-"))
             continue
-        if mode == "full":
+        if mode == "full" and args is not None:
             (out / "external").mkdir(exist_ok=True)
             cmd = [sys.executable, str(path)] + [a.format(out=out) for a in args]
             log(f"[validate] running {fname} ...")
@@ -326,9 +345,11 @@ def _external(mode: str, out: Path, timeout: float, log) -> dict:
             rows.append((fname, f"ran (rc {rc})", f"{wall:.0f} s", " ".join(cmd[2:]) or "defaults"))
             checks.append(check(f"{fname} runs", rc == 0, rc, "exit code 0"))
         else:
-            rows.append((fname, "committed results read", "-", "-"))
+            rows.append((fname, "committed results read (regenerate: "
+                         f"`python validation/{fname}`)", "-", "-"))
     md.append(md_table(["script", "status", "wall time", "arguments"], rows))
     jsons = sorted(results_dir.glob("*.json")) if results_dir.exists() else []
+    jsons += sorted((VALIDATION_DIR / "study").glob("*.json"))
     if mode == "full":
         jsons = sorted((out / "external").glob("*.json")) + jsons
     for j in jsons:
@@ -356,9 +377,16 @@ def _write_report(results: list[dict], mode: str, out: Path, meta: dict) -> Path
         "the scripts and their pass criteria are listed in `validation/README.md`. "
         "Numbers: `results.json`; regression data: `regression/`.",
         "",
-        md_table(["section", "checks passed", "wall time"],
+        f"Machine load (1, 5, 15 min) at the start: {meta['load_start']}, at the end: "
+        f"{meta['load_end']} (shared machine: wall times are inflated by other users' "
+        f"processes; CPU time is the cost on idle cores). CPU time of the suite: "
+        f"{meta['cpu_s']:.0f} s.",
+        "",
+        md_table(["section", "checks passed", "known limitations", "wall time", "CPU time"],
                  [(f"[{r['title']}](#{r['name']})", f"{sum(c['passed'] for c in r['checks'])}"
-                   f"/{len(r['checks'])}", f"{r.get('wall_s', 0):.0f} s") for r in results]),
+                   f"/{len(r['checks'])}", sum(bool(c.get("known")) for c in r["checks"]),
+                   f"{r.get('wall_s', 0):.0f} s", f"{r.get('cpu_s', 0):.0f} s")
+                  for r in results]),
         "",
     ]
     if n_fail:
@@ -415,7 +443,7 @@ def run_validation(mode: str = "quick", out_dir: Path | str = "validation_report
         if unknown:
             raise ValueError(f"unknown validation script(s) {unknown}: expected {SCRIPTS}")
         names = want
-    t0 = time.perf_counter()
+    t0, c0, load_start = time.perf_counter(), _cpu_s(), _load()
     results = []
     for name in names:
         log(f"[validate] {name} ({mode}) ...")
@@ -429,12 +457,13 @@ def run_validation(mode: str = "quick", out_dir: Path | str = "validation_report
         t1 = time.perf_counter()
         r = _external(mode, out, external_timeout, log)
         r["wall_s"] = time.perf_counter() - t1
+        r["cpu_s"] = 0.0  # (subprocesses in full mode: their CPU time is not counted here)
         results.append(r)
     wall = time.perf_counter() - t0
     meta = dict(date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
                 machine=f"{platform.machine()}, {os.cpu_count()} logical cores, "
                         f"{platform.python_implementation()} {platform.python_version()}",
-                wall_s=wall)
+                wall_s=wall, cpu_s=_cpu_s() - c0, load_start=load_start, load_end=_load())
     report = _write_report(results, mode, out, meta)
     (out / "results.json").write_text(json.dumps(_num(dict(meta=meta, mode=mode,
                                                             results=results)), indent=1) + "\n")

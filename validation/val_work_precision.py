@@ -60,15 +60,17 @@ def wp_points(n_random: int, seed: int = 3) -> np.ndarray:
     return np.concatenate([compare.random_points(n_random, seed)] + [hc[k] for k in hc])
 
 
-def _subsample(p, n, seed=5):
-    """`n` points: a random subsample of the random part plus a spread of hard points."""
+def _subsample(p, n, n_random, seed=5):
+    """`n` points: a random subsample of the random part (the first `n_random` points) and
+    a fifth of them spread over the hard points (the rest)."""
     if n >= len(p):
         return p
     rng = np.random.default_rng(seed)
-    n_hard = min(max(n // 5, 1), len(p))
-    hard = p[-n_hard * 4:][:: 4][:n_hard] if n_hard * 4 <= len(p) else p[-n_hard:]
-    rnd = p[rng.choice(len(p) - 140, n - n_hard, replace=False)]
-    return np.concatenate([rnd, hard])
+    hard = p[n_random:]
+    n_hard = min(max(n // 5, 1), len(hard))
+    h = hard[np.linspace(0, len(hard) - 1, n_hard).astype(int)]
+    rnd = p[rng.choice(n_random, n - n_hard, replace=False)]
+    return np.concatenate([rnd, h])
 
 
 def cost_at(rows, target, key="max_error"):
@@ -90,8 +92,8 @@ def run(mode: str, out: Path) -> dict:
     cfg = _config(mode)
     t_all = time.perf_counter()
     pts = wp_points(cfg["n_random"])
-    sub_s = _subsample(pts, cfg["n_scipy"])
-    sub_k = _subsample(pts, cfg["n_kvaerno"])
+    sub_s = _subsample(pts, cfg["n_scipy"], cfg["n_random"])
+    sub_k = _subsample(pts, cfg["n_kvaerno"], cfg["n_random"])
     log = print
 
     # ---- the exact map: reference point -------------------------------------------------
@@ -128,7 +130,7 @@ def run(mode: str, out: Path) -> dict:
     kp = []
     pk = pts[: cfg["n_k"]] if cfg["n_k"] < len(pts) else pts
     for backend, solver, events in configs:
-        p = (_subsample(pts, cfg["n_k_scipy"]) if backend == "scipy"
+        p = (_subsample(pts, cfg["n_k_scipy"], cfg["n_random"]) if backend == "scipy"
              else (sub_k if solver == "kvaerno5" else pk))
         rts = cfg["rtols"] if backend == "diffrax" else cfg["rtols"][::2] + cfg["rtols"][-1:]
         for rt in sorted(set(rts), reverse=True):

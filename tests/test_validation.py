@@ -1,0 +1,139 @@
+"""The validation suite (`tumbler_ode.validate`, `validation/val_*.py`): runner logic, hard-case
+catalogue, and regression of the committed quick-mode numbers (`validation/regression/`).
+
+The cheap pieces (hard-case catalogue, exact map at the hard cases against 50 digits, the
+eight example cases of the paper) run in the default suite; the whole quick mode against
+the committed regression data is `@pytest.mark.slow` (several minutes on two cores).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from tumbler_ode import cli, exact, model, mpref
+from tumbler_ode import validate as V
+
+REG_DIR = V.VALIDATION_DIR / "regression"
+REPORT_DIR = V.VALIDATION_DIR / "report"
+
+
+def _committed(name):
+    path = REG_DIR / f"{name}.json"
+    if not path.exists():
+        pytest.skip(f"{path} not committed yet")
+    return json.loads(path.read_text())["regression"]
+
+
+# --------------------------------------------------------------------------------------
+# Runner logic
+# --------------------------------------------------------------------------------------
+
+
+def test_compare_regression_kinds():
+    ref = {"e": V.regression(1e-8, "upper", 10.0, 1e-14), "t": V.regression(5.0, "rel", 0.1),
+           "s": V.regression(1.0, "abs", 0.3), "n": V.regression(3, "equal")}
+    ok = {"e": V.regression(5e-8, "upper"), "t": V.regression(5.4, "rel"),
+          "s": V.regression(1.25, "abs"), "n": V.regression(3, "equal")}
+    assert V.compare_regression(ok, ref) == []
+    bad = {"e": V.regression(2e-7, "upper"), "t": V.regression(5.6, "rel"),
+           "s": V.regression(0.6, "abs")}
+    msgs = V.compare_regression(bad, ref)
+    assert len(msgs) == 4  # three out of tolerance, one missing
+    assert any(m.startswith("n: missing") for m in msgs)
+    with pytest.raises(ValueError):
+        V.regression(1.0, "roughly")
+
+
+def test_known_limitation_does_not_fail_but_is_kept():
+    c = V.check("case", False, 1.0, "< 1", known="documented limit")
+    assert not c["passed"] and c["known"] and not V.failed(c)
+    assert V.failed(V.check("case", False, 1.0, "< 1"))
+    assert V.check("case", True, 0.5, "< 1", known="x")["known"] is None
+
+
+def test_bad_mode_and_script_names_are_rejected(tmp_path):
+    with pytest.raises(ValueError, match="mode"):
+        V.run_validation("medium", tmp_path)
+    with pytest.raises(ValueError, match="unknown validation script"):
+        V.run_validation("quick", tmp_path, only=["nonsense"])
+    assert cli.main(["validate", "--quick", "--full", "--out", str(tmp_path)]) == 2
+    assert cli.main(["validate", "--only", "nonsense", "--out", str(tmp_path)]) == 2
+
+
+# --------------------------------------------------------------------------------------
+# Hard cases
+# --------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("eps", [0.5, 0.15, 1e-3])
+@pytest.mark.parametrize("axis", ["z", "x"])
+def test_hard_cases_are_what_they_claim(eps, axis):
+    hc = V.hard_cases(eps, axis)
+    assert {"layer ends", "poles", "orbit centre", "on y=-delta", "on y=0", "grazing orbit",
+            "near boundary", "wall circle"} <= set(hc)
+    for name, p in hc.items():
+        assert p.ndim == 2 and p.shape[1] == 3 and model.in_domain(p, 1e-12).all(), name
+    u, y, w = model.to_plane(hc["on y=-delta"], axis)
+    np.testing.assert_allclose(y, -np.asarray(model.delta_plane(u, w, eps)), rtol=1e-15)
+    assert not np.asarray(model.in_layer(hc["on y=-delta"], axis, eps)).any()  # bulk: y <= -delta
+    np.testing.assert_array_equal(hc["on y=0"][:, 1], 0.0)
+    o = exact.orbit(hc["orbit centre"], axis, eps)
+    assert np.all(np.asarray(o.r) < 1e-7)  # r = 0 up to the sqrt-conditioned rounding
+    o = exact.orbit(hc["wall circle"], axis, eps)
+    np.testing.assert_allclose(np.asarray(o.rho), np.asarray(o.L), rtol=1e-14)
+
+
+def test_exact_map_at_hard_cases_within_stated_bound():
+    hcv = V.load_script("val_hard_cases")
+    for eps in (0.15, 1e-3):
+        for name, p in V.hard_cases(eps, "z").items():
+            for theta in (0.5, 3.0):
+                q = np.asarray(exact.rotate(p, "z", eps, theta))
+                assert np.isfinite(q).all() and model.in_domain(q, 1e-9).all(), name
+                ref = mpref.rotate(p[:3], "z", eps, theta)
+                err = np.linalg.norm(q[:3] - ref, axis=1)
+                assert (err <= hcv.exact_bound(theta, eps, name)).all(), (name, eps, theta, err)
+
+
+# --------------------------------------------------------------------------------------
+# Regression against the committed quick-mode numbers
+# --------------------------------------------------------------------------------------
+
+
+def test_eight_cases_match_regression():
+    ref = {k: v for k, v in _committed("val_paper").items() if k.startswith("case|")}
+    paper = V.load_script("val_paper")
+    I, left, fit, _ = paper.eight_cases()
+    new = {}
+    for i, c in enumerate(paper.CASES):
+        new[f"case|{c[4]}|I[0:4]"] = V.regression(float(np.sum(I[i, :4])), "rel")
+        new[f"case|{c[4]}|tau"] = V.regression(fit.tau[i], "rel")
+        new[f"case|{c[4]}|bias"] = V.regression(fit.bias[i], "rel")
+    assert V.compare_regression(new, ref) == []
+
+
+def test_committed_report_has_no_unexpected_failures():
+    path = REPORT_DIR / "results.json"
+    if not path.exists():
+        pytest.skip("validation/report/results.json not committed yet")
+    data = json.loads(path.read_text())
+    assert data["mode"] == "full"
+    names = {r["name"] for r in data["results"]}
+    assert set(V.SCRIPTS) <= names
+    bad = [(r["name"], c["name"]) for r in data["results"] for c in r["checks"] if V.failed(c)]
+    assert bad == []
+    for r in data["results"]:
+        for f in r.get("figures", []):
+            assert (REPORT_DIR / f).exists(), f
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", V.SCRIPTS)
+def test_quick_mode_matches_committed_regression(name, tmp_path):
+    ref = _committed(name)
+    res = V.run_script(name, "quick", tmp_path)
+    assert [c["name"] for c in res["checks"] if V.failed(c)] == []
+    assert V.compare_regression(res["regression"], ref) == []
