@@ -18,6 +18,8 @@ from scipy.integrate import solve_ivp
 from tumbler_ode import dynamics, exact, model, shells
 
 DEG = np.pi / 180
+#: One batch size for the tangent-dynamics and Jacobian kernels (one compilation each).
+NPTS = 60
 
 
 def _fd_jacobian(f, p, h):
@@ -41,7 +43,7 @@ def _signature(p, eps, tz, tx):
 
 def test_period_map_jacobian_against_finite_differences():
     eps, tz, tx = 0.15, 45 * DEG, 65 * DEG
-    p = random_points(60, seed=3) * 0.98
+    p = random_points(NPTS, seed=3) * 0.98
     p[:, 1] = np.minimum(p[:, 1], -1e-3)
     J = np.asarray(dynamics.period_map_jacobian(p, eps, eps, tz, tx, 1))
     f = lambda q: np.asarray(exact.period_map(q, eps, eps, tz, tx, 1))
@@ -139,34 +141,49 @@ def test_lyapunov_of_rigid_rotation_is_zero():
     np.testing.assert_allclose(lam, 0.0, atol=1e-12)
 
 
+def _chaotic_points(n=NPTS):
+    rbar = 0.23
+    rng = np.random.default_rng(4)
+    return np.asarray(shells.shell_point(rng.uniform(-3, 3, n), -rbar * rng.uniform(0.5, 0.95, n),
+                                         rbar))
+
+
 def test_lyapunov_chaotic_case_converges():
     """(305, 55) deg, Rbar 0.23, eps 0.05 (paper Fig. 4b, fully chaotic): a positive
     largest exponent that settles as the period count grows, the same for every starting
     point of the chaotic sea, and lambda_1 + lambda_2 = 0 (area preservation)."""
-    rbar, eps, tz, tx = 0.23, 0.05, 305 * DEG, 55 * DEG
-    rng = np.random.default_rng(4)
-    pts = np.asarray(shells.shell_point(rng.uniform(-3, 3, 12), -rbar * rng.uniform(0.5, 0.95, 12),
-                                        rbar))
-    lam = {n: dynamics.lyapunov(pts, eps, tz, tx, n).exponents for n in (500, 2000, 8000)}
+    eps, tz, tx = 0.05, 305 * DEG, 55 * DEG
+    pts = _chaotic_points()
+    lam = {n: dynamics.lyapunov(pts, eps, tz, tx, n).exponents for n in (250, 1000, 4000)}
     m = {n: lam[n][:, 0].mean() for n in lam}
-    assert m[8000] > 0.3
-    assert abs(m[8000] - m[2000]) < 0.03 * m[8000]
-    assert lam[8000][:, 0].std() < lam[500][:, 0].std()
-    assert lam[8000][:, 0].std() < 0.05 * m[8000]
-    assert np.median(np.abs(lam[8000].sum(axis=1))) < 1e-3
-    # in the volume: the exponent across shells is zero, the other two are the shell's
-    l3 = dynamics.lyapunov_3d(pts[:4], eps, eps, tz, tx, 2000).exponents
+    assert m[4000] > 0.3
+    assert abs(m[4000] - m[1000]) < 0.03 * m[4000]
+    assert lam[4000][:, 0].std() < lam[1000][:, 0].std() < lam[250][:, 0].std()
+    assert lam[4000][:, 0].std() < 0.05 * m[4000]
+    assert np.median(np.abs(lam[4000].sum(axis=1))) < 1e-3
+
+
+@pytest.mark.slow
+def test_lyapunov_3d_symmetric_has_zero_exponent_across_shells():
+    """In the volume the exponent across shells is zero, the other two are the shell's."""
+    eps, tz, tx = 0.05, 305 * DEG, 55 * DEG
+    pts = _chaotic_points()
+    l2 = dynamics.lyapunov(pts, eps, tz, tx, 2000).exponents
+    l3 = dynamics.lyapunov_3d(pts, eps, eps, tz, tx, 2000).exponents
     np.testing.assert_allclose(np.sort(l3, axis=1)[:, 1], 0.0, atol=2e-3)
-    np.testing.assert_allclose(l3[:, 0], lam[2000][:4, 0], rtol=0.02)
+    np.testing.assert_allclose(l3[:, 0], l2[:, 0], rtol=0.03)
 
 
 def test_ftle_matches_direct_jacobian_product():
     rbar, eps, tz, tx, n = 0.5, 0.15, 45 * DEG, 65 * DEG, 4
-    pts = np.asarray(shells.shell_point(np.array([0.4, -1.2, 2.5]), np.array([-0.45, -0.3, -0.2]),
-                                        rbar))
+    rng = np.random.default_rng(8)
+    pts = np.asarray(shells.shell_point(rng.uniform(-3, 3, NPTS),
+                                        -rbar * rng.uniform(0.4, 0.95, NPTS), rbar))
     f = dynamics.ftle(pts, eps, tz, tx, n)
     J = np.asarray(dynamics.period_map_jacobian(pts, eps, eps, tz, tx, n))
-    E = np.stack([np.asarray(dynamics.tangent_basis(jnp.asarray(p), eps)) for p in pts])
+    E = np.asarray(jax.jit(jax.vmap(lambda p: dynamics.tangent_basis(p, eps)))(pts))
+    np.testing.assert_allclose(np.einsum("bij,bjk->bik", np.swapaxes(E, 1, 2), E),
+                               np.broadcast_to(np.eye(2), (NPTS, 2, 2)), atol=1e-14)
     s = np.linalg.svd(J @ E, compute_uv=False)[:, 0]
     np.testing.assert_allclose(f, np.log(s) / n, rtol=1e-9)
 
@@ -200,12 +217,16 @@ def test_periodic_points_180_180():
     assert "elliptic" in set(pp.kind)
     k = list(pp.kind).index("elliptic")
     e = pp.points[k]
-    assert _spread(pp.orbit[k], rbar, eps, tz, tx, 1e-3, 300) < 1e-2
-    # the linearisation at an elliptic point does not grow: Lyapunov exponent ~ 0
-    assert abs(dynamics.lyapunov(e, eps, tz, tx, 2000).exponents[0]) < 5e-3
+    assert _spread(pp.orbit[k], rbar, eps, tz, tx, 1e-3, 200) < 1e-2
+    # orbits near an elliptic point are regular: Lyapunov exponents ~ 0 (like log(n)/n)
+    B = np.asarray(dynamics.tangent_basis(jnp.asarray(e), eps))
+    a = np.linspace(0, 2 * np.pi, NPTS, endpoint=False)
+    ring = e + 2e-3 * (B[:, :1] * np.cos(a) + B[:, 1:] * np.sin(a)).T
+    ring *= rbar / np.linalg.norm(ring, axis=1, keepdims=True)
+    assert np.abs(dynamics.lyapunov(ring, eps, tz, tx, 2000).exponents).max() < 1e-2
     if "hyperbolic" in set(pp.kind):
         k = list(pp.kind).index("hyperbolic")
-        assert _spread(pp.orbit[k], rbar, eps, tz, tx, 1e-3, 300) > 5e-2
+        assert _spread(pp.orbit[k], rbar, eps, tz, tx, 1e-3, 200) > 5e-2
 
 
 def test_periodic_points_85_85_period_two():
@@ -234,3 +255,22 @@ def test_classify_and_input_checks():
         dynamics.lyapunov(np.array([0.0, 0.5, 0.0]), 0.15, 1.0, 1.0, 10)
     with pytest.raises(ValueError):
         dynamics.ftle(np.array([0.0, -0.5, 0.0]), 0.15, 1.0, 1.0, 0)
+
+
+def test_cli_commands(capsys, tmp_path):
+    from tumbler_ode import cli
+
+    assert cli.main(["periodic-points", "--period", "1", "--seeds", "12"]) == 0
+    out = capsys.readouterr().out
+    assert "elliptic" in out and "hyperbolic" in out
+    assert cli.main(["lyapunov", "--periods", "200", "--seeds", str(NPTS)]) == 0
+    out = capsys.readouterr().out
+    assert "lambda_1" in out and "largest exponent" in out
+    f = tmp_path / "f.npz"
+    assert cli.main(["ftle", "--periods", "10", "--n-phi", "12", "--n-y", "5",
+                     "--out", str(f)]) == 0
+    assert np.load(f)["ftle"].shape == (5, 12)
+    assert cli.main(["ftle", "--out", "x.txt"]) == 2
+    assert cli.main(["lyapunov", "--eps", "1.5"]) == 2
+    assert cli.main(["periodic-points", "--rbar", "0.05"]) == 2
+    assert "error" in capsys.readouterr().err

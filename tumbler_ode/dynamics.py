@@ -256,22 +256,30 @@ def _shell_tangent_one(p, eps, theta_z, theta_x, periods):
 
 
 @jax.jit
-def _shell_tangent_jit(points, eps, theta_z, theta_x, periods):
-    f = lambda p: _shell_tangent_one(p, eps, theta_z, theta_x, periods)
-    flat = points.reshape(-1, 3)
-    x, logs, lsig = jax.vmap(f)(flat)
-    sh = points.shape[:-1]
-    return x.reshape(points.shape), logs.reshape(sh + (2,)), lsig.reshape(sh)
+def _shell_tangent_flat(flat, eps, theta_z, theta_x, periods):
+    return jax.vmap(lambda p: _shell_tangent_one(p, eps, theta_z, theta_x, periods))(flat)
 
 
 @jax.jit
-def _volume_tangent_jit(points, eps_z, eps_x, theta_z, theta_x, periods):
+def _volume_tangent_flat(flat, eps_z, eps_x, theta_z, theta_x, periods):
     step = _period_step(eps_z, eps_x, theta_z, theta_x)
-    f = lambda p: _tangent_run(step, _no_project, p, jnp.eye(3), periods)
-    flat = points.reshape(-1, 3)
-    x, logs, lsig = jax.vmap(f)(flat)
+    return jax.vmap(lambda p: _tangent_run(step, _no_project, p, jnp.eye(3), periods))(flat)
+
+
+def _batched(fn, k, points, *args):
+    """Run a flat `(B, 3)` kernel on points of shape `(..., 3)` (one compilation per
+    number of points, not per shape)."""
     sh = points.shape[:-1]
-    return x.reshape(points.shape), logs.reshape(sh + (3,)), lsig.reshape(sh)
+    x, logs, lsig = fn(points.reshape(-1, 3), *args)
+    return x.reshape(points.shape), logs.reshape(sh + (k,)), lsig.reshape(sh)
+
+
+def _shell_tangent_jit(points, eps, theta_z, theta_x, periods):
+    return _batched(_shell_tangent_flat, 2, points, eps, theta_z, theta_x, periods)
+
+
+def _volume_tangent_jit(points, eps_z, eps_x, theta_z, theta_x, periods):
+    return _batched(_volume_tangent_flat, 3, points, eps_z, eps_x, theta_z, theta_x, periods)
 
 
 class Lyapunov(NamedTuple):
@@ -498,6 +506,11 @@ def _periodic_report_jit(q, rbar, eps, theta_z, theta_x, period):
     return p, res, J, jnp.linalg.norm(img1 - p, axis=-1)
 
 
+@jax.jit
+def _one_period_jit(p, rbar, eps, theta_z, theta_x):
+    return exact.period_map_unchecked(p, eps, eps, theta_z, theta_x, 1)
+
+
 def _seed_grid(rbar, eps, n):
     """About `n^2 * pi/4` seeds on a square grid of the bowl chart's disc (bulk zone)."""
     hm = float(shells.h_max(rbar, eps))
@@ -546,9 +559,13 @@ def periodic_points(rbar, eps, theta_z, theta_x, period: int = 1, seeds: int = 2
     idx = idx[np.argsort(res[idx], kind="stable")]
     kept: list[int] = []
     orbit_pts: list[np.ndarray] = []
-    traj = np.asarray(exact.trajectory(p[idx], ep, ep, tz, tx, period)) if len(idx) else None
-    for a, i in enumerate(idx):
-        orb = traj[:period, a]  # p, P(p), ..., P^{k-1}(p)
+    # orbits of all candidates (fixed shape: no recompilation per number of solutions)
+    traj = [p]
+    for _ in range(period - 1):
+        traj.append(np.asarray(_one_period_jit(_f64(traj[-1]), *args)))
+    traj = np.stack(traj)
+    for i in idx:
+        orb = traj[:, i]  # p, P(p), ..., P^{k-1}(p)
         if any(np.min(np.linalg.norm(o - p[i], axis=1)) < dedup for o in orbit_pts):
             continue
         kept.append(i)
