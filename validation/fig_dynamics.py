@@ -17,7 +17,7 @@ Writes (prefix `dynamics_`):
 
 The sweep: by default a small sweep run here (the eight example cases plus a 6 x 6 angle grid
 on two shells per eps, N = 14, M = 10, 200 periods); with `--store PATH` the finished runs of
-the study store (issue 5) are used instead.
+the study store (issue 5) are used instead (written as `dynamics_outliers_study.*`).
 
 Usage: `python validation/fig_dynamics.py [--quick] [--store PATH] [--top 12]`.
 """
@@ -112,10 +112,15 @@ def case_figure(c, found, periods_ftle, pattern_M, poincare_periods, stats):
     plotting.plot_poincare(axs[1], it, rbar, eps,
                            title=f"Poincaré section + periodic points ({poincare_periods} periods)")
     _overlay(axs[1], found, rbar, eps)
-    X, Z = plotting.lambert_projection(rf.field.points.reshape(-1, 3), rbar)
-    sc = axs[2].scatter(X, Z, c=rf.field.ftle.ravel(), s=4, cmap="magma", marker="s",
-                        linewidths=0, vmin=0, vmax=max(0.05, np.percentile(rf.field.ftle, 98)),
-                        rasterized=True)
+    # cell corners of the equal-area (phi, y) grid in the Lambert view
+    nf, ny = len(rf.field.phi), len(rf.field.y)
+    pe = np.linspace(-np.pi, np.pi, nf + 1)
+    ye = np.linspace(-rbar, float(shells.y_c(rbar, eps)), ny + 1)
+    rho = np.sqrt(np.maximum(2 * rbar * (rbar + ye), 0.0))[:, None]
+    sc = axs[2].pcolormesh(rho * np.sin(pe)[None, :], rho * np.cos(pe)[None, :], rf.field.ftle,
+                           cmap="magma", vmin=0,
+                           vmax=max(0.05, float(np.percentile(rf.field.ftle, 98))),
+                           shading="flat", rasterized=True)
     plotting._disk_axes(axs[2], rbar, eps,
                         f"FTLE after {periods_ftle} periods (regular {rf.regular:.2f}, "
                         f"islands {rf.island:.2f})")
@@ -304,7 +309,7 @@ def main():
     ap.add_argument("--quick", action="store_true", help="small grids (smoke run)")
     ap.add_argument("--store", default=None, help="use the finished runs of a study store")
     ap.add_argument("--top", type=int, default=12, help="outliers to explain")
-    ap.add_argument("--skip-cases", action="store_true")
+    ap.add_argument("--skip-cases", action="store_true", help="only the outlier table")
     args = ap.parse_args()
     FIG.mkdir(parents=True, exist_ok=True)
     RES.mkdir(parents=True, exist_ok=True)
@@ -312,9 +317,10 @@ def main():
     periods_ftle = 200
 
     t0 = time.perf_counter()
-    chk = checks(args.quick)
-    (RES / "dynamics_checks.json").write_text(json.dumps(chk, indent=1))
-    print("checks", json.dumps(chk, indent=1))
+    if not args.skip_cases:
+        chk = checks(args.quick)
+        (RES / "dynamics_checks.json").write_text(json.dumps(chk, indent=1))
+        print("checks", json.dumps(chk, indent=1))
 
     if not args.skip_cases:
         allc = {}
@@ -336,14 +342,17 @@ def main():
         (RES / "dynamics_periodic_points.json").write_text(json.dumps(allc, indent=1))
         (RES / "dynamics_periodic_points.md").write_text("\n".join(md) + "\n")
 
+    name = "dynamics_outliers"
     if args.store:
         rows, sweep_s = store_sweep(args.store), 0.0
-        src = f"study store {args.store}"
+        n_done = len({(r["eps"], r["theta_z"], r["theta_x"]) for r in rows})
+        src = f"study store {args.store} ({n_done} finished angle pairs x eps)"
+        name = "dynamics_outliers_study"
     else:
         rows, sweep_s = own_sweep(args.quick)
         src = "own sweep (eight example cases + 6x6 angle grid on two shells per eps)"
     table, rows = explain(rows, args.top, seeds, periods_ftle)
-    with open(RES / "dynamics_outliers.csv", "w", newline="") as fh:
+    with open(RES / f"{name}.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(table[0].keys()))
         w.writeheader()
         w.writerows(table)
@@ -353,8 +362,8 @@ def main():
     head = (f"Source: {src}; {len(rows)} runs, sweep {sweep_s:.0f} s. Top {len(table)} by bias. "
             f"FTLE after {periods_ftle} periods, regular = FTLE < 2 log(n)/n. "
             f"Pearson r(bias, regular fraction) = {corr:.2f}.\n\n")
-    (RES / "dynamics_outliers.md").write_text(head + _md_table(table))
-    plotting.save_figure(outlier_figure(table, rows), FIG / "dynamics_outliers")
+    (RES / f"{name}.md").write_text(head + _md_table(table))
+    plotting.save_figure(outlier_figure(table, rows), FIG / name)
     print(head + _md_table(table))
     print(f"total {time.perf_counter() - t0:.0f} s")
 
