@@ -77,7 +77,7 @@ def test_hard_cases_are_what_they_claim(eps, axis):
     for name, p in hc.items():
         assert p.ndim == 2 and p.shape[1] == 3 and model.in_domain(p, 1e-12).all(), name
     u, y, w = model.to_plane(hc["on y=-delta"], axis)
-    np.testing.assert_allclose(y, -np.asarray(model.delta_plane(u, w, eps)), rtol=1e-15)
+    np.testing.assert_array_equal(y, -np.asarray(model.delta_plane(u, w, eps)))
     assert not np.asarray(model.in_layer(hc["on y=-delta"], axis, eps)).any()  # bulk: y <= -delta
     np.testing.assert_array_equal(hc["on y=0"][:, 1], 0.0)
     o = exact.orbit(hc["orbit centre"], axis, eps)

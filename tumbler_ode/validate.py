@@ -73,8 +73,9 @@ SCRIPTS = (
 #: `validation/figures/`) or starts a cluster; its committed JSON is read instead). Quick
 #: mode reads the committed JSON of all of them.
 EXTERNAL = (
-    ("bench_exact.py", ["--json", "{out}/external/bench_exact.json"]),
-    ("bench_integrate.py", ["--quick", "--json", "{out}/external/bench_integrate_quick.json"]),
+    ("bench_exact.py", ["--points", "49000", "--periods", "10", "--repeats", "3",
+                        "--json", "{out}/external/bench_exact.json"]),
+    ("bench_integrate.py", None),
     ("fig_cases.py", None),
     ("bench_study.py", None),
     ("fig_dynamics.py", None),
@@ -197,6 +198,8 @@ def hard_cases(eps: float, axis: str = "z") -> dict[str, np.ndarray]:
     **Returns:** `{category: points (n, 3)}` in `(x, y, z)` (plane `(u, y, w)` for the
     z-rotation; `u` and `w` exchanged for the x-rotation), all inside the tumbler.
     """
+    from . import model
+
     w = np.array([0.0, 0.3, -0.7, 0.95])
     L = np.sqrt(1 - w**2)
     c = {}
@@ -210,7 +213,7 @@ def hard_cases(eps: float, axis: str = "z") -> dict[str, np.ndarray]:
     # (u = 0 on y = -delta is the orbit centre, a category of its own)
     u = np.array([-0.6, -0.2, 0.3, 0.55])[:, None] * L[None, :]
     ww = np.broadcast_to(w, u.shape)
-    d = eps * np.sqrt(np.maximum(1 - ww**2 - u**2, 0))
+    d = np.asarray(model.delta_plane(u, ww, eps))  # the model's own layer depth: exactly on it
     c["on y=-delta"] = np.stack([u, -d, ww], -1).reshape(-1, 3)
     c["near boundary"] = np.concatenate([
         np.stack([u, -d * (1 + 1e-12), ww], -1).reshape(-1, 3),

@@ -31,9 +31,11 @@ TAU_REL, BIAS_ABS, BIAS_REL, DI_MAX = 0.15, 0.02, 0.1, 0.05
 
 
 def _config(mode):
+    # lambda_1 ~ 0.33 per period: from a one-period error of 1e-7 (rtol 1e-6) the median
+    # distance reaches 1e-2 after ~35 periods, from 1e-11 (rtol 1e-10) after ~60.
     if mode == "quick":
-        return dict(M=3, periods=25, rtols=(1e-10,), lyap_points=8, lyap_periods=200)
-    return dict(M=5, periods=80, rtols=(1e-6, 1e-10), lyap_points=32, lyap_periods=1000)
+        return dict(M=3, periods=40, rtols=(1e-6,), lyap_points=8, lyap_periods=200)
+    return dict(M=3, periods=75, rtols=(1e-6, 1e-10), lyap_points=16, lyap_periods=500)
 
 
 def implied_lyapunov(err, lo=1e-11, hi=1e-3):

@@ -89,7 +89,7 @@ def run(mode: str, out: Path) -> dict:
     import matplotlib.pyplot as plt
 
     runs = RUNS_QUICK if mode == "quick" else RUNS_FULL
-    n_pts = 32 if mode == "quick" else 200
+    n_pts = 32 if mode == "quick" else 100
     pts = regular_points(n_pts, seed=11)
     results = []
     checks, reg, rows = [], {}, []

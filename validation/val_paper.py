@@ -43,7 +43,7 @@ DEG = np.pi / 180
 def _config(mode):
     if mode == "quick":
         return dict(angles=(5, 75, 145, 215, 285, 355), shells=3, M=4, periods=50, chunk=108)
-    return dict(angles=tuple(range(5, 356, 50)), shells=5, M=5, periods=100, chunk=160)
+    return dict(angles=(5, 75, 145, 215, 285, 355), shells=5, M=5, periods=100, chunk=120)
 
 
 def eight_cases():

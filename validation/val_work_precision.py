@@ -54,10 +54,21 @@ def _config(mode):
                 scipy=("RK45", "DOP853", "Radau", "LSODA"))
 
 
+#: Hard-case categories left out of the work-precision set: there the ODE solution is not
+#: unique (free surface `y = 0`, layer ends at the wall: the corner `(L, 0)` is a fixed point
+#: of the layer field) or the event location is tangent (orbit centre, grazing orbits), so
+#: the integrators fail or stall by design (see `val_hard_cases` and the known limits in
+#: `tumbler_ode/integrate.py`); one such point would make the batch run to its segment cap.
+WP_EXCLUDED = ("on y=0", "layer ends", "orbit centre", "grazing orbit")
+
+
 def wp_points(n_random: int, seed: int = 3) -> np.ndarray:
-    """The work-precision point set: `n_random` random points, then all hard cases."""
+    """The work-precision point set: `n_random` random points, then the hard cases of
+    `validate.hard_cases` except `WP_EXCLUDED` (poles, on and a relative 1e-12 either side
+    of `y = -delta`, the wall circle)."""
     hc = V.hard_cases(EPS, AXIS)
-    return np.concatenate([compare.random_points(n_random, seed)] + [hc[k] for k in hc])
+    return np.concatenate([compare.random_points(n_random, seed)]
+                          + [hc[k] for k in hc if k not in WP_EXCLUDED])
 
 
 def _subsample(p, n, n_random, seed=5):
@@ -274,7 +285,9 @@ def run(mode: str, out: Path) -> dict:
                            if r["rtol"] == cfg["rtols"][0] and r["compile_time"] > 0})
     md = [
         f"What: {len(pts)} points ({cfg['n_random']} random, {len(pts) - cfg['n_random']} hard "
-        f"cases); scipy on a subsample of {len(sub_s)} and Kvaerno5 on {len(sub_k)} (slow "
+        f"cases of `validate.hard_cases` without {', '.join(WP_EXCLUDED)}, where the ODE "
+        "solution is not unique or the crossing is tangent: see the hard-case section); "
+        f"scipy on a subsample of {len(sub_s)} and Kvaerno5 on {len(sub_k)} (slow "
         f"per point). One rotation about {AXIS} (eps {EPS}, theta {THETA} rad) and "
         f"{cfg['k']} periods of (45 deg, 65 deg). rtol "
         f"{', '.join(f'{r:.0e}' for r in cfg['rtols'])}, "
