@@ -1,8 +1,8 @@
 """diffrax integration with event location, checked against the exact solution.
 
 Compiled configurations (each compiles once, ~3-10 s): Tsit5, Dopri5, Dopri8, Kvaerno5
-(adaptive, events), Tsit5 without events, Heun fixed-step (with and without events), the
-Tsit5 period map, and two unbatched copies with a counting callback (nfev check).
+(adaptive, events), Tsit5 without events, Heun fixed-step (with and without events), and
+two unbatched copies with a counting callback (nfev check); batches of 128 and 1024 points.
 
 Error constants (maximum final-point error after one rotation of ~5 rad, divided by rtol,
 with atol = rtol; measured on 128 random points, eps 0.15 and 0.01, both axes):
@@ -61,7 +61,8 @@ def hard_points(eps: float) -> np.ndarray:
 @pytest.mark.parametrize("solver", ["tsit5", "dopri5", "dopri8", "kvaerno5"])
 def test_error_scales_with_rtol(solver):
     n = 32 if solver == "kvaerno5" else 128
-    rtols = (1e-6, 1e-8, 1e-10) if solver == "kvaerno5" else (1e-6, 1e-8, 1e-10, 1e-12)
+    # Kvaerno5 (implicit, ~50x slower here): rtol 1e-10 and 1e-12 in the slow test below
+    rtols = (1e-6, 1e-8) if solver == "kvaerno5" else (1e-6, 1e-8, 1e-10, 1e-12)
     pts = random_points(n, seed=11)
     C = ERR_CONST[solver]
     for axis, eps in (("z", 0.15), ("x", 0.01)):
@@ -75,12 +76,13 @@ def test_error_scales_with_rtol(solver):
 
 
 @pytest.mark.slow
-def test_kvaerno5_error_at_rtol_1e12():
+@pytest.mark.parametrize("rtol", [1e-10, 1e-12])
+def test_kvaerno5_error_at_tight_rtol(rtol):
     pts = random_points(32, seed=11)
     ex = exact.rotate(pts, "z", 0.15, THETA)
-    r = integrate.rotate_with_stats(pts, "z", 0.15, THETA, solver="kvaerno5", rtol=1e-12,
-                                    atol=1e-12)
-    assert _err(r.points, ex).max() <= ERR_CONST["kvaerno5"] * 1e-12
+    r = integrate.rotate_with_stats(pts, "z", 0.15, THETA, solver="kvaerno5", rtol=rtol,
+                                    atol=rtol)
+    assert _err(r.points, ex).max() <= ERR_CONST["kvaerno5"] * rtol
 
 
 @pytest.mark.parametrize("solver", ["tsit5", "dopri8"])
@@ -298,6 +300,16 @@ def test_failures_are_reported():
     assert not r.success.any()
     assert "maximum number of solver steps" in r.messages()[0]
     assert (r.result == 1).all()
+
+
+def test_period_map_failure_is_reported():
+    pts = random_points(8, seed=6)
+    r = integrate.period_map_with_stats(pts, 0.15, 0.15, 30.0, 0.5, 2, max_segments=3,
+                                        raise_on_failure=False)
+    assert (~r.success).any() and np.isnan(r.points[~r.success]).all()
+    assert np.isfinite(r.points[r.success]).all()
+    with pytest.raises(RuntimeError):
+        integrate.period_map(pts, 0.15, 0.15, 30.0, 0.5, 2, max_segments=3)
 
 
 def test_bad_options_raise():

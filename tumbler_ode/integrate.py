@@ -369,38 +369,32 @@ _plane_batch_jit = jax.jit(_plane_batch, static_argnames=_STATIC)
 
 
 def _period_batch(pts, eps_z, eps_x, theta_z, theta_x, periods, rtol, atol, dt, max_segments,
-                  **static):
-    key = ("period",) + tuple(static[k] for k in _STATIC)
-    _TRACES[key] = _TRACES.get(key, 0) + 1
-    one = functools.partial(rotate_plane_unchecked, **static)
-    vone = jax.vmap(one, in_axes=(0, 0, 0) + (None,) * 6)
-    zero = jnp.zeros(pts.shape[0], jnp.int64)
-    stats0 = dict(result=zero, accepted=zero, rejected=zero, nfev=zero, crossings=zero,
-                  segments=zero, residual=jnp.zeros(pts.shape[0]))
-
-    def rot(p, st, axis, eps, theta):
-        u, yy, w = to_plane(p, axis)
-        r = vone(u, yy, w, eps, theta, rtol, atol, dt, max_segments)
-        st = dict(
-            result=jnp.where(st["result"] != 0, st["result"], r["result"]),
-            residual=jnp.maximum(st["residual"], r["residual"]),
-            **{k: st[k] + r[k] for k in ("accepted", "rejected", "nfev", "crossings",
-                                         "segments")},
-        )
-        return from_plane(r["u"], r["y"], w, axis), st
-
-    def one_period(_, carry):
-        p, st = carry
-        p, st = rot(p, st, "z", eps_z, theta_z)
-        return rot(p, st, "x", eps_x, theta_x)
-
-    p, st = lax.fori_loop(0, periods, one_period, (pts, stats0))
+                  static):
+    """`periods` periods on one padded batch `(n, 3)`: a Python loop over rotations, each
+    one call of the compiled rotation (`_plane_batch_jit`, shared with `rotate`); stats
+    summed, the first failure code kept; failed points stay NaN."""
+    n = pts.shape[0]
+    zero = np.zeros(n, np.int64)
+    st = dict(result=zero.copy(), accepted=zero.copy(), rejected=zero.copy(),
+              nfev=zero.copy(), crossings=zero.copy(), segments=zero.copy(),
+              residual=np.zeros(n))
+    p = jnp.asarray(pts)
+    for _ in range(periods):
+        for axis, eps, theta in (("z", eps_z, theta_z), ("x", eps_x, theta_x)):
+            # failed points (NaN) ride along as a harmless point; `_finish` NaNs them
+            p = jnp.where(jnp.asarray(st["result"] != 0)[:, None],
+                          jnp.array([0.0, -0.5, 0.0]), p)
+            u, yy, w = to_plane(p, axis)
+            r = _plane_batch_jit(u, yy, w, eps, theta, rtol, atol, dt, max_segments, **static)
+            res = np.asarray(r["result"])
+            st["result"] = np.where(st["result"] != 0, st["result"], res)
+            st["residual"] = np.maximum(st["residual"], np.asarray(r["residual"]))
+            for k in ("accepted", "rejected", "nfev", "crossings", "segments"):
+                st[k] = st[k] + np.asarray(r[k])
+            p = from_plane(r["u"], r["y"], w, axis)
     if _SOLVER_TABLE[static["solver"]][2] is None:
-        st["nfev"] = -jnp.ones_like(st["nfev"])
-    return p, st
-
-
-_period_batch_jit = jax.jit(_period_batch, static_argnames=_STATIC)
+        st["nfev"] = -np.ones(n, np.int64)
+    return np.asarray(p), st
 
 
 # --------------------------------------------------------------------------------------
@@ -575,8 +569,9 @@ def period_map_with_stats(
     locate: str | None = None, raise_on_failure: bool = True,
 ) -> IntegrationResult:
     """`periods` periods of the blinking protocol (rotate about z by `theta_z`, then about
-    x by `theta_x`), integrated; statistics summed over all rotations. `periods` is traced
-    (changing it does not recompile). Options as in `rotate_with_stats`.
+    x by `theta_x`), integrated; statistics summed over all rotations. Each rotation is one
+    call of the compiled rotation shared with `rotate_with_stats` (changing `periods` does
+    not recompile). Options as in `rotate_with_stats`.
 
     **Returns:** an `IntegrationResult`.
     """
@@ -593,11 +588,8 @@ def period_map_with_stats(
     f64 = jnp.float64
 
     def run(chunk):
-        out, st = _period_batch_jit(
-            jnp.asarray(chunk), f64(eps_z), f64(eps_x), f64(theta_z), f64(theta_x),
-            jnp.asarray(int(periods), jnp.int64), rt, at, dtv, ms, **static,
-        )
-        return np.asarray(out), st
+        return _period_batch(chunk, f64(eps_z), f64(eps_x), f64(theta_z), f64(theta_x),
+                             int(periods), rt, at, dtv, ms, static)
 
     out, st = _batched(run, p.reshape(-1, 3))
     return _finish(p.shape, out, st, raise_on_failure)
