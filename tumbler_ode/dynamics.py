@@ -69,6 +69,7 @@ __all__ = [
     "periodic_points",
     "RegularFraction",
     "regular_fraction",
+    "side_exchange",
 ]
 
 #: Classes of a periodic point by the trace of its 2x2 Jacobian on the shell.
@@ -641,3 +642,17 @@ def regular_fraction(rbar, eps, theta_z, theta_x, periods: int = 200,
             island = np.isin(lab, list(ids))
     return RegularFraction(float(reg.mean()), float(island.mean()), thr, field,
                            np.where(island, lab, 0))
+
+
+def side_exchange(rbar, eps, theta_z, theta_x, periods: int = 1, N: int = 14, M: int = 10):
+    """Fraction of the paper's tracers on shell `rbar` (`shells.seed_tracers`, uniform in
+    area) that are on the other side of the initial interface `x = 0` after `periods`
+    periods: the exchange between the gray and black halves. A property of the map alone;
+    a small one-period exchange is a transport barrier of its own (e.g. `theta_z` near 0:
+    the x-rotation keeps `x`, so the halves barely exchange whatever the stretching).
+
+    **Returns:** a float in `[0, 1]` (0.5 on average for a mixing map after many periods).
+    """
+    pts, gray = shells.seed_tracers(rbar, eps, N, M)
+    q = np.asarray(exact.period_map(pts, eps, eps, theta_z, theta_x, _check_periods(periods)))
+    return float(np.mean((q[:, 0] >= 0.0) != np.asarray(gray)))

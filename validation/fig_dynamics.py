@@ -224,26 +224,36 @@ def store_sweep(path):
 
     ds = study.load_study(path)
     done = ds.done.values
+    rbar, tau, bias = ds.rbar.values, ds.tau.values, ds.bias.values
     rows = []
-    rbar = ds.rbar.values
     for ie, e in enumerate(ds.eps.values):
         for iz, a in enumerate(ds.theta_z.values):
             for ix, b in enumerate(ds.theta_x.values):
                 if not done[ie, iz, ix]:
                     continue
-                tau = ds.tau.values[ie, iz, ix]
-                bias = ds.bias.values[ie, iz, ix]
-                for s in range(len(ds.shell)):
+                for s in range(rbar.shape[1]):
                     rows.append(dict(theta_z=float(a), theta_x=float(b),
                                      rbar=float(rbar[ie, s]), eps=float(e), source="study",
-                                     tau=float(tau[s]), bias=float(bias[s]), status=""))
+                                     tau=float(tau[ie, iz, ix, s]),
+                                     bias=float(bias[ie, iz, ix, s]), status=""))
+    return rows
+
+
+def add_exchange(rows):
+    for r in rows:
+        if "exchange_1" not in r:
+            r["exchange_1"] = dynamics.side_exchange(r["rbar"], r["eps"], r["theta_z"] * DEG,
+                                                     r["theta_x"] * DEG, 1)
     return rows
 
 
 def explain(rows, top, seeds, periods_ftle):
+    """The `top` runs by bias, plus the paper's example runs with bias > 0.1 (the island
+    cases) when they are in `rows` but not in the top."""
     rows = sorted(rows, key=lambda r: -r["bias"])
+    pick = rows[:top] + [r for r in rows[top:] if r["source"] == "example" and r["bias"] > 0.1]
     out = []
-    for r in rows[:top]:
+    for r in pick:
         tz, tx, rbar, eps = r["theta_z"], r["theta_x"], r["rbar"], r["eps"]
         t = time.perf_counter()
         found = find_points(tz, tx, rbar, eps, seeds)
@@ -267,15 +277,14 @@ def explain(rows, top, seeds, periods_ftle):
 def outlier_figure(table, rows):
     fig, axs = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
     b = np.array([r["bias"] for r in rows])
-    tau = np.array([r["tau"] for r in rows])
-    axs[0].scatter(tau, b, s=8, c="0.6", label="all runs")
+    ex = np.array([r["exchange_1"] for r in rows])
+    axs[0].scatter(ex, b, s=8, c="0.6", label="all runs")
     tb = np.array([t["bias"] for t in table])
-    axs[0].scatter([t["tau"] for t in table], tb, s=20, c="C3", label="explained outliers")
-    axs[0].set_xscale("log")
-    axs[0].set_xlabel(r"$\tau$")
+    axs[0].scatter([t["exchange_1"] for t in table], tb, s=20, c="C3", label="outliers (table)")
+    axs[0].set_xlabel("one-period exchange across x = 0 (fraction of tracers)")
     axs[0].set_ylabel("bias")
     axs[0].legend(fontsize=7, frameon=False)
-    axs[0].set_title("tau-bias of the sweep", fontsize=9)
+    axs[0].set_title("bias against the exchange between the halves", fontsize=9)
     reg = np.array([t["regular_fraction"] for t in table])
     isl = np.array([t["island_fraction"] for t in table])
     axs[1].scatter(reg, tb, s=22, c="C0", label="regular area (FTLE below threshold)")
@@ -293,14 +302,15 @@ def outlier_figure(table, rows):
 
 def _md_table(table):
     head = ("| theta_z | theta_x | Rbar | eps | source | tau | bias | P1 ell | P2 ell | hyp | "
-            "max resid | regular | islands |")
-    lines = [head, "|" + "---|" * 13]
+            "max resid | regular | islands | exchange |")
+    lines = [head, "|" + "---|" * 14]
     for t in table:
         lines.append(
             f"| {t['theta_z']:g} | {t['theta_x']:g} | {t['rbar']:.3g} | {t['eps']:g} | "
             f"{t['source']} | {t['tau']:.3g} | {t['bias']:.3f} | {t['n_elliptic_p1']} | "
             f"{t['n_elliptic_p2']} | {t['n_hyperbolic']} | {t['max_residual']:.1e} | "
-            f"{t['regular_fraction']:.3f} | {t['island_fraction']:.3f} |")
+            f"{t['regular_fraction']:.3f} | {t['island_fraction']:.3f} | "
+            f"{t['exchange_1']:.3f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -310,6 +320,7 @@ def main():
     ap.add_argument("--store", default=None, help="use the finished runs of a study store")
     ap.add_argument("--top", type=int, default=12, help="outliers to explain")
     ap.add_argument("--skip-cases", action="store_true", help="only the outlier table")
+    ap.add_argument("--sweep-csv", default=None, help="reuse the runs of an earlier sweep")
     args = ap.parse_args()
     FIG.mkdir(parents=True, exist_ok=True)
     RES.mkdir(parents=True, exist_ok=True)
@@ -348,9 +359,20 @@ def main():
         n_done = len({(r["eps"], r["theta_z"], r["theta_x"]) for r in rows})
         src = f"study store {args.store} ({n_done} finished angle pairs x eps)"
         name = "dynamics_outliers_study"
+    elif args.sweep_csv:
+        with open(args.sweep_csv) as fh:
+            rows = [{k: (v if k in ("source", "status") else float(v)) for k, v in r.items()}
+                    for r in csv.DictReader(fh)]
+        sweep_s = 0.0
+        src = f"own sweep read from {args.sweep_csv}"
     else:
         rows, sweep_s = own_sweep(args.quick)
         src = "own sweep (eight example cases + 6x6 angle grid on two shells per eps)"
+    rows = add_exchange(rows)
+    with open(RES / f"{name}_runs.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0].keys()))
+        w.writeheader()
+        w.writerows(rows)
     table, rows = explain(rows, args.top, seeds, periods_ftle)
     with open(RES / f"{name}.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(table[0].keys()))
@@ -359,9 +381,18 @@ def main():
     reg = np.array([t["regular_fraction"] for t in table])
     tb = np.array([t["bias"] for t in table])
     corr = float(np.corrcoef(reg, tb)[0, 1]) if len(tb) > 2 else float("nan")
+    ab = np.array([r["bias"] for r in rows])
+    aex = np.array([r["exchange_1"] for r in rows])
+    rho_ex = float(np.corrcoef(np.argsort(np.argsort(aex)), np.argsort(np.argsort(ab)))[0, 1])
+    low = aex < 0.05
     head = (f"Source: {src}; {len(rows)} runs, sweep {sweep_s:.0f} s. Top {len(table)} by bias. "
-            f"FTLE after {periods_ftle} periods, regular = FTLE < 2 log(n)/n. "
-            f"Pearson r(bias, regular fraction) = {corr:.2f}.\n\n")
+            f"FTLE after {periods_ftle} periods, regular = FTLE < 2 log(n)/n; islands = "
+            f"regular regions containing an elliptic period-1/2 point; exchange = fraction of "
+            f"tracers changing side of x = 0 in one period. Pearson r(bias, regular fraction) "
+            f"over the table = {corr:.2f}; Spearman rho(bias, exchange) over all runs = "
+            f"{rho_ex:.2f}; runs with exchange < 0.05: {int(low.sum())}, mean bias "
+            f"{ab[low].mean() if low.any() else float('nan'):.3f} (others "
+            f"{ab[~low].mean():.3f}).\n\n")
     (RES / f"{name}.md").write_text(head + _md_table(table))
     plotting.save_figure(outlier_figure(table, rows), FIG / name)
     print(head + _md_table(table))
