@@ -57,8 +57,9 @@ class Measurement:
 
     Errors are Euclidean distances to the exact map; `nfev` is per point (mean; -1 where
     the solver does not report it); `wall_per_point` is seconds per trajectory (one
-    rotation of one point) measured after a warm-up call; `compile_time` is the first call's
-    extra time (0 for scipy).
+    rotation of one point) measured after a warm-up call; `cpu_per_point` the process CPU
+    time of that call per point (all threads; robust to other load on the machine);
+    `compile_time` is the first call's extra time (0 for scipy).
     """
 
     backend: str
@@ -77,6 +78,7 @@ class Measurement:
     compile_time: float
     failures: int
     dt: float | None = None
+    cpu_per_point: float = float("nan")
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -130,15 +132,17 @@ def measure(points, axis: str, eps, theta, *, backend: str = "diffrax", solver: 
     pts = np.asarray(model.check_points(points), dtype=np.float64).reshape(-1, 3)
     atol = rtol * 1e-2 if atol is None else atol
     args = (pts, axis, eps, theta, backend, solver, rtol, atol, events, dt)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = _integrate_rotation(*args)
-    first = time.perf_counter() - t0
+    first, cpu = time.perf_counter() - t0, time.process_time() - c0
     if backend == "diffrax":
         best = np.inf
         for _ in range(max(1, int(repeats))):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             res = _integrate_rotation(*args)
-            best = min(best, time.perf_counter() - t0)
+            dt_wall = time.perf_counter() - t0
+            if dt_wall < best:
+                best, cpu = dt_wall, time.process_time() - c0
         compile_time = max(first - best, 0.0)
         wall = best
     else:
@@ -155,7 +159,7 @@ def measure(points, axis: str, eps, theta, *, backend: str = "diffrax", solver: 
         nfev_mean=float(np.mean(nfev)), steps_mean=float(np.mean(steps)),
         rejected_mean=float(np.mean(rej)), wall_per_point=wall / len(pts),
         compile_time=compile_time, failures=int(np.sum(~ok)),
-        dt=None if dt is None else float(dt),
+        dt=None if dt is None else float(dt), cpu_per_point=cpu / len(pts),
     )
 
 

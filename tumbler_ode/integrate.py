@@ -126,7 +126,9 @@ RESULT_MESSAGES.update(
         if i not in (0, _EVENT_CODE)
     }
 )
-RESULT_MESSAGES[CODE_TOO_MANY_SEGMENTS] = "more region segments than max_segments"
+RESULT_MESSAGES[CODE_TOO_MANY_SEGMENTS] = (
+    "more region segments than max_segments or than the bound 2*ceil(theta/(eps*pi)) + 4"
+)
 
 
 class IntegrationResult(NamedTuple):
@@ -288,6 +290,14 @@ def rotate_plane_unchecked(
         extra_evals=zero_i, residual=jnp.zeros((), f64),
     )
 
+    # Every orbit spends eps*pi in the layer, so its period is >= eps*pi and a rotation by
+    # theta crosses the boundary at most 2*ceil(theta/(eps*pi)) + 2 times: more segments
+    # mean chattering at a degenerate place, and the point fails at once instead of
+    # holding its whole batch (vmap runs in lockstep) up to `max_segments`.
+    seg_cap = jnp.minimum(
+        max_segments, 2 * jnp.ceil(theta / (eps * jnp.pi)).astype(jnp.int64) + 4
+    )
+
     def cond(c):
         return (c["t"] < theta) & (c["result"] == 0)
 
@@ -323,7 +333,7 @@ def rotate_plane_unchecked(
         segments = c["segments"] + 1
         result = jnp.where(ok, 0, code)
         result = jnp.where(
-            ok & hit & (segments >= max_segments) & (t1 < theta), CODE_TOO_MANY_SEGMENTS, result
+            ok & hit & (segments >= seg_cap) & (t1 < theta), CODE_TOO_MANY_SEGMENTS, result
         )
         return dict(
             t=t1, s=s1, layer=jnp.where(hit, ~c["layer"], c["layer"]), result=result,
@@ -517,7 +527,9 @@ def rotate_with_stats(
     - `dt`: a fixed step size: if given, the solve uses `ConstantStepSize` with this step
       (the step before a crossing is shortened by the event location).
     - `max_steps`: solver steps per segment (static; a new value recompiles).
-    - `max_segments`: region segments per rotation (about two crossings per orbit period).
+    - `max_segments`: cap on region segments per rotation; the effective cap is the
+      smaller of this and the bound `2*ceil(theta/(eps*pi)) + 4` (each orbit spends
+      `eps*pi` in the layer, so it crosses at most twice per `eps*pi`).
     - `root_finder`: `"newton"` (default) or `"bisection"`, tolerance 1e-14 in time.
     - `locate`: how the crossing point is computed once the event time is found:
       `"interpolate"` takes diffrax's dense-output value (cheap); `"resolve"` re-integrates

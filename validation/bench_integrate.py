@@ -14,9 +14,11 @@ random points:
 
 For each configuration: max and median error against `exact.rotate`, crossing mismatches
 against `exact.crossings`, mean nfev and steps per trajectory, wall time per trajectory
-after a warm-up call (the fastest of `--repeats`), compile time apart. The speed-up of
-the batched diffrax path over scipy DOP853 is read off at equal maximum error (1e-8 by
-default) by log-log interpolation of wall time per trajectory against error.
+after a warm-up call (the fastest of `--repeats`) and the process CPU time of that call
+(all threads: robust to other load on a shared machine), compile time apart. The speed-up
+of the batched diffrax path over scipy DOP853 is read off at equal maximum error (1e-8 by
+default) by log-log interpolation of time per trajectory against error, for wall and for
+CPU time.
 
 Usage: `python validation/bench_integrate.py [--points 10000] [--scipy-points 200]
 [--json validation/results/bench_integrate.json]`
@@ -38,10 +40,10 @@ import tumbler_ode
 from tumbler_ode import compare
 
 
-def _wall_at_error(rows, target):
-    """Wall time per trajectory at max error `target`, log-log interpolated over `rows`
-    (sorted by error); `None` if `target` lies outside the measured errors."""
-    pts = sorted((r["max_error"], r["wall_per_point"]) for r in rows
+def _wall_at_error(rows, target, key="wall_per_point"):
+    """Time per trajectory (`key`: wall or CPU) at max error `target`, log-log interpolated
+    over `rows` (sorted by error); `None` if `target` lies outside the measured errors."""
+    pts = sorted((r["max_error"], r[key]) for r in rows
                  if np.isfinite(r["max_error"]) and r["max_error"] > 0 and r["failures"] == 0)
     for (e0, w0), (e1, w1) in zip(pts, pts[1:], strict=False):
         if e0 <= target <= e1:
@@ -84,7 +86,8 @@ def main(argv=None):
         print(f"{backend:>7} {solver:>8} ev={int(events)} rtol={rtol:.0e} n={m.n_points:>6} "
               f"max={m.max_error:.2e} med={m.median_error:.2e} mism={m.crossing_mismatches:>3} "
               f"nfev={m.nfev_mean:8.1f} steps={m.steps_mean:7.1f} "
-              f"wall/traj={1e6 * m.wall_per_point:9.2f}us compile={m.compile_time:6.2f}s "
+              f"wall/traj={1e6 * m.wall_per_point:9.2f}us cpu/traj={1e6 * m.cpu_per_point:9.2f}us "
+              f"compile={m.compile_time:6.2f}s "
               f"fail={m.failures}", flush=True)
 
     for solver, events in (("tsit5", True), ("tsit5", False), ("dopri8", True),
@@ -104,21 +107,28 @@ def main(argv=None):
                 and r["events"] == events]
 
     ref = _wall_at_error(sel("scipy", "DOP853"), a.target_error)
+    ref_cpu = _wall_at_error(sel("scipy", "DOP853"), a.target_error, "cpu_per_point")
     speedup = {}
     for solver, events in (("tsit5", True), ("dopri8", True), ("dopri5", True),
                            ("tsit5", False), ("dopri8", False)):
-        w = _wall_at_error(sel("diffrax", solver, events), a.target_error)
+        rs = sel("diffrax", solver, events)
+        w = _wall_at_error(rs, a.target_error)
+        c = _wall_at_error(rs, a.target_error, "cpu_per_point")
         key = f"{solver}{'' if events else ' (no events)'}"
         speedup[key] = dict(wall_per_point=w, scipy_dop853_wall_per_point=ref,
-                            ratio=(ref / w) if (w and ref) else None)
+                            ratio=(ref / w) if (w and ref) else None,
+                            cpu_per_point=c, scipy_dop853_cpu_per_point=ref_cpu,
+                            cpu_ratio=(ref_cpu / c) if (c and ref_cpu) else None)
     print(f"\nat max error {a.target_error:.0e}: scipy DOP853 "
-          f"{'n/a' if ref is None else f'{1e6 * ref:.1f} us'} per trajectory")
+          + ("n/a" if ref is None else
+             f"{1e6 * ref:.1f} us wall, {1e6 * ref_cpu:.1f} us CPU per trajectory"))
     for k, v in speedup.items():
-        w = v["wall_per_point"]
-        print(f"  diffrax {k:>20}: "
-              + ("error not bracketed" if w is None else
-                 f"{1e6 * w:8.2f} us per trajectory, ratio {v['ratio']:.1f}x"
-                 if v["ratio"] else f"{1e6 * w:8.2f} us"))
+        w, c = v["wall_per_point"], v["cpu_per_point"]
+        if w is None or c is None or not v["ratio"] or not v["cpu_ratio"]:
+            print(f"  diffrax {k:>20}: error not bracketed")
+            continue
+        print(f"  diffrax {k:>20}: {1e6 * w:8.2f} us wall ({v['ratio']:.1f}x), "
+              f"{1e6 * c:8.2f} us CPU ({v['cpu_ratio']:.1f}x) per trajectory")
 
     out = dict(
         description="integrators vs exact map: one rotation, error and cost per trajectory",
