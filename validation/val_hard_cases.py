@@ -72,7 +72,7 @@ def int_bound(theta, eps):
 def _config(mode):
     if mode == "quick":
         return dict(eps=(0.5, 0.15, 1e-3), thetas=(0.5, 3.0), n_random=8,
-                    n_mp=2, long_periods=10_000, long_int_periods=5, int_whole=False)
+                    n_mp=2, long_periods=10_000, long_int_periods=20, int_whole=False)
     return dict(eps=(0.5, 0.15, 0.05, 0.01, 1e-3), thetas=(0.5, 3.0, 50.0), n_random=32,
                 n_mp=4, long_periods=10_000, long_int_periods=50, int_whole=True)
 

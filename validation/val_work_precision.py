@@ -42,15 +42,18 @@ TARGETS = (1e-6, 1e-9, 1e-12)
 
 
 def _config(mode):
+    # Sizes for the shared 2-core machine (several users): the full mode keeps the issue's
+    # >= 1,000 points and the whole rtol sweep, with one timed repeat after the warm-up;
+    # the k-period panel uses every third tolerance.
     if mode == "quick":
         return dict(n_random=200, rtols=(1e-3, 1e-6, 1e-9, 1e-12), repeats=1, n_scipy=16,
-                    n_kvaerno=40, k=3, n_k=200, n_k_scipy=6,
+                    n_kvaerno=40, k=3, k_rtols=(1e-3, 1e-6, 1e-9, 1e-12), n_k_scipy=6,
                     events=("tsit5", "dopri5", "dopri8", "kvaerno5"),
                     no_events=("tsit5", "dopri8"), scipy=("RK45", "DOP853", "Radau", "LSODA"))
-    return dict(n_random=1000, rtols=tuple(10.0 ** -np.arange(3, 13)), repeats=2, n_scipy=200,
-                n_kvaerno=200, k=5, n_k=1000, n_k_scipy=40,
+    return dict(n_random=1000, rtols=tuple(10.0 ** -np.arange(3, 13)), repeats=1, n_scipy=60,
+                n_kvaerno=100, k=3, k_rtols=(1e-3, 1e-6, 1e-9, 1e-12), n_k_scipy=10,
                 events=("tsit5", "dopri5", "dopri8", "kvaerno5"),
-                no_events=("tsit5", "dopri5", "dopri8", "kvaerno5"),
+                no_events=("tsit5", "dopri5", "dopri8"),
                 scipy=("RK45", "DOP853", "Radau", "LSODA"))
 
 
@@ -104,7 +107,10 @@ def run(mode: str, out: Path) -> dict:
     t_all = time.perf_counter()
     pts = wp_points(cfg["n_random"])
     sub_s = _subsample(pts, cfg["n_scipy"], cfg["n_random"])
-    sub_k = _subsample(pts, cfg["n_kvaerno"], cfg["n_random"])
+    # Kvaerno5 on random points only: on the wall circle at rtol 1e-12 its step control
+    # runs into max_steps (measured: 45,000 accepted and 57,000 rejected steps for one
+    # rotation, 16 of 16 points failed), which would dominate the whole batch.
+    sub_k = pts[: cfg["n_kvaerno"]]
     log = print
 
     # ---- the exact map: reference point -------------------------------------------------
@@ -139,12 +145,12 @@ def run(mode: str, out: Path) -> dict:
 
     # ---- k periods: the integrated trajectory against the exact one -------------------------
     kp = []
-    pk = pts[: cfg["n_k"]] if cfg["n_k"] < len(pts) else pts
+    pk = pts
     for backend, solver, events in configs:
         p = (_subsample(pts, cfg["n_k_scipy"], cfg["n_random"]) if backend == "scipy"
              else (sub_k if solver == "kvaerno5" else pk))
-        rts = cfg["rtols"] if backend == "diffrax" else cfg["rtols"][::2] + cfg["rtols"][-1:]
-        for rt in sorted(set(rts), reverse=True):
+        rts = cfg["k_rtols"] if backend == "diffrax" else cfg["k_rtols"][1::2]
+        for rt in rts:
             c = compare.compare(p, EPS, EPS, TZ, TX, cfg["k"], backend=backend, solver=solver,
                                 rtol=rt, atol=rt * ATOL_FACTOR, events=events)
             s = c.summary()
@@ -156,6 +162,7 @@ def run(mode: str, out: Path) -> dict:
                            median_error_per_period=s["period_median"],
                            nfev_mean=s["nfev_mean"], wall_per_point=c.wall_per_trajectory,
                            compile_time=c.compile_time, failures=c.failures))
+        log(f"[wp] k periods: {backend} {solver} events={events} done")
     t0 = time.perf_counter()
     exact.period_map(pk, EPS, EPS, TZ, TX, cfg["k"]).block_until_ready()
     t0 = time.perf_counter()
@@ -285,7 +292,8 @@ def run(mode: str, out: Path) -> dict:
                            if r["rtol"] == cfg["rtols"][0] and r["compile_time"] > 0})
     md = [
         f"What: {len(pts)} points ({cfg['n_random']} random, {len(pts) - cfg['n_random']} hard "
-        f"cases of `validate.hard_cases` without {', '.join(WP_EXCLUDED)}, where the ODE "
+        "cases of `validate.hard_cases` (Kvaerno5: random points only, see below) without "
+        f"{', '.join(WP_EXCLUDED)}, where the ODE "
         "solution is not unique or the crossing is tangent: see the hard-case section); "
         f"scipy on a subsample of {len(sub_s)} and Kvaerno5 on {len(sub_k)} (slow "
         f"per point). One rotation about {AXIS} (eps {EPS}, theta {THETA} rad) and "
@@ -295,6 +303,10 @@ def run(mode: str, out: Path) -> dict:
         f"minimum of {cfg['repeats']} repeat(s); compile time apart. Exact map: "
         f"{1e6 * exact_row['wall_per_point']:.3f} us per rotation per point, max error "
         f"{exact_row['max_error']:.1e} against 50-digit mpmath ({exact_row['n_mp']} points).",
+        "",
+        "Kvaerno5 (implicit) runs on random points only: on the wall circle (rho = L) at "
+        "rtol 1e-12 its step-size control rejects about as many steps as it accepts and hits "
+        "max_steps (measured: 45,000 accepted, 57,000 rejected steps, all 16 points failed).",
         "",
         "**Cost of accuracy** (cheapest configuration of the sweep whose error over the "
         "point set is below the target; wall time per trajectory of one rotation, "
