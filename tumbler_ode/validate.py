@@ -207,7 +207,9 @@ def hard_cases(eps: float, axis: str = "z") -> dict[str, np.ndarray]:
         [np.stack([s * L * (1 - 1e-15), 0.0 * L, w], -1) for s in (-1, 1)]
         + [np.stack([s * L * (1 - 1e-9), -1e-6 * L, w], -1) for s in (-1, 1)]
     )
-    c["poles"] = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0], [1e-9, -1e-9, 1 - 1e-18],
+    # (a hair from the pole the cross-section radius is L ~ sqrt(2 (1 - |w|)): the points
+    # stay inside it, u^2 + y^2 < L^2, also after rounding)
+    c["poles"] = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0], [1e-9, -1e-9, 1 - 1e-15],
                            [-1e-7, -1e-8, -(1 - 1e-14)]])
     c["orbit centre"] = np.stack([0 * w, -eps * L, w], -1)
     # (u = 0 on y = -delta is the orbit centre, a category of its own)

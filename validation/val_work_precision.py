@@ -47,11 +47,11 @@ def _config(mode):
     # the k-period panel uses every third tolerance.
     if mode == "quick":
         return dict(n_random=200, rtols=(1e-3, 1e-6, 1e-9, 1e-12), repeats=1, n_scipy=16,
-                    n_kvaerno=40, k=3, k_rtols=(1e-3, 1e-6, 1e-9, 1e-12), n_k_scipy=6,
+                    n_kvaerno=40, n_noev=60, k=3, k_rtols=(1e-3, 1e-6, 1e-9, 1e-12), n_k_scipy=6,
                     events=("tsit5", "dopri5", "dopri8", "kvaerno5"),
                     no_events=("tsit5", "dopri8"), scipy=("RK45", "DOP853", "Radau", "LSODA"))
     return dict(n_random=1000, rtols=tuple(10.0 ** -np.arange(3, 13)), repeats=1, n_scipy=60,
-                n_kvaerno=100, k=3, k_rtols=(1e-3, 1e-6, 1e-9, 1e-12), n_k_scipy=10,
+                n_kvaerno=100, n_noev=100, k=3, k_rtols=(1e-3, 1e-6, 1e-9, 1e-12), n_k_scipy=10,
                 events=("tsit5", "dopri5", "dopri8", "kvaerno5"),
                 no_events=("tsit5", "dopri5", "dopri8"),
                 scipy=("RK45", "DOP853", "Radau", "LSODA"))
@@ -111,6 +111,9 @@ def run(mode: str, out: Path) -> dict:
     # runs into max_steps (measured: 45,000 accepted and 57,000 rejected steps for one
     # rotation, 16 of 16 points failed), which would dominate the whole batch.
     sub_k = pts[: cfg["n_kvaerno"]]
+    # Without events the step control fights the jump at every crossing (Dopri8 at rtol
+    # 1e-12: ~100x the steps of the event-located solve): a subsample with hard points.
+    sub_n = _subsample(pts, cfg["n_noev"], cfg["n_random"], seed=6)
     log = print
 
     # ---- the exact map: reference point -------------------------------------------------
@@ -133,7 +136,8 @@ def run(mode: str, out: Path) -> dict:
                + [("scipy", s, True) for s in cfg["scipy"]])
     one = []
     for backend, solver, events in configs:
-        p = sub_s if backend == "scipy" else (sub_k if solver == "kvaerno5" else pts)
+        p = (sub_s if backend == "scipy" else sub_k if solver == "kvaerno5"
+             else pts if events else sub_n)
         t0 = time.perf_counter()
         for rt in cfg["rtols"]:
             m = compare.measure(p, AXIS, EPS, THETA, backend=backend, solver=solver, rtol=rt,
@@ -148,7 +152,7 @@ def run(mode: str, out: Path) -> dict:
     pk = pts
     for backend, solver, events in configs:
         p = (_subsample(pts, cfg["n_k_scipy"], cfg["n_random"]) if backend == "scipy"
-             else (sub_k if solver == "kvaerno5" else pk))
+             else sub_k if solver == "kvaerno5" else pk if events else sub_n)
         rts = cfg["k_rtols"] if backend == "diffrax" else cfg["k_rtols"][1::2]
         for rt in rts:
             c = compare.compare(p, EPS, EPS, TZ, TX, cfg["k"], backend=backend, solver=solver,
@@ -205,7 +209,8 @@ def run(mode: str, out: Path) -> dict:
     axs[0, 1].legend(fontsize=7)
     fig.suptitle(f"one rotation about {AXIS}, eps={EPS}, theta={THETA} rad; {len(pts)} points "
                  f"({len(pts) - cfg['n_random']} hard); scipy on {len(sub_s)}, Kvaerno5 on "
-                 f"{len(sub_k)}; rtol {cfg['rtols'][0]:g}..{cfg['rtols'][-1]:g}, "
+                 f"{len(sub_k)}, no events on {len(sub_n)}; "
+                 f"rtol {cfg['rtols'][0]:g}..{cfg['rtols'][-1]:g}, "
                  f"atol = rtol x {ATOL_FACTOR:g}", fontsize=9)
     fig.tight_layout()
     f1 = "work_precision_one_rotation.png"
@@ -295,8 +300,9 @@ def run(mode: str, out: Path) -> dict:
         "cases of `validate.hard_cases` (Kvaerno5: random points only, see below) without "
         f"{', '.join(WP_EXCLUDED)}, where the ODE "
         "solution is not unique or the crossing is tangent: see the hard-case section); "
-        f"scipy on a subsample of {len(sub_s)} and Kvaerno5 on {len(sub_k)} (slow "
-        f"per point). One rotation about {AXIS} (eps {EPS}, theta {THETA} rad) and "
+        f"scipy on a subsample of {len(sub_s)}, Kvaerno5 on {len(sub_k)}, the solves "
+        f"without events on {len(sub_n)} (slow per point). One rotation about {AXIS} "
+        f"(eps {EPS}, theta {THETA} rad) and "
         f"{cfg['k']} periods of (45 deg, 65 deg). rtol "
         f"{', '.join(f'{r:.0e}' for r in cfg['rtols'])}, "
         f"atol = rtol x {ATOL_FACTOR:g}. Wall time per trajectory: after a warm-up call, "
