@@ -506,6 +506,8 @@ def validate_cmd(
              "paper).")] = None,
     external: Annotated[bool, typer.Option(
         help="Include the other subsystems' benchmark/figure scripts.")] = True,
+    resume: Annotated[bool, typer.Option(
+        help="Reuse the scripts' results saved in --out by an earlier run.")] = False,
 ) -> None:
     """Run every validation script; write report.md, PNG figures and results.json to --out."""
     from . import validate
@@ -514,7 +516,7 @@ def validate_cmd(
         raise CLIError("give --quick or --full, not both")
     names = [n.strip() for n in only.split(",") if n.strip()] if only else None
     res = validate.run_validation("full" if full else "quick", out, only=names,
-                                  external=external, log=typer.echo)
+                                  external=external, resume=resume, log=typer.echo)
     typer.echo(f"report: {res['report']} ({res['wall_s']:.0f} s)")
     for k in res["known"]:
         typer.echo(f"known limitation: {k}")

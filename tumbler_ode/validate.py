@@ -423,7 +423,8 @@ def _write_report(results: list[dict], mode: str, out: Path, meta: dict) -> Path
 
 def run_validation(mode: str = "quick", out_dir: Path | str = "validation_report", *,
                    only: list[str] | None = None, external: bool = True,
-                   external_timeout: float = 900.0, log=print) -> dict:
+                   external_timeout: float = 900.0, resume: bool = False,
+                   log=print) -> dict:
     """Run the validation suite and write the report.
 
     **Arguments:**
@@ -434,6 +435,8 @@ def run_validation(mode: str = "quick", out_dir: Path | str = "validation_report
     - `only`: run only these scripts (names from `SCRIPTS`, with or without `val_`).
     - `external`: include the other subsystems' scripts (full mode runs them, each with
       `external_timeout` seconds; quick mode reads their committed JSON).
+    - `resume`: reuse the result of every script that an earlier run in the same mode
+      saved under `out_dir/sections/` (scripts that crashed are run again).
     - `log`: a `print`-like function for progress lines.
 
     **Returns:** `{"report": path, "results": [...], "failed": [lines], "wall_s": s}`.
@@ -449,15 +452,28 @@ def run_validation(mode: str = "quick", out_dir: Path | str = "validation_report
             raise ValueError(f"unknown validation script(s) {unknown}: expected {SCRIPTS}")
         names = want
     t0, c0, load_start = time.perf_counter(), _cpu_s(), _load()
-    results = []
-    for name in names:
+    results = {}
+    # cheap scripts first (a crash late in a long run loses less); report order: SCRIPTS
+    order = sorted(names, key=lambda n: n == "val_work_precision")
+    for name in order:
+        saved = out / "sections" / f"{name}.json"
+        if resume and saved.exists():
+            r = json.loads(saved.read_text())
+            if r.get("mode") == mode and not any(c["name"].endswith(" runs") and failed(c)
+                                                 for c in r["checks"]):
+                log(f"[validate] {name}: result of an earlier run reused ({saved})")
+                results[name] = r
+                continue
         log(f"[validate] {name} ({mode}) ...")
         r = run_script(name, mode, out)
+        saved.parent.mkdir(exist_ok=True)
+        saved.write_text(json.dumps(r) + "\n")
         nf = sum(failed(c) for c in r["checks"])
         nk = sum(bool(c.get("known")) for c in r["checks"])
         log(f"[validate] {name}: {len(r['checks']) - nf - nk}/{len(r['checks'])} checks "
             f"passed, {nk} known limitations, {nf} failed, {r['wall_s']:.0f} s")
-        results.append(r)
+        results[name] = r
+    results = [results[n] for n in names]
     if external and not only:
         t1 = time.perf_counter()
         r = _external(mode, out, external_timeout, log)
