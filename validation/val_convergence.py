@@ -28,8 +28,10 @@ TITLE = "Convergence order of fixed-step solvers (with and without events)"
 EPS, THETA = 0.15, 3.0
 #: Fitted slope must lie within this of the nominal order (with events).
 ORDER_TOL = 0.5
-#: Without events: slope in this range ("about 1").
-NO_EVENTS_RANGE = (0.5, 1.5)
+#: Without events: the order collapses towards 1 (the O(dt) error of each step across the
+#: jump). Pass: 0.5 <= slope <= min(NO_EVENTS_MAX, nominal - 0.4); at large dt the smooth
+#: O(dt^p) part still shows for p = 2, so the measured slope lies between 1 and 2.
+NO_EVENTS_MIN, NO_EVENTS_MAX = 0.5, 1.6
 
 #: (solver, nominal order, events, dt values). Without events the error depends on where a
 #: step straddles the jump, so it is erratic from one dt to the next: a wider dt range, and
@@ -122,8 +124,9 @@ def run(mode: str, out: Path) -> dict:
                 ok = abs(s - order) <= ORDER_TOL
                 crit = f"|slope - {order}| <= {ORDER_TOL}"
             else:
-                ok = NO_EVENTS_RANGE[0] <= s <= NO_EVENTS_RANGE[1]
-                crit = f"{NO_EVENTS_RANGE[0]} <= slope <= {NO_EVENTS_RANGE[1]} (order collapses)"
+                hi = min(NO_EVENTS_MAX, order - 0.4)
+                ok = NO_EVENTS_MIN <= s <= hi
+                crit = f"{NO_EVENTS_MIN} <= slope <= {hi:g} (order collapses towards 1)"
             checks.append(V.check(f"{label}, axis {ax}: fitted order", ok, s, crit))
             reg[f"{solver}|{events}|{ax}|slope"] = V.regression(s, "abs", 0.3)
             for dt, e in zip(dts, emax[ax], strict=True):
@@ -159,8 +162,9 @@ def run(mode: str, out: Path) -> dict:
         "max over points of the distance to the exact map (with events; the median without "
         "events, whose max is erratic). Slope fitted by least squares on "
         f"log-log over the errors above {FLOOR:g}. Pass: with events, within {ORDER_TOL} of "
-        f"the nominal order; without events, between {NO_EVENTS_RANGE[0]} and "
-        f"{NO_EVENTS_RANGE[1]}.",
+        f"the nominal order; without events, between {NO_EVENTS_MIN} and "
+        f"min({NO_EVENTS_MAX}, nominal - 0.4): the order collapses towards 1 (for Heun the "
+        "smooth O(dt^2) part still shows at large dt, so its slope lies between 1 and 2).",
         "",
         V.md_table(["solver", "axis", "nominal order", "fitted (max error)",
                     "fitted (median error)", "criterion on", "max error range", "result"],
