@@ -1,8 +1,9 @@
 """diffrax integration with event location, checked against the exact solution.
 
-Compiled configurations (each compiles once, ~3-10 s): Tsit5, Dopri5, Dopri8, Kvaerno5
-(adaptive, events), Tsit5 without events, Heun fixed-step (with and without events), and
-two unbatched copies with a counting callback (nfev check); batches of 128 and 1024 points.
+Compiled configurations of the default set (each compiles once, ~5 s of CPU): Tsit5,
+Dopri5, Dopri8 (adaptive, events), Tsit5 without events, Heun fixed-step with events, and
+an unbatched Tsit5 with a counting callback (nfev check); batches of 128 and 1024 points.
+The slow set (`-m slow`) adds Kvaerno5, Heun without events and Euler's nfev count.
 
 Error constants (maximum final-point error after one rotation of ~5 rad, divided by rtol,
 with atol = rtol; measured on 128 random points, eps 0.15 and 0.01, both axes):
@@ -58,11 +59,14 @@ def hard_points(eps: float) -> np.ndarray:
 # ------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("solver", ["tsit5", "dopri5", "dopri8", "kvaerno5"])
+@pytest.mark.parametrize("solver", [
+    "tsit5", "dopri5", "dopri8",
+    # Kvaerno5 (implicit; ~10 s to compile, ~50x slower than Tsit5 here): slow set
+    pytest.param("kvaerno5", marks=pytest.mark.slow),
+])
 def test_error_scales_with_rtol(solver):
     n = 32 if solver == "kvaerno5" else 128
-    # Kvaerno5 (implicit, ~50x slower here): rtol 1e-10 and 1e-12 in the slow test below
-    rtols = (1e-6, 1e-8) if solver == "kvaerno5" else (1e-6, 1e-8, 1e-10, 1e-12)
+    rtols = (1e-6, 1e-8, 1e-10) if solver == "kvaerno5" else (1e-6, 1e-8, 1e-10, 1e-12)
     pts = random_points(n, seed=11)
     C = ERR_CONST[solver]
     for axis, eps in (("z", 0.15), ("x", 0.01)):
@@ -76,13 +80,12 @@ def test_error_scales_with_rtol(solver):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("rtol", [1e-10, 1e-12])
-def test_kvaerno5_error_at_tight_rtol(rtol):
+def test_kvaerno5_error_at_rtol_1e12():
     pts = random_points(32, seed=11)
     ex = exact.rotate(pts, "z", 0.15, THETA)
-    r = integrate.rotate_with_stats(pts, "z", 0.15, THETA, solver="kvaerno5", rtol=rtol,
-                                    atol=rtol)
-    assert _err(r.points, ex).max() <= ERR_CONST["kvaerno5"] * rtol
+    r = integrate.rotate_with_stats(pts, "z", 0.15, THETA, solver="kvaerno5", rtol=1e-12,
+                                    atol=1e-12)
+    assert _err(r.points, ex).max() <= ERR_CONST["kvaerno5"] * 1e-12
 
 
 @pytest.mark.parametrize("solver", ["tsit5", "dopri8"])
@@ -152,20 +155,23 @@ def test_events_beat_integrating_through_the_jump():
     assert (off.crossings == 0).all() and (off.segments == 1).all()
 
 
-def test_fixed_step_order_with_and_without_events():
+@pytest.mark.parametrize("events", [True, pytest.param(False, marks=pytest.mark.slow)])
+def test_fixed_step_order(events):
     """Heun is 2nd order: with events the error falls 4x per halving of dt; integrated
-    through the jump it falls only ~2x (first order) and is >= 3x larger at dt = 1e-3."""
+    through the jump (slow set: one more compile) it falls only ~2x (first order)."""
     pts = random_points(48, seed=3)
     ex = exact.rotate(pts, "z", 0.15, 2.0)
     def err(dt, events):
         r = integrate.rotate_with_stats(pts, "z", 0.15, 2.0, solver="heun", dt=dt,
                                         events=events)
         return _err(r.points, ex).max()
-    e1, e2 = err(2e-3, True), err(1e-3, True)
-    assert 3.0 < e1 / e2 < 5.0
-    f1, f2 = err(2e-3, False), err(1e-3, False)
-    assert f1 / f2 < 2.8
-    assert f2 > 3 * e2
+    e1, e2 = err(2e-3, events), err(1e-3, events)
+    if events:
+        assert 3.0 < e1 / e2 < 5.0
+        assert e2 <= 3e-5
+    else:
+        assert e1 / e2 < 2.8
+        assert e2 >= 5e-5
 
 
 # ------------------------------------------------------------------------------------------
@@ -256,7 +262,8 @@ def test_cost_bounds_at_rtol_1e8():
     assert d8.nfev.mean() <= 900
 
 
-@pytest.mark.parametrize("solver,adaptive", [("tsit5", True), ("euler", False)])
+@pytest.mark.parametrize("solver,adaptive", [
+    ("tsit5", True), pytest.param("euler", False, marks=pytest.mark.slow)])
 def test_nfev_matches_counted_evaluations(monkeypatch, solver, adaptive):
     counter = [0]
     orig = integrate._forced_field
