@@ -27,6 +27,8 @@ What this module computes (symmetric case `eps_z == eps_x == eps` unless said ot
 - `regular_fraction`: the fraction of a shell's bulk-zone area whose FTLE stays below a
   threshold (regular, unmixed orbits: KAM islands), and the part of it in islands around
   the elliptic points found.
+- `side_exchange`: the fraction of tracers that change side of the initial interface
+  `x = 0` in a given number of periods (a barrier that is not an island: small `theta_z`).
 
 **Chart of a shell.** Newton works in the *bowl chart* `(x, z)` of the bulk zone: the bulk
 zone is the graph `y = -sqrt(Rbar^2 - x^2 - z^2)` over the disc `x^2 + z^2 <= h_max^2`
@@ -651,7 +653,10 @@ def side_exchange(rbar, eps, theta_z, theta_x, periods: int = 1, N: int = 14, M:
     a small one-period exchange is a transport barrier of its own (e.g. `theta_z` near 0:
     the x-rotation keeps `x`, so the halves barely exchange whatever the stretching).
 
-    **Returns:** a float in `[0, 1]` (0.5 on average for a mixing map after many periods).
+    A map that swaps the halves (`f` near 1) exchanges nothing as far as segregation is
+    concerned: read `min(f, 1 - f)` as the exchange.
+
+    **Returns:** `f`, a float in `[0, 1]` (about 0.5 for a mixing map after many periods).
     """
     pts, gray = shells.seed_tracers(rbar, eps, N, M)
     q = np.asarray(exact.period_map(pts, eps, eps, theta_z, theta_x, _check_periods(periods)))

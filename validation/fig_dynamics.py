@@ -240,10 +240,12 @@ def store_sweep(path):
 
 
 def add_exchange(rows):
+    """`exchange_1 = min(f, 1 - f)`, `f = dynamics.side_exchange(..., 1)`: the one-period
+    exchange across `x = 0` modulo a swap of the halves (a map that swaps the halves
+    exchanges nothing as far as segregation is concerned)."""
     for r in rows:
-        if "exchange_1" not in r:
-            r["exchange_1"] = dynamics.side_exchange(r["rbar"], r["eps"], r["theta_z"] * DEG,
-                                                     r["theta_x"] * DEG, 1)
+        f = dynamics.side_exchange(r["rbar"], r["eps"], r["theta_z"] * DEG, r["theta_x"] * DEG, 1)
+        r["exchange_1"] = min(f, 1.0 - f)
     return rows
 
 
@@ -281,7 +283,7 @@ def outlier_figure(table, rows):
     axs[0].scatter(ex, b, s=8, c="0.6", label="all runs")
     tb = np.array([t["bias"] for t in table])
     axs[0].scatter([t["exchange_1"] for t in table], tb, s=20, c="C3", label="outliers (table)")
-    axs[0].set_xlabel("one-period exchange across x = 0 (fraction of tracers)")
+    axs[0].set_xlabel("one-period exchange across x = 0, min(f, 1 - f)")
     axs[0].set_ylabel("bias")
     axs[0].legend(fontsize=7, frameon=False)
     axs[0].set_title("bias against the exchange between the halves", fontsize=9)
@@ -388,7 +390,8 @@ def main():
     head = (f"Source: {src}; {len(rows)} runs, sweep {sweep_s:.0f} s. Top {len(table)} by bias. "
             f"FTLE after {periods_ftle} periods, regular = FTLE < 2 log(n)/n; islands = "
             f"regular regions containing an elliptic period-1/2 point; exchange = fraction of "
-            f"tracers changing side of x = 0 in one period. Pearson r(bias, regular fraction) "
+            f"tracers changing side of x = 0 in one period, modulo a swap of the halves "
+            f"(min(f, 1 - f)). Pearson r(bias, regular fraction) "
             f"over the table = {corr:.2f}; Spearman rho(bias, exchange) over all runs = "
             f"{rho_ex:.2f}; runs with exchange < 0.05: {int(low.sum())}, mean bias "
             f"{ab[low].mean() if low.any() else float('nan'):.3f} (others "
