@@ -242,12 +242,7 @@ def compare(points, eps_z, eps_x, theta_z, theta_x, periods: int = 1, *,
     """
     _check_backend(backend, solver)
     pts = np.asarray(model.check_points(points), dtype=np.float64).reshape(-1, 3)
-    for name, e in (("eps_z", eps_z), ("eps_x", eps_x)):
-        model.check_eps(e, name)
-    model.check_theta(theta_z, "theta_z")
-    model.check_theta(theta_x, "theta_x")
-    if int(periods) != periods or periods < 1:
-        raise ValueError(f"periods must be a whole number >= 1, got {periods!r}")
+    model.check_protocol(None, eps_z, eps_x, theta_z, theta_x, periods, min_periods=1)
     periods = int(periods)
     atol = rtol * 1e-2 if atol is None else atol
     rot = [("z", eps_z, theta_z), ("x", eps_x, theta_x)]

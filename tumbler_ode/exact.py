@@ -221,14 +221,7 @@ def period_map_unchecked(points, eps_z, eps_x, theta_z, theta_x, periods=1):
 _period_map_jit = jax.jit(period_map_unchecked)
 
 
-def _check_protocol(points, eps_z, eps_x, theta_z, theta_x, periods):
-    model.check_points(points)
-    model.check_eps(eps_z, "eps_z")
-    model.check_eps(eps_x, "eps_x")
-    model.check_theta(theta_z, "theta_z")
-    model.check_theta(theta_x, "theta_x")
-    if int(periods) != periods or periods < 0:
-        raise ValueError(f"periods must be a whole number >= 0, got {periods!r}")
+_check_protocol = model.check_protocol
 
 
 def period_map(points, eps_z, eps_x, theta_z, theta_x, periods: int = 1):

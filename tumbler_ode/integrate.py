@@ -587,13 +587,7 @@ def period_map_with_stats(
 
     **Returns:** an `IntegrationResult`.
     """
-    model.check_points(points)
-    model.check_eps(eps_z, "eps_z")
-    model.check_eps(eps_x, "eps_x")
-    model.check_theta(theta_z, "theta_z")
-    model.check_theta(theta_x, "theta_x")
-    if int(periods) != periods or periods < 0:
-        raise ValueError(f"periods must be a whole number >= 0, got {periods!r}")
+    model.check_protocol(points, eps_z, eps_x, theta_z, theta_x, periods)
     static, (rt, at, dtv, ms) = _options(solver, rtol, atol, dt, events, max_steps,
                                          max_segments, root_finder, locate)
     p = np.asarray(points, dtype=np.float64)

@@ -44,6 +44,8 @@ __all__ = [
     "check_eps",
     "check_theta",
     "check_points",
+    "check_periods",
+    "check_protocol",
     "in_domain",
 ]
 
@@ -287,6 +289,30 @@ def check_eps(eps, name: str = "eps"):
         v = e[bad].ravel()[0] if e.ndim else e
         raise ValueError(f"{name} must lie in the open interval (0, 1), got {float(v)!r}")
     return eps
+
+
+def check_periods(periods, minimum: int = 0, name: str = "periods") -> int:
+    """Validate a period count: a whole number `>= minimum`; returns it as `int`."""
+    try:
+        ok = int(periods) == periods and periods >= minimum
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"{name} must be a whole number >= {minimum}, got {periods!r}")
+    return int(periods)
+
+
+def check_protocol(points, eps_z, eps_x, theta_z, theta_x, periods=None, min_periods: int = 0):
+    """Validate the inputs of a blinking protocol: points (skipped if `None`), both layer
+    depths, both angles, and the period count (skipped if `None`)."""
+    if points is not None:
+        check_points(points)
+    check_eps(eps_z, "eps_z")
+    check_eps(eps_x, "eps_x")
+    check_theta(theta_z, "theta_z")
+    check_theta(theta_x, "theta_x")
+    if periods is not None:
+        check_periods(periods, min_periods)
 
 
 def check_theta(theta, name: str = "theta"):
