@@ -274,3 +274,11 @@ def test_cli_commands(capsys, tmp_path):
     assert cli.main(["lyapunov", "--eps", "1.5"]) == 2
     assert cli.main(["periodic-points", "--rbar", "0.05"]) == 2
     assert "error" in capsys.readouterr().err
+
+
+def test_side_exchange():
+    """theta_z = 0: the x-rotation keeps x, so no tracer changes side of x = 0; a mixing
+    protocol exchanges a good fraction in one period."""
+    assert dynamics.side_exchange(0.62, 0.15, 0.0, 130 * DEG, 3, N=14, M=2) == 0.0
+    f = dynamics.side_exchange(0.5, 0.15, 45 * DEG, 65 * DEG, 1, N=14, M=2)
+    assert 0.1 < min(f, 1 - f) <= 0.5
