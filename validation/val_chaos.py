@@ -27,7 +27,15 @@ TITLE = "Chaos versus statistics: pointwise divergence against I(n), tau, bias"
 
 TZ, TX, RBAR, EPS, N = np.deg2rad(45.0), np.deg2rad(65.0), 0.5, 0.15, 14
 #: Pass criteria (the tolerances of tests/test_mixing.py for exact vs integrated paths).
-TAU_REL, BIAS_ABS, BIAS_REL, DI_MAX = 0.15, 0.02, 0.1, 0.05
+TAU_REL, BIAS_ABS, BIAS_REL = 0.15, 0.02, 0.1
+
+
+def di_max(M, n_bins=N):
+    """Bound on `|Delta I(n)|`: 5 standard deviations of the difference of `I` between two
+    independent random mixtures (`m = M^2` tracers per bin, `B = N^2` bins: each bin adds
+    `(c - p)^2 / (p (1 - p))` with variance ~ `2 / m^2`, so std(I) ~ sqrt(2 / B) / m and the
+    difference has std ~ `2 / (M^2 N)`)."""
+    return 10.0 / (M * M * n_bins)
 
 
 def _config(mode):
@@ -97,8 +105,9 @@ def run(mode: str, out: Path) -> dict:
             V.check(f"{tag}: bias of integrated vs exact ({fit.bias:.4f} vs {fit_ex.bias:.4f})",
                     abs(fit.bias - fit_ex.bias) <= BIAS_ABS + BIAS_REL * fit_ex.bias,
                     abs(fit.bias - fit_ex.bias), f"<= {BIAS_ABS} + {BIAS_REL} x bias_exact"),
-            V.check(f"{tag}: max_n |I_int(n) - I_exact(n)|", dI.max() <= DI_MAX, dI.max(),
-                    f"<= {DI_MAX}"),
+            V.check(f"{tag}: max_n |I_int(n) - I_exact(n)|", dI.max() <= di_max(cfg["M"]),
+                    dI.max(), f"<= 10 / (M^2 N) = {di_max(cfg['M']):.3f} (5 sigma of two "
+                              "independent random mixtures)"),
             V.check(f"{tag}: trajectories diverge (median distance > 1e-2 within {P} periods)",
                     n_div is not None, n_div, "some period n (chaos)"),
             V.check(f"{tag}: no failed solves", fails == 0, fails, "0"),

@@ -46,11 +46,11 @@ def _config(mode):
     # >= 1,000 points and the whole rtol sweep, with one timed repeat after the warm-up;
     # the k-period panel uses every third tolerance.
     if mode == "quick":
-        return dict(n_random=200, rtols=(1e-3, 1e-6, 1e-9, 1e-12), repeats=1, n_scipy=16,
-                    n_kvaerno=40, n_noev=60, k=3, k_rtols=(1e-3, 1e-6, 1e-9, 1e-12), n_k_scipy=6,
+        return dict(n_random=200, rtols=(1e-3, 1e-6, 1e-9, 1e-12), repeats=1, n_scipy=8,
+                    n_kvaerno=40, n_noev=60, k=3, k_rtols=(1e-3, 1e-6, 1e-9, 1e-12), n_k_scipy=4,
                     events=("tsit5", "dopri5", "dopri8", "kvaerno5"),
                     no_events=("tsit5", "dopri8"), scipy=("RK45", "DOP853", "Radau", "LSODA"))
-    return dict(n_random=1000, rtols=tuple(10.0 ** -np.arange(3, 13)), repeats=1, n_scipy=60,
+    return dict(n_random=1000, rtols=tuple(10.0 ** -np.arange(3, 13)), repeats=1, n_scipy=24,
                 n_kvaerno=100, n_noev=100, k=3, k_rtols=(1e-3, 1e-6, 1e-9, 1e-12), n_k_scipy=10,
                 events=("tsit5", "dopri5", "dopri8", "kvaerno5"),
                 no_events=("tsit5", "dopri5", "dopri8"),
@@ -106,7 +106,11 @@ def run(mode: str, out: Path) -> dict:
     cfg = _config(mode)
     t_all = time.perf_counter()
     pts = wp_points(cfg["n_random"])
-    sub_s = _subsample(pts, cfg["n_scipy"], cfg["n_random"])
+    # scipy on random points only: at the poles (a stagnation point on the boundary,
+    # g = y + delta = 0 at t = 0) its terminal event fires at once after every restart, so
+    # one point runs to reference.MAX_SEGMENTS = 100,000 solve_ivp calls (measured: two
+    # pole points did not finish one rotation in 200 s).
+    sub_s = pts[: cfg["n_scipy"]]
     # Kvaerno5 on random points only: on the wall circle at rtol 1e-12 its step control
     # runs into max_steps (measured: 45,000 accepted and 57,000 rejected steps for one
     # rotation, 16 of 16 points failed), which would dominate the whole batch.
@@ -151,7 +155,7 @@ def run(mode: str, out: Path) -> dict:
     kp = []
     pk = pts
     for backend, solver, events in configs:
-        p = (_subsample(pts, cfg["n_k_scipy"], cfg["n_random"]) if backend == "scipy"
+        p = (pts[: cfg["n_k_scipy"]] if backend == "scipy"
              else sub_k if solver == "kvaerno5" else pk if events else sub_n)
         rts = cfg["k_rtols"] if backend == "diffrax" else cfg["k_rtols"][1::2]
         for rt in rts:
@@ -300,7 +304,7 @@ def run(mode: str, out: Path) -> dict:
         "cases of `validate.hard_cases` (Kvaerno5: random points only, see below) without "
         f"{', '.join(WP_EXCLUDED)}, where the ODE "
         "solution is not unique or the crossing is tangent: see the hard-case section); "
-        f"scipy on a subsample of {len(sub_s)}, Kvaerno5 on {len(sub_k)}, the solves "
+        f"scipy on {len(sub_s)} random points, Kvaerno5 on {len(sub_k)}, the solves "
         f"without events on {len(sub_n)} (slow per point). One rotation about {AXIS} "
         f"(eps {EPS}, theta {THETA} rad) and "
         f"{cfg['k']} periods of (45 deg, 65 deg). rtol "
@@ -309,6 +313,11 @@ def run(mode: str, out: Path) -> dict:
         f"minimum of {cfg['repeats']} repeat(s); compile time apart. Exact map: "
         f"{1e6 * exact_row['wall_per_point']:.3f} us per rotation per point, max error "
         f"{exact_row['max_error']:.1e} against 50-digit mpmath ({exact_row['n_mp']} points).",
+        "",
+        "scipy runs on random points only: at the poles (a stagnation point on the "
+        "boundary) the reference integrator's terminal event fires again right after each "
+        "restart, up to 100,000 segments per rotation (two pole points did not finish one "
+        "rotation in 200 s).",
         "",
         "Kvaerno5 (implicit) runs on random points only: on the wall circle (rho = L) at "
         "rtol 1e-12 its step-size control rejects about as many steps as it accepts and hits "
