@@ -387,7 +387,9 @@ def main():
     aex = np.array([r["exchange_1"] for r in rows])
     rho_ex = float(np.corrcoef(np.argsort(np.argsort(aex)), np.argsort(np.argsort(ab)))[0, 1])
     low = aex < 0.05
-    head = (f"Source: {src}; {len(rows)} runs, sweep {sweep_s:.0f} s. Top {len(table)} by bias. "
+    n_ex = len(table) - min(args.top, len(rows))
+    head = (f"Source: {src}; {len(rows)} runs, sweep {sweep_s:.0f} s. Top {args.top} by bias"
+            + (f" plus {n_ex} example (island) cases with bias > 0.1. " if n_ex else ". ") +
             f"FTLE after {periods_ftle} periods, regular = FTLE < 2 log(n)/n; islands = "
             f"regular regions containing an elliptic period-1/2 point; exchange = fraction of "
             f"tracers changing side of x = 0 in one period, modulo a swap of the halves "
