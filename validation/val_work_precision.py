@@ -159,8 +159,21 @@ def run(mode: str, out: Path) -> dict:
              else sub_k if solver == "kvaerno5" else pk if events else sub_n)
         rts = cfg["k_rtols"] if backend == "diffrax" else cfg["k_rtols"][1::2]
         for rt in rts:
-            c = compare.compare(p, EPS, EPS, TZ, TX, cfg["k"], backend=backend, solver=solver,
-                                rtol=rt, atol=rt * ATOL_FACTOR, events=events)
+            try:
+                c = compare.compare(p, EPS, EPS, TZ, TX, cfg["k"], backend=backend,
+                                    solver=solver, rtol=rt, atol=rt * ATOL_FACTOR,
+                                    events=events)
+            except ValueError as e:
+                # compare.compare keeps integrated points up to 1e-6 outside the tumbler
+                # but the integrators reject them beyond 1e-9 (a loose rtol drifts out):
+                # record the configuration as failed, with the message.
+                kp.append(dict(method=f"{backend} {solver}" + ("" if events else " (no events)"),
+                               backend=backend, solver=solver, events=events, rtol=rt,
+                               n_points=len(p), max_error=float("nan"),
+                               median_error=float("nan"), nfev_mean=float("nan"),
+                               wall_per_point=float("nan"), compile_time=0.0,
+                               failures=len(p), error=str(e)[:300]))
+                continue
             s = c.summary()
             kp.append(dict(method=f"{backend} {solver}" + ("" if events else " (no events)"),
                            backend=backend, solver=solver, events=events, rtol=rt,
