@@ -401,9 +401,15 @@ def _write_report(results: list[dict], mode: str, out: Path, meta: dict) -> Path
         lines.append("")
     if n_known:
         lines += ["## Known limitations (failed checks of the code under test, documented)", ""]
-        lines += [f"- **{r['name']}**: {c['name']}: value {c['value']} (criterion: "
-                  f"{c['criterion']}). {c['known']}" for r in results for c in r["checks"]
-                  if c.get("known")]
+        texts: dict[str, list[str]] = {}
+        for r in results:
+            for c in r["checks"]:
+                if c.get("known"):
+                    texts.setdefault(c["known"], []).append(
+                        f"  - **{r['name']}**: {c['name']}: value {c['value']} (criterion: "
+                        f"{c['criterion']})")
+        for text, items in texts.items():
+            lines += [f"- {text}:"] + items
         lines.append("")
     for r in results:
         lines += [f'<a id="{r["name"]}"></a>', "", f"## {r['title']}", "", r["markdown"], ""]
