@@ -481,10 +481,17 @@ def run_validation(mode: str = "quick", out_dir: Path | str = "validation_report
         results[name] = r
     results = [results[n] for n in names]
     if external and not only:
-        t1 = time.perf_counter()
-        r = _external(mode, out, external_timeout, log)
-        r["wall_s"] = time.perf_counter() - t1
-        r["cpu_s"] = 0.0  # (subprocesses in full mode: their CPU time is not counted here)
+        saved = out / "sections" / "external.json"
+        if resume and saved.exists() and json.loads(saved.read_text()).get("mode") == mode:
+            log(f"[validate] external: result of an earlier run reused ({saved})")
+            r = json.loads(saved.read_text())
+        else:
+            t1 = time.perf_counter()
+            r = _external(mode, out, external_timeout, log)
+            r["wall_s"] = time.perf_counter() - t1
+            r["cpu_s"] = 0.0  # (subprocesses in full mode: their CPU time is not counted)
+            saved.parent.mkdir(exist_ok=True)
+            saved.write_text(json.dumps(_num(r)) + "\n")
         results.append(r)
     wall = time.perf_counter() - t0
     meta = dict(date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
