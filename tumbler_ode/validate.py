@@ -374,7 +374,10 @@ def _write_report(results: list[dict], mode: str, out: Path, meta: dict) -> Path
         "# tumbler_ode validation report",
         "",
         f"Mode **{mode}**, written {meta['date']} on {meta['machine']}; total wall time "
-        f"{meta['wall_s']:.0f} s. Checks: **{n_all - n_fail - n_known} of {n_all} passed**"
+        f"{meta['wall_s']:.0f} s"
+        + (f" (sum of the sections; {meta['reused_sections']} of them saved by an earlier "
+           "run of the same mode and reused with `--resume`)" if meta.get("reused_sections")
+           else "") + f". Checks: **{n_all - n_fail - n_known} of {n_all} passed**"
         + (f", {n_known} known limitations" if n_known else "")
         + (f", **{n_fail} FAILED**." if n_fail else "."),
         "",
@@ -468,6 +471,7 @@ def run_validation(mode: str = "quick", out_dir: Path | str = "validation_report
             if r.get("mode") == mode and not any(c["name"].endswith(" runs") and failed(c)
                                                  for c in r["checks"]):
                 log(f"[validate] {name}: result of an earlier run reused ({saved})")
+                r["reused"] = True
                 results[name] = r
                 continue
         log(f"[validate] {name} ({mode}) ...")
@@ -485,6 +489,7 @@ def run_validation(mode: str = "quick", out_dir: Path | str = "validation_report
         if resume and saved.exists() and json.loads(saved.read_text()).get("mode") == mode:
             log(f"[validate] external: result of an earlier run reused ({saved})")
             r = json.loads(saved.read_text())
+            r["reused"] = True
         else:
             t1 = time.perf_counter()
             r = _external(mode, out, external_timeout, log)
@@ -494,10 +499,15 @@ def run_validation(mode: str = "quick", out_dir: Path | str = "validation_report
             saved.write_text(json.dumps(_num(r)) + "\n")
         results.append(r)
     wall = time.perf_counter() - t0
+    n_reused = sum(bool(r.get("reused")) for r in results)
+    if n_reused:  # the suite's cost is that of its sections, wherever they ran
+        wall = sum(float(r.get("wall_s", 0)) for r in results)
     meta = dict(date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
                 machine=f"{platform.machine()}, {os.cpu_count()} logical cores, "
                         f"{platform.python_implementation()} {platform.python_version()}",
-                wall_s=wall, cpu_s=_cpu_s() - c0, load_start=load_start, load_end=_load())
+                wall_s=wall, cpu_s=(sum(float(r.get("cpu_s", 0)) for r in results) if n_reused
+                                    else _cpu_s() - c0),
+                load_start=load_start, load_end=_load(), reused_sections=n_reused)
     report = _write_report(results, mode, out, meta)
     (out / "results.json").write_text(json.dumps(_num(dict(meta=meta, mode=mode,
                                                             results=results)), indent=1) + "\n")
