@@ -112,6 +112,53 @@ def _f(v):
     return float(v) if v is not None else float("nan")
 
 
+def cost_of_accuracy(one):
+    """Rows of the cost-of-accuracy table and the headline dict: per group (diffrax with
+    and without events, scipy) and target, the cheapest measured configuration. The point
+    sets differ (see `POINT_SETS`), so the max-error rows compare different sets."""
+    methods = list(dict.fromkeys(r["method"] for r in one))
+    groups = {
+        "diffrax, events": [m for m in methods if m.startswith("diffrax") and "no ev" not in m],
+        "diffrax, no events": [m for m in methods if "no events" in m],
+        "scipy, events": [m for m in methods if m.startswith("scipy")],
+    }
+    rows_of = {m: [dict(r, rtol=_f(r["rtol"]), max_error=_f(r["max_error"]),
+                        median_error=_f(r["median_error"]),
+                        wall_per_point=_f(r["wall_per_point"])) for r in one
+                   if r["method"] == m] for m in methods}
+    cost_rows, headline = [], {}
+    for key in ("max_error", "median_error"):
+        for gname, ms in groups.items():
+            for tgt in TARGETS:
+                cands = []
+                for mth in ms:
+                    w, rt = cost_at(rows_of[mth], tgt, key)
+                    if np.isfinite(w):
+                        cands.append((w, mth, rt, rows_of[mth][0]["n_points"]))
+                if cands:
+                    w, mth, rt, n = min(cands)
+                    cost_rows.append((key.replace("_", " "), gname, f"{tgt:g}", mth,
+                                      f"{rt:.0e}", f"{1e6 * w:.1f}", _set_of(mth, n)))
+                else:
+                    w, mth, rt = float("nan"), "not reached", float("nan")
+                    cost_rows.append((key.replace("_", " "), gname, f"{tgt:g}", "not reached",
+                                      "-", "-", "-"))
+                headline[f"{key}|{gname}|{tgt:g}"] = dict(wall_per_point=w, method=mth, rtol=rt)
+    return cost_rows, headline
+
+
+def _set_of(method, n):
+    if method.startswith("scipy") or "kvaerno5" in method:
+        return f"{n} random points"
+    if "no events" in method:
+        return f"{n} (random + hard)"
+    return f"{n} (random + hard)"
+
+
+COST_HEADER = ["error", "group", "target", "best method", "rtol", "us / trajectory",
+               "point set"]
+
+
 def checks_and_regression(one, kp, exact_row):
     """Checks and regression entries from the measured rows (a pure function of the
     numbers, so a saved result can be re-checked: `recheck`)."""
@@ -181,6 +228,17 @@ def recheck(section: dict) -> dict:
     nb = section["numbers"]
     section["checks"], section["regression"] = V._num(
         checks_and_regression(nb["one_rotation"], nb["k_periods"], nb["exact"]))
+    rows, head = cost_of_accuracy(nb["one_rotation"])
+    nb["cost_of_accuracy"] = V._num(head)
+    md = section["markdown"]
+    a = md.index("**Cost of accuracy**")
+    a = md.index("| error |", a)
+    b = md.index("Compile times", a)
+    section["markdown"] = (md[:a] + V.md_table(COST_HEADER, rows) + "\n\nThe point sets "
+                           "differ (scipy and Kvaerno5: random points only; the max error of "
+                           "the other diffrax solvers includes the hard points, where a few "
+                           "event locations fail): compare max-error rows with that in mind; "
+                           "the median rows are comparable.\n\n" + md[b:])
     return section
 
 
@@ -337,29 +395,7 @@ def run(mode: str, out: Path) -> dict:
     plt.close(fig)
 
     # ---- cost of accuracy, checks, regression -------------------------------------------
-    groups = {
-        "diffrax, events": [m for m in methods if m.startswith("diffrax") and "no ev" not in m],
-        "diffrax, no events": [m for m in methods if "no events" in m],
-        "scipy, events": [m for m in methods if m.startswith("scipy")],
-    }
-    cost_rows, headline = [], {}
-    for key in ("max_error", "median_error"):
-        for gname, ms in groups.items():
-            for tgt in TARGETS:
-                cands = []
-                for mth in ms:
-                    w, rt = cost_at([r for r in one if r["method"] == mth], tgt, key)
-                    if np.isfinite(w):
-                        cands.append((w, mth, rt))
-                if cands:
-                    w, mth, rt = min(cands)
-                    cost_rows.append((key.replace("_", " "), gname, f"{tgt:g}", mth,
-                                      f"{rt:.0e}", f"{1e6 * w:.1f}"))
-                else:
-                    w, mth, rt = float("nan"), "not reached", float("nan")
-                    cost_rows.append((key.replace("_", " "), gname, f"{tgt:g}", "not reached",
-                                      "-", "-"))
-                headline[f"{key}|{gname}|{tgt:g}"] = dict(wall_per_point=w, method=mth, rtol=rt)
+    cost_rows, headline = cost_of_accuracy(one)
 
     checks, reg = checks_and_regression(one, kp, exact_row)
 
@@ -398,8 +434,11 @@ def run(mode: str, out: Path) -> dict:
         "point set is below the target; wall time per trajectory of one rotation, "
         "microseconds, this machine):",
         "",
-        V.md_table(["error", "group", "target", "best method", "rtol", "us / trajectory"],
-                   cost_rows),
+        V.md_table(COST_HEADER, cost_rows),
+        "",
+        "The point sets differ (scipy and Kvaerno5: random points only; the max error of "
+        "the other diffrax solvers includes the hard points, where a few event locations "
+        "fail): compare max-error rows with that in mind; the median rows are comparable.",
         "",
         "Compile times (first call, seconds): "
         + ", ".join(f"{m} {t}" for m, t in compile_rows) + ".",
