@@ -47,9 +47,9 @@ def _config(mode):
     # the k-period panel uses every third tolerance.
     if mode == "quick":
         return dict(n_random=200, rtols=(1e-3, 1e-6, 1e-9, 1e-12), repeats=1, n_scipy=8,
-                    n_kvaerno=40, n_noev=60, k=3, k_rtols=(1e-3, 1e-6, 1e-9, 1e-12), n_k_scipy=4,
+                    n_kvaerno=20, n_noev=60, k=3, k_rtols=(1e-3, 1e-6, 1e-9, 1e-12), n_k_scipy=4,
                     events=("tsit5", "dopri5", "dopri8", "kvaerno5"),
-                    no_events=("tsit5", "dopri8"), scipy=("RK45", "DOP853", "Radau", "LSODA"))
+                    no_events=("tsit5",), scipy=("RK45", "DOP853", "Radau", "LSODA"))
     return dict(n_random=1000, rtols=tuple(10.0 ** -np.arange(3, 13)), repeats=1, n_scipy=24,
                 n_kvaerno=100, n_noev=100, k=3, k_rtols=(1e-3, 1e-6, 1e-9, 1e-12), n_k_scipy=10,
                 events=("tsit5", "dopri5", "dopri8", "kvaerno5"),
