@@ -333,3 +333,16 @@ def test_bad_options_raise():
         integrate.rotate(p * 3, "z", 0.15, 1.0)
     with pytest.raises(ValueError, match="locate"):
         integrate.rotate(p, "z", 0.15, 1.0, locate="guess")
+
+
+def test_hundred_orbits_locate_every_crossing():
+    # Regression: event times in absolute time (t ~ 100 orbits) made the 1e-14 Newton
+    # root-find fail after ~170 crossings; segments now run in time relative to their start.
+    q = np.concatenate([np.array([[0.2343, -0.5513, -0.2158]]), random_points(15, seed=5)])
+    theta = 100 * float(np.asarray(exact.orbit(q, "z", 0.5).period).max())
+    res = integrate.rotate_with_stats(q, "z", 0.5, theta, solver="tsit5", rtol=1e-10,
+                                      atol=1e-12, raise_on_failure=False)
+    assert res.success.all(), res.messages()[:2]
+    np.testing.assert_array_equal(res.crossings, np.asarray(exact.crossings(q, "z", 0.5, theta)))
+    # ~300 crossings and ~100 orbits of phase error: C * rtol per orbit
+    assert np.abs(res.points - np.asarray(exact.rotate(q, "z", 0.5, theta))).max() < 1e-5

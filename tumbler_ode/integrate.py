@@ -46,6 +46,7 @@ import functools
 from typing import NamedTuple
 
 import diffrax
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -250,12 +251,17 @@ def rotate_plane_unchecked(
     theta = jnp.asarray(theta, f64)
 
     def solve(t, s, layer, t_end, with_event):
-        return diffrax.diffeqsolve(
-            term, solv, t0=t, t1=t_end, dt0=dt0, y0=s, args=(w, eps, layer),
-            stepsize_controller=ctrl, event=event if with_event else None,
-            max_steps=max_steps, throw=False, adjoint=diffrax.ForwardMode(),
-            saveat=diffrax.SaveAt(t1=True),
+        # The field is autonomous: each segment is solved in time relative to its start,
+        # [0, t_end - t], so event times stay O(orbit period) however large theta is (in
+        # absolute time the event root-find could not meet its 1e-14 tolerance once
+        # t ~ 100 orbits). `ts` is shifted back to absolute time.
+        sol = diffrax.diffeqsolve(
+            term, solv, t0=jnp.zeros((), f64), t1=t_end - t, dt0=dt0, y0=s,
+            args=(w, eps, layer), stepsize_controller=ctrl,
+            event=event if with_event else None, max_steps=max_steps, throw=False,
+            adjoint=diffrax.ForwardMode(), saveat=diffrax.SaveAt(t1=True),
         )
+        return eqx.tree_at(lambda r: r.ts, sol, sol.ts + t)
 
     def boundary_gap(s):
         return s[1] + model.delta_plane(s[0], w, eps)
