@@ -102,16 +102,20 @@ def orbit_plane(u, y, w, eps, math=fastmath) -> Orbit:
     d = model.delta_plane(u, w, eps)
     layer = y > -d
     # Layer: r cos(psi) = (y + delta)/eps >= 0, r sin(psi) = u.
-    c = (y + d) / eps
+    # Divisions by the (scalar) layer parameters become multiplications by reciprocals
+    # computed once: an elementwise division costs several multiplications on CPU.
+    inv_eps = 1.0 / eps
+    inv_1me2 = 1.0 / (1.0 - e2)
+    c = (y + d) * inv_eps
     r_layer = jnp.sqrt(u * u + c * c)
     rho_b2 = u * u + y * y
-    r_bulk = safe_sqrt((rho_b2 - e2 * L2) / (1.0 - e2))
+    r_bulk = safe_sqrt((rho_b2 - e2 * L2) * inv_1me2)
     r = jnp.minimum(jnp.where(layer, r_layer, r_bulk), jnp.sqrt(L2))
     rho = jnp.where(layer, jnp.sqrt(r * r * (1.0 - e2) + e2 * L2), jnp.sqrt(rho_b2))
     # gap = L^2 - r^2 without cancellation: in the layer L^2 - u^2 = (delta/eps)^2 and
     # c = (y + delta)/eps, so L^2 - r^2 = (delta/eps)^2 - c^2 = -y (2 delta + y) / eps^2.
     gap = jnp.maximum(
-        jnp.where(layer, -y * (2.0 * d + y) / e2, (L2 - rho_b2) / (1.0 - e2)), 0.0
+        jnp.where(layer, -y * (2.0 * d + y) * (inv_eps * inv_eps), (L2 - rho_b2) * inv_1me2), 0.0
     )
     d_exit = eps * safe_sqrt(gap)
     beta = math.atan2(d_exit, r)
@@ -131,7 +135,7 @@ def _position(o: Orbit, s, w, eps, math=fastmath):
     in_l = s < t_layer
     # One sincos for both regions: layer angle psi, bulk angle phi = -beta - (s - eps*pi),
     # written as a sine argument: cos(phi) = sin(phi + pi/2).
-    ang = jnp.where(in_l, s / eps - 0.5 * _PI, -o.beta - (s - t_layer) + 0.5 * _PI)
+    ang = jnp.where(in_l, s * (1.0 / eps) - 0.5 * _PI, -o.beta - (s - t_layer) + 0.5 * _PI)
     sn, cs = math.sincos(ang)
     # Layer: u = r sin(psi), y = eps (r cos(psi) - sqrt(L^2 - u^2)). With
     # L^2 - u^2 = gap + (r cos(psi))^2 this is -eps gap / (r cos(psi) + sqrt(gap + (r cos psi)^2)):
