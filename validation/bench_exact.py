@@ -218,7 +218,8 @@ def main(argv=None):
     print(f"  agreement after 1 period: fast vs libm {res['max_diff_fast_vs_libm_1period']:.2e}, "
           f"fast vs NumPy {res['max_diff_fast_vs_numpy_1period']:.2e}")
     print(f"  on the 10 worst points vs mpmath (50 digits): fast "
-          f"{res['worst10_error_fast_vs_mpmath']:.2e}, NumPy {res['worst10_error_numpy_vs_mpmath']:.2e}")
+          f"{res['worst10_error_fast_vs_mpmath']:.2e}, "
+          f"NumPy {res['worst10_error_numpy_vs_mpmath']:.2e}")
     print(f"  arithmetic limit: {flops_per_map:.0f} flops/map (XLA count) x peak "
           f"{peak:.3e} flop/s = {res['arithmetic_limit_maps_per_s']:.3e} maps/s; "
           f"fast path at {100 * res['fraction_of_arithmetic_limit']:.0f}% of it")
