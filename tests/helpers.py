@@ -18,13 +18,10 @@ EPS_VALUES = (0.5, 0.15, 0.05, 0.01)
 
 
 def random_points(n: int, seed: int = 0) -> np.ndarray:
-    """`n` points uniform in volume in the half ball `|p| <= 1, y <= 0`."""
-    rng = np.random.default_rng(seed)
-    p = rng.normal(size=(n, 3))
-    p /= np.linalg.norm(p, axis=1, keepdims=True)
-    p *= rng.uniform(0.0, 1.0, (n, 1)) ** (1.0 / 3.0)
-    p[:, 1] = -np.abs(p[:, 1])
-    return p
+    """`n` points uniform in volume in the half ball (`tumbler_ode.model.random_points`)."""
+    from tumbler_ode import model
+
+    return model.random_points(n, seed)
 
 
 def region_points(n: int, axis: str, eps: float, layer: bool, seed: int = 0) -> np.ndarray:

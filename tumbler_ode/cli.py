@@ -262,15 +262,10 @@ def mix_cmd(
 
 
 def _shell_seed_points(rbar: float, eps: float, n: int):
-    """`n` points spread evenly in area over the bulk zone of shell `rbar` (Fibonacci)."""
+    """`n` points spread evenly in area over the bulk zone of shell `rbar`."""
     from . import shells
 
-    shells.check_rbar(rbar, eps)
-    k = np.arange(n) + 0.5
-    yc = float(shells.y_c(rbar, eps))
-    y = -rbar + (yc + rbar) * k / n
-    phi = np.mod(k * np.pi * (3.0 - np.sqrt(5.0)) + np.pi, 2 * np.pi) - np.pi
-    return np.asarray(shells.shell_point(phi, y, rbar))
+    return shells.spread_points(rbar, eps, n)
 
 
 @app.command("lyapunov")

@@ -39,16 +39,7 @@ __all__ = [
 BACKENDS = ("diffrax", "scipy")
 
 
-def random_points(n: int, seed: int = 0) -> np.ndarray:
-    """`n` points uniform in volume in the half ball `|p| <= 1, y <= 0` (float64)."""
-    if int(n) != n or n < 1:
-        raise ValueError(f"number of points must be a whole number >= 1, got {n!r}")
-    rng = np.random.default_rng(seed)
-    p = rng.normal(size=(int(n), 3))
-    p /= np.linalg.norm(p, axis=1, keepdims=True)
-    p *= rng.uniform(0.0, 1.0, (int(n), 1)) ** (1.0 / 3.0)
-    p[:, 1] = -np.abs(p[:, 1])
-    return p
+random_points = model.random_points  # (kept here: part of this module's API)
 
 
 @dataclass

@@ -47,6 +47,7 @@ __all__ = [
     "check_periods",
     "check_protocol",
     "in_domain",
+    "random_points",
 ]
 
 #: The two rotation axes of the blinking protocol.
@@ -224,6 +225,18 @@ def velocity(points, axis: str, eps, layer=None):
 # --------------------------------------------------------------------------------------
 # Domain and input checks (host side, for concrete inputs)
 # --------------------------------------------------------------------------------------
+
+
+def random_points(n: int, seed: int = 0) -> np.ndarray:
+    """`n` points uniform in volume in the half ball `|p| <= 1, y <= 0` (float64 NumPy)."""
+    if int(n) != n or n < 1:
+        raise ValueError(f"number of points must be a whole number >= 1, got {n!r}")
+    rng = np.random.default_rng(seed)
+    p = rng.normal(size=(int(n), 3))
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    p *= rng.uniform(0.0, 1.0, (int(n), 1)) ** (1.0 / 3.0)
+    p[:, 1] = -np.abs(p[:, 1])
+    return p
 
 
 def in_domain(points, tol: float = DOMAIN_TOL):

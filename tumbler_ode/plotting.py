@@ -77,13 +77,8 @@ def mixing_pattern(theta_z, theta_x, rbar, eps, periods: int = 100, N: int = 14,
 
 
 def poincare_seeds(rbar, eps, n: int = 16):
-    """`n` seed points spread evenly over the bulk zone (a Fibonacci spiral in area)."""
-    shells.check_rbar(rbar, eps)
-    k = np.arange(n) + 0.5
-    yc = float(shells.y_c(rbar, eps))
-    y = -rbar + (yc + rbar) * k / n
-    phi = np.mod(k * np.pi * (3.0 - np.sqrt(5.0)) + np.pi, 2 * np.pi) - np.pi
-    return np.asarray(shells.shell_point(phi, y, rbar))
+    """`n` seed points spread evenly over the bulk zone (`shells.spread_points`)."""
+    return shells.spread_points(rbar, eps, n)
 
 
 def poincare_section(theta_z, theta_x, rbar, eps, n_seeds: int = 16, periods: int = 1000):

@@ -26,6 +26,7 @@ The layer depth comes from `tumbler_ode.model`.
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 from . import model
 from .model import safe_sqrt
@@ -205,3 +206,14 @@ def bin_index(points, rbar, eps, N: int = 14):
     """
     p = jnp.asarray(points)
     return bin_index_components(p[..., 0], p[..., 1], p[..., 2], rbar, eps, N)
+
+
+def spread_points(rbar, eps, n: int = 16):
+    """`n` points spread evenly in area over the bulk zone of shell `rbar` (a Fibonacci
+    spiral: equal steps in height, golden-angle steps in longitude), as a NumPy array."""
+    check_rbar(rbar, eps)
+    k = np.arange(n) + 0.5
+    yc = float(y_c(rbar, eps))
+    y = -rbar + (yc + rbar) * k / n
+    phi = np.mod(k * np.pi * (3.0 - np.sqrt(5.0)) + np.pi, 2 * np.pi) - np.pi
+    return np.asarray(shell_point(phi, y, rbar))

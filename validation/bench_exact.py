@@ -32,6 +32,7 @@ import numpy as np
 
 import tumbler_ode
 from tumbler_ode import exact, mpref
+from tumbler_ode.model import random_points
 
 THETA_Z, THETA_X, EPS = np.deg2rad(45.0), np.deg2rad(65.0), 0.15
 
@@ -78,15 +79,6 @@ def numpy_period_map(p, eps_z, eps_x, theta_z, theta_x, periods):
 
 
 # ---------------------------------------------------------------------------------------
-
-
-def random_points(n, seed=0):
-    rng = np.random.default_rng(seed)
-    p = rng.normal(size=(n, 3))
-    p /= np.linalg.norm(p, axis=1, keepdims=True)
-    p *= rng.uniform(0, 1, (n, 1)) ** (1 / 3)
-    p[:, 1] = -np.abs(p[:, 1])
-    return p
 
 
 def best_time(fn, repeats):
