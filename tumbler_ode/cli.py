@@ -18,6 +18,13 @@ try:  # typer >= 0.26 vendors click as typer._click
 except ImportError:  # pragma: no cover - older typer uses click itself
     import click.exceptions as _click_exc
 
+# Options shared by several commands (declared once).
+ThetaZDeg = Annotated[float, typer.Option(help="Rotation angle about z, degrees.")]
+ThetaXDeg = Annotated[float, typer.Option(help="Rotation angle about x, degrees.")]
+RbarOpt = Annotated[float, typer.Option(help="Shell label.")]
+EpsOpt = Annotated[float, typer.Option(help="Layer depth (both rotations).")]
+
+
 app = typer.Typer(
     name="tumbler-ode",
     help="Continuum model of granular flow in a half-full blinking spherical tumbler.",
@@ -65,9 +72,9 @@ def map_points(
     point: Annotated[
         list[str], typer.Option("--point", help="A point 'x,y,z' (repeat for several).")
     ],
-    theta_z_deg: Annotated[float, typer.Option(help="Rotation angle about z, degrees.")] = 45.0,
-    theta_x_deg: Annotated[float, typer.Option(help="Rotation angle about x, degrees.")] = 65.0,
-    eps: Annotated[float, typer.Option(help="Layer depth (both rotations).")] = 0.15,
+    theta_z_deg: ThetaZDeg = 45.0,
+    theta_x_deg: ThetaXDeg = 65.0,
+    eps: EpsOpt = 0.15,
     eps_z: Annotated[float | None, typer.Option(help="Layer depth of the z-rotation.")] = None,
     eps_x: Annotated[float | None, typer.Option(help="Layer depth of the x-rotation.")] = None,
     periods: Annotated[int, typer.Option(help="Number of periods.")] = 1,
@@ -187,8 +194,8 @@ def study_plot_cmd(
 
 @app.command("mix")
 def mix_cmd(
-    theta_z_deg: Annotated[float, typer.Option(help="Rotation angle about z, degrees.")] = 45.0,
-    theta_x_deg: Annotated[float, typer.Option(help="Rotation angle about x, degrees.")] = 65.0,
+    theta_z_deg: ThetaZDeg = 45.0,
+    theta_x_deg: ThetaXDeg = 65.0,
     rbar: Annotated[float, typer.Option(help="Shell label Rbar, in (eps, 1).")] = 0.5,
     eps: Annotated[float, typer.Option(help="Layer depth of both rotations.")] = 0.15,
     periods: Annotated[int, typer.Option(help="Periods p of I(n).")] = 200,
@@ -270,10 +277,10 @@ def _shell_seed_points(rbar: float, eps: float, n: int):
 
 @app.command("lyapunov")
 def lyapunov_cmd(
-    theta_z_deg: Annotated[float, typer.Option(help="Rotation angle about z, degrees.")] = 305.0,
-    theta_x_deg: Annotated[float, typer.Option(help="Rotation angle about x, degrees.")] = 55.0,
+    theta_z_deg: ThetaZDeg = 305.0,
+    theta_x_deg: ThetaXDeg = 55.0,
     rbar: Annotated[float, typer.Option(help="Shell label (symmetric case).")] = 0.23,
-    eps: Annotated[float, typer.Option(help="Layer depth (both rotations).")] = 0.05,
+    eps: EpsOpt = 0.05,
     eps_z: Annotated[float | None, typer.Option(help="z layer depth (volume mode).")] = None,
     eps_x: Annotated[float | None, typer.Option(help="x layer depth (volume mode).")] = None,
     point: Annotated[list[str] | None, typer.Option(
@@ -317,10 +324,10 @@ def lyapunov_cmd(
 
 @app.command("periodic-points")
 def periodic_points_cmd(
-    theta_z_deg: Annotated[float, typer.Option(help="Rotation angle about z, degrees.")] = 180.0,
-    theta_x_deg: Annotated[float, typer.Option(help="Rotation angle about x, degrees.")] = 180.0,
-    rbar: Annotated[float, typer.Option(help="Shell label.")] = 0.62,
-    eps: Annotated[float, typer.Option(help="Layer depth (both rotations).")] = 0.15,
+    theta_z_deg: ThetaZDeg = 180.0,
+    theta_x_deg: ThetaXDeg = 180.0,
+    rbar: RbarOpt = 0.62,
+    eps: EpsOpt = 0.15,
     period: Annotated[list[int] | None, typer.Option(
         "--period", help="Period k (repeat for several; default 1 and 2).")] = None,
     seeds: Annotated[int, typer.Option(help="Newton seeds per direction of the chart.")] = 24,
@@ -348,10 +355,10 @@ def periodic_points_cmd(
 
 @app.command("ftle")
 def ftle_cmd(
-    theta_z_deg: Annotated[float, typer.Option(help="Rotation angle about z, degrees.")] = 180.0,
-    theta_x_deg: Annotated[float, typer.Option(help="Rotation angle about x, degrees.")] = 180.0,
-    rbar: Annotated[float, typer.Option(help="Shell label.")] = 0.62,
-    eps: Annotated[float, typer.Option(help="Layer depth (both rotations).")] = 0.15,
+    theta_z_deg: ThetaZDeg = 180.0,
+    theta_x_deg: ThetaXDeg = 180.0,
+    rbar: RbarOpt = 0.62,
+    eps: EpsOpt = 0.15,
     periods: Annotated[int, typer.Option(help="Number of periods n.")] = 200,
     n_phi: Annotated[int, typer.Option(help="Grid cells in longitude.")] = 120,
     n_y: Annotated[int, typer.Option(help="Grid cells in height.")] = 60,
@@ -441,11 +448,11 @@ def compare_cmd(
     atol_factor: Annotated[float, typer.Option(help="atol = rtol * this.")] = 1e-2,
     dt: Annotated[float | None, typer.Option(help="Fixed step (diffrax only).")] = None,
     events: Annotated[bool, typer.Option(help="Locate the layer crossings.")] = True,
-    eps: Annotated[float, typer.Option(help="Layer depth (both rotations).")] = 0.15,
+    eps: EpsOpt = 0.15,
     eps_z: Annotated[float | None, typer.Option(help="Layer depth of the z-rotation.")] = None,
     eps_x: Annotated[float | None, typer.Option(help="Layer depth of the x-rotation.")] = None,
-    theta_z_deg: Annotated[float, typer.Option(help="Rotation angle about z, degrees.")] = 45.0,
-    theta_x_deg: Annotated[float, typer.Option(help="Rotation angle about x, degrees.")] = 65.0,
+    theta_z_deg: ThetaZDeg = 45.0,
+    theta_x_deg: ThetaXDeg = 65.0,
     periods: Annotated[int, typer.Option(help="Number of periods.")] = 1,
     points: Annotated[int, typer.Option(help="Number of random points.")] = 256,
     scipy_points: Annotated[
