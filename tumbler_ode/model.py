@@ -305,21 +305,18 @@ def check_eps(eps, name: str = "eps"):
 
 
 def check_periods(periods, minimum: int = 0, name: str = "periods") -> int:
-    """Validate a period count: a whole number `>= minimum`; returns it as `int`."""
-    try:
-        ok = int(periods) == periods and periods >= minimum
-    except (TypeError, ValueError):
-        ok = False
-    if not ok:
-        raise ValueError(f"{name} must be a whole number >= {minimum}, got {periods!r}")
-    return int(periods)
+    """Validate a period count: a whole number `>= minimum` (not a bool); returns `int`."""
+    return check_int(periods, name, minimum)
 
 
 def check_protocol(points, eps_z, eps_x, theta_z, theta_x, periods=None, min_periods: int = 0):
     """Validate the inputs of a blinking protocol: points (skipped if `None`), both layer
-    depths, both angles, and the period count (skipped if `None`)."""
+    depths and both angles (scalars), and the period count (skipped if `None`)."""
     if points is not None:
         check_points(points)
+    for name, v in (("eps_z", eps_z), ("eps_x", eps_x), ("theta_z", theta_z),
+                    ("theta_x", theta_x)):
+        check_scalar(v, name)
     check_eps(eps_z, "eps_z")
     check_eps(eps_x, "eps_x")
     check_theta(theta_z, "theta_z")
@@ -328,13 +325,85 @@ def check_protocol(points, eps_z, eps_x, theta_z, theta_x, periods=None, min_per
         check_periods(periods, min_periods)
 
 
-def check_theta(theta, name: str = "theta"):
-    """Validate a rotation angle (radians): finite and `>= 0`."""
+def check_theta(theta, name: str = "theta", unit: str = "rad"):
+    """Validate a rotation angle: finite, `>= 0` and at most `THETA_MAX` radians.
+
+    `unit`: `"rad"` (the API) or `"deg"` (`theta` given in degrees, as the CLI and scene
+    files take it): the bound is converted and the message speaks the user's unit.
+    """
     if not _is_concrete(theta):
         return theta
-    t = np.asarray(theta, dtype=np.float64)
-    bad = ~(np.isfinite(t) & (t >= 0.0))
+    if unit not in ("rad", "deg"):
+        raise ValueError(f"unit must be 'rad' or 'deg', got {unit!r}")
+    if isinstance(theta, bool | np.bool_):
+        raise ValueError(f"{name} must be a number, got {theta!r}")
+    try:
+        t = np.asarray(theta, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {theta!r}") from None
+    hi = THETA_MAX if unit == "rad" else float(np.rad2deg(THETA_MAX))
+    words = "radians" if unit == "rad" else "degrees"
+    bad = ~(np.isfinite(t) & (t >= 0.0) & (t <= hi))
     if bad.any():
-        v = t[bad].ravel()[0] if t.ndim else t
-        raise ValueError(f"{name} must be finite and >= 0 (radians), got {float(v)!r}")
+        v = float(t[bad].ravel()[0] if t.ndim else t)
+        raise ValueError(f"{name} must be finite and >= 0 ({words}), at most {hi:.6g}, got "
+                         f"{v!r} ({words})")
     return theta
+
+
+#: Largest rotation angle accepted (radians, about 1.6e5 turns): beyond it a float64 angle
+#: no longer resolves the phase of an orbit to better than ~1e-10.
+THETA_MAX = 1e6
+
+
+def check_scalar(value, name: str = "value") -> float:
+    """Validate a real scalar (a number, not a bool, not an array); returns it as `float`.
+
+    Abstract values (inside a caller's `jit`/`vmap`) are returned unchecked.
+    """
+    if not _is_concrete(value):
+        return value
+    if isinstance(value, bool | np.bool_) or isinstance(value, str | bytes):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    if np.ndim(value) != 0:
+        raise ValueError(f"{name} must be a scalar, got an array of shape {np.shape(value)}")
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+
+
+def check_int(value, name: str = "value", minimum: int | None = 0,
+              maximum: int | None = None) -> int:
+    """Validate a count: a whole number (an `int`, or a float with an integral value; never a
+    bool) in `[minimum, maximum]` (`None`: unbounded); returns it as `int`."""
+    ok = not isinstance(value, bool | np.bool_ | str | bytes) and np.ndim(value) == 0
+    if ok:
+        try:
+            f = float(value)
+            ok = bool(np.isfinite(f)) and f == int(value)
+        except (TypeError, ValueError, OverflowError):
+            ok = False
+    rng = (f">= {minimum}" if maximum is None else f"in {minimum}..{maximum}") \
+        if minimum is not None else ("" if maximum is None else f"<= {maximum}")
+    if not ok:
+        raise ValueError(f"{name} must be a whole number{' ' + rng if rng else ''}, "
+                         f"got {value!r}")
+    v = int(value)
+    if (minimum is not None and v < minimum) or (maximum is not None and v > maximum):
+        raise ValueError(f"{name} must be a whole number {rng}, got {value!r}")
+    return v
+
+
+def check_positive(value, name: str = "value", allow_zero: bool = False) -> float:
+    """Validate a tolerance or step: a finite real scalar `> 0` (`>= 0` with `allow_zero`)."""
+    v = check_scalar(value, name)
+    if not _is_concrete(v):
+        return v
+    if not (np.isfinite(v) and (v >= 0 if allow_zero else v > 0)):
+        raise ValueError(f"{name} must be a finite number {'>=' if allow_zero else '>'} 0, "
+                         f"got {value!r}")
+    return v
+
+
+__all__ += ["THETA_MAX", "check_scalar", "check_int", "check_positive"]
