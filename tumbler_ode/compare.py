@@ -8,7 +8,7 @@ reference `tumbler_ode.reference`) and reports
   against the exact rotation (the integrator's accuracy, free of chaotic amplification);
 - **per-period errors**: the integrated trajectory (started once, never reset) against the
   exact trajectory after each whole period (grows exponentially with the period count for
-  chaotic protocols, see `shared/MODEL.md`);
+  chaotic protocols, see `docs/MODEL.md`, "Chaos");
 - **crossing counts** of each rotation against the exact number (`exact.crossings`);
 - **cost**: steps, right-hand-side evaluations, wall time per trajectory (after a warm-up
   call on the same shapes), and the compile time apart.

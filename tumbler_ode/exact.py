@@ -4,8 +4,8 @@ Each cross-section `w = const` of one rotation is a planar flow whose orbits are
 a bulk circle of radius `rho` joined to a flowing-layer streamline with label `r`,
 `r^2 = (rho^2 - eps^2 L^2) / (1 - eps^2)`. A rotation by `theta` is a shift of the cyclic
 phase `s in [0, T)` along the orbit, with orbit period `T = eps*pi + pi - 2*beta`,
-`tan(beta) = delta(r) / r` (see `shared/MODEL.md`). The layer depth and the region test
-come from `tumbler_ode.model`.
+`tan(beta) = delta(r) / r` (derivation: `docs/MODEL.md`, "The closed-form solution of one
+rotation"). The layer depth and the region test come from `tumbler_ode.model`.
 
 Numerics (all checked against an adaptive integrator with event location and against a
 50-digit reference, see `tests/` and `validation/`):

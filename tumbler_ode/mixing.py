@@ -1,6 +1,6 @@
 """Mixing on invariant shells: intensity of segregation and its tau-bias fit.
 
-Conventions are those of `shared/MODEL.md` (bins, tracers, initial condition, layer tracers
+Conventions are those of `docs/MODEL.md` (bins, tracers, initial condition, layer tracers
 at sampling time), implemented by `tumbler_ode.shells`:
 
 - the bulk zone of shell `Rbar` is cut into `N x N` equal-area bins; `M x M` tracers per bin,

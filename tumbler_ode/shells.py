@@ -1,7 +1,7 @@
 """Invariant shells of the symmetric blinking tumbler, equal-area bins and tracer seeding.
 
 With `eps_z == eps_x == eps` every particle stays on a shell labelled by `Rbar in (eps, 1)`
-(see `shared/MODEL.md`):
+(see `docs/MODEL.md`, "Invariant shells and their caps"):
 
 - the *bulk zone*: the sphere `|p| = Rbar` for `-Rbar <= y <= y_c`,
   `y_c = -eps*sqrt((1 - Rbar^2)/(1 - eps^2))`;

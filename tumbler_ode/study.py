@@ -1,8 +1,8 @@
 """The parametric study of the seed paper (Figs. 3 and 6) on Dask, into a resumable store.
 
-The paper's study (`shared/MODEL.md`): `eps in {0.15, 0.05}`, `theta_z, theta_x in {5, 30,
-..., 355}` degrees, 10 shells `Rbar` equispaced from `eps + 0.1` to `0.95`, `N = 14`,
-`M = 10`, `p = 200` periods: 4,500 runs, 3.5e10 single-rotation maps.
+The paper's study (`docs/MODEL.md`, "The paper's study"): `eps in {0.15, 0.05}`,
+`theta_z, theta_x in {5, 30, ..., 355}` degrees, 10 shells `Rbar` equispaced from `eps + 0.1`
+to `0.95`, `N = 14`, `M = 10`, `p = 200` periods: 4,500 runs, 3.5e10 single-rotation maps.
 
 Execution:
 
@@ -52,7 +52,7 @@ PAPER_THETA_DEG = tuple(float(t) for t in range(5, 356, 25))
 PAPER_SHELLS = 10
 #: `"exact"`: closed-form map, batched; `"diffrax"`, `"scipy"`: integrated, one run at a time.
 STUDY_METHODS = ("exact", "diffrax", "scipy")
-CONVENTIONS = ("shared/MODEL.md: N x N equal-area bins of the bulk zone (phi = atan2(x, z), "
+CONVENTIONS = ("docs/MODEL.md: N x N equal-area bins of the bulk zone (phi = atan2(x, z), "
                "equal heights in y), M x M tracers per bin, gray where x >= 0, layer tracers "
                "left out at sampling, empty bins skipped; fit (I(0) - bias) exp(-n/tau) + bias "
                "over n = 0..p; angles in degrees; symmetric eps_z = eps_x = eps")

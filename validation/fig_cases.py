@@ -1,6 +1,6 @@
 """The eight example cases of the seed paper (Figs. 2, 4, 5, 7): panels and a table.
 
-For each case of `shared/MODEL.md` (theta_z, theta_x, Rbar at eps 0.15 and 0.05) this
+For each case of `docs/MODEL.md` (theta_z, theta_x, Rbar at eps 0.15 and 0.05) this
 computes, with the exact map and MODEL.md's conventions (N = 14, M = 10, 19,600 tracers,
 p = 200 periods as in the study):
 
