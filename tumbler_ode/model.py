@@ -6,7 +6,7 @@ piecewise velocity field of a rotation about `"z"` or `"x"`, and the domain of t
 half-full ball. The exact solution (`tumbler_ode.exact`) and the integrators
 (`tumbler_ode.integrate`) both build on these functions; neither writes them again.
 
-Conventions (see `shared/MODEL.md`): dimensionless units, tumbler radius 1, free surface
+Conventions (see `docs/MODEL.md`): dimensionless units, tumbler radius 1, free surface
 `y = 0`, material in `x^2 + y^2 + z^2 <= 1, y <= 0`. A rotation about `"z"` acts in the
 cross-sections `z = const`; a rotation about `"x"` is the same flow with `x` and `z`
 exchanged. All formulas are written once, in *plane coordinates* `(u, y, w)`:
