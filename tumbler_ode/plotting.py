@@ -187,7 +187,7 @@ def case_panel(theta_z, theta_x, rbar, eps, *, periods: int = 200,
                poincare_seeds_n: int = 16, poincare_periods: int = 1000,
                curve: mixing.IntensityCurve | None = None, title: str | None = None,
                progress: bool = False) -> CasePanel:
-    """One panel per case, like the paper's Figs. 2, 4, 5, 7: the mixing pattern after
+    """One panel per case, like the paper's Figs. 2, 4, 5, 6: the mixing pattern after
     `pattern_periods` periods, a Poincare section and `I(n)` with its fit.
 
     **Arguments:** the protocol (`theta_z`, `theta_x` in radians, `rbar`, `eps`); `periods`,

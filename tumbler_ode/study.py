@@ -1,4 +1,4 @@
-"""The parametric study of the seed paper (Figs. 3 and 6) on Dask, into a resumable store.
+"""The parametric study of the seed paper (Figs. 3 and 7) on Dask, into a resumable store.
 
 The paper's study (`docs/MODEL.md`, "The paper's study"): `eps in {0.15, 0.05}`,
 `theta_z, theta_x in {5, 30, ..., 355}` degrees, 10 shells `Rbar` equispaced from `eps + 0.1`

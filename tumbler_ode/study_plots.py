@@ -5,7 +5,7 @@
 - `scatter_figure`: tau-bias scatterplots per `eps` with the paper's colour code
   (R, G, B) = (`theta_z/2pi`, `theta_x/2pi`, `Rbar`) (paper Fig. 3);
 - `statistics_figure`: histograms of tau and bias, and their averages over the angle
-  pairs against `Rbar` (paper Fig. 6);
+  pairs against `Rbar` (paper Fig. 7);
 - `findings`: the study's summary against the paper's claims, as a Markdown table;
 - `study_report`: all of the above from a store into a directory.
 
@@ -167,7 +167,7 @@ def _rbar_averages(df, e):
 
 def statistics_figure(ds_or_store, path=None, tau_hist_max: float | None = None,
                       fit_periods: int | None = None):
-    """Statistics of the scatterplots (paper Fig. 6): per `eps` a row with the histogram of
+    """Statistics of the scatterplots (paper Fig. 7): per `eps` a row with the histogram of
     tau, the histogram of bias, and the averages of tau (black, solid) and bias (gray,
     dashed) over the angle pairs against `Rbar` (medians thin dotted).
 

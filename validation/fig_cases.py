@@ -1,4 +1,4 @@
-"""The eight example cases of the seed paper (Figs. 2, 4, 5, 7): panels and a table.
+"""The eight example cases of the seed paper (Figs. 2, 4, 5, 6): panels and a table.
 
 For each case of `docs/MODEL.md` (theta_z, theta_x, Rbar at eps 0.15 and 0.05) this
 computes, with the exact map and MODEL.md's conventions (N = 14, M = 10, 19,600 tracers,
@@ -68,10 +68,10 @@ CASES = [
      "fully chaotic: mixes, no KAM islands or other barriers; Poincare section without "
      "regularity",
      "bias < 0.05", lambda f: f["bias"] < 0.05),
-    ("Fig. 7(a)", 85, 85, 0.4, 0.05,
+    ("Fig. 6(a)", 85, 85, 0.4, 0.05,
      "period-two KAM islands: bias significant, tau not very large",
      "bias > 0.1", lambda f: f["bias"] > 0.1),
-    ("Fig. 7(b)", 355, 205, 0.88, 0.05,
+    ("Fig. 6(b)", 355, 205, 0.88, 0.05,
      "mixes very slowly but eventually homogenises most of the mixture; no KAM islands",
      "bias < 0.05 and tau > 10", lambda f: f["bias"] < 0.05 and f["tau"] > 10),
 ]
@@ -94,10 +94,10 @@ VISUAL_NOTES = {
                  "'regular' Poincare section; I(n) alternates from period to period "
                  "(theta_x = 180 deg).",
     "Fig. 5(b)": "No regularity visible; fast, complete mixing: agrees.",
-    "Fig. 7(a)": "Pairs of small islands and two large unvisited regions in the Poincare "
+    "Fig. 6(a)": "Pairs of small islands and two large unvisited regions in the Poincare "
                  "section (consistent with period-two islands); I(n) still decreasing at "
                  "n = 200, so tau and bias depend on the window (R^2 0.92).",
-    "Fig. 7(b)": "No islands visible; slow, complete decay: agrees.",
+    "Fig. 6(b)": "No islands visible; slow, complete decay: agrees.",
 }
 
 
@@ -189,7 +189,7 @@ def main(argv=None):
             print(f"wrote {', '.join(r['figures'])}")
 
     meta = dict(
-        description="Eight example cases of the seed paper (Figs. 2, 4, 5, 7), exact map, "
+        description="Eight example cases of the seed paper (Figs. 2, 4, 5, 6), exact map, "
                     "MODEL.md conventions",
         method="exact", N=N, M=M, periods=periods, n_tracers=T,
         batch_wall_s=wall, git_commit=_git_commit(),

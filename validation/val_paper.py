@@ -1,12 +1,12 @@
 """Paper comparison: the eight example cases and the study-level claims of the seed paper.
 
-1. **Example cases** (Figs. 2, 4, 5, 7 of Christov et al.): the committed results of the
+1. **Example cases** (Figs. 2, 4, 5, 6 of Christov et al.): the committed results of the
    mixing contributor (`validation/results/cases.json`, written by `validation/fig_cases.py`:
    tau, bias, R^2, RMSE at the paper's resolution, the paper's statement and a criterion
    fixed from its words), re-checked here by recomputing all eight curves with the exact
    map (`mixing.intensity_curve_batch`, N = 14, M = 10, p = 200) and fitting them
    (`mixing.fit_tau_bias`). Disagreements with the paper are stated, not hidden.
-2. **Study-level claims** (paper, Sec. 3 and Fig. 8), on a reduced sweep computed here
+2. **Study-level claims** (paper, Sec. 3 and Fig. 7), on a reduced sweep computed here
    (the full 4,500-run study is `tumbler-ode study`; no study store is committed):
    (a) a thinner layer shifts the tau distribution to larger tau; (b) most protocols and
    shells mix quickly and thoroughly; (c) averaged over the angles, tau and bias grow with
@@ -36,7 +36,7 @@ CASES_JSON = V.VALIDATION_DIR / "results" / "cases.json"
 CASES = [(30, 5, 0.9, 0.15, "Fig. 2(a)"), (45, 65, 0.5, 0.15, "Fig. 2(b)"),
          (180, 180, 0.62, 0.15, "Fig. 4(a)"), (355, 180, 0.88, 0.15, "Fig. 4(b)"),
          (30, 180, 0.71, 0.05, "Fig. 5(a)"), (305, 55, 0.23, 0.05, "Fig. 5(b)"),
-         (85, 85, 0.4, 0.05, "Fig. 7(a)"), (355, 205, 0.88, 0.05, "Fig. 7(b)")]
+         (85, 85, 0.4, 0.05, "Fig. 6(a)"), (355, 205, 0.88, 0.05, "Fig. 6(b)")]
 DEG = np.pi / 180
 
 
