@@ -58,3 +58,75 @@ def test_model_reference_exists_with_its_figure():
     for heading in ("## Regions and the boundary rule", "## Singular and degenerate places",
                     "## Jacobian determinants", "## The paper's study"):
         assert heading in text, heading
+
+
+def _readme_test_command() -> str:
+    text = (ROOT / "README.md").read_text()
+    cmds = [ln for ln in text.splitlines() if ln.startswith('pip install -e ".[all]"')]
+    assert len(cmds) == 1, cmds
+    return cmds[0]
+
+
+def test_readme_test_command_is_the_ci_command():
+    """`.ci/run` runs the README's test command verbatim (its marked block), with the
+    tested versions (`-c constraints.txt`) and the strict documentation build."""
+    cmd = _readme_test_command()
+    ci = (ROOT / ".ci" / "run").read_text().splitlines()
+    start = next(i for i, ln in enumerate(ci) if "README test command" in ln)
+    block = ci[start + 1]
+    assert block.rstrip(" \\") == cmd
+    assert "-c constraints.txt" in cmd and "mkdocs build --strict" in cmd
+
+
+def test_constraints_pin_the_ranges_of_pyproject():
+    """Every package in `constraints.txt` is pinned exactly, and the pinned versions of the
+    direct dependencies lie in `pyproject.toml`'s ranges (so the tested set is installable
+    as the package declares it)."""
+    tomllib = pytest.importorskip("tomllib")
+    from packaging.requirements import Requirement
+    from packaging.utils import canonicalize_name
+
+    pins = {}
+    for ln in (ROOT / "constraints.txt").read_text().splitlines():
+        ln = ln.strip()
+        if not ln or ln.startswith("#"):
+            continue
+        name, sep, version = ln.partition("==")
+        assert sep and version, f"not an exact pin: {ln!r}"
+        pins[canonicalize_name(name)] = version
+    proj = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    reqs = list(proj["dependencies"])
+    for items in proj["optional-dependencies"].values():
+        reqs += [r for r in items if not r.startswith("tumbler_ode[")]
+    for r in map(Requirement, reqs):
+        name = canonicalize_name(r.name)
+        assert name in pins, f"{r.name} is not in constraints.txt"
+        assert r.specifier.contains(pins[name], prereleases=True), (r, pins[name])
+    for exact in ("jax", "jaxlib", "diffrax", "equinox", "optimistix", "lineax"):
+        spec = next(str(Requirement(x).specifier) for x in proj["dependencies"]
+                    if canonicalize_name(Requirement(x).name) == exact)
+        assert "==" not in spec, f"{exact} is pinned exactly in pyproject.toml: {spec}"
+
+
+def test_site_pages_exist():
+    """Every page in mkdocs.yml's nav exists, in docs/ or among the validation files
+    that docs/hooks.py publishes (the strict build checks links; this checks the nav
+    without building)."""
+    yaml = pytest.importorskip("yaml")
+
+    class _Loader(yaml.SafeLoader):
+        pass
+
+    _Loader.add_multi_constructor("tag:yaml.org,2002:python/", lambda *a: None)
+    cfg = yaml.load((ROOT / "mkdocs.yml").read_text(), Loader=_Loader)
+
+    def pages(nav):
+        for item in nav:
+            for v in item.values() if isinstance(item, dict) else [item]:
+                if isinstance(v, list):
+                    yield from pages(v)
+                else:
+                    yield v
+
+    for page in pages(cfg["nav"]):
+        assert (ROOT / "docs" / page).is_file() or (ROOT / page).is_file(), page

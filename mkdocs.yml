@@ -1,0 +1,69 @@
+site_name: tumbler_ode
+site_description: >-
+  Reference implementation of the continuum model of granular flow in a half-full bi-axial
+  (blinking) spherical tumbler: exact map, diffrax integration with event handling, mixing
+  metrics.
+docs_dir: docs
+site_dir: site
+strict: true
+exclude_docs: |
+  hooks.py
+hooks:
+  - docs/hooks.py
+watch:
+  - tumbler_ode
+  - validation
+  - README.md
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - navigation.top
+    - content.code.copy
+    - toc.follow
+
+markdown_extensions:
+  - admonition
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.superfences
+  - pymdownx.snippets:
+      base_path: ["."]
+      check_paths: true
+
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: ["."]
+          options:
+            docstring_style: null
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: true
+            members_order: source
+            filters: ["!^_"]
+            show_if_no_docstring: false
+            heading_level: 2
+
+nav:
+  - Quick start: index.md
+  - The model: MODEL.md
+  - Scenes: SCENES.md
+  - The study: study.md
+  - Validation:
+      - The suite: validation/README.md
+      - The report: validation/report/report.md
+  - Comparison with the paper: paper.md
+  - API reference:
+      - Model: api/model.md
+      - Exact solution: api/exact.md
+      - Integration: api/integrate.md
+      - Shells and mixing: api/mixing.md
+      - The study: api/study.md
+      - Dynamics and volume: api/dynamics.md
+      - Scenes and validation: api/scenes.md
+  - Contributing: CONTRIBUTING.md
