@@ -8,8 +8,15 @@ Layout (zarr v3, written through xarray so that `xarray.open_zarr` reads it as a
 - `I(eps, theta_z, theta_x, shell, period)`: intensity of segregation after each period;
 - `left_out(...)`: tracers in the flowing layer at each sample (in no bin);
 - per run: `tau`, `bias`, `r2`, `rmse` (float64) and `fit_status` (int8 code into
-  `mixing.FIT_STATUSES`, `-1` before the run is done);
+  `mixing.FIT_STATUSES`, `-1` before the run is done), with the CF attributes
+  `flag_values`/`flag_meanings` (`-1` is `"missing"`); `open_dataset` adds the decoded
+  names as the string variable `fit_status_name`;
 - per task (one `(eps, theta_z, theta_x)`, all shells): `done` (bool).
+
+Once the last task is written the store's metadata is consolidated (`consolidate`), so
+`xarray.open_zarr(path)` opens a finished store without a warning. `select` picks runs by
+value (`eps`, angles in degrees, `rbar`) and makes `rbar` an index of the shells of one
+`eps`.
 
 Every array is chunked so that one task owns whole chunks, and zarr's local store writes
 each chunk file atomically (temporary file, then rename). A task is written data first and
@@ -37,7 +44,11 @@ __all__ = [
     "read_store_params",
     "done_mask",
     "write_task",
+    "consolidate",
+    "is_consolidated",
     "open_dataset",
+    "status_names",
+    "select",
 ]
 
 #: Version of the store layout (part of the compatibility check).
@@ -61,7 +72,7 @@ def _dataset(params: dict, attrs: dict):
     d3, d4 = ("eps", "theta_z", "theta_x"), ("eps", "theta_z", "theta_x", "shell")
     d5 = d4 + ("period",)
     s3, s4, s5 = (ne, nz, nx), (ne, nz, nx, ns), (ne, nz, nx, ns, npd)
-    flags = " ".join(FIT_STATUSES)
+    flags = " ".join(status_names())
     data = {
         "I": (d5, np.full(s5, np.nan), {"long_name": "intensity of segregation I(n)"}),
         "left_out": (d5, np.full(s5, -1, np.int32),
@@ -72,7 +83,8 @@ def _dataset(params: dict, attrs: dict):
         "rmse": (d4, np.full(s4, np.nan), {"long_name": "root-mean-squared error of the fit"}),
         "fit_status": (d4, np.full(s4, -1, np.int8),
                        {"long_name": "fit status (mixing.fit_tau_bias)",
-                        "flag_values": list(range(len(FIT_STATUSES))), "flag_meanings": flags}),
+                        "flag_values": list(range(-1, len(FIT_STATUSES))),
+                        "flag_meanings": flags}),
         "done": (d3, np.zeros(s3, bool), {"long_name": "run finished and persisted"}),
     }
     coords = {
@@ -199,14 +211,116 @@ def write_task(group, index: tuple[int, int, int], I, left_out, fit) -> None:
         group[name][i, j, k] = np.asarray(getattr(fit, name), np.float64)
     group["fit_status"][i, j, k] = np.array([code[str(s)] for s in fit.status], np.int8)
     group["done"][i, j, k] = True  # last: the task counts as done only once all is written
+    if done_mask(group).all():
+        consolidate(group)
+
+
+def consolidate(group_or_path) -> None:
+    """Consolidate the store's metadata (one `zarr.json` that lists every array), so that
+    `xarray.open_zarr` opens it without probing each array and without a warning.
+
+    Called by `write_task` once every task is done; safe to call again (idempotent) and at
+    any time: chunks are data, not metadata, so the consolidated metadata stays valid when
+    tasks are written later. zarr's local store writes `zarr.json` atomically.
+    """
+    import warnings
+
+    import zarr
+
+    target = group_or_path.store if hasattr(group_or_path, "store") else str(group_or_path)
+    with warnings.catch_warnings():
+        # zarr 3 marks consolidated metadata as not yet part of the v3 specification
+        warnings.filterwarnings("ignore", message=".*[Cc]onsolidated metadata.*")
+        zarr.consolidate_metadata(target)
+
+
+def is_consolidated(path) -> bool:
+    """Whether the store at `path` has consolidated metadata."""
+    meta = Path(path) / "zarr.json"
+    try:
+        return json.loads(meta.read_text()).get("consolidated_metadata") is not None
+    except (OSError, ValueError):
+        return False
+
+
+def status_names() -> tuple[str, ...]:
+    """Names of the `fit_status` codes `-1, 0, 1, ...`: `"missing"` (run not done), then
+    `mixing.FIT_STATUSES`. Index with `code + 1`."""
+    from .mixing import FIT_STATUSES
+
+    return ("missing",) + tuple(FIT_STATUSES)
 
 
 def open_dataset(path):
-    """Open a study store as an `xarray.Dataset` (lazy; `fit_status` stays an int8 code).
+    """Open a study store as an `xarray.Dataset` (lazy).
+
+    `fit_status` stays the int8 code (CF flags in its attributes); the decoded names are
+    added as the string variable `fit_status_name` (`"missing"` for runs not done), the
+    names of `mixing.TauBiasFit.status` and of the `fit_status` column of
+    `study_plots.study_table`.
 
     **Raises:** `ValueError` if `path` is not a study store.
     """
     import xarray as xr
 
     read_store_params(path)
-    return xr.open_zarr(str(path), consolidated=False)
+    ds = xr.open_zarr(str(path), consolidated=is_consolidated(path))
+    names = np.asarray(status_names())
+    codes = ds["fit_status"].values.astype(np.int64)  # small: one int8 per run
+    ds["fit_status_name"] = ds["fit_status"].copy(data=names[np.clip(codes + 1, 0, None)])
+    ds["fit_status_name"].attrs = {"long_name": "fit status name (decoded fit_status)"}
+    return ds
+
+
+def _sel_values(ds, name, value, tol, nearest):
+    """`ds.sel` by coordinate value within `tol` (or the nearest one), with a clear error."""
+    if value is None:
+        return ds
+    vals = np.atleast_1d(np.asarray(value, dtype=np.float64))
+    coord = ds[name].values
+    idx = []
+    for v in vals:
+        k = int(np.argmin(np.abs(coord - v)))
+        if not nearest and abs(coord[k] - v) > tol:
+            raise ValueError(f"{name} = {v:g} is not in the store (values: "
+                             f"{', '.join(f'{c:g}' for c in coord)}); pass nearest=True for "
+                             f"the closest one")
+        idx.append(k)
+    return ds.isel({name: idx[0] if np.ndim(value) == 0 else idx})
+
+
+def select(ds_or_store, eps=None, theta_z=None, theta_x=None, rbar=None, *,
+           tol: float = 1e-9, nearest: bool = False):
+    """Runs of a study by parameter value.
+
+    **Arguments:**
+
+    - `ds_or_store`: a Dataset from `open_dataset` / `study.load_study`, or a store path.
+    - `eps`, `theta_z`, `theta_x`, `rbar`: a value or a list of values each (`None`: all);
+      angles in degrees, as in the store. A scalar drops the dimension, a list keeps it.
+    - `tol`: values must match a stored value to within `tol`; `nearest=True` takes the
+      closest stored value instead.
+
+    With a single `eps` (given as a scalar, or the only one in the store) the shells are
+    indexed by `rbar`: the `shell` dimension becomes `rbar` (with `shell` kept as a
+    coordinate), so the result also supports `.sel(rbar=...)`.
+
+    **Returns:** the selected `xarray.Dataset`.
+
+    **Raises:** `ValueError` for a value that is not in the store, or `rbar` with several
+    `eps` (the shells differ per `eps`: choose one).
+    """
+    ds = open_dataset(ds_or_store) if isinstance(ds_or_store, str | Path) else ds_or_store
+    ds = _sel_values(ds, "eps", eps, tol, nearest)
+    if "eps" in ds.dims and ds.sizes["eps"] == 1:
+        ds = ds.isel(eps=0)
+    ds = _sel_values(ds, "theta_z", theta_z, tol, nearest)
+    ds = _sel_values(ds, "theta_x", theta_x, tol, nearest)
+    if "eps" in ds.dims:
+        if rbar is not None:
+            raise ValueError("rbar selects shells of one eps (the shells differ per eps): "
+                             "give a single eps as well")
+        return ds
+    if "shell" in ds.dims:
+        ds = ds.swap_dims(shell="rbar")
+    return _sel_values(ds, "rbar", rbar, tol, nearest) if "rbar" in ds.dims else ds
