@@ -78,7 +78,7 @@ def test_cli_map_prints_table(capsys):
     [
         (["map", "--point", "0.9,-0.5,0.2"], "outside the tumbler"),
         (["map", "--point", "0.3,-0.5"], "expected three numbers"),
-        (["map", "--point", "0.1,-0.1,0", "--eps", "1.5"], "eps_z must lie"),
+        (["map", "--point", "0.1,-0.1,0", "--eps", "1.5"], "--eps must lie"),
         (["map", "--bogus"], "No such option"),
     ],
 )

@@ -336,7 +336,7 @@ def lyapunov(points, eps, theta_z, theta_x, periods: int = 1000, transient: int 
     if transient:
         p = exact.period_map_unchecked(p, args[0], args[0], args[1], args[2], transient)
     x, logs, _ = _shell_tangent_jit(p, *args, periods)
-    return Lyapunov(np.asarray(logs) / periods, periods, np.asarray(x))
+    return Lyapunov(_descending(np.asarray(logs) / periods), periods, np.asarray(x))
 
 
 def lyapunov_3d(points, eps_z, eps_x, theta_z, theta_x, periods: int = 1000,
@@ -356,7 +356,61 @@ def lyapunov_3d(points, eps_z, eps_x, theta_z, theta_x, periods: int = 1000,
     if transient:
         p = exact.period_map_unchecked(p, *a, transient)
     x, logs, _ = _volume_tangent_jit(p, *a, periods)
-    return Lyapunov(np.asarray(logs) / periods, periods, np.asarray(x))
+    return Lyapunov(_descending(np.asarray(logs) / periods), periods, np.asarray(x))
+
+
+def _descending(lam: np.ndarray) -> np.ndarray:
+    """Exponents sorted largest first along the last axis (the QR method orders them only
+    asymptotically: on a regular orbit both are ~0 and may come out in either order)."""
+    return np.sort(lam, axis=-1)[..., ::-1]
+
+
+#: Tolerance of the area-preservation check on a shell, per period: `|lambda_1 + lambda_2|`
+#: above it is flagged. The period map preserves area on a shell, so the sum telescopes to
+#: `log(area distortion between the first and the last point) / periods`: ~1e-16 for most
+#: points, but up to ~2.7 / periods when an end point lies in the flowing layer (measured
+#: for the paper's cases, 16 points each, 200 and 2000 periods). A flagged point's
+#: exponents are uncertain by about `|sum|`: run more periods.
+AREA_TOL = 1e-3
+
+
+class AreaCheck(NamedTuple):
+    """The area-preservation check of shell exponents: `sums` (`lambda_1 + lambda_2` per
+    point), the tolerance `tol`, and `ok` (`|sum| <= tol`) per point."""
+
+    sums: np.ndarray
+    tol: float
+    ok: np.ndarray
+
+    @property
+    def passed(self) -> bool:
+        return bool(np.all(self.ok))
+
+    def text(self) -> str:
+        """One line for reports: the tolerance, the largest |sum|, the flagged points."""
+        s = np.abs(np.atleast_1d(self.sums)).ravel()
+        bad = np.flatnonzero(~np.atleast_1d(self.ok).ravel())
+        head = (f"area check (lambda_1 + lambda_2 = 0 on a shell, tolerance {self.tol:.1e} "
+                f"per period): {len(s) - len(bad)} of {len(s)} points pass, max |sum| "
+                f"{s.max() if len(s) else 0.0:.1e}")
+        if not len(bad):
+            return head
+        pts = ", ".join(f"{i} ({s[i]:.1e})" for i in bad[:10]) + (" ..." if len(bad) > 10
+                                                                   else "")
+        return (head + f"; FLAGGED: point(s) {pts}: their exponents are uncertain by about "
+                "|sum| (an end point in the flowing layer distorts the area); run more periods")
+
+
+def area_check(res: Lyapunov, tol: float | None = None) -> AreaCheck:
+    """Check `lambda_1 + lambda_2 ~ 0` for exponents on a shell (`lyapunov`), with the
+    tolerance `tol` per period (default `AREA_TOL`)."""
+    tol = AREA_TOL if tol is None else model.check_positive(tol, "tol")
+    lam = np.asarray(res.exponents)
+    if lam.shape[-1] != 2:
+        raise ValueError(f"the area check applies to shell exponents (2 per point), got "
+                         f"{lam.shape[-1]}")
+    sums = lam.sum(axis=-1)
+    return AreaCheck(sums, float(tol), np.abs(sums) <= tol)
 
 
 def lyapunov_of_map(step, point, periods: int, tangents=None, project=None):

@@ -410,10 +410,19 @@ def fit_tau_bias(I, periods: int | None = None, *, tau_min: float = 0.05,
 
     **Returns:** a `TauBiasFit` (scalars for a 1-D `I`, arrays of shape `(B,)` for 2-D).
     """
-    arr = np.asarray(I, dtype=np.float64)
+    if isinstance(I, str | bytes | bool | np.bool_):
+        raise ValueError(f"I must be a curve of numbers I(0..p), got {I!r}")
+    try:
+        arr = np.asarray(I, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError("I must be a curve of numbers I(0..p) (1-D) or several (2-D), got "
+                         f"{type(I).__name__}") from None
     one = arr.ndim == 1
     if arr.ndim not in (1, 2):
         raise ValueError(f"I must be 1-D or 2-D, got shape {arr.shape}")
+    if arr.size == 0:
+        raise ValueError(f"I is empty (shape {arr.shape}): a fit needs a curve I(0..p) "
+                         "with p >= 2")
     arr = np.atleast_2d(arr)
     if periods is not None:
         periods = _check_int(periods, "periods", 0)

@@ -53,7 +53,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from . import exact, model, shells
+from . import exact, guard, model, shells
 
 __all__ = [
     "SceneError",
@@ -863,7 +863,9 @@ class Step:
       methods);
     - `stores`: what is kept in memory;
     - `integrator`: whether the step runs a numerical integrator;
-    - `files`: the files it writes.
+    - `files`: the files it writes;
+    - `memory`: bytes of the step's largest buffers (an upper estimate: positions with the
+      temporaries of the map, kept trajectories, curves).
     """
 
     name: str
@@ -876,9 +878,15 @@ class Step:
     stores: str
     integrator: bool
     files: tuple[str, ...]
+    memory: int = 0
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+
+def _mem_points(n: int) -> int:
+    """Bytes of `n` positions with the temporaries of a batched map (~8 copies)."""
+    return int(n) * 3 * 8 * 8
 
 
 def plan_scene(scene: Scene) -> list[Step]:
@@ -900,7 +908,9 @@ def plan_scene(scene: Scene) -> list[Step]:
             f"{M}x{M} tracers per bin)" + (" and its tau-bias fit" if s["fit"] else ""),
             "[outputs.intensity]", how, n_tr, p, 2 * n_tr * p,
             "I(n) and the left-out count per period; positions of the current period only "
-            "(streamed, no trajectory)", integ, files))
+            "(streamed, no trajectory)", integ, files,
+            _mem_points(n_tr) + (p + 1) * (16 if eng.kind == "exact" and eng.order == "zx"
+                                           and not eng.rigid else 80)))
     if "pattern" in o:
         s = o["pattern"]
         n_p = tr["N"] ** 2 * s["M"] ** 2
@@ -909,7 +919,7 @@ def plan_scene(scene: Scene) -> list[Step]:
             f"M = {s['M']})", "[outputs.pattern]", how, n_p, s["periods"],
             2 * n_p * s["periods"], "final positions only",
             integ, tuple(f"pattern.{f}" for f in s["formats"])
-            + (("pattern.npz",) if s["save_points"] else ())))
+            + (("pattern.npz",) if s["save_points"] else ()), _mem_points(n_p)))
     if "poincare" in o:
         s = o["poincare"]
         n_s = s.get("seeds", n_tr)
@@ -918,7 +928,8 @@ def plan_scene(scene: Scene) -> list[Step]:
             "poincare", f"Poincare section: {seeds}, {s['periods']} periods",
             "[outputs.poincare]", how, n_s, s["periods"], 2 * n_s * s["periods"],
             f"the seeds' iterates ({s['periods'] + 1} x {n_s} x 3); no other tracer is "
-            "advanced", integ, ("poincare.npz",) + tuple(f"poincare.{f}" for f in s["formats"])))
+            "advanced", integ, ("poincare.npz",) + tuple(f"poincare.{f}" for f in s["formats"]),
+            _mem_points(n_s) + 2 * (s["periods"] + 1) * n_s * 24))
     if "trajectories" in o:
         s = o["trajectories"]
         k = len(range(0, s["periods"] + 1, s["every"])) + (s["periods"] % s["every"] != 0)
@@ -926,7 +937,7 @@ def plan_scene(scene: Scene) -> list[Step]:
             "trajectories", f"positions of {n_tr} tracers every {s['every']} period(s), "
             f"0..{s['periods']}", "[outputs.trajectories]", how, n_tr, s["periods"],
             2 * n_tr * s["periods"], f"{k} x {n_tr} x 3 positions", integ,
-            ("trajectories.npz",)))
+            ("trajectories.npz",), _mem_points(n_tr) + (s["periods"] + 1 + k) * n_tr * 24))
     if "ftle" in o:
         s = o["ftle"]
         n_f = s["n_phi"] * s["n_y"]
@@ -936,7 +947,7 @@ def plan_scene(scene: Scene) -> list[Step]:
             "[outputs.ftle]", "exact map, Jacobians by forward-mode autodiff "
             "(dynamics.ftle_field)", n_f, s["periods"], 2 * n_f * s["periods"],
             "the FTLE field (n_y x n_phi)", False,
-            ("ftle.npz",) + tuple(f"ftle.{f}" for f in s["formats"])))
+            ("ftle.npz",) + tuple(f"ftle.{f}" for f in s["formats"]), n_f * 8 * 64))
     if "comparison" in o:
         s = o["comparison"]
         n_c = min(n_tr, s["max_points"])
@@ -947,7 +958,8 @@ def plan_scene(scene: Scene) -> list[Step]:
             + (" and of each rotation, crossing counts, cost" if scene.flowing_layer else ""),
             "[outputs.comparison]", f"{ref} + {how}", n_c, s["periods"],
             2 * n_c * s["periods"] * (1 + runs), "errors per rotation/period and point", True,
-            ("comparison.json", "comparison.txt") + (("comparison.png",) if s["plot"] else ())))
+            ("comparison.json", "comparison.txt") + (("comparison.png",) if s["plot"] else ()),
+            _mem_points(n_c) + 2 * s["periods"] * n_c * 8 * 4))
     return steps
 
 
@@ -967,7 +979,7 @@ def format_plan(scene: Scene, steps: Sequence[Step]) -> str:
             f"  {i}. {st.name}: {st.computes}",
             f"     method: {st.method}; {st.points} points x {st.periods} periods = "
             f"{st.maps:.3g} maps" + ("; integrator" if st.integrator else ""),
-            f"     keeps: {st.stores}",
+            f"     keeps: {st.stores} (~{guard.format_bytes(st.memory)})",
             f"     writes: {', '.join(st.files)}",
         ]
     total = sum(st.maps for st in steps)
@@ -975,7 +987,21 @@ def format_plan(scene: Scene, steps: Sequence[Step]) -> str:
     lines.append(f"total: {total:.3g} single-rotation maps; "
                  + ("an integrator is used" if uses else "no integrator is built")
                  + "; then manifest.json")
+    lines.append(estimate_plan(scene, steps).text())
     return "\n".join(lines)
+
+
+def estimate_plan(scene: Scene, steps: Sequence[Step]):
+    """The cost of a plan (`guard.Estimate`): its maps, the largest step's buffers (steps
+    run one after another) and the time at the stated rate of the scene's method."""
+    from . import guard
+
+    kind = scene.method["kind"]
+    big = max(steps, key=lambda st: st.memory) if steps else None
+    return guard.Estimate(maps=float(sum(st.maps for st in steps)),
+                          memory=float(big.memory if big else 0),
+                          method=kind if kind in guard.RATES else "exact",
+                          what=f"step {big.name}: {big.stores}" if big else "")
 
 
 # --------------------------------------------------------------------------------------
@@ -1236,30 +1262,77 @@ def _versions() -> dict:
     return v
 
 
-def run_scene(scene: Scene, out="out", *, log: Callable[[str], None] | None = None
-              ) -> RunResult:
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # pragma: no cover - someone else's live process
+        return True
+    return True
+
+
+def remove_stale_partials(parent: Path, name: str, log=None) -> list[Path]:
+    """Remove `.NAME.partial-PID-*` and `.NAME.old-PID-*` folders left in `parent` by runs
+    whose process is gone (killed with SIGKILL, or a crash); folders of live processes stay.
+
+    **Returns:** the folders removed (each reported through `log`)."""
+    removed = []
+    if not parent.is_dir():
+        return removed
+    for kind in ("partial", "old"):
+        for d in parent.glob(f".{name}.{kind}-*"):
+            try:
+                pid = int(d.name[len(f".{name}.{kind}-"):].split("-", 1)[0])
+            except ValueError:
+                continue
+            if pid == os.getpid() or _pid_alive(pid):
+                continue
+            shutil.rmtree(d, ignore_errors=True)
+            if not d.exists():
+                removed.append(d)
+                if log:
+                    log(f"removed {d} (left by an interrupted run, process {pid} is gone)")
+    return removed
+
+
+def run_scene(scene: Scene, out="out", *, log: Callable[[str], None] | None = None,
+              progress: bool = False) -> RunResult:
     """Run a scene's plan; write its outputs and `manifest.json` into `out/<scene name>/`.
 
     Everything is written into a temporary sibling folder first; the manifest comes last
     (with `"complete": true`), then the folder replaces `out/<name>` (which must be absent,
-    empty, or the output of an earlier scene run). On any failure the temporary folder is
-    removed and `out/<name>` is left as it was.
+    empty, or the output of an earlier scene run). On any failure or interrupt (SIGINT or
+    SIGTERM under `guard.interrupts`) the temporary folder is removed and `out/<name>` is
+    left as it was; temporary folders of killed runs (SIGKILL) are removed by the next run
+    (`remove_stale_partials`). `progress`: a tqdm bar over the steps (stderr).
 
-    **Returns:** a `RunResult`. **Raises:** `SceneError` for an unusable `out`; the error of
-    a failing step otherwise.
+    **Returns:** a `RunResult`. **Raises:** `SceneError` for an unusable `out`;
+    `guard.CostError` when the plan's buffers cannot fit in memory; `guard.Interrupted`
+    when interrupted; the error of a failing step otherwise.
     """
     steps = plan_scene(scene)
+    guard.check_output(out, "dir", "--out")
     final = Path(out) / scene.name
     _check_destination(final)
+    estimate_plan(scene, steps).refuse_if_too_big(scene.source)
     final.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_partials(final.parent, scene.name, log)
     tmp = final.parent / f".{scene.name}.partial-{os.getpid()}-{time.time_ns()}"
     tmp.mkdir()
     started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     t_all = time.perf_counter()
+    bar = None
+    current = [0, ""]
     try:
         eng = _Engine(scene)
         records, files = [], []
-        for st in steps:
+        if progress and len(steps) > 0:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=len(steps), unit="step", desc=scene.name, leave=False)
+        for i, st in enumerate(steps, 1):
+            current[:] = [i, st.name]
             if log:
                 log(f"{scene.name}: {st.name} ...")
             t0 = time.perf_counter()
@@ -1271,6 +1344,8 @@ def run_scene(scene: Scene, out="out", *, log: Callable[[str], None] | None = No
             files += fs
             if log:
                 log(f"{scene.name}: {st.name} done in {dt:.2f} s: {', '.join(fs)}")
+            if bar is not None:
+                bar.update(1)
         manifest = {
             "complete": True,
             "scene_name": scene.name,
@@ -1294,9 +1369,19 @@ def run_scene(scene: Scene, out="out", *, log: Callable[[str], None] | None = No
         tmp.rename(final)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
+    except KeyboardInterrupt as e:
+        shutil.rmtree(tmp, ignore_errors=True)
+        step = f"during step {current[0]} of {len(steps)} ({current[1]})" if current[0] else \
+            "before the first step"
+        raise guard.Interrupted.wrap(
+            e, f"{step}; no output written ({final} left as it was); rerun the same "
+               "command") from None
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    finally:
+        if bar is not None:
+            bar.close()
     return RunResult(final, tuple(manifest["files"]), manifest)
 
 

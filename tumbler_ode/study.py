@@ -128,9 +128,9 @@ class StudyParams:
 
 
 def _positive_int(v, name, lo=1):
-    if isinstance(v, bool) or not float(v).is_integer() or v < lo:
-        raise ValueError(f"{name} must be a whole number >= {lo}, got {v!r}")
-    return int(v)
+    from . import model
+
+    return model.check_int(v, name, lo)
 
 
 def study_params(eps: Sequence[float] = PAPER_EPS,
@@ -173,9 +173,9 @@ def study_params(eps: Sequence[float] = PAPER_EPS,
         model.check_eps(e)
     tz = floats(theta_z_deg, "theta_z")
     tx = tz if theta_x_deg is None else floats(theta_x_deg, "theta_x")
-    for name, vals in (("theta_z", tz), ("theta_x", tx)):
-        if any(not np.isfinite(v) or v < 0 for v in vals):
-            raise ValueError(f"{name} angles must be finite and >= 0 degrees, got {list(vals)}")
+    for name, vals in (("theta_z_deg", tz), ("theta_x_deg", tx)):
+        for v in vals:
+            model.check_theta(v, name, unit="deg")
     if rbar is None:
         n_shells = _positive_int(n_shells, "number of shells")
         rb = tuple(paper_rbar(e, n_shells) for e in eps_t)
@@ -190,7 +190,7 @@ def study_params(eps: Sequence[float] = PAPER_EPS,
                 raise ValueError(f"rbar must lie in (eps, 1) for every eps; eps = {e:g} "
                                  f"has {bad}")
         rb = tuple(r for _ in eps_t)
-    periods = _positive_int(periods, "periods")
+    periods = _positive_int(periods, "periods", 2)  # a tau-bias fit needs >= 3 samples
     N = _positive_int(N, "N")
     M = _positive_int(M, "M")
     if method not in STUDY_METHODS:
@@ -291,28 +291,6 @@ class _PeakRSS:
 # --------------------------------------------------------------------------------------
 
 
-class _interrupt_on_sigterm:
-    """Turn SIGTERM into `KeyboardInterrupt` (in the main thread), so that `kill` stops a
-    study as cleanly as Ctrl-C: queued tasks cancelled, the cluster closed."""
-
-    def __enter__(self):
-        import signal
-
-        self._prev = None
-        if threading.current_thread() is threading.main_thread():
-            def handler(signum, frame):
-                raise KeyboardInterrupt("SIGTERM")
-
-            self._prev = signal.signal(signal.SIGTERM, handler)
-        return self
-
-    def __exit__(self, *exc):
-        import signal
-
-        if self._prev is not None:
-            signal.signal(signal.SIGTERM, self._prev)
-
-
 @dataclasses.dataclass
 class StudySummary:
     """What `run_study` did.
@@ -324,7 +302,10 @@ class StudySummary:
     - `maps`: single-rotation maps computed, `maps_per_s = maps / compute_s`;
     - `peak_rss_bytes`: peak resident memory of this process and its children (a local
       cluster's scheduler and workers; not of a remote cluster);
-    - `workers`: number of workers (0: in process).
+    - `workers`: processes that could run tasks: the cluster's workers (warmed), or 1 in
+      process (this process); `in_process`: no cluster was used;
+    - `workers_used`: distinct processes that ran at least one task of this call;
+    - `lost_workers`: workers lost during the call (their tasks were rescheduled).
     """
 
     store: str
@@ -338,19 +319,45 @@ class StudySummary:
     maps_per_s: float
     peak_rss_bytes: int
     workers: int
+    in_process: bool = False
+    workers_used: int = 0
+    lost_workers: int = 0
 
     def text(self) -> str:
         """A one-paragraph summary for the terminal and logs."""
+        if self.in_process:
+            where = "in process (1 worker: this process)"
+        else:
+            where = f"{self.workers} worker(s), {self.workers_used} ran tasks"
+            if self.lost_workers:
+                where += f", {self.lost_workers} lost (tasks rescheduled)"
         return (f"study store {self.store}: {self.runs_computed} runs computed, "
                 f"{self.runs_skipped} already done, "
                 f"{self.runs_skipped + self.runs_computed}/{self.runs_total} in the store"
                 f"{'' if self.complete else ' (incomplete: rerun to resume)'}; "
                 f"wall {self.wall_s:.1f} s (compute {self.compute_s:.1f} s), "
                 f"{self.maps:.3g} maps, {self.maps_per_s:.3g} maps/s, "
-                f"{self.workers} worker(s), peak memory {self.peak_rss_bytes / 2**20:.0f} MiB")
+                f"{where}, peak memory {self.peak_rss_bytes / 2**20:.0f} MiB")
 
 
-def _local_cluster(n_workers, threads_per_worker):
+#: Default memory limit of each local worker (Dask's format: bytes, "1.5GiB", "auto").
+DEFAULT_MEMORY_LIMIT = "1.5GiB"
+#: Default address of the local cluster's dashboard: loopback only, a free port.
+DEFAULT_DASHBOARD = "127.0.0.1:0"
+
+
+def _is_loopback(address: str | None) -> bool:
+    if address is None:
+        return True
+    host = str(address).rsplit(":", 1)[0].strip("[]") if ":" in str(address) else str(address)
+    return host in ("127.0.0.1", "localhost", "::1") or host.startswith("127.")
+
+
+def _local_cluster(n_workers, threads_per_worker, memory_limit=DEFAULT_MEMORY_LIMIT,
+                   dashboard_address=DEFAULT_DASHBOARD):
+    """A `LocalCluster` whose scheduler, workers, nannies and dashboard all listen on
+    127.0.0.1 only (the dashboard elsewhere only when `dashboard_address` says so, e.g.
+    `"0.0.0.0:8787"`; `None`: no dashboard)."""
     from dask.distributed import LocalCluster
 
     cores = os.cpu_count() or 1
@@ -366,14 +373,115 @@ def _local_cluster(n_workers, threads_per_worker):
     # Each task holds one JAX call; dask's own threads stay at 1 per worker so that one
     # worker never runs two tasks (and two XLA thread pools) at once.
     return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                        dashboard_address=":0", env=env, memory_limit="1.5GiB",
-                        silence_logs=40)
+                        host="127.0.0.1", dashboard_address=dashboard_address, env=env,
+                        memory_limit=memory_limit, silence_logs=40)
+
+
+def _memory_limit_bytes(memory_limit) -> float | None:
+    """A Dask memory limit (`"1.5GiB"`, bytes, `"auto"`, `None`/`0`: none) in bytes."""
+    if memory_limit in (None, 0, "0", "none", "None"):
+        return None
+    if isinstance(memory_limit, str) and memory_limit.strip().lower() == "auto":
+        return None
+    if isinstance(memory_limit, bool):
+        raise ValueError(f"memory_limit must be a size such as '1.5GiB', got {memory_limit!r}")
+    if isinstance(memory_limit, int | float):
+        v = float(memory_limit)
+    else:
+        from dask.utils import parse_bytes
+
+        try:
+            v = float(parse_bytes(str(memory_limit)))
+        except (ValueError, TypeError):
+            raise ValueError(f"memory_limit must be a size such as '1.5GiB' or 'auto', got "
+                             f"{memory_limit!r}") from None
+    if not (np.isfinite(v) and v > 0):
+        raise ValueError(f"memory_limit must be > 0, got {memory_limit!r}")
+    return v
+
+
+def task_memory(params: StudyParams) -> float:
+    """Bytes one task holds at its peak (an upper estimate): the tracers of all its shells
+    with the temporaries of the batched map (~8 copies), and its curves `I`, `left_out`
+    (float64 and int64, device and host copies)."""
+    S = params.shape[3]
+    tracers = S * params.N**2 * params.M**2
+    return float(tracers * 3 * 8 * 8 + S * (params.periods + 1) * 16 * 2)
+
+
+def estimate_study(params: StudyParams, workers: int = 1, runs_done: int = 0):
+    """The cost of the runs still to do (`guard.Estimate`): maps, memory (the tasks held at
+    once, one per worker, plus the client's copy), disk (the store's arrays, uncompressed)."""
+    from . import guard
+
+    todo = params.n_runs - runs_done
+    w = max(int(workers), 1)
+    mem = task_memory(params) * (w + 1)
+    disk = params.n_runs * (params.periods + 1) * (8 + 4) + params.n_runs * 64
+    return guard.Estimate(maps=float(todo) * params.maps_per_run, memory=mem,
+                          method=params.method if params.method in ("exact", "diffrax",
+                                                                     "scipy") else "exact",
+                          disk=disk, workers=w if params.method == "exact" else 1,
+                          what=f"{w + 1} task(s) of {params.shape[3]} shells x "
+                               f"{params.N**2 * params.M**2} tracers, {params.periods + 1} "
+                               "samples of I(n)")
+
+
+def _store_done_runs(store, params: StudyParams) -> tuple[int, str]:
+    """`(runs already in the store, status)` without creating or changing anything."""
+    path = os.fspath(store)
+    if not os.path.exists(path):
+        return 0, "new store (created when the study runs)"
+    old = _store.read_store_params(path)
+    diff = _store._differences(old, params.to_dict())
+    if diff:
+        raise ValueError(f"the store {path!r} holds a study with other parameters ("
+                         + "; ".join(diff) + "): choose another store or the same "
+                         "parameters to resume")
+    import zarr
+
+    done = _store.done_mask(zarr.open_group(path, mode="r"))
+    return int(done.sum()) * params.shape[3], "existing store (resumed)"
+
+
+def plan_study(store, params: StudyParams | None = None, n_workers: int | None = None,
+               scheduler: str | None = "local") -> str:
+    """What `run_study` would do (the text of `tumbler-ode study --dry-run`): runs, tasks,
+    maps, memory, disk and time at the stated rate; creates nothing."""
+    params = study_params() if params is None else params
+    done, status = _store_done_runs(store, params)
+    local = scheduler not in (None, "none") and "://" not in str(scheduler)
+    w = (n_workers or os.cpu_count() or 1) if local else 1
+    est = estimate_study(params, w, done)
+    S = params.shape[3]
+    where = (f"local cluster of {w} worker(s)" if local else
+             "in process" if scheduler in (None, "none") else f"the cluster at {scheduler}")
+    return "\n".join([
+        f"study {os.fspath(store)}: {status}",
+        f"  grid: eps {list(params.eps)}, {len(params.theta_z_deg)} x "
+        f"{len(params.theta_x_deg)} angle pairs, {S} shells; p = {params.periods}, "
+        f"N = {params.N}, M = {params.M}, method {params.method}",
+        f"  runs: {params.n_runs} in {params.n_tasks} tasks; {done} done, "
+        f"{params.n_runs - done} to run on {where}",
+        f"  {est.text()}",
+    ])
+
+
+def _task_on_worker(*args):
+    """`task_curves` on a worker, tagged with the process that ran it."""
+    return os.getpid(), task_curves(*args)
+
+
+def _key_of(params_key: str, ix) -> str:
+    return f"study-{params_key}-{ix[0]}-{ix[1]}-{ix[2]}"
 
 
 def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,
               client=None, scheduler: str | None = "local", n_workers: int | None = None,
               threads_per_worker: int | None = None, max_runs: int | None = None,
-              progress: bool = True, log=None) -> StudySummary:
+              progress: bool = True, log=None, warn=None,
+              memory_limit=DEFAULT_MEMORY_LIMIT,
+              dashboard_address: str | None = DEFAULT_DASHBOARD) -> StudySummary:
     """Run (or resume) a parametric study into the zarr store `store`.
 
     **Arguments:**
@@ -383,34 +491,55 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,
     - `params`: a `StudyParams` (default: the paper's study, `study_params()`).
     - `client`: an existing `dask.distributed.Client` (then `scheduler` is ignored).
     - `scheduler`: `"local"` (a `LocalCluster` of `n_workers` processes, default one per
-      core, `threads_per_worker` XLA threads each), a scheduler address (`tcp://...`) of an
-      existing cluster, or `"none"`/`None` (run the tasks in this process).
+      core, `threads_per_worker` XLA threads each, `memory_limit` each, every listener on
+      127.0.0.1), a scheduler address (`tcp://...` or `tls://...`) of an existing cluster,
+      or `"none"`/`None` (run the tasks in this process).
+    - `dashboard_address`: where the local cluster's dashboard listens (default
+      `127.0.0.1:0`: this machine only, a free port; `"0.0.0.0:8787"` exposes it to the
+      network; `None`: no dashboard). Its URL is logged.
     - `max_runs`: compute at most this many runs in this call (whole tasks; for tests and
       partial runs); the store stays resumable.
     - `progress`: show a tqdm progress bar (runs, ETA).
-    - `log`: a callable taking a line of text (e.g. `print`), or `None`.
+    - `log`: a callable taking a line of text (e.g. `print`), or `None`; `warn`: the same
+      for warnings (a lost worker and the tasks rescheduled; default: `log`).
 
     **Returns:** a `StudySummary`.
 
-    **Raises:** `ValueError` for invalid arguments or a store of other parameters.
+    **Raises:** `ValueError` for invalid arguments, a store of other parameters, or buffers
+    that would not fit in memory (`guard.CostError`, with the estimate);
+    `guard.Interrupted` (a `KeyboardInterrupt`) on SIGINT/SIGTERM, after the cluster is
+    closed, saying how many runs are in the store (every finished task is kept).
     """
-    from . import __version__, mixing
+    from . import __version__, guard, mixing, model
 
     t_start = time.perf_counter()
     params = study_params() if params is None else params
     if not isinstance(params, StudyParams):
         raise ValueError("params must be a StudyParams (see study.study_params)")
     if max_runs is not None:
-        max_runs = _positive_int(max_runs, "max_runs", 0)
+        max_runs = model.check_int(max_runs, "max_runs", 0)
     if n_workers is not None:
-        n_workers = _positive_int(n_workers, "n_workers")
+        n_workers = model.check_int(n_workers, "n_workers", 1)
     if threads_per_worker is not None:
-        threads_per_worker = _positive_int(threads_per_worker, "threads_per_worker")
+        threads_per_worker = model.check_int(threads_per_worker, "threads_per_worker", 1)
+    mem_limit = _memory_limit_bytes(memory_limit)
     sched = "none" if scheduler is None else str(scheduler)
     if client is None and sched not in ("local", "none") and "://" not in sched:
         raise ValueError(f"scheduler must be 'local', 'none' or an address like "
                          f"'tcp://host:8786', got {scheduler!r}")
     say = log or (lambda s: None)
+    say_warn = warn or say
+    guard.check_output(store, "dir", option="store")
+    local = client is None and sched == "local"
+    w_est = (n_workers or os.cpu_count() or 1) if local else 1
+    done_before, _ = _store_done_runs(store, params)
+    est = estimate_study(params, w_est, done_before)
+    one = guard.Estimate(est.maps, task_memory(params), est.method,
+                         what=f"one task: {params.shape[3]} shells x "
+                              f"{params.N**2 * params.M**2} tracers, {params.periods + 1} "
+                              "samples of I(n)")
+    one.refuse_if_too_big("study", memory_limit=mem_limit if local else None)
+    est.refuse_if_too_big("study", disk_path=store)
     pdict = params.to_dict()
     attrs = {"tumbler_ode_version": __version__, "conventions": CONVENTIONS,
              "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
@@ -427,14 +556,20 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,
         todo = todo[: -(-max_runs // S) if max_runs else 0]
     say(f"{'created' if created else 'resuming'} {store}: {params.n_runs} runs in "
         f"{params.n_tasks} tasks of {S} shells, {skipped} runs done, {len(todo) * S} to run")
+    if todo:
+        say(estimate_study(params, w_est, skipped).text())
 
     own_cluster = None
     n_used = 0
+    pids: set[int] = set()
+    lost: list[str] = []
     computed = 0
     t0 = time.perf_counter()
     bar = None
     opts = dict(params.solver_opts)
     args = (params.periods, params.N, params.M, params.method, opts)
+    key = _store.params_hash(pdict)
+    keys = {_key_of(key, ix): ix for ix in todo}
 
     def persist(ix, res):
         nonlocal computed
@@ -450,69 +585,123 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,
         return (params.theta_z_deg[iz], params.theta_x_deg[ix_], params.rbar[ie],
                 params.eps[ie])
 
-    with _PeakRSS() as mem, _interrupt_on_sigterm():
+    def label(k):
+        ix = keys.get(k if isinstance(k, str) else str(k))
+        if ix is None:
+            return str(k)
+        ie, iz, ix_ = ix
+        return (f"(eps {params.eps[ie]:g}, theta_z {params.theta_z_deg[iz]:g}, theta_x "
+                f"{params.theta_x_deg[ix_]:g})")
+
+    def on_event(event):
         try:
-            if todo and client is None and sched != "none":
-                from dask.distributed import Client
+            msg = event[1] if isinstance(event, tuple) else event
+            if not isinstance(msg, dict) or msg.get("action") != "remove-worker" \
+                    or msg.get("expected"):
+                return
+            ks = [k for k in (set(msg.get("processing-tasks") or ())
+                              | set(msg.get("lost-computed-tasks") or ()))
+                  if str(k) in keys]
+            lost.append(str(msg.get("worker")))
+            what = ", ".join(label(str(k)) for k in sorted(map(str, ks))[:8])
+            more = f" and {len(ks) - 8} more" if len(ks) > 8 else ""
+            say_warn(f"lost worker {msg.get('worker')}: {len(ks)} task(s) rescheduled on the "
+                     f"other workers" + (f": {what}{more}" if ks else ""))
+        except Exception:  # pragma: no cover - a report must never break the study
+            pass
 
-                if sched == "local":
-                    own_cluster = _local_cluster(n_workers, threads_per_worker)
-                    client = Client(own_cluster)
-                else:
-                    try:
-                        client = Client(sched, timeout="10s")
-                    except OSError as e:
-                        raise ValueError(f"cannot reach the Dask scheduler {sched!r}: {e}") \
-                            from None
-                    own_cluster = client  # close our connection at the end
-            if progress and todo:
-                from tqdm.auto import tqdm
+    mem = _PeakRSS()
+    subscribed = False
+    try:
+        with mem, guard.interrupts():
+            try:
+                if todo and client is None and sched != "none":
+                    from dask.distributed import Client
 
-                bar = tqdm(total=params.n_runs, initial=skipped, unit="run", desc="study",
-                           smoothing=0.05, dynamic_ncols=True)
-            t0 = time.perf_counter()
-            if not todo:
-                pass
-            elif client is None:
-                for ix in todo:
-                    persist(ix, task_curves(*task_args(ix), *args))
-            else:
-                from dask.distributed import as_completed
+                    if sched == "local":
+                        own_cluster = _local_cluster(n_workers, threads_per_worker,
+                                                     memory_limit, dashboard_address)
+                        client = Client(own_cluster)
+                        if dashboard_address is not None:
+                            say(f"dask dashboard: {client.dashboard_link}")
+                            if not _is_loopback(dashboard_address):
+                                say_warn(f"the dashboard listens on {dashboard_address}: "
+                                         "anyone who can reach this machine can watch the "
+                                         "study (no authentication)")
+                    else:
+                        try:
+                            client = Client(sched, timeout="10s")
+                        except OSError as e:
+                            raise ValueError(f"cannot reach the Dask scheduler {sched!r}: "
+                                             f"{e}") from None
+                        own_cluster = client  # close our connection at the end
+                if progress and todo:
+                    from tqdm.auto import tqdm
 
-                workers = client.run(_warm_worker, S, params.periods, params.N, params.M,
-                                     params.method)
-                n_used = len(workers)
-                say(f"{n_used} worker(s) warmed (compiled) in "
-                    f"{time.perf_counter() - t0:.1f} s")
+                    bar = tqdm(total=params.n_runs, initial=skipped, unit="run",
+                               desc="study", smoothing=0.05, dynamic_ncols=True)
                 t0 = time.perf_counter()
-                key = _store.params_hash(pdict)
-                futs = {}
-                for ix in todo:
-                    f = client.submit(task_curves, *task_args(ix), *args, pure=False,
-                                      key=f"study-{key}-{ix[0]}-{ix[1]}-{ix[2]}")
-                    futs[f.key] = (f, ix)
-                try:
-                    for f in as_completed([f for f, _ in futs.values()]):
-                        persist(futs.pop(f.key)[1], f.result())
-                finally:
-                    if futs:  # interrupted: drop the tasks still queued
-                        client.cancel([f for f, _ in futs.values()])
-        finally:
-            if bar is not None:
-                bar.close()
-            if own_cluster is not None:
-                try:
-                    client.close()
-                finally:
-                    if own_cluster is not client:
-                        own_cluster.close()
+                if not todo:
+                    pass
+                elif client is None:
+                    for ix in todo:
+                        persist(ix, task_curves(*task_args(ix), *args))
+                    pids.add(os.getpid())
+                else:
+                    from dask.distributed import as_completed
+
+                    try:
+                        client.subscribe_topic("all", on_event)
+                        subscribed = True
+                    except Exception:  # pragma: no cover - an old scheduler
+                        pass
+                    workers = client.run(_warm_worker, S, params.periods, params.N,
+                                         params.M, params.method)
+                    n_used = len(workers)
+                    say(f"{n_used} worker(s) warmed (compiled) in "
+                        f"{time.perf_counter() - t0:.1f} s")
+                    t0 = time.perf_counter()
+                    futs = {}
+                    for ix in todo:
+                        f = client.submit(_task_on_worker, *task_args(ix), *args, pure=False,
+                                          key=_key_of(key, ix))
+                        futs[f.key] = (f, ix)
+                    try:
+                        for f in as_completed([f for f, _ in futs.values()]):
+                            pid, res = f.result()
+                            pids.add(pid)
+                            persist(futs.pop(f.key)[1], res)
+                    finally:
+                        if futs:  # interrupted: drop the tasks still queued
+                            client.cancel([f for f, _ in futs.values()])
+            finally:
+                if bar is not None:
+                    bar.close()
+                if subscribed:
+                    try:
+                        client.unsubscribe_topic("all")
+                    except Exception:  # pragma: no cover
+                        pass
+                if own_cluster is not None:
+                    try:
+                        client.close()
+                    finally:
+                        if own_cluster is not client:
+                            own_cluster.close()
+    except KeyboardInterrupt as e:
+        now = int(_store.done_mask(group).sum()) * S
+        raise guard.Interrupted.wrap(
+            e, f"after {now} of {params.n_runs} runs ({computed} computed in this call; "
+               f"every finished task is in {os.fspath(store)}); rerun the same command to "
+               "resume") from None
     t_end = time.perf_counter()
     compute_s = max(t_end - t0, 1e-9)
     maps = computed * params.maps_per_run
     now_done = _store.done_mask(group)
+    in_proc = client is None
     summary = StudySummary(str(store), params.n_runs, skipped, computed, bool(now_done.all()),
                            t_end - t_start, compute_s, maps, maps / compute_s if computed else 0.0,
-                           mem.peak, n_used)
+                           mem.peak, 1 if in_proc else n_used, in_proc, len(pids), len(lost))
     say(summary.text())
     return summary
 

@@ -32,6 +32,8 @@ __all__ = [
 OUTLIER_QUANTILE = 0.95
 #: "Small angles" in `findings`: both angles at most this many degrees.
 SMALL_ANGLE_DEG = 55.0
+#: Fewest runs per eps for the outlier claim (5% outliers of 40 runs: 2).
+MIN_RUNS_OUTLIERS = 40
 
 
 def _open(ds_or_store):
@@ -42,13 +44,21 @@ def _open(ds_or_store):
     return ds_or_store
 
 
+def check_fit_periods(ds, fit_periods, name: str = "fit_periods") -> int:
+    """A refit window `n = 0..fit_periods`: a whole number in `2..p` (the fit needs three
+    samples; the store holds `I(0..p)`)."""
+    from . import model
+
+    P = ds.sizes["period"] - 1
+    return model.check_int(fit_periods, name, 2, P)
+
+
 def _refit(ds, fit_periods):
     """`(tau, bias, r2, rmse, status code)` arrays refitted over `n = 0..fit_periods`."""
     from .mixing import FIT_STATUSES, fit_tau_bias
 
     P = ds.sizes["period"] - 1
-    if not (isinstance(fit_periods, int) and 3 <= fit_periods + 1 <= P + 1):
-        raise ValueError(f"fit_periods must be a whole number in 2..{P}, got {fit_periods!r}")
+    fit_periods = check_fit_periods(ds, fit_periods)
     I = ds["I"].values
     flat = I.reshape(-1, P + 1)[:, : fit_periods + 1]
     good = np.isfinite(flat).all(axis=1)
@@ -237,6 +247,10 @@ def findings(ds_or_store, fit_periods: int | None = None) -> str:
     the thinner layer; (2) tau and bias averaged over the angle pairs grow with `Rbar`;
     (3) the outliers sit at small angles. Outliers: runs with tau or bias above the
     `OUTLIER_QUANTILE` of their `eps`; "small angles": both angles `<= SMALL_ANGLE_DEG`.
+
+    A claim that the study's grid cannot test is "n/a" with the reason, never "no": (1)
+    needs two eps, (2) three shells, (3) angle pairs both at and away from small angles and
+    `MIN_RUNS_OUTLIERS` runs per eps.
     """
     ds = _open(ds_or_store)
     df = study_table(ds, fit_periods)
@@ -250,7 +264,15 @@ def findings(ds_or_store, fit_periods: int | None = None) -> str:
         i = int(np.argmax(h))
         return 0.5 * (edges[i] + edges[i + 1])
 
-    if len(eps_vals) >= 2 and len(ok):
+    def na(claim, why):
+        lines.append(f"| {claim} | {why} | n/a |")
+
+    if len(eps_vals) < 2:
+        na("tau peak at larger tau for the thinner layer",
+           f"not applicable: the grid has one eps ({eps_vals[0]:g})")
+    elif not len(ok):
+        na("tau peak at larger tau for the thinner layer", "no finished run with a finite tau")
+    else:
         hi = float(np.quantile(ok["tau"], 0.95))
         edges = np.linspace(0.0, max(hi, 1.0), 41)
         thick, thin = eps_vals[0], eps_vals[-1]
@@ -263,7 +285,13 @@ def findings(ds_or_store, fit_periods: int | None = None) -> str:
             f"{medt:.3g} vs {medn:.3g} | {'yes' if (mn > mt and medn > medt) else 'no'} |")
     for e in eps_vals:
         rb, tm, bm, tmed, bmed = _rbar_averages(df, e)
-        if not len(rb):
+        claim = f"eps={e:g}: averaged tau and bias grow with Rbar"
+        if ds.sizes["shell"] < 3:
+            na(claim, f"not applicable: the grid has {ds.sizes['shell']} shell(s), a trend "
+               "needs >= 3")
+            continue
+        if len(rb) < 3:
+            na(claim, f"{len(rb)} shell(s) with finished runs, a trend needs >= 3")
             continue
         rt, rbias = _spearman(rb, tm), _spearman(rb, bm)
         agree = "yes" if (rt > 0.5 and rbias > 0.5) else "no"
@@ -272,9 +300,20 @@ def findings(ds_or_store, fit_periods: int | None = None) -> str:
             f"{tm[-1]:.3g}, mean bias {bm[0]:.3g} -> {bm[-1]:.3g} (Rbar {rb[0]:.2f} -> "
             f"{rb[-1]:.2f}); Spearman rho {rt:.2f} (tau), {rbias:.2f} (bias); median tau "
             f"{tmed[0]:.3g} -> {tmed[-1]:.3g} | {agree} |")
+    tz_grid = np.asarray(ds["theta_z"].values, float)
+    tx_grid = np.asarray(ds["theta_x"].values, float)
+    small_grid = (tz_grid[:, None] <= SMALL_ANGLE_DEG) & (tx_grid[None, :] <= SMALL_ANGLE_DEG)
     for e in eps_vals:
         d = ok[ok.eps == e]
-        if not len(d):
+        claim = f"eps={e:g}: outliers sit at small angles"
+        if small_grid.all() or not small_grid.any():
+            na(claim, "not applicable: " + ("every" if small_grid.all() else "no") + " angle "
+               f"pair of the grid has both angles <= {SMALL_ANGLE_DEG:g} deg")
+            continue
+        if len(d) < MIN_RUNS_OUTLIERS:
+            na(claim, f"not applicable: {len(d)} finished runs, the "
+               f"{100 * OUTLIER_QUANTILE:.0f}th-percentile outliers need >= "
+               f"{MIN_RUNS_OUTLIERS}")
             continue
         qt, qb = d["tau"].quantile(OUTLIER_QUANTILE), d["bias"].quantile(OUTLIER_QUANTILE)
         out = d[(d["tau"] > qt) | (d["bias"] > qb)]
@@ -307,18 +346,24 @@ def findings(ds_or_store, fit_periods: int | None = None) -> str:
     return "\n".join(head + lines + tail) + "\n"
 
 
-def study_report(store, out, fit_periods: int | None = None) -> list[str]:
+def study_report(store, out, fit_periods: int | None = None,
+                 option: str = "fit_periods") -> list[str]:
     """Write `runs.csv`, `scatter.png`, `statistics.png` and `findings.md` of a study store
     into the directory `out` (created). With `fit_periods`, the fits are redone over
-    `n = 0..fit_periods` and the names get a suffix `_p{fit_periods}`.
+    `n = 0..fit_periods` and the names get a suffix `_p{fit_periods}` (checked before `out`
+    is created: a bad window leaves nothing; `option` names it in the message).
     **Returns:** the paths written."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from . import guard
+
     ds = _open(store).load()
-    out = Path(out)
+    if fit_periods is not None:
+        fit_periods = check_fit_periods(ds, fit_periods, option)
+    out = guard.check_output(out, "dir", "--out")
     out.mkdir(parents=True, exist_ok=True)
     sfx = "" if fit_periods is None else f"_p{fit_periods}"
     paths = []

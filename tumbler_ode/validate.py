@@ -243,6 +243,18 @@ def hard_cases(eps: float, axis: str = "z") -> dict[str, np.ndarray]:
 # --------------------------------------------------------------------------------------
 
 
+def check_names(only) -> list[str]:
+    """The scripts named by `only` (names from `SCRIPTS`, with or without `val_`; `None`:
+    all); raises `ValueError` naming the unknown ones."""
+    if not only:
+        return list(SCRIPTS)
+    want = [n if n.startswith("val_") else f"val_{n}" for n in only]
+    unknown = [n for n in want if n not in SCRIPTS]
+    if unknown:
+        raise ValueError(f"unknown validation script(s) {unknown}: expected {SCRIPTS}")
+    return want
+
+
 def _check_mode(mode: str) -> str:
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r}: expected one of {MODES}")
@@ -449,22 +461,38 @@ def run_validation(mode: str = "quick", out_dir: Path | str = "validation_report
     - `log`: a `print`-like function for progress lines.
 
     **Returns:** `{"report": path, "results": [...], "failed": [lines], "wall_s": s}`.
+
+    **Raises:** `guard.Interrupted` (a `KeyboardInterrupt`) on SIGINT/SIGTERM (under
+    `guard.interrupts`), saying how many sections were saved: every finished script's
+    result is in `out_dir/sections/`, and `resume=True` reuses them.
     """
+    from . import guard
+
     _check_mode(mode)
+    names = check_names(only)
+    guard.check_output(out_dir, "dir", "--out")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    names = list(SCRIPTS)
-    if only:
-        want = [n if n.startswith("val_") else f"val_{n}" for n in only]
-        unknown = [n for n in want if n not in SCRIPTS]
-        if unknown:
-            raise ValueError(f"unknown validation script(s) {unknown}: expected {SCRIPTS}")
-        names = want
     t0, c0, load_start = time.perf_counter(), _cpu_s(), _load()
     results = {}
     # cheap scripts first (a crash late in a long run loses less); report order: SCRIPTS
     order = sorted(names, key=lambda n: n == "val_work_precision")
+    current = ["the start"]
+    try:
+        return _run_sections(mode, out, names, order, external and not only, external_timeout,
+                             resume, log, t0, c0, load_start, results, current)
+    except KeyboardInterrupt as e:
+        saved = sorted(p.stem for p in (out / "sections").glob("*.json")) \
+            if (out / "sections").is_dir() else []
+        raise guard.Interrupted.wrap(
+            e, f"during {current[0]}; {len(saved)} finished section(s) saved in "
+               f"{out / 'sections'}; rerun with --resume to reuse them") from None
+
+
+def _run_sections(mode, out, names, order, external, external_timeout, resume, log, t0, c0,
+                  load_start, results, current):
     for name in order:
+        current[0] = name
         saved = out / "sections" / f"{name}.json"
         if resume and saved.exists():
             r = json.loads(saved.read_text())
@@ -484,8 +512,9 @@ def run_validation(mode: str = "quick", out_dir: Path | str = "validation_report
             f"passed, {nk} known limitations, {nf} failed, {r['wall_s']:.0f} s")
         results[name] = r
     results = [results[n] for n in names]
-    if external and not only:
+    if external:
         saved = out / "sections" / "external.json"
+        current[0] = "external"
         if resume and saved.exists() and json.loads(saved.read_text()).get("mode") == mode:
             log(f"[validate] external: result of an earlier run reused ({saved})")
             r = json.loads(saved.read_text())
@@ -508,6 +537,7 @@ def run_validation(mode: str = "quick", out_dir: Path | str = "validation_report
                 wall_s=wall, cpu_s=(sum(float(r.get("cpu_s", 0)) for r in results) if n_reused
                                     else _cpu_s() - c0),
                 load_start=load_start, load_end=_load(), reused_sections=n_reused)
+    current[0] = "the report"
     report = _write_report(results, mode, out, meta)
     (out / "results.json").write_text(json.dumps(_num(dict(meta=meta, mode=mode,
                                                             results=results)), indent=1) + "\n")

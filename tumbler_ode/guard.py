@@ -1,0 +1,305 @@
+"""Guards before and around work: output paths, cost estimates, memory, interrupts, progress.
+
+Every long command of `tumbler-ode` goes through these, in this order:
+
+1. `check_output`: an output path is usable (writable, not an existing file where a folder
+   is wanted, not inside a non-directory) *before* anything is computed;
+2. `Estimate`: what the work costs (single-rotation maps, memory of its buffers, time at a
+   stated rate measured by the benchmarks, `RATES`), printed first; `Estimate.refuse_if_too_big`
+   refuses work whose buffers cannot fit in the available memory (or disk);
+3. `interrupts`: SIGINT and SIGTERM raise `Interrupted` (a `KeyboardInterrupt`) in the main
+   thread, so that every command cleans up (temporary folders removed, clusters closed,
+   finished work kept) and the CLI exits with 128 + the signal number (130, 143) and one line;
+4. `progress_enabled`: tqdm progress on stderr only when asked for and stderr is a terminal.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import os
+import signal
+import sys
+import tempfile
+import threading
+from pathlib import Path
+
+__all__ = [
+    "OutputError",
+    "CostError",
+    "Interrupted",
+    "interrupts",
+    "check_output",
+    "available_memory",
+    "free_disk",
+    "RATES",
+    "Estimate",
+    "format_bytes",
+    "format_seconds",
+    "progress_enabled",
+]
+
+
+class OutputError(ValueError):
+    """An unusable output path (one line naming the path)."""
+
+
+class CostError(ValueError):
+    """Work refused before it starts: its buffers would not fit (one line, with the estimate)."""
+
+
+# --------------------------------------------------------------------------------------
+# Interrupts
+# --------------------------------------------------------------------------------------
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM received (a `KeyboardInterrupt`, so every `finally` runs).
+
+    - `signum`: the signal; `exit_code`: `128 + signum` (130 for SIGINT, 143 for SIGTERM);
+    - `note`: what was done and what to do next (`"after 3 of 16 runs; rerun the same
+      command to resume"`), filled in by the code that knows.
+    """
+
+    def __init__(self, signum: int = signal.SIGINT, note: str = ""):
+        self.signum = int(signum)
+        self.note = note
+        super().__init__(self.describe())
+
+    @property
+    def name(self) -> str:
+        try:
+            return signal.Signals(self.signum).name
+        except ValueError:  # pragma: no cover
+            return f"signal {self.signum}"
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum
+
+    def describe(self) -> str:
+        return f"interrupted ({self.name})" + (f" {self.note}" if self.note else "")
+
+    @classmethod
+    def wrap(cls, exc: BaseException, note: str) -> Interrupted:
+        """An `Interrupted` with the signal of `exc` (SIGINT for a plain Ctrl-C) and `note`."""
+        return cls(getattr(exc, "signum", signal.SIGINT), note)
+
+
+@contextlib.contextmanager
+def interrupts():
+    """Within the block, SIGINT and SIGTERM raise `Interrupted(signum)` in the main thread
+    (elsewhere: nothing changes). The previous handlers are restored on exit."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise Interrupted(signum)
+
+    prev = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in prev.items():
+            signal.signal(s, h)
+
+
+# --------------------------------------------------------------------------------------
+# Output paths
+# --------------------------------------------------------------------------------------
+
+
+def _existing_ancestor(p: Path) -> Path:
+    a = p
+    while not os.path.lexists(a):
+        if a.parent == a:
+            break
+        a = a.parent
+    return a
+
+
+def check_output(path, kind: str = "dir", option: str = "--out") -> Path:
+    """Check that `path` can be written, before any computation; return it as a `Path`.
+
+    `kind`: `"dir"` (a folder, created later if missing: it must not be an existing file)
+    or `"file"` (a file, overwritten if it exists: it must not be a folder). The nearest
+    existing ancestor must be a folder (not a file: "inside a non-directory") where a file
+    can be created (probed with a temporary file, removed at once). Nothing is left behind.
+
+    **Raises:** `OutputError` naming `option` and the path.
+    """
+    if kind not in ("dir", "file"):
+        raise ValueError(f"kind must be 'dir' or 'file', got {kind!r}")
+    if path is None or str(path) == "":
+        raise OutputError(f"{option}: empty path")
+    p = Path(path)
+    label = f"{option} {str(p)!r}" if option else repr(str(p))
+    if kind == "dir" and p.exists() and not p.is_dir():
+        raise OutputError(f"{label}: exists and is not a folder")
+    if kind == "file" and p.is_dir():
+        raise OutputError(f"{label}: is a folder, expected a file path")
+    anc = _existing_ancestor(p if kind == "dir" else p.parent)
+    if not anc.exists():
+        raise OutputError(f"{label}: no existing folder above it")
+    if not anc.is_dir():
+        raise OutputError(f"{label}: {str(anc)!r} is not a folder")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".tumbler-ode-probe-", dir=anc)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise OutputError(f"{label}: cannot write in {str(anc)!r} ({e.strerror or e})") \
+            from None
+    if kind == "file" and p.exists() and not os.access(p, os.W_OK):
+        raise OutputError(f"{label}: exists and is not writable")
+    return p
+
+
+# --------------------------------------------------------------------------------------
+# Cost estimates
+# --------------------------------------------------------------------------------------
+
+
+def available_memory() -> int:
+    """Memory available to new allocations, bytes (`MemAvailable`; cgroup limit if lower)."""
+    avail = None
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    avail = int(line.split()[1]) * 1024
+                    break
+    except OSError:  # pragma: no cover - not Linux
+        pass
+    if avail is None:  # pragma: no cover
+        try:
+            avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        except (OSError, ValueError):
+            avail = 1 << 40
+    for f, used in (("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),):
+        try:
+            lim = open(f).read().strip()
+            if lim != "max":
+                avail = min(avail, int(lim) - int(open(used).read().strip()))
+        except (OSError, ValueError):
+            pass
+    return max(int(avail), 0)
+
+
+def free_disk(path) -> int:
+    """Free bytes on the file system that would hold `path` (its nearest existing ancestor)."""
+    import shutil
+
+    try:
+        return int(shutil.disk_usage(_existing_ancestor(Path(path).absolute())).free)
+    except OSError:  # pragma: no cover
+        return 1 << 62
+
+
+#: Stated rates in single-rotation maps per second (one process, this project's 2-core
+#: machine), from the committed benchmarks: the exact map 3.2e7/s idle
+#: (`validation/results/bench_exact.json`) and 2.2e7/s through the study pipeline at load
+#: ~2.9 (`validation/study/bench_study.json`): 2e7 is used. Integrated: diffrax Tsit5 at
+#: rtol 1e-10 with events 2.4e-4 s per half-turn rotation, scipy DOP853 ~1.2e-2 s
+#: (`validation/results/bench_integrate.json`). Estimates are orders of magnitude, not
+#: promises: longer angles cost the integrators proportionally more.
+RATES = {"exact": 2.0e7, "diffrax": 4.0e3, "scipy": 80.0}
+#: Fixed start-up cost (compilation) in seconds per method.
+OVERHEAD_S = {"exact": 3.0, "diffrax": 30.0, "scipy": 1.0}
+
+
+def format_bytes(n: float) -> str:
+    n = float(n)
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if abs(n) < 1024 or unit == "PiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.3g} {unit}"
+        n /= 1024
+    return f"{n:.3g} EiB"  # pragma: no cover
+
+
+def format_seconds(s: float) -> str:
+    s = float(s)
+    if s < 90:
+        return f"{s:.2g} s"
+    if s < 5400:
+        return f"{s / 60:.2g} min"
+    if s < 2 * 86400:
+        return f"{s / 3600:.3g} h"
+    if s < 2 * 365 * 86400:
+        return f"{s / 86400:.3g} days"
+    return f"{s / (365.25 * 86400):.3g} years"
+
+
+@dataclasses.dataclass(frozen=True)
+class Estimate:
+    """The cost of a piece of work, before it starts.
+
+    - `maps`: single-rotation maps of one point (the unit of work);
+    - `memory`: bytes of the largest buffers held at once (tracers, curves, trajectories);
+    - `disk`: bytes written (upper bound; 0 if negligible);
+    - `method`: the method whose stated rate (`RATES`) gives `seconds`;
+    - `extra_s`: time not proportional to maps (e.g. printing rows), included in `seconds`;
+    - `what`: what the memory is made of (for the refusal message).
+    """
+
+    maps: float
+    memory: float
+    method: str = "exact"
+    disk: float = 0.0
+    extra_s: float = 0.0
+    what: str = ""
+    workers: int = 1
+
+    @property
+    def rate(self) -> float:
+        return RATES.get(self.method, RATES["exact"]) * max(self.workers, 1)
+
+    @property
+    def seconds(self) -> float:
+        return OVERHEAD_S.get(self.method, 0.0) + self.maps / self.rate + self.extra_s
+
+    def text(self) -> str:
+        """One line: maps, memory, (disk,) time and the rate it assumes."""
+        disk = f", disk <= {format_bytes(self.disk)}" if self.disk else ""
+        par = f" x {self.workers} workers" if self.workers > 1 else ""
+        return (f"estimate: {self.maps:.3g} maps, memory ~{format_bytes(self.memory)}{disk}, "
+                f"time ~{format_seconds(self.seconds)} (stated rate {RATES.get(self.method, 0):.2g}"
+                f" maps/s{par}, {self.method})")
+
+    def refuse_if_too_big(self, option: str = "", memory_available: int | None = None,
+                          disk_path=None, memory_limit: float | None = None) -> Estimate:
+        """Raise `CostError` (with the estimate) when the buffers exceed the available
+        memory (or `memory_limit`, e.g. a Dask worker's), or the disk writes the free disk
+        space at `disk_path`; return `self` otherwise."""
+        avail = available_memory() if memory_available is None else int(memory_available)
+        lim = avail if memory_limit is None else min(avail, int(memory_limit))
+        lead = f"{option}: " if option else ""
+        if self.memory > lim:
+            where = "available memory" if memory_limit is None or lim == avail else \
+                "worker memory limit"
+            what = f" ({self.what})" if self.what else ""
+            raise CostError(f"{lead}refused: the buffers{what} need "
+                            f"~{format_bytes(self.memory)}, more than the {where} "
+                            f"({format_bytes(lim)}); {self.text()}")
+        if disk_path is not None and self.disk:
+            free = free_disk(disk_path)
+            if self.disk > free:
+                raise CostError(f"{lead}refused: the output needs up to "
+                                f"{format_bytes(self.disk)}, more than the free disk space "
+                                f"({format_bytes(free)}); {self.text()}")
+        return self
+
+
+# --------------------------------------------------------------------------------------
+# Progress
+# --------------------------------------------------------------------------------------
+
+
+def progress_enabled(flag: bool = True, stream=None) -> bool:
+    """Progress bars: only when `flag` and the stream (stderr) is a terminal."""
+    s = sys.stderr if stream is None else stream
+    try:
+        return bool(flag) and s.isatty()
+    except (AttributeError, ValueError):
+        return False
