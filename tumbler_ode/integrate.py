@@ -50,10 +50,10 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 from jax import lax
 
 from . import model
+from ._root_finder import SafeguardedNewton
 from .model import from_plane, to_plane
 
 __all__ = [
@@ -73,6 +73,11 @@ __all__ = [
     "MAX_STEPS",
     "MAX_SEGMENTS",
     "CODE_TOO_MANY_SEGMENTS",
+    "CODE_LAYER_TIME",
+    "CODE_BULK_TIME",
+    "CODE_OUTSIDE",
+    "CODE_WRONG_REGION",
+    "ROOT_FINDERS",
 ]
 
 #: Solvers by name: `(diffrax class, has an error estimate, RHS evaluations per step
@@ -99,9 +104,44 @@ ADAPTIVE_SOLVERS = tuple(k for k, v in _SOLVER_TABLE.items() if v[1])
 #: Solvers without an error estimate: need a fixed step `dt` (any solver accepts one).
 FIXED_STEP_SOLVERS = tuple(k for k, v in _SOLVER_TABLE.items() if not v[1])
 
+#: Order of each adaptive solver's step (for the first step of a segment).
+_ORDER = {"bosh3": 3, "tsit5": 5, "dopri5": 5, "dopri8": 8, "kvaerno5": 5}
+
 #: Root-finder tolerance (in time) of the event location.
 ROOT_RTOL = 1e-14
 ROOT_ATOL = 1e-14
+#: Root finders of the event location (`tumbler_ode._root_finder.SafeguardedNewton`):
+#: Newton safeguarded by bisection, or bisection alone; both bracketed, both return a code
+#: instead of raising.
+ROOT_FINDERS = ("newton", "bisection")
+
+#: Invariant checks at every segment end (see "Never silent" in the module docstring).
+#: With `tol = max(rtol, atol)` (1e-2 for fixed-step solvers):
+#: a full layer passage must last `eps*pi` within a relative `t_margin`, any other layer
+#: segment at most `(1 + t_margin) eps*pi`, any bulk arc at most `(1 + t_margin) pi`, with
+#: `t_margin = clip(DURATION_FACTOR * sqrt(tol), DURATION_MIN, DURATION_MAX)`; the point
+#: must stay in the ball within `d_tol = min(DOMAIN_FACTOR * tol, DOMAIN_MAX) + DOMAIN_TOL`
+#: and below the free surface within `y_tol = min(SURFACE_FACTOR * sqrt(tol), DOMAIN_MAX)
+#: + DOMAIN_TOL`, and a segment that ends without a crossing must end in its own region
+#: within `d_tol` (scaled coordinates).
+#:
+#: Why square roots: at the wall corners the boundary function `y + eps sqrt(L^2 - u^2)`
+#: has an infinite slope in `u`, so a position error `e` of a solve becomes an error of up
+#: to `~sqrt(e)` in the time and place of a crossing there (near-wall orbits, grazing
+#: orbits, the wall circle). Measured (Tsit5, eps 0.5...0.01, 512 points per category and
+#: tolerance): layer-passage deviations up to ~10 sqrt(tol) (grazing orbits), located
+#: entries up to ~0.2 sqrt(tol) above the free surface; position errors are `O(tol)` in
+#: the radius. The factors leave >= 10x headroom above the measured values; a missed
+#: crossing or a stall changes a duration by O(1).
+DURATION_FACTOR = 100.0
+#: How far inside the layer's entry corner a layer segment starts (scaled coordinates;
+#: see `rotate_plane_unchecked`).
+ENTRY_NUDGE = 4.0 * float(np.finfo(np.float64).eps)
+DURATION_MIN = 1e-7
+DURATION_MAX = 0.05
+DOMAIN_FACTOR = 1e3
+DOMAIN_MAX = 1e-2
+SURFACE_FACTOR = 10.0
 
 #: Crossing-point modes (see `rotate_with_stats`).
 LOCATE_MODES = ("resolve", "interpolate")
@@ -117,6 +157,10 @@ MAX_SEGMENTS = 10_000
 _N_DIFFRAX = len(diffrax.RESULTS._index_to_message)
 _EVENT_CODE = diffrax.RESULTS._name_to_item["event_occurred"]._value
 CODE_TOO_MANY_SEGMENTS = 100
+CODE_LAYER_TIME = 101
+CODE_BULK_TIME = 102
+CODE_OUTSIDE = 103
+CODE_WRONG_REGION = 104
 
 #: Message for each result code of `IntegrationResult.result`.
 RESULT_MESSAGES = {0: "successful"}
@@ -129,6 +173,14 @@ RESULT_MESSAGES.update(
 )
 RESULT_MESSAGES[CODE_TOO_MANY_SEGMENTS] = (
     "more region segments than max_segments or than the bound 2*ceil(theta/(eps*pi)) + 4"
+)
+RESULT_MESSAGES[CODE_LAYER_TIME] = (
+    "a layer passage did not last eps*pi (a crossing was missed, or the solve stalled)"
+)
+RESULT_MESSAGES[CODE_BULK_TIME] = "a bulk arc lasted longer than pi (a crossing was missed)"
+RESULT_MESSAGES[CODE_OUTSIDE] = "the point left the half ball or rose above the free surface"
+RESULT_MESSAGES[CODE_WRONG_REGION] = (
+    "a segment ended outside the region it was integrated in (a crossing was missed)"
 )
 
 
@@ -143,7 +195,10 @@ class IntegrationResult(NamedTuple):
     - `nfev`: right-hand-side evaluations (-1 for Kvaerno5: not reported by diffrax);
     - `crossings`: located layer/bulk boundary crossings (0 with `events=False`);
     - `segments`: region segments integrated (1 per rotation with `events=False`);
-    - `crossing_residual`: the largest `|y + delta|` at a located crossing (0 if none).
+    - `crossing_residual`: the largest `|y + delta|` at a located crossing (0 if none);
+    - `passage_error`: the largest relative deviation `|duration / (eps*pi) - 1|` of a
+      full layer passage (entered and left by located crossings) from the model's
+      `eps*pi` (0 if none): the invariant "time in the layer", measured.
     """
 
     points: np.ndarray
@@ -155,6 +210,7 @@ class IntegrationResult(NamedTuple):
     crossings: np.ndarray
     segments: np.ndarray
     crossing_residual: np.ndarray
+    passage_error: np.ndarray
 
     def messages(self) -> list[str]:
         """One line per failed point: `"point i: message"`."""
@@ -191,31 +247,39 @@ def evaluations_per_step(solver: str) -> tuple[int, int] | None:
 
 
 def _forced_field(t, s, args):
-    w, eps, layer = args
-    du, dy, _ = model.velocity_plane(s[0], s[1], w, eps, layer)
+    # scaled plane coordinates (U, Y) = (u, y)/L: the cross-section flow is the same for
+    # every L, so the field is the model's at L = 1 (w = 0), continued past the wall
+    eps, layer = args
+    du, dy, _ = model.velocity_plane(s[0], s[1], 0.0, eps, layer, continued=True)
     return jnp.stack([du, dy])
 
 
 def _plain_field(t, s, args):
-    w, eps, _ = args
-    du, dy, _ = model.velocity_plane(s[0], s[1], w, eps)
+    eps, _ = args
+    du, dy, _ = model.velocity_plane(s[0], s[1], 0.0, eps)
     return jnp.stack([du, dy])
 
 
+#: The smallest normal float64: the layer's exit condition is `TINY - g`, so that it turns
+#: positive where `g <= 0`, on the boundary included (points on `y = -delta`, and the wall
+#: corners where `delta = 0`, belong to the bulk). With `-g` a layer solve that reached a
+#: corner exactly (`g = 0`) never fired its exit and stood still there.
+_TINY = float(np.finfo(np.float64).tiny)
+
+
 def _event_condition(t, y, args, **kwargs):
-    # g = y + delta rises through 0 from bulk into layer, falls from layer into bulk;
-    # the sign flip makes every crossing an up-crossing (direction=True).
-    w, eps, layer = args
-    g = y[1] + model.delta_plane(y[0], w, eps)
-    return jnp.where(layer, -g, g)
+    # g = y + delta (signed past the wall) rises through 0 from bulk into layer, falls to
+    # 0 from layer into bulk; each condition is written so that its crossing is an
+    # up-crossing (direction=True), so a restart on the boundary cannot fire at once.
+    eps, layer = args
+    g = model.boundary_plane(y[0], y[1], 0.0, eps)
+    return jnp.where(layer, _TINY - g, g)
 
 
 def _root_finder(name: str):
-    if name == "newton":
-        return optx.Newton(rtol=ROOT_RTOL, atol=ROOT_ATOL)
-    if name == "bisection":
-        return optx.Bisection(rtol=ROOT_RTOL, atol=ROOT_ATOL)
-    raise ValueError(f"unknown root finder {name!r}: expected 'newton' or 'bisection'")
+    if name not in ROOT_FINDERS:
+        raise ValueError(f"unknown root finder {name!r}: expected one of {ROOT_FINDERS}")
+    return SafeguardedNewton(rtol=ROOT_RTOL, atol=ROOT_ATOL, newton=name == "newton")
 
 
 def rotate_plane_unchecked(
@@ -227,73 +291,108 @@ def rotate_plane_unchecked(
 
     No input checks; jit/vmap-friendly. `eps, theta, rtol, atol, dt, max_segments` may be
     traced; `solver, adaptive, events, max_steps, root_finder, locate` are static. With
-    `adaptive=True` the PID controller uses `rtol, atol` (`dt` ignored; the initial step is
-    chosen by diffrax); with `adaptive=False` the step is the constant `dt`.
+    `adaptive=True` the PID controller uses `rtol, atol` (`dt` ignored); with
+    `adaptive=False` the step is the constant `dt`. The solve runs in the scaled plane
+    coordinates `(u, y)/L`, in which every cross-section has the same flow, so `rtol` and
+    `atol` are relative to the cross-section's half-length `L` (a point near a pole is
+    integrated as accurately, relative to its orbit, as one at the equator).
 
     **Returns:** a dict of scalars: `u, y, result, accepted, rejected, nfev, crossings,
     segments, residual`.
     """
     cls, _, per_step, per_start = _SOLVER_TABLE[solver]
     solv = cls()
+    f64 = jnp.float64
+    theta = jnp.asarray(theta, f64)
+    eps = jnp.asarray(eps, f64)
+    rtol = jnp.asarray(rtol, f64)
+    atol = jnp.asarray(atol, f64)
     if adaptive:
         ctrl = diffrax.PIDController(rtol=rtol, atol=atol)
-        dt0 = None
     else:
         ctrl = diffrax.ConstantStepSize()
-        dt0 = dt
     term = diffrax.ODETerm(_forced_field if events else _plain_field)
     event = (
         diffrax.Event(_event_condition, root_finder=_root_finder(root_finder), direction=True)
         if events
         else None
     )
-    f64 = jnp.float64
-    theta = jnp.asarray(theta, f64)
+    t_layer = eps * jnp.pi
+    # invariant checks (module docstring, "Never silent"): stated tolerances
+    tol = jnp.maximum(rtol, atol) if adaptive else jnp.asarray(1e-2, f64)
+    t_margin = jnp.clip(DURATION_FACTOR * jnp.sqrt(tol), DURATION_MIN, DURATION_MAX)
+    d_tol = jnp.minimum(DOMAIN_FACTOR * tol, DOMAIN_MAX) + model.DOMAIN_TOL
+    y_tol = jnp.minimum(SURFACE_FACTOR * jnp.sqrt(tol), DOMAIN_MAX) + model.DOMAIN_TOL
 
-    def solve(t, s, layer, t_end, with_event):
+    L = jnp.sqrt(model.half_length_sq(w))
+    L_safe = jnp.where(L > 0, L, 1.0)
+
+    def gap(s):
+        return model.boundary_plane(s[0], s[1], 0.0, eps)
+
+    def solve(t, s, layer, t_end, with_event, dt0):
         # The field is autonomous: each segment is solved in time relative to its start,
         # [0, t_end - t], so event times stay O(orbit period) however large theta is (in
         # absolute time the event root-find could not meet its 1e-14 tolerance once
         # t ~ 100 orbits). `ts` is shifted back to absolute time.
         sol = diffrax.diffeqsolve(
             term, solv, t0=jnp.zeros((), f64), t1=t_end - t, dt0=dt0, y0=s,
-            args=(w, eps, layer), stepsize_controller=ctrl,
+            args=(eps, layer), stepsize_controller=ctrl,
             event=event if with_event else None, max_steps=max_steps, throw=False,
             adjoint=diffrax.ForwardMode(), saveat=diffrax.SaveAt(t1=True),
         )
         return eqx.tree_at(lambda r: r.ts, sol, sol.ts + t)
 
-    def boundary_gap(s):
-        return s[1] + model.delta_plane(s[0], w, eps)
-
     def onto_boundary(t, s, layer):
-        # One Newton step in time along the flow of the current region:
+        # One Newton step in time along the flow of the current region, twice:
         # dt = -g / (grad g . f), s += f dt. Moves the point onto y = -delta with an error
         # O(dt^2) (dt is the event-time error, ~ the dense-output error).
         for _ in range(2):
-            f = _forced_field(t, s, (w, eps, layer))
-            g, gdot = jax.jvp(boundary_gap, (s,), (f,))
-            dt_fix = jnp.where(gdot != 0, -g / jnp.where(gdot != 0, gdot, 1.0), 0.0)
+            f = _forced_field(t, s, (eps, layer))
+            g, gdot = jax.jvp(gap, (s,), (f,))
+            ok = jnp.isfinite(gdot) & (gdot != 0)
+            dt_fix = jnp.where(ok, -g / jnp.where(ok, gdot, 1.0), 0.0)
             t, s = t + dt_fix, s + f * dt_fix
         return t, s
 
     zero_i = jnp.zeros((), jnp.int64)
-    s0 = jnp.stack([u, y]).astype(f64)
-    layer0 = model.in_layer_plane(u, y, w, eps)
+    # (a pole, L = 0, is a fixed point: a harmless bulk point rides along, and the result
+    # is L * (U, Y) = 0)
+    s0 = jnp.where(L > 0, jnp.stack([u / L_safe, y / L_safe]),
+                   jnp.stack([jnp.zeros((), f64), -0.5 * (1.0 + eps)]))
+    s0 = s0.astype(f64)
+    # The region is decided in the coordinates that are integrated (the scaled ones), so
+    # that the boundary rule holds there: a point that rounding puts a hair inside the
+    # layer in physical coordinates but on the boundary in scaled ones (the wall corners)
+    # starts in the bulk, and vice versa. Either way the two differ by a rounding error
+    # of the start point.
+    g0 = gap(s0)
+    layer0 = g0 > 0
     if events:
         # A point exactly on the boundary belongs to the bulk; where the bulk flow carries
-        # it into the layer (the layer entry, u < 0) it starts in the layer, with one
-        # crossing at t = 0 (diffrax does not fire an event whose condition starts at 0).
-        _, gdot_bulk = jax.jvp(boundary_gap, (s0,), (_forced_field(0.0, s0, (w, eps, False)),))
-        enters = ~layer0 & (boundary_gap(s0) == 0) & (gdot_bulk > 0) & (theta > 0)
+        # it into the layer (the layer entry, u < 0) it starts in the layer (a crossing at
+        # t = 0, not counted: crossings are counted over (0, theta]).
+        _, gdot_bulk = jax.jvp(gap, (s0,), (_forced_field(0.0, s0, (eps, False)),))
+        on_boundary = g0 == 0
+        enters = ~layer0 & on_boundary & (gdot_bulk > 0) & (theta > 0)
         layer0 = layer0 | enters
-        crossings0 = enters.astype(jnp.int64)
     else:
-        crossings0 = zero_i
+        enters = jnp.zeros((), bool)
+    # First step of a region's first segment: a fraction of the region's time scale
+    # (eps in the layer, 1 in the bulk) scaled by tol^(1/(order+1)); later segments start
+    # with the mean step of that region's previous segment (orbits repeat, so the last
+    # passage through a region is the best guess for the next).
+    order = _ORDER.get(solver, 1)
+    if adaptive:
+        h0 = 0.3 * (rtol ** (1.0 / (order + 1)))
+        dt_first = jnp.stack([h0, h0 * eps])  # [bulk, layer]
+    else:
+        dt_first = jnp.stack([dt, dt])
     init = dict(
-        t=jnp.zeros((), f64), s=s0, layer=layer0, result=zero_i, accepted=zero_i,
-        rejected=zero_i, crossings=crossings0, segments=zero_i, extra_starts=zero_i,
-        extra_evals=zero_i, residual=jnp.zeros((), f64),
+        t=jnp.zeros((), f64), s=s0, layer=layer0, entered=enters, result=zero_i,
+        accepted=zero_i, rejected=zero_i, crossings=zero_i, segments=zero_i,
+        extra_starts=zero_i, extra_evals=zero_i, residual=jnp.zeros((), f64),
+        dt_region=dt_first, passage=jnp.zeros((), f64),
     )
 
     # Every orbit spends eps*pi in the layer, so its period is >= eps*pi and a rotation by
@@ -312,7 +411,31 @@ def rotate_plane_unchecked(
                 sol.stats["num_rejected_steps"].astype(jnp.int64))
 
     def body(c):
-        sol = solve(c["t"], c["s"], c["layer"], theta, events)
+        region = c["layer"].astype(jnp.int64)
+        dt0 = c["dt_region"][region] if events else dt_first[0]
+        if events:
+            # The layer's entry corner (-L, 0) (where the wall circle enters the layer) is
+            # a zero of the layer field, which is not Lipschitz there: u' = sqrt(L^2-u^2)/eps
+            # on y = 0 has the solution that stays as well as the one that moves on. The
+            # model's orbit moves on along y = 0 (the streamline r = L). A layer segment
+            # that starts within ENTRY_NUDGE of the corner starts ENTRY_NUDGE inside it,
+            # on the same streamline (every point of y = 0 has r = L): a phase shift of
+            # eps*sqrt(2*ENTRY_NUDGE) ~ 4e-8 eps, far below the wall circle's own
+            # sqrt(rtol) conditioning.
+            # An entry located at the corner can also lie a hair above the free surface:
+            # there the boundary function is square-root conditioned, so a position error
+            # e of the bulk solve moves the located crossing by up to eps*sqrt(2e) along
+            # the wall, to y > 0. A layer segment starts on or below the free surface
+            # (y -> min(y, 0): the projection onto the domain, which moves the point
+            # towards the exact entry (-r, -delta(r)) of its near-wall orbit); above it the
+            # layer field has y' = u y / delta > 0 / ~0 and would throw it down.
+            su = jnp.where(c["layer"], jnp.maximum(c["s"][0], -1.0 + ENTRY_NUDGE), c["s"][0])
+            sy = jnp.where(c["layer"], jnp.minimum(c["s"][1], 0.0), c["s"][1])
+            s_start = jnp.stack([su, sy])
+        else:
+            s_start = c["s"]
+        c = dict(c, s=s_start)
+        sol = solve(c["t"], c["s"], c["layer"], theta, events, dt0)
         code = sol.result._value.astype(jnp.int64)
         hit = code == _EVENT_CODE
         ok = (code == 0) | hit
@@ -324,7 +447,7 @@ def rotate_plane_unchecked(
             # Re-integrate the segment up to the located time (no dense output), then
             # step onto the boundary: the crossing point gets the solver's step accuracy.
             t_stop = jnp.where(hit, t1, c["t"])
-            sol2 = solve(c["t"], c["s"], c["layer"], t_stop, False)
+            sol2 = solve(c["t"], c["s"], c["layer"], t_stop, False, dt0)
             code2 = sol2.result._value.astype(jnp.int64)
             acc2, rej2 = steps(sol2)
             t_fix, s_fix = onto_boundary(t_stop, sol2.ys[-1], c["layer"])
@@ -335,18 +458,49 @@ def rotate_plane_unchecked(
             extra_evals = extra_evals + 2 * hit.astype(jnp.int64)
             ok = ok & (code2 == 0)
             code = jnp.where(code2 != 0, code2, code)
-        g = boundary_gap(s1)
+        g = gap(s1)
         segments = c["segments"] + 1
         result = jnp.where(ok, 0, code)
         result = jnp.where(
             ok & hit & (segments >= seg_cap) & (t1 < theta), CODE_TOO_MANY_SEGMENTS, result
         )
+        # --- invariants the model gives for free, checked at every segment end ---
+        dur = t1 - c["t"]
+        layer = c["layer"]
+        full_passage = layer & c["entered"] & hit
+        layer_bad = jnp.where(
+            full_passage,
+            jnp.abs(dur - t_layer) > t_margin * t_layer,
+            dur > (1.0 + t_margin) * t_layer,
+        )
+        bulk_bad = dur > (1.0 + t_margin) * jnp.pi
+        time_bad = events & jnp.where(layer, layer_bad, bulk_bad)
+        outside = (s1[0] * s1[0] + s1[1] * s1[1] > (1.0 + d_tol) ** 2) | (s1[1] > y_tol)
+        outside = outside | ~jnp.all(jnp.isfinite(s1))
+        wrong_region = events & ~hit & jnp.where(layer, g < -d_tol, g > d_tol)
+        for bad, code_bad in ((wrong_region, CODE_WRONG_REGION), (outside, CODE_OUTSIDE),
+                              (time_bad & layer, CODE_LAYER_TIME),
+                              (time_bad & ~layer, CODE_BULK_TIME)):
+            result = jnp.where((result == 0) & bad, code_bad, result)
+        if _DEBUG:
+            jax.debug.print("seg layer={} entered={} hit={} t0={} dur={} T={} s0={} s1={} g={} "
+                            "res={} acc={} rej={} code={}", layer, c["entered"], hit, c["t"],
+                            dur, t_layer, c["s"], s1, g, result, acc, rej, code)
+        mean_step = dur / jnp.maximum(acc, 1).astype(f64)
+        dt_region = jnp.where(
+            (acc > 0) & (mean_step > 0), c["dt_region"].at[region].set(mean_step),
+            c["dt_region"],
+        )
         return dict(
-            t=t1, s=s1, layer=jnp.where(hit, ~c["layer"], c["layer"]), result=result,
+            t=t1, s=s1, layer=jnp.where(hit, ~layer, layer), entered=hit, result=result,
             accepted=c["accepted"] + acc, rejected=c["rejected"] + rej,
             crossings=c["crossings"] + hit.astype(jnp.int64), segments=segments,
             extra_starts=extra_starts, extra_evals=extra_evals,
-            residual=jnp.where(hit, jnp.maximum(c["residual"], jnp.abs(g)), c["residual"]),
+            residual=jnp.where(hit, jnp.maximum(c["residual"], jnp.abs(g) * L), c["residual"]),
+            dt_region=dt_region,
+            passage=jnp.where(full_passage,
+                              jnp.maximum(c["passage"], jnp.abs(dur / t_layer - 1.0)),
+                              c["passage"]),
         )
 
     if events:
@@ -363,11 +517,14 @@ def rotate_plane_unchecked(
     ok = out["result"] == 0
     nan = jnp.array(jnp.nan, f64)
     return dict(
-        u=jnp.where(ok, out["s"][0], nan), y=jnp.where(ok, out["s"][1], nan),
+        u=jnp.where(ok, L * out["s"][0], nan), y=jnp.where(ok, L * out["s"][1], nan),
         result=out["result"], accepted=out["accepted"], rejected=out["rejected"], nfev=nfev,
         crossings=out["crossings"], segments=out["segments"], residual=out["residual"],
+        passage=out["passage"],
     )
 
+
+_DEBUG = False
 
 _STATIC = ("solver", "adaptive", "events", "max_steps", "root_finder", "locate")
 
@@ -393,7 +550,7 @@ def _period_batch(pts, eps_z, eps_x, theta_z, theta_x, periods, rtol, atol, dt, 
     zero = np.zeros(n, np.int64)
     st = dict(result=zero.copy(), accepted=zero.copy(), rejected=zero.copy(),
               nfev=zero.copy(), crossings=zero.copy(), segments=zero.copy(),
-              residual=np.zeros(n))
+              residual=np.zeros(n), passage=np.zeros(n))
     p = jnp.asarray(pts)
     for _ in range(periods):
         for axis, eps, theta in (("z", eps_z, theta_z), ("x", eps_x, theta_x)):
@@ -405,6 +562,7 @@ def _period_batch(pts, eps_z, eps_x, theta_z, theta_x, periods, rtol, atol, dt, 
             res = np.asarray(r["result"])
             st["result"] = np.where(st["result"] != 0, st["result"], res)
             st["residual"] = np.maximum(st["residual"], np.asarray(r["residual"]))
+            st["passage"] = np.maximum(st["passage"], np.asarray(r["passage"]))
             for k in ("accepted", "rejected", "nfev", "crossings", "segments"):
                 st[k] = st[k] + np.asarray(r[k])
             p = from_plane(r["u"], r["y"], w, axis)
@@ -503,6 +661,7 @@ def _finish(pts_shape, points, st, raise_on_failure) -> IntegrationResult:
         crossings=np.asarray(st["crossings"]).reshape(lead),
         segments=np.asarray(st["segments"]).reshape(lead),
         crossing_residual=np.asarray(st["residual"]).reshape(lead),
+        passage_error=np.asarray(st["passage"]).reshape(lead),
     )
     if raise_on_failure and not res.success.all():
         msgs = res.messages()

@@ -36,6 +36,8 @@ __all__ = [
     "half_length_sq",
     "delta",
     "delta_plane",
+    "delta_signed_plane",
+    "boundary_plane",
     "in_layer",
     "in_layer_plane",
     "velocity",
@@ -159,6 +161,35 @@ def delta(points, axis: str, eps):
     return delta_plane(u, w, eps)
 
 
+def delta_signed_plane(u, w, eps):
+    """The layer depth continued past the wall with a signed square root:
+    `eps * sign(a) * sqrt(|a|)`, `a = L^2 - u^2`.
+
+    Equal to `delta_plane` inside the cross-section (`|u| <= L`) and negative past the wall
+    (`|u| > L`), where `delta_plane` is clamped at 0. Only the integrators use it, and only
+    for where a solver step or stage lands past the wall: there the boundary function
+    `boundary_plane = y + delta_signed_plane` is negative for every `y <= 0`, so a layer
+    step that overshoots the wall ends the layer passage instead of standing still at
+    `delta = 0` (see `velocity_plane(..., continued=True)`). It is monotone in `u` on each
+    side of the axis and the boundary function is monotone (linear) in `y`: there is no
+    second zero that a step could jump over.
+    """
+    xp, _ = _namespace(u, w, eps)
+    a = half_length_sq(w) - u * u
+    return eps * xp.sign(a) * xp.sqrt(xp.abs(a))
+
+
+def boundary_plane(u, y, w, eps):
+    """The boundary function `g = y + delta_signed_plane(u, w, eps)` of the flowing layer.
+
+    `g > 0` in the flowing layer, `g <= 0` in the bulk (points with `g = 0`, on the
+    boundary `y = -delta`, belong to the bulk; so do the wall corners `(+-L, 0)`, where
+    `delta = 0`), and `g < 0` past the wall for `y <= 0`. The event-located integrators
+    stop each region's solve where `g` changes sign.
+    """
+    return y + delta_signed_plane(u, w, eps)
+
+
 def in_layer_plane(u, y, w, eps):
     """Region test in plane coordinates: `True` in the flowing layer `y > -delta`."""
     return y > -delta_plane(u, w, eps)
@@ -176,7 +207,7 @@ def in_layer(points, axis: str, eps):
 # --------------------------------------------------------------------------------------
 
 
-def velocity_plane(u, y, w, eps, layer=None):
+def velocity_plane(u, y, w, eps, layer=None, continued=False):
     """Piecewise velocity field of one rotation in plane coordinates.
 
     Bulk (solid-body rotation, clockwise): `u' = y`, `y' = -u`.
@@ -189,13 +220,24 @@ def velocity_plane(u, y, w, eps, layer=None):
     - `layer`: optional boolean array forcing the region (`True`: layer formula, `False`:
       bulk formula) whatever the position. The event-located integrator uses it to
       integrate one region at a time; `None` applies the region test.
+    - `continued`: if `True`, the layer formula past the wall (`|u| > L`) uses
+      `|delta_signed_plane|` in place of `delta` (inside the wall nothing changes). With
+      it the boundary function falls at the same rate on both sides of the wall,
+      `d/dt (y + delta_signed) = -u`, so an integrator step that overshoots the wall
+      corner keeps `g` falling and leaves the layer; with the clamped `delta = 0` the
+      layer field there is `(y/eps^2, 0)`, which stands still on the free surface.
 
     **Returns:** the tuple `(du, dy, dw)`.
     """
     xp, _ = _namespace(u, y, w, eps)
-    d = delta_plane(u, w, eps)
-    if layer is None:
-        layer = y > -d
+    if continued:
+        d = xp.abs(delta_signed_plane(u, w, eps))
+        if layer is None:
+            layer = y > -delta_plane(u, w, eps)
+    else:
+        d = delta_plane(u, w, eps)
+        if layer is None:
+            layer = y > -d
     d_safe = xp.where(d > 0, d, 1.0)
     du_layer = (d + y) / (eps * eps)
     dy_layer = xp.where(d > 0, u * y / d_safe, 0.0)
