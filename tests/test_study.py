@@ -9,6 +9,7 @@ the store must be the same bit for bit whatever executes it, a cell must equal
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -271,3 +272,107 @@ def test_integrated_method_matches_exact(method, opts, tmp_path):
     np.testing.assert_allclose(b["I"].values, a["I"].values, rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(b["left_out"].values, a["left_out"].values)
     assert store.read_store_params(tmp_path / "it.zarr")["solver_opts"] == opts
+
+
+# --------------------------------------------------------------------------------------
+# Issue 13: local listeners, dry run, estimates, worker counts, lost workers
+# --------------------------------------------------------------------------------------
+
+
+def _listening(pids):
+    psutil = pytest.importorskip("psutil")
+    addrs = []
+    for pid in pids:
+        try:
+            for con in psutil.Process(pid).net_connections(kind="inet"):
+                if con.status == psutil.CONN_LISTEN:
+                    addrs.append((pid, con.laddr.ip, con.laddr.port))
+        except psutil.NoSuchProcess:
+            pass
+    return addrs
+
+
+def test_local_cluster_listens_on_loopback_only(params, tmp_path):
+    """Scheduler, nannies, workers and the dashboard of the default LocalCluster listen on
+    127.0.0.1 only (checked on the sockets of the cluster's processes)."""
+    psutil = pytest.importorskip("psutil")
+    from dask.distributed import Client
+
+    before = {p.pid for p in psutil.Process().children(recursive=True)}
+    cluster = study._local_cluster(1, 1)
+    try:
+        c = Client(cluster)
+        assert c.dashboard_link.startswith("http://127.0.0.1:")
+        kids = {p.pid for p in psutil.Process().children(recursive=True)} - before
+        addrs = _listening([os.getpid(), *kids])
+        dash = int(c.dashboard_link.split(":")[2].split("/")[0])
+        assert any(port == dash for _, _, port in addrs)  # the dashboard is among them
+        assert len({pid for pid, _, _ in addrs}) >= 2  # scheduler (here) and the worker
+        assert all(ip == "127.0.0.1" for _, ip, _ in addrs), addrs
+        c.close()
+    finally:
+        cluster.close()
+    lines = []
+    s = study.run_study(tmp_path / "l.zarr", params, n_workers=1, progress=False,
+                        log=lines.append)
+    assert s.workers == 1 and not s.in_process
+    assert any(ln.startswith("dask dashboard: http://127.0.0.1:") for ln in lines)
+
+
+def test_dry_run_estimate_and_in_process_count(params, tmp_path, capsys):
+    path = tmp_path / "dry.zarr"
+    args = ["study", str(path), "--eps", "0.15,0.05", "--theta-z", "5,30", "--theta-x",
+            "30,55", "--shells", "2", "--periods", "5", "--N", "4", "--M", "3", "--dry-run"]
+    assert cli.main(args) == 0
+    out = capsys.readouterr().out
+    assert "new store" in out and "16 in 8 tasks; 0 done, 16 to run" in out
+    assert "estimate: 2.3e+04 maps" in out and not path.exists()
+    s = study.run_study(path, params, scheduler="none", progress=False, max_runs=4)
+    assert s.in_process and s.workers == 1 and s.workers_used == 1
+    assert "in process (1 worker: this process)" in s.text() and "0 worker" not in s.text()
+    assert cli.main(args) == 0
+    assert "existing store (resumed)" in capsys.readouterr().out
+    assert cli.main([*args[:-1], "--periods", "6", "--dry-run"]) == 2  # other parameters
+    assert "other parameters" in capsys.readouterr().err
+
+
+def test_lost_worker_is_reported_and_the_store_is_identical(tmp_path):
+    """A worker killed (SIGKILL) while it runs a task: its tasks are rescheduled, the loss
+    is reported (warn), and the store equals the in-process one bit for bit."""
+    from dask.distributed import Client
+
+    kw = dict(eps=[0.15, 0.05], theta_z_deg=[5, 30], theta_x_deg=[30, 55], n_shells=2,
+              periods=100, N=14, M=6)
+    p = study.study_params(**kw)
+    ref = study.run_study(tmp_path / "ref.zarr", p, scheduler="none", progress=False)
+    assert ref.complete
+    cluster = study._local_cluster(2, 1)
+    c = Client(cluster)
+    warned = []
+    try:
+        pids = c.run(os.getpid)
+        victim = sorted(pids.values())[0]
+        killed = []
+
+        def log(line):
+            if "warmed" in line and not killed:
+                import threading
+
+                def kill():
+                    while not c.processing().get(next(w for w, pid in pids.items()
+                                                      if pid == victim)):
+                        time.sleep(0.01)
+                    os.kill(victim, signal.SIGKILL)
+                    killed.append(victim)
+
+                threading.Thread(target=kill, daemon=True).start()
+
+        s = study.run_study(tmp_path / "lost.zarr", p, client=c, progress=False, log=log,
+                            warn=warned.append)
+    finally:
+        c.close()
+        cluster.close()
+    assert killed and s.complete and s.lost_workers == 1
+    assert len(warned) == 1 and warned[0].startswith("lost worker tcp://127.0.0.1:")
+    assert re.search(r": [1-9]\d* task\(s\) rescheduled on the other workers: \(eps ", warned[0])
+    xr.testing.assert_identical(_science(tmp_path / "lost.zarr"), _science(tmp_path / "ref.zarr"))
