@@ -189,6 +189,8 @@ def version() -> None:
 
 #: `map` computes in blocks whose trajectory buffer stays below this many bytes.
 MAP_BLOCK_BYTES = 64 * 2**20
+#: Seconds per period of `map`'s scan whatever the number of points (measured, one point).
+MAP_PERIOD_S = 2.5e-6
 
 
 @app.command("map")
@@ -215,9 +217,11 @@ def map_points(
     n = len(pts)
     block = int(max(1, min(periods, MAP_BLOCK_BYTES // (24 * n))))
     rows = n * (periods // every + 1 + (periods % every != 0))
+    # time: the batched rate, plus the scan's cost per period (2.5 us, measured: 1e7 periods
+    # of one point in 25 s) and per printed row (~3 us)
     _show_estimate(guard.Estimate(maps=2.0 * periods * n, memory=2 * (block + 1) * n * 24,
-                                  extra_s=rows * 3e-6, what=f"blocks of {block} periods"),
-                   "--periods")
+                                  extra_s=rows * 3e-6 + periods * MAP_PERIOD_S,
+                                  what=f"blocks of {block} periods"), "--periods")
     from . import exact
 
     typer.echo(
