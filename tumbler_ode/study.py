@@ -421,7 +421,9 @@ def estimate_study(params: StudyParams, workers: int = 1, runs_done: int = 0):
     return guard.Estimate(maps=float(todo) * params.maps_per_run, memory=mem,
                           method=params.method if params.method in ("exact", "diffrax",
                                                                      "scipy") else "exact",
-                          disk=disk, workers=w if params.method == "exact" else 1,
+                          # the stated rate is the whole machine's (2 workers or 2 XLA
+                          # threads: bench_study), not a worker's
+                          disk=disk, workers=1,
                           what=f"{w + 1} task(s) of {params.shape[3]} shells x "
                                f"{params.N**2 * params.M**2} tracers, {params.periods + 1} "
                                "samples of I(n)")
