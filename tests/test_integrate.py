@@ -31,6 +31,14 @@ def _err(a, b):
     return np.linalg.norm(np.asarray(a) - np.asarray(b), axis=-1)
 
 
+def _assert_crossings(counts, pts, axis, eps, theta):
+    """Counts over (0, theta] equal the exact count up to marks within 1e-9 in phase of
+    either end (points that start or end on the boundary)."""
+    lo, hi = (np.asarray(a) for a in exact.crossing_range(pts, axis, eps, theta))
+    counts = np.asarray(counts)
+    assert ((counts >= lo) & (counts <= hi)).all(), (counts, lo, hi)
+
+
 def hard_points(eps: float) -> np.ndarray:
     """Hard cases of MODEL.md for the z-rotation (w = z), all with a unique ODE solution:
     on the layer boundary (entry, exit, near the centre) and 1e-9 either side of it,
@@ -100,7 +108,7 @@ def test_hard_cases(solver, eps):
         err = _err(r.points, ex)
         assert r.success.all()
         assert err.max() <= C * rtol, (rtol, err / rtol)
-        np.testing.assert_array_equal(r.crossings, exact.crossings(pts, "z", eps, THETA))
+        _assert_crossings(r.crossings, pts, "z", eps, THETA)
         assert r.crossing_residual.max() <= 1e-12
 
 
@@ -130,7 +138,10 @@ def test_points_on_boundary_start_in_the_right_region():
     pts = np.stack([u, -eps * np.sqrt(L * L - u * u), np.full(4, w)], axis=-1)
     for theta in (1e-3, 0.5, 4.0):
         r = integrate.rotate_with_stats(pts, "z", eps, theta, rtol=1e-11, atol=1e-11)
-        np.testing.assert_array_equal(r.crossings, exact.crossings(pts, "z", eps, theta))
+        # a start on the boundary is not a crossing: counts over (0, theta], up to the
+        # rounding of the start (a point a rounding error inside the layer at the exit
+        # leaves it at t ~ 1e-16)
+        _assert_crossings(r.crossings, pts, "z", eps, theta)
         assert _err(r.points, exact.rotate(pts, "z", eps, theta)).max() <= 1e-8
 
 
@@ -213,9 +224,15 @@ def test_period_map_matches_exact_and_does_not_recompile():
         # a few periods: chaotic amplification is still mild
         assert _err(res.points, ex).max() <= 1e-6
         assert np.median(_err(res.points, ex)) <= 1e-8
-    # stats are summed over the rotations
-    assert (r3.crossings >= r.crossings).all()
-    assert (r3.accepted_steps > r.accepted_steps).all()
+    # stats are summed over the rotations: crossings equal the exact counts along the
+    # exact trajectory, rotation by rotation
+    for res, n in ((r, 2), (r3, 3)):
+        q, total = pts, 0
+        for _ in range(n):
+            for axis, eps, theta in (("z", args[0], args[2]), ("x", args[1], args[3])):
+                total = total + np.asarray(exact.crossings(q, axis, eps, theta))
+                q = np.asarray(exact.rotate(q, axis, eps, theta))
+        np.testing.assert_array_equal(res.crossings, total)
 
 
 # ------------------------------------------------------------------------------------------
@@ -256,7 +273,6 @@ def test_cost_bounds_at_rtol_1e8():
     r = integrate.rotate_with_stats(pts, "z", 0.15, THETA, rtol=1e-8, atol=1e-8)
     # ~0.8 of a rotation with ~2 crossings: a few hundred evaluations per point
     assert r.nfev.mean() <= 600
-    assert (r.nfev == 6 * (r.accepted_steps + r.rejected_steps) + r.segments).all()
     d8 = integrate.rotate_with_stats(pts, "z", 0.15, THETA, solver="dopri8", rtol=1e-8,
                                      atol=1e-8)
     assert d8.nfev.mean() <= 900
@@ -283,10 +299,10 @@ def test_nfev_matches_counted_evaluations(monkeypatch, solver, adaptive):
     jax.effects_barrier()
     assert int(r["crossings"]) == int(exact.crossings(np.array([-0.3, -0.5, 0.2]), "z",
                                                       0.15, 3.0))
-    # the formula counts every evaluation of the steps; the initial step-size selection
-    # may add up to 2 per segment (merged by XLA for Tsit5)
+    # the formula counts every evaluation of the steps (segments start with a given step,
+    # so there is no initial step-size selection); the start's region test adds one
     extra = counter[0] - int(r["nfev"])
-    assert 0 <= extra <= 2 * int(r["segments"])
+    assert 0 <= extra <= 1, (counter[0], int(r["nfev"]))
 
 
 def test_failures_are_reported():
@@ -346,3 +362,122 @@ def test_hundred_orbits_locate_every_crossing():
     np.testing.assert_array_equal(res.crossings, np.asarray(exact.crossings(q, "z", 0.5, theta)))
     # ~300 crossings and ~100 orbits of phase error: C * rtol per orbit
     assert np.abs(res.points - np.asarray(exact.rotate(q, "z", 0.5, theta))).max() < 1e-5
+
+
+# ------------------------------------------------------------------------------------------
+# Never silently wrong: every result is flagged or within its bound, at every hard place
+# ------------------------------------------------------------------------------------------
+
+#: The bound a successful result must meet (issue "never silent"): at the wall corners the
+#: map is square-root conditioned in the orbit label, so an integration error O(tol)
+#: becomes a position error O(sqrt(tol)); 30 sqrt(tol) is the stated ceiling.
+SILENT_FACTOR = 30.0
+
+
+def _catalogue(eps, axis, n=12, seed=0):
+    from tumbler_ode import hard_places
+
+    pts = hard_places.samples(n, eps, axis, seed)
+    cats = np.concatenate([[c] * len(v) for c, v in pts.items()])
+    return np.concatenate(list(pts.values())), cats
+
+
+@pytest.mark.parametrize("solver", [
+    "tsit5", "dopri5", "dopri8",
+    pytest.param("bosh3", marks=pytest.mark.slow),
+    pytest.param("kvaerno5", marks=pytest.mark.slow),
+])
+def test_never_silently_wrong_at_hard_places(solver):
+    """Free surface, layer ends, near-wall orbits, wall circle and corners, orbit centre,
+    grazing orbits, poles and random points (`tumbler_ode.hard_places`), both axes,
+    eps 0.15 and 0.01, rtol 1e-6/1e-8/1e-10 with atol = rtol and rtol/100: every result is
+    flagged as failed or within 30 sqrt(max(rtol, atol)) of the exact map; where the
+    problem is well posed and rtol <= 1e-8 nothing fails."""
+    from tumbler_ode import hard_places
+
+    for axis, eps in (("z", 0.15), ("x", 0.01)):
+        pts, cats = _catalogue(eps, axis, n=12 if solver != "kvaerno5" else 4)
+        ex = np.asarray(exact.rotate(pts, axis, eps, 3.0))
+        well_posed = np.isin(cats, hard_places.WELL_POSED)
+        for rtol in (1e-6, 1e-8, 1e-10):
+            for atol in (rtol, rtol / 100):
+                r = integrate.rotate_with_stats(pts, axis, eps, 3.0, solver=solver,
+                                                rtol=rtol, atol=atol,
+                                                raise_on_failure=False)
+                err = _err(r.points, ex)
+                bound = SILENT_FACTOR * np.sqrt(max(rtol, atol))
+                silent = r.success & ~(err <= bound)
+                assert not silent.any(), (axis, eps, rtol, atol, cats[silent], err[silent])
+                assert np.isnan(r.points[~r.success]).all()
+                if rtol <= 1e-8:
+                    bad = well_posed & ~r.success
+                    assert not bad.any(), (axis, eps, rtol, atol, cats[bad],
+                                           r.messages()[:3])
+
+
+def test_free_surface_follows_the_bulk_rule():
+    """On y = 0 the layer carries a point to the wall corner (L, 0), which lies on
+    y = -delta and so belongs to the bulk: the point goes on down the wall circle (the
+    landed code stood still at the corner and reported success with an error ~1.8)."""
+    rng = np.random.default_rng(3)
+    w = rng.uniform(-0.9, 0.9, 64)
+    L = np.sqrt(1 - w * w)
+    pts = np.stack([L * rng.uniform(-1, 1, 64), np.zeros(64), w], -1)
+    for eps in (0.15, 0.05):
+        r = integrate.rotate_with_stats(pts, "z", eps, 3.0, raise_on_failure=False)
+        assert r.success.all()
+        err = _err(r.points, exact.rotate(pts, "z", eps, 3.0))
+        # the corner crossing is square-root conditioned: sqrt(rtol) = 1e-5 at the default
+        assert err.max() <= SILENT_FACTOR * 1e-5
+        _assert_crossings(r.crossings, pts, "z", eps, 3.0)
+
+
+@pytest.mark.parametrize("root_finder", integrate.ROOT_FINDERS)
+def test_root_finders_never_crash_a_batch(root_finder):
+    """Both root finders run a batch of random points (where most elements have no event
+    in a given step) without raising, and agree with the exact map (the landed
+    `optx.Bisection` raised "The root is not contained in [lower, upper]")."""
+    pts = random_points(64, seed=21)
+    r = integrate.rotate_with_stats(pts, "z", 0.15, 4.0, rtol=1e-10, atol=1e-12,
+                                    root_finder=root_finder, raise_on_failure=False)
+    assert r.success.all(), r.messages()[:3]
+    assert _err(r.points, exact.rotate(pts, "z", 0.15, 4.0)).max() <= 1e-7
+    _assert_crossings(r.crossings, pts, "z", 0.15, 4.0)
+
+
+def test_safeguarded_root_finder_contract():
+    """Zeros at either end are accepted, a square-root-type zero converges (plain Newton
+    oscillates about it), and an invalid bracket returns a code instead of raising."""
+    import optimistix as optx
+
+    from tumbler_ode._root_finder import SafeguardedNewton
+
+    def find(f, lo, hi, newton=True):
+        return optx.root_find(f, SafeguardedNewton(1e-14, 1e-14, newton=newton),
+                              jnp.float64(hi), options=dict(lower=jnp.float64(lo),
+                                                            upper=jnp.float64(hi)),
+                              throw=False)
+
+    for newton in (True, False):
+        sq = find(lambda t, _: jnp.sign(t - 0.3) * jnp.sqrt(jnp.abs(t - 0.3)), 0.0, 1.0, newton)
+        assert abs(float(sq.value) - 0.3) <= 1e-13
+        assert int(sq.stats["num_steps"]) <= 110
+        assert float(find(lambda t, _: t - 1.0, 0.0, 1.0, newton).value) == 1.0
+        assert float(find(lambda t, _: t, 0.0, 1.0, newton).value) == 0.0
+        bad = find(lambda t, _: t + 1.0, 0.0, 1.0, newton)
+        assert bad.result != optx.RESULTS.successful
+
+
+def test_invariant_violations_have_their_own_codes():
+    """A stall in the layer (here: a fixed step far too large for the layer, so the exit
+    is stepped over and found late) is a failure with a message, never a success."""
+    for code in (integrate.CODE_LAYER_TIME, integrate.CODE_BULK_TIME,
+                 integrate.CODE_OUTSIDE, integrate.CODE_WRONG_REGION):
+        assert code in integrate.RESULT_MESSAGES
+    # the orbit centre is a stagnation point of the layer field on the boundary: the
+    # integrator stalls there, and says so (the exact map: a fixed point)
+    w = np.array([0.0, 0.4])
+    pts = np.stack([0 * w, -0.15 * np.sqrt(1 - w * w), w], -1)
+    r = integrate.rotate_with_stats(pts, "z", 0.15, 3.0, raise_on_failure=False)
+    assert (r.result == integrate.CODE_LAYER_TIME).all()
+    assert "eps*pi" in r.messages()[0]

@@ -32,7 +32,10 @@ import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import PyTree, Scalar
 
-__all__ = ["SafeguardedNewton"]
+__all__ = ["SafeguardedNewton", "ROUNDING"]
+
+#: An end value this small relative to the other end's counts as a zero (see `init`).
+ROUNDING = 1e-6
 
 
 class _State(eqx.Module):
@@ -71,17 +74,26 @@ class SafeguardedNewton(optx.AbstractRootFinder):
         f_lo, _ = fn(lower, args)
         f_up, _ = fn(upper, args)
         finite = jnp.isfinite(f_lo) & jnp.isfinite(f_up)
-        zero_end = (f_lo == 0) | (f_up == 0)
-        bad = ~finite | (~zero_end & ((f_lo < 0) == (f_up < 0)))
+        # No sign change where the caller saw one (diffrax decides that an event occurred
+        # from the step's end values, the root find evaluates the dense output there) is
+        # accepted only where it is a rounding error: the end nearer zero is then within
+        # ROUNDING of zero relative to the other, and is the root.
+        no_change = (f_lo < 0) == (f_up < 0)
+        near_lo = jnp.abs(f_lo) <= ROUNDING * jnp.abs(f_up)
+        near_up = jnp.abs(f_up) <= ROUNDING * jnp.abs(f_lo)
+        zero_lo = (f_lo == 0) | (no_change & near_lo & ~near_up)
+        zero_up = (f_up == 0) | (no_change & near_up)
+        zero_end = zero_lo | zero_up
+        bad = ~finite | (no_change & ~zero_end)
         # A zero at an end is the root: collapse the bracket onto it (upper end first:
         # diffrax's elements without an event have their zero there).
-        root = jnp.where(f_up == 0, upper, lower)
+        root = jnp.where(zero_up, upper, lower)
         lower = jnp.where(zero_end, root, lower)
         upper = jnp.where(zero_end, root, upper)
         # (optimistix checks `terminate` before the first step, with `y = upper`: done at
         # once where that is the root; a zero at the lower end is returned by the first step)
         return _State(lower=lower, upper=upper, width=2.0 * (upper - lower), lower_neg=f_lo < 0,
-                      done=(f_up == 0) | bad, bad=bad)
+                      done=zero_up | bad, bad=bad)
 
     def step(self, fn, y, args, options, state: _State, tags):
         del options, tags

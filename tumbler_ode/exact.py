@@ -47,6 +47,7 @@ __all__ = [
     "period_map_components",
     "trajectory",
     "crossings",
+    "crossing_range",
 ]
 
 _PI = jnp.pi
@@ -281,24 +282,48 @@ def orbit(points, axis: str, eps) -> Orbit:
     return orbit_plane(u, y, w, _as_f64(eps))
 
 
-def crossings(points, axis: str, eps, theta):
+def crossings(points, axis: str, eps, theta, phase_tol=0.0):
     """Exact number of layer/bulk boundary crossings during a rotation by `theta`.
 
     A crossing happens each time the phase passes `s = 0` (bulk to layer, mod `T`) or
-    `s = eps*pi` (layer to bulk). Used to check the event-located integrators.
+    `s = eps*pi` (layer to bulk). Crossings are counted at times in `(phase_tol,
+    theta + phase_tol]`: a point that starts on the boundary (`s = 0` or `s = eps*pi`, or a
+    rounding error from it) has not crossed at `t = 0`. Used to check the event-located
+    integrators; `crossing_range` gives the counts a tolerance allows.
 
     **Returns:** integer array of shape `(...)`.
     """
     o = orbit(points, axis, eps)
     model.check_theta(theta)
-    theta = _as_f64(theta)
+    return _count_crossings(o, eps, _as_f64(theta), phase_tol)
+
+
+def _count_crossings(o, eps, theta, phase_tol):
     t_layer = eps * _PI
 
     def count(mark):
-        # number of k >= 0 with s < mark + k*T <= s + theta (passing the mark)
-        first = jnp.where(o.s < mark, mark, mark + o.period)
+        # number of k >= 0 with s + tol < mark + k*T <= s + theta + tol (passing the mark)
+        # the first passage after s + tol: mark + k T with k = floor((s + tol - mark)/T) + 1
+        first = mark + (jnp.floor((o.s + phase_tol - mark) / o.period) + 1.0) * o.period
         return jnp.where(
-            first <= o.s + theta, jnp.floor((o.s + theta - first) / o.period) + 1, 0.0
+            first <= o.s + theta + phase_tol,
+            jnp.floor((o.s + theta + phase_tol - first) / o.period) + 1, 0.0
         )
 
     return (count(0.0) + count(t_layer)).astype(jnp.int64)
+
+
+def crossing_range(points, axis: str, eps, theta, phase_tol=1e-9):
+    """The fewest and most crossings in `(0, theta]` that a phase error of at most
+    `phase_tol` allows: `(lo, hi)`, integer arrays of shape `(...)`.
+
+    A point within `phase_tol` of the boundary at the start or at the end of the rotation
+    may or may not be counted as crossing there; an integrator's count is right if it lies
+    in `[lo, hi]`.
+    """
+    o = orbit(points, axis, eps)
+    model.check_theta(theta)
+    theta = _as_f64(theta)
+    lo = _count_crossings(o, eps, jnp.maximum(theta - 2.0 * phase_tol, 0.0), phase_tol)
+    hi = _count_crossings(o, eps, theta + 2.0 * phase_tol, -phase_tol)
+    return lo, hi

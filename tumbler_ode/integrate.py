@@ -134,6 +134,10 @@ ROOT_FINDERS = ("newton", "bisection")
 #: the radius. The factors leave >= 10x headroom above the measured values; a missed
 #: crossing or a stall changes a duration by O(1).
 DURATION_FACTOR = 100.0
+#: A segment that breaks an invariant is solved again at a RETRY_FACTOR tighter tolerance,
+#: at most MAX_RETRIES times, before the point is reported as failed.
+RETRY_FACTOR = 1e-2
+MAX_RETRIES = 2
 #: How far inside the layer's entry corner a layer segment starts (scaled coordinates;
 #: see `rotate_plane_unchecked`).
 ENTRY_NUDGE = 4.0 * float(np.finfo(np.float64).eps)
@@ -198,7 +202,8 @@ class IntegrationResult(NamedTuple):
     - `crossing_residual`: the largest `|y + delta|` at a located crossing (0 if none);
     - `passage_error`: the largest relative deviation `|duration / (eps*pi) - 1|` of a
       full layer passage (entered and left by located crossings) from the model's
-      `eps*pi` (0 if none): the invariant "time in the layer", measured.
+      `eps*pi` (0 if none): the invariant "time in the layer", measured;
+    - `retries`: segments solved again at a tighter tolerance after breaking an invariant.
     """
 
     points: np.ndarray
@@ -211,6 +216,7 @@ class IntegrationResult(NamedTuple):
     segments: np.ndarray
     crossing_residual: np.ndarray
     passage_error: np.ndarray
+    retries: np.ndarray
 
     def messages(self) -> list[str]:
         """One line per failed point: `"point i: message"`."""
@@ -249,13 +255,13 @@ def evaluations_per_step(solver: str) -> tuple[int, int] | None:
 def _forced_field(t, s, args):
     # scaled plane coordinates (U, Y) = (u, y)/L: the cross-section flow is the same for
     # every L, so the field is the model's at L = 1 (w = 0), continued past the wall
-    eps, layer = args
+    eps, layer = args[:2]
     du, dy, _ = model.velocity_plane(s[0], s[1], 0.0, eps, layer, continued=True)
     return jnp.stack([du, dy])
 
 
 def _plain_field(t, s, args):
-    eps, _ = args
+    eps = args[0]
     du, dy, _ = model.velocity_plane(s[0], s[1], 0.0, eps)
     return jnp.stack([du, dy])
 
@@ -267,13 +273,22 @@ def _plain_field(t, s, args):
 _TINY = float(np.finfo(np.float64).tiny)
 
 
-def _event_condition(t, y, args, **kwargs):
+def _raw_condition(s, eps, layer):
     # g = y + delta (signed past the wall) rises through 0 from bulk into layer, falls to
     # 0 from layer into bulk; each condition is written so that its crossing is an
     # up-crossing (direction=True), so a restart on the boundary cannot fire at once.
-    eps, layer = args
-    g = model.boundary_plane(y[0], y[1], 0.0, eps)
+    g = model.boundary_plane(s[0], s[1], 0.0, eps)
     return jnp.where(layer, _TINY - g, g)
+
+
+def _event_condition(t, y, args, **kwargs):
+    # minus the start value where that is positive: a located crossing may end a rounding
+    # error on the near side of the boundary (g = +1e-15 after a layer exit); the next
+    # segment's condition then starts above 0 and, with direction=True, could not fire
+    # until it had dipped below 0 first, which a point heading back across (at the wall
+    # corners) never does. Shifted, every segment starts at a condition <= 0.
+    eps, layer, c0 = args
+    return _raw_condition(y, eps, layer) - c0
 
 
 def _root_finder(name: str):
@@ -307,10 +322,10 @@ def rotate_plane_unchecked(
     eps = jnp.asarray(eps, f64)
     rtol = jnp.asarray(rtol, f64)
     atol = jnp.asarray(atol, f64)
-    if adaptive:
-        ctrl = diffrax.PIDController(rtol=rtol, atol=atol)
-    else:
-        ctrl = diffrax.ConstantStepSize()
+    def controller(fac):
+        if adaptive:
+            return diffrax.PIDController(rtol=rtol * fac, atol=atol * fac)
+        return diffrax.ConstantStepSize()
     term = diffrax.ODETerm(_forced_field if events else _plain_field)
     event = (
         diffrax.Event(_event_condition, root_finder=_root_finder(root_finder), direction=True)
@@ -330,14 +345,15 @@ def rotate_plane_unchecked(
     def gap(s):
         return model.boundary_plane(s[0], s[1], 0.0, eps)
 
-    def solve(t, s, layer, t_end, with_event, dt0):
+    def solve(t, s, layer, t_end, with_event, dt0, fac):
+        c0 = jnp.maximum(_raw_condition(s, eps, layer), 0.0)
         # The field is autonomous: each segment is solved in time relative to its start,
         # [0, t_end - t], so event times stay O(orbit period) however large theta is (in
         # absolute time the event root-find could not meet its 1e-14 tolerance once
         # t ~ 100 orbits). `ts` is shifted back to absolute time.
         sol = diffrax.diffeqsolve(
             term, solv, t0=jnp.zeros((), f64), t1=t_end - t, dt0=dt0, y0=s,
-            args=(eps, layer), stepsize_controller=ctrl,
+            args=(eps, layer, c0), stepsize_controller=controller(fac),
             event=event if with_event else None, max_steps=max_steps, throw=False,
             adjoint=diffrax.ForwardMode(), saveat=diffrax.SaveAt(t1=True),
         )
@@ -392,7 +408,7 @@ def rotate_plane_unchecked(
         t=jnp.zeros((), f64), s=s0, layer=layer0, entered=enters, result=zero_i,
         accepted=zero_i, rejected=zero_i, crossings=zero_i, segments=zero_i,
         extra_starts=zero_i, extra_evals=zero_i, residual=jnp.zeros((), f64),
-        dt_region=dt_first, passage=jnp.zeros((), f64),
+        dt_region=dt_first, passage=jnp.zeros((), f64), retry=zero_i, retries=zero_i,
     )
 
     # Every orbit spends eps*pi in the layer, so its period is >= eps*pi and a rotation by
@@ -435,7 +451,12 @@ def rotate_plane_unchecked(
         else:
             s_start = c["s"]
         c = dict(c, s=s_start)
-        sol = solve(c["t"], c["s"], c["layer"], theta, events, dt0)
+        # a retried segment (see below) runs at a RETRY_FACTOR tighter tolerance per retry,
+        # from a tenth of the step
+        fac = RETRY_FACTOR ** c["retry"].astype(f64)
+        if adaptive:
+            dt0 = jnp.where(c["retry"] > 0, 0.1 * dt0 * fac ** (1.0 / (order + 1)), dt0)
+        sol = solve(c["t"], c["s"], c["layer"], theta, events, dt0, fac)
         code = sol.result._value.astype(jnp.int64)
         hit = code == _EVENT_CODE
         ok = (code == 0) | hit
@@ -447,7 +468,7 @@ def rotate_plane_unchecked(
             # Re-integrate the segment up to the located time (no dense output), then
             # step onto the boundary: the crossing point gets the solver's step accuracy.
             t_stop = jnp.where(hit, t1, c["t"])
-            sol2 = solve(c["t"], c["s"], c["layer"], t_stop, False, dt0)
+            sol2 = solve(c["t"], c["s"], c["layer"], t_stop, False, dt0, fac)
             code2 = sol2.result._value.astype(jnp.int64)
             acc2, rej2 = steps(sol2)
             t_fix, s_fix = onto_boundary(t_stop, sol2.ys[-1], c["layer"])
@@ -482,6 +503,13 @@ def rotate_plane_unchecked(
                               (time_bad & layer, CODE_LAYER_TIME),
                               (time_bad & ~layer, CODE_BULK_TIME)):
             result = jnp.where((result == 0) & bad, code_bad, result)
+        # A segment that breaks an invariant is solved again from its start at a tighter
+        # tolerance, up to MAX_RETRIES times, before the point fails: near the wall
+        # corners the field's derivatives are unbounded and an embedded error estimate
+        # can accept a step that crossed the boundary and came back, or stepped the wrong
+        # way (measured: Dopri5 at rtol 1e-8 on near-wall orbits). Its steps are counted.
+        invariant = (result >= CODE_LAYER_TIME) & (result <= CODE_WRONG_REGION)
+        retry = events & adaptive & invariant & (c["retry"] < MAX_RETRIES)
         if _DEBUG:
             jax.debug.print("seg layer={} entered={} hit={} t0={} dur={} T={} s0={} s1={} g={} "
                             "res={} acc={} rej={} code={}", layer, c["entered"], hit, c["t"],
@@ -491,7 +519,7 @@ def rotate_plane_unchecked(
             (acc > 0) & (mean_step > 0), c["dt_region"].at[region].set(mean_step),
             c["dt_region"],
         )
-        return dict(
+        new = dict(
             t=t1, s=s1, layer=jnp.where(hit, ~layer, layer), entered=hit, result=result,
             accepted=c["accepted"] + acc, rejected=c["rejected"] + rej,
             crossings=c["crossings"] + hit.astype(jnp.int64), segments=segments,
@@ -501,7 +529,12 @@ def rotate_plane_unchecked(
             passage=jnp.where(full_passage,
                               jnp.maximum(c["passage"], jnp.abs(dur / t_layer - 1.0)),
                               c["passage"]),
+            retry=zero_i, retries=c["retries"],
         )
+        again = dict(c, accepted=new["accepted"], rejected=new["rejected"],
+                     extra_starts=extra_starts + 1, extra_evals=extra_evals,
+                     retry=c["retry"] + 1, retries=c["retries"] + 1)
+        return jax.tree.map(lambda a, b: jnp.where(retry, a, b), again, new)
 
     if events:
         out = lax.while_loop(cond, body, init)
@@ -520,7 +553,7 @@ def rotate_plane_unchecked(
         u=jnp.where(ok, L * out["s"][0], nan), y=jnp.where(ok, L * out["s"][1], nan),
         result=out["result"], accepted=out["accepted"], rejected=out["rejected"], nfev=nfev,
         crossings=out["crossings"], segments=out["segments"], residual=out["residual"],
-        passage=out["passage"],
+        passage=out["passage"], retries=out["retries"],
     )
 
 
@@ -550,7 +583,7 @@ def _period_batch(pts, eps_z, eps_x, theta_z, theta_x, periods, rtol, atol, dt, 
     zero = np.zeros(n, np.int64)
     st = dict(result=zero.copy(), accepted=zero.copy(), rejected=zero.copy(),
               nfev=zero.copy(), crossings=zero.copy(), segments=zero.copy(),
-              residual=np.zeros(n), passage=np.zeros(n))
+              residual=np.zeros(n), passage=np.zeros(n), retries=zero.copy())
     p = jnp.asarray(pts)
     for _ in range(periods):
         for axis, eps, theta in (("z", eps_z, theta_z), ("x", eps_x, theta_x)):
@@ -563,7 +596,7 @@ def _period_batch(pts, eps_z, eps_x, theta_z, theta_x, periods, rtol, atol, dt, 
             st["result"] = np.where(st["result"] != 0, st["result"], res)
             st["residual"] = np.maximum(st["residual"], np.asarray(r["residual"]))
             st["passage"] = np.maximum(st["passage"], np.asarray(r["passage"]))
-            for k in ("accepted", "rejected", "nfev", "crossings", "segments"):
+            for k in ("accepted", "rejected", "nfev", "crossings", "segments", "retries"):
                 st[k] = st[k] + np.asarray(r[k])
             p = from_plane(r["u"], r["y"], w, axis)
     if _SOLVER_TABLE[static["solver"]][2] is None:
@@ -662,6 +695,7 @@ def _finish(pts_shape, points, st, raise_on_failure) -> IntegrationResult:
         segments=np.asarray(st["segments"]).reshape(lead),
         crossing_residual=np.asarray(st["residual"]).reshape(lead),
         passage_error=np.asarray(st["passage"]).reshape(lead),
+        retries=np.asarray(st["retries"]).reshape(lead),
     )
     if raise_on_failure and not res.success.all():
         msgs = res.messages()
