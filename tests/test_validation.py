@@ -47,9 +47,14 @@ def test_compare_regression_kinds():
         V.regression(1.0, "roughly")
 
 
-def test_known_limitation_does_not_fail_but_is_kept():
-    c = V.check("case", False, 1.0, "< 1", known="documented limit")
+def test_known_limitation_needs_a_ceiling_and_fails_above_it():
+    c = V.check("case", False, 1.0, "< 1", known="documented limit", ceiling=2.0)
     assert not c["passed"] and c["known"] and not V.failed(c)
+    # a known limitation is not a pass: without a ceiling, or above it, it fails
+    assert V.failed(V.check("case", False, 1.0, "< 1", known="documented limit"))
+    above = V.check("case", False, 3.0, "< 1", known="documented limit", ceiling=2.0)
+    assert V.failed(above) and "above its ceiling" in above["criterion"]
+    assert V.failed(V.check("case", False, float("nan"), "< 1", known="x", ceiling=2.0))
     assert V.failed(V.check("case", False, 1.0, "< 1"))
     assert V.check("case", True, 0.5, "< 1", known="x")["known"] is None
 

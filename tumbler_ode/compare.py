@@ -9,7 +9,8 @@ reference `tumbler_ode.reference`) and reports
 - **per-period errors**: the integrated trajectory (started once, never reset) against the
   exact trajectory after each whole period (grows exponentially with the period count for
   chaotic protocols, see `docs/MODEL.md`, "Chaos");
-- **crossing counts** of each rotation against the exact number (`exact.crossings`);
+- **crossing counts** of each rotation against the exact number over (0, theta]
+  (`exact.crossing_range`: a mark within 1e-9 in phase of either end may go either way);
 - **cost**: steps, right-hand-side evaluations, wall time per trajectory (after a warm-up
   call on the same shapes), and the compile time apart.
 
@@ -141,12 +142,12 @@ def measure(points, axis: str, eps, theta, *, backend: str = "diffrax", solver: 
     out, nfev, steps, rej, cross, ok = res
     ex = np.asarray(exact.rotate(pts, axis, eps, theta))
     err = np.linalg.norm(out - ex, axis=-1)[ok]
-    n_exact = np.asarray(exact.crossings(pts, axis, eps, theta))
+    lo, hi = (np.asarray(a) for a in exact.crossing_range(pts, axis, eps, theta))
     return Measurement(
         backend=backend, solver=solver, rtol=float(rtol), atol=float(atol), events=bool(events),
         n_points=len(pts), max_error=float(err.max()) if err.size else np.nan,
         median_error=float(np.median(err)) if err.size else np.nan,
-        crossing_mismatches=int(np.sum((n_exact != cross) & ok)) if events else -1,
+        crossing_mismatches=int(np.sum(((cross < lo) | (cross > hi)) & ok)) if events else -1,
         nfev_mean=float(np.mean(nfev)), steps_mean=float(np.mean(steps)),
         rejected_mean=float(np.mean(rej)), wall_per_point=wall / len(pts),
         compile_time=compile_time, failures=int(np.sum(~ok)),
@@ -270,10 +271,10 @@ def compare(points, eps_z, eps_x, theta_z, theta_x, periods: int = 1, *,
         out, nf, st, _, cross, ok = _integrate_rotation(p_exact, axis, e, th, *opts)
         wall += time.perf_counter() - t0
         ex = np.asarray(exact.rotate(p_exact, axis, e, th))
-        n_exact = np.asarray(exact.crossings(p_exact, axis, e, th))
+        lo, hi = (np.asarray(a) for a in exact.crossing_range(p_exact, axis, e, th))
         rot_err[k] = np.where(ok, np.linalg.norm(out - ex, axis=-1), np.nan)
         if events:
-            mismatch[k] = int(np.sum((cross != n_exact) & ok))
+            mismatch[k] = int(np.sum(((cross < lo) | (cross > hi)) & ok))
         nfev = np.where((nfev < 0) | (nf < 0), -1.0, nfev + nf)
         steps += st
         failures += int(np.sum(~ok))

@@ -7,17 +7,20 @@ control wastes steps around the jump). This module integrates **one region at a 
 
 - the right-hand side is `model.velocity_plane(u, y, w, eps, layer=region)` with the
   region forced, so each segment sees a smooth field;
-- a `diffrax.Event` with the real-valued condition `+-(y + delta(u, w))` (sign chosen per
-  region, `direction=True`, so a restart on the boundary cannot fire again at once) and an
-  optimistix root finder (`Newton` by default, `Bisection` on request, tolerance 1e-14 in
-  time) stops the solve at the crossing;
+- a `diffrax.Event` with the real-valued condition `g` in the bulk and `TINY - g` in the
+  layer, `g = model.boundary_plane` (`direction=True`, offset by its start value, so a
+  restart on the boundary cannot fire again at once) and a bracketed root finder that
+  never raises (`tumbler_ode._root_finder.SafeguardedNewton`: Newton safeguarded by
+  bisection, or bisection alone; tolerance 1e-14 in time) stops the solve at the crossing;
 - the crossing point is diffrax's dense output at the event time (`locate="interpolate"`)
   or, for Dopri8 by default, the segment re-integrated up to the event time and moved onto
   the boundary along the flow (`locate="resolve"`: Dopri8's dense output is of lower
   order than its steps and would otherwise dominate the error);
-- the solve restarts in the other region from the located point; a `lax.while_loop` over
-  segments runs until the rotation angle `theta` is used up. A start point exactly on the
-  boundary that the bulk flow carries into the layer starts in the layer.
+- the solve restarts in the other region from the located point, with the mean step of
+  that region's previous segment (orbits repeat; no fresh initial-step search); a
+  `lax.while_loop` over segments runs until the rotation angle `theta` is used up. A start
+  point exactly on the boundary that the bulk flow carries into the layer starts in the
+  layer; crossings are counted over `(0, theta]`.
 
 One whole rotation of one point is one function (`rotate_plane_unchecked`), batched with
 `jax.vmap` and compiled once per (solver, step-size mode, events on/off, `max_steps`,
@@ -27,17 +30,39 @@ power of two up to 4096, and run in chunks of 4096 beyond. `eps`, `theta`, `rtol
 (`compile_count()` counts the traces). Integration is in plane coordinates `(u, y)` with
 `w` fixed (`model.to_plane`), so the z- and x-rotations share one compiled function.
 
-Failures are never silent: each point gets a result code; points whose solve failed
-(diffrax error, `max_steps` reached in a segment, the root finder not converging, more
-than `max_segments` segments) are returned as NaN and flagged in `success`, and the public
-functions raise `RuntimeError` unless `raise_on_failure=False`.
+Never silent. Each point gets a result code; a failed point is NaN, flagged in
+`success`, and the public functions raise `RuntimeError` unless `raise_on_failure=False`.
+Failures are: diffrax errors (`max_steps` reached in a segment, the root finder failing),
+more segments than the bound `2*ceil(theta/(eps*pi)) + 4`, and **invariants the model
+gives for free, checked at every segment end inside the compiled loop**: a full layer
+passage lasts `eps*pi` (every orbit spends exactly that in the layer), a bulk arc at most
+`pi`, the point stays in the half ball and below the free surface, and a segment that ends
+without a crossing ends in the region it was integrated in (codes 101-104, tolerances in
+the constants block below, with their argument). A segment that breaks an invariant is
+solved again at a 100x tighter tolerance (twice at most) before the point fails.
 
-Known limits (degenerate places of MODEL.md): within ~1e-3 of an orbit centre
-`(0, -eps*L)` the crossings are nearly tangent and the Newton root finder may not converge
-(reported as a failure); on the free surface `y = 0` the ODE solution is not unique (the
-corner `(L, 0)` is a fixed point of the layer field, the exact map moves on), so the
-integrated and exact maps legitimately differ there. Kvaerno5's cost (nfev) is not
-reported by diffrax (`nfev = -1`).
+Prevention at the wall corners. On an orbit that reaches the wall (the free surface
+`y = 0` is the layer streamline `r = L`, which ends at the corner `(L, 0)`), a step can
+overshoot to `|u| > L`, where the clamped `delta = 0` made the layer field `(y/eps^2, 0)`
+stand still and `g = y + delta` never turn negative: the point stayed there for the rest
+of the rotation and was returned as a success. Now the boundary function continues past
+the wall with a signed square root (`model.boundary_plane`), so `g < 0` there; the layer
+field past the wall uses `|delta|` (`model.velocity_plane(..., continued=True)`), with
+which `d/dt g = -u` on both sides of the wall; the layer's exit condition `TINY - g` fires
+on the boundary itself (the corner lies on `y = -delta` and, like every boundary point,
+belongs to the bulk: the forward solution there is unique under that rule); a layer
+segment starts inside the entry corner `(-L, 0)` and on or below `y = 0`. The solve runs in
+the scaled coordinates `(u, y)/L`, in which every cross-section has the same flow, so the
+tolerances are relative to `L` (a pole `L = 0` is a fixed point).
+
+Accuracy at the corners is square-root conditioned: the map depends on the orbit label to
+the power 1/2 there, so results on orbits through or near a corner are accurate to
+`O(sqrt(max(rtol, atol)))`, not `O(rtol)` (`validation/val_never_silent.py` checks
+`30 sqrt(tol)` on >= 10^4 hard-place and 10^5 random rotations per solver). Degenerate
+places where failures remain, flagged, with a committed ceiling on their rate: the orbit
+centre `(0, -eps L)` (a stagnation point of the layer field on the boundary; the exact map:
+a fixed point) and grazing orbits (nearly tangential crossings). Kvaerno5's cost (nfev) is
+not reported by diffrax (`nfev = -1`).
 """
 
 from __future__ import annotations
@@ -557,6 +582,8 @@ def rotate_plane_unchecked(
     )
 
 
+#: Print every segment (region, duration, start and end point, result) from inside the
+#: compiled loop: a static switch for debugging; set before the first call.
 _DEBUG = False
 
 _STATIC = ("solver", "adaptive", "events", "max_steps", "root_finder", "locate")
@@ -729,7 +756,9 @@ def rotate_with_stats(
     - `max_segments`: cap on region segments per rotation; the effective cap is the
       smaller of this and the bound `2*ceil(theta/(eps*pi)) + 4` (each orbit spends
       `eps*pi` in the layer, so it crosses at most twice per `eps*pi`).
-    - `root_finder`: `"newton"` (default) or `"bisection"`, tolerance 1e-14 in time.
+    - `root_finder`: `"newton"` (default: Newton safeguarded by bisection on the step's
+      bracket) or `"bisection"`; both accept a zero at an end of the bracket and return a
+      result code instead of raising (tolerance 1e-14 in time).
     - `locate`: how the crossing point is computed once the event time is found:
       `"interpolate"` takes diffrax's dense-output value (cheap); `"resolve"` re-integrates
       the segment up to that time and steps onto the boundary along the flow (two Newton

@@ -61,6 +61,7 @@ VALIDATION_DIR = Path(__file__).resolve().parents[1] / "validation"
 
 #: The validation scripts of this suite, in report order.
 SCRIPTS = (
+    "val_never_silent",
     "val_work_precision",
     "val_convergence",
     "val_hard_cases",
@@ -106,16 +107,29 @@ def _num(v):
     return v
 
 
-def check(name: str, passed, value, criterion: str, known: str | None = None) -> dict:
+def check(name: str, passed, value, criterion: str, known: str | None = None,
+          ceiling: float | None = None) -> dict:
     """One pass/fail check: `name` names the case, `criterion` states the pass condition.
 
     `known`: for a failure that is a documented limitation of the code under test (not of
-    the suite), the explanation; such a check is reported as **KNOWN** (listed in the
-    report's "Known limitations") and does not fail the run. A passing check ignores it.
+    the suite), the mathematical argument for it. A known limitation is not a pass: it
+    needs a committed `ceiling` on `value` (the measured value times a stated factor), and
+    it is reported as **KNOWN** (listed in the report's "Known limitations", not failing
+    the run) only while `value <= ceiling`. Above the ceiling, or without one, it is a
+    failure. A passing check ignores both. A silently wrong answer is never known: pass
+    `known=None` for those checks.
     """
     passed = bool(passed)
+    is_known = False
+    if not passed and known is not None:
+        v = float(value) if value is not None else math.nan
+        is_known = ceiling is not None and math.isfinite(v) and v <= float(ceiling)
+        if not is_known:
+            why = "no ceiling" if ceiling is None else f"{v:.3g} above its ceiling {ceiling:g}"
+            criterion = f"{criterion} (known limitation, but {why})"
     return dict(name=str(name), passed=passed, value=_num(value), criterion=str(criterion),
-                known=None if passed or known is None else str(known))
+                known=str(known) if is_known else None,
+                ceiling=None if ceiling is None else float(ceiling))
 
 
 def failed(c: dict) -> bool:

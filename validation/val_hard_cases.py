@@ -40,24 +40,40 @@ TITLE = "Hard cases: degenerate places, thin layers, many orbits, 10^4 periods"
 #: root of a quantity that vanishes there, so a rounding of 1e-16 in the input moves the
 #: orbit by ~1e-8. Every other category is well conditioned.
 SQRT_CONDITIONED = ("orbit centre", "grazing orbit", "layer ends", "wall circle")
-#: Categories the integrator is expected to handle (no singular point of the field).
-INTEGRATOR_STRICT = ("random", "poles")
+#: Categories the integrator is expected to handle without failures (the forward solution
+#: is unique; the field is Lipschitz along it except at isolated corner arrivals); failures
+#: elsewhere (the degenerate places) are known limitations with a ceiling on their rate.
+INTEGRATOR_STRICT = ("random", "poles", "layer ends", "on y=0", "on y=-delta",
+                     "near boundary")
+#: Categories whose orbits pass through a wall corner, where the integrated map is
+#: square-root conditioned (see `int_bound`).
+SQRT_CONDITIONED_INT = ("layer ends", "on y=0", "wall circle")
+#: Ceilings of the integrated failure rate at the degenerate places (measured in the
+#: quick and full runs after the never-silent integrator, times ~1.5; the argument is in
+#: validation/val_never_silent.py, CEILINGS): fraction of that category's rotations.
+INT_FAIL_CEILING = {"orbit centre": 0.95, "grazing orbit": 0.5, "wall circle": 0.1}
+#: Ceiling on the shell-label drift of the integrated long runs over the hard points
+#: (points that stayed finite; the drift is set by the sqrt-conditioned corners).
+LONG_DRIFT_CEILING = 1e-3
 
 #: Stated error bounds (pass criteria), theta in rad. A phase error grows with the angle
 #: and becomes a position error through the speed, up to ~1/eps in the layer.
 EXACT_BOUND = "1e-12 (1 + theta) / eps; 1e-8 (1 + theta) / eps where sqrt-conditioned"
 #: Integrated (Tsit5, rtol 1e-10, atol 1e-12, events) vs exact, one rotation.
 INT_RTOL, INT_ATOL = 1e-10, 1e-12
-INT_BOUND = "1e-9 (1 + theta) / eps"
+INT_BOUND = ("1e-9 (1 + theta) / eps; 30 sqrt(max(rtol, atol)) (1 + theta/pi) where a "
+             "wall corner is passed")
 #: Segment cap for the integrator (traced, no recompile): a point that chatters on the
 #: boundary stops here instead of spending 10^4 segments (100 orbit periods need ~200).
 INT_MAX_SEGMENTS = 1000
 
-KNOWN_INT = ("integrator limitation (tumbler_ode.integrate): at a degenerate place the "
-             "piecewise field has a stagnation point or a non-Lipschitz corner (layer end at "
-             "the wall: xdot -> 0 and ydot = x y / delta -> 0/0; orbit centre: a fixed point "
-             "on the boundary), where the event-located solve stalls, chatters or fails; the "
-             "exact map handles these places")
+KNOWN_INT = ("integrator limitation (tumbler_ode.integrate) at a degenerate place, flagged, "
+             "never silent: the orbit centre is a stagnation point of the layer field on the "
+             "boundary (a solve that reaches it stalls; the exact map: a fixed point), a "
+             "grazing orbit crosses the boundary nearly tangentially (the crossing time is "
+             "ill-conditioned and a missed or late exit breaks the passage-time check), the "
+             "wall circle passes through both non-Lipschitz corners; the rate has a ceiling "
+             "(INT_FAIL_CEILING)")
 
 
 def exact_bound(theta, eps, cat):
@@ -65,8 +81,15 @@ def exact_bound(theta, eps, cat):
     return c * (1.0 + np.asarray(theta)) / eps
 
 
-def int_bound(theta, eps):
-    return 1e-9 * (1.0 + np.asarray(theta)) / eps
+def int_bound(theta, eps, cat=None):
+    """The integrated path's bound. Where the map is square-root conditioned at the wall
+    corners (`SQRT_CONDITIONED_INT`), a solve at tolerance tol is off by O(sqrt(tol)) at
+    each passage through a corner, so the bound is 30 sqrt(max(rtol, atol)) per half
+    orbit; elsewhere 1e-9 (1 + theta) / eps (the phase error of a solve at rtol 1e-10)."""
+    theta = np.asarray(theta)
+    if cat in SQRT_CONDITIONED_INT:
+        return 30.0 * np.sqrt(max(INT_RTOL, INT_ATOL)) * (1.0 + theta / np.pi)
+    return 1e-9 * (1.0 + theta) / eps
 
 
 def _config(mode):
@@ -188,9 +211,13 @@ def run(mode: str, out: Path) -> dict:
                     note("integrated", cat, len(m),
                          [where(idx[k]) + ("" if succ[k] else " (solve failed)")
                           for k in m if not ok[k]])
-                    worst.add(cat, "integrated (Tsit5 1e-10) vs exact", err[m],
-                              int_bound(th[idx][m], eps),
-                              lambda i, m=m, idx=idx: where(idx[m[i]]))
+                    # the error of the successful solves (failures are flagged, NaN, and
+                    # counted by the "finite and inside" check above)
+                    ms = m[succ[m]]
+                    if ms.size:
+                        worst.add(cat, "integrated (Tsit5 1e-10) vs exact", err[ms],
+                                  int_bound(th[idx][ms], eps, cat),
+                                  lambda i, ms=ms, idx=idx: where(idx[ms[i]]))
 
     # ---- long runs: 10^4 periods (exact), fewer (integrated); shell label invariant -------
     long_rows = []
@@ -225,21 +252,24 @@ def run(mode: str, out: Path) -> dict:
     # ---- checks, tables ---------------------------------------------------------------------
     checks, reg, rows = [], {}, []
     for (path, cat), (n, nbad, ex) in sorted(bad.items()):
-        known = KNOWN_INT if (path == "integrated" and cat not in INTEGRATOR_STRICT) else None
+        degenerate = path == "integrated" and cat not in INTEGRATOR_STRICT
         checks.append(V.check(
             f"{path}, {cat}: finite and inside the tumbler ({n} results)"
             + (f"; first failures: {'; '.join(ex)}" if ex else ""),
-            nbad == 0, nbad, "0 outside (|p| <= 1 + 1e-9, y <= 1e-9) or NaN", known))
+            nbad == 0, nbad / max(n, 1) if degenerate else nbad,
+            "0 outside (|p| <= 1 + 1e-9, y <= 1e-9) or NaN (flagged failures included)",
+            KNOWN_INT if degenerate else None,
+            ceiling=INT_FAIL_CEILING.get(cat) if degenerate else None))
         reg[f"outside|{path}|{cat}"] = V.regression(nbad, "upper", 1.0, 0.0)
     for (cat, kind), w in sorted(worst.rows.items(), key=lambda kv: (kv[0][1], kv[0][0])):
         integ = kind.startswith("integrated")
         bound = INT_BOUND if integ else EXACT_BOUND
         passed = w["ratio"] <= 1.0
-        known = KNOWN_INT if (integ and cat not in INTEGRATOR_STRICT) else None
+        # a successful integrated result over its bound is silently wrong: never known
         rows.append((kind, cat, w["n"], f"{w['err']:.2e}", f"{w['ratio']:.2g}", w["where"],
-                     "PASS" if passed else ("KNOWN" if known else "**FAIL**")))
+                     "PASS" if passed else "**FAIL**"))
         checks.append(V.check(f"{kind}, {cat}: worst case {w['where']}", passed, w["err"],
-                              f"error <= {bound}", known))
+                              f"error <= {bound}"))
         if np.isfinite(w["err"]):
             reg[f"{kind}|{cat}|worst_error"] = V.regression(w["err"], "upper", 100.0, 1e-15)
     for src, part, eps, n, d, nbad, _ in long_rows:
@@ -247,8 +277,10 @@ def run(mode: str, out: Path) -> dict:
         lim = 1e-6 if integ else 1e-9
         known = KNOWN_INT if (integ and part == "hard points") else None
         checks.append(V.check(
-            f"{src}, {part}: shell label drift over {n} periods (45, 65 deg), eps={eps:g}",
-            d <= lim and nbad == 0, d, f"<= {lim:g}, all finite and inside", known))
+            f"{src}, {part}: shell label drift over {n} periods (45, 65 deg), eps={eps:g}"
+            + (f" ({nbad} flagged failures)" if nbad else ""),
+            d <= lim and (nbad == 0 or known is not None), d,
+            f"<= {lim:g}, all finite and inside", known, ceiling=LONG_DRIFT_CEILING))
         if np.isfinite(d):
             reg[f"long|{src}|{part}|{eps:g}|drift"] = V.regression(d, "upper", 100.0, 1e-14)
 
