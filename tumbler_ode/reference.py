@@ -1,16 +1,34 @@
 """scipy reference integrator: `solve_ivp` with terminal events at `y = -delta` and restarts.
 
-This is the baseline a user would otherwise write, and an integration path fully
-independent of JAX: one region at a time (the field of that region is smooth), a
-terminal event on `g = y + delta(u, w)` stops the solve at the boundary, and the solve
-restarts in the other region from the located point. The right-hand side is
-`tumbler_ode.model.velocity_plane` evaluated with NumPy scalars.
+This is the baseline a user would otherwise write, and an integration path independent of
+diffrax (it only imports `tumbler_ode.integrate`'s tolerance constants): one region at a
+time (the field of that region is smooth), a terminal event on the boundary function stops
+the solve at the boundary, and the solve restarts in the other region from the located
+point. It follows `tumbler_ode.integrate.rotate_plane_unchecked`:
+
+- the solve runs in the scaled plane coordinates `(U, Y) = (u, y)/L` with the model at
+  `w = 0` (`L = 1`); a pole (`L = 0`) is a fixed point. The right-hand side is
+  `model.velocity_plane(U, Y, 0, eps, region, continued=True)` with NumPy scalars;
+- the event is `g = model.boundary_plane(U, Y, 0, eps)` (signed continuation past the
+  wall), offset by its start value where that lies a rounding error on the wrong side;
+  the layer ends where `g` falls to `<= 0` (direction -1: the boundary and the wall
+  corners belong to the bulk), the bulk where `g` rises through 0 (direction +1);
+- a layer segment starts at `U >= -1 + ENTRY_NUDGE`, `Y <= 0` (see `integrate`).
+
+Never silent: at every segment end the model's invariants are checked with the
+tolerances of `integrate` (a full layer passage lasts `eps*pi`, a bulk arc at most `pi`,
+the point stays in the half ball, a segment ending at `theta` ends in its own region); a
+segment that breaks one is solved again at a `RETRY_FACTOR` tighter tolerance up to
+`MAX_RETRIES` times, then the point fails (NaN, `success=False`, a message). So do points
+with more than `2*ceil(theta/(eps*pi)) + 4` segments (chattering at an orbit centre) or
+more than `MAX_NFEV` right-hand-side evaluations in one rotation.
 
 Methods: any `solve_ivp` method; the project uses `"RK45"`, `"DOP853"`, `"Radau"`, `"LSODA"`.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -18,13 +36,32 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from . import model
+from .integrate import (
+    DOMAIN_FACTOR,
+    DOMAIN_MAX,
+    DURATION_FACTOR,
+    DURATION_MAX,
+    DURATION_MIN,
+    ENTRY_NUDGE,
+    MAX_RETRIES,
+    RETRY_FACTOR,
+    SURFACE_FACTOR,
+)
 
 __all__ = ["METHODS", "RotationStats", "rotate", "period_map", "rotate_point_plane"]
 
 METHODS = ("RK45", "DOP853", "Radau", "LSODA")
 
-#: Upper bound on region segments in one rotation (guards against chattering).
+#: Upper bound on region segments in one rotation (guards against chattering); the
+#: effective cap is the smaller of this and `2*ceil(theta/(eps*pi)) + 4` (every orbit
+#: spends `eps*pi` in the layer, so it crosses at most twice per `eps*pi`).
 MAX_SEGMENTS = 100_000
+#: Upper bound on right-hand-side evaluations in one rotation of one point (a point that
+#: needs more fails instead of running for minutes, e.g. near an orbit centre).
+MAX_NFEV = 200_000
+#: scipy's smallest accepted rtol (it warns and raises smaller ones to this).
+_RTOL_MIN = 100.0 * float(np.finfo(np.float64).eps)
+_TINY = float(np.finfo(np.float64).tiny)
 
 
 @dataclass
@@ -32,9 +69,11 @@ class RotationStats:
     """Per-point cost and outcome of scipy solves (arrays of shape `(n_points,)`).
 
     `nfev`: right-hand-side evaluations; `njev`: Jacobian evaluations (implicit methods);
-    `crossings`: located boundary crossings; `success`: every segment succeeded;
-    `wall_time`: seconds of the whole call; `crossing_residual`: the largest `|y + delta|`
-    at a located crossing, per point (0 where there was none); `steps`: accepted steps.
+    `crossings`: located boundary crossings in `(0, theta]`; `success`: every segment
+    succeeded and passed the invariant checks; `wall_time`: seconds of the whole call;
+    `crossing_residual`: the largest `|y + delta|` at a located crossing, per point (0
+    where there was none); `steps`: accepted steps; `retries`: segments solved again at a
+    tighter tolerance after breaking an invariant.
     """
 
     nfev: np.ndarray
@@ -45,10 +84,13 @@ class RotationStats:
     wall_time: float = 0.0
     messages: list[str] = field(default_factory=list)
     steps: np.ndarray | None = None
+    retries: np.ndarray | None = None
 
     def __post_init__(self):
         if self.steps is None:
             self.steps = np.zeros(len(self.nfev), dtype=np.int64)
+        if self.retries is None:
+            self.retries = np.zeros(len(self.nfev), dtype=np.int64)
 
     @classmethod
     def empty(cls, n: int) -> RotationStats:
@@ -60,6 +102,7 @@ class RotationStats:
         self.steps += other.steps
         self.njev += other.njev
         self.crossings += other.crossings
+        self.retries += other.retries
         self.success &= other.success
         self.crossing_residual = np.maximum(self.crossing_residual, other.crossing_residual)
         self.wall_time += other.wall_time
@@ -72,58 +115,183 @@ def _check_method(method):
         raise ValueError(f"unknown scipy method {method!r}: expected one of {METHODS}")
 
 
+class _TooManyEvaluations(Exception):
+    pass
+
+
+def _tolerances(rtol, atol):
+    """`(t_margin, d_tol, y_tol)` of the invariant checks: the formulas of
+    `tumbler_ode.integrate.rotate_plane_unchecked` (see the comment on `DURATION_FACTOR`
+    there) with `tol = max(rtol, atol)`."""
+    tol = max(rtol, atol)
+    t_margin = min(max(DURATION_FACTOR * math.sqrt(tol), DURATION_MIN), DURATION_MAX)
+    d_tol = min(DOMAIN_FACTOR * tol, DOMAIN_MAX) + model.DOMAIN_TOL
+    y_tol = min(SURFACE_FACTOR * math.sqrt(tol), DOMAIN_MAX) + model.DOMAIN_TOL
+    return t_margin, d_tol, y_tol
+
+
+#: Longest guard time at a segment's start (see `_guard_time`); a crossing located at
+#: the guard's end instead of on the boundary is caught by the residual check.
+_GUARD_MAX = 1e-7
+
+
+def _guard_time(s, eps, layer, side):
+    """How long (segment time) the boundary function's change along the region's field
+    from `s` stays below its rounding noise (0 where the field heads out of the region,
+    or at a wall corner)."""
+    U, Y = float(s[0]), float(s[1])
+    a = 1.0 - U * U
+    if a == 0.0:
+        return 0.0
+    dg_du = -eps * U / math.sqrt(abs(a))
+    du, dy, _ = model.velocity_plane(U, Y, 0.0, eps, layer, continued=True)
+    gdot = dg_du * float(du) + float(dy)
+    if not side * gdot > 0.0:
+        return 0.0
+    noise = 1e3 * float(np.finfo(np.float64).eps) * (1.0 + abs(dg_du))
+    return min(noise / abs(gdot), _GUARD_MAX)
+
+
 def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e-14):
     """Integrate one point through a rotation by `theta` in plane coordinates.
 
-    **Returns:** `(u, y, nfev, njev, crossings, success, max_residual, message, steps)`;
-    `u, y` are NaN if the solve failed.
+    `rtol` and `atol` apply to the scaled coordinates `(u, y)/L` (relative to the
+    cross-section's half-length `L`, as in `tumbler_ode.integrate`).
+
+    **Returns:** `(u, y, nfev, njev, crossings, success, max_residual, message, steps,
+    retries)`; `u, y` are NaN if the solve failed.
     """
-    t, state = 0.0, np.array([u, y], dtype=np.float64)
-    layer = bool(model.in_layer_plane(u, y, w, eps))
-    nfev = njev = ncross = nsteps = 0
+    eps, theta = float(eps), float(theta)
+    L = math.sqrt(float(model.half_length_sq(float(w))))
+    if L == 0.0 or theta == 0.0:  # a pole is a fixed point
+        return float(u), float(y), 0, 0, 0, True, 0.0, "", 0, 0
+    t_layer = eps * math.pi
+    t_margin, d_tol, y_tol = _tolerances(rtol, atol)
+    seg_cap = min(MAX_SEGMENTS, 2 * math.ceil(theta / t_layer) + 4)
+
+    def gap(s):
+        return float(model.boundary_plane(s[0], s[1], 0.0, eps))
+
+    nfev_total = [0]
+
+    def make_rhs(region):
+        def rhs(_t, s):
+            nfev_total[0] += 1
+            if nfev_total[0] > MAX_NFEV:
+                raise _TooManyEvaluations
+            du, dy, _ = model.velocity_plane(s[0], s[1], 0.0, eps, region, continued=True)
+            return np.array([du, dy], dtype=np.float64)
+        return rhs
+
+    rhs_of = {True: make_rhs(True), False: make_rhs(False)}
+    s = np.array([u / L, y / L], dtype=np.float64)
+    g0 = gap(s)
+    # the region is decided in the integrated (scaled) coordinates; a point exactly on
+    # the boundary belongs to the bulk, but where the bulk flow carries it into the layer
+    # (the entry side u < 0, the entry corner included) it starts in the layer (a crossing
+    # at t = 0, not counted)
+    entered = g0 == 0.0 and s[0] < 0.0
+    layer = g0 > 0.0 or entered
+    t = 0.0
+    njev = ncross = nsteps = segments = retries = 0
     resid = 0.0
-    ok, msg = True, ""
+    msg = ""
+    retry = 0
+    while t < theta:
+        if layer:  # see `integrate.rotate_plane_unchecked` (ENTRY_NUDGE, y <= 0)
+            s = np.array([max(s[0], -1.0 + ENTRY_NUDGE), min(s[1], 0.0)])
+        c0 = gap(s)
+        # Offset by the start value where it lies on the wrong side (a located crossing
+        # a rounding error short of the boundary): scipy sees an event only as a sign
+        # change between step ends, so a condition starting on the wrong side would
+        # never fire. Near the start the condition is put strictly on its own side: scipy
+        # counts a step from exactly 0 to the firing side as an event, and its root
+        # finder then converges into the rounding noise of g at t ~ 0 (a first bulk step
+        # longer than a grazing orbit's short bulk arc lands back in the layer). The
+        # guard lasts while the flow's own motion of g is below g's rounding noise, and
+        # only where the flow leaves the boundary into the region (else the exit at
+        # t ~ 0, e.g. at the exit corner, is real).
+        off = min(c0, 0.0) if layer else max(c0, 0.0)
+        side = 1.0 if layer else -1.0
+        t_guard = _guard_time(s, eps, layer, side)
 
-    def g(_t, s):
-        return s[1] + model.delta_plane(s[0], w, eps)
+        def event(t_rel, q, off=off, side=side, t_guard=t_guard):
+            e = float(model.boundary_plane(q[0], q[1], 0.0, eps)) - off
+            if t_rel <= t_guard:
+                return side * max(side * e, _TINY)
+            return e
 
-    g.terminal = True
-    for _ in range(MAX_SEGMENTS):
-        if t >= theta:
+        event.terminal = True
+        event.direction = -1.0 if layer else 1.0
+        fac = RETRY_FACTOR ** retry
+        try:
+            # time relative to the segment's start (the field is autonomous): event times
+            # stay O(orbit period) however large theta is
+            sol = solve_ivp(rhs_of[layer], (0.0, theta - t), s, method=method,
+                            rtol=max(rtol * fac, _RTOL_MIN), atol=atol * fac, events=event)
+        except _TooManyEvaluations:
+            msg = f"more than {MAX_NFEV} right-hand-side evaluations in one rotation"
             break
-        region = layer
-
-        def rhs(_t, s, region=region):
-            du, dy, _ = model.velocity_plane(s[0], s[1], w, eps, region)
-            return np.array([du, dy])
-
-        # bulk -> layer: g increases through 0; layer -> bulk: g decreases through 0.
-        g.direction = -1.0 if region else 1.0
-        sol = solve_ivp(
-            rhs, (t, theta), state, method=method, rtol=rtol, atol=atol, events=g,
-            dense_output=False,
-        )
-        nfev += sol.nfev
         nsteps += len(sol.t) - 1
-        njev += getattr(sol, "njev", 0)
+        njev += int(getattr(sol, "njev", 0) or 0)
         if sol.status < 0:
-            ok, msg = False, sol.message
-            state = sol.y[:, -1]
+            msg = f"solve_ivp: {sol.message}"
             break
-        if sol.status == 1 and sol.t_events[0].size:
-            t = float(sol.t_events[0][0])
-            state = sol.y_events[0][0].copy()
-            ncross += 1
-            resid = max(resid, abs(g(t, state)))
-            layer = not region
+        hit = sol.status == 1 and sol.t_events[0].size > 0
+        if hit:
+            dur = float(sol.t_events[0][0])
+            s1 = np.asarray(sol.y_events[0][0], dtype=np.float64)
+            t1 = min(t + dur, theta)
         else:
-            t = theta
-            state = sol.y[:, -1]
-    if ok and t < theta:
-        ok, msg = False, f"more than {MAX_SEGMENTS} region segments"
-    if not ok:
-        state = np.full(2, np.nan)
-    return state[0], state[1], nfev, njev, ncross, ok, resid, msg, nsteps
+            dur = theta - t
+            s1 = np.asarray(sol.y[:, -1], dtype=np.float64)
+            t1 = theta
+        g1 = gap(s1) if np.all(np.isfinite(s1)) else math.nan
+        # --- invariants, checked at every segment end (tolerances of `integrate`) ---
+        bad = ""
+        if not np.all(np.isfinite(s1)):
+            bad = "the solve returned a non-finite point"
+        elif s1[0] * s1[0] + s1[1] * s1[1] > (1.0 + d_tol) ** 2 or s1[1] > y_tol:
+            bad = "the point left the half ball or rose above the free surface"
+        elif hit and abs(g1) > d_tol:
+            bad = "a located crossing lies off the boundary"
+        elif not hit and (g1 < -d_tol if layer else g1 > d_tol):
+            bad = ("a segment ended outside the region it was integrated in (a crossing "
+                   "was missed)")
+        elif layer and entered and hit and abs(dur - t_layer) > t_margin * t_layer:
+            bad = (f"a layer passage lasted {dur:.6g}, not eps*pi = {t_layer:.6g} (a "
+                   "crossing was missed, or the solve stalled)")
+        elif layer and dur > (1.0 + t_margin) * t_layer:
+            bad = "a layer segment lasted longer than eps*pi (a crossing was missed)"
+        elif not layer and dur > (1.0 + t_margin) * math.pi:
+            bad = "a bulk arc lasted longer than pi (a crossing was missed)"
+        if bad:
+            if retry < MAX_RETRIES:  # solve the segment again, tighter
+                retry += 1
+                retries += 1
+                continue
+            msg = bad + f" (after {MAX_RETRIES} retries at tighter tolerances)"
+            break
+        retry = 0
+        segments += 1
+        t, s = t1, s1
+        if hit:
+            if t > 0.0:  # crossings are counted over (0, theta]
+                ncross += 1
+            resid = max(resid, abs(g1) * L)
+            layer, entered = not layer, True
+            if segments >= seg_cap and t < theta:
+                msg = (f"more than {seg_cap} region segments (the cap "
+                       "min(MAX_SEGMENTS, 2*ceil(theta/(eps*pi)) + 4))")
+                break
+        else:
+            entered = False
+    ok = not msg
+    if ok:
+        uo, yo = L * float(s[0]), L * float(s[1])
+    else:
+        uo = yo = math.nan
+    return uo, yo, nfev_total[0], njev, ncross, ok, resid, msg, nsteps, retries
 
 
 def rotate(points, axis: str, eps, theta, *, method="DOP853", rtol=1e-10, atol=1e-12,
@@ -154,7 +322,7 @@ def rotate(points, axis: str, eps, theta, *, method="DOP853", rtol=1e-10, atol=1
         ou[i], oy[i] = res[0], res[1]
         stats.nfev[i], stats.njev[i], stats.crossings[i] = res[2], res[3], res[4]
         stats.success[i], stats.crossing_residual[i] = res[5], res[6]
-        stats.steps[i] = res[8]
+        stats.steps[i], stats.retries[i] = res[8], res[9]
         if not res[5]:
             stats.messages.append(f"point {i}: {res[7]}")
     out = model.from_plane(ou, oy, w, axis)
@@ -182,7 +350,7 @@ def period_map(points, eps_z, eps_x, theta_z, theta_x, periods=1, *, method="DOP
             p[alive] = q
             full = RotationStats.empty(len(p))
             for name in ("nfev", "njev", "crossings", "success", "crossing_residual",
-                         "steps"):
+                         "steps", "retries"):
                 getattr(full, name)[alive] = getattr(st, name)
             full.wall_time, full.messages = st.wall_time, st.messages
             stats += full
