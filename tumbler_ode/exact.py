@@ -310,7 +310,8 @@ def _count_crossings(o, eps, theta, phase_tol):
             jnp.floor((o.s + theta + phase_tol - first) / o.period) + 1, 0.0
         )
 
-    return (count(0.0) + count(t_layer)).astype(jnp.int64)
+    # a pole (L = 0: the cross-section is a point) is a fixed point and crosses nothing
+    return jnp.where(o.L > 0, count(0.0) + count(t_layer), 0.0).astype(jnp.int64)
 
 
 def crossing_range(points, axis: str, eps, theta, phase_tol=1e-9):

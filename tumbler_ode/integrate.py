@@ -102,6 +102,8 @@ __all__ = [
     "CODE_BULK_TIME",
     "CODE_OUTSIDE",
     "CODE_WRONG_REGION",
+    "CODE_NOT_LOCATED",
+    "CODE_LABEL",
     "ROOT_FINDERS",
 ]
 
@@ -171,9 +173,23 @@ DURATION_MAX = 0.05
 DOMAIN_FACTOR = 1e3
 DOMAIN_MAX = 1e-2
 SURFACE_FACTOR = 10.0
+#: The orbit label (r in the layer, rho in the bulk) must not change along a segment by
+#: more than `LABEL_FACTOR * sqrt(tol)`: square-root conditioned near the wall, where the
+#: layer label's `delta(u)` has an infinite slope. Catches a step that the embedded error
+#: estimate accepted although it left the orbit (measured once: Dopri8 at rtol 1e-6 on a
+#: grazing orbit jumped from r = 0.01 to r = 0.41, with every passage time right).
+LABEL_FACTOR = 10.0
 
 #: Crossing-point modes (see `rotate_with_stats`).
-LOCATE_MODES = ("resolve", "interpolate")
+LOCATE_MODES = ("step", "resolve", "interpolate")
+#: `locate="step"`: Newton iterations in time (each one solver step), and the bound on
+#: the event condition at the located point, `STEP_LOCATE_FACTOR * sqrt(max(rtol, atol))`
+#: (beyond it: CODE_NOT_LOCATED). Off the wall the iteration converges to ~1e-17; at a
+#: wall corner the flow is not Lipschitz, a single step across it is only sqrt(tol)
+#: accurate, and the located point is off the boundary by up to ~2 sqrt(tol) (measured,
+#: Dopri8, free surface and wall circle, rtol 1e-6...1e-12; "resolve" is no better there).
+STEP_NEWTON = 3
+STEP_LOCATE_FACTOR = 30.0
 
 #: Default caps: solver steps per segment (static: a compile-time loop bound) and region
 #: segments per rotation (traced).
@@ -190,6 +206,8 @@ CODE_LAYER_TIME = 101
 CODE_BULK_TIME = 102
 CODE_OUTSIDE = 103
 CODE_WRONG_REGION = 104
+CODE_NOT_LOCATED = 105
+CODE_LABEL = 106
 
 #: Message for each result code of `IntegrationResult.result`.
 RESULT_MESSAGES = {0: "successful"}
@@ -208,6 +226,12 @@ RESULT_MESSAGES[CODE_LAYER_TIME] = (
 )
 RESULT_MESSAGES[CODE_BULK_TIME] = "a bulk arc lasted longer than pi (a crossing was missed)"
 RESULT_MESSAGES[CODE_OUTSIDE] = "the point left the half ball or rose above the free surface"
+RESULT_MESSAGES[CODE_NOT_LOCATED] = (
+    "the crossing was not located (Newton in time from the step end did not converge)"
+)
+RESULT_MESSAGES[CODE_LABEL] = (
+    "the orbit label changed along a segment (the solve left its orbit)"
+)
 RESULT_MESSAGES[CODE_WRONG_REGION] = (
     "a segment ended outside the region it was integrated in (a crossing was missed)"
 )
@@ -316,6 +340,11 @@ def _event_condition(t, y, args, **kwargs):
     return _raw_condition(y, eps, layer) - c0
 
 
+def _bool_condition(t, y, args, **kwargs):
+    # for `locate="step"`: stop at the end of the step in which the region was left
+    return _event_condition(t, y, args) > 0
+
+
 def _root_finder(name: str):
     if name not in ROOT_FINDERS:
         raise ValueError(f"unknown root finder {name!r}: expected one of {ROOT_FINDERS}")
@@ -352,17 +381,20 @@ def rotate_plane_unchecked(
             return diffrax.PIDController(rtol=rtol * fac, atol=atol * fac)
         return diffrax.ConstantStepSize()
     term = diffrax.ODETerm(_forced_field if events else _plain_field)
-    event = (
-        diffrax.Event(_event_condition, root_finder=_root_finder(root_finder), direction=True)
-        if events
-        else None
-    )
+    if not events:
+        event = None
+    elif locate == "step":
+        event = diffrax.Event(_bool_condition)
+    else:
+        event = diffrax.Event(_event_condition, root_finder=_root_finder(root_finder),
+                              direction=True)
     t_layer = eps * jnp.pi
     # invariant checks (module docstring, "Never silent"): stated tolerances
     tol = jnp.maximum(rtol, atol) if adaptive else jnp.asarray(1e-2, f64)
     t_margin = jnp.clip(DURATION_FACTOR * jnp.sqrt(tol), DURATION_MIN, DURATION_MAX)
     d_tol = jnp.minimum(DOMAIN_FACTOR * tol, DOMAIN_MAX) + model.DOMAIN_TOL
     y_tol = jnp.minimum(SURFACE_FACTOR * jnp.sqrt(tol), DOMAIN_MAX) + model.DOMAIN_TOL
+    label_tol = LABEL_FACTOR * jnp.sqrt(tol) + model.DOMAIN_TOL
 
     L = jnp.sqrt(model.half_length_sq(w))
     L_safe = jnp.where(L > 0, L, 1.0)
@@ -383,6 +415,11 @@ def rotate_plane_unchecked(
             adjoint=diffrax.ForwardMode(), saveat=diffrax.SaveAt(t1=True),
         )
         return eqx.tree_at(lambda r: r.ts, sol, sol.ts + t)
+
+    def orbit_label(s, layer):
+        c_l = gap(s) / eps
+        return jnp.where(layer, jnp.sqrt(s[0] * s[0] + c_l * c_l),
+                         jnp.sqrt(s[0] * s[0] + s[1] * s[1]))
 
     def onto_boundary(t, s, layer):
         # One Newton step in time along the flow of the current region, twice:
@@ -489,6 +526,56 @@ def rotate_plane_unchecked(
         s1 = sol.ys[-1]
         t1 = jnp.where(hit, sol.ts[-1], theta)
         extra_starts, extra_evals = c["extra_starts"], c["extra_evals"]
+        if events and locate == "step":
+            # The solve stopped at the end of the step past the crossing, where its point
+            # has the solver's step accuracy. Newton in time on the condition G, each
+            # iterate one solver step from that end point (backwards, by less than the
+            # step just accepted, so within its accuracy): dt <- dt - G/(grad G . f).
+            t_end, y_end = sol.ts[-1], sol.ys[-1]
+            args_seg = (eps, c["layer"], jnp.maximum(_raw_condition(c["s"], eps, c["layer"]), 0.0))
+            st0 = solv.init(term, 0.0, -1e-3, y_end, args_seg)
+
+            def one_step(dt_back):
+                y1, _, _, _, _ = solv.step(term, 0.0, dt_back, y_end, args_seg, st0,
+                                           made_jump=True)
+                return y1
+
+            def newton(y):
+                f = _forced_field(0.0, y, args_seg)
+                G, Gdot = jax.jvp(lambda z: _event_condition(0.0, z, args_seg), (y,), (f,))
+                okd = jnp.isfinite(Gdot) & (Gdot != 0)
+                return G, jnp.where(okd, -G / jnp.where(okd, Gdot, 1.0), 0.0)
+
+            # first guess: the root of the condition's second-order Taylor polynomial in
+            # time at the step end (error O(h^3) instead of the linear guess's O(h^2))
+            def gdot(z):
+                return jax.jvp(lambda q: _event_condition(0.0, q, args_seg), (z,),
+                               (_forced_field(0.0, z, args_seg),))
+
+            f_end = _forced_field(0.0, y_end, args_seg)
+            (G0, a), (_, b) = jax.jvp(gdot, (y_end,), (f_end,))
+            disc = a * a - 2.0 * b * G0
+            den = a + jnp.sign(a) * jnp.sqrt(jnp.maximum(disc, 0.0))
+            quad = -2.0 * G0 / jnp.where(den != 0, den, 1.0)
+            lin = -G0 / jnp.where(a != 0, a, 1.0)
+            dt_back = jnp.where((disc >= 0) & (den != 0) & jnp.isfinite(quad), quad, lin)
+            dt_back = jnp.where(jnp.isfinite(dt_back), dt_back, 0.0)
+            dt_back = jnp.clip(dt_back, c["t"] - t_end, 0.0)
+            for _ in range(STEP_NEWTON):
+                _, ddt = newton(one_step(dt_back))
+                dt_back = jnp.clip(dt_back + ddt, c["t"] - t_end, 0.0)
+            y_cross = one_step(dt_back)
+            # then onto the boundary along the flow (an error O(dt^2) in the last, tiny
+            # Newton correction dt)
+            t_fix, y_cross = onto_boundary(t_end + dt_back, y_cross, c["layer"])
+            G_end, _ = newton(y_cross)
+            s1 = jnp.where(hit, y_cross, s1)
+            t1 = jnp.where(hit, jnp.clip(t_fix, c["t"], t_end), t1)
+            extra_evals = extra_evals + hit.astype(jnp.int64) * (
+                (STEP_NEWTON + 1) * _SOLVER_TABLE[solver][2] + STEP_NEWTON + 6)
+            lost = hit & ~(jnp.abs(G_end) <= STEP_LOCATE_FACTOR * jnp.sqrt(tol))
+            code = jnp.where(lost, CODE_NOT_LOCATED, code)
+            ok = ok & ~lost
         if events and locate == "resolve":
             # Re-integrate the segment up to the located time (no dense output), then
             # step onto the boundary: the crossing point gets the solver's step accuracy.
@@ -524,7 +611,12 @@ def rotate_plane_unchecked(
         outside = (s1[0] * s1[0] + s1[1] * s1[1] > (1.0 + d_tol) ** 2) | (s1[1] > y_tol)
         outside = outside | ~jnp.all(jnp.isfinite(s1))
         wrong_region = events & ~hit & jnp.where(layer, g < -d_tol, g > d_tol)
+        # the orbit label is conserved along each region's field: r in the layer
+        # (r^2 = u^2 + ((y + delta)/eps)^2), rho in the bulk (rho^2 = u^2 + y^2)
+        label_drift = jnp.abs(orbit_label(s1, layer) - orbit_label(c["s"], layer))
+        label_bad = events & ~(label_drift <= label_tol)
         for bad, code_bad in ((wrong_region, CODE_WRONG_REGION), (outside, CODE_OUTSIDE),
+                              (label_bad, CODE_LABEL),
                               (time_bad & layer, CODE_LAYER_TIME),
                               (time_bad & ~layer, CODE_BULK_TIME)):
             result = jnp.where((result == 0) & bad, code_bad, result)
@@ -533,7 +625,7 @@ def rotate_plane_unchecked(
         # corners the field's derivatives are unbounded and an embedded error estimate
         # can accept a step that crossed the boundary and came back, or stepped the wrong
         # way (measured: Dopri5 at rtol 1e-8 on near-wall orbits). Its steps are counted.
-        invariant = (result >= CODE_LAYER_TIME) & (result <= CODE_WRONG_REGION)
+        invariant = (result >= CODE_LAYER_TIME) & (result <= CODE_LABEL)
         retry = events & adaptive & invariant & (c["retry"] < MAX_RETRIES)
         if _DEBUG:
             jax.debug.print("seg layer={} entered={} hit={} t0={} dur={} T={} s0={} s1={} g={} "
@@ -577,7 +669,10 @@ def rotate_plane_unchecked(
     return dict(
         u=jnp.where(ok, L * out["s"][0], nan), y=jnp.where(ok, L * out["s"][1], nan),
         result=out["result"], accepted=out["accepted"], rejected=out["rejected"], nfev=nfev,
-        crossings=out["crossings"], segments=out["segments"], residual=out["residual"],
+        # (a pole, L = 0, is a fixed point and crosses nothing: its stand-in's crossings
+        # are not the point's)
+        crossings=jnp.where(L > 0, out["crossings"], 0), segments=out["segments"],
+        residual=out["residual"],
         passage=out["passage"], retries=out["retries"],
     )
 
@@ -646,7 +741,7 @@ def _options(solver, rtol, atol, dt, events, max_steps, max_segments, root_finde
     _check_solver(solver)
     _root_finder(root_finder)
     if locate is None:
-        locate = "resolve" if solver == "dopri8" else "interpolate"
+        locate = "step" if solver == "dopri8" else "interpolate"
     if locate not in LOCATE_MODES:
         raise ValueError(f"unknown locate mode {locate!r}: expected one of {LOCATE_MODES}")
     if dt is None:
@@ -759,13 +854,18 @@ def rotate_with_stats(
     - `root_finder`: `"newton"` (default: Newton safeguarded by bisection on the step's
       bracket) or `"bisection"`; both accept a zero at an end of the bracket and return a
       result code instead of raising (tolerance 1e-14 in time).
-    - `locate`: how the crossing point is computed once the event time is found:
-      `"interpolate"` takes diffrax's dense-output value (cheap); `"resolve"` re-integrates
-      the segment up to that time and steps onto the boundary along the flow (two Newton
-      steps in time), so the point gets the solver's step accuracy, at about twice the
-      steps of the segments that end in a crossing. `None` (default): `"resolve"` for
-      Dopri8, whose dense output is of lower order than its steps (with `"interpolate"`
-      its error at rtol 1e-12 is ~4e-9), `"interpolate"` for the others.
+    - `locate`: how the crossing point is computed:
+      `"interpolate"` root-finds the event condition on diffrax's dense output and takes
+      the dense-output point (cheap; the dense output's order);
+      `"step"` stops at the end of the step past the crossing (a point with the solver's
+      step accuracy) and finds the crossing by Newton iterations in time, each one solver
+      step back from that point (a second-order Taylor first guess, then `STEP_NEWTON`
+      iterations: about 4 extra steps per crossing);
+      `"resolve"` re-integrates the segment up to the dense-output event time and steps
+      onto the boundary along the flow (twice the steps of the segments that end in a
+      crossing). `None` (default): `"step"` for Dopri8, whose dense output is of lower
+      order than its steps (with `"interpolate"` its error at rtol 1e-12 is ~5e-11 median),
+      `"interpolate"` for the others.
     - `raise_on_failure`: raise `RuntimeError` if any point failed (default); otherwise
       failed points are NaN and flagged in the result.
 
