@@ -74,3 +74,118 @@ def test_bad_input_raises():
         reference.rotate(random_points(2), "z", 0.15, 1.0, method="Euler")
     with pytest.raises(ValueError, match="axis"):
         reference.rotate(random_points(2), "y", 0.15, 1.0)
+
+
+# --- never silent (as `tumbler_ode.integrate`; see tests/test_integrate.py) ---
+
+#: A successful result lies within SILENT_FACTOR * sqrt(max(rtol, atol)) of the exact map
+#: (square-root conditioning at the wall corners; the bound of tests/test_integrate.py).
+SILENT_FACTOR = 30.0
+
+
+def _assert_crossings(counts, pts, axis, eps, theta):
+    """Counts over (0, theta] within `exact.crossing_range` (marks within 1e-9 in phase of
+    either end may or may not count)."""
+    lo, hi = (np.asarray(a) for a in exact.crossing_range(pts, axis, eps, theta))
+    counts = np.asarray(counts)
+    assert ((counts >= lo) & (counts <= hi)).all(), (counts, lo, hi)
+
+
+@pytest.mark.parametrize("method", ["DOP853", "RK45"])
+def test_never_silently_wrong_at_hard_places(method):
+    """Every hard-place category (`tumbler_ode.hard_places`), eps 0.15 (z) and 0.01 (x),
+    rtol 1e-6 and 1e-8 (atol = rtol): each result is flagged (NaN, message) or within
+    30 sqrt(tol) of the exact map; at rtol 1e-8 nothing well posed fails; crossing counts
+    of the successful well-posed points lie in `exact.crossing_range` (the poles `L = 0`
+    themselves are fixed points with no crossings, left out)."""
+    from tumbler_ode import hard_places, model
+
+    theta = 3.0
+    for axis, eps in (("z", 0.15), ("x", 0.01)):
+        pts = hard_places.samples(4, eps, axis, seed=7)
+        cats = np.concatenate([[c] * len(v) for c, v in pts.items()])
+        pts = np.concatenate(list(pts.values()))
+        ex = np.asarray(exact.rotate(pts, axis, eps, theta))
+        well_posed = np.isin(cats, hard_places.WELL_POSED)
+        _, _, w = model.to_plane(pts, axis)
+        on_pole = np.asarray(model.half_length_sq(w)) == 0.0
+        for rtol in (1e-6, 1e-8):
+            out, st = reference.rotate(pts, axis, eps, theta, method=method, rtol=rtol,
+                                       atol=rtol, return_stats=True)
+            err = _err(out, ex)
+            silent = st.success & ~(err <= SILENT_FACTOR * np.sqrt(rtol))
+            assert not silent.any(), (axis, eps, rtol, cats[silent], err[silent])
+            assert np.isnan(out[~st.success]).all()
+            assert len(st.messages) == (~st.success).sum()
+            if rtol <= 1e-8:
+                bad = well_posed & ~st.success
+                assert not bad.any(), (axis, eps, rtol, cats[bad], st.messages[:3])
+            m = st.success & well_posed & ~on_pole
+            _assert_crossings(st.crossings[m], pts[m], axis, eps, theta)
+
+
+def test_free_surface_follows_the_bulk_rule():
+    """On y = 0 the layer carries a point to the wall corner (L, 0), which belongs to the
+    bulk: the point goes on down the wall circle (the landed code stood still at the
+    corner and reported success with an error ~1.7)."""
+    from tumbler_ode import hard_places
+
+    for eps in (0.15, 0.05):
+        pts = hard_places.sample("free surface", 16, eps, seed=3)
+        out, st = reference.rotate(pts, "z", eps, 3.0, rtol=1e-10, atol=1e-10,
+                                   return_stats=True)
+        assert st.success.all(), st.messages[:3]
+        assert _err(out, exact.rotate(pts, "z", eps, 3.0)).max() <= SILENT_FACTOR * 1e-5
+        _assert_crossings(st.crossings, pts, "z", eps, 3.0)
+
+
+def test_orbit_centre_finishes_fast_and_flagged():
+    """The orbit centre (0, -eps L) is a stagnation point of the layer field on the
+    boundary: a long rotation there ends at once, flagged, instead of chattering through
+    the segment cap; near it the segment and evaluation caps bound the cost."""
+    import time
+
+    eps, w = 0.01, 0.3
+    L = np.sqrt(1 - w * w)
+    centre = np.array([[0.0, -eps * L, w]])
+    t0 = time.perf_counter()
+    out, st = reference.rotate(centre, "z", eps, 30.0, rtol=1e-8, atol=1e-8,
+                               return_stats=True)
+    assert time.perf_counter() - t0 < 2.0
+    assert not st.success.any() and np.isnan(out).all()
+    assert st.nfev[0] < 10_000 and "eps*pi" in st.messages[0]
+    with pytest.raises(RuntimeError, match="scipy solve failed"):
+        reference.rotate(centre, "z", eps, 30.0, rtol=1e-8, atol=1e-8)
+
+
+def test_evaluation_cap_is_a_failure(monkeypatch):
+    pts = random_points(2, seed=25)
+    monkeypatch.setattr(reference, "MAX_NFEV", 50)
+    out, st = reference.rotate(pts, "z", 0.15, THETA, return_stats=True)
+    assert not st.success.any() and np.isnan(out).all()
+    assert all("right-hand-side evaluations" in m for m in st.messages)
+    assert (st.nfev <= 51).all()
+
+
+def test_poles_are_fixed_points():
+    pts = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0], [1e-9, -1e-9, 1.0 - 1e-15]])
+    out, st = reference.rotate(pts, "z", 0.15, THETA, return_stats=True)
+    assert st.success.all()
+    np.testing.assert_array_equal(out[:2], pts[:2])
+    assert _err(out, exact.rotate(pts, "z", 0.15, THETA)).max() <= 1e-12
+
+
+def test_retries_are_counted():
+    """Grazing orbits at a loose tolerance break the layer-passage invariant; the segment
+    is solved again tighter (counted in `retries`, summed by `period_map`)."""
+    from tumbler_ode import hard_places
+
+    pts = hard_places.sample("grazing", 4, 0.01, seed=5)
+    out, st = reference.rotate(pts, "z", 0.01, 1.0, method="RK45", rtol=1e-6, atol=1e-6,
+                               return_stats=True)
+    assert st.retries.sum() > 0
+    ok = st.success
+    assert (_err(out, exact.rotate(pts, "z", 0.01, 1.0))[ok] <= SILENT_FACTOR * 1e-3).all()
+    _, sp = reference.period_map(pts, 0.01, 0.01, 0.5, 0.5, 1, method="RK45", rtol=1e-6,
+                                 atol=1e-6, return_stats=True)
+    assert sp.retries.shape == (4,) and sp.retries.sum() >= 0
