@@ -131,12 +131,14 @@ def test_free_surface_follows_the_bulk_rule():
     from tumbler_ode import hard_places
 
     for eps in (0.15, 0.05):
-        pts = hard_places.sample("free surface", 16, eps, seed=3)
-        out, st = reference.rotate(pts, "z", eps, 3.0, rtol=1e-10, atol=1e-10,
-                                   return_stats=True)
-        assert st.success.all(), st.messages[:3]
-        assert _err(out, exact.rotate(pts, "z", eps, 3.0)).max() <= SILENT_FACTOR * 1e-5
-        _assert_crossings(st.crossings, pts, "z", eps, 3.0)
+        pts = hard_places.sample("free surface", 12, eps, seed=3)
+        for rtol in (1e-6, 1e-10):
+            out, st = reference.rotate(pts, "z", eps, THETA, rtol=rtol, atol=rtol,
+                                       return_stats=True)
+            assert st.success.all(), st.messages[:3]
+            err = _err(out, exact.rotate(pts, "z", eps, THETA))
+            assert err.max() <= SILENT_FACTOR * np.sqrt(rtol)
+            _assert_crossings(st.crossings, pts, "z", eps, THETA)
 
 
 def test_orbit_centre_finishes_fast_and_flagged():
