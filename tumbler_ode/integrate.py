@@ -741,9 +741,14 @@ def _options(solver, rtol, atol, dt, events, max_steps, max_segments, root_finde
     _check_solver(solver)
     _root_finder(root_finder)
     if locate is None:
-        locate = "step" if solver == "dopri8" else "interpolate"
+        # (the implicit Kvaerno5 cannot take a lone step outside diffeqsolve: its
+        # Newton solver's state is set up there)
+        locate = "interpolate" if solver == "kvaerno5" else "step"
     if locate not in LOCATE_MODES:
         raise ValueError(f"unknown locate mode {locate!r}: expected one of {LOCATE_MODES}")
+    if locate == "step" and solver == "kvaerno5":
+        raise ValueError("locate='step' needs an explicit solver: use 'interpolate' or "
+                         "'resolve' with kvaerno5")
     if dt is None:
         if not _SOLVER_TABLE[solver][1]:
             raise ValueError(
@@ -863,9 +868,12 @@ def rotate_with_stats(
       iterations: about 4 extra steps per crossing);
       `"resolve"` re-integrates the segment up to the dense-output event time and steps
       onto the boundary along the flow (twice the steps of the segments that end in a
-      crossing). `None` (default): `"step"` for Dopri8, whose dense output is of lower
-      order than its steps (with `"interpolate"` its error at rtol 1e-12 is ~5e-11 median),
-      `"interpolate"` for the others.
+      crossing). `None` (default): `"step"` (`"interpolate"` for the implicit Kvaerno5,
+      which cannot take a lone step). Measured against `"interpolate"`: Dopri8's
+      dense output is of lower order than its steps (median error at rtol 1e-12: 5e-11
+      interpolated, 3e-14 stepped); Tsit5 gains 2-2.5x in median error for ~4-8% more
+      evaluations; and near-tangential crossings (grazing orbits, the orbit centre) fail
+      far less often (Dopri8: 1-3% of those rotations against 30-50%).
     - `raise_on_failure`: raise `RuntimeError` if any point failed (default); otherwise
       failed points are NaN and flagged in the result.
 

@@ -45,14 +45,16 @@ EPS = (0.5, 0.15, 0.05, 0.01)
 AXES = ("z", "x")
 
 #: Failure-rate ceilings at the degenerate places (fraction of that category's rotations,
-#: all solvers and tolerances together): the measured rate of the full run times ~1.3.
-#: Why they fail: the orbit centre `(0, -eps L)` is a stagnation point of the layer field
-#: on the boundary (the exact map: a fixed point), so a solve that reaches it stalls and
-#: the layer passage outlasts eps*pi; grazing orbits cross the boundary at an angle
-#: ~sqrt(rho/(eps L) - 1), so the crossing time is ill-conditioned and a nearly tangential
-#: exit is missed or found late (flagged by the passage-time check); the wall circle passes
-#: through both corners, where the layer field is not Lipschitz.
-CEILINGS = {"orbit centre": 0.85, "grazing": 0.75, "wall circle": 0.05}
+#: all solvers and tolerances together), about 3x the full run's measured rates (orbit
+#: centre 0.0082, grazing 0.0035, wall circle 0: all of them Dopri8 at rtol 1e-6 and 1e-8;
+#: Tsit5 and Dopri5 failed none), so that the quick run's smaller sample stays under them.
+#: Why they can fail: the orbit centre `(0, -eps L)` is a stagnation point of the layer
+#: field on the boundary (the exact map: a fixed point), so its orbit crosses the boundary
+#: at a vanishing angle; grazing orbits cross it at an angle ~sqrt(rho/(eps L) - 1), so the
+#: crossing time is ill-conditioned and a coarse step can leave the orbit (caught by the
+#: label and passage-time checks); the wall circle passes through both corners, where the
+#: layer field is not Lipschitz.
+CEILINGS = {"orbit centre": 0.03, "grazing": 0.015, "wall circle": 0.002}
 KNOWN_DEGENERATE = (
     "degenerate place of the field (see CEILINGS in validation/val_never_silent.py): "
     "orbit centre = stagnation point on the boundary, grazing orbit = tangential "

@@ -49,12 +49,13 @@ def _config(mode):
         return dict(n_random=200, rtols=(1e-3, 1e-6, 1e-9, 1e-12), repeats=1, n_scipy=8,
                     n_kvaerno=20, n_noev=60, k=3, k_rtols=(1e-3, 1e-6, 1e-9, 1e-12), n_k_scipy=4,
                     events=("tsit5", "dopri5", "dopri8", "kvaerno5"),
-                    no_events=("tsit5",), scipy=("RK45", "DOP853", "Radau", "LSODA"))
+                    no_events=("tsit5",), scipy=("RK45", "DOP853", "Radau", "LSODA"),
+                    n_cost=24)
     return dict(n_random=1000, rtols=tuple(10.0 ** -np.arange(3, 13)), repeats=1, n_scipy=24,
                 n_kvaerno=100, n_noev=100, k=3, k_rtols=(1e-3, 1e-6, 1e-9, 1e-12), n_k_scipy=10,
                 events=("tsit5", "dopri5", "dopri8", "kvaerno5"),
                 no_events=("tsit5", "dopri5", "dopri8"),
-                scipy=("RK45", "DOP853", "Radau", "LSODA"))
+                scipy=("RK45", "DOP853", "Radau", "LSODA"), n_cost=100)
 
 
 #: Hard-case categories left out of the work-precision set: there the ODE solution is not
@@ -244,11 +245,71 @@ def checks_and_regression(one, kp, exact_row):
     return checks, reg
 
 
+#: Cost of events: Dopri8 with event location against scipy DOP853 with terminal events,
+#: on the same random points, rtol COST_RTOLS, atol = rtol x ATOL_FACTOR. The ratio of
+#: right-hand-side evaluations at equal median error (Dopri8's nfev interpolated in
+#: log-log at each scipy median error) must stay <= COST_RATIO_MAX at scipy's rtol <= 1e-8.
+COST_RTOLS = (1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11, 1e-12)
+COST_RATIO_MAX = 1.5
+
+
+def events_cost(n_points: int) -> list[dict]:
+    """The measured rows of the cost-of-events comparison."""
+    p = compare.random_points(n_points, 11)
+    rows = []
+    for backend, solver in (("diffrax", "dopri8"), ("scipy", "DOP853")):
+        for rt in COST_RTOLS:
+            m = compare.measure(p, AXIS, EPS, THETA, backend=backend, solver=solver, rtol=rt,
+                                atol=rt * ATOL_FACTOR, events=True, repeats=1)
+            rows.append(dict(method=f"{backend} {solver}", rtol=rt, n_points=len(p),
+                             median_error=m.median_error, nfev_mean=m.nfev_mean,
+                             failures=m.failures))
+    return rows
+
+
+def events_cost_ratios(rows: list[dict]) -> list[dict]:
+    """Per scipy row: Dopri8's nfev at scipy's median error and the ratio (NaN where the
+    Dopri8 sweep does not bracket that error)."""
+    d8 = sorted((r for r in rows if r["method"] == "diffrax dopri8" and r["median_error"] > 0),
+                key=lambda r: -r["median_error"])
+    le = np.log([r["median_error"] for r in d8])
+    ln = np.log([r["nfev_mean"] for r in d8])
+    out = []
+    for r in rows:
+        if r["method"] != "scipy DOP853" or not r["median_error"] > 0:
+            continue
+        x = np.log(r["median_error"])
+        if len(le) >= 2 and le.min() <= x <= le.max():
+            n8 = float(np.exp(np.interp(-x, -le, ln)))
+        else:
+            n8 = float("nan")
+        out.append(dict(rtol=r["rtol"], median_error=r["median_error"],
+                        scipy_nfev=r["nfev_mean"], dopri8_nfev=n8,
+                        ratio=n8 / r["nfev_mean"]))
+    return out
+
+
+def events_cost_checks(rows: list[dict]):
+    ratios = events_cost_ratios(rows)
+    tight = [q for q in ratios if q["rtol"] <= 1e-8 and np.isfinite(q["ratio"])]
+    worst = max((q["ratio"] for q in tight), default=float("nan"))
+    checks = [V.check(
+        "cost of events: Dopri8 nfev / scipy DOP853 nfev at equal median error (scipy rtol "
+        "<= 1e-8, same random points)", worst <= COST_RATIO_MAX, worst,
+        f"<= {COST_RATIO_MAX:g}")]
+    reg = {f"cost|{q['rtol']:.0e}|ratio": V.regression(q["ratio"], "rel", 0.25)
+           for q in ratios if np.isfinite(q["ratio"])}
+    return checks, reg, ratios
+
+
 def recheck(section: dict) -> dict:
     """Recompute the checks and regression entries of a saved result of this script."""
     nb = section["numbers"]
-    section["checks"], section["regression"] = V._num(
-        checks_and_regression(nb["one_rotation"], nb["k_periods"], nb["exact"]))
+    checks, reg = checks_and_regression(nb["one_rotation"], nb["k_periods"], nb["exact"])
+    if "events_cost" in nb:
+        ec_checks, ec_reg, _ = events_cost_checks(nb["events_cost"])
+        checks, reg = checks + ec_checks, {**reg, **ec_reg}
+    section["checks"], section["regression"] = V._num((checks, reg))
     rows, head = cost_of_accuracy(nb["one_rotation"])
     nb["cost_of_accuracy"] = V._num(head)
     md = section["markdown"]
@@ -419,6 +480,12 @@ def run(mode: str, out: Path) -> dict:
     cost_rows, headline = cost_of_accuracy(one)
 
     checks, reg = checks_and_regression(one, kp, exact_row)
+    t0 = time.perf_counter()
+    ec_rows = events_cost(cfg["n_cost"])
+    ec_checks, ec_reg, ec_ratios = events_cost_checks(ec_rows)
+    checks += ec_checks
+    reg.update(ec_reg)
+    log(f"[wp] cost of events: {time.perf_counter() - t0:.1f} s")
 
     wp_rows = [(r["method"], f"{r['rtol']:.0e}", r["n_points"], f"{r['max_error']:.1e}",
                 f"{r['median_error']:.1e}",
@@ -461,6 +528,20 @@ def run(mode: str, out: Path) -> dict:
         "the other diffrax solvers includes the hard points, where a few event locations "
         "fail): compare max-error rows with that in mind; the median rows are comparable.",
         "",
+        f"**Cost of events** ({cfg['n_cost']} random points, the same for both; rtol "
+        f"{COST_RTOLS[0]:g}..{COST_RTOLS[-1]:g}, atol = rtol x {ATOL_FACTOR:g}): Dopri8 with "
+        "event location (`locate='step'`: the crossing found by Newton iterations of single "
+        "steps back from the step end past it; segments restart with the previous "
+        "passage's mean step) against scipy DOP853 with terminal events, evaluations at "
+        "equal median error (Dopri8 interpolated in log-log; n/a where its sweep does not "
+        f"reach scipy's error). Criterion: <= {COST_RATIO_MAX:g} at scipy rtol <= 1e-8.",
+        "",
+        V.md_table(["scipy rtol", "median error", "scipy nfev", "Dopri8 nfev", "ratio"],
+                   [(f"{q['rtol']:.0e}", f"{q['median_error']:.1e}", f"{q['scipy_nfev']:.0f}",
+                     f"{q['dopri8_nfev']:.0f}" if np.isfinite(q["dopri8_nfev"]) else "n/a",
+                     f"{q['ratio']:.2f}" if np.isfinite(q["ratio"]) else "n/a")
+                    for q in ec_ratios]),
+        "",
         "Compile times (first call, seconds): "
         + ", ".join(f"{m} {t}" for m, t in compile_rows) + ".",
         "",
@@ -474,6 +555,7 @@ def run(mode: str, out: Path) -> dict:
     return dict(name=NAME, title=TITLE, mode=mode, markdown="\n".join(md), figures=[f1, f2],
                 checks=checks, regression=reg,
                 numbers=dict(exact=exact_row, one_rotation=one, k_periods=kp,
+                             events_cost=ec_rows,
                              exact_k_wall_per_point=exact_k_wall, cost_of_accuracy=headline,
                              config={k: list(v) if isinstance(v, tuple) else v
                                      for k, v in cfg.items()},
