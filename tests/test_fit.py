@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tumbler_ode.mixing import FIT_STATUSES, fit_tau_bias, tau_bias_model
+from tumbler_ode.mixing import FIT_SEVERITY, FIT_STATUSES, fit_tau_bias, tau_bias_model
 
 P = 200
 n = np.arange(P + 1)
@@ -117,3 +117,62 @@ def test_fit_window():
     f = fit_tau_bias(c, periods=50)
     assert f.status == "ok"
     np.testing.assert_allclose([f.tau, f.bias], [8.0, 0.1], rtol=1e-7)
+
+
+# --------------------------------------------------------------------------------------
+# Tail checks: fits that say when they don't fit (issue 15, item 5)
+# --------------------------------------------------------------------------------------
+
+
+def test_still_decaying_flagged():
+    # a resolved decay plus a slow decline the plateau misses: I falls 0.008 over the last
+    # 40 periods while the fitted curve is flat there; bias is not above the tail by 0.01
+    c = tau_bias_model(n, 0.8, 30.0, 0.2) - 2e-4 * n
+    f = fit_tau_bias(c / c[0])
+    assert f.status == "still_decaying", f
+    assert f.bias - (c / c[0])[-21:].mean() < 0.01
+    # the threshold is what decides: a larger decay_tol lets it pass
+    assert fit_tau_bias(c / c[0], decay_tol=0.05).status == "ok"
+    # a resolved exponential still falling at the end of the window is not flagged
+    assert fit_tau_bias(_curve(60.0, 0.1)).status == "ok"
+
+
+def test_bias_above_tail_flagged():
+    c = tau_bias_model(n, 1.0, 10.0, 0.2) - 3e-4 * n  # falls 0.06 below its early plateau
+    f = fit_tau_bias(c)
+    assert f.status == "bias_above_tail", f
+    assert f.bias - c[-21:].mean() > 0.01
+    assert "still decaying" in f.message  # both checks hold here, the message says both
+    assert fit_tau_bias(c, bias_tol=0.1, decay_tol=0.1).status == "ok"
+
+
+@pytest.mark.parametrize("sigma", [0.002, 0.005])
+def test_tail_checks_ignore_noise_on_a_plateau(sigma):
+    # plateau noise at the paper's resolution and above: never flagged by the tail checks
+    st = [fit_tau_bias(_curve(tau, bias, sigma=sigma, seed=s)).status
+          for s in range(10) for tau, bias in ((5.0, 0.01), (20.0, 0.2), (45.0, 0.4))]
+    assert not {"still_decaying", "bias_above_tail"} & set(st), st
+
+
+def test_new_statuses_keep_the_store_codes():
+    # integer codes in study stores are positions in FIT_STATUSES: old ones unchanged
+    assert FIT_STATUSES[:6] == ("invalid", "not_converged", "no_decay", "instant", "poor_fit",
+                                "ok")
+    assert set(FIT_SEVERITY) == set(FIT_STATUSES)
+
+
+def test_issue15_example_runs_are_flagged():
+    # the two runs of issue 15 at (90, 90) deg, eps 0.05, paper resolution, 200 periods:
+    # fitted bias 0.73 over I(200) = 0.708 (R^2 0.91), and 0.088 over I(200) = 0.041
+    from tumbler_ode.mixing import intensity_curve_batch
+
+    d = np.pi / 2
+    I, _ = intensity_curve_batch(np.array([d, d]), np.array([d, d]), np.array([0.70, 0.40]),
+                                 np.array([0.05, 0.05]), periods=P, N=14, M=10)
+    I = np.asarray(I)
+    f = fit_tau_bias(I)
+    np.testing.assert_allclose(f.bias, [0.732, 0.088], atol=2e-3)
+    np.testing.assert_allclose(I[:, -1], [0.708, 0.041], atol=1e-3)
+    assert list(f.status) == ["bias_above_tail", "bias_above_tail"], f.status
+    assert all("still decaying" in m for m in f.message)  # and both are still falling
+    assert (f.bias > I[:, -21:].max(axis=1)).all()  # above every one of the last 21 values

@@ -32,6 +32,7 @@ from . import exact, model, shells
 __all__ = [
     "METHODS",
     "FIT_STATUSES",
+    "FIT_SEVERITY",
     "bin_counts",
     "intensity",
     "intensity_curve_batch",
@@ -328,8 +329,19 @@ def _integrated_step(method, eps, tz, tx, solver_opts):
 # tau-bias fit
 # --------------------------------------------------------------------------------------
 
-#: Statuses of `fit_tau_bias`, most severe first.
-FIT_STATUSES = ("invalid", "not_converged", "no_decay", "instant", "poor_fit", "ok")
+#: Statuses of `fit_tau_bias`. A status's position is its integer code in study stores
+#: (`store.py`), so new statuses are appended; `FIT_SEVERITY` gives the order of precedence.
+FIT_STATUSES = ("invalid", "not_converged", "no_decay", "instant", "poor_fit", "ok",
+                "still_decaying", "bias_above_tail")
+#: The statuses most severe first: a fit gets the first one whose condition holds.
+FIT_SEVERITY = ("invalid", "not_converged", "no_decay", "instant", "bias_above_tail",
+                "still_decaying", "poor_fit", "ok")
+
+#: Thresholds of the tail checks of `fit_tau_bias` (intensity units; see its docstring).
+TAIL_FRACTION = 0.1    # the tail: the last 10 % of the window
+BIAS_TOL = 0.01        # bias above the tail's mean by more than this: "bias_above_tail"
+DECAY_FRACTION = 0.2   # the still-decaying check looks at the last 20 % of the window
+DECAY_TOL = 0.005      # the data fall below the fit by more than this there: "still_decaying"
 
 _MESSAGES = {
     "ok": "fit ok",
@@ -341,6 +353,15 @@ _MESSAGES = {
     "instant": "I reaches its plateau within 1-2 periods: tau < 1 is poorly determined "
                "(read it as 'below one period'); bias is reliable",
     "poor_fit": "the exponential ansatz describes the curve poorly (R^2 below r2_min)",
+    "bias_above_tail": "the fitted bias lies above the last values of I(n) (by more than "
+                       "bias_tol, and 3 standard errors, over the last 10% of the window): "
+                       "the curve is already below its fitted plateau, so bias is not the "
+                       "asymptote; read it as an upper bound, and tau as the time of the "
+                       "early decay only",
+    "still_decaying": "I(n) is still falling at the end of the window faster than the fit "
+                      "(the data drop below the fitted curve by more than decay_tol, and 3 "
+                      "standard errors, over the last 20% of the window): the plateau is not "
+                      "reached; bias is an upper bound and tau the early decay only",
 }
 
 
@@ -383,7 +404,8 @@ def _profile_bias(I, i0, e):
 
 def fit_tau_bias(I, periods: int | None = None, *, tau_min: float = 0.05,
                  tau_max: float | None = None, r2_min: float = 0.8,
-                 grid_points: int = 400) -> TauBiasFit:
+                 grid_points: int = 400, bias_tol: float = BIAS_TOL,
+                 decay_tol: float = DECAY_TOL) -> TauBiasFit:
     """Least-squares fit of `I(n) ~ (I(0) - bias) exp(-n/tau) + bias` over `n = 0..p`.
 
     Bounded: `tau in [tau_min, tau_max]`, `bias in [0, I(0)]`; `I(0)` is the curve's first
@@ -397,8 +419,25 @@ def fit_tau_bias(I, periods: int | None = None, *, tau_min: float = 0.05,
     all numbers NaN), `"not_converged"` (refinement not stationary), `"no_decay"` (`tau`
     beyond the window `p`, or `bias` at its upper bound: the decay is not resolved),
     `"instant"` (`tau < 1`: plateau reached within 1-2 periods, `tau` poorly determined),
-    `"poor_fit"` (`R^2 < r2_min`), `"ok"`. Flagged fits keep their numbers, so the caller
-    decides; the status says how far to trust them.
+    `"poor_fit"` (`R^2 < r2_min`), `"ok"`, and two checks of the fit against the end of
+    the window (they take precedence over `"poor_fit"` and `"ok"`, not over the others):
+
+    - `"bias_above_tail"`: `bias - mean(I over the tail) > bias_tol` and more than 3
+      standard errors of that mean, the tail being the last 10% of the window
+      (`TAIL_FRACTION`, at least 3 samples). Default `bias_tol = 0.01`: the intensity of a
+      random mixture at the paper's resolution (`1/M^2`, `M = 10`) and about 5x the
+      period-to-period scatter of I on a plateau there (~0.002).
+    - `"still_decaying"`: over the last 20% of the window (`DECAY_FRACTION`, at least 5
+      samples), the least-squares slope of the residual `I(n) - fit(n)` times the span is
+      below `-decay_tol` and more than 3 standard errors from 0: the data still fall while
+      the fitted curve has flattened. Default `decay_tol = 0.005` (half of `bias_tol`; the
+      standard error of that drop is ~0.001 at the paper's resolution). A resolved
+      exponential decay (even one still falling at the end, `tau` < window) is not flagged:
+      the fit falls with it.
+
+    When both tail checks hold, the status is `"bias_above_tail"` and the message says
+    both. Flagged fits keep their numbers, so the caller decides; the status says how far
+    to trust them.
 
     **Arguments:**
 
@@ -407,6 +446,7 @@ def fit_tau_bias(I, periods: int | None = None, *, tau_min: float = 0.05,
     - `tau_min`, `tau_max`: bounds of `tau` (default `tau_max`: 100 x the window).
     - `r2_min`: below this `R^2` a fit is flagged `"poor_fit"`.
     - `grid_points`: size of the global log-grid search.
+    - `bias_tol`, `decay_tol`: thresholds of the tail checks (intensity units, above).
 
     **Returns:** a `TauBiasFit` (scalars for a 1-D `I`, arrays of shape `(B,)` for 2-D).
     """
@@ -489,8 +529,26 @@ def fit_tau_bias(I, periods: int | None = None, *, tau_min: float = 0.05,
         r2 = np.where(sst > 0, 1.0 - sse / np.where(sst > 0, sst, 1.0), np.nan)
     rmse = np.sqrt(sse / max(P - 2, 1))
 
+    # Tail checks: the fit against the data at the end of the window.
+    k_t = max(3, int(np.ceil(TAIL_FRACTION * window)))
+    tail = data[:, -k_t:]
+    tail_se = tail.std(axis=1, ddof=1) / np.sqrt(k_t)
+    above = bias - tail.mean(axis=1)
+    bias_above = (above > bias_tol) & (above > 3 * tail_se)
+    k_d = max(5, int(np.ceil(DECAY_FRACTION * window)) + 1)
+    nd = n[-k_d:] - n[-k_d:].mean()
+    fitted = tau_bias_model(n[None, -k_d:], i0[:, None], tau[:, None], bias[:, None])
+    res = data[:, -k_d:] - fitted
+    slope = (res @ nd) / np.sum(nd * nd)
+    resid = res - res.mean(axis=1, keepdims=True) - slope[:, None] * nd[None, :]
+    slope_se = np.sqrt(np.sum(resid ** 2, axis=1) / max(k_d - 2, 1) / np.sum(nd * nd))
+    drop = -slope * (nd[-1] - nd[0])
+    decaying = (drop > decay_tol) & (-slope > 3 * slope_se)
+
     status = np.full(B, "ok", dtype=object)
     status[r2 < r2_min] = "poor_fit"
+    status[decaying] = "still_decaying"
+    status[bias_above] = "bias_above_tail"
     status[(tau < 1.0) | at_lo] = "instant"
     flat = bias >= i0 * (1 - 1e-9)  # the model is the constant I(0): any tau fits alike
     tau = np.where(flat, tau_max, tau)
@@ -501,6 +559,9 @@ def fit_tau_bias(I, periods: int | None = None, *, tau_min: float = 0.05,
     for a in (tau, bias, r2, rmse):
         a[~valid] = np.nan
     message = np.array([_MESSAGES[s] for s in status], dtype=object)
+    both = (status == "bias_above_tail") & decaying
+    message[both] = [m + "; it is also still decaying (" + _MESSAGES["still_decaying"] + ")"
+                     for m in message[both]]
     if one:
         return TauBiasFit(float(tau[0]), float(bias[0]), float(r2[0]), float(rmse[0]),
                           str(status[0]), str(message[0]))
