@@ -43,6 +43,7 @@ from .integrate import (
     DURATION_MAX,
     DURATION_MIN,
     ENTRY_NUDGE,
+    LABEL_FACTOR,
     MAX_RETRIES,
     RETRY_FACTOR,
     SURFACE_FACTOR,
@@ -152,6 +153,16 @@ def _guard_time(s, eps, layer, side):
     return min(noise / abs(gdot), _GUARD_MAX)
 
 
+def _label(s, eps, layer):
+    """The orbit label conserved along the region's field (scaled coordinates): `r` in
+    the layer (`r^2 = u^2 + ((y + delta)/eps)^2`), `rho` in the bulk (`u^2 + y^2`); the
+    check of `tumbler_ode.integrate` (`LABEL_FACTOR`)."""
+    if layer:
+        c = float(model.boundary_plane(s[0], s[1], 0.0, eps)) / eps
+        return math.hypot(float(s[0]), c)
+    return math.hypot(float(s[0]), float(s[1]))
+
+
 def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e-14):
     """Integrate one point through a rotation by `theta` in plane coordinates.
 
@@ -167,6 +178,7 @@ def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e
         return float(u), float(y), 0, 0, 0, True, 0.0, "", 0, 0
     t_layer = eps * math.pi
     t_margin, d_tol, y_tol = _tolerances(rtol, atol)
+    label_tol = LABEL_FACTOR * math.sqrt(max(rtol, atol)) + model.DOMAIN_TOL
     seg_cap = min(MAX_SEGMENTS, 2 * math.ceil(theta / t_layer) + 4)
 
     def gap(s):
@@ -258,6 +270,8 @@ def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e
         elif not hit and (g1 < -d_tol if layer else g1 > d_tol):
             bad = ("a segment ended outside the region it was integrated in (a crossing "
                    "was missed)")
+        elif not abs(_label(s1, eps, layer) - _label(s, eps, layer)) <= label_tol:
+            bad = "the orbit label changed along a segment (the solve left its orbit)"
         elif layer and entered and hit and abs(dur - t_layer) > t_margin * t_layer:
             bad = (f"a layer passage lasted {dur:.6g}, not eps*pi = {t_layer:.6g} (a "
                    "crossing was missed, or the solve stalled)")

@@ -41,6 +41,9 @@ TITLE = "Never silently wrong: integrated results at every hard place, flagged o
 
 THETA = 3.0
 SILENT_FACTOR = 30.0
+#: Percentiles of error / rtol on the random points (the error constant C of
+#: "error <= C rtol", stated over a large sample instead of as a small sample's maximum).
+PERCENTILES = (50, 90, 99, 99.9, 100)
 EPS = (0.5, 0.15, 0.05, 0.01)
 AXES = ("z", "x")
 
@@ -83,6 +86,7 @@ def sweep(cfg):
                 n_pts = cfg["n_random"] if cat == "random" else cfg["n_hard"]
                 n = nf = ns = 0
                 worst = 0.0
+                ratios = []
                 for k, eps in enumerate(EPS):
                     for axis in AXES:
                         p = hard_places.sample(cat, n_pts, eps, axis, seed=1000 * k + len(axis))
@@ -96,8 +100,15 @@ def sweep(cfg):
                         ns += int((r.success & ~(err <= bound)).sum())
                         if r.success.any():
                             worst = max(worst, float(np.max(err[r.success])) / bound)
-                rows.append(dict(solver=solver, rtol=rtol, category=cat, n=n, failures=nf,
-                                 silent=ns, worst_ratio=worst))
+                        if cat == "random":
+                            ratios.append(err[r.success] / rtol)
+                row = dict(solver=solver, rtol=rtol, category=cat, n=n, failures=nf,
+                           silent=ns, worst_ratio=worst)
+                if ratios:
+                    q = np.percentile(np.concatenate(ratios), PERCENTILES)
+                    row["error_over_rtol"] = {f"p{k:g}": float(v)
+                                              for k, v in zip(PERCENTILES, q, strict=True)}
+                rows.append(row)
     return rows
 
 
@@ -131,6 +142,13 @@ def run(mode: str, out: Path) -> dict:
     table = [(r["solver"], f"{r['rtol']:.0e}", r["category"], r["n"], r["failures"],
               f"{r['failures'] / max(r['n'], 1):.3f}", r["silent"], f"{r['worst_ratio']:.2g}")
              for r in rows]
+    const_rows = [(r["solver"], f"{r['rtol']:.0e}", r["n"])
+                  + tuple(f"{r['error_over_rtol'][f'p{k:g}']:.3g}" for k in PERCENTILES)
+                  for r in rows if "error_over_rtol" in r]
+    for r in rows:
+        if "error_over_rtol" in r:
+            reg[f"C|{r['solver']}|{r['rtol']:.0e}|p99"] = V.regression(
+                r["error_over_rtol"]["p99"], "upper", 3.0, 1e-3)
     n_hard = sum(r["n"] for r in rows if r["category"] != "random")
     n_rand = sum(r["n"] for r in rows if r["category"] == "random")
     md = [
@@ -143,6 +161,12 @@ def run(mode: str, out: Path) -> dict:
         "",
         V.md_table(["solver", "rtol", "category", "rotations", "failures", "rate", "silent",
                     "worst error / bound"], table),
+        "",
+        "Error constants on the random points: percentiles of error / rtol (one rotation, "
+        "atol = rtol; the C of 'error <= C rtol'):",
+        "",
+        V.md_table(["solver", "rtol", "rotations"] + [f"p{k:g}" for k in PERCENTILES],
+                   const_rows),
         "",
         "Failure-rate ceilings at the degenerate places (known limitations): "
         + ", ".join(f"{k} {v:g}" for k, v in CEILINGS.items()) + ". " + KNOWN_DEGENERATE + ".",
