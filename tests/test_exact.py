@@ -280,3 +280,26 @@ def test_usable_under_callers_jit_and_vmap():
     np.testing.assert_allclose(np.asarray(out[1]),
                                np.asarray(exact.period_map(p, 0.15, 0.15, 0.8, 1.1, 3)),
                                rtol=0, atol=1e-13)  # other fusion / FMA contraction
+
+
+def test_reverse_mode_gradient_through_period_map():
+    """`jax.grad` of a scalar function of `period_map` (a static number of periods) equals
+    central finite differences, in the points and in the angles."""
+    p0 = jnp.array([[0.3, -0.5, 0.2], [-0.1, -0.3, -0.6]])
+    args = (0.15, 0.05, 0.7, 1.1)
+
+    def f(p, tz):
+        q = exact.period_map(p, args[0], args[1], tz, args[3], 3)
+        return jnp.sum(q[:, 0] * q[:, 1]) + jnp.sum(q[:, 2] ** 2)
+
+    gp, gt = jax.grad(f, argnums=(0, 1))(p0, args[2])
+    h = 1e-6
+    fd_p = np.zeros(p0.shape)
+    for i in range(p0.shape[0]):
+        for j in range(3):
+            e = np.zeros(p0.shape)
+            e[i, j] = h
+            fd_p[i, j] = (f(p0 + e, args[2]) - f(p0 - e, args[2])) / (2 * h)
+    fd_t = (f(p0, args[2] + h) - f(p0, args[2] - h)) / (2 * h)
+    np.testing.assert_allclose(np.asarray(gp), fd_p, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(float(gt), float(fd_t), rtol=1e-6, atol=1e-7)

@@ -237,15 +237,20 @@ def period_map(points, eps_z, eps_x, theta_z, theta_x, periods: int = 1):
     - `points`: array of shape `(..., 3)`.
     - `eps_z`, `eps_x`: layer depth parameters of the two rotations, in `(0, 1)`.
     - `theta_z`, `theta_x`: rotation angles in radians, `>= 0`.
-    - `periods`: number of periods, a whole number `>= 0` (changing it does not recompile).
+    - `periods`: number of periods, a whole number `>= 0` (changing it does not recompile;
+      inside `jax.grad`, `jit` or `vmap` of the caller it is static, so that reverse-mode
+      derivatives of a scalar function of the result work).
 
     **Returns:** the points after the last period, same shape.
     """
     _check_protocol(points, eps_z, eps_x, theta_z, theta_x, periods)
-    return _period_map_jit(
-        _as_f64(points), _as_f64(eps_z), _as_f64(eps_x), _as_f64(theta_z), _as_f64(theta_x),
-        int(periods),
-    )
+    args = (_as_f64(points), _as_f64(eps_z), _as_f64(eps_x), _as_f64(theta_z),
+            _as_f64(theta_x))
+    if any(isinstance(a, jax.core.Tracer) for a in (points, eps_z, eps_x, theta_z, theta_x)):
+        # inside a caller's transformation (jax.grad, jit, vmap): a static period count, so
+        # that the loop is a scan and reverse-mode differentiation passes through it
+        return period_map_unchecked(*args, int(periods))
+    return _period_map_jit(*args, int(periods))
 
 
 @functools.partial(jax.jit, static_argnames=("periods",))

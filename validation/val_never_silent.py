@@ -4,7 +4,8 @@ Points: the hard-place catalogue (`tumbler_ode.hard_places`: free surface, layer
 near-wall orbits with `1 - r/L` in 1e-12..1e-2, the wall circle and its corners, the orbit
 centre, grazing orbits, poles) and random points uniform in the half ball; eps 0.5, 0.15,
 0.05, 0.01; both axes; one rotation by 3 rad; diffrax Tsit5, Dopri5 and Dopri8 with event
-location at rtol 1e-6, 1e-8, 1e-10, 1e-12 (atol = rtol), against the exact map.
+location at rtol 1e-6, 1e-8, 1e-10, 1e-12 (atol = rtol), against the exact map; and the
+scipy reference (`tumbler_ode.reference`, DOP853 and RK45) on a subsample.
 
 A result is **silent** when it reports success and its error exceeds
 `30 sqrt(max(rtol, atol))`. Why a square root: at the wall corners the map depends on the
@@ -33,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 import tumbler_ode  # noqa: F401  (float64)
-from tumbler_ode import exact, hard_places, integrate
+from tumbler_ode import exact, hard_places, integrate, reference
 from tumbler_ode import validate as V
 
 NAME = "val_never_silent"
@@ -67,32 +68,54 @@ KNOWN_DEGENERATE = (
 def _config(mode):
     if mode == "quick":
         return dict(solvers=("tsit5", "dopri8"), rtols=(1e-6, 1e-8, 1e-10, 1e-12),
-                    n_hard=8, n_random=64)
+                    n_hard=8, n_random=64, scipy=("scipy DOP853",), n_hard_scipy=1,
+                    n_random_scipy=2)
     # full: per solver 7 hard categories x 4 eps x 2 axes x 4 rtols x n_hard rotations
     # (>= 10^4 hard-place rotations each) and 4 x 2 x 4 x n_random random rotations
     # (>= 10^5 each)
+    # the scipy reference (a Python loop, ~5-50 ms per rotation) on a subsample
     return dict(solvers=("tsit5", "dopri5", "dopri8"), rtols=(1e-6, 1e-8, 1e-10, 1e-12),
-                n_hard=48, n_random=3200)
+                n_hard=48, n_random=3200, scipy=("scipy DOP853", "scipy RK45"),
+                n_hard_scipy=4, n_random_scipy=16)
+
+
+class _Result:
+    def __init__(self, points, success):
+        self.points, self.success = points, success
+
+
+def _rotate(solver, p, axis, eps, rtol):
+    """One rotation of `p` by diffrax (`solver` lower case) or the scipy reference
+    (`"scipy DOP853"`, `"scipy RK45"`), atol = rtol; failures flagged, not raised."""
+    if solver.startswith("scipy "):
+        q, st = reference.rotate(p, axis, eps, THETA, method=solver.split()[1], rtol=rtol,
+                                 atol=rtol, return_stats=True)
+        return _Result(np.asarray(q), np.asarray(st.success))
+    r = integrate.rotate_with_stats(p, axis, eps, THETA, solver=solver, rtol=rtol, atol=rtol,
+                                    raise_on_failure=False)
+    return _Result(r.points, r.success)
 
 
 def sweep(cfg):
     """Rows `(solver, rtol, category, n, failures, silent, max error/bound)`."""
     rows = []
     cats = [c for c in hard_places.CATEGORIES]
-    for solver in cfg["solvers"]:
+    for solver in cfg["solvers"] + cfg["scipy"]:
+        scipy = solver.startswith("scipy")
         for rtol in cfg["rtols"]:
             bound = SILENT_FACTOR * np.sqrt(rtol)
             for cat in cats:
-                n_pts = cfg["n_random"] if cat == "random" else cfg["n_hard"]
+                n_pts = cfg["n_random" + "_scipy" * scipy] if cat == "random" \
+                    else cfg["n_hard" + "_scipy" * scipy]
                 n = nf = ns = 0
                 worst = 0.0
                 ratios = []
                 for k, eps in enumerate(EPS):
                     for axis in AXES:
                         p = hard_places.sample(cat, n_pts, eps, axis, seed=1000 * k + len(axis))
-                        r = integrate.rotate_with_stats(p, axis, eps, THETA, solver=solver,
-                                                        rtol=rtol, atol=rtol,
-                                                        raise_on_failure=False)
+                        if n_pts == 0:
+                            continue
+                        r = _rotate(solver, p, axis, eps, rtol)
                         err = np.linalg.norm(
                             r.points - np.asarray(exact.rotate(p, axis, eps, THETA)), axis=-1)
                         n += len(p)
@@ -118,7 +141,17 @@ def run(mode: str, out: Path) -> dict:
     rows = sweep(cfg)
     checks, reg = [], {}
     for cat in hard_places.CATEGORIES:
-        rc = [r for r in rows if r["category"] == cat]
+        rs = [r for r in rows if r["category"] == cat and r["solver"].startswith("scipy")]
+        if rs:
+            ns, n = sum(r["silent"] for r in rs), sum(r["n"] for r in rs)
+            checks.append(V.check(f"{cat}: silent results of the scipy reference ({n} "
+                                  "rotations, DOP853 and RK45 on a subsample)", ns == 0, ns,
+                                  f"0 with success and error > {SILENT_FACTOR:g} sqrt(rtol)"))
+            if cat in hard_places.WELL_POSED:
+                nf = sum(r["failures"] for r in rs if r["rtol"] <= 1e-8)
+                checks.append(V.check(f"{cat}: failures of the scipy reference at rtol <= 1e-8",
+                                      nf == 0, nf, "0"))
+        rc = [r for r in rows if r["category"] == cat and not r["solver"].startswith("scipy")]
         n, silent = sum(r["n"] for r in rc), sum(r["silent"] for r in rc)
         checks.append(V.check(f"{cat}: silent results ({n} rotations, all solvers and rtol)",
                               silent == 0, silent,
@@ -149,11 +182,14 @@ def run(mode: str, out: Path) -> dict:
         if "error_over_rtol" in r:
             reg[f"C|{r['solver']}|{r['rtol']:.0e}|p99"] = V.regression(
                 r["error_over_rtol"]["p99"], "upper", 3.0, 1e-3)
-    n_hard = sum(r["n"] for r in rows if r["category"] != "random")
-    n_rand = sum(r["n"] for r in rows if r["category"] == "random")
+    dx = [r for r in rows if not r["solver"].startswith("scipy")]
+    n_hard = sum(r["n"] for r in dx if r["category"] != "random")
+    n_rand = sum(r["n"] for r in dx if r["category"] == "random")
+    n_scipy = sum(r["n"] for r in rows if r["solver"].startswith("scipy"))
     md = [
         f"What: {n_hard} hard-place rotations and {n_rand} random ones "
-        f"({', '.join(cfg['solvers'])}; rtol = atol in {list(cfg['rtols'])}; eps "
+        f"({', '.join(cfg['solvers'])}), and {n_scipy} of the scipy reference "
+        f"({', '.join(cfg['scipy'])}, on a subsample); rtol = atol in {list(cfg['rtols'])}; eps "
         f"{list(EPS)}; both axes; theta = {THETA:g} rad), each against the exact map. "
         f"'silent' = success with error > {SILENT_FACTOR:g} sqrt(rtol); 'worst' = the largest "
         "error of a successful result over that bound (<= 1 by construction of 'silent'). "
