@@ -569,6 +569,10 @@ def rotate_plane_unchecked(
             # Newton correction dt)
             t_fix, y_cross = onto_boundary(t_end + dt_back, y_cross, c["layer"])
             G_end, _ = newton(y_cross)
+            # A crossing lies in the cross-section (g = 0 with y <= 0 needs |u| <= L): a
+            # located point past the wall by the corner's sqrt(tol) conditioning is put
+            # back on the wall (the exit corner itself on y = 0).
+            y_cross = y_cross.at[0].set(jnp.clip(y_cross[0], -1.0, 1.0))
             s1 = jnp.where(hit, y_cross, s1)
             t1 = jnp.where(hit, jnp.clip(t_fix, c["t"], t_end), t1)
             extra_evals = extra_evals + hit.astype(jnp.int64) * (
@@ -742,8 +746,10 @@ def _options(solver, rtol, atol, dt, events, max_steps, max_segments, root_finde
     _root_finder(root_finder)
     if locate is None:
         # (the implicit Kvaerno5 cannot take a lone step outside diffeqsolve: its
-        # Newton solver's state is set up there)
-        locate = "interpolate" if solver == "kvaerno5" else "step"
+        # Newton solver's state is set up there; fixed-step solves keep the dense output,
+        # whose crossing error does not change the order that the convergence study
+        # measures)
+        locate = "interpolate" if (solver == "kvaerno5" or dt is not None) else "step"
     if locate not in LOCATE_MODES:
         raise ValueError(f"unknown locate mode {locate!r}: expected one of {LOCATE_MODES}")
     if locate == "step" and solver == "kvaerno5":
@@ -869,11 +875,12 @@ def rotate_with_stats(
       `"resolve"` re-integrates the segment up to the dense-output event time and steps
       onto the boundary along the flow (twice the steps of the segments that end in a
       crossing). `None` (default): `"step"` (`"interpolate"` for the implicit Kvaerno5,
-      which cannot take a lone step). Measured against `"interpolate"`: Dopri8's
-      dense output is of lower order than its steps (median error at rtol 1e-12: 5e-11
-      interpolated, 3e-14 stepped); Tsit5 gains 2-2.5x in median error for ~4-8% more
-      evaluations; and near-tangential crossings (grazing orbits, the orbit centre) fail
-      far less often (Dopri8: 1-3% of those rotations against 30-50%).
+      which cannot take a lone step, and for fixed-step solves). Measured against
+      `"interpolate"`: Dopri8's dense output is of lower order than its steps (median
+      error at rtol 1e-12: 5e-11 interpolated, 3e-14 stepped); Tsit5 gains 2-2.5x in
+      median error for ~4-8% more evaluations; and near-tangential crossings (grazing
+      orbits, the orbit centre) fail far less often (Dopri8: 1-3% of those rotations
+      against 30-50%).
     - `raise_on_failure`: raise `RuntimeError` if any point failed (default); otherwise
       failed points are NaN and flagged in the result.
 

@@ -45,13 +45,18 @@ SQRT_CONDITIONED = ("orbit centre", "grazing orbit", "layer ends", "wall circle"
 #: elsewhere (the degenerate places) are known limitations with a ceiling on their rate.
 INTEGRATOR_STRICT = ("random", "poles", "layer ends", "on y=0", "on y=-delta",
                      "near boundary")
-#: Categories whose orbits pass through a wall corner, where the integrated map is
-#: square-root conditioned (see `int_bound`).
-SQRT_CONDITIONED_INT = ("layer ends", "on y=0", "wall circle")
-#: Ceilings of the integrated failure rate at the degenerate places (measured in the
-#: quick and full runs after the never-silent integrator, times ~1.5; the argument is in
-#: validation/val_never_silent.py, CEILINGS): fraction of that category's rotations.
-INT_FAIL_CEILING = {"orbit centre": 0.95, "grazing orbit": 0.5, "wall circle": 0.1}
+#: Categories where the integrated map is square-root conditioned (see `int_bound`):
+#: orbits through a wall corner (the exit angle depends on sqrt(L^2 - r^2)), and orbits at
+#: or next to the orbit centre (the layer label r = sqrt((rho^2 - eps^2 L^2)/(1 - eps^2))
+#: depends on the square root of the bulk label's distance from the centre's).
+SQRT_CONDITIONED_INT = ("layer ends", "on y=0", "wall circle", "grazing orbit",
+                        "orbit centre")
+#: Ceilings of the integrated failure rate at the degenerate places, fraction of that
+#: category's rotations: about 3x the quick run's measured rates (orbit centre 0.167,
+#: grazing orbit 0.083, wall circle 0; every failure at eps = 1e-3, where the layer is
+#: 1e-3 thick and the corners' square-root conditioning is at its worst); the argument is
+#: in validation/val_never_silent.py, CEILINGS.
+INT_FAIL_CEILING = {"orbit centre": 0.5, "grazing orbit": 0.25, "wall circle": 0.1}
 #: Ceiling on the shell-label drift of the integrated long runs over the hard points
 #: (points that stayed finite; the drift is set by the sqrt-conditioned corners).
 LONG_DRIFT_CEILING = 1e-3
