@@ -63,32 +63,32 @@ def test_fit_status_is_decoded_with_cf_flags(complete):
     # the same names as the per-run table
     table = study_plots.study_table(complete)
     row = table.iloc[0]
-    sel = store.select(ds, eps=row.eps, theta_z=row.theta_z_deg, theta_x=row.theta_x_deg,
+    sel = store.select(ds, eps=row.eps, theta_z_deg=row.theta_z_deg, theta_x_deg=row.theta_x_deg,
                        rbar=row.rbar)
     assert str(sel["fit_status_name"].values) == row.fit_status
 
 
 def test_select_by_value(complete, params):
     ds = study.load_study(complete)
-    one = store.select(ds, eps=0.05, theta_z=30, theta_x=55)
+    one = store.select(ds, eps=0.05, theta_z_deg=30, theta_x_deg=55)
     assert one["tau"].dims == ("rbar",)
     np.testing.assert_allclose(one["rbar"].values, params.rbar[1])
     r = params.rbar[1][1]
-    run = store.select(complete, eps=0.05, theta_z=30.0, theta_x=55.0, rbar=r)
+    run = store.select(complete, eps=0.05, theta_z_deg=30.0, theta_x_deg=55.0, rbar=r)
     assert run["tau"].ndim == 0
     assert float(run["tau"]) == float(ds["tau"].values[1, 1, 1, 1])
     # with one eps, rbar is an index: .sel works afterwards
-    assert float(store.select(ds, eps=0.05).sel(rbar=r, theta_z=30, theta_x=55)["tau"]) == \
+    assert float(store.select(ds, eps=0.05).sel(rbar=r, theta_z_deg=30, theta_x_deg=55)["tau"]) == \
         float(run["tau"])
     # lists keep the dimension
-    two = store.select(ds, eps=0.15, theta_z=[5, 30])
-    assert two.sizes["theta_z"] == 2 and "rbar" in two.dims
+    two = store.select(ds, eps=0.15, theta_z_deg=[5, 30])
+    assert two.sizes["theta_z_deg"] == 2 and "rbar" in two.dims
 
 
 def test_select_errors_and_nearest(complete):
     ds = study.load_study(complete)
-    with pytest.raises(ValueError, match="theta_z = 45 is not in the store"):
-        store.select(ds, eps=0.15, theta_z=45)
-    assert float(store.select(ds, eps=0.15, theta_z=45, nearest=True)["theta_z"]) == 30.0
+    with pytest.raises(ValueError, match="theta_z_deg = 45 is not in the store"):
+        store.select(ds, eps=0.15, theta_z_deg=45)
+    assert float(store.select(ds, eps=0.15, theta_z_deg=45, nearest=True)["theta_z_deg"]) == 30.0
     with pytest.raises(ValueError, match="rbar selects shells of one eps"):
         store.select(ds, rbar=0.95)

@@ -62,8 +62,9 @@ def _science(path):
 
 def test_store_opens_in_xarray(reference_store, params):
     ds = xr.open_zarr(str(reference_store), consolidated=False)
-    assert dict(ds.sizes) == {"eps": 2, "theta_z": 2, "theta_x": 2, "shell": 2, "period": 6}
-    assert ds["I"].dims == ("eps", "theta_z", "theta_x", "shell", "period")
+    assert dict(ds.sizes) == {"eps": 2, "theta_z_deg": 2, "theta_x_deg": 2, "shell": 2,
+                              "period": 6}
+    assert ds["I"].dims == ("eps", "theta_z_deg", "theta_x_deg", "shell", "period")
     assert ds["rbar"].dims == ("eps", "shell")
     np.testing.assert_allclose(ds["rbar"].values, [[0.25, 0.95], [0.15, 0.95]])
     assert bool(ds["done"].all())
@@ -102,7 +103,7 @@ def test_cell_equals_intensity_curve(reference_store):
     ds = study.load_study(reference_store).load()
     ie, iz, ix, s = 1, 1, 1, 0  # eps 0.05, theta (30, 55) deg, Rbar 0.15
     eps, rbar = float(ds.eps[ie]), float(ds.rbar[ie, s])
-    tz, tx = np.deg2rad(float(ds.theta_z[iz])), np.deg2rad(float(ds.theta_x[ix]))
+    tz, tx = np.deg2rad(float(ds.theta_z_deg[iz])), np.deg2rad(float(ds.theta_x_deg[ix]))
     ref = mixing.intensity_curve(tz, tx, rbar, eps, periods=5, N=4, M=3)
     np.testing.assert_allclose(ds["I"].values[ie, iz, ix, s], ref.I, rtol=1e-12, atol=1e-14)
     np.testing.assert_array_equal(ds["left_out"].values[ie, iz, ix, s], ref.left_out)
@@ -214,7 +215,7 @@ def test_cli_study_and_plot(reference_store, tmp_path, capsys):
     assert len(table) == 16
     row = table[(table.eps == 0.05) & (table.theta_z_deg == 30) & (table.theta_x_deg == 55)
                 & (table.shell == 1)].iloc[0]
-    np.testing.assert_allclose(row.tau, float(ds.tau.sel(eps=0.05, theta_z=30, theta_x=55)
+    np.testing.assert_allclose(row.tau, float(ds.tau.sel(eps=0.05, theta_z_deg=30, theta_x_deg=55)
                                               .isel(shell=1)), rtol=1e-9)
     text = (out / "findings.md").read_text()
     assert "| claim (paper) | measured | agrees |" in text and "PARTIAL" not in text

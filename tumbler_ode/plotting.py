@@ -9,8 +9,21 @@ right, `+z` up): a point at height `y` and longitude `phi = atan2(x, z)` goes to
 rings of equal area and a uniform tracer cloud looks uniform. The whole bulk zone is the
 disk `rho <= sqrt(2*Rbar*(Rbar + y_c))`; tracers in the flowing layer are not drawn.
 
-Figures are written as PNG (raster, 150 dpi) and PDF (vector; dense scatter layers are
-rasterized inside it at 300 dpi to keep the file small).
+Figures for talks:
+
+- every title names the protocol and the period count, `param_title(theta_z, theta_x,
+  Rbar, eps, n)` ("θz = 85°, θx = 85°, R̄ = 0.4, ε = 0.05, n = 100");
+- the mixing pattern is a raster of the gray fraction per pixel of the Lambert disk
+  (`pattern_raster`; black 0, gray 1, white: no tracer), with a colour bar; the pixel size
+  follows the tracer count (about 10 tracers per pixel, at most 400 x 400 pixels);
+- Poincare markers are sized to the number of drawn points (`poincare_marker_size`);
+- the I(n) legend names R^2 and RMSE, period axes have integer ticks, legends sit outside
+  the data;
+- the FTLE field is drawn on the same Lambert disk as the pattern (`plot_ftle`), with a
+  colour bar.
+
+Figures are written as PNG (raster, 300 dpi) and PDF (vector text and lines; the pattern
+raster and dense scatter layers are embedded as images at 300 dpi).
 """
 
 from __future__ import annotations
@@ -24,19 +37,28 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.colors import LinearSegmentedColormap  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from . import exact, mixing, model, shells  # noqa: E402
 
 __all__ = [
     "GRAY",
     "BLACK",
+    "PATTERN_CMAP",
+    "DPI",
+    "param_title",
     "lambert_projection",
+    "pattern_raster",
+    "poincare_marker_size",
     "mixing_pattern",
     "poincare_seeds",
     "poincare_section",
     "plot_pattern",
     "plot_poincare",
     "plot_intensity",
+    "plot_ftle",
+    "integer_ticks",
     "CasePanel",
     "case_panel",
     "save_figure",
@@ -45,6 +67,43 @@ __all__ = [
 #: Colours of the two species (the paper's gray and black).
 GRAY = "#a6a6a6"
 BLACK = "#141414"
+#: Gray fraction of a pixel: 0 black, 1 gray (pixels without a tracer are left white).
+PATTERN_CMAP = LinearSegmentedColormap.from_list("tumbler_gray_fraction", [BLACK, GRAY])
+#: Resolution of the PNG figures (and of the images embedded in the PDFs).
+DPI = 300
+
+
+def _num(v) -> str:
+    return f"{float(v):.4g}"
+
+
+def param_title(theta_z, theta_x, rbar, eps, n=None, *, eps_x=None, prefix: str = "",
+                deg: bool = False) -> str:
+    """A title naming the protocol: `θz, θx` (degrees), `R̄`, `ε` (or `εz, εx` when
+    `eps_x` differs) and the period count `n` (an int, or a string such as `"0..200"`).
+
+    **Arguments:** angles in radians (degrees with `deg=True`); `rbar` or `eps` may be
+    `None` (not shown: a rigid rotation has no layer); `prefix` goes first.
+    """
+    tz, tx = (float(theta_z), float(theta_x)) if deg else (np.degrees(theta_z),
+                                                           np.degrees(theta_x))
+    parts = [rf"$\theta_z$ = {_num(tz)}°", rf"$\theta_x$ = {_num(tx)}°"]
+    if rbar is not None:
+        parts.append(rf"$\bar R$ = {_num(rbar)}")
+    if eps is not None:
+        if eps_x is None or float(eps_x) == float(eps):
+            parts.append(rf"$\epsilon$ = {_num(eps)}")
+        else:
+            parts.append(rf"$\epsilon_z$ = {_num(eps)}, $\epsilon_x$ = {_num(eps_x)}")
+    if n is not None:
+        parts.append(f"$n$ = {n}")
+    text = ", ".join(parts)
+    return f"{prefix}: {text}" if prefix else text
+
+
+def integer_ticks(axis) -> None:
+    """Integer tick positions on `axis` (`ax.xaxis`): periods are whole numbers."""
+    axis.set_major_locator(MaxNLocator(integer=True))
 
 
 def lambert_projection(points, rbar):
@@ -59,6 +118,48 @@ def lambert_projection(points, rbar):
 
 def _rim_radius(rbar, eps):
     return float(np.sqrt(2.0 * rbar * (rbar + float(shells.y_c(rbar, eps)))))
+
+
+def pattern_raster(points, gray, rbar, eps, pixels: int | None = None):
+    """Gray fraction per pixel of the Lambert disk (the bulk zone seen from below).
+
+    **Arguments:** tracer `points` `(n, 3)` and their species `gray` `(n,)`; `pixels`
+    across the disk's diameter (default: about 10 bulk tracers per pixel, 16 to 400).
+
+    **Returns:** `(fraction, edges, left_out)`: `fraction` `(pixels, pixels)` (rows `Z`,
+    columns `X`; NaN where no tracer falls), the pixel edges (the same in `X` and `Z`) and
+    the number of tracers not drawn (in the flowing layer).
+    """
+    p = np.asarray(points)
+    g = np.asarray(gray, dtype=bool)
+    bulk = np.asarray(shells.in_bulk_zone(p, rbar, eps))
+    X, Z = lambert_projection(p[bulk], rbar)
+    if pixels is None:
+        pixels = int(np.clip(np.sqrt(bulk.sum() / 10.0 * 4.0 / np.pi), 16, 400))
+    rim = _rim_radius(rbar, eps)
+    edges = np.linspace(-rim, rim, int(pixels) + 1)
+    tot, _, _ = np.histogram2d(Z, X, bins=(edges, edges))
+    gr, _, _ = np.histogram2d(Z[g[bulk]], X[g[bulk]], bins=(edges, edges))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        frac = np.where(tot > 0, gr / tot, np.nan)
+    return frac, edges, int((~bulk).sum())
+
+
+def poincare_marker_size(n_points: int) -> float:
+    """Marker area (pt^2) for `n_points` points on a ~4-inch disk (about 5e4 pt^2): their
+    areas add up to 8e4 pt^2 (overlapping, so a chaotic sea reads as a filled region),
+    between 0.5 pt^2 (1.6e5 points and more) and 20 pt^2 (4,000 points and fewer)."""
+    return float(np.clip(8.0e4 / max(int(n_points), 1), 0.5, 20.0))
+
+
+def _seed_colours(n: int):
+    """`n` dark, distinct colours (the dark half of tab20, then Dark2; turbo beyond 18)."""
+    if n > 18:
+        cmap = plt.get_cmap("turbo")
+        return [cmap(0.05 + 0.9 * k / max(n - 1, 1)) for k in range(n)]
+    t20, d2 = plt.get_cmap("tab20"), plt.get_cmap("Dark2")
+    pal = [t20(2 * k) for k in range(10)] + [d2(k) for k in range(8)]
+    return pal[:n]
 
 
 def mixing_pattern(theta_z, theta_x, rbar, eps, periods: int = 100, N: int = 14, M: int = 40):
@@ -106,50 +207,51 @@ def _disk_axes(ax, rbar, eps, title):
 
 
 def plot_pattern(ax, points, gray, rbar, eps, *, title: str | None = None,
-                 marker_size: float | None = None):
-    """Draw a gray/black mixing pattern of the bulk zone on `ax` (Lambert view from below).
+                 pixels: int | None = None, colorbar: bool = True):
+    """Draw a gray/black mixing pattern of the bulk zone on `ax` (Lambert view from
+    below) as a raster of the gray fraction per pixel (`pattern_raster`): black 0, gray 1,
+    white where no tracer falls; with a colour bar unless `colorbar=False`.
 
     **Returns:** the number of tracers not drawn because they are in the flowing layer.
     """
-    p = np.asarray(points)
-    g = np.asarray(gray, dtype=bool)
-    bulk = np.asarray(shells.in_bulk_zone(p, rbar, eps))
-    X, Z = lambert_projection(p, rbar)
-    if marker_size is None:
-        marker_size = float(np.clip(3.0e4 / max(bulk.sum(), 1), 0.02, 4.0))
-    for mask, colour in ((bulk & ~g, BLACK), (bulk & g, GRAY)):
-        ax.scatter(X[mask], Z[mask], s=marker_size, c=colour, marker=".", linewidths=0,
-                   rasterized=True)
+    frac, edges, left = pattern_raster(points, gray, rbar, eps, pixels)
+    im = ax.imshow(frac, origin="lower", extent=(edges[0], edges[-1], edges[0], edges[-1]),
+                   cmap=PATTERN_CMAP, vmin=0.0, vmax=1.0, interpolation="nearest")
     _disk_axes(ax, rbar, eps, title)
-    from matplotlib.patches import Patch
-
-    handles = [Patch(color=GRAY, label="gray ($x \\geq 0$ at $n = 0$)"),
-               Patch(color=BLACK, label="black"),
-               Patch(facecolor="white", edgecolor="0.5", lw=0.5, label="no tracer")]
-    ax.legend(handles=handles, fontsize=6.5, loc="upper center", bbox_to_anchor=(0.5, -0.2),
-              ncol=3, frameon=False, handlelength=1.0, columnspacing=1.0)
-    return int((~bulk).sum())
+    if colorbar:
+        cb = ax.figure.colorbar(im, ax=ax, shrink=0.8, pad=0.02, ticks=[0, 0.5, 1])
+        cb.ax.set_yticklabels(["0 black", "0.5", "1 gray"], fontsize=7)
+        cb.set_label(f"gray fraction per pixel ({len(edges) - 1}² pixels; white: no tracer)",
+                     fontsize=7)
+    return left
 
 
 def plot_poincare(ax, iterates, rbar, eps, *, title: str | None = None,
-                  marker_size: float = 1.0):
+                  marker_size: float | None = None):
     """Draw a Poincare section (iterates of shape `(periods + 1, seeds, 3)`) on `ax`,
-    coloured by seed; iterates in the flowing layer are not drawn."""
+    coloured by seed (dark, distinct colours); iterates in the flowing layer are not drawn.
+    Markers are sized to the number of drawn points (`poincare_marker_size`) unless
+    `marker_size` (pt^2) is given.
+
+    **Returns:** the marker area used (pt^2)."""
     it = np.asarray(iterates)
-    cmap = plt.get_cmap("tab20" if it.shape[1] <= 20 else "turbo")
+    colours = _seed_colours(it.shape[1])
+    bulk = np.asarray(shells.in_bulk_zone(it.reshape(-1, 3), rbar, eps)).reshape(it.shape[:2])
+    if marker_size is None:
+        marker_size = poincare_marker_size(int(bulk.sum()))
     for s in range(it.shape[1]):
-        q = it[:, s]
-        bulk = np.asarray(shells.in_bulk_zone(q, rbar, eps))
-        X, Z = lambert_projection(q[bulk], rbar)
-        colour = cmap(s % 20) if it.shape[1] <= 20 else cmap(s / max(it.shape[1] - 1, 1))
-        ax.scatter(X, Z, s=marker_size, color=colour, marker=".", linewidths=0, rasterized=True)
+        X, Z = lambert_projection(it[bulk[:, s], s], rbar)
+        ax.scatter(X, Z, s=marker_size, color=colours[s], marker="o", linewidths=0,
+                   rasterized=True)
     _disk_axes(ax, rbar, eps, title)
+    return float(marker_size)
 
 
 def plot_intensity(ax, I, fit: mixing.TauBiasFit | None = None, *, M: int | None = None,
                    title: str | None = None):
-    """Draw `I(n)` with the fitted tau-bias curve; the legend carries `[R^2, RMSE]` as in
-    the paper (and the fit's status when it is not "ok")."""
+    """Draw `I(n)` with the fitted tau-bias curve; the legend names `R^2` and `RMSE` (the
+    paper's `[R^2, RMSE]`) and the fit's status when it is not "ok". Integer period ticks;
+    the legend sits below the axes, off the data."""
     I = np.asarray(I, dtype=np.float64)
     n = np.arange(len(I))
     if fit is None:
@@ -160,17 +262,43 @@ def plot_intensity(ax, I, fit: mixing.TauBiasFit | None = None, *, M: int | None
         flag = "" if fit.status == "ok" else f", {fit.status}"
         ax.plot(nn, mixing.tau_bias_model(nn, I[0], fit.tau, fit.bias), "-", color="C3", lw=1.2,
                 label=(rf"fit $\tau$ = {fit.tau:.3g}, bias = {fit.bias:.3f}" "\n"
-                       rf"[{fit.r2:.4f}, {fit.rmse:.4f}]{flag}"))
+                       rf"$R^2$ = {fit.r2:.4f}, RMSE = {fit.rmse:.4f}{flag}"))
     if M is not None:
         ax.axhline(1.0 / M**2, color="0.5", lw=0.7, ls=":", label=r"floor $1/M^2$")
     ax.set_xlim(0, n[-1])
     ax.set_ylim(0, 1.05 * max(1.0, float(np.nanmax(I))))
     ax.set_xlabel("period $n$")
     ax.set_ylabel(r"intensity of segregation $\mathcal{I}$")
-    ax.legend(fontsize=7, frameon=True, framealpha=0.85, edgecolor="none", loc="best")
+    integer_ticks(ax.xaxis)
+    ax.legend(fontsize=7, frameon=False, loc="upper center", bbox_to_anchor=(0.5, -0.2),
+              ncol=3 if M is not None else 2, handlelength=1.5, columnspacing=1.0)
     ax.tick_params(labelsize=7)
     if title:
         ax.set_title(title, fontsize=9)
+
+
+def plot_ftle(ax, field, *, title: str | None = None, cmap: str = "magma",
+              colorbar: bool = True, vmin: float | None = None, vmax: float | None = None):
+    """Draw a `dynamics.FTLEField` on the Lambert disk of the pattern (`plot_pattern`):
+    each `(phi, y)` cell becomes its equal-area sector of the disk; with a colour bar
+    (FTLE per period) unless `colorbar=False`.
+
+    **Returns:** the `QuadMesh`."""
+    f = field
+    n_y, n_phi = np.shape(f.ftle)
+    yc = float(shells.y_c(f.rbar, f.eps))
+    ye = np.linspace(-f.rbar, yc, n_y + 1)
+    pe = np.linspace(-np.pi, np.pi, n_phi + 1)
+    rho = np.sqrt(np.maximum(2.0 * f.rbar * (f.rbar + ye), 0.0))
+    X, Z = rho[:, None] * np.sin(pe)[None, :], rho[:, None] * np.cos(pe)[None, :]
+    mesh = ax.pcolormesh(X, Z, np.asarray(f.ftle), cmap=cmap, shading="flat",
+                         rasterized=True, vmin=vmin, vmax=vmax)
+    _disk_axes(ax, f.rbar, f.eps, title)
+    if colorbar:
+        cb = ax.figure.colorbar(mesh, ax=ax, shrink=0.8, pad=0.02)
+        cb.set_label("FTLE per period", fontsize=7)
+        cb.ax.tick_params(labelsize=7)
+    return mesh
 
 
 class CasePanel(NamedTuple):
@@ -203,25 +331,27 @@ def case_panel(theta_z, theta_x, rbar, eps, *, periods: int = 200,
     pts, gray = mixing_pattern(theta_z, theta_x, rbar, eps, pattern_periods, N, pattern_M)
     it = poincare_section(theta_z, theta_x, rbar, eps, poincare_seeds_n, poincare_periods)
 
-    fig, axs = plt.subplots(1, 3, figsize=(11.0, 3.7), constrained_layout=True,
-                            gridspec_kw=dict(width_ratios=[1, 1, 1.25]))
+    fig, axs = plt.subplots(1, 3, figsize=(12.0, 4.3), constrained_layout=True,
+                            gridspec_kw=dict(width_ratios=[1.2, 1, 1.15]))
     left = plot_pattern(axs[0], pts, gray, rbar, eps,
-                        title=f"pattern after {pattern_periods} periods")
+                        title=f"mixing pattern, $n$ = {pattern_periods}")
     plot_poincare(axs[1], it, rbar, eps,
-                  title=f"Poincaré section ({poincare_seeds_n} seeds, {poincare_periods} periods)")
+                  title=f"Poincaré section, {poincare_seeds_n} seeds, $n$ = 0..{poincare_periods}")
+    n_fit = len(curve.I) - 1
     plot_intensity(axs[2], curve.I, fit, M=curve.M,
-                   title=f"$N$ = {curve.N}, $M$ = {curve.M}, {curve.n_tracers} tracers")
-    if title is None:
-        title = (rf"$\theta_z$ = {np.degrees(theta_z):.4g}°, $\theta_x$ = "
-                 rf"{np.degrees(theta_x):.4g}°, $\bar R$ = {rbar:g}, "
-                 rf"$\epsilon_z = \epsilon_x$ = {eps:g}")
-    fig.suptitle(title, fontsize=10)
+                   title=(f"$\\mathcal{{I}}(n)$, $n$ = 0..{n_fit}; $N$ = {curve.N}, $M$ = "
+                          f"{curve.M}, {curve.n_tracers} tracers"))
+    full = param_title(theta_z, theta_x, rbar, eps,
+                       f"{pattern_periods} (pattern), 0..{poincare_periods} (Poincaré), "
+                       f"0..{n_fit} (fit)")
+    fig.suptitle(full if title is None else f"{title}\n{full}", fontsize=10)
     return CasePanel(fig, curve, fit, left)
 
 
-def save_figure(fig, path, formats=("png", "pdf"), dpi: int = 150):
-    """Save `fig` as `path` with each suffix of `formats` (PNG at `dpi`, vector formats with
-    rasterized scatter layers at 300 dpi); closes the figure.
+def save_figure(fig, path, formats=("png", "pdf"), dpi: int = DPI):
+    """Save `fig` as `path` with each suffix of `formats` (PNG at `dpi`, default 300;
+    vector formats with their raster layers at the same resolution, at least 300 dpi);
+    closes the figure.
 
     **Returns:** the list of written paths.
     """
@@ -231,7 +361,7 @@ def save_figure(fig, path, formats=("png", "pdf"), dpi: int = 150):
     out = []
     for fmt in formats:
         p = stem.parent / f"{stem.name}.{fmt}"
-        fig.savefig(p, dpi=dpi if fmt == "png" else 300)
+        fig.savefig(p, dpi=dpi if fmt == "png" else max(dpi, DPI))
         out.append(p)
     plt.close(fig)
     return out

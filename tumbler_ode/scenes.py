@@ -1018,6 +1018,18 @@ class RunResult:
     manifest: dict
 
 
+def _title(scene: Scene, what: str, n) -> str:
+    """`"<scene>, <what>: θz = .., θx = .., R̄ = .., ε = .., n = .."` (`plotting.param_title`)."""
+    from . import plotting
+
+    tr = scene.tracers
+    rbar = tr.get("rbar") if tr.get("kind") == "shell" else None
+    eps_z = scene.eps_z if scene.flowing_layer else None
+    eps_x = scene.eps_x if scene.flowing_layer else None
+    return plotting.param_title(scene.theta_z, scene.theta_x, rbar, eps_z, n, eps_x=eps_x,
+                                prefix=f"{scene.name}, {what}")
+
+
 def _save_fig(fig, tmp: Path, stem: str, formats) -> list[str]:
     from . import plotting
 
@@ -1059,14 +1071,16 @@ def _run_intensity(scene, step, eng, tmp):
 
         from . import plotting
 
-        fig, ax = plt.subplots(figsize=(5.0, 3.6), constrained_layout=True)
+        fig, ax = plt.subplots(figsize=(5.6, 4.2), constrained_layout=True)
+        title = _title(scene, r"$\mathcal{I}(n)$", f"0..{p}")
         if fit is not None:
-            plotting.plot_intensity(ax, I, fit, M=M, title=scene.name)
+            plotting.plot_intensity(ax, I, fit, M=M, title=title)
         else:
             ax.plot(np.arange(p + 1), I, "o", ms=2.2, mfc="none", color="k")
             ax.set_xlabel("period $n$")
             ax.set_ylabel(r"$\mathcal{I}$")
-            ax.set_title(scene.name, fontsize=9)
+            plotting.integer_ticks(ax.xaxis)
+            ax.set_title(title, fontsize=8)
         files += _save_fig(fig, tmp, "intensity", ("png",))
     return files, summary
 
@@ -1097,9 +1111,9 @@ def _run_pattern(scene, step, eng, tmp):
     rbar, eps = tr["rbar"], scene.eps_z
     pts, gray = shells.seed_tracers(rbar, eps, tr["N"], s["M"])
     final = eng.advance(np.asarray(pts), s["periods"])
-    fig, ax = plt.subplots(figsize=(4.2, 4.2), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(5.4, 4.6), constrained_layout=True)
     left = plotting.plot_pattern(ax, final, np.asarray(gray), rbar, eps,
-                                 title=f"{scene.name}: after {s['periods']} periods")
+                                 title=_title(scene, "pattern", s["periods"]))
     files = _save_fig(fig, tmp, "pattern", s["formats"])
     if s["save_points"]:
         np.savez_compressed(tmp / "pattern.npz", points=final, gray=np.asarray(gray))
@@ -1120,9 +1134,10 @@ def _run_poincare(scene, step, eng, tmp):
     ns, it = eng.trajectory(seeds, s["periods"])
     np.savez_compressed(tmp / "poincare.npz", periods=ns, iterates=it)
     if tr["kind"] == "shell":
-        fig, ax = plt.subplots(figsize=(4.2, 4.2), constrained_layout=True)
+        fig, ax = plt.subplots(figsize=(4.8, 4.8), constrained_layout=True)
         plotting.plot_poincare(ax, it, tr["rbar"], scene.eps_z,
-                               title=f"{scene.name}: {len(seeds)} seeds, {s['periods']} periods")
+                               title=_title(scene, f"Poincaré, {len(seeds)} seeds",
+                                            f"0..{s['periods']}"))
     else:
         fig, axs = plt.subplots(1, 2, figsize=(8.0, 4.0), constrained_layout=True)
         for ax, (a, b, la, lb) in zip(axs, ((0, 2, "x", "z"), (0, 1, "x", "y")), strict=True):
@@ -1131,7 +1146,8 @@ def _run_poincare(scene, step, eng, tmp):
             ax.set_aspect("equal")
             ax.set_xlabel(la)
             ax.set_ylabel(lb)
-        fig.suptitle(f"{scene.name}: {len(seeds)} seeds, {s['periods']} periods", fontsize=9)
+        fig.suptitle(_title(scene, f"Poincaré, {len(seeds)} seeds", f"0..{s['periods']}"),
+                     fontsize=9)
     files = ["poincare.npz"] + _save_fig(fig, tmp, "poincare", s["formats"])
     return files, {"seeds": len(seeds), "iterates": int(it.shape[0])}
 
@@ -1156,15 +1172,11 @@ def _run_ftle(scene, step, eng, tmp):
     thr = s.get("threshold", 2.0 * np.log(n) / n if n > 1 else 0.0)
     regular = float(np.mean(f.ftle < thr))
     np.savez_compressed(tmp / "ftle.npz", phi=f.phi, y=f.y, ftle=f.ftle, threshold=thr)
-    fig, ax = plt.subplots(figsize=(6.0, 3.4), constrained_layout=True)
-    yc = float(shells.y_c(rbar, eps))
-    im = ax.imshow(f.ftle, origin="lower", aspect="auto", cmap="magma",
-                   extent=(-np.pi, np.pi, -rbar, yc))
-    fig.colorbar(im, ax=ax, label="FTLE per period")
-    ax.set_xlabel(r"longitude $\varphi = \mathrm{atan2}(x, z)$")
-    ax.set_ylabel("height $y$")
-    ax.set_title(f"{scene.name}: FTLE after {n} periods; regular fraction {regular:.3f}",
-                 fontsize=9)
+    from . import plotting
+
+    fig, ax = plt.subplots(figsize=(5.4, 4.8), constrained_layout=True)
+    plotting.plot_ftle(ax, f, title=_title(scene, "FTLE", n)
+                       + f"\nregular fraction {regular:.3f} (FTLE < {thr:.3g})")
     files = ["ftle.npz"] + _save_fig(fig, tmp, "ftle", s["formats"])
     eng.maps += 2 * n * f.ftle.size
     return files, {"regular_fraction": regular, "threshold": thr,
@@ -1222,10 +1234,14 @@ def _run_comparison(scene, step, eng, tmp):
         ax.semilogy(n, np.maximum(per_max, 1e-17), "o-", ms=3, label="max over points")
         ax.semilogy(n, np.maximum(summary["period_median"], 1e-17), "s-", ms=3,
                     label="median")
+        from . import plotting
+
         ax.set_xlabel("period $n$")
         ax.set_ylabel("|integrated - exact|")
-        ax.set_title(f"{scene.name}: {eng.describe()}", fontsize=8)
-        ax.legend(fontsize=7, frameon=False)
+        plotting.integer_ticks(ax.xaxis)
+        ax.set_title(_title(scene, "comparison", f"1..{periods}") + f"\n{eng.describe()}",
+                     fontsize=8)
+        ax.legend(fontsize=7, frameon=False, loc="upper left", bbox_to_anchor=(1.01, 1.0))
         files += _save_fig(fig, tmp, "comparison", ("png",))
     return files, {"max_error": summary["max_error"], "points": len(pts)}
 

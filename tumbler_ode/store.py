@@ -2,21 +2,30 @@
 
 Layout (zarr v3, written through xarray so that `xarray.open_zarr` reads it as a Dataset):
 
-- dims `(eps, theta_z, theta_x, shell, period)`; coordinates `eps`, `theta_z`, `theta_x`
-  (degrees), `shell` (index), `period` (`0..p`) and the 2-D coordinate `rbar(eps, shell)`
-  (the paper's shell grid depends on `eps`, so `Rbar` is indexed by `shell`);
-- `I(eps, theta_z, theta_x, shell, period)`: intensity of segregation after each period;
+- dims `(eps, theta_z_deg, theta_x_deg, shell, period)`; coordinates `eps`, `theta_z_deg`,
+  `theta_x_deg` (degrees), `shell` (index), `period` (`0..p`) and the 2-D coordinate
+  `rbar(eps, shell)` (the paper's shell grid depends on `eps`, so `Rbar` is indexed by
+  `shell`);
+- `I(eps, theta_z_deg, theta_x_deg, shell, period)`: intensity of segregation after each
+  period;
 - `left_out(...)`: tracers in the flowing layer at each sample (in no bin);
 - per run: `tau`, `bias`, `r2`, `rmse` (float64) and `fit_status` (int8 code into
   `mixing.FIT_STATUSES`, `-1` before the run is done), with the CF attributes
   `flag_values`/`flag_meanings` (`-1` is `"missing"`); `open_dataset` adds the decoded
   names as the string variable `fit_status_name`;
-- per task (one `(eps, theta_z, theta_x)`, all shells): `done` (bool).
+- per task (one `(eps, theta_z_deg, theta_x_deg)`, all shells): `done` (bool).
+
+Names: one per quantity across the store, the CSV (`study_plots.study_table`), the study
+parameters (`StudyParams.theta_z_deg`) and the API at the user's edge (`select(...,
+theta_z_deg=...)`, the CLI's `--theta-z-deg`): angles in degrees are `theta_z_deg` and
+`theta_x_deg`; `theta_z`, `theta_x` are radians (`mixing.IntensityCurve`, the model
+functions). Stores of format 1 (dims `theta_z`, `theta_x` in degrees) are still read:
+`open_dataset` renames their dims, and they can be resumed and extended.
 
 Once the last task is written the store's metadata is consolidated (`consolidate`), so
 `xarray.open_zarr(path)` opens a finished store without a warning. `select` picks runs by
-value (`eps`, angles in degrees, `rbar`) and makes `rbar` an index of the shells of one
-`eps`.
+value (`eps`, `theta_z_deg`, `theta_x_deg`, `rbar`) and makes `rbar` an index of the shells
+of one `eps`.
 
 Every array is chunked so that one task owns whole chunks, and zarr's local store writes
 each chunk file atomically (temporary file, then rename). A task is written data first and
@@ -24,7 +33,16 @@ its `done` flag last, so an interruption at any moment (Ctrl-C, `kill -9`) leave
 task either complete and marked done or not marked done (and recomputed on resume).
 The store is created in a temporary sibling directory and renamed into place, so a store
 at `path` is never half-created. Its attributes hold the study parameters (JSON) and their
-hash; opening it with other parameters raises `ValueError` naming the differences.
+hash; opening it with other parameters raises `ValueError` naming the differences, unless
+`extend=True` and the new grid contains the stored one (`extend_store`).
+
+Extending (`extend_store`, `create_or_open_store(..., extend=True)`,
+`study.run_study(..., extend=True)`): a store can grow by new `eps`, angles or shells (the
+same `periods`, `N`, `M`, method and solver options). The store is rewritten on the union
+grid in a temporary sibling, every finished run copied to its new place, and swapped in by
+renames; nothing is recomputed. A run is finished when its `fit_status` is not `-1`; a task
+(`done`) is finished when all its shells are, so a task that gained shells is resumed for the
+new shells only (`pending_shells`, `write_task(..., shells=...)`).
 """
 
 from __future__ import annotations
@@ -41,6 +59,8 @@ __all__ = [
     "STORE_FORMAT",
     "params_hash",
     "create_or_open_store",
+    "extend_store",
+    "pending_shells",
     "read_store_params",
     "done_mask",
     "write_task",
@@ -51,8 +71,13 @@ __all__ = [
     "select",
 ]
 
-#: Version of the store layout (part of the compatibility check).
-STORE_FORMAT = 1
+#: Version of the store layout (part of the compatibility check): 2 names the angle dims
+#: `theta_z_deg`, `theta_x_deg`; format 1 (`theta_z`, `theta_x`) is still read.
+STORE_FORMAT = 2
+#: Layouts this version reads, resumes and extends.
+READ_FORMATS = (1, 2)
+#: Degree-valued angle dims of format 1 and their names now.
+_OLD_DIMS = {"theta_z": "theta_z_deg", "theta_x": "theta_x_deg"}
 _KIND = "tumbler_ode parametric study"
 
 
@@ -69,7 +94,8 @@ def _dataset(params: dict, attrs: dict):
 
     ne, nz, nx = len(params["eps"]), len(params["theta_z_deg"]), len(params["theta_x_deg"])
     ns, npd = len(params["rbar"][0]), params["periods"] + 1
-    d3, d4 = ("eps", "theta_z", "theta_x"), ("eps", "theta_z", "theta_x", "shell")
+    d3 = ("eps", "theta_z_deg", "theta_x_deg")
+    d4 = d3 + ("shell",)
     d5 = d4 + ("period",)
     s3, s4, s5 = (ne, nz, nx), (ne, nz, nx, ns), (ne, nz, nx, ns, npd)
     flags = " ".join(status_names())
@@ -89,10 +115,10 @@ def _dataset(params: dict, attrs: dict):
     }
     coords = {
         "eps": ("eps", np.asarray(params["eps"], np.float64), {"long_name": "layer depth"}),
-        "theta_z": ("theta_z", np.asarray(params["theta_z_deg"], np.float64),
-                    {"units": "degree", "long_name": "rotation angle about z"}),
-        "theta_x": ("theta_x", np.asarray(params["theta_x_deg"], np.float64),
-                    {"units": "degree", "long_name": "rotation angle about x"}),
+        "theta_z_deg": ("theta_z_deg", np.asarray(params["theta_z_deg"], np.float64),
+                        {"units": "degree", "long_name": "rotation angle about z"}),
+        "theta_x_deg": ("theta_x_deg", np.asarray(params["theta_x_deg"], np.float64),
+                        {"units": "degree", "long_name": "rotation angle about x"}),
         "shell": ("shell", np.arange(ns)),
         "period": ("period", np.arange(npd)),
         "rbar": (("eps", "shell"), np.asarray(params["rbar"], np.float64),
@@ -123,9 +149,9 @@ def read_store_params(path) -> dict:
         raise ValueError(f"{str(path)!r} is not a readable zarr store: {e}") from None
     if attrs.get("kind") != _KIND or "study_params" not in attrs:
         raise ValueError(f"{str(path)!r} exists but is not a tumbler_ode study store")
-    if attrs.get("store_format") != STORE_FORMAT:
+    if attrs.get("store_format") not in READ_FORMATS:
         raise ValueError(f"{str(path)!r} has store format {attrs.get('store_format')!r}, "
-                         f"this version writes {STORE_FORMAT}")
+                         f"this version reads {', '.join(map(str, READ_FORMATS))}")
     return json.loads(attrs["study_params"])
 
 
@@ -140,7 +166,97 @@ def _differences(a: dict, b: dict) -> list[str]:
     return out
 
 
-def create_or_open_store(path, params: dict, attrs: dict | None = None):
+#: Parameters an extension must keep (the grids eps, angles and shells may grow).
+FIXED_KEYS = ("periods", "N", "M", "method", "solver_opts")
+
+
+def _positions(old, new, what):
+    """Index of each `old` value in `new` (to 1e-9), or `ValueError` naming the missing."""
+    new = np.asarray(new, np.float64)
+    out = []
+    for v in old:
+        k = np.flatnonzero(np.abs(new - float(v)) <= 1e-9)
+        if not len(k):
+            raise ValueError(f"cannot extend: {what} {float(v):g} of the store is not in the "
+                             "requested grid (an extension keeps every stored run)")
+        out.append(int(k[0]))
+    return np.asarray(out, int)
+
+
+def extension_map(old: dict, new: dict):
+    """Where the runs of a store with parameters `old` go in a store with `new`:
+    `(ie, iz, ix, shells)` with `shells[k]` the new shell indices of the old `eps[k]`.
+
+    **Raises:** `ValueError` if a fixed parameter (`FIXED_KEYS`) differs or a stored value
+    is missing from the new grid."""
+    diff = [k for k in FIXED_KEYS if old.get(k) != new.get(k)]
+    if diff:
+        raise ValueError("cannot extend: " + "; ".join(_differences(
+            {k: old.get(k) for k in diff}, {k: new.get(k) for k in diff}))
+            + " (only eps, theta_z_deg, theta_x_deg and rbar may grow)")
+    ie = _positions(old["eps"], new["eps"], "eps")
+    iz = _positions(old["theta_z_deg"], new["theta_z_deg"], "theta_z_deg")
+    ix = _positions(old["theta_x_deg"], new["theta_x_deg"], "theta_x_deg")
+    sh = [_positions(old["rbar"][k], new["rbar"][e], f"rbar (eps {old['eps'][k]:g})")
+          for k, e in enumerate(ie)]
+    return ie, iz, ix, sh
+
+
+def extend_store(path, params: dict, attrs: dict | None = None) -> dict:
+    """Grow the study store at `path` to the grid of `params` without recomputing.
+
+    The new grid must contain the stored one (every stored `eps`, angle and, per `eps`,
+    shell), with the same `FIXED_KEYS`. A new store is written on the new grid in a
+    temporary sibling, the stored runs (finished or not) copied to their places, `done`
+    set for tasks whose every shell is finished; then the old store is renamed aside, the
+    new one into place, and the old one removed. Attributes: those of the old store, with
+    the new parameters, `attrs` and `extended_from` (the old parameters' hash).
+
+    **Returns:** `{"runs_kept": k, "runs_new": n}` (finished runs copied, runs to compute).
+    """
+    import xarray as xr
+
+    path = Path(path)
+    old = read_store_params(path)
+    ie, iz, ix, sh = extension_map(old, params)
+    src = xr.open_zarr(str(path), consolidated=is_consolidated(path)).load()
+    keep = {k: v for k, v in src.attrs.items()
+            if k not in ("study_params", "params_hash", "extended_from")}
+    full = dict(keep)
+    full.update(attrs or {})
+    full.update({"kind": _KIND, "store_format": STORE_FORMAT,
+                 "study_params": json.dumps(params, sort_keys=True),
+                 "params_hash": params_hash(params),
+                 "extended_from": src.attrs.get("params_hash", "")})
+    ds, enc = _dataset(params, full)
+    src = _renamed(src)
+    for name in ("I", "left_out", "tau", "bias", "r2", "rmse", "fit_status"):
+        new = ds[name].values
+        old_v = src[name].transpose("eps", "theta_z_deg", "theta_x_deg", "shell", ...).values
+        for k, e in enumerate(ie):
+            new[np.ix_([e], iz, ix, sh[k])] = old_v[k][None][:, :, :, : len(sh[k])]
+        ds[name].values = new
+    finished = ds["fit_status"].values >= 0
+    ds["done"].values = finished.all(axis=-1)
+    runs_kept = int(finished.sum())
+    tmp = path.parent / f".{path.name}.extending-{os.getpid()}"
+    aside = path.parent / f".{path.name}.replaced-{os.getpid()}"
+    for t in (tmp, aside):
+        if t.exists():
+            shutil.rmtree(t)
+    ds.to_zarr(str(tmp), mode="w-", encoding=enc, zarr_format=3, consolidated=False)
+    os.rename(path, aside)
+    os.rename(tmp, path)
+    shutil.rmtree(aside, ignore_errors=True)
+    import zarr
+
+    if done_mask(zarr.open_group(str(path), mode="r")).all():
+        consolidate(str(path))
+    return {"runs_kept": runs_kept, "runs_new": int(finished.size - runs_kept)}
+
+
+def create_or_open_store(path, params: dict, attrs: dict | None = None, *,
+                         extend: bool = False):
     """Open the study store at `path` for writing, creating it if it does not exist.
 
     **Arguments:**
@@ -151,6 +267,9 @@ def create_or_open_store(path, params: dict, attrs: dict | None = None):
 
     **Returns:** `(group, created)`: the writable `zarr.Group` and whether it was created.
 
+    - `extend`: a store with a smaller grid (fewer eps, angles or shells, the same other
+      parameters) is grown to `params` first (`extend_store`; no run is recomputed).
+
     **Raises:** `ValueError` if `path` holds something else than a study store, or a store
     of a study with other parameters (the message lists the differences).
     """
@@ -160,6 +279,9 @@ def create_or_open_store(path, params: dict, attrs: dict | None = None):
     if path.exists():
         old = read_store_params(path)
         diff = _differences(old, params)
+        if diff and extend:
+            extend_store(path, params, attrs)
+            return zarr.open_group(str(path), mode="r+"), False
         if diff:
             raise ValueError(f"the store {str(path)!r} holds a study with other parameters ("
                              + "; ".join(diff) + "): choose another store or the same "
@@ -191,8 +313,15 @@ def done_mask(group) -> np.ndarray:
     return np.asarray(group["done"][...], dtype=bool)
 
 
-def write_task(group, index: tuple[int, int, int], I, left_out, fit) -> None:
-    """Persist one task (all shells of one `(eps, theta_z, theta_x)`): data, then `done`.
+def pending_shells(group, index: tuple[int, int, int]) -> np.ndarray:
+    """Shell indices of task `index` whose run is not finished (`fit_status == -1`)."""
+    i, j, k = index
+    return np.flatnonzero(np.asarray(group["fit_status"][i, j, k]) < 0)
+
+
+def write_task(group, index: tuple[int, int, int], I, left_out, fit, shells=None) -> None:
+    """Persist one task (all shells of one `(eps, theta_z, theta_x)`, or the shells
+    `shells` of it): data, then `done` (once every shell of the task is finished).
 
     **Arguments:**
 
@@ -200,16 +329,29 @@ def write_task(group, index: tuple[int, int, int], I, left_out, fit) -> None:
     - `index`: `(i_eps, i_theta_z, i_theta_x)`.
     - `I`, `left_out`: arrays of shape `(shells, periods + 1)`.
     - `fit`: a `mixing.TauBiasFit` of arrays of shape `(shells,)`.
+    - `shells`: the shell indices the rows belong to (default: all, in order).
     """
     from .mixing import FIT_STATUSES
 
     code = {s: i for i, s in enumerate(FIT_STATUSES)}
     i, j, k = index
-    group["I"][i, j, k] = np.asarray(I, np.float64)
-    group["left_out"][i, j, k] = np.asarray(left_out, np.int32)
+    sel = slice(None) if shells is None else np.asarray(shells, int)
+
+    def put(name, v):
+        if shells is None:
+            group[name][i, j, k] = v
+        else:  # read-modify-write of the task's own chunk
+            cur = np.asarray(group[name][i, j, k])
+            cur[sel] = v
+            group[name][i, j, k] = cur
+
+    put("I", np.asarray(I, np.float64))
+    put("left_out", np.asarray(left_out, np.int32))
     for name in ("tau", "bias", "r2", "rmse"):
-        group[name][i, j, k] = np.asarray(getattr(fit, name), np.float64)
-    group["fit_status"][i, j, k] = np.array([code[str(s)] for s in fit.status], np.int8)
+        put(name, np.asarray(getattr(fit, name), np.float64))
+    put("fit_status", np.array([code[str(s)] for s in fit.status], np.int8))
+    if shells is not None and (np.asarray(group["fit_status"][i, j, k]) < 0).any():
+        return  # other shells of the task still to run
     group["done"][i, j, k] = True  # last: the task counts as done only once all is written
     if done_mask(group).all():
         consolidate(group)
@@ -264,12 +406,18 @@ def open_dataset(path):
     import xarray as xr
 
     read_store_params(path)
-    ds = xr.open_zarr(str(path), consolidated=is_consolidated(path))
+    ds = _renamed(xr.open_zarr(str(path), consolidated=is_consolidated(path)))
     names = np.asarray(status_names())
     codes = ds["fit_status"].values.astype(np.int64)  # small: one int8 per run
     ds["fit_status_name"] = ds["fit_status"].copy(data=names[np.clip(codes + 1, 0, None)])
     ds["fit_status_name"].attrs = {"long_name": "fit status name (decoded fit_status)"}
     return ds
+
+
+def _renamed(ds):
+    """A format-1 Dataset with its angle dims renamed to `theta_z_deg`, `theta_x_deg`."""
+    old = {a: b for a, b in _OLD_DIMS.items() if a in ds.dims and b not in ds.dims}
+    return ds.rename(old) if old else ds
 
 
 def _sel_values(ds, name, value, tol, nearest):
@@ -289,15 +437,17 @@ def _sel_values(ds, name, value, tol, nearest):
     return ds.isel({name: idx[0] if np.ndim(value) == 0 else idx})
 
 
-def select(ds_or_store, eps=None, theta_z=None, theta_x=None, rbar=None, *,
-           tol: float = 1e-9, nearest: bool = False):
+def select(ds_or_store, eps=None, theta_z_deg=None, theta_x_deg=None, rbar=None, *,
+           tol: float = 1e-9, nearest: bool = False, **old_names):
     """Runs of a study by parameter value.
 
     **Arguments:**
 
     - `ds_or_store`: a Dataset from `open_dataset` / `study.load_study`, or a store path.
-    - `eps`, `theta_z`, `theta_x`, `rbar`: a value or a list of values each (`None`: all);
-      angles in degrees, as in the store. A scalar drops the dimension, a list keeps it.
+    - `eps`, `theta_z_deg`, `theta_x_deg`, `rbar`: a value or a list of values each
+      (`None`: all); angles in degrees, as in the store. A scalar drops the dimension, a
+      list keeps it. (`theta_z=`, `theta_x=` of earlier versions are accepted with a
+      `DeprecationWarning`.)
     - `tol`: values must match a stored value to within `tol`; `nearest=True` takes the
       closest stored value instead.
 
@@ -310,12 +460,23 @@ def select(ds_or_store, eps=None, theta_z=None, theta_x=None, rbar=None, *,
     **Raises:** `ValueError` for a value that is not in the store, or `rbar` with several
     `eps` (the shells differ per `eps`: choose one).
     """
+    if old_names:
+        import warnings
+
+        bad = set(old_names) - set(_OLD_DIMS)
+        if bad:
+            raise TypeError(f"select() got unexpected keyword argument(s) {sorted(bad)}")
+        warnings.warn("select(theta_z=, theta_x=) are now theta_z_deg=, theta_x_deg= "
+                      "(degrees)", DeprecationWarning, stacklevel=2)
+        theta_z_deg = old_names.get("theta_z", theta_z_deg)
+        theta_x_deg = old_names.get("theta_x", theta_x_deg)
     ds = open_dataset(ds_or_store) if isinstance(ds_or_store, str | Path) else ds_or_store
+    ds = _renamed(ds)
     ds = _sel_values(ds, "eps", eps, tol, nearest)
     if "eps" in ds.dims and ds.sizes["eps"] == 1:
         ds = ds.isel(eps=0)
-    ds = _sel_values(ds, "theta_z", theta_z, tol, nearest)
-    ds = _sel_values(ds, "theta_x", theta_x, tol, nearest)
+    ds = _sel_values(ds, "theta_z_deg", theta_z_deg, tol, nearest)
+    ds = _sel_values(ds, "theta_x_deg", theta_x_deg, tol, nearest)
     if "eps" in ds.dims:
         if rbar is not None:
             raise ValueError("rbar selects shells of one eps (the shells differ per eps): "

@@ -429,21 +429,27 @@ def estimate_study(params: StudyParams, workers: int = 1, runs_done: int = 0):
                                "samples of I(n)")
 
 
-def _store_done_runs(store, params: StudyParams) -> tuple[int, str]:
+def _store_done_runs(store, params: StudyParams, extend: bool = False) -> tuple[int, str]:
     """`(runs already in the store, status)` without creating or changing anything."""
     path = os.fspath(store)
     if not os.path.exists(path):
         return 0, "new store (created when the study runs)"
     old = _store.read_store_params(path)
     diff = _store._differences(old, params.to_dict())
+    if diff and extend:
+        import zarr
+
+        _store.extension_map(old, params.to_dict())  # raises if it cannot be extended
+        kept = int((np.asarray(zarr.open_group(path, mode="r")["fit_status"][...]) >= 0).sum())
+        return kept, "existing store (extended to the new grid; finished runs kept)"
     if diff:
         raise ValueError(f"the store {path!r} holds a study with other parameters ("
-                         + "; ".join(diff) + "): choose another store or the same "
-                         "parameters to resume")
+                         + "; ".join(diff) + "): choose another store, the same "
+                         "parameters to resume, or extend=True to grow it")
     import zarr
 
-    done = _store.done_mask(zarr.open_group(path, mode="r"))
-    return int(done.sum()) * params.shape[3], "existing store (resumed)"
+    fs = np.asarray(zarr.open_group(path, mode="r")["fit_status"][...])
+    return int((fs >= 0).sum()), "existing store (resumed)"
 
 
 def plan_study(store, params: StudyParams | None = None, n_workers: int | None = None,
@@ -483,13 +489,17 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,
               threads_per_worker: int | None = None, max_runs: int | None = None,
               progress: bool = True, log=None, warn=None,
               memory_limit=DEFAULT_MEMORY_LIMIT,
-              dashboard_address: str | None = DEFAULT_DASHBOARD) -> StudySummary:
+              dashboard_address: str | None = DEFAULT_DASHBOARD,
+              extend: bool = False) -> StudySummary:
     """Run (or resume) a parametric study into the zarr store `store`.
 
     **Arguments:**
 
     - `store`: path of the zarr store; created if missing, else resumed (it must hold the
-      same parameters).
+      same parameters, or a smaller grid with `extend=True`).
+    - `extend`: grow a store of a smaller grid (new eps, angles or shells; the same
+      periods, N, M and method) to `params` (`store.extend_store`): finished runs are
+      copied, not recomputed, and a task that gained shells runs only its new shells.
     - `params`: a `StudyParams` (default: the paper's study, `study_params()`).
     - `client`: an existing `dask.distributed.Client` (then `scheduler` is ignored).
     - `scheduler`: `"local"` (a `LocalCluster` of `n_workers` processes, default one per
@@ -534,7 +544,7 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,
     guard.check_output(store, "dir", option="store")
     local = client is None and sched == "local"
     w_est = (n_workers or os.cpu_count() or 1) if local else 1
-    done_before, _ = _store_done_runs(store, params)
+    done_before, _ = _store_done_runs(store, params, extend)
     est = estimate_study(params, w_est, done_before)
     one = guard.Estimate(est.maps, task_memory(params), est.method,
                          what=f"one task: {params.shape[3]} shells x "
@@ -545,19 +555,26 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,
     pdict = params.to_dict()
     attrs = {"tumbler_ode_version": __version__, "conventions": CONVENTIONS,
              "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-    group, created = _store.create_or_open_store(store, pdict, attrs)
+    group, created = _store.create_or_open_store(store, pdict, attrs, extend=extend)
     done = _store.done_mask(group)
     S = params.shape[3]
+    finished = np.asarray(group["fit_status"][...]) >= 0  # per run
     # Tasks in a fixed pseudo-random order: a partial store is an unbiased subsample of
     # the study (both eps, all angles), not its first rows.
     order = np.random.default_rng(0).permutation(params.n_tasks)
     flat = np.ravel(~done)
     todo = [tuple(int(v) for v in np.unravel_index(t, done.shape)) for t in order if flat[t]]
-    skipped = int(done.sum()) * S
+    for ix in todo:  # data written but `done` not (interrupted in write_task): redo it all
+        if finished[ix].all():
+            finished[ix] = False
+    skipped = int(finished.sum())
+    # shells still to run per task (all of them, except in a task that gained shells)
+    pend = {ix: np.flatnonzero(~finished[ix]) for ix in todo}
     if max_runs is not None:
         todo = todo[: -(-max_runs // S) if max_runs else 0]
     say(f"{'created' if created else 'resuming'} {store}: {params.n_runs} runs in "
-        f"{params.n_tasks} tasks of {S} shells, {skipped} runs done, {len(todo) * S} to run")
+        f"{params.n_tasks} tasks of {S} shells, {skipped} runs done, "
+        f"{sum(len(pend[ix]) for ix in todo)} to run")
     if todo:
         say(estimate_study(params, w_est, skipped).text())
 
@@ -577,15 +594,16 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,
         nonlocal computed
         I, left = res
         fit = mixing.fit_tau_bias(I)
-        _store.write_task(group, ix, I, left, fit)
-        computed += S
+        sh = pend[ix]
+        _store.write_task(group, ix, I, left, fit, shells=None if len(sh) == S else sh)
+        computed += len(sh)
         if bar is not None:
-            bar.update(S)
+            bar.update(len(sh))
 
     def task_args(ix):
         ie, iz, ix_ = ix
-        return (params.theta_z_deg[iz], params.theta_x_deg[ix_], params.rbar[ie],
-                params.eps[ie])
+        rb = tuple(params.rbar[ie][s] for s in pend[ix])
+        return (params.theta_z_deg[iz], params.theta_x_deg[ix_], rb, params.eps[ie])
 
     def label(k):
         ix = keys.get(k if isinstance(k, str) else str(k))
@@ -691,7 +709,7 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,
                         if own_cluster is not client:
                             own_cluster.close()
     except KeyboardInterrupt as e:
-        now = int(_store.done_mask(group).sum()) * S
+        now = int((np.asarray(group["fit_status"][...]) >= 0).sum())
         raise guard.Interrupted.wrap(
             e, f"after {now} of {params.n_runs} runs ({computed} computed in this call; "
                f"every finished task is in {os.fspath(store)}); rerun the same command to "

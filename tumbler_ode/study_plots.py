@@ -11,6 +11,13 @@
 
 A store that is not complete is summarised from its finished runs, and every output says
 so ("PARTIAL: k of n runs").
+
+The two figures also draw from a per-run table alone (a `pandas.DataFrame` from
+`study_table`, or the path of a `runs.csv` it wrote; give the fit window as `window=`), so
+the committed figures can be redrawn without the store. Figures for talks: titles name
+the grid (theta_z, theta_x, Rbar, eps) and the fit window n; plain tick labels (no
+"3x10^0"); one tau axis shared by all panels; the scatter has a colour key of
+(theta_z/2pi, theta_x/2pi, Rbar); legends sit outside the data; PNG at 300 dpi.
 """
 
 from __future__ import annotations
@@ -36,12 +43,93 @@ SMALL_ANGLE_DEG = 55.0
 MIN_RUNS_OUTLIERS = 40
 
 
+#: Resolution of the PNG figures.
+DPI = 300
+
+
 def _open(ds_or_store):
     from . import store as _store
 
     if isinstance(ds_or_store, str | Path):
         return _store.open_dataset(ds_or_store)
-    return ds_or_store
+    return _store._renamed(ds_or_store)
+
+
+def _is_table(src) -> bool:
+    if isinstance(src, str | Path):
+        return str(src).endswith(".csv")
+    return hasattr(src, "columns") and "theta_z_deg" in getattr(src, "columns", ())
+
+
+def _figure_source(src, fit_periods, window):
+    """`(table, eps values, window, partial label)` of a store, Dataset, table or CSV."""
+    if _is_table(src):
+        import pandas as pd
+
+        df = pd.read_csv(src) if isinstance(src, str | Path) else src
+        if fit_periods is not None:
+            raise ValueError("fit_periods needs the stored I(n): pass the store, not a table")
+        eps_vals = sorted({float(e) for e in df["eps"]}, reverse=True)
+        return df, eps_vals, ("?" if window is None else int(window)), ""
+    ds = _open(src)
+    df = study_table(ds, fit_periods)
+    P = ds.sizes["period"] - 1
+    return (df, [float(e) for e in ds["eps"].values], P if fit_periods is None else fit_periods,
+            _partial_label(ds))
+
+
+def _range(vals, unit="", count: str = "") -> str:
+    """`5..355° (step 25°)`, or with `count` `0.25..0.95 (10 shells)`."""
+    v = np.unique(np.round(np.asarray(vals, float), 9))
+    if len(v) == 1:
+        return f"{v[0]:.4g}{unit}"
+    step = np.diff(v)
+    if count:
+        tail = f" ({len(v)} {count})"
+    else:
+        tail = f" (step {step[0]:.4g}{unit})" if np.allclose(step, step[0]) else ""
+    return f"{v[0]:.4g}..{v[-1]:.4g}{unit}{tail}"
+
+
+def _grid_title(df, window, eps=None) -> str:
+    """`θz = 5..355° (step 25°), θx = .., R̄ = .., ε = .., n = 0..200` of a table."""
+    d = df if eps is None else df[df["eps"] == eps]
+    return (rf"$\theta_z$ = {_range(d['theta_z_deg'], '°')}, "
+            rf"$\theta_x$ = {_range(d['theta_x_deg'], '°')}, "
+            rf"$\bar R$ = {_range(d['rbar'], count='shells')}, "
+            rf"$\epsilon$ = {_range(d['eps'])}, fit over $n$ = 0..{window}")
+
+
+def _plain_log_ticks(axis) -> None:
+    """Log axis with tick labels 1, 2, 5, 10, 20, ... written plainly (no 3x10^0)."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    axis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+    axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    axis.set_minor_formatter(NullFormatter())
+
+
+def _colour_key(fig, spec, rbar_values):
+    """Colour key of (R, G, B) = (theta_z/2pi, theta_x/2pi, Rbar): one square per Rbar."""
+    gs = spec.subgridspec(len(rbar_values), 1, hspace=0.5)
+    u = np.linspace(0.0, 1.0, 64)
+    axes = []
+    for k, rb in enumerate(rbar_values):
+        ax = fig.add_subplot(gs[k])
+        img = np.stack(np.broadcast_arrays(u[None, :], u[:, None], np.full((1, 1), rb)),
+                       axis=-1)
+        ax.imshow(np.clip(img, 0, 1), origin="lower", extent=(0, 360, 0, 360))
+        ax.set_xticks([0, 360])
+        ax.set_yticks([0, 180, 360])
+        ax.tick_params(labelsize=6)
+        head = ("colour key\n" r"$(\theta_z/2\pi, \theta_x/2\pi, \bar R)$" "\n"
+                if k == 0 else "")
+        ax.set_title(head + rf"$\bar R$ = {rb:.2g}", fontsize=7)
+        if k == len(rbar_values) - 1:
+            ax.set_xlabel(r"$\theta_z$ (°)", fontsize=7)
+        ax.set_ylabel(r"$\theta_x$ (°)", fontsize=7)
+        axes.append(ax)
+    return axes
 
 
 def check_fit_periods(ds, fit_periods, name: str = "fit_periods") -> int:
@@ -101,8 +189,8 @@ def study_table(ds_or_store, fit_periods: int | None = None):
             left = ds["left_out"].values[ie, iz, ix, s, 1:]
             rows.append({
                 "eps": float(ds["eps"].values[ie]),
-                "theta_z_deg": float(ds["theta_z"].values[iz]),
-                "theta_x_deg": float(ds["theta_x"].values[ix]),
+                "theta_z_deg": float(ds["theta_z_deg"].values[iz]),
+                "theta_x_deg": float(ds["theta_x_deg"].values[ix]),
                 "shell": s,
                 "rbar": float(ds["rbar"].values[ie, s]),
                 "tau": float(tau_a[ie, iz, ix, s]),
@@ -129,42 +217,58 @@ def _colours(df):
     return np.clip(rgb, 0.0, 1.0)
 
 
-def scatter_figure(ds_or_store, path=None, fit_periods: int | None = None):
+def scatter_figure(ds_or_store, path=None, fit_periods: int | None = None, *,
+                   window: int | None = None):
     """tau-bias scatterplots, one panel per `eps`, colour (R, G, B) = (`theta_z/2pi`,
-    `theta_x/2pi`, `Rbar`) as in the paper; fits flagged `no_decay` are drawn as crosses
-    (their tau is a lower bound). `tau` on a log axis (it spans several decades).
+    `theta_x/2pi`, `Rbar`) as in the paper, with a colour key; fits flagged `no_decay` are
+    drawn as crosses (their tau is a lower bound). `tau` on a log axis (it spans several
+    decades) with plain tick labels, shared by the panels (and so is `bias`).
 
-    **Returns:** the matplotlib `Figure` (saved to `path` when given).
+    `ds_or_store`: a store path, a Dataset, or a per-run table (`study_table`'s DataFrame
+    or a `runs.csv` path; `window`: its fit window, for the titles).
+
+    **Returns:** the matplotlib `Figure` (saved to `path` when given, PNG at 300 dpi).
     """
     import matplotlib.pyplot as plt
 
-    ds = _open(ds_or_store)
-    df = study_table(ds, fit_periods)
-    eps_vals = [float(e) for e in ds["eps"].values]
-    fig, axes = plt.subplots(1, len(eps_vals), figsize=(5.2 * len(eps_vals), 4.4),
-                             squeeze=False)
-    for ax, e in zip(axes[0], eps_vals, strict=True):
+    df, eps_vals, window, part = _figure_source(ds_or_store, fit_periods, window)
+    ne = len(eps_vals)
+    fig = plt.figure(figsize=(4.6 * ne + 1.6, 4.9), constrained_layout=True)
+    gs = fig.add_gridspec(1, ne + 1, width_ratios=[1.0] * ne + [0.36])
+    axes = []
+    nd_handle = None
+    for k, e in enumerate(eps_vals):
+        ax = fig.add_subplot(gs[0, k], sharex=axes[0] if axes else None,
+                             sharey=axes[0] if axes else None)
+        axes.append(ax)
         d = df[(df["eps"] == e) & np.isfinite(df["tau"])]
         nd = d["fit_status"] == "no_decay"
         ax.set_facecolor("0.93")
         ax.scatter(d.loc[~nd, "tau"], d.loc[~nd, "bias"], c=_colours(d[~nd]), s=9,
                    edgecolors="none")
         if nd.any():
-            ax.scatter(d.loc[nd, "tau"], d.loc[nd, "bias"], c=_colours(d[nd]), s=16,
-                       marker="x", linewidths=0.8, label="no_decay (tau lower bound)")
-            ax.legend(loc="upper left", fontsize=8)
+            nd_handle = ax.scatter(d.loc[nd, "tau"], d.loc[nd, "bias"], c=_colours(d[nd]),
+                                   s=16, marker="x", linewidths=0.8)
         ax.set_xscale("log")
         ax.set_xlabel(r"$\tau$ (periods)")
-        ax.set_ylabel(r"$bias$")
-        ax.set_title(rf"$\epsilon_z=\epsilon_x={e:g}$, {len(d)} runs")
-    part = _partial_label(ds)
-    window = ds.sizes["period"] - 1 if fit_periods is None else fit_periods
+        if k == 0:
+            ax.set_ylabel(r"$bias$")
+        else:
+            ax.tick_params(labelleft=False)
+        ax.set_title(rf"$\epsilon$ = {e:g}: {len(d)} runs, $\bar R$ = "
+                     f"{_range(d['rbar'], count='shells')}, $n$ = 0..{window}", fontsize=9)
+    _plain_log_ticks(axes[0].xaxis)
+    shells_r = np.unique(np.round(df["rbar"].to_numpy(float), 6))
+    key_r = shells_r[[0, len(shells_r) // 2, -1]] if len(shells_r) >= 3 else shells_r
+    _colour_key(fig, gs[0, ne], key_r)
+    if nd_handle is not None:
+        fig.legend([nd_handle], [r"no_decay ($\tau$ is a lower bound)"], loc="outside lower left",
+                   fontsize=8, frameon=False)
     fig.suptitle(r"$\tau$-$bias$ scatterplots, colour $(\theta_z/2\pi, \theta_x/2\pi, \bar R)$"
-                 + f", fit over n = 0..{window}" + (f"  [{part}]" if part else ""),
+                 + (f"  [{part}]" if part else "") + "\n" + _grid_title(df, window),
                  fontsize=10)
-    fig.tight_layout()
     if path is not None:
-        fig.savefig(path, dpi=130)
+        fig.savefig(path, dpi=DPI)
     return fig
 
 
@@ -176,44 +280,43 @@ def _rbar_averages(df, e):
 
 
 def statistics_figure(ds_or_store, path=None, tau_hist_max: float | None = None,
-                      fit_periods: int | None = None):
+                      fit_periods: int | None = None, *, window: int | None = None):
     """Statistics of the scatterplots (paper Fig. 7): per `eps` a row with the histogram of
     tau, the histogram of bias, and the averages of tau (black, solid) and bias (gray,
-    dashed) over the angle pairs against `Rbar` (medians thin dotted).
+    dashed) over the angle pairs against `Rbar` (medians thin dotted). The tau and bias
+    axes are shared down the columns; the legend sits below the figure.
 
     `tau_hist_max`: upper end of the tau histogram (default: the 98th percentile over all
     runs; larger values are counted in the last bin and the count is noted).
+    `ds_or_store`: as in `scatter_figure` (a table or `runs.csv` with `window`).
 
-    **Returns:** the matplotlib `Figure` (saved to `path` when given).
+    **Returns:** the matplotlib `Figure` (saved to `path` when given, PNG at 300 dpi).
     """
     import matplotlib.pyplot as plt
 
-    ds = _open(ds_or_store)
-    df = study_table(ds, fit_periods)
+    df, eps_vals, window, part = _figure_source(ds_or_store, fit_periods, window)
     ok = df[np.isfinite(df["tau"])]
-    eps_vals = [float(e) for e in ds["eps"].values]
     if tau_hist_max is None:
         tau_hist_max = float(np.quantile(ok["tau"], 0.98)) if len(ok) else 1.0
     tedges = np.linspace(0.0, max(tau_hist_max, 1.0), 41)
     bedges = np.linspace(0.0, max(float(ok["bias"].max()) if len(ok) else 1.0, 0.05), 41)
-    fig, axes = plt.subplots(len(eps_vals), 3, figsize=(13, 3.4 * len(eps_vals)),
-                             squeeze=False)
-    for row, e in zip(axes, eps_vals, strict=True):
+    fig, axes = plt.subplots(len(eps_vals), 3, figsize=(13, 3.4 * len(eps_vals) + 0.8),
+                             squeeze=False, constrained_layout=True, sharex="col")
+    handles = None
+    for i, (row, e) in enumerate(zip(axes, eps_vals, strict=True)):
         d = ok[ok["eps"] == e]
+        last = i == len(eps_vals) - 1
         over = int((d["tau"] > tedges[-1]).sum())
         row[0].hist(np.minimum(d["tau"], tedges[-1]), bins=tedges, color="0.3")
-        row[0].set_xlabel(r"$\tau$ (periods)")
         row[0].set_ylabel("runs")
-        row[0].set_title(rf"$\epsilon={e:g}$: $\tau$ ({over} runs $>$ {tedges[-1]:.0f} "
-                         "in the last bin)", fontsize=9)
+        row[0].set_title(rf"$\epsilon$ = {e:g}, $n$ = 0..{window}: $\tau$ ({over} runs > "
+                         f"{tedges[-1]:.0f} in the last bin)", fontsize=9)
         row[1].hist(d["bias"], bins=bedges, color="0.5")
-        row[1].set_xlabel(r"$bias$")
-        row[1].set_title(rf"$\epsilon={e:g}$: $bias$", fontsize=9)
+        row[1].set_title(rf"$\epsilon$ = {e:g}, $n$ = 0..{window}: $bias$", fontsize=9)
         rb, tm, bm, tmed, bmed = _rbar_averages(df, e)
         ax = row[2]
         ax.plot(rb, tm, "k-", marker="o", ms=3, label=r"mean $\tau$")
         ax.plot(rb, tmed, "k:", lw=1, label=r"median $\tau$")
-        ax.set_xlabel(r"$\bar R$")
         ax.set_ylabel(r"$\langle\tau\rangle$ (periods)")
         ax2 = ax.twinx()
         ax2.plot(rb, bm, "--", color="0.55", marker="s", ms=3, label=r"mean $bias$")
@@ -221,14 +324,18 @@ def statistics_figure(ds_or_store, path=None, tau_hist_max: float | None = None,
         ax2.set_ylabel(r"$\langle bias\rangle$")
         h1, l1 = ax.get_legend_handles_labels()
         h2, l2 = ax2.get_legend_handles_labels()
-        ax.legend(h1 + h2, l1 + l2, fontsize=7, loc="upper left")
-        ax.set_title(rf"$\epsilon={e:g}$: averages over $(\theta_z, \theta_x)$", fontsize=9)
-    part = _partial_label(ds)
-    window = ds.sizes["period"] - 1 if fit_periods is None else fit_periods
-    fig.suptitle(f"fits over n = 0..{window}" + (f"  [{part}]" if part else ""), fontsize=10)
-    fig.tight_layout()
+        handles = (h1 + h2, l1 + l2)
+        ax.set_title(rf"$\epsilon$ = {e:g}, $n$ = 0..{window}: averages over "
+                     r"$(\theta_z, \theta_x)$", fontsize=9)
+        if last:
+            row[0].set_xlabel(r"$\tau$ (periods)")
+            row[1].set_xlabel(r"$bias$")
+            ax.set_xlabel(r"$\bar R$")
+    if handles is not None:
+        fig.legend(*handles, loc="outside lower right", ncol=4, fontsize=8, frameon=False)
+    fig.suptitle(_grid_title(df, window) + (f"  [{part}]" if part else ""), fontsize=10)
     if path is not None:
-        fig.savefig(path, dpi=130)
+        fig.savefig(path, dpi=DPI)
     return fig
 
 
@@ -300,8 +407,8 @@ def findings(ds_or_store, fit_periods: int | None = None) -> str:
             f"{tm[-1]:.3g}, mean bias {bm[0]:.3g} -> {bm[-1]:.3g} (Rbar {rb[0]:.2f} -> "
             f"{rb[-1]:.2f}); Spearman rho {rt:.2f} (tau), {rbias:.2f} (bias); median tau "
             f"{tmed[0]:.3g} -> {tmed[-1]:.3g} | {agree} |")
-    tz_grid = np.asarray(ds["theta_z"].values, float)
-    tx_grid = np.asarray(ds["theta_x"].values, float)
+    tz_grid = np.asarray(ds["theta_z_deg"].values, float)
+    tx_grid = np.asarray(ds["theta_x_deg"].values, float)
     small_grid = (tz_grid[:, None] <= SMALL_ANGLE_DEG) & (tx_grid[None, :] <= SMALL_ANGLE_DEG)
     for e in eps_vals:
         d = ok[ok.eps == e]
@@ -321,7 +428,7 @@ def findings(ds_or_store, fit_periods: int | None = None) -> str:
         small_out = (out["theta_z_deg"] <= SMALL_ANGLE_DEG) & \
             (out["theta_x_deg"] <= SMALL_ANGLE_DEG)
         base, frac = float(small.mean()), float(small_out.mean()) if len(out) else 0.0
-        tz_min = float(ds["theta_z"].min())
+        tz_min = float(ds["theta_z_deg"].min())
         tz5 = float((out["theta_z_deg"] == tz_min).mean()) if len(out) else 0.0
         lines.append(
             f"| eps={e:g}: outliers sit at small angles | {len(out)} outliers (tau > "

@@ -18,8 +18,11 @@ eventually homogenises most of the mixture" -> bias < 0.05 and tau > 10; "KAM is
 bias significant" -> bias > 0.1; "mixes to some extent but not completely, bias 0.15"
 -> |bias - 0.15| < 0.05. Nothing in the conventions is tuned to match.
 
-Usage: `python validation/fig_cases.py [--quick] [--no-figures]` (`--quick`: 40 periods,
-M = 6, small pictures; for trying the script, not for the committed results).
+Usage: `python validation/fig_cases.py [--quick] [--no-figures] [--figures-only]`
+(`--quick`: 40 periods, M = 6, small pictures; for trying the script, not for the committed
+results. `--figures-only`: redraw the panels from the committed `cases.json`, whose I(n)
+are those of the table; the patterns and Poincare sections are recomputed, the results
+files are not touched).
 """
 
 from __future__ import annotations
@@ -136,7 +139,16 @@ def main(argv=None):
     ap.add_argument("--no-figures", action="store_true", help="numbers only")
     ap.add_argument("--table-only", action="store_true",
                     help="rewrite cases.md from the existing cases.json (no computation)")
+    ap.add_argument("--figures-only", action="store_true",
+                    help="redraw the panels from the existing cases.json (results untouched)")
     args = ap.parse_args(argv)
+    if args.figures_only:
+        data = json.loads((RESULTS / "cases.json").read_text())
+        meta = data["meta"]
+        for i, r in enumerate(data["cases"]):
+            I, left = np.asarray(r["I"]), np.asarray(r["left_out"])
+            _panel(i, r, I, left, meta["N"], meta["M"], 40, 1000, "")
+        return
     if args.table_only:
         data = json.loads((RESULTS / "cases.json").read_text())
         (RESULTS / "cases.md").write_text(_markdown(data["cases"], data["meta"]))
@@ -171,22 +183,7 @@ def main(argv=None):
 
     if not args.no_figures:
         for i, r in enumerate(rows):
-            deg = np.pi / 180.0
-            curve = mixing.IntensityCurve(I[i], left[i], T, r["theta_z_deg"] * deg,
-                                          r["theta_x_deg"] * deg, r["rbar"], r["eps"], N, M,
-                                          "exact")
-            panel = plotting.case_panel(
-                r["theta_z_deg"] * deg, r["theta_x_deg"] * deg, r["rbar"], r["eps"],
-                curve=curve, pattern_M=pattern_M, poincare_periods=poincare_periods,
-                title=(rf"{r['figure']} of the paper: $\theta_z$ = {r['theta_z_deg']}°, "
-                       rf"$\theta_x$ = {r['theta_x_deg']}°, $\bar R$ = {r['rbar']}, "
-                       rf"$\epsilon$ = {r['eps']}"),
-            )
-            stem = (f"case_{i + 1}_tz{r['theta_z_deg']}_tx{r['theta_x_deg']}"
-                    f"_R{r['rbar']}_eps{r['eps']}{suffix}")
-            paths = plotting.save_figure(panel.figure, FIGURES / stem)
-            r["figures"] = [str(p.relative_to(HERE.parent)) for p in paths]
-            print(f"wrote {', '.join(r['figures'])}")
+            _panel(i, r, I[i], left[i], N, M, pattern_M, poincare_periods, suffix)
 
     meta = dict(
         description="Eight example cases of the seed paper (Figs. 2, 4, 5, 6), exact map, "
@@ -206,6 +203,23 @@ def main(argv=None):
     md = _markdown(rows, meta)
     (RESULTS / f"cases{suffix}.md").write_text(md)
     print(md)
+
+
+def _panel(i, r, I, left, N, M, pattern_M, poincare_periods, suffix):
+    """Draw and save the panel of case `i` (row `r`) from its I(n) and left-out counts."""
+    deg = np.pi / 180.0
+    T = N * N * M * M
+    curve = mixing.IntensityCurve(I, left, T, r["theta_z_deg"] * deg, r["theta_x_deg"] * deg,
+                                  r["rbar"], r["eps"], N, M, "exact")
+    panel = plotting.case_panel(
+        r["theta_z_deg"] * deg, r["theta_x_deg"] * deg, r["rbar"], r["eps"],
+        curve=curve, pattern_M=pattern_M, poincare_periods=poincare_periods,
+        title=f"{r['figure']} of the paper (case {i + 1})")
+    stem = (f"case_{i + 1}_tz{r['theta_z_deg']}_tx{r['theta_x_deg']}"
+            f"_R{r['rbar']}_eps{r['eps']}{suffix}")
+    paths = plotting.save_figure(panel.figure, FIGURES / stem)
+    r["figures"] = [str(p.relative_to(HERE.parent)) for p in paths]
+    print(f"wrote {', '.join(r['figures'])}", flush=True)
 
 
 def _markdown(rows, meta):

@@ -19,7 +19,9 @@ The sweep: by default a small sweep run here (the eight example cases plus a 6 x
 on two shells per eps, N = 14, M = 10, 200 periods); with `--store PATH` the finished runs of
 the study store (issue 5) are used instead (written as `dynamics_outliers_study.*`).
 
-Usage: `python validation/fig_dynamics.py [--quick] [--store PATH] [--top 12]`.
+Usage: `python validation/fig_dynamics.py [--quick] [--store PATH] [--top 12]`
+(`--case-figures-only`: redraw the eight case figures from the committed periodic points;
+the FTLE fields are recomputed, no results file is written).
 """
 
 from __future__ import annotations
@@ -107,28 +109,22 @@ def case_figure(c, found, periods_ftle, pattern_M, poincare_periods, stats):
     stats["ftle_threshold"] = rf.threshold
     stats["ftle_median"] = float(np.median(rf.field.ftle))
 
-    fig, axs = plt.subplots(1, 3, figsize=(12.0, 4.1), constrained_layout=True)
-    plotting.plot_pattern(axs[0], pts, gray, rbar, eps, title="pattern after 100 periods")
+    fig, axs = plt.subplots(1, 3, figsize=(13.0, 4.6), constrained_layout=True,
+                            gridspec_kw=dict(width_ratios=[1.2, 1, 1.2]))
+    plotting.plot_pattern(axs[0], pts, gray, rbar, eps, title="mixing pattern, $n$ = 100")
     plotting.plot_poincare(axs[1], it, rbar, eps,
-                           title=f"Poincaré section + periodic points ({poincare_periods} periods)")
+                           title=f"Poincaré section + periodic points, $n$ = 0..{poincare_periods}")
     _overlay(axs[1], found, rbar, eps)
-    # cell corners of the equal-area (phi, y) grid in the Lambert view
-    nf, ny = len(rf.field.phi), len(rf.field.y)
-    pe = np.linspace(-np.pi, np.pi, nf + 1)
-    ye = np.linspace(-rbar, float(shells.y_c(rbar, eps)), ny + 1)
-    rho = np.sqrt(np.maximum(2 * rbar * (rbar + ye), 0.0))[:, None]
-    sc = axs[2].pcolormesh(rho * np.sin(pe)[None, :], rho * np.cos(pe)[None, :], rf.field.ftle,
-                           cmap="magma", vmin=0,
-                           vmax=max(0.05, float(np.percentile(rf.field.ftle, 98))),
-                           shading="flat", rasterized=True)
-    plotting._disk_axes(axs[2], rbar, eps,
-                        f"FTLE after {periods_ftle} periods (regular {rf.regular:.2f}, "
-                        f"islands {rf.island:.2f})")
+    plotting.plot_ftle(axs[2], rf.field, vmin=0,
+                       vmax=max(0.05, float(np.percentile(rf.field.ftle, 98))),
+                       title=(f"FTLE, $n$ = {periods_ftle} (regular {rf.regular:.2f}, "
+                              f"islands {rf.island:.2f})"))
     _overlay(axs[2], found, rbar, eps)
-    fig.colorbar(sc, ax=axs[2], shrink=0.8, label="FTLE per period")
     kinds = [f"P{f['period']} {f['kind'][:3]}" for f in found if not f.get("summary")]
-    fig.suptitle(rf"$\theta_z$ = {tz}°, $\theta_x$ = {tx}°, $\bar R$ = {rbar}, "
-                 rf"$\epsilon$ = {eps}: " + (", ".join(kinds) if kinds else "no period-1/2 points"),
+    fig.suptitle(plotting.param_title(tz, tx, rbar, eps, f"100 (pattern), 0..{poincare_periods} "
+                                      f"(Poincaré), {periods_ftle} (FTLE)", deg=True)
+                 + "\nperiodic points: " + (", ".join(kinds) if kinds else "no period-1/2 points")
+                 + " (elliptic: circles, hyperbolic: crosses; black period 1, red period 2)",
                  fontsize=10)
     return fig
 
@@ -227,8 +223,8 @@ def store_sweep(path):
     rbar, tau, bias = ds.rbar.values, ds.tau.values, ds.bias.values
     rows = []
     for ie, e in enumerate(ds.eps.values):
-        for iz, a in enumerate(ds.theta_z.values):
-            for ix, b in enumerate(ds.theta_x.values):
+        for iz, a in enumerate(ds.theta_z_deg.values):
+            for ix, b in enumerate(ds.theta_x_deg.values):
                 if not done[ie, iz, ix]:
                     continue
                 for s in range(rbar.shape[1]):
@@ -323,11 +319,21 @@ def main():
     ap.add_argument("--top", type=int, default=12, help="outliers to explain")
     ap.add_argument("--skip-cases", action="store_true", help="only the outlier table")
     ap.add_argument("--sweep-csv", default=None, help="reuse the runs of an earlier sweep")
+    ap.add_argument("--case-figures-only", action="store_true",
+                    help="redraw the eight case figures from the committed periodic points "
+                         "(dynamics_periodic_points.json); no results file is written")
     args = ap.parse_args()
     FIG.mkdir(parents=True, exist_ok=True)
     RES.mkdir(parents=True, exist_ok=True)
     seeds = 12 if args.quick else 20
     periods_ftle = 200
+    if args.case_figures_only:
+        allc = json.loads((RES / "dynamics_periodic_points.json").read_text())
+        for i, c in enumerate(CASES):
+            fig = case_figure(c, allc[_tag(c)]["found"], periods_ftle, 24, 1000, {})
+            plotting.save_figure(fig, FIG / f"dynamics_case_{i + 1}_{_tag(c)}")
+            print("wrote", f"dynamics_case_{i + 1}_{_tag(c)}", flush=True)
+        return
 
     t0 = time.perf_counter()
     if not args.skip_cases:
