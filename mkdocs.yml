@@ -58,6 +58,7 @@ nav:
       - The suite: validation/README.md
       - The report: validation/report/report.md
   - Comparison with the paper: paper.md
+  - The paper, claim by claim: PAPER.md
   - API reference:
       - Model: api/model.md
       - Exact solution: api/exact.md

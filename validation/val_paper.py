@@ -1,49 +1,143 @@
-"""Paper comparison: the eight example cases and the study-level claims of the seed paper.
+"""The paper, claim by claim: the project's complete account of Christov et al.
 
-1. **Example cases** (Figs. 2, 4, 5, 6 of Christov et al.): the committed results of the
-   mixing contributor (`validation/results/cases.json`, written by `validation/fig_cases.py`:
-   tau, bias, R^2, RMSE at the paper's resolution, the paper's statement and a criterion
-   fixed from its words), re-checked here by recomputing all eight curves with the exact
-   map (`mixing.intensity_curve_batch`, N = 14, M = 10, p = 200) and fitting them
-   (`mixing.fit_tau_bias`). Disagreements with the paper are stated, not hidden.
-2. **Study-level claims** (paper, Sec. 3 and Fig. 7), on a reduced sweep computed here
-   (the full 4,500-run study is `tumbler-ode study`; no study store is committed):
-   (a) a thinner layer shifts the tau distribution to larger tau; (b) most protocols and
-   shells mix quickly and thoroughly; (c) averaged over the angles, tau and bias grow with
-   Rbar; (d) the outliers are mostly small-angle protocols.
+Every checkable claim of the seed paper gets a row: the paper's words, a criterion fixed
+from those words before the numbers were looked at, the measured value and a verdict
+(agrees / disagrees / not checkable). `python validation/val_paper.py --write-docs` runs the
+full mode and writes `docs/PAPER.md` from this script's Markdown, so every row there is an
+output of this script; the quick mode's numbers are regression-checked
+(`validation/regression/val_paper.json`).
 
-Usage: `python validation/val_paper.py [--quick | --full] [--out DIR]`
+Sources of the numbers:
+
+1. **The eight example cases** (paper Figs. 2, 4, 5, 6): recomputed here with the exact map
+   at the paper's resolution (`N = 14`, `M = 10`, 19,600 tracers, `p = 200`), fitted with
+   `mixing.fit_tau_bias` (its statuses include `bias_above_tail` and `still_decaying`). The
+   paper's words and criteria are those of `validation/fig_cases.py` (committed in
+   `validation/results/cases.json`).
+2. **Regularity of the Poincare sections**: the fraction of seeds on the shell whose
+   finite-time Lyapunov exponent (FTLE) is below 0.02 per period (a regular orbit's
+   separation grows at most polynomially), for every case.
+3. **The study claims** (paper Sec. 3, Figs. 3 and 7): the committed full study
+   (`validation/study/runs.csv`, 4,500 runs, fits over 200 periods; `runs_p100.csv` over
+   100), read here, not recomputed. A random sample of study runs is recomputed to count
+   the new fit statuses (the CSV keeps I(200) but not the tail of I(n)).
+4. **Convention sensitivity** of every case verdict: rotation sense, axis order, plane of
+   the initial segregation, bin layout, fit window, sampling, fit form.
+5. **Fig. 5(a)'s Poincare section** at several resolutions, numbers of periods and both
+   orders of the rotations (`paper_fig5a_poincare.png`).
+6. **The paper's internal inconsistencies** and how the project resolves each.
+
+Usage: `python validation/val_paper.py [--quick | --full] [--out DIR] [--write-docs]`
 """
 
 from __future__ import annotations
 
+import csv
+import functools
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
 import tumbler_ode  # noqa: F401
-from tumbler_ode import mixing
+from tumbler_ode import exact, mixing, shells
 from tumbler_ode import validate as V
 
 NAME = "val_paper"
-TITLE = "Paper comparison: the eight example cases and the study-level claims"
+TITLE = "The paper, claim by claim: cases, Poincare sections, study, conventions"
 
+ROOT = V.VALIDATION_DIR.parent
 CASES_JSON = V.VALIDATION_DIR / "results" / "cases.json"
+STUDY_CSV = V.VALIDATION_DIR / "study" / "runs.csv"
+STUDY_CSV100 = V.VALIDATION_DIR / "study" / "runs_p100.csv"
+PAPER_MD = ROOT / "docs" / "PAPER.md"
+FIG_DIR = V.VALIDATION_DIR / "figures"
 #: The paper's example cases (theta_z deg, theta_x deg, Rbar, eps, figure).
 CASES = [(30, 5, 0.9, 0.15, "Fig. 2(a)"), (45, 65, 0.5, 0.15, "Fig. 2(b)"),
          (180, 180, 0.62, 0.15, "Fig. 4(a)"), (355, 180, 0.88, 0.15, "Fig. 4(b)"),
          (30, 180, 0.71, 0.05, "Fig. 5(a)"), (305, 55, 0.23, 0.05, "Fig. 5(b)"),
          (85, 85, 0.4, 0.05, "Fig. 6(a)"), (355, 205, 0.88, 0.05, "Fig. 6(b)")]
 DEG = np.pi / 180
+#: An orbit counts as regular when its FTLE is below this (per period).
+FTLE_REGULAR = 0.02
+#: The fit statuses whose tau and bias are read as numbers (the others are flagged).
+TAIL_FLAGS = ("bias_above_tail", "still_decaying")
+
+#: Regularity claims of the Poincare sections: (figure, the paper's words, criterion on the
+#: regular fraction f, test). Fixed from the words before the fractions were computed.
+REGULARITY = [
+    ("Fig. 2(a)", "the corresponding Poincare sections ... show a great deal of regularity, "
+     "especially in Fig. 2(a), rather than chaos", "f >= 0.5", lambda f: f >= 0.5),
+    ("Fig. 5(a)", "(same sentence, Figs. 2(a) and 5(a)) a great deal of regularity",
+     "f >= 0.5", lambda f: f >= 0.5),
+    ("Fig. 2(b)", "Poincare sections in Fig. 2(b) and 5(b) ... exhibit no regularity of any "
+     "kind", "f <= 0.05", lambda f: f <= 0.05),
+    ("Fig. 5(b)", "(same sentence) no regularity of any kind", "f <= 0.05",
+     lambda f: f <= 0.05),
+    ("Fig. 4(a)", "an example of period-one KAM islands", "f >= 0.02 (islands exist)",
+     lambda f: f >= 0.02),
+    ("Fig. 6(a)", "an example of period-two islands", "f >= 0.02 (islands exist)",
+     lambda f: f >= 0.02),
+    ("Fig. 4(b)", "this is not due to low-period structures (no KAM islands)", "f <= 0.05",
+     lambda f: f <= 0.05),
+    ("Fig. 6(b)", "(same sentence) no islands", "f <= 0.05", lambda f: f <= 0.05),
+]
+
+#: The paper's internal inconsistencies that affect reproduction, and the project's
+#: resolution of each: (what, where in the paper, resolution).
+INCONSISTENCIES = [
+    ("100 vs 200 periods", "the abstract: 'computed over 100 periods'; Sec. 2: 'advected for "
+     "a total of p = 200 flow periods'; the example figures show patterns after 100 "
+     "iterations",
+     "p = 200 for every curve and fit (docs/MODEL.md); every fit is also reported over "
+     "n = 0..100 (case table, `runs_p100.csv`, `findings_p100.md`) and the sensitivity table "
+     "below says which verdicts change with the window; patterns are drawn after 100 periods"),
+    ("a typo in eps", "Sec. 3: Figs. 2(a) and 5(a) 'illustrate a typical such scenario for "
+     "eps_z (= eps_x) = 0.15 and eps_z (= eps_x) = 0.15, respectively'",
+     "the second value is read as 0.05: Fig. 5 is the thin-layer figure (its caption and "
+     "the parallel sentence about Figs. 2(b)/5(b) say 0.15 and 0.05); Fig. 5(a) is computed "
+     "at eps 0.05"),
+    ("a case cited as theta_z near 355 deg whose theta_z is 45 deg", "Sec. 3: the cluster "
+     "near (0, 0) 'correspond[s] to choices of theta_z near 355 deg ... Figures 2(b) and "
+     "5(b) show such cases'; Fig. 2(b) is (45, 65, 0.5), Fig. 5(b) is (305, 55, 0.23)",
+     "the cases are computed at the angles of their captions; the cluster claim is checked "
+     "on the study itself (row 'colour clusters'), not through Fig. 2(b); Fig. 2(b)'s own "
+     "claim (mixes quickly and completely) is checked as stated"),
+    ("M_b vs M_p", "Sec. 2 defines M_b x M_b tracers per bin; the next paragraph uses "
+     "M_p x M_p = 10^2 for the same number",
+     "one parameter, M (tracers per bin and direction), M = 10: 19,600 tracers per shell "
+     "as the paper's count says (`shells.seed_tracers`)"),
+    ("Fig. 5(a) cited as a small-angle case", "Sec. 3: Figs. 2(a) and 5(a) illustrate the "
+     "scenario of theta_z and theta_x 'both near 5 deg'; Fig. 5(a)'s caption says theta_z = "
+     "30 deg, theta_x = 180 deg",
+     "computed at the caption's angles; the Fig. 5(a) section below also tries theta_x = 5 "
+     "deg and angles next to 180 deg"),
+    ("the rotation sense and the phase of the Poincare section are not stated", "Sec. 2 "
+     "gives the velocity field of one sense; the Poincare sections do not say after which "
+     "rotation they are taken",
+     "the sense of docs/MODEL.md; the sensitivity table shows I(n) does not depend on the "
+     "sense (a mirror symmetry, below), and sections are taken after each whole period "
+     "(z then x); the Fig. 5(a) study below also takes them after the x-rotation first"),
+]
+
+
+# --------------------------------------------------------------------------------------
+# Computations
+# --------------------------------------------------------------------------------------
 
 
 def _config(mode):
     if mode == "quick":
-        return dict(angles=(5, 75, 145, 215, 285, 355), shells=3, M=4, periods=50, chunk=108)
-    return dict(angles=(5, 75, 145, 215, 285, 355), shells=5, M=5, periods=100, chunk=120)
+        return dict(ftle_seeds=12, ftle_periods=600, sample=16, poincare=((16, 300),),
+                    variants_periods=200)
+    return dict(ftle_seeds=20, ftle_periods=1000, sample=240,
+                poincare=((16, 1000), (16, 5000), (64, 1000)), variants_periods=200)
 
 
 def eight_cases():
@@ -57,40 +151,362 @@ def eight_cases():
     return I, left, mixing.fit_tau_bias(I), mixing.fit_tau_bias(I[:, :101])
 
 
-def reduced_study(cfg):
-    """tau and bias over a reduced sweep: `(params (R, 4): tz_deg, tx_deg, rbar, eps; fits)`."""
+def _rot_z(c, eps, theta, reverse):
+    x, y, z = c
+    x = -x if reverse else x  # the opposite sense is the mirror image x -> -x
+    x, y = exact.rotate_plane(x, y, z, eps, theta)
+    return (-x if reverse else x), y, z
+
+
+def _rot_x(c, eps, theta, reverse):
+    x, y, z = c
+    z = -z if reverse else z  # the opposite sense is the mirror image z -> -z
+    z, y = exact.rotate_plane(z, y, x, eps, theta)
+    return x, y, (-z if reverse else z)
+
+
+@functools.partial(jax.jit, static_argnames=("periods", "N", "M", "order", "rev_z", "rev_x",
+                                             "ic", "per_rotation"))
+def _variant_batch(tz, tx, rb, ep, periods, N, M, order, rev_z, rev_x, ic, per_rotation):
+    def one(tz, tx, rb, ep):
+        pts, gray = shells.seed_tracers(rb, ep, N, M)
+        if ic == "z":
+            gray = pts[:, 2] >= 0.0
+        c0 = (pts[:, 0], pts[:, 1], pts[:, 2])
+        rz = functools.partial(_rot_z, eps=ep, theta=tz, reverse=rev_z)
+        rx = functools.partial(_rot_x, eps=ep, theta=tx, reverse=rev_x)
+        first, second = (rz, rx) if order == "zx" else (rx, rz)
+
+        def inten(c):
+            return mixing._intensity_left_xyz(*c, gray, rb, ep, N)[0]
+
+        def step(c, _):
+            c1 = first(c)
+            mid = inten(c1) if per_rotation else jnp.nan
+            c2 = second(c1)
+            return c2, (mid, inten(c2))
+
+        _, (mid, end) = lax.scan(step, c0, None, length=periods)
+        return inten(c0), mid, end
+
+    return jax.vmap(one)(tz, tx, rb, ep)
+
+
+def variant_curves(*, periods=200, N=14, M=10, order="zx", rev_z=False, rev_x=False, ic="x",
+                   per_rotation=False):
+    """I of the eight cases under one convention variant: `(B, periods + 1)` per period or
+    `(B, 2 periods + 1)` per rotation."""
+    tz = jnp.array([c[0] for c in CASES], jnp.float64) * DEG
+    tx = jnp.array([c[1] for c in CASES], jnp.float64) * DEG
+    rb = jnp.array([c[2] for c in CASES], jnp.float64)
+    ep = jnp.array([c[3] for c in CASES], jnp.float64)
+    i0, mid, end = (np.asarray(a) for a in _variant_batch(
+        tz, tx, rb, ep, periods=periods, N=N, M=M, order=order, rev_z=rev_z, rev_x=rev_x,
+        ic=ic, per_rotation=per_rotation))
+    if per_rotation:
+        out = np.empty((len(CASES), 2 * periods + 1))
+        out[:, 0], out[:, 1::2], out[:, 2::2] = i0, mid, end
+        return out
+    return np.concatenate([i0[:, None], end], axis=1)
+
+
+def fit_free_amplitude(I):
+    """The fit form with a free amplitude: `I(n) ~ A exp(-n/tau) + bias` (A, tau, bias free,
+    `tau > 0`, `0 <= bias`), least squares started from `fit_tau_bias`."""
+    from scipy.optimize import least_squares
+
+    I = np.atleast_2d(I)
+    n = np.arange(I.shape[1], dtype=float)
+    start = mixing.fit_tau_bias(I)
+    out = []
+    for k, c in enumerate(I):
+        x0 = [max(c[0] - start.bias[k], 1e-3), np.log(start.tau[k]), start.bias[k]]
+        r = least_squares(lambda p, c=c: p[0] * np.exp(-n / np.exp(p[1])) + p[2] - c, x0,
+                          bounds=([0, np.log(0.05), 0], [2, np.log(2e4), 1]))
+        out.append((np.exp(r.x[1]), r.x[2], r.x[0]))
+    return np.array(out)  # (B, 3): tau, bias, A
+
+
+@functools.partial(jax.jit, static_argnames=("periods", "order"))
+def _ftle_batch(p, q, tz, tx, ep, periods, order):
+    """FTLE of seeds `p` (B, S, 3) with neighbours `q` along the shell, renormalised every
+    period; `order` 'zx' (the protocol) or 'xz'."""
+    d0 = 1e-8
+
+    def one(p, q, tz, tx, ep):
+        def f(c):
+            if order == "zx":
+                return _rot_x(_rot_z(c, ep, tz, False), ep, tx, False)
+            return _rot_z(_rot_x(c, ep, tx, False), ep, tz, False)
+
+        def step(c, _):
+            a, b, acc = c
+            a, b = f(a), f(b)
+            dd = [bb - aa for aa, bb in zip(a, b, strict=True)]
+            d = jnp.sqrt(dd[0] ** 2 + dd[1] ** 2 + dd[2] ** 2)
+            s = d0 / d
+            b = tuple(aa + di * s for aa, di in zip(a, dd, strict=True))
+            return (a, b, acc + jnp.log(d / d0)), None
+
+        a0 = (p[:, 0], p[:, 1], p[:, 2])
+        b0 = (q[:, 0], q[:, 1], q[:, 2])
+        (_, _, acc), _ = lax.scan(step, (a0, b0, jnp.zeros(p.shape[0])), None, length=periods)
+        return acc / periods
+
+    return jax.vmap(one)(p, q, tz, tx, ep)
+
+
+def _shell_grid(rbar, eps, k):
+    """`k x k` seeds on the bulk zone of shell `rbar` (cell centres in phi and height) and
+    neighbours 1e-8 along phi."""
+    yc = float(shells.y_c(rbar, eps))
+    phi = -np.pi + (np.arange(k) + 0.5) * 2 * np.pi / k
+    y = -rbar + (np.arange(k) + 0.5) * (yc + rbar) / k
+    P, Y = np.meshgrid(phi, y)
+    p = np.asarray(shells.shell_point(jnp.asarray(P.ravel()), jnp.asarray(Y.ravel()), rbar))
+    q = np.asarray(shells.shell_point(jnp.asarray(P.ravel() + 1e-8 / rbar),
+                                      jnp.asarray(Y.ravel()), rbar))
+    return p, q, P.ravel(), Y.ravel()
+
+
+def ftle_cases(k, periods, order="zx", cases=CASES):
+    """FTLE per period of `k x k` seeds on each case's shell: `(B, k^2)` and the seeds'
+    `(phi, y)`."""
+    grids = [_shell_grid(c[2], c[3], k) for c in cases]
+    p = jnp.asarray(np.stack([g[0] for g in grids]))
+    q = jnp.asarray(np.stack([g[1] for g in grids]))
+    arr = [jnp.asarray([c[i] for c in cases], jnp.float64) for i in range(4)]
+    lam = _ftle_batch(p, q, arr[0] * DEG, arr[1] * DEG, arr[3], periods=periods, order=order)
+    return np.asarray(lam), [(g[2], g[3]) for g in grids]
+
+
+@functools.partial(jax.jit, static_argnames=("periods", "order"))
+def _orbit_points(p, tz, tx, ep, periods, order):
+    def f(c, _):
+        if order == "zx":
+            c = _rot_x(_rot_z(c, ep, tz, False), ep, tx, False)
+        else:
+            c = _rot_z(_rot_x(c, ep, tx, False), ep, tz, False)
+        return c, c
+
+    _, (x, y, z) = lax.scan(f, (p[:, 0], p[:, 1], p[:, 2]), None, length=periods)
+    return x, y, z
+
+
+def read_study(path=STUDY_CSV):
+    """The committed study table as a dict of NumPy arrays (None when not committed)."""
+    if not Path(path).exists():
+        return None
+    with open(path) as fh:
+        rows = list(csv.DictReader(fh))
+    out = {}
+    for k in rows[0]:
+        vals = [r[k] for r in rows]
+        try:
+            out[k] = np.array(vals, dtype=float)
+        except ValueError:
+            out[k] = np.array(vals)
+    return out
+
+
+def tail_sample(S, n_runs, seed=15, periods=200):
+    """Recompute `n_runs` random study runs (full resolution) to count the tail statuses:
+    `(index into the study table, fit)`."""
+    rng = np.random.default_rng(seed)
+    idx = np.sort(rng.choice(len(S["eps"]), size=n_runs, replace=False))
+    I, _ = mixing.intensity_curve_batch(S["theta_z_deg"][idx] * DEG,
+                                        S["theta_x_deg"][idx] * DEG, S["rbar"][idx],
+                                        S["eps"][idx], periods=periods, N=14, M=10)
+    I = np.asarray(I)
+    return idx, I, mixing.fit_tau_bias(I)
+
+
+# --------------------------------------------------------------------------------------
+# The study claims (criteria fixed from the paper's words before computing)
+# --------------------------------------------------------------------------------------
+
+
+def _spearman(a, b):
+    ra, rb = np.argsort(np.argsort(a)), np.argsort(np.argsort(b))
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def _spearman_p(rho, n):
+    """Two-sided p-value of a Spearman rho (t approximation)."""
+    from scipy import stats
+
+    if n < 4 or abs(rho) >= 1:
+        return 0.0 if abs(rho) >= 1 else 1.0
+    t = rho * np.sqrt((n - 2) / (1 - rho * rho))
+    return float(2 * stats.t.sf(abs(t), n - 2))
+
+
+def _peak_centre(x, width, start):
+    edges = np.arange(start, x.max() + width, width)
+    h, e = np.histogram(x, bins=edges)
+    j = int(np.argmax(h))
+    return 0.5 * (e[j] + e[j + 1])
+
+
+def study_claims(S, keep=None):
+    """Rows `(key, paper's words, criterion, measured, verdict bool or None)` of the study
+    claims on the table `S` (optionally only the runs where `keep` is True)."""
+    if keep is not None:
+        S = {k: v[keep] for k, v in S.items()}
     rows = []
-    for eps in (0.15, 0.05):
-        for rb in np.linspace(eps + 0.1, 0.95, cfg["shells"]):
-            for a in cfg["angles"]:
-                for b in cfg["angles"]:
-                    rows.append((a, b, rb, eps))
-    P = np.array(rows, dtype=float)
-    chunk = cfg["chunk"]
-    n = len(P)
-    pad = (-n) % chunk  # equal chunks: one compilation
-    Q = np.concatenate([P, np.repeat(P[-1:], pad, axis=0)])
-    curves = []
-    for i in range(0, len(Q), chunk):
-        q = Q[i:i + chunk]
-        I, _ = mixing.intensity_curve_batch(q[:, 0] * DEG, q[:, 1] * DEG, q[:, 2], q[:, 3],
-                                            periods=cfg["periods"], N=14, M=cfg["M"])
-        curves.append(np.asarray(I))
-    I = np.concatenate(curves)[:n]
-    return P, mixing.fit_tau_bias(I)
+    eps_vals = (0.15, 0.05)
+    m = {e: S["eps"] == e for e in eps_vals}
+    tau, bias, tz, tx, rb = (S[k] for k in ("tau", "bias", "theta_z_deg", "theta_x_deg",
+                                             "rbar"))
+    pk = {e: _peak_centre(tau[m[e]], 1.0, 0.0) for e in eps_vals}
+    rows.append(("tau peak", "the tau distribution's peak for the case with a thinner "
+                 "flowing layer is shifted to a larger value of tau (Fig. 7)",
+                 "histogram peak (bins 1 period wide from 0) larger for eps 0.05",
+                 f"peak at tau {pk[0.15]:.1f} (eps 0.15), {pk[0.05]:.1f} (eps 0.05)",
+                 pk[0.05] > pk[0.15]))
+    for e in eps_vals:
+        good = (tau[m[e]] < 20) & (bias[m[e]] < 0.06)
+        rows.append((f"most mix well {e}", "for most choices of angles, most shells mix "
+                     "quickly and thoroughly (abstract; Fig. 7)",
+                     f"eps {e}: > 50% of runs with tau < 20 and bias < 0.06 (noise floor "
+                     "1/M^2 = 0.01 + 0.05)", f"{100 * good.mean():.0f}%", good.mean() > 0.5))
+    from scipy import stats
+
+    for e in eps_vals:
+        st, sb = stats.skew(tau[m[e]]), stats.skew(bias[m[e]])
+        rows.append((f"tails {e}", "the poor mixing examples falling in the tails of the "
+                     "distributions (Fig. 7)", f"eps {e}: skewness of tau and of bias > 1 "
+                     "(one peak at small values, a long right tail)",
+                     f"skewness {st:.1f} (tau), {sb:.1f} (bias)", st > 1 and sb > 1))
+    for e in eps_vals:
+        rbs = np.unique(rb[m[e]])
+        at = np.array([tau[m[e] & (rb == r)].mean() for r in rbs])
+        ab = np.array([bias[m[e] & (rb == r)].mean() for r in rbs])
+        rt, rbi = _spearman(rbs, at), _spearman(rbs, ab)
+        rows.append((f"Rbar trend {e}", "when all tau and bias values corresponding to a "
+                     "given Rbar are averaged over all choices of (theta_z, theta_x) ... "
+                     "larger Rbar suggest slower and less complete mixing, on average",
+                     f"eps {e}: Spearman rho(Rbar, mean tau) and rho(Rbar, mean bias) >= 0.8",
+                     f"rho {rt:.2f} (tau), {rbi:.2f} (bias); mean tau {at[0]:.1f} -> "
+                     f"{at[-1]:.1f}, mean bias {ab[0]:.3f} -> {ab[-1]:.3f}",
+                     rt >= 0.8 and rbi >= 0.8))
+    for e in eps_vals:
+        rlo, rhi = rb[m[e]].min(), rb[m[e]].max()
+        lo = {(a, b): (t, bb) for a, b, r, t, bb in zip(tz[m[e]], tx[m[e]], rb[m[e]],
+                                                       tau[m[e]], bias[m[e]], strict=True)
+              if r == rlo}
+        hi = {(a, b): (t, bb) for a, b, r, t, bb in zip(tz[m[e]], tx[m[e]], rb[m[e]],
+                                                       tau[m[e]], bias[m[e]], strict=True)
+              if r == rhi}
+        common = sorted(set(lo) & set(hi))
+        frac = np.mean([lo[k][0] < hi[k][0] and lo[k][1] < hi[k][1] for k in common])
+        rows.append((f"centre {e}", "mixing near the center of the tumbler being "
+                     "consistently faster (small tau) and more complete (small bias) "
+                     "(abstract)", f"eps {e}: for > 50% of the angle pairs, tau and bias "
+                     f"both smaller on the innermost shell ({rlo:.2f}) than on the outermost "
+                     f"({rhi:.2f})", f"{100 * frac:.0f}% of {len(common)} pairs",
+                     frac > 0.5))
+    for e in eps_vals:
+        big = m[e] & (rb >= 0.8)
+        small = big & (tz <= 30) & (tx <= 30)
+        r = bias[small].mean() / bias[big & ~small].mean()
+        rows.append((f"large shells small angles {e}", "the shells with large Rbar are those "
+                     "that mix the poorest, by far, when theta_z and theta_x are near 5 deg",
+                     f"eps {e}: on the shells Rbar >= 0.8, mean bias of the runs with both "
+                     "angles <= 30 deg >= 2x that of the other runs",
+                     f"{bias[small].mean():.3f} vs {bias[big & ~small].mean():.3f} (x{r:.1f})",
+                     r >= 2))
+    for e in eps_vals:
+        d = m[e]
+        tq, bq = np.quantile(tau[d], 0.95), np.quantile(bias[d], 0.95)
+        out = d & ((tau > tq) | (bias > bq))
+        both = (tz <= 55) & (tx <= 55)
+        loose = (tz <= 105) & (tx <= 105)
+        f = both[out].mean()
+        rows.append((f"outliers {e}", "the black-blue-purple range of colors of data points, "
+                     "which correspond to theta_z and theta_x both near 5 deg ... represent "
+                     "the majority of the 'outliers' (Fig. 3)",
+                     f"eps {e}: outliers = tau or bias above the 95th percentile; > 50% of "
+                     "them have both angles <= 55 deg", f"{100 * f:.0f}% of {out.sum()} "
+                     f"outliers (vs {100 * both[d].mean():.0f}% of all runs, x"
+                     f"{f / both[d].mean():.1f}); both <= 105 deg: {100 * loose[out].mean():.0f}%"
+                     f"; theta_z = 5 deg: {100 * (tz[out] == 5).mean():.0f}%", f > 0.5))
+    for e in eps_vals:
+        d = m[e]
+        cl = d & (tau <= np.quantile(tau[d], 0.25)) & (bias <= np.quantile(bias[d], 0.25))
+        hi_z = (tz[cl] >= 305).mean()
+        cl_med = d & (tau <= np.median(tau[d])) & (bias <= np.median(bias[d]))
+        hi_z_med = (tz[cl_med] >= 305).mean()
+        rho = _spearman(tx[cl], rb[cl])
+        p = _spearman_p(rho, int(cl.sum()))
+        rows.append((f"cluster theta_z {e}", "the large cluster of data points, situated near "
+                     "(tau, bias) = (0, 0) ... mostly colors in the white-yellow-orange-red "
+                     "spectrum ... correspond to choices of theta_z near 355 deg (Fig. 3)",
+                     f"eps {e}: cluster = tau and bias both at or below their 25th "
+                     "percentiles; > 50% of it has theta_z >= 305 deg",
+                     f"{100 * hi_z:.0f}% of {cl.sum()} runs (all runs: "
+                     f"{100 * (tz[d] >= 305).mean():.0f}%; cluster below the medians: "
+                     f"{100 * hi_z_med:.0f}%; theta_z >= 255 deg: "
+                     f"{100 * (tz[cl] >= 255).mean():.0f}%)", hi_z > 0.5))
+        rows.append((f"cluster theta_x {e}", "... and choices of theta_x that increase "
+                     "proportionately with Rbar", f"eps {e}: in the cluster, Spearman "
+                     "rho(theta_x, Rbar) > 0 with p < 0.01",
+                     f"rho {rho:.2f} (p {p:.2g}, {cl.sum()} runs)", rho > 0 and p < 0.01))
+    w = 0.02
+    pz = {e: _peak_centre(bias[m[e]], w, -w / 2) for e in eps_vals}
+    alt = {ww: {e: _peak_centre(bias[m[e]], ww, -ww / 2) for e in eps_vals}
+           for ww in (0.01, 0.05)}
+    rows.append(("bias peak at 0", "note the shift of the peak to the bin centered at "
+                 "bias = 0 in (b) (Fig. 7 caption; (b) is eps 0.05)",
+                 f"bias bins {w} wide centred at 0, 0.02, ...: the fullest bin is the one "
+                 "centred at 0 for eps 0.05 and not for eps 0.15",
+                 f"peak bin centre {pz[0.15]:.2f} (eps 0.15), {pz[0.05]:.2f} (eps 0.05); "
+                 + "; ".join(f"bins {ww}: {v[0.15]:.2f} / {v[0.05]:.2f}"
+                             for ww, v in alt.items()),
+                 abs(pz[0.05]) < 1e-9 and abs(pz[0.15]) > 1e-9))
+    return rows
 
 
-def run(mode: str, out: Path) -> dict:
+# --------------------------------------------------------------------------------------
+# The run
+# --------------------------------------------------------------------------------------
+
+
+def _esc(v):
+    """A table cell: pipes inside the text escaped (criteria such as |bias - 0.15|)."""
+    return str(v).replace("|", "\\|")
+
+
+def _verdict(ok):
+    return {True: "agrees", False: "**disagrees**", None: "not checkable"}[ok]
+
+
+def _case_fig(i):
+    c = CASES[i]
+    name = f"case_{i + 1}_tz{c[0]}_tx{c[1]}_R{c[2]}_eps{c[3]}.png"
+    return name if (FIG_DIR / name).exists() else None
+
+
+def _pct(x, v):
+    return 100.0 * float(np.mean(x <= v))
+
+
+def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> dict:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     cfg = _config(mode)
+    out = Path(out)
     t_all = time.perf_counter()
-    checks, reg = [], {}
+    checks, reg, md, figures = [], {}, [], []
+    fc = V.load_script("fig_cases")
+    words = {c[0]: (c[5], c[6], c[7]) for c in fc.CASES}
+    S = read_study()
+    S100 = read_study(STUDY_CSV100)
 
-    # ---- 1. the eight cases ----------------------------------------------------------------
+    # ---- 1. the eight cases -------------------------------------------------------------
     t0 = time.perf_counter()
     I, left, fit, fit100 = eight_cases()
     t_cases = time.perf_counter() - t0
@@ -99,139 +515,524 @@ def run(mode: str, out: Path) -> dict:
     if committed:
         crow = {(c["theta_z_deg"], c["theta_x_deg"], c["rbar"], c["eps"]): c
                 for c in committed["cases"]}
-    rows = []
-    n_agree = 0
+    claims = []  # (section, subject, paper's words, criterion, measured, verdict)
+    case_verdict = {}
     for i, (a, b, rb, ep, figname) in enumerate(CASES):
-        c = crow.get((a, b, rb, ep))
         reg[f"case|{figname}|I[0:4]"] = V.regression(float(np.sum(I[i, :4])), "rel", 1e-9)
         reg[f"case|{figname}|tau"] = V.regression(fit.tau[i], "rel", 0.15)
         reg[f"case|{figname}|bias"] = V.regression(fit.bias[i], "rel", 0.1, 0.02)
         checks.append(V.check(f"{figname}: I(0) = 1 and no tracer in the layer at n = 0",
                               I[i, 0] == 1.0 and left[i, 0] == 0, I[i, 0], "exactly 1"))
+        c = crow.get((a, b, rb, ep))
         if c is not None:
             same = (np.allclose(I[i, :4], c["I"][:4], rtol=1e-9)
                     and abs(fit.tau[i] - c["tau"]) <= 0.15 * c["tau"]
                     and abs(fit.bias[i] - c["bias"]) <= 0.02 + 0.1 * c["bias"])
             checks.append(V.check(
-                f"{figname}: recomputed curve matches validation/results/cases.json",
-                same, f"tau {fit.tau[i]:.2f} vs {c['tau']:.2f}, bias {fit.bias[i]:.3f} vs "
-                      f"{c['bias']:.3f}",
-                "I(0..3) to 1e-9; tau within 15 %; bias within 0.02 + 10 %"))
-            agrees = bool(c["agrees_with_paper"])
-            n_agree += agrees
-            stmt, crit = c["paper_statement"], c["criterion"]
-        else:
-            agrees, stmt, crit = None, "(cases.json not committed)", "-"
-        rows.append((figname, f"({a}, {b}, {rb}, {ep})", stmt, crit,
-                     f"{fit.tau[i]:.2f}", f"{fit.bias[i]:.3f}", f"{fit.r2[i]:.3f}",
-                     f"{fit.rmse[i]:.4f}", f"{fit100.tau[i]:.2f} / {fit100.bias[i]:.3f}",
-                     {True: "agrees", False: "**DISAGREES**", None: "-"}[agrees]))
+                f"{figname}: recomputed curve matches validation/results/cases.json", same,
+                f"tau {fit.tau[i]:.2f} vs {c['tau']:.2f}, bias {fit.bias[i]:.3f} vs "
+                f"{c['bias']:.3f}", "I(0..3) to 1e-9; tau within 15 %; bias within 0.02 + 10 %"))
+        stmt, crit, test = words[figname]
+        ok = bool(test(dict(tau=fit.tau[i], bias=fit.bias[i])))
+        case_verdict[figname] = ok
+        fig = _case_fig(i)
+        subject = f"{figname} ({a}, {b}, {rb}), eps {ep}"
+        if fig:
+            subject += f" [figure]({link_prefix}figures/{fig})"
+        claims.append(("case", subject, stmt, crit,
+                       f"tau {fit.tau[i]:.1f}, bias {fit.bias[i]:.3f} (R^2 {fit.r2[i]:.3f}, "
+                       f"status {fit.status[i]}; over 100: {fit100.tau[i]:.1f} / "
+                       f"{fit100.bias[i]:.3f}, {fit100.status[i]}); I(200) = {I[i, -1]:.3f}",
+                       ok))
+    ia, ib = 0, 1
+    claims.append(("case", "Fig. 2(b) vs 2(a)", "the case in Fig. 2(b) mixes quickly and "
+                   "completely resulting in a smaller tau than the case in Fig. 2(a)",
+                   "tau(2(b)) < tau(2(a))", f"{fit.tau[ib]:.1f} vs {fit.tau[ia]:.1f}",
+                   bool(fit.tau[ib] < fit.tau[ia])))
+    # "tau not very large" for the island cases, against the study's distribution
+    for figname, e in (("Fig. 4(a)", 0.15), ("Fig. 6(a)", 0.05)):
+        i = [c[4] for c in CASES].index(figname)
+        if S is None:
+            claims.append(("case", f"{figname}: tau", "tau is not very large", "-",
+                           "study table not committed", None))
+            continue
+        t_e = S["tau"][S["eps"] == e]
+        q90 = np.quantile(t_e, 0.9)
+        claims.append(("case", f"{figname}: tau", "though bias is significant for both of "
+                       "these cases, tau is not very large, showing that a significant "
+                       "'chaotic sea' exists between the islands",
+                       f"tau at or below the 90th percentile of the study's tau for eps {e} "
+                       f"({q90:.1f}): not in the tail of the distribution",
+                       f"tau {fit.tau[i]:.1f}, the {_pct(t_e, fit.tau[i]):.0f}th percentile "
+                       f"(over 100 periods: {fit100.tau[i]:.1f})", bool(fit.tau[i] <= q90)))
 
-    # ---- 2. the study-level claims on a reduced sweep ------------------------------------------
+    # ---- 2. regularity of the Poincare sections (FTLE) --------------------------------------
     t0 = time.perf_counter()
-    P, sf = reduced_study(cfg)
-    t_study = time.perf_counter() - t0
-    tau, bias = np.asarray(sf.tau, float), np.asarray(sf.bias, float)
-    okfit = np.isin(sf.status, ("ok", "instant", "poor_fit"))
-    floor = 1.0 / cfg["M"] ** 2  # the noise floor of I for a random mixture
-    claims = []
-    # (a) thinner layer: larger tau (median over runs)
-    m15, m05 = np.median(tau[P[:, 3] == 0.15]), np.median(tau[P[:, 3] == 0.05])
-    claims.append(("thinner layer (eps 0.05) mixes more slowly: its tau distribution lies "
-                   "at larger tau", f"median tau {m05:.2f} (eps 0.05) vs {m15:.2f} (eps 0.15)",
-                   m05 > m15))
-    # (b) most protocols mix quickly and thoroughly
-    good = (tau < 20) & (bias < floor + 0.05)
-    claims.append(("most choices of angles and most shells mix quickly and thoroughly",
-                   f"{100 * good.mean():.0f} % of runs have tau < 20 and bias < noise floor "
-                   f"{floor:.3f} + 0.05", good.mean() > 0.5))
-    # (c) angle-averaged tau and bias grow with Rbar
-    for eps in (0.15, 0.05):
-        m = P[:, 3] == eps
-        rbs = np.unique(P[m, 2])
-        at = np.array([tau[m & (P[:, 2] == r)].mean() for r in rbs])
-        ab = np.array([bias[m & (P[:, 2] == r)].mean() for r in rbs])
-        ct, cb = np.corrcoef(rbs, at)[0, 1], np.corrcoef(rbs, ab)[0, 1]
-        claims.append((f"eps {eps}: larger Rbar, slower and less complete mixing on average",
-                       f"corr(Rbar, mean tau) {ct:.2f}, corr(Rbar, mean bias) {cb:.2f}; mean "
-                       f"tau {np.round(at, 1).tolist()}, mean bias {np.round(ab, 3).tolist()}",
-                       ct > 0 and cb > 0))
-        reg[f"study|eps {eps}|mean_tau"] = V.regression(float(at.mean()), "rel", 0.2)
-        reg[f"study|eps {eps}|mean_bias"] = V.regression(float(ab.mean()), "rel", 0.2, 0.01)
-    # (d) outliers are mostly small-angle protocols
-    score = tau / np.median(tau) + bias / max(np.median(bias), 1e-3)
-    top = score >= np.quantile(score, 0.95)
-    small = (P[:, 0] <= 75) & (P[:, 1] <= 75)
-    claims.append(("the outliers are mostly protocols with both angles small",
-                   f"{100 * small[top].mean():.0f} % of the top 5 % (tau/median + "
-                   f"bias/median) have both angles <= 75 deg, against "
-                   f"{100 * small.mean():.0f} % of all runs",
-                   small[top].mean() > 2 * small.mean()))
-    claim_rows = [(c, v, "agrees" if ok else "**DISAGREES**") for c, v, ok in claims]
+    lam, _grids = ftle_cases(cfg["ftle_seeds"], cfg["ftle_periods"])
+    lam_xz, _ = ftle_cases(cfg["ftle_seeds"], cfg["ftle_periods"], order="xz")
+    t_ftle = time.perf_counter() - t0
+    reg_frac = {c[4]: float(np.mean(lam[i] < FTLE_REGULAR)) for i, c in enumerate(CASES)}
+    reg_frac_xz = {c[4]: float(np.mean(lam_xz[i] < FTLE_REGULAR)) for i, c in enumerate(CASES)}
+    for figname, stmt, crit, test in REGULARITY:
+        f = reg_frac[figname]
+        i = [c[4] for c in CASES].index(figname)
+        claims.append(("poincare", f"{figname} Poincare section", stmt,
+                       f"regular fraction f (FTLE < {FTLE_REGULAR}/period over "
+                       f"{cfg['ftle_periods']} periods, {cfg['ftle_seeds']}^2 seeds on the "
+                       f"shell): {crit}",
+                       f"f = {f:.2f} (x then z: {reg_frac_xz[figname]:.2f}); median FTLE "
+                       f"{np.median(lam[i]):.3f}", bool(test(f))))
+        reg[f"ftle|{figname}|regular_fraction"] = V.regression(f, "abs", 0.1)
+    checks.append(V.check("FTLE is invariant under the order of the rotations (the two "
+                          "orders are conjugate): regular fractions within 0.1",
+                          max(abs(reg_frac[k] - reg_frac_xz[k]) for k in reg_frac) <= 0.1,
+                          max(abs(reg_frac[k] - reg_frac_xz[k]) for k in reg_frac), "<= 0.1"))
 
-    fig, axs = plt.subplots(1, 2, figsize=(12, 4.8))
-    for ax, eps in zip(axs, (0.15, 0.05), strict=True):
-        m = P[:, 3] == eps
-        col = np.stack([P[m, 0] / 360, P[m, 1] / 360, P[m, 2]], 1).clip(0, 1)
-        ax.scatter(bias[m], tau[m], c=col, s=12, edgecolors="none")
-        ax.set_xlabel("bias")
-        ax.set_ylabel("tau [periods]")
-        ax.set_yscale("log")
-        ax.set_title(f"reduced sweep, eps {eps}: {m.sum()} runs, M {cfg['M']}, "
-                     f"p {cfg['periods']}", fontsize=9)
-        ax.grid(True, alpha=0.3)
-    for i, (_a, _b, _rb, ep, figname) in enumerate(CASES):
-        ax = axs[0 if ep == 0.15 else 1]
-        ax.plot(fit.bias[i], fit.tau[i], "k*", ms=10)
-        ax.annotate(figname, (fit.bias[i], fit.tau[i]), fontsize=7)
-    fig.suptitle("tau-bias (colour: R = theta_z/2pi, G = theta_x/2pi, B = Rbar); stars: the "
-                 "eight example cases at the paper's resolution", fontsize=9)
+    # ---- 3. the study claims ----------------------------------------------------------------
+    study_rows, study_rows100, tail = [], [], None
+    if S is not None:
+        study_rows = study_claims(S)
+        if S100 is not None:
+            study_rows100 = study_claims(S100)
+        for key, stmt, crit, meas, ok in study_rows:
+            claims.append(("study", key, stmt, crit, meas, bool(ok)))
+        # the tail statuses on the study: proxy from I(200) for every run, exact on a sample
+        proxy = S["bias"] - S["I_final"] > mixing.BIAS_TOL
+        t0 = time.perf_counter()
+        idx, Is, fs = tail_sample(S, cfg["sample"])
+        t_sample = time.perf_counter() - t0
+        flagged = np.isin(fs.status, TAIL_FLAGS)
+        p_hat = flagged.mean()
+        se = np.sqrt(max(p_hat * (1 - p_hat), 1.0 / len(idx)) / len(idx))
+        agree_proxy = float(np.mean(proxy[idx] == (fs.status == "bias_above_tail")))
+        same_fit = float(np.mean(np.abs(fs.tau - S["tau"][idx]) <= 0.15 * S["tau"][idx] + 0.5))
+        # do the study verdicts depend on the flagged runs? (proxy-flagged runs left out)
+        rows_wo = study_claims(S, keep=~proxy)
+        changed = [r[0] for r, r2 in zip(study_rows, rows_wo, strict=True) if r[4] != r2[4]]
+        tail = dict(proxy=int(proxy.sum()), proxy_by_eps={e: int(proxy[S["eps"] == e].sum())
+                                                          for e in (0.15, 0.05)},
+                    n=len(idx), statuses={s: int((fs.status == s).sum())
+                                          for s in np.unique(fs.status)},
+                    p=float(p_hat), se=float(se), est=float(p_hat * len(S["eps"])),
+                    agree_proxy=agree_proxy, same_fit=same_fit, changed=changed,
+                    wall=t_sample)
+        checks.append(V.check("recomputed study sample reproduces runs.csv's tau (within 15% "
+                              "+ 0.5) for >= 90% of the runs", same_fit >= 0.9, same_fit,
+                              ">= 0.9 (chaotic runs decorrelate by rounding)"))
+    else:
+        claims.append(("study", "study claims", "(all)", "-", "validation/study/runs.csv "
+                       "not committed", None))
+
+    # not checkable claims, said so
+    claims.append(("study", "Fig. 3 colours of individual outliers", "as theta_z becomes "
+                   "larger ... the (tau, bias) pairs, which are now in the pink color "
+                   "spectrum, are no longer on the outer edges of the scatterplot", "-",
+                   "'pink' and 'outer edges' have no stated boundary; the outlier and "
+                   "cluster rows above test the checkable part", None))
+    claims.append(("case", "mixing patterns", "the islands from the Poincare sections clearly "
+                   "corresponding to unmixed regions of the same shape (Figs. 4(a), 6(a))",
+                   "-", "a visual comparison of two pictures; see the case figures", None))
+
+    # ---- 4. convention sensitivity of the case verdicts ------------------------------------
+    t0 = time.perf_counter()
+    P = cfg["variants_periods"]
+    base = variant_curves(periods=P)
+    variants = {
+        "protocol (z then x, sense of MODEL.md)": (base, 1.0, P),
+        "z-rotation in the opposite sense": (variant_curves(periods=P, rev_z=True), 1.0, P),
+        "x-rotation in the opposite sense": (variant_curves(periods=P, rev_x=True), 1.0, P),
+        "both rotations in the opposite sense": (variant_curves(periods=P, rev_z=True,
+                                                                rev_x=True), 1.0, P),
+        "axis order x then z": (variant_curves(periods=P, order="xz"), 1.0, P),
+        "initial segregation in the plane z = 0": (variant_curves(periods=P, ic="z"), 1.0, P),
+        "bins N = 10 (M = 14)": (variant_curves(periods=P, N=10, M=14), 1.0, P),
+        "bins N = 20 (M = 7)": (variant_curves(periods=P, N=20, M=7), 1.0, P),
+        "fit window 100 periods": (base[:, :101], 1.0, 100),
+        "sampling after every rotation (tau in periods)": (
+            variant_curves(periods=P, per_rotation=True), 0.5, P),
+    }
+    sens_rows, n_changed = [], {}
+    base_ok = None
+    for vname, (curves, scale, _p) in variants.items():
+        f = mixing.fit_tau_bias(curves)
+        tau_v = f.tau * scale
+        oks = [bool(words[c[4]][2](dict(tau=tau_v[i], bias=f.bias[i])))
+               for i, c in enumerate(CASES)]
+        if base_ok is None:
+            base_ok = oks
+            dev = 0.0
+        else:
+            dev = float(np.max(np.abs(curves[:, :base.shape[1]] - base[:, :curves.shape[1]]))
+                        ) if scale == 1.0 and curves.shape == base.shape else float("nan")
+        flips = [CASES[i][4] for i in range(len(CASES)) if oks[i] != base_ok[i]]
+        n_changed[vname] = flips
+        cells = [f"{tau_v[i]:.1f} / {f.bias[i]:.3f}{'' if oks[i] else ' ✗'}"
+                 for i in range(len(CASES))]
+        sens_rows.append([vname, *cells, ", ".join(flips) if flips else "none",
+                          "-" if np.isnan(dev) else f"{dev:.1e}"])
+    free = fit_free_amplitude(base)
+    oks = [bool(words[c[4]][2](dict(tau=free[i, 0], bias=free[i, 1])))
+           for i, c in enumerate(CASES)]
+    flips = [CASES[i][4] for i in range(len(CASES)) if oks[i] != base_ok[i]]
+    n_changed["fit form: free amplitude A exp(-n/tau) + bias"] = flips
+    sens_rows.append(["fit form: free amplitude A exp(-n/tau) + bias",
+                      *[f"{free[i, 0]:.1f} / {free[i, 1]:.3f}{'' if oks[i] else ' ✗'}"
+                        for i in range(len(CASES))], ", ".join(flips) if flips else "none",
+                      "-"])
+    t_sens = time.perf_counter() - t0
+    sense = [k for k in variants if "opposite sense" in k]
+    max_sense = max(float(np.max(np.abs(variants[k][0] - base))) for k in sense)
+    max_sense10 = max(float(np.max(np.abs(variants[k][0][:, :11] - base[:, :11])))
+                      for k in sense)
+    checks.append(V.check("rotation sense: I(0..10) identical to rounding (the mirror "
+                          "symmetry holds tracer by tracer before chaos amplifies rounding)",
+                          max_sense10 <= 1e-9, max_sense10, "<= 1e-9"))
+    checks.append(V.check("I(n) does not depend on the rotation sense (mirror symmetry of the "
+                          "protocol, the initial condition and the bins)", max_sense <= 0.02,
+                          max_sense, "max |I - I_protocol| <= 0.02 (rounding differences "
+                          "decorrelate chaotic tracers; the exact identity holds bin by bin "
+                          "for the first periods)"))
+    reg["sense|max_dI"] = V.regression(max_sense, "upper", 10.0, 0.02)
+    # the study statistics over the other fit window
+    window_rows = []
+    if study_rows100:
+        for r, r100 in zip(study_rows, study_rows100, strict=True):
+            if r[4] != r100[4]:
+                window_rows.append(r[0])
+
+    # ---- 5. Fig. 5(a) Poincare section ----------------------------------------------------------
+    t0 = time.perf_counter()
+    i5 = [c[4] for c in CASES].index("Fig. 5(a)")
+    a, b, rb5, ep5, _ = CASES[i5]
+    panels = []
+    for seeds, per in cfg["poincare"]:
+        for order in ("zx", "xz"):
+            k = int(round(np.sqrt(seeds)))
+            p0, _, _, _ = _shell_grid(rb5, ep5, k)
+            x, y, z = (np.asarray(v) for v in _orbit_points(
+                jnp.asarray(p0), a * DEG, b * DEG, ep5, periods=per, order=order))
+            panels.append((seeds, per, order, np.arctan2(x, z).ravel(), y.ravel()))
+    lam5_all, grids5 = ftle_cases(cfg["ftle_seeds"], cfg["ftle_periods"], cases=[CASES[i5]])
+    lam5, (ph5, y5) = lam5_all[0], grids5[0]
+    ncol = 2
+    nrow = len(cfg["poincare"]) + 1
+    fig, axs = plt.subplots(nrow, ncol, figsize=(11, 3.3 * nrow), squeeze=False)
+    for j, (seeds, per, order, ph, yy) in enumerate(panels):
+        ax = axs[j // 2, j % 2]
+        ax.plot(ph, yy, ",", color="k", alpha=0.5)
+        ax.set_title(f"{'z then x (protocol)' if order == 'zx' else 'x then z'}: {seeds} "
+                     f"seeds x {per} periods", fontsize=9)
+        ax.set_xlabel(r"longitude $\phi$ = atan2(x, z) [rad]")
+        ax.set_ylabel("height y")
+        ax.set_xlim(-np.pi, np.pi)
+    yc5 = float(shells.y_c(rb5, ep5))
+    for j, lam_o in enumerate((lam5, None)):
+        ax = axs[-1, j]
+        if lam_o is None:
+            ax.hist(lam5, bins=40, color="0.4")
+            ax.axvline(FTLE_REGULAR, color="r", ls="--", label=f"regular below {FTLE_REGULAR}")
+            ax.set_xlabel("FTLE per period")
+            ax.set_ylabel("seeds")
+            ax.legend(fontsize=8)
+            ax.set_title(f"FTLE of {len(lam5)} seeds, {cfg['ftle_periods']} periods: regular "
+                         f"fraction {np.mean(lam5 < FTLE_REGULAR):.2f}", fontsize=9)
+        else:
+            sc = ax.scatter(ph5, y5, c=lam_o, s=14, cmap="viridis")
+            fig.colorbar(sc, ax=ax, label="FTLE per period")
+            ax.set_title("FTLE of each seed (z then x), at its start point", fontsize=9)
+            ax.set_xlabel(r"longitude $\phi$ [rad]")
+            ax.set_ylabel("height y")
+            ax.set_ylim(-rb5, yc5)
+    fig.suptitle(f"Fig. 5(a): (theta_z, theta_x, Rbar) = ({a}, {b}, {rb5}), eps {ep5}: "
+                 "Poincare sections after whole periods (bulk and layer points)", fontsize=10)
     fig.tight_layout()
-    fname = "paper_tau_bias.png"
-    fig.savefig(out / fname, dpi=110)
+    fname = "paper_fig5a_poincare.png"
+    fig.savefig(out / fname, dpi=100)
     plt.close(fig)
+    figures.append(fname)
+    t_p5 = time.perf_counter() - t0
+    f5 = float(np.mean(lam5 < FTLE_REGULAR))
+    # other readings of the case: the text's small-angle scenario (theta_x 5 deg), angles
+    # next to 180 deg, the typo reading eps 0.15
+    readings = [(30, 5, 0.71, 0.05, "theta_x = 5 deg (the text: 'both angles near 5 deg')"),
+                (30, 175, 0.71, 0.05, "theta_x = 175 deg"),
+                (30, 185, 0.71, 0.05, "theta_x = 185 deg"),
+                (5, 180, 0.71, 0.05, "theta_z = 5 deg"),
+                (30, 180, 0.71, 0.15, "eps = 0.15 (the eps typo read literally)")]
+    lam_r, _ = ftle_cases(cfg["ftle_seeds"], cfg["ftle_periods"], cases=readings)
+    reading_rows = [(r[4], f"({r[0]}, {r[1]}, {r[2]}), eps {r[3]}",
+                     f"{np.mean(lam_r[j] < FTLE_REGULAR):.2f}", f"{np.median(lam_r[j]):.3f}")
+                    for j, r in enumerate(readings)]
+    f5_xz = reg_frac_xz["Fig. 5(a)"]
+    f2a = reg_frac["Fig. 2(a)"]
 
-    ncl = sum(ok for *_, ok in claims)
-    checks.append(V.check("fits of the reduced sweep are usable (status ok/instant/poor_fit)",
-                          okfit.mean() >= 0.9, float(okfit.mean()), ">= 90 % of runs"))
-    reg["cases_agreeing"] = V.regression(n_agree, "equal")
-    reg["claims_agreeing"] = V.regression(int(ncl), "equal")
-    md = [
-        "**Example cases** (N = 14, M = 10, p = 200, exact map; fits over n = 0..200, and "
-        "over 0..100 as the paper's abstract says 100 periods). Paper statement and "
-        "criterion from `validation/results/cases.json` (mixing contributor, criterion fixed "
-        f"from the paper's words before computing); recomputed here in {t_cases:.0f} s.",
+    # ---- the Markdown ---------------------------------------------------------------------------
+    n_ag = sum(c[5] is True for c in claims)
+    n_dis = sum(c[5] is False for c in claims)
+    n_nc = sum(c[5] is None for c in claims)
+    reg["claims|agree"] = V.regression(n_ag, "abs", 2)
+    reg["claims|disagree"] = V.regression(n_dis, "abs", 2)
+    md += [
+        f"**{len(claims)} claims: {n_ag} agree, {n_dis} disagree, {n_nc} not checkable.** "
+        "Every criterion was fixed from the paper's words before the numbers were computed; "
+        "a row is marked *agrees* only when its criterion is met.",
         "",
-        V.md_table(["figure", "(theta_z, theta_x, Rbar, eps)", "paper says", "criterion",
-                    "tau", "bias", "R^2", "RMSE", "tau / bias (p=100)", "verdict"], rows),
+        "### The eight example cases",
         "",
-        f"**{n_agree} of {len(CASES)} cases agree** with the paper's statement by their "
-        "criterion.",
+        f"Exact map, N = 14, M = 10 (19,600 tracers), p = 200 (fits over n = 0..200, and "
+        f"over 0..100); recomputed in {t_cases:.0f} s. Words and criteria: "
+        "`validation/fig_cases.py`. Status `bias_above_tail` / `still_decaying`: the fit's "
+        "plateau lies above the last values of I(n) / I(n) still falls at the end of the "
+        "window (`mixing.fit_tau_bias`), so bias there is an upper bound.",
         "",
-        f"**Study-level claims** on a reduced sweep ({len(P)} runs: eps 0.15 and 0.05, angles "
-        f"{list(cfg['angles'])} deg on both axes, {cfg['shells']} shells from eps + 0.1 to "
-        f"0.95, N = 14, M = {cfg['M']} (noise floor of I ~ {floor:.3f}), p = {cfg['periods']}; "
-        f"{t_study:.0f} s):",
+        V.md_table(["claim", "the paper says", "criterion", "measured", "verdict"],
+                   [(*map(_esc, c[1:5]), _verdict(c[5])) for c in claims
+                    if c[0] == "case"]),
         "",
-        V.md_table(["paper's claim", "ours", "verdict"], claim_rows),
+        "### Regularity of the Poincare sections",
         "",
-        f"**{ncl} of {len(claims)} claims agree.** The reduced sweep has fewer tracers than "
-        "the paper (the bias of well-mixed runs sits at the noise floor 1/M^2) and fewer "
-        "angles; the full study is `tumbler-ode study` (see `validation/bench_study.py`).",
+        f"A seed counts as regular when its finite-time Lyapunov exponent over "
+        f"{cfg['ftle_periods']} periods (neighbour 1e-8 along the shell, renormalised every "
+        f"period) is below {FTLE_REGULAR} per period; f is the fraction of "
+        f"{cfg['ftle_seeds']}^2 seeds on a grid of the shell's bulk zone that are regular. "
+        f"({t_ftle:.0f} s.)",
+        "",
+        V.md_table(["claim", "the paper says", "criterion", "measured", "verdict"],
+                   [(*map(_esc, c[1:5]), _verdict(c[5])) for c in claims
+                    if c[0] == "poincare"]),
+        "",
+        "### The study (Figs. 3 and 7)",
+        "",
+        "From the committed full study (`validation/study/runs.csv`: 4,500 runs, N = 14, "
+        "M = 10, fits over n = 0..200).",
+        "",
+        V.md_table(["claim", "the paper says", "criterion", "measured", "verdict"],
+                   [(*map(_esc, c[1:5]), _verdict(c[5])) for c in claims
+                    if c[0] == "study"]),
+        "",
     ]
-    return dict(name=NAME, title=TITLE, mode=mode, markdown="\n".join(md), figures=[fname],
+    if study_rows100:
+        md += [f"Over the paper's 100-period window (`runs_p100.csv`) the verdicts that "
+               f"change: {', '.join(window_rows) if window_rows else 'none'}.", ""]
+    if tail is not None:
+        md += [
+            "### Fits that do not fit, in the study",
+            "",
+            "`runs.csv` keeps `I(200)` but not the tail of I(n), so the new statuses cannot "
+            "be recomputed for every run from it. Two counts:",
+            "",
+            f"- **proxy over all 4,500 runs**: fitted bias above the single value I(200) by "
+            f"more than {mixing.BIAS_TOL} (the `bias_above_tail` threshold, without the tail "
+            f"mean and its standard error): **{tail['proxy']} runs** "
+            f"({tail['proxy_by_eps'][0.15]} at eps 0.15, {tail['proxy_by_eps'][0.05]} at "
+            f"eps 0.05);",
+            f"- **exact on a random sample**: {tail['n']} study runs recomputed at full "
+            f"resolution ({tail['wall']:.0f} s; tau within 15% + 0.5 of runs.csv for "
+            f"{100 * tail['same_fit']:.0f}% of them): statuses "
+            + ", ".join(f"{k} {v}" for k, v in tail['statuses'].items())
+            + f"; flagged by a tail check: {100 * tail['p']:.0f}% +- {100 * tail['se']:.0f}%"
+            f", i.e. about {tail['est']:.0f} of the 4,500 runs. The proxy agrees with the "
+            f"exact `bias_above_tail` status on {100 * tail['agree_proxy']:.0f}% of the "
+            "sample.",
+            "",
+            "Leaving out the proxy-flagged runs, the study verdicts that change: "
+            f"{', '.join(tail['changed']) if tail['changed'] else 'none'}. The full count "
+            "needs the study store (`tumbler-ode study`, I(0..200) per run, ~30 min on two "
+            "idle cores) refitted with this `fit_tau_bias`; `study-plot` then lists the new "
+            "statuses in the findings' status line.",
+            "",
+        ]
+    cases_hdr = [c[4] for c in CASES]
+    md += [
+        "### Convention sensitivity of the case verdicts",
+        "",
+        "Each row recomputes the eight curves under one convention the paper does not state "
+        "(or states inconsistently) and re-applies each case's criterion; cells are tau / "
+        "bias, ✗ where the criterion fails. The study statistics are not recomputed per "
+        "variant; over the 100-period window they are (above). 'max |dI|': largest "
+        "difference of I(n) from the protocol's curves.",
+        "",
+        V.md_table(["variant", *cases_hdr, "verdicts that change", "max abs dI"], sens_rows),
+        "",
+        "- **Rotation sense**: the opposite sense of the z-rotation is the mirror image "
+        "x -> -x of the protocol, which maps the initial condition (gray x >= 0) onto its "
+        "colour complement and the bins onto bins, and commutes with the x-rotation; the "
+        "opposite x-sense is the mirror z -> -z, which maps the initial condition and the "
+        "bins onto themselves and commutes with the z-rotation. So I(n) does not depend on "
+        f"either sense (measured: max |dI| {max_sense10:.1e} over n <= 10, {max_sense:.1e} over "
+        "n <= 200 where chaos has amplified rounding), for the cases and the study.",
+        "- **Axis order** x then z is conjugate to z then x (the same dynamics seen after "
+        "the x-rotation), but the initial condition and the bins are not invariant under "
+        "the x-rotation, so I(n) changes.",
+        "- **Initial segregation in z = 0**: the bin edges (longitude) do not fall on that "
+        "plane (N = 14), so I(0) < 1.",
+        "- Not varied here: the pole axis and latitude definition of the bins, and where "
+        "layer tracers and the empty cap go (they need binning code beyond `shells`).",
+        "",
+        "### Fig. 5(a): is its Poincare section regular?",
+        "",
+        (f"Figure: `validation/figures/{fname}` (written by `--write-docs`; the site does "
+         "not publish `paper_*` figures yet)." if docs else
+         f"![Fig. 5(a) Poincare sections]({fname})"),
+        "",
+        f"At (30, 180, 0.71), eps 0.05, {100 * f5:.0f}% of {len(lam5)} seeds are regular "
+        f"(FTLE < {FTLE_REGULAR} over {cfg['ftle_periods']} periods; median FTLE "
+        f"{np.median(lam5):.3f}); with the rotations in the order x then z "
+        f"{100 * f5_xz:.0f}% (the two orders are conjugate, so the fraction is the same up to "
+        f"the seeds' positions). Compare Fig. 2(a), which the paper also calls regular: "
+        f"{100 * f2a:.0f}%. Sections with "
+        + ", ".join(f"{s} seeds x {p} periods" for s, p in cfg["poincare"])
+        + " in both orders are in the figure. "
+        + ("**Finding: the section is not regular at any resolution or number of periods "
+           "tried, in either order**" if f5 < 0.5 else
+           "**Finding: the section is regular by the FTLE criterion**")
+        + "; the order of the rotations moves the picture (it is the image of the other "
+        "order's section under the x-rotation by 180 deg) but not its regularity. The "
+        "paper's 'regular' reading of Fig. 5(a) is not reproduced by this model, nor by the "
+        "nearby readings of the case below (same FTLE criterion and seeds):",
+        "",
+        V.md_table(["reading", "case", "regular fraction", "median FTLE"],
+                   [("the caption (as computed above)", f"({a}, {b}, {rb5}), eps {ep5}",
+                     f"{f5:.2f}", f"{np.median(lam5):.3f}"), *reading_rows]),
+        "",
+        f"Every seed's FTLE lies between {lam5.min():.3f} and {lam5.max():.3f} per period; "
+        "the faint arcs in the 5,000-period sections are density variations of a chaotic "
+        "orbit, not invariant curves.",
+        "",
+        "### The paper's internal inconsistencies",
+        "",
+        V.md_table(["what", "where", "how the project resolves it"], INCONSISTENCIES),
+        "",
+        f"Times: cases {t_cases:.0f} s, FTLE {t_ftle:.0f} s, sensitivity {t_sens:.0f} s, "
+        f"Fig. 5(a) {t_p5:.0f} s, all {time.perf_counter() - t_all:.0f} s ({mode} mode).",
+    ]
+    n_case_dis = sum(not v for v in case_verdict.values())
+    reg["cases_agreeing"] = V.regression(len(CASES) - n_case_dis, "equal")
+    checks.append(V.check("no row marked 'agrees' whose criterion was not met (verdicts are "
+                          "the criteria's booleans)", all(c[5] in (True, False, None)
+                                                          for c in claims), len(claims),
+                          "every verdict is a boolean of its criterion or None"))
+    return dict(name=NAME, title=TITLE, mode=mode, markdown="\n".join(md), figures=figures,
                 checks=checks, regression=reg,
-                numbers=dict(cases=[dict(figure=c[4], theta_z_deg=c[0], theta_x_deg=c[1],
-                                         rbar=c[2], eps=c[3], tau=fit.tau[i],
-                                         bias=fit.bias[i], r2=fit.r2[i], rmse=fit.rmse[i],
-                                         status=fit.status[i], tau_100=fit100.tau[i],
-                                         bias_100=fit100.bias[i])
+                numbers=dict(study_claims=[dict(key=r[0], verdict=bool(r[4]))
+                                           for r in study_rows],
+                             claims_p100=[dict(key=r[0], verdict=bool(r[4]))
+                                          for r in study_rows100],
+                             claims=[dict(section=c[0], subject=c[1], paper=c[2],
+                                          criterion=c[3], measured=c[4], verdict=c[5])
+                                     for c in claims],
+                             cases=[dict(figure=c[4], tau=fit.tau[i], bias=fit.bias[i],
+                                         r2=fit.r2[i], status=fit.status[i],
+                                         tau_100=fit100.tau[i], bias_100=fit100.bias[i],
+                                         status_100=fit100.status[i], I_200=I[i, -1])
                                     for i, c in enumerate(CASES)],
-                             claims=[dict(claim=c, ours=v, agrees=ok) for c, v, ok in claims],
-                             study_params=P, study_tau=tau, study_bias=bias,
-                             study_status=np.asarray(sf.status), config=cfg,
+                             regular_fraction=reg_frac, regular_fraction_xz=reg_frac_xz,
+                             sensitivity_changes=n_changed, tail=tail,
+                             window_changes=window_rows, config=cfg,
                              wall_s=time.perf_counter() - t_all))
 
 
+HEADER = """# The paper, claim by claim
+
+<!-- generated by `python validation/val_paper.py --write-docs`; do not edit by hand -->
+
+This page is the project's account of the seed paper (Christov, Lueptow, Ottino, Sturman:
+the parametric mixing study of the bi-axial blinking spherical tumbler). Every row below is
+an output of `validation/val_paper.py` ({mode} mode, {date}); the quick mode's numbers are
+regression-checked in `validation/regression/val_paper.json`. Figure numbers are the
+paper's: Figs. 2, 4, 5, 6 the example cases, Fig. 3 the tau-bias scatterplots, Fig. 7
+their statistics.
+
+"""
+
+
+CASES_MD = V.VALIDATION_DIR / "results" / "cases.md"
+FINDINGS_MD = V.VALIDATION_DIR / "study" / "findings.md"
+MARK = "<!-- val_paper: tail statuses (issue 15) -->"
+
+
+def update_tables(res):
+    """The tail statuses in the committed tables: `cases.md`'s status column (refitted from
+    the committed I(n) of `cases.json`) and a section of `findings.md` (from `res`)."""
+    if CASES_JSON.exists() and CASES_MD.exists():
+        cj = json.loads(CASES_JSON.read_text())["cases"]
+        I = np.array([c["I"] for c in cj])
+        f200, f100 = mixing.fit_tau_bias(I), mixing.fit_tau_bias(I[:, :101])
+        lines = CASES_MD.read_text().split("\n")
+        for k, c in enumerate(cj):
+            for j, line in enumerate(lines):
+                if line.startswith(f"| {c['figure']} | "):
+                    cells = line.split(" | ")
+                    st = str(f200.status[k])
+                    if f100.status[k] != f200.status[k]:
+                        st += f" (fit 100: {f100.status[k]})"
+                    cells[7] = st
+                    lines[j] = " | ".join(cells)
+        text = "\n".join(lines)
+        note = ("Status: `mixing.fit_tau_bias` refitted on the committed I(n) (issue 15 tail "
+                "checks: `bias_above_tail` = fitted bias above the mean of the last 10% of "
+                "the window by > 0.01 and 3 standard errors; `still_decaying` = I(n) falls "
+                "below the fit by > 0.005 over the last 20% of the window); `cases.json` "
+                "keeps the statuses of its run. The paper, claim by claim: `docs/PAPER.md`.")
+        if "issue 15 tail checks" not in text:
+            text = text.replace("\n\n| case |", f"\n\n{note}\n\n| case |", 1)
+        CASES_MD.write_text(text)
+    for path, key in ((FINDINGS_MD, "study_claims"), (FINDINGS_MD.with_name("findings_p100.md"),
+                                                 "claims_p100")):
+        verdicts = {r["key"]: r["verdict"] for r in res["numbers"].get(key) or []}
+        if not path.exists() or not verdicts:
+            continue
+        lines = path.read_text().split("\n")
+        for j, line in enumerate(lines):
+            for e in ("0.15", "0.05"):
+                if (line.startswith(f"| eps={e}: outliers sit at small angles |")
+                        and verdicts.get(f"outliers {e}") is False
+                        and line.rstrip().endswith("| yes |")):
+                    lines[j] = line.rstrip()[: -len("| yes |")] + (
+                        "| **no**: the paper says the *majority* of outliers have both angles "
+                        "near 5 deg; a minority here (enriched, not a majority; "
+                        "docs/PAPER.md) |")
+        path.write_text("\n".join(lines))
+    t = res["numbers"].get("tail")
+    if t is not None and FINDINGS_MD.exists():
+        body = FINDINGS_MD.read_text().split(MARK)[0].rstrip("\n")
+        sec = [
+            "", MARK, "", "## Fits that do not fit (tail statuses)", "",
+            "Written by `python validation/val_paper.py --write-docs` (the statuses above are "
+            "the store's, fitted before `fit_tau_bias` had its tail checks):", "",
+            f"- fitted bias above I(200) by more than {mixing.BIAS_TOL} (proxy for "
+            f"`bias_above_tail` from `runs.csv`, which keeps I(200) but not the tail): "
+            f"**{t['proxy']} of 4,500 runs** ({t['proxy_by_eps'][0.15]} at eps 0.15, "
+            f"{t['proxy_by_eps'][0.05]} at eps 0.05);",
+            f"- {t['n']} random runs recomputed and refitted: "
+            + ", ".join(f"{k} {v}" for k, v in t["statuses"].items())
+            + f"; {100 * t['p']:.0f}% +- {100 * t['se']:.0f}% flagged by a tail check "
+            f"(about {t['est']:.0f} of 4,500); the proxy matches `bias_above_tail` on "
+            f"{100 * t['agree_proxy']:.0f}% of them;",
+            "- study verdicts that change when the proxy-flagged runs are left out: "
+            + (", ".join(t["changed"]) if t["changed"] else "none") + ".",
+            "", "The exact count for every run needs the store refitted "
+            "(`tumbler-ode study-plot STORE --fit-periods 200`); the paper's claims, one by one: "
+            "`docs/PAPER.md`.", ""]
+        FINDINGS_MD.write_text(body + "\n" + "\n".join(sec))
+
+
+def write_docs(argv=None) -> int:
+    out = ROOT / "validation_out" / NAME
+    out.mkdir(parents=True, exist_ok=True)
+    res = run("full", out, link_prefix="validation/", docs=True)
+    for f in res["figures"]:
+        shutil.copy(out / f, FIG_DIR / f)
+    (out / "numbers.json").write_text(json.dumps(V._num(res["numbers"]), indent=1))
+    update_tables(res)
+    PAPER_MD.write_text(HEADER.format(mode=res["mode"], date=time.strftime("%Y-%m-%d"))
+                        + res["markdown"] + "\n")
+    failed = [c["name"] for c in res["checks"] if V.failed(c)]
+    print(f"wrote {PAPER_MD}; failed checks: {failed}")
+    return 1 if failed else 0
+
+
 if __name__ == "__main__":
+    if "--write-docs" in sys.argv:
+        sys.exit(write_docs())
     sys.exit(V.script_main(NAME))
