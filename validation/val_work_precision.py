@@ -104,17 +104,25 @@ KNOWN_WP = ("event location fails or mis-counts crossings at a few hard points o
             "the median (typical point) is checked strictly")
 
 
-#: Ceilings of the known limitations (the measured values of the quick and full runs
-#: after the never-silent integrator, times ~2): flagged failures at the hard points of
-#: the set with rtol <= 1e-6, and at loose tolerances (rtol > 1e-6: 1e-3 ... 1e-5, where a
-#: step can be longer than a whole layer passage and the invariant checks flag it), as a
-#: fraction of the solves.
-WP_FAIL_CEILING = 4
+#: Ceilings of the known limitations: flagged failures at rtol <= 1e-6 (all rtols of the
+#: row summed) and, as a fraction of the solves, at loose tolerances (rtol > 1e-6:
+#: 1e-3 ... 1e-5, where a step can be longer than a whole layer passage). Measured in the
+#: full run after the never-silent integrator: 0 for every event-located solver at every
+#: rtol (1,056 points; before it Dopri8 failed 204 at 1e-3), 6 for Dopri8 integrated
+#: straight through the jump (rtol 1e-9...1e-11, 2 hard points each: the step control
+#: fights the discontinuity at every crossing until max_steps), 2/100 for Tsit5 without
+#: events at 1e-3. Ceilings about 2x those, at least 4.
+WP_FAIL_CEILING = {"events": 4, "no events": 15}
 LOOSE_FAIL_FRACTION = 0.05
 
 
 def nfl_ceiling(loose_rows):
     return LOOSE_FAIL_FRACTION * sum(r["n_points"] for r in loose_rows)
+
+
+KNOWN_NOEV = ("integrated straight through the discontinuity at y = -delta (events=False, "
+              "the comparison method): the step-size control rejects steps at every "
+              "crossing and at a few hard points runs into max_steps (flagged, NaN)")
 
 
 KNOWN_LOOSE = ("integrator limitation at loose tolerances (tumbler_ode.integrate): the "
@@ -200,7 +208,9 @@ def checks_and_regression(one, kp, exact_row):
         tight_rows = [r for r in rr if _f(r["rtol"]) <= 1e-6]
         nfail = sum(r["failures"] for r in tight_rows)
         checks.append(V.check(f"{mth}: solves that failed (rtol <= 1e-6)", nfail == 0, nfail,
-                              "0", KNOWN_WP, ceiling=WP_FAIL_CEILING))
+                              "0", KNOWN_WP if "no events" not in mth else KNOWN_NOEV,
+                              ceiling=WP_FAIL_CEILING["no events" if "no events" in mth
+                                                      else "events"]))
         loose = [r for r in rr if _f(r["rtol"]) > 1e-6]
         nfl = sum(r["failures"] for r in loose)
         if loose:
@@ -289,6 +299,24 @@ def events_cost_ratios(rows: list[dict]) -> list[dict]:
     return out
 
 
+def events_cost_markdown(ratios: list[dict], n_points: int) -> str:
+    """The cost-of-events paragraph and table."""
+    head = (f"**Cost of events** ({n_points} random points, the same for both; rtol "
+            f"{COST_RTOLS[0]:g}..{COST_RTOLS[-1]:g}, atol = rtol x {ATOL_FACTOR:g}): Dopri8 "
+            "with event location (`locate='step'`: the crossing found by Newton iterations "
+            "of single steps back from the step end past it; segments restart with the "
+            "previous passage's mean step) against scipy DOP853 with terminal events, "
+            "evaluations at equal median error (Dopri8 interpolated in log-log; n/a where "
+            "its sweep does not reach scipy's error). Criterion: <= "
+            f"{COST_RATIO_MAX:g} at scipy rtol <= 1e-8.")
+    table = V.md_table(
+        ["scipy rtol", "median error", "scipy nfev", "Dopri8 nfev", "ratio"],
+        [(f"{q['rtol']:.0e}", f"{q['median_error']:.1e}", f"{q['scipy_nfev']:.0f}",
+          f"{q['dopri8_nfev']:.0f}" if np.isfinite(q["dopri8_nfev"]) else "n/a",
+          f"{q['ratio']:.2f}" if np.isfinite(q["ratio"]) else "n/a") for q in ratios])
+    return head + "\n\n" + table
+
+
 def events_cost_checks(rows: list[dict]):
     ratios = events_cost_ratios(rows)
     tight = [q for q in ratios if q["rtol"] <= 1e-8 and np.isfinite(q["ratio"])]
@@ -306,9 +334,11 @@ def recheck(section: dict) -> dict:
     """Recompute the checks and regression entries of a saved result of this script."""
     nb = section["numbers"]
     checks, reg = checks_and_regression(nb["one_rotation"], nb["k_periods"], nb["exact"])
+    ec_md = ""
     if "events_cost" in nb:
-        ec_checks, ec_reg, _ = events_cost_checks(nb["events_cost"])
+        ec_checks, ec_reg, ratios = events_cost_checks(nb["events_cost"])
         checks, reg = checks + ec_checks, {**reg, **ec_reg}
+        ec_md = events_cost_markdown(ratios, nb["events_cost"][0]["n_points"]) + "\n\n"
     section["checks"], section["regression"] = V._num((checks, reg))
     rows, head = cost_of_accuracy(nb["one_rotation"])
     nb["cost_of_accuracy"] = V._num(head)
@@ -320,7 +350,7 @@ def recheck(section: dict) -> dict:
                            "differ (scipy and Kvaerno5: random points only; the max error of "
                            "the other diffrax solvers includes the hard points, where a few "
                            "event locations fail): compare max-error rows with that in mind; "
-                           "the median rows are comparable.\n\n" + md[b:])
+                           "the median rows are comparable.\n\n" + ec_md + md[b:])
     return section
 
 
@@ -528,19 +558,7 @@ def run(mode: str, out: Path) -> dict:
         "the other diffrax solvers includes the hard points, where a few event locations "
         "fail): compare max-error rows with that in mind; the median rows are comparable.",
         "",
-        f"**Cost of events** ({cfg['n_cost']} random points, the same for both; rtol "
-        f"{COST_RTOLS[0]:g}..{COST_RTOLS[-1]:g}, atol = rtol x {ATOL_FACTOR:g}): Dopri8 with "
-        "event location (`locate='step'`: the crossing found by Newton iterations of single "
-        "steps back from the step end past it; segments restart with the previous "
-        "passage's mean step) against scipy DOP853 with terminal events, evaluations at "
-        "equal median error (Dopri8 interpolated in log-log; n/a where its sweep does not "
-        f"reach scipy's error). Criterion: <= {COST_RATIO_MAX:g} at scipy rtol <= 1e-8.",
-        "",
-        V.md_table(["scipy rtol", "median error", "scipy nfev", "Dopri8 nfev", "ratio"],
-                   [(f"{q['rtol']:.0e}", f"{q['median_error']:.1e}", f"{q['scipy_nfev']:.0f}",
-                     f"{q['dopri8_nfev']:.0f}" if np.isfinite(q["dopri8_nfev"]) else "n/a",
-                     f"{q['ratio']:.2f}" if np.isfinite(q["ratio"]) else "n/a")
-                    for q in ec_ratios]),
+        events_cost_markdown(ec_ratios, cfg["n_cost"]),
         "",
         "Compile times (first call, seconds): "
         + ", ".join(f"{m} {t}" for m, t in compile_rows) + ".",
