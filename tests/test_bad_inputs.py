@@ -243,6 +243,8 @@ def _api_cases(tmp: Path):
         (lambda: scenes.run_scene(scenes.load_scene(SCENE, ["protocol.periods=1000000000000"]),
                                   tmp / "o"), "refused"),
         (lambda: dynamics.area_check(res, tol=-1), "tol"),
+        (lambda: dynamics.periodic_points(0.5, 0.15, 1.0, 1.0, tol=-1), "tol must be"),
+        (lambda: dynamics.periodic_points(0.5, 0.15, 1.0, 1.0, dedup=0.0), "dedup must be"),
         (lambda: dynamics.lyapunov(PTS, 0.15, 1.0, 1.0, True), "periods"),
         (lambda: model.check_positive(-1e-8, "rtol"), "rtol must be a finite number > 0"),
         (lambda: model.check_int(True, "n"), "whole number"),

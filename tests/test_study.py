@@ -377,3 +377,24 @@ def test_lost_worker_is_reported_and_the_store_is_identical(tmp_path):
     assert len(warned) == 1 and warned[0].startswith("lost worker tcp://127.0.0.1:")
     assert re.search(r": [1-9]\d* task\(s\) rescheduled on the other workers: \(eps ", warned[0])
     xr.testing.assert_identical(_science(tmp_path / "lost.zarr"), _science(tmp_path / "ref.zarr"))
+
+
+def test_stale_creating_folder_of_a_dead_process_is_removed(tmp_path, capsys):
+    """A store creation killed half-way leaves `.NAME.creating-PID`; the next creation
+    removes it (its process is gone) and says so; a live process's folder stays."""
+    import os
+    import subprocess
+    import sys
+
+    from tumbler_ode import store
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)
+    pid = int(dead.stdout)
+    stale = tmp_path / f".s.zarr.creating-{pid}"
+    stale.mkdir()
+    live = tmp_path / f".s.zarr.creating-{os.getppid()}"
+    live.mkdir()
+    store._remove_stale_creating(tmp_path / "s.zarr")
+    assert not stale.exists() and live.exists()
+    assert "removed" in capsys.readouterr().err

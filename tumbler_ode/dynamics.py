@@ -598,6 +598,8 @@ def periodic_points(rbar, eps, theta_z, theta_x, period: int = 1, seeds: int = 2
     model.check_theta(theta_x, "theta_x")
     period = _check_periods(period, "period")
     seeds = _check_periods(seeds, "seeds")
+    tol = model.check_positive(tol, "tol")
+    dedup = model.check_positive(dedup, "dedup")
     rb, ep, tz, tx = (float(v) for v in (rbar, eps, theta_z, theta_x))
     q0 = _seed_grid(rb, ep, seeds)
     args = (_f64(rb), _f64(ep), _f64(tz), _f64(tx))

@@ -297,6 +297,7 @@ def create_or_open_store(path, params: dict, attrs: dict | None = None, *,
     tmp = path.parent / f".{path.name}.creating-{os.getpid()}"
     if tmp.exists():
         shutil.rmtree(tmp)
+    _remove_stale_creating(path)
     ds.to_zarr(str(tmp), mode="w-", encoding=enc, zarr_format=3, consolidated=False)
     try:
         os.rename(tmp, path)  # atomic: the store appears complete or not at all
@@ -306,6 +307,30 @@ def create_or_open_store(path, params: dict, attrs: dict | None = None, *,
             return create_or_open_store(path, params, attrs)
         raise
     return zarr.open_group(str(path), mode="r+"), True
+
+
+def _remove_stale_creating(path: Path) -> None:
+    """Remove `.NAME.creating-PID` folders left by a creation that was killed (its process
+    is gone), saying so on stderr; a live creator's folder is left alone."""
+    import sys
+
+    for stale in path.parent.glob(f".{path.name}.creating-*"):
+        try:
+            pid = int(stale.name.rsplit("-", 1)[1])
+        except ValueError:
+            continue
+        if pid == os.getpid():
+            continue
+        try:
+            os.kill(pid, 0)
+            continue  # alive
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            continue  # alive, another user's
+        shutil.rmtree(stale, ignore_errors=True)
+        print(f"tumbler-ode: removed {stale} (left by a killed store creation, pid {pid})",
+              file=sys.stderr)
 
 
 def done_mask(group) -> np.ndarray:
