@@ -606,6 +606,25 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
         se = np.sqrt(max(p_hat * (1 - p_hat), 1.0 / len(idx)) / len(idx))
         agree_proxy = float(np.mean(proxy[idx] == (fs.status == "bias_above_tail")))
         same_fit = float(np.mean(np.abs(fs.tau - S["tau"][idx]) <= 0.15 * S["tau"][idx] + 0.5))
+        # the axis order on the same sample, paired: how far do the runs move?
+        t0 = time.perf_counter()
+        args = [jnp.asarray(v, jnp.float64) for v in
+                (S["theta_z_deg"][idx] * DEG, S["theta_x_deg"][idx] * DEG, S["rbar"][idx],
+                 S["eps"][idx])]
+        i0x, _, endx = _variant_batch(*args, periods=200, N=14, M=10, order="xz",
+                                      rev_z=False, rev_x=False, ic="x", per_rotation=False)
+        fx = mixing.fit_tau_bias(np.concatenate([np.asarray(i0x)[:, None],
+                                                 np.asarray(endx)], axis=1))
+        moved = ((np.abs(fx.tau - fs.tau) > 0.15 * fs.tau + 0.5)
+                 | (np.abs(fx.bias - fs.bias) > 0.02 + 0.1 * fs.bias))
+        eps_s = S["eps"][idx]
+        order_sample = dict(
+            moved=float(moved.mean()),
+            medians={e: (float(np.median(fs.tau[eps_s == e])),
+                         float(np.median(fx.tau[eps_s == e])),
+                         float(np.median(fs.bias[eps_s == e])),
+                         float(np.median(fx.bias[eps_s == e]))) for e in (0.15, 0.05)},
+            wall=time.perf_counter() - t0)
         # do the study verdicts depend on the flagged runs? (proxy-flagged runs left out)
         rows_wo = study_claims(S, keep=~proxy)
         changed = [r[0] for r, r2 in zip(study_rows, rows_wo, strict=True) if r[4] != r2[4]]
@@ -615,7 +634,7 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
                                           for s in np.unique(fs.status)},
                     p=float(p_hat), se=float(se), est=float(p_hat * len(S["eps"])),
                     agree_proxy=agree_proxy, same_fit=same_fit, changed=changed,
-                    wall=t_sample)
+                    wall=t_sample, order=order_sample)
         checks.append(V.check("recomputed study sample reproduces runs.csv's tau (within 15% "
                               "+ 0.5) for >= 90% of the runs", same_fit >= 0.9, same_fit,
                               ">= 0.9 (chaotic runs decorrelate by rounding)"))
@@ -840,6 +859,19 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
             "needs the study store (`tumbler-ode study`, I(0..200) per run, ~30 min on two "
             "idle cores) refitted with this `fit_tau_bias`; `study-plot` then lists the new "
             "statuses in the findings' status line.",
+            "",
+        ]
+    if tail is not None:
+        o = tail["order"]
+        md += [
+            "**Axis order at the study level** (paired, on the same "
+            f"{tail['n']} sampled study runs, x then z against z then x; {o['wall']:.0f} s): "
+            f"{100 * o['moved']:.0f}% of the runs move by more than 15% + 0.5 in tau or "
+            "0.02 + 10% in bias; medians (tau z-x -> x-z, bias z-x -> x-z): "
+            + "; ".join(f"eps {e}: {m[0]:.1f} -> {m[1]:.1f}, {m[2]:.3f} -> {m[3]:.3f}"
+                        for e, m in o["medians"].items())
+            + ". The study verdicts themselves are judged on the full study in the protocol's "
+            "order only.",
             "",
         ]
     cases_hdr = [c[4] for c in CASES]
