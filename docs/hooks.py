@@ -22,7 +22,7 @@ PUBLISHED = [
     ("validation/report", ("report.md", "*.png")),
     ("validation/results", ("cases.md", "dynamics_*.md", "volume_slice.md")),
     ("validation/study", ("findings.md", "findings_p100.md", "RUN.md", "*.png")),
-    ("validation/figures", ("case_*.png",)),
+    ("validation/figures", ("case_*.png", "paper_*.png")),
 ]
 
 

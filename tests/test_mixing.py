@@ -167,8 +167,10 @@ def test_paper_behaviour(thick_cases):
     assert (I[:, 0] == 1.0).all() and (left[:, 0] == 0).all()
     # Fig. 2(b): (45, 65, Rbar 0.5) mixes quickly and completely (bias almost 0)
     assert fits.status[1] == "ok" and fits.bias[1] < 0.05 and fits.tau[1] < 20
-    # Fig. 4(a): (180, 180, Rbar 0.62) keeps period-one KAM islands: significant bias
-    assert fits.status[2] == "ok" and fits.bias[2] > 0.1
+    # Fig. 4(a): (180, 180, Rbar 0.62) keeps period-one KAM islands: significant bias.
+    # Its fitted bias (0.256) lies above every one of the last 21 values of I(n) (<= 0.243):
+    # the fit says so (`bias_above_tail`, thresholds in mixing.fit_tau_bias)
+    assert fits.status[2] in ("ok", "bias_above_tail") and fits.bias[2] > 0.1
     # Fig. 4(b): (355, 180, Rbar 0.88) mixes slowly but eventually homogenises most of it
     assert fits.bias[3] < 0.05
 

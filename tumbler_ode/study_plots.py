@@ -436,7 +436,7 @@ def findings(ds_or_store, fit_periods: int | None = None) -> str:
             f"{SMALL_ANGLE_DEG:g} deg (vs {100 * base:.0f}% of all runs"
             f"{f', x{frac / base:.1f}' if base > 0 else ''}); "
             f"{100 * tz5:.0f}% have theta_z = {tz_min:g} deg | "
-            f"{'yes' if base > 0 and frac > 3 * base else 'no'} |")
+            f"{'yes' if frac > 0.5 else 'no'} (criterion: a majority of the outliers) |")
     stat = df["fit_status"].value_counts()
     n = len(df)
     P = ds.sizes["period"] - 1
