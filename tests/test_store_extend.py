@@ -153,3 +153,20 @@ def test_one_name_per_quantity_and_format_1_stores_still_read(tmp_path, counted)
     np.testing.assert_array_equal(
         ext["I"].sel(eps=0.15, theta_z_deg=[5, 30]).isel(shell=[0, 1]).values,
         ds["I"].values[0])
+
+
+def test_cli_study_extend(tmp_path):
+    """`tumbler-ode study STORE --extend` adds a shell to a finished store; without the
+    flag the larger grid is refused with a one-line message naming --extend."""
+    from tumbler_ode import cli
+
+    store = str(tmp_path / "s.zarr")
+    base = ["study", store, "--eps", "0.15", "--theta-z", "45", "--theta-x", "65",
+            "--periods", "3", "--N", "2", "--M", "1", "--scheduler", "none", "--no-progress"]
+    assert cli.main(base + ["--rbar", "0.5"]) == 0
+    assert cli.main(base + ["--rbar", "0.5,0.7"]) == 2
+    assert cli.main(base + ["--rbar", "0.5,0.7", "--extend"]) == 0
+    from tumbler_ode import store as S
+
+    ds = S.open_dataset(store)
+    assert ds.sizes["shell"] == 2 and (ds["fit_status"].values >= 0).all()

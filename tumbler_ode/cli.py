@@ -324,6 +324,9 @@ def study_cmd(
     dry_run: Annotated[bool, typer.Option(
         "--dry-run", help="Print the plan and the estimate; compute and create nothing.")
     ] = False,
+    extend: Annotated[bool, typer.Option(
+        "--extend", help="Extend an existing store to new eps, angles or shells (same "
+        "periods, N, M, method); finished runs are kept, not recomputed.")] = False,
     progress: ProgressOpt = True,
 ) -> None:
     """Run (or resume) the parametric study (the paper's by default) into a zarr store."""
@@ -373,7 +376,7 @@ def study_cmd(
     study.run_study(store, params, scheduler=scheduler, n_workers=workers,
                     threads_per_worker=threads_per_worker, max_runs=max_runs,
                     progress=guard.progress_enabled(progress), log=typer.echo, warn=_err,
-                    memory_limit=memory_limit, dashboard_address=dash)
+                    memory_limit=memory_limit, dashboard_address=dash, extend=extend)
 
 
 @app.command("study-plot")
