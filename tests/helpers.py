@@ -39,3 +39,9 @@ def region_points(n: int, axis: str, eps: float, layer: bool, seed: int = 0) -> 
         m = np.asarray(model.in_layer(p, axis, eps)) == layer
         out.append(p[m])
     return np.concatenate(out)[:n]
+
+
+#: A tiny parametric study (2 eps, 2 x 2 angles, 2 shells, 5 periods, N = 4, M = 3): the
+#: store and study tests share it.
+TINY_STUDY = dict(eps=[0.15, 0.05], theta_z_deg=[5, 30], theta_x_deg=[30, 55], n_shells=2,
+                  periods=5, N=4, M=3)

@@ -7,14 +7,14 @@ import warnings
 
 import numpy as np
 import pytest
+from helpers import TINY_STUDY
 
 xr = pytest.importorskip("xarray")
 pytest.importorskip("zarr")
 
 from tumbler_ode import mixing, store, study, study_plots  # noqa: E402
 
-TINY = dict(eps=[0.15, 0.05], theta_z_deg=[5, 30], theta_x_deg=[30, 55], n_shells=2,
-            periods=5, N=4, M=3)
+TINY = TINY_STUDY
 
 
 @pytest.fixture(scope="module")

@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 import pytest
+from helpers import TINY_STUDY
 
 xr = pytest.importorskip("xarray")
 pytest.importorskip("zarr")
@@ -24,8 +25,7 @@ pytest.importorskip("dask.distributed")
 
 from tumbler_ode import cli, mixing, store, study, study_plots  # noqa: E402
 
-TINY = dict(eps=[0.15, 0.05], theta_z_deg=[5, 30], theta_x_deg=[30, 55], n_shells=2,
-            periods=5, N=4, M=3)
+TINY = TINY_STUDY
 
 
 @pytest.fixture(scope="module")
