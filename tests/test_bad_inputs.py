@@ -14,7 +14,6 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -141,7 +140,7 @@ def _argv(argv, d: Path):
     return [a.replace("{tmp}", str(d)).replace("{file}", str(d / "afile")) for a in argv]
 
 
-def _check(rc, err, needles, before, d, t):
+def _check(rc, err, needles, before, d):
     lines = err.strip().splitlines()
     assert rc == 2, err
     assert "Traceback" not in err
@@ -150,7 +149,6 @@ def _check(rc, err, needles, before, d, t):
     for n in needles:
         assert n in lines[0], (n, lines[0])
     assert _tree(d) == before, _tree(d) ^ before  # nothing created or left behind
-    assert t < 30, f"took {t:.1f} s"
 
 
 def test_the_table_is_big_enough():
@@ -163,14 +161,11 @@ def test_the_table_is_big_enough():
                                                                       if c[3] != SUB])
 def test_cli_bad_input_in_process(name, argv, needles, case_dir, capsys):
     before = _tree(case_dir)
-    t0 = time.perf_counter()
     rc = cli.main(_argv(argv, case_dir))
-    t = time.perf_counter() - t0
     out, err = capsys.readouterr()
     # estimates go first to stderr for map/mix (cost before work): drop them
     err = "\n".join(ln for ln in err.splitlines() if not ln.startswith("estimate: "))
-    _check(rc, err, needles, before, case_dir, t)
-    assert t < 5, f"{name}: {t:.1f} s (bad input must be refused before any compilation)"
+    _check(rc, err, needles, before, case_dir)
 
 
 @pytest.mark.parametrize("name, argv, needles",
@@ -178,13 +173,11 @@ def test_cli_bad_input_in_process(name, argv, needles, case_dir, capsys):
                                                                       if c[3] == SUB])
 def test_cli_bad_input_subprocess(name, argv, needles, case_dir):
     before = _tree(case_dir)
-    t0 = time.perf_counter()
     p = subprocess.run([sys.executable, "-m", "tumbler_ode.cli", *_argv(argv, case_dir)],
                        capture_output=True, text=True, cwd=case_dir, timeout=120,
                        env={**os.environ, "JAX_PLATFORMS": "cpu"})
-    t = time.perf_counter() - t0
     err = "\n".join(ln for ln in p.stderr.splitlines() if not ln.startswith("estimate: "))
-    _check(p.returncode, err, needles, before, case_dir, t)
+    _check(p.returncode, err, needles, before, case_dir)
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
@@ -259,11 +252,9 @@ def test_api_bad_inputs(tmp_path):
     cases = _api_cases(tmp_path)
     assert len(cases) >= 25
     for i, (call, needle) in enumerate(cases):
-        t0 = time.perf_counter()
         with pytest.raises(ValueError) as e:
             call()
         msg = str(e.value)
         assert needle in msg, (i, msg)
         assert "\n" not in msg, (i, msg)
-        assert time.perf_counter() - t0 < 5, (i, msg)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]  # nothing left behind

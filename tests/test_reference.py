@@ -144,16 +144,13 @@ def test_free_surface_follows_the_bulk_rule():
 def test_orbit_centre_finishes_fast_and_flagged():
     """The orbit centre (0, -eps L) is a stagnation point of the layer field on the
     boundary: a long rotation there ends at once, flagged, instead of chattering through
-    the segment cap; near it the segment and evaluation caps bound the cost."""
-    import time
-
+    the segment cap; near it the segment and evaluation caps bound the cost (asserted as
+    evaluations, not wall time)."""
     eps, w = 0.01, 0.3
     L = np.sqrt(1 - w * w)
     centre = np.array([[0.0, -eps * L, w]])
-    t0 = time.perf_counter()
     out, st = reference.rotate(centre, "z", eps, 30.0, rtol=1e-8, atol=1e-8,
                                return_stats=True)
-    assert time.perf_counter() - t0 < 2.0
     assert not st.success.any() and np.isnan(out).all()
     assert st.nfev[0] < 10_000 and "eps*pi" in st.messages[0]
     with pytest.raises(RuntimeError, match="scipy solve failed"):
