@@ -301,6 +301,27 @@ def evaluations_per_step(solver: str) -> tuple[int, int] | None:
     return None if per_step is None else (per_step, per_start)
 
 
+def invariant_tolerances(tol, xp=np):
+    """`(t_margin, d_tol, y_tol, label_tol)` of the invariant checks at every segment end
+    for `tol = max(rtol, atol)` (see the constants above); `xp` is `numpy` or `jax.numpy`,
+    so the scipy reference applies the same formulas."""
+    root = xp.sqrt(tol)
+    t_margin = xp.clip(DURATION_FACTOR * root, DURATION_MIN, DURATION_MAX)
+    d_tol = xp.minimum(DOMAIN_FACTOR * tol, DOMAIN_MAX) + model.DOMAIN_TOL
+    y_tol = xp.minimum(SURFACE_FACTOR * root, DOMAIN_MAX) + model.DOMAIN_TOL
+    label_tol = LABEL_FACTOR * root + model.DOMAIN_TOL
+    return t_margin, d_tol, y_tol, label_tol
+
+
+def orbit_label(u, y, eps, layer):
+    """The orbit label conserved along a region's field, in scaled plane coordinates
+    (`L = 1`): `r` in the layer (`r^2 = u^2 + ((y + delta)/eps)^2`, `delta` continued past
+    the wall), `rho` in the bulk (`rho^2 = u^2 + y^2`). NumPy in, NumPy out."""
+    xp, _ = model._namespace(u, y, eps)
+    c = model.boundary_plane(u, y, 0.0, eps) / eps
+    return xp.where(layer, xp.sqrt(u * u + c * c), xp.sqrt(u * u + y * y))
+
+
 def _forced_field(t, s, args):
     # scaled plane coordinates (U, Y) = (u, y)/L: the cross-section flow is the same for
     # every L, so the field is the model's at L = 1 (w = 0), continued past the wall
@@ -391,10 +412,7 @@ def rotate_plane_unchecked(
     t_layer = eps * jnp.pi
     # invariant checks (module docstring, "Never silent"): stated tolerances
     tol = jnp.maximum(rtol, atol) if adaptive else jnp.asarray(1e-2, f64)
-    t_margin = jnp.clip(DURATION_FACTOR * jnp.sqrt(tol), DURATION_MIN, DURATION_MAX)
-    d_tol = jnp.minimum(DOMAIN_FACTOR * tol, DOMAIN_MAX) + model.DOMAIN_TOL
-    y_tol = jnp.minimum(SURFACE_FACTOR * jnp.sqrt(tol), DOMAIN_MAX) + model.DOMAIN_TOL
-    label_tol = LABEL_FACTOR * jnp.sqrt(tol) + model.DOMAIN_TOL
+    t_margin, d_tol, y_tol, label_tol = invariant_tolerances(tol, jnp)
 
     L = jnp.sqrt(model.half_length_sq(w))
     L_safe = jnp.where(L > 0, L, 1.0)
@@ -402,24 +420,22 @@ def rotate_plane_unchecked(
     def gap(s):
         return model.boundary_plane(s[0], s[1], 0.0, eps)
 
+    def segment_args(s, layer):
+        # the field's and the event's arguments of a segment that starts at s
+        return (eps, layer, jnp.maximum(_raw_condition(s, eps, layer), 0.0))
+
     def solve(t, s, layer, t_end, with_event, dt0, fac):
-        c0 = jnp.maximum(_raw_condition(s, eps, layer), 0.0)
         # The field is autonomous: each segment is solved in time relative to its start,
         # [0, t_end - t], so event times stay O(orbit period) however large theta is (in
         # absolute time the event root-find could not meet its 1e-14 tolerance once
         # t ~ 100 orbits). `ts` is shifted back to absolute time.
         sol = diffrax.diffeqsolve(
             term, solv, t0=jnp.zeros((), f64), t1=t_end - t, dt0=dt0, y0=s,
-            args=(eps, layer, c0), stepsize_controller=controller(fac),
+            args=segment_args(s, layer), stepsize_controller=controller(fac),
             event=event if with_event else None, max_steps=max_steps, throw=False,
             adjoint=diffrax.ForwardMode(), saveat=diffrax.SaveAt(t1=True),
         )
         return eqx.tree_at(lambda r: r.ts, sol, sol.ts + t)
-
-    def orbit_label(s, layer):
-        c_l = gap(s) / eps
-        return jnp.where(layer, jnp.sqrt(s[0] * s[0] + c_l * c_l),
-                         jnp.sqrt(s[0] * s[0] + s[1] * s[1]))
 
     def onto_boundary(t, s, layer):
         # One Newton step in time along the flow of the current region, twice:
@@ -532,7 +548,7 @@ def rotate_plane_unchecked(
             # iterate one solver step from that end point (backwards, by less than the
             # step just accepted, so within its accuracy): dt <- dt - G/(grad G . f).
             t_end, y_end = sol.ts[-1], sol.ys[-1]
-            args_seg = (eps, c["layer"], jnp.maximum(_raw_condition(c["s"], eps, c["layer"]), 0.0))
+            args_seg = segment_args(c["s"], c["layer"])
             st0 = solv.init(term, 0.0, -1e-3, y_end, args_seg)
 
             def one_step(dt_back):
@@ -617,7 +633,8 @@ def rotate_plane_unchecked(
         wrong_region = events & ~hit & jnp.where(layer, g < -d_tol, g > d_tol)
         # the orbit label is conserved along each region's field: r in the layer
         # (r^2 = u^2 + ((y + delta)/eps)^2), rho in the bulk (rho^2 = u^2 + y^2)
-        label_drift = jnp.abs(orbit_label(s1, layer) - orbit_label(c["s"], layer))
+        label_drift = jnp.abs(orbit_label(s1[0], s1[1], eps, layer)
+                              - orbit_label(c["s"][0], c["s"][1], eps, layer))
         label_bad = events & ~(label_drift <= label_tol)
         for bad, code_bad in ((wrong_region, CODE_WRONG_REGION), (outside, CODE_OUTSIDE),
                               (label_bad, CODE_LABEL),

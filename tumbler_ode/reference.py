@@ -37,16 +37,11 @@ from scipy.integrate import solve_ivp
 
 from . import model
 from .integrate import (
-    DOMAIN_FACTOR,
-    DOMAIN_MAX,
-    DURATION_FACTOR,
-    DURATION_MAX,
-    DURATION_MIN,
     ENTRY_NUDGE,
-    LABEL_FACTOR,
     MAX_RETRIES,
     RETRY_FACTOR,
-    SURFACE_FACTOR,
+    invariant_tolerances,
+    orbit_label,
 )
 
 __all__ = ["METHODS", "RotationStats", "rotate", "period_map", "rotate_point_plane"]
@@ -120,17 +115,6 @@ class _TooManyEvaluations(Exception):
     pass
 
 
-def _tolerances(rtol, atol):
-    """`(t_margin, d_tol, y_tol)` of the invariant checks: the formulas of
-    `tumbler_ode.integrate.rotate_plane_unchecked` (see the comment on `DURATION_FACTOR`
-    there) with `tol = max(rtol, atol)`."""
-    tol = max(rtol, atol)
-    t_margin = min(max(DURATION_FACTOR * math.sqrt(tol), DURATION_MIN), DURATION_MAX)
-    d_tol = min(DOMAIN_FACTOR * tol, DOMAIN_MAX) + model.DOMAIN_TOL
-    y_tol = min(SURFACE_FACTOR * math.sqrt(tol), DOMAIN_MAX) + model.DOMAIN_TOL
-    return t_margin, d_tol, y_tol
-
-
 #: Longest guard time at a segment's start (see `_guard_time`); a crossing located at
 #: the guard's end instead of on the boundary is caught by the residual check.
 _GUARD_MAX = 1e-7
@@ -153,16 +137,6 @@ def _guard_time(s, eps, layer, side):
     return min(noise / abs(gdot), _GUARD_MAX)
 
 
-def _label(s, eps, layer):
-    """The orbit label conserved along the region's field (scaled coordinates): `r` in
-    the layer (`r^2 = u^2 + ((y + delta)/eps)^2`), `rho` in the bulk (`u^2 + y^2`); the
-    check of `tumbler_ode.integrate` (`LABEL_FACTOR`)."""
-    if layer:
-        c = float(model.boundary_plane(s[0], s[1], 0.0, eps)) / eps
-        return math.hypot(float(s[0]), c)
-    return math.hypot(float(s[0]), float(s[1]))
-
-
 def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e-14):
     """Integrate one point through a rotation by `theta` in plane coordinates.
 
@@ -177,8 +151,8 @@ def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e
     if L == 0.0 or theta == 0.0:  # a pole is a fixed point
         return float(u), float(y), 0, 0, 0, True, 0.0, "", 0, 0
     t_layer = eps * math.pi
-    t_margin, d_tol, y_tol = _tolerances(rtol, atol)
-    label_tol = LABEL_FACTOR * math.sqrt(max(rtol, atol)) + model.DOMAIN_TOL
+    t_margin, d_tol, y_tol, label_tol = (
+        float(v) for v in invariant_tolerances(max(rtol, atol)))
     seg_cap = min(MAX_SEGMENTS, 2 * math.ceil(theta / t_layer) + 4)
 
     def gap(s):
@@ -270,7 +244,8 @@ def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e
         elif not hit and (g1 < -d_tol if layer else g1 > d_tol):
             bad = ("a segment ended outside the region it was integrated in (a crossing "
                    "was missed)")
-        elif not abs(_label(s1, eps, layer) - _label(s, eps, layer)) <= label_tol:
+        elif not abs(float(orbit_label(s1[0], s1[1], eps, layer))
+                     - float(orbit_label(s[0], s[1], eps, layer))) <= label_tol:
             bad = "the orbit label changed along a segment (the solve left its orbit)"
         elif layer and entered and hit and abs(dur - t_layer) > t_margin * t_layer:
             bad = (f"a layer passage lasted {dur:.6g}, not eps*pi = {t_layer:.6g} (a "
