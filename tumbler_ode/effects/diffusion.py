@@ -1,0 +1,521 @@
+"""Collisional diffusion: isotropic Brownian motion added to the piecewise field (SDE).
+
+Each rotation of the blinking protocol is the Itô SDE
+
+    dX = v(X) dt + sqrt(2 D(X)) dW,      D(X) = D in the flowing layer of that rotation
+                                          (where="layer") or everywhere (where="everywhere"),
+
+with `v` the piecewise field of `tumbler_ode.core.model.velocity_plane` and `W` a
+three-dimensional Brownian motion, integrated with a fixed step by a diffrax SDE solver on
+`MultiTerm(ODETerm(v), ControlTerm(sqrt(2 D) I, tree))`. Units: lengths in tumbler radii,
+time in 1/omega (a rotation by `theta` takes the time `theta`), so `D` is in units of
+`omega R^2`. The Péclet number (`peclet`) is `Pe = U delta_0 / D = 1 / D` with the layer
+depth at the centre `delta_0 = eps` and the free-surface speed there `U = delta_0/eps^2 =
+1/eps` (equivalently the layer's shear rate `1/eps^2` times `delta_0^2`): the same for every
+`eps`.
+
+What the integrator does, step by step (every tracer, every step of size
+`h = theta / ceil(theta / dt)`):
+
+1. **Brownian path.** One `diffrax.VirtualBrownianTree` per tracer and rotation, on
+   `[0, theta]` with tolerance `tol` (default `h`), keyed by
+   `fold_in(fold_in(key, tracer index), rotation index)`: a run is reproducible (the same
+   key gives the same numbers, whatever the batch), and the same path can be evaluated with
+   a finer step (`dt` down to `tol`: the convergence study does this).
+2. **Region and step.** The region (layer `y > -delta` or bulk) is taken at the start of
+   the step and held fixed for it (drift and noise amplitude), as the deterministic
+   integrator holds it for a segment.
+3. **Event location at `y = -delta`.** If the step ends in the other region, the crossing
+   time is located on the same Brownian path: `t_c` is the root of the linear interpolant
+   of the boundary function `g = y + delta` (`model.boundary_plane`, the signed
+   continuation past the wall) between the step's ends; the step is redone as a step in
+   the old region from `t0` to `t_c` and a step in the new region from `t_c` to `t1`, both
+   with the tree's increments over those sub-intervals.
+4. **Reflection.** A point that ends above the free surface is mirrored in it
+   (`y -> -|y|`), then a point outside the ball is mirrored in the sphere (`r -> 2 - r`
+   along its radius). The result lies in the half ball exactly (the mirror in `y` keeps
+   `r`, the radial one keeps the sign of `y`); the loop checks it after every step and
+   counts violations (`DiffusionResult.outside`, 0 by construction; the tests assert it).
+
+Solvers (`SOLVERS`): `"euler"` (Euler–Maruyama, Itô), `"heun"` (stochastic Heun,
+Stratonovich, the same as Itô for noise that is constant in each region), `"sea"`,
+`"shark"`, `"sra1"` (diffrax's additive-noise schemes). With the region held fixed over a
+step the noise is additive within the step, so the strong orders on a smooth sub-problem
+(no region change, no reflection) are those of additive noise (`STRONG_ORDER`): 1 for
+Euler–Maruyama (its Milstein correction vanishes), Heun and SEA; 1.5 for ShARK and SRA1.
+At a region change or a reflection the solution is not smooth and the order drops (the
+validation measures both).
+
+`where="layer"` is the Itô convention with a diffusivity that jumps at `y = -delta`: a
+tracer diffuses only while its step starts in the layer. This is not the flux form
+`div(D grad c)` (for which the bulk side of the interface would be reflecting): with pure
+diffusion and `D = 0` in the bulk, tracers would collect in the bulk. With the flow on,
+every tracer passes through the layer once per orbit, so the effect is the intended one:
+random jumps between streamlines in the layer. `where="everywhere"` has no such subtlety
+(pure diffusion then relaxes to the uniform distribution; the validation tests it).
+
+Cost: the Brownian tree dominates (each evaluation descends `log2(theta / tol)` levels of
+random splits); `validation/bench_diffusion.py` measures the cost per tracer-period against
+the exact map.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import NamedTuple
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tumbler_ode.core import exact, model
+from tumbler_ode.core.protocol import Protocol
+
+__all__ = [
+    "SOLVERS",
+    "STRONG_ORDER",
+    "WHERE",
+    "DiffusionResult",
+    "DiffusionCurve",
+    "peclet",
+    "diffusivity",
+    "period_map",
+    "trajectory",
+    "diffuse",
+    "intensity_from_trajectory",
+    "intensity_curve",
+    "reflect",
+]
+
+#: Solver names -> (diffrax solver class, Lévy area the tree must provide).
+SOLVERS = {
+    "euler": (diffrax.Euler, diffrax.BrownianIncrement),
+    "heun": (diffrax.Heun, diffrax.BrownianIncrement),
+    "sea": (diffrax.SEA, diffrax.SpaceTimeLevyArea),
+    "shark": (diffrax.ShARK, diffrax.SpaceTimeLevyArea),
+    "sra1": (diffrax.SRA1, diffrax.SpaceTimeLevyArea),
+}
+
+#: Stated strong orders for additive noise and a smooth drift (diffrax's documentation;
+#: Euler–Maruyama: Kloeden & Platen, Thm 10.2.2 with the Milstein term zero). For
+#: multiplicative noise Euler–Maruyama has order 0.5; the model's noise is additive within
+#: each region.
+STRONG_ORDER = {"euler": 1.0, "heun": 1.0, "sea": 1.0, "shark": 1.5, "sra1": 1.5}
+
+#: Where the Brownian motion acts.
+WHERE = ("layer", "everywhere")
+
+#: Largest accepted step (a layer passage takes `eps*pi`; the step should resolve it).
+DT_MAX = 0.5
+
+
+class DiffusionResult(NamedTuple):
+    """Result of `period_map`, `trajectory` or `diffuse` (NumPy).
+
+    - `points`: positions, shape `(..., 3)` (`trajectory`: `(periods + 1, ..., 3)`);
+    - `crossings`: per tracer, steps in which a layer/bulk crossing was located;
+    - `reflections`: per tracer, steps that ended outside the half ball and were reflected;
+    - `outside`: per tracer, steps that ended outside the half ball *after* the reflection
+      (0 by construction: the check in the loop);
+    - `layer_fraction`: per tracer, the fraction of steps that started in a flowing layer;
+    - `steps`: steps per tracer in all (an int; the cost unit).
+    """
+
+    points: np.ndarray
+    crossings: np.ndarray
+    reflections: np.ndarray
+    outside: np.ndarray
+    layer_fraction: np.ndarray
+    steps: int
+
+
+class DiffusionCurve(NamedTuple):
+    """Result of `intensity_curve`.
+
+    - `I`: intensity of segregation in the volume, `I(0..periods)` (equal-volume bins of
+      `tumbler_ode.analysis.volume`);
+    - `left_out`: tracers outside the sampling region (in a layer) at each `n`;
+    - `I_se`: bootstrap standard error of `I(n)` from the tracer count (NaN without
+      `bootstrap`);
+    - `fit`: `mixing.fit_tau_bias` of `I`;
+    - `result`: the `DiffusionResult` of the run (its per-tracer statistics).
+    """
+
+    I: np.ndarray
+    left_out: np.ndarray
+    I_se: np.ndarray
+    fit: object
+    result: DiffusionResult
+
+
+def peclet(D):
+    """Péclet number `Pe = U delta_0 / D = 1/D` (module docstring); `D = 0` gives `inf`."""
+    D = model.check_positive(D, "D", allow_zero=True)
+    return math.inf if D == 0 else 1.0 / D
+
+
+def diffusivity(Pe):
+    """The `D` of a Péclet number: `D = 1/Pe` (`Pe = inf` gives 0)."""
+    Pe = model.check_positive(Pe, "Pe")
+    return 0.0 if math.isinf(Pe) else 1.0 / Pe
+
+
+# --------------------------------------------------------------------------------------
+# The per-tracer core (JAX)
+# --------------------------------------------------------------------------------------
+
+
+def reflect(p):
+    """Mirror a point (shape `(..., 3)`) into the half ball: first in the free surface
+    (`y -> -|y|`), then in the sphere along its radius (`r -> 2 - r`, clamped at 0).
+
+    **Returns:** `(points, reflected)` (JAX arrays; `reflected` is boolean of shape `(...)`).
+    """
+    x, y, z = p[..., 0], p[..., 1], p[..., 2]
+    up = y > 0
+    y = -jnp.abs(y)
+    r = jnp.sqrt(x * x + y * y + z * z)
+    out = r > 1.0
+    s = jnp.where(out, jnp.maximum(2.0 - r, 0.0) / jnp.where(out, r, 1.0), 1.0)
+    return jnp.stack((x * s, y * s, z * s), axis=-1), up | out
+
+
+def _outside(p):
+    r2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2]
+    return (r2 > 1.0 + 1e-12) | (p[1] > 0.0)
+
+
+def _plane(p, axis):
+    return (p[0], p[1], p[2]) if axis == "z" else (p[2], p[1], p[0])
+
+
+def _unplane(u, y, w, axis):
+    return jnp.stack((u, y, w) if axis == "z" else (w, y, u))
+
+
+def _terms(axis, eps, D_layer, D_bulk, advect, tree):
+    def drift(t, p, layer):
+        if not advect:
+            return jnp.zeros_like(p)
+        u, y, w = _plane(p, axis)
+        du, dy, dw = model.velocity_plane(u, y, w, eps, layer=layer, continued=True)
+        return _unplane(du, dy, dw, axis)
+
+    def noise(t, p, layer):
+        return jnp.sqrt(2.0 * jnp.where(layer, D_layer, D_bulk)) * jnp.eye(3, dtype=p.dtype)
+
+    return diffrax.MultiTerm(diffrax.ODETerm(drift), diffrax.ControlTerm(noise, tree))
+
+
+def _brownian_tree(t1, tol, key, levy_area):
+    return diffrax.VirtualBrownianTree(0.0, t1, tol=tol, shape=(3,), key=key,
+                                       levy_area=levy_area)
+
+
+def _solver_step(solver, terms, t0, t1, p, layer):
+    st = solver.init(terms, t0, t1, p, layer)
+    return solver.step(terms, t0, t1, p, layer, st, False)[0]
+
+
+def _rotation(p, stats, key, *, axis, eps, theta, n, tol, D_layer, D_bulk, solver_name,
+              advect, locate, do_reflect):
+    """One rotation (or, with `advect=False`, a stretch of pure diffusion of duration
+    `theta`) of one tracer `p` (shape `(3,)`) in `n` fixed steps."""
+    cls, levy = SOLVERS[solver_name]
+    solver = cls()
+    h = theta / n
+    tree = _brownian_tree(theta, tol, key, levy)
+    terms = _terms(axis, eps, D_layer, D_bulk, advect, tree)
+
+    def region(q):
+        u, y, w = _plane(q, axis)
+        return model.in_layer_plane(u, y, w, eps), model.boundary_plane(u, y, w, eps)
+
+    def step(carry, k):
+        q, (nc, nr, no, nl) = carry
+        t0 = k * h
+        t1 = jnp.where(k == n - 1, theta, t0 + h)
+        layer0, g0 = region(q)
+        q1 = _solver_step(solver, terms, t0, t1, q, layer0)
+        crossed = jnp.zeros((), bool)
+        if locate and advect:
+            layer1, g1 = region(q1)
+            crossed = layer1 != layer0
+            den = jnp.where(crossed, g0 - g1, 1.0)
+            alpha = jnp.clip(jnp.where(crossed, g0 / den, 1.0), 0.0, 1.0)
+            tc = t0 + alpha * (t1 - t0)
+            qa = _solver_step(solver, terms, t0, tc, q, layer0)
+            qb = _solver_step(solver, terms, tc, t1, qa, ~layer0)
+            q1 = jnp.where(crossed, qb, q1)
+        refl = jnp.zeros((), bool)
+        if do_reflect:
+            q1, refl = reflect(q1)
+        out = _outside(q1) if do_reflect else jnp.zeros((), bool)
+        return (q1, (nc + crossed, nr + refl, no + out, nl + layer0)), None
+
+    (p, stats), _ = jax.lax.scan(step, (p, stats), jnp.arange(n))
+    return p, stats
+
+
+def _zero_stats():
+    z = jnp.zeros((), jnp.int64)
+    return (z, z, z, z)
+
+
+@functools.partial(jax.jit, static_argnames=(
+    "order", "n_z", "n_x", "periods", "solver_name", "where", "locate", "record"))
+def _run(points, keys, eps_z, eps_x, theta_z, theta_x, D, tol_z, tol_x, *, order, n_z,
+         n_x, periods, solver_name, where, locate, record):
+    D_bulk = D if where == "everywhere" else jnp.zeros_like(D)
+    specs = {"z": (eps_z, theta_z, n_z, tol_z), "x": (eps_x, theta_x, n_x, tol_x)}
+    axes = ("z", "x") if order == "zx" else ("x", "z")
+
+    def one(p, key):
+        def period(carry, k):
+            q, stats = carry
+            for j, axis in enumerate(axes):
+                eps, theta, n, tol = specs[axis]
+                if n == 0:
+                    continue
+                rkey = jax.random.fold_in(key, 2 * k + j)
+                q, stats = _rotation(q, stats, rkey, axis=axis, eps=eps, theta=theta, n=n,
+                                     tol=tol, D_layer=D, D_bulk=D_bulk,
+                                     solver_name=solver_name, advect=True, locate=locate,
+                                     do_reflect=True)
+            return (q, stats), (q if record else None)
+
+        (q, stats), qs = jax.lax.scan(period, (p, _zero_stats()), jnp.arange(periods))
+        return (qs if record else q), stats
+
+    return jax.vmap(one)(points, keys)
+
+
+@functools.partial(jax.jit, static_argnames=("n", "solver_name", "do_reflect"))
+def _run_pure(points, keys, t, D, tol, *, n, solver_name, do_reflect):
+    def one(p, key):
+        return _rotation(p, _zero_stats(), key, axis="z", eps=0.5, theta=t, n=n, tol=tol,
+                         D_layer=D, D_bulk=D, solver_name=solver_name, advect=False,
+                         locate=False, do_reflect=do_reflect)
+
+    return jax.vmap(one)(points, keys)
+
+
+# --------------------------------------------------------------------------------------
+# Input checks and the public functions
+# --------------------------------------------------------------------------------------
+
+
+def _key(key):
+    if isinstance(key, bool | np.bool_):
+        raise ValueError(f"key must be a whole number (a seed) or a jax PRNG key, got {key!r}")
+    if isinstance(key, int | np.integer):
+        if key < 0:
+            raise ValueError(f"key must be a seed >= 0 or a jax PRNG key, got {key!r}")
+        return jax.random.key(int(key))
+    if isinstance(key, jax.Array):
+        if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+            return key
+        if key.shape == (2,) and key.dtype == jnp.uint32:
+            return jax.random.wrap_key_data(key)
+    raise ValueError(f"key must be a whole number (a seed) or a jax PRNG key, got {key!r}")
+
+
+def _tracer_keys(key, n):
+    return jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n))
+
+
+def _check_options(D, where, solver, dt, tol):
+    D = model.check_positive(D, "D", allow_zero=True)
+    if where not in WHERE:
+        raise ValueError(f"where must be one of {WHERE}, got {where!r}")
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {tuple(SOLVERS)}, got {solver!r}")
+    dt = model.check_positive(dt, "dt")
+    if dt > DT_MAX:
+        raise ValueError(f"dt must be at most {DT_MAX:g} (a layer passage takes eps*pi), "
+                         f"got {dt!r}")
+    if tol is not None:
+        tol = model.check_positive(tol, "tol")
+    return float(D), float(dt), tol
+
+
+def _steps(theta, dt):
+    theta = float(theta)
+    return 0 if theta == 0.0 else max(1, int(math.ceil(theta / dt - 1e-12)))
+
+
+def _tol(theta, n, tol):
+    if n == 0:
+        return 1.0
+    h = float(theta) / n
+    if tol is not None and tol > h:
+        raise ValueError(f"tol must be at most the step (here {h:.6g}), got {tol!r}")
+    return h if tol is None else float(tol)
+
+
+def _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate, record):
+    exact.check_protocol(points, protocol, periods)
+    D, dt, tol = _check_options(D, where, solver, dt, tol)
+    pts = np.asarray(points, dtype=np.float64)
+    lead = pts.shape[:-1]
+    flat = pts.reshape(-1, 3)
+    # points a rounding error outside the half ball (accepted by check_points) are put back
+    flat = np.asarray(reflect(jnp.asarray(flat))[0])
+    n_z, n_x = _steps(protocol.theta_z, dt), _steps(protocol.theta_x, dt)
+    keys = _tracer_keys(_key(key), flat.shape[0])
+    f64 = functools.partial(jnp.asarray, dtype=jnp.float64)
+    q, (nc, nr, no, nl) = _run(
+        f64(flat), keys, f64(protocol.eps_z), f64(protocol.eps_x), f64(protocol.theta_z),
+        f64(protocol.theta_x), f64(D), f64(_tol(protocol.theta_z, n_z, tol)),
+        f64(_tol(protocol.theta_x, n_x, tol)), order=protocol.order, n_z=n_z, n_x=n_x,
+        periods=int(periods), solver_name=solver, where=where, locate=bool(locate),
+        record=record)
+    steps = int(periods) * (n_z + n_x)
+    q = np.asarray(q)
+    if record:
+        # (tracers, periods, 3) -> (periods + 1, ..., 3) with the start first
+        q = np.concatenate([flat[None], np.swapaxes(q, 0, 1)], axis=0)
+        q = q.reshape((int(periods) + 1,) + lead + (3,))
+    else:
+        q = q.reshape(lead + (3,))
+    frac = np.asarray(nl, dtype=np.float64) / max(steps, 1)
+    return DiffusionResult(q, np.asarray(nc).reshape(lead), np.asarray(nr).reshape(lead),
+                           np.asarray(no).reshape(lead), frac.reshape(lead), steps)
+
+
+def period_map(points, protocol: Protocol, periods: int = 1, *, D, where: str = "layer",
+               key=0, solver: str = "euler", dt: float = 0.01, tol: float | None = None,
+               locate: bool = True) -> DiffusionResult:
+    """`periods` periods of the blinking protocol with Brownian motion of coefficient `D`.
+
+    **Arguments:**
+
+    - `points`: array `(..., 3)` in the half ball.
+    - `protocol`: the `Protocol` (angles in radians).
+    - `periods`: whole number `>= 0`.
+    - `D`: diffusion coefficient `>= 0` in units of `omega R^2` (`Pe = 1/D`, see `peclet`).
+    - `where`: `"layer"` (Brownian motion in the flowing layer of the current rotation
+      only) or `"everywhere"`.
+    - `key`: a seed (int) or a jax PRNG key; tracer `i` of the flattened points uses
+      `fold_in(key, i)`, rotation `m` of it `fold_in(fold_in(key, i), m)`.
+    - `solver`: one of `SOLVERS` (default `"euler"`, Euler–Maruyama).
+    - `dt`: step size (radians of rotation); each rotation takes `ceil(theta/dt)` equal steps.
+    - `tol`: tolerance of the Brownian tree (default: the step); smaller values give the
+      same path resolved more finely.
+    - `locate`: locate the layer/bulk crossings inside a step (default `True`; `False` holds
+      the region of the step's start for the whole step).
+
+    **Returns:** a `DiffusionResult` (NumPy): the points after the last period, same shape,
+    always in the half ball, and per-tracer statistics.
+    """
+    return _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate,
+                      record=False)
+
+
+def trajectory(points, protocol: Protocol, periods: int, *, D, where: str = "layer", key=0,
+               solver: str = "euler", dt: float = 0.01, tol: float | None = None,
+               locate: bool = True) -> DiffusionResult:
+    """`period_map` keeping the points after every period: `points` of the result has shape
+    `(periods + 1, ..., 3)` (index 0: the input). Same arguments as `period_map`; the
+    numbers are the same as `period_map`'s for the same key."""
+    return _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate,
+                      record=True)
+
+
+def diffuse(points, time: float, *, D, key=0, solver: str = "euler", dt: float = 0.01,
+            tol: float | None = None, reflect_walls: bool = True) -> DiffusionResult:
+    """Pure diffusion (no rotation, no flow) for the time `time`, reflected at the wall and at
+    the free surface.
+
+    **Arguments:** `points` `(..., 3)`; `time >= 0` (in `1/omega`); `D`, `key`, `solver`,
+    `dt`, `tol` as in `period_map`; `reflect_walls=False` leaves the walls out (free
+    Brownian motion, for convergence studies; the points may then leave the half ball).
+
+    **Returns:** a `DiffusionResult` (`layer_fraction` and `crossings` are 0).
+    """
+    model.check_points(points)
+    time = model.check_positive(time, "time", allow_zero=True)
+    D, dt, tol = _check_options(D, "everywhere", solver, dt, tol)
+    pts = np.asarray(points, dtype=np.float64)
+    lead = pts.shape[:-1]
+    flat = np.asarray(reflect(jnp.asarray(pts.reshape(-1, 3)))[0])
+    n = _steps(time, dt)
+    if n == 0:
+        z = np.zeros(lead, np.int64)
+        return DiffusionResult(pts.copy(), z, z, z, np.zeros(lead), 0)
+    keys = _tracer_keys(_key(key), flat.shape[0])
+    q, (nc, nr, no, _) = _run_pure(jnp.asarray(flat), keys, jnp.float64(time), jnp.float64(D),
+                                   jnp.float64(_tol(time, n, tol)), n=n, solver_name=solver,
+                                   do_reflect=bool(reflect_walls))
+    return DiffusionResult(np.asarray(q).reshape(lead + (3,)), np.asarray(nc).reshape(lead),
+                           np.asarray(nr).reshape(lead), np.asarray(no).reshape(lead),
+                           np.zeros(lead), n)
+
+
+# --------------------------------------------------------------------------------------
+# Mixing with diffusion: the volume measure
+# --------------------------------------------------------------------------------------
+
+
+def intensity_from_trajectory(traj, gray, protocol: Protocol, *, K: int = 6, N: int = 14,
+                              bootstrap: int = 0, seed: int = 0):
+    """`I(n)` in the volume (`tumbler_ode.analysis.volume.volume_intensity`) of a stored
+    trajectory, with an optional bootstrap standard error from the tracer count.
+
+    **Arguments:** `traj` of shape `(periods + 1, n_tracers, 3)`; `gray` boolean
+    `(n_tracers,)`; `protocol` (its layer depths define the sampling region); `K`, `N` the
+    volume bins; `bootstrap`: number of resamplings of the tracers with replacement (0: no
+    error estimate); `seed` of the resampling.
+
+    **Returns:** `(I, left_out, I_se)`, NumPy arrays of length `periods + 1` (`I_se` NaN
+    without `bootstrap`).
+    """
+    from tumbler_ode.analysis import volume
+
+    traj = np.asarray(traj, dtype=np.float64)
+    gray = np.asarray(gray, dtype=bool)
+    if traj.ndim != 3 or traj.shape[-1] != 3 or traj.shape[1] != gray.shape[0]:
+        raise ValueError(f"traj must have shape (periods + 1, n_tracers, 3) with n_tracers = "
+                         f"len(gray) = {gray.shape[0]}, got {traj.shape}")
+    bootstrap = model.check_int(bootstrap, "bootstrap", 0)
+    ez, ex = float(protocol.eps_z), float(protocol.eps_x)
+    I = np.empty(traj.shape[0])
+    left = np.empty(traj.shape[0], np.int64)
+    se = np.full(traj.shape[0], np.nan)
+    rng = np.random.default_rng(seed)
+    idx = [rng.integers(0, gray.shape[0], gray.shape[0]) for _ in range(bootstrap)]
+    for n, p in enumerate(traj):
+        I[n], left[n], _ = volume.volume_intensity(p, gray, ez, ex, K, N)
+        if bootstrap:
+            b = [volume.volume_intensity(p[i], gray[i], ez, ex, K, N)[0] for i in idx]
+            se[n] = np.std(b, ddof=1) if bootstrap > 1 else np.nan
+    return I, left, se
+
+
+def intensity_curve(protocol: Protocol, periods: int, *, D, where: str = "layer", key=0,
+                    solver: str = "euler", dt: float = 0.01, K: int = 6, N: int = 14,
+                    M: int = 3, Mr: int = 3, bootstrap: int = 0) -> DiffusionCurve:
+    """`I(n)`, `n = 0..periods`, with diffusion, on the volume measure, and its tau-bias fit.
+
+    Tracers leave their shells when they diffuse, so the measure is the volume one
+    (`tumbler_ode.analysis.volume`): `K` radial bins of equal bulk volume times `N x N`
+    equal-area bins of each sphere, `Mr M^2` tracers per bin
+    (`volume.seed_volume_tracers`), gray where `x >= 0` (`I(0) = 1`), tracers in a layer
+    at the sampling instant left out.
+
+    **Arguments:** `protocol`, `periods`; `D`, `where`, `key`, `solver`, `dt` as in
+    `period_map`; `K, N, M, Mr` the bins and tracers; `bootstrap` as in
+    `intensity_from_trajectory`.
+
+    **Returns:** a `DiffusionCurve`.
+    """
+    from tumbler_ode.analysis import mixing, volume
+
+    exact.check_protocol(None, protocol, periods, 1)
+    pts, gray, _ = volume.seed_volume_tracers(protocol.eps_z, protocol.eps_x, K, N, M, Mr)
+    res = trajectory(pts, protocol, periods, D=D, where=where, key=key, solver=solver, dt=dt)
+    I, left, se = intensity_from_trajectory(res.points, gray, protocol, K=K, N=N,
+                                            bootstrap=bootstrap)
+    return DiffusionCurve(I, left, se, mixing.fit_tau_bias(I), res)

@@ -1,0 +1,348 @@
+"""The zero-thickness-layer limit: cutting and shuffling of the hemispherical shell (exact).
+
+**Derivation from the exact map.** In a cross-section `w = const` (plane coordinates
+`(u, y)`, `L^2 = 1 - w^2`; `docs/MODEL.md`, "The closed-form solution of one rotation") an
+orbit is a bulk circle of radius `rho` in `eps L <= rho <= L` joined to a layer streamline;
+the layer passage takes the time `eps*pi`, the bulk arc `pi - 2 beta` with
+`sin(beta) = delta(r)/rho = O(eps)`, so the orbit period `T = eps*pi + pi - 2 beta -> pi`.
+As `eps -> 0` the layer shrinks to the free surface, the exit point `(r, -delta(r))` and the
+entry point `(-r, -delta(r))` tend to the ends `(+rho, 0)` and `(-rho, 0)` of the circle's
+diameter, and the layer passage becomes instantaneous. So every point of the lower half
+circle of radius `rho = sqrt(u^2 + y^2)` turns clockwise with unit angular speed, and when
+it reaches the free surface at `(-rho, 0)` it reappears at once at `(+rho, 0)`: with the
+phase `s = -atan2(-|y|, u)` in `[0, pi]` (0 at `(rho, 0)`),
+
+    s' = (s + theta) mod pi,     (u', y') = (rho cos s', -rho sin s').
+
+In 3-D the circle of radius `rho` in the plane `w` lies on the sphere `|p| = R`,
+`R^2 = rho^2 + w^2`: the map is the rigid rotation by `theta` about the axis for the part of
+the lower hemisphere that stays below `y = 0`, and the rotation by `theta - pi` (a rotation
+by `theta` followed by the half turn `(u, y) -> (-u, -y)`, which takes the upper hemisphere
+to the lower) for the part that would cross it: a **piecewise isometry** (PWI) of each
+hemispherical shell `|p| = R, y <= 0` (`R` is invariant, for every pair of angles and both
+axes). This is the cut-and-shuffle map of Juarez, Lueptow, Ottino, Sturman and Wiggins
+(2010). The two pieces of one rotation are separated by the half great circle `s = pi -
+(theta mod pi)` (the *cut*, which is sent to the free surface), and after the rotation they
+meet along the half great circle `s' = theta mod pi` (the image of the free-surface circle:
+the *cutting line* of that rotation).
+
+**The layer depths are ignored**: the PWI is the `eps -> 0` limit, so `period_map` takes
+any `Protocol` and uses its angles and order only. `validation/val_pwi.py` checks the limit
+(the exact map at `eps` differs from this map by `O(eps)` except on a set of measure
+`O(eps)` near the cuts and in the layer).
+
+**Non-commuting limits on the free surface.** A point exactly on `y = 0` belongs, at every
+`eps > 0`, to the outermost layer streamline (`r = L`, `docs/MODEL.md`), so the exact map
+sends it down the wall circle whatever its `u`. The PWI follows its own shell instead: it
+gives a point with `y = 0` the phase 0 (the end `(+rho, 0)`; `(-rho, 0)` is identified with
+it), the limit of the points just below it (`y -> 0-` after `eps -> 0`). The free surface
+has measure zero on every shell.
+
+**Exceptional set.** `cutting_lines` returns the forward images of the free-surface circle
+under the half-periods, `E_N = union_{n < N} f^n(C)` with `C` the cutting lines of one
+period: every line along which material has been cut and re-joined in `N` periods.
+`coverage` measures the fraction `Phi` of the shell's area within a distance `d/2` of
+`E_N` (lines drawn with thickness `d`), by Monte Carlo with its standard error;
+`line_density` the Minkowski estimate `Phi / d` of the length of `E_N` (counted once where
+lines overlap) per unit area.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from tumbler_ode.core import exact, model
+from tumbler_ode.core.protocol import Protocol
+
+__all__ = [
+    "rotate_plane",
+    "rotate",
+    "period_map",
+    "period_map_unchecked",
+    "trajectory",
+    "itinerary",
+    "cutting_lines",
+    "CuttingLines",
+    "coverage",
+    "Coverage",
+    "line_density",
+    "uniform_on_shell",
+]
+
+_PI = np.pi
+
+
+def rotate_plane(u, y, theta):
+    """One PWI rotation in plane coordinates. **Returns:** `(u', y', piece)`: the new
+    coordinates and the piece (0: stayed below the free surface, `k >= 1`: crossed it `k`
+    times, i.e. `floor((s + theta) / pi)`)."""
+    rho = jnp.sqrt(u * u + y * y)
+    s = -jnp.arctan2(-jnp.abs(y), u)                  # in [0, pi]; y = 0, u < 0 gives pi
+    a = s + theta
+    k = jnp.floor(a / _PI)
+    s1 = a - k * _PI
+    s1 = jnp.where(s1 >= _PI, s1 - _PI, jnp.maximum(s1, 0.0))
+    # the axis point rho = 0 stays; (-rho, 0) is identified with (+rho, 0)
+    return rho * jnp.cos(s1), -rho * jnp.sin(s1), k.astype(jnp.int32)
+
+
+def _rot(x, y, z, axis, theta):
+    if axis == "z":
+        x, y, k = rotate_plane(x, y, theta)
+    else:
+        z, y, k = rotate_plane(z, y, theta)
+    return x, y, z, k
+
+
+def _period(c, protocol: Protocol):
+    x, y, z = c
+    ks = []
+    for axis, _eps, theta in protocol.steps():
+        x, y, z, k = _rot(x, y, z, axis, theta)
+        ks.append(k)
+    return (x, y, z), ks
+
+
+def period_map_unchecked(points, protocol: Protocol, periods=1):
+    """`period_map` without input checks, returning a JAX array; `periods` may be traced."""
+    c0 = (points[..., 0], points[..., 1], points[..., 2])
+    c = lax.fori_loop(0, periods, lambda _, c: _period(c, protocol)[0], c0)
+    return jnp.stack(c, axis=-1)
+
+
+_period_map_jit = jax.jit(period_map_unchecked)
+
+
+def _check(points, protocol, periods, min_periods=0):
+    exact.check_protocol(points, protocol, periods, min_periods)
+    return jnp.asarray(points, jnp.float64), jax.tree_util.tree_map(
+        lambda a: jnp.asarray(a, jnp.float64), protocol)
+
+
+def rotate(points, axis: str, theta):
+    """One cut-and-shuffle rotation about `axis` (`"z"` or `"x"`) by `theta` radians.
+
+    **Returns:** the points, same shape (NumPy float64).
+    """
+    model.check_axis(axis)
+    model.check_points(points)
+    model.check_theta(theta)
+    p = jnp.asarray(points, jnp.float64)
+    x, y, z, _ = _rot(p[..., 0], p[..., 1], p[..., 2], axis, jnp.float64(theta))
+    return np.asarray(jnp.stack((x, y, z), axis=-1))
+
+
+def period_map(points, protocol: Protocol, periods: int = 1):
+    """`periods` periods of the zero-thickness-layer limit (the cut-and-shuffle PWI).
+
+    **Arguments:**
+
+    - `points`: array `(..., 3)` in the half ball.
+    - `protocol`: a `Protocol`; only `theta_z`, `theta_x` (radians) and `order` are used
+      (the layer depths are ignored: this is the `eps -> 0` limit).
+    - `periods`: whole number `>= 0`.
+
+    **Returns:** the points after the last period, same shape (NumPy float64); `|p|` is
+    unchanged and `y <= 0`.
+    """
+    p, pr = _check(points, protocol, periods)
+    return np.asarray(_period_map_jit(p, pr, int(periods)))
+
+
+@functools.partial(jax.jit, static_argnames=("periods",))
+def _trajectory_jit(points, protocol, periods):
+    def one(c, _):
+        c, ks = _period(c, protocol)
+        return c, (jnp.stack(c, axis=-1), jnp.stack(ks, axis=-1))
+
+    c0 = (points[..., 0], points[..., 1], points[..., 2])
+    _, (ps, ks) = lax.scan(one, c0, None, length=periods)
+    return jnp.concatenate([points[None], ps], axis=0), ks
+
+
+def trajectory(points, protocol: Protocol, periods: int):
+    """The points after every period: array `(periods + 1, ..., 3)` (index 0: the input)."""
+    p, pr = _check(points, protocol, periods)
+    return np.asarray(_trajectory_jit(p, pr, int(periods))[0])
+
+
+def itinerary(points, protocol: Protocol, periods: int):
+    """The piece of every rotation: integer array `(..., 2 periods)` (`rotate_plane`'s
+    `piece`, rotations in the order applied). Two points with the same itinerary are moved
+    by the same rigid rotations, so their distance is preserved exactly."""
+    p, pr = _check(points, protocol, periods, 1)
+    ks = np.asarray(_trajectory_jit(p, pr, int(periods))[1])   # (periods, ..., 2)
+    return np.moveaxis(ks, 0, -2).reshape(ks.shape[1:-1] + (2 * int(periods),))
+
+
+# --------------------------------------------------------------------------------------
+# Cutting lines, coverage of the exceptional set, line density
+# --------------------------------------------------------------------------------------
+
+
+class CuttingLines(NamedTuple):
+    """Samples of the cutting lines `E_N` on the shell of radius `rbar` (NumPy).
+
+    - `points`: `(n, 3)` samples, spaced `spacing` (geodesic) along each line;
+    - `period`: `(n,)` the period `0..N-1` in which each line was cut (its age is `N - 1 -
+      period` periods);
+    - `spacing`, `rbar`, `periods`.
+    """
+
+    points: np.ndarray
+    period: np.ndarray
+    spacing: float
+    rbar: float
+    periods: int
+
+
+def _half_circle(axis, rbar, spacing):
+    """The half of the free-surface circle of radius `rbar` that a rotation about `axis`
+    maps one-to-one onto its cutting line (`u >= 0`)."""
+    n = max(int(np.ceil(np.pi * rbar / spacing)), 2)
+    a = (np.arange(n) + 0.5) * (np.pi / n) - 0.5 * np.pi      # u = rbar cos a >= 0
+    u, w = rbar * np.cos(a), rbar * np.sin(a)
+    zero = np.zeros_like(u)
+    return np.stack((u, zero, w) if axis == "z" else (w, zero, u), axis=-1)
+
+
+def _rotate_plane_np(u, y, theta):
+    """`rotate_plane` in NumPy (the line transport grows its arrays every rotation: no
+    recompilation)."""
+    rho = np.sqrt(u * u + y * y)
+    a = -np.arctan2(-np.abs(y), u) + theta
+    s1 = a - np.floor(a / _PI) * _PI
+    s1 = np.where(s1 >= _PI, s1 - _PI, np.maximum(s1, 0.0))
+    return rho * np.cos(s1), -rho * np.sin(s1)
+
+
+def _apply_rotation(pts, axis, theta):
+    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
+    if axis == "z":
+        x, y = _rotate_plane_np(x, y, theta)
+    else:
+        z, y = _rotate_plane_np(z, y, theta)
+    return np.stack((x, y, z), axis=-1)
+
+
+def cutting_lines(protocol: Protocol, periods: int, *, rbar: float = 1.0,
+                  spacing: float = 2e-3) -> CuttingLines:
+    """Samples of the cutting lines after `periods` periods on the shell `|p| = rbar`.
+
+    At every rotation the free-surface circle is cut into the shell along the half great
+    circle `s' = theta mod pi` (its image; sampled from the half `u >= 0`, which the
+    rotation maps one-to-one onto it), and every line cut earlier is moved by the rotation.
+    The PWI is an isometry, so the spacing along each line stays `spacing`.
+
+    **Arguments:** `protocol` (angles, order; layer depths ignored); `periods >= 1`;
+    `rbar` in `(0, 1]`; `spacing > 0` (geodesic, in units of the tumbler radius).
+
+    **Returns:** a `CuttingLines`.
+    """
+    exact.check_protocol(None, protocol, periods, 1)
+    rbar = model.check_positive(rbar, "rbar")
+    if rbar > 1.0:
+        raise ValueError(f"rbar must lie in (0, 1], got {rbar!r}")
+    spacing = model.check_positive(spacing, "spacing")
+    if spacing > 0.5 * rbar:
+        raise ValueError(f"spacing must be at most rbar/2 = {0.5 * rbar:g}, got {spacing!r}")
+    fresh = {a: _half_circle(a, rbar, spacing) for a in ("z", "x")}
+    n_new = sum(len(v) for v in fresh.values())
+    if n_new * int(periods) > 5e7:
+        raise ValueError(f"periods x line samples too large ({n_new * int(periods):.3g} > "
+                         "5e7): use a larger spacing or fewer periods")
+    labels = []
+    pts = np.zeros((0, 3))
+    for n in range(int(periods)):
+        for axis, _eps, theta in protocol.steps():
+            pts = np.concatenate([pts, fresh[axis]])
+            pts = _apply_rotation(pts, axis, float(theta))
+            labels.append(np.full(len(fresh[axis]), n))
+    return CuttingLines(pts, np.concatenate(labels), float(spacing), float(rbar),
+                        int(periods))
+
+
+def uniform_on_shell(n: int, rbar: float = 1.0, seed: int = 0) -> np.ndarray:
+    """`n` points uniform in area on the lower hemisphere `|p| = rbar, y <= 0` (NumPy)."""
+    n = model.check_int(n, "n", 1)
+    rng = np.random.default_rng(seed)
+    y = -rbar * rng.uniform(0.0, 1.0, n)            # a sphere zone's area is linear in y
+    phi = rng.uniform(-np.pi, np.pi, n)
+    s = np.sqrt(np.maximum(rbar * rbar - y * y, 0.0))
+    return np.stack((s * np.sin(phi), y, s * np.cos(phi)), axis=-1)
+
+
+class Coverage(NamedTuple):
+    """`coverage` result (NumPy arrays of shape `(len(periods), len(thickness))`):
+    `phi` (covered area fraction), `se` (Monte Carlo standard error
+    `sqrt(phi (1 - phi) / samples)`), `periods`, `thickness`, `samples`."""
+
+    phi: np.ndarray
+    se: np.ndarray
+    periods: np.ndarray
+    thickness: np.ndarray
+    samples: int
+
+
+def coverage(protocol: Protocol, periods, thickness, *, rbar: float = 1.0,
+             samples: int = 20000, spacing: float | None = None, seed: int = 0,
+             lines: CuttingLines | None = None) -> Coverage:
+    """Coverage `Phi` of the exceptional set: the area fraction of the shell within a
+    distance `d/2` of the cutting lines `E_n` (lines of thickness `d`).
+
+    Monte Carlo: `samples` points uniform on the hemisphere; a point is covered when the
+    chord distance to the nearest line sample is `<= d/2` (the samples are `spacing <= d/4`
+    apart along the lines, so the distance to the line itself is smaller by at most
+    `spacing^2/(4 d) <= d/64`).
+
+    **Arguments:** `protocol`; `periods`: iteration counts `n >= 1` (one or several);
+    `thickness`: line thicknesses `d > 0` (one or several); `rbar`; `samples`; `spacing`
+    (default `min(d)/4`); `seed`; `lines`: precomputed `cutting_lines` (with at least
+    `max(periods)` periods and the spacing) to reuse.
+
+    **Returns:** a `Coverage`.
+    """
+    from scipy.spatial import cKDTree
+
+    ns = np.atleast_1d(np.asarray(periods))
+    ds = np.atleast_1d(np.asarray(thickness, dtype=np.float64))
+    for n in ns:
+        model.check_int(n, "periods", 1)
+    for d in ds:
+        model.check_positive(d, "thickness")
+    samples = model.check_int(samples, "samples", 1)
+    ns = ns.astype(int)
+    sp = float(ds.min()) / 4.0 if spacing is None else float(spacing)
+    if lines is None:
+        lines = cutting_lines(protocol, int(ns.max()), rbar=rbar, spacing=sp)
+    elif lines.periods < ns.max():
+        raise ValueError(f"lines has {lines.periods} periods, periods asks for {ns.max()}")
+    q = uniform_on_shell(samples, lines.rbar, seed)
+    phi = np.empty((len(ns), len(ds)))
+    for i, n in enumerate(ns):
+        # E_n = the lines younger than n periods: E_N is the union over ages a < N of
+        # f^a(C), and the lines of age a are those cut in period N - 1 - a
+        sel = lines.points[lines.period >= lines.periods - n]
+        dist, _ = cKDTree(sel).query(q, k=1, distance_upper_bound=0.5 * ds.max()
+                                            + 1e-12)
+        phi[i] = (dist[:, None] <= 0.5 * ds[None, :]).mean(axis=0)
+    se = np.sqrt(phi * (1.0 - phi) / samples)
+    return Coverage(phi, se, ns, ds, samples)
+
+
+def line_density(protocol: Protocol, periods: int, thickness: float = 0.01, **kw) -> float:
+    """Cutting-line density after `periods` periods: the length of `E_n` per unit area of
+    the shell (counted once where lines overlap), estimated as `Phi(d) / d` at thickness
+    `d` (the Minkowski content; a line of length `l` covers the area `l d` while lines are
+    farther apart than `d`). Keyword arguments go to `coverage`.
+
+    **Returns:** the density (1 / length), a float.
+    """
+    c = coverage(protocol, periods, thickness, **kw)
+    return float(c.phi[0, 0] / c.thickness[0])
