@@ -158,8 +158,10 @@ def peclet(D):
 
 def diffusivity(Pe):
     """The `D` of a Péclet number: `D = 1/Pe` (`Pe = inf` gives 0)."""
+    if model.check_scalar(Pe, "Pe") == math.inf:
+        return 0.0
     Pe = model.check_positive(Pe, "Pe")
-    return 0.0 if math.isinf(Pe) else 1.0 / Pe
+    return 1.0 / Pe
 
 
 # --------------------------------------------------------------------------------------
@@ -249,10 +251,11 @@ def _rotation(p, stats, key, *, axis, eps, theta, n, tol, D_layer, D_bulk, solve
             qa = _solver_step(solver, terms, t0, tc, q, layer0)
             qb = _solver_step(solver, terms, tc, t1, qa, ~layer0)
             q1 = jnp.where(crossed, qb, q1)
-        refl = jnp.zeros((), bool)
-        if do_reflect:
-            q1, refl = reflect(q1)
-        out = _outside(q1) if do_reflect else jnp.zeros((), bool)
+        # do_reflect: True, or a traced boolean (free diffusion for the convergence study)
+        qr, refl = reflect(q1)
+        refl = refl & do_reflect
+        q1 = jnp.where(refl, qr, q1)
+        out = _outside(q1) & do_reflect
         return (q1, (nc + crossed, nr + refl, no + out, nl + layer0)), None
 
     (p, stats), _ = jax.lax.scan(step, (p, stats), jnp.arange(n))
@@ -265,10 +268,9 @@ def _zero_stats():
 
 
 @functools.partial(jax.jit, static_argnames=(
-    "order", "n_z", "n_x", "periods", "solver_name", "where", "locate", "record"))
-def _run(points, keys, eps_z, eps_x, theta_z, theta_x, D, tol_z, tol_x, *, order, n_z,
-         n_x, periods, solver_name, where, locate, record):
-    D_bulk = D if where == "everywhere" else jnp.zeros_like(D)
+    "order", "n_z", "n_x", "periods", "solver_name", "locate", "record"))
+def _run(points, keys, eps_z, eps_x, theta_z, theta_x, D, D_bulk, tol_z, tol_x, *, order,
+         n_z, n_x, periods, solver_name, locate, record):
     specs = {"z": (eps_z, theta_z, n_z, tol_z), "x": (eps_x, theta_x, n_x, tol_x)}
     axes = ("z", "x") if order == "zx" else ("x", "z")
 
@@ -292,8 +294,8 @@ def _run(points, keys, eps_z, eps_x, theta_z, theta_x, D, tol_z, tol_x, *, order
     return jax.vmap(one)(points, keys)
 
 
-@functools.partial(jax.jit, static_argnames=("n", "solver_name", "do_reflect"))
-def _run_pure(points, keys, t, D, tol, *, n, solver_name, do_reflect):
+@functools.partial(jax.jit, static_argnames=("n", "solver_name"))
+def _run_pure(points, keys, t, D, tol, do_reflect, *, n, solver_name):
     def one(p, key):
         return _rotation(p, _zero_stats(), key, axis="z", eps=0.5, theta=t, n=n, tol=tol,
                          D_layer=D, D_bulk=D, solver_name=solver_name, advect=False,
@@ -368,9 +370,10 @@ def _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate
     f64 = functools.partial(jnp.asarray, dtype=jnp.float64)
     q, (nc, nr, no, nl) = _run(
         f64(flat), keys, f64(protocol.eps_z), f64(protocol.eps_x), f64(protocol.theta_z),
-        f64(protocol.theta_x), f64(D), f64(_tol(protocol.theta_z, n_z, tol)),
-        f64(_tol(protocol.theta_x, n_x, tol)), order=protocol.order, n_z=n_z, n_x=n_x,
-        periods=int(periods), solver_name=solver, where=where, locate=bool(locate),
+        f64(protocol.theta_x), f64(D), f64(D if where == "everywhere" else 0.0),
+        f64(_tol(protocol.theta_z, n_z, tol)), f64(_tol(protocol.theta_x, n_x, tol)),
+        order=protocol.order, n_z=n_z, n_x=n_x, periods=int(periods), solver_name=solver,
+        locate=bool(locate),
         record=record)
     steps = int(periods) * (n_z + n_x)
     q = np.asarray(q)
@@ -386,7 +389,7 @@ def _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate
 
 
 def period_map(points, protocol: Protocol, periods: int = 1, *, D, where: str = "layer",
-               key=0, solver: str = "euler", dt: float = 0.01, tol: float | None = None,
+               key=0, solver: str = "heun", dt: float = 0.01, tol: float | None = None,
                locate: bool = True) -> DiffusionResult:
     """`periods` periods of the blinking protocol with Brownian motion of coefficient `D`.
 
@@ -400,7 +403,8 @@ def period_map(points, protocol: Protocol, periods: int = 1, *, D, where: str = 
       only) or `"everywhere"`.
     - `key`: a seed (int) or a jax PRNG key; tracer `i` of the flattened points uses
       `fold_in(key, i)`, rotation `m` of it `fold_in(fold_in(key, i), m)`.
-    - `solver`: one of `SOLVERS` (default `"euler"`, Euler–Maruyama).
+    - `solver`: one of `SOLVERS` (default `"heun"`: strong order 1 for the additive noise, and
+      second order for the drift, which matters at small `D`).
     - `dt`: step size (radians of rotation); each rotation takes `ceil(theta/dt)` equal steps.
     - `tol`: tolerance of the Brownian tree (default: the step); smaller values give the
       same path resolved more finely.
@@ -415,7 +419,7 @@ def period_map(points, protocol: Protocol, periods: int = 1, *, D, where: str = 
 
 
 def trajectory(points, protocol: Protocol, periods: int, *, D, where: str = "layer", key=0,
-               solver: str = "euler", dt: float = 0.01, tol: float | None = None,
+               solver: str = "heun", dt: float = 0.01, tol: float | None = None,
                locate: bool = True) -> DiffusionResult:
     """`period_map` keeping the points after every period: `points` of the result has shape
     `(periods + 1, ..., 3)` (index 0: the input). Same arguments as `period_map`; the
@@ -424,7 +428,7 @@ def trajectory(points, protocol: Protocol, periods: int, *, D, where: str = "lay
                       record=True)
 
 
-def diffuse(points, time: float, *, D, key=0, solver: str = "euler", dt: float = 0.01,
+def diffuse(points, time: float, *, D, key=0, solver: str = "heun", dt: float = 0.01,
             tol: float | None = None, reflect_walls: bool = True) -> DiffusionResult:
     """Pure diffusion (no rotation, no flow) for the time `time`, reflected at the wall and at
     the free surface.
@@ -446,9 +450,10 @@ def diffuse(points, time: float, *, D, key=0, solver: str = "euler", dt: float =
         z = np.zeros(lead, np.int64)
         return DiffusionResult(pts.copy(), z, z, z, np.zeros(lead), 0)
     keys = _tracer_keys(_key(key), flat.shape[0])
-    q, (nc, nr, no, _) = _run_pure(jnp.asarray(flat), keys, jnp.float64(time), jnp.float64(D),
-                                   jnp.float64(_tol(time, n, tol)), n=n, solver_name=solver,
-                                   do_reflect=bool(reflect_walls))
+    q, (nc, nr, no, _) = _run_pure(
+        jnp.asarray(flat), keys, jnp.float64(time), jnp.float64(D),
+        jnp.float64(_tol(time, n, tol)), jnp.asarray(bool(reflect_walls)), n=n,
+        solver_name=solver)
     return DiffusionResult(np.asarray(q).reshape(lead + (3,)), np.asarray(nc).reshape(lead),
                            np.asarray(nr).reshape(lead), np.asarray(no).reshape(lead),
                            np.zeros(lead), n)
@@ -495,7 +500,7 @@ def intensity_from_trajectory(traj, gray, protocol: Protocol, *, K: int = 6, N: 
 
 
 def intensity_curve(protocol: Protocol, periods: int, *, D, where: str = "layer", key=0,
-                    solver: str = "euler", dt: float = 0.01, K: int = 6, N: int = 14,
+                    solver: str = "heun", dt: float = 0.01, K: int = 6, N: int = 14,
                     M: int = 3, Mr: int = 3, bootstrap: int = 0) -> DiffusionCurve:
     """`I(n)`, `n = 0..periods`, with diffusion, on the volume measure, and its tau-bias fit.
 
