@@ -1,0 +1,680 @@
+"""Periodic orbits of the period map on an invariant shell, found by a targeted method.
+
+In the symmetric case (`eps_z == eps_x == eps`) the period map `P` (exact closed form,
+`tumbler_ode.core.exact`) maps each shell `Rbar` onto itself. This module finds the
+period-`k` orbits of `P` restricted to a shell for `k = 1 .. max_period`:
+
+- **Targeted search: Schmelcher-Diakonos stabilisation transforms, in the Davidchack-Lai
+  form.** For each of the eight 2x2 orthogonal matrices `C` with entries `0, +-1`, the
+  iteration `q <- q + (beta |g| C^T - G)^(-1) g`, with `g = P^k(q) - q` and `G = DP^k - I`
+  both in the tangent plane of the shell, has every period-`k` point whose local stability
+  matches `C` as an attracting fixed point, hyperbolic and elliptic alike (Schmelcher &
+  Diakonos, PRL 78, 4733 (1997); Davidchack & Lai, PRE 60, 6172 (1999)); far from a
+  solution it is a damped SD step, close to one it is Newton's method. Every candidate is
+  polished by Newton's method and kept only if `|P^k(q) - q| <= tol` (default `1e-12`).
+- **Chart-free Newton on the shell.** The unknown is the point `q` in R^3 and the equations
+  are `P^k(q) - q = 0` together with the shell constraint `shell_label(q) = Rbar`
+  (`tumbler_ode.core.shells.shell_label`); the 4x3 system is consistent at a solution and
+  solved by least squares (Gauss-Newton, quadratic convergence at a non-degenerate orbit).
+  No chart is needed, so orbits with points in the layer cap are found as well as those in
+  the bulk zone (the bowl chart `(x, z)` of `dynamics.periodic_points` sees only the bulk
+  zone).
+- **The tangent-space Jacobian.** `M = E(q)^T DP^k(q) E(q)` with `E` an orthonormal basis of
+  the shell's tangent plane at `q` (`tangent_frame`). At a periodic point `DP^k` maps the
+  tangent plane into itself, so `M` is the 2x2 Jacobian of the map on the shell in any
+  orthonormal chart; `trace(M)` classifies the orbit (elliptic `|tr| < 2`, hyperbolic
+  `tr > 2`, reflection-hyperbolic `tr < -2`) and `det(M) = 1` (the map preserves an area
+  with a smooth density on each region) is reported as a check.
+- **Deduplicated orbits.** Each orbit is reported once (by its point with the smallest
+  longitude), with all its `k` points, its minimal period, residual, trace, determinant,
+  stability and rotation number.
+
+**Reversing symmetry (checked, `reversor`).** Each rotation is reversed by the half turn
+`C2: (x, y, z) -> (-x, y, -z)` (it reverses both the z- and the x-rotation and commutes
+with the shells), so the symmetrised map `Z_{tz/2} X Z_{tz/2}` is reversed by `C2` and the
+period map `P = X Z` is reversed by the involution `R = Z_{tz/2}^(-1) C2 Z_{tz/2}`:
+`R P R = P^(-1)` (tested to round-off). `R` preserves the orientation of the shell, so its
+fixed set on a shell is two points, not a curve: there are no symmetry *lines* to search
+on, which is why the targeted method here is Schmelcher-Diakonos. `R` maps orbits to
+orbits (`R` of an orbit of `P` is an orbit of `P` traversed backwards), which the tests use.
+
+**Not differentiable places.** The map is only piecewise smooth: its Jacobian jumps where
+an orbit point lies on the layer/bulk boundary of the shell (the rim `y = y_c`) before
+either rotation. `PeriodicOrbit.margin` is the smallest distance `|y - y_c|` of the orbit's
+points before each rotation; a small margin means that the trace is one-sided.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tumbler_ode.core import exact, model, shells
+from tumbler_ode.core.protocol import Protocol
+
+__all__ = [
+    "PeriodicOrbit",
+    "SD_MATRICES",
+    "classify_trace",
+    "tangent_frame",
+    "tangent_jacobian",
+    "inverse_period_map",
+    "reversor",
+    "shell_newton",
+    "orbit_report",
+    "periodic_orbits",
+    "winding_number",
+    "ShellFTLE",
+    "shell_ftle",
+    "island_area",
+]
+
+#: The eight 2x2 orthogonal matrices with entries 0 and +-1 (Schmelcher-Diakonos).
+SD_MATRICES = np.array([
+    [[1, 0], [0, 1]], [[-1, 0], [0, 1]], [[1, 0], [0, -1]], [[-1, 0], [0, -1]],
+    [[0, 1], [1, 0]], [[0, -1], [1, 0]], [[0, 1], [-1, 0]], [[0, -1], [-1, 0]],
+], dtype=np.float64)
+
+#: Trace tolerance of the parabolic class (`|tr| - 2` within it).
+PARABOLIC_TOL = 1e-6
+
+
+# --------------------------------------------------------------------------------------
+# Checks
+# --------------------------------------------------------------------------------------
+
+
+def _check_symmetric(rbar, protocol, name: str = "rbar"):
+    """A symmetric scalar `Protocol` and a shell `rbar` in `(eps, 1)`; returns `eps`."""
+    exact.check_protocol(None, protocol)
+    protocol.check_scalar()
+    eps = float(protocol.eps)  # ValueError for unequal depths
+    model.check_scalar(rbar, name)
+    shells.check_rbar(float(rbar), eps, name)
+    return eps
+
+
+def _check_int(v, name: str, lo: int = 1) -> int:
+    if isinstance(v, bool | np.bool_) or not isinstance(v, int | np.integer) or v < lo:
+        raise ValueError(f"{name} must be a whole number >= {lo}, got {v!r}")
+    return int(v)
+
+
+def _check_pos(v, name: str) -> float:
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a positive number, got {v!r}") from None
+    if not (math.isfinite(f) and f > 0):
+        raise ValueError(f"{name} must be a positive number, got {v!r}")
+    return f
+
+
+def _check_point(q, name: str = "q0") -> np.ndarray:
+    a = np.asarray(q, dtype=np.float64)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be one finite point (x, y, z) of shape (3,), got shape "
+                         f"{a.shape}")
+    model.check_points(a)
+    return a
+
+
+# --------------------------------------------------------------------------------------
+# Geometry of a shell: label, normal, tangent frame, projection
+# --------------------------------------------------------------------------------------
+
+
+def _label(q, eps):
+    return shells.shell_label(q, eps)
+
+
+def _normal(q, eps):
+    g = jax.grad(_label)(q, eps)
+    return g / jnp.linalg.norm(g)
+
+
+def tangent_frame(q, eps):
+    """Orthonormal basis `(3, 2)` of the tangent plane of the shell through the point `q`.
+
+    `e1` is the projection of `e_x` on the tangent plane (of `e_z` where the normal is
+    within 37 deg of `+-e_x`, which happens only on the layer cap near its rim), `e2 = n x
+    e1` with `n` the unit normal (gradient of `shells.shell_label`). Traceable (JAX).
+    """
+    n = _normal(q, eps)
+    a = jnp.where(jnp.abs(n[0]) < 0.8, jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 0.0, 1.0]))
+    e1 = a - n * jnp.dot(n, a)
+    e1 = e1 / jnp.linalg.norm(e1)
+    e2 = jnp.cross(n, e1)
+    return jnp.stack((e1, e2), axis=1)
+
+
+def _project(q, rbar, eps, steps: int = 2):
+    """Newton steps along the normal onto the shell `shell_label = rbar`."""
+    for _ in range(steps):
+        g = jax.grad(_label)(q, eps)
+        q = q - (_label(q, eps) - rbar) * g / jnp.dot(g, g)
+    return q
+
+
+def _pmap(q, protocol, k: int):
+    return exact.period_map_unchecked(q, protocol, k)
+
+
+def _inverse_unchecked(q, protocol: Protocol, k):
+    """`k` periods of the inverse map (each rotation by minus its angle, reverse order)."""
+    def one(_, c):
+        x, y, z = c
+        if protocol.order == "zx":
+            z, y = exact.rotate_plane(z, y, x, protocol.eps_x, -protocol.theta_x)
+            x, y = exact.rotate_plane(x, y, z, protocol.eps_z, -protocol.theta_z)
+        else:
+            x, y = exact.rotate_plane(x, y, z, protocol.eps_z, -protocol.theta_z)
+            z, y = exact.rotate_plane(z, y, x, protocol.eps_x, -protocol.theta_x)
+        return x, y, z
+
+    x, y, z = jax.lax.fori_loop(0, k, one, (q[..., 0], q[..., 1], q[..., 2]))
+    return jnp.stack((x, y, z), axis=-1)
+
+
+_inverse_jit = jax.jit(_inverse_unchecked, static_argnums=2)
+
+
+def inverse_period_map(points, protocol: Protocol, periods: int = 1) -> np.ndarray:
+    """`periods` periods of the inverse of the period map (each rotation undone: the
+    rotation about the second axis by minus its angle, then about the first).
+
+    The exact map is a phase shift along closed orbits, so its inverse is the shift by
+    minus the angle (`exact.rotate_plane` takes any real angle).
+
+    **Arguments:** `points` `(..., 3)`; `protocol`; `periods` (whole number `>= 0`).
+
+    **Returns:** NumPy array of the same shape.
+    """
+    exact.check_protocol(points, protocol, periods)
+    return np.asarray(_inverse_jit(jnp.asarray(points, jnp.float64),
+                                   exact._f64_protocol(protocol), int(periods)))
+
+
+def _c2(q):
+    return q * jnp.array([-1.0, 1.0, -1.0])
+
+
+def _reversor_unchecked(q, protocol: Protocol):
+    h = 0.5 * (protocol.theta_z if protocol.order == "zx" else protocol.theta_x)
+    first = "z" if protocol.order == "zx" else "x"
+    e = protocol.eps_z if first == "z" else protocol.eps_x
+    p = exact.rotate_unchecked(q, first, e, h)
+    return exact.rotate_unchecked(_c2(p), first, e, -h)
+
+
+def reversor(points, protocol: Protocol) -> np.ndarray:
+    """The reversing involution `R = Z_{tz/2}^(-1) C2 Z_{tz/2}` of the period map
+    (`C2`: the half turn `(x, y, z) -> (-x, y, -z)`; for `order="xz"` the same with the
+    x-rotation): `R(R(p)) = p` and `R(P(R(p))) = P^(-1)(p)`.
+
+    **Returns:** NumPy array of the shape of `points`.
+    """
+    exact.check_protocol(points, protocol)
+    return np.asarray(jax.jit(_reversor_unchecked)(jnp.asarray(points, jnp.float64),
+                                                    exact._f64_protocol(protocol)))
+
+
+# --------------------------------------------------------------------------------------
+# Newton on the shell and the tangent-space Jacobian
+# --------------------------------------------------------------------------------------
+
+
+def _tangent_jac(q, protocol, k: int):
+    """`(M, J)`: the 2x2 tangent-space Jacobian `E(P^k q)^T DP^k(q) E(q)` and `DP^k`."""
+    eps = protocol.eps_z
+    J = jax.jacfwd(lambda a: _pmap(a, protocol, k))(q)
+    E0 = tangent_frame(q, eps)
+    E1 = tangent_frame(_pmap(q, protocol, k), eps)
+    return E1.T @ J @ E0, J
+
+
+def tangent_jacobian(q, rbar, protocol: Protocol, period: int = 1) -> np.ndarray:
+    """The 2x2 tangent-space Jacobian `E(P^k q)^T DP^k(q) E(q)` of `period` periods at the
+    shell point `q` (orthonormal frames `tangent_frame`; at a periodic point its trace and
+    determinant are those of the map on the shell in any chart).
+
+    **Returns:** NumPy array `(2, 2)`.
+    """
+    _check_symmetric(rbar, protocol)
+    q = _check_point(q, "q")
+    k = _check_int(period, "period")
+    return np.asarray(_tangent_jit(jnp.asarray(q), exact._f64_protocol(protocol), k))
+
+
+def _newton_core(q, rbar, protocol, k: int, iters: int = 40):
+    """Gauss-Newton on `[P^k(q) - q; label(q) - rbar] = 0` (4 equations, 3 unknowns).
+
+    Steps longer than 0.05 are cut to 0.05 (the map is only piecewise smooth). Returns the
+    last iterate and the final step length."""
+    eps = protocol.eps_z
+
+    def body(c):
+        q, _, i = c
+        r = _pmap(q, protocol, k) - q
+        J = jax.jacfwd(lambda a: _pmap(a, protocol, k))(q)
+        g = jax.grad(_label)(q, eps)
+        A = jnp.concatenate([J - jnp.eye(3), g[None, :]], axis=0)
+        b = -jnp.concatenate([r, jnp.array([_label(q, eps) - rbar])])
+        dq = jnp.linalg.lstsq(A, b)[0]
+        n = jnp.linalg.norm(dq)
+        dq = jnp.where(n > 0.05, dq * (0.05 / jnp.where(n > 0, n, 1.0)), dq)
+        q = q + dq
+        return q, n, i + 1
+
+    def cond(c):
+        _, n, i = c
+        return (i < iters) & (n > 1e-15) & jnp.isfinite(n)
+
+    q, n, _ = jax.lax.while_loop(cond, body, (q, jnp.float64(1.0), 0))
+    return q, n
+
+
+@jax.jit
+def _newton_batch_jit(q, rbar, protocol, k):
+    return jax.vmap(lambda a: _newton_core(a, rbar, protocol, k))(q)
+
+
+def _pad(q):
+    """Pad a batch `(n, 3)` to the next power of two >= 8 (one compilation per size)."""
+    q = np.asarray(q, dtype=np.float64)
+    n = len(q)
+    m = max(8, 1 << max(n - 1, 0).bit_length())
+    fill = np.broadcast_to(np.array([0.0, -0.5, 0.0]), (m - n, 3))
+    return np.concatenate([q, fill]), n
+
+
+def _newton_batch(q, rbar, protocol, k):
+    qp, n = _pad(q)
+    a, b = _newton_batch_jit(jnp.asarray(qp), rbar, protocol, k)
+    return np.asarray(a)[:n], np.asarray(b)[:n]
+
+
+def shell_newton(q0, rbar, protocol: Protocol, period: int = 1):
+    """Newton's method for a period-`period` point of the map on shell `rbar`, from `q0`.
+
+    Chart-free: solves `P^k(q) = q` with the constraint `shell_label(q) = rbar` by
+    Gauss-Newton in R^3 (module docstring), so `q0` may be off the shell and the solution
+    may lie in the layer cap.
+
+    **Arguments:** `q0` `(3,)` or `(n, 3)` (seeds); `rbar` in `(eps, 1)`; a symmetric
+    `protocol`; `period` `>= 1`.
+
+    **Returns:** `(q, residual)`: NumPy arrays `(..., 3)` and `(...)`, the residual being
+    `|P^k(q) - q|` (NaN where Newton left the tumbler).
+    """
+    _check_symmetric(rbar, protocol)
+    k = _check_int(period, "period")
+    a = np.asarray(q0, dtype=np.float64)
+    if a.shape[-1:] != (3,) or a.ndim > 2:
+        raise ValueError(f"q0 must have shape (3,) or (n, 3), got {a.shape}")
+    p = exact._f64_protocol(protocol)
+    q, _ = _newton_batch(np.atleast_2d(a), jnp.float64(rbar), p, k)
+    res = _residual(q, p, k)
+    return (q[0], res[0]) if a.ndim == 1 else (q, res)
+
+
+_pmap_jit = jax.jit(_pmap)
+
+
+def _residual(q, protocol, k):
+    q = np.asarray(q)
+    ok = np.all(np.isfinite(q), axis=-1)
+    ok &= (np.sum(q * q, axis=-1) <= 1.0 + 1e-9) & (q[..., 1] <= 1e-9)
+    qq = np.where(ok[..., None], q, np.array([0.0, -0.5, 0.0]))
+    flat, n = _pad(qq.reshape(-1, 3))
+    img = np.asarray(_pmap_jit(jnp.asarray(flat), protocol, k))[:n].reshape(qq.shape)
+    return np.where(ok, np.linalg.norm(img - qq, axis=-1), np.nan)
+
+
+def classify_trace(trace, tol: float = PARABOLIC_TOL):
+    """Stability class from the trace of a 2x2 area-preserving Jacobian: `"elliptic"`
+    (`|tr| < 2`), `"hyperbolic"` (`tr > 2`), `"reflection-hyperbolic"` (`tr < -2`) or
+    `"parabolic"` (`||tr| - 2| <= tol`). Works on scalars and arrays (NumPy strings)."""
+    t = np.asarray(trace, dtype=np.float64)
+    out = np.where(np.abs(np.abs(t) - 2.0) <= tol, "parabolic",
+                   np.where(np.abs(t) < 2.0, "elliptic",
+                            np.where(t > 2.0, "hyperbolic", "reflection-hyperbolic")))
+    return str(out) if out.ndim == 0 else out
+
+
+class PeriodicOrbit(NamedTuple):
+    """One periodic orbit of the map on a shell.
+
+    - `period`: minimal period `k`;
+    - `points`: `(k, 3)`, the orbit `q, P(q), ..., P^(k-1)(q)`;
+    - `residual`: `max_j |P^k(q_j) - q_j|` over the orbit's points;
+    - `trace`, `det`: of the 2x2 tangent-space Jacobian of `P^k` (at `points[0]`);
+    - `kind`: `classify_trace(trace)`;
+    - `rotation_number`: for an elliptic orbit `arccos(trace/2) / (2 pi)` in `(0, 1/2)`,
+      the rotation of its neighbourhood per `k` periods in turns (the linearised twist);
+      NaN otherwise;
+    - `in_layer`: `(k,)`, which points lie in the layer cap (`y > y_c`);
+    - `margin`: smallest `|y - y_c|` of the orbit's points before each rotation (distance to
+      the region boundary, where the map is not differentiable);
+    - `rbar`: the shell.
+    """
+
+    period: int
+    points: np.ndarray
+    residual: float
+    trace: float
+    det: float
+    kind: str
+    rotation_number: float
+    in_layer: np.ndarray
+    margin: float
+    rbar: float
+
+
+@jax.jit
+def _tangent_jit(q, protocol, k):
+    return _tangent_jac(q, protocol, k)[0]
+
+
+@jax.jit
+def _first_rotation_jit(q, protocol):
+    axis, e, th = protocol.steps()[0]
+    return exact.rotate_unchecked(q, axis, e, th)
+
+
+def _orbit_points(q, protocol, k: int) -> np.ndarray:
+    pts = [np.asarray(q, dtype=np.float64)]
+    for _ in range(k - 1):
+        pts.append(np.asarray(_pmap_jit(jnp.asarray(pts[-1]), protocol, 1)))
+    return np.stack(pts)
+
+
+def orbit_report(q, rbar, protocol: Protocol, period: int, polish: bool = True
+                 ) -> PeriodicOrbit:
+    """The `PeriodicOrbit` of a period-`period` point `q` of shell `rbar` (no search:
+    `q` should come from `shell_newton`). The minimal period is found (the smallest `d`
+    dividing `period` with `|P^d(q) - q| <= 1e-9`); with `polish`, every point of the orbit
+    is refined by `shell_newton` (so that the residual is small at each of them, not only
+    at `q`).
+
+    **Returns:** a `PeriodicOrbit`.
+    """
+    eps = _check_symmetric(rbar, protocol)
+    k = _check_int(period, "period")
+    q = _check_point(q, "q")
+    p = exact._f64_protocol(protocol)
+    for d in range(1, k + 1):
+        if k % d == 0 and _residual(q, p, d) <= 1e-9:
+            k = d
+            break
+    orbit = _orbit_points(q, p, k)
+    if polish:
+        pol, _ = _newton_batch(orbit, jnp.float64(rbar), p, k)
+        better = np.all(np.isfinite(pol), axis=1) & (
+            _residual(pol, p, k) <= _residual(orbit, p, k))
+        orbit = np.where(better[:, None], pol, orbit)
+    M = np.asarray(_tangent_jit(jnp.asarray(orbit[0]), p, k))
+    ymid = np.asarray(_first_rotation_jit(jnp.asarray(_pad(orbit)[0]), p))[:k, 1]
+    yc = float(shells.y_c(rbar, eps))
+    res = float(np.max(_residual(orbit, p, k)))
+    tr, det = float(np.trace(M)), float(np.linalg.det(M))
+    kind = classify_trace(tr)
+    rot = math.acos(tr / 2.0) / (2 * math.pi) if kind == "elliptic" else math.nan
+    margin = float(min(np.min(np.abs(orbit[:, 1] - yc)), np.min(np.abs(ymid - yc))))
+    return PeriodicOrbit(k, orbit, res, tr, det, kind, rot, orbit[:, 1] > yc, margin,
+                         float(rbar))
+
+
+# --------------------------------------------------------------------------------------
+# Schmelcher-Diakonos / Davidchack-Lai search
+# --------------------------------------------------------------------------------------
+
+
+def _dl_core(q, C, beta, rbar, protocol, k: int, iters: int):
+    """Davidchack-Lai iteration with the stabilising matrix `C` (2x2) on the shell."""
+    eps = protocol.eps_z
+
+    def body(_, q):
+        f = _pmap(q, protocol, k)
+        J = jax.jacfwd(lambda a: _pmap(a, protocol, k))(q)
+        E = tangent_frame(q, eps)
+        g2 = E.T @ (f - q)
+        G2 = E.T @ (J - jnp.eye(3)) @ E
+        A = beta * jnp.linalg.norm(g2) * C.T - G2
+        d2 = jnp.linalg.solve(A, g2)
+        n = jnp.linalg.norm(d2)
+        d2 = jnp.where(n > 0.05, d2 * (0.05 / jnp.where(n > 0, n, 1.0)), d2)
+        qn = _project(q + E @ d2, rbar, eps)
+        ok = jnp.all(jnp.isfinite(qn)) & (jnp.dot(qn, qn) < 1.0) & (qn[1] < 0.0)
+        return jnp.where(ok, qn, q)
+
+    return jax.lax.fori_loop(0, iters, body, q)
+
+
+@functools.partial(jax.jit, static_argnums=(6,))
+def _dl_batch(q, C, beta, rbar, protocol, k, iters):
+    f = jax.vmap(lambda a, c: _dl_core(a, c, beta, rbar, protocol, k, iters))
+    return f(q, C)
+
+
+def _seeds(rbar, eps, n: int, seed: int = 0) -> np.ndarray:
+    """`n` seeds on the shell: about 80% spread evenly over the bulk zone (Fibonacci) and
+    the rest on the layer cap, in proportion to area."""
+    n_cap = max(1, n // 5)
+    bulk = shells.spread_points(rbar, eps, n - n_cap)
+    hm = float(shells.h_max(rbar, eps))
+    k = np.arange(n_cap) + 0.5
+    h = hm * np.sqrt(k / n_cap) * 0.98
+    phi = k * np.pi * (3.0 - np.sqrt(5.0))
+    x, z = h * np.sin(phi), h * np.cos(phi)
+    y = np.asarray(shells.cap_height(h, rbar, eps))
+    return np.concatenate([bulk, np.stack((x, y, z), axis=-1)])
+
+
+def _orbit_key(orbit: np.ndarray) -> int:
+    """Index of the representative point of an orbit: the smallest longitude."""
+    return int(np.argmin(np.arctan2(orbit[:, 0], orbit[:, 2])))
+
+
+def periodic_orbits(rbar, protocol: Protocol, max_period: int = 6, *, seeds: int = 64,
+                    betas=(1.0, 10.0), iterations: int = 60, tol: float = 1e-12,
+                    dedup: float = 1e-7, min_margin: float = 1e-9) -> list[PeriodicOrbit]:
+    """All periodic orbits of period `1 .. max_period` that the targeted search finds on
+    shell `rbar` (symmetric protocol), each once.
+
+    For each period `k`, `seeds` seed points (spread over the bulk zone and the layer cap)
+    times the eight `SD_MATRICES` times the `betas` are run through `iterations`
+    Davidchack-Lai steps (module docstring), then polished by `shell_newton`. A solution is
+    kept when its residual `|P^k(q) - q|` is `<= tol` at every point of the orbit, its
+    minimal period is `k` (lower periods are found at their own `k`), and it lies at least
+    `min_margin` from the region boundary (where the Jacobian is one-sided). Orbits are
+    deduplicated: a solution within `dedup` of a point of an orbit already kept is that orbit.
+
+    **Arguments:**
+
+    - `rbar`: shell label in `(eps, 1)`.
+    - `protocol`: a symmetric `Protocol` (`eps_z == eps_x`).
+    - `max_period`: the largest period searched, `>= 1`.
+    - `seeds`, `betas`, `iterations`: size of the search (cost ~ seeds x 8 x len(betas) x
+      iterations x k map Jacobians per period k).
+    - `tol`, `dedup`, `min_margin`: acceptance, identity and boundary thresholds.
+
+    **Returns:** list of `PeriodicOrbit`, sorted by period and then by longitude of the
+    representative point.
+    """
+    eps = _check_symmetric(rbar, protocol)
+    K = _check_int(max_period, "max_period")
+    n_seeds = _check_int(seeds, "seeds")
+    iters = _check_int(iterations, "iterations", 0)
+    tol = _check_pos(tol, "tol")
+    dedup = _check_pos(dedup, "dedup")
+    betas = tuple(_check_pos(b, "betas") for b in np.atleast_1d(betas))
+    p = exact._f64_protocol(protocol)
+    rb = jnp.float64(rbar)
+    q0 = _seeds(float(rbar), eps, n_seeds)
+    nC = len(SD_MATRICES)
+    Q = np.repeat(q0, nC, axis=0)
+    Cs = np.tile(SD_MATRICES, (len(q0), 1, 1))
+    found: list[PeriodicOrbit] = []
+    for k in range(1, K + 1):
+        cands = []
+        for b in betas:
+            q = np.asarray(_dl_batch(jnp.asarray(Q), jnp.asarray(Cs), jnp.float64(b), rb, p, k,
+                                     iters))
+            cands.append(q)
+        q = np.concatenate(cands)
+        q, _ = _newton_batch(q, rb, p, k)
+        res = _residual(q, p, k)
+        ok = np.isfinite(res) & (res <= tol)
+        lab = np.asarray(shells.shell_label(q[ok], eps)) if ok.any() else np.zeros(0)
+        for qi in q[ok][np.abs(lab - rbar) <= 1e-10]:
+            if any(np.min(np.linalg.norm(o.points - qi, axis=1)) <= dedup for o in found):
+                continue
+            o = orbit_report(qi, float(rbar), protocol, k)
+            if o.period != k or o.residual > tol or o.margin < min_margin:
+                continue
+            j = _orbit_key(o.points)
+            found.append(o._replace(points=np.roll(o.points, -j, axis=0),
+                                    in_layer=np.roll(o.in_layer, -j)) if j else o)
+    found.sort(key=lambda o: (o.period, float(np.arctan2(o.points[0, 0], o.points[0, 2]))))
+    return found
+
+
+def winding_number(orbit, centre, rbar, protocol: Protocol) -> float:
+    """Rotation number `m/k` of a period-`k` orbit about a `centre` point of the shell
+    (e.g. an elliptic fixed point): the angles of `orbit[0], P(orbit[0]), ...,
+    P^k(orbit[0])` about `centre` in the tangent plane there, summed step by step (each
+    step's angle in `(-pi, pi]`), in turns per period.
+
+    **Arguments:** `orbit` `(k, 3)` (a `PeriodicOrbit.points`), `centre` `(3,)`, `rbar`,
+    a symmetric `protocol`.
+
+    **Returns:** a float (a multiple of `1/k` when the orbit circles `centre` with steps of
+    less than half a turn).
+    """
+    eps = _check_symmetric(rbar, protocol)
+    o = np.asarray(orbit, dtype=np.float64)
+    if o.ndim != 2 or o.shape[1] != 3:
+        raise ValueError(f"orbit must have shape (k, 3), got {o.shape}")
+    c = _check_point(centre, "centre")
+    k = len(o)
+    traj = np.asarray(exact.trajectory(o[0], protocol, k))
+    E = np.asarray(tangent_frame(jnp.asarray(c), eps))
+    v = (traj - c) @ E
+    ang = np.arctan2(v[:, 1], v[:, 0])
+    d = np.angle(np.exp(1j * np.diff(ang)))
+    return float(np.sum(d) / (2 * np.pi) / k)
+
+
+# --------------------------------------------------------------------------------------
+# FTLE on an equal-area grid and the area of the island around an orbit
+# --------------------------------------------------------------------------------------
+
+
+class ShellFTLE(NamedTuple):
+    """FTLE of the map on the bulk zone of a shell, on an equal-area `(phi, y)` grid.
+
+    - `ftle` `(n, n)`: rows are heights `y` (bottom first), columns longitudes `phi`;
+    - `phi` `(n,)`, `y` `(n,)`: the cell centres; `points` `(n, n, 3)`;
+    - `cell_area`: the area of every cell (`bulk_area / n^2`);
+    - `periods`, `rbar`.
+    """
+
+    ftle: np.ndarray
+    phi: np.ndarray
+    y: np.ndarray
+    points: np.ndarray
+    cell_area: float
+    periods: int
+    rbar: float
+
+
+@functools.partial(jax.jit, static_argnums=(2,))
+def _ftle_jit(q, protocol, periods):
+    eps = protocol.eps_z
+
+    def one(a):
+        J = jax.jacfwd(lambda b: exact.period_map_unchecked(b, protocol, periods))(a)
+        f = exact.period_map_unchecked(a, protocol, periods)
+        M = tangent_frame(f, eps).T @ J @ tangent_frame(a, eps)
+        return jnp.log(jnp.linalg.svd(M, compute_uv=False)[0]) / periods
+
+    return jax.lax.map(jax.vmap(one), q.reshape(-1, 64, 3)).ravel()
+
+
+def shell_ftle(rbar, protocol: Protocol, periods: int = 60, n: int = 64) -> ShellFTLE:
+    """The finite-time Lyapunov exponent `log(sigma_max(M_n)) / n` per period of the map
+    on the bulk zone of shell `rbar`, with `M_n` the 2x2 tangent-space Jacobian of
+    `P^periods` (orthonormal frames at both ends), on an `n x n` grid equal in area.
+
+    Regular orbits (KAM islands) have FTLE ~ `log(n)/n`, chaotic ones stay near the
+    Lyapunov exponent.
+
+    **Returns:** a `ShellFTLE` (NumPy).
+    """
+    eps = _check_symmetric(rbar, protocol)
+    periods = _check_int(periods, "periods")
+    n = _check_int(n, "n", 2)
+    if (n * n) % 64:
+        raise ValueError(f"n must make n^2 a multiple of 64 (n = 8, 16, 24, ...), got {n}")
+    yc = float(shells.y_c(rbar, eps))
+    i = (np.arange(n) + 0.5) / n
+    phi = -np.pi + 2 * np.pi * i
+    y = -rbar + (yc + rbar) * i
+    yy, pp = np.meshgrid(y, phi, indexing="ij")
+    pts = np.asarray(shells.shell_point(pp, yy, rbar))
+    f = np.asarray(_ftle_jit(jnp.asarray(pts.reshape(-1, 3)), exact._f64_protocol(protocol),
+                             periods)).reshape(n, n)
+    return ShellFTLE(f, phi, y, pts, float(shells.bulk_area(rbar, eps)) / (n * n), periods,
+                     float(rbar))
+
+
+def island_area(field: ShellFTLE, orbit: PeriodicOrbit, threshold: float | None = None
+                ) -> tuple[float, np.ndarray]:
+    """Area of the regular island around the points of an (elliptic) orbit, from an FTLE
+    field: the connected regions of cells with FTLE below `threshold` (longitude periodic)
+    that contain an orbit point's cell. Orbit points in the layer cap are not on the grid
+    and do not count.
+
+    **Arguments:** a `ShellFTLE` (`shell_ftle`) and a `PeriodicOrbit` of the same shell;
+    `threshold` (per period; default `2 log(periods) / periods`, twice the growth of a
+    regular orbit's tangent vector, linear in `n`).
+
+    **Returns:** `(area, mask)`: the island area (absolute, the same units as
+    `shells.bulk_area`) and the `(n, n)` boolean mask of its cells.
+    """
+    from scipy import ndimage
+
+    if not isinstance(field, ShellFTLE):
+        raise ValueError(f"field must be a ShellFTLE (from shell_ftle), got "
+                         f"{type(field).__name__}")
+    if threshold is None:
+        threshold = 2.0 * math.log(field.periods) / field.periods
+    threshold = _check_pos(threshold, "threshold")
+    reg = field.ftle < threshold
+    n = reg.shape[1]
+    # periodic in longitude: label a copy with the grid repeated once to the right
+    lab, _ = ndimage.label(np.concatenate([reg, reg], axis=1))
+    # merge labels that meet across the seam
+    a, b = lab[:, :n], lab[:, n:]
+    for u, v in {(int(x), int(y)) for x, y in zip(a[reg].ravel(), b[reg].ravel(),
+                                                      strict=True)}:
+        if u != v:
+            lab[lab == v] = u
+    lab = lab[:, :n]
+    mask = np.zeros_like(reg)
+    dy = field.y[1] - field.y[0]
+    dphi = field.phi[1] - field.phi[0]
+    for q, layer in zip(orbit.points, orbit.in_layer, strict=True):
+        if layer:
+            continue
+        j = int(np.clip(np.floor((np.arctan2(q[0], q[2]) + np.pi) / dphi), 0, n - 1))
+        i = int(np.clip(np.floor((q[1] - field.y[0] + 0.5 * dy) / dy), 0, n - 1))
+        if lab[i, j]:
+            mask |= lab == lab[i, j]
+    return float(mask.sum() * field.cell_area), mask
