@@ -197,7 +197,22 @@ def _unplane(u, y, w, axis):
     return jnp.stack((u, y, w) if axis == "z" else (w, y, u))
 
 
-def _terms(axis, eps, D_layer, D_bulk, advect, tree):
+class _Increment(diffrax.AbstractPath):
+    """The Brownian increment of one (sub)step, taken from the tree once and handed to the
+    solver (its `evaluate` returns it whatever the times): the tree is then evaluated once
+    per grid time (in one batched call) and once per located crossing, instead of at both
+    ends of every solver step. Used for the solvers that need no Lévy area."""
+
+    dW: jax.Array
+    t0: jax.Array
+    t1: jax.Array
+
+    def evaluate(self, t0, t1=None, left=True, use_levy=False):
+        del t0, t1, left, use_levy
+        return self.dW
+
+
+def _terms(axis, eps, D_layer, D_bulk, advect, control):
     def drift(t, p, layer):
         if not advect:
             return jnp.zeros_like(p)
@@ -208,7 +223,7 @@ def _terms(axis, eps, D_layer, D_bulk, advect, tree):
     def noise(t, p, layer):
         return jnp.sqrt(2.0 * jnp.where(layer, D_layer, D_bulk)) * jnp.eye(3, dtype=p.dtype)
 
-    return diffrax.MultiTerm(diffrax.ODETerm(drift), diffrax.ControlTerm(noise, tree))
+    return diffrax.MultiTerm(diffrax.ODETerm(drift), diffrax.ControlTerm(noise, control))
 
 
 def _brownian_tree(t1, tol, key, levy_area):
@@ -229,7 +244,23 @@ def _rotation(p, stats, key, *, axis, eps, theta, n, tol, D_layer, D_bulk, solve
     solver = cls()
     h = theta / n
     tree = _brownian_tree(theta, tol, key, levy)
-    terms = _terms(axis, eps, D_layer, D_bulk, advect, tree)
+    plain = levy is diffrax.BrownianIncrement
+    if plain:
+        # W on the step grid, in one batched evaluation of the tree
+        tk = jnp.minimum(jnp.arange(n + 1) * h, theta)
+        W = jax.vmap(tree.evaluate)(tk)
+        W = W.at[0].set(0.0)
+        tree_terms = None
+    else:
+        W = jnp.zeros((n + 1, 3))
+        tree_terms = _terms(axis, eps, D_layer, D_bulk, advect, tree)
+
+    def sub(t0, t1, q, layer, dW):
+        if plain:
+            terms = _terms(axis, eps, D_layer, D_bulk, advect, _Increment(dW, t0, t1))
+        else:
+            terms = tree_terms
+        return _solver_step(solver, terms, t0, t1, q, layer)
 
     def region(q):
         u, y, w = _plane(q, axis)
@@ -239,8 +270,9 @@ def _rotation(p, stats, key, *, axis, eps, theta, n, tol, D_layer, D_bulk, solve
         q, (nc, nr, no, nl) = carry
         t0 = k * h
         t1 = jnp.where(k == n - 1, theta, t0 + h)
+        W0, W1 = W[k], W[k + 1]
         layer0, g0 = region(q)
-        q1 = _solver_step(solver, terms, t0, t1, q, layer0)
+        q1 = sub(t0, t1, q, layer0, W1 - W0)
         crossed = jnp.zeros((), bool)
         if locate and advect:
             layer1, g1 = region(q1)
@@ -248,8 +280,9 @@ def _rotation(p, stats, key, *, axis, eps, theta, n, tol, D_layer, D_bulk, solve
             den = jnp.where(crossed, g0 - g1, 1.0)
             alpha = jnp.clip(jnp.where(crossed, g0 / den, 1.0), 0.0, 1.0)
             tc = t0 + alpha * (t1 - t0)
-            qa = _solver_step(solver, terms, t0, tc, q, layer0)
-            qb = _solver_step(solver, terms, tc, t1, qa, ~layer0)
+            Wc = tree.evaluate(tc) if plain else W0
+            qa = sub(t0, tc, q, layer0, Wc - W0)
+            qb = sub(tc, t1, qa, ~layer0, W1 - Wc)
             q1 = jnp.where(crossed, qb, q1)
         # do_reflect: True, or a traced boolean (free diffusion for the convergence study)
         qr, refl = reflect(q1)
