@@ -1,0 +1,126 @@
+"""Benchmark: cost per tracer-period of the diffusion SDE against the exact map, measured in
+the same run, and the wall time of the paper-size case (19,600 tracers, 100 periods).
+
+Measures, after compilation (a first call with the same shapes), on the same points:
+
+- `exact.period_map` (the deterministic closed form, the baseline) and
+  `effects.diffusion.period_map` (D = 1e-3 in the layer; solvers heun (default) and euler;
+  step 0.01; crossings located) for the cases Fig. 2(b) (45, 65 deg) and Fig. 4(a)
+  (180, 180 deg), eps = 0.15;
+- per tracer-period: seconds, SDE steps, and the ratio SDE / exact (the ratio holds under
+  the machine's load, recorded before and after with `os.getloadavg()`);
+- the paper-size case, 19,600 tracers x 100 periods with the default solver: measured in
+  full when the measured fraction predicts less than 10 min, otherwise extrapolated from
+  the measured fraction (19,600 tracers x `--fraction-periods` periods; the cost is linear
+  in the period count, each period being the same fixed number of steps) and marked so.
+
+Usage: `python validation/bench_diffusion.py [--points 2000] [--periods 2]
+[--fraction-periods 2] [--json validation/results/bench_diffusion.json]`
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+import tumbler_ode
+from tumbler_ode import Protocol, exact
+from tumbler_ode.core.model import random_points
+from tumbler_ode.effects import diffusion
+
+CASES = {"Fig. 2(b)": (45.0, 65.0), "Fig. 4(a)": (180.0, 180.0)}
+EPS, D, DT = 0.15, 1e-3, 0.01
+PAPER_TRACERS, PAPER_PERIODS = 19600, 100
+LIMIT_S = 600.0
+
+
+def _time(f, repeats=1):
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        f()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def measure(pts, proto, periods, solver):
+    ex = lambda: np.asarray(exact.period_map(pts, proto, periods))  # noqa: E731
+    sde = lambda: diffusion.period_map(pts, proto, periods, D=D, key=1, solver=solver,  # noqa: E731
+                                       dt=DT)
+    ex()
+    r = sde()
+    t_ex = _time(ex, 5)
+    t_sde = _time(sde, 1)
+    tp = len(pts) * periods
+    return dict(solver=solver, tracers=len(pts), periods=periods, exact_s=t_ex, sde_s=t_sde,
+                exact_us_per_tracer_period=1e6 * t_ex / tp,
+                sde_us_per_tracer_period=1e6 * t_sde / tp,
+                steps_per_period=r.steps // periods,
+                sde_us_per_tracer_step=1e6 * t_sde / (tp * r.steps / periods),
+                ratio=t_sde / t_ex, outside=int(r.outside.sum()))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--points", type=int, default=2000)
+    ap.add_argument("--periods", type=int, default=2)
+    ap.add_argument("--fraction-periods", type=int, default=2)
+    ap.add_argument("--json", default=str(Path(__file__).parent / "results" /
+                                          "bench_diffusion.json"))
+    a = ap.parse_args(argv)
+    load0 = os.getloadavg()
+    pts = random_points(a.points, 1)
+    rows = []
+    for name, (tz, tx) in CASES.items():
+        proto = Protocol.symmetric_deg(EPS, tz, tx)
+        for solver in ("heun", "euler"):
+            r = measure(pts, proto, a.periods, solver)
+            r["case"] = name
+            rows.append(r)
+            print(f"{name} {solver}: exact {r['exact_us_per_tracer_period']:.3g} us, SDE "
+                  f"{r['sde_us_per_tracer_period']:.3g} us per tracer-period "
+                  f"({r['steps_per_period']} steps; {r['sde_us_per_tracer_step']:.3g} us per "
+                  f"tracer-step), ratio {r['ratio']:.3g}", flush=True)
+    # the paper-size case: 19,600 tracers, 100 periods, default solver, Fig. 2(b)
+    proto = Protocol.symmetric_deg(EPS, *CASES["Fig. 2(b)"])
+    big = random_points(PAPER_TRACERS, 2)
+    frac = lambda: diffusion.period_map(big, proto, a.fraction_periods, D=D, key=1,  # noqa: E731
+                                        dt=DT)
+    frac()                                       # compilation (the period count is static)
+    t_frac = _time(frac)
+    predicted = t_frac * PAPER_PERIODS / a.fraction_periods
+    if predicted < LIMIT_S:
+        t_full = _time(lambda: diffusion.period_map(big, proto, PAPER_PERIODS, D=D, key=1,
+                                                    dt=DT))
+        paper = dict(measured=True, wall_s=t_full)
+    else:
+        paper = dict(measured=False, wall_s=predicted,
+                     note=f"extrapolated from {PAPER_TRACERS} tracers x {a.fraction_periods} "
+                          f"periods measured in {t_frac:.1f} s after compilation (x "
+                          f"{PAPER_PERIODS}/{a.fraction_periods})")
+    paper.update(tracers=PAPER_TRACERS, periods=PAPER_PERIODS, case="Fig. 2(b)",
+                 solver="heun", dt=DT, D=D, fraction_s=t_frac,
+                 fraction_periods=a.fraction_periods)
+    print(f"paper size ({PAPER_TRACERS} tracers x {PAPER_PERIODS} periods, Fig. 2(b), heun, "
+          f"dt {DT}): {paper['wall_s']:.0f} s "
+          + ("(measured)" if paper["measured"] else f"({paper['note']})"), flush=True)
+    out = dict(rows=rows, paper_size=paper, load_before=load0, load_after=os.getloadavg(),
+               cpu_count=os.cpu_count(), machine=platform.machine(),
+               versions=dict(tumbler_ode=tumbler_ode.__version__, jax=jax.__version__),
+               settings=dict(eps=EPS, D=D, dt=DT, where="layer", points=a.points,
+                             periods=a.periods))
+    Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.json).write_text(json.dumps(out, indent=1) + "\n")
+    print("load (1, 5, 15 min) before", load0, "after", out["load_after"])
+    return out
+
+
+if __name__ == "__main__":
+    main()
