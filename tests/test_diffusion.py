@@ -133,6 +133,8 @@ def test_bad_points_and_periods_are_refused():
         diffusion.period_map(np.array([[0.0, 0.1, 0.0]]), PROTO, 1, D=0.1)
     with pytest.raises(ValueError, match="time"):
         diffusion.diffuse(PTS[:2], -1.0, D=0.1)
+    with pytest.raises(ValueError, match="first_period"):
+        diffusion.period_map(PTS[:2], PROTO, 1, D=0.1, first_period=-1)
 
 
 # --------------------------------------------------------------------------------------
@@ -170,3 +172,13 @@ def test_spy_deterministic_paths_build_no_sde_machinery(monkeypatch, tmp_path):
     tree = diffusion._brownian_tree(1.0, 0.1, diffusion._key(0), diffrax.BrownianIncrement)
     diffusion._terms("z", 0.15, 0.1, 0.0, True, tree)
     assert built == ["VirtualBrownianTree", "ControlTerm"]
+
+
+@pytest.mark.slow
+def test_streamed_period_by_period_draws_the_same_paths():
+    # first_period offsets the rotation index of the Brownian paths: two calls of one
+    # period give exactly the numbers of one call of two periods (a second compilation)
+    a = _run(0.02).points
+    q = diffusion.period_map(PTS, PROTO, 1, D=0.02, key=7, dt=DT).points
+    b = diffusion.period_map(q, PROTO, 1, D=0.02, key=7, dt=DT, first_period=1).points
+    np.testing.assert_array_equal(a, b)

@@ -302,8 +302,8 @@ def _zero_stats():
 
 @functools.partial(jax.jit, static_argnames=(
     "order", "n_z", "n_x", "periods", "solver_name", "locate", "record"))
-def _run(points, keys, eps_z, eps_x, theta_z, theta_x, D, D_bulk, tol_z, tol_x, *, order,
-         n_z, n_x, periods, solver_name, locate, record):
+def _run(points, keys, eps_z, eps_x, theta_z, theta_x, D, D_bulk, tol_z, tol_x, first, *,
+         order, n_z, n_x, periods, solver_name, locate, record):
     specs = {"z": (eps_z, theta_z, n_z, tol_z), "x": (eps_x, theta_x, n_x, tol_x)}
     axes = ("z", "x") if order == "zx" else ("x", "z")
 
@@ -314,7 +314,7 @@ def _run(points, keys, eps_z, eps_x, theta_z, theta_x, D, D_bulk, tol_z, tol_x, 
                 eps, theta, n, tol = specs[axis]
                 if n == 0:
                     continue
-                rkey = jax.random.fold_in(key, 2 * k + j)
+                rkey = jax.random.fold_in(key, 2 * (first + k) + j)
                 q, stats = _rotation(q, stats, rkey, axis=axis, eps=eps, theta=theta, n=n,
                                      tol=tol, D_layer=D, D_bulk=D_bulk,
                                      solver_name=solver_name, advect=True, locate=locate,
@@ -390,8 +390,10 @@ def _tol(theta, n, tol):
     return h if tol is None else float(tol)
 
 
-def _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate, record):
+def _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate, record,
+               first_period=0):
     exact.check_protocol(points, protocol, periods)
+    first_period = model.check_int(first_period, "first_period", 0)
     D, dt, tol = _check_options(D, where, solver, dt, tol)
     pts = np.asarray(points, dtype=np.float64)
     lead = pts.shape[:-1]
@@ -405,9 +407,8 @@ def _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate
         f64(flat), keys, f64(protocol.eps_z), f64(protocol.eps_x), f64(protocol.theta_z),
         f64(protocol.theta_x), f64(D), f64(D if where == "everywhere" else 0.0),
         f64(_tol(protocol.theta_z, n_z, tol)), f64(_tol(protocol.theta_x, n_x, tol)),
-        order=protocol.order, n_z=n_z, n_x=n_x, periods=int(periods), solver_name=solver,
-        locate=bool(locate),
-        record=record)
+        jnp.int64(first_period), order=protocol.order, n_z=n_z, n_x=n_x,
+        periods=int(periods), solver_name=solver, locate=bool(locate), record=record)
     steps = int(periods) * (n_z + n_x)
     q = np.asarray(q)
     if record:
@@ -423,7 +424,7 @@ def _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate
 
 def period_map(points, protocol: Protocol, periods: int = 1, *, D, where: str = "layer",
                key=0, solver: str = "heun", dt: float = 0.01, tol: float | None = None,
-               locate: bool = True) -> DiffusionResult:
+               locate: bool = True, first_period: int = 0) -> DiffusionResult:
     """`periods` periods of the blinking protocol with Brownian motion of coefficient `D`.
 
     **Arguments:**
@@ -443,22 +444,26 @@ def period_map(points, protocol: Protocol, periods: int = 1, *, D, where: str = 
       same path resolved more finely.
     - `locate`: locate the layer/bulk crossings inside a step (default `True`; `False` holds
       the region of the step's start for the whole step).
+    - `first_period`: the index of the first period (default 0): rotation `m` of this call
+      uses the Brownian path of rotation `2 first_period + m`, so that a run streamed period
+      by period (`period_map(q, protocol, 1, first_period=n)` for `n = 0, 1, ...`, the
+      points in the same order) draws the same paths as one call over all periods.
 
     **Returns:** a `DiffusionResult` (NumPy): the points after the last period, same shape,
     always in the half ball, and per-tracer statistics.
     """
     return _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate,
-                      record=False)
+                      record=False, first_period=first_period)
 
 
 def trajectory(points, protocol: Protocol, periods: int, *, D, where: str = "layer", key=0,
                solver: str = "heun", dt: float = 0.01, tol: float | None = None,
-               locate: bool = True) -> DiffusionResult:
+               locate: bool = True, first_period: int = 0) -> DiffusionResult:
     """`period_map` keeping the points after every period: `points` of the result has shape
     `(periods + 1, ..., 3)` (index 0: the input). Same arguments as `period_map`; the
     numbers are the same as `period_map`'s for the same key."""
     return _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate,
-                      record=True)
+                      record=True, first_period=first_period)
 
 
 def diffuse(points, time: float, *, D, key=0, solver: str = "heun", dt: float = 0.01,
