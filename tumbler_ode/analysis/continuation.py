@@ -132,7 +132,8 @@ def _H(z, rbar, protocol, parameter, k):
 
 @functools.partial(jax.jit, static_argnums=(3,))
 def _correct(z0, a, rbar, parameter, protocol, k):
-    """Newton on `[H(z); a . (z - z0)] = 0`; returns `(z, |H|, iterations)`."""
+    """Newton on `[H(z); a . (z - z0)] = 0`; returns `(z, max(|H|, |P^k(q) - q|),
+    iterations)`."""
     def body(c):
         z, _, i = c
         h = _H(z, rbar, protocol, parameter, k)
@@ -149,7 +150,12 @@ def _correct(z0, a, rbar, parameter, protocol, k):
         return (i < 20) & (n > 1e-15) & jnp.isfinite(n)
 
     z, _, it = jax.lax.while_loop(cond, body, (z0, jnp.float64(1.0), 0))
-    return z, jnp.linalg.norm(_H(z, rbar, protocol, parameter, k)), it
+    # |H| and the full residual |P^k(q) - q| (E^T (f - q) = 0 alone would also accept an
+    # image straight across the shell, f - q along the normal)
+    rb, p = _setting(z[3], rbar, protocol, parameter)
+    full = jnp.linalg.norm(exact.period_map_unchecked(z[:3], p, k) - z[:3])
+    h = jnp.linalg.norm(_H(z, rbar, protocol, parameter, k))
+    return z, jnp.maximum(h, full), it
 
 
 @functools.partial(jax.jit, static_argnums=(2,))

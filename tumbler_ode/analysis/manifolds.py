@@ -137,15 +137,18 @@ def _w_batch(t, base, v, s0, lam, steps, protocol):
     return jax.vmap(lambda a: _w_one(a, base, v, s0, lam, steps, protocol))(t)
 
 
-def _pad_t(t):
-    n = len(t)
-    m = max(64, 1 << max(n - 1, 0).bit_length())
-    return np.concatenate([t, np.zeros(m - n)]), n
+#: Points per evaluation batch (a fixed size: one compilation).
+_CHUNK = 256
 
 
 def _eval(t, spec):
-    tp, n = _pad_t(np.asarray(t, dtype=np.float64))
-    return np.asarray(_w_batch(jnp.asarray(tp), *spec))[:n]
+    t = np.asarray(t, dtype=np.float64)
+    out = []
+    for i in range(0, len(t), _CHUNK):
+        c = t[i:i + _CHUNK]
+        tp = np.concatenate([c, np.zeros(_CHUNK - len(c))])
+        out.append(np.asarray(_w_batch(jnp.asarray(tp), *spec))[:len(c)])
+    return np.concatenate(out) if out else np.zeros((0, 3))
 
 
 def _eigen(q, rbar, protocol, k):

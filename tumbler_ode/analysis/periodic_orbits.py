@@ -285,10 +285,10 @@ def _newton_batch_jit(q, rbar, protocol, k):
 
 
 def _pad(q):
-    """Pad a batch `(n, 3)` to the next power of two >= 8 (one compilation per size)."""
+    """Pad a batch `(n, 3)` to 8 or to a multiple of `SEARCH_BATCH` (few compilations)."""
     q = np.asarray(q, dtype=np.float64)
     n = len(q)
-    m = max(8, 1 << max(n - 1, 0).bit_length())
+    m = 8 if n <= 8 else -(-n // SEARCH_BATCH) * SEARCH_BATCH
     fill = np.broadcast_to(np.array([0.0, -0.5, 0.0]), (m - n, 3))
     return np.concatenate([q, fill]), n
 
@@ -456,10 +456,25 @@ def _dl_core(q, C, beta, rbar, protocol, k: int, iters: int):
     return jax.lax.fori_loop(0, iters, body, q)
 
 
+#: The batch size of the search (seeds x matrices x betas are padded or chunked to it, so
+#: that every search shares one compilation).
+SEARCH_BATCH = 1024
+
+
 @functools.partial(jax.jit, static_argnums=(6,))
 def _dl_batch(q, C, beta, rbar, protocol, k, iters):
-    f = jax.vmap(lambda a, c: _dl_core(a, c, beta, rbar, protocol, k, iters))
-    return f(q, C)
+    f = jax.vmap(lambda a, c, b: _dl_core(a, c, b, rbar, protocol, k, iters))
+    return f(q, C, beta)
+
+
+def _chunks(n: int):
+    return [(i, min(i + SEARCH_BATCH, n)) for i in range(0, n, SEARCH_BATCH)]
+
+
+def _fixed(a, fill):
+    """Pad the leading axis of `a` to `SEARCH_BATCH` with `fill`."""
+    pad = SEARCH_BATCH - len(a)
+    return np.concatenate([a, np.broadcast_to(fill, (pad,) + a.shape[1:])]) if pad else a
 
 
 def _seeds(rbar, eps, n: int, seed: int = 0) -> np.ndarray:
@@ -482,7 +497,7 @@ def _orbit_key(orbit: np.ndarray) -> int:
 
 
 def periodic_orbits(rbar, protocol: Protocol, max_period: int = 6, *, seeds: int = 64,
-                    betas=(1.0, 10.0), iterations: int = 60, tol: float = 1e-12,
+                    betas=(1.0, 10.0), iterations: int = 30, tol: float = 1e-12,
                     dedup: float = 1e-7, min_margin: float = 1e-9) -> list[PeriodicOrbit]:
     """All periodic orbits of period `1 .. max_period` that the targeted search finds on
     shell `rbar` (symmetric protocol), each once.
@@ -517,18 +532,19 @@ def periodic_orbits(rbar, protocol: Protocol, max_period: int = 6, *, seeds: int
     p = exact._f64_protocol(protocol)
     rb = jnp.float64(rbar)
     q0 = _seeds(float(rbar), eps, n_seeds)
-    nC = len(SD_MATRICES)
-    Q = np.repeat(q0, nC, axis=0)
-    Cs = np.tile(SD_MATRICES, (len(q0), 1, 1))
+    nC, nB = len(SD_MATRICES), len(betas)
+    Q = np.repeat(q0, nC * nB, axis=0)
+    Cs = np.tile(np.repeat(SD_MATRICES, nB, axis=0), (len(q0), 1, 1))
+    Bs = np.tile(np.asarray(betas, dtype=np.float64), len(q0) * nC)
     found: list[PeriodicOrbit] = []
     for k in range(1, K + 1):
-        cands = []
-        for b in betas:
-            q = np.asarray(_dl_batch(jnp.asarray(Q), jnp.asarray(Cs), jnp.float64(b), rb, p, k,
-                                     iters))
-            cands.append(q)
-        q = np.concatenate(cands)
-        q, _ = _newton_batch(q, rb, p, k)
+        out = []
+        for i, j in _chunks(len(Q)):
+            a = _dl_batch(jnp.asarray(_fixed(Q[i:j], Q[0])), jnp.asarray(_fixed(Cs[i:j], Cs[0])),
+                          jnp.asarray(_fixed(Bs[i:j], Bs[0])), rb, p, k, iters)
+            a, _ = _newton_batch_jit(a, rb, p, k)
+            out.append(np.asarray(a)[:j - i])
+        q = np.concatenate(out)
         res = _residual(q, p, k)
         ok = np.isfinite(res) & (res <= tol)
         lab = np.asarray(shells.shell_label(q[ok], eps)) if ok.any() else np.zeros(0)

@@ -1,0 +1,140 @@
+"""Targeted periodic-orbit search on a shell (`tumbler_ode.analysis.periodic_orbits`).
+
+Checked against invariants and an independent grid Newton: residuals, area preservation
+(det 1), the reversing symmetry of the map, orbit structure, dedup, hard places (a fixed
+point in the layer cap, the bottom pole, points on the free surface), bad input.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import tumbler_ode  # noqa: F401
+from tumbler_ode import Protocol
+from tumbler_ode.analysis import periodic_orbits as po
+from tumbler_ode.core import exact, shells
+
+EPS, RBAR = 0.15, 0.7
+P90 = Protocol.symmetric_deg(EPS, 90.0, 90.0)
+
+
+@pytest.fixture(scope="module")
+def orbits():
+    return po.periodic_orbits(RBAR, P90, 2, seeds=8, iterations=30, betas=(1.0,))
+
+
+def _grid_newton(rbar, p, k, n=6):
+    hm = float(shells.h_max(rbar, float(p.eps)))
+    g = (np.arange(n) + 0.5) / n * 2 * hm - hm
+    xx, zz = np.meshgrid(g, g, indexing="ij")
+    m = xx**2 + zz**2 < hm**2
+    x, z = xx[m], zz[m]
+    q, res = po.shell_newton(np.stack((x, -np.sqrt(rbar**2 - x**2 - z**2), z), -1), rbar, p, k)
+    return q[np.isfinite(res) & (res <= 1e-12)]
+
+
+def test_orbits_are_periodic_area_preserving_and_listed_once(orbits):
+    assert {o.period for o in orbits} == {1, 2}
+    for o in orbits:
+        assert o.residual <= 1e-12
+        assert abs(o.det - 1.0) < 1e-9
+        assert np.allclose(shells.shell_label(o.points, EPS), RBAR, atol=1e-12)
+        # the orbit's points are the successive images
+        img = np.asarray(exact.period_map(o.points, P90, 1))
+        assert np.allclose(img, np.roll(o.points, -1, axis=0), atol=1e-12)
+        assert o.kind == po.classify_trace(o.trace)
+    pts = np.concatenate([o.points for o in orbits])
+    d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.eye(len(pts))
+    assert d.min() > 1e-6  # each orbit once, each point once
+
+
+def test_targeted_search_finds_every_grid_newton_orbit(orbits):
+    for k in (1, 2):
+        ref = _grid_newton(RBAR, P90, k)
+        assert len(ref)
+        for q in ref:
+            if np.linalg.norm(np.asarray(exact.period_map(q, P90, 1)) - q) < 1e-9 and k == 2:
+                continue  # a fixed point found by the period-2 Newton
+            assert any(o.period == k and np.min(np.linalg.norm(o.points - q, axis=1)) < 1e-7
+                       for o in orbits), q
+
+
+def test_hard_place_fixed_point_in_the_layer_cap(orbits):
+    cap = [o for o in orbits if o.in_layer.any()]
+    assert cap, "the (90, 90) fixed point in the layer cap is found (chart-free Newton)"
+    yc = float(shells.y_c(RBAR, EPS))
+    assert all(o.points[o.in_layer, 1].min() > yc for o in cap)
+
+
+def test_reversor_maps_orbits_to_orbits(orbits):
+    for o in orbits:
+        r = po.reversor(o.points, P90)
+        assert np.allclose(shells.shell_label(r, EPS), RBAR, atol=1e-12)
+        back = np.asarray(exact.period_map(r, P90, o.period))
+        assert np.allclose(back, r, atol=1e-10)
+        # R reverses time: P(R(q_j)) = R(q_{j-1})
+        img = np.asarray(exact.period_map(r, P90, 1))
+        assert np.allclose(img, np.roll(r, 1, axis=0), atol=1e-11)
+        assert abs(np.trace(po.tangent_jacobian(r[0], RBAR, P90, o.period)) - o.trace) < 1e-8
+
+
+def test_elliptic_rotation_number(orbits):
+    ell = [o for o in orbits if o.kind == "elliptic"]
+    assert ell
+    for o in ell:
+        assert 0 < o.rotation_number < 0.5
+        assert np.isclose(np.cos(2 * np.pi * o.rotation_number), o.trace / 2)
+
+
+_hard = st.sampled_from([
+    np.array([0.0, -RBAR, 0.0]),  # bottom pole
+    np.array([0.3, 0.0, 0.2]),  # free surface
+    np.array([0.0, -0.999, 0.0]),  # near the wall
+    np.array([0.5, -0.4, 0.0]),
+])
+_rand = st.tuples(st.floats(-0.6, 0.6), st.floats(-0.95, -0.01), st.floats(-0.6, 0.6)).map(
+    np.array).filter(lambda p: p @ p < 0.98)
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.one_of(_hard, _rand), st.floats(0.0, 6.0), st.floats(0.0, 6.0),
+       st.sampled_from([0.05, 0.15, 0.5]), st.sampled_from(["zx", "xz"]))
+def test_reversing_symmetry_and_inverse(p, tz, tx, eps, order):
+    prot = Protocol.symmetric(eps, tz, tx, order)
+    R = lambda a: po.reversor(a, prot)  # noqa: E731
+    assert np.allclose(R(R(p)), p, atol=1e-12)
+    lhs = R(np.asarray(exact.period_map(R(p), prot, 1)))
+    assert np.allclose(lhs, po.inverse_period_map(p, prot, 1), atol=1e-10)
+    q = np.asarray(exact.period_map(p, prot, 3))
+    assert np.allclose(po.inverse_period_map(q, prot, 3), p, atol=1e-9)
+
+
+def test_shell_newton_at_the_bottom_pole_is_finite_or_nan():
+    q, r = po.shell_newton(np.array([0.0, -RBAR, 0.0]), RBAR, P90, 1)
+    assert q.shape == (3,) and (np.isnan(r) or np.isfinite(q).all())
+
+
+def test_island_area_of_the_elliptic_orbit(orbits):
+    f = po.shell_ftle(RBAR, P90, 30, 16)
+    ell = [o for o in orbits if o.kind == "elliptic"][0]
+    a, mask = po.island_area(f, ell)
+    assert 0 < a <= float(shells.bulk_area(RBAR, EPS)) + 1e-12
+    assert mask.sum() * f.cell_area == pytest.approx(a)
+    hyp = [o for o in orbits if o.kind != "elliptic" and not o.in_layer[0]][0]
+    assert po.island_area(f, hyp)[0] < a  # a hyperbolic point sits in the chaotic sea
+
+
+@pytest.mark.parametrize("call, match", [
+    (lambda: po.periodic_orbits(0.7, Protocol(0.15, 0.1, 1.0, 1.0), 2), "equal layer depths"),
+    (lambda: po.periodic_orbits(0.1, P90, 2), "rbar"),
+    (lambda: po.periodic_orbits(0.7, P90, 0), "max_period"),
+    (lambda: po.periodic_orbits(0.7, P90, 2, tol=-1.0), "tol"),
+    (lambda: po.shell_newton(np.zeros(2), 0.7, P90, 1), "q0"),
+    (lambda: po.orbit_report(np.array([0.0, -0.7, 0.0]), 0.7, P90, 0), "period"),
+])
+def test_bad_input(call, match):
+    with pytest.raises(ValueError, match=match):
+        call()
