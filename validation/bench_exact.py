@@ -1,4 +1,5 @@
-"""Benchmark: single-rotation maps per second of the exact map against plain NumPy.
+"""Benchmark: single-rotation maps per second of the exact map against plain NumPy, its XLA
+flop count, and its accuracy against the 50-digit reference.
 
 Measures, in one run and on the same points (default 196,000 points x 20 periods,
 float64, after compilation, minimum of repeats):
@@ -8,13 +9,19 @@ float64, after compilation, minimum of repeats):
 - the same closed form with XLA's library `atan2`/`sin`/`cos` (`MATH["libm"]`);
 - the baseline: a plain vectorised NumPy transcription of MODEL.md's formulas (as a user
   would write them: `arcsin` phases), timed on the same points;
+- the throughput of `period_map_components` at other batch sizes (`--sizes`);
 
-and prints the throughput ratios, the agreement of the fast path with the libm path and
-with the NumPy baseline, a 50-digit mpmath arbitration on the points where they disagree
-most, and how far the fast path is from this machine's arithmetic limit (XLA's flop count
-per map times the measured peak flop rate of a fused FMA kernel).
+and prints the throughput ratios against the NumPy baseline (measured in the same run, so
+that the ratio holds under the machine's load, recorded before and after), the XLA flop
+count per map (`cost_analysis()` of `period_map_unchecked`, see `flops_per_map`), the
+agreement of the fast path with the libm path and with the NumPy baseline, the error
+percentiles of `exact.rotate` and `exact.period_map` against `mpref` (50 digits) on random
+points and every hard-place category of `tumbler_ode.core.hard_places`, and how far the
+fast path is from this machine's arithmetic limit (flops per map times the measured peak
+flop rate of a fused FMA kernel).
 
 Usage: `python validation/bench_exact.py [--points 196000] [--periods 20] [--json PATH]`
+(`--quick`: 19,600 points, 5 periods, 60 points per accuracy cell, for a smoke test).
 """
 
 from __future__ import annotations
@@ -31,10 +38,13 @@ import jax.numpy as jnp
 import numpy as np
 
 import tumbler_ode
-from tumbler_ode import exact, mpref
-from tumbler_ode.model import random_points
+from tumbler_ode.core import exact, hard_places, mpref
+from tumbler_ode.core.model import random_points
+from tumbler_ode.core.protocol import Protocol
 
 THETA_Z, THETA_X, EPS = np.deg2rad(45.0), np.deg2rad(65.0), 0.15
+#: accuracy cells: (eps, axis, theta) x every hard-place category
+ACC_EPS, ACC_AXES, ACC_THETAS = (0.15, 0.05), ("z", "x"), (0.7, 2.7, 30.0)
 
 
 # ---------------------------------------------------------------------------------------
@@ -79,6 +89,92 @@ def numpy_period_map(p, eps_z, eps_x, theta_z, theta_x, periods):
 
 
 # ---------------------------------------------------------------------------------------
+# Cost analysis
+# ---------------------------------------------------------------------------------------
+
+
+def _cost(compiled) -> dict:
+    c = compiled.cost_analysis()
+    return c[0] if isinstance(c, list | tuple) else c
+
+
+def flops_per_map(n: int = 4096, math: str | None = None, seed: int = 0) -> float:
+    """XLA's flop count of one single-rotation map: `cost_analysis()["flops"]` of
+    `jax.jit(exact.period_map_unchecked)` on `n` random points with a traced period count,
+    divided by `2 n` (XLA counts a while loop's body once, so this is one period of
+    `2 n` maps). `math`: a `exact.MATH` key to force a back-end (default: the backend's).
+
+    Deterministic for a given jaxlib and backend (it counts HLO operations, not time):
+    `tests/test_exact_cost.py` asserts a ceiling on it.
+    """
+    pts = jnp.asarray(random_points(n, seed))
+    prot = Protocol(EPS, EPS, THETA_Z, THETA_X)
+    env = getattr(exact, "MATH_ENV", None)  # None: an older exact.py (fast only)
+    if math is not None and env is None:
+        return float("nan")
+    old = os.environ.get(env) if env else None
+    try:
+        if math is not None:
+            os.environ[env] = math
+        # a fresh function object, so that jit traces anew under this back-end
+        fn = jax.jit(lambda p, pr, k: exact.period_map_unchecked(p, pr, k))
+        cost = _cost(fn.lower(pts, prot, 3).compile())
+    finally:
+        if env and old is None:
+            os.environ.pop(env, None)
+        elif env:
+            os.environ[env] = old
+    return float(cost["flops"]) / (2 * n)
+
+
+# ---------------------------------------------------------------------------------------
+# Accuracy against the 50-digit reference
+# ---------------------------------------------------------------------------------------
+
+
+def _percentiles(err) -> dict:
+    err = np.asarray(err, dtype=float)
+    return dict(n=int(err.size), p50=float(np.percentile(err, 50)),
+                p99=float(np.percentile(err, 99)), max=float(err.max()))
+
+
+def accuracy(n_per_cell: int = 300, pm_random: int = 2000, pm_hard: int = 100,
+             pm_periods: int = 3, seed: int = 10) -> dict:
+    """Error of the float64 map against `mpref` (50 digits): the largest coordinate error
+    of each point after `exact.rotate` by `theta in ACC_THETAS` for every hard-place
+    category (`n_per_cell` points each) and layer depth and axis, and after `pm_periods`
+    periods of `exact.period_map` (eps 0.15, (45, 65) deg) on random points and every
+    category. **Returns:** percentiles overall, per category, for the well-posed
+    categories and for the period map."""
+    errs, cats = [], []
+    for eps in ACC_EPS:
+        for axis in ACC_AXES:
+            for k, theta in enumerate(ACC_THETAS):
+                for c in hard_places.CATEGORIES:
+                    p = hard_places.sample(c, n_per_cell, eps, axis, seed=seed + k)
+                    q = np.asarray(exact.rotate(p, axis, eps, theta))
+                    errs.append(np.abs(q - mpref.rotate(p, axis, eps, theta)).max(-1))
+                    cats += [c] * len(p)
+    err, cats = np.concatenate(errs), np.array(cats)
+    out = {"rotate_all": _percentiles(err),
+           "rotate_well_posed": _percentiles(err[np.isin(cats, hard_places.WELL_POSED)]),
+           "rotate_degenerate": _percentiles(err[np.isin(cats, hard_places.DEGENERATE)]),
+           "rotate_by_category": {c: _percentiles(err[cats == c])
+                                  for c in hard_places.CATEGORIES}}
+    prot = Protocol(EPS, EPS, THETA_Z, THETA_X)
+    pts = np.concatenate([random_points(pm_random, seed)] + [
+        hard_places.sample(c, pm_hard, EPS, "z", seed=seed) for c in hard_places.CATEGORIES])
+    q = np.asarray(exact.period_map(pts, prot, pm_periods))
+    ref = mpref.period_map(pts, EPS, EPS, THETA_Z, THETA_X, pm_periods)
+    out["period_map"] = _percentiles(np.abs(q - ref).max(-1))
+    out["period_map"]["periods"] = pm_periods
+    out["config"] = dict(n_per_cell=n_per_cell, eps=list(ACC_EPS), axes=list(ACC_AXES),
+                         thetas=list(ACC_THETAS), categories=list(hard_places.CATEGORIES),
+                         pm_random=pm_random, pm_hard_per_category=pm_hard, seed=seed)
+    return out
+
+
+# ---------------------------------------------------------------------------------------
 
 
 def best_time(fn, repeats):
@@ -107,35 +203,74 @@ def peak_flops(n=1 << 16, terms=64, repeats=5):
     return 2.0 * terms * 64 * n / t
 
 
-def main(argv=None):
+def _components_jit(math=None):
+    """`period_map_components` on separate arrays with a traced protocol (the mixing
+    sweep's fast path); `math`: a `MATH` value to force a back-end."""
+    def pm(x, y, z, prot, periods):
+        if math is None:
+            return exact.period_map_components(x, y, z, prot, periods)
+
+        def one(_, c):
+            x, y, z = c
+            x, y = exact.rotate_plane(x, y, z, prot.eps_z, prot.theta_z, math)
+            z, y = exact.rotate_plane(z, y, x, prot.eps_x, prot.theta_x, math)
+            return x, y, z
+        return jax.lax.fori_loop(0, periods, one, (x, y, z))
+    return jax.jit(pm)
+
+
+def _default_math_name() -> str:
+    if not hasattr(exact, "default_math"):
+        return "fast"
+    m = exact.default_math()
+    return next(k for k, v in exact.MATH.items() if v is m)
+
+
+def _timed(fn):
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
+def main(argv=None):  # noqa: PLR0915
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=196_000)
     ap.add_argument("--periods", type=int, default=20)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--numpy-periods", type=int, default=5,
                     help="periods for the (slow) NumPy baseline; throughput is per map")
+    ap.add_argument("--sizes", default="19600,1000000",
+                    help="other batch sizes (points) for period_map_components")
+    ap.add_argument("--acc-points", type=int, default=300,
+                    help="points per accuracy cell (category x eps x axis x theta)")
+    ap.add_argument("--quick", action="store_true", help="small smoke-test sizes")
     ap.add_argument("--json", default=str(Path(__file__).parent / "results" / "bench_exact.json"))
     args = ap.parse_args(argv)
+    if args.quick:
+        args.points, args.periods, args.repeats, args.numpy_periods = 19_600, 5, 3, 2
+        args.sizes, args.acc_points = "", 60
 
+    load_before = os.getloadavg()
     n, P = args.points, args.periods
     p_np = random_points(n)
     p = jnp.asarray(p_np)
     maps = 2 * n * P
     prm = (EPS, EPS, THETA_Z, THETA_X)
+    prot = Protocol(*prm)
     res = {}
 
     # public API, (n, 3) arrays
     t0 = time.perf_counter()
-    exact.period_map(p, *prm, periods=P).block_until_ready()
+    exact.period_map(p, prot, P).block_until_ready()
     res["compile_s_period_map"] = time.perf_counter() - t0
-    t = best_time(lambda: exact.period_map(p, *prm, periods=P), args.repeats)
+    t = best_time(lambda: exact.period_map(p, prot, P), args.repeats)
     res["period_map_maps_per_s"] = maps / t
 
     # structure of arrays
-    comp = jax.jit(exact.period_map_components, static_argnames=())
+    comp = _components_jit()
     xyz = (p[:, 0], p[:, 1], p[:, 2])
-    jax.block_until_ready(comp(*xyz, *prm, P))
-    t = best_time(lambda: comp(*xyz, *prm, P), args.repeats)
+    jax.block_until_ready(comp(*xyz, prot, P))
+    t = best_time(lambda: comp(*xyz, prot, P), args.repeats)
     res["components_maps_per_s"] = maps / t
 
     # one rotation through the public rotate
@@ -144,17 +279,9 @@ def main(argv=None):
     res["rotate_maps_per_s"] = n / t
 
     # libm back-end, same structure-of-arrays loop
-    def libm_pm(x, y, z, ez, ex, tz, tx, periods):
-        def one(_, c):
-            x, y, z = c
-            x, y = exact.rotate_plane(x, y, z, ez, tz, exact.MATH["libm"])
-            z, y = exact.rotate_plane(z, y, x, ex, tx, exact.MATH["libm"])
-            return x, y, z
-        return jax.lax.fori_loop(0, periods, one, (x, y, z))
-
-    libm = jax.jit(libm_pm)
-    jax.block_until_ready(libm(*xyz, *prm, P))
-    t = best_time(lambda: libm(*xyz, *prm, P), args.repeats)
+    libm = _components_jit(exact.MATH["libm"])
+    jax.block_until_ready(libm(*xyz, prot, P))
+    t = best_time(lambda: libm(*xyz, prot, P), args.repeats)
     res["libm_components_maps_per_s"] = maps / t
 
     # NumPy baseline (fewer periods; per-map throughput)
@@ -162,14 +289,25 @@ def main(argv=None):
     t = min(_timed(lambda: numpy_period_map(p_np, *prm, Pn)) for _ in range(2))
     res["numpy_maps_per_s"] = 2 * n * Pn / t
 
+    # other batch sizes (the same kernel; per-device batch choice, exact.batch_size)
+    res["components_maps_per_s_by_points"] = {str(n): res["components_maps_per_s"]}
+    for m in [int(s) for s in args.sizes.split(",") if s.strip()]:
+        pm_ = jnp.asarray(random_points(m, 1))
+        xyz_m = (pm_[:, 0], pm_[:, 1], pm_[:, 2])
+        Pm = max(1, int(round(P * n / m)))
+        jax.block_until_ready(comp(*xyz_m, prot, Pm))
+        t = best_time(lambda xyz_m=xyz_m, Pm=Pm: comp(*xyz_m, prot, Pm), max(2, args.repeats - 2))
+        res["components_maps_per_s_by_points"][str(m)] = 2 * m * Pm / t
+
     best = max(res["components_maps_per_s"], res["period_map_maps_per_s"])
     res["ratio_components_vs_numpy"] = res["components_maps_per_s"] / res["numpy_maps_per_s"]
     res["ratio_period_map_vs_numpy"] = res["period_map_maps_per_s"] / res["numpy_maps_per_s"]
     res["ratio_fast_vs_libm"] = res["components_maps_per_s"] / res["libm_components_maps_per_s"]
+    res["load_during_timing"] = [load_before[0], os.getloadavg()[0]]
 
     # agreement after one period: fast vs libm vs NumPy, arbitrated by mpmath
-    fast1 = np.stack([np.asarray(a) for a in comp(*xyz, *prm, 1)], -1)
-    libm1 = np.stack([np.asarray(a) for a in libm(*xyz, *prm, 1)], -1)
+    fast1 = np.stack([np.asarray(a) for a in comp(*xyz, prot, 1)], -1)
+    libm1 = np.stack([np.asarray(a) for a in libm(*xyz, prot, 1)], -1)
     np1 = numpy_period_map(p_np, *prm, 1)
     res["max_diff_fast_vs_libm_1period"] = float(np.abs(fast1 - libm1).max())
     res["max_diff_fast_vs_numpy_1period"] = float(np.abs(fast1 - np1).max())
@@ -178,23 +316,30 @@ def main(argv=None):
     res["worst10_error_fast_vs_mpmath"] = float(np.abs(fast1[worst] - mp1).max())
     res["worst10_error_numpy_vs_mpmath"] = float(np.abs(np1[worst] - mp1).max())
 
-    # arithmetic limit
-    cost = comp.lower(*xyz, *prm, 1).compile().cost_analysis()
-    cost = cost[0] if isinstance(cost, list | tuple) else cost
-    flops_per_map = float(cost.get("flops", float("nan"))) / (2 * n)
+    # flop counts and the arithmetic limit
+    res["xla_flops_per_map"] = flops_per_map()
+    res["xla_flops_per_map_libm"] = flops_per_map(math="libm")
     peak = peak_flops()
-    res["xla_flops_per_map"] = flops_per_map
     res["measured_peak_flops"] = peak
-    res["arithmetic_limit_maps_per_s"] = peak / flops_per_map
+    res["arithmetic_limit_maps_per_s"] = peak / res["xla_flops_per_map"]
     res["fraction_of_arithmetic_limit"] = best / res["arithmetic_limit_maps_per_s"]
 
+    # accuracy against the 50-digit reference
+    res["accuracy_vs_mpref"] = accuracy(args.acc_points)
+
+    res["load_avg_before"] = list(load_before)
+    res["load_avg_after"] = list(os.getloadavg())
     res["config"] = dict(points=n, periods=P, numpy_periods=Pn, eps=EPS, theta_z_deg=45.0,
-                         theta_x_deg=65.0, repeats=args.repeats)
+                         theta_x_deg=65.0, repeats=args.repeats, quick=args.quick)
     res["machine"] = dict(cpus=os.cpu_count(), processor=platform.processor() or platform.machine(),
                           jax=jax.__version__, tumbler_ode=tumbler_ode.__version__,
+                          backend=jax.default_backend(),
+                          default_math=_default_math_name(),
                           devices=[str(d) for d in jax.devices()])
 
-    print(f"exact map benchmark: {n} points x {P} periods, float64, eps={EPS}, (45, 65) deg")
+    print(f"exact map benchmark: {n} points x {P} periods, float64, eps={EPS}, (45, 65) deg; "
+          f"load average {load_before[0]:.2f} before timing, "
+          f"{res['load_during_timing'][1]:.2f} after")
     rows = [
         ("exact.period_map_components (SoA)", res["components_maps_per_s"]),
         ("exact.period_map ((n, 3) arrays)", res["period_map_maps_per_s"]),
@@ -204,15 +349,29 @@ def main(argv=None):
     ]
     for name, v in rows:
         print(f"  {name:<40s} {v:10.3e} maps/s  {v / res['numpy_maps_per_s']:6.2f} x NumPy")
+    for m, v in res["components_maps_per_s_by_points"].items():
+        print(f"  period_map_components at {int(m):>9,d} points  {v:10.3e} maps/s")
     print(f"  compile time of period_map: {res['compile_s_period_map']:.2f} s")
-    print(f"  ratio vs NumPy (target >= 4): {res['ratio_components_vs_numpy']:.2f} "
-          f"(components), {res['ratio_period_map_vs_numpy']:.2f} (period_map)")
+    print(f"  ratio vs NumPy (target >= 6, stretch 8): {res['ratio_components_vs_numpy']:.2f} "
+          f"(components), {res['ratio_period_map_vs_numpy']:.2f} (period_map); fast / libm "
+          f"{res['ratio_fast_vs_libm']:.2f}")
+    print(f"  XLA flops per map: {res['xla_flops_per_map']:.1f} (fast), "
+          f"{res['xla_flops_per_map_libm']:.1f} (libm; its atan2/sin/cos count as "
+          "'transcendentals', not flops)")
     print(f"  agreement after 1 period: fast vs libm {res['max_diff_fast_vs_libm_1period']:.2e}, "
           f"fast vs NumPy {res['max_diff_fast_vs_numpy_1period']:.2e}")
     print(f"  on the 10 worst points vs mpmath (50 digits): fast "
           f"{res['worst10_error_fast_vs_mpmath']:.2e}, "
           f"NumPy {res['worst10_error_numpy_vs_mpmath']:.2e}")
-    print(f"  arithmetic limit: {flops_per_map:.0f} flops/map (XLA count) x peak "
+    acc = res["accuracy_vs_mpref"]
+    print("  error against mpref (50 digits), largest coordinate error per point:")
+    for key in ("rotate_all", "rotate_well_posed", "rotate_degenerate", "period_map"):
+        a = acc[key]
+        print(f"    {key:<20s} n={a['n']:6d}  p50 {a['p50']:.2e}  p99 {a['p99']:.2e}  "
+              f"max {a['max']:.2e}")
+    for c, a in acc["rotate_by_category"].items():
+        print(f"      {c:<18s} p50 {a['p50']:.2e}  p99 {a['p99']:.2e}  max {a['max']:.2e}")
+    print(f"  arithmetic limit: {res['xla_flops_per_map']:.0f} flops/map (XLA count) x peak "
           f"{peak:.3e} flop/s = {res['arithmetic_limit_maps_per_s']:.3e} maps/s; "
           f"fast path at {100 * res['fraction_of_arithmetic_limit']:.0f}% of it")
     out = Path(args.json)
@@ -220,12 +379,6 @@ def main(argv=None):
     out.write_text(json.dumps(res, indent=2) + "\n")
     print(f"  wrote {out}")
     return res
-
-
-def _timed(fn):
-    t = time.perf_counter()
-    fn()
-    return time.perf_counter() - t
 
 
 if __name__ == "__main__":
