@@ -69,7 +69,7 @@ def _config(mode):
     if mode == "quick":
         return dict(K=3, N=8, M=2, Mr=1, periods=6, dt=0.02, D_sweep=(1e-2, 1e-4),
                     D_small=(1e-6, 0.0), bootstrap=10,
-                    order_solvers=("euler", "heun", "shark"), order_paths=100,
+                    order_solvers=("euler", "heun"), order_paths=100,
                     order_levels=(2, 3, 4, 5), order_ref=8,
                     relax_n=3000, relax_D=0.2, relax_t=8.0, relax_dt=0.02, relax_bins=(4, 4, 8))
     return dict(K=4, N=10, M=2, Mr=2, periods=40, dt=0.01,
@@ -77,7 +77,9 @@ def _config(mode):
                 order_solvers=("euler", "heun", "sea", "shark", "sra1"), order_paths=1000,
                 order_levels=(2, 3, 4, 5, 6, 7), order_ref=11,
                 relax_n=20000, relax_D=0.2, relax_t=10.0, relax_dt=0.005,
-                relax_bins=(6, 6, 12))
+                relax_bins=(6, 6, 12),
+                full_order=dict(n=400, dts=(0.04, 0.02, 0.01, 0.005), ref=0.00125,
+                                solvers=("euler", "heun")))
 
 
 # --------------------------------------------------------------------------------------
@@ -153,6 +155,30 @@ def strong_order(cfg):
         res[s] = dict(h=hs, err=errs, order=slope, stated=diffusion.STRONG_ORDER[s],
                       max_radius=float(np.linalg.norm(ref, axis=1).max()))
     return res
+
+
+def full_model_order(cfg):
+    """Strong error of the whole model (flow, diffusion in the layer D = 1e-3, located
+    crossings, reflection), one period of Fig. 2(b)'s protocol, against the same solver at a
+    fine step on the same Brownian paths (tree tolerance 0.9 x the finest step). Reported,
+    not checked: the field jumps at the layer boundary and the reflection is not smooth, so
+    no order is promised there."""
+    fo = cfg.get("full_order")
+    if not fo:
+        return {}
+    pr = Protocol.symmetric_deg(CASE["eps"], CASE["theta_z_deg"], CASE["theta_x_deg"])
+    from tumbler_ode.core import model
+
+    p = model.random_points(fo["n"], 21)
+    out = {}
+    for s in fo["solvers"]:
+        run = lambda dt, s=s: diffusion.period_map(p, pr, 1, D=1e-3, key=4, solver=s,  # noqa: E731
+                                                   dt=dt, tol=0.9 * fo["ref"]).points
+        ref = run(fo["ref"])
+        err = [float(np.mean(np.linalg.norm(run(dt) - ref, axis=1))) for dt in fo["dts"]]
+        out[s] = dict(dt=list(fo["dts"]), err=err,
+                      order=float(np.polyfit(np.log(fo["dts"]), np.log(err), 1)[0]))
+    return out
 
 
 # --------------------------------------------------------------------------------------
@@ -315,6 +341,7 @@ def run(mode: str, out) -> dict:
     out = Path(out)
     pr, ntr, cur = curves(cfg)
     order = strong_order(cfg)
+    full_order = full_model_order(cfg)
     rel = relaxation(cfg)
     figs = (_fig_peclet(pr, ntr, cur, cfg, out) + _fig_d0(pr, cur, cfg, out)
             + _fig_order(order, out) + _fig_relax(rel, cfg, out))
@@ -379,6 +406,17 @@ def run(mode: str, out) -> dict:
                    [(s, f"{r['order']:.3f}", r["stated"],
                      ", ".join(f"{e:.2e}" for e in r["err"])) for s, r in order.items()]),
         "",
+    ]
+    if full_order:
+        md += ["Whole model (flow, D = 1e-3 in the layer, located crossings, reflection; one "
+               "period; the same solver at dt = "
+               f"{cfg['full_order']['ref']:g} on the same paths as reference; reported, not "
+               "checked):", "",
+               V.md_table(["solver", "dt", "mean error", "fitted order"],
+                          [(s, ", ".join(f"{d:g}" for d in r["dt"]),
+                            ", ".join(f"{e:.2e}" for e in r["err"]), f"{r['order']:.2f}")
+                           for s, r in full_order.items()]), ""]
+    md += [
         f"Pure diffusion: D = {cfg['relax_D']:g}, t = {cfg['relax_t']:g} (D lambda_1 t = "
         f"{rel['D_lambda_t']:.2f}), {cfg['relax_n']} tracers from one point, dt = "
         f"{cfg['relax_dt']:g}: chi-square {rel['chi2']:.1f} on {rel['dof']} dof, p = "
@@ -391,7 +429,7 @@ def run(mode: str, out) -> dict:
                                         tau=float(c["fit"].tau), bias=float(c["fit"].bias),
                                         status=str(c["fit"].status), outside=c["outside"])
                            for k, c in cur.items()},
-                   d0=gaps, order=order,
+                   d0=gaps, order=order, full_model_order=full_order,
                    relaxation={k: v for k, v in rel.items() if k not in ("points", "counts")},
                    wall_s=time.perf_counter() - t0)
     return dict(name=NAME, title=TITLE, mode=mode, markdown="\n".join(md),
