@@ -62,9 +62,10 @@ nav:
   - API reference:
       - Model: api/model.md
       - Exact solution: api/exact.md
-      - Integration: api/integrate.md
+      - Methods and integration: api/integrate.md
       - Shells and mixing: api/mixing.md
       - The study: api/study.md
       - Dynamics and volume: api/dynamics.md
       - Scenes and validation: api/scenes.md
   - Contributing: CONTRIBUTING.md
+  - Changelog: CHANGELOG.md

@@ -19,6 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: (folder under the repository root, glob patterns) published at the same path.
 PUBLISHED = [
     ("validation", ("README.md",)),
+    (".", ("CHANGELOG.md",)),
     ("validation/report", ("report.md", "*.png")),
     ("validation/results", ("cases.md", "dynamics_*.md", "volume_slice.md")),
     ("validation/study", ("findings.md", "findings_p100.md", "RUN.md", "*.png")),

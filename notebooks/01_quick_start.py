@@ -5,6 +5,8 @@
 #     text_representation:
 #       extension: .py
 #       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
 #   kernelspec:
 #     display_name: Python 3
 #     language: python
@@ -19,7 +21,8 @@
 # cross-section the flow is a solid-body rotation in the bulk and a fast cascade down a thin
 # flowing layer of depth `delta = eps * sqrt(1 - x^2 - z^2)` at the free surface `y = 0`.
 #
-# `tumbler_ode.exact` maps points with the closed-form solution; `tumbler_ode.integrate`
+# `tumbler_ode.core.exact` maps points with the closed-form solution;
+# `tumbler_ode.integrators.diffrax_ivp`
 # integrates the same piecewise velocity field with diffrax, locating each layer/bulk
 # crossing as an event. Here we follow one particle with both.
 #
@@ -32,7 +35,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import tumbler_ode  # enables float64 in JAX
-from tumbler_ode import exact, integrate, model
+from tumbler_ode import Protocol
+from tumbler_ode.core import exact, model
+from tumbler_ode.integrators import diffrax_ivp as integrate
 
 QUICK = os.environ.get("TUMBLER_QUICK") == "1"
 
@@ -51,7 +56,7 @@ print("tumbler_ode", tumbler_ode.__version__, "| in flowing layer of the z-rotat
 # `exact.trajectory` returns the point after each whole period (index 0 is the start).
 
 # %%
-traj_exact = np.asarray(exact.trajectory(POINT[None], EPS, EPS, tz, tx, PERIODS))[:, 0]
+traj_exact = np.asarray(exact.trajectory(POINT[None], Protocol(EPS, EPS, tz, tx), PERIODS))[:, 0]
 traj_exact[:3]
 
 # %% [markdown]
@@ -64,7 +69,7 @@ traj_exact[:3]
 traj_int = [POINT]
 crossings, nfev = 0, 0
 for _ in range(PERIODS):
-    r = integrate.period_map_with_stats(traj_int[-1][None], EPS, EPS, tz, tx, 1,
+    r = integrate.period_map_with_stats(traj_int[-1][None], Protocol(EPS, EPS, tz, tx), 1,
                                         solver=SOLVER, rtol=RTOL, atol=ATOL)
     traj_int.append(r.points[0])
     crossings += int(r.crossings[0])

@@ -5,6 +5,8 @@
 #     text_representation:
 #       extension: .py
 #       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
 #   kernelspec:
 #     display_name: Python 3
 #     language: python
@@ -25,10 +27,10 @@
 import os
 
 import matplotlib.pyplot as plt
-import numpy as np
 
 import tumbler_ode  # noqa: F401  (float64)
-from tumbler_ode import mixing, plotting
+from tumbler_ode import Protocol, plotting
+from tumbler_ode.analysis import mixing
 
 QUICK = os.environ.get("TUMBLER_QUICK") == "1"
 
@@ -41,7 +43,7 @@ PATTERN_PERIODS, PATTERN_M = (10, 8) if QUICK else (100, 40)
 POINCARE_SEEDS, POINCARE_PERIODS = (8, 100) if QUICK else (16, 1000)
 # ----------------------------------------------------------------------------------
 
-tz, tx = np.deg2rad(THETA_Z_DEG), np.deg2rad(THETA_X_DEG)
+PROTOCOL = Protocol.symmetric_deg(EPS, THETA_Z_DEG, THETA_X_DEG)  # radians inside
 
 # %% [markdown]
 # ## Mixing pattern
@@ -49,7 +51,8 @@ tz, tx = np.deg2rad(THETA_Z_DEG), np.deg2rad(THETA_X_DEG)
 # shell's bulk zone from below (tracers in the flowing layer are not drawn).
 
 # %%
-pts, gray = plotting.mixing_pattern(tz, tx, RBAR, EPS, PATTERN_PERIODS, N, PATTERN_M)
+pts, gray = plotting.mixing_pattern(RBAR, PROTOCOL, PATTERN_PERIODS, N,
+                                    PATTERN_M)
 fig, ax = plt.subplots(figsize=(4.5, 4.5), constrained_layout=True)
 left = plotting.plot_pattern(ax, pts, gray, RBAR, EPS, title=f"after {PATTERN_PERIODS} periods")
 plt.show()
@@ -61,7 +64,8 @@ print(f"{len(pts)} tracers, {left} in the flowing layer")
 # chaotic regions as clouds.
 
 # %%
-it = plotting.poincare_section(tz, tx, RBAR, EPS, POINCARE_SEEDS, POINCARE_PERIODS)
+it = plotting.poincare_section(RBAR, PROTOCOL, POINCARE_PERIODS,
+                               POINCARE_SEEDS)
 fig, ax = plt.subplots(figsize=(4.5, 4.5), constrained_layout=True)
 plotting.plot_poincare(ax, it, RBAR, EPS, title=f"{POINCARE_SEEDS} seeds")
 plt.show()
@@ -72,7 +76,7 @@ plt.show()
 # of a random mixture is about `1/M^2`.
 
 # %%
-curve = mixing.intensity_curve(tz, tx, RBAR, EPS, periods=PERIODS, N=N, M=M)
+curve = mixing.intensity_curve(RBAR, PROTOCOL, periods=PERIODS, N=N, M=M)
 fit = mixing.fit_tau_bias(curve.I)
 fig, ax = plt.subplots(figsize=(5.5, 3.8), constrained_layout=True)
 plotting.plot_intensity(ax, curve.I, fit, M=M)

@@ -5,6 +5,8 @@
 #     text_representation:
 #       extension: .py
 #       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
 #   kernelspec:
 #     display_name: Python 3
 #     language: python
@@ -16,7 +18,7 @@
 #
 # The paper's parametric study fits `tau` and `bias` for every protocol
 # `(theta_z, theta_x)` and shell `Rbar`. Here a small sweep is run in this notebook with
-# `tumbler_ode.study` (in process, into a temporary zarr store), then explored: the
+# `tumbler_ode.study.run` (in process, into a temporary zarr store), then explored: the
 # tau-bias scatterplot with the paper's colour code `(R, G, B) = (theta_z/2pi, theta_x/2pi,
 # Rbar)`, the outliers, and their mixing patterns.
 #
@@ -32,7 +34,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import tumbler_ode  # noqa: F401  (float64)
-from tumbler_ode import plotting, study, study_plots
+from tumbler_ode import plotting
+from tumbler_ode.core.protocol import Protocol
+from tumbler_ode.study import plots as study_plots
+from tumbler_ode.study import run as study
 
 QUICK = os.environ.get("TUMBLER_QUICK") == "1"
 
@@ -90,9 +95,8 @@ df.loc[list(picks.values()), ["theta_z_deg", "theta_x_deg", "rbar", "tau", "bias
 fig, axs = plt.subplots(1, len(picks), figsize=(4 * len(picks), 4), constrained_layout=True)
 for ax, (what, i) in zip(np.atleast_1d(axs), picks.items(), strict=True):
     r = df.loc[i]
-    pts, gray = plotting.mixing_pattern(np.deg2rad(r.theta_z_deg), np.deg2rad(r.theta_x_deg),
-                                        r.rbar, r.eps, periods=min(PERIODS, 100), N=N,
-                                        M=2 * M)
+    protocol = Protocol.symmetric_deg(r.eps, r.theta_z_deg, r.theta_x_deg)
+    pts, gray = plotting.mixing_pattern(r.rbar, protocol, min(PERIODS, 100), N=N, M=2 * M)
     plotting.plot_pattern(ax, pts, gray, r.rbar, r.eps,
                           title=f"{what}: ({r.theta_z_deg:g}, {r.theta_x_deg:g}, "
                                 f"{r.rbar:.2f})\nbias {r.bias:.2f}, tau {r.tau:.3g}")

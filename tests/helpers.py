@@ -18,8 +18,8 @@ EPS_VALUES = (0.5, 0.15, 0.05, 0.01)
 
 
 def random_points(n: int, seed: int = 0) -> np.ndarray:
-    """`n` points uniform in volume in the half ball (`tumbler_ode.model.random_points`)."""
-    from tumbler_ode import model
+    """`n` points uniform in volume in the half ball (`tumbler_ode.core.model.random_points`)."""
+    from tumbler_ode.core import model
 
     return model.random_points(n, seed)
 
@@ -27,7 +27,7 @@ def random_points(n: int, seed: int = 0) -> np.ndarray:
 def region_points(n: int, axis: str, eps: float, layer: bool, seed: int = 0) -> np.ndarray:
     """`n` random points that lie in the flowing layer (`layer=True`) or in the bulk of
     the rotation about `axis`."""
-    from tumbler_ode import model
+    from tumbler_ode.core import model
 
     rng = np.random.default_rng(seed)
     out = []

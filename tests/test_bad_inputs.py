@@ -19,7 +19,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tumbler_ode import cli, exact, guard, mixing, model
+from tumbler_ode import cli, guard
+from tumbler_ode.analysis import mixing
+from tumbler_ode.core import exact, model
+from tumbler_ode.core.protocol import Protocol
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = str(ROOT / "scenes" / "fig2b.toml")
@@ -204,24 +207,28 @@ PTS = np.array([[0.3, -0.5, 0.2]])
 
 
 def _api_cases(tmp: Path):
-    from tumbler_ode import dynamics, scenes, study, validate
+    from tumbler_ode import scenes, validate
+    from tumbler_ode.analysis import dynamics
+    from tumbler_ode.study import run as study
 
     (tmp / "afile").write_text("x\n")
     sc = scenes.load_scene(SCENE, ["protocol.periods=2"])
     res = dynamics.Lyapunov(np.array([[0.1, -0.1]]), 10, PTS)
     return [
-        (lambda: exact.period_map(PTS, 0.15, 0.15, 1.0, 1.0, True), "periods"),
-        (lambda: exact.trajectory(PTS, 0.15, 0.15, 1.0, 1.0, 2.5), "whole number"),
-        (lambda: exact.period_map(PTS, np.array([0.1, 0.2]), 0.15, 1.0, 1.0, 1),
+        (lambda: exact.period_map(PTS, Protocol(0.15, 0.15, 1.0, 1.0), True), "periods"),
+        (lambda: exact.trajectory(PTS, Protocol(0.15, 0.15, 1.0, 1.0), 2.5), "whole number"),
+        (lambda: exact.period_map(PTS, Protocol(np.array([0.1, 0.2]), 0.15, 1.0, 1.0), 1),
          "eps_z must be a scalar"),
-        (lambda: exact.period_map(PTS, 0.15, 0.15, np.array([1.0, 2.0]), 1.0, 1),
+        (lambda: exact.period_map(PTS, Protocol(0.15, 0.15, np.array([1.0, 2.0]), 1.0), 1),
          "theta_z must be a scalar"),
         (lambda: exact.rotate(PTS, "z", 0.15, 1e300), "at most"),
         (lambda: exact.rotate(PTS, "z", 0.15, -1.0), "theta must be finite and >= 0"),
-        (lambda: exact.period_map(PTS, True, 0.15, 1.0, 1.0, 1), "eps_z must be a number"),
+        (lambda: exact.period_map(PTS, Protocol(True, 0.15, 1.0, 1.0), 1),
+         "eps_z must be a number"),
         (lambda: mixing.fit_tau_bias([]), "empty"),
         (lambda: mixing.fit_tau_bias("abc"), "curve of numbers"),
-        (lambda: mixing.intensity_curve(1.0, 1.0, 0.5, 0.15, periods=True), "periods"),
+        (lambda: mixing.intensity_curve(0.5, Protocol.symmetric(0.15, 1.0, 1.0), periods=True),
+         "periods"),
         (lambda: study.study_params(periods=1), "periods must be a whole number >= 2"),
         (lambda: study.study_params(periods=True), "periods"),
         (lambda: study.study_params(N=2.5), "N must be"),
@@ -236,9 +243,11 @@ def _api_cases(tmp: Path):
         (lambda: scenes.run_scene(scenes.load_scene(SCENE, ["protocol.periods=1000000000000"]),
                                   tmp / "o"), "refused"),
         (lambda: dynamics.area_check(res, tol=-1), "tol"),
-        (lambda: dynamics.periodic_points(0.5, 0.15, 1.0, 1.0, tol=-1), "tol must be"),
-        (lambda: dynamics.periodic_points(0.5, 0.15, 1.0, 1.0, dedup=0.0), "dedup must be"),
-        (lambda: dynamics.lyapunov(PTS, 0.15, 1.0, 1.0, True), "periods"),
+        (lambda: dynamics.periodic_points(0.5, Protocol.symmetric(0.15, 1.0, 1.0), tol=-1),
+         "tol must be"),
+        (lambda: dynamics.periodic_points(0.5, Protocol.symmetric(0.15, 1.0, 1.0), dedup=0.0),
+         "dedup must be"),
+        (lambda: dynamics.lyapunov(PTS, Protocol.symmetric(0.15, 1.0, 1.0), True), "periods"),
         (lambda: model.check_positive(-1e-8, "rtol"), "rtol must be a finite number > 0"),
         (lambda: model.check_int(True, "n"), "whole number"),
         (lambda: model.check_theta(-30.0, "theta_z_deg", unit="deg"), "(degrees)"),

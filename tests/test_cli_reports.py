@@ -6,12 +6,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tumbler_ode import cli, dynamics, shells
+from tumbler_ode import cli
+from tumbler_ode.analysis import dynamics
+from tumbler_ode.core import shells
+from tumbler_ode.core.protocol import Protocol
 
 
 def test_lyapunov_sorted_and_area_check_flags(capsys):
     pts = shells.spread_points(0.62, 0.15, 16)
-    res = dynamics.lyapunov(pts, 0.15, np.pi, np.pi, 200)
+    res = dynamics.lyapunov(pts, Protocol.symmetric(0.15, np.pi, np.pi), 200)
     lam = res.exponents
     assert np.all(lam[:, 0] >= lam[:, 1])  # largest first, for every point
     chk = dynamics.area_check(res)
@@ -31,7 +34,8 @@ def test_lyapunov_sorted_and_area_check_flags(capsys):
 
 def test_one_protocol_study_claims_are_not_applicable(tmp_path):
     pytest.importorskip("zarr")
-    from tumbler_ode import study, study_plots
+    from tumbler_ode.study import plots as study_plots
+    from tumbler_ode.study import run as study
 
     p = study.study_params(eps=[0.15], theta_z_deg=[30], theta_x_deg=[55], n_shells=2,
                            periods=5, N=4, M=3)

@@ -1,11 +1,17 @@
-"""Exact-versus-integrated comparison (`tumbler_ode.compare`) and the `compare` command."""
+"""Exact-versus-integrated comparison (`tumbler_ode.integrators.compare`) and the `compare`
+command."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from tumbler_ode import cli, compare, exact, integrate
+from tumbler_ode import cli
+from tumbler_ode.core import exact
+from tumbler_ode.core.protocol import Protocol
+from tumbler_ode.integrators import compare
+from tumbler_ode.integrators import diffrax_ivp as integrate
+from tumbler_ode.integrators.methods import Diffrax, Scipy
 
 PROTO = (0.15, 0.05, np.deg2rad(45.0), np.deg2rad(65.0))
 
@@ -21,7 +27,8 @@ def test_random_points_in_tumbler():
 def test_compare_diffrax_errors_crossings_cost():
     pts = compare.random_points(64, seed=2)
     rtol = 1e-9
-    c = compare.compare(pts, *PROTO, 2, solver="tsit5", rtol=rtol, atol=rtol)
+    c = compare.compare(pts, Protocol(*PROTO), 2, method=Diffrax(solver="tsit5", rtol=rtol,
+                                                                 atol=rtol))
     assert c.rotation_error.shape == (4, 64) and c.period_error.shape == (2, 64)
     assert np.nanmax(c.rotation_error) <= 500 * rtol
     assert (c.crossing_mismatch == 0).all() and c.failures == 0
@@ -45,20 +52,23 @@ def test_compare_diffrax_errors_crossings_cost():
 
 def test_compare_scipy_backend():
     pts = compare.random_points(4, seed=3)
-    c = compare.compare(pts, *PROTO, 1, backend="scipy", solver="DOP853", rtol=1e-11)
+    c = compare.compare(pts, Protocol(*PROTO), 1, method=Scipy(method="DOP853", rtol=1e-11,
+                                                               atol=1e-13))
     assert np.nanmax(c.rotation_error) <= 1e-8
     assert (c.crossing_mismatch == 0).all()
     assert c.compile_time == 0 and (c.steps > 0).all() and (c.nfev > 0).all()
-    with pytest.raises(ValueError, match="events"):
-        compare.compare(pts, *PROTO, 1, backend="scipy", solver="DOP853", events=False)
+    with pytest.raises(TypeError):  # the scipy baseline always locates the crossings
+        compare.compare(pts, Protocol(*PROTO), 1, method=Scipy(events=False))
     with pytest.raises(ValueError, match="scipy method"):
-        compare.compare(pts, *PROTO, 1, backend="scipy", solver="tsit5")
+        compare.compare(pts, Protocol(*PROTO), 1, method=Scipy(method="tsit5"))
+    with pytest.raises(ValueError, match="needs an integrator"):
+        compare.compare(pts, Protocol(*PROTO), 1, method="exact")
 
 
 def test_measure_and_work_precision():
     pts = compare.random_points(64, seed=4)
-    rows = compare.work_precision(pts, "z", 0.15, 3.0, solvers=("tsit5",),
-                                  rtols=(1e-6, 1e-9, 1e-12))
+    rows = compare.work_precision(pts, "z", 0.15, 3.0, methods=[
+        Diffrax(solver="tsit5", rtol=r, atol=r * 1e-2) for r in (1e-6, 1e-9, 1e-12)])
     errs = [r.max_error for r in rows]
     nfev = [r.nfev_mean for r in rows]
     assert errs[0] > errs[1] > errs[2]
@@ -66,10 +76,11 @@ def test_measure_and_work_precision():
     for r in rows:
         assert r.max_error <= 500 * r.rtol and r.crossing_mismatches == 0 and r.failures == 0
         assert r.wall_per_point > 0 and r.compile_time >= 0
-        assert set(r.as_dict()) >= {"backend", "solver", "rtol", "max_error", "nfev_mean"}
-    sc = compare.measure(pts[:3], "z", 0.15, 3.0, backend="scipy", solver="DOP853", rtol=1e-9)
+        assert set(r.to_dict()) >= {"backend", "solver", "rtol", "max_error", "nfev_mean"}
+    sc = compare.measure(pts[:3], "z", 0.15, 3.0, method=Scipy(rtol=1e-9, atol=1e-11))
     assert sc.max_error <= 500 * 1e-9 and sc.compile_time == 0.0
-    off = compare.measure(pts, "z", 0.15, 3.0, solver="tsit5", rtol=1e-9, events=False)
+    off = compare.measure(pts, "z", 0.15, 3.0, method=Diffrax(rtol=1e-9, atol=1e-11,
+                                                               events=False))
     assert off.crossing_mismatches == -1 and off.max_error > 10 * rows[1].max_error
 
 

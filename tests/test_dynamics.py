@@ -1,4 +1,4 @@
-"""Jacobians, Lyapunov exponents, FTLE and periodic points (`tumbler_ode.dynamics`).
+"""Jacobians, Lyapunov exponents, FTLE and periodic points (`tumbler_ode.analysis.dynamics`).
 
 References: central finite differences of the exact map, the integrated variational
 equations of the model's velocity field (scipy), the determinant rules of MODEL.md,
@@ -15,7 +15,9 @@ import pytest
 from helpers import random_points, region_points
 from scipy.integrate import solve_ivp
 
-from tumbler_ode import dynamics, exact, model, shells
+from tumbler_ode.analysis import dynamics
+from tumbler_ode.core import exact, model, shells
+from tumbler_ode.core.protocol import Protocol
 
 DEG = np.pi / 180
 #: One batch size for the tangent-dynamics and Jacobian kernels (one compilation each).
@@ -45,8 +47,8 @@ def test_period_map_jacobian_against_finite_differences():
     eps, tz, tx = 0.15, 45 * DEG, 65 * DEG
     p = random_points(NPTS, seed=3) * 0.98
     p[:, 1] = np.minimum(p[:, 1], -1e-3)
-    J = np.asarray(dynamics.period_map_jacobian(p, eps, eps, tz, tx, 1))
-    f = lambda q: np.asarray(exact.period_map(q, eps, eps, tz, tx, 1))
+    J = np.asarray(dynamics.period_map_jacobian(p, Protocol(eps, eps, tz, tx), 1))
+    f = lambda q: np.asarray(exact.period_map(q, Protocol(eps, eps, tz, tx), 1))
     h = 1e-6
     Jfd = _fd_jacobian(f, p, h)
     # keep points whose stencil stays in one smooth piece of the map
@@ -116,7 +118,8 @@ def test_shell_map_preserves_area_in_the_binning_chart():
     y = -rbar + rng.uniform(0.02, 0.98, 40) * (float(shells.y_c(rbar, eps)) + rbar)
 
     def chart_map(a):
-        q = exact.period_map_unchecked(shells.shell_point(a[0], a[1], rbar), eps, eps, tz, tx, 1)
+        q = exact.period_map_unchecked(shells.shell_point(a[0], a[1], rbar), Protocol(eps, eps,
+                                                                                      tz, tx), 1)
         return jnp.stack(shells.shell_coords(q))
 
     a = jnp.stack([phi, y], axis=1)
@@ -154,7 +157,8 @@ def test_lyapunov_chaotic_case_converges():
     point of the chaotic sea, and lambda_1 + lambda_2 = 0 (area preservation)."""
     eps, tz, tx = 0.05, 305 * DEG, 55 * DEG
     pts = _chaotic_points()
-    lam = {n: dynamics.lyapunov(pts, eps, tz, tx, n).exponents for n in (250, 1000, 4000)}
+    lam = {n: dynamics.lyapunov(pts, Protocol.symmetric(eps, tz, tx),
+                                n).exponents for n in (250, 1000, 4000)}
     m = {n: lam[n][:, 0].mean() for n in lam}
     assert m[4000] > 0.3
     assert abs(m[4000] - m[1000]) < 0.03 * m[4000]
@@ -168,8 +172,8 @@ def test_lyapunov_3d_symmetric_has_zero_exponent_across_shells():
     """In the volume the exponent across shells is zero, the other two are the shell's."""
     eps, tz, tx = 0.05, 305 * DEG, 55 * DEG
     pts = _chaotic_points()
-    l2 = dynamics.lyapunov(pts, eps, tz, tx, 2000).exponents
-    l3 = dynamics.lyapunov_3d(pts, eps, eps, tz, tx, 2000).exponents
+    l2 = dynamics.lyapunov(pts, Protocol.symmetric(eps, tz, tx), 2000).exponents
+    l3 = dynamics.lyapunov_3d(pts, Protocol(eps, eps, tz, tx), 2000).exponents
     # the middle exponent (across shells) converges like 1/n: |.| ~ 3e-3 at 2000 periods
     np.testing.assert_allclose(np.sort(l3, axis=1)[:, 1], 0.0, atol=1e-2)
     np.testing.assert_allclose(l3[:, 0], l2[:, 0], rtol=0.03)
@@ -181,8 +185,8 @@ def test_ftle_matches_direct_jacobian_product():
     rng = np.random.default_rng(8)
     pts = np.asarray(shells.shell_point(rng.uniform(-3, 3, NPTS),
                                         -rbar * rng.uniform(0.4, 0.95, NPTS), rbar))
-    f = dynamics.ftle(pts, eps, tz, tx, n)
-    J = np.asarray(dynamics.period_map_jacobian(pts, eps, eps, tz, tx, n))
+    f = dynamics.ftle(pts, Protocol.symmetric(eps, tz, tx), n)
+    J = np.asarray(dynamics.period_map_jacobian(pts, Protocol(eps, eps, tz, tx), n))
     E = np.asarray(jax.jit(jax.vmap(lambda p: dynamics.tangent_basis(p, eps)))(pts))
     np.testing.assert_allclose(np.einsum("bij,bjk->bik", np.swapaxes(E, 1, 2), E),
                                np.broadcast_to(np.eye(2), (NPTS, 2, 2)), atol=1e-14)
@@ -199,7 +203,7 @@ def _spread(orbit, rbar, eps, tz, tx, r0, periods):
     a = np.linspace(0, 2 * np.pi, 8, endpoint=False)
     p = center + r0 * (B[:, :1] * np.cos(a) + B[:, 1:] * np.sin(a)).T
     p *= rbar / np.linalg.norm(p, axis=1, keepdims=True)  # back on the sphere
-    traj = np.asarray(exact.trajectory(p, eps, eps, tz, tx, periods))
+    traj = np.asarray(exact.trajectory(p, Protocol(eps, eps, tz, tx), periods))
     ref = orbit[np.arange(periods + 1) % len(orbit)][:, None, :]
     return np.linalg.norm(traj - ref, axis=-1).max()
 
@@ -209,9 +213,9 @@ def test_periodic_points_180_180():
     inside its unmixed island; tracers near it stay near, tracers near a hyperbolic one
     leave."""
     rbar, eps, tz, tx = 0.62, 0.15, 180 * DEG, 180 * DEG
-    pp = dynamics.periodic_points(rbar, eps, tz, tx, period=1, seeds=12)
+    pp = dynamics.periodic_points(rbar, Protocol.symmetric(eps, tz, tx), period=1, seeds=12)
     assert len(pp.points) >= 1
-    img = np.asarray(exact.period_map(pp.points, eps, eps, tz, tx, 1))
+    img = np.asarray(exact.period_map(pp.points, Protocol(eps, eps, tz, tx), 1))
     assert np.linalg.norm(img - pp.points, axis=1).max() < 1e-10
     np.testing.assert_allclose(np.linalg.norm(pp.points, axis=1), rbar, atol=1e-12)
     np.testing.assert_allclose(pp.det, 1.0, atol=1e-8)
@@ -225,7 +229,8 @@ def test_periodic_points_180_180():
     a = np.linspace(0, 2 * np.pi, NPTS, endpoint=False)
     ring = e + 2e-3 * (B[:, :1] * np.cos(a) + B[:, 1:] * np.sin(a)).T
     ring *= rbar / np.linalg.norm(ring, axis=1, keepdims=True)
-    assert np.abs(dynamics.lyapunov(ring, eps, tz, tx, 2000).exponents).max() < 1e-2
+    assert np.abs(dynamics.lyapunov(ring, Protocol.symmetric(eps, tz, tx),
+                                    2000).exponents).max() < 1e-2
     if "hyperbolic" in set(pp.kind):
         k = list(pp.kind).index("hyperbolic")
         assert _spread(pp.orbit[k], rbar, eps, tz, tx, 1e-3, 200) > 5e-2
@@ -234,11 +239,11 @@ def test_periodic_points_180_180():
 def test_periodic_points_85_85_period_two():
     """(85, 85) deg, Rbar 0.4, eps 0.05 (paper Fig. 5a): period-2 elliptic points."""
     rbar, eps, tz, tx = 0.4, 0.05, 85 * DEG, 85 * DEG
-    pp = dynamics.periodic_points(rbar, eps, tz, tx, period=2, seeds=12)
+    pp = dynamics.periodic_points(rbar, Protocol.symmetric(eps, tz, tx), period=2, seeds=12)
     assert "elliptic" in set(pp.kind)
     assert pp.residual.max() < 1e-10
-    img2 = np.asarray(exact.period_map(pp.points, eps, eps, tz, tx, 2))
-    img1 = np.asarray(exact.period_map(pp.points, eps, eps, tz, tx, 1))
+    img2 = np.asarray(exact.period_map(pp.points, Protocol(eps, eps, tz, tx), 2))
+    img1 = np.asarray(exact.period_map(pp.points, Protocol(eps, eps, tz, tx), 1))
     assert np.linalg.norm(img2 - pp.points, axis=1).max() < 1e-10
     assert np.linalg.norm(img1 - pp.points, axis=1).min() > 1e-6  # prime period 2
     k = list(pp.kind).index("elliptic")
@@ -252,11 +257,11 @@ def test_classify_and_input_checks():
     assert dynamics.classify(-2.5) == "hyperbolic"
     assert dynamics.classify(2.0) == "parabolic"
     with pytest.raises(ValueError):
-        dynamics.periodic_points(0.1, 0.15, 1.0, 1.0)
+        dynamics.periodic_points(0.1, Protocol.symmetric(0.15, 1.0, 1.0))
     with pytest.raises(ValueError):
-        dynamics.lyapunov(np.array([0.0, 0.5, 0.0]), 0.15, 1.0, 1.0, 10)
+        dynamics.lyapunov(np.array([0.0, 0.5, 0.0]), Protocol.symmetric(0.15, 1.0, 1.0), 10)
     with pytest.raises(ValueError):
-        dynamics.ftle(np.array([0.0, -0.5, 0.0]), 0.15, 1.0, 1.0, 0)
+        dynamics.ftle(np.array([0.0, -0.5, 0.0]), Protocol.symmetric(0.15, 1.0, 1.0), 0)
 
 
 def test_cli_commands(capsys, tmp_path):
@@ -281,6 +286,7 @@ def test_cli_commands(capsys, tmp_path):
 def test_side_exchange():
     """theta_z = 0: the x-rotation keeps x, so no tracer changes side of x = 0; a mixing
     protocol exchanges a good fraction in one period."""
-    assert dynamics.side_exchange(0.62, 0.15, 0.0, 130 * DEG, 3, N=14, M=2) == 0.0
-    f = dynamics.side_exchange(0.5, 0.15, 45 * DEG, 65 * DEG, 1, N=14, M=2)
+    assert dynamics.side_exchange(0.62, Protocol.symmetric(0.15, 0.0, 130 * DEG), 3, N=14,
+                                  M=2) == 0.0
+    f = dynamics.side_exchange(0.5, Protocol.symmetric(0.15, 45 * DEG, 65 * DEG), 1, N=14, M=2)
     assert 0.1 < min(f, 1 - f) <= 0.5

@@ -16,7 +16,9 @@ from helpers import (
     region_points,
 )
 
-from tumbler_ode import exact, model, mpref, reference, shells
+from tumbler_ode.core import exact, model, mpref, shells
+from tumbler_ode.core.protocol import Protocol
+from tumbler_ode.integrators import scipy_ivp as reference
 
 
 def _inside(p, tol=1e-12):
@@ -59,11 +61,11 @@ def test_theta_derivative_is_the_velocity_field(eps, axis, layer):
 @pytest.mark.parametrize(("axis", "eps", "theta"), [("z", 0.15, 2.7), ("x", 0.05, 4.0)])
 def test_agrees_with_scipy_dop853_with_events(axis, eps, theta):
     p = random_points(200, seed=11)
-    q_ref, stats = reference.rotate(
-        p, axis, eps, theta, method="DOP853", rtol=1e-12, atol=1e-14, return_stats=True
+    stats = reference.rotate_with_stats(
+        p, axis, eps, theta, method="DOP853", rtol=1e-12, atol=1e-14
     )
     q = np.asarray(exact.rotate(p, axis, eps, theta))
-    assert np.abs(q - q_ref).max() <= EXACT_VS_SCIPY_ATOL
+    assert np.abs(q - stats.points).max() <= EXACT_VS_SCIPY_ATOL
     # and the number of boundary crossings is the exact one
     np.testing.assert_array_equal(stats.crossings, np.asarray(exact.crossings(p, axis, eps, theta)))
 
@@ -71,8 +73,9 @@ def test_agrees_with_scipy_dop853_with_events(axis, eps, theta):
 def test_period_map_agrees_with_scipy():
     p = random_points(60, seed=12)
     args = (0.15, 0.15, np.deg2rad(45.0), np.deg2rad(65.0))
-    q_ref = reference.period_map(p, *args, periods=2, method="DOP853", rtol=1e-12, atol=1e-14)
-    q = np.asarray(exact.period_map(p, *args, periods=2))
+    q_ref = reference.period_map(p, Protocol(*args), periods=2, method="DOP853", rtol=1e-12,
+                                 atol=1e-14)
+    q = np.asarray(exact.period_map(p, Protocol(*args), periods=2))
     assert np.abs(q - q_ref).max() <= EXACT_VS_SCIPY_ATOL
 
 
@@ -143,7 +146,7 @@ def test_shell_label_conserved_over_ten_thousand_periods():
     eps = 0.15
     p = random_points(256, seed=25)
     R0 = np.asarray(shells.shell_label(p, eps))
-    q = exact.period_map(p, eps, eps, np.deg2rad(45.0), np.deg2rad(65.0), periods=10_000)
+    q = exact.period_map(p, Protocol(eps, eps, np.deg2rad(45.0), np.deg2rad(65.0)), periods=10_000)
     R1 = np.asarray(shells.shell_label(q, eps))
     assert np.abs(R1 - R0).max() <= 1e-10
     assert _inside(q, 1e-12)
@@ -152,11 +155,12 @@ def test_shell_label_conserved_over_ten_thousand_periods():
 def test_trajectory_matches_period_map():
     p = random_points(50, seed=26)
     args = (0.15, 0.05, 0.5, 1.1)
-    tr = np.asarray(exact.trajectory(p, *args, periods=5))
+    tr = np.asarray(exact.trajectory(p, Protocol(*args), periods=5))
     assert tr.shape == (6, 50, 3)
     np.testing.assert_array_equal(tr[0], p)
     for n in (1, 5):
-        np.testing.assert_allclose(tr[n], np.asarray(exact.period_map(p, *args, periods=n)),
+        np.testing.assert_allclose(tr[n], np.asarray(exact.period_map(p, Protocol(*args),
+                                                                      periods=n)),
                                    rtol=0, atol=1e-15)
 
 
@@ -215,7 +219,7 @@ def test_degenerate_places_map_to_finite_points_in_domain(eps, axis):
         for theta in (0.0, 1e-9, 0.5, 3.0, 100.0):
             q = np.asarray(exact.rotate(p, axis, eps, theta))
             assert _inside(q, 1e-9), f"{name}, eps={eps}, theta={theta}: {q}"
-        q = np.asarray(exact.period_map(p, eps, eps, 1.0, 2.0, periods=50))
+        q = np.asarray(exact.period_map(p, Protocol(eps, eps, 1.0, 2.0), periods=50))
         assert _inside(q, 1e-9), f"{name}, eps={eps}, period map"
 
 
@@ -264,21 +268,21 @@ def test_bad_inputs_raise_clear_errors(kwargs, match):
 
 def test_period_map_bad_inputs():
     with pytest.raises(ValueError, match="eps_x"):
-        exact.period_map([[0.1, -0.2, 0.3]], 0.15, 1.5, 1.0, 1.0)
+        exact.period_map([[0.1, -0.2, 0.3]], Protocol(0.15, 1.5, 1.0, 1.0))
     with pytest.raises(ValueError, match="theta_z"):
-        exact.period_map([[0.1, -0.2, 0.3]], 0.15, 0.15, -1.0, 1.0)
+        exact.period_map([[0.1, -0.2, 0.3]], Protocol(0.15, 0.15, -1.0, 1.0))
     with pytest.raises(ValueError, match="periods"):
-        exact.period_map([[0.1, -0.2, 0.3]], 0.15, 0.15, 1.0, 1.0, periods=-2)
+        exact.period_map([[0.1, -0.2, 0.3]], Protocol(0.15, 0.15, 1.0, 1.0), periods=-2)
 
 
 def test_usable_under_callers_jit_and_vmap():
     p = jnp.asarray(random_points(64, seed=9))
-    f = jax.jit(jax.vmap(lambda q, e: exact.period_map_unchecked(q, e, e, 0.8, 1.1, 3),
+    f = jax.jit(jax.vmap(lambda q, e: exact.period_map_unchecked(q, Protocol(e, e, 0.8, 1.1), 3),
                          in_axes=(None, 0)))
     out = f(p, jnp.array([0.05, 0.15]))
     assert out.shape == (2, 64, 3)
     np.testing.assert_allclose(np.asarray(out[1]),
-                               np.asarray(exact.period_map(p, 0.15, 0.15, 0.8, 1.1, 3)),
+                               np.asarray(exact.period_map(p, Protocol(0.15, 0.15, 0.8, 1.1), 3)),
                                rtol=0, atol=1e-13)  # other fusion / FMA contraction
 
 
@@ -289,7 +293,7 @@ def test_reverse_mode_gradient_through_period_map():
     args = (0.15, 0.05, 0.7, 1.1)
 
     def f(p, tz):
-        q = exact.period_map(p, args[0], args[1], tz, args[3], 3)
+        q = exact.period_map(p, Protocol(args[0], args[1], tz, args[3]), 3)
         return jnp.sum(q[:, 0] * q[:, 1]) + jnp.sum(q[:, 2] ** 2)
 
     gp, gt = jax.grad(f, argnums=(0, 1))(p0, args[2])

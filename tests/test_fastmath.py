@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import mpmath as mp
 import numpy as np
 
-from tumbler_ode import fastmath
+from tumbler_ode.core import fastmath
 
 
 def _ulps(a, ref):

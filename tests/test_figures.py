@@ -17,7 +17,13 @@ import pytest  # noqa: E402
 from matplotlib.collections import QuadMesh  # noqa: E402
 from matplotlib.image import AxesImage  # noqa: E402
 
-from tumbler_ode import dynamics, plotting, scenes, shells  # noqa: E402
+from tumbler_ode import (
+    plotting,  # noqa: E402
+    scenes,  # noqa: E402
+)
+from tumbler_ode.analysis import dynamics  # noqa: E402
+from tumbler_ode.core import shells  # noqa: E402
+from tumbler_ode.core.protocol import Protocol
 
 DEG = np.pi / 180.0
 
@@ -40,11 +46,12 @@ def _outside(fig, legend, ax):
 
 
 def test_param_title():
-    t = plotting.param_title(85 * DEG, 45 * DEG, 0.5, 0.15, 100)
+    t = plotting.param_title(0.5, Protocol.symmetric(0.15, 85 * DEG, 45 * DEG), 100)
     assert _has_params(t) and t.endswith("$n$ = 100")
-    t = plotting.param_title(85, 45, 0.5, 0.1, "0..200", eps_x=0.05, deg=True, prefix="s")
+    t = plotting.param_title(0.5, Protocol.from_degrees(0.1, 0.05, 85, 45), "0..200", prefix="s")
     assert t.startswith("s: ") and r"$\epsilon_z$ = 0.1, $\epsilon_x$ = 0.05" in t
-    assert r"$\bar R$" not in plotting.param_title(1, 1, None, None, 3)
+    assert r"$\bar R$" not in plotting.param_title(None, Protocol.symmetric(0.1, 1, 1), 3,
+                                                    layer=False)
 
 
 def test_pattern_raster_is_the_gray_fraction_per_pixel():
@@ -69,7 +76,7 @@ def test_pattern_raster_is_the_gray_fraction_per_pixel():
 def test_poincare_markers_sized_to_the_point_count():
     sizes = [plotting.poincare_marker_size(n) for n in (100, 4000, 16016, 10**5, 10**7)]
     assert sizes == sorted(sizes, reverse=True) and sizes[0] == 20.0 and sizes[-1] == 0.5
-    it = plotting.poincare_section(85 * DEG, 45 * DEG, 0.5, 0.15, 4, 30)
+    it = plotting.poincare_section(0.5, Protocol.symmetric(0.15, 85 * DEG, 45 * DEG), 30, 4)
     fig, ax = plt.subplots()
     s = plotting.plot_poincare(ax, it, 0.5, 0.15)
     n = int(np.asarray(shells.in_bulk_zone(it.reshape(-1, 3), 0.5, 0.15)).sum())
@@ -80,7 +87,8 @@ def test_poincare_markers_sized_to_the_point_count():
 
 @pytest.fixture(scope="module")
 def panel():
-    p = plotting.case_panel(85 * DEG, 45 * DEG, 0.5, 0.15, periods=12, M=4, pattern_M=6,
+    p = plotting.case_panel(0.5, Protocol.symmetric(0.15, 85 * DEG, 45 * DEG), periods=12, M=4,
+                            pattern_M=6,
                             pattern_periods=5, poincare_seeds_n=4, poincare_periods=20)
     yield p
     plt.close(p.figure)
@@ -108,7 +116,8 @@ def test_case_panel_titles_ticks_legend_and_pattern(panel):
 def test_save_figure_png_300_dpi_and_vector_pdf(panel, tmp_path):
     from PIL import Image
 
-    fig = plotting.case_panel(85 * DEG, 45 * DEG, 0.5, 0.15, periods=4, M=2, pattern_M=4,
+    fig = plotting.case_panel(0.5, Protocol.symmetric(0.15, 85 * DEG, 45 * DEG), periods=4, M=2,
+                              pattern_M=4,
                               pattern_periods=2, poincare_seeds_n=2, poincare_periods=4).figure
     png, pdf = plotting.save_figure(fig, tmp_path / "p")
     dpi = Image.open(png).info["dpi"]
@@ -120,7 +129,7 @@ def test_save_figure_png_300_dpi_and_vector_pdf(panel, tmp_path):
 
 
 def test_ftle_on_the_lambert_disk_with_colour_bar():
-    f = dynamics.ftle_field(0.5, 0.15, 85 * DEG, 45 * DEG, 3, 12, 6)
+    f = dynamics.ftle_field(0.5, Protocol.symmetric(0.15, 85 * DEG, 45 * DEG), 3, 12, 6)
     fig, ax = plt.subplots()
     mesh = plotting.plot_ftle(ax, f, title="t")
     assert isinstance(mesh, QuadMesh) and mesh.colorbar is not None
@@ -167,7 +176,7 @@ def test_scene_titles_name_the_protocol_and_n(tmp_path, monkeypatch):
 def test_study_figures_plain_ticks_colour_key_shared_tau(tmp_path):
     import pandas as pd
 
-    from tumbler_ode import study_plots
+    from tumbler_ode.study import plots as study_plots
 
     rng = np.random.default_rng(1)
     rows = []

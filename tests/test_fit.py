@@ -1,11 +1,12 @@
-"""The tau-bias fit (`tumbler_ode.mixing.fit_tau_bias`) on synthetic curves."""
+"""The tau-bias fit (`tumbler_ode.analysis.mixing.fit_tau_bias`) on synthetic curves."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from tumbler_ode.mixing import FIT_SEVERITY, FIT_STATUSES, fit_tau_bias, tau_bias_model
+from tumbler_ode.analysis.mixing import FIT_SEVERITY, FIT_STATUSES, fit_tau_bias, tau_bias_model
+from tumbler_ode.core.protocol import Protocol
 
 P = 200
 n = np.arange(P + 1)
@@ -164,15 +165,18 @@ def test_new_statuses_keep_the_store_codes():
 def test_issue15_example_runs_are_flagged():
     # the two runs of issue 15 at (90, 90) deg, eps 0.05, paper resolution, 200 periods:
     # fitted bias 0.73 over I(200) = 0.708 (R^2 0.91), and 0.088 over I(200) = 0.041
-    from tumbler_ode.mixing import intensity_curve_batch
+    from tumbler_ode.analysis.mixing import intensity_curve_batch
 
     d = np.pi / 2
-    I, _ = intensity_curve_batch(np.array([d, d]), np.array([d, d]), np.array([0.70, 0.40]),
-                                 np.array([0.05, 0.05]), periods=P, N=14, M=10)
-    I = np.asarray(I)
+    I, _ = intensity_curve_batch(np.array([0.70, 0.40]), Protocol.symmetric(0.05, d, d),
+                                 periods=P, N=14, M=10)
     f = fit_tau_bias(I)
-    np.testing.assert_allclose(f.bias, [0.732, 0.088], atol=2e-3)
-    np.testing.assert_allclose(I[:, -1], [0.708, 0.041], atol=1e-3)
+    # the values quoted in the issue were computed by an earlier compiled kernel: these
+    # runs are chaotic, and a change of rounding in the map grows to about 3e-3 in I(n)
+    # within 200 periods (the issue measured 3.3e-3 between two kernels), so the check is
+    # the flagging, with the quoted numbers to within that amount
+    np.testing.assert_allclose(f.bias, [0.732, 0.088], atol=5e-3)
+    np.testing.assert_allclose(I[:, -1], [0.708, 0.041], atol=5e-3)
     assert list(f.status) == ["bias_above_tail", "bias_above_tail"], f.status
     assert all("still decaying" in m for m in f.message)  # and both are still falling
     assert (f.bias > I[:, -21:].max(axis=1)).all()  # above every one of the last 21 values

@@ -22,7 +22,9 @@ import numpy as np
 import pytest
 from helpers import random_points
 
-from tumbler_ode import exact, integrate, model, shells
+from tumbler_ode.core import exact, model, shells
+from tumbler_ode.core.protocol import Protocol
+from tumbler_ode.integrators import diffrax_ivp as integrate
 
 ERR_CONST = {"tsit5": 500.0, "dopri5": 1000.0, "dopri8": 150.0, "kvaerno5": 2e4}
 THETA = 5.0
@@ -215,7 +217,7 @@ def test_shell_label_conserved_symmetric_protocol():
     eps = 0.15
     pts = random_points(64, seed=9)
     rb0 = np.asarray(shells.shell_label(pts, eps))
-    r = integrate.period_map_with_stats(pts, eps, eps, np.deg2rad(45), np.deg2rad(65), 4,
+    r = integrate.period_map_with_stats(pts, Protocol(eps, eps, np.deg2rad(45), np.deg2rad(65)), 4,
                                         rtol=1e-10, atol=1e-10)
     rb = np.asarray(shells.shell_label(r.points, eps))
     assert np.abs(rb - rb0).max() <= 1e-7
@@ -224,12 +226,12 @@ def test_shell_label_conserved_symmetric_protocol():
 def test_period_map_matches_exact_and_does_not_recompile():
     pts = random_points(64, seed=10)
     args = (0.15, 0.05, np.deg2rad(30), np.deg2rad(180))
-    r = integrate.period_map_with_stats(pts, *args, 2, rtol=1e-11, atol=1e-11)
+    r = integrate.period_map_with_stats(pts, Protocol(*args), 2, rtol=1e-11, atol=1e-11)
     before = integrate.compile_count()
-    r3 = integrate.period_map_with_stats(pts, *args, 3, rtol=1e-11, atol=1e-11)
+    r3 = integrate.period_map_with_stats(pts, Protocol(*args), 3, rtol=1e-11, atol=1e-11)
     assert integrate.compile_count() == before
     for res, n in ((r, 2), (r3, 3)):
-        ex = exact.period_map(pts, *args, n)
+        ex = exact.period_map(pts, Protocol(*args), n)
         # a few periods: chaotic amplification is still mild
         assert _err(res.points, ex).max() <= 1e-6
         assert np.median(_err(res.points, ex)) <= 1e-8
@@ -336,12 +338,12 @@ def test_failures_are_reported():
 
 def test_period_map_failure_is_reported():
     pts = random_points(8, seed=6)
-    r = integrate.period_map_with_stats(pts, 0.15, 0.15, 30.0, 0.5, 2, max_segments=3,
+    r = integrate.period_map_with_stats(pts, Protocol(0.15, 0.15, 30.0, 0.5), 2, max_segments=3,
                                         raise_on_failure=False)
     assert (~r.success).any() and np.isnan(r.points[~r.success]).all()
     assert np.isfinite(r.points[r.success]).all()
     with pytest.raises(RuntimeError):
-        integrate.period_map(pts, 0.15, 0.15, 30.0, 0.5, 2, max_segments=3)
+        integrate.period_map(pts, Protocol(0.15, 0.15, 30.0, 0.5), 2, max_segments=3)
 
 
 def test_bad_options_raise():
@@ -384,7 +386,7 @@ SILENT_FACTOR = 30.0
 
 
 def _catalogue(eps, axis, n=12, seed=0):
-    from tumbler_ode import hard_places
+    from tumbler_ode.core import hard_places
 
     pts = hard_places.samples(n, eps, axis, seed)
     cats = np.concatenate([[c] * len(v) for c, v in pts.items()])
@@ -398,11 +400,11 @@ def _catalogue(eps, axis, n=12, seed=0):
 ])
 def test_never_silently_wrong_at_hard_places(solver):
     """Free surface, layer ends, near-wall orbits, wall circle and corners, orbit centre,
-    grazing orbits, poles and random points (`tumbler_ode.hard_places`), both axes,
+    grazing orbits, poles and random points (`tumbler_ode.core.hard_places`), both axes,
     eps 0.15 and 0.01, rtol 1e-6/1e-8/1e-10 with atol = rtol and rtol/100: every result is
     flagged as failed or within 30 sqrt(max(rtol, atol)) of the exact map; where the
     problem is well posed and rtol <= 1e-8 nothing fails."""
-    from tumbler_ode import hard_places
+    from tumbler_ode.core import hard_places
 
     for axis, eps in (("z", 0.15), ("x", 0.01)):
         pts, cats = _catalogue(eps, axis, n=12 if solver != "kvaerno5" else 4)
@@ -463,7 +465,7 @@ def test_safeguarded_root_finder_contract():
     oscillates about it), and an invalid bracket returns a code instead of raising."""
     import optimistix as optx
 
-    from tumbler_ode._root_finder import SafeguardedNewton
+    from tumbler_ode.integrators._root_finder import SafeguardedNewton
 
     def find(f, lo, hi, newton=True):
         return optx.root_find(f, SafeguardedNewton(1e-14, 1e-14, newton=newton),

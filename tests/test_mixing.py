@@ -1,4 +1,4 @@
-"""Intensity of segregation and intensity curves (`tumbler_ode.mixing`)."""
+"""Intensity of segregation and intensity curves (`tumbler_ode.analysis.mixing`)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tumbler_ode import exact, mixing, model, shells
+from tumbler_ode.analysis import mixing
+from tumbler_ode.core import exact, model, shells
+from tumbler_ode.core.protocol import Protocol
+from tumbler_ode.integrators.methods import Diffrax, Scipy
 
 RESULTS = Path(__file__).resolve().parents[1] / "validation" / "results" / "cases.json"
 DEG = np.pi / 180.0
@@ -41,7 +44,8 @@ def thick_cases():
     tz = np.array([c[0] for c in THICK]) * DEG
     tx = np.array([c[1] for c in THICK]) * DEG
     rb = np.array([c[2] for c in THICK])
-    I, left = mixing.intensity_curve_batch(tz, tx, rb, 0.15, periods=200, N=14, M=10)
+    I, left = mixing.intensity_curve_batch(rb, Protocol(0.15, 0.15, tz, tx), periods=200, N=14,
+                                           M=10)
     return np.asarray(I), np.asarray(left)
 
 
@@ -58,7 +62,7 @@ def test_counts_conserved_and_layer_tracers_left_out():
     pts, gray = shells.seed_tracers(rbar, eps, 14, 6)
     T = pts.shape[0]
     for k in (1, 3, 10):
-        q = exact.period_map(pts, eps, eps, 180 * DEG, 180 * DEG, k)
+        q = exact.period_map(pts, Protocol(eps, eps, 180 * DEG, 180 * DEG), k)
         n, g, left = (np.asarray(a) for a in mixing.bin_counts(q, gray, rbar, eps, 14))
         layer = np.asarray(model.in_layer(q, "z", eps))
         assert n.sum() + left == T
@@ -104,18 +108,21 @@ def test_random_relabelling_near_floor():
 
 def test_batch_matches_independent_trajectory():
     tz, tx, rbar, eps, N, M, p = 45 * DEG, 65 * DEG, 0.5, 0.15, 14, 5, 10
-    I, left = mixing.intensity_curve_batch(np.array([tz, 180 * DEG]), np.array([tx, 180 * DEG]),
-                                           np.array([rbar, 0.62]), eps, periods=p, N=N, M=M)
+    I, left = mixing.intensity_curve_batch(
+        np.array([rbar, 0.62]),
+        Protocol(eps, eps, np.array([tz, 180 * DEG]), np.array([tx, 180 * DEG])),
+        periods=p, N=N, M=M)
     assert I.shape == left.shape == (2, p + 1)
     for b, (a_z, a_x, r) in enumerate([(tz, tx, rbar), (180 * DEG, 180 * DEG, 0.62)]):
         pts, gray = shells.seed_tracers(r, eps, N, M)
-        traj = np.asarray(exact.trajectory(pts, eps, eps, a_z, a_x, p))
+        traj = np.asarray(exact.trajectory(pts, Protocol(eps, eps, a_z, a_x), p))
         for k in range(0, p + 1, 2):
             want, want_left = _intensity_numpy(traj[k], gray, r, eps, N)
             np.testing.assert_allclose(float(I[b, k]), want, rtol=1e-12)
             assert int(left[b, k]) == want_left
     # the checked single-run entry point (here its chunked progress-bar path) agrees
-    c = mixing.intensity_curve(tz, tx, rbar, eps, periods=p, N=N, M=M, progress=True)
+    c = mixing.intensity_curve(rbar, Protocol.symmetric(eps, tz, tx), periods=p, N=N, M=M,
+                               progress=True)
     np.testing.assert_allclose(c.I, np.asarray(I[0]), rtol=1e-12)
     np.testing.assert_array_equal(c.left_out, np.asarray(left[0]))
     assert c.n_tracers == N * N * M * M and c.method == "exact"
@@ -123,33 +130,37 @@ def test_batch_matches_independent_trajectory():
 
 def test_scipy_path_matches_exact_for_two_periods():
     args = (45 * DEG, 65 * DEG, 0.5, 0.15)
-    e = mixing.intensity_curve(*args, periods=2, N=2, M=3)
-    s = mixing.intensity_curve(*args, periods=2, N=2, M=3, method="scipy",
-                               scipy_method="DOP853", rtol=1e-10, atol=1e-12)
+    e = mixing.intensity_curve(args[2], Protocol.symmetric(args[3], args[0], args[1]),
+                               periods=2, N=2, M=3)
+    s = mixing.intensity_curve(args[2], Protocol.symmetric(args[3], args[0], args[1]),
+                               periods=2, N=2, M=3, method=Scipy(method="DOP853", rtol=1e-10,
+                                                                 atol=1e-12))
     np.testing.assert_allclose(s.I, e.I, rtol=1e-12)
     np.testing.assert_array_equal(s.left_out, e.left_out)
 
 
 def test_diffrax_path_matches_exact_early():
-    pytest.importorskip("tumbler_ode.integrate")
+    pytest.importorskip("tumbler_ode.integrators.diffrax_ivp")
     args = (45 * DEG, 65 * DEG, 0.5, 0.15)
-    e = mixing.intensity_curve(*args, periods=3, N=14, M=2)
-    d = mixing.intensity_curve(*args, periods=3, N=14, M=2, method="diffrax",
-                               rtol=1e-10, atol=1e-12)
+    e = mixing.intensity_curve(args[2], Protocol.symmetric(args[3], args[0], args[1]),
+                               periods=3, N=14, M=2)
+    d = mixing.intensity_curve(args[2], Protocol.symmetric(args[3], args[0], args[1]),
+                               periods=3, N=14, M=2, method=Diffrax(rtol=1e-10, atol=1e-12))
     # the first periods: trajectories agree pointwise, so the curves agree to rounding
     np.testing.assert_allclose(d.I, e.I, rtol=1e-9)
     np.testing.assert_array_equal(d.left_out, e.left_out)
-    assert d.method == "diffrax"
+    assert d.method == "diffrax"  # the defaults rtol 1e-10, atol 1e-12
 
 
 @pytest.mark.slow
 def test_exact_and_diffrax_agree_within_noise():
-    pytest.importorskip("tumbler_ode.integrate")
+    pytest.importorskip("tumbler_ode.integrators.diffrax_ivp")
     args = (45 * DEG, 65 * DEG, 0.5, 0.15)
     N, M, p = 14, 5, 20
-    e = mixing.intensity_curve(*args, periods=p, N=N, M=M, progress=True)
-    d = mixing.intensity_curve(*args, periods=p, N=N, M=M, method="diffrax",
-                               rtol=1e-10, atol=1e-12)
+    e = mixing.intensity_curve(args[2], Protocol.symmetric(args[3], args[0], args[1]),
+                               periods=p, N=N, M=M, progress=True)
+    d = mixing.intensity_curve(args[2], Protocol.symmetric(args[3], args[0], args[1]),
+                               periods=p, N=N, M=M, method=Diffrax(rtol=1e-10, atol=1e-12))
     # early periods: trajectories still agree pointwise, so the curves agree exactly
     np.testing.assert_allclose(d.I[:4], e.I[:4], rtol=1e-9)
     # later: chaos decorrelates tracers; the curves agree within the sampling noise of I
@@ -203,7 +214,8 @@ def test_intensity_curve_rejects_bad_input(kw):
     args = dict(theta_z=0.5, theta_x=0.5, rbar=0.5, eps=0.15, periods=2, N=4, M=2)
     args.update(kw)
     with pytest.raises(ValueError):
-        mixing.intensity_curve(**args)
+        p = Protocol.symmetric(args.pop("eps"), args.pop("theta_z"), args.pop("theta_x"))
+        mixing.intensity_curve(args.pop("rbar"), p, **args)
 
 
 def test_cli_mix_prints_fit(capsys, tmp_path):
@@ -216,7 +228,8 @@ def test_cli_mix_prints_fit(capsys, tmp_path):
     vals = {line.split("=")[0].strip(): line.split("=")[1].split()[0]
             for line in text.splitlines() if line.split("=")[0].strip() in
             ("tau", "bias", "R^2", "RMSE", "status")}
-    c = mixing.intensity_curve(45 * DEG, 65 * DEG, 0.5, 0.15, periods=10, N=14, M=5)
+    c = mixing.intensity_curve(0.5, Protocol.symmetric(0.15, 45 * DEG, 65 * DEG), periods=10,
+                               N=14, M=5)
     f = mixing.fit_tau_bias(c.I)
     np.testing.assert_allclose([float(vals[k]) for k in ("tau", "bias", "R^2", "RMSE")],
                                [f.tau, f.bias, f.r2, f.rmse], rtol=1e-5)
@@ -243,7 +256,7 @@ def test_plotting_projection_is_equal_area_and_counts_layer():
     # equal-area bins map to rings of equal area: rho^2 = 2 Rbar (Rbar + y) is linear in y
     rho2 = X**2 + Z**2
     np.testing.assert_allclose(rho2, 2 * rbar * (rbar + np.asarray(pts)[:, 1]), rtol=1e-12)
-    q = np.asarray(exact.period_map(pts, eps, eps, 180 * DEG, 180 * DEG, 3))
+    q = np.asarray(exact.period_map(pts, Protocol(eps, eps, 180 * DEG, 180 * DEG), 3))
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots()

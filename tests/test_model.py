@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from helpers import random_points
 
-from tumbler_ode import cli, model
+from tumbler_ode import cli
+from tumbler_ode.core import model
 
 
 def test_delta_is_symmetric_in_x_and_z_and_scales_with_eps():

@@ -50,9 +50,13 @@ def test_notebook_uses_public_api_only(py):
     tree = ast.parse(py.read_text())
     mods = {}
     for node in ast.walk(tree):
-        if isinstance(node, ast.ImportFrom) and node.module == "tumbler_ode":
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("tumbler_ode"):
             for a in node.names:
-                mods[a.asname or a.name] = importlib.import_module(f"tumbler_ode.{a.name}")
+                name = f"{node.module}.{a.name}"
+                try:
+                    mods[a.asname or a.name] = importlib.import_module(name)
+                except ModuleNotFoundError:  # a name (e.g. Protocol), not a module
+                    assert a.name in importlib.import_module(node.module).__all__, name
     assert mods
     for node in ast.walk(tree):
         if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)

@@ -9,7 +9,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tumbler_ode import exact, shells
+from tumbler_ode.core import exact, shells
+from tumbler_ode.core.protocol import Protocol
 
 settings.register_profile("tumbler", max_examples=150, deadline=None, derandomize=True)
 settings.load_profile("tumbler")
@@ -79,5 +80,5 @@ def test_group_property(p, eps, a, b, axis):
 
 @given(points(), eps_s, eps_s, theta_s, theta_s)
 def test_period_map_in_domain(p, ez, ex, tz, tx):
-    q = np.asarray(exact.period_map(p, ez, ex, tz, tx, periods=7))
+    q = np.asarray(exact.period_map(p, Protocol(ez, ex, tz, tx), periods=7))
     _check_in_domain(q)

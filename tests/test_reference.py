@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 from helpers import random_points
 
-from tumbler_ode import exact, reference
+from tumbler_ode.core import exact
+from tumbler_ode.core.protocol import Protocol
+from tumbler_ode.integrators import scipy_ivp as reference
 
 THETA = 5.0
 
@@ -19,8 +21,9 @@ def _err(a, b):
 @pytest.mark.parametrize("axis,eps", [("z", 0.15), ("x", 0.05)])
 def test_dop853_agrees_with_exact_at_rtol_1e12(axis, eps):
     pts = random_points(12, seed=21)
-    out, st = reference.rotate(pts, axis, eps, THETA, method="DOP853", rtol=1e-12, atol=1e-14,
-                               return_stats=True)
+    st = reference.rotate_with_stats(pts, axis, eps, THETA, method="DOP853", rtol=1e-12,
+                                     atol=1e-14, raise_on_failure=False)
+    out = st.points
     assert _err(out, exact.rotate(pts, axis, eps, THETA)).max() <= 1e-9
     assert st.success.all()
     np.testing.assert_array_equal(st.crossings, exact.crossings(pts, axis, eps, THETA))
@@ -32,8 +35,9 @@ def test_dop853_agrees_with_exact_at_rtol_1e12(axis, eps):
                                            ("LSODA", 1e-9, 1e4), ("DOP853", 1e-9, 500.0)])
 def test_methods_error_scales_with_rtol(method, rtol, C):
     pts = random_points(6, seed=22)
-    out, st = reference.rotate(pts, "z", 0.15, THETA, method=method, rtol=rtol,
-                               atol=rtol * 1e-2, return_stats=True)
+    st = reference.rotate_with_stats(pts, "z", 0.15, THETA, method=method, rtol=rtol,
+                               atol=rtol * 1e-2, raise_on_failure=False)
+    out = st.points
     assert _err(out, exact.rotate(pts, "z", 0.15, THETA)).max() <= C * rtol
     np.testing.assert_array_equal(st.crossings, exact.crossings(pts, "z", 0.15, THETA))
     assert (st.nfev > 0).all()
@@ -48,11 +52,14 @@ def test_period_map_and_boundary_points():
     on = np.stack([u, -eps * np.sqrt(L * L - u * u), np.full(2, w)], axis=-1)
     pts = np.concatenate([random_points(4, seed=23), on])
     args = (eps, 0.05, np.deg2rad(45), np.deg2rad(65))
-    out, st = reference.period_map(pts, *args, 2, rtol=1e-12, atol=1e-14, return_stats=True)
-    assert _err(out, exact.period_map(pts, *args, 2)).max() <= 1e-9
+    st = reference.period_map_with_stats(pts, Protocol(*args), 2, rtol=1e-12, atol=1e-14,
+                                         raise_on_failure=False)
+    out = st.points
+    assert _err(out, exact.period_map(pts, Protocol(*args), 2)).max() <= 1e-9
     assert st.success.all() and (st.crossings > 0).all()
     # a single rotation of the boundary points: same crossing count as the exact map
-    _, st1 = reference.rotate(on, "z", eps, 1.0, rtol=1e-12, atol=1e-14, return_stats=True)
+    st1 = reference.rotate_with_stats(on, "z", eps, 1.0, rtol=1e-12, atol=1e-14,
+                                      raise_on_failure=False)
     np.testing.assert_array_equal(st1.crossings, exact.crossings(on, "z", eps, 1.0))
 
 
@@ -61,10 +68,11 @@ def test_failure_is_reported(monkeypatch):
     monkeypatch.setattr(reference, "MAX_SEGMENTS", 1)
     with pytest.raises(RuntimeError, match="region segments"):
         reference.rotate(pts, "z", 0.15, 30.0)
-    out, st = reference.rotate(pts, "z", 0.15, 30.0, return_stats=True)
+    st = reference.rotate_with_stats(pts, "z", 0.15, 30.0, raise_on_failure=False)
+    out = st.points
     assert not st.success.any()
     assert np.isnan(out).all()
-    assert len(st.messages) == 3
+    assert len(list(st.details)) == 3
 
 
 def test_bad_input_raises():
@@ -76,7 +84,7 @@ def test_bad_input_raises():
         reference.rotate(random_points(2), "y", 0.15, 1.0)
 
 
-# --- never silent (as `tumbler_ode.integrate`; see tests/test_integrate.py) ---
+# --- never silent (as `tumbler_ode.integrators.diffrax_ivp`; see tests/test_integrate.py) ---
 
 #: A successful result lies within SILENT_FACTOR * sqrt(max(rtol, atol)) of the exact map
 #: (square-root conditioning at the wall corners; the bound of tests/test_integrate.py).
@@ -93,12 +101,12 @@ def _assert_crossings(counts, pts, axis, eps, theta):
 
 @pytest.mark.parametrize("method", ["DOP853", "RK45"])
 def test_never_silently_wrong_at_hard_places(method):
-    """Every hard-place category (`tumbler_ode.hard_places`), eps 0.15 (z) and 0.01 (x),
+    """Every hard-place category (`tumbler_ode.core.hard_places`), eps 0.15 (z) and 0.01 (x),
     rtol 1e-6 and 1e-8 (atol = rtol): each result is flagged (NaN, message) or within
     30 sqrt(tol) of the exact map; at rtol 1e-8 nothing well posed fails; crossing counts
     of the successful well-posed points lie in `exact.crossing_range` (the poles `L = 0`
     themselves are fixed points with no crossings, left out)."""
-    from tumbler_ode import hard_places, model
+    from tumbler_ode.core import hard_places, model
 
     theta = 3.0
     for axis, eps in (("z", 0.15), ("x", 0.01)):
@@ -110,16 +118,17 @@ def test_never_silently_wrong_at_hard_places(method):
         _, _, w = model.to_plane(pts, axis)
         on_pole = np.asarray(model.half_length_sq(w)) == 0.0
         for rtol in (1e-6, 1e-8):
-            out, st = reference.rotate(pts, axis, eps, theta, method=method, rtol=rtol,
-                                       atol=rtol, return_stats=True)
+            st = reference.rotate_with_stats(pts, axis, eps, theta, method=method, rtol=rtol,
+                                       atol=rtol, raise_on_failure=False)
+            out = st.points
             err = _err(out, ex)
             silent = st.success & ~(err <= SILENT_FACTOR * np.sqrt(rtol))
             assert not silent.any(), (axis, eps, rtol, cats[silent], err[silent])
             assert np.isnan(out[~st.success]).all()
-            assert len(st.messages) == (~st.success).sum()
+            assert len(list(st.details)) == (~st.success).sum()
             if rtol <= 1e-8:
                 bad = well_posed & ~st.success
-                assert not bad.any(), (axis, eps, rtol, cats[bad], st.messages[:3])
+                assert not bad.any(), (axis, eps, rtol, cats[bad], list(st.details)[:3])
             m = st.success & well_posed & ~on_pole
             _assert_crossings(st.crossings[m], pts[m], axis, eps, theta)
 
@@ -128,14 +137,15 @@ def test_free_surface_follows_the_bulk_rule():
     """On y = 0 the layer carries a point to the wall corner (L, 0), which belongs to the
     bulk: the point goes on down the wall circle (the landed code stood still at the
     corner and reported success with an error ~1.7)."""
-    from tumbler_ode import hard_places
+    from tumbler_ode.core import hard_places
 
     for eps in (0.15, 0.05):
         pts = hard_places.sample("free surface", 12, eps, seed=3)
         for rtol in (1e-6, 1e-10):
-            out, st = reference.rotate(pts, "z", eps, THETA, rtol=rtol, atol=rtol,
-                                       return_stats=True)
-            assert st.success.all(), st.messages[:3]
+            st = reference.rotate_with_stats(pts, "z", eps, THETA, rtol=rtol, atol=rtol,
+                                             raise_on_failure=False)
+            out = st.points
+            assert st.success.all(), list(st.details)[:3]
             err = _err(out, exact.rotate(pts, "z", eps, THETA))
             assert err.max() <= SILENT_FACTOR * np.sqrt(rtol)
             _assert_crossings(st.crossings, pts, "z", eps, THETA)
@@ -149,10 +159,11 @@ def test_orbit_centre_finishes_fast_and_flagged():
     eps, w = 0.01, 0.3
     L = np.sqrt(1 - w * w)
     centre = np.array([[0.0, -eps * L, w]])
-    out, st = reference.rotate(centre, "z", eps, 30.0, rtol=1e-8, atol=1e-8,
-                               return_stats=True)
+    st = reference.rotate_with_stats(centre, "z", eps, 30.0, rtol=1e-8, atol=1e-8,
+                                     raise_on_failure=False)
+    out = st.points
     assert not st.success.any() and np.isnan(out).all()
-    assert st.nfev[0] < 10_000 and "eps*pi" in st.messages[0]
+    assert st.nfev[0] < 10_000 and "eps*pi" in list(st.details)[0]
     with pytest.raises(RuntimeError, match="scipy solve failed"):
         reference.rotate(centre, "z", eps, 30.0, rtol=1e-8, atol=1e-8)
 
@@ -160,15 +171,17 @@ def test_orbit_centre_finishes_fast_and_flagged():
 def test_evaluation_cap_is_a_failure(monkeypatch):
     pts = random_points(2, seed=25)
     monkeypatch.setattr(reference, "MAX_NFEV", 50)
-    out, st = reference.rotate(pts, "z", 0.15, THETA, return_stats=True)
+    st = reference.rotate_with_stats(pts, "z", 0.15, THETA, raise_on_failure=False)
+    out = st.points
     assert not st.success.any() and np.isnan(out).all()
-    assert all("right-hand-side evaluations" in m for m in st.messages)
+    assert all("right-hand-side evaluations" in m for m in list(st.details))
     assert (st.nfev <= 51).all()
 
 
 def test_poles_are_fixed_points():
     pts = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0], [1e-9, -1e-9, 1.0 - 1e-15]])
-    out, st = reference.rotate(pts, "z", 0.15, THETA, return_stats=True)
+    st = reference.rotate_with_stats(pts, "z", 0.15, THETA, raise_on_failure=False)
+    out = st.points
     assert st.success.all()
     np.testing.assert_array_equal(out[:2], pts[:2])
     assert _err(out, exact.rotate(pts, "z", 0.15, THETA)).max() <= 1e-12
@@ -177,14 +190,15 @@ def test_poles_are_fixed_points():
 def test_retries_are_counted():
     """Grazing orbits at a loose tolerance break the layer-passage invariant; the segment
     is solved again tighter (counted in `retries`, summed by `period_map`)."""
-    from tumbler_ode import hard_places
+    from tumbler_ode.core import hard_places
 
     pts = hard_places.sample("grazing", 4, 0.01, seed=5)
-    out, st = reference.rotate(pts, "z", 0.01, 1.0, method="RK45", rtol=1e-6, atol=1e-6,
-                               return_stats=True)
+    st = reference.rotate_with_stats(pts, "z", 0.01, 1.0, method="RK45", rtol=1e-6, atol=1e-6,
+                                     raise_on_failure=False)
+    out = st.points
     assert st.retries.sum() > 0
     ok = st.success
     assert (_err(out, exact.rotate(pts, "z", 0.01, 1.0))[ok] <= SILENT_FACTOR * 1e-3).all()
-    _, sp = reference.period_map(pts, 0.01, 0.01, 0.5, 0.5, 1, method="RK45", rtol=1e-6,
-                                 atol=1e-6, return_stats=True)
+    sp = reference.period_map_with_stats(pts, Protocol(0.01, 0.01, 0.5, 0.5), 1, method="RK45",
+                                         rtol=1e-6, atol=1e-6, raise_on_failure=False)
     assert sp.retries.shape == (4,) and sp.retries.sum() >= 0

@@ -17,7 +17,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tumbler_ode import cli, exact, mixing, model, scenes
+from tumbler_ode import cli, scenes
+from tumbler_ode.analysis import mixing
+from tumbler_ode.core import exact, model
+from tumbler_ode.core.protocol import Protocol
+from tumbler_ode.integrators import rigid
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ROOT / "scenes"
@@ -96,9 +100,9 @@ def test_paper_scene_small_variant_writes_exactly_its_outputs(name, tmp_path):
     assert data.shape == (4, 3)
     assert data[0, 1] == 1.0  # even N: the segregated initial condition has I(0) = 1
     # the scene's intensity curve is the library's (angles in degrees -> radians)
-    c = mixing.intensity_curve(np.deg2rad(s["protocol"]["theta_z_deg"]),
-                               np.deg2rad(s["protocol"]["theta_x_deg"]), s.tracers["rbar"],
-                               s.eps_z, periods=3, N=4, M=2)
+    p = Protocol.symmetric_deg(s.eps_z, s["protocol"]["theta_z_deg"],
+                               s["protocol"]["theta_x_deg"])
+    c = mixing.intensity_curve(s.tracers["rbar"], p, periods=3, N=4, M=2)
     np.testing.assert_array_equal(data[:, 1], c.I)
     np.testing.assert_array_equal(data[:, 2], c.left_out)
     it = np.load(res.directory / "poincare.npz")["iterates"]
@@ -132,12 +136,12 @@ def test_rigid_rotation_is_the_flow_of_the_bulk_field():
     p = np.random.default_rng(1).normal(size=(20, 3)) * 0.4
     for axis in ("z", "x"):
         h = 1e-6
-        d = (scenes.rigid_rotate(p, axis, h) - scenes.rigid_rotate(p, axis, -h)) / (2 * h)
+        d = (rigid.rotate(p, axis, h) - rigid.rotate(p, axis, -h)) / (2 * h)
         v = np.asarray(model.velocity(p, axis, 0.3, layer=np.zeros(20, bool)))
         np.testing.assert_allclose(d, v, atol=1e-9)
     # scipy backend of the integrated solid-body rotation
-    q = scenes.rigid_rotate_integrated(p, "x", 2.5, backend="scipy", rtol=1e-13, atol=1e-15)
-    np.testing.assert_allclose(q, scenes.rigid_rotate(p, "x", 2.5), atol=1e-12)
+    q = rigid.rotate_scipy(p, "x", 2.5, rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(q, rigid.rotate(p, "x", 2.5), atol=1e-12)
 
 
 def test_comparison_scene_small_variant_scipy(tmp_path):
@@ -180,17 +184,19 @@ def _forbid(monkeypatch, module, names):
 
 
 def _forbid_integrators(monkeypatch):
-    from tumbler_ode import integrate, reference
+    from tumbler_ode.integrators import diffrax_ivp as integrate
+    from tumbler_ode.integrators import scipy_ivp as reference
 
     _forbid(monkeypatch, integrate, ["rotate", "rotate_with_stats", "period_map",
                                      "period_map_with_stats"])
-    _forbid(monkeypatch, reference, ["rotate", "period_map"])
-    _forbid(monkeypatch, scenes, ["rigid_rotate_integrated"])
+    _forbid(monkeypatch, reference, ["rotate", "rotate_with_stats", "period_map",
+                                     "period_map_with_stats"])
+    _forbid(monkeypatch, rigid, ["rotate_diffrax", "rotate_scipy"])
     return integrate.compile_count()
 
 
 def test_exact_only_scene_never_calls_an_integrator(monkeypatch, tmp_path):
-    from tumbler_ode import integrate
+    from tumbler_ode.integrators import diffrax_ivp as integrate
 
     before = _forbid_integrators(monkeypatch)
     s = scenes.load_scene(SCENES / "fig2b.toml", SMALL)
@@ -209,29 +215,22 @@ def test_intensity_only_scene_streams_and_stores_no_trajectory(monkeypatch, tmp_
     _forbid_integrators(monkeypatch)
     s = scenes.parse_scene(_base(), "scene.toml")
     res = scenes.run_scene(s, tmp_path)
-    assert calls == [dict(periods=3, N=4, M=2)]
+    assert calls == [dict(N=4, M=2)]
     assert _written(res.directory) == {"intensity.csv", "intensity_fit.json", "manifest.json"}
     assert "no trajectory" in scenes.plan_scene(s)[0].stores
 
 
-def test_intensity_generic_path_streams_one_period_at_a_time(monkeypatch, tmp_path):
-    """x-rotation first: the generic path; it advances the tracers one period at a time
-    and matches an explicit composition of exact rotations (x, then z)."""
-    seen = []
-    real = scenes._Engine.advance
-
-    def spy(self, p, k):
-        seen.append((np.shape(p), k))
-        return real(self, p, k)
-
-    monkeypatch.setattr(scenes._Engine, "advance", spy)
+def test_intensity_x_first_runs_the_one_kernel(monkeypatch, tmp_path):
+    """x-rotation first: the protocol's order goes into the one compiled kernel (no
+    period-by-period engine), and I(n) matches an explicit composition of exact rotations
+    (x, then z)."""
+    _forbid(monkeypatch, scenes._Engine, ["advance"])
     _forbid(monkeypatch, exact, ["trajectory"])
     s = scenes.parse_scene(_base(protocol={"theta_z_deg": 45.0, "theta_x_deg": 65.0,
                                            "periods": 3, "order": "xz"}), "scene.toml")
     res = scenes.run_scene(s, tmp_path)
-    assert seen == [((64, 3), 1)] * 3
     I = np.loadtxt(res.directory / "intensity.csv", delimiter=",", skiprows=1)[:, 1]
-    from tumbler_ode import shells
+    from tumbler_ode.core import shells
 
     pts, gray = shells.seed_tracers(0.5, 0.15, 4, 2)
     ref = [float(mixing.intensity(pts, gray, 0.5, 0.15, 4))]
@@ -309,8 +308,8 @@ def test_trajectories_every(tmp_path):
     res = scenes.run_scene(scenes.parse_scene(raw, "s.toml"), tmp_path)
     t = np.load(res.directory / "trajectories.npz")
     assert t["periods"].tolist() == [0, 2, 4, 5]
-    full = np.asarray(exact.trajectory(t["points"][0], 0.15, 0.15, np.deg2rad(45),
-                                       np.deg2rad(65), 5))
+    full = np.asarray(exact.trajectory(t["points"][0], Protocol(0.15, 0.15, np.deg2rad(45),
+                                                                np.deg2rad(65)), 5))
     np.testing.assert_allclose(t["points"], full[[0, 2, 4, 5]], rtol=0, atol=1e-13)
 
 

@@ -1,4 +1,4 @@
-"""Invariant shells, equal-area bins and the paper's tracer seeding (`tumbler_ode.shells`)."""
+"""Invariant shells, equal-area bins and the paper's tracer seeding (`tumbler_ode.core.shells`)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tumbler_ode import exact, model, shells
+from tumbler_ode.core import exact, model, shells
+from tumbler_ode.core.protocol import Protocol
 
 CASES = [(0.5, 0.15), (0.9, 0.15), (0.25, 0.05), (0.88, 0.05), (0.6, 0.5)]
 
@@ -58,7 +59,7 @@ def test_shell_label_on_bulk_zone_and_cap(rbar, eps):
 @pytest.mark.parametrize("rbar,eps", CASES[:3])
 def test_shell_label_invariant_under_symmetric_protocol(rbar, eps):
     pts, _ = shells.seed_tracers(rbar, eps, N=6, M=5)
-    out = exact.trajectory(pts, eps, eps, np.deg2rad(45.0), np.deg2rad(65.0), 20)
+    out = exact.trajectory(pts, Protocol(eps, eps, np.deg2rad(45.0), np.deg2rad(65.0)), 20)
     lab = np.asarray(shells.shell_label(out, eps))
     np.testing.assert_allclose(lab, rbar, atol=1e-12)
     # in the bulk zone (below y_c) exactly when not in the flowing layer

@@ -9,7 +9,8 @@ import pytest
 pytest.importorskip("xarray")
 pytest.importorskip("zarr")
 
-from tumbler_ode import store, study  # noqa: E402
+from tumbler_ode.study import run as study  # noqa: E402
+from tumbler_ode.study import store  # noqa: E402
 
 BASE = dict(periods=5, N=4, M=3)
 SMALL = dict(eps=[0.15], theta_z_deg=[5, 30], theta_x_deg=[30], rbar=[0.4, 0.6], **BASE)
@@ -23,9 +24,10 @@ def counted(monkeypatch):
     calls = []
     real = study.task_curves
 
-    def spy(tz, tx, rbar, eps, *a, **k):
-        calls.extend((float(eps), float(tz), float(tx), float(r)) for r in rbar)
-        return real(tz, tx, rbar, eps, *a, **k)
+    def spy(rbar, protocol, *a, **k):
+        calls.extend((float(protocol.eps), round(float(protocol.theta_z_deg), 9),
+                      round(float(protocol.theta_x_deg), 9), float(r)) for r in rbar)
+        return real(rbar, protocol, *a, **k)
 
     monkeypatch.setattr(study, "task_curves", spy)
     return calls
@@ -117,7 +119,7 @@ def _as_format_1(src, dst):
 def test_one_name_per_quantity_and_format_1_stores_still_read(tmp_path, counted):
     import pandas as pd
 
-    from tumbler_ode import study_plots
+    from tumbler_ode.study import plots as study_plots
 
     new = tmp_path / "new.zarr"
     _run(new, p=SMALL)
@@ -166,7 +168,7 @@ def test_cli_study_extend(tmp_path):
     assert cli.main(base + ["--rbar", "0.5"]) == 0
     assert cli.main(base + ["--rbar", "0.5,0.7"]) == 2
     assert cli.main(base + ["--rbar", "0.5,0.7", "--extend"]) == 0
-    from tumbler_ode import store as S
+    from tumbler_ode.study import store as S
 
     ds = S.open_dataset(store)
     assert ds.sizes["shell"] == 2 and (ds["fit_status"].values >= 0).all()

@@ -12,7 +12,10 @@ from helpers import TINY_STUDY
 xr = pytest.importorskip("xarray")
 pytest.importorskip("zarr")
 
-from tumbler_ode import mixing, store, study, study_plots  # noqa: E402
+from tumbler_ode.analysis import mixing  # noqa: E402
+from tumbler_ode.study import plots as study_plots  # noqa: E402
+from tumbler_ode.study import run as study  # noqa: E402
+from tumbler_ode.study import store  # noqa: E402
 
 TINY = TINY_STUDY
 

@@ -23,7 +23,12 @@ xr = pytest.importorskip("xarray")
 pytest.importorskip("zarr")
 pytest.importorskip("dask.distributed")
 
-from tumbler_ode import cli, mixing, store, study, study_plots  # noqa: E402
+from tumbler_ode import cli  # noqa: E402
+from tumbler_ode.analysis import mixing  # noqa: E402
+from tumbler_ode.core.protocol import Protocol  # noqa: E402
+from tumbler_ode.study import plots as study_plots  # noqa: E402
+from tumbler_ode.study import run as study  # noqa: E402
+from tumbler_ode.study import store  # noqa: E402
 
 TINY = TINY_STUDY
 
@@ -104,7 +109,7 @@ def test_cell_equals_intensity_curve(reference_store):
     ie, iz, ix, s = 1, 1, 1, 0  # eps 0.05, theta (30, 55) deg, Rbar 0.15
     eps, rbar = float(ds.eps[ie]), float(ds.rbar[ie, s])
     tz, tx = np.deg2rad(float(ds.theta_z_deg[iz])), np.deg2rad(float(ds.theta_x_deg[ix]))
-    ref = mixing.intensity_curve(tz, tx, rbar, eps, periods=5, N=4, M=3)
+    ref = mixing.intensity_curve(rbar, Protocol.symmetric(eps, tz, tx), periods=5, N=4, M=3)
     np.testing.assert_allclose(ds["I"].values[ie, iz, ix, s], ref.I, rtol=1e-12, atol=1e-14)
     np.testing.assert_array_equal(ds["left_out"].values[ie, iz, ix, s], ref.left_out)
     assert not np.allclose(ref.I[1:], 1.0)  # the cell really mixes (not a trivial curve)
@@ -386,7 +391,7 @@ def test_stale_creating_folder_of_a_dead_process_is_removed(tmp_path, capsys):
     import subprocess
     import sys
 
-    from tumbler_ode import store
+    from tumbler_ode.study import store
 
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
                           capture_output=True, text=True, check=True)

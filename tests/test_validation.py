@@ -13,8 +13,9 @@ import json
 import numpy as np
 import pytest
 
-from tumbler_ode import cli, exact, model, mpref
+from tumbler_ode import cli
 from tumbler_ode import validate as V
+from tumbler_ode.core import exact, model, mpref
 
 REG_DIR = V.VALIDATION_DIR / "regression"
 REPORT_DIR = V.VALIDATION_DIR / "report"

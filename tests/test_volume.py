@@ -1,4 +1,4 @@
-"""Mixing in the volume, the non-symmetric tumbler (`tumbler_ode.volume`)."""
+"""Mixing in the volume, the non-symmetric tumbler (`tumbler_ode.analysis.volume`)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from tumbler_ode import exact, model, shells, volume
+from tumbler_ode.analysis import volume
+from tumbler_ode.core import exact, model, shells
+from tumbler_ode.core.protocol import Protocol
 
 DEG = np.pi / 180
 
@@ -37,7 +39,8 @@ def test_tracers_fill_every_bin_equally_and_start_segregated():
 
 def test_nonsymmetric_curve_conserves_gray_and_leaves_shells():
     eps_z, eps_x, tz, tx = 0.15, 0.05, 45 * DEG, 65 * DEG
-    vc = volume.intensity_curve_volume(tz, tx, eps_z, eps_x, periods=20, K=3, N=6, M=2, Mr=2)
+    vc = volume.intensity_curve_volume(Protocol(eps_z, eps_x, tz, tx), periods=20, K=3, N=6,
+                                       M=2, Mr=2)
     assert vc.I[0, 0] == pytest.approx(1.0, abs=1e-14)
     np.testing.assert_array_equal(vc.gray_in_bins + vc.gray_left_out, vc.n_gray)
     assert vc.n_gray == vc.n_tracers // 2
@@ -47,7 +50,7 @@ def test_nonsymmetric_curve_conserves_gray_and_leaves_shells():
     pts, _, _ = volume.seed_volume_tracers(eps_z, eps_x, 3, 6, 2, 2)
     r0 = np.linalg.norm(pts, axis=1)
     for ez, ex, moves in ((eps_z, eps_x, True), (0.15, 0.15, False)):
-        q = np.asarray(exact.period_map(pts, ez, ex, tz, tx, 10))
+        q = np.asarray(exact.period_map(pts, Protocol(ez, ex, tz, tx), 10))
         bulk = np.asarray(shells.in_bulk_zone(q, r0, ez)) & ~np.asarray(
             model.in_layer(q, "z", max(ez, ex)))
         dr = np.abs(np.linalg.norm(q, axis=1) - r0)[bulk]
@@ -60,7 +63,8 @@ def test_nonsymmetric_curve_conserves_gray_and_leaves_shells():
 def test_symmetric_limit_matches_volume_averaged_shells():
     """eps_z = eps_x: the volume I(n) equals the shells' I(n) averaged by volume within the
     noise of the measure (~1/M^2 per shell)."""
-    s = volume.symmetric_limit_check(180 * DEG, 180 * DEG, 0.15, periods=30, K=4, N=14, M=3)
+    s = volume.symmetric_limit_check(Protocol.symmetric(0.15, 180 * DEG, 180 * DEG), periods=30,
+                                     K=4, N=14, M=3)
     assert s.I_volume[0] == pytest.approx(1.0)
     assert s.max_abs_diff < 0.02
     assert abs(s.fit_volume.bias - s.fit_shell_mean.bias) < 0.02
@@ -72,4 +76,4 @@ def test_input_checks():
     with pytest.raises(ValueError):
         volume.seed_volume_tracers(0.15, 0.05, K=0)
     with pytest.raises(ValueError):
-        volume.intensity_curve_volume(-1.0, 1.0, 0.15, 0.05, 5)
+        volume.intensity_curve_volume(Protocol(0.15, 0.05, -1.0, 1.0), 5)

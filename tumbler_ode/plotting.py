@@ -11,8 +11,8 @@ disk `rho <= sqrt(2*Rbar*(Rbar + y_c))`; tracers in the flowing layer are not dr
 
 Figures for talks:
 
-- every title names the protocol and the period count, `param_title(theta_z, theta_x,
-  Rbar, eps, n)` ("θz = 85°, θx = 85°, R̄ = 0.4, ε = 0.05, n = 100");
+- every title names the protocol and the period count, `param_title(rbar, protocol,
+  n)` ("θz = 85°, θx = 85°, R̄ = 0.4, ε = 0.05, n = 100");
 - the mixing pattern is a raster of the gray fraction per pixel of the Lambert disk
   (`pattern_raster`; black 0, gray 1, white: no tracer), with a colour bar; the pixel size
   follows the tracer count (about 10 tracers per pixel, at most 400 x 400 pixels);
@@ -40,7 +40,9 @@ import numpy as np  # noqa: E402
 from matplotlib.colors import LinearSegmentedColormap  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
-from . import exact, mixing, model, shells  # noqa: E402
+from tumbler_ode.analysis import mixing  # noqa: E402
+from tumbler_ode.core import exact, shells  # noqa: E402
+from tumbler_ode.core.protocol import Protocol  # noqa: E402
 
 __all__ = [
     "GRAY",
@@ -77,24 +79,28 @@ def _num(v) -> str:
     return f"{float(v):.4g}"
 
 
-def param_title(theta_z, theta_x, rbar, eps, n=None, *, eps_x=None, prefix: str = "",
-                deg: bool = False) -> str:
-    """A title naming the protocol: `θz, θx` (degrees), `R̄`, `ε` (or `εz, εx` when
-    `eps_x` differs) and the period count `n` (an int, or a string such as `"0..200"`).
+def param_title(rbar, protocol: Protocol, n=None, *, prefix: str = "",
+                layer: bool = True) -> str:
+    """A title naming the run: `θz, θx` (degrees), `R̄`, `ε` (or `εz, εx` when they differ),
+    the order when it is x first, and the period count `n` (an int, or a string such as
+    `"0..200"`).
 
-    **Arguments:** angles in radians (degrees with `deg=True`); `rbar` or `eps` may be
-    `None` (not shown: a rigid rotation has no layer); `prefix` goes first.
+    **Arguments:** `rbar` (`None`: not shown, e.g. a volume measure), the `Protocol`;
+    `layer=False` leaves out the layer depths (a rigid rotation has no layer); `prefix`
+    goes first.
     """
-    tz, tx = (float(theta_z), float(theta_x)) if deg else (np.degrees(theta_z),
-                                                           np.degrees(theta_x))
+    tz, tx = float(protocol.theta_z_deg), float(protocol.theta_x_deg)
     parts = [rf"$\theta_z$ = {_num(tz)}°", rf"$\theta_x$ = {_num(tx)}°"]
     if rbar is not None:
         parts.append(rf"$\bar R$ = {_num(rbar)}")
-    if eps is not None:
-        if eps_x is None or float(eps_x) == float(eps):
-            parts.append(rf"$\epsilon$ = {_num(eps)}")
+    if layer:
+        ez, ex = float(protocol.eps_z), float(protocol.eps_x)
+        if ez == ex:
+            parts.append(rf"$\epsilon$ = {_num(ez)}")
         else:
-            parts.append(rf"$\epsilon_z$ = {_num(eps)}, $\epsilon_x$ = {_num(eps_x)}")
+            parts.append(rf"$\epsilon_z$ = {_num(ez)}, $\epsilon_x$ = {_num(ex)}")
+    if protocol.order != "zx":
+        parts.append("x first")
     if n is not None:
         parts.append(f"$n$ = {n}")
     text = ", ".join(parts)
@@ -162,7 +168,7 @@ def _seed_colours(n: int):
     return pal[:n]
 
 
-def mixing_pattern(theta_z, theta_x, rbar, eps, periods: int = 100, N: int = 14, M: int = 40):
+def mixing_pattern(rbar, protocol: Protocol, periods: int = 100, N: int = 14, M: int = 40):
     """Tracers of the paper's initial condition after `periods` periods (exact map).
 
     Uses `shells.seed_tracers(rbar, eps, N, M)` (a denser grid than the intensity measure
@@ -170,10 +176,9 @@ def mixing_pattern(theta_z, theta_x, rbar, eps, periods: int = 100, N: int = 14,
 
     **Returns:** `(points, gray)` as NumPy arrays.
     """
-    model.check_theta(theta_z, "theta_z")
-    model.check_theta(theta_x, "theta_x")
+    eps = mixing.check_shell_protocol(rbar, protocol, periods)
     pts, gray = shells.seed_tracers(rbar, eps, N, M)
-    out = exact.period_map(pts, eps, eps, theta_z, theta_x, int(periods))
+    out = exact.period_map(pts, protocol, int(periods))
     return np.asarray(out), np.asarray(gray)
 
 
@@ -182,13 +187,14 @@ def poincare_seeds(rbar, eps, n: int = 16):
     return shells.spread_points(rbar, eps, n)
 
 
-def poincare_section(theta_z, theta_x, rbar, eps, n_seeds: int = 16, periods: int = 1000):
+def poincare_section(rbar, protocol: Protocol, periods: int = 1000, n_seeds: int = 16):
     """Stroboscopic iterates of `n_seeds` seeds (`poincare_seeds`) over `periods` periods.
 
     **Returns:** array of shape `(periods + 1, n_seeds, 3)`.
     """
+    eps = mixing.check_shell_protocol(rbar, protocol, periods)
     seeds = poincare_seeds(rbar, eps, n_seeds)
-    return np.asarray(exact.trajectory(seeds, eps, eps, theta_z, theta_x, int(periods)))
+    return np.asarray(exact.trajectory(seeds, protocol, int(periods)))
 
 
 def _disk_axes(ax, rbar, eps, title):
@@ -310,7 +316,7 @@ class CasePanel(NamedTuple):
     pattern_left_out: int
 
 
-def case_panel(theta_z, theta_x, rbar, eps, *, periods: int = 200,
+def case_panel(rbar, protocol: Protocol, *, periods: int = 200,
                pattern_periods: int = 100, N: int = 14, M: int = 10, pattern_M: int = 40,
                poincare_seeds_n: int = 16, poincare_periods: int = 1000,
                curve: mixing.IntensityCurve | None = None, title: str | None = None,
@@ -318,18 +324,18 @@ def case_panel(theta_z, theta_x, rbar, eps, *, periods: int = 200,
     """One panel per case, like the paper's Figs. 2, 4, 5, 6: the mixing pattern after
     `pattern_periods` periods, a Poincare section and `I(n)` with its fit.
 
-    **Arguments:** the protocol (`theta_z`, `theta_x` in radians, `rbar`, `eps`); `periods`,
+    **Arguments:** the shell `rbar` and a symmetric `Protocol`; `periods`,
     `N`, `M` of the intensity curve (computed unless `curve` is given); `pattern_M` tracers
     per bin and direction of the pattern; the Poincare section's seeds and periods.
 
     **Returns:** a `CasePanel` (call `save_figure(panel.figure, path)`).
     """
+    eps = mixing.check_shell_protocol(rbar, protocol)
     if curve is None:
-        curve = mixing.intensity_curve(theta_z, theta_x, rbar, eps, periods=periods, N=N, M=M,
-                                       progress=progress)
+        curve = mixing.intensity_curve(rbar, protocol, periods, N=N, M=M, progress=progress)
     fit = mixing.fit_tau_bias(curve.I)
-    pts, gray = mixing_pattern(theta_z, theta_x, rbar, eps, pattern_periods, N, pattern_M)
-    it = poincare_section(theta_z, theta_x, rbar, eps, poincare_seeds_n, poincare_periods)
+    pts, gray = mixing_pattern(rbar, protocol, pattern_periods, N, pattern_M)
+    it = poincare_section(rbar, protocol, poincare_periods, poincare_seeds_n)
 
     fig, axs = plt.subplots(1, 3, figsize=(12.0, 4.3), constrained_layout=True,
                             gridspec_kw=dict(width_ratios=[1.2, 1, 1.15]))
@@ -341,7 +347,7 @@ def case_panel(theta_z, theta_x, rbar, eps, *, periods: int = 200,
     plot_intensity(axs[2], curve.I, fit, M=curve.M,
                    title=(f"$\\mathcal{{I}}(n)$, $n$ = 0..{n_fit}; $N$ = {curve.N}, $M$ = "
                           f"{curve.M}, {curve.n_tracers} tracers"))
-    full = param_title(theta_z, theta_x, rbar, eps,
+    full = param_title(rbar, protocol,
                        f"{pattern_periods} (pattern), 0..{poincare_periods} (Poincaré), "
                        f"0..{n_fit} (fit)")
     fig.suptitle(full if title is None else f"{title}\n{full}", fontsize=10)

@@ -212,7 +212,7 @@ def hard_cases(eps: float, axis: str = "z") -> dict[str, np.ndarray]:
     **Returns:** `{category: points (n, 3)}` in `(x, y, z)` (plane `(u, y, w)` for the
     z-rotation; `u` and `w` exchanged for the x-rotation), all inside the tumbler.
     """
-    from . import model
+    from tumbler_ode.core import model
 
     w = np.array([0.0, 0.3, -0.7, 0.95])
     L = np.sqrt(1 - w**2)
@@ -480,7 +480,7 @@ def run_validation(mode: str = "quick", out_dir: Path | str = "validation_report
     `guard.interrupts`), saying how many sections were saved: every finished script's
     result is in `out_dir/sections/`, and `resume=True` reuses them.
     """
-    from . import guard
+    from tumbler_ode import guard
 
     _check_mode(mode)
     names = check_names(only)

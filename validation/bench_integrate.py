@@ -3,11 +3,13 @@
 One run, one machine, one rotation (default: about z by 180 deg, eps = 0.15) of the same
 random points:
 
-- diffrax, batched (`tumbler_ode.integrate`, jit + vmap), on `--points` points (10,000):
+- diffrax, batched (`tumbler_ode.integrators.diffrax_ivp`,
+                    jit + vmap), on `--points` points (10,000):
   Tsit5 and Dopri8 with and without event location, Dopri5 with events, for
   rtol in 1e-6 ... 1e-12 (atol = rtol * 1e-2); Kvaerno5 (slow, implicit) on
   `--kvaerno-points` points at rtol 1e-6 and 1e-8;
-- the scipy reference (`tumbler_ode.reference`: a Python loop over points, `solve_ivp` with
+- the scipy reference (`tumbler_ode.integrators.scipy_ivp`: a Python loop over points,
+                       `solve_ivp` with
   terminal events and restarts), DOP853 and RK45, on a subsample of `--scipy-points`
   points (200): per-trajectory cost extrapolated from the subsample (the cost per point
   does not depend on the number of points in a Python loop).
@@ -37,7 +39,8 @@ import jax
 import numpy as np
 
 import tumbler_ode
-from tumbler_ode import compare
+from tumbler_ode.integrators import compare
+from tumbler_ode.integrators.methods import Diffrax, Scipy
 
 
 def _wall_at_error(rows, target, key="wall_per_point"):
@@ -78,9 +81,10 @@ def main(argv=None):
 
     def run(backend, solver, rtol, events, p, repeats):
         t0 = time.perf_counter()
-        m = compare.measure(p, a.axis, a.eps, theta, backend=backend, solver=solver,
-                            rtol=rtol, atol=rtol * 1e-2, events=events, repeats=repeats)
-        d = m.as_dict()
+        method = (Scipy(method=solver, rtol=rtol, atol=rtol * 1e-2) if backend == "scipy" else
+                  Diffrax(solver=solver, rtol=rtol, atol=rtol * 1e-2, events=events))
+        m = compare.measure(p, a.axis, a.eps, theta, method=method, repeats=repeats)
+        d = m.to_dict()
         d["bench_seconds"] = time.perf_counter() - t0
         rows.append(d)
         print(f"{backend:>7} {solver:>8} ev={int(events)} rtol={rtol:.0e} n={m.n_points:>6} "

@@ -41,7 +41,8 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 import tumbler_ode  # noqa: E402,F401
-from tumbler_ode import shells, study  # noqa: E402
+from tumbler_ode.core import shells  # noqa: E402
+from tumbler_ode.study import run as study  # noqa: E402
 
 
 def numpy_curve(theta_z_deg, theta_x_deg, rbar, eps, periods, N=14, M=10, seeds=None):

@@ -38,7 +38,9 @@ import jax
 import numpy as np
 
 import tumbler_ode
-from tumbler_ode import mixing, plotting
+from tumbler_ode import plotting
+from tumbler_ode.analysis import mixing
+from tumbler_ode.core.protocol import Protocol
 
 HERE = Path(__file__).resolve().parent
 FIGURES = HERE / "figures"
@@ -125,7 +127,7 @@ def compute(periods=200, N=14, M=10):
     rb = np.array([c[3] for c in CASES], dtype=np.float64)
     ep = np.array([c[4] for c in CASES], dtype=np.float64)
     t0 = time.perf_counter()
-    I, left = mixing.intensity_curve_batch(tz, tx, rb, ep, periods=periods, N=N, M=M)
+    I, left = mixing.intensity_curve_batch(rb, Protocol(ep, ep, tz, tx), periods=periods, N=N, M=M)
     I, left = np.asarray(I), np.asarray(left)
     wall = time.perf_counter() - t0
     fits = mixing.fit_tau_bias(I)
@@ -211,8 +213,8 @@ def _panel(i, r, I, left, N, M, pattern_M, poincare_periods, suffix):
     T = N * N * M * M
     curve = mixing.IntensityCurve(I, left, T, r["theta_z_deg"] * deg, r["theta_x_deg"] * deg,
                                   r["rbar"], r["eps"], N, M, "exact")
-    panel = plotting.case_panel(
-        r["theta_z_deg"] * deg, r["theta_x_deg"] * deg, r["rbar"], r["eps"],
+    panel = plotting.case_panel(r["rbar"], Protocol.symmetric(r["eps"], r["theta_z_deg"] * deg,
+                                                              r["theta_x_deg"] * deg),
         curve=curve, pattern_M=pattern_M, poincare_periods=poincare_periods,
         title=f"{r['figure']} of the paper (case {i + 1})")
     stem = (f"case_{i + 1}_tz{r['theta_z_deg']}_tx{r['theta_x_deg']}"

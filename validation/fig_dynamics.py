@@ -40,7 +40,17 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import tumbler_ode  # noqa: E402,F401
-from tumbler_ode import dynamics, exact, mixing, model, plotting, shells  # noqa: E402
+from tumbler_ode import plotting  # noqa: E402
+from tumbler_ode.analysis import (
+    dynamics,  # noqa: E402
+    mixing,  # noqa: E402
+)
+from tumbler_ode.core import (
+    exact,  # noqa: E402
+    model,  # noqa: E402
+    shells,  # noqa: E402
+)
+from tumbler_ode.core.protocol import Protocol
 
 ROOT = Path(__file__).resolve().parent
 sys.path.insert(0, str(ROOT.parent / "tests"))
@@ -64,7 +74,7 @@ def find_points(tz, tx, rbar, eps, seeds):
     out = []
     for k in (1, 2):
         t = time.perf_counter()
-        pp = dynamics.periodic_points(rbar, eps, tz * DEG, tx * DEG, k, seeds)
+        pp = dynamics.periodic_points(rbar, Protocol.symmetric(eps, tz * DEG, tx * DEG), k, seeds)
         dt = time.perf_counter() - t
         for i in range(len(pp.points)):
             out.append(dict(period=k, point=pp.points[i].tolist(),
@@ -95,12 +105,14 @@ def _overlay(ax, found, rbar, eps):
 
 def case_figure(c, found, periods_ftle, pattern_M, poincare_periods, stats):
     tz, tx, rbar, eps = c
-    pts, gray = plotting.mixing_pattern(tz * DEG, tx * DEG, rbar, eps, 100, 14, pattern_M)
-    it = plotting.poincare_section(tz * DEG, tx * DEG, rbar, eps, 16, poincare_periods)
+    pts, gray = plotting.mixing_pattern(rbar, Protocol.symmetric(eps, tz * DEG, tx * DEG), 100,
+                                        14, pattern_M)
+    it = plotting.poincare_section(rbar, Protocol.symmetric(eps, tz * DEG, tx * DEG),
+                                   poincare_periods, 16)
     t = time.perf_counter()
     ell = [np.asarray(f["orbit"]) for f in found if not f.get("summary")
            and f["kind"] == "elliptic"]
-    rf = dynamics.regular_fraction(rbar, eps, tz * DEG, tx * DEG, periods_ftle,
+    rf = dynamics.regular_fraction(rbar, Protocol.symmetric(eps, tz * DEG, tx * DEG), periods_ftle,
                                    elliptic=np.concatenate(ell) if ell else None,
                                    n_phi=120, n_y=60)
     stats["ftle_seconds"] = time.perf_counter() - t
@@ -121,8 +133,9 @@ def case_figure(c, found, periods_ftle, pattern_M, poincare_periods, stats):
                               f"islands {rf.island:.2f})"))
     _overlay(axs[2], found, rbar, eps)
     kinds = [f"P{f['period']} {f['kind'][:3]}" for f in found if not f.get("summary")]
-    fig.suptitle(plotting.param_title(tz, tx, rbar, eps, f"100 (pattern), 0..{poincare_periods} "
-                                      f"(Poincaré), {periods_ftle} (FTLE)", deg=True)
+    fig.suptitle(plotting.param_title(rbar, Protocol.symmetric_deg(eps, tz, tx),
+                                      f"100 (pattern), 0..{poincare_periods} "
+                                      f"(Poincaré), {periods_ftle} (FTLE)")
                  + "\nperiodic points: " + (", ".join(kinds) if kinds else "no period-1/2 points")
                  + " (elliptic: circles, hyperbolic: crosses; black period 1, red period 2)",
                  fontsize=10)
@@ -140,9 +153,9 @@ def checks(quick):
     p = random_points(200, seed=11) * 0.98
     p[:, 1] = np.minimum(p[:, 1], -1e-3)
     t = time.perf_counter()
-    J = np.asarray(dynamics.period_map_jacobian(p, eps, eps, tz, tx, 1))
+    J = np.asarray(dynamics.period_map_jacobian(p, Protocol(eps, eps, tz, tx), 1))
     out["jacobian_seconds_200pts_incl_compile"] = time.perf_counter() - t
-    f = lambda q: np.asarray(exact.period_map(q, eps, eps, tz, tx, 1))
+    f = lambda q: np.asarray(exact.period_map(q, Protocol(eps, eps, tz, tx), 1))
     h = 1e-6
     Jfd = np.stack([(f(p + h * e) - f(p - h * e)) / (2 * h) for e in np.eye(3)], axis=-1)
     err = np.linalg.norm(J - Jfd, axis=(1, 2)) / np.linalg.norm(J, axis=(1, 2))
@@ -177,7 +190,7 @@ def checks(quick):
     conv = []
     for n in ((500, 2000, 8000) if quick else (500, 2000, 8000, 32000)):
         t = time.perf_counter()
-        lam = dynamics.lyapunov(pts, e5, a, b, n).exponents
+        lam = dynamics.lyapunov(pts, Protocol.symmetric(e5, a, b), n).exponents
         conv.append(dict(periods=n, lambda1_mean=float(lam[:, 0].mean()),
                          lambda1_std=float(lam[:, 0].std()),
                          sum_median_abs=float(np.median(np.abs(lam.sum(1)))),
@@ -204,8 +217,9 @@ def own_sweep(quick):
     t = time.perf_counter()
     I = []
     for s in range(0, len(runs), 16):
-        i_c, _ = mixing.intensity_curve_batch(tz[s:s + 16], tx[s:s + 16], rb[s:s + 16],
-                                              ep[s:s + 16], periods=200, N=14, M=10)
+        i_c, _ = mixing.intensity_curve_batch(
+            rb[s:s + 16], Protocol(ep[s:s + 16], ep[s:s + 16], tz[s:s + 16], tx[s:s + 16]),
+            periods=200, N=14, M=10)
         I.append(np.asarray(i_c))
     I = np.concatenate(I)
     fit = mixing.fit_tau_bias(I)
@@ -216,7 +230,7 @@ def own_sweep(quick):
 
 
 def store_sweep(path):
-    from tumbler_ode import study
+    from tumbler_ode.study import run as study
 
     ds = study.load_study(path)
     done = ds.done.values
@@ -240,7 +254,8 @@ def add_exchange(rows):
     exchange across `x = 0` modulo a swap of the halves (a map that swaps the halves
     exchanges nothing as far as segregation is concerned)."""
     for r in rows:
-        f = dynamics.side_exchange(r["rbar"], r["eps"], r["theta_z"] * DEG, r["theta_x"] * DEG, 1)
+        f = dynamics.side_exchange(r["rbar"], Protocol.symmetric(r["eps"], r["theta_z"] * DEG,
+                                                                 r["theta_x"] * DEG), 1)
         r["exchange_1"] = min(f, 1.0 - f)
     return rows
 
@@ -257,7 +272,8 @@ def explain(rows, top, seeds, periods_ftle):
         found = find_points(tz, tx, rbar, eps, seeds)
         pts = [f for f in found if not f.get("summary")]
         ell = [np.asarray(f["orbit"]) for f in pts if f["kind"] == "elliptic"]
-        rf = dynamics.regular_fraction(rbar, eps, tz * DEG, tx * DEG, periods_ftle,
+        rf = dynamics.regular_fraction(rbar, Protocol.symmetric(eps, tz * DEG, tx * DEG),
+                                       periods_ftle,
                                        elliptic=np.concatenate(ell) if ell else None,
                                        n_phi=90, n_y=45)
         out.append(dict(r, n_elliptic_p1=sum(f["kind"] == "elliptic" and f["period"] == 1

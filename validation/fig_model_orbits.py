@@ -24,7 +24,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import tumbler_ode  # noqa: E402,F401  (float64)
-from tumbler_ode import exact, model  # noqa: E402
+from tumbler_ode.core import (
+    exact,  # noqa: E402
+    model,  # noqa: E402
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "docs" / "figures"

@@ -29,7 +29,14 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import tumbler_ode  # noqa: E402,F401
-from tumbler_ode import dynamics, exact, mixing, plotting, volume  # noqa: E402
+from tumbler_ode import plotting  # noqa: E402
+from tumbler_ode.analysis import (
+    dynamics,  # noqa: E402
+    mixing,  # noqa: E402
+    volume,  # noqa: E402
+)
+from tumbler_ode.core import exact  # noqa: E402
+from tumbler_ode.core.protocol import Protocol
 
 ROOT = Path(__file__).resolve().parent
 FIG = ROOT / "figures"
@@ -46,7 +53,8 @@ def symmetric_limit(periods, quick):
                             constrained_layout=True)
     for ax, (a, b, e) in zip(np.atleast_1d(axs), cases, strict=True):
         t = time.perf_counter()
-        s = volume.symmetric_limit_check(a * DEG, b * DEG, e, periods, K=6, N=14, M=3)
+        s = volume.symmetric_limit_check(Protocol.symmetric(e, a * DEG, b * DEG), periods, K=6,
+                                         N=14, M=3)
         dt = time.perf_counter() - t
         out.append(dict(theta_z=a, theta_x=b, eps=e, max_abs_diff=s.max_abs_diff,
                         radii=s.radii.tolist(), tau_volume=s.fit_volume.tau,
@@ -73,7 +81,8 @@ def slice_runs(grid, periods, settings, K, M, Mr):
     tz, tx = np.meshgrid(np.array(grid) * DEG, np.array(grid) * DEG, indexing="ij")
     for ez, ex in settings:
         t = time.perf_counter()
-        vc = volume.intensity_curve_volume_batch(tz.ravel(), tx.ravel(), ez, ex, periods, K,
+        vc = volume.intensity_curve_volume_batch(Protocol(ez, ex, tz.ravel(), tx.ravel()),
+                                                 periods, K,
                                                  14, M, Mr)
         dt = time.perf_counter() - t
         fit = mixing.fit_tau_bias(vc.I)
@@ -83,7 +92,8 @@ def slice_runs(grid, periods, settings, K, M, Mr):
         t2 = time.perf_counter()
         lam = []
         for a, b in zip(tz.ravel(), tx.ravel(), strict=True):
-            lam.append(float(dynamics.lyapunov_3d(lp, ez, ex, a, b, 500).exponents[:, 0].mean()))
+            lam.append(float(dynamics.lyapunov_3d(lp, Protocol(ez, ex, a, b), 500).exponents[:,
+                                                                                             0].mean()))
         dl = time.perf_counter() - t2
         curves[(ez, ex)] = vc
         for i, (a, b) in enumerate(zip(tz.ravel(), tx.ravel(), strict=True)):
@@ -128,7 +138,8 @@ def example_figure(curves, grid, settings, K, M, Mr, periods):
     fig, axs = plt.subplots(1, 1 + len(settings), figsize=(3.6 * (1 + len(settings)), 3.4),
                             constrained_layout=True)
     for ez, ex in settings:
-        vc = volume.intensity_curve_volume(a * DEG, b * DEG, ez, ex, periods, K, 14, M, Mr)
+        vc = volume.intensity_curve_volume(Protocol(ez, ex, a * DEG, b * DEG), periods, K, 14,
+                                           M, Mr)
         fit = mixing.fit_tau_bias(vc.I[0])
         axs[0].plot(vc.I[0], lw=1.0,
                     label=rf"$\epsilon_z$={ez}, $\epsilon_x$={ex}: $\tau$={fit.tau:.3g}, "
@@ -140,7 +151,7 @@ def example_figure(curves, grid, settings, K, M, Mr, periods):
     axs[0].set_title(f"({a}, {b}) deg", fontsize=9)
     for ax, (ez, ex) in zip(axs[1:], settings, strict=True):
         pts, gray, _ = volume.seed_volume_tracers(ez, ex, K, 14, 2 * M, 2 * Mr)
-        q = np.asarray(exact.period_map(pts, ez, ex, a * DEG, b * DEG, 50))
+        q = np.asarray(exact.period_map(pts, Protocol(ez, ex, a * DEG, b * DEG), 50))
         m = np.abs(q[:, 2]) < 0.04
         ax.scatter(q[m & ~gray, 0], q[m & ~gray, 1], s=0.5, c=plotting.BLACK, linewidths=0,
                    rasterized=True)

@@ -4,7 +4,7 @@ The paper's tracers on the shell Rbar = 0.5 of the protocol (45 deg, 65 deg), ep
 (Fig. 2b: chaotic, fast mixing), advanced by the exact map and by the diffrax integrator
 (Tsit5 with events, never reset). Per period: the pointwise distance between the two
 (median and max over tracers), whose exponential growth gives an implied Lyapunov exponent
-(compared with `tumbler_ode.dynamics.lyapunov`), next to the intensity of segregation of
+(compared with `tumbler_ode.analysis.dynamics.lyapunov`), next to the intensity of segregation of
 both, `|Delta I(n)|`, and the difference of the fitted tau and bias.
 
 Usage: `python validation/val_chaos.py [--quick | --full] [--out DIR]`
@@ -19,8 +19,11 @@ from pathlib import Path
 import numpy as np
 
 import tumbler_ode  # noqa: F401
-from tumbler_ode import dynamics, exact, integrate, mixing, shells
 from tumbler_ode import validate as V
+from tumbler_ode.analysis import dynamics, mixing
+from tumbler_ode.core import exact, shells
+from tumbler_ode.core.protocol import Protocol
+from tumbler_ode.integrators import diffrax_ivp as integrate
 
 NAME = "val_chaos"
 TITLE = "Chaos versus statistics: pointwise divergence against I(n), tau, bias"
@@ -68,7 +71,7 @@ def run(mode: str, out: Path) -> dict:
     pts0, gray = shells.seed_tracers(RBAR, EPS, N, cfg["M"])
     pts0, gray = np.asarray(pts0), np.asarray(gray)
     P = cfg["periods"]
-    traj = np.asarray(exact.trajectory(pts0, EPS, EPS, TZ, TX, P))
+    traj = np.asarray(exact.trajectory(pts0, Protocol(EPS, EPS, TZ, TX), P))
     I_ex = np.array([float(mixing.intensity(traj[n], gray, RBAR, EPS, N)) for n in range(P + 1)])
     fit_ex = mixing.fit_tau_bias(I_ex)
     runs, checks, reg = [], [], {}
@@ -121,7 +124,7 @@ def run(mode: str, out: Path) -> dict:
     lyap_ref = float("nan")
     try:
         sel = pts0[np.linspace(0, len(pts0) - 1, cfg["lyap_points"]).astype(int)]
-        ly = dynamics.lyapunov(sel, EPS, TZ, TX, periods=cfg["lyap_periods"])
+        ly = dynamics.lyapunov(sel, Protocol.symmetric(EPS, TZ, TX), periods=cfg["lyap_periods"])
         lyap_ref = float(np.median(np.asarray(ly.exponents)[..., 0]))
     except Exception as e:  # report, do not hide
         print(f"[chaos] dynamics.lyapunov failed: {e!r}")

@@ -1,7 +1,8 @@
 """Convergence order of fixed-step solvers, with and without event location.
 
 One rotation (eps 0.15, theta 3 rad, about z and about x) of random points, integrated
-with a constant step `dt` (`tumbler_ode.integrate`, `dt=...`: the step before a crossing is
+with a constant step `dt` (`tumbler_ode.integrators.diffrax_ivp`,
+                           `dt=...`: the step before a crossing is
 shortened by the event location), error against the exact map (max over the points).
 The fitted slope of log(error) against log(dt) must be within 0.5 of the solver's nominal
 order with events; integrated straight through the discontinuous field (no events) the
@@ -19,8 +20,10 @@ from pathlib import Path
 import numpy as np
 
 import tumbler_ode  # noqa: F401
-from tumbler_ode import compare, exact, integrate
 from tumbler_ode import validate as V
+from tumbler_ode.core import exact
+from tumbler_ode.integrators import compare
+from tumbler_ode.integrators import diffrax_ivp as integrate
 
 NAME = "val_convergence"
 TITLE = "Convergence order of fixed-step solvers (with and without events)"

@@ -7,7 +7,7 @@ random points; for `eps` from 0.5 down to 1e-3, both axes, angles 0.5, 3 and 50 
 whole orbit period and 100 orbit periods of each point.
 
 - **Exact path** against the 50-digit mpmath transcription of the closed form
-  (`tumbler_ode.mpref`) on every hard point (random points: a subsample), and the orbit
+  (`tumbler_ode.core.mpref`) on every hard point (random points: a subsample), and the orbit
   periodicity `rotate(p, k T(p)) = p`.
 - **Integrated path** (diffrax Tsit5, rtol 1e-10, atol 1e-12, event location) against the
   exact map.
@@ -29,8 +29,11 @@ from pathlib import Path
 import numpy as np
 
 import tumbler_ode  # noqa: F401  (float64)
-from tumbler_ode import compare, exact, integrate, model, mpref, shells
 from tumbler_ode import validate as V
+from tumbler_ode.core import exact, model, mpref, shells
+from tumbler_ode.core.protocol import Protocol
+from tumbler_ode.integrators import compare
+from tumbler_ode.integrators import diffrax_ivp as integrate
 
 NAME = "val_hard_cases"
 TITLE = "Hard cases: degenerate places, thin layers, many orbits, 10^4 periods"
@@ -72,7 +75,8 @@ INT_BOUND = ("1e-9 (1 + theta) / eps; 30 sqrt(max(rtol, atol)) (1 + theta/pi) wh
 #: boundary stops here instead of spending 10^4 segments (100 orbit periods need ~200).
 INT_MAX_SEGMENTS = 1000
 
-KNOWN_INT = ("integrator limitation (tumbler_ode.integrate) at a degenerate place, flagged, "
+KNOWN_INT = ("integrator limitation (tumbler_ode.integrators.diffrax_ivp) at a degenerate "
+             "place, flagged, "
              "never silent: the orbit centre is a stagnation point of the layer field on the "
              "boundary (a solve that reaches it stalls; the exact map: a fixed point), a "
              "grazing orbit crosses the boundary nearly tangentially (the crossing time is "
@@ -145,7 +149,7 @@ def _integrate(p, axis, eps, theta):
     return r.points, r.success, r.result
 
 
-def run(mode: str, out: Path) -> dict:
+def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
     cfg = _config(mode)
     t_start = time.perf_counter()
     worst = Worst()
@@ -234,7 +238,7 @@ def run(mode: str, out: Path) -> dict:
         for part, p0 in (("hard points", hard), ("random points", rnd)):
             lab0 = np.asarray(shells.shell_label(p0, eps))
             t0 = time.perf_counter()
-            q = np.asarray(exact.period_map(p0, eps, eps, tz, tx, cfg["long_periods"]))
+            q = np.asarray(exact.period_map(p0, Protocol(eps, eps, tz, tx), cfg["long_periods"]))
             t_long = time.perf_counter() - t0
             ok = _inside(q)
             drift = np.where(ok, np.abs(np.asarray(shells.shell_label(np.nan_to_num(q), eps))
@@ -242,7 +246,8 @@ def run(mode: str, out: Path) -> dict:
             long_rows.append(("exact", part, eps, cfg["long_periods"], float(np.max(drift)),
                               int(np.sum(~ok)), t_long))
             t0 = time.perf_counter()
-            r = integrate.period_map_with_stats(p0, eps, eps, tz, tx, cfg["long_int_periods"],
+            r = integrate.period_map_with_stats(p0, Protocol(eps, eps, tz, tx),
+                                                cfg["long_int_periods"],
                                                 solver="tsit5", rtol=INT_RTOL, atol=INT_ATOL,
                                                 max_segments=INT_MAX_SEGMENTS,
                                                 raise_on_failure=False)

@@ -1,11 +1,11 @@
 """Never silently wrong: every integrated result is within its bound or flagged as failed.
 
-Points: the hard-place catalogue (`tumbler_ode.hard_places`: free surface, layer ends,
+Points: the hard-place catalogue (`tumbler_ode.core.hard_places`: free surface, layer ends,
 near-wall orbits with `1 - r/L` in 1e-12..1e-2, the wall circle and its corners, the orbit
 centre, grazing orbits, poles) and random points uniform in the half ball; eps 0.5, 0.15,
 0.05, 0.01; both axes; one rotation by 3 rad; diffrax Tsit5, Dopri5 and Dopri8 with event
 location at rtol 1e-6, 1e-8, 1e-10, 1e-12 (atol = rtol), against the exact map; and the
-scipy reference (`tumbler_ode.reference`, DOP853 and RK45) on a subsample.
+scipy reference (`tumbler_ode.integrators.scipy_ivp`, DOP853 and RK45) on a subsample.
 
 A result is **silent** when it reports success and its error exceeds
 `30 sqrt(max(rtol, atol))`. Why a square root: at the wall corners the map depends on the
@@ -34,8 +34,10 @@ from pathlib import Path
 import numpy as np
 
 import tumbler_ode  # noqa: F401  (float64)
-from tumbler_ode import exact, hard_places, integrate, reference
 from tumbler_ode import validate as V
+from tumbler_ode.core import exact, hard_places
+from tumbler_ode.integrators import diffrax_ivp as integrate
+from tumbler_ode.integrators import scipy_ivp as reference
 
 NAME = "val_never_silent"
 TITLE = "Never silently wrong: integrated results at every hard place, flagged or in bound"
@@ -88,9 +90,9 @@ def _rotate(solver, p, axis, eps, rtol):
     """One rotation of `p` by diffrax (`solver` lower case) or the scipy reference
     (`"scipy DOP853"`, `"scipy RK45"`), atol = rtol; failures flagged, not raised."""
     if solver.startswith("scipy "):
-        q, st = reference.rotate(p, axis, eps, THETA, method=solver.split()[1], rtol=rtol,
-                                 atol=rtol, return_stats=True)
-        return _Result(np.asarray(q), np.asarray(st.success))
+        st = reference.rotate_with_stats(p, axis, eps, THETA, method=solver.split()[1],
+                                         rtol=rtol, atol=rtol, raise_on_failure=False)
+        return _Result(st.points, st.success)
     r = integrate.rotate_with_stats(p, axis, eps, THETA, solver=solver, rtol=rtol, atol=rtol,
                                     raise_on_failure=False)
     return _Result(r.points, r.success)

@@ -46,8 +46,10 @@ import numpy as np
 from jax import lax
 
 import tumbler_ode  # noqa: F401
-from tumbler_ode import exact, mixing, shells
 from tumbler_ode import validate as V
+from tumbler_ode.analysis import mixing
+from tumbler_ode.core import exact, shells
+from tumbler_ode.core.protocol import Protocol
 
 NAME = "val_paper"
 TITLE = "The paper, claim by claim: cases, Poincare sections, study, conventions"
@@ -146,7 +148,7 @@ def eight_cases():
     tx = np.array([c[1] for c in CASES]) * DEG
     rb = np.array([c[2] for c in CASES])
     ep = np.array([c[3] for c in CASES])
-    I, left = mixing.intensity_curve_batch(tz, tx, rb, ep, periods=200, N=14, M=10)
+    I, left = mixing.intensity_curve_batch(rb, Protocol(ep, ep, tz, tx), periods=200, N=14, M=10)
     I, left = np.asarray(I), np.asarray(left)
     return I, left, mixing.fit_tau_bias(I), mixing.fit_tau_bias(I[:, :101])
 
@@ -314,9 +316,9 @@ def tail_sample(S, n_runs, seed=15, periods=200):
     `(index into the study table, fit)`."""
     rng = np.random.default_rng(seed)
     idx = np.sort(rng.choice(len(S["eps"]), size=n_runs, replace=False))
-    I, _ = mixing.intensity_curve_batch(S["theta_z_deg"][idx] * DEG,
-                                        S["theta_x_deg"][idx] * DEG, S["rbar"][idx],
-                                        S["eps"][idx], periods=periods, N=14, M=10)
+    I, _ = mixing.intensity_curve_batch(
+        S["rbar"][idx], Protocol.from_degrees(S["eps"][idx], S["eps"][idx], S["theta_z_deg"][idx],
+                                              S["theta_x_deg"][idx]), periods=periods, N=14, M=10)
     I = np.asarray(I)
     return idx, I, mixing.fit_tau_bias(I)
 
@@ -491,7 +493,7 @@ def _pct(x, v):
     return 100.0 * float(np.mean(x <= v))
 
 
-def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> dict:
+def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> dict:  # noqa: C901, PLR0915
     import matplotlib
 
     matplotlib.use("Agg")

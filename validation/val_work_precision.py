@@ -4,12 +4,12 @@ Points: random points uniform in the half ball plus every hard point of
 `tumbler_ode.validate.hard_cases` (eps 0.15, z-rotation). Error: distance to the exact map
 (max and median over the points) after one rotation (eps 0.15, theta 3 rad about z), and
 after k periods of the protocol (45 deg, 65 deg) with the integrated trajectory never reset
-(`tumbler_ode.compare.compare`). Cost: wall time per trajectory after a warm-up call
+(`tumbler_ode.integrators.compare.compare`). Cost: wall time per trajectory after a warm-up call
 (minimum of repeats; compile time reported apart) and right-hand-side evaluations (nfev).
 
 Methods: diffrax Tsit5, Dopri5, Dopri8, Kvaerno5 with event location and the same
 integrated straight through the discontinuity; scipy RK45, DOP853, Radau, LSODA with
-terminal events (`tumbler_ode.reference`, a Python loop over points, so on a subsample);
+terminal events (`tumbler_ode.integrators.scipy_ivp`, a Python loop over points, so on a subsample);
 the exact map as the reference point. Tolerance sweep: rtol 1e-3 ... 1e-12,
 atol = rtol * 1e-2.
 
@@ -29,8 +29,11 @@ from pathlib import Path
 import numpy as np
 
 import tumbler_ode  # noqa: F401
-from tumbler_ode import compare, exact, mpref
 from tumbler_ode import validate as V
+from tumbler_ode.core import exact, mpref
+from tumbler_ode.core.protocol import Protocol
+from tumbler_ode.integrators import compare
+from tumbler_ode.integrators.methods import Diffrax, Scipy
 
 NAME = "val_work_precision"
 TITLE = "Work-precision: accuracy against wall time and vector-field evaluations"
@@ -125,7 +128,8 @@ KNOWN_NOEV = ("integrated straight through the discontinuity at y = -delta (even
               "crossing and at a few hard points runs into max_steps (flagged, NaN)")
 
 
-KNOWN_LOOSE = ("integrator limitation at loose tolerances (tumbler_ode.integrate): the "
+KNOWN_LOOSE = ("integrator limitation at loose tolerances "
+               "(tumbler_ode.integrators.diffrax_ivp): the "
                "crossing root-find on a coarse step does not converge for some points and the "
                "solve is reported as failed (not silently wrong)")
 
@@ -263,14 +267,21 @@ COST_RTOLS = (1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11, 1e-12)
 COST_RATIO_MAX = 1.5
 
 
+def _method(backend, solver, rtol, events):
+    """The integrator method of one row (atol = rtol * ATOL_FACTOR)."""
+    if backend == "scipy":
+        return Scipy(method=solver, rtol=rtol, atol=rtol * ATOL_FACTOR)
+    return Diffrax(solver=solver, rtol=rtol, atol=rtol * ATOL_FACTOR, events=events)
+
+
 def events_cost(n_points: int) -> list[dict]:
     """The measured rows of the cost-of-events comparison."""
     p = compare.random_points(n_points, 11)
     rows = []
     for backend, solver in (("diffrax", "dopri8"), ("scipy", "DOP853")):
         for rt in COST_RTOLS:
-            m = compare.measure(p, AXIS, EPS, THETA, backend=backend, solver=solver, rtol=rt,
-                                atol=rt * ATOL_FACTOR, events=True, repeats=1)
+            m = compare.measure(p, AXIS, EPS, THETA, method=_method(backend, solver, rt, True),
+                                repeats=1)
             rows.append(dict(method=f"{backend} {solver}", rtol=rt, n_points=len(p),
                              median_error=m.median_error, nfev_mean=m.nfev_mean,
                              failures=m.failures))
@@ -354,7 +365,7 @@ def recheck(section: dict) -> dict:
     return section
 
 
-def run(mode: str, out: Path) -> dict:
+def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
     import matplotlib
 
     matplotlib.use("Agg")
@@ -401,9 +412,9 @@ def run(mode: str, out: Path) -> dict:
              else pts if events else sub_n)
         t0 = time.perf_counter()
         for rt in cfg["rtols"]:
-            m = compare.measure(p, AXIS, EPS, THETA, backend=backend, solver=solver, rtol=rt,
-                                atol=rt * ATOL_FACTOR, events=events, repeats=cfg["repeats"])
-            d = m.as_dict()
+            m = compare.measure(p, AXIS, EPS, THETA, method=_method(backend, solver, rt, events),
+                                repeats=cfg["repeats"])
+            d = m.to_dict()
             d["method"] = f"{backend} {solver}" + ("" if events else " (no events)")
             one.append(d)
         log(f"[wp] {backend} {solver} events={events}: {time.perf_counter() - t0:.1f} s")
@@ -417,9 +428,8 @@ def run(mode: str, out: Path) -> dict:
         rts = cfg["k_rtols"] if backend == "diffrax" else cfg["k_rtols"][1::2]
         for rt in rts:
             try:
-                c = compare.compare(p, EPS, EPS, TZ, TX, cfg["k"], backend=backend,
-                                    solver=solver, rtol=rt, atol=rt * ATOL_FACTOR,
-                                    events=events)
+                c = compare.compare(p, Protocol(EPS, EPS, TZ, TX), cfg["k"],
+                                    method=_method(backend, solver, rt, events))
             except ValueError as e:
                 # compare.compare keeps integrated points up to 1e-6 outside the tumbler
                 # but the integrators reject them beyond 1e-9 (a loose rtol drifts out):
@@ -442,9 +452,9 @@ def run(mode: str, out: Path) -> dict:
                            compile_time=c.compile_time, failures=c.failures))
         log(f"[wp] k periods: {backend} {solver} events={events} done")
     t0 = time.perf_counter()
-    exact.period_map(pk, EPS, EPS, TZ, TX, cfg["k"]).block_until_ready()
+    exact.period_map(pk, Protocol(EPS, EPS, TZ, TX), cfg["k"]).block_until_ready()
     t0 = time.perf_counter()
-    exact.period_map(pk, EPS, EPS, TZ, TX, cfg["k"]).block_until_ready()
+    exact.period_map(pk, Protocol(EPS, EPS, TZ, TX), cfg["k"]).block_until_ready()
     exact_k_wall = (time.perf_counter() - t0) / len(pk)
 
     # ---- figures -------------------------------------------------------------------------

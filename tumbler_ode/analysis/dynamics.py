@@ -1,6 +1,6 @@
 """Why protocols mix: Jacobians, Lyapunov exponents, FTLE fields and periodic points.
 
-The closed-form map (`tumbler_ode.exact`) is differentiable away from a measure-zero set
+The closed-form map (`tumbler_ode.core.exact`) is differentiable away from a measure-zero set
 (region boundaries, poles, orbit centres), so its Jacobians come from JAX forward-mode
 autodiff (`jax.jacfwd` / `jax.jvp`), not from finite differences or variational equations
 (the tests check them against both).
@@ -49,7 +49,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from . import exact, model, shells
+from tumbler_ode.core import exact, model, shells
+from tumbler_ode.core.protocol import Protocol
 
 __all__ = [
     "KINDS",
@@ -97,15 +98,15 @@ def _jac_rotation_jit(points, axis, eps, theta):
     return f(points)
 
 
-def _jac_period_one(p, eps_z, eps_x, theta_z, theta_x, periods):
-    f = lambda q: exact.period_map_unchecked(q, eps_z, eps_x, theta_z, theta_x, periods)
+def _jac_period_one(p, pr, periods):
+    f = lambda q: exact.period_map_unchecked(q, pr, periods)
     return jax.jacfwd(f)(p)
 
 
 @jax.jit
-def _jac_period_jit(points, eps_z, eps_x, theta_z, theta_x, periods):
+def _jac_period_jit(points, pr, periods):
     f = jnp.vectorize(
-        lambda p: _jac_period_one(p, eps_z, eps_x, theta_z, theta_x, periods),
+        lambda p: _jac_period_one(p, pr, periods),
         signature="(3)->(3,3)",
     )
     return f(points)
@@ -129,7 +130,7 @@ def rotation_jacobian(points, axis: str, eps, theta):
     return _jac_rotation_jit(_f64(points), axis, _f64(eps), _f64(theta))
 
 
-def period_map_jacobian(points, eps_z, eps_x, theta_z, theta_x, periods: int = 1):
+def period_map_jacobian(points, protocol: Protocol, periods: int = 1):
     """Jacobian of `periods` periods of the blinking protocol (z-rotation, then x-rotation).
 
     **Arguments:** as `exact.period_map` (`periods` is traced: changing it does not
@@ -138,10 +139,8 @@ def period_map_jacobian(points, eps_z, eps_x, theta_z, theta_x, periods: int = 1
 
     **Returns:** array of shape `(..., 3, 3)`.
     """
-    exact._check_protocol(points, eps_z, eps_x, theta_z, theta_x, periods)
-    return _jac_period_jit(
-        _f64(points), _f64(eps_z), _f64(eps_x), _f64(theta_z), _f64(theta_x), int(periods)
-    )
+    exact.check_protocol(points, protocol, periods)
+    return np.asarray(_jac_period_jit(_f64(points), _pr(protocol), int(periods)))
 
 
 # --------------------------------------------------------------------------------------
@@ -181,18 +180,18 @@ def chart_point(q, rbar):
     return jnp.stack((x, y, z), axis=-1)
 
 
-def _chart_map(q, rbar, eps, theta_z, theta_x, periods):
-    p = exact.period_map_unchecked(chart_point(q, rbar), eps, eps, theta_z, theta_x, periods)
+def _chart_map(q, rbar, pr, periods):
+    p = exact.period_map_unchecked(chart_point(q, rbar), pr, periods)
     return jnp.stack((p[..., 0], p[..., 2]), axis=-1)
 
 
-def chart_jacobian(q, rbar, eps, theta_z, theta_x, periods=1):
+def chart_jacobian(q, rbar, protocol: Protocol, periods=1):
     """2x2 Jacobian of `periods` periods of the shell map in the bowl chart `(x, z)`,
     at chart points `q` of shape `(..., 2)` (traceable, vectorised).
 
     Valid where `q` and its image lie in the bulk zone. At a periodic point its trace and
     determinant are chart independent (det 1: the bulk-to-bulk map preserves area)."""
-    f = lambda a: _chart_map(a, rbar, eps, theta_z, theta_x, periods)
+    f = lambda a: _chart_map(a, rbar, protocol, periods)
     return jnp.vectorize(jax.jacfwd(f), signature="(2)->(2,2)")(q)
 
 
@@ -249,23 +248,24 @@ def _no_project(x, V):
     return V
 
 
-def _period_step(eps_z, eps_x, theta_z, theta_x):
-    return lambda p: exact.period_map_unchecked(p, eps_z, eps_x, theta_z, theta_x, 1)
+def _period_step(pr):
+    return lambda p: exact.period_map_unchecked(p, pr, 1)
 
 
-def _shell_tangent_one(p, eps, theta_z, theta_x, periods):
-    step = _period_step(eps, eps, theta_z, theta_x)
-    return _tangent_run(step, _project_shell(eps), p, tangent_basis(p, eps), periods)
-
-
-@jax.jit
-def _shell_tangent_flat(flat, eps, theta_z, theta_x, periods):
-    return jax.vmap(lambda p: _shell_tangent_one(p, eps, theta_z, theta_x, periods))(flat)
+def _shell_tangent_one(p, pr, periods):
+    eps = pr.eps_z
+    return _tangent_run(_period_step(pr), _project_shell(eps), p, tangent_basis(p, eps),
+                        periods)
 
 
 @jax.jit
-def _volume_tangent_flat(flat, eps_z, eps_x, theta_z, theta_x, periods):
-    step = _period_step(eps_z, eps_x, theta_z, theta_x)
+def _shell_tangent_flat(flat, pr, periods):
+    return jax.vmap(lambda p: _shell_tangent_one(p, pr, periods))(flat)
+
+
+@jax.jit
+def _volume_tangent_flat(flat, pr, periods):
+    step = _period_step(pr)
     return jax.vmap(lambda p: _tangent_run(step, _no_project, p, jnp.eye(3), periods))(flat)
 
 
@@ -277,12 +277,12 @@ def _batched(fn, k, points, *args):
     return x.reshape(points.shape), logs.reshape(sh + (k,)), lsig.reshape(sh)
 
 
-def _shell_tangent_jit(points, eps, theta_z, theta_x, periods):
-    return _batched(_shell_tangent_flat, 2, points, eps, theta_z, theta_x, periods)
+def _shell_tangent_jit(points, pr, periods):
+    return _batched(_shell_tangent_flat, 2, points, pr, periods)
 
 
-def _volume_tangent_jit(points, eps_z, eps_x, theta_z, theta_x, periods):
-    return _batched(_volume_tangent_flat, 3, points, eps_z, eps_x, theta_z, theta_x, periods)
+def _volume_tangent_jit(points, pr, periods):
+    return _batched(_volume_tangent_flat, 3, points, pr, periods)
 
 
 class Lyapunov(NamedTuple):
@@ -304,14 +304,26 @@ def _check_periods(periods, name="periods", lo=1):
     return int(periods)
 
 
-def _check_sym(points, eps, theta_z, theta_x):
-    model.check_points(points)
-    model.check_eps(eps)
-    model.check_theta(theta_z, "theta_z")
-    model.check_theta(theta_x, "theta_x")
+def _check_sym(points, protocol):
+    """A symmetric protocol (the shells are invariant only then) and valid points."""
+    exact.check_protocol(points, protocol)
+    protocol.eps  # noqa: B018  (raises for unequal layer depths)
 
 
-def lyapunov(points, eps, theta_z, theta_x, periods: int = 1000, transient: int = 0) -> Lyapunov:
+def _check_shell(rbar, protocol: Protocol) -> float:
+    """A symmetric protocol of scalars and a shell label in `(eps, 1)`; returns `eps`."""
+    exact.check_protocol(None, protocol)
+    eps = float(protocol.eps)
+    model.check_scalar(rbar, "rbar")
+    shells.check_rbar(rbar, eps)
+    return eps
+
+
+def _pr(protocol: Protocol) -> Protocol:
+    return jax.tree_util.tree_map(_f64, protocol)
+
+
+def lyapunov(points, protocol: Protocol, periods: int = 1000, transient: int = 0) -> Lyapunov:
     """Lyapunov exponents on the invariant shells of the symmetric tumbler.
 
     Two tangent vectors of the shell through each point are pushed by the Jacobian of the
@@ -322,24 +334,24 @@ def lyapunov(points, eps, theta_z, theta_x, periods: int = 1000, transient: int 
 
     **Arguments:**
 
-    - `points`: starting points `(..., 3)`; `eps`: layer depth of both rotations.
-    - `theta_z`, `theta_x`: rotation angles (radians).
+    - `points`: starting points `(..., 3)`.
+    - `protocol`: a symmetric `Protocol` (`eps_z == eps_x`).
     - `periods`: periods averaged over; `transient`: periods run first and discarded.
 
     **Returns:** a `Lyapunov` with `exponents` of shape `(..., 2)`.
     """
-    _check_sym(points, eps, theta_z, theta_x)
+    _check_sym(points, protocol)
     periods = _check_periods(periods)
     transient = _check_periods(transient, "transient", 0)
     p = _f64(points)
-    args = (_f64(eps), _f64(theta_z), _f64(theta_x))
+    pr = _pr(protocol)
     if transient:
-        p = exact.period_map_unchecked(p, args[0], args[0], args[1], args[2], transient)
-    x, logs, _ = _shell_tangent_jit(p, *args, periods)
+        p = exact.period_map_unchecked(p, pr, transient)
+    x, logs, _ = _shell_tangent_jit(p, pr, periods)
     return Lyapunov(_descending(np.asarray(logs) / periods), periods, np.asarray(x))
 
 
-def lyapunov_3d(points, eps_z, eps_x, theta_z, theta_x, periods: int = 1000,
+def lyapunov_3d(points, protocol: Protocol, periods: int = 1000,
                 transient: int = 0) -> Lyapunov:
     """The three Lyapunov exponents per period of the period map in the volume (any
     `eps_z`, `eps_x`; the non-symmetric tumbler has no invariant shells). In the symmetric
@@ -348,14 +360,14 @@ def lyapunov_3d(points, eps_z, eps_x, theta_z, theta_x, periods: int = 1000,
 
     **Returns:** a `Lyapunov` with `exponents` of shape `(..., 3)`.
     """
-    exact._check_protocol(points, eps_z, eps_x, theta_z, theta_x, 0)
+    exact.check_protocol(points, protocol, 0)
     periods = _check_periods(periods)
     transient = _check_periods(transient, "transient", 0)
-    a = tuple(_f64(v) for v in (eps_z, eps_x, theta_z, theta_x))
+    pr = _pr(protocol)
     p = _f64(points)
     if transient:
-        p = exact.period_map_unchecked(p, *a, transient)
-    x, logs, _ = _volume_tangent_jit(p, *a, periods)
+        p = exact.period_map_unchecked(p, pr, transient)
+    x, logs, _ = _volume_tangent_jit(p, pr, periods)
     return Lyapunov(_descending(np.asarray(logs) / periods), periods, np.asarray(x))
 
 
@@ -431,7 +443,7 @@ def lyapunov_of_map(step, point, periods: int, tangents=None, project=None):
     return np.asarray(logs) / periods
 
 
-def ftle(points, eps, theta_z, theta_x, periods: int):
+def ftle(points, protocol: Protocol, periods: int):
     """Finite-time Lyapunov exponent on the shell after `periods` periods (per period):
     `log(sigma_max(DP^n E)) / n`, `E` an orthonormal basis of the shell's tangent plane at
     the start (Euclidean norms in space; the product is accumulated with QR
@@ -439,10 +451,9 @@ def ftle(points, eps, theta_z, theta_x, periods: int):
 
     **Returns:** NumPy array of shape `(...)`.
     """
-    _check_sym(points, eps, theta_z, theta_x)
+    _check_sym(points, protocol)
     periods = _check_periods(periods)
-    _, _, lsig = _shell_tangent_jit(_f64(points), _f64(eps), _f64(theta_z), _f64(theta_x),
-                                    periods)
+    _, _, lsig = _shell_tangent_jit(_f64(points), _pr(protocol), periods)
     return np.asarray(lsig) / periods
 
 
@@ -451,7 +462,7 @@ class FTLEField(NamedTuple):
 
     - `phi`: longitudes of the cell centres `(n_phi,)`; `y`: heights `(n_y,)`;
     - `ftle`: array `(n_y, n_phi)` (per period); `points`: the grid points `(n_y, n_phi, 3)`;
-    - `rbar`, `eps`, `theta_z`, `theta_x`, `periods`.
+    - `rbar`, the `protocol`, `periods`.
     """
 
     phi: np.ndarray
@@ -459,10 +470,13 @@ class FTLEField(NamedTuple):
     ftle: np.ndarray
     points: np.ndarray
     rbar: float
-    eps: float
-    theta_z: float
-    theta_x: float
+    protocol: Protocol
     periods: int
+
+    @property
+    def eps(self) -> float:
+        """The protocol's (common) layer depth."""
+        return float(self.protocol.eps)
 
 
 def _area_grid(rbar, eps, n_phi, n_y):
@@ -473,7 +487,7 @@ def _area_grid(rbar, eps, n_phi, n_y):
     return phi, y, np.asarray(shells.shell_point(pp, yy, rbar))
 
 
-def ftle_field(rbar, eps, theta_z, theta_x, periods: int = 20, n_phi: int = 120,
+def ftle_field(rbar, protocol: Protocol, periods: int = 20, n_phi: int = 120,
                n_y: int = 60) -> FTLEField:
     """FTLE map after `periods` periods on the bulk zone of shell `rbar`.
 
@@ -481,12 +495,11 @@ def ftle_field(rbar, eps, theta_z, theta_x, periods: int = 20, n_phi: int = 120,
     [-Rbar, y_c]`: uniform in area (the binning chart of MODEL.md), so fractions of grid
     points are fractions of the bulk zone's area.
     """
-    shells.check_rbar(rbar, eps)
+    eps = _check_shell(rbar, protocol)
     n_phi, n_y = _check_periods(n_phi, "n_phi"), _check_periods(n_y, "n_y")
-    phi, y, pts = _area_grid(float(rbar), float(eps), n_phi, n_y)
-    f = ftle(pts, eps, theta_z, theta_x, periods)
-    return FTLEField(phi, y, f, pts, float(rbar), float(eps), float(theta_z), float(theta_x),
-                     int(periods))
+    phi, y, pts = _area_grid(float(rbar), eps, n_phi, n_y)
+    f = ftle(pts, protocol, periods)
+    return FTLEField(phi, y, f, pts, float(rbar), protocol, int(periods))
 
 
 # --------------------------------------------------------------------------------------
@@ -515,7 +528,7 @@ class PeriodicPoints(NamedTuple):
     - `eigenvalues`: `(m, 2)` complex; `rotation`: `arccos(tr/2)/(2 pi)` for elliptic
       points (rotation number of the linearisation), NaN otherwise;
     - `n_seeds`, `n_converged`: seeds tried and Newton runs that met the tolerance;
-    - the parameters `rbar`, `eps`, `theta_z`, `theta_x`, `period`, `tol`.
+    - the parameters `rbar`, `protocol`, `period`, `tol`.
     """
 
     points: np.ndarray
@@ -530,19 +543,17 @@ class PeriodicPoints(NamedTuple):
     n_seeds: int
     n_converged: int
     rbar: float
-    eps: float
-    theta_z: float
-    theta_x: float
+    protocol: Protocol
     period: int
     tol: float
 
 
 @jax.jit
-def _newton_jit(q0, rbar, eps, theta_z, theta_x, period):
+def _newton_jit(q0, rbar, pr, period):
     import optimistix as optx
 
     def fn(q, args):
-        return _chart_map(q, rbar, eps, theta_z, theta_x, period) - q
+        return _chart_map(q, rbar, pr, period) - q
 
     solver = optx.Newton(rtol=1e-14, atol=1e-14)
 
@@ -554,18 +565,18 @@ def _newton_jit(q0, rbar, eps, theta_z, theta_x, period):
 
 
 @jax.jit
-def _periodic_report_jit(q, rbar, eps, theta_z, theta_x, period):
+def _periodic_report_jit(q, rbar, pr, period):
     p = chart_point(q, rbar)
-    img = exact.period_map_unchecked(p, eps, eps, theta_z, theta_x, period)
+    img = exact.period_map_unchecked(p, pr, period)
     res = jnp.linalg.norm(img - p, axis=-1)
-    J = chart_jacobian(q, rbar, eps, theta_z, theta_x, period)
-    img1 = exact.period_map_unchecked(p, eps, eps, theta_z, theta_x, 1)
+    J = chart_jacobian(q, rbar, pr, period)
+    img1 = exact.period_map_unchecked(p, pr, 1)
     return p, res, J, jnp.linalg.norm(img1 - p, axis=-1)
 
 
 @jax.jit
-def _one_period_jit(p, rbar, eps, theta_z, theta_x):
-    return exact.period_map_unchecked(p, eps, eps, theta_z, theta_x, 1)
+def _one_period_jit(p, pr):
+    return exact.period_map_unchecked(p, pr, 1)
 
 
 def _seed_grid(rbar, eps, n):
@@ -577,7 +588,7 @@ def _seed_grid(rbar, eps, n):
     return np.stack((xx[m], zz[m]), axis=-1)
 
 
-def periodic_points(rbar, eps, theta_z, theta_x, period: int = 1, seeds: int = 24,
+def periodic_points(rbar, protocol: Protocol, period: int = 1, seeds: int = 24,
                     tol: float = 1e-10, dedup: float = 1e-7) -> PeriodicPoints:
     """Period-`period` points of the period map restricted to shell `rbar` (symmetric case).
 
@@ -593,16 +604,14 @@ def periodic_points(rbar, eps, theta_z, theta_x, period: int = 1, seeds: int = 2
 
     **Returns:** a `PeriodicPoints`.
     """
-    shells.check_rbar(rbar, eps)
-    model.check_theta(theta_z, "theta_z")
-    model.check_theta(theta_x, "theta_x")
+    eps = _check_shell(rbar, protocol)
     period = _check_periods(period, "period")
     seeds = _check_periods(seeds, "seeds")
     tol = model.check_positive(tol, "tol")
     dedup = model.check_positive(dedup, "dedup")
-    rb, ep, tz, tx = (float(v) for v in (rbar, eps, theta_z, theta_x))
+    rb, ep = float(rbar), eps
     q0 = _seed_grid(rb, ep, seeds)
-    args = (_f64(rb), _f64(ep), _f64(tz), _f64(tx))
+    args = (_f64(rb), _pr(protocol))
     q = np.asarray(_newton_jit(_f64(q0), *args, period))
     ok = np.isfinite(q).all(axis=1)
     q = np.where(ok[:, None], q, 0.0)
@@ -621,7 +630,7 @@ def periodic_points(rbar, eps, theta_z, theta_x, period: int = 1, seeds: int = 2
     # orbits of all candidates (fixed shape: no recompilation per number of solutions)
     traj = [p]
     for _ in range(period - 1):
-        traj.append(np.asarray(_one_period_jit(_f64(traj[-1]), *args)))
+        traj.append(np.asarray(_one_period_jit(_f64(traj[-1]), args[1])))
     traj = np.stack(traj)
     for i in idx:
         orb = traj[:, i]  # p, P(p), ..., P^{k-1}(p)
@@ -640,7 +649,7 @@ def periodic_points(rbar, eps, theta_z, theta_x, period: int = 1, seeds: int = 2
     phi_y = np.stack((np.arctan2(pk[:, 0], pk[:, 2]), pk[:, 1]), axis=-1)
     orbit = np.asarray(orbit_pts) if len(kept) else np.zeros((0, period, 3))
     return PeriodicPoints(pk, phi_y, orbit, res[kept_a], tr, det, kind, eig, rot, len(q0),
-                          n_conv, rb, ep, tz, tx, period, float(tol))
+                          n_conv, rb, protocol, period, float(tol))
 
 
 # --------------------------------------------------------------------------------------
@@ -664,9 +673,9 @@ class RegularFraction(NamedTuple):
     labels: np.ndarray
 
 
-def regular_fraction(rbar, eps, theta_z, theta_x, periods: int = 200,
+def regular_fraction(rbar, protocol: Protocol, periods: int = 200,
                      threshold: float | None = None, elliptic=None, n_phi: int = 120,
-                     n_y: int = 60) -> RegularFraction:
+                     n_y: int = 60, *, field: FTLEField | None = None) -> RegularFraction:
     """Fraction of shell `rbar`'s bulk zone covered by regular (non-mixing) orbits.
 
     A grid point is regular when its FTLE after `periods` periods is below `threshold`
@@ -676,10 +685,19 @@ def regular_fraction(rbar, eps, theta_z, theta_x, periods: int = 200,
     report them with it). `elliptic`: points
     `(m, 3)` (e.g. the orbits of elliptic periodic points); the connected regular regions
     of the `(phi, y)` grid (periodic in `phi`) that contain one of them make up `island`.
+    `field`: an `FTLEField` already computed for this shell and protocol (then `periods`,
+    `n_phi`, `n_y` are taken from it and nothing is recomputed).
     """
     from scipy import ndimage
 
-    field = ftle_field(rbar, eps, theta_z, theta_x, periods, n_phi, n_y)
+    eps = _check_shell(rbar, protocol)
+    if field is None:
+        field = ftle_field(rbar, protocol, periods, n_phi, n_y)
+    else:
+        if float(field.rbar) != float(rbar) or field.protocol != protocol:
+            raise ValueError("field was computed for another shell or protocol "
+                             f"(rbar={field.rbar}, {field.protocol})")
+        periods, (n_y, n_phi) = field.periods, field.ftle.shape
     thr = 2.0 * np.log(periods) / periods if threshold is None else float(threshold)
     reg = field.ftle < thr
     lab, nlab = ndimage.label(reg)
@@ -702,7 +720,7 @@ def regular_fraction(rbar, eps, theta_z, theta_x, periods: int = 200,
                            np.where(island, lab, 0))
 
 
-def side_exchange(rbar, eps, theta_z, theta_x, periods: int = 1, N: int = 14, M: int = 10):
+def side_exchange(rbar, protocol: Protocol, periods: int = 1, N: int = 14, M: int = 10):
     """Fraction of the paper's tracers on shell `rbar` (`shells.seed_tracers`, uniform in
     area) that are on the other side of the initial interface `x = 0` after `periods`
     periods: the exchange between the gray and black halves. A property of the map alone;
@@ -714,6 +732,7 @@ def side_exchange(rbar, eps, theta_z, theta_x, periods: int = 1, N: int = 14, M:
 
     **Returns:** `f`, a float in `[0, 1]` (about 0.5 for a mixing map after many periods).
     """
+    eps = _check_shell(rbar, protocol)
     pts, gray = shells.seed_tracers(rbar, eps, N, M)
-    q = np.asarray(exact.period_map(pts, eps, eps, theta_z, theta_x, _check_periods(periods)))
+    q = np.asarray(exact.period_map(pts, protocol, _check_periods(periods)))
     return float(np.mean((q[:, 0] >= 0.0) != np.asarray(gray)))

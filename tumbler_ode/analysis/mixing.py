@@ -1,7 +1,7 @@
 """Mixing on invariant shells: intensity of segregation and its tau-bias fit.
 
 Conventions are those of `docs/MODEL.md` (bins, tracers, initial condition, layer tracers
-at sampling time), implemented by `tumbler_ode.shells`:
+at sampling time), implemented by `tumbler_ode.core.shells`:
 
 - the bulk zone of shell `Rbar` is cut into `N x N` equal-area bins; `M x M` tracers per bin,
   gray where `x >= 0`;
@@ -10,11 +10,12 @@ at sampling time), implemented by `tumbler_ode.shells`:
   bins and `I = mean((c_i - <c>)^2) / (<c>(1 - <c>))`;
 - the fit `I(n) ~ (I(0) - bias) exp(-n/tau) + bias` over `n = 0..p` (least squares).
 
-`intensity_curve_batch` is the fast core for parameter studies: one compilation per
-`(periods, N, M)`, vmapped over runs, streaming over periods with `lax.scan` (only `I(n)`
-and the left-out count are kept, never a trajectory). `intensity_curve` is the checked,
-single-run entry point; it can also stream through an integrator (`method="diffrax"` or
-`"scipy"`) period by period.
+One compiled kernel (`intensity_curve_unchecked`: calls of `CHUNK` exact periods, keeping
+only `I(n)` and the left-out count, never a trajectory) serves every entry point, so the
+same run gives bitwise-identical numbers through the API, the CLI, a scene and the study.
+`intensity_curve` is the checked single-run entry point (subject `rbar` first, then the
+`Protocol`, then `periods`); it can also stream through an integrator method period by
+period. `intensity_curve_batch` loops the kernel over runs.
 """
 
 from __future__ import annotations
@@ -27,15 +28,19 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from . import exact, model, shells
+from tumbler_ode.core import exact, model, shells
+from tumbler_ode.core.protocol import Protocol
+from tumbler_ode.integrators.methods import Exact, Method, as_method
 
 __all__ = [
-    "METHODS",
     "FIT_STATUSES",
     "FIT_SEVERITY",
     "bin_counts",
     "intensity",
+    "CHUNK",
+    "check_shell_protocol",
     "intensity_curve_batch",
+    "intensity_curve_unchecked",
     "IntensityCurve",
     "intensity_curve",
     "TauBiasFit",
@@ -43,8 +48,6 @@ __all__ = [
     "tau_bias_model",
 ]
 
-#: Paths of `intensity_curve`: the closed-form map, or integration of the velocity field.
-METHODS = ("exact", "diffrax", "scipy")
 
 
 # --------------------------------------------------------------------------------------
@@ -71,12 +74,14 @@ def bin_counts(points, gray, rbar, eps, N: int = 14):
 
 
 def _bin_counts_xyz(x, y, z, gray, rbar, eps, N):
+    # one scatter-add over (bin, colour) pairs instead of one per count: the layer is
+    # segment N^2; counts are exact in float64
     b = shells.bin_index_components(x, y, z, rbar, eps, N)
-    seg = jnp.where(b < 0, N * N, b)
-    ones = jnp.ones(seg.shape, jnp.float64)
-    n = jax.ops.segment_sum(ones, seg, num_segments=N * N + 1)
-    g = jax.ops.segment_sum(jnp.asarray(gray, jnp.float64), seg, num_segments=N * N + 1)
-    return n[:-1], g[:-1], n[-1]
+    seg = jnp.where(b < 0, N * N, b) * 2 + jnp.asarray(gray, jnp.int32)
+    c = jax.ops.segment_sum(jnp.ones(seg.shape, jnp.float64), seg,
+                            num_segments=2 * N * N + 2).reshape(N * N + 1, 2)
+    n = c[:, 0] + c[:, 1]
+    return n[:-1], c[:-1, 1], n[-1]
 
 
 def _intensity_from_counts(n, g):
@@ -111,59 +116,98 @@ def intensity(points, gray, rbar, eps, N: int = 14):
 
 
 # --------------------------------------------------------------------------------------
-# Intensity curves: the fast exact core
+# Intensity curves: one compiled kernel for every entry point
 # --------------------------------------------------------------------------------------
 
-
-def _advance(xyz, gray, tz, tx, rbar, eps, periods, N):
-    """Stream `periods` exact periods from the coordinate arrays `xyz = (x, y, z)`;
-    returns the final `(x, y, z)` and `(I, left)` after each period."""
-
-    def step(c, _):
-        c = exact.period_map_components(*c, eps, eps, tz, tx, 1)
-        return c, _intensity_left_xyz(*c, gray, rbar, eps, N)
-
-    return lax.scan(step, tuple(xyz), None, length=periods)
+#: Periods per call of the compiled kernel. Every entry point (the API with or without a
+#: progress bar, the CLI, scenes, the study, the validation scripts) advances a run through
+#: the same compiled kernel in calls of at most `CHUNK` periods (a `fori_loop` with a
+#: traced trip count: a shorter last chunk runs the same executable), so the same run gives
+#: bitwise-identical `I(n)` everywhere; progress is reported between calls.
+CHUNK = 25
 
 
-def _curve_one(tz, tx, rbar, eps, periods, N, M):
+def _chunk(xyz, gray, protocol, rbar, eps, k, N):
+    """Advance `(x, y, z)` by `k <= CHUNK` exact periods; `(I, left)` after each period
+    in the first `k` entries of arrays of length `CHUNK` (NaN / 0 after them)."""
+
+    def body(i, c):
+        xyz, i_buf, l_buf = c
+        xyz = exact.period_map_components(*xyz, protocol, 1)
+        i_n, l_n = _intensity_left_xyz(*xyz, gray, rbar, eps, N)
+        return xyz, i_buf.at[i].set(i_n), l_buf.at[i].set(l_n)
+
+    init = (tuple(xyz), jnp.full(CHUNK, jnp.nan, jnp.float64), jnp.zeros(CHUNK, jnp.float64))
+    return lax.fori_loop(0, k, body, init)
+
+
+_chunk_jit = jax.jit(_chunk, static_argnames=("N",))
+
+
+@functools.partial(jax.jit, static_argnames=("N", "M"))
+def _seed_jit(rbar, eps, N, M):
     pts, gray = shells.seed_tracers(rbar, eps, N, M)
     i0, l0 = _intensity_left(pts, gray, rbar, eps, N)
-    xyz = (pts[:, 0], pts[:, 1], pts[:, 2])
-    _, (i_n, l_n) = _advance(xyz, gray, tz, tx, rbar, eps, periods, N)
-    return jnp.concatenate([i0[None], i_n]), jnp.concatenate([l0[None], l_n])
+    return (pts[:, 0], pts[:, 1], pts[:, 2]), gray, i0, l0
 
 
-@functools.partial(jax.jit, static_argnames=("periods", "N", "M"))
-def _curve_batch_jit(tz, tx, rbar, eps, periods, N, M):
-    run = functools.partial(_curve_one, periods=periods, N=N, M=M)
-    return jax.vmap(run)(tz, tx, rbar, eps)
+def _strong(protocol: Protocol) -> Protocol:
+    """The protocol with float64 array leaves (never weakly typed Python floats), so that
+    every entry point hits the same compiled kernel."""
+    return jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), protocol)
 
 
-def intensity_curve_batch(theta_z, theta_x, rbar, eps, *, periods: int, N: int = 14,
+def intensity_curve_unchecked(rbar, protocol: Protocol, periods: int, N: int = 14,
+                              M: int = 10, on_chunk=None):
+    """`(I, left_out)` (NumPy, length `periods + 1`) of one run with the exact map, no
+    input checks: the paper's tracers seeded on shell `rbar` (eps of the protocol's
+    z-rotation), advanced in calls of `CHUNK` periods of the one compiled kernel.
+    `on_chunk(k)` is called after each call with the number of periods done in it."""
+    rb = jnp.asarray(rbar, jnp.float64)
+    p = _strong(protocol)
+    eps = p.eps_z
+    xyz, gray, i0, l0 = _seed_jit(rb, eps, int(N), int(M))
+    i_out = [np.asarray(i0)[None]]
+    l_out = [np.asarray(l0)[None]]
+    done = 0
+    while done < periods:
+        k = min(CHUNK, periods - done)
+        xyz, i_k, l_k = _chunk_jit(xyz, gray, p, rb, eps, jnp.asarray(k, jnp.int32), int(N))
+        i_out.append(np.asarray(i_k)[:k])
+        l_out.append(np.asarray(l_k)[:k])
+        done += k
+        if on_chunk is not None:
+            on_chunk(k)
+    return np.concatenate(i_out), np.concatenate(l_out).astype(np.int64)
+
+
+def intensity_curve_batch(rbar, protocol: Protocol, periods: int, *, N: int = 14,
                           M: int = 10):
     """Intensity curves `I(0..periods)` of many runs with the exact map (symmetric case).
 
-    Each run seeds the paper's tracers (`shells.seed_tracers`) on its shell inside the
-    compiled function and streams over periods with `lax.scan` (z-rotation by `theta_z`,
-    then x-rotation by `theta_x`, both with layer depth `eps`), keeping only `I(n)` and the
-    number of tracers in the flowing layer. Compiled once per `(periods, N, M)`; the run
-    parameters are traced (changing them does not recompile, a new batch size does).
-    No input checks (parameter studies check their grids once).
+    A loop over runs of `intensity_curve_unchecked` (the one compiled kernel, so each
+    curve is bitwise identical to `intensity_curve` of the same run). No input checks
+    (parameter studies check their grids once).
 
     **Arguments:**
 
-    - `theta_z`, `theta_x`: rotation angles in radians, 1-D arrays of length `B` (or
-      scalars, broadcast).
-    - `rbar`: shell labels in `(eps, 1)`, length `B`; `eps`: layer depths in `(0, 1)`, length `B`.
+    - `rbar`: shell labels, 1-D array of length `B` (or a scalar, broadcast).
+    - `protocol`: a `Protocol` whose fields are arrays of length `B` or scalars
+      (broadcast); symmetric (`eps_x` is taken equal to `eps_z`).
     - `periods`, `N`, `M`: Python ints.
 
-    **Returns:** `(I, left_out)`: float64 and int64 JAX arrays of shape `(B, periods + 1)`.
+    **Returns:** `(I, left_out)`: float64 and int64 NumPy arrays of shape
+    `(B, periods + 1)`.
     """
-    args = jnp.broadcast_arrays(*(jnp.atleast_1d(jnp.asarray(a, jnp.float64))
-                                  for a in (theta_z, theta_x, rbar, eps)))
-    i_c, l_c = _curve_batch_jit(*args, periods=int(periods), N=int(N), M=int(M))
-    return i_c, l_c.astype(jnp.int64)
+    leaves = [np.atleast_1d(np.asarray(v, np.float64)) for v in
+              (rbar, protocol.eps_z, protocol.theta_z, protocol.theta_x)]
+    rb, ez, tz, tx = np.broadcast_arrays(*leaves)
+    I = np.empty((len(rb), int(periods) + 1))
+    L = np.empty((len(rb), int(periods) + 1), np.int64)
+    for b in range(len(rb)):
+        p = Protocol(ez[b], ez[b], tz[b], tx[b], protocol.order)
+        I[b], L[b] = intensity_curve_unchecked(rb[b], p, int(periods), N, M)
+    return I, L
 
 
 # --------------------------------------------------------------------------------------
@@ -177,16 +221,14 @@ class IntensityCurve(NamedTuple):
     - `I`: `I(n)`, shape `(periods + 1,)`;
     - `left_out`: tracers in the flowing layer at each sample, shape `(periods + 1,)`;
     - `n_tracers`: tracers in all (`N^2 M^2`);
-    - the parameters `theta_z`, `theta_x` (radians), `rbar`, `eps`, `N`, `M`, `method`.
+    - `rbar`, the `protocol`, `N`, `M`, and the `method` (its one-line description).
     """
 
     I: np.ndarray
     left_out: np.ndarray
     n_tracers: int
-    theta_z: float
-    theta_x: float
     rbar: float
-    eps: float
+    protocol: Protocol
     N: int
     M: int
     method: str
@@ -196,21 +238,16 @@ class IntensityCurve(NamedTuple):
         """`left_out / n_tracers` at each sample."""
         return self.left_out / self.n_tracers
 
+    def to_dict(self) -> dict:
+        """Plain Python for JSON."""
+        return dict(I=self.I.tolist(), left_out=self.left_out.tolist(),
+                    n_tracers=self.n_tracers, rbar=float(self.rbar),
+                    protocol=self.protocol.to_dict(), N=self.N, M=self.M, method=self.method)
+
 
 @functools.partial(jax.jit, static_argnames=("N",))
 def _intensity_left_jit(points, gray, rbar, eps, N):
     return _intensity_left(points, gray, rbar, eps, N)
-
-
-@functools.partial(jax.jit, static_argnames=("chunk", "N"))
-def _advance_jit(xyz, gray, tz, tx, rbar, eps, chunk, N):
-    return _advance(xyz, gray, tz, tx, rbar, eps, chunk, N)
-
-
-def _check_int(v, name, lo):
-    if isinstance(v, bool) or int(v) != v or v < lo:
-        raise ValueError(f"{name} must be a whole number >= {lo}, got {v!r}")
-    return int(v)
 
 
 def _progress_bar(total, enabled, desc):
@@ -221,108 +258,70 @@ def _progress_bar(total, enabled, desc):
     return tqdm(total=total, desc=desc, unit="period", leave=False)
 
 
-def intensity_curve(theta_z, theta_x, rbar, eps, periods: int = 200, N: int = 14, M: int = 10,
-                    method: str = "exact", progress: bool = False,
-                    **solver_opts) -> IntensityCurve:
-    """Intensity of segregation `I(0..periods)` on shell `rbar` (symmetric case).
+def check_shell_protocol(rbar, protocol: Protocol, periods=None, min_periods: int = 0):
+    """Validate a shell run: a symmetric `Protocol` of scalars (the shells are invariant
+    only for equal layer depths), `rbar` in `(eps, 1)` and `periods`. Returns `eps`."""
+    exact.check_protocol(None, protocol, periods, min_periods)
+    eps = float(protocol.eps)
+    model.check_scalar(rbar, "rbar")
+    shells.check_rbar(rbar, eps)
+    return eps
+
+
+def intensity_curve(rbar, protocol: Protocol, periods: int = 200, *, N: int = 14,
+                    M: int = 10, method: Method | str | None = None,
+                    progress: bool = False) -> IntensityCurve:
+    """Intensity of segregation `I(0..periods)` on shell `rbar` (symmetric protocol).
 
     **Arguments:**
 
-    - `theta_z`, `theta_x`: rotation angles in radians (`>= 0`).
-    - `rbar`: shell label in `(eps, 1)`; `eps`: layer depth of both rotations in `(0, 1)`.
+    - `rbar`: shell label in `(eps, 1)`.
+    - `protocol`: a symmetric `Protocol` (`eps_z == eps_x`).
     - `periods`: number of periods `p`; `N`: bins per direction (even `N` gives `I(0) = 1`);
       `M`: tracers per bin and direction.
-    - `method`: `"exact"` (closed-form map, `intensity_curve_batch` with one run),
-      `"diffrax"` (`tumbler_ode.integrate.period_map`, one period at a time; `solver_opts`
-      such as `solver`, `rtol`, `atol` are passed on) or `"scipy"`
-      (`tumbler_ode.reference.period_map`; `method`-of-scipy as `scipy_method`, `rtol`,
-      `atol`; very slow, for small `N, M`).
-    - `progress`: show a progress bar (tqdm) over periods.
+    - `method`: a `tumbler_ode.integrators.methods.Method` or its registry name
+      (default: the exact map, streamed through the one compiled kernel); an integrator
+      (`Diffrax(...)`, `Scipy(...)`) advances the tracers one period at a time (scipy: very
+      slow, for small `N, M`); a failed solve raises `RuntimeError` naming the period.
+    - `progress`: show a progress bar (tqdm); the numbers do not depend on it.
 
-    **Returns:** an `IntensityCurve`.
+    **Returns:** an `IntensityCurve` (NumPy arrays).
 
-    **Raises:** `ValueError` for invalid angles, `eps`, `rbar`, counts or method.
+    **Raises:** `ValueError` for an invalid protocol, `rbar`, counts or method.
     """
-    model.check_theta(theta_z, "theta_z")
-    model.check_theta(theta_x, "theta_x")
-    model.check_eps(eps)
-    for name, v in (("theta_z", theta_z), ("theta_x", theta_x), ("rbar", rbar), ("eps", eps)):
-        if np.ndim(v) != 0:
-            raise ValueError(f"{name} must be a scalar, got shape {np.shape(v)}")
-    shells.check_rbar(rbar, eps)
-    periods = _check_int(periods, "periods", 0)
-    N = _check_int(N, "N", 1)
-    M = _check_int(M, "M", 1)
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}: expected one of {METHODS}")
-    if method == "exact" and solver_opts:
-        raise ValueError(f"method 'exact' takes no solver options, got {sorted(solver_opts)}")
-    tz, tx, rb, ep = (float(v) for v in (theta_z, theta_x, rbar, eps))
-    meta = dict(n_tracers=N * N * M * M, theta_z=tz, theta_x=tx, rbar=rb, eps=ep, N=N, M=M,
-                method=method)
-
-    if method == "exact" and not progress:
-        i_c, l_c = intensity_curve_batch(tz, tx, rb, ep, periods=periods, N=N, M=M)
-        return IntensityCurve(np.asarray(i_c[0]), np.asarray(l_c[0]), **meta)
-
-    pts, gray = shells.seed_tracers(rb, ep, N, M)
-    i0, l0 = _intensity_left_jit(pts, gray, rb, ep, N)
-    i_out, l_out = [float(i0)], [int(l0)]
-    bar = _progress_bar(periods, progress, f"I(n) [{method}]")
+    eps = check_shell_protocol(rbar, protocol, periods)
+    periods = model.check_int(periods, "periods", 0)
+    N = model.check_int(N, "N", 1)
+    M = model.check_int(M, "M", 1)
+    m = as_method(method)
+    meta = dict(n_tracers=N * N * M * M, rbar=float(rbar), protocol=protocol, N=N, M=M,
+                method=m.describe())
+    bar = _progress_bar(periods, progress, f"I(n) [{m.name}]")
     try:
-        if method == "exact":
-            xyz = (pts[:, 0], pts[:, 1], pts[:, 2])
-            chunk = 10
-            done = 0
-            while done < periods:
-                k = min(chunk, periods - done)
-                # one compilation for chunk = 10, one more for a shorter last chunk
-                xyz, (i_k, l_k) = _advance_jit(xyz, gray, tz, tx, rb, ep, k, N)
-                i_out += np.asarray(i_k).tolist()
-                l_out += np.asarray(l_k).astype(int).tolist()
-                done += k
-                if bar is not None:
-                    bar.update(k)
-        else:
-            step = _integrated_step(method, ep, tz, tx, solver_opts)
-            for _ in range(periods):
-                pts = step(pts)
-                i_n, l_n = _intensity_left_jit(jnp.asarray(pts), gray, rb, ep, N)
-                i_out.append(float(i_n))
-                l_out.append(int(l_n))
-                if bar is not None:
-                    bar.update(1)
+        if isinstance(m, Exact) and m.math == "fast":
+            i_c, l_c = intensity_curve_unchecked(
+                float(rbar), protocol, periods, N, M,
+                on_chunk=None if bar is None else bar.update)
+            return IntensityCurve(i_c, l_c, **meta)
+        pts, gray = shells.seed_tracers(float(rbar), eps, N, M)
+        i0, l0 = _intensity_left_jit(pts, gray, float(rbar), eps, N)
+        i_out, l_out = [float(i0)], [int(l0)]
+        pts = np.asarray(pts)
+        for n in range(periods):
+            r = m.period_map(pts, protocol, 1)
+            if not np.all(r.success):
+                raise RuntimeError(f"{m.describe()}: period {n + 1} failed for "
+                                   f"{r.failures} tracers: " + "; ".join(r.messages()[:2]))
+            pts = r.points
+            i_n, l_n = _intensity_left_jit(jnp.asarray(pts), gray, float(rbar), eps, N)
+            i_out.append(float(i_n))
+            l_out.append(int(l_n))
+            if bar is not None:
+                bar.update(1)
     finally:
         if bar is not None:
             bar.close()
     return IntensityCurve(np.asarray(i_out), np.asarray(l_out, dtype=np.int64), **meta)
-
-
-def _integrated_step(method, eps, tz, tx, solver_opts):
-    """One period of the blinking protocol through an integrator: `points -> points`."""
-    if method == "diffrax":
-        try:
-            from . import integrate
-        except ImportError as e:  # pragma: no cover - depends on the integrate module
-            raise ValueError(f"method 'diffrax' needs tumbler_ode.integrate: {e}") from None
-
-        def step(p):
-            out = integrate.period_map(p, eps, eps, tz, tx, periods=1, **solver_opts)
-            return out[0] if isinstance(out, tuple) else out
-
-        return step
-
-    from . import reference
-
-    opts = dict(solver_opts)
-    if "scipy_method" in opts:
-        opts["method"] = opts.pop("scipy_method")
-
-    def step(p):
-        out = reference.period_map(np.asarray(p), eps, eps, tz, tx, periods=1, **opts)
-        return out[0] if isinstance(out, tuple) else out
-
-    return step
 
 
 # --------------------------------------------------------------------------------------
@@ -402,7 +401,7 @@ def _profile_bias(I, i0, e):
     return b, np.sum(r * r, axis=1)
 
 
-def fit_tau_bias(I, periods: int | None = None, *, tau_min: float = 0.05,
+def fit_tau_bias(I, periods: int | None = None, *, tau_min: float = 0.05,  # noqa: PLR0915
                  tau_max: float | None = None, r2_min: float = 0.8,
                  grid_points: int = 400, bias_tol: float = BIAS_TOL,
                  decay_tol: float = DECAY_TOL) -> TauBiasFit:
@@ -465,7 +464,7 @@ def fit_tau_bias(I, periods: int | None = None, *, tau_min: float = 0.05,
                          "with p >= 2")
     arr = np.atleast_2d(arr)
     if periods is not None:
-        periods = _check_int(periods, "periods", 0)
+        periods = model.check_int(periods, "periods", 0)
         if periods + 1 > arr.shape[1]:
             raise ValueError(f"periods={periods} but the curve has {arr.shape[1]} samples")
         arr = arr[:, : periods + 1]

@@ -3,7 +3,7 @@
 An independent transcription of the closed form of `docs/MODEL.md` in its `arcsin` form
 (phases through `asin`, where the fast map uses `atan2`), evaluated with `mpmath` at `dps`
 digits. It is slow (a few hundred microseconds a point) and exists only to arbitrate: where
-the float64 exact map (`tumbler_ode.exact`) and another float64 implementation disagree,
+the float64 exact map (`tumbler_ode.core.exact`) and another float64 implementation disagree,
 this says which one is right to the last digit. Inputs are rounded to float64 first, so it
 answers for the same float64 input the fast map sees.
 """

@@ -2,7 +2,7 @@
 
 Tests, the validation suite and users draw from one catalogue. Every sampler returns
 float64 points `(n, 3)` in `(x, y, z)`, inside the half ball, for the rotation about `axis`
-(the plane coordinates `(u, y, w)` of `tumbler_ode.model.to_plane`; for `"x"` the `u` and
+(the plane coordinates `(u, y, w)` of `tumbler_ode.core.model.to_plane`; for `"x"` the `u` and
 `w` columns are exchanged), drawn from a seeded `numpy.random.Generator`.
 
 Categories (`CATEGORIES`, see docs/MODEL.md, "Degenerate places"):
@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import model
+from tumbler_ode.core import model
 
 __all__ = ["CATEGORIES", "WELL_POSED", "DEGENERATE", "sample", "samples"]
 
@@ -55,7 +55,7 @@ def _on_orbits(r_over_L, w, eps, rng):
     """Points at a uniformly random phase of the orbits with labels `r = L * r_over_L`
     (the exact solution's own parametrisation, so each point is exactly on its orbit up to
     rounding). `1 - r_over_L` is passed separately to keep the gap accurate."""
-    from . import exact
+    from tumbler_ode.core import exact
 
     one_minus_q, q = r_over_L
     L = np.sqrt(1.0 - w * w)

@@ -13,7 +13,7 @@ Execution:
 - tasks run on a `dask.distributed` cluster: a `LocalCluster` sized to the machine by
   default, an existing cluster by address, or in this process (`scheduler="none"`);
 - the client fits `tau, bias` (`mixing.fit_tau_bias`) as results arrive and persists each
-  finished task at once (`tumbler_ode.store`): rerunning resumes, skipping finished tasks;
+  finished task at once (`tumbler_ode.study.store`): rerunning resumes, skipping finished tasks;
   an interruption loses no finished task and never leaves a corrupt store.
 
 Numbers do not depend on where a task runs: 1 worker, 2 workers and no cluster give the
@@ -31,7 +31,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from . import store as _store
+from tumbler_ode.study import store as _store
 
 __all__ = [
     "PAPER_EPS",
@@ -121,6 +121,21 @@ class StudyParams:
     def n_tasks(self) -> int:
         return int(np.prod(self.shape[:3]))
 
+    def protocol(self, ie: int, iz: int, ix: int):
+        """The `Protocol` of grid cell `(eps[ie], theta_z_deg[iz], theta_x_deg[ix])`
+        (degrees converted once, by `Protocol.symmetric_deg`)."""
+        from tumbler_ode.core.protocol import Protocol
+
+        return Protocol.symmetric_deg(self.eps[ie], self.theta_z_deg[iz],
+                                      self.theta_x_deg[ix])
+
+    def method_object(self):
+        """The study's method as a `Method` (`None` for the exact map's fast kernel)."""
+        from tumbler_ode.integrators.methods import Exact, method_from_name
+
+        m = method_from_name(self.method, **dict(self.solver_opts))
+        return None if m == Exact() else m
+
     @property
     def maps_per_run(self) -> int:
         """Single-rotation maps of one run: tracers x periods x 2 rotations."""
@@ -128,12 +143,12 @@ class StudyParams:
 
 
 def _positive_int(v, name, lo=1):
-    from . import model
+    from tumbler_ode.core import model
 
     return model.check_int(v, name, lo)
 
 
-def study_params(eps: Sequence[float] = PAPER_EPS,
+def study_params(eps: Sequence[float] = PAPER_EPS,  # noqa: C901
                  theta_z_deg: Sequence[float] = PAPER_THETA_DEG,
                  theta_x_deg: Sequence[float] | None = None,
                  n_shells: int = PAPER_SHELLS,
@@ -155,7 +170,7 @@ def study_params(eps: Sequence[float] = PAPER_EPS,
 
     **Raises:** `ValueError` with a one-line message for every invalid argument.
     """
-    from . import model
+    from tumbler_ode.core import model
 
     def floats(seq, name):
         try:
@@ -196,8 +211,11 @@ def study_params(eps: Sequence[float] = PAPER_EPS,
     if method not in STUDY_METHODS:
         raise ValueError(f"unknown method {method!r}: expected one of {STUDY_METHODS}")
     opts = dict(solver_opts or {})
-    if method == "exact" and opts:
-        raise ValueError(f"method 'exact' takes no solver options, got {sorted(opts)}")
+    from tumbler_ode.integrators.methods import Exact, method_from_name
+
+    if opts and isinstance(method_from_name(method), Exact):
+        raise ValueError(f"method {method!r} takes no solver options, got {sorted(opts)}")
+    method_from_name(method, **opts)  # an unknown option: a one-line ValueError
     try:
         json.dumps(opts)
     except TypeError:
@@ -210,36 +228,36 @@ def study_params(eps: Sequence[float] = PAPER_EPS,
 # --------------------------------------------------------------------------------------
 
 
-def task_curves(theta_z_deg: float, theta_x_deg: float, rbar: Sequence[float], eps: float,
-                periods: int, N: int, M: int, method: str = "exact",
-                solver_opts: dict | None = None):
-    """Intensity curves of all shells of one `(eps, theta_z, theta_x)` (a study task).
+def task_curves(rbar: Sequence[float], protocol, periods: int, N: int, M: int,
+                method=None):
+    """Intensity curves of all shells `rbar` of one protocol (a study task).
 
-    `"exact"`: one call of `mixing.intensity_curve_batch` (one compilation per process for
-    a given batch size and `(periods, N, M)`); integrated methods: `mixing.intensity_curve`
-    run by run.
+    The exact map (default): `mixing.intensity_curve_unchecked` run by run, the one
+    compiled kernel of every entry point (so a stored curve is bitwise identical to
+    `mixing.intensity_curve` of the same run); an integrator `Method`:
+    `mixing.intensity_curve` run by run.
 
     **Returns:** `(I, left_out)`: NumPy arrays of shape `(len(rbar), periods + 1)`.
     """
-    from . import mixing
+    from tumbler_ode.analysis import mixing
+    from tumbler_ode.integrators.methods import Exact
 
-    tz, tx = np.deg2rad(float(theta_z_deg)), np.deg2rad(float(theta_x_deg))
     rb = np.asarray(rbar, np.float64)
-    if method == "exact":
-        n = len(rb)
-        i_c, l_c = mixing.intensity_curve_batch(np.full(n, tz), np.full(n, tx), rb,
-                                                np.full(n, float(eps)), periods=periods,
-                                                N=N, M=M)
-        return np.asarray(i_c), np.asarray(l_c)
-    curves = [mixing.intensity_curve(tz, tx, float(r), float(eps), periods=periods, N=N, M=M,
-                                     method=method, **(solver_opts or {})) for r in rb]
+    if method is None or (isinstance(method, Exact) and method.math == "fast"):
+        out = [mixing.intensity_curve_unchecked(float(r), protocol, periods, N, M) for r in rb]
+        return np.stack([o[0] for o in out]), np.stack([o[1] for o in out])
+    curves = [mixing.intensity_curve(float(r), protocol, periods, N=N, M=M, method=method)
+              for r in rb]
     return np.stack([c.I for c in curves]), np.stack([c.left_out for c in curves])
 
 
 def _warm_worker(n_shells, periods, N, M, method):
     """Compile the task function once in this process (a worker), with the task's shapes."""
-    if method == "exact":
-        task_curves(5.0, 5.0, np.linspace(0.3, 0.9, n_shells), 0.15, periods, N, M)
+    if method is None:
+        from tumbler_ode.core.protocol import Protocol
+
+        task_curves(np.linspace(0.3, 0.9, n_shells), Protocol.symmetric_deg(0.15, 5.0, 5.0),
+                    periods, N, M)
     return os.getpid()
 
 
@@ -412,7 +430,7 @@ def task_memory(params: StudyParams) -> float:
 def estimate_study(params: StudyParams, workers: int = 1, runs_done: int = 0):
     """The cost of the runs still to do (`guard.Estimate`): maps, memory (the tasks held at
     once, one per worker, plus the client's copy), disk (the store's arrays, uncompressed)."""
-    from . import guard
+    from tumbler_ode import guard
 
     todo = params.n_runs - runs_done
     w = max(int(workers), 1)
@@ -484,7 +502,7 @@ def _key_of(params_key: str, ix) -> str:
     return f"study-{params_key}-{ix[0]}-{ix[1]}-{ix[2]}"
 
 
-def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,
+def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  # noqa: C901, PLR0915
               client=None, scheduler: str | None = "local", n_workers: int | None = None,
               threads_per_worker: int | None = None, max_runs: int | None = None,
               progress: bool = True, log=None, warn=None,
@@ -522,7 +540,9 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,
     `guard.Interrupted` (a `KeyboardInterrupt`) on SIGINT/SIGTERM, after the cluster is
     closed, saying how many runs are in the store (every finished task is kept).
     """
-    from . import __version__, guard, mixing, model
+    from tumbler_ode import __version__, guard
+    from tumbler_ode.analysis import mixing
+    from tumbler_ode.core import model
 
     t_start = time.perf_counter()
     params = study_params() if params is None else params
@@ -585,8 +605,8 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,
     computed = 0
     t0 = time.perf_counter()
     bar = None
-    opts = dict(params.solver_opts)
-    args = (params.periods, params.N, params.M, params.method, opts)
+    method = params.method_object()
+    args = (params.periods, params.N, params.M, method)
     key = _store.params_hash(pdict)
     keys = {_key_of(key, ix): ix for ix in todo}
 
@@ -603,7 +623,7 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,
     def task_args(ix):
         ie, iz, ix_ = ix
         rb = tuple(params.rbar[ie][s] for s in pend[ix])
-        return (params.theta_z_deg[iz], params.theta_x_deg[ix_], rb, params.eps[ie])
+        return (rb, params.protocol(ie, iz, ix_))
 
     def label(k):
         ix = keys.get(k if isinstance(k, str) else str(k))
@@ -676,7 +696,7 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,
                     except Exception:  # pragma: no cover - an old scheduler
                         pass
                     workers = client.run(_warm_worker, S, params.periods, params.N,
-                                         params.M, params.method)
+                                         params.M, method)
                     n_used = len(workers)
                     say(f"{n_used} worker(s) warmed (compiled) in "
                         f"{time.perf_counter() - t0:.1f} s")
@@ -727,7 +747,7 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,
 
 
 def load_study(store):
-    """The study store as an `xarray.Dataset` (see `tumbler_ode.store`)."""
+    """The study store as an `xarray.Dataset` (see `tumbler_ode.study.store`)."""
     return _store.open_dataset(store)
 
 

@@ -20,7 +20,7 @@ every bin is all gray or all black and the intensity of segregation starts at ex
 
 Every function is written with `jax.numpy` and is traceable in `rbar` and `eps` (they may be
 traced arguments of a caller's `jit`/`vmap`); `N` and `M` are Python integers (static).
-The layer depth comes from `tumbler_ode.model`.
+The layer depth comes from `tumbler_ode.core.model`.
 """
 
 from __future__ import annotations
@@ -28,8 +28,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from . import model
-from .model import safe_sqrt
+from tumbler_ode.core import fastmath, model
+from tumbler_ode.core.model import safe_sqrt
 
 __all__ = [
     "y_c",
@@ -185,8 +185,12 @@ def seed_tracers(rbar, eps, N: int = 14, M: int = 10):
 
 
 def bin_index_components(x, y, z, rbar, eps, N: int = 14):
-    """`bin_index` on separate coordinate arrays (the structure-of-arrays fast path)."""
-    phi = jnp.arctan2(x, z)
+    """`bin_index` on separate coordinate arrays (the structure-of-arrays fast path).
+
+    The longitude comes from `fastmath.atan2` (within an ulp or two of the correctly rounded
+    value, like the exact map's own transcendentals): XLA's `arctan2` cost a quarter of the
+    study's time per period (measured by `validation/bench_study.py`)."""
+    phi = fastmath.atan2(x, z)
     yc = y_c(rbar, eps)
     j = jnp.floor((phi + jnp.pi) * (N / (2.0 * jnp.pi))).astype(jnp.int32)
     j = jnp.where(j >= N, j - N, jnp.maximum(j, 0))

@@ -1,10 +1,11 @@
 """scipy reference integrator: `solve_ivp` with terminal events at `y = -delta` and restarts.
 
 This is the baseline a user would otherwise write, and an integration path independent of
-diffrax (it only imports `tumbler_ode.integrate`'s tolerance constants): one region at a
+diffrax (it only imports `tumbler_ode.integrators.diffrax_ivp`'s tolerance constants): one region
+at a
 time (the field of that region is smooth), a terminal event on the boundary function stops
 the solve at the boundary, and the solve restarts in the other region from the located
-point. It follows `tumbler_ode.integrate.rotate_plane_unchecked`:
+point. It follows `tumbler_ode.integrators.diffrax_ivp.rotate_plane_unchecked`:
 
 - the solve runs in the scaled plane coordinates `(U, Y) = (u, y)/L` with the model at
   `w = 0` (`L = 1`); a pole (`L = 0`) is a fixed point. The right-hand side is
@@ -30,21 +31,38 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from . import model
-from .integrate import (
+from tumbler_ode.core import model
+from tumbler_ode.core.exact import check_protocol  # noqa: E402
+from tumbler_ode.core.protocol import Protocol  # noqa: E402
+from tumbler_ode.integrators.diffrax_ivp import (
     ENTRY_NUDGE,
     MAX_RETRIES,
     RETRY_FACTOR,
     invariant_tolerances,
     orbit_label,
 )
+from tumbler_ode.integrators.result import (  # noqa: E402
+    CODE_BULK_TIME,
+    CODE_LABEL,
+    CODE_LAYER_TIME,
+    CODE_NONFINITE,
+    CODE_NOT_LOCATED,
+    CODE_OUTSIDE,
+    CODE_SOLVER,
+    CODE_TOO_MANY_EVALUATIONS,
+    CODE_TOO_MANY_SEGMENTS,
+    CODE_WRONG_REGION,
+    IntegrationResult,
+    combine,
+    empty_result,
+)
 
-__all__ = ["METHODS", "RotationStats", "rotate", "period_map", "rotate_point_plane"]
+__all__ = ["METHODS", "rotate", "rotate_with_stats", "period_map", "period_map_with_stats",
+           "rotate_point_plane"]
 
 METHODS = ("RK45", "DOP853", "Radau", "LSODA")
 
@@ -60,50 +78,30 @@ _RTOL_MIN = 100.0 * float(np.finfo(np.float64).eps)
 _TINY = float(np.finfo(np.float64).tiny)
 
 
-@dataclass
-class RotationStats:
-    """Per-point cost and outcome of scipy solves (arrays of shape `(n_points,)`).
+#: The result code of each failure message of `rotate_point_plane` (by its start).
+_CODES = (
+    ("more than ", CODE_TOO_MANY_EVALUATIONS),   # evaluations (segments: below)
+    ("solve_ivp:", CODE_SOLVER),
+    ("the solve returned a non-finite", CODE_NONFINITE),
+    ("the point left the half ball", CODE_OUTSIDE),
+    ("a located crossing lies off", CODE_NOT_LOCATED),
+    ("a segment ended outside", CODE_WRONG_REGION),
+    ("the orbit label changed", CODE_LABEL),
+    ("a layer passage lasted", CODE_LAYER_TIME),
+    ("a layer segment lasted", CODE_LAYER_TIME),
+    ("a bulk arc lasted", CODE_BULK_TIME),
+)
 
-    `nfev`: right-hand-side evaluations; `njev`: Jacobian evaluations (implicit methods);
-    `crossings`: located boundary crossings in `(0, theta]`; `success`: every segment
-    succeeded and passed the invariant checks; `wall_time`: seconds of the whole call;
-    `crossing_residual`: the largest `|y + delta|` at a located crossing, per point (0
-    where there was none); `steps`: accepted steps; `retries`: segments solved again at a
-    tighter tolerance after breaking an invariant.
-    """
 
-    nfev: np.ndarray
-    njev: np.ndarray
-    crossings: np.ndarray
-    success: np.ndarray
-    crossing_residual: np.ndarray
-    wall_time: float = 0.0
-    messages: list[str] = field(default_factory=list)
-    steps: np.ndarray | None = None
-    retries: np.ndarray | None = None
-
-    def __post_init__(self):
-        if self.steps is None:
-            self.steps = np.zeros(len(self.nfev), dtype=np.int64)
-        if self.retries is None:
-            self.retries = np.zeros(len(self.nfev), dtype=np.int64)
-
-    @classmethod
-    def empty(cls, n: int) -> RotationStats:
-        z = np.zeros(n, dtype=np.int64)
-        return cls(z.copy(), z.copy(), z.copy(), np.ones(n, bool), np.zeros(n))
-
-    def __iadd__(self, other: RotationStats) -> RotationStats:
-        self.nfev += other.nfev
-        self.steps += other.steps
-        self.njev += other.njev
-        self.crossings += other.crossings
-        self.retries += other.retries
-        self.success &= other.success
-        self.crossing_residual = np.maximum(self.crossing_residual, other.crossing_residual)
-        self.wall_time += other.wall_time
-        self.messages += other.messages
-        return self
+def _code_of(msg: str) -> int:
+    if not msg:
+        return 0
+    if msg.startswith("more than") and "segments" in msg:
+        return CODE_TOO_MANY_SEGMENTS
+    for start, code in _CODES:
+        if msg.startswith(start):
+            return code
+    return CODE_SOLVER
 
 
 def _check_method(method):
@@ -137,11 +135,11 @@ def _guard_time(s, eps, layer, side):
     return min(noise / abs(gdot), _GUARD_MAX)
 
 
-def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e-14):
+def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e-14):  # noqa: C901, PLR0915
     """Integrate one point through a rotation by `theta` in plane coordinates.
 
     `rtol` and `atol` apply to the scaled coordinates `(u, y)/L` (relative to the
-    cross-section's half-length `L`, as in `tumbler_ode.integrate`).
+    cross-section's half-length `L`, as in `tumbler_ode.integrators.diffrax_ivp`).
 
     **Returns:** `(u, y, nfev, njev, crossings, success, max_residual, message, steps,
     retries)`; `u, y` are NaN if the solve failed.
@@ -283,16 +281,17 @@ def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e
     return uo, yo, nfev_total[0], njev, ncross, ok, resid, msg, nsteps, retries
 
 
-def rotate(points, axis: str, eps, theta, *, method="DOP853", rtol=1e-10, atol=1e-12,
-           return_stats=False):
+def rotate_with_stats(points, axis: str, eps, theta, *, method="DOP853", rtol=1e-10, atol=1e-12,
+           raise_on_failure: bool = True) -> IntegrationResult:
     """Rotate points about `axis` by `theta` with scipy `solve_ivp` and event location.
 
-    **Arguments:** as `tumbler_ode.exact.rotate`, plus `method` (a `solve_ivp` method),
-    `rtol`, `atol`, and `return_stats` (also return a `RotationStats`).
+    **Arguments:** as `tumbler_ode.core.exact.rotate`, plus `method` (a `solve_ivp` method,
+    one of `METHODS`), `rtol`, `atol`, and `raise_on_failure` (default: raise
+    `RuntimeError` if a solve failed; otherwise the failure is reported in the result's
+    `success`, `result` and `details`, and the point is NaN).
 
-    **Returns:** the rotated points (NumPy, same shape), and the stats if asked.
-    A failed solve raises `RuntimeError` unless `return_stats=True`, in which case the
-    failure is reported in `stats.success` and `stats.messages` and the point is NaN.
+    **Returns:** an `IntegrationResult` (NumPy; `accepted_steps` are scipy's steps,
+    `rejected_steps` and `passage_error` are not reported and are 0).
     """
     model.check_axis(axis)
     model.check_points(points)
@@ -301,49 +300,72 @@ def rotate(points, axis: str, eps, theta, *, method="DOP853", rtol=1e-10, atol=1
     _check_method(method)
     p = np.array(points, dtype=np.float64)
     flat = p.reshape(-1, 3)
-    stats = RotationStats.empty(len(flat))
+    n = len(flat)
     t0 = time.perf_counter()
     u, y, w = model.to_plane(flat, axis)
-    out = flat.copy()
-    ou, oy = np.empty(len(flat)), np.empty(len(flat))
-    for i in range(len(flat)):
+    ou, oy = np.empty(n), np.empty(n)
+    ints = {k: np.zeros(n, np.int64) for k in ("nfev", "njev", "crossings", "result",
+                                                "steps", "retries", "segments")}
+    resid = np.zeros(n)
+    details = []
+    for i in range(n):
         res = rotate_point_plane(u[i], y[i], w[i], float(eps), float(theta), method, rtol, atol)
         ou[i], oy[i] = res[0], res[1]
-        stats.nfev[i], stats.njev[i], stats.crossings[i] = res[2], res[3], res[4]
-        stats.success[i], stats.crossing_residual[i] = res[5], res[6]
-        stats.steps[i], stats.retries[i] = res[8], res[9]
+        ints["nfev"][i], ints["njev"][i], ints["crossings"][i] = res[2], res[3], res[4]
+        resid[i], ints["steps"][i], ints["retries"][i] = res[6], res[8], res[9]
+        ints["result"][i] = _code_of(res[7]) if not res[5] else 0
+        ints["segments"][i] = res[4] + 1 if res[5] else 0
         if not res[5]:
-            stats.messages.append(f"point {i}: {res[7]}")
-    out = model.from_plane(ou, oy, w, axis)
-    out[~stats.success] = np.nan
-    stats.wall_time = time.perf_counter() - t0
-    if not stats.success.all() and not return_stats:
-        raise RuntimeError("scipy solve failed: " + "; ".join(stats.messages[:3]))
-    out = out.reshape(p.shape)
-    return (out, stats) if return_stats else out
+            details.append(f"point {i}: {res[7]}")
+    out = np.asarray(model.from_plane(ou, oy, w, axis))
+    ok = ints["result"] == 0
+    out[~ok] = np.nan
+    lead = p.shape[:-1]
+    r = IntegrationResult(
+        points=out.reshape(p.shape), success=ok.reshape(lead),
+        result=ints["result"].reshape(lead), accepted_steps=ints["steps"].reshape(lead),
+        rejected_steps=np.zeros(lead, np.int64), nfev=ints["nfev"].reshape(lead),
+        crossings=ints["crossings"].reshape(lead), segments=ints["segments"].reshape(lead),
+        crossing_residual=resid.reshape(lead), passage_error=np.zeros(lead),
+        retries=ints["retries"].reshape(lead), njev=ints["njev"].reshape(lead),
+        wall_time=time.perf_counter() - t0, details=tuple(details))
+    return r.raise_on_failure("scipy solve") if raise_on_failure else r
 
 
-def period_map(points, eps_z, eps_x, theta_z, theta_x, periods=1, *, method="DOP853",
-               rtol=1e-10, atol=1e-12, return_stats=False):
-    """`periods` blinking periods (z then x) with the scipy integrator; see `rotate`."""
-    model.check_points(points)
+def period_map_with_stats(points, protocol: Protocol, periods: int = 1, *, method="DOP853",
+               rtol=1e-10, atol=1e-12, raise_on_failure: bool = True) -> IntegrationResult:
+    """`periods` periods of the blinking `protocol` with the scipy integrator; failed
+    points stay NaN and are not integrated on. Options as in `rotate_with_stats`.
+
+    **Returns:** an `IntegrationResult` (NumPy), statistics summed over the rotations.
+    """
+    check_protocol(points, protocol, periods)
+    _check_method(method)
     p = np.array(points, dtype=np.float64)
     shape = p.shape
-    p = p.reshape(-1, 3)
-    stats = RotationStats.empty(len(p))
+    acc = empty_result(p.reshape(-1, 3))
     for _ in range(int(periods)):
-        for axis, eps, theta in (("z", eps_z, theta_z), ("x", eps_x, theta_x)):
-            alive = stats.success.copy()  # failed points stay NaN, are not integrated on
-            q, st = rotate(p[alive], axis, eps, theta, method=method, rtol=rtol, atol=atol,
-                           return_stats=True)
-            p[alive] = q
-            full = RotationStats.empty(len(p))
-            for name in ("nfev", "njev", "crossings", "success", "crossing_residual",
-                         "steps", "retries"):
-                getattr(full, name)[alive] = getattr(st, name)
-            full.wall_time, full.messages = st.wall_time, st.messages
-            stats += full
-    p = p.reshape(shape)
-    if not stats.success.all() and not return_stats:
-        raise RuntimeError("scipy solve failed: " + "; ".join(stats.messages[:3]))
-    return (p, stats) if return_stats else p
+        for axis, eps, theta in protocol.steps():
+            alive = np.asarray(acc.success).copy()
+            step = rotate_with_stats(acc.points[alive], axis, eps, theta, method=method, rtol=rtol,
+                          atol=atol, raise_on_failure=False)
+            acc = combine(acc, step, alive)
+    lead = shape[:-1]
+    acc = acc._replace(**{k: np.reshape(v, lead) for k, v in acc._asdict().items()
+                          if isinstance(v, np.ndarray) and k != "points"},
+                       points=acc.points.reshape(shape))
+    return acc.raise_on_failure("scipy solve") if raise_on_failure else acc
+
+
+def rotate(points, axis: str, eps, theta, **options):
+    """`rotate_with_stats(...).points`: the rotated points (NumPy float64, same shape);
+    raises `RuntimeError` if a solve failed."""
+    options["raise_on_failure"] = True
+    return rotate_with_stats(points, axis, eps, theta, **options).points
+
+
+def period_map(points, protocol: Protocol, periods: int = 1, **options):
+    """`period_map_with_stats(...).points`: the points after `periods` periods (NumPy
+    float64, same shape); raises `RuntimeError` if a solve failed."""
+    options["raise_on_failure"] = True
+    return period_map_with_stats(points, protocol, periods, **options).points

@@ -29,7 +29,9 @@ import numpy as np
 import typer
 import typer.main
 
-from . import guard, model
+from tumbler_ode import guard
+from tumbler_ode.core import model
+from tumbler_ode.core.protocol import Protocol
 
 try:  # typer >= 0.26 vendors click as typer._click
     from typer._click import exceptions as _click_exc
@@ -149,18 +151,22 @@ def _rbar(rbar: float, eps: float, eps_name: str = "--eps") -> float:
 
 
 def _solver_opts(method, solver, rtol, atol, methods=("exact", "diffrax", "scipy")) -> dict:
+    """The method's options from `--solver`, `--rtol`, `--atol` (the registry's mapping)."""
+    from tumbler_ode.integrators.methods import Exact, method_from_name, method_options
+
     if method not in methods:
         raise CLIError(f"--method {method!r}: expected one of {list(methods)}")
-    opts = {}
-    if rtol is not None:
-        opts["rtol"] = model.check_positive(rtol, "--rtol")
-    if atol is not None:
-        opts["atol"] = model.check_positive(atol, "--atol")
-    if solver is not None:
-        opts["scipy_method" if method == "scipy" else "solver"] = solver
-    if method == "exact" and opts:
+    for name, v in (("--rtol", rtol), ("--atol", atol)):
+        if v is not None:
+            model.check_positive(v, name)
+    if isinstance(method_from_name(method), Exact) and (solver, rtol, atol) != (None,) * 3:
         raise CLIError("--solver, --rtol and --atol are options of an integrated --method "
                        "(diffrax or scipy), not of 'exact'")
+    try:
+        opts = method_options(method, solver=solver, rtol=rtol, atol=atol)
+        method_from_name(method, **opts)
+    except ValueError as e:
+        raise CLIError(f"--method {method} --solver/--rtol/--atol: {e}") from None
     return opts
 
 
@@ -179,7 +185,7 @@ def version() -> None:
     import jaxlib
     import optimistix
 
-    from . import __version__
+    from tumbler_ode import __version__
 
     typer.echo(f"tumbler_ode {__version__}")
     for mod in (jax, jaxlib, diffrax, equinox, optimistix, np):
@@ -222,8 +228,9 @@ def map_points(
     _show_estimate(guard.Estimate(maps=2.0 * periods * n, memory=2 * (block + 1) * n * 24,
                                   extra_s=rows * 3e-6 + periods * MAP_PERIOD_S,
                                   what=f"blocks of {block} periods"), "--periods")
-    from . import exact
+    from tumbler_ode.core import exact
 
+    protocol = Protocol(ez, ex, tz, tx)
     typer.echo(
         f"exact map: theta_z = {theta_z_deg:g} deg, theta_x = {theta_x_deg:g} deg, "
         f"eps_z = {ez:g}, eps_x = {ex:g}"
@@ -243,7 +250,7 @@ def map_points(
         single = periods <= block  # one block: the table keeps its point-major order
         while True:
             k = min(block, periods - start)
-            traj = np.asarray(exact.trajectory(cur, ez, ex, tz, tx, k)) if k else cur[None]
+            traj = np.asarray(exact.trajectory(cur, protocol, k)) if k else cur[None]
             for j in range(0 if start == 0 else 1, k + 1):
                 nn = start + j
                 if nn % every and nn != periods:
@@ -330,7 +337,7 @@ def study_cmd(
     progress: ProgressOpt = True,
 ) -> None:
     """Run (or resume) the parametric study (the paper's by default) into a zarr store."""
-    from . import study
+    from tumbler_ode.study import run as study
 
     eps_l = _parse_floats(eps, "--eps")
     for e in eps_l:
@@ -388,7 +395,7 @@ def study_plot_cmd(
     ] = None,
 ) -> None:
     """Figures, per-run CSV table and findings table from a study store."""
-    from . import study_plots
+    from tumbler_ode.study import plots as study_plots
 
     if fit_periods is not None:
         fit_periods = model.check_periods(fit_periods, 2, "--fit-periods")
@@ -424,10 +431,13 @@ def mix_cmd(
     pattern_periods: Count("Periods of the pattern.") = 100,
     pattern_m: Count("Tracers per bin and direction of the pattern.", "--pattern-M") = 40,
     poincare_periods: Count("Periods of the Poincare section.") = 1000,
+    curve_csv: Annotated[str | None, typer.Option(
+        "--curve", help="Also write I(n) and the left-out count to this CSV file "
+        "(n,I,left_out; full float64 precision).")] = None,
     progress: ProgressOpt = True,
 ) -> None:
     """Intensity of segregation on one shell: print tau, bias, R^2, RMSE; write the panel."""
-    tz, tx = _angle(theta_z_deg, "--theta-z-deg"), _angle(theta_x_deg, "--theta-x-deg")
+    _angle(theta_z_deg, "--theta-z-deg"), _angle(theta_x_deg, "--theta-x-deg")
     eps = _eps(eps)
     rbar = _rbar(rbar, eps)
     periods = model.check_periods(periods, 2, "--periods")
@@ -437,6 +447,8 @@ def mix_cmd(
     pattern_periods = model.check_periods(pattern_periods, 0, "--pattern-periods")
     pattern_m = model.check_int(pattern_m, "--pattern-M", 1)
     poincare_periods = model.check_periods(poincare_periods, 1, "--poincare-periods")
+    if curve_csv is not None:
+        guard.check_output(curve_csv, "file", option="--curve")
     if plot:
         if out is None:
             out = f"mix_tz{theta_z_deg:g}_tx{theta_x_deg:g}_R{rbar:g}_eps{eps:g}"
@@ -445,7 +457,7 @@ def mix_cmd(
     show = guard.progress_enabled(progress)
     tracers = n_bins**2 * m_tracers**2
     maps = 2.0 * periods * tracers
-    mem = tracers * 24 * 8 + (periods + 1) * (16 if method == "exact" and not show else 80)
+    mem = tracers * 24 * 8 + (periods + 1) * (80 if opts or show else 16)
     if plot:
         p_tr = n_bins**2 * pattern_m**2
         maps += 2.0 * pattern_periods * p_tr + 2.0 * poincare_periods * 16
@@ -453,12 +465,20 @@ def mix_cmd(
     _show_estimate(guard.Estimate(maps=maps, memory=mem, method=method,
                                   what=f"{tracers} tracers, I(n) for n = 0..{periods}"),
                    "--periods")
-    from . import mixing
+    from tumbler_ode.analysis import mixing
 
     _note("before I(n) was complete; nothing was written")
-    curve = mixing.intensity_curve(tz, tx, rbar, eps, periods=periods, N=n_bins, M=m_tracers,
-                                   method=method, progress=show, **opts)
+    from tumbler_ode.integrators.methods import method_from_name
+
+    protocol = Protocol.symmetric_deg(eps, theta_z_deg, theta_x_deg)
+    curve = mixing.intensity_curve(rbar, protocol, periods, N=n_bins, M=m_tracers,
+                                   method=method_from_name(method, **opts), progress=show)
     fit = mixing.fit_tau_bias(curve.I)
+    if curve_csv is not None:
+        np.savetxt(curve_csv, np.column_stack([np.arange(periods + 1), curve.I,
+                                               curve.left_out]),
+                   delimiter=",", header="n,I,left_out", comments="",
+                   fmt=["%d", "%.17g", "%d"])
     typer.echo(
         f"mix: theta_z = {theta_z_deg:g} deg, theta_x = {theta_x_deg:g} deg, Rbar = {rbar:g}, "
         f"eps = {eps:g}, p = {periods}, N = {n_bins}, M = {m_tracers}, method = {method}"
@@ -472,13 +492,13 @@ def mix_cmd(
     typer.echo(f"left out (in the flowing layer): mean {lo:.2f}% of {curve.n_tracers} tracers; "
                f"I({periods}) = {curve.I[-1]:.6g}")
     if plot:
-        from . import plotting
+        from tumbler_ode import plotting
 
         if show:
             _err("drawing the panel (pattern, Poincare section, I(n)) ...")
         _note("while drawing the panel (the numbers above are complete; the panel files "
               "may be missing)")
-        panel = plotting.case_panel(tz, tx, rbar, eps, curve=curve,
+        panel = plotting.case_panel(rbar, protocol, curve=curve,
                                     pattern_periods=pattern_periods, pattern_M=pattern_m,
                                     poincare_periods=poincare_periods)
         for p in plotting.save_figure(panel.figure, out):
@@ -493,7 +513,7 @@ def mix_cmd(
 
 def _shell_seed_points(rbar: float, eps: float, n: int):
     """`n` points spread evenly in area over the bulk zone of shell `rbar`."""
-    from . import shells
+    from tumbler_ode.core import shells
 
     return shells.spread_points(rbar, eps, n)
 
@@ -519,7 +539,7 @@ def lyapunov_cmd(
     """Lyapunov exponents per period (QR method), largest first: on the shell through each
     point (symmetric case; lambda_1 + lambda_2 ~ 0 is checked), or the three exponents in
     the volume when --eps-z/--eps-x differ."""
-    from . import dynamics
+    from tumbler_ode.analysis import dynamics
 
     if eps is None and eps_z is None and eps_x is None:
         eps = 0.05
@@ -536,11 +556,12 @@ def lyapunov_cmd(
     n = len(pts)
     _show_estimate(guard.Estimate(maps=2.0 * (periods + transient) * n * 3,
                                   memory=n * 64 * 8 + 2**20))
+    protocol = Protocol(ez, ex, tz, tx)
     if ez == ex:
-        res = dynamics.lyapunov(pts, ez, tz, tx, periods, transient)
+        res = dynamics.lyapunov(pts, protocol, periods, transient)
         mode = "on shells (tangent plane)"
     else:
-        res = dynamics.lyapunov_3d(pts, ez, ex, tz, tx, periods, transient)
+        res = dynamics.lyapunov_3d(pts, protocol, periods, transient)
         mode = "in the volume"
     typer.echo(f"Lyapunov exponents per period {mode}, largest first: theta_z = "
                f"{theta_z_deg:g} deg, theta_x = {theta_x_deg:g} deg, eps_z = {ez:g}, "
@@ -581,14 +602,14 @@ def periodic_points_cmd(
     ks = [model.check_int(k, "--period", 1) for k in (period or [1, 2])]
     seeds = model.check_int(seeds, "--seeds", 1)
     tol = model.check_positive(tol, "--tol")
-    from . import dynamics
+    from tumbler_ode.analysis import dynamics
 
     typer.echo(f"periodic points: theta_z = {theta_z_deg:g} deg, theta_x = {theta_x_deg:g} deg, "
                f"Rbar = {rbar:g}, eps = {eps:g}")
     typer.echo(f"{'k':>2} {'x':>10} {'y':>10} {'z':>10} {'phi':>9} {'residual':>9} "
                f"{'trace':>10} {'det-1':>9} {'rot.no':>7} kind")
     for k in ks:
-        pp = dynamics.periodic_points(rbar, eps, tz, tx, k, seeds, tol)
+        pp = dynamics.periodic_points(rbar, Protocol.symmetric(eps, tz, tx), k, seeds, tol)
         for i in range(len(pp.points)):
             x, y, z = pp.points[i]
             typer.echo(f"{k:>2} {x:>10.6f} {y:>10.6f} {z:>10.6f} {pp.phi_y[i, 0]:>9.5f} "
@@ -627,9 +648,10 @@ def ftle_cmd(
     cells = n_phi * n_y
     _show_estimate(guard.Estimate(maps=2.0 * periods * cells * 4, memory=cells * 8 * 64),
                    "--n-phi/--n-y")
-    from . import dynamics
+    from tumbler_ode.analysis import dynamics
 
-    rf = dynamics.regular_fraction(rbar, eps, tz, tx, periods, n_phi=n_phi, n_y=n_y)
+    rf = dynamics.regular_fraction(rbar, Protocol.symmetric(eps, tz, tx), periods, n_phi=n_phi,
+                                   n_y=n_y)
     f = rf.field.ftle
     typer.echo(f"FTLE after {periods} periods: theta_z = {theta_z_deg:g} deg, "
                f"theta_x = {theta_x_deg:g} deg, Rbar = {rbar:g}, eps = {eps:g}, "
@@ -677,7 +699,7 @@ def run_cmd(
 
     The outputs appear in OUT/<name>/ all at once, when every step is done; an interrupted
     or failed run leaves OUT/<name>/ as it was."""
-    from . import scenes
+    from tumbler_ode import scenes
 
     sc = scenes.load_scene(scene, set_ or ())
     guard.check_output(out, "dir")
@@ -727,7 +749,9 @@ def compare_cmd(
     """Integrate random points with diffrax or scipy and print errors against the exact map
     (per rotation and per period), crossing mismatches and cost (nfev, steps, wall time per
     trajectory, compile time apart)."""
-    from . import compare, integrate, reference
+    from tumbler_ode.integrators import compare
+    from tumbler_ode.integrators import diffrax_ivp as integrate
+    from tumbler_ode.integrators import scipy_ivp as reference
 
     solvers = solver or ["tsit5"]
     rtols = [model.check_positive(r, "--rtol") for r in (rtol or [1e-8])]
@@ -745,16 +769,19 @@ def compare_cmd(
     ez, ex = _depths(eps, eps_z, eps_x)
     tz, tx = _angle(theta_z_deg, "--theta-z-deg"), _angle(theta_x_deg, "--theta-x-deg")
     pts = compare.random_points(points, seed)
+    from tumbler_ode.integrators.methods import Scipy, integrator_for_solver
+
+    protocol = Protocol(ez, ex, tz, tx)
     for s in solvers:
-        backend = "scipy" if s in reference.METHODS else "diffrax"
-        p = pts[: min(points, scipy_points)] if backend == "scipy" else pts
-        for rt in ([None] if (dt is not None and backend == "diffrax") else rtols):
+        is_scipy = s in reference.METHODS
+        p = pts[: min(points, scipy_points)] if is_scipy else pts
+        for rt in ([None] if (dt is not None and not is_scipy) else rtols):
             r = 1e-8 if rt is None else rt
-            c = compare.compare(
-                p, ez, ex, tz, tx, periods,
-                backend=backend, solver=s, rtol=r, atol=r * atol_factor, events=events,
-                dt=dt if backend == "diffrax" else None,
-            )
+            m = integrator_for_solver(s, r, r * atol_factor, events=events,
+                                      dt=None if is_scipy else dt)
+            if isinstance(m, Scipy) and not events:
+                raise CLIError("--no-events: the scipy baseline always locates the crossings")
+            c = compare.compare(p, protocol, periods, method=m)
             typer.echo(compare.format_table(c) + ("" if dt is None else f"  (dt = {dt:g})"))
             typer.echo("")
 
@@ -782,7 +809,7 @@ def validate_cmd(
 
     Each finished script's result is saved in OUT/sections/ at once: after an interrupt,
     `--resume` reuses them."""
-    from . import validate
+    from tumbler_ode import validate
 
     if quick and full:
         raise CLIError("give --quick or --full, not both")

@@ -3,8 +3,8 @@
 Everything that describes the *physics* of the half-full blinking spherical tumbler lives
 here: the flowing-layer depth `delta`, the region test (flowing layer or bulk), the
 piecewise velocity field of a rotation about `"z"` or `"x"`, and the domain of the
-half-full ball. The exact solution (`tumbler_ode.exact`) and the integrators
-(`tumbler_ode.integrate`) both build on these functions; neither writes them again.
+half-full ball. The exact solution (`tumbler_ode.core.exact`) and the integrators
+(`tumbler_ode.integrators.diffrax_ivp`) both build on these functions; neither writes them again.
 
 Conventions (see `docs/MODEL.md`): dimensionless units, tumbler radius 1, free surface
 `y = 0`, material in `x^2 + y^2 + z^2 <= 1, y <= 0`. A rotation about `"z"` acts in the

@@ -19,7 +19,8 @@ conventions of MODEL.md carried over from a shell to the volume:
   For even `N` every bin is all gray or all black, so `I(0) = 1` exactly. Tracers are
   seeded in the sampling region only, like the paper's tracers on the bulk zone of a shell.
 - `I(n)` from the gray fraction of every non-empty bin, exactly as on a shell
-  (`I = mean((c_i - <c>)^2) / (<c>(1 - <c>))`), and the tau-bias fit of `tumbler_ode.mixing`.
+  (`I = mean((c_i - <c>)^2) / (<c>(1 - <c>))`), and the tau-bias fit of
+  `tumbler_ode.analysis.mixing`.
 
 In the symmetric limit a tracer stays on its shell, so with `Mr = 1` each radial bin holds
 the tracers of one shell, seeded and binned exactly as `shells.seed_tracers` does;
@@ -37,7 +38,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from . import exact, mixing, model, shells
+from tumbler_ode.analysis import mixing
+from tumbler_ode.core import exact, model, shells
+from tumbler_ode.core.protocol import Protocol
 
 __all__ = [
     "sampling_eps",
@@ -168,11 +171,13 @@ def volume_intensity(points, gray, eps_z, eps_x, K: int = 6, N: int = 14):
     return float(i), int(l), int(gl)
 
 
-@functools.partial(jax.jit, static_argnames=("periods", "N", "nb"))
-def _curves_jit(pts, gray, edges, eps_s, eps_z, eps_x, tz, tx, periods, N, nb):
+@functools.partial(jax.jit, static_argnames=("periods", "N", "nb", "order"))
+def _curves_jit(pts, gray, edges, eps_s, eps_z, eps_x, tz, tx, periods, N, nb, order):
     def run(tz1, tx1):
+        pr = Protocol(eps_z, eps_x, tz1, tx1, order)
+
         def step(c, _):
-            c = exact.period_map_components(*c, eps_z, eps_x, tz1, tx1, 1)
+            c = exact.period_map_components(*c, pr, 1)
             return c, _stats(*c, gray, edges, eps_s, N, nb)
 
         c0 = (pts[:, 0], pts[:, 1], pts[:, 2])
@@ -189,7 +194,8 @@ class VolumeCurve(NamedTuple):
     - `I`: `(B, periods + 1)`; `left_out`, `gray_left_out`: tracers (and gray tracers) outside
       the sampling region at each sample; `gray_in_bins`: gray tracers counted in bins;
       `n_tracers`, `n_gray`: totals (`gray_in_bins + gray_left_out == n_gray`);
-    - `theta_z`, `theta_x`: `(B,)` radians; `eps_z`, `eps_x`, `K`, `N`, `M`, `Mr`, `edges`.
+    - `theta_z`, `theta_x`: `(B,)` radians; `eps_z`, `eps_x`, `K`, `N`, `M`, `Mr`, `edges`;
+      `order` of the rotations.
     """
 
     I: np.ndarray
@@ -207,45 +213,48 @@ class VolumeCurve(NamedTuple):
     M: int
     Mr: int
     edges: np.ndarray
+    order: str = "zx"
 
 
-def intensity_curve_volume_batch(theta_z, theta_x, eps_z, eps_x, periods: int = 200,
+def intensity_curve_volume_batch(protocol: Protocol, periods: int = 200,
                                  K: int = 6, N: int = 14, M: int = 3,
                                  Mr: int = 3) -> VolumeCurve:
     """Intensity curves `I(0..periods)` in the volume for several angle pairs.
 
+    **Arguments:** `protocol`: a `Protocol` with scalar layer depths and angle arrays
+    `theta_z`, `theta_x` of length `B` (radians; or scalars); `periods`; the tracer counts.
     One tracer set (`seed_volume_tracers`) for the layer depths `eps_z`, `eps_x`; the runs
-    (`theta_z[b]`, `theta_x[b]`, radians) are vmapped, periods streamed with `lax.scan`.
-    Compiled once per `(periods, N, K, number of tracers, batch size)`.
+    are vmapped, periods streamed with `lax.scan`. Compiled once per
+    `(periods, N, K, number of tracers, batch size)`.
 
     **Returns:** a `VolumeCurve`.
     """
-    tz = np.atleast_1d(np.asarray(theta_z, dtype=np.float64))
-    tx = np.atleast_1d(np.asarray(theta_x, dtype=np.float64))
+    eps_z, eps_x = protocol.eps_z, protocol.eps_x
+    for name in ("eps_z", "eps_x"):
+        model.check_scalar(getattr(protocol, name), name)
+    tz = np.atleast_1d(np.asarray(protocol.theta_z, dtype=np.float64))
+    tx = np.atleast_1d(np.asarray(protocol.theta_x, dtype=np.float64))
     tz, tx = np.broadcast_arrays(tz, tx)
-    model.check_theta(tz, "theta_z")
-    model.check_theta(tx, "theta_x")
+    model.check_int(periods, "periods", 0)
     _check_counts(periods=periods + 1)
     pts, gray, edges = seed_volume_tracers(eps_z, eps_x, K, N, M, Mr)
     eps_s = sampling_eps(eps_z, eps_x)
     i_c, l_c, gl_c, gb_c = _curves_jit(
         jnp.asarray(pts), jnp.asarray(gray), jnp.asarray(edges), jnp.float64(eps_s),
         jnp.float64(eps_z), jnp.float64(eps_x), jnp.asarray(tz), jnp.asarray(tx),
-        periods=int(periods), N=int(N), nb=int(K * N * N))
+        periods=int(periods), N=int(N), nb=int(K * N * N), order=protocol.order)
     return VolumeCurve(np.asarray(i_c), np.asarray(l_c).astype(np.int64),
                        np.asarray(gl_c).astype(np.int64), np.asarray(gb_c).astype(np.int64),
                        len(pts), int(gray.sum()), tz, tx,
                        float(eps_z), float(eps_x), int(K), int(N), int(M), int(Mr),
-                       np.asarray(edges))
+                       np.asarray(edges), protocol.order)
 
 
-def intensity_curve_volume(theta_z, theta_x, eps_z, eps_x, periods: int = 200, K: int = 6,
+def intensity_curve_volume(protocol: Protocol, periods: int = 200, K: int = 6,
                            N: int = 14, M: int = 3, Mr: int = 3) -> VolumeCurve:
-    """`intensity_curve_volume_batch` for one angle pair (scalars); rows of length 1."""
-    for name, v in (("theta_z", theta_z), ("theta_x", theta_x)):
-        if np.ndim(v) != 0:
-            raise ValueError(f"{name} must be a scalar, got shape {np.shape(v)}")
-    return intensity_curve_volume_batch(theta_z, theta_x, eps_z, eps_x, periods, K, N, M, Mr)
+    """`intensity_curve_volume_batch` for one protocol (scalars); rows of length 1."""
+    exact.check_protocol(None, protocol, periods)
+    return intensity_curve_volume_batch(protocol, periods, K, N, M, Mr)
 
 
 class SymmetricLimit(NamedTuple):
@@ -266,17 +275,17 @@ class SymmetricLimit(NamedTuple):
     fit_shell_mean: mixing.TauBiasFit
 
 
-def symmetric_limit_check(theta_z, theta_x, eps, periods: int = 50, K: int = 6, N: int = 14,
+def symmetric_limit_check(protocol: Protocol, periods: int = 50, K: int = 6, N: int = 14,
                           M: int = 3) -> SymmetricLimit:
     """Run the volume measure with `eps_z = eps_x = eps` and `Mr = 1`, and the shell measure
     (`mixing.intensity_curve_batch`, `N`, `M`) on the shell of each radial bin; the volume
     `I(n)` should match the shells' mean within noise (`~1/M^2` per shell)."""
-    vc = intensity_curve_volume(theta_z, theta_x, eps, eps, periods, K, N, M, 1)
+    exact.check_protocol(None, protocol, periods)
+    eps = float(protocol.eps)
+    vc = intensity_curve_volume(protocol, periods, K, N, M, 1)
     pts, _, _ = seed_volume_tracers(eps, eps, K, N, M, 1)
     radii = np.unique(np.round(np.linalg.norm(pts, axis=1), 12))
-    i_s, _ = mixing.intensity_curve_batch(
-        np.full(K, theta_z), np.full(K, theta_x), radii, np.full(K, eps), periods=periods,
-        N=N, M=M)
+    i_s, _ = mixing.intensity_curve_batch(radii, protocol, periods, N=N, M=M)
     i_s = np.asarray(i_s)
     mean = i_s.mean(axis=0)
     iv = vc.I[0]

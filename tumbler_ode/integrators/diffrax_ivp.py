@@ -1,6 +1,6 @@
 """Numerical integration of the piecewise velocity field with diffrax and event location.
 
-The velocity field of one rotation (`tumbler_ode.model.velocity_plane`) is smooth inside
+The velocity field of one rotation (`tumbler_ode.core.model.velocity_plane`) is smooth inside
 each region (flowing layer, bulk) and discontinuous across the boundary `y = -delta`.
 A high-order solver integrated straight through the jump loses its order (and its error
 control wastes steps around the jump). This module integrates **one region at a time**:
@@ -10,7 +10,7 @@ control wastes steps around the jump). This module integrates **one region at a 
 - a `diffrax.Event` with the real-valued condition `g` in the bulk and `TINY - g` in the
   layer, `g = model.boundary_plane` (`direction=True`, offset by its start value, so a
   restart on the boundary cannot fire again at once) and a bracketed root finder that
-  never raises (`tumbler_ode._root_finder.SafeguardedNewton`: Newton safeguarded by
+  never raises (`tumbler_ode.integrators._root_finder.SafeguardedNewton`: Newton safeguarded by
   bisection, or bisection alone; tolerance 1e-14 in time) stops the solve at the crossing;
 - the crossing point is diffrax's dense output at the event time (`locate="interpolate"`)
   or, for Dopri8 by default, the segment re-integrated up to the event time and moved onto
@@ -68,7 +68,6 @@ not reported by diffrax (`nfev = -1`).
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
 
 import diffrax
 import equinox as eqx
@@ -77,9 +76,23 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from . import model
-from ._root_finder import SafeguardedNewton
-from .model import from_plane, to_plane
+from tumbler_ode.core import model
+from tumbler_ode.core.exact import check_protocol
+from tumbler_ode.core.model import from_plane, to_plane
+from tumbler_ode.core.protocol import Protocol
+from tumbler_ode.integrators._root_finder import SafeguardedNewton
+from tumbler_ode.integrators.result import (  # noqa: F401  (re-exported: part of this API)
+    CODE_BULK_TIME,
+    CODE_LABEL,
+    CODE_LAYER_TIME,
+    CODE_NOT_LOCATED,
+    CODE_OUTSIDE,
+    CODE_TOO_MANY_SEGMENTS,
+    CODE_WRONG_REGION,
+    EVENT_CODE,
+    RESULT_MESSAGES,
+    IntegrationResult,
+)
 
 __all__ = [
     "SOLVERS",
@@ -88,9 +101,9 @@ __all__ = [
     "RESULT_MESSAGES",
     "IntegrationResult",
     "rotate",
-    "rotate_with_stats",
     "period_map",
     "period_map_with_stats",
+    "rotate_with_stats",
     "rotate_plane_unchecked",
     "compile_count",
     "evaluations_per_step",
@@ -137,7 +150,7 @@ _ORDER = {"bosh3": 3, "tsit5": 5, "dopri5": 5, "dopri8": 8, "kvaerno5": 5}
 #: Root-finder tolerance (in time) of the event location.
 ROOT_RTOL = 1e-14
 ROOT_ATOL = 1e-14
-#: Root finders of the event location (`tumbler_ode._root_finder.SafeguardedNewton`):
+#: Root finders of the event location (`tumbler_ode.integrators._root_finder.SafeguardedNewton`):
 #: Newton safeguarded by bisection, or bisection alone; both bracketed, both return a code
 #: instead of raising.
 ROOT_FINDERS = ("newton", "bisection")
@@ -180,7 +193,7 @@ SURFACE_FACTOR = 10.0
 #: grazing orbit jumped from r = 0.01 to r = 0.41, with every passage time right).
 LABEL_FACTOR = 10.0
 
-#: Crossing-point modes (see `rotate_with_stats`).
+#: Crossing-point modes (see `rotate`).
 LOCATE_MODES = ("step", "resolve", "interpolate")
 #: `locate="step"`: Newton iterations in time (each one solver step), and the bound on
 #: the event condition at the located point, `STEP_LOCATE_FACTOR * sqrt(max(rtol, atol))`
@@ -196,85 +209,10 @@ STEP_LOCATE_FACTOR = 30.0
 MAX_STEPS = 100_000
 MAX_SEGMENTS = 10_000
 
-# Result codes: 0 success; 1..99 the diffrax RESULTS index of the failing segment
-# (+1 so that "successful" stays 0 after the event code is folded in); 100: more segments
-# than `max_segments`.
-_N_DIFFRAX = len(diffrax.RESULTS._index_to_message)
-_EVENT_CODE = diffrax.RESULTS._name_to_item["event_occurred"]._value
-CODE_TOO_MANY_SEGMENTS = 100
-CODE_LAYER_TIME = 101
-CODE_BULK_TIME = 102
-CODE_OUTSIDE = 103
-CODE_WRONG_REGION = 104
-CODE_NOT_LOCATED = 105
-CODE_LABEL = 106
-
-#: Message for each result code of `IntegrationResult.result`.
-RESULT_MESSAGES = {0: "successful"}
-RESULT_MESSAGES.update(
-    {
-        i: "diffrax: " + m.split("\n")[0]
-        for i, m in enumerate(diffrax.RESULTS._index_to_message)
-        if i not in (0, _EVENT_CODE)
-    }
-)
-RESULT_MESSAGES[CODE_TOO_MANY_SEGMENTS] = (
-    "more region segments than max_segments or than the bound 2*ceil(theta/(eps*pi)) + 4"
-)
-RESULT_MESSAGES[CODE_LAYER_TIME] = (
-    "a layer passage did not last eps*pi (a crossing was missed, or the solve stalled)"
-)
-RESULT_MESSAGES[CODE_BULK_TIME] = "a bulk arc lasted longer than pi (a crossing was missed)"
-RESULT_MESSAGES[CODE_OUTSIDE] = "the point left the half ball or rose above the free surface"
-RESULT_MESSAGES[CODE_NOT_LOCATED] = (
-    "the crossing was not located (Newton in time from the step end did not converge)"
-)
-RESULT_MESSAGES[CODE_LABEL] = (
-    "the orbit label changed along a segment (the solve left its orbit)"
-)
-RESULT_MESSAGES[CODE_WRONG_REGION] = (
-    "a segment ended outside the region it was integrated in (a crossing was missed)"
-)
-
-
-class IntegrationResult(NamedTuple):
-    """Integrated points and per-point statistics (arrays of shape `(...)` for points of
-    shape `(..., 3)`; summed over segments, rotations and periods).
-
-    - `points`: the integrated points, shape `(..., 3)`; NaN where the solve failed;
-    - `success`: `True` where every segment succeeded;
-    - `result`: result code (0: success; see `RESULT_MESSAGES`);
-    - `accepted_steps`, `rejected_steps`: solver steps (fixed-step solvers reject none);
-    - `nfev`: right-hand-side evaluations (-1 for Kvaerno5: not reported by diffrax);
-    - `crossings`: located layer/bulk boundary crossings (0 with `events=False`);
-    - `segments`: region segments integrated (1 per rotation with `events=False`);
-    - `crossing_residual`: the largest `|y + delta|` at a located crossing (0 if none);
-    - `passage_error`: the largest relative deviation `|duration / (eps*pi) - 1|` of a
-      full layer passage (entered and left by located crossings) from the model's
-      `eps*pi` (0 if none): the invariant "time in the layer", measured;
-    - `retries`: segments solved again at a tighter tolerance after breaking an invariant.
-    """
-
-    points: np.ndarray
-    success: np.ndarray
-    result: np.ndarray
-    accepted_steps: np.ndarray
-    rejected_steps: np.ndarray
-    nfev: np.ndarray
-    crossings: np.ndarray
-    segments: np.ndarray
-    crossing_residual: np.ndarray
-    passage_error: np.ndarray
-    retries: np.ndarray
-
-    def messages(self) -> list[str]:
-        """One line per failed point: `"point i: message"`."""
-        flat = np.asarray(self.result).ravel()
-        return [
-            f"point {i}: {RESULT_MESSAGES.get(int(c), f'code {int(c)}')}"
-            for i, c in enumerate(flat)
-            if c != 0
-        ]
+# Result codes, their messages and the result type live in `result.py` (shared with the
+# scipy baseline): 0 success; 1..99 the diffrax RESULTS index of the failing segment;
+# 100.. the invariant checks.
+_EVENT_CODE = EVENT_CODE
 
 
 # --------------------------------------------------------------------------------------
@@ -372,7 +310,7 @@ def _root_finder(name: str):
     return SafeguardedNewton(rtol=ROOT_RTOL, atol=ROOT_ATOL, newton=name == "newton")
 
 
-def rotate_plane_unchecked(
+def rotate_plane_unchecked(  # noqa: C901, PLR0915
     u, y, w, eps, theta, rtol, atol, dt, max_segments, *, solver: str = "tsit5",
     adaptive: bool = True, events: bool = True, max_steps: int = MAX_STEPS,
     root_finder: str = "newton", locate: str = "interpolate",
@@ -504,7 +442,7 @@ def rotate_plane_unchecked(
         return (sol.stats["num_accepted_steps"].astype(jnp.int64),
                 sol.stats["num_rejected_steps"].astype(jnp.int64))
 
-    def body(c):
+    def body(c):  # noqa: PLR0915
         region = c["layer"].astype(jnp.int64)
         dt0 = c["dt_region"][region] if events else dt_first[0]
         if events:
@@ -717,8 +655,7 @@ def _plane_batch(u, y, w, eps, theta, rtol, atol, dt, max_segments, **static):
 _plane_batch_jit = jax.jit(_plane_batch, static_argnames=_STATIC)
 
 
-def _period_batch(pts, eps_z, eps_x, theta_z, theta_x, periods, rtol, atol, dt, max_segments,
-                  static):
+def _period_batch(pts, protocol, periods, rtol, atol, dt, max_segments, static):
     """`periods` periods on one padded batch `(n, 3)`: a Python loop over rotations, each
     one call of the compiled rotation (`_plane_batch_jit`, shared with `rotate`); stats
     summed, the first failure code kept; failed points stay NaN."""
@@ -729,7 +666,7 @@ def _period_batch(pts, eps_z, eps_x, theta_z, theta_x, periods, rtol, atol, dt, 
               residual=np.zeros(n), passage=np.zeros(n), retries=zero.copy())
     p = jnp.asarray(pts)
     for _ in range(periods):
-        for axis, eps, theta in (("z", eps_z, theta_z), ("x", eps_x, theta_x)):
+        for axis, eps, theta in protocol.steps():
             # failed points (NaN) ride along as a harmless point; `_finish` NaNs them
             p = jnp.where(jnp.asarray(st["result"] != 0)[:, None],
                           jnp.array([0.0, -0.5, 0.0]), p)
@@ -846,6 +783,7 @@ def _finish(pts_shape, points, st, raise_on_failure) -> IntegrationResult:
         crossing_residual=np.asarray(st["residual"]).reshape(lead),
         passage_error=np.asarray(st["passage"]).reshape(lead),
         retries=np.asarray(st["retries"]).reshape(lead),
+        njev=np.zeros(lead, np.int64),
     )
     if raise_on_failure and not res.success.all():
         msgs = res.messages()
@@ -901,7 +839,7 @@ def rotate_with_stats(
     - `raise_on_failure`: raise `RuntimeError` if any point failed (default); otherwise
       failed points are NaN and flagged in the result.
 
-    **Returns:** an `IntegrationResult`.
+    **Returns:** an `IntegrationResult` (NumPy).
     """
     model.check_axis(axis)
     model.check_points(points)
@@ -922,51 +860,43 @@ def rotate_with_stats(
     return _finish(p.shape, out, r, raise_on_failure)
 
 
-def rotate(points, axis: str, eps, theta, *, solver: str = "tsit5", rtol=1e-10, atol=1e-12,
-           events: bool = True, **options):
-    """Integrate points through a rotation about `axis` by `theta` (see
-    `rotate_with_stats` for the options). Raises `RuntimeError` if a solve failed.
-
-    **Returns:** the integrated points (NumPy float64, same shape as `points`).
-    """
-    options["raise_on_failure"] = True
-    return rotate_with_stats(points, axis, eps, theta, solver=solver, rtol=rtol, atol=atol,
-                             events=events, **options).points
-
-
 def period_map_with_stats(
-    points, eps_z, eps_x, theta_z, theta_x, periods: int = 1, *, solver: str = "tsit5",
+    points, protocol: Protocol, periods: int = 1, *, solver: str = "tsit5",
     rtol=1e-10, atol=1e-12, events: bool = True, dt=None, max_steps: int = MAX_STEPS,
     max_segments: int = MAX_SEGMENTS, root_finder: str = "newton",
     locate: str | None = None, raise_on_failure: bool = True,
 ) -> IntegrationResult:
-    """`periods` periods of the blinking protocol (rotate about z by `theta_z`, then about
-    x by `theta_x`), integrated; statistics summed over all rotations. Each rotation is one
-    call of the compiled rotation shared with `rotate_with_stats` (changing `periods` does
-    not recompile). Options as in `rotate_with_stats`.
+    """`periods` periods of the blinking `protocol` (its rotations in its order),
+    integrated; statistics summed over all rotations. Each rotation is one call of the
+    compiled rotation shared with `rotate_with_stats` (changing `periods` does not recompile).
+    Options as in `rotate_with_stats`.
 
-    **Returns:** an `IntegrationResult`.
+    **Returns:** an `IntegrationResult` (NumPy).
     """
-    model.check_protocol(points, eps_z, eps_x, theta_z, theta_x, periods)
+    check_protocol(points, protocol, periods)
     static, (rt, at, dtv, ms) = _options(solver, rtol, atol, dt, events, max_steps,
                                          max_segments, root_finder, locate)
     p = np.asarray(points, dtype=np.float64)
     f64 = jnp.float64
 
+    proto = jax.tree_util.tree_map(f64, protocol)
+
     def run(chunk):
-        return _period_batch(chunk, f64(eps_z), f64(eps_x), f64(theta_z), f64(theta_x),
-                             int(periods), rt, at, dtv, ms, static)
+        return _period_batch(chunk, proto, int(periods), rt, at, dtv, ms, static)
 
     out, st = _batched(run, p.reshape(-1, 3))
     return _finish(p.shape, out, st, raise_on_failure)
 
 
-def period_map(points, eps_z, eps_x, theta_z, theta_x, periods: int = 1, *,
-               solver: str = "tsit5", rtol=1e-10, atol=1e-12, events: bool = True,
-               **options):
-    """Integrated `periods` periods of the blinking protocol; raises `RuntimeError` if a
-    solve failed. **Returns:** the points (NumPy float64, same shape)."""
+def rotate(points, axis: str, eps, theta, **options):
+    """`rotate_with_stats(...).points`: the rotated points (NumPy float64, same shape);
+    raises `RuntimeError` if a solve failed."""
     options["raise_on_failure"] = True
-    return period_map_with_stats(points, eps_z, eps_x, theta_z, theta_x, periods,
-                                 solver=solver, rtol=rtol, atol=atol, events=events,
-                                 **options).points
+    return rotate_with_stats(points, axis, eps, theta, **options).points
+
+
+def period_map(points, protocol: Protocol, periods: int = 1, **options):
+    """`period_map_with_stats(...).points`: the points after `periods` periods (NumPy
+    float64, same shape); raises `RuntimeError` if a solve failed."""
+    options["raise_on_failure"] = True
+    return period_map_with_stats(points, protocol, periods, **options).points

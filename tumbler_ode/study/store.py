@@ -90,7 +90,7 @@ def params_hash(params: dict) -> str:
 def _dataset(params: dict, attrs: dict):
     import xarray as xr
 
-    from .mixing import FIT_STATUSES
+    from tumbler_ode.analysis.mixing import FIT_STATUSES
 
     ne, nz, nx = len(params["eps"]), len(params["theta_z_deg"]), len(params["theta_x_deg"])
     ns, npd = len(params["rbar"][0]), params["periods"] + 1
@@ -356,7 +356,7 @@ def write_task(group, index: tuple[int, int, int], I, left_out, fit, shells=None
     - `fit`: a `mixing.TauBiasFit` of arrays of shape `(shells,)`.
     - `shells`: the shell indices the rows belong to (default: all, in order).
     """
-    from .mixing import FIT_STATUSES
+    from tumbler_ode.analysis.mixing import FIT_STATUSES
 
     code = {s: i for i, s in enumerate(FIT_STATUSES)}
     i, j, k = index
@@ -413,7 +413,7 @@ def is_consolidated(path) -> bool:
 def status_names() -> tuple[str, ...]:
     """Names of the `fit_status` codes `-1, 0, 1, ...`: `"missing"` (run not done), then
     `mixing.FIT_STATUSES`. Index with `code + 1`."""
-    from .mixing import FIT_STATUSES
+    from tumbler_ode.analysis.mixing import FIT_STATUSES
 
     return ("missing",) + tuple(FIT_STATUSES)
 

@@ -1,0 +1,1 @@
+"""What is measured on the map: `mixing`, `volume`, `dynamics`."""

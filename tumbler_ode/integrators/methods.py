@@ -1,0 +1,324 @@
+"""Ways of computing the period map, as objects with one contract, and their registry.
+
+Every method is a frozen `equinox.Module` whose fields are its options, with
+
+- `period_map(points, protocol, periods=1) -> IntegrationResult`, and
+- `rotate(points, axis, eps, theta) -> IntegrationResult`,
+
+both checked, NumPy out, failed points NaN and flagged (never silently wrong). The methods:
+
+| name | class | what |
+|---|---|---|
+| `"exact"` | `Exact(math="fast")` | the closed-form map (`core.exact`) |
+| `"diffrax"` | `Diffrax(solver="tsit5", rtol, atol, events=True, dt=None,
+                         ...)` | diffrax with event location (`diffrax_ivp`) |
+| `"scipy"` | `Scipy(method="DOP853", rtol,
+                     atol)` | scipy `solve_ivp` with terminal events (`scipy_ivp`) |
+| `"rigid"` | `Rigid(backend="exact")` | solid-body rotation, no flowing layer (`rigid`) |
+
+`METHODS` maps the names used in scene files and on the command line to the classes;
+`method_from_name(name, **options)` builds one, with a one-line error for an unknown name
+or option. Code that takes "a method" accepts a `Method` or a name (`as_method`). No other
+module dispatches on a method's name.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+import difflib
+import functools
+import time
+from typing import ClassVar
+
+import equinox as eqx
+import numpy as np
+
+from tumbler_ode.core import exact as _exact
+from tumbler_ode.core import model
+from tumbler_ode.core.protocol import Protocol
+from tumbler_ode.integrators.result import IntegrationResult, empty_result
+
+__all__ = ["Method", "Exact", "Diffrax", "Scipy", "Rigid", "METHODS", "method_from_name",
+           "method_options", "method_from_table", "integrator_for_solver", "as_method"]
+
+
+class Method(eqx.Module):
+    """A way of computing the blinking map (abstract). Subclasses are final."""
+
+    name: ClassVar[str] = ""
+    #: Whether the method has the flowing layer (False: solid-body rotation).
+    flowing_layer: ClassVar[bool] = True
+
+    @abc.abstractmethod
+    def rotate(self, points, axis: str, eps, theta) -> IntegrationResult:
+        """One rotation about `axis` (`"z"` or `"x"`) by `theta` radians with layer depth
+        `eps`. **Returns:** an `IntegrationResult`."""
+
+    @abc.abstractmethod
+    def period_map(self, points, protocol: Protocol, periods: int = 1) -> IntegrationResult:
+        """`periods` periods of `protocol`. **Returns:** an `IntegrationResult`."""
+
+    def options(self) -> dict:
+        """The method's options (its fields) as a plain dict."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+    def describe(self) -> str:
+        """One line: the name and the options that differ from the defaults."""
+        defaults = {f.name: f.default for f in dataclasses.fields(self)}
+        opts = " ".join(f"{k}={_fmt(v)}" for k, v in self.options().items()
+                        if v is not None and v != defaults.get(k))
+        return f"{self.name} {opts}".strip()
+
+    def to_dict(self) -> dict:
+        """`{"name": ..., **options}` (what a scene file's `[method]` table holds)."""
+        return {"name": self.name, **self.options()}
+
+    @property
+    def integrated(self) -> bool:
+        """Whether the method integrates a velocity field (not a closed form)."""
+        return True
+
+
+def _fmt(v):
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
+class Exact(Method):
+    """The closed-form map (`tumbler_ode.core.exact`); `math`: `"fast"` (the project's
+    vectorised transcendentals) or `"libm"`."""
+
+    math: str = eqx.field(static=True, default="fast")
+    name: ClassVar[str] = "exact"
+
+    @property
+    def integrated(self) -> bool:
+        return False
+
+    def __check_init__(self):
+        if self.math not in _exact.MATH:
+            raise ValueError(f"math must be one of {tuple(_exact.MATH)}, got {self.math!r}")
+
+    def rotate(self, points, axis, eps, theta):
+        t0 = time.perf_counter()
+        p = np.asarray(_exact.rotate(points, axis, eps, theta))
+        return empty_result(p)._replace(wall_time=time.perf_counter() - t0)
+
+    def period_map(self, points, protocol, periods=1):
+        t0 = time.perf_counter()
+        p = np.asarray(_exact.period_map(points, protocol, periods))
+        return empty_result(p)._replace(wall_time=time.perf_counter() - t0)
+
+
+class Diffrax(Method):
+    """Integration with diffrax and event location at `y = -delta`
+    (`tumbler_ode.integrators.diffrax_ivp`; the options are those of its `rotate_with_stats`)."""
+
+    solver: str = eqx.field(static=True, default="tsit5")
+    rtol: float = eqx.field(static=True, default=1e-10)
+    atol: float = eqx.field(static=True, default=1e-12)
+    events: bool = eqx.field(static=True, default=True)
+    dt: float | None = eqx.field(static=True, default=None)
+    root_finder: str = eqx.field(static=True, default="newton")
+    locate: str | None = eqx.field(static=True, default=None)
+    name: ClassVar[str] = "diffrax"
+
+    def __check_init__(self):
+        from tumbler_ode.integrators import diffrax_ivp
+
+        diffrax_ivp._options(self.solver, self.rtol, self.atol, self.dt, self.events,
+                             diffrax_ivp.MAX_STEPS, diffrax_ivp.MAX_SEGMENTS,
+                             self.root_finder, self.locate)
+
+    def _kw(self):
+        return dict(solver=self.solver, rtol=self.rtol, atol=self.atol, events=self.events,
+                    dt=self.dt, root_finder=self.root_finder, locate=self.locate,
+                    raise_on_failure=False)
+
+    def rotate(self, points, axis, eps, theta):
+        from tumbler_ode.integrators import diffrax_ivp
+
+        t0 = time.perf_counter()
+        r = diffrax_ivp.rotate_with_stats(points, axis, eps, theta, **self._kw())
+        return r._replace(wall_time=time.perf_counter() - t0)
+
+    def period_map(self, points, protocol, periods=1):
+        from tumbler_ode.integrators import diffrax_ivp
+
+        t0 = time.perf_counter()
+        r = diffrax_ivp.period_map_with_stats(points, protocol, periods, **self._kw())
+        return r._replace(wall_time=time.perf_counter() - t0)
+
+
+class Scipy(Method):
+    """Integration with scipy `solve_ivp` and terminal events
+    (`tumbler_ode.integrators.scipy_ivp`); `method` is a `solve_ivp` method."""
+
+    method: str = eqx.field(static=True, default="DOP853")
+    rtol: float = eqx.field(static=True, default=1e-10)
+    atol: float = eqx.field(static=True, default=1e-12)
+    name: ClassVar[str] = "scipy"
+
+    def __check_init__(self):
+        from tumbler_ode.integrators import scipy_ivp
+
+        scipy_ivp._check_method(self.method)
+        model.check_positive(self.rtol, "rtol")
+        model.check_positive(self.atol, "atol")
+
+    def rotate(self, points, axis, eps, theta):
+        from tumbler_ode.integrators import scipy_ivp
+
+        return scipy_ivp.rotate_with_stats(points, axis, eps, theta, method=self.method,
+                                           rtol=self.rtol,
+                                atol=self.atol, raise_on_failure=False)
+
+    def period_map(self, points, protocol, periods=1):
+        from tumbler_ode.integrators import scipy_ivp
+
+        return scipy_ivp.period_map_with_stats(points, protocol, periods, method=self.method,
+                                    rtol=self.rtol, atol=self.atol, raise_on_failure=False)
+
+
+class Rigid(Method):
+    """Solid-body rotation (no flowing layer): `backend="exact"` (rotation matrices) or
+    the bulk field integrated everywhere with `"diffrax"` (solver default `"dopri8"`) or
+    `"scipy"` (method default `"DOP853"`)."""
+
+    backend: str = eqx.field(static=True, default="exact")
+    solver: str | None = eqx.field(static=True, default=None)
+    rtol: float = eqx.field(static=True, default=1e-13)
+    atol: float = eqx.field(static=True, default=1e-15)
+    dt: float | None = eqx.field(static=True, default=None)
+    name: ClassVar[str] = "rigid"
+    flowing_layer: ClassVar[bool] = False
+
+    def __check_init__(self):
+        if self.backend not in ("exact", "diffrax", "scipy"):
+            raise ValueError(f"backend must be 'exact', 'diffrax' or 'scipy', got "
+                             f"{self.backend!r}")
+
+    def _rotation(self):
+        from tumbler_ode.integrators import rigid
+
+        if self.backend == "exact":
+            return rigid.rotate
+        if self.backend == "diffrax":
+            return functools.partial(rigid.rotate_diffrax, solver=self.solver, rtol=self.rtol,
+                                     atol=self.atol, dt=self.dt)
+        return functools.partial(rigid.rotate_scipy, method=self.solver, rtol=self.rtol,
+                                 atol=self.atol)
+
+    def rotate(self, points, axis, eps, theta):
+        t0 = time.perf_counter()
+        model.check_axis(axis)
+        model.check_theta(theta)
+        p = self._rotation()(points, axis, theta)
+        return empty_result(p)._replace(wall_time=time.perf_counter() - t0)
+
+    def period_map(self, points, protocol, periods=1):
+        from tumbler_ode.integrators import rigid
+
+        t0 = time.perf_counter()
+        p = rigid.period_map(points, protocol, periods, self._rotation())
+        return empty_result(p)._replace(wall_time=time.perf_counter() - t0)
+
+    def describe(self) -> str:
+        if self.backend == "exact":
+            return "rigid rotation (rotation matrices)"
+        solver = self.solver or ("dopri8" if self.backend == "diffrax" else "DOP853")
+        dt = f" dt={self.dt:g}" if self.dt is not None else ""
+        return (f"{self.backend} {solver} rtol={self.rtol:g} atol={self.atol:g}{dt} "
+                "(bulk field everywhere)")
+
+    @property
+    def integrated(self) -> bool:
+        """Whether the bulk field is integrated (not the rotation matrices)."""
+        return self.backend != "exact"
+
+
+#: The registry: names used in scene files and on the command line.
+METHODS: dict[str, type[Method]] = {c.name: c for c in (Exact, Diffrax, Scipy, Rigid)}
+
+
+def method_from_name(name: str, **options) -> Method:
+    """Build a method from its registry name and options (`ValueError` naming an unknown
+    name or option, with a suggestion)."""
+    if name not in METHODS:
+        near = difflib.get_close_matches(str(name), METHODS, n=1)
+        hint = f" (did you mean {near[0]!r}?)" if near else ""
+        raise ValueError(f"unknown method {name!r}{hint}: expected one of {tuple(METHODS)}")
+    cls = METHODS[name]
+    fields = [f.name for f in dataclasses.fields(cls)]
+    for k in options:
+        if k not in fields:
+            near = difflib.get_close_matches(k, fields, n=1)
+            hint = f" (did you mean {near[0]!r}?)" if near else ""
+            raise ValueError(f"method {name!r} has no option {k!r}{hint}: its options are "
+                             f"{fields}")
+    return cls(**options)
+
+
+def method_options(name: str, *, solver: str | None = None, rtol=None, atol=None) -> dict:
+    """The options of method `name` from the command line's generic `--solver`, `--rtol`,
+    `--atol` (the solver is `solver` for diffrax and rigid, `method` for scipy); `None`s
+    are left out. `ValueError` for an unknown name, or options given to the exact map."""
+    if name not in METHODS:
+        method_from_name(name)  # raises, with a suggestion
+    opts = {}
+    if solver is not None:
+        opts["method" if name == "scipy" else "solver"] = solver
+    if rtol is not None:
+        opts["rtol"] = model.check_positive(rtol, "rtol")
+    if atol is not None:
+        opts["atol"] = model.check_positive(atol, "atol")
+    if name == "exact" and opts:
+        raise ValueError("solver, rtol and atol are options of an integrated method "
+                         "(diffrax or scipy), not of 'exact'")
+    return opts
+
+
+def method_from_table(table: dict, flowing_layer: bool = True) -> Method:
+    """A method from a scene file's `[method]` table (`kind`, `solver`, `rtol`, `atol`,
+    `events`, `dt`); with `flowing_layer=False`, solid-body rotation (`Rigid`) with that
+    kind as its backend."""
+    m = dict(table)
+    kind = m.pop("kind")
+    if not flowing_layer:
+        if kind == "exact":
+            return Rigid()
+        return Rigid(backend=kind, solver=m.get("solver"), rtol=m["rtol"], atol=m["atol"],
+                     dt=m.get("dt"))
+    opts = method_options(kind, solver=m.get("solver"), rtol=m.get("rtol"),
+                          atol=m.get("atol"))
+    if kind == "diffrax":
+        opts["events"] = m.get("events", True)
+        if m.get("dt") is not None:
+            opts["dt"] = m["dt"]
+    return method_from_name(kind, **opts)
+
+
+def integrator_for_solver(solver: str, rtol, atol, *, events: bool = True, dt=None
+                          ) -> Method:
+    """The integrator that has a solver of this name (`Diffrax` for a diffrax solver,
+    `Scipy` for a `solve_ivp` method), as the CLI's `compare --solver` names them."""
+    from tumbler_ode.integrators import diffrax_ivp, scipy_ivp
+
+    if solver in scipy_ivp.METHODS:
+        return Scipy(method=solver, rtol=rtol, atol=atol)
+    if solver in diffrax_ivp.SOLVERS:
+        return Diffrax(solver=solver, rtol=rtol, atol=atol, events=events, dt=dt)
+    raise ValueError(f"unknown solver {solver!r}: expected one of "
+                     f"{diffrax_ivp.SOLVERS + scipy_ivp.METHODS}")
+
+
+def as_method(method: Method | str | None, default: str = "exact") -> Method:
+    """A `Method` from a `Method`, a registry name or `None` (the default method)."""
+    if method is None:
+        return method_from_name(default)
+    if isinstance(method, Method):
+        return method
+    if isinstance(method, str):
+        return method_from_name(method)
+    raise TypeError(f"method must be a tumbler_ode Method or one of {tuple(METHODS)}, got "
+                    f"{type(method).__name__}")

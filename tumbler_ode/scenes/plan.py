@@ -1,0 +1,244 @@
+"""The plan of a scene: its `Protocol` and `Method` (through the registry), the engine that
+advances points, and the `Step`s (`plan_scene`, `format_plan`, `estimate_plan`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import numpy as np
+
+from tumbler_ode import guard
+from tumbler_ode.core import exact
+from tumbler_ode.core.protocol import Protocol
+from tumbler_ode.integrators.methods import Exact, Method, method_from_table
+from tumbler_ode.scenes.parse import Scene, _n_tracers  # noqa: F401
+
+# --------------------------------------------------------------------------------------
+# The engine: how the scene's points are advanced
+# --------------------------------------------------------------------------------------
+
+#: Layer depth put in the `Protocol` of a scene with no flowing layer (solid-body rotation:
+#: the rigid method never reads it).
+_RIGID_EPS = 0.5
+
+
+def scene_protocol(scene: Scene) -> Protocol:
+    """The scene's `Protocol` (angles converted from degrees once, by
+    `Protocol.from_degrees`; a scene with no flowing layer gets placeholder layer depths,
+    which the rigid method does not read)."""
+    p = scene.data["protocol"]
+    ez = scene.eps_z if scene.flowing_layer else _RIGID_EPS
+    ex = scene.eps_x if scene.flowing_layer else _RIGID_EPS
+    return Protocol.from_degrees(ez, ex, p["theta_z_deg"], p["theta_x_deg"], scene.order)
+
+
+def scene_method(scene: Scene) -> Method:
+    """The scene's `[method]` table as a `Method` (through the registry:
+    `methods.method_from_table`); with `flowing_layer = false`, solid-body rotation."""
+    return method_from_table(scene.method, scene.flowing_layer)
+
+
+class _Engine:
+    """Advances points with the scene's method and protocol; counts the work it does
+    (`maps`: single-rotation maps of one point)."""
+
+    def __init__(self, scene: Scene):
+        self.scene = scene
+        self.method = scene_method(scene)
+        self.protocol = scene_protocol(scene)
+        self.maps = 0
+
+    @property
+    def exact(self) -> bool:
+        """Whether the scene runs the closed-form map with the flowing layer."""
+        return isinstance(self.method, Exact)
+
+    def advance(self, points, periods: int) -> np.ndarray:
+        """The points after `periods` periods (only the final positions are kept);
+        `RuntimeError` if the method failed for any point."""
+        p = np.asarray(points, dtype=np.float64)
+        self.maps += 2 * int(periods) * (p.size // 3)
+        if periods == 0:
+            return p.copy()
+        r = self.method.period_map(p, self.protocol, int(periods))
+        return r.raise_on_failure(self.method.describe()).points
+
+    def trajectory(self, points, periods: int, every: int = 1):
+        """Stroboscopic positions after periods `0, every, 2*every, ..., periods`.
+
+        **Returns:** `(ns, positions)`: the period numbers and an array `(K, n, 3)`.
+        """
+        p = np.asarray(points, dtype=np.float64)
+        ns = list(range(0, periods + 1, every))
+        if ns[-1] != periods:
+            ns.append(periods)
+        if every == 1 and self.exact:
+            self.maps += 2 * periods * (p.size // 3)
+            return np.asarray(ns), np.asarray(exact.trajectory(p, self.protocol, periods))
+        out = [p]
+        for a, b in zip(ns[:-1], ns[1:], strict=True):
+            out.append(self.advance(out[-1], b - a))
+        return np.asarray(ns), np.stack(out)
+
+    def describe(self) -> str:
+        what = "exact map" if isinstance(self.method, Exact) else self.method.describe()
+        return what + ("" if self.protocol.order == "zx" else ", x-rotation first")
+
+
+# --------------------------------------------------------------------------------------
+# Planner
+# --------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Step:
+    """One step of a plan: what it computes, why, at what cost, and what it keeps.
+
+    - `name`: the output it produces (`"intensity"`, `"pattern"`, ...);
+    - `computes`, `why`: one line each;
+    - `method`: how points are advanced (`"exact map"`, `"diffrax tsit5 ..."`, ...);
+    - `points`, `periods`: points advanced and periods;
+    - `maps`: single-rotation maps of one point (the cost; a comparison counts both
+      methods);
+    - `stores`: what is kept in memory;
+    - `integrator`: whether the step runs a numerical integrator;
+    - `files`: the files it writes;
+    - `memory`: bytes of the step's largest buffers (an upper estimate: positions with the
+      temporaries of the map, kept trajectories, curves).
+    """
+
+    name: str
+    computes: str
+    why: str
+    method: str
+    points: int
+    periods: int
+    maps: int
+    stores: str
+    integrator: bool
+    files: tuple[str, ...]
+    memory: int = 0
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _mem_points(n: int) -> int:
+    """Bytes of `n` positions with the temporaries of a batched map (~8 copies)."""
+    return int(n) * 3 * 8 * 8
+
+
+def plan_scene(scene: Scene) -> list[Step]:
+    """The steps that compute the scene's outputs, and only those (see `Step`)."""
+    eng = _Engine(scene)
+    how = eng.describe()
+    integ = eng.method.integrated
+    tr = scene.tracers
+    n_tr = _n_tracers(scene)
+    steps = []
+    o = scene.outputs
+    if "intensity" in o:
+        s = o["intensity"]
+        p, N, M = s["periods"], tr["N"], tr["M"]
+        files = ("intensity.csv",) + (("intensity_fit.json",) if s["fit"] else ()) + (
+            ("intensity.png",) if s["plot"] else ())
+        steps.append(Step(
+            "intensity", f"I(n), n = 0..{p}, on shell Rbar = {tr['rbar']:g} ({N}x{N} bins, "
+            f"{M}x{M} tracers per bin)" + (" and its tau-bias fit" if s["fit"] else ""),
+            "[outputs.intensity]", how, n_tr, p, 2 * n_tr * p,
+            "I(n) and the left-out count per period; positions of the current period only "
+            "(streamed, no trajectory)", integ, files,
+            _mem_points(n_tr) + (p + 1) * (16 if eng.exact else 80)))
+    if "pattern" in o:
+        s = o["pattern"]
+        n_p = tr["N"] ** 2 * s["M"] ** 2
+        steps.append(Step(
+            "pattern", f"mixing pattern after {s['periods']} periods ({n_p} tracers, "
+            f"M = {s['M']})", "[outputs.pattern]", how, n_p, s["periods"],
+            2 * n_p * s["periods"], "final positions only",
+            integ, tuple(f"pattern.{f}" for f in s["formats"])
+            + (("pattern.npz",) if s["save_points"] else ()), _mem_points(n_p)))
+    if "poincare" in o:
+        s = o["poincare"]
+        n_s = s.get("seeds", n_tr)
+        seeds = f"{n_s} seeds on the shell" if tr["kind"] == "shell" else f"{n_s} tracers"
+        steps.append(Step(
+            "poincare", f"Poincare section: {seeds}, {s['periods']} periods",
+            "[outputs.poincare]", how, n_s, s["periods"], 2 * n_s * s["periods"],
+            f"the seeds' iterates ({s['periods'] + 1} x {n_s} x 3); no other tracer is "
+            "advanced", integ, ("poincare.npz",) + tuple(f"poincare.{f}" for f in s["formats"]),
+            _mem_points(n_s) + 2 * (s["periods"] + 1) * n_s * 24))
+    if "trajectories" in o:
+        s = o["trajectories"]
+        k = len(range(0, s["periods"] + 1, s["every"])) + (s["periods"] % s["every"] != 0)
+        steps.append(Step(
+            "trajectories", f"positions of {n_tr} tracers every {s['every']} period(s), "
+            f"0..{s['periods']}", "[outputs.trajectories]", how, n_tr, s["periods"],
+            2 * n_tr * s["periods"], f"{k} x {n_tr} x 3 positions", integ,
+            ("trajectories.npz",), _mem_points(n_tr) + (s["periods"] + 1 + k) * n_tr * 24))
+    if "ftle" in o:
+        s = o["ftle"]
+        n_f = s["n_phi"] * s["n_y"]
+        steps.append(Step(
+            "ftle", f"FTLE after {s['periods']} periods on a {s['n_phi']} x {s['n_y']} "
+            f"equal-area grid of shell Rbar = {tr['rbar']:g}, and its regular fraction",
+            "[outputs.ftle]", "exact map, Jacobians by forward-mode autodiff "
+            "(dynamics.ftle_field)", n_f, s["periods"], 2 * n_f * s["periods"],
+            "the FTLE field (n_y x n_phi)", False,
+            ("ftle.npz",) + tuple(f"ftle.{f}" for f in s["formats"]), n_f * 8 * 64))
+    if "comparison" in o:
+        s = o["comparison"]
+        n_c = min(n_tr, s["max_points"])
+        runs = 2 if scene.flowing_layer else 1  # per-rotation + per-period integrations
+        ref = "rigid rotation (rotation matrices)" if not scene.flowing_layer else "exact map"
+        steps.append(Step(
+            "comparison", f"{ref} vs {how}: errors after each period"
+            + (" and of each rotation, crossing counts, cost" if scene.flowing_layer else ""),
+            "[outputs.comparison]", f"{ref} + {how}", n_c, s["periods"],
+            2 * n_c * s["periods"] * (1 + runs), "errors per rotation/period and point", True,
+            ("comparison.json", "comparison.txt") + (("comparison.png",) if s["plot"] else ()),
+            _mem_points(n_c) + 2 * s["periods"] * n_c * 8 * 4))
+    return steps
+
+
+def format_plan(scene: Scene, steps: Sequence[Step]) -> str:
+    """The plan as text (what `tumbler-ode run --dry-run` prints)."""
+    s = scene
+    head = (f"scene {s.name!r} ({s.source}): theta_z = {s['protocol']['theta_z_deg']:g} deg, "
+            f"theta_x = {s['protocol']['theta_x_deg']:g} deg, ")
+    if s.flowing_layer:
+        head += (f"eps = {s.eps_z:g}" if s.symmetric else
+                 f"eps_z = {s.eps_z:g}, eps_x = {s.eps_x:g}")
+    else:
+        head += "no flowing layer (solid-body rotation)"
+    lines = [head, f"plan: {len(steps)} step(s)"]
+    for i, st in enumerate(steps, 1):
+        lines += [
+            f"  {i}. {st.name}: {st.computes}",
+            f"     method: {st.method}; {st.points} points x {st.periods} periods = "
+            f"{st.maps:.3g} maps" + ("; integrator" if st.integrator else ""),
+            f"     keeps: {st.stores} (~{guard.format_bytes(st.memory)})",
+            f"     writes: {', '.join(st.files)}",
+        ]
+    total = sum(st.maps for st in steps)
+    uses = any(st.integrator for st in steps)
+    lines.append(f"total: {total:.3g} single-rotation maps; "
+                 + ("an integrator is used" if uses else "no integrator is built")
+                 + "; then manifest.json")
+    lines.append(estimate_plan(scene, steps).text())
+    return "\n".join(lines)
+
+
+def estimate_plan(scene: Scene, steps: Sequence[Step]):
+    """The cost of a plan (`guard.Estimate`): its maps, the largest step's buffers (steps
+    run one after another) and the time at the stated rate of the scene's method."""
+    from tumbler_ode import guard
+
+    kind = scene.method["kind"]
+    big = max(steps, key=lambda st: st.memory) if steps else None
+    return guard.Estimate(maps=float(sum(st.maps for st in steps)),
+                          memory=float(big.memory if big else 0),
+                          method=kind if kind in guard.RATES else "exact",
+                          what=f"step {big.name}: {big.stores}" if big else "")

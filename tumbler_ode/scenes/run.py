@@ -1,0 +1,186 @@
+"""Running a scene: the atomic output folder, the manifest, stale partial folders
+(`run_scene`, `RunResult`, `remove_stale_partials`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from tumbler_ode import guard
+from tumbler_ode.scenes.outputs import _RUNNERS  # noqa: F401
+from tumbler_ode.scenes.parse import Scene  # noqa: F401
+from tumbler_ode.scenes.plan import _Engine, estimate_plan, plan_scene  # noqa: F401
+from tumbler_ode.scenes.schema import SceneError  # noqa: F401
+
+# --------------------------------------------------------------------------------------
+# Runner
+# --------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class RunResult:
+    """Where a run wrote its outputs, and its manifest (as written)."""
+
+    directory: Path
+    files: tuple[str, ...]
+    manifest: dict
+
+
+
+
+def _check_destination(final: Path) -> None:
+    if final.exists() and not final.is_dir():
+        raise SceneError(f"--out: {final} exists and is not a folder")
+    if final.is_dir() and any(final.iterdir()) and not (final / "manifest.json").exists():
+        raise SceneError(f"--out: {final} exists and is not the output folder of a scene (no "
+                         "manifest.json); remove it or choose another --out")
+
+
+def _versions() -> dict:
+    import sys
+
+    import jax
+
+    from tumbler_ode import __version__
+
+    v = {"tumbler_ode": __version__, "jax": jax.__version__, "numpy": np.__version__}
+    for mod in ("diffrax", "scipy"):
+        if mod in sys.modules:
+            v[mod] = sys.modules[mod].__version__
+    return v
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # pragma: no cover - someone else's live process
+        return True
+    return True
+
+
+def remove_stale_partials(parent: Path, name: str, log=None) -> list[Path]:
+    """Remove `.NAME.partial-PID-*` and `.NAME.old-PID-*` folders left in `parent` by runs
+    whose process is gone (killed with SIGKILL, or a crash); folders of live processes stay.
+
+    **Returns:** the folders removed (each reported through `log`)."""
+    removed = []
+    if not parent.is_dir():
+        return removed
+    for kind in ("partial", "old"):
+        for d in parent.glob(f".{name}.{kind}-*"):
+            try:
+                pid = int(d.name[len(f".{name}.{kind}-"):].split("-", 1)[0])
+            except ValueError:
+                continue
+            if pid == os.getpid() or _pid_alive(pid):
+                continue
+            shutil.rmtree(d, ignore_errors=True)
+            if not d.exists():
+                removed.append(d)
+                if log:
+                    log(f"removed {d} (left by an interrupted run, process {pid} is gone)")
+    return removed
+
+
+def run_scene(scene: Scene, out="out", *, log: Callable[[str], None] | None = None,
+              progress: bool = False) -> RunResult:
+    """Run a scene's plan; write its outputs and `manifest.json` into `out/<scene name>/`.
+
+    Everything is written into a temporary sibling folder first; the manifest comes last
+    (with `"complete": true`), then the folder replaces `out/<name>` (which must be absent,
+    empty, or the output of an earlier scene run). On any failure or interrupt (SIGINT or
+    SIGTERM under `guard.interrupts`) the temporary folder is removed and `out/<name>` is
+    left as it was; temporary folders of killed runs (SIGKILL) are removed by the next run
+    (`remove_stale_partials`). `progress`: a tqdm bar over the steps (stderr).
+
+    **Returns:** a `RunResult`. **Raises:** `SceneError` for an unusable `out`;
+    `guard.CostError` when the plan's buffers cannot fit in memory; `guard.Interrupted`
+    when interrupted; the error of a failing step otherwise.
+    """
+    steps = plan_scene(scene)
+    guard.check_output(out, "dir", "--out")
+    final = Path(out) / scene.name
+    _check_destination(final)
+    estimate_plan(scene, steps).refuse_if_too_big(scene.source)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_partials(final.parent, scene.name, log)
+    tmp = final.parent / f".{scene.name}.partial-{os.getpid()}-{time.time_ns()}"
+    tmp.mkdir()
+    started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    t_all = time.perf_counter()
+    bar = None
+    current = [0, ""]
+    try:
+        eng = _Engine(scene)
+        records, files = [], []
+        if progress and len(steps) > 0:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=len(steps), unit="step", desc=scene.name, leave=False)
+        for i, st in enumerate(steps, 1):
+            current[:] = [i, st.name]
+            if log:
+                log(f"{scene.name}: {st.name} ...")
+            t0 = time.perf_counter()
+            m0 = eng.maps
+            fs, summary = _RUNNERS[st.name](scene, st, eng, tmp)
+            dt = time.perf_counter() - t0
+            records.append({"name": st.name, "seconds": round(dt, 4), "files": fs,
+                            "maps": eng.maps - m0, "summary": _jsonable(summary)})
+            files += fs
+            if log:
+                log(f"{scene.name}: {st.name} done in {dt:.2f} s: {', '.join(fs)}")
+            if bar is not None:
+                bar.update(1)
+        manifest = {
+            "complete": True,
+            "scene_name": scene.name,
+            "source": scene.source,
+            "scene": scene.as_dict(),
+            "versions": _versions(),
+            "plan": [st.as_dict() for st in steps],
+            "steps": records,
+            "integrator_used": any(st.integrator for st in steps),
+            "files": files + ["manifest.json"],
+            "timings": {"total_s": round(time.perf_counter() - t_all, 4),
+                        **{r["name"]: r["seconds"] for r in records}},
+            "started": started,
+            "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        }
+        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+        old = None
+        if final.exists():
+            old = final.parent / f".{scene.name}.old-{os.getpid()}-{time.time_ns()}"
+            final.rename(old)
+        tmp.rename(final)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except KeyboardInterrupt as e:
+        shutil.rmtree(tmp, ignore_errors=True)
+        step = f"during step {current[0]} of {len(steps)} ({current[1]})" if current[0] else \
+            "before the first step"
+        raise guard.Interrupted.wrap(
+            e, f"{step}; no output written ({final} left as it was); rerun the same "
+               "command") from None
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    return RunResult(final, tuple(manifest["files"]), manifest)
+
+
+def _jsonable(v):
+    return json.loads(json.dumps(v, default=lambda o: o.tolist() if hasattr(o, "tolist")
+                                 else str(o)))

@@ -1,0 +1,283 @@
+"""The one scene SCHEMA (every table and key, with its type, range, default and help), the
+validation of a value against it, and `schema_reference` (generates `docs/SCENES.md`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import json
+import math
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+
+from tumbler_ode.core import model
+
+
+class SceneError(ValueError):
+    """An invalid scene: the one-line message names the file, the table and the key."""
+
+
+# --------------------------------------------------------------------------------------
+# Schema
+# --------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Key:
+    """One key of a scene table.
+
+    - `type`: `"number"` (finite int or float), `"int"` (whole number), `"bool"`, `"str"`,
+      `"choice"` (one of `choices`), `"points"` (a list of `[x, y, z]`), `"formats"` (a list
+      of image formats);
+    - `default`: the value when the key is absent (`None`: no default; `required` says
+      whether it must be given);
+    - `lo`, `hi`, `lo_open`, `hi_open`: range of numbers;
+    - `only`: for `[tracers]`, the `kind`s that use the key;
+    - `doc`: one line for the reference.
+    """
+
+    type: str
+    doc: str
+    default: Any = None
+    required: bool = False
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    choices: tuple = ()
+    only: tuple = ()
+
+
+_OUT_PERIODS = "periods (default: `[protocol] periods`)"
+
+#: The scene schema: table name -> key name -> `Key`. `""` holds the top-level keys;
+#: `outputs.KIND` the parameters of each output.
+SCHEMA: dict[str, dict[str, Key]] = {
+    "": {
+        "name": Key("str", "name of the scene and of its output folder (default: file stem)"),
+        "description": Key("str", "free text, copied into the manifest", default=""),
+    },
+    "tumbler": {
+        "eps": Key("number", "layer depth of both rotations (symmetric tumbler)",
+                   lo=0.0, hi=1.0, lo_open=True, hi_open=True),
+        "eps_z": Key("number", "layer depth of the z-rotation", lo=0.0, hi=1.0,
+                     lo_open=True, hi_open=True),
+        "eps_x": Key("number", "layer depth of the x-rotation", lo=0.0, hi=1.0,
+                     lo_open=True, hi_open=True),
+    },
+    "protocol": {
+        "theta_z_deg": Key("number", "rotation angle about z per period, degrees",
+                           required=True, lo=0.0),
+        "theta_x_deg": Key("number", "rotation angle about x per period, degrees",
+                           required=True, lo=0.0),
+        "periods": Key("int", "number of periods p", default=200, lo=0),
+        "order": Key("choice", "order of the two rotations in a period",
+                     default="zx", choices=("zx", "xz")),
+    },
+    "effects": {
+        "flowing_layer": Key("bool", "simulate the flowing layer; false: pure solid-body "
+                             "(rigid) rotation of the whole ball", default=True),
+        "layer_depths": Key("choice", "'symmetric' (eps_z == eps_x: invariant shells) or "
+                            "'independent'", default="symmetric",
+                            choices=("symmetric", "independent")),
+    },
+    "tracers": {
+        "kind": Key("choice", "tracer set", required=True, choices=("shell", "points", "grid")),
+        "rbar": Key("number", "shell label Rbar in (eps, 1)", only=("shell",)),
+        "N": Key("int", "bins per direction (N x N equal-area bins)", default=14, lo=1,
+                 only=("shell",)),
+        "M": Key("int", "tracers per bin and direction (N^2 M^2 tracers)", default=10, lo=1,
+                 only=("shell",)),
+        "points": Key("points", "explicit points [[x, y, z], ...] in the half ball",
+                      only=("points",)),
+        "n": Key("int", "lattice points per unit length / 2: spacing 2/n (cell centres)",
+                 default=8, lo=1, hi=200, only=("grid",)),
+        "r_max": Key("number", "keep lattice points with |p| <= r_max", default=1.0,
+                     lo=0.0, hi=1.0, lo_open=True, only=("grid",)),
+    },
+    "method": {
+        "kind": Key("choice", "how trajectories are computed", default="exact",
+                    choices=("exact", "diffrax", "scipy")),
+        "solver": Key("str", "diffrax solver (default 'tsit5') or scipy method "
+                      "(default 'DOP853')"),
+        "rtol": Key("number", "relative tolerance", default=1e-10, lo=1e-15, hi=1.0),
+        "atol": Key("number", "absolute tolerance", default=1e-12, lo=0.0, hi=1.0,
+                    lo_open=True),
+        "events": Key("bool", "locate the layer/bulk crossings (diffrax; scipy always does)",
+                      default=True),
+        "dt": Key("number", "fixed step size (diffrax; needed by fixed-step solvers)",
+                  lo=0.0, lo_open=True),
+    },
+    "outputs.intensity": {
+        "periods": Key("int", _OUT_PERIODS, lo=0),
+        "fit": Key("bool", "fit I(n) ~ (I(0) - bias) exp(-n/tau) + bias", default=True),
+        "plot": Key("bool", "write intensity.png", default=True),
+    },
+    "outputs.pattern": {
+        "periods": Key("int", _OUT_PERIODS, lo=0),
+        "M": Key("int", "tracers per bin and direction of the picture (dense: sharp)",
+                 default=40, lo=1, hi=200),
+        "save_points": Key("bool", "also write the final positions (pattern.npz)",
+                           default=False),
+        "formats": Key("formats", "image formats", default=("png",)),
+    },
+    "outputs.poincare": {
+        "periods": Key("int", _OUT_PERIODS, lo=1),
+        "seeds": Key("int", "seed points on the shell (shell tracers only; otherwise the "
+                     "tracers are the seeds)", default=16, lo=1),
+        "formats": Key("formats", "image formats", default=("png",)),
+    },
+    "outputs.trajectories": {
+        "periods": Key("int", _OUT_PERIODS, lo=0),
+        "every": Key("int", "keep every k-th period (and the last)", default=1, lo=1),
+    },
+    "outputs.ftle": {
+        "periods": Key("int", "finite time n of the FTLE (always the exact map's Jacobians, "
+                       "whatever [method])", default=20, lo=1),
+        "n_phi": Key("int", "grid cells in longitude (equal-area grid of the bulk zone)",
+                     default=120, lo=1),
+        "n_y": Key("int", "grid cells in height", default=60, lo=1),
+        "threshold": Key("number", "FTLE below which a cell counts as regular (default "
+                         "2 log(n)/n)", lo=0.0),
+        "formats": Key("formats", "image formats", default=("png",)),
+    },
+    "outputs.comparison": {
+        "periods": Key("int", _OUT_PERIODS, lo=1),
+        "max_points": Key("int", "compare at most this many tracers (evenly spaced subset)",
+                          default=200, lo=1),
+        "plot": Key("bool", "write comparison.png (error against period)", default=True),
+    },
+}
+
+#: The outputs a scene can ask for.
+OUTPUT_KINDS = tuple(k.split(".", 1)[1] for k in SCHEMA if k.startswith("outputs."))
+_TABLES = tuple(k for k in SCHEMA if k and not k.startswith("outputs.")) + ("outputs",)
+_FORMATS = ("png", "pdf", "svg")
+
+
+def _label(table: str) -> str:
+    return f"[{table}] " if table else ""
+
+
+def _suggest(name: str, known: Iterable[str]) -> str:
+    """`"; did you mean 'x'?"` for a close match (ignoring case), else the list."""
+    known = list(known)
+    low = {k.lower(): k for k in known}
+    m = difflib.get_close_matches(str(name).lower(), list(low), n=1, cutoff=0.6)
+    return f"; did you mean {low[m[0]]!r}?" if m else f"; expected one of {sorted(known)}"
+
+
+def _check_value(v, key: Key, where: str):  # noqa: C901
+    """Validate one value against its `Key`; return the normalised value."""
+
+    def bad(msg):
+        raise SceneError(f"{where}: {msg}")
+
+    t = key.type
+    if t == "bool":
+        if not isinstance(v, bool):
+            bad(f"expected true or false, got {v!r}")
+        return v
+    if t in ("str", "choice"):
+        if not isinstance(v, str):
+            bad(f"expected a string, got {v!r}")
+        if t == "choice" and v not in key.choices:
+            m = difflib.get_close_matches(v, list(key.choices), n=1, cutoff=0.6)
+            hint = f"; did you mean {m[0]!r}?" if m else ""
+            bad(f"expected one of {list(key.choices)}, got {v!r}{hint}")
+        return v
+    if t == "formats":
+        vals = [v] if isinstance(v, str) else v
+        if not isinstance(vals, list) or not vals or not all(isinstance(f, str) for f in vals):
+            bad(f"expected a format or a list of formats from {list(_FORMATS)}, got {v!r}")
+        for f in vals:
+            if f not in _FORMATS:
+                bad(f"unknown image format {f!r}: expected one of {list(_FORMATS)}")
+        return tuple(vals)
+    if t == "points":
+        try:
+            p = np.asarray(v, dtype=np.float64)
+        except (TypeError, ValueError):
+            bad(f"expected a list of [x, y, z] points, got {v!r}")
+        if p.ndim != 2 or p.shape[1] != 3 or len(p) == 0:
+            bad(f"expected a non-empty list of [x, y, z] points, got shape {p.shape}")
+        try:
+            model.check_points(p, name="points")
+        except ValueError as e:
+            bad(str(e))
+        return p.tolist()
+    # numbers
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        bad(f"expected {'a whole number' if t == 'int' else 'a number'}, got {v!r}")
+    if not math.isfinite(v):
+        bad(f"expected a finite number, got {v!r}")
+    if t == "int":
+        if float(v) != int(v):
+            bad(f"expected a whole number, got {v!r}")
+        v = int(v)
+    else:
+        v = float(v)
+    if key.lo is not None and (v < key.lo or (key.lo_open and v == key.lo)):
+        bad(f"must be {'>' if key.lo_open else '>='} {key.lo:g}, got {v!r}")
+    if key.hi is not None and (v > key.hi or (key.hi_open and v == key.hi)):
+        bad(f"must be {'<' if key.hi_open else '<='} {key.hi:g}, got {v!r}")
+    return v
+
+
+def _check_table(raw, table: str, source: str) -> dict:
+    """Check a table's keys (unknown keys, types, ranges); fill defaults."""
+    spec = SCHEMA[table]
+    shown = f"[{table}]" if table else "top level"
+    if not isinstance(raw, dict):
+        raise SceneError(f"{source}: {shown}: expected a table, got {raw!r}")
+    out = {}
+    for k, v in raw.items():
+        if k not in spec:
+            raise SceneError(f"{source}: {_label(table)}{k}: unknown key{_suggest(k, spec)}")
+        out[k] = _check_value(v, spec[k], f"{source}: {_label(table)}{k}")
+    for k, key in spec.items():
+        if k not in out:
+            if key.required:
+                raise SceneError(f"{source}: {_label(table)}{k}: missing (required)")
+            if key.default is not None:
+                out[k] = key.default
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# Reference of every key
+# --------------------------------------------------------------------------------------
+
+
+def schema_reference() -> str:
+    """Markdown tables of every scene key (type, default, range, meaning), from `SCHEMA`."""
+    lines = []
+    for table, keys in SCHEMA.items():
+        lines += ["", f"### {'top level' if not table else f'[{table}]'}", "",
+                  "| key | type | default | allowed | meaning |", "|---|---|---|---|---|"]
+        for k, key in keys.items():
+            if key.required:
+                default = "required"
+            elif key.default is None:
+                default = "-"
+            elif isinstance(key.default, tuple):
+                default = f"`{list(key.default)}`"
+            else:
+                default = f"`{json.dumps(key.default)}`"
+            allowed = []
+            if key.choices:
+                allowed.append(" / ".join(f"`{c}`" for c in key.choices))
+            if key.lo is not None or key.hi is not None:
+                lo = "" if key.lo is None else f"{key.lo:g} {'<' if key.lo_open else '<='} "
+                hi = "" if key.hi is None else f" {'<' if key.hi_open else '<='} {key.hi:g}"
+                allowed.append(f"{lo}value{hi}")
+            if key.type == "formats":
+                allowed.append(" / ".join(f"`{f}`" for f in _FORMATS))
+            if key.only:
+                allowed.append(f"kind = {', '.join(key.only)}")
+            lines.append(f"| `{k}` | {key.type} | {default} | {'; '.join(allowed) or '-'} | "
+                         f"{key.doc} |")
+    return "\n".join(lines[1:]) + "\n"
