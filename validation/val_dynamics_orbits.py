@@ -58,10 +58,12 @@ def _config(mode):
     if mode == "quick":
         return dict(seeds=64, betas=(1.0, 10.0), iterations=30, step=0.04,
                     rbars=np.round(np.arange(0.5, 0.951, 0.05), 3), M=5,
-                    ftle_periods=40, ftle_n=32, arclength=4.0, low=None, grid=6, worked=False)
+                    ftle_periods=40, ftle_n=32, arclength=4.0, low=None, grid=6, worked=False,
+                    sides=(1,))
     return dict(seeds=128, betas=(1.0, 10.0), iterations=30, step=0.005,
                 rbars=np.round(np.arange(0.5, 0.951, 0.025), 3), M=10,
-                ftle_periods=100, ftle_n=96, arclength=6.0, low=0.3, grid=16, worked=True)
+                ftle_periods=100, ftle_n=96, arclength=6.0, low=0.3, grid=16, worked=True,
+                sides=(1, -1))
 
 
 # --------------------------------------------------------------------------------------
@@ -220,9 +222,9 @@ def manifold_study(cfg):
     ell = [o for o in orbs if o.period == 2 and o.kind == "elliptic"]
     t0 = time.perf_counter()
     U = {s: mf.manifold(hyp.points[0], rbar, p, 1, "unstable", s, arclength=cfg["arclength"])
-         for s in (1, -1)}
+         for s in cfg["sides"]}
     S = {s: mf.manifold(hyp.points[0], rbar, p, 1, "stable", s, arclength=cfg["arclength"])
-         for s in (1, -1)}
+         for s in cfg["sides"]}
     grow = time.perf_counter() - t0
     homs = mf.homoclinic_points(U[1], S[1], max_points=3)
     return dict(eps=eps, rbar=rbar, protocol=p, fixed=hyp, elliptic=ell, U=U, S=S,
@@ -269,7 +271,8 @@ def fig_bifurcation(sw, out: Path) -> str:
         if r["fixed"]:
             for j, b in enumerate(r["fixed"]):
                 ax.plot(b.values, np.clip(b.trace, -8, 8), "--", color="tab:gray", lw=1.6,
-                        label="fixed point (period 1)" if j == 0 else None)
+                        label=f"fixed point (period 1, trace {b.trace[0]:.1f}; clipped at -8)"
+                        if j == 0 else None)
         seen = set()
         for b in (r["down"], r["up"]):
             for e in b.events:
@@ -329,7 +332,7 @@ def fig_manifolds(ms, out: Path) -> str:
     fig.colorbar(im, ax=ax, shrink=0.8, label="gray fraction after 30 periods")
     for d, c, lab in ((ms["U"], "tab:red", "unstable manifold"),
                       (ms["S"], "tab:blue", "stable manifold")):
-        for j, s in enumerate((1, -1)):
+        for j, s in enumerate(sorted(d, reverse=True)):
             D = mf._disk(d[s])
             ax.plot(D[:, 0], D[:, 1], "-", color=c, lw=1.0, label=lab if j == 0 else None)
     f = plotting.lambert_projection(ms["fixed"].points, rbar)
@@ -534,8 +537,9 @@ def run(mode, out):
            "and a period-doubling (events above)."),
         "",
         f"**Manifolds** ({figures[1]}): fixed point {np.round(ms['fixed'].points[0], 5)} "
-        f"(trace {ms['fixed'].trace:.4f}); 4 branches of length {cfg['arclength']:g} grown "
-        f"in {ms['grow_s']:.1f} s, {sum(len(m.t) for m in ms['U'].values())} + "
+        f"(trace {ms['fixed'].trace:.4f}); {2 * len(ms['U'])} branches of length "
+        f"{cfg['arclength']:g} grown in {ms['grow_s']:.1f} s, "
+        f"{sum(len(m.t) for m in ms['U'].values())} + "
         f"{sum(len(m.t) for m in ms['S'].values())} points, largest spacing {spacing:.4f}.",
     ]
     if h is not None:
