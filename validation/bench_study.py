@@ -12,7 +12,10 @@ Measures, in one run:
   NumPy transcription, binning with `np.bincount`), timed on a subset of runs and periods
   and extrapolated per map (the ratio is per single-rotation map, same machine, same run);
 - a check that the NumPy loop's I(n) equals the store's over the first periods (before
-  chaos separates two correct implementations).
+  chaos separates two correct implementations);
+- a profile of one task (the exact map alone on its tracers, the one I(n) kernel: map +
+  binning + I(n), and the fit) and the study's throughput over the exact map's, measured in
+  the same run (per CPU second; target >= 0.85).
 
 The machine is shared: the 1-minute load average at start and end is recorded; under load
 the wall-clock numbers are lower bounds of what the pipeline does on an idle machine, so
@@ -103,6 +106,49 @@ def run_config(name, params, **kw):
     return r, ds
 
 
+def profile_task(params, repeats=3):
+    """Profile one study task (one `(eps, theta_z, theta_x)`, all its shells): the exact map
+    alone on the task's tracers, the one I(n) kernel (map + binning + I(n), the study's
+    `task_curves`), and the tau-bias fit; CPU seconds (best of `repeats`) and the ratio of
+    the kernel's throughput to the map's, measured in the same process one after the other."""
+    from tumbler_ode import Protocol
+    from tumbler_ode.analysis import mixing
+    from tumbler_ode.core import exact
+
+    eps, P = params.eps[0], params.periods
+    rb = params.rbar[0]
+    prot = Protocol.symmetric_deg(eps, params.theta_z_deg[0], params.theta_x_deg[0])
+    pts = np.concatenate([np.asarray(shells.seed_tracers(r, eps, params.N, params.M)[0])
+                          for r in rb])
+    maps = 2 * len(pts) * P
+    exact.period_map(pts, prot, P).block_until_ready()      # compile
+    study.task_curves(rb, prot, P, params.N, params.M)      # compile
+    best = {"map": np.inf, "kernel": np.inf, "fit": np.inf, "map_wall": np.inf}
+    for _ in range(repeats):
+        c0, t0 = time.process_time(), time.perf_counter()
+        exact.period_map(pts, prot, P).block_until_ready()
+        best["map"] = min(best["map"], time.process_time() - c0)
+        best["map_wall"] = min(best["map_wall"], time.perf_counter() - t0)
+        c0 = time.process_time()
+        I, _ = study.task_curves(rb, prot, P, params.N, params.M)
+        best["kernel"] = min(best["kernel"], time.process_time() - c0)
+        c0 = time.process_time()
+        mixing.fit_tau_bias(I)
+        best["fit"] = min(best["fit"], time.process_time() - c0)
+    out = {"tracers": len(pts), "periods": P, "maps": maps,
+           "map_cpu_s": best["map"], "kernel_cpu_s": best["kernel"], "fit_cpu_s": best["fit"],
+           "map_maps_per_cpu_s": maps / best["map"],
+           "map_maps_per_s": maps / best["map_wall"],
+           "kernel_maps_per_cpu_s": maps / best["kernel"],
+           "kernel_over_map": best["map"] / best["kernel"],
+           "binning_and_I_share": 1.0 - best["map"] / best["kernel"],
+           "fit_share_of_task": best["fit"] / (best["kernel"] + best["fit"])}
+    print(f"[profile] one task ({len(rb)} shells x {params.N**2 * params.M**2} tracers x {P} "
+          f"periods): map {best['map']:.2f} CPU-s, map+binning+I(n) {best['kernel']:.2f}, fit "
+          f"{best['fit']:.3f}; kernel/map throughput {out['kernel_over_map']:.2f}", flush=True)
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--periods", type=int, default=200)
@@ -122,6 +168,7 @@ def main(argv=None):
                      "theta_x_deg": list(params.theta_x_deg), "shells": params.shape[3],
                      "periods": params.periods, "N": params.N, "M": params.M,
                      "runs": params.n_runs, "maps": params.n_runs * params.maps_per_run}}
+    res["profile_one_task"] = profile_task(params)
     ds = None
     configs = {"a": ("2 workers x 1 thread", dict(scheduler="local", n_workers=2,
                                                    threads_per_worker=1)),
@@ -156,7 +203,7 @@ def main(argv=None):
           f"{maps_np / t_np:.3g} maps/s", flush=True)
     if ds is not None:
         k = 5
-        ref = ds["I"].sel(eps=0.15, theta_z=30.0, theta_x=55.0).values[: len(runs), : k + 1]
+        ref = ds["I"].sel(eps=0.15, theta_z_deg=30.0, theta_x_deg=55.0).values[: len(runs), : k + 1]
         diff = float(np.max(np.abs(np.stack(curves)[:, : k + 1] - ref)))
         res["numpy_vs_store_max_abs_diff_I_first_5_periods"] = diff
         print(f"[check] NumPy loop vs store, I(0..{k}): max |diff| = {diff:.3g}")
@@ -165,6 +212,21 @@ def main(argv=None):
                 res[name]["speedup_vs_numpy_loop"] = res[name]["maps_per_s"] / (maps_np / t_np)
                 res[name]["speedup_vs_numpy_loop_per_cpu_s"] = (res[name]["maps_per_cpu_s"]
                                                                 / (maps_np / c_np))
+    # the study against the exact map's own throughput, measured in the same run (per CPU
+    # second: the machine is shared; the in-process config has no cluster overhead)
+    # the whole job's CPU time includes compilation and cluster start-up, which a reduced
+    # sweep of 80 runs does not amortise; the compute phase (first task to last persisted,
+    # wall) is what scales to the 4,500-run study
+    mp = res["profile_one_task"]["map_maps_per_cpu_s"]
+    mw = res["profile_one_task"]["map_maps_per_s"]
+    for name in [c[0] for c in configs.values()]:
+        if name in res:
+            r = res[name]
+            r["study_over_exact_map_per_cpu_s"] = r["maps_per_cpu_s"] / mp
+            r["study_compute_over_exact_map_wall"] = r["maps"] / r["compute_s"] / mw
+            print(f"[ratio] {name}: study / exact map = {r['study_over_exact_map_per_cpu_s']:.2f}"
+                  f" per CPU-s (whole job), {r['study_compute_over_exact_map_wall']:.2f} in the "
+                  "compute phase (wall); target 0.85")
     res["loadavg_end"] = os.getloadavg()[0]
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(res, indent=2) + "\n")

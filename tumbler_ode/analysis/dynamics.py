@@ -299,9 +299,7 @@ class Lyapunov(NamedTuple):
 
 
 def _check_periods(periods, name="periods", lo=1):
-    if isinstance(periods, bool) or int(periods) != periods or periods < lo:
-        raise ValueError(f"{name} must be a whole number >= {lo}, got {periods!r}")
-    return int(periods)
+    return model.check_int(periods, name, lo)
 
 
 def _check_sym(points, protocol):

@@ -85,8 +85,7 @@ def radial_edges(eps_s, K: int):
 
 def _check_counts(**kw):
     for name, v in kw.items():
-        if isinstance(v, bool) or int(v) != v or v < 1:
-            raise ValueError(f"{name} must be a whole number >= 1, got {v!r}")
+        model.check_int(v, name, 1)
 
 
 def seed_volume_tracers(eps_z, eps_x, K: int = 6, N: int = 14, M: int = 3, Mr: int = 3):
@@ -147,12 +146,8 @@ def _counts(x, y, z, gray, edges, eps_s, N, nb):
     return n, ng
 
 
-def _intensity(n, g):
-    occ = n > 0
-    c = jnp.where(occ, g / jnp.where(occ, n, 1.0), 0.0)
-    nb = jnp.sum(occ)
-    cm = jnp.sum(c) / nb
-    return jnp.sum(jnp.where(occ, (c - cm) ** 2, 0.0)) / nb / (cm * (1.0 - cm))
+#: The intensity of segregation from bin counts: the one formula (`mixing`), on volume bins.
+_intensity = mixing._intensity_from_counts
 
 
 def _stats(x, y, z, gray, edges, eps_s, N, nb):

@@ -145,7 +145,7 @@ class StudyParams:
 def _positive_int(v, name, lo=1):
     from tumbler_ode.core import model
 
-    return model.check_int(v, name, lo)
+    return model.check_int(v, name, lo)  # the one integer validator
 
 
 def study_params(eps: Sequence[float] = PAPER_EPS,  # noqa: C901
