@@ -112,6 +112,31 @@ def test_reversing_symmetry_and_inverse(p, tz, tx, eps, order):
     assert np.allclose(po.inverse_period_map(q, prot, 3), p, atol=1e-9)
 
 
+@settings(max_examples=10, deadline=None)
+@given(st.one_of(_hard, _rand), st.floats(0.0, 6.0), st.sampled_from([0.05, 0.15]),
+       st.sampled_from(["zx", "xz"]))
+def test_reflection_reversor_for_equal_angles(p, th, eps, order):
+    prot = Protocol.symmetric(eps, th, th, order)
+    G = po.reflection_reversor
+    assert np.allclose(G(G(p)), p, atol=0)
+    lhs = G(np.asarray(exact.period_map(G(p), prot, 1)))
+    assert np.allclose(lhs, po.inverse_period_map(p, prot, 1), atol=1e-10)
+
+
+def test_symmetry_line_orbits_are_among_the_targeted_ones(orbits):
+    sym = po.symmetry_line_orbits(RBAR, P90, 2)
+    assert sym
+    for s in sym:
+        assert s.residual <= 1e-12
+        # an orbit point on the line x = -z (the fixed set of the reflection)
+        assert np.min(np.abs(s.points[:, 0] + s.points[:, 2])) < 1e-9
+        assert any(o.period == s.period and np.min(np.linalg.norm(o.points - s.points[0],
+                                                                   axis=1)) < 1e-7
+                   for o in orbits)
+    with pytest.raises(ValueError, match="theta_z == theta_x"):
+        po.symmetry_line_orbits(RBAR, Protocol.symmetric_deg(EPS, 90.0, 80.0), 2)
+
+
 def test_shell_newton_at_the_bottom_pole_is_finite_or_nan():
     q, r = po.shell_newton(np.array([0.0, -RBAR, 0.0]), RBAR, P90, 1)
     assert q.shape == (3,) and (np.isnan(r) or np.isfinite(q).all())

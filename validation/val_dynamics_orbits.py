@@ -107,10 +107,16 @@ def orbit_search(cfg):
         ref = [o for k in (1, 2) for o in _grid_newton(rbar, p, k, cfg["grid"])]
         missed = sum(not any(o.period == r.period and np.min(np.linalg.norm(
             o.points - r.points[0], axis=1)) < 1e-7 for o in orbs) for r in ref)
+        sym, sym_missed = [], 0
+        if tz == tx:  # the reflection reversor exists: symmetry-line search as a second method
+            sym = po.symmetry_line_orbits(rbar, p, 6)
+            sym_missed = sum(not any(o.period == s.period and np.min(np.linalg.norm(
+                o.points - s.points[0], axis=1)) < 1e-7 for o in orbs) for s in sym)
         per = {k: sum(o.period == k for o in orbs) for k in range(1, 7)}
         cases[name] = dict(theta_z_deg=tz, theta_x_deg=tx, rbar=rbar, eps=eps,
                            n_orbits=len(orbs), per_period=per, grid_newton=len(ref),
-                           missed=missed, wall_s=wall,
+                           missed=missed, wall_s=wall, symmetric=len(sym),
+                           symmetric_missed=sym_missed,
                            max_residual=max((o.residual for o in orbs), default=np.nan),
                            max_det_error=max((abs(o.det - 1) for o in orbs), default=np.nan),
                            orbits=[dict(period=o.period, kind=o.kind, trace=o.trace,
@@ -299,7 +305,7 @@ def fig_bifurcation(sw, out: Path) -> str:
         ax2.set_ylabel("bias, island area / bulk-zone area")
         h1, l1 = ax.get_legend_handles_labels()
         h2, l2 = ax2.get_legend_handles_labels()
-        ax.legend(h1 + h2, l1 + l2, loc="lower left", framealpha=0.9)
+        ax.legend(h1 + h2, l1 + l2, loc="upper center", ncol=2, fontsize=10, framealpha=0.9)
         ax.set_title(_title(None, eps, "Continuation in Rbar: "))
     name = "orbits_bifurcation"
     plotting.save_figure(fig, out / f"{name}.png")
@@ -350,7 +356,8 @@ def fig_manifolds(ms, out: Path) -> str:
     ax.set_aspect("equal")
     ax.set_xlim(-rim * 1.03, rim * 1.03)
     ax.set_ylim(-rim * 1.03, rim * 1.03)
-    ax.set_xlabel("Lambert X (bottom pole at the centre)")
+    ax.set_xlabel("Lambert X (bottom pole at the centre; manifold parts in the layer cap "
+                  "not drawn)", fontsize=11)
     ax.set_ylabel("Lambert Z")
     ax.legend(loc="upper left", fontsize=10, framealpha=0.9)
     ax.set_title(_title(rbar, eps, "Manifolds of the fixed point over the pattern:\n"),
@@ -426,6 +433,12 @@ def run(mode, out):
         reg[f"{name}|n_orbits_period_le2"] = V.regression(
             c["per_period"][1] + c["per_period"][2], "equal")
         reg[f"{name}|max_residual"] = V.regression(c["max_residual"], "upper", 100.0, 1e-13)
+    for name, c in cases.items():
+        if c["symmetric"]:
+            checks.append(V.check(
+                f"{name}: symmetric orbits on the symmetry line x = -z ({c['symmetric']}) all "
+                "found by the targeted search", c["symmetric_missed"] == 0,
+                c["symmetric_missed"], "0 missed"))
     dets = max(c["max_det_error"] for c in cases.values())
     checks.append(V.check("det of the tangent Jacobian at every periodic orbit", dets < 1e-8,
                           dets, "|det - 1| < 1e-8 (area preservation)"))
@@ -495,9 +508,12 @@ def run(mode, out):
         f"Machine load at the start {load[0]:.2f}; wall time {wall:.1f} s ("
         + ", ".join(f"{k} {v:.1f} s" for k, v in tm.items()) + ").",
         "",
-        "Reversing symmetry: the map is reversed by the involution R = Z_{tz/2}^-1 C2 "
-        "Z_{tz/2} (C2 the half turn about y); it preserves the shell's orientation, so its "
-        "fixed set is two points and gives no symmetry lines (the search is SD instead).",
+        "Reversing symmetries: the map is always reversed by the involution R = "
+        "Z_{tz/2}^-1 C2 Z_{tz/2} (C2 the half turn about y); it preserves the shell's "
+        "orientation, so its fixed set is two points and gives no symmetry lines (hence "
+        "the SD search). When theta_z = theta_x the reflection G: (x, y, z) -> (-z, y, -x) "
+        "also reverses it (G Z G = X^-1); its symmetry line x = -z carries the symmetric "
+        "orbits of even period, found by a 1-D root search and checked against SD.",
         "",
         "**Periodic orbits** (each orbit once, its point of smallest longitude):",
         "",

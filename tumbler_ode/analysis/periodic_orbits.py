@@ -72,6 +72,8 @@ __all__ = [
     "ShellFTLE",
     "shell_ftle",
     "island_area",
+    "reflection_reversor",
+    "symmetry_line_orbits",
 ]
 
 #: The eight 2x2 orthogonal matrices with entries 0 and +-1 (Schmelcher-Diakonos).
@@ -181,7 +183,7 @@ def _inverse_unchecked(q, protocol: Protocol, k):
     return jnp.stack((x, y, z), axis=-1)
 
 
-_inverse_jit = jax.jit(_inverse_unchecked, static_argnums=2)
+_inverse_jit = jax.jit(_inverse_unchecked)
 
 
 def inverse_period_map(points, protocol: Protocol, periods: int = 1) -> np.ndarray:
@@ -212,6 +214,9 @@ def _reversor_unchecked(q, protocol: Protocol):
     return exact.rotate_unchecked(_c2(p), first, e, -h)
 
 
+_reversor_jit = jax.jit(_reversor_unchecked)
+
+
 def reversor(points, protocol: Protocol) -> np.ndarray:
     """The reversing involution `R = Z_{tz/2}^(-1) C2 Z_{tz/2}` of the period map
     (`C2`: the half turn `(x, y, z) -> (-x, y, -z)`; for `order="xz"` the same with the
@@ -220,8 +225,8 @@ def reversor(points, protocol: Protocol) -> np.ndarray:
     **Returns:** NumPy array of the shape of `points`.
     """
     exact.check_protocol(points, protocol)
-    return np.asarray(jax.jit(_reversor_unchecked)(jnp.asarray(points, jnp.float64),
-                                                    exact._f64_protocol(protocol)))
+    return np.asarray(_reversor_jit(jnp.asarray(points, jnp.float64),
+                                    exact._f64_protocol(protocol)))
 
 
 # --------------------------------------------------------------------------------------
@@ -694,3 +699,97 @@ def island_area(field: ShellFTLE, orbit: PeriodicOrbit, threshold: float | None 
         if lab[i, j]:
             mask |= lab == lab[i, j]
     return float(mask.sum() * field.cell_area), mask
+
+
+# --------------------------------------------------------------------------------------
+# Symmetry lines (equal angles: the reflection reversor G)
+# --------------------------------------------------------------------------------------
+
+
+def reflection_reversor(points) -> np.ndarray:
+    """The reflection `G: (x, y, z) -> (-z, y, -x)`. When `theta_z == theta_x` (and
+    `eps_z == eps_x`) it reverses the period map, `G P G = P^(-1)` (it swaps the two
+    rotations, `G Z G = X^(-1)`, `G X G = Z^(-1)`); it reverses the shell's orientation,
+    so its fixed set on a shell is a curve, the symmetry line `x = -z`.
+
+    **Returns:** NumPy array of the shape of `points`.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if p.shape[-1:] != (3,):
+        raise ValueError(f"points must have shape (..., 3), got {p.shape}")
+    return np.stack((-p[..., 2], p[..., 1], -p[..., 0]), axis=-1)
+
+
+def _line_points(alpha, rbar):
+    """Points of the bulk-zone part of the symmetry line `x = -z` (a great-circle arc
+    through the bottom pole), at the angle `alpha` from the pole."""
+    s = rbar * jnp.sin(alpha) / jnp.sqrt(2.0)
+    return jnp.stack((s, -rbar * jnp.cos(alpha), -s), axis=-1)
+
+
+@jax.jit
+def _line_g(alpha, rbar, protocol, j):
+    q = _line_points(alpha, rbar)
+    w = exact.period_map_unchecked(q, protocol, j)
+    return w[..., 0] + w[..., 2]
+
+
+def symmetry_line_orbits(rbar, protocol: Protocol, max_period: int = 6, *, n: int = 4000,
+                         tol: float = 1e-12) -> list[PeriodicOrbit]:
+    """Symmetric periodic orbits of even period found on the symmetry line of the
+    reflection reversor (`reflection_reversor`; needs `theta_z == theta_x`).
+
+    For `q` on the line `Fix(G)` (its bulk-zone arc, through the bottom pole), `G P^j G =
+    P^(-j)` gives: `P^j(q)` lies on `Fix(G)` if and only if `P^(2j)(q) = q`. So the
+    period-`2j` symmetric orbits through the arc are the zeros of the scalar
+    `g_j(alpha) = x + z` of `P^j(q(alpha))`, bracketed on `n` points of the arc and
+    refined by bisection, then polished by `shell_newton`; the minimal period is reported
+    (a fixed point on the line appears for every `j`). Deduplicated like
+    `periodic_orbits`. Odd-period symmetric orbits meet the line `Fix(P G)`, not searched
+    here.
+
+    **Returns:** list of `PeriodicOrbit` (periods dividing `2, 4, ..., <= max_period`).
+    """
+    eps = _check_symmetric(rbar, protocol)
+    if not np.isclose(float(protocol.theta_z), float(protocol.theta_x), rtol=0, atol=1e-15):
+        raise ValueError("symmetry lines need theta_z == theta_x (the reflection reversor "
+                         f"exists only then), got theta_z_deg={float(protocol.theta_z_deg)!r}, "
+                         f"theta_x_deg={float(protocol.theta_x_deg)!r}")
+    K = _check_int(max_period, "max_period")
+    n = _check_int(n, "n", 8)
+    p = exact._f64_protocol(protocol)
+    yc = float(shells.y_c(rbar, eps))
+    amax = float(np.arccos(-yc / rbar))
+    a = np.linspace(-amax, amax, n)
+    rb = jnp.float64(rbar)
+    found: list[PeriodicOrbit] = []
+    for j in range(1, K // 2 + 1):
+        g = np.asarray(_line_g(jnp.asarray(a), rb, p, j))
+        idx = np.nonzero(np.sign(g[:-1]) * np.sign(g[1:]) < 0)[0]
+        if not len(idx):
+            continue
+        lo, hi, glo = a[idx].copy(), a[idx + 1].copy(), g[idx].copy()
+        for _ in range(60):  # bisection, vectorised over the brackets
+            mid = 0.5 * (lo + hi)
+            gm = np.asarray(_line_g(jnp.asarray(mid), rb, p, j))
+            left = np.sign(gm) == np.sign(glo)
+            lo, glo = np.where(left, mid, lo), np.where(left, gm, glo)
+            hi = np.where(left, hi, mid)
+        q = np.asarray(_line_points(jnp.asarray(0.5 * (lo + hi)), rb))
+        res0 = _residual(q, p, 2 * j)
+        q = q[np.isfinite(res0) & (res0 < 1e-6)]  # a jump of g (region boundary) is no root
+        if not len(q):
+            continue
+        q, _ = _newton_batch(q, rb, p, 2 * j)
+        res = _residual(q, p, 2 * j)
+        for qi in q[np.isfinite(res) & (res <= tol)]:
+            if any(np.min(np.linalg.norm(o.points - qi, axis=1)) <= 1e-7 for o in found):
+                continue
+            o = orbit_report(qi, float(rbar), protocol, 2 * j)
+            if o.residual > tol or o.margin < 1e-9:
+                continue
+            k0 = _orbit_key(o.points)
+            found.append(o._replace(points=np.roll(o.points, -k0, axis=0),
+                                    in_layer=np.roll(o.in_layer, -k0)) if k0 else o)
+    found.sort(key=lambda o: (o.period, float(np.arctan2(o.points[0, 0], o.points[0, 2]))))
+    return found
