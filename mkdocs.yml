@@ -66,6 +66,8 @@ nav:
       - Shells and mixing: api/mixing.md
       - The study: api/study.md
       - Dynamics and volume: api/dynamics.md
+      - Orbits, continuation, manifolds: api/orbits.md
+      - Effects (diffusion) and the zero-thickness limit: api/effects.md
       - Scenes and validation: api/scenes.md
   - Contributing: CONTRIBUTING.md
   - Changelog: CHANGELOG.md

@@ -20,6 +20,11 @@ MODULES = [
     "tumbler_ode.integrators.diffrax_ivp",
     "tumbler_ode.integrators.scipy_ivp",
     "tumbler_ode.integrators.rigid",
+    "tumbler_ode.integrators.pwi",
+    "tumbler_ode.analysis.continuation",
+    "tumbler_ode.analysis.periodic_orbits",
+    "tumbler_ode.analysis.manifolds",
+    "tumbler_ode.effects.diffusion",
     "tumbler_ode.integrators.compare",
     "tumbler_ode.analysis.mixing",
     "tumbler_ode.analysis.dynamics",
@@ -27,7 +32,6 @@ MODULES = [
     "tumbler_ode.plotting",
     "tumbler_ode.study.run",
 ]
-SUBJECTS = ("points", "rbar", "q", "x")
 #: Parameter names of the old positional protocol (a swap of two of them failed silently):
 #: no public function takes a rotation angle of the protocol as a loose number. (Layer
 #: depths alone may be: they fix the geometry of the volume bins; angle grids in degrees
@@ -56,7 +60,9 @@ def test_subject_then_protocol_then_periods(name, f):
         return
     i = params.index("protocol")
     assert i <= 3, f"{name}: protocol is argument {i}"
-    assert all(p in SUBJECTS or p in ("y", "z", "rbar") for p in params[:i]), \
+    # before the protocol only the subject (points, a chart point q, an orbit, the shell
+    # rbar, tracer colours): nothing that belongs to the protocol or the period count
+    assert not ({"eps", "theta", "periods", "period", "method"} & set(params[:i])), \
         f"{name}: {params[:i]} before protocol"
     assert not (OLD & set(params)), f"{name} still takes {sorted(OLD & set(params))}"
     for k in ("periods", "period"):
@@ -106,7 +112,7 @@ def test_xz_order_is_the_conjugated_zx_map():
 
 
 def test_registry_builds_every_method_and_refuses_unknown_names():
-    assert set(methods.METHODS) == {"exact", "diffrax", "scipy", "rigid"}
+    assert set(methods.METHODS) == {"exact", "diffrax", "scipy", "rigid", "pwi"}
     for name, cls in methods.METHODS.items():
         m = methods.method_from_name(name)
         assert isinstance(m, cls) and m.to_dict()["name"] == name

@@ -15,6 +15,7 @@ both checked, NumPy out, failed points NaN and flagged (never silently wrong). T
 | `"scipy"` | `Scipy(method="DOP853", rtol,
                      atol)` | scipy `solve_ivp` with terminal events (`scipy_ivp`) |
 | `"rigid"` | `Rigid(backend="exact")` | solid-body rotation, no flowing layer (`rigid`) |
+| `"pwi"` | `PWI()` | the zero-thickness limit: cutting and shuffling on the shell (`pwi`) |
 
 `METHODS` maps the names used in scene files and on the command line to the classes;
 `method_from_name(name, **options)` builds one, with a one-line error for an unknown name
@@ -39,7 +40,7 @@ from tumbler_ode.core import model
 from tumbler_ode.core.protocol import Protocol
 from tumbler_ode.integrators.result import IntegrationResult, empty_result
 
-__all__ = ["Method", "Exact", "Diffrax", "Scipy", "Rigid", "METHODS", "method_from_name",
+__all__ = ["Method", "Exact", "Diffrax", "Scipy", "Rigid", "PWI", "METHODS", "method_from_name",
            "method_options", "method_from_table", "integrator_for_solver", "as_method"]
 
 
@@ -237,8 +238,34 @@ class Rigid(Method):
         return self.backend != "exact"
 
 
+class PWI(Method):
+    """The zero-thickness-layer limit: the cut-and-shuffle piecewise isometry of the
+    hemispherical shell (`tumbler_ode.integrators.pwi`), the `eps -> 0` limit of the exact
+    map. The protocol's layer depths are not used."""
+
+    name: ClassVar[str] = "pwi"
+
+    @property
+    def integrated(self) -> bool:
+        return False
+
+    def rotate(self, points, axis, eps, theta):
+        from tumbler_ode.integrators import pwi
+
+        t0 = time.perf_counter()
+        p = pwi.rotate(points, axis, theta)
+        return empty_result(p)._replace(wall_time=time.perf_counter() - t0)
+
+    def period_map(self, points, protocol, periods=1):
+        from tumbler_ode.integrators import pwi
+
+        t0 = time.perf_counter()
+        p = pwi.period_map(points, protocol, periods)
+        return empty_result(p)._replace(wall_time=time.perf_counter() - t0)
+
+
 #: The registry: names used in scene files and on the command line.
-METHODS: dict[str, type[Method]] = {c.name: c for c in (Exact, Diffrax, Scipy, Rigid)}
+METHODS: dict[str, type[Method]] = {c.name: c for c in (Exact, Diffrax, Scipy, Rigid, PWI)}
 
 
 def method_from_name(name: str, **options) -> Method:
