@@ -19,6 +19,7 @@ from typing import Any
 
 import equinox as eqx
 import numpy as np
+from jaxtyping import ArrayLike, Float
 
 from tumbler_ode.core import model
 
@@ -56,10 +57,10 @@ class Protocol(eqx.Module):
     ```
     """
 
-    eps_z: Any
-    eps_x: Any
-    theta_z: Any
-    theta_x: Any
+    eps_z: Float[ArrayLike, "*batch"]
+    eps_x: Float[ArrayLike, "*batch"]
+    theta_z: Float[ArrayLike, "*batch"]
+    theta_x: Float[ArrayLike, "*batch"]
     order: str = eqx.field(static=True, default="zx")
 
     def __check_init__(self):
@@ -139,7 +140,8 @@ class Protocol(eqx.Module):
 
     def to_dict(self) -> dict:
         """Plain floats (radians and degrees) and the order, for JSON, TOML and stores."""
-        out = {k: float(getattr(self, k)) for k in ("eps_z", "eps_x", "theta_z", "theta_x")}
+        out: dict[str, float | str] = {
+            k: float(getattr(self, k)) for k in ("eps_z", "eps_x", "theta_z", "theta_x")}
         out["theta_z_deg"] = float(self.theta_z_deg)
         out["theta_x_deg"] = float(self.theta_x_deg)
         out["order"] = self.order
@@ -148,8 +150,8 @@ class Protocol(eqx.Module):
     def __str__(self) -> str:
         if _concrete_scalar(self.eps_z) and _concrete_scalar(self.theta_z) \
                 and _concrete_scalar(self.eps_x) and _concrete_scalar(self.theta_x):
-            eps = (f"eps={float(self.eps_z):g}" if self.is_symmetric
-                   else f"eps_z={float(self.eps_z):g}, eps_x={float(self.eps_x):g}")
+            ez, ex = (float(np.asarray(v, np.float64)) for v in (self.eps_z, self.eps_x))
+            eps = (f"eps={ez:g}" if self.is_symmetric else f"eps_z={ez:g}, eps_x={ex:g}")
             return (f"Protocol({eps}, theta_z={float(self.theta_z_deg):g} deg, "
                     f"theta_x={float(self.theta_x_deg):g} deg, order={self.order!r})")
         return repr(self)

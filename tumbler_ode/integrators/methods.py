@@ -34,11 +34,17 @@ from typing import ClassVar
 
 import equinox as eqx
 import numpy as np
+from jaxtyping import ArrayLike, Float
 
 from tumbler_ode.core import exact as _exact
 from tumbler_ode.core import model
 from tumbler_ode.core.protocol import Protocol
 from tumbler_ode.integrators.result import IntegrationResult, empty_result
+
+#: Points of the tumbler: any leading batch shape, then (x, y, z).
+Points = Float[ArrayLike, "*batch 3"]
+#: A real scalar (a Python float, a NumPy or JAX 0-d array).
+Scalar = Float[ArrayLike, ""]
 
 __all__ = ["Method", "Exact", "Diffrax", "Scipy", "Rigid", "PWI", "METHODS", "method_from_name",
            "method_options", "method_from_table", "integrator_for_solver", "as_method"]
@@ -52,12 +58,14 @@ class Method(eqx.Module):
     flowing_layer: ClassVar[bool] = True
 
     @abc.abstractmethod
-    def rotate(self, points, axis: str, eps, theta) -> IntegrationResult:
+    def rotate(self, points: Points, axis: str, eps: Scalar, theta: Scalar
+               ) -> IntegrationResult:
         """One rotation about `axis` (`"z"` or `"x"`) by `theta` radians with layer depth
         `eps`. **Returns:** an `IntegrationResult`."""
 
     @abc.abstractmethod
-    def period_map(self, points, protocol: Protocol, periods: int = 1) -> IntegrationResult:
+    def period_map(self, points: Points, protocol: Protocol, periods: int = 1
+                   ) -> IntegrationResult:
         """`periods` periods of `protocol`. **Returns:** an `IntegrationResult`."""
 
     def options(self) -> dict:
@@ -292,7 +300,7 @@ def method_options(name: str, *, solver: str | None = None, rtol=None, atol=None
     are left out. `ValueError` for an unknown name, or options given to the exact map."""
     if name not in METHODS:
         method_from_name(name)  # raises, with a suggestion
-    opts = {}
+    opts: dict[str, object] = {}
     if solver is not None:
         opts["method" if name == "scipy" else "solver"] = solver
     if rtol is not None:
