@@ -7,7 +7,7 @@ The flop count is `cost_analysis()` of the compiled `period_map_unchecked` (a tr
 count, so XLA counts the loop body, one period, once) over `2 n` maps: it counts HLO
 operations and is the same on every run of a given jaxlib. Measured with jaxlib 0.10.2 on
 CPU: 938 flops per map before the lean map (Cephes kernels, `jnp.mod`, every value
-recomputed in each fused loop that used it), 290 after (`validation/bench_exact.py`
+recomputed in each fused loop that used it), 350 after (`validation/bench_exact.py`
 prints both the count and the speed it buys).
 """
 
@@ -27,10 +27,10 @@ from hypothesis import strategies as st
 from tumbler_ode.core import exact, fastmath, hard_places
 from tumbler_ode.core.protocol import Protocol
 
-#: Ceiling of XLA's flop count per single-rotation map on CPU (measured 290 with jaxlib
-#: 0.10.2; the ceiling leaves 3% for op-count changes between XLA versions, far below the
+#: Ceiling of XLA's flop count per single-rotation map on CPU (measured 350 with jaxlib
+#: 0.10.2; the ceiling leaves 4% for op-count changes between XLA versions, far below the
 #: 938 of the map before).
-FLOPS_PER_MAP_CEILING = 300.0
+FLOPS_PER_MAP_CEILING = 365.0
 
 _N = 4096
 
@@ -167,6 +167,21 @@ def test_coefficients_are_reproducible_from_their_fit():
         np.testing.assert_allclose(fit[key], committed, rtol=4e-16, atol=0)
     # the fits' own errors are far below a float64 ulp of the results they feed
     assert max(fit["error"].values()) < 1e-16
+
+
+def test_half_length_squared_is_rounded_once():
+    """`L^2 = 1 - w^2` within 0.75 ulp of the exact value (mean about 0.27 ulp), also at
+    the poles, whatever fusion it lands in (`exact._one_minus_sq`)."""
+    rng = np.random.default_rng(6)
+    w = np.concatenate([rng.uniform(-1, 1, 400), 1 - 10 ** rng.uniform(-16, -1, 200),
+                        -(1 - 10 ** rng.uniform(-16, -1, 200)), [0.0, 1.0, -1.0, 0.5]])
+    got = np.asarray(jax.jit(exact._one_minus_sq)(w))
+    with mp.workdps(50):
+        ref = [1 - mp.mpf(float(x)) ** 2 for x in w]
+    refd = np.array([float(r) for r in ref])
+    err = np.array([abs(mp.mpf(float(g)) - r) for g, r in zip(got, ref, strict=True)], float)
+    ulp = np.spacing(np.maximum(refd, np.finfo(float).tiny))
+    assert np.all(err <= 0.75 * ulp) and np.all(got >= 0)
 
 
 # --------------------------------------------------------------------------------------

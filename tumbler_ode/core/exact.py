@@ -17,8 +17,11 @@ Numerics (all checked against an adaptive integrator with event location and aga
   reduction), five square roots and two more divisions per map (the phase wrap, the layer
   depth): both regions share the same calls, selected by `jnp.where`, so the map
   vectorises without branches; on XLA:CPU the values that several fused loops read are
-  computed once and stored (`_stored`): 290 XLA flops per map, against 938 before
+  computed once and stored (`_stored`): 350 XLA flops per map, against 938 before
   (`tests/test_exact_cost.py` holds a ceiling, `validation/bench_exact.py` the speed);
+- `L^2 = 1 - w^2` is rounded once (`_one_minus_sq`, Dekker's exact product), not left to
+  whether XLA contracts it into an FMA: near the poles and the wall the map is sensitive
+  to the last bit of `L^2`;
 - square roots go through `model.safe_sqrt`, so the map is finite and differentiable
   (`jax.jvp`, `jax.jacfwd`) everywhere except on the measure-zero places where the
   derivative really is singular (poles, orbit centre, region boundary).
@@ -39,7 +42,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from tumbler_ode.core import fastmath, model
-from tumbler_ode.core.model import check_axis, from_plane, half_length_sq, safe_sqrt, to_plane
+from tumbler_ode.core.model import check_axis, from_plane, safe_sqrt, to_plane
 from tumbler_ode.core.protocol import Protocol
 
 __all__ = [
@@ -151,6 +154,21 @@ def _stored(one, *arrays):
     return tuple(a / one for a in arrays)
 
 
+def _one_minus_sq(w):
+    """`max(1 - w^2, 0)` correctly rounded (to within an ulp of the result) for `|w| <= 1`,
+    whether or not XLA contracts `1 - w*w` into an FMA in a given fused loop (without one
+    it loses 8 digits at `1 - |w| = 1e-8`, the poles, and an ulp of `L^2` near the wall,
+    where the map is square-root conditioned): `w^2 = p + e` exactly (Dekker's product
+    with Veltkamp's split; its products of 26-bit halves are exact, FMA or not), then
+    `(1 - p) - e`, where `1 - p` is exact for `p >= 1/2` (Sterbenz)."""
+    c = 134217729.0 * w  # 2^27 + 1
+    hi = c - (c - w)
+    lo = w - hi
+    p = w * w
+    e = ((hi * hi - p) + 2.0 * hi * lo) + lo * lo
+    return jnp.maximum((1.0 - p) - e, 0.0)
+
+
 def _one(eps):
     return lax.stop_gradient(eps / eps)
 
@@ -189,7 +207,7 @@ def orbit_plane(u, y, w, eps, math=None) -> Orbit:
     roots; `rho` and `L` cost nothing where only `rotate_plane` uses the orbit (XLA drops
     them)."""
     math = default_math() if math is None else math
-    L2 = half_length_sq(w)
+    L2 = _one_minus_sq(w)  # as model.half_length_sq, rounded once whatever XLA fuses
     e2 = eps * eps
     # Divisions by the (scalar) layer parameters become multiplications by reciprocals
     # computed once: an elementwise division costs several multiplications on CPU.
