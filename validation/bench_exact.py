@@ -139,21 +139,31 @@ def _percentiles(err) -> dict:
 
 
 def accuracy(n_per_cell: int = 300, pm_random: int = 2000, pm_hard: int = 100,
-             pm_periods: int = 3, seed: int = 10) -> dict:
+             pm_periods: int = 3, seed: int = 10, points_file: str | None = None) -> dict:
     """Error of the float64 map against `mpref` (50 digits): the largest coordinate error
     of each point after `exact.rotate` by `theta in ACC_THETAS` for every hard-place
     category (`n_per_cell` points each) and layer depth and axis, and after `pm_periods`
     periods of `exact.period_map` (eps 0.15, (45, 65) deg) on random points and every
-    category. **Returns:** percentiles overall, per category, for the well-posed
-    categories and for the period map."""
-    errs, cats = [], []
+    category. `points_file` (`.npz`): read the points and their 50-digit images from it if
+    it exists, else write them there, so that two versions of the map are compared on the
+    same points (some samplers place points with the map itself). **Returns:**
+    percentiles overall, per category, for the well-posed categories and for the period
+    map."""
+    saved = dict(np.load(points_file)) if points_file and Path(points_file).exists() else None
+    errs, cats, store = [], [], {}
     for eps in ACC_EPS:
         for axis in ACC_AXES:
             for k, theta in enumerate(ACC_THETAS):
                 for c in hard_places.CATEGORIES:
-                    p = hard_places.sample(c, n_per_cell, eps, axis, seed=seed + k)
+                    key = f"{eps}|{axis}|{theta}|{c}"
+                    if saved is not None:
+                        p, ref = saved["p:" + key], saved["r:" + key]
+                    else:
+                        p = hard_places.sample(c, n_per_cell, eps, axis, seed=seed + k)
+                        ref = mpref.rotate(p, axis, eps, theta)
+                    store["p:" + key], store["r:" + key] = p, ref
                     q = np.asarray(exact.rotate(p, axis, eps, theta))
-                    errs.append(np.abs(q - mpref.rotate(p, axis, eps, theta)).max(-1))
+                    errs.append(np.abs(q - ref).max(-1))
                     cats += [c] * len(p)
     err, cats = np.concatenate(errs), np.array(cats)
     out = {"rotate_all": _percentiles(err),
@@ -162,10 +172,15 @@ def accuracy(n_per_cell: int = 300, pm_random: int = 2000, pm_hard: int = 100,
            "rotate_by_category": {c: _percentiles(err[cats == c])
                                   for c in hard_places.CATEGORIES}}
     prot = Protocol(EPS, EPS, THETA_Z, THETA_X)
-    pts = np.concatenate([random_points(pm_random, seed)] + [
-        hard_places.sample(c, pm_hard, EPS, "z", seed=seed) for c in hard_places.CATEGORIES])
+    if saved is not None:
+        pts, ref = saved["pm_points"], saved["pm_ref"]
+    else:
+        pts = np.concatenate([random_points(pm_random, seed)] + [
+            hard_places.sample(c, pm_hard, EPS, "z", seed=seed) for c in hard_places.CATEGORIES])
+        ref = mpref.period_map(pts, EPS, EPS, THETA_Z, THETA_X, pm_periods)
     q = np.asarray(exact.period_map(pts, prot, pm_periods))
-    ref = mpref.period_map(pts, EPS, EPS, THETA_Z, THETA_X, pm_periods)
+    if points_file and saved is None:
+        np.savez_compressed(points_file, pm_points=pts, pm_ref=ref, **store)
     out["period_map"] = _percentiles(np.abs(q - ref).max(-1))
     out["period_map"]["periods"] = pm_periods
     out["config"] = dict(n_per_cell=n_per_cell, eps=list(ACC_EPS), axes=list(ACC_AXES),
@@ -243,6 +258,9 @@ def main(argv=None):  # noqa: PLR0915
                     help="other batch sizes (points) for period_map_components")
     ap.add_argument("--acc-points", type=int, default=300,
                     help="points per accuracy cell (category x eps x axis x theta)")
+    ap.add_argument("--acc-points-file", default=None,
+                    help="npz of the accuracy points and their mpref images: read if it "
+                         "exists, else written (to compare two versions on the same points)")
     ap.add_argument("--quick", action="store_true", help="small smoke-test sizes")
     ap.add_argument("--json", default=str(Path(__file__).parent / "results" / "bench_exact.json"))
     args = ap.parse_args(argv)
@@ -325,7 +343,8 @@ def main(argv=None):  # noqa: PLR0915
     res["fraction_of_arithmetic_limit"] = best / res["arithmetic_limit_maps_per_s"]
 
     # accuracy against the 50-digit reference
-    res["accuracy_vs_mpref"] = accuracy(args.acc_points)
+    res["accuracy_vs_mpref"] = accuracy(args.acc_points, points_file=args.acc_points_file)
+    res["accuracy_vs_mpref"]["points_file"] = args.acc_points_file
 
     res["load_avg_before"] = list(load_before)
     res["load_avg_after"] = list(os.getloadavg())
