@@ -466,6 +466,8 @@ def run(mode, out):
         summ[eps]["bias_peak"] = float(rbs[np.argmax(bias)])
         summ[eps]["island_peak"] = float(rbs[np.argmax(isl)])
         summ[eps]["corr"] = float(np.corrcoef(bias, isl)[0, 1])
+        summ[eps]["corr_regular"] = float(np.corrcoef(
+            bias, [i["regular_fraction"] for i in r["islands"]])[0, 1])
         reg[f"eps {eps}|bias peak rbar"] = V.regression(summ[eps]["bias_peak"], "abs", 0.051)
         reg[f"eps {eps}|island peak rbar"] = V.regression(summ[eps]["island_peak"], "abs",
                                                           0.051)
@@ -531,10 +533,11 @@ def run(mode, out):
         evs = "; ".join(f"{e['kind']} at {e['value']:.4f}{'' if e['smooth'] else ' (jump)'}"
                         for e in ev) or "none"
         rows.append((eps, f"{s['trace_range'][0]:.3f} .. {s['trace_range'][1]:.3f}",
-                     s["bias_peak"], s["island_peak"], f"{s['corr']:.2f}", evs))
+                     s["bias_peak"], s["island_peak"], f"{s['corr']:.2f}",
+                     f"{s['corr_regular']:.2f}", evs))
     md += [V.md_table(["eps", "trace over Rbar 0.5-0.95", "bias peak Rbar",
-                       "island peak Rbar", "corr(bias, island)", "events on the branch"],
-                      rows), ""]
+                       "island peak Rbar", "corr(bias, island)", "corr(bias, regular)",
+                       "events on the branch"], rows), ""]
     tab = []
     for eps in EPS_SWEEP:
         for b, i in zip(sw[eps]["bias"], sw[eps]["islands"], strict=True):
@@ -546,9 +549,13 @@ def run(mode, out):
     md += [
         "Answer: the period-2 orbit does **not** change stability anywhere in Rbar 0.5-0.95 "
         "at either eps (its trace stays inside (-2, 2), table above), so a stability change "
-        "cannot explain the bias peak at Rbar ~ 0.70-0.75. What peaks there is the area of "
-        "the regular island around that elliptic orbit: the peaks of bias and island "
-        "fraction coincide, and unmixed islands set the bias."
+        "cannot explain the bias peak at Rbar ~ 0.70-0.75. What peaks there is the regular "
+        "(low-FTLE) area, the island around that elliptic orbit with it: the peaks of bias "
+        "and island fraction coincide within a grid step and bias follows the regular "
+        "fraction closely (correlations above); unmixed islands set the bias. At eps 0.05 "
+        "the island containing the period-2 points jumps at the peak because it joins the "
+        "neighbouring regular region (the connected low-FTLE set then holds nearly all the "
+        "regular area)."
         + ("" if not cfg["low"] else " Below Rbar 0.5 the branch meets its 1:3 resonance "
            "and a period-doubling (events above)."),
         "",
