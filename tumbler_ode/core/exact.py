@@ -46,6 +46,11 @@ from tumbler_ode.core.model import check_axis, from_plane, safe_sqrt, to_plane
 from tumbler_ode.core.protocol import Protocol
 
 __all__ = [
+    "MATH",
+    "DEFAULT_MATH",
+    "MATH_ENV",
+    "default_math",
+    "batch_size",
     "Orbit",
     "orbit",
     "orbit_plane",
