@@ -90,8 +90,9 @@ MATH = {"fast": fastmath, "libm": _LibmMath}
 
 #: The back-end used when none is given, per JAX backend (`jax.default_backend()`), chosen
 #: by measurement (`validation/bench_exact.py` on CPU, `validation/bench_gpu.py` on a GPU):
-#: on CPU `"fast"` is about 2x faster than `"libm"` (XLA:CPU calls libm one element at a
-#: time). The GPU entry is provisional until `bench_gpu.py` has run on one (it prints the
+#: on CPU `"fast"` is 2-4x faster than `"libm"` (2.6x in the committed
+#: `validation/results/bench_exact.json`; XLA:CPU calls libm one element at a time).
+#: The GPU entry is provisional until `bench_gpu.py` has run on one (it prints the
 #: measured choice). The environment variable `TUMBLER_ODE_MATH` (`fast` or `libm`)
 #: overrides the table, read when a function is first traced.
 DEFAULT_MATH = {"cpu": "fast", "gpu": "fast", "cuda": "fast", "rocm": "fast", "tpu": "fast"}
@@ -116,12 +117,13 @@ def batch_size(device=None, n_per_item: int = 1, budget: int | None = None) -> i
     """How many items of `n_per_item` points to map in one call on `device` (default: JAX's
     first device), so that a call fills the device without exhausting its memory.
 
-    On CPU the working set should stay near the last-level cache per core: about 2e5 points
-    a call (the exact map runs at the same rate from 2e4 to 2e6 points; larger calls only
-    delay results). A GPU needs about 2e6 points in flight to fill its cores (an H100 runs
-    about 2.7e5 threads at once; each keeps several points' latency hidden); the count is
-    capped by a tenth of the device's free memory at 200 bytes a point (positions, the
-    map's intermediates and the bin counts). `budget` overrides the points per call.
+    On CPU the working set should stay near the caches: about 2e5 points a call (measured by
+    `validation/bench_exact.py --sizes`: the rate is 1.2x higher at 2e4 points and halves
+    at 1e6, where the map's stored intermediates leave the cache). A GPU needs about 2e6
+    points in flight to fill its cores (an H100 runs about 2.7e5 threads at once, and
+    several points per thread hide the memory latency; not yet measured here), at most a
+    tenth of the device's free memory at 200 bytes a point (positions, the map's
+    intermediates and the bin counts). `budget` overrides the points per call.
 
     **Returns:** a whole number `>= 1` of items per call.
     """
@@ -149,7 +151,7 @@ def _stored(one, *arrays):
 
     XLA:CPU fuses elementwise code into single-output loops and recomputes every cheap value
     inside each loop that uses it: the map's polynomials would be evaluated again in each
-    consumer (938 flops per map instead of about 300). A division is "expensive" to XLA,
+    consumer (938 flops per map instead of 350). A division is "expensive" to XLA,
     so a value divided by `one` (a traced 1.0, `eps / eps`, exactly 1 and not foldable
     when `eps` is traced) is computed in a loop of its own and stored; `x / 1.0 == x`
     exactly. GPU backends fuse multi-output kernels and get the arrays unchanged.
@@ -160,7 +162,8 @@ def _stored(one, *arrays):
 
 
 def _one_minus_sq(w):
-    """`max(1 - w^2, 0)` correctly rounded (to within an ulp of the result) for `|w| <= 1`,
+    """`max(1 - w^2, 0)` within 0.75 ulp of the exact value (tests/test_exact_cost.py) for
+    `|w| <= 1`,
     whether or not XLA contracts `1 - w*w` into an FMA in a given fused loop (without one
     it loses 8 digits at `1 - |w| = 1e-8`, the poles, and an ulp of `L^2` near the wall,
     where the map is square-root conditioned): `w^2 = p + e` exactly (Dekker's product
