@@ -61,8 +61,7 @@ def test_stable_manifold_points_go_to_the_fixed_point(setup):
         assert np.linalg.norm(f - fixed.points[0]) < 1e-3 * np.linalg.norm(q - fixed.points[0])
 
 
-@pytest.mark.slow
-def test_homoclinic_point(setup):  # ~20 s: compiles the crossing refinement
+def test_homoclinic_point(setup):
     fixed, _, U, S = setup
     h = mf.homoclinic_points(U, S, max_points=1)
     assert h, "the branches cross within arclength 4"

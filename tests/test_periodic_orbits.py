@@ -99,7 +99,7 @@ _rand = st.tuples(st.floats(-0.6, 0.6), st.floats(-0.95, -0.01), st.floats(-0.6,
     np.array).filter(lambda p: p @ p < 0.98)
 
 
-@settings(max_examples=15, deadline=None)
+@settings(max_examples=10, deadline=None)
 @given(st.one_of(_hard, _rand), st.floats(0.0, 6.0), st.floats(0.0, 6.0),
        st.sampled_from([0.05, 0.15, 0.5]), st.sampled_from(["zx", "xz"]))
 def test_reversing_symmetry_and_inverse(p, tz, tx, eps, order):

@@ -125,6 +125,9 @@ def _apply(q, protocol, steps):
                      po._inverse_unchecked(fwd, protocol, jnp.maximum(-steps, 0)))
 
 
+_apply_jit = jax.jit(_apply)
+
+
 def _w_one(t, base, v, s0, lam, steps, protocol):
     n = jnp.floor(t)
     sigma = t - n
@@ -324,15 +327,27 @@ def _disk(m: Manifold) -> np.ndarray:
     return X
 
 
-def _gap_core(tt, spec_u, spec_s, rbar):
-    a = _w_one(tt[0], *spec_u)
-    b = _w_one(tt[1], *spec_s)
-    return lambert(a, rbar) - lambert(b, rbar), a, b
+def _np_lambert(p, rbar):
+    rho = np.sqrt(np.maximum(2.0 * rbar * (rbar + p[..., 1]), 0.0))
+    phi = np.arctan2(p[..., 0], p[..., 2])
+    return np.stack((rho * np.sin(phi), rho * np.cos(phi)), axis=-1)
 
 
-_gap = jax.jit(_gap_core)
-_gap_jac = jax.jit(jax.jacfwd(lambda tt, su, ss, rb: _gap_core(tt, su, ss, rb)[0]))
-_w_dt = jax.jit(jax.jacfwd(_w_one))
+#: Step in the curve parameter of the central differences of the crossing refinement.
+_DT = 1e-6
+
+
+def _gap(tt, su, ss, rbar):
+    """Lambert-disk gap `W^u(t_u) - W^s(t_s)`, its 2x2 Jacobian in `(t_u, t_s)` (central
+    differences in `t`, error ~ `_DT^2`), the two points and the two curve tangents; all
+    from the compiled batch evaluation of `W` (one call per branch)."""
+    h = np.array([0.0, _DT, -_DT])
+    pu = _eval(tt[0] + h, su)
+    ps = _eval(tt[1] + h, ss)
+    lu, ls = _np_lambert(pu, rbar), _np_lambert(ps, rbar)
+    g = lu[0] - ls[0]
+    D = np.stack(((lu[1] - lu[2]) / (2 * _DT), -(ls[1] - ls[2]) / (2 * _DT)), axis=1)
+    return g, D, pu[0], ps[0], (pu[1] - pu[2]), (ps[1] - ps[2])
 
 
 def homoclinic_points(unstable: Manifold, stable: Manifold, max_points: int = 10,
@@ -341,7 +356,9 @@ def homoclinic_points(unstable: Manifold, stable: Manifold, max_points: int = 10
 
     The polylines are intersected in the Lambert disk (bulk-zone points only); each crossing
     is refined by Newton's method on `(t_u, t_s)` for `W^u(t_u) = W^s(t_s)` in the disk
-    coordinates (within the levels `floor(t)` of the crossing segments). Crossings closer
+    coordinates (Jacobian by central differences in `t`; within the levels `floor(t)` of
+    the crossing segments). The gap left (~1e-10 at 4 levels of a multiplier ~45) is the
+    round-off of `F^n` amplified along the curve, not a convergence failure. Crossings closer
     than `skip` to the periodic point are left out.
 
     **Returns:** up to `max_points` `HomoclinicPoint`, in order of `t_u + t_s` (the primary
@@ -355,7 +372,7 @@ def homoclinic_points(unstable: Manifold, stable: Manifold, max_points: int = 10
     A, B = _disk(unstable), _disk(stable)
     cands = _crossings(A, B)
     su, ss = _spec(unstable), _spec(stable)
-    rb = jnp.float64(unstable.rbar)
+    rb = float(unstable.rbar)
     found: list[HomoclinicPoint] = []
     cands.sort(key=lambda c: unstable.t[c[0]] + stable.t[c[1]])
     for i, j, a, b in cands:
@@ -366,8 +383,7 @@ def homoclinic_points(unstable: Manifold, stable: Manifold, max_points: int = 10
         lo_u, lo_s = math.floor(unstable.t[i]), math.floor(stable.t[j])
         tt = np.array([tu, ts])
         for _ in range(12):
-            g = np.asarray(_gap(jnp.asarray(tt), su, ss, rb)[0])
-            D = np.asarray(_gap_jac(jnp.asarray(tt), su, ss, rb))
+            g, D = _gap(tt, su, ss, rb)[:2]
             try:
                 step = np.linalg.solve(D, -g)
             except np.linalg.LinAlgError:
@@ -380,20 +396,18 @@ def homoclinic_points(unstable: Manifold, stable: Manifold, max_points: int = 10
                 == lo_s else tt[1]
             if np.max(np.abs(step)) < 1e-15:
                 break
-        _, pa, pb = (np.asarray(x) for x in _gap(jnp.asarray(tt), su, ss, rb))
+        _, _, pa, pb, du, ds = _gap(tt, su, ss, rb)
         gap = float(np.linalg.norm(pa - pb))
         if not gap < 1e-8:
             continue
         if any(np.linalg.norm(h.point - pa) < 1e-7 for h in found):
             continue
-        du = np.asarray(_w_dt(jnp.float64(tt[0]), *su))
-        ds = np.asarray(_w_dt(jnp.float64(tt[1]), *ss))
         c = abs(du @ ds) / (np.linalg.norm(du) * np.linalg.norm(ds))
         angle = float(np.arccos(min(1.0, c)))
         p = exact._f64_protocol(unstable.protocol)
         nu, ns = math.floor(tt[0]) + 1, math.floor(tt[1]) + 1
-        back = np.asarray(_apply(jnp.asarray(pa), p, jnp.int64(-unstable.steps * nu)))
-        fwd = np.asarray(_apply(jnp.asarray(pa), p, jnp.int64(-stable.steps * ns)))
+        back = np.asarray(_apply_jit(jnp.asarray(pa), p, jnp.int64(-unstable.steps * nu)))
+        fwd = np.asarray(_apply_jit(jnp.asarray(pa), p, jnp.int64(-stable.steps * ns)))
         found.append(HomoclinicPoint(pa, float(tt[0]), float(tt[1]), gap, angle,
                                      float(np.linalg.norm(fwd - unstable.base)),
                                      float(np.linalg.norm(back - unstable.base))))
