@@ -97,10 +97,25 @@ def interrupts():
     def handler(signum, frame):
         raise Interrupted(signum)
 
+    prev_hook = sys.unraisablehook
+
+    def unraisable(u):
+        # The signal arrived while Python ran a callback whose exceptions it ignores (a
+        # garbage-collection callback such as JAX's, a finalizer): the Interrupted raised
+        # there would be printed as "Exception ignored ..." and lost. Deliver the signal
+        # again a moment later, when the main flow runs: the handler then raises there.
+        if isinstance(u.exc_value, Interrupted):
+            signum = u.exc_value.signum
+            threading.Timer(0.01, os.kill, (os.getpid(), signum)).start()
+            return
+        prev_hook(u)
+
     prev = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    sys.unraisablehook = unraisable
     try:
         yield
     finally:
+        sys.unraisablehook = prev_hook
         for s, h in prev.items():
             signal.signal(s, h)
 

@@ -1,0 +1,164 @@
+"""What every command shares: the typer app, `CLIError`, the option types and the option
+validators (messages name the option as typed, in the user's units)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import numpy as np
+import typer
+import typer.main
+
+from tumbler_ode import guard
+from tumbler_ode.core import model
+
+
+class CLIError(Exception):
+    """An error to report to the user as one line (exit code 2)."""
+
+
+def _count(text) -> int:
+    """Parse a count option: a whole number, also written like `1e6` (`1.5` is refused)."""
+    if isinstance(text, int) and not isinstance(text, bool):
+        return text
+    try:
+        f = float(str(text).strip())
+    except ValueError:
+        raise typer.BadParameter(f"expected a whole number, got {text!r}") from None
+    if not (np.isfinite(f) and f.is_integer()):
+        raise typer.BadParameter(f"expected a whole number, got {text!r}")
+    return int(f)
+
+
+# Options shared by several commands (declared once).
+ThetaZDeg = Annotated[float, typer.Option(help="Rotation angle about z, degrees (>= 0).")]
+ThetaXDeg = Annotated[float, typer.Option(help="Rotation angle about x, degrees (>= 0).")]
+RbarOpt = Annotated[float, typer.Option(help="Shell label, in (eps, 1).")]
+EpsOpt = Annotated[float | None, typer.Option(
+    help="Layer depth of both rotations [default: 0.15].", show_default=False)]
+EpsZOpt = Annotated[float | None, typer.Option(
+    help="Layer depth of the z-rotation (instead of --eps).")]
+EpsXOpt = Annotated[float | None, typer.Option(
+    help="Layer depth of the x-rotation (instead of --eps).")]
+ProgressOpt = Annotated[bool, typer.Option(
+    help="Show a progress bar on stderr (only when stderr is a terminal).")]
+
+
+def Count(help: str, *names: str):  # noqa: N802 - an option type
+    """An integer option that also accepts `1e6`-style whole numbers."""
+    return Annotated[int, typer.Option(*names, help=help, parser=_count)]
+
+
+#: The layer depth when none is given.
+DEFAULT_EPS = 0.15
+
+app = typer.Typer(
+    name="tumbler-ode",
+    help="Continuum model of granular flow in a half-full blinking spherical tumbler.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+#: What a command has done so far, for the line printed on an interrupt.
+_NOTE = {"text": ""}
+
+
+def _note(text: str) -> None:
+    _NOTE["text"] = text
+
+
+def _err(line: str) -> None:
+    typer.echo(line, err=True)
+
+
+def parse_point(text: str) -> tuple[float, float, float]:
+    """Parse `"x,y,z"` into three floats, or raise `CLIError`."""
+    parts = text.split(",")
+    try:
+        vals = tuple(float(p) for p in parts)
+    except ValueError:
+        raise CLIError(f"--point {text!r}: expected three numbers 'x,y,z'") from None
+    if len(vals) != 3:
+        raise CLIError(f"--point {text!r}: expected three numbers 'x,y,z', got {len(vals)}")
+    return vals  # type: ignore[return-value]
+
+
+def _points(texts, name="--point") -> np.ndarray:
+    pts = np.array([parse_point(p) for p in texts], dtype=np.float64).reshape(-1, 3)
+    model.check_points(pts, name=name)
+    return pts
+
+
+def _depths(eps, eps_z, eps_x) -> tuple[float, float]:
+    """`(eps_z, eps_x)` from `--eps` or `--eps-z`/`--eps-x` (not both), each checked."""
+    if eps is not None and (eps_z is not None or eps_x is not None):
+        both = "/".join(n for n, v in (("--eps-z", eps_z), ("--eps-x", eps_x)) if v is not None)
+        raise CLIError(f"give either --eps (both rotations) or --eps-z and --eps-x, not --eps "
+                       f"with {both}")
+    e = DEFAULT_EPS if eps is None else eps
+    model.check_eps(e, "--eps")
+    ez = e if eps_z is None else eps_z
+    ex = e if eps_x is None else eps_x
+    model.check_eps(ez, "--eps-z" if eps_z is not None else "--eps")
+    model.check_eps(ex, "--eps-x" if eps_x is not None else "--eps")
+    return float(ez), float(ex)
+
+
+def _eps(eps) -> float:
+    e = DEFAULT_EPS if eps is None else eps
+    model.check_eps(e, "--eps")
+    return float(e)
+
+
+def _angle(deg: float, name: str) -> float:
+    """Check an angle option given in degrees; return it in radians."""
+    model.check_theta(deg, name, unit="deg")
+    return float(np.deg2rad(deg))
+
+
+def _rbar(rbar: float, eps: float, eps_name: str = "--eps") -> float:
+    model.check_scalar(rbar, "--rbar")
+    if not (np.isfinite(rbar) and eps < rbar < 1.0):
+        raise CLIError(f"--rbar must lie in ({eps_name}, 1) = ({eps:g}, 1), got {rbar!r}")
+    return float(rbar)
+
+
+def _solver_opts(method, solver, rtol, atol, methods=("exact", "diffrax", "scipy")) -> dict:
+    """The method's options from `--solver`, `--rtol`, `--atol` (the registry's mapping)."""
+    from tumbler_ode.integrators.methods import Exact, method_from_name, method_options
+
+    if method not in methods:
+        raise CLIError(f"--method {method!r}: expected one of {list(methods)}")
+    for name, v in (("--rtol", rtol), ("--atol", atol)):
+        if v is not None:
+            model.check_positive(v, name)
+    if isinstance(method_from_name(method), Exact) and (solver, rtol, atol) != (None,) * 3:
+        raise CLIError("--solver, --rtol and --atol are options of an integrated --method "
+                       "(diffrax or scipy), not of 'exact'")
+    try:
+        opts = method_options(method, solver=solver, rtol=rtol, atol=atol)
+        method_from_name(method, **opts)
+    except ValueError as e:
+        raise CLIError(f"--method {method} --solver/--rtol/--atol: {e}") from None
+    return opts
+
+
+def _show_estimate(est: guard.Estimate, option: str = "", **refuse) -> guard.Estimate:
+    """Print the estimate (stderr), then refuse the work if it does not fit."""
+    _err(est.text())
+    return est.refuse_if_too_big(option, **refuse)
+
+
+
+def _parse_floats(text: str | None, name: str) -> list[float] | None:
+    """Parse `"a,b,c"` into floats, or raise `CLIError`; `None` stays `None`."""
+    if text is None:
+        return None
+    try:
+        vals = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise CLIError(f"{name} {text!r}: expected comma-separated numbers") from None
+    if not vals:
+        raise CLIError(f"{name} {text!r}: expected at least one number")
+    return vals

@@ -1,0 +1,85 @@
+"""`compare`: integrated against exact."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+import typer.main
+
+from tumbler_ode.cli._common import (  # noqa: F401
+    CLIError,
+    Count,
+    EpsOpt,
+    EpsXOpt,
+    EpsZOpt,
+    ThetaXDeg,
+    ThetaZDeg,
+    _angle,
+    _depths,
+    app,
+)
+from tumbler_ode.core import model
+from tumbler_ode.core.protocol import Protocol
+
+
+@app.command("compare")
+def compare_cmd(
+    solver: Annotated[
+        list[str] | None,
+        typer.Option(help="Integrator (repeat for several): a diffrax solver (tsit5, dopri5, "
+                     "dopri8, kvaerno5, bosh3, euler, heun, midpoint, ralston) or a scipy "
+                     "method (RK45, DOP853, Radau, LSODA)."),
+    ] = None,
+    rtol: Annotated[list[float] | None, typer.Option(help="Relative tolerance (repeat).")] = None,
+    atol_factor: Annotated[float, typer.Option(help="atol = rtol * this.")] = 1e-2,
+    dt: Annotated[float | None, typer.Option(help="Fixed step (diffrax only).")] = None,
+    events: Annotated[bool, typer.Option(help="Locate the layer crossings.")] = True,
+    eps: EpsOpt = None,
+    eps_z: EpsZOpt = None,
+    eps_x: EpsXOpt = None,
+    theta_z_deg: ThetaZDeg = 45.0,
+    theta_x_deg: ThetaXDeg = 65.0,
+    periods: Count("Number of periods.") = 1,
+    points: Count("Number of random points.") = 256,
+    scipy_points: Count("Points for scipy methods (a subsample: scipy loops in Python).") = 32,
+    seed: Count("Random seed of the points.") = 0,
+) -> None:
+    """Integrate random points with diffrax or scipy and print errors against the exact map
+    (per rotation and per period), crossing mismatches and cost (nfev, steps, wall time per
+    trajectory, compile time apart)."""
+    from tumbler_ode.integrators import compare
+    from tumbler_ode.integrators import diffrax_ivp as integrate
+    from tumbler_ode.integrators import scipy_ivp as reference
+
+    solvers = solver or ["tsit5"]
+    rtols = [model.check_positive(r, "--rtol") for r in (rtol or [1e-8])]
+    atol_factor = model.check_positive(atol_factor, "--atol-factor")
+    if dt is not None:
+        dt = model.check_positive(dt, "--dt")
+    for s in solvers:
+        if s not in integrate.SOLVERS and s not in reference.METHODS:
+            raise CLIError(f"--solver {s!r}: expected one of "
+                           f"{integrate.SOLVERS + reference.METHODS}")
+    points = model.check_int(points, "--points", 1)
+    scipy_points = model.check_int(scipy_points, "--scipy-points", 1)
+    periods = model.check_periods(periods, 1, "--periods")
+    seed = model.check_int(seed, "--seed", 0)
+    ez, ex = _depths(eps, eps_z, eps_x)
+    tz, tx = _angle(theta_z_deg, "--theta-z-deg"), _angle(theta_x_deg, "--theta-x-deg")
+    pts = compare.random_points(points, seed)
+    from tumbler_ode.integrators.methods import Scipy, integrator_for_solver
+
+    protocol = Protocol(ez, ex, tz, tx)
+    for s in solvers:
+        is_scipy = s in reference.METHODS
+        p = pts[: min(points, scipy_points)] if is_scipy else pts
+        for rt in ([None] if (dt is not None and not is_scipy) else rtols):
+            r = 1e-8 if rt is None else rt
+            m = integrator_for_solver(s, r, r * atol_factor, events=events,
+                                      dt=None if is_scipy else dt)
+            if isinstance(m, Scipy) and not events:
+                raise CLIError("--no-events: the scipy baseline always locates the crossings")
+            c = compare.compare(p, protocol, periods, method=m)
+            typer.echo(compare.format_table(c) + ("" if dt is None else f"  (dt = {dt:g})"))
+            typer.echo("")

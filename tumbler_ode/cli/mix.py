@@ -1,0 +1,120 @@
+"""`mix`: the intensity of segregation on one shell, its fit and panel."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import numpy as np
+import typer
+import typer.main
+
+from tumbler_ode import guard
+from tumbler_ode.cli._common import (  # noqa: F401
+    Count,
+    ProgressOpt,
+    ThetaXDeg,
+    ThetaZDeg,
+    _angle,
+    _eps,
+    _err,
+    _note,
+    _rbar,
+    _show_estimate,
+    _solver_opts,
+    app,
+)
+from tumbler_ode.core import model
+from tumbler_ode.core.protocol import Protocol
+
+
+@app.command("mix")
+def mix_cmd(
+    theta_z_deg: ThetaZDeg = 45.0,
+    theta_x_deg: ThetaXDeg = 65.0,
+    rbar: Annotated[float, typer.Option(help="Shell label Rbar, in (eps, 1).")] = 0.5,
+    eps: Annotated[float, typer.Option(help="Layer depth of both rotations.")] = 0.15,
+    periods: Count("Periods p of I(n) (>= 2: the fit needs 3 samples).") = 200,
+    n_bins: Count("Bins per direction.", "--N") = 14,
+    m_tracers: Count("Tracers per bin and direction.", "--M") = 10,
+    method: Annotated[str, typer.Option(help="exact | diffrax | scipy (integrated).")] = "exact",
+    solver: Annotated[str | None, typer.Option(help="Solver of an integrated method.")] = None,
+    rtol: Annotated[float | None, typer.Option(help="rtol of an integrated method.")] = None,
+    atol: Annotated[float | None, typer.Option(help="atol of an integrated method.")] = None,
+    out: Annotated[str | None, typer.Option(
+        help="Panel file stem (writes .png and .pdf); default mix_tz.._tx.._R.._eps..")] = None,
+    plot: Annotated[bool, typer.Option(help="Write the combined panel.")] = True,
+    pattern_periods: Count("Periods of the pattern.") = 100,
+    pattern_m: Count("Tracers per bin and direction of the pattern.", "--pattern-M") = 40,
+    poincare_periods: Count("Periods of the Poincare section.") = 1000,
+    curve_csv: Annotated[str | None, typer.Option(
+        "--curve", help="Also write I(n) and the left-out count to this CSV file "
+        "(n,I,left_out; full float64 precision).")] = None,
+    progress: ProgressOpt = True,
+) -> None:
+    """Intensity of segregation on one shell: print tau, bias, R^2, RMSE; write the panel."""
+    _angle(theta_z_deg, "--theta-z-deg"), _angle(theta_x_deg, "--theta-x-deg")
+    eps = _eps(eps)
+    rbar = _rbar(rbar, eps)
+    periods = model.check_periods(periods, 2, "--periods")
+    n_bins = model.check_int(n_bins, "--N", 1)
+    m_tracers = model.check_int(m_tracers, "--M", 1)
+    opts = _solver_opts(method, solver, rtol, atol)
+    pattern_periods = model.check_periods(pattern_periods, 0, "--pattern-periods")
+    pattern_m = model.check_int(pattern_m, "--pattern-M", 1)
+    poincare_periods = model.check_periods(poincare_periods, 1, "--poincare-periods")
+    if curve_csv is not None:
+        guard.check_output(curve_csv, "file", option="--curve")
+    if plot:
+        if out is None:
+            out = f"mix_tz{theta_z_deg:g}_tx{theta_x_deg:g}_R{rbar:g}_eps{eps:g}"
+        for suffix in ("png", "pdf"):
+            guard.check_output(f"{out}.{suffix}", "file")
+    show = guard.progress_enabled(progress)
+    tracers = n_bins**2 * m_tracers**2
+    maps = 2.0 * periods * tracers
+    mem = tracers * 24 * 8 + (periods + 1) * (80 if opts or show else 16)
+    if plot:
+        p_tr = n_bins**2 * pattern_m**2
+        maps += 2.0 * pattern_periods * p_tr + 2.0 * poincare_periods * 16
+        mem = max(mem, p_tr * 24 * 8 + (poincare_periods + 1) * 16 * 24)
+    _show_estimate(guard.Estimate(maps=maps, memory=mem, method=method,
+                                  what=f"{tracers} tracers, I(n) for n = 0..{periods}"),
+                   "--periods")
+    from tumbler_ode.analysis import mixing
+
+    _note("before I(n) was complete; nothing was written")
+    from tumbler_ode.integrators.methods import method_from_name
+
+    protocol = Protocol.symmetric_deg(eps, theta_z_deg, theta_x_deg)
+    curve = mixing.intensity_curve(rbar, protocol, periods, N=n_bins, M=m_tracers,
+                                   method=method_from_name(method, **opts), progress=show)
+    fit = mixing.fit_tau_bias(curve.I)
+    if curve_csv is not None:
+        np.savetxt(curve_csv, np.column_stack([np.arange(periods + 1), curve.I,
+                                               curve.left_out]),
+                   delimiter=",", header="n,I,left_out", comments="",
+                   fmt=["%d", "%.17g", "%d"])
+    typer.echo(
+        f"mix: theta_z = {theta_z_deg:g} deg, theta_x = {theta_x_deg:g} deg, Rbar = {rbar:g}, "
+        f"eps = {eps:g}, p = {periods}, N = {n_bins}, M = {m_tracers}, method = {method}"
+    )
+    typer.echo(f"tau    = {fit.tau:.6g}")
+    typer.echo(f"bias   = {fit.bias:.6g}")
+    typer.echo(f"R^2    = {fit.r2:.6g}")
+    typer.echo(f"RMSE   = {fit.rmse:.6g}")
+    typer.echo(f"status = {fit.status} ({fit.message})")
+    lo = 100 * curve.left_out_fraction[1:].mean()
+    typer.echo(f"left out (in the flowing layer): mean {lo:.2f}% of {curve.n_tracers} tracers; "
+               f"I({periods}) = {curve.I[-1]:.6g}")
+    if plot:
+        from tumbler_ode import plotting
+
+        if show:
+            _err("drawing the panel (pattern, Poincare section, I(n)) ...")
+        _note("while drawing the panel (the numbers above are complete; the panel files "
+              "may be missing)")
+        panel = plotting.case_panel(rbar, protocol, curve=curve,
+                                    pattern_periods=pattern_periods, pattern_M=pattern_m,
+                                    poincare_periods=poincare_periods)
+        for p in plotting.save_figure(panel.figure, out):
+            typer.echo(f"wrote {p}")

@@ -1,0 +1,136 @@
+"""`study` and `study-plot`: the parametric study and its report."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import numpy as np
+import typer
+import typer.main
+
+from tumbler_ode import guard
+from tumbler_ode.cli._common import (  # noqa: F401
+    CLIError,
+    Count,
+    ProgressOpt,
+    _count,
+    _err,
+    _note,
+    _parse_floats,
+    _solver_opts,
+    app,
+)
+from tumbler_ode.core import model
+
+
+@app.command("study")
+def study_cmd(
+    store: Annotated[str, typer.Argument(help="zarr store (created, or resumed if it exists).")],
+    eps: Annotated[str, typer.Option(help="Layer depths, comma-separated.")] = "0.15,0.05",
+    theta_start: Annotated[float, typer.Option(help="First angle, degrees (both axes).")] = 5.0,
+    theta_step: Annotated[float, typer.Option(help="Angle step, degrees.")] = 25.0,
+    theta_stop: Annotated[float, typer.Option(help="Last angle, degrees (included).")] = 355.0,
+    theta_z: Annotated[str | None, typer.Option(help="Explicit theta_z list, degrees.")] = None,
+    theta_x: Annotated[str | None, typer.Option(help="Explicit theta_x list, degrees.")] = None,
+    shells: Count("Shells per eps: Rbar from eps+0.1 to 0.95.") = 10,
+    rbar: Annotated[str | None, typer.Option(help="Explicit Rbar list (all eps).")] = None,
+    periods: Count("Periods p (>= 2: the fit needs 3 samples).") = 200,
+    n_bins: Count("Bins per direction.", "--N") = 14,
+    m_tracers: Count("Tracers per bin and direction.", "--M") = 10,
+    method: Annotated[str, typer.Option(help="exact | diffrax | scipy (integrated).")] = "exact",
+    solver: Annotated[str | None, typer.Option(help="Solver of an integrated method.")] = None,
+    rtol: Annotated[float | None, typer.Option(help="rtol of an integrated method.")] = None,
+    atol: Annotated[float | None, typer.Option(help="atol of an integrated method.")] = None,
+    scheduler: Annotated[str, typer.Option(
+        help="'local' (LocalCluster on 127.0.0.1), 'none' (in process) or a scheduler "
+             "address (tcp://... or tls://..., see docs/STUDY.md).")] = "local",
+    workers: Annotated[int | None, typer.Option(
+        help="Local workers (default: cores).", parser=_count)] = None,
+    threads_per_worker: Annotated[int | None, typer.Option(
+        "--threads", "--threads-per-worker",
+        help="XLA threads per local worker (default: cores / workers).", parser=_count)] = None,
+    memory_limit: Annotated[str, typer.Option(
+        help="Memory limit of each local worker ('1.5GiB', 'auto' = memory / workers).")
+    ] = "1.5GiB",
+    dashboard_address: Annotated[str, typer.Option(
+        help="Where the local dashboard listens: 127.0.0.1:0 (this machine only, any port); "
+             "'0.0.0.0:8787' exposes it to the network (no authentication: see "
+             "docs/STUDY.md); 'none': no dashboard.")] = "127.0.0.1:0",
+    max_runs: Annotated[int | None, typer.Option(
+        help="Stop after about this many runs.", parser=_count)] = None,
+    dry_run: Annotated[bool, typer.Option(
+        "--dry-run", help="Print the plan and the estimate; compute and create nothing.")
+    ] = False,
+    extend: Annotated[bool, typer.Option(
+        "--extend", help="Extend an existing store to new eps, angles or shells (same "
+        "periods, N, M, method); finished runs are kept, not recomputed.")] = False,
+    progress: ProgressOpt = True,
+) -> None:
+    """Run (or resume) the parametric study (the paper's by default) into a zarr store."""
+    from tumbler_ode.study import run as study
+
+    eps_l = _parse_floats(eps, "--eps")
+    for e in eps_l:
+        model.check_eps(e, "--eps")
+    for name, v in (("--theta-start", theta_start), ("--theta-stop", theta_stop)):
+        model.check_theta(v, name, unit="deg")
+    if not (np.isfinite(theta_step) and theta_step > 0):
+        raise CLIError(f"--theta-step must be a finite number > 0 (degrees), got {theta_step!r}")
+    if theta_stop < theta_start:
+        raise CLIError(f"--theta-stop ({theta_stop:g}) must be >= --theta-start "
+                       f"({theta_start:g}) (degrees)")
+    grid = study.theta_grid(theta_start, theta_step, theta_stop)
+    tz = _parse_floats(theta_z, "--theta-z") or grid
+    tx = _parse_floats(theta_x, "--theta-x") or grid
+    for name, vals in (("--theta-z", tz), ("--theta-x", tx)):
+        for v in vals:
+            model.check_theta(v, name, unit="deg")
+    rb = _parse_floats(rbar, "--rbar")
+    shells = model.check_int(shells, "--shells", 1)
+    periods = model.check_periods(periods, 2, "--periods")
+    n_bins = model.check_int(n_bins, "--N", 1)
+    m_tracers = model.check_int(m_tracers, "--M", 1)
+    opts = _solver_opts(method, solver, rtol, atol)
+    if workers is not None:
+        workers = model.check_int(workers, "--workers", 1)
+    if threads_per_worker is not None:
+        threads_per_worker = model.check_int(threads_per_worker, "--threads", 1)
+    if max_runs is not None:
+        max_runs = model.check_int(max_runs, "--max-runs", 0)
+    try:
+        study._memory_limit_bytes(memory_limit)
+    except ValueError as e:
+        raise CLIError(f"--memory-limit {memory_limit!r}: {e}") from None
+    dash = None if dashboard_address.strip().lower() in ("none", "") else dashboard_address
+    params = study.study_params(
+        eps=eps_l, theta_z_deg=tz, theta_x_deg=tx, n_shells=shells, rbar=rb, periods=periods,
+        N=n_bins, M=m_tracers, method=method, solver_opts=opts)
+    guard.check_output(store, "dir", option="STORE")
+    if dry_run:
+        typer.echo(study.plan_study(store, params, workers, scheduler))
+        return
+    _note("before the first run; rerun the same command")
+    study.run_study(store, params, scheduler=scheduler, n_workers=workers,
+                    threads_per_worker=threads_per_worker, max_runs=max_runs,
+                    progress=guard.progress_enabled(progress), log=typer.echo, warn=_err,
+                    memory_limit=memory_limit, dashboard_address=dash, extend=extend)
+
+
+@app.command("study-plot")
+def study_plot_cmd(
+    store: Annotated[str, typer.Argument(help="A study store written by 'tumbler-ode study'.")],
+    out: Annotated[str, typer.Option(help="Output directory.")] = "study_out",
+    fit_periods: Annotated[int | None, typer.Option(
+        help="Refit tau, bias over n = 0..FIT_PERIODS from the stored I(n).", parser=_count)
+    ] = None,
+) -> None:
+    """Figures, per-run CSV table and findings table from a study store."""
+    from tumbler_ode.study import plots as study_plots
+
+    if fit_periods is not None:
+        fit_periods = model.check_periods(fit_periods, 2, "--fit-periods")
+    guard.check_output(out, "dir")
+    _note("(the files written so far may be incomplete; rerun the same command)")
+    paths = study_plots.study_report(store, out, fit_periods, option="--fit-periods")
+    for p in paths:
+        typer.echo(p)
