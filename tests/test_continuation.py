@@ -52,6 +52,19 @@ def test_branch_in_theta_z(period2):  # ~15 s: compiles the theta_z variant
     assert np.linalg.norm(np.asarray(exact.period_map(q, p, 2)) - q) <= 1e-12
 
 
+@pytest.mark.slow
+def test_branch_in_eps_ends_on_the_orbit_of_the_other_eps(period2):  # ~10 s: compiles
+    b = co.continue_orbit(period2.points[0], 0.7, P90, 2, "eps", stop=0.05, step=0.02)
+    assert b.values[-1] == pytest.approx(0.05)
+    p05 = Protocol.symmetric_deg(0.05, 90.0, 90.0)
+    q = b.points[-1]
+    assert np.linalg.norm(np.asarray(exact.period_map(q, p05, 2)) - q) <= 1e-12
+    assert np.allclose(shells.shell_label(q, 0.05), 0.7, atol=1e-12)
+    other = [o for o in po.periodic_orbits(0.7, p05, 2, seeds=8, iterations=30)
+             if o.period == 2 and o.kind == "elliptic"]
+    assert any(np.min(np.linalg.norm(o.points - q, axis=1)) < 1e-8 for o in other)
+
+
 def test_events_located_and_border_collision(period2):
     # below Rbar ~0.38 the period-2 orbit reaches its 1:3 resonance (trace -1) and meets
     # the layer/bulk boundary
