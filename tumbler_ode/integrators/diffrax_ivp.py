@@ -92,6 +92,7 @@ from tumbler_ode.integrators.result import (  # noqa: F401  (re-exported: part o
     EVENT_CODE,
     RESULT_MESSAGES,
     IntegrationResult,
+    points_only,
 )
 
 __all__ = [
@@ -888,15 +889,4 @@ def period_map_with_stats(
     return _finish(p.shape, out, st, raise_on_failure)
 
 
-def rotate(points, axis: str, eps, theta, **options):
-    """`rotate_with_stats(...).points`: the rotated points (NumPy float64, same shape);
-    raises `RuntimeError` if a solve failed."""
-    options["raise_on_failure"] = True
-    return rotate_with_stats(points, axis, eps, theta, **options).points
-
-
-def period_map(points, protocol: Protocol, periods: int = 1, **options):
-    """`period_map_with_stats(...).points`: the points after `periods` periods (NumPy
-    float64, same shape); raises `RuntimeError` if a solve failed."""
-    options["raise_on_failure"] = True
-    return period_map_with_stats(points, protocol, periods, **options).points
+rotate, period_map = points_only(rotate_with_stats, period_map_with_stats)

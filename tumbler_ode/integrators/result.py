@@ -31,6 +31,7 @@ __all__ = [
     "IntegrationResult",
     "empty_result",
     "combine",
+    "points_only",
 ]
 
 EVENT_CODE = diffrax.RESULTS._name_to_item["event_occurred"]._value
@@ -185,3 +186,27 @@ def combine(a: IntegrationResult, b: IntegrationResult, alive=None) -> Integrati
     pts[~success] = np.nan
     return IntegrationResult(points=pts, success=success, wall_time=a.wall_time + b.wall_time,
                              details=tuple(a.details) + tuple(b.details), **kw)
+
+
+def points_only(rotate_with_stats, period_map_with_stats):
+    """The points-only forms `rotate(points, axis, eps, theta, **options)` and
+    `period_map(points, protocol, periods=1, **options)` of an integrator module's
+    `*_with_stats` functions: NumPy float64 points, same shape; `RuntimeError` if a solve
+    failed (the one return rule of both integrators)."""
+
+    def rotate(points, axis: str, eps, theta, **options):
+        """`rotate_with_stats(...).points`: the rotated points (NumPy float64, same shape);
+        raises `RuntimeError` if a solve failed."""
+        options["raise_on_failure"] = True
+        return rotate_with_stats(points, axis, eps, theta, **options).points
+
+    def period_map(points, protocol, periods: int = 1, **options):
+        """`period_map_with_stats(...).points`: the points after `periods` periods (NumPy
+        float64, same shape); raises `RuntimeError` if a solve failed."""
+        options["raise_on_failure"] = True
+        return period_map_with_stats(points, protocol, periods, **options).points
+
+    mod = rotate_with_stats.__module__
+    for f in (rotate, period_map):
+        f.__module__ = mod
+    return rotate, period_map

@@ -59,6 +59,7 @@ from tumbler_ode.integrators.result import (  # noqa: E402
     IntegrationResult,
     combine,
     empty_result,
+    points_only,
 )
 
 __all__ = ["METHODS", "rotate", "rotate_with_stats", "period_map", "period_map_with_stats",
@@ -357,15 +358,4 @@ def period_map_with_stats(points, protocol: Protocol, periods: int = 1, *, metho
     return acc.raise_on_failure("scipy solve") if raise_on_failure else acc
 
 
-def rotate(points, axis: str, eps, theta, **options):
-    """`rotate_with_stats(...).points`: the rotated points (NumPy float64, same shape);
-    raises `RuntimeError` if a solve failed."""
-    options["raise_on_failure"] = True
-    return rotate_with_stats(points, axis, eps, theta, **options).points
-
-
-def period_map(points, protocol: Protocol, periods: int = 1, **options):
-    """`period_map_with_stats(...).points`: the points after `periods` periods (NumPy
-    float64, same shape); raises `RuntimeError` if a solve failed."""
-    options["raise_on_failure"] = True
-    return period_map_with_stats(points, protocol, periods, **options).points
+rotate, period_map = points_only(rotate_with_stats, period_map_with_stats)
