@@ -142,7 +142,8 @@ def test_shell_newton_at_the_bottom_pole_is_finite_or_nan():
     assert q.shape == (3,) and (np.isnan(r) or np.isfinite(q).all())
 
 
-def test_island_area_of_the_elliptic_orbit(orbits):
+@pytest.mark.slow
+def test_island_area_of_the_elliptic_orbit(orbits):  # ~6-9 s: compiles the FTLE grid
     f = po.shell_ftle(RBAR, P90, 30, 16)
     ell = [o for o in orbits if o.kind == "elliptic"][0]
     a, mask = po.island_area(f, ell)
