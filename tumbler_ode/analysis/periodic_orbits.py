@@ -29,14 +29,19 @@ period-`k` orbits of `P` restricted to a shell for `k = 1 .. max_period`:
   longitude), with all its `k` points, its minimal period, residual, trace, determinant,
   stability and rotation number.
 
-**Reversing symmetry (checked, `reversor`).** Each rotation is reversed by the half turn
-`C2: (x, y, z) -> (-x, y, -z)` (it reverses both the z- and the x-rotation and commutes
-with the shells), so the symmetrised map `Z_{tz/2} X Z_{tz/2}` is reversed by `C2` and the
-period map `P = X Z` is reversed by the involution `R = Z_{tz/2}^(-1) C2 Z_{tz/2}`:
-`R P R = P^(-1)` (tested to round-off). `R` preserves the orientation of the shell, so its
-fixed set on a shell is two points, not a curve: there are no symmetry *lines* to search
-on, which is why the targeted method here is Schmelcher-Diakonos. `R` maps orbits to
-orbits (`R` of an orbit of `P` is an orbit of `P` traversed backwards), which the tests use.
+**Reversing symmetries (checked, `reversor`, `reflection_reversor`).** Each rotation is
+reversed by the half turn `C2: (x, y, z) -> (-x, y, -z)` (it reverses both the z- and the
+x-rotation and commutes with the shells), so the symmetrised map `Z_{tz/2} X Z_{tz/2}` is
+reversed by `C2` and the period map `P = X Z` is reversed by the involution
+`R = Z_{tz/2}^(-1) C2 Z_{tz/2}`: `R P R = P^(-1)` (tested to round-off). `R` preserves the
+orientation of the shell, so its fixed set on a shell is two points, not a curve: it gives
+no symmetry *lines*, which is why the general targeted method here is Schmelcher-Diakonos.
+When `theta_z == theta_x` the reflection `G: (x, y, z) -> (-z, y, -x)` swaps the two
+rotations and reverses each (`G Z G = X^(-1)`), so `G P G = P^(-1)` too; `G` reverses the
+orientation and its fixed set on a shell is the line `x = -z`. `symmetry_line_orbits`
+searches it (a 1-D root search: the even-period symmetric orbits), a second method that
+the tests and the validation check the SD search against. Both reversors map orbits to
+orbits (traversed backwards).
 
 **Not differentiable places.** The map is only piecewise smooth: its Jacobian jumps where
 an orbit point lies on the layer/bulk boundary of the shell (the rim `y = y_c`) before
