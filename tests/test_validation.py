@@ -15,7 +15,7 @@ import pytest
 
 from tumbler_ode import cli
 from tumbler_ode import validate as V
-from tumbler_ode.core import exact, model, mpref
+from tumbler_ode.core import exact, hard_places, model, mpref
 
 REG_DIR = V.VALIDATION_DIR / "regression"
 REPORT_DIR = V.VALIDATION_DIR / "report"
@@ -77,7 +77,7 @@ def test_bad_mode_and_script_names_are_rejected(tmp_path):
 @pytest.mark.parametrize("eps", [0.5, 0.15, 1e-3])
 @pytest.mark.parametrize("axis", ["z", "x"])
 def test_hard_cases_are_what_they_claim(eps, axis):
-    hc = V.hard_cases(eps, axis)
+    hc = hard_places.fixed(eps, axis)
     assert {"layer ends", "poles", "orbit centre", "on y=-delta", "on y=0", "grazing orbit",
             "near boundary", "wall circle"} <= set(hc)
     for name, p in hc.items():
@@ -95,7 +95,7 @@ def test_hard_cases_are_what_they_claim(eps, axis):
 def test_exact_map_at_hard_cases_within_stated_bound():
     hcv = V.load_script("val_hard_cases")
     for eps in (0.15, 1e-3):
-        for name, p in V.hard_cases(eps, "z").items():
+        for name, p in hard_places.fixed(eps, "z").items():
             for theta in (0.5, 3.0):
                 q = np.asarray(exact.rotate(p, "z", eps, theta))
                 assert np.isfinite(q).all() and model.in_domain(q, 1e-9).all(), name

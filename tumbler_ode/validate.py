@@ -18,8 +18,8 @@ tables included), `figures` (file names in `out_dir`), `checks` (list of `Check`
 `name`, `passed`, `value`, `criterion`), `numbers` (anything JSON-able) and `regression`
 (a dict of `Regression` entries). A failed check names its case.
 
-This module also holds `hard_cases`, the catalogue of the model's singular and degenerate
-places used by the hard-case validation (and reusable by tests).
+The fixed points of the model's singular and degenerate places used by the hard-case
+validation live with the sampled ones in `tumbler_ode.core.hard_places` (`fixed`).
 """
 
 from __future__ import annotations
@@ -46,7 +46,6 @@ __all__ = [
     "failed",
     "regression",
     "compare_regression",
-    "hard_cases",
     "md_table",
     "load_script",
     "run_script",
@@ -195,61 +194,6 @@ def md_table(header, rows) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(cell(v) for v in r) + " |" for r in rows]
     return "\n".join(lines)
-
-
-def hard_cases(eps: float, axis: str = "z") -> dict[str, np.ndarray]:
-    """The model's singular and degenerate places for the rotation about `axis`, by category.
-
-    Categories (MODEL.md, "Singular and degenerate places"): `"layer ends"` (the layer's
-    ends at the wall, `delta -> 0`, on `y = 0` and just below), `"poles"` (`L -> 0`: the
-    rotation axis through the wall, and points a hair from it), `"orbit centre"`
-    (`(0, -eps L)`, `r = 0`), `"on y=-delta"` (exactly on the layer/bulk boundary, float64
-    rounding of `-delta`), `"on y=0"` (the free surface), `"grazing orbit"` (bulk orbits
-    with `rho` just above `eps*L`, the innermost orbit, which touches the layer at one
-    point), `"near boundary"` (a relative `1e-12` on either side of `y = -delta`) and
-    `"wall circle"` (the outermost orbit `rho = L`). Each at several cross-sections `w`.
-
-    **Returns:** `{category: points (n, 3)}` in `(x, y, z)` (plane `(u, y, w)` for the
-    z-rotation; `u` and `w` exchanged for the x-rotation), all inside the tumbler.
-    """
-    from tumbler_ode.core import model
-
-    w = np.array([0.0, 0.3, -0.7, 0.95])
-    L = np.sqrt(1 - w**2)
-    c = {}
-    c["layer ends"] = np.concatenate(
-        [np.stack([s * L * (1 - 1e-15), 0.0 * L, w], -1) for s in (-1, 1)]
-        + [np.stack([s * L * (1 - 1e-9), -1e-6 * L, w], -1) for s in (-1, 1)]
-    )
-    # (a hair from the pole the cross-section radius is L ~ sqrt(2 (1 - |w|)): the points
-    # stay inside it, u^2 + y^2 < L^2, also after rounding)
-    c["poles"] = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0], [1e-9, -1e-9, 1 - 1e-15],
-                           [-1e-7, -1e-8, -(1 - 1e-14)]])
-    c["orbit centre"] = np.stack([0 * w, -eps * L, w], -1)
-    # (u = 0 on y = -delta is the orbit centre, a category of its own)
-    u = np.array([-0.6, -0.2, 0.3, 0.55])[:, None] * L[None, :]
-    ww = np.broadcast_to(w, u.shape)
-    d = np.asarray(model.delta_plane(u, ww, eps))  # the model's own layer depth: exactly on it
-    c["on y=-delta"] = np.stack([u, -d, ww], -1).reshape(-1, 3)
-    c["near boundary"] = np.concatenate([
-        np.stack([u, -d * (1 + 1e-12), ww], -1).reshape(-1, 3),
-        np.stack([u, -d * (1 - 1e-12), ww], -1).reshape(-1, 3),
-    ])
-    c["on y=0"] = np.stack([u, 0 * u, ww], -1).reshape(-1, 3)
-    ang = np.array([-0.5, -1.5, -2.5])[:, None]
-    rho = eps * L[None, :] * (1 + np.array([1e-12, 1e-6, 1e-3])[:, None])
-    g = np.stack([0.0 * rho, -rho, np.broadcast_to(w, rho.shape)], -1)
-    # rho just above eps*L on the axis of the orbit (u = 0, the only bulk point of the
-    # innermost circle) and rotated slightly along the circle
-    tilt = np.stack([rho * np.sin(1e-3 * ang), -rho * np.cos(1e-3 * ang),
-                     np.broadcast_to(w, rho.shape)], -1)
-    c["grazing orbit"] = np.concatenate([g.reshape(-1, 3), tilt.reshape(-1, 3)])
-    c["wall circle"] = np.stack([L * np.cos(-2.0), L * np.sin(-2.0), w], -1)
-    out = {}
-    for k, v in c.items():
-        v = np.asarray(v, dtype=np.float64)
-        out[k] = v if axis == "z" else v[:, [2, 1, 0]]
-    return out
 
 
 # --------------------------------------------------------------------------------------

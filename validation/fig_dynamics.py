@@ -40,7 +40,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import tumbler_ode  # noqa: E402,F401
-from tumbler_ode import plotting  # noqa: E402
+from tumbler_ode import (
+    plotting,  # noqa: E402
+    validate,
+)
 from tumbler_ode.analysis import (
     dynamics,  # noqa: E402
     mixing,  # noqa: E402
@@ -315,17 +318,14 @@ def outlier_figure(table, rows):
 
 
 def _md_table(table):
-    head = ("| theta_z | theta_x | Rbar | eps | source | tau | bias | P1 ell | P2 ell | hyp | "
-            "max resid | regular | islands | exchange |")
-    lines = [head, "|" + "---|" * 14]
-    for t in table:
-        lines.append(
-            f"| {t['theta_z']:g} | {t['theta_x']:g} | {t['rbar']:.3g} | {t['eps']:g} | "
-            f"{t['source']} | {t['tau']:.3g} | {t['bias']:.3f} | {t['n_elliptic_p1']} | "
-            f"{t['n_elliptic_p2']} | {t['n_hyperbolic']} | {t['max_residual']:.1e} | "
-            f"{t['regular_fraction']:.3f} | {t['island_fraction']:.3f} | "
-            f"{t['exchange_1']:.3f} |")
-    return "\n".join(lines) + "\n"
+    head = ["theta_z", "theta_x", "Rbar", "eps", "source", "tau", "bias", "P1 ell", "P2 ell",
+            "hyp", "max resid", "regular", "islands", "exchange"]
+    rows = [[f"{t['theta_z']:g}", f"{t['theta_x']:g}", f"{t['rbar']:.3g}", f"{t['eps']:g}",
+             t["source"], f"{t['tau']:.3g}", f"{t['bias']:.3f}", t["n_elliptic_p1"],
+             t["n_elliptic_p2"], t["n_hyperbolic"], f"{t['max_residual']:.1e}",
+             f"{t['regular_fraction']:.3f}", f"{t['island_fraction']:.3f}",
+             f"{t['exchange_1']:.3f}"] for t in table]
+    return validate.md_table(head, rows)
 
 
 def main():

@@ -1,6 +1,6 @@
 """Hard cases stay numerically stable: the exact map and the integrator at degenerate places.
 
-Categories (`tumbler_ode.validate.hard_cases`): layer ends at the wall (`delta -> 0`), poles
+Categories (`tumbler_ode.core.hard_places.fixed`): layer ends at the wall (`delta -> 0`), poles
 of each rotation, orbit centre (`r = 0`), exactly on `y = -delta`, a relative 1e-12 either
 side of it, on `y = 0`, grazing orbits (`rho` just above `eps*L`), the wall circle; plus
 random points; for `eps` from 0.5 down to 1e-3, both axes, angles 0.5, 3 and 50 rad, one
@@ -30,7 +30,7 @@ import numpy as np
 
 import tumbler_ode  # noqa: F401  (float64)
 from tumbler_ode import validate as V
-from tumbler_ode.core import exact, model, mpref, shells
+from tumbler_ode.core import exact, hard_places, model, mpref, shells
 from tumbler_ode.core.protocol import Protocol
 from tumbler_ode.integrators import compare
 from tumbler_ode.integrators import diffrax_ivp as integrate
@@ -166,7 +166,7 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
 
     for eps in cfg["eps"]:
         for axis in ("z", "x"):
-            cases = V.hard_cases(eps, axis)
+            cases = hard_places.fixed(eps, axis)
             cases["random"] = compare.random_points(cfg["n_random"],
                                                     seed=int(1e6 * eps) + (axis == "x"))
             names = list(cases)
@@ -232,7 +232,7 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
     long_rows = []
     tz, tx = np.deg2rad(45.0), np.deg2rad(65.0)
     for eps in (0.15, 0.05):
-        cases = V.hard_cases(eps, "z")
+        cases = hard_places.fixed(eps, "z")
         hard = np.concatenate([cases[k] for k in cases])
         rnd = compare.random_points(16, seed=7)
         for part, p0 in (("hard points", hard), ("random points", rnd)):
@@ -295,7 +295,7 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
             reg[f"long|{src}|{part}|{eps:g}|drift"] = V.regression(d, "upper", 100.0, 1e-14)
 
     md = [
-        "What: every hard point of `tumbler_ode.validate.hard_cases` (plus random points) for "
+        "What: every hard point of `tumbler_ode.core.hard_places.fixed` (plus random points) for "
         f"eps in {list(cfg['eps'])}, both axes, theta in {list(cfg['thetas'])} rad, one and "
         "100 orbit periods of each point. Exact map against the 50-digit mpmath closed form "
         f"(`mpref`, {cfg['n_mp']} points per category and case) and against its own "

@@ -1,7 +1,7 @@
 """Work-precision: what accuracy costs in time, for every integrator, with and without events.
 
 Points: random points uniform in the half ball plus every hard point of
-`tumbler_ode.validate.hard_cases` (eps 0.15, z-rotation). Error: distance to the exact map
+`tumbler_ode.core.hard_places.fixed` (eps 0.15, z-rotation). Error: distance to the exact map
 (max and median over the points) after one rotation (eps 0.15, theta 3 rad about z), and
 after k periods of the protocol (45 deg, 65 deg) with the integrated trajectory never reset
 (`tumbler_ode.integrators.compare.compare`). Cost: wall time per trajectory after a warm-up call
@@ -30,7 +30,7 @@ import numpy as np
 
 import tumbler_ode  # noqa: F401
 from tumbler_ode import validate as V
-from tumbler_ode.core import exact, mpref
+from tumbler_ode.core import exact, hard_places, mpref
 from tumbler_ode.core.protocol import Protocol
 from tumbler_ode.integrators import compare
 from tumbler_ode.integrators.methods import Diffrax, Scipy
@@ -71,9 +71,9 @@ WP_EXCLUDED = ("on y=0", "layer ends", "orbit centre", "grazing orbit")
 
 def wp_points(n_random: int, seed: int = 3) -> np.ndarray:
     """The work-precision point set: `n_random` random points, then the hard cases of
-    `validate.hard_cases` except `WP_EXCLUDED` (poles, on and a relative 1e-12 either side
+    `hard_places.fixed` except `WP_EXCLUDED` (poles, on and a relative 1e-12 either side
     of `y = -delta`, the wall circle)."""
-    hc = V.hard_cases(EPS, AXIS)
+    hc = hard_places.fixed(EPS, AXIS)
     return np.concatenate([compare.random_points(n_random, seed)]
                           + [hc[k] for k in hc if k not in WP_EXCLUDED])
 
@@ -536,7 +536,7 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
                            if r["rtol"] == cfg["rtols"][0] and r["compile_time"] > 0})
     md = [
         f"What: {len(pts)} points ({cfg['n_random']} random, {len(pts) - cfg['n_random']} hard "
-        "cases of `validate.hard_cases` (Kvaerno5: random points only, see below) without "
+        "cases of `hard_places.fixed` (Kvaerno5: random points only, see below) without "
         f"{', '.join(WP_EXCLUDED)}, where the ODE "
         "solution is not unique or the crossing is tangent: see the hard-case section); "
         f"scipy on {len(sub_s)} random points, Kvaerno5 on {len(sub_k)}, the solves "
