@@ -7,6 +7,8 @@ point in the layer cap, the bottom pole, points on the free surface), bad input.
 
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -26,14 +28,37 @@ def orbits():
     return po.periodic_orbits(RBAR, P90, 2, seeds=8, iterations=30, betas=(1.0,))
 
 
+def _chart_map(c, rbar, p, k):
+    q = jnp.stack((c[0], -jnp.sqrt(rbar**2 - c[0]**2 - c[1]**2), c[1]))
+    f = exact.period_map_unchecked(q, p, k)
+    return jnp.stack((f[0], f[2])) - c
+
+
+@jax.jit
+def _chart_newton(c, rbar, p, k):
+    def one(c):
+        def body(_, c):
+            return c - jnp.linalg.solve(jax.jacfwd(_chart_map)(c, rbar, p, k),
+                                        _chart_map(c, rbar, p, k))
+        return jax.lax.fori_loop(0, 30, body, c)
+
+    return jax.vmap(one)(c)
+
+
 def _grid_newton(rbar, p, k, n=6):
+    """An independent reference: plain Newton in the bowl chart (x, z) of the bulk zone,
+    y = -sqrt(rbar^2 - x^2 - z^2), from an n x n grid (its own Jacobian, no shell
+    constraint, no stabilisation); solutions whose image leaves the bulk zone are dropped."""
     hm = float(shells.h_max(rbar, float(p.eps)))
     g = (np.arange(n) + 0.5) / n * 2 * hm - hm
     xx, zz = np.meshgrid(g, g, indexing="ij")
     m = xx**2 + zz**2 < hm**2
-    x, z = xx[m], zz[m]
-    q, res = po.shell_newton(np.stack((x, -np.sqrt(rbar**2 - x**2 - z**2), z), -1), rbar, p, k)
-    return q[np.isfinite(res) & (res <= 1e-12)]
+    c = np.asarray(_chart_newton(jnp.stack((xx[m], zz[m]), -1), rbar, p, k))
+    ok = np.all(np.isfinite(c), axis=1) & (np.sum(c**2, axis=1) < hm**2)
+    c = c[ok]
+    q = np.stack((c[:, 0], -np.sqrt(rbar**2 - c[:, 0]**2 - c[:, 1]**2), c[:, 1]), -1)
+    res = np.linalg.norm(np.asarray(exact.period_map(q, p, k)) - q, axis=1)
+    return q[res <= 1e-12]
 
 
 def test_orbits_are_periodic_area_preserving_and_listed_once(orbits):
