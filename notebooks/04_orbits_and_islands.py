@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import matplotlib.pyplot as plt
 import numpy as np
 
-import tumbler_ode  # enables float64 in JAX
+import tumbler_ode  # noqa: F401  (enables float64 in JAX)
 from tumbler_ode import Protocol
 from tumbler_ode.analysis import continuation, manifolds, mixing, periodic_orbits
 from tumbler_ode.core import exact, shells
