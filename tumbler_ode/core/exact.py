@@ -118,8 +118,9 @@ def batch_size(device=None, n_per_item: int = 1, budget: int | None = None) -> i
     first device), so that a call fills the device without exhausting its memory.
 
     On CPU the working set should stay near the caches: about 2e5 points a call (measured by
-    `validation/bench_exact.py --sizes`: the rate is 1.2x higher at 2e4 points and halves
-    at 1e6, where the map's stored intermediates leave the cache). A GPU needs about 2e6
+    `validation/bench_exact.py --sizes`: about the same rate at 2e4 and 2e5 points, within
+    the scatter between runs, and half of it at 1e6, where the map's stored intermediates
+    leave the cache). A GPU needs about 2e6
     points in flight to fill its cores (an H100 runs about 2.7e5 threads at once, and
     several points per thread hide the memory latency; not yet measured here), at most a
     tenth of the device's free memory at 200 bytes a point (positions, the map's
