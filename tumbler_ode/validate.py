@@ -65,6 +65,9 @@ SCRIPTS = (
     "val_convergence",
     "val_hard_cases",
     "val_chaos",
+    "val_dynamics_orbits",
+    "val_diffusion",
+    "val_pwi",
     "val_paper",
 )
 
@@ -80,6 +83,8 @@ EXTERNAL = (
     ("bench_study.py", None),
     ("fig_dynamics.py", None),
     ("fig_volume.py", None),
+    ("bench_diffusion.py", None),
+    ("bench_gpu.py", None),
 )
 
 
