@@ -34,7 +34,7 @@ try:  # typer >= 0.26 vendors click as typer._click
     from typer._click import exceptions as _click_exc
 except ImportError:  # pragma: no cover - older typer uses click itself
     import click.exceptions as _click_exc
-from tumbler_ode.cli import compare, dynamics, maps, mix, scenes, study, validate  # noqa: F401,E402
+from tumbler_ode.cli import compare, dynamics, maps, mix, orbits, scenes, study, validate  # noqa: F401,E402
 from tumbler_ode.cli._common import _NOTE, CLIError, _err, app  # noqa: F401,E402
 
 _EXITS = tuple({typer.Exit, *(getattr(m, "Exit", typer.Exit) for m in (_click_exc,))})
