@@ -9,8 +9,11 @@ matches the rigid rotation to 1e-12.
 
 from __future__ import annotations
 
+import csv
 import json
 import re
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -21,7 +24,7 @@ from tumbler_ode import cli, scenes
 from tumbler_ode.analysis import mixing
 from tumbler_ode.core import exact, model
 from tumbler_ode.core.protocol import Protocol
-from tumbler_ode.integrators import rigid
+from tumbler_ode.integrators import methods, rigid
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ROOT / "scenes"
@@ -33,6 +36,25 @@ PAPER_CASES = {(30, 5, 0.9, 0.15), (45, 65, 0.5, 0.15), (180, 180, 0.62, 0.15),
 #: Small variant of a paper scene for CI.
 SMALL = ["protocol.periods=3", "tracers.N=4", "tracers.M=2", "outputs.pattern.M=2",
          "outputs.poincare.periods=4", "outputs.poincare.seeds=3", "outputs.pattern.periods=2"]
+
+
+#: Small variants of the issue-17 scenes (diffusion, Péclet sweep, PWI): 4 volume tracers,
+#: 2 periods, Euler-Maruyama at dt = 0.05 (the cheapest compilation; one SDE compilation is
+#: shared by the SDE tests of a session).
+SDE_SMALL = ["protocol.periods=2", "tracers.K=1", "tracers.N=2", "tracers.M=1",
+             "tracers.Mr=1", "method.dt=0.05", "method.solver=euler"]
+SMALL_FOR = {
+    "diffusion_fig2b": SDE_SMALL + ["outputs.trajectories.every=1"],
+    "peclet_sweep_fig2b": SDE_SMALL + ["outputs.peclet.pe=[1e2, 1e3]"],
+    "pwi_exceptional_set": ["protocol.periods=3", "tracers.n=2",
+                            "outputs.exceptional_set.samples=200",
+                            "outputs.exceptional_set.periods=[1, 2]",
+                            "outputs.exceptional_set.thickness=[0.05, 0.1]"],
+    "fig2b": SMALL,
+    "rigid_rotation": ["protocol.periods=1"],
+    "exact_vs_diffrax": ["protocol.periods=1", "outputs.comparison.max_points=3",
+                         "outputs.comparison.plot=false"],
+}
 
 
 def _written(run_dir: Path) -> set[str]:
@@ -78,7 +100,9 @@ def test_paper_scenes_are_the_papers_cases():
 
 def test_every_example_scene_validates_and_plans():
     files = sorted(SCENES.glob("*.toml"))
-    assert {f.stem for f in files} >= set(PAPER) | {"exact_vs_diffrax", "rigid_rotation"}
+    assert {f.stem for f in files} >= set(PAPER) | {"exact_vs_diffrax", "rigid_rotation",
+                                                    "diffusion_fig2b", "peclet_sweep_fig2b",
+                                                    "pwi_exceptional_set"}
     for f in files:
         s = scenes.load_scene(f)
         steps = scenes.plan_scene(s)
@@ -172,6 +196,133 @@ def test_comparison_scene_small_variant_diffrax(tmp_path):
 
 
 # --------------------------------------------------------------------------------------
+# Diffusion (SDE), the Péclet sweep, the zero-thickness limit (PWI)
+# --------------------------------------------------------------------------------------
+
+
+def _sde_library_curve(s, D):
+    """The library's I(n) in the volume with diffusion, for the scene's tracers and SDE."""
+    from tumbler_ode.effects import diffusion
+
+    m, tr = s.method, s.tracers
+    return diffusion.intensity_curve(scenes.scene_protocol(s), s.outputs[next(iter(
+        s.outputs))]["periods"], D=D, where=s["effects"]["diffusion_where"], key=m["seed"],
+        solver=m["solver"], dt=m["dt"], K=tr["K"], N=tr["N"], M=tr["M"], Mr=tr["Mr"])
+
+
+def _in_half_ball(p):
+    return (np.linalg.norm(p, axis=-1) <= 1.0 + 1e-12).all() and (p[..., 1] <= 0.0).all()
+
+
+def test_diffusion_scene_small_variant(tmp_path):
+    """The SDE scene: I(n) in the volume is the library's `diffusion.intensity_curve` for
+    the scene's seed, solver and step (bit for bit), the trajectories are the same Brownian
+    paths, every tracer stays in the half ball, and the manifest names diffrax."""
+    from tumbler_ode.effects import diffusion
+
+    s = scenes.load_scene(SCENES / "diffusion_fig2b.toml", SMALL_FOR["diffusion_fig2b"])
+    m = scenes.scene_method(s)
+    assert isinstance(m, methods.SDE) and (m.D, m.seed, m.dt, m.where) == (1e-3, 17, 0.05,
+                                                                          "layer")
+    res = scenes.run_scene(s, tmp_path)
+    assert _written(res.directory) == _expected(scenes.plan_scene(s))
+    data = np.loadtxt(res.directory / "intensity.csv", delimiter=",", skiprows=1)
+    ref = _sde_library_curve(s, 1e-3)
+    np.testing.assert_array_equal(data[:, 1], ref.I)
+    np.testing.assert_array_equal(data[:, 2], ref.left_out)
+    assert data[0, 1] == 1.0  # even N: gray x >= 0 fills half of the bins exactly
+    t = np.load(res.directory / "trajectories.npz")
+    assert t["periods"].tolist() == [0, 1, 2] and t["gray"].shape == (4,)
+    np.testing.assert_array_equal(t["points"], ref.result.points)
+    assert _in_half_ball(t["points"]) and (ref.result.outside == 0).all()
+    # Brownian motion moved the tracers off the deterministic map
+    det = np.asarray(exact.trajectory(t["points"][0], scenes.scene_protocol(s), 2))
+    assert np.abs(t["points"][1:] - det[1:]).max() > 1e-6
+    man = json.loads((res.directory / "manifest.json").read_text())
+    assert man["integrator_used"] and "diffrax" in man["versions"]
+    assert man["scene"]["method"] == {"kind": "sde", "solver": "euler", "dt": 0.05, "seed": 17}
+    assert diffusion.peclet(man["scene"]["effects"]["diffusion"]) == 1e3
+
+
+def test_peclet_sweep_scene_small_variant(tmp_path):
+    """One curve per Pe: each is the library's SDE curve at D = 1/Pe, the Pe = inf curve is
+    the exact map's volume curve (`volume.intensity_curve_volume`) on the same tracers, all
+    start at I(0) = 1, and peclet.csv holds their fits."""
+    from tumbler_ode.analysis import volume
+
+    s = scenes.load_scene(SCENES / "peclet_sweep_fig2b.toml", SMALL_FOR["peclet_sweep_fig2b"])
+    (step,) = scenes.plan_scene(s)
+    assert step.integrator and step.maps == 2 * 4 * 2 * 3
+    res = scenes.run_scene(s, tmp_path)
+    assert _written(res.directory) == {"peclet.csv", "peclet_curves.csv", "peclet.png",
+                                       "manifest.json"}
+    curves = np.loadtxt(res.directory / "peclet_curves.csv", delimiter=",", skiprows=1)
+    head = (res.directory / "peclet_curves.csv").read_text().splitlines()[0]
+    assert head == "n,I_Pe100,I_Pe1000,I_Peinf"
+    for j, pe in ((1, 1e2), (2, 1e3)):
+        np.testing.assert_array_equal(curves[:, j], _sde_library_curve(s, 1.0 / pe).I)
+    v = volume.intensity_curve_volume(scenes.scene_protocol(s), 2, 1, 2, 1, 1)
+    np.testing.assert_array_equal(curves[:, 3], v.I[0])
+    assert (curves[0, 1:] == 1.0).all()
+    rows = list(csv.DictReader((res.directory / "peclet.csv").open()))
+    assert [float(r["Pe"]) for r in rows] == [1e2, 1e3, np.inf]
+    for r, j in zip(rows, (1, 2, 3), strict=True):
+        f = mixing.fit_tau_bias(curves[:, j])
+        assert float(r["bias"]) == pytest.approx(f.bias, rel=1e-9, abs=1e-12)
+        assert float(r["D"]) == (0.0 if j == 3 else 1.0 / float(r["Pe"]))
+
+
+def test_pwi_scene_small_variant(tmp_path):
+    """The cut-and-shuffle scene: the trajectories are the PWI's (an isometry of each shell:
+    |p| kept to rounding), the coverage is `pwi.coverage`'s and grows with N and d."""
+    from tumbler_ode.integrators import pwi
+
+    s = scenes.load_scene(SCENES / "pwi_exceptional_set.toml", SMALL_FOR["pwi_exceptional_set"])
+    assert isinstance(scenes.scene_method(s), methods.PWI) and s.eps_z is None
+    res = scenes.run_scene(s, tmp_path)
+    assert _written(res.directory) == _expected(scenes.plan_scene(s))
+    t = np.load(res.directory / "trajectories.npz")
+    pr = scenes.scene_protocol(s)
+    np.testing.assert_array_equal(t["points"], pwi.trajectory(t["points"][0], pr, 3)[[0, 3]])
+    r = np.linalg.norm(t["points"], axis=-1)
+    assert np.abs(r - r[0]).max() < 1e-15 and (t["points"][..., 1] <= 0).all()
+    e = json.loads((res.directory / "exceptional_set.json").read_text())
+    c = pwi.coverage(pr, [1, 2], [0.05, 0.1], samples=200)
+    np.testing.assert_array_equal(e["phi"], c.phi)
+    phi = np.asarray(e["phi"])
+    assert (np.diff(phi, axis=0) >= 0).all() and (np.diff(phi, axis=1) >= 0).all()
+    assert 0 < phi[0, 0] < 1
+    np.testing.assert_allclose(e["line_density"], phi / np.asarray([0.05, 0.1]), rtol=1e-15)
+    rows = np.loadtxt(res.directory / "exceptional_set.csv", delimiter=",", skiprows=1)
+    assert rows.shape == (4, 5)
+    np.testing.assert_array_equal(rows[:, 2], phi.ravel())
+
+
+def test_diffusion_scene_plans_the_sde():
+    s = scenes.load_scene(SCENES / "diffusion_fig2b.toml", SDE_SMALL)
+    assert isinstance(scenes.scene_method(s), methods.SDE)
+    steps = scenes.plan_scene(s)
+    assert all(st.integrator for st in steps)
+    assert "trajectory" in steps[0].stores and steps[0].points == 4
+    assert "Pe = 1000" in scenes.format_plan(s, steps)
+
+
+@pytest.mark.slow  # a second SDE compilation (period_map, one period)
+def test_sde_engine_streamed_period_by_period_is_one_call():
+    """`_Engine.advance` passes the periods done as `first_period`: streaming the SDE
+    period by period draws exactly the Brownian paths of one trajectory call."""
+    s = scenes.load_scene(SCENES / "diffusion_fig2b.toml", SMALL_FOR["diffusion_fig2b"])
+    eng = scenes._Engine(s)
+    p0, _ = scenes._tracer_points(s)
+    q = p0
+    for n in range(2):
+        q = eng.advance(q, 1, first_period=n)
+    _, traj = eng.trajectory(p0, 2)
+    np.testing.assert_array_equal(q, traj[-1])
+    assert eng.maps == 2 * 2 * 4 * 2
+
+
+# --------------------------------------------------------------------------------------
 # The planner computes only what is needed (spies)
 # --------------------------------------------------------------------------------------
 
@@ -204,6 +355,71 @@ def test_exact_only_scene_never_calls_an_integrator(monkeypatch, tmp_path):
     assert not any(st.integrator for st in steps)
     scenes.run_scene(s, tmp_path)
     assert integrate.compile_count() == before
+
+
+def _spy_sde_machinery(monkeypatch):
+    """Count the diffrax SDE pieces built (Brownian trees, paths, control terms; the
+    diffusion module looks them up on `diffrax` at call time) and forbid the SDE entry
+    points of `effects.diffusion` (a compiled SDE run would not rebuild them)."""
+    import diffrax
+
+    from tumbler_ode.effects import diffusion
+
+    built = []
+    for n in ("VirtualBrownianTree", "UnsafeBrownianPath", "ControlTerm"):
+        real = getattr(diffrax, n)
+        monkeypatch.setattr(diffrax, n, lambda *a, _r=real, _n=n, **k: built.append(_n)
+                            or _r(*a, **k))
+    _forbid(monkeypatch, diffusion, ["period_map", "trajectory", "diffuse", "intensity_curve",
+                                     "intensity_from_trajectory", "_integrate", "_run"])
+    return built
+
+
+@pytest.mark.parametrize("name", ["fig2b", "rigid_rotation", "pwi_exceptional_set"])
+def test_deterministic_scenes_never_build_sde_machinery(name, monkeypatch, tmp_path):
+    built = _spy_sde_machinery(monkeypatch)
+    s = scenes.load_scene(SCENES / f"{name}.toml", SMALL_FOR[name])
+    assert not isinstance(scenes.scene_method(s), methods.SDE)
+    scenes.run_scene(s, tmp_path)
+    assert built == []
+
+
+@pytest.mark.slow  # one diffrax compilation
+def test_diffrax_scene_never_builds_sde_machinery(monkeypatch, tmp_path):
+    built = _spy_sde_machinery(monkeypatch)
+    s = scenes.load_scene(SCENES / "exact_vs_diffrax.toml", SMALL_FOR["exact_vs_diffrax"])
+    scenes.run_scene(s, tmp_path)
+    assert built == []
+
+
+@pytest.mark.slow  # a fresh interpreter compiles the exact kernels again (~15 s)
+def test_deterministic_scenes_never_import_the_diffusion_module(tmp_path):
+    """In a fresh interpreter, an exact scene and a PWI scene run end to end without
+    importing `tumbler_ode.effects.diffusion` (its imports in the scene package are lazy)."""
+    code = (
+        "import sys\n"
+        "from tumbler_ode import scenes\n"
+        f"for name, small in {[(n, SMALL_FOR[n]) for n in ('fig2b', 'pwi_exceptional_set')]!r}:\n"
+        f"    s = scenes.load_scene({str(SCENES)!r} + '/' + name + '.toml', small)\n"
+        f"    scenes.run_scene(s, {str(tmp_path)!r})\n"
+        "print('tumbler_ode.effects.diffusion' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=ROOT)
+    assert out.stdout.strip() == "False", out.stderr
+    assert {p.name for p in tmp_path.iterdir()} == {"fig2b", "pwi_exceptional_set"}
+
+
+def test_pwi_scene_never_builds_an_integrator(monkeypatch, tmp_path):
+    from tumbler_ode.integrators import diffrax_ivp as integrate
+
+    before = _forbid_integrators(monkeypatch)
+    built = _spy_sde_machinery(monkeypatch)
+    s = scenes.load_scene(SCENES / "pwi_exceptional_set.toml", SMALL_FOR["pwi_exceptional_set"])
+    steps = scenes.plan_scene(s)
+    assert not any(st.integrator for st in steps)
+    assert "no integrator is built" in scenes.format_plan(s, steps)
+    scenes.run_scene(s, tmp_path)
+    assert integrate.compile_count() == before and built == []
 
 
 def test_intensity_only_scene_streams_and_stores_no_trajectory(monkeypatch, tmp_path):
@@ -342,7 +558,8 @@ MALFORMED = [
      "above the free surface"),
     (dict(tracers={"kind": "points", "points": [[0, -0.5, 0]], "M": 3}), "[tracers] M:",
      "only used with kind = 'shell'"),
-    (dict(tracers={"kind": "grid", "n": 4}), "[outputs.intensity]:", "needs shell tracers"),
+    (dict(tracers={"kind": "grid", "n": 4}), "[outputs.intensity]:",
+     "needs shell tracers ([tracers] kind = 'shell') or volume tracers"),
     (dict(tracers={"kind": "points", "points": [[0, -0.5, 0]]}, outputs={"ftle": {}}),
      "[outputs.ftle]:", "needs shell tracers"),
     (dict(effects={"flowing_layer": "yes"}), "[effects] flowing_layer:",
@@ -365,6 +582,56 @@ MALFORMED = [
     (dict(outputs={"comparison": {"periods": 0}}, method={"kind": "scipy"}),
      "[outputs.comparison] periods:", "must be >= 1"),
     (dict(naem="x"), "naem:", "did you mean 'name'"),
+    # diffusion, the Péclet sweep, the PWI (issue 17)
+    (dict(effects={"diffusion": 1e-3}), "[effects] diffusion:", "needs [method] kind = 'sde'"),
+    (dict(effects={"diffusion": -1.0}), "[effects] diffusion:", "must be >= 0"),
+    (dict(effects={"diffusion_where": "bulk"}), "[effects] diffusion_where:",
+     "expected one of ['layer', 'everywhere']"),
+    (dict(method={"kind": "sde"}, effects={"diffusion": 1e-3}), "[tracers] kind:",
+     "diffusing tracers leave their shells"),
+    (dict(method={"kind": "sde"}, tracers={"kind": "volume"}), "[method] kind:",
+     "needs [effects] diffusion > 0 or an [outputs.peclet] sweep"),
+    (dict(method={"kind": "sde", "rtol": 1e-8}, effects={"diffusion": 1e-3},
+          tracers={"kind": "volume"}), "[method] rtol:", "not an option of kind = 'sde'"),
+    (dict(method={"kind": "sde", "solver": "hune"}, effects={"diffusion": 1e-3},
+          tracers={"kind": "volume"}), "[method] solver:", "did you mean 'heun'"),
+    (dict(method={"kind": "sde", "dt": 0.8}, effects={"diffusion": 1e-3},
+          tracers={"kind": "volume"}), "[method] dt:", "must be <= 0.5"),
+    (dict(method={"kind": "sde"}, effects={"diffusion": 1e-3, "flowing_layer": False},
+          tracers={"kind": "volume"}), "[effects] flowing_layer:", "needs the flowing layer"),
+    (dict(method={"seed": 3}), "[method] seed:", "only used with kind = 'sde'"),
+    (dict(tracers={"kind": "volume"}, outputs={"peclet": {"pe": [1e3]}}), "[outputs.peclet]:",
+     "needs [method] kind = 'sde'"),
+    (dict(method={"kind": "sde"}, tracers={"kind": "grid"},
+          outputs={"peclet": {"pe": [1e3]}}), "[outputs.peclet]:", "needs volume tracers"),
+    (dict(method={"kind": "sde"}, tracers={"kind": "volume"},
+          outputs={"peclet": {"pe": [1e3, 0]}}), "[outputs.peclet] pe:",
+     "every value must be > 0"),
+    (dict(method={"kind": "sde"}, tracers={"kind": "volume"},
+          outputs={"peclet": {"pe": 1e3}}), "[outputs.peclet] pe:",
+     "expected a non-empty list of finite numbers"),
+    (dict(method={"kind": "sde"}, tracers={"kind": "volume"},
+          outputs={"peclet": {}}), "[outputs.peclet] pe:", "missing (required)"),
+    (dict(tracers={"kind": "volume"}, outputs={"pattern": {}}), "[outputs.pattern]:",
+     "not available with [tracers] kind = 'volume'"),
+    (dict(tracers={"kind": "volume", "rbar": 0.5}), "[tracers] rbar:",
+     "only used with kind = 'shell'"),
+    (dict(method={"kind": "pwi"}), "[tumbler] eps:", "takes no layer depth"),
+    (dict(method={"kind": "pwi"}, tumbler=None), "[tracers] kind:",
+     "'shell' tracers are defined by the layer depth"),
+    (dict(method={"kind": "pwi"}, tumbler=None, tracers={"kind": "grid", "n": 2}),
+     "[outputs.intensity]:", "not available with [method] kind = 'pwi'"),
+    (dict(method={"kind": "pwi", "solver": "tsit5"}, tumbler=None,
+          tracers={"kind": "grid", "n": 2}, outputs={"trajectories": {}}),
+     "[method] solver:", "only used with kind"),
+    (dict(outputs={"exceptional_set": {}}), "[outputs.exceptional_set]:",
+     "needs [method] kind = 'pwi'"),
+    (dict(method={"kind": "pwi"}, tumbler=None, tracers={"kind": "grid", "n": 2},
+          outputs={"exceptional_set": {"periods": [1, 2.5]}}),
+     "[outputs.exceptional_set] periods:", "whole numbers >= 1"),
+    (dict(method={"kind": "pwi"}, tumbler=None, tracers={"kind": "grid", "n": 2},
+          outputs={"exceptional_set": {"thickness": [0.01, -0.1]}}),
+     "[outputs.exceptional_set] thickness:", "every value must be > 0"),
 ]
 
 

@@ -16,6 +16,9 @@ both checked, NumPy out, failed points NaN and flagged (never silently wrong). T
                      atol)` | scipy `solve_ivp` with terminal events (`scipy_ivp`) |
 | `"rigid"` | `Rigid(backend="exact")` | solid-body rotation, no flowing layer (`rigid`) |
 | `"pwi"` | `PWI()` | the zero-thickness limit: cutting and shuffling on the shell (`pwi`) |
+| `"sde"` | `SDE(D, where="layer", solver="heun", dt=0.01,
+                 seed=0)` | collisional diffusion: the field plus Brownian motion
+                           (`effects.diffusion`) |
 
 `METHODS` maps the names used in scene files and on the command line to the classes;
 `method_from_name(name, **options)` builds one, with a one-line error for an unknown name
@@ -46,8 +49,9 @@ Points = Float[ArrayLike, "*batch 3"]
 #: A real scalar (a Python float, a NumPy or JAX 0-d array).
 Scalar = Float[ArrayLike, ""]
 
-__all__ = ["Method", "Exact", "Diffrax", "Scipy", "Rigid", "PWI", "METHODS", "method_from_name",
-           "method_options", "method_from_table", "integrator_for_solver", "as_method"]
+__all__ = ["Method", "Exact", "Diffrax", "Scipy", "Rigid", "PWI", "SDE", "METHODS",
+           "method_from_name", "method_options", "method_from_table", "integrator_for_solver",
+           "as_method"]
 
 
 class Method(eqx.Module):
@@ -272,8 +276,82 @@ class PWI(Method):
         return empty_result(p)._replace(wall_time=time.perf_counter() - t0)
 
 
+class SDE(Method):
+    """Collisional diffusion: the piecewise field plus `sqrt(2 D) dW` in the flowing layer
+    (`where="layer"`) or everywhere, an SDE integrated by diffrax with the fixed step `dt`
+    (`tumbler_ode.effects.diffusion`: crossings located, reflection at the walls); `solver`
+    one of `diffusion.SOLVERS`; `seed` keys the Brownian paths (tracer `i` of a call uses
+    `fold_in(seed, i)`, rotation `m` of it `fold_in(fold_in(seed, i), m)`): the same seed
+    gives the same numbers. Failed points cannot occur (every step ends in the half ball)."""
+
+    D: float = eqx.field(static=True, default=0.0)
+    where: str = eqx.field(static=True, default="layer")
+    solver: str = eqx.field(static=True, default="heun")
+    dt: float = eqx.field(static=True, default=0.01)
+    seed: int = eqx.field(static=True, default=0)
+    name: ClassVar[str] = "sde"
+
+    def __check_init__(self):
+        from tumbler_ode.effects import diffusion
+
+        diffusion._check_options(self.D, self.where, self.solver, self.dt, None)
+        model.check_int(self.seed, "seed", 0)
+
+    def _kw(self):
+        return dict(D=self.D, where=self.where, key=self.seed, solver=self.solver, dt=self.dt)
+
+    def rotate(self, points, axis, eps, theta, *, index: int = 0):
+        """One rotation about `axis` with Brownian motion. `index` picks the Brownian path
+        (tracer `i` uses `fold_in(fold_in(seed, i), 2 index)`): calls with the same index
+        draw the same path, so rotation `m` of a run composed by hand must pass
+        `index=m`."""
+        from tumbler_ode.effects import diffusion
+
+        model.check_axis(axis)
+        model.check_theta(theta)
+        index = model.check_int(index, "index", 0)
+        # one rotation = a period whose other angle is 0 (no steps), with the axis first
+        pr = Protocol(eps, eps, theta, 0.0, "zx") if axis == "z" else \
+            Protocol(eps, eps, 0.0, theta, "xz")
+        t0 = time.perf_counter()
+        r = diffusion.period_map(points, pr, 1, first_period=index, **self._kw())
+        return empty_result(r.points)._replace(wall_time=time.perf_counter() - t0)
+
+    def period_map(self, points, protocol, periods=1, *, first_period: int = 0):
+        """`periods` periods; `first_period`: the index of the first period in the Brownian
+        paths (a run streamed period by period passes `first_period=n` for period `n`, and
+        then draws the same paths as one call over all periods)."""
+        from tumbler_ode.effects import diffusion
+
+        t0 = time.perf_counter()
+        r = diffusion.period_map(points, protocol, periods, first_period=first_period,
+                                 **self._kw())
+        return empty_result(r.points)._replace(wall_time=time.perf_counter() - t0)
+
+    def trajectory(self, points, protocol, periods, *, first_period: int = 0) -> np.ndarray:
+        """The points after every period, `(periods + 1, ..., 3)` (NumPy; the same numbers
+        as `period_map`)."""
+        from tumbler_ode.effects import diffusion
+
+        return diffusion.trajectory(points, protocol, periods, first_period=first_period,
+                                    **self._kw()).points
+
+    def with_diffusion(self, D: float) -> SDE:
+        """The same method with the diffusion coefficient `D` (a Péclet sweep)."""
+        return SDE(D=float(D), where=self.where, solver=self.solver, dt=self.dt,
+                   seed=self.seed)
+
+    def describe(self) -> str:
+        from tumbler_ode.effects import diffusion
+
+        pe = diffusion.peclet(self.D)
+        return (f"sde {self.solver} dt={self.dt:g} D={self.D:g} (Pe = {pe:g}) in the "
+                f"{self.where} seed={self.seed}")
+
+
 #: The registry: names used in scene files and on the command line.
-METHODS: dict[str, type[Method]] = {c.name: c for c in (Exact, Diffrax, Scipy, Rigid, PWI)}
+METHODS: dict[str, type[Method]] = {c.name: c for c in (Exact, Diffrax, Scipy, Rigid, PWI,
+                                                        SDE)}
 
 
 def method_from_name(name: str, **options) -> Method:
@@ -313,12 +391,21 @@ def method_options(name: str, *, solver: str | None = None, rtol=None, atol=None
     return opts
 
 
-def method_from_table(table: dict, flowing_layer: bool = True) -> Method:
+def method_from_table(table: dict, flowing_layer: bool = True,
+                      effects: dict | None = None) -> Method:
     """A method from a scene file's `[method]` table (`kind`, `solver`, `rtol`, `atol`,
-    `events`, `dt`); with `flowing_layer=False`, solid-body rotation (`Rigid`) with that
-    kind as its backend."""
+    `events`, `dt`, `seed`); with `flowing_layer=False`, solid-body rotation (`Rigid`) with
+    that kind as its backend. `effects`: the scene's `[effects]` table (the SDE's
+    `diffusion` and `diffusion_where`)."""
     m = dict(table)
     kind = m.pop("kind")
+    if kind == "pwi":
+        return PWI()
+    if kind == "sde":
+        e = effects or {}
+        return SDE(D=float(e.get("diffusion", 0.0)), where=e.get("diffusion_where", "layer"),
+                   solver=m.get("solver") or "heun", dt=float(m.get("dt") or 0.01),
+                   seed=int(m.get("seed", 0)))
     if not flowing_layer:
         if kind == "exact":
             return Rigid()

@@ -13,7 +13,8 @@ import numpy as np
 
 from tumbler_ode.core import shells
 from tumbler_ode.integrators import rigid
-from tumbler_ode.scenes.parse import Scene, _tracer_points  # noqa: F401
+from tumbler_ode.integrators.methods import SDE
+from tumbler_ode.scenes.parse import Scene, _n_tracers, _tracer_points  # noqa: F401
 from tumbler_ode.scenes.plan import scene_protocol  # noqa: F401
 
 
@@ -23,7 +24,11 @@ def _title(scene: Scene, what: str, n) -> str:
 
     tr = scene.tracers
     rbar = tr.get("rbar") if tr.get("kind") == "shell" else None
-    return plotting.param_title(rbar, scene_protocol(scene), n, layer=scene.flowing_layer,
+    pwi = scene.flowing_layer and scene.eps_z is None   # the zero-thickness limit
+    if pwi:
+        what += r", $\epsilon \to 0$"
+    return plotting.param_title(rbar, scene_protocol(scene), n,
+                                layer=scene.flowing_layer and not pwi,
                                 prefix=f"{scene.name}, {what}")
 
 
@@ -37,6 +42,8 @@ def _run_intensity(scene, step, eng, tmp):
     from tumbler_ode.analysis import mixing
 
     s, tr = scene.outputs["intensity"], scene.tracers
+    if tr["kind"] == "volume":
+        return _run_intensity_volume(scene, step, eng, tmp)
     rbar, eps, N, M, p = tr["rbar"], scene.eps_z, tr["N"], tr["M"], s["periods"]
     if eng.exact and eng.protocol.is_symmetric:
         # the one compiled kernel of every entry point: the same numbers as the API and
@@ -82,6 +89,199 @@ def _run_intensity(scene, step, eng, tmp):
             ax.set_title(title, fontsize=8)
         files += _save_fig(fig, tmp, "intensity", ("png",))
     return files, summary
+
+
+def _volume_curve(scene, eng, method, p):
+    """`(I, left_out)` in the volume (`[tracers] kind = "volume"`), `n = 0..p`: the exact
+    map streams through the compiled volume kernel (`volume.intensity_curve_volume`, no
+    trajectory); an SDE integrates the trajectory once (`diffusion.trajectory`, the same
+    paths as period by period) and bins it (`diffusion.intensity_from_trajectory`)."""
+    from tumbler_ode.analysis import volume
+
+    tr = scene.tracers
+    K, N, M, Mr = tr["K"], tr["N"], tr["M"], tr["Mr"]
+    eng.maps += 2 * p * _n_tracers(scene)
+    if isinstance(method, SDE):
+        from tumbler_ode.effects import diffusion
+
+        pts, gray = _tracer_points(scene)
+        traj = method.trajectory(pts, eng.protocol, p)
+        I, left, _ = diffusion.intensity_from_trajectory(traj, gray, eng.protocol, K=K, N=N)
+        return np.asarray(I), np.asarray(left)
+    c = volume.intensity_curve_volume(eng.protocol, p, K, N, M, Mr)
+    return np.asarray(c.I[0]), np.asarray(c.left_out[0])
+
+
+def _volume_floor(tr) -> float:
+    """`1 / (Mr M^2)`: the intensity of a random arrangement of the tracers of one bin."""
+    return 1.0 / (tr["Mr"] * tr["M"] ** 2)
+
+
+def _run_intensity_volume(scene, step, eng, tmp):
+    """I(n) in the volume (`[tracers] kind = "volume"`), for the exact map or the SDE."""
+    from tumbler_ode.analysis import mixing
+
+    s, tr = scene.outputs["intensity"], scene.tracers
+    p = s["periods"]
+    I, left = _volume_curve(scene, eng, eng.method, p)
+    files = ["intensity.csv"]
+    np.savetxt(tmp / "intensity.csv", np.column_stack([np.arange(p + 1), I, left]),
+               delimiter=",", header="n,I,left_out", comments="", fmt=["%d", "%.17g", "%d"])
+    summary = {"I_first": float(I[0]), "I_last": float(I[-1]),
+               "left_out_max": int(left.max()), "tracers": _n_tracers(scene),
+               "measure": "volume"}
+    fit = None
+    if s["fit"]:
+        fit = mixing.fit_tau_bias(I)
+        summary["fit"] = fit._asdict()
+        (tmp / "intensity_fit.json").write_text(json.dumps(fit._asdict(), indent=2) + "\n")
+        files.append("intensity_fit.json")
+    if s["plot"]:
+        import matplotlib.pyplot as plt
+
+        from tumbler_ode import plotting
+
+        fig, ax = plt.subplots(figsize=(5.6, 4.2), constrained_layout=True)
+        what = r"$\mathcal{I}(n)$ in the volume"
+        if isinstance(eng.method, SDE):
+            from tumbler_ode.effects import diffusion
+
+            what += f", Pe = {diffusion.peclet(eng.method.D):.3g} ({eng.method.where})"
+        plotting.plot_intensity(ax, I, fit, title=_title(scene, what, f"0..{p}"))
+        ax.axhline(_volume_floor(tr), color="0.5", lw=0.7, ls=":",
+                   label=r"floor $1/(M_r M^2)$")
+        ax.legend(fontsize=7, frameon=False, loc="upper center", bbox_to_anchor=(0.5, -0.2),
+                  ncol=3, handlelength=1.5, columnspacing=1.0)
+        files += _save_fig(fig, tmp, "intensity", ("png",))
+    return files, summary
+
+
+def _run_peclet(scene, step, eng, tmp):
+    """The Péclet sweep: I(n) in the volume and its tau-bias fit for each Pe = 1/D (the
+    scene's SDE with D = 1/Pe, the same seed: the same Brownian paths scaled by sqrt(2 D)),
+    and at Pe = inf the exact map on the same tracers."""
+    from tumbler_ode.analysis import mixing
+    from tumbler_ode.effects import diffusion
+    from tumbler_ode.integrators.methods import Exact
+
+    s, tr, m = scene.outputs["peclet"], scene.tracers, eng.method
+    p = s["periods"]
+    runs = [(float(pe), m.with_diffusion(diffusion.diffusivity(pe))) for pe in s["pe"]]
+    if s["deterministic"]:
+        runs.append((float("inf"), Exact()))
+    rows, curves = [], []
+    for pe, method in runs:
+        I, left = _volume_curve(scene, eng, method, p)
+        f = mixing.fit_tau_bias(I)
+        curves.append(I)
+        D = method.D if isinstance(method, SDE) else 0.0
+        rows.append({"Pe": pe, "D": D, "tau": float(f.tau), "bias": float(f.bias),
+                     "r2": float(f.r2), "rmse": float(f.rmse), "status": str(f.status),
+                     "I_last": float(I[-1]), "left_out_max": int(left.max())})
+    keys = list(rows[0])
+    with open(tmp / "peclet.csv", "w") as fh:
+        fh.write(",".join(keys) + "\n")
+        for r in rows:
+            fh.write(",".join(f"{r[k]:.10g}" if isinstance(r[k], float) else str(r[k])
+                              for k in keys) + "\n")
+    np.savetxt(tmp / "peclet_curves.csv", np.column_stack([np.arange(p + 1)] + curves),
+               delimiter=",", comments="", fmt="%.17g",
+               header="n," + ",".join(f"I_Pe{r['Pe']:g}" for r in rows))
+    files = ["peclet.csv", "peclet_curves.csv"]
+    if s["plot"]:
+        import matplotlib.pyplot as plt
+
+        from tumbler_ode import plotting
+
+        fig, axes = plt.subplots(1, 3, figsize=(13.0, 4.2), constrained_layout=True)
+        fin = [r for r in rows if np.isfinite(r["Pe"])]
+        det = [r for r in rows if not np.isfinite(r["Pe"])]
+        pe = [r["Pe"] for r in fin]
+        for ax, key, lab in ((axes[0], "bias", "bias"), (axes[1], "tau", r"$\tau$ (periods)")):
+            ax.semilogx(pe, [r[key] for r in fin], "o-", color="C0", ms=4,
+                        label=f"diffusion in the {m.where} (SDE {m.solver}, dt = {m.dt:g})")
+            for r in det:
+                ax.axhline(r[key], color="k", ls="--", lw=1.0, label=r"Pe = $\infty$ (exact map)")
+            ax.set_xlabel(r"Péclet number Pe = $U\delta_0/D$ = $1/D$")
+            ax.set_ylabel(lab)
+            ax.legend(fontsize=7, frameon=False)
+        ax = axes[2]
+        n = np.arange(p + 1)
+        cmap = plt.get_cmap("viridis")
+        for i, (r, I) in enumerate(zip(rows, curves, strict=True)):
+            if np.isfinite(r["Pe"]):
+                ax.plot(n, I, "-", lw=1.0, color=cmap(i / max(len(fin) - 1, 1)),
+                        label=f"Pe = {r['Pe']:g}")
+            else:
+                ax.plot(n, I, "k--", lw=1.0, label=r"Pe = $\infty$")
+        ax.axhline(_volume_floor(tr), color="0.5", lw=0.7, ls=":",
+                   label=r"floor $1/(M_r M^2)$")
+        ax.set_xlabel("period $n$")
+        ax.set_ylabel(r"intensity of segregation $\mathcal{I}$ (volume)")
+        ax.set_xlim(0, p)
+        plotting.integer_ticks(ax.xaxis)
+        ax.legend(fontsize=7, frameon=False, ncol=2)
+        fig.suptitle(_title(scene, f"Péclet sweep, {_n_tracers(scene)} tracers", f"0..{p}"),
+                     fontsize=10)
+        files += _save_fig(fig, tmp, "peclet", ("png",))
+    return files, {"rows": rows}
+
+
+def _run_exceptional_set(scene, step, eng, tmp):
+    """The exceptional set of the PWI: the cutting lines E_N, their coverage Phi(N, d) with
+    its Monte Carlo error, the line density Phi/d, and E_N on the Lambert disk."""
+    import matplotlib.pyplot as plt
+
+    from tumbler_ode import plotting
+    from tumbler_ode.integrators import pwi
+
+    s = scene.outputs["exceptional_set"]
+    ns, ds, R = list(s["periods"]), [float(d) for d in s["thickness"]], s["rbar"]
+    lines = pwi.cutting_lines(eng.protocol, max(ns), rbar=R, spacing=min(ds) / 4)
+    c = pwi.coverage(eng.protocol, ns, ds, samples=s["samples"], lines=lines)
+    eng.maps += step.maps
+    np.savetxt(tmp / "exceptional_set.csv",
+               np.column_stack([np.repeat(c.periods, len(ds)), np.tile(c.thickness, len(ns)),
+                                c.phi.ravel(), c.se.ravel(),
+                                (c.phi / c.thickness[None, :]).ravel()]),
+               delimiter=",", header="N,d,phi,se,line_density", comments="",
+               fmt=["%d", "%.10g", "%.10g", "%.10g", "%.10g"])
+    density = (c.phi / c.thickness[None, :]).tolist()
+    (tmp / "exceptional_set.json").write_text(json.dumps(dict(
+        periods=ns, thickness=ds, phi=c.phi.tolist(), se=c.se.tolist(),
+        line_density=density, samples=int(c.samples), rbar=R,
+        line_samples=int(len(lines.points)), spacing=float(lines.spacing)), indent=1) + "\n")
+    nf = s.get("figure_periods") or min(40, max(ns))
+    fl = pwi.cutting_lines(eng.protocol, nf, rbar=R, spacing=min(1.5e-3 * R, 0.5 * R))
+    X, Z = plotting.lambert_projection(fl.points, R)
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11.5, 5.0), constrained_layout=True)
+    sc = ax.scatter(X, Z, c=nf - 1 - fl.period, s=0.3, cmap="viridis_r", rasterized=True,
+                    linewidths=0)
+    fig.colorbar(sc, ax=ax, label="age of the line (periods)", shrink=0.85)
+    rim = np.sqrt(2.0) * R
+    t = np.linspace(0, 2 * np.pi, 400)
+    ax.plot(rim * np.cos(t), rim * np.sin(t), "k-", lw=0.8)
+    ax.set_aspect("equal")
+    ax.set_xlabel("Lambert $X$ (equal area, seen from below)")
+    ax.set_ylabel("Lambert $Z$")
+    ax.set_title(f"cutting lines $E_{{{nf}}}$ on the shell $R$ = {R:g} "
+                 f"({len(fl.points)} samples)", fontsize=9)
+    for j, d in enumerate(ds):
+        bx.errorbar(c.periods, c.phi[:, j], yerr=c.se[:, j], fmt="o-", ms=3, capsize=2,
+                    label=f"d = {d:g}")
+    bx.set_xscale("log")
+    bx.set_xlabel("periods $N$")
+    bx.set_ylabel(r"coverage $\Phi$ (area fraction within $d/2$ of $E_N$)")
+    bx.set_ylim(0, 1.02)
+    bx.legend(fontsize=7, frameon=False, title="line thickness", title_fontsize=7)
+    bx.set_title(f"coverage of the exceptional set ({c.samples} Monte Carlo points, "
+                 "±1 SE)", fontsize=9)
+    fig.suptitle(_title(scene, "exceptional set", f"{nf} (figure), N up to {max(ns)}"),
+                 fontsize=10)
+    files = ["exceptional_set.csv", "exceptional_set.json"]
+    files += _save_fig(fig, tmp, "exceptional_set", s["formats"])
+    return files, {"phi_max_N": c.phi[-1].tolist(), "line_density_max_N": density[-1],
+                   "line_samples": int(len(lines.points))}
 
 
 @functools.cache
@@ -247,4 +447,6 @@ _RUNNERS: dict[str, Callable] = {
     "trajectories": _run_trajectories,
     "ftle": _run_ftle,
     "comparison": _run_comparison,
+    "peclet": _run_peclet,
+    "exceptional_set": _run_exceptional_set,
 }

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from tumbler_ode.core import shells
+from tumbler_ode.integrators import methods as _methods
 from tumbler_ode.scenes.schema import (  # noqa: F401
     _TABLES,
     OUTPUT_KINDS,
@@ -209,8 +210,23 @@ def _check_consistency(d: dict, given: dict, source: str) -> None:  # noqa: C901
 
     tum, eff, tr, met, outs = d["tumbler"], d["effects"], d["tracers"], d["method"], d["outputs"]
     proto = d["protocol"]
+    mk = met["kind"]
+    given_m = _given("method")
+    cls = _methods.METHODS[mk]
+    sde, pwi = issubclass(cls, _methods.SDE), issubclass(cls, _methods.PWI)
     # tumbler / effects
-    if eff["flowing_layer"]:
+    if (sde or pwi) and not eff["flowing_layer"]:
+        err("[effects] flowing_layer", f"[method] kind = {mk!r} needs the flowing layer "
+            "(flowing_layer = false is solid-body rotation)")
+    if pwi:
+        for k in ("eps", "eps_z", "eps_x"):
+            if k in tum:
+                err(f"[tumbler] {k}", "[method] kind = 'pwi' is the zero-thickness limit "
+                    "(eps -> 0): it takes no layer depth (remove it)")
+        if "layer_depths" in _given("effects"):
+            err("[effects] layer_depths", "[method] kind = 'pwi' is the zero-thickness limit "
+                "(eps -> 0): it has no layer depths")
+    elif eff["flowing_layer"]:
         if "eps" in tum and ("eps_z" in tum or "eps_x" in tum):
             err("[tumbler] eps", "give either eps (both rotations) or eps_z and eps_x, not both")
         if eff["layer_depths"] == "symmetric":
@@ -242,6 +258,8 @@ def _check_consistency(d: dict, given: dict, source: str) -> None:  # noqa: C901
         tum.clear()  # no layer: the depths play no part (documented)
     # tracers
     kind = tr["kind"]
+    if kind in ("shell", "volume"):
+        tr.setdefault("M", 10 if kind == "shell" else 2)
     for k in list(tr):
         key = SCHEMA["tracers"][k]
         if key.only and kind not in key.only:
@@ -249,6 +267,15 @@ def _check_consistency(d: dict, given: dict, source: str) -> None:  # noqa: C901
                 err(f"[tracers] {k}", f"only used with kind = {key.only[0]!r} (kind is "
                     f"{kind!r})")
             del tr[k]
+    if kind in ("shell", "volume") and pwi:
+        err("[tracers] kind", f"{kind!r} tracers are defined by the layer depth, which "
+            "[method] kind = 'pwi' (eps -> 0) does not have: use 'points' or 'grid'")
+    if sde and kind == "shell":
+        err("[tracers] kind", "diffusing tracers leave their shells: use kind = 'volume' "
+            "(the volume measure) or 'points'/'grid' with [method] kind = 'sde'")
+    if kind == "volume" and not eff["flowing_layer"]:
+        err("[tracers] kind", "'volume' needs the flowing layer (its sampling region and "
+            "bins are defined by it); [effects] flowing_layer = false")
     if kind == "shell":
         if not eff["flowing_layer"]:
             err("[tracers] kind", "'shell' needs the flowing layer (the shell's bulk zone and "
@@ -266,17 +293,48 @@ def _check_consistency(d: dict, given: dict, source: str) -> None:  # noqa: C901
     elif kind == "grid" and len(grid_points(tr["n"], tr["r_max"])) == 0:
         err("[tracers] n", f"the lattice of spacing 2/{tr['n']} has no point with |p| <= "
             f"{tr['r_max']:g}")
-    # method
-    mk = met["kind"]
-    given_m = _given("method")
-    if mk == "exact":
+    # method (dispatch on the registry's class; the SCHEMA lists the names)
+    if not sde:
+        if "seed" in given_m:
+            err("[method] seed", f"only used with kind = 'sde' (kind is {mk!r})")
+        met.pop("seed", None)
+    if eff["diffusion"] > 0 and not sde:
+        err("[effects] diffusion", f"needs [method] kind = 'sde' (the deterministic method "
+            f"{mk!r} has no Brownian motion)")
+    if "diffusion" not in _given("effects") and "diffusion_where" not in _given("effects"):
+        eff.pop("diffusion", None)
+        eff.pop("diffusion_where", None)
+    elif "diffusion_where" in _given("effects") and not sde:
+        err("[effects] diffusion_where", f"only used with [method] kind = 'sde' (kind is "
+            f"{mk!r})")
+    if issubclass(cls, _methods.Exact | _methods.PWI):
         for k in ("solver", "rtol", "atol", "events", "dt"):
             if k in given_m:
-                err(f"[method] {k}", "only used with kind = 'diffrax' or 'scipy' (kind is "
-                    "'exact')")
+                err(f"[method] {k}", f"only used with kind = 'diffrax', 'scipy' or 'sde' "
+                    f"(kind is {mk!r})")
         for k in ("rtol", "atol", "events"):
             met.pop(k, None)
-    elif mk == "diffrax":
+    elif sde:
+        if not (eff.get("diffusion", 0.0) > 0 or "peclet" in outs):
+            err("[method] kind", "'sde' needs [effects] diffusion > 0 or an [outputs.peclet] "
+                "sweep")
+        for k in ("rtol", "atol", "events"):
+            if k in given_m:
+                err(f"[method] {k}", "not an option of kind = 'sde' (a fixed step dt)")
+            met.pop(k, None)
+        from tumbler_ode.effects import diffusion
+
+        met.setdefault("solver", "heun")
+        met.setdefault("dt", 0.01)
+        if met["solver"] not in diffusion.SOLVERS:
+            err("[method] solver", f"unknown SDE solver {met['solver']!r}"
+                f"{_suggest(met['solver'], diffusion.SOLVERS)}")
+        if met["dt"] > diffusion.DT_MAX:
+            err("[method] dt", f"must be <= {diffusion.DT_MAX:g} for 'sde' (a layer passage "
+                f"takes eps*pi), got {met['dt']!r}")
+        eff.setdefault("diffusion", 0.0)
+        eff.setdefault("diffusion_where", "layer")
+    elif issubclass(cls, _methods.Diffrax):
         from tumbler_ode.integrators import diffrax_ivp as integrate
 
         met.setdefault("solver", "tsit5")
@@ -300,7 +358,35 @@ def _check_consistency(d: dict, given: dict, source: str) -> None:  # noqa: C901
             err("[method] dt", "the scipy reference has no fixed-step mode (dt is diffrax "
                 "only)")
     # outputs
-    for o in ("intensity", "pattern", "ftle"):
+    if pwi:
+        for o in ("intensity", "pattern", "ftle", "comparison"):
+            if o in outs:
+                err(f"[outputs.{o}]", "not available with [method] kind = 'pwi': it supports "
+                    "trajectories, poincare and exceptional_set")
+    if sde:
+        for o in ("pattern", "ftle", "comparison"):
+            if o in outs:
+                err(f"[outputs.{o}]", "not available with [method] kind = 'sde': it supports "
+                    "intensity, peclet, trajectories and poincare")
+    if "intensity" in outs and kind not in ("shell", "volume"):
+        err("[outputs.intensity]", f"needs shell tracers ([tracers] kind = 'shell') or "
+            f"volume tracers (kind = 'volume'), got {kind!r}")
+    if "peclet" in outs:
+        if not sde:
+            err("[outputs.peclet]", "needs [method] kind = 'sde' (its solver, dt, seed and "
+                "[effects] diffusion_where are those of the sweep)")
+        if kind != "volume":
+            err("[outputs.peclet]", f"needs volume tracers ([tracers] kind = 'volume'), got "
+                f"{kind!r}")
+    if "exceptional_set" in outs and not pwi:
+        err("[outputs.exceptional_set]", "needs [method] kind = 'pwi' (the cutting lines of "
+            "the zero-thickness limit)")
+    if kind == "volume":
+        for o in ("pattern", "poincare", "ftle"):
+            if o in outs:
+                err(f"[outputs.{o}]", "not available with [tracers] kind = 'volume': it "
+                    "supports intensity, peclet and trajectories")
+    for o in ("pattern", "ftle"):
         if o in outs and kind != "shell":
             err(f"[outputs.{o}]", f"needs shell tracers ([tracers] kind = 'shell'), got "
                 f"{kind!r}")
@@ -309,10 +395,22 @@ def _check_consistency(d: dict, given: dict, source: str) -> None:  # noqa: C901
             "tracers, the tracers are the seeds)")
     if "poincare" in outs and kind != "shell":
         outs["poincare"].pop("seeds", None)
-    if "comparison" in outs and mk == "exact":
+    if "comparison" in outs and issubclass(cls, _methods.Exact):
         err("[outputs.comparison]", "compares the exact answer with an integrator: set "
             "[method] kind = 'diffrax' or 'scipy'")
+    if "exceptional_set" in outs:
+        spec = outs["exceptional_set"]
+        ns = spec.get("periods", [float(proto["periods"])])
+        for v in ns:
+            if v != int(v) or v < 1:
+                src = "here" if "periods" in _given("outputs.exceptional_set") else \
+                    "[protocol] periods"
+                err("[outputs.exceptional_set] periods", f"expected whole numbers >= 1, got "
+                    f"{v:g} (from {src})")
+        spec["periods"] = sorted({int(v) for v in ns})
     for o, spec in outs.items():
+        if o == "exceptional_set":
+            continue
         spec.setdefault("periods", proto["periods"])
         lo = SCHEMA[f"outputs.{o}"]["periods"].lo
         if spec["periods"] < lo:
@@ -343,16 +441,25 @@ def _n_tracers(scene: Scene) -> int:
     tr = scene.tracers
     if tr["kind"] == "shell":
         return tr["N"] ** 2 * tr["M"] ** 2
+    if tr["kind"] == "volume":
+        return tr["K"] * tr["N"] ** 2 * tr["Mr"] * tr["M"] ** 2
     if tr["kind"] == "points":
         return len(tr["points"])
     return len(grid_points(tr["n"], tr["r_max"]))
 
 
 def _tracer_points(scene: Scene):
-    """`(points, gray)` of the scene's tracers (`gray` is `None` except for a shell)."""
+    """`(points, gray)` of the scene's tracers (`gray` is `None` except for a shell or the
+    volume: `volume.seed_volume_tracers`, gray where `x >= 0`)."""
     tr = scene.tracers
     if tr["kind"] == "shell":
         pts, gray = shells.seed_tracers(tr["rbar"], scene.eps_z, tr["N"], tr["M"])
+        return np.asarray(pts), np.asarray(gray)
+    if tr["kind"] == "volume":
+        from tumbler_ode.analysis import volume
+
+        pts, gray, _ = volume.seed_volume_tracers(scene.eps_z, scene.eps_x, tr["K"], tr["N"],
+                                                  tr["M"], tr["Mr"])
         return np.asarray(pts), np.asarray(gray)
     if tr["kind"] == "points":
         return np.asarray(tr["points"], dtype=np.float64), None

@@ -12,7 +12,7 @@ import numpy as np
 from tumbler_ode import guard
 from tumbler_ode.core import exact
 from tumbler_ode.core.protocol import Protocol
-from tumbler_ode.integrators.methods import Exact, Method, method_from_table
+from tumbler_ode.integrators.methods import PWI, SDE, Exact, Method, method_from_table
 from tumbler_ode.scenes.parse import Scene, _n_tracers  # noqa: F401
 
 # --------------------------------------------------------------------------------------
@@ -26,18 +26,21 @@ _RIGID_EPS = 0.5
 
 def scene_protocol(scene: Scene) -> Protocol:
     """The scene's `Protocol` (angles converted from degrees once, by
-    `Protocol.from_degrees`; a scene with no flowing layer gets placeholder layer depths,
-    which the rigid method does not read)."""
+    `Protocol.from_degrees`; a scene with no flowing layer, or with the zero-thickness limit
+    (`[method] kind = "pwi"`), gets placeholder layer depths, which the rigid method and the
+    PWI do not read)."""
     p = scene.data["protocol"]
-    ez = scene.eps_z if scene.flowing_layer else _RIGID_EPS
-    ex = scene.eps_x if scene.flowing_layer else _RIGID_EPS
+    # no depths: solid-body rotation, or the zero-thickness limit (the PWI ignores them)
+    ez = _RIGID_EPS if scene.eps_z is None else scene.eps_z
+    ex = _RIGID_EPS if scene.eps_x is None else scene.eps_x
     return Protocol.from_degrees(ez, ex, p["theta_z_deg"], p["theta_x_deg"], scene.order)
 
 
 def scene_method(scene: Scene) -> Method:
     """The scene's `[method]` table as a `Method` (through the registry:
-    `methods.method_from_table`); with `flowing_layer = false`, solid-body rotation."""
-    return method_from_table(scene.method, scene.flowing_layer)
+    `methods.method_from_table`, with the `[effects]` table for the SDE's diffusion); with
+    `flowing_layer = false`, solid-body rotation."""
+    return method_from_table(scene.method, scene.flowing_layer, scene.data["effects"])
 
 
 class _Engine:
@@ -55,14 +58,18 @@ class _Engine:
         """Whether the scene runs the closed-form map with the flowing layer."""
         return isinstance(self.method, Exact)
 
-    def advance(self, points, periods: int) -> np.ndarray:
+    def advance(self, points, periods: int, first_period: int = 0) -> np.ndarray:
         """The points after `periods` periods (only the final positions are kept);
-        `RuntimeError` if the method failed for any point."""
+        `first_period`: the index of the first of them (the SDE's Brownian paths are keyed
+        by it, so that a run streamed period by period draws the paths of one call; the
+        deterministic methods do not depend on it). `RuntimeError` if the method failed for
+        any point."""
         p = np.asarray(points, dtype=np.float64)
         self.maps += 2 * int(periods) * (p.size // 3)
         if periods == 0:
             return p.copy()
-        r = self.method.period_map(p, self.protocol, int(periods))
+        kw = {"first_period": int(first_period)} if isinstance(self.method, SDE) else {}
+        r = self.method.period_map(p, self.protocol, int(periods), **kw)
         return r.raise_on_failure(self.method.describe()).points
 
     def trajectory(self, points, periods: int, every: int = 1):
@@ -77,13 +84,27 @@ class _Engine:
         if every == 1 and self.exact:
             self.maps += 2 * periods * (p.size // 3)
             return np.asarray(ns), np.asarray(exact.trajectory(p, self.protocol, periods))
+        if isinstance(self.method, SDE | PWI):
+            # one call over all periods (one compilation), then every `every`-th period;
+            # the SDE's paths are those of period_map over the same periods
+            self.maps += 2 * periods * (p.size // 3)
+            if isinstance(self.method, SDE):
+                full = self.method.trajectory(p, self.protocol, periods)
+            else:
+                from tumbler_ode.integrators import pwi
+
+                full = pwi.trajectory(p, self.protocol, periods)
+            return np.asarray(ns), np.asarray(full)[ns]
         out = [p]
         for a, b in zip(ns[:-1], ns[1:], strict=True):
-            out.append(self.advance(out[-1], b - a))
+            out.append(self.advance(out[-1], b - a, first_period=a))
         return np.asarray(ns), np.stack(out)
 
     def describe(self) -> str:
-        what = "exact map" if isinstance(self.method, Exact) else self.method.describe()
+        if isinstance(self.method, PWI):
+            what = "pwi (cut and shuffle, eps -> 0)"
+        else:
+            what = "exact map" if isinstance(self.method, Exact) else self.method.describe()
         return what + ("" if self.protocol.order == "zx" else ", x-rotation first")
 
 
@@ -139,7 +160,22 @@ def plan_scene(scene: Scene) -> list[Step]:
     n_tr = _n_tracers(scene)
     steps = []
     o = scene.outputs
-    if "intensity" in o:
+    if "intensity" in o and tr["kind"] == "volume":
+        s = o["intensity"]
+        p, K, N, M, Mr = s["periods"], tr["K"], tr["N"], tr["M"], tr["Mr"]
+        files = ("intensity.csv",) + (("intensity_fit.json",) if s["fit"] else ()) + (
+            ("intensity.png",) if s["plot"] else ())
+        sde = isinstance(eng.method, SDE)
+        steps.append(Step(
+            "intensity", f"I(n), n = 0..{p}, in the volume ({K} x {N} x {N} equal-volume "
+            f"bins, {Mr} x {M} x {M} tracers per bin)"
+            + (" and its tau-bias fit" if s["fit"] else ""),
+            "[outputs.intensity]", how, n_tr, p, 2 * n_tr * p,
+            (f"the trajectory ({p + 1} x {n_tr} x 3), then I(n) and the left-out count" if sde
+             else "I(n) and the left-out count per period (streamed, no trajectory)"),
+            integ, files,
+            _mem_points(n_tr) + (p + 1) * (n_tr * 24 + 16 if sde else 16)))
+    elif "intensity" in o:
         s = o["intensity"]
         p, N, M = s["periods"], tr["N"], tr["M"]
         files = ("intensity.csv",) + (("intensity_fit.json",) if s["fit"] else ()) + (
@@ -200,6 +236,36 @@ def plan_scene(scene: Scene) -> list[Step]:
             2 * n_c * s["periods"] * (1 + runs), "errors per rotation/period and point", True,
             ("comparison.json", "comparison.txt") + (("comparison.png",) if s["plot"] else ()),
             _mem_points(n_c) + 2 * s["periods"] * n_c * 8 * 4))
+    if "peclet" in o:
+        s = o["peclet"]
+        p, k = s["periods"], len(s["pe"]) + bool(s["deterministic"])
+        pes = ", ".join(f"{v:g}" for v in s["pe"]) + (" and inf" if s["deterministic"] else "")
+        steps.append(Step(
+            "peclet", f"I(n), n = 0..{p}, in the volume ({tr['K']} x {tr['N']} x {tr['N']} "
+            f"bins) for Pe = {pes}, and the tau-bias fit of each",
+            "[outputs.peclet]", f"sde {eng.method.solver} dt={eng.method.dt:g} "
+            f"seed={eng.method.seed}, D = 1/Pe in the {eng.method.where}"
+            + ("; Pe = inf: exact map" if s["deterministic"] else ""), n_tr, p,
+            2 * n_tr * p * k, f"{k} curves I(n); the trajectory of one Pe at a time "
+            f"({p + 1} x {n_tr} x 3)", True,
+            ("peclet.csv", "peclet_curves.csv") + (("peclet.png",) if s["plot"] else ()),
+            _mem_points(n_tr) + (p + 1) * n_tr * 24 + k * (p + 1) * 16))
+    if "exceptional_set" in o:
+        s = o["exceptional_set"]
+        ns, ds = s["periods"], s["thickness"]
+        nf = s.get("figure_periods") or min(40, max(ns))
+        per = int(2 * np.pi * s["rbar"] / (min(ds) / 4)) + 4   # line samples per period
+        steps.append(Step(
+            "exceptional_set", f"cutting lines E_N of the PWI on the shell R = "
+            f"{s['rbar']:g}, coverage Phi for N in {ns} and d in {ds} ({s['samples']} Monte "
+            f"Carlo points), line density Phi/d; E_{nf} on the Lambert disk",
+            "[outputs.exceptional_set]", "pwi (cut and shuffle, eps -> 0)", s["samples"],
+            # maps: every rotation moves every line cut before it (~per N^2 in all)
+            max(ns), per * max(ns) ** 2 + int(2 * np.pi / 1.5e-3 + 4) * nf ** 2,
+            f"line samples of E_N ({per} per period, {per * max(ns)} in all)",
+            False, ("exceptional_set.csv", "exceptional_set.json")
+            + tuple(f"exceptional_set.{f}" for f in s["formats"]),
+            (per * max(ns) + s["samples"]) * 24 * 4))
     return steps
 
 
@@ -208,7 +274,9 @@ def format_plan(scene: Scene, steps: Sequence[Step]) -> str:
     s = scene
     head = (f"scene {s.name!r} ({s.source}): theta_z = {s['protocol']['theta_z_deg']:g} deg, "
             f"theta_x = {s['protocol']['theta_x_deg']:g} deg, ")
-    if s.flowing_layer:
+    if s.flowing_layer and s.eps_z is None:
+        head += "zero-thickness layer (eps -> 0: cutting and shuffling)"
+    elif s.flowing_layer:
         head += (f"eps = {s.eps_z:g}" if s.symmetric else
                  f"eps_z = {s.eps_z:g}, eps_x = {s.eps_x:g}")
     else:
@@ -237,6 +305,10 @@ def estimate_plan(scene: Scene, steps: Sequence[Step]):
     from tumbler_ode import guard
 
     kind = scene.method["kind"]
+    if isinstance(scene_method(scene), SDE) and kind not in guard.RATES:
+        # no stated SDE rate yet: diffrax's (bench_diffusion.json measures ~2e3 maps/s for
+        # heun at dt 0.01, the same order as diffrax's stated 4e3)
+        kind = "diffrax"
     big = max(steps, key=lambda st: st.memory) if steps else None
     return guard.Estimate(maps=float(sum(st.maps for st in steps)),
                           memory=float(big.memory if big else 0),

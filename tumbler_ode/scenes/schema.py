@@ -31,7 +31,7 @@ class Key:
 
     - `type`: `"number"` (finite int or float), `"int"` (whole number), `"bool"`, `"str"`,
       `"choice"` (one of `choices`), `"points"` (a list of `[x, y, z]`), `"formats"` (a list
-      of image formats);
+      of image formats), `"numbers"` (a non-empty list of finite numbers, each in range);
     - `default`: the value when the key is absent (`None`: no default; `required` says
       whether it must be given);
     - `lo`, `hi`, `lo_open`, `hi_open`: range of numbers;
@@ -83,14 +83,24 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "layer_depths": Key("choice", "'symmetric' (eps_z == eps_x: invariant shells) or "
                             "'independent'", default="symmetric",
                             choices=("symmetric", "independent")),
+        "diffusion": Key("number", "collisional diffusion coefficient D (units of omega R^2; "
+                         "Pe = 1/D); 0: none. Needs [method] kind = 'sde'", default=0.0,
+                         lo=0.0),
+        "diffusion_where": Key("choice", "where the Brownian motion acts (sde)",
+                               default="layer", choices=("layer", "everywhere")),
     },
     "tracers": {
-        "kind": Key("choice", "tracer set", required=True, choices=("shell", "points", "grid")),
+        "kind": Key("choice", "tracer set", required=True,
+                    choices=("shell", "points", "grid", "volume")),
         "rbar": Key("number", "shell label Rbar in (eps, 1)", only=("shell",)),
         "N": Key("int", "bins per direction (N x N equal-area bins)", default=14, lo=1,
-                 only=("shell",)),
-        "M": Key("int", "tracers per bin and direction (N^2 M^2 tracers)", default=10, lo=1,
-                 only=("shell",)),
+                 only=("shell", "volume")),
+        "M": Key("int", "tracers per bin and direction (shell: N^2 M^2 tracers; default 10; "
+                 "volume: default 2)", lo=1, only=("shell", "volume")),
+        "K": Key("int", "radial bins of equal bulk volume (the volume measure)", default=6,
+                 lo=1, only=("volume",)),
+        "Mr": Key("int", "radial sub-shells per radial bin (K N^2 Mr M^2 tracers)", default=2,
+                  lo=1, only=("volume",)),
         "points": Key("points", "explicit points [[x, y, z], ...] in the half ball",
                       only=("points",)),
         "n": Key("int", "lattice points per unit length / 2: spacing 2/n (cell centres)",
@@ -100,16 +110,18 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "method": {
         "kind": Key("choice", "how trajectories are computed", default="exact",
-                    choices=("exact", "diffrax", "scipy")),
-        "solver": Key("str", "diffrax solver (default 'tsit5') or scipy method "
-                      "(default 'DOP853')"),
+                    choices=("exact", "diffrax", "scipy", "sde", "pwi")),
+        "solver": Key("str", "diffrax solver (default 'tsit5'), scipy method (default "
+                      "'DOP853'); sde: euler | heun (default) | sea | shark | sra1"),
         "rtol": Key("number", "relative tolerance", default=1e-10, lo=1e-15, hi=1.0),
         "atol": Key("number", "absolute tolerance", default=1e-12, lo=0.0, hi=1.0,
                     lo_open=True),
         "events": Key("bool", "locate the layer/bulk crossings (diffrax; scipy always does)",
                       default=True),
-        "dt": Key("number", "fixed step size (diffrax; needed by fixed-step solvers)",
-                  lo=0.0, lo_open=True),
+        "dt": Key("number", "fixed step size (diffrax; needed by fixed-step solvers); sde: "
+                  "the fixed step (default 0.01)", lo=0.0, lo_open=True),
+        "seed": Key("int", "seed of the Brownian paths (sde): tracer i uses fold_in(seed, i)",
+                    default=0, lo=0),
     },
     "outputs.intensity": {
         "periods": Key("int", _OUT_PERIODS, lo=0),
@@ -149,6 +161,26 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "max_points": Key("int", "compare at most this many tracers (evenly spaced subset)",
                           default=200, lo=1),
         "plot": Key("bool", "write comparison.png (error against period)", default=True),
+    },
+    "outputs.peclet": {
+        "periods": Key("int", _OUT_PERIODS, lo=1),
+        "pe": Key("numbers", "Péclet numbers Pe = 1/D of the sweep", required=True, lo=0.0,
+                  lo_open=True),
+        "deterministic": Key("bool", "also the curve at Pe = inf (the exact map on the same "
+                             "tracers)", default=True),
+        "plot": Key("bool", "write peclet.png (bias and tau against Pe)", default=True),
+    },
+    "outputs.exceptional_set": {
+        "rbar": Key("number", "shell radius of the figure and of Phi", default=1.0, lo=0.0,
+                    hi=1.0, lo_open=True),
+        "periods": Key("numbers", "iteration counts N of the coverage Phi (whole numbers "
+                       ">= 1; default: [protocol] periods)", lo=1.0),
+        "thickness": Key("numbers", "line thicknesses d of Phi", default=(0.005, 0.01, 0.02),
+                         lo=0.0, lo_open=True),
+        "samples": Key("int", "Monte Carlo points on the hemisphere", default=20000, lo=100),
+        "figure_periods": Key("int", "N of the Lambert-disk figure (default: min(40, max "
+                              "N))", lo=1),
+        "formats": Key("formats", "image formats", default=("png",)),
     },
 }
 
@@ -197,6 +229,17 @@ def _check_value(v, key: Key, where: str):  # noqa: C901
             if f not in _FORMATS:
                 bad(f"unknown image format {f!r}: expected one of {list(_FORMATS)}")
         return tuple(vals)
+    if t == "numbers":
+        if not isinstance(v, list) or not v or not all(
+                isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+                for x in v):
+            bad(f"expected a non-empty list of finite numbers, got {v!r}")
+        for x in v:
+            if key.lo is not None and (x < key.lo or (key.lo_open and x == key.lo)):
+                bad(f"every value must be {'>' if key.lo_open else '>='} {key.lo:g}, got {x!r}")
+            if key.hi is not None and (x > key.hi or (key.hi_open and x == key.hi)):
+                bad(f"every value must be {'<' if key.hi_open else '<='} {key.hi:g}, got {x!r}")
+        return [float(x) for x in v]
     if t == "points":
         try:
             p = np.asarray(v, dtype=np.float64)
@@ -278,6 +321,7 @@ def schema_reference() -> str:
                 allowed.append(" / ".join(f"`{f}`" for f in _FORMATS))
             if key.only:
                 allowed.append(f"kind = {', '.join(key.only)}")
-            lines.append(f"| `{k}` | {key.type} | {default} | {'; '.join(allowed) or '-'} | "
+            shown = "list of numbers" if key.type == "numbers" else key.type
+            lines.append(f"| `{k}` | {shown} | {default} | {'; '.join(allowed) or '-'} | "
                          f"{key.doc} |")
     return "\n".join(lines[1:]) + "\n"
