@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+from pathlib import Path
 from typing import Annotated
 
 import numpy as np
@@ -89,6 +90,12 @@ def _out_path(path, option: str, suffixes: tuple[str, ...]):
     if not path.lower().endswith(suffixes):
         raise CLIError(f"{option} {path!r}: expected a {' or '.join(suffixes)} path")
     guard.check_output(path, "file", option)
+    return path
+
+
+def _parent(path) -> str:
+    """Create the folder of an output file (`guard.check_output` allows a missing one)."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
     return path
 
 
@@ -212,7 +219,7 @@ def orbits_cmd(
         doc = dict(theta_z_deg=theta_z_deg, theta_x_deg=theta_x_deg, rbar=rbar, eps=eps,
                    max_period=max_period, seeds=seeds, iterations=iterations, tol=tol,
                    orbits=[_orbit_dict(o) for o in orbs])
-        with open(json_path, "w") as f:
+        with open(_parent(json_path), "w") as f:
             json.dump(doc, f, indent=1)
         typer.echo(f"wrote {json_path}")
 
@@ -332,7 +339,7 @@ def continue_cmd(
         typer.echo(f"  {e.kind:<17} at {parameter} = {_user_value(par, e.value):.6f}{unit}, "
                    f"trace {tr}{'' if e.smooth else ' (non-smooth: a jump, not a crossing)'}")
     if csv_path is not None:
-        with open(csv_path, "w", newline="") as f:
+        with open(_parent(csv_path), "w", newline="") as f:
             for e in b.events:
                 f.write(f"# event: {e.kind}, {parameter} = {_user_value(par, e.value):.10g}, "
                         f"smooth = {e.smooth}\n")
@@ -490,7 +497,7 @@ def manifolds_cmd(
                   for (kd, s), m in branches.items()}
         arrays.update({f"t_{kd}_{'plus' if s > 0 else 'minus'}": m.t
                        for (kd, s), m in branches.items()})
-        np.savez(npz, point=p0, trace=o.trace, period=period, rbar=rbar, eps=eps,
+        np.savez(_parent(npz), point=p0, trace=o.trace, period=period, rbar=rbar, eps=eps,
                  theta_z_deg=theta_z_deg, theta_x_deg=theta_x_deg,
                  homoclinic=np.array([h.point for _, _, h in homs]).reshape(-1, 3), **arrays)
         typer.echo(f"wrote {npz}")
