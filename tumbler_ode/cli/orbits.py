@@ -337,7 +337,7 @@ def continue_cmd(
     for e in b.events:
         tr = "-" if math.isnan(e.trace) else f"{e.trace:g}"
         typer.echo(f"  {e.kind:<17} at {parameter} = {_user_value(par, e.value):.6f}{unit}, "
-                   f"trace {tr}{'' if e.smooth else ' (non-smooth: a jump, not a crossing)'}")
+                   f"trace {tr}{_jump(e)}")
     if csv_path is not None:
         with open(_parent(csv_path), "w", newline="") as f:
             for e in b.events:
@@ -353,6 +353,13 @@ def continue_cmd(
     if plot is not None:
         _plot_branch(b, pv, par, parameter, unit, rbar, protocol, period, plot)
         typer.echo(f"wrote {plot}")
+
+
+def _jump(e) -> str:
+    """A trace event in an interval with a border collision may be a jump, not a crossing."""
+    if e.smooth or e.kind == "border collision":
+        return ""
+    return " (non-smooth: a jump across a border collision, not a crossing)"
 
 
 def _plot_branch(b, pv, par, parameter, unit, rbar, protocol, period, path) -> None:
@@ -375,9 +382,10 @@ def _plot_branch(b, pv, par, parameter, unit, rbar, protocol, period, path) -> N
         # a border collision has no trace value: mark it at the nearest branch point
         y = e.trace if not math.isnan(e.trace) else \
             float(b.trace[np.argmin(np.linalg.norm(b.points - e.point, axis=1))])
-        lab = e.kind + ("" if e.smooth or e.kind == "border collision" else " (jump)")
+        crossing = e.smooth or e.kind == "border collision"
+        lab = e.kind + ("" if crossing else " (jump at a border collision)")
         ax.plot(_user_value(par, e.value), y, marks.get(e.kind, "o"), ms=12, mec="k",
-                color="orange" if e.smooth else "white", label=lab if lab not in seen else None)
+                color="orange" if crossing else "white", label=lab if lab not in seen else None)
         seen.add(lab)
     label = {"rbar": r"$\bar R$", "eps": r"$\epsilon$", "theta_z": r"$\theta_z$ (deg)",
              "theta_x": r"$\theta_x$ (deg)"}[par]
