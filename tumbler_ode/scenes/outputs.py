@@ -146,8 +146,10 @@ def _run_intensity_volume(scene, step, eng, tmp):
         if isinstance(eng.method, SDE):
             from tumbler_ode.effects import diffusion
 
-            what += f", Pe = {diffusion.peclet(eng.method.D):.3g} ({eng.method.where})"
-        plotting.plot_intensity(ax, I, fit, title=_title(scene, what, f"0..{p}"))
+            what += f", Pe = {diffusion.peclet(eng.method.D):g} (diffusion in the " \
+                    f"{eng.method.where})"
+        plotting.plot_intensity(ax, I, fit,
+                                title=_title(scene, what, f"0..{p}").replace(": ", ":\n", 1))
         ax.axhline(_volume_floor(tr), color="0.5", lw=0.7, ls=":",
                    label=r"floor $1/(M_r M^2)$")
         ax.legend(fontsize=7, frameon=False, loc="upper center", bbox_to_anchor=(0.5, -0.2),
@@ -200,6 +202,10 @@ def _run_peclet(scene, step, eng, tmp):
         for ax, key, lab in ((axes[0], "bias", "bias"), (axes[1], "tau", r"$\tau$ (periods)")):
             ax.semilogx(pe, [r[key] for r in fin], "o-", color="C0", ms=4,
                         label=f"diffusion in the {m.where} (SDE {m.solver}, dt = {m.dt:g})")
+            bad = [r for r in fin if r["status"] != "ok"]
+            if bad:   # fits the fitter flags (still decaying, instant, ...): open markers
+                ax.plot([r["Pe"] for r in bad], [r[key] for r in bad], "o", ms=8, mfc="none",
+                        mec="C3", label="fit flagged (see peclet.csv status)")
             for r in det:
                 ax.axhline(r[key], color="k", ls="--", lw=1.0, label=r"Pe = $\infty$ (exact map)")
             ax.set_xlabel(r"Péclet number Pe = $U\delta_0/D$ = $1/D$")
@@ -209,8 +215,8 @@ def _run_peclet(scene, step, eng, tmp):
         n = np.arange(p + 1)
         cmap = plt.get_cmap("viridis")
         for i, (r, I) in enumerate(zip(rows, curves, strict=True)):
-            if np.isfinite(r["Pe"]):
-                ax.plot(n, I, "-", lw=1.0, color=cmap(i / max(len(fin) - 1, 1)),
+            if np.isfinite(r["Pe"]):   # viridis without its pale yellow end
+                ax.plot(n, I, "-", lw=1.0, color=cmap(0.8 * i / max(len(fin) - 1, 1)),
                         label=f"Pe = {r['Pe']:g}")
             else:
                 ax.plot(n, I, "k--", lw=1.0, label=r"Pe = $\infty$")
