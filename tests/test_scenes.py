@@ -322,6 +322,24 @@ def test_sde_engine_streamed_period_by_period_is_one_call():
     assert eng.maps == 2 * 2 * 4 * 2
 
 
+@pytest.mark.slow  # two SDE compilations (one per axis)
+def test_sde_method_rotate_is_one_rotation_of_the_sde():
+    """`SDE.rotate` is the SDE over one rotation (a period whose other angle is 0), its path
+    picked by `index`; with small D it stays near the exact rotation (heun, dt 0.05)."""
+    from tumbler_ode.effects import diffusion
+
+    p = np.array([[0.3, -0.5, 0.2], [-0.1, -0.05, 0.6], [0.0, -0.9, 0.1], [0.0, -1.0, 0.0]])
+    m = methods.SDE(D=1e-6, dt=0.05, seed=5)
+    for axis, pr in (("z", Protocol(0.15, 0.15, 1.0, 0.0)),
+                     ("x", Protocol(0.15, 0.15, 0.0, 1.0, "xz"))):
+        r = m.rotate(p, axis, 0.15, 1.0)
+        ref = diffusion.period_map(p, pr, 1, D=1e-6, key=5, dt=0.05).points
+        np.testing.assert_array_equal(r.points, ref)
+        assert r.success.all() and _in_half_ball(r.points)
+        assert np.abs(r.points - np.asarray(exact.rotate(p, axis, 0.15, 1.0))).max() < 0.02
+        assert not np.array_equal(m.rotate(p, axis, 0.15, 1.0, index=1).points, r.points)
+
+
 # --------------------------------------------------------------------------------------
 # The planner computes only what is needed (spies)
 # --------------------------------------------------------------------------------------
