@@ -218,10 +218,15 @@ def free_disk(path) -> int:
 #: ~2.9 (`validation/study/bench_study.json`): 2e7 is used. Integrated: diffrax Tsit5 at
 #: rtol 1e-10 with events 2.4e-4 s per half-turn rotation, scipy DOP853 ~1.2e-2 s
 #: (`validation/results/bench_integrate.json`). Estimates are orders of magnitude, not
-#: promises: longer angles cost the integrators proportionally more.
-RATES = {"exact": 2.0e7, "diffrax": 4.0e3, "scipy": 80.0}
+#: promises: longer angles cost the integrators proportionally more. The SDE (diffusion):
+#: about 947 us per tracer-period of Fig. 2(b) at dt 0.01 (`results/bench_diffusion.json`,
+#: load 4.6-8.4), i.e. ~2e3 single-rotation maps per second; the PWI costs about what the
+#: exact map does.
+RATES = {"exact": 2.0e7, "diffrax": 4.0e3, "scipy": 80.0, "sde": 2.0e3, "pwi": 2.0e7,
+         "rigid": 2.0e7}
 #: Fixed start-up cost (compilation) in seconds per method.
-OVERHEAD_S = {"exact": 3.0, "diffrax": 30.0, "scipy": 1.0}
+OVERHEAD_S = {"exact": 3.0, "diffrax": 30.0, "scipy": 1.0, "sde": 15.0, "pwi": 3.0,
+              "rigid": 1.0}
 
 
 def format_bytes(n: float) -> str:
