@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tumbler_ode.core import shells
+from tumbler_ode.core import exact, shells
 from tumbler_ode.integrators import rigid
 from tumbler_ode.integrators.methods import SDE
 from tumbler_ode.scenes.parse import Scene, _n_tracers, _tracer_points  # noqa: F401
@@ -446,6 +446,269 @@ def _run_comparison(scene, step, eng, tmp):
     return files, {"max_error": summary["max_error"], "points": len(pts)}
 
 
+# --------------------------------------------------------------------------------------
+# Dynamics on the shell: periodic orbits, their continuation, manifolds
+# --------------------------------------------------------------------------------------
+
+#: `kind` of `[outputs.branch]` -> the stability classes (`classify_trace`) it takes.
+_ORBIT_KINDS = {"elliptic": ("elliptic",),
+                "hyperbolic": ("hyperbolic", "reflection-hyperbolic"),
+                "any": ("elliptic", "hyperbolic", "reflection-hyperbolic", "parabolic")}
+_KIND_STYLE = {"elliptic": ("tab:green", "o"), "hyperbolic": ("tab:red", "s"),
+               "reflection-hyperbolic": ("tab:purple", "D"), "parabolic": ("k", "^")}
+
+
+def orbit_dict(o) -> dict:
+    """A `PeriodicOrbit` as plain JSON data (`rotation_number` `None` unless elliptic)."""
+    rot = None if np.isnan(o.rotation_number) else float(o.rotation_number)
+    return dict(period=int(o.period), kind=str(o.kind), trace=float(o.trace),
+                det=float(o.det), rotation_number=rot, residual=float(o.residual),
+                margin=float(o.margin), points=np.asarray(o.points).tolist(),
+                in_layer=[bool(v) for v in o.in_layer])
+
+
+def _pick_orbit(scene, eng, out: str, kinds, seeds: int):
+    """The `index`-th orbit of minimal period `period` with a class in `kinds` (from the
+    shared search); a `SceneError`-like `ValueError` naming the key when there is none."""
+    from tumbler_ode.scenes.schema import SceneError
+
+    s = scene.outputs[out]
+    k, i = s["period"], s["index"]
+    orbs, _ = eng.orbit_search(k, seeds)
+    match = [o for o in orbs if o.period == k and o.kind in kinds]
+    what = "/".join(sorted(set(kinds))) if len(kinds) < 4 else "any"
+    if not match:
+        raise SceneError(f"{scene.source}: [outputs.{out}] period: no {what} orbit of period "
+                         f"{k} found on Rbar = {scene.tracers['rbar']:g} with seeds = {seeds} "
+                         "(more seeds, or another period)")
+    if i >= len(match):
+        raise SceneError(f"{scene.source}: [outputs.{out}] index: {i}, but only {len(match)} "
+                         f"{what} orbit(s) of period {k} were found (0 .. {len(match) - 1})")
+    return match[i], len(match)
+
+
+def _disk_frame(ax, rbar, eps):
+    """The rim (layer/bulk boundary) and the free surface `y = 0` on the Lambert disk."""
+    rim = float(np.sqrt(2 * rbar * (rbar + float(shells.y_c(rbar, eps)))))
+    a = np.linspace(0.0, 2 * np.pi, 361)
+    ax.plot(rim * np.cos(a), rim * np.sin(a), "-", color="k", lw=1.0,
+            label="layer/bulk boundary (rim)")
+    out = np.sqrt(2.0) * rbar
+    ax.plot(out * np.cos(a), out * np.sin(a), ":", color="0.4", lw=0.8,
+            label="free surface y = 0 (layer cap outside the rim)")
+    ax.set_aspect("equal")
+    ax.set_xlim(-out * 1.04, out * 1.04)
+    ax.set_ylim(-out * 1.04, out * 1.04)
+    ax.set_xlabel("Lambert $X$ (bottom pole at the centre, seen from below)")
+    ax.set_ylabel("Lambert $Z$")
+    return rim
+
+
+def _run_orbits(scene, step, eng, tmp):
+    s, tr = scene.outputs["orbits"], scene.tracers
+    rbar, eps = tr["rbar"], scene.eps_z
+    orbs, reused = eng.orbit_search(s["max_period"], s["seeds"], s["iterations"], s["tol"])
+    doc = dict(rbar=rbar, eps=eps, theta_z_deg=scene["protocol"]["theta_z_deg"],
+               theta_x_deg=scene["protocol"]["theta_x_deg"], order=scene.order,
+               max_period=s["max_period"], seeds=s["seeds"], iterations=s["iterations"],
+               tol=s["tol"], orbits=[orbit_dict(o) for o in orbs])
+    (tmp / "orbits.json").write_text(json.dumps(doc, indent=1) + "\n")
+    with open(tmp / "orbits.csv", "w") as fh:
+        fh.write("index,period,kind,trace,det,rotation_number,residual,margin,in_layer,x,y,z\n")
+        for i, o in enumerate(orbs):
+            x, y, z = o.points[0]
+            rot = "" if np.isnan(o.rotation_number) else f"{o.rotation_number:.12g}"
+            fh.write(f"{i},{o.period},{o.kind},{o.trace:.17g},{o.det:.17g},{rot},"
+                     f"{o.residual:.3e},{o.margin:.6g},{int(np.sum(o.in_layer))},"
+                     f"{x:.17g},{y:.17g},{z:.17g}\n")
+    files = ["orbits.json", "orbits.csv"]
+    eng.maps += step.maps
+    if s["plot"]:
+        import matplotlib.pyplot as plt
+
+        from tumbler_ode import plotting
+
+        fig, ax = plt.subplots(figsize=(7.6, 8.6), constrained_layout=True)
+        if s["background"] == "poincare":
+            seeds = plotting.poincare_seeds(rbar, eps, 16)
+            it = np.asarray(exact.trajectory(np.asarray(seeds), eng.protocol, 300))
+            X, Z = plotting.lambert_projection(it.reshape(-1, 3), rbar)
+            ax.plot(X, Z, ".", color="0.75", ms=0.8, rasterized=True,
+                    label="Poincaré section (16 seeds, 300 periods)")
+        _disk_frame(ax, rbar, eps)
+        seen = set()
+        for i, o in enumerate(orbs):
+            c, m = _KIND_STYLE.get(o.kind, ("k", "o"))
+            X, Z = plotting.lambert_projection(o.points, rbar)
+            lab = f"{o.kind}"
+            ax.plot(X, Z, m, color=c, ms=9, mec="k", mew=0.8,
+                    label=lab if lab not in seen else None)
+            seen.add(lab)
+            for j, (xx, zz) in enumerate(zip(X, Z, strict=True)):
+                ax.annotate(f"#{i} k={o.period}" + (f" [{j}]" if o.period > 1 else ""),
+                            (xx, zz), textcoords="offset points", xytext=(6, 5), fontsize=8)
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=2, fontsize=8,
+                  frameon=False)
+        ax.set_title(_title(scene, f"periodic orbits, periods 1..{s['max_period']}",
+                            None).replace(": ", ":\n", 1), fontsize=10)
+        files += _save_fig(fig, tmp, "orbits", ("png",))
+    counts = {str(k): sum(o.period == k for o in orbs) for k in range(1, s["max_period"] + 1)}
+    return files, {"orbits": len(orbs), "per_period": counts, "search_reused": reused,
+                   "max_residual": max((float(o.residual) for o in orbs), default=None),
+                   "kinds": [str(o.kind) for o in orbs], "traces": [float(o.trace) for o in orbs]}
+
+
+def _user_value(parameter: str, v: float) -> float:
+    """A parameter value in the user's units (degrees for the angles)."""
+    return float(np.degrees(v)) if parameter.startswith("theta") else float(v)
+
+
+def _run_branch(scene, step, eng, tmp):
+    from tumbler_ode.analysis import continuation as co
+    from tumbler_ode.scenes.schema import BRANCH_PARAMETERS, SceneError
+
+    s, tr = scene.outputs["branch"], scene.tracers
+    par, k = s["parameter"], s["period"]
+    lib = BRANCH_PARAMETERS[par]
+    o, n_match = _pick_orbit(scene, eng, "branch", _ORBIT_KINDS[s["kind"]], s["seeds"])
+    stop = float(np.deg2rad(s["stop"])) if lib.startswith("theta") else float(s["stop"])
+    try:
+        b = co.continue_orbit(o.points[0], tr["rbar"], eng.protocol, k, lib, stop=stop,
+                              step=s["step"], max_steps=s["max_steps"])
+    except ValueError as e:
+        raise SceneError(f"{scene.source}: [outputs.branch]: {e}") from None
+    eng.maps += step.maps
+    pv = np.array([_user_value(lib, v) for v in b.values])
+    events = [dict(kind=e.kind, value=_user_value(lib, e.value),
+                   trace=None if np.isnan(e.trace) else float(e.trace),
+                   point=np.asarray(e.point).tolist(), smooth=bool(e.smooth))
+              for e in b.events]
+    with open(tmp / "branch.csv", "w") as fh:
+        for e in events:
+            fh.write(f"# event: {e['kind']}, {par} = {e['value']:.10g}, smooth = "
+                     f"{e['smooth']}\n")
+        fh.write(f"{par},trace,kind,residual,det,x,y,z\n")
+        for i in range(len(pv)):
+            fh.write(f"{pv[i]:.17g},{b.trace[i]:.17g},{b.kind[i]},{b.residual[i]:.3e},"
+                     f"{b.det[i]:.17g}," + ",".join(f"{v:.17g}" for v in b.points[i]) + "\n")
+    files = ["branch.csv"]
+    if s["plot"]:
+        files += _plot_branch(scene, b, pv, par, k, tmp)
+    return files, {"start": orbit_dict(o), "matching_orbits": n_match, "points": len(pv),
+                   "stopped": b.stopped, "parameter": par,
+                   "range": [float(pv.min()), float(pv.max())],
+                   "trace_range": [float(b.trace.min()), float(b.trace.max())],
+                   "kinds": sorted(set(str(v) for v in b.kind)),
+                   "max_residual": float(np.max(b.residual)), "events": events}
+
+
+def _plot_branch(scene, b, pv, par, k, tmp) -> list[str]:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8.0, 5.2), constrained_layout=True)
+    ax.plot(pv, b.trace, "-", color="tab:blue", lw=2.0, label=f"period-{k} branch")
+    for kd, (c, m) in _KIND_STYLE.items():
+        sel = b.kind == kd
+        if sel.any():
+            ax.plot(pv[sel], b.trace[sel], m, color=c, ms=3.5, label=kd)
+    ax.axhline(2.0, color="k", ls="--", lw=1.1, label="trace = ±2 (stability boundary)")
+    ax.axhline(-2.0, color="k", ls="--", lw=1.1)
+    marks = {"saddle-node": "^", "period-doubling": "v", "1:3 resonance": "P",
+             "1:4 resonance": "X", "border collision": "*"}
+    seen = set()
+    for e in b.events:
+        y = e.trace if not np.isnan(e.trace) else \
+            float(b.trace[np.argmin(np.linalg.norm(b.points - e.point, axis=1))])
+        crossing = e.smooth or e.kind == "border collision"
+        lab = e.kind + ("" if crossing else " (jump at a border collision)")
+        ax.plot(_user_value(b.parameter, e.value), y, marks.get(e.kind, "o"), ms=11,
+                mec="k", color="orange" if crossing else "white",
+                label=lab if lab not in seen else None)
+        seen.add(lab)
+    ax.set_xlabel({"rbar": r"shell $\bar R$", "eps": r"layer depth $\epsilon$",
+                   "theta_z_deg": r"$\theta_z$ (deg)", "theta_x_deg": r"$\theta_x$ (deg)"}[par])
+    ax.set_ylabel(f"trace of the Jacobian of $P^{{{k}}}$ on the shell")
+    lo, hi = float(np.min(b.trace)), float(np.max(b.trace))
+    ax.set_ylim(min(lo, -2.0) - 0.3, max(hi, 2.0) + 0.3)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="best", framealpha=0.9)
+    ax.set_title(_title(scene, f"period-{k} orbit continued in {par}, start", None)
+                 .replace(": ", ":\n", 1), fontsize=10)
+    return _save_fig(fig, tmp, "branch", ("png",))
+
+
+def _run_manifolds(scene, step, eng, tmp):
+    from tumbler_ode.analysis import manifolds as mf
+
+    s, tr = scene.outputs["manifolds"], scene.tracers
+    rbar, k = tr["rbar"], s["period"]
+    o, n_match = _pick_orbit(scene, eng, "manifolds", _ORBIT_KINDS["hyperbolic"], s["seeds"])
+    p0 = o.points[0]
+    br = {(kd, sd): mf.manifold(p0, rbar, eng.protocol, k, kd, sd, arclength=s["arclength"],
+                                max_spacing=s["max_spacing"])
+          for kd in ("unstable", "stable") for sd in (1, -1)}
+    eng.maps += step.maps
+    homs = []
+    if s["max_homoclinic"]:
+        for su in (1, -1):
+            for ss in (1, -1):
+                homs += [(su, ss, h) for h in mf.homoclinic_points(
+                    br["unstable", su], br["stable", ss], max_points=s["max_homoclinic"])]
+    arrays = {}
+    for (kd, sd), m in br.items():
+        nm = f"{kd}_{'plus' if sd > 0 else 'minus'}"
+        arrays[nm], arrays[f"t_{nm}"] = m.points, m.t
+    H = np.array([h.point for _, _, h in homs]).reshape(-1, 3)
+    np.savez_compressed(tmp / "manifolds.npz", point=p0, trace=o.trace, period=k, rbar=rbar,
+                        eps=scene.eps_z, homoclinic=H,
+                        homoclinic_sides=np.array([(a, b) for a, b, _ in homs]).reshape(-1, 2),
+                        **arrays)
+    files = ["manifolds.npz"]
+    if s["plot"]:
+        files += _plot_manifolds(scene, br, o, homs, tmp)
+    hp = [dict(unstable_side=su, stable_side=ss, point=h.point.tolist(), t_u=float(h.t_u),
+               t_s=float(h.t_s), gap=float(h.gap), angle=float(h.angle),
+               back_unstable=float(h.backward), back_stable=float(h.forward))
+          for su, ss, h in homs]
+    return files, {"point": orbit_dict(o), "matching_orbits": n_match,
+                   "branches": {f"{kd} {sd:+d}": dict(points=len(m.points),
+                                                       arclength=float(m.arclength),
+                                                       eigenvalue=float(m.eigenvalue),
+                                                       max_spacing=float(m.max_spacing),
+                                                       unresolved=int(m.unresolved))
+                                for (kd, sd), m in br.items()},
+                   "homoclinic_points": hp}
+
+
+def _plot_manifolds(scene, br, o, homs, tmp) -> list[str]:
+    import matplotlib.pyplot as plt
+
+    from tumbler_ode import plotting
+
+    rbar, eps = scene.tracers["rbar"], scene.eps_z
+    fig, ax = plt.subplots(figsize=(7.6, 8.6), constrained_layout=True)
+    _disk_frame(ax, rbar, eps)
+    colors = {"unstable": "tab:red", "stable": "tab:blue"}
+    seen = set()
+    for (kd, _sd), m in br.items():
+        X, Z = plotting.lambert_projection(np.asarray(m.points), rbar)
+        ax.plot(X, Z, "-", color=colors[kd], lw=1.1,
+                label=f"{kd} manifold" if kd not in seen else None)
+        seen.add(kd)
+    X, Z = plotting.lambert_projection(o.points, rbar)
+    ax.plot(X, Z, "X", color="k", ms=13, mec="w",
+            label=f"period-{o.period} {o.kind} point, trace {o.trace:.3f}")
+    if homs:
+        hx, hz = plotting.lambert_projection(np.array([h.point for _, _, h in homs]), rbar)
+        ax.plot(hx, hz, "*", color="magenta", ms=15, mec="k",
+                label=f"homoclinic points ({len(homs)})")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=2, fontsize=8,
+              frameon=False)
+    ax.set_title(_title(scene, "stable and unstable manifolds", None).replace(": ", ":\n", 1),
+                 fontsize=10)
+    return _save_fig(fig, tmp, "manifolds", ("png",))
+
+
 _RUNNERS: dict[str, Callable] = {
     "intensity": _run_intensity,
     "pattern": _run_pattern,
@@ -455,4 +718,7 @@ _RUNNERS: dict[str, Callable] = {
     "comparison": _run_comparison,
     "peclet": _run_peclet,
     "exceptional_set": _run_exceptional_set,
+    "orbits": _run_orbits,
+    "branch": _run_branch,
+    "manifolds": _run_manifolds,
 }

@@ -17,6 +17,7 @@ from tumbler_ode.core import shells
 from tumbler_ode.integrators import methods as _methods
 from tumbler_ode.scenes.schema import (  # noqa: F401
     _TABLES,
+    ORBIT_OUTPUTS,
     OUTPUT_KINDS,
     SCHEMA,
     SceneError,
@@ -408,8 +409,9 @@ def _check_consistency(d: dict, given: dict, source: str) -> None:  # noqa: C901
                 err("[outputs.exceptional_set] periods", f"expected whole numbers >= 1, got "
                     f"{v:g} (from {src})")
         spec["periods"] = sorted({int(v) for v in ns})
+    _check_orbit_outputs(d, given, err)
     for o, spec in outs.items():
-        if o == "exceptional_set":
+        if o == "exceptional_set" or o in ORBIT_OUTPUTS:
             continue
         spec.setdefault("periods", proto["periods"])
         lo = SCHEMA[f"outputs.{o}"]["periods"].lo
@@ -417,6 +419,46 @@ def _check_consistency(d: dict, given: dict, source: str) -> None:  # noqa: C901
             src = "here" if "periods" in _given(f"outputs.{o}") else "[protocol] periods"
             err(f"[outputs.{o}] periods", f"must be >= {lo:g}, got {spec['periods']} (from "
                 f"{src})")
+
+
+def _check_orbit_outputs(d: dict, given: dict, err) -> None:
+    """The rules of `[outputs.orbits]`, `[outputs.branch]`, `[outputs.manifolds]`: shell
+    tracers (equal layer depths, the flowing layer), the exact method, and a `stop` of the
+    branch in its parameter's range (user units: degrees for the angles)."""
+    outs, tr, met = d["outputs"], d["tracers"], d["method"]
+    for o in ORBIT_OUTPUTS:
+        if o not in outs:
+            continue
+        if tr["kind"] != "shell":
+            err(f"[outputs.{o}]", f"needs shell tracers ([tracers] kind = 'shell': the "
+                f"orbits live on the invariant shell Rbar), got {tr['kind']!r}")
+        if not issubclass(_methods.METHODS[met["kind"]], _methods.Exact):
+            err(f"[outputs.{o}]", f"needs [method] kind = 'exact' (the orbit search, the "
+                f"continuation and the manifolds use the exact map's Jacobians), got "
+                f"{met['kind']!r}")
+    if "branch" not in outs:
+        return
+    b = outs["branch"]
+    eps, rbar = d["tumbler"]["eps_z"], tr["rbar"]
+    par, stop = b["parameter"], b["stop"]
+    start = {"rbar": rbar, "eps": eps, "theta_z_deg": d["protocol"]["theta_z_deg"],
+             "theta_x_deg": d["protocol"]["theta_x_deg"]}[par]
+    if par == "rbar" and not eps < stop < 1.0:
+        err("[outputs.branch] stop", f"for parameter 'rbar' must lie in (eps, 1) = ({eps:g}, "
+            f"1), got {stop!r}")
+    if par == "eps" and not 0.0 < stop < rbar:
+        err("[outputs.branch] stop", f"for parameter 'eps' must lie in (0, rbar) = (0, "
+            f"{rbar:g}), got {stop!r}")
+    if par in ("theta_z_deg", "theta_x_deg"):
+        from tumbler_ode.core import model
+
+        hi = float(np.degrees(model.THETA_MAX))
+        if not 0.0 <= stop <= hi:
+            err("[outputs.branch] stop", f"for parameter {par!r} must lie in [0, {hi:g}] "
+                f"degrees, got {stop!r}")
+    if stop == start:
+        err("[outputs.branch] stop", f"equals the start value {start!r} of {par!r}: nothing "
+            "to continue")
 
 
 # --------------------------------------------------------------------------------------

@@ -52,6 +52,27 @@ class _Engine:
         self.method = scene_method(scene)
         self.protocol = scene_protocol(scene)
         self.maps = 0
+        self._orbit_searches: dict = {}
+
+    def orbit_search(self, max_period: int, seeds: int, iterations: int = 30,
+                     tol: float = 1e-12) -> tuple[list, bool]:
+        """The periodic orbits of period `1..max_period` on the scene's shell
+        (`periodic_orbits.periodic_orbits`), shared between the orbit outputs: a search
+        with the same `seeds`, `iterations`, `tol` and a period range that covers
+        `max_period` is reused (the search of each period is independent of the others, so
+        its orbits are those of a search up to `max_period`). The runners count the maps
+        of their planned step (which holds the search's maps where the plan runs it).
+
+        **Returns:** `(orbits, reused)`."""
+        from tumbler_ode.analysis import periodic_orbits as po
+
+        key = (int(seeds), int(iterations), float(tol))
+        if key in self._orbit_searches and self._orbit_searches[key][0] >= max_period:
+            return [o for o in self._orbit_searches[key][1] if o.period <= max_period], True
+        orbs = po.periodic_orbits(self.scene.tracers["rbar"], self.protocol, int(max_period),
+                                  seeds=int(seeds), iterations=int(iterations), tol=tol)
+        self._orbit_searches[key] = (int(max_period), orbs)
+        return orbs, False
 
     @property
     def exact(self) -> bool:
@@ -149,6 +170,84 @@ class Step:
 def _mem_points(n: int) -> int:
     """Bytes of `n` positions with the temporaries of a batched map (~8 copies)."""
     return int(n) * 3 * 8 * 8
+
+
+#: Rows of the fixed search batch of `periodic_orbits.periodic_orbits` (`SEARCH_BATCH`).
+_SEARCH_BATCH = 1024
+
+
+def search_maps(seeds: int, iterations: int, periods) -> int:
+    """Single-rotation maps of the orbit search (an estimate): for each period `k`, the
+    padded batch of `seeds x 8` SD matrices `x 2` betas runs `iterations` Davidchack-Lai
+    steps and ~40 Newton steps, each a map of `k` periods (2 rotations) with its
+    forward-mode Jacobian (~4 map evaluations)."""
+    rows = -(-int(seeds) * 16 // _SEARCH_BATCH) * _SEARCH_BATCH
+    return int(sum(rows * (int(iterations) + 40) * 4 * 2 * k for k in periods))
+
+
+def _orbit_steps(scene: Scene, how_rbar: str) -> list[Step]:  # noqa: C901
+    """The steps of `[outputs.orbits]`, `[outputs.branch]`, `[outputs.manifolds]` (exact
+    map, shell tracers, symmetric protocol: the parser's rules)."""
+    o, steps = scene.outputs, []
+    searched: dict = {}   # (seeds, iterations, tol) -> largest period searched so far
+
+    def search(k, seeds, iterations=30, tol=1e-12):
+        key = (seeds, iterations, tol)
+        if searched.get(key, 0) >= k:
+            return 0, "the orbit search of an earlier step (reused)"
+        searched[key] = k
+        return search_maps(seeds, iterations, range(1, k + 1)), (
+            f"an orbit search of periods 1..{k} ({seeds} seeds x 8 SD matrices x 2 betas, "
+            f"{iterations} Davidchack-Lai + Newton steps)")
+
+    if "orbits" in o:
+        s = o["orbits"]
+        k = s["max_period"]
+        maps, what = search(k, s["seeds"], s["iterations"], s["tol"])
+        bg = 16 * 300 * 2 if s["plot"] and s["background"] == "poincare" else 0
+        steps.append(Step(
+            "orbits", f"periodic orbits of period 1..{k} on shell {how_rbar}: {what}; per "
+            "orbit period, stability, trace, det, rotation number, residual, points",
+            "[outputs.orbits]", "exact map, Jacobians by forward-mode autodiff "
+            "(periodic_orbits.periodic_orbits)", s["seeds"], k, maps + bg,
+            "the orbits found (a few points each)", False,
+            ("orbits.json", "orbits.csv") + (("orbits.png",) if s["plot"] else ()),
+            _mem_points(_SEARCH_BATCH * 8) + 2**20))
+    if "branch" in o:
+        s = o["branch"]
+        k, par = s["period"], s["parameter"]
+        maps, what = search(k, s["seeds"])
+        start = {"rbar": scene.tracers["rbar"], "eps": scene.eps_z,
+                 "theta_z_deg": scene["protocol"]["theta_z_deg"],
+                 "theta_x_deg": scene["protocol"]["theta_x_deg"]}[par]
+        span = abs(s["stop"] - start) * (np.pi / 180 if par.startswith("theta") else 1.0)
+        n_steps = min(s["max_steps"], int(np.ceil(span / s["step"] * 2)) + 1)
+        # per step: <= 12 corrector iterations, each the map of k periods with its Jacobian
+        # (~5 map evaluations), plus the stability at every branch point
+        steps.append(Step(
+            "branch", f"pseudo-arclength continuation of the {s['kind']} period-{k} orbit "
+            f"#{s['index']} in {par} from {start:g} to {s['stop']:g} (events: saddle-node, "
+            f"period-doubling, 1:3, 1:4, border collisions); start: {what}",
+            "[outputs.branch]", "exact map, Jacobians by forward-mode autodiff "
+            "(continuation.continue_orbit)", 1, k, maps + n_steps * 13 * 5 * 2 * k,
+            f"the branch (<= {n_steps} points, estimated)", False,
+            ("branch.csv",) + (("branch.png",) if s["plot"] else ()), 2**20))
+    if "manifolds" in o:
+        s = o["manifolds"]
+        k = s["period"]
+        maps, what = search(k, s["seeds"])
+        n_pts = s["arclength"] / s["max_spacing"] * 2.0 * 4   # 4 branches, x2 refinement
+        steps.append(Step(
+            "manifolds", f"stable and unstable manifolds (both sides, arclength "
+            f"{s['arclength']:g}, spacing <= {s['max_spacing']:g}) of the hyperbolic "
+            f"period-{k} point #{s['index']}, and up to {s['max_homoclinic']} homoclinic "
+            f"points per pair of branches; start: {what}",
+            "[outputs.manifolds]", "exact map and its exact inverse "
+            "(manifolds.manifold, manifolds.homoclinic_points)", int(n_pts), k,
+            maps + int(n_pts * 12 * 2 * 2 * k), f"~{int(n_pts)} manifold points", False,
+            ("manifolds.npz",) + (("manifolds.png",) if s["plot"] else ()),
+            int(n_pts * 3 * 8 * 4) + 2**20))
+    return steps
 
 
 def plan_scene(scene: Scene) -> list[Step]:
@@ -266,6 +365,8 @@ def plan_scene(scene: Scene) -> list[Step]:
             False, ("exceptional_set.csv", "exceptional_set.json")
             + tuple(f"exceptional_set.{f}" for f in s["formats"]),
             (per * max(ns) + s["samples"]) * 24 * 4))
+    if any(k in o for k in ("orbits", "branch", "manifolds")):
+        steps += _orbit_steps(scene, f"Rbar = {tr['rbar']:g}")
     return steps
 
 

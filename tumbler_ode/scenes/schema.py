@@ -52,6 +52,14 @@ class Key:
 
 
 _OUT_PERIODS = "periods (default: `[protocol] periods`)"
+_SEEDS = "seed points of the orbit search per period (one search is shared by the orbit " \
+    "outputs with the same seeds)"
+#: `[outputs.branch] parameter` choices (user units) -> `continuation.PARAMETERS`.
+BRANCH_PARAMETERS = {"rbar": "rbar", "eps": "eps", "theta_z_deg": "theta_z",
+                     "theta_x_deg": "theta_x"}
+_BRANCH_PARAMETERS = tuple(BRANCH_PARAMETERS)
+#: The outputs of the dynamics on a shell (no `periods` key: they are not runs of periods).
+ORBIT_OUTPUTS = ("orbits", "branch", "manifolds")
 
 #: The scene schema: table name -> key name -> `Key`. `""` holds the top-level keys;
 #: `outputs.KIND` the parameters of each output.
@@ -181,6 +189,49 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "figure_periods": Key("int", "N of the Lambert-disk figure (default: min(40, max "
                               "N))", lo=1),
         "formats": Key("formats", "image formats", default=("png",)),
+    },
+    "outputs.orbits": {
+        "max_period": Key("int", "largest period k searched (periods 1..k) on the shell "
+                          "(periodic_orbits.periodic_orbits)", default=2, lo=1, hi=12),
+        "seeds": Key("int", _SEEDS, default=16, lo=1),
+        "iterations": Key("int", "Davidchack-Lai iterations per seed", default=30, lo=0),
+        "tol": Key("number", "keep orbits with |P^k(q) - q| <= tol at every point",
+                   default=1e-12, lo=0.0, hi=1e-6, lo_open=True),
+        "background": Key("choice", "background of orbits.png: a light Poincaré section "
+                          "(16 seeds, 300 periods) or none", default="poincare",
+                          choices=("poincare", "none")),
+        "plot": Key("bool", "write orbits.png (the orbits on the Lambert disk)", default=True),
+    },
+    "outputs.branch": {
+        "period": Key("int", "period k of the continued orbit", default=1, lo=1, hi=12),
+        "kind": Key("choice", "which orbits of the search qualify (hyperbolic: trace > 2 or "
+                    "< -2)", default="elliptic", choices=("elliptic", "hyperbolic", "any")),
+        "index": Key("int", "which of the qualifying orbits (0: smallest longitude)",
+                     default=0, lo=0),
+        "parameter": Key("choice", "the parameter continued (angles in degrees)",
+                         default="rbar", choices=_BRANCH_PARAMETERS),
+        "stop": Key("number", "the value of `parameter` to reach (degrees for the angles)",
+                    required=True),
+        "step": Key("number", "largest pseudo-arclength step, in the units of (point, "
+                    "parameter): radians for the angles", default=0.01, lo=0.0, hi=0.5,
+                    lo_open=True),
+        "max_steps": Key("int", "most continuation steps", default=2000, lo=1),
+        "seeds": Key("int", _SEEDS, default=16, lo=1),
+        "plot": Key("bool", "write branch.png (trace against the parameter)", default=True),
+    },
+    "outputs.manifolds": {
+        "period": Key("int", "period k of the hyperbolic point", default=1, lo=1, hi=12),
+        "index": Key("int", "which hyperbolic orbit of the search (0: smallest longitude); "
+                     "its first point", default=0, lo=0),
+        "arclength": Key("number", "length each of the four branches is grown to",
+                         default=2.0, lo=0.0, hi=50.0, lo_open=True),
+        "max_spacing": Key("number", "largest distance between consecutive manifold points",
+                           default=0.01, lo=0.0, hi=0.5, lo_open=True),
+        "max_homoclinic": Key("int", "most homoclinic points per pair of branches (0: none)",
+                              default=3, lo=0),
+        "seeds": Key("int", _SEEDS, default=16, lo=1),
+        "plot": Key("bool", "write manifolds.png (the branches on the Lambert disk)",
+                    default=True),
     },
 }
 
