@@ -133,7 +133,7 @@ def _fig_limit(rows, out):
         ax.grid(True, which="both", alpha=0.3)
     h, lab = axes[0].get_legend_handles_labels()
     fig.legend(h, lab, loc="lower center", ncol=3, fontsize=8, frameon=False)
-    fig.suptitle("Zero-thickness limit: error of the PWI against the exact map, divided by ε "
+    fig.suptitle("Zero-thickness limit: error of the PWI against the exact map, divided by ε\n"
                  f"(random points in the half ball; bound {P99_BOUND:g} dash-dotted; values "
                  "below 0.01 drawn at 0.011)",
                  fontsize=11)
@@ -157,6 +157,11 @@ def _fig_coverage(cov, out):
     axes[0].set_ylabel("coverage Φ (area fraction within d/2 of E_N)")
     axes[0].set_title("coverage against the iteration count (±2 SE)", fontsize=11)
     axes[0].legend(fontsize=7, ncol=2)
+    from matplotlib.ticker import NullFormatter
+
+    axes[1].xaxis.set_minor_formatter(NullFormatter())  # (minor labels overlapped)
+    d_all = next(iter(cov.values())).thickness
+    axes[1].set_xticks(d_all, [f"{d:g}" for d in d_all])  # the thicknesses measured
     axes[1].set_xlabel("line thickness d")
     axes[1].set_ylabel("coverage Φ")
     axes[1].set_title("coverage against the line thickness", fontsize=11)
