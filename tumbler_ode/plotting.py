@@ -64,6 +64,7 @@ __all__ = [
     "CasePanel",
     "case_panel",
     "save_figure",
+    "plot_branch",
 ]
 
 #: Colours of the two species (the paper's gray and black).
@@ -371,3 +372,38 @@ def save_figure(fig, path, formats=("png", "pdf"), dpi: int = DPI):
         out.append(p)
     plt.close(fig)
     return out
+
+
+#: Marker and colour of each stability class on a continuation branch.
+BRANCH_KIND_STYLE = {"elliptic": ("tab:green", "o"), "hyperbolic": ("tab:red", "s"),
+                     "reflection-hyperbolic": ("tab:purple", "D"), "parabolic": ("k", "^")}
+_EVENT_MARKS = {"saddle-node": "^", "period-doubling": "v", "1:3 resonance": "P",
+                "1:4 resonance": "X", "border collision": "*"}
+
+
+def plot_branch(ax, branch, values, period: int, event_value=lambda v: v, ms: float = 4.0):
+    """Draw a continuation branch (`continuation.Branch`) as its trace against the
+    parameter `values` (in the user's units), with a marker per stability class, the
+    stability boundaries `trace = +-2`, and the located events (filled: a crossing; hollow:
+    a jump across a border collision). `event_value` maps an event's parameter value to
+    the user's units. Sets the y range and a grid; the caller labels the axes."""
+    ax.plot(values, branch.trace, "-", color="tab:blue", lw=2.0, label=f"period-{period} branch")
+    for kd, (c, m) in BRANCH_KIND_STYLE.items():
+        sel = branch.kind == kd
+        if sel.any():
+            ax.plot(values[sel], branch.trace[sel], m, color=c, ms=ms, label=kd)
+    ax.axhline(2.0, color="k", ls="--", lw=1.1, label="trace = ±2 (stability boundary)")
+    ax.axhline(-2.0, color="k", ls="--", lw=1.1)
+    seen = set()
+    for e in branch.events:
+        # a border collision has no trace value: mark it at the nearest branch point
+        y = e.trace if not np.isnan(e.trace) else float(
+            branch.trace[np.argmin(np.linalg.norm(branch.points - e.point, axis=1))])
+        crossing = e.smooth or e.kind == "border collision"
+        lab = e.kind + ("" if crossing else " (jump at a border collision)")
+        ax.plot(event_value(e.value), y, _EVENT_MARKS.get(e.kind, "o"), ms=3 * ms, mec="k",
+                color="orange" if crossing else "white", label=lab if lab not in seen else None)
+        seen.add(lab)
+    lo, hi = float(np.min(branch.trace)), float(np.max(branch.trace))
+    ax.set_ylim(min(lo, -2.0) - 0.3, max(hi, 2.0) + 0.3)
+    ax.grid(alpha=0.3)

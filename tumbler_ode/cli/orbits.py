@@ -367,34 +367,12 @@ def _plot_branch(b, pv, par, parameter, unit, rbar, protocol, period, path) -> N
 
     plt = _plt()
     fig, ax = plt.subplots(figsize=(9, 5.6), constrained_layout=True)
-    ax.plot(pv, b.trace, "-", color="tab:blue", lw=2.2, label=f"period-{period} branch")
-    for kd, c, m in (("elliptic", "tab:green", "o"), ("hyperbolic", "tab:red", "s"),
-                     ("reflection-hyperbolic", "tab:purple", "s"), ("parabolic", "k", "d")):
-        sel = b.kind == kd
-        if sel.any():
-            ax.plot(pv[sel], b.trace[sel], m, color=c, ms=4, label=kd)
-    for c, ls, lab in ((2.0, "--", "trace = ±2 (stability boundary)"), (-2.0, "--", None)):
-        ax.axhline(c, color="k", ls=ls, lw=1.2, label=lab)
-    marks = {"saddle-node": "^", "period-doubling": "v", "1:3 resonance": "P",
-             "1:4 resonance": "X", "border collision": "*"}
-    seen = set()
-    for e in b.events:
-        # a border collision has no trace value: mark it at the nearest branch point
-        y = e.trace if not math.isnan(e.trace) else \
-            float(b.trace[np.argmin(np.linalg.norm(b.points - e.point, axis=1))])
-        crossing = e.smooth or e.kind == "border collision"
-        lab = e.kind + ("" if crossing else " (jump at a border collision)")
-        ax.plot(_user_value(par, e.value), y, marks.get(e.kind, "o"), ms=12, mec="k",
-                color="orange" if crossing else "white", label=lab if lab not in seen else None)
-        seen.add(lab)
+    plotting.plot_branch(ax, b, pv, period, lambda v: _user_value(par, v))
     label = {"rbar": r"$\bar R$", "eps": r"$\epsilon$", "theta_z": r"$\theta_z$ (deg)",
              "theta_x": r"$\theta_x$ (deg)"}[par]
     ax.set_xlabel(label, fontsize=14)
     ax.set_ylabel(f"trace of the Jacobian of $P^{{{period}}}$", fontsize=14)
     ax.tick_params(labelsize=12)
-    lo, hi = float(np.min(b.trace)), float(np.max(b.trace))
-    ax.set_ylim(min(lo, -2.0) - 0.3, max(hi, 2.0) + 0.3)
-    ax.grid(alpha=0.3)
     ax.legend(fontsize=10, loc="best", framealpha=0.9)
     ax.set_title(plotting.param_title(rbar, protocol, prefix=(
         f"Period-{period} orbit continued in {parameter}, start")), fontsize=13)

@@ -454,8 +454,10 @@ def _run_comparison(scene, step, eng, tmp):
 _ORBIT_KINDS = {"elliptic": ("elliptic",),
                 "hyperbolic": ("hyperbolic", "reflection-hyperbolic"),
                 "any": ("elliptic", "hyperbolic", "reflection-hyperbolic", "parabolic")}
-_KIND_STYLE = {"elliptic": ("tab:green", "o"), "hyperbolic": ("tab:red", "s"),
-               "reflection-hyperbolic": ("tab:purple", "D"), "parabolic": ("k", "^")}
+def _kind_style():
+    from tumbler_ode import plotting
+
+    return plotting.BRANCH_KIND_STYLE
 
 
 def orbit_dict(o) -> dict:
@@ -538,7 +540,7 @@ def _run_orbits(scene, step, eng, tmp):
         _disk_frame(ax, rbar, eps)
         seen = set()
         for i, o in enumerate(orbs):
-            c, m = _KIND_STYLE.get(o.kind, ("k", "o"))
+            c, m = _kind_style().get(o.kind, ("k", "o"))
             X, Z = plotting.lambert_projection(o.points, rbar)
             lab = f"{o.kind}"
             ax.plot(X, Z, m, color=c, ms=9, mec="k", mew=0.8,
@@ -605,32 +607,13 @@ def _run_branch(scene, step, eng, tmp):
 def _plot_branch(scene, b, pv, par, k, tmp) -> list[str]:
     import matplotlib.pyplot as plt
 
+    from tumbler_ode import plotting
+
     fig, ax = plt.subplots(figsize=(8.0, 5.2), constrained_layout=True)
-    ax.plot(pv, b.trace, "-", color="tab:blue", lw=2.0, label=f"period-{k} branch")
-    for kd, (c, m) in _KIND_STYLE.items():
-        sel = b.kind == kd
-        if sel.any():
-            ax.plot(pv[sel], b.trace[sel], m, color=c, ms=3.5, label=kd)
-    ax.axhline(2.0, color="k", ls="--", lw=1.1, label="trace = ±2 (stability boundary)")
-    ax.axhline(-2.0, color="k", ls="--", lw=1.1)
-    marks = {"saddle-node": "^", "period-doubling": "v", "1:3 resonance": "P",
-             "1:4 resonance": "X", "border collision": "*"}
-    seen = set()
-    for e in b.events:
-        y = e.trace if not np.isnan(e.trace) else \
-            float(b.trace[np.argmin(np.linalg.norm(b.points - e.point, axis=1))])
-        crossing = e.smooth or e.kind == "border collision"
-        lab = e.kind + ("" if crossing else " (jump at a border collision)")
-        ax.plot(_user_value(b.parameter, e.value), y, marks.get(e.kind, "o"), ms=11,
-                mec="k", color="orange" if crossing else "white",
-                label=lab if lab not in seen else None)
-        seen.add(lab)
+    plotting.plot_branch(ax, b, pv, k, lambda v: _user_value(b.parameter, v), ms=3.5)
     ax.set_xlabel({"rbar": r"shell $\bar R$", "eps": r"layer depth $\epsilon$",
                    "theta_z_deg": r"$\theta_z$ (deg)", "theta_x_deg": r"$\theta_x$ (deg)"}[par])
     ax.set_ylabel(f"trace of the Jacobian of $P^{{{k}}}$ on the shell")
-    lo, hi = float(np.min(b.trace)), float(np.max(b.trace))
-    ax.set_ylim(min(lo, -2.0) - 0.3, max(hi, 2.0) + 0.3)
-    ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best", framealpha=0.9)
     ax.set_title(_title(scene, f"period-{k} orbit continued in {par}, start", None)
                  .replace(": ", ":\n", 1), fontsize=10)
