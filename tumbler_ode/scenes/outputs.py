@@ -38,6 +38,25 @@ def _save_fig(fig, tmp: Path, stem: str, formats) -> list[str]:
     return [p.name for p in plotting.save_figure(fig, tmp / stem, formats=tuple(formats))]
 
 
+def _write_curve(tmp, I, left, want_fit: bool, **extra):
+    """Write `intensity.csv` (n, I, left_out at full precision) and, if asked, the tau-bias
+    fit (`intensity_fit.json`). **Returns:** `(files, summary, fit or None)`."""
+    from tumbler_ode.analysis import mixing
+
+    files = ["intensity.csv"]
+    np.savetxt(tmp / "intensity.csv", np.column_stack([np.arange(len(I)), I, left]),
+               delimiter=",", header="n,I,left_out", comments="", fmt=["%d", "%.17g", "%d"])
+    summary = {"I_first": float(I[0]), "I_last": float(I[-1]),
+               "left_out_max": int(left.max()), **extra}
+    fit = None
+    if want_fit:
+        fit = mixing.fit_tau_bias(I)
+        summary["fit"] = fit._asdict()
+        (tmp / "intensity_fit.json").write_text(json.dumps(fit._asdict(), indent=2) + "\n")
+        files.append("intensity_fit.json")
+    return files, summary, fit
+
+
 def _run_intensity(scene, step, eng, tmp):
     from tumbler_ode.analysis import mixing
 
@@ -61,17 +80,7 @@ def _run_intensity(scene, step, eng, tmp):
             I.append(float(i_n))
             left.append(int(l_n))
         I, left = np.asarray(I), np.asarray(left)
-    files = ["intensity.csv"]
-    np.savetxt(tmp / "intensity.csv", np.column_stack([np.arange(p + 1), I, left]),
-               delimiter=",", header="n,I,left_out", comments="", fmt=["%d", "%.17g", "%d"])
-    summary = {"I_first": float(I[0]), "I_last": float(I[-1]),
-               "left_out_max": int(left.max()), "tracers": N * N * M * M}
-    fit = None
-    if s["fit"]:
-        fit = mixing.fit_tau_bias(I)
-        summary["fit"] = fit._asdict()
-        (tmp / "intensity_fit.json").write_text(json.dumps(fit._asdict(), indent=2) + "\n")
-        files.append("intensity_fit.json")
+    files, summary, fit = _write_curve(tmp, I, left, s["fit"], tracers=N * N * M * M)
     if s["plot"]:
         import matplotlib.pyplot as plt
 
@@ -119,23 +128,12 @@ def _volume_floor(tr) -> float:
 
 def _run_intensity_volume(scene, step, eng, tmp):
     """I(n) in the volume (`[tracers] kind = "volume"`), for the exact map or the SDE."""
-    from tumbler_ode.analysis import mixing
 
     s, tr = scene.outputs["intensity"], scene.tracers
     p = s["periods"]
     I, left = _volume_curve(scene, eng, eng.method, p)
-    files = ["intensity.csv"]
-    np.savetxt(tmp / "intensity.csv", np.column_stack([np.arange(p + 1), I, left]),
-               delimiter=",", header="n,I,left_out", comments="", fmt=["%d", "%.17g", "%d"])
-    summary = {"I_first": float(I[0]), "I_last": float(I[-1]),
-               "left_out_max": int(left.max()), "tracers": _n_tracers(scene),
-               "measure": "volume"}
-    fit = None
-    if s["fit"]:
-        fit = mixing.fit_tau_bias(I)
-        summary["fit"] = fit._asdict()
-        (tmp / "intensity_fit.json").write_text(json.dumps(fit._asdict(), indent=2) + "\n")
-        files.append("intensity_fit.json")
+    files, summary, fit = _write_curve(tmp, I, left, s["fit"], tracers=_n_tracers(scene),
+                                       measure="volume")
     if s["plot"]:
         import matplotlib.pyplot as plt
 
