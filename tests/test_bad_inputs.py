@@ -26,6 +26,7 @@ from tumbler_ode.core.protocol import Protocol
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = str(ROOT / "scenes" / "fig2b.toml")
+SUITE = str(ROOT / "validation")
 P = "0.3,-0.5,0.2"
 SUB = "sub"
 
@@ -118,9 +119,15 @@ CASES = [
     ("compare-eps-pair", ["compare", "--eps", "0.1", "--eps-x", "0.2"], ["--eps-x"], ""),
     ("compare-points", ["compare", "--points", "0"], ["--points"], ""),
     # validate
-    ("validate-out-is-file", ["validate", "--out", "{file}"], ["--out", "not a folder"], SUB),
-    ("validate-only", ["validate", "--only", "nonsense", "--out", "{tmp}/v"], ["nonsense"], ""),
+    ("validate-out-is-file", ["validate", "--suite", SUITE, "--out", "{file}"],
+     ["--out", "not a folder"], SUB),
+    ("validate-only", ["validate", "--suite", SUITE, "--only", "nonsense", "--out", "{tmp}/v"],
+     ["nonsense"], ""),
     ("validate-quick-full", ["validate", "--quick", "--full"], ["--quick or --full"], ""),
+    ("validate-no-suite", ["validate", "--out", "{tmp}/v"],
+     ["no validation suite at ./validation", "--suite DIR"], SUB),
+    ("validate-suite-missing", ["validate", "--suite", "{tmp}/nosuite"],
+     ["no validation suite at", "nosuite", "--suite DIR"], ""),
     # generic
     ("unknown-command", ["nosuch"], ["No such command"], SUB),
 ]
@@ -189,7 +196,8 @@ def test_read_only_out_folder(case_dir, capsys):
     ro.mkdir()
     ro.chmod(0o555)
     try:
-        for argv in (["run", SCENE, "--out", str(ro / "o")], ["validate", "--out", str(ro)],
+        for argv in (["run", SCENE, "--out", str(ro / "o")],
+                     ["validate", "--suite", SUITE, "--out", str(ro)],
                      ["mix", "--out", str(ro / "panel")]):
             assert cli.main(argv) == 2
             err = capsys.readouterr().err.strip().splitlines()
@@ -207,7 +215,9 @@ PTS = np.array([[0.3, -0.5, 0.2]])
 
 
 def _api_cases(tmp: Path):
-    from tumbler_ode import scenes, validate
+    import harness as validate  # validation/harness.py (tests/conftest.py puts it on sys.path)
+
+    from tumbler_ode import scenes
     from tumbler_ode.analysis import dynamics
     from tumbler_ode.study import run as study
 

@@ -178,7 +178,8 @@ def test_mix_sigint_writes_nothing(tmp_path):
 
 def test_validate_sigterm_says_what_is_saved(tmp_path):
     out = tmp_path / "report"
-    p = Proc(["validate", "--quick", "--only", "chaos", "--out", out], tmp_path)
+    p = Proc(["validate", "--quick", "--only", "chaos", "--out", out,
+              "--suite", ROOT / "validation"], tmp_path)
     p.wait_for(lambda: "[validate] val_chaos" in p.out.read_text(), what="the first script")
     time.sleep(0.5)
     rc, _, err = p.signal(signal.SIGTERM, timeout=300)

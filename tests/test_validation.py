@@ -1,5 +1,6 @@
-"""The validation suite (`tumbler_ode.validate`, `validation/val_*.py`): runner logic, hard-case
-catalogue, and regression of the committed quick-mode numbers (`validation/regression/`).
+"""The validation suite (`validation/harness.py`, `validation/val_*.py`): runner logic, the
+script contract, the CLI's `--suite`, hard-case catalogue, and regression of the committed
+quick-mode numbers (`validation/regression/`).
 
 The cheap pieces (hard-case catalogue, exact map at the hard cases against 50 digits, the
 eight example cases of the paper) run in the default suite; the whole quick mode against
@@ -8,17 +9,23 @@ the committed regression data is `@pytest.mark.slow` (several minutes on two cor
 
 from __future__ import annotations
 
+import ast
+import inspect
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
+import harness as V  # validation/ is on sys.path (tests/conftest.py)
 import numpy as np
 import pytest
 
 from tumbler_ode import cli
-from tumbler_ode import validate as V
 from tumbler_ode.core import exact, hard_places, model, mpref
 
-REG_DIR = V.VALIDATION_DIR / "regression"
-REPORT_DIR = V.VALIDATION_DIR / "report"
+REG_DIR = V.committed("regression")
+REPORT_DIR = V.committed("report")
 
 
 def _committed(name):
@@ -67,6 +74,83 @@ def test_bad_mode_and_script_names_are_rejected(tmp_path):
         V.run_validation("quick", tmp_path, only=["nonsense"])
     assert cli.main(["validate", "--quick", "--full", "--out", str(tmp_path)]) == 2
     assert cli.main(["validate", "--only", "nonsense", "--out", str(tmp_path)]) == 2
+
+
+def test_harness_is_outside_the_package():
+    """The harness is `validation/harness.py`; nothing in the installed package looks for
+    the suite next to itself (`Path(__file__).parents[...] / "validation"`)."""
+    import tumbler_ode
+
+    pkg = Path(tumbler_ode.__file__).resolve().parent
+    assert Path(V.__file__).resolve().parent == V.VALIDATION_DIR
+    assert pkg not in Path(V.__file__).resolve().parents
+    for path in pkg.rglob("*.py"):
+        if path == pkg / "validate.py":
+            continue  # TEMPORARY re-export for val_paper.py (see its docstring)
+        text = path.read_text()
+        assert not ("__file__" in text and '"validation"' in text), path
+
+
+def test_cli_finds_the_suite_only_where_told(tmp_path, capsys):
+    """`validate` loads DIR/harness.py (default ./validation); without one it says so in
+    one line, exit code 2, and creates nothing."""
+    (tmp_path / "empty").mkdir()
+    for suite in (tmp_path / "none", tmp_path / "empty"):
+        assert cli.main(["validate", "--suite", str(suite), "--out", str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"no validation suite at {suite}" in err[0], err
+        assert "--suite DIR" in err[0]
+    # the default is ./validation of the current folder: none in tmp_path
+    p = subprocess.run([sys.executable, "-m", "tumbler_ode.cli", "validate", "--only", "chaos"],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=120,
+                       env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    assert p.returncode == 2 and p.stderr.strip() == (
+        "tumbler-ode: error: no validation suite at ./validation (no such folder): run from "
+        "the repository root or give --suite DIR (a folder with harness.py)"), p.stderr
+    assert [q.name for q in tmp_path.iterdir()] == ["empty"]
+
+
+def _scripts():
+    return sorted(p for p in V.VALIDATION_DIR.glob("*.py")
+                  if p.name.startswith(("val_", "bench_", "fig_")))
+
+
+#: Scripts whose owners are moving them to the contract now (issue 12 item 7): checked once
+#: they import `harness`.
+PENDING = {"val_paper.py", "fig_volume.py", "fig_dynamics.py", "bench_study.py", "bench_compile.py"}
+
+
+@pytest.mark.parametrize("path", _scripts(), ids=lambda p: p.name)
+def test_every_script_follows_the_contract(path):
+    """`run(mode, out) -> dict` and a `main(argv)`; `import harness as V` (not the package);
+    no module-level path or degree constants (ROOT, HERE, DEG, `Path(__file__)`)."""
+    src = path.read_text()
+    if path.name in PENDING and "import harness" not in src:
+        pytest.skip(f"{path.name}: its owner is moving it to the contract")
+    tree = ast.parse(src)
+    funcs = {n.name: n for n in tree.body if isinstance(n, ast.FunctionDef)}
+    assert "run" in funcs and "main" in funcs, path.name
+    args = [a.arg for a in funcs["run"].args.args]
+    assert args[:2] == ["mode", "out"], (path.name, args)
+    assert "tumbler_ode.validate" not in src and "from tumbler_ode import validate" not in src
+    for node in tree.body:
+        targets = node.targets if isinstance(node, ast.Assign) else (
+            [node.target] if isinstance(node, ast.AnnAssign) else [])
+        for t in targets:
+            if isinstance(t, ast.Name):
+                assert t.id not in ("ROOT", "HERE", "DEG", "OUT", "FIG", "FIGURES", "RES",
+                                    "RESULTS"), (path.name, t.id)
+        if isinstance(node, (ast.Assign, ast.AnnAssign)):
+            assert "__file__" not in ast.unparse(node), (path.name, ast.unparse(node))
+
+
+def test_script_run_signature_is_mode_then_out():
+    for name in V.SCRIPTS:
+        if name == "val_paper" and "import harness" not in (
+                V.VALIDATION_DIR / "val_paper.py").read_text():
+            continue
+        sig = inspect.signature(V.load_script(name).run)
+        assert list(sig.parameters)[:2] == ["mode", "out"], name
 
 
 # --------------------------------------------------------------------------------------

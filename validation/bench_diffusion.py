@@ -14,8 +14,9 @@ Measures, after compilation (a first call with the same shapes), on the same poi
   the measured fraction (19,600 tracers x `--fraction-periods` periods; the cost is linear
   in the period count, each period being the same fixed number of steps) and marked so.
 
-Usage: `python validation/bench_diffusion.py [--points 2000] [--periods 2]
-[--fraction-periods 2] [--json validation/results/bench_diffusion.json]`
+Usage: `python validation/bench_diffusion.py [--quick | --full] [--points 2000] [--periods 2]
+[--fraction-periods 2] [--out validation/results]` (writes `OUT/bench_diffusion.json`); in
+code, `run(mode, out, **options)`.
 """
 
 from __future__ import annotations
@@ -24,9 +25,11 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
+import harness as V
 import jax
 import numpy as np
 
@@ -67,14 +70,14 @@ def measure(pts, proto, periods, solver):
                 ratio=t_sde / t_ex, outside=int(r.outside.sum()))
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--points", type=int, default=2000)
-    ap.add_argument("--periods", type=int, default=2)
-    ap.add_argument("--fraction-periods", type=int, default=2)
-    ap.add_argument("--json", default=str(Path(__file__).parent / "results" /
-                                          "bench_diffusion.json"))
-    a = ap.parse_args(argv)
+FULL = dict(points=2000, periods=2, fraction_periods=2)
+QUICK = dict(points=200, periods=1, fraction_periods=1)
+
+
+def run(mode: str, out: Path, **options) -> dict:
+    """Measure, write `out/bench_diffusion.json`, return its content. `options` override
+    the mode's settings (`FULL`, or `FULL` updated with `QUICK`)."""
+    a = V.settings(mode, FULL, QUICK, options)
     load0 = os.getloadavg()
     pts = random_points(a.points, 1)
     rows = []
@@ -111,16 +114,29 @@ def main(argv=None):
     print(f"paper size ({PAPER_TRACERS} tracers x {PAPER_PERIODS} periods, Fig. 2(b), heun, "
           f"dt {DT}): {paper['wall_s']:.0f} s "
           + ("(measured)" if paper["measured"] else f"({paper['note']})"), flush=True)
-    out = dict(rows=rows, paper_size=paper, load_before=load0, load_after=os.getloadavg(),
+    res = dict(rows=rows, paper_size=paper, load_before=load0, load_after=os.getloadavg(),
                cpu_count=os.cpu_count(), machine=platform.machine(),
                versions=dict(tumbler_ode=tumbler_ode.__version__, jax=jax.__version__),
                settings=dict(eps=EPS, D=D, dt=DT, where="layer", points=a.points,
                              periods=a.periods))
-    Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.json).write_text(json.dumps(out, indent=1) + "\n")
-    print("load (1, 5, 15 min) before", load0, "after", out["load_after"])
-    return out
+    path = Path(out) / "bench_diffusion.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(res, indent=1) + "\n")
+    print("load (1, 5, 15 min) before", load0, "after", res["load_after"])
+    print(f"wrote {path}")
+    return res
+
+
+def main(argv=None) -> int:
+    """`python validation/bench_diffusion.py [--quick | --full] [--out DIR] [--points N] ...`"""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 argument_default=argparse.SUPPRESS)
+    for k, v in FULL.items():
+        ap.add_argument("--" + k.replace("_", "-"), type=type(v), help=f"default {v}")
+    mode, out, opts = V.script_args(ap, argv)
+    run(mode, out, **opts)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -20,8 +20,10 @@ points and every hard-place category of `tumbler_ode.core.hard_places`, and how 
 fast path is from this machine's arithmetic limit (flops per map times the measured peak
 flop rate of a fused FMA kernel).
 
-Usage: `python validation/bench_exact.py [--points 196000] [--periods 20] [--json PATH]`
-(`--quick`: 19,600 points, 5 periods, 60 points per accuracy cell, for a smoke test).
+Usage: `python validation/bench_exact.py [--quick | --full] [--points 196000] [--periods 20]
+[--out DIR]` (writes `OUT/bench_exact.json`, default `validation/results/`; `--quick`:
+19,600 points, 5 periods, 60 points per accuracy cell, for a smoke test); in code,
+`run(mode, out, **options)`.
 """
 
 from __future__ import annotations
@@ -30,9 +32,11 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
+import harness as V
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -247,27 +251,20 @@ def _timed(fn):
     return time.perf_counter() - t
 
 
-def main(argv=None):  # noqa: PLR0915
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--points", type=int, default=196_000)
-    ap.add_argument("--periods", type=int, default=20)
-    ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--numpy-periods", type=int, default=5,
-                    help="periods for the (slow) NumPy baseline; throughput is per map")
-    ap.add_argument("--sizes", default="19600,1000000",
-                    help="other batch sizes (points) for period_map_components")
-    ap.add_argument("--acc-points", type=int, default=300,
-                    help="points per accuracy cell (category x eps x axis x theta)")
-    ap.add_argument("--acc-points-file", default=None,
-                    help="npz of the accuracy points and their mpref images: read if it "
-                         "exists, else written (to compare two versions on the same points)")
-    ap.add_argument("--quick", action="store_true", help="small smoke-test sizes")
-    ap.add_argument("--json", default=str(Path(__file__).parent / "results" / "bench_exact.json"))
-    args = ap.parse_args(argv)
-    if args.quick:
-        args.points, args.periods, args.repeats, args.numpy_periods = 19_600, 5, 3, 2
-        args.sizes, args.acc_points = "", 60
+FULL = dict(points=196_000, periods=20, repeats=5, numpy_periods=5, sizes="19600,1000000",
+            acc_points=300, acc_points_file=None)
+QUICK = dict(points=19_600, periods=5, repeats=3, numpy_periods=2, sizes="", acc_points=60)
+HELP = dict(numpy_periods="periods for the (slow) NumPy baseline; throughput is per map",
+            sizes="other batch sizes (points) for period_map_components",
+            acc_points="points per accuracy cell (category x eps x axis x theta)",
+            acc_points_file="npz of the accuracy points and their mpref images: read if it "
+                            "exists, else written (to compare two versions on the same points)")
 
+
+def run(mode: str, out: Path, **options) -> dict:  # noqa: PLR0915
+    """Measure, write `out/bench_exact.json`, return its content. `options` override the
+    mode's settings (`FULL`, or `FULL` updated with `QUICK`)."""
+    args = V.settings(mode, FULL, QUICK, options)
     load_before = os.getloadavg()
     n, P = args.points, args.periods
     p_np = random_points(n)
@@ -349,7 +346,7 @@ def main(argv=None):  # noqa: PLR0915
     res["load_avg_before"] = list(load_before)
     res["load_avg_after"] = list(os.getloadavg())
     res["config"] = dict(points=n, periods=P, numpy_periods=Pn, eps=EPS, theta_z_deg=45.0,
-                         theta_x_deg=65.0, repeats=args.repeats, quick=args.quick)
+                         theta_x_deg=65.0, repeats=args.repeats, quick=mode == "quick")
     res["machine"] = dict(cpus=os.cpu_count(), processor=platform.processor() or platform.machine(),
                           jax=jax.__version__, tumbler_ode=tumbler_ode.__version__,
                           backend=jax.default_backend(),
@@ -393,12 +390,24 @@ def main(argv=None):  # noqa: PLR0915
     print(f"  arithmetic limit: {res['xla_flops_per_map']:.0f} flops/map (XLA count) x peak "
           f"{peak:.3e} flop/s = {res['arithmetic_limit_maps_per_s']:.3e} maps/s; "
           f"fast path at {100 * res['fraction_of_arithmetic_limit']:.0f}% of it")
-    out = Path(args.json)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(res, indent=2) + "\n")
-    print(f"  wrote {out}")
+    path = Path(out) / "bench_exact.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(res, indent=2) + "\n")
+    print(f"  wrote {path}")
     return res
 
 
+def main(argv=None) -> int:
+    """`python validation/bench_exact.py [--quick | --full] [--out DIR] [--points N] ...`"""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 argument_default=argparse.SUPPRESS)
+    for k, v in FULL.items():
+        ap.add_argument("--" + k.replace("_", "-"), type=str if v is None else type(v),
+                        help=f"{HELP.get(k, k)} (default {v})")
+    mode, out, opts = V.script_args(ap, argv)
+    run(mode, out, **opts)
+    return 0
+
+
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

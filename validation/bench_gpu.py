@@ -20,9 +20,9 @@ On a GPU the study runs at full size (target: <= 60 s on one H100). On a CPU it 
 reduced size (`--cpu-runs` runs x `--cpu-periods` periods, default 8 x 20), says so
 (`"reduced": true`) and extrapolates the full size from the measured rate.
 
-Usage: `python validation/bench_gpu.py [--json PATH] [--math fast|libm|both] [--runs K]`
-(default JSON: `validation/results/bench_gpu.json` on a GPU,
-`validation/results/bench_gpu_cpu.json` otherwise).
+Usage: `python validation/bench_gpu.py [--quick | --full] [--out DIR] [--math fast|libm|both]
+[--runs K]` (writes `OUT/bench_gpu.json` on a GPU, `OUT/bench_gpu_cpu.json` otherwise;
+default `validation/results/`); in code, `run(mode, out, **options)`.
 """
 
 from __future__ import annotations
@@ -32,9 +32,11 @@ import functools
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
+import harness as V
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -173,26 +175,20 @@ def agreement_with_cpu(n: int = 10_000) -> float | None:
     return float(np.abs(dev - cpu).max())
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--json", default=None)
-    ap.add_argument("--math", default="both", choices=("fast", "libm", "both"),
-                    help="back-end(s) of the map benchmark (the study uses the default)")
-    ap.add_argument("--runs", type=int, default=None,
-                    help="runs of the study (default: all 4,500 on a GPU, --cpu-runs on CPU)")
-    ap.add_argument("--cpu-runs", type=int, default=8)
-    ap.add_argument("--cpu-periods", type=int, default=20)
-    ap.add_argument("--map-points", type=int, default=None,
-                    help="points of the map benchmark (default: exact.batch_size)")
-    ap.add_argument("--map-periods", type=int, default=None)
-    ap.add_argument("--no-fit", action="store_true", help="skip the host-side fits")
-    args = ap.parse_args(argv)
+FULL = dict(math="both", runs=None, cpu_runs=8, cpu_periods=20, map_points=None,
+            map_periods=None, no_fit=False)
+QUICK = dict(cpu_runs=2, cpu_periods=4, map_points=4096, map_periods=2)
 
+
+def run(mode: str, out: Path, **options) -> dict:  # noqa: PLR0915
+    """Measure, write `out/bench_gpu.json` (`out/bench_gpu_cpu.json` on a CPU), return its
+    content. `options` override the mode's settings (`FULL`, or `FULL` updated with
+    `QUICK`)."""
+    args = V.settings(mode, FULL, QUICK, options)
     backend = jax.default_backend()
     dev = jax.devices()[0]
     on_cpu = backend == "cpu"
-    out_path = Path(args.json) if args.json else (
-        Path(__file__).parent / "results" / ("bench_gpu_cpu.json" if on_cpu else "bench_gpu.json"))
+    out_path = Path(out) / ("bench_gpu_cpu.json" if on_cpu else "bench_gpu.json")
     res = dict(backend=backend, device=str(dev), device_kind=getattr(dev, "device_kind", ""),
                reduced=on_cpu, default_math=exact.DEFAULT_MATH.get(backend, "fast"),
                load_avg_before=list(os.getloadavg()))
@@ -258,5 +254,24 @@ def main(argv=None):
     return res
 
 
+def main(argv=None) -> int:
+    """`python validation/bench_gpu.py [--quick | --full] [--out DIR] [--math ...] ...`"""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 argument_default=argparse.SUPPRESS)
+    ap.add_argument("--math", choices=("fast", "libm", "both"),
+                    help="back-end(s) of the map benchmark (the study uses the default)")
+    ap.add_argument("--runs", type=int,
+                    help="runs of the study (default: all 4,500 on a GPU, --cpu-runs on CPU)")
+    ap.add_argument("--cpu-runs", type=int, help="default 8")
+    ap.add_argument("--cpu-periods", type=int, help="default 20")
+    ap.add_argument("--map-points", type=int,
+                    help="points of the map benchmark (default: exact.batch_size)")
+    ap.add_argument("--map-periods", type=int)
+    ap.add_argument("--no-fit", action="store_true", help="skip the host-side fits")
+    mode, out, opts = V.script_args(ap, argv)
+    run(mode, out, **opts)
+    return 0
+
+
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -22,8 +22,9 @@ of the batched diffrax path over scipy DOP853 is read off at equal maximum error
 default) by log-log interpolation of time per trajectory against error, for wall and for
 CPU time.
 
-Usage: `python validation/bench_integrate.py [--points 10000] [--scipy-points 200]
-[--json validation/results/bench_integrate.json]`
+Usage: `python validation/bench_integrate.py [--quick | --full] [--points 10000]
+[--scipy-points 200] [--out validation/results]` (writes `OUT/bench_integrate.json`); in
+code, `run(mode, out, **options)`.
 """
 
 from __future__ import annotations
@@ -32,9 +33,11 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
+import harness as V
 import jax
 import numpy as np
 
@@ -55,31 +58,22 @@ def _wall_at_error(rows, target, key="wall_per_point"):
     return None
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--points", type=int, default=10_000)
-    ap.add_argument("--scipy-points", type=int, default=200)
-    ap.add_argument("--kvaerno-points", type=int, default=512)
-    ap.add_argument("--eps", type=float, default=0.15)
-    ap.add_argument("--theta-deg", type=float, default=180.0)
-    ap.add_argument("--axis", default="z")
-    ap.add_argument("--rtols", default="1e-6,1e-8,1e-10,1e-12")
-    ap.add_argument("--target-error", type=float, default=1e-8)
-    ap.add_argument("--repeats", type=int, default=2)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--quick", action="store_true", help="small sizes, for a smoke test")
-    ap.add_argument("--json", default=str(Path(__file__).parent / "results" /
-                                          "bench_integrate.json"))
-    a = ap.parse_args(argv)
-    if a.quick:
-        a.points, a.scipy_points, a.kvaerno_points, a.repeats = 512, 8, 64, 1
+FULL = dict(points=10_000, scipy_points=200, kvaerno_points=512, eps=0.15, theta_deg=180.0,
+            axis="z", rtols="1e-6,1e-8,1e-10,1e-12", target_error=1e-8, repeats=2, seed=0)
+QUICK = dict(points=512, scipy_points=8, kvaerno_points=64, repeats=1)
+
+
+def run(mode: str, out: Path, **options) -> dict:  # noqa: PLR0915
+    """Measure, write `out/bench_integrate.json`, return its content. `options` override
+    the mode's settings (`FULL`, or `FULL` updated with `QUICK`)."""
+    a = V.settings(mode, FULL, QUICK, options)
     rtols = [float(x) for x in a.rtols.split(",")]
     theta = np.deg2rad(a.theta_deg)
     pts = compare.random_points(a.points, a.seed)
     sub = pts[: a.scipy_points]
     rows = []
 
-    def run(backend, solver, rtol, events, p, repeats):
+    def bench(backend, solver, rtol, events, p, repeats):
         t0 = time.perf_counter()
         method = (Scipy(method=solver, rtol=rtol, atol=rtol * 1e-2) if backend == "scipy" else
                   Diffrax(solver=solver, rtol=rtol, atol=rtol * 1e-2, events=events))
@@ -97,13 +91,13 @@ def main(argv=None):
     for solver, events in (("tsit5", True), ("tsit5", False), ("dopri8", True),
                            ("dopri8", False), ("dopri5", True)):
         for rt in rtols:
-            run("diffrax", solver, rt, events, pts, a.repeats)
+            bench("diffrax", solver, rt, events, pts, a.repeats)
     for rt in (1e-6, 1e-8):
-        run("diffrax", "kvaerno5", rt, True, pts[: a.kvaerno_points], 1)
+        bench("diffrax", "kvaerno5", rt, True, pts[: a.kvaerno_points], 1)
     for rt in rtols:
-        run("scipy", "DOP853", rt, True, sub, 1)
+        bench("scipy", "DOP853", rt, True, sub, 1)
     for rt in [r for r in rtols if r >= 1e-10]:
-        run("scipy", "RK45", rt, True, sub[: max(1, len(sub) // 4)], 1)
+        bench("scipy", "RK45", rt, True, sub[: max(1, len(sub) // 4)], 1)
 
     # speed-up at equal error
     def sel(backend, solver, events=True):
@@ -134,7 +128,7 @@ def main(argv=None):
         print(f"  diffrax {k:>20}: {1e6 * w:8.2f} us wall ({v['ratio']:.1f}x), "
               f"{1e6 * c:8.2f} us CPU ({v['cpu_ratio']:.1f}x) per trajectory")
 
-    out = dict(
+    res = dict(
         description="integrators vs exact map: one rotation, error and cost per trajectory",
         axis=a.axis, eps=a.eps, theta_deg=a.theta_deg, points=a.points,
         scipy_points=a.scipy_points, kvaerno_points=a.kvaerno_points, seed=a.seed,
@@ -146,11 +140,23 @@ def main(argv=None):
                      tumbler_ode=tumbler_ode.__version__,
                      load_average=os.getloadavg()),
     )
-    Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.json).write_text(json.dumps(out, indent=1))
-    print(f"wrote {a.json}")
-    return out
+    path = Path(out) / "bench_integrate.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(res, indent=1))
+    print(f"wrote {path}")
+    return res
+
+
+def main(argv=None) -> int:
+    """`python validation/bench_integrate.py [--quick | --full] [--out DIR] [--points N] ...`"""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0],
+                                 argument_default=argparse.SUPPRESS)
+    for k, v in FULL.items():
+        ap.add_argument("--" + k.replace("_", "-"), type=type(v), help=f"default {v}")
+    mode, out, opts = V.script_args(ap, argv)
+    run(mode, out, **opts)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -18,11 +18,13 @@ eventually homogenises most of the mixture" -> bias < 0.05 and tau > 10; "KAM is
 bias significant" -> bias > 0.1; "mixes to some extent but not completely, bias 0.15"
 -> |bias - 0.15| < 0.05. Nothing in the conventions is tuned to match.
 
-Usage: `python validation/fig_cases.py [--quick] [--no-figures] [--figures-only]`
-(`--quick`: 40 periods, M = 6, small pictures; for trying the script, not for the committed
-results. `--figures-only`: redraw the panels from the committed `cases.json`, whose I(n)
-are those of the table; the patterns and Poincare sections are recomputed, the results
-files are not touched).
+Usage: `python validation/fig_cases.py [--quick | --full] [--out DIR] [--figures DIR]
+[--no-figures] [--figures-only]` (`--out`: the JSON and table, default `validation/results/`;
+`--figures`: the panels, default `validation/figures/`; `--quick`: 40 periods, M = 6, small
+pictures; for trying the script, not for the committed results. `--figures-only`: redraw
+the panels from the committed `cases.json`, whose I(n) are those of the table; the patterns
+and Poincare sections are recomputed, the results files are not touched). In code:
+`run(mode, out, figures=..., draw=...)`.
 """
 
 from __future__ import annotations
@@ -31,9 +33,11 @@ import argparse
 import json
 import platform
 import subprocess
+import sys
 import time
 from pathlib import Path
 
+import harness as V
 import jax
 import numpy as np
 
@@ -41,10 +45,6 @@ import tumbler_ode
 from tumbler_ode import plotting
 from tumbler_ode.analysis import mixing
 from tumbler_ode.core.protocol import Protocol
-
-HERE = Path(__file__).resolve().parent
-FIGURES = HERE / "figures"
-RESULTS = HERE / "results"
 
 #: (figure, theta_z deg, theta_x deg, Rbar, eps, the paper's words, criterion, test)
 CASES = [
@@ -108,8 +108,8 @@ VISUAL_NOTES = {
 
 def _git_commit() -> str:
     try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=HERE, text=True,
-                              capture_output=True, check=True).stdout.strip()
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=V.VALIDATION_DIR,
+                              text=True, capture_output=True, check=True).stdout.strip()
     except Exception:  # pragma: no cover
         return "unknown"
 
@@ -121,9 +121,8 @@ def _fit_dict(fit):
 
 def compute(periods=200, N=14, M=10):
     """Intensity curves of the eight cases (one batched, compiled call) and their fits."""
-    deg = np.pi / 180.0
-    tz = np.array([c[1] for c in CASES]) * deg
-    tx = np.array([c[2] for c in CASES]) * deg
+    tz = np.deg2rad([c[1] for c in CASES])
+    tx = np.deg2rad([c[2] for c in CASES])
     rb = np.array([c[3] for c in CASES], dtype=np.float64)
     ep = np.array([c[4] for c in CASES], dtype=np.float64)
     t0 = time.perf_counter()
@@ -135,31 +134,18 @@ def compute(periods=200, N=14, M=10):
     return I, left, fits, fits100, wall
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="40 periods, M = 6, small pictures")
-    ap.add_argument("--no-figures", action="store_true", help="numbers only")
-    ap.add_argument("--table-only", action="store_true",
-                    help="rewrite cases.md from the existing cases.json (no computation)")
-    ap.add_argument("--figures-only", action="store_true",
-                    help="redraw the panels from the existing cases.json (results untouched)")
-    args = ap.parse_args(argv)
-    if args.figures_only:
-        data = json.loads((RESULTS / "cases.json").read_text())
-        meta = data["meta"]
-        for i, r in enumerate(data["cases"]):
-            I, left = np.asarray(r["I"]), np.asarray(r["left_out"])
-            _panel(i, r, I, left, meta["N"], meta["M"], 40, 1000, "")
-        return
-    if args.table_only:
-        data = json.loads((RESULTS / "cases.json").read_text())
-        (RESULTS / "cases.md").write_text(_markdown(data["cases"], data["meta"]))
-        print((RESULTS / "cases.md").read_text())
-        return
-    periods, M = (40, 6) if args.quick else (200, 10)
+def run(mode: str, out: Path, *, figures: Path | None = None, draw: bool = True) -> dict:
+    """Compute the eight cases, write `out/cases.json` and `out/cases.md` (`cases_quick.*`
+    in quick mode: 40 periods, M = 6, small pictures) and, with `draw`, the panels into
+    `figures` (default: `out`). **Returns:** `{"meta": ..., "cases": [...]}`."""
+    V.check_mode(mode)
+    quick = mode == "quick"
+    out = Path(out)
+    figures = Path(figures) if figures is not None else out
+    periods, M = (40, 6) if quick else (200, 10)
     N = 14
-    pattern_M, poincare_periods = (12, 200) if args.quick else (40, 1000)
-    suffix = "_quick" if args.quick else ""
+    pattern_M, poincare_periods = (12, 200) if quick else (40, 1000)
+    suffix = "_quick" if quick else ""
 
     I, left, fits, fits100, wall = compute(periods, N, M)
     T = N * N * M * M
@@ -183,9 +169,9 @@ def main(argv=None):
             paper_statement=words, criterion=crit, agrees_with_paper=agrees,
         ))
 
-    if not args.no_figures:
+    if draw:
         for i, r in enumerate(rows):
-            _panel(i, r, I[i], left[i], N, M, pattern_M, poincare_periods, suffix)
+            _panel(i, r, I[i], left[i], N, M, pattern_M, poincare_periods, suffix, figures)
 
     meta = dict(
         description="Eight example cases of the seed paper (Figs. 2, 4, 5, 6), exact map, "
@@ -199,29 +185,76 @@ def main(argv=None):
         verdict_rule="criterion fixed from the paper's words before computing; see "
                      "validation/fig_cases.py",
     )
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"cases{suffix}.json").write_text(
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"cases{suffix}.json").write_text(
         json.dumps(dict(meta=meta, cases=rows), indent=1) + "\n")
     md = _markdown(rows, meta)
-    (RESULTS / f"cases{suffix}.md").write_text(md)
+    (out / f"cases{suffix}.md").write_text(md)
     print(md)
+    return dict(meta=meta, cases=rows)
 
 
-def _panel(i, r, I, left, N, M, pattern_M, poincare_periods, suffix):
+def redraw(out: Path, figures: Path) -> None:
+    """Redraw the panels into `figures` from `out/cases.json` (results untouched)."""
+    data = json.loads((Path(out) / "cases.json").read_text())
+    meta = data["meta"]
+    for i, r in enumerate(data["cases"]):
+        I, left = np.asarray(r["I"]), np.asarray(r["left_out"])
+        _panel(i, r, I, left, meta["N"], meta["M"], 40, 1000, "", Path(figures))
+
+
+def rewrite_table(out: Path) -> str:
+    """Rewrite `out/cases.md` from `out/cases.json` (no computation); returns the table."""
+    data = json.loads((Path(out) / "cases.json").read_text())
+    md = _markdown(data["cases"], data["meta"])
+    (Path(out) / "cases.md").write_text(md)
+    return md
+
+
+def main(argv=None) -> int:
+    """`python validation/fig_cases.py [--quick | --full] [--out DIR] [--figures DIR] ...`"""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 argument_default=argparse.SUPPRESS)
+    ap.add_argument("--figures", type=Path,
+                    help=f"folder of the panels (default: {V.committed('figures')})")
+    ap.add_argument("--no-figures", action="store_true", help="numbers only")
+    ap.add_argument("--table-only", action="store_true",
+                    help="rewrite cases.md from the existing cases.json (no computation)")
+    ap.add_argument("--figures-only", action="store_true",
+                    help="redraw the panels from the existing cases.json (results untouched)")
+    mode, out, opts = V.script_args(ap, argv)
+    figures = opts.get("figures", V.committed("figures"))
+    if opts.get("figures_only"):
+        redraw(out, figures)
+    elif opts.get("table_only"):
+        print(rewrite_table(out))
+    else:
+        run(mode, out, figures=figures, draw=not opts.get("no_figures"))
+    return 0
+
+
+def _panel(i, r, I, left, N, M, pattern_M, poincare_periods, suffix, figures):
     """Draw and save the panel of case `i` (row `r`) from its I(n) and left-out counts."""
-    deg = np.pi / 180.0
     T = N * N * M * M
-    curve = mixing.IntensityCurve(I, left, T, r["theta_z_deg"] * deg, r["theta_x_deg"] * deg,
+    proto = Protocol.from_degrees(r["eps"], r["eps"], r["theta_z_deg"], r["theta_x_deg"])
+    curve = mixing.IntensityCurve(I, left, T, proto.theta_z, proto.theta_x,
                                   r["rbar"], r["eps"], N, M, "exact")
-    panel = plotting.case_panel(r["rbar"], Protocol.symmetric(r["eps"], r["theta_z_deg"] * deg,
-                                                              r["theta_x_deg"] * deg),
+    panel = plotting.case_panel(r["rbar"], proto,
         curve=curve, pattern_M=pattern_M, poincare_periods=poincare_periods,
         title=f"{r['figure']} of the paper (case {i + 1})")
     stem = (f"case_{i + 1}_tz{r['theta_z_deg']}_tx{r['theta_x_deg']}"
             f"_R{r['rbar']}_eps{r['eps']}{suffix}")
-    paths = plotting.save_figure(panel.figure, FIGURES / stem)
-    r["figures"] = [str(p.relative_to(HERE.parent)) for p in paths]
+    paths = plotting.save_figure(panel.figure, figures / stem)
+    r["figures"] = [_shown(p) for p in paths]
     print(f"wrote {', '.join(r['figures'])}", flush=True)
+
+
+def _shown(path: Path) -> str:
+    """`path` relative to the repository when inside it (as committed), else absolute."""
+    try:
+        return str(Path(path).resolve().relative_to(V.VALIDATION_DIR.parent))
+    except ValueError:
+        return str(path)
 
 
 def _markdown(rows, meta):
@@ -266,4 +299,4 @@ def _markdown(rows, meta):
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

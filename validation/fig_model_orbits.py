@@ -8,18 +8,22 @@ flowing-layer streamline), for the paper's layer depth `eps = 0.15` and for an e
 shows what the code computes; the part of each orbit in the flowing layer is coloured by
 `model.in_layer`.
 
-Writes `docs/figures/model_orbits.png` (and `.pdf`). Usage:
-`python validation/fig_model_orbits.py [--out DIR]` (a few seconds).
+Writes `OUT/model_orbits.png` (and `.pdf`); the committed copy is
+`docs/figures/model_orbits.png`. Usage: `python validation/fig_model_orbits.py [--out DIR]`
+(a few seconds; default `--out`: `docs/figures/`); in code, `run(mode, out)` (both modes
+draw the same figure).
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import matplotlib
 
 matplotlib.use("Agg")
+import harness as V  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -28,9 +32,6 @@ from tumbler_ode.core import (
     exact,  # noqa: E402
     model,  # noqa: E402
 )
-
-ROOT = Path(__file__).resolve().parents[1]
-OUT = ROOT / "docs" / "figures"
 
 BULK = "#1f4e9c"    # bulk arcs
 LAYER = "#d1495b"   # flowing-layer streamlines
@@ -106,11 +107,11 @@ def panel(ax, eps: float, labels: list[float], annotate: bool):
                     fontsize=11, arrowprops=dict(arrowstyle="->", color="0.3"))
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=OUT)
-    a = ap.parse_args(argv)
-    a.out.mkdir(parents=True, exist_ok=True)
+def run(mode: str, out: Path) -> dict:
+    """Draw the figure into `out`; **returns** `{"figures": [png, pdf]}`."""
+    V.check_mode(mode)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
     fig, axs = plt.subplots(1, 2, figsize=(14, 5.6), constrained_layout=True)
     panel(axs[0], 0.15, [0.2, 0.4, 0.6, 0.8, 0.95], annotate=False)
     panel(axs[1], 0.4, [0.2, 0.4, 0.6, 0.8, 0.95], annotate=True)
@@ -123,11 +124,22 @@ def main(argv=None):
                bbox_to_anchor=(0.5, -0.08))
     fig.suptitle("Closed orbits of one rotation about z in the cross-section z = 0 (L = 1), "
                  "traced with the exact map", fontsize=15)
-    for ext in ("png", "pdf"):
-        fig.savefig(a.out / f"model_orbits.{ext}", dpi=200 if ext == "png" else None,
-                    bbox_inches="tight")
-    print(f"wrote {a.out / 'model_orbits.png'}")
+    paths = [out / f"model_orbits.{ext}" for ext in ("png", "pdf")]
+    for path in paths:
+        fig.savefig(path, dpi=200 if path.suffix == ".png" else None, bbox_inches="tight")
+    plt.close(fig)
+    print(f"wrote {paths[0]}")
+    return dict(figures=[str(p) for p in paths])
+
+
+def main(argv=None) -> int:
+    """`python validation/fig_model_orbits.py [--out DIR]`"""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 argument_default=argparse.SUPPRESS)
+    mode, out, _ = V.script_args(ap, argv, out_kind="docs-figures")
+    run(mode, out)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

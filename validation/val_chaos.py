@@ -16,10 +16,10 @@ import sys
 import time
 from pathlib import Path
 
+import harness as V
 import numpy as np
 
 import tumbler_ode  # noqa: F401
-from tumbler_ode import validate as V
 from tumbler_ode.analysis import dynamics, mixing
 from tumbler_ode.core import exact, shells
 from tumbler_ode.core.protocol import Protocol
@@ -204,5 +204,10 @@ def run(mode: str, out: Path) -> dict:
                              wall_s=time.perf_counter() - t_all))
 
 
+def main(argv=None) -> int:
+    """`python validation/val_chaos.py [--quick | --full] [--out DIR]`: this section."""
+    return V.script_main(NAME, argv)
+
+
 if __name__ == "__main__":
-    sys.exit(V.script_main(NAME))
+    sys.exit(main())

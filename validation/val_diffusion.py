@@ -44,6 +44,7 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
+import harness as V  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
@@ -52,7 +53,6 @@ from scipy import stats  # noqa: E402
 
 import tumbler_ode  # noqa: E402,F401  (float64)
 from tumbler_ode import Protocol, exact, plotting  # noqa: E402
-from tumbler_ode import validate as V  # noqa: E402
 from tumbler_ode.analysis import mixing, volume  # noqa: E402
 from tumbler_ode.effects import diffusion  # noqa: E402
 
@@ -437,7 +437,10 @@ def run(mode: str, out) -> dict:
                 numbers=numbers)
 
 
+def main(argv=None) -> int:
+    """`python validation/val_diffusion.py [--quick | --full] [--out DIR]`: this section."""
+    return V.script_main(NAME, argv)
+
+
 if __name__ == "__main__":
-    if NAME not in V.SCRIPTS:     # until the lead adds it to validate.SCRIPTS
-        V.SCRIPTS = V.SCRIPTS + (NAME,)
-    sys.exit(V.script_main(NAME))
+    sys.exit(main())

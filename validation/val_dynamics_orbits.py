@@ -32,13 +32,13 @@ import sys
 import time
 from pathlib import Path
 
+import harness as V
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import tumbler_ode  # noqa: F401  (float64)
 from tumbler_ode import Protocol
-from tumbler_ode import validate as V
 from tumbler_ode.analysis import continuation as co
 from tumbler_ode.analysis import manifolds as mf
 from tumbler_ode.analysis import mixing
@@ -581,25 +581,8 @@ def run(mode, out):
 
 
 def main(argv=None) -> int:
-    if NAME in V.SCRIPTS:
-        return V.script_main(NAME, argv)
-    # not yet in validate.SCRIPTS: run this script alone with the same outputs
-    import argparse
-
-    ap = argparse.ArgumentParser(description=f"validation script {NAME}")
-    g = ap.add_mutually_exclusive_group()
-    g.add_argument("--quick", action="store_const", const="quick", dest="mode")
-    g.add_argument("--full", action="store_const", const="full", dest="mode")
-    ap.add_argument("--out", default=f"validation_out/{NAME}")
-    a = ap.parse_args(argv)
-    res = V.run_script(NAME, a.mode or "quick", a.out)
-    print(res["markdown"])
-    bad = [c for c in res["checks"] if V.failed(c)]
-    for c in res["checks"]:
-        print("PASS" if c["passed"] else ("KNOWN" if c.get("known") else "FAIL"), c["name"],
-              c["value"])
-    print(f"wall {res['wall_s']:.1f} s, cpu {res['cpu_s']:.1f} s")
-    return 1 if bad else 0
+    """`python validation/val_dynamics_orbits.py [--quick | --full] [--out DIR]`: this section."""
+    return V.script_main(NAME, argv)
 
 
 if __name__ == "__main__":

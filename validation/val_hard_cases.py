@@ -26,10 +26,10 @@ import sys
 import time
 from pathlib import Path
 
+import harness as V
 import numpy as np
 
 import tumbler_ode  # noqa: F401  (float64)
-from tumbler_ode import validate as V
 from tumbler_ode.core import exact, hard_places, model, mpref, shells
 from tumbler_ode.core.protocol import Protocol
 from tumbler_ode.integrators import compare
@@ -334,5 +334,10 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
                              wall_s=time.perf_counter() - t_start))
 
 
+def main(argv=None) -> int:
+    """`python validation/val_hard_cases.py [--quick | --full] [--out DIR]`: this section."""
+    return V.script_main(NAME, argv)
+
+
 if __name__ == "__main__":
-    sys.exit(V.script_main(NAME))
+    sys.exit(main())

@@ -31,10 +31,10 @@ import sys
 import time
 from pathlib import Path
 
+import harness as V
 import numpy as np
 
 import tumbler_ode  # noqa: F401  (float64)
-from tumbler_ode import validate as V
 from tumbler_ode.core import exact, hard_places
 from tumbler_ode.integrators import diffrax_ivp as integrate
 from tumbler_ode.integrators import scipy_ivp as reference
@@ -214,5 +214,10 @@ def run(mode: str, out: Path) -> dict:
                 numbers=dict(rows=rows, wall_s=time.perf_counter() - t0))
 
 
+def main(argv=None) -> int:
+    """`python validation/val_never_silent.py [--quick | --full] [--out DIR]`: this section."""
+    return V.script_main(NAME, argv)
+
+
 if __name__ == "__main__":
-    sys.exit(V.script_main(NAME))
+    sys.exit(main())

@@ -32,12 +32,12 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
+import harness as V  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import tumbler_ode  # noqa: E402,F401  (float64)
 from tumbler_ode import Protocol, exact, plotting  # noqa: E402
-from tumbler_ode import validate as V  # noqa: E402
 from tumbler_ode.core import model  # noqa: E402
 from tumbler_ode.integrators import pwi  # noqa: E402
 
@@ -288,7 +288,10 @@ def run(mode: str, out) -> dict:
                 numbers=numbers)
 
 
+def main(argv=None) -> int:
+    """`python validation/val_pwi.py [--quick | --full] [--out DIR]`: this section."""
+    return V.script_main(NAME, argv)
+
+
 if __name__ == "__main__":
-    if NAME not in V.SCRIPTS:     # until the lead adds it to validate.SCRIPTS
-        V.SCRIPTS = V.SCRIPTS + (NAME,)
-    sys.exit(V.script_main(NAME))
+    sys.exit(main())
