@@ -128,6 +128,37 @@ def test_batch_matches_independent_trajectory():
     assert c.n_tracers == N * N * M * M and c.method == "exact"
 
 
+@pytest.mark.parametrize("eps, tz, tx", [(0.05, 355.0, 205.0)])
+def test_a_runs_curve_does_not_depend_on_the_runs_beside_it(monkeypatch, eps, tz, tx):
+    """The one kernel advances the runs of a group together (a study task: all shells of
+    one protocol); each run's I(n) must be bitwise that of the run alone, whatever the
+    group (sizes 1, 3 and 10, the study's shapes N = 14, M = 10), across a chunk boundary
+    (30 periods = CHUNK + 5). Chaotic protocols: one ulp anywhere would show within a few
+    periods."""
+    from tumbler_ode.study import run as study
+
+    rb = np.asarray(study.paper_rbar(eps))
+    prot = Protocol.symmetric_deg(eps, tz, tx)
+    p = mixing.CHUNK + 5
+    I10, L10 = mixing.intensity_curves_unchecked(rb, prot, p)
+    assert I10.shape == L10.shape == (10, p + 1)
+    for r in (0, 4, 9):
+        i1, l1 = mixing.intensity_curve_unchecked(rb[r], prot, p)
+        np.testing.assert_array_equal(i1, I10[r])
+        np.testing.assert_array_equal(l1, L10[r])
+    monkeypatch.setattr(mixing, "_runs_per_call", lambda N, M: 3)   # groups 3 + 3 + 3 + 1
+    I3, L3 = mixing.intensity_curves_unchecked(rb, prot, p)
+    np.testing.assert_array_equal(I3, I10)
+    np.testing.assert_array_equal(L3, L10)
+    # the per-run counts are those of the tracers of that run alone (not a mix-up of runs)
+    pts, gray = shells.seed_tracers(rb[2], eps, 14, 10)
+    traj = np.asarray(exact.trajectory(pts, prot, 3))
+    for k in range(4):
+        want, want_left = _intensity_numpy(traj[k], gray, rb[2], eps, 14)
+        np.testing.assert_allclose(I10[2, k], want, rtol=1e-12)
+        assert L10[2, k] == want_left
+
+
 def test_scipy_path_matches_exact_for_two_periods():
     args = (45 * DEG, 65 * DEG, 0.5, 0.15)
     e = mixing.intensity_curve(args[2], Protocol.symmetric(args[3], args[0], args[1]),

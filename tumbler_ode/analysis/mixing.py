@@ -10,9 +10,12 @@ at sampling time), implemented by `tumbler_ode.core.shells`:
   bins and `I = mean((c_i - <c>)^2) / (<c>(1 - <c>))`;
 - the fit `I(n) ~ (I(0) - bias) exp(-n/tau) + bias` over `n = 0..p` (least squares).
 
-One compiled kernel (`intensity_curve_unchecked`: calls of `CHUNK` exact periods, keeping
-only `I(n)` and the left-out count, never a trajectory) serves every entry point, so the
-same run gives bitwise-identical numbers through the API, the CLI, a scene and the study.
+One compiled kernel (`intensity_curves_unchecked`: the tracers of a group of runs of one
+protocol concatenated and advanced together in calls of `CHUNK` exact periods, keeping
+only each run's `I(n)` and left-out count, never a trajectory) serves every entry point:
+a single run is a group of one, a study task a group of all its shells, and a run's numbers
+do not depend on the group it is in (tested), so the same run gives bitwise-identical
+numbers through the API, the CLI, a scene and the study.
 `intensity_curve` is the checked single-run entry point (subject `rbar` first, then the
 `Protocol`, then `periods`); it can also stream through an integrator method period by
 period. `intensity_curve_batch` loops the kernel over runs.
@@ -41,6 +44,7 @@ __all__ = [
     "check_shell_protocol",
     "intensity_curve_batch",
     "intensity_curve_unchecked",
+    "intensity_curves_unchecked",
     "IntensityCurve",
     "intensity_curve",
     "TauBiasFit",
@@ -127,21 +131,38 @@ def intensity(points, gray, rbar, eps, N: int = 14):
 CHUNK = 25
 
 
-def _chunk(xyz, gray, protocol, rbar, eps, k, N):
-    """Advance `(x, y, z)` by `k <= CHUNK` exact periods; `(I, left)` after each period
-    in the first `k` entries of arrays of length `CHUNK` (NaN / 0 after them)."""
+def _intensity_left_runs(x, y, z, code, rbar_t, eps, N, R):
+    """`(I, left)` of `R` runs whose tracers are concatenated (run `r`'s tracers carry
+    `code = r * 2(N^2 + 1) + gray` and their shell label in `rbar_t`): one scatter-add over
+    (run, bin, colour), then `_intensity_from_counts` per run. Each run's numbers are
+    bitwise those of `_intensity_left_xyz` on that run alone (tested for batches of 1 to
+    10 runs), so the batch size never changes a result."""
+    S = N * N + 1
+    b = shells.bin_index_components(x, y, z, rbar_t, eps, N)
+    seg = code + 2 * jnp.where(b < 0, N * N, b)
+    c = jax.ops.segment_sum(jnp.ones(seg.shape, jnp.float64), seg,
+                            num_segments=2 * S * R).reshape(R, S, 2)
+    n = c[..., 0] + c[..., 1]
+    return jax.vmap(_intensity_from_counts)(n[:, :-1], c[:, :-1, 1]), n[:, -1]
+
+
+def _chunk(xyz, code, rbar_t, protocol, eps, k, N, R):
+    """Advance the concatenated tracers `(x, y, z)` of `R` runs by `k <= CHUNK` exact
+    periods; `(I, left)` of each run after each period in the first `k` rows of arrays of
+    shape `(CHUNK, R)` (NaN / 0 after them)."""
 
     def body(i, c):
         xyz, i_buf, l_buf = c
         xyz = exact.period_map_components(*xyz, protocol, 1)
-        i_n, l_n = _intensity_left_xyz(*xyz, gray, rbar, eps, N)
+        i_n, l_n = _intensity_left_runs(*xyz, code, rbar_t, eps, N, R)
         return xyz, i_buf.at[i].set(i_n), l_buf.at[i].set(l_n)
 
-    init = (tuple(xyz), jnp.full(CHUNK, jnp.nan, jnp.float64), jnp.zeros(CHUNK, jnp.float64))
+    init = (tuple(xyz), jnp.full((CHUNK, R), jnp.nan, jnp.float64),
+            jnp.zeros((CHUNK, R), jnp.float64))
     return lax.fori_loop(0, k, body, init)
 
 
-_chunk_jit = jax.jit(_chunk, static_argnames=("N",))
+_chunk_jit = jax.jit(_chunk, static_argnames=("N", "R"))
 
 
 @functools.partial(jax.jit, static_argnames=("N", "M"))
@@ -157,28 +178,64 @@ def _strong(protocol: Protocol) -> Protocol:
     return jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), protocol)
 
 
-def intensity_curve_unchecked(rbar, protocol: Protocol, periods: int, N: int = 14,
-                              M: int = 10, on_chunk=None):
-    """`(I, left_out)` (NumPy, length `periods + 1`) of one run with the exact map, no
-    input checks: the paper's tracers seeded on shell `rbar` (eps of the protocol's
-    z-rotation), advanced in calls of `CHUNK` periods of the one compiled kernel.
-    `on_chunk(k)` is called after each call with the number of periods done in it."""
-    rb = jnp.asarray(rbar, jnp.float64)
+def _runs_per_call(N: int, M: int) -> int:
+    """Runs advanced together by one kernel call: as many as fit in `exact.batch_size()`
+    points (at least one)."""
+    return exact.batch_size(n_per_item=N * N * M * M)
+
+
+def intensity_curves_unchecked(rbar, protocol: Protocol, periods: int, N: int = 14,
+                               M: int = 10, on_chunk=None):
+    """`(I, left_out)` (NumPy, shape `(len(rbar), periods + 1)`) of the runs on shells
+    `rbar` of one protocol with the exact map, no input checks: the paper's tracers seeded
+    on each shell (eps of the protocol's z-rotation), the runs' tracers concatenated and
+    advanced together in calls of `CHUNK` periods of the one compiled kernel (at most
+    `_runs_per_call` runs per call). A run's curve does not depend on the runs beside it:
+    it is bitwise that of the run alone (`intensity_curve_unchecked`). `on_chunk(k)` is
+    called after each call with the number of periods done in it (once per group of
+    runs)."""
+    rbar = np.atleast_1d(np.asarray(rbar, np.float64))
+    group = _runs_per_call(int(N), int(M))
+    I = np.empty((len(rbar), int(periods) + 1))
+    L = np.empty((len(rbar), int(periods) + 1), np.int64)
+    for g0 in range(0, len(rbar), group):
+        sl = slice(g0, min(g0 + group, len(rbar)))
+        I[sl], L[sl] = _curves_group(rbar[sl], protocol, int(periods), int(N), int(M),
+                                     on_chunk)
+    return I, L
+
+
+def _curves_group(rbar, protocol, periods, N, M, on_chunk):
     p = _strong(protocol)
     eps = p.eps_z
-    xyz, gray, i0, l0 = _seed_jit(rb, eps, int(N), int(M))
-    i_out = [np.asarray(i0)[None]]
-    l_out = [np.asarray(l0)[None]]
+    R, T, S = len(rbar), N * N * M * M, 2 * (N * N + 1)
+    seeds = [_seed_jit(jnp.asarray(r, jnp.float64), eps, N, M) for r in rbar]
+    xyz = tuple(jnp.concatenate([s[0][i] for s in seeds]) for i in range(3))
+    code = jnp.concatenate([jnp.asarray(s[1], jnp.int32) + r * S for r, s in enumerate(seeds)])
+    rbar_t = jnp.repeat(jnp.asarray(rbar, jnp.float64), T)
+    i_out = [np.stack([np.asarray(s[2]) for s in seeds])[None]]
+    l_out = [np.stack([np.asarray(s[3]) for s in seeds])[None]]
     done = 0
     while done < periods:
         k = min(CHUNK, periods - done)
-        xyz, i_k, l_k = _chunk_jit(xyz, gray, p, rb, eps, jnp.asarray(k, jnp.int32), int(N))
+        xyz, i_k, l_k = _chunk_jit(xyz, code, rbar_t, p, eps, jnp.asarray(k, jnp.int32),
+                                   N, R)
         i_out.append(np.asarray(i_k)[:k])
         l_out.append(np.asarray(l_k)[:k])
         done += k
         if on_chunk is not None:
             on_chunk(k)
-    return np.concatenate(i_out), np.concatenate(l_out).astype(np.int64)
+    return np.concatenate(i_out).T, np.concatenate(l_out).astype(np.int64).T
+
+
+def intensity_curve_unchecked(rbar, protocol: Protocol, periods: int, N: int = 14,
+                              M: int = 10, on_chunk=None):
+    """`(I, left_out)` (NumPy, length `periods + 1`) of one run with the exact map, no
+    input checks: `intensity_curves_unchecked` on one shell (the one compiled kernel, a
+    batch of one run). `on_chunk(k)` is called after each kernel call with the number of
+    periods done in it."""
+    I, L = intensity_curves_unchecked([rbar], protocol, periods, N, M, on_chunk)
+    return I[0], L[0]
 
 
 def intensity_curve_batch(rbar, protocol: Protocol, periods: int, *, N: int = 14,

@@ -94,9 +94,28 @@ def main(argv: list[str] | None = None) -> int:
         if msg:  # (a bare `tumbler-ode` prints the help, no error line)
             _err(f"tumbler-ode: error: {msg}")
         return e.exit_code
+    finally:
+        _write_compile_stats()
     if isinstance(rv, int) and not isinstance(rv, bool):
         return rv
     return 0
+
+
+def _write_compile_stats() -> None:
+    """With `$TUMBLER_ODE_COMPILE_STATS` naming a file, write this process's compilation
+    counts there as JSON (`compilation_cache.stats()`; used by `validation/bench_compile.py`)."""
+    path = os.environ.get("TUMBLER_ODE_COMPILE_STATS")
+    if not path:
+        return
+    import json
+
+    from tumbler_ode import compilation_cache
+
+    try:
+        with open(path, "w") as f:
+            json.dump(compilation_cache.stats(), f)
+    except OSError as e:
+        _err(f"tumbler-ode: warning: compile stats not written ({path}: {e.strerror})")
 
 
 def _exit(code: int) -> None:  # pragma: no cover - ends the process

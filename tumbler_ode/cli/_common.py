@@ -60,6 +60,27 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
+
+@app.callback()
+def _global_options(
+    compile_cache: Annotated[bool, typer.Option(
+        "--compile-cache/--no-compile-cache",
+        help="Keep compiled programs in the user's cache folder (or "
+             "$TUMBLER_ODE_COMPILE_CACHE), so that a second run does not recompile.")] = True,
+) -> None:
+    """Continuum model of granular flow in a half-full blinking spherical tumbler."""
+    from tumbler_ode import compilation_cache
+
+    if compile_cache:
+        try:
+            compilation_cache.enable()
+        except OSError as e:  # an unusable cache folder never stops a command
+            _err(f"tumbler-ode: warning: no compilation cache ({e.filename}: {e.strerror})")
+            compilation_cache.disable()
+    else:
+        compilation_cache.disable()
+
+
 #: What a command has done so far, for the line printed on an interrupt.
 _NOTE = {"text": ""}
 

@@ -6,10 +6,11 @@ to `0.95`, `N = 14`, `M = 10`, `p = 200` periods: 4,500 runs, 3.5e10 single-rota
 
 Execution:
 
-- a *task* is one `(eps, theta_z, theta_x)` with all its shells: one call of
-  `mixing.intensity_curve_batch` on a batch of `shells` runs (10 x 19,600 tracers for the
-  paper), so every task has the same shapes and each worker compiles once (warmed with
-  `client.run` before the first task);
+- a *task* is one `(eps, theta_z, theta_x)` with all its shells:
+  `mixing.intensity_curves_unchecked` advances the tracers of all its runs together
+  (10 x 19,600 = 196,000 tracers for the paper) in one compiled kernel, so every task has
+  the same shapes and each worker compiles once (warmed with `client.run` before the first
+  task);
 - tasks run on a `dask.distributed` cluster: a `LocalCluster` sized to the machine by
   default, an existing cluster by address, or in this process (`scheduler="none"`);
 - the client fits `tau, bias` (`mixing.fit_tau_bias`) as results arrive and persists each
@@ -232,10 +233,10 @@ def task_curves(rbar: Sequence[float], protocol, periods: int, N: int, M: int,
                 method=None):
     """Intensity curves of all shells `rbar` of one protocol (a study task).
 
-    The exact map (default): `mixing.intensity_curve_unchecked` run by run, the one
-    compiled kernel of every entry point (so a stored curve is bitwise identical to
-    `mixing.intensity_curve` of the same run); an integrator `Method`:
-    `mixing.intensity_curve` run by run.
+    The exact map (default): `mixing.intensity_curves_unchecked`, the one compiled kernel
+    of every entry point, on all the task's shells at once (a stored curve is bitwise
+    identical to `mixing.intensity_curve` of the same run: a run's numbers do not depend on
+    the runs beside it); an integrator `Method`: `mixing.intensity_curve` run by run.
 
     **Returns:** `(I, left_out)`: NumPy arrays of shape `(len(rbar), periods + 1)`.
     """
@@ -244,8 +245,7 @@ def task_curves(rbar: Sequence[float], protocol, periods: int, N: int, M: int,
 
     rb = np.asarray(rbar, np.float64)
     if method is None or (isinstance(method, Exact) and method.math == "fast"):
-        out = [mixing.intensity_curve_unchecked(float(r), protocol, periods, N, M) for r in rb]
-        return np.stack([o[0] for o in out]), np.stack([o[1] for o in out])
+        return mixing.intensity_curves_unchecked(rb, protocol, periods, N, M)
     curves = [mixing.intensity_curve(float(r), protocol, periods, N=N, M=M, method=method)
               for r in rb]
     return np.stack([c.I for c in curves]), np.stack([c.left_out for c in curves])
