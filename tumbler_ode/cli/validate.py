@@ -73,10 +73,15 @@ def validate_cmd(
     """Run every validation script; write report.md, PNG figures and results.json to --out.
 
     Each finished script's result is saved in OUT/sections/ at once: after an interrupt,
-    `--resume` reuses them."""
+    `--resume` reuses them. The compilation cache is off here: the report's compile times
+    are compilations."""
     if quick and full:
         raise CLIError("give --quick or --full, not both")
     V = load_harness(suite)
+    # the report gives compile times per solver: they must be compilations, not cache reads
+    from tumbler_ode import compilation_cache
+
+    compilation_cache.disable()
     names = [n.strip() for n in only.split(",") if n.strip()] if only else None
     V.check_names(names)
     guard.check_output(out, "dir")
