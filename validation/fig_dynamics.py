@@ -1,27 +1,36 @@
 """Explain why: periodic points, FTLE fields and Lyapunov exponents for the paper's cases,
 and the tau-bias outliers explained by their islands.
 
-Writes (prefix `dynamics_`):
+Writes (`run(mode, out, figures=...)`: the numbers under `out`, default the committed
+`validation/results/`; the figures under `figures`, default `out`; the command line's default
+is `validation/figures/`):
 
-- `validation/figures/dynamics_case_<k>_...png/pdf`: for each of the eight example cases of
-  the paper, the mixing pattern (100 periods), the Poincare section with the period-1 and
-  period-2 points found overlaid (elliptic: circles, hyperbolic: crosses), and the FTLE field
-  after 200 periods, all in the Lambert view from below (`tumbler_ode.plotting`);
-- `validation/results/dynamics_periodic_points.json` / `.md`: the periodic points found
-  (residuals, trace, class) for the eight cases;
-- `validation/results/dynamics_checks.json`: Jacobian against finite differences,
-  determinant rules, Lyapunov convergence for a chaotic case, timings;
-- `validation/results/dynamics_outliers.csv` / `.md`, `validation/figures/dynamics_outliers.*`:
-  the largest-bias runs of a sweep, with their elliptic points and the unmixed area they
-  imply (regular FTLE fraction, island fraction around elliptic points) against the bias.
+- `dynamics_case_<k>_...png/pdf`: for each of the eight example cases of the paper,
+  the mixing pattern (100 periods), the Poincare section with the period-1 and period-2
+  points found overlaid (elliptic: circles, hyperbolic: crosses), and the FTLE field after
+  200 periods, all in the Lambert view from below (`tumbler_ode.plotting`);
+- `dynamics_periodic_points.json` / `.md`: the periodic points found (residuals,
+  trace, class) for the eight cases;
+- `dynamics_checks.json`: Jacobian against finite differences, determinant rules,
+  Lyapunov convergence for a chaotic case, timings;
+- `dynamics_outliers.csv` / `.md` / `_runs.csv`, `dynamics_outliers.{png,pdf}`: the
+  largest-bias runs of a sweep, with their elliptic points and the unmixed area they imply
+  (regular FTLE fraction, island fraction around elliptic points) against the bias, and the
+  bias of every run against the one-period exchange between the halves.
 
 The sweep: by default a small sweep run here (the eight example cases plus a 6 x 6 angle grid
-on two shells per eps, N = 14, M = 10, 200 periods); with `--store PATH` the finished runs of
-the study store (issue 5) are used instead (written as `dynamics_outliers_study.*`).
+on two shells per eps, N = 14, M = 10, 200 periods). With `--study CSV` (the study's
+`validation/study/runs.csv`, all 4,500 runs) or `--store PATH` (a study store, its finished
+runs) the study's runs are used instead, written as `dynamics_outliers_study.*`.
 
-Usage: `python validation/fig_dynamics.py [--quick] [--store PATH] [--top 12]`
-(`--case-figures-only`: redraw the eight case figures from the committed periodic points;
-the FTLE fields are recomputed, no results file is written).
+Quick mode (`--quick`): a 3 x 3 grid, 12 Newton seeds, small case figures, files named
+`*_quick.*`; for trying the script. Full mode (`--full`, the default): the committed outputs.
+
+Usage: `python validation/fig_dynamics.py [--quick | --full] [--out DIR] [--figures DIR]
+[--skip-cases] [--study CSV | --store PATH | --sweep-csv CSV] [--top 12]` (`--skip-cases`:
+only the outlier table and figure; `--case-figures-only`: redraw the eight case figures from
+the periodic points in `out/dynamics_periodic_points.json`, the FTLE fields recomputed, no
+results file written).
 """
 
 from __future__ import annotations
@@ -29,10 +38,12 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import sys
 import time
 from pathlib import Path
 
+import harness as V
 import matplotlib
 
 matplotlib.use("Agg")
@@ -40,28 +51,14 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import tumbler_ode  # noqa: E402,F401
-from tumbler_ode import (
-    plotting,  # noqa: E402
-    validate,
-)
-from tumbler_ode.analysis import (
-    dynamics,  # noqa: E402
-    mixing,  # noqa: E402
-)
-from tumbler_ode.core import (
-    exact,  # noqa: E402
-    model,  # noqa: E402
-    shells,  # noqa: E402
-)
-from tumbler_ode.core.protocol import Protocol
+from tumbler_ode import plotting  # noqa: E402
+from tumbler_ode.analysis import dynamics, mixing  # noqa: E402
+from tumbler_ode.core import exact, model, shells  # noqa: E402
+from tumbler_ode.core.protocol import Protocol  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent
-sys.path.insert(0, str(ROOT.parent / "tests"))
-from helpers import random_points, region_points  # noqa: E402
-
-FIG = ROOT / "figures"
-RES = ROOT / "results"
-DEG = np.pi / 180
+NAME = "fig_dynamics"
+TITLE = "Dynamics: periodic points, FTLE, Lyapunov exponents, and the tau-bias outliers"
+FS = 10  # font size of titles and labels (slide size)
 
 CASES = [  # (theta_z deg, theta_x deg, Rbar, eps): the paper's Figs. 2-5
     (30, 5, 0.9, 0.15), (45, 65, 0.5, 0.15), (180, 180, 0.62, 0.15), (355, 180, 0.88, 0.15),
@@ -77,7 +74,7 @@ def find_points(tz, tx, rbar, eps, seeds):
     out = []
     for k in (1, 2):
         t = time.perf_counter()
-        pp = dynamics.periodic_points(rbar, Protocol.symmetric(eps, tz * DEG, tx * DEG), k, seeds)
+        pp = dynamics.periodic_points(rbar, Protocol.symmetric_deg(eps, tz, tx), k, seeds)
         dt = time.perf_counter() - t
         for i in range(len(pp.points)):
             out.append(dict(period=k, point=pp.points[i].tolist(),
@@ -108,14 +105,14 @@ def _overlay(ax, found, rbar, eps):
 
 def case_figure(c, found, periods_ftle, pattern_M, poincare_periods, stats):
     tz, tx, rbar, eps = c
-    pts, gray = plotting.mixing_pattern(rbar, Protocol.symmetric(eps, tz * DEG, tx * DEG), 100,
+    pts, gray = plotting.mixing_pattern(rbar, Protocol.symmetric_deg(eps, tz, tx), 100,
                                         14, pattern_M)
-    it = plotting.poincare_section(rbar, Protocol.symmetric(eps, tz * DEG, tx * DEG),
+    it = plotting.poincare_section(rbar, Protocol.symmetric_deg(eps, tz, tx),
                                    poincare_periods, 16)
     t = time.perf_counter()
     ell = [np.asarray(f["orbit"]) for f in found if not f.get("summary")
            and f["kind"] == "elliptic"]
-    rf = dynamics.regular_fraction(rbar, Protocol.symmetric(eps, tz * DEG, tx * DEG), periods_ftle,
+    rf = dynamics.regular_fraction(rbar, Protocol.symmetric_deg(eps, tz, tx), periods_ftle,
                                    elliptic=np.concatenate(ell) if ell else None,
                                    n_phi=120, n_y=60)
     stats["ftle_seconds"] = time.perf_counter() - t
@@ -152,7 +149,10 @@ def case_figure(c, found, periods_ftle, pattern_M, poincare_periods, stats):
 
 def checks(quick):
     out = {}
-    eps, tz, tx = 0.15, 45 * DEG, 65 * DEG
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from helpers import random_points, region_points
+
+    eps, tz, tx = 0.15, np.deg2rad(45.0), np.deg2rad(65.0)
     p = random_points(200, seed=11) * 0.98
     p[:, 1] = np.minimum(p[:, 1], -1e-3)
     t = time.perf_counter()
@@ -186,7 +186,7 @@ def checks(quick):
                     max_err=None if want is None else float(np.abs(d[m] - want).max()))
     out["det_rules_eps0.15_theta0.7"] = dets
 
-    rbar, e5, a, b = 0.23, 0.05, 305 * DEG, 55 * DEG
+    rbar, e5, a, b = 0.23, 0.05, np.deg2rad(305.0), np.deg2rad(55.0)
     rng = np.random.default_rng(4)
     pts = np.asarray(shells.shell_point(rng.uniform(-3, 3, 16),
                                         -rbar * rng.uniform(0.5, 0.95, 16), rbar))
@@ -213,8 +213,8 @@ def own_sweep(quick):
     for eps, shells_ in ((0.15, (0.45, 0.8)), (0.05, (0.4, 0.8))):
         for r in shells_:
             runs += [(a, b, r, eps, "grid") for a in grid for b in grid]
-    tz = np.array([r[0] for r in runs]) * DEG
-    tx = np.array([r[1] for r in runs]) * DEG
+    tz = np.deg2rad(np.array([r[0] for r in runs], dtype=np.float64))
+    tx = np.deg2rad(np.array([r[1] for r in runs], dtype=np.float64))
     rb = np.array([r[2] for r in runs])
     ep = np.array([r[3] for r in runs])
     t = time.perf_counter()
@@ -233,6 +233,7 @@ def own_sweep(quick):
 
 
 def store_sweep(path):
+    """The finished runs of a study store (`study.load_study`)."""
     from tumbler_ode.study import run as study
 
     ds = study.load_study(path)
@@ -252,14 +253,47 @@ def store_sweep(path):
     return rows
 
 
-def add_exchange(rows):
-    """`exchange_1 = min(f, 1 - f)`, `f = dynamics.side_exchange(..., 1)`: the one-period
-    exchange across `x = 0` modulo a swap of the halves (a map that swaps the halves
-    exchanges nothing as far as segregation is concerned)."""
-    for r in rows:
-        f = dynamics.side_exchange(r["rbar"], Protocol.symmetric(r["eps"], r["theta_z"] * DEG,
-                                                                 r["theta_x"] * DEG), 1)
-        r["exchange_1"] = min(f, 1.0 - f)
+def study_csv_sweep(path):
+    """The runs of the study's `runs.csv` (`tumbler-ode study-plot`: one row per run)."""
+    with open(path) as fh:
+        return [dict(theta_z=float(r["theta_z_deg"]), theta_x=float(r["theta_x_deg"]),
+                     rbar=float(r["rbar"]), eps=float(r["eps"]), source="study",
+                     tau=float(r["tau"]), bias=float(r["bias"]), status=r["fit_status"])
+                for r in csv.DictReader(fh)]
+
+
+def add_exchange(rows, batch: int = 48, n_verify: int = 3):
+    """`exchange_1 = min(f, 1 - f)`, `f` = `dynamics.side_exchange(rbar, protocol, 1)`: the
+    one-period exchange across `x = 0` modulo a swap of the halves (a map that swaps the
+    halves exchanges nothing as far as segregation is concerned).
+
+    Computed in batches of `batch` runs per shell (the same tracers, `shells.seed_tracers(
+    rbar, eps, 14, 10)`, and the same exact map, with the protocol's angles as arrays);
+    the first `n_verify` runs are checked against `dynamics.side_exchange` itself (a
+    disagreement of more than 2 tracers raises)."""
+    import jax
+
+    one = jax.jit(lambda x, y, z, pr: exact.period_map_components(x, y, z, pr, 1)[0])
+    groups = {}
+    for i, r in enumerate(rows):
+        groups.setdefault((r["eps"], r["rbar"]), []).append(i)
+    for (eps, rbar), idx in groups.items():
+        pts, gray = (np.asarray(v) for v in shells.seed_tracers(rbar, eps, 14, 10))
+        for s in range(0, len(idx), batch):
+            sel = idx[s:s + batch]
+            tz = np.deg2rad([[rows[i]["theta_z"]] for i in sel] + [[0.0]] * (batch - len(sel)))
+            tx = np.deg2rad([[rows[i]["theta_x"]] for i in sel] + [[0.0]] * (batch - len(sel)))
+            x, y, z = (np.broadcast_to(pts[None, :, k], (batch, len(pts))) for k in range(3))
+            x = np.asarray(one(x, y, z, Protocol(np.float64(eps), np.float64(eps), tz, tx)))
+            f = np.mean((x >= 0.0) != gray[None, :], axis=1)
+            for k, i in enumerate(sel):
+                rows[i]["exchange_1"] = float(min(f[k], 1.0 - f[k]))
+    for r in rows[:n_verify]:
+        f = dynamics.side_exchange(r["rbar"], Protocol.symmetric_deg(r["eps"], r["theta_z"],
+                                                                     r["theta_x"]), 1)
+        if abs(min(f, 1.0 - f) - r["exchange_1"]) > 2.0 / len(pts):
+            raise AssertionError(f"batched exchange {r['exchange_1']} != side_exchange "
+                                 f"{min(f, 1.0 - f)} for {r}")
     return rows
 
 
@@ -275,7 +309,7 @@ def explain(rows, top, seeds, periods_ftle):
         found = find_points(tz, tx, rbar, eps, seeds)
         pts = [f for f in found if not f.get("summary")]
         ell = [np.asarray(f["orbit"]) for f in pts if f["kind"] == "elliptic"]
-        rf = dynamics.regular_fraction(rbar, Protocol.symmetric(eps, tz * DEG, tx * DEG),
+        rf = dynamics.regular_fraction(rbar, Protocol.symmetric_deg(eps, tz, tx),
                                        periods_ftle,
                                        elliptic=np.concatenate(ell) if ell else None,
                                        n_phi=90, n_y=45)
@@ -291,140 +325,286 @@ def explain(rows, top, seeds, periods_ftle):
     return out, rows
 
 
-def outlier_figure(table, rows):
-    fig, axs = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
-    b = np.array([r["bias"] for r in rows])
-    ex = np.array([r["exchange_1"] for r in rows])
-    axs[0].scatter(ex, b, s=8, c="0.6", label="all runs")
-    tb = np.array([t["bias"] for t in table])
-    axs[0].scatter([t["exchange_1"] for t in table], tb, s=20, c="C3", label="outliers (table)")
-    axs[0].set_xlabel("one-period exchange across x = 0, min(f, 1 - f)")
-    axs[0].set_ylabel("bias")
-    axs[0].legend(fontsize=7, frameon=False)
-    axs[0].set_title("bias against the exchange between the halves", fontsize=9)
-    reg = np.array([t["regular_fraction"] for t in table])
-    isl = np.array([t["island_fraction"] for t in table])
-    axs[1].scatter(reg, tb, s=22, c="C0", label="regular area (FTLE below threshold)")
-    axs[1].scatter(isl, tb, s=22, c="C3", marker="^", label="islands of elliptic points")
-    lim = max(1.0, float(np.max(tb)) if len(tb) else 1.0)
-    axs[1].plot([0, 1], [0, 1], ":", c="0.5", lw=0.8)
-    axs[1].set_xlim(0, 1)
-    axs[1].set_ylim(0, lim)
-    axs[1].set_xlabel("unmixed area fraction of the bulk zone")
-    axs[1].set_ylabel("bias")
-    axs[1].legend(fontsize=7, frameon=False)
-    axs[1].set_title("outliers: bias against unmixed area", fontsize=9)
+def _grid_text(values) -> str:
+    v = sorted({float(x) for x in values})
+    if len(v) > 4:
+        step = np.diff(v)
+        if np.allclose(step, step[0]):
+            return f"{v[0]:g}…{v[-1]:g}° step {step[0]:g}°"
+    return "{" + ", ".join(f"{x:g}" for x in v) + "}°"
+
+
+def sweep_title(rows, src_kind) -> str:
+    """The sweep's parameters in words (for the figure title)."""
+    eps = sorted({r["eps"] for r in rows}, reverse=True)
+    grid = [r for r in rows if r["source"] != "example"]
+    tz = _grid_text(r["theta_z"] for r in grid)
+    tx = _grid_text(r["theta_x"] for r in grid)
+    shells_txt = []
+    for e in eps:
+        rb = sorted({r["rbar"] for r in grid if r["eps"] == e})
+        shells_txt.append((rf"$\bar R$ = {', '.join(f'{x:g}' for x in rb)}" if len(rb) <= 3
+                           else rf"{len(rb)} shells $\bar R$ = {rb[0]:.2g}…{rb[-1]:.2g}")
+                          + rf" ($\epsilon$ = {e:g})")
+    ang = (rf"$\theta_z$, $\theta_x$ = {tz}" if tz == tx
+           else rf"$\theta_z$ = {tz}, $\theta_x$ = {tx}")
+    extra = " + the 8 paper cases" if any(r["source"] == "example" for r in rows) else ""
+    return (f"{src_kind}: {len(rows):,} runs, {ang}; " + "; ".join(shells_txt) + extra
+            + r"; $N$ = 14, $M$ = 10, fit over $n$ = 0..200")
+
+
+_EPS_STYLE = {0.15: ("C0", "o"), 0.05: ("C1", "s")}
+
+
+def _eps_style(e):
+    return _EPS_STYLE.get(round(float(e), 6), ("C2", "D"))
+
+
+def outlier_figure(table, rows, title, stats, periods_ftle):
+    """(a) bias against the one-period exchange for every run (coloured by eps), the
+    table's outliers ringed; (b) the outliers' bias against their unmixed area."""
+    fig, axs = plt.subplots(1, 2, figsize=(13.0, 5.8), constrained_layout=True,
+                            gridspec_kw=dict(width_ratios=[1.25, 1]))
+    ax = axs[0]
+    size = float(np.clip(3.0e3 / max(len(rows), 1), 4.0, 24.0))
+    for e in sorted({r["eps"] for r in rows}, reverse=True):
+        sel = [r for r in rows if r["eps"] == e]
+        c, m = _eps_style(e)
+        ax.scatter([r["exchange_1"] for r in sel], [r["bias"] for r in sel], s=size, c=c,
+                   marker=m, alpha=0.55, linewidths=0,
+                   label=rf"all runs, $\epsilon$ = {e:g} ({len(sel):,})", rasterized=True)
+    ax.scatter([t["exchange_1"] for t in table], [t["bias"] for t in table], s=70,
+               facecolors="none", edgecolors="k", linewidths=1.2,
+               label=f"outliers explained in (b) ({len(table)})")
+    ax.axvline(0.05, color="0.4", ls=":", lw=1.0, label="exchange = 0.05")
+    ax.set_xlabel("one-period exchange across $x$ = 0, min($f$, 1 − $f$)", fontsize=FS)
+    ax.set_ylabel("bias of the fit", fontsize=FS)
+    ax.set_xlim(left=0)
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.25)
+    ax.tick_params(labelsize=FS - 1)
+    ax.set_title(f"(a) bias against the exchange between the halves\nSpearman ρ = "
+                 f"{stats['rho_exchange']:.2f}; exchange < 0.05: {stats['n_low']} runs, mean "
+                 f"bias {stats['bias_low']:.3f} (others {stats['bias_high']:.3f})",
+                 fontsize=FS)
+    ax.legend(fontsize=FS - 1, frameon=False, loc="upper center", bbox_to_anchor=(0.5, -0.13),
+              ncol=2)
+    ax = axs[1]
+    for e in sorted({t["eps"] for t in table}, reverse=True):
+        sel = [t for t in table if t["eps"] == e]
+        c, _ = _eps_style(e)
+        b = [t["bias"] for t in sel]
+        ax.scatter([t["regular_fraction"] for t in sel], b, s=60, c=c, marker="o",
+                   edgecolors="k", linewidths=0.6,
+                   label=rf"regular area, $\epsilon$ = {e:g}")
+        ax.scatter([t["island_fraction"] for t in sel], b, s=70, facecolors="none",
+                   edgecolors=c, marker="^", linewidths=1.5,
+                   label=rf"islands, $\epsilon$ = {e:g}")
+    ax.plot([0, 1], [0, 1], ":", c="0.4", lw=1.0, label="bias = unmixed area")
+    ax.set_xlim(-0.03, 1.03)
+    ax.set_ylim(0, max(1.0, max((t["bias"] for t in table), default=1.0)) * 1.02)
+    ax.set_xlabel("unmixed area fraction of the bulk zone", fontsize=FS)
+    ax.set_ylabel("bias of the fit", fontsize=FS)
+    ax.grid(alpha=0.25)
+    ax.tick_params(labelsize=FS - 1)
+    ax.set_title(f"(b) the {len(table)} outliers: bias against unmixed area\nFTLE over "
+                 f"$n$ = {periods_ftle}, threshold 2 log($n$)/$n$; Pearson r(bias, regular "
+                 f"area) = {stats['r_regular']:.2f}", fontsize=FS)
+    from matplotlib.lines import Line2D
+
+    keys = [Line2D([], [], ls="none", marker="o", mfc="0.6", mec="k", ms=8,
+                   label="regular area (FTLE below the threshold)"),
+            Line2D([], [], ls="none", marker="^", mfc="none", mec="0.3", mew=1.5, ms=8,
+                   label="islands: regular area around elliptic period-1/2 points")]
+    keys += [Line2D([], [], ls="none", marker="s", mfc=_eps_style(e)[0], mec="none", ms=8,
+                    label=rf"colour: $\epsilon$ = {e:g}")
+             for e in sorted({t["eps"] for t in table}, reverse=True)]
+    keys.append(Line2D([], [], ls=":", c="0.4", label="bias = unmixed area"))
+    ax.legend(handles=keys, fontsize=FS - 1, frameon=False, loc="upper center",
+              bbox_to_anchor=(0.5, -0.13), ncol=2)
+    fig.suptitle(title, fontsize=FS + 1)
     return fig
 
 
 def _md_table(table):
-    head = ["theta_z", "theta_x", "Rbar", "eps", "source", "tau", "bias", "P1 ell", "P2 ell",
-            "hyp", "max resid", "regular", "islands", "exchange"]
+    head = ["theta_z", "theta_x", "Rbar", "eps", "source", "tau", "bias", "status", "P1 ell",
+            "P2 ell", "hyp", "max resid", "regular", "islands", "exchange"]
     rows = [[f"{t['theta_z']:g}", f"{t['theta_x']:g}", f"{t['rbar']:.3g}", f"{t['eps']:g}",
-             t["source"], f"{t['tau']:.3g}", f"{t['bias']:.3f}", t["n_elliptic_p1"],
-             t["n_elliptic_p2"], t["n_hyperbolic"], f"{t['max_residual']:.1e}",
-             f"{t['regular_fraction']:.3f}", f"{t['island_fraction']:.3f}",
-             f"{t['exchange_1']:.3f}"] for t in table]
-    return validate.md_table(head, rows)
+             t["source"], f"{t['tau']:.3g}", f"{t['bias']:.3f}", t["status"] or "-",
+             t["n_elliptic_p1"], t["n_elliptic_p2"], t["n_hyperbolic"],
+             f"{t['max_residual']:.1e}", f"{t['regular_fraction']:.3f}",
+             f"{t['island_fraction']:.3f}", f"{t['exchange_1']:.3f}"] for t in table]
+    return V.md_table(head, rows)
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="small grids (smoke run)")
-    ap.add_argument("--store", default=None, help="use the finished runs of a study store")
-    ap.add_argument("--top", type=int, default=12, help="outliers to explain")
-    ap.add_argument("--skip-cases", action="store_true", help="only the outlier table")
-    ap.add_argument("--sweep-csv", default=None, help="reuse the runs of an earlier sweep")
-    ap.add_argument("--case-figures-only", action="store_true",
-                    help="redraw the eight case figures from the committed periodic points "
-                         "(dynamics_periodic_points.json); no results file is written")
-    args = ap.parse_args()
-    FIG.mkdir(parents=True, exist_ok=True)
-    RES.mkdir(parents=True, exist_ok=True)
-    seeds = 12 if args.quick else 20
-    periods_ftle = 200
-    if args.case_figures_only:
-        allc = json.loads((RES / "dynamics_periodic_points.json").read_text())
-        for i, c in enumerate(CASES):
-            fig = case_figure(c, allc[_tag(c)]["found"], periods_ftle, 24, 1000, {})
-            plotting.save_figure(fig, FIG / f"dynamics_case_{i + 1}_{_tag(c)}")
-            print("wrote", f"dynamics_case_{i + 1}_{_tag(c)}", flush=True)
-        return
+# --------------------------------------------------------------------------------------
+# run
+# --------------------------------------------------------------------------------------
 
-    t0 = time.perf_counter()
-    if not args.skip_cases:
-        chk = checks(args.quick)
-        (RES / "dynamics_checks.json").write_text(json.dumps(chk, indent=1))
-        print("checks", json.dumps(chk, indent=1))
 
-    if not args.skip_cases:
-        allc = {}
-        md = ["| case | k | x | y | z | residual | trace | kind |", "|---" * 8 + "|"]
-        for i, c in enumerate(CASES):
-            found = find_points(*c, seeds)
-            stats = {}
-            fig = case_figure(c, found, periods_ftle, 12 if args.quick else 24,
-                              300 if args.quick else 1000, stats)
-            plotting.save_figure(fig, FIG / f"dynamics_case_{i + 1}_{_tag(c)}")
-            allc[_tag(c)] = dict(found=found, **stats)
-            for f in found:
-                if not f.get("summary"):
-                    x, y, z = f["point"]
-                    md.append(f"| {_tag(c)} | {f['period']} | {x:.6f} | {y:.6f} | {z:.6f} | "
-                              f"{f['residual']:.1e} | {f['trace']:.5f} | {f['kind']} |")
-            print(_tag(c), [(f["period"], f["kind"]) for f in found if not f.get("summary")],
-                  stats)
-        (RES / "dynamics_periodic_points.json").write_text(json.dumps(allc, indent=1))
-        (RES / "dynamics_periodic_points.md").write_text("\n".join(md) + "\n")
-
-    name = "dynamics_outliers"
-    if args.store:
-        rows, sweep_s = store_sweep(args.store), 0.0
-        n_done = len({(r["eps"], r["theta_z"], r["theta_x"]) for r in rows})
-        src = f"study store {args.store} ({n_done} finished angle pairs x eps)"
-        name = "dynamics_outliers_study"
-    elif args.sweep_csv:
-        with open(args.sweep_csv) as fh:
-            rows = [{k: (v if k in ("source", "status") else float(v)) for k, v in r.items()}
-                    for r in csv.DictReader(fh)]
-        sweep_s = 0.0
-        src = f"own sweep read from {args.sweep_csv}"
-    else:
-        rows, sweep_s = own_sweep(args.quick)
-        src = "own sweep (eight example cases + 6x6 angle grid on two shells per eps)"
-    rows = add_exchange(rows)
-    with open(RES / f"{name}_runs.csv", "w", newline="") as fh:
+def _write_csv(path, rows):
+    with open(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0].keys()))
         w.writeheader()
         w.writerows(rows)
-    table, rows = explain(rows, args.top, seeds, periods_ftle)
-    with open(RES / f"{name}.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(table[0].keys()))
-        w.writeheader()
-        w.writerows(table)
+
+
+def _cases(mode, seeds, periods_ftle, fig_dir, res_dir, sfx):
+    """The eight case figures, their periodic points and the checks."""
+    quick = mode == "quick"
+    chk = checks(quick)
+    (res_dir / f"dynamics_checks{sfx}.json").write_text(json.dumps(chk, indent=1))
+    allc, figures = {}, []
+    md = ["| case | k | x | y | z | residual | trace | kind |", "|---" * 8 + "|"]
+    for i, c in enumerate(CASES):
+        found = find_points(*c, seeds)
+        stats = {}
+        fig = case_figure(c, found, periods_ftle, 12 if quick else 24, 300 if quick else 1000,
+                          stats)
+        figures += plotting.save_figure(fig, fig_dir / f"dynamics_case_{i + 1}_{_tag(c)}{sfx}")
+        allc[_tag(c)] = dict(found=found, **stats)
+        for f in found:
+            if not f.get("summary"):
+                x, y, z = f["point"]
+                md.append(f"| {_tag(c)} | {f['period']} | {x:.6f} | {y:.6f} | {z:.6f} | "
+                          f"{f['residual']:.1e} | {f['trace']:.5f} | {f['kind']} |")
+        print(_tag(c), [(f["period"], f["kind"]) for f in found if not f.get("summary")],
+              stats, flush=True)
+    (res_dir / f"dynamics_periodic_points{sfx}.json").write_text(json.dumps(allc, indent=1))
+    (res_dir / f"dynamics_periodic_points{sfx}.md").write_text("\n".join(md) + "\n")
+    return chk, figures
+
+
+def _sweep(mode, study, store, sweep_csv):
+    if study:
+        rows = study_csv_sweep(study)
+        n_pairs = len({(r["eps"], r["theta_z"], r["theta_x"]) for r in rows})
+        return (rows, 0.0, f"study runs {Path(study).name} ({n_pairs} angle pairs x eps)",
+                "Study", "dynamics_outliers_study")
+    if store:
+        rows = store_sweep(store)
+        n_done = len({(r["eps"], r["theta_z"], r["theta_x"]) for r in rows})
+        return (rows, 0.0, f"study store {store} ({n_done} finished angle pairs x eps)",
+                "Study store", "dynamics_outliers_study")
+    if sweep_csv:
+        with open(sweep_csv) as fh:
+            rows = [{k: (v if k in ("source", "status") else float(v)) for k, v in r.items()}
+                    for r in csv.DictReader(fh)]
+        return rows, 0.0, f"own sweep read from {sweep_csv}", "Own sweep", "dynamics_outliers"
+    rows, sweep_s = own_sweep(mode == "quick")
+    return (rows, sweep_s, "own sweep (eight example cases + an angle grid on two shells per "
+            "eps)", "Own sweep", "dynamics_outliers")
+
+
+def outliers(mode, fig_dir, res_dir, *, top=12, study=None, store=None, sweep_csv=None,
+             seeds=20, periods_ftle=200, sfx=""):
+    """The outlier table and figure of a sweep (module docstring)."""
+    from scipy.stats import spearmanr
+
+    t0 = time.perf_counter()
+    rows, sweep_s, src, kind, name = _sweep(mode, study, store, sweep_csv)
+    name += sfx
+    t = time.perf_counter()
+    rows = add_exchange([{k: v for k, v in r.items() if k != "exchange_1"} for r in rows])
+    exchange_s = time.perf_counter() - t
+    _write_csv(res_dir / f"{name}_runs.csv", rows)
+    t = time.perf_counter()
+    table, rows = explain(rows, top, seeds, periods_ftle)
+    explain_s = time.perf_counter() - t
+    _write_csv(res_dir / f"{name}.csv", table)
     reg = np.array([t["regular_fraction"] for t in table])
     tb = np.array([t["bias"] for t in table])
-    corr = float(np.corrcoef(reg, tb)[0, 1]) if len(tb) > 2 else float("nan")
     ab = np.array([r["bias"] for r in rows])
     aex = np.array([r["exchange_1"] for r in rows])
-    rho_ex = float(np.corrcoef(np.argsort(np.argsort(aex)), np.argsort(np.argsort(ab)))[0, 1])
     low = aex < 0.05
-    n_ex = len(table) - min(args.top, len(rows))
-    head = (f"Source: {src}; {len(rows)} runs, sweep {sweep_s:.0f} s. Top {args.top} by bias"
+    stats = dict(
+        r_regular=float(np.corrcoef(reg, tb)[0, 1]) if len(tb) > 2 else float("nan"),
+        rho_exchange=float(spearmanr(aex, ab).statistic),  # ties get their mean rank
+        n_low=int(low.sum()), bias_low=float(ab[low].mean()) if low.any() else float("nan"),
+        bias_high=float(ab[~low].mean()) if (~low).any() else float("nan"))
+    n_ex = len(table) - min(top, len(rows))
+    head = (f"Source: {src}; {len(rows)} runs, sweep {sweep_s:.0f} s. Top {top} by bias"
             + (f" plus {n_ex} example (island) cases with bias > 0.1. " if n_ex else ". ") +
             f"FTLE after {periods_ftle} periods, regular = FTLE < 2 log(n)/n; islands = "
             f"regular regions containing an elliptic period-1/2 point; exchange = fraction of "
             f"tracers changing side of x = 0 in one period, modulo a swap of the halves "
-            f"(min(f, 1 - f)). Pearson r(bias, regular fraction) "
-            f"over the table = {corr:.2f}; Spearman rho(bias, exchange) over all runs = "
-            f"{rho_ex:.2f}; runs with exchange < 0.05: {int(low.sum())}, mean bias "
-            f"{ab[low].mean() if low.any() else float('nan'):.3f} (others "
-            f"{ab[~low].mean():.3f}).\n\n")
-    (RES / f"{name}.md").write_text(head + _md_table(table))
-    plotting.save_figure(outlier_figure(table, rows), FIG / name)
-    print(head + _md_table(table))
-    print(f"total {time.perf_counter() - t0:.0f} s")
+            f"(min(f, 1 - f)). Pearson r(bias, regular fraction) over the table = "
+            f"{stats['r_regular']:.2f}; Spearman rho(bias, exchange) over all runs = "
+            f"{stats['rho_exchange']:.2f}; runs with exchange < 0.05: {stats['n_low']}, mean "
+            f"bias {stats['bias_low']:.3f} (others {stats['bias_high']:.3f}).\n\n")
+    md = head + _md_table(table)
+    (res_dir / f"{name}.md").write_text(md)
+    figures = plotting.save_figure(
+        outlier_figure(table, rows, sweep_title(rows, kind), stats, periods_ftle),
+        fig_dir / name)
+    return dict(name=name, markdown=md, figures=figures, stats=stats, n_runs=len(rows),
+                seconds=dict(sweep=sweep_s, exchange=exchange_s, explain=explain_s,
+                             total=time.perf_counter() - t0))
+
+
+def run(mode: str, out: Path, *, figures: Path | None = None, cases: bool = True,
+        top: int = 12, study=None, store=None, sweep_csv=None) -> dict:
+    """Everything of the module docstring: numbers under `out`, figures under `figures`
+    (default `out`); `cases=False`: only the outlier table and figure. Quick mode names its
+    files `*_quick.*`."""
+    V.check_mode(mode)
+    res_dir = Path(out)
+    fig_dir = Path(figures) if figures is not None else res_dir
+    sfx = "_quick" if mode == "quick" else ""
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    res_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    load = [os.getloadavg()]
+    seeds, periods_ftle = (12 if mode == "quick" else 20), 200
+    numbers, figs, md = {}, [], []
+    if cases:
+        numbers["checks"], figs = _cases(mode, seeds, periods_ftle, fig_dir, res_dir, sfx)
+    o = outliers(mode, fig_dir, res_dir, top=top, study=study, store=store,
+                 sweep_csv=sweep_csv, seeds=seeds, periods_ftle=periods_ftle, sfx=sfx)
+    figs += o["figures"]
+    md.append(o["markdown"])
+    numbers["outliers"] = dict(stats=o["stats"], n_runs=o["n_runs"], seconds=o["seconds"])
+    load.append(os.getloadavg())
+    numbers.update(load_before_after=load, wall_s=time.perf_counter() - t0)
+    return dict(name=NAME, title=TITLE, mode=mode, markdown="\n".join(md),
+                figures=[str(p) for p in figs], numbers=numbers)
+
+
+def redraw_cases(out: Path, figures: Path, periods_ftle: int = 200) -> list:
+    """The eight case figures (into `figures`) from `out/dynamics_periodic_points.json`."""
+    allc = json.loads((Path(out) / "dynamics_periodic_points.json").read_text())
+    figs = []
+    for i, c in enumerate(CASES):
+        fig = case_figure(c, allc[_tag(c)]["found"], periods_ftle, 24, 1000, {})
+        figs += plotting.save_figure(fig, Path(figures) / f"dynamics_case_{i + 1}_{_tag(c)}")
+    return figs
+
+
+def main(argv=None) -> int:
+    """`python validation/fig_dynamics.py [--quick | --full] [--out DIR] [--figures DIR] ...`"""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 argument_default=argparse.SUPPRESS)
+    ap.add_argument("--figures", type=Path,
+                    help=f"folder of the figures (default: {V.committed('figures')})")
+    src = ap.add_mutually_exclusive_group()
+    src.add_argument("--study", help="use the runs of a study's runs.csv")
+    src.add_argument("--store", help="use the finished runs of a study store")
+    src.add_argument("--sweep-csv", help="reuse the runs of an earlier sweep")
+    ap.add_argument("--top", type=int, help="outliers to explain (default 12)")
+    ap.add_argument("--skip-cases", action="store_true", help="only the outlier table")
+    ap.add_argument("--case-figures-only", action="store_true",
+                    help="redraw the eight case figures from the committed periodic points")
+    mode, out, opts = V.script_args(ap, argv)
+    figures = opts.pop("figures", V.committed("figures"))
+    if opts.pop("case_figures_only", False):
+        for p in redraw_cases(out, figures):
+            print("wrote", p)
+        return 0
+    res = run(mode, out, figures=figures, cases=not opts.pop("skip_cases", False), **opts)
+    print(res["markdown"])
+    print(json.dumps(res["numbers"], indent=1, default=str))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
