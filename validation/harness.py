@@ -55,11 +55,14 @@ __all__ = [
     "MODES",
     "SCRIPTS",
     "VALIDATION_DIR",
+    "TALK_RC",
     "check",
     "check_mode",
     "committed",
+    "save_png",
     "script_args",
     "settings",
+    "talk_style",
     "failed",
     "regression",
     "compare_regression",
@@ -232,6 +235,35 @@ def compare_regression(new: dict, ref: dict) -> list[str]:
         if not ok:
             bad.append(f"{key}: new {a!r} vs committed {b!r} ({crit})")
     return bad
+
+
+#: Matplotlib settings of the report figures: readable on a slide (a 16:9 slide shows a
+#: 16-inch-wide figure at about half size, so text is 13-16 pt).
+TALK_RC = {"font.size": 14, "axes.titlesize": 15, "axes.labelsize": 15,
+           "xtick.labelsize": 13, "ytick.labelsize": 13, "legend.fontsize": 12,
+           "figure.titlesize": 17, "lines.linewidth": 2.0, "lines.markersize": 7,
+           "axes.grid": True, "grid.alpha": 0.3, "figure.constrained_layout.use": True}
+
+#: Resolution of the report's PNG figures.
+DPI = 300
+
+
+def talk_style():
+    """A context (`with V.talk_style(): ...`) in which figures are made and saved with
+    `TALK_RC` (the Agg backend: no display needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    return matplotlib.rc_context(TALK_RC)
+
+
+def save_png(fig, out: Path | str, name: str) -> str:
+    """Save `fig` as `out/name` (PNG, `DPI` dots per inch), close it; **returns** `name`."""
+    import matplotlib.pyplot as plt
+
+    fig.savefig(Path(out) / name, dpi=DPI)
+    plt.close(fig)
+    return name
 
 
 def md_table(header, rows) -> str:

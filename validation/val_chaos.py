@@ -20,6 +20,7 @@ import harness as V
 import numpy as np
 
 import tumbler_ode  # noqa: F401
+from tumbler_ode import plotting
 from tumbler_ode.analysis import dynamics, mixing
 from tumbler_ode.core import exact, shells
 from tumbler_ode.core.protocol import Protocol
@@ -60,12 +61,59 @@ def implied_lyapunov(err, lo=1e-11, hi=1e-3):
     return float(slope), (int(n[m][0]), int(n[m][-1]))
 
 
-def run(mode: str, out: Path) -> dict:
-    import matplotlib
-
-    matplotlib.use("Agg")
+def _figure(runs, I_ex, fit_ex, lyap_ref, n_tracers, cfg, out) -> str:
+    """Pointwise divergence and I(n) of the exact and integrated tracers (talk style, 300
+    dpi PNG)."""
     import matplotlib.pyplot as plt
 
+    P = cfg["periods"]
+    n = np.arange(1, P + 1)
+    I_ex = np.asarray(I_ex, float)
+    with V.talk_style():
+        fig, axs = plt.subplots(1, 2, figsize=(17, 8))
+        ax = axs[0]
+        for i, r in enumerate(runs):
+            med, mx = np.asarray(r["median_error"], float), np.asarray(r["max_error"], float)
+            ax.semilogy(n, med, "-", color=f"C{i}", lw=2.5,
+                        label=f"median, Tsit5 rtol {r['rtol']:.0e}")
+            ax.semilogy(n, mx, ":", color=f"C{i}", lw=2, label=f"max, Tsit5 rtol {r['rtol']:.0e}")
+            if np.isfinite(r["lyapunov"]) and r["fit_range"][0]:
+                a, b = r["fit_range"]
+                k = (n >= a) & (n <= b)
+                c = np.polyfit(n[k], np.log(med[k]), 1)
+                ax.semilogy(n[k], np.exp(np.polyval(c, n[k])), "k--", lw=1.5,
+                            label=rf"fit $e^{{\lambda n}}$, $\lambda$ = {r['lyapunov']:.2f}")
+        ax.set_xlabel("period n")
+        ax.set_ylabel("distance |integrated - exact| per tracer (units of L)")
+        ax.set_title(f"pointwise divergence (tangent map: $\\lambda_1$ = {lyap_ref:.2f} "
+                     "per period)")
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2)
+        ax = axs[1]
+        nn = np.arange(P + 1)
+        ax.plot(nn, I_ex, "k-", lw=2.5,
+                label=rf"exact map: $\tau$ = {fit_ex.tau:.2f}, bias {fit_ex.bias:.3f}")
+        for i, r in enumerate(runs):
+            I_r = np.asarray(r["I"], float)
+            ax.plot(nn, I_r, "--", color=f"C{i}", lw=2,
+                    label=rf"Tsit5 rtol {r['rtol']:.0e}: $\tau$ = {r['tau']:.2f}, "
+                          f"bias {r['bias']:.3f}")
+            ax.plot(nn, np.abs(I_r - I_ex), ":", color=f"C{i}", lw=2,
+                    label=rf"|$\Delta$I(n)|, rtol {r['rtol']:.0e}")
+        ax.set_yscale("log")
+        ax.set_xlabel("period n")
+        ax.set_ylabel("intensity of segregation I(n), and |$\\Delta$I(n)|")
+        ax.set_title(f"I(n) of {n_tracers} tracers (N = {N}, M = {cfg['M']})")
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2)
+        for ax in axs:
+            plotting.integer_ticks(ax.xaxis)
+            ax.grid(True, alpha=0.3)
+        fig.suptitle(plotting.param_title(RBAR, Protocol.symmetric(EPS, TZ, TX), P,
+                                          prefix="Chaos versus statistics")
+                     + "\nintegrated trajectory never reset")
+        return V.save_png(fig, out, "chaos_vs_statistics.png")
+
+
+def run(mode: str, out: Path) -> dict:
     cfg = _config(mode)
     t_all = time.perf_counter()
     pts0, gray = shells.seed_tracers(RBAR, EPS, N, cfg["M"])
@@ -138,42 +186,7 @@ def run(mode: str, out: Path) -> dict:
     reg["fit_exact|tau"] = V.regression(fit_ex.tau, "rel", 0.15)
     reg["fit_exact|bias"] = V.regression(fit_ex.bias, "abs", 0.02)
 
-    n = np.arange(1, P + 1)
-    fig, axs = plt.subplots(1, 2, figsize=(12, 4.6))
-    for i, r in enumerate(runs):
-        axs[0].semilogy(n, r["median_error"], "-", color=f"C{i}",
-                        label=f"median, Tsit5 rtol {r['rtol']:.0e}")
-        axs[0].semilogy(n, r["max_error"], ":", color=f"C{i}", label="max")
-        if np.isfinite(r["lyapunov"]) and r["fit_range"][0]:
-            a, b = r["fit_range"]
-            k = (n >= a) & (n <= b)
-            c = np.polyfit(n[k], np.log(r["median_error"][k]), 1)
-            axs[0].semilogy(n[k], np.exp(np.polyval(c, n[k])), "k--", lw=0.8)
-    axs[0].set_xlabel("period n")
-    axs[0].set_ylabel("|integrated - exact| (tracers)")
-    axs[0].set_title("pointwise divergence; implied lambda = "
-                     + ", ".join(f"{r['lyapunov']:.2f}" for r in runs)
-                     + f" / period (tangent map: {lyap_ref:.2f})", fontsize=9)
-    axs[0].legend(fontsize=7)
-    axs[0].grid(True, alpha=0.3)
-    nn = np.arange(P + 1)
-    axs[1].plot(nn, I_ex, "k-", label=f"exact: tau {fit_ex.tau:.2f}, bias {fit_ex.bias:.3f}")
-    for i, r in enumerate(runs):
-        axs[1].plot(nn, r["I"], "--", color=f"C{i}",
-                    label=f"Tsit5 {r['rtol']:.0e}: tau {r['tau']:.2f}, bias {r['bias']:.3f}")
-        axs[1].plot(nn, np.abs(r["I"] - I_ex), ":", color=f"C{i}", label="|Delta I(n)|")
-    axs[1].set_yscale("log")
-    axs[1].set_xlabel("period n")
-    axs[1].set_ylabel("I(n)")
-    axs[1].set_title(f"intensity of segregation, {len(pts0)} tracers, N={N}, M={cfg['M']}",
-                     fontsize=9)
-    axs[1].legend(fontsize=7)
-    axs[1].grid(True, alpha=0.3)
-    fig.suptitle("(45 deg, 65 deg), Rbar 0.5, eps 0.15", fontsize=9)
-    fig.tight_layout()
-    fname = "chaos_vs_statistics.png"
-    fig.savefig(out / fname, dpi=110)
-    plt.close(fig)
+    fname = _figure(runs, I_ex, fit_ex, lyap_ref, len(pts0), cfg, out)
 
     rows = [(f"Tsit5 rtol {r['rtol']:.0e}", f"{r['median_error'][0]:.1e}",
              r["n_diverged"] if r["n_diverged"] else f"> {P}", f"{r['lyapunov']:.2f}",

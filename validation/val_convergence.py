@@ -87,12 +87,33 @@ def regular_points(n: int, seed: int = 11) -> np.ndarray:
     return np.concatenate(out)[:n]
 
 
-def run(mode: str, out: Path) -> dict:
-    import matplotlib
-
-    matplotlib.use("Agg")
+def _figure(results, n_pts, out) -> str:
+    """Error against step size, one panel per axis (talk style, 300 dpi PNG)."""
     import matplotlib.pyplot as plt
 
+    with V.talk_style():
+        fig, axs = plt.subplots(1, 2, figsize=(16, 8.6), sharey=True)
+        for a, ax in zip(axs, ("z", "x"), strict=True):
+            for i, r in enumerate(results):
+                a.loglog(r["dt"], r[r["fit_on"] + "_error"][ax],
+                         "-" if r["events"] else "--", marker="os^vD<>ph"[i % 9],
+                         color=f"C{i % 10}",
+                         label=f"{r['solver']}, {'events' if r['events'] else 'no events'}: "
+                               f"order {r['order']}, fit {r['slope']['z']:.2f} (z), "
+                               f"{r['slope']['x']:.2f} (x)")
+            a.set_xlabel("fixed step dt (rotation angle, rad)")
+            a.set_title(f"rotation about {ax}")
+            a.grid(True, which="both", alpha=0.3)
+        axs[0].set_ylabel("error vs exact map (units of L)\nmax with events, median without")
+        h, lab = axs[0].get_legend_handles_labels()
+        fig.legend(h, lab, loc="outside lower center", ncol=3,
+                   title="solver: nominal order, fitted slope")
+        fig.suptitle(rf"Convergence of fixed-step solvers, one rotation: $\epsilon$ = {EPS:g}, "
+                     rf"$\theta$ = {THETA:g} rad, {n_pts} random points (regular orbits)")
+        return V.save_png(fig, out, "convergence.png")
+
+
+def run(mode: str, out: Path) -> dict:
     runs = RUNS_QUICK if mode == "quick" else RUNS_FULL
     n_pts = 32 if mode == "quick" else 100
     pts = regular_points(n_pts, seed=11)
@@ -140,22 +161,7 @@ def run(mode: str, out: Path) -> dict:
                          f"{emax[ax][0]:.1e} .. {emax[ax][-1]:.1e}",
                          "PASS" if ok else "**FAIL**"))
 
-    fig, axs = plt.subplots(1, 2, figsize=(11, 4.5), sharey=True)
-    for a, ax in zip(axs, ("z", "x"), strict=True):
-        for i, r in enumerate(results):
-            ls = "-" if r["events"] else "--"
-            a.loglog(r["dt"], r[r["fit_on"] + "_error"][ax], ls, marker="o", color=f"C{i % 10}",
-                     label=f"{r['solver']} {'ev' if r['events'] else 'no ev'} "
-                           f"(p={r['order']}, fit {r['slope'][ax]:.2f})")
-        a.set_xlabel("fixed step dt")
-        a.set_title(f"rotation about {ax}, eps={EPS}, theta={THETA} rad, {n_pts} points")
-        a.grid(True, which="both", alpha=0.3)
-    axs[0].set_ylabel("error vs exact map (max; median without events)")
-    axs[1].legend(fontsize=7)
-    fig.tight_layout()
-    fname = "convergence.png"
-    fig.savefig(out / fname, dpi=110)
-    plt.close(fig)
+    fname = _figure(results, n_pts, out)
 
     md = [
         f"What: one rotation (eps {EPS}, theta {THETA} rad) of {n_pts} random points "

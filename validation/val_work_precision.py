@@ -30,6 +30,7 @@ import harness as V
 import numpy as np
 
 import tumbler_ode  # noqa: F401
+from tumbler_ode import plotting
 from tumbler_ode.core import exact, hard_places, mpref
 from tumbler_ode.core.protocol import Protocol
 from tumbler_ode.integrators import compare
@@ -365,12 +366,86 @@ def recheck(section: dict) -> dict:
     return section
 
 
-def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
-    import matplotlib
+def _method_styles(methods):
+    """Colour, line and marker of each method: events solid, no events dashed, scipy
+    dotted."""
+    colours = [f"C{i}" for i in range(10)] + ["#000000", "#7a5c00"]
+    markers = "os^vD<>ph*XP"
+    return {m: dict(color=colours[i % 12], ls="--" if "no events" in m else
+                    (":" if m.startswith("scipy") else "-"), marker=markers[i % 12])
+            for i, m in enumerate(methods)}
 
-    matplotlib.use("Agg")
+
+def _wp_panel(ax, rows, methods, style, xkey, ykey, title, ref=None):
+    for mth in methods:
+        rr = [r for r in rows if r["method"] == mth and r[xkey] > 0 and r["failures"] == 0]
+        if rr:
+            ax.loglog([r[xkey] for r in rr], [max(r[ykey], 1e-17) for r in rr], label=mth,
+                      **style[mth])
+    if ref is not None:
+        ax.loglog([ref[0]], [max(ref[1], 1e-17)], "k*", ms=18, ls="none",
+                  label="exact map (error vs 50-digit mpmath)")
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+
+
+def _figures(one, kp, exact_row, exact_k_wall, cfg, out, counts):
+    """The two work-precision figures (talk style, 300 dpi PNG); **returns** their names."""
     import matplotlib.pyplot as plt
 
+    methods = list(dict.fromkeys(r["method"] for r in one))
+    style = _method_styles(methods)
+    err_unit = " (units of L)"
+    with V.talk_style():
+        fig, axs = plt.subplots(2, 2, figsize=(17, 11.5))
+        _wp_panel(axs[0, 0], one, methods, style, "wall_per_point", "max_error",
+                  "max error against wall time", (exact_row["wall_per_point"],
+                                                  exact_row["max_error"]))
+        _wp_panel(axs[0, 1], one, methods, style, "wall_per_point", "median_error",
+                  "median error against wall time", (exact_row["wall_per_point"],
+                                                     exact_row["median_error"]))
+        _wp_panel(axs[1, 0], one, methods, style, "nfev_mean", "max_error",
+                  "max error against RHS evaluations")
+        _wp_panel(axs[1, 1], one, methods, style, "nfev_mean", "median_error",
+                  "median error against RHS evaluations")
+        for a in axs[0]:
+            a.set_xlabel("wall time per trajectory (s, after warm-up)")
+        for a in axs[1]:
+            a.set_xlabel("right-hand-side evaluations per trajectory (mean)")
+        for a, what in ((axs[0, 0], "max"), (axs[1, 0], "max"), (axs[0, 1], "median"),
+                        (axs[1, 1], "median")):
+            a.set_ylabel(f"{what} error vs exact map{err_unit}")
+        h, lab = axs[0, 0].get_legend_handles_labels()
+        fig.legend(h, lab, loc="outside right center", title="method (rtol sweep)")
+        fig.suptitle(
+            rf"Work-precision, one rotation about {AXIS}: $\epsilon$ = {EPS:g}, "
+            rf"$\theta$ = {THETA:g} rad; {counts['points']} points "
+            f"({counts['points'] - cfg['n_random']} at hard places)\n"
+            f"scipy on {counts['scipy']}, Kvaerno5 on {counts['kvaerno']}, no events on "
+            f"{counts['noev']} random points; rtol {cfg['rtols'][0]:g} ... "
+            f"{cfg['rtols'][-1]:g}, atol = {ATOL_FACTOR:g} rtol")
+        f1 = V.save_png(fig, out, "work_precision_one_rotation.png")
+
+        k = cfg["k"]
+        fig, axs = plt.subplots(1, 2, figsize=(17, 6.8))
+        _wp_panel(axs[0], kp, methods, style, "wall_per_point", "max_error",
+                  f"max error after {k} periods")
+        _wp_panel(axs[1], kp, methods, style, "wall_per_point", "median_error",
+                  f"median error after {k} periods")
+        for a, what in zip(axs, ("max", "median"), strict=True):
+            a.axvline(exact_k_wall, color="k", lw=1.5, ls="-.", label="exact map (wall time)")
+            a.set_xlabel(f"wall time per trajectory of {k} periods (s)")
+            a.set_ylabel(f"{what} error vs exact trajectory{err_unit}")
+        h, lab = axs[0].get_legend_handles_labels()
+        fig.legend(h, lab, loc="outside right center", title="method (rtol sweep)")
+        fig.suptitle(plotting.param_title(None, Protocol(EPS, EPS, TZ, TX), k,
+                                          prefix="Work-precision over whole periods")
+                     + "\nintegrated trajectory never reset (chaotic amplification included)")
+        f2 = V.save_png(fig, out, "work_precision_k_periods.png")
+    return f1, f2
+
+
+def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
     cfg = _config(mode)
     t_all = time.perf_counter()
     pts = wp_points(cfg["n_random"])
@@ -458,63 +533,9 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
     exact_k_wall = (time.perf_counter() - t0) / len(pk)
 
     # ---- figures -------------------------------------------------------------------------
-    methods = list(dict.fromkeys(r["method"] for r in one))
-    style = {}
-    for i, mth in enumerate(methods):
-        style[mth] = dict(color=f"C{i % 10}", ls="--" if "no events" in mth else
-                          (":" if mth.startswith("scipy") else "-"),
-                          marker="os^vD<>ph*"[i % 10])
-
-    def panel(ax, rows, xkey, ykey, title, ref=None):
-        for mth in methods:
-            rr = [r for r in rows if r["method"] == mth and r[xkey] > 0 and r["failures"] == 0]
-            if not rr:
-                continue
-            ax.loglog([r[xkey] for r in rr], [max(r[ykey], 1e-17) for r in rr],
-                      label=mth, ms=4, **style[mth])
-        if ref is not None:
-            ax.loglog([ref[0]], [max(ref[1], 1e-17)], "k*", ms=14, label="exact map (vs mpmath)")
-        ax.set_title(title, fontsize=9)
-        ax.grid(True, which="both", alpha=0.3)
-
-    fig, axs = plt.subplots(2, 2, figsize=(12, 9))
-    panel(axs[0, 0], one, "wall_per_point", "max_error", "max error, one rotation",
-          (exact_row["wall_per_point"], exact_row["max_error"]))
-    panel(axs[0, 1], one, "wall_per_point", "median_error", "median error, one rotation",
-          (exact_row["wall_per_point"], exact_row["median_error"]))
-    panel(axs[1, 0], one, "nfev_mean", "max_error", "max error against RHS evaluations")
-    panel(axs[1, 1], one, "nfev_mean", "median_error", "median error against RHS evaluations")
-    for a in axs[0]:
-        a.set_xlabel("wall time per trajectory [s] (after warm-up)")
-    for a in axs[1]:
-        a.set_xlabel("RHS evaluations per trajectory (mean)")
-    for a in axs[:, 0]:
-        a.set_ylabel("error vs exact map")
-    axs[0, 1].legend(fontsize=7)
-    fig.suptitle(f"one rotation about {AXIS}, eps={EPS}, theta={THETA} rad; {len(pts)} points "
-                 f"({len(pts) - cfg['n_random']} hard); scipy on {len(sub_s)}, Kvaerno5 on "
-                 f"{len(sub_k)}, no events on {len(sub_n)}; "
-                 f"rtol {cfg['rtols'][0]:g}..{cfg['rtols'][-1]:g}, "
-                 f"atol = rtol x {ATOL_FACTOR:g}", fontsize=9)
-    fig.tight_layout()
-    f1 = "work_precision_one_rotation.png"
-    fig.savefig(out / f1, dpi=110)
-    plt.close(fig)
-
-    fig, axs = plt.subplots(1, 2, figsize=(12, 4.8))
-    panel(axs[0], kp, "wall_per_point", "max_error", f"max error after {cfg['k']} periods")
-    panel(axs[1], kp, "wall_per_point", "median_error", f"median error after {cfg['k']} periods")
-    for a in axs:
-        a.axvline(exact_k_wall, color="k", lw=0.8)
-        a.set_xlabel(f"wall time per trajectory of {cfg['k']} periods [s] (vertical: exact map)")
-    axs[0].set_ylabel("error vs exact trajectory")
-    axs[1].legend(fontsize=7)
-    fig.suptitle(f"{cfg['k']} periods of (45 deg, 65 deg), eps {EPS}, integrated trajectory "
-                 f"never reset (chaotic amplification included)", fontsize=9)
-    fig.tight_layout()
-    f2 = "work_precision_k_periods.png"
-    fig.savefig(out / f2, dpi=110)
-    plt.close(fig)
+    f1, f2 = _figures(one, kp, exact_row, exact_k_wall, cfg, out,
+                      counts=dict(points=len(pts), scipy=len(sub_s), kvaerno=len(sub_k),
+                                  noev=len(sub_n)))
 
     # ---- cost of accuracy, checks, regression -------------------------------------------
     cost_rows, headline = cost_of_accuracy(one)
