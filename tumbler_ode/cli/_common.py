@@ -49,6 +49,15 @@ def Count(help: str, *names: str):  # noqa: N802 - an option type
     return Annotated[int, typer.Option(*names, help=help, parser=_count)]
 
 
+#: The shell-run options shared by `mix` and `study`: bins and tracers per direction, and
+#: the method (a registry name) with its solver and tolerances.
+NBinsOpt = Count("Bins per direction.", "--N")
+MTracersOpt = Count("Tracers per bin and direction.", "--M")
+MethodOpt = Annotated[str, typer.Option(help="exact | diffrax | scipy (integrated).")]
+SolverOpt = Annotated[str | None, typer.Option(help="Solver of an integrated method.")]
+RtolOpt = Annotated[float | None, typer.Option(help="rtol of an integrated method.")]
+AtolOpt = Annotated[float | None, typer.Option(help="atol of an integrated method.")]
+
 #: The layer depth when none is given.
 DEFAULT_EPS = 0.15
 

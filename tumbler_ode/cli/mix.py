@@ -10,8 +10,14 @@ import typer.main
 
 from tumbler_ode import guard
 from tumbler_ode.cli._common import (  # noqa: F401
+    AtolOpt,
     Count,
+    MethodOpt,
+    MTracersOpt,
+    NBinsOpt,
     ProgressOpt,
+    RtolOpt,
+    SolverOpt,
     ThetaXDeg,
     ThetaZDeg,
     _angle,
@@ -34,12 +40,12 @@ def mix_cmd(
     rbar: Annotated[float, typer.Option(help="Shell label Rbar, in (eps, 1).")] = 0.5,
     eps: Annotated[float, typer.Option(help="Layer depth of both rotations.")] = 0.15,
     periods: Count("Periods p of I(n) (>= 2: the fit needs 3 samples).") = 200,
-    n_bins: Count("Bins per direction.", "--N") = 14,
-    m_tracers: Count("Tracers per bin and direction.", "--M") = 10,
-    method: Annotated[str, typer.Option(help="exact | diffrax | scipy (integrated).")] = "exact",
-    solver: Annotated[str | None, typer.Option(help="Solver of an integrated method.")] = None,
-    rtol: Annotated[float | None, typer.Option(help="rtol of an integrated method.")] = None,
-    atol: Annotated[float | None, typer.Option(help="atol of an integrated method.")] = None,
+    n_bins: NBinsOpt = 14,
+    m_tracers: MTracersOpt = 10,
+    method: MethodOpt = "exact",
+    solver: SolverOpt = None,
+    rtol: RtolOpt = None,
+    atol: AtolOpt = None,
     out: Annotated[str | None, typer.Option(
         help="Panel file stem (writes .png and .pdf); default mix_tz.._tx.._R.._eps..")] = None,
     plot: Annotated[bool, typer.Option(help="Write the combined panel.")] = True,

@@ -10,9 +10,15 @@ import typer.main
 
 from tumbler_ode import guard
 from tumbler_ode.cli._common import (  # noqa: F401
+    AtolOpt,
     CLIError,
     Count,
+    MethodOpt,
+    MTracersOpt,
+    NBinsOpt,
     ProgressOpt,
+    RtolOpt,
+    SolverOpt,
     _count,
     _err,
     _note,
@@ -35,12 +41,12 @@ def study_cmd(
     shells: Count("Shells per eps: Rbar from eps+0.1 to 0.95.") = 10,
     rbar: Annotated[str | None, typer.Option(help="Explicit Rbar list (all eps).")] = None,
     periods: Count("Periods p (>= 2: the fit needs 3 samples).") = 200,
-    n_bins: Count("Bins per direction.", "--N") = 14,
-    m_tracers: Count("Tracers per bin and direction.", "--M") = 10,
-    method: Annotated[str, typer.Option(help="exact | diffrax | scipy (integrated).")] = "exact",
-    solver: Annotated[str | None, typer.Option(help="Solver of an integrated method.")] = None,
-    rtol: Annotated[float | None, typer.Option(help="rtol of an integrated method.")] = None,
-    atol: Annotated[float | None, typer.Option(help="atol of an integrated method.")] = None,
+    n_bins: NBinsOpt = 14,
+    m_tracers: MTracersOpt = 10,
+    method: MethodOpt = "exact",
+    solver: SolverOpt = None,
+    rtol: RtolOpt = None,
+    atol: AtolOpt = None,
     scheduler: Annotated[str, typer.Option(
         help="'local' (LocalCluster on 127.0.0.1), 'none' (in process) or a scheduler "
              "address (tcp://... or tls://..., see docs/STUDY.md).")] = "local",

@@ -1,0 +1,153 @@
+"""The performance table of `validation/README.md`, generated from the benchmarks' JSON.
+
+Every row is a ratio to a baseline measured in the same run of the same benchmark (so the
+machine's load, recorded beside it, cancels as far as it can):
+
+- `bench_exact.json`: the exact map (fast math, the study kernels' structure-of-arrays path
+  and `period_map` on `(n, 3)`) against the plain NumPy closed form, and fast against libm;
+- `study/bench_study.json`: the study's compute phase (2 single-threaded workers, the
+  default) against the exact map on all the tracers of one task, wall and per CPU second;
+- `bench_integrate.json`: diffrax with events, per trajectory (one rotation), at rtol 1e-8
+  and 1e-12 against scipy's DOP853 at the same tolerances;
+- `bench_compile.json`: a second `tumbler-ode run` of a scene with the compilation cache
+  against the same run without it.
+
+`python validation/perf_table.py` prints the table; `--write` puts it into
+`validation/README.md` between the `perf-table` markers (`tests/test_validation.py` checks
+that the committed README holds the table of the committed JSON).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+BEGIN, END = "<!-- perf-table:begin -->", "<!-- perf-table:end -->"
+
+
+def _load(path: Path) -> dict | None:
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def _load_text(load) -> str:
+    if not load:
+        return "?"
+    vals = [float(v) for v in (load if isinstance(load, (list, tuple)) else [load])]
+    return "-".join(f"{v:.1f}" for v in (min(vals), max(vals))) if len(vals) > 1 else \
+        f"{vals[0]:.1f}"
+
+
+def _rows_exact(d: dict) -> list[list[str]]:
+    load = _load_text(d.get("load_during_timing") or [d.get("load_avg_before", [0])[0]])
+    src = "`results/bench_exact.json`"
+    return [
+        ["exact map, fast math, structure of arrays (the study's path)",
+         f"{d['components_maps_per_s']:.3g} maps/s", "NumPy closed form",
+         f"{d['ratio_components_vs_numpy']:.2f}x", load, src],
+        ["exact map, fast math, `period_map` on `(n, 3)`", f"{d['period_map_maps_per_s']:.3g} "
+         "maps/s", "NumPy closed form", f"{d['ratio_period_map_vs_numpy']:.2f}x", load, src],
+        ["exact map, fast math against libm", f"{d['components_maps_per_s']:.3g} maps/s",
+         f"libm math ({d['libm_components_maps_per_s']:.3g} maps/s)",
+         f"{d['ratio_fast_vs_libm']:.2f}x", load, src],
+    ]
+
+
+def _rows_study(d: dict) -> list[list[str]]:
+    two = d["2 workers x 1 thread"]
+    prof = d["profile_one_task"]
+    load = _load_text([d["loadavg_start"], d["loadavg_end"]])
+    src = "`study/bench_study.json`"
+    return [
+        [f"study, {d['sweep']['runs']} runs, compute phase, 2 workers (wall)",
+         f"{two['maps_per_s']:.3g} maps/s",
+         f"exact map on one task's {prof['tracers']:,} tracers ({prof['map_maps_per_s']:.3g} "
+         "maps/s)", f"{two['study_compute_over_exact_map_wall']:.2f}x", load, src],
+        ["study kernel (map + binning + I(n)), one task, per CPU second",
+         f"{prof['kernel_maps_per_cpu_s']:.3g} maps/CPU-s",
+         f"exact map alone ({prof['map_maps_per_cpu_s']:.3g} maps/CPU-s)",
+         f"{prof['kernel_over_map']:.2f}x", load, src],
+    ]
+
+
+def _rows_integrate(d: dict) -> list[list[str]]:
+    rows = d["rows"]
+    src = "`results/bench_integrate.json`"
+    load = _load_text((d.get("machine") or {}).get("load_average", [None])[:1] or None)
+
+    def find(backend, solver, rtol, events=True):
+        for r in rows:
+            if (r["backend"], r["solver"], r["rtol"], r["events"]) == (backend, solver, rtol,
+                                                                         events):
+                return r
+        return None
+
+    out = []
+    for rtol in (1e-8, 1e-12):
+        sp = find("scipy", "DOP853", rtol)
+        for solver in ("tsit5", "dopri8"):
+            r = find("diffrax", solver, rtol)
+            if r is None or sp is None:
+                continue
+            out.append([f"diffrax {solver.capitalize()} with events, rtol {rtol:.0e}, per "
+                        "trajectory", f"{1e6 * r['wall_per_point']:.0f} us",
+                        f"scipy DOP853, same rtol ({1e3 * sp['wall_per_point']:.1f} ms)",
+                        f"{sp['wall_per_point'] / r['wall_per_point']:.0f}x", load, src])
+    return out
+
+
+def _rows_compile(d: dict) -> list[list[str]]:
+    rows = {r["run"]: r for r in d["rows"]}
+    load = _load_text([d["load_before"][0], d["load_after"][0]])
+    src = "`results/bench_compile.json`"
+    w, n = rows["warm"], rows["no_cache"]
+    return [[f"second `tumbler-ode run {d['scene']}`, compilation cache warm",
+             f"{w['wall_s']:.1f} s ({w['misses']} programs compiled, {w['hits']} read)",
+             f"the same run without the cache ({n['wall_s']:.1f} s, {n['compiles']} compiled)",
+             f"{n['wall_s'] / w['wall_s']:.2f}x faster", load, src]]
+
+
+def table(root: Path | None = None) -> str:
+    """The Markdown table from the committed JSON under `root` (default: this folder)."""
+    root = Path(root) if root is not None else Path(__file__).resolve().parent
+    rows: list[list[str]] = []
+    for path, fn in ((root / "results" / "bench_exact.json", _rows_exact),
+                     (root / "study" / "bench_study.json", _rows_study),
+                     (root / "results" / "bench_integrate.json", _rows_integrate),
+                     (root / "results" / "bench_compile.json", _rows_compile)):
+        d = _load(path)
+        if d is not None:
+            rows += fn(d)
+    head = ["measure", "value", "baseline (same run)", "ratio", "load (1-min)", "source"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def write_readme(readme: Path, text: str) -> bool:
+    """Replace the table between the markers of `readme`; True when it changed."""
+    s = readme.read_text()
+    if BEGIN not in s or END not in s:
+        raise ValueError(f"{readme}: no {BEGIN} ... {END} markers")
+    a, rest = s.split(BEGIN, 1)
+    _, b = rest.split(END, 1)
+    new = f"{a}{BEGIN}\n{text}\n{END}{b}"
+    if new != s:
+        readme.write_text(new)
+    return new != s
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--write", action="store_true", help="update validation/README.md")
+    a = ap.parse_args(argv)
+    t = table()
+    print(t)
+    if a.write:
+        write_readme(Path(__file__).resolve().parent / "README.md", t)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
