@@ -759,6 +759,61 @@ def test_cli_dry_run_prints_the_plan_and_computes_nothing(monkeypatch, tmp_path,
     assert not (tmp_path / "o").exists()
 
 
+def test_output_registry_one_final_class_per_output_kind():
+    """`OUTPUTS`: one final `Output` subclass per output kind, in the order of the SCHEMA;
+    every planned step is run by the output that planned it."""
+    assert list(scenes.OUTPUTS) == list(scenes.OUTPUT_KINDS)
+    for name, cls in scenes.OUTPUTS.items():
+        assert issubclass(cls, scenes.Output) and cls.name == name
+        assert getattr(cls, "__final__", False) and not cls.__subclasses__()
+    for f in sorted(SCENES.glob("*.toml")):
+        s = scenes.load_scene(f)
+        for st in scenes.plan_scene(s):
+            assert type(st.output) is scenes.OUTPUTS[st.name]
+            assert "output" not in st.as_dict()
+
+
+def test_runner_takes_file_names_and_cost_from_the_plan(monkeypatch, tmp_path):
+    """The plan is the only description of a step: a plan that lists other figure formats
+    gets those files, and the manifest records the plan's cost."""
+    import dataclasses
+
+    cls = scenes.OUTPUTS["pattern"]
+    real = cls.plan
+
+    def plan(self, scene, ctx):
+        return dataclasses.replace(real(self, scene, ctx), files=("pattern.svg",), maps=12345)
+
+    monkeypatch.setattr(cls, "plan", plan)
+    s = scenes.parse_scene(_base(outputs={"pattern": {"M": 2, "periods": 1}}), "scene.toml")
+    res = scenes.run_scene(s, tmp_path)
+    assert _written(res.directory) == {"pattern.svg", "manifest.json"}
+    m = json.loads((res.directory / "manifest.json").read_text())
+    assert m["steps"][0]["maps"] == m["plan"][0]["maps"] == 12345
+    assert m["steps"][0]["files"] == ["pattern.svg"]
+
+
+@pytest.mark.parametrize("extra", [True, False], ids=["unplanned file", "missing file"])
+def test_a_step_that_does_not_write_its_planned_files_fails_the_run(extra, monkeypatch,
+                                                                    tmp_path):
+    cls = scenes.OUTPUTS["intensity"]
+    real = cls.run
+
+    def run(self, step, scene, eng, tmp):
+        summary = real(self, step, scene, eng, tmp)
+        if extra:
+            (tmp / "stray.txt").write_text("not in the plan")
+        else:
+            (tmp / "intensity.csv").unlink()
+        return summary
+
+    monkeypatch.setattr(cls, "run", run)
+    s = scenes.parse_scene(_base(), "scene.toml")
+    with pytest.raises(RuntimeError, match="step intensity wrote .* its plan lists"):
+        scenes.run_scene(s, tmp_path)
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_failed_run_leaves_no_output_looking_complete(monkeypatch, tmp_path, capsys):
     out = tmp_path / "out"
     args = ["run", str(SCENES / "fig2b.toml"), "--out", str(out)] + sum(
@@ -770,7 +825,7 @@ def test_failed_run_leaves_no_output_looking_complete(monkeypatch, tmp_path, cap
     def fail(*a, **k):
         raise RuntimeError("simulated solver failure")
 
-    monkeypatch.setitem(scenes._RUNNERS, "poincare", fail)  # after intensity and pattern
+    monkeypatch.setattr(scenes.OUTPUTS["poincare"], "run", fail)  # after intensity, pattern
     assert cli.main(args) == 2
     err = capsys.readouterr().err
     assert "run failed" in err and "simulated solver failure" in err and err.count("\n") == 1

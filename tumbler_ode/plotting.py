@@ -65,6 +65,20 @@ __all__ = [
     "case_panel",
     "save_figure",
     "plot_branch",
+    "BRANCH_KIND_STYLE",
+    "BRANCH_PARAMETER_LABELS",
+    "intensity_figure",
+    "volume_intensity_figure",
+    "peclet_figure",
+    "exceptional_set_figure",
+    "pattern_figure",
+    "poincare_figure",
+    "points_poincare_figure",
+    "ftle_figure",
+    "comparison_figure",
+    "orbits_figure",
+    "branch_figure",
+    "manifolds_figure",
 ]
 
 #: Colours of the two species (the paper's gray and black).
@@ -407,3 +421,254 @@ def plot_branch(ax, branch, values, period: int, event_value=lambda v: v, ms: fl
     lo, hi = float(np.min(branch.trace)), float(np.max(branch.trace))
     ax.set_ylim(min(lo, -2.0) - 0.3, max(hi, 2.0) + 0.3)
     ax.grid(alpha=0.3)
+
+
+# --------------------------------------------------------------------------------------
+# The figures of the scene outputs (`tumbler_ode.scenes.outputs` computes, these draw;
+# each returns the figure, which the scene saves in the formats its plan lists)
+# --------------------------------------------------------------------------------------
+
+
+def intensity_figure(I, fit: mixing.TauBiasFit | None = None, *, M: int | None = None,
+                     title: str = ""):
+    """`I(n)` on a shell (`[outputs.intensity]`): with its tau-bias fit and the floor
+    `1/M^2` (`plot_intensity`), or, without a fit, the points alone."""
+    fig, ax = plt.subplots(figsize=(5.6, 4.2), constrained_layout=True)
+    if fit is not None:
+        plot_intensity(ax, I, fit, M=M, title=title)
+    else:
+        ax.plot(np.arange(len(I)), I, "o", ms=2.2, mfc="none", color="k")
+        ax.set_xlabel("period $n$")
+        ax.set_ylabel(r"$\mathcal{I}$")
+        integer_ticks(ax.xaxis)
+        ax.set_title(title, fontsize=8)
+    return fig
+
+
+def volume_intensity_figure(I, fit: mixing.TauBiasFit | None, floor: float, *,
+                            title: str = ""):
+    """`I(n)` in the volume with its tau-bias fit (`plot_intensity`; fitted here when `fit`
+    is `None`) and the floor `1/(M_r M^2)` of a random arrangement."""
+    fig, ax = plt.subplots(figsize=(5.6, 4.2), constrained_layout=True)
+    plot_intensity(ax, I, fit, title=title)
+    ax.axhline(floor, color="0.5", lw=0.7, ls=":", label=r"floor $1/(M_r M^2)$")
+    ax.legend(fontsize=7, frameon=False, loc="upper center", bbox_to_anchor=(0.5, -0.2),
+              ncol=3, handlelength=1.5, columnspacing=1.0)
+    return fig
+
+
+def peclet_figure(rows, curves, floor: float, *, label: str, title: str = ""):
+    """The Péclet sweep: bias and tau of the tau-bias fit against Pe (fits the fitter flags
+    circled; Pe = inf, the exact map, as a dashed line) and the curves `I(n)`.
+
+    `rows`: one dict per curve (`Pe`, `bias`, `tau`, `status`); `curves`: the `I(n)` in the
+    same order; `floor`: `1/(M_r M^2)`; `label`: the legend of the SDE's points."""
+    fig, axes = plt.subplots(1, 3, figsize=(13.0, 4.2), constrained_layout=True)
+    fin = [r for r in rows if np.isfinite(r["Pe"])]
+    det = [r for r in rows if not np.isfinite(r["Pe"])]
+    pe = [r["Pe"] for r in fin]
+    for ax, key, lab in ((axes[0], "bias", "bias"), (axes[1], "tau", r"$\tau$ (periods)")):
+        ax.semilogx(pe, [r[key] for r in fin], "o-", color="C0", ms=4, label=label)
+        bad = [r for r in fin if r["status"] != "ok"]
+        if bad:   # fits the fitter flags (still decaying, instant, ...): open markers
+            ax.plot([r["Pe"] for r in bad], [r[key] for r in bad], "o", ms=8, mfc="none",
+                    mec="C3", label="fit flagged (see peclet.csv status)")
+        for r in det:
+            ax.axhline(r[key], color="k", ls="--", lw=1.0, label=r"Pe = $\infty$ (exact map)")
+        ax.set_xlabel(r"Péclet number Pe = $U\delta_0/D$ = $1/D$")
+        ax.set_ylabel(lab)
+        ax.legend(fontsize=7, frameon=False)
+    ax = axes[2]
+    p = len(curves[0]) - 1
+    n = np.arange(p + 1)
+    cmap = plt.get_cmap("viridis")
+    for i, (r, I) in enumerate(zip(rows, curves, strict=True)):
+        if np.isfinite(r["Pe"]):   # viridis without its pale yellow end
+            ax.plot(n, I, "-", lw=1.0, color=cmap(0.8 * i / max(len(fin) - 1, 1)),
+                    label=f"Pe = {r['Pe']:g}")
+        else:
+            ax.plot(n, I, "k--", lw=1.0, label=r"Pe = $\infty$")
+    ax.axhline(floor, color="0.5", lw=0.7, ls=":", label=r"floor $1/(M_r M^2)$")
+    ax.set_xlabel("period $n$")
+    ax.set_ylabel(r"intensity of segregation $\mathcal{I}$ (volume)")
+    ax.set_xlim(0, p)
+    integer_ticks(ax.xaxis)
+    ax.legend(fontsize=7, frameon=False, ncol=2)
+    fig.suptitle(title, fontsize=10)
+    return fig
+
+
+def exceptional_set_figure(lines, coverage, *, title: str = ""):
+    """The exceptional set of the PWI: the cutting lines `lines` (`pwi.cutting_lines`) on
+    the Lambert disk of their shell, coloured by age, and the coverage `Phi(N, d)`
+    (`pwi.coverage`) with its Monte Carlo error, one curve per thickness."""
+    fl, c = lines, coverage
+    nf, rbar = fl.periods, fl.rbar
+    X, Z = lambert_projection(fl.points, rbar)
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11.5, 5.0), constrained_layout=True)
+    sc = ax.scatter(X, Z, c=nf - 1 - fl.period, s=0.3, cmap="viridis_r", rasterized=True,
+                    linewidths=0)
+    fig.colorbar(sc, ax=ax, label="age of the line (periods)", shrink=0.85)
+    rim = np.sqrt(2.0) * rbar
+    t = np.linspace(0, 2 * np.pi, 400)
+    ax.plot(rim * np.cos(t), rim * np.sin(t), "k-", lw=0.8)
+    ax.set_aspect("equal")
+    ax.set_xlabel("Lambert $X$ (equal area, seen from below)")
+    ax.set_ylabel("Lambert $Z$")
+    ax.set_title(f"cutting lines $E_{{{nf}}}$ on the shell $R$ = {rbar:g} "
+                 f"({len(fl.points)} samples)", fontsize=9)
+    for j, d in enumerate(c.thickness):
+        bx.errorbar(c.periods, c.phi[:, j], yerr=c.se[:, j], fmt="o-", ms=3, capsize=2,
+                    label=f"d = {d:g}")
+    bx.set_xscale("log")
+    bx.set_xlabel("periods $N$")
+    bx.set_ylabel(r"coverage $\Phi$ (area fraction within $d/2$ of $E_N$)")
+    bx.set_ylim(0, 1.02)
+    bx.legend(fontsize=7, frameon=False, title="line thickness", title_fontsize=7)
+    bx.set_title(f"coverage of the exceptional set ({c.samples} Monte Carlo points, "
+                 "±1 SE)", fontsize=9)
+    fig.suptitle(title, fontsize=10)
+    return fig
+
+
+def pattern_figure(points, gray, rbar, eps, *, title: str = ""):
+    """The mixing pattern of a scene (`plot_pattern`). **Returns:** `(figure, left out)`."""
+    fig, ax = plt.subplots(figsize=(5.4, 4.6), constrained_layout=True)
+    left = plot_pattern(ax, points, gray, rbar, eps, title=title)
+    return fig, left
+
+
+def poincare_figure(iterates, rbar, eps, *, title: str = ""):
+    """The Poincaré section of seeds on a shell (`plot_poincare`)."""
+    fig, ax = plt.subplots(figsize=(4.8, 4.8), constrained_layout=True)
+    plot_poincare(ax, iterates, rbar, eps, title=title)
+    return fig
+
+
+def points_poincare_figure(iterates, *, title: str = ""):
+    """The stroboscopic iterates `(periods + 1, seeds, 3)` of points off a shell: the
+    projections on the `(x, z)` and `(x, y)` planes, one colour per seed."""
+    it = np.asarray(iterates)
+    fig, axs = plt.subplots(1, 2, figsize=(8.0, 4.0), constrained_layout=True)
+    for ax, (a, b, la, lb) in zip(axs, ((0, 2, "x", "z"), (0, 1, "x", "y")), strict=True):
+        for k in range(it.shape[1]):
+            ax.plot(it[:, k, a], it[:, k, b], ".", ms=1.0)
+        ax.set_aspect("equal")
+        ax.set_xlabel(la)
+        ax.set_ylabel(lb)
+    fig.suptitle(title, fontsize=9)
+    return fig
+
+
+def ftle_figure(field, *, title: str = ""):
+    """The FTLE field of a scene on the Lambert disk (`plot_ftle`)."""
+    fig, ax = plt.subplots(figsize=(5.4, 4.8), constrained_layout=True)
+    plot_ftle(ax, field, title=title)
+    return fig
+
+
+def comparison_figure(period_max, period_median, *, title: str = ""):
+    """The error of an integrator after each period `1..n` against the exact answer: the
+    maximum and the median over the points (log scale; zeros drawn at 1e-17)."""
+    fig, ax = plt.subplots(figsize=(5.0, 3.6), constrained_layout=True)
+    n = np.arange(1, len(period_max) + 1)
+    ax.semilogy(n, np.maximum(period_max, 1e-17), "o-", ms=3, label="max over points")
+    ax.semilogy(n, np.maximum(period_median, 1e-17), "s-", ms=3, label="median")
+    ax.set_xlabel("period $n$")
+    ax.set_ylabel("|integrated - exact|")
+    integer_ticks(ax.xaxis)
+    ax.set_title(title, fontsize=8)
+    ax.legend(fontsize=7, frameon=False, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    return fig
+
+
+def _shell_disk_frame(ax, rbar, eps):
+    """The rim (layer/bulk boundary) and the free surface `y = 0` on the Lambert disk of
+    the whole shell (orbits and manifolds reach into the layer cap, outside the rim)."""
+    rim = float(np.sqrt(2 * rbar * (rbar + float(shells.y_c(rbar, eps)))))
+    a = np.linspace(0.0, 2 * np.pi, 361)
+    ax.plot(rim * np.cos(a), rim * np.sin(a), "-", color="k", lw=1.0,
+            label="layer/bulk boundary (rim)")
+    out = np.sqrt(2.0) * rbar
+    ax.plot(out * np.cos(a), out * np.sin(a), ":", color="0.4", lw=0.8,
+            label="free surface y = 0 (layer cap outside the rim)")
+    ax.set_aspect("equal")
+    ax.set_xlim(-out * 1.04, out * 1.04)
+    ax.set_ylim(-out * 1.04, out * 1.04)
+    ax.set_xlabel("Lambert $X$ (bottom pole at the centre, seen from below)")
+    ax.set_ylabel("Lambert $Z$")
+    return rim
+
+
+def orbits_figure(orbits, rbar, eps, *, background=None, title: str = ""):
+    """Periodic orbits (`periodic_orbits.PeriodicOrbit`) on the Lambert disk of the shell
+    `rbar`, marked by stability class and labelled `#index k=period [point]`; `background`:
+    Poincaré iterates `(periods + 1, seeds, 3)` drawn in light gray, or `None`."""
+    fig, ax = plt.subplots(figsize=(7.6, 8.6), constrained_layout=True)
+    if background is not None:
+        it = np.asarray(background)
+        X, Z = lambert_projection(it.reshape(-1, 3), rbar)
+        ax.plot(X, Z, ".", color="0.75", ms=0.8, rasterized=True,
+                label=f"Poincaré section ({it.shape[1]} seeds, {it.shape[0] - 1} periods)")
+    _shell_disk_frame(ax, rbar, eps)
+    seen = set()
+    for i, o in enumerate(orbits):
+        c, m = BRANCH_KIND_STYLE.get(o.kind, ("k", "o"))
+        X, Z = lambert_projection(o.points, rbar)
+        lab = f"{o.kind}"
+        ax.plot(X, Z, m, color=c, ms=9, mec="k", mew=0.8,
+                label=lab if lab not in seen else None)
+        seen.add(lab)
+        for j, (xx, zz) in enumerate(zip(X, Z, strict=True)):
+            ax.annotate(f"#{i} k={o.period}" + (f" [{j}]" if o.period > 1 else ""),
+                        (xx, zz), textcoords="offset points", xytext=(6, 5), fontsize=8)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=2, fontsize=8,
+              frameon=False)
+    ax.set_title(title, fontsize=10)
+    return fig
+
+
+#: Axis label of each continuation parameter (the user's names: degrees for the angles).
+BRANCH_PARAMETER_LABELS = {"rbar": r"shell $\bar R$", "eps": r"layer depth $\epsilon$",
+                           "theta_z_deg": r"$\theta_z$ (deg)",
+                           "theta_x_deg": r"$\theta_x$ (deg)"}
+
+
+def branch_figure(branch, values, period: int, parameter: str, event_value=lambda v: v, *,
+                  title: str = ""):
+    """The continuation diagram of a scene (`plot_branch`): `parameter` is the user's name
+    of the continued parameter (`BRANCH_PARAMETER_LABELS`), `values` its values."""
+    fig, ax = plt.subplots(figsize=(8.0, 5.2), constrained_layout=True)
+    plot_branch(ax, branch, values, period, event_value, ms=3.5)
+    ax.set_xlabel(BRANCH_PARAMETER_LABELS[parameter])
+    ax.set_ylabel(f"trace of the Jacobian of $P^{{{period}}}$ on the shell")
+    ax.legend(fontsize=8, loc="best", framealpha=0.9)
+    ax.set_title(title, fontsize=10)
+    return fig
+
+
+def manifolds_figure(branches, orbit, homoclinic, rbar, eps, *, title: str = ""):
+    """Stable and unstable manifolds on the Lambert disk of the shell `rbar`: `branches`
+    maps `(kind, side)` to a `manifolds.Manifold`; `orbit` is the hyperbolic point
+    (`PeriodicOrbit`); `homoclinic`: the homoclinic points `(n, 3)` (may be empty)."""
+    fig, ax = plt.subplots(figsize=(7.6, 8.6), constrained_layout=True)
+    _shell_disk_frame(ax, rbar, eps)
+    colors = {"unstable": "tab:red", "stable": "tab:blue"}
+    seen = set()
+    for (kd, _sd), m in branches.items():
+        X, Z = lambert_projection(np.asarray(m.points), rbar)
+        ax.plot(X, Z, "-", color=colors[kd], lw=1.1,
+                label=f"{kd} manifold" if kd not in seen else None)
+        seen.add(kd)
+    o = orbit
+    X, Z = lambert_projection(o.points, rbar)
+    ax.plot(X, Z, "X", color="k", ms=13, mec="w",
+            label=f"period-{o.period} {o.kind} point, trace {o.trace:.3f}")
+    if len(homoclinic):
+        hx, hz = lambert_projection(np.asarray(homoclinic), rbar)
+        ax.plot(hx, hz, "*", color="magenta", ms=15, mec="k",
+                label=f"homoclinic points ({len(homoclinic)})")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=2, fontsize=8,
+              frameon=False)
+    ax.set_title(title, fontsize=10)
+    return fig

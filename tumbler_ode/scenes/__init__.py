@@ -1,8 +1,10 @@
 """Scenes: declarative experiments in TOML, validated, planned and run.
 
-The package: `schema` (the one SCHEMA), `parse` (reading and checking a scene), `plan`
-(its protocol, method and steps), `outputs` (one runner per output kind), `run` (the
-atomic output folder and the manifest).
+The package: `schema` (the one SCHEMA), `parse` (reading and checking a scene: small
+rules, each returning a normalised copy), `engine` (the scene's protocol and method, and
+the engine that advances its points), `outputs` (one class per output kind, with `plan`
+and `run`, and the registry `OUTPUTS`), `plan` (the steps, as text, and their cost), `run`
+(the atomic output folder and the manifest).
 
 A scene file describes one experiment: the tumbler (`[tumbler]`), the blinking protocol
 (`[protocol]`), which parts of the physics are simulated (`[effects]`), the tracers
@@ -16,13 +18,15 @@ The engine computes exactly what the outputs need and nothing more:
    independent layer depths, an intensity without a shell, a comparison without an
    integrator, ...) raise `SceneError` (a `ValueError`) with a one-line message that names
    the file, the table and the key.
-2. `plan_scene` turns the scene into a list of `Step`s, one per output, each saying what it
-   computes, why, how many single-rotation maps it costs, what it keeps in memory, and
-   whether it needs an integrator. An intensity-only scene streams `I(n)` (no trajectory
-   is ever stored); a pattern keeps only the final positions; a Poincare section advects
-   only its seed points; an exact-only scene never imports or compiles an integrator; a
-   comparison runs both the exact map and the integrator.
-3. `run_scene` executes the plan into a fresh temporary folder, writes `manifest.json`
+2. `plan_scene` turns the scene into a list of `Step`s, one per output, each planned by
+   the output's class (`OUTPUTS`: `Output.plan`) and saying what it computes, why, how
+   many single-rotation maps it costs, what it keeps in memory, whether it needs an
+   integrator, and which files it writes. An intensity-only scene streams `I(n)` (no
+   trajectory is ever stored); a pattern keeps only the final positions; a Poincare
+   section advects only its seed points; an exact-only scene never imports or compiles
+   an integrator; a comparison runs both the exact map and the integrator.
+3. `run_scene` executes the plan into a fresh temporary folder (each step by
+   `step.output.run`, which writes exactly the step's planned files), writes `manifest.json`
    last (the scene as parsed, versions, the plan, timings, files, `"complete": true`) and
    only then moves the folder into place: a failed run leaves no output that looks
    complete.
@@ -41,23 +45,22 @@ with `S: (x, y, z) -> (z, y, x)` (the model is symmetric under exchanging x and 
 
 from __future__ import annotations
 
+from tumbler_ode.scenes.engine import (  # noqa: F401
+    _RIGID_EPS,
+    _Engine,
+    scene_method,
+    scene_protocol,
+)
 from tumbler_ode.scenes.outputs import (  # noqa: F401
-    _RUNNERS,
-    _intensity_left,
-    _intensity_left_fn,
-    _run_comparison,
-    _run_ftle,
-    _run_intensity,
-    _run_pattern,
-    _run_poincare,
-    _run_trajectories,
+    OUTPUTS,
+    Output,
+    PlanContext,
+    Step,
     _save_fig,
-    _subset,
     _title,
 )
 from tumbler_ode.scenes.parse import (  # noqa: F401
     Scene,
-    _check_consistency,
     _n_tracers,
     _tracer_points,
     apply_overrides,
@@ -65,38 +68,17 @@ from tumbler_ode.scenes.parse import (  # noqa: F401
     load_scene,
     parse_scene,
 )
-from tumbler_ode.scenes.plan import (  # noqa: F401
-    _RIGID_EPS,
-    Step,
-    _Engine,
-    _mem_points,
-    estimate_plan,
-    format_plan,
-    plan_scene,
-    scene_method,
-    scene_protocol,
-)
+from tumbler_ode.scenes.plan import estimate_plan, format_plan, plan_scene  # noqa: F401
 from tumbler_ode.scenes.run import (  # noqa: F401
     RunResult,
-    _check_destination,
-    _jsonable,
-    _pid_alive,
-    _versions,
     remove_stale_partials,
     run_scene,
 )
 from tumbler_ode.scenes.schema import (  # noqa: F401
-    _FORMATS,
-    _OUT_PERIODS,
-    _TABLES,
     OUTPUT_KINDS,
     SCHEMA,
     Key,
     SceneError,
-    _check_table,
-    _check_value,
-    _label,
-    _suggest,
     schema_reference,
 )
 
@@ -107,6 +89,8 @@ __all__ = [
     "OUTPUT_KINDS",
     "Scene",
     "Step",
+    "Output",
+    "OUTPUTS",
     "RunResult",
     "load_scene",
     "parse_scene",

@@ -1,21 +1,174 @@
-"""The outputs: one runner per output kind (`RUNNERS`), each consuming its planned `Step`
-and returning the files it wrote and a summary.
+"""The outputs of a scene: one class per output kind, with `plan` and `run`, and the
+registry `OUTPUTS` (the name of `[outputs.NAME]` -> its class).
+
+The pattern is scipy's `_ivp` / diffrax's: a small abstract base (`Output`) and final
+subclasses. `Output.plan(scene, ctx)` returns the output's `Step` (what it computes and
+why, its method, points and periods, its cost in single-rotation maps, what it keeps in
+memory, whether it runs an integrator, the files it writes); `Output.run(step, scene, eng,
+tmp)` consumes that step: it writes exactly `step.files` into `tmp` (the runner checks) and
+returns a summary for the manifest, and the manifest's cost of the step is `step.maps`.
+The plan is the only description of a step. The figures are drawn by `tumbler_ode.plotting`
+(`*_figure`); the outputs compute what they show.
 """
 
 from __future__ import annotations
 
+import abc
+import dataclasses
 import functools
 import json
-from collections.abc import Callable
 from pathlib import Path
+from typing import ClassVar, final
 
 import numpy as np
 
 from tumbler_ode.core import exact, shells
 from tumbler_ode.integrators import rigid
 from tumbler_ode.integrators.methods import SDE
-from tumbler_ode.scenes.parse import Scene, _n_tracers, _tracer_points  # noqa: F401
-from tumbler_ode.scenes.plan import scene_protocol  # noqa: F401
+from tumbler_ode.scenes.engine import _Engine, scene_protocol
+from tumbler_ode.scenes.parse import Scene, _n_tracers, _tracer_points
+from tumbler_ode.scenes.schema import _FORMATS, SceneError
+
+# --------------------------------------------------------------------------------------
+# The step and the base class
+# --------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Step:
+    """One step of a plan: what it computes, why, at what cost, and what it keeps.
+
+    - `name`: the output it produces (`"intensity"`, `"pattern"`, ...);
+    - `computes`, `why`: one line each;
+    - `method`: how points are advanced (`"exact map"`, `"diffrax tsit5 ..."`, ...);
+    - `points`, `periods`: points advanced and periods;
+    - `maps`: single-rotation maps of one point (the cost; a comparison counts both
+      methods);
+    - `stores`: what is kept in memory;
+    - `integrator`: whether the step runs a numerical integrator;
+    - `files`: the files it writes;
+    - `memory`: bytes of the step's largest buffers (an upper estimate: positions with the
+      temporaries of the map, kept trajectories, curves);
+    - `output`: the `Output` that planned the step and runs it (not part of `as_dict`).
+    """
+
+    name: str
+    computes: str
+    why: str
+    method: str
+    points: int
+    periods: int
+    maps: int
+    stores: str
+    integrator: bool
+    files: tuple[str, ...]
+    memory: int = 0
+    output: Output | None = dataclasses.field(default=None, compare=False, repr=False)
+
+    def as_dict(self) -> dict:
+        """The step as plain data (what the manifest's `plan` records)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                if f.name != "output"}
+
+    def path(self, tmp: Path, name: str) -> Path:
+        """`tmp / name` for one of the step's planned files (`RuntimeError` for a file the
+        plan does not list)."""
+        if name not in self.files:
+            raise RuntimeError(f"step {self.name}: {name} is not one of its planned files "
+                               f"({', '.join(self.files)})")
+        return Path(tmp) / name
+
+    def formats(self, stem: str) -> tuple[str, ...]:
+        """The image formats of the planned figure `stem` (`()`: no figure planned)."""
+        return tuple(f.rsplit(".", 1)[1] for f in self.files
+                     if f.rsplit(".", 1)[0] == stem and f.rsplit(".", 1)[1] in _FORMATS)
+
+
+@dataclasses.dataclass
+class PlanContext:
+    """What the steps of one plan share: the engine (the scene's method and protocol), its
+    description and whether it integrates, the tracer count, and the orbit searches planned
+    so far (a later orbit output reuses an earlier search)."""
+
+    scene: Scene
+    engine: _Engine
+    how: str
+    integrated: bool
+    n_tracers: int
+    searched: dict = dataclasses.field(default_factory=dict)
+
+    @classmethod
+    def of(cls, scene: Scene) -> PlanContext:
+        eng = _Engine(scene)
+        return cls(scene, eng, eng.describe(), eng.method.integrated, _n_tracers(scene))
+
+    def search(self, k: int, seeds: int, iterations: int = 30,
+               tol: float = 1e-12) -> tuple[int, str]:
+        """The maps and the description of the orbit search of periods `1..k` (0 maps when
+        an earlier step of the plan searches as far with the same settings)."""
+        key = (seeds, iterations, tol)
+        if self.searched.get(key, 0) >= k:
+            return 0, "the orbit search of an earlier step (reused)"
+        self.searched[key] = k
+        return search_maps(seeds, iterations, range(1, k + 1)), (
+            f"an orbit search of periods 1..{k} ({seeds} seeds x 8 SD matrices x 2 betas, "
+            f"{iterations} Davidchack-Lai + Newton steps)")
+
+
+class Output(abc.ABC):
+    """One output kind (`[outputs.NAME]`): `plan` returns its `Step`, `run` consumes it.
+
+    Subclasses are final and stateless; `name` is the key of `[outputs.NAME]`."""
+
+    name: ClassVar[str]
+
+    def spec(self, scene: Scene) -> dict:
+        """The output's table as parsed (defaults filled in)."""
+        return scene.outputs[self.name]
+
+    def step(self, computes: str, method: str, points: int, periods: int, maps: int,
+             stores: str, integrator: bool, files: tuple[str, ...], memory: int) -> Step:
+        """The output's `Step` (`why`: its table)."""
+        return Step(self.name, computes, f"[outputs.{self.name}]", method, int(points),
+                    int(periods), int(maps), stores, bool(integrator), tuple(files),
+                    int(memory), output=self)
+
+    @abc.abstractmethod
+    def plan(self, scene: Scene, ctx: PlanContext) -> Step:
+        """The step that computes this output of `scene`."""
+
+    @abc.abstractmethod
+    def run(self, step: Step, scene: Scene, eng: _Engine, tmp: Path) -> dict:
+        """Compute `step` with the engine `eng`, write exactly `step.files` into `tmp`.
+
+        **Returns:** the step's summary (JSON-able; recorded in the manifest)."""
+
+
+# --------------------------------------------------------------------------------------
+# Shared pieces
+# --------------------------------------------------------------------------------------
+
+
+def _mem_points(n: int) -> int:
+    """Bytes of `n` positions with the temporaries of a batched map (~8 copies)."""
+    return int(n) * 3 * 8 * 8
+
+
+#: Rows of the fixed search batch of `periodic_orbits.periodic_orbits` (`SEARCH_BATCH`).
+_SEARCH_BATCH = 1024
+
+
+def search_maps(seeds: int, iterations: int, periods) -> int:
+    """Single-rotation maps of the orbit search (an estimate): for each period `k`, the
+    padded batch of `seeds x 8` SD matrices `x 2` betas runs `iterations` Davidchack-Lai
+    steps and ~40 Newton steps, each a map of `k` periods (2 rotations) with its
+    forward-mode Jacobian (~4 map evaluations)."""
+    rows = -(-int(seeds) * 16 // _SEARCH_BATCH) * _SEARCH_BATCH
+    return int(sum(rows * (int(iterations) + 40) * 4 * 2 * k for k in periods))
+
+
+def _figure_files(stem: str, formats) -> tuple[str, ...]:
+    return tuple(f"{stem}.{f}" for f in formats)
 
 
 def _title(scene: Scene, what: str, n) -> str:
@@ -38,69 +191,35 @@ def _save_fig(fig, tmp: Path, stem: str, formats) -> list[str]:
     return [p.name for p in plotting.save_figure(fig, tmp / stem, formats=tuple(formats))]
 
 
-def _write_curve(tmp, I, left, want_fit: bool, **extra):
-    """Write `intensity.csv` (n, I, left_out at full precision) and, if asked, the tau-bias
-    fit (`intensity_fit.json`). **Returns:** `(files, summary, fit or None)`."""
+def _save_planned(step: Step, fig, tmp: Path, stem: str) -> None:
+    """Save `fig` in the formats the plan lists for `stem` (and close it)."""
+    _save_fig(fig, tmp, stem, step.formats(stem))
+
+
+def _write_curve(step: Step, tmp: Path, I, left, **extra):
+    """Write `intensity.csv` (n, I, left_out at full precision) and, if planned, the
+    tau-bias fit (`intensity_fit.json`). **Returns:** `(summary, fit or None)`."""
     from tumbler_ode.analysis import mixing
 
-    files = ["intensity.csv"]
-    np.savetxt(tmp / "intensity.csv", np.column_stack([np.arange(len(I)), I, left]),
+    np.savetxt(step.path(tmp, "intensity.csv"), np.column_stack([np.arange(len(I)), I, left]),
                delimiter=",", header="n,I,left_out", comments="", fmt=["%d", "%.17g", "%d"])
     summary = {"I_first": float(I[0]), "I_last": float(I[-1]),
                "left_out_max": int(left.max()), **extra}
     fit = None
-    if want_fit:
+    if "intensity_fit.json" in step.files:
         fit = mixing.fit_tau_bias(I)
         summary["fit"] = fit._asdict()
-        (tmp / "intensity_fit.json").write_text(json.dumps(fit._asdict(), indent=2) + "\n")
-        files.append("intensity_fit.json")
-    return files, summary, fit
+        step.path(tmp, "intensity_fit.json").write_text(json.dumps(fit._asdict(), indent=2)
+                                                        + "\n")
+    return summary, fit
 
 
-def _run_intensity(scene, step, eng, tmp):
-    from tumbler_ode.analysis import mixing
-
-    s, tr = scene.outputs["intensity"], scene.tracers
-    if tr["kind"] == "volume":
-        return _run_intensity_volume(scene, step, eng, tmp)
-    rbar, eps, N, M, p = tr["rbar"], scene.eps_z, tr["N"], tr["M"], s["periods"]
-    if eng.exact and eng.protocol.is_symmetric:
-        # the one compiled kernel of every entry point: the same numbers as the API and
-        # the study
-        c = mixing.intensity_curve(rbar, eng.protocol, p, N=N, M=M)
-        eng.maps += 2 * p * N * N * M * M
-        I, left = np.asarray(c.I), np.asarray(c.left_out)
-    else:  # stream period by period through the scene's method
-        pts, gray = _tracer_points(scene)
-        I, left = [], []
-        for n in range(p + 1):
-            if n:
-                pts = eng.advance(pts, 1)
-            i_n, l_n = _intensity_left(pts, gray, rbar, eps, N)
-            I.append(float(i_n))
-            left.append(int(l_n))
-        I, left = np.asarray(I), np.asarray(left)
-    files, summary, fit = _write_curve(tmp, I, left, s["fit"], tracers=N * N * M * M)
-    if s["plot"]:
-        import matplotlib.pyplot as plt
-
-        from tumbler_ode import plotting
-
-        fig, ax = plt.subplots(figsize=(5.6, 4.2), constrained_layout=True)
-        title = _title(scene, r"$\mathcal{I}(n)$", f"0..{p}")
-        if fit is not None:
-            plotting.plot_intensity(ax, I, fit, M=M, title=title)
-        else:
-            ax.plot(np.arange(p + 1), I, "o", ms=2.2, mfc="none", color="k")
-            ax.set_xlabel("period $n$")
-            ax.set_ylabel(r"$\mathcal{I}$")
-            plotting.integer_ticks(ax.xaxis)
-            ax.set_title(title, fontsize=8)
-        files += _save_fig(fig, tmp, "intensity", ("png",))
-    return files, summary
+def _intensity_files(s: dict) -> tuple[str, ...]:
+    return ("intensity.csv",) + (("intensity_fit.json",) if s["fit"] else ()) + (
+        ("intensity.png",) if s["plot"] else ())
 
 
-def _volume_curve(scene, eng, method, p):
+def _volume_curve(scene: Scene, eng: _Engine, method, p: int):
     """`(I, left_out)` in the volume (`[tracers] kind = "volume"`), `n = 0..p`: the exact
     map streams through the compiled volume kernel (`volume.intensity_curve_volume`, no
     trajectory); an SDE integrates the trajectory once (`diffusion.trajectory`, the same
@@ -109,7 +228,6 @@ def _volume_curve(scene, eng, method, p):
 
     tr = scene.tracers
     K, N, M, Mr = tr["K"], tr["N"], tr["M"], tr["Mr"]
-    eng.maps += 2 * p * _n_tracers(scene)
     if isinstance(method, SDE):
         from tumbler_ode.effects import diffusion
 
@@ -124,168 +242,6 @@ def _volume_curve(scene, eng, method, p):
 def _volume_floor(tr) -> float:
     """`1 / (Mr M^2)`: the intensity of a random arrangement of the tracers of one bin."""
     return 1.0 / (tr["Mr"] * tr["M"] ** 2)
-
-
-def _run_intensity_volume(scene, step, eng, tmp):
-    """I(n) in the volume (`[tracers] kind = "volume"`), for the exact map or the SDE."""
-
-    s, tr = scene.outputs["intensity"], scene.tracers
-    p = s["periods"]
-    I, left = _volume_curve(scene, eng, eng.method, p)
-    files, summary, fit = _write_curve(tmp, I, left, s["fit"], tracers=_n_tracers(scene),
-                                       measure="volume")
-    if s["plot"]:
-        import matplotlib.pyplot as plt
-
-        from tumbler_ode import plotting
-
-        fig, ax = plt.subplots(figsize=(5.6, 4.2), constrained_layout=True)
-        what = r"$\mathcal{I}(n)$ in the volume"
-        if isinstance(eng.method, SDE):
-            from tumbler_ode.effects import diffusion
-
-            what += f", Pe = {diffusion.peclet(eng.method.D):g} (diffusion in the " \
-                    f"{eng.method.where})"
-        plotting.plot_intensity(ax, I, fit,
-                                title=_title(scene, what, f"0..{p}").replace(": ", ":\n", 1))
-        ax.axhline(_volume_floor(tr), color="0.5", lw=0.7, ls=":",
-                   label=r"floor $1/(M_r M^2)$")
-        ax.legend(fontsize=7, frameon=False, loc="upper center", bbox_to_anchor=(0.5, -0.2),
-                  ncol=3, handlelength=1.5, columnspacing=1.0)
-        files += _save_fig(fig, tmp, "intensity", ("png",))
-    return files, summary
-
-
-def _run_peclet(scene, step, eng, tmp):
-    """The Péclet sweep: I(n) in the volume and its tau-bias fit for each Pe = 1/D (the
-    scene's SDE with D = 1/Pe, the same seed: the same Brownian paths scaled by sqrt(2 D)),
-    and at Pe = inf the exact map on the same tracers."""
-    from tumbler_ode.analysis import mixing
-    from tumbler_ode.effects import diffusion
-    from tumbler_ode.integrators.methods import Exact
-
-    s, tr, m = scene.outputs["peclet"], scene.tracers, eng.method
-    p = s["periods"]
-    runs = [(float(pe), m.with_diffusion(diffusion.diffusivity(pe))) for pe in s["pe"]]
-    if s["deterministic"]:
-        runs.append((float("inf"), Exact()))
-    rows, curves = [], []
-    for pe, method in runs:
-        I, left = _volume_curve(scene, eng, method, p)
-        f = mixing.fit_tau_bias(I)
-        curves.append(I)
-        D = method.D if isinstance(method, SDE) else 0.0
-        rows.append({"Pe": pe, "D": D, "tau": float(f.tau), "bias": float(f.bias),
-                     "r2": float(f.r2), "rmse": float(f.rmse), "status": str(f.status),
-                     "I_last": float(I[-1]), "left_out_max": int(left.max())})
-    keys = list(rows[0])
-    with open(tmp / "peclet.csv", "w") as fh:
-        fh.write(",".join(keys) + "\n")
-        for r in rows:
-            fh.write(",".join(f"{r[k]:.10g}" if isinstance(r[k], float) else str(r[k])
-                              for k in keys) + "\n")
-    np.savetxt(tmp / "peclet_curves.csv", np.column_stack([np.arange(p + 1)] + curves),
-               delimiter=",", comments="", fmt="%.17g",
-               header="n," + ",".join(f"I_Pe{r['Pe']:g}" for r in rows))
-    files = ["peclet.csv", "peclet_curves.csv"]
-    if s["plot"]:
-        import matplotlib.pyplot as plt
-
-        from tumbler_ode import plotting
-
-        fig, axes = plt.subplots(1, 3, figsize=(13.0, 4.2), constrained_layout=True)
-        fin = [r for r in rows if np.isfinite(r["Pe"])]
-        det = [r for r in rows if not np.isfinite(r["Pe"])]
-        pe = [r["Pe"] for r in fin]
-        for ax, key, lab in ((axes[0], "bias", "bias"), (axes[1], "tau", r"$\tau$ (periods)")):
-            ax.semilogx(pe, [r[key] for r in fin], "o-", color="C0", ms=4,
-                        label=f"diffusion in the {m.where} (SDE {m.solver}, dt = {m.dt:g})")
-            bad = [r for r in fin if r["status"] != "ok"]
-            if bad:   # fits the fitter flags (still decaying, instant, ...): open markers
-                ax.plot([r["Pe"] for r in bad], [r[key] for r in bad], "o", ms=8, mfc="none",
-                        mec="C3", label="fit flagged (see peclet.csv status)")
-            for r in det:
-                ax.axhline(r[key], color="k", ls="--", lw=1.0, label=r"Pe = $\infty$ (exact map)")
-            ax.set_xlabel(r"Péclet number Pe = $U\delta_0/D$ = $1/D$")
-            ax.set_ylabel(lab)
-            ax.legend(fontsize=7, frameon=False)
-        ax = axes[2]
-        n = np.arange(p + 1)
-        cmap = plt.get_cmap("viridis")
-        for i, (r, I) in enumerate(zip(rows, curves, strict=True)):
-            if np.isfinite(r["Pe"]):   # viridis without its pale yellow end
-                ax.plot(n, I, "-", lw=1.0, color=cmap(0.8 * i / max(len(fin) - 1, 1)),
-                        label=f"Pe = {r['Pe']:g}")
-            else:
-                ax.plot(n, I, "k--", lw=1.0, label=r"Pe = $\infty$")
-        ax.axhline(_volume_floor(tr), color="0.5", lw=0.7, ls=":",
-                   label=r"floor $1/(M_r M^2)$")
-        ax.set_xlabel("period $n$")
-        ax.set_ylabel(r"intensity of segregation $\mathcal{I}$ (volume)")
-        ax.set_xlim(0, p)
-        plotting.integer_ticks(ax.xaxis)
-        ax.legend(fontsize=7, frameon=False, ncol=2)
-        fig.suptitle(_title(scene, f"Péclet sweep, {_n_tracers(scene)} tracers", f"0..{p}"),
-                     fontsize=10)
-        files += _save_fig(fig, tmp, "peclet", ("png",))
-    return files, {"rows": rows}
-
-
-def _run_exceptional_set(scene, step, eng, tmp):
-    """The exceptional set of the PWI: the cutting lines E_N, their coverage Phi(N, d) with
-    its Monte Carlo error, the line density Phi/d, and E_N on the Lambert disk."""
-    import matplotlib.pyplot as plt
-
-    from tumbler_ode import plotting
-    from tumbler_ode.integrators import pwi
-
-    s = scene.outputs["exceptional_set"]
-    ns, ds, R = list(s["periods"]), [float(d) for d in s["thickness"]], s["rbar"]
-    lines = pwi.cutting_lines(eng.protocol, max(ns), rbar=R, spacing=min(ds) / 4)
-    c = pwi.coverage(eng.protocol, ns, ds, samples=s["samples"], lines=lines)
-    eng.maps += step.maps
-    np.savetxt(tmp / "exceptional_set.csv",
-               np.column_stack([np.repeat(c.periods, len(ds)), np.tile(c.thickness, len(ns)),
-                                c.phi.ravel(), c.se.ravel(),
-                                (c.phi / c.thickness[None, :]).ravel()]),
-               delimiter=",", header="N,d,phi,se,line_density", comments="",
-               fmt=["%d", "%.10g", "%.10g", "%.10g", "%.10g"])
-    density = (c.phi / c.thickness[None, :]).tolist()
-    (tmp / "exceptional_set.json").write_text(json.dumps(dict(
-        periods=ns, thickness=ds, phi=c.phi.tolist(), se=c.se.tolist(),
-        line_density=density, samples=int(c.samples), rbar=R,
-        line_samples=int(len(lines.points)), spacing=float(lines.spacing)), indent=1) + "\n")
-    nf = s.get("figure_periods") or min(40, max(ns))
-    fl = pwi.cutting_lines(eng.protocol, nf, rbar=R, spacing=min(1.5e-3 * R, 0.5 * R))
-    X, Z = plotting.lambert_projection(fl.points, R)
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11.5, 5.0), constrained_layout=True)
-    sc = ax.scatter(X, Z, c=nf - 1 - fl.period, s=0.3, cmap="viridis_r", rasterized=True,
-                    linewidths=0)
-    fig.colorbar(sc, ax=ax, label="age of the line (periods)", shrink=0.85)
-    rim = np.sqrt(2.0) * R
-    t = np.linspace(0, 2 * np.pi, 400)
-    ax.plot(rim * np.cos(t), rim * np.sin(t), "k-", lw=0.8)
-    ax.set_aspect("equal")
-    ax.set_xlabel("Lambert $X$ (equal area, seen from below)")
-    ax.set_ylabel("Lambert $Z$")
-    ax.set_title(f"cutting lines $E_{{{nf}}}$ on the shell $R$ = {R:g} "
-                 f"({len(fl.points)} samples)", fontsize=9)
-    for j, d in enumerate(ds):
-        bx.errorbar(c.periods, c.phi[:, j], yerr=c.se[:, j], fmt="o-", ms=3, capsize=2,
-                    label=f"d = {d:g}")
-    bx.set_xscale("log")
-    bx.set_xlabel("periods $N$")
-    bx.set_ylabel(r"coverage $\Phi$ (area fraction within $d/2$ of $E_N$)")
-    bx.set_ylim(0, 1.02)
-    bx.legend(fontsize=7, frameon=False, title="line thickness", title_fontsize=7)
-    bx.set_title(f"coverage of the exceptional set ({c.samples} Monte Carlo points, "
-                 "±1 SE)", fontsize=9)
-    fig.suptitle(_title(scene, "exceptional set", f"{nf} (figure), N up to {max(ns)}"),
-                 fontsize=10)
-    files = ["exceptional_set.csv", "exceptional_set.json"]
-    files += _save_fig(fig, tmp, "exceptional_set", s["formats"])
-    return files, {"phi_max_N": c.phi[-1].tolist(), "line_density_max_N": density[-1],
-                   "line_samples": int(len(lines.points))}
 
 
 @functools.cache
@@ -305,143 +261,404 @@ def _intensity_left(pts, gray, rbar, eps, N):
     return _intensity_left_fn()(pts, gray, rbar, eps, N)
 
 
-def _run_pattern(scene, step, eng, tmp):
-    import matplotlib.pyplot as plt
-
-    from tumbler_ode import plotting
-
-    s, tr = scene.outputs["pattern"], scene.tracers
-    rbar, eps = tr["rbar"], scene.eps_z
-    pts, gray = shells.seed_tracers(rbar, eps, tr["N"], s["M"])
-    final = eng.advance(np.asarray(pts), s["periods"])
-    fig, ax = plt.subplots(figsize=(5.4, 4.6), constrained_layout=True)
-    left = plotting.plot_pattern(ax, final, np.asarray(gray), rbar, eps,
-                                 title=_title(scene, "pattern", s["periods"]))
-    files = _save_fig(fig, tmp, "pattern", s["formats"])
-    if s["save_points"]:
-        np.savez_compressed(tmp / "pattern.npz", points=final, gray=np.asarray(gray))
-        files.append("pattern.npz")
-    return files, {"tracers": len(final), "left_out": left}
-
-
-def _run_poincare(scene, step, eng, tmp):
-    import matplotlib.pyplot as plt
-
-    s, tr = scene.outputs["poincare"], scene.tracers
-    if tr["kind"] == "shell":
-        from tumbler_ode import plotting
-
-        seeds = plotting.poincare_seeds(tr["rbar"], scene.eps_z, s["seeds"])
-    else:
-        seeds, _ = _tracer_points(scene)
-    ns, it = eng.trajectory(seeds, s["periods"])
-    np.savez_compressed(tmp / "poincare.npz", periods=ns, iterates=it)
-    if tr["kind"] == "shell":
-        fig, ax = plt.subplots(figsize=(4.8, 4.8), constrained_layout=True)
-        plotting.plot_poincare(ax, it, tr["rbar"], scene.eps_z,
-                               title=_title(scene, f"Poincaré, {len(seeds)} seeds",
-                                            f"0..{s['periods']}"))
-    else:
-        fig, axs = plt.subplots(1, 2, figsize=(8.0, 4.0), constrained_layout=True)
-        for ax, (a, b, la, lb) in zip(axs, ((0, 2, "x", "z"), (0, 1, "x", "y")), strict=True):
-            for k in range(it.shape[1]):
-                ax.plot(it[:, k, a], it[:, k, b], ".", ms=1.0)
-            ax.set_aspect("equal")
-            ax.set_xlabel(la)
-            ax.set_ylabel(lb)
-        fig.suptitle(_title(scene, f"Poincaré, {len(seeds)} seeds", f"0..{s['periods']}"),
-                     fontsize=9)
-    files = ["poincare.npz"] + _save_fig(fig, tmp, "poincare", s["formats"])
-    return files, {"seeds": len(seeds), "iterates": int(it.shape[0])}
-
-
-def _run_trajectories(scene, step, eng, tmp):
-    s = scene.outputs["trajectories"]
-    pts, gray = _tracer_points(scene)
-    ns, traj = eng.trajectory(pts, s["periods"], s["every"])
-    extra = {} if gray is None else {"gray": gray}
-    np.savez_compressed(tmp / "trajectories.npz", periods=ns, points=traj, **extra)
-    return ["trajectories.npz"], {"shape": list(traj.shape)}
-
-
-def _run_ftle(scene, step, eng, tmp):
-    import matplotlib.pyplot as plt
-
-    from tumbler_ode.analysis import dynamics
-
-    s, tr = scene.outputs["ftle"], scene.tracers
-    rbar, n = tr["rbar"], s["periods"]
-    f = dynamics.ftle_field(rbar, eng.protocol, n, s["n_phi"], s["n_y"])
-    thr = s.get("threshold", 2.0 * np.log(n) / n if n > 1 else 0.0)
-    regular = float(np.mean(f.ftle < thr))
-    np.savez_compressed(tmp / "ftle.npz", phi=f.phi, y=f.y, ftle=f.ftle, threshold=thr)
-    from tumbler_ode import plotting
-
-    fig, ax = plt.subplots(figsize=(5.4, 4.8), constrained_layout=True)
-    plotting.plot_ftle(ax, f, title=_title(scene, "FTLE", n)
-                       + f"\nregular fraction {regular:.3f} (FTLE < {thr:.3g})")
-    files = ["ftle.npz"] + _save_fig(fig, tmp, "ftle", s["formats"])
-    eng.maps += 2 * n * f.ftle.size
-    return files, {"regular_fraction": regular, "threshold": thr,
-                   "ftle_mean": float(np.nanmean(f.ftle)), "ftle_max": float(np.nanmax(f.ftle))}
-
-
 def _subset(n: int, m: int) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, min(n, m)).round().astype(int))
 
 
-def _run_comparison(scene, step, eng, tmp):
-    s = scene.outputs["comparison"]
-    pts, _ = _tracer_points(scene)
-    pts = pts[_subset(len(pts), s["max_points"])]
-    periods = s["periods"]
-    if scene.flowing_layer:
-        from tumbler_ode.integrators import compare
+# --------------------------------------------------------------------------------------
+# Mixing: I(n), patterns, Poincaré sections, trajectories, FTLE, comparisons
+# --------------------------------------------------------------------------------------
 
-        c = compare.compare(pts, eng.protocol, periods, method=eng.method)
-        eng.maps += 6 * periods * len(pts)
-        summary = c.summary()
-        table = compare.format_table(c)
-        per_max = summary["period_max"]
-    else:  # solid-body rotation: rigid rotation vs integrated bulk field
-        p_ex, p_int = pts.copy(), pts.copy()
-        per_max, per_med = [], []
-        for _ in range(periods):
-            p_ex = rigid.period_map(p_ex, eng.protocol, 1)
-            p_int = eng.advance(p_int, 1)
-            err = np.linalg.norm(p_int - p_ex, axis=-1)
-            per_max.append(float(err.max()))
-            per_med.append(float(np.median(err)))
-        eng.maps += 2 * periods * len(pts)
-        summary = {"period_max": per_max, "period_median": per_med}
-        table = "\n".join([f"rigid rotation vs {eng.describe()}, {len(pts)} points",
-                           f"{'period':>8} {'max error':>12} {'median error':>13}"]
-                          + [f"{n + 1:>8} {a:>12.3e} {b:>13.3e}"
-                             for n, (a, b) in enumerate(zip(per_max, per_med, strict=True))])
-    summary = {"points": len(pts), "method": eng.describe(),
-               "max_error": float(np.nanmax(per_max)) if np.isfinite(per_max).any()
-               else float("nan"), **summary}
-    (tmp / "comparison.json").write_text(json.dumps(summary, indent=2) + "\n")
-    (tmp / "comparison.txt").write_text(table + "\n")
-    files = ["comparison.json", "comparison.txt"]
-    if s["plot"]:
-        import matplotlib.pyplot as plt
 
-        fig, ax = plt.subplots(figsize=(5.0, 3.6), constrained_layout=True)
-        n = np.arange(1, periods + 1)
-        ax.semilogy(n, np.maximum(per_max, 1e-17), "o-", ms=3, label="max over points")
-        ax.semilogy(n, np.maximum(summary["period_median"], 1e-17), "s-", ms=3,
-                    label="median")
+@final
+class Intensity(Output):
+    """`[outputs.intensity]`: I(n), n = 0..p, on a shell (streamed, no trajectory) or in
+    the volume, with its tau-bias fit and figure if asked."""
+
+    name = "intensity"
+
+    def plan(self, scene, ctx):
+        s, tr, n_tr = self.spec(scene), scene.tracers, ctx.n_tracers
+        if tr["kind"] == "volume":
+            p, K, N, M, Mr = s["periods"], tr["K"], tr["N"], tr["M"], tr["Mr"]
+            sde = isinstance(ctx.engine.method, SDE)
+            return self.step(
+                f"I(n), n = 0..{p}, in the volume ({K} x {N} x {N} equal-volume bins, {Mr} x "
+                f"{M} x {M} tracers per bin)" + (" and its tau-bias fit" if s["fit"] else ""),
+                ctx.how, n_tr, p, 2 * n_tr * p,
+                (f"the trajectory ({p + 1} x {n_tr} x 3), then I(n) and the left-out count"
+                 if sde else
+                 "I(n) and the left-out count per period (streamed, no trajectory)"),
+                ctx.integrated, _intensity_files(s),
+                _mem_points(n_tr) + (p + 1) * (n_tr * 24 + 16 if sde else 16))
+        p, N, M = s["periods"], tr["N"], tr["M"]
+        return self.step(
+            f"I(n), n = 0..{p}, on shell Rbar = {tr['rbar']:g} ({N}x{N} bins, {M}x{M} "
+            "tracers per bin)" + (" and its tau-bias fit" if s["fit"] else ""),
+            ctx.how, n_tr, p, 2 * n_tr * p,
+            "I(n) and the left-out count per period; positions of the current period only "
+            "(streamed, no trajectory)", ctx.integrated, _intensity_files(s),
+            _mem_points(n_tr) + (p + 1) * (16 if ctx.engine.exact else 80))
+
+    def run(self, step, scene, eng, tmp):
+        if scene.tracers["kind"] == "volume":
+            return self._run_volume(step, scene, eng, tmp)
+        from tumbler_ode.analysis import mixing
+
+        tr, p = scene.tracers, step.periods
+        rbar, eps, N, M = tr["rbar"], scene.eps_z, tr["N"], tr["M"]
+        if eng.exact and eng.protocol.is_symmetric:
+            # the one compiled kernel of every entry point: the same numbers as the API and
+            # the study
+            c = mixing.intensity_curve(rbar, eng.protocol, p, N=N, M=M)
+            I, left = np.asarray(c.I), np.asarray(c.left_out)
+        else:  # stream period by period through the scene's method
+            pts, gray = _tracer_points(scene)
+            I, left = [], []
+            for n in range(p + 1):
+                if n:
+                    pts = eng.advance(pts, 1)
+                i_n, l_n = _intensity_left(pts, gray, rbar, eps, N)
+                I.append(float(i_n))
+                left.append(int(l_n))
+            I, left = np.asarray(I), np.asarray(left)
+        summary, fit = _write_curve(step, tmp, I, left, tracers=N * N * M * M)
+        if step.formats("intensity"):
+            from tumbler_ode import plotting
+
+            fig = plotting.intensity_figure(I, fit, M=M,
+                                            title=_title(scene, r"$\mathcal{I}(n)$", f"0..{p}"))
+            _save_planned(step, fig, tmp, "intensity")
+        return summary
+
+    def _run_volume(self, step, scene, eng, tmp):
+        """I(n) in the volume (`[tracers] kind = "volume"`), for the exact map or the
+        SDE."""
+        p = step.periods
+        I, left = _volume_curve(scene, eng, eng.method, p)
+        summary, fit = _write_curve(step, tmp, I, left, tracers=_n_tracers(scene),
+                                    measure="volume")
+        if step.formats("intensity"):
+            from tumbler_ode import plotting
+
+            what = r"$\mathcal{I}(n)$ in the volume"
+            if isinstance(eng.method, SDE):
+                from tumbler_ode.effects import diffusion
+
+                what += f", Pe = {diffusion.peclet(eng.method.D):g} (diffusion in the " \
+                        f"{eng.method.where})"
+            fig = plotting.volume_intensity_figure(
+                I, fit, _volume_floor(scene.tracers),
+                title=_title(scene, what, f"0..{p}").replace(": ", ":\n", 1))
+            _save_planned(step, fig, tmp, "intensity")
+        return summary
+
+
+@final
+class Pattern(Output):
+    """`[outputs.pattern]`: the mixing pattern after `periods` periods (final positions
+    only), optionally the points."""
+
+    name = "pattern"
+
+    def plan(self, scene, ctx):
+        s = self.spec(scene)
+        n_p = scene.tracers["N"] ** 2 * s["M"] ** 2
+        return self.step(
+            f"mixing pattern after {s['periods']} periods ({n_p} tracers, M = {s['M']})",
+            ctx.how, n_p, s["periods"], 2 * n_p * s["periods"], "final positions only",
+            ctx.integrated, _figure_files("pattern", s["formats"])
+            + (("pattern.npz",) if s["save_points"] else ()), _mem_points(n_p))
+
+    def run(self, step, scene, eng, tmp):
         from tumbler_ode import plotting
 
-        ax.set_xlabel("period $n$")
-        ax.set_ylabel("|integrated - exact|")
-        plotting.integer_ticks(ax.xaxis)
-        ax.set_title(_title(scene, "comparison", f"1..{periods}") + f"\n{eng.describe()}",
-                     fontsize=8)
-        ax.legend(fontsize=7, frameon=False, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-        files += _save_fig(fig, tmp, "comparison", ("png",))
-    return files, {"max_error": summary["max_error"], "points": len(pts)}
+        s, tr = self.spec(scene), scene.tracers
+        rbar, eps = tr["rbar"], scene.eps_z
+        pts, gray = shells.seed_tracers(rbar, eps, tr["N"], s["M"])
+        final = eng.advance(np.asarray(pts), step.periods)
+        fig, left = plotting.pattern_figure(final, np.asarray(gray), rbar, eps,
+                                            title=_title(scene, "pattern", step.periods))
+        _save_planned(step, fig, tmp, "pattern")
+        if "pattern.npz" in step.files:
+            np.savez_compressed(step.path(tmp, "pattern.npz"), points=final,
+                                gray=np.asarray(gray))
+        return {"tracers": len(final), "left_out": left}
+
+
+@final
+class Poincare(Output):
+    """`[outputs.poincare]`: the stroboscopic iterates of seeds on the shell (or of the
+    tracers), and their figure; no other tracer is advanced."""
+
+    name = "poincare"
+
+    def plan(self, scene, ctx):
+        s = self.spec(scene)
+        n_s = s.get("seeds", ctx.n_tracers)
+        seeds = f"{n_s} seeds on the shell" if scene.tracers["kind"] == "shell" else \
+            f"{n_s} tracers"
+        return self.step(
+            f"Poincare section: {seeds}, {s['periods']} periods", ctx.how, n_s, s["periods"],
+            2 * n_s * s["periods"], f"the seeds' iterates ({s['periods'] + 1} x {n_s} x 3); "
+            "no other tracer is advanced", ctx.integrated,
+            ("poincare.npz",) + _figure_files("poincare", s["formats"]),
+            _mem_points(n_s) + 2 * (s["periods"] + 1) * n_s * 24)
+
+    def run(self, step, scene, eng, tmp):
+        from tumbler_ode import plotting
+
+        s, tr = self.spec(scene), scene.tracers
+        if tr["kind"] == "shell":
+            seeds = plotting.poincare_seeds(tr["rbar"], scene.eps_z, s["seeds"])
+        else:
+            seeds, _ = _tracer_points(scene)
+        ns, it = eng.trajectory(seeds, step.periods)
+        np.savez_compressed(step.path(tmp, "poincare.npz"), periods=ns, iterates=it)
+        title = _title(scene, f"Poincaré, {len(seeds)} seeds", f"0..{step.periods}")
+        if tr["kind"] == "shell":
+            fig = plotting.poincare_figure(it, tr["rbar"], scene.eps_z, title=title)
+        else:
+            fig = plotting.points_poincare_figure(it, title=title)
+        _save_planned(step, fig, tmp, "poincare")
+        return {"seeds": len(seeds), "iterates": int(it.shape[0])}
+
+
+@final
+class Trajectories(Output):
+    """`[outputs.trajectories]`: the tracers' positions every `every` periods."""
+
+    name = "trajectories"
+
+    def plan(self, scene, ctx):
+        s, n_tr = self.spec(scene), ctx.n_tracers
+        k = len(range(0, s["periods"] + 1, s["every"])) + (s["periods"] % s["every"] != 0)
+        return self.step(
+            f"positions of {n_tr} tracers every {s['every']} period(s), 0..{s['periods']}",
+            ctx.how, n_tr, s["periods"], 2 * n_tr * s["periods"],
+            f"{k} x {n_tr} x 3 positions", ctx.integrated, ("trajectories.npz",),
+            _mem_points(n_tr) + (s["periods"] + 1 + k) * n_tr * 24)
+
+    def run(self, step, scene, eng, tmp):
+        pts, gray = _tracer_points(scene)
+        ns, traj = eng.trajectory(pts, step.periods, self.spec(scene)["every"])
+        extra = {} if gray is None else {"gray": gray}
+        np.savez_compressed(step.path(tmp, "trajectories.npz"), periods=ns, points=traj,
+                            **extra)
+        return {"shape": list(traj.shape)}
+
+
+@final
+class FTLE(Output):
+    """`[outputs.ftle]`: the finite-time Lyapunov exponent on an equal-area grid of the
+    shell, and its regular fraction (exact map, forward-mode Jacobians)."""
+
+    name = "ftle"
+
+    def plan(self, scene, ctx):
+        s = self.spec(scene)
+        n_f = s["n_phi"] * s["n_y"]
+        return self.step(
+            f"FTLE after {s['periods']} periods on a {s['n_phi']} x {s['n_y']} equal-area "
+            f"grid of shell Rbar = {scene.tracers['rbar']:g}, and its regular fraction",
+            "exact map, Jacobians by forward-mode autodiff (dynamics.ftle_field)", n_f,
+            s["periods"], 2 * n_f * s["periods"], "the FTLE field (n_y x n_phi)", False,
+            ("ftle.npz",) + _figure_files("ftle", s["formats"]), n_f * 8 * 64)
+
+    def run(self, step, scene, eng, tmp):
+        from tumbler_ode import plotting
+        from tumbler_ode.analysis import dynamics
+
+        s, n = self.spec(scene), step.periods
+        f = dynamics.ftle_field(scene.tracers["rbar"], eng.protocol, n, s["n_phi"], s["n_y"])
+        thr = s.get("threshold", 2.0 * np.log(n) / n if n > 1 else 0.0)
+        regular = float(np.mean(f.ftle < thr))
+        np.savez_compressed(step.path(tmp, "ftle.npz"), phi=f.phi, y=f.y, ftle=f.ftle,
+                            threshold=thr)
+        fig = plotting.ftle_figure(f, title=_title(scene, "FTLE", n)
+                                   + f"\nregular fraction {regular:.3f} (FTLE < {thr:.3g})")
+        _save_planned(step, fig, tmp, "ftle")
+        return {"regular_fraction": regular, "threshold": thr,
+                "ftle_mean": float(np.nanmean(f.ftle)), "ftle_max": float(np.nanmax(f.ftle))}
+
+
+@final
+class Comparison(Output):
+    """`[outputs.comparison]`: the exact answer (the exact map, or the rigid rotation
+    without the flowing layer) against the scene's integrator, after each period."""
+
+    name = "comparison"
+
+    def plan(self, scene, ctx):
+        s = self.spec(scene)
+        n_c = min(ctx.n_tracers, s["max_points"])
+        runs = 2 if scene.flowing_layer else 1  # per-rotation + per-period integrations
+        ref = "rigid rotation (rotation matrices)" if not scene.flowing_layer else "exact map"
+        return self.step(
+            f"{ref} vs {ctx.how}: errors after each period"
+            + (" and of each rotation, crossing counts, cost" if scene.flowing_layer else ""),
+            f"{ref} + {ctx.how}", n_c, s["periods"], 2 * n_c * s["periods"] * (1 + runs),
+            "errors per rotation/period and point", True,
+            ("comparison.json", "comparison.txt") + (("comparison.png",) if s["plot"] else ()),
+            _mem_points(n_c) + 2 * s["periods"] * n_c * 8 * 4)
+
+    def run(self, step, scene, eng, tmp):
+        pts, _ = _tracer_points(scene)
+        pts = pts[_subset(len(pts), self.spec(scene)["max_points"])]
+        periods = step.periods
+        if scene.flowing_layer:
+            from tumbler_ode.integrators import compare
+
+            c = compare.compare(pts, eng.protocol, periods, method=eng.method)
+            summary = c.summary()
+            table = compare.format_table(c)
+            per_max = summary["period_max"]
+        else:  # solid-body rotation: rigid rotation vs integrated bulk field
+            p_ex, p_int = pts.copy(), pts.copy()
+            per_max, per_med = [], []
+            for _ in range(periods):
+                p_ex = rigid.period_map(p_ex, eng.protocol, 1)
+                p_int = eng.advance(p_int, 1)
+                err = np.linalg.norm(p_int - p_ex, axis=-1)
+                per_max.append(float(err.max()))
+                per_med.append(float(np.median(err)))
+            summary = {"period_max": per_max, "period_median": per_med}
+            table = "\n".join([f"rigid rotation vs {eng.describe()}, {len(pts)} points",
+                               f"{'period':>8} {'max error':>12} {'median error':>13}"]
+                              + [f"{n + 1:>8} {a:>12.3e} {b:>13.3e}" for n, (a, b)
+                                 in enumerate(zip(per_max, per_med, strict=True))])
+        summary = {"points": len(pts), "method": eng.describe(),
+                   "max_error": float(np.nanmax(per_max)) if np.isfinite(per_max).any()
+                   else float("nan"), **summary}
+        step.path(tmp, "comparison.json").write_text(json.dumps(summary, indent=2) + "\n")
+        step.path(tmp, "comparison.txt").write_text(table + "\n")
+        if step.formats("comparison"):
+            from tumbler_ode import plotting
+
+            fig = plotting.comparison_figure(
+                per_max, summary["period_median"],
+                title=_title(scene, "comparison", f"1..{periods}") + f"\n{eng.describe()}")
+            _save_planned(step, fig, tmp, "comparison")
+        return {"max_error": summary["max_error"], "points": len(pts)}
+
+
+# --------------------------------------------------------------------------------------
+# Effects: the Péclet sweep (SDE), the exceptional set of the PWI
+# --------------------------------------------------------------------------------------
+
+
+@final
+class Peclet(Output):
+    """`[outputs.peclet]`: I(n) in the volume and its tau-bias fit for each Pe = 1/D (the
+    scene's SDE with D = 1/Pe, the same seed: the same Brownian paths scaled by sqrt(2 D)),
+    and at Pe = inf the exact map on the same tracers."""
+
+    name = "peclet"
+
+    def plan(self, scene, ctx):
+        s, tr, n_tr, m = self.spec(scene), scene.tracers, ctx.n_tracers, ctx.engine.method
+        p, k = s["periods"], len(s["pe"]) + bool(s["deterministic"])
+        pes = ", ".join(f"{v:g}" for v in s["pe"]) + (" and inf" if s["deterministic"] else "")
+        return self.step(
+            f"I(n), n = 0..{p}, in the volume ({tr['K']} x {tr['N']} x {tr['N']} bins) for "
+            f"Pe = {pes}, and the tau-bias fit of each",
+            f"sde {m.solver} dt={m.dt:g} seed={m.seed}, D = 1/Pe in the {m.where}"
+            + ("; Pe = inf: exact map" if s["deterministic"] else ""), n_tr, p,
+            2 * n_tr * p * k, f"{k} curves I(n); the trajectory of one Pe at a time "
+            f"({p + 1} x {n_tr} x 3)", True,
+            ("peclet.csv", "peclet_curves.csv") + (("peclet.png",) if s["plot"] else ()),
+            _mem_points(n_tr) + (p + 1) * n_tr * 24 + k * (p + 1) * 16)
+
+    def run(self, step, scene, eng, tmp):
+        from tumbler_ode.analysis import mixing
+        from tumbler_ode.effects import diffusion
+        from tumbler_ode.integrators.methods import Exact
+
+        s, m, p = self.spec(scene), eng.method, step.periods
+        runs = [(float(pe), m.with_diffusion(diffusion.diffusivity(pe))) for pe in s["pe"]]
+        if s["deterministic"]:
+            runs.append((float("inf"), Exact()))
+        rows, curves = [], []
+        for pe, method in runs:
+            I, left = _volume_curve(scene, eng, method, p)
+            f = mixing.fit_tau_bias(I)
+            curves.append(I)
+            D = method.D if isinstance(method, SDE) else 0.0
+            rows.append({"Pe": pe, "D": D, "tau": float(f.tau), "bias": float(f.bias),
+                         "r2": float(f.r2), "rmse": float(f.rmse), "status": str(f.status),
+                         "I_last": float(I[-1]), "left_out_max": int(left.max())})
+        keys = list(rows[0])
+        with open(step.path(tmp, "peclet.csv"), "w") as fh:
+            fh.write(",".join(keys) + "\n")
+            for r in rows:
+                fh.write(",".join(f"{r[k]:.10g}" if isinstance(r[k], float) else str(r[k])
+                                  for k in keys) + "\n")
+        np.savetxt(step.path(tmp, "peclet_curves.csv"),
+                   np.column_stack([np.arange(p + 1)] + curves), delimiter=",", comments="",
+                   fmt="%.17g", header="n," + ",".join(f"I_Pe{r['Pe']:g}" for r in rows))
+        if step.formats("peclet"):
+            from tumbler_ode import plotting
+
+            fig = plotting.peclet_figure(
+                rows, curves, _volume_floor(scene.tracers),
+                label=f"diffusion in the {m.where} (SDE {m.solver}, dt = {m.dt:g})",
+                title=_title(scene, f"Péclet sweep, {_n_tracers(scene)} tracers", f"0..{p}"))
+            _save_planned(step, fig, tmp, "peclet")
+        return {"rows": rows}
+
+
+@final
+class ExceptionalSet(Output):
+    """`[outputs.exceptional_set]`: the cutting lines E_N of the PWI, their coverage
+    Phi(N, d) with its Monte Carlo error, the line density Phi/d, and E_N on the Lambert
+    disk."""
+
+    name = "exceptional_set"
+
+    def plan(self, scene, ctx):
+        s = self.spec(scene)
+        ns, ds = s["periods"], s["thickness"]
+        nf = s.get("figure_periods") or min(40, max(ns))
+        per = int(2 * np.pi * s["rbar"] / (min(ds) / 4)) + 4   # line samples per period
+        return self.step(
+            f"cutting lines E_N of the PWI on the shell R = {s['rbar']:g}, coverage Phi for "
+            f"N in {ns} and d in {ds} ({s['samples']} Monte Carlo points), line density "
+            f"Phi/d; E_{nf} on the Lambert disk",
+            "pwi (cut and shuffle, eps -> 0)", s["samples"],
+            # maps: every rotation moves every line cut before it (~per N^2 in all)
+            max(ns), per * max(ns) ** 2 + int(2 * np.pi / 1.5e-3 + 4) * nf ** 2,
+            f"line samples of E_N ({per} per period, {per * max(ns)} in all)", False,
+            ("exceptional_set.csv", "exceptional_set.json")
+            + _figure_files("exceptional_set", s["formats"]),
+            (per * max(ns) + s["samples"]) * 24 * 4)
+
+    def run(self, step, scene, eng, tmp):
+        from tumbler_ode import plotting
+        from tumbler_ode.integrators import pwi
+
+        s = self.spec(scene)
+        ns, ds, R = list(s["periods"]), [float(d) for d in s["thickness"]], s["rbar"]
+        lines = pwi.cutting_lines(eng.protocol, max(ns), rbar=R, spacing=min(ds) / 4)
+        c = pwi.coverage(eng.protocol, ns, ds, samples=s["samples"], lines=lines)
+        np.savetxt(step.path(tmp, "exceptional_set.csv"),
+                   np.column_stack([np.repeat(c.periods, len(ds)),
+                                    np.tile(c.thickness, len(ns)), c.phi.ravel(),
+                                    c.se.ravel(), (c.phi / c.thickness[None, :]).ravel()]),
+                   delimiter=",", header="N,d,phi,se,line_density", comments="",
+                   fmt=["%d", "%.10g", "%.10g", "%.10g", "%.10g"])
+        density = (c.phi / c.thickness[None, :]).tolist()
+        step.path(tmp, "exceptional_set.json").write_text(json.dumps(dict(
+            periods=ns, thickness=ds, phi=c.phi.tolist(), se=c.se.tolist(),
+            line_density=density, samples=int(c.samples), rbar=R,
+            line_samples=int(len(lines.points)), spacing=float(lines.spacing)), indent=1)
+            + "\n")
+        nf = s.get("figure_periods") or min(40, max(ns))
+        fl = pwi.cutting_lines(eng.protocol, nf, rbar=R, spacing=min(1.5e-3 * R, 0.5 * R))
+        fig = plotting.exceptional_set_figure(
+            fl, c, title=_title(scene, "exceptional set", f"{nf} (figure), N up to {max(ns)}"))
+        _save_planned(step, fig, tmp, "exceptional_set")
+        return {"phi_max_N": c.phi[-1].tolist(), "line_density_max_N": density[-1],
+                "line_samples": int(len(lines.points))}
 
 
 # --------------------------------------------------------------------------------------
@@ -452,10 +669,6 @@ def _run_comparison(scene, step, eng, tmp):
 _ORBIT_KINDS = {"elliptic": ("elliptic",),
                 "hyperbolic": ("hyperbolic", "reflection-hyperbolic"),
                 "any": ("elliptic", "hyperbolic", "reflection-hyperbolic", "parabolic")}
-def _kind_style():
-    from tumbler_ode import plotting
-
-    return plotting.BRANCH_KIND_STYLE
 
 
 def orbit_dict(o) -> dict:
@@ -469,9 +682,7 @@ def orbit_dict(o) -> dict:
 
 def _pick_orbit(scene, eng, out: str, kinds, seeds: int):
     """The `index`-th orbit of minimal period `period` with a class in `kinds` (from the
-    shared search); a `SceneError`-like `ValueError` naming the key when there is none."""
-    from tumbler_ode.scenes.schema import SceneError
-
+    shared search); a `SceneError` naming the key when there is none."""
     s = scene.outputs[out]
     k, i = s["period"], s["index"]
     orbs, _ = eng.orbit_search(k, seeds)
@@ -487,219 +698,220 @@ def _pick_orbit(scene, eng, out: str, kinds, seeds: int):
     return match[i], len(match)
 
 
-def _disk_frame(ax, rbar, eps):
-    """The rim (layer/bulk boundary) and the free surface `y = 0` on the Lambert disk."""
-    rim = float(np.sqrt(2 * rbar * (rbar + float(shells.y_c(rbar, eps)))))
-    a = np.linspace(0.0, 2 * np.pi, 361)
-    ax.plot(rim * np.cos(a), rim * np.sin(a), "-", color="k", lw=1.0,
-            label="layer/bulk boundary (rim)")
-    out = np.sqrt(2.0) * rbar
-    ax.plot(out * np.cos(a), out * np.sin(a), ":", color="0.4", lw=0.8,
-            label="free surface y = 0 (layer cap outside the rim)")
-    ax.set_aspect("equal")
-    ax.set_xlim(-out * 1.04, out * 1.04)
-    ax.set_ylim(-out * 1.04, out * 1.04)
-    ax.set_xlabel("Lambert $X$ (bottom pole at the centre, seen from below)")
-    ax.set_ylabel("Lambert $Z$")
-    return rim
-
-
-def _run_orbits(scene, step, eng, tmp):
-    s, tr = scene.outputs["orbits"], scene.tracers
-    rbar, eps = tr["rbar"], scene.eps_z
-    orbs, reused = eng.orbit_search(s["max_period"], s["seeds"], s["iterations"], s["tol"])
-    doc = dict(rbar=rbar, eps=eps, theta_z_deg=scene["protocol"]["theta_z_deg"],
-               theta_x_deg=scene["protocol"]["theta_x_deg"], order=scene.order,
-               max_period=s["max_period"], seeds=s["seeds"], iterations=s["iterations"],
-               tol=s["tol"], orbits=[orbit_dict(o) for o in orbs])
-    (tmp / "orbits.json").write_text(json.dumps(doc, indent=1) + "\n")
-    with open(tmp / "orbits.csv", "w") as fh:
-        fh.write("index,period,kind,trace,det,rotation_number,residual,margin,in_layer,x,y,z\n")
-        for i, o in enumerate(orbs):
-            x, y, z = o.points[0]
-            rot = "" if np.isnan(o.rotation_number) else f"{o.rotation_number:.12g}"
-            fh.write(f"{i},{o.period},{o.kind},{o.trace:.17g},{o.det:.17g},{rot},"
-                     f"{o.residual:.3e},{o.margin:.6g},{int(np.sum(o.in_layer))},"
-                     f"{x:.17g},{y:.17g},{z:.17g}\n")
-    files = ["orbits.json", "orbits.csv"]
-    eng.maps += step.maps
-    if s["plot"]:
-        import matplotlib.pyplot as plt
-
-        from tumbler_ode import plotting
-
-        fig, ax = plt.subplots(figsize=(7.6, 8.6), constrained_layout=True)
-        if s["background"] == "poincare":
-            seeds = plotting.poincare_seeds(rbar, eps, 16)
-            it = np.asarray(exact.trajectory(np.asarray(seeds), eng.protocol, 300))
-            X, Z = plotting.lambert_projection(it.reshape(-1, 3), rbar)
-            ax.plot(X, Z, ".", color="0.75", ms=0.8, rasterized=True,
-                    label="Poincaré section (16 seeds, 300 periods)")
-        _disk_frame(ax, rbar, eps)
-        seen = set()
-        for i, o in enumerate(orbs):
-            c, m = _kind_style().get(o.kind, ("k", "o"))
-            X, Z = plotting.lambert_projection(o.points, rbar)
-            lab = f"{o.kind}"
-            ax.plot(X, Z, m, color=c, ms=9, mec="k", mew=0.8,
-                    label=lab if lab not in seen else None)
-            seen.add(lab)
-            for j, (xx, zz) in enumerate(zip(X, Z, strict=True)):
-                ax.annotate(f"#{i} k={o.period}" + (f" [{j}]" if o.period > 1 else ""),
-                            (xx, zz), textcoords="offset points", xytext=(6, 5), fontsize=8)
-        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=2, fontsize=8,
-                  frameon=False)
-        ax.set_title(_title(scene, f"periodic orbits, periods 1..{s['max_period']}",
-                            None).replace(": ", ":\n", 1), fontsize=10)
-        files += _save_fig(fig, tmp, "orbits", ("png",))
-    counts = {str(k): sum(o.period == k for o in orbs) for k in range(1, s["max_period"] + 1)}
-    return files, {"orbits": len(orbs), "per_period": counts, "search_reused": reused,
-                   "max_residual": max((float(o.residual) for o in orbs), default=None),
-                   "kinds": [str(o.kind) for o in orbs], "traces": [float(o.trace) for o in orbs]}
-
-
 def _user_value(parameter: str, v: float) -> float:
     """A parameter value in the user's units (degrees for the angles)."""
     return float(np.degrees(v)) if parameter.startswith("theta") else float(v)
 
 
-def _run_branch(scene, step, eng, tmp):
-    from tumbler_ode.analysis import continuation as co
-    from tumbler_ode.scenes.schema import BRANCH_PARAMETERS, SceneError
-
-    s, tr = scene.outputs["branch"], scene.tracers
-    par, k = s["parameter"], s["period"]
-    lib = BRANCH_PARAMETERS[par]
-    o, n_match = _pick_orbit(scene, eng, "branch", _ORBIT_KINDS[s["kind"]], s["seeds"])
-    stop = float(np.deg2rad(s["stop"])) if lib.startswith("theta") else float(s["stop"])
-    try:
-        b = co.continue_orbit(o.points[0], tr["rbar"], eng.protocol, k, lib, stop=stop,
-                              step=s["step"], max_steps=s["max_steps"])
-    except ValueError as e:
-        raise SceneError(f"{scene.source}: [outputs.branch]: {e}") from None
-    eng.maps += step.maps
-    pv = np.array([_user_value(lib, v) for v in b.values])
-    events = [dict(kind=e.kind, value=_user_value(lib, e.value),
-                   trace=None if np.isnan(e.trace) else float(e.trace),
-                   point=np.asarray(e.point).tolist(), smooth=bool(e.smooth))
-              for e in b.events]
-    with open(tmp / "branch.csv", "w") as fh:
-        for e in events:
-            fh.write(f"# event: {e['kind']}, {par} = {e['value']:.10g}, smooth = "
-                     f"{e['smooth']}\n")
-        fh.write(f"{par},trace,kind,residual,det,x,y,z\n")
-        for i in range(len(pv)):
-            fh.write(f"{pv[i]:.17g},{b.trace[i]:.17g},{b.kind[i]},{b.residual[i]:.3e},"
-                     f"{b.det[i]:.17g}," + ",".join(f"{v:.17g}" for v in b.points[i]) + "\n")
-    files = ["branch.csv"]
-    if s["plot"]:
-        files += _plot_branch(scene, b, pv, par, k, tmp)
-    return files, {"start": orbit_dict(o), "matching_orbits": n_match, "points": len(pv),
-                   "stopped": b.stopped, "parameter": par,
-                   "range": [float(pv.min()), float(pv.max())],
-                   "trace_range": [float(b.trace.min()), float(b.trace.max())],
-                   "kinds": sorted(set(str(v) for v in b.kind)),
-                   "max_residual": float(np.max(b.residual)), "events": events}
+def _how_rbar(scene: Scene) -> str:
+    return f"Rbar = {scene.tracers['rbar']:g}"
 
 
-def _plot_branch(scene, b, pv, par, k, tmp) -> list[str]:
-    import matplotlib.pyplot as plt
+@final
+class Orbits(Output):
+    """`[outputs.orbits]`: the periodic orbits of periods 1..max_period on the shell (one
+    search shared with the other orbit outputs), their stability, and their figure."""
 
-    from tumbler_ode import plotting
+    name = "orbits"
 
-    fig, ax = plt.subplots(figsize=(8.0, 5.2), constrained_layout=True)
-    plotting.plot_branch(ax, b, pv, k, lambda v: _user_value(b.parameter, v), ms=3.5)
-    ax.set_xlabel({"rbar": r"shell $\bar R$", "eps": r"layer depth $\epsilon$",
-                   "theta_z_deg": r"$\theta_z$ (deg)", "theta_x_deg": r"$\theta_x$ (deg)"}[par])
-    ax.set_ylabel(f"trace of the Jacobian of $P^{{{k}}}$ on the shell")
-    ax.legend(fontsize=8, loc="best", framealpha=0.9)
-    ax.set_title(_title(scene, f"period-{k} orbit continued in {par}, start", None)
-                 .replace(": ", ":\n", 1), fontsize=10)
-    return _save_fig(fig, tmp, "branch", ("png",))
+    def plan(self, scene, ctx):
+        s = self.spec(scene)
+        k = s["max_period"]
+        maps, what = ctx.search(k, s["seeds"], s["iterations"], s["tol"])
+        bg = 16 * 300 * 2 if s["plot"] and s["background"] == "poincare" else 0
+        return self.step(
+            f"periodic orbits of period 1..{k} on shell {_how_rbar(scene)}: {what}; per orbit "
+            "period, stability, trace, det, rotation number, residual, points",
+            "exact map, Jacobians by forward-mode autodiff (periodic_orbits.periodic_orbits)",
+            s["seeds"], k, maps + bg, "the orbits found (a few points each)", False,
+            ("orbits.json", "orbits.csv") + (("orbits.png",) if s["plot"] else ()),
+            _mem_points(_SEARCH_BATCH * 8) + 2**20)
 
+    def run(self, step, scene, eng, tmp):
+        s, tr = self.spec(scene), scene.tracers
+        rbar, eps, kmax = tr["rbar"], scene.eps_z, step.periods
+        orbs, reused = eng.orbit_search(kmax, s["seeds"], s["iterations"], s["tol"])
+        doc = dict(rbar=rbar, eps=eps, theta_z_deg=scene["protocol"]["theta_z_deg"],
+                   theta_x_deg=scene["protocol"]["theta_x_deg"], order=scene.order,
+                   max_period=kmax, seeds=s["seeds"], iterations=s["iterations"],
+                   tol=s["tol"], orbits=[orbit_dict(o) for o in orbs])
+        step.path(tmp, "orbits.json").write_text(json.dumps(doc, indent=1) + "\n")
+        with open(step.path(tmp, "orbits.csv"), "w") as fh:
+            fh.write("index,period,kind,trace,det,rotation_number,residual,margin,in_layer,"
+                     "x,y,z\n")
+            for i, o in enumerate(orbs):
+                x, y, z = o.points[0]
+                rot = "" if np.isnan(o.rotation_number) else f"{o.rotation_number:.12g}"
+                fh.write(f"{i},{o.period},{o.kind},{o.trace:.17g},{o.det:.17g},{rot},"
+                         f"{o.residual:.3e},{o.margin:.6g},{int(np.sum(o.in_layer))},"
+                         f"{x:.17g},{y:.17g},{z:.17g}\n")
+        if step.formats("orbits"):
+            from tumbler_ode import plotting
 
-def _run_manifolds(scene, step, eng, tmp):
-    from tumbler_ode.analysis import manifolds as mf
-
-    s, tr = scene.outputs["manifolds"], scene.tracers
-    rbar, k = tr["rbar"], s["period"]
-    o, n_match = _pick_orbit(scene, eng, "manifolds", _ORBIT_KINDS["hyperbolic"], s["seeds"])
-    p0 = o.points[0]
-    br = {(kd, sd): mf.manifold(p0, rbar, eng.protocol, k, kd, sd, arclength=s["arclength"],
-                                max_spacing=s["max_spacing"])
-          for kd in ("unstable", "stable") for sd in (1, -1)}
-    eng.maps += step.maps
-    homs = []
-    if s["max_homoclinic"]:
-        for su in (1, -1):
-            for ss in (1, -1):
-                homs += [(su, ss, h) for h in mf.homoclinic_points(
-                    br["unstable", su], br["stable", ss], max_points=s["max_homoclinic"])]
-    arrays = {}
-    for (kd, sd), m in br.items():
-        nm = f"{kd}_{'plus' if sd > 0 else 'minus'}"
-        arrays[nm], arrays[f"t_{nm}"] = m.points, m.t
-    H = np.array([h.point for _, _, h in homs]).reshape(-1, 3)
-    np.savez_compressed(tmp / "manifolds.npz", point=p0, trace=o.trace, period=k, rbar=rbar,
-                        eps=scene.eps_z, homoclinic=H,
-                        homoclinic_sides=np.array([(a, b) for a, b, _ in homs]).reshape(-1, 2),
-                        **arrays)
-    files = ["manifolds.npz"]
-    if s["plot"]:
-        files += _plot_manifolds(scene, br, o, homs, tmp)
-    hp = [dict(unstable_side=su, stable_side=ss, point=h.point.tolist(), t_u=float(h.t_u),
-               t_s=float(h.t_s), gap=float(h.gap), angle=float(h.angle),
-               back_unstable=float(h.backward), back_stable=float(h.forward))
-          for su, ss, h in homs]
-    return files, {"point": orbit_dict(o), "matching_orbits": n_match,
-                   "branches": {f"{kd} {sd:+d}": dict(points=len(m.points),
-                                                       arclength=float(m.arclength),
-                                                       eigenvalue=float(m.eigenvalue),
-                                                       max_spacing=float(m.max_spacing),
-                                                       unresolved=int(m.unresolved))
-                                for (kd, sd), m in br.items()},
-                   "homoclinic_points": hp}
+            bg = None
+            if s["background"] == "poincare":
+                seeds = plotting.poincare_seeds(rbar, eps, 16)
+                bg = np.asarray(exact.trajectory(np.asarray(seeds), eng.protocol, 300))
+            fig = plotting.orbits_figure(
+                orbs, rbar, eps, background=bg,
+                title=_title(scene, f"periodic orbits, periods 1..{kmax}",
+                             None).replace(": ", ":\n", 1))
+            _save_planned(step, fig, tmp, "orbits")
+        counts = {str(k): sum(o.period == k for o in orbs) for k in range(1, kmax + 1)}
+        return {"orbits": len(orbs), "per_period": counts, "search_reused": reused,
+                "max_residual": max((float(o.residual) for o in orbs), default=None),
+                "kinds": [str(o.kind) for o in orbs],
+                "traces": [float(o.trace) for o in orbs]}
 
 
-def _plot_manifolds(scene, br, o, homs, tmp) -> list[str]:
-    import matplotlib.pyplot as plt
+@final
+class Branch(Output):
+    """`[outputs.branch]`: the pseudo-arclength continuation of a periodic orbit in one
+    parameter, with its events (saddle-node, period-doubling, 1:3, 1:4, border
+    collisions)."""
 
-    from tumbler_ode import plotting
+    name = "branch"
 
-    rbar, eps = scene.tracers["rbar"], scene.eps_z
-    fig, ax = plt.subplots(figsize=(7.6, 8.6), constrained_layout=True)
-    _disk_frame(ax, rbar, eps)
-    colors = {"unstable": "tab:red", "stable": "tab:blue"}
-    seen = set()
-    for (kd, _sd), m in br.items():
-        X, Z = plotting.lambert_projection(np.asarray(m.points), rbar)
-        ax.plot(X, Z, "-", color=colors[kd], lw=1.1,
-                label=f"{kd} manifold" if kd not in seen else None)
-        seen.add(kd)
-    X, Z = plotting.lambert_projection(o.points, rbar)
-    ax.plot(X, Z, "X", color="k", ms=13, mec="w",
-            label=f"period-{o.period} {o.kind} point, trace {o.trace:.3f}")
-    if homs:
-        hx, hz = plotting.lambert_projection(np.array([h.point for _, _, h in homs]), rbar)
-        ax.plot(hx, hz, "*", color="magenta", ms=15, mec="k",
-                label=f"homoclinic points ({len(homs)})")
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=2, fontsize=8,
-              frameon=False)
-    ax.set_title(_title(scene, "stable and unstable manifolds", None).replace(": ", ":\n", 1),
-                 fontsize=10)
-    return _save_fig(fig, tmp, "manifolds", ("png",))
+    def plan(self, scene, ctx):
+        s = self.spec(scene)
+        k, par = s["period"], s["parameter"]
+        maps, what = ctx.search(k, s["seeds"])
+        start = {"rbar": scene.tracers["rbar"], "eps": scene.eps_z,
+                 "theta_z_deg": scene["protocol"]["theta_z_deg"],
+                 "theta_x_deg": scene["protocol"]["theta_x_deg"]}[par]
+        span = abs(s["stop"] - start) * (np.pi / 180 if par.startswith("theta") else 1.0)
+        n_steps = min(s["max_steps"], int(np.ceil(span / s["step"] * 2)) + 1)
+        # per step: <= 12 corrector iterations, each the map of k periods with its Jacobian
+        # (~5 map evaluations), plus the stability at every branch point
+        return self.step(
+            f"pseudo-arclength continuation of the {s['kind']} period-{k} orbit #{s['index']} "
+            f"in {par} from {start:g} to {s['stop']:g} (events: saddle-node, period-doubling, "
+            f"1:3, 1:4, border collisions); start: {what}",
+            "exact map, Jacobians by forward-mode autodiff (continuation.continue_orbit)", 1,
+            k, maps + n_steps * 13 * 5 * 2 * k, f"the branch (<= {n_steps} points, estimated)",
+            False, ("branch.csv",) + (("branch.png",) if s["plot"] else ()), 2**20)
+
+    def run(self, step, scene, eng, tmp):
+        from tumbler_ode.analysis import continuation as co
+        from tumbler_ode.scenes.schema import BRANCH_PARAMETERS
+
+        s, tr, k = self.spec(scene), scene.tracers, step.periods
+        par = s["parameter"]
+        lib = BRANCH_PARAMETERS[par]
+        o, n_match = _pick_orbit(scene, eng, "branch", _ORBIT_KINDS[s["kind"]], s["seeds"])
+        stop = float(np.deg2rad(s["stop"])) if lib.startswith("theta") else float(s["stop"])
+        try:
+            b = co.continue_orbit(o.points[0], tr["rbar"], eng.protocol, k, lib, stop=stop,
+                                  step=s["step"], max_steps=s["max_steps"])
+        except ValueError as e:
+            raise SceneError(f"{scene.source}: [outputs.branch]: {e}") from None
+        pv = np.array([_user_value(lib, v) for v in b.values])
+        events = [dict(kind=e.kind, value=_user_value(lib, e.value),
+                       trace=None if np.isnan(e.trace) else float(e.trace),
+                       point=np.asarray(e.point).tolist(), smooth=bool(e.smooth))
+                  for e in b.events]
+        with open(step.path(tmp, "branch.csv"), "w") as fh:
+            for ev in events:
+                fh.write(f"# event: {ev['kind']}, {par} = {ev['value']:.10g}, smooth = "
+                         f"{ev['smooth']}\n")
+            fh.write(f"{par},trace,kind,residual,det,x,y,z\n")
+            for i in range(len(pv)):
+                fh.write(f"{pv[i]:.17g},{b.trace[i]:.17g},{b.kind[i]},{b.residual[i]:.3e},"
+                         f"{b.det[i]:.17g}," + ",".join(f"{v:.17g}" for v in b.points[i])
+                         + "\n")
+        if step.formats("branch"):
+            from tumbler_ode import plotting
+
+            fig = plotting.branch_figure(
+                b, pv, k, par, lambda v: _user_value(b.parameter, v),
+                title=_title(scene, f"period-{k} orbit continued in {par}, start",
+                             None).replace(": ", ":\n", 1))
+            _save_planned(step, fig, tmp, "branch")
+        return {"start": orbit_dict(o), "matching_orbits": n_match, "points": len(pv),
+                "stopped": b.stopped, "parameter": par,
+                "range": [float(pv.min()), float(pv.max())],
+                "trace_range": [float(b.trace.min()), float(b.trace.max())],
+                "kinds": sorted(set(str(v) for v in b.kind)),
+                "max_residual": float(np.max(b.residual)), "events": events}
 
 
-_RUNNERS: dict[str, Callable] = {
-    "intensity": _run_intensity,
-    "pattern": _run_pattern,
-    "poincare": _run_poincare,
-    "trajectories": _run_trajectories,
-    "ftle": _run_ftle,
-    "comparison": _run_comparison,
-    "peclet": _run_peclet,
-    "exceptional_set": _run_exceptional_set,
-    "orbits": _run_orbits,
-    "branch": _run_branch,
-    "manifolds": _run_manifolds,
-}
+@final
+class Manifolds(Output):
+    """`[outputs.manifolds]`: the stable and unstable manifolds (both sides) of a
+    hyperbolic periodic point, and their homoclinic points."""
+
+    name = "manifolds"
+
+    def plan(self, scene, ctx):
+        s = self.spec(scene)
+        k = s["period"]
+        maps, what = ctx.search(k, s["seeds"])
+        n_pts = s["arclength"] / s["max_spacing"] * 2.0 * 4   # 4 branches, x2 refinement
+        return self.step(
+            f"stable and unstable manifolds (both sides, arclength {s['arclength']:g}, "
+            f"spacing <= {s['max_spacing']:g}) of the hyperbolic period-{k} point "
+            f"#{s['index']}, and up to {s['max_homoclinic']} homoclinic points per pair of "
+            f"branches; start: {what}",
+            "exact map and its exact inverse (manifolds.manifold, "
+            "manifolds.homoclinic_points)", int(n_pts), k,
+            maps + int(n_pts * 12 * 2 * 2 * k), f"~{int(n_pts)} manifold points", False,
+            ("manifolds.npz",) + (("manifolds.png",) if s["plot"] else ()),
+            int(n_pts * 3 * 8 * 4) + 2**20)
+
+    def run(self, step, scene, eng, tmp):
+        from tumbler_ode.analysis import manifolds as mf
+
+        s, tr, k = self.spec(scene), scene.tracers, step.periods
+        rbar = tr["rbar"]
+        o, n_match = _pick_orbit(scene, eng, "manifolds", _ORBIT_KINDS["hyperbolic"],
+                                 s["seeds"])
+        p0 = o.points[0]
+        br = {(kd, sd): mf.manifold(p0, rbar, eng.protocol, k, kd, sd,
+                                    arclength=s["arclength"], max_spacing=s["max_spacing"])
+              for kd in ("unstable", "stable") for sd in (1, -1)}
+        homs = []
+        if s["max_homoclinic"]:
+            for su in (1, -1):
+                for ss in (1, -1):
+                    homs += [(su, ss, h) for h in mf.homoclinic_points(
+                        br["unstable", su], br["stable", ss], max_points=s["max_homoclinic"])]
+        arrays = {}
+        for (kd, sd), m in br.items():
+            nm = f"{kd}_{'plus' if sd > 0 else 'minus'}"
+            arrays[nm], arrays[f"t_{nm}"] = m.points, m.t
+        H = np.array([h.point for _, _, h in homs]).reshape(-1, 3)
+        np.savez_compressed(step.path(tmp, "manifolds.npz"), point=p0, trace=o.trace,
+                            period=k, rbar=rbar, eps=scene.eps_z, homoclinic=H,
+                            homoclinic_sides=np.array([(a, b) for a, b, _ in homs])
+                            .reshape(-1, 2), **arrays)
+        if step.formats("manifolds"):
+            from tumbler_ode import plotting
+
+            fig = plotting.manifolds_figure(
+                br, o, H, rbar, scene.eps_z,
+                title=_title(scene, "stable and unstable manifolds", None)
+                .replace(": ", ":\n", 1))
+            _save_planned(step, fig, tmp, "manifolds")
+        hp = [dict(unstable_side=su, stable_side=ss, point=h.point.tolist(), t_u=float(h.t_u),
+                   t_s=float(h.t_s), gap=float(h.gap), angle=float(h.angle),
+                   back_unstable=float(h.backward), back_stable=float(h.forward))
+              for su, ss, h in homs]
+        return {"point": orbit_dict(o), "matching_orbits": n_match,
+                "branches": {f"{kd} {sd:+d}": dict(points=len(m.points),
+                                                    arclength=float(m.arclength),
+                                                    eigenvalue=float(m.eigenvalue),
+                                                    max_spacing=float(m.max_spacing),
+                                                    unresolved=int(m.unresolved))
+                             for (kd, sd), m in br.items()},
+                "homoclinic_points": hp}
+
+
+# --------------------------------------------------------------------------------------
+# The registry
+# --------------------------------------------------------------------------------------
+
+#: `[outputs.NAME]` -> its `Output` class, in the order of `schema.OUTPUT_KINDS` (the order
+#: in which a plan runs its steps).
+OUTPUTS: dict[str, type[Output]] = {c.name: c for c in (
+    Intensity, Pattern, Poincare, Trajectories, FTLE, Comparison, Peclet, ExceptionalSet,
+    Orbits, Branch, Manifolds)}

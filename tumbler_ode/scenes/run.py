@@ -11,14 +11,16 @@ import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from tumbler_ode import guard
-from tumbler_ode.scenes.outputs import _RUNNERS  # noqa: F401
-from tumbler_ode.scenes.parse import Scene  # noqa: F401
-from tumbler_ode.scenes.plan import _Engine, estimate_plan, plan_scene  # noqa: F401
-from tumbler_ode.scenes.schema import SceneError  # noqa: F401
+from tumbler_ode.scenes.engine import _Engine
+from tumbler_ode.scenes.outputs import Step
+from tumbler_ode.scenes.parse import Scene
+from tumbler_ode.scenes.plan import estimate_plan, plan_scene
+from tumbler_ode.scenes.schema import SceneError
 
 # --------------------------------------------------------------------------------------
 # Runner
@@ -34,6 +36,18 @@ class RunResult:
     manifest: dict
 
 
+def _run_step(st: Step, scene: Scene, eng: _Engine, tmp: Path) -> dict:
+    """Run one planned step (`st.output.run`) and check that it wrote exactly the files of
+    its plan (`RuntimeError` otherwise). **Returns:** its summary."""
+    if st.output is None:
+        raise RuntimeError(f"step {st.name} has no output to run it (a plan_scene step has)")
+    before = set(os.listdir(tmp))
+    summary = st.output.run(st, scene, eng, tmp)
+    written = set(os.listdir(tmp)) - before
+    if written != set(st.files):
+        raise RuntimeError(f"step {st.name} wrote {sorted(written)}, its plan lists "
+                           f"{sorted(st.files)}")
+    return summary
 
 
 def _check_destination(final: Path) -> None:
@@ -73,7 +87,7 @@ def remove_stale_partials(parent: Path, name: str, log=None) -> list[Path]:
     whose process is gone (killed with SIGKILL, or a crash); folders of live processes stay.
 
     **Returns:** the folders removed (each reported through `log`)."""
-    removed = []
+    removed: list[Path] = []
     if not parent.is_dir():
         return removed
     for kind in ("partial", "old"):
@@ -132,17 +146,17 @@ def run_scene(scene: Scene, out="out", *, log: Callable[[str], None] | None = No
             if log:
                 log(f"{scene.name}: {st.name} ...")
             t0 = time.perf_counter()
-            m0 = eng.maps
-            fs, summary = _RUNNERS[st.name](scene, st, eng, tmp)
+            summary = _run_step(st, scene, eng, tmp)
             dt = time.perf_counter() - t0
+            fs = list(st.files)
             records.append({"name": st.name, "seconds": round(dt, 4), "files": fs,
-                            "maps": eng.maps - m0, "summary": _jsonable(summary)})
+                            "maps": st.maps, "summary": _jsonable(summary)})
             files += fs
             if log:
                 log(f"{scene.name}: {st.name} done in {dt:.2f} s: {', '.join(fs)}")
             if bar is not None:
                 bar.update(1)
-        manifest = {
+        manifest: dict[str, Any] = {
             "complete": True,
             "scene_name": scene.name,
             "source": scene.source,
