@@ -759,6 +759,46 @@ def test_cli_dry_run_prints_the_plan_and_computes_nothing(monkeypatch, tmp_path,
     assert not (tmp_path / "o").exists()
 
 
+def test_consistency_rules_return_copies_and_never_mutate_their_input(monkeypatch):
+    """Every consistency rule returns the tables normalised without touching its argument
+    (checked on each call), and `parse_scene` leaves the raw tables as they were."""
+    import copy
+
+    from tumbler_ode.scenes import parse
+
+    calls = []
+
+    def checked(rule):
+        def wrapped(d, g):
+            before = copy.deepcopy(d)
+            out = rule(d, g)
+            assert d == before, rule.__name__
+            calls.append(rule.__name__)
+            return out
+        return wrapped
+
+    names = {r.__name__ for r in parse._RULES}
+    monkeypatch.setattr(parse, "_RULES", tuple(checked(r) for r in parse._RULES))
+    raws = [tomllib.loads(f.read_text()) for f in sorted(SCENES.glob("*.toml"))]
+    raws += [_base(), _base(method={"kind": "scipy"}, outputs={"comparison": {}}),
+             _base(tracers={"kind": "grid", "n": 4}, outputs={"poincare": {"periods": 2}}),
+             _base(effects={"flowing_layer": False}, tracers={"kind": "grid", "n": 4},
+                   outputs={"trajectories": {}})]
+    for raw in raws:
+        frozen = copy.deepcopy(raw)
+        scenes.parse_scene(raw, "scene.toml")
+        assert raw == frozen
+    assert set(calls) == names
+    # the normalisations themselves: eps -> eps_z = eps_x, the default M, the default
+    # periods of an output, no layer depth without the flowing layer
+    s = scenes.parse_scene(_base(), "scene.toml")
+    assert s["tumbler"] == {"eps_z": 0.15, "eps_x": 0.15} and s.tracers["M"] == 2
+    assert s.outputs["intensity"]["periods"] == 3
+    rigid_raw = _base(effects={"flowing_layer": False}, tracers={"kind": "grid", "n": 4},
+                      outputs={"trajectories": {}})
+    assert scenes.parse_scene(rigid_raw, "scene.toml")["tumbler"] == {}
+
+
 def test_output_registry_one_final_class_per_output_kind():
     """`OUTPUTS`: one final `Output` subclass per output kind, in the order of the SCHEMA;
     every planned step is run by the output that planned it."""

@@ -9,7 +9,7 @@ import json
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -147,7 +147,7 @@ def apply_overrides(raw: dict, overrides: Sequence[str], source: str = "scene") 
     return data
 
 
-def parse_scene(raw: dict, source: str = "scene", default_name: str = "scene") -> Scene:  # noqa: C901
+def parse_scene(raw: dict, source: str = "scene", default_name: str = "scene") -> Scene:
     """Validate raw scene tables (as read from TOML) and return a `Scene`.
 
     Checks, in order: unknown tables and keys (with a suggestion), types and ranges of
@@ -174,9 +174,24 @@ def parse_scene(raw: dict, source: str = "scene", default_name: str = "scene") -
                          "or 'grid')")
     data["tracers"] = _check_table(raw["tracers"], "tracers", source)
     outs = raw.get("outputs", {})
+    data["outputs"] = _check_outputs(outs, source)
+    given = {t: set(raw.get(t, {})) for t in ("tumbler", "protocol", "effects", "method",
+                                                 "tracers")}
+    given.update({f"outputs.{k}": set(v) for k, v in outs.items() if isinstance(v, dict)})
+    data = _check_consistency(data, given, source)
+    name = data[""].get("name", default_name)
+    if not name or any(c in name for c in '/\\:*?"<>|') or name.startswith("."):
+        raise SceneError(f"{source}: name: {name!r} is not usable as a folder name")
+    data = _with(data, "", {**data[""], "name": name})
+    return Scene(name=name, source=source, data=data)
+
+
+def _check_outputs(outs, source: str) -> dict:
+    """The `[outputs.KIND]` tables checked against the SCHEMA (`KIND = true`: the defaults;
+    `false`: not asked for); at least one output."""
     if not isinstance(outs, dict):
         raise SceneError(f"{source}: [outputs]: expected a table, got {outs!r}")
-    data["outputs"] = {}
+    checked = {}
     for k, v in outs.items():
         if k not in OUTPUT_KINDS:
             raise SceneError(f"{source}: [outputs.{k}]: unknown output"
@@ -185,280 +200,471 @@ def parse_scene(raw: dict, source: str = "scene", default_name: str = "scene") -
             v = {}
         elif v is False:
             continue
-        data["outputs"][k] = _check_table(v, f"outputs.{k}", source)
-    if not data["outputs"]:
+        checked[k] = _check_table(v, f"outputs.{k}", source)
+    if not checked:
         raise SceneError(f"{source}: [outputs]: no output requested: add one of "
                          f"{', '.join(f'[outputs.{k}]' for k in OUTPUT_KINDS)}")
-    given = {t: set(raw.get(t, {})) for t in ("tumbler", "protocol", "effects", "method",
-                                                 "tracers")}
-    given.update({f"outputs.{k}": set(v) for k, v in outs.items() if isinstance(v, dict)})
-    _check_consistency(data, given, source)
-    name = data[""].get("name", default_name)
-    if not name or any(c in name for c in '/\\:*?"<>|') or name.startswith("."):
-        raise SceneError(f"{source}: name: {name!r} is not usable as a folder name")
-    data[""]["name"] = name
-    return Scene(name=name, source=source, data=data)
+    return checked
 
 
-def _check_consistency(d: dict, given: dict, source: str) -> None:  # noqa: C901, PLR0915
-    """Contradictions between tables (`given`: the keys the file gave, per table)."""
+# --------------------------------------------------------------------------------------
+# Consistency rules: small functions, each taking the scene's tables and returning them
+# normalised (a new dict where it changes something; its argument is never mutated),
+# applied in order by `_check_consistency`
+# --------------------------------------------------------------------------------------
 
-    def _given(table):
-        return given.get(table, set())
 
-    def err(where, msg):
-        raise SceneError(f"{source}: {where}: {msg}")
+@dataclasses.dataclass(frozen=True)
+class _Given:
+    """What the rules need besides the tables: the file (`source`, for the messages) and
+    the keys the file gave, per table (`given`: `"method"`, `"outputs.pattern"`, ...)."""
 
-    tum, eff, tr, met, outs = d["tumbler"], d["effects"], d["tracers"], d["method"], d["outputs"]
-    proto = d["protocol"]
-    mk = met["kind"]
-    given_m = _given("method")
-    cls = _methods.METHODS[mk]
-    sde, pwi = issubclass(cls, _methods.SDE), issubclass(cls, _methods.PWI)
-    # tumbler / effects
-    if (sde or pwi) and not eff["flowing_layer"]:
-        err("[effects] flowing_layer", f"[method] kind = {mk!r} needs the flowing layer "
-            "(flowing_layer = false is solid-body rotation)")
-    if pwi:
-        for k in ("eps", "eps_z", "eps_x"):
-            if k in tum:
-                err(f"[tumbler] {k}", "[method] kind = 'pwi' is the zero-thickness limit "
-                    "(eps -> 0): it takes no layer depth (remove it)")
-        if "layer_depths" in _given("effects"):
-            err("[effects] layer_depths", "[method] kind = 'pwi' is the zero-thickness limit "
-                "(eps -> 0): it has no layer depths")
-    elif eff["flowing_layer"]:
-        if "eps" in tum and ("eps_z" in tum or "eps_x" in tum):
-            err("[tumbler] eps", "give either eps (both rotations) or eps_z and eps_x, not both")
-        if eff["layer_depths"] == "symmetric":
-            if "eps" in tum:
-                tum["eps_z"] = tum["eps_x"] = tum.pop("eps")
-            elif "eps_z" in tum and "eps_x" in tum:
-                if tum["eps_z"] != tum["eps_x"]:
-                    err("[tumbler] eps_x", f"[effects] layer_depths = 'symmetric' needs eps_z "
-                        f"== eps_x, got {tum['eps_z']!r} and {tum['eps_x']!r} (set "
-                        "layer_depths = 'independent')")
-            elif "eps_z" in tum or "eps_x" in tum:
-                one = "eps_x" if "eps_z" in tum else "eps_z"
-                err(f"[tumbler] {one}", "missing: give eps (both rotations) or both eps_z "
-                    "and eps_x")
-            else:
-                err("[tumbler] eps", "missing: the layer depth (eps, or eps_z and eps_x)")
-        else:
-            if "eps" in tum:
-                err("[tumbler] eps", "[effects] layer_depths = 'independent' needs eps_z and "
-                    "eps_x, not eps")
-            for k in ("eps_z", "eps_x"):
-                if k not in tum:
-                    err(f"[tumbler] {k}", "missing: [effects] layer_depths = 'independent' "
-                        "needs both eps_z and eps_x")
+    source: str
+    given: dict
+
+    def __call__(self, table: str) -> set:
+        """The keys the file gave in `table`."""
+        return self.given.get(table, set())
+
+    def err(self, where: str, msg: str) -> NoReturn:
+        raise SceneError(f"{self.source}: {where}: {msg}")
+
+
+def _with(d: dict, table: str, new: dict) -> dict:
+    """A copy of the tables `d` with `table` replaced by `new` (the others shared)."""
+    return {**d, table: new}
+
+
+def _without(table: dict, *keys: str) -> dict:
+    """A copy of `table` without `keys`."""
+    return {k: v for k, v in table.items() if k not in keys}
+
+
+def _defaults(table: dict, **values) -> dict:
+    """A copy of `table` with `values` added where absent (in order, at the end)."""
+    return {**table, **{k: v for k, v in values.items() if k not in table}}
+
+
+def _with_output(d: dict, name: str, new: dict) -> dict:
+    return _with(d, "outputs", {**d["outputs"], name: new})
+
+
+def _family(d: dict) -> str:
+    """The family of the scene's method, as the rules dispatch on the registry's class:
+    `"exact"` (the exact map or the PWI: no tolerances), `"sde"`, `"diffrax"`, or
+    `"scipy"` (any other)."""
+    cls = _methods.METHODS[d["method"]["kind"]]
+    if issubclass(cls, _methods.Exact | _methods.PWI):
+        return "exact"
+    if issubclass(cls, _methods.SDE):
+        return "sde"
+    return "diffrax" if issubclass(cls, _methods.Diffrax) else "scipy"
+
+
+def _is_pwi(d: dict) -> bool:
+    return issubclass(_methods.METHODS[d["method"]["kind"]], _methods.PWI)
+
+
+def _rule_stochastic_needs_layer(d: dict, g: _Given) -> dict:
+    """The SDE and the PWI need the flowing layer."""
+    mk = d["method"]["kind"]
+    if (_family(d) == "sde" or _is_pwi(d)) and not d["effects"]["flowing_layer"]:
+        g.err("[effects] flowing_layer", f"[method] kind = {mk!r} needs the flowing layer "
+              "(flowing_layer = false is solid-body rotation)")
+    return d
+
+
+def _rule_pwi_has_no_depth(d: dict, g: _Given) -> dict:
+    """The PWI (eps -> 0) takes no layer depth."""
+    if not _is_pwi(d):
+        return d
+    for k in ("eps", "eps_z", "eps_x"):
+        if k in d["tumbler"]:
+            g.err(f"[tumbler] {k}", "[method] kind = 'pwi' is the zero-thickness limit "
+                  "(eps -> 0): it takes no layer depth (remove it)")
+    if "layer_depths" in g("effects"):
+        g.err("[effects] layer_depths", "[method] kind = 'pwi' is the zero-thickness limit "
+              "(eps -> 0): it has no layer depths")
+    return d
+
+
+def _rule_symmetric_depths(d: dict, g: _Given) -> dict:
+    """With the flowing layer and symmetric depths: `eps`, or `eps_z == eps_x`;
+    normalised to `eps_z` and `eps_x`."""
+    tum = d["tumbler"]
+    if _is_pwi(d) or not d["effects"]["flowing_layer"]:
+        return d
+    if "eps" in tum and ("eps_z" in tum or "eps_x" in tum):
+        g.err("[tumbler] eps", "give either eps (both rotations) or eps_z and eps_x, not both")
+    if d["effects"]["layer_depths"] != "symmetric":
+        return d
+    if "eps" in tum:
+        return _with(d, "tumbler", {**_without(tum, "eps"), "eps_z": tum["eps"],
+                                    "eps_x": tum["eps"]})
+    if "eps_z" in tum and "eps_x" in tum:
+        if tum["eps_z"] != tum["eps_x"]:
+            g.err("[tumbler] eps_x", f"[effects] layer_depths = 'symmetric' needs eps_z == "
+                  f"eps_x, got {tum['eps_z']!r} and {tum['eps_x']!r} (set layer_depths = "
+                  "'independent')")
+    elif "eps_z" in tum or "eps_x" in tum:
+        one = "eps_x" if "eps_z" in tum else "eps_z"
+        g.err(f"[tumbler] {one}", "missing: give eps (both rotations) or both eps_z and "
+              "eps_x")
     else:
-        if "layer_depths" in _given("effects"):
-            err("[effects] layer_depths", "has no meaning without the flowing layer "
-                "(flowing_layer = false)")
-        tum.clear()  # no layer: the depths play no part (documented)
-    # tracers
+        g.err("[tumbler] eps", "missing: the layer depth (eps, or eps_z and eps_x)")
+    return d
+
+
+def _rule_independent_depths(d: dict, g: _Given) -> dict:
+    """With the flowing layer and independent depths: `eps_z` and `eps_x`, not `eps`."""
+    tum = d["tumbler"]
+    if _is_pwi(d) or not d["effects"]["flowing_layer"] or \
+            d["effects"]["layer_depths"] == "symmetric":
+        return d
+    if "eps" in tum:
+        g.err("[tumbler] eps", "[effects] layer_depths = 'independent' needs eps_z and eps_x, "
+              "not eps")
+    for k in ("eps_z", "eps_x"):
+        if k not in tum:
+            g.err(f"[tumbler] {k}", "missing: [effects] layer_depths = 'independent' needs "
+                  "both eps_z and eps_x")
+    return d
+
+
+def _rule_no_layer_no_depths(d: dict, g: _Given) -> dict:
+    """Without the flowing layer the depths play no part (documented): `[tumbler]` is
+    emptied, `layer_depths` refused."""
+    if _is_pwi(d) or d["effects"]["flowing_layer"]:
+        return d
+    if "layer_depths" in g("effects"):
+        g.err("[effects] layer_depths", "has no meaning without the flowing layer "
+              "(flowing_layer = false)")
+    return _with(d, "tumbler", {})
+
+
+def _rule_tracer_keys(d: dict, g: _Given) -> dict:
+    """The default `M` of shell and volume tracers; the keys of other tracer kinds are
+    refused when given, dropped when defaulted."""
+    tr = d["tracers"]
     kind = tr["kind"]
     if kind in ("shell", "volume"):
-        tr.setdefault("M", 10 if kind == "shell" else 2)
-    for k in list(tr):
-        key = SCHEMA["tracers"][k]
-        if key.only and kind not in key.only:
-            if k in _given("tracers"):
-                err(f"[tracers] {k}", f"only used with kind = {key.only[0]!r} (kind is "
-                    f"{kind!r})")
-            del tr[k]
-    if kind in ("shell", "volume") and pwi:
-        err("[tracers] kind", f"{kind!r} tracers are defined by the layer depth, which "
-            "[method] kind = 'pwi' (eps -> 0) does not have: use 'points' or 'grid'")
-    if sde and kind == "shell":
-        err("[tracers] kind", "diffusing tracers leave their shells: use kind = 'volume' "
-            "(the volume measure) or 'points'/'grid' with [method] kind = 'sde'")
-    if kind == "volume" and not eff["flowing_layer"]:
-        err("[tracers] kind", "'volume' needs the flowing layer (its sampling region and "
-            "bins are defined by it); [effects] flowing_layer = false")
-    if kind == "shell":
-        if not eff["flowing_layer"]:
-            err("[tracers] kind", "'shell' needs the flowing layer (the shell's bulk zone and "
-                "bins are defined by it); [effects] flowing_layer = false")
-        if eff["layer_depths"] != "symmetric":
-            err("[tracers] kind", "invariant shells exist only for symmetric layer depths "
-                "([effects] layer_depths = 'independent')")
-        if "rbar" not in tr:
-            err("[tracers] rbar", "missing (required with kind = 'shell')")
-        e = tum["eps_z"]
-        if not (e < tr["rbar"] < 1.0):
-            err("[tracers] rbar", f"must lie in (eps, 1) = ({e:g}, 1), got {tr['rbar']!r}")
-    elif kind == "points" and "points" not in tr:
-        err("[tracers] points", "missing (required with kind = 'points')")
-    elif kind == "grid" and len(grid_points(tr["n"], tr["r_max"])) == 0:
-        err("[tracers] n", f"the lattice of spacing 2/{tr['n']} has no point with |p| <= "
-            f"{tr['r_max']:g}")
-    # method (dispatch on the registry's class; the SCHEMA lists the names)
-    if not sde:
-        if "seed" in given_m:
-            err("[method] seed", f"only used with kind = 'sde' (kind is {mk!r})")
-        met.pop("seed", None)
+        tr = _defaults(tr, M=10 if kind == "shell" else 2)
+    for k in tr:
+        only = SCHEMA["tracers"][k].only
+        if only and kind not in only and k in g("tracers"):
+            g.err(f"[tracers] {k}", f"only used with kind = {only[0]!r} (kind is {kind!r})")
+    return _with(d, "tracers", {k: v for k, v in tr.items()
+                                if not SCHEMA["tracers"][k].only
+                                or kind in SCHEMA["tracers"][k].only})
+
+
+def _rule_tracers_and_method(d: dict, g: _Given) -> dict:
+    """Shell and volume tracers are defined by the layer depth (not the PWI's), diffusing
+    tracers leave their shells, the volume needs the flowing layer."""
+    kind = d["tracers"]["kind"]
+    if kind in ("shell", "volume") and _is_pwi(d):
+        g.err("[tracers] kind", f"{kind!r} tracers are defined by the layer depth, which "
+              "[method] kind = 'pwi' (eps -> 0) does not have: use 'points' or 'grid'")
+    if _family(d) == "sde" and kind == "shell":
+        g.err("[tracers] kind", "diffusing tracers leave their shells: use kind = 'volume' "
+              "(the volume measure) or 'points'/'grid' with [method] kind = 'sde'")
+    if kind == "volume" and not d["effects"]["flowing_layer"]:
+        g.err("[tracers] kind", "'volume' needs the flowing layer (its sampling region and "
+              "bins are defined by it); [effects] flowing_layer = false")
+    return d
+
+
+def _rule_shell_tracers(d: dict, g: _Given) -> dict:
+    """A shell needs the flowing layer, symmetric depths and `eps < rbar < 1`."""
+    tr = d["tracers"]
+    if tr["kind"] != "shell":
+        return d
+    if not d["effects"]["flowing_layer"]:
+        g.err("[tracers] kind", "'shell' needs the flowing layer (the shell's bulk zone and "
+              "bins are defined by it); [effects] flowing_layer = false")
+    if d["effects"]["layer_depths"] != "symmetric":
+        g.err("[tracers] kind", "invariant shells exist only for symmetric layer depths "
+              "([effects] layer_depths = 'independent')")
+    if "rbar" not in tr:
+        g.err("[tracers] rbar", "missing (required with kind = 'shell')")
+    e = d["tumbler"]["eps_z"]
+    if not (e < tr["rbar"] < 1.0):
+        g.err("[tracers] rbar", f"must lie in (eps, 1) = ({e:g}, 1), got {tr['rbar']!r}")
+    return d
+
+
+def _rule_points_and_grid(d: dict, g: _Given) -> dict:
+    """Explicit points are required; a grid must hold a point."""
+    tr = d["tracers"]
+    if tr["kind"] == "points" and "points" not in tr:
+        g.err("[tracers] points", "missing (required with kind = 'points')")
+    elif tr["kind"] == "grid" and len(grid_points(tr["n"], tr["r_max"])) == 0:
+        g.err("[tracers] n", f"the lattice of spacing 2/{tr['n']} has no point with |p| <= "
+              f"{tr['r_max']:g}")
+    return d
+
+
+def _rule_seed(d: dict, g: _Given) -> dict:
+    """`seed` belongs to the SDE (dropped otherwise)."""
+    if _family(d) == "sde":
+        return d
+    if "seed" in g("method"):
+        g.err("[method] seed", f"only used with kind = 'sde' (kind is {d['method']['kind']!r})")
+    return _with(d, "method", _without(d["method"], "seed"))
+
+
+def _rule_diffusion(d: dict, g: _Given) -> dict:
+    """Diffusion needs the SDE; the diffusion keys are dropped when the file gives none."""
+    mk, sde, eff = d["method"]["kind"], _family(d) == "sde", d["effects"]
     if eff["diffusion"] > 0 and not sde:
-        err("[effects] diffusion", f"needs [method] kind = 'sde' (the deterministic method "
-            f"{mk!r} has no Brownian motion)")
-    if "diffusion" not in _given("effects") and "diffusion_where" not in _given("effects"):
-        eff.pop("diffusion", None)
-        eff.pop("diffusion_where", None)
-    elif "diffusion_where" in _given("effects") and not sde:
-        err("[effects] diffusion_where", f"only used with [method] kind = 'sde' (kind is "
-            f"{mk!r})")
-    if issubclass(cls, _methods.Exact | _methods.PWI):
-        for k in ("solver", "rtol", "atol", "events", "dt"):
-            if k in given_m:
-                err(f"[method] {k}", f"only used with kind = 'diffrax', 'scipy' or 'sde' "
-                    f"(kind is {mk!r})")
-        for k in ("rtol", "atol", "events"):
-            met.pop(k, None)
-    elif sde:
-        if not (eff.get("diffusion", 0.0) > 0 or "peclet" in outs):
-            err("[method] kind", "'sde' needs [effects] diffusion > 0 or an [outputs.peclet] "
-                "sweep")
-        for k in ("rtol", "atol", "events"):
-            if k in given_m:
-                err(f"[method] {k}", "not an option of kind = 'sde' (a fixed step dt)")
-            met.pop(k, None)
-        from tumbler_ode.effects import diffusion
+        g.err("[effects] diffusion", f"needs [method] kind = 'sde' (the deterministic method "
+              f"{mk!r} has no Brownian motion)")
+    if "diffusion" not in g("effects") and "diffusion_where" not in g("effects"):
+        return _with(d, "effects", _without(eff, "diffusion", "diffusion_where"))
+    if "diffusion_where" in g("effects") and not sde:
+        g.err("[effects] diffusion_where", f"only used with [method] kind = 'sde' (kind is "
+              f"{mk!r})")
+    return d
 
-        met.setdefault("solver", "heun")
-        met.setdefault("dt", 0.01)
-        if met["solver"] not in diffusion.SOLVERS:
-            err("[method] solver", f"unknown SDE solver {met['solver']!r}"
-                f"{_suggest(met['solver'], diffusion.SOLVERS)}")
-        if met["dt"] > diffusion.DT_MAX:
-            err("[method] dt", f"must be <= {diffusion.DT_MAX:g} for 'sde' (a layer passage "
-                f"takes eps*pi), got {met['dt']!r}")
-        eff.setdefault("diffusion", 0.0)
-        eff.setdefault("diffusion_where", "layer")
-    elif issubclass(cls, _methods.Diffrax):
-        from tumbler_ode.integrators import diffrax_ivp as integrate
 
-        met.setdefault("solver", "tsit5")
-        if met["solver"] not in integrate.SOLVERS:
-            err("[method] solver", f"unknown diffrax solver {met['solver']!r}"
-                f"{_suggest(met['solver'], integrate.SOLVERS)}")
-        if met["solver"] in integrate.FIXED_STEP_SOLVERS and "dt" not in met:
-            err("[method] dt", f"missing: solver {met['solver']!r} has no error estimate and "
-                "needs a fixed step dt")
-    else:
-        from tumbler_ode.integrators import scipy_ivp as reference
+def _rule_exact_options(d: dict, g: _Given) -> dict:
+    """The exact map and the PWI take no solver options (the defaulted ones are
+    dropped)."""
+    if _family(d) != "exact":
+        return d
+    for k in ("solver", "rtol", "atol", "events", "dt"):
+        if k in g("method"):
+            g.err(f"[method] {k}", f"only used with kind = 'diffrax', 'scipy' or 'sde' (kind "
+                  f"is {d['method']['kind']!r})")
+    return _with(d, "method", _without(d["method"], "rtol", "atol", "events"))
 
-        met.setdefault("solver", "DOP853")
-        if met["solver"] not in reference.METHODS:
-            err("[method] solver", f"unknown scipy method {met['solver']!r}"
-                f"{_suggest(met['solver'], reference.METHODS)}")
-        if "events" in given_m and not met["events"]:
-            err("[method] events", "the scipy reference always locates the crossings "
-                "(events = false is diffrax only)")
-        if "dt" in given_m:
-            err("[method] dt", "the scipy reference has no fixed-step mode (dt is diffrax "
-                "only)")
-    # outputs
-    if pwi:
+
+def _rule_sde_options(d: dict, g: _Given) -> dict:
+    """The SDE: diffusion or a Péclet sweep, a fixed step (no tolerances), a known solver
+    and `dt <= DT_MAX`; defaults `heun`, `dt = 0.01`, no diffusion, in the layer."""
+    if _family(d) != "sde":
+        return d
+    from tumbler_ode.effects import diffusion
+
+    if not (d["effects"].get("diffusion", 0.0) > 0 or "peclet" in d["outputs"]):
+        g.err("[method] kind", "'sde' needs [effects] diffusion > 0 or an [outputs.peclet] "
+              "sweep")
+    for k in ("rtol", "atol", "events"):
+        if k in g("method"):
+            g.err(f"[method] {k}", "not an option of kind = 'sde' (a fixed step dt)")
+    met = _defaults(_without(d["method"], "rtol", "atol", "events"), solver="heun", dt=0.01)
+    if met["solver"] not in diffusion.SOLVERS:
+        g.err("[method] solver", f"unknown SDE solver {met['solver']!r}"
+              f"{_suggest(met['solver'], diffusion.SOLVERS)}")
+    if met["dt"] > diffusion.DT_MAX:
+        g.err("[method] dt", f"must be <= {diffusion.DT_MAX:g} for 'sde' (a layer passage "
+              f"takes eps*pi), got {met['dt']!r}")
+    d = _with(d, "method", met)
+    return _with(d, "effects", _defaults(d["effects"], diffusion=0.0, diffusion_where="layer"))
+
+
+def _rule_diffrax_options(d: dict, g: _Given) -> dict:
+    """diffrax: a known solver (default `tsit5`); a fixed-step solver needs `dt`."""
+    if _family(d) != "diffrax":
+        return d
+    from tumbler_ode.integrators import diffrax_ivp as integrate
+
+    met = _defaults(d["method"], solver="tsit5")
+    if met["solver"] not in integrate.SOLVERS:
+        g.err("[method] solver", f"unknown diffrax solver {met['solver']!r}"
+              f"{_suggest(met['solver'], integrate.SOLVERS)}")
+    if met["solver"] in integrate.FIXED_STEP_SOLVERS and "dt" not in met:
+        g.err("[method] dt", f"missing: solver {met['solver']!r} has no error estimate and "
+              "needs a fixed step dt")
+    return _with(d, "method", met)
+
+
+def _rule_scipy_options(d: dict, g: _Given) -> dict:
+    """scipy: a known method (default `DOP853`); the crossings are always located and
+    there is no fixed step."""
+    if _family(d) != "scipy":
+        return d
+    from tumbler_ode.integrators import scipy_ivp as reference
+
+    met = _defaults(d["method"], solver="DOP853")
+    if met["solver"] not in reference.METHODS:
+        g.err("[method] solver", f"unknown scipy method {met['solver']!r}"
+              f"{_suggest(met['solver'], reference.METHODS)}")
+    if "events" in g("method") and not met["events"]:
+        g.err("[method] events", "the scipy reference always locates the crossings "
+              "(events = false is diffrax only)")
+    if "dt" in g("method"):
+        g.err("[method] dt", "the scipy reference has no fixed-step mode (dt is diffrax "
+              "only)")
+    return _with(d, "method", met)
+
+
+def _rule_outputs_of_the_method(d: dict, g: _Given) -> dict:
+    """The outputs the PWI and the SDE support."""
+    outs = d["outputs"]
+    if _is_pwi(d):
         for o in ("intensity", "pattern", "ftle", "comparison"):
             if o in outs:
-                err(f"[outputs.{o}]", "not available with [method] kind = 'pwi': it supports "
-                    "trajectories, poincare and exceptional_set")
-    if sde:
+                g.err(f"[outputs.{o}]", "not available with [method] kind = 'pwi': it "
+                      "supports trajectories, poincare and exceptional_set")
+    if _family(d) == "sde":
         for o in ("pattern", "ftle", "comparison"):
             if o in outs:
-                err(f"[outputs.{o}]", "not available with [method] kind = 'sde': it supports "
-                    "intensity, peclet, trajectories and poincare")
+                g.err(f"[outputs.{o}]", "not available with [method] kind = 'sde': it "
+                      "supports intensity, peclet, trajectories and poincare")
+    return d
+
+
+def _rule_outputs_of_the_effects(d: dict, g: _Given) -> dict:
+    """I(n) needs a shell or the volume; the Péclet sweep the SDE and the volume; the
+    exceptional set the PWI."""
+    outs, kind = d["outputs"], d["tracers"]["kind"]
     if "intensity" in outs and kind not in ("shell", "volume"):
-        err("[outputs.intensity]", f"needs shell tracers ([tracers] kind = 'shell') or "
-            f"volume tracers (kind = 'volume'), got {kind!r}")
+        g.err("[outputs.intensity]", f"needs shell tracers ([tracers] kind = 'shell') or "
+              f"volume tracers (kind = 'volume'), got {kind!r}")
     if "peclet" in outs:
-        if not sde:
-            err("[outputs.peclet]", "needs [method] kind = 'sde' (its solver, dt, seed and "
-                "[effects] diffusion_where are those of the sweep)")
+        if _family(d) != "sde":
+            g.err("[outputs.peclet]", "needs [method] kind = 'sde' (its solver, dt, seed and "
+                  "[effects] diffusion_where are those of the sweep)")
         if kind != "volume":
-            err("[outputs.peclet]", f"needs volume tracers ([tracers] kind = 'volume'), got "
-                f"{kind!r}")
-    if "exceptional_set" in outs and not pwi:
-        err("[outputs.exceptional_set]", "needs [method] kind = 'pwi' (the cutting lines of "
-            "the zero-thickness limit)")
+            g.err("[outputs.peclet]", f"needs volume tracers ([tracers] kind = 'volume'), "
+                  f"got {kind!r}")
+    if "exceptional_set" in outs and not _is_pwi(d):
+        g.err("[outputs.exceptional_set]", "needs [method] kind = 'pwi' (the cutting lines "
+              "of the zero-thickness limit)")
+    return d
+
+
+def _rule_outputs_of_the_tracers(d: dict, g: _Given) -> dict:
+    """The outputs of volume tracers; patterns and the FTLE need a shell; the seeds of a
+    Poincaré section are a shell's (dropped otherwise)."""
+    outs, kind = d["outputs"], d["tracers"]["kind"]
     if kind == "volume":
         for o in ("pattern", "poincare", "ftle"):
             if o in outs:
-                err(f"[outputs.{o}]", "not available with [tracers] kind = 'volume': it "
-                    "supports intensity, peclet and trajectories")
+                g.err(f"[outputs.{o}]", "not available with [tracers] kind = 'volume': it "
+                      "supports intensity, peclet and trajectories")
     for o in ("pattern", "ftle"):
         if o in outs and kind != "shell":
-            err(f"[outputs.{o}]", f"needs shell tracers ([tracers] kind = 'shell'), got "
-                f"{kind!r}")
-    if "poincare" in outs and kind != "shell" and "seeds" in _given("outputs.poincare"):
-        err("[outputs.poincare] seeds", "only with shell tracers (with points or grid "
-            "tracers, the tracers are the seeds)")
-    if "poincare" in outs and kind != "shell":
-        outs["poincare"].pop("seeds", None)
-    if "comparison" in outs and issubclass(cls, _methods.Exact):
-        err("[outputs.comparison]", "compares the exact answer with an integrator: set "
-            "[method] kind = 'diffrax' or 'scipy'")
-    if "exceptional_set" in outs:
-        spec = outs["exceptional_set"]
-        ns = spec.get("periods", [float(proto["periods"])])
-        for v in ns:
-            if v != int(v) or v < 1:
-                src = "here" if "periods" in _given("outputs.exceptional_set") else \
-                    "[protocol] periods"
-                err("[outputs.exceptional_set] periods", f"expected whole numbers >= 1, got "
-                    f"{v:g} (from {src})")
-        spec["periods"] = sorted({int(v) for v in ns})
-    _check_orbit_outputs(d, given, err)
-    for o, spec in outs.items():
-        if o == "exceptional_set" or o in ORBIT_OUTPUTS:
-            continue
-        spec.setdefault("periods", proto["periods"])
-        lo = SCHEMA[f"outputs.{o}"]["periods"].lo
-        if spec["periods"] < lo:
-            src = "here" if "periods" in _given(f"outputs.{o}") else "[protocol] periods"
-            err(f"[outputs.{o}] periods", f"must be >= {lo:g}, got {spec['periods']} (from "
-                f"{src})")
+            g.err(f"[outputs.{o}]", f"needs shell tracers ([tracers] kind = 'shell'), got "
+                  f"{kind!r}")
+    if "poincare" not in outs or kind == "shell":
+        return d
+    if "seeds" in g("outputs.poincare"):
+        g.err("[outputs.poincare] seeds", "only with shell tracers (with points or grid "
+              "tracers, the tracers are the seeds)")
+    return _with_output(d, "poincare", _without(outs["poincare"], "seeds"))
 
 
-def _check_orbit_outputs(d: dict, given: dict, err) -> None:
-    """The rules of `[outputs.orbits]`, `[outputs.branch]`, `[outputs.manifolds]`: shell
-    tracers (equal layer depths, the flowing layer), the exact method, and a `stop` of the
-    branch in its parameter's range (user units: degrees for the angles)."""
-    outs, tr, met = d["outputs"], d["tracers"], d["method"]
+def _rule_comparison_needs_an_integrator(d: dict, g: _Given) -> dict:
+    if "comparison" in d["outputs"] and \
+            issubclass(_methods.METHODS[d["method"]["kind"]], _methods.Exact):
+        g.err("[outputs.comparison]", "compares the exact answer with an integrator: set "
+              "[method] kind = 'diffrax' or 'scipy'")
+    return d
+
+
+def _rule_exceptional_set_periods(d: dict, g: _Given) -> dict:
+    """The iteration counts of the exceptional set: whole numbers >= 1 (default
+    `[protocol] periods`), sorted, without repeats."""
+    if "exceptional_set" not in d["outputs"]:
+        return d
+    spec = d["outputs"]["exceptional_set"]
+    ns = spec.get("periods", [float(d["protocol"]["periods"])])
+    for v in ns:
+        if v != int(v) or v < 1:
+            src = "here" if "periods" in g("outputs.exceptional_set") else \
+                "[protocol] periods"
+            g.err("[outputs.exceptional_set] periods", f"expected whole numbers >= 1, got "
+                  f"{v:g} (from {src})")
+    return _with_output(d, "exceptional_set", {**spec, "periods": sorted({int(v) for v in ns})})
+
+
+def _rule_orbit_outputs(d: dict, g: _Given) -> dict:
+    """The orbit outputs need shell tracers and the exact method."""
+    tr, mk = d["tracers"], d["method"]["kind"]
     for o in ORBIT_OUTPUTS:
-        if o not in outs:
+        if o not in d["outputs"]:
             continue
         if tr["kind"] != "shell":
-            err(f"[outputs.{o}]", f"needs shell tracers ([tracers] kind = 'shell': the "
-                f"orbits live on the invariant shell Rbar), got {tr['kind']!r}")
-        if not issubclass(_methods.METHODS[met["kind"]], _methods.Exact):
-            err(f"[outputs.{o}]", f"needs [method] kind = 'exact' (the orbit search, the "
-                f"continuation and the manifolds use the exact map's Jacobians), got "
-                f"{met['kind']!r}")
-    if "branch" not in outs:
-        return
-    b = outs["branch"]
-    eps, rbar = d["tumbler"]["eps_z"], tr["rbar"]
+            g.err(f"[outputs.{o}]", f"needs shell tracers ([tracers] kind = 'shell': the "
+                  f"orbits live on the invariant shell Rbar), got {tr['kind']!r}")
+        if not issubclass(_methods.METHODS[mk], _methods.Exact):
+            g.err(f"[outputs.{o}]", f"needs [method] kind = 'exact' (the orbit search, the "
+                  f"continuation and the manifolds use the exact map's Jacobians), got "
+                  f"{mk!r}")
+    return d
+
+
+def _rule_branch_stop(d: dict, g: _Given) -> dict:
+    """The `stop` of a branch lies in its parameter's range (user units: degrees for the
+    angles) and differs from the start."""
+    if "branch" not in d["outputs"]:
+        return d
+    b = d["outputs"]["branch"]
+    eps, rbar = d["tumbler"]["eps_z"], d["tracers"]["rbar"]
     par, stop = b["parameter"], b["stop"]
     start = {"rbar": rbar, "eps": eps, "theta_z_deg": d["protocol"]["theta_z_deg"],
              "theta_x_deg": d["protocol"]["theta_x_deg"]}[par]
     if par == "rbar" and not eps < stop < 1.0:
-        err("[outputs.branch] stop", f"for parameter 'rbar' must lie in (eps, 1) = ({eps:g}, "
-            f"1), got {stop!r}")
+        g.err("[outputs.branch] stop", f"for parameter 'rbar' must lie in (eps, 1) = "
+              f"({eps:g}, 1), got {stop!r}")
     if par == "eps" and not 0.0 < stop < rbar:
-        err("[outputs.branch] stop", f"for parameter 'eps' must lie in (0, rbar) = (0, "
-            f"{rbar:g}), got {stop!r}")
+        g.err("[outputs.branch] stop", f"for parameter 'eps' must lie in (0, rbar) = (0, "
+              f"{rbar:g}), got {stop!r}")
     if par in ("theta_z_deg", "theta_x_deg"):
         from tumbler_ode.core import model
 
         hi = float(np.degrees(model.THETA_MAX))
         if not 0.0 <= stop <= hi:
-            err("[outputs.branch] stop", f"for parameter {par!r} must lie in [0, {hi:g}] "
-                f"degrees, got {stop!r}")
+            g.err("[outputs.branch] stop", f"for parameter {par!r} must lie in [0, {hi:g}] "
+                  f"degrees, got {stop!r}")
     if stop == start:
-        err("[outputs.branch] stop", f"equals the start value {start!r} of {par!r}: nothing "
-            "to continue")
+        g.err("[outputs.branch] stop", f"equals the start value {start!r} of {par!r}: "
+              "nothing to continue")
+    return d
+
+
+def _rule_output_periods(d: dict, g: _Given) -> dict:
+    """The periods of every output that runs periods (default `[protocol] periods`), within
+    the output's range."""
+    outs = {}
+    for o, spec in d["outputs"].items():
+        if o == "exceptional_set" or o in ORBIT_OUTPUTS:
+            outs[o] = spec
+            continue
+        spec = _defaults(spec, periods=d["protocol"]["periods"])
+        lo = SCHEMA[f"outputs.{o}"]["periods"].lo
+        if spec["periods"] < lo:
+            src = "here" if "periods" in g(f"outputs.{o}") else "[protocol] periods"
+            g.err(f"[outputs.{o}] periods", f"must be >= {lo:g}, got {spec['periods']} (from "
+                  f"{src})")
+        outs[o] = spec
+    return _with(d, "outputs", outs)
+
+
+#: The consistency rules, in the order they are checked (the first contradiction found is
+#: the one reported).
+_RULES = (
+    _rule_stochastic_needs_layer, _rule_pwi_has_no_depth, _rule_symmetric_depths,
+    _rule_independent_depths, _rule_no_layer_no_depths, _rule_tracer_keys,
+    _rule_tracers_and_method, _rule_shell_tracers, _rule_points_and_grid, _rule_seed,
+    _rule_diffusion, _rule_exact_options, _rule_sde_options, _rule_diffrax_options,
+    _rule_scipy_options, _rule_outputs_of_the_method, _rule_outputs_of_the_effects,
+    _rule_outputs_of_the_tracers, _rule_comparison_needs_an_integrator,
+    _rule_exceptional_set_periods, _rule_orbit_outputs, _rule_branch_stop,
+    _rule_output_periods,
+)
+
+
+def _check_consistency(d: dict, given: dict, source: str) -> dict:
+    """The contradictions between tables (`given`: the keys the file gave, per table):
+    `_RULES` applied in order. **Returns:** the tables normalised (a new dict; `d` is not
+    mutated). **Raises:** `SceneError` naming the file, the table and the key."""
+    g = _Given(source, given)
+    for rule in _RULES:
+        d = rule(d, g)
+    return d
 
 
 # --------------------------------------------------------------------------------------
