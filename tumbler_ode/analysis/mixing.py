@@ -131,22 +131,23 @@ def intensity(points, gray, rbar, eps, N: int = 14):
 CHUNK = 25
 
 
-def _intensity_left_runs(x, y, z, code, rbar_t, eps, N, R):
+def _intensity_left_runs(x, y, z, code, rbar_t, yc_t, N, R):
     """`(I, left)` of `R` runs whose tracers are concatenated (run `r`'s tracers carry
-    `code = r * 2(N^2 + 1) + gray` and their shell label in `rbar_t`): one scatter-add over
-    (run, bin, colour), then `_intensity_from_counts` per run. Each run's numbers are
-    bitwise those of `_intensity_left_xyz` on that run alone (tested for batches of 1 to
-    10 runs), so the batch size never changes a result."""
+    `code = r * 2(N^2 + 1) + gray`, their shell label in `rbar_t` and the top of its bulk
+    zone in `yc_t`): one integer scatter-add over (run, bin, colour), then
+    `_intensity_from_counts` per run. Each run's numbers are bitwise those of
+    `_intensity_left_xyz` on that run alone (tested for groups of 1, 3 and 10 runs), so
+    the group never changes a result."""
     S = N * N + 1
-    b = shells.bin_index_components(x, y, z, rbar_t, eps, N)
+    b = shells.bin_index_below(x, y, z, rbar_t, yc_t, N)
     seg = code + 2 * jnp.where(b < 0, N * N, b)
-    c = jax.ops.segment_sum(jnp.ones(seg.shape, jnp.float64), seg,
-                            num_segments=2 * S * R).reshape(R, S, 2)
+    c = jax.ops.segment_sum(jnp.ones(seg.shape, jnp.int32), seg,
+                            num_segments=2 * S * R).reshape(R, S, 2).astype(jnp.float64)
     n = c[..., 0] + c[..., 1]
     return jax.vmap(_intensity_from_counts)(n[:, :-1], c[:, :-1, 1]), n[:, -1]
 
 
-def _chunk(xyz, code, rbar_t, protocol, eps, k, N, R):
+def _chunk(xyz, code, rbar_t, yc_t, protocol, k, N, R):
     """Advance the concatenated tracers `(x, y, z)` of `R` runs by `k <= CHUNK` exact
     periods; `(I, left)` of each run after each period in the first `k` rows of arrays of
     shape `(CHUNK, R)` (NaN / 0 after them)."""
@@ -154,7 +155,7 @@ def _chunk(xyz, code, rbar_t, protocol, eps, k, N, R):
     def body(i, c):
         xyz, i_buf, l_buf = c
         xyz = exact.period_map_components(*xyz, protocol, 1)
-        i_n, l_n = _intensity_left_runs(*xyz, code, rbar_t, eps, N, R)
+        i_n, l_n = _intensity_left_runs(*xyz, code, rbar_t, yc_t, N, R)
         return xyz, i_buf.at[i].set(i_n), l_buf.at[i].set(l_n)
 
     init = (tuple(xyz), jnp.full((CHUNK, R), jnp.nan, jnp.float64),
@@ -163,6 +164,7 @@ def _chunk(xyz, code, rbar_t, protocol, eps, k, N, R):
 
 
 _chunk_jit = jax.jit(_chunk, static_argnames=("N", "R"))
+_y_c_jit = jax.jit(shells.y_c)
 
 
 @functools.partial(jax.jit, static_argnames=("N", "M"))
@@ -213,12 +215,13 @@ def _curves_group(rbar, protocol, periods, N, M, on_chunk):
     xyz = tuple(jnp.concatenate([s[0][i] for s in seeds]) for i in range(3))
     code = jnp.concatenate([jnp.asarray(s[1], jnp.int32) + r * S for r, s in enumerate(seeds)])
     rbar_t = jnp.repeat(jnp.asarray(rbar, jnp.float64), T)
+    yc_t = _y_c_jit(rbar_t, eps)
     i_out = [np.stack([np.asarray(s[2]) for s in seeds])[None]]
     l_out = [np.stack([np.asarray(s[3]) for s in seeds])[None]]
     done = 0
     while done < periods:
         k = min(CHUNK, periods - done)
-        xyz, i_k, l_k = _chunk_jit(xyz, code, rbar_t, p, eps, jnp.asarray(k, jnp.int32),
+        xyz, i_k, l_k = _chunk_jit(xyz, code, rbar_t, yc_t, p, jnp.asarray(k, jnp.int32),
                                    N, R)
         i_out.append(np.asarray(i_k)[:k])
         l_out.append(np.asarray(l_k)[:k])

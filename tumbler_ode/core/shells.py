@@ -190,8 +190,13 @@ def bin_index_components(x, y, z, rbar, eps, N: int = 14):
     The longitude comes from `fastmath.atan2` (within an ulp or two of the correctly rounded
     value, like the exact map's own transcendentals): XLA's `arctan2` cost a quarter of the
     study's time per period (measured by `validation/bench_study.py`)."""
+    return bin_index_below(x, y, z, rbar, y_c(rbar, eps), N)
+
+
+def bin_index_below(x, y, z, rbar, yc, N: int = 14):
+    """`bin_index_components` with the bulk zone's top `yc = y_c(rbar, eps)` given (the
+    study kernel computes it once per tracer, not once per period)."""
     phi = fastmath.atan2(x, z)
-    yc = y_c(rbar, eps)
     j = jnp.floor((phi + jnp.pi) * (N / (2.0 * jnp.pi))).astype(jnp.int32)
     j = jnp.where(j >= N, j - N, jnp.maximum(j, 0))
     k = jnp.floor((y + rbar) / (yc + rbar) * N).astype(jnp.int32)
