@@ -13,8 +13,8 @@ checks that the three runs wrote byte-identical `intensity.csv` and `poincare.np
 executable is the compiled program) and that the warm run compiled nothing (0 misses).
 Ratios are against the baseline of the same invocation; the machine's load is recorded.
 
-Usage: `python validation/bench_compile.py [--scene scenes/fig2b.toml] [--repeats 1]
-[--json validation/results/bench_compile.json]`
+Usage: `python validation/bench_compile.py [--quick | --full] [--out validation/results]
+[--scene scenes/fig2b.toml] [--repeats 3]` (writes `OUT/bench_compile.json`)
 """
 
 from __future__ import annotations
@@ -31,12 +31,15 @@ import tempfile
 import time
 from pathlib import Path
 
+import harness as V  # the validation folder is on sys.path
 import jax
 
 import tumbler_ode
 
-DEFAULT_SCENE = "scenes/fig2b.toml"
 COMPARED = ("intensity.csv", "poincare.npz")
+#: Full mode: the committed numbers (3 repeats, minimum wall kept); quick: one repeat.
+FULL = dict(scene="scenes/fig2b.toml", repeats=3)
+QUICK = dict(repeats=1)
 
 
 def _digest(folder: Path) -> dict:
@@ -68,10 +71,13 @@ def _one(scene: str, out: Path, cache: Path | None, tag: str) -> dict:
     return dict(run=tag, wall_s=wall, **st, outputs=_digest(out / tag))
 
 
-def run(mode: str, out: Path, scene: str = DEFAULT_SCENE, repeats: int | None = None) -> dict:
+def run(mode: str, out: Path, **options) -> dict:
     """Run the three configurations (`repeats` times each; quick: 1, full: 3, the minimum
-    wall time kept) and return the table with its checks."""
-    repeats = repeats or (1 if mode == "quick" else 3)
+    wall time kept); write `out/bench_compile.json` and return the table with its checks."""
+    s = V.settings(mode, FULL, QUICK, options)
+    scene, repeats = s.scene, int(s.repeats)
+    if not Path(scene).exists():            # relative to the repository, from anywhere
+        scene = str(V.VALIDATION_DIR.parent / scene)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     load0 = os.getloadavg()
@@ -99,26 +105,26 @@ def run(mode: str, out: Path, scene: str = DEFAULT_SCENE, repeats: int | None = 
                     and rows["warm"]["hits"] > 0),
         load_before=load0, load_after=os.getloadavg(), cpu_count=os.cpu_count(),
         machine=platform.machine(),
-        versions=dict(tumbler_ode=tumbler_ode.__version__, jax=jax.__version__))
-    return res
-
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scene", default=DEFAULT_SCENE)
-    ap.add_argument("--repeats", type=int, default=None)
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--json", default=str(Path(__file__).parent / "results" /
-                                          "bench_compile.json"))
-    a = ap.parse_args(argv)
-    res = run("quick" if a.quick else "full", Path(a.json).parent, a.scene, a.repeats)
+        versions=dict(tumbler_ode=tumbler_ode.__version__, jax=jax.__version__), mode=mode)
+    (out / "bench_compile.json").write_text(json.dumps(res, indent=1) + "\n")
     for r in res["rows"]:
         print(f"{r['run']:>8}: {r['wall_s']:6.1f} s wall ({r['wall_ratio_to_no_cache']:.2f}x), "
               f"{r['compiles']} programs in {r['compile_s']:.1f} s, hits {r['hits']}, "
               f"misses {r['misses']}")
     print(f"cache: {res['cache_entries']} entries, {res['cache_bytes'] / 1e6:.1f} MB; checks "
           f"{res['checks']}; load before {res['load_before']}, after {res['load_after']}")
-    Path(a.json).write_text(json.dumps(res, indent=1) + "\n")
+    return res
+
+
+def main(argv=None) -> int:
+    """`python validation/bench_compile.py [--quick | --full] [--out DIR] [--scene FILE]
+    [--repeats K]` (default `--out`: `validation/results/`)."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 argument_default=argparse.SUPPRESS)
+    ap.add_argument("--scene", help=f"the scene (default {FULL['scene']})")
+    ap.add_argument("--repeats", type=int, help="repeats of each configuration (default 3)")
+    mode, out, opts = V.script_args(ap, argv)
+    res = run(mode, out, **opts)
     return 0 if all(res["checks"].values()) else 1
 
 

@@ -13,16 +13,17 @@ Measures, in one run:
   and extrapolated per map (the ratio is per single-rotation map, same machine, same run);
 - a check that the NumPy loop's I(n) equals the store's over the first periods (before
   chaos separates two correct implementations);
-- a profile of one task (the exact map alone on its tracers, the one I(n) kernel: map +
-  binning + I(n), and the fit) and the study's throughput over the exact map's, measured in
-  the same run (per CPU second; target >= 0.85).
+- a profile of one task (the exact map alone on its tracers, the one I(n) kernel on the
+  task's group of shells: map + binning + I(n), and the fit) and the study's throughput
+  over the exact map's, measured in the same run (per CPU second; target >= 0.85).
 
 The machine is shared: the 1-minute load average at start and end is recorded; under load
 the wall-clock numbers are lower bounds of what the pipeline does on an idle machine, so
 CPU time (`maps_per_cpu_s`: this process and its waited-for children, i.e. the local
 cluster's scheduler and workers) is reported as well: it depends much less on the load.
 
-Usage: `python validation/bench_study.py [--periods 200] [--json PATH] [--skip-configs b,c]`
+Usage: `python validation/bench_study.py [--quick | --full] [--out validation/study]
+[--periods 200] [--skip-configs b,c]` (writes `OUT/bench_study.json`)
 """
 
 from __future__ import annotations
@@ -38,14 +39,16 @@ import tempfile
 import time
 from pathlib import Path
 
+import harness as V  # the validation folder is on sys.path
 import numpy as np
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
+import tumbler_ode  # noqa: F401
+from tumbler_ode.core import shells
+from tumbler_ode.study import run as study
 
-import tumbler_ode  # noqa: E402,F401
-from tumbler_ode.core import shells  # noqa: E402
-from tumbler_ode.study import run as study  # noqa: E402
+#: Full mode: the committed benchmark; quick mode: a smoke test (one configuration).
+FULL = dict(periods=200, numpy_runs=2, numpy_periods=20, skip_configs="")
+QUICK = dict(periods=10, numpy_runs=1, numpy_periods=2, skip_configs="b,c")
 
 
 def numpy_curve(theta_z_deg, theta_x_deg, rbar, eps, periods, N=14, M=10, seeds=None):
@@ -149,14 +152,10 @@ def profile_task(params, repeats=3):
     return out
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--periods", type=int, default=200)
-    ap.add_argument("--numpy-runs", type=int, default=2)
-    ap.add_argument("--numpy-periods", type=int, default=20)
-    ap.add_argument("--skip-configs", default="", help="comma list of a,b,c to skip")
-    ap.add_argument("--json", default=str(HERE / "study" / "bench_study.json"))
-    args = ap.parse_args(argv)
+def run(mode: str, out: Path, **options) -> dict:  # noqa: PLR0915
+    """Run the benchmark (`FULL` or `QUICK` sizes, updated with `options`); writes
+    `out/bench_study.json` and returns its content."""
+    args = V.settings(mode, FULL, QUICK, options)
     skip = set(filter(None, args.skip_configs.split(",")))
 
     params = study.study_params(eps=[0.15, 0.05], theta_z_deg=[30, 180],
@@ -228,10 +227,27 @@ def main(argv=None):
                   f" per CPU-s (whole job), {r['study_compute_over_exact_map_wall']:.2f} in the "
                   "compute phase (wall); target 0.85")
     res["loadavg_end"] = os.getloadavg()[0]
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
+    res["mode"] = mode
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench_study.json").write_text(json.dumps(res, indent=2) + "\n")
     print(json.dumps(res, indent=2))
+    return res
+
+
+def main(argv=None) -> int:
+    """`python validation/bench_study.py [--quick | --full] [--out DIR] [--periods P] ...`
+    (default `--out`: `validation/study/`)."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 argument_default=argparse.SUPPRESS)
+    ap.add_argument("--periods", type=int, help="periods per run (default 200)")
+    ap.add_argument("--numpy-runs", type=int, help="runs of the NumPy baseline (default 2)")
+    ap.add_argument("--numpy-periods", type=int, help="its periods (default 20)")
+    ap.add_argument("--skip-configs", help="comma list of a,b,c to skip (default none)")
+    mode, out, opts = V.script_args(ap, argv, out_kind="study")
+    run(mode, out, **opts)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
