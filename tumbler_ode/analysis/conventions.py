@@ -207,10 +207,8 @@ def _rotations(protocol: Protocol):
 
 
 @functools.partial(jax.jit, static_argnames=("binnings", "mid", "size"))
-def _kernel(rbar, protocol, periods, binnings, mid, size):
+def _kernel(c0, rbar, protocol, periods, binnings, mid, size):
     eps = protocol.eps_z
-    pts, _ = shells.seed_tracers(rbar, eps, SEED_N, SEED_M)
-    c0 = (pts[:, 0], pts[:, 1], pts[:, 2])
     grays = [gray_of(*c0, b) for b in binnings]
 
     def sample(c, which):
@@ -264,8 +262,12 @@ def curves(rbar, protocol: Protocol, periods: int, binnings=(PAPER,), *,
     mixing.check_shell_protocol(rbar, protocol, periods)
     p = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), protocol)
     periods = int(periods)
-    i0, l0, ib, lb, mb = _kernel(jnp.asarray(rbar, jnp.float64), p,
-                                 jnp.asarray(periods, jnp.int32), binnings, mid, periods)
+    rb = jnp.asarray(rbar, jnp.float64)
+    # the tracers seeded by the project's own compiled seeding (`mixing._seed_jit`): seeded
+    # inside another program, XLA may round a few initial positions differently
+    c0, _, _, _ = mixing._seed_jit(rb, p.eps_z, SEED_N, SEED_M)
+    i0, l0, ib, lb, mb = _kernel(tuple(c0), rb, p, jnp.asarray(periods, jnp.int32), binnings,
+                                 mid, periods)
     I = np.concatenate([np.asarray(i0)[:, None], np.asarray(ib).T], axis=1)
     L = np.concatenate([np.asarray(l0)[:, None], np.asarray(lb).T], axis=1).astype(np.int64)
     return I, L, (np.asarray(mb).T[: len(mid)] if mid else np.empty((0, periods)))
