@@ -28,6 +28,14 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
+from tumbler_ode import compilation_cache as _cc  # noqa: E402
+
+if _cc.requested_by_environment():   # $TUMBLER_ODE_COMPILE_CACHE names a folder: opt-in
+    try:
+        _cc.enable()
+    except OSError:  # an unusable folder: the command line says so; the library stays quiet
+        _cc.disable()
+
 from tumbler_ode.core import exact, model  # noqa: E402
 from tumbler_ode.core.protocol import Protocol  # noqa: E402
 

@@ -11,7 +11,9 @@ results are bitwise identical with and without the cache.
   in the user's cache directory (`platformdirs.user_cache_dir("tumbler_ode")/jax`, else
   `$XDG_CACHE_HOME` or `~/.cache`), or in `$TUMBLER_ODE_COMPILE_CACHE` when that names a
   folder; `TUMBLER_ODE_COMPILE_CACHE=0` (or `off`) turns it off everywhere.
-- The library never turns it on by itself: call `enable()` in a notebook or script.
+- The library turns it on at import only when `$TUMBLER_ODE_COMPILE_CACHE` names a folder
+  (an explicit opt-in: CI and the test suite share one folder between processes that way);
+  otherwise call `enable()` in a notebook or script.
 - `tumbler-ode validate` turns it off, so that the compile times in its report are
   compile times, not cache reads.
 - `stats()` counts what happened in this process: executables compiled, cache hits and
@@ -26,7 +28,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-__all__ = ["ENV", "MIN_COMPILE_S", "default_dir", "enable", "disable", "stats", "directory"]
+__all__ = ["ENV", "MIN_COMPILE_S", "default_dir", "directory", "disable", "enable",
+           "requested_by_environment", "stats"]
 
 #: The environment variable: a folder (use it), `0`/`off`/`false`/`no` (no cache).
 ENV = "TUMBLER_ODE_COMPILE_CACHE"
@@ -52,6 +55,12 @@ def default_dir() -> Path:
     except ImportError:  # pragma: no cover - platformdirs is almost always there
         base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "tumbler_ode"
     return base / "jax"
+
+
+def requested_by_environment() -> bool:
+    """Whether `$TUMBLER_ODE_COMPILE_CACHE` names a folder (not empty, not `0`/`off`)."""
+    env = os.environ.get(ENV, "").strip()
+    return bool(env) and env.lower() not in _OFF
 
 
 def _env_off() -> bool:
