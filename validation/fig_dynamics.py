@@ -477,10 +477,13 @@ def _cases(mode, seeds, periods_ftle, fig_dir, res_dir, sfx):
 
 def _sweep(mode, study, store, sweep_csv):
     if study:
+        import hashlib
+
         rows = study_csv_sweep(study)
         n_pairs = len({(r["eps"], r["theta_z"], r["theta_x"]) for r in rows})
-        return (rows, 0.0, f"study runs {Path(study).name} ({n_pairs} angle pairs x eps)",
-                "Study", "dynamics_outliers_study")
+        sha = hashlib.sha256(Path(study).read_bytes()).hexdigest()[:12]
+        return (rows, 0.0, f"study runs {Path(study).name} (sha256 {sha}…, {n_pairs} angle "
+                "pairs x eps)", "Study", "dynamics_outliers_study")
     if store:
         rows = store_sweep(store)
         n_done = len({(r["eps"], r["theta_z"], r["theta_x"]) for r in rows})

@@ -264,9 +264,8 @@ def example_figure(cfg):
     plt = _plt()
     a, b = EXAMPLE_DEG
     periods, K, N, M, Mr = (cfg[k] for k in ("periods", "K", "N", "M", "Mr"))
-    fig, axs = plt.subplots(1, 1 + len(SETTINGS), figsize=(4.6 * (1 + len(SETTINGS)), 4.9),
-                            constrained_layout=True,
-                            gridspec_kw=dict(width_ratios=[1.0] + [1.15] * len(SETTINGS)))
+    fig, axs = plt.subplots(2, 2, figsize=(13.0, 8.4), constrained_layout=True)
+    axs = axs.ravel()
     ax = axs[0]
     fits = []
     for k, (ez, ex) in enumerate(SETTINGS):
@@ -287,8 +286,7 @@ def example_figure(cfg):
     plotting.integer_ticks(ax.xaxis)
     ax.tick_params(labelsize=FS - 1)
     ax.grid(alpha=0.25)
-    ax.legend(fontsize=FS - 2, frameon=False, loc="upper center", bbox_to_anchor=(0.5, -0.17),
-              ncol=1)
+    ax.legend(fontsize=FS - 1, frameon=False, loc="upper right")  # the curves are down by n ~ 40
     ax.set_title(rf"$\theta_z$ = {a}°, $\theta_x$ = {b}°, $n$ = 0..{periods}" "\n"
                  f"{K}×{N}×{N} bins, {Mr}×{M}×{M} tracers per bin", fontsize=FS)
     n_sl = cfg["slab_periods"]
@@ -316,9 +314,9 @@ def example_figure(cfg):
         ax.set_xlabel("$x$", fontsize=FS)
         ax.set_ylabel("$y$", fontsize=FS)
         ax.tick_params(labelsize=FS - 1)
-    cb = fig.colorbar(im, ax=axs[1:].tolist(), shrink=0.45, pad=0.01, ticks=[0, 0.5, 1],
-                      location="bottom", aspect=40)
-    cb.ax.set_xticklabels(["0 black", "0.5", "1 gray"], fontsize=FS - 1)
+    cb = fig.colorbar(im, ax=axs[1:].tolist(), shrink=0.7, pad=0.01, ticks=[0, 0.5, 1],
+                      aspect=30)
+    cb.ax.set_yticklabels(["0 black", "0.5", "1 gray"], fontsize=FS - 1)
     cb.set_label("gray fraction per pixel (white: no tracer); initially gray where $x \\geq 0$",
                  fontsize=FS - 1)
     fig.suptitle(rf"The non-symmetric tumbler ($\epsilon_z \neq \epsilon_x$) against the "
