@@ -58,7 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     it cleans up and the exit code says what happened (130, 143)."""
     args = sys.argv[1:] if argv is None else list(argv)
     _NOTE["text"] = ""
-    try:
+    cache_env = os.environ.get("TUMBLER_ODE_COMPILE_CACHE")   # the command sets it for its
+    try:                                                       # children; restored after
         with guard.interrupts():
             rv = _invoke(args)
     except guard.Interrupted as e:
@@ -96,6 +97,10 @@ def main(argv: list[str] | None = None) -> int:
         return e.exit_code
     finally:
         _write_compile_stats()
+        if cache_env is None:
+            os.environ.pop("TUMBLER_ODE_COMPILE_CACHE", None)
+        else:
+            os.environ["TUMBLER_ODE_COMPILE_CACHE"] = cache_env
     if isinstance(rv, int) and not isinstance(rv, bool):
         return rv
     return 0

@@ -78,16 +78,21 @@ def _global_options(
              "$TUMBLER_ODE_COMPILE_CACHE), so that a second run does not recompile.")] = True,
 ) -> None:
     """Continuum model of granular flow in a half-full blinking spherical tumbler."""
+    import os
+
     from tumbler_ode import compilation_cache
 
+    d = None
     if compile_cache:
         try:
-            compilation_cache.enable()
+            d = compilation_cache.enable()
         except OSError as e:  # an unusable cache folder never stops a command
             _err(f"tumbler-ode: warning: no compilation cache ({e.filename}: {e.strerror})")
             compilation_cache.disable()
     else:
         compilation_cache.disable()
+    # the processes this command starts (the study's dask workers) inherit the choice
+    os.environ[compilation_cache.ENV] = str(d) if d is not None else "off"
 
 
 #: What a command has done so far, for the line printed on an interrupt.
