@@ -126,7 +126,7 @@ class Output(abc.ABC):
         """The output's table as parsed (defaults filled in)."""
         return scene.outputs[self.name]
 
-    def step(self, computes: str, method: str, points: int, periods: int, maps: int,
+    def make_step(self, computes: str, method: str, points: int, periods: int, maps: int,
              stores: str, integrator: bool, files: tuple[str, ...], memory: int) -> Step:
         """The output's `Step` (`why`: its table)."""
         return Step(self.name, computes, f"[outputs.{self.name}]", method, int(points),
@@ -282,7 +282,7 @@ class Intensity(Output):
         if tr["kind"] == "volume":
             p, K, N, M, Mr = s["periods"], tr["K"], tr["N"], tr["M"], tr["Mr"]
             sde = isinstance(ctx.engine.method, SDE)
-            return self.step(
+            return self.make_step(
                 f"I(n), n = 0..{p}, in the volume ({K} x {N} x {N} equal-volume bins, {Mr} x "
                 f"{M} x {M} tracers per bin)" + (" and its tau-bias fit" if s["fit"] else ""),
                 ctx.how, n_tr, p, 2 * n_tr * p,
@@ -292,7 +292,7 @@ class Intensity(Output):
                 ctx.integrated, _intensity_files(s),
                 _mem_points(n_tr) + (p + 1) * (n_tr * 24 + 16 if sde else 16))
         p, N, M = s["periods"], tr["N"], tr["M"]
-        return self.step(
+        return self.make_step(
             f"I(n), n = 0..{p}, on shell Rbar = {tr['rbar']:g} ({N}x{N} bins, {M}x{M} "
             "tracers per bin)" + (" and its tau-bias fit" if s["fit"] else ""),
             ctx.how, n_tr, p, 2 * n_tr * p,
@@ -364,7 +364,7 @@ class Pattern(Output):
     def plan(self, scene, ctx):
         s = self.spec(scene)
         n_p = scene.tracers["N"] ** 2 * s["M"] ** 2
-        return self.step(
+        return self.make_step(
             f"mixing pattern after {s['periods']} periods ({n_p} tracers, M = {s['M']})",
             ctx.how, n_p, s["periods"], 2 * n_p * s["periods"], "final positions only",
             ctx.integrated, _figure_files("pattern", s["formats"])
@@ -398,7 +398,7 @@ class Poincare(Output):
         n_s = s.get("seeds", ctx.n_tracers)
         seeds = f"{n_s} seeds on the shell" if scene.tracers["kind"] == "shell" else \
             f"{n_s} tracers"
-        return self.step(
+        return self.make_step(
             f"Poincare section: {seeds}, {s['periods']} periods", ctx.how, n_s, s["periods"],
             2 * n_s * s["periods"], f"the seeds' iterates ({s['periods'] + 1} x {n_s} x 3); "
             "no other tracer is advanced", ctx.integrated,
@@ -433,7 +433,7 @@ class Trajectories(Output):
     def plan(self, scene, ctx):
         s, n_tr = self.spec(scene), ctx.n_tracers
         k = len(range(0, s["periods"] + 1, s["every"])) + (s["periods"] % s["every"] != 0)
-        return self.step(
+        return self.make_step(
             f"positions of {n_tr} tracers every {s['every']} period(s), 0..{s['periods']}",
             ctx.how, n_tr, s["periods"], 2 * n_tr * s["periods"],
             f"{k} x {n_tr} x 3 positions", ctx.integrated, ("trajectories.npz",),
@@ -458,7 +458,7 @@ class FTLE(Output):
     def plan(self, scene, ctx):
         s = self.spec(scene)
         n_f = s["n_phi"] * s["n_y"]
-        return self.step(
+        return self.make_step(
             f"FTLE after {s['periods']} periods on a {s['n_phi']} x {s['n_y']} equal-area "
             f"grid of shell Rbar = {scene.tracers['rbar']:g}, and its regular fraction",
             "exact map, Jacobians by forward-mode autodiff (dynamics.ftle_field)", n_f,
@@ -494,7 +494,7 @@ class Comparison(Output):
         n_c = min(ctx.n_tracers, s["max_points"])
         runs = 2 if scene.flowing_layer else 1  # per-rotation + per-period integrations
         ref = "rigid rotation (rotation matrices)" if not scene.flowing_layer else "exact map"
-        return self.step(
+        return self.make_step(
             f"{ref} vs {ctx.how}: errors after each period"
             + (" and of each rotation, crossing counts, cost" if scene.flowing_layer else ""),
             f"{ref} + {ctx.how}", n_c, s["periods"], 2 * n_c * s["periods"] * (1 + runs),
@@ -559,7 +559,7 @@ class Peclet(Output):
         s, tr, n_tr, m = self.spec(scene), scene.tracers, ctx.n_tracers, ctx.engine.method
         p, k = s["periods"], len(s["pe"]) + bool(s["deterministic"])
         pes = ", ".join(f"{v:g}" for v in s["pe"]) + (" and inf" if s["deterministic"] else "")
-        return self.step(
+        return self.make_step(
             f"I(n), n = 0..{p}, in the volume ({tr['K']} x {tr['N']} x {tr['N']} bins) for "
             f"Pe = {pes}, and the tau-bias fit of each",
             f"sde {m.solver} dt={m.dt:g} seed={m.seed}, D = 1/Pe in the {m.where}"
@@ -620,7 +620,7 @@ class ExceptionalSet(Output):
         ns, ds = s["periods"], s["thickness"]
         nf = s.get("figure_periods") or min(40, max(ns))
         per = int(2 * np.pi * s["rbar"] / (min(ds) / 4)) + 4   # line samples per period
-        return self.step(
+        return self.make_step(
             f"cutting lines E_N of the PWI on the shell R = {s['rbar']:g}, coverage Phi for "
             f"N in {ns} and d in {ds} ({s['samples']} Monte Carlo points), line density "
             f"Phi/d; E_{nf} on the Lambert disk",
@@ -719,7 +719,7 @@ class Orbits(Output):
         k = s["max_period"]
         maps, what = ctx.search(k, s["seeds"], s["iterations"], s["tol"])
         bg = 16 * 300 * 2 if s["plot"] and s["background"] == "poincare" else 0
-        return self.step(
+        return self.make_step(
             f"periodic orbits of period 1..{k} on shell {_how_rbar(scene)}: {what}; per orbit "
             "period, stability, trace, det, rotation number, residual, points",
             "exact map, Jacobians by forward-mode autodiff (periodic_orbits.periodic_orbits)",
@@ -783,7 +783,7 @@ class Branch(Output):
         n_steps = min(s["max_steps"], int(np.ceil(span / s["step"] * 2)) + 1)
         # per step: <= 12 corrector iterations, each the map of k periods with its Jacobian
         # (~5 map evaluations), plus the stability at every branch point
-        return self.step(
+        return self.make_step(
             f"pseudo-arclength continuation of the {s['kind']} period-{k} orbit #{s['index']} "
             f"in {par} from {start:g} to {s['stop']:g} (events: saddle-node, period-doubling, "
             f"1:3, 1:4, border collisions); start: {what}",
@@ -847,7 +847,7 @@ class Manifolds(Output):
         k = s["period"]
         maps, what = ctx.search(k, s["seeds"])
         n_pts = s["arclength"] / s["max_spacing"] * 2.0 * 4   # 4 branches, x2 refinement
-        return self.step(
+        return self.make_step(
             f"stable and unstable manifolds (both sides, arclength {s['arclength']:g}, "
             f"spacing <= {s['max_spacing']:g}) of the hyperbolic period-{k} point "
             f"#{s['index']}, and up to {s['max_homoclinic']} homoclinic points per pair of "
