@@ -19,10 +19,14 @@ Sources of the numbers:
    separation grows at most polynomially), for every case.
 3. **The study claims** (paper Sec. 3, Figs. 3 and 7): the committed full study
    (`validation/study/runs.csv`, 4,500 runs, fits over 200 periods; `runs_p100.csv` over
-   100), read here, not recomputed. A random sample of study runs is recomputed to count
-   the new fit statuses (the CSV keeps I(200) but not the tail of I(n)).
-4. **Convention sensitivity** of every case verdict: rotation sense, axis order, plane of
-   the initial segregation, bin layout, fit window, sampling, fit form.
+   100), read here, not recomputed; the fit statuses of every run (tail checks included)
+   and the verdicts without the flagged runs.
+4. **Convention sensitivity** of every case verdict (rotation sense, axis order, plane of
+   the initial segregation, bin layout: N, pole axis, latitude; layer tracers and the
+   empty cap; fit window, sampling, fit form; binnings of
+   `tumbler_ode.analysis.conventions`) and of every study verdict (on the committed
+   subsample `validation/study/conventions_sample.csv`, against the paper's binning on the
+   same runs; the refits also on the full study: `runs_p100.csv`, `runs_free.csv`).
 5. **Fig. 5(a)'s Poincare section** at several resolutions, numbers of periods and both
    orders of the rotations (`paper_fig5a_poincare.png`).
 6. **The paper's internal inconsistencies** and how the project resolves each.
@@ -40,32 +44,39 @@ import sys
 import time
 from pathlib import Path
 
+import harness as V
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
 import tumbler_ode  # noqa: F401
-from tumbler_ode import validate as V
-from tumbler_ode.analysis import mixing
+from tumbler_ode.analysis import conventions, mixing
 from tumbler_ode.core import exact, shells
 from tumbler_ode.core.protocol import Protocol
 
 NAME = "val_paper"
 TITLE = "The paper, claim by claim: cases, Poincare sections, study, conventions"
 
-ROOT = V.VALIDATION_DIR.parent
-CASES_JSON = V.VALIDATION_DIR / "results" / "cases.json"
-STUDY_CSV = V.VALIDATION_DIR / "study" / "runs.csv"
-STUDY_CSV100 = V.VALIDATION_DIR / "study" / "runs_p100.csv"
-PAPER_MD = ROOT / "docs" / "PAPER.md"
-FIG_DIR = V.VALIDATION_DIR / "figures"
+
+def _results(name):
+    return V.committed("results") / name
+
+
+def _study(name):
+    """A committed file of the full study (`validation/study/`)."""
+    return V.committed("study") / name
+
+
+def _paper_md():
+    return V.committed("docs-figures").parent / "PAPER.md"
+
+
 #: The paper's example cases (theta_z deg, theta_x deg, Rbar, eps, figure).
 CASES = [(30, 5, 0.9, 0.15, "Fig. 2(a)"), (45, 65, 0.5, 0.15, "Fig. 2(b)"),
          (180, 180, 0.62, 0.15, "Fig. 4(a)"), (355, 180, 0.88, 0.15, "Fig. 4(b)"),
          (30, 180, 0.71, 0.05, "Fig. 5(a)"), (305, 55, 0.23, 0.05, "Fig. 5(b)"),
          (85, 85, 0.4, 0.05, "Fig. 6(a)"), (355, 205, 0.88, 0.05, "Fig. 6(b)")]
-DEG = np.pi / 180
 #: An orbit counts as regular when its FTLE is below this (per period).
 FTLE_REGULAR = 0.02
 #: The fit statuses whose tau and bias are read as numbers (the others are flagged).
@@ -136,16 +147,16 @@ INCONSISTENCIES = [
 
 def _config(mode):
     if mode == "quick":
-        return dict(ftle_seeds=12, ftle_periods=600, sample=16, poincare=((16, 300),),
+        return dict(ftle_seeds=12, ftle_periods=600, poincare=((16, 300),),
                     variants_periods=200)
-    return dict(ftle_seeds=20, ftle_periods=1000, sample=240,
+    return dict(ftle_seeds=20, ftle_periods=1000,
                 poincare=((16, 1000), (16, 5000), (64, 1000)), variants_periods=200)
 
 
 def eight_cases():
     """I(0..200) of the eight cases at the paper's resolution, fits over 200 and 100."""
-    tz = np.array([c[0] for c in CASES]) * DEG
-    tx = np.array([c[1] for c in CASES]) * DEG
+    tz = np.deg2rad([c[0] for c in CASES])
+    tx = np.deg2rad([c[1] for c in CASES])
     rb = np.array([c[2] for c in CASES])
     ep = np.array([c[3] for c in CASES])
     I, left = mixing.intensity_curve_batch(rb, Protocol(ep, ep, tz, tx), periods=200, N=14, M=10)
@@ -198,8 +209,8 @@ def variant_curves(*, periods=200, N=14, M=10, order="zx", rev_z=False, rev_x=Fa
                    per_rotation=False):
     """I of the eight cases under one convention variant: `(B, periods + 1)` per period or
     `(B, 2 periods + 1)` per rotation."""
-    tz = jnp.array([c[0] for c in CASES], jnp.float64) * DEG
-    tx = jnp.array([c[1] for c in CASES], jnp.float64) * DEG
+    tz = jnp.asarray(np.deg2rad([c[0] for c in CASES]), jnp.float64)
+    tx = jnp.asarray(np.deg2rad([c[1] for c in CASES]), jnp.float64)
     rb = jnp.array([c[2] for c in CASES], jnp.float64)
     ep = jnp.array([c[3] for c in CASES], jnp.float64)
     i0, mid, end = (np.asarray(a) for a in _variant_batch(
@@ -212,21 +223,16 @@ def variant_curves(*, periods=200, N=14, M=10, order="zx", rev_z=False, rev_x=Fa
     return np.concatenate([i0[:, None], end], axis=1)
 
 
-def fit_free_amplitude(I):
-    """The fit form with a free amplitude: `I(n) ~ A exp(-n/tau) + bias` (A, tau, bias free,
-    `tau > 0`, `0 <= bias`), least squares started from `fit_tau_bias`."""
-    from scipy.optimize import least_squares
-
-    I = np.atleast_2d(I)
-    n = np.arange(I.shape[1], dtype=float)
-    start = mixing.fit_tau_bias(I)
+def case_binnings(periods=200):
+    """I(0..periods) of the eight cases under every binning of
+    `conventions.STUDY_VARIANTS` (the same tracers, one pass each): `(8, V, periods + 1)`."""
+    binnings = tuple(conventions.STUDY_VARIANTS.values())
     out = []
-    for k, c in enumerate(I):
-        x0 = [max(c[0] - start.bias[k], 1e-3), np.log(start.tau[k]), start.bias[k]]
-        r = least_squares(lambda p, c=c: p[0] * np.exp(-n / np.exp(p[1])) + p[2] - c, x0,
-                          bounds=([0, np.log(0.05), 0], [2, np.log(2e4), 1]))
-        out.append((np.exp(r.x[1]), r.x[2], r.x[0]))
-    return np.array(out)  # (B, 3): tau, bias, A
+    for a, b, rb, ep, _ in CASES:
+        cur, _, _ = conventions.curves(rb, Protocol.from_degrees(ep, ep, a, b), periods,
+                                       binnings)
+        out.append(cur)
+    return np.stack(out)
 
 
 @functools.partial(jax.jit, static_argnames=("periods", "order"))
@@ -278,7 +284,8 @@ def ftle_cases(k, periods, order="zx", cases=CASES):
     p = jnp.asarray(np.stack([g[0] for g in grids]))
     q = jnp.asarray(np.stack([g[1] for g in grids]))
     arr = [jnp.asarray([c[i] for c in cases], jnp.float64) for i in range(4)]
-    lam = _ftle_batch(p, q, arr[0] * DEG, arr[1] * DEG, arr[3], periods=periods, order=order)
+    lam = _ftle_batch(p, q, jnp.deg2rad(arr[0]), jnp.deg2rad(arr[1]), arr[3], periods=periods,
+                      order=order)
     return np.asarray(lam), [(g[2], g[3]) for g in grids]
 
 
@@ -295,9 +302,10 @@ def _orbit_points(p, tz, tx, ep, periods, order):
     return x, y, z
 
 
-def read_study(path=STUDY_CSV):
+def read_study(path=None):
     """The committed study table as a dict of NumPy arrays (None when not committed)."""
-    if not Path(path).exists():
+    path = _study("runs.csv") if path is None else Path(path)
+    if not path.exists():
         return None
     with open(path) as fh:
         rows = list(csv.DictReader(fh))
@@ -309,18 +317,6 @@ def read_study(path=STUDY_CSV):
         except ValueError:
             out[k] = np.array(vals)
     return out
-
-
-def tail_sample(S, n_runs, seed=15, periods=200):
-    """Recompute `n_runs` random study runs (full resolution) to count the tail statuses:
-    `(index into the study table, fit)`."""
-    rng = np.random.default_rng(seed)
-    idx = np.sort(rng.choice(len(S["eps"]), size=n_runs, replace=False))
-    I, _ = mixing.intensity_curve_batch(
-        S["rbar"][idx], Protocol.from_degrees(S["eps"][idx], S["eps"][idx], S["theta_z_deg"][idx],
-                                              S["theta_x_deg"][idx]), periods=periods, N=14, M=10)
-    I = np.asarray(I)
-    return idx, I, mixing.fit_tau_bias(I)
 
 
 # --------------------------------------------------------------------------------------
@@ -469,9 +465,171 @@ def study_claims(S, keep=None):
     return rows
 
 
+SAMPLE_NOTE = ("every second angle on both axes (theta_z, theta_x in 5, 55, ..., 355 deg: "
+               "8 x 8 of the 15 x 15 pairs), all 10 shells, both eps: 1,280 of the 4,500 runs")
+
+
+def _verdicts(rows):
+    return {r[0]: (bool(r[4]), r[3]) for r in rows}
+
+
+def _medians(T):
+    return {e: (float(np.median(T["tau"][T["eps"] == e])),
+                float(np.median(T["bias"][T["eps"] == e]))) for e in (0.15, 0.05)}
+
+
+def study_variants(S):
+    """The study claims under each convention variant: on the committed subsample
+    (`conventions_sample.csv`, written by `validation/study/conventions_study.py`; the
+    baseline is the paper's binning on the same runs) and, for the refits, on the full study
+    (`runs_p100.csv`, `runs_free.csv`). None when the files are not committed."""
+    C = read_study(_study("conventions_sample.csv"))
+    if C is None or S is None:
+        return None
+    names = list(dict.fromkeys(C["variant"]))
+    base_name = names[0]
+    sub = {v: {k: a[C["variant"] == v] for k, a in C.items()} for v in names}
+    base_rows = study_claims(sub[base_name])
+    base = _verdicts(base_rows)
+    full = _verdicts(study_claims(S))
+    out = dict(sample=[], full=[], base_name=base_name, n_sample=int(len(sub[base_name]["eps"])),
+               sample_vs_full=[k for k in base if base[k][0] != full[k][0]],
+               base_sample={k: v[0] for k, v in base.items()})
+    # the baseline's runs are runs of the full study: the same curves, the same fits
+    key = {(e, a, b, sh): (t, bb) for e, a, b, sh, t, bb in zip(
+        S["eps"], S["theta_z_deg"], S["theta_x_deg"], S["shell"], S["tau"], S["bias"],
+        strict=True)}
+    T = sub[base_name]
+    same = [key[(e, a, b, sh)] == (t, bb) for e, a, b, sh, t, bb in zip(
+        T["eps"], T["theta_z_deg"], T["theta_x_deg"], T["shell"], T["tau"], T["bias"],
+        strict=True)]
+    out["baseline_is_study"] = float(np.mean(same))
+    for v in names:
+        T = sub[v]
+        ver = _verdicts(study_claims(T))
+        flagged = (None if (T["fit_status"] == "free_amplitude").all() else
+                   int(np.isin(T["fit_status"], TAIL_FLAGS).sum()))
+        out["sample"].append(dict(variant=v, runs=int(len(T["eps"])), flagged=flagged,
+                                  medians=_medians(T),
+                                  changed={k: (ver[k][0], ver[k][1]) for k in ver
+                                           if ver[k][0] != base[k][0]}))
+    for label, path in (("fit window 100 periods (full study, runs_p100.csv)", "runs_p100.csv"),
+                        ("fit form: free amplitude A exp(-n/tau) + bias (full study, "
+                         "runs_free.csv)", "runs_free.csv")):
+        F = read_study(_study(path))
+        if F is None:
+            continue
+        ver = _verdicts(study_claims(F))
+        flagged = (int(np.isin(F["fit_status"], TAIL_FLAGS).sum()) if "fit_status" in F
+                   else None)
+        out["full"].append(dict(variant=label, runs=int(len(F["eps"])), flagged=flagged,
+                                medians=_medians(F),
+                                changed={k: (ver[k][0], ver[k][1]) for k in ver
+                                         if ver[k][0] != full[k][0]}))
+    return out
+
+
+def _changed_cell(ch):
+    if not ch:
+        return "none"
+    return "; ".join(f"**{k}** -> {'agrees' if v else 'disagrees'} ({_esc(m)})"
+                     for k, (v, m) in ch.items())
+
+
+def study_variants_md(sv):
+    """The Markdown of the study-level convention sensitivity."""
+    def row(r):
+        m = r["medians"]
+        return (r["variant"], r["runs"], "-" if r["flagged"] is None else r["flagged"],
+                f"{m[0.15][0]:.1f} / {m[0.05][0]:.1f}", f"{m[0.15][1]:.3f} / {m[0.05][1]:.3f}",
+                _changed_cell(r["changed"]))
+
+    hdr = ["variant", "runs", "flagged fits", "median tau (eps 0.15 / 0.05)",
+           "median bias (eps 0.15 / 0.05)", "study verdicts that change"]
+    n_ag = sum(sv["base_sample"].values())
+    return [
+        "### Convention sensitivity of the study verdicts",
+        "",
+        f"Recomputed on a subsample of the study: {SAMPLE_NOTE} "
+        "(`validation/study/conventions_study.py`, `conventions_sample.csv`). Every variant "
+        "bins the same tracers of the same runs (`tumbler_ode.analysis.conventions`; the "
+        "axis-order row reruns them in the order x then z), and each row's verdicts are "
+        "compared with **the paper's binning on the same 1,280 runs** (its first row, whose "
+        f"curves are the full study's bit for bit: {100 * sv['baseline_is_study']:.0f}% of "
+        "its fits equal runs.csv's). On the subsample the paper's binning gives "
+        f"{n_ag} of {len(sv['base_sample'])} study claims as agreeing; the verdicts that the "
+        "subsample itself changes against the full study: "
+        + (", ".join(sv["sample_vs_full"]) if sv["sample_vs_full"] else "none")
+        + ". A changed verdict is named with its value under the variant.",
+        "",
+        V.md_table(hdr, [row(r) for r in sv["sample"]]),
+        "",
+        "The refits on the full study (4,500 runs, against the full study's verdicts above):",
+        "",
+        V.md_table(hdr, [row(r) for r in sv["full"]]),
+        "",
+        "- The pole and latitude variants and the whole-sphere bins keep `N = 14` but have "
+        "bins of unequal area, some cut by the bulk zone's top edge `y = y_c`; empty bins are "
+        "skipped, as in the paper's convention. `N = 10` and `N = 20` bin the paper's own "
+        "tracers (the 140 x 140 grid is also the seeding of `N = 10, M = 14` and "
+        "`N = 20, M = 7`).",
+        "- The free-amplitude fit has no tail statuses ('-').",
+        "",
+    ]
+
+
 # --------------------------------------------------------------------------------------
 # The run
 # --------------------------------------------------------------------------------------
+
+
+def tau_bias_figure(S, fit, out):
+    """`paper_tau_bias.png`: the study's (tau, bias) per eps (paper Fig. 3's axes), runs
+    whose fit is flagged by a tail check marked apart, the eight cases labelled."""
+    import matplotlib.pyplot as plt
+
+    st = S["fit_status"]
+    kinds = (("fit ok (or instant / poor fit)", ~np.isin(st, TAIL_FLAGS),
+              dict(color="0.55", s=7, alpha=0.5)),
+             ("bias_above_tail (bias an upper bound)", st == "bias_above_tail",
+              dict(color="tab:orange", s=9, alpha=0.7)),
+             ("still_decaying", st == "still_decaying",
+              dict(color="tab:purple", s=14, alpha=0.8, marker="^")))
+    with V.talk_style():
+        fig, axs = plt.subplots(1, 2, figsize=(15, 7.5))
+        for ax, e in zip(axs, (0.15, 0.05), strict=True):
+            d = S["eps"] == e
+            for lab, sel, kw in kinds:
+                ax.scatter(S["tau"][d & sel], S["bias"][d & sel], label=lab, **kw)
+            for i, (a, b, rb, ep, figname) in enumerate(CASES):
+                if ep != e:
+                    continue
+                ax.scatter([fit.tau[i]], [fit.bias[i]], marker="*", s=300, color="tab:red",
+                           edgecolor="k", zorder=5,
+                           label="the paper's example cases (theta_z, theta_x, Rbar)"
+                           if i in (0, 4) else None)
+                left = figname in ("Fig. 2(b)", "Fig. 5(b)")
+                ax.annotate(f"{figname}\n({a}, {b}, {rb})", (fit.tau[i], fit.bias[i]),
+                            textcoords="offset points", xytext=(-8 if left else 8, 14),
+                            ha="right" if left else "left", fontsize=12, zorder=6,
+                            bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="none",
+                                      alpha=0.8))
+            ax.set_xscale("log")
+            ax.set_xlabel(r"decay time $\tau$ [periods] (log scale)")
+            ax.set_ylabel("bias (plateau of I(n))")
+            n_b = int((d & (st == "bias_above_tail")).sum())
+            n_s = int((d & (st == "still_decaying")).sum())
+            ax.set_title(f"eps = {e}: {d.sum()} runs; {n_b} bias_above_tail, "
+                         f"{n_s} still_decaying", fontsize=14)
+            ax.set_ylim(-0.02, 1.0)
+        h, lab = axs[0].get_legend_handles_labels()
+        fig.legend(h, lab, loc="outside lower center", ncol=4, fontsize=12, markerscale=1.6,
+                   frameon=False)
+        fig.suptitle("The paper's study, every run: theta_z, theta_x = 5..355 deg (step 25), "
+                     "10 shells per eps, N = 14, M = 10, p = 200\n"
+                     "fits flagged by the tail checks in colour (mixing.fit_tau_bias)",
+                     fontsize=16)
+        return V.save_png(fig, out, "paper_tau_bias.png")
 
 
 def _esc(v):
@@ -486,7 +644,7 @@ def _verdict(ok):
 def _case_fig(i):
     c = CASES[i]
     name = f"case_{i + 1}_tz{c[0]}_tx{c[1]}_R{c[2]}_eps{c[3]}.png"
-    return name if (FIG_DIR / name).exists() else None
+    return name if (V.committed("figures") / name).exists() else None
 
 
 def _pct(x, v):
@@ -506,13 +664,14 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
     fc = V.load_script("fig_cases")
     words = {c[0]: (c[5], c[6], c[7]) for c in fc.CASES}
     S = read_study()
-    S100 = read_study(STUDY_CSV100)
+    S100 = read_study(_study("runs_p100.csv"))
 
     # ---- 1. the eight cases -------------------------------------------------------------
     t0 = time.perf_counter()
     I, left, fit, fit100 = eight_cases()
     t_cases = time.perf_counter() - t0
-    committed = json.loads(CASES_JSON.read_text()) if CASES_JSON.exists() else None
+    cases_json = _results("cases.json")
+    committed = json.loads(cases_json.read_text()) if cases_json.exists() else None
     crow = {}
     if committed:
         crow = {(c["theta_z_deg"], c["theta_x_deg"], c["rbar"], c["eps"]): c
@@ -592,54 +751,31 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
 
     # ---- 3. the study claims ----------------------------------------------------------------
     study_rows, study_rows100, tail = [], [], None
+    sv = study_variants(S)
     if S is not None:
         study_rows = study_claims(S)
         if S100 is not None:
             study_rows100 = study_claims(S100)
         for key, stmt, crit, meas, ok in study_rows:
             claims.append(("study", key, stmt, crit, meas, bool(ok)))
-        # the tail statuses on the study: proxy from I(200) for every run, exact on a sample
-        proxy = S["bias"] - S["I_final"] > mixing.BIAS_TOL
-        t0 = time.perf_counter()
-        idx, Is, fs = tail_sample(S, cfg["sample"])
-        t_sample = time.perf_counter() - t0
-        flagged = np.isin(fs.status, TAIL_FLAGS)
-        p_hat = flagged.mean()
-        se = np.sqrt(max(p_hat * (1 - p_hat), 1.0 / len(idx)) / len(idx))
-        agree_proxy = float(np.mean(proxy[idx] == (fs.status == "bias_above_tail")))
-        same_fit = float(np.mean(np.abs(fs.tau - S["tau"][idx]) <= 0.15 * S["tau"][idx] + 0.5))
-        # the axis order on the same sample, paired: how far do the runs move?
-        t0 = time.perf_counter()
-        args = [jnp.asarray(v, jnp.float64) for v in
-                (S["theta_z_deg"][idx] * DEG, S["theta_x_deg"][idx] * DEG, S["rbar"][idx],
-                 S["eps"][idx])]
-        i0x, _, endx = _variant_batch(*args, periods=200, N=14, M=10, order="xz",
-                                      rev_z=False, rev_x=False, ic="x", per_rotation=False)
-        fx = mixing.fit_tau_bias(np.concatenate([np.asarray(i0x)[:, None],
-                                                 np.asarray(endx)], axis=1))
-        moved = ((np.abs(fx.tau - fs.tau) > 0.15 * fs.tau + 0.5)
-                 | (np.abs(fx.bias - fs.bias) > 0.02 + 0.1 * fs.bias))
-        eps_s = S["eps"][idx]
-        order_sample = dict(
-            moved=float(moved.mean()),
-            medians={e: (float(np.median(fs.tau[eps_s == e])),
-                         float(np.median(fx.tau[eps_s == e])),
-                         float(np.median(fs.bias[eps_s == e])),
-                         float(np.median(fx.bias[eps_s == e]))) for e in (0.15, 0.05)},
-            wall=time.perf_counter() - t0)
-        # do the study verdicts depend on the flagged runs? (proxy-flagged runs left out)
-        rows_wo = study_claims(S, keep=~proxy)
+        # the tail statuses of every run (runs.csv keeps the store's fits, made by this
+        # fit_tau_bias): counts per eps, and the verdicts without the flagged runs
+        flagged = np.isin(S["fit_status"], TAIL_FLAGS)
+        rows_wo = study_claims(S, keep=~flagged)
         changed = [r[0] for r, r2 in zip(study_rows, rows_wo, strict=True) if r[4] != r2[4]]
-        tail = dict(proxy=int(proxy.sum()), proxy_by_eps={e: int(proxy[S["eps"] == e].sum())
-                                                          for e in (0.15, 0.05)},
-                    n=len(idx), statuses={s: int((fs.status == s).sum())
-                                          for s in np.unique(fs.status)},
-                    p=float(p_hat), se=float(se), est=float(p_hat * len(S["eps"])),
-                    agree_proxy=agree_proxy, same_fit=same_fit, changed=changed,
-                    wall=t_sample, order=order_sample)
-        checks.append(V.check("recomputed study sample reproduces runs.csv's tau (within 15% "
-                              "+ 0.5) for >= 90% of the runs", same_fit >= 0.9, same_fit,
-                              ">= 0.9 (chaotic runs decorrelate by rounding)"))
+        tail = dict(runs=len(flagged), flagged=int(flagged.sum()),
+                    by_eps={e: {str(k): int(v) for k, v in zip(*np.unique(
+                        S["fit_status"][S["eps"] == e], return_counts=True), strict=True)}
+                        for e in (0.15, 0.05)},
+                    runs_by_eps={e: int((S["eps"] == e).sum()) for e in (0.15, 0.05)},
+                    flagged_by_eps={e: int(flagged[S["eps"] == e].sum()) for e in (0.15, 0.05)},
+                    changed=changed, rows_wo=[(r[0], r[3], bool(r[4])) for r in rows_wo])
+        for e in (0.15, 0.05):
+            reg[f"tail|flagged|{e}"] = V.regression(tail["flagged_by_eps"][e], "abs", 25)
+        checks.append(V.check("every study run has a fit status of mixing.FIT_STATUSES (the "
+                              "tail statuses included)", bool(np.isin(S["fit_status"],
+                                                                      mixing.FIT_STATUSES).all()),
+                              len(S["fit_status"]), "all 4,500"))
     else:
         claims.append(("study", "study claims", "(all)", "-", "validation/study/runs.csv "
                        "not committed", None))
@@ -658,6 +794,11 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
     t0 = time.perf_counter()
     P = cfg["variants_periods"]
     base = variant_curves(periods=P)
+    cv = case_binnings(P)
+    reg["sens|binnings|I[0:4]"] = V.regression(float(np.sum(cv[:, :, :4])), "rel", 1e-9)
+    checks.append(V.check("conventions.curves with the paper's binning is bit for bit the "
+                          "project's kernel (the eight cases)", bool(np.array_equal(cv[:, 0], I)),
+                          float(np.max(np.abs(cv[:, 0] - I))), "max |dI| = 0"))
     variants = {
         "protocol (z then x, sense of MODEL.md)": (base, 1.0, P),
         "z-rotation in the opposite sense": (variant_curves(periods=P, rev_z=True), 1.0, P),
@@ -665,9 +806,8 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
         "both rotations in the opposite sense": (variant_curves(periods=P, rev_z=True,
                                                                 rev_x=True), 1.0, P),
         "axis order x then z": (variant_curves(periods=P, order="xz"), 1.0, P),
-        "initial segregation in the plane z = 0": (variant_curves(periods=P, ic="z"), 1.0, P),
-        "bins N = 10 (M = 14)": (variant_curves(periods=P, N=10, M=14), 1.0, P),
-        "bins N = 20 (M = 7)": (variant_curves(periods=P, N=20, M=7), 1.0, P),
+        **{name: (cv[:, k], 1.0, P) for k, name in enumerate(conventions.STUDY_VARIANTS)
+           if k > 0},
         "fit window 100 periods": (base[:, :101], 1.0, 100),
         "sampling after every rotation (tau in periods)": (
             variant_curves(periods=P, per_rotation=True), 0.5, P),
@@ -691,7 +831,7 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
                  for i in range(len(CASES))]
         sens_rows.append([vname, *cells, ", ".join(flips) if flips else "none",
                           "-" if np.isnan(dev) else f"{dev:.1e}"])
-    free = fit_free_amplitude(base)
+    free = conventions.fit_free_amplitude(base)
     oks = [bool(words[c[4]][2](dict(tau=free[i, 0], bias=free[i, 1])))
            for i, c in enumerate(CASES)]
     flips = [CASES[i][4] for i in range(len(CASES)) if oks[i] != base_ok[i]]
@@ -731,7 +871,7 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
             k = int(round(np.sqrt(seeds)))
             p0, _, _, _ = _shell_grid(rb5, ep5, k)
             x, y, z = (np.asarray(v) for v in _orbit_points(
-                jnp.asarray(p0), a * DEG, b * DEG, ep5, periods=per, order=order))
+                jnp.asarray(p0), np.deg2rad(a), np.deg2rad(b), ep5, periods=per, order=order))
             panels.append((seeds, per, order, np.arctan2(x, z).ravel(), y.ravel()))
     lam5_all, grids5 = ftle_cases(cfg["ftle_seeds"], cfg["ftle_periods"], cases=[CASES[i5]])
     lam5, (ph5, y5) = lam5_all[0], grids5[0]
@@ -742,7 +882,7 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
         ax = axs[j // 2, j % 2]
         ax.plot(ph, yy, ",", color="k", alpha=0.5)
         ax.set_title(f"{'z then x (protocol)' if order == 'zx' else 'x then z'}: {seeds} "
-                     f"seeds x {per} periods", fontsize=9)
+                     f"seeds x {per} periods", fontsize=11)
         ax.set_xlabel(r"longitude $\phi$ = atan2(x, z) [rad]")
         ax.set_ylabel("height y")
         ax.set_xlim(-np.pi, np.pi)
@@ -765,10 +905,10 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
             ax.set_ylabel("height y")
             ax.set_ylim(-rb5, yc5)
     fig.suptitle(f"Fig. 5(a): (theta_z, theta_x, Rbar) = ({a}, {b}, {rb5}), eps {ep5}: "
-                 "Poincare sections after whole periods (bulk and layer points)", fontsize=10)
+                 "Poincare sections after whole periods (bulk and layer points)", fontsize=13)
     fig.tight_layout()
     fname = "paper_fig5a_poincare.png"
-    fig.savefig(out / fname, dpi=100)
+    fig.savefig(out / fname, dpi=300)
     plt.close(fig)
     figures.append(fname)
     t_p5 = time.perf_counter() - t0
@@ -786,6 +926,10 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
                     for j, r in enumerate(readings)]
     f5_xz = reg_frac_xz["Fig. 5(a)"]
     f2a = reg_frac["Fig. 2(a)"]
+
+    # ---- the study's tau-bias plane with the eight cases and the flagged fits ------------------
+    if S is not None:
+        figures.append(tau_bias_figure(S, fit, out))
 
     # ---- the Markdown ---------------------------------------------------------------------------
     n_ag = sum(c[5] is True for c in claims)
@@ -839,52 +983,42 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
         md += [
             "### Fits that do not fit, in the study",
             "",
-            "`runs.csv` keeps `I(200)` but not the tail of I(n), so the new statuses cannot "
-            "be recomputed for every run from it. Two counts:",
+            "Every run of the full study, from `runs.csv` (the store's fits, made by "
+            "`mixing.fit_tau_bias` with its tail checks; refitting every stored I(n) gives "
+            "the same statuses). Flagged: `bias_above_tail` (the fitted plateau lies above "
+            f"the mean of the last 10% of the window by > {mixing.BIAS_TOL} and 3 standard "
+            "errors) or `still_decaying` (I(n) falls below the fit by > "
+            f"{mixing.DECAY_TOL} over the last 20% of the window).",
             "",
-            f"- **proxy over all 4,500 runs**: fitted bias above the single value I(200) by "
-            f"more than {mixing.BIAS_TOL} (the `bias_above_tail` threshold, without the tail "
-            f"mean and its standard error): **{tail['proxy']} runs** "
-            f"({tail['proxy_by_eps'][0.15]} at eps 0.15, {tail['proxy_by_eps'][0.05]} at "
-            f"eps 0.05);",
-            f"- **exact on a random sample**: {tail['n']} study runs recomputed at full "
-            f"resolution ({tail['wall']:.0f} s; tau within 15% + 0.5 of runs.csv for "
-            f"{100 * tail['same_fit']:.0f}% of them): statuses "
-            + ", ".join(f"{k} {v}" for k, v in tail['statuses'].items())
-            + f"; flagged by a tail check: {100 * tail['p']:.0f}% +- {100 * tail['se']:.0f}%"
-            f", i.e. about {tail['est']:.0f} of the 4,500 runs. The proxy agrees with the "
-            f"exact `bias_above_tail` status on {100 * tail['agree_proxy']:.0f}% of the "
-            "sample.",
+            V.md_table(["eps", "runs", "statuses", "flagged"],
+                       [(e, tail["runs_by_eps"][e],
+                         ", ".join(f"{k} {v}" for k, v in tail["by_eps"][e].items()),
+                         f"{tail['flagged_by_eps'][e]} "
+                         f"({100 * tail['flagged_by_eps'][e] / tail['runs_by_eps'][e]:.0f}%)")
+                        for e in (0.15, 0.05)]),
             "",
-            "Leaving out the proxy-flagged runs, the study verdicts that change: "
-            f"{', '.join(tail['changed']) if tail['changed'] else 'none'}. The full count "
-            "needs the study store (`tumbler-ode study`, I(0..200) per run, ~30 min on two "
-            "idle cores) refitted with this `fit_tau_bias`; `study-plot` then lists the new "
-            "statuses in the findings' status line.",
-            "",
-        ]
-    if tail is not None:
-        o = tail["order"]
-        md += [
-            "**Axis order at the study level** (paired, on the same "
-            f"{tail['n']} sampled study runs, x then z against z then x; {o['wall']:.0f} s): "
-            f"{100 * o['moved']:.0f}% of the runs move by more than 15% + 0.5 in tau or "
-            "0.02 + 10% in bias; medians (tau z-x -> x-z, bias z-x -> x-z): "
-            + "; ".join(f"eps {e}: {m[0]:.1f} -> {m[1]:.1f}, {m[2]:.3f} -> {m[3]:.3f}"
-                        for e, m in o["medians"].items())
-            + ". The study verdicts themselves are judged on the full study in the protocol's "
-            "order only.",
+            f"In all {tail['flagged']} of {tail['runs']} runs are flagged. Leaving them out, "
+            "the study verdicts that change: "
+            f"{', '.join(tail['changed']) if tail['changed'] else 'none'}"
+            + (" (the verdicts without the flagged runs: "
+               + "; ".join(f"{k}: {'agrees' if v else 'disagrees'} ({m})"
+                           for k, m, v in tail["rows_wo"] if k in tail["changed"]) + ")"
+               if tail["changed"] else "")
+            + ".",
             "",
         ]
+    if sv is not None:
+        md += study_variants_md(sv)
     cases_hdr = [c[4] for c in CASES]
     md += [
         "### Convention sensitivity of the case verdicts",
         "",
         "Each row recomputes the eight curves under one convention the paper does not state "
         "(or states inconsistently) and re-applies each case's criterion; cells are tau / "
-        "bias, ✗ where the criterion fails. The study statistics are not recomputed per "
-        "variant; over the 100-period window they are (above). 'max |dI|': largest "
-        "difference of I(n) from the protocol's curves.",
+        "bias, ✗ where the criterion fails (the study statistics under the same variants: "
+        "the section above). The binning variants are those of "
+        "`tumbler_ode.analysis.conventions` (the same tracers binned otherwise). 'max "
+        "|dI|': largest difference of I(n) from the protocol's curves.",
         "",
         V.md_table(["variant", *cases_hdr, "verdicts that change", "max abs dI"], sens_rows),
         "",
@@ -900,8 +1034,9 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
         "the x-rotation, so I(n) changes.",
         "- **Initial segregation in z = 0**: the bin edges (longitude) do not fall on that "
         "plane (N = 14), so I(0) < 1.",
-        "- Not varied here: the pole axis and latitude definition of the bins, and where "
-        "layer tracers and the empty cap go (they need binning code beyond `shells`).",
+        "- **Pole axis, latitude, layer tracers, empty cap**: the bins of "
+        "`conventions.STUDY_VARIANTS` on the protocol's tracers (their I(0) is 1 for every "
+        "binning whose edges contain the plane x = 0).",
         "",
         "### Fig. 5(a): is its Poincare section regular?",
         "",
@@ -962,6 +1097,7 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
                                     for i, c in enumerate(CASES)],
                              regular_fraction=reg_frac, regular_fraction_xz=reg_frac_xz,
                              sensitivity_changes=n_changed, tail=tail,
+                             study_variants=sv,
                              window_changes=window_rows, config=cfg,
                              wall_s=time.perf_counter() - t_all))
 
@@ -980,19 +1116,19 @@ their statistics.
 """
 
 
-CASES_MD = V.VALIDATION_DIR / "results" / "cases.md"
-FINDINGS_MD = V.VALIDATION_DIR / "study" / "findings.md"
 MARK = "<!-- val_paper: tail statuses (issue 15) -->"
 
 
 def update_tables(res):
     """The tail statuses in the committed tables: `cases.md`'s status column (refitted from
-    the committed I(n) of `cases.json`) and a section of `findings.md` (from `res`)."""
-    if CASES_JSON.exists() and CASES_MD.exists():
-        cj = json.loads(CASES_JSON.read_text())["cases"]
+    the committed I(n) of `cases.json`) and a section of the study's `findings.md` (from
+    `res`)."""
+    cases_json, cases_md = _results("cases.json"), _results("cases.md")
+    if cases_json.exists() and cases_md.exists():
+        cj = json.loads(cases_json.read_text())["cases"]
         I = np.array([c["I"] for c in cj])
         f200, f100 = mixing.fit_tau_bias(I), mixing.fit_tau_bias(I[:, :101])
-        lines = CASES_MD.read_text().split("\n")
+        lines = cases_md.read_text().split("\n")
         for k, c in enumerate(cj):
             for j, line in enumerate(lines):
                 if line.startswith(f"| {c['figure']} | "):
@@ -1010,59 +1146,42 @@ def update_tables(res):
                 "keeps the statuses of its run. The paper, claim by claim: `docs/PAPER.md`.")
         if "issue 15 tail checks" not in text:
             text = text.replace("\n\n| case |", f"\n\n{note}\n\n| case |", 1)
-        CASES_MD.write_text(text)
-    for path, key in ((FINDINGS_MD, "study_claims"), (FINDINGS_MD.with_name("findings_p100.md"),
-                                                 "claims_p100")):
-        verdicts = {r["key"]: r["verdict"] for r in res["numbers"].get(key) or []}
-        if not path.exists() or not verdicts:
-            continue
-        lines = path.read_text().split("\n")
-        for j, line in enumerate(lines):
-            for e in ("0.15", "0.05"):
-                if (line.startswith(f"| eps={e}: outliers sit at small angles |")
-                        and verdicts.get(f"outliers {e}") is False
-                        and line.rstrip().endswith("| yes |")):
-                    lines[j] = line.rstrip()[: -len("| yes |")] + (
-                        "| **no**: the paper says the *majority* of outliers have both angles "
-                        "near 5 deg; a minority here (enriched, not a majority; "
-                        "docs/PAPER.md) |")
-        path.write_text("\n".join(lines))
+        cases_md.write_text(text)
+    findings_md = _study("findings.md")
     t = res["numbers"].get("tail")
-    if t is not None and FINDINGS_MD.exists():
-        body = FINDINGS_MD.read_text().split(MARK)[0].rstrip("\n")
+    if t is not None and findings_md.exists():
+        body = findings_md.read_text().split(MARK)[0].rstrip("\n")
         sec = [
             "", MARK, "", "## Fits that do not fit (tail statuses)", "",
-            "Written by `python validation/val_paper.py --write-docs` (the statuses above are "
-            "the store's, fitted before `fit_tau_bias` had its tail checks):", "",
-            f"- fitted bias above I(200) by more than {mixing.BIAS_TOL} (proxy for "
-            f"`bias_above_tail` from `runs.csv`, which keeps I(200) but not the tail): "
-            f"**{t['proxy']} of 4,500 runs** ({t['proxy_by_eps'][0.15]} at eps 0.15, "
-            f"{t['proxy_by_eps'][0.05]} at eps 0.05);",
-            f"- {t['n']} random runs recomputed and refitted: "
-            + ", ".join(f"{k} {v}" for k, v in t["statuses"].items())
-            + f"; {100 * t['p']:.0f}% +- {100 * t['se']:.0f}% flagged by a tail check "
-            f"(about {t['est']:.0f} of 4,500); the proxy matches `bias_above_tail` on "
-            f"{100 * t['agree_proxy']:.0f}% of them;",
-            "- study verdicts that change when the proxy-flagged runs are left out: "
+            "Written by `python validation/val_paper.py --write-docs` from `runs.csv` (the "
+            "store's fits, by the `fit_tau_bias` with the tail checks; every stored curve "
+            "refitted gives the same statuses):", "",
+            *[f"- eps {e}: " + ", ".join(f"{k} {v}" for k, v in t["by_eps"][e].items())
+              + f"; flagged by a tail check: **{t['flagged_by_eps'][e]} of "
+              f"{t['runs_by_eps'][e]}**;" for e in (0.15, 0.05)],
+            f"- in all: {t['flagged']} of {t['runs']} runs flagged "
+            f"({100 * t['flagged'] / t['runs']:.0f}%);",
+            "- study verdicts that change when the flagged runs are left out: "
             + (", ".join(t["changed"]) if t["changed"] else "none") + ".",
-            "", "The exact count for every run needs the store refitted "
-            "(`tumbler-ode study-plot STORE --fit-periods 200`); the paper's claims, one by one: "
+            "", "The paper's claims, one by one, with and without the flagged runs: "
             "`docs/PAPER.md`.", ""]
-        FINDINGS_MD.write_text(body + "\n" + "\n".join(sec))
+        findings_md.write_text(body + "\n" + "\n".join(sec))
 
 
 def write_docs(argv=None) -> int:
-    out = ROOT / "validation_out" / NAME
+    """The full mode, its figures copied to the committed figures, `docs/PAPER.md` written."""
+    out = V.VALIDATION_DIR.parent / "validation_out" / NAME
     out.mkdir(parents=True, exist_ok=True)
     res = run("full", out, link_prefix="validation/", docs=True)
     for f in res["figures"]:
-        shutil.copy(out / f, FIG_DIR / f)
+        shutil.copy(out / f, V.committed("figures") / f)
     (out / "numbers.json").write_text(json.dumps(V._num(res["numbers"]), indent=1))
     update_tables(res)
-    PAPER_MD.write_text(HEADER.format(mode=res["mode"], date=time.strftime("%Y-%m-%d"))
+    paper_md = _paper_md()
+    paper_md.write_text(HEADER.format(mode=res["mode"], date=time.strftime("%Y-%m-%d"))
                         + res["markdown"] + "\n")
     failed = [c["name"] for c in res["checks"] if V.failed(c)]
-    print(f"wrote {PAPER_MD}; failed checks: {failed}")
+    print(f"wrote {paper_md}; failed checks: {failed}")
     return 1 if failed else 0
 
 
