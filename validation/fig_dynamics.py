@@ -3,7 +3,7 @@ and the tau-bias outliers explained by their islands.
 
 Writes (`run(mode, out, figures=...)`: the numbers under `out`, default the committed
 `validation/results/`; the figures under `figures`, default `out`; the command line's default
-is `validation/figures/`):
+is `validation/figures/` in full mode, `--out` in quick mode):
 
 - `dynamics_case_<k>_...png/pdf`: for each of the eight example cases of the paper,
   the mixing pattern (100 periods), the Poincare section with the period-1 and period-2
@@ -588,7 +588,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                  argument_default=argparse.SUPPRESS)
     ap.add_argument("--figures", type=Path,
-                    help=f"folder of the figures (default: {V.committed('figures')})")
+                    help=f"folder of the figures (default: {V.committed('figures')}; "
+                         "quick mode: --out)")
     src = ap.add_mutually_exclusive_group()
     src.add_argument("--study", help="use the runs of a study's runs.csv")
     src.add_argument("--store", help="use the finished runs of a study store")
@@ -598,7 +599,8 @@ def main(argv=None) -> int:
     ap.add_argument("--case-figures-only", action="store_true",
                     help="redraw the eight case figures from the committed periodic points")
     mode, out, opts = V.script_args(ap, argv)
-    figures = opts.pop("figures", V.committed("figures"))
+    # quick mode (a smoke run) keeps its figures beside its numbers unless told otherwise
+    figures = opts.pop("figures", out if mode == "quick" else V.committed("figures"))
     if opts.pop("case_figures_only", False):
         for p in redraw_cases(out, figures):
             print("wrote", p)

@@ -2,7 +2,7 @@
 
 Writes (`run(mode, out, figures=...)`: the numbers under `out`, default the committed
 `validation/results/`; the figures under `figures`, default `out`; the command line's default
-is `validation/figures/`):
+is `validation/figures/` in full mode, `--out` in quick mode):
 
 - `volume_symmetric_limit.json`, `volume_symmetric_limit.{png,pdf}`: with
   `eps_z = eps_x` and one tracer radius per radial bin (`Mr = 1`) the volume `I(n)` against
@@ -374,9 +374,12 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                  argument_default=argparse.SUPPRESS)
     ap.add_argument("--figures", type=Path,
-                    help=f"folder of the figures (default: {V.committed('figures')})")
+                    help=f"folder of the figures (default: {V.committed('figures')}; "
+                         "quick mode: --out)")
     mode, out, opts = V.script_args(ap, argv)
-    res = run(mode, out, figures=opts.get("figures", V.committed("figures")))
+    # quick mode (a smoke run) keeps its figures beside its numbers unless told otherwise
+    res = run(mode, out, figures=opts.get("figures", out if mode == "quick"
+                                          else V.committed("figures")))
     print(res["markdown"])
     print(json.dumps(res["numbers"]["section_s"]), f"total {res['numbers']['wall_s']:.0f} s")
     return 0
