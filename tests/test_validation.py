@@ -84,9 +84,8 @@ def test_harness_is_outside_the_package():
     pkg = Path(tumbler_ode.__file__).resolve().parent
     assert Path(V.__file__).resolve().parent == V.VALIDATION_DIR
     assert pkg not in Path(V.__file__).resolve().parents
+    assert not (pkg / "validate.py").exists()
     for path in pkg.rglob("*.py"):
-        if path == pkg / "validate.py":
-            continue  # TEMPORARY re-export for val_paper.py (see its docstring)
         text = path.read_text()
         assert not ("__file__" in text and '"validation"' in text), path
 
@@ -116,8 +115,8 @@ def _scripts():
 
 
 #: Scripts whose owners are moving them to the contract now (issue 12 item 7): checked once
-#: they import `harness`.
-PENDING = {"val_paper.py", "fig_volume.py", "fig_dynamics.py", "bench_study.py", "bench_compile.py"}
+#: they import `harness` and have a `main`.
+PENDING = {"bench_study.py", "bench_compile.py", "val_paper.py"}
 
 
 @pytest.mark.parametrize("path", _scripts(), ids=lambda p: p.name)
@@ -125,7 +124,7 @@ def test_every_script_follows_the_contract(path):
     """`run(mode, out) -> dict` and a `main(argv)`; `import harness as V` (not the package);
     no module-level path or degree constants (ROOT, HERE, DEG, `Path(__file__)`)."""
     src = path.read_text()
-    if path.name in PENDING and "import harness" not in src:
+    if path.name in PENDING and ("import harness" not in src or "def main(" not in src):
         pytest.skip(f"{path.name}: its owner is moving it to the contract")
     tree = ast.parse(src)
     funcs = {n.name: n for n in tree.body if isinstance(n, ast.FunctionDef)}
@@ -146,9 +145,6 @@ def test_every_script_follows_the_contract(path):
 
 def test_script_run_signature_is_mode_then_out():
     for name in V.SCRIPTS:
-        if name == "val_paper" and "import harness" not in (
-                V.VALIDATION_DIR / "val_paper.py").read_text():
-            continue
         sig = inspect.signature(V.load_script(name).run)
         assert list(sig.parameters)[:2] == ["mode", "out"], name
 
