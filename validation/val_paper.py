@@ -1006,6 +1006,10 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
                if tail["changed"] else "")
             + ".",
             "",
+            ("Figure: `validation/figures/paper_tau_bias.png` (every run's tau and bias, the "
+             "flagged fits in colour, the eight cases marked)." if docs else
+             "![tau and bias of every study run, flagged fits in colour](paper_tau_bias.png)"),
+            "",
         ]
     if sv is not None:
         md += study_variants_md(sv)
