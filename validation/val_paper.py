@@ -1189,7 +1189,15 @@ def write_docs(argv=None) -> int:
     return 1 if failed else 0
 
 
+def main(argv=None) -> int:
+    """`python validation/val_paper.py [--quick | --full] [--out DIR]`: this section;
+    `--write-docs`: the full mode, its figures copied to the committed figures and
+    `docs/PAPER.md` written."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if "--write-docs" in argv:
+        return write_docs()
+    return V.script_main(NAME, argv)
+
+
 if __name__ == "__main__":
-    if "--write-docs" in sys.argv:
-        sys.exit(write_docs())
-    sys.exit(V.script_main(NAME))
+    sys.exit(main())
