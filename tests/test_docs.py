@@ -130,3 +130,17 @@ def test_site_pages_exist():
 
     for page in pages(cfg["nav"]):
         assert (ROOT / "docs" / page).is_file() or (ROOT / page).is_file(), page
+
+
+def test_readme_python_example_runs_with_the_current_api(capsys):
+    """The README's "Ten lines of Python" (also the site's quick start) runs as printed and
+    prints what its comments say: diffrax within 1e-9 of the closed form, every point a
+    success, a fit with status ok."""
+    text = (ROOT / "README.md").read_text()
+    block = text.split("## Ten lines of Python", 1)[1].split("```python\n", 1)[1]
+    block = block.split("```", 1)[0]
+    exec(compile(block, "README.md", "exec"), {})  # noqa: S102 - the README's own code
+    out = capsys.readouterr().out.splitlines()
+    err, success = out[0].split()
+    assert float(err) < 1e-9 and success == "True"
+    assert "status='ok'" in out[1]
