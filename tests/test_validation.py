@@ -116,7 +116,7 @@ def _scripts():
 
 #: Scripts whose owners are moving them to the contract now (issue 12 item 7): checked once
 #: they import `harness` and have a `main`.
-PENDING = {"bench_study.py", "bench_compile.py", "val_paper.py"}
+PENDING = {"bench_study.py", "bench_compile.py"}
 
 
 @pytest.mark.parametrize("path", _scripts(), ids=lambda p: p.name)
