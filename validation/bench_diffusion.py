@@ -21,7 +21,6 @@ code, `run(mode, out, **options)`.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -129,13 +128,7 @@ def run(mode: str, out: Path, **options) -> dict:
 
 def main(argv=None) -> int:
     """`python validation/bench_diffusion.py [--quick | --full] [--out DIR] [--points N] ...`"""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                 argument_default=argparse.SUPPRESS)
-    for k, v in FULL.items():
-        ap.add_argument("--" + k.replace("_", "-"), type=type(v), help=f"default {v}")
-    mode, out, opts = V.script_args(ap, argv)
-    run(mode, out, **opts)
-    return 0
+    return V.settings_main(__doc__, FULL, run, argv)
 
 
 if __name__ == "__main__":

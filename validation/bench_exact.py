@@ -28,7 +28,6 @@ Usage: `python validation/bench_exact.py [--quick | --full] [--points 196000] [-
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -399,14 +398,7 @@ def run(mode: str, out: Path, **options) -> dict:  # noqa: PLR0915
 
 def main(argv=None) -> int:
     """`python validation/bench_exact.py [--quick | --full] [--out DIR] [--points N] ...`"""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                 argument_default=argparse.SUPPRESS)
-    for k, v in FULL.items():
-        ap.add_argument("--" + k.replace("_", "-"), type=str if v is None else type(v),
-                        help=f"{HELP.get(k, k)} (default {v})")
-    mode, out, opts = V.script_args(ap, argv)
-    run(mode, out, **opts)
-    return 0
+    return V.settings_main(__doc__, FULL, run, argv, HELP)
 
 
 if __name__ == "__main__":

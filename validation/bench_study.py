@@ -23,7 +23,9 @@ CPU time (`maps_per_cpu_s`: this process and its waited-for children, i.e. the l
 cluster's scheduler and workers) is reported as well: it depends much less on the load.
 
 Usage: `python validation/bench_study.py [--quick | --full] [--out validation/study]
-[--periods 200] [--skip-configs b,c]` (writes `OUT/bench_study.json`)
+[--periods 200] [--skip-configs b,c] [--sweep reduced|paper]` (writes
+`OUT/bench_study.json`; `--sweep paper`: the whole 4,500-run study in the default
+configuration, `OUT/bench_study_paper.json`)
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ from tumbler_ode.core import shells
 from tumbler_ode.study import run as study
 
 #: Full mode: the committed benchmark; quick mode: a smoke test (one configuration).
-FULL = dict(periods=200, numpy_runs=2, numpy_periods=20, skip_configs="")
+FULL = dict(periods=200, numpy_runs=2, numpy_periods=20, skip_configs="", sweep="reduced")
 QUICK = dict(periods=10, numpy_runs=1, numpy_periods=2, skip_configs="b,c")
 
 
@@ -158,8 +160,14 @@ def run(mode: str, out: Path, **options) -> dict:  # noqa: PLR0915
     args = V.settings(mode, FULL, QUICK, options)
     skip = set(filter(None, args.skip_configs.split(",")))
 
-    params = study.study_params(eps=[0.15, 0.05], theta_z_deg=[30, 180],
-                                theta_x_deg=[55, 205], periods=args.periods)
+    if args.sweep == "paper":   # the whole 4,500-run study, default configuration only
+        params = study.study_params(periods=args.periods)
+        skip |= {"b", "c"}
+    elif args.sweep == "reduced":
+        params = study.study_params(eps=[0.15, 0.05], theta_z_deg=[30, 180],
+                                    theta_x_deg=[55, 205], periods=args.periods)
+    else:
+        raise ValueError(f"sweep {args.sweep!r}: expected 'reduced' or 'paper'")
     res = {"machine": platform.platform(), "cpu_count": os.cpu_count(),
            "loadavg_start": os.getloadavg()[0], "utc_start": time.strftime("%H:%M:%SZ",
                                                                           time.gmtime()),
@@ -230,7 +238,8 @@ def run(mode: str, out: Path, **options) -> dict:  # noqa: PLR0915
     res["mode"] = mode
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "bench_study.json").write_text(json.dumps(res, indent=2) + "\n")
+    name = "bench_study.json" if args.sweep == "reduced" else "bench_study_paper.json"
+    (out / name).write_text(json.dumps(res, indent=2) + "\n")
     print(json.dumps(res, indent=2))
     return res
 
@@ -244,6 +253,9 @@ def main(argv=None) -> int:
     ap.add_argument("--numpy-runs", type=int, help="runs of the NumPy baseline (default 2)")
     ap.add_argument("--numpy-periods", type=int, help="its periods (default 20)")
     ap.add_argument("--skip-configs", help="comma list of a,b,c to skip (default none)")
+    ap.add_argument("--sweep", choices=("reduced", "paper"),
+                    help="reduced: 80 runs, three configurations (default; bench_study.json); "
+                         "paper: all 4,500 runs, 2 workers (bench_study_paper.json)")
     mode, out, opts = V.script_args(ap, argv, out_kind="study")
     run(mode, out, **opts)
     return 0

@@ -550,12 +550,7 @@ def run(mode: str, out: Path, *, figures: Path | None = None, cases: bool = True
     """Everything of the module docstring: numbers under `out`, figures under `figures`
     (default `out`); `cases=False`: only the outlier table and figure. Quick mode names its
     files `*_quick.*`."""
-    V.check_mode(mode)
-    res_dir = Path(out)
-    fig_dir = Path(figures) if figures is not None else res_dir
-    sfx = "_quick" if mode == "quick" else ""
-    fig_dir.mkdir(parents=True, exist_ok=True)
-    res_dir.mkdir(parents=True, exist_ok=True)
+    res_dir, fig_dir, sfx = V.output_dirs(mode, out, figures)
     t0 = time.perf_counter()
     load = [os.getloadavg()]
     seeds, periods_ftle = (12 if mode == "quick" else 20), 200

@@ -333,11 +333,7 @@ def run(mode: str, out: Path, *, figures: Path | None = None) -> dict:
     """Compute and draw everything (module docstring): numbers under `out`, figures under
     `figures` (default `out`); quick mode names its files `*_quick.*`."""
     cfg = _config(mode)
-    res_dir = Path(out)
-    fig_dir = Path(figures) if figures is not None else res_dir
-    sfx = "_quick" if mode == "quick" else ""
-    fig_dir.mkdir(parents=True, exist_ok=True)
-    res_dir.mkdir(parents=True, exist_ok=True)
+    res_dir, fig_dir, sfx = V.output_dirs(mode, out, figures)
     t0 = time.perf_counter()
     load = [os.getloadavg()]
     tm = {}

@@ -58,6 +58,8 @@ __all__ = [
     "TALK_RC",
     "check",
     "check_mode",
+    "output_dirs",
+    "settings_main",
     "committed",
     "save_png",
     "script_args",
@@ -611,6 +613,34 @@ def script_args(ap: argparse.ArgumentParser, argv=None, default_mode: str = "ful
     mode = opts.pop("mode", None) or default_mode
     out = opts.pop("out", None) or committed(out_kind)
     return mode, Path(out), opts
+
+
+def settings_main(doc: str, full: dict, run, argv=None, help: dict | None = None,
+                  out_kind: str = "results") -> int:
+    """The whole command line of a script whose options are the keys of `full` (its
+    full-mode settings): one `--name` option per key (typed like its default; a `None`
+    default takes a string), plus `script_args`'s `--quick | --full` and `--out`; then
+    `run(mode, out, **options given)`. `help` gives a sentence per key. **Returns:** 0."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0],
+                                 argument_default=argparse.SUPPRESS)
+    for k, v in full.items():
+        ap.add_argument("--" + k.replace("_", "-"), type=str if v is None else type(v),
+                        help=f"{(help or {}).get(k, k)} (default {v})")
+    mode, out, opts = script_args(ap, argv, out_kind=out_kind)
+    run(mode, out, **opts)
+    return 0
+
+
+def output_dirs(mode: str, out: Path | str, figures: Path | str | None = None):
+    """The folders of a figure script: `(numbers, figures, suffix)`: numbers under `out`,
+    figures under `figures` (default `out`), both created; quick mode names its files
+    `*_quick.*` (`suffix`), so a smoke run never overwrites committed outputs."""
+    check_mode(mode)
+    res_dir = Path(out)
+    fig_dir = Path(figures) if figures is not None else res_dir
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    res_dir.mkdir(parents=True, exist_ok=True)
+    return res_dir, fig_dir, "_quick" if mode == "quick" else ""
 
 
 def settings(mode: str, full: dict, quick: dict, options: dict):

@@ -5,8 +5,9 @@ machine's load, recorded beside it, cancels as far as it can):
 
 - `bench_exact.json`: the exact map (fast math, the study kernels' structure-of-arrays path
   and `period_map` on `(n, 3)`) against the plain NumPy closed form, and fast against libm;
-- `study/bench_study.json`: the study's compute phase (2 single-threaded workers, the
-  default) against the exact map on all the tracers of one task, wall and per CPU second;
+- `study/bench_study.json`, `study/bench_study_paper.json`: the study's compute phase (2
+  single-threaded workers, the default; an 80-run sweep, and the paper's whole 4,500-run
+  study) against the exact map on all the tracers of one task, wall and per CPU second;
 - `bench_integrate.json`: diffrax with events, per trajectory (one rotation), at rtol 1e-8
   and 1e-12 against scipy's DOP853 at the same tolerances;
 - `bench_compile.json`: a second `tumbler-ode run` of a scene with the compilation cache
@@ -54,21 +55,23 @@ def _rows_exact(d: dict) -> list[list[str]]:
     ]
 
 
-def _rows_study(d: dict) -> list[list[str]]:
+def _rows_study(d: dict, paper: bool = False) -> list[list[str]]:
     two = d["2 workers x 1 thread"]
     prof = d["profile_one_task"]
     load = _load_text([d["loadavg_start"], d["loadavg_end"]])
-    src = "`study/bench_study.json`"
-    return [
-        [f"study, {d['sweep']['runs']} runs, compute phase, 2 workers (wall)",
-         f"{two['maps_per_s']:.3g} maps/s",
-         f"exact map on one task's {prof['tracers']:,} tracers ({prof['map_maps_per_s']:.3g} "
-         "maps/s)", f"{two['study_compute_over_exact_map_wall']:.2f}x", load, src],
-        ["study kernel (map + binning + I(n)), one task, per CPU second",
-         f"{prof['kernel_maps_per_cpu_s']:.3g} maps/CPU-s",
-         f"exact map alone ({prof['map_maps_per_cpu_s']:.3g} maps/CPU-s)",
-         f"{prof['kernel_over_map']:.2f}x", load, src],
-    ]
+    src = "`study/bench_study_paper.json`" if paper else "`study/bench_study.json`"
+    what = (f"the paper's study, all {d['sweep']['runs']:,} runs" if paper else
+            f"study, {d['sweep']['runs']} runs")
+    rows = [[f"{what}, compute phase, 2 workers (wall; {two['compute_s']:.0f} s)",
+             f"{two['maps_per_s']:.3g} maps/s",
+             f"exact map on one task's {prof['tracers']:,} tracers ({prof['map_maps_per_s']:.3g} "
+             "maps/s)", f"{two['study_compute_over_exact_map_wall']:.2f}x", load, src]]
+    if not paper:
+        rows.append(["study kernel (map + binning + I(n)), one task, per CPU second",
+                     f"{prof['kernel_maps_per_cpu_s']:.3g} maps/CPU-s",
+                     f"exact map alone ({prof['map_maps_per_cpu_s']:.3g} maps/CPU-s)",
+                     f"{prof['kernel_over_map']:.2f}x", load, src])
+    return rows
 
 
 def _rows_integrate(d: dict) -> list[list[str]]:
@@ -114,6 +117,8 @@ def table(root: Path | None = None) -> str:
     rows: list[list[str]] = []
     for path, fn in ((root / "results" / "bench_exact.json", _rows_exact),
                      (root / "study" / "bench_study.json", _rows_study),
+                     (root / "study" / "bench_study_paper.json",
+                      lambda d: _rows_study(d, paper=True)),
                      (root / "results" / "bench_integrate.json", _rows_integrate),
                      (root / "results" / "bench_compile.json", _rows_compile)):
         d = _load(path)
