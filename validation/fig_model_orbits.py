@@ -126,7 +126,7 @@ def run(mode: str, out: Path) -> dict:
                  "traced with the exact map", fontsize=15)
     paths = [out / f"model_orbits.{ext}" for ext in ("png", "pdf")]
     for path in paths:
-        fig.savefig(path, dpi=200 if path.suffix == ".png" else None, bbox_inches="tight")
+        fig.savefig(path, dpi=300 if path.suffix == ".png" else None, bbox_inches="tight")
     plt.close(fig)
     print(f"wrote {paths[0]}")
     return dict(figures=[str(p) for p in paths])
