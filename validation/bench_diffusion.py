@@ -21,7 +21,6 @@ code, `run(mode, out, **options)`.
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import sys
@@ -118,11 +117,8 @@ def run(mode: str, out: Path, **options) -> dict:
                versions=dict(tumbler_ode=tumbler_ode.__version__, jax=jax.__version__),
                settings=dict(eps=EPS, D=D, dt=DT, where="layer", points=a.points,
                              periods=a.periods))
-    path = Path(out) / "bench_diffusion.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(res, indent=1) + "\n")
+    V.write_json(Path(out) / "bench_diffusion.json", res, indent=1)
     print("load (1, 5, 15 min) before", load0, "after", res["load_after"])
-    print(f"wrote {path}")
     return res
 
 

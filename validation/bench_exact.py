@@ -28,7 +28,6 @@ Usage: `python validation/bench_exact.py [--quick | --full] [--points 196000] [-
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import sys
@@ -195,15 +194,6 @@ def accuracy(n_per_cell: int = 300, pm_random: int = 2000, pm_hard: int = 100,
 # ---------------------------------------------------------------------------------------
 
 
-def best_time(fn, repeats):
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn())
-        ts.append(time.perf_counter() - t)
-    return min(ts)
-
-
 def peak_flops(n=1 << 16, terms=64, repeats=5):
     """Measured FMA throughput of a fused, cache-resident polynomial kernel (flop/s)."""
     x = jnp.linspace(-0.5, 0.5, n)
@@ -217,7 +207,7 @@ def peak_flops(n=1 << 16, terms=64, repeats=5):
         return jax.lax.fori_loop(0, 64, body, x)
 
     kern(x).block_until_ready()
-    t = best_time(lambda: kern(x), repeats)
+    t = V.best_time(lambda: kern(x), repeats)
     return 2.0 * terms * 64 * n / t
 
 
@@ -277,25 +267,25 @@ def run(mode: str, out: Path, **options) -> dict:  # noqa: PLR0915
     t0 = time.perf_counter()
     exact.period_map(p, prot, P).block_until_ready()
     res["compile_s_period_map"] = time.perf_counter() - t0
-    t = best_time(lambda: exact.period_map(p, prot, P), args.repeats)
+    t = V.best_time(lambda: exact.period_map(p, prot, P), args.repeats)
     res["period_map_maps_per_s"] = maps / t
 
     # structure of arrays
     comp = _components_jit()
     xyz = (p[:, 0], p[:, 1], p[:, 2])
     jax.block_until_ready(comp(*xyz, prot, P))
-    t = best_time(lambda: comp(*xyz, prot, P), args.repeats)
+    t = V.best_time(lambda: comp(*xyz, prot, P), args.repeats)
     res["components_maps_per_s"] = maps / t
 
     # one rotation through the public rotate
     exact.rotate(p, "z", EPS, THETA_Z).block_until_ready()
-    t = best_time(lambda: exact.rotate(p, "z", EPS, THETA_Z), args.repeats)
+    t = V.best_time(lambda: exact.rotate(p, "z", EPS, THETA_Z), args.repeats)
     res["rotate_maps_per_s"] = n / t
 
     # libm back-end, same structure-of-arrays loop
     libm = _components_jit(exact.MATH["libm"])
     jax.block_until_ready(libm(*xyz, prot, P))
-    t = best_time(lambda: libm(*xyz, prot, P), args.repeats)
+    t = V.best_time(lambda: libm(*xyz, prot, P), args.repeats)
     res["libm_components_maps_per_s"] = maps / t
 
     # NumPy baseline (fewer periods; per-map throughput)
@@ -310,7 +300,7 @@ def run(mode: str, out: Path, **options) -> dict:  # noqa: PLR0915
         xyz_m = (pm_[:, 0], pm_[:, 1], pm_[:, 2])
         Pm = max(1, int(round(P * n / m)))
         jax.block_until_ready(comp(*xyz_m, prot, Pm))
-        t = best_time(lambda xyz_m=xyz_m, Pm=Pm: comp(*xyz_m, prot, Pm), max(2, args.repeats - 2))
+        t = V.best_time(lambda xyz_m=xyz_m, Pm=Pm: comp(*xyz_m, prot, Pm), max(2, args.repeats - 2))
         res["components_maps_per_s_by_points"][str(m)] = 2 * m * Pm / t
 
     best = max(res["components_maps_per_s"], res["period_map_maps_per_s"])
@@ -389,10 +379,7 @@ def run(mode: str, out: Path, **options) -> dict:  # noqa: PLR0915
     print(f"  arithmetic limit: {res['xla_flops_per_map']:.0f} flops/map (XLA count) x peak "
           f"{peak:.3e} flop/s = {res['arithmetic_limit_maps_per_s']:.3e} maps/s; "
           f"fast path at {100 * res['fraction_of_arithmetic_limit']:.0f}% of it")
-    path = Path(out) / "bench_exact.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(res, indent=2) + "\n")
-    print(f"  wrote {path}")
+    V.write_json(Path(out) / "bench_exact.json", res, indent=2)
     return res
 
 

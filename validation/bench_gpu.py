@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import json
 import os
 import platform
 import sys
@@ -135,15 +134,6 @@ def run_study(runs: np.ndarray, periods: int, batch: int, fit: bool = True) -> d
     return res
 
 
-def _best(fn, repeats):
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn())
-        ts.append(time.perf_counter() - t)
-    return min(ts)
-
-
 def bench_map(n: int, periods: int, math: str, repeats: int = 3) -> dict:
     """Maps per second of `period_map_components` with the `math` back-end."""
     os.environ[exact.MATH_ENV] = math
@@ -155,7 +145,7 @@ def bench_map(n: int, periods: int, math: str, repeats: int = 3) -> dict:
         t0 = time.perf_counter()
         jax.block_until_ready(fn(*xyz, prot, 1))
         compile_s = time.perf_counter() - t0
-        t = _best(lambda: fn(*xyz, prot, periods), repeats)
+        t = V.best_time(lambda: fn(*xyz, prot, periods), repeats)
     finally:
         os.environ.pop(exact.MATH_ENV, None)
     return dict(points=n, periods=periods, maps_per_s=2 * n * periods / t, best_s=t,
@@ -248,9 +238,7 @@ def run(mode: str, out: Path, **options) -> dict:  # noqa: PLR0915
     res["machine"] = dict(cpus=os.cpu_count(), processor=platform.processor() or platform.machine(),
                           jax=jax.__version__, tumbler_ode=tumbler_ode.__version__,
                           devices=[str(d) for d in jax.devices()])
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    out_path.write_text(json.dumps(res, indent=2) + "\n")
-    print(f"  wrote {out_path}")
+    V.write_json(out_path, res, indent=2)
     return res
 
 

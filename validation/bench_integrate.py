@@ -29,7 +29,6 @@ code, `run(mode, out, **options)`.
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import sys
@@ -139,10 +138,7 @@ def run(mode: str, out: Path, **options) -> dict:  # noqa: PLR0915
                      tumbler_ode=tumbler_ode.__version__,
                      load_average=os.getloadavg()),
     )
-    path = Path(out) / "bench_integrate.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(res, indent=1))
-    print(f"wrote {path}")
+    V.write_json(Path(out) / "bench_integrate.json", res, indent=1)
     return res
 
 

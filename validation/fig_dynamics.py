@@ -564,8 +564,8 @@ def run(mode: str, out: Path, *, figures: Path | None = None, cases: bool = True
     numbers["outliers"] = dict(stats=o["stats"], n_runs=o["n_runs"], seconds=o["seconds"])
     load.append(os.getloadavg())
     numbers.update(load_before_after=load, wall_s=time.perf_counter() - t0)
-    return dict(name=NAME, title=TITLE, mode=mode, markdown="\n".join(md),
-                figures=[str(p) for p in figs], numbers=numbers)
+    return V.section(NAME, TITLE, mode, md,
+                     figures=[str(p) for p in figs], numbers=numbers)
 
 
 def redraw_cases(out: Path, figures: Path, periods_ftle: int = 200) -> list:
@@ -582,9 +582,7 @@ def main(argv=None) -> int:
     """`python validation/fig_dynamics.py [--quick | --full] [--out DIR] [--figures DIR] ...`"""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                  argument_default=argparse.SUPPRESS)
-    ap.add_argument("--figures", type=Path,
-                    help=f"folder of the figures (default: {V.committed('figures')}; "
-                         "quick mode: --out)")
+    V.figures_option(ap)
     src = ap.add_mutually_exclusive_group()
     src.add_argument("--study", help="use the runs of a study's runs.csv")
     src.add_argument("--store", help="use the finished runs of a study store")

@@ -369,9 +369,7 @@ def main(argv=None) -> int:
     """`python validation/fig_volume.py [--quick | --full] [--out DIR] [--figures DIR]`"""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                  argument_default=argparse.SUPPRESS)
-    ap.add_argument("--figures", type=Path,
-                    help=f"folder of the figures (default: {V.committed('figures')}; "
-                         "quick mode: --out)")
+    V.figures_option(ap)
     mode, out, opts = V.script_args(ap, argv)
     # quick mode (a smoke run) keeps its figures beside its numbers unless told otherwise
     res = run(mode, out, figures=opts.get("figures", out if mode == "quick"

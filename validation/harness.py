@@ -658,6 +658,43 @@ def settings(mode: str, full: dict, quick: dict, options: dict):
     return argparse.Namespace(**s)
 
 
+def best_time(fn, repeats: int) -> float:
+    """The least wall time (s) of `repeats` calls of `fn`, each waited for to the end
+    (`jax.block_until_ready`): the benchmarks' timing, least disturbed by the machine's load."""
+    import jax
+
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn())
+        ts.append(time.perf_counter() - t)
+    return min(ts)
+
+
+def write_json(path: Path | str, data: dict, indent: int = 1) -> Path:
+    """Write a benchmark's or figure's numbers to `path` (folders made), and say so."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=indent) + "\n")
+    print(f"  wrote {path}")
+    return path
+
+
+def figures_option(ap: argparse.ArgumentParser) -> None:
+    """The `--figures DIR` option of a figure script (default: the committed folder; in
+    quick mode, `--out`)."""
+    ap.add_argument("--figures", type=Path,
+                    help=f"folder of the figures (default: {committed('figures')}; "
+                         "quick mode: --out)")
+
+
+def section(name: str, title: str, mode: str, md: list[str], **fields) -> dict:
+    """What a `val_*` / `fig_*` script's `run(mode, out)` returns: its `name`, `title`,
+    `mode`, the Markdown of its section (`md`, one line an item) and the other `fields`
+    (`figures`, `checks`, `regression`, `numbers`)."""
+    return dict(name=name, title=title, mode=mode, markdown="\n".join(md), **fields)
+
+
 def script_main(name: str, argv=None) -> int:
     """Command line of a single validation script: `python validation/<name>.py
     [--quick | --full] [--out DIR]`; writes that script's section as a report."""

@@ -209,12 +209,12 @@ def run(mode: str, out: Path) -> dict:
         "tracers stay within the statistical noise of the exact ones: mixing statistics "
         "remain reliable long after individual trajectories have diverged.",
     ]
-    return dict(name=NAME, title=TITLE, mode=mode, markdown="\n".join(md), figures=[fname],
-                checks=checks, regression=reg,
-                numbers=dict(exact=dict(I=I_ex, tau=fit_ex.tau, bias=fit_ex.bias,
-                                        status=fit_ex.status),
-                             runs=runs, lyapunov_tangent=lyap_ref, config=cfg,
-                             wall_s=time.perf_counter() - t_all))
+    return V.section(NAME, TITLE, mode, md, figures=[fname],
+                     checks=checks, regression=reg,
+                     numbers=dict(exact=dict(I=I_ex, tau=fit_ex.tau, bias=fit_ex.bias,
+                                             status=fit_ex.status),
+                                  runs=runs, lyapunov_tangent=lyap_ref, config=cfg,
+                                  wall_s=time.perf_counter() - t_all))
 
 
 def main(argv=None) -> int:

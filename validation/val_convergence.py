@@ -179,9 +179,9 @@ def run(mode: str, out: Path) -> dict:
                     "fitted (median error)", "criterion on", "max error range", "result"],
                    rows),
     ]
-    return dict(name=NAME, title=TITLE, mode=mode, markdown="\n".join(md), figures=[fname],
-                checks=checks, regression=reg,
-                numbers=dict(runs=results, wall_s=time.perf_counter() - t_all))
+    return V.section(NAME, TITLE, mode, md, figures=[fname],
+                     checks=checks, regression=reg,
+                     numbers=dict(runs=results, wall_s=time.perf_counter() - t_all))
 
 
 def main(argv=None) -> int:

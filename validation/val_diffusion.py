@@ -432,9 +432,9 @@ def run(mode: str, out) -> dict:
                    d0=gaps, order=order, full_model_order=full_order,
                    relaxation={k: v for k, v in rel.items() if k not in ("points", "counts")},
                    wall_s=time.perf_counter() - t0)
-    return dict(name=NAME, title=TITLE, mode=mode, markdown="\n".join(md),
-                figures=[Path(f).name for f in figs], checks=checks, regression=reg,
-                numbers=numbers)
+    return V.section(NAME, TITLE, mode, md,
+                     figures=[Path(f).name for f in figs], checks=checks, regression=reg,
+                     numbers=numbers)
 
 
 def main(argv=None) -> int:

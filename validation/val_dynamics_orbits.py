@@ -576,8 +576,8 @@ def run(mode, out):
         up=summ[e]["up"], islands=summ[e]["islands"], bias=summ[e]["bias"])
         for e in EPS_SWEEP},
         homoclinic=[h._asdict() for h in homs], load=load, wall_s=wall, section_s=tm)
-    return dict(name=NAME, title=TITLE, mode=mode, markdown="\n".join(md), figures=figures,
-                checks=checks, regression=reg, numbers=numbers)
+    return V.section(NAME, TITLE, mode, md, figures=figures,
+                     checks=checks, regression=reg, numbers=numbers)
 
 
 def main(argv=None) -> int:

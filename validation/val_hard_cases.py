@@ -325,13 +325,13 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
         "periods of every point would take hours on two cores). First integrated call "
         f"(compile included): {compile_t or 0:.1f} s.",
     ]
-    return dict(name=NAME, title=TITLE, mode=mode, markdown="\n".join(md), figures=[],
-                checks=checks, regression=reg,
-                numbers=dict(worst=[dict(kind=k[1], category=k[0], **w)
-                                    for k, w in worst.rows.items()],
-                             long=long_rows, n_checked=n_checked,
-                             outside={f"{a}|{b}": v[:2] for (a, b), v in bad.items()},
-                             wall_s=time.perf_counter() - t_start))
+    return V.section(NAME, TITLE, mode, md, figures=[],
+                     checks=checks, regression=reg,
+                     numbers=dict(worst=[dict(kind=k[1], category=k[0], **w)
+                                         for k, w in worst.rows.items()],
+                                  long=long_rows, n_checked=n_checked,
+                                  outside={f"{a}|{b}": v[:2] for (a, b), v in bad.items()},
+                                  wall_s=time.perf_counter() - t_start))
 
 
 def main(argv=None) -> int:

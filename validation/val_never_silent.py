@@ -209,9 +209,9 @@ def run(mode: str, out: Path) -> dict:
         "Failure-rate ceilings at the degenerate places (known limitations): "
         + ", ".join(f"{k} {v:g}" for k, v in CEILINGS.items()) + ". " + KNOWN_DEGENERATE + ".",
     ]
-    return dict(name=NAME, title=TITLE, mode=mode, markdown="\n".join(md), figures=[],
-                checks=checks, regression=reg,
-                numbers=dict(rows=rows, wall_s=time.perf_counter() - t0))
+    return V.section(NAME, TITLE, mode, md, figures=[],
+                     checks=checks, regression=reg,
+                     numbers=dict(rows=rows, wall_s=time.perf_counter() - t0))
 
 
 def main(argv=None) -> int:

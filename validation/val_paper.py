@@ -1085,25 +1085,25 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
                           "the criteria's booleans)", all(c[5] in (True, False, None)
                                                           for c in claims), len(claims),
                           "every verdict is a boolean of its criterion or None"))
-    return dict(name=NAME, title=TITLE, mode=mode, markdown="\n".join(md), figures=figures,
-                checks=checks, regression=reg,
-                numbers=dict(study_claims=[dict(key=r[0], verdict=bool(r[4]))
-                                           for r in study_rows],
-                             claims_p100=[dict(key=r[0], verdict=bool(r[4]))
-                                          for r in study_rows100],
-                             claims=[dict(section=c[0], subject=c[1], paper=c[2],
-                                          criterion=c[3], measured=c[4], verdict=c[5])
-                                     for c in claims],
-                             cases=[dict(figure=c[4], tau=fit.tau[i], bias=fit.bias[i],
-                                         r2=fit.r2[i], status=fit.status[i],
-                                         tau_100=fit100.tau[i], bias_100=fit100.bias[i],
-                                         status_100=fit100.status[i], I_200=I[i, -1])
-                                    for i, c in enumerate(CASES)],
-                             regular_fraction=reg_frac, regular_fraction_xz=reg_frac_xz,
-                             sensitivity_changes=n_changed, tail=tail,
-                             study_variants=sv,
-                             window_changes=window_rows, config=cfg,
-                             wall_s=time.perf_counter() - t_all))
+    return V.section(NAME, TITLE, mode, md, figures=figures,
+                     checks=checks, regression=reg,
+                     numbers=dict(study_claims=[dict(key=r[0], verdict=bool(r[4]))
+                                                for r in study_rows],
+                                  claims_p100=[dict(key=r[0], verdict=bool(r[4]))
+                                               for r in study_rows100],
+                                  claims=[dict(section=c[0], subject=c[1], paper=c[2],
+                                               criterion=c[3], measured=c[4], verdict=c[5])
+                                          for c in claims],
+                                  cases=[dict(figure=c[4], tau=fit.tau[i], bias=fit.bias[i],
+                                              r2=fit.r2[i], status=fit.status[i],
+                                              tau_100=fit100.tau[i], bias_100=fit100.bias[i],
+                                              status_100=fit100.status[i], I_200=I[i, -1])
+                                         for i, c in enumerate(CASES)],
+                                  regular_fraction=reg_frac, regular_fraction_xz=reg_frac_xz,
+                                  sensitivity_changes=n_changed, tail=tail,
+                                  study_variants=sv,
+                                  window_changes=window_rows, config=cfg,
+                                  wall_s=time.perf_counter() - t_all))
 
 
 HEADER = """# The paper, claim by claim

@@ -283,9 +283,9 @@ def run(mode: str, out) -> dict:
                                                        phi=c.phi, se=c.se)
                              for k, c in cov.items()},
                    wall_s=time.perf_counter() - t0)
-    return dict(name=NAME, title=TITLE, mode=mode, markdown="\n".join(md),
-                figures=[Path(f).name for f in figs], checks=checks, regression=reg,
-                numbers=numbers)
+    return V.section(NAME, TITLE, mode, md,
+                     figures=[Path(f).name for f in figs], checks=checks, regression=reg,
+                     numbers=numbers)
 
 
 def main(argv=None) -> int:

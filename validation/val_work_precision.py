@@ -601,14 +601,14 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
         "",
         "</details>",
     ]
-    return dict(name=NAME, title=TITLE, mode=mode, markdown="\n".join(md), figures=[f1, f2],
-                checks=checks, regression=reg,
-                numbers=dict(exact=exact_row, one_rotation=one, k_periods=kp,
-                             events_cost=ec_rows,
-                             exact_k_wall_per_point=exact_k_wall, cost_of_accuracy=headline,
-                             config={k: list(v) if isinstance(v, tuple) else v
-                                     for k, v in cfg.items()},
-                             wall_s=time.perf_counter() - t_all))
+    return V.section(NAME, TITLE, mode, md, figures=[f1, f2],
+                     checks=checks, regression=reg,
+                     numbers=dict(exact=exact_row, one_rotation=one, k_periods=kp,
+                                  events_cost=ec_rows,
+                                  exact_k_wall_per_point=exact_k_wall, cost_of_accuracy=headline,
+                                  config={k: list(v) if isinstance(v, tuple) else v
+                                          for k, v in cfg.items()},
+                                  wall_s=time.perf_counter() - t_all))
 
 
 def main(argv=None) -> int:

@@ -263,9 +263,9 @@ def curves(rbar, protocol: Protocol, periods: int, binnings=(PAPER,), *,
     p = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), protocol)
     periods = int(periods)
     rb = jnp.asarray(rbar, jnp.float64)
-    # the tracers seeded by the project's own compiled seeding (`mixing._seed_jit`): seeded
+    # the tracers seeded by the project's own compiled seeding (`mixing.seed_unchecked`): seeded
     # inside another program, XLA may round a few initial positions differently
-    c0, _, _, _ = mixing._seed_jit(rb, p.eps_z, SEED_N, SEED_M)
+    c0, _, _, _ = mixing.seed_unchecked(rb, p.eps_z, SEED_N, SEED_M)
     i0, l0, ib, lb, mb = _kernel(tuple(c0), rb, p, jnp.asarray(periods, jnp.int32), binnings,
                                  mid, periods)
     I = np.concatenate([np.asarray(i0)[:, None], np.asarray(ib).T], axis=1)

@@ -339,14 +339,7 @@ def lyapunov(points, protocol: Protocol, periods: int = 1000, transient: int = 0
     **Returns:** a `Lyapunov` with `exponents` of shape `(..., 2)`.
     """
     _check_sym(points, protocol)
-    periods = _check_periods(periods)
-    transient = _check_periods(transient, "transient", 0)
-    p = _f64(points)
-    pr = _pr(protocol)
-    if transient:
-        p = exact.period_map_unchecked(p, pr, transient)
-    x, logs, _ = _shell_tangent_jit(p, pr, periods)
-    return Lyapunov(_descending(np.asarray(logs) / periods), periods, np.asarray(x))
+    return _lyapunov_qr(_shell_tangent_jit, points, protocol, periods, transient)
 
 
 def lyapunov_3d(points, protocol: Protocol, periods: int = 1000,
@@ -359,13 +352,18 @@ def lyapunov_3d(points, protocol: Protocol, periods: int = 1000,
     **Returns:** a `Lyapunov` with `exponents` of shape `(..., 3)`.
     """
     exact.check_protocol(points, protocol, 0)
+    return _lyapunov_qr(_volume_tangent_jit, points, protocol, periods, transient)
+
+
+def _lyapunov_qr(tangent_jit, points, protocol: Protocol, periods, transient) -> Lyapunov:
+    """The QR average of `tangent_jit` (shell or volume) after `transient` periods."""
     periods = _check_periods(periods)
     transient = _check_periods(transient, "transient", 0)
-    pr = _pr(protocol)
     p = _f64(points)
+    pr = _pr(protocol)
     if transient:
         p = exact.period_map_unchecked(p, pr, transient)
-    x, logs, _ = _volume_tangent_jit(p, pr, periods)
+    x, logs, _ = tangent_jit(p, pr, periods)
     return Lyapunov(_descending(np.asarray(logs) / periods), periods, np.asarray(x))
 
 

@@ -45,6 +45,7 @@ __all__ = [
     "intensity_curve_batch",
     "intensity_curve_unchecked",
     "intensity_curves_unchecked",
+    "seed_unchecked",
     "IntensityCurve",
     "intensity_curve",
     "TauBiasFit",
@@ -168,7 +169,13 @@ _y_c_jit = jax.jit(shells.y_c)
 
 
 @functools.partial(jax.jit, static_argnames=("N", "M"))
-def _seed_jit(rbar, eps, N, M):
+def seed_unchecked(rbar, eps, N: int = 14, M: int = 10):
+    """The compiled seeding every intensity kernel starts from, no input checks (JAX):
+    `((x, y, z), gray, I0, left_out0)`, the paper's `N^2 M^2` tracers on shell `rbar`
+    (`shells.seed_tracers`) as three coordinate arrays, their colour, and the intensity and
+    left-out count of the initial condition. Analyses that must start from bitwise the same
+    tracers as `intensity_curve` (the convention study) seed through this function: the
+    same formulas compiled inside another program may round a few positions differently."""
     pts, gray = shells.seed_tracers(rbar, eps, N, M)
     i0, l0 = _intensity_left(pts, gray, rbar, eps, N)
     return (pts[:, 0], pts[:, 1], pts[:, 2]), gray, i0, l0
@@ -211,7 +218,7 @@ def _curves_group(rbar, protocol, periods, N, M, on_chunk):
     p = _strong(protocol)
     eps = p.eps_z
     R, T, S = len(rbar), N * N * M * M, 2 * (N * N + 1)
-    seeds = [_seed_jit(jnp.asarray(r, jnp.float64), eps, N, M) for r in rbar]
+    seeds = [seed_unchecked(jnp.asarray(r, jnp.float64), eps, N, M) for r in rbar]
     xyz = tuple(jnp.concatenate([s[0][i] for s in seeds]) for i in range(3))
     code = jnp.concatenate([jnp.asarray(s[1], jnp.int32) + r * S for r, s in enumerate(seeds)])
     rbar_t = jnp.repeat(jnp.asarray(rbar, jnp.float64), T)

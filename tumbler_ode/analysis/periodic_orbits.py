@@ -385,6 +385,15 @@ class PeriodicOrbit(NamedTuple):
     margin: float
     rbar: float
 
+    def to_dict(self) -> dict:
+        """Plain JSON data (`rotation_number` `None` unless elliptic; `rbar` left out, it is
+        the caller's)."""
+        rot = None if np.isnan(self.rotation_number) else float(self.rotation_number)
+        return dict(period=int(self.period), kind=str(self.kind), trace=float(self.trace),
+                    det=float(self.det), rotation_number=rot, residual=float(self.residual),
+                    margin=float(self.margin), points=np.asarray(self.points).tolist(),
+                    in_layer=[bool(v) for v in self.in_layer])
+
 
 @jax.jit
 def _tangent_jit(q, protocol, k):
@@ -558,15 +567,30 @@ def periodic_orbits(rbar, protocol: Protocol, max_period: int = 6, *, seeds: int
         res = _residual(q, p, k)
         ok = np.isfinite(res) & (res <= tol)
         lab = np.asarray(shells.shell_label(q[ok], eps)) if ok.any() else np.zeros(0)
-        for qi in q[ok][np.abs(lab - rbar) <= 1e-10]:
-            if any(np.min(np.linalg.norm(o.points - qi, axis=1)) <= dedup for o in found):
-                continue
-            o = orbit_report(qi, float(rbar), protocol, k)
-            if o.period != k or o.residual > tol or o.margin < min_margin:
-                continue
-            j = _orbit_key(o.points)
-            found.append(o._replace(points=np.roll(o.points, -j, axis=0),
-                                    in_layer=np.roll(o.in_layer, -j)) if j else o)
+        _add_new_orbits(found, q[ok][np.abs(lab - rbar) <= 1e-10], rbar, protocol, k,
+                        tol, min_margin, dedup, minimal=True)
+    return _sorted_orbits(found)
+
+
+def _add_new_orbits(found: list, roots, rbar, protocol: Protocol, k: int, tol: float,
+                    min_margin: float, dedup: float, minimal: bool) -> None:
+    """Append to `found` the orbit of each root of `P^k` not already on one of them (within
+    `dedup`) whose residual is at most `tol` and whose margin to a region boundary is at
+    least `min_margin`; with `minimal`, only orbits whose least period is `k`. Each orbit
+    starts at its canonical point (`_orbit_key`), so one orbit is reported one way."""
+    for qi in roots:
+        if any(np.min(np.linalg.norm(o.points - qi, axis=1)) <= dedup for o in found):
+            continue
+        o = orbit_report(qi, float(rbar), protocol, k)
+        if (minimal and o.period != k) or o.residual > tol or o.margin < min_margin:
+            continue
+        j = _orbit_key(o.points)
+        found.append(o._replace(points=np.roll(o.points, -j, axis=0),
+                                in_layer=np.roll(o.in_layer, -j)) if j else o)
+
+
+def _sorted_orbits(found: list) -> list:
+    """By period, then by the azimuth of the first point."""
     found.sort(key=lambda o: (o.period, float(np.arctan2(o.points[0, 0], o.points[0, 2]))))
     return found
 
@@ -787,14 +811,6 @@ def symmetry_line_orbits(rbar, protocol: Protocol, max_period: int = 6, *, n: in
             continue
         q, _ = _newton_batch(q, rb, p, 2 * j)
         res = _residual(q, p, 2 * j)
-        for qi in q[np.isfinite(res) & (res <= tol)]:
-            if any(np.min(np.linalg.norm(o.points - qi, axis=1)) <= 1e-7 for o in found):
-                continue
-            o = orbit_report(qi, float(rbar), protocol, 2 * j)
-            if o.residual > tol or o.margin < 1e-9:
-                continue
-            k0 = _orbit_key(o.points)
-            found.append(o._replace(points=np.roll(o.points, -k0, axis=0),
-                                    in_layer=np.roll(o.in_layer, -k0)) if k0 else o)
-    found.sort(key=lambda o: (o.period, float(np.arctan2(o.points[0, 0], o.points[0, 2]))))
-    return found
+        _add_new_orbits(found, q[np.isfinite(res) & (res <= tol)], rbar, protocol, 2 * j,
+                        tol, 1e-9, 1e-7, minimal=False)
+    return _sorted_orbits(found)

@@ -164,14 +164,6 @@ def _plt():
 # --------------------------------------------------------------------------------------
 
 
-def _orbit_dict(o) -> dict:
-    rot = None if math.isnan(o.rotation_number) else float(o.rotation_number)
-    return dict(period=int(o.period), kind=str(o.kind), trace=float(o.trace),
-                det=float(o.det), rotation_number=rot, residual=float(o.residual),
-                margin=float(o.margin), points=np.asarray(o.points).tolist(),
-                in_layer=[bool(v) for v in o.in_layer])
-
-
 @app.command("orbits")
 def orbits_cmd(
     theta_z_deg: ThetaZDeg = _TZ,
@@ -218,7 +210,7 @@ def orbits_cmd(
     if json_path is not None:
         doc = dict(theta_z_deg=theta_z_deg, theta_x_deg=theta_x_deg, rbar=rbar, eps=eps,
                    max_period=max_period, seeds=seeds, iterations=iterations, tol=tol,
-                   orbits=[_orbit_dict(o) for o in orbs])
+                   orbits=[o.to_dict() for o in orbs])
         with open(_parent(json_path), "w") as f:
             json.dump(doc, f, indent=1)
         typer.echo(f"wrote {json_path}")

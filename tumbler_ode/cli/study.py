@@ -97,12 +97,9 @@ def study_cmd(
     n_bins = model.check_int(n_bins, "--N", 1)
     m_tracers = model.check_int(m_tracers, "--M", 1)
     opts = _solver_opts(method, solver, rtol, atol)
-    if workers is not None:
-        workers = model.check_int(workers, "--workers", 1)
-    if threads_per_worker is not None:
-        threads_per_worker = model.check_int(threads_per_worker, "--threads", 1)
-    if max_runs is not None:
-        max_runs = model.check_int(max_runs, "--max-runs", 0)
+    workers = model.check_optional_int(workers, "--workers", 1)
+    threads_per_worker = model.check_optional_int(threads_per_worker, "--threads", 1)
+    max_runs = model.check_optional_int(max_runs, "--max-runs", 0)
     try:
         study._memory_limit_bytes(memory_limit)
     except ValueError as e:

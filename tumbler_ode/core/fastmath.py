@@ -105,19 +105,26 @@ def _sincos_halfpi_impl(a):
     return s, c
 
 
-@jax.custom_jvp
+def _sincos_derivative(f):
+    """`f` (returning `(sin a, cos a)`) as a `jax.custom_jvp` with the exact derivative
+    `(cos a, -sin a) da`, so autodiff never differentiates the polynomial."""
+    f = jax.custom_jvp(f)
+
+    @f.defjvp
+    def _jvp(primals, tangents):
+        (a,), (da,) = primals, tangents
+        s, c = f(a)
+        return (s, c), (c * da, -s * da)
+
+    return f
+
+
+@_sincos_derivative
 def sincos_halfpi(a):
     """`(sin(a), cos(a))` for `|a| <= pi/2 + 0.02` (no range reduction; outside that range
     the result is wrong). Within 1 ulp of 1 in absolute terms, and relatively accurate for
     small `|a|` (`sin(a) = a (1 + O(a^2))`)."""
     return _sincos_halfpi_impl(a)
-
-
-@sincos_halfpi.defjvp
-def _sincos_halfpi_jvp(primals, tangents):
-    (a,), (da,) = primals, tangents
-    s, c = sincos_halfpi(a)
-    return (s, c), (c * da, -s * da)
 
 
 def _sincos_impl(a):
@@ -130,17 +137,10 @@ def _sincos_impl(a):
     return s * sign, c * sign
 
 
-@jax.custom_jvp
+@_sincos_derivative
 def sincos(a):
     """`(sin(a), cos(a))` from one range reduction (float64, vectorisable, `|a| <= 1e5`)."""
     return _sincos_impl(a)
-
-
-@sincos.defjvp
-def _sincos_jvp(primals, tangents):
-    (a,), (da,) = primals, tangents
-    s, c = sincos(a)
-    return (s, c), (c * da, -s * da)
 
 
 def sin(a):

@@ -437,6 +437,11 @@ def check_int(value, name: str = "value", minimum: int | None = 0,
     return v
 
 
+def check_optional_int(value, name: str = "value", minimum: int | None = 0) -> int | None:
+    """`None` (an option not given) as it is, otherwise `check_int(value, name, minimum)`."""
+    return None if value is None else check_int(value, name, minimum)
+
+
 def check_positive(value, name: str = "value", allow_zero: bool = False) -> float:
     """Validate a tolerance or step: a finite real scalar `> 0` (`>= 0` with `allow_zero`)."""
     v = check_scalar(value, name)

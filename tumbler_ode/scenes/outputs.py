@@ -671,15 +671,6 @@ _ORBIT_KINDS = {"elliptic": ("elliptic",),
                 "any": ("elliptic", "hyperbolic", "reflection-hyperbolic", "parabolic")}
 
 
-def orbit_dict(o) -> dict:
-    """A `PeriodicOrbit` as plain JSON data (`rotation_number` `None` unless elliptic)."""
-    rot = None if np.isnan(o.rotation_number) else float(o.rotation_number)
-    return dict(period=int(o.period), kind=str(o.kind), trace=float(o.trace),
-                det=float(o.det), rotation_number=rot, residual=float(o.residual),
-                margin=float(o.margin), points=np.asarray(o.points).tolist(),
-                in_layer=[bool(v) for v in o.in_layer])
-
-
 def _pick_orbit(scene, eng, out: str, kinds, seeds: int):
     """The `index`-th orbit of minimal period `period` with a class in `kinds` (from the
     shared search); a `SceneError` naming the key when there is none."""
@@ -734,7 +725,7 @@ class Orbits(Output):
         doc = dict(rbar=rbar, eps=eps, theta_z_deg=scene["protocol"]["theta_z_deg"],
                    theta_x_deg=scene["protocol"]["theta_x_deg"], order=scene.order,
                    max_period=kmax, seeds=s["seeds"], iterations=s["iterations"],
-                   tol=s["tol"], orbits=[orbit_dict(o) for o in orbs])
+                   tol=s["tol"], orbits=[o.to_dict() for o in orbs])
         step.path(tmp, "orbits.json").write_text(json.dumps(doc, indent=1) + "\n")
         with open(step.path(tmp, "orbits.csv"), "w") as fh:
             fh.write("index,period,kind,trace,det,rotation_number,residual,margin,in_layer,"
@@ -827,7 +818,7 @@ class Branch(Output):
                 title=_title(scene, f"period-{k} orbit continued in {par}, start",
                              None).replace(": ", ":\n", 1))
             _save_planned(step, fig, tmp, "branch")
-        return {"start": orbit_dict(o), "matching_orbits": n_match, "points": len(pv),
+        return {"start": o.to_dict(), "matching_orbits": n_match, "points": len(pv),
                 "stopped": b.stopped, "parameter": par,
                 "range": [float(pv.min()), float(pv.max())],
                 "trace_range": [float(b.trace.min()), float(b.trace.max())],
@@ -896,7 +887,7 @@ class Manifolds(Output):
                    t_s=float(h.t_s), gap=float(h.gap), angle=float(h.angle),
                    back_unstable=float(h.backward), back_stable=float(h.forward))
               for su, ss, h in homs]
-        return {"point": orbit_dict(o), "matching_orbits": n_match,
+        return {"point": o.to_dict(), "matching_orbits": n_match,
                 "branches": {f"{kd} {sd:+d}": dict(points=len(m.points),
                                                     arclength=float(m.arclength),
                                                     eigenvalue=float(m.eigenvalue),

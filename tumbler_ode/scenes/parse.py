@@ -463,16 +463,22 @@ def _rule_sde_options(d: dict, g: _Given) -> dict:
     return _with(d, "effects", _defaults(d["effects"], diffusion=0.0, diffusion_where="layer"))
 
 
+def _known_solver(d: dict, g: _Given, default: str, known, what: str) -> dict:
+    """`[method]` with `solver` defaulted; an error (with a suggestion) for an unknown one."""
+    met = _defaults(d["method"], solver=default)
+    if met["solver"] not in known:
+        g.err("[method] solver", f"unknown {what} {met['solver']!r}"
+              f"{_suggest(met['solver'], known)}")
+    return met
+
+
 def _rule_diffrax_options(d: dict, g: _Given) -> dict:
     """diffrax: a known solver (default `tsit5`); a fixed-step solver needs `dt`."""
     if _family(d) != "diffrax":
         return d
     from tumbler_ode.integrators import diffrax_ivp as integrate
 
-    met = _defaults(d["method"], solver="tsit5")
-    if met["solver"] not in integrate.SOLVERS:
-        g.err("[method] solver", f"unknown diffrax solver {met['solver']!r}"
-              f"{_suggest(met['solver'], integrate.SOLVERS)}")
+    met = _known_solver(d, g, "tsit5", integrate.SOLVERS, "diffrax solver")
     if met["solver"] in integrate.FIXED_STEP_SOLVERS and "dt" not in met:
         g.err("[method] dt", f"missing: solver {met['solver']!r} has no error estimate and "
               "needs a fixed step dt")
@@ -486,10 +492,7 @@ def _rule_scipy_options(d: dict, g: _Given) -> dict:
         return d
     from tumbler_ode.integrators import scipy_ivp as reference
 
-    met = _defaults(d["method"], solver="DOP853")
-    if met["solver"] not in reference.METHODS:
-        g.err("[method] solver", f"unknown scipy method {met['solver']!r}"
-              f"{_suggest(met['solver'], reference.METHODS)}")
+    met = _known_solver(d, g, "DOP853", reference.METHODS, "scipy method")
     if "events" in g("method") and not met["events"]:
         g.err("[method] events", "the scipy reference always locates the crossings "
               "(events = false is diffrax only)")

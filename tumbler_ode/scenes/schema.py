@@ -253,72 +253,97 @@ def _suggest(name: str, known: Iterable[str]) -> str:
     return f"; did you mean {low[m[0]]!r}?" if m else f"; expected one of {sorted(known)}"
 
 
-def _check_value(v, key: Key, where: str):  # noqa: C901
-    """Validate one value against its `Key`; return the normalised value."""
+def _range_problem(x, key: Key, every: bool = False) -> str | None:
+    """The message for a number outside `key`'s bounds, or None."""
+    pre = "every value must be" if every else "must be"
+    if key.lo is not None and (x < key.lo or (key.lo_open and x == key.lo)):
+        return f"{pre} {'>' if key.lo_open else '>='} {key.lo:g}, got {x!r}"
+    if key.hi is not None and (x > key.hi or (key.hi_open and x == key.hi)):
+        return f"{pre} {'<' if key.hi_open else '<='} {key.hi:g}, got {x!r}"
+    return None
 
-    def bad(msg):
-        raise SceneError(f"{where}: {msg}")
 
-    t = key.type
-    if t == "bool":
-        if not isinstance(v, bool):
-            bad(f"expected true or false, got {v!r}")
-        return v
-    if t in ("str", "choice"):
-        if not isinstance(v, str):
-            bad(f"expected a string, got {v!r}")
-        if t == "choice" and v not in key.choices:
-            m = difflib.get_close_matches(v, list(key.choices), n=1, cutoff=0.6)
-            hint = f"; did you mean {m[0]!r}?" if m else ""
-            bad(f"expected one of {list(key.choices)}, got {v!r}{hint}")
-        return v
-    if t == "formats":
-        vals = [v] if isinstance(v, str) else v
-        if not isinstance(vals, list) or not vals or not all(isinstance(f, str) for f in vals):
-            bad(f"expected a format or a list of formats from {list(_FORMATS)}, got {v!r}")
-        for f in vals:
-            if f not in _FORMATS:
-                bad(f"unknown image format {f!r}: expected one of {list(_FORMATS)}")
-        return tuple(vals)
-    if t == "numbers":
-        if not isinstance(v, list) or not v or not all(
-                isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
-                for x in v):
-            bad(f"expected a non-empty list of finite numbers, got {v!r}")
-        for x in v:
-            if key.lo is not None and (x < key.lo or (key.lo_open and x == key.lo)):
-                bad(f"every value must be {'>' if key.lo_open else '>='} {key.lo:g}, got {x!r}")
-            if key.hi is not None and (x > key.hi or (key.hi_open and x == key.hi)):
-                bad(f"every value must be {'<' if key.hi_open else '<='} {key.hi:g}, got {x!r}")
-        return [float(x) for x in v]
-    if t == "points":
-        try:
-            p = np.asarray(v, dtype=np.float64)
-        except (TypeError, ValueError):
-            bad(f"expected a list of [x, y, z] points, got {v!r}")
-        if p.ndim != 2 or p.shape[1] != 3 or len(p) == 0:
-            bad(f"expected a non-empty list of [x, y, z] points, got shape {p.shape}")
-        try:
-            model.check_points(p, name="points")
-        except ValueError as e:
-            bad(str(e))
-        return p.tolist()
-    # numbers
-    if isinstance(v, bool) or not isinstance(v, int | float):
-        bad(f"expected {'a whole number' if t == 'int' else 'a number'}, got {v!r}")
-    if not math.isfinite(v):
-        bad(f"expected a finite number, got {v!r}")
-    if t == "int":
-        if float(v) != int(v):
-            bad(f"expected a whole number, got {v!r}")
-        v = int(v)
-    else:
-        v = float(v)
-    if key.lo is not None and (v < key.lo or (key.lo_open and v == key.lo)):
-        bad(f"must be {'>' if key.lo_open else '>='} {key.lo:g}, got {v!r}")
-    if key.hi is not None and (v > key.hi or (key.hi_open and v == key.hi)):
-        bad(f"must be {'<' if key.hi_open else '<='} {key.hi:g}, got {v!r}")
+def _is_number(x) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool)
+
+
+def _value_bool(v, key: Key):
+    if not isinstance(v, bool):
+        raise ValueError(f"expected true or false, got {v!r}")
     return v
+
+
+def _value_str(v, key: Key):
+    if not isinstance(v, str):
+        raise ValueError(f"expected a string, got {v!r}")
+    if key.type == "choice" and v not in key.choices:
+        m = difflib.get_close_matches(v, list(key.choices), n=1, cutoff=0.6)
+        hint = f"; did you mean {m[0]!r}?" if m else ""
+        raise ValueError(f"expected one of {list(key.choices)}, got {v!r}{hint}")
+    return v
+
+
+def _value_formats(v, key: Key):
+    vals = [v] if isinstance(v, str) else v
+    if not isinstance(vals, list) or not vals or not all(isinstance(f, str) for f in vals):
+        raise ValueError(f"expected a format or a list of formats from {list(_FORMATS)}, "
+                         f"got {v!r}")
+    for f in vals:
+        if f not in _FORMATS:
+            raise ValueError(f"unknown image format {f!r}: expected one of {list(_FORMATS)}")
+    return tuple(vals)
+
+
+def _value_numbers(v, key: Key):
+    if not isinstance(v, list) or not v or not all(
+            _is_number(x) and math.isfinite(x) for x in v):
+        raise ValueError(f"expected a non-empty list of finite numbers, got {v!r}")
+    for x in v:
+        msg = _range_problem(x, key, every=True)
+        if msg:
+            raise ValueError(msg)
+    return [float(x) for x in v]
+
+
+def _value_points(v, key: Key):
+    try:
+        p = np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"expected a list of [x, y, z] points, got {v!r}") from None
+    if p.ndim != 2 or p.shape[1] != 3 or len(p) == 0:
+        raise ValueError(f"expected a non-empty list of [x, y, z] points, got shape {p.shape}")
+    model.check_points(p, name="points")
+    return p.tolist()
+
+
+def _value_number(v, key: Key):
+    whole = key.type == "int"
+    if not _is_number(v):
+        raise ValueError(f"expected {'a whole number' if whole else 'a number'}, got {v!r}")
+    if not math.isfinite(v):
+        raise ValueError(f"expected a finite number, got {v!r}")
+    if whole and float(v) != int(v):
+        raise ValueError(f"expected a whole number, got {v!r}")
+    v = int(v) if whole else float(v)
+    msg = _range_problem(v, key)
+    if msg:
+        raise ValueError(msg)
+    return v
+
+
+# One checker per `Key.type` (anything else is a float): each returns the normalised value
+# or raises ValueError with the message the user sees after the key's location.
+_VALUE_CHECKERS = {"bool": _value_bool, "str": _value_str, "choice": _value_str,
+                   "formats": _value_formats, "numbers": _value_numbers,
+                   "points": _value_points, "int": _value_number}
+
+
+def _check_value(v, key: Key, where: str):
+    """Validate one value against its `Key`; return the normalised value."""
+    try:
+        return _VALUE_CHECKERS.get(key.type, _value_number)(v, key)
+    except ValueError as e:
+        raise SceneError(f"{where}: {e}") from None
 
 
 def _check_table(raw, table: str, source: str) -> dict:

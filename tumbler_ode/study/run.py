@@ -548,12 +548,9 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  #
     params = study_params() if params is None else params
     if not isinstance(params, StudyParams):
         raise ValueError("params must be a StudyParams (see study.study_params)")
-    if max_runs is not None:
-        max_runs = model.check_int(max_runs, "max_runs", 0)
-    if n_workers is not None:
-        n_workers = model.check_int(n_workers, "n_workers", 1)
-    if threads_per_worker is not None:
-        threads_per_worker = model.check_int(threads_per_worker, "threads_per_worker", 1)
+    max_runs = model.check_optional_int(max_runs, "max_runs", 0)
+    n_workers = model.check_optional_int(n_workers, "n_workers", 1)
+    threads_per_worker = model.check_optional_int(threads_per_worker, "threads_per_worker", 1)
     mem_limit = _memory_limit_bytes(memory_limit)
     sched = "none" if scheduler is None else str(scheduler)
     if client is None and sched not in ("local", "none") and "://" not in sched:
