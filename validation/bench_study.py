@@ -4,9 +4,10 @@ Measures, in one run:
 
 - the reduced sweep (default: eps 0.15 and 0.05, theta_z in {30, 180}, theta_x in {55, 205}
   degrees, the paper's 10 shells, N = 14, M = 10, 200 periods: 80 runs, 6.3e8 maps) through
-  `study.run_study` with (a) a LocalCluster of 2 single-threaded workers (the default on
+  `study.run_study` with (a) a LocalCluster of 2 workers pinned to one core each (the default on
   this machine), (b) a LocalCluster of 1 worker with 2 XLA threads, (c) no cluster (in
-  process); wall time (cluster start included), compute time (first task to last
+  process), (d) as (a) but unpinned (`pin_workers=False`: the workers share the cores);
+  wall time (cluster start included), compute time (first task to last
   persisted), maps/s, peak memory of the process tree (client + scheduler + workers);
 - the baseline: a plain NumPy loop over runs (the map of `validation/bench_exact.py`'s
   NumPy transcription, binning with `np.bincount`), timed on a subset of runs and periods
@@ -15,7 +16,13 @@ Measures, in one run:
   chaos separates two correct implementations);
 - a profile of one task (the exact map alone on its tracers, the one I(n) kernel on the
   task's group of shells: map + binning + I(n), and the fit) and the study's throughput
-  over the exact map's, measured in the same run (per CPU second; target >= 0.85).
+  over the exact map's, measured in the same run (per CPU second; target >= 0.85); the
+  map's wall rate is measured at the start and again at the end, and the study's compute
+  phase is compared with their mean.
+
+The machine is a virtual one: the fraction of its CPU time the hypervisor gave to other
+guests ("steal", `/proc/stat`) is recorded for the whole run, the profile and each
+configuration; it slows every timing without showing in the load average.
 
 The machine is shared: the 1-minute load average at start and end is recorded; under load
 the wall-clock numbers are lower bounds of what the pipeline does on an idle machine, so
@@ -95,20 +102,37 @@ def cpu_seconds():
 
 def run_config(name, params, **kw):
     d = Path(tempfile.mkdtemp(prefix="bench_study_"))
-    c0 = cpu_seconds()
+    c0, st0 = cpu_seconds(), V.cpu_steal()
     try:
         s = study.run_study(d / "s.zarr", params, progress=False, **kw)
         cpu = cpu_seconds() - c0
+        steal = V.steal_fraction(st0)
         ds = study.load_study(d / "s.zarr").load()
     finally:
         shutil.rmtree(d, ignore_errors=True)
     r = {"wall_s": s.wall_s, "compute_s": s.compute_s, "runs": s.runs_computed,
          "maps": s.maps, "maps_per_s": s.maps_per_s, "peak_rss_MiB": s.peak_rss_bytes / 2**20,
          "workers": s.workers, "cpu_s": cpu, "maps_per_cpu_s": s.maps / cpu,
+         "steal_fraction": steal,
          "note_cpu": "CPU time of the whole job (client, scheduler, workers, start-up and "
                      "compilation included)"}
     print(f"[{name}] {s.text()}; {cpu:.1f} CPU-s, {s.maps / cpu:.3g} maps/CPU-s", flush=True)
     return r, ds
+
+
+def map_rate(params, repeats=3) -> float:
+    """Maps per second (wall, best of `repeats`) of the exact map alone on one task's
+    tracers, in this process (all its cores): the study's baseline, measured again at the
+    end of the run so that a change of the machine's speed during the run shows."""
+    from tumbler_ode import Protocol
+    from tumbler_ode.core import exact
+
+    eps, P = params.eps[0], params.periods
+    prot = Protocol.symmetric_deg(eps, params.theta_z_deg[0], params.theta_x_deg[0])
+    pts = np.concatenate([np.asarray(shells.seed_tracers(r, eps, params.N, params.M)[0])
+                          for r in params.rbar[0]])
+    t = V.best_time(lambda: exact.period_map(pts, prot, P), repeats)
+    return 2 * len(pts) * P / t
 
 
 def profile_task(params, repeats=3):
@@ -162,7 +186,7 @@ def run(mode: str, out: Path, **options) -> dict:  # noqa: PLR0915
 
     if args.sweep == "paper":   # the whole 4,500-run study, default configuration only
         params = study.study_params(periods=args.periods)
-        skip |= {"b", "c"}
+        skip |= {"b", "c", "d"}
     elif args.sweep == "reduced":
         params = study.study_params(eps=[0.15, 0.05], theta_z_deg=[30, 180],
                                     theta_x_deg=[55, 205], periods=args.periods)
@@ -175,13 +199,18 @@ def run(mode: str, out: Path, **options) -> dict:  # noqa: PLR0915
                      "theta_x_deg": list(params.theta_x_deg), "shells": params.shape[3],
                      "periods": params.periods, "N": params.N, "M": params.M,
                      "runs": params.n_runs, "maps": params.n_runs * params.maps_per_run}}
+    steal0 = V.cpu_steal()
     res["profile_one_task"] = profile_task(params)
+    res["profile_one_task"]["steal_fraction"] = V.steal_fraction(steal0)
     ds = None
     configs = {"a": ("2 workers x 1 thread", dict(scheduler="local", n_workers=2,
                                                    threads_per_worker=1)),
                "b": ("1 worker x 2 threads", dict(scheduler="local", n_workers=1,
                                                    threads_per_worker=2)),
-               "c": ("in process", dict(scheduler="none"))}
+               "c": ("in process", dict(scheduler="none")),
+               "d": ("2 workers x 1 thread, unpinned", dict(scheduler="local", n_workers=2,
+                                                            threads_per_worker=1,
+                                                            pin_workers=False))}
     for key, (name, kw) in configs.items():
         if key in skip:
             continue
@@ -225,7 +254,10 @@ def run(mode: str, out: Path, **options) -> dict:  # noqa: PLR0915
     # sweep of 80 runs does not amortise; the compute phase (first task to last persisted,
     # wall) is what scales to the 4,500-run study
     mp = res["profile_one_task"]["map_maps_per_cpu_s"]
-    mw = res["profile_one_task"]["map_maps_per_s"]
+    res["map_maps_per_s_end"] = map_rate(params)
+    # the baseline: the map's rate at the start (profile) and at the end, averaged
+    mw = 0.5 * (res["profile_one_task"]["map_maps_per_s"] + res["map_maps_per_s_end"])
+    res["map_maps_per_s_baseline"] = mw
     for name in [c[0] for c in configs.values()]:
         if name in res:
             r = res[name]
@@ -235,6 +267,7 @@ def run(mode: str, out: Path, **options) -> dict:  # noqa: PLR0915
                   f" per CPU-s (whole job), {r['study_compute_over_exact_map_wall']:.2f} in the "
                   "compute phase (wall); target 0.85")
     res["loadavg_end"] = os.getloadavg()[0]
+    res["steal_fraction"] = V.steal_fraction(steal0)
     res["mode"] = mode
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

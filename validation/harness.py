@@ -658,6 +658,26 @@ def settings(mode: str, full: dict, quick: dict, options: dict):
     return argparse.Namespace(**s)
 
 
+def cpu_steal() -> tuple[int, int] | None:
+    """`(steal, total)` CPU jiffies of the machine so far (`/proc/stat`), or None: on a
+    virtual machine the hypervisor's "steal" is time the host gave to other guests, which
+    slows every timing without showing in the load average."""
+    try:
+        f = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    except (OSError, ValueError):
+        return None
+    return (f[7], sum(f[:8])) if len(f) >= 8 else None
+
+
+def steal_fraction(before, after=None) -> float | None:
+    """The fraction of the machine's CPU time stolen by the hypervisor between two
+    `cpu_steal()` samples (`after` default: now)."""
+    after = cpu_steal() if after is None else after
+    if before is None or after is None or after[1] <= before[1]:
+        return None
+    return (after[0] - before[0]) / (after[1] - before[1])
+
+
 def best_time(fn, repeats: int) -> float:
     """The least wall time (s) of `repeats` calls of `fn`, each waited for to the end
     (`jax.block_until_ready`): the benchmarks' timing, least disturbed by the machine's load."""

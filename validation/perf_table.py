@@ -59,13 +59,16 @@ def _rows_study(d: dict, paper: bool = False) -> list[list[str]]:
     two = d["2 workers x 1 thread"]
     prof = d["profile_one_task"]
     load = _load_text([d["loadavg_start"], d["loadavg_end"]])
+    if d.get("steal_fraction") is not None:
+        load += f", steal {100 * d['steal_fraction']:.0f}%"
+    base = d.get("map_maps_per_s_baseline", prof["map_maps_per_s"])
     src = "`study/bench_study_paper.json`" if paper else "`study/bench_study.json`"
     what = (f"the paper's study, all {d['sweep']['runs']:,} runs" if paper else
             f"study, {d['sweep']['runs']} runs")
     rows = [[f"{what}, compute phase, 2 workers (wall; {two['compute_s']:.0f} s)",
              f"{two['maps_per_s']:.3g} maps/s",
-             f"exact map on one task's {prof['tracers']:,} tracers ({prof['map_maps_per_s']:.3g} "
-             "maps/s)", f"{two['study_compute_over_exact_map_wall']:.2f}x", load, src]]
+             f"exact map on one task's {prof['tracers']:,} tracers ({base:.3g} maps/s)",
+             f"{two['study_compute_over_exact_map_wall']:.2f}x", load, src]]
     if not paper:
         rows.append(["study kernel (map + binning + I(n)), one task, per CPU second",
                      f"{prof['kernel_maps_per_cpu_s']:.3g} maps/CPU-s",

@@ -251,8 +251,30 @@ def task_curves(rbar: Sequence[float], protocol, periods: int, N: int, M: int,
     return np.stack([c.I for c in curves]), np.stack([c.left_out for c in curves])
 
 
-def _warm_worker(n_shells, periods, N, M, method):
-    """Compile the task function once in this process (a worker), with the task's shapes."""
+def _pin_to_cores(cores) -> bool:
+    """Restrict every thread of this process to `cores` (the threads it starts later inherit
+    it); False where the platform cannot. XLA sizes its CPU thread pool by the cores this
+    affinity allows when its backend starts, and neither `XLA_FLAGS`
+    (`--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1`) nor
+    `OMP_NUM_THREADS` bounds it: unpinned, two workers on 2 cores each ran two threads.
+    `validation/bench_workers.py` measures it (`results/bench_workers.json`: 8 tasks on 2
+    workers in 0.67x the wall time of the unpinned workers with dask's trim setting)."""
+    if not hasattr(os, "sched_setaffinity"):
+        return False
+    try:
+        for tid in os.listdir("/proc/self/task"):
+            os.sched_setaffinity(int(tid), cores)
+    except (OSError, ValueError):
+        return False
+    return True
+
+
+def _warm_worker(n_shells, periods, N, M, method, pin=None, dask_worker=None):
+    """Compile the task function once in this process (a worker), with the task's shapes;
+    first, with `pin` (`{worker name: cores}`, our own LocalCluster), pin the worker to its
+    cores so that its XLA thread pool has as many threads as it has cores."""
+    if pin and dask_worker is not None and dask_worker.name in pin:
+        _pin_to_cores(pin[dask_worker.name])
     if method is None:
         from tumbler_ode.core.protocol import Protocol
 
@@ -384,15 +406,41 @@ def _local_cluster(n_workers, threads_per_worker, memory_limit=DEFAULT_MEMORY_LI
     if threads_per_worker is None:
         threads_per_worker = max(1, cores // n_workers)
     env = {"OMP_NUM_THREADS": str(threads_per_worker)}
-    if threads_per_worker == 1:
-        # one single-threaded XLA per worker: the workers share the cores, not one task
-        env["XLA_FLAGS"] = ("--xla_cpu_multi_thread_eigen=false "
-                            "intra_op_parallelism_threads=1")
+    # XLA's threads per worker are bounded by pinning each worker to its cores
+    # (`_worker_cores`, applied by `_warm_worker`), not by flags (see `_pin_to_cores`).
     # Each task holds one JAX call; dask's own threads stay at 1 per worker so that one
     # worker never runs two tasks (and two XLA thread pools) at once.
-    return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                        host="127.0.0.1", dashboard_address=dashboard_address, env=env,
-                        memory_limit=memory_limit, silence_logs=40)
+    import dask
+
+    # Dask's nannies start workers with MALLOC_TRIM_THRESHOLD_=65536. Setting it at all
+    # turns off glibc's dynamic mmap threshold, so every buffer of the kernel's chunked
+    # loop above 128 KiB is mmapped and unmapped again and its pages faulted in afresh
+    # (`validation/bench_workers.py`: pinned workers with it set take 1.37x the CPU time
+    # per task of pinned workers without). Unset here (None unsets it in dask's config); a
+    # value in this process's environment still wins.
+    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address=dashboard_address,
+                               env=env, memory_limit=memory_limit, silence_logs=40)
+    pin = _worker_cores(n_workers, threads_per_worker)
+    if pin is not None and sorted(cluster.workers) == sorted(pin):
+        # pinned by `_warm_worker` (a worker the nanny restarts later is not: it shares
+        # the cores unpinned, correct but slower)
+        cluster.tumbler_ode_worker_cores = pin
+    return cluster
+
+
+def _worker_cores(n_workers: int, threads_per_worker: int) -> dict | None:
+    """`{worker name: cores}` for a LocalCluster of `n_workers` named 0, 1, ...: disjoint
+    sets of `threads_per_worker` of the cores this process may use, or None (no pinning)
+    when they do not fit or the platform has no affinity."""
+    if not hasattr(os, "sched_getaffinity"):
+        return None
+    avail = sorted(os.sched_getaffinity(0))
+    t = int(threads_per_worker)
+    if n_workers * t > len(avail):
+        return None
+    return {i: set(avail[i * t:(i + 1) * t]) for i in range(n_workers)}
 
 
 def _memory_limit_bytes(memory_limit) -> float | None:
@@ -508,7 +556,7 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  #
               progress: bool = True, log=None, warn=None,
               memory_limit=DEFAULT_MEMORY_LIMIT,
               dashboard_address: str | None = DEFAULT_DASHBOARD,
-              extend: bool = False) -> StudySummary:
+              extend: bool = False, pin_workers: bool = True) -> StudySummary:
     """Run (or resume) a parametric study into the zarr store `store`.
 
     **Arguments:**
@@ -524,6 +572,10 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  #
       core, `threads_per_worker` XLA threads each, `memory_limit` each, every listener on
       127.0.0.1), a scheduler address (`tcp://...` or `tls://...`) of an existing cluster,
       or `"none"`/`None` (run the tasks in this process).
+    - `pin_workers`: pin the local cluster's workers to disjoint sets of
+      `threads_per_worker` cores (default; XLA then starts as many threads as a worker has
+      cores; `validation/bench_study.py` measures both, its configurations a and d).
+      `False` lets them share every core.
     - `dashboard_address`: where the local cluster's dashboard listens (default
       `127.0.0.1:0`: this machine only, a free port; `"0.0.0.0:8787"` exposes it to the
       network; `None`: no dashboard). Its URL is logged.
@@ -692,8 +744,10 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  #
                         subscribed = True
                     except Exception:  # pragma: no cover - an old scheduler
                         pass
+                    pin = getattr(own_cluster, "tumbler_ode_worker_cores", None) \
+                        if pin_workers else None
                     workers = client.run(_warm_worker, S, params.periods, params.N,
-                                         params.M, method)
+                                         params.M, method, pin)
                     n_used = len(workers)
                     say(f"{n_used} worker(s) warmed (compiled) in "
                         f"{time.perf_counter() - t0:.1f} s")
@@ -735,6 +789,8 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  #
     compute_s = max(t_end - t0, 1e-9)
     maps = computed * params.maps_per_run
     now_done = _store.done_mask(group)
+    if now_done.all():
+        _store.consolidate(group)
     in_proc = client is None
     summary = StudySummary(str(store), params.n_runs, skipped, computed, bool(now_done.all()),
                            t_end - t_start, compute_s, maps, maps / compute_s if computed else 0.0,

@@ -378,15 +378,15 @@ def write_task(group, index: tuple[int, int, int], I, left_out, fit, shells=None
     if shells is not None and (np.asarray(group["fit_status"][i, j, k]) < 0).any():
         return  # other shells of the task still to run
     group["done"][i, j, k] = True  # last: the task counts as done only once all is written
-    if done_mask(group).all():
-        consolidate(group)
 
 
 def consolidate(group_or_path) -> None:
     """Consolidate the store's metadata (one `zarr.json` that lists every array), so that
     `xarray.open_zarr` opens it without probing each array and without a warning.
 
-    Called by `write_task` once every task is done; safe to call again (idempotent) and at
+    Called by `run_study` once every task is done (not by `write_task`: reading the whole
+    `done` array, one chunk a task, after each task cost 0.12 s of the client's time per
+    task, a quarter of a core in the 4,500-run study); safe to call again (idempotent) and at
     any time: chunks are data, not metadata, so the consolidated metadata stays valid when
     tasks are written later. zarr's local store writes `zarr.json` atomically.
     """
