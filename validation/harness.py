@@ -131,6 +131,7 @@ EXTERNAL = (
     ("bench_integrate.py", None),
     ("fig_cases.py", None),
     ("bench_study.py", None),
+    ("bench_workers.py", None),
     ("fig_dynamics.py", None),
     ("fig_volume.py", None),
     ("bench_diffusion.py", None),

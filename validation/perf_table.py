@@ -8,6 +8,8 @@ machine's load, recorded beside it, cancels as far as it can):
 - `study/bench_study.json`, `study/bench_study_paper.json`: the study's compute phase (2
   single-threaded workers, the default; an 80-run sweep, and the paper's whole 4,500-run
   study) against the exact map on all the tracers of one task, wall and per CPU second;
+- `bench_workers.json`: the study's local workers as they are (pinned to their cores, no
+  `MALLOC_TRIM_THRESHOLD_`) against the workers before (unpinned, dask's trim setting);
 - `bench_integrate.json`: diffrax with events, per trajectory (one rotation), at rtol 1e-8
   and 1e-12 against scipy's DOP853 at the same tolerances;
 - `bench_compile.json`: a second `tumbler-ode run` of a scene with the compilation cache
@@ -103,6 +105,20 @@ def _rows_integrate(d: dict) -> list[list[str]]:
     return out
 
 
+def _rows_workers(d: dict) -> list[list[str]]:
+    s = d["summary"]
+    new, old = s["pinned=True, trim_set=False"], s["pinned=False, trim_set=True"]
+    load = _load_text([d["load_before"][0], d["load_after"][0]])
+    if d.get("steal_fraction") is not None:
+        load += f", steal {100 * d['steal_fraction']:.0f}%"
+    n = d["settings"]["tasks"]
+    return [[f"study workers (2, pinned, no trim setting): {n} tasks, wall",
+             f"{new['tasks_wall_s']:.1f} s (median task {new['median_task_cpu_s']:.2f} CPU-s)",
+             f"the workers before (unpinned, dask's trim setting: {old['tasks_wall_s']:.1f} s)",
+             f"{old['tasks_wall_s'] / new['tasks_wall_s']:.2f}x faster", load,
+             "`results/bench_workers.json`"]]
+
+
 def _rows_compile(d: dict) -> list[list[str]]:
     rows = {r["run"]: r for r in d["rows"]}
     load = _load_text([d["load_before"][0], d["load_after"][0]])
@@ -122,6 +138,7 @@ def table(root: Path | None = None) -> str:
                      (root / "study" / "bench_study.json", _rows_study),
                      (root / "study" / "bench_study_paper.json",
                       lambda d: _rows_study(d, paper=True)),
+                     (root / "results" / "bench_workers.json", _rows_workers),
                      (root / "results" / "bench_integrate.json", _rows_integrate),
                      (root / "results" / "bench_compile.json", _rows_compile)):
         d = _load(path)
