@@ -325,6 +325,32 @@ def test_local_cluster_listens_on_loopback_only(params, tmp_path):
     assert any(ln.startswith("dask dashboard: http://127.0.0.1:") for ln in lines)
 
 
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="needs CPU affinity and 2 cores")
+def test_local_workers_pinned_to_their_cores_without_dask_trim_setting():
+    """The LocalCluster's workers run on disjoint cores once warmed (XLA sizes its thread
+    pool by the affinity), and their environment has no MALLOC_TRIM_THRESHOLD_ (dask's
+    nannies set it; it turns off glibc's dynamic mmap threshold)."""
+    from dask.distributed import Client
+
+    cluster = study._local_cluster(2, 1, dashboard_address=None)
+    try:
+        pin = cluster.tumbler_ode_worker_cores
+        assert sorted(pin) == [0, 1] and not (pin[0] & pin[1])
+        assert all(len(c) == 1 for c in pin.values())
+        c = Client(cluster)
+        assert set(c.run(os.getenv, "MALLOC_TRIM_THRESHOLD_").values()) == {None}
+        c.run(study._warm_worker, 1, 2, 2, 2, None, pin)  # tiny shapes: a quick compile
+        names = {a: w["name"] for a, w in c.scheduler_info(n_workers=-1)["workers"].items()}
+        aff = c.run(os.sched_getaffinity, 0)
+        assert {names[a]: set(v) for a, v in aff.items()} == pin
+        c.close()
+    finally:
+        cluster.close()
+    assert study._worker_cores(3, 1) is None or len(os.sched_getaffinity(0)) >= 3
+    assert study._worker_cores(1, 64) is None  # more cores than there are: no pinning
+
+
 def test_dry_run_estimate_and_in_process_count(params, tmp_path, capsys):
     path = tmp_path / "dry.zarr"
     args = ["study", str(path), "--eps", "0.15,0.05", "--theta-z", "5,30", "--theta-x",
