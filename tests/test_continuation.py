@@ -30,7 +30,10 @@ def period2():
 def test_branch_in_rbar_is_a_family_of_periodic_orbits(period2):
     b = co.continue_orbit(period2.points[0], 0.7, P90, 2, "rbar", stop=0.6, step=0.03)
     assert b.stopped == "reached stop"
-    assert b.values[0] == pytest.approx(0.7) and b.values[-1] == pytest.approx(0.6)
+    assert b.values[0] == pytest.approx(0.7)
+    # the last point lies on stop (the landing step holds the parameter there), once
+    assert abs(b.values[-1] - 0.6) <= 4 * np.spacing(0.6)
+    assert np.all(np.abs(np.diff(b.values)) > 1e-6), np.diff(b.values)
     assert np.all(b.residual <= 1e-12)
     assert np.allclose(shells.shell_label(b.points, EPS), b.values, atol=1e-12)
     assert np.allclose(b.det, 1.0, atol=1e-9)
@@ -46,7 +49,8 @@ def test_branch_in_rbar_is_a_family_of_periodic_orbits(period2):
 def test_branch_in_theta_z(period2):  # ~15 s: compiles the theta_z variant
     stop = np.deg2rad(96.0)
     b = co.continue_orbit(period2.points[0], 0.7, P90, 2, "theta_z", stop=stop, step=0.03)
-    assert b.values[-1] == pytest.approx(stop)
+    assert abs(b.values[-1] - stop) <= 4 * np.spacing(stop)  # not a hair short of it
+    assert np.all(np.abs(np.diff(b.values)) > 1e-6)  # no near-duplicate end point
     p = Protocol.symmetric(EPS, stop, np.deg2rad(90.0))
     q = b.points[-1]
     assert np.linalg.norm(np.asarray(exact.period_map(q, p, 2)) - q) <= 1e-12

@@ -277,12 +277,19 @@ def continue_orbit(q0, rbar, protocol: Protocol, period: int = 1, parameter: str
             break
         zc = zs[-1]
         zp = zc + ds * t
+        constraint = t
         if (zp[3] - stop) * direction > 0 and abs(t[3]) > 1e-3:
-            # land on stop: shorten the step so that the predicted parameter is stop
+            # land on stop: shorten the step so that the predicted parameter is stop, and
+            # correct with the parameter held there (the natural-parameter constraint, as
+            # for the start point; the branch is not at a fold, |t_lambda| > 1e-3). The
+            # pseudo-arclength corrector would move the parameter off stop by a hair, and
+            # the next step would add a near-duplicate point to close the gap.
             ds_stop = (stop - zc[3]) / t[3]
             if 0 < ds_stop < ds:
                 zp = zc + ds_stop * t
-        zn, hn, it = _correct(jnp.asarray(zp), jnp.asarray(t), *args)
+                zp[3] = stop
+                constraint = np.asarray(e4)
+        zn, hn, it = _correct(jnp.asarray(zp), jnp.asarray(constraint), *args)
         zn = np.asarray(zn)
         ok = (float(hn) <= _TOL and np.all(np.isfinite(zn))
               and np.linalg.norm(zn - zc) <= 2.0 * ds
