@@ -120,17 +120,25 @@ def run_config(name, params, **kw):
     return r, ds
 
 
+def task_tracers(params):
+    """`(protocol, tracers (n, 3), periods)` of the study's first task: its first eps and
+    angles, the paper's tracers on all its shells (the map baseline's input)."""
+    from tumbler_ode import Protocol
+
+    eps = params.eps[0]
+    prot = Protocol.symmetric_deg(eps, params.theta_z_deg[0], params.theta_x_deg[0])
+    pts = np.concatenate([np.asarray(shells.seed_tracers(r, eps, params.N, params.M)[0])
+                          for r in params.rbar[0]])
+    return prot, pts, params.periods
+
+
 def map_rate(params, repeats=3) -> float:
     """Maps per second (wall, best of `repeats`) of the exact map alone on one task's
     tracers, in this process (all its cores): the study's baseline, measured again at the
     end of the run so that a change of the machine's speed during the run shows."""
-    from tumbler_ode import Protocol
     from tumbler_ode.core import exact
 
-    eps, P = params.eps[0], params.periods
-    prot = Protocol.symmetric_deg(eps, params.theta_z_deg[0], params.theta_x_deg[0])
-    pts = np.concatenate([np.asarray(shells.seed_tracers(r, eps, params.N, params.M)[0])
-                          for r in params.rbar[0]])
+    prot, pts, P = task_tracers(params)
     t = V.best_time(lambda: exact.period_map(pts, prot, P), repeats)
     return 2 * len(pts) * P / t
 
@@ -140,15 +148,11 @@ def profile_task(params, repeats=3):
     alone on the task's tracers, the one I(n) kernel (map + binning + I(n), the study's
     `task_curves`), and the tau-bias fit; CPU seconds (best of `repeats`) and the ratio of
     the kernel's throughput to the map's, measured in the same process one after the other."""
-    from tumbler_ode import Protocol
     from tumbler_ode.analysis import mixing
     from tumbler_ode.core import exact
 
-    eps, P = params.eps[0], params.periods
     rb = params.rbar[0]
-    prot = Protocol.symmetric_deg(eps, params.theta_z_deg[0], params.theta_x_deg[0])
-    pts = np.concatenate([np.asarray(shells.seed_tracers(r, eps, params.N, params.M)[0])
-                          for r in rb])
+    prot, pts, P = task_tracers(params)
     maps = 2 * len(pts) * P
     exact.period_map(pts, prot, P).block_until_ready()      # compile
     study.task_curves(rb, prot, P, params.N, params.M)      # compile

@@ -6,7 +6,7 @@ machine's load, recorded beside it, cancels as far as it can):
 - `bench_exact.json`: the exact map (fast math, the study kernels' structure-of-arrays path
   and `period_map` on `(n, 3)`) against the plain NumPy closed form, and fast against libm;
 - `study/bench_study.json`, `study/bench_study_paper.json`: the study's compute phase (2
-  single-threaded workers, the default; an 80-run sweep, and the paper's whole 4,500-run
+  workers pinned to a core each, the default; an 80-run sweep, and the paper's whole 4,500-run
   study) against the exact map on all the tracers of one task, wall and per CPU second;
 - `bench_workers.json`: the study's local workers as they are (pinned to their cores, no
   `MALLOC_TRIM_THRESHOLD_`) against the workers before (unpinned, dask's trim setting);
@@ -42,6 +42,12 @@ def _load_text(load) -> str:
         f"{vals[0]:.1f}"
 
 
+def _with_steal(load: str, d: dict) -> str:
+    """The load text, with the benchmark's recorded hypervisor steal beside it."""
+    steal = d.get("steal_fraction")
+    return load if steal is None else f"{load}, steal {100 * steal:.0f}%"
+
+
 def _rows_exact(d: dict) -> list[list[str]]:
     load = _load_text(d.get("load_during_timing") or [d.get("load_avg_before", [0])[0]])
     src = "`results/bench_exact.json`"
@@ -60,9 +66,7 @@ def _rows_exact(d: dict) -> list[list[str]]:
 def _rows_study(d: dict, paper: bool = False) -> list[list[str]]:
     two = d["2 workers x 1 thread"]
     prof = d["profile_one_task"]
-    load = _load_text([d["loadavg_start"], d["loadavg_end"]])
-    if d.get("steal_fraction") is not None:
-        load += f", steal {100 * d['steal_fraction']:.0f}%"
+    load = _with_steal(_load_text([d["loadavg_start"], d["loadavg_end"]]), d)
     base = d.get("map_maps_per_s_baseline", prof["map_maps_per_s"])
     src = "`study/bench_study_paper.json`" if paper else "`study/bench_study.json`"
     what = (f"the paper's study, all {d['sweep']['runs']:,} runs" if paper else
@@ -108,9 +112,7 @@ def _rows_integrate(d: dict) -> list[list[str]]:
 def _rows_workers(d: dict) -> list[list[str]]:
     s = d["summary"]
     new, old = s["pinned=True, trim_set=False"], s["pinned=False, trim_set=True"]
-    load = _load_text([d["load_before"][0], d["load_after"][0]])
-    if d.get("steal_fraction") is not None:
-        load += f", steal {100 * d['steal_fraction']:.0f}%"
+    load = _with_steal(_load_text([d["load_before"][0], d["load_after"][0]]), d)
     n = d["settings"]["tasks"]
     return [[f"study workers (2, pinned, no trim setting): {n} tasks, wall",
              f"{new['tasks_wall_s']:.1f} s (median task {new['median_task_cpu_s']:.2f} CPU-s)",
