@@ -150,6 +150,13 @@ def test_a_runs_curve_does_not_depend_on_the_runs_beside_it(monkeypatch, eps, tz
     I3, L3 = mixing.intensity_curves_unchecked(rb, prot, p)
     np.testing.assert_array_equal(I3, I10)
     np.testing.assert_array_equal(L3, L10)
+    # nor on the blocks the tracers are cut into: 196 blocks of 1,000 with no padding; 197
+    # of 995 with 15 padding tracers (counted nowhere); one block of them all (a GPU's)
+    for block in (1_000, 999, 10**7):
+        monkeypatch.setattr(mixing, "CPU_BLOCK", block)
+        Ib, Lb = mixing.intensity_curves_unchecked(rb, prot, p)
+        np.testing.assert_array_equal(Ib, I10)
+        np.testing.assert_array_equal(Lb, L10)
     # the per-run counts are those of the tracers of that run alone (not a mix-up of runs)
     pts, gray = shells.seed_tracers(rb[2], eps, 14, 10)
     traj = np.asarray(exact.trajectory(pts, prot, 3))
@@ -157,6 +164,14 @@ def test_a_runs_curve_does_not_depend_on_the_runs_beside_it(monkeypatch, eps, tz
         want, want_left = _intensity_numpy(traj[k], gray, rb[2], eps, 14)
         np.testing.assert_allclose(I10[2, k], want, rtol=1e-12)
         assert L10[2, k] == want_left
+
+
+@pytest.mark.parametrize("n", [1, 9_800, 19_600, 16_384, 16_385, 196_000])
+def test_blocks_cover_the_tracers_in_equal_cache_sized_blocks(n):
+    G, B = mixing._blocks(n)
+    assert G * B >= n > (G - 1) * B          # padding is less than one block
+    assert B <= mixing.CPU_BLOCK and G == -(-n // mixing.CPU_BLOCK)
+    assert G * B - n < G                     # equal blocks: under one tracer each
 
 
 def test_scipy_path_matches_exact_for_two_periods():

@@ -132,36 +132,71 @@ def intensity(points, gray, rbar, eps, N: int = 14):
 CHUNK = 25
 
 
-def _intensity_left_runs(x, y, z, code, rbar_t, yc_t, N, R):
-    """`(I, left)` of `R` runs whose tracers are concatenated (run `r`'s tracers carry
-    `code = r * 2(N^2 + 1) + gray`, their shell label in `rbar_t` and the top of its bulk
-    zone in `yc_t`): one integer scatter-add over (run, bin, colour), then
-    `_intensity_from_counts` per run. Each run's numbers are bitwise those of
-    `_intensity_left_xyz` on that run alone (tested for groups of 1, 3 and 10 runs), so
-    the group never changes a result."""
+def _chunk(blocks, protocol, k, N, R):
+    """Advance the concatenated tracers of `R` runs by `k <= CHUNK` exact periods;
+    `(xyz, I, left)`: the new positions and `(I, left)` of each run after each period in
+    the first `k` rows of arrays of shape `(CHUNK, R)` (NaN / 0 after them).
+
+    `blocks = (x, y, z, code, rbar_t, yc_t)`, each of shape `(G, B)`: the tracers cut into
+    `G` blocks of `B` (`_blocks`), the last one padded with copies of a tracer whose
+    `code` is the padding segment `2 S R` (counted nowhere). Each block is advanced through
+    all `k` periods before the next one starts (a `scan` over blocks, a `fori_loop` over
+    periods inside), adding its tracers' bins to integer counts of shape `(CHUNK, 2 S R + 1)`:
+    the block's positions stay in the core's cache for the whole chunk instead of streaming
+    all `G B` tracers through memory every period. Counts are integers, so their sum does not
+    depend on the blocks; `I` is then computed per period exactly as before
+    (`_intensity_from_counts` on `(R, S)` arrays), so every run's `I(n)` is bitwise that of
+    the run alone (tested for groups of 1, 3 and 10 runs and several block sizes)."""
     S = N * N + 1
-    b = shells.bin_index_below(x, y, z, rbar_t, yc_t, N)
-    seg = code + 2 * jnp.where(b < 0, N * N, b)
-    c = jax.ops.segment_sum(jnp.ones(seg.shape, jnp.int32), seg,
-                            num_segments=2 * S * R).reshape(R, S, 2).astype(jnp.float64)
-    n = c[..., 0] + c[..., 1]
-    return jax.vmap(_intensity_from_counts)(n[:, :-1], c[:, :-1, 1]), n[:, -1]
+    W = 2 * S * R + 1          # (run, bin, colour) segments, then the padding segment
+
+    def per_block(cnt, a):
+        x, y, z, code, rb, yc = a
+
+        def body(i, c):
+            xyz, cnt = c
+            xyz = exact.period_map_components(*xyz, protocol, 1)
+            b = shells.bin_index_below(*xyz, rb, yc, N)
+            seg = jnp.where(code == W - 1, W - 1, code + 2 * jnp.where(b < 0, N * N, b))
+            return xyz, cnt.at[i * W + seg].add(1, mode="promise_in_bounds")
+
+        xyz, cnt = lax.fori_loop(0, k, body, ((x, y, z), cnt))
+        return cnt, xyz
+
+    cnt, xyz = lax.scan(per_block, jnp.zeros(CHUNK * W, jnp.int32), tuple(blocks))
+    c = cnt.reshape(CHUNK, W)[:, :-1].reshape(CHUNK, R, S, 2).astype(jnp.float64)
+
+    def one(i, bufs):
+        i_buf, l_buf = bufs
+        n = c[i, ..., 0] + c[i, ..., 1]
+        i_n = jax.vmap(_intensity_from_counts)(n[:, :-1], c[i, :, :-1, 1])
+        return i_buf.at[i].set(i_n), l_buf.at[i].set(n[:, -1])
+
+    init = (jnp.full((CHUNK, R), jnp.nan, jnp.float64), jnp.zeros((CHUNK, R), jnp.float64))
+    i_buf, l_buf = lax.fori_loop(0, k, one, init)
+    return xyz, i_buf, l_buf
 
 
-def _chunk(xyz, code, rbar_t, yc_t, protocol, k, N, R):
-    """Advance the concatenated tracers `(x, y, z)` of `R` runs by `k <= CHUNK` exact
-    periods; `(I, left)` of each run after each period in the first `k` rows of arrays of
-    shape `(CHUNK, R)` (NaN / 0 after them)."""
+#: Tracers per block of the CPU kernel (`_chunk`): a block's positions, shell labels and
+#: codes (about 45 bytes a tracer, 0.7 MiB) stay in a core's 1 MiB L2 cache through a
+#: whole chunk. Measured on this project's 2-core machine (two processes pinned one per
+#: core, as the study's workers run): blocks of 4,096-16,384 tracers give the same rate
+#: within the scatter, 1.2e8 maps/s for the two together against 1.0e8 for the unblocked
+#: kernel that streamed a task's 196,000 tracers through memory every period (each process
+#: slowed to 0.78-0.87x of its rate alone).
+CPU_BLOCK = 16_384
 
-    def body(i, c):
-        xyz, i_buf, l_buf = c
-        xyz = exact.period_map_components(*xyz, protocol, 1)
-        i_n, l_n = _intensity_left_runs(*xyz, code, rbar_t, yc_t, N, R)
-        return xyz, i_buf.at[i].set(i_n), l_buf.at[i].set(l_n)
 
-    init = (tuple(xyz), jnp.full((CHUNK, R), jnp.nan, jnp.float64),
-            jnp.zeros((CHUNK, R), jnp.float64))
-    return lax.fori_loop(0, k, body, init)
+def _blocks(n: int) -> tuple[int, int]:
+    """`(G, B)`: `G` blocks of `B` tracers for `n` tracers (`G B >= n`, padding under `G`).
+    On CPU, as few blocks of at most `CPU_BLOCK` as hold them, of equal size (one run of
+    19,600 tracers: 2 blocks of 9,800, no padding); elsewhere one block (a GPU needs every
+    tracer in flight at once to fill its cores)."""
+    n = max(1, int(n))
+    if jax.devices()[0].platform != "cpu":
+        return 1, n
+    G = -(-n // CPU_BLOCK)
+    return G, -(-n // G)
 
 
 _chunk_jit = jax.jit(_chunk, static_argnames=("N", "R"))
@@ -219,17 +254,26 @@ def _curves_group(rbar, protocol, periods, N, M, on_chunk):
     eps = p.eps_z
     R, T, S = len(rbar), N * N * M * M, 2 * (N * N + 1)
     seeds = [seed_unchecked(jnp.asarray(r, jnp.float64), eps, N, M) for r in rbar]
-    xyz = tuple(jnp.concatenate([s[0][i] for s in seeds]) for i in range(3))
+    xyz = [jnp.concatenate([s[0][i] for s in seeds]) for i in range(3)]
     code = jnp.concatenate([jnp.asarray(s[1], jnp.int32) + r * S for r, s in enumerate(seeds)])
     rbar_t = jnp.repeat(jnp.asarray(rbar, jnp.float64), T)
     yc_t = _y_c_jit(rbar_t, eps)
+    # cut into G blocks of B tracers; padding: copies of the first tracer, counted nowhere
+    G, B = _blocks(R * T)
+    pad = G * B - R * T
+
+    def blocked(a, fill):
+        return jnp.concatenate([a, jnp.full((pad,), fill, a.dtype)]).reshape(G, B)
+
+    blocks = [*(blocked(a, a[0]) for a in xyz), blocked(code, S * R),
+              blocked(rbar_t, rbar_t[0]), blocked(yc_t, yc_t[0])]
     i_out = [np.stack([np.asarray(s[2]) for s in seeds])[None]]
     l_out = [np.stack([np.asarray(s[3]) for s in seeds])[None]]
     done = 0
     while done < periods:
         k = min(CHUNK, periods - done)
-        xyz, i_k, l_k = _chunk_jit(xyz, code, rbar_t, yc_t, p, jnp.asarray(k, jnp.int32),
-                                   N, R)
+        xyz, i_k, l_k = _chunk_jit(tuple(blocks), p, jnp.asarray(k, jnp.int32), N, R)
+        blocks[:3] = xyz
         i_out.append(np.asarray(i_k)[:k])
         l_out.append(np.asarray(l_k)[:k])
         done += k
