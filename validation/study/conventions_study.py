@@ -77,6 +77,16 @@ def _worker(args):
     return str(path)
 
 
+def _pin_one_core(counter, cores):
+    """Pool initializer: pin this process to the next of `cores` (round robin)."""
+    if not cores:
+        return
+    with counter.get_lock():
+        k = counter.value
+        counter.value += 1
+    os.sched_setaffinity(0, {cores[k % len(cores)]})
+
+
 def compute(cache: Path, workers: int):
     """Curves of the subsample: `I (R, V, 201)`, `left (R, V, 201)`, `mid (R, 200)`,
     `xz (R, 201)`."""
@@ -86,11 +96,15 @@ def compute(cache: Path, workers: int):
     cache.mkdir(parents=True, exist_ok=True)
     jobs = [(k, runs[i:i + CHUNK_RUNS], str(cache))
             for k, i in enumerate(range(0, len(runs), CHUNK_RUNS))]
-    os.environ["XLA_FLAGS"] = ("--xla_cpu_multi_thread_eigen=false "
-                               "intra_op_parallelism_threads=1")
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     t0 = time.perf_counter()
-    with mp.get_context("spawn").Pool(workers) as pool:
+    ctx = mp.get_context("spawn")
+    # each pool process pinned to its own core before it imports JAX: XLA sizes its thread
+    # pool by the cores a process may use, and no flag bounds it (tumbler_ode.study.run's
+    # workers are pinned the same way)
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    with ctx.Pool(workers, initializer=_pin_one_core,
+                  initargs=(ctx.Value("i", 0), cores)) as pool:
         for j, _ in enumerate(pool.imap_unordered(_worker, jobs)):
             print(f"chunk {j + 1}/{len(jobs)} done, {time.perf_counter() - t0:.0f} s",
                   file=sys.stderr, flush=True)
