@@ -24,7 +24,7 @@ from helpers import random_points
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from tumbler_ode.core import exact, fastmath, hard_places
+from tumbler_ode.core import exact, fastmath, hard_places, model
 from tumbler_ode.core.protocol import Protocol
 
 #: Ceiling of XLA's flop count per single-rotation map on CPU (measured 350 with jaxlib
@@ -169,13 +169,16 @@ def test_coefficients_are_reproducible_from_their_fit():
     assert max(fit["error"].values()) < 1e-16
 
 
-def test_half_length_squared_is_rounded_once():
+@pytest.mark.parametrize("backend", ["jit", "numpy"])
+def test_half_length_squared_is_rounded_once(backend):
     """`L^2 = 1 - w^2` within 0.75 ulp of the exact value (mean about 0.27 ulp), also at
-    the poles, whatever fusion it lands in (`exact._one_minus_sq`)."""
+    the poles, whatever fusion it lands in (`exact._one_minus_sq`, inside the exact map) and
+    in NumPy (`model.half_length_sq`, the integrators' right-hand sides and scipy's)."""
     rng = np.random.default_rng(6)
     w = np.concatenate([rng.uniform(-1, 1, 400), 1 - 10 ** rng.uniform(-16, -1, 200),
                         -(1 - 10 ** rng.uniform(-16, -1, 200)), [0.0, 1.0, -1.0, 0.5]])
-    got = np.asarray(jax.jit(exact._one_minus_sq)(w))
+    f = jax.jit(exact._one_minus_sq) if backend == "jit" else model.half_length_sq
+    got = np.asarray(f(w))
     with mp.workdps(50):
         ref = [1 - mp.mpf(float(x)) ** 2 for x in w]
     refd = np.array([float(r) for r in ref])

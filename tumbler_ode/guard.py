@@ -212,17 +212,19 @@ def free_disk(path) -> int:
         return 1 << 62
 
 
-#: Stated rates in single-rotation maps per second (one process, this project's 2-core
-#: machine), from the committed benchmarks: the exact map 3.2e7/s idle
-#: (`validation/results/bench_exact.json`) and 2.2e7/s through the study pipeline at load
-#: ~2.9 (`validation/study/bench_study.json`): 2e7 is used. Integrated: diffrax Tsit5 at
+#: Stated rates in single-rotation maps per second (the whole 2-core machine), from the
+#: committed benchmarks: the paper's study ran at 1.1e8/s on 2 pinned workers at load
+#: 0.9-3.8 (`validation/study/bench_study_paper.json`), the 80-run sweep at 7.7e7/s at load
+#: 1.3-2.7 (`validation/study/bench_study.json`), and the exact map of one run in process at
+#: 6e7-1.2e8/s (`validation/results/bench_exact.json`); the machine's speed varies 2x within
+#: minutes, so 5e7 is used. Integrated: diffrax Tsit5 at
 #: rtol 1e-10 with events 2.4e-4 s per half-turn rotation, scipy DOP853 ~1.2e-2 s
 #: (`validation/results/bench_integrate.json`). Estimates are orders of magnitude, not
 #: promises: longer angles cost the integrators proportionally more. The SDE (diffusion):
 #: about 947 us per tracer-period of Fig. 2(b) at dt 0.01 (`results/bench_diffusion.json`,
 #: load 4.6-8.4), i.e. ~2e3 single-rotation maps per second; the PWI costs about what the
 #: exact map does.
-RATES = {"exact": 2.0e7, "diffrax": 4.0e3, "scipy": 80.0, "sde": 2.0e3, "pwi": 2.0e7,
+RATES = {"exact": 5.0e7, "diffrax": 4.0e3, "scipy": 80.0, "sde": 2.0e3, "pwi": 2.0e7,
          "rigid": 2.0e7}
 #: Fixed start-up cost (compilation) in seconds per method.
 OVERHEAD_S = {"exact": 3.0, "diffrax": 30.0, "scipy": 1.0, "sde": 15.0, "pwi": 3.0,

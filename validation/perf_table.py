@@ -71,10 +71,18 @@ def _rows_study(d: dict, paper: bool = False) -> list[list[str]]:
     src = "`study/bench_study_paper.json`" if paper else "`study/bench_study.json`"
     what = (f"the paper's study, all {d['sweep']['runs']:,} runs" if paper else
             f"study, {d['sweep']['runs']} runs")
+    ratio = f"{two['study_compute_over_exact_map_wall']:.2f}x"
+    base_text = f"{base:.3g} maps/s"
+    if "map_maps_per_s_end" in d:
+        # the map measured at the start and at the end: the ratio is against their mean;
+        # the conservative one against the faster of the two is given beside it
+        lo, hi = sorted((prof["map_maps_per_s"], d["map_maps_per_s_end"]))
+        base_text = f"mean of {lo:.3g} and {hi:.3g} maps/s, start and end"
+        ratio += f" ({two['maps_per_s'] / hi:.2f}x against the faster)"
     rows = [[f"{what}, compute phase, 2 workers (wall; {two['compute_s']:.0f} s)",
              f"{two['maps_per_s']:.3g} maps/s",
-             f"exact map on one task's {prof['tracers']:,} tracers ({base:.3g} maps/s)",
-             f"{two['study_compute_over_exact_map_wall']:.2f}x", load, src]]
+             f"exact map on one task's {prof['tracers']:,} tracers ({base_text})",
+             ratio, load, src]]
     if not paper:
         rows.append(["study kernel (map + binning + I(n)), one task, per CPU second",
                      f"{prof['kernel_maps_per_cpu_s']:.3g} maps/CPU-s",

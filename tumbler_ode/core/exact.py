@@ -163,19 +163,9 @@ def _stored(one, *arrays):
 
 
 def _one_minus_sq(w):
-    """`max(1 - w^2, 0)` within 0.75 ulp of the exact value (tests/test_exact_cost.py) for
-    `|w| <= 1`,
-    whether or not XLA contracts `1 - w*w` into an FMA in a given fused loop (without one
-    it loses 8 digits at `1 - |w| = 1e-8`, the poles, and an ulp of `L^2` near the wall,
-    where the map is square-root conditioned): `w^2 = p + e` exactly (Dekker's product
-    with Veltkamp's split; its products of 26-bit halves are exact, FMA or not), then
-    `(1 - p) - e`, where `1 - p` is exact for `p >= 1/2` (Sterbenz)."""
-    c = 134217729.0 * w  # 2^27 + 1
-    hi = c - (c - w)
-    lo = w - hi
-    p = w * w
-    e = ((hi * hi - p) + 2.0 * hi * lo) + lo * lo
-    return jnp.maximum((1.0 - p) - e, 0.0)
+    """`max(1 - w^2, 0)` rounded once whatever XLA fuses: `model.half_length_sq` (the one
+    home of the formula and of the argument for it)."""
+    return model.half_length_sq(w)
 
 
 def _one(eps):
@@ -216,7 +206,7 @@ def orbit_plane(u, y, w, eps, math=None) -> Orbit:
     roots; `rho` and `L` cost nothing where only `rotate_plane` uses the orbit (XLA drops
     them)."""
     math = default_math() if math is None else math
-    L2 = _one_minus_sq(w)  # as model.half_length_sq, rounded once whatever XLA fuses
+    L2 = _one_minus_sq(w)  # model.half_length_sq: rounded once whatever XLA fuses
     e2 = eps * eps
     # Divisions by the (scalar) layer parameters become multiplications by reciprocals
     # computed once: an elementwise division costs several multiplications on CPU.

@@ -134,9 +134,22 @@ def _namespace(*arrays):
 
 def half_length_sq(w):
     """`L^2 = 1 - w^2`: squared half-length of the cross-section at axial coordinate `w`
-    (clamped at 0 for points a rounding error beyond the poles)."""
+    (clamped at 0 for points a rounding error beyond the poles), within 0.75 ulp of the
+    exact value for `|w| <= 1` (tests/test_exact_cost.py), in NumPy and in any XLA fusion.
+
+    Why not `1 - w*w`: rounding `w*w` first loses 8 digits of `L^2` at `1 - |w| = 1e-8`
+    (the poles, where `L^2` is small and the map is square-root conditioned), and whether
+    XLA contracts it into an FMA changes from one fused loop to the next. Here
+    `w^2 = p + e` exactly (Dekker's product with Veltkamp's split: the products of the
+    26-bit halves are exact, FMA or not), then `(1 - p) - e`, where `1 - p` is exact for
+    `p >= 1/2` (Sterbenz) and `e` is below an ulp of `p`. Cost: 10 flops."""
     xp, _ = _namespace(w)
-    return xp.maximum(1.0 - w * w, 0.0)
+    c = 134217729.0 * w  # 2^27 + 1
+    hi = c - (c - w)
+    lo = w - hi
+    p = w * w
+    e = ((hi * hi - p) + 2.0 * hi * lo) + lo * lo
+    return xp.maximum((1.0 - p) - e, 0.0)
 
 
 def delta_plane(u, w, eps):
