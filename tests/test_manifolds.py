@@ -37,7 +37,9 @@ def test_manifold_on_the_shell_and_spacing_bounded(setup):
     for m in (U, S):
         assert m.arclength >= 4.0 - 1e-9
         assert m.max_spacing <= 0.01 + 1e-12 and m.unresolved == 0
-        assert np.allclose(shells.shell_label(m.points, EPS), RBAR, atol=1e-9)
+        # on the shell to round-off: the fundamental domain is put back onto the shell
+        # (the tangent line leaves it by s0^2 / (2 RBAR) ~ 7e-9, which the map keeps)
+        assert np.max(np.abs(np.asarray(shells.shell_label(m.points, EPS)) - RBAR)) < 1e-13
         assert np.all(np.diff(m.t) > 0)
     # a reflection-hyperbolic point (trace < -2): the growing map is P^2
     assert fixed.trace < -2 and U.steps == 2 and S.steps == -2

@@ -1023,9 +1023,9 @@ def test_orbit_outputs_small_run_match_the_library(monkeypatch, tmp_path):
             np.testing.assert_array_equal(z[f"{kd}_{nm}"], m.points)
             np.testing.assert_array_equal(z[f"t_{kd}_{nm}"], m.t)
             lab = np.asarray(shells.shell_label(m.points, 0.15))
-            # on the shell: the label drifts by the round-off of F^n amplified along the
-            # unstable direction (|lam| = 6.58 per period; measured 6.7e-9 at arclength 0.3)
-            assert np.max(np.abs(lab - 0.7)) <= 1e-7
+            # on the shell to round-off (6.7e-16 measured; 6.7e-9 before the fundamental
+            # domain was put back onto the shell: the tangent line's offset s0^2 / 2 Rbar)
+            assert np.max(np.abs(lab - 0.7)) <= 1e-13
     man = json.loads((res.directory / "manifest.json").read_text())
     summ = {st["name"]: st["summary"] for st in man["steps"]}
     assert summ["orbits"]["per_period"] == {"1": 2} and summ["orbits"]["search_reused"] is False

@@ -56,6 +56,29 @@ def test_shell_label_on_bulk_zone_and_cap(rbar, eps):
     assert not np.asarray(shells.in_bulk_zone(cap, rbar, eps)).any()
 
 
+@pytest.mark.parametrize("rbar,eps", CASES)
+def test_onto_shell_lands_on_the_shell_near_the_point(rbar, eps):
+    """Points 1e-4 off the shell (bulk zone and layer cap, the sizes a tangent-line
+    approximation leaves) land on it to round-off, moved by about the offset."""
+    rng = np.random.default_rng(4)
+    yc = float(shells.y_c(rbar, eps))
+    bulk = np.asarray(shells.shell_point(rng.uniform(-np.pi, np.pi, 200),
+                                         rng.uniform(-rbar + 1e-3, yc - 1e-3, 200), rbar))
+    h = float(shells.h_max(rbar, eps)) * np.sqrt(rng.uniform(0.0, 0.95, 200))
+    a = rng.uniform(-np.pi, np.pi, 200)
+    cap = np.stack([h * np.sin(a), np.asarray(shells.cap_height(h, rbar, eps)),
+                    h * np.cos(a)], axis=1)
+    for on in (bulk, cap):
+        off = on + 1e-4 * rng.normal(size=on.shape) / np.sqrt(3)
+        got = np.asarray(shells.onto_shell(off, rbar, eps))
+        lab = np.asarray(shells.shell_label(got, eps))
+        assert np.max(np.abs(lab - rbar)) < 4 * np.spacing(rbar)
+        assert np.max(np.linalg.norm(got - off, axis=1)) < 3e-4
+    # in the bulk one step is the radial projection
+    one = np.asarray(shells.onto_shell(1.001 * bulk, rbar, eps, steps=1))
+    np.testing.assert_allclose(one, bulk, rtol=0, atol=4e-16)
+
+
 @pytest.mark.parametrize("rbar,eps", CASES[:3])
 def test_shell_label_invariant_under_symmetric_protocol(rbar, eps):
     pts, _ = shells.seed_tracers(rbar, eps, N=6, M=5)

@@ -24,7 +24,11 @@ protocol), with the 2x2 tangent-space Jacobian `M` of `P^k` (see
   `arclength`.
 - `s0 = 1e-4 / Lam` keeps the fundamental domain within `1e-4` of `p`, so the linear
   approximation is good to about `1e-8`, and errors across the manifold shrink as it is
-  grown (for `W^u` the transverse direction is the contracting one).
+  grown (for `W^u` the transverse direction is the contracting one). Errors across the
+  *shell* do not shrink (the shell label is invariant, the neutral direction): the tangent
+  line leaves the shell by `s^2 / (2 Rbar)`, so each fundamental-domain point is put back
+  onto the shell (`shells.onto_shell`) and the branch stays on it to round-off (6.7e-16 at
+  arclength 0.3, against 6.7e-9 without).
 
 `homoclinic_points` finds crossings of an unstable and a stable branch (segments crossing
 in the Lambert disk of the bulk zone, `plotting.lambert_projection`'s coordinates), and
@@ -128,16 +132,18 @@ def _apply(q, protocol, steps):
 _apply_jit = jax.jit(_apply)
 
 
-def _w_one(t, base, v, s0, lam, steps, protocol):
+def _w_one(t, base, v, s0, lam, steps, protocol, rbar):
     n = jnp.floor(t)
     sigma = t - n
-    x0 = base + s0 * lam ** sigma * v
+    # the tangent line leaves the shell by ~ s^2 / (2 rbar) (7e-9 at s = 1e-4 on rbar 0.7),
+    # and the map keeps that offset (the shell label is invariant): back onto the shell
+    x0 = shells.onto_shell(base + s0 * lam ** sigma * v, rbar, protocol.eps_z)
     return _apply(x0, protocol, (n * steps).astype(jnp.int64))
 
 
 @jax.jit
-def _w_batch(t, base, v, s0, lam, steps, protocol):
-    return jax.vmap(lambda a: _w_one(a, base, v, s0, lam, steps, protocol))(t)
+def _w_batch(t, base, v, s0, lam, steps, protocol, rbar):
+    return jax.vmap(lambda a: _w_one(a, base, v, s0, lam, steps, protocol, rbar))(t)
 
 
 #: Points per evaluation batch (a fixed size: one compilation).
@@ -215,7 +221,7 @@ def manifold(point, rbar, protocol: Protocol, period: int = 1, kind: str = "unst
     steps = k * m * (1 if kind == "unstable" else -1)
     s0 = 1e-4 / Lam
     spec = (jnp.asarray(q), jnp.asarray(side * v), jnp.float64(s0), jnp.float64(Lam),
-            jnp.int64(steps), exact._f64_protocol(protocol))
+            jnp.int64(steps), exact._f64_protocol(protocol), jnp.float64(rbar))
     ts = [np.array([0.0])]
     pts = [_eval(ts[0], spec)]
     length = 0.0
@@ -284,7 +290,8 @@ def manifold_points(m: Manifold, t) -> np.ndarray:
 
 def _spec(m: Manifold):
     return (jnp.asarray(m.base), jnp.asarray(m.side * m.direction), jnp.float64(m.s0),
-            jnp.float64(m.multiplier), jnp.int64(m.steps), exact._f64_protocol(m.protocol))
+            jnp.float64(m.multiplier), jnp.int64(m.steps), exact._f64_protocol(m.protocol),
+            jnp.float64(m.rbar))
 
 
 def _crossings(A, B):

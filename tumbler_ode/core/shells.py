@@ -25,6 +25,7 @@ The layer depth comes from `tumbler_ode.core.model`.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -38,6 +39,7 @@ __all__ = [
     "bulk_area",
     "bin_area",
     "shell_label",
+    "onto_shell",
     "shell_point",
     "shell_coords",
     "in_bulk_zone",
@@ -120,6 +122,30 @@ def shell_label(points, eps):
     r_cap = jnp.sqrt(eps * eps + (1.0 - eps * eps) * hm2)
     r_bulk = jnp.sqrt(x * x + y * y + z * z)
     return jnp.where(layer, r_cap, r_bulk)
+
+
+def onto_shell(points, rbar, eps, steps: int = 3):
+    """Points moved onto shell `rbar` (symmetric layer depth `eps`) along the gradient of
+    `shell_label`: `steps` Newton steps `p <- p - (label(p) - rbar) g / |g|^2`,
+    `g = grad label(p)`. In the bulk one step is the radial projection `rbar p / |p|`;
+    on the layer cap the label is smooth but strongly curved (its `1/eps` scalings): a
+    point `d = 1e-4` off the shell is within 1e-6 after one step, 2e-12 after two and
+    round-off after three (`tests/test_shells.py`). For points a small distance off the
+    shell (a tangent-line approximation, a perturbation), not for points far from it.
+    Traceable (jit, vmap).
+
+    **Returns:** array of the shape of `points`.
+    """
+    p = jnp.asarray(points, jnp.float64)
+    flat = p.reshape(-1, 3)
+
+    def one(q):
+        for _ in range(int(steps)):
+            lab, g = jax.value_and_grad(lambda a: shell_label(a, eps))(q)
+            q = q - (lab - rbar) * g / jnp.dot(g, g)
+        return q
+
+    return jax.vmap(one)(flat).reshape(p.shape)
 
 
 def shell_point(phi, y, rbar):
