@@ -257,8 +257,8 @@ def _pin_to_cores(cores) -> bool:
     affinity allows when its backend starts, and neither `XLA_FLAGS`
     (`--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1`) nor
     `OMP_NUM_THREADS` bounds it: unpinned, two workers on 2 cores each ran two threads.
-    `validation/bench_workers.py` measures it (`results/bench_workers.json`: 8 tasks on 2
-    workers in 0.67x the wall time of the unpinned workers with dask's trim setting)."""
+    `validation/bench_workers.py` measures it (`results/bench_workers.json`, 4 rounds: 8
+    tasks on 2 pinned workers in 0.63x the wall time of unpinned workers)."""
     if not hasattr(os, "sched_setaffinity"):
         return False
     try:
@@ -415,9 +415,12 @@ def _local_cluster(n_workers, threads_per_worker, memory_limit=DEFAULT_MEMORY_LI
     # Dask's nannies start workers with MALLOC_TRIM_THRESHOLD_=65536. Setting it at all
     # turns off glibc's dynamic mmap threshold, so every buffer of the kernel's chunked
     # loop above 128 KiB is mmapped and unmapped again and its pages faulted in afresh
-    # (`validation/bench_workers.py`: pinned workers with it set take 1.37x the CPU time
-    # per task of pinned workers without). Unset here (None unsets it in dask's config); a
-    # value in this process's environment still wins.
+    # (`validation/bench_workers.py` with the kernel before its cache-sized blocks: pinned
+    # workers with it set took 1.37x the CPU time per task of pinned workers without).
+    # The blocked kernel's per-block buffers stay under the 128 KiB threshold, and the
+    # setting no longer matters within the scatter (4 rounds: 8 tasks in 5.2 s unset, 5.5 s
+    # set); it stays unset for the buffers that do not (larger N, M, other kernels). Unset
+    # here (None unsets it in dask's config); a value in this process's environment wins.
     with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
         cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
                                host="127.0.0.1", dashboard_address=dashboard_address,
