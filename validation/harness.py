@@ -136,6 +136,7 @@ EXTERNAL = (
     ("fig_volume.py", None),
     ("bench_diffusion.py", None),
     ("bench_gpu.py", None),
+    ("bench_closure.py", None),
 )
 
 

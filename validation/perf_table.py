@@ -13,7 +13,9 @@ machine's load, recorded beside it, cancels as far as it can):
 - `bench_integrate.json`: diffrax with events, per trajectory (one rotation), at rtol 1e-8
   and 1e-12 against scipy's DOP853 at the same tolerances;
 - `bench_compile.json`: a second `tumbler-ode run` of a scene with the compilation cache
-  against the same run without it.
+  against the same run without it;
+- `bench_closure.json`: the exact map in a `jax.jit` that closes over the protocol against
+  the same map with the protocol passed as an argument.
 
 `python validation/perf_table.py` prints the table; `--write` puts it into
 `validation/README.md` between the `perf-table` markers (`tests/test_validation.py` checks
@@ -140,6 +142,15 @@ def _rows_compile(d: dict) -> list[list[str]]:
              f"{n['wall_s'] / w['wall_s']:.2f}x faster", load, src]]
 
 
+def _rows_closure(d: dict) -> list[list[str]]:
+    return [[f"exact map in a user's `jax.jit`, protocol closed over ({d['points']:,} points x "
+             f"{d['periods']} periods; bitwise equal: {'yes' if d['bitwise_equal'] else 'no'})",
+             f"{d['closure_maps_per_s']:.3g} maps/s",
+             f"protocol passed as an argument ({d['argument_maps_per_s']:.3g} maps/s)",
+             f"{d['closure_over_argument_time']:.2f}x slower", _load_text([d["loadavg"]]),
+             "`results/bench_closure.json`"]]
+
+
 def table(root: Path | None = None) -> str:
     """The Markdown table from the committed JSON under `root` (default: this folder)."""
     root = Path(root) if root is not None else Path(__file__).resolve().parent
@@ -150,7 +161,8 @@ def table(root: Path | None = None) -> str:
                       lambda d: _rows_study(d, paper=True)),
                      (root / "results" / "bench_workers.json", _rows_workers),
                      (root / "results" / "bench_integrate.json", _rows_integrate),
-                     (root / "results" / "bench_compile.json", _rows_compile)):
+                     (root / "results" / "bench_compile.json", _rows_compile),
+                     (root / "results" / "bench_closure.json", _rows_closure)):
         d = _load(path)
         if d is not None:
             rows += fn(d)

@@ -29,6 +29,14 @@ Numerics (all checked against an adaptive integrator with event location and aga
 Public functions validate concrete inputs (`ValueError` naming the problem); inside a
 caller's `jax.jit` or `jax.vmap` they run unchecked. The `*_unchecked` functions are the
 jit-friendly cores for library code.
+
+Inside your own `jax.jit`, pass the `Protocol` as an argument, never close over it: a
+closed-over protocol is a compile-time constant, XLA folds its numbers into the program,
+and the map runs 2.9x slower and rounds differently from every entry point of the package
+(`validation/bench_closure.py`: `jit(lambda q: period_map_unchecked(q, p, 50))` against
+`jit(lambda q, p: ...)` on 65,536 points; not bitwise equal, 6.4e-5 apart after 50 periods
+of a chaotic protocol, where last-bit differences grow). The package's own kernels all take
+it as an argument.
 """
 
 from __future__ import annotations
