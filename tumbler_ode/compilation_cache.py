@@ -79,12 +79,12 @@ def _listen() -> None:
         if key:
             _STATE[key] += 1
 
-    def on_duration(event, duration, **kw):
+    def on_duration(event, duration_secs, **kw):  # JAX passes both positionally
         if event == "/jax/core/compile/backend_compile_duration":
             _STATE["compiles"] += 1
-            _STATE["compile_s"] += float(duration)
+            _STATE["compile_s"] += float(duration_secs)
         elif event == "/jax/compilation_cache/compile_time_saved_sec":
-            _STATE["saved_s"] += float(duration)
+            _STATE["saved_s"] += float(duration_secs)
 
     monitoring.register_event_listener(on_event)
     monitoring.register_event_duration_secs_listener(on_duration)
@@ -100,7 +100,8 @@ def enable(path: str | os.PathLike | None = None) -> Path | None:
     """
     _listen()
     if _env_off():
-        return disable()
+        disable()
+        return None
     import jax
 
     d = Path(path).expanduser() if path is not None else default_dir()

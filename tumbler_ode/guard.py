@@ -192,9 +192,9 @@ def available_memory() -> int:
             avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
         except (OSError, ValueError):
             avail = 1 << 40
-    for f, used in (("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),):
+    for limit, used in (("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),):
         try:
-            lim = open(f).read().strip()
+            lim = open(limit).read().strip()
             if lim != "max":
                 avail = min(avail, int(lim) - int(open(used).read().strip()))
         except (OSError, ValueError):

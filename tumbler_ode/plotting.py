@@ -29,7 +29,7 @@ raster and dense scatter layers are embedded as images at 300 dpi).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import matplotlib
 
@@ -109,7 +109,7 @@ def param_title(rbar, protocol: Protocol, n=None, *, prefix: str = "",
     if rbar is not None:
         parts.append(rf"$\bar R$ = {_num(rbar)}")
     if layer:
-        ez, ex = float(protocol.eps_z), float(protocol.eps_x)
+        ez, ex = float(cast(float, protocol.eps_z)), float(cast(float, protocol.eps_x))
         if ez == ex:
             parts.append(rf"$\epsilon$ = {_num(ez)}")
         else:

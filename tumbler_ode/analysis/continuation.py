@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import jax
 import jax.numpy as jnp
@@ -248,8 +248,9 @@ def continue_orbit(q0, rbar, protocol: Protocol, period: int = 1, parameter: str
     min_step = po._check_pos(min_step, "min_step")
     max_steps = po._check_int(max_steps, "max_steps")
     p = exact._f64_protocol(protocol)
-    lam0 = {"rbar": float(rbar), "eps": float(protocol.eps_z),
-            "theta_z": float(protocol.theta_z), "theta_x": float(protocol.theta_x)}[parameter]
+    lam0 = {"rbar": float(rbar), "eps": float(cast(float, protocol.eps_z)),
+            "theta_z": float(cast(float, protocol.theta_z)),
+            "theta_x": float(cast(float, protocol.theta_x))}[parameter]
     if stop is None:
         raise ValueError("stop must be given: the parameter value to continue to")
     try:

@@ -621,13 +621,13 @@ def periodic_points(rbar, protocol: Protocol, period: int = 1, seeds: int = 24,
     n_conv = int(good.sum())
     idx = np.flatnonzero(good)
     idx = idx[np.argsort(res[idx], kind="stable")]
-    kept: list[int] = []
+    kept: list[np.intp] = []
     orbit_pts: list[np.ndarray] = []
     # orbits of all candidates (fixed shape: no recompilation per number of solutions)
-    traj = [p]
+    steps = [p]
     for _ in range(period - 1):
-        traj.append(np.asarray(_one_period_jit(_f64(traj[-1]), args[1])))
-    traj = np.stack(traj)
+        steps.append(np.asarray(_one_period_jit(_f64(steps[-1]), args[1])))
+    traj = np.stack(steps)
     for i in idx:
         orb = traj[:, i]  # p, P(p), ..., P^{k-1}(p)
         if any(np.min(np.linalg.norm(o - p[i], axis=1)) < dedup for o in orbit_pts):

@@ -24,7 +24,7 @@ period. `intensity_curve_batch` loops the kernel over runs.
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -405,8 +405,8 @@ def intensity_curve(rbar, protocol: Protocol, periods: int = 200, *, N: int = 14
     N = model.check_int(N, "N", 1)
     M = model.check_int(M, "M", 1)
     m = as_method(method)
-    meta = dict(n_tracers=N * N * M * M, rbar=float(rbar), protocol=protocol, N=N, M=M,
-                method=m.describe())
+    meta: dict[str, Any] = dict(n_tracers=N * N * M * M, rbar=float(rbar), protocol=protocol,
+                                N=N, M=M, method=m.describe())
     bar = _progress_bar(periods, progress, f"I(n) [{m.name}]")
     try:
         if isinstance(m, Exact) and m.math == "fast":

@@ -53,7 +53,7 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import jax
 import jax.numpy as jnp
@@ -780,7 +780,8 @@ def symmetry_line_orbits(rbar, protocol: Protocol, max_period: int = 6, *, n: in
     **Returns:** list of `PeriodicOrbit` (periods dividing `2, 4, ..., <= max_period`).
     """
     eps = _check_symmetric(rbar, protocol)
-    if not np.isclose(float(protocol.theta_z), float(protocol.theta_x), rtol=0, atol=1e-15):
+    if not np.isclose(float(cast(float, protocol.theta_z)),
+                      float(cast(float, protocol.theta_x)), rtol=0, atol=1e-15):
         raise ValueError("symmetry lines need theta_z == theta_x (the reflection reversor "
                          f"exists only then), got theta_z_deg={float(protocol.theta_z_deg)!r}, "
                          f"theta_x_deg={float(protocol.theta_x_deg)!r}")

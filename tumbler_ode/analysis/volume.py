@@ -31,7 +31,7 @@ volume (equal-volume radial bins: the plain mean).
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import jax
 import jax.numpy as jnp
@@ -224,7 +224,7 @@ def intensity_curve_volume_batch(protocol: Protocol, periods: int = 200,
 
     **Returns:** a `VolumeCurve`.
     """
-    eps_z, eps_x = protocol.eps_z, protocol.eps_x
+    eps_z, eps_x = cast(float, protocol.eps_z), cast(float, protocol.eps_x)  # checked below
     for name in ("eps_z", "eps_x"):
         model.check_scalar(getattr(protocol, name), name)
     tz = np.atleast_1d(np.asarray(protocol.theta_z, dtype=np.float64))

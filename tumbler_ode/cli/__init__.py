@@ -33,7 +33,7 @@ from tumbler_ode import guard
 try:  # typer >= 0.26 vendors click as typer._click
     from typer._click import exceptions as _click_exc
 except ImportError:  # pragma: no cover - older typer uses click itself
-    import click.exceptions as _click_exc
+    import click.exceptions as _click_exc  # type: ignore[no-redef]  # old typer: click
 from tumbler_ode.cli import compare, dynamics, maps, mix, orbits, scenes, study, validate  # noqa: F401,E402
 from tumbler_ode.cli._common import _NOTE, CLIError, _err, app  # noqa: F401,E402
 

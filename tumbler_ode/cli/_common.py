@@ -44,15 +44,16 @@ ProgressOpt = Annotated[bool, typer.Option(
     help="Show a progress bar on stderr (only when stderr is a terminal).")]
 
 
-def Count(help: str, *names: str):  # noqa: N802 - an option type
-    """An integer option that also accepts `1e6`-style whole numbers."""
-    return Annotated[int, typer.Option(*names, help=help, parser=_count)]
+def Count(help: str, *names: str):  # noqa: N802 - reads as an option kind
+    """An integer option that also accepts `1e6`-style whole numbers, used as
+    `Annotated[int, Count(help)]` (mypy rejects a call as the annotation itself)."""
+    return typer.Option(*names, help=help, parser=_count)
 
 
 #: The shell-run options shared by `mix` and `study`: bins and tracers per direction, and
 #: the method (a registry name) with its solver and tolerances.
-NBinsOpt = Count("Bins per direction.", "--N")
-MTracersOpt = Count("Tracers per bin and direction.", "--M")
+NBinsOpt = Annotated[int, Count("Bins per direction.", "--N")]
+MTracersOpt = Annotated[int, Count("Tracers per bin and direction.", "--M")]
 MethodOpt = Annotated[str, typer.Option(help="exact | diffrax | scipy (integrated).")]
 SolverOpt = Annotated[str | None, typer.Option(help="Solver of an integrated method.")]
 RtolOpt = Annotated[float | None, typer.Option(help="rtol of an integrated method.")]

@@ -40,10 +40,11 @@ def compare_cmd(
     eps_x: EpsXOpt = None,
     theta_z_deg: ThetaZDeg = 45.0,
     theta_x_deg: ThetaXDeg = 65.0,
-    periods: Count("Number of periods.") = 1,
-    points: Count("Number of random points.") = 256,
-    scipy_points: Count("Points for scipy methods (a subsample: scipy loops in Python).") = 32,
-    seed: Count("Random seed of the points.") = 0,
+    periods: Annotated[int, Count("Number of periods.")] = 1,
+    points: Annotated[int, Count("Number of random points.")] = 256,
+    scipy_points: Annotated[int, Count(
+        "Points for scipy methods (a subsample: scipy loops in Python).")] = 32,
+    seed: Annotated[int, Count("Random seed of the points.")] = 0,
 ) -> None:
     """Integrate random points with diffrax or scipy and print errors against the exact map
     (per rotation and per period), crossing mismatches and cost (nfev, steps, wall time per

@@ -49,9 +49,9 @@ def lyapunov_cmd(
     point: Annotated[list[str] | None, typer.Option(
         "--point", help="Start point 'x,y,z' (repeat); default: --seeds points on the shell.")
     ] = None,
-    seeds: Count("Points spread over the shell's bulk zone.") = 8,
-    periods: Count("Periods averaged over.") = 2000,
-    transient: Count("Periods discarded first.") = 0,
+    seeds: Annotated[int, Count("Points spread over the shell's bulk zone.")] = 8,
+    periods: Annotated[int, Count("Periods averaged over.")] = 2000,
+    transient: Annotated[int, Count("Periods discarded first.")] = 0,
 ) -> None:
     """Lyapunov exponents per period (QR method), largest first: on the shell through each
     point (symmetric case; lambda_1 + lambda_2 ~ 0 is checked), or the three exponents in
@@ -107,7 +107,7 @@ def periodic_points_cmd(
     eps: EpsOpt = None,
     period: Annotated[list[int] | None, typer.Option(
         "--period", help="Period k >= 1 (repeat for several; default 1 and 2).")] = None,
-    seeds: Count("Newton seeds per direction of the chart.") = 24,
+    seeds: Annotated[int, Count("Newton seeds per direction of the chart.")] = 24,
     tol: Annotated[float, typer.Option(
         help="Keep points with |P^k(p) - p| below this (> 0).")] = 1e-10,
 ) -> None:
@@ -142,9 +142,9 @@ def ftle_cmd(
     theta_x_deg: ThetaXDeg = 180.0,
     rbar: RbarOpt = 0.62,
     eps: EpsOpt = None,
-    periods: Count("Number of periods n (>= 1).") = 200,
-    n_phi: Count("Grid cells in longitude.") = 120,
-    n_y: Count("Grid cells in height.") = 60,
+    periods: Annotated[int, Count("Number of periods n (>= 1).")] = 200,
+    n_phi: Annotated[int, Count("Grid cells in longitude.")] = 120,
+    n_y: Annotated[int, Count("Grid cells in height.")] = 60,
     out: Annotated[str | None, typer.Option(help="Write the field to this .npz file.")] = None,
     figure: Annotated[str | None, typer.Option(help="Write a PNG map of the field here.")] = None,
 ) -> None:

@@ -42,7 +42,8 @@ def version() -> None:
     typer.echo(f"tumbler_ode {__version__}")
     for mod in (jax, jaxlib, diffrax, equinox, optimistix, np):
         typer.echo(f"  {mod.__name__} {mod.__version__}")
-    typer.echo(f"  float64 enabled: {jax.config.jax_enable_x64}")
+    x64 = jax.config.jax_enable_x64  # type: ignore[attr-defined]  # an option, set at runtime
+    typer.echo(f"  float64 enabled: {x64}")
 
 
 #: `map` computes in blocks whose trajectory buffer stays below this many bytes.
@@ -61,8 +62,8 @@ def map_points(
     eps: EpsOpt = None,
     eps_z: EpsZOpt = None,
     eps_x: EpsXOpt = None,
-    periods: Count("Number of periods.") = 1,
-    every: Count("Print every k-th period (and the last).") = 1,
+    periods: Annotated[int, Count("Number of periods.")] = 1,
+    every: Annotated[int, Count("Print every k-th period (and the last).")] = 1,
     progress: ProgressOpt = True,
 ) -> None:
     """Map points with the exact solution and print a table of their positions

@@ -39,7 +39,7 @@ def mix_cmd(
     theta_x_deg: ThetaXDeg = 65.0,
     rbar: Annotated[float, typer.Option(help="Shell label Rbar, in (eps, 1).")] = 0.5,
     eps: Annotated[float, typer.Option(help="Layer depth of both rotations.")] = 0.15,
-    periods: Count("Periods p of I(n) (>= 2: the fit needs 3 samples).") = 200,
+    periods: Annotated[int, Count("Periods p of I(n) (>= 2: the fit needs 3 samples).")] = 200,
     n_bins: NBinsOpt = 14,
     m_tracers: MTracersOpt = 10,
     method: MethodOpt = "exact",
@@ -49,9 +49,10 @@ def mix_cmd(
     out: Annotated[str | None, typer.Option(
         help="Panel file stem (writes .png and .pdf); default mix_tz.._tx.._R.._eps..")] = None,
     plot: Annotated[bool, typer.Option(help="Write the combined panel.")] = True,
-    pattern_periods: Count("Periods of the pattern.") = 100,
-    pattern_m: Count("Tracers per bin and direction of the pattern.", "--pattern-M") = 40,
-    poincare_periods: Count("Periods of the Poincare section.") = 1000,
+    pattern_periods: Annotated[int, Count("Periods of the pattern.")] = 100,
+    pattern_m: Annotated[int, Count(
+        "Tracers per bin and direction of the pattern.", "--pattern-M")] = 40,
+    poincare_periods: Annotated[int, Count("Periods of the Poincare section.")] = 1000,
     curve_csv: Annotated[str | None, typer.Option(
         "--curve", help="Also write I(n) and the left-out count to this CSV file "
         "(n,I,left_out; full float64 precision).")] = None,

@@ -57,8 +57,9 @@ KindOpt = Annotated[str, typer.Option(
     help="Which orbit of the search to take: elliptic, hyperbolic (trace > 2 or < -2), any.")]
 IndexOpt = Annotated[int, typer.Option(
     help="Which of the matching orbits (0 = smallest longitude of its first point).")]
-SeedsOpt = Count("Seed points of the orbit search (per period).", "--seeds")
-IterOpt = Count("Davidchack-Lai iterations per seed of the search (>= 0).", "--iterations")
+SeedsOpt = Annotated[int, Count("Seed points of the orbit search (per period).", "--seeds")]
+IterOpt = Annotated[int, Count("Davidchack-Lai iterations per seed of the search (>= 0).",
+                               "--iterations")]
 
 
 def _protocol(theta_z_deg, theta_x_deg, eps, rbar):
@@ -170,7 +171,8 @@ def orbits_cmd(
     theta_x_deg: ThetaXDeg = _TX,
     rbar: RbarOpt = _RBAR,
     eps: EpsOpt = None,
-    max_period: Count("Largest period k searched (periods 1..k).", "--max-period") = 2,
+    max_period: Annotated[int, Count(
+        "Largest period k searched (periods 1..k).", "--max-period")] = 2,
     seeds: SeedsOpt = 16,
     iterations: IterOpt = 30,
     tol: Annotated[float, typer.Option(
@@ -258,8 +260,8 @@ def continue_cmd(
     step: Annotated[float, typer.Option(
         help="Largest pseudo-arclength step, in the units of (point, parameter); radians "
              "for the angles.")] = 0.01,
-    max_steps: Count("Most continuation steps.", "--max-steps") = 2000,
-    period: Count("Period k of the orbit.", "--period") = 2,
+    max_steps: Annotated[int, Count("Most continuation steps.", "--max-steps")] = 2000,
+    period: Annotated[int, Count("Period k of the orbit.", "--period")] = 2,
     kind: KindOpt = "elliptic",
     index: IndexOpt = 0,
     point: PointOpt = None,
@@ -326,15 +328,15 @@ def continue_cmd(
                    f"{b.residual[i]:>9.1e} {x:>10.6f} {y:>10.6f} {z:>10.6f} {b.kind[i]}")
     typer.echo(f"{len(b.values)} branch point(s); stopped: {b.stopped}")
     typer.echo(f"events ({len(b.events)}):")
-    for e in b.events:
-        tr = "-" if math.isnan(e.trace) else f"{e.trace:g}"
-        typer.echo(f"  {e.kind:<17} at {parameter} = {_user_value(par, e.value):.6f}{unit}, "
-                   f"trace {tr}{_jump(e)}")
+    for ev in b.events:
+        tr = "-" if math.isnan(ev.trace) else f"{ev.trace:g}"
+        typer.echo(f"  {ev.kind:<17} at {parameter} = {_user_value(par, ev.value):.6f}{unit}, "
+                   f"trace {tr}{_jump(ev)}")
     if csv_path is not None:
         with open(_parent(csv_path), "w", newline="") as f:
-            for e in b.events:
-                f.write(f"# event: {e.kind}, {parameter} = {_user_value(par, e.value):.10g}, "
-                        f"smooth = {e.smooth}\n")
+            for ev in b.events:
+                f.write(f"# event: {ev.kind}, {parameter} = {_user_value(par, ev.value):.10g}, "
+                        f"smooth = {ev.smooth}\n")
             w = csv.writer(f)
             w.writerow([parameter, "trace", "det", "residual", "x", "y", "z", "kind"])
             for i in range(len(b.values)):
@@ -382,7 +384,7 @@ def manifolds_cmd(
     theta_x_deg: ThetaXDeg = _TX,
     rbar: RbarOpt = _RBAR,
     eps: EpsOpt = None,
-    period: Count("Period k of the hyperbolic point.", "--period") = 1,
+    period: Annotated[int, Count("Period k of the hyperbolic point.", "--period")] = 1,
     index: IndexOpt = 0,
     point: PointOpt = None,
     side: Annotated[list[int] | None, typer.Option(
@@ -391,8 +393,8 @@ def manifolds_cmd(
         help="Length each branch is grown to (> 0).")] = 4.0,
     max_spacing: Annotated[float, typer.Option(
         help="Largest distance between consecutive manifold points (> 0).")] = 0.01,
-    max_homoclinic: Count("Most homoclinic points reported per pair of branches (>= 0).",
-                          "--max-homoclinic") = 3,
+    max_homoclinic: Annotated[int, Count(
+        "Most homoclinic points reported per pair of branches (>= 0).", "--max-homoclinic")] = 3,
     seeds: SeedsOpt = 16,
     iterations: IterOpt = 30,
     tol: Annotated[float, typer.Option(
@@ -477,7 +479,8 @@ def manifolds_cmd(
                        for (kd, s), m in branches.items()})
         np.savez(_parent(npz), point=p0, trace=o.trace, period=period, rbar=rbar, eps=eps,
                  theta_z_deg=theta_z_deg, theta_x_deg=theta_x_deg,
-                 homoclinic=np.array([h.point for _, _, h in homs]).reshape(-1, 3), **arrays)
+                 homoclinic=np.array([h.point for _, _, h in homs]).reshape(-1, 3),
+                 **arrays)  # type: ignore[arg-type]  # no key is allow_pickle
         typer.echo(f"wrote {npz}")
     if plot is not None:
         _plot_manifolds(branches, o, homs, rbar, eps, protocol, period, plot)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, cast
 
 import numpy as np
 import typer
@@ -38,9 +38,9 @@ def study_cmd(
     theta_stop: Annotated[float, typer.Option(help="Last angle, degrees (included).")] = 355.0,
     theta_z: Annotated[str | None, typer.Option(help="Explicit theta_z list, degrees.")] = None,
     theta_x: Annotated[str | None, typer.Option(help="Explicit theta_x list, degrees.")] = None,
-    shells: Count("Shells per eps: Rbar from eps+0.1 to 0.95.") = 10,
+    shells: Annotated[int, Count("Shells per eps: Rbar from eps+0.1 to 0.95.")] = 10,
     rbar: Annotated[str | None, typer.Option(help="Explicit Rbar list (all eps).")] = None,
-    periods: Count("Periods p (>= 2: the fit needs 3 samples).") = 200,
+    periods: Annotated[int, Count("Periods p (>= 2: the fit needs 3 samples).")] = 200,
     n_bins: NBinsOpt = 14,
     m_tracers: MTracersOpt = 10,
     method: MethodOpt = "exact",
@@ -75,7 +75,7 @@ def study_cmd(
     """Run (or resume) the parametric study (the paper's by default) into a zarr store."""
     from tumbler_ode.study import run as study
 
-    eps_l = _parse_floats(eps, "--eps")
+    eps_l = cast(list[float], _parse_floats(eps, "--eps"))  # a str: never None
     for e in eps_l:
         model.check_eps(e, "--eps")
     for name, v in (("--theta-start", theta_start), ("--theta-stop", theta_stop)):

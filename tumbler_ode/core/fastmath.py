@@ -252,7 +252,8 @@ def fit_coefficients(dps: int = 50, nodes: int = 80) -> dict:
         return (mp.atan(r) - r) / (z * r)
 
     weight_power = {"S": mp.mpf(3) / 2, "C": mp.mpf(2), "P": mp.mpf(3) / 2}
-    out, err = {}, {}
+    out: dict[str, tuple | dict[str, float]] = {}
+    err: dict[str, float] = {}
     with mp.workdps(dps):
         bounds = {"S": (mp.pi / 2 + mp.mpf("0.02")) ** 2, "C": (mp.pi / 2 + mp.mpf("0.02")) ** 2,
                   "P": mp.mpf("0.25") * mp.mpf("1.0001")}

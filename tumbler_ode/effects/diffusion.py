@@ -63,7 +63,7 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import diffrax
 import jax
@@ -204,8 +204,8 @@ class _Increment(diffrax.AbstractPath):
     ends of every solver step. Used for the solvers that need no Lévy area."""
 
     dW: jax.Array
-    t0: jax.Array
-    t1: jax.Array
+    t0: jax.Array  # type: ignore[misc]  # diffrax's stubs: AbstractVar as ClassVar
+    t1: jax.Array  # type: ignore[misc]  # diffrax's stubs: AbstractVar as ClassVar
 
     def evaluate(self, t0, t1=None, left=True, use_levy=False):
         del t0, t1, left, use_levy
@@ -523,7 +523,7 @@ def intensity_from_trajectory(traj, gray, protocol: Protocol, *, K: int = 6, N: 
         raise ValueError(f"traj must have shape (periods + 1, n_tracers, 3) with n_tracers = "
                          f"len(gray) = {gray.shape[0]}, got {traj.shape}")
     bootstrap = model.check_int(bootstrap, "bootstrap", 0)
-    ez, ex = float(protocol.eps_z), float(protocol.eps_x)
+    ez, ex = float(cast(float, protocol.eps_z)), float(cast(float, protocol.eps_x))
     I = np.empty(traj.shape[0])
     left = np.empty(traj.shape[0], np.int64)
     se = np.full(traj.shape[0], np.nan)

@@ -64,7 +64,8 @@ class SafeguardedNewton(optx.AbstractRootFinder):
     rtol: float
     atol: float
     newton: bool = True
-    norm: ClassVar[Callable[[PyTree], Scalar]] = jnp.abs
+    # equinox lets a ClassVar implement optimistix's `norm: AbstractVar` (mypy does not)
+    norm: ClassVar[Callable[[PyTree], Scalar]] = jnp.abs  # type: ignore[misc]  # equinox allows it
 
     def init(self, fn, y, args, options: dict[str, Any], f_struct, aux_struct, tags):
         del aux_struct, tags

@@ -68,6 +68,7 @@ not reported by diffrax (`nfev = -1`).
 from __future__ import annotations
 
 import functools
+from typing import cast
 
 import diffrax
 import equinox as eqx
@@ -237,7 +238,7 @@ def evaluations_per_step(solver: str) -> tuple[int, int] | None:
     solver in diffrax 0.7.2 (`None` for the implicit Kvaerno5)."""
     _check_solver(solver)
     _, _, per_step, per_start = _SOLVER_TABLE[solver]
-    return None if per_step is None else (per_step, per_start)
+    return None if per_step is None else (per_step, cast(int, per_start))  # both or neither
 
 
 def invariant_tolerances(tol, xp=np):
@@ -308,7 +309,8 @@ def _bool_condition(t, y, args, **kwargs):
 def _root_finder(name: str):
     if name not in ROOT_FINDERS:
         raise ValueError(f"unknown root finder {name!r}: expected one of {ROOT_FINDERS}")
-    return SafeguardedNewton(rtol=ROOT_RTOL, atol=ROOT_ATOL, newton=name == "newton")
+    return SafeguardedNewton(  # type: ignore[call-arg]  # norm: a ClassVar, no field (equinox)
+        rtol=ROOT_RTOL, atol=ROOT_ATOL, newton=name == "newton")
 
 
 def rotate_plane_unchecked(  # noqa: C901, PLR0915

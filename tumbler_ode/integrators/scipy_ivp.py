@@ -352,7 +352,8 @@ def period_map_with_stats(points, protocol: Protocol, periods: int = 1, *, metho
                           atol=atol, raise_on_failure=False)
             acc = combine(acc, step, alive)
     lead = shape[:-1]
-    acc = acc._replace(**{k: np.reshape(v, lead) for k, v in acc._asdict().items()
+    acc = acc._replace(**{k: np.reshape(v, lead)  # type: ignore[arg-type]  # ndarray fields only
+                          for k, v in acc._asdict().items()
                           if isinstance(v, np.ndarray) and k != "points"},
                        points=acc.points.reshape(shape))
     return acc.raise_on_failure("scipy solve") if raise_on_failure else acc

@@ -235,7 +235,7 @@ def scatter_figure(ds_or_store, path=None, fit_periods: int | None = None, *,
     ne = len(eps_vals)
     fig = plt.figure(figsize=(4.6 * ne + 1.6, 4.9), constrained_layout=True)
     gs = fig.add_gridspec(1, ne + 1, width_ratios=[1.0] * ne + [0.36])
-    axes = []
+    axes: list = []
     nd_handle = None
     for k, e in enumerate(eps_vals):
         ax = fig.add_subplot(gs[0, k], sharex=axes[0] if axes else None,

@@ -29,6 +29,7 @@ import os
 import threading
 import time
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -509,7 +510,8 @@ def _store_done_runs(store, params: StudyParams, extend: bool = False) -> tuple[
         import zarr
 
         _store.extension_map(old, params.to_dict())  # raises if it cannot be extended
-        kept = int((np.asarray(zarr.open_group(path, mode="r")["fit_status"][...]) >= 0).sum())
+        g = zarr.open_group(path, mode="r")
+        kept = int((np.asarray(g["fit_status"][...]) >= 0).sum())  # type: ignore[index]  # an Array
         return kept, "existing store (extended to the new grid; finished runs kept)"
     if diff:
         raise ValueError(f"the store {path!r} holds a study with other parameters ("
@@ -517,7 +519,8 @@ def _store_done_runs(store, params: StudyParams, extend: bool = False) -> tuple[
                          "parameters to resume, or extend=True to grow it")
     import zarr
 
-    fs = np.asarray(zarr.open_group(path, mode="r")["fit_status"][...])
+    g = zarr.open_group(path, mode="r")
+    fs = np.asarray(g["fit_status"][...])  # type: ignore[index]  # an Array, not a Group
     return int((fs >= 0).sum()), "existing store (resumed)"
 
 
@@ -672,7 +675,7 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  #
         if bar is not None:
             bar.update(len(sh))
 
-    def task_args(ix):
+    def task_args(ix) -> tuple[tuple[float, ...], Any]:  # (shells, Protocol)
         ie, iz, ix_ = ix
         rb = tuple(params.rbar[ie][s] for s in pend[ix])
         return (rb, params.protocol(ie, iz, ix_))

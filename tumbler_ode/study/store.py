@@ -52,6 +52,7 @@ import json
 import os
 import shutil
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 
@@ -128,7 +129,7 @@ def _dataset(params: dict, attrs: dict):
     enc = {}
     for k, (dims, arr, _) in data.items():
         chunks = tuple(1 if d in d3 else arr.shape[i] for i, d in enumerate(dims))
-        e = {"chunks": chunks}
+        e: dict[str, Any] = {"chunks": chunks}
         if arr.dtype.kind in "biu":
             e["_FillValue"] = None  # keep integer codes as integers when read back
         enc[k] = e
@@ -152,7 +153,7 @@ def read_store_params(path) -> dict:
     if attrs.get("store_format") not in READ_FORMATS:
         raise ValueError(f"{str(path)!r} has store format {attrs.get('store_format')!r}, "
                          f"this version reads {', '.join(map(str, READ_FORMATS))}")
-    return json.loads(attrs["study_params"])
+    return json.loads(cast(str, attrs["study_params"]))  # written by json.dumps
 
 
 def _differences(a: dict, b: dict) -> list[str]:
