@@ -178,12 +178,12 @@ def _chunk(blocks, protocol, k, N, R):
 
 
 #: Tracers per block of the CPU kernel (`_chunk`): a block's positions, shell labels and
-#: codes (about 45 bytes a tracer, 0.7 MiB) stay in a core's 1 MiB L2 cache through a
-#: whole chunk. Measured on this project's 2-core machine (two processes pinned one per
-#: core, as the study's workers run): blocks of 4,096-16,384 tracers give the same rate
-#: within the scatter, 1.2e8 maps/s for the two together against 1.0e8 for the unblocked
-#: kernel that streamed a task's 196,000 tracers through memory every period (each process
-#: slowed to 0.78-0.87x of its rate alone).
+#: codes (about 44 bytes a tracer, 0.7 MiB) stay in a core's 1 MiB L2 cache through a
+#: whole chunk. Unblocked, a study task streamed its 196,000 tracers (9 MB) through memory
+#: every period and two workers slowed each other to 0.71-0.87x of their rate alone; the
+#: paper's study took 900 s on 2 workers, and takes 330 s blocked
+#: (`validation/study/bench_study_paper.json`). Blocks of 4,096 to 16,384 tracers ran at
+#: the same rate within the scatter in one scratch comparison: the size is not critical.
 CPU_BLOCK = 16_384
 
 
