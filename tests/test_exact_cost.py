@@ -172,12 +172,12 @@ def test_coefficients_are_reproducible_from_their_fit():
 @pytest.mark.parametrize("backend", ["jit", "numpy"])
 def test_half_length_squared_is_rounded_once(backend):
     """`L^2 = 1 - w^2` within 0.75 ulp of the exact value (mean about 0.27 ulp), also at
-    the poles, whatever fusion it lands in (`exact._one_minus_sq`, inside the exact map) and
-    in NumPy (`model.half_length_sq`, the integrators' right-hand sides and scipy's)."""
+    the poles, whatever fusion it lands in (`model.half_length_sq` under jit, as inside the
+    exact map) and in NumPy (the integrators' right-hand sides and scipy's)."""
     rng = np.random.default_rng(6)
     w = np.concatenate([rng.uniform(-1, 1, 400), 1 - 10 ** rng.uniform(-16, -1, 200),
                         -(1 - 10 ** rng.uniform(-16, -1, 200)), [0.0, 1.0, -1.0, 0.5]])
-    f = jax.jit(exact._one_minus_sq) if backend == "jit" else model.half_length_sq
+    f = jax.jit(model.half_length_sq) if backend == "jit" else model.half_length_sq
     got = np.asarray(f(w))
     with mp.workdps(50):
         ref = [1 - mp.mpf(float(x)) ** 2 for x in w]

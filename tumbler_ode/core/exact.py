@@ -19,8 +19,8 @@ Numerics (all checked against an adaptive integrator with event location and aga
   vectorises without branches; on XLA:CPU the values that several fused loops read are
   computed once and stored (`_stored`): 350 XLA flops per map, against 938 before
   (`tests/test_exact_cost.py` holds a ceiling, `validation/bench_exact.py` the speed);
-- `L^2 = 1 - w^2` is rounded once (`_one_minus_sq`, Dekker's exact product), not left to
-  whether XLA contracts it into an FMA: near the poles and the wall the map is sensitive
+- `L^2 = 1 - w^2` is rounded once (`model.half_length_sq`, Dekker's exact product), not
+  left to whether XLA contracts it into an FMA: near the poles and the wall the map is sensitive
   to the last bit of `L^2`;
 - square roots go through `model.safe_sqrt`, so the map is finite and differentiable
   (`jax.jvp`, `jax.jacfwd`) everywhere except on the measure-zero places where the
@@ -170,12 +170,6 @@ def _stored(one, *arrays):
     return tuple(a / one for a in arrays)
 
 
-def _one_minus_sq(w):
-    """`max(1 - w^2, 0)` rounded once whatever XLA fuses: `model.half_length_sq` (the one
-    home of the formula and of the argument for it)."""
-    return model.half_length_sq(w)
-
-
 def _one(eps):
     return lax.stop_gradient(eps / eps)
 
@@ -214,7 +208,7 @@ def orbit_plane(u, y, w, eps, math=None) -> Orbit:
     roots; `rho` and `L` cost nothing where only `rotate_plane` uses the orbit (XLA drops
     them)."""
     math = default_math() if math is None else math
-    L2 = _one_minus_sq(w)  # model.half_length_sq: rounded once whatever XLA fuses
+    L2 = model.half_length_sq(w)  # rounded once whatever XLA fuses
     e2 = eps * eps
     # Divisions by the (scalar) layer parameters become multiplications by reciprocals
     # computed once: an elementwise division costs several multiplications on CPU.

@@ -78,13 +78,16 @@ def _worker(args):
 
 
 def _pin_one_core(counter, cores):
-    """Pool initializer: pin this process to the next of `cores` (round robin)."""
+    """Pool initializer: pin this process to the next of `cores` (round robin), as the
+    study pins its workers (`study.run._pin_to_cores`)."""
     if not cores:
         return
+    from tumbler_ode.study.run import _pin_to_cores
+
     with counter.get_lock():
         k = counter.value
         counter.value += 1
-    os.sched_setaffinity(0, {cores[k % len(cores)]})
+    _pin_to_cores({cores[k % len(cores)]})
 
 
 def compute(cache: Path, workers: int):
