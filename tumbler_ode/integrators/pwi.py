@@ -78,42 +78,98 @@ __all__ = [
 _PI = np.pi
 
 
+def _turn_of(theta):
+    """`(cos t, sin t, m)` of an angle `theta >= 0`: `t = theta - m pi` in `[0, pi)`,
+    `m = floor(theta / pi)` (only `t` moves a point: the map is `s' = (s + theta) mod pi`)."""
+    m = jnp.floor(theta / _PI)
+    t = theta - m * _PI
+    t = jnp.where(t >= _PI, t - _PI, jnp.maximum(t, 0.0))
+    return jnp.cos(t), jnp.sin(t), m
+
+
+def _turn(u, y, c, s):
+    """One PWI rotation by `t` (`c = cos t`, `s = sin t`, `t` in `[0, pi)`) of points
+    `(u, y)`, `y <= 0`: the rigid rotation `(u c + y s, y c - u s)` (phase `s -> s + t`),
+    then the half turn `(u, y) -> (-u, -y)` where it left the lower half plane (phase
+    `s + t >= pi`; `(-rho, 0)`, phase `pi`, is identified with `(+rho, 0)`).
+    **Returns:** `(u', y', crossed)`.
+
+    `y' = -|y1|` is the half turn's `y` where it applies and `y1 <= 0` elsewhere (one
+    select fewer than two `where`s; XLA vectorises `abs`)."""
+    u1 = u * c + y * s
+    y1 = y * c - u * s
+    crossed = (y1 > 0.0) | ((y1 == 0.0) & (u1 < 0.0))
+    return jnp.where(crossed, -u1, u1), -jnp.abs(y1), crossed
+
+
 def rotate_plane(u, y, theta):
     """One PWI rotation in plane coordinates. **Returns:** `(u', y', piece)`: the new
     coordinates and the piece (0: stayed below the free surface, `k >= 1`: crossed it `k`
-    times, i.e. `floor((s + theta) / pi)`)."""
-    rho = jnp.sqrt(u * u + y * y)
-    s = -jnp.arctan2(-jnp.abs(y), u)                  # in [0, pi]; y = 0, u < 0 gives pi
-    a = s + theta
-    k = jnp.floor(a / _PI)
-    s1 = a - k * _PI
-    s1 = jnp.where(s1 >= _PI, s1 - _PI, jnp.maximum(s1, 0.0))
-    # the axis point rho = 0 stays; (-rho, 0) is identified with (+rho, 0)
-    return rho * jnp.cos(s1), -rho * jnp.sin(s1), k.astype(jnp.int32)
+    times, i.e. `floor((s + theta) / pi)` with the phase `s` of `(u, y)`).
+
+    Written without trigonometry of the points: with `t = theta mod pi` the map is the
+    rotation by `t` and, for the points it carries above `y = 0`, the half turn
+    (`_turn`); `cos t` and `sin t` are computed once per angle."""
+    c, s, m = _turn_of(theta)
+    u1, y1, crossed = _turn(u, -jnp.abs(y), c, s)
+    return u1, y1, (m + crossed).astype(jnp.int32)
 
 
-def _rot(x, y, z, axis, theta):
+def _steps(protocol: Protocol):
+    """`((axis, cos t, sin t, m), ...)` of the rotations of one period (`_turn_of`)."""
+    return tuple((axis,) + _turn_of(theta) for axis, _eps, theta in protocol.steps())
+
+
+def _rot(x, y, z, step):
+    axis, c, s, m = step
     if axis == "z":
-        x, y, k = rotate_plane(x, y, theta)
+        x, y, k = _turn(x, y, c, s)
     else:
-        z, y, k = rotate_plane(z, y, theta)
-    return x, y, z, k
+        z, y, k = _turn(z, y, c, s)
+    return x, y, z, m + k
 
 
-def _period(c, protocol: Protocol):
+def _period(c, steps):
     x, y, z = c
     ks = []
-    for axis, _eps, theta in protocol.steps():
-        x, y, z, k = _rot(x, y, z, axis, theta)
-        ks.append(k)
+    for step in steps:
+        x, y, z, k = _rot(x, y, z, step)
+        ks.append(k.astype(jnp.int32))
     return (x, y, z), ks
+
+
+#: Points per block of the compiled loop: the three coordinates of a block (192 KiB) stay
+#: in the core's cache for all the periods, instead of streaming the whole array through
+#: memory every period.
+BLOCK = 8192
+
+
+def _iterate(c, steps, periods):
+    """`periods` (may be traced) periods of the coordinates `c`, in one compiled loop."""
+    return lax.fori_loop(0, periods, lambda _, c: _period(c, steps)[0], c)
+
+
+def _blocked(fn, c):
+    """`fn` applied to blocks of `BLOCK` points of the flat coordinates `c` (a tuple of
+    `(n,)` arrays), one block after the other (`lax.map`); padded with the centre (a fixed
+    point) to whole blocks. **Returns:** `fn`'s outputs, each `(n, ...)`."""
+    n = c[0].shape[0]
+    b = max(min(BLOCK, n), 1)
+    nb = -(-n // b)
+    pad = nb * b - n
+    blocks = tuple(jnp.pad(a, (0, pad)).reshape(nb, b) for a in c)
+    out = lax.map(fn, blocks)
+    return jax.tree_util.tree_map(lambda a: a.reshape((nb * b,) + a.shape[2:])[:n], out)
 
 
 def period_map_unchecked(points, protocol: Protocol, periods=1):
     """`period_map` without input checks, returning a JAX array; `periods` may be traced."""
-    c0 = (points[..., 0], points[..., 1], points[..., 2])
-    c = lax.fori_loop(0, periods, lambda _, c: _period(c, protocol)[0], c0)
-    return jnp.stack(c, axis=-1)
+    shape = points.shape
+    p = points.reshape(-1, 3)
+    c0 = (p[:, 0], -jnp.abs(p[:, 1]), p[:, 2])
+    steps = _steps(protocol)
+    c = _blocked(lambda c: _iterate(c, steps, periods), c0)
+    return jnp.stack(c, axis=-1).reshape(shape)
 
 
 _period_map_jit = jax.jit(period_map_unchecked)
@@ -134,7 +190,8 @@ def rotate(points, axis: str, theta):
     model.check_points(points)
     model.check_theta(theta)
     p = jnp.asarray(points, jnp.float64)
-    x, y, z, _ = _rot(p[..., 0], p[..., 1], p[..., 2], axis, jnp.float64(theta))
+    step = (axis,) + _turn_of(jnp.float64(theta))
+    x, y, z, _ = _rot(p[..., 0], -jnp.abs(p[..., 1]), p[..., 2], step)
     return np.asarray(jnp.stack((x, y, z), axis=-1))
 
 
@@ -157,11 +214,13 @@ def period_map(points, protocol: Protocol, periods: int = 1):
 
 @functools.partial(jax.jit, static_argnames=("periods",))
 def _trajectory_jit(points, protocol, periods):
+    steps = _steps(protocol)
+
     def one(c, _):
-        c, ks = _period(c, protocol)
+        c, ks = _period(c, steps)
         return c, (jnp.stack(c, axis=-1), jnp.stack(ks, axis=-1))
 
-    c0 = (points[..., 0], points[..., 1], points[..., 2])
+    c0 = (points[..., 0], -jnp.abs(points[..., 1]), points[..., 2])
     _, (ps, ks) = lax.scan(one, c0, None, length=periods)
     return jnp.concatenate([points[None], ps], axis=0), ks
 
