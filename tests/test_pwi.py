@@ -154,6 +154,85 @@ def test_cutting_lines_and_coverage():
     assert 0.5 < rho < 1.5          # length 2 pi / area 2 pi = 1 per unit area
 
 
+def _phi_9090(d, periods):
+    """Coverage of (90, 90) degrees: the cutting lines are the half great circles x = 0 and
+    z = 0 (each invariant under the other rotation), and from the second period on the
+    last x-rotation carries the z = 0 line of the period before onto the free surface,
+    counted at both ends of its diameter (docs/MODEL.md, "The free-surface band"). Within
+    the chord distance d/2 of a great circle lie the points with |x| <= s (resp. |z|, |y|),
+    s = (d/2) sqrt(1 - d^2/16): the bands have area 2 pi s each on the hemisphere (area
+    2 pi) and overlap pairwise in squares of area ~ (2 s)^2 (x = z = 0 at the bottom pole)
+    and ~ 2 s^2 at each of the four ends on the free surface. So Phi = 2 s - 2 s^2 / pi
+    (one period) and 3 s - 6 s^2 / pi (two or more), up to O(s^3)."""
+    s = 0.5 * d * np.sqrt(1.0 - d * d / 16.0)
+    return 2 * s - 2 * s * s / np.pi if periods == 1 else 3 * s - 6 * s * s / np.pi
+
+
+def test_coverage_of_90_90_is_the_area_of_its_lines_and_the_free_surface_band():
+    # a hard place: the lines lie on the free surface (rounding decides which end the map
+    # puts them at); both estimators count the band as defined
+    pr = Protocol.symmetric_deg(0.1, 90.0, 90.0)
+    d, ns = 0.02, [1, 3]
+    want = np.array([_phi_9090(d, n) for n in ns])
+    for c in (pwi.coverage(pr, ns, d, samples=100000, seed=3),
+              pwi.coverage(pr, ns, d, samples=100000, seed=4, method="lines",
+                           spacing=d / 8)):
+        assert np.all(np.abs(c.phi[:, 0] - want) <= 4 * c.err[:, 0] + 1e-4), (c.method, c.phi)
+
+
+def test_orbit_distance_is_the_distance_to_the_cutting_lines():
+    # one period: the orbit method's exact distance (to each rotation's cutting line just
+    # after it) against the distance at the end of the period to the lines sampled h = 1e-4
+    # apart. Sampling adds at most (h^2/4)(1 + D/R)/(2 D) at distance D; the x-rotation cuts
+    # the z-rotation's line, and near a cut end the line has moved away (the orbit method
+    # counts the material within d/2 at the cut, docs/MODEL.md): larger, never smaller, and
+    # for ~1% of the points (measured 0.1% to 0.9% on 20,000, three protocols)
+    from scipy.spatial import cKDTree
+
+    for th in ((57.0, 57.0), (30.0, 140.0)):
+        pr = Protocol.symmetric_deg(0.1, *th)
+        q = pwi.uniform_on_shell(3000, 0.8, 2)
+        dist = pwi._orbit_distances(q, pr, np.array([1]))[:, 0]
+        lines = pwi.cutting_lines(pr, 1, rbar=0.8, spacing=1e-4)
+        ds, _ = cKDTree(lines.points).query(pwi.period_map(q, pr, 1))
+        near = dist < 0.05
+        assert near.sum() > 200
+        e, D = ds[near] - dist[near], dist[near]
+        assert np.all(e >= -1e-12)
+        bound = 2.5e-9 * (1 + 0.05 / 0.8) / (2 * np.maximum(D, 1e-6)) + 1e-12
+        assert np.mean(e > bound) < 0.03
+        assert np.median(e) < 1e-7
+
+
+def test_coverage_estimators_agree_and_the_line_bracket_holds():
+    pr = P5757
+    d, ns = 0.02, [4, 8]
+    o = pwi.coverage(pr, ns, d, samples=40000, seed=5)
+    fine = pwi.coverage(pr, ns, d, samples=40000, seed=6, spacing=d / 16)
+    coarse = pwi.coverage(pr, ns, d, samples=40000, seed=6, spacing=d / 2)
+    assert o.method == "orbit" and fine.method == "lines" and np.all(o.disc == 0)
+    # independent points: the two estimators agree within their combined errors
+    assert np.all(np.abs(o.phi - fine.phi) <= 4 * np.hypot(o.err, fine.err))
+    # same points: the coarse bracket contains the fine one, and is wider
+    assert np.all(fine.phi - fine.disc >= coarse.phi - coarse.disc - 1e-12)
+    assert np.all(fine.phi + fine.disc <= coarse.phi + coarse.disc + 1e-12)
+    assert np.all(coarse.disc > 4 * fine.disc)
+    np.testing.assert_allclose(fine.err, fine.se + fine.disc)
+
+
+def test_coverage_against_the_peer_code():
+    # Phi of T. F. Lynn's program (the CUDA code of Park et al., Phys. Rev. E 95, 042208
+    # (2017), ported to the CPU with its kernel as written), as reported in the project's
+    # issue 31; its error taken as the binomial one of a 125,676-point grid. (90, 90) is
+    # left out: the peer's 0.0072 is 5 of its errors above the area of its lines and band,
+    # 0.0060 (test above; validation/val_pwi.py reports it)
+    for th, n, d, peer in (((30.0, 30.0), 500, 0.01, 0.7031), ((60.0, 45.0), 100, 0.01, 0.6222),
+                           ((15.0, 75.0), 200, 0.004, 0.4597)):
+        c = pwi.coverage(Protocol.symmetric_deg(0.1, *th), n, d, samples=60000, seed=9)
+        peer_err = np.sqrt(peer * (1 - peer) / 125676)
+        assert abs(c.phi[0, 0] - peer) <= 3 * np.hypot(c.err[0, 0], peer_err), (th, c.phi)
+
+
 def test_bad_input_is_refused_in_the_users_units():
     with pytest.raises(ValueError, match="periods"):
         pwi.period_map(np.zeros((1, 3)), P5757, -1)
@@ -165,3 +244,7 @@ def test_bad_input_is_refused_in_the_users_units():
         pwi.coverage(P5757, [2], [-0.1])
     with pytest.raises(ValueError, match="rbar"):
         pwi.cutting_lines(P5757, 2, rbar=1.5)
+    with pytest.raises(ValueError, match="method"):
+        pwi.coverage(P5757, [2], [0.1], method="grid")
+    with pytest.raises(ValueError, match="rbar"):
+        pwi.coverage(P5757, [2], [0.1], rbar=2.0)

@@ -271,23 +271,16 @@ def _half_circle(axis, rbar, spacing):
     return np.stack((u, zero, w) if axis == "z" else (w, zero, u), axis=-1)
 
 
-def _rotate_plane_np(u, y, theta):
-    """`rotate_plane` in NumPy (the line transport grows its arrays every rotation: no
-    recompilation)."""
-    rho = np.sqrt(u * u + y * y)
-    a = -np.arctan2(-np.abs(y), u) + theta
-    s1 = a - np.floor(a / _PI) * _PI
-    s1 = np.where(s1 >= _PI, s1 - _PI, np.maximum(s1, 0.0))
-    return rho * np.cos(s1), -rho * np.sin(s1)
+#: A line sample within this distance (relative to `rbar`) of `y = 0` after the last
+#: rotation lies on the free surface (rounding of a point the exact map puts on it).
+FREE_SURFACE_TOL = 1e-12
 
 
-def _apply_rotation(pts, axis, theta):
-    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
-    if axis == "z":
-        x, y = _rotate_plane_np(x, y, theta)
-    else:
-        z, y = _rotate_plane_np(z, y, theta)
-    return np.stack((x, y, z), axis=-1)
+def _mirror(pts, axis):
+    """The other end of the diameter of a rotation about `axis`: `(u, 0, w) -> (-u, 0, w)`."""
+    q = pts.copy()
+    q[:, 0 if axis == "z" else 2] *= -1.0
+    return q
 
 
 def cutting_lines(protocol: Protocol, periods: int, *, rbar: float = 1.0,
@@ -297,7 +290,16 @@ def cutting_lines(protocol: Protocol, periods: int, *, rbar: float = 1.0,
     At every rotation the free-surface circle is cut into the shell along the half great
     circle `s' = theta mod pi` (its image; sampled from the half `u >= 0`, which the
     rotation maps one-to-one onto it), and every line cut earlier is moved by the rotation.
-    The PWI is an isometry, so the spacing along each line stays `spacing`.
+    So the lines cut in one period, `C`, are moved on by the period map, and the lines of
+    age `a` periods are `f^a(C)`: `E_N` is the trajectory of the samples of `C` over
+    `N - 1` periods (`trajectory`, the same map as `period_map`). The PWI is an isometry,
+    so the spacing along each line stays `spacing`.
+
+    **Free surface.** A line the last rotation carries onto the free surface (`|y| <=
+    FREE_SURFACE_TOL rbar`; it happens where an angle is a multiple of `pi/2`, e.g. (90,
+    90) degrees) is given at both ends of that rotation's diameter, `(u, 0, w)` and `(-u, 0,
+    w)`: the two ends are one point of the map (`docs/MODEL.md`, "The free-surface band"),
+    and the material on the two sides of the line arrives at both.
 
     **Arguments:** `protocol` (angles, order; layer depths ignored); `periods >= 1`;
     `rbar` in `(0, 1]`; `spacing > 0` (geodesic, in units of the tumbler radius).
@@ -316,15 +318,20 @@ def cutting_lines(protocol: Protocol, periods: int, *, rbar: float = 1.0,
     if n_new * int(periods) > 5e7:
         raise ValueError(f"periods x line samples too large ({n_new * int(periods):.3g} > "
                          "5e7): use a larger spacing or fewer periods")
-    labels = []
-    pts = np.zeros((0, 3))
-    for n in range(int(periods)):
-        for axis, _eps, theta in protocol.steps():
-            pts = np.concatenate([pts, fresh[axis]])
-            pts = _apply_rotation(pts, axis, float(theta))
-            labels.append(np.full(len(fresh[axis]), n))
-    return CuttingLines(pts, np.concatenate(labels), float(spacing), float(rbar),
-                        int(periods))
+    pr = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), protocol)
+    steps = protocol.steps()
+    one = jnp.zeros((0, 3))
+    for axis, _eps, theta in steps:         # C: the lines of one period, at its end
+        one = jnp.concatenate([one, jnp.asarray(fresh[axis])])
+        one = jnp.asarray(rotate(one, axis, float(theta)))
+    traj = np.asarray(_trajectory_jit(one, pr, int(periods) - 1)[0])   # (periods, n, 3)
+    pts = traj.reshape(-1, 3)
+    period = np.repeat(int(periods) - 1 - np.arange(int(periods)), len(one))
+    on = np.abs(pts[:, 1]) <= FREE_SURFACE_TOL * rbar
+    if on.any():
+        pts = np.concatenate([pts, _mirror(pts[on], steps[-1][0])])
+        period = np.concatenate([period, period[on]])
+    return CuttingLines(pts, period, float(spacing), float(rbar), int(periods))
 
 
 def uniform_on_shell(n: int, rbar: float = 1.0, seed: int = 0) -> np.ndarray:
@@ -339,36 +346,117 @@ def uniform_on_shell(n: int, rbar: float = 1.0, seed: int = 0) -> np.ndarray:
 
 class Coverage(NamedTuple):
     """`coverage` result (NumPy arrays of shape `(len(periods), len(thickness))`):
-    `phi` (covered area fraction), `se` (Monte Carlo standard error
-    `sqrt(phi (1 - phi) / samples)`), `periods`, `thickness`, `samples`."""
+
+    - `phi`: the covered area fraction;
+    - `se`: its Monte Carlo standard error `sqrt(phi (1 - phi) / samples)`;
+    - `disc`: the bound on the discretisation error (`method="lines"`: half the width of the
+      bracket the line spacing leaves, `phi` its midpoint; `method="orbit"`: 0, the
+      distance to each cutting line is computed exactly);
+    - `err`: the error to quote, `se + disc`;
+    - `periods`, `thickness`, `samples`, `method`.
+    """
 
     phi: np.ndarray
     se: np.ndarray
     periods: np.ndarray
     thickness: np.ndarray
     samples: int
+    disc: np.ndarray
+    err: np.ndarray
+    method: str
+
+
+def _cut_proximity(c, steps, periods, g):
+    """`periods` periods of the coordinates `c`, with `g` the running maximum over the
+    rotations of `max(a, 0)^2 + w^2`, `a` the component along the rotation's cutting line
+    `e = (cos t, -sin t)` (plane coordinates `(u, y)`, after the rotation) and `w` the
+    coordinate along its axis. On the shell `|p| = R` the chord distance to the cutting
+    line (a half great circle from pole to pole) is `sqrt(2 R (R - sqrt(g)))`."""
+    def period(_, cg):
+        x, y, z, g = cg
+        for axis, cs, sn, _m in steps:
+            if axis == "z":
+                x, y, _ = _turn(x, y, cs, sn)
+                a, w = x * cs - y * sn, z
+            else:
+                z, y, _ = _turn(z, y, cs, sn)
+                a, w = z * cs - y * sn, x
+            a = jnp.maximum(a, 0.0)
+            g = jnp.maximum(g, a * a + w * w)
+        return x, y, z, g
+
+    return lax.fori_loop(0, periods, period, c + (g,))
+
+
+@jax.jit
+def _orbit_jit(points, protocol, lengths):
+    """`g` (`_cut_proximity`) after each of the cumulative period counts `cumsum(lengths)`:
+    array `(n, len(lengths))`."""
+    steps = _steps(protocol)
+
+    def block(c):
+        def seg(cg, n):
+            cg = _cut_proximity(cg[:3], steps, n, cg[3])
+            return cg, cg[3]
+
+        _, gs = lax.scan(seg, c + (jnp.zeros_like(c[0]),), lengths)
+        return gs.T
+
+    c0 = (points[:, 0], -jnp.abs(points[:, 1]), points[:, 2])
+    return _blocked(block, c0)
+
+
+def _orbit_distances(q, protocol, ns):
+    """Chord distance of each point's orbit to the nearest cutting line within the first
+    `n` periods, for each `n` in the sorted `ns`: array `(len(q), len(ns))`. The points are
+    split in two halves run on two threads (JAX releases the GIL while the compiled loop
+    runs), so both cores work."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    pr = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), protocol)
+    lengths = jnp.asarray(np.diff(np.concatenate([[0], ns])), jnp.int64)
+    halves = np.array_split(q, 2) if len(q) >= 2 * BLOCK else [q]
+    with ThreadPoolExecutor(len(halves)) as ex:
+        gs = list(ex.map(lambda h: np.asarray(_orbit_jit(jnp.asarray(h), pr, lengths)),
+                         halves))
+    g = np.concatenate(gs)
+    R = np.linalg.norm(q, axis=1)[:, None]
+    return np.sqrt(np.maximum(2.0 * R * (R - np.sqrt(g)), 0.0))
 
 
 def coverage(protocol: Protocol, periods, thickness, *, rbar: float = 1.0,
-             samples: int = 20000, spacing: float | None = None, seed: int = 0,
-             lines: CuttingLines | None = None) -> Coverage:
+             samples: int = 20000, method: str | None = None, spacing: float | None = None,
+             seed: int = 0, lines: CuttingLines | None = None) -> Coverage:
     """Coverage `Phi` of the exceptional set: the area fraction of the shell within a
-    distance `d/2` of the cutting lines `E_n` (lines of thickness `d`).
+    distance `d/2` of the cutting lines `E_n` (lines of thickness `d`; `docs/MODEL.md`,
+    "The exceptional set", defines it, the free-surface band included).
 
-    Monte Carlo: `samples` points uniform on the hemisphere; a point is covered when the
-    chord distance to the nearest line sample is `<= d/2` (the samples are `spacing <= d/4`
-    apart along the lines, so the distance to the line itself is smaller by at most
-    `spacing^2/(4 d) <= d/64`).
+    Two estimators on `samples` points uniform on the hemisphere (the same points for the
+    same `seed`), which agree within their errors (`validation/val_pwi.py`):
+
+    - `method="orbit"` (the default unless `spacing` or `lines` is given; the grid
+      method of Park et al. 2017): each point is iterated and the chord distance to the
+      cutting line of every rotation, just after it, is computed exactly; the point is
+      covered in `n` periods when the minimum over the first `2 n` rotations is `<= d/2`.
+      Cost: `samples x max(periods)` period maps; no discretisation error (`disc = 0`).
+    - `method="lines"`: the chord distance at the end to the nearest sample of
+      `cutting_lines` (`spacing` apart along the lines). A point at distance `D` from a
+      line lies within `sqrt(D^2 + (h^2/4)(1 + D/R))` of a sample (`h` the spacing, the
+      nearest sample at most `h/2` along the arc; a gap `h` misses a width at most
+      `h^2/(4 d)` on each side), so `Phi` lies between the fraction within `d/2` of the
+      samples and the fraction within that radius: `phi` is the bracket's midpoint and
+      `disc` its half-width. The bracket holds inside line pieces; at a piece's end (a
+      later cut) the gap can reach `h`, covered by the younger line through the cut except
+      at the last rotation (measured: `validation/val_pwi.py`). Cost: `2 pi rbar / h`
+      samples per period, `max(periods)` periods.
 
     **Arguments:** `protocol`; `periods`: iteration counts `n >= 1` (one or several);
-    `thickness`: line thicknesses `d > 0` (one or several); `rbar`; `samples`; `spacing`
-    (default `min(d)/4`); `seed`; `lines`: precomputed `cutting_lines` (with at least
-    `max(periods)` periods and the spacing) to reuse.
+    `thickness`: line thicknesses `d > 0` (one or several); `rbar`; `samples`; `method`;
+    `spacing` (`"lines"`; default `min(d)/16`); `seed`; `lines`: precomputed
+    `cutting_lines` (with at least `max(periods)` periods) to reuse (`"lines"`).
 
-    **Returns:** a `Coverage`.
+    **Returns:** a `Coverage`; quote `phi +- err`.
     """
-    from scipy.spatial import cKDTree
-
     ns = np.atleast_1d(np.asarray(periods))
     ds = np.atleast_1d(np.asarray(thickness, dtype=np.float64))
     for n in ns:
@@ -376,23 +464,52 @@ def coverage(protocol: Protocol, periods, thickness, *, rbar: float = 1.0,
     for d in ds:
         model.check_positive(d, "thickness")
     samples = model.check_int(samples, "samples", 1)
+    if method is None:
+        method = "lines" if lines is not None or spacing is not None else "orbit"
+    elif lines is not None and method != "lines":
+        raise ValueError(f"lines are given: method must be 'lines', got {method!r}")
+    if method not in ("orbit", "lines"):
+        raise ValueError(f"method must be 'orbit' or 'lines', got {method!r}")
     ns = ns.astype(int)
-    sp = float(ds.min()) / 4.0 if spacing is None else float(spacing)
+    if method == "orbit":
+        exact.check_protocol(None, protocol, int(ns.max()), 1)
+        rbar = model.check_positive(rbar, "rbar")
+        if rbar > 1.0:
+            raise ValueError(f"rbar must lie in (0, 1], got {rbar!r}")
+        q = uniform_on_shell(samples, rbar, seed)
+        order = np.argsort(ns, kind="stable")
+        dist = np.empty((samples, len(ns)))
+        dist[:, order] = _orbit_distances(q, protocol, ns[order])
+        phi = (dist[:, :, None] <= 0.5 * ds[None, None, :]).mean(axis=0)
+        disc = np.zeros_like(phi)
+    else:
+        phi, disc = _coverage_lines(protocol, ns, ds, rbar, samples, spacing, seed, lines)
+    se = np.sqrt(phi * (1.0 - phi) / samples)
+    return Coverage(phi, se, ns, ds, samples, disc, se + disc, method)
+
+
+def _coverage_lines(protocol, ns, ds, rbar, samples, spacing, seed, lines):
+    from scipy.spatial import cKDTree
+
+    sp = float(ds.min()) / 16.0 if spacing is None else float(spacing)
     if lines is None:
         lines = cutting_lines(protocol, int(ns.max()), rbar=rbar, spacing=sp)
     elif lines.periods < ns.max():
         raise ValueError(f"lines has {lines.periods} periods, periods asks for {ns.max()}")
-    q = uniform_on_shell(samples, lines.rbar, seed)
-    phi = np.empty((len(ns), len(ds)))
+    h, R = lines.spacing, lines.rbar
+    q = uniform_on_shell(samples, R, seed)
+    r_lo = 0.5 * ds
+    r_hi = np.sqrt(r_lo ** 2 + 0.25 * h * h * (1.0 + r_lo / R))
+    lo = np.empty((len(ns), len(ds)))
+    hi = np.empty_like(lo)
     for i, n in enumerate(ns):
         # E_n = the lines younger than n periods: E_N is the union over ages a < N of
         # f^a(C), and the lines of age a are those cut in period N - 1 - a
         sel = lines.points[lines.period >= lines.periods - n]
-        dist, _ = cKDTree(sel).query(q, k=1, distance_upper_bound=0.5 * ds.max()
-                                            + 1e-12)
-        phi[i] = (dist[:, None] <= 0.5 * ds[None, :]).mean(axis=0)
-    se = np.sqrt(phi * (1.0 - phi) / samples)
-    return Coverage(phi, se, ns, ds, samples)
+        dist, _ = cKDTree(sel).query(q, k=1, distance_upper_bound=r_hi.max() + 1e-12)
+        lo[i] = (dist[:, None] <= r_lo[None, :]).mean(axis=0)
+        hi[i] = (dist[:, None] <= r_hi[None, :]).mean(axis=0)
+    return 0.5 * (lo + hi), 0.5 * (hi - lo)
 
 
 def line_density(protocol: Protocol, periods: int, thickness: float = 0.01, **kw) -> float:
