@@ -501,7 +501,7 @@ def peclet_figure(rows, curves, floor: float, *, label: str, title: str = ""):
 def exceptional_set_figure(lines, coverage, *, title: str = ""):
     """The exceptional set of the PWI: the cutting lines `lines` (`pwi.cutting_lines`) on
     the Lambert disk of their shell, coloured by age, and the coverage `Phi(N, d)`
-    (`pwi.coverage`) with its Monte Carlo error, one curve per thickness."""
+    (`pwi.coverage`) with its error `err`, one curve per thickness."""
     fl, c = lines, coverage
     nf, rbar = fl.periods, fl.rbar
     X, Z = lambert_projection(fl.points, rbar)
@@ -518,7 +518,7 @@ def exceptional_set_figure(lines, coverage, *, title: str = ""):
     ax.set_title(f"cutting lines $E_{{{nf}}}$ on the shell $R$ = {rbar:g} "
                  f"({len(fl.points)} samples)", fontsize=9)
     for j, d in enumerate(c.thickness):
-        bx.errorbar(c.periods, c.phi[:, j], yerr=c.se[:, j], fmt="o-", ms=3, capsize=2,
+        bx.errorbar(c.periods, c.phi[:, j], yerr=c.err[:, j], fmt="o-", ms=3, capsize=2,
                     label=f"d = {d:g}")
     bx.set_xscale("log")
     bx.set_xlabel("periods $N$")
@@ -526,7 +526,7 @@ def exceptional_set_figure(lines, coverage, *, title: str = ""):
     bx.set_ylim(0, 1.02)
     bx.legend(fontsize=7, frameon=False, title="line thickness", title_fontsize=7)
     bx.set_title(f"coverage of the exceptional set ({c.samples} Monte Carlo points, "
-                 "±1 SE)", fontsize=9)
+                 f"{c.method} method, ±1 error)", fontsize=9)
     fig.suptitle(title, fontsize=10)
     return fig
 

@@ -137,6 +137,7 @@ EXTERNAL = (
     ("bench_diffusion.py", None),
     ("bench_gpu.py", None),
     ("bench_closure.py", None),
+    ("bench_pwi.py", None),
 )
 
 

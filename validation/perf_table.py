@@ -15,7 +15,10 @@ machine's load, recorded beside it, cancels as far as it can):
 - `bench_compile.json`: a second `tumbler-ode run` of a scene with the compilation cache
   against the same run without it;
 - `bench_closure.json`: the exact map in a `jax.jit` that closes over the protocol against
-  the same map with the protocol passed as an argument.
+  the same map with the protocol passed as an argument;
+- `bench_pwi.json`: the cut-and-shuffle map (`pwi.period_map`'s compiled loop, and with the
+  distance to the cutting lines tracked) against a NumPy loop and C loops of the same
+  formulas built by the benchmark, and the time to `Phi` at (57, 57), `N = 500`.
 
 `python validation/perf_table.py` prints the table; `--write` puts it into
 `validation/README.md` between the `perf-table` markers (`tests/test_validation.py` checks
@@ -151,6 +154,38 @@ def _rows_closure(d: dict) -> list[list[str]]:
              "`results/bench_closure.json`"]]
 
 
+def _faster(r: float) -> str:
+    return f"{r:.2f}x faster" if r >= 1.0 else f"{1.0 / r:.2f}x slower"
+
+
+def _rows_pwi(d: dict) -> list[list[str]]:
+    load = _load_text([d["load_before"][0], d["load_after"][0]])
+    src = "`results/bench_pwi.json`"
+    what = (f"cut-and-shuffle map (PWI), per point-period ({d['points']:,} points x "
+            f"{d['periods']} periods, (57, 57))")
+    val = f"{d['jax_ns']:.2f} ns"
+    rows = [[what, val, f"NumPy, same formulas ({d['numpy_ns']:.1f} ns)",
+             _faster(d["ratio_jax_vs_numpy"]), load, src]]
+    if "c_plain_ns" in d:
+        rows += [
+            [what, val, f"C loop, one point at a time, `{d['c_plain_flags']}` "
+             f"({d['c_plain_ns']:.2f} ns)", _faster(d["ratio_jax_vs_c_plain"]), load, src],
+            [what, val, f"C loop, vectorised, `{d['c_vectorised_flags']}` "
+             f"({d['c_vectorised_ns']:.2f} ns)", _faster(d["ratio_jax_vs_c_vectorised"]),
+             load, src],
+            ["PWI map with the distance to the cutting lines tracked, per point-period",
+             f"{d['jax_tracked_ns']:.2f} ns", f"C loop, same, `{d['c_plain_flags']}` "
+             f"({d['c_tracked_ns']:.2f} ns)", _faster(d["ratio_jax_tracked_vs_c_tracked"]),
+             load, src]]
+        ph = d["phi"]
+        rows.append([f"time to Phi, (57, 57), N = {ph['periods']}, d = {ph['thickness']:g}, "
+                     f"{ph['samples']:,} points (`pwi.coverage`, 2 threads)",
+                     f"{ph['jax_s']:.2f} s", f"C loop with the distance tracked, 1 thread "
+                     f"({ph['c_tracked_s']:.2f} s)", _faster(ph["ratio_c_over_jax"]), load,
+                     src])
+    return rows
+
+
 def table(root: Path | None = None) -> str:
     """The Markdown table from the committed JSON under `root` (default: this folder)."""
     root = Path(root) if root is not None else Path(__file__).resolve().parent
@@ -162,7 +197,8 @@ def table(root: Path | None = None) -> str:
                      (root / "results" / "bench_workers.json", _rows_workers),
                      (root / "results" / "bench_integrate.json", _rows_integrate),
                      (root / "results" / "bench_compile.json", _rows_compile),
-                     (root / "results" / "bench_closure.json", _rows_closure)):
+                     (root / "results" / "bench_closure.json", _rows_closure),
+                     (root / "results" / "bench_pwi.json", _rows_pwi)):
         d = _load(path)
         if d is not None:
             rows += fn(d)

@@ -19,6 +19,21 @@ Checks:
   thickness `d` and the iteration count `N` (Monte Carlo, standard error given), the
   line density `Phi/d`, and the exceptional set on the Lambert disk for (45, 45) and
   (57, 57) degrees (figure).
+- **Coverage against the peer code.** The four cases of issue 31: Phi of T. F. Lynn's
+  program (the CUDA code of Park et al., Phys. Rev. E 95, 042208 (2017), ported to the CPU
+  with its kernel as written; values as reported in the issue, their error taken as the
+  binomial one of the 125,676 points of the issue's timing run) against `pwi.coverage`
+  (orbit method): within 3 combined errors for the three generic protocols; (90, 90), where
+  the lines lie on the free surface, against the area of its lines and free-surface band
+  (`3 s - 6 s^2 / pi`, `s = (d/2) sqrt(1 - d^2/16)`; `tests/test_pwi.py` derives it), the
+  peer's value reported beside it.
+- **The two estimators.** The orbit method against the line method at line spacings
+  `d/4 ... d/32`: the line method's bracket shrinks as `h^2`, and its midpoint agrees with
+  the orbit method within the combined errors.
+- **Phi against N and d** for the four cases (figure `pwi_peer_cases.png`), with two
+  estimates of the dimension of the exceptional set over the measured scales: from the
+  slope of `log Phi` against `log d` (Minkowski: `Phi ~ d^(2 - D)`) and by box counting
+  of the line samples on the equal-area Lambert disk.
 
 Usage: `python validation/val_pwi.py [--quick | --full] [--out DIR]`
 """
@@ -53,12 +68,83 @@ P99_BOUND = 200.0
 P99_CONVERGED = 10.0
 
 
+#: Issue 31's table: (theta_z, theta_x) deg, N, d, Phi of the peer code (see the docstring).
+PEER = (((30.0, 30.0), 500, 0.01, 0.7031), ((60.0, 45.0), 100, 0.01, 0.6222),
+        ((15.0, 75.0), 200, 0.004, 0.4597), ((90.0, 90.0), 200, 0.004, 0.0072))
+PEER_POINTS = 125676
+PEER_PERIODS = (1, 2, 5, 10, 20, 50, 100, 200, 500)
+PEER_THICKNESS = (0.001, 0.002, 0.004, 0.01, 0.02, 0.04)
+#: The thicknesses of the Minkowski fit, and the box sizes of the box counting (the scales
+#: where the measured E_N is neither saturated nor resolved into single lines; a finite
+#: E_N is a union of lines, D = 1, below the spacing of its lines).
+MINKOWSKI_FIT_D = 0.004
+BOX_EPS = (0.1, 0.05, 0.025, 0.0125, 0.00625)
+
+
 def _config(mode):
     if mode == "quick":
         return dict(n_limit=40000, n_iso=400, periods_set=(1, 2, 5, 10, 20),
-                    thickness=(0.005, 0.01, 0.02, 0.04), samples=10000, fig_periods=12)
+                    thickness=(0.005, 0.01, 0.02, 0.04), samples=10000, fig_periods=12,
+                    peer_samples=100000, cross=(20000, 10), box_periods=50)
     return dict(n_limit=400000, n_iso=2000, periods_set=(1, 2, 5, 10, 20, 50, 100),
-                thickness=(0.0025, 0.005, 0.01, 0.02, 0.04), samples=40000, fig_periods=40)
+                thickness=(0.0025, 0.005, 0.01, 0.02, 0.04), samples=40000, fig_periods=40,
+                peer_samples=1000000, cross=(200000, 20), box_periods=200)
+
+
+def phi_9090(d, periods):
+    """Phi of (90, 90) degrees: its lines and free-surface band (`tests/test_pwi.py`)."""
+    s = 0.5 * d * np.sqrt(1.0 - d * d / 16.0)
+    return 2 * s - 2 * s * s / np.pi if periods == 1 else 3 * s - 6 * s * s / np.pi
+
+
+def peer_cases(cfg):
+    """Phi against N and d for the peer's cases (orbit method), and the dimensions."""
+    out = {}
+    for th, n, d, ref in PEER:
+        pr = Protocol.symmetric_deg(0.1, *th)
+        ns = sorted(set(PEER_PERIODS) | {n})
+        ds = sorted(set(PEER_THICKNESS) | {d})
+        c = pwi.coverage(pr, ns, ds, samples=cfg["peer_samples"], seed=1)
+        i, k = ns.index(n), ds.index(d)
+        peer_err = float(np.sqrt(ref * (1 - ref) / PEER_POINTS))
+        # Minkowski: Phi ~ d^(2 - D) at the case's N, fit over the thin lines (d <=
+        # MINKOWSKI_FIT_D), away from the saturation Phi -> 1 of the thick ones
+        fit = np.asarray(ds) <= MINKOWSKI_FIT_D
+        lp, ld = np.log(c.phi[i][fit]), np.log(np.asarray(ds)[fit])
+        slope = float(np.polyfit(ld, lp, 1)[0])
+        out[th] = dict(cov=c, n=n, d=d, i=i, k=k, peer=ref, peer_err=peer_err,
+                       phi=float(c.phi[i, k]), err=float(c.err[i, k]),
+                       minkowski_D=2.0 - slope, box=box_dimension(pr, cfg["box_periods"]))
+    return out
+
+
+def box_dimension(pr, periods, eps=BOX_EPS):
+    """Box counting of `E_periods` on the equal-area Lambert disk: the number of boxes of
+    side `e` holding line samples (spaced `min(eps)/8`, so a box a line crosses holds one),
+    and the slope `D` of `log count` against `log(1/e)`."""
+    lines = pwi.cutting_lines(pr, periods, spacing=min(eps) / 8)
+    X, Z = plotting.lambert_projection(lines.points, 1.0)
+    counts = []
+    for e in eps:
+        ij = np.stack((np.floor(X / e), np.floor(Z / e)), axis=1).astype(np.int64)
+        counts.append(int(len(np.unique(ij, axis=0))))
+    D = float(np.polyfit(np.log(1.0 / np.asarray(eps)), np.log(counts), 1)[0])
+    return dict(eps=list(eps), counts=counts, D=D, periods=periods)
+
+
+def estimators(cfg):
+    """Orbit method against the line method at spacings d/4 ... d/32 ((57, 57), d = 0.01)."""
+    samples, n = cfg["cross"]
+    pr = Protocol.symmetric_deg(0.1, 57.0, 57.0)
+    d = 0.01
+    o = pwi.coverage(pr, n, d, samples=samples, seed=21)
+    rows = []
+    for f in (4, 8, 16, 32):
+        c = pwi.coverage(pr, n, d, samples=samples, seed=22, spacing=d / f)
+        rows.append(dict(h=d / f, phi=float(c.phi[0, 0]), disc=float(c.disc[0, 0]),
+                         se=float(c.se[0, 0]), lo=float(c.phi[0, 0] - c.disc[0, 0])))
+    return dict(n=n, d=d, samples=samples, orbit=float(o.phi[0, 0]),
+                orbit_se=float(o.se[0, 0]), lines=rows)
 
 
 def eps_limit(cfg):
@@ -102,11 +188,7 @@ def exceptional_set(cfg):
     res = {}
     for tz, tx in SET_PROTOCOLS:
         pr = Protocol.symmetric_deg(0.1, tz, tx)
-        n_max = max(cfg["periods_set"])
-        sp = min(cfg["thickness"]) / 4.0
-        lines = pwi.cutting_lines(pr, n_max, spacing=sp)
-        c = pwi.coverage(pr, cfg["periods_set"], cfg["thickness"], samples=cfg["samples"],
-                         lines=lines)
+        c = pwi.coverage(pr, cfg["periods_set"], cfg["thickness"], samples=cfg["samples"])
         res[(tz, tx)] = c
     return res
 
@@ -199,6 +281,54 @@ def _fig_set(cfg, out):
     return plotting.save_figure(fig, out / "pwi_exceptional_set.png", formats=("png",))
 
 
+def _fig_peer(peer, cfg, out):
+    fig, axes = plt.subplots(1, 3, figsize=(18, 6.0))
+    for j, (th, r) in enumerate(peer.items()):
+        c, col = r["cov"], f"C{j}"
+        lab = f"θz, θx = {th[0]:g}°, {th[1]:g}°"
+        axes[0].errorbar(c.periods, c.phi[:, r["k"]], yerr=2 * c.err[:, r["k"]], fmt="o-",
+                         color=col, ms=4, capsize=2, label=f"{lab}, d = {r['d']:g}")
+        axes[0].errorbar([r["n"]], [r["peer"]], yerr=[2 * r["peer_err"]], fmt="*", ms=13,
+                         color=col, mec="k", capsize=3,
+                         label=f"peer code, {lab}, N = {r['n']}")
+        axes[1].errorbar(c.thickness, c.phi[r["i"]], yerr=2 * c.err[r["i"]], fmt="o-",
+                         color=col, ms=4, capsize=2,
+                         label=f"{lab}, N = {r['n']}: D = {r['minkowski_D']:.2f}")
+        b = r["box"]
+        axes[2].loglog(1.0 / np.asarray(b["eps"]), b["counts"], "s-", color=col, ms=5,
+                       label=f"{lab}, N = {b['periods']}: D = {b['D']:.2f}")
+    dd = np.asarray(PEER_THICKNESS)
+    axes[1].loglog(dd, dd * 1.5, "k:", lw=1, label="slope 1 (lines: D = 1)")
+    axes[0].set_xscale("log")
+    axes[0].set_xlabel("iterations N (periods)", fontsize=12)
+    axes[0].set_ylabel("coverage Φ (area within d/2 of E_N)", fontsize=12)
+    axes[0].set_title("Φ against N (±2 errors); stars: the peer code", fontsize=12)
+    axes[0].legend(fontsize=9, loc="upper left")
+    axes[1].set_xscale("log")
+    axes[1].set_yscale("log")
+    axes[1].set_xlabel("line thickness d", fontsize=12)
+    axes[1].set_ylabel("coverage Φ", fontsize=12)
+    axes[1].set_title(f"Φ against d at the case's N; Φ ~ d^(2 − D), fit d ≤ "
+                      f"{MINKOWSKI_FIT_D:g}", fontsize=12)
+    axes[1].legend(fontsize=9, loc="lower right")
+    axes[2].set_xlabel("1 / box size ε (Lambert disk, equal area)", fontsize=12)
+    axes[2].set_ylabel("boxes holding E_N", fontsize=12)
+    axes[2].set_title(f"box counting of E_N; count ~ ε^(−D), ε = {min(BOX_EPS):g}-"
+                      f"{max(BOX_EPS):g}", fontsize=12)
+    axes[2].legend(fontsize=9, loc="upper left")
+    from matplotlib.ticker import NullFormatter
+
+    axes[2].xaxis.set_minor_formatter(NullFormatter())
+    for ax in axes:
+        ax.grid(True, which="both", alpha=0.3)
+        ax.tick_params(labelsize=10)
+    fig.suptitle("Cut-and-shuffle limit (PWI), hemispherical shell R = 1: coverage of the "
+                 f"exceptional set, orbit method, {cfg['peer_samples']:,} points per case",
+                 fontsize=13)
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    return plotting.save_figure(fig, out / "pwi_peer_cases.png", formats=("png",))
+
+
 def run(mode: str, out) -> dict:
     t0 = time.perf_counter()
     cfg = _config(mode)
@@ -206,7 +336,10 @@ def run(mode: str, out) -> dict:
     rows = eps_limit(cfg)
     iso = isometry(cfg)
     cov = exceptional_set(cfg)
-    figs = _fig_limit(rows, out) + _fig_coverage(cov, out) + _fig_set(cfg, out)
+    peer = peer_cases(cfg)
+    est = estimators(cfg)
+    figs = (_fig_limit(rows, out) + _fig_coverage(cov, out) + _fig_set(cfg, out)
+            + _fig_peer(peer, cfg, out))
     checks, reg = [], {}
     for periods in (1, 3):
         rr = [r for r in rows if r["periods"] == periods]
@@ -247,6 +380,38 @@ def run(mode: str, out) -> dict:
             for k, d in enumerate(c.thickness):
                 reg[f"phi|{th[0]:g},{th[1]:g}|N{n}|d{d:g}"] = V.regression(
                     float(c.phi[i, k]), "abs", float(4 * c.se[i, k] + 1e-3))
+    peer_rows = []
+    for th, r in peer.items():
+        comb = float(np.hypot(r["err"], r["peer_err"]))
+        z = (r["phi"] - r["peer"]) / comb
+        name = f"coverage ({th[0]:g}, {th[1]:g}), N = {r['n']}, d = {r['d']:g}"
+        if th == (90.0, 90.0):
+            want = phi_9090(r["d"], r["n"])
+            checks.append(V.check(f"{name}: the area of its lines and free-surface band",
+                                  abs(r["phi"] - want) <= 4 * r["err"], r["phi"],
+                                  f"within 4 errors of {want:.5f}"))
+            note = (f"reported, not a criterion: the band definition (lines and band "
+                    f"{want:.4f})")
+        else:
+            checks.append(V.check(f"{name} against the peer code", abs(z) <= 3.0, z,
+                                  "|difference| <= 3 combined errors"))
+            note = "criterion: within 3"
+        peer_rows.append((f"{th[0]:g}, {th[1]:g}", r["n"], f"{r['d']:g}",
+                          f"{r['peer']:.4f} ± {r['peer_err']:.4f}",
+                          f"{r['phi']:.4f} ± {r['err']:.4f}", f"{z:+.1f}", note,
+                          f"{r['minkowski_D']:.2f}", f"{r['box']['D']:.2f}"))
+        reg[f"peer_phi|{th[0]:g},{th[1]:g}|N{r['n']}|d{r['d']:g}"] = V.regression(
+            r["phi"], "abs", float(4 * r["err"] + 1e-3))
+    fine = next(x for x in est["lines"] if abs(x["h"] - est["d"] / 16) < 1e-15)
+    zc = (fine["phi"] - est["orbit"]) / float(np.hypot(est["orbit_se"], fine["se"]
+                                                      + fine["disc"]))
+    checks.append(V.check(f"orbit method against the line method (h = d/16), (57, 57), "
+                          f"N = {est['n']}, d = {est['d']:g}", abs(zc) <= 3.0, zc,
+                          "|difference| <= 3 combined errors"))
+    discs = [x["disc"] for x in est["lines"]]
+    shrink = float(discs[0] / discs[2])
+    checks.append(V.check("line method: the bracket shrinks as h^2 (h = d/4 -> d/16)",
+                          8.0 <= shrink <= 32.0, shrink, "factor 8 to 32 (16 for h^2)"))
     lim_rows = [(f"{r['theta_deg'][0]:g}, {r['theta_deg'][1]:g}", r["periods"],
                  f"{r['eps']:.0e}", r["p50"], r["p90"], r["p99"], r["bad"]) for r in rows]
     cov_rows = []
@@ -277,12 +442,33 @@ def run(mode: str, out) -> dict:
         "",
         V.md_table(["theta (deg)", "N"] + [f"Phi(d = {d:g})" for d in cfg["thickness"]]
                    + [f"Phi/d (d = {cfg['thickness'][0]:g})"], cov_rows),
+        "",
+        f"Coverage against the peer code (issue 31's table; peer error: binomial on "
+        f"{PEER_POINTS:,} points) with `pwi.coverage`, orbit method, {cfg['peer_samples']:,} "
+        "points (± its error), and estimates of the dimension of E_N over the measured "
+        f"scales: Minkowski from the slope of log Phi against log d over d = "
+        f"{min(PEER_THICKNESS):g}-{MINKOWSKI_FIT_D:g} at the case's N, box counting on the "
+        f"Lambert disk over boxes {min(BOX_EPS):g}-{max(BOX_EPS):g} at N = "
+        f"{cfg['box_periods']} (`pwi_peer_cases.png`):",
+        "",
+        V.md_table(["theta (deg)", "N", "d", "peer", "pwi.coverage", "diff / comb. error",
+                    "status", "D (Minkowski)", "D (box)"], peer_rows),
+        "",
+        f"The two estimators, (57, 57), N = {est['n']}, d = {est['d']:g}, "
+        f"{est['samples']:,} points each: orbit method {est['orbit']:.4f} ± "
+        f"{est['orbit_se']:.4f}; line method (bracket midpoint ± half-width, SE):",
+        "",
+        V.md_table(["spacing h", "Phi", "bracket half-width", "SE", "lower end (old estimate)"],
+                   [(f"d/{est['d'] / x['h']:.0f}", f"{x['phi']:.4f}", f"{x['disc']:.5f}",
+                     f"{x['se']:.4f}", f"{x['lo']:.4f}") for x in est["lines"]]),
     ]
     numbers = dict(limit=rows, isometry=iso,
                    coverage={f"{k[0]:g},{k[1]:g}": dict(periods=c.periods, thickness=c.thickness,
                                                        phi=c.phi, se=c.se)
                              for k, c in cov.items()},
-                   wall_s=time.perf_counter() - t0)
+                   peer={f"{k[0]:g},{k[1]:g}": {a: b for a, b in r.items() if a != "cov"}
+                         for k, r in peer.items()},
+                   estimators=est, wall_s=time.perf_counter() - t0)
     return V.section(NAME, TITLE, mode, md,
                      figures=[Path(f).name for f in figs], checks=checks, regression=reg,
                      numbers=numbers)

@@ -639,7 +639,7 @@ class ExceptionalSet(Output):
         s = self.spec(scene)
         ns, ds, R = list(s["periods"]), [float(d) for d in s["thickness"]], s["rbar"]
         lines = pwi.cutting_lines(eng.protocol, max(ns), rbar=R, spacing=min(ds) / 4)
-        c = pwi.coverage(eng.protocol, ns, ds, samples=s["samples"], lines=lines)
+        c = pwi.coverage(eng.protocol, ns, ds, rbar=R, samples=s["samples"])
         np.savetxt(step.path(tmp, "exceptional_set.csv"),
                    np.column_stack([np.repeat(c.periods, len(ds)),
                                     np.tile(c.thickness, len(ns)), c.phi.ravel(),
@@ -649,6 +649,7 @@ class ExceptionalSet(Output):
         density = (c.phi / c.thickness[None, :]).tolist()
         step.path(tmp, "exceptional_set.json").write_text(json.dumps(dict(
             periods=ns, thickness=ds, phi=c.phi.tolist(), se=c.se.tolist(),
+            err=c.err.tolist(), method=c.method,
             line_density=density, samples=int(c.samples), rbar=R,
             line_samples=int(len(lines.points)), spacing=float(lines.spacing)), indent=1)
             + "\n")
