@@ -457,12 +457,14 @@ def volume_intensity_figure(I, fit: mixing.TauBiasFit | None, floor: float, *,
     return fig
 
 
-def peclet_figure(rows, curves, floor: float, *, label: str, title: str = ""):
+def peclet_figure(rows, curves, floor: float, *, label: str, title: str = "",
+                  measure: str = "volume"):
     """The Péclet sweep: bias and tau of the tau-bias fit against Pe (fits the fitter flags
     circled; Pe = inf, the exact map, as a dashed line) and the curves `I(n)`.
 
     `rows`: one dict per curve (`Pe`, `bias`, `tau`, `status`); `curves`: the `I(n)` in the
-    same order; `floor`: `1/(M_r M^2)`; `label`: the legend of the SDE's points."""
+    same order; `floor`: `1/(M_r M^2)` (volume) or `1/M^2` (band); `label`: the legend of
+    the SDE's points; `measure`: what the intensity axis says it is measured on."""
     fig, axes = plt.subplots(1, 3, figsize=(13.0, 4.2), constrained_layout=True)
     fin = [r for r in rows if np.isfinite(r["Pe"])]
     det = [r for r in rows if not np.isfinite(r["Pe"])]
@@ -488,9 +490,10 @@ def peclet_figure(rows, curves, floor: float, *, label: str, title: str = ""):
                     label=f"Pe = {r['Pe']:g}")
         else:
             ax.plot(n, I, "k--", lw=1.0, label=r"Pe = $\infty$")
-    ax.axhline(floor, color="0.5", lw=0.7, ls=":", label=r"floor $1/(M_r M^2)$")
+    ax.axhline(floor, color="0.5", lw=0.7, ls=":",
+               label=r"floor $1/(M_r M^2)$" if measure == "volume" else r"floor $1/M^2$")
     ax.set_xlabel("period $n$")
-    ax.set_ylabel(r"intensity of segregation $\mathcal{I}$ (volume)")
+    ax.set_ylabel(rf"intensity of segregation $\mathcal{{I}}$ ({measure})")
     ax.set_xlim(0, p)
     integer_ticks(ax.xaxis)
     ax.legend(fontsize=7, frameon=False, ncol=2)

@@ -40,6 +40,7 @@ __all__ = [
     "FIT_SEVERITY",
     "bin_counts",
     "intensity",
+    "intensity_from_counts",
     "CHUNK",
     "check_shell_protocol",
     "intensity_curve_batch",
@@ -96,6 +97,13 @@ def _intensity_from_counts(n, g):
     cm = jnp.sum(c) / nb
     var = jnp.sum(jnp.where(occ, (c - cm) ** 2, 0.0)) / nb
     return var / (cm * (1.0 - cm))
+
+
+def intensity_from_counts(n, g):
+    """Intensity of segregation from bin counts: `n` tracers and `g` gray tracers per bin
+    (arrays of one shape, last axis the bins); empty bins skipped, NaN when every counted
+    tracer has one colour. The one formula of every measure (shell, volume, band)."""
+    return _intensity_from_counts(n, g)
 
 
 def _intensity_left(points, gray, rbar, eps, N):

@@ -125,3 +125,116 @@ def mix_cmd(
                                     poincare_periods=poincare_periods)
         for p in plotting.save_figure(panel.figure, out):
             typer.echo(f"wrote {p}")
+
+
+@app.command("peclet")
+def peclet_cmd(
+    theta_z_deg: ThetaZDeg = 90.0,
+    theta_x_deg: ThetaXDeg = 90.0,
+    rbar: Annotated[float, typer.Option(help="Shell the tracers are seeded on, in (eps, 1).")
+                    ] = 0.7,
+    eps: Annotated[float, typer.Option(help="Layer depth of both rotations.")] = 0.15,
+    periods: Annotated[int, Count("Periods p of each I(n) (>= 2: the fit needs 3 "
+                                  "samples).")] = 50,
+    pe: Annotated[str, typer.Option(
+        help="Peclet numbers Pe = 1/D, comma-separated (e.g. 1e2,1e3,1e4,1e5).")
+                  ] = "1e2,1e3,1e4,1e5",
+    band_width: Annotated[float, typer.Option(
+        help="Half-width w of the band of shell labels Rbar +- w where I(n) is measured, "
+        "in (0, 1).")] = 0.05,
+    n_bins: NBinsOpt = 14,
+    m_tracers: MTracersOpt = 10,
+    method: Annotated[str, typer.Option(help="The diffusion method (its D is 1/Pe).")
+                      ] = "sde",
+    where: Annotated[str, typer.Option(help="Where the tracers diffuse: layer | "
+                                       "everywhere.")] = "layer",
+    dt: Annotated[float | None, typer.Option(help="Step of the diffusion method "
+                                             "(radians of rotation; default its own).")
+                  ] = None,
+    seed: Annotated[int, Count("Seed of the Brownian paths (the same seed gives the same "
+                               "numbers).", "--seed")] = 0,
+    deterministic: Annotated[bool, typer.Option(
+        help="Also the exact map (Pe = inf) on the same tracers.")] = True,
+    csv: Annotated[str, typer.Option(
+        "--csv", help="One row per Pe: tau, bias, R^2, RMSE, status, ...")] = "peclet.csv",
+    curves_csv: Annotated[str, typer.Option(
+        "--curves", help="n and one I(n) column per Pe (full float64 precision).")
+                          ] = "peclet_curves.csv",
+    out: Annotated[str | None, typer.Option(
+        help="Figure file stem (writes .png and .pdf); default peclet_tz.._tx.._R.._eps..")
+                   ] = None,
+    plot: Annotated[bool, typer.Option(help="Write the figure (bias and tau against Pe, "
+                                       "I(n)).")] = True,
+    progress: ProgressOpt = True,
+) -> None:
+    """Peclet sweep on a band of shells: tracers seeded on shell Rbar diffuse; I(n) in the
+    band Rbar +- w, tau and bias against Pe = 1/D (one seed for every Pe)."""
+    from tumbler_ode.analysis import band
+    from tumbler_ode.cli._common import CLIError, _parse_floats
+    from tumbler_ode.integrators.methods import METHODS, method_from_name
+
+    _angle(theta_z_deg, "--theta-z-deg"), _angle(theta_x_deg, "--theta-x-deg")
+    eps = _eps(eps)
+    rbar = _rbar(rbar, eps)
+    periods = model.check_periods(periods, 2, "--periods")
+    pes = _parse_floats(pe, "--pe") or []
+    for v in pes:
+        model.check_positive(v, "--pe")
+    width = band.check_width(band_width, "--band-width")
+    n_bins = model.check_int(n_bins, "--N", 1)
+    m_tracers = model.check_int(m_tracers, "--M", 1)
+    diffusing = [k for k, c in METHODS.items() if hasattr(c, "with_diffusion")]
+    if method not in diffusing:
+        raise CLIError(f"--method {method!r} has no diffusion: expected one of {diffusing}")
+    opts: dict = {"where": where, "seed": seed}
+    if dt is not None:
+        opts["dt"] = dt
+    try:
+        base = method_from_name(method, **opts)
+    except ValueError as e:
+        raise CLIError(f"--method {method} --where/--dt/--seed: {e}") from None
+    for path, name in ((csv, "--csv"), (curves_csv, "--curves")):
+        guard.check_output(path, "file", option=name)
+    if plot:
+        if out is None:
+            out = f"peclet_tz{theta_z_deg:g}_tx{theta_x_deg:g}_R{rbar:g}_eps{eps:g}"
+        for suffix in ("png", "pdf"):
+            guard.check_output(f"{out}.{suffix}", "file")
+    show = guard.progress_enabled(progress)
+    tracers = n_bins**2 * m_tracers**2
+    runs = len(pes) + bool(deterministic)
+    _show_estimate(guard.Estimate(
+        maps=2.0 * periods * tracers * len(pes), memory=tracers * 24 * 8 + runs * (periods + 1)
+        * 40, method=base.name, extra_s=2.0 * periods * tracers / guard.RATES["exact"],
+        what=f"{tracers} tracers, {runs} curves I(n) for n = 0..{periods}"), "--periods")
+    _note("before the sweep was complete; nothing was written")
+    protocol = Protocol.symmetric_deg(eps, theta_z_deg, theta_x_deg)
+
+    def on_run(k, v):
+        _err(f"peclet: run {k + 1} of {runs}, Pe = {v:g}")
+
+    sw = band.peclet_sweep(rbar, protocol, periods, pes, method=base, width=width, N=n_bins,
+                           M=m_tracers, deterministic=deterministic, progress=show,
+                           on_run=on_run)
+    rows = sw.rows()
+    _note("while writing the results (some files may be missing)")
+    band.write_sweep(rows, list(sw.I), csv, curves_csv)
+    typer.echo(f"peclet: theta_z = {theta_z_deg:g} deg, theta_x = {theta_x_deg:g} deg, "
+               f"Rbar = {rbar:g} +- {width:g}, eps = {eps:g}, p = {periods}, N = {n_bins}, "
+               f"M = {m_tracers}, {sw.method.split(' D=')[0]}")
+    for r in rows:
+        typer.echo(f"Pe = {r['Pe']:<8g} tau = {r['tau']:<10.4g} bias = {r['bias']:<10.4g} "
+                   f"status = {r['status']:<16} outside the band at n = {periods}: "
+                   f"{100 * r['outside_last'] / tracers:.1f}%")
+    typer.echo(f"wrote {csv}")
+    typer.echo(f"wrote {curves_csv}")
+    if plot:
+        from tumbler_ode import plotting
+
+        fig = plotting.peclet_figure(
+            rows, list(sw.I), 1.0 / m_tracers**2, label=sw.method.split(" D=")[0],
+            measure=f"band {rbar:g} $\\pm$ {width:g}",
+            title=plotting.param_title(rbar, protocol, f"0..{periods}",
+                                       prefix=f"Péclet sweep, {tracers} tracers"))
+        for p in plotting.save_figure(fig, out):
+            typer.echo(f"wrote {p}")

@@ -197,12 +197,18 @@ def _save_planned(step: Step, fig, tmp: Path, stem: str) -> None:
 
 
 def _write_curve(step: Step, tmp: Path, I, left, **extra):
-    """Write `intensity.csv` (n, I, left_out at full precision) and, if planned, the
+    """Write `intensity.csv` (n, I, left_out at full precision; with `outside_band=`, the
+    band measure's count outside the band as a fourth column) and, if planned, the
     tau-bias fit (`intensity_fit.json`). **Returns:** `(summary, fit or None)`."""
     from tumbler_ode.analysis import mixing
 
-    np.savetxt(step.path(tmp, "intensity.csv"), np.column_stack([np.arange(len(I)), I, left]),
-               delimiter=",", header="n,I,left_out", comments="", fmt=["%d", "%.17g", "%d"])
+    cols, head, fmt = [np.arange(len(I)), I, left], "n,I,left_out", ["%d", "%.17g", "%d"]
+    out = extra.pop("outside_band", None)
+    if out is not None:   # the band measure: the part of left_out outside the band
+        cols, head, fmt = cols + [out], head + ",outside_band", fmt + ["%d"]
+        extra["outside_band_last"] = int(out[-1])
+    np.savetxt(step.path(tmp, "intensity.csv"), np.column_stack(cols), delimiter=",",
+               header=head, comments="", fmt=fmt)
     summary = {"I_first": float(I[0]), "I_last": float(I[-1]),
                "left_out_max": int(left.max()), **extra}
     fit = None
@@ -292,8 +298,11 @@ class Intensity(Output):
                 ctx.integrated, _intensity_files(s),
                 _mem_points(n_tr) + (p + 1) * (n_tr * 24 + 16 if sde else 16))
         p, N, M = s["periods"], tr["N"], tr["M"]
+        where = (f"in the band of shell labels {tr['rbar']:g} +- {tr['band_width']:g} "
+                 "(seeded on the shell" if "band_width" in tr else
+                 f"on shell Rbar = {tr['rbar']:g} (")
         return self.make_step(
-            f"I(n), n = 0..{p}, on shell Rbar = {tr['rbar']:g} ({N}x{N} bins, {M}x{M} "
+            f"I(n), n = 0..{p}, {where}{N}x{N} bins, {M}x{M} "
             "tracers per bin)" + (" and its tau-bias fit" if s["fit"] else ""),
             ctx.how, n_tr, p, 2 * n_tr * p,
             "I(n) and the left-out count per period; positions of the current period only "
@@ -307,6 +316,8 @@ class Intensity(Output):
 
         tr, p = scene.tracers, step.periods
         rbar, eps, N, M = tr["rbar"], scene.eps_z, tr["N"], tr["M"]
+        if "band_width" in tr:
+            return self._run_band(step, scene, eng, tmp)
         if eng.exact and eng.protocol.is_symmetric:
             # the one compiled kernel of every entry point: the same numbers as the API and
             # the study
@@ -328,6 +339,30 @@ class Intensity(Output):
 
             fig = plotting.intensity_figure(I, fit, M=M,
                                             title=_title(scene, r"$\mathcal{I}(n)$", f"0..{p}"))
+            _save_planned(step, fig, tmp, "intensity")
+        return summary
+
+    def _run_band(self, step, scene, eng, tmp):
+        """I(n) of shell tracers in the band `Rbar +- band_width` (`band.band_intensity_curve`,
+        the function of the API and the CLI: the same numbers)."""
+        from tumbler_ode.analysis import band
+
+        tr, p = scene.tracers, step.periods
+        c = band.band_intensity_curve(tr["rbar"], eng.protocol, p, width=tr["band_width"],
+                                      N=tr["N"], M=tr["M"], method=eng.method)
+        summary, fit = _write_curve(step, tmp, c.I, c.left_out, outside_band=c.outside_band,
+                                    tracers=c.n_tracers, measure="band",
+                                    band_width=c.width)
+        if step.formats("intensity"):
+            from tumbler_ode import plotting
+
+            what = rf"$\mathcal{{I}}(n)$ in the band $\bar R \pm$ {c.width:g}"
+            if isinstance(eng.method, SDE):
+                from tumbler_ode.effects import diffusion
+
+                what += f", Pe = {diffusion.peclet(eng.method.D):g}"
+            fig = plotting.intensity_figure(c.I, fit, M=tr["M"], title=_title(
+                scene, what, f"0..{p}").replace(": ", ":\n", 1))
             _save_planned(step, fig, tmp, "intensity")
         return summary
 
@@ -559,6 +594,16 @@ class Peclet(Output):
         s, tr, n_tr, m = self.spec(scene), scene.tracers, ctx.n_tracers, ctx.engine.method
         p, k = s["periods"], len(s["pe"]) + bool(s["deterministic"])
         pes = ", ".join(f"{v:g}" for v in s["pe"]) + (" and inf" if s["deterministic"] else "")
+        files = ("peclet.csv", "peclet_curves.csv") + (("peclet.png",) if s["plot"] else ())
+        if tr["kind"] == "shell":
+            return self.make_step(
+                f"I(n), n = 0..{p}, of {n_tr} tracers seeded on shell {tr['rbar']:g}, in the "
+                f"band of labels {tr['rbar']:g} +- {tr['band_width']:g} ({tr['N']}x{tr['N']} "
+                f"bins) for Pe = {pes}, and the tau-bias fit of each",
+                f"{m.describe()}, D = 1/Pe" + ("; Pe = inf: exact map" if s["deterministic"]
+                                               else ""), n_tr, p, 2 * n_tr * p * k,
+                f"{k} curves I(n); the positions of the current period only", True, files,
+                _mem_points(n_tr) + k * (p + 1) * 40)
         return self.make_step(
             f"I(n), n = 0..{p}, in the volume ({tr['K']} x {tr['N']} x {tr['N']} bins) for "
             f"Pe = {pes}, and the tau-bias fit of each",
@@ -575,6 +620,8 @@ class Peclet(Output):
         from tumbler_ode.integrators.methods import Exact
 
         s, m, p = self.spec(scene), eng.method, step.periods
+        if scene.tracers["kind"] == "shell":
+            return self._run_band(step, scene, eng, tmp)
         runs = [(float(pe), m.with_diffusion(diffusion.diffusivity(pe))) for pe in s["pe"]]
         if s["deterministic"]:
             runs.append((float("inf"), Exact()))
@@ -587,15 +634,7 @@ class Peclet(Output):
             rows.append({"Pe": pe, "D": D, "tau": float(f.tau), "bias": float(f.bias),
                          "r2": float(f.r2), "rmse": float(f.rmse), "status": str(f.status),
                          "I_last": float(I[-1]), "left_out_max": int(left.max())})
-        keys = list(rows[0])
-        with open(step.path(tmp, "peclet.csv"), "w") as fh:
-            fh.write(",".join(keys) + "\n")
-            for r in rows:
-                fh.write(",".join(f"{r[k]:.10g}" if isinstance(r[k], float) else str(r[k])
-                                  for k in keys) + "\n")
-        np.savetxt(step.path(tmp, "peclet_curves.csv"),
-                   np.column_stack([np.arange(p + 1)] + curves), delimiter=",", comments="",
-                   fmt="%.17g", header="n," + ",".join(f"I_Pe{r['Pe']:g}" for r in rows))
+        _write_peclet(step, tmp, rows, curves)
         if step.formats("peclet"):
             from tumbler_ode import plotting
 
@@ -605,6 +644,36 @@ class Peclet(Output):
                 title=_title(scene, f"Péclet sweep, {_n_tracers(scene)} tracers", f"0..{p}"))
             _save_planned(step, fig, tmp, "peclet")
         return {"rows": rows}
+
+
+    def _run_band(self, step, scene, eng, tmp):
+        """The sweep of shell tracers in the band `Rbar +- band_width`
+        (`band.peclet_sweep`, the function of the API and the CLI: the same numbers)."""
+        from tumbler_ode.analysis import band
+
+        s, tr, m, p = self.spec(scene), scene.tracers, eng.method, step.periods
+        sw = band.peclet_sweep(tr["rbar"], eng.protocol, p, s["pe"], method=m,
+                               width=tr["band_width"], N=tr["N"], M=tr["M"],
+                               deterministic=s["deterministic"])
+        rows = sw.rows()
+        _write_peclet(step, tmp, rows, list(sw.I))
+        if step.formats("peclet"):
+            from tumbler_ode import plotting
+
+            fig = plotting.peclet_figure(
+                rows, list(sw.I), 1.0 / tr["M"] ** 2, label=m.describe().split(" D=")[0],
+                measure=f"band {tr['rbar']:g} $\\pm$ {tr['band_width']:g}",
+                title=_title(scene, f"Péclet sweep, {_n_tracers(scene)} tracers", f"0..{p}"))
+            _save_planned(step, fig, tmp, "peclet")
+        return {"rows": rows}
+
+
+def _write_peclet(step: Step, tmp: Path, rows: list, curves: list) -> None:
+    """`peclet.csv` and `peclet_curves.csv` (`band.write_sweep`)."""
+    from tumbler_ode.analysis import band
+
+    band.write_sweep(rows, curves, step.path(tmp, "peclet.csv"),
+                     step.path(tmp, "peclet_curves.csv"))
 
 
 @final

@@ -359,15 +359,18 @@ def _rule_tracer_keys(d: dict, g: _Given) -> dict:
 
 
 def _rule_tracers_and_method(d: dict, g: _Given) -> dict:
-    """Shell and volume tracers are defined by the layer depth (not the PWI's), diffusing
-    tracers leave their shells, the volume needs the flowing layer."""
+    """Shell and volume tracers are defined by the layer depth (not the PWI's); diffusing
+    shell tracers leave their shell, so they are measured in the band `Rbar +- band_width`
+    (default `band.WIDTH`); the volume needs the flowing layer."""
     kind = d["tracers"]["kind"]
     if kind in ("shell", "volume") and _is_pwi(d):
         g.err("[tracers] kind", f"{kind!r} tracers are defined by the layer depth, which "
               "[method] kind = 'pwi' (eps -> 0) does not have: use 'points' or 'grid'")
     if _family(d) == "sde" and kind == "shell":
-        g.err("[tracers] kind", "diffusing tracers leave their shells: use kind = 'volume' "
-              "(the volume measure) or 'points'/'grid' with [method] kind = 'sde'")
+        # diffusing tracers leave their shell: I(n) is measured in the band Rbar +- w
+        from tumbler_ode.analysis import band
+
+        d = _with(d, "tracers", _defaults(d["tracers"], band_width=band.WIDTH))
     if kind == "volume" and not d["effects"]["flowing_layer"]:
         g.err("[tracers] kind", "'volume' needs the flowing layer (its sampling region and "
               "bins are defined by it); [effects] flowing_layer = false")
@@ -529,8 +532,9 @@ def _rule_outputs_of_the_effects(d: dict, g: _Given) -> dict:
         if _family(d) != "sde":
             g.err("[outputs.peclet]", "needs [method] kind = 'sde' (its solver, dt, seed and "
                   "[effects] diffusion_where are those of the sweep)")
-        if kind != "volume":
-            g.err("[outputs.peclet]", f"needs volume tracers ([tracers] kind = 'volume'), "
+        if kind not in ("volume", "shell"):
+            g.err("[outputs.peclet]", f"needs volume tracers ([tracers] kind = 'volume') or "
+                  f"shell tracers (kind = 'shell', measured in the band Rbar +- band_width), "
                   f"got {kind!r}")
     if "exceptional_set" in outs and not _is_pwi(d):
         g.err("[outputs.exceptional_set]", "needs [method] kind = 'pwi' (the cutting lines "
@@ -551,6 +555,9 @@ def _rule_outputs_of_the_tracers(d: dict, g: _Given) -> dict:
         if o in outs and kind != "shell":
             g.err(f"[outputs.{o}]", f"needs shell tracers ([tracers] kind = 'shell'), got "
                   f"{kind!r}")
+    if "poincare" in outs and kind == "shell" and _family(d) == "sde":
+        g.err("[outputs.poincare]", "diffusing seeds leave the shell, whose section it draws: "
+              "use [tracers] kind = 'points' or 'grid' with [method] kind = 'sde'")
     if "poincare" not in outs or kind == "shell":
         return d
     if "seeds" in g("outputs.poincare"):

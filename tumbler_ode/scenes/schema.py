@@ -109,6 +109,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
                  lo=1, only=("volume",)),
         "Mr": Key("int", "radial sub-shells per radial bin (K N^2 Mr M^2 tracers)", default=2,
                   lo=1, only=("volume",)),
+        "band_width": Key("number", "half-width w of the band of shell labels Rbar +- w in "
+                          "which I(n) is measured (tumbler radii; default 0.05 with [method] "
+                          "kind = 'sde', whose tracers leave their shell; without diffusion "
+                          "the band measure equals the shell measure)", lo=0.0, hi=1.0,
+                          lo_open=True, hi_open=True, only=("shell",)),
         "points": Key("points", "explicit points [[x, y, z], ...] in the half ball",
                       only=("points",)),
         "n": Key("int", "lattice points per unit length / 2: spacing 2/n (cell centres)",
