@@ -223,12 +223,13 @@ def free_disk(path) -> int:
 #: promises: longer angles cost the integrators proportionally more. The SDE (diffusion):
 #: about 947 us per tracer-period of Fig. 2(b) at dt 0.01 (`results/bench_diffusion.json`,
 #: load 4.6-8.4), i.e. ~2e3 single-rotation maps per second; the PWI costs about what the
-#: exact map does.
+#: exact map does. The split diffusion scheme (`effects.splitting`) counts tracer-steps, not
+#: maps (its rate: `validation/results/bench_diffusion.json`).
 RATES = {"exact": 5.0e7, "diffrax": 4.0e3, "scipy": 80.0, "sde": 2.0e3, "pwi": 2.0e7,
-         "rigid": 2.0e7}
+         "rigid": 2.0e7, "split": 2.5e6}
 #: Fixed start-up cost (compilation) in seconds per method.
 OVERHEAD_S = {"exact": 3.0, "diffrax": 30.0, "scipy": 1.0, "sde": 15.0, "pwi": 3.0,
-              "rigid": 1.0}
+              "rigid": 1.0, "split": 5.0}
 
 
 def format_bytes(n: float) -> str:

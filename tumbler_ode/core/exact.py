@@ -64,6 +64,7 @@ __all__ = [
     "orbit_plane",
     "rotate",
     "rotate_plane",
+    "advance_plane",
     "rotate_unchecked",
     "period_map",
     "period_map_unchecked",
@@ -272,6 +273,16 @@ def _position(o: Orbit, s, w, eps, math=None):
     u = sn * jnp.where(in_l, o.r, o.rho)
     # stored: the next rotation reads each in several loops
     return _stored(_one(eps), u, jnp.where(in_l, y_l, -o.rho * cs))
+
+
+def advance_plane(o: Orbit, w, eps, theta, math=None):
+    """The point of orbit `o` (from `orbit_plane`) a time `theta >= 0` later, in plane
+    coordinates `(u', y')`: `rotate_plane` for a caller that already holds the orbit (the
+    diffusion splitting reads the region and the phase first, then advances)."""
+    math = default_math() if math is None else math
+    s = o.s + theta
+    s1 = s - jnp.floor(s / o.period) * o.period
+    return _position(o, s1, w, eps, math)
 
 
 def rotate_plane(u, y, w, eps, theta, math=None):

@@ -19,6 +19,9 @@ both checked, NumPy out, failed points NaN and flagged (never silently wrong). T
 | `"sde"` | `SDE(D, where="layer", solver="heun", dt=0.01,
                  seed=0)` | collisional diffusion: the field plus Brownian motion
                            (`effects.diffusion`) |
+| `"split"` | `Split(D, where="layer", dt=0.05,
+                   seed=0)` | Fickian diffusion by Strang splitting: exact advection and
+                             reflected Gaussian steps (`effects.splitting`) |
 
 `METHODS` maps the names used in scene files and on the command line to the classes;
 `method_from_name(name, **options)` builds one, with a one-line error for an unknown name
@@ -49,7 +52,7 @@ Points = Float[ArrayLike, "*batch 3"]
 #: A real scalar (a Python float, a NumPy or JAX 0-d array).
 Scalar = Float[ArrayLike, ""]
 
-__all__ = ["Method", "Exact", "Diffrax", "Scipy", "Rigid", "PWI", "SDE", "METHODS",
+__all__ = ["Method", "Exact", "Diffrax", "Scipy", "Rigid", "PWI", "SDE", "Split", "METHODS",
            "method_from_name", "method_options", "method_from_table", "integrator_for_solver",
            "as_method"]
 
@@ -349,9 +352,90 @@ class SDE(Method):
                 f"{self.where} seed={self.seed}")
 
 
+class Split(Method):
+    """Fickian collisional diffusion, `dc/dt + v.grad c = div(D grad c)`, by Strang
+    splitting (`tumbler_ode.effects.splitting`): exact advection by the closed form and
+    reflected Gaussian steps, `D` in the flowing layer of the current rotation and 0 in its
+    bulk (`where="layer"`: the interface reflects the diffusive flux, a bulk tracer goes to
+    its next layer entry in one exact step) or everywhere; `dt` the step (radians of
+    rotation, shorter than each layer passage `eps*pi`); `seed` keys the random numbers
+    (tracer `i` of a call uses the stream `fold_in(seed, i)`, step `k` of rotation `m` its
+    counter `m 2^32 + k`): the same seed gives bitwise the same numbers. The uniform state
+    is stationary. Every step ends in the half ball."""
+
+    D: float = eqx.field(static=True, default=0.0)
+    where: str = eqx.field(static=True, default="layer")
+    dt: float = eqx.field(static=True, default=0.05)
+    seed: int = eqx.field(static=True, default=0)
+    name: ClassVar[str] = "split"
+
+    def __check_init__(self):
+        from tumbler_ode.effects import splitting
+
+        splitting.check_options(self.D, self.where, self.dt)
+        model.check_int(self.seed, "seed", 0)
+
+    def _kw(self):
+        return dict(D=self.D, where=self.where, key=self.seed, dt=self.dt)
+
+    def rotate(self, points, axis, eps, theta, *, index: int = 0):
+        """One rotation about `axis` with diffusion; `index` is the rotation's index in
+        the random stream (rotation `m` of a run composed by hand passes `index=m`; the
+        rotations of period `n` are `2n` and `2n + 1`)."""
+        from tumbler_ode.effects import splitting
+
+        model.check_axis(axis)
+        model.check_theta(theta)
+        index = model.check_int(index, "index", 0)
+        # rotation 2q + j of the stream: a period whose other angle is 0 (no steps)
+        first, j = divmod(index, 2)
+        pr = _one_rotation(axis, eps, theta, j)
+        t0 = time.perf_counter()
+        r = splitting.period_map(points, pr, 1, first_period=first, **self._kw())
+        return empty_result(r.points)._replace(wall_time=time.perf_counter() - t0)
+
+    def period_map(self, points, protocol, periods=1, *, first_period: int = 0):
+        """`periods` periods; `first_period`: the index of the first period in the random
+        stream (a run streamed period by period passes `first_period=n` for period `n` and
+        gets bitwise the numbers of one call over all periods)."""
+        from tumbler_ode.effects import splitting
+
+        t0 = time.perf_counter()
+        r = splitting.period_map(points, protocol, periods, first_period=first_period,
+                                 **self._kw())
+        return empty_result(r.points)._replace(wall_time=time.perf_counter() - t0)
+
+    def trajectory(self, points, protocol, periods, *, first_period: int = 0) -> np.ndarray:
+        """The points after every period, `(periods + 1, ..., 3)` (NumPy; bitwise the
+        numbers of `period_map`)."""
+        from tumbler_ode.effects import splitting
+
+        return splitting.trajectory(points, protocol, periods, first_period=first_period,
+                                    **self._kw()).points
+
+    def with_diffusion(self, D: float) -> Split:
+        """The same method with the diffusion coefficient `D` (a Péclet sweep)."""
+        return Split(D=float(D), where=self.where, dt=self.dt, seed=self.seed)
+
+    def describe(self) -> str:
+        pe = 1.0 / self.D if self.D > 0 else float("inf")
+        return (f"split (Fickian, Strang) dt={self.dt:g} D={self.D:g} (Pe = {pe:g}) in the "
+                f"{self.where} seed={self.seed}")
+
+
+def _one_rotation(axis, eps, theta, j):
+    """A protocol whose rotation `j` (0 or 1) of the period is `theta` about `axis` and the
+    other one is 0."""
+    first = axis if j == 0 else ("x" if axis == "z" else "z")
+    order = "zx" if first == "z" else "xz"
+    if axis == "z":
+        return Protocol(eps, eps, theta, 0.0, order)
+    return Protocol(eps, eps, 0.0, theta, order)
+
+
 #: The registry: names used in scene files and on the command line.
 METHODS: dict[str, type[Method]] = {c.name: c for c in (Exact, Diffrax, Scipy, Rigid, PWI,
-                                                        SDE)}
+                                                        SDE, Split)}
 
 
 def method_from_name(name: str, **options) -> Method:

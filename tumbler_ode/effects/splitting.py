@@ -1,0 +1,463 @@
+"""Fickian collisional diffusion by Strang splitting: exact advection, reflected Gaussian steps.
+
+The particle scheme for `dc/dt + v.grad c = div(D grad c)` with `D` piecewise constant
+(`docs/MODEL.md`, "Fickian diffusion"): `D` in the flowing layer of the current rotation and 0
+in its bulk (`where="layer"`), or `D` everywhere (`where="everywhere"`). Each rotation by
+`theta` is cut into `n = ceil(theta / dt)` steps of `h = theta / n`, and one tracer's map is
+
+    S(h/2) A(h) S(h) A(h) ... S(h) A(h) S(h/2)
+
+(Strang splitting with the two half steps between advections merged), where
+
+- `A(h)` is the exact advection by the closed form (`core.exact.advance_plane`): volume
+  preserving, no step error;
+- `S(c)` is the diffusion operator over the time `c`: a Gaussian step `sqrt(2 D c) xi`
+  mirrored back into the region (`effects.boundaries`): into the layer of the current
+  rotation (the free surface and the interface `y = -delta` reflect the diffusive flux)
+  with `where="layer"`, where a bulk tracer does not move; into the half ball (free surface
+  and wall) with `where="everywhere"`.
+
+Each sub-operator keeps the uniform density (A preserves volume; the mirror kernels are
+symmetric), so the composition keeps it: the uniform state is stationary (tested).
+
+**The cheap part.** With `D = 0` in the bulk nothing acts on a bulk tracer but `A`, and
+`A(h)^m = A(m h)`: a bulk tracer goes to the first grid time after its next layer entry (or
+to the end of the rotation) in one exact step, `m = floor((T - s) / h) + 1` steps at once
+(`s` its phase, `T` its orbit period). A layer tracer takes one step at a time. Since
+`h < eps*pi` (refused otherwise) the grid time after the entry lies inside the layer. The
+loop runs until every tracer has reached the end of the rotation.
+
+**Randomness.** Tracer `i` (of the flattened points) draws from the stream keyed by
+`fold_in(key, i)` (`jax.random`); the Gaussians of step `k` (`0..n`, the last one the
+closing half step) of rotation `m` (`2 * period + 0/1`) are `effects.noise.normals3` at the
+counter `m 2^32 + k` (a counter hash: a threefry draw per step would cost more than the
+step's advection). The same seed gives bitwise the same numbers whatever the batch, the
+blocks of periods (`first_period`) or the entry point.
+
+**Cost.** One loop iteration is one orbit evaluation, one exact advance, one Gaussian
+draw and one fold, for all tracers of the batch at once; the loop runs as long as the
+slowest tracer of the batch needs (about `n` iterations: some tracers, near the orbit
+centres, spend most of the rotation in the layer). `validation/bench_diffusion.py`
+measures the cost in exact periods.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import math
+import sys
+import time
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tumbler_ode import guard
+from tumbler_ode.core import exact, model
+from tumbler_ode.core.protocol import Protocol
+from tumbler_ode.effects import noise
+from tumbler_ode.effects.boundaries import fold_into_layer_plane, reflect_half_ball
+
+__all__ = [
+    "WHERE",
+    "DT_DEFAULT",
+    "DT_MAX",
+    "MAX_TRACERS",
+    "MAX_SECONDS",
+    "SplitResult",
+    "check_options",
+    "check_step",
+    "estimate",
+    "period_map",
+    "trajectory",
+    "diffuse",
+]
+
+#: Where the diffusion acts: the flowing layer of the current rotation (bulk `D = 0`), or
+#: everywhere with one value.
+WHERE = ("layer", "everywhere")
+#: Default step (radians of rotation).
+DT_DEFAULT = 0.05
+#: Largest step accepted before the protocol is known; with a protocol the step must also be
+#: shorter than each rotation's layer passage `eps*pi`.
+DT_MAX = 0.5
+#: Largest tracer count accepted in one call.
+MAX_TRACERS = 50_000_000
+#: Runs estimated longer than this are refused (with the estimate) unless `max_seconds` says
+#: otherwise.
+MAX_SECONDS = 7 * 86400.0
+#: Tracers per compiled batch (the batch is padded to it, so every call runs the same program).
+BATCH = 4096
+#: Counter offset between rotations (a rotation has fewer steps than this).
+ROTATION_STRIDE = 2**32
+#: Runs estimated longer than this print their estimate and progress on stderr as well as to
+#: the logger.
+VERBOSE_S = 10.0
+
+log = logging.getLogger("tumbler_ode.diffusion")
+
+
+class SplitResult(NamedTuple):
+    """Result of `period_map`, `trajectory` or `diffuse` (NumPy).
+
+    - `points`: positions, shape `(..., 3)` (`trajectory`: `(periods + 1, ..., 3)`);
+    - `layer_steps`: per tracer, diffusion steps taken (in a layer with `where="layer"`);
+    - `jumps`: per tracer, exact bulk advances over several steps;
+    - `outside`: per tracer, steps that ended outside the half ball (0 by construction;
+      checked in the loop);
+    - `iterations`: loop iterations in all (each advances every unfinished tracer of a
+      batch; the cost unit), summed over batches;
+    - `steps`: grid steps per tracer in all.
+    """
+
+    points: np.ndarray
+    layer_steps: np.ndarray
+    jumps: np.ndarray
+    outside: np.ndarray
+    iterations: int
+    steps: int
+
+
+# --------------------------------------------------------------------------------------
+# The kernel (JAX, batched over tracers: arrays of shape (B,))
+# --------------------------------------------------------------------------------------
+
+
+def _kick(u, y, w, seeds, counter, var, active, eps, everywhere):
+    """`S`: the reflected Gaussian step of variance `var = 2 D c` per coordinate for the
+    tracers where `active`."""
+    xi = noise.normals3(seeds, counter)
+    s = jnp.sqrt(var)
+    u1, y1, w1 = u + s * xi[:, 0], y + s * xi[:, 1], w + s * xi[:, 2]
+    if everywhere:
+        u1, y1, w1, _ = reflect_half_ball(u1, y1, w1)
+    else:
+        u1, y1, w1, _ = fold_into_layer_plane(u1, y1, w1, eps)
+    return (jnp.where(active, u1, u), jnp.where(active, y1, y), jnp.where(active, w1, w))
+
+
+def _outside(u, y, w):
+    return (u * u + y * y + w * w > 1.0 + 1e-12) | (y > 0.0)
+
+
+def _rotation(u, y, w, seeds, rot, stats, eps, theta, D, n, *, everywhere):
+    """One rotation of the batch (plane coordinates) in `n` grid steps (`n` traced; 0: no
+    rotation)."""
+    h = jnp.where(n > 0, theta / jnp.maximum(n, 1), 0.0)
+    t_layer = eps * jnp.pi
+    nl, nj, no, it = stats
+
+    def cond(c):
+        return jnp.any(c[3] < n)
+
+    def body(c):
+        u, y, w, k, nl, nj, it = c
+        running = k < n
+        act = running & (everywhere | model.in_layer_plane(u, y, w, eps))
+        var = 2.0 * D * h * jnp.where(k == 0, 0.5, 1.0)
+        u, y, w = _kick(u, y, w, seeds, rot + k.astype(jnp.uint64), var, act, eps, everywhere)
+        o = exact.orbit_plane(u, y, w, eps)
+        if everywhere:
+            m = jnp.ones_like(k)
+        else:
+            te = jnp.where(o.s >= t_layer, o.period - o.s, 0.0)
+            te = jnp.where(jnp.isfinite(te), te, 0.0)
+            mb = jnp.floor(te / jnp.where(h > 0, h, 1.0)).astype(k.dtype) + 1
+            m = jnp.where(o.layer, 1, jnp.clip(mb, 1, n - k))
+        m = jnp.where(running, m, 0)
+        u1, y1 = exact.advance_plane(o, w, eps, m * h)
+        u, y = jnp.where(running, u1, u), jnp.where(running, y1, y)
+        return (u, y, w, k + m, nl + act, nj + (running & (m > 1)), it + 1)
+
+    k0 = jnp.zeros(u.shape, jnp.int64)
+    u, y, w, k, nl, nj, it = jax.lax.while_loop(cond, body, (u, y, w, k0, nl, nj, it))
+    act = (n > 0) & (everywhere | model.in_layer_plane(u, y, w, eps))
+    u, y, w = _kick(u, y, w, seeds, rot + k.astype(jnp.uint64), D * h, act, eps, everywhere)
+    return u, y, w, (nl + act, nj, no + _outside(u, y, w), it)
+
+
+@functools.partial(jax.jit, static_argnames=("periods", "everywhere", "record"))
+def _run(x, y, z, seeds, eps_r, theta_r, n_r, is_x, D, first, *, periods, everywhere,
+         record):
+    """`periods` periods as a scan over rotations (one compiled rotation for both axes):
+    rotation `j` of a period has depth `eps_r[j]`, angle `theta_r[j]`, `n_r[j]` steps and
+    is about x where `is_x[j]` (plane coordinates `(z, y, x)` instead of `(x, y, z)`)."""
+
+    def rotation(carry, i):
+        x, y, z, stats = carry
+        j = i % 2
+        ax = is_x[j]
+        u, w = jnp.where(ax, z, x), jnp.where(ax, x, z)
+        # the counter of step k of rotation m: m * 2^32 + k
+        rot = (2 * first + i).astype(jnp.uint64) * np.uint64(ROTATION_STRIDE)
+        u, y, w, stats = _rotation(u, y, w, seeds, rot, stats, eps_r[j], theta_r[j], D,
+                                   n_r[j], everywhere=everywhere)
+        x, z = jnp.where(ax, w, u), jnp.where(ax, u, w)
+        out = jnp.stack((x, y, z), -1) if record else None
+        return (x, y, z, stats), out
+
+    z0 = jnp.zeros(x.shape, jnp.int64)
+    stats = (z0, z0, z0, jnp.zeros((), jnp.int64))
+    (x, y, z, stats), qs = jax.lax.scan(rotation, (x, y, z, stats), jnp.arange(2 * periods))
+    return (qs[1::2] if record else jnp.stack((x, y, z), -1)), stats
+
+
+@functools.partial(jax.jit, static_argnames=("n",))
+def _run_pure(x, y, z, seeds, t, D, *, n):
+    """Pure diffusion in the half ball for the time `t` in `n` steps (`S(h)^n`, the same
+    kicks as `_kick`, Strang half steps not needed: no other operator)."""
+    h = t / n
+
+    def step(c, k):
+        x, y, z = c
+        act = jnp.ones(x.shape, bool)
+        x, y, z = _kick(x, y, z, seeds, k, 2.0 * D * h, act, 0.5, True)
+        return (x, y, z), None
+
+    (x, y, z), _ = jax.lax.scan(step, (x, y, z), jnp.arange(n, dtype=jnp.uint64))
+    return jnp.stack((x, y, z), -1), _outside(x, y, z)
+
+
+# --------------------------------------------------------------------------------------
+# Checks, the estimate and the public functions
+# --------------------------------------------------------------------------------------
+
+
+def check_options(D, where, dt) -> tuple[float, float]:
+    """Validate the diffusion coefficient (finite, `>= 0`), `where` and the step
+    (`0 < dt <= DT_MAX`); one-line `ValueError` naming the problem."""
+    D = model.check_positive(D, "D (diffusion coefficient, units of omega R^2)",
+                             allow_zero=True)
+    if where not in WHERE:
+        raise ValueError(f"where must be one of {WHERE}, got {where!r}")
+    dt = model.check_positive(dt, "dt (step, radians of rotation)")
+    if dt > DT_MAX:
+        raise ValueError(f"dt must be at most {DT_MAX:g} radians (a layer passage takes "
+                         f"eps*pi), got {dt!r}")
+    return float(D), float(dt)
+
+
+def check_step(dt, protocol: Protocol):
+    """The step must be shorter than the layer passage `eps*pi` of each rotation that turns
+    (the bulk jump lands inside the layer only then)."""
+    for name, eps, theta in (("eps_z", protocol.eps_z, protocol.theta_z),
+                             ("eps_x", protocol.eps_x, protocol.theta_x)):
+        passage = math.pi * float(eps)
+        if float(theta) > 0 and dt >= passage:
+            raise ValueError(f"dt must be shorter than the layer passage {name}*pi = "
+                             f"{passage:.4g} (time units 1/omega), got {dt!r}")
+
+
+def _steps(theta, dt):
+    theta = float(theta)
+    return 0 if theta == 0.0 else max(1, int(math.ceil(theta / dt - 1e-12)))
+
+
+def _key(key):
+    if isinstance(key, bool | np.bool_):
+        raise ValueError(f"seed must be a whole number >= 0 or a jax PRNG key, got {key!r}")
+    if isinstance(key, int | np.integer):
+        if key < 0:
+            raise ValueError(f"seed must be a whole number >= 0 or a jax PRNG key, got {key!r}")
+        return jax.random.key(int(key))
+    if isinstance(key, jax.Array) and jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        return key
+    raise ValueError(f"seed must be a whole number >= 0 or a jax PRNG key, got {key!r}")
+
+
+#: Stated cost of one loop iteration per tracer (seconds, 2 loaded cores), from
+#: `validation/results/bench_diffusion.json`; orders of magnitude, for the estimate only.
+SECONDS_PER_TRACER_ITERATION = 4e-7
+
+
+def estimate(n_tracers: int, protocol: Protocol, periods: int, dt: float,
+             record: bool = False) -> guard.Estimate:
+    """What a run costs before it starts: loop iterations (about the grid steps: the
+    slowest tracer of a batch sets them) times the stated rate, and the memory of the
+    points (and of the trajectory with `record`)."""
+    steps = periods * (_steps(protocol.theta_z, dt) + _steps(protocol.theta_x, dt))
+    work = float(n_tracers) * steps
+    mem = 8.0 * 3 * n_tracers * ((periods + 1) if record else 2) + 200.0 * min(n_tracers, BATCH)
+    return guard.Estimate(maps=work, memory=mem, method="split",
+                          what=f"{n_tracers} tracers x {periods + 1 if record else 1} x 3 "
+                               "float64")
+
+
+def _report(text, loud, log_fn):
+    log.info(text)
+    if log_fn is not None:
+        log_fn(text)
+    elif loud:
+        print(text, file=sys.stderr, flush=True)
+
+
+def _prepare(points, protocol, periods, D, where, dt, first_period):
+    exact.check_protocol(points, protocol, periods)
+    first_period = model.check_int(first_period, "first_period", 0)
+    D, dt = check_options(D, where, dt)
+    check_step(dt, protocol)
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.size // 3 > MAX_TRACERS:
+        raise guard.CostError(f"refused: {pts.size // 3:.3g} tracers, more than "
+                              f"{MAX_TRACERS:.3g} in one call; "
+                              f"{estimate(pts.size // 3, protocol, periods, dt).text()}")
+    return pts, D, dt, first_period
+
+
+def _integrate(points, protocol, periods, D, where, key, dt, first_period, record, log_fn,
+               max_seconds):
+    pts, D, dt, first_period = _prepare(points, protocol, periods, D, where, dt, first_period)
+    lead = pts.shape[:-1]
+    flat = pts.reshape(-1, 3)
+    # points a rounding error outside the half ball (accepted by check_points) are put back
+    fx, fy, fz, _ = reflect_half_ball(*(jnp.asarray(flat[:, i]) for i in range(3)))
+    flat = np.stack([np.asarray(fx), np.asarray(fy), np.asarray(fz)], -1)
+    N = flat.shape[0]
+    est = estimate(N, protocol, periods, dt, record)
+    lim = MAX_SECONDS if max_seconds is None else float(max_seconds)
+    if est.seconds > lim:
+        raise guard.CostError(f"refused: {N} tracers x {periods} periods would take "
+                              f"longer than {guard.format_seconds(lim)}; {est.text()}")
+    est.refuse_if_too_big("tracers")
+    loud = est.seconds > VERBOSE_S
+    _report(f"diffusion (split, D={D:g}, where={where}, dt={dt:g}): {N} tracers x "
+            f"{periods} periods; {est.text()}", loud, log_fn)
+    n_z, n_x = _steps(protocol.theta_z, dt), _steps(protocol.theta_x, dt)
+    base = _key(key)
+    f64 = functools.partial(jnp.asarray, dtype=jnp.float64)
+    zx = protocol.order == "zx"
+    eps_r = f64([protocol.eps_z, protocol.eps_x] if zx else [protocol.eps_x, protocol.eps_z])
+    theta_r = f64([protocol.theta_z, protocol.theta_x] if zx else
+                  [protocol.theta_x, protocol.theta_z])
+    n_r = jnp.asarray([n_z, n_x] if zx else [n_x, n_z], jnp.int64)
+    is_x = jnp.asarray([False, True] if zx else [True, False])
+    outs, stats = [], []
+    t0 = time.perf_counter()
+    # batches of BATCH tracers (the last one padded with a point at rest in the bulk), and
+    # blocks of periods so that progress can be shown; the keys depend on the tracer's
+    # index and the period's index only, so the blocking does not change the numbers
+    nb = max(1, -(-N // BATCH))
+    block = periods if not loud else max(1, periods // 10)
+    done = 0
+    total = nb * periods
+    for b in range(nb):
+        sl = slice(b * BATCH, min(N, (b + 1) * BATCH))
+        chunk = flat[sl]
+        m = chunk.shape[0]
+        pad = np.zeros((BATCH - m, 3)) + np.array([0.0, -0.5, 0.0]) if N > BATCH else \
+            np.zeros((0, 3))
+        chunk = np.concatenate([chunk, pad])
+        seeds = noise.stream_keys(base, chunk.shape[0], b * BATCH)
+        q = jnp.asarray(chunk)
+        traj = [chunk[None]] if record else None
+        st_acc = None
+        p0 = 0
+        while p0 < periods or (periods == 0 and p0 == 0):
+            np_ = min(block, periods - p0)
+            if np_ == 0:
+                break
+            res, st = _run(q[:, 0], q[:, 1], q[:, 2], seeds, eps_r, theta_r, n_r, is_x,
+                           f64(D), jnp.int64(first_period + p0), periods=np_,
+                           everywhere=(where == "everywhere"), record=record)
+            if record:
+                res = np.swapaxes(np.asarray(res), 0, 1)        # (B, np_, 3)
+                traj.append(np.swapaxes(res, 0, 1))
+                q = jnp.asarray(res[:, -1])
+            else:
+                q = res
+            st = tuple(np.asarray(s) for s in st)
+            st_acc = st if st_acc is None else tuple(a + s for a, s in zip(st_acc, st,
+                                                                            strict=True))
+            p0 += np_
+            done += np_
+            if loud:
+                el = time.perf_counter() - t0
+                _report(f"  {done}/{total} batch-periods, {guard.format_seconds(el)} elapsed, "
+                        f"~{guard.format_seconds(el * (total - done) / done)} left", loud,
+                        log_fn)
+        if st_acc is None:
+            z = np.zeros(chunk.shape[0], np.int64)
+            st_acc = (z, z, z, np.zeros((), np.int64))
+        if record:
+            outs.append(np.concatenate(traj, axis=0)[:, :m])
+        else:
+            outs.append(np.asarray(q)[:m])
+        stats.append(tuple(s[:m] if np.ndim(s) else s for s in st_acc))
+    steps = periods * (n_z + n_x)
+    nl = np.concatenate([s[0] for s in stats]).reshape(lead)
+    nj = np.concatenate([s[1] for s in stats]).reshape(lead)
+    no = np.concatenate([s[2] for s in stats]).reshape(lead)
+    it = int(sum(int(s[3]) for s in stats))
+    if record:
+        q = np.concatenate(outs, axis=1).reshape((periods + 1,) + lead + (3,))
+    else:
+        q = np.concatenate(outs, axis=0).reshape(lead + (3,))
+    return SplitResult(q, nl, nj, no, it, steps)
+
+
+def period_map(points, protocol: Protocol, periods: int = 1, *, D, where: str = "layer",
+               key=0, dt: float = DT_DEFAULT, first_period: int = 0,
+               log_fn: Callable[[str], object] | None = None,
+               max_seconds: float | None = None) -> SplitResult:
+    """`periods` periods of the blinking protocol with Fickian diffusion of coefficient `D`.
+
+    **Arguments:**
+
+    - `points`: array `(..., 3)` in the half ball.
+    - `protocol`: the `Protocol` (angles in radians).
+    - `periods`: whole number `>= 0`.
+    - `D`: diffusion coefficient `>= 0` (units of `omega R^2`; `Pe = 1/D`).
+    - `where`: `"layer"` (`D` in the flowing layer of the current rotation, 0 in its bulk;
+      the interface reflects the diffusive flux) or `"everywhere"`.
+    - `key`: a seed (int `>= 0`) or a jax PRNG key (module docstring: how it is folded).
+    - `dt`: step (radians of rotation), shorter than each layer passage `eps*pi`; each
+      rotation takes `ceil(theta/dt)` equal steps.
+    - `first_period`: index of the first period in the random stream (a run streamed in
+      blocks draws the same numbers as one call).
+    - `log_fn`: where the estimate and progress lines go besides the logger
+      `tumbler_ode.diffusion` (default: stderr for runs estimated over `VERBOSE_S`).
+    - `max_seconds`: refuse runs estimated longer (default `MAX_SECONDS`).
+
+    **Returns:** a `SplitResult` (NumPy).
+
+    **Raises:** `ValueError` (one line) for bad input; `tumbler_ode.guard.CostError` (a
+    `ValueError`, with the estimate) for a run too big.
+    """
+    return _integrate(points, protocol, periods, D, where, key, dt, first_period, False,
+                      log_fn, max_seconds)
+
+
+def trajectory(points, protocol: Protocol, periods: int, *, D, where: str = "layer",
+               key=0, dt: float = DT_DEFAULT, first_period: int = 0,
+               log_fn: Callable[[str], object] | None = None,
+               max_seconds: float | None = None) -> SplitResult:
+    """`period_map` keeping the points after every period: `points` of the result has shape
+    `(periods + 1, ..., 3)` (index 0: the input); bitwise the numbers of `period_map`."""
+    return _integrate(points, protocol, periods, D, where, key, dt, first_period, True,
+                      log_fn, max_seconds)
+
+
+def diffuse(points, time: float, *, D, key=0, dt: float = DT_DEFAULT) -> SplitResult:
+    """Pure diffusion (no flow) for the time `time` in the half ball, reflected at the free
+    surface and the wall: `S(h)^n`, `h = time / ceil(time / dt)` (the analytic checks).
+
+    **Returns:** a `SplitResult` (`jumps` 0, `layer_steps` the steps).
+    """
+    model.check_points(points)
+    time = model.check_positive(time, "time", allow_zero=True)
+    D, dt = check_options(D, "everywhere", dt)
+    pts = np.asarray(points, dtype=np.float64)
+    lead = pts.shape[:-1]
+    flat = pts.reshape(-1, 3)
+    n = _steps(time, dt)
+    z = np.zeros(lead, np.int64)
+    if n == 0:
+        return SplitResult(pts.copy(), z, z, z, 0, 0)
+    seeds = noise.stream_keys(_key(key), flat.shape[0])
+    q, out = _run_pure(jnp.asarray(flat[:, 0]), jnp.asarray(flat[:, 1]),
+                       jnp.asarray(flat[:, 2]), seeds, jnp.float64(time), jnp.float64(D), n=n)
+    return SplitResult(np.asarray(q).reshape(lead + (3,)), z + n, z,
+                       np.asarray(out).reshape(lead).astype(np.int64), n, n)
