@@ -119,23 +119,21 @@ def test_cli_peclet_bad_input(args, msg, capsys, tmp_path):
 TZ, TX, RBAR, W, PERIODS, PES, SEED = 90.0, 90.0, 0.7, 0.1, 3, [1e2, 1e4], 3
 
 
-def _sde():
-    from tumbler_ode.integrators.methods import SDE
+@pytest.mark.parametrize("kind", ["split", pytest.param("sde", marks=pytest.mark.slow)])
+def test_same_sweep_through_api_cli_and_scene(kind, tmp_path):
+    from tumbler_ode.integrators.methods import method_from_name
 
-    return SDE(seed=SEED, dt=0.05)
-
-
-@pytest.mark.slow
-def test_same_sweep_through_api_cli_and_scene(tmp_path):
     p = Protocol.symmetric_deg(EPS, TZ, TX)
-    sw = band.peclet_sweep(RBAR, p, PERIODS, PES, method=_sde(), width=W, N=4, M=2)
+    m = method_from_name(kind, seed=SEED, dt=0.05)
+    sw = band.peclet_sweep(RBAR, p, PERIODS, PES, method=m, width=W, N=4, M=2)
     assert sw.pe.tolist() == PES + [np.inf]
     assert sw.curves[0].outside_band[-1] > sw.curves[1].outside_band[-1]   # Pe 1e2 spreads
     assert sw.curves[-1].outside_band.sum() == 0
     rc = cli.main(["peclet", "--theta-z-deg", str(TZ), "--theta-x-deg", str(TX), "--rbar",
                    str(RBAR), "--eps", str(EPS), "--periods", str(PERIODS), "--pe",
                    ",".join(map(str, PES)), "--N", "4", "--M", "2", "--band-width", str(W),
-                   "--seed", str(SEED), "--dt", "0.05", "--csv", str(tmp_path / "a.csv"),
+                   "--seed", str(SEED), "--dt", "0.05", "--method", kind,
+                   "--csv", str(tmp_path / "a.csv"),
                    "--curves", str(tmp_path / "b.csv"), "--no-plot", "--no-progress"])
     assert rc == 0
     cli_curves = np.loadtxt(tmp_path / "b.csv", delimiter=",", skiprows=1)[:, 1:].T
@@ -143,7 +141,7 @@ def test_same_sweep_through_api_cli_and_scene(tmp_path):
     raw = {"name": "same", "tumbler": {"eps": EPS},
            "protocol": {"theta_z_deg": TZ, "theta_x_deg": TX, "periods": PERIODS},
            "tracers": {"kind": "shell", "rbar": RBAR, "N": 4, "M": 2, "band_width": W},
-           "method": {"kind": "sde", "seed": SEED, "dt": 0.05},
+           "method": {"kind": kind, "seed": SEED, "dt": 0.05},
            "effects": {"diffusion": 1 / PES[0]},
            "outputs": {"peclet": {"pe": PES, "plot": False},
                        "intensity": {"plot": False, "fit": False}}}
@@ -154,3 +152,19 @@ def test_same_sweep_through_api_cli_and_scene(tmp_path):
     cols = np.loadtxt(res.directory / "intensity.csv", delimiter=",", skiprows=1)
     np.testing.assert_array_equal(cols[:, 1], sw.curves[0].I)     # D = 1/Pe[0]
     np.testing.assert_array_equal(cols[:, 3], sw.curves[0].outside_band)
+
+
+@pytest.mark.parametrize("name", ["peclet_band_islands", "peclet_band_fig2b"])
+def test_band_example_scenes_small_variant(name, tmp_path):
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    small = ["protocol.periods=2", "tracers.N=2", "tracers.M=2", "outputs.peclet.pe=[1e2]",
+             "outputs.peclet.plot=false"]
+    s = scenes.load_scene(root / "scenes" / f"{name}.toml", small)
+    assert s.method["kind"] == "split" and s.tracers["band_width"] == 0.05
+    res = scenes.run_scene(s, tmp_path)
+    assert {p.name for p in res.directory.iterdir()} == {"peclet.csv", "peclet_curves.csv",
+                                                          "manifest.json"}
+    curves = np.loadtxt(res.directory / "peclet_curves.csv", delimiter=",", skiprows=1)
+    assert curves.shape == (3, 3) and np.all(curves[0, 1:] == 1.0)

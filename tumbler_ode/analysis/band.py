@@ -269,7 +269,8 @@ def band_intensity_curve(rbar, protocol: Protocol, periods: int = 200, *,
     - `width`: band half-width `w`, in `(0, 1)` (tumbler radii; default `WIDTH`).
     - `N`, `M`: bins per direction and tracers per bin and direction.
     - `method`: a `Method` or a registry name (default: the exact map); the diffusion
-      method with its `D`, step and seed (e.g. `SDE(D=1e-3, seed=0)`). The tracers are
+      method with its `D`, step and seed (e.g. `Split(D=1e-3, seed=0)`, the Fickian
+      split-step scheme, or the diffrax `SDE`). The tracers are
       advanced one period at a time (`period_map(points, protocol, 1)`, with
       `first_period=n` for a method that takes it), only the current period is kept.
     - `progress`: a tqdm bar; `on_period(n)`: called after each period (both leave the
@@ -354,12 +355,12 @@ def _with_diffusion(method: Method, D: float) -> Method:
     f = getattr(method, "with_diffusion", None)
     if f is None:
         raise ValueError(f"method {method.describe()!r} has no diffusion coefficient (it "
-                         "needs a with_diffusion(D) method, like SDE)")
+                         "needs a with_diffusion(D) method, like Split or SDE)")
     return f(D)
 
 
 def peclet_sweep(rbar, protocol: Protocol, periods: int, pe: Sequence[float], *,
-                 method: Method | str = "sde", width: float = WIDTH, N: int = 14,
+                 method: Method | str = "split", width: float = WIDTH, N: int = 14,
                  M: int = 10, deterministic: bool = True, progress: bool = False,
                  on_run: Callable[[int, float], Any] | None = None) -> PecletSweep:
     """The band measure for each Peclet number `Pe = 1/D` (`band_intensity_curve` with
@@ -368,8 +369,9 @@ def peclet_sweep(rbar, protocol: Protocol, periods: int, pe: Sequence[float], *,
     (`Pe = inf`, last).
 
     **Arguments:** `rbar`, `protocol`, `periods`, `width`, `N`, `M`, `progress` as in
-    `band_intensity_curve`; `pe`: positive Peclet numbers; `method`: the diffusing method
-    (its `D` is replaced); `on_run(k, Pe)`: called before run `k`.
+    `band_intensity_curve`; `pe`: positive Peclet numbers; `method`: the diffusion method
+    (default `"split"`, the Fickian split-step scheme `methods.Split`; its `D` is
+    replaced); `on_run(k, Pe)`: called before run `k`.
 
     **Returns:** a `PecletSweep`.
     """

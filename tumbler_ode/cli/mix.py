@@ -144,8 +144,9 @@ def peclet_cmd(
         "in (0, 1).")] = 0.05,
     n_bins: NBinsOpt = 14,
     m_tracers: MTracersOpt = 10,
-    method: Annotated[str, typer.Option(help="The diffusion method (its D is 1/Pe).")
-                      ] = "sde",
+    method: Annotated[str, typer.Option(
+        help="The diffusion method (its D is 1/Pe): split (Fickian, split-step) | sde.")
+                      ] = "split",
     where: Annotated[str, typer.Option(help="Where the tracers diffuse: layer | "
                                        "everywhere.")] = "layer",
     dt: Annotated[float | None, typer.Option(help="Step of the diffusion method "

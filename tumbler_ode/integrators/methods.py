@@ -479,12 +479,18 @@ def method_from_table(table: dict, flowing_layer: bool = True,
                       effects: dict | None = None) -> Method:
     """A method from a scene file's `[method]` table (`kind`, `solver`, `rtol`, `atol`,
     `events`, `dt`, `seed`); with `flowing_layer=False`, solid-body rotation (`Rigid`) with
-    that kind as its backend. `effects`: the scene's `[effects]` table (the SDE's
-    `diffusion` and `diffusion_where`)."""
+    that kind as its backend. `effects`: the scene's `[effects]` table (the diffusion
+    methods' `diffusion` and `diffusion_where`)."""
     m = dict(table)
     kind = m.pop("kind")
     if kind == "pwi":
         return PWI()
+    if kind == "split":
+        from tumbler_ode.effects import splitting
+
+        e = effects or {}
+        return Split(D=float(e.get("diffusion", 0.0)), where=e.get("diffusion_where", "layer"),
+                     dt=float(m.get("dt") or splitting.DT_DEFAULT), seed=int(m.get("seed", 0)))
     if kind == "sde":
         e = effects or {}
         return SDE(D=float(e.get("diffusion", 0.0)), where=e.get("diffusion_where", "layer"),

@@ -8,7 +8,7 @@ import numpy as np
 
 from tumbler_ode.core import exact
 from tumbler_ode.core.protocol import Protocol
-from tumbler_ode.integrators.methods import PWI, SDE, Exact, Method, method_from_table
+from tumbler_ode.integrators.methods import PWI, SDE, Exact, Method, Split, method_from_table
 from tumbler_ode.scenes.parse import Scene
 
 # --------------------------------------------------------------------------------------
@@ -37,6 +37,11 @@ def scene_method(scene: Scene) -> Method:
     `methods.method_from_table`, with the `[effects]` table for the SDE's diffusion); with
     `flowing_layer = false`, solid-body rotation."""
     return method_from_table(scene.method, scene.flowing_layer, scene.data["effects"])
+
+
+#: The diffusion methods: stochastic, keyed by the index of the first period
+#: (`first_period`), with a `trajectory` and `with_diffusion`.
+DIFFUSION_METHODS = (SDE, Split)
 
 
 class _Engine:
@@ -85,7 +90,8 @@ class _Engine:
         self.maps += 2 * int(periods) * (p.size // 3)
         if periods == 0:
             return p.copy()
-        kw = {"first_period": int(first_period)} if isinstance(self.method, SDE) else {}
+        kw = {"first_period": int(first_period)} if isinstance(self.method,
+                                                                DIFFUSION_METHODS) else {}
         r = self.method.period_map(p, self.protocol, int(periods), **kw)
         return r.raise_on_failure(self.method.describe()).points
 
@@ -101,11 +107,11 @@ class _Engine:
         if every == 1 and self.exact:
             self.maps += 2 * periods * (p.size // 3)
             return np.asarray(ns), np.asarray(exact.trajectory(p, self.protocol, periods))
-        if isinstance(self.method, SDE | PWI):
+        if isinstance(self.method, SDE | Split | PWI):
             # one call over all periods (one compilation), then every `every`-th period;
-            # the SDE's paths are those of period_map over the same periods
+            # the diffusion methods' paths are those of period_map over the same periods
             self.maps += 2 * periods * (p.size // 3)
-            if isinstance(self.method, SDE):
+            if isinstance(self.method, DIFFUSION_METHODS):
                 full = self.method.trajectory(p, self.protocol, periods)
             else:
                 from tumbler_ode.integrators import pwi

@@ -24,8 +24,7 @@ import numpy as np
 
 from tumbler_ode.core import exact, shells
 from tumbler_ode.integrators import rigid
-from tumbler_ode.integrators.methods import SDE
-from tumbler_ode.scenes.engine import _Engine, scene_protocol
+from tumbler_ode.scenes.engine import DIFFUSION_METHODS, _Engine, scene_protocol
 from tumbler_ode.scenes.parse import Scene, _n_tracers, _tracer_points
 from tumbler_ode.scenes.schema import _FORMATS, SceneError
 
@@ -234,7 +233,7 @@ def _volume_curve(scene: Scene, eng: _Engine, method, p: int):
 
     tr = scene.tracers
     K, N, M, Mr = tr["K"], tr["N"], tr["M"], tr["Mr"]
-    if isinstance(method, SDE):
+    if isinstance(method, DIFFUSION_METHODS):
         from tumbler_ode.effects import diffusion
 
         pts, gray = _tracer_points(scene)
@@ -287,7 +286,7 @@ class Intensity(Output):
         s, tr, n_tr = self.spec(scene), scene.tracers, ctx.n_tracers
         if tr["kind"] == "volume":
             p, K, N, M, Mr = s["periods"], tr["K"], tr["N"], tr["M"], tr["Mr"]
-            sde = isinstance(ctx.engine.method, SDE)
+            sde = isinstance(ctx.engine.method, DIFFUSION_METHODS)
             return self.make_step(
                 f"I(n), n = 0..{p}, in the volume ({K} x {N} x {N} equal-volume bins, {Mr} x "
                 f"{M} x {M} tracers per bin)" + (" and its tau-bias fit" if s["fit"] else ""),
@@ -357,7 +356,7 @@ class Intensity(Output):
             from tumbler_ode import plotting
 
             what = rf"$\mathcal{{I}}(n)$ in the band $\bar R \pm$ {c.width:g}"
-            if isinstance(eng.method, SDE):
+            if isinstance(eng.method, DIFFUSION_METHODS):
                 from tumbler_ode.effects import diffusion
 
                 what += f", Pe = {diffusion.peclet(eng.method.D):g}"
@@ -377,7 +376,7 @@ class Intensity(Output):
             from tumbler_ode import plotting
 
             what = r"$\mathcal{I}(n)$ in the volume"
-            if isinstance(eng.method, SDE):
+            if isinstance(eng.method, DIFFUSION_METHODS):
                 from tumbler_ode.effects import diffusion
 
                 what += f", Pe = {diffusion.peclet(eng.method.D):g} (diffusion in the " \
@@ -607,7 +606,7 @@ class Peclet(Output):
         return self.make_step(
             f"I(n), n = 0..{p}, in the volume ({tr['K']} x {tr['N']} x {tr['N']} bins) for "
             f"Pe = {pes}, and the tau-bias fit of each",
-            f"sde {m.solver} dt={m.dt:g} seed={m.seed}, D = 1/Pe in the {m.where}"
+            f"{m.describe().split(' D=')[0]} seed={m.seed}, D = 1/Pe in the {m.where}"
             + ("; Pe = inf: exact map" if s["deterministic"] else ""), n_tr, p,
             2 * n_tr * p * k, f"{k} curves I(n); the trajectory of one Pe at a time "
             f"({p + 1} x {n_tr} x 3)", True,
@@ -630,7 +629,7 @@ class Peclet(Output):
             I, left = _volume_curve(scene, eng, method, p)
             f = mixing.fit_tau_bias(I)
             curves.append(I)
-            D = method.D if isinstance(method, SDE) else 0.0
+            D = method.D if isinstance(method, DIFFUSION_METHODS) else 0.0
             rows.append({"Pe": pe, "D": D, "tau": float(f.tau), "bias": float(f.bias),
                          "r2": float(f.r2), "rmse": float(f.rmse), "status": str(f.status),
                          "I_last": float(I[-1]), "left_out_max": int(left.max())})
@@ -640,7 +639,7 @@ class Peclet(Output):
 
             fig = plotting.peclet_figure(
                 rows, curves, _volume_floor(scene.tracers),
-                label=f"diffusion in the {m.where} (SDE {m.solver}, dt = {m.dt:g})",
+                label=f"diffusion in the {m.where} ({m.describe().split(' D=')[0]})",
                 title=_title(scene, f"Péclet sweep, {_n_tracers(scene)} tracers", f"0..{p}"))
             _save_planned(step, fig, tmp, "peclet")
         return {"rows": rows}

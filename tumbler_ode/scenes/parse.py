@@ -251,12 +251,12 @@ def _with_output(d: dict, name: str, new: dict) -> dict:
 
 def _family(d: dict) -> str:
     """The family of the scene's method, as the rules dispatch on the registry's class:
-    `"exact"` (the exact map or the PWI: no tolerances), `"sde"`, `"diffrax"`, or
-    `"scipy"` (any other)."""
+    `"exact"` (the exact map or the PWI: no tolerances), `"sde"` (a diffusion method:
+    the SDE or the split-step scheme), `"diffrax"`, or `"scipy"` (any other)."""
     cls = _methods.METHODS[d["method"]["kind"]]
     if issubclass(cls, _methods.Exact | _methods.PWI):
         return "exact"
-    if issubclass(cls, _methods.SDE):
+    if issubclass(cls, _methods.SDE | _methods.Split):
         return "sde"
     return "diffrax" if issubclass(cls, _methods.Diffrax) else "scipy"
 
@@ -266,7 +266,7 @@ def _is_pwi(d: dict) -> bool:
 
 
 def _rule_stochastic_needs_layer(d: dict, g: _Given) -> dict:
-    """The SDE and the PWI need the flowing layer."""
+    """The diffusion methods and the PWI need the flowing layer."""
     mk = d["method"]["kind"]
     if (_family(d) == "sde" or _is_pwi(d)) and not d["effects"]["flowing_layer"]:
         g.err("[effects] flowing_layer", f"[method] kind = {mk!r} needs the flowing layer "
@@ -408,25 +408,27 @@ def _rule_points_and_grid(d: dict, g: _Given) -> dict:
 
 
 def _rule_seed(d: dict, g: _Given) -> dict:
-    """`seed` belongs to the SDE (dropped otherwise)."""
+    """`seed` belongs to the diffusion methods (dropped otherwise)."""
     if _family(d) == "sde":
         return d
     if "seed" in g("method"):
-        g.err("[method] seed", f"only used with kind = 'sde' (kind is {d['method']['kind']!r})")
+        g.err("[method] seed", f"only used with kind = 'sde' or 'split' (kind is "
+              f"{d['method']['kind']!r})")
     return _with(d, "method", _without(d["method"], "seed"))
 
 
 def _rule_diffusion(d: dict, g: _Given) -> dict:
-    """Diffusion needs the SDE; the diffusion keys are dropped when the file gives none."""
+    """Diffusion needs a diffusion method; the diffusion keys are dropped when the file
+    gives none."""
     mk, sde, eff = d["method"]["kind"], _family(d) == "sde", d["effects"]
     if eff["diffusion"] > 0 and not sde:
-        g.err("[effects] diffusion", f"needs [method] kind = 'sde' (the deterministic method "
-              f"{mk!r} has no Brownian motion)")
+        g.err("[effects] diffusion", f"needs [method] kind = 'sde' or 'split' (the "
+              f"deterministic method {mk!r} has no Brownian motion)")
     if "diffusion" not in g("effects") and "diffusion_where" not in g("effects"):
         return _with(d, "effects", _without(eff, "diffusion", "diffusion_where"))
     if "diffusion_where" in g("effects") and not sde:
-        g.err("[effects] diffusion_where", f"only used with [method] kind = 'sde' (kind is "
-              f"{mk!r})")
+        g.err("[effects] diffusion_where", f"only used with [method] kind = 'sde' or 'split' "
+              f"(kind is {mk!r})")
     return d
 
 
@@ -437,24 +439,29 @@ def _rule_exact_options(d: dict, g: _Given) -> dict:
         return d
     for k in ("solver", "rtol", "atol", "events", "dt"):
         if k in g("method"):
-            g.err(f"[method] {k}", f"only used with kind = 'diffrax', 'scipy' or 'sde' (kind "
-                  f"is {d['method']['kind']!r})")
+            g.err(f"[method] {k}", f"only used with kind = 'diffrax', 'scipy', 'sde' or "
+                  f"'split' (kind is {d['method']['kind']!r})")
     return _with(d, "method", _without(d["method"], "rtol", "atol", "events"))
 
 
 def _rule_sde_options(d: dict, g: _Given) -> dict:
-    """The SDE: diffusion or a Péclet sweep, a fixed step (no tolerances), a known solver
-    and `dt <= DT_MAX`; defaults `heun`, `dt = 0.01`, no diffusion, in the layer."""
+    """The diffusion methods: diffusion or a Péclet sweep, a fixed step (no tolerances).
+    The SDE: a known solver and `dt <= DT_MAX`, defaults `heun`, `dt = 0.01`. The split-step
+    scheme: no solver, `dt` (default `splitting.DT_DEFAULT`) at most `DT_MAX` and shorter
+    than each layer passage `eps*pi`. No diffusion and in the layer by default."""
     if _family(d) != "sde":
         return d
     from tumbler_ode.effects import diffusion
 
+    mk = d["method"]["kind"]
     if not (d["effects"].get("diffusion", 0.0) > 0 or "peclet" in d["outputs"]):
-        g.err("[method] kind", "'sde' needs [effects] diffusion > 0 or an [outputs.peclet] "
+        g.err("[method] kind", f"{mk!r} needs [effects] diffusion > 0 or an [outputs.peclet] "
               "sweep")
     for k in ("rtol", "atol", "events"):
         if k in g("method"):
-            g.err(f"[method] {k}", "not an option of kind = 'sde' (a fixed step dt)")
+            g.err(f"[method] {k}", f"not an option of kind = {mk!r} (a fixed step dt)")
+    if issubclass(_methods.METHODS[mk], _methods.Split):
+        return _split_options(d, g)
     met = _defaults(_without(d["method"], "rtol", "atol", "events"), solver="heun", dt=0.01)
     if met["solver"] not in diffusion.SOLVERS:
         g.err("[method] solver", f"unknown SDE solver {met['solver']!r}"
@@ -462,6 +469,28 @@ def _rule_sde_options(d: dict, g: _Given) -> dict:
     if met["dt"] > diffusion.DT_MAX:
         g.err("[method] dt", f"must be <= {diffusion.DT_MAX:g} for 'sde' (a layer passage "
               f"takes eps*pi), got {met['dt']!r}")
+    d = _with(d, "method", met)
+    return _with(d, "effects", _defaults(d["effects"], diffusion=0.0, diffusion_where="layer"))
+
+
+def _split_options(d: dict, g: _Given) -> dict:
+    """The split-step scheme's `[method]` (`dt` defaulted and checked; no solver)."""
+    from tumbler_ode.effects import splitting
+
+    if "solver" in g("method"):
+        g.err("[method] solver", "not an option of kind = 'split' (the exact map and "
+              "Gaussian steps; there is no solver to choose)")
+    met = _defaults(_without(d["method"], "rtol", "atol", "events", "solver"),
+                    dt=splitting.DT_DEFAULT)
+    eps = [d["tumbler"][k] for k in ("eps_z", "eps_x") if k in d["tumbler"]]
+    try:
+        splitting.check_options(0.0, "layer", met["dt"])
+        if eps and met["dt"] >= np.pi * min(eps):
+            raise ValueError(f"must be shorter than the layer passage eps*pi = "
+                             f"{np.pi * min(eps):.4g}, got {met['dt']!r}")
+    except ValueError as e:
+        g.err("[method] dt", str(e).removeprefix("dt ").removeprefix("(step, radians of "
+                                                                     "rotation) "))
     d = _with(d, "method", met)
     return _with(d, "effects", _defaults(d["effects"], diffusion=0.0, diffusion_where="layer"))
 
@@ -516,8 +545,9 @@ def _rule_outputs_of_the_method(d: dict, g: _Given) -> dict:
     if _family(d) == "sde":
         for o in ("pattern", "ftle", "comparison"):
             if o in outs:
-                g.err(f"[outputs.{o}]", "not available with [method] kind = 'sde': it "
-                      "supports intensity, peclet, trajectories and poincare")
+                g.err(f"[outputs.{o}]", f"not available with [method] kind = "
+                      f"{d['method']['kind']!r}: it supports intensity, peclet, trajectories "
+                      "and poincare")
     return d
 
 
@@ -530,8 +560,8 @@ def _rule_outputs_of_the_effects(d: dict, g: _Given) -> dict:
               f"volume tracers (kind = 'volume'), got {kind!r}")
     if "peclet" in outs:
         if _family(d) != "sde":
-            g.err("[outputs.peclet]", "needs [method] kind = 'sde' (its solver, dt, seed and "
-                  "[effects] diffusion_where are those of the sweep)")
+            g.err("[outputs.peclet]", "needs [method] kind = 'sde' or 'split' (its options, "
+                  "seed and [effects] diffusion_where are those of the sweep)")
         if kind not in ("volume", "shell"):
             g.err("[outputs.peclet]", f"needs volume tracers ([tracers] kind = 'volume') or "
                   f"shell tracers (kind = 'shell', measured in the band Rbar +- band_width), "
@@ -557,7 +587,8 @@ def _rule_outputs_of_the_tracers(d: dict, g: _Given) -> dict:
                   f"{kind!r}")
     if "poincare" in outs and kind == "shell" and _family(d) == "sde":
         g.err("[outputs.poincare]", "diffusing seeds leave the shell, whose section it draws: "
-              "use [tracers] kind = 'points' or 'grid' with [method] kind = 'sde'")
+              f"use [tracers] kind = 'points' or 'grid' with [method] kind = "
+              f"{d['method']['kind']!r}")
     if "poincare" not in outs or kind == "shell":
         return d
     if "seeds" in g("outputs.poincare"):

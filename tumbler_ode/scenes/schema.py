@@ -92,9 +92,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
                             "'independent'", default="symmetric",
                             choices=("symmetric", "independent")),
         "diffusion": Key("number", "collisional diffusion coefficient D (units of omega R^2; "
-                         "Pe = 1/D); 0: none. Needs [method] kind = 'sde'", default=0.0,
+                         "Pe = 1/D); 0: none. Needs [method] kind = 'split' or 'sde'", default=0.0,
                          lo=0.0),
-        "diffusion_where": Key("choice", "where the Brownian motion acts (sde)",
+        "diffusion_where": Key("choice", "where the tracers diffuse (split, sde)",
                                default="layer", choices=("layer", "everywhere")),
     },
     "tracers": {
@@ -111,8 +111,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
                   lo=1, only=("volume",)),
         "band_width": Key("number", "half-width w of the band of shell labels Rbar +- w in "
                           "which I(n) is measured (tumbler radii; default 0.05 with [method] "
-                          "kind = 'sde', whose tracers leave their shell; without diffusion "
-                          "the band measure equals the shell measure)", lo=0.0, hi=1.0,
+                          "kind = 'split' or 'sde', whose tracers leave their shell; without "
+                          "diffusion the band measure equals the shell measure)", lo=0.0, hi=1.0,
                           lo_open=True, hi_open=True, only=("shell",)),
         "points": Key("points", "explicit points [[x, y, z], ...] in the half ball",
                       only=("points",)),
@@ -123,7 +123,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "method": {
         "kind": Key("choice", "how trajectories are computed", default="exact",
-                    choices=("exact", "diffrax", "scipy", "sde", "pwi")),
+                    choices=("exact", "diffrax", "scipy", "sde", "split", "pwi")),
         "solver": Key("str", "diffrax solver (default 'tsit5'), scipy method (default "
                       "'DOP853'); sde: euler | heun (default) | sea | shark | sra1"),
         "rtol": Key("number", "relative tolerance", default=1e-10, lo=1e-15, hi=1.0),
@@ -132,8 +132,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "events": Key("bool", "locate the layer/bulk crossings (diffrax; scipy always does)",
                       default=True),
         "dt": Key("number", "fixed step size (diffrax; needed by fixed-step solvers); sde: "
-                  "the fixed step (default 0.01)", lo=0.0, lo_open=True),
-        "seed": Key("int", "seed of the Brownian paths (sde): tracer i uses fold_in(seed, i)",
+                  "the fixed step (default 0.01); split: the step (default 0.05, shorter "
+                  "than the layer passage eps*pi)", lo=0.0, lo_open=True),
+        "seed": Key("int", "seed of the random paths (sde, split): tracer i uses "
+                    "fold_in(seed, i)",
                     default=0, lo=0),
     },
     "outputs.intensity": {
