@@ -16,19 +16,23 @@
 # %% [markdown]
 # # Diffusion versus advection
 #
-# The kinematic model moves every tracer along closed orbits; real grains in the flowing
-# layer also collide and random-walk. `tumbler_ode.effects.diffusion` adds isotropic
-# Brownian motion of coefficient `D` (in the flowing layer only, or everywhere) and
-# integrates the SDE with diffrax (a seeded `VirtualBrownianTree`: the same key gives the
-# same numbers; crossings of the layer boundary located; tracers reflected at the wall and
-# at the free surface).
+# The kinematic model moves every tracer along closed orbits on its invariant shell; real
+# grains in the flowing layer also collide and random-walk. The collisional diffusion of
+# the granular-flow literature is Fickian, `dc/dt + v.grad c = div(D grad c)`, with `D` in
+# the flowing layer and 0 in the bulk. `methods.Split` solves it by Strang splitting: exact
+# advection by the closed form alternating with reflected Gaussian steps (a seeded random
+# stream: the same seed gives bitwise the same numbers). The diffrax `SDE` integrates the
+# same motion with a Brownian tree and is its cross-check (and thousands of times slower).
 #
 # Their competition is the **Péclet number** `Pe = U delta_0 / D`, with the layer depth at
 # the centre `delta_0 = eps` and the free-surface speed there `U = 1/eps` (lengths in tumbler
 # radii, time in 1/omega): `Pe = 1/D`. `Pe = inf` is the deterministic exact map.
 #
-# Diffusing tracers leave their invariant shells, so mixing is measured in the **volume**
-# (`tumbler_ode.analysis.volume`: equal-volume bins). `TUMBLER_QUICK=1` shrinks the sizes.
+# Diffusing tracers leave their shell. `tumbler_ode.analysis.band` measures them where the
+# paper measures mixing: the paper's tracers are seeded on shell `Rbar`, each tracer is
+# binned in the equal-area bins of the shell it is on now while its label lies in the band
+# `Rbar +- w`, and tracers outside the band are counted as left out, period by period.
+# `TUMBLER_QUICK=1` shrinks the sizes.
 
 # %%
 import os
@@ -38,81 +42,83 @@ import numpy as np
 
 import tumbler_ode  # noqa: F401  (float64)
 from tumbler_ode import Protocol, exact
-from tumbler_ode.analysis import mixing, volume
-from tumbler_ode.effects import diffusion
+from tumbler_ode.analysis import band
+from tumbler_ode.core import shells
+from tumbler_ode.integrators.methods import Split
 
 QUICK = os.environ.get("TUMBLER_QUICK") == "1"
 
 # --- parameters -------------------------------------------------------------------
-THETA_Z_DEG, THETA_X_DEG, EPS = 45.0, 65.0, 0.15   # Fig. 2(b) of the paper
-PERIODS = 5 if QUICK else 30
-PECLET = (1e2, 1e4) if QUICK else (1e2, 1e3, 1e4, 1e5)
-K, N, M, MR = (2, 6, 2, 1) if QUICK else (4, 10, 2, 2)  # volume bins and tracers per bin
-DT = 0.02 if QUICK else 0.01                       # SDE step (radians of rotation)
-
-protocol = Protocol.symmetric_deg(EPS, THETA_Z_DEG, THETA_X_DEG)
-pts, gray, _ = volume.seed_volume_tracers(EPS, EPS, K, N, M, MR)
-print(protocol, "|", len(pts), "volume tracers")
+EPS, RBAR, WIDTH = 0.15, 0.7, 0.05
+PROTOCOLS = {"islands (90°, 90°)": (90.0, 90.0), "no islands (45°, 65°)": (45.0, 65.0)}
+PERIODS = 6 if QUICK else 40
+PECLET = (1e2, 1e4) if QUICK else (1e2, 1e3, 1e4, 1e5, 1e6)
+N, M = (6, 3) if QUICK else (14, 6)          # bins per direction, tracers per bin and direction
+METHOD = Split(where="layer", dt=0.05, seed=1)  # D is set per Pe by the sweep
+print(len(shells.seed_tracers(RBAR, EPS, N, M)[0]), "tracers on shell", RBAR)
 
 # %% [markdown]
-# ## I(n) at several Péclet numbers
+# ## I(n) in the band at several Péclet numbers
 #
-# The deterministic curve comes from the exact map on the same tracers; each diffusive
-# curve is one SDE run with diffusion in the layer (`D = 1/Pe`).
+# `band.peclet_sweep` runs the method once per Pe (`D = 1/Pe`, the same seed) and the
+# exact map on the same tracers (`Pe = inf`), and fits `tau` and `bias` to every curve. The
+# same numbers come from `tumbler-ode peclet ...` and from a scene with `[outputs.peclet]`
+# and shell tracers (`scenes/peclet_band_islands.toml`).
 
 # %%
-curves = {}
-traj = np.asarray(exact.trajectory(pts, protocol, PERIODS))
-curves[np.inf] = diffusion.intensity_from_trajectory(traj, gray, protocol, K=K, N=N)[0]
-for pe in PECLET:
-    r = diffusion.trajectory(pts, protocol, PERIODS, D=diffusion.diffusivity(pe),
-                             where="layer", key=1, dt=DT)
-    assert r.outside.sum() == 0          # no tracer ever left the half ball
-    curves[pe] = diffusion.intensity_from_trajectory(r.points, gray, protocol, K=K, N=N)[0]
+sweeps = {}
+for name, (tz, tx) in PROTOCOLS.items():
+    sweeps[name] = band.peclet_sweep(RBAR, Protocol.symmetric_deg(EPS, tz, tx), PERIODS,
+                                     PECLET, method=METHOD, width=WIDTH, N=N, M=M)
 
-fig, ax = plt.subplots(figsize=(7, 4.5))
-for pe, I in curves.items():
-    f = mixing.fit_tau_bias(I)
-    label = "Pe = ∞ (exact map)" if np.isinf(pe) else f"Pe = {pe:.0e}"
-    ax.plot(np.arange(PERIODS + 1), I, "o-", ms=3,
-            label=f"{label}: τ = {f.tau:.3g}, bias = {f.bias:.3g}")
-ax.set_xlabel("period n")
-ax.set_ylabel("I(n) (volume measure)")
-ax.set_yscale("log")
-ax.set_title(f"θz = {THETA_Z_DEG:g}°, θx = {THETA_X_DEG:g}°, ε = {EPS:g}, {len(pts)} "
-             "tracers, diffusion in the layer")
-ax.legend(fontsize=8)
+fig, axs = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True)
+for ax, (name, sw) in zip(axs, sweeps.items(), strict=True):
+    for pe, c in zip(sw.pe, sw.curves, strict=True):
+        label = "Pe = ∞ (exact map)" if np.isinf(pe) else f"Pe = {pe:.0e}"
+        line, = ax.semilogy(c.I, "-", label=label)
+        ax.semilogy(c.floor, ":", color=line.get_color())
+    ax.set_title(f"{name}, R̄ = {RBAR:g} ± {WIDTH:g}, ε = {EPS:g}")
+    ax.set_xlabel("period n")
+axs[0].set_ylabel("I(n) in the band (dotted: random floor)")
+axs[0].legend(fontsize=8)
 plt.show()
+
+for name, sw in sweeps.items():
+    print(name)
+    for r in sw.rows():
+        print(f"  Pe = {r['Pe']:<8g} tau = {r['tau']:<8.3g} bias = {r['bias']:<8.3g} "
+              f"({r['status']}); outside the band at the end: {r['outside_last']}")
 
 # %% [markdown]
 # ## Tracers leave their shells
 #
-# With equal layer depths the exact map keeps every tracer on its shell (its label
-# `Rbar` is invariant). Diffusion spreads the labels: here the distance from the centre of
-# tracers started on one sphere `|p| = 0.6` (the volume tracers' directions, so that the
-# SDE runs below reuse the compilation above), after the periods above.
+# The exact map keeps every tracer's label `Rbar` (to rounding). Diffusion in the layer
+# spreads the labels: a kick in the layer moves a tracer across shells in proportion to
+# `(y + delta)/eps`, so even `Pe = 1e4` moves labels by a few hundredths per period. The
+# band's left-out count is what the curves above lose.
 
 # %%
-start = 0.6 * pts / np.linalg.norm(pts, axis=1, keepdims=True)
+protocol = Protocol.symmetric_deg(EPS, *PROTOCOLS["islands (90°, 90°)"])
+start, _ = shells.seed_tracers(RBAR, EPS, N, M)
 fig, ax = plt.subplots(figsize=(7, 4))
 det = np.asarray(exact.period_map(start, protocol, PERIODS))
-ax.hist(np.linalg.norm(det, axis=1), bins=40, range=(0.3, 0.9), histtype="step",
-        label="Pe = ∞ (exact map)")
+ax.hist(np.asarray(shells.shell_label(det, EPS)), bins=60, range=(EPS, 1.0),
+        histtype="step", label="Pe = ∞ (exact map)")
 for pe in PECLET:
-    r = diffusion.trajectory(start, protocol, PERIODS, D=diffusion.diffusivity(pe),
-                             where="layer", key=2, dt=DT)
-    ax.hist(np.linalg.norm(r.points[-1], axis=1), bins=40, range=(0.3, 0.9), histtype="step",
-            label=f"Pe = {pe:.0e}")
-ax.set_xlabel("|p| after the run (started at |p| = 0.6)")
+    q = METHOD.with_diffusion(1.0 / pe).period_map(start, protocol, PERIODS).points
+    ax.hist(np.asarray(shells.shell_label(q, EPS)), bins=60, range=(EPS, 1.0),
+            histtype="step", label=f"Pe = {pe:.0e}")
+ax.axvspan(RBAR - WIDTH, RBAR + WIDTH, color="0.9", zorder=0, label="the band")
+ax.set_xlabel(f"shell label after n = {PERIODS} periods (seeded on R̄ = {RBAR:g})")
 ax.set_ylabel("tracers")
-ax.set_title(f"shell labels spread by diffusion, n = {PERIODS} periods")
 ax.legend(fontsize=8)
 plt.show()
 
 # %% [markdown]
-# Reading: at `Pe = 1e4` and above, diffusion barely changes I(n) over these periods (the
-# validation, `validation/val_diffusion.py`, shows that `D -> 0` recovers the
-# deterministic curve within the tracer-count noise); at `Pe = 1e2` the barriers of the
-# kinematic flow are crossed and the bias falls. The cost: one SDE step per `dt` of
-# rotation with a Brownian tree behind it, thousands of times the exact map's cost per
-# tracer-period (`validation/bench_diffusion.py`).
+# Reading: with islands the deterministic curve stays high (the islands keep their
+# colour), without islands it falls to the floor. Diffusion lets tracers cross the
+# kinematic barriers, but in this model it also carries them off the shell quickly: at
+# `Pe <= 1e4` most tracers leave a band of `+-0.05` within a few periods, so the band's
+# bins empty and the random floor (dotted) rises; read `I(n)` against it.
+# `validation/fig_peclet_band.py` draws the paper-size sweep (19,600 tracers) as a figure
+# for a talk.

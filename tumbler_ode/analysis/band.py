@@ -142,7 +142,10 @@ def _counts_jit(p, gray, rbar, width, eps, N):
 
 def _stats_xyz(x, y, z, gray, rbar, width, eps, N):
     n, g, lay, out = _counts_xyz(x, y, z, gray, rbar, width, eps, N)
-    return mixing.intensity_from_counts(n, g), lay + out, out
+    occ = n > 0
+    # I of a random arrangement of these counts: E (c_i - c)^2 = c (1 - c) / n_i per bin
+    floor = jnp.sum(jnp.where(occ, 1.0 / jnp.where(occ, n, 1.0), 0.0)) / jnp.sum(occ)
+    return mixing.intensity_from_counts(n, g), lay + out, out, floor
 
 
 @functools.partial(jax.jit, static_argnames=("N",))
@@ -158,8 +161,8 @@ def band_intensity(points, gray, rbar, width, eps, N: int = 14):
     bin (in the flowing layer, or outside the band), `outside_band` those outside the band.
     """
     p = jnp.asarray(points, jnp.float64).reshape(-1, 3)
-    i, lo, out = _stats_jit(p, jnp.asarray(gray, bool).reshape(-1), jnp.float64(rbar),
-                            jnp.float64(width), jnp.float64(eps), N=int(N))
+    i, lo, out, _ = _stats_jit(p, jnp.asarray(gray, bool).reshape(-1), jnp.float64(rbar),
+                               jnp.float64(width), jnp.float64(eps), N=int(N))
     return float(i), int(lo), int(out)
 
 
@@ -204,6 +207,9 @@ class BandCurve(NamedTuple):
     - `left_out`: tracers in no bin at each sample (in the flowing layer, or outside the
       band), shape `(periods + 1,)`;
     - `outside_band`: the part of `left_out` outside the band of labels `rbar +- width`;
+    - `floor`: the `I` of a random arrangement of the counted tracers, `mean_i 1/n_i` over
+      the non-empty bins (`1/M^2` while every tracer is binned; it rises as tracers leave
+      the band: read `I(n)` against it);
     - `n_tracers`: tracers in all (`N^2 M^2`);
     - `rbar`, `width`, the `protocol`, `N`, `M`, and the `method` (its one-line
       description).
@@ -212,6 +218,7 @@ class BandCurve(NamedTuple):
     I: np.ndarray
     left_out: np.ndarray
     outside_band: np.ndarray
+    floor: np.ndarray
     n_tracers: int
     rbar: float
     width: float
@@ -233,7 +240,8 @@ class BandCurve(NamedTuple):
     def to_dict(self) -> dict:
         """Plain Python for JSON."""
         return dict(I=self.I.tolist(), left_out=self.left_out.tolist(),
-                    outside_band=self.outside_band.tolist(), n_tracers=self.n_tracers,
+                    outside_band=self.outside_band.tolist(), floor=self.floor.tolist(),
+                    n_tracers=self.n_tracers,
                     rbar=float(self.rbar), width=float(self.width),
                     protocol=self.protocol.to_dict(), N=self.N, M=self.M, method=self.method)
 
@@ -309,7 +317,8 @@ def band_intensity_curve(rbar, protocol: Protocol, periods: int = 200, *,
     I = np.array([float(r[0]) for r in rows])
     left = np.array([int(r[1]) for r in rows], np.int64)
     out = np.array([int(r[2]) for r in rows], np.int64)
-    return BandCurve(I, left, out, N * N * M * M, float(rbar), width, protocol, N, M,
+    floor = np.array([float(r[3]) for r in rows])
+    return BandCurve(I, left, out, floor, N * N * M * M, float(rbar), width, protocol, N, M,
                      m.describe())
 
 
@@ -337,7 +346,7 @@ class PecletSweep(NamedTuple):
 
     def rows(self) -> list[dict]:
         """One dict per Pe: `Pe, D, tau, bias, r2, rmse, status, I_last, left_out_max,
-        outside_last` (what `peclet.csv` holds)."""
+        outside_last, floor_last` (what `peclet.csv` holds)."""
         out = []
         f = [np.asarray(a) for a in (self.fit.tau, self.fit.bias, self.fit.r2, self.fit.rmse,
                                      self.fit.status)]
@@ -347,7 +356,8 @@ class PecletSweep(NamedTuple):
                         "r2": float(f[2][k]), "rmse": float(f[3][k]),
                         "status": str(f[4][k]), "I_last": float(c.I[-1]),
                         "left_out_max": int(c.left_out.max()),
-                        "outside_last": int(c.outside_band[-1])})
+                        "outside_last": int(c.outside_band[-1]),
+                        "floor_last": float(c.floor[-1])})
         return out
 
 
