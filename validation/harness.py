@@ -134,6 +134,7 @@ EXTERNAL = (
     ("bench_workers.py", None),
     ("fig_dynamics.py", None),
     ("fig_volume.py", None),
+    ("fig_peclet_band.py", None),
     ("bench_diffusion.py", None),
     ("bench_gpu.py", None),
     ("bench_closure.py", None),

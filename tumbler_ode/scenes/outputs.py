@@ -599,8 +599,9 @@ class Peclet(Output):
                 f"I(n), n = 0..{p}, of {n_tr} tracers seeded on shell {tr['rbar']:g}, in the "
                 f"band of labels {tr['rbar']:g} +- {tr['band_width']:g} ({tr['N']}x{tr['N']} "
                 f"bins) for Pe = {pes}, and the tau-bias fit of each",
-                f"{m.describe()}, D = 1/Pe" + ("; Pe = inf: exact map" if s["deterministic"]
-                                               else ""), n_tr, p, 2 * n_tr * p * k,
+                f"{m.describe().split(' D=')[0]} in the {m.where}, seed {m.seed}, D = 1/Pe"
+                + ("; Pe = inf: exact map" if s["deterministic"] else ""), n_tr, p,
+                2 * n_tr * p * k,
                 f"{k} curves I(n); the positions of the current period only", True, files,
                 _mem_points(n_tr) + k * (p + 1) * 40)
         return self.make_step(
