@@ -14,9 +14,10 @@ Writes (`run(mode, out, figures=...)`): `peclet_band.json` (config, every row: P
 bias, status, the fraction outside the band at the end; timings and load) and
 `peclet_band.csv` under `out` (default the committed `validation/results/`), and the talk
 figure `peclet_band.{png,pdf}` under `figures` (default `validation/figures/` in full mode):
-`I(n)` per Pe for both protocols, the fraction of tracers outside the band, and tau and
-bias against Pe. Every number comes from `band.peclet_sweep`, the function behind
-`tumbler-ode peclet` and the scenes `scenes/peclet_band_*.toml`.
+`I(n)` per Pe for both protocols, the fraction of tracers outside the band (with its value
+in the uniform state, `uniform_outside`), and tau and bias against Pe. Every number comes
+from `band.peclet_sweep`, the function behind `tumbler-ode peclet` and the scenes
+`scenes/peclet_band_*.toml`.
 
 Quick mode (`--quick`): 6 x 6 bins of 3 x 3 tracers, 8 periods, three Pe values; files named
 `*_quick.*`. Full mode: the paper's 19,600 tracers, 50 periods, Pe = 1e2, 1e3, 1e4, 3e4, 1e5
@@ -86,6 +87,16 @@ def sweeps(cfg: dict) -> list[dict]:
     return out
 
 
+def uniform_outside(width: float, n: int = 400_000, seed: int = 1) -> float:
+    """The fraction of the half ball's volume whose shell label lies outside `RBAR +-
+    width` (Monte Carlo, `n` uniform points): the fraction outside the band in the uniform
+    (well-mixed) state, which strong diffusion must reach."""
+    from tumbler_ode.core import model, shells
+
+    lab = np.asarray(shells.shell_label(model.random_points(n, seed=seed), EPS))
+    return float(np.mean(np.abs(lab - RBAR) > width))
+
+
 def figure(res: list[dict], cfg: dict):
     """The talk figure: I(n) per Pe (one panel per protocol), the fraction outside the band
     against n, and tau and bias against Pe (both protocols)."""
@@ -118,6 +129,9 @@ def figure(res: list[dict], cfg: dict):
                                                                    / max(len(fin) - 1, 1)),
                     lw=1.3, label=f"{r['label'].split(' (')[0]}, Pe = {pes[k]:.0e}")
     ax = axs[0, 2]
+    u = uniform_outside(cfg["width"])
+    for a in (axs[0, 2], axs[1, 2]):
+        a.axhline(u, color="k", lw=0.9, ls=":", label=f"uniform state ({u:.3f})")
     ax.set_xlabel("period $n$", fontsize=FS)
     ax.set_ylabel("fraction of tracers outside the band", fontsize=FS)
     ax.set_title("left out: diffused further than $w$ from $\\bar R$", fontsize=FS)
