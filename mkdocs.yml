@@ -57,7 +57,6 @@ nav:
   - Validation:
       - The suite: validation/README.md
       - The report: validation/report/report.md
-  - Comparison with the paper: paper.md
   - The paper, claim by claim: PAPER.md
   - API reference:
       - Model: api/model.md

@@ -266,7 +266,8 @@ def _markdown(rows, meta):
         "sqrt(SSE/(n - 2)); 'left out' = mean fraction of tracers in the flowing layer at "
         "the samples n >= 1. 'fit 100' = the same fit over n = 0..100 (the paper's figures "
         "show 100 iterations). Verdict criteria are fixed from the paper's words (see "
-        "`validation/fig_cases.py`).",
+        "`validation/fig_cases.py`). Rounding as in `docs/PAPER.md`: tau to 0.1 period, "
+        "bias to 0.001.",
         "",
         "| case | theta_z, theta_x (deg) | Rbar | eps | tau | bias | [R^2, RMSE] | status "
         "| left out | fit 100: tau, bias | paper says | criterion | agrees |",
@@ -276,9 +277,9 @@ def _markdown(rows, meta):
         f1 = r["fit_100"]
         out.append(
             f"| {r['figure']} | {r['theta_z_deg']}, {r['theta_x_deg']} | {r['rbar']} | "
-            f"{r['eps']} | {r['tau']:.3g} | {r['bias']:.3f} | [{r['r2']:.4f}, "
+            f"{r['eps']} | {r['tau']:.1f} | {r['bias']:.3f} | [{r['r2']:.4f}, "
             f"{r['rmse']:.4f}] | {r['status']} | {100 * r['left_out_fraction_mean']:.1f}% | "
-            f"{f1['tau']:.3g}, {f1['bias']:.3f} | {r['paper_statement']} | {r['criterion']} "
+            f"{f1['tau']:.1f}, {f1['bias']:.3f} | {r['paper_statement']} | {r['criterion']} "
             f"| {'yes' if r['agrees_with_paper'] else '**NO**'} |"
         )
     out += ["", "Visual reading of the panels (`validation/figures/case_*`; not computed):", ""]
@@ -290,7 +291,7 @@ def _markdown(rows, meta):
         out.append("Disagreements with the paper's statements (by the criteria above):")
         for r in bad:
             out.append(f"- {r['figure']} ({r['theta_z_deg']}, {r['theta_x_deg']}, "
-                       f"Rbar {r['rbar']}, eps {r['eps']}): we find tau = {r['tau']:.3g}, "
+                       f"Rbar {r['rbar']}, eps {r['eps']}): we find tau = {r['tau']:.1f}, "
                        f"bias = {r['bias']:.3f}; the paper says: {r['paper_statement']}.")
     else:
         out.append("All eight cases agree with the paper's stated behaviour.")

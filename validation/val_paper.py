@@ -120,8 +120,25 @@ INCONSISTENCIES = [
      "near (0, 0) 'correspond[s] to choices of theta_z near 355 deg ... Figures 2(b) and "
      "5(b) show such cases'; Fig. 2(b) is (45, 65, 0.5), Fig. 5(b) is (305, 55, 0.23)",
      "the cases are computed at the angles of their captions; the cluster claim is checked "
-     "on the study itself (row 'colour clusters'), not through Fig. 2(b); Fig. 2(b)'s own "
-     "claim (mixes quickly and completely) is checked as stated"),
+     "on the study itself (rows 'cluster theta_z 0.15' and 'cluster theta_z 0.05'), not "
+     "through Fig. 2(b); Fig. 2(b)'s own claim (mixes quickly and completely) is checked as "
+     "stated"),
+    ("a typo in the symmetric case", "Sec. 2: 'the flowing layer depths for rotation about "
+     "each axis are equal (eps_x = eps_x)'", "read as eps_z = eps_x, the symmetric case the "
+     "paper defines a paragraph earlier and uses throughout (every case and run here has "
+     "eps_z = eps_x)"),
+    ("the colour rule and its colour names", "Sec. 3: %R = theta_z/(2 pi), %G = theta_x/"
+     "(2 pi), %B = Rbar; 'data points that appear orange correspond to angles of rotation "
+     "close to 355 deg but shell radii close to eps_z + 0.1'", "by the rule itself both "
+     "angles near 355 deg and a small shell give (0.99, 0.99, 0.25): yellow, not orange "
+     "(orange needs %G near 0.5, theta_x near 180 deg); the colour claims are tested "
+     "through the angles and radii the text names ('outliers', 'cluster' rows), never "
+     "through colour names"),
+    ("example cases off the study grid", "Sec. 3: the study's angles are 5 to 355 deg in "
+     "steps of 25 and its 10 shells equispaced from eps + 0.1 to 0.95; the example "
+     "cases' captions", "{grid}; the cases are computed at their captions' values (not "
+     "snapped to the grid), and their percentiles are read against the study's "
+     "distribution"),
     ("M_b vs M_p", "Sec. 2 defines M_b x M_b tracers per bin; the next paragraph uses "
      "M_p x M_p = 10^2 for the same number",
      "one parameter, M (tracers per bin and direction), M = 10: 19,600 tracers per shell "
@@ -131,13 +148,39 @@ INCONSISTENCIES = [
      "30 deg, theta_x = 180 deg",
      "computed at the caption's angles; the Fig. 5(a) section below also tries theta_x = 5 "
      "deg and angles next to 180 deg"),
-    ("the rotation sense and the phase of the Poincare section are not stated", "Sec. 2 "
-     "gives the velocity field of one sense; the Poincare sections do not say after which "
-     "rotation they are taken",
-     "the sense of docs/MODEL.md; the sensitivity table shows I(n) does not depend on the "
-     "sense (a mirror symmetry, below), and sections are taken after each whole period "
-     "(z then x); the Fig. 5(a) study below also takes them after the x-rotation first"),
+    ("the phase of the Poincare sections is not stated", "Sec. 2 states the sense: the "
+     "first rotation is 'clockwise about the z-axis', with its velocity field, and the "
+     "x-rotation follows with x and z exchanged; the Poincare sections do not say after "
+     "which rotation they are taken",
+     "the sense of docs/MODEL.md (clockwise, the paper's field); the sensitivity table shows "
+     "I(n) would not depend on the sense anyway (a mirror symmetry, below); sections are "
+     "taken after each whole period (z then x), and the Fig. 5(a) study below also takes "
+     "them after the x-rotation first"),
+    ("theta_z near 360 deg: poor and good at once", "Sec. 3: the cluster of the best runs "
+     "near (0, 0) 'correspond[s] to choices of theta_z near 355 deg'; of Figs. 4(b), 6(b): "
+     "'these protocols do not re-orient material effectively due to ... theta_z ~ 360 deg'",
+     "both read as stated and tested on the study (rows 'cluster theta_z' and 'theta_z "
+     "near 360'): the first says theta_z near 355 deg mixes best, the second that it mixes "
+     "poorly; as statements about theta_z = 355 deg across the study they pull in opposite "
+     "directions"),
 ]
+
+
+def off_grid_text():
+    """Which example cases lie off the study's grid (angles 5 + 25 k deg, 10 shells
+    equispaced from eps + 0.1 to 0.95), in words."""
+    angles = set(range(5, 360, 25))
+    parts = []
+    for a, b, rb, ep, fig in CASES:
+        shells_e = np.linspace(ep + 0.1, 0.95, 10)
+        off = [f"theta_z {a}" for v in (a,) if v not in angles]
+        off += [f"theta_x {b}" for v in (b,) if v not in angles]
+        if not np.isclose(shells_e, rb, atol=1e-9).any():
+            near = shells_e[np.argmin(np.abs(shells_e - rb))]
+            off.append(f"Rbar {rb} (nearest shell {near:.3f})")
+        parts.append(f"{fig}: " + (", ".join(off) if off else "on the grid"))
+    return "off the grid: " + "; ".join(parts)
+
 
 
 # --------------------------------------------------------------------------------------
@@ -148,9 +191,10 @@ INCONSISTENCIES = [
 def _config(mode):
     if mode == "quick":
         return dict(ftle_seeds=12, ftle_periods=600, poincare=((16, 300),),
-                    variants_periods=200)
+                    variants_periods=200, island_seeds=10, island_n=4)
     return dict(ftle_seeds=20, ftle_periods=1000,
-                poincare=((16, 1000), (16, 5000), (64, 1000)), variants_periods=200)
+                poincare=((16, 1000), (16, 5000), (64, 1000)), variants_periods=200,
+                island_seeds=16, island_n=15)
 
 
 def eight_cases():
@@ -325,18 +369,12 @@ def read_study(path=None):
 
 
 def _spearman(a, b):
-    ra, rb = np.argsort(np.argsort(a)), np.argsort(np.argsort(b))
-    return float(np.corrcoef(ra, rb)[0, 1])
-
-
-def _spearman_p(rho, n):
-    """Two-sided p-value of a Spearman rho (t approximation)."""
+    """Spearman's rho and its two-sided p-value (`scipy.stats.spearmanr`: tied values get
+    their average rank)."""
     from scipy import stats
 
-    if n < 4 or abs(rho) >= 1:
-        return 0.0 if abs(rho) >= 1 else 1.0
-    t = rho * np.sqrt((n - 2) / (1 - rho * rho))
-    return float(2 * stats.t.sf(abs(t), n - 2))
+    r = stats.spearmanr(a, b)
+    return float(r.statistic), float(r.pvalue)
 
 
 def _peak_centre(x, width, start):
@@ -346,9 +384,19 @@ def _peak_centre(x, width, start):
     return 0.5 * (e[j] + e[j + 1])
 
 
-def study_claims(S, keep=None):
+#: The thresholds of the study criteria, fixed from the paper's words before the numbers
+#: were computed (each is argued, and its alternatives tried, in `THRESHOLDS`).
+TH = dict(tau_bin=1.0, mix_tau=20.0, mix_bias=0.06, mix_share=0.5, skew=1.0, rho_trend=0.8,
+          centre_share=0.5, big_rbar=0.8, small_angle=30, by_far=2.0, out_q=0.95,
+          out_angle=55, out_share=0.5, cl_q=0.25, cl_tz=305, cl_share=0.5, cl_p=0.01,
+          bias_bin=0.02, stuck=1.1, tz360_share=0.5)
+
+
+def study_claims(S, keep=None, th=None):  # noqa: C901, PLR0915
     """Rows `(key, paper's words, criterion, measured, verdict bool or None)` of the study
-    claims on the table `S` (optionally only the runs where `keep` is True)."""
+    claims on the table `S` (optionally only the runs where `keep` is True), with the
+    thresholds `TH` (or those of `th` where given)."""
+    th = {**TH, **(th or {})}
     if keep is not None:
         S = {k: v[keep] for k, v in S.items()}
     rows = []
@@ -356,38 +404,61 @@ def study_claims(S, keep=None):
     m = {e: S["eps"] == e for e in eps_vals}
     tau, bias, tz, tx, rb = (S[k] for k in ("tau", "bias", "theta_z_deg", "theta_x_deg",
                                              "rbar"))
-    pk = {e: _peak_centre(tau[m[e]], 1.0, 0.0) for e in eps_vals}
+    w = th["tau_bin"]
+    pk = {e: _peak_centre(tau[m[e]], w, 0.0) for e in eps_vals}
     rows.append(("tau peak", "the tau distribution's peak for the case with a thinner "
                  "flowing layer is shifted to a larger value of tau (Fig. 7)",
-                 "histogram peak (bins 1 period wide from 0) larger for eps 0.05",
+                 f"histogram peak (bins {w:g} period wide from 0) larger for eps 0.05",
                  f"peak at tau {pk[0.15]:.1f} (eps 0.15), {pk[0.05]:.1f} (eps 0.05)",
                  pk[0.05] > pk[0.15]))
+    med_t = {e: float(np.median(tau[m[e]])) for e in eps_vals}
+    mean_b = {e: float(np.mean(bias[m[e]])) for e in eps_vals}
+    worse = {"median tau": med_t[0.05] > med_t[0.15], "mean bias": mean_b[0.05] > mean_b[0.15]}
+    meas = (f"median tau {med_t[0.15]:.1f} (eps 0.15) vs {med_t[0.05]:.1f} (eps 0.05): "
+            f"{'worse' if worse['median tau'] else 'better'}; mean bias {mean_b[0.15]:.3f} vs "
+            f"{mean_b[0.05]:.3f}: {'worse' if worse['mean bias'] else 'better'}")
+    if "I_final" in S:
+        mean_i = {e: float(np.mean(S["I_final"][m[e]])) for e in eps_vals}
+        meas += (f"; mean I(200) {mean_i[0.15]:.3f} vs {mean_i[0.05]:.3f}: "
+                 f"{'worse' if mean_i[0.05] > mean_i[0.15] else 'better'}")
+    meas += (". **The verdict depends on the measure**: by tau the thinner layer mixes "
+             "slower, by bias" + (" and I(200)" if "I_final" in S else "") + " it mixes "
+             + ("less" if worse["mean bias"] else "more") + " completely")
+    rows.append(("thinner layer worse", "the tau distribution's peak ... is shifted to a "
+                 "larger value of tau showing that mixing is generally worse for a thinner "
+                 "flowing layer (Fig. 7)", "eps 0.05 worse by both of the paper's measures: "
+                 "median tau and mean bias both larger than at eps 0.15", meas,
+                 all(worse.values())))
     for e in eps_vals:
-        good = (tau[m[e]] < 20) & (bias[m[e]] < 0.06)
+        good = (tau[m[e]] < th["mix_tau"]) & (bias[m[e]] < th["mix_bias"])
         rows.append((f"most mix well {e}", "for most choices of angles, most shells mix "
                      "quickly and thoroughly (abstract; Fig. 7)",
-                     f"eps {e}: > 50% of runs with tau < 20 and bias < 0.06 (noise floor "
-                     "1/M^2 = 0.01 + 0.05)", f"{100 * good.mean():.0f}%", good.mean() > 0.5))
+                     f"eps {e}: > {100 * th['mix_share']:.0f}% of runs with tau < "
+                     f"{th['mix_tau']:g} and bias < {th['mix_bias']:g}",
+                     f"{100 * good.mean():.0f}% ({good.sum()}/{good.size})",
+                     good.mean() > th["mix_share"]))
     from scipy import stats
 
     for e in eps_vals:
         st, sb = stats.skew(tau[m[e]]), stats.skew(bias[m[e]])
         rows.append((f"tails {e}", "the poor mixing examples falling in the tails of the "
-                     "distributions (Fig. 7)", f"eps {e}: skewness of tau and of bias > 1 "
-                     "(one peak at small values, a long right tail)",
-                     f"skewness {st:.1f} (tau), {sb:.1f} (bias)", st > 1 and sb > 1))
+                     "distributions (Fig. 7)", f"eps {e}: skewness of tau and of bias > "
+                     f"{th['skew']:g} (one peak at small values, a long right tail)",
+                     f"skewness {st:.1f} (tau), {sb:.1f} (bias)",
+                     st > th["skew"] and sb > th["skew"]))
     for e in eps_vals:
         rbs = np.unique(rb[m[e]])
         at = np.array([tau[m[e] & (rb == r)].mean() for r in rbs])
         ab = np.array([bias[m[e] & (rb == r)].mean() for r in rbs])
-        rt, rbi = _spearman(rbs, at), _spearman(rbs, ab)
+        rt, rbi = _spearman(rbs, at)[0], _spearman(rbs, ab)[0]
         rows.append((f"Rbar trend {e}", "when all tau and bias values corresponding to a "
                      "given Rbar are averaged over all choices of (theta_z, theta_x) ... "
                      "larger Rbar suggest slower and less complete mixing, on average",
-                     f"eps {e}: Spearman rho(Rbar, mean tau) and rho(Rbar, mean bias) >= 0.8",
+                     f"eps {e}: Spearman rho(Rbar, mean tau) and rho(Rbar, mean bias) >= "
+                     f"{th['rho_trend']:g} ({len(rbs)} shells)",
                      f"rho {rt:.2f} (tau), {rbi:.2f} (bias); mean tau {at[0]:.1f} -> "
                      f"{at[-1]:.1f}, mean bias {ab[0]:.3f} -> {ab[-1]:.3f}",
-                     rt >= 0.8 and rbi >= 0.8))
+                     rt >= th["rho_trend"] and rbi >= th["rho_trend"]))
     for e in eps_vals:
         rlo, rhi = rb[m[e]].min(), rb[m[e]].max()
         lo = {(a, b): (t, bb) for a, b, r, t, bb in zip(tz[m[e]], tx[m[e]], rb[m[e]],
@@ -397,72 +468,198 @@ def study_claims(S, keep=None):
                                                        tau[m[e]], bias[m[e]], strict=True)
               if r == rhi}
         common = sorted(set(lo) & set(hi))
-        frac = np.mean([lo[k][0] < hi[k][0] and lo[k][1] < hi[k][1] for k in common])
+        hits = int(sum(lo[k][0] < hi[k][0] and lo[k][1] < hi[k][1] for k in common))
+        frac = hits / len(common)
         rows.append((f"centre {e}", "mixing near the center of the tumbler being "
                      "consistently faster (small tau) and more complete (small bias) "
-                     "(abstract)", f"eps {e}: for > 50% of the angle pairs, tau and bias "
-                     f"both smaller on the innermost shell ({rlo:.2f}) than on the outermost "
-                     f"({rhi:.2f})", f"{100 * frac:.0f}% of {len(common)} pairs",
-                     frac > 0.5))
+                     "(abstract)", f"eps {e}: for > {100 * th['centre_share']:.0f}% of the "
+                     f"angle pairs, tau and bias both smaller on the innermost shell "
+                     f"({rlo:.2f}) than on the outermost ({rhi:.2f})",
+                     f"{100 * frac:.0f}% ({hits}/{len(common)} pairs)",
+                     frac > th["centre_share"]))
     for e in eps_vals:
-        big = m[e] & (rb >= 0.8)
-        small = big & (tz <= 30) & (tx <= 30)
+        big = m[e] & (rb >= th["big_rbar"])
+        small = big & (tz <= th["small_angle"]) & (tx <= th["small_angle"])
         r = bias[small].mean() / bias[big & ~small].mean()
         rows.append((f"large shells small angles {e}", "the shells with large Rbar are those "
                      "that mix the poorest, by far, when theta_z and theta_x are near 5 deg",
-                     f"eps {e}: on the shells Rbar >= 0.8, mean bias of the runs with both "
-                     "angles <= 30 deg >= 2x that of the other runs",
-                     f"{bias[small].mean():.3f} vs {bias[big & ~small].mean():.3f} (x{r:.1f})",
-                     r >= 2))
+                     f"eps {e}: on the shells Rbar >= {th['big_rbar']:g}, mean bias of the "
+                     f"runs with both angles <= {th['small_angle']:g} deg >= "
+                     f"{th['by_far']:g}x that of the other runs",
+                     f"{bias[small].mean():.3f} ({small.sum()} runs) vs "
+                     f"{bias[big & ~small].mean():.3f} ({(big & ~small).sum()} runs): "
+                     f"x{r:.1f}", r >= th["by_far"]))
+    if "left_out_mean" in S:
+        lo_f = S["left_out_mean"]
+        for e in eps_vals:
+            big = m[e] & (rb >= th["big_rbar"])
+            small = big & (tz <= th["small_angle"]) & (tx <= th["small_angle"])
+            # per shell, so that the geometric share of the layer (larger on small shells)
+            # does not enter: the small-angle runs against the other runs of the same shell
+            with np.errstate(invalid="ignore", divide="ignore"):  # binnings that count
+                # no tracer as left out have 0/0 here: no verdict for them
+                ratios = [lo_f[small & (rb == r)].mean() / lo_f[big & ~small & (rb == r)].mean()
+                          for r in np.unique(rb[small]) if (big & ~small & (rb == r)).any()]
+            rr = float(np.mean(ratios)) if ratios else float("nan")
+            rows.append((f"stuck in the layer {e}", "for some of the lowest angles of "
+                         "rotation material on the shells with largest radius either never "
+                         "enters the flowing layer or become 'stuck' in the flowing layer",
+                         f"eps {e}: 'stuck' part: on each shell Rbar >= {th['big_rbar']:g}, "
+                         f"the mean fraction of tracers in the layer (runs.csv "
+                         f"`left_out_mean`) of the runs with both angles <= "
+                         f"{th['small_angle']:g} deg >= {th['stuck']:g}x that of the other "
+                         "runs ('never enters' leaves that fraction unchanged: not checkable "
+                         "from runs.csv)",
+                         f"{lo_f[small].mean():.4f} ({small.sum()} runs) vs "
+                         f"{lo_f[big & ~small].mean():.4f}: x{rr:.3f} (mean over "
+                         f"{len(ratios)} shells)", rr >= th["stuck"]))
+    for e in eps_vals:
+        # theta_z = 355 against the other theta_z at the same (theta_x, Rbar)
+        d = m[e]
+        by_pair: dict = {}
+        for a, b, r, t in zip(tz[d], tx[d], rb[d], tau[d], strict=True):
+            by_pair.setdefault((b, r), {})[a] = t
+        pairs = sorted(k for k, v in by_pair.items() if 355 in v and len(v) > 1)
+        slower = [by_pair[k][355] > np.median([t for a, t in by_pair[k].items() if a != 355])
+                  for k in pairs]
+        share = float(np.mean(slower))
+        s355 = d & (tz == 355)
+        rows.append((f"theta_z near 360 {e}", "these protocols do not re-orient material "
+                     "effectively due to the choice of rotation angles (i.e., theta_z ~ 360 "
+                     "deg). Consequently, mixing is 'suboptimal' (Figs. 4(b), 6(b))",
+                     f"eps {e}: at theta_z = 355 deg tau is larger than the median tau of the "
+                     f"other theta_z at the same (theta_x, Rbar) for > "
+                     f"{100 * th['tz360_share']:.0f}% of the {len(pairs)} pairs (theta_x, Rbar)",
+                     f"{100 * share:.0f}% ({int(np.sum(slower))}/{len(pairs)}); median tau "
+                     f"at theta_z = 355: {np.median(tau[s355]):.1f}, all runs: "
+                     f"{np.median(tau[d]):.1f}", share > th["tz360_share"]))
     for e in eps_vals:
         d = m[e]
-        tq, bq = np.quantile(tau[d], 0.95), np.quantile(bias[d], 0.95)
+        tq, bq = np.quantile(tau[d], th["out_q"]), np.quantile(bias[d], th["out_q"])
         out = d & ((tau > tq) | (bias > bq))
-        both = (tz <= 55) & (tx <= 55)
+        both = (tz <= th["out_angle"]) & (tx <= th["out_angle"])
         loose = (tz <= 105) & (tx <= 105)
         f = both[out].mean()
         rows.append((f"outliers {e}", "the black-blue-purple range of colors of data points, "
                      "which correspond to theta_z and theta_x both near 5 deg ... represent "
                      "the majority of the 'outliers' (Fig. 3)",
-                     f"eps {e}: outliers = tau or bias above the 95th percentile; > 50% of "
-                     "them have both angles <= 55 deg", f"{100 * f:.0f}% of {out.sum()} "
-                     f"outliers (vs {100 * both[d].mean():.0f}% of all runs, x"
+                     f"eps {e}: outliers = tau or bias above the "
+                     f"{100 * th['out_q']:.0f}th percentile; > {100 * th['out_share']:.0f}% "
+                     f"of them have both angles <= {th['out_angle']:g} deg",
+                     f"{100 * f:.0f}% ({both[out].sum()}/{out.sum()} outliers; vs "
+                     f"{100 * both[d].mean():.0f}% of all runs, x"
                      f"{f / both[d].mean():.1f}); both <= 105 deg: {100 * loose[out].mean():.0f}%"
-                     f"; theta_z = 5 deg: {100 * (tz[out] == 5).mean():.0f}%", f > 0.5))
+                     f"; theta_z = 5 deg: {100 * (tz[out] == 5).mean():.0f}%",
+                     f > th["out_share"]))
     for e in eps_vals:
         d = m[e]
-        cl = d & (tau <= np.quantile(tau[d], 0.25)) & (bias <= np.quantile(bias[d], 0.25))
-        hi_z = (tz[cl] >= 305).mean()
+        cl = (d & (tau <= np.quantile(tau[d], th["cl_q"]))
+              & (bias <= np.quantile(bias[d], th["cl_q"])))
+        hi_z = float(np.mean(tz[cl] >= th["cl_tz"])) if cl.any() else float("nan")
         cl_med = d & (tau <= np.median(tau[d])) & (bias <= np.median(bias[d]))
-        hi_z_med = (tz[cl_med] >= 305).mean()
-        rho = _spearman(tx[cl], rb[cl])
-        p = _spearman_p(rho, int(cl.sum()))
+        hi_z_med = (tz[cl_med] >= th["cl_tz"]).mean()
+        rho, p = _spearman(tx[cl], rb[cl])
         rows.append((f"cluster theta_z {e}", "the large cluster of data points, situated near "
                      "(tau, bias) = (0, 0) ... mostly colors in the white-yellow-orange-red "
                      "spectrum ... correspond to choices of theta_z near 355 deg (Fig. 3)",
-                     f"eps {e}: cluster = tau and bias both at or below their 25th "
-                     "percentiles; > 50% of it has theta_z >= 305 deg",
+                     f"eps {e}: cluster = tau and bias both at or below their "
+                     f"{100 * th['cl_q']:.0f}th percentiles; > {100 * th['cl_share']:.0f}% "
+                     f"of it has theta_z >= {th['cl_tz']:g} deg",
                      f"{100 * hi_z:.0f}% of {cl.sum()} runs (all runs: "
-                     f"{100 * (tz[d] >= 305).mean():.0f}%; cluster below the medians: "
+                     f"{100 * (tz[d] >= th['cl_tz']).mean():.0f}%; cluster below the medians: "
                      f"{100 * hi_z_med:.0f}%; theta_z >= 255 deg: "
-                     f"{100 * (tz[cl] >= 255).mean():.0f}%)", hi_z > 0.5))
+                     f"{100 * np.mean(tz[cl] >= 255) if cl.any() else np.nan:.0f}%)",
+                     hi_z > th["cl_share"]))
         rows.append((f"cluster theta_x {e}", "... and choices of theta_x that increase "
                      "proportionately with Rbar", f"eps {e}: in the cluster, Spearman "
-                     "rho(theta_x, Rbar) > 0 with p < 0.01",
-                     f"rho {rho:.2f} (p {p:.2g}, {cl.sum()} runs)", rho > 0 and p < 0.01))
-    w = 0.02
+                     f"rho(theta_x, Rbar) > 0 with p < {th['cl_p']:g}",
+                     f"rho {rho:.3f} (p {p:.2g}, {cl.sum()} runs)",
+                     rho > 0 and p < th["cl_p"]))
+    w = th["bias_bin"]
     pz = {e: _peak_centre(bias[m[e]], w, -w / 2) for e in eps_vals}
     alt = {ww: {e: _peak_centre(bias[m[e]], ww, -ww / 2) for e in eps_vals}
            for ww in (0.01, 0.05)}
     rows.append(("bias peak at 0", "note the shift of the peak to the bin centered at "
                  "bias = 0 in (b) (Fig. 7 caption; (b) is eps 0.05)",
-                 f"bias bins {w} wide centred at 0, 0.02, ...: the fullest bin is the one "
+                 f"bias bins {w:g} wide centred at 0, {w:g}, ...: the fullest bin is the one "
                  "centred at 0 for eps 0.05 and not for eps 0.15",
                  f"peak bin centre {pz[0.15]:.2f} (eps 0.15), {pz[0.05]:.2f} (eps 0.05); "
                  + "; ".join(f"bins {ww}: {v[0.15]:.2f} / {v[0.05]:.2f}"
                              for ww, v in alt.items()),
                  abs(pz[0.05]) < 1e-9 and abs(pz[0.15]) > 1e-9))
     return rows
+
+
+#: Every threshold of the study criteria: (key of `TH`, the rows it decides, the argument
+#: for its value, the alternatives tried). A threshold whose alternatives flip a verdict is
+#: reported as soft (`threshold_rows`).
+THRESHOLDS = [
+    ("tau_bin", ("tau peak",), "Fig. 7's histograms have bins about one period wide",
+     (0.5, 1.0, 2.0)),
+    ("mix_tau", ("most mix well 0.15", "most mix well 0.05"), "'quickly': well inside "
+     "200 periods, 10% of the window", (10.0, 20.0, 40.0)),
+    ("mix_bias", ("most mix well 0.15", "most mix well 0.05"), "'thoroughly': within 0.05 "
+     "of the noise floor 1/M^2 = 0.01 of a perfect mixture", (0.03, 0.06, 0.1)),
+    ("mix_share", ("most mix well 0.15", "most mix well 0.05"), "'most': a majority",
+     (0.5, 0.67, 0.75)),
+    ("skew", ("tails 0.15", "tails 0.05"), "a long right tail: skewness well above that "
+     "of any symmetric distribution (0)", (0.5, 1.0, 2.0)),
+    ("rho_trend", ("Rbar trend 0.15", "Rbar trend 0.05"), "'a clear trend': a strong "
+     "monotone relation over the 10 shells", (0.6, 0.8, 0.9)),
+    ("centre_share", ("centre 0.15", "centre 0.05"), "'consistently' tested as a majority "
+     "of the angle pairs (the weakest reading)", (0.5, 0.75, 0.9)),
+    ("big_rbar", ("large shells small angles 0.15", "large shells small angles 0.05",
+                  "stuck in the layer 0.15", "stuck in the layer 0.05"),
+     "'large Rbar': the two outermost shells of each eps", (0.7, 0.8, 0.9)),
+    ("small_angle", ("large shells small angles 0.15", "large shells small angles 0.05",
+                     "stuck in the layer 0.15", "stuck in the layer 0.05"),
+     "'near 5 deg': the first two grid angles (5 and 30 deg: 4 pairs, 8 runs per eps on "
+     "the two outer shells)", (5, 30, 55)),
+    ("by_far", ("large shells small angles 0.15", "large shells small angles 0.05"),
+     "'by far': at least twice the others' mean bias", (2.0, 3.0, 5.0)),
+    ("stuck", ("stuck in the layer 0.15", "stuck in the layer 0.05"), "'stuck' material "
+     "adds to the layer's share: at least 10% more than on the other runs",
+     (1.02, 1.1, 1.25)),
+    ("tz360_share", ("theta_z near 360 0.15", "theta_z near 360 0.05"), "'suboptimal' "
+     "re-orientation: slower than the typical theta_z in a majority of cases",
+     (0.5, 0.67, 0.75)),
+    ("out_q", ("outliers 0.15", "outliers 0.05"), "'outliers': the top 5% of tau or bias",
+     (0.9, 0.95, 0.99)),
+    ("out_angle", ("outliers 0.15", "outliers 0.05"), "'near 5 deg' in the colour code: "
+     "the first three grid angles (black-blue-purple: red and green below 55/360)",
+     (30, 55, 105)),
+    ("out_share", ("outliers 0.15", "outliers 0.05"), "'the majority'", (0.33, 0.5, 0.67)),
+    ("cl_q", ("cluster theta_z 0.15", "cluster theta_z 0.05", "cluster theta_x 0.15",
+              "cluster theta_x 0.05"), "'near (0, 0)': the best quarter in both tau and bias",
+     (0.1, 0.25, 0.5)),
+    ("cl_tz", ("cluster theta_z 0.15", "cluster theta_z 0.05"), "'theta_z near 355 deg': "
+     "the last three grid angles (305, 330, 355)", (255, 305, 330)),
+    ("cl_share", ("cluster theta_z 0.15", "cluster theta_z 0.05"), "'mostly': a majority",
+     (0.33, 0.5, 0.67)),
+    ("cl_p", ("cluster theta_x 0.15", "cluster theta_x 0.05"), "'increase proportionately': "
+     "a positive rank correlation that 4,500 runs resolve at 1%", (0.001, 0.01, 0.05)),
+    ("bias_bin", ("bias peak at 0",), "Fig. 7's bias bins are about 0.02 wide",
+     (0.01, 0.02, 0.05)),
+]
+
+
+def threshold_rows(S):
+    """For every threshold of `THRESHOLDS`: `(key, value, rows, argument, {alt: {row:
+    verdict}}, soft)`; soft when an alternative flips one of its rows' verdicts."""
+    cache = {}
+
+    def verdicts(k, v):
+        if (k, v) not in cache:
+            cache[(k, v)] = {r[0]: r[4] for r in study_claims(S, th={k: v})}
+        return cache[(k, v)]
+
+    out = []
+    for k, rows, why, alts in THRESHOLDS:
+        at = {a: {r: verdicts(k, a).get(r) for r in rows} for a in alts}
+        base = verdicts(k, TH[k])
+        soft = any(at[a][r] != base.get(r) for a in alts for r in rows)
+        out.append((k, TH[k], rows, why, at, soft))
+    return out
 
 
 SAMPLE_NOTE = ("every second angle on both axes (theta_z, theta_x in 5, 55, ..., 355 deg: "
@@ -579,6 +776,227 @@ def study_variants_md(sv):
 
 
 # --------------------------------------------------------------------------------------
+# Islands: their periods in the island cases, and across the study (the orbit tools)
+# --------------------------------------------------------------------------------------
+
+
+def elliptic_counts(tz_deg, tx_deg, rbar, eps, seeds):
+    """`{k: (elliptic, hyperbolic)}`: the period-k orbits (k = 1, 2) that
+    `dynamics.periodic_points` finds from `seeds x seeds` Newton starts in the bulk zone, by
+    kind (an orbit with no point in the bulk zone at sampling time is not seen)."""
+    from tumbler_ode.analysis import dynamics
+
+    out = {}
+    for k in (1, 2):
+        pp = dynamics.periodic_points(float(rbar), Protocol.symmetric_deg(float(eps),
+                                      float(tz_deg), float(tx_deg)), k, seeds)
+        kinds = np.asarray(pp.kind)
+        out[k] = (int(np.sum(kinds == "elliptic")), int(np.sum(kinds != "elliptic")))
+    return out
+
+
+def island_sample(S, n_per, seeds, rng_seed=29):
+    """A random sample (seed `rng_seed`) of `n_per` high-bias runs (bias at or above the
+    90th percentile of their eps) and `n_per` low-bias runs (at or below the median) per eps,
+    each with its elliptic period-1/2 orbits (`elliptic_counts`): a list of dicts."""
+    rng = np.random.default_rng(rng_seed)
+    out = []
+    for e in (0.15, 0.05):
+        d = np.flatnonzero(S["eps"] == e)
+        b = S["bias"][d]
+        groups = (("high", d[b >= np.quantile(b, 0.9)]), ("low", d[b <= np.median(b)]))
+        for g, idx in groups:
+            for j in np.sort(rng.choice(idx, size=min(n_per, len(idx)), replace=False)):
+                c = elliptic_counts(S["theta_z_deg"][j], S["theta_x_deg"][j], S["rbar"][j],
+                                    e, seeds)
+                out.append(dict(group=g, eps=e, theta_z=float(S["theta_z_deg"][j]),
+                                theta_x=float(S["theta_x_deg"][j]), rbar=float(S["rbar"][j]),
+                                bias=float(S["bias"][j]), p1=c[1], p2=c[2],
+                                elliptic=c[1][0] + c[2][0] > 0))
+    return out
+
+
+def island_rows(sample, case_orbits, seeds):
+    """Claim rows of the islands: the periods of the islands of Figs. 4(a), 6(a) and the
+    elliptic orbits of the high- against the low-bias runs of the study."""
+    from scipy import stats
+
+    rows = []
+    src = ("`dynamics.periodic_points`, period 1 and 2, "
+           f"{seeds}^2 Newton starts in the bulk zone; cf. "
+           "`validation/results/dynamics_periodic_points.md`")
+    for fig, want, words in (("Fig. 4(a)", 1, "an example of period-one KAM islands"),
+                             ("Fig. 6(a)", 2, "an example of period-two islands")):
+        c = case_orbits[fig]
+        meas = "; ".join(f"period {k}: {c[k][0]} elliptic, {c[k][1]} not" for k in (1, 2))
+        ok = c[want][0] > 0 and (want == 1 or c[1][0] == 0)
+        crit = ("an elliptic fixed point (period 1)" if want == 1 else
+                "an elliptic orbit of least period 2 and no elliptic fixed point")
+        rows.append((f"{fig} island period", words, f"{crit} on the case's shell ({src})",
+                     meas, ok))
+    hi = [r for r in sample if r["group"] == "high"]
+    lo = [r for r in sample if r["group"] == "low"]
+    a, b = sum(r["elliptic"] for r in hi), sum(r["elliptic"] for r in lo)
+    p = float(stats.fisher_exact([[a, len(hi) - a], [b, len(lo) - b]],
+                                 alternative="greater")[1])
+    n5 = sum(r["theta_z"] == 5 for r in hi)
+    n5e = sum(r["theta_z"] == 5 and r["elliptic"] for r in hi)
+    n_per = len(hi) // 2
+    rows.append(("islands behind large bias", "low-period islands are barriers to transport "
+                 "and they lead to incomplete mixing (Sec. 3; the bias of Figs. 4(a), 6(a))",
+                 f"{n_per} high-bias runs (bias >= the 90th percentile of its eps) and {n_per} "
+                 "low-bias runs (bias <= the median) per eps, drawn at random (seed 29) from "
+                 "runs.csv: an elliptic period-1 or period-2 orbit "
+                 f"({src}) more frequent among the high-bias runs, Fisher exact p < 0.05",
+                 f"high bias: {a}/{len(hi)} with an elliptic orbit; low bias: {b}/{len(lo)} "
+                 f"(p {p:.2g}); of the high-bias runs {n5} have theta_z = 5 deg ({n5e} of them "
+                 "with an elliptic orbit)", a * len(lo) > b * len(hi) and p < 0.05))
+    return rows, dict(high=a, low=b, n_high=len(hi), n_low=len(lo), p=p)
+
+
+# --------------------------------------------------------------------------------------
+# Fig. 2(a) in words
+# --------------------------------------------------------------------------------------
+
+#: Parameters near Fig. 2(a) (theta_z, theta_x, Rbar at eps 0.15) computed here, off the
+#: study's grid (the grid's neighbours are read from runs.csv).
+NEAR_2A = [(30, 5, 0.2), (30, 5, 0.5), (30, 15, 0.9), (30, 30, 0.9)]
+
+
+def fixed_bias_fit(I, bias):
+    """Least-squares tau of `(I(0) - bias) exp(-n/tau) + bias` with `bias` fixed, over
+    n = 0..len(I)-1: `(tau, R^2)` (R^2 as in `mixing.fit_tau_bias`)."""
+    from scipy import optimize
+
+    n = np.arange(len(I))
+
+    def sse(lt):
+        return float(np.sum(((I[0] - bias) * np.exp(-n / np.exp(lt)) + bias - I) ** 2))
+
+    r = optimize.minimize_scalar(sse, bounds=(np.log(0.05), np.log(1e5)), method="bounded",
+                                 options=dict(xatol=1e-10))
+    sst = float(np.sum((I - I.mean()) ** 2))
+    return float(np.exp(r.x)), 1.0 - r.fun / sst
+
+
+def fig2a_words(I2a, fit2a, fit2a_100, S):
+    """The Markdown of the plain summary of Fig. 2(a) and its numbers."""
+    tau_f, r2_f = fixed_bias_fit(I2a, 0.15)
+    tau_f1, r2_f1 = fixed_bias_fit(I2a[:101], 0.15)
+    tz = np.deg2rad([c[0] for c in NEAR_2A])
+    tx = np.deg2rad([c[1] for c in NEAR_2A])
+    rb = np.array([c[2] for c in NEAR_2A])
+    ep = np.full(len(NEAR_2A), 0.15)
+    In, _ = mixing.intensity_curve_batch(rb, Protocol(ep, ep, tz, tx), periods=200, N=14, M=10)
+    fn = mixing.fit_tau_bias(np.asarray(In))
+    near = [(f"({a}, {b}, {r})", f"{fn.tau[i]:.1f}", f"{fn.bias[i]:.3f}", str(fn.status[i]),
+             "computed here (off the grid)") for i, (a, b, r) in enumerate(NEAR_2A)]
+    nums = dict(tau_fixed=tau_f, r2_fixed=r2_f, tau_fixed_100=tau_f1, r2_fixed_100=r2_f1,
+                near={c: float(fn.bias[i]) for i, c in enumerate(map(str, NEAR_2A))})
+    pct_b = pct_t = None
+    if S is not None:
+        d = S["eps"] == 0.15
+        for a, b in ((30, 5), (30, 30), (55, 5)):
+            sel = d & (S["theta_z_deg"] == a) & (S["theta_x_deg"] == b) & (S["rbar"] >= 0.7)
+            for j in np.flatnonzero(sel):
+                near.append((f"({a}, {b}, {S['rbar'][j]:.3f})", f"{S['tau'][j]:.1f}",
+                             f"{S['bias'][j]:.3f}", str(S["fit_status"][j]), "runs.csv"))
+        pct_b, pct_t = _pct(S["bias"][d], fit2a.bias), _pct(S["tau"][d], fit2a.tau)
+        n15 = int(d.sum())
+        nums.update(bias_percentile=pct_b, tau_percentile=pct_t)
+    close = [r[0] for r in near if abs(float(r[2]) - 0.15) < 0.05]
+    md = [
+        "### Fig. 2(a) in plain words",
+        "",
+        f"The paper: (30, 5, 0.9) at eps 0.15 mixes partly, with a bias of 0.15. This model: "
+        f"bias **{fit2a.bias:.3f}** over 200 periods ({fit2a_100.bias:.3f} over the 100 of "
+        f"the figure), tau {fit2a.tau:.1f}: about four times the paper's bias, and I(200) = "
+        f"{I2a[-1]:.3f}, so more than half of the initial segregation is left. "
+        + (f"Among the {n15:,} runs at eps 0.15 this bias is at the {_nth(pct_b)} percentile "
+           f"(tau at the {_nth(pct_t)})"
+           + (": Fig. 2(a) is one of the study's worst mixers, not a moderate one. "
+              if pct_b >= 90 else ". ") if pct_b is not None else "")
+        + f"With the bias held at the paper's 0.15 the best fit (tau {tau_f:.1f}) has "
+        f"R^2 = {r2_f:.3f}, against {fit2a.r2:.3f} for the free fit (over 100 periods: "
+        f"tau {tau_f1:.1f}, R^2 {r2_f1:.3f} against {fit2a_100.r2:.3f}): the curve cannot be "
+        "read as plateauing at 0.15. Nearby parameters that do give a bias near 0.15 "
+        "(within 0.05): " + (", ".join(close) if close else "none of those tried") + ".",
+        "",
+        V.md_table(["(theta_z, theta_x, Rbar), eps 0.15", "tau", "bias", "status", "source"],
+                   near),
+        "",
+    ]
+    return md, nums
+
+
+def _alts_cell(at, used, rows):
+    """`alt: verdicts` for each alternative threshold; the one used in bold."""
+    parts = []
+    for a, ver in at.items():
+        bad = [r for r in rows if not ver[r]]
+        txt = ("agrees" if not bad else "disagrees") if len(rows) == 1 else (
+            "all agree" if not bad else f"disagree: {', '.join(bad)}")
+        lab = f"**{a:g}**" if a == used else f"{a:g}"
+        parts.append(f"{lab}: {txt}")
+    return "; ".join(parts)
+
+
+def case_threshold_rows(fit, t_e, reg_lam, n_changed):
+    """The case and Poincare thresholds with their alternatives: rows of
+    `(threshold, rows, why, verdicts at the alternatives, soft)`. `t_e`: the study's tau per
+    eps; `reg_lam`: FTLE per case (`(8, seeds)`); `n_changed`: the sensitivity table's
+    flipped cases per variant."""
+    idx = {c[4]: i for i, c in enumerate(CASES)}
+    b = {k: fit.bias[i] for k, i in idx.items()}
+    t = {k: fit.tau[i] for k, i in idx.items()}
+    rows = []
+
+    def add(name, used, alts, names, test, why):
+        at = {a: {r: bool(test(r, a)) for r in names} for a in alts}
+        soft = any(at[a] != at[used] for a in alts)
+        rows.append((name, ", ".join(names), why, _alts_cell(at, used, names),
+                     "**soft**" if soft else "firm"))
+
+    add("\\|bias - 0.15\\| < t", 0.05, (0.05, 0.1, 0.2, 0.4), ["Fig. 2(a)"],
+        lambda r, a: abs(b[r] - 0.15) < a, "the paper gives one value, 0.15; a third of it "
+        f"(the measured {b['Fig. 2(a)']:.3f} agrees only for t > {abs(b['Fig. 2(a)'] - 0.15):.2f})")
+    add("'almost 0': bias < t", 0.05, (0.02, 0.05, 0.1), ["Fig. 2(b)", "Fig. 5(b)"],
+        lambda r, a: b[r] < a, "five times the noise floor 1/M^2 = 0.01 of a perfect mixture")
+    add("'significant' bias > t", 0.1, (0.05, 0.1, 0.2, 0.3),
+        ["Fig. 4(a)", "Fig. 5(a)", "Fig. 6(a)"], lambda r, a: b[r] > a,
+        "ten times the noise floor, twice the 'almost 0' bound")
+    add("'most of the mixture' homogenised: bias < t", 0.05, (0.02, 0.05, 0.1),
+        ["Fig. 4(b)", "Fig. 6(b)"], lambda r, a: b[r] < a, "as 'almost 0'")
+    flips6b = sum("Fig. 6(b)" in v for v in n_changed.values())
+    add("'very slowly': tau > t", 10.0, (5.0, 10.0, 15.0, 20.0), ["Fig. 4(b)", "Fig. 6(b)"],
+        lambda r, a: t[r] > a, "above the typical run (median tau "
+        f"{np.median(t_e[0.15]):.1f} / {np.median(t_e[0.05]):.1f} at eps 0.15 / 0.05); "
+        f"Fig. 6(b)'s tau {t['Fig. 6(b)']:.1f} is at the "
+        f"{_nth(_pct(t_e[0.05], t['Fig. 6(b)']))} percentile and fails under {flips6b} of the "
+        f"{len(n_changed) - 1} convention variants")
+    for fig, e in (("Fig. 4(a)", 0.15), ("Fig. 6(a)", 0.05)):
+        add(f"{fig} 'tau not very large': tau <= the q-th percentile", 90, (50, 75, 90, 95),
+            [fig], lambda r, a, e=e: t[r] <= np.quantile(t_e[e], a / 100),
+            "'not in the tail'; at q = 90 it calls 90% of all runs 'not very large' "
+            f"(measured: the {_nth(_pct(t_e[e], t[fig]))} percentile)")
+    freg = {c[4]: (lambda a, i=i: float(np.mean(reg_lam[i] < a))) for i, c in enumerate(CASES)}
+    tests = {k: (crit, test) for k, _, crit, test in REGULARITY}
+    add("FTLE regular below t (per period)", FTLE_REGULAR, (0.01, 0.02, 0.05),
+        [k for k, *_ in REGULARITY], lambda r, a: tests[r][1](freg[r](a)),
+        "a regular orbit separates at most polynomially: its FTLE falls like log(n)/n, "
+        "0.007 at n = 1000; the chaotic seas measured have 0.05 to 0.4")
+    add("'a great deal of regularity': f >= t", 0.5, (0.3, 0.5, 0.7),
+        ["Fig. 2(a)", "Fig. 5(a)"], lambda r, a: freg[r](FTLE_REGULAR) >= a,
+        "'a great deal': at least half of the shell")
+    add("'no regularity': f <= t", 0.05, (0.01, 0.05, 0.1),
+        ["Fig. 2(b)", "Fig. 5(b)", "Fig. 4(b)", "Fig. 6(b)"],
+        lambda r, a: freg[r](FTLE_REGULAR) <= a, "a few seeds near a regular orbit by chance")
+    add("'islands exist': f >= t", 0.02, (0.01, 0.02, 0.05), ["Fig. 4(a)", "Fig. 6(a)"],
+        lambda r, a: freg[r](FTLE_REGULAR) >= a, "more than a few seeds of the grid regular")
+    return rows
+
+
+# --------------------------------------------------------------------------------------
 # The run
 # --------------------------------------------------------------------------------------
 
@@ -649,6 +1067,19 @@ def _case_fig(i):
 
 def _pct(x, v):
     return 100.0 * float(np.mean(x <= v))
+
+
+def _nth(p):
+    """A percentile as an ordinal, rounded to a whole number ('82nd')."""
+    k = int(round(p))
+    suffix = "th" if 10 <= k % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(k % 10, "th")
+    return f"{k}{suffix}"
+
+
+def _share(mask):
+    """A fraction of seeds or runs, one rounding rule everywhere: '0.855 (342/400)'."""
+    mask = np.asarray(mask)
+    return f"{float(np.mean(mask)):.3f} ({int(mask.sum())}/{mask.size})"
 
 
 def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> dict:  # noqa: C901, PLR0915
@@ -724,8 +1155,9 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
                        "'chaotic sea' exists between the islands",
                        f"tau at or below the 90th percentile of the study's tau for eps {e} "
                        f"({q90:.1f}): not in the tail of the distribution",
-                       f"tau {fit.tau[i]:.1f}, the {_pct(t_e, fit.tau[i]):.0f}th percentile "
-                       f"(over 100 periods: {fit100.tau[i]:.1f})", bool(fit.tau[i] <= q90)))
+                       f"tau {fit.tau[i]:.1f}, the {_nth(_pct(t_e, fit.tau[i]))} percentile "
+                       f"(over 100 periods: {fit100.tau[i]:.1f}); the threshold's sensitivity: "
+                       "'Thresholds' below", bool(fit.tau[i] <= q90)))
 
     # ---- 2. regularity of the Poincare sections (FTLE) --------------------------------------
     t0 = time.perf_counter()
@@ -741,9 +1173,27 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
                        f"regular fraction f (FTLE < {FTLE_REGULAR}/period over "
                        f"{cfg['ftle_periods']} periods, {cfg['ftle_seeds']}^2 seeds on the "
                        f"shell): {crit}",
-                       f"f = {f:.2f} (x then z: {reg_frac_xz[figname]:.2f}); median FTLE "
+                       f"f = {_share(lam[i] < FTLE_REGULAR)} (x then z: "
+                       f"{_share(lam_xz[i] < FTLE_REGULAR)}); median FTLE "
                        f"{np.median(lam[i]):.3f}", bool(test(f))))
         reg[f"ftle|{figname}|regular_fraction"] = V.regression(f, "abs", 0.1)
+    # the periods of the islands of Figs. 4(a) and 6(a), and the elliptic orbits of high-
+    # against low-bias runs of the study (the orbit tools)
+    t0 = time.perf_counter()
+    case_orbits = {c[4]: elliptic_counts(*c[:4], cfg["island_seeds"]) for c in CASES
+                   if c[4] in ("Fig. 4(a)", "Fig. 6(a)")}
+    sample = island_sample(S, cfg["island_n"], cfg["island_seeds"]) if S is not None else []
+    t_isl = time.perf_counter() - t0
+    if sample:
+        isl_rows, isl = island_rows(sample, case_orbits, cfg["island_seeds"])
+        for key, stmt, crit, meas, ok in isl_rows[:2]:
+            claims.append(("poincare", key, stmt, crit, meas, bool(ok)))
+        for k in (1, 2):
+            reg[f"islands|{'Fig. 4(a)' if k == 1 else 'Fig. 6(a)'}|elliptic_p{k}"] = (
+                V.regression(case_orbits["Fig. 4(a)" if k == 1 else "Fig. 6(a)"][k][0],
+                             "equal"))
+        reg["islands|sample|high"] = V.regression(isl["high"], "abs", 2)
+        reg["islands|sample|low"] = V.regression(isl["low"], "abs", 2)
     checks.append(V.check("FTLE is invariant under the order of the rotations (the two "
                           "orders are conjugate): regular fractions within 0.1",
                           max(abs(reg_frac[k] - reg_frac_xz[k]) for k in reg_frac) <= 0.1,
@@ -757,6 +1207,9 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
         if S100 is not None:
             study_rows100 = study_claims(S100)
         for key, stmt, crit, meas, ok in study_rows:
+            claims.append(("study", key, stmt, crit, meas, bool(ok)))
+        if sample:
+            key, stmt, crit, meas, ok = isl_rows[2]
             claims.append(("study", key, stmt, crit, meas, bool(ok)))
         # the tail statuses of every run (runs.csv keeps the store's fits, made by this
         # fit_tau_bias): counts per eps, and the verdicts without the flagged runs
@@ -793,45 +1246,54 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
     # ---- 4. convention sensitivity of the case verdicts ------------------------------------
     t0 = time.perf_counter()
     P = cfg["variants_periods"]
-    base = variant_curves(periods=P)
+    # One kernel: the protocol row is the case rows' curves `I` (mixing's kernel), and so
+    # are the axis order, the binnings and the window; only the opposite senses and the
+    # per-rotation sampling need this script's own scan (`_variant_batch`), whose |dI| is
+    # taken against its own protocol curves `vbase` (the same map, rounded otherwise).
+    vbase = variant_curves(periods=P)
     cv = case_binnings(P)
     reg["sens|binnings|I[0:4]"] = V.regression(float(np.sum(cv[:, :, :4])), "rel", 1e-9)
     checks.append(V.check("conventions.curves with the paper's binning is bit for bit the "
                           "project's kernel (the eight cases)", bool(np.array_equal(cv[:, 0], I)),
                           float(np.max(np.abs(cv[:, 0] - I))), "max |dI| = 0"))
+    dv10 = float(np.max(np.abs(vbase[:, :11] - I[:, :11])))
+    checks.append(V.check("the variant scan with the protocol's conventions is the kernel's map "
+                          "(I(0..10) to rounding)", dv10 <= 1e-9, dv10, "<= 1e-9"))
+    ep_c = np.array([c[3] for c in CASES])
+    I_xz, _ = mixing.intensity_curve_batch(
+        np.array([c[2] for c in CASES]), Protocol(ep_c, ep_c, np.deg2rad([c[0] for c in CASES]),
+                                                  np.deg2rad([c[1] for c in CASES]), "xz"),
+        periods=P, N=14, M=10)
     variants = {
-        "protocol (z then x, sense of MODEL.md)": (base, 1.0, P),
-        "z-rotation in the opposite sense": (variant_curves(periods=P, rev_z=True), 1.0, P),
-        "x-rotation in the opposite sense": (variant_curves(periods=P, rev_x=True), 1.0, P),
+        "protocol (z then x, sense of MODEL.md)": (I, 1.0, I),
+        "z-rotation in the opposite sense": (variant_curves(periods=P, rev_z=True), 1.0, vbase),
+        "x-rotation in the opposite sense": (variant_curves(periods=P, rev_x=True), 1.0, vbase),
         "both rotations in the opposite sense": (variant_curves(periods=P, rev_z=True,
-                                                                rev_x=True), 1.0, P),
-        "axis order x then z": (variant_curves(periods=P, order="xz"), 1.0, P),
-        **{name: (cv[:, k], 1.0, P) for k, name in enumerate(conventions.STUDY_VARIANTS)
+                                                                rev_x=True), 1.0, vbase),
+        "axis order x then z": (np.asarray(I_xz), 1.0, I),
+        **{name: (cv[:, k], 1.0, I) for k, name in enumerate(conventions.STUDY_VARIANTS)
            if k > 0},
-        "fit window 100 periods": (base[:, :101], 1.0, 100),
+        "fit window 100 periods": (I[:, :101], 1.0, None),
         "sampling after every rotation (tau in periods)": (
-            variant_curves(periods=P, per_rotation=True), 0.5, P),
+            variant_curves(periods=P, per_rotation=True), 0.5, None),
     }
     sens_rows, n_changed = [], {}
     base_ok = None
-    for vname, (curves, scale, _p) in variants.items():
+    for vname, (curves, scale, ref) in variants.items():
         f = mixing.fit_tau_bias(curves)
         tau_v = f.tau * scale
         oks = [bool(words[c[4]][2](dict(tau=tau_v[i], bias=f.bias[i])))
                for i, c in enumerate(CASES)]
         if base_ok is None:
             base_ok = oks
-            dev = 0.0
-        else:
-            dev = float(np.max(np.abs(curves[:, :base.shape[1]] - base[:, :curves.shape[1]]))
-                        ) if scale == 1.0 and curves.shape == base.shape else float("nan")
+        dev = float(np.max(np.abs(curves - ref))) if ref is not None else float("nan")
         flips = [CASES[i][4] for i in range(len(CASES)) if oks[i] != base_ok[i]]
         n_changed[vname] = flips
         cells = [f"{tau_v[i]:.1f} / {f.bias[i]:.3f}{'' if oks[i] else ' ✗'}"
                  for i in range(len(CASES))]
         sens_rows.append([vname, *cells, ", ".join(flips) if flips else "none",
                           "-" if np.isnan(dev) else f"{dev:.1e}"])
-    free = conventions.fit_free_amplitude(base)
+    free = conventions.fit_free_amplitude(I)
     oks = [bool(words[c[4]][2](dict(tau=free[i, 0], bias=free[i, 1])))
            for i, c in enumerate(CASES)]
     flips = [CASES[i][4] for i in range(len(CASES)) if oks[i] != base_ok[i]]
@@ -842,8 +1304,8 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
                       "-"])
     t_sens = time.perf_counter() - t0
     sense = [k for k in variants if "opposite sense" in k]
-    max_sense = max(float(np.max(np.abs(variants[k][0] - base))) for k in sense)
-    max_sense10 = max(float(np.max(np.abs(variants[k][0][:, :11] - base[:, :11])))
+    max_sense = max(float(np.max(np.abs(variants[k][0] - vbase))) for k in sense)
+    max_sense10 = max(float(np.max(np.abs(variants[k][0][:, :11] - vbase[:, :11])))
                       for k in sense)
     checks.append(V.check("rotation sense: I(0..10) identical to rounding (the mirror "
                           "symmetry holds tracer by tracer before chaos amplifies rounding)",
@@ -922,10 +1384,8 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
                 (30, 180, 0.71, 0.15, "eps = 0.15 (the eps typo read literally)")]
     lam_r, _ = ftle_cases(cfg["ftle_seeds"], cfg["ftle_periods"], cases=readings)
     reading_rows = [(r[4], f"({r[0]}, {r[1]}, {r[2]}), eps {r[3]}",
-                     f"{np.mean(lam_r[j] < FTLE_REGULAR):.2f}", f"{np.median(lam_r[j]):.3f}")
+                     _share(lam_r[j] < FTLE_REGULAR), f"{np.median(lam_r[j]):.3f}")
                     for j, r in enumerate(readings)]
-    f5_xz = reg_frac_xz["Fig. 5(a)"]
-    f2a = reg_frac["Fig. 2(a)"]
 
     # ---- the study's tau-bias plane with the eight cases and the flagged fits ------------------
     if S is not None:
@@ -937,10 +1397,34 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
     n_nc = sum(c[5] is None for c in claims)
     reg["claims|agree"] = V.regression(n_ag, "abs", 2)
     reg["claims|disagree"] = V.regression(n_dis, "abs", 2)
+    from types import SimpleNamespace
+
+    fit2a = SimpleNamespace(**{k: float(getattr(fit, k)[0]) for k in ("tau", "bias", "r2")})
+    fit2a_100 = SimpleNamespace(**{k: float(getattr(fit100, k)[0]) for k in ("tau", "bias",
+                                                                             "r2")})
+    md2a, nums2a = fig2a_words(I[0], fit2a, fit2a_100, S)
+    reg["fig2a|r2_bias_fixed"] = V.regression(nums2a["r2_fixed"], "abs", 0.02)
+    t_e = {e: S["tau"][S["eps"] == e] for e in (0.15, 0.05)} if S is not None else None
+    thr_case = case_threshold_rows(fit, t_e, lam, n_changed) if t_e is not None else []
+    thr_study = threshold_rows(S) if S is not None else []
+    n_soft = (sum(r[4] == "**soft**" for r in thr_case) + sum(r[5] for r in thr_study))
+    reg["thresholds|soft"] = V.regression(n_soft, "abs", 2)
     md += [
         f"**{len(claims)} claims: {n_ag} agree, {n_dis} disagree, {n_nc} not checkable.** "
         "Every criterion was fixed from the paper's words before the numbers were computed; "
-        "a row is marked *agrees* only when its criterion is met.",
+        "a row is marked *agrees* only when its criterion is met. "
+        f"{n_soft} of the {len(thr_case) + len(thr_study)} thresholds are *soft*: another "
+        "reasonable value flips a verdict (section 'Thresholds' below, with the verdict at "
+        "each value tried).",
+        "",
+        "Where the model and the paper differ: "
+        + "; ".join(_esc(c[1]).split(" [figure]")[0] for c in claims if c[5] is False) + ".",
+        "",
+        "One set of numbers: every case number on this page comes from one kernel "
+        "(`mixing.intensity_curve_batch`, as `validation/results/cases.json`, the study and "
+        "the CLI) and one rounding rule: tau to 0.1 period, bias and I to 0.001, fractions "
+        "of seeds or runs to 0.001 with their counts, percentages and percentiles to whole "
+        "numbers (Python's rounding of the float64 value).",
         "",
         "### The eight example cases",
         "",
@@ -954,6 +1438,7 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
                    [(*map(_esc, c[1:5]), _verdict(c[5])) for c in claims
                     if c[0] == "case"]),
         "",
+        *md2a,
         "### Regularity of the Poincare sections",
         "",
         f"A seed counts as regular when its finite-time Lyapunov exponent over "
@@ -976,6 +1461,38 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
                     if c[0] == "study"]),
         "",
     ]
+    if sample:
+        by = {(g, e): [r for r in sample if r["group"] == g and r["eps"] == e]
+              for g in ("high", "low") for e in (0.15, 0.05)}
+        md += [f"The island sample ({t_isl:.0f} s with the two island cases): elliptic "
+               "period-1/2 orbits by group and eps: "
+               + "; ".join(f"{g} bias, eps {e}: {sum(r['elliptic'] for r in v)}/{len(v)} "
+                           f"(bias {min(r['bias'] for r in v):.3f} to "
+                           f"{max(r['bias'] for r in v):.3f})" for (g, e), v in by.items())
+               + ". An elliptic orbit of period <= 2 is a sufficient sign of an island, not a "
+               "necessary one (islands of higher period, or orbits with no point in the bulk "
+               "zone at sampling time, are not searched); a barrier without islands (the "
+               "theta_z = 5 deg runs, whose halves barely exchange) also gives a large bias.",
+               ""]
+    if thr_case or thr_study:
+        md += [
+            "### Thresholds: why each value, and what another would say",
+            "",
+            "Every criterion's threshold with the sentence that fixed it and the verdicts "
+            "at the values tried (the value used in bold). *Soft*: another of the values "
+            "tried flips a verdict, so the verdict rests on the reading of the paper's word "
+            "as much as on the numbers; *firm*: no value tried changes it.",
+            "",
+            V.md_table(["threshold", "rows", "why this value", "verdict at each value",
+                        "soft?"], thr_case),
+            "",
+            V.md_table(["threshold (study)", "value", "rows", "why this value",
+                        "verdict at each value", "soft?"],
+                       [(k, f"{v:g}", ", ".join(rows), why, _alts_cell(at, v, rows),
+                         "**soft**" if soft else "firm")
+                        for k, v, rows, why, at, soft in thr_study]),
+            "",
+        ]
     if study_rows100:
         md += [f"Over the paper's 100-period window (`runs_p100.csv`) the verdicts that "
                f"change: {', '.join(window_rows) if window_rows else 'none'}.", ""]
@@ -1048,12 +1565,12 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
          "not publish `paper_*` figures yet)." if docs else
          f"![Fig. 5(a) Poincare sections]({fname})"),
         "",
-        f"At (30, 180, 0.71), eps 0.05, {100 * f5:.0f}% of {len(lam5)} seeds are regular "
-        f"(FTLE < {FTLE_REGULAR} over {cfg['ftle_periods']} periods; median FTLE "
-        f"{np.median(lam5):.3f}); with the rotations in the order x then z "
-        f"{100 * f5_xz:.0f}% (the two orders are conjugate, so the fraction is the same up to "
-        f"the seeds' positions). Compare Fig. 2(a), which the paper also calls regular: "
-        f"{100 * f2a:.0f}%. Sections with "
+        f"At (30, 180, 0.71), eps 0.05, a fraction {_share(lam5 < FTLE_REGULAR)} of the "
+        f"seeds are regular (FTLE < {FTLE_REGULAR} over {cfg['ftle_periods']} periods; median "
+        f"FTLE {np.median(lam5):.3f}); with the rotations in the order x then z "
+        f"{_share(lam_xz[i5] < FTLE_REGULAR)} (the two orders are conjugate, so the fraction "
+        f"is the same up to the seeds' positions). Compare Fig. 2(a), which the paper also "
+        f"calls regular: {_share(lam[0] < FTLE_REGULAR)}. Sections with "
         + ", ".join(f"{s} seeds x {p} periods" for s, p in cfg["poincare"])
         + " in both orders are in the figure. "
         + ("**Finding: the section is not regular at any resolution or number of periods "
@@ -1066,15 +1583,16 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
         "",
         V.md_table(["reading", "case", "regular fraction", "median FTLE"],
                    [("the caption (as computed above)", f"({a}, {b}, {rb5}), eps {ep5}",
-                     f"{f5:.2f}", f"{np.median(lam5):.3f}"), *reading_rows]),
+                     _share(lam5 < FTLE_REGULAR), f"{np.median(lam5):.3f}"), *reading_rows]),
         "",
         f"Every seed's FTLE lies between {lam5.min():.3f} and {lam5.max():.3f} per period; "
-        "the faint arcs in the 5,000-period sections are density variations of a chaotic "
-        "orbit, not invariant curves.",
+        f"the faint arcs in the {max(p for _, p in cfg['poincare']):,}-period sections are "
+        "density variations of a chaotic orbit, not invariant curves.",
         "",
         "### The paper's internal inconsistencies",
         "",
-        V.md_table(["what", "where", "how the project resolves it"], INCONSISTENCIES),
+        V.md_table(["what", "where", "how the project resolves it"],
+                   [(w, wh, r.format(grid=off_grid_text())) for w, wh, r in INCONSISTENCIES]),
         "",
         f"Times: cases {t_cases:.0f} s, FTLE {t_ftle:.0f} s, sensitivity {t_sens:.0f} s, "
         f"Fig. 5(a) {t_p5:.0f} s, all {time.perf_counter() - t_all:.0f} s ({mode} mode).",
@@ -1110,12 +1628,15 @@ HEADER = """# The paper, claim by claim
 
 <!-- generated by `python validation/val_paper.py --write-docs`; do not edit by hand -->
 
-This page is the project's account of the seed paper (Christov, Lueptow, Ottino, Sturman:
-the parametric mixing study of the bi-axial blinking spherical tumbler). Every row below is
-an output of `validation/val_paper.py` ({mode} mode, {date}); the quick mode's numbers are
-regression-checked in `validation/regression/val_paper.json`. Figure numbers are the
-paper's: Figs. 2, 4, 5, 6 the example cases, Fig. 3 the tau-bias scatterplots, Fig. 7
-their statistics.
+This is the project's one page on the seed paper (Christov, Lueptow, Ottino, Sturman: the
+parametric mixing study of the bi-axial blinking spherical tumbler): what it reproduces,
+where it differs, and why. Every number below is an output of `validation/val_paper.py`
+({mode} mode, {date}); the quick mode's numbers are regression-checked in
+`validation/regression/val_paper.json`. Figure numbers are the paper's: Figs. 2, 4, 5, 6 the
+example cases, Fig. 3 the tau-bias scatterplots, Fig. 7 their statistics. The eight cases
+with their panels and fit details: `validation/results/cases.md` (the same numbers); the
+study and how it was run: [The study](study.md); the validation report re-derives the
+study claims on a reduced sweep in every run: [report](validation/report/report.md).
 
 """
 
