@@ -237,8 +237,8 @@ def _panel(i, r, I, left, N, M, pattern_M, poincare_periods, suffix, figures):
     """Draw and save the panel of case `i` (row `r`) from its I(n) and left-out counts."""
     T = N * N * M * M
     proto = Protocol.from_degrees(r["eps"], r["eps"], r["theta_z_deg"], r["theta_x_deg"])
-    curve = mixing.IntensityCurve(I, left, T, proto.theta_z, proto.theta_x,
-                                  r["rbar"], r["eps"], N, M, "exact")
+    curve = mixing.IntensityCurve(np.asarray(I), np.asarray(left), T, r["rbar"], proto, N, M,
+                                  "exact")
     panel = plotting.case_panel(r["rbar"], proto,
         curve=curve, pattern_M=pattern_M, poincare_periods=poincare_periods,
         title=f"{r['figure']} of the paper (case {i + 1})")

@@ -1523,8 +1523,8 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
                if tail["changed"] else "")
             + ".",
             "",
-            ("Figure: `validation/figures/paper_tau_bias.png` (every run's tau and bias, the "
-             "flagged fits in colour, the eight cases marked)." if docs else
+            (f"![tau and bias of every study run, flagged fits in colour, the eight cases "
+             f"marked]({link_prefix}figures/paper_tau_bias.png)" if docs else
              "![tau and bias of every study run, flagged fits in colour](paper_tau_bias.png)"),
             "",
         ]
@@ -1561,8 +1561,7 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
         "",
         "### Fig. 5(a): is its Poincare section regular?",
         "",
-        (f"Figure: `validation/figures/{fname}` (written by `--write-docs`; the site does "
-         "not publish `paper_*` figures yet)." if docs else
+        (f"![Fig. 5(a) Poincare sections]({link_prefix}figures/{fname})" if docs else
          f"![Fig. 5(a) Poincare sections]({fname})"),
         "",
         f"At (30, 180, 0.71), eps 0.05, a fraction {_share(lam5 < FTLE_REGULAR)} of the "
