@@ -84,6 +84,7 @@ from tumbler_ode.core.protocol import Protocol
 from tumbler_ode.integrators._root_finder import SafeguardedNewton
 from tumbler_ode.integrators.result import (  # noqa: F401  (re-exported: part of this API)
     CODE_BULK_TIME,
+    CODE_ERROR_ESTIMATE,
     CODE_LABEL,
     CODE_LAYER_TIME,
     CODE_NOT_LOCATED,
@@ -93,6 +94,7 @@ from tumbler_ode.integrators.result import (  # noqa: F401  (re-exported: part o
     EVENT_CODE,
     RESULT_MESSAGES,
     IntegrationResult,
+    error_bound,
     points_only,
 )
 
@@ -195,6 +197,37 @@ SURFACE_FACTOR = 10.0
 #: grazing orbit jumped from r = 0.01 to r = 0.41, with every passage time right).
 LABEL_FACTOR = 10.0
 
+#: The a-posteriori error estimate of a rotation (checked at every segment end, inside the
+#: compiled loop) must stay below ESTIMATE_FRACTION times the stated bound
+#: `result.error_bound(tol, theta, eps)`, else the segment is retried and the point fails
+#: with CODE_ERROR_ESTIMATE. The estimate sums, over the segments, what the model's
+#: invariants say the position error is (`passage_defects`): the jump of the orbit label
+#: `r` from a segment's start to the crossing that ends it (on the boundary `|u| = r`, so a
+#: full passage maps `u` to `-u`: the layer's ellipse and the bulk's circle are both
+#: symmetric), the drift of the region's label along a segment that ends without a
+#: crossing, and each time defect (a full layer passage lasts `eps*pi`; a bulk arc lasts
+#: the angle it sweeps, a solid-body rotation) times the orbit's largest speed
+#: `max(rho, r/eps)`, the position error that a phase lag becomes. Why a fraction of the
+#: bound, not per-segment tolerances: the per-segment checks above are coarse (they catch a
+#: missed crossing); the sum is tied to what the caller is promised, however many segments
+#: a long rotation has. Catches (measured, eps 0.99): a tangential crossing near the orbit
+#: centre located at the end of a step instead of at the root (a bulk arc from u = 3e-11
+#: to u = -0.011 on the circle rho = eps, error 0.01, with every duration and the rho
+#: label within the per-segment tolerances).
+ESTIMATE_FRACTION = 0.5
+#: A point on an orbit of label `r <= FIXED_FRACTION * bound / 2` (`bound` =
+#: `result.error_bound(tol, theta, eps)`) is returned as it is: such an orbit (the layer's
+#: half-ellipse `u^2 + ((y + delta)/eps)^2 = r^2` and the bulk arc `|u| <= r` beside it)
+#: lies within `2r` of the orbit centre `(0, -eps)`, a stagnation point of the layer field on
+#: the boundary, so the start point is within FIXED_FRACTION of the bound of the exact
+#: image. Integrating it instead is ill-posed at the tolerance: its bulk arcs cross the
+#: boundary tangentially, the boundary function along them is `O((1 - eps^2) r^2)`, below
+#: the solve's resolution, and a layer solve that starts on the centre stands still there
+#: (measured, eps 0.99, Tsit5 rtol 1e-8: 56 of 128 orbit-centre points failed with a layer
+#: passage longer than eps*pi, and crossings located at a step end gave errors of 0.01).
+#: (Its crossing count is reported as 0.)
+FIXED_FRACTION = 0.1
+
 #: Crossing-point modes (see `rotate`).
 LOCATE_MODES = ("step", "resolve", "interpolate")
 #: `locate="step"`: Newton iterations in time (each one solver step), and the bound on
@@ -204,6 +237,8 @@ LOCATE_MODES = ("step", "resolve", "interpolate")
 #: accurate, and the located point is off the boundary by up to ~2 sqrt(tol) (measured,
 #: Dopri8, free surface and wall circle, rtol 1e-6...1e-12; "resolve" is no better there).
 STEP_NEWTON = 3
+#: `locate="step"`: most Newton/bisection iterations of one crossing.
+STEP_MAX_ITER = 40
 STEP_LOCATE_FACTOR = 30.0
 
 #: Default caps: solver steps per segment (static: a compile-time loop bound) and region
@@ -260,6 +295,38 @@ def orbit_label(u, y, eps, layer):
     xp, _ = model._namespace(u, y, eps)
     c = model.boundary_plane(u, y, 0.0, eps) / eps
     return xp.where(layer, xp.sqrt(u * u + c * c), xp.sqrt(u * u + y * y))
+
+
+def orbit_r(u, y, eps, layer, xp=np):
+    """The layer label `r` of the orbit through a point (scaled plane coordinates): the
+    layer label in the layer, and from the bulk circle's `rho` in the bulk
+    (`rho^2 = r^2 (1 - eps^2) + eps^2`; square-root conditioned near the orbit centre)."""
+    rho2 = u * u + y * y
+    r_bulk = xp.sqrt(xp.maximum(rho2 - eps * eps, 0.0) / (1.0 - eps * eps))
+    return xp.where(layer, orbit_label(u, y, eps, True), r_bulk)
+
+
+def passage_defects(s0, s1, dur, eps, layer, entered, hit, xp=np):
+    """`(label_jump, time_defect)` of one region segment in scaled plane coordinates, from
+    its start `s0` to its end `s1` after `dur`, for the a-posteriori error estimate (see
+    ESTIMATE_FRACTION): `label_jump` is the change of the orbit label `r` (a position
+    error), `time_defect` the passage-time error times the orbit's largest speed
+    `max(rho, r/eps)` (the position error a phase lag becomes). `xp`: `numpy` or
+    `jax.numpy` (the scipy reference applies the same formula)."""
+    u0, y0, u1, y1 = s0[0], s0[1], s1[0], s1[1]
+    rho0 = xp.sqrt(u0 * u0 + y0 * y0)
+    # the orbit label r of the start: |u| at a crossing (the boundary point (+-r, -delta(r)))
+    r0 = xp.minimum(xp.where(entered, xp.abs(u0), orbit_r(u0, y0, eps, layer, xp)), 1.0)
+    drift = xp.abs(orbit_label(u1, y1, eps, layer) - orbit_label(u0, y0, eps, layer))
+    jump = xp.where(hit, xp.abs(xp.abs(u1) - r0), drift)
+    # a bulk arc is a clockwise rotation by its duration: the angle it sweeps
+    swept = xp.arctan2(-(u0 * y1 - y0 * u1), u0 * u1 + y0 * y1)
+    swept = xp.where(swept < -0.5 * np.pi, swept + 2.0 * np.pi, swept)
+    t_def = xp.where(layer, xp.where(entered & hit, xp.abs(dur - eps * np.pi), 0.0),
+                     xp.abs(dur - swept))
+    rho_r = xp.sqrt(r0 * r0 * (1.0 - eps * eps) + eps * eps)
+    speed = xp.maximum(xp.where(layer, rho_r, rho0), r0 / eps)
+    return jump, t_def * speed
 
 
 def _forced_field(t, s, args):
@@ -407,9 +474,15 @@ def rotate_plane_unchecked(  # noqa: C901, PLR0915
         # A point exactly on the boundary belongs to the bulk; where the bulk flow carries
         # it into the layer (the layer entry, u < 0) it starts in the layer (a crossing at
         # t = 0, not counted: crossings are counted over (0, theta]).
-        _, gdot_bulk = jax.jvp(gap, (s0,), (_forced_field(0.0, s0, (eps, False)),))
+        def gdot_of(s):
+            return jax.jvp(gap, (s,), (_forced_field(0.0, s, (eps, False)),))[1]
+
+        gdot_bulk, gddot_bulk = jax.jvp(gdot_of, (s0,), (_forced_field(0.0, s0, (eps, False)),))
         on_boundary = g0 == 0
-        enters = ~layer0 & on_boundary & (gdot_bulk > 0) & (theta > 0)
+        # (at the orbit centre (0, -eps) the bulk flow is tangent to the boundary, gdot = 0,
+        # and the bulk circle rho = eps curves into the layer: the second derivative decides)
+        into_layer = (gdot_bulk > 0) | ((gdot_bulk == 0) & (gddot_bulk > 0))
+        enters = ~layer0 & on_boundary & into_layer & (theta > 0)
         layer0 = layer0 | enters
     else:
         enters = jnp.zeros((), bool)
@@ -423,11 +496,18 @@ def rotate_plane_unchecked(  # noqa: C901, PLR0915
         dt_first = jnp.stack([h0, h0 * eps])  # [bulk, layer]
     else:
         dt_first = jnp.stack([dt, dt])
+    estimate_cap = ESTIMATE_FRACTION * error_bound(tol, theta, eps, jnp)
+    # Orbits of label r below FIXED_FRACTION * bound / 2 lie within 2r of the orbit centre
+    # (0, -eps), a stagnation point of the layer field: the start point is returned, within
+    # FIXED_FRACTION of the bound (see FIXED_FRACTION).
+    r_start = orbit_r(s0[0], s0[1], eps, layer0, jnp)
+    fixed = events & (r_start <= 0.5 * FIXED_FRACTION * error_bound(tol, theta, eps, jnp))
     init = dict(
-        t=jnp.zeros((), f64), s=s0, layer=layer0, entered=enters, result=zero_i,
+        t=jnp.where(fixed, theta, jnp.zeros((), f64)), s=s0, layer=layer0, entered=enters, result=zero_i,
         accepted=zero_i, rejected=zero_i, crossings=zero_i, segments=zero_i,
         extra_starts=zero_i, extra_evals=zero_i, residual=jnp.zeros((), f64),
         dt_region=dt_first, passage=jnp.zeros((), f64), retry=zero_i, retries=zero_i,
+        estimate=jnp.zeros((), f64),
     )
 
     # Every orbit spends eps*pi in the layer, so its period is >= eps*pi and a rotation by
@@ -518,9 +598,29 @@ def rotate_plane_unchecked(  # noqa: C901, PLR0915
             dt_back = jnp.where((disc >= 0) & (den != 0) & jnp.isfinite(quad), quad, lin)
             dt_back = jnp.where(jnp.isfinite(dt_back), dt_back, 0.0)
             dt_back = jnp.clip(dt_back, c["t"] - t_end, 0.0)
-            for _ in range(STEP_NEWTON):
-                _, ddt = newton(one_step(dt_back))
-                dt_back = jnp.clip(dt_back + ddt, c["t"] - t_end, 0.0)
+            # Newton safeguarded by bisection on the bracket [segment start, step end]
+            # (the condition is <= 0 at the start, > 0 at the end): near the wall corners
+            # the condition has unbounded curvature in time and plain Newton can cycle
+            # (measured, eps 0.99, Tsit5 rtol 1e-8: 3 of 128 layer-end points not located
+            # after 3 iterations). At least STEP_NEWTON iterations, then on until the
+            # correction is below ROOT_ATOL or STEP_MAX_ITER iterations.
+            def newton_body(k):
+                it, dtb, lo, hi, _ = k
+                G, ddt = newton(one_step(dtb))
+                lo = jnp.where(G <= 0, dtb, lo)
+                hi = jnp.where(G > 0, dtb, hi)
+                nxt = dtb + ddt
+                inside = jnp.isfinite(nxt) & (nxt > lo) & (nxt < hi)
+                nxt = jnp.where(inside | (G == 0), nxt, 0.5 * (lo + hi))
+                return it + 1, jnp.clip(nxt, c["t"] - t_end, 0.0), lo, hi, jnp.abs(nxt - dtb)
+
+            def newton_cond(k):
+                it, _, _, _, step = k
+                return (it < STEP_NEWTON) | ((it < STEP_MAX_ITER) & (step > ROOT_ATOL))
+
+            n_it, dt_back, _, _, _ = lax.while_loop(
+                newton_cond, newton_body,
+                (zero_i, dt_back, c["t"] - t_end, jnp.zeros((), f64), jnp.ones((), f64)))
             y_cross = one_step(dt_back)
             # then onto the boundary along the flow (an error O(dt^2) in the last, tiny
             # Newton correction dt)
@@ -533,7 +633,7 @@ def rotate_plane_unchecked(  # noqa: C901, PLR0915
             s1 = jnp.where(hit, y_cross, s1)
             t1 = jnp.where(hit, jnp.clip(t_fix, c["t"], t_end), t1)
             extra_evals = extra_evals + hit.astype(jnp.int64) * (
-                (STEP_NEWTON + 1) * _SOLVER_TABLE[solver][2] + STEP_NEWTON + 6)
+                (n_it + 1) * _SOLVER_TABLE[solver][2] + n_it + 6)
             lost = hit & ~(jnp.abs(G_end) <= STEP_LOCATE_FACTOR * jnp.sqrt(tol))
             code = jnp.where(lost, CODE_NOT_LOCATED, code)
             ok = ok & ~lost
@@ -577,17 +677,22 @@ def rotate_plane_unchecked(  # noqa: C901, PLR0915
         label_drift = jnp.abs(orbit_label(s1[0], s1[1], eps, layer)
                               - orbit_label(c["s"][0], c["s"][1], eps, layer))
         label_bad = events & ~(label_drift <= label_tol)
+        jump, t_def = passage_defects(c["s"], s1, dur, eps, layer, c["entered"], hit, jnp)
+        estimate = c["estimate"] + jump + t_def
+        estimate_bad = events & ~(estimate <= estimate_cap)
         for bad, code_bad in ((wrong_region, CODE_WRONG_REGION), (outside, CODE_OUTSIDE),
                               (label_bad, CODE_LABEL),
                               (time_bad & layer, CODE_LAYER_TIME),
-                              (time_bad & ~layer, CODE_BULK_TIME)):
+                              (time_bad & ~layer, CODE_BULK_TIME),
+                              (estimate_bad, CODE_ERROR_ESTIMATE)):
             result = jnp.where((result == 0) & bad, code_bad, result)
         # A segment that breaks an invariant is solved again from its start at a tighter
         # tolerance, up to MAX_RETRIES times, before the point fails: near the wall
         # corners the field's derivatives are unbounded and an embedded error estimate
         # can accept a step that crossed the boundary and came back, or stepped the wrong
         # way (measured: Dopri5 at rtol 1e-8 on near-wall orbits). Its steps are counted.
-        invariant = (result >= CODE_LAYER_TIME) & (result <= CODE_LABEL)
+        invariant = ((result >= CODE_LAYER_TIME) & (result <= CODE_LABEL)) | (
+            result == CODE_ERROR_ESTIMATE)
         retry = events & adaptive & invariant & (c["retry"] < MAX_RETRIES)
         if _DEBUG:
             jax.debug.print("seg layer={} entered={} hit={} t0={} dur={} T={} s0={} s1={} g={} "
@@ -608,7 +713,7 @@ def rotate_plane_unchecked(  # noqa: C901, PLR0915
             passage=jnp.where(full_passage,
                               jnp.maximum(c["passage"], jnp.abs(dur / t_layer - 1.0)),
                               c["passage"]),
-            retry=zero_i, retries=c["retries"],
+            retry=zero_i, retries=c["retries"], estimate=estimate,
         )
         again = dict(c, accepted=new["accepted"], rejected=new["rejected"],
                      extra_starts=extra_starts + 1, extra_evals=extra_evals,
@@ -635,7 +740,7 @@ def rotate_plane_unchecked(  # noqa: C901, PLR0915
         # are not the point's)
         crossings=jnp.where(L > 0, out["crossings"], 0), segments=out["segments"],
         residual=out["residual"],
-        passage=out["passage"], retries=out["retries"],
+        passage=out["passage"], retries=out["retries"], estimate=out["estimate"],
     )
 
 

@@ -26,6 +26,9 @@ __all__ = [
     "CODE_NONFINITE",
     "CODE_TOO_MANY_EVALUATIONS",
     "CODE_SOLVER",
+    "CODE_ERROR_ESTIMATE",
+    "BOUND_FACTOR",
+    "error_bound",
     "EVENT_CODE",
     "RESULT_MESSAGES",
     "IntegrationResult",
@@ -45,6 +48,28 @@ CODE_LABEL = 106
 CODE_NONFINITE = 107
 CODE_TOO_MANY_EVALUATIONS = 108
 CODE_SOLVER = 109
+CODE_ERROR_ESTIMATE = 110
+
+#: The constant C of the stated error bound (`error_bound`).
+BOUND_FACTOR = 30.0
+
+
+def error_bound(tol, theta, eps, xp=np):
+    """The stated error bound of a successful integrated rotation by `theta` (radians) with
+    layer depth `eps` at tolerance `tol = max(rtol, atol)`:
+
+        B = 30 sqrt(tol) (1 + theta/pi) / sqrt(1 - eps^2)
+
+    (docs/MODEL.md, "Integrators at the hard places", has the argument). `sqrt(tol)`: at the
+    wall corners and at tangential crossings the map depends on the orbit label to the
+    power 1/2; `1 + theta/pi`: each orbit passes the corners (and its tangential crossings)
+    about once per `pi` of rotation and each passage adds its own `O(sqrt(tol))`;
+    `1/sqrt(1 - eps^2)`: a bulk arc's curvature exceeds the boundary's by `(1 - eps^2)/eps`,
+    so a crossing's position along the boundary is `1/sqrt(1 - eps^2)` worse conditioned as
+    the layer fills the section. The same formula in the integrators' in-loop check, the
+    validation and the tests. `xp`: `numpy` or `jax.numpy`."""
+    return BOUND_FACTOR * xp.sqrt(tol) * (1.0 + theta / np.pi) / xp.sqrt(1.0 - eps * eps)
+
 
 #: Message for each result code of `IntegrationResult.result`.
 RESULT_MESSAGES = {0: "successful"}
@@ -71,6 +96,9 @@ RESULT_MESSAGES.update({
     CODE_NONFINITE: "the solve returned a non-finite point",
     CODE_TOO_MANY_EVALUATIONS: "too many right-hand-side evaluations in one rotation",
     CODE_SOLVER: "the solver failed (scipy solve_ivp status < 0)",
+    CODE_ERROR_ESTIMATE:
+        "the a-posteriori error estimate (orbit-label jumps and passage-time defects summed "
+        "over the rotation) exceeded its share of the stated error bound",
 })
 
 _INT_FIELDS = ("result", "accepted_steps", "rejected_steps", "nfev", "njev", "crossings",
