@@ -503,7 +503,8 @@ def rotate_plane_unchecked(  # noqa: C901, PLR0915
     r_start = orbit_r(s0[0], s0[1], eps, layer0, jnp)
     fixed = events & (r_start <= 0.5 * FIXED_FRACTION * error_bound(tol, theta, eps, jnp))
     init = dict(
-        t=jnp.where(fixed, theta, jnp.zeros((), f64)), s=s0, layer=layer0, entered=enters, result=zero_i,
+        t=jnp.where(fixed, theta, jnp.zeros((), f64)), s=s0, layer=layer0, entered=enters,
+        result=zero_i,
         accepted=zero_i, rejected=zero_i, crossings=zero_i, segments=zero_i,
         extra_starts=zero_i, extra_evals=zero_i, residual=jnp.zeros((), f64),
         dt_region=dt_first, passage=jnp.zeros((), f64), retry=zero_i, retries=zero_i,

@@ -40,13 +40,18 @@ from tumbler_ode.core.exact import check_protocol  # noqa: E402
 from tumbler_ode.core.protocol import Protocol  # noqa: E402
 from tumbler_ode.integrators.diffrax_ivp import (
     ENTRY_NUDGE,
+    ESTIMATE_FRACTION,
+    FIXED_FRACTION,
     MAX_RETRIES,
     RETRY_FACTOR,
     invariant_tolerances,
     orbit_label,
+    orbit_r,
+    passage_defects,
 )
 from tumbler_ode.integrators.result import (  # noqa: E402
     CODE_BULK_TIME,
+    CODE_ERROR_ESTIMATE,
     CODE_LABEL,
     CODE_LAYER_TIME,
     CODE_NONFINITE,
@@ -59,6 +64,7 @@ from tumbler_ode.integrators.result import (  # noqa: E402
     IntegrationResult,
     combine,
     empty_result,
+    error_bound,
     points_only,
 )
 
@@ -91,6 +97,7 @@ _CODES = (
     ("a layer passage lasted", CODE_LAYER_TIME),
     ("a layer segment lasted", CODE_LAYER_TIME),
     ("a bulk arc lasted", CODE_BULK_TIME),
+    ("the error estimate", CODE_ERROR_ESTIMATE),
 )
 
 
@@ -177,6 +184,13 @@ def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e
     # at t = 0, not counted)
     entered = g0 == 0.0 and s[0] < 0.0
     layer = g0 > 0.0 or entered
+    # (see `diffrax_ivp.FIXED_FRACTION` and `ESTIMATE_FRACTION`: the same rules)
+    tol = max(rtol, atol)
+    if float(orbit_r(s[0], s[1], eps, layer)) <= 0.5 * FIXED_FRACTION * float(
+            error_bound(tol, theta, eps)):
+        return float(u), float(y), 0, 0, 0, True, 0.0, "", 0, 0
+    estimate_cap = ESTIMATE_FRACTION * float(error_bound(tol, theta, eps))
+    estimate = 0.0
     t = 0.0
     njev = ncross = nsteps = segments = retries = 0
     resid = 0.0
@@ -253,6 +267,11 @@ def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e
             bad = "a layer segment lasted longer than eps*pi (a crossing was missed)"
         elif not layer and dur > (1.0 + t_margin) * math.pi:
             bad = "a bulk arc lasted longer than pi (a crossing was missed)"
+        if not bad:
+            jump, t_def = passage_defects(s, s1, dur, eps, layer, entered, hit)
+            if not estimate + float(jump) + float(t_def) <= estimate_cap:
+                bad = ("the error estimate (label jumps and passage-time defects) exceeded "
+                       "half the stated bound")
         if bad:
             if retry < MAX_RETRIES:  # solve the segment again, tighter
                 retry += 1
@@ -262,6 +281,7 @@ def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e
             break
         retry = 0
         segments += 1
+        estimate += float(jump) + float(t_def)
         t, s = t1, s1
         if hit:
             if t > 0.0:  # crossings are counted over (0, theta]
