@@ -611,8 +611,11 @@ def rotate_plane_unchecked(  # noqa: C901, PLR0915
                 lo = jnp.where(G <= 0, dtb, lo)
                 hi = jnp.where(G > 0, dtb, hi)
                 nxt = dtb + ddt
-                inside = jnp.isfinite(nxt) & (nxt > lo) & (nxt < hi)
-                nxt = jnp.where(inside | (G == 0), nxt, 0.5 * (lo + hi))
+                # (a Newton iterate on the bracket's edge is the converged one; a zero
+                # correction off the root means no usable slope: bisect)
+                inside = jnp.isfinite(nxt) & (nxt >= lo) & (nxt <= hi)
+                usable = (inside & (ddt != 0)) | (G == 0)
+                nxt = jnp.where(usable, nxt, 0.5 * (lo + hi))
                 return it + 1, jnp.clip(nxt, c["t"] - t_end, 0.0), lo, hi, jnp.abs(nxt - dtb)
 
             def newton_cond(k):
