@@ -16,6 +16,18 @@ GROUP_ATOL = 1e-12
 
 EPS_VALUES = (0.5, 0.15, 0.05, 0.01)
 
+#: The constant of the integrators' stated error bound (README, docs/MODEL.md, "Integrators
+#: at the hard places"; `tumbler_ode.integrators.result.error_bound`).
+SILENT_FACTOR = 30.0
+
+
+def silent_bound(rtol, atol, theta, eps):
+    """The stated bound of a successful integrated rotation, written out here once more so
+    that the tests check the library's formula:
+    `30 sqrt(max(rtol, atol)) (1 + theta/pi) / sqrt(1 - eps^2)`."""
+    return SILENT_FACTOR * np.sqrt(max(rtol, atol)) * (1.0 + theta / np.pi) / np.sqrt(
+        1.0 - eps * eps)
+
 
 def random_points(n: int, seed: int = 0) -> np.ndarray:
     """`n` points uniform in volume in the half ball (`tumbler_ode.core.model.random_points`)."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import random_points
+from helpers import SILENT_FACTOR, random_points, silent_bound
 
 from tumbler_ode.core import exact
 from tumbler_ode.core.protocol import Protocol
@@ -86,9 +86,8 @@ def test_bad_input_raises():
 
 # --- never silent (as `tumbler_ode.integrators.diffrax_ivp`; see tests/test_integrate.py) ---
 
-#: A successful result lies within SILENT_FACTOR * sqrt(max(rtol, atol)) of the exact map
-#: (square-root conditioning at the wall corners; the bound of tests/test_integrate.py).
-SILENT_FACTOR = 30.0
+# A successful result lies within `helpers.silent_bound` of the exact map (the stated
+# bound, as for tumbler_ode.integrators.diffrax_ivp).
 
 
 def _assert_crossings(counts, pts, axis, eps, theta):
@@ -103,7 +102,7 @@ def _assert_crossings(counts, pts, axis, eps, theta):
 def test_never_silently_wrong_at_hard_places(method):
     """Every hard-place category (`tumbler_ode.core.hard_places`), eps 0.15 (z) and 0.01 (x),
     rtol 1e-6 and 1e-8 (atol = rtol): each result is flagged (NaN, message) or within
-    30 sqrt(tol) of the exact map; at rtol 1e-8 nothing well posed fails; crossing counts
+    the stated bound of the exact map; at rtol 1e-8 nothing well posed fails; crossing counts
     of the successful well-posed points lie in `exact.crossing_range` (the poles `L = 0`
     themselves are fixed points with no crossings, left out)."""
     from tumbler_ode.core import hard_places, model
@@ -122,7 +121,7 @@ def test_never_silently_wrong_at_hard_places(method):
                                        atol=rtol, raise_on_failure=False)
             out = st.points
             err = _err(out, ex)
-            silent = st.success & ~(err <= SILENT_FACTOR * np.sqrt(rtol))
+            silent = st.success & ~(err <= silent_bound(rtol, rtol, theta, eps))
             assert not silent.any(), (axis, eps, rtol, cats[silent], err[silent])
             assert np.isnan(out[~st.success]).all()
             assert len(list(st.details)) == (~st.success).sum()
@@ -202,3 +201,21 @@ def test_retries_are_counted():
     sp = reference.period_map_with_stats(pts, Protocol(0.01, 0.01, 0.5, 0.5), 1, method="RK45",
                                          rtol=1e-6, atol=1e-6, raise_on_failure=False)
     assert sp.retries.shape == (4,) and sp.retries.sum() >= 0
+
+
+def test_error_estimate_check_can_fail(monkeypatch):
+    """The a-posteriori error estimate is checked against its share of the stated bound:
+    with that share made 1e-12 every point that crosses the boundary fails with its code
+    (and is NaN), never as a success; with the real share they succeed."""
+    from tumbler_ode.integrators.result import CODE_ERROR_ESTIMATE
+
+    pts = random_points(6, seed=11)
+    ok = reference.rotate_with_stats(pts, "z", 0.5, 3.0, rtol=1e-8, atol=1e-8)
+    assert ok.success.all()
+    monkeypatch.setattr(reference, "ESTIMATE_FRACTION", 1e-12)
+    st = reference.rotate_with_stats(pts, "z", 0.5, 3.0, rtol=1e-8, atol=1e-8,
+                                     raise_on_failure=False)
+    crossed = ok.crossings > 0
+    assert crossed.sum() >= 3
+    assert (st.result[crossed] == CODE_ERROR_ESTIMATE).all()
+    assert np.isnan(st.points[crossed]).all()

@@ -34,6 +34,7 @@ from tumbler_ode.core import exact, hard_places, model, mpref, shells
 from tumbler_ode.core.protocol import Protocol
 from tumbler_ode.integrators import compare
 from tumbler_ode.integrators import diffrax_ivp as integrate
+from tumbler_ode.integrators.result import error_bound
 
 NAME = "val_hard_cases"
 TITLE = "Hard cases: degenerate places, thin layers, many orbits, 10^4 periods"
@@ -69,8 +70,8 @@ LONG_DRIFT_CEILING = 1e-3
 EXACT_BOUND = "1e-12 (1 + theta) / eps; 1e-8 (1 + theta) / eps where sqrt-conditioned"
 #: Integrated (Tsit5, rtol 1e-10, atol 1e-12, events) vs exact, one rotation.
 INT_RTOL, INT_ATOL = 1e-10, 1e-12
-INT_BOUND = ("1e-9 (1 + theta) / eps; 30 sqrt(max(rtol, atol)) (1 + theta/pi) where a "
-             "wall corner is passed")
+INT_BOUND = ("1e-9 (1 + theta) / eps; 30 sqrt(max(rtol, atol)) (1 + theta/pi) / "
+             "sqrt(1 - eps^2) where a wall corner is passed")
 #: Segment cap for the integrator (traced, no recompile): a point that chatters on the
 #: boundary stops here instead of spending 10^4 segments (100 orbit periods need ~200).
 INT_MAX_SEGMENTS = 1000
@@ -97,7 +98,8 @@ def int_bound(theta, eps, cat=None):
     orbit; elsewhere 1e-9 (1 + theta) / eps (the phase error of a solve at rtol 1e-10)."""
     theta = np.asarray(theta)
     if cat in SQRT_CONDITIONED_INT:
-        return 30.0 * np.sqrt(max(INT_RTOL, INT_ATOL)) * (1.0 + theta / np.pi)
+        # the stated bound of the integrators (tumbler_ode.integrators.result.error_bound)
+        return error_bound(max(INT_RTOL, INT_ATOL), theta, eps)
     return 1e-9 * (1.0 + theta) / eps
 
 
