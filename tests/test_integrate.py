@@ -5,11 +5,10 @@ Dopri5, Dopri8 (adaptive, events), Tsit5 without events, Heun fixed-step with ev
 an unbatched Tsit5 with a counting callback (nfev check); batches of 128 and 1024 points.
 The slow set (`-m slow`) adds Kvaerno5, Heun without events and Euler's nfev count.
 
-Error constants: error / rtol after one rotation (atol = rtol), as percentiles over
-10^5 random points per solver and tolerance in `validation/val_never_silent.py` (the
-report's "Error constants" table). The tests assert `max <= C rtol` with
-`C = ERR_CONST[solver]` only on orbits away from the wall corners (relative gap > 1e-3,
-where the map is not square-root conditioned), and the median <= C rtol / 10.
+Error constants: error / rtol after one rotation (atol = rtol). The tests assert
+`max <= C rtol` with `C = ERR_CONST[solver]` only on orbits away from the wall corners
+(relative gap > 1e-3, where the map is not square-root conditioned), and the median
+<= C rtol / 10.
 """
 
 from __future__ import annotations
@@ -89,8 +88,8 @@ def test_error_scales_with_rtol(solver):
             assert r.success.all()
             # the claim C rtol holds away from the wall corners (orbits with relative gap
             # (L^2 - r^2)/L^2 > 1e-3); nearer, the map is square-root conditioned (see the
-            # never-silent tests); the percentiles over 10^5 points are in
-            # validation/val_never_silent.py
+            # never-silent tests, whose bound's constant validation/val_never_silent.py
+            # states as percentiles)
             o = exact.orbit(pts, axis, eps)
             far = np.asarray(o.gap) / np.asarray(o.L) ** 2 > 1e-3
             assert far.mean() > 0.9

@@ -55,14 +55,19 @@ segment starts inside the entry corner `(-L, 0)` and on or below `y = 0`. The so
 the scaled coordinates `(u, y)/L`, in which every cross-section has the same flow, so the
 tolerances are relative to `L` (a pole `L = 0` is a fixed point).
 
-Accuracy at the corners is square-root conditioned: the map depends on the orbit label to
-the power 1/2 there, so results on orbits through or near a corner are accurate to
-`O(sqrt(max(rtol, atol)))`, not `O(rtol)` (`validation/val_never_silent.py` checks
-`30 sqrt(tol)` on >= 10^4 hard-place and 10^5 random rotations per solver). Degenerate
-places where failures remain, flagged, with a committed ceiling on their rate: the orbit
-centre `(0, -eps L)` (a stagnation point of the layer field on the boundary; the exact map:
-a fixed point) and grazing orbits (nearly tangential crossings). Kvaerno5's cost (nfev) is
-not reported by diffrax (`nfev = -1`).
+Accuracy at the corners and at tangential crossings is square-root conditioned: the map
+depends on the orbit label to the power 1/2 there, so a successful rotation is within the
+stated bound `result.error_bound = 30 sqrt(max(rtol, atol)) (1 + theta/pi) /
+sqrt(1 - eps^2)` (docs/MODEL.md argues each factor), not `O(rtol)`. An a-posteriori error
+estimate summed over the segments (`passage_defects`: orbit-label jumps across each
+passage, whose ends are mirror images `u -> -u`, and passage-time defects times the orbit's
+speed) must stay below ESTIMATE_FRACTION of that bound inside the loop (code 110); orbits
+within FIXED_FRACTION of the bound of the orbit centre are returned as the fixed point
+(`validation/val_never_silent.py` sweeps eps 0.01...0.99, theta up to 100, every adaptive
+solver). Degenerate places where failures remain, flagged, with a committed ceiling on
+their rate: the orbit centre `(0, -eps L)` (a stagnation point of the layer field on the
+boundary; the exact map: a fixed point), grazing orbits (nearly tangential crossings) and
+the wall circle. Kvaerno5's cost (nfev) is not reported by diffrax (`nfev = -1`).
 """
 
 from __future__ import annotations
