@@ -150,21 +150,25 @@ def test_free_surface_follows_the_bulk_rule():
             _assert_crossings(st.crossings, pts, "z", eps, THETA)
 
 
-def test_orbit_centre_finishes_fast_and_flagged():
+def test_orbit_centre_is_returned_as_the_fixed_point():
     """The orbit centre (0, -eps L) is a stagnation point of the layer field on the
-    boundary: a long rotation there ends at once, flagged, instead of chattering through
-    the segment cap; near it the segment and evaluation caps bound the cost (asserted as
-    evaluations, not wall time)."""
+    boundary; the orbits within a tenth of the stated bound of it are returned as they are
+    (`diffrax_ivp.FIXED_FRACTION`), with no evaluations and within the bound of the exact
+    map (the centre itself: exactly); before, a long rotation there ended flagged. A point
+    farther off is integrated and matches the exact map within the bound."""
     eps, w = 0.01, 0.3
     L = np.sqrt(1 - w * w)
-    centre = np.array([[0.0, -eps * L, w]])
-    st = reference.rotate_with_stats(centre, "z", eps, 30.0, rtol=1e-8, atol=1e-8,
-                                     raise_on_failure=False)
-    out = st.points
-    assert not st.success.any() and np.isnan(out).all()
-    assert st.nfev[0] < 10_000 and "eps*pi" in list(st.details)[0]
-    with pytest.raises(RuntimeError, match="scipy solve failed"):
-        reference.rotate(centre, "z", eps, 30.0, rtol=1e-8, atol=1e-8)
+    centre = np.array([[0.0, -eps * L, w], [1e-9, -eps * L, w]])
+    st = reference.rotate_with_stats(centre, "z", eps, 30.0, rtol=1e-8, atol=1e-8)
+    assert st.success.all() and (st.nfev == 0).all()
+    assert np.array_equal(st.points, centre)
+    err = _err(st.points, exact.rotate(centre, "z", eps, 30.0))
+    assert err[0] == 0.0 and err.max() <= 0.1 * silent_bound(1e-8, 1e-8, 30.0, eps)
+    off = np.array([[1e-3 * L, -eps * L, w]])
+    st = reference.rotate_with_stats(off, "z", eps, 3.0, rtol=1e-8, atol=1e-8)
+    assert st.nfev[0] > 0
+    assert _err(st.points, exact.rotate(off, "z", eps, 3.0)).max() <= silent_bound(
+        1e-8, 1e-8, 3.0, eps)
 
 
 def test_evaluation_cap_is_a_failure(monkeypatch):
@@ -186,11 +190,14 @@ def test_poles_are_fixed_points():
     assert _err(out, exact.rotate(pts, "z", 0.15, THETA)).max() <= 1e-12
 
 
-def test_retries_are_counted():
+def test_retries_are_counted(monkeypatch):
     """Grazing orbits at a loose tolerance break the layer-passage invariant; the segment
-    is solved again tighter (counted in `retries`, summed by `period_map`)."""
+    is solved again tighter (counted in `retries`, summed by `period_map`). (At eps 0.01
+    and rtol 1e-6 these orbits lie within a tenth of the bound of the orbit centre and
+    would be returned as the fixed point: that shortcut is switched off here.)"""
     from tumbler_ode.core import hard_places
 
+    monkeypatch.setattr(reference, "FIXED_FRACTION", 0.0)
     pts = hard_places.sample("grazing", 4, 0.01, seed=5)
     st = reference.rotate_with_stats(pts, "z", 0.01, 1.0, method="RK45", rtol=1e-6, atol=1e-6,
                                      raise_on_failure=False)
