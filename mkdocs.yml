@@ -29,9 +29,20 @@ markdown_extensions:
   - toc:
       permalink: true
   - pymdownx.superfences
+  - pymdownx.arithmatex:
+      generic: true
   - pymdownx.snippets:
       base_path: ["."]
       check_paths: true
+
+# Formulas (pymdownx.arithmatex) are typeset by KaTeX, served from the site itself (no
+# network at view time; docs/javascripts/katex/VENDORED.txt says where it comes from).
+extra_css:
+  - javascripts/katex/katex.min.css
+  - stylesheets/extra.css
+extra_javascript:
+  - javascripts/katex/katex.min.js
+  - javascripts/katex-render.js
 
 plugins:
   - search
@@ -53,7 +64,9 @@ nav:
   - Quick start: index.md
   - The model: MODEL.md
   - Scenes: SCENES.md
-  - The study: study.md
+  - The study:
+      - The paper's study: study.md
+      - Running a study: STUDY.md
   - Validation:
       - The suite: validation/README.md
       - The report: validation/report/report.md

@@ -7,8 +7,13 @@ fresh clone with dangling references, so every tracked text file is checked for 
 
 from __future__ import annotations
 
+import html as htmllib
+import json
+import os
+import re
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -144,3 +149,170 @@ def test_readme_python_example_runs_with_the_current_api(capsys):
     err, success = out[0].split()
     assert float(err) < 1e-9 and success == "True"
     assert "status='ok'" in out[1]
+
+
+# --- the documentation site cannot rot unseen -------------------------------------------
+
+#: Pages whose text a reader follows: the site's Markdown, the README and validation's page.
+DOC_PAGES = sorted((ROOT / "docs").rglob("*.md")) + [ROOT / "README.md",
+                                                      ROOT / "validation" / "README.md"]
+#: A path into the repository as the docs name them (`tumbler_ode/core/exact.py`, ...).
+REPO_PATH = re.compile(r"\b(?:tumbler_ode|validation|tests|scenes|notebooks|docs)/"
+                       r"[A-Za-z0-9_./-]*\.(?:py|toml|json|md|png|ipynb|csv)\b")
+
+
+def _repo_paths_named(text: str) -> set[str]:
+    return set(REPO_PATH.findall(text))
+
+
+def test_repo_paths_named_in_the_docs_exist():
+    """Every file path into the repository that the docs name (`tumbler_ode/...py`, a
+    validation script, a scene, a notebook, a figure) exists, so a moved module cannot
+    leave the docs pointing at nothing."""
+    missing = []
+    for page in DOC_PAGES:
+        for path in sorted(_repo_paths_named(page.read_text())):
+            if not (ROOT / path).exists():
+                missing.append(f"{page.relative_to(ROOT)}: {path}")
+    assert not missing, "paths named in the docs that do not exist:\n" + "\n".join(missing)
+
+
+def test_repo_path_check_sees_a_moved_module():
+    """The check above can fail: the old home of the model, which moved to `core/`, is
+    found and reported missing."""
+    named = _repo_paths_named("the formulas live in `tumbler_ode/model.py` (the field)")
+    assert named == {"tumbler_ode/model.py"}
+    assert not (ROOT / "tumbler_ode/model.py").exists()
+
+
+def _readme_mkdocs_args() -> list[str]:
+    """The arguments of `mkdocs build` in the README's test command."""
+    tail = _readme_test_command().split("mkdocs build", 1)[1]
+    return tail.split("&&", 1)[0].split()
+
+
+def _mkdocs(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "NO_MKDOCS_2_WARNING": "1"}
+    return subprocess.run([sys.executable, "-m", "mkdocs", "build", *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, check=False, timeout=600)
+
+
+def test_readme_docs_build_fails_on_a_broken_link(tmp_path):
+    """The README's `mkdocs build` flags turn a broken link into a failed build (a flag such
+    as `-q` would hide strict mode's warnings, and the build would pass). Shown on a
+    two-page site: with the broken link the build fails and names it; without, it passes."""
+    pytest.importorskip("mkdocs")
+    args = _readme_mkdocs_args()
+    assert "--strict" in args and not {"-q", "--quiet"} & set(args), args
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "mkdocs.yml").write_text("site_name: t\nnav:\n  - index.md\n  - b.md\n")
+    (tmp_path / "docs" / "b.md").write_text("# B\n\ntext\n")
+    (tmp_path / "docs" / "index.md").write_text("# A\n\nsee [B](b.md)\n")
+    ok = _mkdocs(args, tmp_path)
+    assert ok.returncode == 0, ok.stderr
+    (tmp_path / "docs" / "index.md").write_text("# A\n\nsee [B](b.md), [C](no_such_page.md)\n")
+    broken = _mkdocs(args, tmp_path)
+    assert broken.returncode != 0
+    assert "no_such_page.md" in broken.stderr
+
+
+@pytest.mark.slow
+def test_real_site_build_fails_on_a_broken_link(tmp_path):
+    """The same on the real site: a copy of the repository's tracked files, one broken link
+    added to the home page, built with the README's flags, fails and names the link."""
+    pytest.importorskip("mkdocs")
+    for path in _tracked_files():
+        if path.is_file():
+            dest = tmp_path / path.relative_to(ROOT)
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(path, dest)
+    index = tmp_path / "docs" / "index.md"
+    index.write_text(index.read_text() + "\nSee [the lost page](lost_page.md).\n")
+    r = _mkdocs(_readme_mkdocs_args(), tmp_path)
+    assert r.returncode != 0
+    assert "lost_page.md" in r.stderr
+
+
+def _arithmatex_formulas(text: str) -> list[tuple[str, bool]]:
+    """The formulas of one page as pymdownx.arithmatex (generic mode) hands them to the
+    browser: (TeX, displayed)."""
+    markdown = pytest.importorskip("markdown")
+    html = markdown.markdown(text, extensions=["pymdownx.superfences", "pymdownx.arithmatex"],
+                             extension_configs={"pymdownx.arithmatex": {"generic": True}})
+    out = []
+    for m in re.finditer(r'<(span|div) class="arithmatex">(.*?)</\1>', html, re.S):
+        tex = htmllib.unescape(m.group(2)).strip()
+        out.append((tex[2:-2], tex.startswith("\\[")))
+    return out
+
+
+def test_site_serves_katex_itself():
+    """The site typesets formulas with files it ships (no network at view time): every
+    extra stylesheet and script in mkdocs.yml is a file under docs/, and every font that
+    KaTeX's stylesheet names is there."""
+    yaml = pytest.importorskip("yaml")
+    cfg = yaml.load((ROOT / "mkdocs.yml").read_text(), Loader=yaml.BaseLoader)
+    assert {"pymdownx.arithmatex"} <= {next(iter(e)) if isinstance(e, dict) else e
+                                       for e in cfg["markdown_extensions"]}
+    assets = cfg["extra_css"] + cfg["extra_javascript"]
+    assert any("katex.min.js" in a for a in assets)
+    for asset in assets:
+        assert "//" not in asset, f"{asset} is fetched from the network"
+        assert (ROOT / "docs" / asset).is_file(), asset
+    css = ROOT / "docs" / "javascripts" / "katex" / "katex.min.css"
+    fonts = re.findall(r"url\(([^)]+)\)", css.read_text())
+    assert fonts and all((css.parent / f).is_file() for f in fonts)
+
+
+def test_formulas_are_valid_katex(tmp_path):
+    """Every formula of the documentation is typeset by the shipped katex.min.js without an
+    error (under node; skipped where node is not installed). A broken formula, checked
+    alongside, is reported, so the check can fail."""
+    node = shutil.which("node")
+    if node is None:
+        pytest.skip("node is not installed")
+    formulas = []
+    for page in DOC_PAGES:
+        formulas += [(str(page.relative_to(ROOT)), tex, disp)
+                     for tex, disp in _arithmatex_formulas(page.read_text())]
+    assert len([f for f in formulas if f[0] == "docs/MODEL.md"]) >= 15
+    formulas.append(("broken", r"\frac{1}{", True))
+    (tmp_path / "f.json").write_text(json.dumps(formulas))
+    script = (
+        "const katex = require(process.argv[1]);"
+        "const fs = require('fs');"
+        "for (const [page, tex, disp] of JSON.parse(fs.readFileSync(process.argv[2]))) {"
+        "  try { katex.renderToString(tex, {displayMode: disp, throwOnError: true}); }"
+        "  catch (e) { console.log(page + ': ' + tex.slice(0, 60)); } }")
+    katex_js = ROOT / "docs" / "javascripts" / "katex" / "katex.min.js"
+    r = subprocess.run([node, "-e", script, str(katex_js), str(tmp_path / "f.json")],
+                       capture_output=True, text=True, check=True, timeout=120)
+    bad = r.stdout.splitlines()
+    assert bad == ["broken: \\frac{1}{"], bad
+
+
+def test_no_empty_sections():
+    """No heading of a page is directly followed by a heading of the same or a higher level
+    (an empty section), nor by an included snippet, whose own headings would leave it
+    empty. Fenced code (where `#` starts a comment) is skipped."""
+    empty = []
+    for page in DOC_PAGES:
+        last = None  # (level, title) of a heading not yet followed by content
+        fence = False
+        for line in page.read_text().splitlines():
+            if line.lstrip().startswith(("```", "~~~")):
+                fence = not fence
+                last = None
+                continue
+            if fence or not line.strip():
+                continue
+            m = re.match(r"(#{1,6}) (.*)", line)
+            if m and last is not None and len(m.group(1)) <= last[0]:
+                empty.append(f"{page.relative_to(ROOT)}: {last[1]}")
+            if m:
+                last = (len(m.group(1)), m.group(2))
+                continue
+            if line.startswith("--8<--") and last is not None:
+                empty.append(f"{page.relative_to(ROOT)}: {last[1]} (only a snippet)")
+            last = None
+    assert not empty, "empty sections:\n" + "\n".join(empty)
