@@ -2,12 +2,23 @@
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from tumbler_ode.analysis.mixing import FIT_SEVERITY, FIT_STATUSES, fit_tau_bias, tau_bias_model
+from tumbler_ode.analysis.mixing import (
+    FIT_CONDITIONS,
+    FIT_SEVERITY,
+    FIT_STATUSES,
+    fit_statuses,
+    fit_tau_bias,
+    tau_bias_model,
+)
 from tumbler_ode.core.protocol import Protocol
 
+ROOT = Path(__file__).resolve().parents[1]
 P = 200
 n = np.arange(P + 1)
 
@@ -180,3 +191,73 @@ def test_issue15_example_runs_are_flagged():
     assert list(f.status) == ["bias_above_tail", "bias_above_tail"], f.status
     assert all("still decaying" in m for m in f.message)  # and both are still falling
     assert (f.bias > I[:, -21:].max(axis=1)).all()  # above every one of the last 21 values
+
+
+def test_every_status_that_applies_is_reported():
+    """A noisy curve whose tail drops below the plateau: R^2 ~ 0.43, bias above the tail and
+    the data still falling. All three are reported (most severe first), the primary
+    `status` is the first, and the message names the others."""
+    rng = np.random.default_rng(0)
+    n = np.arange(201)
+    I = 0.3 + 0.7 * np.exp(-n / 3) + 0.08 * rng.normal(size=201)
+    I[0] = 1.0
+    I[-20:] -= 0.1
+    f = fit_tau_bias(I)
+    assert f.r2 < 0.8
+    assert f.statuses == ("bias_above_tail", "still_decaying", "poor_fit")
+    assert f.status == f.statuses[0]
+    assert "poor fit" in f.message and "still decaying" in f.message
+    assert f.flags == sum(1 << FIT_STATUSES.index(s) for s in f.statuses)
+    assert fit_statuses(f.flags) == f.statuses
+    assert fit_tau_bias(np.ones(201)).statuses == ("no_decay",)
+    assert fit_tau_bias(np.r_[np.nan, I[1:]]).statuses == ("invalid",)  # only that one
+    assert fit_tau_bias(_curve(20.0, 0.1)).statuses == ("ok",)
+
+
+def test_statuses_of_a_batch_match_one_by_one():
+    """Batched fits give each curve the statuses (and primary) of its own fit; the primary
+    is always the first of `FIT_SEVERITY` that applies."""
+    rng = np.random.default_rng(1)
+    n = np.arange(101)
+    curves = []
+    for k in range(24):
+        tau, bias = 10 ** rng.uniform(-1.5, 2.5), rng.uniform(0, 0.6)
+        c = (1 - bias) * np.exp(-n / tau) + bias + rng.uniform(0, 0.1) * rng.normal(size=101)
+        c[0] = 1.0
+        if k % 3 == 0:
+            c[-15:] -= rng.uniform(0, 0.2)
+        curves.append(c)
+    batch = fit_tau_bias(np.array(curves))
+    seen = set()
+    for k, c in enumerate(curves):
+        one = fit_tau_bias(c)
+        assert batch.statuses[k] == one.statuses
+        assert batch.status[k] == one.status == one.statuses[0]
+        assert list(one.statuses) == sorted(one.statuses, key=FIT_SEVERITY.index)
+        seen |= set(one.statuses)
+    assert len(seen) >= 3  # the sample exercises several statuses
+
+
+def _doc_conditions(text: str) -> dict[str, str]:
+    """`status -> condition` from the docstring's list `- `"name"`: condition`."""
+    out = {}
+    for m in re.finditer(r'^\s*- `"(\w+)"`: (.*?)(?=^\s*- `"|^\s*$)', text, re.M | re.S):
+        out[m.group(1)] = " ".join(m.group(2).split())
+    return out
+
+
+def test_statuses_are_listed_identically_everywhere():
+    """The statuses and the wording of when each applies are the same in
+    `mixing.FIT_CONDITIONS`, `fit_tau_bias`'s docstring (the API page of the site) and
+    the table of docs/MODEL.md (the model page), in the order of precedence."""
+    assert tuple(FIT_CONDITIONS) == FIT_SEVERITY and set(FIT_SEVERITY) == set(FIT_STATUSES)
+    doc = _doc_conditions(fit_tau_bias.__doc__)
+    assert list(doc) == list(FIT_SEVERITY)
+    assert doc == FIT_CONDITIONS
+    model = (ROOT / "docs" / "MODEL.md").read_text()
+    table = dict(re.findall(r"^\| `(\w+)` \| (.*) \|$", model, re.M))
+    table = {k: v for k, v in table.items() if k in FIT_STATUSES}
+    assert list(table) == list(FIT_SEVERITY)
+    assert table == FIT_CONDITIONS
+    readme = (ROOT / "README.md").read_text()
+    assert all(f"`{s}`" in readme for s in FIT_STATUSES)

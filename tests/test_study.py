@@ -234,6 +234,19 @@ def test_partial_store_is_labelled(params, tmp_path):
     assert "PARTIAL: 6 of 16 runs" in study_plots.findings(path)
 
 
+def test_study_table_lists_every_status_that_applies(reference_store):
+    """`all_statuses=True` adds every status that applies; its first is the stored primary
+    `fit_status` (the refit over the stored window is the stored fit)."""
+    plain = study_plots.study_table(reference_store)
+    table = study_plots.study_table(reference_store, all_statuses=True)
+    assert "fit_statuses" not in plain and len(table) == len(plain) == 16
+    firsts = table.fit_statuses.str.split("|").str[0]
+    assert (firsts == table.fit_status).all()
+    assert all(set(s.split("|")) <= set(mixing.FIT_STATUSES) for s in table.fit_statuses)
+    refit = study_plots.study_table(reference_store, fit_periods=4)
+    assert (refit.fit_statuses.str.split("|").str[0] == refit.fit_status).all()
+
+
 @pytest.mark.slow
 def test_kill9_loses_no_finished_run(reference_store, tmp_path):
     """A sweep killed with SIGKILL mid-run resumes to exactly the uninterrupted store."""

@@ -37,6 +37,7 @@ from tumbler_ode.integrators.methods import Exact, Method, as_method
 
 __all__ = [
     "FIT_STATUSES",
+    "FIT_CONDITIONS",
     "FIT_SEVERITY",
     "bin_counts",
     "intensity",
@@ -49,6 +50,7 @@ __all__ = [
     "IntensityCurve",
     "intensity_curve",
     "TauBiasFit",
+    "fit_statuses",
     "fit_tau_bias",
     "tau_bias_model",
 ]
@@ -447,6 +449,23 @@ FIT_STATUSES = ("invalid", "not_converged", "no_decay", "instant", "poor_fit", "
 FIT_SEVERITY = ("invalid", "not_converged", "no_decay", "instant", "bias_above_tail",
                 "still_decaying", "poor_fit", "ok")
 
+#: When each status applies: the one wording of the conditions, repeated verbatim in
+#: `fit_tau_bias`'s docstring and in docs/MODEL.md's table (tests/test_fit.py checks that).
+FIT_CONDITIONS = {
+    "invalid": "the curve has NaN/inf values, fewer than 3 samples, or I(0) <= 0 (no fit: "
+               "every number is NaN and no other status is given)",
+    "not_converged": "the golden-section refinement of tau did not reach a stationary point",
+    "no_decay": "tau is beyond the window p, or bias is at its upper bound I(0), or the "
+                "curve is constant: the decay is not resolved",
+    "instant": "tau < 1 (or at tau_min): the plateau is reached within 1-2 periods",
+    "bias_above_tail": "bias exceeds the mean of I over the last 10% of the window by more "
+                       "than bias_tol and 3 standard errors of that mean",
+    "still_decaying": "over the last 20% of the window the data fall below the fitted curve "
+                      "by more than decay_tol and 3 standard errors",
+    "poor_fit": "R^2 < r2_min",
+    "ok": "none of the above",
+}
+
 #: Thresholds of the tail checks of `fit_tau_bias` (intensity units; see its docstring).
 TAIL_FRACTION = 0.1    # the tail: the last 10 % of the window
 BIAS_TOL = 0.01        # bias above the tail's mean by more than this: "bias_above_tail"
@@ -482,8 +501,12 @@ class TauBiasFit(NamedTuple):
     - `r2`: coefficient of determination over `n = 0..p`;
     - `rmse`: root-mean-squared error, `sqrt(SSE / (n_samples - 2))` (the standard error
       of Matlab's Curve Fitting Toolbox, which the paper used; two fitted parameters);
-    - `status`: one of `FIT_STATUSES` (`"ok"` only when nothing is flagged);
-    - `message`: what the status means for this fit.
+    - `status`: the primary status, the first of `FIT_SEVERITY` that applies (`"ok"`
+      only when nothing is flagged);
+    - `message`: what the primary status means for this fit, followed by the names of the
+      other statuses that apply;
+    - `flags`: every status that applies, as bits (`1 << FIT_STATUSES.index(name)`; an
+      int, or an int64 array); `statuses` decodes them.
     """
 
     tau: float | np.ndarray
@@ -492,6 +515,21 @@ class TauBiasFit(NamedTuple):
     rmse: float | np.ndarray
     status: str | np.ndarray
     message: str | np.ndarray
+    flags: int | np.ndarray = 0
+
+    @property
+    def statuses(self) -> tuple[str, ...] | list[tuple[str, ...]]:
+        """Every status that applies, most severe first (`FIT_SEVERITY` order): a tuple
+        for one curve, a list of tuples for several. Its first name is `status`."""
+        if np.ndim(self.flags) == 0:
+            return fit_statuses(int(self.flags))
+        return [fit_statuses(int(f)) for f in np.asarray(self.flags).ravel()]
+
+
+def fit_statuses(flags: int) -> tuple[str, ...]:
+    """The names of the statuses set in `flags` (`TauBiasFit.flags`), in `FIT_SEVERITY`
+    order (most severe first)."""
+    return tuple(s for s in FIT_SEVERITY if int(flags) >> FIT_STATUSES.index(s) & 1)
 
 
 def tau_bias_model(n, i0, tau, bias):
@@ -525,29 +563,34 @@ def fit_tau_bias(I, periods: int | None = None, *, tau_min: float = 0.05,  # noq
     minimum. Vectorised over curves (a 2-D `I` of shape `(B, P)` costs about one `B x P x
     grid` matrix product).
 
-    Statuses (see `FIT_STATUSES`): `"invalid"` (NaN/inf, fewer than 3 samples, `I(0) <= 0`:
-    all numbers NaN), `"not_converged"` (refinement not stationary), `"no_decay"` (`tau`
-    beyond the window `p`, or `bias` at its upper bound: the decay is not resolved),
-    `"instant"` (`tau < 1`: plateau reached within 1-2 periods, `tau` poorly determined),
-    `"poor_fit"` (`R^2 < r2_min`), `"ok"`, and two checks of the fit against the end of
-    the window (they take precedence over `"poor_fit"` and `"ok"`, not over the others):
+    Every status that applies is reported (`TauBiasFit.flags`, `.statuses`); `status` is
+    the first of them in this order of precedence (`FIT_SEVERITY`), and the numbers of a
+    flagged fit are kept, so the caller decides:
 
-    - `"bias_above_tail"`: `bias - mean(I over the tail) > bias_tol` and more than 3
-      standard errors of that mean, the tail being the last 10% of the window
-      (`TAIL_FRACTION`, at least 3 samples). Default `bias_tol = 0.01`: the intensity of a
-      random mixture at the paper's resolution (`1/M^2`, `M = 10`) and about 5x the
-      period-to-period scatter of I on a plateau there (~0.002).
-    - `"still_decaying"`: over the last 20% of the window (`DECAY_FRACTION`, at least 5
-      samples), the least-squares slope of the residual `I(n) - fit(n)` times the span is
-      below `-decay_tol` and more than 3 standard errors from 0: the data still fall while
-      the fitted curve has flattened. Default `decay_tol = 0.005` (half of `bias_tol`; the
-      standard error of that drop is ~0.001 at the paper's resolution). A resolved
-      exponential decay (even one still falling at the end, `tau` < window) is not flagged:
-      the fit falls with it.
+    - `"invalid"`: the curve has NaN/inf values, fewer than 3 samples, or I(0) <= 0 (no
+      fit: every number is NaN and no other status is given)
+    - `"not_converged"`: the golden-section refinement of tau did not reach a stationary
+      point
+    - `"no_decay"`: tau is beyond the window p, or bias is at its upper bound I(0), or the
+      curve is constant: the decay is not resolved
+    - `"instant"`: tau < 1 (or at tau_min): the plateau is reached within 1-2 periods
+    - `"bias_above_tail"`: bias exceeds the mean of I over the last 10% of the window by
+      more than bias_tol and 3 standard errors of that mean
+    - `"still_decaying"`: over the last 20% of the window the data fall below the fitted
+      curve by more than decay_tol and 3 standard errors
+    - `"poor_fit"`: R^2 < r2_min
+    - `"ok"`: none of the above
 
-    When both tail checks hold, the status is `"bias_above_tail"` and the message says
-    both. Flagged fits keep their numbers, so the caller decides; the status says how far
-    to trust them.
+    (The same list, word for word, is `FIT_CONDITIONS` and the table in docs/MODEL.md.)
+    The tail checks in detail: the tail is the last 10% of the window (`TAIL_FRACTION`, at
+    least 3 samples); default `bias_tol = 0.01`, the intensity of a random mixture at the
+    paper's resolution (`1/M^2`, `M = 10`) and about 5x the period-to-period scatter of I
+    on a plateau there (~0.002). The decay check fits the least-squares slope of the
+    residual `I(n) - fit(n)` over the last 20% of the window (`DECAY_FRACTION`, at least 5
+    samples); its drop over that span must be below `-decay_tol` and more than 3 standard
+    errors from 0. Default `decay_tol = 0.005` (half of `bias_tol`; the standard error of
+    that drop is ~0.001 at the paper's resolution). A resolved exponential decay (even one
+    still falling at the end, `tau` < window) is not flagged: the fit falls with it.
 
     **Arguments:**
 
@@ -655,24 +698,34 @@ def fit_tau_bias(I, periods: int | None = None, *, tau_min: float = 0.05,  # noq
     drop = -slope * (nd[-1] - nd[0])
     decaying = (drop > decay_tol) & (-slope > 3 * slope_se)
 
-    status = np.full(B, "ok", dtype=object)
-    status[r2 < r2_min] = "poor_fit"
-    status[decaying] = "still_decaying"
-    status[bias_above] = "bias_above_tail"
-    status[(tau < 1.0) | at_lo] = "instant"
     flat = bias >= i0 * (1 - 1e-9)  # the model is the constant I(0): any tau fits alike
+    instant = ((tau < 1.0) | at_lo) & ~flat
     tau = np.where(flat, tau_max, tau)
     no_decay = (tau > window) | at_hi | flat | ~(sst > 0)
-    status[no_decay] = "no_decay"
-    status[~(stationary & finite)] = "not_converged"
-    status[~valid] = "invalid"
+    applies = {"invalid": ~valid, "not_converged": ~(stationary & finite),
+               "no_decay": no_decay, "instant": instant, "bias_above_tail": bias_above,
+               "still_decaying": decaying, "poor_fit": r2 < r2_min}
+    flags = np.zeros(B, np.int64)
+    for name, cond in applies.items():
+        flags |= np.where(cond & valid if name != "invalid" else cond,
+                          1 << FIT_STATUSES.index(name), 0)
+    flags[flags == 0] = 1 << FIT_STATUSES.index("ok")
+    status = np.full(B, "ok", dtype=object)
+    for name in reversed(FIT_SEVERITY):  # the most severe that applies is written last
+        status[(flags >> FIT_STATUSES.index(name) & 1).astype(bool)] = name
     for a in (tau, bias, r2, rmse):
         a[~valid] = np.nan
-    message = np.array([_MESSAGES[s] for s in status], dtype=object)
-    both = (status == "bias_above_tail") & decaying
-    message[both] = [m + "; it is also still decaying (" + _MESSAGES["still_decaying"] + ")"
-                     for m in message[both]]
+    message = np.array([_message(int(f)) for f in flags], dtype=object)
     if one:
         return TauBiasFit(float(tau[0]), float(bias[0]), float(r2[0]), float(rmse[0]),
-                          str(status[0]), str(message[0]))
-    return TauBiasFit(tau, bias, r2, rmse, status.astype(str), message.astype(str))
+                          str(status[0]), str(message[0]), int(flags[0]))
+    return TauBiasFit(tau, bias, r2, rmse, status.astype(str), message.astype(str), flags)
+
+
+def _message(flags: int) -> str:
+    """The primary status's message, then the other statuses that apply."""
+    first, *others = fit_statuses(flags)
+    if not others:
+        return _MESSAGES[first]
+    return _MESSAGES[first] + "".join(f"; also {s.replace('_', ' ')} ({_MESSAGES[s]})"
+                                      for s in others)

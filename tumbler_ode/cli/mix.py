@@ -110,6 +110,9 @@ def mix_cmd(
     typer.echo(f"R^2    = {fit.r2:.6g}")
     typer.echo(f"RMSE   = {fit.rmse:.6g}")
     typer.echo(f"status = {fit.status} ({fit.message})")
+    names = mixing.fit_statuses(int(fit.flags))
+    if len(names) > 1:
+        typer.echo(f"every status that applies: {', '.join(names)}")
     lo = 100 * curve.left_out_fraction[1:].mean()
     typer.echo(f"left out (in the flowing layer): mean {lo:.2f}% of {curve.n_tracers} tracers; "
                f"I({periods}) = {curve.I[-1]:.6g}")

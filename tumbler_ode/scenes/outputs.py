@@ -208,8 +208,8 @@ def _write_curve(step: Step, tmp: Path, I, left, **extra):
     fit = None
     if "intensity_fit.json" in step.files:
         fit = mixing.fit_tau_bias(I)
-        summary["fit"] = fit._asdict()
-        step.path(tmp, "intensity_fit.json").write_text(json.dumps(fit._asdict(), indent=2)
+        summary["fit"] = {**fit._asdict(), "statuses": list(fit.statuses)}
+        step.path(tmp, "intensity_fit.json").write_text(json.dumps(summary["fit"], indent=2)
                                                         + "\n")
     return summary, fit
 

@@ -142,7 +142,8 @@ def check_fit_periods(ds, fit_periods, name: str = "fit_periods") -> int:
 
 
 def _refit(ds, fit_periods):
-    """`(tau, bias, r2, rmse, status code)` arrays refitted over `n = 0..fit_periods`."""
+    """`(tau, bias, r2, rmse, status code, status flags)` arrays refitted over
+    `n = 0..fit_periods` (flags: `mixing.TauBiasFit.flags`, 0 for runs not done)."""
     from tumbler_ode.analysis.mixing import FIT_STATUSES, fit_tau_bias
 
     P = ds.sizes["period"] - 1
@@ -153,34 +154,43 @@ def _refit(ds, fit_periods):
     shp = I.shape[:-1]
     out = [np.full(flat.shape[0], np.nan) for _ in range(4)]
     code = np.full(flat.shape[0], -1, np.int8)
+    flags = np.zeros(flat.shape[0], np.int64)
     if good.any():
         f = fit_tau_bias(flat[good])
         for a, v in zip(out, (f.tau, f.bias, f.r2, f.rmse), strict=True):
             a[good] = v
         code[good] = [FIT_STATUSES.index(str(st)) for st in f.status]
-    return tuple(a.reshape(shp) for a in out) + (code.reshape(shp),)
+        flags[good] = f.flags
+    return tuple(a.reshape(shp) for a in out) + (code.reshape(shp), flags.reshape(shp))
 
 
-def study_table(ds_or_store, fit_periods: int | None = None):
+def study_table(ds_or_store, fit_periods: int | None = None, *, all_statuses: bool = False):
     """Per-run table of the finished runs of a study (a `pandas.DataFrame`).
 
     Columns: `eps, theta_z_deg, theta_x_deg, shell, rbar, tau, bias, r2, rmse, fit_status`
-    (name), `I_final` (`I(p)`), `left_out_mean` (mean fraction of tracers in the flowing
-    layer over `n = 1..p`). `fit_periods`: refit `tau, bias` over `n = 0..fit_periods` from
-    the stored `I(n)` (e.g. 100, the paper's window) instead of the stored fits.
+    (name of the primary status), `I_final` (`I(p)`), `left_out_mean` (mean fraction of
+    tracers in the flowing layer over `n = 1..p`). `fit_periods`: refit `tau, bias` over
+    `n = 0..fit_periods` from the stored `I(n)` (e.g. 100, the paper's window) instead of
+    the stored fits. With a refit, or with `all_statuses=True`, a column `fit_statuses`
+    holds every status that applies (`mixing.TauBiasFit.statuses`, most severe first,
+    joined by `|`); the store keeps only the primary one, so `all_statuses` refits the
+    stored window (a few seconds per 10,000 runs).
     """
     import pandas as pd
 
-    from tumbler_ode.analysis.mixing import FIT_STATUSES
+    from tumbler_ode.analysis.mixing import FIT_STATUSES, fit_statuses
 
     ds = _open(ds_or_store).load()
     params = json.loads(ds.attrs["study_params"])
     n_tracers = params["N"] ** 2 * params["M"] ** 2
     done = ds["done"].values
+    flags_a = None
     if fit_periods is None:
         fits = tuple(ds[k].values for k in ("tau", "bias", "r2", "rmse", "fit_status"))
+        if all_statuses:
+            flags_a = _refit(ds, ds.sizes["period"] - 1)[5]
     else:
-        fits = _refit(ds, fit_periods)
+        *fits, flags_a = _refit(ds, fit_periods)
     tau_a, bias_a, r2_a, rmse_a, code_a = fits
     rows = []
     for ie, iz, ix in np.argwhere(done):
@@ -201,8 +211,12 @@ def study_table(ds_or_store, fit_periods: int | None = None):
                 "I_final": float(ds["I"].values[ie, iz, ix, s, -1]),
                 "left_out_mean": float(left.mean() / n_tracers) if left.size else 0.0,
             })
+            if flags_a is not None:
+                rows[-1]["fit_statuses"] = "|".join(fit_statuses(flags_a[ie, iz, ix, s]))
     cols = ["eps", "theta_z_deg", "theta_x_deg", "shell", "rbar", "tau", "bias", "r2", "rmse",
             "fit_status", "I_final", "left_out_mean"]
+    if flags_a is not None:
+        cols.append("fit_statuses")
     return pd.DataFrame(rows, columns=cols)
 
 
