@@ -18,27 +18,33 @@ The package, in dependency order (each layer imports only the layers above it):
 - `scenes/`: declarative experiments; `plotting`: figures; `guard`: interrupts and bad input;
   `cli/`: the `tumbler-ode` command.
 
-`import tumbler_ode` imports only `core.model`, `core.protocol` and `core.exact` (fast);
-import the others by name (`from tumbler_ode.analysis import mixing`). Importing the package
-enables float64 in JAX (`jax_enable_x64`): every result of this project claims reference
-accuracy.
+`import tumbler_ode` imports no JAX (it is fast: the command line's `--help` needs none of
+the numerical stack); `exact`, `model` and `Protocol` are loaded on first use, and the other
+modules are imported by name (`from tumbler_ode.analysis import mixing`). Importing the
+package enables float64 in JAX (`jax_enable_x64`) before any JAX computation: at once if
+JAX is already imported, else the moment JAX is imported (a one-shot import hook, `_x64`).
+Every result of this project claims reference accuracy.
 """
 
-import jax
+from tumbler_ode import _x64
 
-jax.config.update("jax_enable_x64", True)
-
-from tumbler_ode import compilation_cache as _cc  # noqa: E402
-
-if _cc.requested_by_environment():   # $TUMBLER_ODE_COMPILE_CACHE names a folder: opt-in
-    try:
-        _cc.enable()
-    except OSError:  # an unusable folder: the command line says so; the library stays quiet
-        _cc.disable()
-
-from tumbler_ode.core import exact, model  # noqa: E402
-from tumbler_ode.core.protocol import Protocol  # noqa: E402
+_x64.enable_when_jax_is_imported()
 
 __version__ = "0.1.0"
 
 __all__ = ["Protocol", "exact", "model", "__version__"]
+
+
+def __getattr__(name: str):
+    """`tumbler_ode.exact`, `.model` and `.Protocol`, imported on first use."""
+    import importlib
+
+    if name in ("exact", "model"):
+        return importlib.import_module(f"tumbler_ode.core.{name}")
+    if name == "Protocol":
+        return importlib.import_module("tumbler_ode.core.protocol").Protocol
+    raise AttributeError(f"module 'tumbler_ode' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

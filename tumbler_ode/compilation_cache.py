@@ -26,10 +26,11 @@ Entries are only written for programs that took at least `MIN_COMPILE_S` to comp
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 __all__ = ["ENV", "MIN_COMPILE_S", "default_dir", "directory", "disable", "enable",
-           "requested_by_environment", "stats"]
+           "on_jax_import", "requested_by_environment", "stats"]
 
 #: The environment variable: a folder (use it), `0`/`off`/`false`/`no` (no cache).
 ENV = "TUMBLER_ODE_COMPILE_CACHE"
@@ -38,8 +39,8 @@ ENV = "TUMBLER_ODE_COMPILE_CACHE"
 MIN_COMPILE_S = 0.0
 
 _OFF = ("0", "off", "false", "no")
-_STATE: dict = {"dir": None, "listening": False, "hits": 0, "misses": 0, "requests": 0,
-                "compiles": 0, "compile_s": 0.0, "saved_s": 0.0}
+_STATE: dict = {"dir": None, "listening": False, "pending": None, "hits": 0, "misses": 0,
+                "requests": 0, "compiles": 0, "compile_s": 0.0, "saved_s": 0.0}
 
 
 def default_dir() -> Path:
@@ -96,33 +97,62 @@ def enable(path: str | os.PathLike | None = None) -> Path | None:
 
     Call it before the first compilation of the process. Does nothing and returns `None`
     when `$TUMBLER_ODE_COMPILE_CACHE` is `0`/`off`; returns the folder otherwise. A
-    folder that cannot be created raises `OSError` naming it.
+    folder that cannot be created raises `OSError` naming it. If JAX is not imported yet,
+    the folder is made now and JAX is configured the moment it is imported (so that a
+    command's `--help` never imports JAX).
     """
-    _listen()
     if _env_off():
         disable()
         return None
-    import jax
-
     d = Path(path).expanduser() if path is not None else default_dir()
     d.mkdir(parents=True, exist_ok=True)
+    _STATE["dir"] = d
+    if "jax" not in sys.modules:  # applied by on_jax_import()
+        _STATE["pending"] = ("enable", d)
+        return d
+    _listen()
+    import jax
+
     jax.config.update("jax_compilation_cache_dir", str(d))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_S)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     jax.config.update("jax_enable_compilation_cache", True)
-    _STATE["dir"] = d
+    _STATE["pending"] = None
     return d
 
 
 def disable() -> None:
     """Turn the persistent compilation cache off for this process (compiles stay
-    counted by `stats()`)."""
+    counted by `stats()`); deferred like `enable()` while JAX is not imported."""
+    _STATE["dir"] = None
+    if "jax" not in sys.modules:  # applied by on_jax_import()
+        _STATE["pending"] = ("disable", None)
+        return None
     _listen()
     import jax
 
     jax.config.update("jax_enable_compilation_cache", False)
-    _STATE["dir"] = None
+    _STATE["pending"] = None
     return None
+
+
+def on_jax_import() -> None:
+    """Apply what `enable()`/`disable()` asked for before JAX was imported, else what
+    `$TUMBLER_ODE_COMPILE_CACHE` asks for (a folder: an explicit opt-in; an unusable
+    folder turns the cache off quietly, the command line says so). Called by the package
+    when JAX is imported (`tumbler_ode._x64`)."""
+    pending = _STATE["pending"]
+    if pending is not None:
+        _STATE["pending"] = None
+        if pending[0] == "enable":
+            enable(pending[1])
+        else:
+            disable()
+    elif requested_by_environment():
+        try:
+            enable()
+        except OSError:
+            disable()
 
 
 def directory() -> Path | None:

@@ -3,14 +3,43 @@ validators (messages name the option as typed, in the user's units)."""
 
 from __future__ import annotations
 
-from typing import Annotated
+import importlib
+from typing import TYPE_CHECKING, Annotated
 
-import numpy as np
 import typer
 import typer.main
 
 from tumbler_ode import guard
-from tumbler_ode.core import model
+
+
+class _Lazy:
+    """A module (or one of its attributes) imported on first use: the command modules
+    name `model` and `Protocol` at import time, and `--help` must not import JAX."""
+
+    def __init__(self, module: str, attr: str | None = None):
+        self._where = (module, attr)
+
+    def _target(self):
+        module, attr = self._where
+        m = importlib.import_module(module)
+        return m if attr is None else getattr(m, attr)
+
+    def __getattr__(self, name):
+        return getattr(self._target(), name)
+
+    def __call__(self, *args, **kwargs):
+        return self._target()(*args, **kwargs)
+
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from tumbler_ode.core import model
+    from tumbler_ode.core.protocol import Protocol
+else:
+    np = _Lazy("numpy")
+    model = _Lazy("tumbler_ode.core.model")
+    Protocol = _Lazy("tumbler_ode.core.protocol", "Protocol")
 
 
 class CLIError(Exception):

@@ -13,14 +13,14 @@ from tumbler_ode.cli._common import (  # noqa: F401
     EpsOpt,
     EpsXOpt,
     EpsZOpt,
+    Protocol,  # imported on first use
     ThetaXDeg,
     ThetaZDeg,
     _angle,
     _depths,
     app,
+    model,  # imported on first use
 )
-from tumbler_ode.core import model
-from tumbler_ode.core.protocol import Protocol
 
 
 @app.command("compare")

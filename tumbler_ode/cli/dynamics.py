@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typing import Annotated
 
-import numpy as np
 import typer
 import typer.main
 
@@ -13,6 +12,7 @@ from tumbler_ode.cli._common import (  # noqa: F401
     CLIError,
     Count,
     EpsOpt,
+    Protocol,  # imported on first use
     RbarOpt,
     ThetaXDeg,
     ThetaZDeg,
@@ -23,9 +23,9 @@ from tumbler_ode.cli._common import (  # noqa: F401
     _rbar,
     _show_estimate,
     app,
+    model,  # imported on first use
+    np,  # imported on first use
 )
-from tumbler_ode.core import model
-from tumbler_ode.core.protocol import Protocol
 
 
 def _shell_seed_points(rbar: float, eps: float, n: int):

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typing import Annotated
 
-import numpy as np
 import typer
 import typer.main
 
@@ -15,6 +14,7 @@ from tumbler_ode.cli._common import (  # noqa: F401
     EpsXOpt,
     EpsZOpt,
     ProgressOpt,
+    Protocol,  # imported on first use
     ThetaXDeg,
     ThetaZDeg,
     _angle,
@@ -23,9 +23,9 @@ from tumbler_ode.cli._common import (  # noqa: F401
     _points,
     _show_estimate,
     app,
+    model,  # imported on first use
+    np,  # imported on first use
 )
-from tumbler_ode.core import model
-from tumbler_ode.core.protocol import Protocol
 
 
 @app.command()

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typing import Annotated
 
-import numpy as np
 import typer
 import typer.main
 
@@ -16,6 +15,7 @@ from tumbler_ode.cli._common import (  # noqa: F401
     MTracersOpt,
     NBinsOpt,
     ProgressOpt,
+    Protocol,  # imported on first use
     RtolOpt,
     SolverOpt,
     ThetaXDeg,
@@ -28,9 +28,9 @@ from tumbler_ode.cli._common import (  # noqa: F401
     _show_estimate,
     _solver_opts,
     app,
+    model,  # imported on first use
+    np,  # imported on first use
 )
-from tumbler_ode.core import model
-from tumbler_ode.core.protocol import Protocol
 
 
 @app.command("mix")

@@ -15,7 +15,6 @@ import math
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import typer
 
 from tumbler_ode import guard
@@ -23,6 +22,7 @@ from tumbler_ode.cli._common import (
     CLIError,
     Count,
     EpsOpt,
+    Protocol,  # imported on first use
     RbarOpt,
     ThetaXDeg,
     ThetaZDeg,
@@ -32,10 +32,10 @@ from tumbler_ode.cli._common import (
     _rbar,
     _show_estimate,
     app,
+    model,  # imported on first use
+    np,  # imported on first use
     parse_point,
 )
-from tumbler_ode.core import model
-from tumbler_ode.core.protocol import Protocol
 
 #: The worked example of issue 18 (the defaults of the three commands).
 _TZ, _TX, _RBAR = 90.0, 90.0, 0.7

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typing import Annotated, cast
 
-import numpy as np
 import typer
 import typer.main
 
@@ -25,8 +24,9 @@ from tumbler_ode.cli._common import (  # noqa: F401
     _parse_floats,
     _solver_opts,
     app,
+    model,  # imported on first use
+    np,  # imported on first use
 )
-from tumbler_ode.core import model
 
 
 @app.command("study")
