@@ -88,3 +88,42 @@ def test_enable_before_jax_is_applied_at_its_import(tmp_path):
     r = subprocess.run([sys.executable, "-c", call], capture_output=True, text=True,
                        env={**env, "PYTHONPATH": str(ROOT)}, cwd=ROOT, timeout=300, check=True)
     assert r.stdout.split() == ["True", "True"]
+
+
+def test_estimate_says_what_compilation_costs_and_whether_the_cache_is_warm(tmp_path,
+                                                                             monkeypatch):
+    """`record_run` stores a command line's cold and warm runs in the cache folder;
+    `startup_line` quotes them, cold when a program the cold run wrote is missing, warm
+    when all are there; unmeasured command lines and a cache that is off say so."""
+    from tumbler_ode import compilation_cache as cc
+
+    monkeypatch.setitem(cc._STATE, "dir", tmp_path)
+    monkeypatch.setitem(cc._STATE, "entries_at_start", set())
+    cold = dict(compiles=3, compile_s=21.0, hits=0, misses=3, saved_s=0.0, dir=str(tmp_path))
+    monkeypatch.setattr(cc, "stats", lambda: cold)
+    assert "not measured for this command line" in cc.startup_line("orbits a", 3.0)
+    for name in ("p1-cache", "p2-cache", "p3-cache"):
+        (tmp_path / name).write_text("x")
+    cc.record_run("orbits a", 24.0)
+    line = cc.startup_line("orbits a", 3.0)
+    assert "cache warm (3 programs" in line and "24 s in all" in line and "21 s" in line
+    (tmp_path / "p2-cache").unlink()
+    line = cc.startup_line("orbits a", 3.0)
+    assert "cache cold" in line and "compiled 3 programs in 21 s, 24 s in all" in line
+    (tmp_path / "p2-cache").write_text("x")
+    warm = dict(cold, compile_s=0.4, hits=3, misses=0)
+    monkeypatch.setattr(cc, "stats", lambda: warm)
+    cc.record_run("orbits a", 11.9)
+    assert "the last warm run took 12 s in all (0.4 s reading" in cc.startup_line("orbits a", 3)
+    assert "not measured" in cc.startup_line("orbits b", 3.0)
+    monkeypatch.setitem(cc._STATE, "dir", None)
+    assert "cache off" in cc.startup_line("orbits a", 3.0)
+
+
+def test_command_key_leaves_out_output_paths_and_progress():
+    from tumbler_ode.cli import _command_key
+
+    a = _command_key(["run", "scenes/fig2b.toml", "--out", "out1/", "--no-progress"])
+    b = _command_key(["run", "scenes/fig2b.toml", "--out=out2/"])
+    assert a == b == "run scenes/fig2b.toml"
+    assert _command_key(["orbits", "--json", "o.json", "--seeds", "16"]) == "orbits --seeds 16"

@@ -30,7 +30,8 @@ import sys
 from pathlib import Path
 
 __all__ = ["ENV", "MIN_COMPILE_S", "default_dir", "directory", "disable", "enable",
-           "on_jax_import", "requested_by_environment", "stats"]
+           "on_jax_import", "requested_by_environment", "stats", "record_run", "startup_line",
+           "HISTORY"]
 
 #: The environment variable: a folder (use it), `0`/`off`/`false`/`no` (no cache).
 ENV = "TUMBLER_ODE_COMPILE_CACHE"
@@ -107,6 +108,8 @@ def enable(path: str | os.PathLike | None = None) -> Path | None:
     d = Path(path).expanduser() if path is not None else default_dir()
     d.mkdir(parents=True, exist_ok=True)
     _STATE["dir"] = d
+    if _STATE.get("entries_at_start") is None:
+        _STATE["entries_at_start"] = _entries(d)
     if "jax" not in sys.modules:  # applied by on_jax_import()
         _STATE["pending"] = ("enable", d)
         return d
@@ -167,3 +170,88 @@ def stats() -> dict:
     out = {k: _STATE[k] for k in ("compiles", "compile_s", "hits", "misses", "saved_s")}
     out["dir"] = None if _STATE["dir"] is None else str(_STATE["dir"])
     return out
+
+
+# --------------------------------------------------------------------------------------
+# What a command pays before it computes: measured per command line, per cache folder
+# --------------------------------------------------------------------------------------
+
+#: File in the cache folder: for each command line run with the cache on, its last cold and
+#: warm run (wall seconds of the whole command, seconds compiling or reading programs, the
+#: number of programs) and the cache entries its cold run wrote.
+HISTORY = "tumbler_ode_startup.json"
+
+
+def _entries(d: Path) -> set[str]:
+    try:
+        return {e.name for e in os.scandir(d) if e.name != HISTORY}
+    except OSError:
+        return set()
+
+
+def _history(d: Path) -> dict:
+    import json
+
+    try:
+        data = json.loads((d / HISTORY).read_text())
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def record_run(key: str, wall_s: float) -> None:
+    """After a command: store what it paid (`stats()`) under `key` in the cache folder's
+    `HISTORY`, as its cold run (some program compiled) or its warm run (every program read
+    from the cache). Nothing is stored without a cache folder or when nothing compiled;
+    a history that cannot be written is skipped quietly (it only informs estimates)."""
+    import json
+
+    d = _STATE["dir"]
+    s = stats()
+    if d is None or s["compiles"] == 0:
+        return
+    hist = _history(d)
+    rec = hist.get(key, {})
+    run = {"wall_s": round(float(wall_s), 3), "compile_s": round(s["compile_s"], 3),
+           "programs": s["compiles"], "misses": s["misses"], "hits": s["hits"]}
+    if s["misses"] > 0 or s["hits"] == 0:
+        rec["cold"] = run
+        rec["entries"] = sorted(_entries(d) - (_STATE.get("entries_at_start") or set()))
+    else:
+        rec["warm"] = run
+    hist[key] = rec
+    try:
+        tmp = d / f".{HISTORY}.{os.getpid()}"
+        tmp.write_text(json.dumps(hist, indent=1, sort_keys=True) + "\n")
+        os.replace(tmp, d / HISTORY)
+    except OSError:
+        pass
+
+
+def _fmt_s(s: float) -> str:
+    return f"{s:.2g} s" if s < 90 else f"{s / 60:.2g} min"
+
+
+def startup_line(key: str, guess_s: float) -> str:
+    """One line for an estimate: the compilation this command line will pay, from the
+    cache's state and the runs of the same command line measured before (`record_run`),
+    else `guess_s` (the stated start-up of its method), said to be a guess."""
+    d = _STATE["dir"]
+    if d is None:
+        return (f"compilation: cache off, every program is compiled (stated guess "
+                f"~{_fmt_s(guess_s)}; a first run costs several seconds per program)")
+    rec = _history(d).get(key)
+    if not rec or "cold" not in rec:
+        return (f"compilation: not measured for this command line yet (measured and stored "
+                f"in {d} after this run); stated guess ~{_fmt_s(guess_s)}")
+    cold = rec["cold"]
+    if not set(rec.get("entries", ())) <= _entries(d):
+        return (f"compilation: cache cold (programs missing from {d}): the last cold run "
+                f"compiled {cold['programs']} programs in {_fmt_s(cold['compile_s'])}, "
+                f"{_fmt_s(cold['wall_s'])} in all")
+    warm = rec.get("warm")
+    tail = (f"the last warm run took {_fmt_s(warm['wall_s'])} in all "
+            f"({_fmt_s(warm['compile_s'])} reading programs)" if warm else
+            f"the cold run took {_fmt_s(cold['wall_s'])} in all, "
+            f"{_fmt_s(cold['compile_s'])} of it compiling")
+    return f"compilation: cache warm ({cold['programs']} programs of this command cached); {tail}"

@@ -24,6 +24,7 @@ from __future__ import annotations
 import errno
 import os
 import sys
+import time
 
 import typer
 import typer.main
@@ -35,7 +36,7 @@ try:  # typer >= 0.26 vendors click as typer._click
 except ImportError:  # pragma: no cover - older typer uses click itself
     import click.exceptions as _click_exc  # type: ignore[no-redef]  # old typer: click
 from tumbler_ode.cli import compare, dynamics, maps, mix, orbits, scenes, study, validate  # noqa: F401,E402
-from tumbler_ode.cli._common import _NOTE, CLIError, _err, app  # noqa: F401,E402
+from tumbler_ode.cli._common import _COMMAND, _NOTE, CLIError, _err, app  # noqa: F401,E402
 
 _EXITS = tuple({typer.Exit, *(getattr(m, "Exit", typer.Exit) for m in (_click_exc,))})
 _ABORTS = tuple({typer.Abort, *(getattr(m, "Abort", typer.Abort) for m in (_click_exc,))})
@@ -58,6 +59,8 @@ def main(argv: list[str] | None = None) -> int:
     it cleans up and the exit code says what happened (130, 143)."""
     args = sys.argv[1:] if argv is None else list(argv)
     _NOTE["text"] = ""
+    _COMMAND["key"] = _command_key(args)
+    started = time.perf_counter()
     cache_env = os.environ.get("TUMBLER_ODE_COMPILE_CACHE")   # the command sets it for its
     try:                                                       # children; restored after
         with guard.interrupts():
@@ -101,9 +104,43 @@ def main(argv: list[str] | None = None) -> int:
             os.environ.pop("TUMBLER_ODE_COMPILE_CACHE", None)
         else:
             os.environ["TUMBLER_ODE_COMPILE_CACHE"] = cache_env
-    if isinstance(rv, int) and not isinstance(rv, bool):
-        return rv
-    return 0
+    if not (isinstance(rv, int) and not isinstance(rv, bool)):
+        rv = 0
+    if rv == 0:
+        _record_startup(time.perf_counter() - started)
+    return rv
+
+
+#: Options that name where output goes: left out of a command line's key, so that a run
+#: into another folder finds the start-up measured for the same work.
+_OUTPUT_OPTIONS = ("--out", "--json", "--csv")
+
+
+def _command_key(args: list[str]) -> str:
+    """The command line as the key of its measured start-up: progress flags and output
+    paths left out (they do not change what is compiled)."""
+    key, skip = [], False
+    for a in args:
+        if skip:
+            skip = False
+        elif a in _OUTPUT_OPTIONS:
+            skip = True
+        elif a in ("--progress", "--no-progress") or a.startswith(
+                tuple(o + "=" for o in _OUTPUT_OPTIONS)):
+            continue
+        else:
+            key.append(a)
+    return " ".join(key)
+
+
+def _record_startup(wall_s: float) -> None:
+    """Store what this command line paid for compilation (`compilation_cache.record_run`),
+    for the estimate of its next run; only if JAX ran."""
+    if "jax" not in sys.modules:
+        return
+    from tumbler_ode import compilation_cache
+
+    compilation_cache.record_run(_COMMAND["key"], wall_s)
 
 
 def _write_compile_stats() -> None:

@@ -210,9 +210,22 @@ def _solver_opts(method, solver, rtol, atol, methods=("exact", "diffrax", "scipy
 
 
 def _show_estimate(est: guard.Estimate, option: str = "", **refuse) -> guard.Estimate:
-    """Print the estimate (stderr), then refuse the work if it does not fit."""
+    """Print the estimate (stderr) and the compilation this command line will pay (from
+    the cache's state and its runs measured before), then refuse the work if it does not
+    fit."""
     _err(est.text())
+    _err(_compile_line(guard.OVERHEAD_S.get(est.method, 0.0)))
     return est.refuse_if_too_big(option, **refuse)
+
+
+#: The command line being run (`main` sets it): the key of its measured start-up.
+_COMMAND = {"key": ""}
+
+
+def _compile_line(guess_s: float) -> str:
+    from tumbler_ode import compilation_cache
+
+    return "  " + compilation_cache.startup_line(_COMMAND["key"], guess_s)
 
 
 

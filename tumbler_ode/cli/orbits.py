@@ -188,8 +188,6 @@ def orbits_cmd(
     seeds, iterations, tol = _search_opts(seeds, iterations, tol)
     json_path = _out_path(json_path, "--json", (".json",))
     _show_estimate(_search_estimate(seeds, iterations, range(1, max_period + 1)), "--seeds")
-    typer.echo("  (plus one XLA compilation per period searched, several seconds each)",
-               err=True)
     _note("during the orbit search; nothing was written")
     from tumbler_ode.analysis import periodic_orbits as po
 

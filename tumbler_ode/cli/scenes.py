@@ -8,7 +8,7 @@ import typer
 import typer.main
 
 from tumbler_ode import guard
-from tumbler_ode.cli._common import CLIError, ProgressOpt, _note, app  # noqa: F401
+from tumbler_ode.cli._common import CLIError, ProgressOpt, _compile_line, _note, app  # noqa: F401
 
 
 @app.command("run")
@@ -32,6 +32,7 @@ def run_cmd(
     steps = scenes.plan_scene(sc)
     typer.echo(scenes.format_plan(sc, steps))
     est = scenes.estimate_plan(sc, steps)
+    typer.echo(_compile_line(guard.OVERHEAD_S.get(est.method, 0.0)))
     if dry_run:
         return
     est.refuse_if_too_big(f"{sc.source}")
