@@ -12,6 +12,8 @@ import os
 import subprocess
 import sys
 
+from tumbler_ode.compilation_cache import HISTORY
+
 ARGS = ["map", "--point", "0.3,-0.2,0.4", "--theta-z-deg", "45", "--theta-x-deg", "65",
         "--eps", "0.15", "--periods", "3"]
 
@@ -33,7 +35,9 @@ def test_second_run_reads_every_program_and_prints_the_same(tmp_path):
     p1, s1 = _cli(tmp_path, ARGS, cache, "first")
     assert s1["dir"] == str(cache) and s1["misses"] >= 1 and s1["hits"] == 0
     entries = sorted(f.name for f in cache.iterdir())
-    assert len(entries) == s1["misses"]                  # every compiled program written
+    programs = [e for e in entries if e != HISTORY]      # (the command's measured start-up)
+    assert len(programs) == s1["misses"]                 # every compiled program written
+    assert HISTORY in entries
     p2, s2 = _cli(tmp_path, ARGS, cache, "second")
     assert s2["misses"] == 0 and s2["hits"] == s1["misses"]   # nothing recompiled
     assert p2.stdout == p1.stdout                        # the same numbers, to the digit

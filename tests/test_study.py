@@ -234,6 +234,18 @@ def test_partial_store_is_labelled(params, tmp_path):
     assert "PARTIAL: 6 of 16 runs" in study_plots.findings(path)
 
 
+def test_study_in_a_log_prints_progress_lines(params, tmp_path, monkeypatch, capsys):
+    """stderr is not a terminal here: the study prints lines with runs done/total, the
+    measured rate and the time left (every $TUMBLER_ODE_PROGRESS_S seconds)."""
+    from tumbler_ode import progress
+
+    monkeypatch.setenv(progress.ENV, "0.05")
+    study.run_study(tmp_path / "p.zarr", params, scheduler="none", progress=True)
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.startswith("study: ")]
+    assert lines and "16/16 runs (100%)" in lines[-1] and "left" in lines[-1], err[-500:]
+
+
 def test_study_table_lists_every_status_that_applies(reference_store):
     """`all_statuses=True` adds every status that applies; its first is the stored primary
     `fit_status` (the refit over the stored window is the stored fit)."""

@@ -538,26 +538,41 @@ def run_validation(mode: str = "quick", out_dir: Path | str = "validation_report
 
 def _run_sections(mode, out, names, order, external, external_timeout, resume, log, t0, c0,
                   load_start, results, current):
-    for name in order:
-        current[0] = name
-        saved = out / "sections" / f"{name}.json"
-        if resume and saved.exists():
-            r = json.loads(saved.read_text())
-            if r.get("mode") == mode and not any(c["name"].endswith(" runs") and failed(c)
-                                                 for c in r["checks"]):
-                log(f"[validate] {name}: result of an earlier run reused ({saved})")
-                r["reused"] = True
-                results[name] = r
-                continue
-        log(f"[validate] {name} ({mode}) ...")
-        r = run_script(name, mode, out)
-        saved.parent.mkdir(exist_ok=True)
-        saved.write_text(json.dumps(r) + "\n")
-        nf = sum(failed(c) for c in r["checks"])
-        nk = sum(bool(c.get("known")) for c in r["checks"])
-        log(f"[validate] {name}: {len(r['checks']) - nf - nk}/{len(r['checks'])} checks "
-            f"passed, {nk} known limitations, {nf} failed, {r['wall_s']:.0f} s")
-        results[name] = r
+    from tumbler_ode import progress as progress_lines
+
+    # in a log (not a terminal), a line every ~15 s: sections done, rate, time left
+    bar = progress_lines.bar(len(order), desc="validate", unit="section",
+                             enabled=not progress_lines.draws_bars())
+    try:
+        for name in order:
+            current[0] = name
+            saved = out / "sections" / f"{name}.json"
+            if resume and saved.exists():
+                r = json.loads(saved.read_text())
+                if r.get("mode") == mode and not any(c["name"].endswith(" runs") and failed(c)
+                                                     for c in r["checks"]):
+                    log(f"[validate] {name}: result of an earlier run reused ({saved})")
+                    r["reused"] = True
+                    results[name] = r
+                    if bar is not None:  # not work of this run: no part of the rate
+                        bar.total -= 1
+                    continue
+            log(f"[validate] {name} ({mode}) ...")
+            if bar is not None:
+                bar.desc = f"validate ({name})"
+            r = run_script(name, mode, out)
+            saved.parent.mkdir(exist_ok=True)
+            saved.write_text(json.dumps(r) + "\n")
+            nf = sum(failed(c) for c in r["checks"])
+            nk = sum(bool(c.get("known")) for c in r["checks"])
+            log(f"[validate] {name}: {len(r['checks']) - nf - nk}/{len(r['checks'])} checks "
+                f"passed, {nk} known limitations, {nf} failed, {r['wall_s']:.0f} s")
+            results[name] = r
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
     results = [results[n] for n in names]
     if external:
         saved = out / "sections" / "external.json"

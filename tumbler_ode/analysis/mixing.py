@@ -364,11 +364,10 @@ def _intensity_left_jit(points, gray, rbar, eps, N):
 
 
 def _progress_bar(total, enabled, desc):
-    if not enabled:
-        return None
-    from tqdm.auto import tqdm
+    """A tqdm bar on a terminal, lines in a log otherwise (`tumbler_ode.progress`)."""
+    from tumbler_ode import progress
 
-    return tqdm(total=total, desc=desc, unit="period", leave=False)
+    return progress.bar(total, desc=desc, unit="period", enabled=enabled)
 
 
 def check_shell_protocol(rbar, protocol: Protocol, periods=None, min_periods: int = 0):

@@ -517,7 +517,8 @@ def _orbit_key(orbit: np.ndarray) -> int:
 
 def periodic_orbits(rbar, protocol: Protocol, max_period: int = 6, *, seeds: int = 64,
                     betas=(1.0, 10.0), iterations: int = 30, tol: float = 1e-12,
-                    dedup: float = 1e-7, min_margin: float = 1e-9) -> list[PeriodicOrbit]:
+                    dedup: float = 1e-7, min_margin: float = 1e-9,
+                    progress: bool = False) -> list[PeriodicOrbit]:
     """All periodic orbits of period `1 .. max_period` that the targeted search finds on
     shell `rbar` (symmetric protocol), each once.
 
@@ -537,10 +538,15 @@ def periodic_orbits(rbar, protocol: Protocol, max_period: int = 6, *, seeds: int
     - `seeds`, `betas`, `iterations`: size of the search (cost ~ seeds x 8 x len(betas) x
       iterations x k map Jacobians per period k).
     - `tol`, `dedup`, `min_margin`: acceptance, identity and boundary thresholds.
+    - `progress`: report progress on stderr in seed-periods (work ~ k per seed of period
+      k): a bar on a terminal, lines with rate and time left in a log
+      (`tumbler_ode.progress`); the results do not depend on it.
 
     **Returns:** list of `PeriodicOrbit`, sorted by period and then by longitude of the
     representative point.
     """
+    from tumbler_ode import progress as progress_lines
+
     eps = _check_symmetric(rbar, protocol)
     K = _check_int(max_period, "max_period")
     n_seeds = _check_int(seeds, "seeds")
@@ -556,20 +562,35 @@ def periodic_orbits(rbar, protocol: Protocol, max_period: int = 6, *, seeds: int
     Cs = np.tile(np.repeat(SD_MATRICES, nB, axis=0), (len(q0), 1, 1))
     Bs = np.tile(np.asarray(betas, dtype=np.float64), len(q0) * nC)
     found: list[PeriodicOrbit] = []
-    for k in range(1, K + 1):
-        out = []
-        for i, j in _chunks(len(Q)):
-            a = _dl_batch(jnp.asarray(_fixed(Q[i:j], Q[0])), jnp.asarray(_fixed(Cs[i:j], Cs[0])),
-                          jnp.asarray(_fixed(Bs[i:j], Bs[0])), rb, p, k, iters)
-            a, _ = _newton_batch_jit(a, rb, p, k)
-            out.append(np.asarray(a)[:j - i])
-        q = np.concatenate(out)
-        res = _residual(q, p, k)
-        ok = np.isfinite(res) & (res <= tol)
-        lab = np.asarray(shells.shell_label(q[ok], eps)) if ok.any() else np.zeros(0)
-        _add_new_orbits(found, q[ok][np.abs(lab - rbar) <= 1e-10], rbar, protocol, k,
-                        tol, min_margin, dedup, minimal=True)
+    bar = progress_lines.bar(len(Q) * K * (K + 1) // 2, desc="orbit search",
+                             unit="seed-period", enabled=progress)
+    try:
+        for k in range(1, K + 1):
+            _search_period(found, k, Q, Cs, Bs, rb, p, iters, rbar, eps, protocol, tol,
+                           min_margin, dedup, bar)
+    finally:
+        if bar is not None:
+            bar.close()
     return _sorted_orbits(found)
+
+
+def _search_period(found, k, Q, Cs, Bs, rb, p, iters, rbar, eps, protocol, tol, min_margin,
+                   dedup, bar) -> None:
+    """One period `k` of `periodic_orbits`: search, polish, keep the new orbits."""
+    out = []
+    for i, j in _chunks(len(Q)):
+        a = _dl_batch(jnp.asarray(_fixed(Q[i:j], Q[0])), jnp.asarray(_fixed(Cs[i:j], Cs[0])),
+                      jnp.asarray(_fixed(Bs[i:j], Bs[0])), rb, p, k, iters)
+        a, _ = _newton_batch_jit(a, rb, p, k)
+        out.append(np.asarray(a)[:j - i])
+        if bar is not None:
+            bar.update((j - i) * k)
+    q = np.concatenate(out)
+    res = _residual(q, p, k)
+    ok = np.isfinite(res) & (res <= tol)
+    lab = np.asarray(shells.shell_label(q[ok], eps)) if ok.any() else np.zeros(0)
+    _add_new_orbits(found, q[ok][np.abs(lab - rbar) <= 1e-10], rbar, protocol, k,
+                    tol, min_margin, dedup, minimal=True)
 
 
 def _add_new_orbits(found: list, roots, rbar, protocol: Protocol, k: int, tol: float,

@@ -70,7 +70,8 @@ EpsZOpt = Annotated[float | None, typer.Option(
 EpsXOpt = Annotated[float | None, typer.Option(
     help="Layer depth of the x-rotation (instead of --eps).")]
 ProgressOpt = Annotated[bool, typer.Option(
-    help="Show a progress bar on stderr (only when stderr is a terminal).")]
+    help="Show progress on stderr: a bar on a terminal; in a log (a file, a pipe), a line "
+         "every 15 s ($TUMBLER_ODE_PROGRESS_S) with done/total, rate and time left.")]
 
 
 def Count(help: str, *names: str):  # noqa: N802 - reads as an option kind

@@ -90,10 +90,10 @@ def map_points(
     )
     typer.echo(f"{'point':>5} {'period':>6} {'x':>20} {'y':>20} {'z':>20}")
     bar = None
-    if guard.progress_enabled(progress) and periods > block:
-        from tqdm.auto import tqdm
+    if progress and periods > block:  # a bar on a terminal, lines in a log
+        from tumbler_ode import progress as progress_lines
 
-        bar = tqdm(total=periods, unit="period", desc="map", leave=False)
+        bar = progress_lines.bar(periods, unit="period", desc="map")
     try:
         cur = pts
         start = 0

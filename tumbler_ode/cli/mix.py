@@ -76,7 +76,7 @@ def mix_cmd(
             out = f"mix_tz{theta_z_deg:g}_tx{theta_x_deg:g}_R{rbar:g}_eps{eps:g}"
         for suffix in ("png", "pdf"):
             guard.check_output(f"{out}.{suffix}", "file")
-    show = guard.progress_enabled(progress)
+    show = progress  # a bar on a terminal, lines in a log (tumbler_ode.progress)
     tracers = n_bins**2 * m_tracers**2
     maps = 2.0 * periods * tracers
     mem = tracers * 24 * 8 + (periods + 1) * (80 if opts or show else 16)

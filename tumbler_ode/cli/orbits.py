@@ -22,6 +22,7 @@ from tumbler_ode.cli._common import (
     CLIError,
     Count,
     EpsOpt,
+    ProgressOpt,
     Protocol,  # imported on first use
     RbarOpt,
     ThetaXDeg,
@@ -179,6 +180,7 @@ def orbits_cmd(
         help="Keep orbits with |P^k(q) - q| <= tol at every point (> 0).")] = 1e-12,
     json_path: Annotated[str | None, typer.Option(
         "--json", help="Also write the orbits (all their points) to this .json file.")] = None,
+    progress: ProgressOpt = True,
 ) -> None:
     """Periodic orbits of period 1..k on a shell (Schmelcher-Diakonos / Davidchack-Lai
     search, Newton-polished), each once: period, stability class, trace of the 2x2
@@ -192,7 +194,7 @@ def orbits_cmd(
     from tumbler_ode.analysis import periodic_orbits as po
 
     orbs = po.periodic_orbits(rbar, protocol, max_period, seeds=seeds, iterations=iterations,
-                              tol=tol)
+                              tol=tol, progress=progress)
     typer.echo(f"periodic orbits of period 1..{max_period}: "
                + _header(theta_z_deg, theta_x_deg, rbar, eps)
                + f", {seeds} seeds, {iterations} iterations")

@@ -38,7 +38,7 @@ def run_cmd(
     est.refuse_if_too_big(f"{sc.source}")
     _note("before the first step; no output written; rerun the same command")
     try:
-        res = scenes.run_scene(sc, out, log=typer.echo, progress=guard.progress_enabled(progress))
+        res = scenes.run_scene(sc, out, log=typer.echo, progress=progress)
     except RuntimeError as e:
         raise CLIError(f"{sc.source}: run failed (no output written): {e}") from None
     typer.echo(f"wrote {res.directory}/ ({', '.join(res.files)}) in "

@@ -115,7 +115,7 @@ def study_cmd(
     _note("before the first run; rerun the same command")
     study.run_study(store, params, scheduler=scheduler, n_workers=workers,
                     threads_per_worker=threads_per_worker, max_runs=max_runs,
-                    progress=guard.progress_enabled(progress), log=typer.echo, warn=_err,
+                    progress=progress, log=typer.echo, warn=_err,
                     memory_limit=memory_limit, dashboard_address=dash, extend=extend)
 
 

@@ -138,9 +138,9 @@ def run_scene(scene: Scene, out="out", *, log: Callable[[str], None] | None = No
         eng = _Engine(scene)
         records, files = [], []
         if progress and len(steps) > 0:
-            from tqdm.auto import tqdm
+            from tumbler_ode import progress as progress_lines
 
-            bar = tqdm(total=len(steps), unit="step", desc=scene.name, leave=False)
+            bar = progress_lines.bar(len(steps), unit="step", desc=scene.name)
         for i, st in enumerate(steps, 1):
             current[:] = [i, st.name]
             if log:

@@ -731,10 +731,11 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  #
                                              f"{e}") from None
                         own_cluster = client  # close our connection at the end
                 if progress and todo:
-                    from tqdm.auto import tqdm
+                    from tumbler_ode import progress as progress_lines
 
-                    bar = tqdm(total=params.n_runs, initial=skipped, unit="run",
-                               desc="study", smoothing=0.05, dynamic_ncols=True)
+                    # a bar on a terminal; lines with rate and time left in a log
+                    bar = progress_lines.bar(params.n_runs, initial=skipped, unit="run",
+                                             desc="study", smoothing=0.05, dynamic_ncols=True)
                 t0 = time.perf_counter()
                 if not todo:
                     pass

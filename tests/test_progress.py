@@ -1,0 +1,63 @@
+"""Progress where the output is not a terminal (`tumbler_ode.progress`): a line every
+interval with done/total, the measured rate and the time left; a bar on a terminal."""
+
+from __future__ import annotations
+
+import io
+import re
+import time
+
+from tumbler_ode import progress
+
+
+class _Tty(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def test_log_lines_say_done_total_rate_and_time_left():
+    s = io.StringIO()
+    p = progress.LogProgress(100, desc="study", unit="run", initial=20, stream=s,
+                             interval_s=0.05)
+    time.sleep(0.12)  # nothing finished yet: said so, no rate invented
+    p.update(30)
+    time.sleep(0.12)
+    p.close()
+    lines = s.getvalue().splitlines()
+    assert len(lines) >= 3, lines
+    assert "20/100 runs (20%)" in lines[0] and "none finished yet" in lines[0]
+    last = lines[-1]
+    m = re.search(r"50/100 runs \(50%\), ([0-9.e+]+) runs/s, elapsed \d+ s, ~(\d+) s left", last)
+    assert m, last
+    rate, left = float(m.group(1)), float(m.group(2))
+    # the rate counts only this process's 30 runs, over the time elapsed (~0.25 s)
+    assert 30 / 2.0 < rate < 30 / 0.2
+    assert abs(left - 50 / rate) <= 1.0
+    n = len(lines)
+    time.sleep(0.12)
+    assert len(s.getvalue().splitlines()) == n  # closed: no more lines
+
+
+def test_short_work_prints_nothing_and_a_terminal_gets_a_bar():
+    s = io.StringIO()
+    p = progress.bar(10, desc="x", unit="step", stream=s)
+    assert isinstance(p, progress.LogProgress)
+    p.update(10)
+    p.close()
+    assert s.getvalue() == ""  # shorter than one interval
+    assert progress.bar(10, enabled=False) is None
+    t = _Tty()
+    b = progress.bar(10, desc="x", unit="step", stream=t, file=t)
+    assert not isinstance(b, progress.LogProgress)
+    b.close()
+
+
+def test_interval_from_the_environment(monkeypatch):
+    monkeypatch.setenv(progress.ENV, "0.5")
+    q = progress.LogProgress(1, stream=io.StringIO())
+    assert q.interval_s == 0.5
+    q.close()
+    monkeypatch.setenv(progress.ENV, "nonsense")
+    p = progress.LogProgress(1, stream=io.StringIO())
+    assert p.interval_s == progress.DEFAULT_INTERVAL_S
+    p.close()
