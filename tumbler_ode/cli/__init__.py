@@ -13,8 +13,9 @@ anything. Exit codes:
   (`tumbler-ode: interrupted (SIGTERM) after 3 of 16 runs; rerun the same command to
   resume`); finished work is never lost.
 
-Long commands show a tqdm progress bar on stderr when stderr is a terminal (off with
-`--no-progress`). One module per command group (`maps`, `study`, `mix`, `dynamics`,
+Long commands show progress on stderr (off with `--no-progress`): a tqdm bar on a
+terminal, else a line every ~15 s with done/total, the measured rate and the time left
+(`tumbler_ode.progress`). One module per command group (`maps`, `study`, `mix`, `dynamics`,
 `scenes`, `compare`, `validate`) registers its commands on the app of `_common`, over
 public functions of the library; the CLI holds no physics.
 """
