@@ -211,12 +211,13 @@ def _solver_opts(method, solver, rtol, atol, methods=("exact", "diffrax", "scipy
 
 
 def _show_estimate(est: guard.Estimate, option: str = "", **refuse) -> guard.Estimate:
-    """Print the estimate (stderr) and the compilation this command line will pay (from
-    the cache's state and its runs measured before), then refuse the work if it does not
-    fit."""
+    """Print the estimate (stderr), refuse the work if it does not fit, else print the
+    compilation this command line will pay (from the cache's state and its runs measured
+    before)."""
     _err(est.text())
+    est = est.refuse_if_too_big(option, **refuse)
     _err(_compile_line(guard.OVERHEAD_S.get(est.method, 0.0)))
-    return est.refuse_if_too_big(option, **refuse)
+    return est
 
 
 #: The command line being run (`main` sets it): the key of its measured start-up.

@@ -32,10 +32,11 @@ def run_cmd(
     steps = scenes.plan_scene(sc)
     typer.echo(scenes.format_plan(sc, steps))
     est = scenes.estimate_plan(sc, steps)
-    typer.echo(_compile_line(guard.OVERHEAD_S.get(est.method, 0.0)))
     if dry_run:
+        typer.echo(_compile_line(guard.OVERHEAD_S.get(est.method, 0.0)))
         return
     est.refuse_if_too_big(f"{sc.source}")
+    typer.echo(_compile_line(guard.OVERHEAD_S.get(est.method, 0.0)))
     _note("before the first step; no output written; rerun the same command")
     try:
         res = scenes.run_scene(sc, out, log=typer.echo, progress=progress)
