@@ -3,14 +3,43 @@ validators (messages name the option as typed, in the user's units)."""
 
 from __future__ import annotations
 
-from typing import Annotated
+import importlib
+from typing import TYPE_CHECKING, Annotated
 
-import numpy as np
 import typer
 import typer.main
 
 from tumbler_ode import guard
-from tumbler_ode.core import model
+
+
+class _Lazy:
+    """A module (or one of its attributes) imported on first use: the command modules
+    name `model` and `Protocol` at import time, and `--help` must not import JAX."""
+
+    def __init__(self, module: str, attr: str | None = None):
+        self._where = (module, attr)
+
+    def _target(self):
+        module, attr = self._where
+        m = importlib.import_module(module)
+        return m if attr is None else getattr(m, attr)
+
+    def __getattr__(self, name):
+        return getattr(self._target(), name)
+
+    def __call__(self, *args, **kwargs):
+        return self._target()(*args, **kwargs)
+
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from tumbler_ode.core import model
+    from tumbler_ode.core.protocol import Protocol
+else:
+    np = _Lazy("numpy")
+    model = _Lazy("tumbler_ode.core.model")
+    Protocol = _Lazy("tumbler_ode.core.protocol", "Protocol")
 
 
 class CLIError(Exception):
@@ -41,7 +70,8 @@ EpsZOpt = Annotated[float | None, typer.Option(
 EpsXOpt = Annotated[float | None, typer.Option(
     help="Layer depth of the x-rotation (instead of --eps).")]
 ProgressOpt = Annotated[bool, typer.Option(
-    help="Show a progress bar on stderr (only when stderr is a terminal).")]
+    help="Show progress on stderr: a bar on a terminal; in a log (a file, a pipe), a line "
+         "every 15 s ($TUMBLER_ODE_PROGRESS_S) with done/total, rate and time left.")]
 
 
 def Count(help: str, *names: str):  # noqa: N802 - reads as an option kind
@@ -181,9 +211,23 @@ def _solver_opts(method, solver, rtol, atol, methods=("exact", "diffrax", "scipy
 
 
 def _show_estimate(est: guard.Estimate, option: str = "", **refuse) -> guard.Estimate:
-    """Print the estimate (stderr), then refuse the work if it does not fit."""
+    """Print the estimate (stderr), refuse the work if it does not fit, else print the
+    compilation this command line will pay (from the cache's state and its runs measured
+    before)."""
     _err(est.text())
-    return est.refuse_if_too_big(option, **refuse)
+    est = est.refuse_if_too_big(option, **refuse)
+    _err(_compile_line(guard.OVERHEAD_S.get(est.method, 0.0)))
+    return est
+
+
+#: The command line being run (`main` sets it): the key of its measured start-up.
+_COMMAND = {"key": ""}
+
+
+def _compile_line(guess_s: float) -> str:
+    from tumbler_ode import compilation_cache
+
+    return "  " + compilation_cache.startup_line(_COMMAND["key"], guess_s)
 
 
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typing import Annotated
 
-import numpy as np
 import typer
 import typer.main
 
@@ -15,6 +14,7 @@ from tumbler_ode.cli._common import (  # noqa: F401
     EpsXOpt,
     EpsZOpt,
     ProgressOpt,
+    Protocol,  # imported on first use
     ThetaXDeg,
     ThetaZDeg,
     _angle,
@@ -23,9 +23,9 @@ from tumbler_ode.cli._common import (  # noqa: F401
     _points,
     _show_estimate,
     app,
+    model,  # imported on first use
+    np,  # imported on first use
 )
-from tumbler_ode.core import model
-from tumbler_ode.core.protocol import Protocol
 
 
 @app.command()
@@ -90,10 +90,10 @@ def map_points(
     )
     typer.echo(f"{'point':>5} {'period':>6} {'x':>20} {'y':>20} {'z':>20}")
     bar = None
-    if guard.progress_enabled(progress) and periods > block:
-        from tqdm.auto import tqdm
+    if progress and periods > block:  # a bar on a terminal, lines in a log
+        from tumbler_ode import progress as progress_lines
 
-        bar = tqdm(total=periods, unit="period", desc="map", leave=False)
+        bar = progress_lines.bar(periods, unit="period", desc="map")
     try:
         cur = pts
         start = 0

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typing import Annotated
 
-import numpy as np
 import typer
 import typer.main
 
@@ -16,6 +15,7 @@ from tumbler_ode.cli._common import (  # noqa: F401
     MTracersOpt,
     NBinsOpt,
     ProgressOpt,
+    Protocol,  # imported on first use
     RtolOpt,
     SolverOpt,
     ThetaXDeg,
@@ -28,9 +28,9 @@ from tumbler_ode.cli._common import (  # noqa: F401
     _show_estimate,
     _solver_opts,
     app,
+    model,  # imported on first use
+    np,  # imported on first use
 )
-from tumbler_ode.core import model
-from tumbler_ode.core.protocol import Protocol
 
 
 @app.command("mix")
@@ -76,7 +76,7 @@ def mix_cmd(
             out = f"mix_tz{theta_z_deg:g}_tx{theta_x_deg:g}_R{rbar:g}_eps{eps:g}"
         for suffix in ("png", "pdf"):
             guard.check_output(f"{out}.{suffix}", "file")
-    show = guard.progress_enabled(progress)
+    show = progress  # a bar on a terminal, lines in a log (tumbler_ode.progress)
     tracers = n_bins**2 * m_tracers**2
     maps = 2.0 * periods * tracers
     mem = tracers * 24 * 8 + (periods + 1) * (80 if opts or show else 16)
@@ -110,6 +110,9 @@ def mix_cmd(
     typer.echo(f"R^2    = {fit.r2:.6g}")
     typer.echo(f"RMSE   = {fit.rmse:.6g}")
     typer.echo(f"status = {fit.status} ({fit.message})")
+    names = mixing.fit_statuses(int(fit.flags))
+    if len(names) > 1:
+        typer.echo(f"every status that applies: {', '.join(names)}")
     lo = 100 * curve.left_out_fraction[1:].mean()
     typer.echo(f"left out (in the flowing layer): mean {lo:.2f}% of {curve.n_tracers} tracers; "
                f"I({periods}) = {curve.I[-1]:.6g}")

@@ -15,7 +15,6 @@ import math
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import typer
 
 from tumbler_ode import guard
@@ -23,6 +22,8 @@ from tumbler_ode.cli._common import (
     CLIError,
     Count,
     EpsOpt,
+    ProgressOpt,
+    Protocol,  # imported on first use
     RbarOpt,
     ThetaXDeg,
     ThetaZDeg,
@@ -32,10 +33,10 @@ from tumbler_ode.cli._common import (
     _rbar,
     _show_estimate,
     app,
+    model,  # imported on first use
+    np,  # imported on first use
     parse_point,
 )
-from tumbler_ode.core import model
-from tumbler_ode.core.protocol import Protocol
 
 #: The worked example of issue 18 (the defaults of the three commands).
 _TZ, _TX, _RBAR = 90.0, 90.0, 0.7
@@ -179,6 +180,7 @@ def orbits_cmd(
         help="Keep orbits with |P^k(q) - q| <= tol at every point (> 0).")] = 1e-12,
     json_path: Annotated[str | None, typer.Option(
         "--json", help="Also write the orbits (all their points) to this .json file.")] = None,
+    progress: ProgressOpt = True,
 ) -> None:
     """Periodic orbits of period 1..k on a shell (Schmelcher-Diakonos / Davidchack-Lai
     search, Newton-polished), each once: period, stability class, trace of the 2x2
@@ -188,13 +190,11 @@ def orbits_cmd(
     seeds, iterations, tol = _search_opts(seeds, iterations, tol)
     json_path = _out_path(json_path, "--json", (".json",))
     _show_estimate(_search_estimate(seeds, iterations, range(1, max_period + 1)), "--seeds")
-    typer.echo("  (plus one XLA compilation per period searched, several seconds each)",
-               err=True)
     _note("during the orbit search; nothing was written")
     from tumbler_ode.analysis import periodic_orbits as po
 
     orbs = po.periodic_orbits(rbar, protocol, max_period, seeds=seeds, iterations=iterations,
-                              tol=tol)
+                              tol=tol, progress=progress)
     typer.echo(f"periodic orbits of period 1..{max_period}: "
                + _header(theta_z_deg, theta_x_deg, rbar, eps)
                + f", {seeds} seeds, {iterations} iterations")

@@ -8,7 +8,7 @@ import typer
 import typer.main
 
 from tumbler_ode import guard
-from tumbler_ode.cli._common import CLIError, ProgressOpt, _note, app  # noqa: F401
+from tumbler_ode.cli._common import CLIError, ProgressOpt, _compile_line, _note, app  # noqa: F401
 
 
 @app.command("run")
@@ -33,11 +33,13 @@ def run_cmd(
     typer.echo(scenes.format_plan(sc, steps))
     est = scenes.estimate_plan(sc, steps)
     if dry_run:
+        typer.echo(_compile_line(guard.OVERHEAD_S.get(est.method, 0.0)))
         return
     est.refuse_if_too_big(f"{sc.source}")
+    typer.echo(_compile_line(guard.OVERHEAD_S.get(est.method, 0.0)))
     _note("before the first step; no output written; rerun the same command")
     try:
-        res = scenes.run_scene(sc, out, log=typer.echo, progress=guard.progress_enabled(progress))
+        res = scenes.run_scene(sc, out, log=typer.echo, progress=progress)
     except RuntimeError as e:
         raise CLIError(f"{sc.source}: run failed (no output written): {e}") from None
     typer.echo(f"wrote {res.directory}/ ({', '.join(res.files)}) in "

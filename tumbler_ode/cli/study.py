@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typing import Annotated, cast
 
-import numpy as np
 import typer
 import typer.main
 
@@ -25,8 +24,9 @@ from tumbler_ode.cli._common import (  # noqa: F401
     _parse_floats,
     _solver_opts,
     app,
+    model,  # imported on first use
+    np,  # imported on first use
 )
-from tumbler_ode.core import model
 
 
 @app.command("study")
@@ -115,7 +115,7 @@ def study_cmd(
     _note("before the first run; rerun the same command")
     study.run_study(store, params, scheduler=scheduler, n_workers=workers,
                     threads_per_worker=threads_per_worker, max_runs=max_runs,
-                    progress=guard.progress_enabled(progress), log=typer.echo, warn=_err,
+                    progress=progress, log=typer.echo, warn=_err,
                     memory_limit=memory_limit, dashboard_address=dash, extend=extend)
 
 
