@@ -11,6 +11,14 @@ Every long command of `tumbler-ode` goes through these, in this order:
    thread, so that every command cleans up (temporary folders removed, clusters closed,
    finished work kept) and the CLI exits with 128 + the signal number (130, 143) and one line;
 4. `progress_enabled`: tqdm progress on stderr only when asked for and stderr is a terminal.
+
+The bound on work (`parse_count`, `COUNT_MAX`, `WORK_BUDGET_S`, `check_work`): every amount
+of work (periods, points, seeds, N, M, workers, grid sizes) is a whole number of at most
+`COUNT_MAX`, and work whose estimate exceeds `WORK_BUDGET_S` seconds at the stated rates is
+refused before anything is allocated unless the caller says so (`--allow-large` on the
+command line, `allow_large=True` in the API, or the `allow_large()` context). Long compiled
+calls run through `interruptible`, so that SIGINT/SIGTERM end a command within a fraction of
+a second even while one compiled call is still running.
 """
 
 from __future__ import annotations
@@ -27,6 +35,15 @@ from pathlib import Path
 __all__ = [
     "OutputError",
     "CostError",
+    "COUNT_MAX",
+    "WORK_BUDGET_S",
+    "INPUT_FILE_MAX",
+    "parse_count",
+    "allow_large",
+    "large_allowed",
+    "check_work",
+    "interruptible",
+    "check_input_file",
     "Interrupted",
     "interrupts",
     "check_output",
@@ -45,7 +62,77 @@ class OutputError(ValueError):
 
 
 class CostError(ValueError):
-    """Work refused before it starts: its buffers would not fit (one line, with the estimate)."""
+    """Work refused before it starts: its buffers would not fit, or it would take longer
+    than `WORK_BUDGET_S` (one line, with the estimate)."""
+
+
+# --------------------------------------------------------------------------------------
+# The bound on work
+# --------------------------------------------------------------------------------------
+
+#: Largest amount of work one option or argument may ask for (periods, points, seeds, N, M,
+#: workers, grid cells): beyond it float64 counts lose whole units (2**53 ~ 9e15) and no
+#: run finishes (1e15 single-rotation maps take 8 months at the stated exact rate).
+COUNT_MAX = 10**15
+#: Work whose estimated time (`Estimate.seconds`, at the stated rates `RATES`) exceeds this
+#: is refused unless explicitly allowed (`--allow-large`, `allow_large=True`): 12 hours, 13x
+#: the paper's whole study (900 s measured with the chunked kernel, 330 s now).
+WORK_BUDGET_S = 12 * 3600.0
+#: Largest input file (scene) read: a scene is a few kilobytes of TOML.
+INPUT_FILE_MAX = 1 << 20
+
+_ALLOW = threading.local()
+
+
+@contextlib.contextmanager
+def allow_large(flag: bool = True):
+    """Within the block (this thread), work above `WORK_BUDGET_S` is not refused
+    (`check_work`); memory that does not fit still is."""
+    prev = getattr(_ALLOW, "on", False)
+    _ALLOW.on = bool(flag) or prev
+    try:
+        yield
+    finally:
+        _ALLOW.on = prev
+
+
+def large_allowed() -> bool:
+    """Whether an enclosing `allow_large()` allows work above the budget."""
+    return bool(getattr(_ALLOW, "on", False))
+
+
+def parse_count(text, option: str = "", minimum: int | None = 0,
+                maximum: int = COUNT_MAX) -> int:
+    """A whole number from the user's text: `"200"`, `"1e6"` (exact: `"1.5"`, `"1e-3"`,
+    `"nan"` and `"1e308"` are refused), `minimum <= n <= maximum` (`COUNT_MAX`).
+
+    **Raises:** `ValueError` naming `option` and the text as typed.
+    """
+    import decimal
+
+    lead = f"{option} " if option else ""
+    if isinstance(text, bool):
+        raise ValueError(f"{lead}expected a whole number, got {text!r}")
+    if isinstance(text, int):
+        v = text
+    else:
+        t = str(text).strip().replace("_", "")
+        try:
+            d = decimal.Decimal(t)
+        except decimal.InvalidOperation:
+            raise ValueError(f"{lead}expected a whole number, got {text!r}") from None
+        if not d.is_finite():
+            raise ValueError(f"{lead}expected a whole number, got {text!r}")
+        if d.adjusted() > 18:  # beyond any bound: never materialise 1e308 as an int
+            raise ValueError(f"{lead}{text!r} is too large: at most {maximum:.3g}")
+        if d != d.to_integral_value():
+            raise ValueError(f"{lead}expected a whole number, got {text!r}")
+        v = int(d)
+    if v > maximum:
+        raise ValueError(f"{lead}{text!r} is too large: at most {maximum:.3g}")
+    if minimum is not None and v < minimum:
+        raise ValueError(f"{lead}must be >= {minimum}, got {text!r}")
+    return v
 
 
 # --------------------------------------------------------------------------------------
@@ -290,13 +377,18 @@ class Estimate:
                 f" maps/s{par}, {self.method})")
 
     def refuse_if_too_big(self, option: str = "", memory_available: int | None = None,
-                          disk_path=None, memory_limit: float | None = None) -> Estimate:
+                          disk_path=None, memory_limit: float | None = None,
+                          allow_large: bool | None = None,
+                          override: str = "--allow-large") -> Estimate:
         """Raise `CostError` (with the estimate) when the buffers exceed the available
         memory (or `memory_limit`, e.g. a Dask worker's), or the disk writes the free disk
-        space at `disk_path`; return `self` otherwise."""
+        space at `disk_path`, or the time exceeds `WORK_BUDGET_S` (unless `allow_large`,
+        default: an enclosing `allow_large()`; the message names `override`); return
+        `self` otherwise."""
+        lead = f"{option}: " if option else ""
+        allowed = large_allowed() if allow_large is None else bool(allow_large)
         avail = available_memory() if memory_available is None else int(memory_available)
         lim = avail if memory_limit is None else min(avail, int(memory_limit))
-        lead = f"{option}: " if option else ""
         if self.memory > lim:
             where = "available memory" if memory_limit is None or lim == avail else \
                 "worker memory limit"
@@ -310,7 +402,97 @@ class Estimate:
                 raise CostError(f"{lead}refused: the output needs up to "
                                 f"{format_bytes(self.disk)}, more than the free disk space "
                                 f"({format_bytes(free)}); {self.text()}")
+        if not allowed and self.seconds > WORK_BUDGET_S:
+            raise CostError(f"{lead}refused: ~{format_seconds(self.seconds)} of work, more "
+                            f"than the budget of {format_seconds(WORK_BUDGET_S)} "
+                            f"(pass {override} to run it anyway); {self.text()}")
         return self
+
+
+def check_work(maps: float, memory: float, what: str, method: str = "exact",
+               allow_large: bool | None = None, override: str = "allow_large=True",
+               extra_s: float = 0.0) -> None:
+    """The API's bound on work, before any allocation: `CostError` (a `ValueError`, with
+    the estimate) when `memory` bytes would not fit in the available memory or the time
+    at the stated rate of `method` exceeds `WORK_BUDGET_S` (unless `allow_large`).
+
+    Cheap for small work (the memory is only compared with the machine's above 64 MiB)."""
+    est = Estimate(maps=float(maps), memory=float(memory), method=method, extra_s=extra_s)
+    allowed = large_allowed() if allow_large is None else bool(allow_large)
+    if allowed and memory < 64 * 2**20:
+        return
+    if not allowed and est.seconds <= WORK_BUDGET_S and memory < 64 * 2**20:
+        return
+    est.refuse_if_too_big(what, allow_large=allowed, override=override)
+
+
+# --------------------------------------------------------------------------------------
+# Input files
+# --------------------------------------------------------------------------------------
+
+
+def check_input_file(path, what: str = "file", max_bytes: int = INPUT_FILE_MAX) -> Path:
+    """Refuse, before reading, an input that is not a regular file (a FIFO, a device such
+    as /dev/zero, a folder) or is larger than `max_bytes`; return it as a `Path`.
+
+    **Raises:** `ValueError` naming the file (`OSError`s of a missing file pass through).
+    """
+    import stat
+
+    p = Path(path)
+    st = os.stat(p)  # FileNotFoundError etc.: the caller's message
+    if stat.S_ISDIR(st.st_mode):
+        raise ValueError(f"{str(p)!r}: is a folder, expected a {what}")
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a FIFO" if stat.S_ISFIFO(st.st_mode) else
+                "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode) else
+                "a socket" if stat.S_ISSOCK(st.st_mode) else "not a regular file")
+        raise ValueError(f"{str(p)!r}: is {kind}, expected a {what} (a regular file)")
+    if st.st_size > max_bytes:
+        raise ValueError(f"{str(p)!r}: {format_bytes(st.st_size)}, larger than a {what} "
+                         f"may be ({format_bytes(max_bytes)})")
+    return p
+
+
+# --------------------------------------------------------------------------------------
+# Interruptible compiled calls
+# --------------------------------------------------------------------------------------
+
+#: How often (seconds) the main thread looks for signals while a compiled call runs.
+POLL_S = 0.05
+
+
+def interruptible(fn, *args, **kwargs):
+    """`fn(*args, **kwargs)`, run so that SIGINT/SIGTERM are seen within `POLL_S` while it
+    runs.
+
+    One compiled call (an XLA loop of many periods) does not return to Python until it is
+    done, so a signal handler of the main thread would wait for it. Here the call runs in
+    a daemon thread while the main thread waits in short slices, so that the handler runs
+    (and raises `Interrupted` in the main thread, whose `finally` blocks clean up) at once.
+    The abandoned call keeps its thread until it ends or the process exits (the CLI exits
+    at once after an interrupt). Outside the main thread `fn` is called directly.
+    Exceptions of `fn` are raised again in the caller, with their traceback.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return fn(*args, **kwargs)
+    box: dict = {}
+    allowed = large_allowed()
+
+    def target():
+        try:
+            with allow_large(allowed):
+                box["v"] = fn(*args, **kwargs)
+        except BaseException as e:  # noqa: BLE001 - handed back to the caller
+            box["e"] = e
+
+    t = threading.Thread(target=target, name="tumbler-ode-compute", daemon=True)
+    t.start()
+    while t.is_alive():
+        t.join(POLL_S)
+    if "e" in box:
+        raise box["e"]
+    return box["v"]
 
 
 # --------------------------------------------------------------------------------------

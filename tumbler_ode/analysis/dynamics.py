@@ -49,6 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from tumbler_ode import guard
 from tumbler_ode.core import exact, model, shells
 from tumbler_ode.core.protocol import Protocol
 
@@ -355,10 +356,24 @@ def lyapunov_3d(points, protocol: Protocol, periods: int = 1000,
     return _lyapunov_qr(_volume_tangent_jit, points, protocol, periods, transient)
 
 
+def _check_work(n: float, periods: int, tangents: int, what: str, per_point: float = 0.0):
+    """The bound on work (`guard.check_work`, before any allocation): `periods` periods of
+    `n` points with `tangents` tangent vectors pushed along (forward-mode: each costs about
+    one more map); above `guard.WORK_BUDGET_S` allowed only inside `guard.allow_large()`."""
+    guard.check_work(2.0 * n * periods * (1 + tangents), n * (24.0 * 8 + per_point),
+                     f"{what} of {n:.0f} point(s) x {periods} period(s)",
+                     override="guard.allow_large()", extra_s=periods * 2.5e-6)
+
+
+def _n_points(points) -> float:
+    return float(np.prod(np.shape(points)[:-1], dtype=np.float64))
+
+
 def _lyapunov_qr(tangent_jit, points, protocol: Protocol, periods, transient) -> Lyapunov:
     """The QR average of `tangent_jit` (shell or volume) after `transient` periods."""
     periods = _check_periods(periods)
     transient = _check_periods(transient, "transient", 0)
+    _check_work(_n_points(points), periods + transient, 2, "lyapunov")
     p = _f64(points)
     pr = _pr(protocol)
     if transient:
@@ -449,6 +464,7 @@ def ftle(points, protocol: Protocol, periods: int):
     """
     _check_sym(points, protocol)
     periods = _check_periods(periods)
+    _check_work(_n_points(points), periods, 2, "ftle")
     _, _, lsig = _shell_tangent_jit(_f64(points), _pr(protocol), periods)
     return np.asarray(lsig) / periods
 
@@ -605,6 +621,10 @@ def periodic_points(rbar, protocol: Protocol, period: int = 1, seeds: int = 24,
     seeds = _check_periods(seeds, "seeds")
     tol = model.check_positive(tol, "tol")
     dedup = model.check_positive(dedup, "dedup")
+    # Newton (up to ~40 steps of P^k with its 2x2 Jacobian) from seeds^2 starts, then
+    # the orbits of all candidates (k positions each)
+    _check_work(float(seeds) ** 2, period * 40, 2, "periodic_points",
+                per_point=24.0 * 2 * period)
     rb, ep = float(rbar), eps
     q0 = _seed_grid(rb, ep, seeds)
     args = (_f64(rb), _pr(protocol))

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from tumbler_ode import guard
 from tumbler_ode.core import exact, model, shells
 from tumbler_ode.core.protocol import Protocol
 from tumbler_ode.integrators.methods import Exact, Method, as_method
@@ -379,9 +380,21 @@ def check_shell_protocol(rbar, protocol: Protocol, periods=None, min_periods: in
     return eps
 
 
+def check_work(periods: int, N: int, M: int, method: str = "exact",
+               allow_large: bool | None = None) -> None:
+    """The bound on the work of one shell run (`guard.check_work`): `N^2 M^2` tracers
+    (with the map's temporaries, ~8 copies of their coordinates), `2 (N^2 + 1)` bins and
+    the curve, `2 periods N^2 M^2` single-rotation maps at `method`'s stated rate."""
+    tracers = float(N) ** 2 * float(M) ** 2
+    mem = tracers * 24 * 8 + 2 * (float(N) ** 2 + 1) * 16 + (periods + 1) * 16
+    guard.check_work(2.0 * periods * tracers, mem,
+                     f"intensity_curve of N = {N}, M = {M} ({tracers:.3g} tracers) x "
+                     f"{periods} periods", method=method, allow_large=allow_large)
+
+
 def intensity_curve(rbar, protocol: Protocol, periods: int = 200, *, N: int = 14,
                     M: int = 10, method: Method | str | None = None,
-                    progress: bool = False) -> IntensityCurve:
+                    progress: bool = False, allow_large: bool | None = None) -> IntensityCurve:
     """Intensity of segregation `I(0..periods)` on shell `rbar` (symmetric protocol).
 
     **Arguments:**
@@ -395,16 +408,20 @@ def intensity_curve(rbar, protocol: Protocol, periods: int = 200, *, N: int = 14
       (`Diffrax(...)`, `Scipy(...)`) advances the tracers one period at a time (scipy: very
       slow, for small `N, M`); a failed solve raises `RuntimeError` naming the period.
     - `progress`: show a progress bar (tqdm); the numbers do not depend on it.
+    - `allow_large`: run work estimated above `guard.WORK_BUDGET_S` instead of refusing it.
 
     **Returns:** an `IntensityCurve` (NumPy arrays).
 
-    **Raises:** `ValueError` for an invalid protocol, `rbar`, counts or method.
+    **Raises:** `ValueError` for an invalid protocol, `rbar`, counts or method;
+    `guard.CostError` (a `ValueError` with the estimate), before anything is allocated, for
+    tracers or bins that would not fit in memory or work above the budget.
     """
     eps = check_shell_protocol(rbar, protocol, periods)
     periods = model.check_int(periods, "periods", 0)
     N = model.check_int(N, "N", 1)
     M = model.check_int(M, "M", 1)
     m = as_method(method)
+    check_work(periods, N, M, m.name, allow_large)
     meta: dict[str, Any] = dict(n_tracers=N * N * M * M, rbar=float(rbar), protocol=protocol,
                                 N=N, M=M, method=m.describe())
     bar = _progress_bar(periods, progress, f"I(n) [{m.name}]")

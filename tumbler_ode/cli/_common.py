@@ -18,16 +18,12 @@ class CLIError(Exception):
 
 
 def _count(text) -> int:
-    """Parse a count option: a whole number, also written like `1e6` (`1.5` is refused)."""
-    if isinstance(text, int) and not isinstance(text, bool):
-        return text
+    """Parse a count option: a whole number, also written like `1e6` (`1.5`, `1e308` and
+    numbers above `guard.COUNT_MAX` are refused; typer names the option)."""
     try:
-        f = float(str(text).strip())
-    except ValueError:
-        raise typer.BadParameter(f"expected a whole number, got {text!r}") from None
-    if not (np.isfinite(f) and f.is_integer()):
-        raise typer.BadParameter(f"expected a whole number, got {text!r}")
-    return int(f)
+        return guard.parse_count(text, minimum=None)
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from None
 
 
 # Options shared by several commands (declared once).
@@ -42,6 +38,9 @@ EpsXOpt = Annotated[float | None, typer.Option(
     help="Layer depth of the x-rotation (instead of --eps).")]
 ProgressOpt = Annotated[bool, typer.Option(
     help="Show a progress bar on stderr (only when stderr is a terminal).")]
+AllowLargeOpt = Annotated[bool, typer.Option(
+    "--allow-large", help="Run work estimated above the budget (12 h at the stated rates) "
+    "instead of refusing it (memory that does not fit is refused still).")]
 
 
 def Count(help: str, *names: str):  # noqa: N802 - reads as an option kind
@@ -180,10 +179,12 @@ def _solver_opts(method, solver, rtol, atol, methods=("exact", "diffrax", "scipy
     return opts
 
 
-def _show_estimate(est: guard.Estimate, option: str = "", **refuse) -> guard.Estimate:
-    """Print the estimate (stderr), then refuse the work if it does not fit."""
+def _show_estimate(est: guard.Estimate, option: str = "", allow_large: bool = False,
+                   **refuse) -> guard.Estimate:
+    """Print the estimate (stderr), then refuse the work if it does not fit, or if it is
+    above the budget and `--allow-large` was not given."""
     _err(est.text())
-    return est.refuse_if_too_big(option, **refuse)
+    return est.refuse_if_too_big(option, allow_large=allow_large, **refuse)
 
 
 

@@ -7,7 +7,9 @@ from typing import Annotated
 import typer
 import typer.main
 
+from tumbler_ode import guard
 from tumbler_ode.cli._common import (  # noqa: F401
+    AllowLargeOpt,
     CLIError,
     Count,
     EpsOpt,
@@ -17,6 +19,7 @@ from tumbler_ode.cli._common import (  # noqa: F401
     ThetaZDeg,
     _angle,
     _depths,
+    _show_estimate,
     app,
 )
 from tumbler_ode.core import model
@@ -33,7 +36,8 @@ def compare_cmd(
     ] = None,
     rtol: Annotated[list[float] | None, typer.Option(help="Relative tolerance (repeat).")] = None,
     atol_factor: Annotated[float, typer.Option(help="atol = rtol * this.")] = 1e-2,
-    dt: Annotated[float | None, typer.Option(help="Fixed step (diffrax only).")] = None,
+    dt: Annotated[float | None, typer.Option(
+        help="Fixed step (diffrax solvers only; refused with a scipy method).")] = None,
     events: Annotated[bool, typer.Option(help="Locate the layer crossings.")] = True,
     eps: EpsOpt = None,
     eps_z: EpsZOpt = None,
@@ -45,6 +49,7 @@ def compare_cmd(
     scipy_points: Annotated[int, Count(
         "Points for scipy methods (a subsample: scipy loops in Python).")] = 32,
     seed: Annotated[int, Count("Random seed of the points.")] = 0,
+    allow_large: AllowLargeOpt = False,
 ) -> None:
     """Integrate random points with diffrax or scipy and print errors against the exact map
     (per rotation and per period), crossing mismatches and cost (nfev, steps, wall time per
@@ -62,12 +67,30 @@ def compare_cmd(
         if s not in integrate.SOLVERS and s not in reference.METHODS:
             raise CLIError(f"--solver {s!r}: expected one of "
                            f"{integrate.SOLVERS + reference.METHODS}")
+        if dt is not None and s in reference.METHODS:
+            raise CLIError(f"--dt is a fixed step of the diffrax solvers; --solver {s} "
+                           "(scipy) is adaptive and takes --rtol, not --dt")
+        if not events and s in reference.METHODS:
+            raise CLIError("--no-events: the scipy baseline always locates the crossings")
+    if dt is not None and rtol:
+        raise CLIError("--rtol with --dt: a fixed step ignores the tolerance; give one "
+                       "of them")
     points = model.check_int(points, "--points", 1)
     scipy_points = model.check_int(scipy_points, "--scipy-points", 1)
     periods = model.check_periods(periods, 1, "--periods")
     seed = model.check_int(seed, "--seed", 0)
     ez, ex = _depths(eps, eps_z, eps_x)
     tz, tx = _angle(theta_z_deg, "--theta-z-deg"), _angle(theta_x_deg, "--theta-x-deg")
+    n_sc = sum(s in reference.METHODS for s in solvers) * min(points, scipy_points)
+    n_dx = sum(s not in reference.METHODS for s in solvers) * points
+    n_rt = 1 if dt is not None else len(rtols)
+    est_sc = guard.Estimate(maps=2.0 * periods * n_sc * n_rt, memory=0, method="scipy")
+    est_dx = guard.Estimate(maps=2.0 * periods * n_dx * n_rt, memory=0, method="diffrax")
+    _show_estimate(guard.Estimate(maps=est_sc.maps + est_dx.maps,
+                                  memory=(n_sc + n_dx) * (2.0 * periods * 8 * 4 + 24 * 16),
+                                  method="diffrax" if n_dx else "scipy",
+                                  extra_s=est_sc.seconds if n_dx else 0.0),
+                   "--points/--periods", allow_large)
     pts = compare.random_points(points, seed)
     from tumbler_ode.integrators.methods import Scipy, integrator_for_solver
 
@@ -81,6 +104,7 @@ def compare_cmd(
                                       dt=None if is_scipy else dt)
             if isinstance(m, Scipy) and not events:
                 raise CLIError("--no-events: the scipy baseline always locates the crossings")
-            c = compare.compare(p, protocol, periods, method=m)
+            with guard.allow_large(allow_large):
+                c = guard.interruptible(compare.compare, p, protocol, periods, method=m)
             typer.echo(compare.format_table(c) + ("" if dt is None else f"  (dt = {dt:g})"))
             typer.echo("")

@@ -10,6 +10,7 @@ import typer.main
 
 from tumbler_ode import guard
 from tumbler_ode.cli._common import (  # noqa: F401
+    AllowLargeOpt,
     CLIError,
     Count,
     EpsOpt,
@@ -17,6 +18,7 @@ from tumbler_ode.cli._common import (  # noqa: F401
     ThetaXDeg,
     ThetaZDeg,
     _angle,
+    _count,
     _depths,
     _eps,
     _points,
@@ -52,6 +54,7 @@ def lyapunov_cmd(
     seeds: Annotated[int, Count("Points spread over the shell's bulk zone.")] = 8,
     periods: Annotated[int, Count("Periods averaged over.")] = 2000,
     transient: Annotated[int, Count("Periods discarded first.")] = 0,
+    allow_large: AllowLargeOpt = False,
 ) -> None:
     """Lyapunov exponents per period (QR method), largest first: on the shell through each
     point (symmetric case; lambda_1 + lambda_2 ~ 0 is checked), or the three exponents in
@@ -72,14 +75,17 @@ def lyapunov_cmd(
         pts = _shell_seed_points(rbar, ez, seeds)
     n = len(pts)
     _show_estimate(guard.Estimate(maps=2.0 * (periods + transient) * n * 3,
-                                  memory=n * 64 * 8 + 2**20))
+                                  memory=n * 64 * 8 + 2**20,
+                                  extra_s=(periods + transient) * 2.5e-6),
+                   "--periods/--seeds", allow_large)
     protocol = Protocol(ez, ex, tz, tx)
-    if ez == ex:
-        res = dynamics.lyapunov(pts, protocol, periods, transient)
-        mode = "on shells (tangent plane)"
-    else:
-        res = dynamics.lyapunov_3d(pts, protocol, periods, transient)
-        mode = "in the volume"
+    with guard.allow_large(allow_large):
+        if ez == ex:
+            res = guard.interruptible(dynamics.lyapunov, pts, protocol, periods, transient)
+            mode = "on shells (tangent plane)"
+        else:
+            res = guard.interruptible(dynamics.lyapunov_3d, pts, protocol, periods, transient)
+            mode = "in the volume"
     typer.echo(f"Lyapunov exponents per period {mode}, largest first: theta_z = "
                f"{theta_z_deg:g} deg, theta_x = {theta_x_deg:g} deg, eps_z = {ez:g}, "
                f"eps_x = {ex:g}, {periods} periods after {transient}")
@@ -106,10 +112,12 @@ def periodic_points_cmd(
     rbar: RbarOpt = 0.62,
     eps: EpsOpt = None,
     period: Annotated[list[int] | None, typer.Option(
-        "--period", help="Period k >= 1 (repeat for several; default 1 and 2).")] = None,
+        "--period", help="Period k >= 1 (repeat for several; default 1 and 2).",
+        parser=_count)] = None,
     seeds: Annotated[int, Count("Newton seeds per direction of the chart.")] = 24,
     tol: Annotated[float, typer.Option(
         help="Keep points with |P^k(p) - p| below this (> 0).")] = 1e-10,
+    allow_large: AllowLargeOpt = False,
 ) -> None:
     """Period-k points on a shell (Newton from a grid of seeds), with residuals and their
     class (elliptic / hyperbolic / parabolic from the trace of the 2x2 Jacobian)."""
@@ -119,6 +127,12 @@ def periodic_points_cmd(
     ks = [model.check_int(k, "--period", 1) for k in (period or [1, 2])]
     seeds = model.check_int(seeds, "--seeds", 1)
     tol = model.check_positive(tol, "--tol")
+    # Newton (up to ~40 steps of P^k and its Jacobian) from seeds^2 starts, then the
+    # candidates' orbits (k positions each)
+    _show_estimate(guard.Estimate(maps=sum(2.0 * k * 40 * 3 for k in ks) * seeds**2,
+                                  memory=max(ks) * seeds**2 * 48 + 2**20,
+                                  extra_s=sum(ks) * 40 * 2.5e-6),
+                   "--period/--seeds", allow_large)
     from tumbler_ode.analysis import dynamics
 
     typer.echo(f"periodic points: theta_z = {theta_z_deg:g} deg, theta_x = {theta_x_deg:g} deg, "
@@ -126,7 +140,9 @@ def periodic_points_cmd(
     typer.echo(f"{'k':>2} {'x':>10} {'y':>10} {'z':>10} {'phi':>9} {'residual':>9} "
                f"{'trace':>10} {'det-1':>9} {'rot.no':>7} kind")
     for k in ks:
-        pp = dynamics.periodic_points(rbar, Protocol.symmetric(eps, tz, tx), k, seeds, tol)
+        with guard.allow_large(allow_large):
+            pp = guard.interruptible(dynamics.periodic_points, rbar,
+                                     Protocol.symmetric(eps, tz, tx), k, seeds, tol)
         for i in range(len(pp.points)):
             x, y, z = pp.points[i]
             typer.echo(f"{k:>2} {x:>10.6f} {y:>10.6f} {z:>10.6f} {pp.phi_y[i, 0]:>9.5f} "
@@ -147,6 +163,7 @@ def ftle_cmd(
     n_y: Annotated[int, Count("Grid cells in height.")] = 60,
     out: Annotated[str | None, typer.Option(help="Write the field to this .npz file.")] = None,
     figure: Annotated[str | None, typer.Option(help="Write a PNG map of the field here.")] = None,
+    allow_large: AllowLargeOpt = False,
 ) -> None:
     """FTLE field after n periods on a shell's bulk zone (equal-area grid), with the
     regular (unmixed) area fraction it implies."""
@@ -163,12 +180,15 @@ def ftle_cmd(
     if figure is not None:
         guard.check_output(figure, "file", "--figure")
     cells = n_phi * n_y
-    _show_estimate(guard.Estimate(maps=2.0 * periods * cells * 4, memory=cells * 8 * 64),
-                   "--n-phi/--n-y")
+    _show_estimate(guard.Estimate(maps=2.0 * periods * cells * 4, memory=cells * 8 * 64,
+                                  extra_s=periods * 2.5e-6),
+                   "--periods/--n-phi/--n-y", allow_large)
     from tumbler_ode.analysis import dynamics
 
-    rf = dynamics.regular_fraction(rbar, Protocol.symmetric(eps, tz, tx), periods, n_phi=n_phi,
-                                   n_y=n_y)
+    with guard.allow_large(allow_large):
+        rf = guard.interruptible(dynamics.regular_fraction, rbar,
+                                 Protocol.symmetric(eps, tz, tx), periods, n_phi=n_phi,
+                                 n_y=n_y)
     f = rf.field.ftle
     typer.echo(f"FTLE after {periods} periods: theta_z = {theta_z_deg:g} deg, "
                f"theta_x = {theta_x_deg:g} deg, Rbar = {rbar:g}, eps = {eps:g}, "

@@ -10,6 +10,7 @@ import typer.main
 
 from tumbler_ode import guard
 from tumbler_ode.cli._common import (  # noqa: F401
+    AllowLargeOpt,
     Count,
     EpsOpt,
     EpsXOpt,
@@ -65,6 +66,7 @@ def map_points(
     periods: Annotated[int, Count("Number of periods.")] = 1,
     every: Annotated[int, Count("Print every k-th period (and the last).")] = 1,
     progress: ProgressOpt = True,
+    allow_large: AllowLargeOpt = False,
 ) -> None:
     """Map points with the exact solution and print a table of their positions
     (computed in blocks: memory stays small whatever --periods)."""
@@ -80,7 +82,7 @@ def map_points(
     # of one point in 25 s) and per printed row (~3 us)
     _show_estimate(guard.Estimate(maps=2.0 * periods * n, memory=2 * (block + 1) * n * 24,
                                   extra_s=rows * 3e-6 + periods * MAP_PERIOD_S,
-                                  what=f"blocks of {block} periods"), "--periods")
+                                  what=f"blocks of {block} periods"), "--periods", allow_large)
     from tumbler_ode.core import exact
 
     protocol = Protocol(ez, ex, tz, tx)

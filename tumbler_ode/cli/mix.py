@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from typing import Annotated
 
 import numpy as np
@@ -10,7 +11,9 @@ import typer.main
 
 from tumbler_ode import guard
 from tumbler_ode.cli._common import (  # noqa: F401
+    AllowLargeOpt,
     AtolOpt,
+    CLIError,
     Count,
     MethodOpt,
     MTracersOpt,
@@ -47,7 +50,8 @@ def mix_cmd(
     rtol: RtolOpt = None,
     atol: AtolOpt = None,
     out: Annotated[str | None, typer.Option(
-        help="Panel file stem (writes .png and .pdf); default mix_tz.._tx.._R.._eps..")] = None,
+        help="Panel file stem (writes STEM.png and STEM.pdf; a folder: the default stem "
+             "in it); default mix_tz.._tx.._R.._eps..")] = None,
     plot: Annotated[bool, typer.Option(help="Write the combined panel.")] = True,
     pattern_periods: Annotated[int, Count("Periods of the pattern.")] = 100,
     pattern_m: Annotated[int, Count(
@@ -57,6 +61,7 @@ def mix_cmd(
         "--curve", help="Also write I(n) and the left-out count to this CSV file "
         "(n,I,left_out; full float64 precision).")] = None,
     progress: ProgressOpt = True,
+    allow_large: AllowLargeOpt = False,
 ) -> None:
     """Intensity of segregation on one shell: print tau, bias, R^2, RMSE; write the panel."""
     _angle(theta_z_deg, "--theta-z-deg"), _angle(theta_x_deg, "--theta-x-deg")
@@ -72,8 +77,17 @@ def mix_cmd(
     if curve_csv is not None:
         guard.check_output(curve_csv, "file", option="--curve")
     if plot:
+        stem = f"mix_tz{theta_z_deg:g}_tx{theta_x_deg:g}_R{rbar:g}_eps{eps:g}"
+        if out is not None and not out.strip():
+            raise CLIError(f"--out {out!r}: empty; give a file stem such as 'panel' (writes "
+                           "panel.png and panel.pdf) or a folder")
         if out is None:
-            out = f"mix_tz{theta_z_deg:g}_tx{theta_x_deg:g}_R{rbar:g}_eps{eps:g}"
+            out = stem
+        elif os.path.isdir(out) or out.endswith(("/", os.sep)) or \
+                os.path.basename(out) in (".", ".."):
+            # a folder where a file stem is meant: the default stem inside it
+            out = os.path.join(out, stem)
+            _err(f"--out names a folder: the panel is written as {out}.png and {out}.pdf")
         for suffix in ("png", "pdf"):
             guard.check_output(f"{out}.{suffix}", "file")
     show = guard.progress_enabled(progress)
@@ -84,9 +98,14 @@ def mix_cmd(
         p_tr = n_bins**2 * pattern_m**2
         maps += 2.0 * pattern_periods * p_tr + 2.0 * poincare_periods * 16
         mem = max(mem, p_tr * 24 * 8 + (poincare_periods + 1) * 16 * 24)
+    # the option the refusal names: the one behind the largest buffers
+    parts = {"--N/--M": tracers * 24 * 8, "--periods": (periods + 1) * 80}
+    if plot:
+        parts["--N/--pattern-M"] = n_bins**2 * pattern_m**2 * 24 * 8
+        parts["--poincare-periods"] = (poincare_periods + 1) * 16 * 24
     _show_estimate(guard.Estimate(maps=maps, memory=mem, method=method,
                                   what=f"{tracers} tracers, I(n) for n = 0..{periods}"),
-                   "--periods")
+                   max(parts, key=lambda k: parts[k]), allow_large)
     from tumbler_ode.analysis import mixing
 
     _note("before I(n) was complete; nothing was written")
@@ -94,7 +113,8 @@ def mix_cmd(
 
     protocol = Protocol.symmetric_deg(eps, theta_z_deg, theta_x_deg)
     curve = mixing.intensity_curve(rbar, protocol, periods, N=n_bins, M=m_tracers,
-                                   method=method_from_name(method, **opts), progress=show)
+                                   method=method_from_name(method, **opts), progress=show,
+                                   allow_large=allow_large)
     fit = mixing.fit_tau_bias(curve.I)
     if curve_csv is not None:
         np.savetxt(curve_csv, np.column_stack([np.arange(periods + 1), curve.I,

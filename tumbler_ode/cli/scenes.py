@@ -8,7 +8,7 @@ import typer
 import typer.main
 
 from tumbler_ode import guard
-from tumbler_ode.cli._common import CLIError, ProgressOpt, _note, app  # noqa: F401
+from tumbler_ode.cli._common import AllowLargeOpt, CLIError, ProgressOpt, _note, app  # noqa: F401
 
 
 @app.command("run")
@@ -20,6 +20,7 @@ def run_cmd(
     set_: Annotated[list[str] | None, typer.Option(
         "--set", help="Override a key, 'table.key=value' (repeatable).")] = None,
     progress: ProgressOpt = True,
+    allow_large: AllowLargeOpt = False,
 ) -> None:
     """Validate a scene, plan it (with its cost), and compute only the outputs it asks for.
 
@@ -34,10 +35,11 @@ def run_cmd(
     est = scenes.estimate_plan(sc, steps)
     if dry_run:
         return
-    est.refuse_if_too_big(f"{sc.source}")
+    est.refuse_if_too_big(f"{sc.source}", allow_large=allow_large)
     _note("before the first step; no output written; rerun the same command")
     try:
-        res = scenes.run_scene(sc, out, log=typer.echo, progress=guard.progress_enabled(progress))
+        res = scenes.run_scene(sc, out, log=typer.echo, progress=guard.progress_enabled(progress),
+                               allow_large=allow_large)
     except RuntimeError as e:
         raise CLIError(f"{sc.source}: run failed (no output written): {e}") from None
     typer.echo(f"wrote {res.directory}/ ({', '.join(res.files)}) in "

@@ -47,8 +47,10 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 
+from tumbler_ode import guard
 from tumbler_ode.core import fastmath, model
 from tumbler_ode.core.model import check_axis, from_plane, safe_sqrt, to_plane
 from tumbler_ode.core.protocol import Protocol
@@ -377,7 +379,38 @@ def _traced(*trees) -> bool:
     return any(isinstance(a, jax.core.Tracer) for a in jax.tree_util.tree_leaves(trees))
 
 
-def period_map(points, protocol: Protocol, periods: int = 1):
+#: A call of `period_map`/`trajectory` on concrete arrays runs as compiled chunks of about
+#: this many single-rotation maps (0.1-0.2 s at the stated rate), so that Ctrl-C and other
+#: signals are seen between chunks; smaller calls run in one piece.
+CHUNK_MAPS = 8_000_000
+#: ... and of at most this many periods (each period of the loop costs ~2.5 us whatever the
+#: number of points).
+CHUNK_PERIODS = 1 << 16
+
+
+def _chunk_periods(n_points: int) -> int:
+    return int(max(1, min(CHUNK_PERIODS, CHUNK_MAPS // max(2 * n_points, 1))))
+
+
+def _n_points(points) -> int:
+    return int(np.prod(np.shape(points)[:-1], dtype=np.float64))
+
+
+def _check_work(points, periods: int, per_point: float, per_point_period: float,
+                allow_large, what: str) -> None:
+    """The bound on work (`guard.check_work`) of `periods` periods of `points`, holding
+    `per_point + per_point_period * periods` bytes per point at once, before anything is
+    allocated."""
+    n = _n_points(points)
+    if not _traced(points):
+        periods = model.check_periods(periods, 0)
+        guard.check_work(2.0 * n * periods, n * (per_point + per_point_period * periods),
+                         f"{what} of {n} point(s) x {periods} period(s)",
+                         allow_large=allow_large, extra_s=periods * 2.5e-6)
+
+
+def period_map(points, protocol: Protocol, periods: int = 1, *,
+               allow_large: bool | None = None):
     """Apply `periods` periods of the blinking protocol (by default rotate about z, then x).
 
     **Arguments:**
@@ -387,17 +420,38 @@ def period_map(points, protocol: Protocol, periods: int = 1):
     - `periods`: number of periods, a whole number `>= 0` (changing it does not recompile;
       inside `jax.grad`, `jit` or `vmap` of the caller it is static, so that reverse-mode
       derivatives of a scalar function of the result work).
+    - `allow_large`: run work estimated above `guard.WORK_BUDGET_S` instead of refusing it
+      (default: refused, unless inside `guard.allow_large()`).
+
+    Concrete work above `CHUNK_MAPS` runs as a sequence of compiled chunks (the same
+    arithmetic, the same result), so that an interrupt is seen between them.
 
     **Returns:** the points after the last period, same shape (a JAX float64 array; inside
     a caller's transformation a traced array).
+
+    **Raises:** `ValueError` for invalid input; `guard.CostError` (a `ValueError`, with the
+    estimate) for work that would not fit in memory or exceeds the budget.
     """
+    if not _traced(points, protocol):
+        # input, output and the loop's temporaries (~6 arrays of the points' size), checked
+        # before the points themselves are (the check allocates as much again)
+        _check_work(points, periods, 6 * 24.0, 0.0, allow_large, "period_map")
     check_protocol(points, protocol, periods)
-    pts, p = _as_f64(points), _f64_protocol(protocol)
     if _traced(points, protocol):
         # inside a caller's transformation (jax.grad, jit, vmap): a static period count, so
         # that the loop is a scan and reverse-mode differentiation passes through it
-        return period_map_unchecked(pts, p, int(periods))
-    return _period_map_jit(pts, p, int(periods))
+        return period_map_unchecked(_as_f64(points), _f64_protocol(protocol), int(periods))
+    periods = int(periods)
+    pts, p = _as_f64(points), _f64_protocol(protocol)
+    chunk = _chunk_periods(_n_points(points))
+    if periods <= chunk:
+        return _period_map_jit(pts, p, periods)
+    done = 0
+    while done < periods:
+        k = min(chunk, periods - done)
+        pts = _period_map_jit(pts, p, k).block_until_ready()
+        done += k
+    return pts
 
 
 @functools.partial(jax.jit, static_argnames=("periods",))
@@ -411,14 +465,35 @@ def _trajectory_jit(points, protocol, periods):
     return jnp.concatenate([points[None], jnp.stack((xs, ys, zs), axis=-1)], axis=0)
 
 
-def trajectory(points, protocol: Protocol, periods: int):
+def trajectory(points, protocol: Protocol, periods: int, *, allow_large: bool | None = None):
     """Stroboscopic trajectory: the points after each whole period.
+
+    `allow_large`: as in `period_map` (the memory of the result is checked first: it
+    must fit). Long trajectories are computed in compiled chunks of `_chunk_periods`
+    periods (signals are seen between them).
 
     **Returns:** array of shape `(periods + 1, ..., 3)`; index `n` holds the points after
     `n` periods (index 0 is the input).
     """
+    n = _n_points(points)
+    # the result (device and host copies) and one chunk's buffers
+    _check_work(points, periods, 2 * 24.0, 2 * 24.0, allow_large, "trajectory")
     check_protocol(points, protocol, periods)
-    return _trajectory_jit(_as_f64(points), _f64_protocol(protocol), int(periods))
+    periods = int(periods)
+    pts, p = _as_f64(points), _f64_protocol(protocol)
+    chunk = _chunk_periods(n)
+    if periods <= chunk or _traced(points, protocol):
+        return _trajectory_jit(pts, p, periods)
+    out = np.empty((periods + 1,) + tuple(np.shape(points)), np.float64)
+    out[0] = np.asarray(pts)
+    done = 0
+    while done < periods:
+        k = min(chunk, periods - done)
+        part = np.asarray(_trajectory_jit(pts, p, k))
+        out[done + 1: done + k + 1] = part[1:]
+        pts = jnp.asarray(part[-1])
+        done += k
+    return jnp.asarray(out)
 
 
 def orbit(points, axis: str, eps) -> Orbit:

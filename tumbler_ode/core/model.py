@@ -27,6 +27,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tumbler_ode.guard import COUNT_MAX
+
 __all__ = [
     "AXES",
     "DOMAIN_TOL",
@@ -431,7 +433,8 @@ def check_scalar(value, name: str = "value") -> float:
 def check_int(value, name: str = "value", minimum: int | None = 0,
               maximum: int | None = None) -> int:
     """Validate a count: a whole number (an `int`, or a float with an integral value; never a
-    bool) in `[minimum, maximum]` (`None`: unbounded); returns it as `int`."""
+    bool) in `[minimum, maximum]` (`None`: `guard.COUNT_MAX`, the bound on any amount of
+    work); returns it as `int`."""
     ok = not isinstance(value, bool | np.bool_ | str | bytes) and np.ndim(value) == 0
     if ok:
         try:
@@ -447,6 +450,8 @@ def check_int(value, name: str = "value", minimum: int | None = 0,
     v = int(value)
     if (minimum is not None and v < minimum) or (maximum is not None and v > maximum):
         raise ValueError(f"{name} must be a whole number {rng}, got {value!r}")
+    if maximum is None and v > COUNT_MAX:
+        raise ValueError(f"{name} = {value!r} is too large: at most {COUNT_MAX:.3g}")
     return v
 
 
@@ -466,4 +471,4 @@ def check_positive(value, name: str = "value", allow_zero: bool = False) -> floa
     return v
 
 
-__all__ += ["THETA_MAX", "check_scalar", "check_int", "check_positive"]
+__all__ += ["THETA_MAX", "COUNT_MAX", "check_scalar", "check_int", "check_positive"]

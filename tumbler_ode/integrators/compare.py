@@ -25,9 +25,10 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from tumbler_ode import guard
 from tumbler_ode.core import exact, model
 from tumbler_ode.core.protocol import Protocol
-from tumbler_ode.integrators.methods import Diffrax, Exact, Method, Rigid, as_method
+from tumbler_ode.integrators.methods import Diffrax, Exact, Method, Rigid, Scipy, as_method
 
 __all__ = [
     "Measurement",
@@ -221,6 +222,12 @@ def compare(points, protocol: Protocol, periods: int = 1, *,
     pts = np.asarray(model.check_points(points), dtype=np.float64).reshape(-1, 3)
     exact.check_protocol(None, protocol, periods, min_periods=1)
     periods = int(periods)
+    # the integrator (and the exact map) over every rotation of every point, before any
+    # solve: above the budget only inside guard.allow_large()
+    guard.check_work(2.0 * periods * len(pts), 2.0 * periods * len(pts) * 8 * 4 +
+                     len(pts) * 24 * 16, f"compare of {len(pts)} point(s) x {periods} "
+                     "period(s)", method="scipy" if isinstance(m, Scipy) else "diffrax",
+                     override="guard.allow_large()")
     rot = list(protocol.steps())
     lab = _labels(m)
 

@@ -13,6 +13,7 @@ from typing import Any, NoReturn
 
 import numpy as np
 
+from tumbler_ode import guard
 from tumbler_ode.core import shells
 from tumbler_ode.integrators import methods as _methods
 from tumbler_ode.scenes.schema import (  # noqa: F401
@@ -96,6 +97,11 @@ class Scene:
         return json.loads(json.dumps({**self.data[""], **d}))
 
 
+#: Longest scene name (its output folder and the `.NAME.partial-PID-NS` folder beside it
+#: stay within the 255 bytes a file name may have).
+NAME_MAX = 100
+
+
 def load_scene(path, overrides: Sequence[str] = ()) -> Scene:
     """Read, override and validate a scene file.
 
@@ -111,9 +117,18 @@ def load_scene(path, overrides: Sequence[str] = ()) -> Scene:
     path = Path(path)
     source = path.name
     try:
-        text = path.read_text()
+        # not a FIFO or a device (which would block or never end), and at most
+        # guard.INPUT_FILE_MAX bytes, checked before reading
+        guard.check_input_file(path, "scene file")
+        text = path.read_text(encoding="utf-8")
     except OSError as e:
         raise SceneError(f"{path}: cannot read the scene file ({e.strerror})") from None
+    except UnicodeDecodeError as e:
+        raise SceneError(f"{path}: not a UTF-8 text file (byte {e.start}: "
+                         f"{e.object[e.start:e.start + 1]!r}); scene files are TOML in "
+                         "UTF-8") from None
+    except ValueError as e:
+        raise SceneError(f"cannot read the scene file {e}") from None
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -182,6 +197,10 @@ def parse_scene(raw: dict, source: str = "scene", default_name: str = "scene") -
     name = data[""].get("name", default_name)
     if not name or any(c in name for c in '/\\:*?"<>|') or name.startswith("."):
         raise SceneError(f"{source}: name: {name!r} is not usable as a folder name")
+    if len(name) > NAME_MAX or not name.isprintable():
+        raise SceneError(f"{source}: name: {name[:40]!r}{'...' if len(name) > 40 else ''} "
+                         f"is not usable as a folder name (at most {NAME_MAX} printable "
+                         "characters, no newline or control character)")
     data = _with(data, "", {**data[""], "name": name})
     return Scene(name=name, source=source, data=data)
 

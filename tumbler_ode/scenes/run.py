@@ -98,8 +98,11 @@ def remove_stale_partials(parent: Path, name: str, log=None) -> list[Path]:
                 continue
             if pid == os.getpid() or _pid_alive(pid):
                 continue
-            shutil.rmtree(d, ignore_errors=True)
-            if not d.exists():
+            if d.is_symlink():  # an output name that was a symlink, renamed aside
+                d.unlink()
+            else:
+                shutil.rmtree(d, ignore_errors=True)
+            if not os.path.lexists(d):
                 removed.append(d)
                 if log:
                     log(f"removed {d} (left by an interrupted run, process {pid} is gone)")
@@ -107,7 +110,7 @@ def remove_stale_partials(parent: Path, name: str, log=None) -> list[Path]:
 
 
 def run_scene(scene: Scene, out="out", *, log: Callable[[str], None] | None = None,
-              progress: bool = False) -> RunResult:
+              progress: bool = False, allow_large: bool | None = None) -> RunResult:
     """Run a scene's plan; write its outputs and `manifest.json` into `out/<scene name>/`.
 
     Everything is written into a temporary sibling folder first; the manifest comes last
@@ -116,16 +119,19 @@ def run_scene(scene: Scene, out="out", *, log: Callable[[str], None] | None = No
     SIGTERM under `guard.interrupts`) the temporary folder is removed and `out/<name>` is
     left as it was; temporary folders of killed runs (SIGKILL) are removed by the next run
     (`remove_stale_partials`). `progress`: a tqdm bar over the steps (stderr).
+    `allow_large`: run a plan estimated above `guard.WORK_BUDGET_S` instead of refusing it.
 
     **Returns:** a `RunResult`. **Raises:** `SceneError` for an unusable `out`;
-    `guard.CostError` when the plan's buffers cannot fit in memory; `guard.Interrupted`
+    `guard.CostError` when the plan's buffers cannot fit in memory or it is above the
+    budget; `guard.Interrupted`
     when interrupted; the error of a failing step otherwise.
     """
     steps = plan_scene(scene)
     guard.check_output(out, "dir", "--out")
     final = Path(out) / scene.name
     _check_destination(final)
-    estimate_plan(scene, steps).refuse_if_too_big(scene.source)
+    estimate_plan(scene, steps).refuse_if_too_big(scene.source, allow_large=allow_large,
+                                                  override="allow_large=True")
     final.parent.mkdir(parents=True, exist_ok=True)
     remove_stale_partials(final.parent, scene.name, log)
     tmp = final.parent / f".{scene.name}.partial-{os.getpid()}-{time.time_ns()}"
@@ -173,12 +179,15 @@ def run_scene(scene: Scene, out="out", *, log: Callable[[str], None] | None = No
         }
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
         old = None
-        if final.exists():
+        if os.path.lexists(final):
             old = final.parent / f".{scene.name}.old-{os.getpid()}-{time.time_ns()}"
             final.rename(old)
         tmp.rename(final)
         if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+            if old.is_symlink():  # the output name was a symlink: remove the link only
+                old.unlink()
+            else:
+                shutil.rmtree(old, ignore_errors=True)
     except KeyboardInterrupt as e:
         shutil.rmtree(tmp, ignore_errors=True)
         step = f"during step {current[0]} of {len(steps)} ({current[1]})" if current[0] else \

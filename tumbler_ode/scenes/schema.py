@@ -291,7 +291,7 @@ def _value_formats(v, key: Key):
     for f in vals:
         if f not in _FORMATS:
             raise ValueError(f"unknown image format {f!r}: expected one of {list(_FORMATS)}")
-    return tuple(vals)
+    return tuple(dict.fromkeys(vals))  # each format once (the manifest lists what exists)
 
 
 def _value_numbers(v, key: Key):
