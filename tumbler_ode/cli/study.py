@@ -10,6 +10,7 @@ import typer.main
 
 from tumbler_ode import guard
 from tumbler_ode.cli._common import (  # noqa: F401
+    AllowLargeOpt,
     AtolOpt,
     CLIError,
     Count,
@@ -56,7 +57,8 @@ def study_cmd(
         "--threads", "--threads-per-worker",
         help="XLA threads per local worker (default: cores / workers).", parser=_count)] = None,
     memory_limit: Annotated[str, typer.Option(
-        help="Memory limit of each local worker ('1.5GiB', 'auto' = memory / workers).")
+        help="Memory limit of each local worker ('1.5GiB', 'auto' = memory / workers, "
+             "'none' = no limit; 0 is refused).")
     ] = "1.5GiB",
     dashboard_address: Annotated[str, typer.Option(
         help="Where the local dashboard listens: 127.0.0.1:0 (this machine only, any port); "
@@ -70,10 +72,18 @@ def study_cmd(
     extend: Annotated[bool, typer.Option(
         "--extend", help="Extend an existing store to new eps, angles or shells (same "
         "periods, N, M, method); finished runs are kept, not recomputed.")] = False,
+    verify: Annotated[bool, typer.Option(
+        "--verify", help="Check the store and report every task that is missing, corrupt "
+        "(unreadable chunk, checksum mismatch) or inconsistent; change nothing (exit 1 if "
+        "any is corrupt or inconsistent). A plain rerun recomputes exactly those.")] = False,
     progress: ProgressOpt = True,
-) -> None:
+    allow_large: AllowLargeOpt = False,
+) -> int | None:
     """Run (or resume) the parametric study (the paper's by default) into a zarr store."""
     from tumbler_ode.study import run as study
+
+    if verify:
+        return _verify(store)
 
     eps_l = cast(list[float], _parse_floats(eps, "--eps"))  # a str: never None
     for e in eps_l:
@@ -105,18 +115,46 @@ def study_cmd(
     except ValueError as e:
         raise CLIError(f"--memory-limit {memory_limit!r}: {e}") from None
     dash = None if dashboard_address.strip().lower() in ("none", "") else dashboard_address
+    try:
+        study.check_dashboard_address(dash)
+    except ValueError as e:
+        raise CLIError(f"--dashboard-address: {e}") from None
+    if scheduler not in ("local", "none") and "://" not in scheduler:
+        raise CLIError(f"--scheduler {scheduler!r}: expected 'local', 'none' or an address "
+                       "like 'tcp://host:8786'")
     params = study.study_params(
         eps=eps_l, theta_z_deg=tz, theta_x_deg=tx, n_shells=shells, rbar=rb, periods=periods,
         N=n_bins, M=m_tracers, method=method, solver_opts=opts)
     guard.check_output(store, "dir", option="STORE")
     if dry_run:
-        typer.echo(study.plan_study(store, params, workers, scheduler))
+        typer.echo(study.plan_study(store, params, workers, scheduler, memory_limit,
+                                    allow_large))
         return
     _note("before the first run; rerun the same command")
     study.run_study(store, params, scheduler=scheduler, n_workers=workers,
                     threads_per_worker=threads_per_worker, max_runs=max_runs,
                     progress=guard.progress_enabled(progress), log=typer.echo, warn=_err,
-                    memory_limit=memory_limit, dashboard_address=dash, extend=extend)
+                    memory_limit=memory_limit, dashboard_address=dash, extend=extend,
+                    allow_large=allow_large)
+
+
+def _verify(store: str) -> int:
+    """`study --verify STORE`: one line per corrupt or inconsistent task, then the counts."""
+    import os
+
+    from tumbler_ode.study import store as _store
+
+    if not os.path.isdir(store):
+        raise CLIError(f"STORE {store!r}: no study store there")
+    rep = _store.verify_store(store)
+    for line in rep.lines():
+        typer.echo(line)
+    typer.echo(f"{store}: {rep.summary()}")
+    if rep.bad:
+        typer.echo(f"rerun 'tumbler-ode study {store}' with its parameters to recompute the "
+                   f"{len(rep.bad)} damaged and {len(rep.missing)} missing task(s)")
+        return 1
+    return 0
 
 
 @app.command("study-plot")

@@ -448,8 +448,10 @@ def _worker_cores(n_workers: int, threads_per_worker: int) -> dict | None:
 
 
 def _memory_limit_bytes(memory_limit) -> float | None:
-    """A Dask memory limit (`"1.5GiB"`, bytes, `"auto"`, `None`/`0`: none) in bytes."""
-    if memory_limit in (None, 0, "0", "none", "None"):
+    """A Dask memory limit (`"1.5GiB"`, bytes, `"auto"`; `None` or `"none"`: no limit) in
+    bytes. `0` is refused (Dask would read it as "no limit": say `"none"`)."""
+    if memory_limit is None or (isinstance(memory_limit, str)
+                                and memory_limit.strip().lower() == "none"):
         return None
     if isinstance(memory_limit, str) and memory_limit.strip().lower() == "auto":
         return None
@@ -465,9 +467,41 @@ def _memory_limit_bytes(memory_limit) -> float | None:
         except (ValueError, TypeError):
             raise ValueError(f"memory_limit must be a size such as '1.5GiB' or 'auto', got "
                              f"{memory_limit!r}") from None
+    if v == 0:
+        raise ValueError(f"memory_limit {memory_limit!r}: give a size > 0 such as '1.5GiB', "
+                         "'auto', or 'none' for no limit (Dask reads 0 as no limit)")
     if not (np.isfinite(v) and v > 0):
         raise ValueError(f"memory_limit must be > 0, got {memory_limit!r}")
     return v
+
+
+def _dask_memory_limit(memory_limit):
+    """The value handed to Dask: `None` for no limit, otherwise as given."""
+    return None if _memory_limit_bytes(memory_limit) is None and not (
+        isinstance(memory_limit, str) and memory_limit.strip().lower() == "auto") \
+        else memory_limit
+
+
+def check_dashboard_address(address) -> str | None:
+    """`None` (no dashboard) or a `host:port` address (`127.0.0.1:0`, `0.0.0.0:8787`,
+    `[::1]:8787`, `:8787`) with a port in 0..65535, checked before any cluster starts.
+
+    **Raises:** `ValueError` naming the address."""
+    import re
+
+    if address is None:
+        return None
+    a = str(address).strip()
+    m = re.fullmatch(r"(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]*):(\d{1,5})", a)
+    if not m or int(m.group(2)) > 65535:
+        raise ValueError(f"dashboard address {address!r}: expected 'host:port' (such as "
+                         "'127.0.0.1:0' or '0.0.0.0:8787', port 0..65535) or 'none'")
+    return a
+
+
+#: Resident memory of one idle local worker process (Python, NumPy, JAX, Dask imported),
+#: counted per worker in the study's estimate.
+WORKER_BASE_MEMORY = 300 * 2**20
 
 
 def task_memory(params: StudyParams) -> float:
@@ -486,7 +520,7 @@ def estimate_study(params: StudyParams, workers: int = 1, runs_done: int = 0):
 
     todo = params.n_runs - runs_done
     w = max(int(workers), 1)
-    mem = task_memory(params) * (w + 1)
+    mem = task_memory(params) * (w + 1) + (WORKER_BASE_MEMORY * w if w > 1 else 0)
     disk = params.n_runs * (params.periods + 1) * (8 + 4) + params.n_runs * 64
     return guard.Estimate(maps=float(todo) * params.maps_per_run, memory=mem,
                           method=params.method if params.method in ("exact", "diffrax",
@@ -497,6 +531,29 @@ def estimate_study(params: StudyParams, workers: int = 1, runs_done: int = 0):
                           what=f"{w + 1} task(s) of {params.shape[3]} shells x "
                                f"{params.N**2 * params.M**2} tracers, {params.periods + 1} "
                                "samples of I(n)")
+
+
+def check_study_cost(params: StudyParams, store, workers: int, local: bool,
+                     memory_limit: float | None = None, runs_done: int = 0,
+                     allow_large: bool | None = None):
+    """Refuse a study that cannot run (`guard.CostError`, with the estimate): one task
+    above a local worker's memory limit, the tasks in flight (one per worker, plus the
+    client's copy, plus each worker process) above the available memory, the store above
+    the free disk space, or the time above `guard.WORK_BUDGET_S` unless `allow_large`.
+
+    **Returns:** the estimate (`estimate_study`)."""
+    from tumbler_ode import guard
+
+    est = estimate_study(params, workers, runs_done)
+    one = guard.Estimate(est.maps, task_memory(params), est.method,
+                         what=f"one task: {params.shape[3]} shells x "
+                              f"{params.N**2 * params.M**2} tracers, {params.periods + 1} "
+                              "samples of I(n)")
+    one.refuse_if_too_big("study", memory_limit=memory_limit if local else None,
+                          allow_large=True)
+    est.refuse_if_too_big("study", disk_path=store, allow_large=allow_large,
+                          override="--allow-large (allow_large=True)")
+    return est
 
 
 def _store_done_runs(store, params: StudyParams, extend: bool = False) -> tuple[int, str]:
@@ -525,14 +582,24 @@ def _store_done_runs(store, params: StudyParams, extend: bool = False) -> tuple[
 
 
 def plan_study(store, params: StudyParams | None = None, n_workers: int | None = None,
-               scheduler: str | None = "local") -> str:
+               scheduler: str | None = "local", memory_limit=DEFAULT_MEMORY_LIMIT,
+               allow_large: bool | None = None) -> str:
     """What `run_study` would do (the text of `tumbler-ode study --dry-run`): runs, tasks,
-    maps, memory, disk and time at the stated rate; creates nothing."""
+    maps, memory, disk and time at the stated rate, and whether a real run would be
+    refused (`check_study_cost`); creates nothing."""
+    from tumbler_ode import guard
+
     params = study_params() if params is None else params
     done, status = _store_done_runs(store, params)
     local = scheduler not in (None, "none") and "://" not in str(scheduler)
     w = (n_workers or os.cpu_count() or 1) if local else 1
     est = estimate_study(params, w, done)
+    try:
+        check_study_cost(params, store, w, local, _memory_limit_bytes(memory_limit), done,
+                         allow_large)
+        verdict = "  a real run would start (within memory, disk and the time budget)"
+    except guard.CostError as e:
+        verdict = f"  a real run would be refused: {e}"
     S = params.shape[3]
     where = (f"local cluster of {w} worker(s)" if local else
              "in process" if scheduler in (None, "none") else f"the cluster at {scheduler}")
@@ -544,6 +611,7 @@ def plan_study(store, params: StudyParams | None = None, n_workers: int | None =
         f"  runs: {params.n_runs} in {params.n_tasks} tasks; {done} done, "
         f"{params.n_runs - done} to run on {where}",
         f"  {est.text()}",
+        verdict,
     ])
 
 
@@ -562,7 +630,8 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  #
               progress: bool = True, log=None, warn=None,
               memory_limit=DEFAULT_MEMORY_LIMIT,
               dashboard_address: str | None = DEFAULT_DASHBOARD,
-              extend: bool = False, pin_workers: bool = True) -> StudySummary:
+              extend: bool = False, pin_workers: bool = True,
+              allow_large: bool | None = None) -> StudySummary:
     """Run (or resume) a parametric study into the zarr store `store`.
 
     **Arguments:**
@@ -590,6 +659,13 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  #
     - `progress`: show a tqdm progress bar (runs, ETA).
     - `log`: a callable taking a line of text (e.g. `print`), or `None`; `warn`: the same
       for warnings (a lost worker and the tasks rescheduled; default: `log`).
+    - `allow_large`: run a study estimated above `guard.WORK_BUDGET_S` instead of refusing.
+
+    Resuming verifies the store first (`store.verify_store`): tasks whose chunks cannot be
+    read or whose arrays do not match their checksum, or that are marked done with runs
+    missing, are named (`warn`), reset and recomputed with the missing ones. The arguments,
+    the cost and the scheduler (or the local cluster) are checked before a new store is
+    created, so a refused or failed start leaves nothing behind.
 
     **Returns:** a `StudySummary`.
 
@@ -610,6 +686,7 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  #
     n_workers = model.check_optional_int(n_workers, "n_workers", 1)
     threads_per_worker = model.check_optional_int(threads_per_worker, "threads_per_worker", 1)
     mem_limit = _memory_limit_bytes(memory_limit)
+    dashboard_address = check_dashboard_address(dashboard_address)
     sched = "none" if scheduler is None else str(scheduler)
     if client is None and sched not in ("local", "none") and "://" not in sched:
         raise ValueError(f"scheduler must be 'local', 'none' or an address like "
@@ -620,17 +697,81 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  #
     local = client is None and sched == "local"
     w_est = (n_workers or os.cpu_count() or 1) if local else 1
     done_before, _ = _store_done_runs(store, params, extend)
-    est = estimate_study(params, w_est, done_before)
-    one = guard.Estimate(est.maps, task_memory(params), est.method,
-                         what=f"one task: {params.shape[3]} shells x "
-                              f"{params.N**2 * params.M**2} tracers, {params.periods + 1} "
-                              "samples of I(n)")
-    one.refuse_if_too_big("study", memory_limit=mem_limit if local else None)
-    est.refuse_if_too_big("study", disk_path=store)
+    check_study_cost(params, store, w_est, local, mem_limit, done_before, allow_large)
     pdict = params.to_dict()
     attrs = {"tumbler_ode_version": __version__, "conventions": CONVENTIONS,
              "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-    group, created = _store.create_or_open_store(store, pdict, attrs, extend=extend)
+    own_cluster = None
+    mem = _PeakRSS()
+
+    def start_cluster():
+        """The client: our own LocalCluster or a connection to `scheduler` (a failed
+        start is one line, a `ValueError`)."""
+        nonlocal client, own_cluster
+        from dask.distributed import Client
+
+        if sched == "local":
+            try:
+                own_cluster = _local_cluster(n_workers, threads_per_worker,
+                                             _dask_memory_limit(memory_limit),
+                                             dashboard_address)
+            except (KeyboardInterrupt, ValueError):
+                raise
+            except Exception as e:  # noqa: BLE001 - Dask's many start failures: one line
+                raise ValueError(f"the local Dask cluster failed to start: "
+                                 f"{' '.join(str(e).split()) or type(e).__name__}") from None
+            client = Client(own_cluster)
+            if dashboard_address is not None:
+                say(f"dask dashboard: {client.dashboard_link}")
+                if not _is_loopback(dashboard_address):
+                    say_warn(f"the dashboard listens on {dashboard_address}: anyone who "
+                             "can reach this machine can watch the study (no "
+                             "authentication)")
+        else:
+            try:
+                client = Client(sched, timeout="10s")
+            except OSError as e:
+                raise ValueError(f"cannot reach the Dask scheduler {sched!r}: "
+                                 f"{' '.join(str(e).split())}") from None
+            own_cluster = client  # close our connection at the end
+
+    def close_cluster():
+        if own_cluster is None:
+            return
+        _quiet_dask()  # Dask's shutdown noise (closed comms, timeouts) is not the user's
+        try:
+            client.close()
+        except Exception:  # noqa: BLE001 - the cluster is going away anyway
+            pass
+        finally:
+            if own_cluster is not client:
+                try:
+                    own_cluster.close()
+                except Exception:  # noqa: BLE001
+                    pass
+
+    new_store = not os.path.exists(os.fspath(store))
+    if new_store and client is None and sched != "none" and max_runs != 0:
+        # the scheduler is checked before the store is created (nothing left if it fails)
+        with guard.interrupts():
+            try:
+                start_cluster()
+            except BaseException:
+                close_cluster()
+                raise
+    try:
+        group, created = _store.create_or_open_store(store, pdict, attrs, extend=extend)
+        check = None if created else _store.verify_store(group)
+    except BaseException:
+        close_cluster()
+        raise
+    if check is not None and check.bad:
+        for line in check.lines()[:20]:
+            say_warn(f"store: {line}; recomputed")
+        if len(check.bad) > 20:
+            say_warn(f"store: and {len(check.bad) - 20} more corrupt or inconsistent tasks; "
+                     "recomputed")
+        _store.reset_tasks(group, check.bad)
     done = _store.done_mask(group)
     S = params.shape[3]
     finished = np.asarray(group["fit_status"][...]) >= 0  # per run
@@ -653,7 +794,6 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  #
     if todo:
         say(estimate_study(params, w_est, skipped).text())
 
-    own_cluster = None
     n_used = 0
     pids: set[int] = set()
     lost: list[str] = []
@@ -705,31 +845,12 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  #
         except Exception:  # pragma: no cover - a report must never break the study
             pass
 
-    mem = _PeakRSS()
     subscribed = False
     try:
         with mem, guard.interrupts():
             try:
-                if todo and client is None and sched != "none":
-                    from dask.distributed import Client
-
-                    if sched == "local":
-                        own_cluster = _local_cluster(n_workers, threads_per_worker,
-                                                     memory_limit, dashboard_address)
-                        client = Client(own_cluster)
-                        if dashboard_address is not None:
-                            say(f"dask dashboard: {client.dashboard_link}")
-                            if not _is_loopback(dashboard_address):
-                                say_warn(f"the dashboard listens on {dashboard_address}: "
-                                         "anyone who can reach this machine can watch the "
-                                         "study (no authentication)")
-                    else:
-                        try:
-                            client = Client(sched, timeout="10s")
-                        except OSError as e:
-                            raise ValueError(f"cannot reach the Dask scheduler {sched!r}: "
-                                             f"{e}") from None
-                        own_cluster = client  # close our connection at the end
+                if todo and client is None and sched != "none" and own_cluster is None:
+                    start_cluster()
                 if progress and todo:
                     from tqdm.auto import tqdm
 
@@ -779,12 +900,7 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  #
                         client.unsubscribe_topic("all")
                     except Exception:  # pragma: no cover
                         pass
-                if own_cluster is not None:
-                    try:
-                        client.close()
-                    finally:
-                        if own_cluster is not client:
-                            own_cluster.close()
+                close_cluster()
     except KeyboardInterrupt as e:
         now = int((np.asarray(group["fit_status"][...]) >= 0).sum())
         raise guard.Interrupted.wrap(
@@ -805,8 +921,21 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  #
     return summary
 
 
+def _quiet_dask() -> None:
+    """Silence Dask's and Tornado's loggers for the cluster's shutdown: after an interrupt
+    or at the end of a resumed study, closed comms and timed-out reconnections of workers
+    being stopped are logged with tracebacks that say nothing about the study."""
+    import logging
+
+    for name in ("distributed", "tornado", "asyncio", "distributed.comm",
+                 "distributed.nanny", "distributed.worker", "distributed.scheduler",
+                 "distributed.client", "distributed.core"):
+        logging.getLogger(name).setLevel(logging.CRITICAL + 1)
+
+
 def load_study(store):
-    """The study store as an `xarray.Dataset` (see `tumbler_ode.study.store`)."""
+    """The study store as an `xarray.Dataset` (see `tumbler_ode.study.store`), verified
+    first (a store with corrupt or inconsistent tasks is refused, naming them)."""
     return _store.open_dataset(store)
 
 

@@ -13,7 +13,18 @@ Layout (zarr v3, written through xarray so that `xarray.open_zarr` reads it as a
   `mixing.FIT_STATUSES`, `-1` before the run is done), with the CF attributes
   `flag_values`/`flag_meanings` (`-1` is `"missing"`); `open_dataset` adds the decoded
   names as the string variable `fit_status_name`;
-- per task (one `(eps, theta_z_deg, theta_x_deg)`, all shells): `done` (bool).
+- per task (one `(eps, theta_z_deg, theta_x_deg)`, all shells): `done` (bool) and
+  `checksum` (int64: 64 bits of BLAKE2b over the task's stored arrays, `task_checksum`;
+  0: none, stores written before checksums existed).
+
+Verification (`verify_store`, `tumbler-ode study --verify STORE`): every task is read back
+chunk by chunk where a whole-array read fails, and each finished task's arrays are hashed
+again and compared with its `checksum`. A task is `missing` (not done), `corrupt` (a chunk
+that cannot be read, or a checksum that does not match) or `inconsistent` (marked done with
+runs missing, or done without a checksum in a store that has them). `reset_tasks` rewrites
+the chunks of such tasks with their fill values, so the resume recomputes exactly them;
+`open_dataset` refuses a store with corrupt or inconsistent tasks (naming them) instead of
+reading them as done.
 
 Names: one per quantity across the store, the CSV (`study_plots.study_table`), the study
 parameters (`StudyParams.theta_z_deg`) and the API at the user's edge (`select(...,
@@ -65,6 +76,10 @@ __all__ = [
     "read_store_params",
     "done_mask",
     "write_task",
+    "task_checksum",
+    "verify_store",
+    "reset_tasks",
+    "StoreCheck",
     "consolidate",
     "is_consolidated",
     "open_dataset",
@@ -113,6 +128,8 @@ def _dataset(params: dict, attrs: dict):
                         "flag_values": list(range(-1, len(FIT_STATUSES))),
                         "flag_meanings": flags}),
         "done": (d3, np.zeros(s3, bool), {"long_name": "run finished and persisted"}),
+        "checksum": (d3, np.zeros(s3, np.int64),
+                     {"long_name": "BLAKE2b-64 of the task's stored arrays (0: none)"}),
     }
     coords = {
         "eps": ("eps", np.asarray(params["eps"], np.float64), {"long_name": "layer depth"}),
@@ -239,6 +256,8 @@ def extend_store(path, params: dict, attrs: dict | None = None) -> dict:
         ds[name].values = new
     finished = ds["fit_status"].values >= 0
     ds["done"].values = finished.all(axis=-1)
+    for ix in zip(*np.nonzero(ds["done"].values), strict=True):  # of the new task arrays
+        ds["checksum"].values[ix] = task_checksum({n: ds[n].values[ix] for n in TASK_ARRAYS})
     runs_kept = int(finished.sum())
     tmp = path.parent / f".{path.name}.extending-{os.getpid()}"
     aside = path.parent / f".{path.name}.replaced-{os.getpid()}"
@@ -378,7 +397,154 @@ def write_task(group, index: tuple[int, int, int], I, left_out, fit, shells=None
     put("fit_status", np.array([code[str(s)] for s in fit.status], np.int8))
     if shells is not None and (np.asarray(group["fit_status"][i, j, k]) < 0).any():
         return  # other shells of the task still to run
+    if "checksum" in group:  # of the arrays as stored (read back), before `done`
+        group["checksum"][i, j, k] = task_checksum(
+            {n: np.asarray(group[n][i, j, k]) for n in TASK_ARRAYS})
     group["done"][i, j, k] = True  # last: the task counts as done only once all is written
+
+
+#: The arrays of a task that its checksum covers (in this order).
+TASK_ARRAYS = ("I", "left_out", "tau", "bias", "r2", "rmse", "fit_status")
+_DTYPES = {"I": "<f8", "left_out": "<i4", "tau": "<f8", "bias": "<f8", "r2": "<f8",
+           "rmse": "<f8", "fit_status": "i1"}
+
+
+def task_checksum(arrays: dict) -> int:
+    """64 bits of BLAKE2b over one task's arrays (`TASK_ARRAYS`, each in its stored dtype,
+    little-endian, C order) as a nonzero int64 (0 means "no checksum")."""
+    h = hashlib.blake2b(digest_size=8)
+    for n in TASK_ARRAYS:
+        a = np.ascontiguousarray(np.asarray(arrays[n]).astype(_DTYPES[n], copy=False))
+        h.update(n.encode())
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    v = int.from_bytes(h.digest(), "little", signed=True)
+    return v if v else 1
+
+
+class StoreCheck:
+    """What `verify_store` found: `ok`, `missing`, `corrupt`, `inconsistent` (lists of task
+    indices `(i_eps, i_theta_z, i_theta_x)`), `why` (task -> reason), `labels` (task ->
+    `(eps 0.15, theta_z 5, theta_x 30)`), `n_tasks`, `checksums` (whether the store has
+    them)."""
+
+    def __init__(self, n_tasks: int, checksums: bool):
+        self.n_tasks = n_tasks
+        self.checksums = checksums
+        self.ok: list[tuple[int, int, int]] = []
+        self.missing: list[tuple[int, int, int]] = []
+        self.corrupt: list[tuple[int, int, int]] = []
+        self.inconsistent: list[tuple[int, int, int]] = []
+        self.why: dict[tuple[int, int, int], str] = {}
+        self.labels: dict[tuple[int, int, int], str] = {}
+
+    @property
+    def bad(self) -> list[tuple[int, int, int]]:
+        """Tasks to recompute although (or because) they look done: corrupt, inconsistent."""
+        return self.corrupt + self.inconsistent
+
+    def summary(self) -> str:
+        return (f"{self.n_tasks} tasks: {len(self.ok)} ok, {len(self.missing)} missing, "
+                f"{len(self.corrupt)} corrupt, {len(self.inconsistent)} inconsistent"
+                + ("" if self.checksums else " (a store without checksums: chunks checked "
+                                              "for readability only)"))
+
+    def lines(self) -> list[str]:
+        """One line per corrupt or inconsistent task (missing ones are only counted)."""
+        out = []
+        for kind, ixs in (("corrupt", self.corrupt), ("inconsistent", self.inconsistent)):
+            for ix in ixs:
+                out.append(f"{kind}: task {self.labels.get(ix, ix)}: {self.why.get(ix, '')}")
+        return out
+
+
+def _chunk_name(name: str, ix, ndim: int) -> str:
+    return f"{name}/c/" + "/".join(str(v) for v in (tuple(ix) + (0,) * (ndim - 3)))
+
+
+def verify_store(group_or_path) -> StoreCheck:
+    """Check every task of a study store (read-only): see the module's "Verification".
+
+    **Returns:** a `StoreCheck`. **Raises:** `ValueError` if it is not a study store."""
+    import zarr
+
+    if isinstance(group_or_path, str | os.PathLike):
+        read_store_params(group_or_path)
+        group = zarr.open_group(str(group_or_path), mode="r")
+    else:
+        group = group_or_path
+    params = json.loads(group.attrs["study_params"])
+    shape = (len(params["eps"]), len(params["theta_z_deg"]), len(params["theta_x_deg"]))
+    names = ("done",) + TASK_ARRAYS + (("checksum",) if "checksum" in group else ())
+    data: dict[str, Any] = {}
+    bad_chunk: dict[tuple[int, int, int], str] = {}
+    tasks = [tuple(int(v) for v in t) for t in np.ndindex(*shape)]
+    for n in names:
+        arr = group[n]
+        try:
+            data[n] = np.asarray(arr[...])  # type: ignore[index]  # an Array
+            continue
+        except Exception:  # noqa: BLE001 - a chunk that cannot be decoded: find it
+            pass
+        full = None
+        for ix in tasks:
+            try:
+                v = np.asarray(arr[ix])  # type: ignore[index]
+            except Exception as e:  # noqa: BLE001
+                msg = " ".join(str(e).split())[:120] or type(e).__name__
+                bad_chunk.setdefault(ix, f"chunk {_chunk_name(n, ix, arr.ndim)} cannot be "
+                                         f"read ({type(e).__name__}: {msg})")
+                continue
+            if full is None:
+                full = np.zeros(shape + v.shape, v.dtype)
+            full[ix] = v
+        data[n] = full
+    rep = StoreCheck(int(np.prod(shape)), "checksum" in group)
+    for ix in tasks:
+        ie, iz, ixx = ix
+        rep.labels[ix] = (f"(eps {params['eps'][ie]:g}, theta_z {params['theta_z_deg'][iz]:g}, "
+                          f"theta_x {params['theta_x_deg'][ixx]:g})")
+        if ix in bad_chunk:
+            rep.corrupt.append(ix)
+            rep.why[ix] = bad_chunk[ix]
+            continue
+        if not bool(data["done"][ix]):
+            rep.missing.append(ix)
+            continue
+        fs = data["fit_status"][ix]
+        if (np.asarray(fs) < 0).any():
+            rep.inconsistent.append(ix)
+            rep.why[ix] = "marked done with runs missing (fit_status -1)"
+            continue
+        if "checksum" in data:
+            stored = int(data["checksum"][ix])
+            if stored == 0:
+                rep.inconsistent.append(ix)
+                rep.why[ix] = "marked done without a checksum"
+                continue
+            now = task_checksum({n: data[n][ix] for n in TASK_ARRAYS})
+            if now != stored:
+                rep.corrupt.append(ix)
+                rep.why[ix] = (f"the stored arrays do not match the task's checksum "
+                               f"({now & (2**64 - 1):016x} != {stored & (2**64 - 1):016x})")
+                continue
+        rep.ok.append(ix)
+    return rep
+
+
+def reset_tasks(group, tasks) -> None:
+    """Rewrite every chunk of `tasks` with its fill value (`NaN`, `-1`, not done, no
+    checksum), replacing unreadable chunk files, so that they are recomputed in full."""
+    fill = {"I": np.nan, "left_out": -1, "tau": np.nan, "bias": np.nan, "r2": np.nan,
+            "rmse": np.nan, "fit_status": -1}
+    for ix in tasks:
+        i, j, k = ix
+        group["done"][i, j, k] = False  # first: the task no longer counts as done
+        if "checksum" in group:
+            group["checksum"][i, j, k] = 0
+        for n, v in fill.items():
+            arr = group[n]
+            arr[i, j, k] = np.full(arr.shape[3:], v, dtype=arr.dtype)
 
 
 def consolidate(group_or_path) -> None:
@@ -419,8 +585,12 @@ def status_names() -> tuple[str, ...]:
     return ("missing",) + tuple(FIT_STATUSES)
 
 
-def open_dataset(path):
+def open_dataset(path, verify: bool = True):
     """Open a study store as an `xarray.Dataset` (lazy).
+
+    `verify`: check every task first (`verify_store`) and refuse a store with corrupt or
+    inconsistent tasks (a `ValueError` naming them; `tumbler-ode study STORE` recomputes
+    them), so that no damaged run is read as done.
 
     `fit_status` stays the int8 code (CF flags in its attributes); the decoded names are
     added as the string variable `fit_status_name` (`"missing"` for runs not done), the
@@ -432,6 +602,14 @@ def open_dataset(path):
     import xarray as xr
 
     read_store_params(path)
+    if verify:
+        rep = verify_store(path)
+        if rep.bad:
+            first = "; ".join(rep.lines()[:3])
+            more = f" (and {len(rep.bad) - 3} more)" if len(rep.bad) > 3 else ""
+            raise ValueError(f"the study store {str(path)!r} has {len(rep.corrupt)} corrupt "
+                             f"and {len(rep.inconsistent)} inconsistent task(s): {first}"
+                             f"{more}; rerun the study on it to recompute them")
     ds = _renamed(xr.open_zarr(str(path), consolidated=is_consolidated(path)))
     names = np.asarray(status_names())
     codes = ds["fit_status"].values.astype(np.int64)  # small: one int8 per run
