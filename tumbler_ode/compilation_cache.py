@@ -111,7 +111,40 @@ def enable(path: str | os.PathLike | None = None) -> Path | None:
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     jax.config.update("jax_enable_compilation_cache", True)
     _STATE["dir"] = d
+    _one_line_warnings()
     return d
+
+
+#: The beginnings of JAX's warnings about a cache entry it could not read or write (the
+#: program is then compiled as without a cache: results are unaffected).
+_CACHE_WARNINGS = ("Error reading persistent compilation cache entry",
+                   "Error writing persistent compilation cache entry")
+
+
+def _one_line_warnings() -> None:
+    """Show JAX's warnings about unreadable (corrupted) or unwritable cache entries as one
+    line per process on stderr, instead of a multi-line warning per entry."""
+    import sys
+    import warnings
+
+    if _STATE.get("warn_hooked"):
+        return
+    prev = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        text = str(message)
+        if not text.startswith(_CACHE_WARNINGS):
+            return prev(message, category, filename, lineno, file, line)
+        _STATE["cache_errors"] = _STATE.get("cache_errors", 0) + 1
+        if _STATE["cache_errors"] == 1:
+            what = "read" if text.startswith(_CACHE_WARNINGS[0]) else "written"
+            why = " ".join(text.split(": ", 1)[-1].split())[:160]
+            print(f"tumbler-ode: warning: a compile-cache entry could not be {what} "
+                  f"({why}); compiled instead (results are unaffected)", file=sys.stderr)
+        return None
+
+    warnings.showwarning = show
+    _STATE["warn_hooked"] = True
 
 
 def disable() -> None:
