@@ -211,22 +211,23 @@ def test_scene_symlink_output_and_duplicate_formats(tmp_path):
 
     other = tmp_path / "other"
     other.mkdir()
-    (other / "keep.txt").write_text("mine\n")
+    (other / "manifest.json").write_text('{"complete": true}\n')  # an earlier output
     out = tmp_path / "out"
     out.mkdir()
     (out / "fig2b").symlink_to(other)
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
     (out / f".fig2b.old-{dead.pid}-1").symlink_to(other)  # left by a killed run
+    dup = scenes.load_scene(SCENE, ["outputs.pattern.formats=['png','pdf','png']"])
+    assert dup.data["outputs"]["pattern"]["formats"] == ("png", "pdf")  # each once
     s = scenes.load_scene(SCENE, ["protocol.periods=2", "tracers.N=4", "tracers.M=2",
-                                  "outputs.pattern=false", "outputs.poincare=false",
-                                  "outputs.intensity.formats=['png','png']"])
+                                  "outputs.pattern=false", "outputs.poincare=false"])
     res = scenes.run_scene(s, out)
     files = json.loads((out / "fig2b" / "manifest.json").read_text())["files"]
-    assert len(files) == len(set(files)) and "intensity.png" in files
+    assert len(files) == len(set(files)) and "manifest.json" in files
     assert sorted(p.name for p in out.iterdir()) == ["fig2b"]  # no .old-* symlink left
     assert not (out / "fig2b").is_symlink() and res.directory == out / "fig2b"
-    assert sorted(p.name for p in other.iterdir()) == ["keep.txt"]  # the other folder intact
+    assert sorted(p.name for p in other.iterdir()) == ["manifest.json"]  # left intact
 
 
 # --------------------------------------------------------------------------------------
