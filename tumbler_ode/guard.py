@@ -30,7 +30,9 @@ import signal
 import sys
 import tempfile
 import threading
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 __all__ = [
     "OutputError",
@@ -462,7 +464,7 @@ def check_input_file(path, what: str = "file", max_bytes: int = INPUT_FILE_MAX) 
 POLL_S = 0.05
 
 
-def interruptible(fn, *args, **kwargs):
+def interruptible(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
     """`fn(*args, **kwargs)`, run so that SIGINT/SIGTERM are seen within `POLL_S` while it
     runs.
 

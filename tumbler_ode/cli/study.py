@@ -129,13 +129,14 @@ def study_cmd(
     if dry_run:
         typer.echo(study.plan_study(store, params, workers, scheduler, memory_limit,
                                     allow_large))
-        return
+        return None
     _note("before the first run; rerun the same command")
     study.run_study(store, params, scheduler=scheduler, n_workers=workers,
                     threads_per_worker=threads_per_worker, max_runs=max_runs,
                     progress=guard.progress_enabled(progress), log=typer.echo, warn=_err,
                     memory_limit=memory_limit, dashboard_address=dash, extend=extend,
                     allow_large=allow_large)
+    return None
 
 
 def _verify(store: str) -> int:

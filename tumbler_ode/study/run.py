@@ -425,7 +425,10 @@ def _local_cluster(n_workers, threads_per_worker, memory_limit=DEFAULT_MEMORY_LI
     with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
         cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
                                host="127.0.0.1", dashboard_address=dashboard_address,
-                               env=env, memory_limit=memory_limit, silence_logs=40)
+                               env=env, memory_limit=memory_limit,
+                               # errors logged by workers being stopped (closed comms)
+                               # are shutdown noise; task errors reach the client
+                               silence_logs=50)
     pin = _worker_cores(n_workers, threads_per_worker)
     if pin is not None and sorted(cluster.workers) == sorted(pin):
         # pinned by `_warm_worker` (a worker the nanny restarts later is not: it shares

@@ -473,14 +473,15 @@ def verify_store(group_or_path) -> StoreCheck:
         group = zarr.open_group(str(group_or_path), mode="r")
     else:
         group = group_or_path
-    params = json.loads(group.attrs["study_params"])
+    params = json.loads(str(group.attrs["study_params"]))
     shape = (len(params["eps"]), len(params["theta_z_deg"]), len(params["theta_x_deg"]))
     names = ("done",) + TASK_ARRAYS + (("checksum",) if "checksum" in group else ())
     data: dict[str, Any] = {}
     bad_chunk: dict[tuple[int, int, int], str] = {}
-    tasks = [tuple(int(v) for v in t) for t in np.ndindex(*shape)]
+    tasks: list[tuple[int, int, int]] = [(int(a), int(b), int(c))
+                                         for a, b, c in np.ndindex(*shape)]
     for n in names:
-        arr = group[n]
+        arr = cast(Any, group[n])  # an Array
         try:
             data[n] = np.asarray(arr[...])  # type: ignore[index]  # an Array
             continue
