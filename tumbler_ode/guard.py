@@ -183,7 +183,11 @@ def interrupts():
         yield
         return
 
+    rearming = [False]
+
     def handler(signum, frame):
+        if rearming[0]:  # inside `unraisable` below: the signal is being sent again anyway
+            return
         raise Interrupted(signum)
 
     prev_hook = sys.unraisablehook
@@ -195,7 +199,13 @@ def interrupts():
         # again a moment later, when the main flow runs: the handler then raises there.
         if isinstance(u.exc_value, Interrupted):
             signum = u.exc_value.signum
-            threading.Timer(0.01, os.kill, (os.getpid(), signum)).start()
+            # a signal arriving while the timer starts must not raise here (it would be
+            # printed with a traceback and lost): the handler ignores it meanwhile
+            rearming[0] = True
+            try:
+                threading.Timer(0.01, os.kill, (os.getpid(), signum)).start()
+            finally:
+                rearming[0] = False
             return
         prev_hook(u)
 
