@@ -201,6 +201,31 @@ def test_interruptible_returns_raises_and_sees_signals():
     assert e.value.exit_code == 143 and time.perf_counter() - t0 < 5
 
 
+def test_signal_while_the_unraisable_hook_rearms_is_sent_again(monkeypatch, capsys):
+    import threading
+    import types
+
+    real = threading.Timer
+    calls = []
+
+    class RacyTimer(real):  # the first timer fires while start() still waits
+        def start(self):
+            calls.append(self.interval)
+            if len(calls) == 1:
+                os.kill(os.getpid(), signal.SIGTERM)
+                for _ in range(1000):  # the handler runs at a bytecode boundary in here
+                    pass
+            super().start()
+
+    monkeypatch.setattr(threading, "Timer", RacyTimer)
+    with pytest.raises(guard.Interrupted) as e, guard.interrupts():
+        sys.unraisablehook(types.SimpleNamespace(exc_value=guard.Interrupted(signal.SIGTERM),
+                                                 exc_type=guard.Interrupted))
+        time.sleep(5)  # the re-sent signal raises here, in the main flow
+    assert e.value.signum == signal.SIGTERM and len(calls) >= 2 and calls[1] > calls[0]
+    assert "Traceback" not in capsys.readouterr().err
+
+
 # --------------------------------------------------------------------------------------
 # Scenes: leftovers, formats
 # --------------------------------------------------------------------------------------

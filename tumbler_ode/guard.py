@@ -183,10 +183,11 @@ def interrupts():
         yield
         return
 
-    rearming = [False]
+    rearm: dict = {"on": False, "missed": None}
 
     def handler(signum, frame):
-        if rearming[0]:  # inside `unraisable` below: the signal is being sent again anyway
+        if rearm["on"]:  # inside `unraisable` below: recorded, sent again after it
+            rearm["missed"] = signum
             return
         raise Interrupted(signum)
 
@@ -199,14 +200,20 @@ def interrupts():
         # again a moment later, when the main flow runs: the handler then raises there.
         if isinstance(u.exc_value, Interrupted):
             signum = u.exc_value.signum
-            # a signal arriving while the timer starts must not raise here (it would be
-            # printed with a traceback and lost): the handler ignores it meanwhile
-            rearming[0] = True
-            try:
-                threading.Timer(0.01, os.kill, (os.getpid(), signum)).start()
-            finally:
-                rearming[0] = False
-            return
+            # A signal arriving while the timer starts must not raise here (it would be
+            # printed with a traceback and lost): the handler records it, and it is sent
+            # again (it may be the timer's own signal, when starting the timer thread took
+            # longer than its delay on a loaded machine).
+            delay = 0.01
+            while True:
+                rearm["on"], rearm["missed"] = True, None
+                try:
+                    threading.Timer(delay, os.kill, (os.getpid(), signum)).start()
+                finally:
+                    rearm["on"] = False
+                if rearm["missed"] is None:
+                    return
+                signum, delay = rearm["missed"], min(delay * 10, 1.0)
         prev_hook(u)
 
     prev = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
