@@ -231,6 +231,7 @@ def test_signal_while_the_unraisable_hook_rearms_is_sent_again(monkeypatch, caps
 # --------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_scene_symlink_output_and_duplicate_formats(tmp_path):
     from tumbler_ode import scenes
 
