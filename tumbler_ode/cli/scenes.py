@@ -8,7 +8,8 @@ import typer
 import typer.main
 
 from tumbler_ode import guard
-from tumbler_ode.cli._common import CLIError, ProgressOpt, _compile_line, _note, app  # noqa: F401
+from tumbler_ode.cli._common import (  # noqa: F401
+    AllowLargeOpt, CLIError, ProgressOpt, _compile_line, _note, app)
 
 
 @app.command("run")
@@ -20,6 +21,7 @@ def run_cmd(
     set_: Annotated[list[str] | None, typer.Option(
         "--set", help="Override a key, 'table.key=value' (repeatable).")] = None,
     progress: ProgressOpt = True,
+    allow_large: AllowLargeOpt = False,
 ) -> None:
     """Validate a scene, plan it (with its cost), and compute only the outputs it asks for.
 
@@ -35,11 +37,12 @@ def run_cmd(
     if dry_run:
         typer.echo(_compile_line(guard.OVERHEAD_S.get(est.method, 0.0)))
         return
-    est.refuse_if_too_big(f"{sc.source}")
+    est.refuse_if_too_big(f"{sc.source}", allow_large=allow_large)
     typer.echo(_compile_line(guard.OVERHEAD_S.get(est.method, 0.0)))
     _note("before the first step; no output written; rerun the same command")
     try:
-        res = scenes.run_scene(sc, out, log=typer.echo, progress=progress)
+        res = scenes.run_scene(sc, out, log=typer.echo, progress=progress,
+                               allow_large=allow_large)
     except RuntimeError as e:
         raise CLIError(f"{sc.source}: run failed (no output written): {e}") from None
     typer.echo(f"wrote {res.directory}/ ({', '.join(res.files)}) in "
