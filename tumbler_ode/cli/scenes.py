@@ -8,8 +8,7 @@ import typer
 import typer.main
 
 from tumbler_ode import guard
-from tumbler_ode.cli._common import (  # noqa: F401
-    AllowLargeOpt, CLIError, ProgressOpt, _compile_line, _note, app)
+from tumbler_ode.cli._common import AllowLargeOpt, CLIError, ProgressOpt, _compile_line, _note, app  # noqa: F401
 
 
 @app.command("run")
