@@ -151,6 +151,16 @@ def _rows_closure(d: dict) -> list[list[str]]:
              "`results/bench_closure.json`"]]
 
 
+def _rows_split(d: dict) -> list[list[str]]:
+    return [[f"Fickian split diffusion, {r['case']}, D = {r['D']:g} in the layer, dt = "
+             f"{r['dt']:g} ({r['tracers']:,} tracers x {r['periods']} periods)",
+             f"{r['split_us_per_tracer_period']:.3g} us per tracer-period",
+             f"exact period map ({r['exact_us_per_tracer_period']:.3g} us)",
+             f"{r['exact_periods_per_tracer_period']:.3g} exact periods",
+             _load_text([d["load_before"][0], d["load_after"][0]]), "`results/bench_split.json`"]
+            for r in d["rows"]]
+
+
 def table(root: Path | None = None) -> str:
     """The Markdown table from the committed JSON under `root` (default: this folder)."""
     root = Path(root) if root is not None else Path(__file__).resolve().parent
@@ -162,7 +172,8 @@ def table(root: Path | None = None) -> str:
                      (root / "results" / "bench_workers.json", _rows_workers),
                      (root / "results" / "bench_integrate.json", _rows_integrate),
                      (root / "results" / "bench_compile.json", _rows_compile),
-                     (root / "results" / "bench_closure.json", _rows_closure)):
+                     (root / "results" / "bench_closure.json", _rows_closure),
+                     (root / "results" / "bench_split.json", _rows_split)):
         d = _load(path)
         if d is not None:
             rows += fn(d)

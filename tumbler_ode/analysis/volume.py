@@ -53,6 +53,8 @@ __all__ = [
     "intensity_curve_volume_batch",
     "SymmetricLimit",
     "symmetric_limit_check",
+    "SHARE_BANDS",
+    "region_fractions",
 ]
 
 
@@ -286,3 +288,44 @@ def symmetric_limit_check(protocol: Protocol, periods: int = 50, K: int = 6, N: 
     iv = vc.I[0]
     return SymmetricLimit(iv, i_s, mean, radii, float(np.max(np.abs(iv - mean))),
                           mixing.fit_tau_bias(iv), mixing.fit_tau_bias(mean))
+
+
+#: Radial band edges of `region_fractions` (shares `r^3` differences).
+SHARE_BANDS = (0.0, 0.5, 0.8, 1.0)
+
+
+def region_fractions(points, eps_z, eps_x) -> dict:
+    """Fractions of tracers in regions of known volume share of the half ball, for the
+    check that a well-mixed (uniform) state stays uniform.
+
+    Regions: the flowing layer of each rotation (share `eps` exactly: the layer's volume is
+    `int delta dA = eps 2 pi / 3`), the radial bands `SHARE_BANDS` (shares
+    `r_{k+1}^3 - r_k^3`), and the four quarters `sign(x), sign(z)` (the half ball's octants,
+    share 1/4).
+
+    **Returns:** `{name: (fraction, share, z)}` with `z = (fraction - share) / sd`, the
+    binomial standard deviation `sd = sqrt(share (1 - share) / n)` of `n` independent
+    uniform tracers.
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    n = p.shape[0]
+    r = np.linalg.norm(p, axis=1)
+    masks = {
+        "layer z": np.asarray(model.in_layer(p, "z", eps_z)),
+        "layer x": np.asarray(model.in_layer(p, "x", eps_x)),
+    }
+    shares = {"layer z": float(eps_z), "layer x": float(eps_x)}
+    for a, b in zip(SHARE_BANDS[:-1], SHARE_BANDS[1:], strict=True):
+        k = f"{a:g} <= r < {b:g}"
+        masks[k] = (r >= a) & (r < b) if b < 1.0 else (r >= a)
+        shares[k] = b ** 3 - a ** 3
+    for sx in (1, -1):
+        for sz in (1, -1):
+            k = f"x{'>' if sx > 0 else '<'}0 z{'>' if sz > 0 else '<'}0"
+            masks[k] = (sx * p[:, 0] > 0) & (sz * p[:, 2] > 0)
+            shares[k] = 0.25
+    out = {}
+    for k, m in masks.items():
+        f, s = float(m.mean()), shares[k]
+        out[k] = (f, s, (f - s) / np.sqrt(s * (1.0 - s) / n))
+    return out

@@ -72,11 +72,13 @@ import numpy as np
 
 from tumbler_ode.core import exact, model
 from tumbler_ode.core.protocol import Protocol
+from tumbler_ode.effects.boundaries import layer_step
 
 __all__ = [
     "SOLVERS",
     "STRONG_ORDER",
     "WHERE",
+    "FORMS",
     "DiffusionResult",
     "DiffusionCurve",
     "peclet",
@@ -106,6 +108,12 @@ STRONG_ORDER = {"euler": 1.0, "heun": 1.0, "sea": 1.0, "shark": 1.5, "sra1": 1.5
 
 #: Where the Brownian motion acts.
 WHERE = ("layer", "everywhere")
+
+#: The two readings of the SDE with a diffusivity that jumps at the interface: "fickian"
+#: (`div(D grad c)`, the interface reflecting for the noise; uniform state stationary) and
+#: "ito" (`Laplacian(D c)`, the noise of the step's start; stationary density ~ 1/D,
+#: draining the layer: kept as a named option). With `where="everywhere"` they coincide.
+FORMS = ("fickian", "ito")
 
 #: Largest accepted step (a layer passage takes `eps*pi`; the step should resolve it).
 DT_MAX = 0.5
@@ -236,8 +244,21 @@ def _solver_step(solver, terms, t0, t1, p, layer):
     return solver.step(terms, t0, t1, p, layer, st, False)[0]
 
 
+def _layer_noise(q_det, dW, dt, D, axis, eps, unif):
+    """The Fickian noise of one (sub)step in the layer, after its deterministic part
+    `q_det`: the Brownian increment `sqrt(2 D) dW` as the reflected, Metropolis-accepted
+    Gaussian step of `effects.boundaries.layer_step` (the interface and the free surface
+    reflect it; the rule of the splitting). A deterministic part already outside the layer
+    (an exit located a rounding error late) takes no noise."""
+    u, y, w = _plane(q_det, axis)
+    inl = model.in_layer_plane(u, y, w, eps)
+    dt = jnp.maximum(dt, 1e-300)
+    u1, y1, w1, _ = layer_step(u, y, w, dW / jnp.sqrt(dt), unif, jnp.sqrt(2.0 * D * dt), eps)
+    return jnp.where(inl, _unplane(u1, y1, w1, axis), q_det)
+
+
 def _rotation(p, stats, key, *, axis, eps, theta, n, tol, D_layer, D_bulk, solver_name,
-              advect, locate, do_reflect):
+              advect, locate, do_reflect, fickian=False):
     """One rotation (or, with `advect=False`, a stretch of pure diffusion of duration
     `theta`) of one tracer `p` (shape `(3,)`) in `n` fixed steps."""
     cls, levy = SOLVERS[solver_name]
@@ -262,6 +283,12 @@ def _rotation(p, stats, key, *, axis, eps, theta, n, tol, D_layer, D_bulk, solve
             terms = tree_terms
         return _solver_step(solver, terms, t0, t1, q, layer)
 
+    def drift_step(t0, t1, q, layer):
+        # the solver on the drift alone (a zero noise coefficient on the same control)
+        control = _Increment(jnp.zeros(3), t0, t1) if plain else tree
+        terms = _terms(axis, eps, 0.0, 0.0, advect, control)
+        return _solver_step(solver, terms, t0, t1, q, layer)
+
     def region(q):
         u, y, w = _plane(q, axis)
         return model.in_layer_plane(u, y, w, eps), model.boundary_plane(u, y, w, eps)
@@ -272,9 +299,36 @@ def _rotation(p, stats, key, *, axis, eps, theta, n, tol, D_layer, D_bulk, solve
         t1 = jnp.where(k == n - 1, theta, t0 + h)
         W0, W1 = W[k], W[k + 1]
         layer0, g0 = region(q)
-        q1 = sub(t0, t1, q, layer0, W1 - W0)
+        dW = (W1 - W0) if plain else tree.evaluate(t0, t1)
+        q1 = sub(t0, t1, q, layer0, dW)
         crossed = jnp.zeros((), bool)
-        if locate and advect:
+        if fickian and advect:
+            # div(D grad c) with D = 0 in the bulk: the solver takes the drift (the noise
+            # would couple to the layer's shear inside the step and escape the reflection),
+            # the deterministic end decides whether the tracer leaves the layer by
+            # advection, and the step's Brownian increment is the reflected step of the
+            # splitting: the noise never carries a tracer across the interface
+            unif = jax.random.uniform(jax.random.fold_in(key, n + 1 + k), dtype=jnp.float64)
+            q_det = drift_step(t0, t1, q, layer0)
+            layer1, g1 = region(q_det)
+            crossed = layer1 != layer0
+            den = jnp.where(crossed, g0 - g1, 1.0)
+            alpha = jnp.clip(jnp.where(crossed, g0 / den, 1.0), 0.0, 1.0)
+            tc = t0 + alpha * (t1 - t0)
+            if plain:
+                Wc = tree.evaluate(tc)
+                dWa, dWb = Wc - W0, W1 - Wc
+            else:
+                dWa, dWb = tree.evaluate(t0, tc), tree.evaluate(tc, t1)
+            qa = drift_step(t0, tc, q, layer0)
+            qa = jnp.where(layer0, _layer_noise(qa, dWa, tc - t0, D_layer, axis, eps, unif),
+                           qa)
+            qb = drift_step(tc, t1, qa, ~layer0)
+            qb = jnp.where(layer0, qb,
+                           _layer_noise(qb, dWb, t1 - tc, D_layer, axis, eps, unif))
+            q_lay = _layer_noise(q_det, dW, t1 - t0, D_layer, axis, eps, unif)
+            q1 = jnp.where(crossed, qb, jnp.where(layer0, q_lay, q_det))
+        elif locate and advect:
             layer1, g1 = region(q1)
             crossed = layer1 != layer0
             den = jnp.where(crossed, g0 - g1, 1.0)
@@ -301,9 +355,9 @@ def _zero_stats():
 
 
 @functools.partial(jax.jit, static_argnames=(
-    "order", "n_z", "n_x", "periods", "solver_name", "locate", "record"))
+    "order", "n_z", "n_x", "periods", "solver_name", "locate", "record", "fickian"))
 def _run(points, keys, eps_z, eps_x, theta_z, theta_x, D, D_bulk, tol_z, tol_x, first, *,
-         order, n_z, n_x, periods, solver_name, locate, record):
+         order, n_z, n_x, periods, solver_name, locate, record, fickian=False):
     specs = {"z": (eps_z, theta_z, n_z, tol_z), "x": (eps_x, theta_x, n_x, tol_x)}
     axes = ("z", "x") if order == "zx" else ("x", "z")
 
@@ -318,7 +372,7 @@ def _run(points, keys, eps_z, eps_x, theta_z, theta_x, D, D_bulk, tol_z, tol_x, 
                 q, stats = _rotation(q, stats, rkey, axis=axis, eps=eps, theta=theta, n=n,
                                      tol=tol, D_layer=D, D_bulk=D_bulk,
                                      solver_name=solver_name, advect=True, locate=locate,
-                                     do_reflect=True)
+                                     do_reflect=True, fickian=fickian)
             return (q, stats), (q if record else None)
 
         (q, stats), qs = jax.lax.scan(period, (p, _zero_stats()), jnp.arange(periods))
@@ -361,7 +415,9 @@ def _tracer_keys(key, n):
     return jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n))
 
 
-def _check_options(D, where, solver, dt, tol):
+def _check_options(D, where, solver, dt, tol, form="fickian"):
+    if form not in FORMS:
+        raise ValueError(f"form must be one of {FORMS}, got {form!r}")
     D = model.check_positive(D, "D", allow_zero=True)
     if where not in WHERE:
         raise ValueError(f"where must be one of {WHERE}, got {where!r}")
@@ -391,10 +447,10 @@ def _tol(theta, n, tol):
 
 
 def _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate, record,
-               first_period=0):
+               first_period=0, form="fickian"):
     exact.check_protocol(points, protocol, periods)
     first_period = model.check_int(first_period, "first_period", 0)
-    D, dt, tol = _check_options(D, where, solver, dt, tol)
+    D, dt, tol = _check_options(D, where, solver, dt, tol, form)
     pts = np.asarray(points, dtype=np.float64)
     lead = pts.shape[:-1]
     flat = pts.reshape(-1, 3)
@@ -408,7 +464,8 @@ def _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate
         f64(protocol.theta_x), f64(D), f64(D if where == "everywhere" else 0.0),
         f64(_tol(protocol.theta_z, n_z, tol)), f64(_tol(protocol.theta_x, n_x, tol)),
         jnp.int64(first_period), order=protocol.order, n_z=n_z, n_x=n_x,
-        periods=int(periods), solver_name=solver, locate=bool(locate), record=record)
+        periods=int(periods), solver_name=solver, locate=bool(locate), record=record,
+        fickian=(form == "fickian" and where == "layer"))
     steps = int(periods) * (n_z + n_x)
     q = np.asarray(q)
     if record:
@@ -424,7 +481,8 @@ def _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate
 
 def period_map(points, protocol: Protocol, periods: int = 1, *, D, where: str = "layer",
                key=0, solver: str = "heun", dt: float = 0.01, tol: float | None = None,
-               locate: bool = True, first_period: int = 0) -> DiffusionResult:
+               locate: bool = True, first_period: int = 0,
+               form: str = "fickian") -> DiffusionResult:
     """`periods` periods of the blinking protocol with Brownian motion of coefficient `D`.
 
     **Arguments:**
@@ -444,6 +502,11 @@ def period_map(points, protocol: Protocol, periods: int = 1, *, D, where: str = 
       same path resolved more finely.
     - `locate`: locate the layer/bulk crossings inside a step (default `True`; `False` holds
       the region of the step's start for the whole step).
+    - `form`: `"fickian"` (default: `div(D grad c)`; with `where="layer"` the interface
+      reflects the noise, the deterministic part of a step decides whether it leaves the
+      layer, see `docs/MODEL.md`, "Fickian diffusion") or `"ito"` (the noise of the step's
+      start, crossings located on the noisy path: stationary density ~ `1/D`, the layer
+      drains; kept for comparison).
     - `first_period`: the index of the first period (default 0): rotation `m` of this call
       uses the Brownian path of rotation `2 first_period + m`, so that a run streamed period
       by period (`period_map(q, protocol, 1, first_period=n)` for `n = 0, 1, ...`, the
@@ -453,17 +516,18 @@ def period_map(points, protocol: Protocol, periods: int = 1, *, D, where: str = 
     always in the half ball, and per-tracer statistics.
     """
     return _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate,
-                      record=False, first_period=first_period)
+                      record=False, first_period=first_period, form=form)
 
 
 def trajectory(points, protocol: Protocol, periods: int, *, D, where: str = "layer", key=0,
                solver: str = "heun", dt: float = 0.01, tol: float | None = None,
-               locate: bool = True, first_period: int = 0) -> DiffusionResult:
+               locate: bool = True, first_period: int = 0,
+               form: str = "fickian") -> DiffusionResult:
     """`period_map` keeping the points after every period: `points` of the result has shape
     `(periods + 1, ..., 3)` (index 0: the input). Same arguments as `period_map`; the
     numbers are the same as `period_map`'s for the same key."""
     return _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate,
-                      record=True, first_period=first_period)
+                      record=True, first_period=first_period, form=form)
 
 
 def diffuse(points, time: float, *, D, key=0, solver: str = "heun", dt: float = 0.01,

@@ -7,9 +7,10 @@ step), more than the step's advection; here the per-tracer stream is keyed once 
 
 - `stream_keys(key, n)`: `fold_in(key, i)` for tracer `i` (threefry), its key data as one
   64-bit seed per tracer;
-- `normals3(seed, counter)`: two SplitMix64 outputs (Steele, Lea & Flood, OOPSLA 2014: the
+- `normals3(seed, counter)`: three SplitMix64 outputs (the third gives the uniform of the
+  Metropolis acceptance); of the first two (Steele, Lea & Flood, OOPSLA 2014: the
   finaliser of the Weyl sequence `seed + c * 0x9E3779B97F4A7C15`, which passes BigCrush on
-  consecutive counters) at counters `2 c` and `2 c + 1`, cut into four 32-bit uniforms in
+  consecutive counters) at counters `3 c` and `3 c + 1`, cut into four 32-bit uniforms in
   `(0, 1)`, then Box–Muller (`sqrt(-2 log u1) (cos, sin)(2 pi u2)`, and the cosine of a
   second pair): three independent N(0, 1) numbers, tails to 6.6 sd.
 
@@ -53,10 +54,13 @@ def _unit(bits32):
 
 
 def normals3(seed, counter):
-    """Three N(0, 1) numbers per seed: shape `seed.shape + (3,)` (float64)."""
-    c = counter.astype(jnp.uint64) * np.uint64(2)
+    """Three N(0, 1) numbers and one uniform in `(0, 1)` per seed: `(xi, u)` with `xi` of
+    shape `seed.shape + (3,)` (float64) and `u` of shape `seed.shape` (the Metropolis
+    acceptance of a reflected step). Three SplitMix64 words at `3 c, 3 c + 1, 3 c + 2`."""
+    c = counter.astype(jnp.uint64) * np.uint64(3)
     a = splitmix64(seed, c)
     b = splitmix64(seed, c + np.uint64(1))
+    e = splitmix64(seed, c + np.uint64(2))
     lo = np.uint64(0xFFFFFFFF)
     u1, u2 = _unit(a >> np.uint64(32)), _unit(a & lo)
     u3, u4 = _unit(b >> np.uint64(32)), _unit(b & lo)
@@ -64,4 +68,4 @@ def normals3(seed, counter):
     r2 = jnp.sqrt(-2.0 * jnp.log(u3))
     s1, c1 = fastmath.sincos(2.0 * jnp.pi * (u2 - 0.5))
     _, c2 = fastmath.sincos(2.0 * jnp.pi * (u4 - 0.5))
-    return jnp.stack((r1 * c1, r1 * s1, r2 * c2), axis=-1)
+    return jnp.stack((r1 * c1, r1 * s1, r2 * c2), axis=-1), _unit(e >> np.uint64(32))

@@ -12,13 +12,14 @@ in its bulk (`where="layer"`), or `D` everywhere (`where="everywhere"`). Each ro
 - `A(h)` is the exact advection by the closed form (`core.exact.advance_plane`): volume
   preserving, no step error;
 - `S(c)` is the diffusion operator over the time `c`: a Gaussian step `sqrt(2 D c) xi`
-  mirrored back into the region (`effects.boundaries`): into the layer of the current
+  folded back into the region and accepted with the Metropolis probability that makes it
+  reversible for the uniform density (`effects.boundaries`): into the layer of the current
   rotation (the free surface and the interface `y = -delta` reflect the diffusive flux)
   with `where="layer"`, where a bulk tracer does not move; into the half ball (free surface
   and wall) with `where="everywhere"`.
 
-Each sub-operator keeps the uniform density (A preserves volume; the mirror kernels are
-symmetric), so the composition keeps it: the uniform state is stationary (tested).
+Each sub-operator keeps the uniform density (A preserves volume; S is in detailed balance
+with it), so the composition keeps it: the uniform state is stationary (tested).
 
 **The cheap part.** With `D = 0` in the bulk nothing acts on a bulk tracer but `A`, and
 `A(h)^m = A(m h)`: a bulk tracer goes to the first grid time after its next layer entry (or
@@ -59,7 +60,8 @@ from tumbler_ode import guard
 from tumbler_ode.core import exact, model
 from tumbler_ode.core.protocol import Protocol
 from tumbler_ode.effects import noise
-from tumbler_ode.effects.boundaries import fold_into_layer_plane, reflect_half_ball
+from tumbler_ode.effects.boundaries import (half_ball_step, layer_step, reflect_half_ball,
+                                            stored)
 
 __all__ = [
     "WHERE",
@@ -70,6 +72,7 @@ __all__ = [
     "SplitResult",
     "check_options",
     "check_step",
+    "check_count",
     "estimate",
     "period_map",
     "trajectory",
@@ -105,7 +108,8 @@ class SplitResult(NamedTuple):
 
     - `points`: positions, shape `(..., 3)` (`trajectory`: `(periods + 1, ..., 3)`);
     - `layer_steps`: per tracer, diffusion steps taken (in a layer with `where="layer"`);
-    - `jumps`: per tracer, exact bulk advances over several steps;
+    - `refused`: per tracer, diffusion steps refused by the Metropolis acceptance (the
+      tracer stayed; rare unless the step is comparable to the layer depth);
     - `outside`: per tracer, steps that ended outside the half ball (0 by construction;
       checked in the loop);
     - `iterations`: loop iterations in all (each advances every unfinished tracer of a
@@ -115,7 +119,7 @@ class SplitResult(NamedTuple):
 
     points: np.ndarray
     layer_steps: np.ndarray
-    jumps: np.ndarray
+    refused: np.ndarray
     outside: np.ndarray
     iterations: int
     steps: int
@@ -128,15 +132,19 @@ class SplitResult(NamedTuple):
 
 def _kick(u, y, w, seeds, counter, var, active, eps, everywhere):
     """`S`: the reflected Gaussian step of variance `var = 2 D c` per coordinate for the
-    tracers where `active`."""
-    xi = noise.normals3(seeds, counter)
+    tracers where `active` (`effects.boundaries`: Metropolis-accepted, exactly reversible
+    for the uniform density). **Returns:** `(u, y, w, refused)`."""
+    xi, unif = noise.normals3(seeds, counter)
+    one = jax.lax.stop_gradient(eps / eps)
+    xi, unif = stored(one, xi, unif)
     s = jnp.sqrt(var)
-    u1, y1, w1 = u + s * xi[:, 0], y + s * xi[:, 1], w + s * xi[:, 2]
     if everywhere:
-        u1, y1, w1, _ = reflect_half_ball(u1, y1, w1)
+        u1, y1, w1, ok = half_ball_step(u, y, w, xi, unif, s)
     else:
-        u1, y1, w1, _ = fold_into_layer_plane(u1, y1, w1, eps)
-    return (jnp.where(active, u1, u), jnp.where(active, y1, y), jnp.where(active, w1, w))
+        u1, y1, w1, ok = layer_step(u, y, w, xi, unif, s, eps)
+    ok = ok & active
+    return stored(one, jnp.where(ok, u1, u), jnp.where(ok, y1, y), jnp.where(ok, w1, w)) + (
+        active & ~ok & (var > 0),)
 
 
 def _outside(u, y, w):
@@ -158,7 +166,8 @@ def _rotation(u, y, w, seeds, rot, stats, eps, theta, D, n, *, everywhere):
         running = k < n
         act = running & (everywhere | model.in_layer_plane(u, y, w, eps))
         var = 2.0 * D * h * jnp.where(k == 0, 0.5, 1.0)
-        u, y, w = _kick(u, y, w, seeds, rot + k.astype(jnp.uint64), var, act, eps, everywhere)
+        u, y, w, rf = _kick(u, y, w, seeds, rot + k.astype(jnp.uint64), var, act, eps,
+                            everywhere)
         o = exact.orbit_plane(u, y, w, eps)
         if everywhere:
             m = jnp.ones_like(k)
@@ -170,13 +179,14 @@ def _rotation(u, y, w, seeds, rot, stats, eps, theta, D, n, *, everywhere):
         m = jnp.where(running, m, 0)
         u1, y1 = exact.advance_plane(o, w, eps, m * h)
         u, y = jnp.where(running, u1, u), jnp.where(running, y1, y)
-        return (u, y, w, k + m, nl + act, nj + (running & (m > 1)), it + 1)
+        return (u, y, w, k + m, nl + act, nj + rf, it + 1)
 
     k0 = jnp.zeros(u.shape, jnp.int64)
     u, y, w, k, nl, nj, it = jax.lax.while_loop(cond, body, (u, y, w, k0, nl, nj, it))
     act = (n > 0) & (everywhere | model.in_layer_plane(u, y, w, eps))
-    u, y, w = _kick(u, y, w, seeds, rot + k.astype(jnp.uint64), D * h, act, eps, everywhere)
-    return u, y, w, (nl + act, nj, no + _outside(u, y, w), it)
+    u, y, w, rf = _kick(u, y, w, seeds, rot + k.astype(jnp.uint64), D * h, act, eps,
+                        everywhere)
+    return u, y, w, (nl + act, nj + rf, no + _outside(u, y, w), it)
 
 
 @functools.partial(jax.jit, static_argnames=("periods", "everywhere", "record"))
@@ -214,11 +224,11 @@ def _run_pure(x, y, z, seeds, t, D, *, n):
     def step(c, k):
         x, y, z = c
         act = jnp.ones(x.shape, bool)
-        x, y, z = _kick(x, y, z, seeds, k, 2.0 * D * h, act, 0.5, True)
-        return (x, y, z), None
+        x, y, z, rf = _kick(x, y, z, seeds, k, 2.0 * D * h, act, 0.5, True)
+        return (x, y, z), rf
 
-    (x, y, z), _ = jax.lax.scan(step, (x, y, z), jnp.arange(n, dtype=jnp.uint64))
-    return jnp.stack((x, y, z), -1), _outside(x, y, z)
+    (x, y, z), rf = jax.lax.scan(step, (x, y, z), jnp.arange(n, dtype=jnp.uint64))
+    return jnp.stack((x, y, z), -1), _outside(x, y, z), jnp.sum(rf, axis=0)
 
 
 # --------------------------------------------------------------------------------------
@@ -294,16 +304,25 @@ def _report(text, loud, log_fn):
         print(text, file=sys.stderr, flush=True)
 
 
+def check_count(shape, protocol: Protocol, periods: int, dt: float) -> int:
+    """Refuse an absurd tracer count (more than `MAX_TRACERS`) from the points' shape, before
+    they are read, with the run's estimate (`guard.CostError`, one line). Returns the count."""
+    n = int(np.prod(shape[:-1])) if len(shape) else 0
+    if n > MAX_TRACERS:
+        raise guard.CostError(f"refused: {n:.3g} tracers, more than {MAX_TRACERS:.3g} in one "
+                              f"call (split the tracers into several runs); "
+                              f"{estimate(n, protocol, periods, dt).text()}")
+    return n
+
+
 def _prepare(points, protocol, periods, D, where, dt, first_period):
-    exact.check_protocol(points, protocol, periods)
+    exact.check_protocol(None, protocol, periods)
     first_period = model.check_int(first_period, "first_period", 0)
     D, dt = check_options(D, where, dt)
     check_step(dt, protocol)
+    check_count(np.shape(points), protocol, periods, dt)
+    model.check_points(points)
     pts = np.asarray(points, dtype=np.float64)
-    if pts.size // 3 > MAX_TRACERS:
-        raise guard.CostError(f"refused: {pts.size // 3:.3g} tracers, more than "
-                              f"{MAX_TRACERS:.3g} in one call; "
-                              f"{estimate(pts.size // 3, protocol, periods, dt).text()}")
     return pts, D, dt, first_period
 
 
@@ -444,7 +463,7 @@ def diffuse(points, time: float, *, D, key=0, dt: float = DT_DEFAULT) -> SplitRe
     """Pure diffusion (no flow) for the time `time` in the half ball, reflected at the free
     surface and the wall: `S(h)^n`, `h = time / ceil(time / dt)` (the analytic checks).
 
-    **Returns:** a `SplitResult` (`jumps` 0, `layer_steps` the steps).
+    **Returns:** a `SplitResult` (`layer_steps` the steps).
     """
     model.check_points(points)
     time = model.check_positive(time, "time", allow_zero=True)
@@ -457,7 +476,9 @@ def diffuse(points, time: float, *, D, key=0, dt: float = DT_DEFAULT) -> SplitRe
     if n == 0:
         return SplitResult(pts.copy(), z, z, z, 0, 0)
     seeds = noise.stream_keys(_key(key), flat.shape[0])
-    q, out = _run_pure(jnp.asarray(flat[:, 0]), jnp.asarray(flat[:, 1]),
-                       jnp.asarray(flat[:, 2]), seeds, jnp.float64(time), jnp.float64(D), n=n)
-    return SplitResult(np.asarray(q).reshape(lead + (3,)), z + n, z,
+    q, out, rf = _run_pure(jnp.asarray(flat[:, 0]), jnp.asarray(flat[:, 1]),
+                           jnp.asarray(flat[:, 2]), seeds, jnp.float64(time), jnp.float64(D),
+                           n=n)
+    return SplitResult(np.asarray(q).reshape(lead + (3,)), z + n,
+                       np.asarray(rf).reshape(lead).astype(np.int64),
                        np.asarray(out).reshape(lead).astype(np.int64), n, n)

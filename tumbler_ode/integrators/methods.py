@@ -282,7 +282,9 @@ class PWI(Method):
 class SDE(Method):
     """Collisional diffusion: the piecewise field plus `sqrt(2 D) dW` in the flowing layer
     (`where="layer"`) or everywhere, an SDE integrated by diffrax with the fixed step `dt`
-    (`tumbler_ode.effects.diffusion`: crossings located, reflection at the walls); `solver`
+    (`tumbler_ode.effects.diffusion`: crossings located, reflection at the walls); `form`
+    `"fickian"` (default: the interface reflects the noise, as `Split`; the cross-check of
+    `Split`) or `"ito"` (the old reading, stationary density ~ 1/D: the layer drains); `solver`
     one of `diffusion.SOLVERS`; `seed` keys the Brownian paths (tracer `i` of a call uses
     `fold_in(seed, i)`, rotation `m` of it `fold_in(fold_in(seed, i), m)`): the same seed
     gives the same numbers. Failed points cannot occur (every step ends in the half ball)."""
@@ -292,16 +294,18 @@ class SDE(Method):
     solver: str = eqx.field(static=True, default="heun")
     dt: float = eqx.field(static=True, default=0.01)
     seed: int = eqx.field(static=True, default=0)
+    form: str = eqx.field(static=True, default="fickian")
     name: ClassVar[str] = "sde"
 
     def __check_init__(self):
         from tumbler_ode.effects import diffusion
 
-        diffusion._check_options(self.D, self.where, self.solver, self.dt, None)
+        diffusion._check_options(self.D, self.where, self.solver, self.dt, None, self.form)
         model.check_int(self.seed, "seed", 0)
 
     def _kw(self):
-        return dict(D=self.D, where=self.where, key=self.seed, solver=self.solver, dt=self.dt)
+        return dict(D=self.D, where=self.where, key=self.seed, solver=self.solver, dt=self.dt,
+                    form=self.form)
 
     def rotate(self, points, axis, eps, theta, *, index: int = 0):
         """One rotation about `axis` with Brownian motion. `index` picks the Brownian path
@@ -342,14 +346,14 @@ class SDE(Method):
     def with_diffusion(self, D: float) -> SDE:
         """The same method with the diffusion coefficient `D` (a Péclet sweep)."""
         return SDE(D=float(D), where=self.where, solver=self.solver, dt=self.dt,
-                   seed=self.seed)
+                   seed=self.seed, form=self.form)
 
     def describe(self) -> str:
         from tumbler_ode.effects import diffusion
 
         pe = diffusion.peclet(self.D)
         return (f"sde {self.solver} dt={self.dt:g} D={self.D:g} (Pe = {pe:g}) in the "
-                f"{self.where} seed={self.seed}")
+                f"{self.where} seed={self.seed} ({self.form})")
 
 
 class Split(Method):
