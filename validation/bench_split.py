@@ -55,9 +55,9 @@ def run(mode: str, out: Path, **options) -> dict:
     rows = []
     for name, (tz, tx) in CASES.items():
         proto = Protocol.symmetric_deg(EPS, tz, tx)
-        ex = lambda: np.asarray(exact.period_map(pts, proto, a.periods))  # noqa: E731
-        sp = lambda: splitting.period_map(pts, proto, a.periods, D=D, key=1,  # noqa: E731
-                                          dt=a.dt)
+        ex = lambda proto=proto: np.asarray(exact.period_map(pts, proto, a.periods))  # noqa: E731
+        sp = lambda proto=proto: splitting.period_map(pts, proto, a.periods, D=D,  # noqa: E731
+                                                      key=1, dt=a.dt)
         ex()
         r = sp()
         # interleaved, best of `repeats`: both see the same load

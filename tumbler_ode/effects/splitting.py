@@ -50,7 +50,7 @@ import math
 import sys
 import time
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import jax
 import jax.numpy as jnp
@@ -60,8 +60,7 @@ from tumbler_ode import guard
 from tumbler_ode.core import exact, model
 from tumbler_ode.core.protocol import Protocol
 from tumbler_ode.effects import noise
-from tumbler_ode.effects.boundaries import (half_ball_step, layer_step, reflect_half_ball,
-                                            stored)
+from tumbler_ode.effects.boundaries import half_ball_step, layer_step, reflect_half_ball, stored
 
 __all__ = [
     "WHERE",
@@ -255,8 +254,8 @@ def check_step(dt, protocol: Protocol):
     (the bulk jump lands inside the layer only then)."""
     for name, eps, theta in (("eps_z", protocol.eps_z, protocol.theta_z),
                              ("eps_x", protocol.eps_x, protocol.theta_x)):
-        passage = math.pi * float(eps)
-        if float(theta) > 0 and dt >= passage:
+        passage = math.pi * float(cast(float, eps))
+        if float(cast(float, theta)) > 0 and dt >= passage:
             raise ValueError(f"dt must be shorter than the layer passage {name}*pi = "
                              f"{passage:.4g} (time units 1/omega), got {dt!r}")
 
@@ -392,7 +391,7 @@ def _integrate(points, protocol, periods, D, where, key, dt, first_period, recor
                                                                             strict=True))
             p0 += np_
             done += np_
-            if loud:
+            if loud and (done * 10 // total != (done - np_) * 10 // total or done == total):
                 el = time.perf_counter() - t0
                 _report(f"  {done}/{total} batch-periods, {guard.format_seconds(el)} elapsed, "
                         f"~{guard.format_seconds(el * (total - done) / done)} left", loud,
