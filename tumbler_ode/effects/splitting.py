@@ -18,8 +18,11 @@ in its bulk (`where="layer"`), or `D` everywhere (`where="everywhere"`). Each ro
   with `where="layer"`, where a bulk tracer does not move; into the half ball (free surface
   and wall) with `where="everywhere"`.
 
-Each sub-operator keeps the uniform density (A preserves volume; S is in detailed balance
-with it), so the composition keeps it: the uniform state is stationary (tested).
+S is in detailed balance with the uniform density (tested). The model's advection A keeps
+the density `1 - eps^2` in the layer and 1 in the bulk, not the uniform one (its layer and
+bulk fluxes differ by that factor; `docs/MODEL.md`, "Fickian diffusion"), so with
+`where="layer"` the scheme keeps that density: the layer holds 0.147 of the tracers at
+`eps = 0.15`, not 0.15.
 
 **The cheap part.** With `D = 0` in the bulk nothing acts on a bulk tracer but `A`, and
 `A(h)^m = A(m h)`: a bulk tracer goes to the first grid time after its next layer entry (or

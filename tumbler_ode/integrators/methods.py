@@ -364,8 +364,10 @@ class Split(Method):
     its next layer entry in one exact step) or everywhere; `dt` the step (radians of
     rotation, shorter than each layer passage `eps*pi`); `seed` keys the random numbers
     (tracer `i` of a call uses the stream `fold_in(seed, i)`, step `k` of rotation `m` its
-    counter `m 2^32 + k`): the same seed gives bitwise the same numbers. The uniform state
-    is stationary. Every step ends in the half ball."""
+    counter `m 2^32 + k`): the same seed gives bitwise the same numbers. The diffusion step
+    is reversible for the uniform density; the model's advection keeps the density
+    `1 - eps^2` in the layer, 1 in the bulk (`docs/MODEL.md`, "Fickian diffusion"), and so
+    does the scheme with `where="layer"`. Every step ends in the half ball."""
 
     D: float = eqx.field(static=True, default=0.0)
     where: str = eqx.field(static=True, default="layer")
