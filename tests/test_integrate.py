@@ -310,9 +310,10 @@ def test_nfev_matches_counted_evaluations(monkeypatch, solver, adaptive):
     assert int(r["crossings"]) == int(exact.crossings(np.array([-0.3, -0.5, 0.2]), "z",
                                                       0.15, 3.0))
     # the formula counts every evaluation of the steps (segments start with a given step,
-    # so there is no initial step-size selection); the start's region test adds one
+    # so there is no initial step-size selection); the start's region test (the boundary
+    # function's first and second derivative along the bulk flow) adds up to two
     extra = counter[0] - int(r["nfev"])
-    assert 0 <= extra <= 1, (counter[0], int(r["nfev"]))
+    assert 0 <= extra <= 2, (counter[0], int(r["nfev"]))
 
 
 def test_failures_are_reported():
