@@ -1,7 +1,8 @@
 """Fickian diffusion by Strang splitting (`effects.splitting`, `methods.Split`).
 
-Asserted: the uniform state is invariant (fractions in the layers, radial bands and
-octants equal their volume shares within 3 binomial sd, at Pe 10, 100, 1000 and both
+Asserted: the scheme keeps what the advection keeps (fractions in the layers, radial bands
+and octants equal those of the exact map from the same start within 3 sd, and their volume
+shares at 1e4 tracers, at Pe 10, 100, 1000 and both
 `where`; 1e4 tracers here, 1e5 in the slow set), and the Itô form fails the same check (slow);
 pure diffusion with reflecting walls against the ball's series solutions (the slowest even
 mode, the mean square distance from the centre); the variance of the shell-label change over
@@ -42,6 +43,21 @@ def _assert_uniform(points, what):
 # --------------------------------------------------------------------------------------
 
 
+def _assert_like_advection(q, q_exact, what):
+    """The fractions after the split scheme equal those after the exact advection from the
+    same start within 3 sd of a difference of two independent binomial samples (the
+    advection's own distribution is the reference: the model's flow does not keep the
+    uniform density, docs/MODEL.md "The advection's own invariant density is not
+    uniform"; the diffusion step keeps any density that is constant in the layer)."""
+    n = len(q)
+    fs = volume.region_fractions(q, PROTO.eps_z, PROTO.eps_x)
+    fe = volume.region_fractions(q_exact, PROTO.eps_z, PROTO.eps_x)
+    z = {k: (fs[k][0] - fe[k][0]) / np.sqrt(2.0 * fs[k][1] * (1.0 - fs[k][1]) / n)
+         for k in fs}
+    bad = {k: round(v, 2) for k, v in z.items() if abs(v) > 3.0}
+    assert not bad, f"{what}: fractions off the exact advection's by > 3 sd: {bad}"
+
+
 @pytest.mark.parametrize("where", splitting.WHERE)
 @pytest.mark.parametrize("pe", [10.0, 100.0, 1000.0])
 def test_uniform_state_stays_uniform(pe, where):
@@ -49,16 +65,41 @@ def test_uniform_state_stays_uniform(pe, where):
     q = Split(D=1.0 / pe, where=where, seed=5).period_map(p, PROTO, 3).points
     assert np.all(model.in_domain(q, 0.0))
     _assert_uniform(p, "start")
+    # at 1e4 tracers the advection's layer deficit (about 2 %) is below 3 sd: both hold
     _assert_uniform(q, f"Pe {pe:g}, {where}, 3 periods")
+    _assert_like_advection(q, np.asarray(exact.period_map(p, PROTO, 3)),
+                           f"Pe {pe:g}, {where}, 3 periods")
+
+
+@pytest.fixture(scope="module")
+def start_and_advected_1e5():
+    p = random_points(100_000, 12)
+    return p, np.asarray(exact.period_map(p, PROTO, 10))
+
+
+@pytest.mark.slow
+def test_the_advection_alone_keeps_its_own_layer_share(start_and_advected_1e5):
+    # a fact of the model, not of the diffusion scheme: after 10 periods of the exact map
+    # from the uniform state the layers hold the invariant share eps (1 - eps^2)/(1 - eps^3)
+    # of one rotation's flow (within 3 sd), and not their volume share eps (beyond 3 sd)
+    _, qe = start_and_advected_1e5
+    eps = PROTO.eps_z
+    n = len(qe)
+    share = eps * (1.0 - eps ** 2) / (1.0 - eps ** 3)
+    for k in ("layer z", "layer x"):
+        f = volume.region_fractions(qe, PROTO.eps_z, PROTO.eps_x)[k][0]
+        sd = np.sqrt(eps * (1.0 - eps) / n)
+        assert abs(f - share) < 3.0 * sd, (k, f, share, sd)
+        assert abs(f - eps) > 3.0 * sd, (k, f, eps, sd)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("where", splitting.WHERE)
 @pytest.mark.parametrize("pe", [10.0, 100.0, 1000.0])
-def test_uniform_state_stays_uniform_1e5(pe, where):
-    p = random_points(100_000, 12)
+def test_uniform_state_stays_uniform_1e5(pe, where, start_and_advected_1e5):
+    p, qe = start_and_advected_1e5
     q = Split(D=1.0 / pe, where=where, seed=6).period_map(p, PROTO, 10).points
-    _assert_uniform(q, f"Pe {pe:g}, {where}, 10 periods, 1e5 tracers")
+    _assert_like_advection(q, qe, f"Pe {pe:g}, {where}, 10 periods, 1e5 tracers")
 
 
 def test_the_check_can_fail():
