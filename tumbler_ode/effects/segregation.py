@@ -277,12 +277,9 @@ def _cell_of(u, y, w, d, n_h, n_d):
 
 def _velocity(u, y, w, sp, act, eps, sg, n_h, n_d, dilute):
     """The segregation velocity (along `+y`) of the tracers where `act`: the leave-one-out
-    cell rule (module docstring), or `+-sg` in a dilute limit."""
+    cell rule (module docstring), or `+-sg` in a dilute limit (`dilute`: a traced code,
+    0 none, 1 large, 2 small)."""
     real = act & (sp >= 0)
-    if dilute == "large":
-        return jnp.where(real, sg, 0.0)
-    if dilute == "small":
-        return jnp.where(real, -sg, 0.0)
     nc = n_h * n_h * n_d
     d = model.delta_plane(u, w, eps)
     cell = jnp.where(real, _cell_of(u, y, w, d, n_h, n_d), nc)
@@ -292,17 +289,37 @@ def _velocity(u, y, w, sp, act, eps, sg, n_h, n_d, dilute):
     N, L = tot[cell], nl[cell]
     den = N - 1.0
     v = jnp.where(big, N - L, -L) / jnp.where(den > 0, den, 1.0)
-    return jnp.where(real & (den > 0), sg * v, 0.0)
+    v = jnp.where(den > 0, v, 0.0)
+    v = jnp.where(dilute == 1, 1.0, jnp.where(dilute == 2, -1.0, v))
+    return jnp.where(real, sg * v, 0.0)
+
+
+def _dilute_code(dilute) -> int:
+    return DILUTE.index(dilute)
+
+
+def _drift(u, y, w, dy, active, eps):
+    """`G`: the segregation drift `dy` along `y`, folded into the layer (the same mirrors as
+    the diffusion step: no flux through the free surface or the interface), for the tracers
+    where `active`. With `dy = 0` it changes nothing."""
+    u1, y1, w1, _ = fold_into_layer_plane(u, y + dy, w, eps)
+    return (jnp.where(active, u1, u), jnp.where(active, y1, y), jnp.where(active, w1, w))
+
+
+def _diffuse(u, y, w, seeds, counter, var, active, eps):
+    """The split scheme's diffusion step in the layer (`splitting`'s reflected Gaussian
+    step: the same numbers, the same fold)."""
+    xi = noise.normals3(seeds, counter)
+    s = jnp.sqrt(var)
+    u1, y1, w1 = u + s * xi[:, 0], y + s * xi[:, 1], w + s * xi[:, 2]
+    u1, y1, w1, _ = fold_into_layer_plane(u1, y1, w1, eps)
+    return (jnp.where(active, u1, u), jnp.where(active, y1, y), jnp.where(active, w1, w))
 
 
 def _kick(u, y, w, seeds, counter, var, dy, active, eps):
-    """The reflected drift-diffusion step: the split scheme's Gaussian step plus the drift
-    `dy` in `y`, folded into the layer, for the tracers where `active`."""
-    xi = noise.normals3(seeds, counter)
-    s = jnp.sqrt(var)
-    u1, y1, w1 = u + s * xi[:, 0], (y + s * xi[:, 1]) + dy, w + s * xi[:, 2]
-    u1, y1, w1, _ = fold_into_layer_plane(u1, y1, w1, eps)
-    return (jnp.where(active, u1, u), jnp.where(active, y1, y), jnp.where(active, w1, w))
+    """The layer operator over one (half) step: the drift `G`, then the diffusion step."""
+    u, y, w = _drift(u, y, w, dy, active, eps)
+    return _diffuse(u, y, w, seeds, counter, var, active, eps)
 
 
 def _outside(u, y, w):
@@ -348,7 +365,7 @@ def _rotation(u, y, w, seeds, sp, rot, stats, eps, theta, D, S, n, *, n_h, n_d, 
     return u, y, w, (nl + act, nj, no + _outside(u, y, w), it)
 
 
-@functools.partial(jax.jit, static_argnames=("periods", "record", "n_h", "n_d", "dilute"))
+@functools.partial(jax.jit, static_argnames=("periods", "record", "n_h", "n_d"))
 def _run(x, y, z, seeds, sp, eps_r, theta_r, n_r, is_x, D, S, first, *, periods, record,
          n_h, n_d, dilute):
     """`periods` periods as a scan over rotations (the layout of `splitting`)."""
@@ -469,7 +486,7 @@ def _integrate(points, protocol, periods, species, fractions, S, D, cells, dilut
         np_ = min(block, periods - p0)
         res, st = _run(q[:, 0], q[:, 1], q[:, 2], seeds, spj, eps_r, theta_r, n_r, is_x,
                        f64(D), f64(S), jnp.int64(first_period + p0), periods=np_,
-                       record=record, n_h=n_h, n_d=n_d, dilute=dilute)
+                       record=record, n_h=n_h, n_d=n_d, dilute=jnp.int32(_dilute_code(dilute)))
         if record:
             res = np.asarray(res)                       # (np_, B, 3)
             traj.append(res[:, :N])
@@ -544,7 +561,7 @@ def trajectory(points, protocol: Protocol, periods: int, *, S, D, species=None,
 # --------------------------------------------------------------------------------------
 
 
-@functools.partial(jax.jit, static_argnames=("n", "burn", "n_d", "bins", "dilute"))
+@functools.partial(jax.jit, static_argnames=("n", "burn", "n_d", "bins"))
 def _run_column(y, seeds, sp, eps, D, S, h, *, n, burn, n_d, bins, dilute):
     zero = jnp.zeros_like(y)
     sg = S / (eps * eps)
@@ -553,9 +570,10 @@ def _run_column(y, seeds, sp, eps, D, S, h, *, n, burn, n_d, bins, dilute):
     def step(c, k):
         y, nl, nt = c
         v = _velocity(zero, y, zero, sp, act, eps, sg, 1, n_d, dilute)
+        _, y1, _, _ = fold_into_layer_plane(zero, y + v * h, zero, eps)
         xi = noise.normals3(seeds, k)
-        y1 = (y + jnp.sqrt(2.0 * D * h) * xi[:, 1]) + v * h
-        _, y1, _, _ = fold_into_layer_plane(zero, y1, zero, eps)
+        _, y1, _, _ = fold_into_layer_plane(zero, y1 + jnp.sqrt(2.0 * D * h) * xi[:, 1], zero,
+                                            eps)
         b = jnp.clip(jnp.floor((1.0 + y1 / eps) * bins), 0, bins - 1).astype(jnp.int32)
         on = k >= burn
         nl = nl + jnp.where(on, jnp.zeros(bins).at[b].add(jnp.where(sp == LARGE, 1.0, 0.0)),
@@ -599,7 +617,8 @@ def column(n_tracers: int, *, S, D, time: float, fractions=(0.5, 0.5), eps: floa
     seeds = noise.stream_keys(_key(key), n, 0)
     y, nl, nt = _run_column(jnp.asarray(y0), seeds, jnp.asarray(sp), jnp.float64(eps),
                             jnp.float64(D), jnp.float64(S), jnp.float64(h), n=steps,
-                            burn=burn, n_d=n_d, bins=bins, dilute=dilute)
+                            burn=burn, n_d=n_d, bins=bins,
+                            dilute=jnp.int32(_dilute_code(dilute)))
     nl, nt = np.asarray(nl), np.asarray(nt)
     with np.errstate(invalid="ignore", divide="ignore"):
         prof = np.where(nt > 0, nl / np.where(nt > 0, nt, 1), np.nan)

@@ -52,7 +52,8 @@ Points = Float[ArrayLike, "*batch 3"]
 #: A real scalar (a Python float, a NumPy or JAX 0-d array).
 Scalar = Float[ArrayLike, ""]
 
-__all__ = ["Method", "Exact", "Diffrax", "Scipy", "Rigid", "PWI", "SDE", "Split", "METHODS",
+__all__ = ["Method", "Exact", "Diffrax", "Scipy", "Rigid", "PWI", "SDE", "Split", "Segregation",
+           "METHODS",
            "method_from_name", "method_options", "method_from_table", "integrator_for_solver",
            "as_method"]
 
@@ -423,6 +424,89 @@ class Split(Method):
                 f"{self.where} seed={self.seed}")
 
 
+class Segregation(Method):
+    """Size segregation of a bidisperse mixture in the flowing layer on the split diffusion
+    scheme (`tumbler_ode.effects.segregation`): large tracers drift toward the free surface
+    with `S gdot (1 - c_l)`, small ones away with `-S gdot c_l` (`gdot = 1/eps^2`), `c_l`
+    counted on `cells = (n_h, n_d)` cells of the layer, with Fickian diffusion `D` in the
+    layer; `fractions = (phi_large, phi_small)`; `dilute = "large"` or `"small"` for the
+    dilute limit (every tracer of the dilute species, `w = +-S gdot`). The tracers'
+    species come from `species(n)` (the same for every call with `n` tracers and this
+    seed). With `S = 0` its numbers are those of `Split(D, "layer", dt, seed)`, bitwise."""
+
+    S: float = eqx.field(static=True, default=0.0)
+    D: float = eqx.field(static=True, default=0.0)
+    fractions: tuple = eqx.field(static=True, default=(0.5, 0.5))
+    cells: tuple = eqx.field(static=True, default=(8, 6))
+    dilute: str | None = eqx.field(static=True, default=None)
+    dt: float = eqx.field(static=True, default=0.05)
+    seed: int = eqx.field(static=True, default=0)
+    name: ClassVar[str] = "segregation"
+
+    def __check_init__(self):
+        from tumbler_ode.effects import segregation, splitting
+
+        segregation.check_segregation(self.S, self.D, self.fractions, self.cells,
+                                      self.dilute)
+        splitting.check_options(self.D, "layer", self.dt)
+        model.check_int(self.seed, "seed", 0)
+
+    def _kw(self):
+        return dict(S=self.S, D=self.D, fractions=self.fractions, cells=self.cells,
+                    dilute=self.dilute, key=self.seed, dt=self.dt)
+
+    def species(self, n: int) -> np.ndarray:
+        """The species of `n` tracers (`segregation.assign_species`: 1 large, 0 small)."""
+        from tumbler_ode.effects import segregation
+
+        return segregation.assign_species(n, self.fractions, self.seed)
+
+    def run(self, points, protocol, periods=1, *, species=None, first_period: int = 0,
+            record: bool = False):
+        """The full result (`segregation.SegregationResult`: points, species, Péclet
+        numbers, counts); `record`: the points after every period."""
+        from tumbler_ode.effects import segregation
+
+        f = segregation.trajectory if record else segregation.period_map
+        return f(points, protocol, periods, species=species, first_period=first_period,
+                 **self._kw())
+
+    def rotate(self, points, axis, eps, theta, *, index: int = 0):
+        """One rotation about `axis`; `index` its index in the random stream (as `Split`)."""
+        model.check_axis(axis)
+        model.check_theta(theta)
+        index = model.check_int(index, "index", 0)
+        first, j = divmod(index, 2)
+        t0 = time.perf_counter()
+        r = self.run(points, _one_rotation(axis, eps, theta, j), 1, first_period=first)
+        return empty_result(r.points)._replace(wall_time=time.perf_counter() - t0)
+
+    def period_map(self, points, protocol, periods=1, *, first_period: int = 0):
+        """`periods` periods (`first_period`: the first period's index in the random
+        stream). Note: a run split into blocks of periods draws the same numbers, but the
+        concentration couples all tracers, so every call must hold all of them."""
+        t0 = time.perf_counter()
+        r = self.run(points, protocol, periods, first_period=first_period)
+        return empty_result(r.points)._replace(wall_time=time.perf_counter() - t0)
+
+    def trajectory(self, points, protocol, periods, *, first_period: int = 0) -> np.ndarray:
+        """The points after every period, `(periods + 1, ..., 3)`."""
+        return self.run(points, protocol, periods, first_period=first_period,
+                        record=True).points
+
+    def peclet(self, eps: float) -> float:
+        """The segregation Péclet number `S / (eps D)` for the layer depth `eps`."""
+        from tumbler_ode.effects import segregation
+
+        return segregation.peclet(self.S, self.D, eps)
+
+    def describe(self) -> str:
+        lim = f" dilute {self.dilute}" if self.dilute else ""
+        return (f"segregation S={self.S:g} D={self.D:g} fractions={self.fractions[0]:g}/"
+                f"{self.fractions[1]:g} cells={self.cells[0]}x{self.cells[0]}x"
+                f"{self.cells[1]}{lim} (split, dt={self.dt:g}, seed={self.seed})")
+
+
 def _one_rotation(axis, eps, theta, j):
     """A protocol whose rotation `j` (0 or 1) of the period is `theta` about `axis` and the
     other one is 0."""
@@ -435,7 +519,7 @@ def _one_rotation(axis, eps, theta, j):
 
 #: The registry: names used in scene files and on the command line.
 METHODS: dict[str, type[Method]] = {c.name: c for c in (Exact, Diffrax, Scipy, Rigid, PWI,
-                                                        SDE, Split)}
+                                                        SDE, Split, Segregation)}
 
 
 def method_from_name(name: str, **options) -> Method:
