@@ -11,6 +11,9 @@ bad input refused with one line.
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 from helpers import random_points
@@ -170,3 +173,35 @@ def test_too_fine_grid_says_what_it_needs():
     with pytest.raises(ValueError, match=r"use at least \d+ tracers or fewer cells"):
         sg.check_grid((16, 8), 5000, 0.15)
     assert sg.check_grid((4, 4), 5000, 0.15) >= sg.MIN_PER_CELL
+
+
+def test_scene_runs_the_effect_and_matches_the_api(tmp_path):
+    from tumbler_ode import scenes
+    from tumbler_ode.scenes.outputs import segregation_method
+    from tumbler_ode.scenes.parse import grid_points
+
+    s = scenes.load_scene(Path(__file__).parents[1] / "scenes" / "segregation_90_90.toml",
+                          ["protocol.periods=1", "tracers.n=30"])
+    res = scenes.run_scene(s, tmp_path)
+    out = json.loads((res.directory / "segregation.json").read_text())
+    assert out["peclet_s"] == pytest.approx([5.0, 5.0])
+    m = segregation_method(s)
+    pts = grid_points(30)
+    r = m.run(pts, Protocol.symmetric_deg(0.15, 90, 90), 1)
+    assert out["index"][-1] == sg.segregation_index(r.points, r.species)[0]
+    assert (res.directory / "segregation.png").exists()
+
+
+@pytest.mark.parametrize("over, msg", [
+    (["segregation.fractions=[0.5, 0.6]"], "must sum to 1"),
+    (["segregation.cells=[12, 8]"], "needs at least 8"),
+    (["segregation.S=-1"], "must be >= 0"),
+    (["segregation.dilute='big'"], "expected one of"),
+])
+def test_scene_bad_segregation_input_one_line(over, msg):
+    from tumbler_ode import scenes
+
+    with pytest.raises(scenes.SceneError) as e:
+        scenes.load_scene(Path(__file__).parents[1] / "scenes" / "segregation_90_90.toml",
+                          over)
+    assert msg in str(e.value) and "\n" not in str(e.value)

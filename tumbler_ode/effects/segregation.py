@@ -83,12 +83,13 @@ _PAD = -1
 #: large grain among small ones: `w = S gdot`), `"small"` (small among large: `w = -S gdot`).
 DILUTE = (None, "large", "small")
 #: Default cells `(n_h, n_d)`: horizontal squares per direction, depth intervals.
-CELLS_DEFAULT = (8, 6)
+CELLS_DEFAULT = (6, 4)
 #: Fewest tracers a layer cell must hold on average.
 MIN_PER_CELL = 8
-#: Cost of one synchronous tracer-step in split-scheme tracer-steps (the cell counts and
-#: the wait of the bulk tracers), for the estimate (`validation/bench_segregation.py`).
-COST_FACTOR = 2.0
+#: Cost of a tracer-period in split-scheme tracer-periods (the cell counts and the wait of
+#: the bulk tracers), for the estimate: `validation/results/bench_segregation.json`
+#: measures 0.92 at (45, 65) deg and 1.72 at (90, 90) deg.
+COST_FACTOR = 1.8
 #: Tracers per compiled size (the array is padded to a multiple, so that nearby counts
 #: share one program).
 BATCH = splitting.BATCH

@@ -437,7 +437,7 @@ class Segregation(Method):
     S: float = eqx.field(static=True, default=0.0)
     D: float = eqx.field(static=True, default=0.0)
     fractions: tuple = eqx.field(static=True, default=(0.5, 0.5))
-    cells: tuple = eqx.field(static=True, default=(8, 6))
+    cells: tuple = eqx.field(static=True, default=(6, 4))
     dilute: str | None = eqx.field(static=True, default=None)
     dt: float = eqx.field(static=True, default=0.05)
     seed: int = eqx.field(static=True, default=0)

@@ -897,6 +897,111 @@ class Manifolds(Output):
                 "homoclinic_points": hp}
 
 
+def segregation_method(scene: Scene):
+    """The scene's `[segregation]` table as a `methods.Segregation`."""
+    from tumbler_ode.integrators.methods import Segregation
+
+    s = scene.data["segregation"]
+    return Segregation(S=float(s["S"]), D=float(s["D"]),
+                       fractions=tuple(float(v) for v in s["fractions"]),
+                       cells=tuple(int(v) for v in s["cells"]),
+                       dilute=None if s["dilute"] == "none" else s["dilute"],
+                       dt=float(s["dt"]), seed=int(s["seed"]))
+
+
+def _segregation_figure(ns, index, floor, depth, shell_edges, shell, title: str):
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4.6), constrained_layout=True)
+    ax[0].plot(ns, index, "o-", label="segregation index")
+    ax[0].plot(ns, floor, "--", color="gray", label="random-mixing floor")
+    ax[0].set_xlabel("period n")
+    ax[0].set_ylabel("index (0 mixed, 1 segregated)")
+    ax[0].legend()
+    picks = sorted({0, len(ns) // 2, len(ns) - 1})
+    t = (np.arange(depth.shape[1]) + 0.5) / depth.shape[1]
+    mid = 0.5 * (shell_edges[1:] + shell_edges[:-1])
+    for i in picks:
+        ax[1].plot(depth[i], t, "o-", label=f"n = {ns[i]}")
+        ax[2].plot(mid, shell[i], "o-", label=f"n = {ns[i]}")
+    ax[1].invert_yaxis()
+    ax[1].set_xlabel("large fraction c_l")
+    ax[1].set_ylabel("relative depth -y/delta (0: free surface)")
+    ax[1].legend()
+    ax[2].set_xlabel("shell label Rbar")
+    ax[2].set_ylabel("large fraction c_l")
+    ax[2].legend()
+    for a in ax:
+        a.grid(alpha=0.3)
+    fig.suptitle(title)
+    return fig
+
+
+@final
+class SegregationOutput(Output):
+    """`[outputs.segregation]`: size segregation (`[segregation]`, `effects.segregation`) on
+    the scene's tracers: the segregation index, `c_l` against depth in the layer of the
+    period's last rotation and against the shell label, every `every` periods."""
+
+    name = "segregation"
+
+    def plan(self, scene, ctx):
+        from tumbler_ode.effects import segregation
+
+        s, n_tr = self.spec(scene), ctx.n_tracers
+        m = segregation_method(scene)
+        est = segregation.estimate(n_tr, ctx.engine.protocol, s["periods"], m.dt, True)
+        files = ("segregation.json",) + (("segregation.png",) if s["plot"] else ())
+        return self.make_step(
+            f"size segregation of {n_tr} tracers, periods 0..{s['periods']}: index and "
+            "profiles", m.describe(), n_tr, s["periods"], int(est.maps),
+            f"{s['periods'] + 1} x {n_tr} x 3 positions", True, files, int(est.memory))
+
+    def run(self, step, scene, eng, tmp):
+        from tumbler_ode.effects import segregation
+
+        s = self.spec(scene)
+        m = segregation_method(scene)
+        pts, _ = _tracer_points(scene)
+        r = m.run(pts, eng.protocol, step.periods, record=True)
+        ns = list(range(0, step.periods + 1, s["every"]))
+        if ns[-1] != step.periods:
+            ns.append(step.periods)
+        last = "x" if eng.protocol.order == "zx" else "z"
+        eps_last = eng.protocol.eps_x if last == "x" else eng.protocol.eps_z
+        index, floor, depth, shell = [], [], [], []
+        edges = None
+        for n in ns:
+            q = r.points[n]
+            i, f = segregation.segregation_index(q, r.species)
+            index.append(i)
+            floor.append(f)
+            depth.append(segregation.depth_profile(q, r.species, float(eps_last), last,
+                                                   s["depth_bins"])[0])
+            edges, c, _ = segregation.shell_profile(q, r.species, float(eng.protocol.eps_z),
+                                                    s["shell_bins"])
+            shell.append(c)
+        depth_a, shell_a = np.asarray(depth), np.asarray(shell)
+        out = dict(periods=ns, index=index, floor=floor, depth_axis=last,
+                   depth_profile=np.where(np.isnan(depth_a), None, depth_a).tolist(),
+                   shell_edges=np.asarray(edges).tolist(),
+                   shell_profile=np.where(np.isnan(shell_a), None, shell_a).tolist(),
+                   peclet_s=list(r.peclet), method=m.to_dict(), tracers=len(pts),
+                   large=int(np.sum(r.species == segregation.LARGE)),
+                   outside=int(r.outside.sum()))
+        step.path(tmp, "segregation.json").write_text(json.dumps(out, indent=1))
+        if "segregation.png" in step.files:
+            fig = _segregation_figure(ns, index, floor, depth_a, np.asarray(edges), shell_a,
+                                      _title(scene, f"segregation Pe_s = {r.peclet[0]:.3g}",
+                                             step.periods))
+            fig.savefig(step.path(tmp, "segregation.png"), dpi=110)
+            import matplotlib.pyplot as plt
+
+            plt.close(fig)
+        return {"index_first": index[0], "index_last": index[-1],
+                "peclet_s": list(r.peclet), "outside": out["outside"]}
+
+
 # --------------------------------------------------------------------------------------
 # The registry
 # --------------------------------------------------------------------------------------
@@ -905,4 +1010,4 @@ class Manifolds(Output):
 #: in which a plan runs its steps).
 OUTPUTS: dict[str, type[Output]] = {c.name: c for c in (
     Intensity, Pattern, Poincare, Trajectories, FTLE, Comparison, Peclet, ExceptionalSet,
-    Orbits, Branch, Manifolds)}
+    SegregationOutput, Orbits, Branch, Manifolds)}

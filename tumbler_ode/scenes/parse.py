@@ -167,7 +167,7 @@ def parse_scene(raw: dict, source: str = "scene", default_name: str = "scene") -
         raise SceneError(f"{source}: [protocol]: missing table (theta_z_deg, theta_x_deg, "
                          "periods)")
     data: dict[str, Any] = {"": _check_table(top, "", source)}
-    for t in ("tumbler", "protocol", "effects", "method"):
+    for t in ("tumbler", "protocol", "effects", "method", "segregation"):
         data[t] = _check_table(raw.get(t, {}), t, source)
     if "tracers" not in raw:
         raise SceneError(f"{source}: [tracers]: missing table (kind = 'shell', 'points' "
@@ -176,7 +176,7 @@ def parse_scene(raw: dict, source: str = "scene", default_name: str = "scene") -
     outs = raw.get("outputs", {})
     data["outputs"] = _check_outputs(outs, source)
     given = {t: set(raw.get(t, {})) for t in ("tumbler", "protocol", "effects", "method",
-                                                 "tracers")}
+                                                 "tracers", "segregation")}
     given.update({f"outputs.{k}": set(v) for k, v in outs.items() if isinstance(v, dict)})
     data = _check_consistency(data, given, source)
     name = data[""].get("name", default_name)
@@ -646,6 +646,37 @@ def _rule_output_periods(d: dict, g: _Given) -> dict:
     return _with(d, "outputs", outs)
 
 
+def _rule_segregation(d: dict, g: _Given) -> dict:
+    """`[segregation]` (the effect) goes with `[outputs.segregation]` (its run and measures):
+    the flowing layer, tracers uniform in volume (`points` or `grid`), and values the
+    effect accepts; the table is dropped from a scene without it."""
+    if "segregation" not in d["outputs"]:
+        if g("segregation"):
+            g.err("[segregation]", "only used by [outputs.segregation] (add it, or remove "
+                  "the table)")
+        return {k: v for k, v in d.items() if k != "segregation"}
+    from tumbler_ode.effects import segregation
+
+    if not d["effects"]["flowing_layer"] or _is_pwi(d):
+        g.err("[outputs.segregation]", "needs the flowing layer (segregation acts in it)")
+    kind = d["tracers"]["kind"]
+    if kind not in ("points", "grid"):
+        g.err("[tracers] kind", f"[outputs.segregation] needs tracers that fill the volume "
+              f"uniformly ('grid' or 'points'), got {kind!r}")
+    s = d["segregation"]
+    dil = None if s["dilute"] == "none" else s["dilute"]
+    try:
+        segregation.check_segregation(s["S"], s["D"], s["fractions"], s["cells"], dil)
+        tr = d["tracers"]
+        n = len(tr["points"]) if kind == "points" else len(grid_points(tr["n"], tr["r_max"]))
+        if s["S"] > 0 and dil is None:
+            for e in {d["tumbler"]["eps_z"], d["tumbler"]["eps_x"]}:
+                segregation.check_grid(s["cells"], n, e)
+    except ValueError as e:
+        g.err("[segregation]", str(e))
+    return d
+
+
 #: The consistency rules, in the order they are checked (the first contradiction found is
 #: the one reported).
 _RULES = (
@@ -656,7 +687,7 @@ _RULES = (
     _rule_scipy_options, _rule_outputs_of_the_method, _rule_outputs_of_the_effects,
     _rule_outputs_of_the_tracers, _rule_comparison_needs_an_integrator,
     _rule_exceptional_set_periods, _rule_orbit_outputs, _rule_branch_stop,
-    _rule_output_periods,
+    _rule_output_periods, _rule_segregation,
 )
 
 

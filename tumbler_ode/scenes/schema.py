@@ -131,6 +131,25 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "seed": Key("int", "seed of the Brownian paths (sde): tracer i uses fold_in(seed, i)",
                     default=0, lo=0),
     },
+    "segregation": {
+        "S": Key("number", "segregation length S (tumbler radii): large grains drift up with "
+                 "S gdot (1 - c_l), gdot = 1/eps^2; Pe_s = S/(eps D)", default=0.0, lo=0.0),
+        "D": Key("number", "collisional diffusion in the flowing layer (omega R^2; the split "
+                 "scheme)", default=0.01, lo=0.0),
+        "fractions": Key("numbers", "volume fractions [large, small], each in (0, 1), "
+                         "summing to 1", default=(0.5, 0.5), lo=0.0, hi=1.0, lo_open=True,
+                         hi_open=True),
+        "cells": Key("numbers", "[n_h, n_d]: the concentration's cells in the layer "
+                     "(n_h x n_h horizontal squares, n_d depth intervals)", default=(6, 4),
+                     lo=1.0),
+        "dilute": Key("choice", "dilute limit: every tracer a large grain among small ones "
+                      "(w = S gdot) or a small one among large ones", default="none",
+                      choices=("none", "large", "small")),
+        "dt": Key("number", "step (radians of rotation), shorter than eps*pi", default=0.05,
+                  lo=0.0, lo_open=True),
+        "seed": Key("int", "seed of the species and of the split scheme's random numbers",
+                    default=0, lo=0),
+    },
     "outputs.intensity": {
         "periods": Key("int", _OUT_PERIODS, lo=0),
         "fit": Key("bool", "fit I(n) ~ (I(0) - bias) exp(-n/tau) + bias", default=True),
@@ -177,6 +196,15 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "deterministic": Key("bool", "also the curve at Pe = inf (the exact map on the same "
                              "tracers)", default=True),
         "plot": Key("bool", "write peclet.png (bias and tau against Pe)", default=True),
+    },
+    "outputs.segregation": {
+        "periods": Key("int", _OUT_PERIODS, lo=1),
+        "every": Key("int", "measure every k-th period (and the last)", default=1, lo=1),
+        "depth_bins": Key("int", "relative-depth bins of c_l in the layer", default=6, lo=1),
+        "shell_bins": Key("int", "bins of c_l against the shell label (equal in Rbar^3)",
+                          default=8, lo=1),
+        "plot": Key("bool", "write segregation.png (index, c_l against depth and shell "
+                    "label over time)", default=True),
     },
     "outputs.exceptional_set": {
         "rbar": Key("number", "shell radius of the figure and of Phi", default=1.0, lo=0.0,
