@@ -112,7 +112,8 @@ def test_xz_order_is_the_conjugated_zx_map():
 
 
 def test_registry_builds_every_method_and_refuses_unknown_names():
-    assert set(methods.METHODS) == {"exact", "diffrax", "scipy", "rigid", "pwi", "sde"}
+    assert set(methods.METHODS) == {"exact", "diffrax", "scipy", "rigid", "pwi", "sde", "split",
+                                    "segregation"}
     for name, cls in methods.METHODS.items():
         m = methods.method_from_name(name)
         assert isinstance(m, cls) and m.to_dict()["name"] == name

@@ -117,6 +117,7 @@ SCRIPTS = (
     "val_chaos",
     "val_dynamics_orbits",
     "val_diffusion",
+    "val_segregation",
     "val_pwi",
     "val_paper",
 )

@@ -1009,5 +1009,5 @@ class SegregationOutput(Output):
 #: `[outputs.NAME]` -> its `Output` class, in the order of `schema.OUTPUT_KINDS` (the order
 #: in which a plan runs its steps).
 OUTPUTS: dict[str, type[Output]] = {c.name: c for c in (
-    Intensity, Pattern, Poincare, Trajectories, FTLE, Comparison, Peclet, ExceptionalSet,
-    SegregationOutput, Orbits, Branch, Manifolds)}
+    Intensity, Pattern, Poincare, Trajectories, FTLE, Comparison, Peclet, SegregationOutput,
+    ExceptionalSet, Orbits, Branch, Manifolds)}
