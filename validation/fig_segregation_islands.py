@@ -19,9 +19,8 @@ control protocol (default (57, 57) deg) for which they locate none or almost non
   difference inside - outside averaged over the shells with tracers on both sides: a
   radial segregation pattern alone gives 0 there).
 
-Usage: `python validation/fig_segregation_islands.py [--quick | --full] [--out DIR]
-`; writes `OUT/segregation_islands.json` and
-`OUT/segregation_islands.png`.
+Usage: `python validation/fig_segregation_islands.py [--quick | --full] [--out DIR]`;
+writes `OUT/segregation_islands.json` and `OUT/segregation_islands.png`.
 """
 
 from __future__ import annotations
@@ -145,6 +144,10 @@ def run(mode: str, out, figures=None, **options) -> dict:
     pc = Protocol.symmetric_deg(EPS, *a.control)
     isl = islands(p90, a)
     isl_c = islands(pc, a)
+    for name, ii in (("(90, 90)", isl), (str(tuple(a.control)), isl_c)):
+        print(f"{name}: elliptic orbits (period <= {a.max_period}) per shell "
+              f"{[s['orbits'] for s in ii]}, island area fractions "
+              f"{[round(s['area_fraction'], 3) for s in ii]}", flush=True)
     pts = model.random_points(a.tracers, 7)
     res: dict = dict(settings=dict(a.__dict__) if hasattr(a, "__dict__") else dict(a),
                      islands={"(90, 90)": [dict(rbar=s["rbar"], elliptic_orbits=s["orbits"],
@@ -168,6 +171,9 @@ def run(mode: str, out, figures=None, **options) -> dict:
         res["protocols"][name] = dict(runs=runs)
     res.update(load_before=load0, load_after=os.getloadavg(),
                wall_s=time.perf_counter() - t0)
+    out.mkdir(parents=True, exist_ok=True)
+    figures.mkdir(parents=True, exist_ok=True)
+    V.write_json(out / "segregation_islands.json", res)
     res["figure"] = _fig(res, a, figures)
     V.write_json(out / "segregation_islands.json", res)
     return res

@@ -136,6 +136,8 @@ EXTERNAL = (
     ("fig_dynamics.py", None),
     ("fig_volume.py", None),
     ("bench_diffusion.py", None),
+    ("bench_segregation.py", None),
+    ("fig_segregation_islands.py", None),
     ("bench_gpu.py", None),
     ("bench_closure.py", None),
 )

@@ -44,9 +44,9 @@ EPS, D, P, BINS = 0.15, 0.01, 4.0, 10
 H2 = EPS ** 2 / D
 
 FULL = dict(cells=(2, 4, 8, 16), tracers=(1000, 4000, 16000), dts=(4e-3, 1e-3, 2.5e-4),
-            base_cells=8, base_tracers=4000, base_dt=1e-3, steep=8.0)
+            base_cells=8, base_tracers=4000, base_dt=1e-3, steep=8.0, steep_cells=32)
 QUICK = dict(cells=(2, 8), tracers=(1000, 4000), dts=(4e-3, 1e-3), base_cells=8,
-             base_tracers=4000, base_dt=1e-3, steep=8.0)
+             base_tracers=4000, base_dt=1e-3, steep=8.0, steep_cells=16)
 
 
 def _profile(n, cells, dt, key, fractions=(0.5, 0.5), dilute=None, P_=P):
@@ -63,7 +63,12 @@ def case(n, cells, dt, P_=P):
     err = float(np.max(np.abs(0.5 * (a.profile + b.profile) - ex)))
     # the mean of two independent runs: its sd is |a - b| / 2
     noise = float(np.max(np.abs(a.profile - b.profile)) / 2.0)
+    # the total density (both species) against uniform: what the cells' resolution controls
+    ra, rb = a.total / a.total.mean(), b.total / b.total.mean()
+    rho = float(np.max(np.abs(0.5 * (ra + rb) - 1.0)))
+    rho_noise = float(np.max(np.abs(ra - rb)) / 2.0)
     return dict(tracers=n, cells=cells, dt=dt, per_cell=n / cells, err=err, noise=noise, P=P_,
+                rho=rho, rho_noise=rho_noise, rho_bound=(P_ / cells) ** 2 / 32,
                 profile=(0.5 * (a.profile + b.profile)).tolist(), exact=ex.tolist())
 
 
@@ -113,7 +118,7 @@ def run(mode: str, out) -> dict:
         rows.append({**case(cfg["base_tracers"], cfg["base_cells"], dt), "kind": "dt"})
     # a steep profile (width H/8): the cells' resolution matters (the step is shortened
     # so that the drift per step stays the same fraction of the profile's width)
-    for c in cfg["cells"]:
+    for c in cfg["cells"] + (cfg["steep_cells"],):
         rows.append({**case(cfg["base_tracers"], c, cfg["base_dt"] * (P / cfg["steep"]) ** 2,
                             cfg["steep"]), "kind": "cells, steep"})
     checks, reg = [], {}
@@ -124,6 +129,12 @@ def run(mode: str, out) -> dict:
                                   f"{r['dt']:g}",
                                   r["err"] <= 3 * r["noise"] + 0.01, r["err"],
                                   f"<= 3 x statistical error ({r['noise']:.3g}) + 0.01"))
+        if r["cells"] >= 2 * r["P"]:
+            checks.append(V.check(f"total density uniform: Pe_s = {r['P']:g}, {r['cells']} "
+                                  f"depth cells, {r['tracers']} tracers", r["rho"] <= 3 *
+                                  r["rho_noise"] + r["rho_bound"], r["rho"],
+                                  f"<= 3 x statistical ({r['rho_noise']:.3g}) + "
+                                  "(Pe_s/n_d)^2/32"))
         reg[f"profile|{r['P']:g}|{r['tracers']}|{r['cells']}|{r['dt']:g}"] = V.regression(
             r["err"], "upper", 3.0, 0.02)
     a = _profile(cfg["base_tracers"], 8, cfg["base_dt"], 3, fractions=(0.3, 0.7))
@@ -144,11 +155,18 @@ def run(mode: str, out) -> dict:
           "error). Columns: tracers, depth cells of the concentration, tracers per cell, "
           "step D dt / H^2, max error against the logistic, statistical error.", "",
           V.md_table(["varied", "Pe_s", "tracers", "depth cells", "per cell", "D dt/H^2",
-                      "max |c - logistic|", "statistical"],
+                      "max |c - logistic|", "statistical", "max |rho/mean - 1|",
+                      "statistical", "(Pe_s/n_d)^2/32"],
                      [(r["kind"], f"{r['P']:g}", r["tracers"], r["cells"],
                        f"{r['per_cell']:.0f}",
-                       f"{r['dt']:g}", f"{r['err']:.4f}", f"{r['noise']:.4f}")
+                       f"{r['dt']:g}", f"{r['err']:.4f}", f"{r['noise']:.4f}",
+                       f"{r['rho']:.4f}", f"{r['rho_noise']:.4f}", f"{r['rho_bound']:.4f}")
                       for r in rows]), "",
+          "The profile c = rho_l / rho is the logistic whatever the cells: in a cell the drift "
+          "uses the cell's mean fraction, so rho_l and rho_s are exponentials of rates "
+          "(w/D)(1 - c_cell) and -(w/D) c_cell, whose ratio is a logistic of rate w/D exactly. "
+          "What the cells control is the total density rho, uniform in the continuum; its "
+          "departure is the sawtooth estimated in docs/MODEL.md.", "",
           f"Mirror: max |c_A - (1 - c_l'(H - n))| = {mirror:.4f}; dilute limit: max relative "
           f"density error {dil:.4f}."]
     return V.section(NAME, TITLE, mode, md, figures=[Path(f).name for f in figs],

@@ -611,6 +611,10 @@ def column(n_tracers: int, *, S, D, time: float, fractions=(0.5, 0.5), eps: floa
                          f"{n / n_d:.2g} per cell, needs at least {MIN_PER_CELL}")
     steps = max(1, int(math.ceil(time / dt)))
     h = time / steps
+    _report(f"segregation column (S={S:g}, D={D:g}, Pe_s={peclet(S, D, eps):.3g}, "
+            f"{depth_cells} depth cells, dilute={dilute}): {n} tracers x {steps} steps; "
+            f"estimate: {n * steps:.3g} tracer-steps, time ~"
+            f"{guard.format_seconds(1.0 + n * steps / guard.RATES['split'])}", False, None)
     burn = int(steps * float(sample_from))
     rng = np.random.default_rng([model.check_int(key, "seed", 0), 1])
     y0 = -eps * rng.random(n)
