@@ -175,6 +175,7 @@ def test_too_fine_grid_says_what_it_needs():
     assert sg.check_grid((4, 4), 5000, 0.15) >= sg.MIN_PER_CELL
 
 
+@pytest.mark.slow
 def test_scene_runs_the_effect_and_matches_the_api(tmp_path):
     from tumbler_ode import scenes
     from tumbler_ode.scenes.outputs import segregation_method

@@ -73,7 +73,7 @@ def case(n, cells, dt, P_=P):
 
 
 def _fig(rows, out):
-    fig, ax = plt.subplots(1, 2, figsize=(12, 4.6), constrained_layout=True)
+    fig, ax = plt.subplots(1, 3, figsize=(17, 4.8), constrained_layout=True)
     e = np.linspace(0, 1, BINS + 1)
     mid = 0.5 * (e[1:] + e[:-1])
     fine = np.linspace(0, 1, 201)
@@ -98,6 +98,17 @@ def _fig(rows, out):
     ax[1].set_xlabel("depth cells / tracers")
     ax[1].set_ylabel("max |c - logistic| over 10 bins")
     ax[1].legend(fontsize=9)
+    for kind, lab in (("cells", "Pe_s 4"), ("cells, steep", "Pe_s 8")):
+        rr = [r for r in rows if r["kind"] == kind]
+        line, = ax[2].loglog([r["cells"] for r in rr], [r["rho"] for r in rr], "o-",
+                             label=f"max |rho/mean - 1|, {lab}")
+        ax[2].loglog([r["cells"] for r in rr], [r["rho_noise"] for r in rr], "x--",
+                     color=line.get_color(), label=f"statistical, {lab}")
+        ax[2].loglog([r["cells"] for r in rr], [r["rho_bound"] for r in rr], ":",
+                     color=line.get_color(), label=f"(Pe_s/n_d)^2/32, {lab}")
+    ax[2].set_xlabel("depth cells n_d")
+    ax[2].set_ylabel("total density: max departure from uniform")
+    ax[2].legend(fontsize=8)
     for a in ax:
         a.grid(alpha=0.3)
     fig.suptitle(f"1-D segregation steady state, eps = {EPS:g}, D = {D:g}, "
