@@ -70,6 +70,7 @@ __all__ = [
     "SplitResult",
     "check_options",
     "check_step",
+    "diffusion_step",
     "estimate",
     "period_map",
     "trajectory",
@@ -137,6 +138,12 @@ def _kick(u, y, w, seeds, counter, var, active, eps, everywhere):
     else:
         u1, y1, w1, _ = fold_into_layer_plane(u1, y1, w1, eps)
     return (jnp.where(active, u1, u), jnp.where(active, y1, y), jnp.where(active, w1, w))
+
+
+#: The diffusion operator `S` of one (half) step, for the effects built on this scheme
+#: (`effects.segregation`): arguments `(u, y, w, seeds, counter, var, active, eps,
+#: everywhere)`; its first three results are the new positions.
+diffusion_step = _kick
 
 
 def _outside(u, y, w):
