@@ -559,7 +559,7 @@ def trajectory(points, protocol: Protocol, periods: int, *, S, D, species=None,
 
 
 @functools.partial(jax.jit, static_argnames=("n", "burn", "n_d", "bins"))
-def _run_column(y, base, sp, eps, D, S, h, *, n, burn, n_d, bins, dilute):
+def _run_column(y, seeds, sp, eps, D, S, h, *, n, burn, n_d, bins, dilute):
     zero = jnp.zeros_like(y)
     sg = S / (eps * eps)
     act = sp >= 0
@@ -568,8 +568,9 @@ def _run_column(y, base, sp, eps, D, S, h, *, n, burn, n_d, bins, dilute):
         y, nl, nt = c
         v = _velocity(zero, y, zero, sp, act, eps, sg, 1, n_d, dilute)
         _, y1, _, _ = fold_into_layer_plane(zero, y + v * h, zero, eps)
-        xi = jax.random.normal(jax.random.fold_in(base, k), y.shape)
-        _, y1, _, _ = fold_into_layer_plane(zero, y1 + jnp.sqrt(2.0 * D * h) * xi, zero, eps)
+        xi = noise.normals3(seeds, k)
+        _, y1, _, _ = fold_into_layer_plane(zero, y1 + jnp.sqrt(2.0 * D * h) * xi[:, 1], zero,
+                                            eps)
         b = jnp.clip(jnp.floor((1.0 + y1 / eps) * bins), 0, bins - 1).astype(jnp.int32)
         on = k >= burn
         nl = nl + jnp.where(on, jnp.zeros(bins).at[b].add(jnp.where(sp == LARGE, 1.0, 0.0)),
@@ -578,7 +579,7 @@ def _run_column(y, base, sp, eps, D, S, h, *, n, burn, n_d, bins, dilute):
         return (y1, nl, nt), None
 
     (y, nl, nt), _ = jax.lax.scan(step, (y, jnp.zeros(bins), jnp.zeros(bins)),
-                                  jnp.arange(n, dtype=jnp.uint32))
+                                  jnp.arange(n, dtype=jnp.uint64))
     return y, nl, nt
 
 
@@ -588,8 +589,7 @@ def column(n_tracers: int, *, S, D, time: float, fractions=(0.5, 0.5), eps: floa
     """The 1-D check: tracers in a layer of uniform depth `H = eps` (the centre column of
     the flowing layer, shear rate `1/eps^2`) with reflecting top and bottom and no
     variation along the flow; the same drift-diffusion step, cell rule and fold as the
-    tumbler's scheme (`depth_cells` cells in depth), pure in `y` (its Gaussian numbers:
-    `jax.random.normal` keyed by `fold_in(key, step)`). Starts uniform and mixed;
+    tumbler's scheme (`depth_cells` cells in depth), pure in `y`. Starts uniform and mixed;
     the profile is counted in `bins` equal bins of height, summed over the steps after
     `sample_from * time`.
 
@@ -615,7 +615,8 @@ def column(n_tracers: int, *, S, D, time: float, fractions=(0.5, 0.5), eps: floa
     rng = np.random.default_rng([model.check_int(key, "seed", 0), 1])
     y0 = -eps * rng.random(n)
     sp = assign_species(n, fractions, key)
-    y, nl, nt = _run_column(jnp.asarray(y0), _key(key), jnp.asarray(sp), jnp.float64(eps),
+    seeds = noise.stream_keys(_key(key), n, 0)
+    y, nl, nt = _run_column(jnp.asarray(y0), seeds, jnp.asarray(sp), jnp.float64(eps),
                             jnp.float64(D), jnp.float64(S), jnp.float64(h), n=steps,
                             burn=burn, n_d=n_d, bins=bins,
                             dilute=jnp.int32(_dilute_code(dilute)))
