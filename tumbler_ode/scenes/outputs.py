@@ -937,6 +937,49 @@ def _segregation_figure(ns, index, floor, depth, shell_edges, shell, title: str)
     return fig
 
 
+def _segregation_patterns_figure(q, species, eps, title: str, rbars=(0.5, 0.75),
+                                 width: float = 0.04):
+    """The species on two shells (tracers within `width` of the label, below the cap,
+    radially projected; Lambert disk seen from below) and in the slice `|z| < width`."""
+    import matplotlib.pyplot as plt
+
+    from tumbler_ode import plotting
+    from tumbler_ode.effects import segregation
+
+    q = np.asarray(q)
+    big = np.asarray(species) == segregation.LARGE
+    R = np.linalg.norm(q, axis=1)
+    fig, ax = plt.subplots(1, 3, figsize=(15, 5), constrained_layout=True)
+    colours = {True: ("tab:orange", "large"), False: ("tab:blue", "small")}
+    for a, rb in zip(ax[:2], rbars, strict=True):
+        sel = (np.abs(R - rb) < width) & (q[:, 1] < float(shells.y_c(rb, eps)))
+        p = q[sel] * (rb / R[sel])[:, None]
+        X, Z = plotting.lambert_projection(p, rb)
+        for b in (False, True):
+            c, lab = colours[b]
+            m = big[sel] == b
+            a.scatter(X[m], Z[m], s=4, c=c, label=f"{lab} ({int(m.sum())})", lw=0)
+        a.set_aspect("equal")
+        a.set_title(f"shell Rbar = {rb:g} (+-{width:g}), bulk zone, Lambert disk")
+        a.set_xlabel("X")
+        a.set_ylabel("Z")
+        a.legend(fontsize=9, loc="upper right")
+    sel = np.abs(q[:, 2]) < width
+    for b in (False, True):
+        c, lab = colours[b]
+        m = sel & (big == b)
+        ax[2].scatter(q[m, 0], q[m, 1], s=4, c=c, label=f"{lab} ({int(m.sum())})", lw=0)
+    t = np.linspace(np.pi, 2 * np.pi, 200)
+    ax[2].plot(np.cos(t), np.sin(t), "k-", lw=0.8)
+    ax[2].set_aspect("equal")
+    ax[2].set_title(f"slice |z| < {width:g}")
+    ax[2].set_xlabel("x")
+    ax[2].set_ylabel("y")
+    ax[2].legend(fontsize=9, loc="lower right")
+    fig.suptitle(title)
+    return fig
+
+
 @final
 class SegregationOutput(Output):
     """`[outputs.segregation]`: size segregation (`[segregation]`, `effects.segregation`) on
@@ -951,7 +994,8 @@ class SegregationOutput(Output):
         s, n_tr = self.spec(scene), ctx.n_tracers
         m = segregation_method(scene)
         est = segregation.estimate(n_tr, ctx.engine.protocol, s["periods"], m.dt, True)
-        files = ("segregation.json",) + (("segregation.png",) if s["plot"] else ())
+        files = ("segregation.json",) + (("segregation.png", "segregation_patterns.png")
+                                         if s["plot"] else ())
         return self.make_step(
             f"size segregation of {n_tr} tracers, periods 0..{s['periods']}: index and "
             "profiles", m.describe(), n_tr, s["periods"], int(est.maps),
@@ -997,6 +1041,11 @@ class SegregationOutput(Output):
             fig.savefig(step.path(tmp, "segregation.png"), dpi=110)
             import matplotlib.pyplot as plt
 
+            plt.close(fig)
+            fig = _segregation_patterns_figure(
+                r.points[-1], r.species, float(eng.protocol.eps_z),
+                _title(scene, f"segregation patterns, Pe_s = {r.peclet[0]:.3g}", step.periods))
+            fig.savefig(step.path(tmp, "segregation_patterns.png"), dpi=110)
             plt.close(fig)
         return {"index_first": index[0], "index_last": index[-1],
                 "peclet_s": list(r.peclet), "outside": out["outside"]}

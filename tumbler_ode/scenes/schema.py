@@ -204,7 +204,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "shell_bins": Key("int", "bins of c_l against the shell label (equal in Rbar^3)",
                           default=8, lo=1),
         "plot": Key("bool", "write segregation.png (index, c_l against depth and shell "
-                    "label over time)", default=True),
+                    "label over time) and segregation_patterns.png (species on two shells "
+                    "and in a slice, last period)", default=True),
     },
     "outputs.exceptional_set": {
         "rbar": Key("number", "shell radius of the figure and of Phi", default=1.0, lo=0.0,
