@@ -110,20 +110,22 @@ def test_species_counts_conserved_and_total_density_uniform(runs):
     assert np.array_equal(seg.species, sg.assign_species(N_T, (0.4, 0.6), 5))
     assert np.sum(seg.species == sg.LARGE) == round(0.4 * N_T)
     assert seg.outside.sum() == 0
-    # the layer, the quadrants and the depth bins of the layer hold their volume shares
-    z = [_z(c, N_T, f) for i, (c, f) in enumerate(_shares(seg.points)) if i == 0 or i > 4]
+    # the layer, radial bands, quadrants and depth bins of the layer hold their volume shares
+    z = [_z(c, N_T, f) for c, f in _shares(seg.points)]
     c, tot = sg.depth_profile(seg.points, seg.species, EPS, "x", bins=4)
     z += [_z(t, tot.sum(), 0.25) for t in tot]
     assert np.max(np.abs(z)) < 3.0, np.round(z, 2)
-    # radial bands: the drift changes no count beyond the split scheme's own (same tracers
-    # and seed at S = 0; the two chaotic runs are nearly independent: sd sqrt(2) binomial)
+    # and the drift changes no count beyond the split scheme's own (same tracers and seed
+    # at S = 0; the two chaotic runs are nearly independent: sd sqrt(2) binomial)
     d = [(cs - c0) / np.sqrt(2 * N_T * f * (1 - f))
          for (cs, f), (c0, _) in zip(_shares(seg.points), _shares(s0.points), strict=True)]
     assert np.max(np.abs(d)) < 3.0, np.round(d, 2)
     # the large species did segregate: more at the free surface than at the layer's bottom
     assert c[0] - c[-1] > 0.1, c
-    c0, _ = sg.depth_profile(s0.points, s0.species, EPS, "x", bins=4)
-    assert abs(c0[0] - c0[-1]) < 0.06, c0
+    c0, t0 = sg.depth_profile(s0.points, s0.species, EPS, "x", bins=4)
+    sd = np.sqrt(0.4 * 0.6 * (1 / t0[0] + 1 / t0[-1]))
+    assert abs(c0[0] - c0[-1]) < 3 * sd, (c0, sd)
+    assert c[0] - c[-1] > 3 * sd
 
 
 def test_measures_on_known_states():

@@ -568,7 +568,7 @@ def _run_column(y, seeds, sp, eps, D, S, h, *, n, burn, n_d, bins, dilute):
         y, nl, nt = c
         v = _velocity(zero, y, zero, sp, act, eps, sg, 1, n_d, dilute)
         _, y1, _, _ = fold_into_layer_plane(zero, y + v * h, zero, eps)
-        xi = noise.normals3(seeds, k)
+        xi = noise.normals3(seeds, k)[0]
         _, y1, _, _ = fold_into_layer_plane(zero, y1 + jnp.sqrt(2.0 * D * h) * xi[:, 1], zero,
                                             eps)
         b = jnp.clip(jnp.floor((1.0 + y1 / eps) * bins), 0, bins - 1).astype(jnp.int32)
