@@ -102,7 +102,9 @@ class SegregationResult(NamedTuple):
 
     - `points`: positions `(..., 3)` (`trajectory`: `(periods + 1, ..., 3)`);
     - `species`: the species of each tracer, `(...)` (`LARGE` = 1, `SMALL` = 0);
-    - `layer_steps`, `jumps`, `outside`: per tracer, as in `splitting.SplitResult`;
+    - `layer_steps`: per tracer, drift-diffusion steps taken in a layer; `jumps`: exact
+      bulk advances over several steps; `outside`: steps that ended outside the half ball
+      (0 by construction);
     - `iterations`: synchronous grid steps in all; `steps`: grid steps per tracer;
     - `peclet`: the segregation Péclet numbers `S/(eps D)` of the z- and the x-rotation.
     """
