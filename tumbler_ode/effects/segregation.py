@@ -88,7 +88,7 @@ CELLS_DEFAULT = (6, 4)
 MIN_PER_CELL = 8
 #: Cost of a tracer-period in split-scheme tracer-periods (the cell counts and the wait of
 #: the bulk tracers), for the estimate: `validation/results/bench_segregation.json`
-#: measures 0.92 at (45, 65) deg and 1.72 at (90, 90) deg.
+#: measures 1.13 at (45, 65) deg and 1.49 at (90, 90) deg (1.8 leaves a margin).
 COST_FACTOR = 1.8
 #: Tracers per compiled size (the array is padded to a multiple, so that nearby counts
 #: share one program).
