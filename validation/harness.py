@@ -117,6 +117,7 @@ SCRIPTS = (
     "val_chaos",
     "val_dynamics_orbits",
     "val_diffusion",
+    "val_segregation",
     "val_pwi",
     "val_paper",
 )
@@ -136,6 +137,8 @@ EXTERNAL = (
     ("fig_volume.py", None),
     ("fig_peclet_band.py", None),
     ("bench_diffusion.py", None),
+    ("bench_segregation.py", None),
+    ("fig_segregation_islands.py", None),
     ("bench_gpu.py", None),
     ("bench_closure.py", None),
     ("bench_pwi.py", None),

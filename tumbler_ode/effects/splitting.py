@@ -75,6 +75,7 @@ __all__ = [
     "check_options",
     "check_step",
     "check_count",
+    "diffusion_step",
     "estimate",
     "period_map",
     "trajectory",
@@ -147,6 +148,12 @@ def _kick(u, y, w, seeds, counter, var, active, eps, everywhere):
     ok = ok & active
     return stored(one, jnp.where(ok, u1, u), jnp.where(ok, y1, y), jnp.where(ok, w1, w)) + (
         active & ~ok & (var > 0),)
+
+
+#: The diffusion operator `S` of one (half) step, for the effects built on this scheme
+#: (`effects.segregation`): arguments `(u, y, w, seeds, counter, var, active, eps,
+#: everywhere)`; its first three results are the new positions.
+diffusion_step = _kick
 
 
 def _outside(u, y, w):
