@@ -184,6 +184,9 @@ def interrupts():
         return
 
     rearm: dict = {"on": False, "missed": None}
+    # the timers that send a signal again: cancelled on exit, so that none fires after the
+    # previous handlers (the default one kills the process) are back
+    timers: list[threading.Timer] = []
 
     def handler(signum, frame):
         if rearm["on"]:  # inside `unraisable` below: recorded, sent again after it
@@ -208,7 +211,9 @@ def interrupts():
             while True:
                 rearm["on"], rearm["missed"] = True, None
                 try:
-                    threading.Timer(delay, os.kill, (os.getpid(), signum)).start()
+                    timer = threading.Timer(delay, os.kill, (os.getpid(), signum))
+                    timers.append(timer)
+                    timer.start()
                 finally:
                     rearm["on"] = False
                 if rearm["missed"] is None:
@@ -221,6 +226,8 @@ def interrupts():
     try:
         yield
     finally:
+        for timer in timers:
+            timer.cancel()
         sys.unraisablehook = prev_hook
         for s, h in prev.items():
             signal.signal(s, h)
