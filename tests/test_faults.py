@@ -97,7 +97,9 @@ def case_dir(tmp_path, monkeypatch):
 
 def _one_line(err: str) -> str:
     assert "Traceback" not in err, err
-    lines = [ln for ln in err.strip().splitlines() if not ln.startswith("estimate: ")]
+    # the estimate and its compilation line come before the work starts
+    lines = [ln for ln in err.strip().splitlines()
+             if not ln.startswith(("estimate: ", "  compilation: "))]
     assert len(lines) == 1, err
     return lines[0]
 

@@ -191,7 +191,7 @@ def _rows_split(d: dict) -> list[list[str]]:
              f"{r['dt']:g} ({r['tracers']:,} tracers x {r['periods']} periods)",
              f"{r['split_us_per_tracer_period']:.3g} us per tracer-period",
              f"exact period map ({r['exact_us_per_tracer_period']:.3g} us)",
-             f"{r['exact_periods_per_tracer_period']:.3g} exact periods",
+             f"{r['exact_periods_per_tracer_period']:.3g}x the exact period",
              _load_text([d["load_before"][0], d["load_after"][0]]), "`results/bench_split.json`"]
             for r in d["rows"]]
 
