@@ -392,7 +392,8 @@ def test_corrupted_compile_cache_is_one_line(tmp_path):
             f.write_bytes(os.urandom(200))
     again = subprocess.run(argv, capture_output=True, text=True, env=env, cwd=tmp_path)
     assert again.returncode == 0 and again.stdout == first.stdout
-    lines = [ln for ln in again.stderr.splitlines() if not ln.startswith("estimate: ")]
+    lines = [ln for ln in again.stderr.splitlines()
+             if not ln.startswith(("estimate: ", "  compilation: "))]
     assert len(lines) == 1 and "compile-cache entry could not be read" in lines[0], again.stderr
 
 
