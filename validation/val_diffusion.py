@@ -98,8 +98,10 @@ def curves(cfg):
                          fit=mixing.fit_tau_bias(I_ex), outside=0, reflections=0)}
     for D in tuple(cfg["D_sweep"]) + tuple(cfg["D_small"]):
         t0 = time.perf_counter()
+        # the Itô form, a named option of the SDE: this section's committed numbers are its
+        # (the Fickian forms are checked by tests/test_diffusion_fickian.py)
         r = diffusion.trajectory(pts, pr, cfg["periods"], D=D, where="layer", key=17,
-                                 dt=cfg["dt"])
+                                 dt=cfg["dt"], form="ito")
         wall = time.perf_counter() - t0
         I, left, se = diffusion.intensity_from_trajectory(r.points, gray, pr, **kw)
         out[D] = dict(D=D, Pe=diffusion.peclet(D), I=I, se=se, left=left,
@@ -173,7 +175,7 @@ def full_model_order(cfg):
     out = {}
     for s in fo["solvers"]:
         run = lambda dt, s=s: diffusion.period_map(p, pr, 1, D=1e-3, key=4, solver=s,  # noqa: E731
-                                                   dt=dt, tol=0.9 * fo["ref"]).points
+                                                   dt=dt, tol=0.9 * fo["ref"], form="ito").points
         ref = run(fo["ref"])
         err = [float(np.mean(np.linalg.norm(run(dt) - ref, axis=1))) for dt in fo["dts"]]
         out[s] = dict(dt=list(fo["dts"]), err=err,
