@@ -504,9 +504,11 @@ def rotate_plane_unchecked(  # noqa: C901, PLR0915
     estimate_cap = ESTIMATE_FRACTION * error_bound(tol, theta, eps, jnp)
     # Orbits of label r below FIXED_FRACTION * bound / 2 lie within 2r of the orbit centre
     # (0, -eps), a stagnation point of the layer field: the start point is returned, within
-    # FIXED_FRACTION of the bound (see FIXED_FRACTION).
+    # FIXED_FRACTION of the bound (see FIXED_FRACTION). Adaptive solves only: a fixed step
+    # promises no tolerance, so no bound makes the shortcut correct there.
     r_start = orbit_r(s0[0], s0[1], eps, layer0, jnp)
-    fixed = events & (r_start <= 0.5 * FIXED_FRACTION * error_bound(tol, theta, eps, jnp))
+    fixed = events & adaptive & (
+        r_start <= 0.5 * FIXED_FRACTION * error_bound(tol, theta, eps, jnp))
     init = dict(
         t=jnp.where(fixed, theta, jnp.zeros((), f64)), s=s0, layer=layer0, entered=enters,
         result=zero_i,
