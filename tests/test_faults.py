@@ -194,13 +194,15 @@ def test_interruptible_returns_raises_and_sees_signals():
     assert guard.interruptible(lambda a, b=1: a + b, 2, b=3) == 5
     with pytest.raises(ZeroDivisionError):
         guard.interruptible(lambda: 1 / 0)
-    t0 = time.perf_counter()
-    with pytest.raises(guard.Interrupted) as e, guard.interrupts():
-        import threading
+    import threading
 
+    release = threading.Event()
+    with pytest.raises(guard.Interrupted) as e, guard.interrupts():
         threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGTERM)).start()
-        guard.interruptible(time.sleep, 30)  # a call that does not return to Python
-    assert e.value.exit_code == 143 and time.perf_counter() - t0 < 5
+        guard.interruptible(release.wait)  # a call that does not return to Python
+    # the signal ended the wait while the call was still blocked
+    assert e.value.exit_code == 143 and not release.is_set()
+    release.set()
 
 
 def test_signal_while_the_unraisable_hook_rearms_is_sent_again(monkeypatch, capsys):
