@@ -230,6 +230,48 @@ def test_signal_while_the_unraisable_hook_rearms_is_sent_again(monkeypatch, caps
     assert "Traceback" not in capsys.readouterr().err
 
 
+def _swallowing(signum):
+    """Work during which a signal arrives and a library swallows its exception."""
+    try:
+        os.kill(os.getpid(), signum)
+        for _ in range(10_000):  # the handler runs (and raises) at a bytecode boundary
+            pass
+        time.sleep(0.05)
+    except BaseException:  # noqa: BLE001 - the swallowing library
+        pass
+    return "a result"
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_swallowed_signal_still_ends_the_block_as_interrupted(signum):
+    with pytest.raises(guard.Interrupted) as e, guard.interrupts():
+        assert _swallowing(signum) == "a result"
+    assert e.value.signum == signum
+    guard.raise_if_interrupted()  # outside the block: nothing pending
+    with guard.interrupts():  # a new block starts clean
+        guard.raise_if_interrupted()
+
+
+def test_the_validation_harness_keeps_no_section_after_a_swallowed_signal(tmp_path,
+                                                                          monkeypatch):
+    import harness as V  # validation/ is on sys.path (tests/conftest.py)
+
+    ran = []
+
+    def script(name, mode, out):
+        ran.append(name)
+        _swallowing(signal.SIGTERM)
+        return dict(name=name, checks=[], wall_s=0.0)
+
+    monkeypatch.setattr(V, "run_script", script)
+    with pytest.raises(guard.Interrupted) as e, guard.interrupts():
+        V.run_validation("quick", tmp_path / "rep", only=["chaos"], external=False,
+                         log=lambda *a: None)
+    assert ran == ["val_chaos"] and e.value.signum == signal.SIGTERM
+    assert "0 finished section(s)" in e.value.note
+    assert not list((tmp_path / "rep").glob("sections/*.json"))
+
+
 # --------------------------------------------------------------------------------------
 # Scenes: leftovers, formats
 # --------------------------------------------------------------------------------------

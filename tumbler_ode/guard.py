@@ -184,11 +184,14 @@ def interrupts():
         return
 
     rearm: dict = {"on": False, "missed": None}
+    outer = _RECEIVED.get("signum")
+    _RECEIVED["signum"] = None
     # the timers that send a signal again: cancelled on exit, so that none fires after the
     # previous handlers (the default one kills the process) are back
     timers: list[threading.Timer] = []
 
     def handler(signum, frame):
+        _RECEIVED["signum"] = signum
         if rearm["on"]:  # inside `unraisable` below: recorded, sent again after it
             rearm["missed"] = signum
             return
@@ -225,12 +228,33 @@ def interrupts():
     sys.unraisablehook = unraisable
     try:
         yield
+        # The block ended normally although a signal was received: its `Interrupted` was
+        # swallowed on the way (by a library that catches every exception, or a callback
+        # whose exceptions are dropped). An interrupted command never ends as a success.
+        raise_if_interrupted()
     finally:
         for timer in timers:
             timer.cancel()
         sys.unraisablehook = prev_hook
         for s, h in prev.items():
             signal.signal(s, h)
+        _RECEIVED["signum"] = outer
+
+
+#: The signal received inside the innermost `interrupts()` block (None: none yet).
+_RECEIVED: dict = {"signum": None}
+
+
+def raise_if_interrupted() -> None:
+    """Raise `Interrupted` if SIGINT/SIGTERM was received inside the current `interrupts()`
+    block; nothing otherwise.
+
+    A checkpoint for code that is about to keep a result: if the signal's exception was
+    swallowed somewhere below (and the work went on), the result may be incomplete, so it
+    is not kept and the interrupt reaches the caller after all."""
+    signum = _RECEIVED.get("signum")
+    if signum is not None:
+        raise Interrupted(signum)
 
 
 # --------------------------------------------------------------------------------------

@@ -543,6 +543,7 @@ def run_validation(mode: str = "quick", out_dir: Path | str = "validation_report
 
 def _run_sections(mode, out, names, order, external, external_timeout, resume, log, t0, c0,
                   load_start, results, current):
+    from tumbler_ode import guard
     from tumbler_ode import progress as progress_lines
 
     # in a log (not a terminal), a line every ~15 s: sections done, rate, time left
@@ -566,6 +567,7 @@ def _run_sections(mode, out, names, order, external, external_timeout, resume, l
             if bar is not None:
                 bar.desc = f"validate ({name})"
             r = run_script(name, mode, out)
+            guard.raise_if_interrupted()  # a swallowed interrupt: this result is not kept
             saved.parent.mkdir(exist_ok=True)
             saved.write_text(json.dumps(r) + "\n")
             nf = sum(failed(c) for c in r["checks"])
