@@ -73,46 +73,96 @@ def case(n, cells, dt, P_=P):
 
 
 def _fig(rows, out):
-    fig, ax = plt.subplots(1, 3, figsize=(17, 4.8), constrained_layout=True)
+    """Six panels: the profiles against the logistic, the profile error against depth
+    cells, tracers and time step (each beside its statistical error, in the same colour),
+    and the total density against the cells' sawtooth estimate."""
+    with plt.rc_context({"font.size": 13}):  # slide size, without changing other figures
+        return _draw(rows, out)
+
+
+def _draw(rows, out):
+    fig, axs = plt.subplots(2, 3, figsize=(17, 9.5), constrained_layout=True)
+    ax = axs.ravel()
     e = np.linspace(0, 1, BINS + 1)
     mid = 0.5 * (e[1:] + e[:-1])
     fine = np.linspace(0, 1, 201)
+    colours = {4.0: "C0", 8.0: "C3"}
     for p_ in sorted({r["P"] for r in rows}):
-        ax[0].plot(0.5 * (fine[1:] + fine[:-1]), sg.logistic_profile(fine, 0.5, p_), "k-",
-                   lw=1, label=f"logistic, Pe_s = {p_:g} (exact)")
+        ax[0].plot(0.5 * (fine[1:] + fine[:-1]), sg.logistic_profile(fine, 0.5, p_), "-",
+                   color=colours.get(p_, "k"), lw=1.5, label=f"logistic, Pe_s = {p_:g}")
+    for r, m in ((r, m) for r in rows if r["kind"] == "cells" for m in ("o",)
+                 if r["cells"] in (2, 8)):
+        ax[0].plot(mid, r["profile"], m if r["cells"] == 8 else "s", mfc="none"
+                   if r["cells"] == 2 else None, color=colours.get(r["P"], "k"), ms=8,
+                   label=f"Pe_s = {r['P']:g}, {r['cells']} depth cells")
     for r in rows:
-        if r["kind"].startswith("cells") and r["cells"] in (2, 8):
-            ax[0].plot(mid, r["profile"], "o", label=f"Pe_s = {r['P']:g}, {r['cells']} depth "
-                       f"cells, {r['tracers']} tracers")
-    ax[0].set_xlabel("height above the layer's bottom n / H")
-    ax[0].set_ylabel("large fraction c_l")
-    ax[0].legend(fontsize=9)
-    for kind, key, lab in (("cells", "cells", "depth cells"), ("tracers", "tracers",
-                                                               "tracers"),
-                           ("cells, steep", "cells", "depth cells, Pe_s 8")):
-        rr = [r for r in rows if r["kind"] == kind]
-        ax[1].loglog([r[key] for r in rr], [r["err"] for r in rr], "o-",
-                     label=f"max error vs {lab}")
-        ax[1].loglog([r[key] for r in rr], [r["noise"] for r in rr], "x--",
-                     label=f"statistical error vs {lab}")
-    ax[1].set_xlabel("depth cells / tracers")
-    ax[1].set_ylabel("max |c - logistic| over 10 bins")
-    ax[1].legend(fontsize=9)
-    for kind, lab in (("cells", "Pe_s 4"), ("cells, steep", "Pe_s 8")):
-        rr = [r for r in rows if r["kind"] == kind]
-        line, = ax[2].loglog([r["cells"] for r in rr], [r["rho"] for r in rr], "o-",
-                             label=f"max |rho/mean - 1|, {lab}")
-        ax[2].loglog([r["cells"] for r in rr], [r["rho_noise"] for r in rr], "x--",
-                     color=line.get_color(), label=f"statistical, {lab}")
-        ax[2].loglog([r["cells"] for r in rr], [r["rho_bound"] for r in rr], ":",
-                     color=line.get_color(), label=f"(Pe_s/n_d)^2/32, {lab}")
-    ax[2].set_xlabel("depth cells n_d")
-    ax[2].set_ylabel("total density: max departure from uniform")
-    ax[2].legend(fontsize=8)
-    for a in ax:
-        a.grid(alpha=0.3)
-    fig.suptitle(f"1-D segregation steady state, eps = {EPS:g}, D = {D:g}, "
-                 "phi_l = 0.5, reflecting top and bottom")
+        if r["kind"] == "cells, steep" and r["cells"] == max(
+                q["cells"] for q in rows if q["kind"] == "cells, steep"):
+            ax[0].plot(mid, r["profile"], "o", color=colours.get(r["P"], "k"), ms=8,
+                       label=f"Pe_s = {r['P']:g}, {r['cells']} depth cells")
+    ax[0].set(xlabel="height above the layer's bottom n / H", ylabel="large fraction c_l",
+              title="(a) steady profile, 4000 tracers")
+    ax[0].legend(fontsize=10, loc="upper left")
+
+    def err_panel(a, kind_rows, key, xlabel, title, guide=None):
+        for lab, rr, col in kind_rows:
+            xs = [r[key] for r in rr]
+            a.loglog(xs, [r["err"] for r in rr], "o-", color=col, label=f"error, {lab}")
+            a.loglog(xs, [r["noise"] for r in rr], "x--", color=col,
+                     label=f"statistical error, {lab}")
+        if guide is not None:
+            xs, ys, glab = guide
+            a.loglog(xs, ys, ":", color="0.4", label=glab)
+        a.set(xlabel=xlabel, ylabel="max |c - logistic| over 10 bins", title=title)
+        a.legend(fontsize=10)
+
+    cells4 = [r for r in rows if r["kind"] == "cells"]
+    cells8 = [r for r in rows if r["kind"] == "cells, steep"]
+    err_panel(ax[1], [("Pe_s 4", cells4, "C0"), ("Pe_s 8", cells8, "C3")], "cells",
+              "depth cells n_d", "(b) against depth cells (4000 tracers)")
+    tr = [r for r in rows if r["kind"] == "tracers"]
+    if tr:
+        n0, e0 = tr[0]["tracers"], tr[0]["noise"]
+        xs = [r["tracers"] for r in tr]
+        err_panel(ax[2], [("Pe_s 4", tr, "C0")], "tracers", "tracers",
+                  f"(c) against tracers ({tr[0]['cells']} depth cells)",
+                  guide=(xs, [e0 * (n0 / x) ** 0.5 for x in xs], "N^(-1/2)"))
+    dts = [r for r in rows if r["kind"] == "dt"]
+    if dts:
+        err_panel(ax[3], [("Pe_s 4", dts, "C0")], "dt", "time step D dt / H^2",
+                  f"(d) against the time step ({dts[0]['cells']} cells, "
+                  f"{dts[0]['tracers']} tracers)")
+    for lab, rr, col in (("Pe_s 4", cells4, "C0"), ("Pe_s 8", cells8, "C3")):
+        xs = [r["cells"] for r in rr]
+        ax[4].loglog(xs, [r["rho"] for r in rr], "o-", color=col,
+                     label=f"max |rho/mean - 1|, {lab}")
+        ax[4].loglog(xs, [r["rho_noise"] for r in rr], "x--", color=col,
+                     label=f"statistical, {lab}")
+        ax[4].loglog(xs, [r["rho_bound"] for r in rr], ":", color=col,
+                     label=f"(Pe_s/n_d)^2/32, {lab}")
+    ax[4].set(xlabel="depth cells n_d", ylabel="max departure from uniform",
+              title="(e) total density (both species)")
+    ax[4].legend(fontsize=10)
+    from matplotlib.ticker import NullFormatter
+
+    for a, key in zip(ax[1:5], ("cells", "tracers", "dt", "cells"), strict=True):
+        xs = sorted({r[key] for r in rows})
+        a.set_xticks(xs, [f"{x:g}" for x in xs])  # the values run, without minor labels
+        a.xaxis.set_minor_formatter(NullFormatter())
+    for a in ax[:5]:
+        a.grid(alpha=0.3, which="both")
+    ax[5].axis("off")
+    ax[5].text(0.02, 0.95, "\n".join([
+        "1-D flowing layer, depth H = eps",
+        f"eps = {EPS:g}, D = {D:g}, phi_l = 0.5",
+        "Pe_s = S gdot H / D",
+        "reflecting top and bottom",
+        "mixed start, profile over the",
+        "second half of 2 H^2 / D",
+        "two seeds: mean compared,",
+        "half their difference = statistical error"]), va="top", fontsize=13)
+    fig.suptitle(f"Size segregation, 1-D steady state: eps = {EPS:g}, D = {D:g}, "
+                 "phi_l = 0.5, Pe_s = 4 and 8", fontsize=16)
     return [V.save_png(fig, out, "segregation_profile.png")]
 
 
