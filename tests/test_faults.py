@@ -230,6 +230,31 @@ def test_signal_while_the_unraisable_hook_rearms_is_sent_again(monkeypatch, caps
     assert "Traceback" not in capsys.readouterr().err
 
 
+def test_interruptible_api_ends_a_blocked_call_at_ctrl_c():
+    import threading
+
+    release, threads = threading.Event(), []
+
+    @guard.interruptible_api
+    def long_call(x, *, y=0):
+        """One long compiled call."""
+        threads.append(threading.current_thread().name)
+        release.wait()
+        return x + y
+
+    assert long_call.__doc__ == "One long compiled call." and long_call.interruptible
+    threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGINT)).start()
+    with pytest.raises(KeyboardInterrupt):  # Python's own SIGINT handler: a notebook's
+        long_call(1, y=2)
+    assert not release.is_set() and threads == ["tumbler-ode-compute"]
+    release.set()
+    box = {}
+    t = threading.Thread(target=lambda: box.update(v=long_call(1, y=2)))
+    t.start()
+    t.join(10)
+    assert box == {"v": 3} and threads[-1] != "tumbler-ode-compute"  # other threads: direct
+
+
 def _swallowing(signum):
     """Work during which a signal arrives and a library swallows its exception."""
     try:

@@ -546,6 +546,28 @@ def interruptible(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
     return box["v"]
 
 
+def interruptible_api(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Decorator for a public function whose work is one long compiled call: called from the
+    main thread it runs as `interruptible(fn, ...)`, so that Ctrl-C (a notebook's "interrupt
+    kernel", a script's SIGINT) raises `KeyboardInterrupt` at once instead of after the call.
+
+    Called from another thread (inside `interruptible`, a Dask worker) it runs directly.
+    The abandoned call finishes in its daemon thread and its result is dropped; a process
+    that exits does not wait for it. Not for functions traced by `jax.jit` (tracing state
+    is per thread): these are the NumPy-in, result-out entry points.
+    """
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        if threading.current_thread() is not threading.main_thread():
+            return fn(*args, **kwargs)
+        return interruptible(fn, *args, **kwargs)
+
+    wrapper.interruptible = True  # type: ignore[attr-defined]
+    return wrapper
+
+
 # --------------------------------------------------------------------------------------
 # Progress
 # --------------------------------------------------------------------------------------
