@@ -37,12 +37,14 @@ Usage: `python validation/val_paper.py [--quick | --full] [--out DIR] [--write-d
 from __future__ import annotations
 
 import csv
+import dataclasses
 import functools
 import json
 import shutil
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import harness as V
 import jax
@@ -235,7 +237,7 @@ def _variant_batch(tz, tx, rb, ep, periods, N, M, order, rev_z, rev_x, ic, per_r
         first, second = (rz, rx) if order == "zx" else (rx, rz)
 
         def inten(c):
-            return mixing._intensity_left_xyz(*c, gray, rb, ep, N)[0]
+            return mixing.intensity(jnp.stack(c, axis=-1), gray, rb, ep, N)
 
         def step(c, _):
             c1 = first(c)
@@ -1082,22 +1084,35 @@ def _share(mask):
     return f"{float(np.mean(mask)):.3f} ({int(mask.sum())}/{mask.size})"
 
 
-def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> dict:  # noqa: C901, PLR0915
-    import matplotlib
+@dataclasses.dataclass
+class _Run:
+    """What the sections of one run share: the mode's settings, where the figures go, the
+    committed study tables and fig_cases' words, and what the sections add (claims, checks,
+    regression values, figures), in the order they add them."""
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    mode: str
+    cfg: dict
+    out: Path
+    link_prefix: str
+    docs: bool
+    words: dict
+    S: dict | None
+    S100: dict | None
+    claims: list = dataclasses.field(default_factory=list)
+    checks: list = dataclasses.field(default_factory=list)
+    reg: dict = dataclasses.field(default_factory=dict)
+    figures: list = dataclasses.field(default_factory=list)
+    t_all: float = dataclasses.field(default_factory=time.perf_counter)
 
-    cfg = _config(mode)
-    out = Path(out)
-    t_all = time.perf_counter()
-    checks, reg, md, figures = [], {}, [], []
-    fc = V.load_script("fig_cases")
-    words = {c[0]: (c[5], c[6], c[7]) for c in fc.CASES}
-    S = read_study()
-    S100 = read_study(_study("runs_p100.csv"))
+    def claim(self, section, subject, paper, criterion, measured, verdict):
+        """One row: `(section, subject, paper's words, criterion, measured, verdict)`."""
+        self.claims.append((section, subject, paper, criterion, measured, verdict))
 
-    # ---- 1. the eight cases -------------------------------------------------------------
+
+def cases_section(R: _Run) -> SimpleNamespace:
+    """Sec. 1, the eight cases (Figs. 2, 4, 5, 6): their curves and fits against
+    cases.json, each case's verdict, Fig. 2(b) against 2(a), 'tau not very large' for the
+    island cases. **Returns:** `I`, `left`, `fit`, `fit100`, `verdicts`, `seconds`."""
     t0 = time.perf_counter()
     I, left, fit, fit100 = eight_cases()
     t_cases = time.perf_counter() - t0
@@ -1107,59 +1122,65 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
     if committed:
         crow = {(c["theta_z_deg"], c["theta_x_deg"], c["rbar"], c["eps"]): c
                 for c in committed["cases"]}
-    claims = []  # (section, subject, paper's words, criterion, measured, verdict)
     case_verdict = {}
     for i, (a, b, rb, ep, figname) in enumerate(CASES):
-        reg[f"case|{figname}|I[0:4]"] = V.regression(float(np.sum(I[i, :4])), "rel", 1e-9)
-        reg[f"case|{figname}|tau"] = V.regression(fit.tau[i], "rel", 0.15)
-        reg[f"case|{figname}|bias"] = V.regression(fit.bias[i], "rel", 0.1, 0.02)
-        checks.append(V.check(f"{figname}: I(0) = 1 and no tracer in the layer at n = 0",
-                              I[i, 0] == 1.0 and left[i, 0] == 0, I[i, 0], "exactly 1"))
+        R.reg[f"case|{figname}|I[0:4]"] = V.regression(float(np.sum(I[i, :4])), "rel", 1e-9)
+        R.reg[f"case|{figname}|tau"] = V.regression(fit.tau[i], "rel", 0.15)
+        R.reg[f"case|{figname}|bias"] = V.regression(fit.bias[i], "rel", 0.1, 0.02)
+        R.checks.append(V.check(f"{figname}: I(0) = 1 and no tracer in the layer at n = 0",
+                                I[i, 0] == 1.0 and left[i, 0] == 0, I[i, 0], "exactly 1"))
         c = crow.get((a, b, rb, ep))
         if c is not None:
             same = (np.allclose(I[i, :4], c["I"][:4], rtol=1e-9)
                     and abs(fit.tau[i] - c["tau"]) <= 0.15 * c["tau"]
                     and abs(fit.bias[i] - c["bias"]) <= 0.02 + 0.1 * c["bias"])
-            checks.append(V.check(
+            R.checks.append(V.check(
                 f"{figname}: recomputed curve matches validation/results/cases.json", same,
                 f"tau {fit.tau[i]:.2f} vs {c['tau']:.2f}, bias {fit.bias[i]:.3f} vs "
                 f"{c['bias']:.3f}", "I(0..3) to 1e-9; tau within 15 %; bias within 0.02 + 10 %"))
-        stmt, crit, test = words[figname]
+        stmt, crit, test = R.words[figname]
         ok = bool(test(dict(tau=fit.tau[i], bias=fit.bias[i])))
         case_verdict[figname] = ok
         fig = _case_fig(i)
         subject = f"{figname} ({a}, {b}, {rb}), eps {ep}"
         if fig:
-            subject += f" [figure]({link_prefix}figures/{fig})"
-        claims.append(("case", subject, stmt, crit,
-                       f"tau {fit.tau[i]:.1f}, bias {fit.bias[i]:.3f} (R^2 {fit.r2[i]:.3f}, "
-                       f"status {fit.status[i]}; over 100: {fit100.tau[i]:.1f} / "
-                       f"{fit100.bias[i]:.3f}, {fit100.status[i]}); I(200) = {I[i, -1]:.3f}",
-                       ok))
+            subject += f" [figure]({R.link_prefix}figures/{fig})"
+        R.claim("case", subject, stmt, crit,
+                f"tau {fit.tau[i]:.1f}, bias {fit.bias[i]:.3f} (R^2 {fit.r2[i]:.3f}, "
+                f"status {fit.status[i]}; over 100: {fit100.tau[i]:.1f} / "
+                f"{fit100.bias[i]:.3f}, {fit100.status[i]}); I(200) = {I[i, -1]:.3f}", ok)
     ia, ib = 0, 1
-    claims.append(("case", "Fig. 2(b) vs 2(a)", "the case in Fig. 2(b) mixes quickly and "
-                   "completely resulting in a smaller tau than the case in Fig. 2(a)",
-                   "tau(2(b)) < tau(2(a))", f"{fit.tau[ib]:.1f} vs {fit.tau[ia]:.1f}",
-                   bool(fit.tau[ib] < fit.tau[ia])))
+    R.claim("case", "Fig. 2(b) vs 2(a)", "the case in Fig. 2(b) mixes quickly and "
+            "completely resulting in a smaller tau than the case in Fig. 2(a)",
+            "tau(2(b)) < tau(2(a))", f"{fit.tau[ib]:.1f} vs {fit.tau[ia]:.1f}",
+            bool(fit.tau[ib] < fit.tau[ia]))
     # "tau not very large" for the island cases, against the study's distribution
     for figname, e in (("Fig. 4(a)", 0.15), ("Fig. 6(a)", 0.05)):
         i = [c[4] for c in CASES].index(figname)
-        if S is None:
-            claims.append(("case", f"{figname}: tau", "tau is not very large", "-",
-                           "study table not committed", None))
+        if R.S is None:
+            R.claim("case", f"{figname}: tau", "tau is not very large", "-",
+                    "study table not committed", None)
             continue
-        t_e = S["tau"][S["eps"] == e]
+        t_e = R.S["tau"][R.S["eps"] == e]
         q90 = np.quantile(t_e, 0.9)
-        claims.append(("case", f"{figname}: tau", "though bias is significant for both of "
-                       "these cases, tau is not very large, showing that a significant "
-                       "'chaotic sea' exists between the islands",
-                       f"tau at or below the 90th percentile of the study's tau for eps {e} "
-                       f"({q90:.1f}): not in the tail of the distribution",
-                       f"tau {fit.tau[i]:.1f}, the {_nth(_pct(t_e, fit.tau[i]))} percentile "
-                       f"(over 100 periods: {fit100.tau[i]:.1f}); the threshold's sensitivity: "
-                       "'Thresholds' below", bool(fit.tau[i] <= q90)))
+        R.claim("case", f"{figname}: tau", "though bias is significant for both of "
+                "these cases, tau is not very large, showing that a significant "
+                "'chaotic sea' exists between the islands",
+                f"tau at or below the 90th percentile of the study's tau for eps {e} "
+                f"({q90:.1f}): not in the tail of the distribution",
+                f"tau {fit.tau[i]:.1f}, the {_nth(_pct(t_e, fit.tau[i]))} percentile "
+                f"(over 100 periods: {fit100.tau[i]:.1f}); the threshold's sensitivity: "
+                "'Thresholds' below", bool(fit.tau[i] <= q90))
+    return SimpleNamespace(I=I, left=left, fit=fit, fit100=fit100, verdicts=case_verdict,
+                           seconds=t_cases)
 
-    # ---- 2. regularity of the Poincare sections (FTLE) --------------------------------------
+
+def regularity_section(R: _Run) -> SimpleNamespace:
+    """Sec. 2, the regularity of the Poincare sections: the FTLE of a grid of seeds on
+    each case's shell, in both orders of the rotations, against the paper's words.
+    **Returns:** `lam`, `lam_xz` (per case and seed), `frac`, `frac_xz` (regular
+    fractions per case), `seconds`."""
+    cfg = R.cfg
     t0 = time.perf_counter()
     lam, _grids = ftle_cases(cfg["ftle_seeds"], cfg["ftle_periods"])
     lam_xz, _ = ftle_cases(cfg["ftle_seeds"], cfg["ftle_periods"], order="xz")
@@ -1169,48 +1190,70 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
     for figname, stmt, crit, test in REGULARITY:
         f = reg_frac[figname]
         i = [c[4] for c in CASES].index(figname)
-        claims.append(("poincare", f"{figname} Poincare section", stmt,
-                       f"regular fraction f (FTLE < {FTLE_REGULAR}/period over "
-                       f"{cfg['ftle_periods']} periods, {cfg['ftle_seeds']}^2 seeds on the "
-                       f"shell): {crit}",
-                       f"f = {_share(lam[i] < FTLE_REGULAR)} (x then z: "
-                       f"{_share(lam_xz[i] < FTLE_REGULAR)}); median FTLE "
-                       f"{np.median(lam[i]):.3f}", bool(test(f))))
-        reg[f"ftle|{figname}|regular_fraction"] = V.regression(f, "abs", 0.1)
-    # the periods of the islands of Figs. 4(a) and 6(a), and the elliptic orbits of high-
-    # against low-bias runs of the study (the orbit tools)
+        R.claim("poincare", f"{figname} Poincare section", stmt,
+                f"regular fraction f (FTLE < {FTLE_REGULAR}/period over "
+                f"{cfg['ftle_periods']} periods, {cfg['ftle_seeds']}^2 seeds on the "
+                f"shell): {crit}",
+                f"f = {_share(lam[i] < FTLE_REGULAR)} (x then z: "
+                f"{_share(lam_xz[i] < FTLE_REGULAR)}); median FTLE "
+                f"{np.median(lam[i]):.3f}", bool(test(f)))
+        R.reg[f"ftle|{figname}|regular_fraction"] = V.regression(f, "abs", 0.1)
+    return SimpleNamespace(lam=lam, lam_xz=lam_xz, frac=reg_frac, frac_xz=reg_frac_xz,
+                           seconds=t_ftle)
+
+
+def order_invariance_check(R: _Run, reg: SimpleNamespace) -> None:
+    """The FTLE does not depend on the order of the rotations (the orders are conjugate)."""
+    d = max(abs(reg.frac[k] - reg.frac_xz[k]) for k in reg.frac)
+    R.checks.append(V.check("FTLE is invariant under the order of the rotations (the two "
+                            "orders are conjugate): regular fractions within 0.1",
+                            d <= 0.1, d, "<= 0.1"))
+
+
+def islands_section(R: _Run) -> SimpleNamespace:
+    """The periods of the islands of Figs. 4(a) and 6(a), and the elliptic orbits of high-
+    against low-bias runs of the study (the orbit tools). **Returns:** `sample` (empty
+    without the study), `rows` (the island rows: two Poincare rows, then one study row),
+    `counts`, `seconds`."""
+    cfg = R.cfg
     t0 = time.perf_counter()
     case_orbits = {c[4]: elliptic_counts(*c[:4], cfg["island_seeds"]) for c in CASES
                    if c[4] in ("Fig. 4(a)", "Fig. 6(a)")}
-    sample = island_sample(S, cfg["island_n"], cfg["island_seeds"]) if S is not None else []
+    sample = (island_sample(R.S, cfg["island_n"], cfg["island_seeds"]) if R.S is not None
+              else [])
     t_isl = time.perf_counter() - t0
+    isl_rows, isl = [], {}
     if sample:
         isl_rows, isl = island_rows(sample, case_orbits, cfg["island_seeds"])
         for key, stmt, crit, meas, ok in isl_rows[:2]:
-            claims.append(("poincare", key, stmt, crit, meas, bool(ok)))
+            R.claim("poincare", key, stmt, crit, meas, bool(ok))
         for k in (1, 2):
-            reg[f"islands|{'Fig. 4(a)' if k == 1 else 'Fig. 6(a)'}|elliptic_p{k}"] = (
+            R.reg[f"islands|{'Fig. 4(a)' if k == 1 else 'Fig. 6(a)'}|elliptic_p{k}"] = (
                 V.regression(case_orbits["Fig. 4(a)" if k == 1 else "Fig. 6(a)"][k][0],
                              "equal"))
-        reg["islands|sample|high"] = V.regression(isl["high"], "abs", 2)
-        reg["islands|sample|low"] = V.regression(isl["low"], "abs", 2)
-    checks.append(V.check("FTLE is invariant under the order of the rotations (the two "
-                          "orders are conjugate): regular fractions within 0.1",
-                          max(abs(reg_frac[k] - reg_frac_xz[k]) for k in reg_frac) <= 0.1,
-                          max(abs(reg_frac[k] - reg_frac_xz[k]) for k in reg_frac), "<= 0.1"))
+        R.reg["islands|sample|high"] = V.regression(isl["high"], "abs", 2)
+        R.reg["islands|sample|low"] = V.regression(isl["low"], "abs", 2)
+    return SimpleNamespace(sample=sample, rows=isl_rows, counts=isl, seconds=t_isl)
 
-    # ---- 3. the study claims ----------------------------------------------------------------
+
+def study_section(R: _Run, islands: SimpleNamespace) -> SimpleNamespace:
+    """Sec. 3, the study claims (Figs. 3 and 7) from the committed runs.csv (and
+    runs_p100.csv), the island row of the study, the tail statuses of every run and the
+    verdicts without the flagged runs. **Returns:** `rows`, `rows100`, `tail`, `variants`
+    (`study_variants`), `window_changes` (the rows whose verdict changes over 100
+    periods)."""
+    S = R.S
     study_rows, study_rows100, tail = [], [], None
     sv = study_variants(S)
     if S is not None:
         study_rows = study_claims(S)
-        if S100 is not None:
-            study_rows100 = study_claims(S100)
+        if R.S100 is not None:
+            study_rows100 = study_claims(R.S100)
         for key, stmt, crit, meas, ok in study_rows:
-            claims.append(("study", key, stmt, crit, meas, bool(ok)))
-        if sample:
-            key, stmt, crit, meas, ok = isl_rows[2]
-            claims.append(("study", key, stmt, crit, meas, bool(ok)))
+            R.claim("study", key, stmt, crit, meas, bool(ok))
+        if islands.sample:
+            key, stmt, crit, meas, ok = islands.rows[2]
+            R.claim("study", key, stmt, crit, meas, bool(ok))
         # the tail statuses of every run (runs.csv keeps the store's fits, made by this
         # fit_tau_bias): counts per eps, and the verdicts without the flagged runs
         flagged = np.isin(S["fit_status"], TAIL_FLAGS)
@@ -1224,41 +1267,58 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
                     flagged_by_eps={e: int(flagged[S["eps"] == e].sum()) for e in (0.15, 0.05)},
                     changed=changed, rows_wo=[(r[0], r[3], bool(r[4])) for r in rows_wo])
         for e in (0.15, 0.05):
-            reg[f"tail|flagged|{e}"] = V.regression(tail["flagged_by_eps"][e], "abs", 25)
-        checks.append(V.check("every study run has a fit status of mixing.FIT_STATUSES (the "
-                              "tail statuses included)", bool(np.isin(S["fit_status"],
-                                                                      mixing.FIT_STATUSES).all()),
-                              len(S["fit_status"]), "all 4,500"))
+            R.reg[f"tail|flagged|{e}"] = V.regression(tail["flagged_by_eps"][e], "abs", 25)
+        R.checks.append(V.check("every study run has a fit status of mixing.FIT_STATUSES (the "
+                                "tail statuses included)",
+                                bool(np.isin(S["fit_status"], mixing.FIT_STATUSES).all()),
+                                len(S["fit_status"]), "all 4,500"))
     else:
-        claims.append(("study", "study claims", "(all)", "-", "validation/study/runs.csv "
-                       "not committed", None))
+        R.claim("study", "study claims", "(all)", "-", "validation/study/runs.csv "
+                "not committed", None)
+    window_rows = []
+    if study_rows100:
+        for r, r100 in zip(study_rows, study_rows100, strict=True):
+            if r[4] != r100[4]:
+                window_rows.append(r[0])
+    return SimpleNamespace(rows=study_rows, rows100=study_rows100, tail=tail, variants=sv,
+                           window_changes=window_rows)
 
-    # not checkable claims, said so
-    claims.append(("study", "Fig. 3 colours of individual outliers", "as theta_z becomes "
-                   "larger ... the (tau, bias) pairs, which are now in the pink color "
-                   "spectrum, are no longer on the outer edges of the scatterplot", "-",
-                   "'pink' and 'outer edges' have no stated boundary; the outlier and "
-                   "cluster rows above test the checkable part", None))
-    claims.append(("case", "mixing patterns", "the islands from the Poincare sections clearly "
-                   "corresponding to unmixed regions of the same shape (Figs. 4(a), 6(a))",
-                   "-", "a visual comparison of two pictures; see the case figures", None))
 
-    # ---- 4. convention sensitivity of the case verdicts ------------------------------------
+def unchecked_claims(R: _Run) -> None:
+    """The claims that cannot be checked, said so."""
+    R.claim("study", "Fig. 3 colours of individual outliers", "as theta_z becomes "
+            "larger ... the (tau, bias) pairs, which are now in the pink color "
+            "spectrum, are no longer on the outer edges of the scatterplot", "-",
+            "'pink' and 'outer edges' have no stated boundary; the outlier and "
+            "cluster rows above test the checkable part", None)
+    R.claim("case", "mixing patterns", "the islands from the Poincare sections clearly "
+            "corresponding to unmixed regions of the same shape (Figs. 4(a), 6(a))",
+            "-", "a visual comparison of two pictures; see the case figures", None)
+
+
+def sensitivity_section(R: _Run, cases: SimpleNamespace) -> SimpleNamespace:
+    """Sec. 4, the convention sensitivity of the case verdicts: each convention variant's
+    eight curves, refitted, against each case's criterion. **Returns:** `rows` (the
+    table), `changed` (the cases whose verdict each variant flips), `max_sense`,
+    `max_sense10` (the rotation-sense differences over n <= 200 and n <= 10), `seconds`.
+
+    One kernel: the protocol row is the case rows' curves (mixing's kernel), and so are the
+    axis order, the binnings and the window; only the opposite senses and the per-rotation
+    sampling need this script's own scan (`_variant_batch`), whose |dI| is taken against its
+    own protocol curves (the same map, rounded otherwise)."""
+    I, words = cases.I, R.words
     t0 = time.perf_counter()
-    P = cfg["variants_periods"]
-    # One kernel: the protocol row is the case rows' curves `I` (mixing's kernel), and so
-    # are the axis order, the binnings and the window; only the opposite senses and the
-    # per-rotation sampling need this script's own scan (`_variant_batch`), whose |dI| is
-    # taken against its own protocol curves `vbase` (the same map, rounded otherwise).
+    P = R.cfg["variants_periods"]
     vbase = variant_curves(periods=P)
     cv = case_binnings(P)
-    reg["sens|binnings|I[0:4]"] = V.regression(float(np.sum(cv[:, :, :4])), "rel", 1e-9)
-    checks.append(V.check("conventions.curves with the paper's binning is bit for bit the "
-                          "project's kernel (the eight cases)", bool(np.array_equal(cv[:, 0], I)),
-                          float(np.max(np.abs(cv[:, 0] - I))), "max |dI| = 0"))
+    R.reg["sens|binnings|I[0:4]"] = V.regression(float(np.sum(cv[:, :, :4])), "rel", 1e-9)
+    R.checks.append(V.check("conventions.curves with the paper's binning is bit for bit the "
+                            "project's kernel (the eight cases)",
+                            bool(np.array_equal(cv[:, 0], I)),
+                            float(np.max(np.abs(cv[:, 0] - I))), "max |dI| = 0"))
     dv10 = float(np.max(np.abs(vbase[:, :11] - I[:, :11])))
-    checks.append(V.check("the variant scan with the protocol's conventions is the kernel's map "
-                          "(I(0..10) to rounding)", dv10 <= 1e-9, dv10, "<= 1e-9"))
+    R.checks.append(V.check("the variant scan with the protocol's conventions is the kernel's "
+                            "map (I(0..10) to rounding)", dv10 <= 1e-9, dv10, "<= 1e-9"))
     ep_c = np.array([c[3] for c in CASES])
     I_xz, _ = mixing.intensity_curve_batch(
         np.array([c[2] for c in CASES]), Protocol(ep_c, ep_c, np.deg2rad([c[0] for c in CASES]),
@@ -1307,23 +1367,36 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
     max_sense = max(float(np.max(np.abs(variants[k][0] - vbase))) for k in sense)
     max_sense10 = max(float(np.max(np.abs(variants[k][0][:, :11] - vbase[:, :11])))
                       for k in sense)
-    checks.append(V.check("rotation sense: I(0..10) identical to rounding (the mirror "
-                          "symmetry holds tracer by tracer before chaos amplifies rounding)",
-                          max_sense10 <= 1e-9, max_sense10, "<= 1e-9"))
-    checks.append(V.check("I(n) does not depend on the rotation sense (mirror symmetry of the "
-                          "protocol, the initial condition and the bins)", max_sense <= 0.02,
-                          max_sense, "max |I - I_protocol| <= 0.02 (rounding differences "
-                          "decorrelate chaotic tracers; the exact identity holds bin by bin "
-                          "for the first periods)"))
-    reg["sense|max_dI"] = V.regression(max_sense, "upper", 10.0, 0.02)
-    # the study statistics over the other fit window
-    window_rows = []
-    if study_rows100:
-        for r, r100 in zip(study_rows, study_rows100, strict=True):
-            if r[4] != r100[4]:
-                window_rows.append(r[0])
+    R.checks.append(V.check("rotation sense: I(0..10) identical to rounding (the mirror "
+                            "symmetry holds tracer by tracer before chaos amplifies rounding)",
+                            max_sense10 <= 1e-9, max_sense10, "<= 1e-9"))
+    R.checks.append(V.check("I(n) does not depend on the rotation sense (mirror symmetry of the "
+                            "protocol, the initial condition and the bins)", max_sense <= 0.02,
+                            max_sense, "max |I - I_protocol| <= 0.02 (rounding differences "
+                            "decorrelate chaotic tracers; the exact identity holds bin by bin "
+                            "for the first periods)"))
+    R.reg["sense|max_dI"] = V.regression(max_sense, "upper", 10.0, 0.02)
+    return SimpleNamespace(rows=sens_rows, changed=n_changed, max_sense=max_sense,
+                           max_sense10=max_sense10, seconds=t_sens)
 
-    # ---- 5. Fig. 5(a) Poincare section ----------------------------------------------------------
+
+#: Other readings of Fig. 5(a): the text's small-angle scenario (theta_x 5 deg), angles next
+#: to 180 deg, the typo reading eps 0.15.
+FIG5A_READINGS = [(30, 5, 0.71, 0.05, "theta_x = 5 deg (the text: 'both angles near 5 deg')"),
+                  (30, 175, 0.71, 0.05, "theta_x = 175 deg"),
+                  (30, 185, 0.71, 0.05, "theta_x = 185 deg"),
+                  (5, 180, 0.71, 0.05, "theta_z = 5 deg"),
+                  (30, 180, 0.71, 0.15, "eps = 0.15 (the eps typo read literally)")]
+
+
+def fig5a_section(R: _Run) -> SimpleNamespace:
+    """Sec. 5, Fig. 5(a)'s Poincare section: sections at the mode's resolutions in both
+    orders and the FTLE of its seeds (the figure `paper_fig5a_poincare.png`), and the FTLE
+    of the nearby readings of the case. **Returns:** `lam` (its seeds' FTLE), `figure`,
+    `readings` (table rows), `case` (`CASES` row), `index`, `seconds`."""
+    import matplotlib.pyplot as plt
+
+    cfg = R.cfg
     t0 = time.perf_counter()
     i5 = [c[4] for c in CASES].index("Fig. 5(a)")
     a, b, rb5, ep5, _ = CASES[i5]
@@ -1370,46 +1443,46 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
                  "Poincare sections after whole periods (bulk and layer points)", fontsize=13)
     fig.tight_layout()
     fname = "paper_fig5a_poincare.png"
-    fig.savefig(out / fname, dpi=300)
+    fig.savefig(R.out / fname, dpi=300)
     plt.close(fig)
-    figures.append(fname)
+    R.figures.append(fname)
     t_p5 = time.perf_counter() - t0
-    f5 = float(np.mean(lam5 < FTLE_REGULAR))
-    # other readings of the case: the text's small-angle scenario (theta_x 5 deg), angles
-    # next to 180 deg, the typo reading eps 0.15
-    readings = [(30, 5, 0.71, 0.05, "theta_x = 5 deg (the text: 'both angles near 5 deg')"),
-                (30, 175, 0.71, 0.05, "theta_x = 175 deg"),
-                (30, 185, 0.71, 0.05, "theta_x = 185 deg"),
-                (5, 180, 0.71, 0.05, "theta_z = 5 deg"),
-                (30, 180, 0.71, 0.15, "eps = 0.15 (the eps typo read literally)")]
-    lam_r, _ = ftle_cases(cfg["ftle_seeds"], cfg["ftle_periods"], cases=readings)
+    lam_r, _ = ftle_cases(cfg["ftle_seeds"], cfg["ftle_periods"], cases=FIG5A_READINGS)
     reading_rows = [(r[4], f"({r[0]}, {r[1]}, {r[2]}), eps {r[3]}",
                      _share(lam_r[j] < FTLE_REGULAR), f"{np.median(lam_r[j]):.3f}")
-                    for j, r in enumerate(readings)]
+                    for j, r in enumerate(FIG5A_READINGS)]
+    return SimpleNamespace(lam=lam5, figure=fname, readings=reading_rows, case=CASES[i5],
+                           index=i5, seconds=t_p5)
 
-    # ---- the study's tau-bias plane with the eight cases and the flagged fits ------------------
-    if S is not None:
-        figures.append(tau_bias_figure(S, fit, out))
 
-    # ---- the Markdown ---------------------------------------------------------------------------
+def _claim_table(claims, section):
+    return V.md_table(["claim", "the paper says", "criterion", "measured", "verdict"],
+                      [(*map(_esc, c[1:5]), _verdict(c[5])) for c in claims
+                       if c[0] == section])
+
+
+def summary_md(R: _Run, cases, regularity, islands, sens) -> list[str]:
+    """The page's summary, the case, Poincare and study tables, Fig. 2(a) in words, the
+    island sample and the thresholds (with their regression values)."""
+    claims, S, fit = R.claims, R.S, cases.fit
     n_ag = sum(c[5] is True for c in claims)
     n_dis = sum(c[5] is False for c in claims)
     n_nc = sum(c[5] is None for c in claims)
-    reg["claims|agree"] = V.regression(n_ag, "abs", 2)
-    reg["claims|disagree"] = V.regression(n_dis, "abs", 2)
-    from types import SimpleNamespace
-
+    R.reg["claims|agree"] = V.regression(n_ag, "abs", 2)
+    R.reg["claims|disagree"] = V.regression(n_dis, "abs", 2)
     fit2a = SimpleNamespace(**{k: float(getattr(fit, k)[0]) for k in ("tau", "bias", "r2")})
-    fit2a_100 = SimpleNamespace(**{k: float(getattr(fit100, k)[0]) for k in ("tau", "bias",
-                                                                             "r2")})
-    md2a, nums2a = fig2a_words(I[0], fit2a, fit2a_100, S)
-    reg["fig2a|r2_bias_fixed"] = V.regression(nums2a["r2_fixed"], "abs", 0.02)
+    fit2a_100 = SimpleNamespace(**{k: float(getattr(cases.fit100, k)[0])
+                                   for k in ("tau", "bias", "r2")})
+    md2a, nums2a = fig2a_words(cases.I[0], fit2a, fit2a_100, S)
+    R.reg["fig2a|r2_bias_fixed"] = V.regression(nums2a["r2_fixed"], "abs", 0.02)
     t_e = {e: S["tau"][S["eps"] == e] for e in (0.15, 0.05)} if S is not None else None
-    thr_case = case_threshold_rows(fit, t_e, lam, n_changed) if t_e is not None else []
+    thr_case = (case_threshold_rows(fit, t_e, regularity.lam, sens.changed)
+                if t_e is not None else [])
     thr_study = threshold_rows(S) if S is not None else []
     n_soft = (sum(r[4] == "**soft**" for r in thr_case) + sum(r[5] for r in thr_study))
-    reg["thresholds|soft"] = V.regression(n_soft, "abs", 2)
-    md += [
+    R.reg["thresholds|soft"] = V.regression(n_soft, "abs", 2)
+    cfg = R.cfg
+    md = [
         f"**{len(claims)} claims: {n_ag} agree, {n_dis} disagree, {n_nc} not checkable.** "
         "Every criterion was fixed from the paper's words before the numbers were computed; "
         "a row is marked *agrees* only when its criterion is met. "
@@ -1429,14 +1502,12 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
         "### The eight example cases",
         "",
         f"Exact map, N = 14, M = 10 (19,600 tracers), p = 200 (fits over n = 0..200, and "
-        f"over 0..100); recomputed in {t_cases:.0f} s. Words and criteria: "
+        f"over 0..100); recomputed in {cases.seconds:.0f} s. Words and criteria: "
         "`validation/fig_cases.py`. Status `bias_above_tail` / `still_decaying`: the fit's "
         "plateau lies above the last values of I(n) / I(n) still falls at the end of the "
         "window (`mixing.fit_tau_bias`), so bias there is an upper bound.",
         "",
-        V.md_table(["claim", "the paper says", "criterion", "measured", "verdict"],
-                   [(*map(_esc, c[1:5]), _verdict(c[5])) for c in claims
-                    if c[0] == "case"]),
+        _claim_table(claims, "case"),
         "",
         *md2a,
         "### Regularity of the Poincare sections",
@@ -1445,35 +1516,19 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
         f"{cfg['ftle_periods']} periods (neighbour 1e-8 along the shell, renormalised every "
         f"period) is below {FTLE_REGULAR} per period; f is the fraction of "
         f"{cfg['ftle_seeds']}^2 seeds on a grid of the shell's bulk zone that are regular. "
-        f"({t_ftle:.0f} s.)",
+        f"({regularity.seconds:.0f} s.)",
         "",
-        V.md_table(["claim", "the paper says", "criterion", "measured", "verdict"],
-                   [(*map(_esc, c[1:5]), _verdict(c[5])) for c in claims
-                    if c[0] == "poincare"]),
+        _claim_table(claims, "poincare"),
         "",
         "### The study (Figs. 3 and 7)",
         "",
         "From the committed full study (`validation/study/runs.csv`: 4,500 runs, N = 14, "
         "M = 10, fits over n = 0..200).",
         "",
-        V.md_table(["claim", "the paper says", "criterion", "measured", "verdict"],
-                   [(*map(_esc, c[1:5]), _verdict(c[5])) for c in claims
-                    if c[0] == "study"]),
+        _claim_table(claims, "study"),
         "",
     ]
-    if sample:
-        by = {(g, e): [r for r in sample if r["group"] == g and r["eps"] == e]
-              for g in ("high", "low") for e in (0.15, 0.05)}
-        md += [f"The island sample ({t_isl:.0f} s with the two island cases): elliptic "
-               "period-1/2 orbits by group and eps: "
-               + "; ".join(f"{g} bias, eps {e}: {sum(r['elliptic'] for r in v)}/{len(v)} "
-                           f"(bias {min(r['bias'] for r in v):.3f} to "
-                           f"{max(r['bias'] for r in v):.3f})" for (g, e), v in by.items())
-               + ". An elliptic orbit of period <= 2 is a sufficient sign of an island, not a "
-               "necessary one (islands of higher period, or orbits with no point in the bulk "
-               "zone at sampling time, are not searched); a barrier without islands (the "
-               "theta_z = 5 deg runs, whose halves barely exchange) also gives a large bias.",
-               ""]
+    md += islands_md(islands)
     if thr_case or thr_study:
         md += [
             "### Thresholds: why each value, and what another would say",
@@ -1493,45 +1548,74 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
                         for k, v, rows, why, at, soft in thr_study]),
             "",
         ]
-    if study_rows100:
+    return md
+
+
+def islands_md(islands: SimpleNamespace) -> list[str]:
+    """The island sample by group and eps (nothing without the study)."""
+    sample = islands.sample
+    if not sample:
+        return []
+    by = {(g, e): [r for r in sample if r["group"] == g and r["eps"] == e]
+          for g in ("high", "low") for e in (0.15, 0.05)}
+    return [f"The island sample ({islands.seconds:.0f} s with the two island cases): "
+            "elliptic period-1/2 orbits by group and eps: "
+            + "; ".join(f"{g} bias, eps {e}: {sum(r['elliptic'] for r in v)}/{len(v)} "
+                        f"(bias {min(r['bias'] for r in v):.3f} to "
+                        f"{max(r['bias'] for r in v):.3f})" for (g, e), v in by.items())
+            + ". An elliptic orbit of period <= 2 is a sufficient sign of an island, not a "
+            "necessary one (islands of higher period, or orbits with no point in the bulk "
+            "zone at sampling time, are not searched); a barrier without islands (the "
+            "theta_z = 5 deg runs, whose halves barely exchange) also gives a large bias.",
+            ""]
+
+
+def tail_md(R: _Run, study: SimpleNamespace) -> list[str]:
+    """The verdicts over the 100-period window and the study's flagged fits."""
+    md: list[str] = []
+    if study.rows100:
         md += [f"Over the paper's 100-period window (`runs_p100.csv`) the verdicts that "
-               f"change: {', '.join(window_rows) if window_rows else 'none'}.", ""]
-    if tail is not None:
-        md += [
-            "### Fits that do not fit, in the study",
-            "",
-            "Every run of the full study, from `runs.csv` (the store's fits, made by "
-            "`mixing.fit_tau_bias` with its tail checks; refitting every stored I(n) gives "
-            "the same statuses). Flagged: `bias_above_tail` (the fitted plateau lies above "
-            f"the mean of the last 10% of the window by > {mixing.BIAS_TOL} and 3 standard "
-            "errors) or `still_decaying` (I(n) falls below the fit by > "
-            f"{mixing.DECAY_TOL} over the last 20% of the window).",
-            "",
-            V.md_table(["eps", "runs", "statuses", "flagged"],
-                       [(e, tail["runs_by_eps"][e],
-                         ", ".join(f"{k} {v}" for k, v in tail["by_eps"][e].items()),
-                         f"{tail['flagged_by_eps'][e]} "
-                         f"({100 * tail['flagged_by_eps'][e] / tail['runs_by_eps'][e]:.0f}%)")
-                        for e in (0.15, 0.05)]),
-            "",
-            f"In all {tail['flagged']} of {tail['runs']} runs are flagged. Leaving them out, "
-            "the study verdicts that change: "
-            f"{', '.join(tail['changed']) if tail['changed'] else 'none'}"
-            + (" (the verdicts without the flagged runs: "
-               + "; ".join(f"{k}: {'agrees' if v else 'disagrees'} ({m})"
-                           for k, m, v in tail["rows_wo"] if k in tail["changed"]) + ")"
-               if tail["changed"] else "")
-            + ".",
-            "",
-            (f"![tau and bias of every study run, flagged fits in colour, the eight cases "
-             f"marked]({link_prefix}figures/paper_tau_bias.png)" if docs else
-             "![tau and bias of every study run, flagged fits in colour](paper_tau_bias.png)"),
-            "",
-        ]
-    if sv is not None:
-        md += study_variants_md(sv)
-    cases_hdr = [c[4] for c in CASES]
-    md += [
+               f"change: {', '.join(study.window_changes) if study.window_changes else 'none'}.",
+               ""]
+    tail = study.tail
+    if tail is None:
+        return md
+    return md + [
+        "### Fits that do not fit, in the study",
+        "",
+        "Every run of the full study, from `runs.csv` (the store's fits, made by "
+        "`mixing.fit_tau_bias` with its tail checks; refitting every stored I(n) gives "
+        "the same statuses). Flagged: `bias_above_tail` (the fitted plateau lies above "
+        f"the mean of the last 10% of the window by > {mixing.BIAS_TOL} and 3 standard "
+        "errors) or `still_decaying` (I(n) falls below the fit by > "
+        f"{mixing.DECAY_TOL} over the last 20% of the window).",
+        "",
+        V.md_table(["eps", "runs", "statuses", "flagged"],
+                   [(e, tail["runs_by_eps"][e],
+                     ", ".join(f"{k} {v}" for k, v in tail["by_eps"][e].items()),
+                     f"{tail['flagged_by_eps'][e]} "
+                     f"({100 * tail['flagged_by_eps'][e] / tail['runs_by_eps'][e]:.0f}%)")
+                    for e in (0.15, 0.05)]),
+        "",
+        f"In all {tail['flagged']} of {tail['runs']} runs are flagged. Leaving them out, "
+        "the study verdicts that change: "
+        f"{', '.join(tail['changed']) if tail['changed'] else 'none'}"
+        + (" (the verdicts without the flagged runs: "
+           + "; ".join(f"{k}: {'agrees' if v else 'disagrees'} ({m})"
+                       for k, m, v in tail["rows_wo"] if k in tail["changed"]) + ")"
+           if tail["changed"] else "")
+        + ".",
+        "",
+        (f"![tau and bias of every study run, flagged fits in colour, the eight cases "
+         f"marked]({R.link_prefix}figures/paper_tau_bias.png)" if R.docs else
+         "![tau and bias of every study run, flagged fits in colour](paper_tau_bias.png)"),
+        "",
+    ]
+
+
+def sensitivity_md(sens: SimpleNamespace) -> list[str]:
+    """The convention sensitivity table of the case verdicts, with its reasons."""
+    return [
         "### Convention sensitivity of the case verdicts",
         "",
         "Each row recomputes the eight curves under one convention the paper does not state "
@@ -1541,15 +1625,17 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
         "`tumbler_ode.analysis.conventions` (the same tracers binned otherwise). 'max "
         "|dI|': largest difference of I(n) from the protocol's curves.",
         "",
-        V.md_table(["variant", *cases_hdr, "verdicts that change", "max abs dI"], sens_rows),
+        V.md_table(["variant", *[c[4] for c in CASES], "verdicts that change", "max abs dI"],
+                   sens.rows),
         "",
         "- **Rotation sense**: the opposite sense of the z-rotation is the mirror image "
         "x -> -x of the protocol, which maps the initial condition (gray x >= 0) onto its "
         "colour complement and the bins onto bins, and commutes with the x-rotation; the "
         "opposite x-sense is the mirror z -> -z, which maps the initial condition and the "
         "bins onto themselves and commutes with the z-rotation. So I(n) does not depend on "
-        f"either sense (measured: max |dI| {max_sense10:.1e} over n <= 10, {max_sense:.1e} over "
-        "n <= 200 where chaos has amplified rounding), for the cases and the study.",
+        f"either sense (measured: max |dI| {sens.max_sense10:.1e} over n <= 10, "
+        f"{sens.max_sense:.1e} over n <= 200 where chaos has amplified rounding), for the "
+        "cases and the study.",
         "- **Axis order** x then z is conjugate to z then x (the same dynamics seen after "
         "the x-rotation), but the initial condition and the bins are not invariant under "
         "the x-rotation, so I(n) changes.",
@@ -1559,17 +1645,27 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
         "`conventions.STUDY_VARIANTS` on the protocol's tracers (their I(0) is 1 for every "
         "binning whose edges contain the plane x = 0).",
         "",
+    ]
+
+
+def fig5a_md(R: _Run, p5: SimpleNamespace, regularity: SimpleNamespace) -> list[str]:
+    """Fig. 5(a): the figure, its regular fraction against Fig. 2(a)'s, the readings."""
+    cfg, lam5 = R.cfg, p5.lam
+    a, b, rb5, ep5, _ = p5.case
+    f5 = float(np.mean(lam5 < FTLE_REGULAR))
+    return [
         "### Fig. 5(a): is its Poincare section regular?",
         "",
-        (f"![Fig. 5(a) Poincare sections]({link_prefix}figures/{fname})" if docs else
-         f"![Fig. 5(a) Poincare sections]({fname})"),
+        (f"![Fig. 5(a) Poincare sections]({R.link_prefix}figures/{p5.figure})" if R.docs else
+         f"![Fig. 5(a) Poincare sections]({p5.figure})"),
         "",
         f"At (30, 180, 0.71), eps 0.05, a fraction {_share(lam5 < FTLE_REGULAR)} of the "
         f"seeds are regular (FTLE < {FTLE_REGULAR} over {cfg['ftle_periods']} periods; median "
         f"FTLE {np.median(lam5):.3f}); with the rotations in the order x then z "
-        f"{_share(lam_xz[i5] < FTLE_REGULAR)} (the two orders are conjugate, so the fraction "
-        f"is the same up to the seeds' positions). Compare Fig. 2(a), which the paper also "
-        f"calls regular: {_share(lam[0] < FTLE_REGULAR)}. Sections with "
+        f"{_share(regularity.lam_xz[p5.index] < FTLE_REGULAR)} (the two orders are conjugate, "
+        f"so the fraction is the same up to the seeds' positions). Compare Fig. 2(a), which "
+        f"the paper also calls regular: {_share(regularity.lam[0] < FTLE_REGULAR)}. Sections "
+        "with "
         + ", ".join(f"{s} seeds x {p} periods" for s, p in cfg["poincare"])
         + " in both orders are in the figure. "
         + ("**Finding: the section is not regular at any resolution or number of periods "
@@ -1582,45 +1678,79 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
         "",
         V.md_table(["reading", "case", "regular fraction", "median FTLE"],
                    [("the caption (as computed above)", f"({a}, {b}, {rb5}), eps {ep5}",
-                     _share(lam5 < FTLE_REGULAR), f"{np.median(lam5):.3f}"), *reading_rows]),
+                     _share(lam5 < FTLE_REGULAR), f"{np.median(lam5):.3f}"), *p5.readings]),
         "",
         f"Every seed's FTLE lies between {lam5.min():.3f} and {lam5.max():.3f} per period; "
         f"the faint arcs in the {max(p for _, p in cfg['poincare']):,}-period sections are "
         "density variations of a chaotic orbit, not invariant curves.",
         "",
+    ]
+
+
+def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> dict:
+    """The section: the cases, the Poincare sections and islands, the study, the
+    convention sensitivity, Fig. 5(a), the tau-bias figure and the inconsistencies, each
+    a function above; its Markdown, checks, regression values and numbers."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    fc = V.load_script("fig_cases")
+    R = _Run(mode=mode, cfg=_config(mode), out=Path(out), link_prefix=link_prefix, docs=docs,
+             words={c[0]: (c[5], c[6], c[7]) for c in fc.CASES}, S=read_study(),
+             S100=read_study(_study("runs_p100.csv")))
+    cases = cases_section(R)
+    regularity = regularity_section(R)
+    islands = islands_section(R)
+    order_invariance_check(R, regularity)
+    study = study_section(R, islands)
+    unchecked_claims(R)
+    sens = sensitivity_section(R, cases)
+    p5 = fig5a_section(R)
+    if R.S is not None:
+        R.figures.append(tau_bias_figure(R.S, cases.fit, R.out))
+    md = summary_md(R, cases, regularity, islands, sens)
+    md += tail_md(R, study)
+    if study.variants is not None:
+        md += study_variants_md(study.variants)
+    md += sensitivity_md(sens)
+    md += fig5a_md(R, p5, regularity)
+    md += [
         "### The paper's internal inconsistencies",
         "",
         V.md_table(["what", "where", "how the project resolves it"],
                    [(w, wh, r.format(grid=off_grid_text())) for w, wh, r in INCONSISTENCIES]),
         "",
-        f"Times: cases {t_cases:.0f} s, FTLE {t_ftle:.0f} s, sensitivity {t_sens:.0f} s, "
-        f"Fig. 5(a) {t_p5:.0f} s, all {time.perf_counter() - t_all:.0f} s ({mode} mode).",
+        f"Times: cases {cases.seconds:.0f} s, FTLE {regularity.seconds:.0f} s, sensitivity "
+        f"{sens.seconds:.0f} s, Fig. 5(a) {p5.seconds:.0f} s, all "
+        f"{time.perf_counter() - R.t_all:.0f} s ({mode} mode).",
     ]
-    n_case_dis = sum(not v for v in case_verdict.values())
-    reg["cases_agreeing"] = V.regression(len(CASES) - n_case_dis, "equal")
-    checks.append(V.check("no row marked 'agrees' whose criterion was not met (verdicts are "
-                          "the criteria's booleans)", all(c[5] in (True, False, None)
-                                                          for c in claims), len(claims),
-                          "every verdict is a boolean of its criterion or None"))
-    return V.section(NAME, TITLE, mode, md, figures=figures,
-                     checks=checks, regression=reg,
+    n_case_dis = sum(not v for v in cases.verdicts.values())
+    R.reg["cases_agreeing"] = V.regression(len(CASES) - n_case_dis, "equal")
+    R.checks.append(V.check("no row marked 'agrees' whose criterion was not met (verdicts are "
+                            "the criteria's booleans)",
+                            all(c[5] in (True, False, None) for c in R.claims), len(R.claims),
+                            "every verdict is a boolean of its criterion or None"))
+    fit, fit100, I = cases.fit, cases.fit100, cases.I
+    return V.section(NAME, TITLE, mode, md, figures=R.figures,
+                     checks=R.checks, regression=R.reg,
                      numbers=dict(study_claims=[dict(key=r[0], verdict=bool(r[4]))
-                                                for r in study_rows],
+                                                for r in study.rows],
                                   claims_p100=[dict(key=r[0], verdict=bool(r[4]))
-                                               for r in study_rows100],
+                                               for r in study.rows100],
                                   claims=[dict(section=c[0], subject=c[1], paper=c[2],
                                                criterion=c[3], measured=c[4], verdict=c[5])
-                                          for c in claims],
+                                          for c in R.claims],
                                   cases=[dict(figure=c[4], tau=fit.tau[i], bias=fit.bias[i],
                                               r2=fit.r2[i], status=fit.status[i],
                                               tau_100=fit100.tau[i], bias_100=fit100.bias[i],
                                               status_100=fit100.status[i], I_200=I[i, -1])
                                          for i, c in enumerate(CASES)],
-                                  regular_fraction=reg_frac, regular_fraction_xz=reg_frac_xz,
-                                  sensitivity_changes=n_changed, tail=tail,
-                                  study_variants=sv,
-                                  window_changes=window_rows, config=cfg,
-                                  wall_s=time.perf_counter() - t_all))
+                                  regular_fraction=regularity.frac,
+                                  regular_fraction_xz=regularity.frac_xz,
+                                  sensitivity_changes=sens.changed, tail=study.tail,
+                                  study_variants=study.variants,
+                                  window_changes=study.window_changes, config=R.cfg,
+                                  wall_s=time.perf_counter() - R.t_all))
 
 
 HEADER = """# The paper, claim by claim
