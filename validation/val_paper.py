@@ -37,7 +37,6 @@ Usage: `python validation/val_paper.py [--quick | --full] [--out DIR] [--write-d
 from __future__ import annotations
 
 import csv
-import dataclasses
 import functools
 import json
 import shutil
@@ -1084,25 +1083,22 @@ def _share(mask):
     return f"{float(np.mean(mask)):.3f} ({int(mask.sum())}/{mask.size})"
 
 
-@dataclasses.dataclass
 class _Run:
     """What the sections of one run share: the mode's settings, where the figures go, the
     committed study tables and fig_cases' words, and what the sections add (claims, checks,
-    regression values, figures), in the order they add them."""
+    regression values, figures), in the order they add them. (A plain class: the harness
+    loads this script outside `sys.modules`, where a dataclass cannot resolve its fields.)"""
 
-    mode: str
-    cfg: dict
-    out: Path
-    link_prefix: str
-    docs: bool
-    words: dict
-    S: dict | None
-    S100: dict | None
-    claims: list = dataclasses.field(default_factory=list)
-    checks: list = dataclasses.field(default_factory=list)
-    reg: dict = dataclasses.field(default_factory=dict)
-    figures: list = dataclasses.field(default_factory=list)
-    t_all: float = dataclasses.field(default_factory=time.perf_counter)
+    def __init__(self, mode: str, cfg: dict, out: Path, link_prefix: str, docs: bool,
+                 words: dict, S: dict | None, S100: dict | None):
+        self.mode, self.cfg, self.out = mode, cfg, out
+        self.link_prefix, self.docs, self.words = link_prefix, docs, words
+        self.S, self.S100 = S, S100
+        self.claims: list = []
+        self.checks: list = []
+        self.reg: dict = {}
+        self.figures: list = []
+        self.t_all = time.perf_counter()
 
     def claim(self, section, subject, paper, criterion, measured, verdict):
         """One row: `(section, subject, paper's words, criterion, measured, verdict)`."""
