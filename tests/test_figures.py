@@ -144,16 +144,16 @@ def test_ftle_on_the_lambert_disk_with_colour_bar():
 
 
 def _scene(outputs, tmp_path, monkeypatch):
-    from tumbler_ode.scenes import outputs as scene_outputs
+    from tumbler_ode.scenes.outputs import base as scene_outputs
 
     titles = []
-    real = scene_outputs._save_fig
+    real = scene_outputs.save_fig
 
     def spy(fig, tmp, stem, formats):
         titles.append((stem, [a.get_title() for a in fig.axes], fig.axes))
         return real(fig, tmp, stem, formats)
 
-    monkeypatch.setattr(scene_outputs, "_save_fig", spy)
+    monkeypatch.setattr(scene_outputs, "save_fig", spy)
     raw = {"tumbler": {"eps": 0.15},
            "protocol": {"theta_z_deg": 85.0, "theta_x_deg": 45.0, "periods": 4},
            "tracers": {"kind": "shell", "rbar": 0.5, "N": 4, "M": 2}, "outputs": outputs}

@@ -181,7 +181,7 @@ def test_too_fine_grid_says_what_it_needs():
 def test_scene_runs_the_effect_and_matches_the_api(tmp_path):
     from tumbler_ode import scenes
     from tumbler_ode.scenes.outputs import segregation_method
-    from tumbler_ode.scenes.parse import grid_points
+    from tumbler_ode.scenes.scene import grid_points
 
     s = scenes.load_scene(Path(__file__).parents[1] / "scenes" / "segregation_90_90.toml",
                           ["protocol.periods=1", "tracers.n=30"])

@@ -1,10 +1,12 @@
 """Scenes: declarative experiments in TOML, validated, planned and run.
 
-The package: `schema` (the one SCHEMA), `parse` (reading and checking a scene: small
+The package: `schema` (the one SCHEMA), `scene` (the `Scene` value and its tracers),
+`rules` (what a consistency rule works with), `parse` (reading and checking a scene: small
 rules, each returning a normalised copy), `engine` (the scene's protocol and method, and
-the engine that advances its points), `outputs` (one class per output kind, with `plan`
-and `run`, and the registry `OUTPUTS`), `plan` (the steps, as text, and their cost), `run`
-(the atomic output folder and the manifest).
+the engine that advances its points), `outputs` (a package: one final class per output
+kind, with `check`, `plan` and `run`, one file per family, and the registry `OUTPUTS`),
+`plan` (the steps, as text, and their cost), `run` (the atomic output folder and the
+manifest).
 
 A scene file describes one experiment: the tumbler (`[tumbler]`), the blinking protocol
 (`[protocol]`), which parts of the physics are simulated (`[effects]`), the tracers
@@ -45,42 +47,13 @@ with `S: (x, y, z) -> (z, y, x)` (the model is symmetric under exchanging x and 
 
 from __future__ import annotations
 
-from tumbler_ode.scenes.engine import (  # noqa: F401
-    _RIGID_EPS,
-    _Engine,
-    scene_method,
-    scene_protocol,
-)
-from tumbler_ode.scenes.outputs import (  # noqa: F401
-    OUTPUTS,
-    Output,
-    PlanContext,
-    Step,
-    _save_fig,
-    _title,
-)
-from tumbler_ode.scenes.parse import (  # noqa: F401
-    Scene,
-    _n_tracers,
-    _tracer_points,
-    apply_overrides,
-    grid_points,
-    load_scene,
-    parse_scene,
-)
-from tumbler_ode.scenes.plan import estimate_plan, format_plan, plan_scene  # noqa: F401
-from tumbler_ode.scenes.run import (  # noqa: F401
-    RunResult,
-    remove_stale_partials,
-    run_scene,
-)
-from tumbler_ode.scenes.schema import (  # noqa: F401
-    OUTPUT_KINDS,
-    SCHEMA,
-    Key,
-    SceneError,
-    schema_reference,
-)
+from tumbler_ode.scenes.engine import scene_method, scene_protocol
+from tumbler_ode.scenes.outputs import OUTPUTS, Output, PlanContext, Step
+from tumbler_ode.scenes.parse import apply_overrides, load_scene, parse_scene
+from tumbler_ode.scenes.plan import estimate_plan, format_plan, plan_scene
+from tumbler_ode.scenes.run import RunResult, remove_stale_partials, run_scene
+from tumbler_ode.scenes.scene import Scene, grid_points, n_tracers, tracer_points
+from tumbler_ode.scenes.schema import OUTPUT_KINDS, SCHEMA, Key, SceneError, schema_reference
 
 __all__ = [
     "SceneError",
@@ -102,4 +75,9 @@ __all__ = [
     "grid_points",
     "scene_method",
     "scene_protocol",
+    "PlanContext",
+    "estimate_plan",
+    "remove_stale_partials",
+    "n_tracers",
+    "tracer_points",
 ]

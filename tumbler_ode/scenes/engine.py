@@ -9,7 +9,7 @@ import numpy as np
 from tumbler_ode.core import exact
 from tumbler_ode.core.protocol import Protocol
 from tumbler_ode.integrators.methods import PWI, SDE, Exact, Method, Split, method_from_table
-from tumbler_ode.scenes.parse import Scene
+from tumbler_ode.scenes.scene import Scene
 
 # --------------------------------------------------------------------------------------
 # The engine: how the scene's points are advanced

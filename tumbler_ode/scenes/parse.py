@@ -1,5 +1,6 @@
 """Reading a scene: `load_scene`, `apply_overrides`, `parse_scene` (types and ranges from the
-SCHEMA, then the consistency rules), the `Scene` value and its tracers.
+SCHEMA, then the consistency rules of the method and the tracers here, then each output's
+own rules: `Output.check`).
 """
 
 from __future__ import annotations
@@ -9,93 +10,26 @@ import json
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
 import numpy as np
 
 from tumbler_ode import guard
-from tumbler_ode.core import shells
 from tumbler_ode.integrators import methods as _methods
+from tumbler_ode.scenes.outputs import OUTPUTS
+from tumbler_ode.scenes.rules import Given as _Given
+from tumbler_ode.scenes.rules import defaults as _defaults
+from tumbler_ode.scenes.rules import with_table as _with
+from tumbler_ode.scenes.rules import without as _without
+from tumbler_ode.scenes.scene import Scene, grid_points
 from tumbler_ode.scenes.schema import (  # noqa: F401
     _TABLES,
-    ORBIT_OUTPUTS,
     OUTPUT_KINDS,
     SCHEMA,
     SceneError,
     _check_table,
     _suggest,
 )
-
-# --------------------------------------------------------------------------------------
-# Scene
-# --------------------------------------------------------------------------------------
-
-
-@dataclasses.dataclass(frozen=True)
-class Scene:
-    """A validated scene (`data`: the tables as parsed, with defaults filled in).
-
-    Derived, ready-to-use values: `eps_z`, `eps_x` (`None` without a flowing layer),
-    `theta_z`, `theta_x` (radians), `periods`, `order`, `flowing_layer`, `symmetric`.
-    """
-
-    name: str
-    source: str
-    data: dict
-
-    def __getitem__(self, table: str) -> dict:
-        return self.data[table]
-
-    @property
-    def outputs(self) -> dict:
-        return self.data["outputs"]
-
-    @property
-    def flowing_layer(self) -> bool:
-        return self.data["effects"]["flowing_layer"]
-
-    @property
-    def symmetric(self) -> bool:
-        return self.data["effects"]["layer_depths"] == "symmetric"
-
-    @property
-    def eps_z(self) -> float | None:
-        return self.data["tumbler"].get("eps_z")
-
-    @property
-    def eps_x(self) -> float | None:
-        return self.data["tumbler"].get("eps_x")
-
-    @property
-    def theta_z(self) -> float:
-        return float(np.deg2rad(self.data["protocol"]["theta_z_deg"]))
-
-    @property
-    def theta_x(self) -> float:
-        return float(np.deg2rad(self.data["protocol"]["theta_x_deg"]))
-
-    @property
-    def periods(self) -> int:
-        return self.data["protocol"]["periods"]
-
-    @property
-    def order(self) -> str:
-        return self.data["protocol"]["order"]
-
-    @property
-    def method(self) -> dict:
-        return self.data["method"]
-
-    @property
-    def tracers(self) -> dict:
-        return self.data["tracers"]
-
-    def as_dict(self) -> dict:
-        """The scene as parsed, as plain JSON-able data (top-level keys and tables, defaults
-        filled in): what the manifest records."""
-        d = {k: v for k, v in self.data.items() if k}
-        return json.loads(json.dumps({**self.data[""], **d}))
-
 
 #: Longest scene name (its output folder and the `.NAME.partial-PID-NS` folder beside it
 #: stay within the 255 bytes a file name may have).
@@ -227,45 +161,10 @@ def _check_outputs(outs, source: str) -> dict:
 
 
 # --------------------------------------------------------------------------------------
-# Consistency rules: small functions, each taking the scene's tables and returning them
-# normalised (a new dict where it changes something; its argument is never mutated),
-# applied in order by `_check_consistency`
+# Consistency rules of the method and the tracers: small functions, each taking the
+# scene's tables and returning them normalised (`rules`), applied in order by
+# `_check_consistency`; the outputs' rules are their `check`
 # --------------------------------------------------------------------------------------
-
-
-@dataclasses.dataclass(frozen=True)
-class _Given:
-    """What the rules need besides the tables: the file (`source`, for the messages) and
-    the keys the file gave, per table (`given`: `"method"`, `"outputs.pattern"`, ...)."""
-
-    source: str
-    given: dict
-
-    def __call__(self, table: str) -> set:
-        """The keys the file gave in `table`."""
-        return self.given.get(table, set())
-
-    def err(self, where: str, msg: str) -> NoReturn:
-        raise SceneError(f"{self.source}: {where}: {msg}")
-
-
-def _with(d: dict, table: str, new: dict) -> dict:
-    """A copy of the tables `d` with `table` replaced by `new` (the others shared)."""
-    return {**d, table: new}
-
-
-def _without(table: dict, *keys: str) -> dict:
-    """A copy of `table` without `keys`."""
-    return {k: v for k, v in table.items() if k not in keys}
-
-
-def _defaults(table: dict, **values) -> dict:
-    """A copy of `table` with `values` added where absent (in order, at the end)."""
-    return {**table, **{k: v for k, v in values.items() if k not in table}}
-
-
-def _with_output(d: dict, name: str, new: dict) -> dict:
-    return _with(d, "outputs", {**d["outputs"], name: new})
 
 
 def _family(d: dict) -> str:
@@ -553,253 +452,38 @@ def _rule_scipy_options(d: dict, g: _Given) -> dict:
     return _with(d, "method", met)
 
 
-def _rule_outputs_of_the_method(d: dict, g: _Given) -> dict:
-    """The outputs the PWI and the SDE support."""
-    outs = d["outputs"]
-    if _is_pwi(d):
-        for o in ("intensity", "pattern", "ftle", "comparison"):
-            if o in outs:
-                g.err(f"[outputs.{o}]", "not available with [method] kind = 'pwi': it "
-                      "supports trajectories, poincare and exceptional_set")
-    if _family(d) == "sde":
-        for o in ("pattern", "ftle", "comparison"):
-            if o in outs:
-                g.err(f"[outputs.{o}]", f"not available with [method] kind = "
-                      f"{d['method']['kind']!r}: it supports intensity, peclet, trajectories "
-                      "and poincare")
-    return d
-
-
-def _rule_outputs_of_the_effects(d: dict, g: _Given) -> dict:
-    """I(n) needs a shell or the volume; the Péclet sweep the SDE and the volume; the
-    exceptional set the PWI."""
-    outs, kind = d["outputs"], d["tracers"]["kind"]
-    if "intensity" in outs and kind not in ("shell", "volume"):
-        g.err("[outputs.intensity]", f"needs shell tracers ([tracers] kind = 'shell') or "
-              f"volume tracers (kind = 'volume'), got {kind!r}")
-    if "peclet" in outs:
-        if _family(d) != "sde":
-            g.err("[outputs.peclet]", "needs [method] kind = 'sde' or 'split' (its options, "
-                  "seed and [effects] diffusion_where are those of the sweep)")
-        if kind not in ("volume", "shell"):
-            g.err("[outputs.peclet]", f"needs volume tracers ([tracers] kind = 'volume') or "
-                  f"shell tracers (kind = 'shell', measured in the band Rbar +- band_width), "
-                  f"got {kind!r}")
-    if "exceptional_set" in outs and not _is_pwi(d):
-        g.err("[outputs.exceptional_set]", "needs [method] kind = 'pwi' (the cutting lines "
-              "of the zero-thickness limit)")
-    return d
-
-
-def _rule_outputs_of_the_tracers(d: dict, g: _Given) -> dict:
-    """The outputs of volume tracers; patterns and the FTLE need a shell; the seeds of a
-    Poincaré section are a shell's (dropped otherwise)."""
-    outs, kind = d["outputs"], d["tracers"]["kind"]
-    if kind == "volume":
-        for o in ("pattern", "poincare", "ftle"):
-            if o in outs:
-                g.err(f"[outputs.{o}]", "not available with [tracers] kind = 'volume': it "
-                      "supports intensity, peclet and trajectories")
-    for o in ("pattern", "ftle"):
-        if o in outs and kind != "shell":
-            g.err(f"[outputs.{o}]", f"needs shell tracers ([tracers] kind = 'shell'), got "
-                  f"{kind!r}")
-    if "poincare" in outs and kind == "shell" and _family(d) == "sde":
-        g.err("[outputs.poincare]", "diffusing seeds leave the shell, whose section it draws: "
-              f"use [tracers] kind = 'points' or 'grid' with [method] kind = "
-              f"{d['method']['kind']!r}")
-    if "poincare" not in outs or kind == "shell":
+def _rule_segregation_table(d: dict, g: _Given) -> dict:
+    """`[segregation]` (the effect) is read by `[outputs.segregation]` only: refused in a
+    scene without that output when given, dropped when defaulted."""
+    if "segregation" in d["outputs"]:
         return d
-    if "seeds" in g("outputs.poincare"):
-        g.err("[outputs.poincare] seeds", "only with shell tracers (with points or grid "
-              "tracers, the tracers are the seeds)")
-    return _with_output(d, "poincare", _without(outs["poincare"], "seeds"))
+    if g("segregation"):
+        g.err("[segregation]", "only used by [outputs.segregation] (add it, or remove "
+              "the table)")
+    return {k: v for k, v in d.items() if k != "segregation"}
 
 
-def _rule_comparison_needs_an_integrator(d: dict, g: _Given) -> dict:
-    if "comparison" in d["outputs"] and \
-            issubclass(_methods.METHODS[d["method"]["kind"]], _methods.Exact):
-        g.err("[outputs.comparison]", "compares the exact answer with an integrator: set "
-              "[method] kind = 'diffrax' or 'scipy'")
-    return d
-
-
-def _rule_exceptional_set_periods(d: dict, g: _Given) -> dict:
-    """The iteration counts of the exceptional set: whole numbers >= 1 (default
-    `[protocol] periods`), sorted, without repeats."""
-    if "exceptional_set" not in d["outputs"]:
-        return d
-    spec = d["outputs"]["exceptional_set"]
-    ns = spec.get("periods", [float(d["protocol"]["periods"])])
-    for v in ns:
-        if v != int(v) or v < 1:
-            src = "here" if "periods" in g("outputs.exceptional_set") else \
-                "[protocol] periods"
-            g.err("[outputs.exceptional_set] periods", f"expected whole numbers >= 1, got "
-                  f"{v:g} (from {src})")
-    return _with_output(d, "exceptional_set", {**spec, "periods": sorted({int(v) for v in ns})})
-
-
-def _rule_orbit_outputs(d: dict, g: _Given) -> dict:
-    """The orbit outputs need shell tracers and the exact method."""
-    tr, mk = d["tracers"], d["method"]["kind"]
-    for o in ORBIT_OUTPUTS:
-        if o not in d["outputs"]:
-            continue
-        if tr["kind"] != "shell":
-            g.err(f"[outputs.{o}]", f"needs shell tracers ([tracers] kind = 'shell': the "
-                  f"orbits live on the invariant shell Rbar), got {tr['kind']!r}")
-        if not issubclass(_methods.METHODS[mk], _methods.Exact):
-            g.err(f"[outputs.{o}]", f"needs [method] kind = 'exact' (the orbit search, the "
-                  f"continuation and the manifolds use the exact map's Jacobians), got "
-                  f"{mk!r}")
-    return d
-
-
-def _rule_branch_stop(d: dict, g: _Given) -> dict:
-    """The `stop` of a branch lies in its parameter's range (user units: degrees for the
-    angles) and differs from the start."""
-    if "branch" not in d["outputs"]:
-        return d
-    b = d["outputs"]["branch"]
-    eps, rbar = d["tumbler"]["eps_z"], d["tracers"]["rbar"]
-    par, stop = b["parameter"], b["stop"]
-    start = {"rbar": rbar, "eps": eps, "theta_z_deg": d["protocol"]["theta_z_deg"],
-             "theta_x_deg": d["protocol"]["theta_x_deg"]}[par]
-    if par == "rbar" and not eps < stop < 1.0:
-        g.err("[outputs.branch] stop", f"for parameter 'rbar' must lie in (eps, 1) = "
-              f"({eps:g}, 1), got {stop!r}")
-    if par == "eps" and not 0.0 < stop < rbar:
-        g.err("[outputs.branch] stop", f"for parameter 'eps' must lie in (0, rbar) = (0, "
-              f"{rbar:g}), got {stop!r}")
-    if par in ("theta_z_deg", "theta_x_deg"):
-        from tumbler_ode.core import model
-
-        hi = float(np.degrees(model.THETA_MAX))
-        if not 0.0 <= stop <= hi:
-            g.err("[outputs.branch] stop", f"for parameter {par!r} must lie in [0, {hi:g}] "
-                  f"degrees, got {stop!r}")
-    if stop == start:
-        g.err("[outputs.branch] stop", f"equals the start value {start!r} of {par!r}: "
-              "nothing to continue")
-    return d
-
-
-def _rule_output_periods(d: dict, g: _Given) -> dict:
-    """The periods of every output that runs periods (default `[protocol] periods`), within
-    the output's range."""
-    outs = {}
-    for o, spec in d["outputs"].items():
-        if o == "exceptional_set" or o in ORBIT_OUTPUTS:
-            outs[o] = spec
-            continue
-        spec = _defaults(spec, periods=d["protocol"]["periods"])
-        lo = SCHEMA[f"outputs.{o}"]["periods"].lo
-        if spec["periods"] < lo:
-            src = "here" if "periods" in g(f"outputs.{o}") else "[protocol] periods"
-            g.err(f"[outputs.{o}] periods", f"must be >= {lo:g}, got {spec['periods']} (from "
-                  f"{src})")
-        outs[o] = spec
-    return _with(d, "outputs", outs)
-
-
-def _rule_segregation(d: dict, g: _Given) -> dict:
-    """`[segregation]` (the effect) goes with `[outputs.segregation]` (its run and measures):
-    the flowing layer, tracers uniform in volume (`points` or `grid`), and values the
-    effect accepts; the table is dropped from a scene without it."""
-    if "segregation" not in d["outputs"]:
-        if g("segregation"):
-            g.err("[segregation]", "only used by [outputs.segregation] (add it, or remove "
-                  "the table)")
-        return {k: v for k, v in d.items() if k != "segregation"}
-    from tumbler_ode.effects import segregation
-
-    if not d["effects"]["flowing_layer"] or _is_pwi(d):
-        g.err("[outputs.segregation]", "needs the flowing layer (segregation acts in it)")
-    kind = d["tracers"]["kind"]
-    if kind not in ("points", "grid"):
-        g.err("[tracers] kind", f"[outputs.segregation] needs tracers that fill the volume "
-              f"uniformly ('grid' or 'points'), got {kind!r}")
-    s = d["segregation"]
-    dil = None if s["dilute"] == "none" else s["dilute"]
-    try:
-        segregation.check_segregation(s["S"], s["D"], s["fractions"], s["cells"], dil)
-        tr = d["tracers"]
-        n = len(tr["points"]) if kind == "points" else len(grid_points(tr["n"], tr["r_max"]))
-        if s["S"] > 0 and dil is None:
-            for e in {d["tumbler"]["eps_z"], d["tumbler"]["eps_x"]}:
-                segregation.check_grid(s["cells"], n, e)
-    except ValueError as e:
-        g.err("[segregation]", str(e))
-    return d
-
-
-#: The consistency rules, in the order they are checked (the first contradiction found is
-#: the one reported).
+#: The consistency rules of the method and the tracers, in the order they are checked (the
+#: first contradiction found is the one reported); then each output's `check`.
 _RULES = (
     _rule_stochastic_needs_layer, _rule_pwi_has_no_depth, _rule_symmetric_depths,
     _rule_independent_depths, _rule_no_layer_no_depths, _rule_tracer_keys,
     _rule_tracers_and_method, _rule_shell_tracers, _rule_points_and_grid, _rule_seed,
     _rule_diffusion, _rule_exact_options, _rule_sde_options, _rule_diffrax_options,
-    _rule_scipy_options, _rule_outputs_of_the_method, _rule_outputs_of_the_effects,
-    _rule_outputs_of_the_tracers, _rule_comparison_needs_an_integrator,
-    _rule_exceptional_set_periods, _rule_orbit_outputs, _rule_branch_stop,
-    _rule_output_periods, _rule_segregation,
+    _rule_scipy_options, _rule_segregation_table,
 )
 
 
 def _check_consistency(d: dict, given: dict, source: str) -> dict:
     """The contradictions between tables (`given`: the keys the file gave, per table):
-    `_RULES` applied in order. **Returns:** the tables normalised (a new dict; `d` is not
+    `_RULES` applied in order, then the `check` of each output the scene asks for (in the
+    order of `OUTPUT_KINDS`). **Returns:** the tables normalised (a new dict; `d` is not
     mutated). **Raises:** `SceneError` naming the file, the table and the key."""
     g = _Given(source, given)
     for rule in _RULES:
         d = rule(d, g)
+    g = dataclasses.replace(g, family=_family(d), pwi=_is_pwi(d))
+    for k in OUTPUT_KINDS:
+        if k in d["outputs"]:
+            d = OUTPUTS[k]().check(d, g)
     return d
-
-
-# --------------------------------------------------------------------------------------
-# Tracers
-# --------------------------------------------------------------------------------------
-
-
-def grid_points(n: int, r_max: float = 1.0) -> np.ndarray:
-    """Cell centres of a cubic lattice of spacing `2/n` over `[-1, 1] x [-1, 0] x [-1, 1]`,
-    kept where `|p| <= r_max` (points of the half ball, never on `y = 0`).
-
-    **Returns:** float64 array of shape `(K, 3)`.
-    """
-    h = 2.0 / n
-    c = -1.0 + h * (np.arange(n) + 0.5)
-    X, Y, Z = np.meshgrid(c, c[c < 0], c, indexing="ij")
-    p = np.stack((X.ravel(), Y.ravel(), Z.ravel()), axis=-1)
-    return p[np.linalg.norm(p, axis=-1) <= r_max]
-
-
-def _n_tracers(scene: Scene) -> int:
-    tr = scene.tracers
-    if tr["kind"] == "shell":
-        return tr["N"] ** 2 * tr["M"] ** 2
-    if tr["kind"] == "volume":
-        return tr["K"] * tr["N"] ** 2 * tr["Mr"] * tr["M"] ** 2
-    if tr["kind"] == "points":
-        return len(tr["points"])
-    return len(grid_points(tr["n"], tr["r_max"]))
-
-
-def _tracer_points(scene: Scene):
-    """`(points, gray)` of the scene's tracers (`gray` is `None` except for a shell or the
-    volume: `volume.seed_volume_tracers`, gray where `x >= 0`)."""
-    tr = scene.tracers
-    if tr["kind"] == "shell":
-        pts, gray = shells.seed_tracers(tr["rbar"], scene.eps_z, tr["N"], tr["M"])
-        return np.asarray(pts), np.asarray(gray)
-    if tr["kind"] == "volume":
-        from tumbler_ode.analysis import volume
-
-        pts, gray, _ = volume.seed_volume_tracers(scene.eps_z, scene.eps_x, tr["K"], tr["N"],
-                                                  tr["M"], tr["Mr"])
-        return np.asarray(pts), np.asarray(gray)
-    if tr["kind"] == "points":
-        return np.asarray(tr["points"], dtype=np.float64), None
-    return grid_points(tr["n"], tr["r_max"]), None

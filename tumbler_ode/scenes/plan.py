@@ -11,7 +11,7 @@ from tumbler_ode import guard
 from tumbler_ode.integrators.methods import SDE
 from tumbler_ode.scenes.engine import scene_method
 from tumbler_ode.scenes.outputs import OUTPUTS, PlanContext, Step
-from tumbler_ode.scenes.parse import Scene
+from tumbler_ode.scenes.scene import Scene
 from tumbler_ode.scenes.schema import OUTPUT_KINDS
 
 

@@ -18,13 +18,9 @@ import numpy as np
 from tumbler_ode import guard
 from tumbler_ode.scenes.engine import _Engine
 from tumbler_ode.scenes.outputs import Step
-from tumbler_ode.scenes.parse import Scene
 from tumbler_ode.scenes.plan import estimate_plan, plan_scene
+from tumbler_ode.scenes.scene import Scene
 from tumbler_ode.scenes.schema import SceneError
-
-# --------------------------------------------------------------------------------------
-# Runner
-# --------------------------------------------------------------------------------------
 
 
 @dataclasses.dataclass(frozen=True)

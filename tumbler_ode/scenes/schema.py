@@ -274,7 +274,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
 #: The outputs a scene can ask for.
 OUTPUT_KINDS = tuple(k.split(".", 1)[1] for k in SCHEMA if k.startswith("outputs."))
 _TABLES = tuple(k for k in SCHEMA if k and not k.startswith("outputs.")) + ("outputs",)
-_FORMATS = ("png", "pdf", "svg")
+FORMATS = ("png", "pdf", "svg")
 
 
 def _label(table: str) -> str:
@@ -322,11 +322,11 @@ def _value_str(v, key: Key):
 def _value_formats(v, key: Key):
     vals = [v] if isinstance(v, str) else v
     if not isinstance(vals, list) or not vals or not all(isinstance(f, str) for f in vals):
-        raise ValueError(f"expected a format or a list of formats from {list(_FORMATS)}, "
+        raise ValueError(f"expected a format or a list of formats from {list(FORMATS)}, "
                          f"got {v!r}")
     for f in vals:
-        if f not in _FORMATS:
-            raise ValueError(f"unknown image format {f!r}: expected one of {list(_FORMATS)}")
+        if f not in FORMATS:
+            raise ValueError(f"unknown image format {f!r}: expected one of {list(FORMATS)}")
     return tuple(dict.fromkeys(vals))  # each format once (the manifest lists what exists)
 
 
@@ -430,7 +430,7 @@ def schema_reference() -> str:
                 hi = "" if key.hi is None else f" {'<' if key.hi_open else '<='} {key.hi:g}"
                 allowed.append(f"{lo}value{hi}")
             if key.type == "formats":
-                allowed.append(" / ".join(f"`{f}`" for f in _FORMATS))
+                allowed.append(" / ".join(f"`{f}`" for f in FORMATS))
             if key.only:
                 allowed.append(f"kind = {', '.join(key.only)}")
             shown = "list of numbers" if key.type == "numbers" else key.type
