@@ -77,7 +77,7 @@ nav:
       - Methods and integration: api/integrate.md
       - Shells and mixing: api/mixing.md
       - The study: api/study.md
-      - Dynamics and volume: api/dynamics.md
+      - Dynamics, FTLE and volume: api/dynamics.md
       - Orbits, continuation, manifolds: api/orbits.md
       - Effects (diffusion) and the zero-thickness limit: api/effects.md
       - Scenes and validation: api/scenes.md

@@ -114,18 +114,11 @@ def _scripts():
                   if p.name.startswith(("val_", "bench_", "fig_")))
 
 
-#: Scripts whose owners are moving them to the contract now (issue 12 item 7): checked once
-#: they import `harness` and have a `main`.
-PENDING = {"bench_study.py", "bench_compile.py"}
-
-
 @pytest.mark.parametrize("path", _scripts(), ids=lambda p: p.name)
 def test_every_script_follows_the_contract(path):
     """`run(mode, out) -> dict` and a `main(argv)`; `import harness as V` (not the package);
     no module-level path or degree constants (ROOT, HERE, DEG, `Path(__file__)`)."""
     src = path.read_text()
-    if path.name in PENDING and ("import harness" not in src or "def main(" not in src):
-        pytest.skip(f"{path.name}: its owner is moving it to the contract")
     tree = ast.parse(src)
     funcs = {n.name: n for n in tree.body if isinstance(n, ast.FunctionDef)}
     assert "run" in funcs and "main" in funcs, path.name
