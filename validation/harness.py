@@ -150,14 +150,14 @@ EXTERNAL = (
 # --------------------------------------------------------------------------------------
 
 
-def _num(v):
+def jsonable(v):
     """A JSON-able version of `v` (NumPy scalars and arrays to Python; NaN/inf as str)."""
     if isinstance(v, dict):
-        return {str(k): _num(x) for k, x in v.items()}
+        return {str(k): jsonable(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
-        return [_num(x) for x in v]
+        return [jsonable(x) for x in v]
     if isinstance(v, np.ndarray):
-        return _num(v.tolist())
+        return jsonable(v.tolist())
     if isinstance(v, (np.bool_, bool)):
         return bool(v)
     if isinstance(v, (np.integer,)):
@@ -188,7 +188,7 @@ def check(name: str, passed, value, criterion: str, known: str | None = None,
         if not is_known:
             why = "no ceiling" if ceiling is None else f"{v:.3g} above its ceiling {ceiling:g}"
             criterion = f"{criterion} (known limitation, but {why})"
-    return dict(name=str(name), passed=passed, value=_num(value), criterion=str(criterion),
+    return dict(name=str(name), passed=passed, value=jsonable(value), criterion=str(criterion),
                 known=str(known) if is_known else None,
                 ceiling=None if ceiling is None else float(ceiling))
 
@@ -210,7 +210,7 @@ def regression(value, kind: str, tol: float = 0.0, floor: float = 0.0) -> dict:
     """
     if kind not in ("upper", "rel", "abs", "equal"):
         raise ValueError(f"unknown regression kind {kind!r}")
-    return dict(value=_num(value), kind=kind, tol=float(tol), floor=float(floor))
+    return dict(value=jsonable(value), kind=kind, tol=float(tol), floor=float(floor))
 
 
 def compare_regression(new: dict, ref: dict) -> list[str]:
@@ -344,7 +344,7 @@ def run_script(name: str, mode: str, out_dir: Path | str) -> dict:
                    checks=[check(f"{name} runs", False, repr(e), "no exception")])
     res["wall_s"] = time.perf_counter() - t0
     res["cpu_s"] = _cpu_s() - c0
-    res = _num(res)
+    res = jsonable(res)
     (out / "regression").mkdir(exist_ok=True)
     (out / "regression" / f"{name}.json").write_text(
         json.dumps(dict(name=name, mode=mode, regression=res.get("regression", {})),
@@ -592,7 +592,7 @@ def _run_sections(mode, out, names, order, external, external_timeout, resume, l
             r["wall_s"] = time.perf_counter() - t1
             r["cpu_s"] = 0.0  # (subprocesses in full mode: their CPU time is not counted)
             saved.parent.mkdir(exist_ok=True)
-            saved.write_text(json.dumps(_num(r)) + "\n")
+            saved.write_text(json.dumps(jsonable(r)) + "\n")
         results.append(r)
     wall = time.perf_counter() - t0
     n_reused = sum(bool(r.get("reused")) for r in results)
@@ -606,7 +606,7 @@ def _run_sections(mode, out, names, order, external, external_timeout, resume, l
                 load_start=load_start, load_end=_load(), reused_sections=n_reused)
     current[0] = "the report"
     report = _write_report(results, mode, out, meta)
-    (out / "results.json").write_text(json.dumps(_num(dict(meta=meta, mode=mode,
+    (out / "results.json").write_text(json.dumps(jsonable(dict(meta=meta, mode=mode,
                                                             results=results)), indent=1) + "\n")
     bad = [f"{r['name']}: {c['name']} (value {c['value']}; {c['criterion']})"
            for r in results for c in r["checks"] if failed(c)]

@@ -1825,7 +1825,7 @@ def write_docs(argv=None) -> int:
     res = run("full", out, link_prefix="validation/", docs=True)
     for f in res["figures"]:
         shutil.copy(out / f, V.committed("figures") / f)
-    (out / "numbers.json").write_text(json.dumps(V._num(res["numbers"]), indent=1))
+    (out / "numbers.json").write_text(json.dumps(V.jsonable(res["numbers"]), indent=1))
     update_tables(res)
     paper_md = _paper_md()
     paper_md.write_text(HEADER.format(mode=res["mode"], date=time.strftime("%Y-%m-%d"))

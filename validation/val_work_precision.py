@@ -351,9 +351,9 @@ def recheck(section: dict) -> dict:
         ec_checks, ec_reg, ratios = events_cost_checks(nb["events_cost"])
         checks, reg = checks + ec_checks, {**reg, **ec_reg}
         ec_md = events_cost_markdown(ratios, nb["events_cost"][0]["n_points"]) + "\n\n"
-    section["checks"], section["regression"] = V._num((checks, reg))
+    section["checks"], section["regression"] = V.jsonable((checks, reg))
     rows, head = cost_of_accuracy(nb["one_rotation"])
-    nb["cost_of_accuracy"] = V._num(head)
+    nb["cost_of_accuracy"] = V.jsonable(head)
     md = section["markdown"]
     a = md.index("**Cost of accuracy**")
     a = md.index("| error |", a)
