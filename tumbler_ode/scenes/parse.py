@@ -22,14 +22,8 @@ from tumbler_ode.scenes.rules import defaults as _defaults
 from tumbler_ode.scenes.rules import with_table as _with
 from tumbler_ode.scenes.rules import without as _without
 from tumbler_ode.scenes.scene import Scene, grid_points
-from tumbler_ode.scenes.schema import (  # noqa: F401
-    _TABLES,
-    OUTPUT_KINDS,
-    SCHEMA,
-    SceneError,
-    _check_table,
-    _suggest,
-)
+from tumbler_ode.scenes.schema import OUTPUT_KINDS, SCHEMA, TABLES, SceneError, check_table
+from tumbler_ode.scenes.schema import suggest as _suggest
 
 #: Longest scene name (its output folder and the `.NAME.partial-PID-NS` folder beside it
 #: stay within the 255 bytes a file name may have).
@@ -107,21 +101,21 @@ def parse_scene(raw: dict, source: str = "scene", default_name: str = "scene") -
         raise SceneError(f"{source}: expected TOML tables, got {type(raw).__name__}")
     top = {k: v for k, v in raw.items() if not isinstance(v, dict)}
     for k in raw:
-        if isinstance(raw[k], dict) and k not in _TABLES:
-            raise SceneError(f"{source}: [{k}]: unknown table{_suggest(k, _TABLES)}")
+        if isinstance(raw[k], dict) and k not in TABLES:
+            raise SceneError(f"{source}: [{k}]: unknown table{_suggest(k, TABLES)}")
     for k in top:
-        if k in _TABLES:
+        if k in TABLES:
             raise SceneError(f"{source}: {k}: expected a table [{k}], got {top[k]!r}")
     if "protocol" not in raw:
         raise SceneError(f"{source}: [protocol]: missing table (theta_z_deg, theta_x_deg, "
                          "periods)")
-    data: dict[str, Any] = {"": _check_table(top, "", source)}
+    data: dict[str, Any] = {"": check_table(top, "", source)}
     for t in ("tumbler", "protocol", "effects", "method", "segregation"):
-        data[t] = _check_table(raw.get(t, {}), t, source)
+        data[t] = check_table(raw.get(t, {}), t, source)
     if "tracers" not in raw:
         raise SceneError(f"{source}: [tracers]: missing table (kind = 'shell', 'points' "
                          "or 'grid')")
-    data["tracers"] = _check_table(raw["tracers"], "tracers", source)
+    data["tracers"] = check_table(raw["tracers"], "tracers", source)
     outs = raw.get("outputs", {})
     data["outputs"] = _check_outputs(outs, source)
     given = {t: set(raw.get(t, {})) for t in ("tumbler", "protocol", "effects", "method",
@@ -153,7 +147,7 @@ def _check_outputs(outs, source: str) -> dict:
             v = {}
         elif v is False:
             continue
-        checked[k] = _check_table(v, f"outputs.{k}", source)
+        checked[k] = check_table(v, f"outputs.{k}", source)
     if not checked:
         raise SceneError(f"{source}: [outputs]: no output requested: add one of "
                          f"{', '.join(f'[outputs.{k}]' for k in OUTPUT_KINDS)}")

@@ -8,14 +8,17 @@ import dataclasses
 import json
 import os
 import shutil
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import jax
 import numpy as np
 
-from tumbler_ode import guard
+from tumbler_ode import __version__, guard
+from tumbler_ode import progress as progress_lines
 from tumbler_ode.scenes.engine import _Engine
 from tumbler_ode.scenes.outputs import Step
 from tumbler_ode.scenes.plan import estimate_plan, plan_scene
@@ -55,12 +58,6 @@ def _check_destination(final: Path) -> None:
 
 
 def _versions() -> dict:
-    import sys
-
-    import jax
-
-    from tumbler_ode import __version__
-
     v = {"tumbler_ode": __version__, "jax": jax.__version__, "numpy": np.__version__}
     for mod in ("diffrax", "scipy"):
         if mod in sys.modules:
@@ -140,8 +137,6 @@ def run_scene(scene: Scene, out="out", *, log: Callable[[str], None] | None = No
         eng = _Engine(scene)
         records, files = [], []
         if progress and len(steps) > 0:
-            from tumbler_ode import progress as progress_lines
-
             bar = progress_lines.bar(len(steps), unit="step", desc=scene.name)
         for i, st in enumerate(steps, 1):
             current[:] = [i, st.name]

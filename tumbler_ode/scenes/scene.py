@@ -9,6 +9,7 @@ import json
 
 import numpy as np
 
+from tumbler_ode.analysis import volume
 from tumbler_ode.core import shells
 
 
@@ -113,8 +114,6 @@ def tracer_points(scene: Scene):
         pts, gray = shells.seed_tracers(tr["rbar"], scene.eps_z, tr["N"], tr["M"])
         return np.asarray(pts), np.asarray(gray)
     if tr["kind"] == "volume":
-        from tumbler_ode.analysis import volume
-
         pts, gray, _ = volume.seed_volume_tracers(scene.eps_z, scene.eps_x, tr["K"], tr["N"],
                                                   tr["M"], tr["Mr"])
         return np.asarray(pts), np.asarray(gray)

@@ -273,7 +273,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
 
 #: The outputs a scene can ask for.
 OUTPUT_KINDS = tuple(k.split(".", 1)[1] for k in SCHEMA if k.startswith("outputs."))
-_TABLES = tuple(k for k in SCHEMA if k and not k.startswith("outputs.")) + ("outputs",)
+TABLES = tuple(k for k in SCHEMA if k and not k.startswith("outputs.")) + ("outputs",)
 FORMATS = ("png", "pdf", "svg")
 
 
@@ -281,7 +281,7 @@ def _label(table: str) -> str:
     return f"[{table}] " if table else ""
 
 
-def _suggest(name: str, known: Iterable[str]) -> str:
+def suggest(name: str, known: Iterable[str]) -> str:
     """`"; did you mean 'x'?"` for a close match (ignoring case), else the list."""
     known = list(known)
     low = {k.lower(): k for k in known}
@@ -382,7 +382,7 @@ def _check_value(v, key: Key, where: str):
         raise SceneError(f"{where}: {e}") from None
 
 
-def _check_table(raw, table: str, source: str) -> dict:
+def check_table(raw, table: str, source: str) -> dict:
     """Check a table's keys (unknown keys, types, ranges); fill defaults."""
     spec = SCHEMA[table]
     shown = f"[{table}]" if table else "top level"
@@ -391,7 +391,7 @@ def _check_table(raw, table: str, source: str) -> dict:
     out = {}
     for k, v in raw.items():
         if k not in spec:
-            raise SceneError(f"{source}: {_label(table)}{k}: unknown key{_suggest(k, spec)}")
+            raise SceneError(f"{source}: {_label(table)}{k}: unknown key{suggest(k, spec)}")
         out[k] = _check_value(v, spec[k], f"{source}: {_label(table)}{k}")
     for k, key in spec.items():
         if k not in out:

@@ -211,7 +211,7 @@ def figure_files(stem: str, formats) -> tuple[str, ...]:
 
 def scene_title(scene: Scene, what: str, n) -> str:
     """`"<scene>, <what>: θz = .., θx = .., R̄ = .., ε = .., n = .."` (`plotting.param_title`)."""
-    from tumbler_ode import plotting
+    from tumbler_ode import plotting  # heavy: matplotlib, imported only when a figure is drawn
 
     tr = scene.tracers
     rbar = tr.get("rbar") if tr.get("kind") == "shell" else None
@@ -226,7 +226,7 @@ def scene_title(scene: Scene, what: str, n) -> str:
 def save_fig(fig, tmp: Path, stem: str, formats) -> list[str]:
     """Save `fig` as `tmp/stem.<format>` for each of `formats` (`plotting.save_figure`).
     **Returns:** the file names written."""
-    from tumbler_ode import plotting
+    from tumbler_ode import plotting  # heavy: matplotlib, imported only when a figure is drawn
 
     return [p.name for p in plotting.save_figure(fig, tmp / stem, formats=tuple(formats))]
 

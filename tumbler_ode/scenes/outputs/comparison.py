@@ -9,7 +9,7 @@ from typing import final
 
 import numpy as np
 
-from tumbler_ode.integrators import rigid
+from tumbler_ode.integrators import compare, rigid
 from tumbler_ode.scenes.outputs.base import Output, mem_points, save_planned, scene_title, subset
 from tumbler_ode.scenes.scene import tracer_points
 
@@ -49,8 +49,6 @@ class Comparison(Output):
         pts = pts[subset(len(pts), self.spec(scene)["max_points"])]
         periods = step.periods
         if scene.flowing_layer:
-            from tumbler_ode.integrators import compare
-
             c = compare.compare(pts, eng.protocol, periods, method=eng.method)
             summary = c.summary()
             table = compare.format_table(c)
@@ -75,7 +73,9 @@ class Comparison(Output):
         step.path(tmp, "comparison.json").write_text(json.dumps(summary, indent=2) + "\n")
         step.path(tmp, "comparison.txt").write_text(table + "\n")
         if step.formats("comparison"):
-            from tumbler_ode import plotting
+            from tumbler_ode import (
+                plotting,  # heavy: matplotlib, imported only when a figure is drawn
+            )
 
             fig = plotting.comparison_figure(
                 per_max, summary["period_median"],

@@ -9,6 +9,7 @@ from typing import final
 
 import numpy as np
 
+from tumbler_ode.integrators import pwi
 from tumbler_ode.scenes.outputs.base import Output, figure_files, save_planned, scene_title
 from tumbler_ode.scenes.rules import with_output
 
@@ -56,9 +57,7 @@ class ExceptionalSet(Output):
             (per * max(ns) + s["samples"]) * 24 * 4)
 
     def run(self, step, scene, eng, tmp):
-        from tumbler_ode import plotting
-        from tumbler_ode.integrators import pwi
-
+        from tumbler_ode import plotting  # heavy: matplotlib, imported only when a figure is drawn
         s = self.spec(scene)
         ns, ds, R = list(s["periods"]), [float(d) for d in s["thickness"]], s["rbar"]
         lines = pwi.cutting_lines(eng.protocol, max(ns), rbar=R, spacing=min(ds) / 4)

@@ -8,6 +8,7 @@ from typing import final
 
 import numpy as np
 
+from tumbler_ode.analysis import dynamics
 from tumbler_ode.scenes.outputs.base import Output, figure_files, save_planned, scene_title
 
 
@@ -38,9 +39,7 @@ class FTLE(Output):
             ("ftle.npz",) + figure_files("ftle", s["formats"]), n_f * 8 * 64)
 
     def run(self, step, scene, eng, tmp):
-        from tumbler_ode import plotting
-        from tumbler_ode.analysis import dynamics
-
+        from tumbler_ode import plotting  # heavy: matplotlib, imported only when a figure is drawn
         s, n = self.spec(scene), step.periods
         f = dynamics.ftle_field(scene.tracers["rbar"], eng.protocol, n, s["n_phi"], s["n_y"])
         thr = s.get("threshold", 2.0 * np.log(n) / n if n > 1 else 0.0)

@@ -10,8 +10,10 @@ import json
 from pathlib import Path
 from typing import final
 
+import jax
 import numpy as np
 
+from tumbler_ode.analysis import band, mixing, volume
 from tumbler_ode.scenes.engine import DIFFUSION_METHODS
 from tumbler_ode.scenes.outputs.base import (
     Engine,
@@ -28,8 +30,6 @@ def _write_curve(step: Step, tmp: Path, I, left, **extra):
     """Write `intensity.csv` (n, I, left_out at full precision; with `outside_band=`, the
     band measure's count outside the band as a fourth column) and, if planned, the
     tau-bias fit (`intensity_fit.json`). **Returns:** `(summary, fit or None)`."""
-    from tumbler_ode.analysis import mixing
-
     cols, head, fmt = [np.arange(len(I)), I, left], "n,I,left_out", ["%d", "%.17g", "%d"]
     out = extra.pop("outside_band", None)
     if out is not None:   # the band measure: the part of left_out outside the band
@@ -58,12 +58,12 @@ def volume_curve(scene: Scene, eng: Engine, method, p: int):
     map streams through the compiled volume kernel (`volume.intensity_curve_volume`, no
     trajectory); an SDE integrates the trajectory once (`diffusion.trajectory`, the same
     paths as period by period) and bins it (`diffusion.intensity_from_trajectory`)."""
-    from tumbler_ode.analysis import volume
-
     tr = scene.tracers
     K, N, M, Mr = tr["K"], tr["N"], tr["M"], tr["Mr"]
     if isinstance(method, DIFFUSION_METHODS):
-        from tumbler_ode.effects import diffusion
+        from tumbler_ode.effects import (
+            diffusion,  # lazy: a deterministic scene never imports the SDE module
+        )
 
         pts, gray = tracer_points(scene)
         traj = method.trajectory(pts, eng.protocol, p)
@@ -80,10 +80,6 @@ def volume_floor(tr) -> float:
 
 @functools.cache
 def _intensity_left_fn():
-    import jax
-
-    from tumbler_ode.analysis import mixing
-
     def f(pts, gray, rbar, eps, N):
         return mixing.intensity(pts, gray, rbar, eps, N), mixing.bin_counts(
             pts, gray, rbar, eps, N)[2]
@@ -144,8 +140,6 @@ class Intensity(Output):
     def run(self, step, scene, eng, tmp):
         if scene.tracers["kind"] == "volume":
             return self._run_volume(step, scene, eng, tmp)
-        from tumbler_ode.analysis import mixing
-
         tr, p = scene.tracers, step.periods
         rbar, eps, N, M = tr["rbar"], scene.eps_z, tr["N"], tr["M"]
         if "band_width" in tr:
@@ -167,7 +161,9 @@ class Intensity(Output):
             I, left = np.asarray(I), np.asarray(left)
         summary, fit = _write_curve(step, tmp, I, left, tracers=N * N * M * M)
         if step.formats("intensity"):
-            from tumbler_ode import plotting
+            from tumbler_ode import (
+                plotting,  # heavy: matplotlib, imported only when a figure is drawn
+            )
 
             fig = plotting.intensity_figure(
                 I, fit, M=M, title=scene_title(scene, r"$\mathcal{I}(n)$", f"0..{p}"))
@@ -177,8 +173,6 @@ class Intensity(Output):
     def _run_band(self, step, scene, eng, tmp):
         """I(n) of shell tracers in the band `Rbar +- band_width` (`band.band_intensity_curve`,
         the function of the API and the CLI: the same numbers)."""
-        from tumbler_ode.analysis import band
-
         tr, p = scene.tracers, step.periods
         c = band.band_intensity_curve(tr["rbar"], eng.protocol, p, width=tr["band_width"],
                                       N=tr["N"], M=tr["M"], method=eng.method)
@@ -186,11 +180,15 @@ class Intensity(Output):
                                     tracers=c.n_tracers, measure="band",
                                     band_width=c.width)
         if step.formats("intensity"):
-            from tumbler_ode import plotting
+            from tumbler_ode import (
+                plotting,  # heavy: matplotlib, imported only when a figure is drawn
+            )
 
             what = rf"$\mathcal{{I}}(n)$ in the band $\bar R \pm$ {c.width:g}"
             if isinstance(eng.method, DIFFUSION_METHODS):
-                from tumbler_ode.effects import diffusion
+                from tumbler_ode.effects import (
+                    diffusion,  # lazy: a deterministic scene never imports the SDE module
+                )
 
                 what += f", Pe = {diffusion.peclet(eng.method.D):g}"
             fig = plotting.intensity_figure(c.I, fit, M=tr["M"], title=scene_title(
@@ -206,11 +204,15 @@ class Intensity(Output):
         summary, fit = _write_curve(step, tmp, I, left, tracers=n_tracers(scene),
                                     measure="volume")
         if step.formats("intensity"):
-            from tumbler_ode import plotting
+            from tumbler_ode import (
+                plotting,  # heavy: matplotlib, imported only when a figure is drawn
+            )
 
             what = r"$\mathcal{I}(n)$ in the volume"
             if isinstance(eng.method, DIFFUSION_METHODS):
-                from tumbler_ode.effects import diffusion
+                from tumbler_ode.effects import (
+                    diffusion,  # lazy: a deterministic scene never imports the SDE module
+                )
 
                 what += f", Pe = {diffusion.peclet(eng.method.D):g} (diffusion in the " \
                         f"{eng.method.where})"

@@ -11,6 +11,8 @@ from typing import final
 
 import numpy as np
 
+from tumbler_ode.analysis import continuation as co
+from tumbler_ode.analysis import manifolds as mf
 from tumbler_ode.core import exact, model
 from tumbler_ode.scenes.outputs.base import (
     SEARCH_BATCH,
@@ -21,7 +23,7 @@ from tumbler_ode.scenes.outputs.base import (
 )
 from tumbler_ode.scenes.rules import Given
 from tumbler_ode.scenes.scene import Scene
-from tumbler_ode.scenes.schema import SceneError
+from tumbler_ode.scenes.schema import BRANCH_PARAMETERS, SceneError
 
 #: `kind` of `[outputs.branch]` -> the stability classes (`classify_trace`) it takes.
 _ORBIT_KINDS = {"elliptic": ("elliptic",),
@@ -114,7 +116,9 @@ class Orbits(Output):
                          f"{o.residual:.3e},{o.margin:.6g},{int(np.sum(o.in_layer))},"
                          f"{x:.17g},{y:.17g},{z:.17g}\n")
         if step.formats("orbits"):
-            from tumbler_ode import plotting
+            from tumbler_ode import (
+                plotting,  # heavy: matplotlib, imported only when a figure is drawn
+            )
 
             bg = None
             if s["background"] == "poincare":
@@ -187,9 +191,6 @@ class Branch(Output):
             False, ("branch.csv",) + (("branch.png",) if s["plot"] else ()), 2**20)
 
     def run(self, step, scene, eng, tmp):
-        from tumbler_ode.analysis import continuation as co
-        from tumbler_ode.scenes.schema import BRANCH_PARAMETERS
-
         s, tr, k = self.spec(scene), scene.tracers, step.periods
         par = s["parameter"]
         lib = BRANCH_PARAMETERS[par]
@@ -215,7 +216,9 @@ class Branch(Output):
                          f"{b.det[i]:.17g}," + ",".join(f"{v:.17g}" for v in b.points[i])
                          + "\n")
         if step.formats("branch"):
-            from tumbler_ode import plotting
+            from tumbler_ode import (
+                plotting,  # heavy: matplotlib, imported only when a figure is drawn
+            )
 
             fig = plotting.branch_figure(
                 b, pv, k, par, lambda v: _user_value(b.parameter, v),
@@ -259,8 +262,6 @@ class Manifolds(Output):
             int(n_pts * 3 * 8 * 4) + 2**20)
 
     def run(self, step, scene, eng, tmp):
-        from tumbler_ode.analysis import manifolds as mf
-
         s, tr, k = self.spec(scene), scene.tracers, step.periods
         rbar = tr["rbar"]
         o, n_match = _pick_orbit(scene, eng, "manifolds", _ORBIT_KINDS["hyperbolic"],
@@ -285,7 +286,9 @@ class Manifolds(Output):
                             homoclinic_sides=np.array([(a, b) for a, b, _ in homs])
                             .reshape(-1, 2), **arrays)
         if step.formats("manifolds"):
-            from tumbler_ode import plotting
+            from tumbler_ode import (
+                plotting,  # heavy: matplotlib, imported only when a figure is drawn
+            )
 
             fig = plotting.manifolds_figure(
                 br, o, H, rbar, scene.eps_z,

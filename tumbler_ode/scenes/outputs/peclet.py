@@ -7,6 +7,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import final
 
+from tumbler_ode.analysis import band, mixing
+from tumbler_ode.integrators.methods import Exact
 from tumbler_ode.scenes.engine import DIFFUSION_METHODS
 from tumbler_ode.scenes.outputs.base import Output, Step, mem_points, save_planned, scene_title
 from tumbler_ode.scenes.outputs.intensity import volume_curve, volume_floor
@@ -60,9 +62,9 @@ class Peclet(Output):
             mem_points(n_tr) + (p + 1) * n_tr * 24 + k * (p + 1) * 16)
 
     def run(self, step, scene, eng, tmp):
-        from tumbler_ode.analysis import mixing
-        from tumbler_ode.effects import diffusion
-        from tumbler_ode.integrators.methods import Exact
+        from tumbler_ode.effects import (
+            diffusion,  # lazy: a deterministic scene never imports the SDE module
+        )
 
         s, m, p = self.spec(scene), eng.method, step.periods
         if scene.tracers["kind"] == "shell":
@@ -81,7 +83,9 @@ class Peclet(Output):
                          "I_last": float(I[-1]), "left_out_max": int(left.max())})
         _write_peclet(step, tmp, rows, curves)
         if step.formats("peclet"):
-            from tumbler_ode import plotting
+            from tumbler_ode import (
+                plotting,  # heavy: matplotlib, imported only when a figure is drawn
+            )
 
             fig = plotting.peclet_figure(
                 rows, curves, volume_floor(scene.tracers),
@@ -94,8 +98,6 @@ class Peclet(Output):
     def _run_band(self, step, scene, eng, tmp):
         """The sweep of shell tracers in the band `Rbar +- band_width`
         (`band.peclet_sweep`, the function of the API and the CLI: the same numbers)."""
-        from tumbler_ode.analysis import band
-
         s, tr, m, p = self.spec(scene), scene.tracers, eng.method, step.periods
         sw = band.peclet_sweep(tr["rbar"], eng.protocol, p, s["pe"], method=m,
                                width=tr["band_width"], N=tr["N"], M=tr["M"],
@@ -103,7 +105,9 @@ class Peclet(Output):
         rows = sw.rows()
         _write_peclet(step, tmp, rows, list(sw.I))
         if step.formats("peclet"):
-            from tumbler_ode import plotting
+            from tumbler_ode import (
+                plotting,  # heavy: matplotlib, imported only when a figure is drawn
+            )
 
             fig = plotting.peclet_figure(
                 rows, list(sw.I), 1.0 / tr["M"] ** 2, label=m.describe().split(" D=")[0],
@@ -115,7 +119,5 @@ class Peclet(Output):
 
 def _write_peclet(step: Step, tmp: Path, rows: list, curves: list) -> None:
     """`peclet.csv` and `peclet_curves.csv` (`band.write_sweep`)."""
-    from tumbler_ode.analysis import band
-
     band.write_sweep(rows, curves, step.path(tmp, "peclet.csv"),
                      step.path(tmp, "peclet_curves.csv"))

@@ -47,7 +47,7 @@ class Pattern(Output):
             + (("pattern.npz",) if s["save_points"] else ()), mem_points(n_p))
 
     def run(self, step, scene, eng, tmp):
-        from tumbler_ode import plotting
+        from tumbler_ode import plotting  # heavy: matplotlib, imported only when a figure is drawn
 
         s, tr = self.spec(scene), scene.tracers
         rbar, eps = tr["rbar"], scene.eps_z
@@ -98,7 +98,7 @@ class Poincare(Output):
             mem_points(n_s) + 2 * (s["periods"] + 1) * n_s * 24)
 
     def run(self, step, scene, eng, tmp):
-        from tumbler_ode import plotting
+        from tumbler_ode import plotting  # heavy: matplotlib, imported only when a figure is drawn
 
         s, tr = self.spec(scene), scene.tracers
         if tr["kind"] == "shell":

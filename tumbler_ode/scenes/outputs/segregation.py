@@ -10,14 +10,14 @@ from typing import final
 import numpy as np
 
 from tumbler_ode.core import shells
+from tumbler_ode.effects import segregation
+from tumbler_ode.integrators.methods import Segregation
 from tumbler_ode.scenes.outputs.base import Output, scene_title
 from tumbler_ode.scenes.scene import Scene, grid_points, tracer_points
 
 
 def segregation_method(scene: Scene):
     """The scene's `[segregation]` table as a `methods.Segregation`."""
-    from tumbler_ode.integrators.methods import Segregation
-
     s = scene.data["segregation"]
     return Segregation(S=float(s["S"]), D=float(s["D"]),
                        fractions=tuple(float(v) for v in s["fractions"]),
@@ -27,7 +27,7 @@ def segregation_method(scene: Scene):
 
 
 def _segregation_figure(ns, index, floor, depth, shell_edges, shell, title: str):
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # heavy: matplotlib, imported only when a figure is drawn
 
     fig, ax = plt.subplots(1, 3, figsize=(15, 4.6), constrained_layout=True)
     ax[0].plot(ns, index, "o-", label="segregation index")
@@ -58,11 +58,9 @@ def _segregation_patterns_figure(q, species, eps, title: str, rbars=(0.5, 0.75),
                                  width: float = 0.04):
     """The species on two shells (tracers within `width` of the label, below the cap,
     radially projected; Lambert disk seen from below) and in the slice `|z| < width`."""
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # heavy: matplotlib, imported only when a figure is drawn
 
-    from tumbler_ode import plotting
-    from tumbler_ode.effects import segregation
-
+    from tumbler_ode import plotting  # heavy: matplotlib, imported only when a figure is drawn
     q = np.asarray(q)
     big = np.asarray(species) == segregation.LARGE
     R = np.linalg.norm(q, axis=1)
@@ -108,8 +106,6 @@ class SegregationOutput(Output):
     def check(self, d, g):
         """`periods` (the base); the flowing layer, tracers uniform in volume (`points` or
         `grid`), and a `[segregation]` table the effect accepts."""
-        from tumbler_ode.effects import segregation
-
         d = super().check(d, g)
         if not d["effects"]["flowing_layer"] or g.pwi:
             g.err("[outputs.segregation]", "needs the flowing layer (segregation acts in it)")
@@ -132,8 +128,6 @@ class SegregationOutput(Output):
         return d
 
     def plan(self, scene, ctx):
-        from tumbler_ode.effects import segregation
-
         s, n_tr = self.spec(scene), ctx.n_tracers
         m = segregation_method(scene)
         est = segregation.estimate(n_tr, ctx.engine.protocol, s["periods"], m.dt, True)
@@ -145,8 +139,6 @@ class SegregationOutput(Output):
             f"{s['periods'] + 1} x {n_tr} x 3 positions", True, files, int(est.memory))
 
     def run(self, step, scene, eng, tmp):
-        from tumbler_ode.effects import segregation
-
         s = self.spec(scene)
         m = segregation_method(scene)
         pts, _ = tracer_points(scene)
@@ -182,6 +174,7 @@ class SegregationOutput(Output):
                                       scene_title(scene, f"segregation Pe_s = {r.peclet[0]:.3g}",
                                              step.periods))
             fig.savefig(step.path(tmp, "segregation.png"), dpi=110)
+            # heavy: matplotlib, imported only when a figure is drawn
             import matplotlib.pyplot as plt
 
             plt.close(fig)
