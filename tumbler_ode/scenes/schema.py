@@ -273,15 +273,15 @@ SCHEMA: dict[str, dict[str, Key]] = {
 
 #: The outputs a scene can ask for.
 OUTPUT_KINDS = tuple(k.split(".", 1)[1] for k in SCHEMA if k.startswith("outputs."))
-_TABLES = tuple(k for k in SCHEMA if k and not k.startswith("outputs.")) + ("outputs",)
-_FORMATS = ("png", "pdf", "svg")
+TABLES = tuple(k for k in SCHEMA if k and not k.startswith("outputs.")) + ("outputs",)
+FORMATS = ("png", "pdf", "svg")
 
 
 def _label(table: str) -> str:
     return f"[{table}] " if table else ""
 
 
-def _suggest(name: str, known: Iterable[str]) -> str:
+def suggest(name: str, known: Iterable[str]) -> str:
     """`"; did you mean 'x'?"` for a close match (ignoring case), else the list."""
     known = list(known)
     low = {k.lower(): k for k in known}
@@ -322,11 +322,11 @@ def _value_str(v, key: Key):
 def _value_formats(v, key: Key):
     vals = [v] if isinstance(v, str) else v
     if not isinstance(vals, list) or not vals or not all(isinstance(f, str) for f in vals):
-        raise ValueError(f"expected a format or a list of formats from {list(_FORMATS)}, "
+        raise ValueError(f"expected a format or a list of formats from {list(FORMATS)}, "
                          f"got {v!r}")
     for f in vals:
-        if f not in _FORMATS:
-            raise ValueError(f"unknown image format {f!r}: expected one of {list(_FORMATS)}")
+        if f not in FORMATS:
+            raise ValueError(f"unknown image format {f!r}: expected one of {list(FORMATS)}")
     return tuple(dict.fromkeys(vals))  # each format once (the manifest lists what exists)
 
 
@@ -382,7 +382,7 @@ def _check_value(v, key: Key, where: str):
         raise SceneError(f"{where}: {e}") from None
 
 
-def _check_table(raw, table: str, source: str) -> dict:
+def check_table(raw, table: str, source: str) -> dict:
     """Check a table's keys (unknown keys, types, ranges); fill defaults."""
     spec = SCHEMA[table]
     shown = f"[{table}]" if table else "top level"
@@ -391,7 +391,7 @@ def _check_table(raw, table: str, source: str) -> dict:
     out = {}
     for k, v in raw.items():
         if k not in spec:
-            raise SceneError(f"{source}: {_label(table)}{k}: unknown key{_suggest(k, spec)}")
+            raise SceneError(f"{source}: {_label(table)}{k}: unknown key{suggest(k, spec)}")
         out[k] = _check_value(v, spec[k], f"{source}: {_label(table)}{k}")
     for k, key in spec.items():
         if k not in out:
@@ -430,7 +430,7 @@ def schema_reference() -> str:
                 hi = "" if key.hi is None else f" {'<' if key.hi_open else '<='} {key.hi:g}"
                 allowed.append(f"{lo}value{hi}")
             if key.type == "formats":
-                allowed.append(" / ".join(f"`{f}`" for f in _FORMATS))
+                allowed.append(" / ".join(f"`{f}`" for f in FORMATS))
             if key.only:
                 allowed.append(f"kind = {', '.join(key.only)}")
             shown = "list of numbers" if key.type == "numbers" else key.type
