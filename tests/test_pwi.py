@@ -248,3 +248,22 @@ def test_bad_input_is_refused_in_the_users_units():
         pwi.coverage(P5757, [2], [0.1], method="grid")
     with pytest.raises(ValueError, match="rbar"):
         pwi.coverage(P5757, [2], [0.1], rbar=2.0)
+
+
+def test_lambert_grid_is_the_peers_grid_and_equal_in_area():
+    q = pwi.lambert_grid(400)
+    assert len(q) == 125676                     # the peer code's point count (issue 31)
+    assert np.allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-14)
+    assert (q[:, 1] <= 0).all()
+    # equal area: a zone's area is linear in y, so half the nodes lie above y = -1/2
+    assert np.mean(q[:, 1] > -0.5) == pytest.approx(0.5, abs=2e-3)
+    assert np.allclose(np.linalg.norm(pwi.lambert_grid(20, rbar=0.5), axis=1), 0.5)
+    # coverage on given points is coverage on those points
+    pr = Protocol.symmetric_deg(0.1, 57.0, 57.0)
+    a = pwi.coverage(pr, 3, 0.02, samples=3000, seed=4)
+    b = pwi.coverage(pr, 3, 0.02, points=pwi.uniform_on_shell(3000, 1.0, 4))
+    assert a.phi[0, 0] == b.phi[0, 0] and b.samples == 3000
+    with pytest.raises(ValueError, match="points"):
+        pwi.coverage(pr, 3, 0.02, points=np.zeros((4, 2)))
+    with pytest.raises(ValueError, match="points"):
+        pwi.coverage(pr, 3, 0.02, points=q[:10], spacing=0.001)

@@ -474,9 +474,203 @@ def run(mode: str, out) -> dict:
                      numbers=numbers)
 
 
+# --------------------------------------------------------------------------------------
+# Convergence of Phi in the line spacing, the grid resolution and N (issue 31, item 3)
+# --------------------------------------------------------------------------------------
+
+#: Line spacings h = d / f of the spacing study, and its cases ((theta_z, theta_x), N, d).
+CONV_SPACING = (2, 4, 8, 16, 32)
+CONV_SPACING_CASES = (((57.0, 57.0), 10, 0.01), ((30.0, 30.0), 20, 0.01))
+#: Lambert grids n x n of the resolution study (the peer's is n = 400).
+CONV_GRID = (50, 100, 200, 400)
+#: Iteration counts of the study in N, and the smallest N of the tail fit.
+CONV_PERIODS = (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000)
+CONV_TAIL_FROM = 20
+
+
+def _slope(x, y):
+    """Least-squares slope of log y against log x over the positive y."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    m = y > 0
+    return float(np.polyfit(np.log(x[m]), np.log(y[m]), 1)[0]) if m.sum() >= 2 else \
+        float("nan")
+
+
+def _tail_fit(ps, phi, se, n) -> dict:
+    """Phi(N) over the tail `N >= CONV_TAIL_FROM`: `converged` when the last two values
+    agree within 3 SE; the limit fitted by `Phi_inf - A N^(-b)` and by
+    `Phi_inf - A exp(-N / tau)` with `max Phi <= Phi_inf <= 1` (a coverage), the better
+    one (smaller weighted residual) kept; the gap `Phi_inf - Phi(N)` at the case's `N`."""
+    from scipy.optimize import curve_fit
+
+    tail = ps >= CONV_TAIL_FROM
+    x, y, w = ps[tail], phi[tail], np.maximum(se[tail], 1e-6)
+    conv = bool(abs(y[-1] - y[-2]) <= 3 * np.hypot(w[-1], w[-2]))
+    top = float(y.max())
+    models = {"power": (lambda t, a, b, c: a - b * t ** (-c), (top, 1.0, 0.5),
+                        ([top, 0.0, 0.01], [1.0, np.inf, 5.0])),
+              "exp": (lambda t, a, b, c: a - b * np.exp(-t / c), (top, top, x[-1] / 4),
+                      ([top, 0.0, 1.0], [1.0, np.inf, 1e6]))}
+    best: dict = dict(converged=conv, ok=False, phi_last=float(y[-1]))
+    if np.ptp(y) <= 3 * w.max():
+        return dict(best, ok=True, model="flat", phi_inf=float(y[-1]),
+                    phi_inf_err=float(w[-1]), gap_at_N=0.0, gap_at_max=0.0)
+    for name, (fn, p0, bounds) in models.items():
+        p0 = tuple(np.clip(p0, bounds[0], bounds[1]))
+        try:
+            popt, pcov = curve_fit(fn, x, y, p0=p0, sigma=w, bounds=bounds, maxfev=20000)
+        except (RuntimeError, ValueError):
+            continue
+        chi2 = float(np.sum(((fn(x, *popt) - y) / w) ** 2))
+        if best["ok"] and chi2 >= best["chi2"]:
+            continue
+        perr = np.sqrt(np.abs(np.diag(pcov)))
+        best = dict(best, ok=True, model=name, chi2=chi2, dof=int(len(x) - 3),
+                    phi_inf=float(popt[0]), phi_inf_err=float(perr[0]),
+                    rate=float(popt[2]), rate_err=float(perr[2]),
+                    gap_at_N=float(popt[0] - fn(float(n), *popt)),
+                    gap_at_max=float(popt[0] - y[-1]))
+    return best
+
+
+def convergence(samples: int = 100000, spacing_samples: int = 20000,
+                grid=CONV_GRID) -> dict:
+    """How far `pwi.coverage` is from its limits (issue 31, item 3).
+
+    - **Line spacing.** The line method at spacings `h = d/2 ... d/32` on the same points:
+      `missed(h) = phi(d/32) - lo(h)` (the covered points the line samples miss, against
+      the finest spacing: free of Monte Carlo noise, the points are the same) and the
+      bracket half-width `disc(h)`; their log-log slopes in `h` are fitted (the bound
+      argues 2). The orbit method on the same points beside it (it measures the distance
+      of the forward orbit to the cuts, the line method that of the point to the forward
+      images of the cuts: equal areas, different sets, so their difference is Monte
+      Carlo noise of the order of `se`).
+    - **Grid resolution.** The orbit method on the peer's `n x n` Lambert grid
+      (`pwi.lambert_grid`) for the four cases of issue 31: `|Phi(n) - Phi(n_max)|` and its
+      slope in `n`, beside the binomial error of `n^2 pi/4` random points.
+    - **N.** `Phi(N)` on `samples` random points, the tail `N >= CONV_TAIL_FROM` fitted
+      (`_tail_fit`): `Phi_inf`, the rate and the gap `Phi_inf - Phi(N)` at each case's N.
+    """
+    out: dict = dict(spacing=[], grid=[], periods=[])
+    for th, n, d in CONV_SPACING_CASES:
+        pr = Protocol.symmetric_deg(0.1, *th)
+        o = pwi.coverage(pr, n, d, samples=spacing_samples, seed=31)
+        cs = [pwi.coverage(pr, n, d, samples=spacing_samples, seed=31, spacing=d / f)
+              for f in CONV_SPACING]
+        ref = float(cs[-1].phi[0, 0])
+        rows = []
+        for f, c in zip(CONV_SPACING, cs, strict=True):
+            lo = float(c.phi[0, 0] - c.disc[0, 0])
+            rows.append(dict(h=d / f, phi=float(c.phi[0, 0]), disc=float(c.disc[0, 0]),
+                             missed=ref - lo, se=float(c.se[0, 0])))
+        hs = [r["h"] for r in rows[:-1]]
+        out["spacing"].append(dict(
+            theta_deg=th, N=n, d=d, samples=spacing_samples, orbit=float(o.phi[0, 0]),
+            orbit_minus_lines=float(o.phi[0, 0]) - ref, se=float(o.se[0, 0]), rows=rows,
+            rate_missed=_slope(hs, [r["missed"] for r in rows[:-1]]),
+            rate_disc=_slope(hs, [r["disc"] for r in rows[:-1]])))
+    for th, n, d, ref in PEER:
+        pr = Protocol.symmetric_deg(0.1, *th)
+        rows = []
+        for g in grid:
+            q = pwi.lambert_grid(g)
+            c = pwi.coverage(pr, n, d, points=q)
+            rows.append(dict(n=g, points=len(q), phi=float(c.phi[0, 0]),
+                             se=float(c.se[0, 0])))
+        top = rows[-1]["phi"]
+        for r in rows:
+            r["diff_to_finest"] = abs(r["phi"] - top)
+        ns = [r["n"] for r in rows[:-1]]
+        out["grid"].append(dict(theta_deg=th, N=n, d=d, peer=ref, rows=rows,
+                                rate=_slope(ns, [r["diff_to_finest"] for r in rows[:-1]])))
+        ps = sorted(set(CONV_PERIODS) | {n})
+        c = pwi.coverage(pr, ps, d, samples=samples, seed=32)
+        out["periods"].append(dict(theta_deg=th, N=n, d=d, samples=samples, periods=ps,
+                                   phi=c.phi[:, 0].tolist(), se=c.se[:, 0].tolist(),
+                                   fit=_tail_fit(np.asarray(ps, float), c.phi[:, 0],
+                                                 c.se[:, 0], n)))
+    return out
+
+
+def convergence_md(res: dict) -> str:
+    """The Markdown report of `convergence`."""
+    md = ["# Convergence of the coverage Phi (`pwi.coverage`)", "",
+          "Made by `python validation/val_pwi.py --convergence` (issue 31, item 3; "
+          f"{res.get('wall_s', 0):.0f} s at load {res.get('load', [0])[0]:.1f}).", "",
+          "## Line spacing h (line method, same points at every h)", "",
+          "`missed` = phi(d/32) - lower end of the bracket at h: the covered area the line "
+          "samples miss (the same points at every h: no Monte Carlo part). `disc` = the "
+          "bracket's half-width (what `coverage` adds to its error). Rates: log-log slopes "
+          "over h = d/2 ... d/16 (the bound argues 2).", ""]
+    for c in res["spacing"]:
+        md.append(f"{c['theta_deg']} deg, N = {c['N']}, d = {c['d']}, {c['samples']} points: "
+                  f"missed ~ h^{c['rate_missed']:.2f}, disc ~ h^{c['rate_disc']:.2f}; "
+                  f"orbit method on the same points {c['orbit']:.5f} (orbit - lines = "
+                  f"{c['orbit_minus_lines']:+.4f}, se {c['se']:.4f}).")
+        md.append("")
+        md.append(V.md_table(["h / d", "phi (midpoint)", "disc", "missed"],
+                             [[f"1/{round(c['d'] / r['h'])}", f"{r['phi']:.5f}",
+                               f"{r['disc']:.2e}", f"{r['missed']:.2e}"]
+                              for r in c["rows"]]))
+        md.append("")
+    md += ["## Grid resolution (the peer's Lambert grid n x n, orbit method)", "",
+           "`diff` = |Phi(n) - Phi(finest n)|; `se` = the binomial error of as many random "
+           "points, for scale. Rate: log-log slope of diff over the coarser grids.", ""]
+    for c in res["grid"]:
+        md.append(f"{c['theta_deg']} deg, N = {c['N']}, d = {c['d']} (peer: {c['peer']}): "
+                  f"diff ~ n^{c['rate']:.2f}")
+        md.append("")
+        md.append(V.md_table(["n", "points", "Phi", "diff", "se"],
+                             [[r["n"], r["points"], f"{r['phi']:.5f}",
+                               f"{r['diff_to_finest']:.1e}", f"{r['se']:.1e}"]
+                              for r in c["rows"]]))
+        md.append("")
+    md += ["## N (iteration count)", "",
+           f"Tail N >= {CONV_TAIL_FROM} fitted as Phi_inf - A N^(-b) and as Phi_inf - A "
+           "exp(-N/tau), max Phi <= Phi_inf <= 1, weighted by the SE; the better fit is "
+           "listed. `converged`: the last two N agree within 3 SE.", ""]
+    rows = []
+    for c in res["periods"]:
+        f = c["fit"]
+        if not f["ok"]:
+            fit = "no fit"
+        elif f["model"] == "flat":
+            fit = "flat"
+        else:
+            sym = "b" if f["model"] == "power" else "tau"
+            fit = (f"{f['model']}: {sym} = {f['rate']:.3g} +- {f['rate_err']:.2g} "
+                   f"(chi2 {f['chi2']:.1f} / {f['dof']})")
+        rows.append([f"{c['theta_deg']}", c["N"], c["d"],
+                     ", ".join(f"{v:.4f}" for v in c["phi"]), f["converged"],
+                     f"{f['phi_inf']:.4f} +- {f['phi_inf_err']:.4f}" if f["ok"] else "-",
+                     fit, f"{f['gap_at_N']:.4f}" if f["ok"] else "-"])
+    ps = res["periods"][0]["periods"] if res["periods"] else []
+    md.append(V.md_table(["case", "N", "d", f"Phi at N = {ps} (+ the case's N)",
+                          "converged", "Phi_inf", "fit", "gap at the case's N"], rows))
+    md.append("")
+    return "\n".join(md)
+
+
 def main(argv=None) -> int:
-    """`python validation/val_pwi.py [--quick | --full] [--out DIR]`: this section."""
-    return V.script_main(NAME, argv)
+    """`python validation/val_pwi.py [--quick | --full] [--out DIR]`: this section;
+    `python validation/val_pwi.py --convergence [--out DIR]`: the convergence report
+    (`pwi_convergence.json` and `.md`; default folder `validation/results`)."""
+    import os
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    if "--convergence" not in args:
+        return V.script_main(NAME, argv)
+    args.remove("--convergence")
+    out = Path(args[args.index("--out") + 1]) if "--out" in args else V.committed("results")
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    load = os.getloadavg()
+    res = convergence()
+    res["wall_s"], res["load"] = time.perf_counter() - t0, load
+    V.write_json(out / "pwi_convergence.json", res)
+    (out / "pwi_convergence.md").write_text(convergence_md(res))
+    print(convergence_md(res))
+    return 0
 
 
 if __name__ == "__main__":

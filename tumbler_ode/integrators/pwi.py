@@ -73,6 +73,7 @@ __all__ = [
     "Coverage",
     "line_density",
     "uniform_on_shell",
+    "lambert_grid",
 ]
 
 _PI = np.pi
@@ -344,6 +345,29 @@ def uniform_on_shell(n: int, rbar: float = 1.0, seed: int = 0) -> np.ndarray:
     return np.stack((s * np.sin(phi), y, s * np.cos(phi)), axis=-1)
 
 
+def lambert_grid(n: int, rbar: float = 1.0) -> np.ndarray:
+    """The nodes of an `n x n` grid of cell centres on the equal-area (Lambert azimuthal)
+    disk of the lower hemisphere `|p| = rbar, y <= 0`, centred on the bottom pole: the
+    disk radius `rho = 2 rbar sin(a/2)` (`a` the angle from the bottom pole) spans
+    `[0, sqrt(2) rbar]`, `X = rho sin(phi)`, `Z = rho cos(phi)` as in the Lambert views of
+    `plotting`. The map is equal-area, so the nodes sample the hemisphere uniformly in
+    area. `n = 400` gives 125,676 nodes, the point count of the peer code of issue 31.
+
+    **Returns:** NumPy array `(m, 3)`, the nodes inside the disk, row-major in `(Z, X)`.
+    """
+    n = model.check_int(n, "n", 1)
+    a = np.sqrt(2.0) * rbar
+    g = -a + (np.arange(n) + 0.5) * (2.0 * a / n)
+    Z, X = np.meshgrid(g, g, indexing="ij")
+    rho = np.hypot(X, Z)
+    m = rho <= a
+    rho, X, Z = rho[m], X[m], Z[m]
+    ang = 2.0 * np.arcsin(np.minimum(rho / (2.0 * rbar), 1.0))
+    s = rbar * np.sin(ang)
+    phi = np.arctan2(X, Z)
+    return np.stack((s * np.sin(phi), -rbar * np.cos(ang), s * np.cos(phi)), axis=-1)
+
+
 class Coverage(NamedTuple):
     """`coverage` result (NumPy arrays of shape `(len(periods), len(thickness))`):
 
@@ -426,7 +450,8 @@ def _orbit_distances(q, protocol, ns):
 
 def coverage(protocol: Protocol, periods, thickness, *, rbar: float = 1.0,
              samples: int = 20000, method: str | None = None, spacing: float | None = None,
-             seed: int = 0, lines: CuttingLines | None = None) -> Coverage:
+             seed: int = 0, lines: CuttingLines | None = None,
+             points=None) -> Coverage:
     """Coverage `Phi` of the exceptional set: the area fraction of the shell within a
     distance `d/2` of the cutting lines `E_n` (lines of thickness `d`; `docs/MODEL.md`,
     "The exceptional set", defines it, the free-surface band included).
@@ -453,7 +478,10 @@ def coverage(protocol: Protocol, periods, thickness, *, rbar: float = 1.0,
     **Arguments:** `protocol`; `periods`: iteration counts `n >= 1` (one or several);
     `thickness`: line thicknesses `d > 0` (one or several); `rbar`; `samples`; `method`;
     `spacing` (`"lines"`; default `min(d)/16`); `seed`; `lines`: precomputed
-    `cutting_lines` (with at least `max(periods)` periods) to reuse (`"lines"`).
+    `cutting_lines` (with at least `max(periods)` periods) to reuse (`"lines"`);
+    `points`: `(m, 3)` points of the hemisphere to use instead of `samples` random ones
+    (`"orbit"`; e.g. `lambert_grid`, the peer's grid: `se` is then the binomial error of
+    `m` points, a scale for the quadrature error of a grid rather than a bound).
 
     **Returns:** a `Coverage`; quote `phi +- err`.
     """
@@ -470,13 +498,21 @@ def coverage(protocol: Protocol, periods, thickness, *, rbar: float = 1.0,
         raise ValueError(f"lines are given: method must be 'lines', got {method!r}")
     if method not in ("orbit", "lines"):
         raise ValueError(f"method must be 'orbit' or 'lines', got {method!r}")
+    if points is not None and method != "orbit":
+        raise ValueError(f"points are given: method must be 'orbit', got {method!r}")
     ns = ns.astype(int)
     if method == "orbit":
         exact.check_protocol(None, protocol, int(ns.max()), 1)
         rbar = model.check_positive(rbar, "rbar")
         if rbar > 1.0:
             raise ValueError(f"rbar must lie in (0, 1], got {rbar!r}")
-        q = uniform_on_shell(samples, rbar, seed)
+        if points is None:
+            q = uniform_on_shell(samples, rbar, seed)
+        else:
+            q = np.asarray(points, dtype=np.float64)
+            if q.ndim != 2 or q.shape[1] != 3 or not len(q) or not np.isfinite(q).all():
+                raise ValueError(f"points must be a finite (m, 3) array, got shape {q.shape}")
+            samples = len(q)
         order = np.argsort(ns, kind="stable")
         dist = np.empty((samples, len(ns)))
         dist[:, order] = _orbit_distances(q, protocol, ns[order])
