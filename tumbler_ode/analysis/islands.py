@@ -40,10 +40,11 @@ answers the three questions with the dynamics itself (symmetric protocol, shell 
   shows curves that cross the shell.
 
 Status words (`IslandReport.status`): `"islands"` (one large sea and at least one
-elliptic orbit with an island), `"barrier"` (two or more large seas, or none), `"no_islands"`
-(one large sea and no island found). Each `Island.status`: `"island"` (its region borders at
-most one large sea), `"barrier"` (it borders two or more, or there is no large sea),
-`"unresolved"` (fewer than `min_cells` grid cells: smaller than the grid can show).
+elliptic orbit with an island), `"barrier"` (two or more large seas, or none),
+`"no_islands"` (one large sea and no island found). Each `Island.status`: `"island"` (its
+cells touch at most one large sea by `CONTACT_CELLS` cells or more), `"barrier"` (two or
+more, or there is no large sea), `"unresolved"` (too few cells: smaller than the grid can
+show; see `islands`' `min_area`).
 Convergence (`IslandReport.convergence`): `"converged"` or `"not_converged"`; each island's
 area carries the same test.
 
@@ -93,7 +94,8 @@ class Island(NamedTuple):
       same at each horizon;
     - `status`: `"island"`, `"barrier"` or `"unresolved"` (module docstring);
     - `convergence`: `"converged"` when the last two areas agree within the report's `tol`;
-    - `seas`: number of large seas its region borders (last horizon);
+    - `seas`: number of large seas its cells touch (at least `CONTACT_CELLS` neighbour
+      cells each, last horizon);
     - `mask`: `(n_y, n_phi)` boolean, its cells at the last horizon.
     """
 
@@ -290,8 +292,8 @@ def islands(rbar, protocol: Protocol, horizons: Sequence[int] = (100, 200, 400),
     - `n_phi`, `n_y`: the FTLE grid (`dynamics.ftle_field`).
     - `c`: threshold `c log(n) / n` per period at horizon `n`.
     - `tol`: convergence tolerance on the fractions (absolute, of the bulk zone).
-    - `min_area`: the smallest sea (fraction of the bulk zone) that counts as a sea; an
-      island must cover at least `max(4, ...)` cells, else it is `"unresolved"`.
+    - `min_area`: the smallest sea (fraction of the bulk zone) that counts as a large
+      sea; an island of fewer than `max(4, min_area * cells / 4)` cells is `"unresolved"`.
     - `min_turns`: net turns about an orbit point over the horizon that put a regular cell
       in that orbit's island.
 
