@@ -113,6 +113,9 @@ def test_two_orbits_get_two_islands_that_poincare_confirms(report90):
     assert not ((a | b) & ~r.regular_mask).any()
     assert len(r.regular) == 2 and r.regular[0] >= r.regular[1]
     assert r.convergence == ("converged" if abs(r.change) <= r.tol else "not_converged")
+    # the one-field form gives the same island
+    frac, mask = il.orbit_island(r.fields[-1], ell[0].orbit, P90, r.thresholds[-1])
+    assert np.array_equal(mask, a) and frac == pytest.approx(ell[0].area)
     # Poincare: seeds inside each island stay in it, never in the other's
     for own, other, s in ((a, b, 1), (b, a, 2)):
         it = np.asarray(exact.trajectory(_cell_points(r.fields[-1], own, 6, s), P90, 400))
@@ -131,6 +134,12 @@ def test_bad_input_is_named():
         il.islands(R90, P90, (50, 100), orbits=[np.zeros(3)])
     with pytest.raises(ValueError, match="rbar"):
         il.islands(1.5, P90, (50, 100), orbits=[])
+    from types import SimpleNamespace
+
+    fake = SimpleNamespace(rbar=R90, periods=10, ftle=np.zeros((2, 2)),
+                           points=np.zeros((2, 2, 3)))
+    with pytest.raises(ValueError, match="PeriodicOrbit"):
+        il.orbit_island(fake, np.zeros(3), P90)
 
 
 @pytest.mark.slow

@@ -71,6 +71,7 @@ __all__ = [
     "Island",
     "IslandReport",
     "islands",
+    "orbit_island",
     "grid_labels",
     "winding_turns",
     "sea_classes",
@@ -385,13 +386,7 @@ def _measure(field, reg, ell, rb, eps, protocol, n, min_area, min_turns):
     masks, borders = [], []
     regf = reg.ravel()
     for o in ell:
-        k = int(o.period)
-        m = np.zeros(reg.size, dtype=bool)
-        samples = traj[::k][:, regf]
-        for q in np.asarray(o.points):
-            E = np.asarray(periodic_orbits.tangent_frame(jnp.asarray(q), eps))
-            m[np.flatnonzero(regf)[np.abs(winding_turns(samples, q, E)) >= min_turns]] = True
-        m2 = m.reshape(reg.shape)
+        m2 = _winding_mask(traj[:, regf], regf, o, eps, min_turns).reshape(reg.shape)
         # the large seas on each side of the island: components of its complement
         # the large seas it touches (8 neighbours, longitude periodic), by at least
         # CONTACT_CELLS cells each
@@ -401,3 +396,48 @@ def _measure(field, reg, ell, rb, eps, protocol, n, min_area, min_turns):
         borders.append(int(np.sum(touch >= CONTACT_CELLS)))
         masks.append(m2)
     return reg, sea_lab, sea_areas, masks, borders
+
+
+def _winding_mask(traj, regf, orbit, eps, min_turns) -> np.ndarray:
+    """Flat mask of the regular cells (`regf`, whose trajectories are `traj` `(T, m, 3)`)
+    that wind at least `min_turns` times about a point of `orbit` under `P^k`."""
+    k = int(orbit.period)
+    m = np.zeros(regf.size, dtype=bool)
+    samples = traj[::k]
+    idx = np.flatnonzero(regf)
+    for q in np.asarray(orbit.points):
+        E = np.asarray(periodic_orbits.tangent_frame(jnp.asarray(q), eps))
+        m[idx[np.abs(winding_turns(samples, q, E)) >= min_turns]] = True
+    return m
+
+
+def orbit_island(field, orbit: periodic_orbits.PeriodicOrbit, protocol: Protocol,
+                 threshold: float | None = None, min_turns: float = 1.5
+                 ) -> tuple[float, np.ndarray]:
+    """The island of one elliptic orbit on an FTLE field already computed: the cells with
+    FTLE below `threshold` (default `2 log(n) / n`, `n = field.periods`) whose `P^k`
+    iterates over `n` periods wind at least `min_turns` times about a point of the orbit
+    (the criterion of `islands`, without the seas and horizons).
+
+    **Arguments:** `field`: a `dynamics.FTLEField` or a `periodic_orbits.ShellFTLE` (any
+    value with `ftle` `(n_y, n_phi)`, `points` `(n_y, n_phi, 3)`, `periods`, `rbar`) of the
+    shell and `protocol`; `orbit`: a `PeriodicOrbit` of that shell.
+
+    **Returns:** `(fraction, mask)`: the island's fraction of the grid's cells (of the bulk
+    zone's area on an equal-area grid) and its `(n_y, n_phi)` mask.
+    """
+    eps = _check(field.rbar, protocol)
+    if not isinstance(orbit, periodic_orbits.PeriodicOrbit):
+        raise ValueError(f"orbit must be a PeriodicOrbit, got {type(orbit).__name__}")
+    n = model.check_periods(field.periods, 1, "field.periods")
+    thr = 2.0 * np.log(n) / n if threshold is None else model.check_positive(threshold,
+                                                                           "threshold")
+    min_turns = model.check_positive(min_turns, "min_turns")
+    reg = np.asarray(field.ftle) < thr
+    regf = reg.ravel()
+    pts = np.asarray(field.points).reshape(-1, 3)[regf]
+    traj = np.asarray(exact.trajectory(pts, protocol, n)) if len(pts) else \
+        np.zeros((n + 1, 0, 3))
+    m = _winding_mask(traj, regf, orbit, eps, min_turns).reshape(reg.shape)
+    return float(m.mean()), m
+
