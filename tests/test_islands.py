@@ -108,6 +108,7 @@ def test_two_orbits_get_two_islands_that_poincare_confirms(report90):
     assert all(i.status == "island" for i in ell)
     a, b = ell[0].mask, ell[1].mask
     assert not (a & b).any()                      # separate islands
+    assert ell[0].shared == ell[1].shared == ()
     assert a.sum() > 0.1 * a.size and b.sum() > 0.1 * b.size
     # every island cell is regular; islands and seas partition nothing twice
     assert not ((a | b) & ~r.regular_mask).any()

@@ -97,7 +97,10 @@ class Island(NamedTuple):
     - `convergence`: `"converged"` when the last two areas agree within the report's `tol`;
     - `seas`: number of large seas its cells touch (at least `CONTACT_CELLS` neighbour
       cells each, last horizon);
-    - `mask`: `(n_y, n_phi)` boolean, its cells at the last horizon.
+    - `mask`: `(n_y, n_phi)` boolean, its cells at the last horizon;
+    - `shared`: indices (in `IslandReport.islands`) of the orbits whose island shares at
+      least half of the smaller one's cells with this one: curves that encircle both
+      orbits' points (one island around two orbits, e.g. one of them in the layer cap).
     """
 
     orbit: periodic_orbits.PeriodicOrbit
@@ -107,13 +110,14 @@ class Island(NamedTuple):
     convergence: str
     seas: int
     mask: np.ndarray
+    shared: tuple[int, ...] = ()
 
     def to_dict(self) -> dict:
         """Plain JSON data (the mask left out)."""
         return dict(period=int(self.orbit.period), trace=float(self.orbit.trace),
                     points=np.asarray(self.orbit.points).tolist(), area=self.area,
                     areas=list(self.areas), status=self.status,
-                    convergence=self.convergence, seas=self.seas)
+                    convergence=self.convergence, seas=self.seas, shared=list(self.shared))
 
 
 class IslandReport(NamedTuple):
@@ -335,6 +339,11 @@ def islands(rbar, protocol: Protocol, horizons: Sequence[int] = (100, 200, 400),
             st = ISLAND_STATUSES[0]
         ic = CONVERGENCE[0] if abs(areas[-1] - areas[-2]) <= tol else CONVERGENCE[1]
         isl.append(Island(o, areas[-1], areas, st, ic, int(borders[k]), masks[k]))
+    cells = [int(m.sum()) for m in masks]
+    isl = [i._replace(shared=tuple(
+        j for j in range(len(isl)) if j != k and min(cells[k], cells[j]) > 0
+        and (masks[k] & masks[j]).sum() >= 0.5 * min(cells[k], cells[j])))
+        for k, i in enumerate(isl)]
     if len(sea_areas) != 1:
         status = STATUSES[1]
     elif any(i.status == ISLAND_STATUSES[0] for i in isl):
