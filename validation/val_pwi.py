@@ -484,8 +484,11 @@ CONV_SPACING_CASES = (((57.0, 57.0), 10, 0.01), ((30.0, 30.0), 20, 0.01))
 #: Lambert grids n x n of the resolution study (the peer's is n = 400).
 CONV_GRID = (50, 100, 200, 400)
 #: Iteration counts of the study in N, and the smallest N of the tail fit.
-CONV_PERIODS = (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000)
+CONV_PERIODS = (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000, 2000)
 CONV_TAIL_FROM = 20
+#: A tail fit with a weighted residual above this many per degree of freedom is poor:
+#: its Phi_inf is then only a lower bound (max Phi).
+CONV_POOR_CHI2 = 4.0
 
 
 def _slope(x, y):
@@ -525,7 +528,9 @@ def _tail_fit(ps, phi, se, n) -> dict:
         if best["ok"] and chi2 >= best["chi2"]:
             continue
         perr = np.sqrt(np.abs(np.diag(pcov)))
-        best = dict(best, ok=True, model=name, chi2=chi2, dof=int(len(x) - 3),
+        dof = max(int(len(x) - 3), 1)
+        best = dict(best, ok=True, model=name, chi2=chi2, dof=dof,
+                    poor=bool(chi2 / dof > CONV_POOR_CHI2),
                     phi_inf=float(popt[0]), phi_inf_err=float(perr[0]),
                     rate=float(popt[2]), rate_err=float(perr[2]),
                     gap_at_N=float(popt[0] - fn(float(n), *popt)),
@@ -628,7 +633,9 @@ def convergence_md(res: dict) -> str:
     md += ["## N (iteration count)", "",
            f"Tail N >= {CONV_TAIL_FROM} fitted as Phi_inf - A N^(-b) and as Phi_inf - A "
            "exp(-N/tau), max Phi <= Phi_inf <= 1, weighted by the SE; the better fit is "
-           "listed. `converged`: the last two N agree within 3 SE.", ""]
+           "listed. `converged`: the last two N agree within 3 SE. A fit with chi2/dof > "
+           f"{CONV_POOR_CHI2:g} is poor (Phi_inf then only a lower bound). `gap at the "
+           "case's N` = Phi_inf - Phi(N) from the fit.", ""]
     rows = []
     for c in res["periods"]:
         f = c["fit"]
@@ -639,7 +646,8 @@ def convergence_md(res: dict) -> str:
         else:
             sym = "b" if f["model"] == "power" else "tau"
             fit = (f"{f['model']}: {sym} = {f['rate']:.3g} +- {f['rate_err']:.2g} "
-                   f"(chi2 {f['chi2']:.1f} / {f['dof']})")
+                   f"(chi2 {f['chi2']:.1f} / {f['dof']}"
+                   + ("; poor: Phi_inf only a lower bound" if f["poor"] else "") + ")")
         rows.append([f"{c['theta_deg']}", c["N"], c["d"],
                      ", ".join(f"{v:.4f}" for v in c["phi"]), f["converged"],
                      f"{f['phi_inf']:.4f} +- {f['phi_inf_err']:.4f}" if f["ok"] else "-",
