@@ -20,7 +20,9 @@ Cases (symmetric protocols):
 
 Usage: `python validation/val_islands.py [--quick | --full] [--out DIR]` (quick: 64 x 32
 grid, horizons 100, 200, 400; full: 120 x 60, horizons 100, 200, 400, 800). It writes
-`val_islands.json` (section), `regression/val_islands.json` and `islands.png` under `--out`.
+`val_islands.json` (section), `regression/val_islands.json` and `islands.png` under `--out`,
+and compares the regression numbers with the committed ones of the same mode
+(`validation/regression/val_islands.json`: quick).
 """
 
 from __future__ import annotations
@@ -373,10 +375,17 @@ def main(argv=None) -> int:
     res = V.run_script(NAME, a.mode or "quick", a.out)
     Path(a.out, f"{NAME}.json").write_text(json.dumps(res, indent=1) + "\n")
     print(res["markdown"])
-    bad = [c for c in res["checks"] if V.failed(c)]
+    bad = [c["name"] for c in res["checks"] if V.failed(c)]
     for c in res["checks"]:
         print("PASS" if c["passed"] else "FAIL", c["name"], "|", c["criterion"], "|",
               c["value"])
+    ref = V.committed("regression") / f"{NAME}.json"
+    if ref.exists() and json.loads(ref.read_text())["mode"] == res["mode"]:
+        drift = V.compare_regression(res["regression"],
+                                     json.loads(ref.read_text())["regression"])
+        for line in drift:
+            print("REGRESSION:", line)
+        bad += drift
     return 1 if bad else 0
 
 
