@@ -28,8 +28,7 @@ PROTO = Protocol.symmetric_deg(0.15, 45.0, 65.0)
 
 
 def _zscores(points, proto=PROTO):
-    return {k: v[2] for k, v in volume.region_fractions(points, proto.eps_z,
-                                                        proto.eps_x).items()}
+    return {k: v[2] for k, v in volume.region_fractions(points, proto).items()}
 
 
 def _assert_uniform(points, what):
@@ -50,8 +49,8 @@ def _assert_like_advection(q, q_exact, what):
     uniform density, docs/MODEL.md "The advection's own invariant density is not
     uniform"; the diffusion step keeps any density that is constant in the layer)."""
     n = len(q)
-    fs = volume.region_fractions(q, PROTO.eps_z, PROTO.eps_x)
-    fe = volume.region_fractions(q_exact, PROTO.eps_z, PROTO.eps_x)
+    fs = volume.region_fractions(q, PROTO)
+    fe = volume.region_fractions(q_exact, PROTO)
     z = {k: (fs[k][0] - fe[k][0]) / np.sqrt(2.0 * fs[k][1] * (1.0 - fs[k][1]) / n)
          for k in fs}
     bad = {k: round(v, 2) for k, v in z.items() if abs(v) > 3.0}
@@ -87,7 +86,7 @@ def test_the_advection_alone_keeps_its_own_layer_share(start_and_advected_1e5):
     n = len(qe)
     share = eps * (1.0 - eps ** 2) / (1.0 - eps ** 3)
     for k in ("layer z", "layer x"):
-        f = volume.region_fractions(qe, PROTO.eps_z, PROTO.eps_x)[k][0]
+        f = volume.region_fractions(qe, PROTO)[k][0]
         sd = np.sqrt(eps * (1.0 - eps) / n)
         assert abs(f - share) < 3.0 * sd, (k, f, share, sd)
         assert abs(f - eps) > 3.0 * sd, (k, f, eps, sd)

@@ -25,15 +25,16 @@ def test_radial_bins_have_equal_bulk_volume(eps_s):
 
 def test_tracers_fill_every_bin_equally_and_start_segregated():
     K, N, M, Mr = 4, 6, 2, 2
-    pts, gray, _ = volume.seed_volume_tracers(0.15, 0.05, K, N, M, Mr)
+    pr = Protocol(0.15, 0.05, 45 * DEG, 65 * DEG)
+    pts, gray, _ = volume.seed_volume_tracers(pr, K, N, M, Mr)
     assert np.all(model.in_domain(pts))
-    b = np.asarray(volume.volume_bin_index(pts, 0.15, 0.05, K, N))
+    b = np.asarray(volume.volume_bin_index(pts, pr, K, N))
     assert np.all(b >= 0)
     np.testing.assert_array_equal(np.bincount(b, minlength=K * N * N), Mr * M * M)
     # every bin all gray or all black: I(0) = 1 exactly
     for k in range(K * N * N):
         assert len(set(gray[b == k])) == 1
-    i0, left, _ = volume.volume_intensity(pts, gray, 0.15, 0.05, K, N)
+    i0, left, _ = volume.volume_intensity(pts, gray, pr, K, N)
     assert i0 == pytest.approx(1.0, abs=1e-14) and left == 0
 
 
@@ -47,7 +48,7 @@ def test_nonsymmetric_curve_conserves_gray_and_leaves_shells():
     assert np.all(np.isfinite(vc.I)) and vc.I[0, -1] < 0.5
     assert np.all(vc.left_out[0, 1:] > 0)  # some tracers are in a layer at sampling time
     # no invariant shells: bulk tracers change radius (in the symmetric case they do not)
-    pts, _, _ = volume.seed_volume_tracers(eps_z, eps_x, 3, 6, 2, 2)
+    pts, _, _ = volume.seed_volume_tracers(Protocol(eps_z, eps_x, tz, tx), 3, 6, 2, 2)
     r0 = np.linalg.norm(pts, axis=1)
     for ez, ex, moves in ((eps_z, eps_x, True), (0.15, 0.15, False)):
         q = np.asarray(exact.period_map(pts, Protocol(ez, ex, tz, tx), 10))
@@ -71,9 +72,15 @@ def test_symmetric_limit_matches_volume_averaged_shells():
 
 
 def test_input_checks():
+    with pytest.raises(ValueError, match="eps_x"):
+        volume.seed_volume_tracers(Protocol(0.15, 1.2, 1.0, 1.0))
+    with pytest.raises(ValueError, match="must be a tumbler_ode.Protocol"):
+        volume.seed_volume_tracers(0.15)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="must be a tumbler_ode.Protocol"):
+        volume.volume_intensity(np.zeros((1, 3)), [True], 0.15)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="eps_z"):
+        volume.sampling_eps(Protocol(np.array([0.1, 0.2]), 0.1, 1.0, 1.0))
     with pytest.raises(ValueError):
-        volume.seed_volume_tracers(0.15, 1.2)
-    with pytest.raises(ValueError):
-        volume.seed_volume_tracers(0.15, 0.05, K=0)
+        volume.seed_volume_tracers(Protocol(0.15, 0.05, 1.0, 1.0), K=0)
     with pytest.raises(ValueError):
         volume.intensity_curve_volume(Protocol(0.15, 0.05, -1.0, 1.0), 5)

@@ -89,11 +89,10 @@ def _config(mode):
 
 def curves(cfg):
     pr = Protocol.symmetric_deg(CASE["eps"], CASE["theta_z_deg"], CASE["theta_x_deg"])
-    pts, gray, _ = volume.seed_volume_tracers(pr.eps_z, pr.eps_x, cfg["K"], cfg["N"], cfg["M"],
-                                              cfg["Mr"])
+    pts, gray, _ = volume.seed_volume_tracers(pr, cfg["K"], cfg["N"], cfg["M"], cfg["Mr"])
     kw = dict(K=cfg["K"], N=cfg["N"], bootstrap=cfg["bootstrap"])
     traj = np.asarray(exact.trajectory(pts, pr, cfg["periods"]))
-    I_ex, left_ex, se_ex = diffusion.intensity_from_trajectory(traj, gray, pr, **kw)
+    I_ex, left_ex, se_ex = volume.intensity_from_trajectory(traj, gray, pr, **kw)
     out = {"exact": dict(D=0.0, Pe=np.inf, I=I_ex, se=se_ex, left=left_ex,
                          fit=mixing.fit_tau_bias(I_ex), outside=0, reflections=0)}
     for D in tuple(cfg["D_sweep"]) + tuple(cfg["D_small"]):
@@ -103,7 +102,7 @@ def curves(cfg):
         r = diffusion.trajectory(pts, pr, cfg["periods"], D=D, where="layer", key=17,
                                  dt=cfg["dt"], form="ito")
         wall = time.perf_counter() - t0
-        I, left, se = diffusion.intensity_from_trajectory(r.points, gray, pr, **kw)
+        I, left, se = volume.intensity_from_trajectory(r.points, gray, pr, **kw)
         out[D] = dict(D=D, Pe=diffusion.peclet(D), I=I, se=se, left=left,
                       fit=mixing.fit_tau_bias(I), outside=int(r.outside.sum()),
                       reflections=int(r.reflections.sum()), wall_s=wall,

@@ -31,7 +31,7 @@ volume (equal-volume radial bins: the plain mean).
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple, cast
+from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -41,6 +41,9 @@ from jax import lax
 from tumbler_ode.analysis import mixing
 from tumbler_ode.core import exact, model, shells
 from tumbler_ode.core.protocol import Protocol
+
+if TYPE_CHECKING:
+    from tumbler_ode.effects.diffusion import DiffusionResult
 
 __all__ = [
     "sampling_eps",
@@ -55,12 +58,25 @@ __all__ = [
     "symmetric_limit_check",
     "SHARE_BANDS",
     "region_fractions",
+    "DiffusionCurve",
+    "intensity_from_trajectory",
+    "intensity_curve_diffusion",
 ]
 
 
-def sampling_eps(eps_z, eps_x):
-    """Depth parameter of the sampling region: `max(eps_z, eps_x)`."""
-    return max(float(eps_z), float(eps_x))
+def _layer_depths(protocol) -> tuple[float, float]:
+    """`(eps_z, eps_x)` of a `Protocol` as floats (its angles may be arrays: a batch)."""
+    if not isinstance(protocol, Protocol):
+        raise ValueError(f"protocol must be a tumbler_ode.Protocol (its layer depths define "
+                         f"the sampling region), got {type(protocol).__name__}")
+    ez = model.check_scalar(protocol.eps_z, "eps_z")
+    ex = model.check_scalar(protocol.eps_x, "eps_x")
+    return float(ez), float(ex)
+
+
+def sampling_eps(protocol: Protocol) -> float:
+    """Depth parameter of the sampling region of a protocol: `max(eps_z, eps_x)`."""
+    return max(_layer_depths(protocol))
 
 
 def _bulk_area(r, eps_s):
@@ -90,8 +106,10 @@ def _check_counts(**kw):
         model.check_int(v, name, 1)
 
 
-def seed_volume_tracers(eps_z, eps_x, K: int = 6, N: int = 14, M: int = 3, Mr: int = 3):
-    """Tracers uniform in volume in the sampling region and their colour.
+def seed_volume_tracers(protocol: Protocol, K: int = 6, N: int = 14, M: int = 3,
+                        Mr: int = 3):
+    """Tracers uniform in volume in the sampling region of `protocol` (its layer depths)
+    and their colour.
 
     `Mr x M x M` tracers per bin (`K` radial x `N` longitude x `N` height bins) at cell centres
     of an even grid in `(V(r), phi, t)` (module docstring); gray where `x >= 0`.
@@ -99,10 +117,8 @@ def seed_volume_tracers(eps_z, eps_x, K: int = 6, N: int = 14, M: int = 3, Mr: i
     **Returns:** `(points, gray, edges)`: array `(K N^2 Mr M^2, 3)`, boolean array, and the
     radial bin edges `(K + 1,)` (NumPy).
     """
-    model.check_eps(eps_z, "eps_z")
-    model.check_eps(eps_x, "eps_x")
+    eps_s = sampling_eps(protocol)
     _check_counts(K=K, N=N, M=M, Mr=Mr)
-    eps_s = sampling_eps(eps_z, eps_x)
     r_tab, v_tab = _volume_table(eps_s)
     nr = K * Mr
     r = np.interp((np.arange(nr) + 0.5) / nr * v_tab[-1], v_tab, r_tab)
@@ -130,10 +146,11 @@ def _bin_index_xyz(x, y, z, edges, eps_s, N):
     return jnp.where(inside, (k * N + i) * N + j, -1)
 
 
-def volume_bin_index(points, eps_z, eps_x, K: int = 6, N: int = 14):
+def volume_bin_index(points, protocol: Protocol, K: int = 6, N: int = 14):
     """Bin of each point: `(k*N + i)*N + j` (radial bin `k`, height bin `i`, longitude bin
-    `j`), or `-1` outside the sampling region (in the flowing layer of either rotation)."""
-    eps_s = sampling_eps(eps_z, eps_x)
+    `j`), or `-1` outside the sampling region of `protocol` (in the flowing layer of either
+    rotation)."""
+    eps_s = sampling_eps(protocol)
     p = jnp.asarray(points, jnp.float64)
     edges = jnp.asarray(radial_edges(eps_s, K))
     return _bin_index_xyz(p[..., 0], p[..., 1], p[..., 2], edges, eps_s, N)
@@ -157,10 +174,11 @@ def _stats(x, y, z, gray, edges, eps_s, N, nb):
     return _intensity(n[:-1], g[:-1]), n[-1], g[-1], jnp.sum(g[:-1])
 
 
-def volume_intensity(points, gray, eps_z, eps_x, K: int = 6, N: int = 14):
+def volume_intensity(points, gray, protocol: Protocol, K: int = 6, N: int = 14):
     """Intensity of segregation of tracers in the volume (equal-volume bins; tracers outside
-    the sampling region left out). **Returns:** `(I, left_out, gray_left_out)`."""
-    eps_s = sampling_eps(eps_z, eps_x)
+    the sampling region of `protocol` left out). **Returns:** `(I, left_out,
+    gray_left_out)`."""
+    eps_s = sampling_eps(protocol)
     p = jnp.asarray(points, jnp.float64)
     edges = jnp.asarray(radial_edges(eps_s, K))
     i, l, gl, _ = _stats(p[:, 0], p[:, 1], p[:, 2], jnp.asarray(gray), edges, eps_s, N,
@@ -226,16 +244,14 @@ def intensity_curve_volume_batch(protocol: Protocol, periods: int = 200,
 
     **Returns:** a `VolumeCurve`.
     """
-    eps_z, eps_x = cast(float, protocol.eps_z), cast(float, protocol.eps_x)  # checked below
-    for name in ("eps_z", "eps_x"):
-        model.check_scalar(getattr(protocol, name), name)
+    eps_z, eps_x = _layer_depths(protocol)
     tz = np.atleast_1d(np.asarray(protocol.theta_z, dtype=np.float64))
     tx = np.atleast_1d(np.asarray(protocol.theta_x, dtype=np.float64))
     tz, tx = np.broadcast_arrays(tz, tx)
     model.check_int(periods, "periods", 0)
     _check_counts(periods=periods + 1)
-    pts, gray, edges = seed_volume_tracers(eps_z, eps_x, K, N, M, Mr)
-    eps_s = sampling_eps(eps_z, eps_x)
+    pts, gray, edges = seed_volume_tracers(protocol, K, N, M, Mr)
+    eps_s = sampling_eps(protocol)
     i_c, l_c, gl_c, gb_c = _curves_jit(
         jnp.asarray(pts), jnp.asarray(gray), jnp.asarray(edges), jnp.float64(eps_s),
         jnp.float64(eps_z), jnp.float64(eps_x), jnp.asarray(tz), jnp.asarray(tx),
@@ -278,9 +294,9 @@ def symmetric_limit_check(protocol: Protocol, periods: int = 50, K: int = 6, N: 
     (`mixing.intensity_curve_batch`, `N`, `M`) on the shell of each radial bin; the volume
     `I(n)` should match the shells' mean within noise (`~1/M^2` per shell)."""
     exact.check_protocol(None, protocol, periods)
-    eps = float(protocol.eps)
+    protocol.eps  # noqa: B018  (a one-line ValueError unless the layer depths are equal)
     vc = intensity_curve_volume(protocol, periods, K, N, M, 1)
-    pts, _, _ = seed_volume_tracers(eps, eps, K, N, M, 1)
+    pts, _, _ = seed_volume_tracers(protocol, K, N, M, 1)
     radii = np.unique(np.round(np.linalg.norm(pts, axis=1), 12))
     i_s, _ = mixing.intensity_curve_batch(radii, protocol, periods, N=N, M=M)
     i_s = np.asarray(i_s)
@@ -294,12 +310,12 @@ def symmetric_limit_check(protocol: Protocol, periods: int = 50, K: int = 6, N: 
 SHARE_BANDS = (0.0, 0.5, 0.8, 1.0)
 
 
-def region_fractions(points, eps_z, eps_x) -> dict:
+def region_fractions(points, protocol: Protocol) -> dict:
     """Fractions of tracers in regions of known volume share of the half ball, for the
     check that a well-mixed (uniform) state stays uniform.
 
-    Regions: the flowing layer of each rotation (share `eps` exactly: the layer's volume is
-    `int delta dA = eps 2 pi / 3`), the radial bands `SHARE_BANDS` (shares
+    Regions: the flowing layer of each rotation of `protocol` (share `eps` exactly: the
+    layer's volume is `int delta dA = eps 2 pi / 3`), the radial bands `SHARE_BANDS` (shares
     `r_{k+1}^3 - r_k^3`), and the four quarters `sign(x), sign(z)` (the half ball's octants,
     share 1/4).
 
@@ -307,6 +323,7 @@ def region_fractions(points, eps_z, eps_x) -> dict:
     binomial standard deviation `sd = sqrt(share (1 - share) / n)` of `n` independent
     uniform tracers.
     """
+    eps_z, eps_x = _layer_depths(protocol)
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     n = p.shape[0]
     r = np.linalg.norm(p, axis=1)
@@ -329,3 +346,91 @@ def region_fractions(points, eps_z, eps_x) -> dict:
         f, s = float(m.mean()), shares[k]
         out[k] = (f, s, (f - s) / np.sqrt(s * (1.0 - s) / n))
     return out
+
+
+# --------------------------------------------------------------------------------------
+# Diffusing tracers: the volume measure of a stored trajectory
+# --------------------------------------------------------------------------------------
+
+
+class DiffusionCurve(NamedTuple):
+    """Result of `intensity_curve_diffusion`.
+
+    - `I`: intensity of segregation in the volume, `I(0..periods)` (the equal-volume bins of
+      this module);
+    - `left_out`: tracers outside the sampling region (in a layer) at each `n`;
+    - `I_se`: bootstrap standard error of `I(n)` from the tracer count (NaN without
+      `bootstrap`);
+    - `fit`: `mixing.fit_tau_bias` of `I`;
+    - `result`: the `effects.diffusion.DiffusionResult` of the run (its per-tracer
+      statistics).
+    """
+
+    I: np.ndarray
+    left_out: np.ndarray
+    I_se: np.ndarray
+    fit: mixing.TauBiasFit
+    result: DiffusionResult
+
+
+def intensity_from_trajectory(traj, gray, protocol: Protocol, *, K: int = 6, N: int = 14,
+                              bootstrap: int = 0, seed: int = 0):
+    """`I(n)` in the volume (`volume_intensity`) of a stored trajectory (any method: the
+    exact map, the SDE, the split scheme), with an optional bootstrap standard error from
+    the tracer count.
+
+    **Arguments:** `traj` of shape `(periods + 1, n_tracers, 3)`; `gray` boolean
+    `(n_tracers,)`; `protocol` (its layer depths define the sampling region); `K`, `N` the
+    volume bins; `bootstrap`: number of resamplings of the tracers with replacement (0: no
+    error estimate); `seed` of the resampling.
+
+    **Returns:** `(I, left_out, I_se)`, NumPy arrays of length `periods + 1` (`I_se` NaN
+    without `bootstrap`).
+    """
+    traj = np.asarray(traj, dtype=np.float64)
+    gray = np.asarray(gray, dtype=bool)
+    if traj.ndim != 3 or traj.shape[-1] != 3 or traj.shape[1] != gray.shape[0]:
+        raise ValueError(f"traj must have shape (periods + 1, n_tracers, 3) with n_tracers = "
+                         f"len(gray) = {gray.shape[0]}, got {traj.shape}")
+    bootstrap = model.check_int(bootstrap, "bootstrap", 0)
+    _layer_depths(protocol)  # a one-line error before the loop for a bad protocol
+    I = np.empty(traj.shape[0])
+    left = np.empty(traj.shape[0], np.int64)
+    se = np.full(traj.shape[0], np.nan)
+    rng = np.random.default_rng(seed)
+    idx = [rng.integers(0, gray.shape[0], gray.shape[0]) for _ in range(bootstrap)]
+    for n, p in enumerate(traj):
+        I[n], left[n], _ = volume_intensity(p, gray, protocol, K, N)
+        if bootstrap:
+            b = [volume_intensity(p[i], gray[i], protocol, K, N)[0] for i in idx]
+            se[n] = np.std(b, ddof=1) if bootstrap > 1 else np.nan
+    return I, left, se
+
+
+def intensity_curve_diffusion(protocol: Protocol, periods: int, *, D, where: str = "layer",
+                              key=0, solver: str = "heun", dt: float = 0.01, K: int = 6,
+                              N: int = 14, M: int = 3, Mr: int = 3,
+                              bootstrap: int = 0) -> DiffusionCurve:
+    """`I(n)`, `n = 0..periods`, with diffusion (the diffrax SDE,
+    `effects.diffusion.trajectory`), on the volume measure, and its tau-bias fit.
+
+    Tracers leave their shells when they diffuse, so the measure is the volume one:
+    `K` radial bins of equal bulk volume times `N x N` equal-area bins of each sphere,
+    `Mr M^2` tracers per bin (`seed_volume_tracers`), gray where `x >= 0` (`I(0) = 1`),
+    tracers in a layer at the sampling instant left out.
+
+    **Arguments:** `protocol`, `periods`; `D`, `where`, `key`, `solver`, `dt` as in
+    `effects.diffusion.period_map`; `K, N, M, Mr` the bins and tracers; `bootstrap` as in
+    `intensity_from_trajectory`.
+
+    **Returns:** a `DiffusionCurve`.
+    """
+    from tumbler_ode.effects import diffusion
+
+    exact.check_protocol(None, protocol, periods, 1)
+    pts, gray, _ = seed_volume_tracers(protocol, K, N, M, Mr)
+    res = diffusion.trajectory(pts, protocol, periods, D=D, where=where, key=key,
+                               solver=solver, dt=dt)
+    I, left, se = intensity_from_trajectory(res.points, gray, protocol, K=K, N=N,
+                                            bootstrap=bootstrap)
+    return DiffusionCurve(I, left, se, mixing.fit_tau_bias(I), res)

@@ -63,7 +63,7 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import NamedTuple, cast
+from typing import NamedTuple
 
 import diffrax
 import jax
@@ -80,14 +80,11 @@ __all__ = [
     "WHERE",
     "FORMS",
     "DiffusionResult",
-    "DiffusionCurve",
     "peclet",
     "diffusivity",
     "period_map",
     "trajectory",
     "diffuse",
-    "intensity_from_trajectory",
-    "intensity_curve",
     "reflect",
 ]
 
@@ -137,25 +134,6 @@ class DiffusionResult(NamedTuple):
     outside: np.ndarray
     layer_fraction: np.ndarray
     steps: int
-
-
-class DiffusionCurve(NamedTuple):
-    """Result of `intensity_curve`.
-
-    - `I`: intensity of segregation in the volume, `I(0..periods)` (equal-volume bins of
-      `tumbler_ode.analysis.volume`);
-    - `left_out`: tracers outside the sampling region (in a layer) at each `n`;
-    - `I_se`: bootstrap standard error of `I(n)` from the tracer count (NaN without
-      `bootstrap`);
-    - `fit`: `mixing.fit_tau_bias` of `I`;
-    - `result`: the `DiffusionResult` of the run (its per-tracer statistics).
-    """
-
-    I: np.ndarray
-    left_out: np.ndarray
-    I_se: np.ndarray
-    fit: object
-    result: DiffusionResult
 
 
 def peclet(D):
@@ -560,69 +538,3 @@ def diffuse(points, time: float, *, D, key=0, solver: str = "heun", dt: float = 
                            np.asarray(nr).reshape(lead), np.asarray(no).reshape(lead),
                            np.zeros(lead), n)
 
-
-# --------------------------------------------------------------------------------------
-# Mixing with diffusion: the volume measure
-# --------------------------------------------------------------------------------------
-
-
-def intensity_from_trajectory(traj, gray, protocol: Protocol, *, K: int = 6, N: int = 14,
-                              bootstrap: int = 0, seed: int = 0):
-    """`I(n)` in the volume (`tumbler_ode.analysis.volume.volume_intensity`) of a stored
-    trajectory, with an optional bootstrap standard error from the tracer count.
-
-    **Arguments:** `traj` of shape `(periods + 1, n_tracers, 3)`; `gray` boolean
-    `(n_tracers,)`; `protocol` (its layer depths define the sampling region); `K`, `N` the
-    volume bins; `bootstrap`: number of resamplings of the tracers with replacement (0: no
-    error estimate); `seed` of the resampling.
-
-    **Returns:** `(I, left_out, I_se)`, NumPy arrays of length `periods + 1` (`I_se` NaN
-    without `bootstrap`).
-    """
-    from tumbler_ode.analysis import volume
-
-    traj = np.asarray(traj, dtype=np.float64)
-    gray = np.asarray(gray, dtype=bool)
-    if traj.ndim != 3 or traj.shape[-1] != 3 or traj.shape[1] != gray.shape[0]:
-        raise ValueError(f"traj must have shape (periods + 1, n_tracers, 3) with n_tracers = "
-                         f"len(gray) = {gray.shape[0]}, got {traj.shape}")
-    bootstrap = model.check_int(bootstrap, "bootstrap", 0)
-    ez, ex = float(cast(float, protocol.eps_z)), float(cast(float, protocol.eps_x))
-    I = np.empty(traj.shape[0])
-    left = np.empty(traj.shape[0], np.int64)
-    se = np.full(traj.shape[0], np.nan)
-    rng = np.random.default_rng(seed)
-    idx = [rng.integers(0, gray.shape[0], gray.shape[0]) for _ in range(bootstrap)]
-    for n, p in enumerate(traj):
-        I[n], left[n], _ = volume.volume_intensity(p, gray, ez, ex, K, N)
-        if bootstrap:
-            b = [volume.volume_intensity(p[i], gray[i], ez, ex, K, N)[0] for i in idx]
-            se[n] = np.std(b, ddof=1) if bootstrap > 1 else np.nan
-    return I, left, se
-
-
-def intensity_curve(protocol: Protocol, periods: int, *, D, where: str = "layer", key=0,
-                    solver: str = "heun", dt: float = 0.01, K: int = 6, N: int = 14,
-                    M: int = 3, Mr: int = 3, bootstrap: int = 0) -> DiffusionCurve:
-    """`I(n)`, `n = 0..periods`, with diffusion, on the volume measure, and its tau-bias fit.
-
-    Tracers leave their shells when they diffuse, so the measure is the volume one
-    (`tumbler_ode.analysis.volume`): `K` radial bins of equal bulk volume times `N x N`
-    equal-area bins of each sphere, `Mr M^2` tracers per bin
-    (`volume.seed_volume_tracers`), gray where `x >= 0` (`I(0) = 1`), tracers in a layer
-    at the sampling instant left out.
-
-    **Arguments:** `protocol`, `periods`; `D`, `where`, `key`, `solver`, `dt` as in
-    `period_map`; `K, N, M, Mr` the bins and tracers; `bootstrap` as in
-    `intensity_from_trajectory`.
-
-    **Returns:** a `DiffusionCurve`.
-    """
-    from tumbler_ode.analysis import mixing, volume
-
-    exact.check_protocol(None, protocol, periods, 1)
-    pts, gray, _ = volume.seed_volume_tracers(protocol.eps_z, protocol.eps_x, K, N, M, Mr)
-    res = trajectory(pts, protocol, periods, D=D, where=where, key=key, solver=solver, dt=dt)
-    I, left, se = intensity_from_trajectory(res.points, gray, protocol, K=K, N=N,
-                                            bootstrap=bootstrap)
-    return DiffusionCurve(I, left, se, mixing.fit_tau_bias(I), res)
