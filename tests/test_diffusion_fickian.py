@@ -112,6 +112,42 @@ def test_the_check_can_fail():
         _assert_uniform(q, "drained")
 
 
+#: The case where the first Fickian SDE showed its outward bias: four z-rotations of 90 deg.
+SDE_CASE = Protocol.symmetric_deg(0.15, 90.0, 0.0)
+
+
+def _sde_after(n, seed):
+    p = random_points(n, seed)
+    q = SDE(D=0.01, where="layer", dt=0.02, seed=1).period_map(p, SDE_CASE, 4).points
+    assert np.all(model.in_domain(q, 0.0))
+    return p, q
+
+
+def test_the_fickian_sde_keeps_the_radial_shares():
+    """The Fickian SDE (noise at grid times) keeps the shares of the layers, radial bands and
+    quarters within 3 sd. The first version (the layer part of a crossing step took its
+    noise at the crossing point, docs/MODEL.md "Cross-check: the Fickian SDE") moved the
+    fraction with r < 0.5 of 4,000 tracers to 0.095 (-5.7 sd) on this case and fails it."""
+    p, q = _sde_after(4000, 3)
+    _assert_uniform(p, "start")
+    _assert_uniform(q, "Fickian SDE, D 0.01, dt 0.02, 4 x 90 deg about z")
+
+
+@pytest.mark.slow
+def test_the_fickian_sde_keeps_the_radial_shares_4e4():
+    """The ceiling of the SDE's bias on the case above: at 40,000 tracers every share
+    within 3 sd of the exact advection's from the same start (a bias of 0.01 in the
+    fraction r < 0.5 would be 6 sd here)."""
+    p, q = _sde_after(40_000, 4)
+    n = len(q)
+    qe = np.asarray(exact.period_map(p, SDE_CASE, 4))
+    fs, fe = volume.region_fractions(q, SDE_CASE), volume.region_fractions(qe, SDE_CASE)
+    z = {k: (fs[k][0] - fe[k][0]) / np.sqrt(2.0 * fs[k][1] * (1.0 - fs[k][1]) / n)
+         for k in fs}
+    bad = {k: round(v, 2) for k, v in z.items() if abs(v) > 3.0}
+    assert not bad, f"Fickian SDE: fractions off the exact advection's by > 3 sd: {bad}"
+
+
 @pytest.mark.slow
 def test_the_ito_form_fails_the_invariance_check():
     # the old reading (noise of the step's start; stationary density ~ 1/D): after 10

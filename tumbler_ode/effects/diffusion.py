@@ -46,23 +46,33 @@ Euler–Maruyama (its Milstein correction vanishes), Heun and SEA; 1.5 for ShARK
 At a region change or a reflection the solution is not smooth and the order drops (the
 validation measures both).
 
-`where="layer"` is the Itô convention with a diffusivity that jumps at `y = -delta`: a
-tracer diffuses only while its step starts in the layer. This is not the flux form
-`div(D grad c)` (for which the bulk side of the interface would be reflecting): with pure
-diffusion and `D = 0` in the bulk, tracers would collect in the bulk. With the flow on,
-every tracer passes through the layer once per orbit, so the effect is the intended one:
-random jumps between streamlines in the layer. `where="everywhere"` has no such subtlety
-(pure diffusion then relaxes to the uniform distribution; the validation tests it).
+`form="fickian"` (the default) reads `where="layer"` as `div(D grad c)` with `D = 0` in the
+bulk (`docs/MODEL.md`, "Fickian diffusion"): each step is the solver's drift step (the
+crossing located on it), then, at the grid time that ends the step, the step's Brownian
+increment as the reflected, Metropolis-accepted layer step of `effects.boundaries` for a
+tracer that is in the layer then (the interface and the free surface reflect it). The
+uniform state is stationary up to step errors (tested). `form="ito"` is the Itô
+convention with a diffusivity that jumps at `y = -delta` (items 1-4 above): a tracer
+diffuses while its step starts in the layer; its stationary density is `~ 1/D`, so without
+flow the layer drains into the bulk (kept as a named option). `where="everywhere"` has no
+such subtlety (pure diffusion then relaxes to the uniform distribution; the validation
+tests it).
 
 Cost: the Brownian tree dominates (each evaluation descends `log2(theta / tol)` levels of
 random splits); `validation/bench_diffusion.py` measures the cost per tracer-period against
-the exact map.
+the exact map, `validation/bench_diffusion_weak.py` the weak error against the cost, beside
+the split scheme's. Every run states its estimate (`estimate_seconds`) to the logger
+`tumbler_ode.diffusion`; runs estimated longer than `VERBOSE_S` also on stderr, with
+progress (`tumbler_ode.progress`: a bar on a terminal, a line every ~15 s otherwise).
 """
 
 from __future__ import annotations
 
 import functools
+import logging
 import math
+import sys
+from collections.abc import Callable
 from typing import NamedTuple
 
 import diffrax
@@ -70,6 +80,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tumbler_ode import guard, progress
 from tumbler_ode.core import exact, model
 from tumbler_ode.core.protocol import Protocol
 from tumbler_ode.effects.boundaries import layer_step
@@ -85,6 +96,7 @@ __all__ = [
     "period_map",
     "trajectory",
     "diffuse",
+    "estimate_seconds",
     "reflect",
 ]
 
@@ -114,6 +126,19 @@ FORMS = ("fickian", "ito")
 
 #: Largest accepted step (a layer passage takes `eps*pi`; the step should resolve it).
 DT_MAX = 0.5
+#: Stated cost of one step of one tracer (seconds, on 2 loaded cores), for the estimate
+#: only: `validation/bench_diffusion_weak.py` measures it (the Fickian form at dt 0.01).
+SECONDS_PER_TRACER_STEP = 5e-6
+#: Stated compilation time of a run (seconds), for the estimate only.
+COMPILE_S = 20.0
+#: Runs estimated longer than this (compilation aside) print their estimate and progress on
+#: stderr (a bar on a terminal, a line every ~15 s in a log: `tumbler_ode.progress`) besides
+#: the logger.
+VERBOSE_S = 10.0
+#: Tracers per compiled batch of a run that shows progress (the last batch is padded).
+BATCH = 4096
+
+log = logging.getLogger("tumbler_ode.diffusion")
 
 
 class DiffusionResult(NamedTuple):
@@ -281,11 +306,17 @@ def _rotation(p, stats, key, *, axis, eps, theta, n, tol, D_layer, D_bulk, solve
         q1 = sub(t0, t1, q, layer0, dW)
         crossed = jnp.zeros((), bool)
         if fickian and advect:
-            # div(D grad c) with D = 0 in the bulk: the solver takes the drift (the noise
-            # would couple to the layer's shear inside the step and escape the reflection),
-            # the deterministic end decides whether the tracer leaves the layer by
-            # advection, and the step's Brownian increment is the reflected step of the
-            # splitting: the noise never carries a tracer across the interface
+            # div(D grad c) with D = 0 in the bulk, as a Lie splitting of each step: the
+            # solver takes the drift (the noise would couple to the layer's shear inside the
+            # step and escape the reflection), with the layer/bulk crossing located on the
+            # deterministic step; then, at the grid time t1, a tracer that is in the layer
+            # takes the step's Brownian increment as the reflected, Metropolis-accepted step
+            # of the splitting (the interface reflects it). The noise acts at grid times on
+            # every tracer that is in the layer then, never at a located crossing: a
+            # crossing point lies on the interface, where the reflected step is one-sided
+            # (it pushes into the layer), and noise applied there selectively moves exiting
+            # tracers up the layer, onto the streamlines of outer shells (docs/MODEL.md,
+            # "Fickian diffusion": the outward bias this avoids)
             unif = jax.random.uniform(jax.random.fold_in(key, n + 1 + k), dtype=jnp.float64)
             q_det = drift_step(t0, t1, q, layer0)
             layer1, g1 = region(q_det)
@@ -293,19 +324,10 @@ def _rotation(p, stats, key, *, axis, eps, theta, n, tol, D_layer, D_bulk, solve
             den = jnp.where(crossed, g0 - g1, 1.0)
             alpha = jnp.clip(jnp.where(crossed, g0 / den, 1.0), 0.0, 1.0)
             tc = t0 + alpha * (t1 - t0)
-            if plain:
-                Wc = tree.evaluate(tc)
-                dWa, dWb = Wc - W0, W1 - Wc
-            else:
-                dWa, dWb = tree.evaluate(t0, tc), tree.evaluate(tc, t1)
             qa = drift_step(t0, tc, q, layer0)
-            qa = jnp.where(layer0, _layer_noise(qa, dWa, tc - t0, D_layer, axis, eps, unif),
-                           qa)
             qb = drift_step(tc, t1, qa, ~layer0)
-            qb = jnp.where(layer0, qb,
-                           _layer_noise(qb, dWb, t1 - tc, D_layer, axis, eps, unif))
-            q_lay = _layer_noise(q_det, dW, t1 - t0, D_layer, axis, eps, unif)
-            q1 = jnp.where(crossed, qb, jnp.where(layer0, q_lay, q_det))
+            q_end = jnp.where(crossed, qb, q_det)
+            q1 = _layer_noise(q_end, dW, t1 - t0, D_layer, axis, eps, unif)
         elif locate and advect:
             layer1, g1 = region(q1)
             crossed = layer1 != layer0
@@ -424,8 +446,43 @@ def _tol(theta, n, tol):
     return h if tol is None else float(tol)
 
 
+class _LineStream:
+    """A text stream that hands every completed line to `fn` (progress lines to a log)."""
+
+    def __init__(self, fn):
+        self.fn, self.buf = fn, ""
+
+    def write(self, text):
+        self.buf += text
+        while "\n" in self.buf:
+            line, self.buf = self.buf.split("\n", 1)
+            self.fn(line)
+
+    def flush(self):
+        pass
+
+    def isatty(self):
+        return False
+
+
+def estimate_seconds(n_tracers: int, protocol: Protocol, periods: int, dt: float) -> float:
+    """What a run costs before it starts, in seconds: tracer-steps (`ceil(theta/dt)` per
+    rotation) times `SECONDS_PER_TRACER_STEP`, plus the compilation (`COMPILE_S`). An order
+    of magnitude, not a promise (the machine's load changes it several-fold)."""
+    steps = int(periods) * (_steps(protocol.theta_z, dt) + _steps(protocol.theta_x, dt))
+    return COMPILE_S + float(n_tracers) * steps * SECONDS_PER_TRACER_STEP
+
+
+def _report(text, loud, log_fn):
+    log.info(text)
+    if log_fn is not None:
+        log_fn(text)
+    elif loud:
+        print(text, file=sys.stderr, flush=True)
+
+
 def _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate, record,
-               first_period=0, form="fickian"):
+               first_period=0, form="fickian", log_fn=None):
     exact.check_protocol(points, protocol, periods)
     first_period = model.check_int(first_period, "first_period", 0)
     D, dt, tol = _check_options(D, where, solver, dt, tol, form)
@@ -434,22 +491,74 @@ def _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate
     flat = pts.reshape(-1, 3)
     # points a rounding error outside the half ball (accepted by check_points) are put back
     flat = np.asarray(reflect(jnp.asarray(flat))[0])
+    N = flat.shape[0]
+    periods = int(periods)
     n_z, n_x = _steps(protocol.theta_z, dt), _steps(protocol.theta_x, dt)
-    keys = _tracer_keys(_key(key), flat.shape[0])
+    est = estimate_seconds(N, protocol, periods, dt)
+    loud = est - COMPILE_S > VERBOSE_S
+    work = float(N) * periods * (n_z + n_x)
+    _report(f"diffusion (sde {solver}, {form}, D={D:g}, where={where}, dt={dt:g}): {N} "
+            f"tracers x {periods} periods; estimate: {work:.3g} tracer-steps, time "
+            f"~{guard.format_seconds(est)} (stated {SECONDS_PER_TRACER_STEP:.2g} s per "
+            f"tracer-step)", loud, log_fn)
+    base = _key(key)
+    keys = _tracer_keys(base, N)
     f64 = functools.partial(jnp.asarray, dtype=jnp.float64)
-    q, (nc, nr, no, nl) = _run(
-        f64(flat), keys, f64(protocol.eps_z), f64(protocol.eps_x), f64(protocol.theta_z),
-        f64(protocol.theta_x), f64(D), f64(D if where == "everywhere" else 0.0),
-        f64(_tol(protocol.theta_z, n_z, tol)), f64(_tol(protocol.theta_x, n_x, tol)),
-        jnp.int64(first_period), order=protocol.order, n_z=n_z, n_x=n_x,
-        periods=int(periods), solver_name=solver, locate=bool(locate), record=record,
-        fickian=(form == "fickian" and where == "layer"))
-    steps = int(periods) * (n_z + n_x)
-    q = np.asarray(q)
+    fixed = (f64(protocol.eps_z), f64(protocol.eps_x), f64(protocol.theta_z),
+             f64(protocol.theta_x), f64(D), f64(D if where == "everywhere" else 0.0),
+             f64(_tol(protocol.theta_z, n_z, tol)), f64(_tol(protocol.theta_x, n_x, tol)))
+    static = dict(order=protocol.order, n_z=n_z, n_x=n_x, solver_name=solver,
+                  locate=bool(locate), record=record,
+                  fickian=(form == "fickian" and where == "layer"))
+
+    def call(p, k, first, np_):
+        return _run(f64(p), k, *fixed, jnp.int64(first), periods=np_, **static)
+
+    if not loud or periods == 0:
+        q, (nc, nr, no, nl) = call(flat, keys, first_period, periods)
+        q = np.asarray(q)
+    else:
+        # batches of BATCH tracers (the last one padded with points at rest in the bulk)
+        # run one period at a time, so that progress can be shown; the Brownian paths
+        # depend on the tracer's index and the period's index only, so the blocking does
+        # not change the numbers (tested)
+        stream = None if log_fn is None else _LineStream(log_fn)
+        bar = progress.bar(N * periods, desc="diffusion (sde)", unit="tracer-period",
+                           stream=stream)
+        B = min(N, BATCH)
+        outs, stats = [], []
+        try:
+            for b0 in range(0, N, B):
+                m = min(B, N - b0)
+                chunk = np.concatenate([flat[b0:b0 + m], np.tile([[0.0, -0.5, 0.0]],
+                                                                 (B - m, 1))])
+                kc = keys[b0:b0 + m] if m == B else jnp.concatenate(
+                    [keys[b0:b0 + m],
+                     jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(N, N + B - m))])
+                qc, acc, traj = jnp.asarray(chunk), None, []
+                for k in range(periods):
+                    r, st = call(qc, kc, first_period + k, 1)
+                    if record:
+                        traj.append(np.asarray(r)[:, 0])
+                        qc = jnp.asarray(traj[-1])
+                    else:
+                        qc = r
+                    acc = st if acc is None else tuple(a + s for a, s in zip(acc, st,
+                                                                               strict=True))
+                    if bar is not None:
+                        bar.update(m)
+                outs.append((np.stack(traj, axis=1) if record else np.asarray(qc))[:m])
+                stats.append(tuple(np.asarray(s)[:m] for s in acc))
+        finally:
+            if bar is not None:
+                bar.close()
+        q = np.concatenate(outs, axis=0)
+        nc, nr, no, nl = (np.concatenate([s[i] for s in stats]) for i in range(4))
+    steps = periods * (n_z + n_x)
     if record:
         # (tracers, periods, 3) -> (periods + 1, ..., 3) with the start first
         q = np.concatenate([flat[None], np.swapaxes(q, 0, 1)], axis=0)
-        q = q.reshape((int(periods) + 1,) + lead + (3,))
+        q = q.reshape((periods + 1,) + lead + (3,))
     else:
         q = q.reshape(lead + (3,))
     frac = np.asarray(nl, dtype=np.float64) / max(steps, 1)
@@ -460,7 +569,8 @@ def _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate
 def period_map(points, protocol: Protocol, periods: int = 1, *, D, where: str = "layer",
                key=0, solver: str = "heun", dt: float = 0.01, tol: float | None = None,
                locate: bool = True, first_period: int = 0,
-               form: str = "fickian") -> DiffusionResult:
+               form: str = "fickian",
+               log_fn: Callable[[str], object] | None = None) -> DiffusionResult:
     """`periods` periods of the blinking protocol with Brownian motion of coefficient `D`.
 
     **Arguments:**
@@ -494,18 +604,19 @@ def period_map(points, protocol: Protocol, periods: int = 1, *, D, where: str = 
     always in the half ball, and per-tracer statistics.
     """
     return _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate,
-                      record=False, first_period=first_period, form=form)
+                      record=False, first_period=first_period, form=form, log_fn=log_fn)
 
 
 def trajectory(points, protocol: Protocol, periods: int, *, D, where: str = "layer", key=0,
                solver: str = "heun", dt: float = 0.01, tol: float | None = None,
                locate: bool = True, first_period: int = 0,
-               form: str = "fickian") -> DiffusionResult:
+               form: str = "fickian",
+               log_fn: Callable[[str], object] | None = None) -> DiffusionResult:
     """`period_map` keeping the points after every period: `points` of the result has shape
     `(periods + 1, ..., 3)` (index 0: the input). Same arguments as `period_map`; the
     numbers are the same as `period_map`'s for the same key."""
     return _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate,
-                      record=True, first_period=first_period, form=form)
+                      record=True, first_period=first_period, form=form, log_fn=log_fn)
 
 
 def diffuse(points, time: float, *, D, key=0, solver: str = "heun", dt: float = 0.01,
