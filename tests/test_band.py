@@ -154,7 +154,8 @@ def test_same_sweep_through_api_cli_and_scene(kind, tmp_path):
     np.testing.assert_array_equal(cols[:, 3], sw.curves[0].outside_band)
 
 
-@pytest.mark.parametrize("name", ["peclet_band_islands", "peclet_band_fig2b"])
+@pytest.mark.parametrize("name", [pytest.param("peclet_band_islands", marks=pytest.mark.slow),
+                                  "peclet_band_fig2b"])
 def test_band_example_scenes_small_variant(name, tmp_path):
     from pathlib import Path
 

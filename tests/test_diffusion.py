@@ -184,29 +184,47 @@ def test_streamed_period_by_period_draws_the_same_paths():
     np.testing.assert_array_equal(a, b)
 
 
+def _loud(monkeypatch, batch):
+    monkeypatch.setattr(diffusion, "VERBOSE_S", 0.0)
+    monkeypatch.setattr(diffusion, "BATCH", batch)
+    monkeypatch.setenv("TUMBLER_ODE_PROGRESS_S", "0.001")
+
+
+def _assert_same(r, ref):
+    np.testing.assert_array_equal(r.points, ref.points)
+    for a, b in ((r.crossings, ref.crossings), (r.reflections, ref.reflections),
+                 (r.layer_fraction, ref.layer_fraction), (r.outside, ref.outside)):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_long_runs_state_their_estimate_and_show_progress_in_a_log(monkeypatch):
     """A run estimated longer than `VERBOSE_S` states its estimate first, then goes one
     period at a time in batches (the last one padded) and writes progress lines with
     done/total, rate and time left where the output is not a terminal; the numbers are
     bitwise those of the one-call run (the paths depend on tracer and period indices)."""
-    pts = PTS[:10]
     quiet: list[str] = []
-    ref = diffusion.trajectory(pts, PROTO, 2, D=0.02, key=3, dt=DT, log_fn=quiet.append)
+    ref = diffusion.period_map(PTS, PROTO, 2, D=0.02, key=7, dt=DT, log_fn=quiet.append)
     assert len(quiet) == 1 and quiet[0].startswith("diffusion (sde heun, fickian")
     assert "estimate:" in quiet[0] and "tracer-steps" in quiet[0]
-    monkeypatch.setattr(diffusion, "VERBOSE_S", 0.0)
-    monkeypatch.setattr(diffusion, "BATCH", 4)        # 3 batches, the last one padded
-    monkeypatch.setenv("TUMBLER_ODE_PROGRESS_S", "0.001")
+    batch = 64
+    assert len(PTS) % batch != 0                       # the last batch is padded
+    _loud(monkeypatch, batch)
     lines: list[str] = []
-    r = diffusion.trajectory(pts, PROTO, 2, D=0.02, key=3, dt=DT, log_fn=lines.append)
-    np.testing.assert_array_equal(r.points, ref.points)
-    for a, b in ((r.crossings, ref.crossings), (r.reflections, ref.reflections),
-                 (r.layer_fraction, ref.layer_fraction)):
-        np.testing.assert_array_equal(a, b)
+    r = diffusion.period_map(PTS, PROTO, 2, D=0.02, key=7, dt=DT, log_fn=lines.append)
+    _assert_same(r, ref)
     assert lines[0] == quiet[0]
     prog = [s for s in lines[1:] if s.startswith("diffusion (sde): ")]
-    assert prog, lines
-    assert prog[-1].startswith("diffusion (sde): 20/20 tracer-periods (100%)")
+    total = 2 * len(PTS)
+    assert prog and prog[-1].startswith(f"diffusion (sde): {total}/{total} tracer-periods "
+                                        "(100%)"), lines
     assert any("tracer-periods/s" in s and "left" in s for s in prog), prog
-    q = diffusion.period_map(pts, PROTO, 2, D=0.02, key=3, dt=DT, log_fn=lines.append)
-    np.testing.assert_array_equal(q.points, ref.points[-1])
+
+
+@pytest.mark.slow
+def test_long_trajectories_show_progress_with_the_same_numbers(monkeypatch):
+    ref = diffusion.trajectory(PTS[:10], PROTO, 2, D=0.02, key=3, dt=DT)
+    _loud(monkeypatch, 4)                              # 3 batches, the last one padded
+    lines: list[str] = []
+    r = diffusion.trajectory(PTS[:10], PROTO, 2, D=0.02, key=3, dt=DT, log_fn=lines.append)
+    _assert_same(r, ref)
+    assert lines[-1].startswith("diffusion (sde): 20/20 tracer-periods (100%)"), lines

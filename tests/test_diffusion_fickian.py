@@ -291,13 +291,22 @@ def test_D_zero_is_the_exact_map():
     np.testing.assert_allclose(q, np.asarray(exact.period_map(p, PROTO, 3)), atol=1e-12)
 
 
-def test_same_seed_same_numbers_through_every_entry_point():
+def test_same_seed_same_numbers_streamed_and_not_with_another_seed():
     p = random_points(300, 1)
     m = Split(D=0.01, seed=3)
     a = m.period_map(p, PROTO, 2).points
     np.testing.assert_array_equal(a, m.period_map(p, PROTO, 2).points)
     b = m.period_map(m.period_map(p, PROTO, 1).points, PROTO, 1, first_period=1).points
     np.testing.assert_array_equal(a, b)                    # streamed period by period
+    c = Split(D=0.01, seed=4).period_map(p, PROTO, 2).points
+    assert np.abs(a - c).max() > 1e-3
+
+
+@pytest.mark.slow
+def test_same_seed_same_numbers_through_every_entry_point():
+    p = random_points(300, 1)
+    m = Split(D=0.01, seed=3)
+    a = m.period_map(p, PROTO, 2).points
     np.testing.assert_array_equal(a, m.trajectory(p, PROTO, 2)[-1])
     q = p
     for i in range(4):                                     # rotation by rotation
@@ -307,8 +316,6 @@ def test_same_seed_same_numbers_through_every_entry_point():
     np.testing.assert_array_equal(a[:100], m.period_map(p[:100], PROTO, 2).points)  # batch
     np.testing.assert_array_equal(a, method_from_name("split", D=0.01, seed=3)
                                   .period_map(p, PROTO, 2).points)
-    c = Split(D=0.01, seed=4).period_map(p, PROTO, 2).points
-    assert np.abs(a - c).max() > 1e-3
 
 
 def test_fold_into_layer_keeps_points_in_the_layer_and_is_the_identity_inside():
@@ -351,7 +358,7 @@ def _layer_shares_z(u, y, w, eps):
     return {k: (f - s) / np.sqrt(s * (1 - s) / n) for k, (f, s) in out.items()}
 
 
-@pytest.mark.parametrize("sigma", [0.1, 0.03])
+@pytest.mark.parametrize("sigma", [0.1, pytest.param(0.03, marks=pytest.mark.slow)])
 def test_the_layer_step_keeps_the_uniform_density_in_the_layer(sigma):
     import jax
 

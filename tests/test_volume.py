@@ -61,6 +61,7 @@ def test_nonsymmetric_curve_conserves_gray_and_leaves_shells():
             assert dr.max() < 1e-12
 
 
+@pytest.mark.slow
 def test_symmetric_limit_matches_volume_averaged_shells():
     """eps_z = eps_x: the volume I(n) equals the shells' I(n) averaged by volume within the
     noise of the measure (~1/M^2 per shell)."""
