@@ -184,9 +184,8 @@ def test_streamed_period_by_period_draws_the_same_paths():
     np.testing.assert_array_equal(a, b)
 
 
-def _loud(monkeypatch, batch):
+def _loud(monkeypatch):
     monkeypatch.setattr(diffusion, "VERBOSE_S", 0.0)
-    monkeypatch.setattr(diffusion, "BATCH", batch)
     monkeypatch.setenv("TUMBLER_ODE_PROGRESS_S", "0.001")
 
 
@@ -199,16 +198,14 @@ def _assert_same(r, ref):
 
 def test_long_runs_state_their_estimate_and_show_progress_in_a_log(monkeypatch):
     """A run estimated longer than `VERBOSE_S` states its estimate first, then goes one
-    period at a time in batches (the last one padded) and writes progress lines with
-    done/total, rate and time left where the output is not a terminal; the numbers are
-    bitwise those of the one-call run (the paths depend on tracer and period indices)."""
+    period at a time and writes progress lines with done/total, rate and time left where
+    the output is not a terminal; the numbers are bitwise those of the one-call run (the
+    paths depend on tracer and period indices)."""
     quiet: list[str] = []
     ref = diffusion.period_map(PTS, PROTO, 2, D=0.02, key=7, dt=DT, log_fn=quiet.append)
     assert len(quiet) == 1 and quiet[0].startswith("diffusion (sde heun, fickian")
     assert "estimate:" in quiet[0] and "tracer-steps" in quiet[0]
-    batch = 64
-    assert len(PTS) % batch != 0                       # the last batch is padded
-    _loud(monkeypatch, batch)
+    _loud(monkeypatch)
     lines: list[str] = []
     r = diffusion.period_map(PTS, PROTO, 2, D=0.02, key=7, dt=DT, log_fn=lines.append)
     _assert_same(r, ref)
@@ -223,7 +220,7 @@ def test_long_runs_state_their_estimate_and_show_progress_in_a_log(monkeypatch):
 @pytest.mark.slow
 def test_long_trajectories_show_progress_with_the_same_numbers(monkeypatch):
     ref = diffusion.trajectory(PTS[:10], PROTO, 2, D=0.02, key=3, dt=DT)
-    _loud(monkeypatch, 4)                              # 3 batches, the last one padded
+    _loud(monkeypatch)
     lines: list[str] = []
     r = diffusion.trajectory(PTS[:10], PROTO, 2, D=0.02, key=3, dt=DT, log_fn=lines.append)
     _assert_same(r, ref)

@@ -20,8 +20,10 @@ What the integrator does, step by step (every tracer, every step of size
 1. **Brownian path.** One `diffrax.VirtualBrownianTree` per tracer and rotation, on
    `[0, theta]` with tolerance `tol` (default `h`), keyed by
    `fold_in(fold_in(key, tracer index), rotation index)`: a run is reproducible (the same
-   key gives the same numbers, whatever the batch), and the same path can be evaluated with
-   a finer step (`dt` down to `tol`: the convergence study does this).
+   key and points give the same numbers, and the same paths in any batch; a batch of
+   another size may differ in the last bit, as a vmapped program of another width may
+   round differently: measured, 1 ulp in 1 of 570 coordinates), and the same path can be
+   evaluated with a finer step (`dt` down to `tol`: the convergence study does this).
 2. **Region and step.** The region (layer `y > -delta` or bulk) is taken at the start of
    the step and held fixed for it (drift and noise amplitude), as the deterministic
    integrator holds it for a segment.
@@ -135,8 +137,6 @@ COMPILE_S = 20.0
 #: stderr (a bar on a terminal, a line every ~15 s in a log: `tumbler_ode.progress`) besides
 #: the logger.
 VERBOSE_S = 10.0
-#: Tracers per compiled batch of a run that shows progress (the last batch is padded).
-BATCH = 4096
 
 log = logging.getLogger("tumbler_ode.diffusion")
 
@@ -518,42 +518,31 @@ def _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate
         q, (nc, nr, no, nl) = call(flat, keys, first_period, periods)
         q = np.asarray(q)
     else:
-        # batches of BATCH tracers (the last one padded with points at rest in the bulk)
-        # run one period at a time, so that progress can be shown; the Brownian paths
-        # depend on the tracer's index and the period's index only, so the blocking does
-        # not change the numbers (tested)
+        # one period at a time, all tracers at once, so that progress can be shown: the
+        # Brownian paths depend on the tracer's and the period's index only, so the blocking
+        # does not change the numbers (tested); batches of tracers would (a vmapped program
+        # of another width may round differently: measured, 1 ulp)
         stream = None if log_fn is None else _LineStream(log_fn)
         bar = progress.bar(N * periods, desc="diffusion (sde)", unit="tracer-period",
                            stream=stream)
-        B = min(N, BATCH)
-        outs, stats = [], []
+        qc, acc, traj = jnp.asarray(flat), None, []
         try:
-            for b0 in range(0, N, B):
-                m = min(B, N - b0)
-                chunk = np.concatenate([flat[b0:b0 + m], np.tile([[0.0, -0.5, 0.0]],
-                                                                 (B - m, 1))])
-                kc = keys[b0:b0 + m] if m == B else jnp.concatenate(
-                    [keys[b0:b0 + m],
-                     jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(N, N + B - m))])
-                qc, acc, traj = jnp.asarray(chunk), None, []
-                for k in range(periods):
-                    r, st = call(qc, kc, first_period + k, 1)
-                    if record:
-                        traj.append(np.asarray(r)[:, 0])
-                        qc = jnp.asarray(traj[-1])
-                    else:
-                        qc = r
-                    acc = st if acc is None else tuple(a + s for a, s in zip(acc, st,
-                                                                               strict=True))
-                    if bar is not None:
-                        bar.update(m)
-                outs.append((np.stack(traj, axis=1) if record else np.asarray(qc))[:m])
-                stats.append(tuple(np.asarray(s)[:m] for s in acc))
+            for k in range(periods):
+                r, st = call(qc, keys, first_period + k, 1)
+                if record:
+                    traj.append(np.asarray(r)[:, 0])
+                    qc = jnp.asarray(traj[-1])
+                else:
+                    qc = r
+                acc = st if acc is None else tuple(a + s for a, s in zip(acc, st,
+                                                                           strict=True))
+                if bar is not None:
+                    bar.update(N)
         finally:
             if bar is not None:
                 bar.close()
-        q = np.concatenate(outs, axis=0)
-        nc, nr, no, nl = (np.concatenate([s[i] for s in stats]) for i in range(4))
+        q = np.stack(traj, axis=1) if record else np.asarray(qc)
+        nc, nr, no, nl = (np.asarray(s) for s in acc)
     steps = periods * (n_z + n_x)
     if record:
         # (tracers, periods, 3) -> (periods + 1, ..., 3) with the start first
