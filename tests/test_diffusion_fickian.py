@@ -28,8 +28,7 @@ PROTO = Protocol.symmetric_deg(0.15, 45.0, 65.0)
 
 
 def _zscores(points, proto=PROTO):
-    return {k: v[2] for k, v in volume.region_fractions(points, proto.eps_z,
-                                                        proto.eps_x).items()}
+    return {k: v[2] for k, v in volume.region_fractions(points, proto).items()}
 
 
 def _assert_uniform(points, what):
@@ -50,8 +49,8 @@ def _assert_like_advection(q, q_exact, what):
     uniform density, docs/MODEL.md "The advection's own invariant density is not
     uniform"; the diffusion step keeps any density that is constant in the layer)."""
     n = len(q)
-    fs = volume.region_fractions(q, PROTO.eps_z, PROTO.eps_x)
-    fe = volume.region_fractions(q_exact, PROTO.eps_z, PROTO.eps_x)
+    fs = volume.region_fractions(q, PROTO)
+    fe = volume.region_fractions(q_exact, PROTO)
     z = {k: (fs[k][0] - fe[k][0]) / np.sqrt(2.0 * fs[k][1] * (1.0 - fs[k][1]) / n)
          for k in fs}
     bad = {k: round(v, 2) for k, v in z.items() if abs(v) > 3.0}
@@ -87,7 +86,7 @@ def test_the_advection_alone_keeps_its_own_layer_share(start_and_advected_1e5):
     n = len(qe)
     share = eps * (1.0 - eps ** 2) / (1.0 - eps ** 3)
     for k in ("layer z", "layer x"):
-        f = volume.region_fractions(qe, PROTO.eps_z, PROTO.eps_x)[k][0]
+        f = volume.region_fractions(qe, PROTO)[k][0]
         sd = np.sqrt(eps * (1.0 - eps) / n)
         assert abs(f - share) < 3.0 * sd, (k, f, share, sd)
         assert abs(f - eps) > 3.0 * sd, (k, f, eps, sd)
@@ -111,6 +110,42 @@ def test_the_check_can_fail():
     q[idx, 1] = -np.sqrt(np.maximum(1.0 - q[idx, 0] ** 2 - q[idx, 2] ** 2, 0.0)) * 0.9
     with pytest.raises(AssertionError, match="layer z"):
         _assert_uniform(q, "drained")
+
+
+#: The case where the first Fickian SDE showed its outward bias: four z-rotations of 90 deg.
+SDE_CASE = Protocol.symmetric_deg(0.15, 90.0, 0.0)
+
+
+def _sde_after(n, seed):
+    p = random_points(n, seed)
+    q = SDE(D=0.01, where="layer", dt=0.02, seed=1).period_map(p, SDE_CASE, 4).points
+    assert np.all(model.in_domain(q, 0.0))
+    return p, q
+
+
+def test_the_fickian_sde_keeps_the_radial_shares():
+    """The Fickian SDE (noise at grid times) keeps the shares of the layers, radial bands and
+    quarters within 3 sd. The first version (the layer part of a crossing step took its
+    noise at the crossing point, docs/MODEL.md "Cross-check: the Fickian SDE") moved the
+    fraction with r < 0.5 of 4,000 tracers to 0.095 (-5.7 sd) on this case and fails it."""
+    p, q = _sde_after(4000, 3)
+    _assert_uniform(p, "start")
+    _assert_uniform(q, "Fickian SDE, D 0.01, dt 0.02, 4 x 90 deg about z")
+
+
+@pytest.mark.slow
+def test_the_fickian_sde_keeps_the_radial_shares_4e4():
+    """The ceiling of the SDE's bias on the case above: at 40,000 tracers every share
+    within 3 sd of the exact advection's from the same start (a bias of 0.01 in the
+    fraction r < 0.5 would be 6 sd here)."""
+    p, q = _sde_after(40_000, 4)
+    n = len(q)
+    qe = np.asarray(exact.period_map(p, SDE_CASE, 4))
+    fs, fe = volume.region_fractions(q, SDE_CASE), volume.region_fractions(qe, SDE_CASE)
+    z = {k: (fs[k][0] - fe[k][0]) / np.sqrt(2.0 * fs[k][1] * (1.0 - fs[k][1]) / n)
+         for k in fs}
+    bad = {k: round(v, 2) for k, v in z.items() if abs(v) > 3.0}
+    assert not bad, f"Fickian SDE: fractions off the exact advection's by > 3 sd: {bad}"
 
 
 @pytest.mark.slow
@@ -256,13 +291,22 @@ def test_D_zero_is_the_exact_map():
     np.testing.assert_allclose(q, np.asarray(exact.period_map(p, PROTO, 3)), atol=1e-12)
 
 
-def test_same_seed_same_numbers_through_every_entry_point():
+def test_same_seed_same_numbers_streamed_and_not_with_another_seed():
     p = random_points(300, 1)
     m = Split(D=0.01, seed=3)
     a = m.period_map(p, PROTO, 2).points
     np.testing.assert_array_equal(a, m.period_map(p, PROTO, 2).points)
     b = m.period_map(m.period_map(p, PROTO, 1).points, PROTO, 1, first_period=1).points
     np.testing.assert_array_equal(a, b)                    # streamed period by period
+    c = Split(D=0.01, seed=4).period_map(p, PROTO, 2).points
+    assert np.abs(a - c).max() > 1e-3
+
+
+@pytest.mark.slow
+def test_same_seed_same_numbers_through_every_entry_point():
+    p = random_points(300, 1)
+    m = Split(D=0.01, seed=3)
+    a = m.period_map(p, PROTO, 2).points
     np.testing.assert_array_equal(a, m.trajectory(p, PROTO, 2)[-1])
     q = p
     for i in range(4):                                     # rotation by rotation
@@ -272,8 +316,6 @@ def test_same_seed_same_numbers_through_every_entry_point():
     np.testing.assert_array_equal(a[:100], m.period_map(p[:100], PROTO, 2).points)  # batch
     np.testing.assert_array_equal(a, method_from_name("split", D=0.01, seed=3)
                                   .period_map(p, PROTO, 2).points)
-    c = Split(D=0.01, seed=4).period_map(p, PROTO, 2).points
-    assert np.abs(a - c).max() > 1e-3
 
 
 def test_fold_into_layer_keeps_points_in_the_layer_and_is_the_identity_inside():
@@ -316,7 +358,7 @@ def _layer_shares_z(u, y, w, eps):
     return {k: (f - s) / np.sqrt(s * (1 - s) / n) for k, (f, s) in out.items()}
 
 
-@pytest.mark.parametrize("sigma", [0.1, 0.03])
+@pytest.mark.parametrize("sigma", [0.1, pytest.param(0.03, marks=pytest.mark.slow)])
 def test_the_layer_step_keeps_the_uniform_density_in_the_layer(sigma):
     import jax
 
