@@ -138,16 +138,16 @@ def test_comparison_scene_small_variant_diffrax(tmp_path):
 
 def _sde_library_curve(s, D):
     """The library's I(n) in the volume with diffusion, for the scene's tracers and SDE."""
-    from tumbler_ode.effects import diffusion
+    from tumbler_ode.analysis import volume
 
     m, tr = s.method, s.tracers
-    return diffusion.intensity_curve(scenes.scene_protocol(s), s.outputs[next(iter(
+    return volume.intensity_curve_diffusion(scenes.scene_protocol(s), s.outputs[next(iter(
         s.outputs))]["periods"], D=D, where=s["effects"]["diffusion_where"], key=m["seed"],
         solver=m["solver"], dt=m["dt"], K=tr["K"], N=tr["N"], M=tr["M"], Mr=tr["Mr"])
 
 
 def test_diffusion_scene_small_variant(tmp_path):
-    """The SDE scene: I(n) in the volume is the library's `diffusion.intensity_curve` for
+    """The SDE scene: I(n) in the volume is the library's `volume.intensity_curve_diffusion` for
     the scene's seed, solver and step (bit for bit), the trajectories are the same Brownian
     paths, every tracer stays in the half ball, and the manifest names diffrax."""
     from tumbler_ode.effects import diffusion

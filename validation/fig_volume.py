@@ -141,7 +141,7 @@ def slice_runs(cfg):
         vc = volume.intensity_curve_volume_batch(Protocol(ez, ex, tz, tx), periods, K, N, M, Mr)
         dt = time.perf_counter() - t
         fit = mixing.fit_tau_bias(vc.I)
-        pts, _, _ = volume.seed_volume_tracers(ez, ex, K, N, M, Mr)
+        pts, _, _ = volume.seed_volume_tracers(Protocol(ez, ex, 0.0, 0.0), K, N, M, Mr)
         rng = np.random.default_rng(0)
         lp = pts[rng.choice(len(pts), cfg["lyap_points"], replace=False)]
         t2 = time.perf_counter()

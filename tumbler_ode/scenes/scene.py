@@ -11,6 +11,7 @@ import numpy as np
 
 from tumbler_ode.analysis import volume
 from tumbler_ode.core import shells
+from tumbler_ode.core.protocol import Protocol
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,8 +115,9 @@ def tracer_points(scene: Scene):
         pts, gray = shells.seed_tracers(tr["rbar"], scene.eps_z, tr["N"], tr["M"])
         return np.asarray(pts), np.asarray(gray)
     if tr["kind"] == "volume":
-        pts, gray, _ = volume.seed_volume_tracers(scene.eps_z, scene.eps_x, tr["K"], tr["N"],
-                                                  tr["M"], tr["Mr"])
+        # the seeding reads only the layer depths: the angles are placeholders
+        depths = Protocol(scene.eps_z, scene.eps_x, 0.0, 0.0)
+        pts, gray, _ = volume.seed_volume_tracers(depths, tr["K"], tr["N"], tr["M"], tr["Mr"])
         return np.asarray(pts), np.asarray(gray)
     if tr["kind"] == "points":
         return np.asarray(tr["points"], dtype=np.float64), None

@@ -57,17 +57,13 @@ def volume_curve(scene: Scene, eng: Engine, method, p: int):
     """`(I, left_out)` in the volume (`[tracers] kind = "volume"`), `n = 0..p`: the exact
     map streams through the compiled volume kernel (`volume.intensity_curve_volume`, no
     trajectory); an SDE integrates the trajectory once (`diffusion.trajectory`, the same
-    paths as period by period) and bins it (`diffusion.intensity_from_trajectory`)."""
+    paths as period by period) and bins it (`volume.intensity_from_trajectory`)."""
     tr = scene.tracers
     K, N, M, Mr = tr["K"], tr["N"], tr["M"], tr["Mr"]
     if isinstance(method, DIFFUSION_METHODS):
-        from tumbler_ode.effects import (
-            diffusion,  # lazy: a deterministic scene never imports the SDE module
-        )
-
         pts, gray = tracer_points(scene)
         traj = method.trajectory(pts, eng.protocol, p)
-        I, left, _ = diffusion.intensity_from_trajectory(traj, gray, eng.protocol, K=K, N=N)
+        I, left, _ = volume.intensity_from_trajectory(traj, gray, eng.protocol, K=K, N=N)
         return np.asarray(I), np.asarray(left)
     c = volume.intensity_curve_volume(eng.protocol, p, K, N, M, Mr)
     return np.asarray(c.I[0]), np.asarray(c.left_out[0])
