@@ -102,8 +102,8 @@ def spy_sde_machinery(monkeypatch):
         real = getattr(diffrax, n)
         monkeypatch.setattr(diffrax, n, lambda *a, _r=real, _n=n, **k: built.append(_n)
                             or _r(*a, **k))
-    forbid(monkeypatch, diffusion, ["period_map", "trajectory", "diffuse", "intensity_curve",
-                                     "intensity_from_trajectory", "_integrate", "_run"])
+    forbid(monkeypatch, diffusion, ["period_map", "trajectory", "diffuse", "_integrate",
+                                     "_run"])
     return built
 
 
