@@ -23,12 +23,13 @@ xr = pytest.importorskip("xarray")
 pytest.importorskip("zarr")
 pytest.importorskip("dask.distributed")
 
-from tumbler_ode import cli  # noqa: E402
+from tumbler_ode import cli, study  # noqa: E402
 from tumbler_ode.analysis import mixing  # noqa: E402
 from tumbler_ode.core.protocol import Protocol  # noqa: E402
+from tumbler_ode.integrators.methods import method_from_name  # noqa: E402
+from tumbler_ode.study import cluster as study_cluster  # noqa: E402
 from tumbler_ode.study import plots as study_plots  # noqa: E402
-from tumbler_ode.study import run as study  # noqa: E402
-from tumbler_ode.study import store  # noqa: E402
+from tumbler_ode.study import run, store  # noqa: E402
 
 TINY = TINY_STUDY
 
@@ -42,7 +43,7 @@ def params():
 def client():
     from dask.distributed import Client
 
-    cluster = study._local_cluster(2, 1)
+    cluster = study_cluster.local_cluster(2, 1)
     c = Client(cluster)
     yield c
     c.close()
@@ -168,7 +169,7 @@ def test_mismatched_store_is_refused(reference_store, params, tmp_path):
     (dict(periods=0), "periods"),
     (dict(N=2.5), "N must be"),
     (dict(method="rk4"), "unknown method"),
-    (dict(solver_opts={"rtol": 1e-8}), "takes no solver options"),
+    (dict(method=object()), "must be a tumbler_ode Method"),
 ])
 def test_bad_parameters(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -295,18 +296,18 @@ def test_integrated_method_matches_exact(method, opts, tmp_path):
               N=2, M=3)
     ex = study.run_study(tmp_path / "ex.zarr", study.study_params(**kw), scheduler="none",
                          progress=False)
-    it = study.run_study(tmp_path / "it.zarr", study.study_params(**kw, method=method,
-                                                                    solver_opts=opts),
+    m = method_from_name(method, **opts)
+    it = study.run_study(tmp_path / "it.zarr", study.study_params(**kw, method=m),
                          scheduler="none", progress=False)
     assert ex.complete and it.complete
     a, b = study.load_study(tmp_path / "ex.zarr"), study.load_study(tmp_path / "it.zarr")
     np.testing.assert_allclose(b["I"].values, a["I"].values, rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(b["left_out"].values, a["left_out"].values)
-    assert store.read_store_params(tmp_path / "it.zarr")["solver_opts"] == opts
+    assert study.study_params_of(tmp_path / "it.zarr").method == m
 
 
 # --------------------------------------------------------------------------------------
-# Issue 13: local listeners, dry run, estimates, worker counts, lost workers
+# Local listeners, dry run, estimates, worker counts, lost workers
 # --------------------------------------------------------------------------------------
 
 
@@ -330,7 +331,7 @@ def test_local_cluster_listens_on_loopback_only(params, tmp_path):
     from dask.distributed import Client
 
     before = {p.pid for p in psutil.Process().children(recursive=True)}
-    cluster = study._local_cluster(1, 1)
+    cluster = study_cluster.local_cluster(1, 1)
     try:
         c = Client(cluster)
         assert c.dashboard_link.startswith("http://127.0.0.1:")
@@ -358,22 +359,22 @@ def test_local_workers_pinned_to_their_cores_without_dask_trim_setting():
     nannies set it; it turns off glibc's dynamic mmap threshold)."""
     from dask.distributed import Client
 
-    cluster = study._local_cluster(2, 1, dashboard_address=None)
+    cluster = study_cluster.local_cluster(2, 1, dashboard_address=None)
     try:
         pin = cluster.tumbler_ode_worker_cores
         assert sorted(pin) == [0, 1] and not (pin[0] & pin[1])
         assert all(len(c) == 1 for c in pin.values())
         c = Client(cluster)
         assert set(c.run(os.getenv, "MALLOC_TRIM_THRESHOLD_").values()) == {None}
-        c.run(study._warm_worker, 1, 2, 2, 2, None, pin)  # tiny shapes: a quick compile
+        c.run(run.warm_worker, 1, 2, 2, 2, None, pin)  # tiny shapes: a quick compile
         names = {a: w["name"] for a, w in c.scheduler_info(n_workers=-1)["workers"].items()}
         aff = c.run(os.sched_getaffinity, 0)
         assert {names[a]: set(v) for a, v in aff.items()} == pin
         c.close()
     finally:
         cluster.close()
-    assert study._worker_cores(3, 1) is None or len(os.sched_getaffinity(0)) >= 3
-    assert study._worker_cores(1, 64) is None  # more cores than there are: no pinning
+    assert study_cluster.worker_cores(3, 1) is None or len(os.sched_getaffinity(0)) >= 3
+    assert study_cluster.worker_cores(1, 64) is None  # more cores than there are: no pinning
 
 
 def test_dry_run_estimate_and_in_process_count(params, tmp_path, capsys):
@@ -403,7 +404,7 @@ def test_lost_worker_is_reported_and_the_store_is_identical(tmp_path):
     p = study.study_params(**kw)
     ref = study.run_study(tmp_path / "ref.zarr", p, scheduler="none", progress=False)
     assert ref.complete
-    cluster = study._local_cluster(2, 1)
+    cluster = study_cluster.local_cluster(2, 1)
     c = Client(cluster)
     warned = []
     try:

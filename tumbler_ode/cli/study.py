@@ -39,6 +39,19 @@ def study_cmd(
     theta_stop: Annotated[float, typer.Option(help="Last angle, degrees (included).")] = 355.0,
     theta_z: Annotated[str | None, typer.Option(help="Explicit theta_z list, degrees.")] = None,
     theta_x: Annotated[str | None, typer.Option(help="Explicit theta_x list, degrees.")] = None,
+    protocols: Annotated[str | None, typer.Option(
+        help="A list of protocols instead of the grid: 'TZ,TX[,EPS]; ...' in degrees (no "
+             "EPS: every --eps). Only these runs are computed.")] = None,
+    protocols_file: Annotated[str | None, typer.Option(
+        help="Protocols from a .toml ([[protocol]] tables: theta_z_deg, theta_x_deg[, eps]) "
+             "or .csv file (header theta_z_deg,theta_x_deg[,eps]); see docs/STUDY.md.")
+    ] = None,
+    diagonal: Annotated[bool, typer.Option(
+        "--diagonal", help="Only theta_z = theta_x over the angle grid (--theta-start/step/"
+        "stop or --theta-z), at every --eps.")] = False,
+    line: Annotated[str | None, typer.Option(
+        help="Protocols on a line: 'TZ0,TX0,TZ1,TX1,N' (N equispaced points, ends "
+             "included, degrees), at every --eps.")] = None,
     shells: Annotated[int, Count("Shells per eps: Rbar from eps+0.1 to 0.95.")] = 10,
     rbar: Annotated[str | None, typer.Option(help="Explicit Rbar list (all eps).")] = None,
     periods: Annotated[int, Count("Periods p (>= 2: the fit needs 3 samples).")] = 200,
@@ -79,8 +92,11 @@ def study_cmd(
     progress: ProgressOpt = True,
     allow_large: AllowLargeOpt = False,
 ) -> int | None:
-    """Run (or resume) the parametric study (the paper's by default) into a zarr store."""
-    from tumbler_ode.study import run as study
+    """Run (or resume) the parametric study (the paper's by default, or a list of
+    protocols: --protocols, --protocols-file, --diagonal, --line) into a zarr store."""
+    from tumbler_ode import study
+    from tumbler_ode.integrators.methods import method_from_name
+    from tumbler_ode.study import cluster
 
     if verify:
         return _verify(store)
@@ -101,6 +117,7 @@ def study_cmd(
     for name, vals in (("--theta-z", tz), ("--theta-x", tx)):
         for v in vals:
             model.check_theta(v, name, unit="deg")
+    plist = _protocol_list(protocols, protocols_file, diagonal, line, tz, theta_x)
     rb = _parse_floats(rbar, "--rbar")
     shells = model.check_int(shells, "--shells", 1)
     periods = model.check_periods(periods, 2, "--periods")
@@ -111,12 +128,12 @@ def study_cmd(
     threads_per_worker = model.check_optional_int(threads_per_worker, "--threads", 1)
     max_runs = model.check_optional_int(max_runs, "--max-runs", 0)
     try:
-        study._memory_limit_bytes(memory_limit)
+        cluster.memory_limit_bytes(memory_limit)
     except ValueError as e:
         raise CLIError(f"--memory-limit {memory_limit!r}: {e}") from None
     dash = None if dashboard_address.strip().lower() in ("none", "") else dashboard_address
     try:
-        study.check_dashboard_address(dash)
+        cluster.check_dashboard_address(dash)
     except ValueError as e:
         raise CLIError(f"--dashboard-address: {e}") from None
     if scheduler not in ("local", "none") and "://" not in scheduler:
@@ -124,11 +141,11 @@ def study_cmd(
                        "like 'tcp://host:8786'")
     params = study.study_params(
         eps=eps_l, theta_z_deg=tz, theta_x_deg=tx, n_shells=shells, rbar=rb, periods=periods,
-        N=n_bins, M=m_tracers, method=method, solver_opts=opts)
+        N=n_bins, M=m_tracers, method=method_from_name(method, **opts), protocols_deg=plist)
     guard.check_output(store, "dir", option="STORE")
     if dry_run:
         typer.echo(study.plan_study(store, params, workers, scheduler, memory_limit,
-                                    allow_large))
+                                    allow_large, extend))
         return None
     _note("before the first run; rerun the same command")
     study.run_study(store, params, scheduler=scheduler, n_workers=workers,
@@ -136,6 +153,33 @@ def study_cmd(
                     progress=progress, log=typer.echo, warn=_err,
                     memory_limit=memory_limit, dashboard_address=dash, extend=extend,
                     allow_large=allow_large)
+    return None
+
+
+def _protocol_list(protocols, protocols_file, diagonal, line, theta_grid, theta_x):
+    """The protocols of at most one of `--protocols`, `--protocols-file`, `--diagonal`,
+    `--line` (`None`: the grid)."""
+    from tumbler_ode import study
+
+    given = [n for n, v in (("--protocols", protocols), ("--protocols-file", protocols_file),
+                            ("--diagonal", diagonal or None), ("--line", line))
+             if v is not None]
+    if len(given) > 1:
+        raise CLIError(f"{' and '.join(given)}: give one list of protocols")
+    if given and theta_x is not None:
+        raise CLIError(f"--theta-x is a grid option; {given[0]} lists the protocols itself")
+    if protocols is not None:
+        return study.parse_protocols(protocols, "--protocols")
+    if protocols_file is not None:
+        return study.read_protocols(protocols_file)
+    if diagonal:
+        return study.diagonal(theta_grid)
+    if line is not None:
+        v = _parse_floats(line, "--line") or []
+        if len(v) != 5 or v[4] != int(v[4]):
+            raise CLIError(f"--line {line!r}: expected 'TZ0,TX0,TZ1,TX1,N' (degrees, N a "
+                           "whole number >= 2)")
+        return study.line(v[0:2], v[2:4], int(v[4]))
     return None
 
 

@@ -18,6 +18,9 @@ the committed figures can be redrawn without the store. Figures for talks: title
 the grid (theta_z, theta_x, Rbar, eps) and the fit window n; plain tick labels (no
 "3x10^0"); one tau axis shared by all panels; the scatter has a colour key of
 (theta_z/2pi, theta_x/2pi, Rbar); legends sit outside the data; PNG at 300 dpi.
+
+pandas (the `study` extra) is imported where a table is made; `matplotlib.pyplot` where a
+figure is drawn, so that `study_report` chooses the Agg backend before pyplot's first import.
 """
 
 from __future__ import annotations
@@ -26,6 +29,12 @@ import json
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import spearmanr
+
+from tumbler_ode import guard
+from tumbler_ode.analysis.mixing import FIT_STATUSES, fit_statuses, fit_tau_bias
+from tumbler_ode.core import model
+from tumbler_ode.study import store as _store
 
 __all__ = [
     "study_table",
@@ -48,11 +57,9 @@ DPI = 300
 
 
 def _open(ds_or_store):
-    from tumbler_ode.study import store as _store
-
     if isinstance(ds_or_store, str | Path):
         return _store.open_dataset(ds_or_store)
-    return _store._renamed(ds_or_store)
+    return _store.renamed(ds_or_store)
 
 
 def _is_table(src) -> bool:
@@ -135,8 +142,6 @@ def _colour_key(fig, spec, rbar_values):
 def check_fit_periods(ds, fit_periods, name: str = "fit_periods") -> int:
     """A refit window `n = 0..fit_periods`: a whole number in `2..p` (the fit needs three
     samples; the store holds `I(0..p)`)."""
-    from tumbler_ode.core import model
-
     P = ds.sizes["period"] - 1
     return model.check_int(fit_periods, name, 2, P)
 
@@ -144,8 +149,6 @@ def check_fit_periods(ds, fit_periods, name: str = "fit_periods") -> int:
 def _refit(ds, fit_periods):
     """`(tau, bias, r2, rmse, status code, status flags)` arrays refitted over
     `n = 0..fit_periods` (flags: `mixing.TauBiasFit.flags`, 0 for runs not done)."""
-    from tumbler_ode.analysis.mixing import FIT_STATUSES, fit_tau_bias
-
     P = ds.sizes["period"] - 1
     fit_periods = check_fit_periods(ds, fit_periods)
     I = ds["I"].values
@@ -177,8 +180,6 @@ def study_table(ds_or_store, fit_periods: int | None = None, *, all_statuses: bo
     stored window (a few seconds per 10,000 runs).
     """
     import pandas as pd
-
-    from tumbler_ode.analysis.mixing import FIT_STATUSES, fit_statuses
 
     ds = _open(ds_or_store).load()
     params = json.loads(ds.attrs["study_params"])
@@ -220,9 +221,14 @@ def study_table(ds_or_store, fit_periods: int | None = None, *, all_statuses: bo
     return pd.DataFrame(rows, columns=cols)
 
 
+def _wanted(ds) -> np.ndarray:
+    """The study's tasks `(eps, theta_z_deg, theta_x_deg)`: the grid, or the listed cells."""
+    return _store.wanted_mask(json.loads(ds.attrs["study_params"]))
+
+
 def _partial_label(ds):
-    done = ds["done"].values
-    k, n = int(done.sum()) * ds.sizes["shell"], done.size * ds.sizes["shell"]
+    done = ds["done"].values & _wanted(ds)
+    k, n = int(done.sum()) * ds.sizes["shell"], int(_wanted(ds).sum()) * ds.sizes["shell"]
     return "" if k == n else f"PARTIAL: {k} of {n} runs"
 
 
@@ -354,8 +360,6 @@ def statistics_figure(ds_or_store, path=None, tau_hist_max: float | None = None,
 
 
 def _spearman(a, b):
-    from scipy.stats import spearmanr
-
     if len(a) < 3:
         return float("nan")
     return float(spearmanr(a, b).statistic)
@@ -424,6 +428,7 @@ def findings(ds_or_store, fit_periods: int | None = None) -> str:
     tz_grid = np.asarray(ds["theta_z_deg"].values, float)
     tx_grid = np.asarray(ds["theta_x_deg"].values, float)
     small_grid = (tz_grid[:, None] <= SMALL_ANGLE_DEG) & (tx_grid[None, :] <= SMALL_ANGLE_DEG)
+    small_grid = small_grid[_wanted(ds).any(axis=0)]  # the angle pairs of the study
     for e in eps_vals:
         d = ok[ok.eps == e]
         claim = f"eps={e:g}: outliers sit at small angles"
@@ -478,8 +483,6 @@ def study_report(store, out, fit_periods: int | None = None,
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from tumbler_ode import guard
 
     ds = _open(store).load()
     if fit_periods is not None:

@@ -33,6 +33,15 @@ theta_z_deg=...)`, the CLI's `--theta-z-deg`): angles in degrees are `theta_z_de
 functions). Stores of format 1 (dims `theta_z`, `theta_x` in degrees) are still read:
 `open_dataset` renames their dims, and they can be resumed and extended.
 
+A list study (`study.study_params(protocols_deg=...)`) has the same layout: its axes are
+the values that occur in the list, its parameters hold `protocols` (triples `(eps,
+theta_z_deg, theta_x_deg)`), and only the listed cells are tasks (`wanted_mask`): the
+others stay at their fill values, are never written (zarr skips chunks equal to the fill
+value) and are neither verified nor counted. It grows like a grid (`extend=True`), to a
+longer list or a grid that contains every stored protocol.
+
+zarr and xarray (the `study` extra) are imported where a store is read or written.
+
 Once the last task is written the store's metadata is consolidated (`consolidate`), so
 `xarray.open_zarr(path)` opens a finished store without a warning. `select` picks runs by
 value (`eps`, `theta_z_deg`, `theta_x_deg`, `rbar`) and makes `rbar` an index of the shells
@@ -62,10 +71,14 @@ import hashlib
 import json
 import os
 import shutil
+import sys
+import warnings
 from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
+
+from tumbler_ode.analysis.mixing import FIT_STATUSES
 
 __all__ = [
     "STORE_FORMAT",
@@ -75,6 +88,9 @@ __all__ = [
     "pending_shells",
     "read_store_params",
     "done_mask",
+    "wanted_mask",
+    "differences",
+    "renamed",
     "write_task",
     "task_checksum",
     "verify_store",
@@ -105,8 +121,6 @@ def params_hash(params: dict) -> str:
 
 def _dataset(params: dict, attrs: dict):
     import xarray as xr
-
-    from tumbler_ode.analysis.mixing import FIT_STATUSES
 
     ne, nz, nx = len(params["eps"]), len(params["theta_z_deg"]), len(params["theta_x_deg"])
     ns, npd = len(params["rbar"][0]), params["periods"] + 1
@@ -173,7 +187,31 @@ def read_store_params(path) -> dict:
     return json.loads(cast(str, attrs["study_params"]))  # written by json.dumps
 
 
-def _differences(a: dict, b: dict) -> list[str]:
+def _position(axis, value) -> int:
+    """Index of `value` on `axis` (to 1e-9), -1 if absent."""
+    k = np.flatnonzero(np.abs(np.asarray(axis, np.float64) - float(value)) <= 1e-9)
+    return int(k[0]) if len(k) else -1
+
+
+def wanted_mask(params: dict) -> np.ndarray:
+    """Boolean array `(eps, theta_z_deg, theta_x_deg)`: the study's tasks. Every cell of a
+    grid study; the listed cells of a list study (`params["protocols"]`, triples `(eps,
+    theta_z_deg, theta_x_deg)` on the store's axes)."""
+    axes = (params["eps"], params["theta_z_deg"], params["theta_x_deg"])
+    shape = tuple(len(a) for a in axes)
+    if params.get("protocols") is None:
+        return np.ones(shape, bool)
+    mask = np.zeros(shape, bool)
+    for p in params["protocols"]:
+        ix = tuple(_position(a, v) for a, v in zip(axes, p, strict=True))
+        if min(ix) < 0:
+            raise ValueError(f"protocol {list(p)} is not on the store's axes")
+        mask[ix] = True
+    return mask
+
+
+def differences(a: dict, b: dict) -> list[str]:
+    """One `"key: store X vs requested Y"` line per key whose values differ."""
     out = []
     for k in sorted(set(a) | set(b)):
         if a.get(k) != b.get(k):
@@ -209,7 +247,7 @@ def extension_map(old: dict, new: dict):
     is missing from the new grid."""
     diff = [k for k in FIXED_KEYS if old.get(k) != new.get(k)]
     if diff:
-        raise ValueError("cannot extend: " + "; ".join(_differences(
+        raise ValueError("cannot extend: " + "; ".join(differences(
             {k: old.get(k) for k in diff}, {k: new.get(k) for k in diff}))
             + " (only eps, theta_z_deg, theta_x_deg and rbar may grow)")
     ie = _positions(old["eps"], new["eps"], "eps")
@@ -217,6 +255,14 @@ def extension_map(old: dict, new: dict):
     ix = _positions(old["theta_x_deg"], new["theta_x_deg"], "theta_x_deg")
     sh = [_positions(old["rbar"][k], new["rbar"][e], f"rbar (eps {old['eps'][k]:g})")
           for k, e in enumerate(ie)]
+    kept = wanted_mask(new)[np.ix_(ie, iz, ix)]
+    lost = np.argwhere(wanted_mask(old) & ~kept)
+    if len(lost):
+        a, b, c = lost[0]
+        raise ValueError(f"cannot extend: the protocol (eps {old['eps'][a]:g}, theta_z "
+                         f"{old['theta_z_deg'][b]:g}, theta_x {old['theta_x_deg'][c]:g}) of the "
+                         f"store is not in the requested list ({len(lost)} stored protocol(s) "
+                         "missing; an extension keeps every stored run)")
     return ie, iz, ix, sh
 
 
@@ -247,7 +293,7 @@ def extend_store(path, params: dict, attrs: dict | None = None) -> dict:
                  "params_hash": params_hash(params),
                  "extended_from": src.attrs.get("params_hash", "")})
     ds, enc = _dataset(params, full)
-    src = _renamed(src)
+    src = renamed(src)
     for name in ("I", "left_out", "tau", "bias", "r2", "rmse", "fit_status"):
         new = ds[name].values
         old_v = src[name].transpose("eps", "theta_z_deg", "theta_x_deg", "shell", ...).values
@@ -298,7 +344,7 @@ def create_or_open_store(path, params: dict, attrs: dict | None = None, *,
     path = Path(path)
     if path.exists():
         old = read_store_params(path)
-        diff = _differences(old, params)
+        diff = differences(old, params)
         if diff and extend:
             extend_store(path, params, attrs)
             return zarr.open_group(str(path), mode="r+"), False
@@ -332,8 +378,6 @@ def create_or_open_store(path, params: dict, attrs: dict | None = None, *,
 def _remove_stale_creating(path: Path) -> None:
     """Remove `.NAME.creating-PID` folders left by a creation that was killed (its process
     is gone), saying so on stderr; a live creator's folder is left alone."""
-    import sys
-
     for stale in path.parent.glob(f".{path.name}.creating-*"):
         try:
             pid = int(stale.name.rsplit("-", 1)[1])
@@ -376,8 +420,6 @@ def write_task(group, index: tuple[int, int, int], I, left_out, fit, shells=None
     - `fit`: a `mixing.TauBiasFit` of arrays of shape `(shells,)`.
     - `shells`: the shell indices the rows belong to (default: all, in order).
     """
-    from tumbler_ode.analysis.mixing import FIT_STATUSES
-
     code = {s: i for i, s in enumerate(FIT_STATUSES)}
     i, j, k = index
     sel = slice(None) if shells is None else np.asarray(shells, int)
@@ -479,7 +521,7 @@ def verify_store(group_or_path) -> StoreCheck:
     data: dict[str, Any] = {}
     bad_chunk: dict[tuple[int, int, int], str] = {}
     tasks: list[tuple[int, int, int]] = [(int(a), int(b), int(c))
-                                         for a, b, c in np.ndindex(*shape)]
+                                         for a, b, c in np.argwhere(wanted_mask(params))]
     for n in names:
         arr = cast(Any, group[n])  # an Array
         try:
@@ -500,7 +542,7 @@ def verify_store(group_or_path) -> StoreCheck:
                 full = np.zeros(shape + v.shape, v.dtype)
             full[ix] = v
         data[n] = full
-    rep = StoreCheck(int(np.prod(shape)), "checksum" in group)
+    rep = StoreCheck(len(tasks), "checksum" in group)
     for ix in tasks:
         ie, iz, ixx = ix
         rep.labels[ix] = (f"(eps {params['eps'][ie]:g}, theta_z {params['theta_z_deg'][iz]:g}, "
@@ -558,8 +600,6 @@ def consolidate(group_or_path) -> None:
     any time: chunks are data, not metadata, so the consolidated metadata stays valid when
     tasks are written later. zarr's local store writes `zarr.json` atomically.
     """
-    import warnings
-
     import zarr
 
     target = group_or_path.store if hasattr(group_or_path, "store") else str(group_or_path)
@@ -581,8 +621,6 @@ def is_consolidated(path) -> bool:
 def status_names() -> tuple[str, ...]:
     """Names of the `fit_status` codes `-1, 0, 1, ...`: `"missing"` (run not done), then
     `mixing.FIT_STATUSES`. Index with `code + 1`."""
-    from tumbler_ode.analysis.mixing import FIT_STATUSES
-
     return ("missing",) + tuple(FIT_STATUSES)
 
 
@@ -611,7 +649,7 @@ def open_dataset(path, verify: bool = True):
             raise ValueError(f"the study store {str(path)!r} has {len(rep.corrupt)} corrupt "
                              f"and {len(rep.inconsistent)} inconsistent task(s): {first}"
                              f"{more}; rerun the study on it to recompute them")
-    ds = _renamed(xr.open_zarr(str(path), consolidated=is_consolidated(path)))
+    ds = renamed(xr.open_zarr(str(path), consolidated=is_consolidated(path)))
     names = np.asarray(status_names())
     codes = ds["fit_status"].values.astype(np.int64)  # small: one int8 per run
     ds["fit_status_name"] = ds["fit_status"].copy(data=names[np.clip(codes + 1, 0, None)])
@@ -619,7 +657,7 @@ def open_dataset(path, verify: bool = True):
     return ds
 
 
-def _renamed(ds):
+def renamed(ds):
     """A format-1 Dataset with its angle dims renamed to `theta_z_deg`, `theta_x_deg`."""
     old = {a: b for a, b in _OLD_DIMS.items() if a in ds.dims and b not in ds.dims}
     return ds.rename(old) if old else ds
@@ -666,8 +704,6 @@ def select(ds_or_store, eps=None, theta_z_deg=None, theta_x_deg=None, rbar=None,
     `eps` (the shells differ per `eps`: choose one).
     """
     if old_names:
-        import warnings
-
         bad = set(old_names) - set(_OLD_DIMS)
         if bad:
             raise TypeError(f"select() got unexpected keyword argument(s) {sorted(bad)}")
@@ -676,7 +712,7 @@ def select(ds_or_store, eps=None, theta_z_deg=None, theta_x_deg=None, rbar=None,
         theta_z_deg = old_names.get("theta_z", theta_z_deg)
         theta_x_deg = old_names.get("theta_x", theta_x_deg)
     ds = open_dataset(ds_or_store) if isinstance(ds_or_store, str | Path) else ds_or_store
-    ds = _renamed(ds)
+    ds = renamed(ds)
     ds = _sel_values(ds, "eps", eps, tol, nearest)
     if "eps" in ds.dims and ds.sizes["eps"] == 1:
         ds = ds.isel(eps=0)
