@@ -18,7 +18,7 @@
 #
 # The paper's parametric study fits `tau` and `bias` for every protocol
 # `(theta_z, theta_x)` and shell `Rbar`. Here a small sweep is run in this notebook with
-# `tumbler_ode.study.run` (in process, into a temporary zarr store), then explored: the
+# `tumbler_ode.study` (in process, into a temporary zarr store), then explored: the
 # tau-bias scatterplot with the paper's colour code `(R, G, B) = (theta_z/2pi, theta_x/2pi,
 # Rbar)`, the outliers, and their mixing patterns.
 #
@@ -34,10 +34,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import tumbler_ode  # noqa: F401  (float64)
-from tumbler_ode import plotting
+from tumbler_ode import plotting, study
 from tumbler_ode.core.protocol import Protocol
 from tumbler_ode.study import plots as study_plots
-from tumbler_ode.study import run as study
 
 QUICK = os.environ.get("TUMBLER_QUICK") == "1"
 

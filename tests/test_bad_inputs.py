@@ -217,9 +217,8 @@ PTS = np.array([[0.3, -0.5, 0.2]])
 def _api_cases(tmp: Path):
     import harness as validate  # validation/harness.py (tests/conftest.py puts it on sys.path)
 
-    from tumbler_ode import scenes
+    from tumbler_ode import scenes, study
     from tumbler_ode.analysis import dynamics
-    from tumbler_ode.study import run as study
 
     (tmp / "afile").write_text("x\n")
     sc = scenes.load_scene(SCENE, ["protocol.periods=2"])

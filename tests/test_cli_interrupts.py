@@ -131,7 +131,7 @@ def test_run_interrupted_leaves_the_old_output_and_no_partial(tmp_path, sig, cod
 
 
 def test_study_sigterm_keeps_finished_runs_and_resumes(tmp_path):
-    from tumbler_ode.study import run as study
+    from tumbler_ode import study
     from tumbler_ode.study import store
 
     path = tmp_path / "s.zarr"

@@ -34,8 +34,8 @@ def test_lyapunov_sorted_and_area_check_flags(capsys):
 
 def test_one_protocol_study_claims_are_not_applicable(tmp_path):
     pytest.importorskip("zarr")
+    from tumbler_ode import study
     from tumbler_ode.study import plots as study_plots
-    from tumbler_ode.study import run as study
 
     p = study.study_params(eps=[0.15], theta_z_deg=[30], theta_x_deg=[55], n_shells=2,
                            periods=5, N=4, M=3)

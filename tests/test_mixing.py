@@ -135,7 +135,7 @@ def test_a_runs_curve_does_not_depend_on_the_runs_beside_it(monkeypatch, eps, tz
     group (sizes 1, 3 and 10, the study's shapes N = 14, M = 10), across a chunk boundary
     (30 periods = CHUNK + 5). Chaotic protocols: one ulp anywhere would show within a few
     periods."""
-    from tumbler_ode.study import run as study
+    from tumbler_ode import study
 
     rb = np.asarray(study.paper_rbar(eps))
     prot = Protocol.symmetric_deg(eps, tz, tx)

@@ -9,7 +9,7 @@ import pytest
 pytest.importorskip("xarray")
 pytest.importorskip("zarr")
 
-from tumbler_ode.study import run as study  # noqa: E402
+from tumbler_ode import study  # noqa: E402
 from tumbler_ode.study import store  # noqa: E402
 
 BASE = dict(periods=5, N=4, M=3)

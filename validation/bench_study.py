@@ -52,8 +52,8 @@ import harness as V  # the validation folder is on sys.path
 import numpy as np
 
 import tumbler_ode  # noqa: F401
+from tumbler_ode import study
 from tumbler_ode.core import shells
-from tumbler_ode.study import run as study
 
 #: Full mode: the committed benchmark; quick mode: a smoke test (one configuration).
 FULL = dict(periods=200, numpy_runs=2, numpy_periods=20, skip_configs="", sweep="reduced")

@@ -1,5 +1,5 @@
 """Benchmark: what the study's local workers cost per task, for the two settings
-`study.run._local_cluster` chooses: workers pinned to their cores, and dask's
+`study.cluster.local_cluster` chooses: workers pinned to their cores, and dask's
 `MALLOC_TRIM_THRESHOLD_` unset.
 
 For each of the four combinations (pinned or not, dask's `MALLOC_TRIM_THRESHOLD_=65536` or
@@ -54,13 +54,14 @@ def measure(params, pinned: bool, trim: bool, tasks: int) -> dict:
     """Start a 2-worker LocalCluster with the combination, warm it, run `tasks` tasks."""
     from dask.distributed import Client
 
+    from tumbler_ode.study import cluster as study_cluster
     from tumbler_ode.study import run as study
 
     saved = os.environ.pop(TRIM, None)
     if trim:
         os.environ[TRIM] = "65536"  # dask's default (this process's value wins)
     try:
-        cluster = study._local_cluster(2, 1, dashboard_address=None)
+        cluster = study_cluster.local_cluster(2, 1, dashboard_address=None)
     finally:
         os.environ.pop(TRIM, None)
         if saved is not None:
@@ -68,7 +69,7 @@ def measure(params, pinned: bool, trim: bool, tasks: int) -> dict:
     client = Client(cluster)
     try:
         pin = getattr(cluster, "tumbler_ode_worker_cores", None) if pinned else None
-        client.run(study._warm_worker, len(params.rbar[0]), params.periods, params.N,
+        client.run(study.warm_worker, len(params.rbar[0]), params.periods, params.N,
                    params.M, None, pin)
         st, t0 = V.cpu_steal(), time.perf_counter()
         futs = [client.submit(_timed_task, params.rbar[0], params.protocol(0, k % 15, 3),
@@ -88,7 +89,7 @@ def measure(params, pinned: bool, trim: bool, tasks: int) -> dict:
 
 def run(mode: str, out: Path, **options) -> dict:
     """Measure, write `out/bench_workers.json`, return its content."""
-    from tumbler_ode.study import run as study
+    from tumbler_ode import study
 
     a = V.settings(mode, FULL, QUICK, options)
     params = study.study_params(periods=a.periods)

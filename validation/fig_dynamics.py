@@ -234,7 +234,7 @@ def own_sweep(quick):
 
 def store_sweep(path):
     """The finished runs of a study store (`study.load_study`)."""
-    from tumbler_ode.study import run as study
+    from tumbler_ode import study
 
     ds = study.load_study(path)
     done = ds.done.values

@@ -39,7 +39,7 @@ PERIODS = 200
 
 def sample_runs():
     """`(eps, theta_z_deg, theta_x_deg, shell, rbar)` of the subsample, in a fixed order."""
-    from tumbler_ode.study import run as study_run
+    from tumbler_ode import study as study_run
 
     out = []
     for e in study_run.PAPER_EPS:
@@ -79,10 +79,10 @@ def _worker(args):
 
 def _pin_one_core(counter, cores):
     """Pool initializer: pin this process to the next of `cores` (round robin), as the
-    study pins its workers (`study.run._pin_to_cores`)."""
+    study pins its workers (`study.cluster.pin_to_cores`)."""
     if not cores:
         return
-    from tumbler_ode.study.run import _pin_to_cores
+    from tumbler_ode.study.cluster import pin_to_cores as _pin_to_cores
 
     with counter.get_lock():
         k = counter.value
@@ -103,7 +103,7 @@ def compute(cache: Path, workers: int):
     t0 = time.perf_counter()
     ctx = mp.get_context("spawn")
     # each pool process pinned to its own core before it imports JAX: XLA sizes its thread
-    # pool by the cores a process may use, and no flag bounds it (tumbler_ode.study.run's
+    # pool by the cores a process may use, and no flag bounds it (tumbler_ode.study.cluster's
     # workers are pinned the same way)
     cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     with ctx.Pool(workers, initializer=_pin_one_core,
