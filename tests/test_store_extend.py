@@ -10,7 +10,7 @@ pytest.importorskip("xarray")
 pytest.importorskip("zarr")
 
 from tumbler_ode import study  # noqa: E402
-from tumbler_ode.study import store  # noqa: E402
+from tumbler_ode.study import run, store  # noqa: E402
 
 BASE = dict(periods=5, N=4, M=3)
 SMALL = dict(eps=[0.15], theta_z_deg=[5, 30], theta_x_deg=[30], rbar=[0.4, 0.6], **BASE)
@@ -22,14 +22,14 @@ BIG = dict(eps=[0.15, 0.05], theta_z_deg=[5, 30, 55], theta_x_deg=[30], rbar=[0.
 def counted(monkeypatch):
     """Count the (task, shell) runs actually computed by `study.task_curves`."""
     calls = []
-    real = study.task_curves
+    real = run.task_curves
 
     def spy(rbar, protocol, *a, **k):
         calls.extend((float(protocol.eps), round(float(protocol.theta_z_deg), 9),
                       round(float(protocol.theta_x_deg), 9), float(r)) for r in rbar)
         return real(rbar, protocol, *a, **k)
 
-    monkeypatch.setattr(study, "task_curves", spy)
+    monkeypatch.setattr(run, "task_curves", spy)
     return calls
 
 
