@@ -23,6 +23,8 @@ from tumbler_ode.study.estimate import store_done_runs  # noqa: E402
 KW = dict(eps=[0.15], n_shells=2, periods=5, N=4, M=3)
 ANGLES = [5.0, 30.0]
 ARRAYS = ("I", "left_out", "tau", "bias", "r2", "rmse", "fit_status")
+#: The diagonal of ANGLES and one point off it (a swap of the axes would show).
+LISTED = [*study.diagonal(ANGLES), (5.0, 30.0)]
 
 
 @pytest.fixture(scope="module")
@@ -38,44 +40,45 @@ def grid_store(tmp_path_factory):
 @pytest.fixture(scope="module")
 def diagonal_store(tmp_path_factory):
     path = tmp_path_factory.mktemp("diag") / "diag.zarr"
-    p = study.study_params(protocols_deg=study.diagonal(ANGLES), **KW)
+    p = study.study_params(protocols_deg=LISTED, **KW)
     s = study.run_study(path, p, scheduler="none", progress=False)
-    assert s.complete and s.runs_total == s.runs_computed == 4  # 2 protocols x 2 shells
+    assert s.complete and s.runs_total == s.runs_computed == 6  # 3 protocols x 2 shells
     return path
 
 
 def test_diagonal_equals_the_grid_cells_bitwise(grid_store, diagonal_store):
     g, d = study.load_study(grid_store).load(), study.load_study(diagonal_store).load()
     assert d["I"].dims == g["I"].dims  # the same layout
-    np.testing.assert_array_equal(d["done"].values[0], np.eye(2, dtype=bool))
-    for t in ANGLES:
+    np.testing.assert_array_equal(d["done"].values[0], [[True, True], [False, True]])
+    for tz, tx in LISTED:
         for name in ARRAYS:
-            a = g[name].sel(eps=0.15, theta_z_deg=t, theta_x_deg=t).values
-            b = d[name].sel(eps=0.15, theta_z_deg=t, theta_x_deg=t).values
-            np.testing.assert_array_equal(b, a, err_msg=f"{name} at ({t}, {t})")
+            a = g[name].sel(eps=0.15, theta_z_deg=tz, theta_x_deg=tx).values
+            b = d[name].sel(eps=0.15, theta_z_deg=tz, theta_x_deg=tx).values
+            np.testing.assert_array_equal(b, a, err_msg=f"{name} at ({tz}, {tx})")
     assert not np.allclose(d["I"].values[0, 1, 1, :, 1:], 1.0)  # the runs really mix
-    # the cells off the list were never run
-    assert (d["fit_status"].values[0, 0, 1] == -1).all()
+    # the cell off the list, (30, 5), was never run
+    assert (d["fit_status"].values[0, 1, 0] == -1).all()
     assert np.isnan(d["I"].values[0, 1, 0]).all()
 
 
 def test_table_findings_and_plot_read_the_listed_runs(diagonal_store, tmp_path, capsys):
     table = study_plots.study_table(diagonal_store)
-    assert len(table) == 4 and (table.theta_z_deg == table.theta_x_deg).all()
+    assert len(table) == 6 and (table.theta_z_deg == table.theta_x_deg).sum() == 4
+    assert set(zip(table.theta_z_deg, table.theta_x_deg, strict=True)) == set(LISTED)
     text = study_plots.findings(diagonal_store)
-    assert "PARTIAL" not in text and "4 runs" in text
+    assert "PARTIAL" not in text and "6 runs" in text
     out = tmp_path / "report"
     assert cli.main(["study-plot", str(diagonal_store), "--out", str(out)]) == 0
     for name in ("runs.csv", "scatter.png", "statistics.png", "findings.md"):
         assert (out / name).stat().st_size > 0
     rep = store.verify_store(diagonal_store)
-    assert rep.n_tasks == 2 and len(rep.ok) == 2 and not rep.missing
+    assert rep.n_tasks == 3 and len(rep.ok) == 3 and not rep.missing
 
 
 def test_resume_after_an_interrupt(diagonal_store, tmp_path, monkeypatch):
     """Interrupted after its first task, a list study keeps that task; the rerun computes
     only the rest and ends bit for bit as the uninterrupted one."""
-    p = study.study_params(protocols_deg=study.diagonal(ANGLES), **KW)
+    p = study.study_params(protocols_deg=LISTED, **KW)
     path = tmp_path / "cut.zarr"
     write = store.write_task
     calls = []
@@ -86,32 +89,36 @@ def test_resume_after_an_interrupt(diagonal_store, tmp_path, monkeypatch):
         raise KeyboardInterrupt
 
     monkeypatch.setattr(store, "write_task", write_then_interrupt)
-    with pytest.raises(guard.Interrupted, match="after 2 of 4 runs"):
+    with pytest.raises(guard.Interrupted, match="after 2 of 6 runs"):
         study.run_study(path, p, scheduler="none", progress=False)
     monkeypatch.setattr(store, "write_task", write)
     assert len(calls) == 1
     s = study.run_study(path, p, scheduler="none", progress=False)
-    assert s.complete and s.runs_skipped == 2 and s.runs_computed == 2
+    assert s.complete and s.runs_skipped == 2 and s.runs_computed == 4
     a, b = study.load_study(path).load(), study.load_study(diagonal_store).load()
     for name in ARRAYS:
         np.testing.assert_array_equal(a[name].values, b[name].values)
 
 
-def test_extend_a_list_and_refuse_to_drop_a_protocol(diagonal_store, tmp_path):
+def test_extend_a_list_and_refuse_to_drop_a_protocol(grid_store, diagonal_store, tmp_path):
     import shutil
 
     path = tmp_path / "grow.zarr"
     shutil.copytree(diagonal_store, path)
-    longer = study.study_params(protocols_deg=[*study.diagonal(ANGLES), (5.0, 30.0)], **KW)
-    s = study.run_study(path, longer, scheduler="none", progress=False, extend=True)
-    assert s.complete and s.runs_skipped == 4 and s.runs_computed == 2 and s.runs_total == 6
     with pytest.raises(ValueError, match=r"cannot extend: the protocol \(eps 0.15, theta_z "
                                          r"30, theta_x 30\)"):
         study.run_study(path, study.study_params(protocols_deg=[(5, 5), (5, 30), (30, 5)], **KW),
                         scheduler="none", progress=False, extend=True)
-    # a grid that holds every listed protocol is an extension too: 2 runs left to do
     done, _ = store_done_runs(path, study.study_params(theta_z_deg=ANGLES, **KW), extend=True)
-    assert done == 6
+    assert done == 6  # nothing changed by the refusal or the check
+    # the missing protocol (30, 5) makes the list its grid: the grid study's store, bit for bit
+    full = study.study_params(protocols_deg=[*LISTED, (30.0, 5.0)], **KW)
+    assert full == study.study_params(theta_z_deg=ANGLES, **KW)
+    s = study.run_study(path, full, scheduler="none", progress=False, extend=True)
+    assert s.complete and s.runs_skipped == 6 and s.runs_computed == 2 and s.runs_total == 8
+    a, b = study.load_study(path).load(), study.load_study(grid_store).load()
+    for name in (*ARRAYS, "done", "checksum"):
+        np.testing.assert_array_equal(a[name].values, b[name].values, err_msg=name)
 
 
 def test_cli_list_forms_and_dry_run(tmp_path, capsys):
