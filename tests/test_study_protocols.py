@@ -66,7 +66,7 @@ def test_table_findings_and_plot_read_the_listed_runs(diagonal_store, tmp_path, 
     assert len(table) == 6 and (table.theta_z_deg == table.theta_x_deg).sum() == 4
     assert set(zip(table.theta_z_deg, table.theta_x_deg, strict=True)) == set(LISTED)
     text = study_plots.findings(diagonal_store)
-    assert "PARTIAL" not in text and "6 runs" in text
+    assert "PARTIAL" not in text and "6 runs" in text and "(list of 3 protocols)" in text
     out = tmp_path / "report"
     assert cli.main(["study-plot", str(diagonal_store), "--out", str(out)]) == 0
     for name in ("runs.csv", "scatter.png", "statistics.png", "findings.md"):

@@ -227,9 +227,13 @@ def _wanted(ds) -> np.ndarray:
 
 
 def _partial_label(ds):
-    done = ds["done"].values & _wanted(ds)
-    k, n = int(done.sum()) * ds.sizes["shell"], int(_wanted(ds).sum()) * ds.sizes["shell"]
-    return "" if k == n else f"PARTIAL: {k} of {n} runs"
+    """`"PARTIAL: k of n runs"` of a store not complete (a list study: `"list of m
+    protocols"` first); `""` for a complete grid study."""
+    wanted = _wanted(ds)
+    done = ds["done"].values & wanted
+    k, n = int(done.sum()) * ds.sizes["shell"], int(wanted.sum()) * ds.sizes["shell"]
+    parts = [] if wanted.all() else [f"list of {int(wanted.sum())} protocols"]
+    return "; ".join(parts + ([] if k == n else [f"PARTIAL: {k} of {n} runs"]))
 
 
 def _colours(df):

@@ -594,9 +594,9 @@ def consolidate(group_or_path) -> None:
     """Consolidate the store's metadata (one `zarr.json` that lists every array), so that
     `xarray.open_zarr` opens it without probing each array and without a warning.
 
-    Called by `run_study` once every task is done (not by `write_task`: reading the whole
-    `done` array, one chunk a task, after each task cost 0.12 s of the client's time per
-    task, a quarter of a core in the 4,500-run study); safe to call again (idempotent) and at
+    Called by `run_study` once every task is done (not by `write_task`: that would read the
+    whole `done` array, one chunk a task, after every task, on the client); safe to call
+    again (idempotent) and at
     any time: chunks are data, not metadata, so the consolidated metadata stays valid when
     tasks are written later. zarr's local store writes `zarr.json` atomically.
     """
