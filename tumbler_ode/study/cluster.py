@@ -29,6 +29,7 @@ __all__ = [
     "dask_memory_limit",
     "check_dashboard_address",
     "quiet_dask",
+    "StudyClient",
 ]
 
 #: Default memory limit of each local worker (Dask's format: bytes, "1.5GiB", "auto").
@@ -173,3 +174,73 @@ def quiet_dask() -> None:
                  "distributed.nanny", "distributed.worker", "distributed.scheduler",
                  "distributed.client", "distributed.core"):
         logging.getLogger(name).setLevel(logging.CRITICAL + 1)
+
+
+class StudyClient:
+    """The Dask client of a study: our own `LocalCluster` (`scheduler="local"`), a connection
+    to a scheduler address, or a `client` the caller gave (used as it is, never closed).
+
+    `start()` creates it (a failed start is one line, a `ValueError`); `close()` closes
+    what `start()` opened (safe to call again); `worker_cores` is the pinning of our own
+    LocalCluster's workers (`None` for any other cluster)."""
+
+    def __init__(self, client, scheduler: str, n_workers, threads_per_worker, memory_limit,
+                 dashboard_address, say, say_warn):
+        self.client = client
+        self._own = None
+        self._scheduler = scheduler
+        self._local = (n_workers, threads_per_worker, memory_limit, dashboard_address)
+        self._say, self._say_warn = say, say_warn
+
+    @property
+    def started(self) -> bool:
+        """Whether `start()` opened a cluster or connection (closed by `close()`)."""
+        return self._own is not None
+
+    @property
+    def worker_cores(self) -> dict | None:
+        return getattr(self._own, "tumbler_ode_worker_cores", None)
+
+    def start(self) -> None:
+        from dask.distributed import Client  # optional (the study extra)
+
+        n_workers, threads_per_worker, memory_limit, dashboard_address = self._local
+        if self._scheduler == "local":
+            try:
+                self._own = local_cluster(n_workers, threads_per_worker,
+                                          dask_memory_limit(memory_limit), dashboard_address)
+            except (KeyboardInterrupt, ValueError):
+                raise
+            except Exception as e:  # noqa: BLE001 - Dask's many start failures: one line
+                raise ValueError(f"the local Dask cluster failed to start: "
+                                 f"{' '.join(str(e).split()) or type(e).__name__}") from None
+            self.client = Client(self._own)
+            if dashboard_address is not None:
+                self._say(f"dask dashboard: {self.client.dashboard_link}")
+                if not is_loopback(dashboard_address):
+                    self._say_warn(f"the dashboard listens on {dashboard_address}: anyone "
+                                   "who can reach this machine can watch the study (no "
+                                   "authentication)")
+        else:
+            try:
+                self.client = Client(self._scheduler, timeout="10s")
+            except OSError as e:
+                raise ValueError(f"cannot reach the Dask scheduler {self._scheduler!r}: "
+                                 f"{' '.join(str(e).split())}") from None
+            self._own = self.client  # close our connection at the end
+
+    def close(self) -> None:
+        if self._own is None:
+            return
+        quiet_dask()  # Dask's shutdown noise (closed comms, timeouts) is not the user's
+        try:
+            self.client.close()
+        except Exception:  # noqa: BLE001 - the cluster is going away anyway
+            pass
+        finally:
+            if self._own is not self.client:
+                try:
+                    self._own.close()
+                except Exception:  # noqa: BLE001
+                    pass
+            self._own = None

@@ -36,13 +36,10 @@ from tumbler_ode.study import store as _store
 from tumbler_ode.study.cluster import (
     DEFAULT_DASHBOARD,
     DEFAULT_MEMORY_LIMIT,
+    StudyClient,
     check_dashboard_address,
-    dask_memory_limit,
-    is_loopback,
-    local_cluster,
     memory_limit_bytes,
     pin_to_cores,
-    quiet_dask,
 )
 from tumbler_ode.study.estimate import check_study_cost, estimate_study, store_done_runs
 from tumbler_ode.study.memory import PeakRSS
@@ -233,93 +230,28 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  #
     pdict = stored_params_dict(store, params)
     attrs = {"tumbler_ode_version": __version__, "conventions": CONVENTIONS,
              "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-    own_cluster = None
     mem = PeakRSS()
-
-    def start_cluster():
-        """The client: our own LocalCluster or a connection to `scheduler` (a failed
-        start is one line, a `ValueError`)."""
-        nonlocal client, own_cluster
-        from dask.distributed import Client  # optional (the study extra)
-
-        if sched == "local":
-            try:
-                own_cluster = local_cluster(n_workers, threads_per_worker,
-                                            dask_memory_limit(memory_limit),
-                                            dashboard_address)
-            except (KeyboardInterrupt, ValueError):
-                raise
-            except Exception as e:  # noqa: BLE001 - Dask's many start failures: one line
-                raise ValueError(f"the local Dask cluster failed to start: "
-                                 f"{' '.join(str(e).split()) or type(e).__name__}") from None
-            client = Client(own_cluster)
-            if dashboard_address is not None:
-                say(f"dask dashboard: {client.dashboard_link}")
-                if not is_loopback(dashboard_address):
-                    say_warn(f"the dashboard listens on {dashboard_address}: anyone who "
-                             "can reach this machine can watch the study (no "
-                             "authentication)")
-        else:
-            try:
-                client = Client(sched, timeout="10s")
-            except OSError as e:
-                raise ValueError(f"cannot reach the Dask scheduler {sched!r}: "
-                                 f"{' '.join(str(e).split())}") from None
-            own_cluster = client  # close our connection at the end
-
-    def close_cluster():
-        if own_cluster is None:
-            return
-        quiet_dask()  # Dask's shutdown noise (closed comms, timeouts) is not the user's
-        try:
-            client.close()
-        except Exception:  # noqa: BLE001 - the cluster is going away anyway
-            pass
-        finally:
-            if own_cluster is not client:
-                try:
-                    own_cluster.close()
-                except Exception:  # noqa: BLE001
-                    pass
-
+    dask_client = StudyClient(client, sched, n_workers, threads_per_worker, memory_limit,
+                              dashboard_address, say, say_warn)
     new_store = not os.path.exists(os.fspath(store))
     if new_store and client is None and sched != "none" and max_runs != 0:
         # the scheduler is checked before the store is created (nothing left if it fails)
         with guard.interrupts():
             try:
-                start_cluster()
+                dask_client.start()
             except BaseException:
-                close_cluster()
+                dask_client.close()
                 raise
     try:
         group, created = _store.create_or_open_store(store, pdict, attrs, extend=extend)
-        check = None if created else _store.verify_store(group)
+        if not created:
+            _reset_damaged(group, say_warn)
     except BaseException:
-        close_cluster()
+        dask_client.close()
         raise
-    if check is not None and check.bad:
-        for line in check.lines()[:20]:
-            say_warn(f"store: {line}; recomputed")
-        if len(check.bad) > 20:
-            say_warn(f"store: and {len(check.bad) - 20} more corrupt or inconsistent tasks; "
-                     "recomputed")
-        _store.reset_tasks(group, check.bad)
-    done = _store.done_mask(group)
     S = params.shape[3]
-    finished = np.asarray(group["fit_status"][...]) >= 0  # per run
-    # Tasks in a fixed pseudo-random order: a partial store is an unbiased subsample of
-    # the study (both eps, all angles), not its first rows.
     tasks = params.tasks()
-    order = np.random.default_rng(0).permutation(len(tasks))
-    todo = [tasks[t] for t in order if not done[tasks[t]]]
-    for ix in todo:  # data written but `done` not (interrupted in write_task): redo it all
-        if finished[ix].all():
-            finished[ix] = False
-    skipped = int(finished.sum())
-    # shells still to run per task (all of them, except in a task that gained shells)
-    pend = {ix: np.flatnonzero(~finished[ix]) for ix in todo}
-    if max_runs is not None:
-        todo = todo[: -(-max_runs // S) if max_runs else 0]
+    todo, pend, skipped = _pending(group, tasks, max_runs, S)
     say(f"{'created' if created else 'resuming'} {store}: {params.n_runs} runs in "
         f"{params.n_tasks} tasks of {S} shells, {skipped} runs done, "
         f"{sum(len(pend[ix]) for ix in todo)} to run")
@@ -352,37 +284,14 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  #
         rb = tuple(params.rbar[ie][s] for s in pend[ix])
         return (rb, params.protocol(ie, iz, ix_))
 
-    def label(k):
-        ix = keys.get(k if isinstance(k, str) else str(k))
-        if ix is None:
-            return str(k)
-        ie, iz, ix_ = ix
-        return (f"(eps {params.eps[ie]:g}, theta_z {params.theta_z_deg[iz]:g}, theta_x "
-                f"{params.theta_x_deg[ix_]:g})")
-
-    def on_event(event):
-        try:
-            msg = event[1] if isinstance(event, tuple) else event
-            if not isinstance(msg, dict) or msg.get("action") != "remove-worker" \
-                    or msg.get("expected"):
-                return
-            ks = [k for k in (set(msg.get("processing-tasks") or ())
-                              | set(msg.get("lost-computed-tasks") or ()))
-                  if str(k) in keys]
-            lost.append(str(msg.get("worker")))
-            what = ", ".join(label(str(k)) for k in sorted(map(str, ks))[:8])
-            more = f" and {len(ks) - 8} more" if len(ks) > 8 else ""
-            say_warn(f"lost worker {msg.get('worker')}: {len(ks)} task(s) rescheduled on the "
-                     f"other workers" + (f": {what}{more}" if ks else ""))
-        except Exception:  # pragma: no cover - a report must never break the study
-            pass
-
+    on_event = _lost_worker_reporter(params, keys, lost, say_warn)
     subscribed = False
     try:
         with mem, guard.interrupts():
             try:
-                if todo and client is None and sched != "none" and own_cluster is None:
-                    start_cluster()
+                if todo and client is None and sched != "none" and not dask_client.started:
+                    dask_client.start()
+                client = dask_client.client
                 if progress and todo:
                     # a bar on a terminal; lines with rate and time left in a log
                     bar = progress_lines.bar(params.n_runs, initial=skipped, unit="run",
@@ -403,8 +312,7 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  #
                         subscribed = True
                     except Exception:  # pragma: no cover - an old scheduler
                         pass
-                    pin = getattr(own_cluster, "tumbler_ode_worker_cores", None) \
-                        if pin_workers else None
+                    pin = dask_client.worker_cores if pin_workers else None
                     workers = client.run(warm_worker, S, params.periods, params.N,
                                          params.M, method, pin)
                     n_used = len(workers)
@@ -432,7 +340,7 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  #
                         client.unsubscribe_topic("all")
                     except Exception:  # pragma: no cover
                         pass
-                close_cluster()
+                dask_client.close()
     except KeyboardInterrupt as e:
         now = int((np.asarray(group["fit_status"][...]) >= 0).sum())
         raise guard.Interrupted.wrap(
@@ -452,6 +360,71 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  #
                            mem.peak, 1 if in_proc else n_used, in_proc, len(pids), len(lost))
     say(summary.text())
     return summary
+
+
+def _reset_damaged(group, say_warn) -> None:
+    """Verify an existing store (`store.verify_store`) and reset its corrupt or
+    inconsistent tasks, naming them (at most 20 lines), so that they are recomputed."""
+    check = _store.verify_store(group)
+    if not check.bad:
+        return
+    for line in check.lines()[:20]:
+        say_warn(f"store: {line}; recomputed")
+    if len(check.bad) > 20:
+        say_warn(f"store: and {len(check.bad) - 20} more corrupt or inconsistent tasks; "
+                 "recomputed")
+    _store.reset_tasks(group, check.bad)
+
+
+def _pending(group, tasks: list, max_runs: int | None, S: int):
+    """`(todo, pend, skipped)`: the study's `tasks` not done, in a fixed pseudo-random order
+    (a partial store is an unbiased subsample of the study, not its first rows), cut to
+    about `max_runs` runs; `pend[ix]`: the shells still to run of each (all of them, except
+    in a task that gained shells); `skipped`: the runs already finished."""
+    done = _store.done_mask(group)
+    finished = np.asarray(group["fit_status"][...]) >= 0  # per run
+    order = np.random.default_rng(0).permutation(len(tasks))
+    todo = [tasks[t] for t in order if not done[tasks[t]]]
+    for ix in todo:  # data written but `done` not (interrupted in write_task): redo it all
+        if finished[ix].all():
+            finished[ix] = False
+    skipped = int(finished.sum())
+    pend = {ix: np.flatnonzero(~finished[ix]) for ix in todo}
+    if max_runs is not None:
+        todo = todo[: -(-max_runs // S) if max_runs else 0]
+    return todo, pend, skipped
+
+
+def _lost_worker_reporter(params: StudyParams, keys: dict, lost: list, say_warn):
+    """A handler of the scheduler's events that reports each worker lost unexpectedly, with
+    the study's tasks it held (they are rescheduled by Dask), and appends it to `lost`."""
+
+    def label(k: str) -> str:
+        ix = keys.get(k)
+        if ix is None:
+            return k
+        ie, iz, ix_ = ix
+        return (f"(eps {params.eps[ie]:g}, theta_z {params.theta_z_deg[iz]:g}, theta_x "
+                f"{params.theta_x_deg[ix_]:g})")
+
+    def on_event(event):
+        try:
+            msg = event[1] if isinstance(event, tuple) else event
+            if not isinstance(msg, dict) or msg.get("action") != "remove-worker" \
+                    or msg.get("expected"):
+                return
+            ks = [k for k in (set(msg.get("processing-tasks") or ())
+                              | set(msg.get("lost-computed-tasks") or ()))
+                  if str(k) in keys]
+            lost.append(str(msg.get("worker")))
+            what = ", ".join(label(str(k)) for k in sorted(map(str, ks))[:8])
+            more = f" and {len(ks) - 8} more" if len(ks) > 8 else ""
+            say_warn(f"lost worker {msg.get('worker')}: {len(ks)} task(s) rescheduled on the "
+                     f"other workers" + (f": {what}{more}" if ks else ""))
+        except Exception:  # pragma: no cover - a report must never break the study
+            pass
+
+    return on_event
 
 
 def load_study(store):
