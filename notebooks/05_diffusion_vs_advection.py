@@ -44,7 +44,7 @@ import tumbler_ode  # noqa: F401  (float64)
 from tumbler_ode import Protocol, exact
 from tumbler_ode.analysis import band
 from tumbler_ode.core import shells
-from tumbler_ode.integrators.methods import Split
+from tumbler_ode.methods import Split
 
 QUICK = os.environ.get("TUMBLER_QUICK") == "1"
 

@@ -11,8 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tumbler_ode import Protocol
-from tumbler_ode.integrators import methods
+from tumbler_ode import Protocol, methods
 
 #: Modules whose public functions take a blinking protocol.
 MODULES = [
@@ -137,13 +136,13 @@ def test_every_method_has_the_same_contract():
 
 
 def test_no_name_dispatch_outside_the_registry():
-    """Method names are compared with strings only in `integrators/methods.py` (and the
+    """Method names are compared with strings only in the `methods` package (and the
     scene SCHEMA, which lists the names a file may use)."""
     root = Path(__file__).resolve().parents[1] / "tumbler_ode"
     pat = re.compile(r"""(kind|method|backend)\s*==\s*["'](exact|diffrax|scipy|rigid)["']""")
     bad = []
     for f in root.rglob("*.py"):
-        if f.name == "methods.py":
+        if f.relative_to(root).parts[0] == "methods":
             continue
         for i, line in enumerate(f.read_text().splitlines(), 1):
             if pat.search(line):

@@ -121,7 +121,7 @@ TZ, TX, RBAR, W, PERIODS, PES, SEED = 90.0, 90.0, 0.7, 0.1, 3, [1e2, 1e4], 3
 
 @pytest.mark.parametrize("kind", ["split", pytest.param("sde", marks=pytest.mark.slow)])
 def test_same_sweep_through_api_cli_and_scene(kind, tmp_path):
-    from tumbler_ode.integrators.methods import method_from_name
+    from tumbler_ode.methods import method_from_name
 
     p = Protocol.symmetric_deg(EPS, TZ, TX)
     m = method_from_name(kind, seed=SEED, dt=0.05)

@@ -11,7 +11,7 @@ from tumbler_ode.core import exact
 from tumbler_ode.core.protocol import Protocol
 from tumbler_ode.integrators import compare
 from tumbler_ode.integrators import diffrax_ivp as integrate
-from tumbler_ode.integrators.methods import Diffrax, Scipy
+from tumbler_ode.methods import Diffrax, Scipy
 
 PROTO = (0.15, 0.05, np.deg2rad(45.0), np.deg2rad(65.0))
 

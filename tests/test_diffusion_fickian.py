@@ -22,7 +22,7 @@ from tumbler_ode import Protocol, exact
 from tumbler_ode.analysis import volume
 from tumbler_ode.core import model
 from tumbler_ode.effects import boundaries, splitting
-from tumbler_ode.integrators.methods import SDE, Split, method_from_name
+from tumbler_ode.methods import SDE, Split, method_from_name
 
 PROTO = Protocol.symmetric_deg(0.15, 45.0, 65.0)
 

@@ -11,7 +11,7 @@ import pytest
 from tumbler_ode.analysis import mixing
 from tumbler_ode.core import exact, model, shells
 from tumbler_ode.core.protocol import Protocol
-from tumbler_ode.integrators.methods import Diffrax, Scipy
+from tumbler_ode.methods import Diffrax, Scipy
 
 RESULTS = Path(__file__).resolve().parents[1] / "validation" / "results" / "cases.json"
 DEG = np.pi / 180.0

@@ -20,11 +20,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tumbler_ode import cli, scenes
+from tumbler_ode import cli, methods, scenes
 from tumbler_ode.analysis import mixing
 from tumbler_ode.core import exact, model, shells
 from tumbler_ode.core.protocol import Protocol
-from tumbler_ode.integrators import methods, rigid
+from tumbler_ode.integrators import rigid
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ROOT / "scenes"

@@ -18,11 +18,10 @@ import numpy as np
 import pytest
 from helpers import random_points
 
-from tumbler_ode import Protocol
+from tumbler_ode import Protocol, methods
 from tumbler_ode.core import model
 from tumbler_ode.effects import segregation as sg
 from tumbler_ode.effects import splitting
-from tumbler_ode.integrators import methods
 
 PROTO = Protocol.symmetric_deg(0.15, 45.0, 65.0)
 EPS, D = 0.15, 0.01

@@ -41,7 +41,7 @@ import numpy as np
 
 import tumbler_ode
 from tumbler_ode.integrators import compare
-from tumbler_ode.integrators.methods import Diffrax, Scipy
+from tumbler_ode.methods import Diffrax, Scipy
 
 
 def _wall_at_error(rows, target, key="wall_per_point"):

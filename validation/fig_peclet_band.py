@@ -44,7 +44,7 @@ import tumbler_ode  # noqa: F401
 from tumbler_ode import plotting
 from tumbler_ode.analysis import band
 from tumbler_ode.core.protocol import Protocol
-from tumbler_ode.integrators.methods import Split
+from tumbler_ode.methods import Split
 
 NAME = "fig_peclet_band"
 TITLE = "Peclet sweeps on a band of shells: islands against none"

@@ -34,7 +34,7 @@ from tumbler_ode import plotting
 from tumbler_ode.core import exact, hard_places, mpref
 from tumbler_ode.core.protocol import Protocol
 from tumbler_ode.integrators import compare
-from tumbler_ode.integrators.methods import Diffrax, Scipy
+from tumbler_ode.methods import Diffrax, Scipy
 
 NAME = "val_work_precision"
 TITLE = "Work-precision: accuracy against wall time and vector-field evaluations"

@@ -27,7 +27,7 @@ the band measure is the shell measure: the same bins, the same `I(n)` (tested).
 
 `band_curve` measures point clouds given per period (any trajectory, any method);
 `band_intensity_curve` seeds the tracers, advances them with a `Method` (the diffusion
-method is a parameter: any method of `tumbler_ode.integrators.methods`) one period at a
+method is a parameter: any method of `tumbler_ode.methods`) one period at a
 time and measures them, keeping no trajectory; `peclet_sweep` runs it for several Peclet
 numbers `Pe = 1/D` with one seed, and the exact map (`Pe = inf`) on the same tracers.
 Every entry point (API, CLI `peclet`, a scene's `[outputs.intensity]` and
@@ -50,7 +50,7 @@ import numpy as np
 from tumbler_ode.analysis import mixing
 from tumbler_ode.core import model, shells
 from tumbler_ode.core.protocol import Protocol
-from tumbler_ode.integrators.methods import Exact, Method, as_method
+from tumbler_ode.methods import Exact, Method, as_method
 
 __all__ = [
     "WIDTH",

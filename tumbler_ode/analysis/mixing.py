@@ -34,7 +34,7 @@ from jax import lax
 from tumbler_ode import guard
 from tumbler_ode.core import exact, model, shells
 from tumbler_ode.core.protocol import Protocol
-from tumbler_ode.integrators.methods import Exact, Method, as_method
+from tumbler_ode.methods import Method, as_method
 
 __all__ = [
     "FIT_STATUSES",
@@ -412,7 +412,7 @@ def intensity_curve(rbar, protocol: Protocol, periods: int = 200, *, N: int = 14
     - `protocol`: a symmetric `Protocol` (`eps_z == eps_x`).
     - `periods`: number of periods `p`; `N`: bins per direction (even `N` gives `I(0) = 1`);
       `M`: tracers per bin and direction.
-    - `method`: a `tumbler_ode.integrators.methods.Method` or its registry name
+    - `method`: a `tumbler_ode.methods.Method` or its registry name
       (default: the exact map, streamed through the one compiled kernel); an integrator
       (`Diffrax(...)`, `Scipy(...)`) advances the tracers one period at a time (scipy: very
       slow, for small `N, M`); a failed solve raises `RuntimeError` naming the period.
@@ -435,7 +435,7 @@ def intensity_curve(rbar, protocol: Protocol, periods: int = 200, *, N: int = 14
                                 N=N, M=M, method=m.describe())
     bar = _progress_bar(periods, progress, f"I(n) [{m.name}]")
     try:
-        if isinstance(m, Exact) and m.math == "fast":
+        if m.is_exact_map and m.options().get("math") == "fast":
             i_c, l_c = intensity_curve_unchecked(
                 float(rbar), protocol, periods, N, M,
                 on_chunk=None if bar is None else bar.update)

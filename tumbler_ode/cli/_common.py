@@ -191,14 +191,14 @@ def _rbar(rbar: float, eps: float, eps_name: str = "--eps") -> float:
 
 def _solver_opts(method, solver, rtol, atol, methods=("exact", "diffrax", "scipy")) -> dict:
     """The method's options from `--solver`, `--rtol`, `--atol` (the registry's mapping)."""
-    from tumbler_ode.integrators.methods import Exact, method_from_name, method_options
+    from tumbler_ode.methods import method_from_name, method_options
 
     if method not in methods:
         raise CLIError(f"--method {method!r}: expected one of {list(methods)}")
     for name, v in (("--rtol", rtol), ("--atol", atol)):
         if v is not None:
             model.check_positive(v, name)
-    if isinstance(method_from_name(method), Exact) and (solver, rtol, atol) != (None,) * 3:
+    if method_from_name(method).is_exact_map and (solver, rtol, atol) != (None,) * 3:
         raise CLIError("--solver, --rtol and --atol are options of an integrated --method "
                        "(diffrax or scipy), not of 'exact'")
     try:

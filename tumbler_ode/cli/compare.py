@@ -92,7 +92,7 @@ def compare_cmd(
                                   extra_s=est_sc.seconds if n_dx else 0.0),
                    "--points/--periods", allow_large)
     pts = compare.random_points(points, seed)
-    from tumbler_ode.integrators.methods import Scipy, integrator_for_solver
+    from tumbler_ode.methods import integrator_for_solver
 
     protocol = Protocol(ez, ex, tz, tx)
     for s in solvers:
@@ -102,7 +102,7 @@ def compare_cmd(
             r = 1e-8 if rt is None else rt
             m = integrator_for_solver(s, r, r * atol_factor, events=events,
                                       dt=None if is_scipy else dt)
-            if isinstance(m, Scipy) and not events:
+            if is_scipy and not events:
                 raise CLIError("--no-events: the scipy baseline always locates the crossings")
             with guard.allow_large(allow_large):
                 c = guard.interruptible(compare.compare, p, protocol, periods, method=m)

@@ -109,7 +109,7 @@ def mix_cmd(
     from tumbler_ode.analysis import mixing
 
     _note("before I(n) was complete; nothing was written")
-    from tumbler_ode.integrators.methods import method_from_name
+    from tumbler_ode.methods import method_from_name
 
     protocol = Protocol.symmetric_deg(eps, theta_z_deg, theta_x_deg)
     curve = mixing.intensity_curve(rbar, protocol, periods, N=n_bins, M=m_tracers,
@@ -195,7 +195,7 @@ def peclet_cmd(
     band Rbar +- w, tau and bias against Pe = 1/D (one seed for every Pe)."""
     from tumbler_ode.analysis import band
     from tumbler_ode.cli._common import CLIError, _parse_floats
-    from tumbler_ode.integrators.methods import METHODS, method_from_name
+    from tumbler_ode.methods import METHODS, method_from_name
 
     _angle(theta_z_deg, "--theta-z-deg"), _angle(theta_x_deg, "--theta-x-deg")
     eps = _eps(eps)

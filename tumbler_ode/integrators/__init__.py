@@ -1,2 +1,3 @@
-"""Numerical integration of the piecewise field: `diffrax_ivp`, `scipy_ivp`, `rigid`, the method
-objects and registry (`methods`), and `compare` (exact against integrated)."""
+"""Numerical integration of the piecewise field: `diffrax_ivp`, `scipy_ivp`, `rigid`, `pwi`,
+the result type (`result`), and `compare` (exact against integrated). The method objects
+and their registry are `tumbler_ode.methods`."""

@@ -28,7 +28,7 @@ import numpy as np
 from tumbler_ode import guard
 from tumbler_ode.core import exact, model
 from tumbler_ode.core.protocol import Protocol
-from tumbler_ode.integrators.methods import Diffrax, Exact, Method, Rigid, Scipy, as_method
+from tumbler_ode.methods import Diffrax, Method, as_method
 
 __all__ = [
     "Measurement",
@@ -81,7 +81,7 @@ class Measurement:
 
 def _integrator(method) -> Method:
     m = as_method(method, default="diffrax")
-    if isinstance(m, (Exact, Rigid)):
+    if not (m.integrated and m.flowing_layer):
         raise ValueError(f"compare needs an integrator (diffrax or scipy), got {m.name!r}")
     return m
 
@@ -112,7 +112,7 @@ def measure(points, axis: str, eps, theta, *, method: Method | str = "diffrax",
     t0, c0 = time.perf_counter(), time.process_time()
     res = m.rotate(pts, axis, eps, theta)
     first, cpu = time.perf_counter() - t0, time.process_time() - c0
-    if isinstance(m, Diffrax):
+    if m.compiled:
         best = np.inf
         for _ in range(max(1, int(repeats))):
             t0, c0 = time.perf_counter(), time.process_time()
@@ -226,14 +226,14 @@ def compare(points, protocol: Protocol, periods: int = 1, *,
     # solve: above the budget only inside guard.allow_large()
     guard.check_work(2.0 * periods * len(pts), 2.0 * periods * len(pts) * 8 * 4 +
                      len(pts) * 24 * 16, f"compare of {len(pts)} point(s) x {periods} "
-                     "period(s)", method="scipy" if isinstance(m, Scipy) else "diffrax",
+                     "period(s)", method=m.name,
                      override="guard.allow_large()")
     rot = list(protocol.steps())
     lab = _labels(m)
 
     # Warm-up (compile) on the shapes used below, timed apart.
     compile_time = 0.0
-    if isinstance(m, Diffrax):
+    if m.compiled:
         t0 = time.perf_counter()
         for axis, e, th in rot:
             m.rotate(pts, axis, e, th)

@@ -1,16 +1,17 @@
 """The one result type of every method: points and per-point statistics (`IntegrationResult`).
 
-Every method (`methods.Exact`, `methods.Diffrax`, `methods.Scipy`, `methods.Rigid`) returns
-an `IntegrationResult` from `period_map(points, protocol, periods)` and from `rotate`. The
-result codes are shared: 0 success; 1..99 the diffrax `RESULTS` index of a failing
-segment; 100 and above the invariant checks of the integrators (the same checks, with the
-same tolerances, in diffrax and scipy). A failed point is NaN in `points` and carries its
-code in `result`; `messages()` says what went wrong in words.
+Every method of `tumbler_ode.methods` returns an `IntegrationResult` from `rotate`,
+`period_map` and `trajectory`; the stochastic methods (`SDE`, `Split`, `Segregation`) fill
+the optional fields of their own statistics as well. The result codes are shared: 0
+success; 1..99 the diffrax `RESULTS` index of a failing segment; 100 and above the
+invariant checks of the integrators (the same checks, with the same tolerances, in diffrax
+and scipy). A failed point is NaN in `points` and carries its code in `result`;
+`messages()` says what went wrong in words.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import diffrax
 import numpy as np
@@ -32,6 +33,7 @@ __all__ = [
     "EVENT_CODE",
     "RESULT_MESSAGES",
     "IntegrationResult",
+    "STOCHASTIC_FIELDS",
     "empty_result",
     "combine",
     "points_only",
@@ -104,6 +106,9 @@ RESULT_MESSAGES.update({
 _INT_FIELDS = ("result", "accepted_steps", "rejected_steps", "nfev", "njev", "crossings",
                "segments", "retries")
 _MAX_FIELDS = ("crossing_residual", "passage_error")
+#: The optional statistics of the stochastic methods (`None` for the others).
+STOCHASTIC_FIELDS = ("reflections", "layer_fraction", "layer_steps", "refused", "jumps",
+                     "outside", "species", "steps", "iterations", "peclet")
 
 
 class IntegrationResult(NamedTuple):
@@ -126,6 +131,23 @@ class IntegrationResult(NamedTuple):
     - `wall_time`: seconds of the whole call (a float);
     - `details`: free-text detail of failed points (`"point i: ..."`), where the method
       has more to say than its code.
+
+    The statistics of the stochastic methods (`None` for the other methods):
+
+    - `reflections` (SDE): per tracer, steps that ended outside the half ball and were
+      reflected;
+    - `layer_fraction` (SDE): per tracer, the fraction of steps that started in a layer;
+    - `layer_steps` (split, segregation): per tracer, diffusion steps taken in a layer;
+    - `refused` (split): per tracer, diffusion steps refused by the Metropolis acceptance;
+    - `jumps` (segregation): per tracer, exact bulk advances over several steps;
+    - `outside`: per tracer, steps that ended outside the half ball (0 by construction);
+    - `species` (segregation): the species of each tracer (1 large, 0 small);
+    - `steps`: grid steps per tracer in all (an int; the cost unit);
+    - `iterations` (split, segregation): synchronous loop iterations in all (an int);
+    - `peclet` (segregation): the segregation Péclet numbers of the z- and the x-rotation.
+
+    A `trajectory`'s `points` have shape `(periods + 1, ..., 3)`; its statistics are those
+    of the points, shape `(...)`.
     """
 
     points: np.ndarray
@@ -142,6 +164,16 @@ class IntegrationResult(NamedTuple):
     njev: np.ndarray | None = None
     wall_time: float = 0.0
     details: tuple[str, ...] = ()
+    reflections: np.ndarray | None = None
+    layer_fraction: np.ndarray | None = None
+    layer_steps: np.ndarray | None = None
+    refused: np.ndarray | None = None
+    jumps: np.ndarray | None = None
+    outside: np.ndarray | None = None
+    species: np.ndarray | None = None
+    steps: int | None = None
+    iterations: int | None = None
+    peclet: tuple[float, float] | None = None
 
     def messages(self) -> list[str]:
         """One line per failed point: `"point i: message"`."""
@@ -158,9 +190,12 @@ class IntegrationResult(NamedTuple):
         return int(np.sum(~np.asarray(self.success)))
 
     def to_dict(self) -> dict:
-        """Plain Python (lists and numbers) for JSON: every field, plus `messages`."""
+        """Plain Python (lists and numbers) for JSON: every field (the stochastic ones
+        where set), plus `messages`."""
         d = {}
         for k, v in self._asdict().items():
+            if v is None and k in STOCHASTIC_FIELDS:
+                continue
             d[k] = np.asarray(v).tolist() if isinstance(v, np.ndarray) else (
                 list(v) if isinstance(v, tuple) else v)
         d["messages"] = self.messages()
@@ -195,7 +230,7 @@ def combine(a: IntegrationResult, b: IntegrationResult, alive=None) -> Integrati
         out[alive] = v
         return out
 
-    kw = {}
+    kw: dict[str, Any] = {}
     for k in _INT_FIELDS:
         av = getattr(a, k) if getattr(a, k) is not None else np.zeros(np.shape(a.success), int)
         bv = getattr(b, k) if getattr(b, k) is not None else np.zeros(np.shape(b.success), int)

@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from tumbler_ode.core import exact
+from tumbler_ode.analysis import periodic_orbits as po
 from tumbler_ode.core.protocol import Protocol
-from tumbler_ode.integrators.methods import PWI, SDE, Exact, Method, Split, method_from_table
+from tumbler_ode.methods import Method, method_from_table
 from tumbler_ode.scenes.parse import Scene
 
 # --------------------------------------------------------------------------------------
@@ -39,11 +39,6 @@ def scene_method(scene: Scene) -> Method:
     return method_from_table(scene.method, scene.flowing_layer, scene.data["effects"])
 
 
-#: The diffusion methods: stochastic, keyed by the index of the first period
-#: (`first_period`), with a `trajectory` and `with_diffusion`.
-DIFFUSION_METHODS = (SDE, Split)
-
-
 class _Engine:
     """Advances points with the scene's method and protocol; counts the work it does
     (`maps`: single-rotation maps of one point)."""
@@ -65,8 +60,6 @@ class _Engine:
         of their planned step (which holds the search's maps where the plan runs it).
 
         **Returns:** `(orbits, reused)`."""
-        from tumbler_ode.analysis import periodic_orbits as po
-
         key = (int(seeds), int(iterations), float(tol))
         if key in self._orbit_searches and self._orbit_searches[key][0] >= max_period:
             return [o for o in self._orbit_searches[key][1] if o.period <= max_period], True
@@ -78,21 +71,20 @@ class _Engine:
     @property
     def exact(self) -> bool:
         """Whether the scene runs the closed-form map with the flowing layer."""
-        return isinstance(self.method, Exact)
+        return self.method.is_exact_map
 
     def advance(self, points, periods: int, first_period: int = 0) -> np.ndarray:
         """The points after `periods` periods (only the final positions are kept);
-        `first_period`: the index of the first of them (the SDE's Brownian paths are keyed
-        by it, so that a run streamed period by period draws the paths of one call; the
-        deterministic methods do not depend on it). `RuntimeError` if the method failed for
-        any point."""
+        `first_period`: the index of the first of them (a stochastic method's random
+        numbers are keyed by it, so that a run streamed period by period draws the numbers
+        of one call; the deterministic methods ignore it). `RuntimeError` if the method
+        failed for any point."""
         p = np.asarray(points, dtype=np.float64)
         self.maps += 2 * int(periods) * (p.size // 3)
         if periods == 0:
             return p.copy()
-        kw = {"first_period": int(first_period)} if isinstance(self.method,
-                                                                DIFFUSION_METHODS) else {}
-        r = self.method.period_map(p, self.protocol, int(periods), **kw)
+        r = self.method.period_map(p, self.protocol, int(periods),
+                                   first_period=int(first_period))
         return r.raise_on_failure(self.method.describe()).points
 
     def trajectory(self, points, periods: int, every: int = 1):
@@ -104,28 +96,20 @@ class _Engine:
         ns = list(range(0, periods + 1, every))
         if ns[-1] != periods:
             ns.append(periods)
-        if every == 1 and self.exact:
+        m = self.method
+        if m.one_call_trajectory and (every == 1 or not m.is_exact_map):
+            # one call over all periods (one compilation), then every `every`-th period (a
+            # stochastic method's numbers are those of period_map over the same periods);
+            # the exact map's sparse trajectory goes block by block (only the kept periods)
             self.maps += 2 * periods * (p.size // 3)
-            return np.asarray(ns), np.asarray(exact.trajectory(p, self.protocol, periods))
-        if isinstance(self.method, SDE | Split | PWI):
-            # one call over all periods (one compilation), then every `every`-th period;
-            # the diffusion methods' paths are those of period_map over the same periods
-            self.maps += 2 * periods * (p.size // 3)
-            if isinstance(self.method, DIFFUSION_METHODS):
-                full = self.method.trajectory(p, self.protocol, periods)
-            else:
-                from tumbler_ode.integrators import pwi
-
-                full = pwi.trajectory(p, self.protocol, periods)
-            return np.asarray(ns), np.asarray(full)[ns]
+            full = m.trajectory(p, self.protocol, periods).raise_on_failure(m.describe())
+            return np.asarray(ns), np.asarray(full.points)[ns]
         out = [p]
         for a, b in zip(ns[:-1], ns[1:], strict=True):
             out.append(self.advance(out[-1], b - a, first_period=a))
         return np.asarray(ns), np.stack(out)
 
     def describe(self) -> str:
-        if isinstance(self.method, PWI):
-            what = "pwi (cut and shuffle, eps -> 0)"
-        else:
-            what = "exact map" if isinstance(self.method, Exact) else self.method.describe()
+        """The method in a scene's summaries and titles, and the order if x-first."""
+        what = self.method.summary or self.method.describe()
         return what + ("" if self.protocol.order == "zx" else ", x-rotation first")

@@ -24,7 +24,7 @@ import numpy as np
 
 from tumbler_ode.core import exact, shells
 from tumbler_ode.integrators import rigid
-from tumbler_ode.scenes.engine import DIFFUSION_METHODS, _Engine, scene_protocol
+from tumbler_ode.scenes.engine import _Engine, scene_protocol
 from tumbler_ode.scenes.parse import Scene, _n_tracers, _tracer_points
 from tumbler_ode.scenes.schema import _FORMATS, SceneError
 
@@ -233,11 +233,11 @@ def _volume_curve(scene: Scene, eng: _Engine, method, p: int):
 
     tr = scene.tracers
     K, N, M, Mr = tr["K"], tr["N"], tr["M"], tr["Mr"]
-    if isinstance(method, DIFFUSION_METHODS):
+    if method.diffuses:
         from tumbler_ode.effects import diffusion
 
         pts, gray = _tracer_points(scene)
-        traj = method.trajectory(pts, eng.protocol, p)
+        traj = method.trajectory(pts, eng.protocol, p).points
         I, left, _ = diffusion.intensity_from_trajectory(traj, gray, eng.protocol, K=K, N=N)
         return np.asarray(I), np.asarray(left)
     c = volume.intensity_curve_volume(eng.protocol, p, K, N, M, Mr)
@@ -286,7 +286,7 @@ class Intensity(Output):
         s, tr, n_tr = self.spec(scene), scene.tracers, ctx.n_tracers
         if tr["kind"] == "volume":
             p, K, N, M, Mr = s["periods"], tr["K"], tr["N"], tr["M"], tr["Mr"]
-            sde = isinstance(ctx.engine.method, DIFFUSION_METHODS)
+            sde = ctx.engine.method.diffuses
             return self.make_step(
                 f"I(n), n = 0..{p}, in the volume ({K} x {N} x {N} equal-volume bins, {Mr} x "
                 f"{M} x {M} tracers per bin)" + (" and its tau-bias fit" if s["fit"] else ""),
@@ -356,7 +356,7 @@ class Intensity(Output):
             from tumbler_ode import plotting
 
             what = rf"$\mathcal{{I}}(n)$ in the band $\bar R \pm$ {c.width:g}"
-            if isinstance(eng.method, DIFFUSION_METHODS):
+            if eng.method.diffuses:
                 from tumbler_ode.effects import diffusion
 
                 what += f", Pe = {diffusion.peclet(eng.method.D):g}"
@@ -376,7 +376,7 @@ class Intensity(Output):
             from tumbler_ode import plotting
 
             what = r"$\mathcal{I}(n)$ in the volume"
-            if isinstance(eng.method, DIFFUSION_METHODS):
+            if eng.method.diffuses:
                 from tumbler_ode.effects import diffusion
 
                 what += f", Pe = {diffusion.peclet(eng.method.D):g} (diffusion in the " \
@@ -617,7 +617,7 @@ class Peclet(Output):
     def run(self, step, scene, eng, tmp):
         from tumbler_ode.analysis import mixing
         from tumbler_ode.effects import diffusion
-        from tumbler_ode.integrators.methods import Exact
+        from tumbler_ode.methods import Exact
 
         s, m, p = self.spec(scene), eng.method, step.periods
         if scene.tracers["kind"] == "shell":
@@ -630,7 +630,7 @@ class Peclet(Output):
             I, left = _volume_curve(scene, eng, method, p)
             f = mixing.fit_tau_bias(I)
             curves.append(I)
-            D = method.D if isinstance(method, DIFFUSION_METHODS) else 0.0
+            D = method.D if method.diffuses else 0.0
             rows.append({"Pe": pe, "D": D, "tau": float(f.tau), "bias": float(f.bias),
                          "r2": float(f.r2), "rmse": float(f.rmse), "status": str(f.status),
                          "I_last": float(I[-1]), "left_out_max": int(left.max())})
@@ -969,7 +969,7 @@ class Manifolds(Output):
 
 def segregation_method(scene: Scene):
     """The scene's `[segregation]` table as a `methods.Segregation`."""
-    from tumbler_ode.integrators.methods import Segregation
+    from tumbler_ode.methods import Segregation
 
     s = scene.data["segregation"]
     return Segregation(S=float(s["S"]), D=float(s["D"]),

@@ -14,8 +14,10 @@ from typing import Any, NoReturn
 import numpy as np
 
 from tumbler_ode import guard
+from tumbler_ode import methods as _methods
 from tumbler_ode.core import shells
-from tumbler_ode.integrators import methods as _methods
+from tumbler_ode.effects import diffusion, splitting
+from tumbler_ode.integrators import diffrax_ivp, scipy_ivp
 from tumbler_ode.scenes.schema import (  # noqa: F401
     _TABLES,
     ORBIT_OUTPUTS,
@@ -268,26 +270,27 @@ def _with_output(d: dict, name: str, new: dict) -> dict:
     return _with(d, "outputs", {**d["outputs"], name: new})
 
 
-def _family(d: dict) -> str:
-    """The family of the scene's method, as the rules dispatch on the registry's class:
-    `"exact"` (the exact map or the PWI: no tolerances), `"sde"` (a diffusion method:
-    the SDE or the split-step scheme), `"diffrax"`, or `"scipy"` (any other)."""
-    cls = _methods.METHODS[d["method"]["kind"]]
-    if issubclass(cls, _methods.Exact | _methods.PWI):
-        return "exact"
-    if issubclass(cls, _methods.SDE | _methods.Split):
-        return "sde"
-    return "diffrax" if issubclass(cls, _methods.Diffrax) else "scipy"
+def _method(d: dict) -> type[_methods.Method]:
+    """The registry's class of the scene's method: the rules ask it what the method is
+    (`is_stochastic`, `closed_form`, `uses_layer_depth`, `is_exact_map`) and which options
+    it has (`_has_option`)."""
+    return _methods.METHODS[d["method"]["kind"]]
+
+
+def _has_option(d: dict, option: str) -> bool:
+    """Whether the scene's method has the option (a field of its class) `option`."""
+    return option in {f.name for f in dataclasses.fields(_method(d))}
 
 
 def _is_pwi(d: dict) -> bool:
-    return issubclass(_methods.METHODS[d["method"]["kind"]], _methods.PWI)
+    """The zero-thickness limit: a method that reads no layer depth."""
+    return not _method(d).uses_layer_depth
 
 
 def _rule_stochastic_needs_layer(d: dict, g: _Given) -> dict:
     """The diffusion methods and the PWI need the flowing layer."""
     mk = d["method"]["kind"]
-    if (_family(d) == "sde" or _is_pwi(d)) and not d["effects"]["flowing_layer"]:
+    if (_method(d).is_stochastic or _is_pwi(d)) and not d["effects"]["flowing_layer"]:
         g.err("[effects] flowing_layer", f"[method] kind = {mk!r} needs the flowing layer "
               "(flowing_layer = false is solid-body rotation)")
     return d
@@ -385,7 +388,7 @@ def _rule_tracers_and_method(d: dict, g: _Given) -> dict:
     if kind in ("shell", "volume") and _is_pwi(d):
         g.err("[tracers] kind", f"{kind!r} tracers are defined by the layer depth, which "
               "[method] kind = 'pwi' (eps -> 0) does not have: use 'points' or 'grid'")
-    if _family(d) == "sde" and kind == "shell":
+    if _method(d).is_stochastic and kind == "shell":
         # diffusing tracers leave their shell: I(n) is measured in the band Rbar +- w
         from tumbler_ode.analysis import band
 
@@ -428,7 +431,7 @@ def _rule_points_and_grid(d: dict, g: _Given) -> dict:
 
 def _rule_seed(d: dict, g: _Given) -> dict:
     """`seed` belongs to the diffusion methods (dropped otherwise)."""
-    if _family(d) == "sde":
+    if _method(d).is_stochastic:
         return d
     if "seed" in g("method"):
         g.err("[method] seed", f"only used with kind = 'sde' or 'split' (kind is "
@@ -439,7 +442,7 @@ def _rule_seed(d: dict, g: _Given) -> dict:
 def _rule_diffusion(d: dict, g: _Given) -> dict:
     """Diffusion needs a diffusion method; the diffusion keys are dropped when the file
     gives none."""
-    mk, sde, eff = d["method"]["kind"], _family(d) == "sde", d["effects"]
+    mk, sde, eff = d["method"]["kind"], _method(d).is_stochastic, d["effects"]
     if eff["diffusion"] > 0 and not sde:
         g.err("[effects] diffusion", f"needs [method] kind = 'sde' or 'split' (the "
               f"deterministic method {mk!r} has no Brownian motion)")
@@ -454,7 +457,7 @@ def _rule_diffusion(d: dict, g: _Given) -> dict:
 def _rule_exact_options(d: dict, g: _Given) -> dict:
     """The exact map and the PWI take no solver options (the defaulted ones are
     dropped)."""
-    if _family(d) != "exact":
+    if not _method(d).closed_form:
         return d
     for k in ("solver", "rtol", "atol", "events", "dt"):
         if k in g("method"):
@@ -468,10 +471,8 @@ def _rule_sde_options(d: dict, g: _Given) -> dict:
     The SDE: a known solver and `dt <= DT_MAX`, defaults `heun`, `dt = 0.01`. The split-step
     scheme: no solver, `dt` (default `splitting.DT_DEFAULT`) at most `DT_MAX` and shorter
     than each layer passage `eps*pi`. No diffusion and in the layer by default."""
-    if _family(d) != "sde":
+    if not _method(d).is_stochastic:
         return d
-    from tumbler_ode.effects import diffusion
-
     mk = d["method"]["kind"]
     if not (d["effects"].get("diffusion", 0.0) > 0 or "peclet" in d["outputs"]):
         g.err("[method] kind", f"{mk!r} needs [effects] diffusion > 0 or an [outputs.peclet] "
@@ -479,7 +480,7 @@ def _rule_sde_options(d: dict, g: _Given) -> dict:
     for k in ("rtol", "atol", "events"):
         if k in g("method"):
             g.err(f"[method] {k}", f"not an option of kind = {mk!r} (a fixed step dt)")
-    if issubclass(_methods.METHODS[mk], _methods.Split):
+    if not _has_option(d, "solver"):
         return _split_options(d, g)
     met = _defaults(_without(d["method"], "rtol", "atol", "events"), solver="heun", dt=0.01)
     if met["solver"] not in diffusion.SOLVERS:
@@ -494,8 +495,6 @@ def _rule_sde_options(d: dict, g: _Given) -> dict:
 
 def _split_options(d: dict, g: _Given) -> dict:
     """The split-step scheme's `[method]` (`dt` defaulted and checked; no solver)."""
-    from tumbler_ode.effects import splitting
-
     if "solver" in g("method"):
         g.err("[method] solver", "not an option of kind = 'split' (the exact map and "
               "Gaussian steps; there is no solver to choose)")
@@ -524,26 +523,23 @@ def _known_solver(d: dict, g: _Given, default: str, known, what: str) -> dict:
 
 
 def _rule_diffrax_options(d: dict, g: _Given) -> dict:
-    """diffrax: a known solver (default `tsit5`); a fixed-step solver needs `dt`."""
-    if _family(d) != "diffrax":
+    """diffrax (the method with the option `events`): a known solver (default `tsit5`); a
+    fixed-step solver needs `dt`."""
+    if not _has_option(d, "events"):
         return d
-    from tumbler_ode.integrators import diffrax_ivp as integrate
-
-    met = _known_solver(d, g, "tsit5", integrate.SOLVERS, "diffrax solver")
-    if met["solver"] in integrate.FIXED_STEP_SOLVERS and "dt" not in met:
+    met = _known_solver(d, g, "tsit5", diffrax_ivp.SOLVERS, "diffrax solver")
+    if met["solver"] in diffrax_ivp.FIXED_STEP_SOLVERS and "dt" not in met:
         g.err("[method] dt", f"missing: solver {met['solver']!r} has no error estimate and "
               "needs a fixed step dt")
     return _with(d, "method", met)
 
 
 def _rule_scipy_options(d: dict, g: _Given) -> dict:
-    """scipy: a known method (default `DOP853`); the crossings are always located and
-    there is no fixed step."""
-    if _family(d) != "scipy":
+    """scipy (the method with the option `method`, a `solve_ivp` method): a known method
+    (default `DOP853`); the crossings are always located and there is no fixed step."""
+    if not _has_option(d, "method"):
         return d
-    from tumbler_ode.integrators import scipy_ivp as reference
-
-    met = _known_solver(d, g, "DOP853", reference.METHODS, "scipy method")
+    met = _known_solver(d, g, "DOP853", scipy_ivp.METHODS, "scipy method")
     if "events" in g("method") and not met["events"]:
         g.err("[method] events", "the scipy reference always locates the crossings "
               "(events = false is diffrax only)")
@@ -551,6 +547,17 @@ def _rule_scipy_options(d: dict, g: _Given) -> dict:
         g.err("[method] dt", "the scipy reference has no fixed-step mode (dt is diffrax "
               "only)")
     return _with(d, "method", met)
+
+
+def _rule_method_builds(d: dict, g: _Given) -> dict:
+    """The `[method]` table builds its method through the registry
+    (`methods.method_from_table`, with `[effects]`): a `ValueError` of the method's own
+    checks is the scene's error."""
+    try:
+        _methods.method_from_table(d["method"], d["effects"]["flowing_layer"], d["effects"])
+    except ValueError as e:
+        g.err("[method]", str(e))
+    return d
 
 
 def _rule_outputs_of_the_method(d: dict, g: _Given) -> dict:
@@ -561,7 +568,7 @@ def _rule_outputs_of_the_method(d: dict, g: _Given) -> dict:
             if o in outs:
                 g.err(f"[outputs.{o}]", "not available with [method] kind = 'pwi': it "
                       "supports trajectories, poincare and exceptional_set")
-    if _family(d) == "sde":
+    if _method(d).is_stochastic:
         for o in ("pattern", "ftle", "comparison"):
             if o in outs:
                 g.err(f"[outputs.{o}]", f"not available with [method] kind = "
@@ -578,7 +585,7 @@ def _rule_outputs_of_the_effects(d: dict, g: _Given) -> dict:
         g.err("[outputs.intensity]", f"needs shell tracers ([tracers] kind = 'shell') or "
               f"volume tracers (kind = 'volume'), got {kind!r}")
     if "peclet" in outs:
-        if _family(d) != "sde":
+        if not _method(d).is_stochastic:
             g.err("[outputs.peclet]", "needs [method] kind = 'sde' or 'split' (its options, "
                   "seed and [effects] diffusion_where are those of the sweep)")
         if kind not in ("volume", "shell"):
@@ -604,7 +611,7 @@ def _rule_outputs_of_the_tracers(d: dict, g: _Given) -> dict:
         if o in outs and kind != "shell":
             g.err(f"[outputs.{o}]", f"needs shell tracers ([tracers] kind = 'shell'), got "
                   f"{kind!r}")
-    if "poincare" in outs and kind == "shell" and _family(d) == "sde":
+    if "poincare" in outs and kind == "shell" and _method(d).is_stochastic:
         g.err("[outputs.poincare]", "diffusing seeds leave the shell, whose section it draws: "
               f"use [tracers] kind = 'points' or 'grid' with [method] kind = "
               f"{d['method']['kind']!r}")
@@ -617,8 +624,7 @@ def _rule_outputs_of_the_tracers(d: dict, g: _Given) -> dict:
 
 
 def _rule_comparison_needs_an_integrator(d: dict, g: _Given) -> dict:
-    if "comparison" in d["outputs"] and \
-            issubclass(_methods.METHODS[d["method"]["kind"]], _methods.Exact):
+    if "comparison" in d["outputs"] and _method(d).closed_form:
         g.err("[outputs.comparison]", "compares the exact answer with an integrator: set "
               "[method] kind = 'diffrax' or 'scipy'")
     return d
@@ -649,7 +655,7 @@ def _rule_orbit_outputs(d: dict, g: _Given) -> dict:
         if tr["kind"] != "shell":
             g.err(f"[outputs.{o}]", f"needs shell tracers ([tracers] kind = 'shell': the "
                   f"orbits live on the invariant shell Rbar), got {tr['kind']!r}")
-        if not issubclass(_methods.METHODS[mk], _methods.Exact):
+        if not _method(d).is_exact_map:
             g.err(f"[outputs.{o}]", f"needs [method] kind = 'exact' (the orbit search, the "
                   f"continuation and the manifolds use the exact map's Jacobians), got "
                   f"{mk!r}")
@@ -741,8 +747,9 @@ _RULES = (
     _rule_independent_depths, _rule_no_layer_no_depths, _rule_tracer_keys,
     _rule_tracers_and_method, _rule_shell_tracers, _rule_points_and_grid, _rule_seed,
     _rule_diffusion, _rule_exact_options, _rule_sde_options, _rule_diffrax_options,
-    _rule_scipy_options, _rule_outputs_of_the_method, _rule_outputs_of_the_effects,
-    _rule_outputs_of_the_tracers, _rule_comparison_needs_an_integrator,
+    _rule_scipy_options, _rule_method_builds, _rule_outputs_of_the_method,
+    _rule_outputs_of_the_effects, _rule_outputs_of_the_tracers,
+    _rule_comparison_needs_an_integrator,
     _rule_exceptional_set_periods, _rule_orbit_outputs, _rule_branch_stop,
     _rule_output_periods, _rule_segregation,
 )

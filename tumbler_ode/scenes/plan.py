@@ -8,7 +8,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from tumbler_ode import guard
-from tumbler_ode.integrators.methods import SDE
 from tumbler_ode.scenes.engine import scene_method
 from tumbler_ode.scenes.outputs import OUTPUTS, PlanContext, Step
 from tumbler_ode.scenes.parse import Scene
@@ -57,7 +56,7 @@ def estimate_plan(scene: Scene, steps: Sequence[Step]):
     """The cost of a plan (`guard.Estimate`): its maps, the largest step's buffers (steps
     run one after another) and the time at the stated rate of the scene's method."""
     kind = scene.method["kind"]
-    if isinstance(scene_method(scene), SDE) and kind not in guard.RATES:
+    if scene_method(scene).is_stochastic and kind not in guard.RATES:
         # no stated SDE rate yet: diffrax's (bench_diffusion.json measures ~2e3 maps/s for
         # heun at dt 0.01, the same order as diffrax's stated 4e3)
         kind = "diffrax"

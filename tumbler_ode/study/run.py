@@ -133,7 +133,7 @@ class StudyParams:
 
     def method_object(self):
         """The study's method as a `Method` (`None` for the exact map's fast kernel)."""
-        from tumbler_ode.integrators.methods import Exact, method_from_name
+        from tumbler_ode.methods import Exact, method_from_name
 
         m = method_from_name(self.method, **dict(self.solver_opts))
         return None if m == Exact() else m
@@ -213,9 +213,9 @@ def study_params(eps: Sequence[float] = PAPER_EPS,  # noqa: C901
     if method not in STUDY_METHODS:
         raise ValueError(f"unknown method {method!r}: expected one of {STUDY_METHODS}")
     opts = dict(solver_opts or {})
-    from tumbler_ode.integrators.methods import Exact, method_from_name
+    from tumbler_ode.methods import method_from_name
 
-    if opts and isinstance(method_from_name(method), Exact):
+    if opts and method_from_name(method).is_exact_map:
         raise ValueError(f"method {method!r} takes no solver options, got {sorted(opts)}")
     method_from_name(method, **opts)  # an unknown option: a one-line ValueError
     try:
@@ -242,10 +242,9 @@ def task_curves(rbar: Sequence[float], protocol, periods: int, N: int, M: int,
     **Returns:** `(I, left_out)`: NumPy arrays of shape `(len(rbar), periods + 1)`.
     """
     from tumbler_ode.analysis import mixing
-    from tumbler_ode.integrators.methods import Exact
 
     rb = np.asarray(rbar, np.float64)
-    if method is None or (isinstance(method, Exact) and method.math == "fast"):
+    if method is None or (method.is_exact_map and method.options().get("math") == "fast"):
         return mixing.intensity_curves_unchecked(rb, protocol, periods, N, M)
     curves = [mixing.intensity_curve(float(r), protocol, periods, N=N, M=M, method=method)
               for r in rb]
