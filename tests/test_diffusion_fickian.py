@@ -263,7 +263,7 @@ def test_same_seed_same_numbers_through_every_entry_point():
     np.testing.assert_array_equal(a, m.period_map(p, PROTO, 2).points)
     b = m.period_map(m.period_map(p, PROTO, 1).points, PROTO, 1, first_period=1).points
     np.testing.assert_array_equal(a, b)                    # streamed period by period
-    np.testing.assert_array_equal(a, m.trajectory(p, PROTO, 2)[-1])
+    np.testing.assert_array_equal(a, m.trajectory(p, PROTO, 2).points[-1])
     q = p
     for i in range(4):                                     # rotation by rotation
         ax, th = ("z", PROTO.theta_z) if i % 2 == 0 else ("x", PROTO.theta_x)
