@@ -15,6 +15,7 @@ import numpy as np
 
 from tumbler_ode import guard
 from tumbler_ode import methods as _methods
+from tumbler_ode.analysis import band
 from tumbler_ode.core import shells
 from tumbler_ode.effects import diffusion, splitting
 from tumbler_ode.integrators import diffrax_ivp, scipy_ivp
@@ -390,8 +391,6 @@ def _rule_tracers_and_method(d: dict, g: _Given) -> dict:
               "[method] kind = 'pwi' (eps -> 0) does not have: use 'points' or 'grid'")
     if _method(d).is_stochastic and kind == "shell":
         # diffusing tracers leave their shell: I(n) is measured in the band Rbar +- w
-        from tumbler_ode.analysis import band
-
         d = _with(d, "tracers", _defaults(d["tracers"], band_width=band.WIDTH))
     if kind == "volume" and not d["effects"]["flowing_layer"]:
         g.err("[tracers] kind", "'volume' needs the flowing layer (its sampling region and "
