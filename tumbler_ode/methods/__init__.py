@@ -39,7 +39,7 @@ import difflib
 
 from tumbler_ode.core import model
 from tumbler_ode.effects import splitting
-from tumbler_ode.integrators import diffrax_ivp, scipy_ivp
+from tumbler_ode.integrators import diffrax_ivp
 from tumbler_ode.methods.base import Method
 from tumbler_ode.methods.diffrax import Diffrax
 from tumbler_ode.methods.exact import Exact
@@ -135,6 +135,9 @@ def integrator_for_solver(solver: str, rtol, atol, *, events: bool = True, dt=No
                           ) -> Method:
     """The integrator that has a solver of this name (`Diffrax` for a diffrax solver,
     `Scipy` for a `solve_ivp` method), as the CLI's `compare --solver` names them."""
+    # imported here: scipy.integrate takes seconds to import (the compare commands only)
+    from tumbler_ode.integrators import scipy_ivp
+
     if solver in scipy_ivp.METHODS:
         return Scipy(method=solver, rtol=rtol, atol=atol)
     if solver in diffrax_ivp.SOLVERS:

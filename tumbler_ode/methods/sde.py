@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import time
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import equinox as eqx
 
 from tumbler_ode.core import model
-from tumbler_ode.effects import diffusion
 from tumbler_ode.integrators.result import IntegrationResult
 from tumbler_ode.methods.base import (
     Method,
@@ -17,7 +16,18 @@ from tumbler_ode.methods.base import (
     timed,
 )
 
+if TYPE_CHECKING:
+    from tumbler_ode.effects import diffusion
+
 __all__ = ["SDE"]
+
+
+def _diffusion():
+    # imported on first use: a deterministic run never loads the SDE machinery (the
+    # scenes' tests check that an exact or PWI scene does not import it)
+    from tumbler_ode.effects import diffusion
+
+    return diffusion
 
 
 def _result(r: diffusion.DiffusionResult, t0: float, trajectory: bool) -> IntegrationResult:
@@ -52,7 +62,7 @@ class SDE(Method):
     one_call_trajectory: ClassVar[bool] = True
 
     def __check_init__(self):
-        diffusion._check_options(self.D, self.where, self.solver, self.dt, None, self.form)
+        _diffusion()._check_options(self.D, self.where, self.solver, self.dt, None, self.form)
         model.check_int(self.seed, "seed", 0)
 
     @property
@@ -74,7 +84,7 @@ class SDE(Method):
         # one rotation = a period whose other angle is 0 (no steps), with the axis first
         pr = one_rotation_protocol(axis, eps, theta, 0)
         t0 = time.perf_counter()
-        r = diffusion.period_map(points, pr, 1, first_period=index, **self._kw())
+        r = _diffusion().period_map(points, pr, 1, first_period=index, **self._kw())
         return _result(r, t0, trajectory=False)
 
     def period_map(self, points, protocol, periods=1, *, first_period=0):
@@ -82,16 +92,16 @@ class SDE(Method):
         paths (a run streamed period by period passes `first_period=n` for period `n`, and
         then draws the same paths as one call over all periods)."""
         t0 = time.perf_counter()
-        r = diffusion.period_map(points, protocol, periods, first_period=first_period,
-                                 **self._kw())
+        r = _diffusion().period_map(points, protocol, periods, first_period=first_period,
+                                    **self._kw())
         return _result(r, t0, trajectory=False)
 
     def trajectory(self, points, protocol, periods, *, first_period=0):
         """The points after every period, `(periods + 1, ..., 3)` (the same numbers as
         `period_map`)."""
         t0 = time.perf_counter()
-        r = diffusion.trajectory(points, protocol, periods, first_period=first_period,
-                                 **self._kw())
+        r = _diffusion().trajectory(points, protocol, periods, first_period=first_period,
+                                    **self._kw())
         return _result(r, t0, trajectory=True)
 
     def with_diffusion(self, D: float) -> SDE:
@@ -100,6 +110,6 @@ class SDE(Method):
                    seed=self.seed, form=self.form)
 
     def describe(self) -> str:
-        pe = diffusion.peclet(self.D)
+        pe = _diffusion().peclet(self.D)
         return (f"sde {self.solver} dt={self.dt:g} D={self.D:g} (Pe = {pe:g}) in the "
                 f"{self.where} seed={self.seed} ({self.form})")

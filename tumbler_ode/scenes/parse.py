@@ -17,8 +17,8 @@ from tumbler_ode import guard
 from tumbler_ode import methods as _methods
 from tumbler_ode.analysis import band
 from tumbler_ode.core import shells
-from tumbler_ode.effects import diffusion, splitting
-from tumbler_ode.integrators import diffrax_ivp, scipy_ivp
+from tumbler_ode.effects import splitting
+from tumbler_ode.integrators import diffrax_ivp
 from tumbler_ode.scenes.schema import (  # noqa: F401
     _TABLES,
     ORBIT_OUTPUTS,
@@ -472,6 +472,8 @@ def _rule_sde_options(d: dict, g: _Given) -> dict:
     than each layer passage `eps*pi`. No diffusion and in the layer by default."""
     if not _method(d).is_stochastic:
         return d
+    from tumbler_ode.effects import diffusion  # only for the SDE (its machinery is lazy)
+
     mk = d["method"]["kind"]
     if not (d["effects"].get("diffusion", 0.0) > 0 or "peclet" in d["outputs"]):
         g.err("[method] kind", f"{mk!r} needs [effects] diffusion > 0 or an [outputs.peclet] "
@@ -538,6 +540,8 @@ def _rule_scipy_options(d: dict, g: _Given) -> dict:
     (default `DOP853`); the crossings are always located and there is no fixed step."""
     if not _has_option(d, "method"):
         return d
+    from tumbler_ode.integrators import scipy_ivp  # scipy.integrate: seconds to import
+
     met = _known_solver(d, g, "DOP853", scipy_ivp.METHODS, "scipy method")
     if "events" in g("method") and not met["events"]:
         g.err("[method] events", "the scipy reference always locates the crossings "
