@@ -8,8 +8,11 @@ The package, in dependency order (each layer imports only the layers above it):
   `shells` (invariant shells, bins, tracers), `hard_places` (the catalogue of hard points);
 - `integrators/`: numerical integration of the field: `diffrax_ivp` (diffrax with event
   location at `y = -delta`), `scipy_ivp` (the `solve_ivp` baseline), `rigid` (solid-body
-  rotation, no layer), `methods` (the method objects and their registry: one contract
-  `period_map(points, protocol, periods)` for every way of computing the map), `compare`;
+  rotation, no layer), `pwi`, `result` (`IntegrationResult`), `compare`; `effects/`: the
+  diffusion and segregation schemes;
+- `methods/`: the method objects over one abstract `Method` (`rotate`, `period_map`,
+  `trajectory`, each returning an `IntegrationResult`), one file per method, and their
+  registry `METHODS`;
 - `analysis/`: what is measured on the map: `mixing` (intensity of segregation, tau-bias
   fits), `volume` (mixing in the volume for unequal layers), `dynamics` (Jacobians,
   Lyapunov exponents, FTLE, periodic points);
