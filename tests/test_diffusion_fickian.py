@@ -22,7 +22,7 @@ from tumbler_ode import Protocol, exact
 from tumbler_ode.analysis import volume
 from tumbler_ode.core import model
 from tumbler_ode.effects import boundaries, splitting
-from tumbler_ode.integrators.methods import SDE, Split, method_from_name
+from tumbler_ode.methods import SDE, Split, method_from_name
 
 PROTO = Protocol.symmetric_deg(0.15, 45.0, 65.0)
 
@@ -307,7 +307,7 @@ def test_same_seed_same_numbers_through_every_entry_point():
     p = random_points(300, 1)
     m = Split(D=0.01, seed=3)
     a = m.period_map(p, PROTO, 2).points
-    np.testing.assert_array_equal(a, m.trajectory(p, PROTO, 2)[-1])
+    np.testing.assert_array_equal(a, m.trajectory(p, PROTO, 2).points[-1])
     q = p
     for i in range(4):                                     # rotation by rotation
         ax, th = ("z", PROTO.theta_z) if i % 2 == 0 else ("x", PROTO.theta_x)

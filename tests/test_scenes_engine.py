@@ -8,10 +8,9 @@ import numpy as np
 import pytest
 from scene_helpers import SCENES, SMALL_FOR, base_scene, in_half_ball
 
-from tumbler_ode import scenes
+from tumbler_ode import methods, scenes
 from tumbler_ode.core import exact
 from tumbler_ode.core.protocol import Protocol
-from tumbler_ode.integrators import methods
 from tumbler_ode.scenes import engine
 
 

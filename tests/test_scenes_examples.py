@@ -20,11 +20,11 @@ from scene_helpers import (
     written,
 )
 
-from tumbler_ode import scenes
+from tumbler_ode import methods, scenes
 from tumbler_ode.analysis import mixing
 from tumbler_ode.core import exact, model
 from tumbler_ode.core.protocol import Protocol
-from tumbler_ode.integrators import methods, rigid
+from tumbler_ode.integrators import rigid
 
 
 def test_paper_scenes_are_the_papers_cases():

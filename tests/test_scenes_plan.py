@@ -20,8 +20,7 @@ from scene_helpers import (
     spy_sde_machinery,
 )
 
-from tumbler_ode import cli, scenes
-from tumbler_ode.integrators import methods
+from tumbler_ode import cli, methods, scenes
 
 
 def test_diffusion_scene_plans_the_sde():

@@ -26,7 +26,7 @@ pytest.importorskip("dask.distributed")
 from tumbler_ode import cli, study  # noqa: E402
 from tumbler_ode.analysis import mixing  # noqa: E402
 from tumbler_ode.core.protocol import Protocol  # noqa: E402
-from tumbler_ode.integrators.methods import method_from_name  # noqa: E402
+from tumbler_ode.methods import method_from_name  # noqa: E402
 from tumbler_ode.study import cluster as study_cluster  # noqa: E402
 from tumbler_ode.study import plots as study_plots  # noqa: E402
 from tumbler_ode.study import run, store  # noqa: E402

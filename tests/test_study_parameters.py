@@ -10,7 +10,7 @@ pytest.importorskip("zarr")
 pytest.importorskip("xarray")
 
 from tumbler_ode import study  # noqa: E402
-from tumbler_ode.integrators.methods import Diffrax, Exact, Scipy  # noqa: E402
+from tumbler_ode.methods import Diffrax, Exact, Scipy  # noqa: E402
 from tumbler_ode.study import store  # noqa: E402
 from tumbler_ode.study.parameters import params_from_dict  # noqa: E402
 

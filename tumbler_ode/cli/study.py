@@ -95,7 +95,7 @@ def study_cmd(
     """Run (or resume) the parametric study (the paper's by default, or a list of
     protocols: --protocols, --protocols-file, --diagonal, --line) into a zarr store."""
     from tumbler_ode import study
-    from tumbler_ode.integrators.methods import method_from_name
+    from tumbler_ode.methods import method_from_name
     from tumbler_ode.study import cluster
 
     if verify:

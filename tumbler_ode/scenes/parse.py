@@ -15,7 +15,10 @@ from typing import Any
 import numpy as np
 
 from tumbler_ode import guard
-from tumbler_ode.integrators import methods as _methods
+from tumbler_ode import methods as _methods
+from tumbler_ode.analysis import band
+from tumbler_ode.effects import splitting
+from tumbler_ode.integrators import diffrax_ivp
 from tumbler_ode.scenes.outputs import OUTPUTS
 from tumbler_ode.scenes.rules import Given as _Given
 from tumbler_ode.scenes.rules import defaults as _defaults
@@ -161,26 +164,35 @@ def _check_outputs(outs, source: str) -> dict:
 # --------------------------------------------------------------------------------------
 
 
+def _method(d: dict) -> type[_methods.Method]:
+    """The registry's class of the scene's method: the rules ask it what the method is
+    (`is_stochastic`, `closed_form`, `uses_layer_depth`, `is_exact_map`) and which options
+    it has (`_has_option`)."""
+    return _methods.METHODS[d["method"]["kind"]]
+
+
+def _has_option(d: dict, option: str) -> bool:
+    """Whether the scene's method has the option (a field of its class) `option`."""
+    return option in {f.name for f in dataclasses.fields(_method(d))}
+
+
 def _family(d: dict) -> str:
-    """The family of the scene's method, as the rules dispatch on the registry's class:
-    `"exact"` (the exact map or the PWI: no tolerances), `"sde"` (a diffusion method:
-    the SDE or the split-step scheme), `"diffrax"`, or `"scipy"` (any other)."""
-    cls = _methods.METHODS[d["method"]["kind"]]
-    if issubclass(cls, _methods.Exact | _methods.PWI):
-        return "exact"
-    if issubclass(cls, _methods.SDE | _methods.Split):
-        return "sde"
-    return "diffrax" if issubclass(cls, _methods.Diffrax) else "scipy"
+    """The family of the scene's method, from its class constants, for the outputs' checks:
+    `"exact"` (closed form: the exact map or the PWI), `"sde"` (stochastic: the SDE or the
+    split-step scheme), or `"integrator"`."""
+    cls = _method(d)
+    return "exact" if cls.closed_form else "sde" if cls.is_stochastic else "integrator"
 
 
 def _is_pwi(d: dict) -> bool:
-    return issubclass(_methods.METHODS[d["method"]["kind"]], _methods.PWI)
+    """The zero-thickness limit: a method that reads no layer depth."""
+    return not _method(d).uses_layer_depth
 
 
 def _rule_stochastic_needs_layer(d: dict, g: _Given) -> dict:
     """The diffusion methods and the PWI need the flowing layer."""
     mk = d["method"]["kind"]
-    if (_family(d) == "sde" or _is_pwi(d)) and not d["effects"]["flowing_layer"]:
+    if (_method(d).is_stochastic or _is_pwi(d)) and not d["effects"]["flowing_layer"]:
         g.err("[effects] flowing_layer", f"[method] kind = {mk!r} needs the flowing layer "
               "(flowing_layer = false is solid-body rotation)")
     return d
@@ -278,10 +290,8 @@ def _rule_tracers_and_method(d: dict, g: _Given) -> dict:
     if kind in ("shell", "volume") and _is_pwi(d):
         g.err("[tracers] kind", f"{kind!r} tracers are defined by the layer depth, which "
               "[method] kind = 'pwi' (eps -> 0) does not have: use 'points' or 'grid'")
-    if _family(d) == "sde" and kind == "shell":
+    if _method(d).is_stochastic and kind == "shell":
         # diffusing tracers leave their shell: I(n) is measured in the band Rbar +- w
-        from tumbler_ode.analysis import band
-
         d = _with(d, "tracers", _defaults(d["tracers"], band_width=band.WIDTH))
     if kind == "volume" and not d["effects"]["flowing_layer"]:
         g.err("[tracers] kind", "'volume' needs the flowing layer (its sampling region and "
@@ -321,7 +331,7 @@ def _rule_points_and_grid(d: dict, g: _Given) -> dict:
 
 def _rule_seed(d: dict, g: _Given) -> dict:
     """`seed` belongs to the diffusion methods (dropped otherwise)."""
-    if _family(d) == "sde":
+    if _method(d).is_stochastic:
         return d
     if "seed" in g("method"):
         g.err("[method] seed", f"only used with kind = 'sde' or 'split' (kind is "
@@ -332,7 +342,7 @@ def _rule_seed(d: dict, g: _Given) -> dict:
 def _rule_diffusion(d: dict, g: _Given) -> dict:
     """Diffusion needs a diffusion method; the diffusion keys are dropped when the file
     gives none."""
-    mk, sde, eff = d["method"]["kind"], _family(d) == "sde", d["effects"]
+    mk, sde, eff = d["method"]["kind"], _method(d).is_stochastic, d["effects"]
     if eff["diffusion"] > 0 and not sde:
         g.err("[effects] diffusion", f"needs [method] kind = 'sde' or 'split' (the "
               f"deterministic method {mk!r} has no Brownian motion)")
@@ -347,7 +357,7 @@ def _rule_diffusion(d: dict, g: _Given) -> dict:
 def _rule_exact_options(d: dict, g: _Given) -> dict:
     """The exact map and the PWI take no solver options (the defaulted ones are
     dropped)."""
-    if _family(d) != "exact":
+    if not _method(d).closed_form:
         return d
     for k in ("solver", "rtol", "atol", "events", "dt"):
         if k in g("method"):
@@ -361,9 +371,9 @@ def _rule_sde_options(d: dict, g: _Given) -> dict:
     The SDE: a known solver and `dt <= DT_MAX`, defaults `heun`, `dt = 0.01`. The split-step
     scheme: no solver, `dt` (default `splitting.DT_DEFAULT`) at most `DT_MAX` and shorter
     than each layer passage `eps*pi`. No diffusion and in the layer by default."""
-    if _family(d) != "sde":
+    if not _method(d).is_stochastic:
         return d
-    from tumbler_ode.effects import diffusion
+    from tumbler_ode.effects import diffusion  # only for the SDE (its machinery is lazy)
 
     mk = d["method"]["kind"]
     if not (d["effects"].get("diffusion", 0.0) > 0 or "peclet" in d["outputs"]):
@@ -372,7 +382,7 @@ def _rule_sde_options(d: dict, g: _Given) -> dict:
     for k in ("rtol", "atol", "events"):
         if k in g("method"):
             g.err(f"[method] {k}", f"not an option of kind = {mk!r} (a fixed step dt)")
-    if issubclass(_methods.METHODS[mk], _methods.Split):
+    if not _has_option(d, "solver"):
         return _split_options(d, g)
     met = _defaults(_without(d["method"], "rtol", "atol", "events"), solver="heun", dt=0.01)
     if met["solver"] not in diffusion.SOLVERS:
@@ -387,8 +397,6 @@ def _rule_sde_options(d: dict, g: _Given) -> dict:
 
 def _split_options(d: dict, g: _Given) -> dict:
     """The split-step scheme's `[method]` (`dt` defaulted and checked; no solver)."""
-    from tumbler_ode.effects import splitting
-
     if "solver" in g("method"):
         g.err("[method] solver", "not an option of kind = 'split' (the exact map and "
               "Gaussian steps; there is no solver to choose)")
@@ -417,26 +425,25 @@ def _known_solver(d: dict, g: _Given, default: str, known, what: str) -> dict:
 
 
 def _rule_diffrax_options(d: dict, g: _Given) -> dict:
-    """diffrax: a known solver (default `tsit5`); a fixed-step solver needs `dt`."""
-    if _family(d) != "diffrax":
+    """diffrax (the method with the option `events`): a known solver (default `tsit5`); a
+    fixed-step solver needs `dt`."""
+    if not _has_option(d, "events"):
         return d
-    from tumbler_ode.integrators import diffrax_ivp as integrate
-
-    met = _known_solver(d, g, "tsit5", integrate.SOLVERS, "diffrax solver")
-    if met["solver"] in integrate.FIXED_STEP_SOLVERS and "dt" not in met:
+    met = _known_solver(d, g, "tsit5", diffrax_ivp.SOLVERS, "diffrax solver")
+    if met["solver"] in diffrax_ivp.FIXED_STEP_SOLVERS and "dt" not in met:
         g.err("[method] dt", f"missing: solver {met['solver']!r} has no error estimate and "
               "needs a fixed step dt")
     return _with(d, "method", met)
 
 
 def _rule_scipy_options(d: dict, g: _Given) -> dict:
-    """scipy: a known method (default `DOP853`); the crossings are always located and
-    there is no fixed step."""
-    if _family(d) != "scipy":
+    """scipy (the method with the option `method`, a `solve_ivp` method): a known method
+    (default `DOP853`); the crossings are always located and there is no fixed step."""
+    if not _has_option(d, "method"):
         return d
-    from tumbler_ode.integrators import scipy_ivp as reference
+    from tumbler_ode.integrators import scipy_ivp  # scipy.integrate: seconds to import
 
-    met = _known_solver(d, g, "DOP853", reference.METHODS, "scipy method")
+    met = _known_solver(d, g, "DOP853", scipy_ivp.METHODS, "scipy method")
     if "events" in g("method") and not met["events"]:
         g.err("[method] events", "the scipy reference always locates the crossings "
               "(events = false is diffrax only)")
@@ -444,6 +451,17 @@ def _rule_scipy_options(d: dict, g: _Given) -> dict:
         g.err("[method] dt", "the scipy reference has no fixed-step mode (dt is diffrax "
               "only)")
     return _with(d, "method", met)
+
+
+def _rule_method_builds(d: dict, g: _Given) -> dict:
+    """The `[method]` table builds its method through the registry
+    (`methods.method_from_table`, with `[effects]`): a `ValueError` of the method's own
+    checks is the scene's error."""
+    try:
+        _methods.method_from_table(d["method"], d["effects"]["flowing_layer"], d["effects"])
+    except ValueError as e:
+        g.err("[method]", str(e))
+    return d
 
 
 def _rule_segregation_table(d: dict, g: _Given) -> dict:
@@ -464,7 +482,7 @@ _RULES = (
     _rule_independent_depths, _rule_no_layer_no_depths, _rule_tracer_keys,
     _rule_tracers_and_method, _rule_shell_tracers, _rule_points_and_grid, _rule_seed,
     _rule_diffusion, _rule_exact_options, _rule_sde_options, _rule_diffrax_options,
-    _rule_scipy_options, _rule_segregation_table,
+    _rule_scipy_options, _rule_method_builds, _rule_segregation_table,
 )
 
 

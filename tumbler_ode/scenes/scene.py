@@ -116,6 +116,8 @@ def tracer_points(scene: Scene):
         return np.asarray(pts), np.asarray(gray)
     if tr["kind"] == "volume":
         # the seeding reads only the layer depths: the angles are placeholders
+        # (a volume scene has the flowing layer: its parse rules check it)
+        assert scene.eps_z is not None and scene.eps_x is not None
         depths = Protocol(scene.eps_z, scene.eps_x, 0.0, 0.0)
         pts, gray, _ = volume.seed_volume_tracers(depths, tr["K"], tr["N"], tr["M"], tr["Mr"])
         return np.asarray(pts), np.asarray(gray)

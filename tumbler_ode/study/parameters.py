@@ -24,7 +24,7 @@ import numpy as np
 
 from tumbler_ode.core import model
 from tumbler_ode.core.protocol import Protocol
-from tumbler_ode.integrators.methods import METHODS, Exact, Method, as_method, method_from_name
+from tumbler_ode.methods import METHODS, Exact, Method, as_method, method_from_name
 from tumbler_ode.study import store as _store
 
 __all__ = [

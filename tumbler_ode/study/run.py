@@ -31,7 +31,7 @@ from tumbler_ode import progress as progress_lines
 from tumbler_ode.analysis import mixing
 from tumbler_ode.core import model
 from tumbler_ode.core.protocol import Protocol
-from tumbler_ode.integrators.methods import Exact, Method
+from tumbler_ode.methods import Method
 from tumbler_ode.study import store as _store
 from tumbler_ode.study.cluster import (
     DEFAULT_DASHBOARD,
@@ -61,7 +61,7 @@ __all__ = [
 
 def _fast_kernel(method: Method) -> bool:
     """Whether `method` is the exact map of the one compiled batched kernel."""
-    return bool(method == Exact())
+    return bool(method.is_exact_map and method.options().get("math") == "fast")
 
 
 def task_curves(rbar: Sequence[float] | np.ndarray, protocol: Protocol, periods: int, N: int,

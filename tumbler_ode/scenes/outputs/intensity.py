@@ -14,7 +14,6 @@ import jax
 import numpy as np
 
 from tumbler_ode.analysis import band, mixing, volume
-from tumbler_ode.scenes.engine import DIFFUSION_METHODS
 from tumbler_ode.scenes.outputs.base import (
     Engine,
     Output,
@@ -60,9 +59,9 @@ def volume_curve(scene: Scene, eng: Engine, method, p: int):
     paths as period by period) and bins it (`volume.intensity_from_trajectory`)."""
     tr = scene.tracers
     K, N, M, Mr = tr["K"], tr["N"], tr["M"], tr["Mr"]
-    if isinstance(method, DIFFUSION_METHODS):
+    if method.diffuses:
         pts, gray = tracer_points(scene)
-        traj = method.trajectory(pts, eng.protocol, p)
+        traj = method.trajectory(pts, eng.protocol, p).points
         I, left, _ = volume.intensity_from_trajectory(traj, gray, eng.protocol, K=K, N=N)
         return np.asarray(I), np.asarray(left)
     c = volume.intensity_curve_volume(eng.protocol, p, K, N, M, Mr)
@@ -111,7 +110,7 @@ class Intensity(Output):
         s, tr, n_tr = self.spec(scene), scene.tracers, ctx.n_tracers
         if tr["kind"] == "volume":
             p, K, N, M, Mr = s["periods"], tr["K"], tr["N"], tr["M"], tr["Mr"]
-            sde = isinstance(ctx.engine.method, DIFFUSION_METHODS)
+            sde = ctx.engine.method.diffuses
             return self.make_step(
                 f"I(n), n = 0..{p}, in the volume ({K} x {N} x {N} equal-volume bins, {Mr} x "
                 f"{M} x {M} tracers per bin)" + (" and its tau-bias fit" if s["fit"] else ""),
@@ -181,7 +180,7 @@ class Intensity(Output):
             )
 
             what = rf"$\mathcal{{I}}(n)$ in the band $\bar R \pm$ {c.width:g}"
-            if isinstance(eng.method, DIFFUSION_METHODS):
+            if eng.method.diffuses:
                 from tumbler_ode.effects import (
                     diffusion,  # lazy: a deterministic scene never imports the SDE module
                 )
@@ -205,7 +204,7 @@ class Intensity(Output):
             )
 
             what = r"$\mathcal{I}(n)$ in the volume"
-            if isinstance(eng.method, DIFFUSION_METHODS):
+            if eng.method.diffuses:
                 from tumbler_ode.effects import (
                     diffusion,  # lazy: a deterministic scene never imports the SDE module
                 )

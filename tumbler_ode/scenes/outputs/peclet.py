@@ -8,8 +8,7 @@ from pathlib import Path
 from typing import final
 
 from tumbler_ode.analysis import band, mixing
-from tumbler_ode.integrators.methods import Exact
-from tumbler_ode.scenes.engine import DIFFUSION_METHODS
+from tumbler_ode.methods import Exact
 from tumbler_ode.scenes.outputs.base import Output, Step, mem_points, save_planned, scene_title
 from tumbler_ode.scenes.outputs.intensity import volume_curve, volume_floor
 from tumbler_ode.scenes.scene import n_tracers
@@ -77,7 +76,7 @@ class Peclet(Output):
             I, left = volume_curve(scene, eng, method, p)
             f = mixing.fit_tau_bias(I)
             curves.append(I)
-            D = method.D if isinstance(method, DIFFUSION_METHODS) else 0.0
+            D = method.D if method.diffuses else 0.0
             rows.append({"Pe": pe, "D": D, "tau": float(f.tau), "bias": float(f.bias),
                          "r2": float(f.r2), "rmse": float(f.rmse), "status": str(f.status),
                          "I_last": float(I[-1]), "left_out_max": int(left.max())})

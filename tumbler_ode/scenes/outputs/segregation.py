@@ -11,7 +11,7 @@ import numpy as np
 
 from tumbler_ode.core import shells
 from tumbler_ode.effects import segregation
-from tumbler_ode.integrators.methods import Segregation
+from tumbler_ode.methods import Segregation
 from tumbler_ode.scenes.outputs.base import Output, scene_title
 from tumbler_ode.scenes.scene import Scene, grid_points, tracer_points
 
