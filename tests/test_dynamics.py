@@ -187,7 +187,7 @@ def test_ftle_matches_direct_jacobian_product():
                                         -rbar * rng.uniform(0.4, 0.95, NPTS), rbar))
     f = dynamics.ftle(pts, Protocol.symmetric(eps, tz, tx), n)
     J = np.asarray(dynamics.period_map_jacobian(pts, Protocol(eps, eps, tz, tx), n))
-    E = np.asarray(jax.jit(jax.vmap(lambda p: dynamics.tangent_basis(p, eps)))(pts))
+    E = np.asarray(jax.jit(jax.vmap(lambda p: shells.tangent_frame(p, eps)))(pts))
     np.testing.assert_allclose(np.einsum("bij,bjk->bik", np.swapaxes(E, 1, 2), E),
                                np.broadcast_to(np.eye(2), (NPTS, 2, 2)), atol=1e-14)
     s = np.linalg.svd(J @ E, compute_uv=False)[:, 0]
@@ -199,7 +199,7 @@ def _spread(orbit, rbar, eps, tz, tx, r0, periods):
     `center = orbit[0]` (period `k = len(orbit)`) on the shell from its orbit point at the
     same phase (`P^n(center) = orbit[n mod k]`), over `periods` periods."""
     center = orbit[0]
-    B = np.asarray(dynamics.tangent_basis(jnp.asarray(center), eps))
+    B = np.asarray(shells.tangent_frame(jnp.asarray(center), eps))
     a = np.linspace(0, 2 * np.pi, 8, endpoint=False)
     p = center + r0 * (B[:, :1] * np.cos(a) + B[:, 1:] * np.sin(a)).T
     p *= rbar / np.linalg.norm(p, axis=1, keepdims=True)  # back on the sphere
@@ -225,7 +225,7 @@ def test_periodic_points_180_180():
     e = pp.points[k]
     assert _spread(pp.orbit[k], rbar, eps, tz, tx, 1e-3, 200) < 1e-2
     # orbits near an elliptic point are regular: Lyapunov exponents ~ 0 (like log(n)/n)
-    B = np.asarray(dynamics.tangent_basis(jnp.asarray(e), eps))
+    B = np.asarray(shells.tangent_frame(jnp.asarray(e), eps))
     a = np.linspace(0, 2 * np.pi, NPTS, endpoint=False)
     ring = e + 2e-3 * (B[:, :1] * np.cos(a) + B[:, 1:] * np.sin(a)).T
     ring *= rbar / np.linalg.norm(ring, axis=1, keepdims=True)

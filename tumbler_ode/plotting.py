@@ -191,7 +191,7 @@ def mixing_pattern(rbar, protocol: Protocol, periods: int = 100, N: int = 14, M:
 
     **Returns:** `(points, gray)` as NumPy arrays.
     """
-    eps = mixing.check_shell_protocol(rbar, protocol, periods)
+    eps = shells.check_shell_protocol(rbar, protocol, periods)
     pts, gray = shells.seed_tracers(rbar, eps, N, M)
     out = exact.period_map(pts, protocol, int(periods))
     return np.asarray(out), np.asarray(gray)
@@ -207,7 +207,7 @@ def poincare_section(rbar, protocol: Protocol, periods: int = 1000, n_seeds: int
 
     **Returns:** array of shape `(periods + 1, n_seeds, 3)`.
     """
-    eps = mixing.check_shell_protocol(rbar, protocol, periods)
+    eps = shells.check_shell_protocol(rbar, protocol, periods)
     seeds = poincare_seeds(rbar, eps, n_seeds)
     return np.asarray(exact.trajectory(seeds, protocol, int(periods)))
 
@@ -345,7 +345,7 @@ def case_panel(rbar, protocol: Protocol, *, periods: int = 200,
 
     **Returns:** a `CasePanel` (call `save_figure(panel.figure, path)`).
     """
-    eps = mixing.check_shell_protocol(rbar, protocol)
+    eps = shells.check_shell_protocol(rbar, protocol)
     if curve is None:
         curve = mixing.intensity_curve(rbar, protocol, periods, N=N, M=M, progress=progress)
     fit = mixing.fit_tau_bias(curve.I)

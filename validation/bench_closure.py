@@ -37,7 +37,7 @@ HELP = dict(points="random points of the unit half-ball", periods="periods per c
 def run(mode: str, out: Path, **options) -> dict:
     """Measure; writes `out/bench_closure.json` and returns its content."""
     a = V.settings(mode, FULL, QUICK, options)
-    prot = exact._f64_protocol(Protocol.symmetric_deg(0.15, 30.0, 55.0))
+    prot = exact.f64_protocol(Protocol.symmetric_deg(0.15, 30.0, 55.0))
     pts = jax.numpy.asarray(model.random_points(a.points, seed=3))
     P = int(a.periods)
     as_argument = jax.jit(lambda q, p: exact.period_map_unchecked(q, p, P))

@@ -151,7 +151,7 @@ def bias_curve(eps, rbars, M=10):
     """Bias (and tau, status) of the tau-bias fit of I(0..200), N = 14 and `M` (the
     paper's resolution is M = 10)."""
     p = Protocol.symmetric_deg(eps, *WORKED)
-    pf = exact._f64_protocol(p)
+    pf = exact.f64_protocol(p)
     out = []
     for rb in rbars:
         pts, gray = shells.seed_tracers(float(rb), eps, 14, M)

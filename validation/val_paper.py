@@ -235,7 +235,7 @@ def _variant_batch(tz, tx, rb, ep, periods, N, M, order, rev_z, rev_x, ic, per_r
         first, second = (rz, rx) if order == "zx" else (rx, rz)
 
         def inten(c):
-            return mixing._intensity_left_xyz(*c, gray, rb, ep, N)[0]
+            return mixing.intensity_left_xyz(*c, gray, rb, ep, N)[0]
 
         def step(c, _):
             c1 = first(c)

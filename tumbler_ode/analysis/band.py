@@ -287,7 +287,7 @@ def band_intensity_curve(rbar, protocol: Protocol, periods: int = 200, *,
     **Returns:** a `BandCurve`. **Raises:** `ValueError` for bad input; `RuntimeError` if
     the method fails for a tracer.
     """
-    eps = mixing.check_shell_protocol(rbar, protocol, periods)
+    eps = shells.check_shell_protocol(rbar, protocol, periods)
     periods = model.check_int(periods, "periods", 0)
     width = check_width(width)
     N = model.check_int(N, "N", 1)
@@ -387,7 +387,7 @@ def peclet_sweep(rbar, protocol: Protocol, periods: int, pe: Sequence[float], *,
     """
     from tumbler_ode.effects import diffusion
 
-    mixing.check_shell_protocol(rbar, protocol, periods)
+    shells.check_shell_protocol(rbar, protocol, periods)
     check_width(width)
     pes = [float(model.check_positive(v, "Pe")) for v in pe]
     if not pes:

@@ -7,7 +7,7 @@ protocol `eps_z == eps_x == eps`) is followed as one of the parameters `rbar`, `
 
 - unknowns `z = (q, lam)`, `q` in R^3 and the parameter `lam`; equations
   `H(z) = [E(q)^T (P^k(q; lam) - q); shell_label(q) - Rbar] = 0` (3 equations: the fixed-point
-  condition in the tangent plane of the shell, `E` from `periodic_orbits.tangent_frame`, and
+  condition in the tangent plane of the shell, `E` from `shells.tangent_frame`, and
   the shell constraint), so the branch is a curve in R^4;
 - predictor: a step `ds` along the unit tangent `t` (the null vector of the 3x4 Jacobian
   `DH`, by SVD, oriented like the previous one); corrector: Newton on `H(z) = 0`,
@@ -125,7 +125,7 @@ def _H(z, rbar, protocol, parameter, k):
     q, lam = z[:3], z[3]
     rb, p = _setting(lam, rbar, protocol, parameter)
     eps = p.eps_z
-    E = po.tangent_frame(q, eps)
+    E = shells.tangent_frame(q, eps)
     f = exact.period_map_unchecked(q, p, k)
     return jnp.concatenate([E.T @ (f - q), jnp.array([shells.shell_label(q, eps) - rb])])
 
@@ -171,9 +171,9 @@ def _stability(z, rbar, parameter, protocol, k):
     rb, p = _setting(lam, rbar, protocol, parameter)
     eps = p.eps_z
     J = jax.jacfwd(lambda a: exact.period_map_unchecked(a, p, k))(q)
-    E0 = po.tangent_frame(q, eps)
+    E0 = shells.tangent_frame(q, eps)
     f = exact.period_map_unchecked(q, p, k)
-    E1 = po.tangent_frame(f, eps)
+    E1 = shells.tangent_frame(f, eps)
     M = E1.T @ J @ E0
     yc = shells.y_c(rb, eps)
 
@@ -239,15 +239,15 @@ def continue_orbit(q0, rbar, protocol: Protocol, period: int = 1, parameter: str
     **Returns:** a `Branch`, from the start (the corrected `q0`) to `stop` or to where it
     ended (`Branch.stopped` says why).
     """
-    q0 = po._check_point(q0, "q0")
-    po._check_symmetric(rbar, protocol)
-    k = po._check_int(period, "period")
+    q0 = model.check_point(q0, "q0")
+    shells.check_shell_protocol(rbar, protocol)
+    k = model.check_int(period, "period", 1)
     if parameter not in PARAMETERS:
         raise ValueError(f"parameter must be one of {PARAMETERS}, got {parameter!r}")
-    step = po._check_pos(step, "step")
-    min_step = po._check_pos(min_step, "min_step")
-    max_steps = po._check_int(max_steps, "max_steps")
-    p = exact._f64_protocol(protocol)
+    step = model.check_positive(step, "step")
+    min_step = model.check_positive(min_step, "min_step")
+    max_steps = model.check_int(max_steps, "max_steps", 1)
+    p = exact.f64_protocol(protocol)
     lam0 = {"rbar": float(rbar), "eps": float(cast(float, protocol.eps_z)),
             "theta_z": float(cast(float, protocol.theta_z)),
             "theta_x": float(cast(float, protocol.theta_x))}[parameter]

@@ -24,7 +24,7 @@ The tracers are always the paper's (`shells.seed_tracers(rbar, eps, 14, 10)`: an
 `N * M = 140`, they are also the tracers of `N = 10, M = 14` and of `N = 20, M = 7`: a
 different `N` here is the paper's run binned differently. The pole and latitude variants
 bin the same tracers into bins that are not all the same size and that the edge `y = y_c`
-of the bulk zone may cut; empty bins are skipped (`mixing._intensity_from_counts`).
+of the bulk zone may cut; empty bins are skipped (`mixing.intensity_from_counts`).
 
 One compiled `fori_loop` kernel (`curves`) advances the tracers with
 `exact.period_map_components`' rotations and evaluates every requested binning on the
@@ -182,11 +182,11 @@ def _counts(idx, gray, N):
 
 def intensity(x, y, z, gray, rbar, eps, b: Binning):
     """`(I, left_out)` of tracers at `(x, y, z)` with colours `gray` under binning `b`
-    (traceable). The project's binning goes through `mixing._intensity_left_xyz`."""
+    (traceable). The project's binning goes through `mixing.intensity_left_xyz`."""
     if b.is_paper:
-        return mixing._intensity_left_xyz(x, y, z, gray, rbar, eps, b.N)
+        return mixing.intensity_left_xyz(x, y, z, gray, rbar, eps, b.N)
     n, g, left = _counts(bin_index(x, y, z, rbar, eps, b), gray, b.N)
-    return mixing._intensity_from_counts(n, g), left
+    return mixing.intensity_from_counts(n, g), left
 
 
 def _rotations(protocol: Protocol):
@@ -259,7 +259,7 @@ def curves(rbar, protocol: Protocol, periods: int, binnings=(PAPER,), *,
     mid = tuple(int(i) for i in per_rotation)
     if any(not 0 <= i < len(binnings) for i in mid):
         raise ValueError(f"per_rotation indices must lie in 0..{len(binnings) - 1}, got {mid}")
-    mixing.check_shell_protocol(rbar, protocol, periods)
+    shells.check_shell_protocol(rbar, protocol, periods)
     p = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), protocol)
     periods = int(periods)
     rb = jnp.asarray(rbar, jnp.float64)

@@ -57,8 +57,6 @@ __all__ = [
     "KINDS",
     "rotation_jacobian",
     "period_map_jacobian",
-    "shell_normal",
-    "tangent_basis",
     "chart_point",
     "chart_jacobian",
     "Lyapunov",
@@ -149,30 +147,6 @@ def period_map_jacobian(points, protocol: Protocol, periods: int = 1):
 # --------------------------------------------------------------------------------------
 
 
-def shell_normal(point, eps):
-    """Unit normal of the invariant shell through `point` (shape `(3,)`): the normalised
-    gradient of `shells.shell_label` (the sphere's radial direction in the bulk zone, the
-    cap's normal in the flowing layer). Traceable; batch with `jax.vmap`."""
-    g = jax.grad(lambda q: shells.shell_label(q, eps))(point)
-    return g / jnp.linalg.norm(g)
-
-
-def tangent_basis(point, eps):
-    """Orthonormal basis `(3, 2)` of the tangent plane of the shell through `point`.
-
-    Built from the shell normal `n` and the horizontal direction `n x e_y` (falls back to
-    `e_x` at the bottom pole). Traceable.
-    """
-    n = shell_normal(point, eps)
-    a = jnp.cross(n, jnp.array([0.0, 1.0, 0.0]))
-    na = jnp.linalg.norm(a)
-    a = jnp.where(na > 1e-12, a / jnp.where(na > 1e-12, na, 1.0), jnp.array([1.0, 0.0, 0.0]))
-    a = a - n * jnp.dot(n, a)
-    a = a / jnp.linalg.norm(a)
-    b = jnp.cross(n, a)
-    return jnp.stack((a, b), axis=1)
-
-
 def chart_point(q, rbar):
     """Bulk-zone point of shell `rbar` at bowl-chart coordinates `q = (x, z)`:
     `(x, -sqrt(Rbar^2 - x^2 - z^2), z)`. Traceable; shape `(..., 2) -> (..., 3)`."""
@@ -239,7 +213,7 @@ def _tangent_run(step, project, x0, V0, periods):
 
 def _project_shell(eps):
     def project(x, V):
-        n = shell_normal(x, eps)
+        n = shells.shell_normal(x, eps)
         return V - n[:, None] * (n @ V)[None, :]
 
     return project
@@ -255,7 +229,7 @@ def _period_step(pr):
 
 def _shell_tangent_one(p, pr, periods):
     eps = pr.eps_z
-    return _tangent_run(_period_step(pr), _project_shell(eps), p, tangent_basis(p, eps),
+    return _tangent_run(_period_step(pr), _project_shell(eps), p, shells.tangent_frame(p, eps),
                         periods)
 
 
@@ -299,23 +273,10 @@ class Lyapunov(NamedTuple):
     final: np.ndarray
 
 
-def _check_periods(periods, name="periods", lo=1):
-    return model.check_int(periods, name, lo)
-
-
 def _check_sym(points, protocol):
     """A symmetric protocol (the shells are invariant only then) and valid points."""
     exact.check_protocol(points, protocol)
     protocol.eps  # noqa: B018  (raises for unequal layer depths)
-
-
-def _check_shell(rbar, protocol: Protocol) -> float:
-    """A symmetric protocol of scalars and a shell label in `(eps, 1)`; returns `eps`."""
-    exact.check_protocol(None, protocol)
-    eps = float(protocol.eps)
-    model.check_scalar(rbar, "rbar")
-    shells.check_rbar(rbar, eps)
-    return eps
 
 
 def _pr(protocol: Protocol) -> Protocol:
@@ -371,8 +332,8 @@ def _n_points(points) -> float:
 
 def _lyapunov_qr(tangent_jit, points, protocol: Protocol, periods, transient) -> Lyapunov:
     """The QR average of `tangent_jit` (shell or volume) after `transient` periods."""
-    periods = _check_periods(periods)
-    transient = _check_periods(transient, "transient", 0)
+    periods = model.check_int(periods, "periods", 1)
+    transient = model.check_int(transient, "transient", 0)
     _check_work(_n_points(points), periods + transient, 2, "lyapunov")
     p = _f64(points)
     pr = _pr(protocol)
@@ -446,7 +407,7 @@ def lyapunov_of_map(step, point, periods: int, tangents=None, project=None):
     **Returns:** array `(k,)` of exponents, largest first (by the QR method they come
     out ordered for generic starting vectors).
     """
-    periods = _check_periods(periods)
+    periods = model.check_int(periods, "periods", 1)
     x0 = _f64(point)
     V0 = jnp.eye(x0.shape[0]) if tangents is None else _f64(tangents)
     proj = _no_project if project is None else project
@@ -463,7 +424,7 @@ def ftle(points, protocol: Protocol, periods: int):
     **Returns:** NumPy array of shape `(...)`.
     """
     _check_sym(points, protocol)
-    periods = _check_periods(periods)
+    periods = model.check_int(periods, "periods", 1)
     _check_work(_n_points(points), periods, 2, "ftle")
     _, _, lsig = _shell_tangent_jit(_f64(points), _pr(protocol), periods)
     return np.asarray(lsig) / periods
@@ -507,8 +468,8 @@ def ftle_field(rbar, protocol: Protocol, periods: int = 20, n_phi: int = 120,
     [-Rbar, y_c]`: uniform in area (the binning chart of MODEL.md), so fractions of grid
     points are fractions of the bulk zone's area.
     """
-    eps = _check_shell(rbar, protocol)
-    n_phi, n_y = _check_periods(n_phi, "n_phi"), _check_periods(n_y, "n_y")
+    eps = shells.check_shell_protocol(rbar, protocol)
+    n_phi, n_y = model.check_int(n_phi, "n_phi", 1), model.check_int(n_y, "n_y", 1)
     phi, y, pts = _area_grid(float(rbar), eps, n_phi, n_y)
     f = ftle(pts, protocol, periods)
     return FTLEField(phi, y, f, pts, float(rbar), protocol, int(periods))
@@ -616,9 +577,9 @@ def periodic_points(rbar, protocol: Protocol, period: int = 1, seeds: int = 24,
 
     **Returns:** a `PeriodicPoints`.
     """
-    eps = _check_shell(rbar, protocol)
-    period = _check_periods(period, "period")
-    seeds = _check_periods(seeds, "seeds")
+    eps = shells.check_shell_protocol(rbar, protocol)
+    period = model.check_int(period, "period", 1)
+    seeds = model.check_int(seeds, "seeds", 1)
     tol = model.check_positive(tol, "tol")
     dedup = model.check_positive(dedup, "dedup")
     # Newton (up to ~40 steps of P^k with its 2x2 Jacobian) from seeds^2 starts, then
@@ -706,7 +667,7 @@ def regular_fraction(rbar, protocol: Protocol, periods: int = 200,
     """
     from scipy import ndimage
 
-    eps = _check_shell(rbar, protocol)
+    eps = shells.check_shell_protocol(rbar, protocol)
     if field is None:
         field = ftle_field(rbar, protocol, periods, n_phi, n_y)
     else:
@@ -748,7 +709,7 @@ def side_exchange(rbar, protocol: Protocol, periods: int = 1, N: int = 14, M: in
 
     **Returns:** `f`, a float in `[0, 1]` (about 0.5 for a mixing map after many periods).
     """
-    eps = _check_shell(rbar, protocol)
+    eps = shells.check_shell_protocol(rbar, protocol)
     pts, gray = shells.seed_tracers(rbar, eps, N, M)
-    q = np.asarray(exact.period_map(pts, protocol, _check_periods(periods)))
+    q = np.asarray(exact.period_map(pts, protocol, model.check_int(periods, "periods", 1)))
     return float(np.mean((q[:, 0] >= 0.0) != np.asarray(gray)))

@@ -47,7 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from tumbler_ode.analysis import periodic_orbits as po
-from tumbler_ode.core import exact, shells
+from tumbler_ode.core import exact, model, shells
 from tumbler_ode.core.protocol import Protocol
 
 __all__ = [
@@ -126,7 +126,7 @@ def _apply(q, protocol, steps):
     """`P^steps` for `steps >= 0`, the inverse `P^(-steps)` for `steps < 0` (traced)."""
     fwd = exact.period_map_unchecked(q, protocol, jnp.maximum(steps, 0))
     return jnp.where(steps >= 0, fwd,
-                     po._inverse_unchecked(fwd, protocol, jnp.maximum(-steps, 0)))
+                     po.inverse_period_map_unchecked(fwd, protocol, jnp.maximum(-steps, 0)))
 
 
 _apply_jit = jax.jit(_apply)
@@ -163,9 +163,9 @@ def _eval(t, spec):
 def _eigen(q, rbar, protocol, k):
     """Unstable and stable eigen-pairs `(lam, v3)` of the tangent Jacobian of `P^k` at `q`."""
     eps = float(protocol.eps)
-    p = exact._f64_protocol(protocol)
-    M = np.asarray(po._tangent_jit(jnp.asarray(q), p, k))
-    E = np.asarray(po.tangent_frame(jnp.asarray(q), eps))
+    p = exact.f64_protocol(protocol)
+    M = np.asarray(po.tangent_jacobian_unchecked(jnp.asarray(q), p, k))
+    E = np.asarray(shells.tangent_frame(jnp.asarray(q), eps))
     w, V = np.linalg.eig(M)
     if np.any(np.abs(np.imag(w)) > 0) or not np.all(np.isfinite(w)):
         raise ValueError(f"the period-{k} point is not hyperbolic (trace {np.trace(M):.6g}); "
@@ -198,19 +198,19 @@ def manifold(point, rbar, protocol: Protocol, period: int = 1, kind: str = "unst
 
     **Returns:** a `Manifold` (NumPy), its points in order along the branch.
     """
-    po._check_symmetric(rbar, protocol)
-    q = po._check_point(point, "point")
-    k = po._check_int(period, "period")
+    shells.check_shell_protocol(rbar, protocol)
+    q = model.check_point(point, "point")
+    k = model.check_int(period, "period", 1)
     if kind not in ("unstable", "stable"):
         raise ValueError(f"kind must be 'unstable' or 'stable', got {kind!r}")
     if side not in (1, -1):
         raise ValueError(f"side must be +1 or -1, got {side!r}")
-    arclength = po._check_pos(arclength, "arclength")
-    max_spacing = po._check_pos(max_spacing, "max_spacing")
-    min_spacing = po._check_pos(min_spacing, "min_spacing")
-    max_angle = po._check_pos(max_angle, "max_angle")
-    n_initial = po._check_int(n_initial, "n_initial", 2)
-    res = po._residual(q, exact._f64_protocol(protocol), k)
+    arclength = model.check_positive(arclength, "arclength")
+    max_spacing = model.check_positive(max_spacing, "max_spacing")
+    min_spacing = model.check_positive(min_spacing, "min_spacing")
+    max_angle = model.check_positive(max_angle, "max_angle")
+    n_initial = model.check_int(n_initial, "n_initial", 2)
+    res = po.periodic_residual(q, exact.f64_protocol(protocol), k)
     if not res <= 1e-9:
         raise ValueError(f"point is not a period-{k} point (|P^k(p) - p| = {res:.3g}): use "
                          "periodic_orbits.shell_newton first")
@@ -221,7 +221,7 @@ def manifold(point, rbar, protocol: Protocol, period: int = 1, kind: str = "unst
     steps = k * m * (1 if kind == "unstable" else -1)
     s0 = 1e-4 / Lam
     spec = (jnp.asarray(q), jnp.asarray(side * v), jnp.float64(s0), jnp.float64(Lam),
-            jnp.int64(steps), exact._f64_protocol(protocol), jnp.float64(rbar))
+            jnp.int64(steps), exact.f64_protocol(protocol), jnp.float64(rbar))
     ts = [np.array([0.0])]
     pts = [_eval(ts[0], spec)]
     length = 0.0
@@ -290,7 +290,7 @@ def manifold_points(m: Manifold, t) -> np.ndarray:
 
 def _spec(m: Manifold):
     return (jnp.asarray(m.base), jnp.asarray(m.side * m.direction), jnp.float64(m.s0),
-            jnp.float64(m.multiplier), jnp.int64(m.steps), exact._f64_protocol(m.protocol),
+            jnp.float64(m.multiplier), jnp.int64(m.steps), exact.f64_protocol(m.protocol),
             jnp.float64(m.rbar))
 
 
@@ -411,7 +411,7 @@ def homoclinic_points(unstable: Manifold, stable: Manifold, max_points: int = 10
             continue
         c = abs(du @ ds) / (np.linalg.norm(du) * np.linalg.norm(ds))
         angle = float(np.arccos(min(1.0, c)))
-        p = exact._f64_protocol(unstable.protocol)
+        p = exact.f64_protocol(unstable.protocol)
         nu, ns = math.floor(tt[0]) + 1, math.floor(tt[1]) + 1
         back = np.asarray(_apply_jit(jnp.asarray(pa), p, jnp.int64(-unstable.steps * nu)))
         fwd = np.asarray(_apply_jit(jnp.asarray(pa), p, jnp.int64(-stable.steps * ns)))

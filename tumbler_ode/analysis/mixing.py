@@ -43,8 +43,9 @@ __all__ = [
     "bin_counts",
     "intensity",
     "intensity_from_counts",
+    "intensity_left",
+    "intensity_left_xyz",
     "CHUNK",
-    "check_shell_protocol",
     "intensity_curve_batch",
     "intensity_curve_unchecked",
     "intensity_curves_unchecked",
@@ -93,7 +94,10 @@ def _bin_counts_xyz(x, y, z, gray, rbar, eps, N):
     return n[:-1], c[:-1, 1], n[-1]
 
 
-def _intensity_from_counts(n, g):
+def intensity_from_counts(n, g):
+    """Intensity of segregation from bin counts: `n` tracers and `g` gray tracers per bin
+    (arrays of one shape, last axis the bins); empty bins skipped, NaN when every counted
+    tracer has one colour. The one formula of every measure (shell, volume, band)."""
     occ = n > 0
     c = jnp.where(occ, g / jnp.where(occ, n, 1.0), 0.0)
     nb = jnp.sum(occ)
@@ -102,21 +106,17 @@ def _intensity_from_counts(n, g):
     return var / (cm * (1.0 - cm))
 
 
-def intensity_from_counts(n, g):
-    """Intensity of segregation from bin counts: `n` tracers and `g` gray tracers per bin
-    (arrays of one shape, last axis the bins); empty bins skipped, NaN when every counted
-    tracer has one colour. The one formula of every measure (shell, volume, band)."""
-    return _intensity_from_counts(n, g)
-
-
-def _intensity_left(points, gray, rbar, eps, N):
+def intensity_left(points, gray, rbar, eps, N):
+    """`(I, left)`: `intensity` of tracers on shell `rbar` and the number of tracers left
+    out (in the flowing layer). Traceable; `N` static."""
     p = jnp.asarray(points)
-    return _intensity_left_xyz(p[..., 0], p[..., 1], p[..., 2], gray, rbar, eps, N)
+    return intensity_left_xyz(p[..., 0], p[..., 1], p[..., 2], gray, rbar, eps, N)
 
 
-def _intensity_left_xyz(x, y, z, gray, rbar, eps, N):
+def intensity_left_xyz(x, y, z, gray, rbar, eps, N):
+    """`intensity_left` of tracers given by their coordinate arrays `x, y, z`."""
     n, g, left = _bin_counts_xyz(x, y, z, gray, rbar, eps, N)
-    return _intensity_from_counts(n, g), left
+    return intensity_from_counts(n, g), left
 
 
 def intensity(points, gray, rbar, eps, N: int = 14):
@@ -128,7 +128,7 @@ def intensity(points, gray, rbar, eps, N: int = 14):
 
     **Returns:** a scalar array.
     """
-    return _intensity_left(points, gray, rbar, eps, N)[0]
+    return intensity_left(points, gray, rbar, eps, N)[0]
 
 
 # --------------------------------------------------------------------------------------
@@ -156,7 +156,7 @@ def _chunk(blocks, protocol, k, N, R):
     the block's positions stay in the core's cache for the whole chunk instead of streaming
     all `G B` tracers through memory every period. Counts are integers, so their sum does not
     depend on the blocks; `I` is then computed per period exactly as before
-    (`_intensity_from_counts` on `(R, S)` arrays), so every run's `I(n)` is bitwise that of
+    (`intensity_from_counts` on `(R, S)` arrays), so every run's `I(n)` is bitwise that of
     the run alone (tested for groups of 1, 3 and 10 runs and several block sizes)."""
     S = N * N + 1
     W = 2 * S * R + 1          # (run, bin, colour) segments, then the padding segment
@@ -180,7 +180,7 @@ def _chunk(blocks, protocol, k, N, R):
     def one(i, bufs):
         i_buf, l_buf = bufs
         n = c[i, ..., 0] + c[i, ..., 1]
-        i_n = jax.vmap(_intensity_from_counts)(n[:, :-1], c[i, :, :-1, 1])
+        i_n = jax.vmap(intensity_from_counts)(n[:, :-1], c[i, :, :-1, 1])
         return i_buf.at[i].set(i_n), l_buf.at[i].set(n[:, -1])
 
     init = (jnp.full((CHUNK, R), jnp.nan, jnp.float64), jnp.zeros((CHUNK, R), jnp.float64))
@@ -223,7 +223,7 @@ def seed_unchecked(rbar, eps, N: int = 14, M: int = 10):
     tracers as `intensity_curve` (the convention study) seed through this function: the
     same formulas compiled inside another program may round a few positions differently."""
     pts, gray = shells.seed_tracers(rbar, eps, N, M)
-    i0, l0 = _intensity_left(pts, gray, rbar, eps, N)
+    i0, l0 = intensity_left(pts, gray, rbar, eps, N)
     return (pts[:, 0], pts[:, 1], pts[:, 2]), gray, i0, l0
 
 
@@ -369,7 +369,7 @@ class IntensityCurve(NamedTuple):
 
 @functools.partial(jax.jit, static_argnames=("N",))
 def _intensity_left_jit(points, gray, rbar, eps, N):
-    return _intensity_left(points, gray, rbar, eps, N)
+    return intensity_left(points, gray, rbar, eps, N)
 
 
 def _progress_bar(total, enabled, desc):
@@ -377,16 +377,6 @@ def _progress_bar(total, enabled, desc):
     from tumbler_ode import progress
 
     return progress.bar(total, desc=desc, unit="period", enabled=enabled)
-
-
-def check_shell_protocol(rbar, protocol: Protocol, periods=None, min_periods: int = 0):
-    """Validate a shell run: a symmetric `Protocol` of scalars (the shells are invariant
-    only for equal layer depths), `rbar` in `(eps, 1)` and `periods`. Returns `eps`."""
-    exact.check_protocol(None, protocol, periods, min_periods)
-    eps = float(protocol.eps)
-    model.check_scalar(rbar, "rbar")
-    shells.check_rbar(rbar, eps)
-    return eps
 
 
 def check_work(periods: int, N: int, M: int, method: str = "exact",
@@ -425,7 +415,7 @@ def intensity_curve(rbar, protocol: Protocol, periods: int = 200, *, N: int = 14
     `guard.CostError` (a `ValueError` with the estimate), before anything is allocated, for
     tracers or bins that would not fit in memory or work above the budget.
     """
-    eps = check_shell_protocol(rbar, protocol, periods)
+    eps = shells.check_shell_protocol(rbar, protocol, periods)
     periods = model.check_int(periods, "periods", 0)
     N = model.check_int(N, "N", 1)
     M = model.check_int(M, "M", 1)

@@ -66,7 +66,6 @@ __all__ = [
     "PeriodicOrbit",
     "SD_MATRICES",
     "classify_trace",
-    "tangent_frame",
     "tangent_jacobian",
     "inverse_period_map",
     "reversor",
@@ -96,41 +95,6 @@ PARABOLIC_TOL = 1e-6
 # --------------------------------------------------------------------------------------
 
 
-def _check_symmetric(rbar, protocol, name: str = "rbar"):
-    """A symmetric scalar `Protocol` and a shell `rbar` in `(eps, 1)`; returns `eps`."""
-    exact.check_protocol(None, protocol)
-    protocol.check_scalar()
-    eps = float(protocol.eps)  # ValueError for unequal depths
-    model.check_scalar(rbar, name)
-    shells.check_rbar(float(rbar), eps, name)
-    return eps
-
-
-def _check_int(v, name: str, lo: int = 1) -> int:
-    if isinstance(v, bool | np.bool_) or not isinstance(v, int | np.integer) or v < lo:
-        raise ValueError(f"{name} must be a whole number >= {lo}, got {v!r}")
-    return int(v)
-
-
-def _check_pos(v, name: str) -> float:
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a positive number, got {v!r}") from None
-    if not (math.isfinite(f) and f > 0):
-        raise ValueError(f"{name} must be a positive number, got {v!r}")
-    return f
-
-
-def _check_point(q, name: str = "q0") -> np.ndarray:
-    a = np.asarray(q, dtype=np.float64)
-    if a.shape != (3,) or not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} must be one finite point (x, y, z) of shape (3,), got shape "
-                         f"{a.shape}")
-    model.check_points(a)
-    return a
-
-
 # --------------------------------------------------------------------------------------
 # Geometry of a shell: label, normal, tangent frame, projection
 # --------------------------------------------------------------------------------------
@@ -138,26 +102,6 @@ def _check_point(q, name: str = "q0") -> np.ndarray:
 
 def _label(q, eps):
     return shells.shell_label(q, eps)
-
-
-def _normal(q, eps):
-    g = jax.grad(_label)(q, eps)
-    return g / jnp.linalg.norm(g)
-
-
-def tangent_frame(q, eps):
-    """Orthonormal basis `(3, 2)` of the tangent plane of the shell through the point `q`.
-
-    `e1` is the projection of `e_x` on the tangent plane (of `e_z` where the normal is
-    within 37 deg of `+-e_x`, which happens only on the layer cap near its rim), `e2 = n x
-    e1` with `n` the unit normal (gradient of `shells.shell_label`). Traceable (JAX).
-    """
-    n = _normal(q, eps)
-    a = jnp.where(jnp.abs(n[0]) < 0.8, jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 0.0, 1.0]))
-    e1 = a - n * jnp.dot(n, a)
-    e1 = e1 / jnp.linalg.norm(e1)
-    e2 = jnp.cross(n, e1)
-    return jnp.stack((e1, e2), axis=1)
 
 
 def _project(q, rbar, eps, steps: int = 2):
@@ -172,7 +116,7 @@ def _pmap(q, protocol, k: int):
     return exact.period_map_unchecked(q, protocol, k)
 
 
-def _inverse_unchecked(q, protocol: Protocol, k):
+def inverse_period_map_unchecked(q, protocol: Protocol, k):
     """`k` periods of the inverse map (each rotation by minus its angle, reverse order)."""
     def one(_, c):
         x, y, z = c
@@ -188,7 +132,7 @@ def _inverse_unchecked(q, protocol: Protocol, k):
     return jnp.stack((x, y, z), axis=-1)
 
 
-_inverse_jit = jax.jit(_inverse_unchecked)
+_inverse_jit = jax.jit(inverse_period_map_unchecked)
 
 
 def inverse_period_map(points, protocol: Protocol, periods: int = 1) -> np.ndarray:
@@ -204,7 +148,7 @@ def inverse_period_map(points, protocol: Protocol, periods: int = 1) -> np.ndarr
     """
     exact.check_protocol(points, protocol, periods)
     return np.asarray(_inverse_jit(jnp.asarray(points, jnp.float64),
-                                   exact._f64_protocol(protocol), int(periods)))
+                                   exact.f64_protocol(protocol), int(periods)))
 
 
 def _c2(q):
@@ -231,7 +175,7 @@ def reversor(points, protocol: Protocol) -> np.ndarray:
     """
     exact.check_protocol(points, protocol)
     return np.asarray(_reversor_jit(jnp.asarray(points, jnp.float64),
-                                    exact._f64_protocol(protocol)))
+                                    exact.f64_protocol(protocol)))
 
 
 # --------------------------------------------------------------------------------------
@@ -243,8 +187,8 @@ def _tangent_jac(q, protocol, k: int):
     """`(M, J)`: the 2x2 tangent-space Jacobian `E(P^k q)^T DP^k(q) E(q)` and `DP^k`."""
     eps = protocol.eps_z
     J = jax.jacfwd(lambda a: _pmap(a, protocol, k))(q)
-    E0 = tangent_frame(q, eps)
-    E1 = tangent_frame(_pmap(q, protocol, k), eps)
+    E0 = shells.tangent_frame(q, eps)
+    E1 = shells.tangent_frame(_pmap(q, protocol, k), eps)
     return E1.T @ J @ E0, J
 
 
@@ -255,10 +199,10 @@ def tangent_jacobian(q, rbar, protocol: Protocol, period: int = 1) -> np.ndarray
 
     **Returns:** NumPy array `(2, 2)`.
     """
-    _check_symmetric(rbar, protocol)
-    q = _check_point(q, "q")
-    k = _check_int(period, "period")
-    return np.asarray(_tangent_jit(jnp.asarray(q), exact._f64_protocol(protocol), k))
+    shells.check_shell_protocol(rbar, protocol)
+    q = model.check_point(q, "q")
+    k = model.check_int(period, "period", 1)
+    return np.asarray(tangent_jacobian_unchecked(jnp.asarray(q), exact.f64_protocol(protocol), k))
 
 
 def _newton_core(q, rbar, protocol, k: int, iters: int = 40):
@@ -322,21 +266,21 @@ def shell_newton(q0, rbar, protocol: Protocol, period: int = 1):
     **Returns:** `(q, residual)`: NumPy arrays `(..., 3)` and `(...)`, the residual being
     `|P^k(q) - q|` (NaN where Newton left the tumbler).
     """
-    _check_symmetric(rbar, protocol)
-    k = _check_int(period, "period")
+    shells.check_shell_protocol(rbar, protocol)
+    k = model.check_int(period, "period", 1)
     a = np.asarray(q0, dtype=np.float64)
     if a.shape[-1:] != (3,) or a.ndim > 2:
         raise ValueError(f"q0 must have shape (3,) or (n, 3), got {a.shape}")
-    p = exact._f64_protocol(protocol)
+    p = exact.f64_protocol(protocol)
     q, _ = _newton_batch(np.atleast_2d(a), jnp.float64(rbar), p, k)
-    res = _residual(q, p, k)
+    res = periodic_residual(q, p, k)
     return (q[0], res[0]) if a.ndim == 1 else (q, res)
 
 
 _pmap_jit = jax.jit(_pmap)
 
 
-def _residual(q, protocol, k):
+def periodic_residual(q, protocol, k):
     q = np.asarray(q)
     ok = np.all(np.isfinite(q), axis=-1)
     ok &= (np.sum(q * q, axis=-1) <= 1.0 + 1e-9) & (q[..., 1] <= 1e-9)
@@ -396,7 +340,7 @@ class PeriodicOrbit(NamedTuple):
 
 
 @jax.jit
-def _tangent_jit(q, protocol, k):
+def tangent_jacobian_unchecked(q, protocol, k):
     return _tangent_jac(q, protocol, k)[0]
 
 
@@ -423,24 +367,24 @@ def orbit_report(q, rbar, protocol: Protocol, period: int, polish: bool = True
 
     **Returns:** a `PeriodicOrbit`.
     """
-    eps = _check_symmetric(rbar, protocol)
-    k = _check_int(period, "period")
-    q = _check_point(q, "q")
-    p = exact._f64_protocol(protocol)
+    eps = shells.check_shell_protocol(rbar, protocol)
+    k = model.check_int(period, "period", 1)
+    q = model.check_point(q, "q")
+    p = exact.f64_protocol(protocol)
     for d in range(1, k + 1):
-        if k % d == 0 and _residual(q, p, d) <= 1e-9:
+        if k % d == 0 and periodic_residual(q, p, d) <= 1e-9:
             k = d
             break
     orbit = _orbit_points(q, p, k)
     if polish:
         pol, _ = _newton_batch(orbit, jnp.float64(rbar), p, k)
         better = np.all(np.isfinite(pol), axis=1) & (
-            _residual(pol, p, k) <= _residual(orbit, p, k))
+            periodic_residual(pol, p, k) <= periodic_residual(orbit, p, k))
         orbit = np.where(better[:, None], pol, orbit)
-    M = np.asarray(_tangent_jit(jnp.asarray(orbit[0]), p, k))
+    M = np.asarray(tangent_jacobian_unchecked(jnp.asarray(orbit[0]), p, k))
     ymid = np.asarray(_first_rotation_jit(jnp.asarray(_pad(orbit)[0]), p))[:k, 1]
     yc = float(shells.y_c(rbar, eps))
-    res = float(np.max(_residual(orbit, p, k)))
+    res = float(np.max(periodic_residual(orbit, p, k)))
     tr, det = float(np.trace(M)), float(np.linalg.det(M))
     kind = classify_trace(tr)
     rot = math.acos(tr / 2.0) / (2 * math.pi) if kind == "elliptic" else math.nan
@@ -461,7 +405,7 @@ def _dl_core(q, C, beta, rbar, protocol, k: int, iters: int):
     def body(_, q):
         f = _pmap(q, protocol, k)
         J = jax.jacfwd(lambda a: _pmap(a, protocol, k))(q)
-        E = tangent_frame(q, eps)
+        E = shells.tangent_frame(q, eps)
         g2 = E.T @ (f - q)
         G2 = E.T @ (J - jnp.eye(3)) @ E
         A = beta * jnp.linalg.norm(g2) * C.T - G2
@@ -547,14 +491,14 @@ def periodic_orbits(rbar, protocol: Protocol, max_period: int = 6, *, seeds: int
     """
     from tumbler_ode import progress as progress_lines
 
-    eps = _check_symmetric(rbar, protocol)
-    K = _check_int(max_period, "max_period")
-    n_seeds = _check_int(seeds, "seeds")
-    iters = _check_int(iterations, "iterations", 0)
-    tol = _check_pos(tol, "tol")
-    dedup = _check_pos(dedup, "dedup")
-    betas = tuple(_check_pos(b, "betas") for b in np.atleast_1d(betas))
-    p = exact._f64_protocol(protocol)
+    eps = shells.check_shell_protocol(rbar, protocol)
+    K = model.check_int(max_period, "max_period", 1)
+    n_seeds = model.check_int(seeds, "seeds", 1)
+    iters = model.check_int(iterations, "iterations", 0)
+    tol = model.check_positive(tol, "tol")
+    dedup = model.check_positive(dedup, "dedup")
+    betas = tuple(model.check_positive(b, "betas") for b in np.atleast_1d(betas))
+    p = exact.f64_protocol(protocol)
     rb = jnp.float64(rbar)
     q0 = _seeds(float(rbar), eps, n_seeds)
     nC, nB = len(SD_MATRICES), len(betas)
@@ -586,7 +530,7 @@ def _search_period(found, k, Q, Cs, Bs, rb, p, iters, rbar, eps, protocol, tol, 
         if bar is not None:
             bar.update((j - i) * k)
     q = np.concatenate(out)
-    res = _residual(q, p, k)
+    res = periodic_residual(q, p, k)
     ok = np.isfinite(res) & (res <= tol)
     lab = np.asarray(shells.shell_label(q[ok], eps)) if ok.any() else np.zeros(0)
     _add_new_orbits(found, q[ok][np.abs(lab - rbar) <= 1e-10], rbar, protocol, k,
@@ -628,14 +572,14 @@ def winding_number(orbit, centre, rbar, protocol: Protocol) -> float:
     **Returns:** a float (a multiple of `1/k` when the orbit circles `centre` with steps of
     less than half a turn).
     """
-    eps = _check_symmetric(rbar, protocol)
+    eps = shells.check_shell_protocol(rbar, protocol)
     o = np.asarray(orbit, dtype=np.float64)
     if o.ndim != 2 or o.shape[1] != 3:
         raise ValueError(f"orbit must have shape (k, 3), got {o.shape}")
-    c = _check_point(centre, "centre")
+    c = model.check_point(centre, "centre")
     k = len(o)
     traj = np.asarray(exact.trajectory(o[0], protocol, k))
-    E = np.asarray(tangent_frame(jnp.asarray(c), eps))
+    E = np.asarray(shells.tangent_frame(jnp.asarray(c), eps))
     v = (traj - c) @ E
     ang = np.arctan2(v[:, 1], v[:, 0])
     d = np.angle(np.exp(1j * np.diff(ang)))
@@ -672,7 +616,7 @@ def _ftle_jit(q, protocol, periods):
     def one(a):
         J = jax.jacfwd(lambda b: exact.period_map_unchecked(b, protocol, periods))(a)
         f = exact.period_map_unchecked(a, protocol, periods)
-        M = tangent_frame(f, eps).T @ J @ tangent_frame(a, eps)
+        M = shells.tangent_frame(f, eps).T @ J @ shells.tangent_frame(a, eps)
         return jnp.log(jnp.linalg.svd(M, compute_uv=False)[0]) / periods
 
     return jax.lax.map(jax.vmap(one), q.reshape(-1, 64, 3)).ravel()
@@ -688,9 +632,9 @@ def shell_ftle(rbar, protocol: Protocol, periods: int = 60, n: int = 64) -> Shel
 
     **Returns:** a `ShellFTLE` (NumPy).
     """
-    eps = _check_symmetric(rbar, protocol)
-    periods = _check_int(periods, "periods")
-    n = _check_int(n, "n", 2)
+    eps = shells.check_shell_protocol(rbar, protocol)
+    periods = model.check_int(periods, "periods", 1)
+    n = model.check_int(n, "n", 2)
     if (n * n) % 64:
         raise ValueError(f"n must make n^2 a multiple of 64 (n = 8, 16, 24, ...), got {n}")
     yc = float(shells.y_c(rbar, eps))
@@ -699,7 +643,7 @@ def shell_ftle(rbar, protocol: Protocol, periods: int = 60, n: int = 64) -> Shel
     y = -rbar + (yc + rbar) * i
     yy, pp = np.meshgrid(y, phi, indexing="ij")
     pts = np.asarray(shells.shell_point(pp, yy, rbar))
-    f = np.asarray(_ftle_jit(jnp.asarray(pts.reshape(-1, 3)), exact._f64_protocol(protocol),
+    f = np.asarray(_ftle_jit(jnp.asarray(pts.reshape(-1, 3)), exact.f64_protocol(protocol),
                              periods)).reshape(n, n)
     return ShellFTLE(f, phi, y, pts, float(shells.bulk_area(rbar, eps)) / (n * n), periods,
                      float(rbar))
@@ -726,7 +670,7 @@ def island_area(field: ShellFTLE, orbit: PeriodicOrbit, threshold: float | None 
                          f"{type(field).__name__}")
     if threshold is None:
         threshold = 2.0 * math.log(field.periods) / field.periods
-    threshold = _check_pos(threshold, "threshold")
+    threshold = model.check_positive(threshold, "threshold")
     reg = field.ftle < threshold
     n = reg.shape[1]
     # periodic in longitude: label a copy with the grid repeated once to the right
@@ -800,15 +744,15 @@ def symmetry_line_orbits(rbar, protocol: Protocol, max_period: int = 6, *, n: in
 
     **Returns:** list of `PeriodicOrbit` (periods dividing `2, 4, ..., <= max_period`).
     """
-    eps = _check_symmetric(rbar, protocol)
+    eps = shells.check_shell_protocol(rbar, protocol)
     if not np.isclose(float(cast(float, protocol.theta_z)),
                       float(cast(float, protocol.theta_x)), rtol=0, atol=1e-15):
         raise ValueError("symmetry lines need theta_z == theta_x (the reflection reversor "
                          f"exists only then), got theta_z_deg={float(protocol.theta_z_deg)!r}, "
                          f"theta_x_deg={float(protocol.theta_x_deg)!r}")
-    K = _check_int(max_period, "max_period")
-    n = _check_int(n, "n", 8)
-    p = exact._f64_protocol(protocol)
+    K = model.check_int(max_period, "max_period", 1)
+    n = model.check_int(n, "n", 8)
+    p = exact.f64_protocol(protocol)
     yc = float(shells.y_c(rbar, eps))
     amax = float(np.arccos(-yc / rbar))
     a = np.linspace(-amax, amax, n)
@@ -827,12 +771,12 @@ def symmetry_line_orbits(rbar, protocol: Protocol, max_period: int = 6, *, n: in
             lo, glo = np.where(left, mid, lo), np.where(left, gm, glo)
             hi = np.where(left, hi, mid)
         q = np.asarray(_line_points(jnp.asarray(0.5 * (lo + hi)), rb))
-        res0 = _residual(q, p, 2 * j)
+        res0 = periodic_residual(q, p, 2 * j)
         q = q[np.isfinite(res0) & (res0 < 1e-6)]  # a jump of g (region boundary) is no root
         if not len(q):
             continue
         q, _ = _newton_batch(q, rb, p, 2 * j)
-        res = _residual(q, p, 2 * j)
+        res = periodic_residual(q, p, 2 * j)
         _add_new_orbits(found, q[np.isfinite(res) & (res <= tol)], rbar, protocol, 2 * j,
                         tol, 1e-9, 1e-7, minimal=False)
     return _sorted_orbits(found)

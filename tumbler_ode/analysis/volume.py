@@ -149,7 +149,7 @@ def _counts(x, y, z, gray, edges, eps_s, N, nb):
 
 
 #: The intensity of segregation from bin counts: the one formula (`mixing`), on volume bins.
-_intensity = mixing._intensity_from_counts
+_intensity = mixing.intensity_from_counts
 
 
 def _stats(x, y, z, gray, edges, eps_s, N, nb):

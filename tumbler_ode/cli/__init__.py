@@ -37,7 +37,10 @@ try:  # typer >= 0.26 vendors click as typer._click
 except ImportError:  # pragma: no cover - older typer uses click itself
     import click.exceptions as _click_exc  # type: ignore[no-redef]  # old typer: click
 from tumbler_ode.cli import compare, dynamics, maps, mix, orbits, scenes, study, validate  # noqa: F401,E402
-from tumbler_ode.cli._common import _COMMAND, _NOTE, CLIError, _err, app  # noqa: F401,E402
+from tumbler_ode.cli._common import COMMAND as _COMMAND  # noqa: E402
+from tumbler_ode.cli._common import NOTE as _NOTE  # noqa: E402
+from tumbler_ode.cli._common import CLIError, app  # noqa: F401,E402
+from tumbler_ode.cli._common import err as _err  # noqa: E402
 
 _EXITS = tuple({typer.Exit, *(getattr(m, "Exit", typer.Exit) for m in (_click_exc,))})
 _ABORTS = tuple({typer.Abort, *(getattr(m, "Abort", typer.Abort) for m in (_click_exc,))})

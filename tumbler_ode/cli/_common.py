@@ -46,7 +46,7 @@ class CLIError(Exception):
     """An error to report to the user as one line (exit code 2)."""
 
 
-def _count(text) -> int:
+def parse_count(text) -> int:
     """Parse a count option: a whole number, also written like `1e6` (`1.5`, `1e308` and
     numbers above `guard.COUNT_MAX` are refused; typer names the option)."""
     try:
@@ -76,7 +76,7 @@ AllowLargeOpt = Annotated[bool, typer.Option(
 def Count(help: str, *names: str):  # noqa: N802 - reads as an option kind
     """An integer option that also accepts `1e6`-style whole numbers, used as
     `Annotated[int, Count(help)]` (mypy rejects a call as the annotation itself)."""
-    return typer.Option(*names, help=help, parser=_count)
+    return typer.Option(*names, help=help, parser=parse_count)
 
 
 #: The shell-run options shared by `mix` and `study`: bins and tracers per direction, and
@@ -117,7 +117,7 @@ def _global_options(
         try:
             d = compilation_cache.enable()
         except OSError as e:  # an unusable cache folder never stops a command
-            _err(f"tumbler-ode: warning: no compilation cache ({e.filename}: {e.strerror})")
+            err(f"tumbler-ode: warning: no compilation cache ({e.filename}: {e.strerror})")
             compilation_cache.disable()
     else:
         compilation_cache.disable()
@@ -126,14 +126,14 @@ def _global_options(
 
 
 #: What a command has done so far, for the line printed on an interrupt.
-_NOTE = {"text": ""}
+NOTE = {"text": ""}
 
 
-def _note(text: str) -> None:
-    _NOTE["text"] = text
+def note(text: str) -> None:
+    NOTE["text"] = text
 
 
-def _err(line: str) -> None:
+def err(line: str) -> None:
     typer.echo(line, err=True)
 
 
@@ -149,13 +149,13 @@ def parse_point(text: str) -> tuple[float, float, float]:
     return vals  # type: ignore[return-value]
 
 
-def _points(texts, name="--point") -> np.ndarray:
+def parse_points(texts, name="--point") -> np.ndarray:
     pts = np.array([parse_point(p) for p in texts], dtype=np.float64).reshape(-1, 3)
     model.check_points(pts, name=name)
     return pts
 
 
-def _depths(eps, eps_z, eps_x) -> tuple[float, float]:
+def parse_depths(eps, eps_z, eps_x) -> tuple[float, float]:
     """`(eps_z, eps_x)` from `--eps` or `--eps-z`/`--eps-x` (not both), each checked."""
     if eps is not None and (eps_z is not None or eps_x is not None):
         both = "/".join(n for n, v in (("--eps-z", eps_z), ("--eps-x", eps_x)) if v is not None)
@@ -170,26 +170,26 @@ def _depths(eps, eps_z, eps_x) -> tuple[float, float]:
     return float(ez), float(ex)
 
 
-def _eps(eps) -> float:
+def parse_eps(eps) -> float:
     e = DEFAULT_EPS if eps is None else eps
     model.check_eps(e, "--eps")
     return float(e)
 
 
-def _angle(deg: float, name: str) -> float:
+def parse_angle(deg: float, name: str) -> float:
     """Check an angle option given in degrees; return it in radians."""
     model.check_theta(deg, name, unit="deg")
     return float(np.deg2rad(deg))
 
 
-def _rbar(rbar: float, eps: float, eps_name: str = "--eps") -> float:
+def parse_rbar(rbar: float, eps: float, eps_name: str = "--eps") -> float:
     model.check_scalar(rbar, "--rbar")
     if not (np.isfinite(rbar) and eps < rbar < 1.0):
         raise CLIError(f"--rbar must lie in ({eps_name}, 1) = ({eps:g}, 1), got {rbar!r}")
     return float(rbar)
 
 
-def _solver_opts(method, solver, rtol, atol, methods=("exact", "diffrax", "scipy")) -> dict:
+def solver_opts(method, solver, rtol, atol, methods=("exact", "diffrax", "scipy")) -> dict:
     """The method's options from `--solver`, `--rtol`, `--atol` (the registry's mapping)."""
     from tumbler_ode.integrators.methods import Exact, method_from_name, method_options
 
@@ -209,29 +209,29 @@ def _solver_opts(method, solver, rtol, atol, methods=("exact", "diffrax", "scipy
     return opts
 
 
-def _show_estimate(est: guard.Estimate, option: str = "", allow_large: bool = False,
+def show_estimate(est: guard.Estimate, option: str = "", allow_large: bool = False,
                    **refuse) -> guard.Estimate:
     """Print the estimate (stderr), refuse the work if it does not fit or if it is above
     the budget and `--allow-large` was not given, else print the compilation this command
     line will pay (from the cache's state and its runs measured before)."""
-    _err(est.text())
+    err(est.text())
     est = est.refuse_if_too_big(option, allow_large=allow_large, **refuse)
-    _err(_compile_line(guard.OVERHEAD_S.get(est.method, 0.0)))
+    err(compile_line(guard.OVERHEAD_S.get(est.method, 0.0)))
     return est
 
 
 #: The command line being run (`main` sets it): the key of its measured start-up.
-_COMMAND = {"key": ""}
+COMMAND = {"key": ""}
 
 
-def _compile_line(guess_s: float) -> str:
+def compile_line(guess_s: float) -> str:
     from tumbler_ode import compilation_cache
 
-    return "  " + compilation_cache.startup_line(_COMMAND["key"], guess_s)
+    return "  " + compilation_cache.startup_line(COMMAND["key"], guess_s)
 
 
 
-def _parse_floats(text: str | None, name: str) -> list[float] | None:
+def parse_floats(text: str | None, name: str) -> list[float] | None:
     """Parse `"a,b,c"` into floats, or raise `CLIError`; `None` stays `None`."""
     if text is None:
         return None

@@ -18,11 +18,11 @@ from tumbler_ode.cli._common import (  # noqa: F401
     Protocol,  # imported on first use
     ThetaXDeg,
     ThetaZDeg,
-    _angle,
-    _depths,
-    _show_estimate,
     app,
     model,  # imported on first use
+    parse_angle,
+    parse_depths,
+    show_estimate,
 )
 
 
@@ -79,14 +79,14 @@ def compare_cmd(
     scipy_points = model.check_int(scipy_points, "--scipy-points", 1)
     periods = model.check_periods(periods, 1, "--periods")
     seed = model.check_int(seed, "--seed", 0)
-    ez, ex = _depths(eps, eps_z, eps_x)
-    tz, tx = _angle(theta_z_deg, "--theta-z-deg"), _angle(theta_x_deg, "--theta-x-deg")
+    ez, ex = parse_depths(eps, eps_z, eps_x)
+    tz, tx = parse_angle(theta_z_deg, "--theta-z-deg"), parse_angle(theta_x_deg, "--theta-x-deg")
     n_sc = sum(s in reference.METHODS for s in solvers) * min(points, scipy_points)
     n_dx = sum(s not in reference.METHODS for s in solvers) * points
     n_rt = 1 if dt is not None else len(rtols)
     est_sc = guard.Estimate(maps=2.0 * periods * n_sc * n_rt, memory=0, method="scipy")
     est_dx = guard.Estimate(maps=2.0 * periods * n_dx * n_rt, memory=0, method="diffrax")
-    _show_estimate(guard.Estimate(maps=est_sc.maps + est_dx.maps,
+    show_estimate(guard.Estimate(maps=est_sc.maps + est_dx.maps,
                                   memory=(n_sc + n_dx) * (2.0 * periods * 8 * 4 + 24 * 16),
                                   method="diffrax" if n_dx else "scipy",
                                   extra_s=est_sc.seconds if n_dx else 0.0),

@@ -17,16 +17,16 @@ from tumbler_ode.cli._common import (  # noqa: F401
     RbarOpt,
     ThetaXDeg,
     ThetaZDeg,
-    _angle,
-    _count,
-    _depths,
-    _eps,
-    _points,
-    _rbar,
-    _show_estimate,
     app,
     model,  # imported on first use
     np,  # imported on first use
+    parse_angle,
+    parse_count,
+    parse_depths,
+    parse_eps,
+    parse_points,
+    parse_rbar,
+    show_estimate,
 )
 
 
@@ -63,18 +63,18 @@ def lyapunov_cmd(
 
     if eps is None and eps_z is None and eps_x is None:
         eps = 0.05
-    ez, ex = _depths(eps, eps_z, eps_x)
-    tz, tx = _angle(theta_z_deg, "--theta-z-deg"), _angle(theta_x_deg, "--theta-x-deg")
+    ez, ex = parse_depths(eps, eps_z, eps_x)
+    tz, tx = parse_angle(theta_z_deg, "--theta-z-deg"), parse_angle(theta_x_deg, "--theta-x-deg")
     seeds = model.check_int(seeds, "--seeds", 1)
     periods = model.check_periods(periods, 1, "--periods")
     transient = model.check_periods(transient, 0, "--transient")
     if point:
-        pts = _points(point)
+        pts = parse_points(point)
     else:
-        _rbar(rbar, ez, "--eps" if eps_z is None else "--eps-z")
+        parse_rbar(rbar, ez, "--eps" if eps_z is None else "--eps-z")
         pts = _shell_seed_points(rbar, ez, seeds)
     n = len(pts)
-    _show_estimate(guard.Estimate(maps=2.0 * (periods + transient) * n * 3,
+    show_estimate(guard.Estimate(maps=2.0 * (periods + transient) * n * 3,
                                   memory=n * 64 * 8 + 2**20,
                                   extra_s=(periods + transient) * 2.5e-6),
                    "--periods/--seeds", allow_large)
@@ -113,7 +113,7 @@ def periodic_points_cmd(
     eps: EpsOpt = None,
     period: Annotated[list[int] | None, typer.Option(
         "--period", help="Period k >= 1 (repeat for several; default 1 and 2).",
-        parser=_count)] = None,
+        parser=parse_count)] = None,
     seeds: Annotated[int, Count("Newton seeds per direction of the chart.")] = 24,
     tol: Annotated[float, typer.Option(
         help="Keep points with |P^k(p) - p| below this (> 0).")] = 1e-10,
@@ -121,15 +121,15 @@ def periodic_points_cmd(
 ) -> None:
     """Period-k points on a shell (Newton from a grid of seeds), with residuals and their
     class (elliptic / hyperbolic / parabolic from the trace of the 2x2 Jacobian)."""
-    tz, tx = _angle(theta_z_deg, "--theta-z-deg"), _angle(theta_x_deg, "--theta-x-deg")
-    eps = _eps(eps)
-    rbar = _rbar(rbar, eps)
+    tz, tx = parse_angle(theta_z_deg, "--theta-z-deg"), parse_angle(theta_x_deg, "--theta-x-deg")
+    eps = parse_eps(eps)
+    rbar = parse_rbar(rbar, eps)
     ks = [model.check_int(k, "--period", 1) for k in (period or [1, 2])]
     seeds = model.check_int(seeds, "--seeds", 1)
     tol = model.check_positive(tol, "--tol")
     # Newton (up to ~40 steps of P^k and its Jacobian) from seeds^2 starts, then the
     # candidates' orbits (k positions each)
-    _show_estimate(guard.Estimate(maps=sum(2.0 * k * 40 * 3 for k in ks) * seeds**2,
+    show_estimate(guard.Estimate(maps=sum(2.0 * k * 40 * 3 for k in ks) * seeds**2,
                                   memory=max(ks) * seeds**2 * 48 + 2**20,
                                   extra_s=sum(ks) * 40 * 2.5e-6),
                    "--period/--seeds", allow_large)
@@ -167,9 +167,9 @@ def ftle_cmd(
 ) -> None:
     """FTLE field after n periods on a shell's bulk zone (equal-area grid), with the
     regular (unmixed) area fraction it implies."""
-    tz, tx = _angle(theta_z_deg, "--theta-z-deg"), _angle(theta_x_deg, "--theta-x-deg")
-    eps = _eps(eps)
-    rbar = _rbar(rbar, eps)
+    tz, tx = parse_angle(theta_z_deg, "--theta-z-deg"), parse_angle(theta_x_deg, "--theta-x-deg")
+    eps = parse_eps(eps)
+    rbar = parse_rbar(rbar, eps)
     periods = model.check_periods(periods, 1, "--periods")
     n_phi = model.check_int(n_phi, "--n-phi", 1)
     n_y = model.check_int(n_y, "--n-y", 1)
@@ -180,7 +180,7 @@ def ftle_cmd(
     if figure is not None:
         guard.check_output(figure, "file", "--figure")
     cells = n_phi * n_y
-    _show_estimate(guard.Estimate(maps=2.0 * periods * cells * 4, memory=cells * 8 * 64,
+    show_estimate(guard.Estimate(maps=2.0 * periods * cells * 4, memory=cells * 8 * 64,
                                   extra_s=periods * 2.5e-6),
                    "--periods/--n-phi/--n-y", allow_large)
     from tumbler_ode.analysis import dynamics

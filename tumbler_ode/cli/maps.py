@@ -18,14 +18,14 @@ from tumbler_ode.cli._common import (  # noqa: F401
     Protocol,  # imported on first use
     ThetaXDeg,
     ThetaZDeg,
-    _angle,
-    _depths,
-    _note,
-    _points,
-    _show_estimate,
     app,
     model,  # imported on first use
+    note,
     np,  # imported on first use
+    parse_angle,
+    parse_depths,
+    parse_points,
+    show_estimate,
 )
 
 
@@ -70,9 +70,9 @@ def map_points(
 ) -> None:
     """Map points with the exact solution and print a table of their positions
     (computed in blocks: memory stays small whatever --periods)."""
-    pts = _points(point)
-    ez, ex = _depths(eps, eps_z, eps_x)
-    tz, tx = _angle(theta_z_deg, "--theta-z-deg"), _angle(theta_x_deg, "--theta-x-deg")
+    pts = parse_points(point)
+    ez, ex = parse_depths(eps, eps_z, eps_x)
+    tz, tx = parse_angle(theta_z_deg, "--theta-z-deg"), parse_angle(theta_x_deg, "--theta-x-deg")
     periods = model.check_periods(periods, 0, "--periods")
     every = model.check_int(every, "--every", 1)
     n = len(pts)
@@ -80,7 +80,7 @@ def map_points(
     rows = n * (periods // every + 1 + (periods % every != 0))
     # time: the batched rate, plus the scan's cost per period (2.5 us, measured: 1e7 periods
     # of one point in 25 s) and per printed row (~3 us)
-    _show_estimate(guard.Estimate(maps=2.0 * periods * n, memory=2 * (block + 1) * n * 24,
+    show_estimate(guard.Estimate(maps=2.0 * periods * n, memory=2 * (block + 1) * n * 24,
                                   extra_s=rows * 3e-6 + periods * MAP_PERIOD_S,
                                   what=f"blocks of {block} periods"), "--periods", allow_large)
     from tumbler_ode.core import exact
@@ -120,7 +120,7 @@ def map_points(
             cur = traj[-1]
             if bar is not None:
                 bar.update(k)
-            _note(f"after {start} of {periods} periods (the rows printed are complete)")
+            note(f"after {start} of {periods} periods (the rows printed are complete)")
             if start >= periods:
                 break
         if single:

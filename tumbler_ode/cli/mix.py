@@ -23,16 +23,16 @@ from tumbler_ode.cli._common import (  # noqa: F401
     SolverOpt,
     ThetaXDeg,
     ThetaZDeg,
-    _angle,
-    _eps,
-    _err,
-    _note,
-    _rbar,
-    _show_estimate,
-    _solver_opts,
     app,
+    err,
     model,  # imported on first use
+    note,
     np,  # imported on first use
+    parse_angle,
+    parse_eps,
+    parse_rbar,
+    show_estimate,
+    solver_opts,
 )
 
 
@@ -64,20 +64,20 @@ def mix_cmd(
     allow_large: AllowLargeOpt = False,
 ) -> None:
     """Intensity of segregation on one shell: print tau, bias, R^2, RMSE; write the panel."""
-    _angle(theta_z_deg, "--theta-z-deg"), _angle(theta_x_deg, "--theta-x-deg")
-    eps = _eps(eps)
-    rbar = _rbar(rbar, eps)
+    parse_angle(theta_z_deg, "--theta-z-deg"), parse_angle(theta_x_deg, "--theta-x-deg")
+    eps = parse_eps(eps)
+    rbar = parse_rbar(rbar, eps)
     periods = model.check_periods(periods, 2, "--periods")
     n_bins = model.check_int(n_bins, "--N", 1)
     m_tracers = model.check_int(m_tracers, "--M", 1)
-    opts = _solver_opts(method, solver, rtol, atol)
+    opts = solver_opts(method, solver, rtol, atol)
     pattern_periods = model.check_periods(pattern_periods, 0, "--pattern-periods")
     pattern_m = model.check_int(pattern_m, "--pattern-M", 1)
     poincare_periods = model.check_periods(poincare_periods, 1, "--poincare-periods")
     if curve_csv is not None:
         guard.check_output(curve_csv, "file", option="--curve")
     if plot:
-        stem = f"mix_tz{theta_z_deg:g}_tx{theta_x_deg:g}_R{rbar:g}_eps{eps:g}"
+        stem = f"mix_tz{theta_z_deg:g}_tx{theta_x_deg:g}_R{rbar:g}parse_eps{eps:g}"
         if out is not None and not out.strip():
             raise CLIError(f"--out {out!r}: empty; give a file stem such as 'panel' (writes "
                            "panel.png and panel.pdf) or a folder")
@@ -87,7 +87,7 @@ def mix_cmd(
                 os.path.basename(out) in (".", ".."):
             # a folder where a file stem is meant: the default stem inside it
             out = os.path.join(out, stem)
-            _err(f"--out names a folder: the panel is written as {out}.png and {out}.pdf")
+            err(f"--out names a folder: the panel is written as {out}.png and {out}.pdf")
         for suffix in ("png", "pdf"):
             guard.check_output(f"{out}.{suffix}", "file")
     show = progress  # a bar on a terminal, lines in a log (tumbler_ode.progress)
@@ -103,12 +103,12 @@ def mix_cmd(
     if plot:
         parts["--N/--pattern-M"] = n_bins**2 * pattern_m**2 * 24 * 8
         parts["--poincare-periods"] = (poincare_periods + 1) * 16 * 24
-    _show_estimate(guard.Estimate(maps=maps, memory=mem, method=method,
+    show_estimate(guard.Estimate(maps=maps, memory=mem, method=method,
                                   what=f"{tracers} tracers, I(n) for n = 0..{periods}"),
                    max(parts, key=lambda k: parts[k]), allow_large)
     from tumbler_ode.analysis import mixing
 
-    _note("before I(n) was complete; nothing was written")
+    note("before I(n) was complete; nothing was written")
     from tumbler_ode.integrators.methods import method_from_name
 
     protocol = Protocol.symmetric_deg(eps, theta_z_deg, theta_x_deg)
@@ -140,8 +140,8 @@ def mix_cmd(
         from tumbler_ode import plotting
 
         if show:
-            _err("drawing the panel (pattern, Poincare section, I(n)) ...")
-        _note("while drawing the panel (the numbers above are complete; the panel files "
+            err("drawing the panel (pattern, Poincare section, I(n)) ...")
+        note("while drawing the panel (the numbers above are complete; the panel files "
               "may be missing)")
         panel = plotting.case_panel(rbar, protocol, curve=curve,
                                     pattern_periods=pattern_periods, pattern_M=pattern_m,
@@ -194,14 +194,14 @@ def peclet_cmd(
     """Peclet sweep on a band of shells: tracers seeded on shell Rbar diffuse; I(n) in the
     band Rbar +- w, tau and bias against Pe = 1/D (one seed for every Pe)."""
     from tumbler_ode.analysis import band
-    from tumbler_ode.cli._common import CLIError, _parse_floats
+    from tumbler_ode.cli._common import CLIError, parse_floats
     from tumbler_ode.integrators.methods import METHODS, method_from_name
 
-    _angle(theta_z_deg, "--theta-z-deg"), _angle(theta_x_deg, "--theta-x-deg")
-    eps = _eps(eps)
-    rbar = _rbar(rbar, eps)
+    parse_angle(theta_z_deg, "--theta-z-deg"), parse_angle(theta_x_deg, "--theta-x-deg")
+    eps = parse_eps(eps)
+    rbar = parse_rbar(rbar, eps)
     periods = model.check_periods(periods, 2, "--periods")
-    pes = _parse_floats(pe, "--pe") or []
+    pes = parse_floats(pe, "--pe") or []
     for v in pes:
         model.check_positive(v, "--pe")
     width = band.check_width(band_width, "--band-width")
@@ -221,27 +221,27 @@ def peclet_cmd(
         guard.check_output(path, "file", option=name)
     if plot:
         if out is None:
-            out = f"peclet_tz{theta_z_deg:g}_tx{theta_x_deg:g}_R{rbar:g}_eps{eps:g}"
+            out = f"peclet_tz{theta_z_deg:g}_tx{theta_x_deg:g}_R{rbar:g}parse_eps{eps:g}"
         for suffix in ("png", "pdf"):
             guard.check_output(f"{out}.{suffix}", "file")
     show = guard.progress_enabled(progress)
     tracers = n_bins**2 * m_tracers**2
     runs = len(pes) + bool(deterministic)
-    _show_estimate(guard.Estimate(
+    show_estimate(guard.Estimate(
         maps=2.0 * periods * tracers * len(pes), memory=tracers * 24 * 8 + runs * (periods + 1)
         * 40, method=base.name, extra_s=2.0 * periods * tracers / guard.RATES["exact"],
         what=f"{tracers} tracers, {runs} curves I(n) for n = 0..{periods}"), "--periods")
-    _note("before the sweep was complete; nothing was written")
+    note("before the sweep was complete; nothing was written")
     protocol = Protocol.symmetric_deg(eps, theta_z_deg, theta_x_deg)
 
     def on_run(k, v):
-        _err(f"peclet: run {k + 1} of {runs}, Pe = {v:g}")
+        err(f"peclet: run {k + 1} of {runs}, Pe = {v:g}")
 
     sw = band.peclet_sweep(rbar, protocol, periods, pes, method=base, width=width, N=n_bins,
                            M=m_tracers, deterministic=deterministic, progress=show,
                            on_run=on_run)
     rows = sw.rows()
-    _note("while writing the results (some files may be missing)")
+    note("while writing the results (some files may be missing)")
     band.write_sweep(rows, list(sw.I), csv, curves_csv)
     typer.echo(f"peclet: theta_z = {theta_z_deg:g} deg, theta_x = {theta_x_deg:g} deg, "
                f"Rbar = {rbar:g} +- {width:g}, eps = {eps:g}, p = {periods}, N = {n_bins}, "

@@ -27,15 +27,15 @@ from tumbler_ode.cli._common import (
     RbarOpt,
     ThetaXDeg,
     ThetaZDeg,
-    _angle,
-    _eps,
-    _note,
-    _rbar,
-    _show_estimate,
     app,
     model,  # imported on first use
+    note,
     np,  # imported on first use
+    parse_angle,
+    parse_eps,
     parse_point,
+    parse_rbar,
+    show_estimate,
 )
 
 #: The worked example of issue 18 (the defaults of the three commands).
@@ -64,10 +64,10 @@ IterOpt = Annotated[int, Count("Davidchack-Lai iterations per seed of the search
 
 
 def _protocol(theta_z_deg, theta_x_deg, eps, rbar):
-    _angle(theta_z_deg, "--theta-z-deg")
-    _angle(theta_x_deg, "--theta-x-deg")
-    eps = _eps(eps)
-    rbar = _rbar(rbar, eps)
+    parse_angle(theta_z_deg, "--theta-z-deg")
+    parse_angle(theta_x_deg, "--theta-x-deg")
+    eps = parse_eps(eps)
+    rbar = parse_rbar(rbar, eps)
     return Protocol.symmetric_deg(eps, theta_z_deg, theta_x_deg), eps, rbar
 
 
@@ -189,8 +189,8 @@ def orbits_cmd(
     max_period = model.check_int(max_period, "--max-period", 1)
     seeds, iterations, tol = _search_opts(seeds, iterations, tol)
     json_path = _out_path(json_path, "--json", (".json",))
-    _show_estimate(_search_estimate(seeds, iterations, range(1, max_period + 1)), "--seeds")
-    _note("during the orbit search; nothing was written")
+    show_estimate(_search_estimate(seeds, iterations, range(1, max_period + 1)), "--seeds")
+    note("during the orbit search; nothing was written")
     from tumbler_ode.analysis import periodic_orbits as po
 
     orbs = po.periodic_orbits(rbar, protocol, max_period, seeds=seeds, iterations=iterations,
@@ -243,7 +243,7 @@ def _stop(parameter: str, stop, rbar: float, eps: float) -> float:
             raise CLIError(f"--stop for --parameter eps must lie in (0, --rbar) = "
                            f"(0, {rbar:g}), got {stop!r}")
         return float(stop)
-    return _angle(stop, "--stop")
+    return parse_angle(stop, "--stop")
 
 
 @app.command("continue")
@@ -301,8 +301,8 @@ def continue_cmd(
     est = cont if q is not None else _search_estimate(seeds, iterations, [period])
     if q is None:
         est = guard.Estimate(maps=est.maps + cont.maps, memory=est.memory, what=est.what)
-    _show_estimate(est, "--seeds")
-    _note("before the branch was finished; nothing was written")
+    show_estimate(est, "--seeds")
+    note("before the branch was finished; nothing was written")
     from tumbler_ode.analysis import continuation as co
 
     o, n_match = _start_orbit(rbar, protocol, period, kind, index, q, seeds, iterations,
@@ -429,8 +429,8 @@ def manifolds_cmd(
         maps=grow.maps + _search_estimate(seeds, iterations, [period]).maps,
         memory=max(grow.memory, _search_estimate(seeds, iterations, [period]).memory),
         what=grow.what)
-    _show_estimate(est, "--arclength/--max-spacing")
-    _note("while growing the manifolds; nothing was written")
+    show_estimate(est, "--arclength/--max-spacing")
+    note("while growing the manifolds; nothing was written")
     from tumbler_ode.analysis import manifolds as mf
 
     o, n_match = _start_orbit(rbar, protocol, period, "hyperbolic", index, q, seeds,

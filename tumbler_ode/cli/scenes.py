@@ -8,7 +8,9 @@ import typer
 import typer.main
 
 from tumbler_ode import guard
-from tumbler_ode.cli._common import AllowLargeOpt, CLIError, ProgressOpt, _compile_line, _note, app  # noqa: F401
+from tumbler_ode.cli._common import AllowLargeOpt, CLIError, ProgressOpt, app  # noqa: F401
+from tumbler_ode.cli._common import compile_line as _compile_line
+from tumbler_ode.cli._common import note as _note
 
 
 @app.command("run")

@@ -19,15 +19,15 @@ from tumbler_ode.cli._common import (  # noqa: F401
     ProgressOpt,
     RtolOpt,
     SolverOpt,
-    _count,
-    _err,
-    _note,
-    _parse_floats,
-    _solver_opts,
     app,
     model,  # imported on first use
     np,  # imported on first use
 )
+from tumbler_ode.cli._common import err as _err
+from tumbler_ode.cli._common import note as _note
+from tumbler_ode.cli._common import parse_count as _count
+from tumbler_ode.cli._common import parse_floats as _parse_floats
+from tumbler_ode.cli._common import solver_opts as _solver_opts
 
 
 @app.command("study")

@@ -74,6 +74,8 @@ __all__ = [
     "trajectory",
     "crossings",
     "crossing_range",
+    "orbit_position",
+    "f64_protocol",
 ]
 
 _PI = jnp.pi
@@ -251,7 +253,7 @@ def orbit_plane(u, y, w, eps, math=None) -> Orbit:
     return Orbit(layer, r, rho, beta, s, period, jnp.sqrt(L2), gap)
 
 
-def _position(o: Orbit, s, w, eps, math=None):
+def orbit_position(o: Orbit, s, w, eps, math=None):
     """Point of the orbit `o` at phase `s` (`0 <= s <= T`; a rounding error beyond either
     end is continued smoothly), in plane coordinates. Uses `o.r`, `o.rho`, `o.beta`, `o.gap`."""
     math = default_math() if math is None else math
@@ -284,7 +286,7 @@ def advance_plane(o: Orbit, w, eps, theta, math=None):
     math = default_math() if math is None else math
     s = o.s + theta
     s1 = s - jnp.floor(s / o.period) * o.period
-    return _position(o, s1, w, eps, math)
+    return orbit_position(o, s1, w, eps, math)
 
 
 def rotate_plane(u, y, w, eps, theta, math=None):
@@ -298,7 +300,7 @@ def rotate_plane(u, y, w, eps, theta, math=None):
     o = orbit_plane(u, y, w, eps, math)
     s = o.s + theta
     s1 = s - jnp.floor(s / o.period) * o.period
-    return _position(o, s1, w, eps, math)
+    return orbit_position(o, s1, w, eps, math)
 
 
 def rotate_unchecked(points, axis: str, eps, theta):
@@ -382,7 +384,9 @@ def check_protocol(points, protocol, periods=None, min_periods: int = 0) -> Prot
     return protocol
 
 
-def _f64_protocol(p: Protocol) -> Protocol:
+def f64_protocol(p: Protocol) -> Protocol:
+    """The protocol with every parameter a float64 JAX array (one compiled map for every
+    value of the parameters)."""
     return jax.tree_util.tree_map(_as_f64, p)
 
 
@@ -451,9 +455,9 @@ def period_map(points, protocol: Protocol, periods: int = 1, *,
     if _traced(points, protocol):
         # inside a caller's transformation (jax.grad, jit, vmap): a static period count, so
         # that the loop is a scan and reverse-mode differentiation passes through it
-        return period_map_unchecked(_as_f64(points), _f64_protocol(protocol), int(periods))
+        return period_map_unchecked(_as_f64(points), f64_protocol(protocol), int(periods))
     periods = int(periods)
-    pts, p = _as_f64(points), _f64_protocol(protocol)
+    pts, p = _as_f64(points), f64_protocol(protocol)
     chunk = _chunk_periods(_n_points(points))
     if periods <= chunk:
         return _period_map_jit(pts, p, periods)
@@ -491,7 +495,7 @@ def trajectory(points, protocol: Protocol, periods: int, *, allow_large: bool | 
     _check_work(points, periods, 2 * 24.0, 2 * 24.0, allow_large, "trajectory")
     check_protocol(points, protocol, periods)
     periods = int(periods)
-    pts, p = _as_f64(points), _f64_protocol(protocol)
+    pts, p = _as_f64(points), f64_protocol(protocol)
     chunk = _chunk_periods(n)
     if periods <= chunk or _traced(points, protocol):
         return _trajectory_jit(pts, p, periods)

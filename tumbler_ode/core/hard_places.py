@@ -67,7 +67,7 @@ def _on_orbits(r_over_L, w, eps, rng):
     period = eps * np.pi + np.pi - 2.0 * beta
     s = rng.uniform(0.0, 1.0, len(w)) * period
     o = exact.Orbit(layer=None, r=r, rho=rho, beta=beta, s=s, period=period, L=L, gap=gap)
-    u, y = exact._position(o, s, w, eps)
+    u, y = exact.orbit_position(o, s, w, eps)
     return np.asarray(u), np.minimum(np.asarray(y), 0.0)
 
 

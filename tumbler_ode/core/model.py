@@ -93,7 +93,7 @@ def to_plane(points, axis: str):
 def from_plane(u, y, w, axis: str):
     """Inverse of `to_plane`: stack plane coordinates back into `(..., 3)` points."""
     check_axis(axis)
-    xp, _ = _namespace(u, y, w)
+    xp, _ = array_namespace(u, y, w)
     return xp.stack((u, y, w) if axis == "z" else (w, y, u), axis=-1)
 
 
@@ -126,7 +126,7 @@ def _is_jax(*arrays) -> bool:
     return any(isinstance(a, jax.Array | jax.core.Tracer) for a in arrays)
 
 
-def _namespace(*arrays):
+def array_namespace(*arrays):
     """`(xp, sqrt0)`: NumPy for NumPy/Python inputs (fast scalar calls in scipy loops),
     JAX otherwise; `sqrt0(a) = sqrt(max(a, 0))`."""
     if _is_jax(*arrays):
@@ -145,7 +145,7 @@ def half_length_sq(w):
     `w^2 = p + e` exactly (Dekker's product with Veltkamp's split: the products of the
     26-bit halves are exact, FMA or not), then `(1 - p) - e`, where `1 - p` is exact for
     `p >= 1/2` (Sterbenz) and `e` is below an ulp of `p`. Cost: 10 flops."""
-    xp, _ = _namespace(w)
+    xp, _ = array_namespace(w)
     c = 134217729.0 * w  # 2^27 + 1
     hi = c - (c - w)
     lo = w - hi
@@ -156,7 +156,7 @@ def half_length_sq(w):
 
 def delta_plane(u, w, eps):
     """Layer depth in plane coordinates: `delta = eps * sqrt(L^2 - u^2)`, `L^2 = 1 - w^2`."""
-    _, sqrt0 = _namespace(u, w, eps)
+    _, sqrt0 = array_namespace(u, w, eps)
     return eps * sqrt0(half_length_sq(w) - u * u)
 
 
@@ -189,7 +189,7 @@ def delta_signed_plane(u, w, eps):
     side of the axis and the boundary function is monotone (linear) in `y`: there is no
     second zero that a step could jump over.
     """
-    xp, _ = _namespace(u, w, eps)
+    xp, _ = array_namespace(u, w, eps)
     a = half_length_sq(w) - u * u
     return eps * xp.sign(a) * xp.sqrt(xp.abs(a))
 
@@ -244,7 +244,7 @@ def velocity_plane(u, y, w, eps, layer=None, continued=False):
 
     **Returns:** the tuple `(du, dy, dw)`.
     """
-    xp, _ = _namespace(u, y, w, eps)
+    xp, _ = array_namespace(u, y, w, eps)
     if continued:
         d = xp.abs(delta_signed_plane(u, w, eps))
         if layer is None:
@@ -302,7 +302,8 @@ def in_domain(points, tol: float = DOMAIN_TOL):
     return (np.linalg.norm(p, axis=-1) <= 1.0 + tol) & (p[..., 1] <= tol)
 
 
-def _is_concrete(a) -> bool:
+def is_concrete(a) -> bool:
+    """`False` for an abstract value (inside a caller's `jit`/`vmap`): the checks skip it."""
     return not isinstance(a, jax.core.Tracer)
 
 
@@ -314,7 +315,7 @@ def check_points(points, tol: float = DOMAIN_TOL, name: str = "points"):
     `y <= 0` (beyond `tol`). Abstract values (inside a caller's `jit`/`vmap`) are returned
     unchecked.
     """
-    if not _is_concrete(points):
+    if not is_concrete(points):
         return points
     p = np.asarray(points, dtype=np.float64)
     if p.ndim == 0 or p.shape[-1] != 3:
@@ -349,9 +350,20 @@ def check_points(points, tol: float = DOMAIN_TOL, name: str = "points"):
     return points
 
 
+def check_point(q, name: str = "q0") -> np.ndarray:
+    """Validate one point of the tumbler, shape `(3,)` and finite (then `check_points`);
+    returns it as a float64 array."""
+    a = np.asarray(q, dtype=np.float64)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be one finite point (x, y, z) of shape (3,), got shape "
+                         f"{a.shape}")
+    check_points(a, name=name)
+    return a
+
+
 def check_eps(eps, name: str = "eps"):
     """Validate a layer depth parameter: finite and strictly inside `(0, 1)`."""
-    if not _is_concrete(eps):
+    if not is_concrete(eps):
         return eps
     e = np.asarray(eps, dtype=np.float64)
     bad = ~(np.isfinite(e) & (e > 0.0) & (e < 1.0))
@@ -388,7 +400,7 @@ def check_theta(theta, name: str = "theta", unit: str = "rad"):
     `unit`: `"rad"` (the API) or `"deg"` (`theta` given in degrees, as the CLI and scene
     files take it): the bound is converted and the message speaks the user's unit.
     """
-    if not _is_concrete(theta):
+    if not is_concrete(theta):
         return theta
     if unit not in ("rad", "deg"):
         raise ValueError(f"unit must be 'rad' or 'deg', got {unit!r}")
@@ -418,7 +430,7 @@ def check_scalar(value, name: str = "value") -> float:
 
     Abstract values (inside a caller's `jit`/`vmap`) are returned unchecked.
     """
-    if not _is_concrete(value):
+    if not is_concrete(value):
         return value
     if isinstance(value, bool | np.bool_) or isinstance(value, str | bytes):
         raise ValueError(f"{name} must be a number, got {value!r}")
@@ -463,7 +475,7 @@ def check_optional_int(value, name: str = "value", minimum: int | None = 0) -> i
 def check_positive(value, name: str = "value", allow_zero: bool = False) -> float:
     """Validate a tolerance or step: a finite real scalar `> 0` (`>= 0` with `allow_zero`)."""
     v = check_scalar(value, name)
-    if not _is_concrete(v):
+    if not is_concrete(v):
         return v
     if not (np.isfinite(v) and (v >= 0 if allow_zero else v > 0)):
         raise ValueError(f"{name} must be a finite number {'>=' if allow_zero else '>'} 0, "
@@ -471,4 +483,5 @@ def check_positive(value, name: str = "value", allow_zero: bool = False) -> floa
     return v
 
 
-__all__ += ["THETA_MAX", "COUNT_MAX", "check_scalar", "check_int", "check_positive"]
+__all__ += ["THETA_MAX", "COUNT_MAX", "check_scalar", "check_int", "check_positive",
+            "check_optional_int", "check_point", "is_concrete", "array_namespace"]

@@ -30,7 +30,7 @@ ORDERS = ("zx", "xz")
 
 
 def _concrete_scalar(v) -> bool:
-    return model._is_concrete(v) and np.ndim(v) == 0
+    return model.is_concrete(v) and np.ndim(v) == 0
 
 
 class Protocol(eqx.Module):
@@ -118,7 +118,7 @@ class Protocol(eqx.Module):
     @property
     def eps(self):
         """The common layer depth of a symmetric protocol (`ValueError` otherwise)."""
-        if model._is_concrete(self.eps_z) and model._is_concrete(self.eps_x) \
+        if model.is_concrete(self.eps_z) and model.is_concrete(self.eps_x) \
                 and not self.is_symmetric:
             raise ValueError(
                 f"this needs equal layer depths (eps_z == eps_x: the shells are invariant "
@@ -158,8 +158,8 @@ class Protocol(eqx.Module):
 
 
 def _deg2rad(v):
-    return np.deg2rad(v) if model._is_concrete(v) else v * (np.pi / 180.0)
+    return np.deg2rad(v) if model.is_concrete(v) else v * (np.pi / 180.0)
 
 
 def _rad2deg(v):
-    return np.rad2deg(v) if model._is_concrete(v) else v * (180.0 / np.pi)
+    return np.rad2deg(v) if model.is_concrete(v) else v * (180.0 / np.pi)

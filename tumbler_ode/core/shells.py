@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tumbler_ode.core import fastmath, model
+from tumbler_ode.core import exact, fastmath, model
 from tumbler_ode.core.model import safe_sqrt
 
 __all__ = [
@@ -47,13 +47,16 @@ __all__ = [
     "bin_index",
     "bin_index_components",
     "check_rbar",
+    "check_shell_protocol",
+    "shell_normal",
+    "tangent_frame",
 ]
 
 
 def check_rbar(rbar, eps, name: str = "rbar"):
     """Validate a shell label for a layer depth `eps`: `eps < rbar < 1` (concrete inputs)."""
     model.check_eps(eps)
-    if not model._is_concrete(rbar) or not model._is_concrete(eps):
+    if not model.is_concrete(rbar) or not model.is_concrete(eps):
         return rbar
     import numpy as np
 
@@ -67,6 +70,18 @@ def check_rbar(rbar, eps, name: str = "rbar"):
             f"got {float(v)!r}"
         )
     return rbar
+
+
+def check_shell_protocol(rbar, protocol, periods=None, min_periods: int = 0,
+                         name: str = "rbar") -> float:
+    """Validate a run on one shell: a symmetric `Protocol` of scalars (the shells are
+    invariant only for equal layer depths), the shell label `rbar` in `(eps, 1)` and
+    `periods` (skipped if `None`). Returns `eps`."""
+    exact.check_protocol(None, protocol, periods, min_periods)
+    eps = float(protocol.eps)  # ValueError for unequal depths
+    model.check_scalar(rbar, name)
+    check_rbar(rbar, eps, name)
+    return eps
 
 
 def y_c(rbar, eps):
@@ -122,6 +137,32 @@ def shell_label(points, eps):
     r_cap = jnp.sqrt(eps * eps + (1.0 - eps * eps) * hm2)
     r_bulk = jnp.sqrt(x * x + y * y + z * z)
     return jnp.where(layer, r_cap, r_bulk)
+
+
+def shell_normal(point, eps):
+    """Unit normal of the invariant shell through `point` (shape `(3,)`): the normalised
+    gradient of `shell_label` (the sphere's radial direction in the bulk zone, the cap's
+    normal in the flowing layer). Traceable; batch with `jax.vmap`."""
+    g = jax.grad(shell_label)(point, eps)
+    return g / jnp.linalg.norm(g)
+
+
+def tangent_frame(point, eps):
+    """Orthonormal basis `(3, 2)` of the tangent plane of the shell through `point`.
+
+    `e1` is the projection of `e_x` on the tangent plane (of `e_z` where the normal is
+    within 37 deg of `+-e_x`, which happens only on the layer cap near its rim), `e2 = n x
+    e1` with `n = shell_normal(point, eps)`. The projected axis keeps a length of at least
+    0.6 everywhere on every shell, so the frame has no singular point (a frame built on a
+    cross product with `e_y` would vanish at the bottom pole `(0, -Rbar, 0)`, a point of
+    every bulk zone). Traceable; batch with `jax.vmap`.
+    """
+    n = shell_normal(point, eps)
+    a = jnp.where(jnp.abs(n[0]) < 0.8, jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 0.0, 1.0]))
+    e1 = a - n * jnp.dot(n, a)
+    e1 = e1 / jnp.linalg.norm(e1)
+    e2 = jnp.cross(n, e1)
+    return jnp.stack((e1, e2), axis=1)
 
 
 def onto_shell(points, rbar, eps, steps: int = 3):

@@ -297,7 +297,7 @@ def orbit_label(u, y, eps, layer):
     """The orbit label conserved along a region's field, in scaled plane coordinates
     (`L = 1`): `r` in the layer (`r^2 = u^2 + ((y + delta)/eps)^2`, `delta` continued past
     the wall), `rho` in the bulk (`rho^2 = u^2 + y^2`). NumPy in, NumPy out."""
-    xp, _ = model._namespace(u, y, eps)
+    xp, _ = model.array_namespace(u, y, eps)
     c = model.boundary_plane(u, y, 0.0, eps) / eps
     return xp.where(layer, xp.sqrt(u * u + c * c), xp.sqrt(u * u + y * y))
 
