@@ -22,6 +22,7 @@ from tumbler_ode import cli
 from tumbler_ode.analysis import continuation as co
 from tumbler_ode.analysis import manifolds as mf
 from tumbler_ode.analysis import periodic_orbits as po
+from tumbler_ode.analysis import stability
 from tumbler_ode.core import exact, shells
 from tumbler_ode.core.protocol import Protocol
 
@@ -83,7 +84,7 @@ def test_orbits_table_and_json_are_the_library_orbits(orbits_run, fixed_points):
         M = po.tangent_jacobian(q[0], RBAR, PROTOCOL, 1)
         assert d["trace"] == pytest.approx(np.trace(M), abs=1e-9) == o.trace
         assert d["det"] == pytest.approx(1.0, abs=1e-9)
-        assert d["kind"] == o.kind == po.classify_trace(np.trace(M)) == r[1]
+        assert d["kind"] == o.kind == stability.classify_trace(np.trace(M)) == r[1]
         assert d["trace"] == pytest.approx(-6.7356, abs=1e-4)
         assert int(r[0]) == d["period"] == 1
         assert float(r[2]) == pytest.approx(d["trace"], abs=1e-6)

@@ -15,7 +15,7 @@ import pytest
 from helpers import random_points, region_points
 from scipy.integrate import solve_ivp
 
-from tumbler_ode.analysis import dynamics
+from tumbler_ode.analysis import dynamics, stability
 from tumbler_ode.core import exact, model, shells
 from tumbler_ode.core.protocol import Protocol
 
@@ -253,9 +253,12 @@ def test_periodic_points_85_85_period_two():
 
 
 def test_classify_and_input_checks():
-    assert dynamics.classify(1.0) == "elliptic"
-    assert dynamics.classify(-2.5) == "hyperbolic"
-    assert dynamics.classify(2.0) == "parabolic"
+    assert stability.classify_trace(1.0) == "elliptic"
+    assert stability.classify_trace(-2.5) == "reflection-hyperbolic"
+    assert stability.classify_trace(2.5) == "hyperbolic"
+    assert stability.classify_trace(2.0) == "parabolic"
+    assert stability.classify_trace(-2.0 - 0.5 * stability.PARABOLIC_TOL) == "parabolic"
+    assert list(stability.classify_trace([1.9, -3.0])) == ["elliptic", "reflection-hyperbolic"]
     with pytest.raises(ValueError):
         dynamics.periodic_points(0.1, Protocol.symmetric(0.15, 1.0, 1.0))
     with pytest.raises(ValueError):

@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 import tumbler_ode  # noqa: F401
 from tumbler_ode import Protocol
 from tumbler_ode.analysis import periodic_orbits as po
+from tumbler_ode.analysis import stability
 from tumbler_ode.core import exact, shells
 
 EPS, RBAR = 0.15, 0.7
@@ -70,7 +71,7 @@ def test_orbits_are_periodic_area_preserving_and_listed_once(orbits):
         # the orbit's points are the successive images
         img = np.asarray(exact.period_map(o.points, P90, 1))
         assert np.allclose(img, np.roll(o.points, -1, axis=0), atol=1e-12)
-        assert o.kind == po.classify_trace(o.trace)
+        assert o.kind == stability.classify_trace(o.trace)
     pts = np.concatenate([o.points for o in orbits])
     d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.eye(len(pts))
     assert d.min() > 1e-6  # each orbit once, each point once

@@ -53,6 +53,7 @@ import numpy as np  # noqa: E402
 import tumbler_ode  # noqa: E402,F401
 from tumbler_ode import plotting  # noqa: E402
 from tumbler_ode.analysis import dynamics, mixing  # noqa: E402
+from tumbler_ode.analysis.stability import ORBIT_KINDS  # noqa: E402
 from tumbler_ode.core import exact, model, shells  # noqa: E402
 from tumbler_ode.core.protocol import Protocol  # noqa: E402
 
@@ -317,7 +318,7 @@ def explain(rows, top, seeds, periods_ftle):
                                              for f in pts),
                         n_elliptic_p2=sum(f["kind"] == "elliptic" and f["period"] == 2
                                           for f in pts),
-                        n_hyperbolic=sum(f["kind"] == "hyperbolic" for f in pts),
+                        n_hyperbolic=sum(f["kind"] in ORBIT_KINDS["hyperbolic"] for f in pts),
                         max_residual=max([f["residual"] for f in pts], default=float("nan")),
                         regular_fraction=rf.regular, island_fraction=rf.island,
                         ftle_median=float(np.median(rf.field.ftle)),

@@ -40,7 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tumbler_ode.analysis import periodic_orbits as po
+from tumbler_ode.analysis import stability
 from tumbler_ode.core import exact, model, shells
 from tumbler_ode.core.protocol import Protocol
 
@@ -87,7 +87,7 @@ class Branch(NamedTuple):
     - `parameter`: the name of the continued parameter (`PARAMETERS`);
     - `values` `(n,)`: the parameter along the branch (radians for angles);
     - `points` `(n, 3)`, `trace`, `det`, `residual` `(n,)`, `kind` `(n,)` (stability class,
-      `periodic_orbits.classify_trace`), `pattern` `(n, 2 period)` (region pattern);
+      `stability.classify_trace`), `pattern` `(n, 2 period)` (region pattern);
     - `events`: list of `BranchEvent`, in branch order;
     - `stopped`: why the continuation ended (`"reached stop"`, `"max_steps"`, ...);
     - `period`, `rbar`, `protocol`: the orbit's period and the starting shell and protocol.
@@ -321,7 +321,7 @@ def continue_orbit(q0, rbar, protocol: Protocol, period: int = 1, parameter: str
     pattern = np.array([s[3] for s in stab], dtype=bool).reshape(len(Z), 2 * k)
     events = _events(Z, trace, pattern, args, locate)
     return Branch(parameter, Z[:, 3].copy(), Z[:, :3].copy(), trace, det, res,
-                  po.classify_trace(trace) if len(trace) else np.array([], str), pattern,
+                  stability.classify_trace(trace) if len(trace) else np.array([], str), pattern,
                   events, stopped, k, float(rbar), protocol)
 
 

@@ -50,11 +50,11 @@ import numpy as np
 from jax import lax
 
 from tumbler_ode import guard
+from tumbler_ode.analysis import stability
 from tumbler_ode.core import exact, model, shells
 from tumbler_ode.core.protocol import Protocol
 
 __all__ = [
-    "KINDS",
     "rotation_jacobian",
     "period_map_jacobian",
     "chart_point",
@@ -66,7 +66,6 @@ __all__ = [
     "ftle",
     "ftle_field",
     "FTLEField",
-    "classify",
     "PeriodicPoints",
     "periodic_points",
     "RegularFraction",
@@ -74,8 +73,6 @@ __all__ = [
     "side_exchange",
 ]
 
-#: Classes of a periodic point by the trace of its 2x2 Jacobian on the shell.
-KINDS = ("elliptic", "parabolic", "hyperbolic")
 
 
 def _f64(a):
@@ -480,16 +477,6 @@ def ftle_field(rbar, protocol: Protocol, periods: int = 20, n_phi: int = 120,
 # --------------------------------------------------------------------------------------
 
 
-def classify(trace, tol: float = 1e-6):
-    """Class of a periodic point of an area-preserving map from the trace of its 2x2
-    Jacobian: `"elliptic"` (`|tr| < 2 - tol`: eigenvalues on the unit circle, a centre
-    surrounded by an island), `"hyperbolic"` (`|tr| > 2 + tol`: a saddle), else
-    `"parabolic"`. Works on scalars and arrays (returns a NumPy string array)."""
-    t = np.abs(np.asarray(trace, dtype=np.float64))
-    out = np.where(t < 2 - tol, "elliptic", np.where(t > 2 + tol, "hyperbolic", "parabolic"))
-    return out if out.ndim else str(out)
-
-
 class PeriodicPoints(NamedTuple):
     """Periodic points of prime period `period` on shell `rbar` (one row per orbit).
 
@@ -497,7 +484,7 @@ class PeriodicPoints(NamedTuple):
     - `orbit`: `(m, period, 3)`, the orbit `p, P(p), ...`;
     - `residual`: `|P^period(p) - p|` (Euclidean, `(m,)`);
     - `trace`, `det`: of the 2x2 Jacobian of `P^period` on the shell (chart independent);
-    - `kind`: `"elliptic"`, `"parabolic"` or `"hyperbolic"` (see `classify`);
+    - `kind`: `stability.classify_trace` of the trace (one of `stability.KINDS`);
     - `eigenvalues`: `(m, 2)` complex; `rotation`: `arccos(tr/2)/(2 pi)` for elliptic
       points (rotation number of the linearisation), NaN otherwise;
     - `n_seeds`, `n_converged`: seeds tried and Newton runs that met the tolerance;
@@ -570,7 +557,7 @@ def periodic_points(rbar, protocol: Protocol, period: int = 1, seeds: int = 24,
     when it lies in the bulk zone (`y <= y_c`) and `|P^k(p) - p| < tol`; solutions closer than
     `dedup` (chart distance), images of a kept point under `P` (the same orbit) and points of
     lower period (for `period = 2`: fixed points) are dropped. Each kept orbit is classified
-    by the trace of the 2x2 Jacobian of `P^k` on the shell (`classify`).
+    by the trace of the 2x2 Jacobian of `P^k` on the shell (`stability.classify_trace`).
 
     Newton finds points that lie in the bulk zone at sampling time; an orbit with all its
     points in the layer cap at sampling time is not found (its points have no chart value).
@@ -620,7 +607,8 @@ def periodic_points(rbar, protocol: Protocol, period: int = 1, seeds: int = 24,
     tr = np.trace(Jk, axis1=1, axis2=2)
     det = np.linalg.det(Jk) if len(kept) else np.zeros(0)
     eig = np.linalg.eigvals(Jk) if len(kept) else np.zeros((0, 2), complex)
-    kind = np.asarray(classify(tr), dtype=str) if len(kept) else np.zeros(0, dtype=str)
+    kind = (np.asarray(stability.classify_trace(tr), dtype=str) if len(kept)
+            else np.zeros(0, dtype=str))
     rot = np.where(kind == "elliptic", np.arccos(np.clip(tr / 2, -1, 1)) / (2 * np.pi), np.nan)
     pk = p[kept_a] if len(kept) else np.zeros((0, 3))
     phi_y = np.stack((np.arctan2(pk[:, 0], pk[:, 2]), pk[:, 1]), axis=-1)

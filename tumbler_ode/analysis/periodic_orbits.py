@@ -59,13 +59,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tumbler_ode.analysis import stability
 from tumbler_ode.core import exact, model, shells
 from tumbler_ode.core.protocol import Protocol
 
 __all__ = [
     "PeriodicOrbit",
     "SD_MATRICES",
-    "classify_trace",
     "tangent_jacobian",
     "inverse_period_map",
     "reversor",
@@ -85,9 +85,6 @@ SD_MATRICES = np.array([
     [[1, 0], [0, 1]], [[-1, 0], [0, 1]], [[1, 0], [0, -1]], [[-1, 0], [0, -1]],
     [[0, 1], [1, 0]], [[0, -1], [1, 0]], [[0, 1], [-1, 0]], [[0, -1], [-1, 0]],
 ], dtype=np.float64)
-
-#: Trace tolerance of the parabolic class (`|tr| - 2` within it).
-PARABOLIC_TOL = 1e-6
 
 
 # --------------------------------------------------------------------------------------
@@ -290,17 +287,6 @@ def periodic_residual(q, protocol, k):
     return np.where(ok, np.linalg.norm(img - qq, axis=-1), np.nan)
 
 
-def classify_trace(trace, tol: float = PARABOLIC_TOL):
-    """Stability class from the trace of a 2x2 area-preserving Jacobian: `"elliptic"`
-    (`|tr| < 2`), `"hyperbolic"` (`tr > 2`), `"reflection-hyperbolic"` (`tr < -2`) or
-    `"parabolic"` (`||tr| - 2| <= tol`). Works on scalars and arrays (NumPy strings)."""
-    t = np.asarray(trace, dtype=np.float64)
-    out = np.where(np.abs(np.abs(t) - 2.0) <= tol, "parabolic",
-                   np.where(np.abs(t) < 2.0, "elliptic",
-                            np.where(t > 2.0, "hyperbolic", "reflection-hyperbolic")))
-    return str(out) if out.ndim == 0 else out
-
-
 class PeriodicOrbit(NamedTuple):
     """One periodic orbit of the map on a shell.
 
@@ -308,7 +294,7 @@ class PeriodicOrbit(NamedTuple):
     - `points`: `(k, 3)`, the orbit `q, P(q), ..., P^(k-1)(q)`;
     - `residual`: `max_j |P^k(q_j) - q_j|` over the orbit's points;
     - `trace`, `det`: of the 2x2 tangent-space Jacobian of `P^k` (at `points[0]`);
-    - `kind`: `classify_trace(trace)`;
+    - `kind`: `stability.classify_trace(trace)`;
     - `rotation_number`: for an elliptic orbit `arccos(trace/2) / (2 pi)` in `(0, 1/2)`,
       the rotation of its neighbourhood per `k` periods in turns (the linearised twist);
       NaN otherwise;
@@ -386,7 +372,7 @@ def orbit_report(q, rbar, protocol: Protocol, period: int, polish: bool = True
     yc = float(shells.y_c(rbar, eps))
     res = float(np.max(periodic_residual(orbit, p, k)))
     tr, det = float(np.trace(M)), float(np.linalg.det(M))
-    kind = classify_trace(tr)
+    kind = stability.classify_trace(tr)
     rot = math.acos(tr / 2.0) / (2 * math.pi) if kind == "elliptic" else math.nan
     margin = float(min(np.min(np.abs(orbit[:, 1] - yc)), np.min(np.abs(ymid - yc))))
     return PeriodicOrbit(k, orbit, res, tr, det, kind, rot, orbit[:, 1] > yc, margin,

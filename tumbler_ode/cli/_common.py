@@ -34,11 +34,13 @@ class _Lazy:
 if TYPE_CHECKING:
     import numpy as np
 
+    from tumbler_ode.analysis import stability
     from tumbler_ode.core import model
     from tumbler_ode.core.protocol import Protocol
 else:
     np = _Lazy("numpy")
     model = _Lazy("tumbler_ode.core.model")
+    stability = _Lazy("tumbler_ode.analysis.stability")
     Protocol = _Lazy("tumbler_ode.core.protocol", "Protocol")
 
 

@@ -1,4 +1,4 @@
-"""`lyapunov`, `periodic-points`, `ftle`: dynamics of the map."""
+"""`lyapunov`, `ftle`: dynamics of the map (`periodic-points` is an alias in `orbits`)."""
 
 from __future__ import annotations
 
@@ -103,53 +103,6 @@ def lyapunov_cmd(
                f"max {lam1.max():.6f}")
     if check is not None:
         typer.echo(check.text())
-
-
-@app.command("periodic-points")
-def periodic_points_cmd(
-    theta_z_deg: ThetaZDeg = 180.0,
-    theta_x_deg: ThetaXDeg = 180.0,
-    rbar: RbarOpt = 0.62,
-    eps: EpsOpt = None,
-    period: Annotated[list[int] | None, typer.Option(
-        "--period", help="Period k >= 1 (repeat for several; default 1 and 2).",
-        parser=parse_count)] = None,
-    seeds: Annotated[int, Count("Newton seeds per direction of the chart.")] = 24,
-    tol: Annotated[float, typer.Option(
-        help="Keep points with |P^k(p) - p| below this (> 0).")] = 1e-10,
-    allow_large: AllowLargeOpt = False,
-) -> None:
-    """Period-k points on a shell (Newton from a grid of seeds), with residuals and their
-    class (elliptic / hyperbolic / parabolic from the trace of the 2x2 Jacobian)."""
-    tz, tx = parse_angle(theta_z_deg, "--theta-z-deg"), parse_angle(theta_x_deg, "--theta-x-deg")
-    eps = parse_eps(eps)
-    rbar = parse_rbar(rbar, eps)
-    ks = [model.check_int(k, "--period", 1) for k in (period or [1, 2])]
-    seeds = model.check_int(seeds, "--seeds", 1)
-    tol = model.check_positive(tol, "--tol")
-    # Newton (up to ~40 steps of P^k and its Jacobian) from seeds^2 starts, then the
-    # candidates' orbits (k positions each)
-    show_estimate(guard.Estimate(maps=sum(2.0 * k * 40 * 3 for k in ks) * seeds**2,
-                                  memory=max(ks) * seeds**2 * 48 + 2**20,
-                                  extra_s=sum(ks) * 40 * 2.5e-6),
-                   "--period/--seeds", allow_large)
-    from tumbler_ode.analysis import dynamics
-
-    typer.echo(f"periodic points: theta_z = {theta_z_deg:g} deg, theta_x = {theta_x_deg:g} deg, "
-               f"Rbar = {rbar:g}, eps = {eps:g}")
-    typer.echo(f"{'k':>2} {'x':>10} {'y':>10} {'z':>10} {'phi':>9} {'residual':>9} "
-               f"{'trace':>10} {'det-1':>9} {'rot.no':>7} kind")
-    for k in ks:
-        with guard.allow_large(allow_large):
-            pp = guard.interruptible(dynamics.periodic_points, rbar,
-                                     Protocol.symmetric(eps, tz, tx), k, seeds, tol)
-        for i in range(len(pp.points)):
-            x, y, z = pp.points[i]
-            typer.echo(f"{k:>2} {x:>10.6f} {y:>10.6f} {z:>10.6f} {pp.phi_y[i, 0]:>9.5f} "
-                       f"{pp.residual[i]:>9.1e} {pp.trace[i]:>10.5f} {pp.det[i] - 1:>9.1e} "
-                       f"{pp.rotation[i]:>7.4f} {pp.kind[i]}")
-        typer.echo(f"   period {k}: {len(pp.points)} orbit(s) from {pp.n_seeds} seeds "
-                   f"({pp.n_converged} converged)")
 
 
 @app.command("ftle")

@@ -1,5 +1,6 @@
 """`orbits`, `continue`, `manifolds`: periodic orbits on a shell, their continuation in a
-parameter, and the stable and unstable manifolds of a hyperbolic periodic point.
+parameter, and the stable and unstable manifolds of a hyperbolic periodic point;
+`periodic-points`, an alias of `orbits`.
 
 Thin wrappers over `tumbler_ode.analysis.periodic_orbits.periodic_orbits`,
 `tumbler_ode.analysis.continuation.continue_orbit` and
@@ -19,6 +20,7 @@ import typer
 
 from tumbler_ode import guard
 from tumbler_ode.cli._common import (
+    AllowLargeOpt,
     CLIError,
     Count,
     EpsOpt,
@@ -28,23 +30,22 @@ from tumbler_ode.cli._common import (
     ThetaXDeg,
     ThetaZDeg,
     app,
+    err,
     model,  # imported on first use
     note,
     np,  # imported on first use
     parse_angle,
+    parse_count,
     parse_eps,
     parse_point,
     parse_rbar,
     show_estimate,
+    stability,  # imported on first use
 )
 
 #: The worked example of issue 18 (the defaults of the three commands).
 _TZ, _TX, _RBAR = 90.0, 90.0, 0.7
 
-#: `--kind` choices and the stability classes (`classify_trace`) each one takes.
-_KINDS = {"elliptic": ("elliptic",),
-          "hyperbolic": ("hyperbolic", "reflection-hyperbolic"),
-          "any": ("elliptic", "hyperbolic", "reflection-hyperbolic", "parabolic")}
 
 #: `--parameter` choices -> the library's parameter names.
 _PARAMS = {"rbar": "rbar", "eps": "eps", "theta-z": "theta_z", "theta-x": "theta_x"}
@@ -81,7 +82,9 @@ def _search_estimate(seeds: int, iterations: int, periods, n_betas: int = 2) -> 
     runs `iterations` Davidchack-Lai steps and ~40 Newton steps, each a map of k periods
     (2 rotations each) with its forward-mode Jacobian (~4 map evaluations)."""
     rows = math.ceil(seeds * 8 * n_betas / _BATCH) * _BATCH
-    maps = sum(rows * (iterations + 40) * 4 * 2 * k for k in periods)
+    k_sum = (periods.start + periods.stop - 1) * len(periods) / 2 if isinstance(periods, range) \
+        else float(sum(periods))  # closed form: no loop over a huge --max-period
+    maps = rows * (iterations + 40) * 4 * 2 * k_sum
     return guard.Estimate(maps=float(maps), memory=rows * 3 * 8 * 64 + 2**20,
                           what="search batch")
 
@@ -102,8 +105,8 @@ def _parent(path) -> str:
 
 
 def _kind(kind: str) -> str:
-    if kind not in _KINDS:
-        raise CLIError(f"--kind {kind!r}: expected one of {list(_KINDS)}")
+    if kind not in stability.ORBIT_KINDS:
+        raise CLIError(f"--kind {kind!r}: expected one of {list(stability.ORBIT_KINDS)}")
     return kind
 
 
@@ -134,7 +137,7 @@ def _start_orbit(rbar, protocol, period: int, kind: str, index: int, point, seed
         return o, 1
     orbs = [o for o in po.periodic_orbits(rbar, protocol, period, seeds=seeds,
                                           iterations=iterations, tol=tol)
-            if o.period == period and o.kind in _KINDS[kind]]
+            if o.period == period and o.kind in stability.ORBIT_KINDS[kind]]
     if not orbs:
         raise CLIError(f"no {kind} orbit of --period {period} found on --rbar {rbar:g} with "
                        f"--seeds {seeds}; try more --seeds or give --point x,y,z{hint}")
@@ -185,11 +188,20 @@ def orbits_cmd(
     """Periodic orbits of period 1..k on a shell (Schmelcher-Diakonos / Davidchack-Lai
     search, Newton-polished), each once: period, stability class, trace of the 2x2
     Jacobian of P^k, rotation number (elliptic), residual and the orbit's first point."""
-    protocol, eps, rbar = _protocol(theta_z_deg, theta_x_deg, eps, rbar)
     max_period = model.check_int(max_period, "--max-period", 1)
+    _orbits(theta_z_deg, theta_x_deg, rbar, eps, max_period, seeds, iterations, tol, json_path,
+            progress, "--seeds")
+
+
+def _orbits(theta_z_deg, theta_x_deg, rbar, eps, max_period: int, seeds, iterations, tol,
+            json_path, progress: bool, option: str, allow_large: bool = False) -> None:
+    """The `orbits` command after its own options are read (`periodic-points` too);
+    `option` names the options the work estimate is refused for."""
+    protocol, eps, rbar = _protocol(theta_z_deg, theta_x_deg, eps, rbar)
     seeds, iterations, tol = _search_opts(seeds, iterations, tol)
     json_path = _out_path(json_path, "--json", (".json",))
-    show_estimate(_search_estimate(seeds, iterations, range(1, max_period + 1)), "--seeds")
+    show_estimate(_search_estimate(seeds, iterations, range(1, max_period + 1)), option,
+                  allow_large)
     note("during the orbit search; nothing was written")
     from tumbler_ode.analysis import periodic_orbits as po
 
@@ -216,6 +228,29 @@ def orbits_cmd(
         with open(_parent(json_path), "w") as f:
             json.dump(doc, f, indent=1)
         typer.echo(f"wrote {json_path}")
+
+
+@app.command("periodic-points")
+def periodic_points_cmd(
+    theta_z_deg: ThetaZDeg = 180.0,
+    theta_x_deg: ThetaXDeg = 180.0,
+    rbar: RbarOpt = 0.62,
+    eps: EpsOpt = None,
+    period: Annotated[list[int] | None, typer.Option(
+        "--period", help="Period k >= 1 (repeat for several; default 1 and 2): orbits of "
+        "period 1..max k are searched.", parser=parse_count)] = None,
+    seeds: Annotated[int, Count("Seed points of the orbit search (per period).")] = 16,
+    tol: Annotated[float, typer.Option(
+        help="Keep orbits with |P^k(q) - q| <= tol at every point (> 0).")] = 1e-12,
+    allow_large: AllowLargeOpt = False,
+) -> None:
+    """An alias of `orbits --max-period K` (K the largest --period): periodic orbits on a
+    shell, each once, with their stability class."""
+    ks = [model.check_int(k, "--period", 1) for k in (period or [1, 2])]
+    err(f"periodic-points is an alias of: tumbler-ode orbits --max-period {max(ks)} "
+        f"--seeds {seeds} (periods 1..{max(ks)}; the same search)")
+    _orbits(theta_z_deg, theta_x_deg, rbar, eps, max(ks), seeds, 30, tol, None, True,
+                   "--period/--seeds", allow_large)
 
 
 # --------------------------------------------------------------------------------------
@@ -435,7 +470,7 @@ def manifolds_cmd(
 
     o, n_match = _start_orbit(rbar, protocol, period, "hyperbolic", index, q, seeds,
                               iterations, tol, "")
-    if o.kind not in _KINDS["hyperbolic"]:
+    if o.kind not in stability.ORBIT_KINDS["hyperbolic"]:
         raise CLIError(f"--point: the period-{period} point is {o.kind} (trace "
                        f"{o.trace:.6f}), not hyperbolic: it has no stable/unstable manifolds")
     p0 = o.points[0]
