@@ -17,6 +17,7 @@ from tumbler_ode.integrators import methods
 #: Modules whose public functions take a blinking protocol.
 MODULES = [
     "tumbler_ode.core.exact",
+    "tumbler_ode.core.mpref",
     "tumbler_ode.integrators.diffrax_ivp",
     "tumbler_ode.integrators.scipy_ivp",
     "tumbler_ode.integrators.rigid",

@@ -307,3 +307,21 @@ def test_reverse_mode_gradient_through_period_map():
     fd_t = (f(p0, args[2] + h) - f(p0, args[2] - h)) / (2 * h)
     np.testing.assert_allclose(np.asarray(gp), fd_p, rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(float(gt), float(fd_t), rtol=1e-6, atol=1e-7)
+
+
+@pytest.mark.parametrize("order", ["zx", "xz"])
+def test_mpref_period_map_takes_a_protocol(order):
+    """The 50-digit period map follows the protocol's order (the float64 map agrees to
+    rounding) and refuses loose layer depths and angles, bad points and periods."""
+    pr = Protocol(0.15, 0.1, 0.7, 1.3, order)
+    p = np.array([[0.3, -0.4, 0.2], [-0.5, -0.6, 0.1]])
+    q = mpref.period_map(p, pr, 2)
+    assert np.abs(q - np.asarray(exact.period_map(p, pr, 2))).max() < 1e-13
+    other = Protocol(0.15, 0.1, 0.7, 1.3, "xz" if order == "zx" else "zx")
+    assert np.abs(q - mpref.period_map(p, other, 2)).max() > 1e-3
+    with pytest.raises(TypeError, match="Protocol"):
+        mpref.period_map(p, 0.15, 0.1)
+    with pytest.raises(ValueError, match="outside the tumbler"):
+        mpref.period_map([[0.0, -1.5, 0.0]], pr)
+    with pytest.raises(ValueError, match="whole number"):
+        mpref.period_map(p, pr, 1.5)

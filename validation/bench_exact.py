@@ -179,7 +179,7 @@ def accuracy(n_per_cell: int = 300, pm_random: int = 2000, pm_hard: int = 100,
     else:
         pts = np.concatenate([random_points(pm_random, seed)] + [
             hard_places.sample(c, pm_hard, EPS, "z", seed=seed) for c in hard_places.CATEGORIES])
-        ref = mpref.period_map(pts, EPS, EPS, THETA_Z, THETA_X, pm_periods)
+        ref = mpref.period_map(pts, Protocol(EPS, EPS, THETA_Z, THETA_X), pm_periods)
     q = np.asarray(exact.period_map(pts, prot, pm_periods))
     if points_file and saved is None:
         np.savez_compressed(points_file, pm_points=pts, pm_ref=ref, **store)
@@ -316,7 +316,7 @@ def run(mode: str, out: Path, **options) -> dict:  # noqa: PLR0915
     res["max_diff_fast_vs_libm_1period"] = float(np.abs(fast1 - libm1).max())
     res["max_diff_fast_vs_numpy_1period"] = float(np.abs(fast1 - np1).max())
     worst = np.argsort(np.abs(fast1 - np1).max(1))[-10:]
-    mp1 = mpref.period_map(p_np[worst], *prm, 1)
+    mp1 = mpref.period_map(p_np[worst], Protocol(*prm), 1)
     res["worst10_error_fast_vs_mpmath"] = float(np.abs(fast1[worst] - mp1).max())
     res["worst10_error_numpy_vs_mpmath"] = float(np.abs(np1[worst] - mp1).max())
 

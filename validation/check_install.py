@@ -53,7 +53,7 @@ NAME = "check_install"
 TITLE = "Install beside another in-range jax release: pip keeps it"
 
 #: Three points, two periods of `Protocol(0.15, 0.15, deg2rad(45), deg2rad(65))`, and the
-#: result of `mpref.period_map(POINTS, 0.15, 0.15, deg2rad(45), deg2rad(65), periods=2)`
+#: result of `mpref.period_map(POINTS, that protocol, periods=2)`
 #: (50 digits, rounded to float64); `_verify_reference` recomputes it where mpmath is
 #: installed.
 POINTS = [[0.3, -0.4, 0.2], [-0.5, -0.6, 0.1], [0.05, -0.9, -0.3]]
@@ -253,10 +253,11 @@ def _verify_reference() -> float | None:
     """Recompute `REFERENCE` with mpmath where it is installed (the dev environment)."""
     try:
         from tumbler_ode.core import mpref
+        from tumbler_ode.core.protocol import Protocol
     except ImportError:
         return None
-    r = mpref.period_map(np.array(POINTS), 0.15, 0.15, np.deg2rad(45.0), np.deg2rad(65.0),
-                         periods=2)
+    r = mpref.period_map(np.array(POINTS), Protocol(0.15, 0.15, np.deg2rad(45.0),
+                                                    np.deg2rad(65.0)), periods=2)
     return float(np.abs(np.asarray(r, dtype=float) - np.array(REFERENCE)).max())
 
 

@@ -13,6 +13,9 @@ from __future__ import annotations
 import mpmath as mp
 import numpy as np
 
+from tumbler_ode.core import model
+from tumbler_ode.core.protocol import Protocol
+
 __all__ = ["rotate", "period_map"]
 
 
@@ -74,19 +77,31 @@ def rotate(points, axis: str, eps, theta, dps: int = 50):
     return out.reshape(pts.shape)
 
 
-def period_map(points, eps_z, eps_x, theta_z, theta_x, periods: int = 1, dps: int = 50):
-    """`periods` blinking periods at `dps` digits, carrying full precision between
-    rotations (no rounding to float64 until the end)."""
-    pts = np.asarray(points, dtype=np.float64)
+def period_map(points, protocol: Protocol, periods: int = 1, dps: int = 50) -> np.ndarray:
+    """`periods` blinking periods of `protocol` (its rotations in its `order`) at `dps`
+    digits, carrying full precision between rotations (no rounding to float64 until the
+    end). Raises `ValueError` for points outside the tumbler, a protocol that is not one
+    of real scalars, or a `periods` that is not a whole number `>= 0`.
+
+    **Returns:** float64 NumPy array of the shape of `points`.
+    """
+    if not isinstance(protocol, Protocol):
+        raise TypeError(f"protocol must be a tumbler_ode.Protocol, got "
+                        f"{type(protocol).__name__}")
+    protocol.check_scalar()
+    periods = model.check_int(periods, "periods", 0)
+    pts = np.asarray(model.check_points(points), dtype=np.float64)
     flat = pts.reshape(-1, 3)
     out = np.empty_like(flat)
     with mp.workdps(dps):
-        ez, ex = mp.mpf(float(eps_z)), mp.mpf(float(eps_x))
-        tz, tx = mp.mpf(float(theta_z)), mp.mpf(float(theta_x))
+        steps = [(axis, mp.mpf(float(e)), mp.mpf(float(th))) for axis, e, th in protocol.steps()]
         for i, (x, y, z) in enumerate(flat):
             x, y, z = mp.mpf(float(x)), mp.mpf(float(y)), mp.mpf(float(z))
-            for _ in range(int(periods)):
-                x, y = _rotate_plane(x, y, z, ez, tz)
-                z, y = _rotate_plane(z, y, x, ex, tx)
+            for _ in range(periods):
+                for axis, e, th in steps:
+                    if axis == "z":
+                        x, y = _rotate_plane(x, y, z, e, th)
+                    else:
+                        z, y = _rotate_plane(z, y, x, e, th)
             out[i] = (float(x), float(y), float(z))
     return out.reshape(pts.shape)
