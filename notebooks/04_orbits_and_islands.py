@@ -25,7 +25,7 @@
 # 3. grow the stable and unstable manifolds of a hyperbolic point
 #    (`manifolds.manifold`) and locate a homoclinic point (`manifolds.homoclinic_points`);
 # 4. measure the island around the elliptic orbit from an FTLE field
-#    (`periodic_orbits.shell_ftle`, `periodic_orbits.island_area`) beside the bias.
+#    (`ftle.ftle_field`, `ftle.island_area`) beside the bias.
 #
 # Set `TUMBLER_QUICK=1` in the environment for a small, fast run (CI does).
 
@@ -39,7 +39,7 @@ import numpy as np
 
 import tumbler_ode  # noqa: F401  (enables float64 in JAX)
 from tumbler_ode import Protocol
-from tumbler_ode.analysis import continuation, manifolds, mixing, periodic_orbits
+from tumbler_ode.analysis import continuation, ftle, manifolds, mixing, periodic_orbits
 from tumbler_ode.core import exact, shells
 
 QUICK = os.environ.get("TUMBLER_QUICK") == "1"
@@ -108,8 +108,8 @@ for rb in RBARS:
     q, _ = periodic_orbits.shell_newton(pts[np.argmin(np.abs(values - rb))], float(rb),
                                         PROTOCOL, 2)
     orb = periodic_orbits.orbit_report(q, float(rb), PROTOCOL, 2)
-    field = periodic_orbits.shell_ftle(float(rb), PROTOCOL, 40, 32)
-    area, _ = periodic_orbits.island_area(field, orb)
+    field = ftle.ftle_field(float(rb), PROTOCOL, 40, 32, 32)
+    area, _ = ftle.island_area(field, orb)
     island.append(area / float(shells.bulk_area(float(rb), EPS)))
 
 fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)

@@ -21,7 +21,7 @@ from tumbler_ode import (
     plotting,  # noqa: E402
     scenes,  # noqa: E402
 )
-from tumbler_ode.analysis import dynamics  # noqa: E402
+from tumbler_ode.analysis import ftle  # noqa: E402
 from tumbler_ode.core import shells  # noqa: E402
 from tumbler_ode.core.protocol import Protocol
 
@@ -129,7 +129,7 @@ def test_save_figure_png_300_dpi_and_vector_pdf(panel, tmp_path):
 
 
 def test_ftle_on_the_lambert_disk_with_colour_bar():
-    f = dynamics.ftle_field(0.5, Protocol.symmetric(0.15, 85 * DEG, 45 * DEG), 3, 12, 6)
+    f = ftle.ftle_field(0.5, Protocol.symmetric(0.15, 85 * DEG, 45 * DEG), 3, 12, 6)
     fig, ax = plt.subplots()
     mesh = plotting.plot_ftle(ax, f, title="t")
     assert isinstance(mesh, QuadMesh) and mesh.colorbar is not None

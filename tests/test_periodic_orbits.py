@@ -16,8 +16,8 @@ from hypothesis import strategies as st
 
 import tumbler_ode  # noqa: F401
 from tumbler_ode import Protocol
+from tumbler_ode.analysis import ftle, stability
 from tumbler_ode.analysis import periodic_orbits as po
-from tumbler_ode.analysis import stability
 from tumbler_ode.core import exact, shells
 
 EPS, RBAR = 0.15, 0.7
@@ -170,13 +170,13 @@ def test_shell_newton_at_the_bottom_pole_is_finite_or_nan():
 
 @pytest.mark.slow
 def test_island_area_of_the_elliptic_orbit(orbits):  # ~6-9 s: compiles the FTLE grid
-    f = po.shell_ftle(RBAR, P90, 30, 16)
+    f = ftle.ftle_field(RBAR, P90, 30, 16, 16)
     ell = [o for o in orbits if o.kind == "elliptic"][0]
-    a, mask = po.island_area(f, ell)
+    a, mask = ftle.island_area(f, ell)
     assert 0 < a <= float(shells.bulk_area(RBAR, EPS)) + 1e-12
     assert mask.sum() * f.cell_area == pytest.approx(a)
     hyp = [o for o in orbits if o.kind != "elliptic" and not o.in_layer[0]][0]
-    assert po.island_area(f, hyp)[0] < a  # a hyperbolic point sits in the chaotic sea
+    assert ftle.island_area(f, hyp)[0] < a  # a hyperbolic point sits in the chaotic sea
 
 
 @pytest.mark.parametrize("call, match", [

@@ -300,7 +300,7 @@ def plot_intensity(ax, I, fit: mixing.TauBiasFit | None = None, *, M: int | None
 
 def plot_ftle(ax, field, *, title: str | None = None, cmap: str = "magma",
               colorbar: bool = True, vmin: float | None = None, vmax: float | None = None):
-    """Draw a `dynamics.FTLEField` on the Lambert disk of the pattern (`plot_pattern`):
+    """Draw a `ftle.FTLEField` on the Lambert disk of the pattern (`plot_pattern`):
     each `(phi, y)` cell becomes its equal-area sector of the disk; with a colour bar
     (FTLE per period) unless `colorbar=False`.
 

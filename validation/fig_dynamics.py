@@ -52,7 +52,7 @@ import numpy as np  # noqa: E402
 
 import tumbler_ode  # noqa: E402,F401
 from tumbler_ode import plotting  # noqa: E402
-from tumbler_ode.analysis import dynamics, mixing  # noqa: E402
+from tumbler_ode.analysis import dynamics, ftle, mixing  # noqa: E402
 from tumbler_ode.analysis.stability import ORBIT_KINDS  # noqa: E402
 from tumbler_ode.core import exact, model, shells  # noqa: E402
 from tumbler_ode.core.protocol import Protocol  # noqa: E402
@@ -113,7 +113,7 @@ def case_figure(c, found, periods_ftle, pattern_M, poincare_periods, stats):
     t = time.perf_counter()
     ell = [np.asarray(f["orbit"]) for f in found if not f.get("summary")
            and f["kind"] == "elliptic"]
-    rf = dynamics.regular_fraction(rbar, Protocol.symmetric_deg(eps, tz, tx), periods_ftle,
+    rf = ftle.regular_fraction(rbar, Protocol.symmetric_deg(eps, tz, tx), periods_ftle,
                                    elliptic=np.concatenate(ell) if ell else None,
                                    n_phi=120, n_y=60)
     stats["ftle_seconds"] = time.perf_counter() - t
@@ -310,7 +310,7 @@ def explain(rows, top, seeds, periods_ftle):
         found = find_points(tz, tx, rbar, eps, seeds)
         pts = [f for f in found if not f.get("summary")]
         ell = [np.asarray(f["orbit"]) for f in pts if f["kind"] == "elliptic"]
-        rf = dynamics.regular_fraction(rbar, Protocol.symmetric_deg(eps, tz, tx),
+        rf = ftle.regular_fraction(rbar, Protocol.symmetric_deg(eps, tz, tx),
                                        periods_ftle,
                                        elliptic=np.concatenate(ell) if ell else None,
                                        n_phi=90, n_y=45)

@@ -7,7 +7,7 @@ outside the band left out per period) for `Pe = 1/D` from 1e2 to 1e5 and for the
 on the same tracers (`Pe = inf`). Two protocols:
 
 - `(90, 90)` deg: islands (an FTLE regular fraction of 0.51 of the shell's bulk zone at 200
-  periods, `dynamics.regular_fraction`);
+  periods, `ftle.regular_fraction`);
 - `(45, 65)` deg, Fig. 2(b)'s protocol: no islands on this shell (regular fraction 0.0).
 
 Writes (`run(mode, out, figures=...)`): `peclet_band.json` (config, every row: Pe, tau,

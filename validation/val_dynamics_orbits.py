@@ -40,8 +40,8 @@ import numpy as np
 import tumbler_ode  # noqa: F401  (float64)
 from tumbler_ode import Protocol
 from tumbler_ode.analysis import continuation as co
+from tumbler_ode.analysis import ftle, mixing
 from tumbler_ode.analysis import manifolds as mf
-from tumbler_ode.analysis import mixing
 from tumbler_ode.analysis import periodic_orbits as po
 from tumbler_ode.core import exact, shells
 
@@ -191,8 +191,9 @@ def sweep(cfg):
             i = int(np.argmin(np.abs(vals - rb)))
             q, r = po.shell_newton(pts[i], float(rb), p, 2)
             orb = po.orbit_report(q, float(rb), p, 2)
-            fld = po.shell_ftle(float(rb), p, cfg["ftle_periods"], cfg["ftle_n"])
-            area, _ = po.island_area(fld, orb)
+            fld = ftle.ftle_field(float(rb), p, cfg["ftle_periods"], cfg["ftle_n"],
+                                  cfg["ftle_n"])
+            area, _ = ftle.island_area(fld, orb)
             bulk = float(shells.bulk_area(float(rb), eps))
             thr = 2 * np.log(fld.periods) / fld.periods
             isl.append(dict(rbar=float(rb), trace=orb.trace, kind=orb.kind,

@@ -16,17 +16,14 @@ What this module computes (symmetric case `eps_z == eps_x == eps` unless said ot
   level set), re-orthonormalised. `lambda_1 + lambda_2 -> 0` (area preservation) is a
   built-in check. `lyapunov_3d` does the same in the volume (non-symmetric tumbler, three
   exponents); `lyapunov_of_map` for any differentiable map (e.g. a rigid rotation).
-- `ftle`, `ftle_field`: the finite-time Lyapunov exponent after `n` periods,
+- `ftle`: the finite-time Lyapunov exponent after `n` periods,
   `log(sigma_max(DP^n restricted to the tangent plane)) / n` (per period; Euclidean metric of
-  the ambient space), on points or on an equal-area `(phi, y)` grid of a shell's bulk zone.
+  the ambient space) at points of a shell (on the equal-area grid: `analysis.ftle`).
 - `periodic_points`: period-`k` points of the period map restricted to a shell, found by
   Newton's method (optimistix) from a grid of seeds, deduplicated (modulo orbit images),
   residuals `|P^k(p) - p|` reported, classified by the trace of the 2x2 Jacobian of `P^k`
-  in a chart of the shell: elliptic `|tr| < 2`, hyperbolic `|tr| > 2`, parabolic otherwise
-  (the 2x2 determinant is 1 at a periodic point in the bulk zone).
-- `regular_fraction`: the fraction of a shell's bulk-zone area whose FTLE stays below a
-  threshold (regular, unmixed orbits: KAM islands), and the part of it in islands around
-  the elliptic points found.
+  in a chart of the shell (`stability.classify_trace`; the 2x2 determinant is 1 at a
+  periodic point in the bulk zone).
 - `side_exchange`: the fraction of tracers that change side of the initial interface
   `x = 0` in a given number of periods (a barrier that is not an island: small `theta_z`).
 
@@ -64,12 +61,8 @@ __all__ = [
     "lyapunov_3d",
     "lyapunov_of_map",
     "ftle",
-    "ftle_field",
-    "FTLEField",
     "PeriodicPoints",
     "periodic_points",
-    "RegularFraction",
-    "regular_fraction",
     "side_exchange",
 ]
 
@@ -427,51 +420,6 @@ def ftle(points, protocol: Protocol, periods: int):
     return np.asarray(lsig) / periods
 
 
-class FTLEField(NamedTuple):
-    """FTLE on an equal-area `(phi, y)` grid of a shell's bulk zone.
-
-    - `phi`: longitudes of the cell centres `(n_phi,)`; `y`: heights `(n_y,)`;
-    - `ftle`: array `(n_y, n_phi)` (per period); `points`: the grid points `(n_y, n_phi, 3)`;
-    - `rbar`, the `protocol`, `periods`.
-    """
-
-    phi: np.ndarray
-    y: np.ndarray
-    ftle: np.ndarray
-    points: np.ndarray
-    rbar: float
-    protocol: Protocol
-    periods: int
-
-    @property
-    def eps(self) -> float:
-        """The protocol's (common) layer depth."""
-        return float(self.protocol.eps)
-
-
-def _area_grid(rbar, eps, n_phi, n_y):
-    phi = -np.pi + 2 * np.pi * (np.arange(n_phi) + 0.5) / n_phi
-    yc = float(shells.y_c(rbar, eps))
-    y = -rbar + (yc + rbar) * (np.arange(n_y) + 0.5) / n_y
-    yy, pp = np.meshgrid(y, phi, indexing="ij")
-    return phi, y, np.asarray(shells.shell_point(pp, yy, rbar))
-
-
-def ftle_field(rbar, protocol: Protocol, periods: int = 20, n_phi: int = 120,
-               n_y: int = 60) -> FTLEField:
-    """FTLE map after `periods` periods on the bulk zone of shell `rbar`.
-
-    Grid: cell centres of an even `n_phi x n_y` grid in `(phi, y)` over `[-pi, pi) x
-    [-Rbar, y_c]`: uniform in area (the binning chart of MODEL.md), so fractions of grid
-    points are fractions of the bulk zone's area.
-    """
-    eps = shells.check_shell_protocol(rbar, protocol)
-    n_phi, n_y = model.check_int(n_phi, "n_phi", 1), model.check_int(n_y, "n_y", 1)
-    phi, y, pts = _area_grid(float(rbar), eps, n_phi, n_y)
-    f = ftle(pts, protocol, periods)
-    return FTLEField(phi, y, f, pts, float(rbar), protocol, int(periods))
-
-
 # --------------------------------------------------------------------------------------
 # Periodic points
 # --------------------------------------------------------------------------------------
@@ -615,74 +563,6 @@ def periodic_points(rbar, protocol: Protocol, period: int = 1, seeds: int = 24,
     orbit = np.asarray(orbit_pts) if len(kept) else np.zeros((0, period, 3))
     return PeriodicPoints(pk, phi_y, orbit, res[kept_a], tr, det, kind, eig, rot, len(q0),
                           n_conv, rb, protocol, period, float(tol))
-
-
-# --------------------------------------------------------------------------------------
-# Regular (unmixed) area from the FTLE field
-# --------------------------------------------------------------------------------------
-
-
-class RegularFraction(NamedTuple):
-    """Unmixed area of a shell's bulk zone implied by the FTLE field.
-
-    - `regular`: fraction of the bulk zone's area with `FTLE < threshold` (regular orbits);
-    - `island`: fraction in the connected low-FTLE regions (islands) that contain an
-      elliptic periodic point or one of its orbit images (0 when there are none);
-    - `threshold`, `field` (the `FTLEField`), `labels` (island label per grid cell, 0 = none).
-    """
-
-    regular: float
-    island: float
-    threshold: float
-    field: FTLEField
-    labels: np.ndarray
-
-
-def regular_fraction(rbar, protocol: Protocol, periods: int = 200,
-                     threshold: float | None = None, elliptic=None, n_phi: int = 120,
-                     n_y: int = 60, *, field: FTLEField | None = None) -> RegularFraction:
-    """Fraction of shell `rbar`'s bulk zone covered by regular (non-mixing) orbits.
-
-    A grid point is regular when its FTLE after `periods` periods is below `threshold`
-    (default `2 * log(periods) / periods`, 0.053 for 200 periods: the FTLE of a regular orbit
-    decays like `log(n)/n` from linear shear, a chaotic one tends to `lambda_1 > 0`; the
-    fraction depends on `periods` and `threshold` for weakly chaotic and sticky regions, so
-    report them with it). `elliptic`: points
-    `(m, 3)` (e.g. the orbits of elliptic periodic points); the connected regular regions
-    of the `(phi, y)` grid (periodic in `phi`) that contain one of them make up `island`.
-    `field`: an `FTLEField` already computed for this shell and protocol (then `periods`,
-    `n_phi`, `n_y` are taken from it and nothing is recomputed).
-    """
-    from scipy import ndimage
-
-    eps = shells.check_shell_protocol(rbar, protocol)
-    if field is None:
-        field = ftle_field(rbar, protocol, periods, n_phi, n_y)
-    else:
-        if float(field.rbar) != float(rbar) or field.protocol != protocol:
-            raise ValueError("field was computed for another shell or protocol "
-                             f"(rbar={field.rbar}, {field.protocol})")
-        periods, (n_y, n_phi) = field.periods, field.ftle.shape
-    thr = 2.0 * np.log(periods) / periods if threshold is None else float(threshold)
-    reg = field.ftle < thr
-    lab, nlab = ndimage.label(reg)
-    # join labels across the periodic phi boundary
-    for a, b in zip(lab[:, 0], lab[:, -1], strict=True):
-        if a and b and a != b:
-            lab[lab == b] = a
-    island = np.zeros_like(reg)
-    if elliptic is not None and len(elliptic):
-        e = np.asarray(elliptic, dtype=np.float64).reshape(-1, 3)
-        yc = float(shells.y_c(rbar, eps))
-        e = e[e[:, 1] <= yc]
-        if len(e):
-            phi_e = np.arctan2(e[:, 0], e[:, 2])
-            j = np.clip(((phi_e + np.pi) / (2 * np.pi) * n_phi).astype(int), 0, n_phi - 1)
-            k = np.clip(((e[:, 1] + rbar) / (yc + rbar) * n_y).astype(int), 0, n_y - 1)
-            ids = {int(lab[kk, jj]) for kk, jj in zip(k, j, strict=True)} - {0}
-            island = np.isin(lab, list(ids))
-    return RegularFraction(float(reg.mean()), float(island.mean()), thr, field,
-                           np.where(island, lab, 0))
 
 
 def side_exchange(rbar, protocol: Protocol, periods: int = 1, N: int = 14, M: int = 10):

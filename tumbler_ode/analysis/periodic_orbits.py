@@ -20,7 +20,7 @@ period-`k` orbits of `P` restricted to a shell for `k = 1 .. max_period`:
   the bulk zone (the bowl chart `(x, z)` of `dynamics.periodic_points` sees only the bulk
   zone).
 - **The tangent-space Jacobian.** `M = E(q)^T DP^k(q) E(q)` with `E` an orthonormal basis of
-  the shell's tangent plane at `q` (`tangent_frame`). At a periodic point `DP^k` maps the
+  the shell's tangent plane at `q` (`shells.tangent_frame`). At a periodic point `DP^k` maps the
   tangent plane into itself, so `M` is the 2x2 Jacobian of the map on the shell in any
   orthonormal chart; `trace(M)` classifies the orbit (elliptic `|tr| < 2`, hyperbolic
   `tr > 2`, reflection-hyperbolic `tr < -2`) and `det(M) = 1` (the map preserves an area
@@ -73,9 +73,6 @@ __all__ = [
     "orbit_report",
     "periodic_orbits",
     "winding_number",
-    "ShellFTLE",
-    "shell_ftle",
-    "island_area",
     "reflection_reversor",
     "symmetry_line_orbits",
 ]
@@ -570,115 +567,6 @@ def winding_number(orbit, centre, rbar, protocol: Protocol) -> float:
     ang = np.arctan2(v[:, 1], v[:, 0])
     d = np.angle(np.exp(1j * np.diff(ang)))
     return float(np.sum(d) / (2 * np.pi) / k)
-
-
-# --------------------------------------------------------------------------------------
-# FTLE on an equal-area grid and the area of the island around an orbit
-# --------------------------------------------------------------------------------------
-
-
-class ShellFTLE(NamedTuple):
-    """FTLE of the map on the bulk zone of a shell, on an equal-area `(phi, y)` grid.
-
-    - `ftle` `(n, n)`: rows are heights `y` (bottom first), columns longitudes `phi`;
-    - `phi` `(n,)`, `y` `(n,)`: the cell centres; `points` `(n, n, 3)`;
-    - `cell_area`: the area of every cell (`bulk_area / n^2`);
-    - `periods`, `rbar`.
-    """
-
-    ftle: np.ndarray
-    phi: np.ndarray
-    y: np.ndarray
-    points: np.ndarray
-    cell_area: float
-    periods: int
-    rbar: float
-
-
-@functools.partial(jax.jit, static_argnums=(2,))
-def _ftle_jit(q, protocol, periods):
-    eps = protocol.eps_z
-
-    def one(a):
-        J = jax.jacfwd(lambda b: exact.period_map_unchecked(b, protocol, periods))(a)
-        f = exact.period_map_unchecked(a, protocol, periods)
-        M = shells.tangent_frame(f, eps).T @ J @ shells.tangent_frame(a, eps)
-        return jnp.log(jnp.linalg.svd(M, compute_uv=False)[0]) / periods
-
-    return jax.lax.map(jax.vmap(one), q.reshape(-1, 64, 3)).ravel()
-
-
-def shell_ftle(rbar, protocol: Protocol, periods: int = 60, n: int = 64) -> ShellFTLE:
-    """The finite-time Lyapunov exponent `log(sigma_max(M_n)) / n` per period of the map
-    on the bulk zone of shell `rbar`, with `M_n` the 2x2 tangent-space Jacobian of
-    `P^periods` (orthonormal frames at both ends), on an `n x n` grid equal in area.
-
-    Regular orbits (KAM islands) have FTLE ~ `log(n)/n`, chaotic ones stay near the
-    Lyapunov exponent.
-
-    **Returns:** a `ShellFTLE` (NumPy).
-    """
-    eps = shells.check_shell_protocol(rbar, protocol)
-    periods = model.check_int(periods, "periods", 1)
-    n = model.check_int(n, "n", 2)
-    if (n * n) % 64:
-        raise ValueError(f"n must make n^2 a multiple of 64 (n = 8, 16, 24, ...), got {n}")
-    yc = float(shells.y_c(rbar, eps))
-    i = (np.arange(n) + 0.5) / n
-    phi = -np.pi + 2 * np.pi * i
-    y = -rbar + (yc + rbar) * i
-    yy, pp = np.meshgrid(y, phi, indexing="ij")
-    pts = np.asarray(shells.shell_point(pp, yy, rbar))
-    f = np.asarray(_ftle_jit(jnp.asarray(pts.reshape(-1, 3)), exact.f64_protocol(protocol),
-                             periods)).reshape(n, n)
-    return ShellFTLE(f, phi, y, pts, float(shells.bulk_area(rbar, eps)) / (n * n), periods,
-                     float(rbar))
-
-
-def island_area(field: ShellFTLE, orbit: PeriodicOrbit, threshold: float | None = None
-                ) -> tuple[float, np.ndarray]:
-    """Area of the regular island around the points of an (elliptic) orbit, from an FTLE
-    field: the connected regions of cells with FTLE below `threshold` (longitude periodic)
-    that contain an orbit point's cell. Orbit points in the layer cap are not on the grid
-    and do not count.
-
-    **Arguments:** a `ShellFTLE` (`shell_ftle`) and a `PeriodicOrbit` of the same shell;
-    `threshold` (per period; default `2 log(periods) / periods`, twice the growth of a
-    regular orbit's tangent vector, linear in `n`).
-
-    **Returns:** `(area, mask)`: the island area (absolute, the same units as
-    `shells.bulk_area`) and the `(n, n)` boolean mask of its cells.
-    """
-    from scipy import ndimage
-
-    if not isinstance(field, ShellFTLE):
-        raise ValueError(f"field must be a ShellFTLE (from shell_ftle), got "
-                         f"{type(field).__name__}")
-    if threshold is None:
-        threshold = 2.0 * math.log(field.periods) / field.periods
-    threshold = model.check_positive(threshold, "threshold")
-    reg = field.ftle < threshold
-    n = reg.shape[1]
-    # periodic in longitude: label a copy with the grid repeated once to the right
-    lab, _ = ndimage.label(np.concatenate([reg, reg], axis=1))
-    # merge labels that meet across the seam
-    a, b = lab[:, :n], lab[:, n:]
-    for u, v in {(int(x), int(y)) for x, y in zip(a[reg].ravel(), b[reg].ravel(),
-                                                      strict=True)}:
-        if u != v:
-            lab[lab == v] = u
-    lab = lab[:, :n]
-    mask = np.zeros_like(reg)
-    dy = field.y[1] - field.y[0]
-    dphi = field.phi[1] - field.phi[0]
-    for q, layer in zip(orbit.points, orbit.in_layer, strict=True):
-        if layer:
-            continue
-        j = int(np.clip(np.floor((np.arctan2(q[0], q[2]) + np.pi) / dphi), 0, n - 1))
-        i = int(np.clip(np.floor((q[1] - field.y[0] + 0.5 * dy) / dy), 0, n - 1))
-        if lab[i, j]:
-            mask |= lab == lab[i, j]
-    return float(mask.sum() * field.cell_area), mask
 
 
 # --------------------------------------------------------------------------------------

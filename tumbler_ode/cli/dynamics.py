@@ -136,10 +136,10 @@ def ftle_cmd(
     show_estimate(guard.Estimate(maps=2.0 * periods * cells * 4, memory=cells * 8 * 64,
                                   extra_s=periods * 2.5e-6),
                    "--periods/--n-phi/--n-y", allow_large)
-    from tumbler_ode.analysis import dynamics
+    from tumbler_ode.analysis import ftle
 
     with guard.allow_large(allow_large):
-        rf = guard.interruptible(dynamics.regular_fraction, rbar,
+        rf = guard.interruptible(ftle.regular_fraction, rbar,
                                  Protocol.symmetric(eps, tz, tx), periods, n_phi=n_phi,
                                  n_y=n_y)
     f = rf.field.ftle

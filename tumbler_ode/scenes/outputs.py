@@ -495,16 +495,16 @@ class FTLE(Output):
         return self.make_step(
             f"FTLE after {s['periods']} periods on a {s['n_phi']} x {s['n_y']} equal-area "
             f"grid of shell Rbar = {scene.tracers['rbar']:g}, and its regular fraction",
-            "exact map, Jacobians by forward-mode autodiff (dynamics.ftle_field)", n_f,
+            "exact map, Jacobians by forward-mode autodiff (ftle.ftle_field)", n_f,
             s["periods"], 2 * n_f * s["periods"], "the FTLE field (n_y x n_phi)", False,
             ("ftle.npz",) + _figure_files("ftle", s["formats"]), n_f * 8 * 64)
 
     def run(self, step, scene, eng, tmp):
         from tumbler_ode import plotting
-        from tumbler_ode.analysis import dynamics
+        from tumbler_ode.analysis import ftle
 
         s, n = self.spec(scene), step.periods
-        f = dynamics.ftle_field(scene.tracers["rbar"], eng.protocol, n, s["n_phi"], s["n_y"])
+        f = ftle.ftle_field(scene.tracers["rbar"], eng.protocol, n, s["n_phi"], s["n_y"])
         thr = s.get("threshold", 2.0 * np.log(n) / n if n > 1 else 0.0)
         regular = float(np.mean(f.ftle < thr))
         np.savez_compressed(step.path(tmp, "ftle.npz"), phi=f.phi, y=f.y, ftle=f.ftle,
