@@ -86,14 +86,21 @@ def _resolve(node: ast.ImportFrom, source: str, modules: dict[str, Path]) -> str
 
 
 def _comment(lines: list[str], lineno: int, end: int) -> str:
-    """The comment on the import's lines or on the comment lines just above it."""
+    """The comment on the import's lines or on the comment lines just above it; a block of
+    consecutive imports shares the comment above its first line."""
     out = []
     for text in lines[lineno - 1 : end]:
         if "#" in text:
             out.append(text.split("#", 1)[1].strip())
     k = lineno - 2
-    while k >= 0 and lines[k].strip().startswith("#"):
-        out.append(lines[k].strip().lstrip("#").strip())
+    while k >= 0:
+        s = lines[k].strip()
+        if s.startswith("#"):
+            out.append(s.lstrip("#").strip())
+        elif not (s.startswith(("import ", "from ")) or s == ""):
+            break
+        elif s == "" and not (k > 0 and lines[k - 1].strip().startswith(("import ", "from "))):
+            break
         k -= 1
     return " ".join(out)
 

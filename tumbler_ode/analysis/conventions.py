@@ -45,6 +45,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
+from scipy.optimize import least_squares
 
 from tumbler_ode.analysis import mixing
 from tumbler_ode.core import exact, fastmath, shells
@@ -277,8 +278,6 @@ def fit_free_amplitude(I):
     """The fit form with a free amplitude, `I(n) ~ A exp(-n/tau) + bias` (`A`, `tau`,
     `bias` free; `0 <= A <= 2`, `0.05 <= tau <= 2e4`, `0 <= bias <= 1`), least squares
     (scipy) started from `mixing.fit_tau_bias`. **Returns:** `(B, 3)`: tau, bias, A."""
-    from scipy.optimize import least_squares
-
     I = np.atleast_2d(np.asarray(I, np.float64))
     n = np.arange(I.shape[1], dtype=float)
     start = mixing.fit_tau_bias(I)

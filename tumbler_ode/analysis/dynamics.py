@@ -44,6 +44,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 from jax import lax
 
 from tumbler_ode import guard
@@ -458,8 +459,6 @@ class PeriodicPoints(NamedTuple):
 
 @jax.jit
 def _newton_jit(q0, rbar, pr, period):
-    import optimistix as optx
-
     def fn(q, args):
         return _chart_map(q, rbar, pr, period) - q
 

@@ -45,6 +45,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy.spatial import cKDTree
 
 from tumbler_ode.analysis import periodic_orbits as po
 from tumbler_ode.core import exact, model, shells
@@ -297,8 +298,6 @@ def _spec(m: Manifold):
 def _crossings(A, B):
     """Index pairs `(i, j, a, b)` where segment `A[i:i+2]` crosses `B[j:j+2]` (2-D; NaN
     rows break the polylines), `a`, `b` the fractions along each segment."""
-    from scipy.spatial import cKDTree
-
     ma = np.all(np.isfinite(A[:-1]) & np.isfinite(A[1:]), axis=1)
     mb = np.all(np.isfinite(B[:-1]) & np.isfinite(B[1:]), axis=1)
     ia, ib = np.nonzero(ma)[0], np.nonzero(mb)[0]

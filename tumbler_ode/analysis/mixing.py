@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from tumbler_ode import guard
+from tumbler_ode import guard, progress
 from tumbler_ode.core import exact, model, shells
 from tumbler_ode.core.protocol import Protocol
 from tumbler_ode.integrators.methods import Exact, Method, as_method
@@ -374,8 +374,6 @@ def _intensity_left_jit(points, gray, rbar, eps, N):
 
 def _progress_bar(total, enabled, desc):
     """A tqdm bar on a terminal, lines in a log otherwise (`tumbler_ode.progress`)."""
-    from tumbler_ode import progress
-
     return progress.bar(total, desc=desc, unit="period", enabled=enabled)
 
 

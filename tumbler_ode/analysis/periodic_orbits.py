@@ -59,6 +59,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tumbler_ode import progress as progress_lines
 from tumbler_ode.analysis import stability
 from tumbler_ode.core import exact, model, shells
 from tumbler_ode.core.protocol import Protocol
@@ -472,8 +473,6 @@ def periodic_orbits(rbar, protocol: Protocol, max_period: int = 6, *, seeds: int
     **Returns:** list of `PeriodicOrbit`, sorted by period and then by longitude of the
     representative point.
     """
-    from tumbler_ode import progress as progress_lines
-
     eps = shells.check_shell_protocol(rbar, protocol)
     K = model.check_int(max_period, "max_period", 1)
     n_seeds = model.check_int(seeds, "seeds", 1)

@@ -4,12 +4,13 @@ validators (messages name the option as typed, in the user's units)."""
 from __future__ import annotations
 
 import importlib
+import os
 from typing import TYPE_CHECKING, Annotated
 
 import typer
 import typer.main
 
-from tumbler_ode import guard
+from tumbler_ode import compilation_cache, guard
 
 
 class _Lazy:
@@ -110,10 +111,6 @@ def _global_options(
              "$TUMBLER_ODE_COMPILE_CACHE), so that a second run does not recompile.")] = True,
 ) -> None:
     """Continuum model of granular flow in a half-full blinking spherical tumbler."""
-    import os
-
-    from tumbler_ode import compilation_cache
-
     d = None
     if compile_cache:
         try:
@@ -193,6 +190,7 @@ def parse_rbar(rbar: float, eps: float, eps_name: str = "--eps") -> float:
 
 def solver_opts(method, solver, rtol, atol, methods=("exact", "diffrax", "scipy")) -> dict:
     """The method's options from `--solver`, `--rtol`, `--atol` (the registry's mapping)."""
+    # lazy: `--help` and option errors must not import the numerical stack
     from tumbler_ode.integrators.methods import Exact, method_from_name, method_options
 
     if method not in methods:
@@ -227,8 +225,6 @@ COMMAND = {"key": ""}
 
 
 def compile_line(guess_s: float) -> str:
-    from tumbler_ode import compilation_cache
-
     return "  " + compilation_cache.startup_line(COMMAND["key"], guess_s)
 
 

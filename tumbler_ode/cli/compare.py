@@ -54,6 +54,7 @@ def compare_cmd(
     """Integrate random points with diffrax or scipy and print errors against the exact map
     (per rotation and per period), crossing mismatches and cost (nfev, steps, wall time per
     trajectory, compile time apart)."""
+    # lazy: `--help` and option errors must not import the numerical stack
     from tumbler_ode.integrators import compare
     from tumbler_ode.integrators import diffrax_ivp as integrate
     from tumbler_ode.integrators import scipy_ivp as reference
@@ -92,6 +93,7 @@ def compare_cmd(
                                   extra_s=est_sc.seconds if n_dx else 0.0),
                    "--points/--periods", allow_large)
     pts = compare.random_points(points, seed)
+    # lazy: `--help` and option errors must not import the numerical stack
     from tumbler_ode.integrators.methods import Scipy, integrator_for_solver
 
     protocol = Protocol(ez, ex, tz, tx)

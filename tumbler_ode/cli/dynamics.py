@@ -32,6 +32,7 @@ from tumbler_ode.cli._common import (  # noqa: F401
 
 def _shell_seed_points(rbar: float, eps: float, n: int):
     """`n` points spread evenly in area over the bulk zone of shell `rbar`."""
+    # lazy: `--help` and option errors must not import the numerical stack
     from tumbler_ode.core import shells
 
     return shells.spread_points(rbar, eps, n)
@@ -59,6 +60,7 @@ def lyapunov_cmd(
     """Lyapunov exponents per period (QR method), largest first: on the shell through each
     point (symmetric case; lambda_1 + lambda_2 ~ 0 is checked), or the three exponents in
     the volume when --eps-z/--eps-x differ."""
+    # lazy: `--help` and option errors must not import the numerical stack
     from tumbler_ode.analysis import dynamics
 
     if eps is None and eps_z is None and eps_x is None:
@@ -136,6 +138,7 @@ def ftle_cmd(
     show_estimate(guard.Estimate(maps=2.0 * periods * cells * 4, memory=cells * 8 * 64,
                                   extra_s=periods * 2.5e-6),
                    "--periods/--n-phi/--n-y", allow_large)
+    # lazy: `--help` and option errors must not import the numerical stack
     from tumbler_ode.analysis import ftle
 
     with guard.allow_large(allow_large):
@@ -154,9 +157,11 @@ def ftle_cmd(
         np.savez(out, phi=rf.field.phi, y=rf.field.y, ftle=f, threshold=rf.threshold)
         typer.echo(f"  wrote {out}")
     if figure is not None:
+        # lazy: matplotlib is heavy and only needed for a figure
         import matplotlib
 
         matplotlib.use("Agg")
+        # lazy: matplotlib is heavy and only needed for a figure
         import matplotlib.pyplot as plt
 
         fig, ax = plt.subplots(figsize=(7, 3.2), constrained_layout=True)

@@ -8,6 +8,7 @@ import typer
 import typer.main
 
 from tumbler_ode import guard
+from tumbler_ode import progress as progress_lines
 from tumbler_ode.cli._common import (  # noqa: F401
     AllowLargeOpt,
     Count,
@@ -32,6 +33,7 @@ from tumbler_ode.cli._common import (  # noqa: F401
 @app.command()
 def version() -> None:
     """Print the versions of tumbler_ode and of the numerical stack."""
+    # lazy: `--help` and option errors must not import the numerical stack
     import diffrax
     import equinox
     import jax
@@ -83,6 +85,7 @@ def map_points(
     show_estimate(guard.Estimate(maps=2.0 * periods * n, memory=2 * (block + 1) * n * 24,
                                   extra_s=rows * 3e-6 + periods * MAP_PERIOD_S,
                                   what=f"blocks of {block} periods"), "--periods", allow_large)
+    # lazy: `--help` and option errors must not import the numerical stack
     from tumbler_ode.core import exact
 
     protocol = Protocol(ez, ex, tz, tx)
@@ -93,8 +96,6 @@ def map_points(
     typer.echo(f"{'point':>5} {'period':>6} {'x':>20} {'y':>20} {'z':>20}")
     bar = None
     if progress and periods > block:  # a bar on a terminal, lines in a log
-        from tumbler_ode import progress as progress_lines
-
         bar = progress_lines.bar(periods, unit="period", desc="map")
     try:
         cur = pts

@@ -30,6 +30,7 @@ from tumbler_ode.cli._common import (  # noqa: F401
     np,  # imported on first use
     parse_angle,
     parse_eps,
+    parse_floats,
     parse_rbar,
     show_estimate,
     solver_opts,
@@ -106,9 +107,11 @@ def mix_cmd(
     show_estimate(guard.Estimate(maps=maps, memory=mem, method=method,
                                   what=f"{tracers} tracers, I(n) for n = 0..{periods}"),
                    max(parts, key=lambda k: parts[k]), allow_large)
+    # lazy: `--help` and option errors must not import the numerical stack
     from tumbler_ode.analysis import mixing
 
     note("before I(n) was complete; nothing was written")
+    # lazy: `--help` and option errors must not import the numerical stack
     from tumbler_ode.integrators.methods import method_from_name
 
     protocol = Protocol.symmetric_deg(eps, theta_z_deg, theta_x_deg)
@@ -137,6 +140,7 @@ def mix_cmd(
     typer.echo(f"left out (in the flowing layer): mean {lo:.2f}% of {curve.n_tracers} tracers; "
                f"I({periods}) = {curve.I[-1]:.6g}")
     if plot:
+        # lazy: `--help` and option errors must not import the numerical stack
         from tumbler_ode import plotting
 
         if show:
@@ -193,8 +197,8 @@ def peclet_cmd(
 ) -> None:
     """Peclet sweep on a band of shells: tracers seeded on shell Rbar diffuse; I(n) in the
     band Rbar +- w, tau and bias against Pe = 1/D (one seed for every Pe)."""
+    # lazy: `--help` and option errors must not import the numerical stack
     from tumbler_ode.analysis import band
-    from tumbler_ode.cli._common import CLIError, parse_floats
     from tumbler_ode.integrators.methods import METHODS, method_from_name
 
     parse_angle(theta_z_deg, "--theta-z-deg"), parse_angle(theta_x_deg, "--theta-x-deg")
@@ -253,6 +257,7 @@ def peclet_cmd(
     typer.echo(f"wrote {csv}")
     typer.echo(f"wrote {curves_csv}")
     if plot:
+        # lazy: `--help` and option errors must not import the numerical stack
         from tumbler_ode import plotting
 
         fig = plotting.peclet_figure(

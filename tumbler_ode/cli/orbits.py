@@ -121,6 +121,7 @@ def _start_orbit(rbar, protocol, period: int, kind: str, index: int, point, seed
                  iterations: int, tol: float, hint: str):
     """The starting `PeriodicOrbit`: Newton from `--point`, or the `index`-th orbit of the
     search with minimal period `period` and a stability class in `--kind`."""
+    # lazy: `--help` and option errors must not import the numerical stack
     from tumbler_ode.analysis import periodic_orbits as po
 
     if point is not None:
@@ -156,9 +157,11 @@ def _parse_point_opt(point):
 
 
 def _plt():
+    # lazy: matplotlib is heavy and only needed for a figure
     import matplotlib
 
     matplotlib.use("Agg")
+    # lazy: matplotlib is heavy and only needed for a figure
     import matplotlib.pyplot as plt
 
     return plt
@@ -203,6 +206,7 @@ def _orbits(theta_z_deg, theta_x_deg, rbar, eps, max_period: int, seeds, iterati
     show_estimate(_search_estimate(seeds, iterations, range(1, max_period + 1)), option,
                   allow_large)
     note("during the orbit search; nothing was written")
+    # lazy: `--help` and option errors must not import the numerical stack
     from tumbler_ode.analysis import periodic_orbits as po
 
     orbs = po.periodic_orbits(rbar, protocol, max_period, seeds=seeds, iterations=iterations,
@@ -338,6 +342,7 @@ def continue_cmd(
         est = guard.Estimate(maps=est.maps + cont.maps, memory=est.memory, what=est.what)
     show_estimate(est, "--seeds")
     note("before the branch was finished; nothing was written")
+    # lazy: `--help` and option errors must not import the numerical stack
     from tumbler_ode.analysis import continuation as co
 
     o, n_match = _start_orbit(rbar, protocol, period, kind, index, q, seeds, iterations,
@@ -392,6 +397,7 @@ def _jump(e) -> str:
 
 
 def _plot_branch(b, pv, par, parameter, unit, rbar, protocol, period, path) -> None:
+    # lazy: `--help` and option errors must not import the numerical stack
     from tumbler_ode import plotting
 
     plt = _plt()
@@ -466,6 +472,7 @@ def manifolds_cmd(
         what=grow.what)
     show_estimate(est, "--arclength/--max-spacing")
     note("while growing the manifolds; nothing was written")
+    # lazy: `--help` and option errors must not import the numerical stack
     from tumbler_ode.analysis import manifolds as mf
 
     o, n_match = _start_orbit(rbar, protocol, period, "hyperbolic", index, q, seeds,
@@ -523,6 +530,7 @@ def manifolds_cmd(
 
 
 def _plot_manifolds(branches, o, homs, rbar, eps, protocol, period, path) -> None:
+    # lazy: `--help` and option errors must not import the numerical stack
     from tumbler_ode import plotting
     from tumbler_ode.core import shells
 

@@ -241,7 +241,7 @@ def fit_coefficients(dps: int = 50, nodes: int = 80) -> dict:
     `"error"`: the largest weighted error of each rounded fit (the absolute error it adds
     to `sin`, `cos` or `atan`), as floats.
     """
-    import mpmath as mp
+    import mpmath as mp  # optional: a dev dependency, used only to refit the polynomials
 
     def base(kind, z):
         r = mp.sqrt(z)

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tumbler_ode.core import model
+from tumbler_ode.core import exact, model
 
 __all__ = ["CATEGORIES", "WELL_POSED", "DEGENERATE", "sample", "samples", "fixed"]
 
@@ -55,8 +55,6 @@ def _on_orbits(r_over_L, w, eps, rng):
     """Points at a uniformly random phase of the orbits with labels `r = L * r_over_L`
     (the exact solution's own parametrisation, so each point is exactly on its orbit up to
     rounding). `1 - r_over_L` is passed separately to keep the gap accurate."""
-    from tumbler_ode.core import exact
-
     one_minus_q, q = r_over_L
     L = np.sqrt(1.0 - w * w)
     r = L * one_minus_q

@@ -58,8 +58,6 @@ def check_rbar(rbar, eps, name: str = "rbar"):
     model.check_eps(eps)
     if not model.is_concrete(rbar) or not model.is_concrete(eps):
         return rbar
-    import numpy as np
-
     r = np.asarray(rbar, dtype=np.float64)
     e = np.asarray(eps, dtype=np.float64)
     bad = ~(np.isfinite(r) & (r > e) & (r < 1.0))
