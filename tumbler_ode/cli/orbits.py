@@ -30,7 +30,6 @@ from tumbler_ode.cli._common import (
     ThetaXDeg,
     ThetaZDeg,
     app,
-    err,
     model,  # imported on first use
     note,
     np,  # imported on first use
@@ -251,8 +250,8 @@ def periodic_points_cmd(
     """An alias of `orbits --max-period K` (K the largest --period): periodic orbits on a
     shell, each once, with their stability class."""
     ks = [model.check_int(k, "--period", 1) for k in (period or [1, 2])]
-    err(f"periodic-points is an alias of: tumbler-ode orbits --max-period {max(ks)} "
-        f"--seeds {seeds} (periods 1..{max(ks)}; the same search)")
+    typer.echo(f"periodic-points is an alias of: tumbler-ode orbits --max-period {max(ks)} "
+               f"--seeds {seeds} (periods 1..{max(ks)}; the same search)")
     _orbits(theta_z_deg, theta_x_deg, rbar, eps, max(ks), seeds, 30, tol, None, True,
                    "--period/--seeds", allow_large)
 
