@@ -1,1 +1,3 @@
-"""What is measured on the map: `mixing`, `volume`, `dynamics`."""
+"""What is measured on the map: `mixing`, `volume`, `band`, `conventions` (mixing);
+`dynamics`, `ftle`, `stability`, `periodic_orbits`, `continuation`, `manifolds` (dynamics
+on the shells)."""
