@@ -16,6 +16,7 @@ from tumbler_ode import Protocol, methods
 #: Modules whose public functions take a blinking protocol.
 MODULES = [
     "tumbler_ode.core.exact",
+    "tumbler_ode.core.mpref",
     "tumbler_ode.integrators.diffrax_ivp",
     "tumbler_ode.integrators.scipy_ivp",
     "tumbler_ode.integrators.rigid",

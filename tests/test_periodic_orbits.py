@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 
 import tumbler_ode  # noqa: F401
 from tumbler_ode import Protocol
+from tumbler_ode.analysis import ftle, stability
 from tumbler_ode.analysis import periodic_orbits as po
 from tumbler_ode.core import exact, shells
 
@@ -70,7 +71,7 @@ def test_orbits_are_periodic_area_preserving_and_listed_once(orbits):
         # the orbit's points are the successive images
         img = np.asarray(exact.period_map(o.points, P90, 1))
         assert np.allclose(img, np.roll(o.points, -1, axis=0), atol=1e-12)
-        assert o.kind == po.classify_trace(o.trace)
+        assert o.kind == stability.classify_trace(o.trace)
     pts = np.concatenate([o.points for o in orbits])
     d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.eye(len(pts))
     assert d.min() > 1e-6  # each orbit once, each point once
@@ -169,13 +170,13 @@ def test_shell_newton_at_the_bottom_pole_is_finite_or_nan():
 
 @pytest.mark.slow
 def test_island_area_of_the_elliptic_orbit(orbits):  # ~6-9 s: compiles the FTLE grid
-    f = po.shell_ftle(RBAR, P90, 30, 16)
+    f = ftle.ftle_field(RBAR, P90, 30, 16, 16)
     ell = [o for o in orbits if o.kind == "elliptic"][0]
-    a, mask = po.island_area(f, ell)
+    a, mask = ftle.island_area(f, ell)
     assert 0 < a <= float(shells.bulk_area(RBAR, EPS)) + 1e-12
     assert mask.sum() * f.cell_area == pytest.approx(a)
     hyp = [o for o in orbits if o.kind != "elliptic" and not o.in_layer[0]][0]
-    assert po.island_area(f, hyp)[0] < a  # a hyperbolic point sits in the chaotic sea
+    assert ftle.island_area(f, hyp)[0] < a  # a hyperbolic point sits in the chaotic sea
 
 
 @pytest.mark.parametrize("call, match", [

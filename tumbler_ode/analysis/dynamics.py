@@ -16,17 +16,14 @@ What this module computes (symmetric case `eps_z == eps_x == eps` unless said ot
   level set), re-orthonormalised. `lambda_1 + lambda_2 -> 0` (area preservation) is a
   built-in check. `lyapunov_3d` does the same in the volume (non-symmetric tumbler, three
   exponents); `lyapunov_of_map` for any differentiable map (e.g. a rigid rotation).
-- `ftle`, `ftle_field`: the finite-time Lyapunov exponent after `n` periods,
+- `ftle`: the finite-time Lyapunov exponent after `n` periods,
   `log(sigma_max(DP^n restricted to the tangent plane)) / n` (per period; Euclidean metric of
-  the ambient space), on points or on an equal-area `(phi, y)` grid of a shell's bulk zone.
+  the ambient space) at points of a shell (on the equal-area grid: `analysis.ftle`).
 - `periodic_points`: period-`k` points of the period map restricted to a shell, found by
   Newton's method (optimistix) from a grid of seeds, deduplicated (modulo orbit images),
   residuals `|P^k(p) - p|` reported, classified by the trace of the 2x2 Jacobian of `P^k`
-  in a chart of the shell: elliptic `|tr| < 2`, hyperbolic `|tr| > 2`, parabolic otherwise
-  (the 2x2 determinant is 1 at a periodic point in the bulk zone).
-- `regular_fraction`: the fraction of a shell's bulk-zone area whose FTLE stays below a
-  threshold (regular, unmixed orbits: KAM islands), and the part of it in islands around
-  the elliptic points found.
+  in a chart of the shell (`stability.classify_trace`; the 2x2 determinant is 1 at a
+  periodic point in the bulk zone).
 - `side_exchange`: the fraction of tracers that change side of the initial interface
   `x = 0` in a given number of periods (a barrier that is not an island: small `theta_z`).
 
@@ -47,18 +44,17 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 from jax import lax
 
 from tumbler_ode import guard
+from tumbler_ode.analysis import stability
 from tumbler_ode.core import exact, model, shells
 from tumbler_ode.core.protocol import Protocol
 
 __all__ = [
-    "KINDS",
     "rotation_jacobian",
     "period_map_jacobian",
-    "shell_normal",
-    "tangent_basis",
     "chart_point",
     "chart_jacobian",
     "Lyapunov",
@@ -66,18 +62,11 @@ __all__ = [
     "lyapunov_3d",
     "lyapunov_of_map",
     "ftle",
-    "ftle_field",
-    "FTLEField",
-    "classify",
     "PeriodicPoints",
     "periodic_points",
-    "RegularFraction",
-    "regular_fraction",
     "side_exchange",
 ]
 
-#: Classes of a periodic point by the trace of its 2x2 Jacobian on the shell.
-KINDS = ("elliptic", "parabolic", "hyperbolic")
 
 
 def _f64(a):
@@ -149,30 +138,6 @@ def period_map_jacobian(points, protocol: Protocol, periods: int = 1):
 # --------------------------------------------------------------------------------------
 
 
-def shell_normal(point, eps):
-    """Unit normal of the invariant shell through `point` (shape `(3,)`): the normalised
-    gradient of `shells.shell_label` (the sphere's radial direction in the bulk zone, the
-    cap's normal in the flowing layer). Traceable; batch with `jax.vmap`."""
-    g = jax.grad(lambda q: shells.shell_label(q, eps))(point)
-    return g / jnp.linalg.norm(g)
-
-
-def tangent_basis(point, eps):
-    """Orthonormal basis `(3, 2)` of the tangent plane of the shell through `point`.
-
-    Built from the shell normal `n` and the horizontal direction `n x e_y` (falls back to
-    `e_x` at the bottom pole). Traceable.
-    """
-    n = shell_normal(point, eps)
-    a = jnp.cross(n, jnp.array([0.0, 1.0, 0.0]))
-    na = jnp.linalg.norm(a)
-    a = jnp.where(na > 1e-12, a / jnp.where(na > 1e-12, na, 1.0), jnp.array([1.0, 0.0, 0.0]))
-    a = a - n * jnp.dot(n, a)
-    a = a / jnp.linalg.norm(a)
-    b = jnp.cross(n, a)
-    return jnp.stack((a, b), axis=1)
-
-
 def chart_point(q, rbar):
     """Bulk-zone point of shell `rbar` at bowl-chart coordinates `q = (x, z)`:
     `(x, -sqrt(Rbar^2 - x^2 - z^2), z)`. Traceable; shape `(..., 2) -> (..., 3)`."""
@@ -239,7 +204,7 @@ def _tangent_run(step, project, x0, V0, periods):
 
 def _project_shell(eps):
     def project(x, V):
-        n = shell_normal(x, eps)
+        n = shells.shell_normal(x, eps)
         return V - n[:, None] * (n @ V)[None, :]
 
     return project
@@ -255,7 +220,7 @@ def _period_step(pr):
 
 def _shell_tangent_one(p, pr, periods):
     eps = pr.eps_z
-    return _tangent_run(_period_step(pr), _project_shell(eps), p, tangent_basis(p, eps),
+    return _tangent_run(_period_step(pr), _project_shell(eps), p, shells.tangent_frame(p, eps),
                         periods)
 
 
@@ -299,23 +264,10 @@ class Lyapunov(NamedTuple):
     final: np.ndarray
 
 
-def _check_periods(periods, name="periods", lo=1):
-    return model.check_int(periods, name, lo)
-
-
 def _check_sym(points, protocol):
     """A symmetric protocol (the shells are invariant only then) and valid points."""
     exact.check_protocol(points, protocol)
     protocol.eps  # noqa: B018  (raises for unequal layer depths)
-
-
-def _check_shell(rbar, protocol: Protocol) -> float:
-    """A symmetric protocol of scalars and a shell label in `(eps, 1)`; returns `eps`."""
-    exact.check_protocol(None, protocol)
-    eps = float(protocol.eps)
-    model.check_scalar(rbar, "rbar")
-    shells.check_rbar(rbar, eps)
-    return eps
 
 
 def _pr(protocol: Protocol) -> Protocol:
@@ -371,8 +323,8 @@ def _n_points(points) -> float:
 
 def _lyapunov_qr(tangent_jit, points, protocol: Protocol, periods, transient) -> Lyapunov:
     """The QR average of `tangent_jit` (shell or volume) after `transient` periods."""
-    periods = _check_periods(periods)
-    transient = _check_periods(transient, "transient", 0)
+    periods = model.check_int(periods, "periods", 1)
+    transient = model.check_int(transient, "transient", 0)
     _check_work(_n_points(points), periods + transient, 2, "lyapunov")
     p = _f64(points)
     pr = _pr(protocol)
@@ -446,7 +398,7 @@ def lyapunov_of_map(step, point, periods: int, tangents=None, project=None):
     **Returns:** array `(k,)` of exponents, largest first (by the QR method they come
     out ordered for generic starting vectors).
     """
-    periods = _check_periods(periods)
+    periods = model.check_int(periods, "periods", 1)
     x0 = _f64(point)
     V0 = jnp.eye(x0.shape[0]) if tangents is None else _f64(tangents)
     proj = _no_project if project is None else project
@@ -463,70 +415,15 @@ def ftle(points, protocol: Protocol, periods: int):
     **Returns:** NumPy array of shape `(...)`.
     """
     _check_sym(points, protocol)
-    periods = _check_periods(periods)
+    periods = model.check_int(periods, "periods", 1)
     _check_work(_n_points(points), periods, 2, "ftle")
     _, _, lsig = _shell_tangent_jit(_f64(points), _pr(protocol), periods)
     return np.asarray(lsig) / periods
 
 
-class FTLEField(NamedTuple):
-    """FTLE on an equal-area `(phi, y)` grid of a shell's bulk zone.
-
-    - `phi`: longitudes of the cell centres `(n_phi,)`; `y`: heights `(n_y,)`;
-    - `ftle`: array `(n_y, n_phi)` (per period); `points`: the grid points `(n_y, n_phi, 3)`;
-    - `rbar`, the `protocol`, `periods`.
-    """
-
-    phi: np.ndarray
-    y: np.ndarray
-    ftle: np.ndarray
-    points: np.ndarray
-    rbar: float
-    protocol: Protocol
-    periods: int
-
-    @property
-    def eps(self) -> float:
-        """The protocol's (common) layer depth."""
-        return float(self.protocol.eps)
-
-
-def _area_grid(rbar, eps, n_phi, n_y):
-    phi = -np.pi + 2 * np.pi * (np.arange(n_phi) + 0.5) / n_phi
-    yc = float(shells.y_c(rbar, eps))
-    y = -rbar + (yc + rbar) * (np.arange(n_y) + 0.5) / n_y
-    yy, pp = np.meshgrid(y, phi, indexing="ij")
-    return phi, y, np.asarray(shells.shell_point(pp, yy, rbar))
-
-
-def ftle_field(rbar, protocol: Protocol, periods: int = 20, n_phi: int = 120,
-               n_y: int = 60) -> FTLEField:
-    """FTLE map after `periods` periods on the bulk zone of shell `rbar`.
-
-    Grid: cell centres of an even `n_phi x n_y` grid in `(phi, y)` over `[-pi, pi) x
-    [-Rbar, y_c]`: uniform in area (the binning chart of MODEL.md), so fractions of grid
-    points are fractions of the bulk zone's area.
-    """
-    eps = _check_shell(rbar, protocol)
-    n_phi, n_y = _check_periods(n_phi, "n_phi"), _check_periods(n_y, "n_y")
-    phi, y, pts = _area_grid(float(rbar), eps, n_phi, n_y)
-    f = ftle(pts, protocol, periods)
-    return FTLEField(phi, y, f, pts, float(rbar), protocol, int(periods))
-
-
 # --------------------------------------------------------------------------------------
 # Periodic points
 # --------------------------------------------------------------------------------------
-
-
-def classify(trace, tol: float = 1e-6):
-    """Class of a periodic point of an area-preserving map from the trace of its 2x2
-    Jacobian: `"elliptic"` (`|tr| < 2 - tol`: eigenvalues on the unit circle, a centre
-    surrounded by an island), `"hyperbolic"` (`|tr| > 2 + tol`: a saddle), else
-    `"parabolic"`. Works on scalars and arrays (returns a NumPy string array)."""
-    t = np.abs(np.asarray(trace, dtype=np.float64))
-    out = np.where(t < 2 - tol, "elliptic", np.where(t > 2 + tol, "hyperbolic", "parabolic"))
-    return out if out.ndim else str(out)
 
 
 class PeriodicPoints(NamedTuple):
@@ -536,7 +433,7 @@ class PeriodicPoints(NamedTuple):
     - `orbit`: `(m, period, 3)`, the orbit `p, P(p), ...`;
     - `residual`: `|P^period(p) - p|` (Euclidean, `(m,)`);
     - `trace`, `det`: of the 2x2 Jacobian of `P^period` on the shell (chart independent);
-    - `kind`: `"elliptic"`, `"parabolic"` or `"hyperbolic"` (see `classify`);
+    - `kind`: `stability.classify_trace` of the trace (one of `stability.KINDS`);
     - `eigenvalues`: `(m, 2)` complex; `rotation`: `arccos(tr/2)/(2 pi)` for elliptic
       points (rotation number of the linearisation), NaN otherwise;
     - `n_seeds`, `n_converged`: seeds tried and Newton runs that met the tolerance;
@@ -562,8 +459,6 @@ class PeriodicPoints(NamedTuple):
 
 @jax.jit
 def _newton_jit(q0, rbar, pr, period):
-    import optimistix as optx
-
     def fn(q, args):
         return _chart_map(q, rbar, pr, period) - q
 
@@ -609,16 +504,16 @@ def periodic_points(rbar, protocol: Protocol, period: int = 1, seeds: int = 24,
     when it lies in the bulk zone (`y <= y_c`) and `|P^k(p) - p| < tol`; solutions closer than
     `dedup` (chart distance), images of a kept point under `P` (the same orbit) and points of
     lower period (for `period = 2`: fixed points) are dropped. Each kept orbit is classified
-    by the trace of the 2x2 Jacobian of `P^k` on the shell (`classify`).
+    by the trace of the 2x2 Jacobian of `P^k` on the shell (`stability.classify_trace`).
 
     Newton finds points that lie in the bulk zone at sampling time; an orbit with all its
     points in the layer cap at sampling time is not found (its points have no chart value).
 
     **Returns:** a `PeriodicPoints`.
     """
-    eps = _check_shell(rbar, protocol)
-    period = _check_periods(period, "period")
-    seeds = _check_periods(seeds, "seeds")
+    eps = shells.check_shell_protocol(rbar, protocol)
+    period = model.check_int(period, "period", 1)
+    seeds = model.check_int(seeds, "seeds", 1)
     tol = model.check_positive(tol, "tol")
     dedup = model.check_positive(dedup, "dedup")
     # Newton (up to ~40 steps of P^k with its 2x2 Jacobian) from seeds^2 starts, then
@@ -659,81 +554,14 @@ def periodic_points(rbar, protocol: Protocol, period: int = 1, seeds: int = 24,
     tr = np.trace(Jk, axis1=1, axis2=2)
     det = np.linalg.det(Jk) if len(kept) else np.zeros(0)
     eig = np.linalg.eigvals(Jk) if len(kept) else np.zeros((0, 2), complex)
-    kind = np.asarray(classify(tr), dtype=str) if len(kept) else np.zeros(0, dtype=str)
+    kind = (np.asarray(stability.classify_trace(tr), dtype=str) if len(kept)
+            else np.zeros(0, dtype=str))
     rot = np.where(kind == "elliptic", np.arccos(np.clip(tr / 2, -1, 1)) / (2 * np.pi), np.nan)
     pk = p[kept_a] if len(kept) else np.zeros((0, 3))
     phi_y = np.stack((np.arctan2(pk[:, 0], pk[:, 2]), pk[:, 1]), axis=-1)
     orbit = np.asarray(orbit_pts) if len(kept) else np.zeros((0, period, 3))
     return PeriodicPoints(pk, phi_y, orbit, res[kept_a], tr, det, kind, eig, rot, len(q0),
                           n_conv, rb, protocol, period, float(tol))
-
-
-# --------------------------------------------------------------------------------------
-# Regular (unmixed) area from the FTLE field
-# --------------------------------------------------------------------------------------
-
-
-class RegularFraction(NamedTuple):
-    """Unmixed area of a shell's bulk zone implied by the FTLE field.
-
-    - `regular`: fraction of the bulk zone's area with `FTLE < threshold` (regular orbits);
-    - `island`: fraction in the connected low-FTLE regions (islands) that contain an
-      elliptic periodic point or one of its orbit images (0 when there are none);
-    - `threshold`, `field` (the `FTLEField`), `labels` (island label per grid cell, 0 = none).
-    """
-
-    regular: float
-    island: float
-    threshold: float
-    field: FTLEField
-    labels: np.ndarray
-
-
-def regular_fraction(rbar, protocol: Protocol, periods: int = 200,
-                     threshold: float | None = None, elliptic=None, n_phi: int = 120,
-                     n_y: int = 60, *, field: FTLEField | None = None) -> RegularFraction:
-    """Fraction of shell `rbar`'s bulk zone covered by regular (non-mixing) orbits.
-
-    A grid point is regular when its FTLE after `periods` periods is below `threshold`
-    (default `2 * log(periods) / periods`, 0.053 for 200 periods: the FTLE of a regular orbit
-    decays like `log(n)/n` from linear shear, a chaotic one tends to `lambda_1 > 0`; the
-    fraction depends on `periods` and `threshold` for weakly chaotic and sticky regions, so
-    report them with it). `elliptic`: points
-    `(m, 3)` (e.g. the orbits of elliptic periodic points); the connected regular regions
-    of the `(phi, y)` grid (periodic in `phi`) that contain one of them make up `island`.
-    `field`: an `FTLEField` already computed for this shell and protocol (then `periods`,
-    `n_phi`, `n_y` are taken from it and nothing is recomputed).
-    """
-    from scipy import ndimage
-
-    eps = _check_shell(rbar, protocol)
-    if field is None:
-        field = ftle_field(rbar, protocol, periods, n_phi, n_y)
-    else:
-        if float(field.rbar) != float(rbar) or field.protocol != protocol:
-            raise ValueError("field was computed for another shell or protocol "
-                             f"(rbar={field.rbar}, {field.protocol})")
-        periods, (n_y, n_phi) = field.periods, field.ftle.shape
-    thr = 2.0 * np.log(periods) / periods if threshold is None else float(threshold)
-    reg = field.ftle < thr
-    lab, nlab = ndimage.label(reg)
-    # join labels across the periodic phi boundary
-    for a, b in zip(lab[:, 0], lab[:, -1], strict=True):
-        if a and b and a != b:
-            lab[lab == b] = a
-    island = np.zeros_like(reg)
-    if elliptic is not None and len(elliptic):
-        e = np.asarray(elliptic, dtype=np.float64).reshape(-1, 3)
-        yc = float(shells.y_c(rbar, eps))
-        e = e[e[:, 1] <= yc]
-        if len(e):
-            phi_e = np.arctan2(e[:, 0], e[:, 2])
-            j = np.clip(((phi_e + np.pi) / (2 * np.pi) * n_phi).astype(int), 0, n_phi - 1)
-            k = np.clip(((e[:, 1] + rbar) / (yc + rbar) * n_y).astype(int), 0, n_y - 1)
-            ids = {int(lab[kk, jj]) for kk, jj in zip(k, j, strict=True)} - {0}
-            island = np.isin(lab, list(ids))
-    return RegularFraction(float(reg.mean()), float(island.mean()), thr, field,
-                           np.where(island, lab, 0))
 
 
 def side_exchange(rbar, protocol: Protocol, periods: int = 1, N: int = 14, M: int = 10):
@@ -748,7 +576,7 @@ def side_exchange(rbar, protocol: Protocol, periods: int = 1, N: int = 14, M: in
 
     **Returns:** `f`, a float in `[0, 1]` (about 0.5 for a mixing map after many periods).
     """
-    eps = _check_shell(rbar, protocol)
+    eps = shells.check_shell_protocol(rbar, protocol)
     pts, gray = shells.seed_tracers(rbar, eps, N, M)
-    q = np.asarray(exact.period_map(pts, protocol, _check_periods(periods)))
+    q = np.asarray(exact.period_map(pts, protocol, model.check_int(periods, "periods", 1)))
     return float(np.mean((q[:, 0] >= 0.0) != np.asarray(gray)))

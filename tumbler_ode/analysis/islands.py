@@ -1,7 +1,7 @@
 """Islands you can believe: the regular fraction at several horizons, one island per elliptic
 orbit, and a barrier status where regular orbits span the shell.
 
-The FTLE field (`dynamics.ftle_field`) says where orbits stretch slowly, but at one horizon
+The FTLE field (`ftle.ftle_field`) says where orbits stretch slowly, but at one horizon
 and one threshold it says neither whether the number has converged nor which low-FTLE cells
 belong to which island, nor whether a low-FTLE region is an island at all. This module
 answers the three questions with the dynamics itself (symmetric protocol, shell `Rbar`):
@@ -48,7 +48,7 @@ show; see `islands`' `min_area`).
 Convergence (`IslandReport.convergence`): `"converged"` or `"not_converged"`; each island's
 area carries the same test.
 
-The grid is `dynamics.ftle_field`'s equal-area `(phi, y)` grid of the bulk zone, so cell
+The grid is `ftle.ftle_field`'s equal-area `(phi, y)` grid of the bulk zone, so cell
 counts are area fractions of the bulk zone.
 """
 
@@ -60,7 +60,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from tumbler_ode.analysis import dynamics, periodic_orbits
+from tumbler_ode.analysis import ftle, periodic_orbits
 from tumbler_ode.core import exact, model, shells
 from tumbler_ode.core.protocol import Protocol
 
@@ -143,7 +143,7 @@ class IslandReport(NamedTuple):
     status: str
     seas: tuple[float, ...]
     islands: list[Island]
-    fields: list[dynamics.FTLEField]
+    fields: list[ftle.FTLEField]
     regular_mask: np.ndarray
     sea_labels: np.ndarray
     rbar: float
@@ -245,7 +245,7 @@ def winding_turns(samples, centre, frame) -> np.ndarray:
 
     **Arguments:** `samples` `(T, m, 3)`: `T` successive iterates of `m` points; `centre`
     `(3,)`; `frame` `(3, 2)`: an orthonormal basis of the tangent plane at `centre`
-    (`periodic_orbits.tangent_frame`).
+    (`shells.tangent_frame`).
 
     **Returns:** `(m,)`: the sum of the angle steps about `centre` (each in `(-pi, pi]`)
     over `2 pi`. A trajectory on a closed curve that does not encircle `centre` gives less
@@ -294,7 +294,7 @@ def islands(rbar, protocol: Protocol, horizons: Sequence[int] = (100, 200, 400),
       are measured at each (their trajectories over that horizon), the status at the last.
     - `orbits`: `PeriodicOrbit` values of this shell (only the elliptic ones are used);
       default: `periodic_orbits.periodic_orbits(rbar, protocol, max_period, seeds=seeds)`.
-    - `n_phi`, `n_y`: the FTLE grid (`dynamics.ftle_field`).
+    - `n_phi`, `n_y`: the FTLE grid (`ftle.ftle_field`).
     - `c`: threshold `c log(n) / n` per period at horizon `n`.
     - `tol`: convergence tolerance on the fractions (absolute, of the bulk zone).
     - `min_area`: the smallest sea (fraction of the bulk zone) that counts as a large
@@ -317,7 +317,7 @@ def islands(rbar, protocol: Protocol, horizons: Sequence[int] = (100, 200, 400),
     fields, regular, thresholds = [], [], []
     per_h: list[tuple[np.ndarray, np.ndarray, list[float], list[np.ndarray], list[int]]] = []
     for n in hs:
-        f = dynamics.ftle_field(rb, protocol, n, n_phi, n_y)
+        f = ftle.ftle_field(rb, protocol, n, n_phi, n_y)
         thr = c * np.log(n) / n
         fields.append(f)
         thresholds.append(float(thr))
@@ -415,7 +415,7 @@ def _winding_mask(traj, regf, orbit, eps, min_turns) -> np.ndarray:
     samples = traj[::k]
     idx = np.flatnonzero(regf)
     for q in np.asarray(orbit.points):
-        E = np.asarray(periodic_orbits.tangent_frame(jnp.asarray(q), eps))
+        E = np.asarray(shells.tangent_frame(jnp.asarray(q), eps))
         m[idx[np.abs(winding_turns(samples, q, E)) >= min_turns]] = True
     return m
 
@@ -428,7 +428,7 @@ def orbit_island(field, orbit: periodic_orbits.PeriodicOrbit, protocol: Protocol
     iterates over `n` periods wind at least `min_turns` times about a point of the orbit
     (the criterion of `islands`, without the seas and horizons).
 
-    **Arguments:** `field`: a `dynamics.FTLEField` or a `periodic_orbits.ShellFTLE` (any
+    **Arguments:** `field`: an `ftle.FTLEField` (any
     value with `ftle` `(n_y, n_phi)`, `points` `(n_y, n_phi, 3)`, `periods`, `rbar`) of the
     shell and `protocol`; `orbit`: a `PeriodicOrbit` of that shell.
 

@@ -18,11 +18,11 @@ from tumbler_ode.cli._common import (  # noqa: F401
     Protocol,  # imported on first use
     ThetaXDeg,
     ThetaZDeg,
-    _angle,
-    _depths,
-    _show_estimate,
     app,
     model,  # imported on first use
+    parse_angle,
+    parse_depths,
+    show_estimate,
 )
 
 
@@ -54,6 +54,7 @@ def compare_cmd(
     """Integrate random points with diffrax or scipy and print errors against the exact map
     (per rotation and per period), crossing mismatches and cost (nfev, steps, wall time per
     trajectory, compile time apart)."""
+    # lazy: `--help` and option errors must not import the numerical stack
     from tumbler_ode.integrators import compare
     from tumbler_ode.integrators import diffrax_ivp as integrate
     from tumbler_ode.integrators import scipy_ivp as reference
@@ -79,20 +80,21 @@ def compare_cmd(
     scipy_points = model.check_int(scipy_points, "--scipy-points", 1)
     periods = model.check_periods(periods, 1, "--periods")
     seed = model.check_int(seed, "--seed", 0)
-    ez, ex = _depths(eps, eps_z, eps_x)
-    tz, tx = _angle(theta_z_deg, "--theta-z-deg"), _angle(theta_x_deg, "--theta-x-deg")
+    ez, ex = parse_depths(eps, eps_z, eps_x)
+    tz, tx = parse_angle(theta_z_deg, "--theta-z-deg"), parse_angle(theta_x_deg, "--theta-x-deg")
     n_sc = sum(s in reference.METHODS for s in solvers) * min(points, scipy_points)
     n_dx = sum(s not in reference.METHODS for s in solvers) * points
     n_rt = 1 if dt is not None else len(rtols)
     est_sc = guard.Estimate(maps=2.0 * periods * n_sc * n_rt, memory=0, method="scipy")
     est_dx = guard.Estimate(maps=2.0 * periods * n_dx * n_rt, memory=0, method="diffrax")
-    _show_estimate(guard.Estimate(maps=est_sc.maps + est_dx.maps,
+    show_estimate(guard.Estimate(maps=est_sc.maps + est_dx.maps,
                                   memory=(n_sc + n_dx) * (2.0 * periods * 8 * 4 + 24 * 16),
                                   method="diffrax" if n_dx else "scipy",
                                   extra_s=est_sc.seconds if n_dx else 0.0),
                    "--points/--periods", allow_large)
     pts = compare.random_points(points, seed)
-    from tumbler_ode.methods import integrator_for_solver
+    # lazy: `--help` and option errors must not import the numerical stack
+    from tumbler_ode.methods import Scipy, integrator_for_solver
 
     protocol = Protocol(ez, ex, tz, tx)
     for s in solvers:

@@ -1,4 +1,4 @@
-"""`lyapunov`, `periodic-points`, `ftle`: dynamics of the map."""
+"""`lyapunov`, `ftle`: dynamics of the map (`periodic-points` is an alias in `orbits`)."""
 
 from __future__ import annotations
 
@@ -17,21 +17,22 @@ from tumbler_ode.cli._common import (  # noqa: F401
     RbarOpt,
     ThetaXDeg,
     ThetaZDeg,
-    _angle,
-    _count,
-    _depths,
-    _eps,
-    _points,
-    _rbar,
-    _show_estimate,
     app,
     model,  # imported on first use
     np,  # imported on first use
+    parse_angle,
+    parse_count,
+    parse_depths,
+    parse_eps,
+    parse_points,
+    parse_rbar,
+    show_estimate,
 )
 
 
 def _shell_seed_points(rbar: float, eps: float, n: int):
     """`n` points spread evenly in area over the bulk zone of shell `rbar`."""
+    # lazy: `--help` and option errors must not import the numerical stack
     from tumbler_ode.core import shells
 
     return shells.spread_points(rbar, eps, n)
@@ -59,22 +60,23 @@ def lyapunov_cmd(
     """Lyapunov exponents per period (QR method), largest first: on the shell through each
     point (symmetric case; lambda_1 + lambda_2 ~ 0 is checked), or the three exponents in
     the volume when --eps-z/--eps-x differ."""
+    # lazy: `--help` and option errors must not import the numerical stack
     from tumbler_ode.analysis import dynamics
 
     if eps is None and eps_z is None and eps_x is None:
         eps = 0.05
-    ez, ex = _depths(eps, eps_z, eps_x)
-    tz, tx = _angle(theta_z_deg, "--theta-z-deg"), _angle(theta_x_deg, "--theta-x-deg")
+    ez, ex = parse_depths(eps, eps_z, eps_x)
+    tz, tx = parse_angle(theta_z_deg, "--theta-z-deg"), parse_angle(theta_x_deg, "--theta-x-deg")
     seeds = model.check_int(seeds, "--seeds", 1)
     periods = model.check_periods(periods, 1, "--periods")
     transient = model.check_periods(transient, 0, "--transient")
     if point:
-        pts = _points(point)
+        pts = parse_points(point)
     else:
-        _rbar(rbar, ez, "--eps" if eps_z is None else "--eps-z")
+        parse_rbar(rbar, ez, "--eps" if eps_z is None else "--eps-z")
         pts = _shell_seed_points(rbar, ez, seeds)
     n = len(pts)
-    _show_estimate(guard.Estimate(maps=2.0 * (periods + transient) * n * 3,
+    show_estimate(guard.Estimate(maps=2.0 * (periods + transient) * n * 3,
                                   memory=n * 64 * 8 + 2**20,
                                   extra_s=(periods + transient) * 2.5e-6),
                    "--periods/--seeds", allow_large)
@@ -105,53 +107,6 @@ def lyapunov_cmd(
         typer.echo(check.text())
 
 
-@app.command("periodic-points")
-def periodic_points_cmd(
-    theta_z_deg: ThetaZDeg = 180.0,
-    theta_x_deg: ThetaXDeg = 180.0,
-    rbar: RbarOpt = 0.62,
-    eps: EpsOpt = None,
-    period: Annotated[list[int] | None, typer.Option(
-        "--period", help="Period k >= 1 (repeat for several; default 1 and 2).",
-        parser=_count)] = None,
-    seeds: Annotated[int, Count("Newton seeds per direction of the chart.")] = 24,
-    tol: Annotated[float, typer.Option(
-        help="Keep points with |P^k(p) - p| below this (> 0).")] = 1e-10,
-    allow_large: AllowLargeOpt = False,
-) -> None:
-    """Period-k points on a shell (Newton from a grid of seeds), with residuals and their
-    class (elliptic / hyperbolic / parabolic from the trace of the 2x2 Jacobian)."""
-    tz, tx = _angle(theta_z_deg, "--theta-z-deg"), _angle(theta_x_deg, "--theta-x-deg")
-    eps = _eps(eps)
-    rbar = _rbar(rbar, eps)
-    ks = [model.check_int(k, "--period", 1) for k in (period or [1, 2])]
-    seeds = model.check_int(seeds, "--seeds", 1)
-    tol = model.check_positive(tol, "--tol")
-    # Newton (up to ~40 steps of P^k and its Jacobian) from seeds^2 starts, then the
-    # candidates' orbits (k positions each)
-    _show_estimate(guard.Estimate(maps=sum(2.0 * k * 40 * 3 for k in ks) * seeds**2,
-                                  memory=max(ks) * seeds**2 * 48 + 2**20,
-                                  extra_s=sum(ks) * 40 * 2.5e-6),
-                   "--period/--seeds", allow_large)
-    from tumbler_ode.analysis import dynamics
-
-    typer.echo(f"periodic points: theta_z = {theta_z_deg:g} deg, theta_x = {theta_x_deg:g} deg, "
-               f"Rbar = {rbar:g}, eps = {eps:g}")
-    typer.echo(f"{'k':>2} {'x':>10} {'y':>10} {'z':>10} {'phi':>9} {'residual':>9} "
-               f"{'trace':>10} {'det-1':>9} {'rot.no':>7} kind")
-    for k in ks:
-        with guard.allow_large(allow_large):
-            pp = guard.interruptible(dynamics.periodic_points, rbar,
-                                     Protocol.symmetric(eps, tz, tx), k, seeds, tol)
-        for i in range(len(pp.points)):
-            x, y, z = pp.points[i]
-            typer.echo(f"{k:>2} {x:>10.6f} {y:>10.6f} {z:>10.6f} {pp.phi_y[i, 0]:>9.5f} "
-                       f"{pp.residual[i]:>9.1e} {pp.trace[i]:>10.5f} {pp.det[i] - 1:>9.1e} "
-                       f"{pp.rotation[i]:>7.4f} {pp.kind[i]}")
-        typer.echo(f"   period {k}: {len(pp.points)} orbit(s) from {pp.n_seeds} seeds "
-                   f"({pp.n_converged} converged)")
-
-
 @app.command("ftle")
 def ftle_cmd(
     theta_z_deg: ThetaZDeg = 180.0,
@@ -167,9 +122,9 @@ def ftle_cmd(
 ) -> None:
     """FTLE field after n periods on a shell's bulk zone (equal-area grid), with the
     regular (unmixed) area fraction it implies."""
-    tz, tx = _angle(theta_z_deg, "--theta-z-deg"), _angle(theta_x_deg, "--theta-x-deg")
-    eps = _eps(eps)
-    rbar = _rbar(rbar, eps)
+    tz, tx = parse_angle(theta_z_deg, "--theta-z-deg"), parse_angle(theta_x_deg, "--theta-x-deg")
+    eps = parse_eps(eps)
+    rbar = parse_rbar(rbar, eps)
     periods = model.check_periods(periods, 1, "--periods")
     n_phi = model.check_int(n_phi, "--n-phi", 1)
     n_y = model.check_int(n_y, "--n-y", 1)
@@ -180,13 +135,14 @@ def ftle_cmd(
     if figure is not None:
         guard.check_output(figure, "file", "--figure")
     cells = n_phi * n_y
-    _show_estimate(guard.Estimate(maps=2.0 * periods * cells * 4, memory=cells * 8 * 64,
+    show_estimate(guard.Estimate(maps=2.0 * periods * cells * 4, memory=cells * 8 * 64,
                                   extra_s=periods * 2.5e-6),
                    "--periods/--n-phi/--n-y", allow_large)
-    from tumbler_ode.analysis import dynamics
+    # lazy: `--help` and option errors must not import the numerical stack
+    from tumbler_ode.analysis import ftle
 
     with guard.allow_large(allow_large):
-        rf = guard.interruptible(dynamics.regular_fraction, rbar,
+        rf = guard.interruptible(ftle.regular_fraction, rbar,
                                  Protocol.symmetric(eps, tz, tx), periods, n_phi=n_phi,
                                  n_y=n_y)
     f = rf.field.ftle
@@ -201,9 +157,11 @@ def ftle_cmd(
         np.savez(out, phi=rf.field.phi, y=rf.field.y, ftle=f, threshold=rf.threshold)
         typer.echo(f"  wrote {out}")
     if figure is not None:
+        # lazy: matplotlib is heavy and only needed for a figure
         import matplotlib
 
         matplotlib.use("Agg")
+        # lazy: matplotlib is heavy and only needed for a figure
         import matplotlib.pyplot as plt
 
         fig, ax = plt.subplots(figsize=(7, 3.2), constrained_layout=True)

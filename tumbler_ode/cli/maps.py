@@ -8,6 +8,7 @@ import typer
 import typer.main
 
 from tumbler_ode import guard
+from tumbler_ode import progress as progress_lines
 from tumbler_ode.cli._common import (  # noqa: F401
     AllowLargeOpt,
     Count,
@@ -18,20 +19,21 @@ from tumbler_ode.cli._common import (  # noqa: F401
     Protocol,  # imported on first use
     ThetaXDeg,
     ThetaZDeg,
-    _angle,
-    _depths,
-    _note,
-    _points,
-    _show_estimate,
     app,
     model,  # imported on first use
+    note,
     np,  # imported on first use
+    parse_angle,
+    parse_depths,
+    parse_points,
+    show_estimate,
 )
 
 
 @app.command()
 def version() -> None:
     """Print the versions of tumbler_ode and of the numerical stack."""
+    # lazy: `--help` and option errors must not import the numerical stack
     import diffrax
     import equinox
     import jax
@@ -70,9 +72,9 @@ def map_points(
 ) -> None:
     """Map points with the exact solution and print a table of their positions
     (computed in blocks: memory stays small whatever --periods)."""
-    pts = _points(point)
-    ez, ex = _depths(eps, eps_z, eps_x)
-    tz, tx = _angle(theta_z_deg, "--theta-z-deg"), _angle(theta_x_deg, "--theta-x-deg")
+    pts = parse_points(point)
+    ez, ex = parse_depths(eps, eps_z, eps_x)
+    tz, tx = parse_angle(theta_z_deg, "--theta-z-deg"), parse_angle(theta_x_deg, "--theta-x-deg")
     periods = model.check_periods(periods, 0, "--periods")
     every = model.check_int(every, "--every", 1)
     n = len(pts)
@@ -80,9 +82,10 @@ def map_points(
     rows = n * (periods // every + 1 + (periods % every != 0))
     # time: the batched rate, plus the scan's cost per period (2.5 us, measured: 1e7 periods
     # of one point in 25 s) and per printed row (~3 us)
-    _show_estimate(guard.Estimate(maps=2.0 * periods * n, memory=2 * (block + 1) * n * 24,
+    show_estimate(guard.Estimate(maps=2.0 * periods * n, memory=2 * (block + 1) * n * 24,
                                   extra_s=rows * 3e-6 + periods * MAP_PERIOD_S,
                                   what=f"blocks of {block} periods"), "--periods", allow_large)
+    # lazy: `--help` and option errors must not import the numerical stack
     from tumbler_ode.core import exact
 
     protocol = Protocol(ez, ex, tz, tx)
@@ -93,8 +96,6 @@ def map_points(
     typer.echo(f"{'point':>5} {'period':>6} {'x':>20} {'y':>20} {'z':>20}")
     bar = None
     if progress and periods > block:  # a bar on a terminal, lines in a log
-        from tumbler_ode import progress as progress_lines
-
         bar = progress_lines.bar(periods, unit="period", desc="map")
     try:
         cur = pts
@@ -120,7 +121,7 @@ def map_points(
             cur = traj[-1]
             if bar is not None:
                 bar.update(k)
-            _note(f"after {start} of {periods} periods (the rows printed are complete)")
+            note(f"after {start} of {periods} periods (the rows printed are complete)")
             if start >= periods:
                 break
         if single:

@@ -8,7 +8,7 @@ from typing import final
 
 import numpy as np
 
-from tumbler_ode.analysis import dynamics
+from tumbler_ode.analysis import ftle
 from tumbler_ode.scenes.outputs.base import Output, figure_files, save_planned, scene_title
 
 
@@ -34,14 +34,14 @@ class FTLE(Output):
         return self.make_step(
             f"FTLE after {s['periods']} periods on a {s['n_phi']} x {s['n_y']} equal-area "
             f"grid of shell Rbar = {scene.tracers['rbar']:g}, and its regular fraction",
-            "exact map, Jacobians by forward-mode autodiff (dynamics.ftle_field)", n_f,
+            "exact map, Jacobians by forward-mode autodiff (ftle.ftle_field)", n_f,
             s["periods"], 2 * n_f * s["periods"], "the FTLE field (n_y x n_phi)", False,
             ("ftle.npz",) + figure_files("ftle", s["formats"]), n_f * 8 * 64)
 
     def run(self, step, scene, eng, tmp):
         from tumbler_ode import plotting  # heavy: matplotlib, imported only when a figure is drawn
         s, n = self.spec(scene), step.periods
-        f = dynamics.ftle_field(scene.tracers["rbar"], eng.protocol, n, s["n_phi"], s["n_y"])
+        f = ftle.ftle_field(scene.tracers["rbar"], eng.protocol, n, s["n_phi"], s["n_y"])
         thr = s.get("threshold", 2.0 * np.log(n) / n if n > 1 else 0.0)
         regular = float(np.mean(f.ftle < thr))
         np.savez_compressed(step.path(tmp, "ftle.npz"), phi=f.phi, y=f.y, ftle=f.ftle,

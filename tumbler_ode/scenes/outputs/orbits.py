@@ -13,6 +13,7 @@ import numpy as np
 
 from tumbler_ode.analysis import continuation as co
 from tumbler_ode.analysis import manifolds as mf
+from tumbler_ode.analysis import stability
 from tumbler_ode.core import exact, model
 from tumbler_ode.scenes.outputs.base import (
     SEARCH_BATCH,
@@ -26,9 +27,6 @@ from tumbler_ode.scenes.scene import Scene
 from tumbler_ode.scenes.schema import BRANCH_PARAMETERS, SceneError
 
 #: `kind` of `[outputs.branch]` -> the stability classes (`classify_trace`) it takes.
-_ORBIT_KINDS = {"elliptic": ("elliptic",),
-                "hyperbolic": ("hyperbolic", "reflection-hyperbolic"),
-                "any": ("elliptic", "hyperbolic", "reflection-hyperbolic", "parabolic")}
 
 
 def check_orbit_output(name: str, d: dict, g: Given) -> dict:
@@ -194,7 +192,7 @@ class Branch(Output):
         s, tr, k = self.spec(scene), scene.tracers, step.periods
         par = s["parameter"]
         lib = BRANCH_PARAMETERS[par]
-        o, n_match = _pick_orbit(scene, eng, "branch", _ORBIT_KINDS[s["kind"]], s["seeds"])
+        o, n_match = _pick_orbit(scene, eng, "branch", stability.ORBIT_KINDS[s["kind"]], s["seeds"])
         stop = float(np.deg2rad(s["stop"])) if lib.startswith("theta") else float(s["stop"])
         try:
             b = co.continue_orbit(o.points[0], tr["rbar"], eng.protocol, k, lib, stop=stop,
@@ -264,7 +262,7 @@ class Manifolds(Output):
     def run(self, step, scene, eng, tmp):
         s, tr, k = self.spec(scene), scene.tracers, step.periods
         rbar = tr["rbar"]
-        o, n_match = _pick_orbit(scene, eng, "manifolds", _ORBIT_KINDS["hyperbolic"],
+        o, n_match = _pick_orbit(scene, eng, "manifolds", stability.ORBIT_KINDS["hyperbolic"],
                                  s["seeds"])
         p0 = o.points[0]
         br = {(kd, sd): mf.manifold(p0, rbar, eng.protocol, k, kd, sd,
