@@ -10,8 +10,8 @@ Cases (symmetric protocols):
    in one sea never in the other.
 2. **(90, 90) deg, Rbar 0.7, eps 0.1** (the worked example): two elliptic period-2 orbits.
    Expected: two separate islands (disjoint masks) whose Poincare iterates stay in their
-   own island; the grid-connected areas of `periodic_orbits.island_area` with its
-   defaults (60-period `shell_ftle`) are reported beside them.
+   own island; the grid-connected areas of `ftle.island_area` with its
+   defaults (a 60-period FTLE field, 64 x 64) are reported beside them.
 3. **The paper's island cases**: Fig. 4(a) (180, 180) deg, Rbar 0.62, eps 0.15 (period-1
    islands) and Fig. 6(a) (85, 85) deg, Rbar 0.4, eps 0.05 (period-2 islands). Expected:
    status `islands`, every elliptic orbit of period <= 2 with an island of at least 0.02
@@ -39,6 +39,7 @@ import numpy as np
 
 import tumbler_ode  # noqa: F401  (float64)
 from tumbler_ode import Protocol
+from tumbler_ode.analysis import ftle
 from tumbler_ode.analysis import islands as il
 from tumbler_ode.analysis import periodic_orbits as po
 from tumbler_ode.core import exact, shells
@@ -139,9 +140,10 @@ def run_case(label, tz, tx, rbar, eps, expect, cfg):
     t3 = time.perf_counter()
     old = None
     if label == "worked example":
-        # the report: periodic_orbits.island_area with shell_ftle's defaults
-        sf = po.shell_ftle(rbar, p)
-        old = [po.island_area(sf, i.orbit) for i in r.islands]
+        # the report: the grid-connected `ftle.island_area` on the 60-period,
+        # 64 x 64 field the old `shell_ftle` computed
+        sf = ftle.ftle_field(rbar, p, 60, 64, 64)
+        old = [ftle.island_area(sf, i.orbit) for i in r.islands]
     return dict(label=label, tz=tz, tx=tx, rbar=rbar, eps=eps, expect=expect, report=r,
                 orbits=orbits, isl_pc=isl_pc, sea_pc=sea_pc, old=old,
                 time=dict(orbits=t1 - t0, islands=t2 - t1, poincare=t3 - t2))
@@ -355,7 +357,7 @@ def run(mode, out):
         if c.get("old_summary"):
             o = c["old_summary"]
             md += ["", f"Grid-connected islands of {c['label']} (`periodic_orbits."
-                   f"island_area`, 60-period `shell_ftle`, 64 x 64): {o['areas'][0]:.3f} and "
+                   f"island_area`, 60-period FTLE field, 64 x 64): {o['areas'][0]:.3f} and "
                    f"{o['areas'][1]:.3f} of the bulk zone, sharing {o['shared']:.2f} of the "
                    "smaller; the winding islands above: "
                    + " and ".join(f"{i.area:.3f}" for i in c["report"].islands) + "."]

@@ -191,7 +191,7 @@ def parse_rbar(rbar: float, eps: float, eps_name: str = "--eps") -> float:
 def solver_opts(method, solver, rtol, atol, methods=("exact", "diffrax", "scipy")) -> dict:
     """The method's options from `--solver`, `--rtol`, `--atol` (the registry's mapping)."""
     # lazy: `--help` and option errors must not import the numerical stack
-    from tumbler_ode.methods import Exact, method_from_name, method_options
+    from tumbler_ode.methods import method_from_name, method_options
 
     if method not in methods:
         raise CLIError(f"--method {method!r}: expected one of {list(methods)}")

@@ -94,7 +94,7 @@ def compare_cmd(
                    "--points/--periods", allow_large)
     pts = compare.random_points(points, seed)
     # lazy: `--help` and option errors must not import the numerical stack
-    from tumbler_ode.methods import Scipy, integrator_for_solver
+    from tumbler_ode.methods import integrator_for_solver
 
     protocol = Protocol(ez, ex, tz, tx)
     for s in solvers:
