@@ -16,10 +16,10 @@ from tumbler_ode.scenes import engine
 
 @pytest.mark.slow  # a second SDE compilation (period_map, one period)
 def test_sde_engine_streamed_period_by_period_is_one_call():
-    """`_Engine.advance` passes the periods done as `first_period`: streaming the SDE
+    """`Engine.advance` passes the periods done as `first_period`: streaming the SDE
     period by period draws exactly the Brownian paths of one trajectory call."""
     s = scenes.load_scene(SCENES / "diffusion_fig2b.toml", SMALL_FOR["diffusion_fig2b"])
-    eng = engine._Engine(s)
+    eng = engine.Engine(s)
     p0, _ = scenes.tracer_points(s)
     q = p0
     for n in range(2):

@@ -37,7 +37,7 @@ def test_intensity_only_scene_streams_and_stores_no_trajectory(monkeypatch, tmp_
     real = mixing.intensity_curve
     monkeypatch.setattr(mixing, "intensity_curve", lambda *a, **k: calls.append(k) or real(*a, **k))
     forbid(monkeypatch, exact, ["trajectory"])
-    forbid(monkeypatch, engine._Engine, ["trajectory"])
+    forbid(monkeypatch, engine.Engine, ["trajectory"])
     forbid_integrators(monkeypatch)
     s = scenes.parse_scene(base_scene(), "scene.toml")
     res = scenes.run_scene(s, tmp_path)
@@ -50,7 +50,7 @@ def test_intensity_x_first_runs_the_one_kernel(monkeypatch, tmp_path):
     """x-rotation first: the protocol's order goes into the one compiled kernel (no
     period-by-period engine), and I(n) matches an explicit composition of exact rotations
     (x, then z)."""
-    forbid(monkeypatch, engine._Engine, ["advance"])
+    forbid(monkeypatch, engine.Engine, ["advance"])
     forbid(monkeypatch, exact, ["trajectory"])
     s = scenes.parse_scene(base_scene(protocol={"theta_z_deg": 45.0, "theta_x_deg": 65.0,
                                            "periods": 3, "order": "xz"}), "scene.toml")

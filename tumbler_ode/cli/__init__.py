@@ -178,7 +178,7 @@ def _exit(code: int) -> None:  # pragma: no cover - ends the process
     sys.exit(code)
 
 
-def _console() -> None:  # pragma: no cover
+def console() -> None:  # pragma: no cover
     _exit(main())
 
 

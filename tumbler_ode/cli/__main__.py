@@ -1,5 +1,5 @@
 """`python -m tumbler_ode.cli`: the `tumbler-ode` command."""
 
-from tumbler_ode.cli import _console
+from tumbler_ode.cli import console
 
-_console()
+console()

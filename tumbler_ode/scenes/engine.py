@@ -1,5 +1,5 @@
 """The engine of a scene: its `Protocol` and `Method` (through the registry) and the
-`_Engine` that advances the scene's points with them.
+`Engine` that advances the scene's points with them.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def scene_method(scene: Scene) -> Method:
     return method_from_table(scene.method, scene.flowing_layer, scene.data["effects"])
 
 
-class _Engine:
+class Engine:
     """Advances points with the scene's method and protocol; counts the work it does
     (`maps`: single-rotation maps of one point)."""
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from tumbler_ode import __version__, guard
 from tumbler_ode import progress as progress_lines
-from tumbler_ode.scenes.engine import _Engine
+from tumbler_ode.scenes.engine import Engine
 from tumbler_ode.scenes.outputs import Step
 from tumbler_ode.scenes.plan import estimate_plan, plan_scene
 from tumbler_ode.scenes.scene import Scene
@@ -35,7 +35,7 @@ class RunResult:
     manifest: dict
 
 
-def _run_step(st: Step, scene: Scene, eng: _Engine, tmp: Path) -> dict:
+def _run_step(st: Step, scene: Scene, eng: Engine, tmp: Path) -> dict:
     """Run one planned step (`st.output.run`) and check that it wrote exactly the files of
     its plan (`RuntimeError` otherwise). **Returns:** its summary."""
     if st.output is None:
@@ -134,7 +134,7 @@ def run_scene(scene: Scene, out="out", *, log: Callable[[str], None] | None = No
     bar = None
     current = [0, ""]
     try:
-        eng = _Engine(scene)
+        eng = Engine(scene)
         records, files = [], []
         if progress and len(steps) > 0:
             bar = progress_lines.bar(len(steps), unit="step", desc=scene.name)

@@ -22,8 +22,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from tumbler_ode.scenes.engine import _Engine as Engine
-from tumbler_ode.scenes.engine import scene_protocol
+from tumbler_ode.scenes.engine import Engine, scene_protocol
 from tumbler_ode.scenes.rules import Given, defaults, with_output
 from tumbler_ode.scenes.scene import Scene, n_tracers
 from tumbler_ode.scenes.schema import FORMATS, SCHEMA
