@@ -1,85 +1,52 @@
 """Numerical integration of the piecewise velocity field with diffrax and event location.
 
 The velocity field of one rotation (`tumbler_ode.core.model.velocity_plane`) is smooth inside
-each region (flowing layer, bulk) and discontinuous across the boundary `y = -delta`.
-A high-order solver integrated straight through the jump loses its order (and its error
-control wastes steps around the jump). This module integrates **one region at a time**:
+each region (flowing layer, bulk) and discontinuous across the boundary `y = -delta`; a
+high-order solver integrated straight through the jump loses its order. This module
+integrates **one region at a time**: the right-hand side is the model's field with the region
+forced; a `diffrax.Event` stops the solve at the boundary (condition `g = y + delta` in the
+bulk, `TINY - g` in the layer, both up-crossings offset by their start value); a locate
+strategy (`AbstractLocate`: `Step`, `Resolve`, `Interpolate`) computes the crossing point,
+with a bracketed root finder that never raises (`SafeguardedNewton`); the solve restarts in
+the other region from there, with the mean step of that region's previous segment, in a
+`lax.while_loop` over segments until the rotation angle `theta` is used up. Crossings are
+counted over `(0, theta]`.
 
-- the right-hand side is `model.velocity_plane(u, y, w, eps, layer=region)` with the
-  region forced, so each segment sees a smooth field;
-- a `diffrax.Event` with the real-valued condition `g` in the bulk and `TINY - g` in the
-  layer, `g = model.boundary_plane` (`direction=True`, offset by its start value, so a
-  restart on the boundary cannot fire again at once) and a bracketed root finder that
-  never raises (`tumbler_ode.integrators._root_finder.SafeguardedNewton`: Newton safeguarded by
-  bisection, or bisection alone; tolerance 1e-14 in time) stops the solve at the crossing;
-- the crossing point is diffrax's dense output at the event time (`locate="interpolate"`)
-  or, for Dopri8 by default, the segment re-integrated up to the event time and moved onto
-  the boundary along the flow (`locate="resolve"`: Dopri8's dense output is of lower
-  order than its steps and would otherwise dominate the error);
-- the solve restarts in the other region from the located point, with the mean step of
-  that region's previous segment (orbits repeat; no fresh initial-step search); a
-  `lax.while_loop` over segments runs until the rotation angle `theta` is used up. A start
-  point exactly on the boundary that the bulk flow carries into the layer starts in the
-  layer; crossings are counted over `(0, theta]`.
+One whole rotation of one point is one function (`rotate_plane_unchecked`, in named steps),
+batched with `jax.vmap` and compiled once per (solver, step-size mode, events on/off,
+`max_steps`, root finder, locate strategy) and batch shape: batches are padded to 128
+points, to the next power of two up to 4096, and run in chunks of 4096 beyond. `eps`,
+`theta`, `rtol`, `atol`, `dt` and the segment cap are traced values: changing them does
+not recompile (`compile_count()` counts the traces). Integration is in scaled plane
+coordinates `(u, y)/L` with `w` fixed (`model.to_plane`), so the z- and x-rotations share
+one compiled function and the tolerances are relative to `L` (a pole `L = 0` is a fixed
+point).
 
-One whole rotation of one point is one function (`rotate_plane_unchecked`), batched with
-`jax.vmap` and compiled once per (solver, step-size mode, events on/off, `max_steps`,
-root finder, locate mode) and batch shape: batches are padded to 128 points, to the next
-power of two up to 4096, and run in chunks of 4096 beyond. `eps`, `theta`, `rtol`, `atol`,
-`dt` and the segment cap are traced values: changing them does not recompile
-(`compile_count()` counts the traces). Integration is in plane coordinates `(u, y)` with
-`w` fixed (`model.to_plane`), so the z- and x-rotations share one compiled function.
-
-Never silent. Each point gets a result code; a failed point is NaN, flagged in
-`success`, and the public functions raise `RuntimeError` unless `raise_on_failure=False`.
-Failures are: diffrax errors (`max_steps` reached in a segment, the root finder failing),
-more segments than the bound `2*ceil(theta/(eps*pi)) + 4`, and **invariants the model
-gives for free, checked at every segment end inside the compiled loop**: a full layer
-passage lasts `eps*pi` (every orbit spends exactly that in the layer), a bulk arc at most
-`pi`, the point stays in the half ball and below the free surface, and a segment that ends
-without a crossing ends in the region it was integrated in (codes 101-104, tolerances in
-the constants block below, with their argument). A segment that breaks an invariant is
-solved again at a 100x tighter tolerance (twice at most) before the point fails.
-
-Prevention at the wall corners. On an orbit that reaches the wall (the free surface
-`y = 0` is the layer streamline `r = L`, which ends at the corner `(L, 0)`), a step can
-overshoot to `|u| > L`, where the clamped `delta = 0` made the layer field `(y/eps^2, 0)`
-stand still and `g = y + delta` never turn negative: the point stayed there for the rest
-of the rotation and was returned as a success. Now the boundary function continues past
-the wall with a signed square root (`model.boundary_plane`), so `g < 0` there; the layer
-field past the wall uses `|delta|` (`model.velocity_plane(..., continued=True)`), with
-which `d/dt g = -u` on both sides of the wall; the layer's exit condition `TINY - g` fires
-on the boundary itself (the corner lies on `y = -delta` and, like every boundary point,
-belongs to the bulk: the forward solution there is unique under that rule); a layer
-segment starts inside the entry corner `(-L, 0)` and on or below `y = 0`. The solve runs in
-the scaled coordinates `(u, y)/L`, in which every cross-section has the same flow, so the
-tolerances are relative to `L` (a pole `L = 0` is a fixed point).
-
-Accuracy at the corners and at tangential crossings is square-root conditioned: the map
-depends on the orbit label to the power 1/2 there, so a successful rotation is within the
-stated bound `result.error_bound = 30 sqrt(max(rtol, atol)) (1 + theta/pi) /
-sqrt(1 - eps^2)` (docs/MODEL.md argues each factor), not `O(rtol)`. An a-posteriori error
-estimate summed over the segments (`passage_defects`: orbit-label jumps across each
-passage, whose ends are mirror images `u -> -u`, and passage-time defects times the orbit's
-speed) must stay below ESTIMATE_FRACTION of that bound inside the loop (code 110); orbits
-within FIXED_FRACTION of the bound of the orbit centre are returned as the fixed point
-(`validation/val_never_silent.py` sweeps eps 0.01...0.99, theta up to 100, every adaptive
-solver). Degenerate places where failures remain, flagged, with a committed ceiling on
-their rate: the orbit centre `(0, -eps L)` (a stagnation point of the layer field on the
-boundary; the exact map: a fixed point), grazing orbits (nearly tangential crossings) and
-the wall circle. Kvaerno5's cost (nfev) is not reported by diffrax (`nfev = -1`).
+Never silent. Each point gets a result code; a failed point is NaN, flagged in `success`,
+and the public functions raise `RuntimeError` unless `raise_on_failure=False`. Failures
+are diffrax errors, more segments than the bound `2*ceil(theta/(eps*pi)) + 4`, and the
+invariants the model gives for free, checked at every segment end inside the compiled loop
+(codes 101-110: passage times, domain, region, orbit label, and an a-posteriori error
+estimate against the stated bound `result.error_bound`); a segment that breaks one is
+solved again at a 100x tighter tolerance (twice at most) before the point fails. What the
+wall corners and thick layers need (the boundary function continued past the wall, the
+exit condition on the boundary itself, the entry-corner nudge, the orbit-centre fixed
+point) and why each factor of the bound holds: docs/MODEL.md, "Integrators at the hard
+places". Kvaerno5's cost (nfev) is not reported by diffrax (`nfev = -1`).
 """
 
 from __future__ import annotations
 
+import abc
 import functools
-from typing import cast
+from typing import ClassVar, NamedTuple, cast
 
 import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 from jax import lax
 
 from tumbler_ode.core import model
@@ -129,40 +96,47 @@ __all__ = [
     "ROOT_FINDERS",
 ]
 
-#: Solvers by name: `(diffrax class, has an error estimate, RHS evaluations per step
-#: attempt, RHS evaluations at the start of a segment)`. The counts are those of diffrax
-#: 0.7.2 (FSAL solvers evaluate once at a segment's start and reuse the last stage),
-#: checked against a counting callback in `tests/test_integrate.py`. The PID controller's
-#: initial step-size selection adds 0 to 2 evaluations per segment (XLA merges them with the
-#: first one for Tsit5/Dopri5/Dopri8); they are not included. `None` for the implicit
-#: Kvaerno5, whose Newton iterations diffrax does not report.
+class _Solver(NamedTuple):
+    cls: type
+    #: has an embedded error estimate (usable with the PID controller, `dt=None`)
+    adaptive: bool
+    #: RHS evaluations per step attempt, and at the start of a segment (`None`: unknown)
+    per_step: int | None
+    per_start: int | None
+    #: order of the step (for the first step of a segment; 1 for fixed-step solvers,
+    #: where it is not used)
+    order: int
+    #: can take a lone step outside `diffeqsolve` (the implicit Kvaerno5 cannot: its
+    #: Newton solver's state is set up there)
+    explicit: bool = True
+
+
+#: Solvers by name. The evaluation counts are those of diffrax 0.7.2 (FSAL solvers
+#: evaluate once at a segment's start and reuse the last stage), checked against a
+#: counting callback in `tests/test_diffrax_ivp.py`. The PID controller's initial
+#: step-size selection adds 0 to 2 evaluations per segment (XLA merges them with the first
+#: one for Tsit5/Dopri5/Dopri8); they are not included. `None` for the implicit Kvaerno5,
+#: whose Newton iterations diffrax does not report.
 _SOLVER_TABLE = {
-    "euler": (diffrax.Euler, False, 1, 0),
-    "heun": (diffrax.Heun, False, 2, 0),
-    "midpoint": (diffrax.Midpoint, False, 2, 0),
-    "ralston": (diffrax.Ralston, False, 2, 0),
-    "bosh3": (diffrax.Bosh3, True, 3, 1),
-    "tsit5": (diffrax.Tsit5, True, 6, 1),
-    "dopri5": (diffrax.Dopri5, True, 6, 1),
-    "dopri8": (diffrax.Dopri8, True, 13, 1),
-    "kvaerno5": (diffrax.Kvaerno5, True, None, None),
+    "euler": _Solver(diffrax.Euler, False, 1, 0, 1),
+    "heun": _Solver(diffrax.Heun, False, 2, 0, 1),
+    "midpoint": _Solver(diffrax.Midpoint, False, 2, 0, 1),
+    "ralston": _Solver(diffrax.Ralston, False, 2, 0, 1),
+    "bosh3": _Solver(diffrax.Bosh3, True, 3, 1, 3),
+    "tsit5": _Solver(diffrax.Tsit5, True, 6, 1, 5),
+    "dopri5": _Solver(diffrax.Dopri5, True, 6, 1, 5),
+    "dopri8": _Solver(diffrax.Dopri8, True, 13, 1, 8),
+    "kvaerno5": _Solver(diffrax.Kvaerno5, True, None, None, 5, explicit=False),
 }
 SOLVERS = tuple(_SOLVER_TABLE)
 #: Solvers with an embedded error estimate: usable with the PID controller (`dt=None`).
-ADAPTIVE_SOLVERS = tuple(k for k, v in _SOLVER_TABLE.items() if v[1])
+ADAPTIVE_SOLVERS = tuple(k for k, v in _SOLVER_TABLE.items() if v.adaptive)
 #: Solvers without an error estimate: need a fixed step `dt` (any solver accepts one).
-FIXED_STEP_SOLVERS = tuple(k for k, v in _SOLVER_TABLE.items() if not v[1])
-
-#: Order of each adaptive solver's step (for the first step of a segment).
-_ORDER = {"bosh3": 3, "tsit5": 5, "dopri5": 5, "dopri8": 8, "kvaerno5": 5}
+FIXED_STEP_SOLVERS = tuple(k for k, v in _SOLVER_TABLE.items() if not v.adaptive)
 
 #: Root-finder tolerance (in time) of the event location.
 ROOT_RTOL = 1e-14
 ROOT_ATOL = 1e-14
-#: Root finders of the event location (`tumbler_ode.integrators._root_finder.SafeguardedNewton`):
-#: Newton safeguarded by bisection, or bisection alone; both bracketed, both return a code
-#: instead of raising.
-ROOT_FINDERS = ("newton", "bisection")
 
 #: Invariant checks at every segment end (see "Never silent" in the module docstring).
 #: With `tol = max(rtol, atol)` (1e-2 for fixed-step solvers):
@@ -177,18 +151,17 @@ ROOT_FINDERS = ("newton", "bisection")
 #: Why square roots: at the wall corners the boundary function `y + eps sqrt(L^2 - u^2)`
 #: has an infinite slope in `u`, so a position error `e` of a solve becomes an error of up
 #: to `~sqrt(e)` in the time and place of a crossing there (near-wall orbits, grazing
-#: orbits, the wall circle). Measured (Tsit5, eps 0.5...0.01, 512 points per category and
-#: tolerance): layer-passage deviations up to ~10 sqrt(tol) (grazing orbits), located
-#: entries up to ~0.2 sqrt(tol) above the free surface; position errors are `O(tol)` in
-#: the radius. The factors leave >= 10x headroom above the measured values; a missed
-#: crossing or a stall changes a duration by O(1).
+#: orbits, the wall circle), while position errors are `O(tol)` in the radius. The
+#: factors are about 10x the deviations met at the hard places (`tests/test_diffrax_ivp.py`,
+#: `validation/val_never_silent.py`); a missed crossing or a stall changes a duration by
+#: O(1).
 DURATION_FACTOR = 100.0
 #: A segment that breaks an invariant is solved again at a RETRY_FACTOR tighter tolerance,
 #: at most MAX_RETRIES times, before the point is reported as failed.
 RETRY_FACTOR = 1e-2
 MAX_RETRIES = 2
 #: How far inside the layer's entry corner a layer segment starts (scaled coordinates;
-#: see `rotate_plane_unchecked`).
+#: see `_segment_start`).
 ENTRY_NUDGE = 4.0 * float(np.finfo(np.float64).eps)
 DURATION_MIN = 1e-7
 DURATION_MAX = 0.05
@@ -198,8 +171,8 @@ SURFACE_FACTOR = 10.0
 #: The orbit label (r in the layer, rho in the bulk) must not change along a segment by
 #: more than `LABEL_FACTOR * sqrt(tol)`: square-root conditioned near the wall, where the
 #: layer label's `delta(u)` has an infinite slope. Catches a step that the embedded error
-#: estimate accepted although it left the orbit (measured once: Dopri8 at rtol 1e-6 on a
-#: grazing orbit jumped from r = 0.01 to r = 0.41, with every passage time right).
+#: estimate accepted although it left the orbit (on a grazing orbit such a step can keep
+#: every passage time right).
 LABEL_FACTOR = 10.0
 
 #: The a-posteriori error estimate of a rotation (checked at every segment end, inside the
@@ -215,10 +188,9 @@ LABEL_FACTOR = 10.0
 #: `max(rho, r/eps)`, the position error that a phase lag becomes. Why a fraction of the
 #: bound, not per-segment tolerances: the per-segment checks above are coarse (they catch a
 #: missed crossing); the sum is tied to what the caller is promised, however many segments
-#: a long rotation has. Catches (measured, eps 0.99): a tangential crossing near the orbit
-#: centre located at the end of a step instead of at the root (a bulk arc from u = 3e-11
-#: to u = -0.011 on the circle rho = eps, error 0.01, with every duration and the rho
-#: label within the per-segment tolerances).
+#: a long rotation has. Catches a tangential crossing near the orbit centre located at
+#: the end of a step instead of at the root, where every duration and the rho label stay
+#: within the per-segment tolerances (docs/MODEL.md, "What went wrong as eps -> 1").
 ESTIMATE_FRACTION = 0.5
 #: A point on an orbit of label `r <= FIXED_FRACTION * bound / 2` (`bound` =
 #: `result.error_bound(tol, theta, eps)`) is returned as it is: such an orbit (the layer's
@@ -227,22 +199,18 @@ ESTIMATE_FRACTION = 0.5
 #: the boundary, so the start point is within FIXED_FRACTION of the bound of the exact
 #: image. Integrating it instead is ill-posed at the tolerance: its bulk arcs cross the
 #: boundary tangentially, the boundary function along them is `O((1 - eps^2) r^2)`, below
-#: the solve's resolution, and a layer solve that starts on the centre stands still there
-#: (measured, eps 0.99, Tsit5 rtol 1e-8: 56 of 128 orbit-centre points failed with a layer
-#: passage longer than eps*pi, and crossings located at a step end gave errors of 0.01).
+#: the solve's resolution, and a layer solve that starts on the centre stands still there.
 #: (Its crossing count is reported as 0.)
 FIXED_FRACTION = 0.1
 
-#: Crossing-point modes (see `rotate`).
-LOCATE_MODES = ("step", "resolve", "interpolate")
-#: `locate="step"`: Newton iterations in time (each one solver step), and the bound on
+#: `locate=Step()`: Newton iterations in time (each one solver step), and the bound on
 #: the event condition at the located point, `STEP_LOCATE_FACTOR * sqrt(max(rtol, atol))`
-#: (beyond it: CODE_NOT_LOCATED). Off the wall the iteration converges to ~1e-17; at a
+#: (beyond it: CODE_NOT_LOCATED). Off the wall the iteration converges to rounding; at a
 #: wall corner the flow is not Lipschitz, a single step across it is only sqrt(tol)
-#: accurate, and the located point is off the boundary by up to ~2 sqrt(tol) (measured,
-#: Dopri8, free surface and wall circle, rtol 1e-6...1e-12; "resolve" is no better there).
+#: accurate, and the located point is off the boundary by O(sqrt(tol)) (`Resolve` is no
+#: better there).
 STEP_NEWTON = 3
-#: `locate="step"`: most Newton/bisection iterations of one crossing.
+#: `locate=Step()`: most Newton/bisection iterations of one crossing.
 STEP_MAX_ITER = 40
 STEP_LOCATE_FACTOR = 30.0
 
@@ -277,7 +245,7 @@ def evaluations_per_step(solver: str) -> tuple[int, int] | None:
     """`(RHS evaluations per step attempt, RHS evaluations at a segment's start)` of a
     solver in diffrax 0.7.2 (`None` for the implicit Kvaerno5)."""
     _check_solver(solver)
-    _, _, per_step, per_start = _SOLVER_TABLE[solver]
+    _, _, per_step, per_start, _, _ = _SOLVER_TABLE[solver]
     return None if per_step is None else (per_step, cast(int, per_start))  # both or neither
 
 
@@ -378,90 +346,309 @@ def _bool_condition(t, y, args, **kwargs):
     return _event_condition(t, y, args) > 0
 
 
-def _root_finder(name: str):
-    if name not in ROOT_FINDERS:
-        raise ValueError(f"unknown root finder {name!r}: expected one of {ROOT_FINDERS}")
-    return SafeguardedNewton(  # type: ignore[call-arg]  # norm: a ClassVar, no field (equinox)
-        rtol=ROOT_RTOL, atol=ROOT_ATOL, newton=name == "newton")
+# --------------------------------------------------------------------------------------
+# Strategies: how a crossing is located (`locate=`), and the event's root finder
+# --------------------------------------------------------------------------------------
 
 
-def rotate_plane_unchecked(  # noqa: C901, PLR0915
-    u, y, w, eps, theta, rtol, atol, dt, max_segments, *, solver: str = "tsit5",
-    adaptive: bool = True, events: bool = True, max_steps: int = MAX_STEPS,
-    root_finder: str = "newton", locate: str = "interpolate",
-):
-    """Integrate one point (scalars `u, y, w`) through a rotation by `theta`.
+class _Segment(NamedTuple):
+    """One region segment as it ends: the end point `s1` at time `t1` (the crossing where
+    `hit`; `t_solve`: where the solve stopped), the diffrax/locate result `code` (`ok`
+    where that is a success or the event), and the cost counters so far."""
 
-    No input checks; jit/vmap-friendly. `eps, theta, rtol, atol, dt, max_segments` may be
-    traced; `solver, adaptive, events, max_steps, root_finder, locate` are static. With
-    `adaptive=True` the PID controller uses `rtol, atol` (`dt` ignored); with
-    `adaptive=False` the step is the constant `dt`. The solve runs in the scaled plane
-    coordinates `(u, y)/L`, in which every cross-section has the same flow, so `rtol` and
-    `atol` are relative to the cross-section's half-length `L` (a point near a pole is
-    integrated as accurately, relative to its orbit, as one at the equator).
+    s1: jax.Array
+    t1: jax.Array
+    t_solve: jax.Array
+    code: jax.Array
+    ok: jax.Array
+    hit: jax.Array
+    accepted: jax.Array
+    rejected: jax.Array
+    extra_starts: jax.Array
+    extra_evals: jax.Array
 
-    **Returns:** a dict of scalars: `u, y, result, accepted, rejected, nfev, crossings,
-    segments, residual`.
-    """
-    cls, _, per_step, per_start = _SOLVER_TABLE[solver]
-    solv = cls()
-    f64 = jnp.float64
-    theta = jnp.asarray(theta, f64)
-    eps = jnp.asarray(eps, f64)
-    rtol = jnp.asarray(rtol, f64)
-    atol = jnp.asarray(atol, f64)
-    def controller(fac):
+
+class AbstractLocate(eqx.Module):
+    """How the crossing point of a segment that ends in an event is computed (the `locate`
+    option of `rotate_with_stats`). A strategy gives the segment's `diffrax.Event` and
+    refines the segment's end once the solve has stopped."""
+
+    #: Takes single solver steps outside `diffeqsolve` (explicit solvers only).
+    lone_steps: ClassVar[bool] = False
+
+    @abc.abstractmethod
+    def event(self, root_finder) -> diffrax.Event:
+        """The event that stops a segment's solve at the boundary."""
+
+    @abc.abstractmethod
+    def refine(self, rot: _Rotation, c: dict, seg: _Segment, dt0, fac) -> _Segment:
+        """The segment with its crossing point located (`c`: the loop state at the
+        segment's start; `dt0`, `fac`: the segment's first step and tolerance factor)."""
+
+
+class Interpolate(AbstractLocate):
+    """The crossing point is diffrax's dense output at the root of the event condition
+    (cheap; the dense output's order)."""
+
+    def event(self, root_finder):
+        return diffrax.Event(_event_condition, root_finder=root_finder, direction=True)
+
+    def refine(self, rot, c, seg, dt0, fac):
+        return seg
+
+
+class Step(AbstractLocate):
+    """The solve stops at the end of the step past the crossing, where its point has the
+    solver's step accuracy; the crossing is found by Newton iterations in time, each
+    iterate one solver step back from that point (a second-order Taylor first guess, then
+    at least `STEP_NEWTON` iterations, bracketed by the step), then moved onto the
+    boundary along the flow."""
+
+    lone_steps: ClassVar[bool] = True
+
+    def event(self, root_finder):
+        return diffrax.Event(_bool_condition)
+
+    def refine(self, rot, c, seg, dt0, fac):
+        del dt0, fac
+        back = _StepBack(rot, c, seg)
+        n_it, dt_back = back.newton(back.first_guess())
+        # then onto the boundary along the flow (an error O(dt^2) in the last, tiny
+        # Newton correction dt)
+        t_fix, y_cross = rot.onto_boundary(back.t_end + dt_back, back.one_step(dt_back),
+                                           c["layer"])
+        G_end, _ = back.newton_correction(y_cross)
+        # A crossing lies in the cross-section (g = 0 with y <= 0 needs |u| <= L): a
+        # located point past the wall by the corner's sqrt(tol) conditioning is put
+        # back on the wall (the exit corner itself on y = 0).
+        y_cross = y_cross.at[0].set(jnp.clip(y_cross[0], -1.0, 1.0))
+        hit = seg.hit
+        lost = hit & ~(jnp.abs(G_end) <= STEP_LOCATE_FACTOR * jnp.sqrt(rot.tol))
+        return seg._replace(
+            s1=jnp.where(hit, y_cross, seg.s1),
+            t1=jnp.where(hit, jnp.clip(t_fix, c["t"], back.t_end), seg.t1),
+            extra_evals=seg.extra_evals + hit.astype(jnp.int64) * (
+                (n_it + 1) * rot.info.per_step + n_it + 6),
+            code=jnp.where(lost, CODE_NOT_LOCATED, seg.code),
+            ok=seg.ok & ~lost,
+        )
+
+
+class Resolve(AbstractLocate):
+    """The segment is integrated again up to the dense-output event time (no dense
+    output), then stepped onto the boundary along the flow: the crossing point gets the
+    solver's step accuracy, for twice the steps of the segments that end in a crossing."""
+
+    def event(self, root_finder):
+        return diffrax.Event(_event_condition, root_finder=root_finder, direction=True)
+
+    def refine(self, rot, c, seg, dt0, fac):
+        hit = seg.hit
+        t_stop = jnp.where(hit, seg.t1, c["t"])
+        sol2 = rot.solve(c["t"], c["s"], c["layer"], t_stop, False, dt0, fac)
+        code2 = sol2.result._value.astype(jnp.int64)
+        acc2, rej2 = _steps(sol2)
+        t_fix, s_fix = rot.onto_boundary(t_stop, sol2.ys[-1], c["layer"])
+        return seg._replace(
+            s1=jnp.where(hit, s_fix, seg.s1),
+            t1=jnp.where(hit, jnp.clip(t_fix, c["t"], rot.theta), seg.t1),
+            accepted=seg.accepted + acc2, rejected=seg.rejected + rej2,
+            extra_starts=seg.extra_starts + hit.astype(jnp.int64),
+            extra_evals=seg.extra_evals + 2 * hit.astype(jnp.int64),
+            ok=seg.ok & (code2 == 0),
+            code=jnp.where(code2 != 0, code2, seg.code),
+        )
+
+
+#: The user-facing names of the strategies (the `locate=` and `root_finder=` strings);
+#: the one place where a name becomes an object.
+LOCATE_MODES: dict[str, AbstractLocate] = {
+    "step": Step(), "resolve": Resolve(), "interpolate": Interpolate()}
+ROOT_FINDERS: dict[str, SafeguardedNewton] = {
+    "newton": SafeguardedNewton(rtol=ROOT_RTOL, atol=ROOT_ATOL),  # type: ignore[call-arg]
+    "bisection": SafeguardedNewton(  # type: ignore[call-arg]  # norm: a ClassVar (equinox)
+        rtol=ROOT_RTOL, atol=ROOT_ATOL, newton=False),
+}
+
+
+def _strategy(value, table: dict, base: type, what: str):
+    if isinstance(value, base):
+        return value
+    if isinstance(value, str) and value in table:
+        return table[value]
+    raise ValueError(f"unknown {what} {value!r}: expected one of {tuple(table)} or an "
+                     f"instance of {base.__name__}")
+
+
+# --------------------------------------------------------------------------------------
+# Core: one rotation of one point in plane coordinates, in named steps
+# --------------------------------------------------------------------------------------
+
+
+def _steps(sol):
+    return (sol.stats["num_accepted_steps"].astype(jnp.int64),
+            sol.stats["num_rejected_steps"].astype(jnp.int64))
+
+
+class _Rotation:
+    """What every segment of one rotation shares (built at trace time): the solver, the
+    field, the event, the tolerances of the invariant checks and the scale `L`."""
+
+    def __init__(self, w, eps, theta, rtol, atol, dt, max_segments, *, solver, adaptive,
+                 events, max_steps, root_finder, locate):
+        f64 = jnp.float64
+        self.info = _SOLVER_TABLE[solver]
+        self.solv = self.info.cls()
+        self.adaptive, self.events, self.max_steps, self.locate = (
+            adaptive, events, max_steps, locate)
+        self.theta = jnp.asarray(theta, f64)
+        self.eps = eps = jnp.asarray(eps, f64)
+        self.rtol = rtol = jnp.asarray(rtol, f64)
+        self.atol = atol = jnp.asarray(atol, f64)
+        self.term = diffrax.ODETerm(_forced_field if events else _plain_field)
+        self.event = locate.event(root_finder) if events else None
+        self.t_layer = eps * jnp.pi
+        # invariant checks (module docstring, "Never silent"): stated tolerances
+        self.tol = jnp.maximum(rtol, atol) if adaptive else jnp.asarray(1e-2, f64)
+        self.t_margin, self.d_tol, self.y_tol, self.label_tol = invariant_tolerances(
+            self.tol, jnp)
+        self.L = jnp.sqrt(model.half_length_sq(w))
+        # First step of a region's first segment: a fraction of the region's time scale
+        # (eps in the layer, 1 in the bulk) scaled by tol^(1/(order+1)); later segments
+        # start with the mean step of that region's previous segment (orbits repeat, so
+        # the last passage through a region is the best guess for the next).
+        self.order = order = self.info.order
         if adaptive:
-            return diffrax.PIDController(rtol=rtol * fac, atol=atol * fac)
+            h0 = 0.3 * (rtol ** (1.0 / (order + 1)))
+            self.dt_first = jnp.stack([h0, h0 * eps])  # [bulk, layer]
+        else:
+            self.dt_first = jnp.stack([dt, dt])
+        self.estimate_cap = ESTIMATE_FRACTION * error_bound(self.tol, self.theta, eps, jnp)
+        # Every orbit spends eps*pi in the layer, so its period is >= eps*pi and a
+        # rotation by theta crosses the boundary at most 2*ceil(theta/(eps*pi)) + 2 times:
+        # more segments mean chattering at a degenerate place, and the point fails at once
+        # instead of holding its whole batch (vmap runs in lockstep) up to `max_segments`.
+        self.seg_cap = jnp.minimum(
+            max_segments, 2 * jnp.ceil(self.theta / (eps * jnp.pi)).astype(jnp.int64) + 4
+        )
+
+    def controller(self, fac):
+        if self.adaptive:
+            return diffrax.PIDController(rtol=self.rtol * fac, atol=self.atol * fac)
         return diffrax.ConstantStepSize()
-    term = diffrax.ODETerm(_forced_field if events else _plain_field)
-    if not events:
-        event = None
-    elif locate == "step":
-        event = diffrax.Event(_bool_condition)
-    else:
-        event = diffrax.Event(_event_condition, root_finder=_root_finder(root_finder),
-                              direction=True)
-    t_layer = eps * jnp.pi
-    # invariant checks (module docstring, "Never silent"): stated tolerances
-    tol = jnp.maximum(rtol, atol) if adaptive else jnp.asarray(1e-2, f64)
-    t_margin, d_tol, y_tol, label_tol = invariant_tolerances(tol, jnp)
 
-    L = jnp.sqrt(model.half_length_sq(w))
-    L_safe = jnp.where(L > 0, L, 1.0)
+    def gap(self, s):
+        return model.boundary_plane(s[0], s[1], 0.0, self.eps)
 
-    def gap(s):
-        return model.boundary_plane(s[0], s[1], 0.0, eps)
-
-    def segment_args(s, layer):
+    def segment_args(self, s, layer):
         # the field's and the event's arguments of a segment that starts at s
-        return (eps, layer, jnp.maximum(_raw_condition(s, eps, layer), 0.0))
+        return (self.eps, layer, jnp.maximum(_raw_condition(s, self.eps, layer), 0.0))
 
-    def solve(t, s, layer, t_end, with_event, dt0, fac):
+    def solve(self, t, s, layer, t_end, with_event, dt0, fac):
         # The field is autonomous: each segment is solved in time relative to its start,
         # [0, t_end - t], so event times stay O(orbit period) however large theta is (in
         # absolute time the event root-find could not meet its 1e-14 tolerance once
         # t ~ 100 orbits). `ts` is shifted back to absolute time.
+        f64 = jnp.float64
         sol = diffrax.diffeqsolve(
-            term, solv, t0=jnp.zeros((), f64), t1=t_end - t, dt0=dt0, y0=s,
-            args=segment_args(s, layer), stepsize_controller=controller(fac),
-            event=event if with_event else None, max_steps=max_steps, throw=False,
-            adjoint=diffrax.ForwardMode(), saveat=diffrax.SaveAt(t1=True),
+            self.term, self.solv, t0=jnp.zeros((), f64), t1=t_end - t, dt0=dt0, y0=s,
+            args=self.segment_args(s, layer), stepsize_controller=self.controller(fac),
+            event=self.event if with_event else None, max_steps=self.max_steps,
+            throw=False, adjoint=diffrax.ForwardMode(), saveat=diffrax.SaveAt(t1=True),
         )
         return eqx.tree_at(lambda r: r.ts, sol, sol.ts + t)
 
-    def onto_boundary(t, s, layer):
+    def onto_boundary(self, t, s, layer):
         # One Newton step in time along the flow of the current region, twice:
         # dt = -g / (grad g . f), s += f dt. Moves the point onto y = -delta with an error
         # O(dt^2) (dt is the event-time error, ~ the dense-output error).
         for _ in range(2):
-            f = _forced_field(t, s, (eps, layer))
-            g, gdot = jax.jvp(gap, (s,), (f,))
+            f = _forced_field(t, s, (self.eps, layer))
+            g, gdot = jax.jvp(self.gap, (s,), (f,))
             ok = jnp.isfinite(gdot) & (gdot != 0)
             dt_fix = jnp.where(ok, -g / jnp.where(ok, gdot, 1.0), 0.0)
             t, s = t + dt_fix, s + f * dt_fix
         return t, s
 
+
+class _StepBack:
+    """`Step`'s Newton iteration in time on the event condition `G`, each iterate one
+    solver step back from the end `y_end` of the step past the crossing (by less than the
+    step just accepted, so within its accuracy): `dt <- dt - G/(grad G . f)`."""
+
+    def __init__(self, rot: _Rotation, c: dict, seg: _Segment):
+        self.rot, self.t_start = rot, c["t"]
+        self.t_end, self.y_end = seg.t_solve, seg.s1
+        self.args = rot.segment_args(c["s"], c["layer"])
+        self.state0 = rot.solv.init(rot.term, 0.0, -1e-3, self.y_end, self.args)
+
+    def one_step(self, dt_back):
+        y1, _, _, _, _ = self.rot.solv.step(self.rot.term, 0.0, dt_back, self.y_end,
+                                            self.args, self.state0, made_jump=True)
+        return y1
+
+    def newton_correction(self, y):
+        f = _forced_field(0.0, y, self.args)
+        G, Gdot = jax.jvp(lambda z: _event_condition(0.0, z, self.args), (y,), (f,))
+        okd = jnp.isfinite(Gdot) & (Gdot != 0)
+        return G, jnp.where(okd, -G / jnp.where(okd, Gdot, 1.0), 0.0)
+
+    def first_guess(self):
+        # the root of the condition's second-order Taylor polynomial in time at the step
+        # end (error O(h^3) instead of the linear guess's O(h^2))
+        def gdot(z):
+            return jax.jvp(lambda q: _event_condition(0.0, q, self.args), (z,),
+                           (_forced_field(0.0, z, self.args),))
+
+        f_end = _forced_field(0.0, self.y_end, self.args)
+        (G0, a), (_, b) = jax.jvp(gdot, (self.y_end,), (f_end,))
+        disc = a * a - 2.0 * b * G0
+        den = a + jnp.sign(a) * jnp.sqrt(jnp.maximum(disc, 0.0))
+        quad = -2.0 * G0 / jnp.where(den != 0, den, 1.0)
+        lin = -G0 / jnp.where(a != 0, a, 1.0)
+        dt_back = jnp.where((disc >= 0) & (den != 0) & jnp.isfinite(quad), quad, lin)
+        dt_back = jnp.where(jnp.isfinite(dt_back), dt_back, 0.0)
+        return jnp.clip(dt_back, self.t_start - self.t_end, 0.0)
+
+    def newton(self, dt_back):
+        """Newton safeguarded by bisection on the bracket [segment start, step end] (the
+        condition is <= 0 at the start, > 0 at the end): near the wall corners the
+        condition has unbounded curvature in time and plain Newton can cycle. At least
+        STEP_NEWTON iterations, then on until the correction is below ROOT_ATOL or
+        STEP_MAX_ITER iterations. **Returns:** `(iterations, dt_back)`."""
+        lo_t = self.t_start - self.t_end
+
+        def body(k):
+            it, dtb, lo, hi, _ = k
+            G, ddt = self.newton_correction(self.one_step(dtb))
+            lo = jnp.where(G <= 0, dtb, lo)
+            hi = jnp.where(G > 0, dtb, hi)
+            nxt = dtb + ddt
+            # (a Newton iterate on the bracket's edge is the converged one; a zero
+            # correction off the root means no usable slope: bisect)
+            inside = jnp.isfinite(nxt) & (nxt >= lo) & (nxt <= hi)
+            usable = (inside & (ddt != 0)) | (G == 0)
+            nxt = jnp.where(usable, nxt, 0.5 * (lo + hi))
+            return it + 1, jnp.clip(nxt, lo_t, 0.0), lo, hi, jnp.abs(nxt - dtb)
+
+        def cond(k):
+            it, _, _, _, step = k
+            return (it < STEP_NEWTON) | ((it < STEP_MAX_ITER) & (step > ROOT_ATOL))
+
+        f64 = jnp.float64
+        n_it, dt_back, _, _, _ = lax.while_loop(
+            cond, body,
+            (jnp.zeros((), jnp.int64), dt_back, lo_t, jnp.zeros((), f64), jnp.ones((), f64)))
+        return n_it, dt_back
+
+
+def _initial_state(rot: _Rotation, u, y) -> dict:
+    """The loop state at `t = 0`: the scaled start point and its region (a point on the
+    boundary that the bulk flow carries into the layer starts in the layer), or `t = theta`
+    at once for an orbit within FIXED_FRACTION of the bound of the orbit centre."""
+    f64 = jnp.float64
+    eps, L = rot.eps, rot.L
+    L_safe = jnp.where(L > 0, L, 1.0)
     zero_i = jnp.zeros((), jnp.int64)
     # (a pole, L = 0, is a fixed point: a harmless bulk point rides along, and the result
     # is L * (U, Y) = 0)
@@ -473,268 +660,186 @@ def rotate_plane_unchecked(  # noqa: C901, PLR0915
     # layer in physical coordinates but on the boundary in scaled ones (the wall corners)
     # starts in the bulk, and vice versa. Either way the two differ by a rounding error
     # of the start point.
-    g0 = gap(s0)
+    g0 = rot.gap(s0)
     layer0 = g0 > 0
-    if events:
+    if rot.events:
         # A point exactly on the boundary belongs to the bulk; where the bulk flow carries
         # it into the layer (the layer entry, u < 0) it starts in the layer (a crossing at
         # t = 0, not counted: crossings are counted over (0, theta]).
         def gdot_of(s):
-            return jax.jvp(gap, (s,), (_forced_field(0.0, s, (eps, False)),))[1]
+            return jax.jvp(rot.gap, (s,), (_forced_field(0.0, s, (eps, False)),))[1]
 
         gdot_bulk, gddot_bulk = jax.jvp(gdot_of, (s0,), (_forced_field(0.0, s0, (eps, False)),))
         on_boundary = g0 == 0
         # (at the orbit centre (0, -eps) the bulk flow is tangent to the boundary, gdot = 0,
         # and the bulk circle rho = eps curves into the layer: the second derivative decides)
         into_layer = (gdot_bulk > 0) | ((gdot_bulk == 0) & (gddot_bulk > 0))
-        enters = ~layer0 & on_boundary & into_layer & (theta > 0)
+        enters = ~layer0 & on_boundary & into_layer & (rot.theta > 0)
         layer0 = layer0 | enters
     else:
         enters = jnp.zeros((), bool)
-    # First step of a region's first segment: a fraction of the region's time scale
-    # (eps in the layer, 1 in the bulk) scaled by tol^(1/(order+1)); later segments start
-    # with the mean step of that region's previous segment (orbits repeat, so the last
-    # passage through a region is the best guess for the next).
-    order = _ORDER.get(solver, 1)
-    if adaptive:
-        h0 = 0.3 * (rtol ** (1.0 / (order + 1)))
-        dt_first = jnp.stack([h0, h0 * eps])  # [bulk, layer]
-    else:
-        dt_first = jnp.stack([dt, dt])
-    estimate_cap = ESTIMATE_FRACTION * error_bound(tol, theta, eps, jnp)
     # Orbits of label r below FIXED_FRACTION * bound / 2 lie within 2r of the orbit centre
     # (0, -eps), a stagnation point of the layer field: the start point is returned, within
     # FIXED_FRACTION of the bound (see FIXED_FRACTION). Adaptive solves only: a fixed step
     # promises no tolerance, so no bound makes the shortcut correct there.
     r_start = orbit_r(s0[0], s0[1], eps, layer0, jnp)
-    fixed = events & adaptive & (
-        r_start <= 0.5 * FIXED_FRACTION * error_bound(tol, theta, eps, jnp))
-    init = dict(
-        t=jnp.where(fixed, theta, jnp.zeros((), f64)), s=s0, layer=layer0, entered=enters,
-        result=zero_i,
+    fixed = rot.events & rot.adaptive & (
+        r_start <= 0.5 * FIXED_FRACTION * error_bound(rot.tol, rot.theta, eps, jnp))
+    return dict(
+        t=jnp.where(fixed, rot.theta, jnp.zeros((), f64)), s=s0, layer=layer0,
+        entered=enters, result=zero_i,
         accepted=zero_i, rejected=zero_i, crossings=zero_i, segments=zero_i,
         extra_starts=zero_i, extra_evals=zero_i, residual=jnp.zeros((), f64),
-        dt_region=dt_first, passage=jnp.zeros((), f64), retry=zero_i, retries=zero_i,
+        dt_region=rot.dt_first, passage=jnp.zeros((), f64), retry=zero_i, retries=zero_i,
         estimate=jnp.zeros((), f64),
     )
 
-    # Every orbit spends eps*pi in the layer, so its period is >= eps*pi and a rotation by
-    # theta crosses the boundary at most 2*ceil(theta/(eps*pi)) + 2 times: more segments
-    # mean chattering at a degenerate place, and the point fails at once instead of
-    # holding its whole batch (vmap runs in lockstep) up to `max_segments`.
-    seg_cap = jnp.minimum(
-        max_segments, 2 * jnp.ceil(theta / (eps * jnp.pi)).astype(jnp.int64) + 4
+
+def _segment_start(rot: _Rotation, c: dict) -> dict:
+    """The state with a layer segment's start moved off the wall corner's degenerate
+    places (events only):
+
+    The layer's entry corner (-L, 0) (where the wall circle enters the layer) is a zero of
+    the layer field, which is not Lipschitz there: u' = sqrt(L^2-u^2)/eps on y = 0 has the
+    solution that stays as well as the one that moves on. The model's orbit moves on along
+    y = 0 (the streamline r = L). A layer segment that starts within ENTRY_NUDGE of the
+    corner starts ENTRY_NUDGE inside it, on the same streamline (every point of y = 0 has
+    r = L): a phase shift of eps*sqrt(2*ENTRY_NUDGE) ~ 4e-8 eps, far below the wall
+    circle's own sqrt(rtol) conditioning.
+
+    An entry located at the corner can also lie a hair above the free surface: there the
+    boundary function is square-root conditioned, so a position error e of the bulk solve
+    moves the located crossing by up to eps*sqrt(2e) along the wall, to y > 0. A layer
+    segment starts on or below the free surface (y -> min(y, 0): the projection onto the
+    domain, which moves the point towards the exact entry (-r, -delta(r)) of its near-wall
+    orbit); above it the layer field has y' = u y / delta > 0 / ~0 and would throw it
+    down."""
+    if not rot.events:
+        return c
+    su = jnp.where(c["layer"], jnp.maximum(c["s"][0], -1.0 + ENTRY_NUDGE), c["s"][0])
+    sy = jnp.where(c["layer"], jnp.minimum(c["s"][1], 0.0), c["s"][1])
+    return dict(c, s=jnp.stack([su, sy]))
+
+
+def _solve_segment(rot: _Rotation, c: dict) -> tuple[_Segment, jax.Array, jax.Array]:
+    """Solve the segment that starts at the state `c` until its event or `theta`, its
+    crossing located by the `locate` strategy. A retried segment (see `_advance`) runs at
+    a RETRY_FACTOR tighter tolerance per retry, from a tenth of the step.
+    **Returns:** `(segment, dt0, fac)`."""
+    f64 = jnp.float64
+    region = c["layer"].astype(jnp.int64)
+    dt0 = c["dt_region"][region] if rot.events else rot.dt_first[0]
+    fac = RETRY_FACTOR ** c["retry"].astype(f64)
+    if rot.adaptive:
+        dt0 = jnp.where(c["retry"] > 0, 0.1 * dt0 * fac ** (1.0 / (rot.order + 1)), dt0)
+    sol = rot.solve(c["t"], c["s"], c["layer"], rot.theta, rot.events, dt0, fac)
+    code = sol.result._value.astype(jnp.int64)
+    hit = code == _EVENT_CODE
+    acc, rej = _steps(sol)
+    seg = _Segment(s1=sol.ys[-1], t1=jnp.where(hit, sol.ts[-1], rot.theta),
+                   t_solve=sol.ts[-1], code=code, ok=(code == 0) | hit, hit=hit,
+                   accepted=acc, rejected=rej, extra_starts=c["extra_starts"],
+                   extra_evals=c["extra_evals"])
+    if rot.events:
+        seg = rot.locate.refine(rot, c, seg, dt0, fac)
+    return seg, dt0, fac
+
+
+def _check_segment(rot: _Rotation, c: dict, seg: _Segment):
+    """The segment's result code after the invariants the model gives for free (module
+    docstring, "Never silent"), and the rotation's error estimate with this segment.
+    **Returns:** `(result, estimate, segments, dur, full_passage, g)`."""
+    eps, events = rot.eps, rot.events
+    s1, t1, hit = seg.s1, seg.t1, seg.hit
+    g = rot.gap(s1)
+    segments = c["segments"] + 1
+    result = jnp.where(seg.ok, 0, seg.code)
+    result = jnp.where(
+        seg.ok & hit & (segments >= rot.seg_cap) & (t1 < rot.theta), CODE_TOO_MANY_SEGMENTS,
+        result
     )
+    dur = t1 - c["t"]
+    layer = c["layer"]
+    t_layer, t_margin, d_tol = rot.t_layer, rot.t_margin, rot.d_tol
+    full_passage = layer & c["entered"] & hit
+    layer_bad = jnp.where(
+        full_passage,
+        jnp.abs(dur - t_layer) > t_margin * t_layer,
+        dur > (1.0 + t_margin) * t_layer,
+    )
+    bulk_bad = dur > (1.0 + t_margin) * jnp.pi
+    time_bad = events & jnp.where(layer, layer_bad, bulk_bad)
+    outside = (s1[0] * s1[0] + s1[1] * s1[1] > (1.0 + d_tol) ** 2) | (s1[1] > rot.y_tol)
+    outside = outside | ~jnp.all(jnp.isfinite(s1))
+    wrong_region = events & ~hit & jnp.where(layer, g < -d_tol, g > d_tol)
+    # the orbit label is conserved along each region's field: r in the layer
+    # (r^2 = u^2 + ((y + delta)/eps)^2), rho in the bulk (rho^2 = u^2 + y^2)
+    label_drift = jnp.abs(orbit_label(s1[0], s1[1], eps, layer)
+                          - orbit_label(c["s"][0], c["s"][1], eps, layer))
+    label_bad = events & ~(label_drift <= rot.label_tol)
+    jump, t_def = passage_defects(c["s"], s1, dur, eps, layer, c["entered"], hit, jnp)
+    estimate = c["estimate"] + jump + t_def
+    estimate_bad = events & ~(estimate <= rot.estimate_cap)
+    for bad, code_bad in ((wrong_region, CODE_WRONG_REGION), (outside, CODE_OUTSIDE),
+                          (label_bad, CODE_LABEL),
+                          (time_bad & layer, CODE_LAYER_TIME),
+                          (time_bad & ~layer, CODE_BULK_TIME),
+                          (estimate_bad, CODE_ERROR_ESTIMATE)):
+        result = jnp.where((result == 0) & bad, code_bad, result)
+    return result, estimate, segments, dur, full_passage, g
 
-    def cond(c):
-        return (c["t"] < theta) & (c["result"] == 0)
 
-    def steps(sol):
-        return (sol.stats["num_accepted_steps"].astype(jnp.int64),
-                sol.stats["num_rejected_steps"].astype(jnp.int64))
+def _advance(rot: _Rotation, c: dict) -> dict:
+    """One loop iteration: one region segment from the state `c`, checked; the next
+    state, or the same segment again at a tighter tolerance.
 
-    def body(c):  # noqa: PLR0915
-        region = c["layer"].astype(jnp.int64)
-        dt0 = c["dt_region"][region] if events else dt_first[0]
-        if events:
-            # The layer's entry corner (-L, 0) (where the wall circle enters the layer) is
-            # a zero of the layer field, which is not Lipschitz there: u' = sqrt(L^2-u^2)/eps
-            # on y = 0 has the solution that stays as well as the one that moves on. The
-            # model's orbit moves on along y = 0 (the streamline r = L). A layer segment
-            # that starts within ENTRY_NUDGE of the corner starts ENTRY_NUDGE inside it,
-            # on the same streamline (every point of y = 0 has r = L): a phase shift of
-            # eps*sqrt(2*ENTRY_NUDGE) ~ 4e-8 eps, far below the wall circle's own
-            # sqrt(rtol) conditioning.
-            # An entry located at the corner can also lie a hair above the free surface:
-            # there the boundary function is square-root conditioned, so a position error
-            # e of the bulk solve moves the located crossing by up to eps*sqrt(2e) along
-            # the wall, to y > 0. A layer segment starts on or below the free surface
-            # (y -> min(y, 0): the projection onto the domain, which moves the point
-            # towards the exact entry (-r, -delta(r)) of its near-wall orbit); above it the
-            # layer field has y' = u y / delta > 0 / ~0 and would throw it down.
-            su = jnp.where(c["layer"], jnp.maximum(c["s"][0], -1.0 + ENTRY_NUDGE), c["s"][0])
-            sy = jnp.where(c["layer"], jnp.minimum(c["s"][1], 0.0), c["s"][1])
-            s_start = jnp.stack([su, sy])
-        else:
-            s_start = c["s"]
-        c = dict(c, s=s_start)
-        # a retried segment (see below) runs at a RETRY_FACTOR tighter tolerance per retry,
-        # from a tenth of the step
-        fac = RETRY_FACTOR ** c["retry"].astype(f64)
-        if adaptive:
-            dt0 = jnp.where(c["retry"] > 0, 0.1 * dt0 * fac ** (1.0 / (order + 1)), dt0)
-        sol = solve(c["t"], c["s"], c["layer"], theta, events, dt0, fac)
-        code = sol.result._value.astype(jnp.int64)
-        hit = code == _EVENT_CODE
-        ok = (code == 0) | hit
-        acc, rej = steps(sol)
-        s1 = sol.ys[-1]
-        t1 = jnp.where(hit, sol.ts[-1], theta)
-        extra_starts, extra_evals = c["extra_starts"], c["extra_evals"]
-        if events and locate == "step":
-            # The solve stopped at the end of the step past the crossing, where its point
-            # has the solver's step accuracy. Newton in time on the condition G, each
-            # iterate one solver step from that end point (backwards, by less than the
-            # step just accepted, so within its accuracy): dt <- dt - G/(grad G . f).
-            t_end, y_end = sol.ts[-1], sol.ys[-1]
-            args_seg = segment_args(c["s"], c["layer"])
-            st0 = solv.init(term, 0.0, -1e-3, y_end, args_seg)
+    A segment that breaks an invariant is solved again from its start at a tighter
+    tolerance, up to MAX_RETRIES times, before the point fails: near the wall corners the
+    field's derivatives are unbounded and an embedded error estimate can accept a step
+    that crossed the boundary and came back, or stepped the wrong way. Its steps are
+    counted."""
+    c = _segment_start(rot, c)
+    seg, _, _ = _solve_segment(rot, c)
+    result, estimate, segments, dur, full_passage, g = _check_segment(rot, c, seg)
+    hit, layer = seg.hit, c["layer"]
+    invariant = ((result >= CODE_LAYER_TIME) & (result <= CODE_LABEL)) | (
+        result == CODE_ERROR_ESTIMATE)
+    retry = rot.events & rot.adaptive & invariant & (c["retry"] < MAX_RETRIES)
+    acc = c["accepted"] + seg.accepted
+    rej = c["rejected"] + seg.rejected
+    if _DEBUG:
+        jax.debug.print("seg layer={} entered={} hit={} t0={} dur={} T={} s0={} s1={} g={} "
+                        "res={} acc={} rej={} code={}", layer, c["entered"], hit, c["t"],
+                        dur, rot.t_layer, c["s"], seg.s1, g, result, seg.accepted,
+                        seg.rejected, seg.code)
+    mean_step = dur / jnp.maximum(seg.accepted, 1).astype(jnp.float64)
+    dt_region = jnp.where(
+        (seg.accepted > 0) & (mean_step > 0),
+        c["dt_region"].at[layer.astype(jnp.int64)].set(mean_step), c["dt_region"],
+    )
+    new = dict(
+        t=seg.t1, s=seg.s1, layer=jnp.where(hit, ~layer, layer), entered=hit, result=result,
+        accepted=acc, rejected=rej,
+        crossings=c["crossings"] + hit.astype(jnp.int64), segments=segments,
+        extra_starts=seg.extra_starts, extra_evals=seg.extra_evals,
+        residual=jnp.where(hit, jnp.maximum(c["residual"], jnp.abs(g) * rot.L),
+                           c["residual"]),
+        dt_region=dt_region,
+        passage=jnp.where(full_passage,
+                          jnp.maximum(c["passage"], jnp.abs(dur / rot.t_layer - 1.0)),
+                          c["passage"]),
+        retry=jnp.zeros((), jnp.int64), retries=c["retries"], estimate=estimate,
+    )
+    again = dict(c, accepted=acc, rejected=rej,
+                 extra_starts=seg.extra_starts + 1, extra_evals=seg.extra_evals,
+                 retry=c["retry"] + 1, retries=c["retries"] + 1)
+    return jax.tree.map(lambda a, b: jnp.where(retry, a, b), again, new)
 
-            def one_step(dt_back):
-                y1, _, _, _, _ = solv.step(term, 0.0, dt_back, y_end, args_seg, st0,
-                                           made_jump=True)
-                return y1
 
-            def newton(y):
-                f = _forced_field(0.0, y, args_seg)
-                G, Gdot = jax.jvp(lambda z: _event_condition(0.0, z, args_seg), (y,), (f,))
-                okd = jnp.isfinite(Gdot) & (Gdot != 0)
-                return G, jnp.where(okd, -G / jnp.where(okd, Gdot, 1.0), 0.0)
-
-            # first guess: the root of the condition's second-order Taylor polynomial in
-            # time at the step end (error O(h^3) instead of the linear guess's O(h^2))
-            def gdot(z):
-                return jax.jvp(lambda q: _event_condition(0.0, q, args_seg), (z,),
-                               (_forced_field(0.0, z, args_seg),))
-
-            f_end = _forced_field(0.0, y_end, args_seg)
-            (G0, a), (_, b) = jax.jvp(gdot, (y_end,), (f_end,))
-            disc = a * a - 2.0 * b * G0
-            den = a + jnp.sign(a) * jnp.sqrt(jnp.maximum(disc, 0.0))
-            quad = -2.0 * G0 / jnp.where(den != 0, den, 1.0)
-            lin = -G0 / jnp.where(a != 0, a, 1.0)
-            dt_back = jnp.where((disc >= 0) & (den != 0) & jnp.isfinite(quad), quad, lin)
-            dt_back = jnp.where(jnp.isfinite(dt_back), dt_back, 0.0)
-            dt_back = jnp.clip(dt_back, c["t"] - t_end, 0.0)
-            # Newton safeguarded by bisection on the bracket [segment start, step end]
-            # (the condition is <= 0 at the start, > 0 at the end): near the wall corners
-            # the condition has unbounded curvature in time and plain Newton can cycle
-            # (measured, eps 0.99, Tsit5 rtol 1e-8: 3 of 128 layer-end points not located
-            # after 3 iterations). At least STEP_NEWTON iterations, then on until the
-            # correction is below ROOT_ATOL or STEP_MAX_ITER iterations.
-            def newton_body(k):
-                it, dtb, lo, hi, _ = k
-                G, ddt = newton(one_step(dtb))
-                lo = jnp.where(G <= 0, dtb, lo)
-                hi = jnp.where(G > 0, dtb, hi)
-                nxt = dtb + ddt
-                # (a Newton iterate on the bracket's edge is the converged one; a zero
-                # correction off the root means no usable slope: bisect)
-                inside = jnp.isfinite(nxt) & (nxt >= lo) & (nxt <= hi)
-                usable = (inside & (ddt != 0)) | (G == 0)
-                nxt = jnp.where(usable, nxt, 0.5 * (lo + hi))
-                return it + 1, jnp.clip(nxt, c["t"] - t_end, 0.0), lo, hi, jnp.abs(nxt - dtb)
-
-            def newton_cond(k):
-                it, _, _, _, step = k
-                return (it < STEP_NEWTON) | ((it < STEP_MAX_ITER) & (step > ROOT_ATOL))
-
-            n_it, dt_back, _, _, _ = lax.while_loop(
-                newton_cond, newton_body,
-                (zero_i, dt_back, c["t"] - t_end, jnp.zeros((), f64), jnp.ones((), f64)))
-            y_cross = one_step(dt_back)
-            # then onto the boundary along the flow (an error O(dt^2) in the last, tiny
-            # Newton correction dt)
-            t_fix, y_cross = onto_boundary(t_end + dt_back, y_cross, c["layer"])
-            G_end, _ = newton(y_cross)
-            # A crossing lies in the cross-section (g = 0 with y <= 0 needs |u| <= L): a
-            # located point past the wall by the corner's sqrt(tol) conditioning is put
-            # back on the wall (the exit corner itself on y = 0).
-            y_cross = y_cross.at[0].set(jnp.clip(y_cross[0], -1.0, 1.0))
-            s1 = jnp.where(hit, y_cross, s1)
-            t1 = jnp.where(hit, jnp.clip(t_fix, c["t"], t_end), t1)
-            extra_evals = extra_evals + hit.astype(jnp.int64) * (
-                (n_it + 1) * _SOLVER_TABLE[solver][2] + n_it + 6)
-            lost = hit & ~(jnp.abs(G_end) <= STEP_LOCATE_FACTOR * jnp.sqrt(tol))
-            code = jnp.where(lost, CODE_NOT_LOCATED, code)
-            ok = ok & ~lost
-        if events and locate == "resolve":
-            # Re-integrate the segment up to the located time (no dense output), then
-            # step onto the boundary: the crossing point gets the solver's step accuracy.
-            t_stop = jnp.where(hit, t1, c["t"])
-            sol2 = solve(c["t"], c["s"], c["layer"], t_stop, False, dt0, fac)
-            code2 = sol2.result._value.astype(jnp.int64)
-            acc2, rej2 = steps(sol2)
-            t_fix, s_fix = onto_boundary(t_stop, sol2.ys[-1], c["layer"])
-            s1 = jnp.where(hit, s_fix, s1)
-            t1 = jnp.where(hit, jnp.clip(t_fix, c["t"], theta), t1)
-            acc, rej = acc + acc2, rej + rej2
-            extra_starts = extra_starts + hit.astype(jnp.int64)
-            extra_evals = extra_evals + 2 * hit.astype(jnp.int64)
-            ok = ok & (code2 == 0)
-            code = jnp.where(code2 != 0, code2, code)
-        g = gap(s1)
-        segments = c["segments"] + 1
-        result = jnp.where(ok, 0, code)
-        result = jnp.where(
-            ok & hit & (segments >= seg_cap) & (t1 < theta), CODE_TOO_MANY_SEGMENTS, result
-        )
-        # --- invariants the model gives for free, checked at every segment end ---
-        dur = t1 - c["t"]
-        layer = c["layer"]
-        full_passage = layer & c["entered"] & hit
-        layer_bad = jnp.where(
-            full_passage,
-            jnp.abs(dur - t_layer) > t_margin * t_layer,
-            dur > (1.0 + t_margin) * t_layer,
-        )
-        bulk_bad = dur > (1.0 + t_margin) * jnp.pi
-        time_bad = events & jnp.where(layer, layer_bad, bulk_bad)
-        outside = (s1[0] * s1[0] + s1[1] * s1[1] > (1.0 + d_tol) ** 2) | (s1[1] > y_tol)
-        outside = outside | ~jnp.all(jnp.isfinite(s1))
-        wrong_region = events & ~hit & jnp.where(layer, g < -d_tol, g > d_tol)
-        # the orbit label is conserved along each region's field: r in the layer
-        # (r^2 = u^2 + ((y + delta)/eps)^2), rho in the bulk (rho^2 = u^2 + y^2)
-        label_drift = jnp.abs(orbit_label(s1[0], s1[1], eps, layer)
-                              - orbit_label(c["s"][0], c["s"][1], eps, layer))
-        label_bad = events & ~(label_drift <= label_tol)
-        jump, t_def = passage_defects(c["s"], s1, dur, eps, layer, c["entered"], hit, jnp)
-        estimate = c["estimate"] + jump + t_def
-        estimate_bad = events & ~(estimate <= estimate_cap)
-        for bad, code_bad in ((wrong_region, CODE_WRONG_REGION), (outside, CODE_OUTSIDE),
-                              (label_bad, CODE_LABEL),
-                              (time_bad & layer, CODE_LAYER_TIME),
-                              (time_bad & ~layer, CODE_BULK_TIME),
-                              (estimate_bad, CODE_ERROR_ESTIMATE)):
-            result = jnp.where((result == 0) & bad, code_bad, result)
-        # A segment that breaks an invariant is solved again from its start at a tighter
-        # tolerance, up to MAX_RETRIES times, before the point fails: near the wall
-        # corners the field's derivatives are unbounded and an embedded error estimate
-        # can accept a step that crossed the boundary and came back, or stepped the wrong
-        # way (measured: Dopri5 at rtol 1e-8 on near-wall orbits). Its steps are counted.
-        invariant = ((result >= CODE_LAYER_TIME) & (result <= CODE_LABEL)) | (
-            result == CODE_ERROR_ESTIMATE)
-        retry = events & adaptive & invariant & (c["retry"] < MAX_RETRIES)
-        if _DEBUG:
-            jax.debug.print("seg layer={} entered={} hit={} t0={} dur={} T={} s0={} s1={} g={} "
-                            "res={} acc={} rej={} code={}", layer, c["entered"], hit, c["t"],
-                            dur, t_layer, c["s"], s1, g, result, acc, rej, code)
-        mean_step = dur / jnp.maximum(acc, 1).astype(f64)
-        dt_region = jnp.where(
-            (acc > 0) & (mean_step > 0), c["dt_region"].at[region].set(mean_step),
-            c["dt_region"],
-        )
-        new = dict(
-            t=t1, s=s1, layer=jnp.where(hit, ~layer, layer), entered=hit, result=result,
-            accepted=c["accepted"] + acc, rejected=c["rejected"] + rej,
-            crossings=c["crossings"] + hit.astype(jnp.int64), segments=segments,
-            extra_starts=extra_starts, extra_evals=extra_evals,
-            residual=jnp.where(hit, jnp.maximum(c["residual"], jnp.abs(g) * L), c["residual"]),
-            dt_region=dt_region,
-            passage=jnp.where(full_passage,
-                              jnp.maximum(c["passage"], jnp.abs(dur / t_layer - 1.0)),
-                              c["passage"]),
-            retry=zero_i, retries=c["retries"], estimate=estimate,
-        )
-        again = dict(c, accepted=new["accepted"], rejected=new["rejected"],
-                     extra_starts=extra_starts + 1, extra_evals=extra_evals,
-                     retry=c["retry"] + 1, retries=c["retries"] + 1)
-        return jax.tree.map(lambda a, b: jnp.where(retry, a, b), again, new)
-
-    if events:
-        out = lax.while_loop(cond, body, init)
-    else:
-        out = body(init)
+def _outputs(rot: _Rotation, out: dict) -> dict:
+    """The rotation's result (physical plane coordinates, NaN where it failed) and its
+    statistics, from the final loop state."""
+    per_step, per_start = rot.info.per_step, rot.info.per_start
     if per_step is None:
         nfev = -jnp.ones((), jnp.int64)
     else:
@@ -742,8 +847,9 @@ def rotate_plane_unchecked(  # noqa: C901, PLR0915
             per_step * (out["accepted"] + out["rejected"])
             + per_start * (out["segments"] + out["extra_starts"]) + out["extra_evals"]
         )
+    L = rot.L
     ok = out["result"] == 0
-    nan = jnp.array(jnp.nan, f64)
+    nan = jnp.array(jnp.nan, jnp.float64)
     return dict(
         u=jnp.where(ok, L * out["s"][0], nan), y=jnp.where(ok, L * out["s"][1], nan),
         result=out["result"], accepted=out["accepted"], rejected=out["rejected"], nfev=nfev,
@@ -753,6 +859,42 @@ def rotate_plane_unchecked(  # noqa: C901, PLR0915
         residual=out["residual"],
         passage=out["passage"], retries=out["retries"], estimate=out["estimate"],
     )
+
+
+def rotate_plane_unchecked(
+    u, y, w, eps, theta, rtol, atol, dt, max_segments, *, solver: str = "tsit5",
+    adaptive: bool = True, events: bool = True, max_steps: int = MAX_STEPS,
+    root_finder: optx.AbstractRootFinder = ROOT_FINDERS["newton"],
+    locate: AbstractLocate = LOCATE_MODES["interpolate"],
+):
+    """Integrate one point (scalars `u, y, w`) through a rotation by `theta`.
+
+    No input checks; jit/vmap-friendly. `eps, theta, rtol, atol, dt, max_segments` may be
+    traced; `solver, adaptive, events, max_steps, root_finder, locate` are static
+    (`root_finder`: an optimistix root finder; `locate`: an `AbstractLocate`). With
+    `adaptive=True` the PID controller uses `rtol, atol` (`dt` ignored); with
+    `adaptive=False` the step is the constant `dt`. The solve runs in the scaled plane
+    coordinates `(u, y)/L`, in which every cross-section has the same flow, so `rtol` and
+    `atol` are relative to the cross-section's half-length `L` (a point near a pole is
+    integrated as accurately, relative to its orbit, as one at the equator).
+
+    Steps: `_initial_state`, then per region segment (`_advance`) `_segment_start`,
+    `_solve_segment` (with the `locate` strategy's `refine`), `_check_segment` and the
+    retry rule, in a `lax.while_loop` until `theta` is used up; `_outputs`.
+
+    **Returns:** a dict of scalars: `u, y, result, accepted, rejected, nfev, crossings,
+    segments, residual, passage, retries, estimate`.
+    """
+    rot = _Rotation(w, eps, theta, rtol, atol, dt, max_segments, solver=solver,
+                    adaptive=adaptive, events=events, max_steps=max_steps,
+                    root_finder=root_finder, locate=locate)
+    init = _initial_state(rot, u, y)
+    body = functools.partial(_advance, rot)
+    if events:
+        out = lax.while_loop(lambda c: (c["t"] < rot.theta) & (c["result"] == 0), body, init)
+    else:
+        out = body(init)
+    return _outputs(rot, out)
 
 
 #: Print every segment (region, duration, start and end point, result) from inside the
@@ -798,7 +940,7 @@ def _period_batch(pts, protocol, periods, rtol, atol, dt, max_segments, static):
             for k in ("accepted", "rejected", "nfev", "crossings", "segments", "retries"):
                 st[k] = st[k] + np.asarray(r[k])
             p = from_plane(r["u"], r["y"], w, axis)
-    if _SOLVER_TABLE[static["solver"]][2] is None:
+    if _SOLVER_TABLE[static["solver"]].per_step is None:
         st["nfev"] = -np.ones(n, np.int64)
     return np.asarray(p), st
 
@@ -816,20 +958,20 @@ def _check_solver(solver: str) -> str:
 
 def _options(solver, rtol, atol, dt, events, max_steps, max_segments, root_finder, locate):
     _check_solver(solver)
-    _root_finder(root_finder)
+    info = _SOLVER_TABLE[solver]
+    root_finder = _strategy(root_finder, ROOT_FINDERS, optx.AbstractRootFinder, "root finder")
     if locate is None:
-        # (the implicit Kvaerno5 cannot take a lone step outside diffeqsolve: its
-        # Newton solver's state is set up there; fixed-step solves keep the dense output,
-        # whose crossing error does not change the order that the convergence study
-        # measures)
-        locate = "interpolate" if (solver == "kvaerno5" or dt is not None) else "step"
-    if locate not in LOCATE_MODES:
-        raise ValueError(f"unknown locate mode {locate!r}: expected one of {LOCATE_MODES}")
-    if locate == "step" and solver == "kvaerno5":
-        raise ValueError("locate='step' needs an explicit solver: use 'interpolate' or "
-                         "'resolve' with kvaerno5")
+        # (the implicit Kvaerno5 cannot take a lone step; fixed-step solves keep the
+        # dense output, whose crossing error does not change the order that the
+        # convergence study measures)
+        locate = "interpolate" if (not info.explicit or dt is not None) else "step"
+    locate = _strategy(locate, LOCATE_MODES, AbstractLocate, "locate mode")
+    if locate.lone_steps and not info.explicit:
+        raise ValueError(f"locate={type(locate).__name__}() takes lone solver steps and "
+                         f"needs an explicit solver: use 'interpolate' or 'resolve' with "
+                         f"{solver}")
     if dt is None:
-        if not _SOLVER_TABLE[solver][1]:
+        if not info.adaptive:
             raise ValueError(
                 f"solver {solver!r} has no error estimate: give a fixed step dt, or use one "
                 f"of {ADAPTIVE_SOLVERS}"
@@ -916,8 +1058,9 @@ def _finish(pts_shape, points, st, raise_on_failure) -> IntegrationResult:
 def rotate_with_stats(
     points, axis: str, eps, theta, *, solver: str = "tsit5", rtol=1e-10, atol=1e-12,
     events: bool = True, dt=None, max_steps: int = MAX_STEPS,
-    max_segments: int = MAX_SEGMENTS, root_finder: str = "newton",
-    locate: str | None = None, raise_on_failure: bool = True,
+    max_segments: int = MAX_SEGMENTS,
+    root_finder: optx.AbstractRootFinder | str = "newton",
+    locate: AbstractLocate | str | None = None, raise_on_failure: bool = True,
 ) -> IntegrationResult:
     """Integrate points through a rotation about `axis`; return points and statistics.
 
@@ -936,25 +1079,23 @@ def rotate_with_stats(
     - `max_segments`: cap on region segments per rotation; the effective cap is the
       smaller of this and the bound `2*ceil(theta/(eps*pi)) + 4` (each orbit spends
       `eps*pi` in the layer, so it crosses at most twice per `eps*pi`).
-    - `root_finder`: `"newton"` (default: Newton safeguarded by bisection on the step's
-      bracket) or `"bisection"`; both accept a zero at an end of the bracket and return a
-      result code instead of raising (tolerance 1e-14 in time).
-    - `locate`: how the crossing point is computed:
-      `"interpolate"` root-finds the event condition on diffrax's dense output and takes
-      the dense-output point (cheap; the dense output's order);
-      `"step"` stops at the end of the step past the crossing (a point with the solver's
-      step accuracy) and finds the crossing by Newton iterations in time, each one solver
-      step back from that point (a second-order Taylor first guess, then `STEP_NEWTON`
-      iterations: about 4 extra steps per crossing);
-      `"resolve"` re-integrates the segment up to the dense-output event time and steps
-      onto the boundary along the flow (twice the steps of the segments that end in a
-      crossing). `None` (default): `"step"` (`"interpolate"` for the implicit Kvaerno5,
-      which cannot take a lone step, and for fixed-step solves). Measured against
-      `"interpolate"`: Dopri8's dense output is of lower order than its steps (median
-      error at rtol 1e-12: 5e-11 interpolated, 3e-14 stepped); Tsit5 gains 2-2.5x in
-      median error for ~4-8% more evaluations; and near-tangential crossings (grazing
-      orbits, the orbit centre) fail far less often (Dopri8: 1-3% of those rotations
-      against 30-50%).
+    - `root_finder`: the event's root finder, an `optimistix.AbstractRootFinder`
+      (`ROOT_FINDERS` names two `SafeguardedNewton`s: `"newton"`, the default, Newton
+      safeguarded by bisection on the step's bracket, and `"bisection"`; both accept a
+      zero at an end of the bracket and return a result code instead of raising,
+      tolerance 1e-14 in time). Not used by `Step`.
+    - `locate`: how the crossing point is computed, an `AbstractLocate` (`LOCATE_MODES`
+      names them): `Interpolate()` (`"interpolate"`) takes diffrax's dense output at the
+      root of the event condition (cheap; the dense output's order); `Step()` (`"step"`)
+      stops at the end of the step past the crossing and finds the crossing by Newton
+      iterations in time, each one solver step back from that point (about 4 extra steps
+      per crossing); `Resolve()` (`"resolve"`) re-integrates the segment up to the
+      dense-output event time and steps onto the boundary along the flow (twice the
+      steps of the segments that end in a crossing). `None` (default): `Step()`
+      (`Interpolate()` for the implicit Kvaerno5, which cannot take a lone step, and for
+      fixed-step solves). Why `Step` by default: Dopri8's dense output is of lower order
+      than its steps, and at near-tangential crossings (grazing orbits, the orbit centre)
+      a crossing located on the dense output fails far more often.
     - `raise_on_failure`: raise `RuntimeError` if any point failed (default); otherwise
       failed points are NaN and flagged in the result.
 
@@ -982,8 +1123,9 @@ def rotate_with_stats(
 def period_map_with_stats(
     points, protocol: Protocol, periods: int = 1, *, solver: str = "tsit5",
     rtol=1e-10, atol=1e-12, events: bool = True, dt=None, max_steps: int = MAX_STEPS,
-    max_segments: int = MAX_SEGMENTS, root_finder: str = "newton",
-    locate: str | None = None, raise_on_failure: bool = True,
+    max_segments: int = MAX_SEGMENTS,
+    root_finder: optx.AbstractRootFinder | str = "newton",
+    locate: AbstractLocate | str | None = None, raise_on_failure: bool = True,
 ) -> IntegrationResult:
     """`periods` periods of the blinking `protocol` (its rotations in its order),
     integrated; statistics summed over all rotations. Each rotation is one call of the

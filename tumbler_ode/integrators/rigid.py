@@ -1,10 +1,9 @@
 """Solid-body rotation: the flow with no flowing layer (every point turns with the drum).
 
 The exact answer is a rotation matrix (`rotate`, `period_map`); `rotate_diffrax` and
-`rotate_scipy` integrate the bulk field `model.velocity_plane(...,
-                                                              layer=False)` everywhere with diffrax
-or scipy, as a check of the integrators on a smooth field with a known answer. A scene with
-`flowing_layer = false` uses these (through `methods.Rigid`).
+`rotate_scipy` integrate the bulk field `model.velocity_plane(..., layer=False)` everywhere
+with diffrax or scipy, as a check of the integrators on a smooth field with a known answer.
+A scene with `flowing_layer = false` uses these (through `methods.Rigid`).
 """
 
 from __future__ import annotations

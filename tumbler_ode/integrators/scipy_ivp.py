@@ -1,9 +1,9 @@
 """scipy reference integrator: `solve_ivp` with terminal events at `y = -delta` and restarts.
 
 This is the baseline a user would otherwise write, and an integration path independent of
-diffrax (it only imports `tumbler_ode.integrators.diffrax_ivp`'s tolerance constants): one region
-at a
-time (the field of that region is smooth), a terminal event on the boundary function stops
+diffrax (it imports only the tolerance constants and invariant formulas of
+`tumbler_ode.integrators.diffrax_ivp`): one region at a time (the field of that region is
+smooth), a terminal event on the boundary function stops
 the solve at the boundary, and the solve restarts in the other region from the located
 point. It follows `tumbler_ode.integrators.diffrax_ivp.rotate_plane_unchecked`:
 

@@ -1,5 +1,6 @@
-"""The scipy reference integrator (`solve_ivp` + terminal events + restarts) against the
-exact map. scipy loops over points in Python, so point counts are small."""
+"""The scipy reference integrator (`tumbler_ode.integrators.scipy_ivp`: `solve_ivp` + terminal
+events + restarts) against the exact map. scipy loops over points in Python, so point counts
+are small."""
 
 from __future__ import annotations
 
@@ -84,7 +85,7 @@ def test_bad_input_raises():
         reference.rotate(random_points(2), "y", 0.15, 1.0)
 
 
-# --- never silent (as `tumbler_ode.integrators.diffrax_ivp`; see tests/test_integrate.py) ---
+# --- never silent (as `tumbler_ode.integrators.diffrax_ivp`; see tests/test_diffrax_ivp.py) ---
 
 # A successful result lies within `helpers.silent_bound` of the exact map (the stated
 # bound, as for tumbler_ode.integrators.diffrax_ivp).
@@ -134,8 +135,8 @@ def test_never_silently_wrong_at_hard_places(method):
 
 def test_free_surface_follows_the_bulk_rule():
     """On y = 0 the layer carries a point to the wall corner (L, 0), which belongs to the
-    bulk: the point goes on down the wall circle (the landed code stood still at the
-    corner and reported success with an error ~1.7)."""
+    bulk: the point goes on down the wall circle (a point left at the corner would be off
+    by ~1.7)."""
     from tumbler_ode.core import hard_places
 
     for eps in (0.15, 0.05):

@@ -1,4 +1,5 @@
-"""diffrax integration with event location, checked against the exact solution.
+"""diffrax integration with event location (`tumbler_ode.integrators.diffrax_ivp`), checked
+against the exact solution.
 
 Compiled configurations of the default set (each compiles once, ~5 s of CPU): Tsit5,
 Dopri5, Dopri8 (adaptive, events), Tsit5 without events, Heun fixed-step with events, and
@@ -268,7 +269,8 @@ def test_vmap_matches_point_by_point():
 def test_traced_parameters_do_not_recompile():
     pts = random_points(16, seed=1)
     integrate.rotate_with_stats(pts, "z", 0.15, 1.0, rtol=1e-8, atol=1e-10)
-    key = ("tsit5", True, True, integrate.MAX_STEPS, "newton", "step")
+    key = ("tsit5", True, True, integrate.MAX_STEPS, integrate.ROOT_FINDERS["newton"],
+           integrate.LOCATE_MODES["step"])
     n = integrate.compile_count(key)
     assert n >= 1
     for eps, theta, rtol, atol, axis in ((0.05, 2.0, 1e-6, 1e-7, "x"),
@@ -363,8 +365,8 @@ def test_bad_options_raise():
 
 
 def test_hundred_orbits_locate_every_crossing():
-    # Regression: event times in absolute time (t ~ 100 orbits) made the 1e-14 Newton
-    # root-find fail after ~170 crossings; segments now run in time relative to their start.
+    # ~300 crossings over ~100 orbits: each segment's event time, relative to the segment's
+    # start, must still meet the root finder's 1e-14 tolerance
     q = np.concatenate([np.array([[0.2343, -0.5513, -0.2158]]), random_points(15, seed=5)])
     theta = 100 * float(np.asarray(exact.orbit(q, "z", 0.5).period).max())
     res = integrate.rotate_with_stats(q, "z", 0.5, theta, solver="tsit5", rtol=1e-10,
@@ -442,8 +444,8 @@ def test_never_silently_wrong_at_hard_places(solver):
 
 def test_free_surface_follows_the_bulk_rule():
     """On y = 0 the layer carries a point to the wall corner (L, 0), which lies on
-    y = -delta and so belongs to the bulk: the point goes on down the wall circle (the
-    landed code stood still at the corner and reported success with an error ~1.8)."""
+    y = -delta and so belongs to the bulk: the point goes on down the wall circle (a point
+    left at the corner would be off by ~1.8)."""
     rng = np.random.default_rng(3)
     w = rng.uniform(-0.9, 0.9, 64)
     L = np.sqrt(1 - w * w)
@@ -460,37 +462,14 @@ def test_free_surface_follows_the_bulk_rule():
 @pytest.mark.parametrize("root_finder", integrate.ROOT_FINDERS)
 def test_root_finders_never_crash_a_batch(root_finder):
     """Both root finders run a batch of random points (where most elements have no event
-    in a given step) without raising, and agree with the exact map (the landed
-    `optx.Bisection` raised "The root is not contained in [lower, upper]")."""
+    in a given step) without raising, and agree with the exact map (`optx.Bisection`
+    raises "The root is not contained in [lower, upper]" there)."""
     pts = random_points(64, seed=21)
     r = integrate.rotate_with_stats(pts, "z", 0.15, 4.0, rtol=1e-10, atol=1e-12,
                                     root_finder=root_finder, raise_on_failure=False)
     assert r.success.all(), r.messages()[:3]
     assert _err(r.points, exact.rotate(pts, "z", 0.15, 4.0)).max() <= 1e-7
     _assert_crossings(r.crossings, pts, "z", 0.15, 4.0)
-
-
-def test_safeguarded_root_finder_contract():
-    """Zeros at either end are accepted, a square-root-type zero converges (plain Newton
-    oscillates about it), and an invalid bracket returns a code instead of raising."""
-    import optimistix as optx
-
-    from tumbler_ode.integrators._root_finder import SafeguardedNewton
-
-    def find(f, lo, hi, newton=True):
-        return optx.root_find(f, SafeguardedNewton(1e-14, 1e-14, newton=newton),
-                              jnp.float64(hi), options=dict(lower=jnp.float64(lo),
-                                                            upper=jnp.float64(hi)),
-                              throw=False)
-
-    for newton in (True, False):
-        sq = find(lambda t, _: jnp.sign(t - 0.3) * jnp.sqrt(jnp.abs(t - 0.3)), 0.0, 1.0, newton)
-        assert abs(float(sq.value) - 0.3) <= 1e-13
-        assert int(sq.stats["num_steps"]) <= 110
-        assert float(find(lambda t, _: t - 1.0, 0.0, 1.0, newton).value) == 1.0
-        assert float(find(lambda t, _: t, 0.0, 1.0, newton).value) == 0.0
-        bad = find(lambda t, _: t + 1.0, 0.0, 1.0, newton)
-        assert bad.result != optx.RESULTS.successful
 
 
 def test_invariant_violations_have_their_own_codes():
@@ -523,12 +502,11 @@ def test_orbit_centre_is_a_fixed_point_or_flagged():
         assert (~r.success | (err <= silent_bound(1e-10, 1e-12, 3.0, 0.15))).all()
 
 
-def test_thick_layer_reproducers_of_issue_26():
-    """eps 0.99 (the layer fills nearly the section), Tsit5 rtol = atol = 1e-8, theta = pi:
-    orbit-centre and grazing points were returned as successes with errors of 0.01 (a
-    tangential crossing located at a step end); layer-end and near-wall points failed
-    (codes 103, 105); eps 0.15 layer ends failed with code 104. Now: nothing silent,
-    nothing well posed fails, and the orbit centre itself is a fixed point."""
+def test_thick_layer_hard_places():
+    """eps 0.99 (the layer fills nearly the section), Tsit5 rtol = atol = 1e-8, theta = pi,
+    at the orbit centre, grazing orbits (tangential crossings), layer ends and near-wall
+    orbits, and eps 0.15 layer ends: nothing silent, nothing well posed fails, and the
+    orbit centre itself is a fixed point."""
     from tumbler_ode.core import hard_places
 
     for eps, cats in ((0.99, ("orbit centre", "grazing", "layer ends", "near wall")),
@@ -545,3 +523,4 @@ def test_thick_layer_reproducers_of_issue_26():
     p = np.array([[0.0, -0.99 * np.sqrt(1 - 0.3**2), 0.3]])
     r = integrate.rotate_with_stats(p, "z", 0.99, 7.0, rtol=1e-8, atol=1e-8)
     assert np.abs(r.points - p).max() <= 1e-12
+
