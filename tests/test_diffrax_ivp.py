@@ -524,3 +524,37 @@ def test_thick_layer_hard_places():
     r = integrate.rotate_with_stats(p, "z", 0.99, 7.0, rtol=1e-8, atol=1e-8)
     assert np.abs(r.points - p).max() <= 1e-12
 
+
+def test_event_at_a_corner_is_tested_to_rounding_in_position():
+    """The rounding test of an event whose root find saw no sign change (the wall corner,
+    where one ulp of u is ~1e-8 in the event condition): true within a few ulp of the
+    boundary in position, false a little further, above the free surface, or for NaN."""
+    eps = 0.9
+    one = np.nextafter(1.0, 0.0)
+    u_mid = 0.6
+    y_mid = -eps * np.sqrt(1 - u_mid * u_mid)
+    for s, expect in (((1.0, 0.0), True), ((one, 0.0), True),
+                      ((np.nextafter(one, 0.0), 0.0), True), ((u_mid, y_mid), True),
+                      ((1.0 - 1e-12, 0.0), False), ((u_mid, y_mid + 1e-12), False),
+                      ((1.0, 1e-9), False), ((np.nan, 0.0), False)):
+        got = bool(integrate._on_boundary(jnp.array(s), jnp.float64(eps)))
+        assert got is expect, (s, got)
+        # the square-root condition itself is ~1e-8 off at two ulp from the corner
+    g = float(model.boundary_plane(np.nextafter(one, 0.0), 0.0, 0.0, eps))
+    assert g > 1e-8
+
+
+@pytest.mark.slow
+def test_kvaerno5_free_surface_reaches_the_corner():
+    """Kvaerno5 (dense-output location) on free-surface points at eps 0.9: the last step
+    before the exit corner lies within two ulp of it, where the dense output shows no sign
+    change of the event condition; the event is the crossing (it failed with the root
+    finder's code 8 before), within the bound of the exact map."""
+    p = np.array([[0.91493584, 0.0, 0.04693209], [-0.2216034, 0.0, -0.2904714],
+                  [0.58813207, 0.0, -0.02459885], [0.4398191, 0.0, -0.09808146]])
+    r = integrate.rotate_with_stats(p, "z", 0.9, 3.0, solver="kvaerno5", rtol=1e-8,
+                                    atol=1e-8, raise_on_failure=False)
+    assert r.success.all(), r.messages()
+    err = _err(r.points, exact.rotate(p, "z", 0.9, 3.0))
+    assert (err <= silent_bound(1e-8, 1e-8, 3.0, 0.9)).all(), err
+    _assert_crossings(r.crossings, p, "z", 0.9, 3.0)

@@ -223,6 +223,22 @@ MAX_SEGMENTS = 10_000
 # scipy baseline): 0 success; 1..99 the diffrax RESULTS index of the failing segment;
 # 100.. the invariant checks.
 _EVENT_CODE = EVENT_CODE
+#: The diffrax result of an event whose root find saw no sign change on the dense output
+#: (`SafeguardedNewton`: an invalid bracket), although the step's end values, from which
+#: diffrax decides that the event occurred, changed sign.
+_BRACKET_CODE = int(diffrax.RESULTS.promote(optx.RESULTS.nonlinear_divergence)._value)
+#: Such an event is the crossing where its point lies on the boundary to rounding:
+#: `|1 - u^2 - (y/eps)^2| <= ROUNDING_FACTOR * float64 eps` with `y <= 0` (scaled
+#: coordinates). At a wall corner the event condition `y + eps sqrt(1 - u^2)` turns a
+#: rounding difference of `u` between the step's end and its dense output (one ulp) into
+#: `~eps sqrt(2 ulp) ~ 1e-8`, of either sign, and a solver that creeps up to the corner in
+#: steps of ~1e-9 (the implicit Kvaerno5, whose Newton iteration needs the field's
+#: Jacobian, unbounded there) sees the whole last step within two ulp of the corner: no
+#: sign change on the dense output. The polynomial form has the boundary `y = -delta` as
+#: its zero set for `y <= 0` and no square root: the test measures the distance to the
+#: boundary (in `u` at a corner, ~`ROUNDING_FACTOR` ulp), not the condition's.
+ROUNDING_FACTOR = 16.0
+_ROUNDING_TOL = ROUNDING_FACTOR * float(np.finfo(np.float64).eps)
 
 
 # --------------------------------------------------------------------------------------
@@ -721,6 +737,14 @@ def _segment_start(rot: _Rotation, c: dict) -> dict:
     return dict(c, s=jnp.stack([su, sy]))
 
 
+def _on_boundary(s, eps):
+    """Whether the scaled point `s` lies on the boundary `y = -delta` to rounding (see
+    ROUNDING_FACTOR)."""
+    u, y = s[0], s[1]
+    q = y / eps
+    return (jnp.abs(1.0 - u * u - q * q) <= _ROUNDING_TOL) & (y <= 0.0)
+
+
 def _solve_segment(rot: _Rotation, c: dict) -> tuple[_Segment, jax.Array, jax.Array]:
     """Solve the segment that starts at the state `c` until its event or `theta`, its
     crossing located by the `locate` strategy. A retried segment (see `_advance`) runs at
@@ -734,6 +758,9 @@ def _solve_segment(rot: _Rotation, c: dict) -> tuple[_Segment, jax.Array, jax.Ar
         dt0 = jnp.where(c["retry"] > 0, 0.1 * dt0 * fac ** (1.0 / (rot.order + 1)), dt0)
     sol = rot.solve(c["t"], c["s"], c["layer"], rot.theta, rot.events, dt0, fac)
     code = sol.result._value.astype(jnp.int64)
+    if rot.events:
+        code = jnp.where((code == _BRACKET_CODE) & _on_boundary(sol.ys[-1], rot.eps),
+                         _EVENT_CODE, code)
     hit = code == _EVENT_CODE
     acc, rej = _steps(sol)
     seg = _Segment(s1=sol.ys[-1], t1=jnp.where(hit, sol.ts[-1], rot.theta),
