@@ -143,7 +143,116 @@ def _guard_time(s, eps, layer, side):
     return min(noise / abs(gdot), _GUARD_MAX)
 
 
-def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e-14):  # noqa: C901, PLR0915
+def _segment_event(s, eps, layer):
+    """The terminal event of a segment that starts at `s` in the region `layer`: the
+    boundary function, offset by its start value where that lies on the wrong side (a
+    located crossing a rounding error short of the boundary: scipy sees an event only as a
+    sign change between step ends, so a condition starting on the wrong side would never
+    fire). Near the start the condition is put strictly on its own side: scipy counts a
+    step from exactly 0 to the firing side as an event, and its root finder then converges
+    into the rounding noise of g at t ~ 0 (a first bulk step longer than a grazing orbit's
+    short bulk arc lands back in the layer). The guard lasts while the flow's own motion of
+    g is below g's rounding noise, and only where the flow leaves the boundary into the
+    region (else the exit at t ~ 0, e.g. at the exit corner, is real)."""
+    c0 = float(model.boundary_plane(s[0], s[1], 0.0, eps))
+    off = min(c0, 0.0) if layer else max(c0, 0.0)
+    side = 1.0 if layer else -1.0
+    t_guard = _guard_time(s, eps, layer, side)
+
+    def event(t_rel, q, off=off, side=side, t_guard=t_guard):
+        e = float(model.boundary_plane(q[0], q[1], 0.0, eps)) - off
+        if t_rel <= t_guard:
+            return side * max(side * e, _TINY)
+        return e
+
+    event.terminal = True  # type: ignore[attr-defined]
+    event.direction = -1.0 if layer else 1.0  # type: ignore[attr-defined]
+    return event
+
+
+def _violation(s, s1, g1, dur, hit, layer, entered, eps, tols) -> str:
+    """The first invariant that the segment from `s` to `s1` (boundary function `g1` at
+    its end, duration `dur`) breaks, as a message; `""` if none (tolerances `tols` of
+    `diffrax_ivp.invariant_tolerances`)."""
+    t_margin, d_tol, y_tol, label_tol = tols
+    t_layer = eps * math.pi
+    if not np.all(np.isfinite(s1)):
+        return "the solve returned a non-finite point"
+    if s1[0] * s1[0] + s1[1] * s1[1] > (1.0 + d_tol) ** 2 or s1[1] > y_tol:
+        return "the point left the half ball or rose above the free surface"
+    if hit and abs(g1) > d_tol:
+        return "a located crossing lies off the boundary"
+    if not hit and (g1 < -d_tol if layer else g1 > d_tol):
+        return ("a segment ended outside the region it was integrated in (a crossing "
+                "was missed)")
+    if not abs(float(orbit_label(s1[0], s1[1], eps, layer))
+               - float(orbit_label(s[0], s[1], eps, layer))) <= label_tol:
+        return "the orbit label changed along a segment (the solve left its orbit)"
+    if layer and entered and hit and abs(dur - t_layer) > t_margin * t_layer:
+        return (f"a layer passage lasted {dur:.6g}, not eps*pi = {t_layer:.6g} (a "
+                "crossing was missed, or the solve stalled)")
+    if layer and dur > (1.0 + t_margin) * t_layer:
+        return "a layer segment lasted longer than eps*pi (a crossing was missed)"
+    if not layer and dur > (1.0 + t_margin) * math.pi:
+        return "a bulk arc lasted longer than pi (a crossing was missed)"
+    return ""
+
+
+def _start(u, y, L, eps, theta, tol):
+    """`(s, layer, entered, fixed)` of a rotation's start: the scaled point, its region,
+    whether it enters the layer at `t = 0`, and whether it is returned as the fixed point.
+
+    The region is decided in the integrated (scaled) coordinates; a point exactly on the
+    boundary belongs to the bulk, but where the bulk flow carries it into the layer (the
+    entry side u < 0, the entry corner included) it starts in the layer (a crossing at
+    t = 0, not counted). The fixed point: see `diffrax_ivp.FIXED_FRACTION` (the same rule)."""
+    s = np.array([u / L, y / L], dtype=np.float64)
+    g0 = float(model.boundary_plane(s[0], s[1], 0.0, eps))
+    entered = g0 == 0.0 and s[0] < 0.0
+    layer = g0 > 0.0 or entered
+    fixed = float(orbit_r(s[0], s[1], eps, layer)) <= 0.5 * FIXED_FRACTION * float(
+        error_bound(tol, theta, eps))
+    return s, layer, entered, fixed
+
+
+def _counted_rhs(eps, region, nfev_total):
+    """The region's field (scaled plane coordinates, continued past the wall), counting its
+    evaluations in `nfev_total[0]` (shared by both regions of a rotation) and raising
+    `_TooManyEvaluations` past MAX_NFEV."""
+    def rhs(_t, s):
+        nfev_total[0] += 1
+        if nfev_total[0] > MAX_NFEV:
+            raise _TooManyEvaluations
+        du, dy, _ = model.velocity_plane(s[0], s[1], 0.0, eps, region, continued=True)
+        return np.array([du, dy], dtype=np.float64)
+    return rhs
+
+
+def _run_segment(rhs, s, span, method, rtol, atol, fac, event):
+    """`solve_ivp` of one segment from `s` over `span` (time relative to the segment's
+    start: the field is autonomous, so event times stay O(orbit period) however large
+    theta is), at the tolerances times `fac`. **Returns:** `(sol, steps, njev, message)`;
+    the message is `""` unless the solve failed."""
+    try:
+        sol = solve_ivp(rhs, (0.0, span), s, method=method,
+                        rtol=max(rtol * fac, _RTOL_MIN), atol=atol * fac, events=event)
+    except _TooManyEvaluations:
+        return None, 0, 0, f"more than {MAX_NFEV} right-hand-side evaluations in one rotation"
+    msg = f"solve_ivp: {sol.message}" if sol.status < 0 else ""
+    return sol, len(sol.t) - 1, int(getattr(sol, "njev", 0) or 0), msg
+
+
+def _segment_end(sol, t, theta):
+    """`(hit, dur, s1, t1)` of a finished `solve_ivp` segment that started at time `t`:
+    whether it ended at the event, its duration, end point and end time."""
+    hit = sol.status == 1 and sol.t_events[0].size > 0
+    if hit:
+        dur = float(sol.t_events[0][0])
+        return True, dur, np.asarray(sol.y_events[0][0], dtype=np.float64), min(t + dur, theta)
+    return False, theta - t, np.asarray(sol.y[:, -1], dtype=np.float64), theta
+
+
+def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e-14):
     """Integrate one point through a rotation by `theta` in plane coordinates.
 
     `rtol` and `atol` apply to the scaled coordinates `(u, y)/L` (relative to the
@@ -157,38 +266,19 @@ def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e
     if L == 0.0 or theta == 0.0:  # a pole is a fixed point
         return float(u), float(y), 0, 0, 0, True, 0.0, "", 0, 0
     t_layer = eps * math.pi
-    t_margin, d_tol, y_tol, label_tol = (
-        float(v) for v in invariant_tolerances(max(rtol, atol)))
+    tols = tuple(float(v) for v in invariant_tolerances(max(rtol, atol)))
     seg_cap = min(MAX_SEGMENTS, 2 * math.ceil(theta / t_layer) + 4)
 
     def gap(s):
         return float(model.boundary_plane(s[0], s[1], 0.0, eps))
 
     nfev_total = [0]
-
-    def make_rhs(region):
-        def rhs(_t, s):
-            nfev_total[0] += 1
-            if nfev_total[0] > MAX_NFEV:
-                raise _TooManyEvaluations
-            du, dy, _ = model.velocity_plane(s[0], s[1], 0.0, eps, region, continued=True)
-            return np.array([du, dy], dtype=np.float64)
-        return rhs
-
-    rhs_of = {True: make_rhs(True), False: make_rhs(False)}
-    s = np.array([u / L, y / L], dtype=np.float64)
-    g0 = gap(s)
-    # the region is decided in the integrated (scaled) coordinates; a point exactly on
-    # the boundary belongs to the bulk, but where the bulk flow carries it into the layer
-    # (the entry side u < 0, the entry corner included) it starts in the layer (a crossing
-    # at t = 0, not counted)
-    entered = g0 == 0.0 and s[0] < 0.0
-    layer = g0 > 0.0 or entered
-    # (see `diffrax_ivp.FIXED_FRACTION` and `ESTIMATE_FRACTION`: the same rules)
-    tol = max(rtol, atol)
-    if float(orbit_r(s[0], s[1], eps, layer)) <= 0.5 * FIXED_FRACTION * float(
-            error_bound(tol, theta, eps)):
+    rhs_of = {True: _counted_rhs(eps, True, nfev_total),
+              False: _counted_rhs(eps, False, nfev_total)}
+    s, layer, entered, fixed = _start(u, y, L, eps, theta, max(rtol, atol))
+    if fixed:
         return float(u), float(y), 0, 0, 0, True, 0.0, "", 0, 0
+    tol = max(rtol, atol)
     estimate_cap = ESTIMATE_FRACTION * float(error_bound(tol, theta, eps))
     estimate = 0.0
     t = 0.0
@@ -199,74 +289,15 @@ def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e
     while t < theta:
         if layer:  # see `integrate.rotate_plane_unchecked` (ENTRY_NUDGE, y <= 0)
             s = np.array([max(s[0], -1.0 + ENTRY_NUDGE), min(s[1], 0.0)])
-        c0 = gap(s)
-        # Offset by the start value where it lies on the wrong side (a located crossing
-        # a rounding error short of the boundary): scipy sees an event only as a sign
-        # change between step ends, so a condition starting on the wrong side would
-        # never fire. Near the start the condition is put strictly on its own side: scipy
-        # counts a step from exactly 0 to the firing side as an event, and its root
-        # finder then converges into the rounding noise of g at t ~ 0 (a first bulk step
-        # longer than a grazing orbit's short bulk arc lands back in the layer). The
-        # guard lasts while the flow's own motion of g is below g's rounding noise, and
-        # only where the flow leaves the boundary into the region (else the exit at
-        # t ~ 0, e.g. at the exit corner, is real).
-        off = min(c0, 0.0) if layer else max(c0, 0.0)
-        side = 1.0 if layer else -1.0
-        t_guard = _guard_time(s, eps, layer, side)
-
-        def event(t_rel, q, off=off, side=side, t_guard=t_guard):
-            e = float(model.boundary_plane(q[0], q[1], 0.0, eps)) - off
-            if t_rel <= t_guard:
-                return side * max(side * e, _TINY)
-            return e
-
-        event.terminal = True
-        event.direction = -1.0 if layer else 1.0
-        fac = RETRY_FACTOR ** retry
-        try:
-            # time relative to the segment's start (the field is autonomous): event times
-            # stay O(orbit period) however large theta is
-            sol = solve_ivp(rhs_of[layer], (0.0, theta - t), s, method=method,
-                            rtol=max(rtol * fac, _RTOL_MIN), atol=atol * fac, events=event)
-        except _TooManyEvaluations:
-            msg = f"more than {MAX_NFEV} right-hand-side evaluations in one rotation"
+        event = _segment_event(s, eps, layer)
+        sol, steps, nj, msg = _run_segment(rhs_of[layer], s, theta - t, method, rtol, atol,
+                                           RETRY_FACTOR ** retry, event)
+        nsteps, njev = nsteps + steps, njev + nj
+        if msg:
             break
-        nsteps += len(sol.t) - 1
-        njev += int(getattr(sol, "njev", 0) or 0)
-        if sol.status < 0:
-            msg = f"solve_ivp: {sol.message}"
-            break
-        hit = sol.status == 1 and sol.t_events[0].size > 0
-        if hit:
-            dur = float(sol.t_events[0][0])
-            s1 = np.asarray(sol.y_events[0][0], dtype=np.float64)
-            t1 = min(t + dur, theta)
-        else:
-            dur = theta - t
-            s1 = np.asarray(sol.y[:, -1], dtype=np.float64)
-            t1 = theta
+        hit, dur, s1, t1 = _segment_end(sol, t, theta)
         g1 = gap(s1) if np.all(np.isfinite(s1)) else math.nan
-        # --- invariants, checked at every segment end (tolerances of `integrate`) ---
-        bad = ""
-        if not np.all(np.isfinite(s1)):
-            bad = "the solve returned a non-finite point"
-        elif s1[0] * s1[0] + s1[1] * s1[1] > (1.0 + d_tol) ** 2 or s1[1] > y_tol:
-            bad = "the point left the half ball or rose above the free surface"
-        elif hit and abs(g1) > d_tol:
-            bad = "a located crossing lies off the boundary"
-        elif not hit and (g1 < -d_tol if layer else g1 > d_tol):
-            bad = ("a segment ended outside the region it was integrated in (a crossing "
-                   "was missed)")
-        elif not abs(float(orbit_label(s1[0], s1[1], eps, layer))
-                     - float(orbit_label(s[0], s[1], eps, layer))) <= label_tol:
-            bad = "the orbit label changed along a segment (the solve left its orbit)"
-        elif layer and entered and hit and abs(dur - t_layer) > t_margin * t_layer:
-            bad = (f"a layer passage lasted {dur:.6g}, not eps*pi = {t_layer:.6g} (a "
-                   "crossing was missed, or the solve stalled)")
-        elif layer and dur > (1.0 + t_margin) * t_layer:
-            bad = "a layer segment lasted longer than eps*pi (a crossing was missed)"
-        elif not layer and dur > (1.0 + t_margin) * math.pi:
-            bad = "a bulk arc lasted longer than pi (a crossing was missed)"
+        bad = _violation(s, s1, g1, dur, hit, layer, entered, eps, tols)
         if not bad:
             jump, t_def = passage_defects(s, s1, dur, eps, layer, entered, hit)
             if not estimate + float(jump) + float(t_def) <= estimate_cap:
