@@ -364,6 +364,26 @@ def test_bad_options_raise():
         integrate.rotate(p, "z", 0.15, 1.0, locate="guess")
 
 
+def test_strategies_are_objects_or_their_names():
+    """`locate` and `root_finder` take the strategy objects or their names in the one table
+    each; both spell the same compiled configuration and the same result."""
+    p = random_points(16, seed=1)
+    by_name = integrate.rotate_with_stats(p, "z", 0.15, 1.0, rtol=1e-8, atol=1e-10,
+                                          locate="step", root_finder="newton")
+    by_obj = integrate.rotate_with_stats(
+        p, "z", 0.15, 1.0, rtol=1e-8, atol=1e-10, locate=integrate.Step(),
+        root_finder=integrate.SafeguardedNewton(rtol=integrate.ROOT_RTOL,
+                                                atol=integrate.ROOT_ATOL))
+    np.testing.assert_array_equal(by_name.points, by_obj.points)
+    assert integrate.LOCATE_MODES["step"] == integrate.Step()
+    integrate.check_options("kvaerno5", locate=integrate.Resolve())
+    for kw, match in ((dict(solver="kvaerno5", locate=integrate.Step()), "explicit solver"),
+                      (dict(root_finder="secant"), "root finder"),
+                      (dict(locate=integrate.ROOT_FINDERS["newton"]), "locate mode")):
+        with pytest.raises(ValueError, match=match):
+            integrate.check_options(**kw)
+
+
 def test_hundred_orbits_locate_every_crossing():
     # ~300 crossings over ~100 orbits: each segment's event time, relative to the segment's
     # start, must still meet the root finder's 1e-14 tolerance

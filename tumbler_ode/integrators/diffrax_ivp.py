@@ -82,6 +82,12 @@ __all__ = [
     "rotate_with_stats",
     "rotate_plane_unchecked",
     "compile_count",
+    "check_options",
+    "AbstractLocate",
+    "Step",
+    "Resolve",
+    "Interpolate",
+    "SafeguardedNewton",
     "evaluations_per_step",
     "LOCATE_MODES",
     "MAX_STEPS",
@@ -1020,6 +1026,17 @@ def _options(solver, rtol, atol, dt, events, max_steps, max_segments, root_finde
     traced = (f64(rtol), f64(atol), f64(1.0 if dt is None else dt),
               jnp.asarray(int(max_segments), jnp.int64))
     return static, traced
+
+
+def check_options(solver: str = "tsit5", rtol=1e-10, atol=1e-12, dt=None,
+                  events: bool = True, max_steps: int = MAX_STEPS,
+                  max_segments: int = MAX_SEGMENTS,
+                  root_finder: optx.AbstractRootFinder | str = "newton",
+                  locate: AbstractLocate | str | None = None) -> None:
+    """Raise `ValueError` (one line, naming the option) unless the options of
+    `rotate_with_stats` are valid together; the names of `LOCATE_MODES` and `ROOT_FINDERS`
+    are accepted for the strategy objects."""
+    _options(solver, rtol, atol, dt, events, max_steps, max_segments, root_finder, locate)
 
 
 #: Batch shapes: at most `MIN_BATCH` points run as one batch of `MIN_BATCH`, up to
