@@ -452,10 +452,11 @@ def test_never_silently_wrong_at_hard_places(solver):
                 silent = r.success & ~(err <= bound)
                 assert not silent.any(), (axis, eps, rtol, atol, cats[silent], err[silent])
                 assert np.isnan(r.points[~r.success]).all()
-                # no failures where the problem is well posed: the target of the explicit
+                # no failures where the problem is well posed: checked for the explicit
                 # solvers. Kvaerno5's Newton iteration uses the field's Jacobian, which is
-                # unbounded at the wall (d delta/du ~ 1/sqrt(L^2 - u^2)), and can diverge
-                # at the layer ends (flagged, not silent).
+                # unbounded at the wall (d delta/du ~ 1/sqrt(L^2 - u^2)): its steps shrink
+                # at the corners (see ROUNDING_FACTOR); this sample is not measured for
+                # it (flagged failures allowed, never silent).
                 if rtol <= 1e-8 and solver != "kvaerno5":
                     bad = well_posed & ~r.success
                     assert not bad.any(), (axis, eps, rtol, atol, cats[bad],

@@ -753,9 +753,10 @@ def _on_boundary(s, eps):
 
 def _solve_segment(rot: _Rotation, c: dict) -> tuple[_Segment, jax.Array, jax.Array]:
     """Solve the segment that starts at the state `c` until its event or `theta`, its
-    crossing located by the `locate` strategy. A retried segment (see `_advance`) runs at
-    a RETRY_FACTOR tighter tolerance per retry, from a tenth of the step.
-    **Returns:** `(segment, dt0, fac)`."""
+    crossing located by the `locate` strategy (an event whose root find saw no sign change
+    is the crossing where its point lies on the boundary to rounding, see
+    ROUNDING_FACTOR). A retried segment (see `_advance`) runs at a RETRY_FACTOR tighter
+    tolerance per retry, from a tenth of the step. **Returns:** `(segment, dt0, fac)`."""
     f64 = jnp.float64
     region = c["layer"].astype(jnp.int64)
     dt0 = c["dt_region"][region] if rot.events else rot.dt_first[0]
