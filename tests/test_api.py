@@ -25,7 +25,7 @@ MODULES = [
     "tumbler_ode.analysis.periodic_orbits",
     "tumbler_ode.analysis.manifolds",
     "tumbler_ode.effects.diffusion",
-    "tumbler_ode.integrators.compare",
+    "tumbler_ode.analysis.compare",
     "tumbler_ode.analysis.mixing",
     "tumbler_ode.analysis.dynamics",
     "tumbler_ode.analysis.volume",

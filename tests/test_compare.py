@@ -1,4 +1,4 @@
-"""Exact-versus-integrated comparison (`tumbler_ode.integrators.compare`) and the `compare`
+"""Exact-versus-integrated comparison (`tumbler_ode.analysis.compare`) and the `compare`
 command."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import pytest
 from tumbler_ode import cli
 from tumbler_ode.core import exact
 from tumbler_ode.core.protocol import Protocol
-from tumbler_ode.integrators import compare
+from tumbler_ode.analysis import compare
 from tumbler_ode.integrators import diffrax_ivp as integrate
 from tumbler_ode.methods import Diffrax, Scipy
 

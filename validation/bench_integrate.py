@@ -40,7 +40,7 @@ import jax
 import numpy as np
 
 import tumbler_ode
-from tumbler_ode.integrators import compare
+from tumbler_ode.analysis import compare
 from tumbler_ode.methods import Diffrax, Scipy
 
 

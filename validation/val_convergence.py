@@ -22,7 +22,7 @@ import numpy as np
 
 import tumbler_ode  # noqa: F401
 from tumbler_ode.core import exact
-from tumbler_ode.integrators import compare
+from tumbler_ode.analysis import compare
 from tumbler_ode.integrators import diffrax_ivp as integrate
 
 NAME = "val_convergence"

@@ -4,7 +4,7 @@ Points: random points uniform in the half ball plus every hard point of
 `tumbler_ode.core.hard_places.fixed` (eps 0.15, z-rotation). Error: distance to the exact map
 (max and median over the points) after one rotation (eps 0.15, theta 3 rad about z), and
 after k periods of the protocol (45 deg, 65 deg) with the integrated trajectory never reset
-(`tumbler_ode.integrators.compare.compare`). Cost: wall time per trajectory after a warm-up call
+(`tumbler_ode.analysis.compare.compare`). Cost: wall time per trajectory after a warm-up call
 (minimum of repeats; compile time reported apart) and right-hand-side evaluations (nfev).
 
 Methods: diffrax Tsit5, Dopri5, Dopri8, Kvaerno5 with event location and the same
@@ -33,7 +33,7 @@ import tumbler_ode  # noqa: F401
 from tumbler_ode import plotting
 from tumbler_ode.core import exact, hard_places, mpref
 from tumbler_ode.core.protocol import Protocol
-from tumbler_ode.integrators import compare
+from tumbler_ode.analysis import compare
 from tumbler_ode.methods import Diffrax, Scipy
 
 NAME = "val_work_precision"

@@ -55,7 +55,7 @@ def compare_cmd(
     (per rotation and per period), crossing mismatches and cost (nfev, steps, wall time per
     trajectory, compile time apart)."""
     # lazy: `--help` and option errors must not import the numerical stack
-    from tumbler_ode.integrators import compare
+    from tumbler_ode.analysis import compare
     from tumbler_ode.integrators import diffrax_ivp as integrate
     from tumbler_ode.integrators import scipy_ivp as reference
 

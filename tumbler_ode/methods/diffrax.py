@@ -6,6 +6,7 @@ import time
 from typing import ClassVar
 
 import equinox as eqx
+import optimistix as optx
 
 from tumbler_ode.integrators import diffrax_ivp
 from tumbler_ode.methods.base import Method, describe_options, trajectory_by_periods
@@ -22,15 +23,16 @@ class Diffrax(Method):
     atol: float = eqx.field(static=True, default=1e-12)
     events: bool = eqx.field(static=True, default=True)
     dt: float | None = eqx.field(static=True, default=None)
-    root_finder: str = eqx.field(static=True, default="newton")
-    locate: str | None = eqx.field(static=True, default=None)
+    # a name of `diffrax_ivp.ROOT_FINDERS` / `LOCATE_MODES`, or the strategy object
+    root_finder: str | optx.AbstractRootFinder = eqx.field(static=True, default="newton")
+    locate: str | diffrax_ivp.AbstractLocate | None = eqx.field(static=True, default=None)
     name: ClassVar[str] = "diffrax"
     compiled: ClassVar[bool] = True
 
     def __check_init__(self):
-        diffrax_ivp._options(self.solver, self.rtol, self.atol, self.dt, self.events,
-                             diffrax_ivp.MAX_STEPS, diffrax_ivp.MAX_SEGMENTS,
-                             self.root_finder, self.locate)
+        diffrax_ivp.check_options(self.solver, self.rtol, self.atol, self.dt, self.events,
+                                  diffrax_ivp.MAX_STEPS, diffrax_ivp.MAX_SEGMENTS,
+                                  self.root_finder, self.locate)
 
     @property
     def integrated(self) -> bool:

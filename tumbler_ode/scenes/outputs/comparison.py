@@ -9,7 +9,8 @@ from typing import final
 
 import numpy as np
 
-from tumbler_ode.integrators import compare, rigid
+from tumbler_ode.analysis import compare
+from tumbler_ode.integrators import rigid
 from tumbler_ode.scenes.outputs.base import Output, mem_points, save_planned, scene_title, subset
 from tumbler_ode.scenes.scene import tracer_points
 
