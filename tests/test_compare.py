@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from tumbler_ode import cli
+from tumbler_ode.analysis import compare
 from tumbler_ode.core import exact
 from tumbler_ode.core.protocol import Protocol
-from tumbler_ode.analysis import compare
 from tumbler_ode.integrators import diffrax_ivp as integrate
 from tumbler_ode.methods import Diffrax, Scipy
 

@@ -149,8 +149,7 @@ PTS = np.array([[0.3, -0.5, 0.2], [0.1, -0.3, 0.4]])
 
 
 def test_api_bounds():
-    from tumbler_ode.analysis import dynamics, mixing
-    from tumbler_ode.analysis import compare
+    from tumbler_ode.analysis import compare, dynamics, mixing
 
     huge = np.broadcast_to(PTS[0], (10**9, 3))  # no memory: a view
     cases = [

@@ -277,15 +277,6 @@ def _where(imp: Import) -> str:
     return f"{imp.source}:{imp.line} -> {imp.target}"
 
 
-# The branches of the issue-27 restructuring that are still to land: the methods package
-# (integrators/methods.py -> tumbler_ode/methods/), diffusion's mixing measures moving out of
-# effects, the scenes outputs package and the study split. Until they merge, the graph checks
-# below report their offenders and xfail.
-_PENDING = pytest.mark.xfail(strict=False, reason=(
-    "issue 27 branches pending: methods package (m27), effects/diffusion -> analysis (d24), "
-    "scenes (f27), study (s27); see the assertion message for the offenders"))
-
-
 @pytest.fixture(scope="module")
 def graph() -> Graph:
     return build()
@@ -328,27 +319,23 @@ def test_every_module_has_a_layer(graph: Graph) -> None:
     assert not unknown, f"modules outside every layer (add them to LAYER): {unknown}"
 
 
-@_PENDING
 def test_no_import_cycles(graph: Graph) -> None:
     found = cycles(graph)
     assert not found, "import cycles:\n" + "\n".join(" <-> ".join(c) for c in found)
 
 
-@_PENDING
 def test_imports_go_one_way(graph: Graph) -> None:
     bad = upward(graph)
     assert not bad, "imports from a lower layer to a higher one:\n" + "\n".join(
         _where(i) for i in bad)
 
 
-@_PENDING
 def test_no_private_names_across_modules(graph: Graph) -> None:
     bad = private(graph)
     assert not bad, "private names imported from another module:\n" + "\n".join(
         f"{_where(i)}: {n}" for i, n in bad)
 
 
-@_PENDING
 def test_function_local_imports_say_why(graph: Graph) -> None:
     bad = unexplained_local(graph)
     assert not bad, (

@@ -29,6 +29,8 @@ JAX is already imported, else the moment JAX is imported (a one-shot import hook
 Every result of this project claims reference accuracy.
 """
 
+import importlib
+
 from tumbler_ode import _x64
 
 _x64.enable_when_jax_is_imported()
@@ -40,8 +42,6 @@ __all__ = ["Protocol", "exact", "model", "__version__"]
 
 def __getattr__(name: str):
     """`tumbler_ode.exact`, `.model` and `.Protocol`, imported on first use."""
-    import importlib
-
     if name in ("exact", "model"):
         return importlib.import_module(f"tumbler_ode.core.{name}")
     if name == "Protocol":

@@ -17,12 +17,12 @@ import importlib.machinery
 import sys
 from types import ModuleType
 
+from tumbler_ode import compilation_cache
+
 
 def configure(jax: ModuleType) -> None:
     """Enable float64 (and, if `$TUMBLER_ODE_COMPILE_CACHE` asks, the compilation cache)."""
     jax.config.update("jax_enable_x64", True)
-    from tumbler_ode import compilation_cache
-
     compilation_cache.on_jax_import()
 
 

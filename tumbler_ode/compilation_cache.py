@@ -25,8 +25,10 @@ Entries are only written for programs that took at least `MIN_COMPILE_S` to comp
 
 from __future__ import annotations
 
+import json
 import os
 import sys
+import warnings
 from pathlib import Path
 
 __all__ = ["ENV", "MIN_COMPILE_S", "default_dir", "directory", "disable", "enable",
@@ -51,6 +53,7 @@ def default_dir() -> Path:
     if env and env.lower() not in _OFF:
         return Path(env).expanduser()
     try:
+        # lazy: start-up: only a cache path needs it
         import platformdirs
 
         base = Path(platformdirs.user_cache_dir("tumbler_ode"))
@@ -72,6 +75,7 @@ def _env_off() -> bool:
 def _listen() -> None:
     if _STATE["listening"]:
         return
+    # lazy: JAX is heavy; --help and the CLI's start-up must not import it
     from jax import monitoring
 
     def on_event(event, **kw):
@@ -114,6 +118,7 @@ def enable(path: str | os.PathLike | None = None) -> Path | None:
         _STATE["pending"] = ("enable", d)
         return d
     _listen()
+    # lazy: JAX is heavy; --help and the CLI's start-up must not import it
     import jax
 
     jax.config.update("jax_compilation_cache_dir", str(d))
@@ -134,9 +139,6 @@ _CACHE_WARNINGS = ("Error reading persistent compilation cache entry",
 def _one_line_warnings() -> None:
     """Show JAX's warnings about unreadable (corrupted) or unwritable cache entries as one
     line per process on stderr, instead of a multi-line warning per entry."""
-    import sys
-    import warnings
-
     if _STATE.get("warn_hooked"):
         return
     prev = warnings.showwarning
@@ -165,6 +167,7 @@ def disable() -> None:
         _STATE["pending"] = ("disable", None)
         return None
     _listen()
+    # lazy: JAX is heavy; --help and the CLI's start-up must not import it
     import jax
 
     jax.config.update("jax_enable_compilation_cache", False)
@@ -223,8 +226,6 @@ def _entries(d: Path) -> set[str]:
 
 
 def _history(d: Path) -> dict:
-    import json
-
     try:
         data = json.loads((d / HISTORY).read_text())
     except (OSError, ValueError):
@@ -237,8 +238,6 @@ def record_run(key: str, wall_s: float) -> None:
     `HISTORY`, as its cold run (some program compiled) or its warm run (every program read
     from the cache). Nothing is stored without a cache folder or when nothing compiled;
     a history that cannot be written is skipped quietly (it only informs estimates)."""
-    import json
-
     d = _STATE["dir"]
     s = stats()
     if d is None or s["compiles"] == 0:

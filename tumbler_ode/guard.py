@@ -25,8 +25,12 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import decimal
+import functools
 import os
+import shutil
 import signal
+import stat
 import sys
 import tempfile
 import threading
@@ -110,8 +114,6 @@ def parse_count(text, option: str = "", minimum: int | None = 0,
 
     **Raises:** `ValueError` naming `option` and the text as typed.
     """
-    import decimal
-
     lead = f"{option} " if option else ""
     if isinstance(text, bool):
         raise ValueError(f"{lead}expected a whole number, got {text!r}")
@@ -341,8 +343,6 @@ def available_memory() -> int:
 
 def free_disk(path) -> int:
     """Free bytes on the file system that would hold `path` (its nearest existing ancestor)."""
-    import shutil
-
     try:
         return int(shutil.disk_usage(_existing_ancestor(Path(path).absolute())).free)
     except OSError:  # pragma: no cover
@@ -488,8 +488,6 @@ def check_input_file(path, what: str = "file", max_bytes: int = INPUT_FILE_MAX) 
 
     **Raises:** `ValueError` naming the file (`OSError`s of a missing file pass through).
     """
-    import stat
-
     p = Path(path)
     st = os.stat(p)  # FileNotFoundError etc.: the caller's message
     if stat.S_ISDIR(st.st_mode):
@@ -556,8 +554,6 @@ def interruptible_api(fn: Callable[..., Any]) -> Callable[..., Any]:
     that exits does not wait for it. Not for functions traced by `jax.jit` (tracing state
     is per thread): these are the NumPy-in, result-out entry points.
     """
-    import functools
-
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         if threading.current_thread() is not threading.main_thread():

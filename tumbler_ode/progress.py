@@ -139,6 +139,7 @@ def bar(total: float, *, desc: str = "", unit: str = "it", initial: float = 0,
     if not enabled:
         return None
     if draws_bars(stream):
+        # lazy: tqdm draws bars only on a terminal (heavy to import for nothing)
         from tqdm.auto import tqdm
 
         return tqdm(total=total, desc=desc, unit=unit, initial=initial, leave=False,

@@ -21,8 +21,8 @@ import harness as V
 import numpy as np
 
 import tumbler_ode  # noqa: F401
-from tumbler_ode.core import exact
 from tumbler_ode.analysis import compare
+from tumbler_ode.core import exact
 from tumbler_ode.integrators import diffrax_ivp as integrate
 
 NAME = "val_convergence"

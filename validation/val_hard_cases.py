@@ -30,9 +30,9 @@ import harness as V
 import numpy as np
 
 import tumbler_ode  # noqa: F401  (float64)
+from tumbler_ode.analysis import compare
 from tumbler_ode.core import exact, hard_places, model, mpref, shells
 from tumbler_ode.core.protocol import Protocol
-from tumbler_ode.analysis import compare
 from tumbler_ode.integrators import diffrax_ivp as integrate
 from tumbler_ode.integrators.result import error_bound
 

@@ -31,9 +31,9 @@ import numpy as np
 
 import tumbler_ode  # noqa: F401
 from tumbler_ode import plotting
+from tumbler_ode.analysis import compare
 from tumbler_ode.core import exact, hard_places, mpref
 from tumbler_ode.core.protocol import Protocol
-from tumbler_ode.analysis import compare
 from tumbler_ode.methods import Diffrax, Scipy
 
 NAME = "val_work_precision"

@@ -300,6 +300,7 @@ def band_intensity_curve(rbar, protocol: Protocol, periods: int = 200, *,
     rows = [_stats_jit(jnp.asarray(pts), g, *args, N=N)]
     bar = None
     if progress:
+        # lazy: tqdm draws bars only on a terminal (heavy to import for nothing)
         from tqdm.auto import tqdm
 
         bar = tqdm(total=periods, desc=f"band I(n) [{m.name}]", unit="period", leave=False)
@@ -385,6 +386,7 @@ def peclet_sweep(rbar, protocol: Protocol, periods: int, pe: Sequence[float], *,
 
     **Returns:** a `PecletSweep`.
     """
+    # lazy: only the SDE needs it (deterministic runs never import the SDE machinery)
     from tumbler_ode.effects import diffusion
 
     shells.check_shell_protocol(rbar, protocol, periods)

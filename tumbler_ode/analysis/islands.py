@@ -173,6 +173,7 @@ def grid_labels(mask) -> tuple[np.ndarray, int]:
     **Returns:** `(labels, count)`: labels `1 .. count` (`0` off the mask), numbered in
     order of first appearance (row-major), so equal masks give equal labels.
     """
+    # lazy: scipy is heavy to import, and only this path needs it
     from scipy import ndimage
 
     m = np.asarray(mask, dtype=bool)
@@ -368,6 +369,7 @@ def _check(rbar, protocol: Protocol) -> float:
 
 def _measure(field, reg, ell, rb, eps, protocol, n, min_area, min_turns):
     """Seas, island masks and the number of large seas each island touches."""
+    # lazy: scipy is heavy to import, and only this path needs it
     from scipy import ndimage
 
     n_y, n_phi = reg.shape

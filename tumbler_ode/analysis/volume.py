@@ -425,6 +425,7 @@ def intensity_curve_diffusion(protocol: Protocol, periods: int, *, D, where: str
 
     **Returns:** a `DiffusionCurve`.
     """
+    # lazy: only the SDE needs it (deterministic runs never import the SDE machinery)
     from tumbler_ode.effects import diffusion
 
     exact.check_protocol(None, protocol, periods, 1)

@@ -23,6 +23,7 @@ public functions of the library; the CLI holds no physics.
 from __future__ import annotations
 
 import errno
+import json
 import os
 import sys
 import time
@@ -30,12 +31,13 @@ import time
 import typer
 import typer.main
 
-from tumbler_ode import guard
+from tumbler_ode import compilation_cache, guard
 
 try:  # typer >= 0.26 vendors click as typer._click
     from typer._click import exceptions as _click_exc
 except ImportError:  # pragma: no cover - older typer uses click itself
     import click.exceptions as _click_exc  # type: ignore[no-redef]  # old typer: click
+
 from tumbler_ode.cli import compare, dynamics, maps, mix, orbits, scenes, study, validate  # noqa: F401,E402
 from tumbler_ode.cli._common import COMMAND as _COMMAND  # noqa: E402
 from tumbler_ode.cli._common import NOTE as _NOTE  # noqa: E402
@@ -142,8 +144,6 @@ def _record_startup(wall_s: float) -> None:
     for the estimate of its next run; only if JAX ran."""
     if "jax" not in sys.modules:
         return
-    from tumbler_ode import compilation_cache
-
     compilation_cache.record_run(_COMMAND["key"], wall_s)
 
 
@@ -153,10 +153,6 @@ def _write_compile_stats() -> None:
     path = os.environ.get("TUMBLER_ODE_COMPILE_STATS")
     if not path:
         return
-    import json
-
-    from tumbler_ode import compilation_cache
-
     try:
         with open(path, "w") as f:
             json.dump(compilation_cache.stats(), f)

@@ -28,6 +28,7 @@ def run_cmd(
 
     The outputs appear in OUT/<name>/ all at once, when every step is done; an interrupted
     or failed run leaves OUT/<name>/ as it was."""
+    # lazy: --help must not import the numerical stack
     from tumbler_ode import scenes
 
     sc = scenes.load_scene(scene, set_ or ())

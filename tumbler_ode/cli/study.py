@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from typing import Annotated, cast
 
 import typer
@@ -94,6 +95,7 @@ def study_cmd(
 ) -> int | None:
     """Run (or resume) the parametric study (the paper's by default, or a list of
     protocols: --protocols, --protocols-file, --diagonal, --line) into a zarr store."""
+    # lazy: --help must not import the numerical stack
     from tumbler_ode import study
     from tumbler_ode.methods import method_from_name
     from tumbler_ode.study import cluster
@@ -159,6 +161,7 @@ def study_cmd(
 def _protocol_list(protocols, protocols_file, diagonal, line, theta_grid, theta_x):
     """The protocols of at most one of `--protocols`, `--protocols-file`, `--diagonal`,
     `--line` (`None`: the grid)."""
+    # lazy: --help must not import the numerical stack
     from tumbler_ode import study
 
     given = [n for n, v in (("--protocols", protocols), ("--protocols-file", protocols_file),
@@ -185,8 +188,7 @@ def _protocol_list(protocols, protocols_file, diagonal, line, theta_grid, theta_
 
 def _verify(store: str) -> int:
     """`study --verify STORE`: one line per corrupt or inconsistent task, then the counts."""
-    import os
-
+    # lazy: --help must not import the numerical stack
     from tumbler_ode.study import store as _store
 
     if not os.path.isdir(store):
@@ -211,6 +213,7 @@ def study_plot_cmd(
     ] = None,
 ) -> None:
     """Figures, per-run CSV table and findings table from a study store."""
+    # lazy: --help must not import the numerical stack
     from tumbler_ode.study import plots as study_plots
 
     if fit_periods is not None:

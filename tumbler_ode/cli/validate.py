@@ -16,7 +16,7 @@ from typing import Annotated
 import typer
 import typer.main
 
-from tumbler_ode import guard
+from tumbler_ode import compilation_cache, guard
 from tumbler_ode.cli._common import CLIError, app  # noqa: F401
 
 #: The suite's folder when `--suite` is not given, relative to the current folder.
@@ -79,8 +79,6 @@ def validate_cmd(
         raise CLIError("give --quick or --full, not both")
     V = load_harness(suite)
     # the report gives compile times per solver: they must be compilations, not cache reads
-    from tumbler_ode import compilation_cache
-
     compilation_cache.disable()
     names = [n.strip() for n in only.split(",") if n.strip()] if only else None
     V.check_names(names)

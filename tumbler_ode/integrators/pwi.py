@@ -50,6 +50,7 @@ lines overlap) per unit area.
 from __future__ import annotations
 
 import functools
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import jax
@@ -435,8 +436,6 @@ def _orbit_distances(q, protocol, ns):
     `n` periods, for each `n` in the sorted `ns`: array `(len(q), len(ns))`. The points are
     split in two halves run on two threads (JAX releases the GIL while the compiled loop
     runs), so both cores work."""
-    from concurrent.futures import ThreadPoolExecutor
-
     pr = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), protocol)
     lengths = jnp.asarray(np.diff(np.concatenate([[0], ns])), jnp.int64)
     halves = np.array_split(q, 2) if len(q) >= 2 * BLOCK else [q]
@@ -525,6 +524,7 @@ def coverage(protocol: Protocol, periods, thickness, *, rbar: float = 1.0,
 
 
 def _coverage_lines(protocol, ns, ds, rbar, samples, spacing, seed, lines):
+    # lazy: scipy is heavy to import, and only this path needs it
     from scipy.spatial import cKDTree
 
     sp = float(ds.min()) / 16.0 if spacing is None else float(spacing)

@@ -60,6 +60,7 @@ def _bulk_field(t, s, w):
 
 @functools.partial(jax.jit, static_argnames=("solver", "adaptive"))
 def _rigid_diffrax_jit(u, y, w, theta, rtol, atol, dt, solver, adaptive):
+    # lazy: diffrax is heavy to import and only this path integrates
     import diffrax
 
     cls = getattr(diffrax, solver.capitalize())
@@ -89,6 +90,7 @@ def rotate_diffrax(points, axis: str, theta, *, solver: str | None = None, rtol=
 
     **Returns:** NumPy float64 array, same shape. **Raises:** `RuntimeError` if a solve fails.
     """
+    # lazy: JAX is heavy; --help and the CLI's start-up must not import it
     import jax.numpy as jnp
 
     shape, (u, y, w) = _plane(points, axis)
@@ -107,6 +109,7 @@ def rotate_scipy(points, axis: str, theta, *, method: str | None = None, rtol=1e
                  atol=1e-15):
     """`rotate_diffrax` with scipy `solve_ivp` (method default `"DOP853"`, all points as one
     vectorised system). **Returns:** NumPy float64 array, same shape."""
+    # lazy: scipy is heavy to import, and only this path needs it
     from scipy.integrate import solve_ivp
 
     shape, (u, y, w) = _plane(points, axis)

@@ -136,6 +136,7 @@ def integrator_for_solver(solver: str, rtol, atol, *, events: bool = True, dt=No
     """The integrator that has a solver of this name (`Diffrax` for a diffrax solver,
     `Scipy` for a `solve_ivp` method), as the CLI's `compare --solver` names them."""
     # imported here: scipy.integrate takes seconds to import (the compare commands only)
+    # lazy: scipy.integrate is heavy to import; only the scipy method needs it
     from tumbler_ode.integrators import scipy_ivp
 
     if solver in scipy_ivp.METHODS:

@@ -15,6 +15,7 @@ __all__ = ["Scipy"]
 def _scipy_ivp():
     # imported on first use: scipy.integrate takes seconds to import, and only this
     # method needs it
+    # lazy: scipy.integrate is heavy to import; only the scipy method needs it
     from tumbler_ode.integrators import scipy_ivp
 
     return scipy_ivp

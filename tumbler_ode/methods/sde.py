@@ -25,6 +25,7 @@ __all__ = ["SDE"]
 def _diffusion():
     # imported on first use: a deterministic run never loads the SDE machinery (the
     # scenes' tests check that an exact or PWI scene does not import it)
+    # lazy: only the SDE needs it (deterministic runs never import the SDE machinery)
     from tumbler_ode.effects import diffusion
 
     return diffusion

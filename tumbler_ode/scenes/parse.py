@@ -441,6 +441,7 @@ def _rule_scipy_options(d: dict, g: _Given) -> dict:
     (default `DOP853`); the crossings are always located and there is no fixed step."""
     if not _has_option(d, "method"):
         return d
+    # lazy: scipy.integrate is heavy to import; only the scipy method needs it
     from tumbler_ode.integrators import scipy_ivp  # scipy.integrate: seconds to import
 
     met = _known_solver(d, g, "DOP853", scipy_ivp.METHODS, "scipy method")

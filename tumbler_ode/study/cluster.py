@@ -52,7 +52,7 @@ def local_cluster(n_workers, threads_per_worker, memory_limit=DEFAULT_MEMORY_LIM
     127.0.0.1 only (the dashboard elsewhere only when `dashboard_address` says so, e.g.
     `"0.0.0.0:8787"`; `None`: no dashboard)."""
     import dask  # optional (the study extra)
-    from dask.distributed import LocalCluster
+    from dask.distributed import LocalCluster  # optional (the study extra)
 
     cores = os.cpu_count() or 1
     if n_workers is None:

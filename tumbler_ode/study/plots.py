@@ -71,6 +71,7 @@ def _is_table(src) -> bool:
 def _figure_source(src, fit_periods, window):
     """`(table, eps values, window, partial label)` of a store, Dataset, table or CSV."""
     if _is_table(src):
+        # optional: pandas is the study extra
         import pandas as pd
 
         df = pd.read_csv(src) if isinstance(src, str | Path) else src
@@ -109,6 +110,7 @@ def _grid_title(df, window, eps=None) -> str:
 
 def _plain_log_ticks(axis) -> None:
     """Log axis with tick labels 1, 2, 5, 10, 20, ... written plainly (no 3x10^0)."""
+    # lazy: matplotlib is heavy to import and only figures need it
     from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
     axis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
@@ -179,6 +181,7 @@ def study_table(ds_or_store, fit_periods: int | None = None, *, all_statuses: bo
     joined by `|`); the store keeps only the primary one, so `all_statuses` refits the
     stored window (a few seconds per 10,000 runs).
     """
+    # optional: pandas is the study extra
     import pandas as pd
 
     ds = _open(ds_or_store).load()
@@ -253,6 +256,7 @@ def scatter_figure(ds_or_store, path=None, fit_periods: int | None = None, *,
 
     **Returns:** the matplotlib `Figure` (saved to `path` when given, PNG at 300 dpi).
     """
+    # lazy: matplotlib is heavy to import and only figures need it
     import matplotlib.pyplot as plt
 
     df, eps_vals, window, part = _figure_source(ds_or_store, fit_periods, window)
@@ -316,6 +320,7 @@ def statistics_figure(ds_or_store, path=None, tau_hist_max: float | None = None,
 
     **Returns:** the matplotlib `Figure` (saved to `path` when given, PNG at 300 dpi).
     """
+    # lazy: matplotlib is heavy to import and only figures need it
     import matplotlib.pyplot as plt
 
     df, eps_vals, window, part = _figure_source(ds_or_store, fit_periods, window)
@@ -483,9 +488,11 @@ def study_report(store, out, fit_periods: int | None = None,
     `n = 0..fit_periods` and the names get a suffix `_p{fit_periods}` (checked before `out`
     is created: a bad window leaves nothing; `option` names it in the message).
     **Returns:** the paths written."""
+    # lazy: matplotlib is heavy to import and only figures need it
     import matplotlib
 
     matplotlib.use("Agg")
+    # lazy: matplotlib is heavy to import and only figures need it
     import matplotlib.pyplot as plt
 
     ds = _open(store).load()

@@ -120,6 +120,7 @@ def params_hash(params: dict) -> str:
 
 
 def _dataset(params: dict, attrs: dict):
+    # optional: xarray is the study extra
     import xarray as xr
 
     ne, nz, nx = len(params["eps"]), len(params["theta_z_deg"]), len(params["theta_x_deg"])
@@ -169,6 +170,7 @@ def _dataset(params: dict, attrs: dict):
 
 def read_store_params(path) -> dict:
     """The parameters recorded in a study store (raises `ValueError` if `path` is not one)."""
+    # optional: zarr is the study extra
     import zarr
 
     path = Path(path)
@@ -278,6 +280,7 @@ def extend_store(path, params: dict, attrs: dict | None = None) -> dict:
 
     **Returns:** `{"runs_kept": k, "runs_new": n}` (finished runs copied, runs to compute).
     """
+    # optional: xarray is the study extra
     import xarray as xr
 
     path = Path(path)
@@ -314,6 +317,7 @@ def extend_store(path, params: dict, attrs: dict | None = None) -> dict:
     os.rename(path, aside)
     os.rename(tmp, path)
     shutil.rmtree(aside, ignore_errors=True)
+    # optional: zarr is the study extra
     import zarr
 
     if done_mask(zarr.open_group(str(path), mode="r")).all():
@@ -339,6 +343,7 @@ def create_or_open_store(path, params: dict, attrs: dict | None = None, *,
     **Raises:** `ValueError` if `path` holds something else than a study store, or a store
     of a study with other parameters (the message lists the differences).
     """
+    # optional: zarr is the study extra
     import zarr
 
     path = Path(path)
@@ -508,6 +513,7 @@ def verify_store(group_or_path) -> StoreCheck:
     """Check every task of a study store (read-only): see the module's "Verification".
 
     **Returns:** a `StoreCheck`. **Raises:** `ValueError` if it is not a study store."""
+    # optional: zarr is the study extra
     import zarr
 
     if isinstance(group_or_path, str | os.PathLike):
@@ -600,6 +606,7 @@ def consolidate(group_or_path) -> None:
     any time: chunks are data, not metadata, so the consolidated metadata stays valid when
     tasks are written later. zarr's local store writes `zarr.json` atomically.
     """
+    # optional: zarr is the study extra
     import zarr
 
     target = group_or_path.store if hasattr(group_or_path, "store") else str(group_or_path)
@@ -638,6 +645,7 @@ def open_dataset(path, verify: bool = True):
 
     **Raises:** `ValueError` if `path` is not a study store.
     """
+    # optional: xarray is the study extra
     import xarray as xr
 
     read_store_params(path)
