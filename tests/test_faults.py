@@ -254,6 +254,17 @@ def test_interruptible_api_ends_a_blocked_call_at_ctrl_c():
     assert box == {"v": 3} and threads[-1] != "tumbler-ode-compute"  # other threads: direct
 
 
+def test_the_long_api_entry_points_are_interruptible():
+    """The NumPy-in entry points whose work is one long compiled call end at Ctrl-C
+    (`guard.interruptible_api`; its behaviour is the test above)."""
+    from tumbler_ode.analysis import compare, dynamics, ftle, islands, periodic_orbits
+
+    for f in (compare.compare, dynamics.lyapunov, dynamics.lyapunov_3d,
+              dynamics.periodic_points, ftle.ftle_field, ftle.regular_fraction,
+              islands.islands, periodic_orbits.periodic_orbits):
+        assert getattr(f, "interruptible", False), f.__qualname__
+
+
 def _swallowing(signum):
     """Work during which a signal arrives and a library swallows its exception."""
     try:

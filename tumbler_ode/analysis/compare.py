@@ -208,6 +208,7 @@ class Comparison:
                     periods=self.periods, **self.summary(), messages=list(self.messages))
 
 
+@guard.interruptible_api  # Ctrl-C ends the compiled call at once
 def compare(points, protocol: Protocol, periods: int = 1, *,
             method: Method | str | None = None) -> Comparison:
     """Run the exact map and an integrator over `periods` periods of the protocol.

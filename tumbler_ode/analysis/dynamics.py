@@ -274,6 +274,7 @@ def _pr(protocol: Protocol) -> Protocol:
     return jax.tree_util.tree_map(_f64, protocol)
 
 
+@guard.interruptible_api  # Ctrl-C ends the compiled call at once
 def lyapunov(points, protocol: Protocol, periods: int = 1000, transient: int = 0) -> Lyapunov:
     """Lyapunov exponents on the invariant shells of the symmetric tumbler.
 
@@ -295,6 +296,7 @@ def lyapunov(points, protocol: Protocol, periods: int = 1000, transient: int = 0
     return _lyapunov_qr(_shell_tangent_jit, points, protocol, periods, transient)
 
 
+@guard.interruptible_api  # Ctrl-C ends the compiled call at once
 def lyapunov_3d(points, protocol: Protocol, periods: int = 1000,
                 transient: int = 0) -> Lyapunov:
     """The three Lyapunov exponents per period of the period map in the volume (any
@@ -495,6 +497,7 @@ def _seed_grid(rbar, eps, n):
     return np.stack((xx[m], zz[m]), axis=-1)
 
 
+@guard.interruptible_api  # Ctrl-C ends the compiled call at once
 def periodic_points(rbar, protocol: Protocol, period: int = 1, seeds: int = 24,
                     tol: float = 1e-10, dedup: float = 1e-7) -> PeriodicPoints:
     """Period-`period` points of the period map restricted to shell `rbar` (symmetric case).

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 from scipy import ndimage
 
+from tumbler_ode import guard
 from tumbler_ode.analysis import dynamics
 from tumbler_ode.core import model, shells
 from tumbler_ode.core.protocol import Protocol
@@ -62,6 +63,7 @@ def _area_grid(rbar, eps, n_phi, n_y):
     return phi, y, np.asarray(shells.shell_point(pp, yy, rbar))
 
 
+@guard.interruptible_api  # Ctrl-C ends the compiled call at once
 def ftle_field(rbar, protocol: Protocol, periods: int = 20, n_phi: int = 120,
                n_y: int = 60) -> FTLEField:
     """FTLE map after `periods` periods on the bulk zone of shell `rbar`.
@@ -98,6 +100,7 @@ class RegularFraction(NamedTuple):
     labels: np.ndarray
 
 
+@guard.interruptible_api  # Ctrl-C ends the compiled call at once
 def regular_fraction(rbar, protocol: Protocol, periods: int = 200,
                      threshold: float | None = None, elliptic=None, n_phi: int = 120,
                      n_y: int = 60, *, field: FTLEField | None = None) -> RegularFraction:

@@ -60,6 +60,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
+from tumbler_ode import guard
 from tumbler_ode.analysis import ftle, periodic_orbits
 from tumbler_ode.core import exact, model, shells
 from tumbler_ode.core.protocol import Protocol
@@ -281,6 +282,7 @@ def _elliptic(orbits) -> list[periodic_orbits.PeriodicOrbit]:
     return out
 
 
+@guard.interruptible_api  # Ctrl-C ends the compiled call at once
 def islands(rbar, protocol: Protocol, horizons: Sequence[int] = (100, 200, 400), *,
             orbits=None, max_period: int = 2, seeds: int = 32, n_phi: int = 120,
             n_y: int = 60, c: float = 2.0, tol: float = 0.02, min_area: float = 0.01,

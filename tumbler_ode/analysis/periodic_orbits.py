@@ -59,6 +59,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tumbler_ode import guard
 from tumbler_ode import progress as progress_lines
 from tumbler_ode.analysis import stability
 from tumbler_ode.core import exact, model, shells
@@ -443,6 +444,7 @@ def _orbit_key(orbit: np.ndarray) -> int:
     return int(np.argmin(np.arctan2(orbit[:, 0], orbit[:, 2])))
 
 
+@guard.interruptible_api  # Ctrl-C ends the compiled call at once
 def periodic_orbits(rbar, protocol: Protocol, max_period: int = 6, *, seeds: int = 64,
                     betas=(1.0, 10.0), iterations: int = 30, tol: float = 1e-12,
                     dedup: float = 1e-7, min_margin: float = 1e-9,
