@@ -242,11 +242,20 @@ def test_interruptible_api_ends_a_blocked_call_at_ctrl_c():
         return x + y
 
     assert long_call.__doc__ == "One long compiled call." and long_call.interruptible
-    threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGINT)).start()
-    with pytest.raises(KeyboardInterrupt):  # Python's own SIGINT handler: a notebook's
-        long_call(1, y=2)
-    assert not release.is_set() and threads == ["tumbler-ode-compute"]
-    release.set()
+    # Python's own SIGINT handler (a notebook's), whatever an earlier test left; the safety
+    # timer ends the call if the signal never comes, so that a failure cannot hang
+    prev = signal.signal(signal.SIGINT, signal.default_int_handler)
+    safety = threading.Timer(30.0, release.set)
+    try:
+        safety.start()
+        threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGINT)).start()
+        with pytest.raises(KeyboardInterrupt):
+            long_call(1, y=2)
+        assert not release.is_set() and threads == ["tumbler-ode-compute"]
+    finally:
+        signal.signal(signal.SIGINT, prev)
+        safety.cancel()
+        release.set()
     box = {}
     t = threading.Thread(target=lambda: box.update(v=long_call(1, y=2)))
     t.start()
