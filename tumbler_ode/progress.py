@@ -23,7 +23,7 @@ import sys
 import threading
 import time
 
-__all__ = ["DEFAULT_INTERVAL_S", "ENV", "LogProgress", "bar", "draws_bars"]
+__all__ = ["DEFAULT_INTERVAL_S", "ENV", "LogProgress", "bar", "draws_bars", "report"]
 
 #: Seconds between two lines of a `LogProgress` (`$TUMBLER_ODE_PROGRESS_S` overrides).
 DEFAULT_INTERVAL_S = 15.0
@@ -145,3 +145,13 @@ def bar(total: float, *, desc: str = "", unit: str = "it", initial: float = 0,
         return tqdm(total=total, desc=desc, unit=unit, initial=initial, leave=False,
                     **tqdm_kwargs)
     return LogProgress(total, desc=desc, unit=unit, initial=initial, stream=stream)
+
+
+def report(logger, text: str, loud: bool = False, log_fn=None) -> None:
+    """One line about long work (its estimate, how far it got): always to `logger` (a
+    `logging.Logger`, at INFO); also to `log_fn` when given, else to stderr when `loud`."""
+    logger.info(text)
+    if log_fn is not None:
+        log_fn(text)
+    elif loud:
+        print(text, file=sys.stderr, flush=True)

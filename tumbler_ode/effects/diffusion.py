@@ -73,7 +73,6 @@ from __future__ import annotations
 import functools
 import logging
 import math
-import sys
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -139,6 +138,10 @@ COMPILE_S = 20.0
 VERBOSE_S = 10.0
 
 log = logging.getLogger("tumbler_ode.diffusion")
+
+
+def _report(text, loud, log_fn):
+    progress.report(log, text, loud, log_fn)
 
 
 class DiffusionResult(NamedTuple):
@@ -471,14 +474,6 @@ def estimate_seconds(n_tracers: int, protocol: Protocol, periods: int, dt: float
     of magnitude, not a promise (the machine's load changes it several-fold)."""
     steps = int(periods) * (_steps(protocol.theta_z, dt) + _steps(protocol.theta_x, dt))
     return COMPILE_S + float(n_tracers) * steps * SECONDS_PER_TRACER_STEP
-
-
-def _report(text, loud, log_fn):
-    log.info(text)
-    if log_fn is not None:
-        log_fn(text)
-    elif loud:
-        print(text, file=sys.stderr, flush=True)
 
 
 def _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate, record,

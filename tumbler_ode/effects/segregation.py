@@ -36,7 +36,6 @@ from __future__ import annotations
 import functools
 import logging
 import math
-import sys
 import time
 from collections.abc import Callable
 from typing import NamedTuple
@@ -45,7 +44,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tumbler_ode import guard
+from tumbler_ode import guard, progress
 from tumbler_ode.core import exact, model, shells
 from tumbler_ode.core.protocol import Protocol
 from tumbler_ode.effects import noise, splitting
@@ -95,6 +94,10 @@ COST_FACTOR = 1.8
 BATCH = splitting.BATCH
 
 log = logging.getLogger("tumbler_ode.segregation")
+
+
+def _report(text, loud, log_fn):
+    progress.report(log, text, loud, log_fn)
 
 
 class SegregationResult(NamedTuple):
@@ -413,14 +416,6 @@ def estimate(n_tracers: int, protocol: Protocol, periods: int, dt: float,
     e = splitting.estimate(padded, protocol, periods, dt, record)
     return guard.Estimate(maps=e.maps * COST_FACTOR, memory=e.memory, method="split",
                           what=e.what)
-
-
-def _report(text, loud, log_fn):
-    log.info(text)
-    if log_fn is not None:
-        log_fn(text)
-    elif loud:
-        print(text, file=sys.stderr, flush=True)
 
 
 def _integrate(points, protocol, periods, species, fractions, S, D, cells, dilute, key, dt,

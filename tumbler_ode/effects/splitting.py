@@ -50,7 +50,6 @@ from __future__ import annotations
 import functools
 import logging
 import math
-import sys
 import time
 from collections.abc import Callable
 from typing import NamedTuple, cast
@@ -59,7 +58,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tumbler_ode import guard
+from tumbler_ode import guard, progress
 from tumbler_ode.core import exact, model
 from tumbler_ode.core.protocol import Protocol
 from tumbler_ode.effects import noise
@@ -104,6 +103,10 @@ ROTATION_STRIDE = 2**32
 VERBOSE_S = 10.0
 
 log = logging.getLogger("tumbler_ode.diffusion")
+
+
+def _report(text, loud, log_fn):
+    progress.report(log, text, loud, log_fn)
 
 
 class SplitResult(NamedTuple):
@@ -303,14 +306,6 @@ def estimate(n_tracers: int, protocol: Protocol, periods: int, dt: float,
     return guard.Estimate(maps=work, memory=mem, method="split",
                           what=f"{n_tracers} tracers x {periods + 1 if record else 1} x 3 "
                                "float64")
-
-
-def _report(text, loud, log_fn):
-    log.info(text)
-    if log_fn is not None:
-        log_fn(text)
-    elif loud:
-        print(text, file=sys.stderr, flush=True)
 
 
 def check_count(shape, protocol: Protocol, periods: int, dt: float) -> int:

@@ -147,6 +147,14 @@ class Output(abc.ABC):
                   f"{spec['periods']} (from {src})")
         return with_output(d, self.name, spec)
 
+    def need_deterministic_shell(self, d: dict, g: Given) -> None:
+        """Not with the PWI, a diffusion method or volume tracers: shell tracers (the
+        outputs drawn on a shell by a deterministic map)."""
+        self.refuse_pwi(g)
+        self.refuse_sde(d, g)
+        self.refuse_volume(d, g)
+        self.need_shell(d, g)
+
     def refuse_pwi(self, g: Given) -> None:
         """The output is not available with the PWI."""
         if g.pwi:

@@ -31,10 +31,7 @@ class Pattern(Output):
     def check(self, d, g):
         """Not with the PWI, a diffusion method or volume tracers: shell tracers; then
         `periods` (the base)."""
-        self.refuse_pwi(g)
-        self.refuse_sde(d, g)
-        self.refuse_volume(d, g)
-        self.need_shell(d, g)
+        self.need_deterministic_shell(d, g)
         return super().check(d, g)
 
     def plan(self, scene, ctx):
