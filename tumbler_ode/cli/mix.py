@@ -78,7 +78,7 @@ def mix_cmd(
     if curve_csv is not None:
         guard.check_output(curve_csv, "file", option="--curve")
     if plot:
-        stem = f"mix_tz{theta_z_deg:g}_tx{theta_x_deg:g}_R{rbar:g}parse_eps{eps:g}"
+        stem = f"mix_tz{theta_z_deg:g}_tx{theta_x_deg:g}_R{rbar:g}_eps{eps:g}"
         if out is not None and not out.strip():
             raise CLIError(f"--out {out!r}: empty; give a file stem such as 'panel' (writes "
                            "panel.png and panel.pdf) or a folder")
@@ -225,7 +225,7 @@ def peclet_cmd(
         guard.check_output(path, "file", option=name)
     if plot:
         if out is None:
-            out = f"peclet_tz{theta_z_deg:g}_tx{theta_x_deg:g}_R{rbar:g}parse_eps{eps:g}"
+            out = f"peclet_tz{theta_z_deg:g}_tx{theta_x_deg:g}_R{rbar:g}_eps{eps:g}"
         for suffix in ("png", "pdf"):
             guard.check_output(f"{out}.{suffix}", "file")
     show = guard.progress_enabled(progress)
