@@ -5,7 +5,7 @@ Layers, lowest first (a module may import its own layer and the layers below it)
 
     core -> integrators, effects -> methods -> analysis -> study, scenes, plotting -> cli
 
-`guard`, `progress`, `compilation_cache` and `_x64` are utilities that any layer may import;
+`guard`, `progress`, `compilation_cache` and `float64` are utilities that any layer may import;
 they import only each other. The package's `__init__` (the lazy top-level names) sits above
 `cli`: it may import anything, and nothing may import from it but its `__version__`.
 
@@ -26,7 +26,7 @@ import pytest
 PACKAGE = "tumbler_ode"
 ROOT = Path(__file__).resolve().parents[1] / PACKAGE
 
-UTILITIES = frozenset({"guard", "progress", "compilation_cache", "_x64"})
+UTILITIES = frozenset({"guard", "progress", "compilation_cache", "float64"})
 LAYER = {
     "core": 0,
     "integrators": 1,

@@ -25,15 +25,15 @@ The package, in dependency order (each layer imports only the layers above it):
 the numerical stack); `exact`, `model` and `Protocol` are loaded on first use, and the other
 modules are imported by name (`from tumbler_ode.analysis import mixing`). Importing the
 package enables float64 in JAX (`jax_enable_x64`) before any JAX computation: at once if
-JAX is already imported, else the moment JAX is imported (a one-shot import hook, `_x64`).
+JAX is already imported, else the moment JAX is imported (a one-shot import hook, `float64`).
 Every result of this project claims reference accuracy.
 """
 
 import importlib
 
-from tumbler_ode import _x64
+from tumbler_ode import float64
 
-_x64.enable_when_jax_is_imported()
+float64.enable_when_jax_is_imported()
 
 __version__ = "0.1.0"
 

@@ -179,7 +179,7 @@ def on_jax_import() -> None:
     """Apply what `enable()`/`disable()` asked for before JAX was imported, else what
     `$TUMBLER_ODE_COMPILE_CACHE` asks for (a folder: an explicit opt-in; an unusable
     folder turns the cache off quietly, the command line says so). Called by the package
-    when JAX is imported (`tumbler_ode._x64`)."""
+    when JAX is imported (`tumbler_ode.float64`)."""
     pending = _STATE["pending"]
     if pending is not None:
         _STATE["pending"] = None
