@@ -411,17 +411,27 @@ LONG = {
 }
 
 
+def _wait_for(p, path, needle, err, polls=6000):
+    """Poll `path` until it holds `needle` while the process `p` runs. A process that ends
+    first fails the test with its stderr; one that never gets there (a hang guard of
+    `polls` x 50 ms, not a speed target) is killed and fails it too."""
+    for _ in range(polls):
+        if needle in path.read_text():
+            return
+        if p.poll() is not None:
+            pytest.fail(f"ended (rc {p.returncode}) before {needle!r}: {err.read_text()}")
+        time.sleep(0.05)
+    p.kill()
+    pytest.fail(f"no {needle!r} after {polls} polls: {err.read_text()}")
+
+
 def _signal_mid_run(tmp_path, argv, sig, after=2.0):
     err = tmp_path / f"err-{sig}.txt"
     with open(err, "w") as e:
         p = subprocess.Popen([sys.executable, "-m", "tumbler_ode.cli", *argv], cwd=tmp_path,
                              stdout=subprocess.DEVNULL, stderr=e,
                              env={**os.environ, "JAX_PLATFORMS": "cpu"})
-    t0 = time.time()
-    while "estimate:" not in err.read_text():
-        assert p.poll() is None, err.read_text()
-        assert time.time() - t0 < 300, "no estimate"
-        time.sleep(0.05)
+    _wait_for(p, err, "estimate:", err)
     time.sleep(after)  # compiling or computing: one compiled call that does not return
     assert p.poll() is None, err.read_text()
     p.send_signal(sig)
@@ -496,10 +506,7 @@ def test_study_local_cluster_sigint_and_resume_without_traceback(tmp_path):
     with open(err, "w") as e, open(out, "w") as o:
         p = subprocess.Popen([sys.executable, "-m", "tumbler_ode.cli", *argv], stdout=o,
                              stderr=e, env={**os.environ, "JAX_PLATFORMS": "cpu"})
-    t0 = time.time()
-    while "warmed" not in out.read_text():
-        assert p.poll() is None and time.time() - t0 < 300, err.read_text()
-        time.sleep(0.05)
+    _wait_for(p, out, "warmed", err)
     time.sleep(0.4)
     p.send_signal(signal.SIGINT)
     assert p.wait(60) == 130
