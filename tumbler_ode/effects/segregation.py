@@ -372,22 +372,12 @@ def _run(x, y, z, seeds, sp, eps_r, theta_r, n_r, is_x, D, S, first, *, periods,
          n_h, n_d, dilute):
     """`periods` periods as a scan over rotations (the layout of `splitting`)."""
 
-    def rotation(carry, i):
-        x, y, z, stats = carry
-        j = i % 2
-        ax = is_x[j]
-        u, w = jnp.where(ax, z, x), jnp.where(ax, x, z)
-        rot = (2 * first + i).astype(jnp.uint64) * np.uint64(splitting.ROTATION_STRIDE)
-        u, y, w, stats = _rotation(u, y, w, seeds, sp, rot, stats, eps_r[j], theta_r[j], D, S,
-                                   n_r[j], n_h=n_h, n_d=n_d, dilute=dilute)
-        x, z = jnp.where(ax, w, u), jnp.where(ax, u, w)
-        out = jnp.stack((x, y, z), -1) if record else None
-        return (x, y, z, stats), out
+    def plane(u, y, w, rot, stats, j):
+        return _rotation(u, y, w, seeds, sp, rot, stats, eps_r[j], theta_r[j], D, S, n_r[j],
+                         n_h=n_h, n_d=n_d, dilute=dilute)
 
-    z0 = jnp.zeros(x.shape, jnp.int64)
-    stats = (z0, z0, z0, jnp.zeros((), jnp.int64))
-    (x, y, z, stats), qs = jax.lax.scan(rotation, (x, y, z, stats), jnp.arange(2 * periods))
-    return (qs[1::2] if record else jnp.stack((x, y, z), -1)), stats
+    return splitting.scan_rotations(plane, x, y, z, is_x, first, periods=periods,
+                                    record=record)
 
 
 # --------------------------------------------------------------------------------------

@@ -71,6 +71,7 @@ __all__ = [
     "MAX_TRACERS",
     "MAX_SECONDS",
     "SplitResult",
+    "scan_rotations",
     "check_options",
     "check_step",
     "check_count",
@@ -208,15 +209,30 @@ def _run(x, y, z, seeds, eps_r, theta_r, n_r, is_x, D, first, *, periods, everyw
     rotation `j` of a period has depth `eps_r[j]`, angle `theta_r[j]`, `n_r[j]` steps and
     is about x where `is_x[j]` (plane coordinates `(z, y, x)` instead of `(x, y, z)`)."""
 
+    def plane(u, y, w, rot, stats, j):
+        return _rotation(u, y, w, seeds, rot, stats, eps_r[j], theta_r[j], D, n_r[j],
+                         everywhere=everywhere)
+
+    return scan_rotations(plane, x, y, z, is_x, first, periods=periods, record=record)
+
+
+def scan_rotations(plane, x, y, z, is_x, first, *, periods: int, record: bool):
+    """`periods` periods as one `lax.scan` over the `2 * periods` rotations (traced inside
+    the caller's jit): rotation `i` maps the plane coordinates `(u, y, w)` (`(x, y, z)`, or
+    `(z, y, x)` where `is_x[i % 2]`) by `plane(u, y, w, rot, stats, i % 2)`, whose `rot` is
+    the counter base of its random numbers (step `k` of rotation `m`: `m * 2^32 + k`) and
+    `stats` the per-tracer counts `(layer steps, reflections, outside)` and the loop count.
+
+    **Returns:** `(points, stats)`: the points after every period `(periods, ..., 3)` with
+    `record`, else after the last `(..., 3)`."""
+
     def rotation(carry, i):
         x, y, z, stats = carry
         j = i % 2
         ax = is_x[j]
         u, w = jnp.where(ax, z, x), jnp.where(ax, x, z)
-        # the counter of step k of rotation m: m * 2^32 + k
         rot = (2 * first + i).astype(jnp.uint64) * np.uint64(ROTATION_STRIDE)
-        u, y, w, stats = _rotation(u, y, w, seeds, rot, stats, eps_r[j], theta_r[j], D,
-                                   n_r[j], everywhere=everywhere)
+        u, y, w, stats = plane(u, y, w, rot, stats, j)
         x, z = jnp.where(ax, w, u), jnp.where(ax, u, w)
         out = jnp.stack((x, y, z), -1) if record else None
         return (x, y, z, stats), out
