@@ -73,6 +73,31 @@ def test_no_diffusion_is_the_shell_measure():
     assert c.I[0] == 1.0 and c.I[-1] < 0.9
 
 
+def test_every_measure_returns_the_one_curve_type():
+    # the shell, band and volume measures share `mixing.IntensityCurve`: the band sets its
+    # own fields, the others leave them None; a volume row is the batch's row
+    from tumbler_ode.analysis import volume
+
+    p = Protocol.symmetric_deg(EPS, 30.0, 55.0)
+    c = band.band_intensity_curve(0.6, p, 3, width=0.05, N=4, M=3, method="exact")
+    s = mixing.intensity_curve(0.6, p, 3, N=4, M=3)
+    assert type(c) is type(s) is mixing.IntensityCurve
+    assert c.width == 0.05 and c.outside_band.shape == c.floor.shape == (4,)
+    assert s.width is None and s.outside_band is None and s.floor is None
+    assert set(c.to_dict()) - set(s.to_dict()) == {"width", "outside_band", "floor"}
+    with pytest.raises(ValueError, match="not of the band measure"):
+        s.outside_fraction  # noqa: B018
+    vb = volume.intensity_curve_volume_batch(
+        Protocol(EPS, EPS, np.deg2rad([30.0, 60.0]), np.deg2rad([55.0, 20.0])), 2, 2, 3, 1, 1)
+    v1 = vb.curve(1)
+    assert type(v1) is mixing.IntensityCurve and v1.rbar is None
+    np.testing.assert_array_equal(v1.I, vb.I[1])
+    np.testing.assert_array_equal(v1.left_out, vb.left_out[1])
+    assert float(v1.protocol.theta_x) == np.deg2rad(20.0) and v1.n_tracers == vb.n_tracers
+    with pytest.raises(ValueError, match="out of range"):
+        vb.curve(2)
+
+
 def test_band_curve_of_given_clouds():
     pts, gray = shells.seed_tracers(0.6, EPS, 4, 3)
     pts = np.asarray(pts)

@@ -21,7 +21,7 @@ from `band.peclet_sweep`, the function behind `tumbler-ode peclet` and the scene
 
 Quick mode (`--quick`): 6 x 6 bins of 3 x 3 tracers, 8 periods, three Pe values; files named
 `*_quick.*`. Full mode: the paper's 19,600 tracers, 50 periods, Pe = 1e2, 1e3, 1e4, 3e4, 1e5
-and 1e6. The dotted curves are each run's random floor (`BandCurve.floor`, the `I` of a
+and 1e6. The dotted curves are each run's random floor (`IntensityCurve.floor`, the `I` of a
 random arrangement of the tracers still in the band): as tracers leave the band the bins
 hold fewer of them and the floor rises.
 

@@ -52,7 +52,7 @@ import numpy as np
 from jax import lax
 
 import tumbler_ode  # noqa: F401
-from tumbler_ode.analysis import conventions, mixing
+from tumbler_ode.analysis import conventions, ftle, mixing
 from tumbler_ode.core import exact, shells
 from tumbler_ode.core.protocol import Protocol
 
@@ -209,20 +209,6 @@ def eight_cases():
     return I, left, mixing.fit_tau_bias(I), mixing.fit_tau_bias(I[:, :101])
 
 
-def _rot_z(c, eps, theta, reverse):
-    x, y, z = c
-    x = -x if reverse else x  # the opposite sense is the mirror image x -> -x
-    x, y = exact.rotate_plane(x, y, z, eps, theta)
-    return (-x if reverse else x), y, z
-
-
-def _rot_x(c, eps, theta, reverse):
-    x, y, z = c
-    z = -z if reverse else z  # the opposite sense is the mirror image z -> -z
-    z, y = exact.rotate_plane(z, y, x, eps, theta)
-    return x, y, (-z if reverse else z)
-
-
 @functools.partial(jax.jit, static_argnames=("periods", "N", "M", "order", "rev_z", "rev_x",
                                              "ic", "per_rotation"))
 def _variant_batch(tz, tx, rb, ep, periods, N, M, order, rev_z, rev_x, ic, per_rotation):
@@ -231,9 +217,8 @@ def _variant_batch(tz, tx, rb, ep, periods, N, M, order, rev_z, rev_x, ic, per_r
         if ic == "z":
             gray = pts[:, 2] >= 0.0
         c0 = (pts[:, 0], pts[:, 1], pts[:, 2])
-        rz = functools.partial(_rot_z, eps=ep, theta=tz, reverse=rev_z)
-        rx = functools.partial(_rot_x, eps=ep, theta=tx, reverse=rev_x)
-        first, second = (rz, rx) if order == "zx" else (rx, rz)
+        first, second = conventions.rotations(Protocol(ep, ep, tz, tx, order=order),
+                                              reverse_z=rev_z, reverse_x=rev_x)
 
         def inten(c):
             return mixing.intensity_left_xyz(*c, gray, rb, ep, N)[0]
@@ -280,71 +265,27 @@ def case_binnings(periods=200):
     return np.stack(out)
 
 
-@functools.partial(jax.jit, static_argnames=("periods", "order"))
-def _ftle_batch(p, q, tz, tx, ep, periods, order):
-    """FTLE of seeds `p` (B, S, 3) with neighbours `q` along the shell, renormalised every
-    period; `order` 'zx' (the protocol) or 'xz'."""
-    d0 = 1e-8
-
-    def one(p, q, tz, tx, ep):
-        def f(c):
-            if order == "zx":
-                return _rot_x(_rot_z(c, ep, tz, False), ep, tx, False)
-            return _rot_z(_rot_x(c, ep, tx, False), ep, tz, False)
-
-        def step(c, _):
-            a, b, acc = c
-            a, b = f(a), f(b)
-            dd = [bb - aa for aa, bb in zip(a, b, strict=True)]
-            d = jnp.sqrt(dd[0] ** 2 + dd[1] ** 2 + dd[2] ** 2)
-            s = d0 / d
-            b = tuple(aa + di * s for aa, di in zip(a, dd, strict=True))
-            return (a, b, acc + jnp.log(d / d0)), None
-
-        a0 = (p[:, 0], p[:, 1], p[:, 2])
-        b0 = (q[:, 0], q[:, 1], q[:, 2])
-        (_, _, acc), _ = lax.scan(step, (a0, b0, jnp.zeros(p.shape[0])), None, length=periods)
-        return acc / periods
-
-    return jax.vmap(one)(p, q, tz, tx, ep)
-
-
 def _shell_grid(rbar, eps, k):
-    """`k x k` seeds on the bulk zone of shell `rbar` (cell centres in phi and height) and
-    neighbours 1e-8 along phi."""
+    """`k x k` seeds at the cell centres of the FTLE grid of shell `rbar`'s bulk zone (even
+    in longitude and height, as `ftle.ftle_field`'s)."""
     yc = float(shells.y_c(rbar, eps))
     phi = -np.pi + (np.arange(k) + 0.5) * 2 * np.pi / k
     y = -rbar + (np.arange(k) + 0.5) * (yc + rbar) / k
     P, Y = np.meshgrid(phi, y)
-    p = np.asarray(shells.shell_point(jnp.asarray(P.ravel()), jnp.asarray(Y.ravel()), rbar))
-    q = np.asarray(shells.shell_point(jnp.asarray(P.ravel() + 1e-8 / rbar),
-                                      jnp.asarray(Y.ravel()), rbar))
-    return p, q, P.ravel(), Y.ravel()
+    return np.asarray(shells.shell_point(jnp.asarray(P.ravel()), jnp.asarray(Y.ravel()), rbar))
 
 
 def ftle_cases(k, periods, order="zx", cases=CASES):
-    """FTLE per period of `k x k` seeds on each case's shell: `(B, k^2)` and the seeds'
-    `(phi, y)`."""
-    grids = [_shell_grid(c[2], c[3], k) for c in cases]
-    p = jnp.asarray(np.stack([g[0] for g in grids]))
-    q = jnp.asarray(np.stack([g[1] for g in grids]))
-    arr = [jnp.asarray([c[i] for c in cases], jnp.float64) for i in range(4)]
-    lam = _ftle_batch(p, q, jnp.deg2rad(arr[0]), jnp.deg2rad(arr[1]), arr[3], periods=periods,
-                      order=order)
-    return np.asarray(lam), [(g[2], g[3]) for g in grids]
-
-
-@functools.partial(jax.jit, static_argnames=("periods", "order"))
-def _orbit_points(p, tz, tx, ep, periods, order):
-    def f(c, _):
-        if order == "zx":
-            c = _rot_x(_rot_z(c, ep, tz, False), ep, tx, False)
-        else:
-            c = _rot_z(_rot_x(c, ep, tx, False), ep, tz, False)
-        return c, c
-
-    _, (x, y, z) = lax.scan(f, (p[:, 0], p[:, 1], p[:, 2]), None, length=periods)
-    return x, y, z
+    """FTLE per period (`ftle.ftle_field`, the package's one FTLE) on the `k x k` grid of
+    each case's shell: `(B, k^2)` and the cells' `(phi, y)`."""
+    lam, grids = [], []
+    for a, b, rb, ep, _ in cases:
+        f = ftle.ftle_field(rb, Protocol.from_degrees(ep, ep, a, b, order=order), periods,
+                            n_phi=k, n_y=k)
+        P, Y = np.meshgrid(f.phi, f.y)
+        lam.append(f.ftle.ravel())
+        grids.append((P.ravel(), Y.ravel()))
+    return np.stack(lam), grids
 
 
 def read_study(path=None):
@@ -1400,9 +1341,10 @@ def fig5a_section(R: _Run) -> SimpleNamespace:
     for seeds, per in cfg["poincare"]:
         for order in ("zx", "xz"):
             k = int(round(np.sqrt(seeds)))
-            p0, _, _, _ = _shell_grid(rb5, ep5, k)
-            x, y, z = (np.asarray(v) for v in _orbit_points(
-                jnp.asarray(p0), np.deg2rad(a), np.deg2rad(b), ep5, periods=per, order=order))
+            p0 = _shell_grid(rb5, ep5, k)
+            traj = np.asarray(exact.trajectory(
+                p0, Protocol.from_degrees(ep5, ep5, a, b, order=order), per))[1:]
+            x, y, z = traj[..., 0], traj[..., 1], traj[..., 2]
             panels.append((seeds, per, order, np.arctan2(x, z).ravel(), y.ravel()))
     lam5_all, grids5 = ftle_cases(cfg["ftle_seeds"], cfg["ftle_periods"], cases=[CASES[i5]])
     lam5, (ph5, y5) = lam5_all[0], grids5[0]
@@ -1509,8 +1451,8 @@ def summary_md(R: _Run, cases, regularity, islands, sens) -> list[str]:
         "### Regularity of the Poincare sections",
         "",
         f"A seed counts as regular when its finite-time Lyapunov exponent over "
-        f"{cfg['ftle_periods']} periods (neighbour 1e-8 along the shell, renormalised every "
-        f"period) is below {FTLE_REGULAR} per period; f is the fraction of "
+        f"{cfg['ftle_periods']} periods (`ftle.ftle_field`: the tangent map on the shell, "
+        f"QR-renormalised every period) is below {FTLE_REGULAR} per period; f is the fraction of "
         f"{cfg['ftle_seeds']}^2 seeds on a grid of the shell's bulk zone that are regular. "
         f"({regularity.seconds:.0f} s.)",
         "",

@@ -59,7 +59,6 @@ __all__ = [
     "band_counts",
     "band_intensity",
     "band_curve",
-    "BandCurve",
     "band_intensity_curve",
     "PecletSweep",
     "peclet_sweep",
@@ -200,52 +199,6 @@ def band_curve(clouds: Iterable, gray, rbar, width, eps, N: int = 14):
 # --------------------------------------------------------------------------------------
 
 
-class BandCurve(NamedTuple):
-    """One intensity curve of the band measure (NumPy arrays) and how it was computed.
-
-    - `I`: `I(n)`, shape `(periods + 1,)`;
-    - `left_out`: tracers in no bin at each sample (in the flowing layer, or outside the
-      band), shape `(periods + 1,)`;
-    - `outside_band`: the part of `left_out` outside the band of labels `rbar +- width`;
-    - `floor`: the `I` of a random arrangement of the counted tracers, `mean_i 1/n_i` over
-      the non-empty bins (`1/M^2` while every tracer is binned; it rises as tracers leave
-      the band: read `I(n)` against it);
-    - `n_tracers`: tracers in all (`N^2 M^2`);
-    - `rbar`, `width`, the `protocol`, `N`, `M`, and the `method` (its one-line
-      description).
-    """
-
-    I: np.ndarray
-    left_out: np.ndarray
-    outside_band: np.ndarray
-    floor: np.ndarray
-    n_tracers: int
-    rbar: float
-    width: float
-    protocol: Protocol
-    N: int
-    M: int
-    method: str
-
-    @property
-    def left_out_fraction(self) -> np.ndarray:
-        """`left_out / n_tracers` at each sample."""
-        return self.left_out / self.n_tracers
-
-    @property
-    def outside_fraction(self) -> np.ndarray:
-        """`outside_band / n_tracers` at each sample."""
-        return self.outside_band / self.n_tracers
-
-    def to_dict(self) -> dict:
-        """Plain Python for JSON."""
-        return dict(I=self.I.tolist(), left_out=self.left_out.tolist(),
-                    outside_band=self.outside_band.tolist(), floor=self.floor.tolist(),
-                    n_tracers=self.n_tracers,
-                    rbar=float(self.rbar), width=float(self.width),
-                    protocol=self.protocol.to_dict(), N=self.N, M=self.M, method=self.method)
-
-
 @functools.cache
 def _takes_first_period(cls: type[Method]) -> bool:
     return "first_period" in inspect.signature(cls.period_map).parameters
@@ -266,7 +219,7 @@ def _one_period(method: Method, pts: np.ndarray, protocol: Protocol, n: int) -> 
 def band_intensity_curve(rbar, protocol: Protocol, periods: int = 200, *,
                          width: float = WIDTH, N: int = 14, M: int = 10,
                          method: Method | str | None = None, progress: bool = False,
-                         on_period: Callable[[int], Any] | None = None) -> BandCurve:
+                         on_period: Callable[[int], Any] | None = None) -> mixing.IntensityCurve:
     """`I(0..periods)` of the paper's tracers seeded on shell `rbar`, advanced by `method`
     and measured in the band of labels `rbar +- width` (module docstring).
 
@@ -284,7 +237,8 @@ def band_intensity_curve(rbar, protocol: Protocol, periods: int = 200, *,
     - `progress`: a tqdm bar; `on_period(n)`: called after each period (both leave the
       numbers unchanged).
 
-    **Returns:** a `BandCurve`. **Raises:** `ValueError` for bad input; `RuntimeError` if
+    **Returns:** a `mixing.IntensityCurve` with the band fields (`width`,
+    `outside_band`, `floor`) set. **Raises:** `ValueError` for bad input; `RuntimeError` if
     the method fails for a tracer.
     """
     eps = shells.check_shell_protocol(rbar, protocol, periods)
@@ -319,8 +273,8 @@ def band_intensity_curve(rbar, protocol: Protocol, periods: int = 200, *,
     left = np.array([int(r[1]) for r in rows], np.int64)
     out = np.array([int(r[2]) for r in rows], np.int64)
     floor = np.array([float(r[3]) for r in rows])
-    return BandCurve(I, left, out, floor, N * N * M * M, float(rbar), width, protocol, N, M,
-                     m.describe())
+    return mixing.IntensityCurve(I, left, N * N * M * M, float(rbar), protocol, N, M,
+                                 m.describe(), width=width, outside_band=out, floor=floor)
 
 
 # --------------------------------------------------------------------------------------
@@ -333,7 +287,8 @@ class PecletSweep(NamedTuple):
 
     - `pe`: `(K,)` the Peclet numbers (`inf`: the exact map on the same tracers, last when
       asked for); `D`: `(K,)` the diffusion coefficients `1/Pe`;
-    - `curves`: the `BandCurve`s in the same order; `I`: `(K, periods + 1)`;
+    - `curves`: the band measure's `mixing.IntensityCurve`s in the same order;
+      `I`: `(K, periods + 1)`;
     - `fit`: `mixing.fit_tau_bias` of the rows of `I` (arrays of shape `(K,)`);
     - `method`: the diffusing method's description at the first Pe.
     """

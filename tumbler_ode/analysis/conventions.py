@@ -60,6 +60,7 @@ __all__ = [
     "bin_index",
     "gray_of",
     "intensity",
+    "rotations",
     "curves",
     "fit_free_amplitude",
 ]
@@ -190,19 +191,26 @@ def intensity(x, y, z, gray, rbar, eps, b: Binning):
     return mixing.intensity_from_counts(n, g), left
 
 
-def _rotations(protocol: Protocol):
-    """The two rotations of one period in the protocol's order (those of
-    `exact.period_map_components`)."""
+def rotations(protocol: Protocol, *, reverse_z: bool = False, reverse_x: bool = False):
+    """The two rotations of one period in the protocol's order, as functions of the
+    coordinate tuple `(x, y, z)` (those of `exact.period_map_components`; traceable, so
+    the protocol's fields may be traced). `reverse_z`, `reverse_x`: that rotation in the
+    opposite sense, a convention variant: the mirror image `x -> -x` (about z) or
+    `z -> -z` (about x) of the forward rotation.
+
+    **Returns:** `(first, second)`."""
 
     def rz(c):
         x, y, z = c
+        x = -x if reverse_z else x
         x, y = exact.rotate_plane(x, y, z, protocol.eps_z, protocol.theta_z)
-        return x, y, z
+        return (-x if reverse_z else x), y, z
 
     def rx(c):
         x, y, z = c
+        z = -z if reverse_x else z
         z, y = exact.rotate_plane(z, y, x, protocol.eps_x, protocol.theta_x)
-        return x, y, z
+        return x, y, (-z if reverse_x else z)
 
     return (rz, rx) if protocol.order == "zx" else (rx, rz)
 
@@ -218,7 +226,7 @@ def _kernel(c0, rbar, protocol, periods, binnings, mid, size):
 
     everyone = tuple(range(len(binnings)))
     i0, l0 = sample(c0, everyone)
-    first, second = _rotations(protocol)
+    first, second = rotations(protocol)
     nb, nm = len(binnings), len(mid)
 
     def body(i, carry):

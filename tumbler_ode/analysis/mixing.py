@@ -338,33 +338,61 @@ def intensity_curve_batch(rbar, protocol: Protocol, periods: int, *, N: int = 14
 
 
 class IntensityCurve(NamedTuple):
-    """One intensity curve (NumPy arrays) and how it was computed.
+    """One intensity curve (NumPy arrays) and how it was computed: the one curve type of
+    every measure (the shell measure here, the band measure of `analysis.band`, one row of
+    a volume batch through `analysis.volume.VolumeCurve.curve`).
 
     - `I`: `I(n)`, shape `(periods + 1,)`;
-    - `left_out`: tracers in the flowing layer at each sample, shape `(periods + 1,)`;
-    - `n_tracers`: tracers in all (`N^2 M^2`);
-    - `rbar`, the `protocol`, `N`, `M`, and the `method` (its one-line description).
+    - `left_out`: tracers in no bin at each sample (in the flowing layer; for the band
+      measure also those outside the band; for the volume measure those outside the
+      sampling region), shape `(periods + 1,)`;
+    - `n_tracers`: tracers in all (`N^2 M^2` on a shell);
+    - `rbar`: the seeding shell (`None` for the volume measure), the `protocol`, `N`, `M`,
+      and the `method` (its one-line description);
+    - the band measure's fields, `None` for the other measures: `width` (the band
+      half-width `w`), `outside_band` (the part of `left_out` outside the band of labels
+      `rbar +- width`), `floor` (the `I` of a random arrangement of the counted tracers,
+      `mean_i 1/n_i` over the non-empty bins: read `I(n)` against it).
     """
 
     I: np.ndarray
     left_out: np.ndarray
     n_tracers: int
-    rbar: float
+    rbar: float | None
     protocol: Protocol
     N: int
     M: int
     method: str
+    width: float | None = None
+    outside_band: np.ndarray | None = None
+    floor: np.ndarray | None = None
 
     @property
     def left_out_fraction(self) -> np.ndarray:
         """`left_out / n_tracers` at each sample."""
         return self.left_out / self.n_tracers
 
+    @property
+    def outside_fraction(self) -> np.ndarray:
+        """`outside_band / n_tracers` at each sample (band measure only)."""
+        if self.outside_band is None:
+            raise ValueError("outside_fraction: this curve is not of the band measure "
+                             "(no outside_band)")
+        return self.outside_band / self.n_tracers
+
     def to_dict(self) -> dict:
-        """Plain Python for JSON."""
-        return dict(I=self.I.tolist(), left_out=self.left_out.tolist(),
-                    n_tracers=self.n_tracers, rbar=float(self.rbar),
-                    protocol=self.protocol.to_dict(), N=self.N, M=self.M, method=self.method)
+        """Plain Python for JSON (the band fields only where they are set)."""
+        d = dict(I=self.I.tolist(), left_out=self.left_out.tolist(),
+                 n_tracers=self.n_tracers,
+                 rbar=None if self.rbar is None else float(self.rbar),
+                 protocol=self.protocol.to_dict(), N=self.N, M=self.M, method=self.method)
+        if self.width is not None:
+            d["width"] = float(self.width)
+        for k in ("outside_band", "floor"):
+            v = getattr(self, k)
+            if v is not None:
+                d[k] = np.asarray(v).tolist()
+        return d
 
 
 @functools.partial(jax.jit, static_argnames=("N",))

@@ -230,6 +230,18 @@ class VolumeCurve(NamedTuple):
     edges: np.ndarray
     order: str = "zx"
 
+    def curve(self, b: int = 0) -> mixing.IntensityCurve:
+        """Row `b` as the one curve type of every measure, `mixing.IntensityCurve` (`rbar`
+        `None`: the volume has no seeding shell; `N`, `M` the per-direction counts)."""
+        b = model.check_int(b, "b", 0)
+        if b >= len(self.I):
+            raise ValueError(f"b = {b} is out of range: this batch has {len(self.I)} runs")
+        p = Protocol(self.eps_z, self.eps_x, float(self.theta_z[b]), float(self.theta_x[b]),
+                     order=self.order)
+        return mixing.IntensityCurve(
+            np.asarray(self.I[b]), np.asarray(self.left_out[b]), self.n_tracers, None, p,
+            self.N, self.M, f"exact (volume measure: K={self.K} radial bands, Mr={self.Mr})")
+
 
 def intensity_curve_volume_batch(protocol: Protocol, periods: int = 200,
                                  K: int = 6, N: int = 14, M: int = 3,
