@@ -155,7 +155,32 @@ class StudySummary:
                 f"{where}, peak memory {self.peak_rss_bytes / 2**20:.0f} MiB")
 
 
-def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  # noqa: C901, PLR0915
+class _TaskWriter:
+    """Writes each finished task to the store (its fit with it) and counts its runs; the
+    progress bar, when set, advances by the task's runs."""
+
+    def __init__(self, group, params: StudyParams, pend, S: int):
+        self.group, self.params, self.pend, self.S = group, params, pend, S
+        self.computed = 0
+        self.bar = None
+
+    def persist(self, ix, res) -> None:
+        I, left = res
+        fit = mixing.fit_tau_bias(I)
+        sh = self.pend[ix]
+        _store.write_task(self.group, ix, I, left, fit,
+                          shells=None if len(sh) == self.S else sh)
+        self.computed += len(sh)
+        if self.bar is not None:
+            self.bar.update(len(sh))
+
+    def task_args(self, ix) -> tuple[tuple[float, ...], Any]:  # (shells, Protocol)
+        ie, iz, ix_ = ix
+        rb = tuple(self.params.rbar[ie][s] for s in self.pend[ix])
+        return (rb, self.params.protocol(ie, iz, ix_))
+
+
+def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,
               client=None, scheduler: str | None = "local", n_workers: int | None = None,
               threads_per_worker: int | None = None, max_runs: int | None = None,
               progress: bool = True, log=None, warn=None,
@@ -216,10 +241,7 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  #
     threads_per_worker = model.check_optional_int(threads_per_worker, "threads_per_worker", 1)
     mem_limit = memory_limit_bytes(memory_limit)
     dashboard_address = check_dashboard_address(dashboard_address)
-    sched = "none" if scheduler is None else str(scheduler)
-    if client is None and sched not in ("local", "none") and "://" not in sched:
-        raise ValueError(f"scheduler must be 'local', 'none' or an address like "
-                         f"'tcp://host:8786', got {scheduler!r}")
+    sched = _check_scheduler(client, scheduler)
     say = log or (lambda s: None)
     say_warn = warn or say
     guard.check_output(store, "dir", option="store")
@@ -233,9 +255,83 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  #
     mem = PeakRSS()
     dask_client = StudyClient(client, sched, n_workers, threads_per_worker, memory_limit,
                               dashboard_address, say, say_warn)
-    new_store = not os.path.exists(os.fspath(store))
-    if new_store and client is None and sched != "none" and max_runs != 0:
-        # the scheduler is checked before the store is created (nothing left if it fails)
+    start_first = client is None and sched != "none" and max_runs != 0
+    group, created = _open_store(store, pdict, attrs, extend, dask_client, start_first,
+                                 say_warn)
+    S = params.shape[3]
+    tasks = params.tasks()
+    todo, pend, skipped = _pending(group, tasks, max_runs, S)
+    say(f"{'created' if created else 'resuming'} {store}: {params.n_runs} runs in "
+        f"{params.n_tasks} tasks of {S} shells, {skipped} runs done, "
+        f"{sum(len(pend[ix]) for ix in todo)} to run")
+    if todo:
+        say(estimate_study(params, w_est, skipped).text())
+
+    n_used = 0
+    pids: set[int] = set()
+    lost: list[str] = []
+    t0 = time.perf_counter()
+    args = (params.periods, params.N, params.M, params.method)
+    key = _store.params_hash(pdict)
+    keys = {_key_of(key, ix): ix for ix in todo}
+    w = _TaskWriter(group, params, pend, S)
+    persist, task_args = w.persist, w.task_args
+    on_event = _lost_worker_reporter(params, keys, lost, say_warn)
+    try:
+        with mem, guard.interrupts():
+            try:
+                if todo and client is None and sched != "none" and not dask_client.started:
+                    dask_client.start()
+                client = dask_client.client
+                if progress and todo:
+                    # a bar on a terminal; lines with rate and time left in a log
+                    w.bar = progress_lines.bar(params.n_runs, initial=skipped, unit="run",
+                                             desc="study", smoothing=0.05, dynamic_ncols=True)
+                t0 = time.perf_counter()
+                if not todo:
+                    pass
+                elif client is None:
+                    for ix in todo:
+                        rb, prot = task_args(ix)
+                        persist(ix, task_curves(rb, prot, *args))
+                    pids.add(os.getpid())
+                else:
+                    pin = dask_client.worker_cores if pin_workers else None
+                    n_used, t0 = _run_on_cluster(client, todo, task_args, args, key, persist,
+                                                 pids, on_event, pin, S, say)
+            finally:
+                if w.bar is not None:
+                    w.bar.close()
+                dask_client.close()
+    except KeyboardInterrupt as e:
+        now = int((np.asarray(group["fit_status"][...]) >= 0).sum())
+        raise guard.Interrupted.wrap(
+            e, f"after {now} of {params.n_runs} runs ({w.computed} computed in this call; "
+               f"every finished task is in {os.fspath(store)}); rerun the same command to "
+               "resume") from None
+    t_end = time.perf_counter()
+    compute_s = max(t_end - t0, 1e-9)
+    computed = w.computed
+    maps = computed * params.maps_per_run
+    now_done = _store.done_mask(group)
+    complete = bool(all(now_done[ix] for ix in tasks))
+    if complete:
+        _store.consolidate(group)
+    in_proc = client is None
+    summary = StudySummary(str(store), params.n_runs, skipped, computed, complete,
+                           t_end - t_start, compute_s, maps, maps / compute_s if computed else 0.0,
+                           mem.peak, 1 if in_proc else n_used, in_proc, len(pids), len(lost))
+    say(summary.text())
+    return summary
+
+
+def _open_store(store, pdict, attrs, extend, dask_client, start_first, say_warn):
+    """Create or open the store (damaged tasks of an existing one reset); for a new store
+    with `start_first`, the scheduler is started before the store is created, so a failed
+    start leaves nothing behind. The client is closed on any failure here.
+
+    **Returns:** `(group, created)`."""
+    if start_first and not os.path.exists(os.fspath(store)):
         with guard.interrupts():
             try:
                 dask_client.start()
@@ -249,117 +345,59 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,  #
     except BaseException:
         dask_client.close()
         raise
-    S = params.shape[3]
-    tasks = params.tasks()
-    todo, pend, skipped = _pending(group, tasks, max_runs, S)
-    say(f"{'created' if created else 'resuming'} {store}: {params.n_runs} runs in "
-        f"{params.n_tasks} tasks of {S} shells, {skipped} runs done, "
-        f"{sum(len(pend[ix]) for ix in todo)} to run")
-    if todo:
-        say(estimate_study(params, w_est, skipped).text())
+    return group, created
 
-    n_used = 0
-    pids: set[int] = set()
-    lost: list[str] = []
-    computed = 0
+
+def _check_scheduler(client, scheduler) -> str:
+    """`scheduler` as a string (`"none"` for `None`), checked unless a client is given."""
+    sched = "none" if scheduler is None else str(scheduler)
+    if client is None and sched not in ("local", "none") and "://" not in sched:
+        raise ValueError(f"scheduler must be 'local', 'none' or an address like "
+                         f"'tcp://host:8786', got {scheduler!r}")
+    return sched
+
+
+def _run_on_cluster(client, todo, task_args, args, key, persist, pids, on_event, pin, S,
+                    say) -> tuple[int, float]:
+    """Warm every worker (compile), submit the tasks `todo` and `persist` each result as it
+    arrives; lost workers are reported through `on_event` (the scheduler's event topic).
+    On an interrupt the tasks still queued are cancelled.
+
+    **Returns:** `(workers used, the time the computation started after the warm-up)`."""
+    from dask.distributed import as_completed  # optional (study extra)
+
     t0 = time.perf_counter()
-    bar = None
-    method = params.method
-    args = (params.periods, params.N, params.M, method)
-    key = _store.params_hash(pdict)
-    keys = {_key_of(key, ix): ix for ix in todo}
-
-    def persist(ix, res):
-        nonlocal computed
-        I, left = res
-        fit = mixing.fit_tau_bias(I)
-        sh = pend[ix]
-        _store.write_task(group, ix, I, left, fit, shells=None if len(sh) == S else sh)
-        computed += len(sh)
-        if bar is not None:
-            bar.update(len(sh))
-
-    def task_args(ix) -> tuple[tuple[float, ...], Any]:  # (shells, Protocol)
-        ie, iz, ix_ = ix
-        rb = tuple(params.rbar[ie][s] for s in pend[ix])
-        return (rb, params.protocol(ie, iz, ix_))
-
-    on_event = _lost_worker_reporter(params, keys, lost, say_warn)
     subscribed = False
     try:
-        with mem, guard.interrupts():
+        try:
+            client.subscribe_topic("all", on_event)
+            subscribed = True
+        except Exception:  # pragma: no cover - an old scheduler
+            pass
+        workers = client.run(warm_worker, S, *args, pin)
+        n_used = len(workers)
+        say(f"{n_used} worker(s) warmed (compiled) in {time.perf_counter() - t0:.1f} s")
+        t0 = time.perf_counter()
+        futs = {}
+        for ix in todo:
+            f = client.submit(_task_on_worker, *task_args(ix), *args, pure=False,
+                              key=_key_of(key, ix))
+            futs[f.key] = (f, ix)
+        try:
+            for f in as_completed([f for f, _ in futs.values()]):
+                pid, res = f.result()
+                pids.add(pid)
+                persist(futs.pop(f.key)[1], res)
+        finally:
+            if futs:  # interrupted: drop the tasks still queued
+                client.cancel([f for f, _ in futs.values()])
+        return n_used, t0
+    finally:
+        if subscribed:
             try:
-                if todo and client is None and sched != "none" and not dask_client.started:
-                    dask_client.start()
-                client = dask_client.client
-                if progress and todo:
-                    # a bar on a terminal; lines with rate and time left in a log
-                    bar = progress_lines.bar(params.n_runs, initial=skipped, unit="run",
-                                             desc="study", smoothing=0.05, dynamic_ncols=True)
-                t0 = time.perf_counter()
-                if not todo:
-                    pass
-                elif client is None:
-                    for ix in todo:
-                        rb, prot = task_args(ix)
-                        persist(ix, task_curves(rb, prot, *args))
-                    pids.add(os.getpid())
-                else:
-                    from dask.distributed import as_completed  # optional (study extra)
-
-                    try:
-                        client.subscribe_topic("all", on_event)
-                        subscribed = True
-                    except Exception:  # pragma: no cover - an old scheduler
-                        pass
-                    pin = dask_client.worker_cores if pin_workers else None
-                    workers = client.run(warm_worker, S, params.periods, params.N,
-                                         params.M, method, pin)
-                    n_used = len(workers)
-                    say(f"{n_used} worker(s) warmed (compiled) in "
-                        f"{time.perf_counter() - t0:.1f} s")
-                    t0 = time.perf_counter()
-                    futs = {}
-                    for ix in todo:
-                        f = client.submit(_task_on_worker, *task_args(ix), *args, pure=False,
-                                          key=_key_of(key, ix))
-                        futs[f.key] = (f, ix)
-                    try:
-                        for f in as_completed([f for f, _ in futs.values()]):
-                            pid, res = f.result()
-                            pids.add(pid)
-                            persist(futs.pop(f.key)[1], res)
-                    finally:
-                        if futs:  # interrupted: drop the tasks still queued
-                            client.cancel([f for f, _ in futs.values()])
-            finally:
-                if bar is not None:
-                    bar.close()
-                if subscribed:
-                    try:
-                        client.unsubscribe_topic("all")
-                    except Exception:  # pragma: no cover
-                        pass
-                dask_client.close()
-    except KeyboardInterrupt as e:
-        now = int((np.asarray(group["fit_status"][...]) >= 0).sum())
-        raise guard.Interrupted.wrap(
-            e, f"after {now} of {params.n_runs} runs ({computed} computed in this call; "
-               f"every finished task is in {os.fspath(store)}); rerun the same command to "
-               "resume") from None
-    t_end = time.perf_counter()
-    compute_s = max(t_end - t0, 1e-9)
-    maps = computed * params.maps_per_run
-    now_done = _store.done_mask(group)
-    complete = bool(all(now_done[ix] for ix in tasks))
-    if complete:
-        _store.consolidate(group)
-    in_proc = client is None
-    summary = StudySummary(str(store), params.n_runs, skipped, computed, complete,
-                           t_end - t_start, compute_s, maps, maps / compute_s if computed else 0.0,
-                           mem.peak, 1 if in_proc else n_used, in_proc, len(pids), len(lost))
-    say(summary.text())
-    return summary
+                client.unsubscribe_topic("all")
+            except Exception:  # pragma: no cover
+                pass
 
 
 def _reset_damaged(group, say_warn) -> None:
