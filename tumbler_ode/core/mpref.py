@@ -57,6 +57,15 @@ def _rotate_plane(u, y, w, eps, theta):
     return u1, y1
 
 
+def _rotate_mp(x, y, z, axis: str, e, th):
+    """One rotation of the point `(x, y, z)` (mpf) about `axis` by `th`, layer depth `e`."""
+    if axis == "z":
+        x, y = _rotate_plane(x, y, z, e, th)
+    else:
+        z, y = _rotate_plane(z, y, x, e, th)
+    return x, y, z
+
+
 def rotate(points, axis: str, eps, theta, dps: int = 50):
     """Rotate points (array `(n, 3)` or `(3,)`) about `axis` at `dps` digits.
 
@@ -68,11 +77,8 @@ def rotate(points, axis: str, eps, theta, dps: int = 50):
     with mp.workdps(dps):
         e, th = mp.mpf(float(eps)), mp.mpf(float(theta))
         for i, (x, y, z) in enumerate(flat):
-            x, y, z = mp.mpf(float(x)), mp.mpf(float(y)), mp.mpf(float(z))
-            if axis == "z":
-                x, y = _rotate_plane(x, y, z, e, th)
-            else:
-                z, y = _rotate_plane(z, y, x, e, th)
+            x, y, z = _rotate_mp(mp.mpf(float(x)), mp.mpf(float(y)), mp.mpf(float(z)),
+                                 axis, e, th)
             out[i] = (float(x), float(y), float(z))
     return out.reshape(pts.shape)
 
@@ -99,9 +105,6 @@ def period_map(points, protocol: Protocol, periods: int = 1, dps: int = 50) -> n
             x, y, z = mp.mpf(float(x)), mp.mpf(float(y)), mp.mpf(float(z))
             for _ in range(periods):
                 for axis, e, th in steps:
-                    if axis == "z":
-                        x, y = _rotate_plane(x, y, z, e, th)
-                    else:
-                        z, y = _rotate_plane(z, y, x, e, th)
+                    x, y, z = _rotate_mp(x, y, z, axis, e, th)
             out[i] = (float(x), float(y), float(z))
     return out.reshape(pts.shape)
