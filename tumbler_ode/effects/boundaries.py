@@ -39,7 +39,8 @@ import jax.numpy as jnp
 from tumbler_ode.core import fastmath, model
 
 __all__ = ["reflect_half_ball", "fold_into_layer_plane", "layer_step", "half_ball_step",
-           "stored"]
+           "stored", "skew_probability", "skew_normal_sample", "skew_normal_density",
+           "skew_step", "slab_step"]
 
 _SQRT_2PI = 2.5066282746310002
 
@@ -187,3 +188,144 @@ def half_ball_step(x, y, z, xi, unif, sigma):
     (acc,) = stored(one, jnp.where(ok & (unif * fwd < bwd), 1.0, 0.0))
     ok = acc > 0.5
     return jnp.where(ok, x1, x), jnp.where(ok, y1, y), jnp.where(ok, z1, z), ok
+
+
+# --------------------------------------------------------------------------------------
+# The interface rule for 0 < D_B != D_L: skew Brownian motion in the normal direction
+# --------------------------------------------------------------------------------------
+
+
+def skew_probability(sigma_i, sigma_j):
+    """`p_j = sqrt(D_j) / (sqrt(D_i) + sqrt(D_j))`, the probability that an excursion from
+    the interface goes to side `j` (`sigma = sqrt(2 D h)`, so `sigma_j / (sigma_i +
+    sigma_j)`); `docs/MODEL.md`, "The interface rule when `0 < D_B != D_L`"."""
+    return sigma_j / (sigma_i + sigma_j)
+
+
+def skew_normal_sample(d, xi_n, v, sigma_i, sigma_j):
+    """One exact step of the 1-D two-region (skew) diffusion normal to a flat interface,
+    from distance `d >= 0` on side `i`: `b = d + sigma_i xi_n`; the path touched the
+    interface if `b <= 0`, or else with the Brownian-bridge probability
+    `exp(-2 d b / sigma_i^2)`; a path that touched ends on side `j` with probability `p_j`
+    (one uniform `v`: switch iff `v < P(touch) p_j`), at distance `|b| sigma_j / sigma_i`,
+    otherwise on side `i` at `|b|`. **Returns:** `(distance, switched)`."""
+    b = d + sigma_i * xi_n
+    pos = b > 0.0
+    touch = jnp.where(pos, jnp.exp(-2.0 * d * jnp.where(pos, b, 0.0) / (sigma_i * sigma_i)),
+                      1.0)
+    sw = v < touch * skew_probability(sigma_i, sigma_j)
+    r = jnp.abs(b)
+    return jnp.where(sw, r * (sigma_j / sigma_i), r), sw
+
+
+def skew_normal_density(d, r, same, sigma_i, sigma_j):
+    """Density (times `sqrt(2 pi) sigma_i`, a factor common to every end point of a start)
+    of `skew_normal_sample` from distance `d` on side `i` at distance `r` on the same side
+    (`same`): `g(r - d) + (2 p_i - 1) g(r + d)`; or on side `j`:
+    `2 p_j (sigma_i / sigma_j) g(r sigma_i / sigma_j + d)` (`g` the `N(0, sigma_i^2)`
+    density). With these the kernel is symmetric for the uniform density."""
+    inv = 0.5 / (sigma_i * sigma_i)
+    p_j = skew_probability(sigma_i, sigma_j)
+    same_side = jnp.exp(-((r - d) ** 2) * inv) + (1.0 - 2.0 * p_j) * jnp.exp(-((r + d) ** 2)
+                                                                             * inv)
+    k = sigma_i / sigma_j
+    other = 2.0 * p_j * k * jnp.exp(-((r * k + d) ** 2) * inv)
+    return jnp.where(same, same_side, other)
+
+
+def _interface_frame(u, w, eps):
+    """The foot `(u, -delta, w)` of the column of `(u, w)` on the interface and the unit
+    normal there pointing into the layer: the interface is the ellipsoid
+    `u^2 + w^2 + (y / eps)^2 = 1`, normal `~ (-u, delta / eps^2, -w)`."""
+    d = model.delta_plane(u, w, eps)
+    ny = d / (eps * eps)
+    nn = jnp.sqrt(u * u + w * w + ny * ny)
+    return d, -u / nn, ny / nn, -w / nn
+
+
+def _skew_kernel(u, y, w, pu, py, pw, sL, sB, sX, eps):
+    """Density (up to the start's normalisation) of the skew proposal from `(u, y, w)` at
+    `(pu, py, pw)` (anywhere in space, before the fold): the normal part
+    `skew_normal_density` relative to the tangent plane of the start's column, the
+    tangential part an isotropic Gaussian of standard deviation `sigma_i` (no switch) or
+    `sX` (switch), over the start's normalisation `sqrt(2 pi) sigma_i`."""
+    d0, nu, ny, nw = _interface_frame(u, w, eps)
+    lay = y > -d0
+    s_i = jnp.where(lay, sL, sB)
+    s_j = jnp.where(lay, sB, sL)
+    s0 = (y + d0) * ny
+    sp = (pu - u) * nu + (py + d0) * ny + (pw - w) * nw
+    same = (sp > 0.0) == lay
+    dn = sp - s0
+    t2 = (pu - u) ** 2 + (py - y) ** 2 + (pw - w) ** 2 - dn * dn
+    st = jnp.where(same, s_i, sX)
+    tang = jnp.exp(-jnp.maximum(t2, 0.0) * (0.5 / (st * st))) / (st * st)
+    return skew_normal_density(jnp.abs(s0), jnp.abs(sp), same, s_i, s_j) * tang / s_i
+
+
+def skew_step(u, y, w, xi, unif, v, sigma_L, sigma_B, eps):
+    """One step of the two-region diffusion (`D_L` in the flowing layer, `0 < D_B` in the
+    bulk; `sigma = sqrt(2 D h)`) in the half ball, with the Metropolis acceptance (exactly
+    reversible for the uniform density). Proposal: the skew rule (`skew_normal_sample`) in
+    the normal direction of the interface's tangent plane at the start's column, an
+    isotropic tangential step of `sigma_i` (or `sqrt((sigma_L^2 + sigma_B^2)/2)` for a step
+    that switches sides), then the fold of `half_ball_step` (free surface, wall).
+    `xi`: three standard normals `(..., 3)`; `unif`, `v`: uniforms in `(0, 1)` (the
+    acceptance and the switch). **Returns:** `(u, y, w, accepted)`."""
+    one = jax.lax.stop_gradient(eps / eps)
+    sX = jnp.sqrt(0.5 * (sigma_L * sigma_L + sigma_B * sigma_B))
+    d0, nu, ny, nw = _interface_frame(u, w, eps)
+    lay = y > -d0
+    s_i = jnp.where(lay, sigma_L, sigma_B)
+    s_j = jnp.where(lay, sigma_B, sigma_L)
+    s0 = (y + d0) * ny
+    xn = xi[..., 0] * nu + xi[..., 1] * ny + xi[..., 2] * nw
+    r, sw = skew_normal_sample(jnp.abs(s0), jnp.where(lay, xn, -xn), v, s_i, s_j)
+    s1 = jnp.where(lay != sw, r, -r)
+    st = jnp.where(sw, sX, s_i)
+    # the start's tangential offset from the foot plus the tangential part of the step
+    tu, ty, tw = (xi[..., 0] - xn * nu) * st, (xi[..., 1] - xn * ny) * st, \
+        (xi[..., 2] - xn * nw) * st
+    pu = u - s0 * nu + s1 * nu + tu
+    py = y - s0 * ny + s1 * ny + ty
+    pw = w - s0 * nw + s1 * nw + tw
+    py = -jnp.abs(py)
+    r2 = pu * pu + py * py + pw * pw
+    r3 = r2 * jnp.sqrt(r2)
+    ok = r3 <= 2.0
+    out = r3 > 1.0
+    sc = jnp.where(out, jnp.cbrt(jnp.maximum(2.0 - r3, 0.0) / jnp.where(out, r3, 1.0)), 1.0)
+    u1, y1, w1 = stored(one, pu * sc, py * sc, pw * sc)
+    fwd = sum(_skew_kernel(u, y, w, a, b, c, sigma_L, sigma_B, sX, eps)
+              for a, b, c in _ball_images(u1, y1, w1))
+    bwd = sum(_skew_kernel(u1, y1, w1, a, b, c, sigma_L, sigma_B, sX, eps)
+              for a, b, c in _ball_images(u, y, w))
+    (acc,) = stored(one, jnp.where(ok & (unif * fwd < bwd), 1.0, 0.0))
+    ok = acc > 0.5
+    return jnp.where(ok, u1, u), jnp.where(ok, y1, y), jnp.where(ok, w1, w), ok
+
+
+def _slab_kernel(x, z, sL, sB):
+    lay = x > 0.0
+    s_i = jnp.where(lay, sL, sB)
+    s_j = jnp.where(lay, sB, sL)
+    return skew_normal_density(jnp.abs(x), jnp.abs(z), (z > 0.0) == lay, s_i, s_j) / s_i
+
+
+def slab_step(x, xi, unif, v, sigma_L, sigma_B, a, b):
+    """The interface rule alone, in 1-D: one step in the slab `[-b, a]` with the interface
+    at 0 (`D_L` on `x > 0`, `D_B` on `x <= 0`), reflecting ends: `skew_normal_sample`,
+    then the mirrors at `a` and `-b` (a proposal still outside is refused), with the
+    Metropolis acceptance (the three preimages of the mirrors). The checks of the rule
+    (`tests/test_diffusion_skew.py`). **Returns:** `(x, accepted)`."""
+    lay = x > 0.0
+    s_i = jnp.where(lay, sigma_L, sigma_B)
+    s_j = jnp.where(lay, sigma_B, sigma_L)
+    r, sw = skew_normal_sample(jnp.abs(x), xi, v, s_i, s_j)
+    z = jnp.where(lay != sw, r, -r)
+    z = jnp.where(z > a, 2.0 * a - z, jnp.where(z < -b, -2.0 * b - z, z))
+    ok = (z <= a) & (z >= -b)
+    fwd = sum(_slab_kernel(x, p, sigma_L, sigma_B) for p in (z, 2.0 * a - z, -2.0 * b - z))
+    bwd = sum(_slab_kernel(z, p, sigma_L, sigma_B) for p in (x, 2.0 * a - x, -2.0 * b - x))
+    ok = ok & (unif * fwd < bwd)
+    return jnp.where(ok, z, x), ok

@@ -84,7 +84,8 @@ import numpy as np
 from tumbler_ode import guard, progress
 from tumbler_ode.core import exact, model
 from tumbler_ode.core.protocol import Protocol
-from tumbler_ode.effects.boundaries import layer_step
+from tumbler_ode.effects import splitting
+from tumbler_ode.effects.boundaries import layer_step, skew_step
 
 __all__ = [
     "SOLVERS",
@@ -263,8 +264,19 @@ def _layer_noise(q_det, dW, dt, D, axis, eps, unif):
     return jnp.where(inl, _unplane(u1, y1, w1, axis), q_det)
 
 
+def _two_region_noise(q_det, dW, dt, D, D_bulk, axis, eps, unif, v):
+    """The Fickian noise of one step with `0 < D_bulk != D`: every tracer takes the
+    increment as the two-region step `boundaries.skew_step` (the skew interface rule of the
+    splitting; `v` the uniform of its switch)."""
+    u, y, w = _plane(q_det, axis)
+    dt = jnp.maximum(dt, 1e-300)
+    u1, y1, w1, _ = skew_step(u, y, w, dW / jnp.sqrt(dt), unif, v, jnp.sqrt(2.0 * D * dt),
+                              jnp.sqrt(2.0 * D_bulk * dt), eps)
+    return _unplane(u1, y1, w1, axis)
+
+
 def _rotation(p, stats, key, *, axis, eps, theta, n, tol, D_layer, D_bulk, solver_name,
-              advect, locate, do_reflect, fickian=False):
+              advect, locate, do_reflect, fickian=False, skew=False):
     """One rotation (or, with `advect=False`, a stretch of pure diffusion of duration
     `theta`) of one tracer `p` (shape `(3,)`) in `n` fixed steps."""
     cls, levy = SOLVERS[solver_name]
@@ -330,7 +342,13 @@ def _rotation(p, stats, key, *, axis, eps, theta, n, tol, D_layer, D_bulk, solve
             qa = drift_step(t0, tc, q, layer0)
             qb = drift_step(tc, t1, qa, ~layer0)
             q_end = jnp.where(crossed, qb, q_det)
-            q1 = _layer_noise(q_end, dW, t1 - t0, D_layer, axis, eps, unif)
+            if skew:
+                v = jax.random.uniform(jax.random.fold_in(key, 2 * n + 2 + k),
+                                       dtype=jnp.float64)
+                q1 = _two_region_noise(q_end, dW, t1 - t0, D_layer, D_bulk, axis, eps, unif,
+                                       v)
+            else:
+                q1 = _layer_noise(q_end, dW, t1 - t0, D_layer, axis, eps, unif)
         elif locate and advect:
             layer1, g1 = region(q1)
             crossed = layer1 != layer0
@@ -358,9 +376,9 @@ def _zero_stats():
 
 
 @functools.partial(jax.jit, static_argnames=(
-    "order", "n_z", "n_x", "periods", "solver_name", "locate", "record", "fickian"))
+    "order", "n_z", "n_x", "periods", "solver_name", "locate", "record", "fickian", "skew"))
 def _run(points, keys, eps_z, eps_x, theta_z, theta_x, D, D_bulk, tol_z, tol_x, first, *,
-         order, n_z, n_x, periods, solver_name, locate, record, fickian=False):
+         order, n_z, n_x, periods, solver_name, locate, record, fickian=False, skew=False):
     specs = {"z": (eps_z, theta_z, n_z, tol_z), "x": (eps_x, theta_x, n_x, tol_x)}
     axes = ("z", "x") if order == "zx" else ("x", "z")
 
@@ -375,7 +393,7 @@ def _run(points, keys, eps_z, eps_x, theta_z, theta_x, D, D_bulk, tol_z, tol_x, 
                 q, stats = _rotation(q, stats, rkey, axis=axis, eps=eps, theta=theta, n=n,
                                      tol=tol, D_layer=D, D_bulk=D_bulk,
                                      solver_name=solver_name, advect=True, locate=locate,
-                                     do_reflect=True, fickian=fickian)
+                                     do_reflect=True, fickian=fickian, skew=skew)
             return (q, stats), (q if record else None)
 
         (q, stats), qs = jax.lax.scan(period, (p, _zero_stats()), jnp.arange(periods))
@@ -418,12 +436,13 @@ def _tracer_keys(key, n):
     return jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n))
 
 
-def _check_options(D, where, solver, dt, tol, form="fickian"):
+def _check_options(D, where, solver, dt, tol, form="fickian", D_bulk=0.0):
     if form not in FORMS:
         raise ValueError(f"form must be one of {FORMS}, got {form!r}")
     D = model.check_positive(D, "D", allow_zero=True)
     if where not in WHERE:
         raise ValueError(f"where must be one of {WHERE}, got {where!r}")
+    splitting.check_bulk(D_bulk, D, where)
     if solver not in SOLVERS:
         raise ValueError(f"solver must be one of {tuple(SOLVERS)}, got {solver!r}")
     dt = model.check_positive(dt, "dt")
@@ -477,10 +496,12 @@ def estimate_seconds(n_tracers: int, protocol: Protocol, periods: int, dt: float
 
 
 def _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate, record,
-               first_period=0, form="fickian", log_fn=None):
+               first_period=0, form="fickian", log_fn=None, D_bulk=0.0):
     exact.check_protocol(points, protocol, periods)
     first_period = model.check_int(first_period, "first_period", 0)
-    D, dt, tol = _check_options(D, where, solver, dt, tol, form)
+    D, dt, tol = _check_options(D, where, solver, dt, tol, form, D_bulk)
+    rule = splitting.interface_rule(D, where, D_bulk)
+    Db = splitting.bulk_value(D, where, D_bulk)
     pts = np.asarray(points, dtype=np.float64)
     lead = pts.shape[:-1]
     flat = pts.reshape(-1, 3)
@@ -492,7 +513,8 @@ def _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate
     est = estimate_seconds(N, protocol, periods, dt)
     loud = est - COMPILE_S > VERBOSE_S
     work = float(N) * periods * (n_z + n_x)
-    _report(f"diffusion (sde {solver}, {form}, D={D:g}, where={where}, dt={dt:g}): {N} "
+    bulk = f", D_bulk={Db:g}" if rule == "skew" else ""
+    _report(f"diffusion (sde {solver}, {form}, D={D:g}, where={where}{bulk}, dt={dt:g}): {N} "
             f"tracers x {periods} periods; estimate: {work:.3g} tracer-steps, time "
             f"~{guard.format_seconds(est)} (stated {SECONDS_PER_TRACER_STEP:.2g} s per "
             f"tracer-step)", loud, log_fn)
@@ -500,11 +522,12 @@ def _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate
     keys = _tracer_keys(base, N)
     f64 = functools.partial(jnp.asarray, dtype=jnp.float64)
     fixed = (f64(protocol.eps_z), f64(protocol.eps_x), f64(protocol.theta_z),
-             f64(protocol.theta_x), f64(D), f64(D if where == "everywhere" else 0.0),
+             f64(protocol.theta_x), f64(D), f64(Db),
              f64(_tol(protocol.theta_z, n_z, tol)), f64(_tol(protocol.theta_x, n_x, tol)))
     static = dict(order=protocol.order, n_z=n_z, n_x=n_x, solver_name=solver,
                   locate=bool(locate), record=record,
-                  fickian=(form == "fickian" and where == "layer"))
+                  fickian=(form == "fickian" and rule != "everywhere"),
+                  skew=(form == "fickian" and rule == "skew"))
 
     def call(p, k, first, np_):
         return _run(f64(p), k, *fixed, jnp.int64(first), periods=np_, **static)
@@ -554,7 +577,8 @@ def period_map(points, protocol: Protocol, periods: int = 1, *, D, where: str = 
                key=0, solver: str = "heun", dt: float = 0.01, tol: float | None = None,
                locate: bool = True, first_period: int = 0,
                form: str = "fickian",
-               log_fn: Callable[[str], object] | None = None) -> DiffusionResult:
+               log_fn: Callable[[str], object] | None = None,
+               D_bulk: float = 0.0) -> DiffusionResult:
     """`periods` periods of the blinking protocol with Brownian motion of coefficient `D`.
 
     **Arguments:**
@@ -583,24 +607,31 @@ def period_map(points, protocol: Protocol, periods: int = 1, *, D, where: str = 
       uses the Brownian path of rotation `2 first_period + m`, so that a run streamed period
       by period (`period_map(q, protocol, 1, first_period=n)` for `n = 0, 1, ...`, the
       points in the same order) draws the same paths as one call over all periods.
+    - `D_bulk`: the bulk's coefficient `>= 0` with `where="layer"` (default 0). With
+      `form="fickian"` and `0 < D_bulk != D` every tracer takes the step's increment at the
+      grid time as the two-region step of the splitting (`boundaries.skew_step`, the skew
+      interface rule); with `form="ito"` the noise of the step's start region.
 
     **Returns:** a `DiffusionResult` (NumPy): the points after the last period, same shape,
     always in the half ball, and per-tracer statistics.
     """
     return _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate,
-                      record=False, first_period=first_period, form=form, log_fn=log_fn)
+                      record=False, first_period=first_period, form=form, log_fn=log_fn,
+                      D_bulk=D_bulk)
 
 
 def trajectory(points, protocol: Protocol, periods: int, *, D, where: str = "layer", key=0,
                solver: str = "heun", dt: float = 0.01, tol: float | None = None,
                locate: bool = True, first_period: int = 0,
                form: str = "fickian",
-               log_fn: Callable[[str], object] | None = None) -> DiffusionResult:
+               log_fn: Callable[[str], object] | None = None,
+               D_bulk: float = 0.0) -> DiffusionResult:
     """`period_map` keeping the points after every period: `points` of the result has shape
     `(periods + 1, ..., 3)` (index 0: the input). Same arguments as `period_map`; the
     numbers are the same as `period_map`'s for the same key."""
     return _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate,
-                      record=True, first_period=first_period, form=form, log_fn=log_fn)
+                      record=True, first_period=first_period, form=form, log_fn=log_fn,
+                      D_bulk=D_bulk)
 
 
 def diffuse(points, time: float, *, D, key=0, solver: str = "heun", dt: float = 0.01,

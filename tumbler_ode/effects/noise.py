@@ -26,7 +26,7 @@ import numpy as np
 
 from tumbler_ode.core import fastmath
 
-__all__ = ["stream_keys", "splitmix64", "normals3"]
+__all__ = ["stream_keys", "splitmix64", "normals3", "second_uniform"]
 
 _GAMMA = np.uint64(0x9E3779B97F4A7C15)
 _M1 = np.uint64(0xBF58476D1CE4E5B9)
@@ -69,3 +69,11 @@ def normals3(seed, counter):
     s1, c1 = fastmath.sincos(2.0 * jnp.pi * (u2 - 0.5))
     _, c2 = fastmath.sincos(2.0 * jnp.pi * (u4 - 0.5))
     return jnp.stack((r1 * c1, r1 * s1, r2 * c2), axis=-1), _unit(e >> np.uint64(32))
+
+
+def second_uniform(seed, counter):
+    """A second uniform in `(0, 1)` of step `counter`: the low 32 bits of the third word of
+    `normals3` (whose high bits give its uniform), independent of the other four numbers
+    (the switch of the two-region interface rule, `boundaries.skew_step`)."""
+    e = splitmix64(seed, counter.astype(jnp.uint64) * np.uint64(3) + np.uint64(2))
+    return _unit(e & np.uint64(0xFFFFFFFF))

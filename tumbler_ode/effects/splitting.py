@@ -62,7 +62,13 @@ from tumbler_ode import guard, progress
 from tumbler_ode.core import exact, model
 from tumbler_ode.core.protocol import Protocol
 from tumbler_ode.effects import noise
-from tumbler_ode.effects.boundaries import half_ball_step, layer_step, reflect_half_ball, stored
+from tumbler_ode.effects.boundaries import (
+    half_ball_step,
+    layer_step,
+    reflect_half_ball,
+    skew_step,
+    stored,
+)
 
 __all__ = [
     "WHERE",
@@ -73,6 +79,9 @@ __all__ = [
     "SplitResult",
     "scan_rotations",
     "check_options",
+    "check_bulk",
+    "bulk_value",
+    "interface_rule",
     "check_step",
     "check_count",
     "diffusion_step",
@@ -137,15 +146,19 @@ class SplitResult(NamedTuple):
 # --------------------------------------------------------------------------------------
 
 
-def _kick(u, y, w, seeds, counter, var, active, eps, everywhere):
+def _kick(u, y, w, seeds, counter, var, active, eps, everywhere, var_bulk=None):
     """`S`: the reflected Gaussian step of variance `var = 2 D c` per coordinate for the
     tracers where `active` (`effects.boundaries`: Metropolis-accepted, exactly reversible
-    for the uniform density). **Returns:** `(u, y, w, refused)`."""
+    for the uniform density); with `var_bulk` (the bulk's `2 D_B c`, `0 < D_B != D`) the
+    two-region step `boundaries.skew_step` instead. **Returns:** `(u, y, w, refused)`."""
     xi, unif = noise.normals3(seeds, counter)
     one = jax.lax.stop_gradient(eps / eps)
     xi, unif = stored(one, xi, unif)
     s = jnp.sqrt(var)
-    if everywhere:
+    if var_bulk is not None:
+        v = noise.second_uniform(seeds, counter)
+        u1, y1, w1, ok = skew_step(u, y, w, xi, unif, v, s, jnp.sqrt(var_bulk), eps)
+    elif everywhere:
         u1, y1, w1, ok = half_ball_step(u, y, w, xi, unif, s)
     else:
         u1, y1, w1, ok = layer_step(u, y, w, xi, unif, s, eps)
@@ -164,9 +177,11 @@ def _outside(u, y, w):
     return (u * u + y * y + w * w > 1.0 + 1e-12) | (y > 0.0)
 
 
-def _rotation(u, y, w, seeds, rot, stats, eps, theta, D, n, *, everywhere):
+def _rotation(u, y, w, seeds, rot, stats, eps, theta, D, n, D_bulk=None, *, everywhere):
     """One rotation of the batch (plane coordinates) in `n` grid steps (`n` traced; 0: no
-    rotation)."""
+    rotation); `D_bulk` (traced, `0 < D_B != D`): the two-region step everywhere."""
+    skew = D_bulk is not None
+    everywhere = everywhere or skew
     h = jnp.where(n > 0, theta / jnp.maximum(n, 1), 0.0)
     t_layer = eps * jnp.pi
     nl, nj, no, it = stats
@@ -178,9 +193,9 @@ def _rotation(u, y, w, seeds, rot, stats, eps, theta, D, n, *, everywhere):
         u, y, w, k, nl, nj, it = c
         running = k < n
         act = running & (everywhere | model.in_layer_plane(u, y, w, eps))
-        var = 2.0 * D * h * jnp.where(k == 0, 0.5, 1.0)
-        u, y, w, rf = _kick(u, y, w, seeds, rot + k.astype(jnp.uint64), var, act, eps,
-                            everywhere)
+        c = h * jnp.where(k == 0, 0.5, 1.0)
+        u, y, w, rf = _kick(u, y, w, seeds, rot + k.astype(jnp.uint64), 2.0 * D * c, act, eps,
+                            everywhere, 2.0 * D_bulk * c if skew else None)
         o = exact.orbit_plane(u, y, w, eps)
         if everywhere:
             m = jnp.ones_like(k)
@@ -198,19 +213,19 @@ def _rotation(u, y, w, seeds, rot, stats, eps, theta, D, n, *, everywhere):
     u, y, w, k, nl, nj, it = jax.lax.while_loop(cond, body, (u, y, w, k0, nl, nj, it))
     act = (n > 0) & (everywhere | model.in_layer_plane(u, y, w, eps))
     u, y, w, rf = _kick(u, y, w, seeds, rot + k.astype(jnp.uint64), D * h, act, eps,
-                        everywhere)
+                        everywhere, D_bulk * h if skew else None)
     return u, y, w, (nl + act, nj + rf, no + _outside(u, y, w), it)
 
 
 @functools.partial(jax.jit, static_argnames=("periods", "everywhere", "record"))
-def _run(x, y, z, seeds, eps_r, theta_r, n_r, is_x, D, first, *, periods, everywhere,
-         record):
+def _run(x, y, z, seeds, eps_r, theta_r, n_r, is_x, D, first, D_bulk=None, *, periods,
+         everywhere, record):
     """`periods` periods as a scan over rotations (one compiled rotation for both axes):
     rotation `j` of a period has depth `eps_r[j]`, angle `theta_r[j]`, `n_r[j]` steps and
     is about x where `is_x[j]` (plane coordinates `(z, y, x)` instead of `(x, y, z)`)."""
 
     def plane(u, y, w, rot, stats, j):
-        return _rotation(u, y, w, seeds, rot, stats, eps_r[j], theta_r[j], D, n_r[j],
+        return _rotation(u, y, w, seeds, rot, stats, eps_r[j], theta_r[j], D, n_r[j], D_bulk,
                          everywhere=everywhere)
 
     return scan_rotations(plane, x, y, z, is_x, first, periods=periods, record=record)
@@ -244,15 +259,18 @@ def scan_rotations(plane, x, y, z, is_x, first, *, periods: int, record: bool):
 
 
 @functools.partial(jax.jit, static_argnames=("n",))
-def _run_pure(x, y, z, seeds, t, D, *, n):
+def _run_pure(x, y, z, seeds, t, D, D_bulk=None, eps=None, *, n):
     """Pure diffusion in the half ball for the time `t` in `n` steps (`S(h)^n`, the same
-    kicks as `_kick`, Strang half steps not needed: no other operator)."""
+    kicks as `_kick`, Strang half steps not needed: no other operator); with `D_bulk` and
+    `eps` the two-region step (`D` in the z-rotation's layer of depth `eps`)."""
     h = t / n
 
     def step(c, k):
         x, y, z = c
         act = jnp.ones(x.shape, bool)
-        x, y, z, rf = _kick(x, y, z, seeds, k, 2.0 * D * h, act, 0.5, True)
+        x, y, z, rf = _kick(x, y, z, seeds, k, 2.0 * D * h, act,
+                            0.5 if eps is None else eps, True,
+                            None if D_bulk is None else 2.0 * D_bulk * h)
         return (x, y, z), rf
 
     (x, y, z), rf = jax.lax.scan(step, (x, y, z), jnp.arange(n, dtype=jnp.uint64))
@@ -264,18 +282,54 @@ def _run_pure(x, y, z, seeds, t, D, *, n):
 # --------------------------------------------------------------------------------------
 
 
-def check_options(D, where, dt) -> tuple[float, float]:
-    """Validate the diffusion coefficient (finite, `>= 0`), `where` and the step
-    (`0 < dt <= DT_MAX`); one-line `ValueError` naming the problem."""
+def check_options(D, where, dt, D_bulk=0.0) -> tuple[float, float]:
+    """Validate the diffusion coefficient (finite, `>= 0`), `where`, the step
+    (`0 < dt <= DT_MAX`) and the bulk coefficient `D_bulk` (finite, `>= 0`; with
+    `where="everywhere"` it must be 0 or `D`: `where` sets it); one-line `ValueError`
+    naming the problem. **Returns:** `(D, dt)`."""
     D = model.check_positive(D, "D (diffusion coefficient, units of omega R^2)",
                              allow_zero=True)
     if where not in WHERE:
         raise ValueError(f"where must be one of {WHERE}, got {where!r}")
+    check_bulk(D_bulk, D, where)
     dt = model.check_positive(dt, "dt (step, radians of rotation)")
     if dt > DT_MAX:
         raise ValueError(f"dt must be at most {DT_MAX:g} radians (a layer passage takes "
                          f"eps*pi), got {dt!r}")
     return float(D), float(dt)
+
+
+def check_bulk(D_bulk, D, where) -> float:
+    """The bulk's diffusion coefficient: finite, `>= 0`; with `where="everywhere"` 0 (the
+    default) or `D`. One-line `ValueError`. **Returns:** it as a float."""
+    if isinstance(D_bulk, bool | np.bool_):
+        raise ValueError(f"D_bulk (bulk diffusion coefficient) must be a finite number >= 0,"
+                         f" got {D_bulk!r}")
+    D_bulk = float(model.check_positive(D_bulk, "D_bulk (bulk diffusion coefficient, units "
+                                                "of omega R^2)", allow_zero=True))
+    if D_bulk > 0.0 and float(D) == 0.0:
+        raise ValueError(f"D_bulk={D_bulk!r} needs D > 0 in the layer (the two-region rule "
+                         f"divides by sqrt(D)), got D=0")
+    if where == "everywhere" and D_bulk not in (0.0, float(D)):
+        raise ValueError(f"D_bulk={D_bulk!r} conflicts with where='everywhere' (D_bulk = D "
+                         f"= {float(D)!r} there): give where='layer' with D_bulk")
+    return D_bulk
+
+
+def bulk_value(D, where, D_bulk) -> float:
+    """The bulk's coefficient that `D`, `where` and `D_bulk` say: `D` with
+    `where="everywhere"`, else `D_bulk`."""
+    return float(D) if where == "everywhere" else float(D_bulk)
+
+
+def interface_rule(D, where, D_bulk) -> str:
+    """Which step the scheme takes: `"layer"` (bulk 0: the layer step, the interface
+    reflects), `"everywhere"` (one value: the half-ball step) or `"skew"` (`0 < D_B != D`:
+    `boundaries.skew_step`)."""
+    Db = bulk_value(D, where, D_bulk)
+    if Db == 0.0:
+        return "layer"
+    return "everywhere" if Db == float(D) else "skew"
 
 
 def check_step(dt, protocol: Protocol):
@@ -335,10 +389,10 @@ def check_count(shape, protocol: Protocol, periods: int, dt: float) -> int:
     return n
 
 
-def _prepare(points, protocol, periods, D, where, dt, first_period):
+def _prepare(points, protocol, periods, D, where, dt, first_period, D_bulk):
     exact.check_protocol(None, protocol, periods)
     first_period = model.check_int(first_period, "first_period", 0)
-    D, dt = check_options(D, where, dt)
+    D, dt = check_options(D, where, dt, D_bulk)
     check_step(dt, protocol)
     check_count(np.shape(points), protocol, periods, dt)
     model.check_points(points)
@@ -347,8 +401,11 @@ def _prepare(points, protocol, periods, D, where, dt, first_period):
 
 
 def _integrate(points, protocol, periods, D, where, key, dt, first_period, record, log_fn,
-               max_seconds):
-    pts, D, dt, first_period = _prepare(points, protocol, periods, D, where, dt, first_period)
+               max_seconds, D_bulk=0.0):
+    pts, D, dt, first_period = _prepare(points, protocol, periods, D, where, dt, first_period,
+                                        D_bulk)
+    rule = interface_rule(D, where, D_bulk)
+    Db = bulk_value(D, where, D_bulk)
     lead = pts.shape[:-1]
     flat = pts.reshape(-1, 3)
     # points a rounding error outside the half ball (accepted by check_points) are put back
@@ -362,7 +419,8 @@ def _integrate(points, protocol, periods, D, where, key, dt, first_period, recor
                               f"longer than {guard.format_seconds(lim)}; {est.text()}")
     est.refuse_if_too_big("tracers")
     loud = est.seconds > VERBOSE_S
-    _report(f"diffusion (split, D={D:g}, where={where}, dt={dt:g}): {N} tracers x "
+    bulk = f", D_bulk={Db:g} (skew interface)" if rule == "skew" else ""
+    _report(f"diffusion (split, D={D:g}, where={where}{bulk}, dt={dt:g}): {N} tracers x "
             f"{periods} periods; {est.text()}", loud, log_fn)
     n_z, n_x = _steps(protocol.theta_z, dt), _steps(protocol.theta_x, dt)
     base = _key(key)
@@ -399,8 +457,9 @@ def _integrate(points, protocol, periods, D, where, key, dt, first_period, recor
             if np_ == 0:
                 break
             res, st = _run(q[:, 0], q[:, 1], q[:, 2], seeds, eps_r, theta_r, n_r, is_x,
-                           f64(D), jnp.int64(first_period + p0), periods=np_,
-                           everywhere=(where == "everywhere"), record=record)
+                           f64(D), jnp.int64(first_period + p0),
+                           f64(Db) if rule == "skew" else None, periods=np_,
+                           everywhere=(rule == "everywhere"), record=record)
             if record:
                 res = np.swapaxes(np.asarray(res), 0, 1)        # (B, np_, 3)
                 traj.append(np.swapaxes(res, 0, 1))
@@ -440,7 +499,7 @@ def _integrate(points, protocol, periods, D, where, key, dt, first_period, recor
 def period_map(points, protocol: Protocol, periods: int = 1, *, D, where: str = "layer",
                key=0, dt: float = DT_DEFAULT, first_period: int = 0,
                log_fn: Callable[[str], object] | None = None,
-               max_seconds: float | None = None) -> SplitResult:
+               max_seconds: float | None = None, D_bulk: float = 0.0) -> SplitResult:
     """`periods` periods of the blinking protocol with Fickian diffusion of coefficient `D`.
 
     **Arguments:**
@@ -449,8 +508,9 @@ def period_map(points, protocol: Protocol, periods: int = 1, *, D, where: str = 
     - `protocol`: the `Protocol` (angles in radians).
     - `periods`: whole number `>= 0`.
     - `D`: diffusion coefficient `>= 0` (units of `omega R^2`; `Pe = 1/D`).
-    - `where`: `"layer"` (`D` in the flowing layer of the current rotation, 0 in its bulk;
-      the interface reflects the diffusive flux) or `"everywhere"`.
+    - `where`: `"layer"` (`D` in the flowing layer of the current rotation, `D_bulk` in
+      its bulk; with `D_bulk = 0` the interface reflects the diffusive flux) or
+      `"everywhere"` (`D` in the bulk too).
     - `key`: a seed (int `>= 0`) or a jax PRNG key (module docstring: how it is folded).
     - `dt`: step (radians of rotation), shorter than each layer passage `eps*pi`; each
       rotation takes `ceil(theta/dt)` equal steps.
@@ -459,6 +519,9 @@ def period_map(points, protocol: Protocol, periods: int = 1, *, D, where: str = 
     - `log_fn`: where the estimate and progress lines go besides the logger
       `tumbler_ode.diffusion` (default: stderr for runs estimated over `VERBOSE_S`).
     - `max_seconds`: refuse runs estimated longer (default `MAX_SECONDS`).
+    - `D_bulk`: the bulk's diffusion coefficient `>= 0` with `where="layer"` (default 0);
+      `0 < D_bulk != D` takes the two-region step (`boundaries.skew_step`: the skew
+      interface rule, `docs/MODEL.md`), every tracer diffusing (no bulk jump).
 
     **Returns:** a `SplitResult` (NumPy).
 
@@ -466,28 +529,40 @@ def period_map(points, protocol: Protocol, periods: int = 1, *, D, where: str = 
     `ValueError`, with the estimate) for a run too big.
     """
     return _integrate(points, protocol, periods, D, where, key, dt, first_period, False,
-                      log_fn, max_seconds)
+                      log_fn, max_seconds, D_bulk)
 
 
 def trajectory(points, protocol: Protocol, periods: int, *, D, where: str = "layer",
                key=0, dt: float = DT_DEFAULT, first_period: int = 0,
                log_fn: Callable[[str], object] | None = None,
-               max_seconds: float | None = None) -> SplitResult:
+               max_seconds: float | None = None, D_bulk: float = 0.0) -> SplitResult:
     """`period_map` keeping the points after every period: `points` of the result has shape
     `(periods + 1, ..., 3)` (index 0: the input); bitwise the numbers of `period_map`."""
     return _integrate(points, protocol, periods, D, where, key, dt, first_period, True,
-                      log_fn, max_seconds)
+                      log_fn, max_seconds, D_bulk)
 
 
-def diffuse(points, time: float, *, D, key=0, dt: float = DT_DEFAULT) -> SplitResult:
+def diffuse(points, time: float, *, D, key=0, dt: float = DT_DEFAULT,
+            D_bulk: float | None = None, eps: float | None = None) -> SplitResult:
     """Pure diffusion (no flow) for the time `time` in the half ball, reflected at the free
-    surface and the wall: `S(h)^n`, `h = time / ceil(time / dt)` (the analytic checks).
+    surface and the wall: `S(h)^n`, `h = time / ceil(time / dt)` (the analytic checks);
+    `D` everywhere, or, with `D_bulk` and `eps`, `D` in the flowing layer of depth `eps` of
+    the z-rotation (`-eps sqrt(1 - x^2 - z^2) < y`) and `D_bulk > 0` in its bulk (the
+    two-region step `boundaries.skew_step`).
 
     **Returns:** a `SplitResult` (`layer_steps` the steps).
     """
     model.check_points(points)
     time = model.check_positive(time, "time", allow_zero=True)
     D, dt = check_options(D, "everywhere", dt)
+    if (D_bulk is None) != (eps is None):
+        raise ValueError("diffuse takes D_bulk and eps together (two regions) or neither")
+    if D_bulk is not None:
+        D_bulk = check_bulk(D_bulk, D, "layer")
+        if D_bulk == 0.0 or D == 0.0:
+            raise ValueError(f"diffuse with two regions needs D > 0 and D_bulk > 0, got "
+                             f"D={D!r}, D_bulk={D_bulk!r}")
+        eps = model.check_eps(eps)
     pts = np.asarray(points, dtype=np.float64)
     lead = pts.shape[:-1]
     flat = pts.reshape(-1, 3)
@@ -498,7 +573,8 @@ def diffuse(points, time: float, *, D, key=0, dt: float = DT_DEFAULT) -> SplitRe
     seeds = noise.stream_keys(_key(key), flat.shape[0])
     q, out, rf = _run_pure(jnp.asarray(flat[:, 0]), jnp.asarray(flat[:, 1]),
                            jnp.asarray(flat[:, 2]), seeds, jnp.float64(time), jnp.float64(D),
-                           n=n)
+                           None if D_bulk is None else jnp.float64(D_bulk),
+                           None if eps is None else jnp.float64(eps), n=n)
     return SplitResult(np.asarray(q).reshape(lead + (3,)), z + n,
                        np.asarray(rf).reshape(lead).astype(np.int64),
                        np.asarray(out).reshape(lead).astype(np.int64), n, n)

@@ -48,7 +48,9 @@ class SDE(Method):
     `solver` one of `diffusion.SOLVERS`; `seed` keys the Brownian paths (tracer `i` of a call
     uses `fold_in(seed, i)`, rotation `m` of it `fold_in(fold_in(seed, i), m)`): the same
     seed gives the same numbers. Failed points cannot occur (every step ends in the half
-    ball)."""
+    ball). `D_bulk` (a pytree field, default 0): the bulk's coefficient with
+    `where="layer"`; in the Fickian form `0 < D_bulk != D` takes the two-region step of
+    `Split` at the grid times (`boundaries.skew_step`)."""
 
     D: float = eqx.field(static=True, default=0.0)
     where: str = eqx.field(static=True, default="layer")
@@ -56,6 +58,7 @@ class SDE(Method):
     dt: float = eqx.field(static=True, default=0.01)
     seed: int = eqx.field(static=True, default=0)
     form: str = eqx.field(static=True, default="fickian")
+    D_bulk: float = 0.0
     name: ClassVar[str] = "sde"
     is_stochastic: ClassVar[bool] = True
     diffuses: ClassVar[bool] = True
@@ -63,7 +66,8 @@ class SDE(Method):
     one_call_trajectory: ClassVar[bool] = True
 
     def __check_init__(self):
-        _diffusion()._check_options(self.D, self.where, self.solver, self.dt, None, self.form)
+        _diffusion()._check_options(self.D, self.where, self.solver, self.dt, None, self.form,
+                                    self.D_bulk)
         model.check_int(self.seed, "seed", 0)
 
     @property
@@ -72,7 +76,7 @@ class SDE(Method):
 
     def _kw(self):
         return dict(D=self.D, where=self.where, key=self.seed, solver=self.solver, dt=self.dt,
-                    form=self.form)
+                    form=self.form, D_bulk=float(self.D_bulk))
 
     def rotate(self, points, axis, eps, theta, *, index=0):
         """One rotation about `axis` with Brownian motion. `index` picks the Brownian path
@@ -106,11 +110,16 @@ class SDE(Method):
         return _result(r, t0, trajectory=True)
 
     def with_diffusion(self, D: float) -> SDE:
-        """The same method with the diffusion coefficient `D` (a Péclet sweep)."""
-        return SDE(D=float(D), where=self.where, solver=self.solver, dt=self.dt,
-                   seed=self.seed, form=self.form)
+        """The same method with the diffusion coefficient `D` (a Péclet sweep; `D_bulk`
+        scaled by the same factor)."""
+        D = float(D)
+        Db = float(self.D_bulk) * D / self.D if self.D > 0 and D > 0 else 0.0
+        return SDE(D=D, where=self.where, solver=self.solver, dt=self.dt,
+                   seed=self.seed, form=self.form, D_bulk=Db)
 
     def describe(self) -> str:
         pe = _diffusion().peclet(self.D)
+        bulk = (f", D_bulk={float(self.D_bulk):g} in the bulk" if self.where == "layer"
+                and 0.0 < float(self.D_bulk) != self.D else "")
         return (f"sde {self.solver} dt={self.dt:g} D={self.D:g} (Pe = {pe:g}) in the "
-                f"{self.where} seed={self.seed} ({self.form})")
+                f"{self.where}{bulk} seed={self.seed} ({self.form})")

@@ -33,7 +33,10 @@ class Split(Method):
     splitting (`tumbler_ode.effects.splitting`): exact advection by the closed form and
     reflected Gaussian steps, `D` in the flowing layer of the current rotation and 0 in its
     bulk (`where="layer"`: the interface reflects the diffusive flux, a bulk tracer goes to
-    its next layer entry in one exact step) or everywhere; `dt` the step (radians of
+    its next layer entry in one exact step) or everywhere; `D_bulk` (a pytree field, default
+    0) the bulk's coefficient with `where="layer"`: `0 < D_bulk != D` takes the skew
+    interface rule (`boundaries.skew_step`, `docs/MODEL.md`, "The interface rule when
+    `0 < D_B != D_L`"), every tracer diffusing; `dt` the step (radians of
     rotation, shorter than each layer passage `eps*pi`); `seed` keys the random numbers
     (tracer `i` of a call uses the stream `fold_in(seed, i)`, step `k` of rotation `m` its
     counter `m 2^32 + k`): the same seed gives bitwise the same numbers. The diffusion step
@@ -45,6 +48,7 @@ class Split(Method):
     where: str = eqx.field(static=True, default="layer")
     dt: float = eqx.field(static=True, default=0.05)
     seed: int = eqx.field(static=True, default=0)
+    D_bulk: float = 0.0
     name: ClassVar[str] = "split"
     is_stochastic: ClassVar[bool] = True
     diffuses: ClassVar[bool] = True
@@ -52,7 +56,7 @@ class Split(Method):
     one_call_trajectory: ClassVar[bool] = True
 
     def __check_init__(self):
-        splitting.check_options(self.D, self.where, self.dt)
+        splitting.check_options(self.D, self.where, self.dt, self.D_bulk)
         model.check_int(self.seed, "seed", 0)
 
     @property
@@ -60,7 +64,8 @@ class Split(Method):
         return True
 
     def _kw(self):
-        return dict(D=self.D, where=self.where, key=self.seed, dt=self.dt)
+        return dict(D=self.D, where=self.where, key=self.seed, dt=self.dt,
+                    D_bulk=float(self.D_bulk))
 
     def rotate(self, points, axis, eps, theta, *, index=0):
         """One rotation about `axis` with diffusion; `index` is the rotation's index in
@@ -94,10 +99,16 @@ class Split(Method):
         return _result(r, t0, trajectory=True)
 
     def with_diffusion(self, D: float) -> Split:
-        """The same method with the diffusion coefficient `D` (a Péclet sweep)."""
-        return Split(D=float(D), where=self.where, dt=self.dt, seed=self.seed)
+        """The same method with the diffusion coefficient `D` (a Péclet sweep; `D_bulk`
+        scaled by the same factor, so the ratio `D_bulk / D` stays)."""
+        D = float(D)
+        Db = float(self.D_bulk) * D / self.D if self.D > 0 else 0.0
+        return Split(D=D, where=self.where, dt=self.dt, seed=self.seed,
+                     D_bulk=Db if D > 0 else 0.0)
 
     def describe(self) -> str:
         pe = 1.0 / self.D if self.D > 0 else float("inf")
+        bulk = f", D_bulk={float(self.D_bulk):g} in the bulk (skew interface)" if (
+            splitting.interface_rule(self.D, self.where, self.D_bulk) == "skew") else ""
         return (f"split (Fickian, Strang) dt={self.dt:g} D={self.D:g} (Pe = {pe:g}) in the "
-                f"{self.where} seed={self.seed}")
+                f"{self.where}{bulk} seed={self.seed}")
