@@ -2,7 +2,9 @@
 
 The particle scheme for `dc/dt + v.grad c = div(D grad c)` with `D` piecewise constant
 (`docs/MODEL.md`, "Fickian diffusion"): `D` in the flowing layer of the current rotation and 0
-in its bulk (`where="layer"`), or `D` everywhere (`where="everywhere"`). Each rotation by
+in its bulk (`where="layer"`), or `D` everywhere (`where="everywhere"`), or `D` in the layer
+and `0 < D_bulk != D` in the bulk (the skew interface rule, `boundaries.skew_step`: every
+tracer diffuses, no bulk jump). Each rotation by
 `theta` is cut into `n = ceil(theta / dt)` steps of `h = theta / n`, and one tracer's map is
 
     S(h/2) A(h) S(h) A(h) ... S(h) A(h) S(h/2)
