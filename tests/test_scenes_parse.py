@@ -67,6 +67,13 @@ MALFORMED = [
     (dict(effects={"diffusion": -1.0}), "[effects] diffusion:", "must be >= 0"),
     (dict(effects={"diffusion_where": "bulk"}), "[effects] diffusion_where:",
      "expected one of ['layer', 'everywhere']"),
+    (dict(effects={"diffusion_bulk": 1e-4}), "[effects] diffusion_bulk:",
+     "only used with [method] kind = 'sde' or 'split'"),
+    (dict(method={"kind": "split"}, effects={"diffusion": 1e-3, "diffusion_bulk": -1e-4}),
+     "[effects] diffusion_bulk:", "must be >= 0"),
+    (dict(method={"kind": "split"}, effects={"diffusion": 1e-3, "diffusion_bulk": 1e-4,
+                                             "diffusion_where": "everywhere"}),
+     "[effects] diffusion_bulk:", "conflicts with where='everywhere'"),
     (dict(method={"kind": "sde"}, effects={"diffusion": 1e-3}, outputs={"poincare": {}}),
      "[outputs.poincare]:", "diffusing seeds leave the shell"),
     (dict(tracers={"kind": "shell", "rbar": 0.5, "band_width": 1.0}), "[tracers] band_width:",
@@ -246,3 +253,18 @@ def test_overrides_parse_toml_values_or_strings():
                                                   "outputs.pattern.formats=['png', 'pdf']"])
     assert raw == {"method": {"kind": "diffrax", "rtol": 1e-8, "events": False},
                    "outputs": {"pattern": {"formats": ["png", "pdf"]}}}
+
+
+@pytest.mark.parametrize("kind", ["split", "sde"])
+def test_diffusion_bulk_reaches_the_method(kind, tmp_path):
+    # the scene key is the method's D_bulk (the skew interface rule), not silently dropped
+    from tumbler_ode import methods
+
+    f = tmp_path / "skew.toml"
+    f.write_text(to_toml(base_scene(method={"kind": kind, "seed": 3},
+                                    effects={"diffusion": 1e-3, "diffusion_bulk": 1e-4})))
+    s = scenes.load_scene(f)
+    m = scenes.scene_method(s)
+    assert isinstance(m, methods.Split if kind == "split" else methods.SDE)
+    assert float(m.D_bulk) == 1e-4 and float(m.D) == 1e-3 and m.where == "layer"
+    assert "D_bulk=0.0001" in m.describe()

@@ -102,8 +102,8 @@ def method_from_table(table: dict, flowing_layer: bool = True,
     """A method from a scene file's `[method]` table (`kind`, `solver`, `rtol`, `atol`,
     `events`, `dt`, `seed`); with `flowing_layer=False`, solid-body rotation (`Rigid`) with
     that kind as its backend. `effects`: the scene's `[effects]` table (the diffusion
-    methods' `diffusion` and `diffusion_where`). `ValueError` for options the method
-    refuses."""
+    methods' `diffusion`, `diffusion_where` and `diffusion_bulk`). `ValueError` for options
+    the method refuses."""
     m = dict(table)
     kind = m.pop("kind")
     if kind == "pwi":
@@ -111,12 +111,13 @@ def method_from_table(table: dict, flowing_layer: bool = True,
     if kind == "split":
         e = effects or {}
         return Split(D=float(e.get("diffusion", 0.0)), where=e.get("diffusion_where", "layer"),
-                     dt=float(m.get("dt") or splitting.DT_DEFAULT), seed=int(m.get("seed", 0)))
+                     dt=float(m.get("dt") or splitting.DT_DEFAULT), seed=int(m.get("seed", 0)),
+                     D_bulk=float(e.get("diffusion_bulk", 0.0)))
     if kind == "sde":
         e = effects or {}
         return SDE(D=float(e.get("diffusion", 0.0)), where=e.get("diffusion_where", "layer"),
                    solver=m.get("solver") or "heun", dt=float(m.get("dt") or 0.01),
-                   seed=int(m.get("seed", 0)))
+                   seed=int(m.get("seed", 0)), D_bulk=float(e.get("diffusion_bulk", 0.0)))
     if not flowing_layer:
         if kind == "exact":
             return Rigid()

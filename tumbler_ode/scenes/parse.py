@@ -346,11 +346,19 @@ def _rule_diffusion(d: dict, g: _Given) -> dict:
     if eff["diffusion"] > 0 and not sde:
         g.err("[effects] diffusion", f"needs [method] kind = 'sde' or 'split' (the "
               f"deterministic method {mk!r} has no Brownian motion)")
-    if "diffusion" not in g("effects") and "diffusion_where" not in g("effects"):
-        return _with(d, "effects", _without(eff, "diffusion", "diffusion_where"))
-    if "diffusion_where" in g("effects") and not sde:
-        g.err("[effects] diffusion_where", f"only used with [method] kind = 'sde' or 'split' "
-              f"(kind is {mk!r})")
+    keys = ("diffusion", "diffusion_where", "diffusion_bulk")
+    if not any(k in g("effects") for k in keys):
+        return _with(d, "effects", _without(eff, *keys))
+    for k in keys[1:]:
+        if k in g("effects") and not sde:
+            g.err(f"[effects] {k}", f"only used with [method] kind = 'sde' or 'split' "
+                  f"(kind is {mk!r})")
+    if "diffusion_bulk" in g("effects") and sde:
+        try:
+            splitting.check_bulk(eff["diffusion_bulk"], eff.get("diffusion", 0.0),
+                                 eff.get("diffusion_where", "layer"))
+        except ValueError as e:
+            g.err("[effects] diffusion_bulk", str(e).replace("D_bulk", "diffusion_bulk", 1))
     return d
 
 
@@ -392,7 +400,8 @@ def _rule_sde_options(d: dict, g: _Given) -> dict:
         g.err("[method] dt", f"must be <= {diffusion.DT_MAX:g} for 'sde' (a layer passage "
               f"takes eps*pi), got {met['dt']!r}")
     d = _with(d, "method", met)
-    return _with(d, "effects", _defaults(d["effects"], diffusion=0.0, diffusion_where="layer"))
+    return _with(d, "effects", _defaults(d["effects"], diffusion=0.0, diffusion_where="layer",
+                                                diffusion_bulk=0.0))
 
 
 def _split_options(d: dict, g: _Given) -> dict:
@@ -412,7 +421,8 @@ def _split_options(d: dict, g: _Given) -> dict:
         g.err("[method] dt", str(e).removeprefix("dt ").removeprefix("(step, radians of "
                                                                      "rotation) "))
     d = _with(d, "method", met)
-    return _with(d, "effects", _defaults(d["effects"], diffusion=0.0, diffusion_where="layer"))
+    return _with(d, "effects", _defaults(d["effects"], diffusion=0.0, diffusion_where="layer",
+                                                diffusion_bulk=0.0))
 
 
 def _known_solver(d: dict, g: _Given, default: str, known, what: str) -> dict:

@@ -96,6 +96,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
                          lo=0.0),
         "diffusion_where": Key("choice", "where the tracers diffuse (split, sde)",
                                default="layer", choices=("layer", "everywhere")),
+        "diffusion_bulk": Key("number", "collisional diffusion coefficient D_B in the bulk "
+                              "(omega R^2) with diffusion_where = 'layer'; 0: none (the "
+                              "interface reflects); 0 < D_B != D: the skew interface rule "
+                              "(split, sde; a Peclet sweep keeps D_B / D)", default=0.0,
+                              lo=0.0),
     },
     "tracers": {
         "kind": Key("choice", "tracer set", required=True,
