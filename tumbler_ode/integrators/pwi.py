@@ -145,10 +145,40 @@ def _period(c, steps):
 #: memory every period.
 BLOCK = 8192
 
+#: Periods per pass of the compiled loop (`_passes`).
+UNROLL = 4
+
+
+def _passes(state, one, periods):
+    """`periods` (may be traced) applications of `one` to the `(k, n)` array `state`, in
+    one compiled loop of `UNROLL` periods per pass.
+
+    Why this shape (measured, `validation/bench_pwi.py`): with the coordinates as separate
+    loop variables XLA compiles a period into three loop fusions and three copies of the
+    state; as one stacked array a period is one fusion, and with `UNROLL` periods per pass
+    the copy of the loop state is made once per pass. The `optimization_barrier` between
+    periods keeps each period its own fusion: fused across periods, XLA regroups the
+    arithmetic (results 4e-15 apart after 200 periods) and recomputes shared terms. So each
+    period evaluates the same expressions as `trajectory`: `period_map` equals it bitwise
+    (`tests/test_pwi.py`; at `periods = 1`, which XLA compiles on its own, within 1e-16)
+    and equals the loop over separate variables it replaces bitwise. Single-threaded:
+    the loop's fusions are not split over the cores."""
+    def run(_, s):
+        for _j in range(UNROLL - 1):
+            s = lax.optimization_barrier(one(s))
+        return one(s)
+
+    state = lax.fori_loop(0, periods // UNROLL, run, state)
+    return lax.fori_loop(0, periods % UNROLL, lambda _, s: one(s), state)
+
 
 def _iterate(c, steps, periods):
     """`periods` (may be traced) periods of the coordinates `c`, in one compiled loop."""
-    return lax.fori_loop(0, periods, lambda _, c: _period(c, steps)[0], c)
+    def one(s):
+        return jnp.stack(_period((s[0], s[1], s[2]), steps)[0])
+
+    s = _passes(jnp.stack(c), one, periods)
+    return s[0], s[1], s[2]
 
 
 def _blocked(fn, c):
@@ -208,10 +238,29 @@ def period_map(points, protocol: Protocol, periods: int = 1):
     - `periods`: whole number `>= 0`.
 
     **Returns:** the points after the last period, same shape (NumPy float64); `|p|` is
-    unchanged and `y <= 0`.
+    unchanged and `y <= 0`. From `2 BLOCK` points on, the two halves run on two threads
+    (the compiled loop itself uses one core).
     """
     p, pr = _check(points, protocol, periods)
-    return np.asarray(_period_map_jit(p, pr, int(periods)))
+    q = np.asarray(p).reshape(-1, 3)
+    out = _on_two_threads(lambda h: _period_map_jit(h, pr, int(periods)), q)
+    return out.reshape(p.shape)
+
+
+def _on_two_threads(fn, q):
+    """`fn` (a compiled function of `(m, 3)` points, returning `(m, ...)`) on the two halves
+    of the `(n, 3)` NumPy array `q`, on two threads (JAX releases the GIL while the
+    compiled loop runs, and that loop runs on one core), so both cores work; `q` whole
+    below `2 BLOCK` points. An odd `n` gets the centre (a fixed point) appended, so the
+    halves have one shape (one compilation). **Returns:** the outputs (NumPy),
+    concatenated."""
+    n = len(q)
+    if n < 2 * BLOCK:
+        return np.asarray(fn(jnp.asarray(q)))
+    halves = np.split(np.concatenate([q, np.zeros((n % 2, 3))]), 2)
+    with ThreadPoolExecutor(2) as ex:
+        out = list(ex.map(lambda h: np.asarray(fn(jnp.asarray(h))), halves))
+    return np.concatenate(out)[:n]
 
 
 @functools.partial(jax.jit, static_argnames=("periods",))
@@ -410,6 +459,8 @@ def _cut_proximity(c, steps, periods, g):
             g = jnp.maximum(g, a * a + w * w)
         return x, y, z, g
 
+    # the loop over separate variables (not `_passes`): with the distance tracked, the
+    # stacked state is slower (3.7-5.1 ns against 2.5 ns per point-period, measured)
     return lax.fori_loop(0, periods, period, c + (g,))
 
 
@@ -433,16 +484,11 @@ def _orbit_jit(points, protocol, lengths):
 
 def _orbit_distances(q, protocol, ns):
     """Chord distance of each point's orbit to the nearest cutting line within the first
-    `n` periods, for each `n` in the sorted `ns`: array `(len(q), len(ns))`. The points are
-    split in two halves run on two threads (JAX releases the GIL while the compiled loop
-    runs), so both cores work."""
+    `n` periods, for each `n` in the sorted `ns`: array `(len(q), len(ns))`, on both cores
+    (`_on_two_threads`)."""
     pr = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), protocol)
     lengths = jnp.asarray(np.diff(np.concatenate([[0], ns])), jnp.int64)
-    halves = np.array_split(q, 2) if len(q) >= 2 * BLOCK else [q]
-    with ThreadPoolExecutor(len(halves)) as ex:
-        gs = list(ex.map(lambda h: np.asarray(_orbit_jit(jnp.asarray(h), pr, lengths)),
-                         halves))
-    g = np.concatenate(gs)
+    g = _on_two_threads(lambda h: _orbit_jit(h, pr, lengths), q)
     R = np.linalg.norm(q, axis=1)[:, None]
     return np.sqrt(np.maximum(2.0 * R * (R - np.sqrt(g)), 0.0))
 
