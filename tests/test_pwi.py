@@ -240,14 +240,29 @@ def test_coverage_estimators_agree_and_the_line_bracket_holds():
 def test_coverage_against_the_peer_code():
     # Phi of T. F. Lynn's program (the CUDA code of Park et al., Phys. Rev. E 95, 042208
     # (2017), ported to the CPU with its kernel as written), as reported in the project's
-    # issue 31; its error taken as the binomial one of a 125,676-point grid. (90, 90) is
-    # left out: the peer's 0.0072 is 5 of its errors above the area of its lines and band,
-    # 0.0060 (test above; validation/val_pwi.py reports it)
+    # issue 31; its error taken as the binomial one of its grid, the 785,456 nodes of a
+    # 1000 x 1000 Lambert grid (validation/val_pwi.py --peer-convention reproduces the
+    # table on that grid)
     for th, n, d, peer in (((30.0, 30.0), 500, 0.01, 0.7031), ((60.0, 45.0), 100, 0.01, 0.6222),
                            ((15.0, 75.0), 200, 0.004, 0.4597)):
         c = pwi.coverage(Protocol.symmetric_deg(0.1, *th), n, d, samples=60000, seed=9)
-        peer_err = np.sqrt(peer * (1 - peer) / 125676)
+        peer_err = np.sqrt(peer * (1 - peer) / 785456)
         assert abs(c.phi[0, 0] - peer) <= 3 * np.hypot(c.err[0, 0], peer_err), (th, c.phi)
+    # (90, 90): the peer's 0.0072 is 1.2 times the area of its lines and band (0.0060,
+    # test above). Its lines x = 0 and z = 0 lie on the grid's axes, between two node
+    # columns that the band |x| < d/2 always holds and two it never holds: the grid's
+    # quadrature over-counts them. On the peer's grid the orbit method gives the peer's
+    # value; on the same grid turned off the axes, or a 400 x 400 one, it does not.
+    pr = Protocol.symmetric_deg(0.1, 90.0, 90.0)
+    grid = pwi.lambert_grid(1000)
+    assert len(grid) == 785456
+    assert abs(pwi.coverage(pr, 200, 0.004, points=grid).phi[0, 0] - 0.0072) < 5e-5
+    a = np.radians(37.0)
+    turned = grid @ np.array([[np.cos(a), 0, -np.sin(a)], [0, 1, 0], [np.sin(a), 0, np.cos(a)]])
+    s = 0.002 * np.sqrt(1 - 0.004**2 / 16)
+    area = 3 * s - 6 * s * s / np.pi
+    assert abs(pwi.coverage(pr, 200, 0.004, points=turned).phi[0, 0] - area) < 3e-4
+    assert pwi.coverage(pr, 200, 0.004, points=pwi.lambert_grid(400)).phi[0, 0] < 0.003
 
 
 def test_bad_input_is_refused_in_the_users_units():
@@ -269,7 +284,7 @@ def test_bad_input_is_refused_in_the_users_units():
 
 def test_lambert_grid_is_the_peers_grid_and_equal_in_area():
     q = pwi.lambert_grid(400)
-    assert len(q) == 125676                     # the peer code's point count (issue 31)
+    assert len(q) == 125676                     # the issue's timing run (issue 31)
     assert np.allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-14)
     assert (q[:, 1] <= 0).all()
     # equal area: a zone's area is linear in y, so half the nodes lie above y = -1/2

@@ -22,11 +22,13 @@ Checks:
 - **Coverage against the peer code.** The four cases of issue 31: Phi of T. F. Lynn's
   program (the CUDA code of Park et al., Phys. Rev. E 95, 042208 (2017), ported to the CPU
   with its kernel as written; values as reported in the issue, their error taken as the
-  binomial one of the 125,676 points of the issue's timing run) against `pwi.coverage`
-  (orbit method): within 3 combined errors for the three generic protocols; (90, 90), where
-  the lines lie on the free surface, against the area of its lines and free-surface band
-  (`3 s - 6 s^2 / pi`, `s = (d/2) sqrt(1 - d^2/16)`; `tests/test_pwi.py` derives it), the
-  peer's value reported beside it.
+  binomial one of the 785,456 nodes of its 1000 x 1000 Lambert grid) against
+  `pwi.coverage` (orbit method): within 3 combined errors for the three generic protocols;
+  (90, 90), where the lines lie on the free surface, against the area of its lines and
+  free-surface band (`3 s - 6 s^2 / pi`, `s = (d/2) sqrt(1 - d^2/16)`; `tests/test_pwi.py`
+  derives it), and on the peer's grid against the peer's value, 0.0072: the lines `x = 0`
+  and `z = 0` lie on that grid's axes, and its quadrature over-counts them
+  (`--peer-convention`, `validation/results/pwi_peer_convention.md`).
 - **The two estimators.** The orbit method against the line method at line spacings
   `d/4 ... d/32`: the line method's bracket shrinks as `h^2`, and its midpoint agrees with
   the orbit method within the combined errors.
@@ -35,7 +37,8 @@ Checks:
   slope of `log Phi` against `log d` (Minkowski: `Phi ~ d^(2 - D)`) and by box counting
   of the line samples on the equal-area Lambert disk.
 
-Usage: `python validation/val_pwi.py [--quick | --full] [--out DIR]`
+Usage: `python validation/val_pwi.py [--quick | --full] [--out DIR]`; the reports
+`--convergence` and `--peer-convention` (`main`).
 """
 
 from __future__ import annotations
@@ -71,7 +74,11 @@ P99_CONVERGED = 10.0
 #: Issue 31's table: (theta_z, theta_x) deg, N, d, Phi of the peer code (see the docstring).
 PEER = (((30.0, 30.0), 500, 0.01, 0.7031), ((60.0, 45.0), 100, 0.01, 0.6222),
         ((15.0, 75.0), 200, 0.004, 0.4597), ((90.0, 90.0), 200, 0.004, 0.0072))
-PEER_POINTS = 125676
+#: The peer's grid: the cell centres of a 1000 x 1000 grid on the Lambert disk, 785,456
+#: nodes inside (`pwi.lambert_grid(PEER_GRID)`; `--peer-convention` reproduces the table
+#: on it). Its binomial error is the scale of the peer's error.
+PEER_GRID = 1000
+PEER_POINTS = 785456
 PEER_PERIODS = (1, 2, 5, 10, 20, 50, 100, 200, 500)
 PEER_THICKNESS = (0.001, 0.002, 0.004, 0.01, 0.02, 0.04)
 #: The thicknesses of the Minkowski fit, and the box sizes of the box counting (the scales
@@ -115,6 +122,9 @@ def peer_cases(cfg):
         out[th] = dict(cov=c, n=n, d=d, i=i, k=k, peer=ref, peer_err=peer_err,
                        phi=float(c.phi[i, k]), err=float(c.err[i, k]),
                        minkowski_D=2.0 - slope, box=box_dimension(pr, cfg["box_periods"]))
+        if th == (90.0, 90.0):       # the peer's value is its grid's (--peer-convention)
+            g = pwi.coverage(pr, n, d, points=pwi.lambert_grid(PEER_GRID))
+            out[th]["peer_grid_phi"] = float(g.phi[0, 0])
     return out
 
 
@@ -390,8 +400,13 @@ def run(mode: str, out) -> dict:
             checks.append(V.check(f"{name}: the area of its lines and free-surface band",
                                   abs(r["phi"] - want) <= 4 * r["err"], r["phi"],
                                   f"within 4 errors of {want:.5f}"))
-            note = (f"reported, not a criterion: the band definition (lines and band "
-                    f"{want:.4f})")
+            pg = r["peer_grid_phi"]
+            checks.append(V.check(f"{name} on the peer's {PEER_GRID} x {PEER_GRID} grid: "
+                                  "the peer's value (its grid's quadrature error)",
+                                  abs(pg - r["peer"]) <= 5e-5, pg,
+                                  f"{r['peer']:g} to its last digit"))
+            note = (f"criterion: the area of its lines and band ({want:.4f}); on the "
+                    f"peer's grid {pg:.5f}")
         else:
             checks.append(V.check(f"{name} against the peer code", abs(z) <= 3.0, z,
                                   "|difference| <= 3 combined errors"))
@@ -659,25 +674,186 @@ def convergence_md(res: dict) -> str:
     return "\n".join(md)
 
 
+# --------------------------------------------------------------------------------------
+# The peer code's counting convention (issue 31: its (90, 90) value)
+# --------------------------------------------------------------------------------------
+
+#: The peer's program: T. F. Lynn, `coverage.cu` (github.com/lynntf/bst-fractal), output
+#: 8 ("just coverage"). Read for its convention, not copied: it seeds the cell centres of
+#: an n x n grid on the Lambert disk, iterates each node with the inverse map (in its own
+#: axes), counts a node once when |y| < the threshold just after any rotation, and divides
+#: by the nodes inside the disk. Our map in the issue's conventions is that map conjugated
+#: by the mirror x -> -x (issue 31), and the grid and |y| are symmetric under it.
+PEER_SOURCE = "github.com/lynntf/bst-fractal, coverage.cu (output 8)"
+#: Grids and rotations of the (90, 90) study.
+PEER_GRIDS_9090 = (400, 401, 800, 1000, 1024, 2000)
+PEER_TURNS_DEG = (10.0, 37.0)
+
+
+def peer_band(protocol, periods: int, d: float, points, half_width: float | None = None,
+              inverse: bool = True):
+    """The peer's rule with our map: a point is covered when, just after some rotation of
+    its first `periods` periods, it lies within `half_width` (default `d/2`) of the
+    free-surface plane, `|y| < half_width` (the band below the whole free-surface circle,
+    both ends of every diameter). Like the peer, the points are iterated with the inverse
+    map (`inverse`): the rotations in reverse order, each by `pi - (theta mod pi)` (the
+    phase shift `s -> s - theta mod pi`). The map preserves area, so the forward map gives
+    the same `Phi` up to where the grid samples it. **Returns:** boolean array, one per
+    point."""
+    import jax
+    import jax.numpy as jnp
+    from jax import lax
+
+    h = 0.5 * d if half_width is None else float(half_width)
+    steps = [(axis, float(theta)) for axis, _e, theta in protocol.steps()]
+    if inverse:
+        steps = [(axis, np.pi - float(np.mod(theta, np.pi))) for axis, theta in steps[::-1]]
+
+    @jax.jit
+    def run(q):
+        def period(_, c):
+            x, y, z, hit = c
+            for axis, th in steps:
+                if axis == "z":
+                    x, y, _ = pwi.rotate_plane(x, y, th)
+                else:
+                    z, y, _ = pwi.rotate_plane(z, y, th)
+                hit = hit | (jnp.abs(y) < h)
+            return x, y, z, hit
+
+        c0 = (q[:, 0], -jnp.abs(q[:, 1]), q[:, 2], jnp.zeros(q.shape[0], bool))
+        return lax.fori_loop(0, periods, period, c0)[3]
+
+    return np.asarray(run(jnp.asarray(points, jnp.float64)))
+
+
+def _turned(q, deg):
+    """The points `q` turned by `deg` degrees about the vertical (y) axis."""
+    a = np.radians(deg)
+    c, s = np.cos(a), np.sin(a)
+    return np.stack((c * q[:, 0] + s * q[:, 2], q[:, 1], -s * q[:, 0] + c * q[:, 2]), -1)
+
+
+def peer_convention(samples: int = 1000000) -> dict:
+    """The peer's table reproduced under its convention, and what its (90, 90) value is."""
+    grid = pwi.lambert_grid(PEER_GRID)
+    cases = []
+    for th, n, d, ref in PEER:
+        pr = Protocol.symmetric_deg(0.1, *th)
+        band = peer_band(pr, n, d, grid)
+        forward = peer_band(pr, n, d, grid, inverse=False)
+        orbit_grid = pwi.coverage(pr, n, d, points=grid)
+        rnd = pwi.coverage(pr, n, d, samples=samples, seed=1)
+        row = dict(theta_deg=list(th), N=n, d=d, peer=ref, grid_points=len(grid),
+                   peer_rule_on_grid=float(band.mean()),
+                   peer_rule_forward_on_grid=float(forward.mean()),
+                   orbit_on_grid=float(orbit_grid.phi[0, 0]),
+                   orbit_random=float(rnd.phi[0, 0]), orbit_random_err=float(rnd.err[0, 0]),
+                   binomial_se_grid=float(np.sqrt(ref * (1 - ref) / len(grid))))
+        if th == (90.0, 90.0):
+            row["analytic"] = float(phi_9090(d, n))
+        cases.append(row)
+    th, n, d, ref = PEER[-1]
+    pr = Protocol.symmetric_deg(0.1, *th)
+    grids = []
+    for g in PEER_GRIDS_9090:
+        q = pwi.lambert_grid(g)
+        grids.append(dict(n=g, points=len(q), peer_rule=float(peer_band(pr, n, d, q).mean()),
+                          orbit=float(pwi.coverage(pr, n, d, points=q).phi[0, 0])))
+    turns = [dict(deg=a, peer_rule=float(peer_band(pr, n, d, _turned(grid, a)).mean()),
+                  orbit=float(pwi.coverage(pr, n, d, points=_turned(grid, a)).phi[0, 0]))
+             for a in PEER_TURNS_DEG]
+    full = float(peer_band(pr, n, d, grid, half_width=d).mean())
+    # the columns of the grid next to the lines x = 0 and z = 0: Lambert coordinates
+    # X = +-1/n, +-3/n (unit disk), |x| = f |X| with f = sqrt(2 - rho^2) in [1, sqrt 2]
+    col = [dict(X=k / PEER_GRID, x_min=k / PEER_GRID, x_max=np.sqrt(2.0) * k / PEER_GRID)
+           for k in (1, 3)]
+    return dict(source=PEER_SOURCE, grid=PEER_GRID, cases=cases, grids_9090=grids,
+                turned_grid_9090=turns, full_width_band_9090=full, columns=col,
+                samples=samples)
+
+
+def peer_convention_md(res: dict) -> str:
+    """The Markdown report of `peer_convention`."""
+    g = res["grid"]
+    md = ["# The peer code's coverage convention (issue 31)", "",
+          f"Made by `python validation/val_pwi.py --peer-convention` "
+          f"({res.get('wall_s', 0):.0f} s at load {res.get('load', [0])[0]:.1f}). Source "
+          f"of the convention: {res['source']}.", "",
+          f"The peer seeds the cell centres of a {g} x {g} grid on the equal-area Lambert "
+          "disk (`pwi.lambert_grid`), iterates every node, counts it once when `|y| < d/2` "
+          "just after any rotation (the band below the whole free-surface circle), and "
+          "divides by the nodes inside the disk. `peer rule` is that rule with our map "
+          "(iterated backwards, as the peer does; `forward map`: iterated forwards); "
+          "`orbit` is `pwi.coverage` (orbit method, chord distance to each cutting line) "
+          f"on the same grid; `random` is `pwi.coverage` on {res['samples']:,} random "
+          "points (± its error).", "",
+          V.md_table(["(theta_z, theta_x)", "N", "d", "peer", f"peer rule, {g}^2 grid",
+                      "same, forward map", f"orbit, {g}^2 grid", "orbit, random",
+                      "analytic"],
+                     [[f"({c['theta_deg'][0]:g}, {c['theta_deg'][1]:g})", c["N"], c["d"],
+                       f"{c['peer']:.4f}", f"{c['peer_rule_on_grid']:.5f}",
+                       f"{c['peer_rule_forward_on_grid']:.5f}", f"{c['orbit_on_grid']:.5f}",
+                       f"{c['orbit_random']:.5f} ± {c['orbit_random_err']:.5f}",
+                       f"{c['analytic']:.5f}" if "analytic" in c else "-"]
+                      for c in res["cases"]]), "",
+          "## (90, 90): the value depends on the grid, not on the rule", "",
+          "The lines of (90, 90) are `x = 0` and `z = 0`, the grid's own mirror axes, plus "
+          "the free-surface band. The band `|x| < d/2` holds a node column at Lambert "
+          "`X` when `f |X| < d/2`, `f = sqrt(2 - rho^2)` from 1 (rim) to sqrt 2 (pole):",
+          "", V.md_table(["grid n", "nodes", "peer rule", "orbit"],
+                         [[r["n"], f"{r['points']:,}", f"{r['peer_rule']:.5f}",
+                           f"{r['orbit']:.5f}"] for r in res["grids_9090"]]), "",
+          f"The {g}^2 grid turned about the vertical axis (lines no longer on its axes):", "",
+          V.md_table(["turn (deg)", "peer rule", "orbit"],
+                     [[f"{r['deg']:g}", f"{r['peer_rule']:.5f}", f"{r['orbit']:.5f}"]
+                      for r in res["turned_grid_9090"]]), "",
+          f"With `|y| < d` (the thickness taken as the half-width) the {g}^2 grid gives "
+          f"{res['full_width_band_9090']:.5f}, not the peer's value: the peer's threshold "
+          "is `d/2`.", ""]
+    c1, c3 = res["columns"]
+    area = res["cases"][-1]["analytic"]
+    lo = min(r["peer_rule"] for r in res["grids_9090"]) / area
+    hi = max(r["peer_rule"] for r in res["grids_9090"]) / area
+    md += [f"On the {g}^2 grid the columns next to each line sit at `X = ±{c1['X']:g}` "
+           f"(`|x|` from {c1['x_min']:.4f} to {c1['x_max']:.4f}, always inside `|x| < "
+           f"d/2 = 0.002`) and `X = ±{c3['X']:g}` (`|x|` from {c3['x_min']:.4f}: never "
+           "inside). So the grid counts two whole columns per line, a width `4/n` in `X`, "
+           "where the band is `d/f` wide: it over-counts where `f > 1`, i.e. everywhere but "
+           f"the rim. Other grids place their nearest columns elsewhere and give {lo:.2f} "
+           f"to {hi:.2f} times the area. Turned, or with random points, every rule "
+           "gives the area of the lines and band, `3 s - 6 s^2/pi` (the `analytic` "
+           "column). The peer's 0.0072 is this grid's quadrature error at a protocol whose "
+           "lines lie on the grid's axes, not a different definition of `Phi`.", ""]
+    return "\n".join(md)
+
+
 def main(argv=None) -> int:
     """`python validation/val_pwi.py [--quick | --full] [--out DIR]`: this section;
     `python validation/val_pwi.py --convergence [--out DIR]`: the convergence report
-    (`pwi_convergence.json` and `.md`; default folder `validation/results`)."""
+    (`pwi_convergence.json` and `.md`; default folder `validation/results`);
+    `python validation/val_pwi.py --peer-convention [--out DIR]`: the peer code's
+    convention and its (90, 90) value (`pwi_peer_convention.json` and `.md`)."""
     import os
 
     args = list(sys.argv[1:] if argv is None else argv)
-    if "--convergence" not in args:
+    modes = {"--convergence": (convergence, convergence_md, "pwi_convergence"),
+             "--peer-convention": (peer_convention, peer_convention_md,
+                                   "pwi_peer_convention")}
+    mode = next((m for m in modes if m in args), None)
+    if mode is None:
         return V.script_main(NAME, argv)
-    args.remove("--convergence")
+    args.remove(mode)
+    fn, to_md, stem = modes[mode]
     out = Path(args[args.index("--out") + 1]) if "--out" in args else V.committed("results")
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     load = os.getloadavg()
-    res = convergence()
+    res = fn()
     res["wall_s"], res["load"] = time.perf_counter() - t0, load
-    V.write_json(out / "pwi_convergence.json", res)
-    (out / "pwi_convergence.md").write_text(convergence_md(res))
-    print(convergence_md(res))
+    V.write_json(out / f"{stem}.json", res)
+    (out / f"{stem}.md").write_text(to_md(res))
+    print(to_md(res))
     return 0
 
 

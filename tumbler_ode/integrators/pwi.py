@@ -401,7 +401,9 @@ def lambert_grid(n: int, rbar: float = 1.0) -> np.ndarray:
     disk radius `rho = 2 rbar sin(a/2)` (`a` the angle from the bottom pole) spans
     `[0, sqrt(2) rbar]`, `X = rho sin(phi)`, `Z = rho cos(phi)` as in the Lambert views of
     `plotting`. The map is equal-area, so the nodes sample the hemisphere uniformly in
-    area. `n = 400` gives 125,676 nodes, the point count of the peer code of issue 31.
+    area. `n = 1000` gives 785,456 nodes, the grid of the peer code's coverage table
+    (issue 31; `validation/val_pwi.py --peer-convention`), `n = 400` 125,676, its timing
+    run's.
 
     **Returns:** NumPy array `(m, 3)`, the nodes inside the disk, row-major in `(Z, X)`.
     """
