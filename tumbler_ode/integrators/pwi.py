@@ -97,11 +97,14 @@ def _turn(u, y, c, s):
     **Returns:** `(u', y', crossed)`.
 
     `y' = -|y1|` is the half turn's `y` where it applies and `y1 <= 0` elsewhere (one
-    select fewer than two `where`s; XLA vectorises `abs`)."""
+    select fewer than two `where`s; XLA vectorises `abs`). `crossed` is `y1 > 0`, or
+    `u1 < 0` where `y1 == 0`, written as one comparison of `where(y1 == 0, -u1, y1)`
+    (three operations instead of five; the same for every input, signed zeros included)."""
     u1 = u * c + y * s
     y1 = y * c - u * s
-    crossed = (y1 > 0.0) | ((y1 == 0.0) & (u1 < 0.0))
-    return jnp.where(crossed, -u1, u1), -jnp.abs(y1), crossed
+    n1 = -u1
+    crossed = jnp.where(y1 == 0.0, n1, y1) > 0.0
+    return jnp.where(crossed, n1, u1), -jnp.abs(y1), crossed
 
 
 def rotate_plane(u, y, theta):
