@@ -16,9 +16,11 @@ machine's load, recorded beside it, cancels as far as it can):
   against the same run without it;
 - `bench_closure.json`: the exact map in a `jax.jit` that closes over the protocol against
   the same map with the protocol passed as an argument;
-- `bench_pwi.json`: the cut-and-shuffle map (`pwi.period_map`'s compiled loop, and with the
-  distance to the cutting lines tracked) against a NumPy loop and C loops of the same
-  formulas built by the benchmark, and the time to `Phi` at (57, 57), `N = 500`.
+- `bench_pwi.json`: the cut-and-shuffle map (`pwi.period_map`'s compiled loop on one thread,
+  and with the distance to the cutting lines tracked) against a NumPy loop and C loops of
+  the same formulas built by the benchmark (one thread against one thread), `pwi.period_map`
+  on two threads against the C loop on two OpenMP threads, and the time to `Phi` at (57,
+  57), `N = 500`.
 
 `python validation/perf_table.py` prints the table; `--write` puts it into
 `validation/README.md` between the `perf-table` markers (`tests/test_validation.py` checks
@@ -161,28 +163,43 @@ def _faster(r: float) -> str:
 def _rows_pwi(d: dict) -> list[list[str]]:
     load = _load_text([d["load_before"][0], d["load_after"][0]])
     src = "`results/bench_pwi.json`"
+    threads = " (1 thread)" if "jax_cpu_over_wall" in d else ""
     what = (f"cut-and-shuffle map (PWI), per point-period ({d['points']:,} points x "
-            f"{d['periods']} periods, (57, 57))")
+            f"{d['periods']} periods, (57, 57)){threads}")
     val = f"{d['jax_ns']:.2f} ns"
     rows = [[what, val, f"NumPy, same formulas ({d['numpy_ns']:.1f} ns)",
              _faster(d["ratio_jax_vs_numpy"]), load, src]]
     if "c_plain_ns" in d:
+        plain = "the plain compiled loop: " if threads else ""
         rows += [
-            [what, val, f"C loop, one point at a time, `{d['c_plain_flags']}` "
+            [what, val, f"C loop, {plain}one point at a time, `{d['c_plain_flags']}` "
              f"({d['c_plain_ns']:.2f} ns)", _faster(d["ratio_jax_vs_c_plain"]), load, src],
             [what, val, f"C loop, vectorised, `{d['c_vectorised_flags']}` "
              f"({d['c_vectorised_ns']:.2f} ns)", _faster(d["ratio_jax_vs_c_vectorised"]),
-             load, src],
-            ["PWI map with the distance to the cutting lines tracked, per point-period",
-             f"{d['jax_tracked_ns']:.2f} ns", f"C loop, same, `{d['c_plain_flags']}` "
-             f"({d['c_tracked_ns']:.2f} ns)", _faster(d["ratio_jax_tracked_vs_c_tracked"]),
              load, src]]
+        if "c_blocked_ns" in d:
+            rows.append([what, val, f"C loop, vectorised, on blocks of {d['block']:,} points, "
+                         f"`{d['c_vectorised_flags']}` ({d['c_blocked_ns']:.2f} ns)",
+                         _faster(d["ratio_jax_vs_c_blocked"]), load, src])
+        if "c_blocked_2t_ns" in d:
+            rows.append(["PWI map, `pwi.period_map` on 2 threads, per point-period",
+                         f"{d['jax_2t_ns']:.2f} ns", "the same C loop on blocks, 2 OpenMP "
+                         f"threads ({d['c_blocked_2t_ns']:.2f} ns)",
+                         _faster(d["ratio_jax_2t_vs_c_blocked_2t"]), load, src])
+        rows.append(["PWI map with the distance to the cutting lines tracked, per "
+                     f"point-period{threads}", f"{d['jax_tracked_ns']:.2f} ns",
+                     f"C loop, same, `{d['c_plain_flags']}` ({d['c_tracked_ns']:.2f} ns)",
+                     _faster(d["ratio_jax_tracked_vs_c_tracked"]), load, src])
         ph = d["phi"]
-        rows.append([f"time to Phi, (57, 57), N = {ph['periods']}, d = {ph['thickness']:g}, "
-                     f"{ph['samples']:,} points (`pwi.coverage`, 2 threads)",
-                     f"{ph['jax_s']:.2f} s", f"C loop with the distance tracked, 1 thread "
-                     f"({ph['c_tracked_s']:.2f} s)", _faster(ph["ratio_c_over_jax"]), load,
-                     src])
+        what = (f"time to Phi, (57, 57), N = {ph['periods']}, d = {ph['thickness']:g}, "
+                f"{ph['samples']:,} points (`pwi.coverage`, 2 threads)")
+        rows.append([what, f"{ph['jax_s']:.2f} s", f"C loop with the distance tracked, "
+                     f"1 thread ({ph['c_tracked_s']:.2f} s)", _faster(ph["ratio_c_over_jax"]),
+                     load, src])
+        if "c_tracked_2t_s" in ph:
+            rows.append([what, f"{ph['jax_s']:.2f} s", "the same C loop, 2 OpenMP threads "
+                         f"({ph['c_tracked_2t_s']:.2f} s)", _faster(ph["ratio_c_2t_over_jax"]),
+                         load, src])
     return rows
 
 
