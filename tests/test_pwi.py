@@ -73,21 +73,27 @@ def test_hard_places_stay_on_their_shell_in_the_half_ball():
     np.testing.assert_array_equal(pwi.period_map(np.zeros((1, 3)), P5757, 3), np.zeros((1, 3)))
 
 
-def test_period_map_loop_is_the_trajectory_bitwise():
-    # period_map runs UNROLL periods per pass of its loop over blocks of BLOCK points;
-    # trajectory runs one period per step of a scan. Each period must evaluate the same
-    # expressions: equal bitwise at every remainder of periods / UNROLL, over several
-    # blocks and a part block, hard points included. (Fusing the periods of a pass, i.e.
-    # without the optimization barrier, gives results up to 4e-15 apart: this fails.)
-    # An odd number of points over 2 BLOCK: two threads, the second half padded.
+def test_period_map_loop_composes_bitwise():
+    # period_map runs UNROLL periods per pass of its loop over blocks of BLOCK points (the
+    # same block shape whatever the number of points), two halves on two threads from
+    # 2 BLOCK points on. Each period must be computed alike wherever it falls in a pass:
+    # then n periods equal a periods followed by n - a, bitwise, and a point's image does
+    # not depend on the points passed with it. (Fusing the periods of a pass, i.e.
+    # without the optimization barrier, breaks the first: 4e-16 apart; tried.)
     p = np.concatenate([pwi.uniform_on_shell(2 * pwi.BLOCK + 124, 1.0, 5), _hard_points()])
-    assert len(p) % 2 == 1
+    assert len(p) % 2 == 1                     # two threads, the second half padded
     for proto in (P5757, Protocol.symmetric_deg(0.1, 30.0, 140.0, order="xz")):
-        tr = pwi.trajectory(p, proto, 2 * pwi.UNROLL + 1)
-        for n in range(2, 2 * pwi.UNROLL + 2):
-            np.testing.assert_array_equal(pwi.period_map(p, proto, n), tr[n], err_msg=str(n))
-        # one period: XLA compiles a scan of length 1 on its own (1e-16 apart)
-        np.testing.assert_allclose(pwi.period_map(p, proto, 1), tr[1], rtol=0, atol=1e-15)
+        n = 2 * pwi.UNROLL + 1
+        q = pwi.period_map(p, proto, n)
+        for a in (1, 2, pwi.UNROLL + 1):
+            np.testing.assert_array_equal(pwi.period_map(pwi.period_map(p, proto, a), proto,
+                                                         n - a), q, err_msg=str(a))
+        np.testing.assert_array_equal(pwi.period_map(p[:1000], proto, n), q[:1000])
+        # the trajectory (a scan over whole arrays, compiled for their size) to rounding
+        tr = pwi.trajectory(p, proto, n)
+        for k in range(1, n + 1):
+            np.testing.assert_allclose(pwi.period_map(p, proto, k), tr[k], rtol=0,
+                                       atol=1e-15 * k)
 
 
 def test_eps_to_zero_limit_of_the_exact_map():

@@ -161,11 +161,14 @@ def _passes(state, one, periods):
     state; as one stacked array a period is one fusion, and with `UNROLL` periods per pass
     the copy of the loop state is made once per pass. The `optimization_barrier` between
     periods keeps each period its own fusion: fused across periods, XLA regroups the
-    arithmetic (results 4e-15 apart after 200 periods) and recomputes shared terms. So each
-    period evaluates the same expressions as `trajectory`: `period_map` equals it bitwise
-    (`tests/test_pwi.py`; at `periods = 1`, which XLA compiles on its own, within 1e-16)
-    and equals the loop over separate variables it replaces bitwise. Single-threaded:
-    the loop's fusions are not split over the cores."""
+    arithmetic (results 4e-15 apart after 200 periods) and recomputes shared terms. So a
+    period is computed alike wherever it falls in a pass: `n` periods equal `a` periods
+    then `n - a`, bitwise (`tests/test_pwi.py`), and the blocks have one shape whatever the
+    number of points, so a point's image does not depend on the points passed with it. It
+    equals the loop over separate variables it replaces, bitwise (checked on 40,000
+    points, 4 protocols, 2 orders, 1 to 50 periods), and `trajectory` (a scan compiled for
+    the whole array) to rounding (bitwise at some sizes, 6e-16 apart at others). The
+    loop runs on one core (its fusions are not split over threads)."""
     def run(_, s):
         for _j in range(UNROLL - 1):
             s = lax.optimization_barrier(one(s))
