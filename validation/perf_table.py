@@ -182,9 +182,12 @@ def _rows_pwi(d: dict) -> list[list[str]]:
                          f"`{d['c_vectorised_flags']}` ({d['c_blocked_ns']:.2f} ns)",
                          _faster(d["ratio_jax_vs_c_blocked"]), load, src])
         if "c_blocked_2t_ns" in d:
-            rows.append(["PWI map, `pwi.period_map` on 2 threads, per point-period",
+            # CPU time over wall time: 2 where both threads had a core, 1 where one did
+            rows.append(["PWI map, `pwi.period_map` on 2 threads, per point-period (CPU "
+                         f"time / wall time {d['jax_2t_cpu_over_wall']:.2f})",
                          f"{d['jax_2t_ns']:.2f} ns", "the same C loop on blocks, 2 OpenMP "
-                         f"threads ({d['c_blocked_2t_ns']:.2f} ns)",
+                         f"threads ({d['c_blocked_2t_ns']:.2f} ns; CPU / wall "
+                         f"{d['c_blocked_2t_cpu_over_wall']:.2f})",
                          _faster(d["ratio_jax_2t_vs_c_blocked_2t"]), load, src])
         rows.append(["PWI map with the distance to the cutting lines tracked, per "
                      f"point-period{threads}", f"{d['jax_tracked_ns']:.2f} ns",
