@@ -97,11 +97,14 @@ def _turn(u, y, c, s):
     **Returns:** `(u', y', crossed)`.
 
     `y' = -|y1|` is the half turn's `y` where it applies and `y1 <= 0` elsewhere (one
-    select fewer than two `where`s; XLA vectorises `abs`)."""
+    select fewer than two `where`s; XLA vectorises `abs`). `crossed` is `y1 > 0`, or
+    `u1 < 0` where `y1 == 0`, written as one comparison of `where(y1 == 0, -u1, y1)`
+    (three operations instead of five; the same for every input, signed zeros included)."""
     u1 = u * c + y * s
     y1 = y * c - u * s
-    crossed = (y1 > 0.0) | ((y1 == 0.0) & (u1 < 0.0))
-    return jnp.where(crossed, -u1, u1), -jnp.abs(y1), crossed
+    n1 = -u1
+    crossed = jnp.where(y1 == 0.0, n1, y1) > 0.0
+    return jnp.where(crossed, n1, u1), -jnp.abs(y1), crossed
 
 
 def rotate_plane(u, y, theta):
@@ -145,10 +148,43 @@ def _period(c, steps):
 #: memory every period.
 BLOCK = 8192
 
+#: Periods per pass of the compiled loop (`_passes`).
+UNROLL = 4
+
+
+def _passes(state, one, periods):
+    """`periods` (may be traced) applications of `one` to the `(k, n)` array `state`, in
+    one compiled loop of `UNROLL` periods per pass.
+
+    Why this shape (measured, `validation/bench_pwi.py`): with the coordinates as separate
+    loop variables XLA compiles a period into three loop fusions and three copies of the
+    state; as one stacked array a period is one fusion, and with `UNROLL` periods per pass
+    the copy of the loop state is made once per pass. The `optimization_barrier` between
+    periods keeps each period its own fusion: fused across periods, XLA regroups the
+    arithmetic (results 4e-15 apart after 200 periods) and recomputes shared terms. So a
+    period is computed alike wherever it falls in a pass: `n` periods equal `a` periods
+    then `n - a`, bitwise (`tests/test_pwi.py`), and the blocks have one shape whatever the
+    number of points, so a point's image does not depend on the points passed with it. It
+    equals the loop over separate variables it replaces, bitwise (checked on 40,000
+    points, 4 protocols, 2 orders, 1 to 50 periods), and `trajectory` (a scan compiled for
+    the whole array) to rounding (bitwise at some sizes, 6e-16 apart at others). The
+    loop runs on one core (its fusions are not split over threads)."""
+    def run(_, s):
+        for _j in range(UNROLL - 1):
+            s = lax.optimization_barrier(one(s))
+        return one(s)
+
+    state = lax.fori_loop(0, periods // UNROLL, run, state)
+    return lax.fori_loop(0, periods % UNROLL, lambda _, s: one(s), state)
+
 
 def _iterate(c, steps, periods):
     """`periods` (may be traced) periods of the coordinates `c`, in one compiled loop."""
-    return lax.fori_loop(0, periods, lambda _, c: _period(c, steps)[0], c)
+    def one(s):
+        return jnp.stack(_period((s[0], s[1], s[2]), steps)[0])
+
+    s = _passes(jnp.stack(c), one, periods)
+    return s[0], s[1], s[2]
 
 
 def _blocked(fn, c):
@@ -208,10 +244,29 @@ def period_map(points, protocol: Protocol, periods: int = 1):
     - `periods`: whole number `>= 0`.
 
     **Returns:** the points after the last period, same shape (NumPy float64); `|p|` is
-    unchanged and `y <= 0`.
+    unchanged and `y <= 0`. From `2 BLOCK` points on, the two halves run on two threads
+    (the compiled loop itself uses one core).
     """
     p, pr = _check(points, protocol, periods)
-    return np.asarray(_period_map_jit(p, pr, int(periods)))
+    q = np.asarray(p).reshape(-1, 3)
+    out = _on_two_threads(lambda h: _period_map_jit(h, pr, int(periods)), q)
+    return out.reshape(p.shape)
+
+
+def _on_two_threads(fn, q):
+    """`fn` (a compiled function of `(m, 3)` points, returning `(m, ...)`) on the two halves
+    of the `(n, 3)` NumPy array `q`, on two threads (JAX releases the GIL while the
+    compiled loop runs, and that loop runs on one core), so both cores work; `q` whole
+    below `2 BLOCK` points. An odd `n` gets the centre (a fixed point) appended, so the
+    halves have one shape (one compilation). **Returns:** the outputs (NumPy),
+    concatenated."""
+    n = len(q)
+    if n < 2 * BLOCK:
+        return np.asarray(fn(jnp.asarray(q)))
+    halves = np.split(np.concatenate([q, np.zeros((n % 2, 3))]), 2)
+    with ThreadPoolExecutor(2) as ex:
+        out = list(ex.map(lambda h: np.asarray(fn(jnp.asarray(h))), halves))
+    return np.concatenate(out)[:n]
 
 
 @functools.partial(jax.jit, static_argnames=("periods",))
@@ -352,7 +407,9 @@ def lambert_grid(n: int, rbar: float = 1.0) -> np.ndarray:
     disk radius `rho = 2 rbar sin(a/2)` (`a` the angle from the bottom pole) spans
     `[0, sqrt(2) rbar]`, `X = rho sin(phi)`, `Z = rho cos(phi)` as in the Lambert views of
     `plotting`. The map is equal-area, so the nodes sample the hemisphere uniformly in
-    area. `n = 400` gives 125,676 nodes, the point count of the peer code of issue 31.
+    area. `n = 1000` gives 785,456 nodes, the grid of the peer code's coverage table
+    (issue 31; `validation/val_pwi.py --peer-convention`), `n = 400` 125,676, its timing
+    run's.
 
     **Returns:** NumPy array `(m, 3)`, the nodes inside the disk, row-major in `(Z, X)`.
     """
@@ -410,6 +467,8 @@ def _cut_proximity(c, steps, periods, g):
             g = jnp.maximum(g, a * a + w * w)
         return x, y, z, g
 
+    # the loop over separate variables (not `_passes`): with the distance tracked, the
+    # stacked state is slower (3.7-5.1 ns against 2.5 ns per point-period, measured)
     return lax.fori_loop(0, periods, period, c + (g,))
 
 
@@ -433,16 +492,11 @@ def _orbit_jit(points, protocol, lengths):
 
 def _orbit_distances(q, protocol, ns):
     """Chord distance of each point's orbit to the nearest cutting line within the first
-    `n` periods, for each `n` in the sorted `ns`: array `(len(q), len(ns))`. The points are
-    split in two halves run on two threads (JAX releases the GIL while the compiled loop
-    runs), so both cores work."""
+    `n` periods, for each `n` in the sorted `ns`: array `(len(q), len(ns))`, on both cores
+    (`_on_two_threads`)."""
     pr = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), protocol)
     lengths = jnp.asarray(np.diff(np.concatenate([[0], ns])), jnp.int64)
-    halves = np.array_split(q, 2) if len(q) >= 2 * BLOCK else [q]
-    with ThreadPoolExecutor(len(halves)) as ex:
-        gs = list(ex.map(lambda h: np.asarray(_orbit_jit(jnp.asarray(h), pr, lengths)),
-                         halves))
-    g = np.concatenate(gs)
+    g = _on_two_threads(lambda h: _orbit_jit(h, pr, lengths), q)
     R = np.linalg.norm(q, axis=1)[:, None]
     return np.sqrt(np.maximum(2.0 * R * (R - np.sqrt(g)), 0.0))
 
