@@ -67,7 +67,9 @@ def measure(pts, proto, periods):
 
 
 FULL = dict(points=8192, periods=2)
-QUICK = dict(points=4096, periods=1)
+#: Quick: one period; as many tracers as the full run, the fewest that fill the cells
+#: (`segregation.check_grid`: 8 per layer cell of (6, 4) at eps 0.15 needs 6,827).
+QUICK = dict(points=8192, periods=1)
 
 
 def run(mode: str, out: Path, **options) -> dict:
