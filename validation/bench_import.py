@@ -8,10 +8,20 @@ measured beside it (what every `--help` paid while the package imported JAX eage
 fresh process after `import tumbler_ode` and after `--help`, it also lists which heavy
 modules were imported (none should be). The machine's load is recorded.
 
-Checks: `help_under_0.5_s` (the minimum wall time of `--help` and of every subcommand's
-help is under 0.5 s: the target of the issue that asked for a quick command line; on a
-loaded machine it can fail, and the load says why), `import_without_jax` (nothing heavy
-is imported by `import tumbler_ode` or by `--help`).
+Checks: `help_under_0.5_s` (the MEDIAN wall time of `--help` and of every subcommand's
+help is under 0.5 s: the target of the issue that asked for a quick command line),
+`import_without_jax` (nothing heavy is imported by `import tumbler_ode`, by `--help` or by
+a subcommand's help; pydantic counts as heavy here: typer needs it to coerce option values,
+never to print help).
+
+Why the median and not the minimum: the target is what a user waits, and a user does not
+get the best of seven tries. The minimum says what the code costs on an undisturbed core
+(it is kept in the JSON and is the number to compare two versions of the code with), but
+a help that passes on its minimum can still take longer than the target on most runs: on
+an idle machine the minimum and the median of `mix --help` differed by 0.12 s (0.46 s and
+0.58 s). The median of 7 runs is still robust to one or two runs slowed by another
+process, so the check fails for the code and for a loaded machine, not for one hiccup;
+the load before and after is recorded to tell which.
 
 Usage: `python validation/bench_import.py [--quick | --full] [--out validation/results]
 [--repeats K]` (writes `OUT/bench_import.json`)
@@ -37,7 +47,7 @@ FULL = dict(repeats=7)
 QUICK = dict(repeats=3)
 LIMIT_S = 0.5
 HEAVY = ("jax", "jaxlib", "numpy", "scipy", "matplotlib", "dask", "distributed", "zarr",
-         "xarray", "pandas", "equinox", "diffrax")
+         "xarray", "pandas", "equinox", "diffrax", "pydantic")
 
 
 
@@ -101,20 +111,22 @@ def run(mode: str, out: Path, **options) -> dict:
     for r in rows:
         r["wall_ratio_to_python"] = r["wall_min_s"] / base
     helps = [r for r in rows if r["command"].endswith("--help")]
-    heavy = {"import tumbler_ode": _heavy_after("import tumbler_ode"),
-             "tumbler-ode --help": _heavy_after(
-                 "import contextlib, io\nfrom tumbler_ode.cli import main\n"
-                 "with contextlib.redirect_stdout(io.StringIO()): main(['--help'])")}
+    heavy = {"import tumbler_ode": _heavy_after("import tumbler_ode")}
+    for sub in ([], ["mix"]):  # the group's help, and a subcommand's (parses the group)
+        heavy[" ".join(["tumbler-ode", *sub, "--help"])] = _heavy_after(
+            "import contextlib, io\nfrom tumbler_ode.cli import main\n"
+            f"with contextlib.redirect_stdout(io.StringIO()): main({sub + ['--help']!r})")
     res = dict(
         rows=rows, repeats=repeats, limit_s=LIMIT_S, heavy_modules_imported=heavy,
-        slowest_help=max(helps, key=lambda r: r["wall_min_s"]),
-        checks={"help_under_0.5_s": all(r["wall_min_s"] < LIMIT_S for r in helps),
+        slowest_help=max(helps, key=lambda r: r["wall_median_s"]),
+        check_statistic="wall_median_s",
+        checks={"help_under_0.5_s": all(r["wall_median_s"] < LIMIT_S for r in helps),
                 "import_without_jax": not any(heavy.values())},
         load_before=load0, load_after=os.getloadavg(), cpu_count=os.cpu_count(),
         machine=platform.machine(), python=platform.python_version(), mode=mode)
     (out / "bench_import.json").write_text(json.dumps(res, indent=1) + "\n")
-    print(f"slowest help: {res['slowest_help']['command']} "
-          f"{res['slowest_help']['wall_min_s']:.3f} s; heavy modules {heavy}; checks "
+    print(f"slowest help (median): {res['slowest_help']['command']} "
+          f"{res['slowest_help']['wall_median_s']:.3f} s; heavy modules {heavy}; checks "
           f"{res['checks']}; load before {load0}, after {res['load_after']}")
     return res
 

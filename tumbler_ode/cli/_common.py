@@ -8,6 +8,7 @@ import os
 from typing import TYPE_CHECKING, Annotated
 
 import typer
+import typer.core
 import typer.main
 
 from tumbler_ode import compilation_cache, guard
@@ -94,7 +95,21 @@ AtolOpt = Annotated[float | None, typer.Option(help="atol of an integrated metho
 #: The layer depth when none is given.
 DEFAULT_EPS = 0.15
 
+class _Group(typer.core.TyperGroup):
+    """The app's group, whose `--help` flag defaults to False: typer coerces a flag's value
+    unless it is a bool already, and the coercion of the group's unset `--help` (None) builds
+    a pydantic adapter, which imports pydantic (~0.1 s, a quarter of every subcommand's
+    `--help`). False is what an unset flag means; the help shown is unchanged."""
+
+    def get_help_option(self, ctx):
+        opt = super().get_help_option(ctx)
+        if opt is not None and opt.default is None:
+            opt.default = False
+        return opt
+
+
 app = typer.Typer(
+    cls=_Group,
     name="tumbler-ode",
     help="Continuum model of granular flow in a half-full blinking spherical tumbler.",
     no_args_is_help=True,
