@@ -97,7 +97,9 @@ class LogProgress:
         pct = f" ({100 * n / total:.0f}%)" if total > 0 else ""
         count = f"{n:.0f}/{total:.0f}" if total > 0 else f"{n:.0f}"
         s = f"{self.desc}: {count} {self.unit}s{pct}, "
-        if rate > 0:
+        if rate > 0 and total <= 0:  # the amount of work is not known: no time left
+            s += f"{rate:.3g} {self.unit}s/s, elapsed {_fmt(el)}"
+        elif rate > 0:
             left = max(total - n, 0.0) / rate
             s += f"{rate:.3g} {self.unit}s/s, elapsed {_fmt(el)}, ~{_fmt(left)} left"
         else:

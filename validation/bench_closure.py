@@ -45,7 +45,7 @@ def run(mode: str, out: Path, **options) -> dict:
     ra = as_argument(pts, prot).block_until_ready()
     rc = closed_over(pts).block_until_ready()
     best = {"argument": np.inf, "closure": np.inf}
-    for _ in range(a.repeats):
+    for _ in V.sweep(range(a.repeats), "bench_closure: repeats", unit="repeat"):
         t0 = time.perf_counter()
         as_argument(pts, prot).block_until_ready()
         best["argument"] = min(best["argument"], time.perf_counter() - t0)

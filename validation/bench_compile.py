@@ -84,7 +84,7 @@ def run(mode: str, out: Path, **options) -> dict:
     rows: dict[str, dict] = {}
     with tempfile.TemporaryDirectory(dir=out) as tmp:
         work = Path(tmp)
-        for rep in range(repeats):
+        for rep in V.sweep(range(repeats), "bench_compile: repeats", unit="repeat"):
             cache = work / f"cache{rep}"
             for tag, c in (("no_cache", None), ("cold", cache), ("warm", cache)):
                 r = _one(scene, work, c, f"{tag}_{rep}")

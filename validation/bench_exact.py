@@ -153,7 +153,7 @@ def accuracy(n_per_cell: int = 300, pm_random: int = 2000, pm_hard: int = 100,
     map."""
     saved = dict(np.load(points_file)) if points_file and Path(points_file).exists() else None
     errs, cats, store = [], [], {}
-    for eps in ACC_EPS:
+    for eps in V.sweep(ACC_EPS, "bench_exact: accuracy", unit="depth"):
         for axis in ACC_AXES:
             for k, theta in enumerate(ACC_THETAS):
                 for c in hard_places.CATEGORIES:
@@ -295,7 +295,8 @@ def run(mode: str, out: Path, **options) -> dict:  # noqa: PLR0915
 
     # other batch sizes (the same kernel; per-device batch choice, exact.batch_size)
     res["components_maps_per_s_by_points"] = {str(n): res["components_maps_per_s"]}
-    for m in [int(s) for s in args.sizes.split(",") if s.strip()]:
+    for m in V.sweep([int(s) for s in args.sizes.split(",") if s.strip()],
+                     "bench_exact: batch sizes", unit="size"):
         pm_ = jnp.asarray(random_points(m, 1))
         xyz_m = (pm_[:, 0], pm_[:, 1], pm_[:, 2])
         Pm = max(1, int(round(P * n / m)))

@@ -99,7 +99,7 @@ def run_study(runs: np.ndarray, periods: int, batch: int, fit: bool = True) -> d
     n_tr = N * N * M * M
     curves, t_kernel, t_fit, t_compile = [], 0.0, 0.0, None
     fits = []
-    for b0 in range(0, len(runs), batch):
+    for b0 in V.sweep(range(0, len(runs), batch), "bench_gpu: study batches", unit="batch"):
         blk = runs[b0:b0 + batch]
         k = len(blk)
         if k < batch:

@@ -70,6 +70,9 @@ def run(mode: str, out: Path, **options) -> dict:  # noqa: PLR0915
     pts = compare.random_points(a.points, a.seed)
     sub = pts[: a.scipy_points]
     rows = []
+    n_rk45 = len([r for r in rtols if r >= 1e-10])  # the bench() calls below, in all:
+    done = V.steps(5 * len(rtols) + 2 + len(rtols) + n_rk45, "bench_integrate: configurations",
+                   unit="configuration")
 
     def bench(backend, solver, rtol, events, p, repeats):
         t0 = time.perf_counter()
@@ -79,6 +82,7 @@ def run(mode: str, out: Path, **options) -> dict:  # noqa: PLR0915
         d = m.to_dict()
         d["bench_seconds"] = time.perf_counter() - t0
         rows.append(d)
+        done.update(1)
         print(f"{backend:>7} {solver:>8} ev={int(events)} rtol={rtol:.0e} n={m.n_points:>6} "
               f"max={m.max_error:.2e} med={m.median_error:.2e} mism={m.crossing_mismatches:>3} "
               f"nfev={m.nfev_mean:8.1f} steps={m.steps_mean:7.1f} "
@@ -94,8 +98,9 @@ def run(mode: str, out: Path, **options) -> dict:  # noqa: PLR0915
         bench("diffrax", "kvaerno5", rt, True, pts[: a.kvaerno_points], 1)
     for rt in rtols:
         bench("scipy", "DOP853", rt, True, sub, 1)
-    for rt in [r for r in rtols if r >= 1e-10]:
+    for rt in [r for r in rtols if r >= 1e-10]:  # (n_rk45)
         bench("scipy", "RK45", rt, True, sub[: max(1, len(sub) // 4)], 1)
+    done.close()
 
     # speed-up at equal error
     def sel(backend, solver, events=True):

@@ -76,7 +76,7 @@ def run(mode: str, out: Path, **options) -> dict:
     load0 = os.getloadavg()
     pts = random_points(a.points, 1)
     rows = []
-    for name, (tz, tx) in CASES.items():
+    for name, (tz, tx) in V.sweep(list(CASES.items()), "bench_segregation: cases"):
         r = measure(pts, Protocol.symmetric_deg(EPS, tz, tx), a.periods)
         r["case"] = name
         rows.append(r)

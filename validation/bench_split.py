@@ -53,7 +53,7 @@ def run(mode: str, out: Path, **options) -> dict:
     load0 = os.getloadavg()
     pts = random_points(a.points, 1)
     rows = []
-    for name, (tz, tx) in CASES.items():
+    for name, (tz, tx) in V.sweep(list(CASES.items()), "bench_split: cases"):
         proto = Protocol.symmetric_deg(EPS, tz, tx)
         ex = lambda proto=proto: np.asarray(exact.period_map(pts, proto, a.periods))  # noqa: E731
         sp = lambda proto=proto: splitting.period_map(pts, proto, a.periods, D=D,  # noqa: E731

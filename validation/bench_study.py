@@ -215,7 +215,8 @@ def run(mode: str, out: Path, **options) -> dict:  # noqa: PLR0915
                "d": ("2 workers x 1 thread, unpinned", dict(scheduler="local", n_workers=2,
                                                             threads_per_worker=1,
                                                             pin_workers=False))}
-    for key, (name, kw) in configs.items():
+    for key, (name, kw) in V.sweep(list(configs.items()), "bench_study: configurations",
+                                   unit="configuration"):
         if key in skip:
             continue
         res[name], ds_k = run_config(name, params, **kw)

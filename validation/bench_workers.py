@@ -95,7 +95,7 @@ def run(mode: str, out: Path, **options) -> dict:
     params = study.study_params(periods=a.periods)
     load0, st0 = os.getloadavg(), V.cpu_steal()
     rows = []
-    for r in range(a.rounds):
+    for r in V.sweep(range(a.rounds), "bench_workers: rounds", unit="round"):
         for pinned, trim in COMBOS:
             m = measure(params, pinned, trim, a.tasks)
             m["round"] = r

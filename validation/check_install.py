@@ -289,7 +289,7 @@ def run(mode: str, out: Path, *, jax_versions: list[str] | None = None) -> dict:
              "--disable-pip-version-check", "-U", "pip"])
         fresh = _dry_run(base / "bin" / "python", src)
         res["fresh_env_resolves_to"] = dict(jax=fresh.get("jax"), jaxlib=fresh.get("jaxlib"))
-        for v in jax_versions:
+        for v in V.sweep(jax_versions, "check_install: JAX versions", unit="version"):
             res["checks"].append(check_one(v, mode, work, src))
             print(json.dumps(res["checks"][-1], indent=1), flush=True)
     res["passed"] = all(c["passed"] for c in res["checks"])

@@ -220,7 +220,7 @@ def own_sweep(quick):
     ep = np.array([r[3] for r in runs])
     t = time.perf_counter()
     I = []
-    for s in range(0, len(runs), 16):
+    for s in V.sweep(range(0, len(runs), 16), "fig_dynamics: own sweep", unit="batch"):
         i_c, _ = mixing.intensity_curve_batch(
             rb[s:s + 16], Protocol(ep[s:s + 16], ep[s:s + 16], tz[s:s + 16], tx[s:s + 16]),
             periods=200, N=14, M=10)
@@ -304,7 +304,7 @@ def explain(rows, top, seeds, periods_ftle):
     rows = sorted(rows, key=lambda r: -r["bias"])
     pick = rows[:top] + [r for r in rows[top:] if r["source"] == "example" and r["bias"] > 0.1]
     out = []
-    for r in pick:
+    for r in V.sweep(pick, "fig_dynamics: outliers explained", unit="run"):
         tz, tx, rbar, eps = r["theta_z"], r["theta_x"], r["rbar"], r["eps"]
         t = time.perf_counter()
         found = find_points(tz, tx, rbar, eps, seeds)
@@ -573,7 +573,7 @@ def redraw_cases(out: Path, figures: Path, periods_ftle: int = 200) -> list:
     """The eight case figures (into `figures`) from `out/dynamics_periodic_points.json`."""
     allc = json.loads((Path(out) / "dynamics_periodic_points.json").read_text())
     figs = []
-    for i, c in enumerate(CASES):
+    for i, c in enumerate(V.sweep(CASES, "fig_dynamics: case figures")):
         fig = case_figure(c, allc[_tag(c)]["found"], periods_ftle, 24, 1000, {})
         figs += plotting.save_figure(fig, Path(figures) / f"dynamics_case_{i + 1}_{_tag(c)}")
     return figs

@@ -67,7 +67,8 @@ def _config(mode: str) -> dict:
 def sweeps(cfg: dict) -> list[dict]:
     """One `band.peclet_sweep` per protocol (with the exact map at `Pe = inf`)."""
     out = []
-    for label, tz, tx, regular in PROTOCOLS:
+    for label, tz, tx, regular in V.sweep(PROTOCOLS, "fig_peclet_band: protocols",
+                                          unit="protocol"):
         p = Protocol.symmetric_deg(EPS, tz, tx)
         t = time.perf_counter()
         sw = band.peclet_sweep(RBAR, p, cfg["periods"], cfg["pe"],

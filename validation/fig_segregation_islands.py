@@ -160,7 +160,7 @@ def run(mode: str, out, figures=None, **options) -> dict:
                      protocols={})
     for name, pr in (("(90, 90)", p90), (str(tuple(a.control)), pc)):
         runs = {}
-        for pe in a.pe_s:
+        for pe in V.sweep(a.pe_s, f"fig_segregation_islands: {name}, Pe_s", unit="value"):
             r = sg.trajectory(pts, pr, a.periods, S=pe * EPS * a.D, D=a.D, cells=a.cells,
                               dt=a.dt, key=3)
             c = fractions_in_out(r.points, r.species, isl)

@@ -136,7 +136,7 @@ def slice_runs(cfg):
     rows, timing = [], []
     tz, tx = np.meshgrid(np.deg2rad(grid), np.deg2rad(grid), indexing="ij")
     tz, tx = tz.ravel(), tx.ravel()
-    for ez, ex in SETTINGS:
+    for ez, ex in V.sweep(SETTINGS, "fig_volume: layer depths", unit="setting"):
         t = time.perf_counter()
         vc = volume.intensity_curve_volume_batch(Protocol(ez, ex, tz, tx), periods, K, N, M, Mr)
         dt = time.perf_counter() - t
@@ -147,7 +147,9 @@ def slice_runs(cfg):
         t2 = time.perf_counter()
         lam = [float(dynamics.lyapunov_3d(lp, Protocol(ez, ex, a, b),
                                           cfg["lyap_periods"]).exponents[:, 0].mean())
-               for a, b in zip(tz, tx, strict=True)]
+               for a, b in V.sweep(list(zip(tz, tx, strict=True)),
+                                   f"fig_volume: Lyapunov exponents, eps ({ez:g}, {ex:g})",
+                                   unit="protocol")]
         dl = time.perf_counter() - t2
         for i, (a, b) in enumerate(zip(tz, tx, strict=True)):
             rows.append(dict(eps_z=ez, eps_x=ex, theta_z=int(round(np.rad2deg(a))),

@@ -69,6 +69,9 @@ __all__ = [
     "regression",
     "compare_regression",
     "md_table",
+    "close_progress",
+    "steps",
+    "sweep",
     "load_script",
     "run_script",
     "run_validation",
@@ -275,6 +278,62 @@ def save_png(fig, out: Path | str, name: str) -> str:
     return name
 
 
+#: Progress reporters of the script now running (`steps`, `sweep`): `run_script` closes
+#: those a script left open (it raised in the middle of a sweep), so that no line about
+#: a finished section keeps coming.
+_OPEN_PROGRESS: list = []
+
+
+def sweep(items, desc: str, unit: str = "case", total: int | None = None):
+    """Iterate over `items` (a script's sweep loop: `for c in V.sweep(CASES, "val_x:
+    cases"):`) and show how far it got: on a terminal a tqdm bar, in a log (a file, a pipe,
+    CI, `tumbler-ode validate` in the background) a line every ~15 s
+    (`$TUMBLER_ODE_PROGRESS_S`) with done/total, the measured rate and the time left
+    (`tumbler_ode.progress`), and one at the end if the loop took longer than that:
+
+        val_chaos: rtols: 2/4 rtols (50%), 0.0131 rtols/s, elapsed 2.5 min, ~2.5 min left
+
+    `total` defaults to `len(items)` (a generator without `total`: counts, no time left).
+    Work shorter than one interval prints nothing. The same call reports under
+    `run_validation` (the harness's own line counts sections, this one the script's
+    cases), as a standalone script and inside a test."""
+    if total is None:
+        try:
+            total = len(items)
+        except TypeError:
+            total = 0
+    p = steps(total, desc, unit)
+    try:
+        for item in items:
+            yield item
+            p.update(1)
+    finally:
+        p.close()
+        if p in _OPEN_PROGRESS:
+            _OPEN_PROGRESS.remove(p)
+
+
+def steps(total: int, desc: str, unit: str = "step"):
+    """A progress reporter for `total` steps of work that is not one loop (the phases of
+    a script, the inner loop of a nested sweep): `with V.steps(4, "val_x", unit="part") as
+    p: ...; p.update(1)`. Lines as in `sweep`."""
+    # lazy: every script imports the harness; tqdm is imported only on a terminal
+    from tumbler_ode import progress
+
+    p = progress.bar(total, desc=desc, unit=unit)
+    _OPEN_PROGRESS.append(p)
+    return p
+
+
+def close_progress() -> int:
+    """Close the progress reporters the running script left open; **returns** how many."""
+    n = 0
+    while _OPEN_PROGRESS:
+        _OPEN_PROGRESS.pop().close()
+        n += 1
+    return n
+
+
 def md_table(header, rows) -> str:
     """A Markdown table from a header and rows (cells formatted with `str`)."""
     def cell(v):
@@ -342,6 +401,8 @@ def run_script(name: str, mode: str, out_dir: Path | str) -> dict:
         res = dict(name=name, title=name, mode=mode, figures=[], numbers={}, regression={},
                    markdown=f"**The script raised an exception:**\n\n```\n{tb[-3000:]}\n```\n",
                    checks=[check(f"{name} runs", False, repr(e), "no exception")])
+    finally:
+        close_progress()
     res["wall_s"] = time.perf_counter() - t0
     res["cpu_s"] = _cpu_s() - c0
     res = jsonable(res)

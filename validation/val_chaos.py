@@ -126,7 +126,7 @@ def run(mode: str, out: Path) -> dict:
     for rt in cfg["rtols"]:
         p = pts0.copy()
         med, mx, I_int, wall, fails = [], [], [float(I_ex[0])], 0.0, 0
-        for n in range(1, P + 1):
+        for n in V.sweep(range(1, P + 1), f"val_chaos: rtol {rt:g}", unit="period"):
             t0 = time.perf_counter()
             for axis, th in (("z", TZ), ("x", TX)):
                 r = integrate.rotate_with_stats(p, axis, EPS, th, solver="tsit5", rtol=rt,

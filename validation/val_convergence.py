@@ -120,7 +120,8 @@ def run(mode: str, out: Path) -> dict:
     results = []
     checks, reg, rows = [], {}, []
     t_all = time.perf_counter()
-    for solver, order, events, dts in runs:
+    for solver, order, events, dts in V.sweep(runs, "val_convergence: solvers",
+                                              unit="solver"):
         emax = {ax: [] for ax in ("z", "x")}
         emed = {ax: [] for ax in ("z", "x")}
         t0 = time.perf_counter()

@@ -98,7 +98,8 @@ def _grid_newton(rbar, protocol, period, n):
 def orbit_search(cfg):
     rows, cases = [], {}
     extra = (("(90, 90) deg", *WORKED, 0.7, 0.15),) if cfg["worked"] else ()
-    for name, tz, tx, rbar, eps in PAPER_CASES + extra:
+    for name, tz, tx, rbar, eps in V.sweep(PAPER_CASES + extra,
+                                           "val_dynamics_orbits: orbit searches"):
         p = Protocol.symmetric_deg(eps, tz, tx)
         t0 = time.perf_counter()
         orbs = po.periodic_orbits(rbar, p, 6, seeds=cfg["seeds"], betas=cfg["betas"],
@@ -172,7 +173,7 @@ def _period2(eps, cfg, rbar=0.7):
 
 def sweep(cfg):
     res = {}
-    for eps in EPS_SWEEP:
+    for eps in V.sweep(EPS_SWEEP, "val_dynamics_orbits: continuation in Rbar", unit="depth"):
         p, o = _period2(eps, cfg)
         down = co.continue_orbit(o.points[0], 0.7, p, 2, "rbar", stop=cfg["low"] or 0.5,
                                  step=cfg["step"])
@@ -405,18 +406,25 @@ def run(mode, out):
     t0 = time.perf_counter()
     load = os.getloadavg()
     tm = {}
+    part = V.steps(4, "val_dynamics_orbits: orbits, continuation, manifolds, figures",
+                   unit="part")
     t = time.perf_counter()
     cases, orbit_rows = orbit_search(cfg)
     tm["orbits"] = time.perf_counter() - t
+    part.update(1)
     t = time.perf_counter()
     sw = sweep(cfg)
     tm["continuation, islands, bias"] = time.perf_counter() - t
+    part.update(1)
     t = time.perf_counter()
     ms = manifold_study(cfg)
     tm["manifolds"] = time.perf_counter() - t
+    part.update(1)
     t = time.perf_counter()
     figures = [fig_bifurcation(sw, out), fig_manifolds(ms, out), fig_islands(sw, out)]
     tm["figures"] = time.perf_counter() - t
+    part.update(1)
+    part.close()
     checks, reg = [], {}
     # 1. periodic orbits
     for name in [c[0] for c in PAPER_CASES]:

@@ -166,7 +166,7 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
         b[1] += len(fails)
         b[2] += fails[: max(0, 3 - len(b[2]))]
 
-    for eps in cfg["eps"]:
+    for eps in V.sweep(cfg["eps"], "val_hard_cases: layer depths", unit="depth"):
         for axis in ("z", "x"):
             cases = hard_places.fixed(eps, axis)
             cases["random"] = compare.random_points(cfg["n_random"],
@@ -233,7 +233,7 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
     # ---- long runs: 10^4 periods (exact), fewer (integrated); shell label invariant -------
     long_rows = []
     tz, tx = np.deg2rad(45.0), np.deg2rad(65.0)
-    for eps in (0.15, 0.05):
+    for eps in V.sweep((0.15, 0.05), "val_hard_cases: long runs", unit="depth"):
         cases = hard_places.fixed(eps, "z")
         hard = np.concatenate([cases[k] for k in cases])
         rnd = compare.random_points(16, seed=7)

@@ -326,7 +326,7 @@ def run(mode, out):
     cfg = _config(V.check_mode(mode))
     t0 = time.perf_counter()
     load = os.getloadavg()
-    cases = [run_case(*c, cfg) for c in CASES]
+    cases = [run_case(*c, cfg) for c in V.sweep(CASES, "val_islands: cases")]
     figures = [fig_islands(cases, out)]
     checks, reg, rows, numbers = [], {}, [], {}
     for c in cases:

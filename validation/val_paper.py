@@ -1694,14 +1694,23 @@ def run(mode: str, out: Path, link_prefix: str = "../", docs: bool = False) -> d
     R = _Run(mode=mode, cfg=_config(mode), out=Path(out), link_prefix=link_prefix, docs=docs,
              words={c[0]: (c[5], c[6], c[7]) for c in fc.CASES}, S=read_study(),
              S100=read_study(_study("runs_p100.csv")))
+    part = V.steps(6, "val_paper: cases, FTLE, islands, study, sensitivity, Fig. 5(a)",
+                   unit="part")
     cases = cases_section(R)
+    part.update(1)
     regularity = regularity_section(R)
+    part.update(1)
     islands = islands_section(R)
     order_invariance_check(R, regularity)
+    part.update(1)
     study = study_section(R, islands)
     unchecked_claims(R)
+    part.update(1)
     sens = sensitivity_section(R, cases)
+    part.update(1)
     p5 = fig5a_section(R)
+    part.update(1)
+    part.close()
     if R.S is not None:
         R.figures.append(tau_bias_figure(R.S, cases.fit, R.out))
     md = summary_md(R, cases, regularity, islands, sens)

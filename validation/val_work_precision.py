@@ -279,7 +279,8 @@ def events_cost(n_points: int) -> list[dict]:
     """The measured rows of the cost-of-events comparison."""
     p = compare.random_points(n_points, 11)
     rows = []
-    for backend, solver in (("diffrax", "dopri8"), ("scipy", "DOP853")):
+    for backend, solver in V.sweep((("diffrax", "dopri8"), ("scipy", "DOP853")),
+                                   "val_work_precision: cost of events", unit="method"):
         for rt in COST_RTOLS:
             m = compare.measure(p, AXIS, EPS, THETA, method=_method(backend, solver, rt, True),
                                 repeats=1)
@@ -482,7 +483,8 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
                + [("diffrax", s, False) for s in cfg["no_events"]]
                + [("scipy", s, True) for s in cfg["scipy"]])
     one = []
-    for backend, solver, events in configs:
+    for backend, solver, events in V.sweep(configs, "val_work_precision: one rotation",
+                                           unit="method"):
         p = (sub_s if backend == "scipy" else sub_k if solver == "kvaerno5"
              else pts if events else sub_n)
         t0 = time.perf_counter()
@@ -497,7 +499,8 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
     # ---- k periods: the integrated trajectory against the exact one -------------------------
     kp = []
     pk = pts
-    for backend, solver, events in configs:
+    for backend, solver, events in V.sweep(configs, "val_work_precision: k periods",
+                                           unit="method"):
         p = (pts[: cfg["n_k_scipy"]] if backend == "scipy"
              else sub_k if solver == "kvaerno5" else pk if events else sub_n)
         rts = cfg["k_rtols"] if backend == "diffrax" else cfg["k_rtols"][1::2]
