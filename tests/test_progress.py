@@ -61,3 +61,26 @@ def test_interval_from_the_environment(monkeypatch):
     p = progress.LogProgress(1, stream=io.StringIO())
     assert p.interval_s == progress.DEFAULT_INTERVAL_S
     p.close()
+
+
+def test_the_rate_leaves_out_the_first_steps_compilation():
+    """The first step pays the compilation: the rate (and so the time left) is measured
+    from the first update on, once more work has finished."""
+    p = progress.LogProgress(20, desc="sweep", unit="case", stream=io.StringIO(),
+                             interval_s=60)
+    time.sleep(0.6)  # the first case: compiling
+    p.update(1)
+    t1 = time.perf_counter()
+    assert "1/20 cases" in p.line()  # one update only: the rate over the elapsed time
+    for _ in range(4):
+        time.sleep(0.02)
+        p.update(1)
+    steady = 4 / (time.perf_counter() - t1)
+    line = p.line()
+    p.close()
+    m = re.search(r"5/20 cases \(25%\), ([0-9.e+]+) cases/s, elapsed \d+ s, ~(\d+) s left", line)
+    assert m, line
+    rate = float(m.group(1))
+    # over the whole elapsed time it would be 5 / (0.6 + 4 * 0.02) < 7.4 cases/s
+    assert rate > 12 and abs(rate - steady) < 0.5 * steady, (rate, steady)
+    assert abs(float(m.group(2)) - 15 / rate) <= 1.0

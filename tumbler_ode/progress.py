@@ -12,8 +12,12 @@ one interval):
 
 The rate is measured over this process's work (runs resumed from a store count as done,
 not as speed), and the time left is what remains at that rate: it follows the machine's
-real speed, not the stated rates of the estimate. Both objects take `update(n)` and
-`close()`, so callers use either without knowing which.
+real speed, not the stated rates of the estimate. Once work has finished after the first
+update, the rate is taken from that update on: the first step also pays the compilation
+of its programs (often most of a short sweep's time), which the others do not pay again,
+so a rate over the whole elapsed time would overstate the time left (a 40-period sweep
+that compiled for 15 s said "~1.7 min left" with 10 s to go). Both objects take
+`update(n)` and `close()`, so callers use either without knowing which.
 """
 
 from __future__ import annotations
@@ -78,6 +82,7 @@ class LogProgress:
         self.t0 = time.perf_counter()
         self.lines = 0
         self._lock = threading.Lock()
+        self._first: tuple[float, float] | None = None  # (time, count) at the first update
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._tick, name="tumbler_ode-progress",
                                         daemon=True)
@@ -91,9 +96,13 @@ class LogProgress:
         """The current line (what is printed)."""
         with self._lock:
             n, total = self.n, self.total
-        el = time.perf_counter() - self.t0
-        done_here = n - self.initial
-        rate = done_here / el if el > 0 else 0.0
+            first = self._first
+        now = time.perf_counter()
+        el = now - self.t0
+        if first is not None and n > first[1] and now > first[0]:
+            rate = (n - first[1]) / (now - first[0])  # after the first update (see the doc)
+        else:
+            rate = (n - self.initial) / el if el > 0 else 0.0
         pct = f" ({100 * n / total:.0f}%)" if total > 0 else ""
         count = f"{n:.0f}/{total:.0f}" if total > 0 else f"{n:.0f}"
         s = f"{self.desc}: {count} {self.unit}s{pct}, "
@@ -116,6 +125,8 @@ class LogProgress:
     def update(self, n: float = 1) -> None:
         with self._lock:
             self.n += n
+            if self._first is None:
+                self._first = (time.perf_counter(), self.n)
 
     def close(self) -> None:
         """Stop the lines; print the last one if the work took longer than one interval."""
