@@ -225,13 +225,17 @@ def solver_opts(method, solver, rtol, atol, methods=("exact", "diffrax", "scipy"
 
 
 def show_estimate(est: guard.Estimate, option: str = "", allow_large: bool = False,
-                   **refuse) -> guard.Estimate:
+                  compile_guess_s: float | None = None, **refuse) -> guard.Estimate:
     """Print the estimate (stderr), refuse the work if it does not fit or if it is above
     the budget and `--allow-large` was not given, else print the compilation this command
-    line will pay (from the cache's state and its runs measured before)."""
+    line will pay (from the cache's state and its runs measured before; for a command line
+    not measured yet, `compile_guess_s`, the command's own measured cold compilation, else
+    the stated start-up of its method)."""
     err(est.text())
     est = est.refuse_if_too_big(option, allow_large=allow_large, **refuse)
-    err(compile_line(guard.OVERHEAD_S.get(est.method, 0.0)))
+    guess = guard.OVERHEAD_S.get(est.method, 0.0) if compile_guess_s is None \
+        else compile_guess_s
+    err(compile_line(guess))
     return est
 
 
@@ -240,7 +244,22 @@ COMMAND = {"key": ""}
 
 
 def compile_line(guess_s: float) -> str:
-    return "  " + compilation_cache.startup_line(COMMAND["key"], guess_s)
+    """The estimate's compilation line (`compilation_cache.startup_line`), and whether the
+    cache folder holds no program at all yet (then every program is compiled)."""
+    line = "  " + compilation_cache.startup_line(COMMAND["key"], guess_s)
+    d = compilation_cache.directory()
+    if d is not None and not _holds_programs(d):
+        line += "; the cache holds no program yet: cold"
+    return line
+
+
+def _holds_programs(d) -> bool:
+    try:
+        with os.scandir(d) as it:
+            return any(e.name != compilation_cache.HISTORY and not e.name.startswith(".")
+                       for e in it)
+    except OSError:
+        return False
 
 
 

@@ -52,6 +52,16 @@ _PARAMS = {"rbar": "rbar", "eps": "eps", "theta-z": "theta_z", "theta-x": "theta
 #: Rows of the fixed search batch of `periodic_orbits` (`SEARCH_BATCH`), for the estimate.
 _BATCH = 1024
 
+#: What the search compiles with an empty compilation cache, in seconds on two idle cores:
+#: a fixed part and a part per period searched (`--max-period`). Measured once and stored
+#: here, for the estimate of a command line not run before with the cache on (after one
+#: run, the estimate quotes that command line's own measured runs). Measured at (90, 90)
+#: deg, Rbar 0.7, 16 seeds, as the CPU seconds of a cold run less those of a warm one (the
+#: machine was loaded; compilation is mostly one thread, so CPU seconds are close to idle
+#: wall seconds): --max-period 1: 44 programs, 13.3 s; --max-period 3: 75 programs, 17.5 s.
+#: Issue 28's idle timing of --max-period 2 (24 s cold, 11.9 s warm) agrees: ~12 s.
+_SEARCH_COMPILE_S = (11.2, 2.1)
+
 PointOpt = Annotated[str | None, typer.Option(
     "--point", help="Start from this point 'x,y,z' (Newton on the shell) instead of a search.")]
 KindOpt = Annotated[str, typer.Option(
@@ -202,8 +212,9 @@ def _orbits(theta_z_deg, theta_x_deg, rbar, eps, max_period: int, seeds, iterati
     protocol, eps, rbar = _protocol(theta_z_deg, theta_x_deg, eps, rbar)
     seeds, iterations, tol = _search_opts(seeds, iterations, tol)
     json_path = _out_path(json_path, "--json", (".json",))
+    fixed_s, per_period_s = _SEARCH_COMPILE_S
     show_estimate(_search_estimate(seeds, iterations, range(1, max_period + 1)), option,
-                  allow_large)
+                  allow_large, compile_guess_s=fixed_s + per_period_s * max_period)
     note("during the orbit search; nothing was written")
     # lazy: `--help` and option errors must not import the numerical stack
     from tumbler_ode.analysis import periodic_orbits as po
