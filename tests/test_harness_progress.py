@@ -112,3 +112,23 @@ def test_the_long_scripts_report_their_sweeps():
     quiet = [n for n in long_ if not re.search(r"V\.(sweep|steps)\(",
                                                (ROOT / "validation" / f"{n}.py").read_text())]
     assert quiet == []
+
+
+def test_the_suite_counts_sections_and_one_section_leaves_it_to_its_script(
+        tmp_path, monkeypatch, capfd):
+    for name in ("val_fake", "val_fake2"):
+        (tmp_path / f"{name}.py").write_text(_SCRIPT.format(fail_at=-1).replace(
+            '"val_fake: cases"', f'"{name}: cases"'))
+    monkeypatch.setattr(V, "VALIDATION_DIR", tmp_path)
+    monkeypatch.setattr(V, "SCRIPTS", ("val_fake", "val_fake2"))
+    monkeypatch.setenv(V_ENV, "0.2")
+    res = V.run_validation("quick", tmp_path / "two", external=False, log=lambda *a: None)
+    assert res["failed"] == []
+    err = capfd.readouterr().err
+    sections = [m for m in map(LINE.match, err.splitlines())
+                if m and m["desc"].startswith("validate (")]
+    assert sections and sections[-1]["n"] == "2" and sections[-1]["total"] == "2", err
+    assert _lines(err, "val_fake: cases") and _lines(err, "val_fake2: cases")
+    V.run_validation("quick", tmp_path / "one", only=["val_fake"], log=lambda *a: None)
+    err = capfd.readouterr().err
+    assert _lines(err, "val_fake: cases") and "validate (" not in err

@@ -607,9 +607,10 @@ def _run_sections(mode, out, names, order, external, external_timeout, resume, l
     from tumbler_ode import guard
     from tumbler_ode import progress as progress_lines
 
-    # in a log (not a terminal), a line every ~15 s: sections done, rate, time left
+    # in a log (not a terminal), a line every ~15 s: sections done, rate, time left (for
+    # one section, its script's own lines say more: `sweep`, `steps`)
     bar = progress_lines.bar(len(order), desc="validate", unit="section",
-                             enabled=not progress_lines.draws_bars())
+                             enabled=not progress_lines.draws_bars() and len(order) > 1)
     try:
         for name in order:
             current[0] = name

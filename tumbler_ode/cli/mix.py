@@ -9,6 +9,7 @@ import typer
 import typer.main
 
 from tumbler_ode import guard
+from tumbler_ode import progress as progress_lines
 from tumbler_ode.cli._common import (  # noqa: F401
     AllowLargeOpt,
     AtolOpt,
@@ -154,6 +155,27 @@ def mix_cmd(
             typer.echo(f"wrote {p}")
 
 
+def _peclet_sweep(band, runs: int, log_lines: bool, **kwargs):
+    """`band.peclet_sweep(**kwargs)`, saying which run starts ("peclet: run 2 of 5, Pe =
+    1000") and, when `log_lines`, a progress line every ~15 s over the curves (done/total,
+    rate, time left: `tumbler_ode.progress`)."""
+    lines = progress_lines.bar(runs, desc="peclet", unit="curve", enabled=log_lines)
+
+    def on_run(k, v):
+        err(f"peclet: run {k + 1} of {runs}, Pe = {v:g}")
+        if lines is not None and k > 0:  # the run before this one is done
+            lines.update(1)
+
+    try:
+        sw = band.peclet_sweep(**kwargs, on_run=on_run)
+        if lines is not None:
+            lines.update(1)
+    finally:
+        if lines is not None:
+            lines.close()
+    return sw
+
+
 @app.command("peclet")
 def peclet_cmd(
     theta_z_deg: ThetaZDeg = 90.0,
@@ -238,12 +260,10 @@ def peclet_cmd(
     note("before the sweep was complete; nothing was written")
     protocol = Protocol.symmetric_deg(eps, theta_z_deg, theta_x_deg)
 
-    def on_run(k, v):
-        err(f"peclet: run {k + 1} of {runs}, Pe = {v:g}")
-
-    sw = band.peclet_sweep(rbar, protocol, periods, pes, method=base, width=width, N=n_bins,
-                           M=m_tracers, deterministic=deterministic, progress=show,
-                           on_run=on_run)
+    # in a log (not a terminal, where the sweep draws its own bars): lines over the curves
+    sw = _peclet_sweep(band, runs, progress and not show, rbar=rbar, protocol=protocol,
+                       periods=periods, pe=pes, method=base, width=width, N=n_bins,
+                       M=m_tracers, deterministic=deterministic, progress=show)
     rows = sw.rows()
     note("while writing the results (some files may be missing)")
     band.write_sweep(rows, list(sw.I), csv, curves_csv)
