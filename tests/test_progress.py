@@ -84,3 +84,12 @@ def test_the_rate_leaves_out_the_first_steps_compilation():
     # over the whole elapsed time it would be 5 / (0.6 + 4 * 0.02) < 7.4 cases/s
     assert rate > 12 and abs(rate - steady) < 0.5 * steady, (rate, steady)
     assert abs(float(m.group(2)) - 15 / rate) <= 1.0
+
+
+def test_units_are_plural_nouns():
+    p = progress.LogProgress(4, desc="sweep", unit="batch", stream=io.StringIO(),
+                             interval_s=60)
+    p.update(1)
+    line = p.line()
+    p.close()
+    assert "1/4 batches (25%)" in line and "batches/s" in line, line

@@ -54,6 +54,11 @@ def draws_bars(stream=None) -> bool:
     return "ipykernel" in sys.modules
 
 
+def _plural(unit: str) -> str:
+    """`run` -> `runs`, `batch` -> `batches` (the units of the lines are English nouns)."""
+    return unit + ("es" if unit.endswith(("s", "x", "ch", "sh")) else "s")
+
+
 def _fmt(s: float) -> str:
     if s < 90:
         return f"{s:.0f} s"
@@ -105,12 +110,13 @@ class LogProgress:
             rate = (n - self.initial) / el if el > 0 else 0.0
         pct = f" ({100 * n / total:.0f}%)" if total > 0 else ""
         count = f"{n:.0f}/{total:.0f}" if total > 0 else f"{n:.0f}"
-        s = f"{self.desc}: {count} {self.unit}s{pct}, "
+        units = _plural(self.unit)
+        s = f"{self.desc}: {count} {units}{pct}, "
         if rate > 0 and total <= 0:  # the amount of work is not known: no time left
-            s += f"{rate:.3g} {self.unit}s/s, elapsed {_fmt(el)}"
+            s += f"{rate:.3g} {units}/s, elapsed {_fmt(el)}"
         elif rate > 0:
             left = max(total - n, 0.0) / rate
-            s += f"{rate:.3g} {self.unit}s/s, elapsed {_fmt(el)}, ~{_fmt(left)} left"
+            s += f"{rate:.3g} {units}/s, elapsed {_fmt(el)}, ~{_fmt(left)} left"
         else:
             s += f"elapsed {_fmt(el)}, none finished yet (no rate to estimate the time left)"
         return s
