@@ -291,7 +291,7 @@ def sweep(items, desc: str, unit: str = "case", total: int | None = None):
     (`$TUMBLER_ODE_PROGRESS_S`) with done/total, the measured rate and the time left
     (`tumbler_ode.progress`), and one at the end if the loop took longer than that:
 
-        val_chaos: rtols: 2/4 rtols (50%), 0.0131 rtols/s, elapsed 2.5 min, ~2.5 min left
+        val_chaos: rtol 1e-06: 26/40 periods (65%), 1.08 periods/s, elapsed 24 s, ~13 s left
 
     `total` defaults to `len(items)` (a generator without `total`: counts, no time left).
     Work shorter than one interval prints nothing. The same call reports under
