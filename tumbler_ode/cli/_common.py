@@ -95,6 +95,7 @@ AtolOpt = Annotated[float | None, typer.Option(help="atol of an integrated metho
 #: The layer depth when none is given.
 DEFAULT_EPS = 0.15
 
+
 class _Group(typer.core.TyperGroup):
     """The app's group, whose `--help` flag defaults to False: typer coerces a flag's value
     unless it is a bool already, and the coercion of the group's unset `--help` (None) builds
