@@ -60,3 +60,23 @@ def test_the_group_options_still_apply_to_a_command():
                        cwd=ROOT, timeout=120)
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout.strip().splitlines()[-1]) == [[0, 0], ["disable", "enable"], 2]
+
+
+def test_only_the_command_asked_for_is_built(capsys):
+    """`tumbler-ode mix ...` builds the group with `mix` alone (typer reads every command's
+    options to build the tree); anything else gets the whole app."""
+    import typer.main
+
+    from tumbler_ode import cli
+
+    def built(args):
+        return sorted(typer.main.get_command(cli._app_for(args)).commands)
+
+    everything = built(["--help"])
+    assert len(everything) >= 10 and "mix" in everything
+    assert built(["mix", "--help"]) == ["mix"]
+    assert built(["--no-compile-cache", "periodic-points", "--period", "2"]) == [
+        "periodic-points"]
+    assert built([]) == built(["mixx"]) == everything
+    assert cli.main(["mixx"]) == 2  # click's suggestion needs the whole tree
+    assert "Did you mean 'mix'?" in capsys.readouterr().err

@@ -22,6 +22,7 @@ public functions of the library; the CLI holds no physics.
 
 from __future__ import annotations
 
+import copy
 import errno
 import json
 import os
@@ -49,9 +50,30 @@ _ABORTS = tuple({typer.Abort, *(getattr(m, "Abort", typer.Abort) for m in (_clic
 
 
 def _invoke(args: list[str]):
-    cmd = typer.main.get_command(app)
+    cmd = typer.main.get_command(_app_for(args))
     with cmd.make_context("tumbler-ode", list(args)) as ctx:
         return cmd.invoke(ctx)
+
+
+def _app_for(args: list[str]):
+    """The app to build for `args`: when they name one command (after the group's flags),
+    a copy of the app with only that command registered. typer builds every command's
+    options (their annotations read, their click parameters made) to run any one of them:
+    ~0.05 s of a subcommand's `--help` for the 15 commands, against ~0.004 s for one. The
+    group itself (options, callback, usage line) is the same; anything else (no command,
+    `--help` of the group, an unknown name, which click answers with its suggestions)
+    gets the whole app."""
+    name = next((a for a in args if not a.startswith("-")), None)
+    if name is None:
+        return app
+    mine = [c for c in app.registered_commands
+            if (c.name or typer.main.get_command_name(getattr(c.callback, "__name__", "")))
+            == name]
+    if len(mine) != 1:
+        return app
+    one = copy.copy(app)
+    one.registered_commands = mine
+    return one
 
 
 def _one_line(text) -> str:
