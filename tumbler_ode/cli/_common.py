@@ -8,6 +8,7 @@ import os
 from typing import TYPE_CHECKING, Annotated
 
 import typer
+import typer.core
 import typer.main
 
 from tumbler_ode import compilation_cache, guard
@@ -94,7 +95,22 @@ AtolOpt = Annotated[float | None, typer.Option(help="atol of an integrated metho
 #: The layer depth when none is given.
 DEFAULT_EPS = 0.15
 
+
+class _Group(typer.core.TyperGroup):
+    """The app's group, whose `--help` flag defaults to False: typer coerces a flag's value
+    unless it is a bool already, and the coercion of the group's unset `--help` (None) builds
+    a pydantic adapter, which imports pydantic (~0.1 s, a quarter of every subcommand's
+    `--help`). False is what an unset flag means; the help shown is unchanged."""
+
+    def get_help_option(self, ctx):
+        opt = super().get_help_option(ctx)
+        if opt is not None and opt.default is None:
+            opt.default = False
+        return opt
+
+
 app = typer.Typer(
+    cls=_Group,
     name="tumbler-ode",
     help="Continuum model of granular flow in a half-full blinking spherical tumbler.",
     no_args_is_help=True,
@@ -210,13 +226,17 @@ def solver_opts(method, solver, rtol, atol, methods=("exact", "diffrax", "scipy"
 
 
 def show_estimate(est: guard.Estimate, option: str = "", allow_large: bool = False,
-                   **refuse) -> guard.Estimate:
+                  compile_guess_s: float | None = None, **refuse) -> guard.Estimate:
     """Print the estimate (stderr), refuse the work if it does not fit or if it is above
     the budget and `--allow-large` was not given, else print the compilation this command
-    line will pay (from the cache's state and its runs measured before)."""
+    line will pay (from the cache's state and its runs measured before; for a command line
+    not measured yet, `compile_guess_s`, the command's own measured cold compilation, else
+    the stated start-up of its method)."""
     err(est.text())
     est = est.refuse_if_too_big(option, allow_large=allow_large, **refuse)
-    err(compile_line(guard.OVERHEAD_S.get(est.method, 0.0)))
+    guess = guard.OVERHEAD_S.get(est.method, 0.0) if compile_guess_s is None \
+        else compile_guess_s
+    err(compile_line(guess))
     return est
 
 
@@ -225,7 +245,22 @@ COMMAND = {"key": ""}
 
 
 def compile_line(guess_s: float) -> str:
-    return "  " + compilation_cache.startup_line(COMMAND["key"], guess_s)
+    """The estimate's compilation line (`compilation_cache.startup_line`), and whether the
+    cache folder holds no program at all yet (then every program is compiled)."""
+    line = "  " + compilation_cache.startup_line(COMMAND["key"], guess_s)
+    d = compilation_cache.directory()
+    if d is not None and not _holds_programs(d):
+        line += "; the cache holds no program yet: cold"
+    return line
+
+
+def _holds_programs(d) -> bool:
+    try:
+        with os.scandir(d) as it:
+            return any(e.name != compilation_cache.HISTORY and not e.name.startswith(".")
+                       for e in it)
+    except OSError:
+        return False
 
 
 
