@@ -12,6 +12,8 @@ the same numbers through every entry point and batch; bad input refused in one l
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import scipy.optimize as so
@@ -457,3 +459,16 @@ def test_every_run_states_its_estimate_and_progress():
     lines: list[str] = []
     splitting.period_map(random_points(50, 0), PROTO, 2, D=0.01, log_fn=lines.append)
     assert lines and lines[0].startswith("diffusion (split") and "estimate:" in lines[0]
+
+
+def test_a_long_run_shows_progress_with_rate_and_time_left(monkeypatch):
+    # a run estimated longer than VERBOSE_S reports done/total, the measured rate and the
+    # time left through `progress.bar` (a log line to log_fn where no bar can be drawn)
+    monkeypatch.setattr(splitting, "VERBOSE_S", 0.0)
+    monkeypatch.setenv("TUMBLER_ODE_PROGRESS_S", "0.02")
+    lines: list[str] = []
+    splitting.period_map(random_points(300, 1), PROTO, 20, D=0.01, log_fn=lines.append)
+    prog = [s for s in lines if s.startswith("diffusion (split): ")]
+    assert prog, lines
+    assert any(re.search(r"\d+/6000 tracer-periods \(\d+%\), [\d.e+-]+ tracer-periods/s, "
+                         r"elapsed", s) for s in prog), prog

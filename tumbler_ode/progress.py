@@ -27,7 +27,8 @@ import sys
 import threading
 import time
 
-__all__ = ["DEFAULT_INTERVAL_S", "ENV", "LogProgress", "bar", "draws_bars", "report"]
+__all__ = ["DEFAULT_INTERVAL_S", "ENV", "LineStream", "LogProgress", "bar", "draws_bars",
+           "report"]
 
 #: Seconds between two lines of a `LogProgress` (`$TUMBLER_ODE_PROGRESS_S` overrides).
 DEFAULT_INTERVAL_S = 15.0
@@ -148,6 +149,23 @@ class LogProgress:
 
     def __exit__(self, *exc):
         self.close()
+
+
+class LineStream:
+    """A text stream that hands every completed line to `fn` (progress lines to a caller's
+    log function, e.g. a `log_fn` argument)."""
+
+    def __init__(self, fn):
+        self.fn, self.buf = fn, ""
+
+    def write(self, text):
+        self.buf += text
+        while "\n" in self.buf:
+            line, self.buf = self.buf.split("\n", 1)
+            self.fn(line)
+
+    def flush(self):
+        pass
 
 
 def bar(total: float, *, desc: str = "", unit: str = "it", initial: float = 0,

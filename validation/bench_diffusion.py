@@ -79,7 +79,7 @@ def run(mode: str, out: Path, **options) -> dict:
     load0 = os.getloadavg()
     pts = random_points(a.points, 1)
     rows = []
-    for name, (tz, tx) in CASES.items():
+    for name, (tz, tx) in V.sweep(list(CASES.items()), "bench_diffusion: cases"):
         proto = Protocol.symmetric_deg(EPS, tz, tx)
         for solver in ("heun", "euler"):
             r = measure(pts, proto, a.periods, solver)

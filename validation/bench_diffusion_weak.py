@@ -86,7 +86,7 @@ def _run_method(kind, pts, pr, dt, a, tol=None, key0=0):
     **returns** `(samples, seconds per tracer-period after compilation)`."""
     chunks = np.array_split(pts, a.chunks)
     walls, outs = [], []
-    for j, c in enumerate(chunks):
+    for j, c in enumerate(V.sweep(chunks, "bench_diffusion_weak: chunks", unit="chunk")):
         q = c
         for k in range(a.periods):
             t0 = time.perf_counter()

@@ -140,6 +140,8 @@ EXTERNAL = (
     ("fig_volume.py", None),
     ("fig_peclet_band.py", None),
     ("bench_diffusion.py", None),
+    ("bench_diffusion_weak.py", None),
+    ("bench_diffusion_order.py", None),
     ("bench_segregation.py", None),
     ("fig_segregation_islands.py", None),
     ("bench_gpu.py", None),

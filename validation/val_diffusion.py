@@ -95,7 +95,8 @@ def curves(cfg):
     I_ex, left_ex, se_ex = volume.intensity_from_trajectory(traj, gray, pr, **kw)
     out = {"exact": dict(D=0.0, Pe=np.inf, I=I_ex, se=se_ex, left=left_ex,
                          fit=mixing.fit_tau_bias(I_ex), outside=0, reflections=0)}
-    for D in tuple(cfg["D_sweep"]) + tuple(cfg["D_small"]):
+    for D in V.sweep(tuple(cfg["D_sweep"]) + tuple(cfg["D_small"]), "val_diffusion: D",
+                     unit="value"):
         t0 = time.perf_counter()
         # the Itô form, a named option of the SDE: this section's committed numbers are its
         # (the Fickian forms are checked by tests/test_diffusion_fickian.py)
@@ -145,7 +146,7 @@ def strong_order(cfg):
     tol = 2.0 ** -cfg["order_ref"]
     D = 0.01
     res = {}
-    for s in cfg["order_solvers"]:
+    for s in V.sweep(cfg["order_solvers"], "val_diffusion: order", unit="solver"):
         ref = np.asarray(_bulk_solve(jnp.asarray(p0), keys, 2 ** cfg["order_ref"], D, tol, s))
         hs, errs = [], []
         for lev in cfg["order_levels"]:

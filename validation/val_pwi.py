@@ -135,7 +135,7 @@ def box_dimension(pr, periods, eps=BOX_EPS):
     lines = pwi.cutting_lines(pr, periods, spacing=min(eps) / 8)
     X, Z = plotting.lambert_projection(lines.points, 1.0)
     counts = []
-    for e in eps:
+    for e in V.sweep(eps, "val_pwi: depths", unit="depth"):
         ij = np.stack((np.floor(X / e), np.floor(Z / e)), axis=1).astype(np.int64)
         counts.append(int(len(np.unique(ij, axis=0))))
     D = float(np.polyfit(np.log(1.0 / np.asarray(eps)), np.log(counts), 1)[0])
@@ -160,7 +160,7 @@ def estimators(cfg):
 def eps_limit(cfg):
     p = model.random_points(cfg["n_limit"], 11)
     rows = []
-    for tz, tx in LIMIT_PROTOCOLS:
+    for tz, tx in V.sweep(LIMIT_PROTOCOLS, "val_pwi: limit protocols", unit="protocol"):
         for periods in (1, 3):
             for eps in EPS:
                 pr = Protocol.symmetric_deg(eps, tz, tx)

@@ -47,6 +47,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tumbler_ode import progress as progress_lines
 from tumbler_ode.analysis import mixing
 from tumbler_ode.core import model, shells
 from tumbler_ode.core.protocol import Protocol
@@ -234,7 +235,8 @@ def band_intensity_curve(rbar, protocol: Protocol, periods: int = 200, *,
       split-step scheme, or the diffrax `SDE`). The tracers are
       advanced one period at a time (`period_map(points, protocol, 1)`, with
       `first_period=n` for a method that takes it), only the current period is kept.
-    - `progress`: a tqdm bar; `on_period(n)`: called after each period (both leave the
+    - `progress`: a bar on a terminal, lines with rate and time left in a log
+      (`tumbler_ode.progress`); `on_period(n)`: called after each period (both leave the
       numbers unchanged).
 
     **Returns:** a `mixing.IntensityCurve` with the band fields (`width`,
@@ -252,12 +254,9 @@ def band_intensity_curve(rbar, protocol: Protocol, periods: int = 200, *,
     g = jnp.asarray(gray)
     args = (jnp.float64(rbar), jnp.float64(width), jnp.float64(eps))
     rows = [_stats_jit(jnp.asarray(pts), g, *args, N=N)]
-    bar = None
-    if progress:
-        # lazy: tqdm draws bars only on a terminal (heavy to import for nothing)
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=periods, desc=f"band I(n) [{m.name}]", unit="period", leave=False)
+    # a bar on a terminal; lines with rate and time left in a log
+    bar = progress_lines.bar(periods, desc=f"band I(n) [{m.name}]", unit="period",
+                             enabled=progress)
     try:
         for n in range(periods):
             pts = _one_period(m, pts, protocol, n)

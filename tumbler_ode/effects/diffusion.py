@@ -468,25 +468,6 @@ def _tol(theta, n, tol):
     return h if tol is None else float(tol)
 
 
-class _LineStream:
-    """A text stream that hands every completed line to `fn` (progress lines to a log)."""
-
-    def __init__(self, fn):
-        self.fn, self.buf = fn, ""
-
-    def write(self, text):
-        self.buf += text
-        while "\n" in self.buf:
-            line, self.buf = self.buf.split("\n", 1)
-            self.fn(line)
-
-    def flush(self):
-        pass
-
-    def isatty(self):
-        return False
-
-
 def estimate_seconds(n_tracers: int, protocol: Protocol, periods: int, dt: float) -> float:
     """What a run costs before it starts, in seconds: tracer-steps (`ceil(theta/dt)` per
     rotation) times `SECONDS_PER_TRACER_STEP`, plus the compilation (`COMPILE_S`). An order
@@ -540,7 +521,7 @@ def _integrate(points, protocol, periods, D, where, key, solver, dt, tol, locate
         # Brownian paths depend on the tracer's and the period's index only, so the blocking
         # does not change the numbers (tested); batches of tracers would (a vmapped program
         # of another width may round differently: measured, 1 ulp)
-        stream = None if log_fn is None else _LineStream(log_fn)
+        stream = None if log_fn is None else progress.LineStream(log_fn)
         bar = progress.bar(N * periods, desc="diffusion (sde)", unit="tracer-period",
                            stream=stream)
         qc, acc, traj = jnp.asarray(flat), None, []

@@ -52,7 +52,6 @@ from __future__ import annotations
 import functools
 import logging
 import math
-import time
 from collections.abc import Callable
 from typing import NamedTuple, cast
 
@@ -434,58 +433,59 @@ def _integrate(points, protocol, periods, D, where, key, dt, first_period, recor
     n_r = jnp.asarray([n_z, n_x] if zx else [n_x, n_z], jnp.int64)
     is_x = jnp.asarray([False, True] if zx else [True, False])
     outs, stats = [], []
-    t0 = time.perf_counter()
     # batches of BATCH tracers (the last one padded with a point at rest in the bulk), and
     # blocks of periods so that progress can be shown; the keys depend on the tracer's
     # index and the period's index only, so the blocking does not change the numbers
     nb = max(1, -(-N // BATCH))
     block = periods if not loud else max(1, periods // 10)
-    done = 0
-    total = nb * periods
-    for b in range(nb):
-        sl = slice(b * BATCH, min(N, (b + 1) * BATCH))
-        chunk = flat[sl]
-        m = chunk.shape[0]
-        pad = np.zeros((BATCH - m, 3)) + np.array([0.0, -0.5, 0.0]) if N > BATCH else \
-            np.zeros((0, 3))
-        chunk = np.concatenate([chunk, pad])
-        seeds = noise.stream_keys(base, chunk.shape[0], b * BATCH)
-        q = jnp.asarray(chunk)
-        traj = [chunk[None]] if record else None
-        st_acc = None
-        p0 = 0
-        while p0 < periods or (periods == 0 and p0 == 0):
-            np_ = min(block, periods - p0)
-            if np_ == 0:
-                break
-            res, st = _run(q[:, 0], q[:, 1], q[:, 2], seeds, eps_r, theta_r, n_r, is_x,
-                           f64(D), jnp.int64(first_period + p0),
-                           f64(Db) if rule == "skew" else None, periods=np_,
-                           everywhere=(rule == "everywhere"), record=record)
+    # a bar on a terminal; lines with rate and time left in a log (and to log_fn)
+    bar = progress.bar(N * periods, desc="diffusion (split)", unit="tracer-period",
+                       enabled=loud,
+                       stream=None if log_fn is None else progress.LineStream(log_fn))
+    try:
+        for b in range(nb):
+            sl = slice(b * BATCH, min(N, (b + 1) * BATCH))
+            chunk = flat[sl]
+            m = chunk.shape[0]
+            pad = np.zeros((BATCH - m, 3)) + np.array([0.0, -0.5, 0.0]) if N > BATCH else \
+                np.zeros((0, 3))
+            chunk = np.concatenate([chunk, pad])
+            seeds = noise.stream_keys(base, chunk.shape[0], b * BATCH)
+            q = jnp.asarray(chunk)
+            traj = [chunk[None]] if record else None
+            st_acc = None
+            p0 = 0
+            while p0 < periods or (periods == 0 and p0 == 0):
+                np_ = min(block, periods - p0)
+                if np_ == 0:
+                    break
+                res, st = _run(q[:, 0], q[:, 1], q[:, 2], seeds, eps_r, theta_r, n_r, is_x,
+                               f64(D), jnp.int64(first_period + p0),
+                               f64(Db) if rule == "skew" else None, periods=np_,
+                               everywhere=(rule == "everywhere"), record=record)
+                if record:
+                    res = np.swapaxes(np.asarray(res), 0, 1)        # (B, np_, 3)
+                    traj.append(np.swapaxes(res, 0, 1))
+                    q = jnp.asarray(res[:, -1])
+                else:
+                    q = res
+                st = tuple(np.asarray(s) for s in st)
+                st_acc = st if st_acc is None else tuple(a + s for a, s in zip(st_acc, st,
+                                                                                strict=True))
+                p0 += np_
+                if bar is not None:
+                    bar.update(m * np_)
+            if st_acc is None:
+                z = np.zeros(chunk.shape[0], np.int64)
+                st_acc = (z, z, z, np.zeros((), np.int64))
             if record:
-                res = np.swapaxes(np.asarray(res), 0, 1)        # (B, np_, 3)
-                traj.append(np.swapaxes(res, 0, 1))
-                q = jnp.asarray(res[:, -1])
+                outs.append(np.concatenate(traj, axis=0)[:, :m])
             else:
-                q = res
-            st = tuple(np.asarray(s) for s in st)
-            st_acc = st if st_acc is None else tuple(a + s for a, s in zip(st_acc, st,
-                                                                            strict=True))
-            p0 += np_
-            done += np_
-            if loud and (done * 10 // total != (done - np_) * 10 // total or done == total):
-                el = time.perf_counter() - t0
-                _report(f"  {done}/{total} batch-periods, {guard.format_seconds(el)} elapsed, "
-                        f"~{guard.format_seconds(el * (total - done) / done)} left", loud,
-                        log_fn)
-        if st_acc is None:
-            z = np.zeros(chunk.shape[0], np.int64)
-            st_acc = (z, z, z, np.zeros((), np.int64))
-        if record:
-            outs.append(np.concatenate(traj, axis=0)[:, :m])
-        else:
-            outs.append(np.asarray(q)[:m])
-        stats.append(tuple(s[:m] if np.ndim(s) else s for s in st_acc))
+                outs.append(np.asarray(q)[:m])
+            stats.append(tuple(s[:m] if np.ndim(s) else s for s in st_acc))
+    finally:
+        if bar is not None:
+            bar.close()
     steps = periods * (n_z + n_x)
     nl = np.concatenate([s[0] for s in stats]).reshape(lead)
     nj = np.concatenate([s[1] for s in stats]).reshape(lead)

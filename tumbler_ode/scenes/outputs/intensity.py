@@ -170,7 +170,8 @@ class Intensity(Output):
         the function of the API and the CLI: the same numbers)."""
         tr, p = scene.tracers, step.periods
         c = band.band_intensity_curve(tr["rbar"], eng.protocol, p, width=tr["band_width"],
-                                      N=tr["N"], M=tr["M"], method=eng.method)
+                                      N=tr["N"], M=tr["M"], method=eng.method,
+                                      progress=True)   # lines in a log when it runs long
         summary, fit = _write_curve(step, tmp, c.I, c.left_out, outside_band=c.outside_band,
                                     tracers=c.n_tracers, measure="band",
                                     band_width=c.width)

@@ -100,7 +100,9 @@ class Peclet(Output):
         s, tr, m, p = self.spec(scene), scene.tracers, eng.method, step.periods
         sw = band.peclet_sweep(tr["rbar"], eng.protocol, p, s["pe"], method=m,
                                width=tr["band_width"], N=tr["N"], M=tr["M"],
-                               deterministic=s["deterministic"])
+                               deterministic=s["deterministic"],
+                               # a bar per curve on a terminal, lines in a log (long runs)
+                               progress=True)
         rows = sw.rows()
         _write_peclet(step, tmp, rows, list(sw.I))
         if step.formats("peclet"):
