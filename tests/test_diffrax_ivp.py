@@ -579,3 +579,59 @@ def test_kvaerno5_free_surface_reaches_the_corner():
     err = _err(r.points, exact.rotate(p, "z", 0.9, 3.0))
     assert (err <= silent_bound(1e-8, 1e-8, 3.0, 0.9)).all(), err
     _assert_crossings(r.crossings, p, "z", 0.9, 3.0)
+
+
+def test_orbit_period_is_the_exact_maps():
+    """`orbit_period(r)` (the shear term of the error estimate) is the exact map's period
+    of the orbit of layer label r, from the orbit centre to the free surface."""
+    eps = 0.5
+    r = np.array([0.0, 1e-6, 0.3, 0.9, 1.0 - 1e-9, 1.0])
+    # the layer point of label r at u = 0 (scaled L = 1): (y + delta)/eps = r
+    o = exact.orbit_plane(np.zeros_like(r), -eps + eps * r, np.zeros_like(r), eps)
+    np.testing.assert_allclose(integrate.orbit_period(r, eps), np.asarray(o.period),
+                               rtol=1e-12, atol=1e-12)
+
+
+def test_label_drift_becomes_a_phase_error_that_is_caught():
+    """A field whose bulk circles shrink slowly (rho' = -1e-3 rho: every per-segment
+    invariant holds, the label jumps sum to a tenth of the bound) leaves a near-wall orbit
+    for ever shorter ones: their periods differ, so the phase error grows every period,
+    to twice the bound after theta = 30. The error estimate's shear term (the phase lag
+    of the accumulated label error) flags it (code 110) instead of a silent success."""
+    orig = integrate._forced_field
+
+    def drifting(t, s, args):
+        f = orig(t, s, args)
+        return jnp.where(args[1], f, f - 1e-3 * s)
+
+    eps, theta, tol = 0.5, 30.0, 1e-6
+    u0, y0 = 0.0, -eps + eps * 0.999   # layer label r = 0.999 (scaled L = 1)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(integrate, "_forced_field", drifting)
+        f = jax.jit(functools.partial(integrate.rotate_plane_unchecked, solver="tsit5",
+                                      adaptive=True, events=True))
+        r = f(jnp.float64(u0), jnp.float64(y0), jnp.float64(0.0), eps, theta, tol, tol,
+              0.01, 1000)
+    ue, ye = exact.rotate_plane(jnp.float64(u0), jnp.float64(y0), jnp.float64(0.0), eps,
+                                theta)
+    err = float(np.hypot(float(r["u"]) - float(ue), float(r["y"]) - float(ye)))
+    bound = silent_bound(tol, tol, theta, eps)
+    assert int(r["result"]) == integrate.CODE_ERROR_ESTIMATE or err <= bound, (
+        int(r["result"]), err / bound)
+    assert int(r["result"]) == integrate.CODE_ERROR_ESTIMATE
+
+
+@pytest.mark.slow
+def test_kvaerno5_long_rotation_near_the_wall_is_not_silent():
+    """Kvaerno5 rtol = atol = 1e-8 at eps 0.5, theta 100: near-wall, layer-end and
+    wall-circle points whose label drifts inwards by ~1e-6 a period at the corners (its
+    Newton iteration needs the field's unbounded Jacobian there) while every passage time
+    stays right; the phase error grew to 1.6x the bound with no flag. Now each such point
+    is retried at a tighter tolerance or flagged, never silent."""
+    p = np.array([[-0.95777761, -0.13485972, 0.25391911],
+                  [-9.53577649e-01, -3.81788555e-07, 3.01147252e-01],
+                  [-0.78805863, -0.26547738, -0.55541458]])
+    r = integrate.rotate_with_stats(p, "z", 0.5, 100.0, solver="kvaerno5", rtol=1e-8,
+                                    atol=1e-8, raise_on_failure=False)
+    err = _err(r.points, exact.rotate(p, "z", 0.5, 100.0))
+    assert not (r.success & ~(err <= silent_bound(1e-8, 1e-8, 100.0, 0.5))).any(), err

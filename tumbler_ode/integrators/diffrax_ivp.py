@@ -196,7 +196,12 @@ LABEL_FACTOR = 10.0
 #: missed crossing); the sum is tied to what the caller is promised, however many segments
 #: a long rotation has. Catches a tangential crossing near the orbit centre located at
 #: the end of a step instead of at the root, where every duration and the rho label stay
-#: within the per-segment tolerances (docs/MODEL.md, "What went wrong as eps -> 1").
+#: within the per-segment tolerances (docs/MODEL.md, "What went wrong as eps -> 1"). To
+#: the sum it adds the phase error of the map's shear (`shear_lag`): the signed label error
+#: accumulated so far makes the orbit's period wrong by `T(r) - T(r - e)` a period, and the
+#: signed sum of those lags times the flow's speed at the segment's end (`local_speed`) is
+#: a position error that grows with every period (docs/MODEL.md, "The shear of the map in
+#: the estimate").
 ESTIMATE_FRACTION = 0.5
 #: A point on an orbit of label `r <= FIXED_FRACTION * bound / 2` (`bound` =
 #: `result.error_bound(tol, theta, eps)`) is returned as it is: such an orbit (the layer's
@@ -301,6 +306,13 @@ def orbit_r(u, y, eps, layer, xp=np):
     return xp.where(layer, orbit_label(u, y, eps, True), r_bulk)
 
 
+def _start_label(s0, eps, layer, entered, xp):
+    # the orbit label r of a segment's start: |u| at a crossing (the boundary point
+    # (+-r, -delta(r))), else from the region's own label
+    u0, y0 = s0[0], s0[1]
+    return xp.minimum(xp.where(entered, xp.abs(u0), orbit_r(u0, y0, eps, layer, xp)), 1.0)
+
+
 def passage_defects(s0, s1, dur, eps, layer, entered, hit, xp=np):
     """`(label_jump, time_defect)` of one region segment in scaled plane coordinates, from
     its start `s0` to its end `s1` after `dur`, for the a-posteriori error estimate (see
@@ -310,8 +322,7 @@ def passage_defects(s0, s1, dur, eps, layer, entered, hit, xp=np):
     `jax.numpy` (the scipy reference applies the same formula)."""
     u0, y0, u1, y1 = s0[0], s0[1], s1[0], s1[1]
     rho0 = xp.sqrt(u0 * u0 + y0 * y0)
-    # the orbit label r of the start: |u| at a crossing (the boundary point (+-r, -delta(r)))
-    r0 = xp.minimum(xp.where(entered, xp.abs(u0), orbit_r(u0, y0, eps, layer, xp)), 1.0)
+    r0 = _start_label(s0, eps, layer, entered, xp)
     drift = xp.abs(orbit_label(u1, y1, eps, layer) - orbit_label(u0, y0, eps, layer))
     jump = xp.where(hit, xp.abs(xp.abs(u1) - r0), drift)
     # a bulk arc is a clockwise rotation by its duration: the angle it sweeps
@@ -322,6 +333,50 @@ def passage_defects(s0, s1, dur, eps, layer, entered, hit, xp=np):
     rho_r = xp.sqrt(r0 * r0 * (1.0 - eps * eps) + eps * eps)
     speed = xp.maximum(xp.where(layer, rho_r, rho0), r0 / eps)
     return jump, t_def * speed
+
+
+def orbit_period(r, eps, xp=np):
+    """The period of the orbit of layer label `r` (scaled, `L = 1`): `eps pi` in the layer
+    plus the bulk arc's `pi - 2 beta`, `beta = atan(delta(r)/r)`,
+    `delta(r) = eps sqrt(1 - r^2)`."""
+    d = eps * xp.sqrt(xp.maximum(1.0 - r * r, 0.0))
+    return eps * np.pi + np.pi - 2.0 * xp.arctan2(d, r)
+
+
+def shear_lag(s0, s1, dur, eps, layer, entered, hit, label_err, xp=np):
+    """`(lag, label_err)` of one segment for the a-posteriori error estimate (see
+    ESTIMATE_FRACTION): the phase lag (in time, signed) that the accumulated signed label
+    error adds over the segment's duration `dur`, and the signed label error after it (the
+    segment's own change of `r` added to the error `label_err` before it). `local_speed`
+    turns the lag into a position error.
+
+    The map shears: orbits of neighbouring labels have different periods `T(r)`
+    (`orbit_period`), so a label error made at one crossing becomes a phase error that
+    grows with every period after it (near the wall `dT/dr ~ eps/sqrt(1 - r)` is
+    unbounded). A segment on the orbit `r` whose true label is `r - label_err` gains
+    `T(r) - T(r - label_err)` of time a period, so `dur / T(r)` of that over the segment
+    (the period difference itself, not `dT/dr`: near `r = 1` it is the square root of the
+    label error). Signed, so that label errors that alternate in sign, and their lags,
+    cancel as they do in the solution; a drift of one sign adds up."""
+    u1, y1 = s1[0], s1[1]
+    r0 = _start_label(s0, eps, layer, entered, xp)
+    r1 = xp.minimum(orbit_r(u1, y1, eps, layer, xp), 1.0)
+    change = xp.where(hit, xp.minimum(xp.abs(u1), 1.0), r1) - r0
+    t0 = orbit_period(r0, eps, xp)
+    true_r = xp.clip(r0 - label_err, 0.0, 1.0)
+    lag = (t0 - orbit_period(true_r, eps, xp)) * dur / t0
+    return lag, label_err + change
+
+
+def local_speed(s1, eps, layer, hit, xp=np):
+    """The speed of the flow at a segment's end `s1` (scaled): a time lag `tau` of the
+    solution there is a position error `~ tau` times it. At a crossing (on the boundary)
+    the larger of the two regions' speeds."""
+    vl = model.velocity_plane(s1[0], s1[1], 0.0, eps, True, continued=True)
+    vb = model.velocity_plane(s1[0], s1[1], 0.0, eps, False, continued=True)
+    sl = xp.sqrt(vl[0] * vl[0] + vl[1] * vl[1])
+    sb = xp.sqrt(vb[0] * vb[0] + vb[1] * vb[1])
+    return xp.where(hit, xp.maximum(sl, sb), xp.where(layer, sl, sb))
 
 
 def _forced_field(t, s, args):
@@ -713,7 +768,8 @@ def _initial_state(rot: _Rotation, u, y) -> dict:
         accepted=zero_i, rejected=zero_i, crossings=zero_i, segments=zero_i,
         extra_starts=zero_i, extra_evals=zero_i, residual=jnp.zeros((), f64),
         dt_region=rot.dt_first, passage=jnp.zeros((), f64), retry=zero_i, retries=zero_i,
-        estimate=jnp.zeros((), f64),
+        estimate=jnp.zeros((), f64), defects=jnp.zeros((), f64),
+        label_err=jnp.zeros((), f64), lag=jnp.zeros((), f64),
     )
 
 
@@ -782,7 +838,8 @@ def _solve_segment(rot: _Rotation, c: dict) -> tuple[_Segment, jax.Array, jax.Ar
 def _check_segment(rot: _Rotation, c: dict, seg: _Segment):
     """The segment's result code after the invariants the model gives for free (module
     docstring, "Never silent"), and the rotation's error estimate with this segment.
-    **Returns:** `(result, estimate, segments, dur, full_passage, g)`."""
+    **Returns:** `(result, (estimate, defects, label_err, lag), segments, dur,
+    full_passage, g)`."""
     eps, events = rot.eps, rot.events
     s1, t1, hit = seg.s1, seg.t1, seg.hit
     g = rot.gap(s1)
@@ -812,7 +869,12 @@ def _check_segment(rot: _Rotation, c: dict, seg: _Segment):
                           - orbit_label(c["s"][0], c["s"][1], eps, layer))
     label_bad = events & ~(label_drift <= rot.label_tol)
     jump, t_def = passage_defects(c["s"], s1, dur, eps, layer, c["entered"], hit, jnp)
-    estimate = c["estimate"] + jump + t_def
+    d_lag, label_err = shear_lag(c["s"], s1, dur, eps, layer, c["entered"], hit,
+                                 c["label_err"], jnp)
+    speed = local_speed(s1, eps, layer, hit, jnp)
+    lag = c["lag"] + d_lag
+    defects = c["defects"] + jump + t_def
+    estimate = defects + jnp.abs(lag) * speed
     estimate_bad = events & ~(estimate <= rot.estimate_cap)
     for bad, code_bad in ((wrong_region, CODE_WRONG_REGION), (outside, CODE_OUTSIDE),
                           (label_bad, CODE_LABEL),
@@ -820,7 +882,7 @@ def _check_segment(rot: _Rotation, c: dict, seg: _Segment):
                           (time_bad & ~layer, CODE_BULK_TIME),
                           (estimate_bad, CODE_ERROR_ESTIMATE)):
         result = jnp.where((result == 0) & bad, code_bad, result)
-    return result, estimate, segments, dur, full_passage, g
+    return result, (estimate, defects, label_err, lag), segments, dur, full_passage, g
 
 
 def _advance(rot: _Rotation, c: dict) -> dict:
@@ -834,7 +896,8 @@ def _advance(rot: _Rotation, c: dict) -> dict:
     counted."""
     c = _segment_start(rot, c)
     seg, _, _ = _solve_segment(rot, c)
-    result, estimate, segments, dur, full_passage, g = _check_segment(rot, c, seg)
+    result, (estimate, defects, label_err, lag), segments, dur, full_passage, g = (
+        _check_segment(rot, c, seg))
     hit, layer = seg.hit, c["layer"]
     invariant = ((result >= CODE_LAYER_TIME) & (result <= CODE_LABEL)) | (
         result == CODE_ERROR_ESTIMATE)
@@ -863,6 +926,7 @@ def _advance(rot: _Rotation, c: dict) -> dict:
                           jnp.maximum(c["passage"], jnp.abs(dur / rot.t_layer - 1.0)),
                           c["passage"]),
         retry=jnp.zeros((), jnp.int64), retries=c["retries"], estimate=estimate,
+        defects=defects, label_err=label_err, lag=lag,
     )
     again = dict(c, accepted=acc, rejected=rej,
                  extra_starts=seg.extra_starts + 1, extra_evals=seg.extra_evals,

@@ -60,12 +60,14 @@ def error_bound(tol, theta, eps, xp=np):
     """The stated error bound of a successful integrated rotation by `theta` (radians) with
     layer depth `eps` at tolerance `tol = max(rtol, atol)`:
 
-        B = 30 sqrt(tol) (1 + theta/pi) / sqrt(1 - eps^2)
+        B = 30 sqrt(max(rtol, atol)) (1 + theta/pi) / sqrt(1 - eps^2)
 
     (docs/MODEL.md, "Integrators at the hard places", has the argument). `sqrt(tol)`: at the
     wall corners and at tangential crossings the map depends on the orbit label to the
     power 1/2; `1 + theta/pi`: each orbit passes the corners (and its tangential crossings)
-    about once per `pi` of rotation and each passage adds its own `O(sqrt(tol))`;
+    about once per `pi` of rotation and each passage adds its own `O(sqrt(tol))` (linear
+    in theta where the label errors do not drift one way: the in-loop estimate's shear term
+    flags a drift, whose phase error grows quadratically);
     `1/sqrt(1 - eps^2)`: a bulk arc's curvature exceeds the boundary's by `(1 - eps^2)/eps`,
     so a crossing's position along the boundary is `1/sqrt(1 - eps^2)` worse conditioned as
     the layer fills the section. The same formula in the integrators' in-loop check, the

@@ -45,9 +45,11 @@ from tumbler_ode.integrators.diffrax_ivp import (
     MAX_RETRIES,
     RETRY_FACTOR,
     invariant_tolerances,
+    local_speed,
     orbit_label,
     orbit_r,
     passage_defects,
+    shear_lag,
 )
 from tumbler_ode.integrators.result import (  # noqa: E402
     CODE_BULK_TIME,
@@ -280,7 +282,7 @@ def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e
         return float(u), float(y), 0, 0, 0, True, 0.0, "", 0, 0
     tol = max(rtol, atol)
     estimate_cap = ESTIMATE_FRACTION * float(error_bound(tol, theta, eps))
-    estimate = 0.0
+    defects = lag = label_err = 0.0
     t = 0.0
     njev = ncross = nsteps = segments = retries = 0
     resid = 0.0
@@ -300,9 +302,12 @@ def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e
         bad = _violation(s, s1, g1, dur, hit, layer, entered, eps, tols)
         if not bad:
             jump, t_def = passage_defects(s, s1, dur, eps, layer, entered, hit)
-            if not estimate + float(jump) + float(t_def) <= estimate_cap:
-                bad = ("the error estimate (label jumps and passage-time defects) exceeded "
-                       "half the stated bound")
+            d_lag, label_err1 = shear_lag(s, s1, dur, eps, layer, entered, hit, label_err)
+            estimate = defects + float(jump) + float(t_def) + abs(lag + float(d_lag)) * float(
+                local_speed(s1, eps, layer, hit))
+            if not estimate <= estimate_cap:
+                bad = ("the error estimate (label jumps, passage-time defects and the phase "
+                       "lag of label errors) exceeded half the stated bound")
         if bad:
             if retry < MAX_RETRIES:  # solve the segment again, tighter
                 retry += 1
@@ -312,7 +317,9 @@ def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e
             break
         retry = 0
         segments += 1
-        estimate += float(jump) + float(t_def)
+        defects += float(jump) + float(t_def)
+        lag += float(d_lag)
+        label_err = float(label_err1)
         t, s = t1, s1
         if hit:
             if t > 0.0:  # crossings are counted over (0, theta]
