@@ -628,9 +628,12 @@ def test_kvaerno5_long_rotation_near_the_wall_is_not_silent():
     Newton iteration needs the field's unbounded Jacobian there) while every passage time
     stays right; the phase error grew to 1.6x the bound with no flag. Now each such point
     is retried at a tighter tolerance or flagged, never silent."""
-    p = np.array([[-0.95777761, -0.13485972, 0.25391911],
-                  [-9.53577649e-01, -3.81788555e-07, 3.01147252e-01],
-                  [-0.78805863, -0.26547738, -0.55541458]])
+    from tumbler_ode.core import hard_places
+
+    # the worst three of validation/val_never_silent's batch (eps 0.5, axis z, seed 3)
+    p = np.stack([hard_places.sample("wall circle", 16, 0.5, "z", seed=306)[12],
+                  hard_places.sample("layer ends", 16, 0.5, "z", seed=304)[10],
+                  hard_places.sample("near wall", 16, 0.5, "z", seed=305)[6]])
     r = integrate.rotate_with_stats(p, "z", 0.5, 100.0, solver="kvaerno5", rtol=1e-8,
                                     atol=1e-8, raise_on_failure=False)
     err = _err(r.points, exact.rotate(p, "z", 0.5, 100.0))
