@@ -49,8 +49,8 @@ s each. So:
   eps (measured in this sweep), its long rotations over 150 s, so the 32 batches of the
   full design would cost more than the whole rest of the sweep. At these tolerances
   Kvaerno5 also runs out of steps (`MAX_STEPS` in one segment, code 1) on orbits that
-  reach a wall corner: a known limitation with its own committed ceiling
-  (`KVAERNO5_TIGHT_CEILING`), flagged, never silent.
+  reach a wall corner, and at rtol 1e-8 its flagged label drift there (code 110): a known
+  limitation with its own committed ceiling (`KVAERNO5_TIGHT_CEILING`), never silent.
 
 The long rotations on thin layers (theta 30 and 100 at eps <= 0.9) are met by the other 30
 pairs (Tsit5, Dopri5, Dopri8 at atol = rtol or rtol >= 1e-8, Bosh3 at rtol >= 1e-8), about
@@ -133,16 +133,22 @@ SHORT_EPS = {("kvaerno5", 1e-10, 1e-10): (2, 6), ("kvaerno5", 1e-10, 1e-10 * 1e-
 #: The committed ceiling of the known coverage limitation: the largest theta met by the
 #: `"short"` pairs.
 SHORT_THETA_MAX = 3.0
-#: Kvaerno5 at rtol <= 1e-10 on the well-posed categories: the committed ceiling of its
-#: failure rate (flagged, code 1: `diffrax_ivp.MAX_STEPS` steps in one segment). Its
-#: Newton iteration needs the field's Jacobian, `du'/du = -u/(eps sqrt(1 - u^2))`,
-#: unbounded at the wall corners, so near a corner its steps shrink until the segment's
-#: step budget is spent; the explicit solvers cross the corner in a few steps.
-KVAERNO5_TIGHT_CEILING = 0.5
+#: Kvaerno5 at rtol <= 1e-8 on the well-posed categories: the committed ceiling of its
+#: failure rate (all flagged). Its Newton iteration needs the field's Jacobian,
+#: `du'/du = -u/(eps sqrt(1 - u^2))`, unbounded at the wall corners, so near a corner its
+#: steps shrink and its embedded error estimate is unreliable: at rtol 1e-8 the label of
+#: orbits through the corners drifts one way, ~1e-6 a period, the phase error grows every
+#: period and the in-loop error estimate's shear term flags the rotation (code 110; before
+#: it these were silent, up to 1.6x the bound); at rtol <= 1e-10 the steps shrink until a
+#: segment's step budget is spent (code 1, `diffrax_ivp.MAX_STEPS`). The explicit solvers
+#: cross the corners in a few steps and are held to 0 failures. Measured in the full run:
+#: 174 of 2160 (0.081); the ceiling is about twice that.
+KVAERNO5_TIGHT_CEILING = 0.15
 KNOWN_KVAERNO5 = (
-    "Kvaerno5 at rtol <= 1e-10 runs out of steps at the wall corners (code 1, MAX_STEPS "
-    "in one segment; its Newton iteration needs the field's Jacobian, unbounded there; "
-    "see KVAERNO5_TIGHT_CEILING in validation/val_never_silent.py); flagged, never silent")
+    "Kvaerno5 at rtol <= 1e-8 at the wall corners: label drift flagged by the error "
+    "estimate (code 110) or out of steps (code 1, MAX_STEPS in one segment); its Newton "
+    "iteration needs the field's Jacobian, unbounded there (see KVAERNO5_TIGHT_CEILING in "
+    "validation/val_never_silent.py); flagged, never silent")
 KNOWN_COST = (
     "cost ceiling of the sweep (see 'Cost ceilings' in validation/val_never_silent.py): "
     "Kvaerno5 at rtol <= 1e-10 is swept at theta 3 only, each pair at 2-3 eps (the four "
@@ -424,7 +430,7 @@ def _coverage_checks(dx, cfg):
 
 
 def _kvaerno5_tight(r):
-    return r[1] == "kvaerno5" and r[2] <= 1e-10
+    return r[1] == "kvaerno5" and r[2] <= 1e-8
 
 
 def _group(recs, key):
@@ -444,7 +450,10 @@ def _row(rs):
 def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
     cfg = _config(mode)
     t0 = time.perf_counter()
-    recs = sweep(cfg, cache=Path(out) / "cache" / NAME if mode == "full" else None)
+    cache = Path(out) / "cache" / NAME if mode == "full" else None
+    n_cached = sum(_cache_file(cache, t, cfg["n_cat"]).exists() for t in tasks(cfg)) \
+        if cache is not None else 0
+    recs = sweep(cfg, cache=cache)
     t_sweep = time.perf_counter() - t0
     prows = protocol_runs(cfg)
     wall = time.perf_counter() - t0
@@ -466,7 +475,7 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
                 nft = _row(tight)[1] if tight else 0
                 checks.append(V.check(
                     f"{cat}: failures{label} at rtol <= 1e-8 ({len(tight)} rotations"
-                    + ("" if label else ", Kvaerno5 at rtol <= 1e-10 apart") + ")",
+                    + ("" if label else ", Kvaerno5 apart") + ")",
                     nft == 0, nft, "0 (the forward solution is unique and the field "
                     "Lipschitz along it)"))
             elif not label:
@@ -479,7 +488,7 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
     if kv:
         nf = _row(kv)[1]
         checks.append(V.check(
-            f"Kvaerno5 at rtol <= 1e-10, well-posed categories: failure rate ({nf} of "
+            f"Kvaerno5 at rtol <= 1e-8, well-posed categories: failure rate ({nf} of "
             f"{len(kv)}, all flagged)", nf == 0, nf / len(kv), "0", KNOWN_KVAERNO5,
             ceiling=KVAERNO5_TIGHT_CEILING))
         reg["kvaerno5 tight|failure_rate"] = V.regression(nf / len(kv), "abs", 0.2)
@@ -543,7 +552,9 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
            "both axes; cost ceilings as stated below)" if cfg["design"] == "cover" else
            " cycling over the cells eps x theta x axis")
         + f", and {len(sc)} of the scipy baseline ({', '.join(cfg['scipy'])}), each against "
-        f"the exact map; sweep {t_sweep:.0f} s, whole section {wall:.0f} s"
+        f"the exact map; sweep {t_sweep:.0f} s"
+        + (f" ({n_cached} of the {len(tasks(cfg))} batches from the cache of an earlier "
+           "run of the same code)" if n_cached else "") + f", whole section {wall:.0f} s"
         + (f" ({cfg['workers']} processes)" if cfg["workers"] > 1 else "") + ". 'silent' = "
         "success with error > the stated bound 30 sqrt(max(rtol, atol)) (1 + theta/pi) / "
         "sqrt(1 - eps^2); 'worst' = the largest error of a successful result over that bound "
@@ -589,8 +600,8 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
         + ", ".join(f"{k} {v:g}" for k, v in CEILINGS.items()) + ". " + KNOWN_DEGENERATE + ".",
     ]
     numbers = dict(
-        wall_s=wall, sweep_s=t_sweep, config={k: (list(v) if isinstance(v, tuple) else v)
-                                              for k, v in cfg.items()},
+        wall_s=wall, sweep_s=t_sweep, cached_batches=n_cached,
+        config={k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.items()},
         cells=[dict(category=c, eps=e, theta=t, rotations=a, failures=b, silent=d, worst=w)
                for (c, e, t), rs in by_cell.items()
                for a, b, d, w in [_row(rs)]],
