@@ -255,7 +255,7 @@ def _cache_file(cache, task, n_cat):
 def _run_tasks(ts, n_cat, log=None, cache=None):
     recs = []
     t0 = time.perf_counter()
-    for task in ts:
+    for task in V.sweep(ts, "val_never_silent: batches", unit="batch"):
         solver, rtol, atol, eps, theta, axis, seed = task
         f = _cache_file(cache, task, n_cat) if cache is not None else None
         if f is not None and f.exists():
@@ -363,8 +363,9 @@ def protocol_runs(cfg):
     """Per-rotation checks of `period_map`'s rotations on non-symmetric protocols: rows
     `(protocol, solver, rtol, atol, rotations, failures, silent, worst, chained_equal)`."""
     rows = []
-    for (ez, ex, tz, tx), (solver, rtol, atol) in product(cfg["protocols"],
-                                                          cfg["proto_combos"]):
+    for (ez, ex, tz, tx), (solver, rtol, atol) in V.sweep(
+            list(product(cfg["protocols"], cfg["proto_combos"])), "val_never_silent: protocols",
+            unit="run"):
         proto = Protocol(eps_z=ez, eps_x=ex, theta_z=tz, theta_x=tx)
         p = hard_places.sample("random", cfg["n_proto"], ez, "z", seed=5)
         kw = dict(solver=solver, rtol=rtol, atol=atol, raise_on_failure=False)
