@@ -15,9 +15,11 @@ from scene_helpers import (
     SDE_SMALL,
     SMALL,
     SMALL_FOR,
+    base_scene,
     forbid,
     forbid_integrators,
     spy_sde_machinery,
+    to_toml,
 )
 
 from tumbler_ode import cli, methods, scenes
@@ -99,3 +101,23 @@ def test_cli_dry_run_prints_the_plan_and_computes_nothing(monkeypatch, tmp_path,
     assert "1. intensity: I(n), n = 0..50" in out and "no integrator is built" in out
     assert "313600 points x 100 periods" in out  # the pattern's own periods and M
     assert not (tmp_path / "o").exists()
+
+
+def test_split_scene_estimate_counts_the_split_steps(tmp_path):
+    # the split scheme's rate is per grid step: the plan's estimate is the scheme's own
+    # (`splitting.estimate`) for the same tracers and periods, not one map per rotation
+    from tumbler_ode.effects import splitting
+
+    f = tmp_path / "split.toml"
+    f.write_text(to_toml(base_scene(method={"kind": "split", "dt": 0.05},
+                                    effects={"diffusion": 1e-3},
+                                    tracers={"kind": "volume", "K": 2, "N": 4, "M": 2,
+                                             "Mr": 1},
+                                    protocol={"theta_z_deg": 45.0, "theta_x_deg": 65.0,
+                                              "periods": 7})))
+    s = scenes.load_scene(f)
+    est = scenes.estimate_plan(s, scenes.plan_scene(s))
+    (step,) = scenes.plan_scene(s)
+    own = splitting.estimate(step.points, scenes.scene_protocol(s), 7, 0.05)
+    assert est.maps == pytest.approx(own.maps, rel=1e-12)
+    assert est.seconds == pytest.approx(own.seconds, rel=1e-12)

@@ -8,7 +8,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from tumbler_ode import guard
-from tumbler_ode.scenes.engine import scene_method
+from tumbler_ode.scenes.engine import scene_method, scene_protocol
 from tumbler_ode.scenes.outputs import OUTPUTS, PlanContext, Step
 from tumbler_ode.scenes.scene import Scene
 from tumbler_ode.scenes.schema import OUTPUT_KINDS
@@ -61,7 +61,15 @@ def estimate_plan(scene: Scene, steps: Sequence[Step]):
         # heun at dt 0.01, the same order as diffrax's stated 4e3)
         kind = "diffrax"
     big = max(steps, key=lambda st: st.memory) if steps else None
-    return guard.Estimate(maps=float(sum(st.maps for st in steps)),
+    maps = float(sum(st.maps for st in steps))
+    if kind == "split":
+        # the split scheme's stated rate is per grid step (`splitting.estimate`), and a
+        # rotation by theta takes ceil(theta/dt) of them: count the steps, not the rotations
+        from tumbler_ode.effects import splitting  # lazy: a plan of another method needs none
+
+        maps *= splitting.estimate(1, scene_protocol(scene), 1,
+                                   float(scene_method(scene).dt)).maps / 2.0
+    return guard.Estimate(maps=maps,
                           memory=float(big.memory if big else 0),
                           method=kind if kind in guard.RATES else "exact",
                           what=f"step {big.name}: {big.stores}" if big else "")
