@@ -68,7 +68,7 @@ def estimate_plan(scene: Scene, steps: Sequence[Step]):
         from tumbler_ode.effects import splitting  # lazy: a plan of another method needs none
 
         maps *= splitting.estimate(1, scene_protocol(scene), 1,
-                                   float(scene_method(scene).dt)).maps / 2.0
+                                   float(scene.method["dt"])).maps / 2.0
     return guard.Estimate(maps=maps,
                           memory=float(big.memory if big else 0),
                           method=kind if kind in guard.RATES else "exact",
