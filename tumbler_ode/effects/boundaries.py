@@ -170,16 +170,25 @@ def _q_ball(x0, y0, z0, x1, y1, z1, s):
                for a, b, c in _ball_images(x1, y1, z1))
 
 
-def half_ball_step(x, y, z, xi, unif, sigma):
-    """One reflected Gaussian step in the half ball (free surface and wall) with the
-    Metropolis acceptance. **Returns:** `(x, y, z, accepted)`."""
-    px, py, pz = x + sigma * xi[..., 0], y + sigma * xi[..., 1], z + sigma * xi[..., 2]
+def _fold(px, py, pz):
+    """The reflections of a proposed step back into the half ball: the free surface
+    (`y -> -|y|`) and the wall, radially with `r^3 -> 2 - r^3` (the fold that keeps the
+    uniform density). **Returns:** `(y, scale, ok)`: the reflected `y`, the radial factor of
+    all three coordinates and whether the step folds once (`r^3 <= 2`)."""
     py = -jnp.abs(py)
     r2 = px * px + py * py + pz * pz
     r3 = r2 * jnp.sqrt(r2)
     ok = r3 <= 2.0
     out = r3 > 1.0
     sc = jnp.where(out, jnp.cbrt(jnp.maximum(2.0 - r3, 0.0) / jnp.where(out, r3, 1.0)), 1.0)
+    return py, sc, ok
+
+
+def half_ball_step(x, y, z, xi, unif, sigma):
+    """One reflected Gaussian step in the half ball (free surface and wall) with the
+    Metropolis acceptance. **Returns:** `(x, y, z, accepted)`."""
+    px, py, pz = x + sigma * xi[..., 0], y + sigma * xi[..., 1], z + sigma * xi[..., 2]
+    py, sc, ok = _fold(px, py, pz)
     sg = jnp.asarray(sigma)
     one = jax.lax.stop_gradient(jnp.where(sg > 0, sg / jnp.where(sg > 0, sg, 1.0), 1.0))
     x1, y1, z1 = stored(one, px * sc, py * sc, pz * sc)
@@ -289,12 +298,7 @@ def skew_step(u, y, w, xi, unif, v, sigma_L, sigma_B, eps):
     pu = u - s0 * nu + s1 * nu + tu
     py = y - s0 * ny + s1 * ny + ty
     pw = w - s0 * nw + s1 * nw + tw
-    py = -jnp.abs(py)
-    r2 = pu * pu + py * py + pw * pw
-    r3 = r2 * jnp.sqrt(r2)
-    ok = r3 <= 2.0
-    out = r3 > 1.0
-    sc = jnp.where(out, jnp.cbrt(jnp.maximum(2.0 - r3, 0.0) / jnp.where(out, r3, 1.0)), 1.0)
+    py, sc, ok = _fold(pu, py, pw)
     u1, y1, w1 = stored(one, pu * sc, py * sc, pw * sc)
     fwd = sum(_skew_kernel(u, y, w, a, b, c, sigma_L, sigma_B, sX, eps)
               for a, b, c in _ball_images(u1, y1, w1))
