@@ -12,6 +12,7 @@ bad input refused with one line.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -207,3 +208,16 @@ def test_scene_bad_segregation_input_one_line(over, msg):
         scenes.load_scene(Path(__file__).parents[1] / "scenes" / "segregation_90_90.toml",
                           over)
     assert msg in str(e.value) and "\n" not in str(e.value)
+
+
+def test_a_long_run_shows_progress_with_rate_and_time_left(monkeypatch):
+    # a run estimated longer than VERBOSE_S reports done/total periods, the measured rate
+    # and the time left through `progress.bar` (lines to log_fn where no bar is drawn)
+    monkeypatch.setattr(splitting, "VERBOSE_S", 0.0)
+    monkeypatch.setenv("TUMBLER_ODE_PROGRESS_S", "0.02")
+    lines: list[str] = []
+    sg.period_map(model.random_points(8192, 1), Protocol.symmetric_deg(0.15, 45.0, 65.0), 20,
+                   S=0.0075, D=0.01, key=1, dt=0.05, cells=(6, 4), log_fn=lines.append)
+    prog = [s for s in lines if s.startswith("segregation: ")]
+    assert any(re.search(r"\d+/20 periods \(\d+%\), [\d.e+-]+ periods/s, elapsed", s)
+               for s in prog), lines

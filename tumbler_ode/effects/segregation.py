@@ -36,7 +36,6 @@ from __future__ import annotations
 import functools
 import logging
 import math
-import time
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -464,27 +463,31 @@ def _integrate(points, protocol, periods, species, fractions, S, D, cells, dilut
     traj = [flat[None]] if record else None
     block = periods if not loud else max(1, periods // 10)
     st_acc = None
-    t0 = time.perf_counter()
     p0 = 0
-    while p0 < periods:
-        np_ = min(block, periods - p0)
-        res, st = _run(q[:, 0], q[:, 1], q[:, 2], seeds, spj, eps_r, theta_r, n_r, is_x,
-                       f64(D), f64(S), jnp.int64(first_period + p0), periods=np_,
-                       record=record, n_h=n_h, n_d=n_d, dilute=jnp.int32(_dilute_code(dilute)))
-        if record:
-            res = np.asarray(res)                       # (np_, B, 3)
-            traj.append(res[:, :N])
-            q = jnp.asarray(res[-1])
-        else:
-            q = res
-        st = tuple(np.asarray(s) for s in st)
-        st_acc = st if st_acc is None else tuple(a + s for a, s in zip(st_acc, st,
-                                                                        strict=True))
-        p0 += np_
-        if loud:
-            el = time.perf_counter() - t0
-            _report(f"  {p0}/{periods} periods, {guard.format_seconds(el)} elapsed, "
-                    f"~{guard.format_seconds(el * (periods - p0) / p0)} left", loud, log_fn)
+    # a bar on a terminal; lines with rate and time left in a log (and to log_fn)
+    bar = progress.bar(periods, desc="segregation", unit="period", enabled=loud,
+                       stream=None if log_fn is None else progress.LineStream(log_fn))
+    try:
+        while p0 < periods:
+            np_ = min(block, periods - p0)
+            res, st = _run(q[:, 0], q[:, 1], q[:, 2], seeds, spj, eps_r, theta_r, n_r, is_x,
+                           f64(D), f64(S), jnp.int64(first_period + p0), periods=np_,
+                           record=record, n_h=n_h, n_d=n_d, dilute=jnp.int32(_dilute_code(dilute)))
+            if record:
+                res = np.asarray(res)                       # (np_, B, 3)
+                traj.append(res[:, :N])
+                q = jnp.asarray(res[-1])
+            else:
+                q = res
+            st = tuple(np.asarray(s) for s in st)
+            st_acc = st if st_acc is None else tuple(a + s for a, s in zip(st_acc, st,
+                                                                            strict=True))
+            p0 += np_
+            if bar is not None:
+                bar.update(np_)
+    finally:
+        if bar is not None:
+            bar.close()
     if st_acc is None:
         z = np.zeros(B, np.int64)
         st_acc = (z, z, z, np.zeros((), np.int64))
