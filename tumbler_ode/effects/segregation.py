@@ -479,9 +479,7 @@ def _integrate(points, protocol, periods, species, fractions, S, D, cells, dilut
                 q = jnp.asarray(res[-1])
             else:
                 q = res
-            st = tuple(np.asarray(s) for s in st)
-            st_acc = st if st_acc is None else tuple(a + s for a, s in zip(st_acc, st,
-                                                                            strict=True))
+            st_acc = splitting.add_stats(st_acc, st)
             p0 += np_
             if bar is not None:
                 bar.update(np_)

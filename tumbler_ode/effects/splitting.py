@@ -78,6 +78,7 @@ __all__ = [
     "MAX_TRACERS",
     "MAX_SECONDS",
     "SplitResult",
+    "add_stats",
     "scan_rotations",
     "check_options",
     "check_bulk",
@@ -230,6 +231,13 @@ def _run(x, y, z, seeds, eps_r, theta_r, n_r, is_x, D, first, D_bulk=None, *, pe
                          everywhere=everywhere)
 
     return scan_rotations(plane, x, y, z, is_x, first, periods=periods, record=record)
+
+
+def add_stats(acc, st):
+    """The per-tracer counters of a block of periods (`st`, device arrays) added to those
+    of the blocks before (`acc`, NumPy; `None` before the first)."""
+    st = tuple(np.asarray(s) for s in st)
+    return st if acc is None else tuple(a + s for a, s in zip(acc, st, strict=True))
 
 
 def scan_rotations(plane, x, y, z, is_x, first, *, periods: int, record: bool):
@@ -469,9 +477,7 @@ def _integrate(points, protocol, periods, D, where, key, dt, first_period, recor
                     q = jnp.asarray(res[:, -1])
                 else:
                     q = res
-                st = tuple(np.asarray(s) for s in st)
-                st_acc = st if st_acc is None else tuple(a + s for a, s in zip(st_acc, st,
-                                                                                strict=True))
+                st_acc = add_stats(st_acc, st)
                 p0 += np_
                 if bar is not None:
                     bar.update(m * np_)
