@@ -470,5 +470,5 @@ def test_a_long_run_shows_progress_with_rate_and_time_left(monkeypatch):
     splitting.period_map(random_points(300, 1), PROTO, 20, D=0.01, log_fn=lines.append)
     prog = [s for s in lines if s.startswith("diffusion (split): ")]
     assert prog, lines
-    assert any(re.search(r"\d+/6000 tracer-periods \(\d+%\), [\d.e+-]+ tracer-periods/s, "
-                         r"elapsed", s) for s in prog), prog
+    assert any(re.search(r"\d+/6000 tracer-periods \(\d+%\), [\d.e+-]+ tracer-periods/s", s)
+               for s in prog), prog

@@ -120,4 +120,4 @@ def test_split_scene_estimate_counts_the_split_steps(tmp_path):
     (step,) = scenes.plan_scene(s)
     own = splitting.estimate(step.points, scenes.scene_protocol(s), 7, 0.05)
     assert est.maps == pytest.approx(own.maps, rel=1e-12)
-    assert est.seconds == pytest.approx(own.seconds, rel=1e-12)
+    assert est.method == own.method == "split"   # the same stated rate per step

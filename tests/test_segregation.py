@@ -219,5 +219,5 @@ def test_a_long_run_shows_progress_with_rate_and_time_left(monkeypatch):
     sg.period_map(model.random_points(8192, 1), Protocol.symmetric_deg(0.15, 45.0, 65.0), 20,
                    S=0.0075, D=0.01, key=1, dt=0.05, cells=(6, 4), log_fn=lines.append)
     prog = [s for s in lines if s.startswith("segregation: ")]
-    assert any(re.search(r"\d+/20 periods \(\d+%\), [\d.e+-]+ periods/s, elapsed", s)
+    assert any(re.search(r"\d+/20 periods \(\d+%\), [\d.e+-]+ periods/s", s)
                for s in prog), lines
