@@ -60,6 +60,9 @@ class Method(eqx.Module):
     #: Whether `trajectory` runs all periods in one call (one compilation, one random
     #: stream) rather than period by period.
     one_call_trajectory: ClassVar[bool] = False
+    #: Whether its stated rate (`guard.RATES`) counts time steps rather than rotations: it
+    #: then has `steps_per_rotation(protocol)`, the steps a rotation takes on average.
+    counts_steps: ClassVar[bool] = False
 
     @abc.abstractmethod
     def rotate(self, points: Points, axis: str, eps: Scalar, theta: Scalar, *,

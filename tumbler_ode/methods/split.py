@@ -54,6 +54,7 @@ class Split(Method):
     diffuses: ClassVar[bool] = True
     compiled: ClassVar[bool] = True
     one_call_trajectory: ClassVar[bool] = True
+    counts_steps: ClassVar[bool] = True
 
     def __check_init__(self):
         splitting.check_options(self.D, self.where, self.dt, self.D_bulk)
@@ -97,6 +98,11 @@ class Split(Method):
         r = splitting.trajectory(points, protocol, periods, first_period=first_period,
                                  **self._kw())
         return _result(r, t0, trajectory=True)
+
+    def steps_per_rotation(self, protocol) -> float:
+        """The grid steps a rotation of `protocol` takes on average (`ceil(theta/dt)` per
+        rotation, `splitting.estimate`): the unit of the scheme's stated rate."""
+        return splitting.estimate(1, protocol, 1, self.dt).maps / 2.0
 
     def with_diffusion(self, D: float) -> Split:
         """The same method with the diffusion coefficient `D` (a Péclet sweep; `D_bulk`

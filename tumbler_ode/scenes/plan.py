@@ -56,19 +56,16 @@ def estimate_plan(scene: Scene, steps: Sequence[Step]):
     """The cost of a plan (`guard.Estimate`): its maps, the largest step's buffers (steps
     run one after another) and the time at the stated rate of the scene's method."""
     kind = scene.method["kind"]
-    if scene_method(scene).is_stochastic and kind not in guard.RATES:
+    method = scene_method(scene)
+    if method.is_stochastic and kind not in guard.RATES:
         # no stated SDE rate yet: diffrax's (bench_diffusion.json measures ~2e3 maps/s for
         # heun at dt 0.01, the same order as diffrax's stated 4e3)
         kind = "diffrax"
     big = max(steps, key=lambda st: st.memory) if steps else None
     maps = float(sum(st.maps for st in steps))
-    if kind == "split":
-        # the split scheme's stated rate is per grid step (`splitting.estimate`), and a
-        # rotation by theta takes ceil(theta/dt) of them: count the steps, not the rotations
-        from tumbler_ode.effects import splitting  # lazy: a plan of another method needs none
-
-        maps *= splitting.estimate(1, scene_protocol(scene), 1,
-                                   float(scene.method["dt"])).maps / 2.0
+    if method.counts_steps:
+        # a stated rate per time step (the split scheme's): count the steps, not the rotations
+        maps *= method.steps_per_rotation(scene_protocol(scene))
     return guard.Estimate(maps=maps,
                           memory=float(big.memory if big else 0),
                           method=kind if kind in guard.RATES else "exact",
