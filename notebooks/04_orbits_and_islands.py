@@ -25,7 +25,8 @@
 # 3. grow the stable and unstable manifolds of a hyperbolic point
 #    (`manifolds.manifold`) and locate a homoclinic point (`manifolds.homoclinic_points`);
 # 4. measure the island around the elliptic orbit from an FTLE field
-#    (`ftle.ftle_field`, `ftle.island_area`) beside the bias.
+#    (`ftle.ftle_field`, `islands.orbit_island`: the regular cells winding about the
+#    orbit) beside the bias.
 #
 # Set `TUMBLER_QUICK=1` in the environment for a small, fast run (CI does).
 
@@ -39,7 +40,7 @@ import numpy as np
 
 import tumbler_ode  # noqa: F401  (enables float64 in JAX)
 from tumbler_ode import Protocol
-from tumbler_ode.analysis import continuation, ftle, manifolds, mixing, periodic_orbits
+from tumbler_ode.analysis import continuation, ftle, islands, manifolds, mixing, periodic_orbits
 from tumbler_ode.core import exact, shells
 
 QUICK = os.environ.get("TUMBLER_QUICK") == "1"
@@ -109,8 +110,7 @@ for rb in RBARS:
                                         PROTOCOL, 2)
     orb = periodic_orbits.orbit_report(q, float(rb), PROTOCOL, 2)
     field = ftle.ftle_field(float(rb), PROTOCOL, 40, 32, 32)
-    area, _ = ftle.island_area(field, orb)
-    island.append(area / float(shells.bulk_area(float(rb), EPS)))
+    island.append(islands.orbit_island(field, orb, PROTOCOL)[0])
 
 fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
 ax.plot(values, trace, "-", color="tab:blue", lw=2, label="trace of the period-2 orbit")

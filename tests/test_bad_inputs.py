@@ -218,7 +218,7 @@ def _api_cases(tmp: Path):
     import harness as validate  # validation/harness.py (tests/conftest.py puts it on sys.path)
 
     from tumbler_ode import scenes, study
-    from tumbler_ode.analysis import dynamics
+    from tumbler_ode.analysis import dynamics, periodic_orbits
 
     (tmp / "afile").write_text("x\n")
     sc = scenes.load_scene(SCENE, ["protocol.periods=2"])
@@ -252,10 +252,10 @@ def _api_cases(tmp: Path):
         (lambda: scenes.run_scene(scenes.load_scene(SCENE, ["protocol.periods=1000000000000"]),
                                   tmp / "o"), "refused"),
         (lambda: dynamics.area_check(res, tol=-1), "tol"),
-        (lambda: dynamics.periodic_points(0.5, Protocol.symmetric(0.15, 1.0, 1.0), tol=-1),
-         "tol must be"),
-        (lambda: dynamics.periodic_points(0.5, Protocol.symmetric(0.15, 1.0, 1.0), dedup=0.0),
-         "dedup must be"),
+        (lambda: periodic_orbits.periodic_orbits(0.5, Protocol.symmetric(0.15, 1.0, 1.0),
+                                                 tol=-1), "tol must be"),
+        (lambda: periodic_orbits.periodic_orbits(0.5, Protocol.symmetric(0.15, 1.0, 1.0),
+                                                 dedup=0.0), "dedup must be"),
         (lambda: dynamics.lyapunov(PTS, Protocol.symmetric(0.15, 1.0, 1.0), True), "periods"),
         (lambda: model.check_positive(-1e-8, "rtol"), "rtol must be a finite number > 0"),
         (lambda: model.check_int(True, "n"), "whole number"),

@@ -15,7 +15,7 @@ import pytest
 from helpers import random_points, region_points
 from scipy.integrate import solve_ivp
 
-from tumbler_ode.analysis import dynamics, stability
+from tumbler_ode.analysis import dynamics, periodic_orbits, stability
 from tumbler_ode.core import exact, model, shells
 from tumbler_ode.core.protocol import Protocol
 
@@ -208,48 +208,49 @@ def _spread(orbit, rbar, eps, tz, tx, r0, periods):
     return np.linalg.norm(traj - ref, axis=-1).max()
 
 
-def test_periodic_points_180_180():
-    """(180, 180) deg, Rbar 0.62, eps 0.15 (paper Fig. 3a): a period-1 elliptic point
-    inside its unmixed island; tracers near it stay near, tracers near a hyperbolic one
-    leave."""
+def test_regular_near_the_elliptic_fixed_point_180_180():
+    """(180, 180) deg, Rbar 0.62, eps 0.15 (paper Fig. 3a): tracers near an elliptic fixed
+    point (`periodic_orbits`) stay near with Lyapunov exponents ~ 0; tracers near a
+    hyperbolic one leave."""
     rbar, eps, tz, tx = 0.62, 0.15, 180 * DEG, 180 * DEG
-    pp = dynamics.periodic_points(rbar, Protocol.symmetric(eps, tz, tx), period=1, seeds=12)
-    assert len(pp.points) >= 1
-    img = np.asarray(exact.period_map(pp.points, Protocol(eps, eps, tz, tx), 1))
-    assert np.linalg.norm(img - pp.points, axis=1).max() < 1e-10
-    np.testing.assert_allclose(np.linalg.norm(pp.points, axis=1), rbar, atol=1e-12)
-    np.testing.assert_allclose(pp.det, 1.0, atol=1e-8)
-    assert np.all(pp.points[:, 1] <= float(shells.y_c(rbar, eps)))
-    assert "elliptic" in set(pp.kind)
-    k = list(pp.kind).index("elliptic")
-    e = pp.points[k]
-    assert _spread(pp.orbit[k], rbar, eps, tz, tx, 1e-3, 200) < 1e-2
+    pr = Protocol.symmetric(eps, tz, tx)
+    orbs = periodic_orbits.periodic_orbits(rbar, pr, 1, seeds=12)
+    yc = float(shells.y_c(rbar, eps))
+    ell = [o for o in orbs if o.kind == "elliptic" and not o.in_layer[0]]
+    hyp = [o for o in orbs if o.kind == "hyperbolic" and not o.in_layer[0]]
+    assert ell and hyp
+    for o in orbs:
+        img = np.asarray(exact.period_map(o.points, pr, 1))
+        assert np.linalg.norm(img - o.points, axis=1).max() < 1e-10
+        assert abs(o.det - 1.0) < 1e-8
+    e = ell[0].points[0]
+    assert e[1] <= yc
+    assert _spread(ell[0].points, rbar, eps, tz, tx, 1e-3, 200) < 1e-2
     # orbits near an elliptic point are regular: Lyapunov exponents ~ 0 (like log(n)/n)
     B = np.asarray(shells.tangent_frame(jnp.asarray(e), eps))
     a = np.linspace(0, 2 * np.pi, NPTS, endpoint=False)
     ring = e + 2e-3 * (B[:, :1] * np.cos(a) + B[:, 1:] * np.sin(a)).T
     ring *= rbar / np.linalg.norm(ring, axis=1, keepdims=True)
-    assert np.abs(dynamics.lyapunov(ring, Protocol.symmetric(eps, tz, tx),
-                                    2000).exponents).max() < 1e-2
-    if "hyperbolic" in set(pp.kind):
-        k = list(pp.kind).index("hyperbolic")
-        assert _spread(pp.orbit[k], rbar, eps, tz, tx, 1e-3, 200) > 5e-2
+    assert np.abs(dynamics.lyapunov(ring, pr, 2000).exponents).max() < 1e-2
+    assert _spread(hyp[0].points, rbar, eps, tz, tx, 1e-3, 200) > 5e-2
 
 
-def test_periodic_points_85_85_period_two():
-    """(85, 85) deg, Rbar 0.4, eps 0.05 (paper Fig. 5a): period-2 elliptic points."""
+def test_regular_near_the_elliptic_period_two_orbit_85_85():
+    """(85, 85) deg, Rbar 0.4, eps 0.05 (paper Fig. 5a): an elliptic orbit of least period
+    2, its neighbours stay near, its Jacobian's eigenvalues on the unit circle."""
     rbar, eps, tz, tx = 0.4, 0.05, 85 * DEG, 85 * DEG
-    pp = dynamics.periodic_points(rbar, Protocol.symmetric(eps, tz, tx), period=2, seeds=12)
-    assert "elliptic" in set(pp.kind)
-    assert pp.residual.max() < 1e-10
-    img2 = np.asarray(exact.period_map(pp.points, Protocol(eps, eps, tz, tx), 2))
-    img1 = np.asarray(exact.period_map(pp.points, Protocol(eps, eps, tz, tx), 1))
-    assert np.linalg.norm(img2 - pp.points, axis=1).max() < 1e-10
-    assert np.linalg.norm(img1 - pp.points, axis=1).min() > 1e-6  # prime period 2
-    k = list(pp.kind).index("elliptic")
-    assert _spread(pp.orbit[k], rbar, eps, tz, tx, 1e-3, 200) < 2e-2
-    # classification agrees with the Jacobian's eigenvalues: on the unit circle
-    np.testing.assert_allclose(np.abs(pp.eigenvalues[k]), 1.0, atol=1e-8)
+    pr = Protocol.symmetric(eps, tz, tx)
+    ell = [o for o in periodic_orbits.periodic_orbits(rbar, pr, 2, seeds=12)
+           if o.period == 2 and o.kind == "elliptic"]
+    assert ell
+    o = ell[0]
+    img2 = np.asarray(exact.period_map(o.points, pr, 2))
+    img1 = np.asarray(exact.period_map(o.points, pr, 1))
+    assert np.linalg.norm(img2 - o.points, axis=1).max() < 1e-10
+    assert np.linalg.norm(img1 - o.points, axis=1).min() > 1e-6  # least period 2
+    assert _spread(o.points, rbar, eps, tz, tx, 1e-3, 200) < 2e-2
+    J = periodic_orbits.tangent_jacobian(o.points[0], rbar, pr, 2)
+    np.testing.assert_allclose(np.abs(np.linalg.eigvals(J)), 1.0, atol=1e-8)
 
 
 def test_classify_and_input_checks():
@@ -260,7 +261,7 @@ def test_classify_and_input_checks():
     assert stability.classify_trace(-2.0 - 0.5 * stability.PARABOLIC_TOL) == "parabolic"
     assert list(stability.classify_trace([1.9, -3.0])) == ["elliptic", "reflection-hyperbolic"]
     with pytest.raises(ValueError):
-        dynamics.periodic_points(0.1, Protocol.symmetric(0.15, 1.0, 1.0))
+        periodic_orbits.periodic_orbits(0.1, Protocol.symmetric(0.15, 1.0, 1.0))
     with pytest.raises(ValueError):
         dynamics.lyapunov(np.array([0.0, 0.5, 0.0]), Protocol.symmetric(0.15, 1.0, 1.0), 10)
     with pytest.raises(ValueError):

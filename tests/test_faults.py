@@ -149,7 +149,7 @@ PTS = np.array([[0.3, -0.5, 0.2], [0.1, -0.3, 0.4]])
 
 
 def test_api_bounds():
-    from tumbler_ode.analysis import compare, dynamics, mixing
+    from tumbler_ode.analysis import compare, dynamics, mixing, periodic_orbits
 
     huge = np.broadcast_to(PTS[0], (10**9, 3))  # no memory: a view
     cases = [
@@ -159,7 +159,8 @@ def test_api_bounds():
         (lambda: exact.period_map(PTS, PR, 10**12), "pass allow_large=True"),
         (lambda: mixing.intensity_curve(0.5, PR, 5, N=10**5, M=10), "N = 100000"),
         (lambda: dynamics.lyapunov(PTS, PR, 10**12), "guard.allow_large()"),
-        (lambda: dynamics.periodic_points(0.5, PR, 10**9, 2), "periodic_points"),
+        (lambda: periodic_orbits.periodic_orbits(0.5, PR, 10**9, seeds=2), "orbit search"),
+        (lambda: periodic_orbits.periodic_orbits(0.5, PR, 2, seeds=10**6), "orbit search"),
         (lambda: compare.compare(huge[:10**8], PR, 1, method="diffrax"), "compare of"),
         (lambda: model.check_int(1e308, "n"), "too large"),
     ]
@@ -269,7 +270,7 @@ def test_the_long_api_entry_points_are_interruptible():
     from tumbler_ode.analysis import compare, dynamics, ftle, islands, periodic_orbits
 
     for f in (compare.compare, dynamics.lyapunov, dynamics.lyapunov_3d,
-              dynamics.periodic_points, ftle.ftle_field, ftle.regular_fraction,
+              ftle.ftle_field, ftle.regular_fraction,
               islands.islands, periodic_orbits.periodic_orbits):
         assert getattr(f, "interruptible", False), f.__qualname__
 

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 import tumbler_ode  # noqa: F401
 from tumbler_ode import Protocol
-from tumbler_ode.analysis import ftle, stability
+from tumbler_ode.analysis import ftle, islands, stability
 from tumbler_ode.analysis import periodic_orbits as po
 from tumbler_ode.core import exact, shells
 
@@ -169,14 +169,19 @@ def test_shell_newton_at_the_bottom_pole_is_finite_or_nan():
 
 
 @pytest.mark.slow
-def test_island_area_of_the_elliptic_orbit(orbits):  # ~6-9 s: compiles the FTLE grid
+def test_island_of_the_elliptic_orbit(orbits):  # ~6-9 s: compiles the FTLE grid
     f = ftle.ftle_field(RBAR, P90, 30, 16, 16)
-    ell = [o for o in orbits if o.kind == "elliptic"][0]
-    a, mask = ftle.island_area(f, ell)
-    assert 0 < a <= float(shells.bulk_area(RBAR, EPS)) + 1e-12
-    assert mask.sum() * f.cell_area == pytest.approx(a)
-    hyp = [o for o in orbits if o.kind != "elliptic" and not o.in_layer[0]][0]
-    assert ftle.island_area(f, hyp)[0] < a  # a hyperbolic point sits in the chaotic sea
+    ell = [o for o in orbits if o.kind == "elliptic"]
+    (a, mask), (b, mask_b) = islands.orbit_islands(f, ell[:2], P90)
+    assert 0 < a < 1 and a == pytest.approx(mask.mean())
+    assert mask[f.ftle >= 2 * np.log(30) / 30].sum() == 0  # regular cells only
+    # the cell nearest to a bulk point of the orbit winds about it: it is in its island
+    q = next(p for p, lay in zip(ell[0].points, ell[0].in_layer, strict=True) if not lay)
+    d = np.linalg.norm(f.points - q, axis=-1)
+    assert mask.ravel()[np.argmin(d)]
+    fa, fm = islands.orbit_island(f, ell[0], P90)
+    assert fa == a and (fm == mask).all()
+    assert (a, b) != (0, 0) and not (mask & mask_b).all()
 
 
 @pytest.mark.parametrize("call, match", [

@@ -9,7 +9,7 @@ is `validation/figures/` in full mode, `--out` in quick mode):
   the mixing pattern (100 periods), the Poincare section with the period-1 and period-2
   points found overlaid (elliptic: circles, hyperbolic: crosses), and the FTLE field after
   200 periods, all in the Lambert view from below (`tumbler_ode.plotting`);
-- `dynamics_periodic_points.json` / `.md`: the periodic points found (residuals,
+- `dynamics_periodic_points.json` / `.md`: the periodic orbits found (`periodic_orbits`: residuals,
   trace, class) for the eight cases;
 - `dynamics_checks.json`: Jacobian against finite differences, determinant rules,
   Lyapunov convergence for a chaotic case, timings;
@@ -23,7 +23,7 @@ on two shells per eps, N = 14, M = 10, 200 periods). With `--study CSV` (the stu
 `validation/study/runs.csv`, all 4,500 runs) or `--store PATH` (a study store, its finished
 runs) the study's runs are used instead, written as `dynamics_outliers_study.*`.
 
-Quick mode (`--quick`): a 3 x 3 grid, 12 Newton seeds, small case figures, files named
+Quick mode (`--quick`): a 3 x 3 grid, 12 orbit-search seeds, small case figures, files named
 `*_quick.*`; for trying the script. Full mode (`--full`, the default): the committed outputs.
 
 Usage: `python validation/fig_dynamics.py [--quick | --full] [--out DIR] [--figures DIR]
@@ -52,8 +52,8 @@ import numpy as np  # noqa: E402
 
 import tumbler_ode  # noqa: E402,F401
 from tumbler_ode import plotting  # noqa: E402
-from tumbler_ode.analysis import dynamics, ftle, mixing  # noqa: E402
-from tumbler_ode.analysis.stability import ORBIT_KINDS  # noqa: E402
+from tumbler_ode.analysis import dynamics, ftle, islands, mixing, periodic_orbits  # noqa: E402
+from tumbler_ode.analysis.stability import KINDS, ORBIT_KINDS  # noqa: E402
 from tumbler_ode.core import exact, model, shells  # noqa: E402
 from tumbler_ode.core.protocol import Protocol  # noqa: E402
 
@@ -72,20 +72,35 @@ def _tag(c):
 
 
 def find_points(tz, tx, rbar, eps, seeds):
-    out = []
-    for k in (1, 2):
-        t = time.perf_counter()
-        pp = dynamics.periodic_points(rbar, Protocol.symmetric_deg(eps, tz, tx), k, seeds)
-        dt = time.perf_counter() - t
-        for i in range(len(pp.points)):
-            out.append(dict(period=k, point=pp.points[i].tolist(),
-                            orbit=pp.orbit[i].tolist(), phi=float(pp.phi_y[i, 0]),
-                            residual=float(pp.residual[i]), trace=float(pp.trace[i]),
-                            det=float(pp.det[i]), kind=str(pp.kind[i]),
-                            rotation=float(pp.rotation[i]), seconds=dt))
-        out.append(dict(period=k, summary=True, n_found=len(pp.points), n_seeds=pp.n_seeds,
-                        n_converged=pp.n_converged, seconds=dt))
+    """The periodic orbits of period 1 and 2 on the case's shell (`periodic_orbits`,
+    `seeds` seed points x 8 SD matrices x 2 betas), as JSON rows (`PeriodicOrbit.to_dict`
+    with `point`, the first point, and `phi`, its longitude), then one summary row."""
+    t = time.perf_counter()
+    orbs = periodic_orbits.periodic_orbits(rbar, Protocol.symmetric_deg(eps, tz, tx), 2,
+                                           seeds=seeds)
+    dt = time.perf_counter() - t
+    out = [dict(o.to_dict(), point=o.points[0].tolist(),
+                phi=float(np.arctan2(o.points[0, 0], o.points[0, 2])), seconds=dt)
+           for o in orbs]
+    out.append(dict(summary=True, n_found=len(orbs), n_seeds=seeds, seconds=dt))
     return out
+
+
+def _kind_counts(found, k) -> dict:
+    """`{kind: number}` of the period-`k` orbits of `found`, in `stability.KINDS` order."""
+    kinds = [f["kind"] for f in found if not f.get("summary") and f["period"] == k]
+    return {kind: kinds.count(kind) for kind in KINDS if kind in kinds}
+
+
+def island_fraction(field, found, protocol):
+    """The fraction of the FTLE grid in the islands of the elliptic orbits of `found`
+    (`islands.orbit_islands`: regular cells winding about an orbit point)."""
+    ell = [periodic_orbits.PeriodicOrbit.from_dict(f, field.rbar) for f in found
+           if not f.get("summary") and f["kind"] == "elliptic"]
+    mask = np.zeros(field.ftle.shape, dtype=bool)
+    for _, m in islands.orbit_islands(field, ell, protocol):
+        mask |= m
+    return float(mask.mean())
 
 
 def _overlay(ax, found, rbar, eps):
@@ -93,7 +108,7 @@ def _overlay(ax, found, rbar, eps):
     for f in found:
         if f.get("summary"):
             continue
-        orb = np.asarray(f["orbit"])
+        orb = np.asarray(f["points"])
         orb = orb[orb[:, 1] <= yc]
         X, Z = plotting.lambert_projection(orb, rbar)
         ell = f["kind"] == "elliptic"
@@ -111,14 +126,12 @@ def case_figure(c, found, periods_ftle, pattern_M, poincare_periods, stats):
     it = plotting.poincare_section(rbar, Protocol.symmetric_deg(eps, tz, tx),
                                    poincare_periods, 16)
     t = time.perf_counter()
-    ell = [np.asarray(f["orbit"]) for f in found if not f.get("summary")
-           and f["kind"] == "elliptic"]
-    rf = ftle.regular_fraction(rbar, Protocol.symmetric_deg(eps, tz, tx), periods_ftle,
-                                   elliptic=np.concatenate(ell) if ell else None,
-                                   n_phi=120, n_y=60)
+    pr = Protocol.symmetric_deg(eps, tz, tx)
+    rf = ftle.regular_fraction(rbar, pr, periods_ftle, n_phi=120, n_y=60)
+    island = island_fraction(rf.field, found, pr)
     stats["ftle_seconds"] = time.perf_counter() - t
     stats["regular_fraction"] = rf.regular
-    stats["island_fraction"] = rf.island
+    stats["island_fraction"] = island
     stats["ftle_threshold"] = rf.threshold
     stats["ftle_median"] = float(np.median(rf.field.ftle))
 
@@ -131,13 +144,14 @@ def case_figure(c, found, periods_ftle, pattern_M, poincare_periods, stats):
     plotting.plot_ftle(axs[2], rf.field, vmin=0,
                        vmax=max(0.05, float(np.percentile(rf.field.ftle, 98))),
                        title=(f"FTLE, $n$ = {periods_ftle} (regular {rf.regular:.2f}, "
-                              f"islands {rf.island:.2f})"))
+                              f"islands {island:.2f})"))
     _overlay(axs[2], found, rbar, eps)
-    kinds = [f"P{f['period']} {f['kind'][:3]}" for f in found if not f.get("summary")]
+    kinds = [f"P{k}: " + ", ".join(f"{n} {kind}" for kind, n in counts.items())
+             for k in (1, 2) if (counts := _kind_counts(found, k))]
     fig.suptitle(plotting.param_title(rbar, Protocol.symmetric_deg(eps, tz, tx),
                                       f"100 (pattern), 0..{poincare_periods} "
                                       f"(Poincaré), {periods_ftle} (FTLE)")
-                 + "\nperiodic points: " + (", ".join(kinds) if kinds else "no period-1/2 points")
+                 + "\nperiodic orbits: " + ("; ".join(kinds) if kinds else "no period-1/2 orbits")
                  + " (elliptic: circles, hyperbolic: crosses; black period 1, red period 2)",
                  fontsize=10)
     return fig
@@ -309,18 +323,16 @@ def explain(rows, top, seeds, periods_ftle):
         t = time.perf_counter()
         found = find_points(tz, tx, rbar, eps, seeds)
         pts = [f for f in found if not f.get("summary")]
-        ell = [np.asarray(f["orbit"]) for f in pts if f["kind"] == "elliptic"]
-        rf = ftle.regular_fraction(rbar, Protocol.symmetric_deg(eps, tz, tx),
-                                       periods_ftle,
-                                       elliptic=np.concatenate(ell) if ell else None,
-                                       n_phi=90, n_y=45)
+        pr = Protocol.symmetric_deg(eps, tz, tx)
+        rf = ftle.regular_fraction(rbar, pr, periods_ftle, n_phi=90, n_y=45)
         out.append(dict(r, n_elliptic_p1=sum(f["kind"] == "elliptic" and f["period"] == 1
                                              for f in pts),
                         n_elliptic_p2=sum(f["kind"] == "elliptic" and f["period"] == 2
                                           for f in pts),
                         n_hyperbolic=sum(f["kind"] in ORBIT_KINDS["hyperbolic"] for f in pts),
                         max_residual=max([f["residual"] for f in pts], default=float("nan")),
-                        regular_fraction=rf.regular, island_fraction=rf.island,
+                        regular_fraction=rf.regular,
+                        island_fraction=island_fraction(rf.field, found, pr),
                         ftle_median=float(np.median(rf.field.ftle)),
                         seconds=time.perf_counter() - t))
     return out, rows

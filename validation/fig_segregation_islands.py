@@ -6,7 +6,7 @@ control protocol (default (57, 57) deg) for which they locate none or almost non
 
 - **Islands** (`analysis.periodic_orbits`): on shells `Rbar` in `SHELLS`, the elliptic
   orbits of period <= 2 (`periodic_orbits`), and around each the connected regular region
-  of the FTLE field (`ftle.ftle_field`, `ftle.island_area`: FTLE below `2 log(n)/n` after `n`
+  of the FTLE field (`ftle.ftle_field`, `islands.orbit_islands`: FTLE below `2 log(n)/n` after `n`
   periods). A tracer with `|q|` within half a shell spacing of a shell, below that shell's
   cap, is classified by the FTLE cell of its radial projection onto the shell; tracers in a
   cap or far from every shell are left out. The control protocol is classified with the
@@ -40,6 +40,7 @@ import numpy as np  # noqa: E402
 import tumbler_ode  # noqa: E402,F401  (float64)
 from tumbler_ode import Protocol  # noqa: E402
 from tumbler_ode.analysis import ftle  # noqa: E402
+from tumbler_ode.analysis import islands as il  # noqa: E402
 from tumbler_ode.analysis import periodic_orbits as po  # noqa: E402
 from tumbler_ode.core import model, shells  # noqa: E402
 from tumbler_ode.effects import segregation as sg  # noqa: E402
@@ -60,8 +61,8 @@ def islands(pr: Protocol, a) -> list[dict]:
         orbs = [o for o in po.periodic_orbits(rb, pr, a.max_period, seeds=a.seeds)
                 if o.kind == "elliptic"]
         mask = np.zeros(f.ftle.shape, bool)
-        for o in orbs:
-            mask |= ftle.island_area(f, o)[1]
+        for _, m in il.orbit_islands(f, orbs, pr):
+            mask |= m
         out.append(dict(rbar=rb, field=f, mask=mask, orbits=len(orbs),
                         area_fraction=float(mask.mean())))
     return out

@@ -40,7 +40,7 @@ import numpy as np
 import tumbler_ode  # noqa: F401  (float64)
 from tumbler_ode import Protocol
 from tumbler_ode.analysis import continuation as co
-from tumbler_ode.analysis import ftle, mixing
+from tumbler_ode.analysis import ftle, islands, mixing
 from tumbler_ode.analysis import manifolds as mf
 from tumbler_ode.analysis import periodic_orbits as po
 from tumbler_ode.core import exact, shells
@@ -194,11 +194,10 @@ def sweep(cfg):
             orb = po.orbit_report(q, float(rb), p, 2)
             fld = ftle.ftle_field(float(rb), p, cfg["ftle_periods"], cfg["ftle_n"],
                                   cfg["ftle_n"])
-            area, _ = ftle.island_area(fld, orb)
-            bulk = float(shells.bulk_area(float(rb), eps))
+            frac, _ = islands.orbit_island(fld, orb, p)
             thr = 2 * np.log(fld.periods) / fld.periods
             isl.append(dict(rbar=float(rb), trace=orb.trace, kind=orb.kind,
-                            residual=orb.residual, island_fraction=area / bulk,
+                            residual=orb.residual, island_fraction=frac,
                             regular_fraction=float(np.mean(fld.ftle < thr)),
                             rotation_number=orb.rotation_number))
         res[eps] = dict(down=down, up=up, fixed=fixb, islands=isl,

@@ -10,8 +10,7 @@ Cases (symmetric protocols):
    in one sea never in the other.
 2. **(90, 90) deg, Rbar 0.7, eps 0.1** (the worked example): two elliptic period-2 orbits.
    Expected: two separate islands (disjoint masks) whose Poincare iterates stay in their
-   own island; the grid-connected areas of `ftle.island_area` with its
-   defaults (a 60-period FTLE field, 64 x 64) are reported beside them.
+   own island.
 3. **The paper's island cases**: Fig. 4(a) (180, 180) deg, Rbar 0.62, eps 0.15 (period-1
    islands) and Fig. 6(a) (85, 85) deg, Rbar 0.4, eps 0.05 (period-2 islands). Expected:
    status `islands`, every elliptic orbit of period <= 2 with an island of at least 0.02
@@ -39,7 +38,6 @@ import numpy as np
 
 import tumbler_ode  # noqa: F401  (float64)
 from tumbler_ode import Protocol
-from tumbler_ode.analysis import ftle
 from tumbler_ode.analysis import islands as il
 from tumbler_ode.analysis import periodic_orbits as po
 from tumbler_ode.core import exact, shells
@@ -138,14 +136,8 @@ def run_case(label, tz, tx, rbar, eps, expect, cfg):
         sea_pc.append(dict(other=_in(it, others & ~_grow(m), rbar, eps)
                            if others.any() else 0.0, iterates=it))
     t3 = time.perf_counter()
-    old = None
-    if label == "worked example":
-        # the report: the grid-connected `ftle.island_area` on the 60-period,
-        # 64 x 64 field the old `shell_ftle` computed
-        sf = ftle.ftle_field(rbar, p, 60, 64, 64)
-        old = [ftle.island_area(sf, i.orbit) for i in r.islands]
     return dict(label=label, tz=tz, tx=tx, rbar=rbar, eps=eps, expect=expect, report=r,
-                orbits=orbits, isl_pc=isl_pc, sea_pc=sea_pc, old=old,
+                orbits=orbits, isl_pc=isl_pc, sea_pc=sea_pc,
                 time=dict(orbits=t1 - t0, islands=t2 - t1, poincare=t3 - t2))
 
 
@@ -197,17 +189,11 @@ def _checks(c):
                        f"each seed's iterates in its island (grown 1 cell) >= {OWN_MIN:g} "
                        "(converged island: every seed; not converged: the median seed), "
                        f"in another's <= {OTHER_MAX:g} (worst {other:.3f})"))
-    if c["old"] is not None:
+    if lab == "worked example":
         sep = len(ell) == 2 and not (ell[0].mask & ell[1].mask).any()
         out.append(V.check(f"{name}: two orbits, two disjoint islands", sep,
                            int((ell[0].mask & ell[1].mask).sum()) if len(ell) == 2 else -1,
                            "2 elliptic orbits, no shared cell"))
-        # the grid-connected criterion beside it (reported, not a check: see the report)
-        (a, ma), (b, mb) = c["old"]
-        c["old_summary"] = dict(
-            areas=[a / float(shells.bulk_area(c["rbar"], c["eps"])),
-                   b / float(shells.bulk_area(c["rbar"], c["eps"]))],
-            shared=float((ma & mb).sum() / max(min(ma.sum(), mb.sum()), 1)))
     return out
 
 
@@ -343,8 +329,7 @@ def run(mode, out):
         numbers[c["label"]] = dict(r.to_dict(), time_s=c["time"],
                                    poincare_islands=[dict(own=x["own"], other=x["other"])
                                                      for x in c["isl_pc"]],
-                                   poincare_seas=[x["other"] for x in c["sea_pc"]],
-                                   old_island_area=c.get("old_summary"))
+                                   poincare_seas=[x["other"] for x in c["sea_pc"]])
     wall = time.perf_counter() - t0
     md = [f"Grid {cfg['n_phi']} x {cfg['n_y']} (equal area), horizons {cfg['horizons']} "
           f"periods, threshold 2 ln n / n, orbits of period <= 2 "
@@ -353,14 +338,6 @@ def run(mode, out):
           V.md_table(["case", "status", f"regular fraction at {cfg['horizons']}",
                       "convergence", "large seas", "islands (area, status, convergence)"],
                      rows), "", f"Figure: {figures[0]}."]
-    for c in cases:
-        if c.get("old_summary"):
-            o = c["old_summary"]
-            md += ["", f"Grid-connected islands of {c['label']} (`periodic_orbits."
-                   f"island_area`, 60-period FTLE field, 64 x 64): {o['areas'][0]:.3f} and "
-                   f"{o['areas'][1]:.3f} of the bulk zone, sharing {o['shared']:.2f} of the "
-                   "smaller; the winding islands above: "
-                   + " and ".join(f"{i.area:.3f}" for i in c["report"].islands) + "."]
     numbers["load"], numbers["wall_s"] = load, wall
     return V.section(NAME, TITLE, mode, md, figures=figures, checks=checks, regression=reg,
                      numbers=numbers)

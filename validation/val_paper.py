@@ -723,18 +723,15 @@ def study_variants_md(sv):
 
 
 def elliptic_counts(tz_deg, tx_deg, rbar, eps, seeds):
-    """`{k: (elliptic, hyperbolic)}`: the period-k orbits (k = 1, 2) that
-    `dynamics.periodic_points` finds from `seeds x seeds` Newton starts in the bulk zone, by
-    kind (an orbit with no point in the bulk zone at sampling time is not seen)."""
-    from tumbler_ode.analysis import dynamics
+    """`{k: (elliptic, not elliptic)}`: the orbits of least period k (k = 1, 2) that
+    `periodic_orbits.periodic_orbits` finds from `seeds` seed points (x 8 SD matrices x 2
+    betas) on the shell, bulk zone and layer cap alike, by kind."""
+    from tumbler_ode.analysis import periodic_orbits
 
-    out = {}
-    for k in (1, 2):
-        pp = dynamics.periodic_points(float(rbar), Protocol.symmetric_deg(float(eps),
-                                      float(tz_deg), float(tx_deg)), k, seeds)
-        kinds = np.asarray(pp.kind)
-        out[k] = (int(np.sum(kinds == "elliptic")), int(np.sum(kinds != "elliptic")))
-    return out
+    orbs = periodic_orbits.periodic_orbits(float(rbar), Protocol.symmetric_deg(
+        float(eps), float(tz_deg), float(tx_deg)), 2, seeds=int(seeds))
+    return {k: (sum(o.period == k and o.kind == "elliptic" for o in orbs),
+                sum(o.period == k and o.kind != "elliptic" for o in orbs)) for k in (1, 2)}
 
 
 def island_sample(S, n_per, seeds, rng_seed=29):
@@ -764,8 +761,8 @@ def island_rows(sample, case_orbits, seeds):
     from scipy import stats
 
     rows = []
-    src = ("`dynamics.periodic_points`, period 1 and 2, "
-           f"{seeds}^2 Newton starts in the bulk zone; cf. "
+    src = ("`periodic_orbits.periodic_orbits`, periods 1 and 2, "
+           f"{seeds} seed points x 8 SD matrices x 2 betas on the shell; cf. "
            "`validation/results/dynamics_periodic_points.md`")
     for fig, want, words in (("Fig. 4(a)", 1, "an example of period-one KAM islands"),
                              ("Fig. 6(a)", 2, "an example of period-two islands")):

@@ -1,4 +1,4 @@
-"""Why protocols mix: Jacobians, Lyapunov exponents, FTLE fields and periodic points.
+"""Why protocols mix: Jacobians, Lyapunov exponents, FTLE fields and side exchange.
 
 The closed-form map (`tumbler_ode.core.exact`) is differentiable away from a measure-zero set
 (region boundaries, poles, orbit centres), so its Jacobians come from JAX forward-mode
@@ -19,21 +19,10 @@ What this module computes (symmetric case `eps_z == eps_x == eps` unless said ot
 - `ftle`: the finite-time Lyapunov exponent after `n` periods,
   `log(sigma_max(DP^n restricted to the tangent plane)) / n` (per period; Euclidean metric of
   the ambient space) at points of a shell (on the equal-area grid: `analysis.ftle`).
-- `periodic_points`: period-`k` points of the period map restricted to a shell, found by
-  Newton's method (optimistix) from a grid of seeds, deduplicated (modulo orbit images),
-  residuals `|P^k(p) - p|` reported, classified by the trace of the 2x2 Jacobian of `P^k`
-  in a chart of the shell (`stability.classify_trace`; the 2x2 determinant is 1 at a
-  periodic point in the bulk zone).
 - `side_exchange`: the fraction of tracers that change side of the initial interface
   `x = 0` in a given number of periods (a barrier that is not an island: small `theta_z`).
 
-**Chart of a shell.** Newton works in the *bowl chart* `(x, z)` of the bulk zone: the bulk
-zone is the graph `y = -sqrt(Rbar^2 - x^2 - z^2)` over the disc `x^2 + z^2 <= h_max^2`
-(`h_max < Rbar`), so the chart is smooth everywhere on the bulk zone, bottom pole included
-(the binning chart `(phi, y)` is singular at the bottom pole). Points whose image lands in the
-layer cap at sampling time have no chart value there; Newton iterates that leave the bulk
-zone are discarded. The trace and determinant of a periodic point's Jacobian do not depend on
-the chart (similar matrices); results are reported in `(x, y, z)` and `(phi, y)` as well.
+Periodic orbits on a shell: `tumbler_ode.analysis.periodic_orbits` (one finder).
 """
 
 from __future__ import annotations
@@ -44,26 +33,20 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 from jax import lax
 
 from tumbler_ode import guard
-from tumbler_ode.analysis import stability
 from tumbler_ode.core import exact, model, shells
 from tumbler_ode.core.protocol import Protocol
 
 __all__ = [
     "rotation_jacobian",
     "period_map_jacobian",
-    "chart_point",
-    "chart_jacobian",
     "Lyapunov",
     "lyapunov",
     "lyapunov_3d",
     "lyapunov_of_map",
     "ftle",
-    "PeriodicPoints",
-    "periodic_points",
     "side_exchange",
 ]
 
@@ -131,34 +114,6 @@ def period_map_jacobian(points, protocol: Protocol, periods: int = 1):
     """
     exact.check_protocol(points, protocol, periods)
     return np.asarray(_jac_period_jit(_f64(points), _pr(protocol), int(periods)))
-
-
-# --------------------------------------------------------------------------------------
-# Shell geometry for tangent vectors and charts
-# --------------------------------------------------------------------------------------
-
-
-def chart_point(q, rbar):
-    """Bulk-zone point of shell `rbar` at bowl-chart coordinates `q = (x, z)`:
-    `(x, -sqrt(Rbar^2 - x^2 - z^2), z)`. Traceable; shape `(..., 2) -> (..., 3)`."""
-    x, z = q[..., 0], q[..., 1]
-    y = -model.safe_sqrt(rbar * rbar - x * x - z * z)
-    return jnp.stack((x, y, z), axis=-1)
-
-
-def _chart_map(q, rbar, pr, periods):
-    p = exact.period_map_unchecked(chart_point(q, rbar), pr, periods)
-    return jnp.stack((p[..., 0], p[..., 2]), axis=-1)
-
-
-def chart_jacobian(q, rbar, protocol: Protocol, periods=1):
-    """2x2 Jacobian of `periods` periods of the shell map in the bowl chart `(x, z)`,
-    at chart points `q` of shape `(..., 2)` (traceable, vectorised).
-
-    Valid where `q` and its image lie in the bulk zone. At a periodic point its trace and
-    determinant are chart independent (det 1: the bulk-to-bulk map preserves area)."""
-    f = lambda a: _chart_map(a, rbar, protocol, periods)
-    return jnp.vectorize(jax.jacfwd(f), signature="(2)->(2,2)")(q)
 
 
 # --------------------------------------------------------------------------------------
@@ -421,150 +376,6 @@ def ftle(points, protocol: Protocol, periods: int):
     _check_work(_n_points(points), periods, 2, "ftle")
     _, _, lsig = _shell_tangent_jit(_f64(points), _pr(protocol), periods)
     return np.asarray(lsig) / periods
-
-
-# --------------------------------------------------------------------------------------
-# Periodic points
-# --------------------------------------------------------------------------------------
-
-
-class PeriodicPoints(NamedTuple):
-    """Periodic points of prime period `period` on shell `rbar` (one row per orbit).
-
-    - `points`: `(m, 3)` in `(x, y, z)`; `phi_y`: `(m, 2)` in the binning chart;
-    - `orbit`: `(m, period, 3)`, the orbit `p, P(p), ...`;
-    - `residual`: `|P^period(p) - p|` (Euclidean, `(m,)`);
-    - `trace`, `det`: of the 2x2 Jacobian of `P^period` on the shell (chart independent);
-    - `kind`: `stability.classify_trace` of the trace (one of `stability.KINDS`);
-    - `eigenvalues`: `(m, 2)` complex; `rotation`: `arccos(tr/2)/(2 pi)` for elliptic
-      points (rotation number of the linearisation), NaN otherwise;
-    - `n_seeds`, `n_converged`: seeds tried and Newton runs that met the tolerance;
-    - the parameters `rbar`, `protocol`, `period`, `tol`.
-    """
-
-    points: np.ndarray
-    phi_y: np.ndarray
-    orbit: np.ndarray
-    residual: np.ndarray
-    trace: np.ndarray
-    det: np.ndarray
-    kind: np.ndarray
-    eigenvalues: np.ndarray
-    rotation: np.ndarray
-    n_seeds: int
-    n_converged: int
-    rbar: float
-    protocol: Protocol
-    period: int
-    tol: float
-
-
-@jax.jit
-def _newton_jit(q0, rbar, pr, period):
-    def fn(q, args):
-        return _chart_map(q, rbar, pr, period) - q
-
-    solver = optx.Newton(rtol=1e-14, atol=1e-14)
-
-    def one(q):
-        sol = optx.root_find(fn, solver, q, max_steps=60, throw=False)
-        return sol.value
-
-    return jax.vmap(one)(q0)
-
-
-@jax.jit
-def _periodic_report_jit(q, rbar, pr, period):
-    p = chart_point(q, rbar)
-    img = exact.period_map_unchecked(p, pr, period)
-    res = jnp.linalg.norm(img - p, axis=-1)
-    J = chart_jacobian(q, rbar, pr, period)
-    img1 = exact.period_map_unchecked(p, pr, 1)
-    return p, res, J, jnp.linalg.norm(img1 - p, axis=-1)
-
-
-@jax.jit
-def _one_period_jit(p, pr):
-    return exact.period_map_unchecked(p, pr, 1)
-
-
-def _seed_grid(rbar, eps, n):
-    """About `n^2 * pi/4` seeds on a square grid of the bowl chart's disc (bulk zone)."""
-    hm = float(shells.h_max(rbar, eps))
-    g = hm * (np.arange(n) + 0.5) / n * 2 - hm
-    xx, zz = np.meshgrid(g, g, indexing="ij")
-    m = xx**2 + zz**2 < hm**2
-    return np.stack((xx[m], zz[m]), axis=-1)
-
-
-@guard.interruptible_api  # Ctrl-C ends the compiled call at once
-def periodic_points(rbar, protocol: Protocol, period: int = 1, seeds: int = 24,
-                    tol: float = 1e-10, dedup: float = 1e-7) -> PeriodicPoints:
-    """Period-`period` points of the period map restricted to shell `rbar` (symmetric case).
-
-    Newton's method (`optimistix.Newton`, vmapped) on `P^k(q) - q` in the bowl chart `(x, z)`
-    of the bulk zone, from a `seeds x seeds` grid over the chart's disc. A solution is kept
-    when it lies in the bulk zone (`y <= y_c`) and `|P^k(p) - p| < tol`; solutions closer than
-    `dedup` (chart distance), images of a kept point under `P` (the same orbit) and points of
-    lower period (for `period = 2`: fixed points) are dropped. Each kept orbit is classified
-    by the trace of the 2x2 Jacobian of `P^k` on the shell (`stability.classify_trace`).
-
-    Newton finds points that lie in the bulk zone at sampling time; an orbit with all its
-    points in the layer cap at sampling time is not found (its points have no chart value).
-
-    **Returns:** a `PeriodicPoints`.
-    """
-    eps = shells.check_shell_protocol(rbar, protocol)
-    period = model.check_int(period, "period", 1)
-    seeds = model.check_int(seeds, "seeds", 1)
-    tol = model.check_positive(tol, "tol")
-    dedup = model.check_positive(dedup, "dedup")
-    # Newton (up to ~40 steps of P^k with its 2x2 Jacobian) from seeds^2 starts, then
-    # the orbits of all candidates (k positions each)
-    _check_work(float(seeds) ** 2, period * 40, 2, "periodic_points",
-                per_point=24.0 * 2 * period)
-    rb, ep = float(rbar), eps
-    q0 = _seed_grid(rb, ep, seeds)
-    args = (_f64(rb), _pr(protocol))
-    q = np.asarray(_newton_jit(_f64(q0), *args, period))
-    ok = np.isfinite(q).all(axis=1)
-    q = np.where(ok[:, None], q, 0.0)
-    p, res, J, res1 = (np.asarray(a) for a in _periodic_report_jit(_f64(q), *args, period))
-    yc = float(shells.y_c(rb, ep))
-    hm = float(shells.h_max(rb, ep))
-    inside = ok & (np.hypot(q[:, 0], q[:, 1]) < hm) & (p[:, 1] <= yc)
-    good = inside & (res < tol)
-    if period > 1:
-        good &= res1 > dedup  # not a point of lower period (fixed point)
-    n_conv = int(good.sum())
-    idx = np.flatnonzero(good)
-    idx = idx[np.argsort(res[idx], kind="stable")]
-    kept: list[np.intp] = []
-    orbit_pts: list[np.ndarray] = []
-    # orbits of all candidates (fixed shape: no recompilation per number of solutions)
-    steps = [p]
-    for _ in range(period - 1):
-        steps.append(np.asarray(_one_period_jit(_f64(steps[-1]), args[1])))
-    traj = np.stack(steps)
-    for i in idx:
-        orb = traj[:, i]  # p, P(p), ..., P^{k-1}(p)
-        if any(np.min(np.linalg.norm(o - p[i], axis=1)) < dedup for o in orbit_pts):
-            continue
-        kept.append(i)
-        orbit_pts.append(orb)
-    kept_a = np.asarray(kept, dtype=int)
-    Jk = J[kept_a] if len(kept) else np.zeros((0, 2, 2))
-    tr = np.trace(Jk, axis1=1, axis2=2)
-    det = np.linalg.det(Jk) if len(kept) else np.zeros(0)
-    eig = np.linalg.eigvals(Jk) if len(kept) else np.zeros((0, 2), complex)
-    kind = (np.asarray(stability.classify_trace(tr), dtype=str) if len(kept)
-            else np.zeros(0, dtype=str))
-    rot = np.where(kind == "elliptic", np.arccos(np.clip(tr / 2, -1, 1)) / (2 * np.pi), np.nan)
-    pk = p[kept_a] if len(kept) else np.zeros((0, 3))
-    phi_y = np.stack((np.arctan2(pk[:, 0], pk[:, 2]), pk[:, 1]), axis=-1)
-    orbit = np.asarray(orbit_pts) if len(kept) else np.zeros((0, period, 3))
-    return PeriodicPoints(pk, phi_y, orbit, res[kept_a], tr, det, kind, eig, rot, len(q0),
-                          n_conv, rb, protocol, period, float(tol))
 
 
 def side_exchange(rbar, protocol: Protocol, periods: int = 1, N: int = 14, M: int = 10):

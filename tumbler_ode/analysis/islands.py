@@ -22,8 +22,7 @@ answers the three questions with the dynamics itself (symmetric protocol, shell 
   one turn. The island of an orbit is therefore the regular cells whose `P^k` iterates
   over the horizon wind at least `min_turns` (default 1.5) times about one of its points.
   Connectivity on the grid is not used for this, so islands that touch through sticky
-  low-FTLE cells of the chaotic sea stay apart; the test can fail (a grid-connected
-  criterion merges the two period-2 orbits at (90, 90) deg, Rbar 0.7 at 60 periods).
+  low-FTLE cells of the chaotic sea stay apart.
   The angle is measured in the tangent plane of the shell at `q` (the azimuth about `q`,
   defined everywhere but at `q` and its antipode); increments are taken in `(-pi, pi]`,
   exact while the true step about `q` is under half a turn, which holds near `q` (the
@@ -73,6 +72,7 @@ __all__ = [
     "IslandReport",
     "islands",
     "orbit_island",
+    "orbit_islands",
     "grid_labels",
     "winding_turns",
     "sea_classes",
@@ -424,24 +424,28 @@ def _winding_mask(traj, regf, orbit, eps, min_turns) -> np.ndarray:
     return m
 
 
-def orbit_island(field, orbit: periodic_orbits.PeriodicOrbit, protocol: Protocol,
-                 threshold: float | None = None, min_turns: float = 1.5
-                 ) -> tuple[float, np.ndarray]:
-    """The island of one elliptic orbit on an FTLE field already computed: the cells with
-    FTLE below `threshold` (default `2 log(n) / n`, `n = field.periods`) whose `P^k`
-    iterates over `n` periods wind at least `min_turns` times about a point of the orbit
-    (the criterion of `islands`, without the seas and horizons).
+def orbit_islands(field, orbits, protocol: Protocol, threshold: float | None = None,
+                  min_turns: float = 1.5) -> list[tuple[float, np.ndarray]]:
+    """The island of each orbit on an FTLE field already computed: the cells with FTLE below
+    `threshold` (default `2 log(n) / n`, `n = field.periods`) whose `P^k` iterates over `n`
+    periods wind at least `min_turns` times about a point of the orbit (the criterion of
+    `islands`, without the seas and horizons). The regular cells' trajectories are computed
+    once for all the orbits.
 
-    **Arguments:** `field`: an `ftle.FTLEField` (any
-    value with `ftle` `(n_y, n_phi)`, `points` `(n_y, n_phi, 3)`, `periods`, `rbar`) of the
-    shell and `protocol`; `orbit`: a `PeriodicOrbit` of that shell.
+    **Arguments:** `field`: an `ftle.FTLEField` (any value with `ftle` `(n_y, n_phi)`,
+    `points` `(n_y, n_phi, 3)`, `periods`, `rbar`) of the shell and `protocol`; `orbits`: a
+    sequence of `PeriodicOrbit` of that shell. The criterion is meant for elliptic orbits:
+    about a hyperbolic point the regular curves that enclose it (outside its separatrix
+    loops) wind too, so its "island" is no island.
 
-    **Returns:** `(fraction, mask)`: the island's fraction of the grid's cells (of the bulk
-    zone's area on an equal-area grid) and its `(n_y, n_phi)` mask.
+    **Returns:** per orbit `(fraction, mask)`: the island's fraction of the grid's cells (of
+    the bulk zone's area on an equal-area grid) and its `(n_y, n_phi)` mask.
     """
     eps = _check(field.rbar, protocol)
-    if not isinstance(orbit, periodic_orbits.PeriodicOrbit):
-        raise ValueError(f"orbit must be a PeriodicOrbit, got {type(orbit).__name__}")
+    orbits = list(orbits)
+    for orbit in orbits:
+        if not isinstance(orbit, periodic_orbits.PeriodicOrbit):
+            raise ValueError(f"orbit must be a PeriodicOrbit, got {type(orbit).__name__}")
     n = model.check_periods(field.periods, 1, "field.periods")
     thr = 2.0 * np.log(n) / n if threshold is None else model.check_positive(threshold,
                                                                            "threshold")
@@ -449,8 +453,21 @@ def orbit_island(field, orbit: periodic_orbits.PeriodicOrbit, protocol: Protocol
     reg = np.asarray(field.ftle) < thr
     regf = reg.ravel()
     pts = np.asarray(field.points).reshape(-1, 3)[regf]
-    traj = np.asarray(exact.trajectory(pts, protocol, n)) if len(pts) else \
+    traj = np.asarray(exact.trajectory(pts, protocol, n)) if len(pts) and orbits else \
         np.zeros((n + 1, 0, 3))
-    m = _winding_mask(traj, regf, orbit, eps, min_turns).reshape(reg.shape)
-    return float(m.mean()), m
+    out = []
+    for orbit in orbits:
+        m = _winding_mask(traj, regf, orbit, eps, min_turns).reshape(reg.shape)
+        out.append((float(m.mean()), m))
+    return out
 
+
+def orbit_island(field, orbit: periodic_orbits.PeriodicOrbit, protocol: Protocol,
+                 threshold: float | None = None, min_turns: float = 1.5
+                 ) -> tuple[float, np.ndarray]:
+    """The island of one orbit (`orbit_islands` of `[orbit]`).
+
+    **Returns:** `(fraction, mask)`: the island's fraction of the grid's cells (of the bulk
+    zone's area on an equal-area grid) and its `(n_y, n_phi)` mask.
+    """
+    return orbit_islands(field, [orbit], protocol, threshold, min_turns)[0]

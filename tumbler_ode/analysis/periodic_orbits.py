@@ -74,6 +74,8 @@ __all__ = [
     "shell_newton",
     "orbit_report",
     "periodic_orbits",
+    "search_estimate",
+    "SEARCH_BATCH",
     "winding_number",
     "reflection_reversor",
     "symmetry_line_orbits",
@@ -323,6 +325,15 @@ class PeriodicOrbit(NamedTuple):
                     margin=float(self.margin), points=np.asarray(self.points).tolist(),
                     in_layer=[bool(v) for v in self.in_layer])
 
+    @classmethod
+    def from_dict(cls, d: dict, rbar: float) -> PeriodicOrbit:
+        """The orbit `to_dict` wrote, on shell `rbar`."""
+        rot = d.get("rotation_number")
+        return cls(int(d["period"]), np.asarray(d["points"], dtype=np.float64),
+                   float(d["residual"]), float(d["trace"]), float(d["det"]), str(d["kind"]),
+                   float("nan") if rot is None else float(rot),
+                   np.asarray(d["in_layer"], dtype=bool), float(d["margin"]), float(rbar))
+
 
 @jax.jit
 def tangent_jacobian_unchecked(q, protocol, k):
@@ -409,6 +420,21 @@ def _dl_core(q, C, beta, rbar, protocol, k: int, iters: int):
 SEARCH_BATCH = 1024
 
 
+def search_estimate(seeds: int, iterations: int, periods, n_betas: int = 2) -> guard.Estimate:
+    """The cost of an orbit search (`guard.Estimate`, before any allocation): for each
+    period `k` of `periods` (a `range` or a sequence), the padded batch of `seeds x 8` SD
+    matrices `x n_betas` betas runs `iterations` Davidchack-Lai steps and ~40 Newton steps,
+    each a map of `k` periods (2 rotations) with its forward-mode Jacobian (~4 map
+    evaluations). Memory: the starts (point, SD matrix, beta and the result: ~32 numbers a
+    row) and one batch's positions with their temporaries (the search runs batch by batch)."""
+    rows = -(-int(seeds) * len(SD_MATRICES) * int(n_betas) // SEARCH_BATCH) * SEARCH_BATCH
+    k_sum = ((periods.start + periods.stop - 1) * len(periods) / 2
+             if isinstance(periods, range) else float(sum(periods)))  # no loop over a huge K
+    return guard.Estimate(maps=float(rows * (int(iterations) + 40) * 4 * 2 * k_sum),
+                          memory=float(rows * 32 * 8 + SEARCH_BATCH * 3 * 8 * 64 + 2**20),
+                          what="search batch")
+
+
 @functools.partial(jax.jit, static_argnums=(6,))
 def _dl_batch(q, C, beta, rbar, protocol, k, iters):
     f = jax.vmap(lambda a, c, b: _dl_core(a, c, b, rbar, protocol, k, iters))
@@ -473,7 +499,8 @@ def periodic_orbits(rbar, protocol: Protocol, max_period: int = 6, *, seeds: int
       (`tumbler_ode.progress`); the results do not depend on it.
 
     **Returns:** list of `PeriodicOrbit`, sorted by period and then by longitude of the
-    representative point.
+    representative point. A search estimated above `guard.WORK_BUDGET_S`
+    (`search_estimate`) is refused with `guard.CostError` unless inside `guard.allow_large()`.
     """
     eps = shells.check_shell_protocol(rbar, protocol)
     K = model.check_int(max_period, "max_period", 1)
@@ -482,6 +509,9 @@ def periodic_orbits(rbar, protocol: Protocol, max_period: int = 6, *, seeds: int
     tol = model.check_positive(tol, "tol")
     dedup = model.check_positive(dedup, "dedup")
     betas = tuple(model.check_positive(b, "betas") for b in np.atleast_1d(betas))
+    est = search_estimate(n_seeds, iters, range(1, K + 1), len(betas))
+    guard.check_work(est.maps, est.memory, f"orbit search of {n_seeds} seed(s), periods "
+                     f"1..{K}", override="guard.allow_large()")
     p = exact.f64_protocol(protocol)
     rb = jnp.float64(rbar)
     q0 = _seeds(float(rbar), eps, n_seeds)

@@ -49,8 +49,6 @@ _TZ, _TX, _RBAR = 90.0, 90.0, 0.7
 #: `--parameter` choices -> the library's parameter names.
 _PARAMS = {"rbar": "rbar", "eps": "eps", "theta-z": "theta_z", "theta-x": "theta_x"}
 
-#: Rows of the fixed search batch of `periodic_orbits` (`SEARCH_BATCH`), for the estimate.
-_BATCH = 1024
 
 #: What the search compiles with an empty compilation cache, in seconds on two idle cores:
 #: a fixed part and a part per period searched (`--max-period`). Measured once and stored
@@ -86,16 +84,12 @@ def _header(theta_z_deg, theta_x_deg, rbar, eps) -> str:
             f"eps = {eps:g}")
 
 
-def _search_estimate(seeds: int, iterations: int, periods, n_betas: int = 2) -> guard.Estimate:
-    """The orbit search: for each period k, the padded batch of seeds x 8 SD matrices x betas
-    runs `iterations` Davidchack-Lai steps and ~40 Newton steps, each a map of k periods
-    (2 rotations each) with its forward-mode Jacobian (~4 map evaluations)."""
-    rows = math.ceil(seeds * 8 * n_betas / _BATCH) * _BATCH
-    k_sum = (periods.start + periods.stop - 1) * len(periods) / 2 if isinstance(periods, range) \
-        else float(sum(periods))  # closed form: no loop over a huge --max-period
-    maps = rows * (iterations + 40) * 4 * 2 * k_sum
-    return guard.Estimate(maps=float(maps), memory=rows * 3 * 8 * 64 + 2**20,
-                          what="search batch")
+def _search_estimate(seeds: int, iterations: int, periods) -> guard.Estimate:
+    """`periodic_orbits.search_estimate` (imported here: the estimate is shown before the
+    search runs)."""
+    from tumbler_ode.analysis import periodic_orbits as po  # lazy: not for --help
+
+    return po.search_estimate(seeds, iterations, periods)
 
 
 def _out_path(path, option: str, suffixes: tuple[str, ...]):
@@ -196,13 +190,14 @@ def orbits_cmd(
     json_path: Annotated[str | None, typer.Option(
         "--json", help="Also write the orbits (all their points) to this .json file.")] = None,
     progress: ProgressOpt = True,
+    allow_large: AllowLargeOpt = False,
 ) -> None:
     """Periodic orbits of period 1..k on a shell (Schmelcher-Diakonos / Davidchack-Lai
     search, Newton-polished), each once: period, stability class, trace of the 2x2
     Jacobian of P^k, rotation number (elliptic), residual and the orbit's first point."""
     max_period = model.check_int(max_period, "--max-period", 1)
     _orbits(theta_z_deg, theta_x_deg, rbar, eps, max_period, seeds, iterations, tol, json_path,
-            progress, "--seeds")
+            progress, "--seeds/--max-period", allow_large)
 
 
 def _orbits(theta_z_deg, theta_x_deg, rbar, eps, max_period: int, seeds, iterations, tol,
@@ -219,8 +214,9 @@ def _orbits(theta_z_deg, theta_x_deg, rbar, eps, max_period: int, seeds, iterati
     # lazy: `--help` and option errors must not import the numerical stack
     from tumbler_ode.analysis import periodic_orbits as po
 
-    orbs = po.periodic_orbits(rbar, protocol, max_period, seeds=seeds, iterations=iterations,
-                              tol=tol, progress=progress)
+    with guard.allow_large(allow_large):
+        orbs = po.periodic_orbits(rbar, protocol, max_period, seeds=seeds,
+                                  iterations=iterations, tol=tol, progress=progress)
     typer.echo(f"periodic orbits of period 1..{max_period}: "
                + _header(theta_z_deg, theta_x_deg, rbar, eps)
                + f", {seeds} seeds, {iterations} iterations")

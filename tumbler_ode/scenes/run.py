@@ -143,7 +143,8 @@ def run_scene(scene: Scene, out="out", *, log: Callable[[str], None] | None = No
             if log:
                 log(f"{scene.name}: {st.name} ...")
             t0 = time.perf_counter()
-            summary = _run_step(st, scene, eng, tmp)
+            with guard.allow_large(bool(allow_large)):  # the plan was accepted as a whole
+                summary = _run_step(st, scene, eng, tmp)
             dt = time.perf_counter() - t0
             fs = list(st.files)
             records.append({"name": st.name, "seconds": round(dt, 4), "files": fs,

@@ -22,6 +22,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from tumbler_ode.analysis import periodic_orbits
 from tumbler_ode.scenes.engine import Engine, scene_protocol
 from tumbler_ode.scenes.rules import Given, defaults, with_output
 from tumbler_ode.scenes.scene import Scene, n_tracers
@@ -198,17 +199,9 @@ def mem_points(n: int) -> int:
     return int(n) * 3 * 8 * 8
 
 
-#: Rows of the fixed search batch of `periodic_orbits.periodic_orbits` (`SEARCH_BATCH`).
-SEARCH_BATCH = 1024
-
-
 def search_maps(seeds: int, iterations: int, periods) -> int:
-    """Single-rotation maps of the orbit search (an estimate): for each period `k`, the
-    padded batch of `seeds x 8` SD matrices `x 2` betas runs `iterations` Davidchack-Lai
-    steps and ~40 Newton steps, each a map of `k` periods (2 rotations) with its
-    forward-mode Jacobian (~4 map evaluations)."""
-    rows = -(-int(seeds) * 16 // SEARCH_BATCH) * SEARCH_BATCH
-    return int(sum(rows * (int(iterations) + 40) * 4 * 2 * k for k in periods))
+    """Single-rotation maps of the orbit search of `periods` (`periodic_orbits.search_estimate`)."""
+    return int(periodic_orbits.search_estimate(seeds, iterations, periods).maps)
 
 
 def figure_files(stem: str, formats) -> tuple[str, ...]:

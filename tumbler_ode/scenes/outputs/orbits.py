@@ -14,9 +14,9 @@ import numpy as np
 from tumbler_ode.analysis import continuation as co
 from tumbler_ode.analysis import manifolds as mf
 from tumbler_ode.analysis import stability
+from tumbler_ode.analysis.periodic_orbits import SEARCH_BATCH
 from tumbler_ode.core import exact, model
 from tumbler_ode.scenes.outputs.base import (
-    SEARCH_BATCH,
     Output,
     mem_points,
     save_planned,
