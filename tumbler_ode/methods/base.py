@@ -15,6 +15,7 @@ from __future__ import annotations
 import abc
 import dataclasses
 import time
+import typing
 from typing import ClassVar
 
 import equinox as eqx
@@ -29,7 +30,8 @@ Points = Float[ArrayLike, "*batch 3"]
 #: A real scalar (a Python float, a NumPy or JAX 0-d array).
 Scalar = Float[ArrayLike, ""]
 
-__all__ = ["Method", "Points", "Scalar", "describe_options", "timed", "trajectory_by_periods",
+__all__ = ["Method", "CountsSteps", "Points", "Scalar", "describe_options", "timed",
+           "trajectory_by_periods",
            "closed_form_trajectory", "one_rotation_protocol"]
 
 
@@ -103,6 +105,14 @@ class Method(eqx.Module):
     def to_dict(self) -> dict:
         """`{"name": ..., **options}` (what a scene file's `[method]` table holds)."""
         return {"name": self.name, **self.options()}
+
+
+class CountsSteps(typing.Protocol):
+    """What a method with `counts_steps` has beside the contract."""
+
+    def steps_per_rotation(self, protocol: Protocol) -> float:
+        """The time steps a rotation of `protocol` takes on average."""
+        ...
 
 
 def _fmt(v):

@@ -6,8 +6,10 @@ text (`format_plan`) and its cost (`estimate_plan`).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import cast
 
 from tumbler_ode import guard
+from tumbler_ode.methods.base import CountsSteps
 from tumbler_ode.scenes.engine import scene_method, scene_protocol
 from tumbler_ode.scenes.outputs import OUTPUTS, PlanContext, Step
 from tumbler_ode.scenes.scene import Scene
@@ -65,7 +67,7 @@ def estimate_plan(scene: Scene, steps: Sequence[Step]):
     maps = float(sum(st.maps for st in steps))
     if method.counts_steps:
         # a stated rate per time step (the split scheme's): count the steps, not the rotations
-        maps *= method.steps_per_rotation(scene_protocol(scene))
+        maps *= cast(CountsSteps, method).steps_per_rotation(scene_protocol(scene))
     return guard.Estimate(maps=maps,
                           memory=float(big.memory if big else 0),
                           method=kind if kind in guard.RATES else "exact",
