@@ -542,7 +542,8 @@ def outliers(mode, fig_dir, res_dir, *, top=12, study=None, store=None, sweep_cs
     head = (f"Source: {src}; {len(rows)} runs, sweep {sweep_s:.0f} s. Top {top} by bias"
             + (f" plus {n_ex} example (island) cases with bias > 0.1. " if n_ex else ". ") +
             f"FTLE after {periods_ftle} periods, regular = FTLE < 2 log(n)/n; islands = "
-            f"regular regions containing an elliptic period-1/2 point; exchange = fraction of "
+            f"regular cells winding about an elliptic period-1/2 orbit "
+            f"(`islands.orbit_islands`); exchange = fraction of "
             f"tracers changing side of x = 0 in one period, modulo a swap of the halves "
             f"(min(f, 1 - f)). Pearson r(bias, regular fraction) over the table = "
             f"{stats['r_regular']:.2f}; Spearman rho(bias, exchange) over all runs = "
