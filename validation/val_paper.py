@@ -334,44 +334,50 @@ TH = dict(tau_bin=1.0, mix_tau=20.0, mix_bias=0.06, mix_share=0.5, skew=1.0, rho
           bias_bin=0.02, stuck=1.1, tz360_share=0.5)
 
 
-def study_claims(S, keep=None, th=None):  # noqa: C901, PLR0915
-    """Rows `(key, paper's words, criterion, measured, verdict bool or None)` of the study
-    claims on the table `S` (optionally only the runs where `keep` is True), with the
-    thresholds `TH` (or those of `th` where given)."""
-    th = {**TH, **(th or {})}
-    if keep is not None:
-        S = {k: v[keep] for k, v in S.items()}
-    rows = []
-    eps_vals = (0.15, 0.05)
-    m = {e: S["eps"] == e for e in eps_vals}
-    tau, bias, tz, tx, rb = (S[k] for k in ("tau", "bias", "theta_z_deg", "theta_x_deg",
-                                             "rbar"))
-    w = th["tau_bin"]
-    pk = {e: _peak_centre(tau[m[e]], w, 0.0) for e in eps_vals}
-    rows.append(("tau peak", "the tau distribution's peak for the case with a thinner "
-                 "flowing layer is shifted to a larger value of tau (Fig. 7)",
-                 f"histogram peak (bins {w:g} period wide from 0) larger for eps 0.05",
-                 f"peak at tau {pk[0.15]:.1f} (eps 0.15), {pk[0.05]:.1f} (eps 0.05)",
-                 pk[0.05] > pk[0.15]))
-    med_t = {e: float(np.median(tau[m[e]])) for e in eps_vals}
-    mean_b = {e: float(np.mean(bias[m[e]])) for e in eps_vals}
+#: The two layer thicknesses of the study, in the order of the rows.
+_STUDY_EPS = (0.15, 0.05)
+
+
+def _claim_tau_peak(S, m, th):
+    """The row 'tau peak': the thinner layer's tau histogram peaks later (Fig. 7)."""
+    tau, w = S["tau"], th["tau_bin"]
+    pk = {e: _peak_centre(tau[m[e]], w, 0.0) for e in _STUDY_EPS}
+    return [("tau peak", "the tau distribution's peak for the case with a thinner "
+             "flowing layer is shifted to a larger value of tau (Fig. 7)",
+             f"histogram peak (bins {w:g} period wide from 0) larger for eps 0.05",
+             f"peak at tau {pk[0.15]:.1f} (eps 0.15), {pk[0.05]:.1f} (eps 0.05)",
+             pk[0.05] > pk[0.15])]
+
+
+def _claim_thinner_worse(S, m, th):
+    """The row 'thinner layer worse': median tau and mean bias (and mean I(200) where the
+    table has it) compared between the two layer thicknesses."""
+    tau, bias = S["tau"], S["bias"]
+    med_t = {e: float(np.median(tau[m[e]])) for e in _STUDY_EPS}
+    mean_b = {e: float(np.mean(bias[m[e]])) for e in _STUDY_EPS}
     worse = {"median tau": med_t[0.05] > med_t[0.15], "mean bias": mean_b[0.05] > mean_b[0.15]}
     meas = (f"median tau {med_t[0.15]:.1f} (eps 0.15) vs {med_t[0.05]:.1f} (eps 0.05): "
             f"{'worse' if worse['median tau'] else 'better'}; mean bias {mean_b[0.15]:.3f} vs "
             f"{mean_b[0.05]:.3f}: {'worse' if worse['mean bias'] else 'better'}")
     if "I_final" in S:
-        mean_i = {e: float(np.mean(S["I_final"][m[e]])) for e in eps_vals}
+        mean_i = {e: float(np.mean(S["I_final"][m[e]])) for e in _STUDY_EPS}
         meas += (f"; mean I(200) {mean_i[0.15]:.3f} vs {mean_i[0.05]:.3f}: "
                  f"{'worse' if mean_i[0.05] > mean_i[0.15] else 'better'}")
     meas += (". **The verdict depends on the measure**: by tau the thinner layer mixes "
              "slower, by bias" + (" and I(200)" if "I_final" in S else "") + " it mixes "
              + ("less" if worse["mean bias"] else "more") + " completely")
-    rows.append(("thinner layer worse", "the tau distribution's peak ... is shifted to a "
-                 "larger value of tau showing that mixing is generally worse for a thinner "
-                 "flowing layer (Fig. 7)", "eps 0.05 worse by both of the paper's measures: "
-                 "median tau and mean bias both larger than at eps 0.15", meas,
-                 all(worse.values())))
-    for e in eps_vals:
+    return [("thinner layer worse", "the tau distribution's peak ... is shifted to a "
+             "larger value of tau showing that mixing is generally worse for a thinner "
+             "flowing layer (Fig. 7)", "eps 0.05 worse by both of the paper's measures: "
+             "median tau and mean bias both larger than at eps 0.15", meas,
+             all(worse.values()))]
+
+
+def _claims_most_mix_well(S, m, th):
+    """The rows 'most mix well <eps>': the share of runs with small tau and small bias."""
+    tau, bias = S["tau"], S["bias"]
+    rows = []
+    for e in _STUDY_EPS:
         good = (tau[m[e]] < th["mix_tau"]) & (bias[m[e]] < th["mix_bias"])
         rows.append((f"most mix well {e}", "for most choices of angles, most shells mix "
                      "quickly and thoroughly (abstract; Fig. 7)",
@@ -379,16 +385,30 @@ def study_claims(S, keep=None, th=None):  # noqa: C901, PLR0915
                      f"{th['mix_tau']:g} and bias < {th['mix_bias']:g}",
                      f"{100 * good.mean():.0f}% ({good.sum()}/{good.size})",
                      good.mean() > th["mix_share"]))
+    return rows
+
+
+def _claims_tails(S, m, th):
+    """The rows 'tails <eps>': the skewness of the tau and bias distributions."""
     from scipy import stats
 
-    for e in eps_vals:
+    tau, bias = S["tau"], S["bias"]
+    rows = []
+    for e in _STUDY_EPS:
         st, sb = stats.skew(tau[m[e]]), stats.skew(bias[m[e]])
         rows.append((f"tails {e}", "the poor mixing examples falling in the tails of the "
                      "distributions (Fig. 7)", f"eps {e}: skewness of tau and of bias > "
                      f"{th['skew']:g} (one peak at small values, a long right tail)",
                      f"skewness {st:.1f} (tau), {sb:.1f} (bias)",
                      st > th["skew"] and sb > th["skew"]))
-    for e in eps_vals:
+    return rows
+
+
+def _claims_rbar_trend(S, m, th):
+    """The rows 'Rbar trend <eps>': rank correlation of the per-shell means with Rbar."""
+    tau, bias, rb = S["tau"], S["bias"], S["rbar"]
+    rows = []
+    for e in _STUDY_EPS:
         rbs = np.unique(rb[m[e]])
         at = np.array([tau[m[e] & (rb == r)].mean() for r in rbs])
         ab = np.array([bias[m[e] & (rb == r)].mean() for r in rbs])
@@ -401,7 +421,15 @@ def study_claims(S, keep=None, th=None):  # noqa: C901, PLR0915
                      f"rho {rt:.2f} (tau), {rbi:.2f} (bias); mean tau {at[0]:.1f} -> "
                      f"{at[-1]:.1f}, mean bias {ab[0]:.3f} -> {ab[-1]:.3f}",
                      rt >= th["rho_trend"] and rbi >= th["rho_trend"]))
-    for e in eps_vals:
+    return rows
+
+
+def _claims_centre(S, m, th):
+    """The rows 'centre <eps>': innermost against outermost shell, angle pair by pair."""
+    tau, bias, tz, tx, rb = (S[k] for k in ("tau", "bias", "theta_z_deg", "theta_x_deg",
+                                             "rbar"))
+    rows = []
+    for e in _STUDY_EPS:
         rlo, rhi = rb[m[e]].min(), rb[m[e]].max()
         lo = {(a, b): (t, bb) for a, b, r, t, bb in zip(tz[m[e]], tx[m[e]], rb[m[e]],
                                                        tau[m[e]], bias[m[e]], strict=True)
@@ -419,7 +447,15 @@ def study_claims(S, keep=None, th=None):  # noqa: C901, PLR0915
                      f"({rlo:.2f}) than on the outermost ({rhi:.2f})",
                      f"{100 * frac:.0f}% ({hits}/{len(common)} pairs)",
                      frac > th["centre_share"]))
-    for e in eps_vals:
+    return rows
+
+
+def _claims_large_shells(S, m, th):
+    """The rows 'large shells small angles <eps>' and, where the table has
+    `left_out_mean`, 'stuck in the layer <eps>'."""
+    bias, tz, tx, rb = (S[k] for k in ("bias", "theta_z_deg", "theta_x_deg", "rbar"))
+    rows = []
+    for e in _STUDY_EPS:
         big = m[e] & (rb >= th["big_rbar"])
         small = big & (tz <= th["small_angle"]) & (tx <= th["small_angle"])
         r = bias[small].mean() / bias[big & ~small].mean()
@@ -432,31 +468,46 @@ def study_claims(S, keep=None, th=None):  # noqa: C901, PLR0915
                      f"{bias[big & ~small].mean():.3f} ({(big & ~small).sum()} runs): "
                      f"x{r:.1f}", r >= th["by_far"]))
     if "left_out_mean" in S:
-        lo_f = S["left_out_mean"]
-        for e in eps_vals:
-            big = m[e] & (rb >= th["big_rbar"])
-            small = big & (tz <= th["small_angle"]) & (tx <= th["small_angle"])
-            # per shell, so that the geometric share of the layer (larger on small shells)
-            # does not enter: the small-angle runs against the other runs of the same shell
-            with np.errstate(invalid="ignore", divide="ignore"):  # binnings that count
-                # no tracer as left out have 0/0 here: no verdict for them
-                ratios = [lo_f[small & (rb == r)].mean() / lo_f[big & ~small & (rb == r)].mean()
-                          for r in np.unique(rb[small]) if (big & ~small & (rb == r)).any()]
-            rr = float(np.mean(ratios)) if ratios else float("nan")
-            rows.append((f"stuck in the layer {e}", "for some of the lowest angles of "
-                         "rotation material on the shells with largest radius either never "
-                         "enters the flowing layer or become 'stuck' in the flowing layer",
-                         f"eps {e}: 'stuck' part: on each shell Rbar >= {th['big_rbar']:g}, "
-                         f"the mean fraction of tracers in the layer (runs.csv "
-                         f"`left_out_mean`) of the runs with both angles <= "
-                         f"{th['small_angle']:g} deg >= {th['stuck']:g}x that of the other "
-                         "runs ('never enters' leaves that fraction unchanged: not checkable "
-                         "from runs.csv)",
-                         f"{lo_f[small].mean():.4f} ({small.sum()} runs) vs "
-                         f"{lo_f[big & ~small].mean():.4f}: x{rr:.3f} (mean over "
-                         f"{len(ratios)} shells)", rr >= th["stuck"]))
-    for e in eps_vals:
-        # theta_z = 355 against the other theta_z at the same (theta_x, Rbar)
+        rows += _claims_stuck(S, m, th)
+    return rows
+
+
+def _claims_stuck(S, m, th):
+    """The rows 'stuck in the layer <eps>': the fraction of tracers in the layer of the
+    small-angle runs on the large shells against the other runs of the same shell."""
+    tz, tx, rb, lo_f = (S[k] for k in ("theta_z_deg", "theta_x_deg", "rbar", "left_out_mean"))
+    rows = []
+    for e in _STUDY_EPS:
+        big = m[e] & (rb >= th["big_rbar"])
+        small = big & (tz <= th["small_angle"]) & (tx <= th["small_angle"])
+        # per shell, so that the geometric share of the layer (larger on small shells)
+        # does not enter: the small-angle runs against the other runs of the same shell
+        with np.errstate(invalid="ignore", divide="ignore"):  # binnings that count
+            # no tracer as left out have 0/0 here: no verdict for them
+            ratios = [lo_f[small & (rb == r)].mean() / lo_f[big & ~small & (rb == r)].mean()
+                      for r in np.unique(rb[small]) if (big & ~small & (rb == r)).any()]
+        rr = float(np.mean(ratios)) if ratios else float("nan")
+        rows.append((f"stuck in the layer {e}", "for some of the lowest angles of "
+                     "rotation material on the shells with largest radius either never "
+                     "enters the flowing layer or become 'stuck' in the flowing layer",
+                     f"eps {e}: 'stuck' part: on each shell Rbar >= {th['big_rbar']:g}, "
+                     f"the mean fraction of tracers in the layer (runs.csv "
+                     f"`left_out_mean`) of the runs with both angles <= "
+                     f"{th['small_angle']:g} deg >= {th['stuck']:g}x that of the other "
+                     "runs ('never enters' leaves that fraction unchanged: not checkable "
+                     "from runs.csv)",
+                     f"{lo_f[small].mean():.4f} ({small.sum()} runs) vs "
+                     f"{lo_f[big & ~small].mean():.4f}: x{rr:.3f} (mean over "
+                     f"{len(ratios)} shells)", rr >= th["stuck"]))
+    return rows
+
+
+def _claims_theta_z_360(S, m, th):
+    """The rows 'theta_z near 360 <eps>': theta_z = 355 against the other theta_z at the
+    same (theta_x, Rbar)."""
+    tau, tz, tx, rb = (S[k] for k in ("tau", "theta_z_deg", "theta_x_deg", "rbar"))
+    rows = []
+    for e in _STUDY_EPS:
         d = m[e]
         by_pair: dict = {}
         for a, b, r, t in zip(tz[d], tx[d], rb[d], tau[d], strict=True):
@@ -475,7 +526,14 @@ def study_claims(S, keep=None, th=None):  # noqa: C901, PLR0915
                      f"{100 * share:.0f}% ({int(np.sum(slower))}/{len(pairs)}); median tau "
                      f"at theta_z = 355: {np.median(tau[s355]):.1f}, all runs: "
                      f"{np.median(tau[d]):.1f}", share > th["tz360_share"]))
-    for e in eps_vals:
+    return rows
+
+
+def _claims_outliers(S, m, th):
+    """The rows 'outliers <eps>': the share of small-angle runs among the outliers."""
+    tau, bias, tz, tx = (S[k] for k in ("tau", "bias", "theta_z_deg", "theta_x_deg"))
+    rows = []
+    for e in _STUDY_EPS:
         d = m[e]
         tq, bq = np.quantile(tau[d], th["out_q"]), np.quantile(bias[d], th["out_q"])
         out = d & ((tau > tq) | (bias > bq))
@@ -493,7 +551,16 @@ def study_claims(S, keep=None, th=None):  # noqa: C901, PLR0915
                      f"{f / both[d].mean():.1f}); both <= 105 deg: {100 * loose[out].mean():.0f}%"
                      f"; theta_z = 5 deg: {100 * (tz[out] == 5).mean():.0f}%",
                      f > th["out_share"]))
-    for e in eps_vals:
+    return rows
+
+
+def _claims_cluster(S, m, th):
+    """The rows 'cluster theta_z <eps>' and 'cluster theta_x <eps>': the angles of the
+    runs near (tau, bias) = (0, 0)."""
+    tau, bias, tz, tx, rb = (S[k] for k in ("tau", "bias", "theta_z_deg", "theta_x_deg",
+                                             "rbar"))
+    rows = []
+    for e in _STUDY_EPS:
         d = m[e]
         cl = (d & (tau <= np.quantile(tau[d], th["cl_q"]))
               & (bias <= np.quantile(bias[d], th["cl_q"])))
@@ -517,19 +584,41 @@ def study_claims(S, keep=None, th=None):  # noqa: C901, PLR0915
                      f"rho(theta_x, Rbar) > 0 with p < {th['cl_p']:g}",
                      f"rho {rho:.3f} (p {p:.2g}, {cl.sum()} runs)",
                      rho > 0 and p < th["cl_p"]))
-    w = th["bias_bin"]
-    pz = {e: _peak_centre(bias[m[e]], w, -w / 2) for e in eps_vals}
-    alt = {ww: {e: _peak_centre(bias[m[e]], ww, -ww / 2) for e in eps_vals}
-           for ww in (0.01, 0.05)}
-    rows.append(("bias peak at 0", "note the shift of the peak to the bin centered at "
-                 "bias = 0 in (b) (Fig. 7 caption; (b) is eps 0.05)",
-                 f"bias bins {w:g} wide centred at 0, {w:g}, ...: the fullest bin is the one "
-                 "centred at 0 for eps 0.05 and not for eps 0.15",
-                 f"peak bin centre {pz[0.15]:.2f} (eps 0.15), {pz[0.05]:.2f} (eps 0.05); "
-                 + "; ".join(f"bins {ww}: {v[0.15]:.2f} / {v[0.05]:.2f}"
-                             for ww, v in alt.items()),
-                 abs(pz[0.05]) < 1e-9 and abs(pz[0.15]) > 1e-9))
     return rows
+
+
+def _claim_bias_peak(S, m, th):
+    """The row 'bias peak at 0': the fullest bias bin of eps 0.05 is the one at 0."""
+    bias, w = S["bias"], th["bias_bin"]
+    pz = {e: _peak_centre(bias[m[e]], w, -w / 2) for e in _STUDY_EPS}
+    alt = {ww: {e: _peak_centre(bias[m[e]], ww, -ww / 2) for e in _STUDY_EPS}
+           for ww in (0.01, 0.05)}
+    return [("bias peak at 0", "note the shift of the peak to the bin centered at "
+             "bias = 0 in (b) (Fig. 7 caption; (b) is eps 0.05)",
+             f"bias bins {w:g} wide centred at 0, {w:g}, ...: the fullest bin is the one "
+             "centred at 0 for eps 0.05 and not for eps 0.15",
+             f"peak bin centre {pz[0.15]:.2f} (eps 0.15), {pz[0.05]:.2f} (eps 0.05); "
+             + "; ".join(f"bins {ww}: {v[0.15]:.2f} / {v[0.05]:.2f}"
+                         for ww, v in alt.items()),
+             abs(pz[0.05]) < 1e-9 and abs(pz[0.15]) > 1e-9)]
+
+
+#: The study claims in the order of their rows: each step takes `(S, m, th)` (the table,
+#: the run mask of each eps, the thresholds) and returns its rows.
+_STUDY_CLAIMS = (_claim_tau_peak, _claim_thinner_worse, _claims_most_mix_well, _claims_tails,
+                 _claims_rbar_trend, _claims_centre, _claims_large_shells,
+                 _claims_theta_z_360, _claims_outliers, _claims_cluster, _claim_bias_peak)
+
+
+def study_claims(S, keep=None, th=None):
+    """Rows `(key, paper's words, criterion, measured, verdict bool or None)` of the study
+    claims on the table `S` (optionally only the runs where `keep` is True), with the
+    thresholds `TH` (or those of `th` where given)."""
+    th = {**TH, **(th or {})}
+    if keep is not None:
+        S = {k: v[keep] for k, v in S.items()}
+    m = {e: S["eps"] == e for e in _STUDY_EPS}
+    return [row for claims in _STUDY_CLAIMS for row in claims(S, m, th)]
 
 
 #: Every threshold of the study criteria: (key of `TH`, the rows it decides, the argument
