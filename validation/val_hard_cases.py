@@ -151,21 +151,86 @@ def _integrate(p, axis, eps, theta):
     return r.points, r.success, r.result
 
 
-def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
-    cfg = _config(mode)
-    t_start = time.perf_counter()
-    worst = Worst()
-    # per (path, category): [points checked, outside/NaN, failure lines]
-    bad: dict[tuple[str, str], list] = {}
-    n_checked = dict(exact=0, integrated=0, mp=0)
-    compile_t = None
+class _Tally:
+    """What the short runs found: the worst case per category (`worst`), per (path,
+    category) `[points checked, outside/NaN, failure lines]` (`bad`), the number of maps
+    checked per path (`n_checked`) and the first integrated call's wall time (`compile_t`)."""
 
-    def note(path, cat, n, fails):
-        b = bad.setdefault((path, cat), [0, 0, []])
+    def __init__(self):
+        self.worst = Worst()
+        self.bad: dict[tuple[str, str], list] = {}
+        self.n_checked = dict(exact=0, integrated=0, mp=0)
+        self.compile_t: float | None = None
+
+    def note(self, path, cat, n, fails):
+        b = self.bad.setdefault((path, cat), [0, 0, []])
         b[0] += n
         b[1] += len(fails)
         b[2] += fails[: max(0, 3 - len(b[2]))]
 
+
+def _check_exact(tally, cfg, eps, axis, names, cat_of, allp, th_name, th, where):
+    """The exact map of every point by `th`: finite and inside, periodic where `th` is a
+    whole number of orbit periods, and equal to the 50-digit mpmath closed form on a
+    subsample. **Returns:** the mapped points."""
+    q = np.asarray(exact.rotate(allp, axis, eps, th))
+    ok = _inside(q)
+    tally.n_checked["exact"] += len(allp)
+    for cat in names:
+        m = np.flatnonzero(cat_of == cat)
+        tally.note("exact", cat, len(m), [where(j) for j in m if not ok[j]])
+        if th_name.endswith(("period", "periods")):  # back to the start
+            tally.worst.add(cat, "exact: periodicity rotate(p, k T) = p",
+                            np.linalg.norm(q[m] - allp[m], axis=1),
+                            exact_bound(th[m], eps, cat), lambda i, m=m: where(m[i]))
+        sel = _pick(m, cfg["n_mp"])
+        ref = np.stack([mpref.rotate(allp[j], axis, eps, float(th[j])) for j in sel])
+        tally.n_checked["mp"] += len(sel)
+        tally.worst.add(cat, "exact vs 50-digit mpmath",
+                        np.linalg.norm(q[sel] - ref, axis=1),
+                        exact_bound(th[sel], eps, cat), lambda i, sel=sel: where(sel[i]))
+    return q
+
+
+def _check_integrated(tally, cfg, eps, axis, names, cat_of, allp, th, q, where):
+    """The integrated rotation by `th` against the exact result `q`: one batch for a common
+    angle; per point (two of each category) for per-point angles, in full mode only."""
+    if np.all(th == th[0]):
+        t0 = time.perf_counter()
+        qi, succ, _ = _integrate(allp, axis, eps, th[0])
+        if tally.compile_t is None:
+            tally.compile_t = time.perf_counter() - t0
+        idx = np.arange(len(allp))
+    elif cfg["int_whole"]:
+        idx = np.concatenate([_pick(np.flatnonzero(cat_of == c), 2) for c in names])
+        qi = np.empty((len(idx), 3))
+        succ = np.empty(len(idx), bool)
+        for k, j in enumerate(idx):
+            a, b, _ = _integrate(allp[j:j + 1], axis, eps, th[j])
+            qi[k], succ[k] = a[0], b[0]
+    else:
+        return
+    tally.n_checked["integrated"] += len(idx)
+    ok = succ & _inside(qi)
+    err = np.linalg.norm(qi - q[idx], axis=1)
+    for cat in names:
+        m = np.flatnonzero(cat_of[idx] == cat)
+        tally.note("integrated", cat, len(m),
+                   [where(idx[k]) + ("" if succ[k] else " (solve failed)")
+                    for k in m if not ok[k]])
+        # the error of the successful solves (failures are flagged, NaN, and
+        # counted by the "finite and inside" check above)
+        ms = m[succ[m]]
+        if ms.size:
+            tally.worst.add(cat, "integrated (Tsit5 1e-10) vs exact", err[ms],
+                            int_bound(th[idx][ms], eps, cat),
+                            lambda i, ms=ms, idx=idx: where(idx[ms[i]]))
+
+
+def _short_runs(cfg) -> _Tally:
+    """Every hard point (and random points) for every eps, axis and angle of `cfg`: the
+    exact and the integrated path (`_check_exact`, `_check_integrated`)."""
+    tally = _Tally()
     for eps in V.sweep(cfg["eps"], "val_hard_cases: layer depths", unit="depth"):
         for axis in ("z", "x"):
             cases = hard_places.fixed(eps, axis)
@@ -182,55 +247,16 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
                     return (f"eps={eps:g}, axis {axis}, theta={th_name}, "
                             f"p={np.round(allp[j], 15).tolist()}")
 
-                q = np.asarray(exact.rotate(allp, axis, eps, th))
-                ok = _inside(q)
-                n_checked["exact"] += len(allp)
-                for cat in names:
-                    m = np.flatnonzero(cat_of == cat)
-                    note("exact", cat, len(m), [where(j) for j in m if not ok[j]])
-                    if th_name.endswith(("period", "periods")):  # back to the start
-                        worst.add(cat, "exact: periodicity rotate(p, k T) = p",
-                                  np.linalg.norm(q[m] - allp[m], axis=1),
-                                  exact_bound(th[m], eps, cat), lambda i, m=m: where(m[i]))
-                    sel = _pick(m, cfg["n_mp"])
-                    ref = np.stack([mpref.rotate(allp[j], axis, eps, float(th[j])) for j in sel])
-                    n_checked["mp"] += len(sel)
-                    worst.add(cat, "exact vs 50-digit mpmath",
-                              np.linalg.norm(q[sel] - ref, axis=1),
-                              exact_bound(th[sel], eps, cat), lambda i, sel=sel: where(sel[i]))
-                # integrated path: one batch per common angle; per point for per-point angles
-                if np.all(th == th[0]):
-                    t0 = time.perf_counter()
-                    qi, succ, _ = _integrate(allp, axis, eps, th[0])
-                    if compile_t is None:
-                        compile_t = time.perf_counter() - t0
-                    idx = np.arange(len(allp))
-                elif cfg["int_whole"]:
-                    idx = np.concatenate([_pick(np.flatnonzero(cat_of == c), 2) for c in names])
-                    qi = np.empty((len(idx), 3))
-                    succ = np.empty(len(idx), bool)
-                    for k, j in enumerate(idx):
-                        a, b, _ = _integrate(allp[j:j + 1], axis, eps, th[j])
-                        qi[k], succ[k] = a[0], b[0]
-                else:
-                    continue
-                n_checked["integrated"] += len(idx)
-                ok = succ & _inside(qi)
-                err = np.linalg.norm(qi - q[idx], axis=1)
-                for cat in names:
-                    m = np.flatnonzero(cat_of[idx] == cat)
-                    note("integrated", cat, len(m),
-                         [where(idx[k]) + ("" if succ[k] else " (solve failed)")
-                          for k in m if not ok[k]])
-                    # the error of the successful solves (failures are flagged, NaN, and
-                    # counted by the "finite and inside" check above)
-                    ms = m[succ[m]]
-                    if ms.size:
-                        worst.add(cat, "integrated (Tsit5 1e-10) vs exact", err[ms],
-                                  int_bound(th[idx][ms], eps, cat),
-                                  lambda i, ms=ms, idx=idx: where(idx[ms[i]]))
+                q = _check_exact(tally, cfg, eps, axis, names, cat_of, allp, th_name, th,
+                                 where)
+                _check_integrated(tally, cfg, eps, axis, names, cat_of, allp, th, q, where)
+    return tally
 
-    # ---- long runs: 10^4 periods (exact), fewer (integrated); shell label invariant -------
+
+def _long_runs(cfg) -> list[tuple]:
+    """10^4 periods of the exact period map and fewer of the integrated one (protocol 45 /
+    65 deg, symmetric: the shell label is invariant). **Returns:** rows `(path, points,
+    eps, periods, max drift, outside/NaN, wall time)`."""
     long_rows = []
     tz, tx = np.deg2rad(45.0), np.deg2rad(65.0)
     for eps in V.sweep((0.15, 0.05), "val_hard_cases: long runs", unit="depth"):
@@ -260,10 +286,14 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
             long_rows.append(("integrated (Tsit5 1e-10)", part, eps, cfg["long_int_periods"],
                               float(np.max(drift_i)) if drift_i.size else float("nan"),
                               int(np.sum(~oki)), t_int))
+    return long_rows
 
-    # ---- checks, tables ---------------------------------------------------------------------
+
+def _checks(tally, long_rows):
+    """The checks and regression entries of the short and long runs, and the rows of the
+    worst-case table. **Returns:** `(checks, regression, rows)`."""
     checks, reg, rows = [], {}, []
-    for (path, cat), (n, nbad, ex) in sorted(bad.items()):
+    for (path, cat), (n, nbad, ex) in sorted(tally.bad.items()):
         degenerate = path == "integrated" and cat not in INTEGRATOR_STRICT
         checks.append(V.check(
             f"{path}, {cat}: finite and inside the tumbler ({n} results)"
@@ -273,7 +303,7 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
             KNOWN_INT if degenerate else None,
             ceiling=INT_FAIL_CEILING.get(cat) if degenerate else None))
         reg[f"outside|{path}|{cat}"] = V.regression(nbad, "upper", 1.0, 0.0)
-    for (cat, kind), w in sorted(worst.rows.items(), key=lambda kv: (kv[0][1], kv[0][0])):
+    for (cat, kind), w in sorted(tally.worst.rows.items(), key=lambda kv: (kv[0][1], kv[0][0])):
         integ = kind.startswith("integrated")
         bound = INT_BOUND if integ else EXACT_BOUND
         passed = w["ratio"] <= 1.0
@@ -295,8 +325,13 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
             f"<= {lim:g}, all finite and inside", known, ceiling=LONG_DRIFT_CEILING))
         if np.isfinite(d):
             reg[f"long|{src}|{part}|{eps:g}|drift"] = V.regression(d, "upper", 100.0, 1e-14)
+    return checks, reg, rows
 
-    md = [
+
+def _markdown(cfg, tally, rows, long_rows) -> list[str]:
+    """The section's text: what was checked, the worst-case table, the long runs."""
+    n_checked = tally.n_checked
+    return [
         "What: every hard point of `tumbler_ode.core.hard_places.fixed` (plus random points) for "
         f"eps in {list(cfg['eps'])}, both axes, theta in {list(cfg['thetas'])} rad, one and "
         "100 orbit periods of each point. Exact map against the 50-digit mpmath closed form "
@@ -325,14 +360,24 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
         "",
         f"The integrated path runs {cfg['long_int_periods']} periods only (10^4 integrated "
         "periods of every point would take hours on two cores). First integrated call "
-        f"(compile included): {compile_t or 0:.1f} s.",
+        f"(compile included): {tally.compile_t or 0:.1f} s.",
     ]
+
+
+def run(mode: str, out: Path) -> dict:
+    """This section: the short runs at the hard places, the long runs, their checks."""
+    cfg = _config(mode)
+    t_start = time.perf_counter()
+    tally = _short_runs(cfg)
+    long_rows = _long_runs(cfg)
+    checks, reg, rows = _checks(tally, long_rows)
+    md = _markdown(cfg, tally, rows, long_rows)
     return V.section(NAME, TITLE, mode, md, figures=[],
                      checks=checks, regression=reg,
                      numbers=dict(worst=[dict(kind=k[1], category=k[0], **w)
-                                         for k, w in worst.rows.items()],
-                                  long=long_rows, n_checked=n_checked,
-                                  outside={f"{a}|{b}": v[:2] for (a, b), v in bad.items()},
+                                         for k, w in tally.worst.rows.items()],
+                                  long=long_rows, n_checked=tally.n_checked,
+                                  outside={f"{a}|{b}": v[:2] for (a, b), v in tally.bad.items()},
                                   wall_s=time.perf_counter() - t_start))
 
 
