@@ -590,7 +590,108 @@ def _profile_bias(I, i0, e):
     return b, np.sum(r * r, axis=1)
 
 
-def fit_tau_bias(I, periods: int | None = None, *, tau_min: float = 0.05,  # noqa: PLR0915
+def _fit_curves(I, periods, tau_min, tau_max):
+    """`fit_tau_bias`'s input checked: **Returns:** `(curves, one, window, tau_max)`, the
+    curves as a 2-D float64 array cut to `n = 0..periods`, whether one curve was given, the
+    window `p` and the upper bound of tau (default 100 x the window)."""
+    if isinstance(I, str | bytes | bool | np.bool_):
+        raise ValueError(f"I must be a curve of numbers I(0..p), got {I!r}")
+    try:
+        arr = np.asarray(I, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError("I must be a curve of numbers I(0..p) (1-D) or several (2-D), got "
+                         f"{type(I).__name__}") from None
+    one = arr.ndim == 1
+    if arr.ndim not in (1, 2):
+        raise ValueError(f"I must be 1-D or 2-D, got shape {arr.shape}")
+    if arr.size == 0:
+        raise ValueError(f"I is empty (shape {arr.shape}): a fit needs a curve I(0..p) "
+                         "with p >= 2")
+    arr = np.atleast_2d(arr)
+    if periods is not None:
+        periods = model.check_int(periods, "periods", 0)
+        if periods + 1 > arr.shape[1]:
+            raise ValueError(f"periods={periods} but the curve has {arr.shape[1]} samples")
+        arr = arr[:, : periods + 1]
+    window = max(arr.shape[1] - 1, 1)
+    if tau_max is None:
+        tau_max = 100.0 * window
+    if not (0 < tau_min < tau_max):
+        raise ValueError(f"need 0 < tau_min < tau_max, got {tau_min!r}, {tau_max!r}")
+    return arr, one, window, tau_max
+
+
+def _grid_search(data, i0, n, lg):
+    """The index into the log-tau grid `lg` of the least profile SSE of each curve (the
+    expanded SSE via one matrix product)."""
+    E = np.exp(-n[None, :] / np.exp(lg)[:, None])  # (G, P)
+    V = 1.0 - E
+    IE, IV, II = data @ E.T, data @ V.T, np.sum(data * data, axis=1)
+    EE, EV, VV = np.sum(E * E, 1), np.sum(E * V, 1), np.sum(V * V, 1)
+    av = IV - i0[:, None] * EV[None, :]
+    aa = II[:, None] - 2 * i0[:, None] * IE + (i0 * i0)[:, None] * EE[None, :]
+    bg = np.clip(av / VV[None, :], 0.0, i0[:, None])
+    sse_g = aa - 2 * bg * av + bg * bg * VV[None, :]
+    return np.argmin(sse_g, axis=1)
+
+
+def _golden_refine(sse_at, lg, k):
+    """Golden-section refinement of the profile SSE(log tau) in the grid cells next to
+    `lg[k]`. **Returns:** log tau of each curve, the best of the bracket's ends, its inner
+    points and the grid point."""
+    lo = lg[np.maximum(k - 1, 0)]
+    hi = lg[np.minimum(k + 1, len(lg) - 1)]
+    g = (np.sqrt(5.0) - 1.0) / 2.0
+    c, d = hi - g * (hi - lo), lo + g * (hi - lo)
+    fc, fd = sse_at(c)[1], sse_at(d)[1]
+    for _ in range(50):
+        left = fc < fd  # keep [lo, d] (else [c, hi]); one new evaluation per iteration
+        lo, hi = np.where(left, lo, c), np.where(left, d, hi)
+        c, d = np.where(left, hi - g * (hi - lo), d), np.where(left, c, lo + g * (hi - lo))
+        f_new = sse_at(np.where(left, c, d))[1]
+        fc, fd = np.where(left, f_new, fd), np.where(left, fc, f_new)
+    cand = np.stack([lo, hi, c, d, lg[k]], axis=1)
+    sse_cand = np.stack([sse_at(cand[:, j])[1] for j in range(cand.shape[1])], axis=1)
+    best = np.argmin(sse_cand, axis=1)
+    return cand[np.arange(len(k)), best]
+
+
+def _tail_flags(data, n, i0, tau, bias, window, bias_tol, decay_tol):
+    """The tail checks of the fit against the data at the end of the window.
+    **Returns:** `(bias_above_tail, still_decaying)`, boolean per curve."""
+    k_t = max(3, int(np.ceil(TAIL_FRACTION * window)))
+    tail = data[:, -k_t:]
+    tail_se = tail.std(axis=1, ddof=1) / np.sqrt(k_t)
+    above = bias - tail.mean(axis=1)
+    bias_above = (above > bias_tol) & (above > 3 * tail_se)
+    k_d = max(5, int(np.ceil(DECAY_FRACTION * window)) + 1)
+    nd = n[-k_d:] - n[-k_d:].mean()
+    fitted = tau_bias_model(n[None, -k_d:], i0[:, None], tau[:, None], bias[:, None])
+    res = data[:, -k_d:] - fitted
+    slope = (res @ nd) / np.sum(nd * nd)
+    resid = res - res.mean(axis=1, keepdims=True) - slope[:, None] * nd[None, :]
+    slope_se = np.sqrt(np.sum(resid ** 2, axis=1) / max(k_d - 2, 1) / np.sum(nd * nd))
+    drop = -slope * (nd[-1] - nd[0])
+    decaying = (drop > decay_tol) & (-slope > 3 * slope_se)
+    return bias_above, decaying
+
+
+def _fit_flags(applies, valid):
+    """The status bits of each curve from `applies` (status name -> boolean per curve; only
+    `"invalid"` counts for an invalid curve), `"ok"` where none is set. **Returns:**
+    `(flags, status)`, the bits and the most severe status (`FIT_SEVERITY`)."""
+    flags = np.zeros(len(valid), np.int64)
+    for name, cond in applies.items():
+        flags |= np.where(cond & valid if name != "invalid" else cond,
+                          1 << FIT_STATUSES.index(name), 0)
+    flags[flags == 0] = 1 << FIT_STATUSES.index("ok")
+    status = np.full(len(valid), "ok", dtype=object)
+    for name in reversed(FIT_SEVERITY):  # the most severe that applies is written last
+        status[(flags >> FIT_STATUSES.index(name) & 1).astype(bool)] = name
+    return flags, status
+
+
+def fit_tau_bias(I, periods: int | None = None, *, tau_min: float = 0.05,
                  tau_max: float | None = None, r2_min: float = 0.8,
                  grid_points: int = 400, bias_tol: float = BIAS_TOL,
                  decay_tol: float = DECAY_TOL) -> TauBiasFit:
@@ -643,69 +744,19 @@ def fit_tau_bias(I, periods: int | None = None, *, tau_min: float = 0.05,  # noq
 
     **Returns:** a `TauBiasFit` (scalars for a 1-D `I`, arrays of shape `(B,)` for 2-D).
     """
-    if isinstance(I, str | bytes | bool | np.bool_):
-        raise ValueError(f"I must be a curve of numbers I(0..p), got {I!r}")
-    try:
-        arr = np.asarray(I, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError("I must be a curve of numbers I(0..p) (1-D) or several (2-D), got "
-                         f"{type(I).__name__}") from None
-    one = arr.ndim == 1
-    if arr.ndim not in (1, 2):
-        raise ValueError(f"I must be 1-D or 2-D, got shape {arr.shape}")
-    if arr.size == 0:
-        raise ValueError(f"I is empty (shape {arr.shape}): a fit needs a curve I(0..p) "
-                         "with p >= 2")
-    arr = np.atleast_2d(arr)
-    if periods is not None:
-        periods = model.check_int(periods, "periods", 0)
-        if periods + 1 > arr.shape[1]:
-            raise ValueError(f"periods={periods} but the curve has {arr.shape[1]} samples")
-        arr = arr[:, : periods + 1]
+    arr, one, window, tau_max = _fit_curves(I, periods, tau_min, tau_max)
     B, P = arr.shape
-    window = max(P - 1, 1)
-    if tau_max is None:
-        tau_max = 100.0 * window
-    if not (0 < tau_min < tau_max):
-        raise ValueError(f"need 0 < tau_min < tau_max, got {tau_min!r}, {tau_max!r}")
-
     n = np.arange(P, dtype=np.float64)
     valid = np.isfinite(arr).all(axis=1) & (P >= 3) & (arr[:, 0] > 0)
     data = np.where(valid[:, None], arr, 0.5)
     i0 = data[:, 0]
 
-    # Global search on a log grid of tau (expanded SSE via one matrix product).
-    lg = np.linspace(np.log(tau_min), np.log(tau_max), grid_points)
-    E = np.exp(-n[None, :] / np.exp(lg)[:, None])  # (G, P)
-    V = 1.0 - E
-    IE, IV, II = data @ E.T, data @ V.T, np.sum(data * data, axis=1)
-    EE, EV, VV = np.sum(E * E, 1), np.sum(E * V, 1), np.sum(V * V, 1)
-    av = IV - i0[:, None] * EV[None, :]
-    aa = II[:, None] - 2 * i0[:, None] * IE + (i0 * i0)[:, None] * EE[None, :]
-    bg = np.clip(av / VV[None, :], 0.0, i0[:, None])
-    sse_g = aa - 2 * bg * av + bg * bg * VV[None, :]
-    k = np.argmin(sse_g, axis=1)
-
-    # Golden-section refinement of the profile SSE(log tau) in the neighbouring cells.
-    lo = lg[np.maximum(k - 1, 0)]
-    hi = lg[np.minimum(k + 1, grid_points - 1)]
-
     def sse_at(lt):
         return _profile_bias(data, i0, np.exp(-n[None, :] / np.exp(lt)[:, None]))
 
-    g = (np.sqrt(5.0) - 1.0) / 2.0
-    c, d = hi - g * (hi - lo), lo + g * (hi - lo)
-    fc, fd = sse_at(c)[1], sse_at(d)[1]
-    for _ in range(50):
-        left = fc < fd  # keep [lo, d] (else [c, hi]); one new evaluation per iteration
-        lo, hi = np.where(left, lo, c), np.where(left, d, hi)
-        c, d = np.where(left, hi - g * (hi - lo), d), np.where(left, c, lo + g * (hi - lo))
-        f_new = sse_at(np.where(left, c, d))[1]
-        fc, fd = np.where(left, f_new, fd), np.where(left, fc, f_new)
-    cand = np.stack([lo, hi, c, d, lg[k]], axis=1)
-    sse_cand = np.stack([sse_at(cand[:, j])[1] for j in range(cand.shape[1])], axis=1)
-    best = np.argmin(sse_cand, axis=1)
-    lt = cand[np.arange(B), best]
+    # Global search on a log grid of tau, then golden-section refinement.
+    lg = np.linspace(np.log(tau_min), np.log(tau_max), grid_points)
+    lt = _golden_refine(sse_at, lg, _grid_search(data, i0, n, lg))
     bias, sse = sse_at(lt)
     tau = np.exp(lt)
 
@@ -721,38 +772,16 @@ def fit_tau_bias(I, periods: int | None = None, *, tau_min: float = 0.05,  # noq
     with np.errstate(invalid="ignore", divide="ignore"):
         r2 = np.where(sst > 0, 1.0 - sse / np.where(sst > 0, sst, 1.0), np.nan)
     rmse = np.sqrt(sse / max(P - 2, 1))
-
-    # Tail checks: the fit against the data at the end of the window.
-    k_t = max(3, int(np.ceil(TAIL_FRACTION * window)))
-    tail = data[:, -k_t:]
-    tail_se = tail.std(axis=1, ddof=1) / np.sqrt(k_t)
-    above = bias - tail.mean(axis=1)
-    bias_above = (above > bias_tol) & (above > 3 * tail_se)
-    k_d = max(5, int(np.ceil(DECAY_FRACTION * window)) + 1)
-    nd = n[-k_d:] - n[-k_d:].mean()
-    fitted = tau_bias_model(n[None, -k_d:], i0[:, None], tau[:, None], bias[:, None])
-    res = data[:, -k_d:] - fitted
-    slope = (res @ nd) / np.sum(nd * nd)
-    resid = res - res.mean(axis=1, keepdims=True) - slope[:, None] * nd[None, :]
-    slope_se = np.sqrt(np.sum(resid ** 2, axis=1) / max(k_d - 2, 1) / np.sum(nd * nd))
-    drop = -slope * (nd[-1] - nd[0])
-    decaying = (drop > decay_tol) & (-slope > 3 * slope_se)
+    bias_above, decaying = _tail_flags(data, n, i0, tau, bias, window, bias_tol, decay_tol)
 
     flat = bias >= i0 * (1 - 1e-9)  # the model is the constant I(0): any tau fits alike
     instant = ((tau < 1.0) | at_lo) & ~flat
     tau = np.where(flat, tau_max, tau)
     no_decay = (tau > window) | at_hi | flat | ~(sst > 0)
-    applies = {"invalid": ~valid, "not_converged": ~(stationary & finite),
-               "no_decay": no_decay, "instant": instant, "bias_above_tail": bias_above,
-               "still_decaying": decaying, "poor_fit": r2 < r2_min}
-    flags = np.zeros(B, np.int64)
-    for name, cond in applies.items():
-        flags |= np.where(cond & valid if name != "invalid" else cond,
-                          1 << FIT_STATUSES.index(name), 0)
-    flags[flags == 0] = 1 << FIT_STATUSES.index("ok")
-    status = np.full(B, "ok", dtype=object)
-    for name in reversed(FIT_SEVERITY):  # the most severe that applies is written last
-        status[(flags >> FIT_STATUSES.index(name) & 1).astype(bool)] = name
+    flags, status = _fit_flags(
+        {"invalid": ~valid, "not_converged": ~(stationary & finite), "no_decay": no_decay,
+         "instant": instant, "bias_above_tail": bias_above, "still_decaying": decaying,
+         "poor_fit": r2 < r2_min}, valid)
     for a in (tau, bias, r2, rmse):
         a[~valid] = np.nan
     message = np.array([_message(int(f)) for f in flags], dtype=object)
