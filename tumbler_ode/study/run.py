@@ -233,15 +233,9 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,
     closed, saying how many runs are in the store (every finished task is kept).
     """
     t_start = time.perf_counter()
-    params = study_params() if params is None else params
-    if not isinstance(params, StudyParams):
-        raise ValueError("params must be a StudyParams (see study.study_params)")
-    max_runs = model.check_optional_int(max_runs, "max_runs", 0)
-    n_workers = model.check_optional_int(n_workers, "n_workers", 1)
-    threads_per_worker = model.check_optional_int(threads_per_worker, "threads_per_worker", 1)
-    mem_limit = memory_limit_bytes(memory_limit)
-    dashboard_address = check_dashboard_address(dashboard_address)
-    sched = _check_scheduler(client, scheduler)
+    params, max_runs, n_workers, threads_per_worker, dashboard_address, sched, mem_limit = (
+        _checked_args(params, max_runs, n_workers, threads_per_worker, memory_limit,
+                      dashboard_address, client, scheduler))
     say = log or (lambda s: None)
     say_warn = warn or say
     guard.check_output(store, "dir", option="store")
@@ -267,48 +261,34 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,
     if todo:
         say(estimate_study(params, w_est, skipped).text())
 
-    n_used = 0
     pids: set[int] = set()
     lost: list[str] = []
-    t0 = time.perf_counter()
-    args = (params.periods, params.N, params.M, params.method)
     key = _store.params_hash(pdict)
-    keys = {_key_of(key, ix): ix for ix in todo}
     w = _TaskWriter(group, params, pend, S)
-    persist, task_args = w.persist, w.task_args
-    on_event = _lost_worker_reporter(params, keys, lost, say_warn)
+    on_event = _lost_worker_reporter(params, {_key_of(key, ix): ix for ix in todo}, lost,
+                                     say_warn)
     try:
         with mem, guard.interrupts():
-            try:
-                if todo and client is None and sched != "none" and not dask_client.started:
-                    dask_client.start()
-                client = dask_client.client
-                if progress and todo:
-                    # a bar on a terminal; lines with rate and time left in a log
-                    w.bar = progress_lines.bar(params.n_runs, initial=skipped, unit="run",
-                                             desc="study", smoothing=0.05, dynamic_ncols=True)
-                t0 = time.perf_counter()
-                if not todo:
-                    pass
-                elif client is None:
-                    for ix in todo:
-                        rb, prot = task_args(ix)
-                        persist(ix, task_curves(rb, prot, *args))
-                    pids.add(os.getpid())
-                else:
-                    pin = dask_client.worker_cores if pin_workers else None
-                    n_used, t0 = _run_on_cluster(client, todo, task_args, args, key, persist,
-                                                 pids, on_event, pin, S, say)
-            finally:
-                if w.bar is not None:
-                    w.bar.close()
-                dask_client.close()
+            client, n_used, t0 = _run_tasks(dask_client, client, sched, todo, w, key, pids,
+                                            on_event, progress and bool(todo), skipped,
+                                            pin_workers, say)
     except KeyboardInterrupt as e:
         now = int((np.asarray(group["fit_status"][...]) >= 0).sum())
         raise guard.Interrupted.wrap(
             e, f"after {now} of {params.n_runs} runs ({w.computed} computed in this call; "
                f"every finished task is in {os.fspath(store)}); rerun the same command to "
                "resume") from None
+    summary = _finish(store, group, tasks, w, skipped, t_start, t0, mem.peak, client is None,
+                      n_used, len(pids), len(lost))
+    say(summary.text())
+    return summary
+
+
+def _finish(store, group, tasks, w: _TaskWriter, skipped, t_start, t0, peak, in_proc, n_used,
+            workers_used, lost) -> StudySummary:
+    """Consolidate a complete store. **Returns:** the call's `StudySummary` (wall time from
+    `t_start`, compute time from `t0`, both to now)."""
+    params = w.params
     t_end = time.perf_counter()
     compute_s = max(t_end - t0, 1e-9)
     computed = w.computed
@@ -317,12 +297,64 @@ def run_study(store: str | os.PathLike, params: StudyParams | None = None, *,
     complete = bool(all(now_done[ix] for ix in tasks))
     if complete:
         _store.consolidate(group)
-    in_proc = client is None
-    summary = StudySummary(str(store), params.n_runs, skipped, computed, complete,
-                           t_end - t_start, compute_s, maps, maps / compute_s if computed else 0.0,
-                           mem.peak, 1 if in_proc else n_used, in_proc, len(pids), len(lost))
-    say(summary.text())
-    return summary
+    return StudySummary(str(store), params.n_runs, skipped, computed, complete,
+                        t_end - t_start, compute_s, maps, maps / compute_s if computed else 0.0,
+                        peak, 1 if in_proc else n_used, in_proc, workers_used, lost)
+
+
+def _checked_args(params, max_runs, n_workers, threads_per_worker, memory_limit,
+                  dashboard_address, client, scheduler):
+    """`run_study`'s arguments checked and normalised. **Returns:** `(params, max_runs,
+    n_workers, threads_per_worker, dashboard_address, scheduler, memory limit in bytes)`."""
+    params = study_params() if params is None else params
+    if not isinstance(params, StudyParams):
+        raise ValueError("params must be a StudyParams (see study.study_params)")
+    max_runs = model.check_optional_int(max_runs, "max_runs", 0)
+    n_workers = model.check_optional_int(n_workers, "n_workers", 1)
+    threads_per_worker = model.check_optional_int(threads_per_worker, "threads_per_worker", 1)
+    mem_limit = memory_limit_bytes(memory_limit)
+    dashboard_address = check_dashboard_address(dashboard_address)
+    sched = _check_scheduler(client, scheduler)
+    return params, max_runs, n_workers, threads_per_worker, dashboard_address, sched, mem_limit
+
+
+def _run_tasks(dask_client, client, sched, todo, w: _TaskWriter, key, pids, on_event,
+               bar: bool, skipped: int, pin_workers: bool, say):
+    """Run the tasks `todo` and persist each (`w`): in this process, or on the cluster
+    (started here when it is ours and not yet started); the progress bar (`bar`) and the
+    client are closed on the way out, whatever happens.
+
+    **Returns:** `(client, workers used, start of the computation)`; `client` is `None`
+    when the tasks ran in this process."""
+    params = w.params
+    n_used = 0
+    t0 = time.perf_counter()
+    args = (params.periods, params.N, params.M, params.method)
+    try:
+        if todo and client is None and sched != "none" and not dask_client.started:
+            dask_client.start()
+        client = dask_client.client
+        if bar:
+            # a bar on a terminal; lines with rate and time left in a log
+            w.bar = progress_lines.bar(params.n_runs, initial=skipped, unit="run",
+                                       desc="study", smoothing=0.05, dynamic_ncols=True)
+        t0 = time.perf_counter()
+        if not todo:
+            pass
+        elif client is None:
+            for ix in todo:
+                rb, prot = w.task_args(ix)
+                w.persist(ix, task_curves(rb, prot, *args))
+            pids.add(os.getpid())
+        else:
+            pin = dask_client.worker_cores if pin_workers else None
+            n_used, t0 = _run_on_cluster(client, todo, w.task_args, args, key, w.persist,
+                                         pids, on_event, pin, w.S, say)
+    finally:
+        if w.bar is not None:
+            w.bar.close()
+        dask_client.close()
+    return client, n_used, t0
 
 
 def _open_store(store, pdict, attrs, extend, dask_client, start_first, say_warn):
