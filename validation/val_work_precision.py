@@ -25,6 +25,7 @@ from __future__ import annotations
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import harness as V
 import numpy as np
@@ -446,9 +447,18 @@ def _figures(one, kp, exact_row, exact_k_wall, cfg, out, counts):
     return f1, f2
 
 
-def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
-    cfg = _config(mode)
-    t_all = time.perf_counter()
+class _PointSets(NamedTuple):
+    """The points of the sweep: all of them (`all`), and the subsets of the solvers that
+    cannot run on every hard place (`scipy`, `kvaerno`, `noev`: the solves without events)."""
+
+    all: np.ndarray
+    scipy: np.ndarray
+    kvaerno: np.ndarray
+    noev: np.ndarray
+
+
+def _point_sets(cfg) -> _PointSets:
+    """The sweep's points (`wp_points`) and the subsets of the slow or fragile solvers."""
     pts = wp_points(cfg["n_random"])
     # scipy on random points only: at the poles (a stagnation point on the boundary,
     # g = y + delta = 0 at t = 0) its terminal event fires at once after every restart, so
@@ -462,9 +472,12 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
     # Without events the step control fights the jump at every crossing (Dopri8 at rtol
     # 1e-12: ~100x the steps of the event-located solve): a subsample with hard points.
     sub_n = _subsample(pts, cfg["n_noev"], cfg["n_random"], seed=6)
-    log = print
+    return _PointSets(pts, sub_s, sub_k, sub_n)
 
-    # ---- the exact map: reference point -------------------------------------------------
+
+def _exact_reference(pts) -> dict:
+    """The exact map's point of the figures: its best wall time per point of one rotation
+    (of 5, after a warm-up call) and its error against 50-digit mpmath on a subsample."""
     exact.rotate(pts, AXIS, EPS, THETA).block_until_ready()
     best = np.inf
     for _ in range(5):
@@ -474,83 +487,91 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
     mp_sub = pts[:: max(1, len(pts) // 60)]
     e_mp = np.linalg.norm(np.asarray(exact.rotate(mp_sub, AXIS, EPS, THETA))
                           - mpref.rotate(mp_sub, AXIS, EPS, THETA), axis=1)
-    exact_row = dict(method="exact map", wall_per_point=best / len(pts),
-                     max_error=float(e_mp.max()), median_error=float(np.median(e_mp)),
-                     n_points=len(pts), n_mp=len(mp_sub))
+    return dict(method="exact map", wall_per_point=best / len(pts),
+                max_error=float(e_mp.max()), median_error=float(np.median(e_mp)),
+                n_points=len(pts), n_mp=len(mp_sub))
 
-    # ---- one rotation: all methods x rtols ------------------------------------------------
-    configs = ([("diffrax", s, True) for s in cfg["events"]]
-               + [("diffrax", s, False) for s in cfg["no_events"]]
-               + [("scipy", s, True) for s in cfg["scipy"]])
+
+def _configs(cfg) -> list[tuple[str, str, bool]]:
+    """The swept configurations `(backend, solver, events)`."""
+    return ([("diffrax", s, True) for s in cfg["events"]]
+            + [("diffrax", s, False) for s in cfg["no_events"]]
+            + [("scipy", s, True) for s in cfg["scipy"]])
+
+
+def _label(backend, solver, events) -> str:
+    return f"{backend} {solver}" + ("" if events else " (no events)")
+
+
+def _one_rotation(cfg, P: _PointSets, log) -> list[dict]:
+    """One rotation by every configuration at every rtol (`compare.measure`): a row each."""
     one = []
-    for backend, solver, events in V.sweep(configs, "val_work_precision: one rotation",
+    for backend, solver, events in V.sweep(_configs(cfg), "val_work_precision: one rotation",
                                            unit="method"):
-        p = (sub_s if backend == "scipy" else sub_k if solver == "kvaerno5"
-             else pts if events else sub_n)
+        p = (P.scipy if backend == "scipy" else P.kvaerno if solver == "kvaerno5"
+             else P.all if events else P.noev)
         t0 = time.perf_counter()
         for rt in cfg["rtols"]:
             m = compare.measure(p, AXIS, EPS, THETA, method=_method(backend, solver, rt, events),
                                 repeats=cfg["repeats"])
             d = m.to_dict()
-            d["method"] = f"{backend} {solver}" + ("" if events else " (no events)")
+            d["method"] = _label(backend, solver, events)
             one.append(d)
         log(f"[wp] {backend} {solver} events={events}: {time.perf_counter() - t0:.1f} s")
+    return one
 
-    # ---- k periods: the integrated trajectory against the exact one -------------------------
+
+def _k_periods_row(p, backend, solver, events, rt, k) -> dict:
+    """`k` periods of the integrated trajectory against the exact one (`compare.compare`)
+    for one configuration and rtol; a configuration the integrator rejects is recorded as
+    failed, with its message."""
+    head = dict(method=_label(backend, solver, events), backend=backend, solver=solver,
+                events=events, rtol=rt, n_points=len(p))
+    try:
+        c = compare.compare(p, Protocol(EPS, EPS, TZ, TX), k,
+                            method=_method(backend, solver, rt, events))
+    except ValueError as e:
+        # compare.compare keeps integrated points up to 1e-6 outside the tumbler
+        # but the integrators reject them beyond 1e-9 (a loose rtol drifts out):
+        # record the configuration as failed, with the message.
+        return dict(head, max_error=float("nan"), median_error=float("nan"),
+                    nfev_mean=float("nan"), wall_per_point=float("nan"), compile_time=0.0,
+                    failures=len(p), error=str(e)[:300])
+    s = c.summary()
+    return dict(head, max_error=s["period_max"][-1], median_error=s["period_median"][-1],
+                max_error_per_period=s["period_max"],
+                median_error_per_period=s["period_median"],
+                nfev_mean=s["nfev_mean"], wall_per_point=c.wall_per_trajectory,
+                compile_time=c.compile_time, failures=c.failures)
+
+
+def _k_periods(cfg, P: _PointSets, log) -> list[dict]:
+    """`cfg["k"]` periods by every configuration (scipy: every other rtol, on fewer
+    points): a row each (`_k_periods_row`)."""
     kp = []
-    pk = pts
-    for backend, solver, events in V.sweep(configs, "val_work_precision: k periods",
+    for backend, solver, events in V.sweep(_configs(cfg), "val_work_precision: k periods",
                                            unit="method"):
-        p = (pts[: cfg["n_k_scipy"]] if backend == "scipy"
-             else sub_k if solver == "kvaerno5" else pk if events else sub_n)
+        p = (P.all[: cfg["n_k_scipy"]] if backend == "scipy"
+             else P.kvaerno if solver == "kvaerno5" else P.all if events else P.noev)
         rts = cfg["k_rtols"] if backend == "diffrax" else cfg["k_rtols"][1::2]
         for rt in rts:
-            try:
-                c = compare.compare(p, Protocol(EPS, EPS, TZ, TX), cfg["k"],
-                                    method=_method(backend, solver, rt, events))
-            except ValueError as e:
-                # compare.compare keeps integrated points up to 1e-6 outside the tumbler
-                # but the integrators reject them beyond 1e-9 (a loose rtol drifts out):
-                # record the configuration as failed, with the message.
-                kp.append(dict(method=f"{backend} {solver}" + ("" if events else " (no events)"),
-                               backend=backend, solver=solver, events=events, rtol=rt,
-                               n_points=len(p), max_error=float("nan"),
-                               median_error=float("nan"), nfev_mean=float("nan"),
-                               wall_per_point=float("nan"), compile_time=0.0,
-                               failures=len(p), error=str(e)[:300]))
-                continue
-            s = c.summary()
-            kp.append(dict(method=f"{backend} {solver}" + ("" if events else " (no events)"),
-                           backend=backend, solver=solver, events=events, rtol=rt,
-                           n_points=len(p), max_error=s["period_max"][-1],
-                           median_error=s["period_median"][-1],
-                           max_error_per_period=s["period_max"],
-                           median_error_per_period=s["period_median"],
-                           nfev_mean=s["nfev_mean"], wall_per_point=c.wall_per_trajectory,
-                           compile_time=c.compile_time, failures=c.failures))
+            kp.append(_k_periods_row(p, backend, solver, events, rt, cfg["k"]))
         log(f"[wp] k periods: {backend} {solver} events={events} done")
+    return kp
+
+
+def _exact_k_wall(pk, k) -> float:
+    """Wall time per point of `k` periods of the exact map (after a warm-up call)."""
+    exact.period_map(pk, Protocol(EPS, EPS, TZ, TX), k).block_until_ready()
     t0 = time.perf_counter()
-    exact.period_map(pk, Protocol(EPS, EPS, TZ, TX), cfg["k"]).block_until_ready()
-    t0 = time.perf_counter()
-    exact.period_map(pk, Protocol(EPS, EPS, TZ, TX), cfg["k"]).block_until_ready()
-    exact_k_wall = (time.perf_counter() - t0) / len(pk)
+    exact.period_map(pk, Protocol(EPS, EPS, TZ, TX), k).block_until_ready()
+    return (time.perf_counter() - t0) / len(pk)
 
-    # ---- figures -------------------------------------------------------------------------
-    f1, f2 = _figures(one, kp, exact_row, exact_k_wall, cfg, out,
-                      counts=dict(points=len(pts), scipy=len(sub_s), kvaerno=len(sub_k),
-                                  noev=len(sub_n)))
 
-    # ---- cost of accuracy, checks, regression -------------------------------------------
-    cost_rows, headline = cost_of_accuracy(one)
-
-    checks, reg = checks_and_regression(one, kp, exact_row)
-    t0 = time.perf_counter()
-    ec_rows = events_cost(cfg["n_cost"])
-    ec_checks, ec_reg, ec_ratios = events_cost_checks(ec_rows)
-    checks += ec_checks
-    reg.update(ec_reg)
-    log(f"[wp] cost of events: {time.perf_counter() - t0:.1f} s")
-
+def _markdown(cfg, P: _PointSets, exact_row, one, cost_rows, ec_ratios) -> list[str]:
+    """The section's text: what was measured, the cost of accuracy, the events' cost, the
+    compile times and every one-rotation measurement."""
+    pts = P.all
     wp_rows = [(r["method"], f"{r['rtol']:.0e}", r["n_points"], f"{r['max_error']:.1e}",
                 f"{r['median_error']:.1e}",
                 f"{r['nfev_mean']:.0f}" if r["nfev_mean"] > 0 else "n/a",
@@ -558,13 +579,13 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
                 r["crossing_mismatches"], r["failures"]) for r in one]
     compile_rows = sorted({(r["method"], f"{r['compile_time']:.1f}") for r in one
                            if r["rtol"] == cfg["rtols"][0] and r["compile_time"] > 0})
-    md = [
+    return [
         f"What: {len(pts)} points ({cfg['n_random']} random, {len(pts) - cfg['n_random']} hard "
         "cases of `hard_places.fixed` (Kvaerno5: random points only, see below) without "
         f"{', '.join(WP_EXCLUDED)}, where the ODE "
         "solution is not unique or the crossing is tangent: see the hard-case section); "
-        f"scipy on {len(sub_s)} random points, Kvaerno5 on {len(sub_k)}, the solves "
-        f"without events on {len(sub_n)} (slow per point). One rotation about {AXIS} "
+        f"scipy on {len(P.scipy)} random points, Kvaerno5 on {len(P.kvaerno)}, the solves "
+        f"without events on {len(P.noev)} (slow per point). One rotation about {AXIS} "
         f"(eps {EPS}, theta {THETA} rad) and "
         f"{cfg['k']} periods of (45 deg, 65 deg). rtol "
         f"{', '.join(f'{r:.0e}' for r in cfg['rtols'])}, "
@@ -604,6 +625,31 @@ def run(mode: str, out: Path) -> dict:  # noqa: C901, PLR0915
         "",
         "</details>",
     ]
+
+
+def run(mode: str, out: Path) -> dict:
+    """This section: the exact map's reference, one rotation and `k` periods by every
+    configuration, the figures, the cost of accuracy and of events, the checks."""
+    cfg = _config(mode)
+    t_all = time.perf_counter()
+    P = _point_sets(cfg)
+    log = print
+    exact_row = _exact_reference(P.all)
+    one = _one_rotation(cfg, P, log)
+    kp = _k_periods(cfg, P, log)
+    exact_k_wall = _exact_k_wall(P.all, cfg["k"])
+    f1, f2 = _figures(one, kp, exact_row, exact_k_wall, cfg, out,
+                      counts=dict(points=len(P.all), scipy=len(P.scipy),
+                                  kvaerno=len(P.kvaerno), noev=len(P.noev)))
+    cost_rows, headline = cost_of_accuracy(one)
+    checks, reg = checks_and_regression(one, kp, exact_row)
+    t0 = time.perf_counter()
+    ec_rows = events_cost(cfg["n_cost"])
+    ec_checks, ec_reg, ec_ratios = events_cost_checks(ec_rows)
+    checks += ec_checks
+    reg.update(ec_reg)
+    log(f"[wp] cost of events: {time.perf_counter() - t0:.1f} s")
+    md = _markdown(cfg, P, exact_row, one, cost_rows, ec_ratios)
     return V.section(NAME, TITLE, mode, md, figures=[f1, f2],
                      checks=checks, regression=reg,
                      numbers=dict(exact=exact_row, one_rotation=one, k_periods=kp,
