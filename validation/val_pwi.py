@@ -339,17 +339,9 @@ def _fig_peer(peer, cfg, out):
     return plotting.save_figure(fig, out / "pwi_peer_cases.png", formats=("png",))
 
 
-def run(mode: str, out) -> dict:
-    t0 = time.perf_counter()
-    cfg = _config(mode)
-    out = Path(out)
-    rows = eps_limit(cfg)
-    iso = isometry(cfg)
-    cov = exceptional_set(cfg)
-    peer = peer_cases(cfg)
-    est = estimators(cfg)
-    figs = (_fig_limit(rows, out) + _fig_coverage(cov, out) + _fig_set(cfg, out)
-            + _fig_peer(peer, cfg, out))
+def _limit_checks(rows):
+    """The eps -> 0 limit: the measure of the badly approximated set and the p99 error,
+    per number of periods. **Returns:** `(checks, regression)`."""
     checks, reg = [], {}
     for periods in (1, 3):
         rr = [r for r in rows if r["periods"] == periods]
@@ -373,14 +365,24 @@ def run(mode: str, out) -> dict:
         for r in small:
             reg[f"p99_over_eps|{r['theta_deg'][0]:g},{r['theta_deg'][1]:g}|n{periods}|"
                 f"{r['eps']:.0e}"] = V.regression(r["p99"], "rel", 0.2)
+    return checks, reg
+
+
+def _isometry_checks(iso) -> list:
+    """Same-itinerary pairs keep their distance; every point stays on its shell."""
     de = max(r["dist_err"] for r in iso)
     re_ = max(r["radius_err"] for r in iso)
     ym = max(r["y_max"] for r in iso)
     npairs = sum(r["pairs"] for r in iso)
-    checks.append(V.check(f"isometry: same-itinerary pairs keep their distance after 5 periods "
-                          f"({npairs} pairs)", de <= 1e-13 and npairs > 0, de, "<= 1e-13"))
-    checks.append(V.check("stays on its shell (|p| relative change) and y <= 0", re_ <= 1e-15
-                          and ym <= 0.0, re_, "<= 1e-15 and y <= 0"))
+    return [V.check(f"isometry: same-itinerary pairs keep their distance after 5 periods "
+                    f"({npairs} pairs)", de <= 1e-13 and npairs > 0, de, "<= 1e-13"),
+            V.check("stays on its shell (|p| relative change) and y <= 0", re_ <= 1e-15
+                    and ym <= 0.0, re_, "<= 1e-15 and y <= 0")]
+
+
+def _coverage_checks(cov):
+    """The coverage grows with N and d. **Returns:** `(checks, regression)`."""
+    checks, reg = [], {}
     for th, c in cov.items():
         mono = bool(np.all(np.diff(c.phi, axis=0) >= -3 * c.se[1:])
                     and np.all(np.diff(c.phi, axis=1) >= 0))
@@ -390,7 +392,14 @@ def run(mode: str, out) -> dict:
             for k, d in enumerate(c.thickness):
                 reg[f"phi|{th[0]:g},{th[1]:g}|N{n}|d{d:g}"] = V.regression(
                     float(c.phi[i, k]), "abs", float(4 * c.se[i, k] + 1e-3))
-    peer_rows = []
+    return checks, reg
+
+
+def _peer_checks(peer):
+    """The coverage of the peer code's cases: (90, 90) against the area of its lines (and
+    on the peer's grid against the peer's value), the others against the peer code.
+    **Returns:** `(checks, regression, table rows)`."""
+    checks, reg, peer_rows = [], {}, []
     for th, r in peer.items():
         comb = float(np.hypot(r["err"], r["peer_err"]))
         z = (r["phi"] - r["peer"]) / comb
@@ -417,16 +426,27 @@ def run(mode: str, out) -> dict:
                           f"{r['minkowski_D']:.2f}", f"{r['box']['D']:.2f}"))
         reg[f"peer_phi|{th[0]:g},{th[1]:g}|N{r['n']}|d{r['d']:g}"] = V.regression(
             r["phi"], "abs", float(4 * r["err"] + 1e-3))
+    return checks, reg, peer_rows
+
+
+def _estimator_checks(est) -> list:
+    """The orbit method against the finest line method, and the line method's bracket
+    shrinking as h^2."""
     fine = next(x for x in est["lines"] if abs(x["h"] - est["d"] / 16) < 1e-15)
     zc = (fine["phi"] - est["orbit"]) / float(np.hypot(est["orbit_se"], fine["se"]
                                                       + fine["disc"]))
-    checks.append(V.check(f"orbit method against the line method (h = d/16), (57, 57), "
-                          f"N = {est['n']}, d = {est['d']:g}", abs(zc) <= 3.0, zc,
-                          "|difference| <= 3 combined errors"))
     discs = [x["disc"] for x in est["lines"]]
     shrink = float(discs[0] / discs[2])
-    checks.append(V.check("line method: the bracket shrinks as h^2 (h = d/4 -> d/16)",
-                          8.0 <= shrink <= 32.0, shrink, "factor 8 to 32 (16 for h^2)"))
+    return [V.check(f"orbit method against the line method (h = d/16), (57, 57), "
+                    f"N = {est['n']}, d = {est['d']:g}", abs(zc) <= 3.0, zc,
+                    "|difference| <= 3 combined errors"),
+            V.check("line method: the bracket shrinks as h^2 (h = d/4 -> d/16)",
+                    8.0 <= shrink <= 32.0, shrink, "factor 8 to 32 (16 for h^2)")]
+
+
+def _markdown(cfg, rows, iso, cov, peer_rows, est) -> list[str]:
+    """The section's text: the eps -> 0 table, the isometry, the coverage, the peer cases
+    and the two estimators."""
     lim_rows = [(f"{r['theta_deg'][0]:g}, {r['theta_deg'][1]:g}", r["periods"],
                  f"{r['eps']:.0e}", r["p50"], r["p90"], r["p99"], r["bad"]) for r in rows]
     cov_rows = []
@@ -436,7 +456,7 @@ def run(mode: str, out) -> dict:
                             + tuple(f"{c.phi[i, k]:.4f} ± {c.se[i, k]:.4f}"
                                     for k in range(len(c.thickness)))
                             + (f"{c.phi[i, 0] / c.thickness[0]:.3g}",))
-    md = [
+    return [
         f"eps -> 0: {cfg['n_limit']} random points in the half ball; error = |exact(eps) - PWI|; "
         "'bad' = fraction with error > sqrt(eps), divided by eps.",
         "",
@@ -477,6 +497,29 @@ def run(mode: str, out) -> dict:
                    [(f"d/{est['d'] / x['h']:.0f}", f"{x['phi']:.4f}", f"{x['disc']:.5f}",
                      f"{x['se']:.4f}", f"{x['lo']:.4f}") for x in est["lines"]]),
     ]
+
+
+def run(mode: str, out) -> dict:
+    """This section: the eps -> 0 limit, the isometry, the coverage of the exceptional set,
+    the peer cases and the two estimators; their figures and checks."""
+    t0 = time.perf_counter()
+    cfg = _config(mode)
+    out = Path(out)
+    rows = eps_limit(cfg)
+    iso = isometry(cfg)
+    cov = exceptional_set(cfg)
+    peer = peer_cases(cfg)
+    est = estimators(cfg)
+    figs = (_fig_limit(rows, out) + _fig_coverage(cov, out) + _fig_set(cfg, out)
+            + _fig_peer(peer, cfg, out))
+    checks, reg = _limit_checks(rows)
+    checks += _isometry_checks(iso)
+    cov_checks, cov_reg = _coverage_checks(cov)
+    peer_checks, peer_reg, peer_rows = _peer_checks(peer)
+    checks += cov_checks + peer_checks + _estimator_checks(est)
+    reg.update(cov_reg)
+    reg.update(peer_reg)
+    md = _markdown(cfg, rows, iso, cov, peer_rows, est)
     numbers = dict(limit=rows, isometry=iso,
                    coverage={f"{k[0]:g},{k[1]:g}": dict(periods=c.periods, thickness=c.thickness,
                                                        phi=c.phi, se=c.se)
