@@ -347,11 +347,7 @@ def _rotation(u, y, w, seeds, sp, rot, stats, eps, theta, D, S, n, *, n_h, n_d, 
         u, y, w = _kick(u, y, w, seeds, rot + k.astype(jnp.uint64), var, v * (h * frac), act,
                         eps)
         o = exact.orbit_plane(u, y, w, eps)
-        te = jnp.where(o.s >= t_layer, o.period - o.s, 0.0)
-        te = jnp.where(jnp.isfinite(te), te, 0.0)
-        mb = jnp.floor(te / jnp.where(h > 0, h, 1.0)).astype(k.dtype) + 1
-        m = jnp.where(o.layer, 1, jnp.clip(mb, 1, n - k))
-        m = jnp.where(now, m, 0)
+        m = jnp.where(now, splitting.bulk_jump(o, h, k, n, t_layer), 0)
         u1, y1 = exact.advance_plane(o, w, eps, m * h)
         u, y = jnp.where(now, u1, u), jnp.where(now, y1, y)
         return (u, y, w, k + m, j + 1, nl + act, nj + (now & (m > 1)), it + 1)
@@ -382,11 +378,6 @@ def _run(x, y, z, seeds, sp, eps_r, theta_r, n_r, is_x, D, S, first, *, periods,
 # --------------------------------------------------------------------------------------
 # Estimate and the public functions
 # --------------------------------------------------------------------------------------
-
-
-def _steps(theta, dt):
-    theta = float(theta)
-    return 0 if theta == 0.0 else max(1, int(math.ceil(theta / dt - 1e-12)))
 
 
 def _key(key):
@@ -445,14 +436,8 @@ def _integrate(points, protocol, periods, species, fractions, S, D, cells, dilut
     _report(f"segregation (S={S:g}, D={D:g}, Pe_s={pe[0]:.3g}/{pe[1]:.3g}, fractions="
             f"{fractions[0]:g}/{fractions[1]:g}, cells={n_h}x{n_h}x{n_d}, dilute={dilute}, "
             f"dt={dt:g}): {N} tracers x {periods} periods; {est.text()}", loud, log_fn)
-    n_z, n_x = _steps(protocol.theta_z, dt), _steps(protocol.theta_x, dt)
+    n_z, n_x, eps_r, theta_r, n_r, is_x = splitting.rotation_arrays(protocol, dt)
     f64 = functools.partial(jnp.asarray, dtype=jnp.float64)
-    zx = protocol.order == "zx"
-    eps_r = f64([protocol.eps_z, protocol.eps_x] if zx else [protocol.eps_x, protocol.eps_z])
-    theta_r = f64([protocol.theta_z, protocol.theta_x] if zx else
-                  [protocol.theta_x, protocol.theta_z])
-    n_r = jnp.asarray([n_z, n_x] if zx else [n_x, n_z], jnp.int64)
-    is_x = jnp.asarray([False, True] if zx else [True, False])
     # one array of all tracers (the cells couple them), padded to a multiple of BATCH with
     # points at rest in the bulk that carry no species (they are never counted)
     B = max(BATCH, -(-N // BATCH) * BATCH)

@@ -80,6 +80,9 @@ __all__ = [
     "SplitResult",
     "add_stats",
     "scan_rotations",
+    "grid_steps",
+    "rotation_arrays",
+    "bulk_jump",
     "check_options",
     "check_bulk",
     "bulk_value",
@@ -179,6 +182,17 @@ def _outside(u, y, w):
     return (u * u + y * y + w * w > 1.0 + 1e-12) | (y > 0.0)
 
 
+def bulk_jump(o, h, k, n, t_layer):
+    """The grid steps (of `h`) a tracer takes at once, from its orbit state `o`
+    (`exact.orbit_plane`) after `k` of the rotation's `n` steps: 1 in the layer; in the
+    bulk, to the end of its bulk arc (`o.period - o.s` once `o.s` is past the layer passage
+    `t_layer`), at least 1 and at most the `n - k` left."""
+    te = jnp.where(o.s >= t_layer, o.period - o.s, 0.0)
+    te = jnp.where(jnp.isfinite(te), te, 0.0)
+    mb = jnp.floor(te / jnp.where(h > 0, h, 1.0)).astype(k.dtype) + 1
+    return jnp.where(o.layer, 1, jnp.clip(mb, 1, n - k))
+
+
 def _rotation(u, y, w, seeds, rot, stats, eps, theta, D, n, D_bulk=None, *, everywhere):
     """One rotation of the batch (plane coordinates) in `n` grid steps (`n` traced; 0: no
     rotation); `D_bulk` (traced, `0 < D_B != D`): the two-region step everywhere."""
@@ -199,13 +213,7 @@ def _rotation(u, y, w, seeds, rot, stats, eps, theta, D, n, D_bulk=None, *, ever
         u, y, w, rf = _kick(u, y, w, seeds, rot + k.astype(jnp.uint64), 2.0 * D * c, act, eps,
                             everywhere, 2.0 * D_bulk * c if skew else None)
         o = exact.orbit_plane(u, y, w, eps)
-        if everywhere:
-            m = jnp.ones_like(k)
-        else:
-            te = jnp.where(o.s >= t_layer, o.period - o.s, 0.0)
-            te = jnp.where(jnp.isfinite(te), te, 0.0)
-            mb = jnp.floor(te / jnp.where(h > 0, h, 1.0)).astype(k.dtype) + 1
-            m = jnp.where(o.layer, 1, jnp.clip(mb, 1, n - k))
+        m = jnp.ones_like(k) if everywhere else bulk_jump(o, h, k, n, t_layer)
         m = jnp.where(running, m, 0)
         u1, y1 = exact.advance_plane(o, w, eps, m * h)
         u, y = jnp.where(running, u1, u), jnp.where(running, y1, y)
@@ -352,9 +360,27 @@ def check_step(dt, protocol: Protocol):
                              f"{passage:.4g} (time units 1/omega), got {dt!r}")
 
 
-def _steps(theta, dt):
+def grid_steps(theta, dt) -> int:
+    """Grid steps of a rotation by `theta` at step `dt` (0 for no rotation, else >= 1)."""
     theta = float(theta)
     return 0 if theta == 0.0 else max(1, int(math.ceil(theta / dt - 1e-12)))
+
+
+def rotation_arrays(protocol: Protocol, dt):
+    """The two rotations of `protocol` in its order, as the inputs of `scan_rotations`.
+
+    **Returns:** `(n_z, n_x, eps_r, theta_r, n_r, is_x)`: the grid steps of the z- and the
+    x-rotation (`grid_steps`), then per rotation in the protocol's order its depth, angle,
+    steps and whether it is about x (JAX arrays)."""
+    n_z, n_x = grid_steps(protocol.theta_z, dt), grid_steps(protocol.theta_x, dt)
+    f64 = functools.partial(jnp.asarray, dtype=jnp.float64)
+    zx = protocol.order == "zx"
+    eps_r = f64([protocol.eps_z, protocol.eps_x] if zx else [protocol.eps_x, protocol.eps_z])
+    theta_r = f64([protocol.theta_z, protocol.theta_x] if zx else
+                  [protocol.theta_x, protocol.theta_z])
+    n_r = jnp.asarray([n_z, n_x] if zx else [n_x, n_z], jnp.int64)
+    is_x = jnp.asarray([False, True] if zx else [True, False])
+    return n_z, n_x, eps_r, theta_r, n_r, is_x
 
 
 def _key(key):
@@ -379,7 +405,7 @@ def estimate(n_tracers: int, protocol: Protocol, periods: int, dt: float,
     """What a run costs before it starts: loop iterations (about the grid steps: the
     slowest tracer of a batch sets them) times the stated rate, and the memory of the
     points (and of the trajectory with `record`)."""
-    steps = periods * (_steps(protocol.theta_z, dt) + _steps(protocol.theta_x, dt))
+    steps = periods * (grid_steps(protocol.theta_z, dt) + grid_steps(protocol.theta_x, dt))
     work = float(n_tracers) * steps
     mem = 8.0 * 3 * n_tracers * ((periods + 1) if record else 2) + 200.0 * min(n_tracers, BATCH)
     return guard.Estimate(maps=work, memory=mem, method="split",
@@ -431,15 +457,9 @@ def _integrate(points, protocol, periods, D, where, key, dt, first_period, recor
     bulk = f", D_bulk={Db:g} (skew interface)" if rule == "skew" else ""
     _report(f"diffusion (split, D={D:g}, where={where}{bulk}, dt={dt:g}): {N} tracers x "
             f"{periods} periods; {est.text()}", loud, log_fn)
-    n_z, n_x = _steps(protocol.theta_z, dt), _steps(protocol.theta_x, dt)
+    n_z, n_x, eps_r, theta_r, n_r, is_x = rotation_arrays(protocol, dt)
     base = _key(key)
     f64 = functools.partial(jnp.asarray, dtype=jnp.float64)
-    zx = protocol.order == "zx"
-    eps_r = f64([protocol.eps_z, protocol.eps_x] if zx else [protocol.eps_x, protocol.eps_z])
-    theta_r = f64([protocol.theta_z, protocol.theta_x] if zx else
-                  [protocol.theta_x, protocol.theta_z])
-    n_r = jnp.asarray([n_z, n_x] if zx else [n_x, n_z], jnp.int64)
-    is_x = jnp.asarray([False, True] if zx else [True, False])
     outs, stats = [], []
     # batches of BATCH tracers (the last one padded with a point at rest in the bulk), and
     # blocks of periods so that progress can be shown; the keys depend on the tracer's
@@ -574,7 +594,7 @@ def diffuse(points, time: float, *, D, key=0, dt: float = DT_DEFAULT,
     pts = np.asarray(points, dtype=np.float64)
     lead = pts.shape[:-1]
     flat = pts.reshape(-1, 3)
-    n = _steps(time, dt)
+    n = grid_steps(time, dt)
     z = np.zeros(lead, np.int64)
     if n == 0:
         return SplitResult(pts.copy(), z, z, z, 0, 0)
