@@ -19,11 +19,9 @@ Usage: `python validation/bench_compile.py [--quick | --full] [--out validation/
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import os
-import platform
 import shutil
 import subprocess
 import sys
@@ -32,9 +30,6 @@ import time
 from pathlib import Path
 
 import harness as V  # the validation folder is on sys.path
-import jax
-
-import tumbler_ode
 
 COMPARED = ("intensity.csv", "poincare.npz")
 #: Full mode: the committed numbers (3 repeats, minimum wall kept); quick: one repeat.
@@ -103,9 +98,7 @@ def run(mode: str, out: Path, **options) -> dict:
         cache_entries=entries, cache_bytes=size,
         checks=dict(outputs_identical=same, warm_compiles_nothing=rows["warm"]["misses"] == 0
                     and rows["warm"]["hits"] > 0),
-        load_before=load0, load_after=os.getloadavg(), cpu_count=os.cpu_count(),
-        machine=platform.machine(),
-        versions=dict(tumbler_ode=tumbler_ode.__version__, jax=jax.__version__), mode=mode)
+        **V.machine_info(load0), mode=mode)
     (out / "bench_compile.json").write_text(json.dumps(res, indent=1) + "\n")
     for r in res["rows"]:
         print(f"{r['run']:>8}: {r['wall_s']:6.1f} s wall ({r['wall_ratio_to_no_cache']:.2f}x), "
@@ -119,13 +112,10 @@ def run(mode: str, out: Path, **options) -> dict:
 def main(argv=None) -> int:
     """`python validation/bench_compile.py [--quick | --full] [--out DIR] [--scene FILE]
     [--repeats K]` (default `--out`: `validation/results/`)."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                 argument_default=argparse.SUPPRESS)
+    ap = V.parser(__doc__)
     ap.add_argument("--scene", help=f"the scene (default {FULL['scene']})")
     ap.add_argument("--repeats", type=int, help="repeats of each configuration (default 3)")
-    mode, out, opts = V.script_args(ap, argv)
-    res = run(mode, out, **opts)
-    return 0 if all(res["checks"].values()) else 1
+    return V.run_main(ap, run, argv, exit_on_checks=True)
 
 
 if __name__ == "__main__":

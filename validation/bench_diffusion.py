@@ -22,16 +22,12 @@ code, `run(mode, out, **options)`.
 from __future__ import annotations
 
 import os
-import platform
 import sys
-import time
 from pathlib import Path
 
 import harness as V
-import jax
 import numpy as np
 
-import tumbler_ode
 from tumbler_ode import Protocol, exact
 from tumbler_ode.core.model import random_points
 from tumbler_ode.effects import diffusion
@@ -42,14 +38,6 @@ PAPER_TRACERS, PAPER_PERIODS = 19600, 100
 LIMIT_S = 600.0
 
 
-def _time(f, repeats=1):
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        f()
-        best = min(best, time.perf_counter() - t0)
-    return best
-
 
 def measure(pts, proto, periods, solver):
     ex = lambda: np.asarray(exact.period_map(pts, proto, periods))  # noqa: E731
@@ -57,8 +45,8 @@ def measure(pts, proto, periods, solver):
                                        dt=DT)
     ex()
     r = sde()
-    t_ex = _time(ex, 5)
-    t_sde = _time(sde, 1)
+    t_ex = V.best_time(ex, 5)
+    t_sde = V.best_time(sde, 1)
     tp = len(pts) * periods
     return dict(solver=solver, tracers=len(pts), periods=periods, exact_s=t_ex, sde_s=t_sde,
                 exact_us_per_tracer_period=1e6 * t_ex / tp,
@@ -95,11 +83,11 @@ def run(mode: str, out: Path, **options) -> dict:
     frac = lambda: diffusion.period_map(big, proto, a.fraction_periods, D=D, key=1,  # noqa: E731
                                         dt=DT)
     frac()                                       # compilation (the period count is static)
-    t_frac = _time(frac)
+    t_frac = V.best_time(frac, 1)
     predicted = t_frac * PAPER_PERIODS / a.fraction_periods
     if predicted < LIMIT_S:
-        t_full = _time(lambda: diffusion.period_map(big, proto, PAPER_PERIODS, D=D, key=1,
-                                                    dt=DT))
+        t_full = V.best_time(lambda: diffusion.period_map(big, proto, PAPER_PERIODS, D=D,
+                                                          key=1, dt=DT), 1)
         paper = dict(measured=True, wall_s=t_full)
     else:
         paper = dict(measured=False, wall_s=predicted,
@@ -112,9 +100,7 @@ def run(mode: str, out: Path, **options) -> dict:
     print(f"paper size ({PAPER_TRACERS} tracers x {PAPER_PERIODS} periods, Fig. 2(b), heun, "
           f"dt {DT}): {paper['wall_s']:.0f} s "
           + ("(measured)" if paper["measured"] else f"({paper['note']})"), flush=True)
-    res = dict(rows=rows, paper_size=paper, load_before=load0, load_after=os.getloadavg(),
-               cpu_count=os.cpu_count(), machine=platform.machine(),
-               versions=dict(tumbler_ode=tumbler_ode.__version__, jax=jax.__version__),
+    res = dict(rows=rows, paper_size=paper, **V.machine_info(load0),
                settings=dict(eps=EPS, D=D, dt=DT, where="layer", points=a.points,
                              periods=a.periods))
     V.write_json(Path(out) / "bench_diffusion.json", res, indent=1)

@@ -127,12 +127,7 @@ def _timed(fn):
 
 def _exact_cost(pts, pr):
     np.asarray(exact.period_map(pts, pr, 1))
-    best = math.inf
-    for _ in range(3):
-        t0 = time.perf_counter()
-        np.asarray(exact.period_map(pts, pr, 1))
-        best = min(best, time.perf_counter() - t0)
-    return best / len(pts)
+    return V.best_time(lambda: np.asarray(exact.period_map(pts, pr, 1)), 3) / len(pts)
 
 
 def _fit(h, m, sd, p_fixed=None):
@@ -517,11 +512,7 @@ def _write(res: dict, out: Path, fig_dir: Path, sfx: str) -> dict:
 def main(argv=None) -> int:
     """`python validation/bench_diffusion_order.py [--quick | --full] [--out DIR]
     [--figures DIR] [--replicas 24] ...`"""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                 argument_default=argparse.SUPPRESS)
-    for k, v in FULL.items():
-        ap.add_argument("--" + k.replace("_", "-"), dest=k, type=type(v),
-                        help=f"{k} (default {v})")
+    ap = V.settings_parser(__doc__, FULL)
     V.figures_option(ap)
     ap.add_argument("--refit", type=Path, help="recompute the fits, tables and figure from "
                     "this JSON of an earlier run (no new runs; --fit-h-max applies)")

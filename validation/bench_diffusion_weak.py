@@ -107,12 +107,7 @@ def _run_method(kind, pts, pr, dt, a, tol=None, key0=0):
 def _exact_cost(pts, pr):
     c = np.array_split(pts, 2)[0]
     np.asarray(exact.period_map(c, pr, 1))
-    best = math.inf
-    for _ in range(3):
-        t0 = time.perf_counter()
-        np.asarray(exact.period_map(c, pr, 1))
-        best = min(best, time.perf_counter() - t0)
-    return best / len(c)
+    return V.best_time(lambda: np.asarray(exact.period_map(c, pr, 1)), 3) / len(c)
 
 
 def _fit(dts, err, sd):
@@ -381,15 +376,9 @@ def run(mode: str, out: Path, figures: Path | None = None, **options) -> dict:
 def main(argv=None) -> int:
     """`python validation/bench_diffusion_weak.py [--quick | --full] [--out DIR]
     [--figures DIR] [--N 14] ...`"""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                 argument_default=argparse.SUPPRESS)
-    for k, v in FULL.items():
-        ap.add_argument("--" + k.replace("_", "-"), dest=k, type=type(v), help=f"{k} "
-                        f"(default {v})")
+    ap = V.settings_parser(__doc__, FULL)
     V.figures_option(ap)
-    mode, out, opts = V.script_args(ap, argv, out_kind="results")
-    run(mode, out, **opts)
-    return 0
+    return V.run_main(ap, run, argv)
 
 
 if __name__ == "__main__":

@@ -29,7 +29,6 @@ Usage: `python validation/bench_import.py [--quick | --full] [--out validation/r
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -134,12 +133,9 @@ def run(mode: str, out: Path, **options) -> dict:
 def main(argv=None) -> int:
     """`python validation/bench_import.py [--quick | --full] [--out DIR] [--repeats K]`
     (default `--out`: `validation/results/`)."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                 argument_default=argparse.SUPPRESS)
+    ap = V.parser(__doc__)
     ap.add_argument("--repeats", type=int, help="repeats of each command (default 7)")
-    mode, out, opts = V.script_args(ap, argv)
-    res = run(mode, out, **opts)
-    return 0 if all(res["checks"].values()) else 1
+    return V.run_main(ap, run, argv, exit_on_checks=True)
 
 
 if __name__ == "__main__":

@@ -19,16 +19,12 @@ Usage: `python validation/bench_segregation.py [--quick | --full] [--points 8192
 from __future__ import annotations
 
 import os
-import platform
 import sys
-import time
 from pathlib import Path
 
 import harness as V
-import jax
 import numpy as np
 
-import tumbler_ode
 from tumbler_ode import Protocol, exact
 from tumbler_ode.core.model import random_points
 from tumbler_ode.effects import segregation, splitting
@@ -36,14 +32,6 @@ from tumbler_ode.effects import segregation, splitting
 CASES = {"(45, 65) deg": (45.0, 65.0), "(90, 90) deg": (90.0, 90.0)}
 EPS, D, DT, PE_S, CELLS = 0.15, 0.01, 0.05, 5.0, (6, 4)
 
-
-def _time(f, repeats=1):
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        f()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def measure(pts, proto, periods):
@@ -55,7 +43,7 @@ def measure(pts, proto, periods):
     ex()
     sp()
     r = sg()
-    t_ex, t_sp, t_sg = _time(ex, 5), _time(sp, 2), _time(sg, 2)
+    t_ex, t_sp, t_sg = V.best_time(ex, 5), V.best_time(sp, 2), V.best_time(sg, 2)
     tp = len(pts) * periods
     return dict(tracers=len(pts), periods=periods, S=S, peclet_s=r.peclet[0],
                 exact_us_per_tracer_period=1e6 * t_ex / tp,
@@ -87,9 +75,7 @@ def run(mode: str, out: Path, **options) -> dict:
               f"{r['segregation_us_per_tracer_period']:.3g} us per tracer-period; "
               f"segregation = {r['ratio_exact']:.3g} exact periods = {r['ratio_split']:.3g} "
               "split periods", flush=True)
-    res = dict(rows=rows, load_before=load0, load_after=os.getloadavg(),
-               cpu_count=os.cpu_count(), machine=platform.machine(),
-               versions=dict(tumbler_ode=tumbler_ode.__version__, jax=jax.__version__),
+    res = dict(rows=rows, **V.machine_info(load0),
                settings=dict(eps=EPS, D=D, dt=DT, peclet_s=PE_S, cells=list(CELLS),
                              points=a.points, periods=a.periods))
     V.write_json(Path(out) / "bench_segregation.json", res, indent=1)

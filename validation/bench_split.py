@@ -18,16 +18,12 @@ Usage: `python validation/bench_split.py [--quick | --full] [--points 4096] [--p
 from __future__ import annotations
 
 import os
-import platform
 import sys
-import time
 from pathlib import Path
 
 import harness as V
-import jax
 import numpy as np
 
-import tumbler_ode
 from tumbler_ode import Protocol, exact
 from tumbler_ode.core.model import random_points
 from tumbler_ode.effects import splitting
@@ -37,14 +33,6 @@ EPS, D = 0.15, 1e-3
 FULL = dict(points=4096, periods=4, dt=0.05, repeats=3)
 QUICK = dict(points=4096, periods=1, dt=0.05, repeats=1)
 
-
-def _best(f, repeats):
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        f()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def run(mode: str, out: Path, **options) -> dict:
@@ -63,8 +51,8 @@ def run(mode: str, out: Path, **options) -> dict:
         # interleaved, best of `repeats`: both see the same load
         t_ex, t_sp = np.inf, np.inf
         for _ in range(a.repeats):
-            t_ex = min(t_ex, _best(ex, 5))
-            t_sp = min(t_sp, _best(sp, 1))
+            t_ex = min(t_ex, V.best_time(ex, 5))
+            t_sp = min(t_sp, V.best_time(sp, 1))
         tp = a.points * a.periods
         row = dict(case=name, tracers=a.points, periods=a.periods, dt=a.dt, D=D,
                    exact_s=t_ex, split_s=t_sp,
@@ -79,9 +67,7 @@ def run(mode: str, out: Path, **options) -> dict:
               f"{row['split_us_per_tracer_period']:.3g} us per tracer-period "
               f"({row['iterations_per_period']:.0f} iterations per period), ratio "
               f"{row['exact_periods_per_tracer_period']:.3g} exact periods", flush=True)
-    res = dict(rows=rows, load_before=load0, load_after=os.getloadavg(),
-               cpu_count=os.cpu_count(), machine=platform.machine(),
-               versions=dict(tumbler_ode=tumbler_ode.__version__, jax=jax.__version__),
+    res = dict(rows=rows, **V.machine_info(load0),
                settings=vars(a))
     V.write_json(Path(out) / ("bench_split_quick.json" if mode == "quick" else
                               "bench_split.json"), res, indent=1)

@@ -37,7 +37,6 @@ configuration, `OUT/bench_study_paper.json`)
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -285,8 +284,7 @@ def run(mode: str, out: Path, **options) -> dict:  # noqa: PLR0915
 def main(argv=None) -> int:
     """`python validation/bench_study.py [--quick | --full] [--out DIR] [--periods P] ...`
     (default `--out`: `validation/study/`)."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                 argument_default=argparse.SUPPRESS)
+    ap = V.parser(__doc__)
     ap.add_argument("--periods", type=int, help="periods per run (default 200)")
     ap.add_argument("--numpy-runs", type=int, help="runs of the NumPy baseline (default 2)")
     ap.add_argument("--numpy-periods", type=int, help="its periods (default 20)")
@@ -294,9 +292,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sweep", choices=("reduced", "paper"),
                     help="reduced: 80 runs, three configurations (default; bench_study.json); "
                          "paper: all 4,500 runs, 2 workers (bench_study_paper.json)")
-    mode, out, opts = V.script_args(ap, argv, out_kind="study")
-    run(mode, out, **opts)
-    return 0
+    return V.run_main(ap, run, argv, out_kind="study")
 
 
 if __name__ == "__main__":

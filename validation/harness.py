@@ -60,6 +60,10 @@ __all__ = [
     "check_mode",
     "output_dirs",
     "settings_main",
+    "settings_parser",
+    "parser",
+    "run_main",
+    "machine_info",
     "committed",
     "save_png",
     "script_args",
@@ -703,20 +707,53 @@ def script_args(ap: argparse.ArgumentParser, argv=None, default_mode: str = "ful
     return mode, Path(out), opts
 
 
-def settings_main(doc: str, full: dict, run, argv=None, help: dict | None = None,
-                  out_kind: str = "results") -> int:
-    """The whole command line of a script whose options are the keys of `full` (its
-    full-mode settings): one `--name` option per key (typed like its default; a `None`
-    default takes a string), plus `script_args`'s `--quick | --full` and `--out`; then
-    `run(mode, out, **options given)`. `help` gives a sentence per key. **Returns:** 0."""
-    ap = argparse.ArgumentParser(description=doc.splitlines()[0],
-                                 argument_default=argparse.SUPPRESS)
+def parser(doc: str) -> argparse.ArgumentParser:
+    """The parser of a script's command line, described by the first line of its docstring
+    `doc`; only the options given appear in what it parses (`argparse.SUPPRESS`)."""
+    return argparse.ArgumentParser(description=doc.splitlines()[0],
+                                   argument_default=argparse.SUPPRESS)
+
+
+def settings_parser(doc: str, full: dict, help: dict | None = None) -> argparse.ArgumentParser:
+    """`parser(doc)` with one `--name` option per key of `full` (a script's full-mode
+    settings), typed like its default (a `None` default takes a string); `help` gives a
+    sentence per key."""
+    ap = parser(doc)
     for k, v in full.items():
         ap.add_argument("--" + k.replace("_", "-"), type=str if v is None else type(v),
                         help=f"{(help or {}).get(k, k)} (default {v})")
+    return ap
+
+
+def run_main(ap: argparse.ArgumentParser, run, argv=None, out_kind: str = "results",
+             exit_on_checks: bool = False) -> int:
+    """Parse `argv` with `ap` and `script_args`'s `--quick | --full` and `--out`, then
+    `run(mode, out, **options given)`. **Returns:** 0; with `exit_on_checks`, 1 where one
+    of the result's `checks` (a dict of booleans) is false."""
     mode, out, opts = script_args(ap, argv, out_kind=out_kind)
-    run(mode, out, **opts)
-    return 0
+    res = run(mode, out, **opts)
+    return 0 if not exit_on_checks or all(res["checks"].values()) else 1
+
+
+def settings_main(doc: str, full: dict, run, argv=None, help: dict | None = None,
+                  out_kind: str = "results") -> int:
+    """The whole command line of a script whose options are the keys of `full` (its
+    full-mode settings): `settings_parser` and `run_main`. **Returns:** 0."""
+    return run_main(settings_parser(doc, full, help), run, argv, out_kind)
+
+
+def machine_info(load0) -> dict:
+    """What a benchmark's JSON records of the machine beside its numbers: the load average
+    before (`load0`, `os.getloadavg()` at the start) and now, the cores, the architecture,
+    and the versions of tumbler_ode and JAX."""
+    # JAX on first use, as in `best_time`: the harness itself runs without it
+    import jax
+
+    import tumbler_ode
+
+    return dict(load_before=load0, load_after=os.getloadavg(), cpu_count=os.cpu_count(),
+                machine=platform.machine(),
+                versions=dict(tumbler_ode=tumbler_ode.__version__, jax=jax.__version__))
 
 
 def output_dirs(mode: str, out: Path | str, figures: Path | str | None = None):
