@@ -23,7 +23,6 @@ Usage: `python validation/fig_volume.py [--quick | --full] [--out DIR] [--figure
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import os
@@ -369,13 +368,8 @@ def run(mode: str, out: Path, *, figures: Path | None = None) -> dict:
 
 def main(argv=None) -> int:
     """`python validation/fig_volume.py [--quick | --full] [--out DIR] [--figures DIR]`"""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                 argument_default=argparse.SUPPRESS)
-    V.figures_option(ap)
-    mode, out, opts = V.script_args(ap, argv)
-    # quick mode (a smoke run) keeps its figures beside its numbers unless told otherwise
-    res = run(mode, out, figures=opts.get("figures", out if mode == "quick"
-                                          else V.committed("figures")))
+    mode, out, figures = V.figure_args(__doc__, argv)
+    res = run(mode, out, figures=figures)
     print(res["markdown"])
     print(json.dumps(res["numbers"]["section_s"]), f"total {res['numbers']['wall_s']:.0f} s")
     return 0

@@ -64,6 +64,7 @@ __all__ = [
     "parser",
     "run_main",
     "machine_info",
+    "figure_args",
     "committed",
     "save_png",
     "script_args",
@@ -831,6 +832,18 @@ def figures_option(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--figures", type=Path,
                     help=f"folder of the figures (default: {committed('figures')}; "
                          "quick mode: --out)")
+
+
+def figure_args(doc: str, argv=None) -> tuple[str, Path, Path]:
+    """The command line of a figure script without options of its own: `parser(doc)` with
+    `--quick | --full`, `--out DIR` and `--figures DIR` (default: the committed figures
+    folder; quick mode, a smoke run, keeps its figures beside its numbers in `--out`).
+
+    **Returns:** `(mode, out, figures)`."""
+    ap = parser(doc)
+    figures_option(ap)
+    mode, out, opts = script_args(ap, argv)
+    return mode, out, opts.get("figures", out if mode == "quick" else committed("figures"))
 
 
 def section(name: str, title: str, mode: str, md: list[str], **fields) -> dict:
