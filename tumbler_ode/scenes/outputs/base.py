@@ -118,6 +118,9 @@ class Output(abc.ABC):
     name: ClassVar[str]
     #: Whether the output runs `periods` periods (its table's `periods`, checked by `check`).
     runs_periods: ClassVar[bool] = True
+    #: Whether the output is drawn on a shell by a deterministic map (`check` refuses the
+    #: PWI, a diffusion method and volume tracers: `need_deterministic_shell`).
+    deterministic_shell: ClassVar[bool] = False
 
     def spec(self, scene: Scene) -> dict:
         """The output's table as parsed (defaults filled in)."""
@@ -136,7 +139,9 @@ class Output(abc.ABC):
         **returns** the tables normalised (a new dict where it changes something, `d` never
         mutated), **raises** `SceneError` through `g.err`. The base: `periods` (default
         `[protocol] periods`) within the output's range, for an output that runs periods
-        (`runs_periods`)."""
+        (`runs_periods`), after `need_deterministic_shell` for a `deterministic_shell` output."""
+        if self.deterministic_shell:
+            self.need_deterministic_shell(d, g)
         if not self.runs_periods:
             return d
         spec = defaults(d["outputs"][self.name], periods=d["protocol"]["periods"])

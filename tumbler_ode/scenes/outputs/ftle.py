@@ -18,12 +18,7 @@ class FTLE(Output):
     shell, and its regular fraction (exact map, forward-mode Jacobians)."""
 
     name = "ftle"
-
-    def check(self, d, g):
-        """Not with the PWI, a diffusion method or volume tracers: shell tracers; then
-        `periods` (the base)."""
-        self.need_deterministic_shell(d, g)
-        return super().check(d, g)
+    deterministic_shell = True
 
     def plan(self, scene, ctx):
         s = self.spec(scene)

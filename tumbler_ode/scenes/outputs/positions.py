@@ -27,12 +27,7 @@ class Pattern(Output):
     only), optionally the points."""
 
     name = "pattern"
-
-    def check(self, d, g):
-        """Not with the PWI, a diffusion method or volume tracers: shell tracers; then
-        `periods` (the base)."""
-        self.need_deterministic_shell(d, g)
-        return super().check(d, g)
+    deterministic_shell = True
 
     def plan(self, scene, ctx):
         s = self.spec(scene)
