@@ -5,6 +5,8 @@ Tolerances are stated once here, scaled to what each method promises.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 #: Exact map against its own ODE / group property / periodicity (round-off level).
@@ -57,3 +59,19 @@ def region_points(n: int, axis: str, eps: float, layer: bool, seed: int = 0) -> 
 #: store and study tests share it.
 TINY_STUDY = dict(eps=[0.15, 0.05], theta_z_deg=[5, 30], theta_x_deg=[30, 55], n_shells=2,
                   periods=5, N=4, M=3)
+
+
+def tiny_study_store(path, params=None):
+    """The tiny study (`TINY_STUDY`, or `params`) run to completion in this process into the
+    store `path`. **Returns:** its `StudySummary`."""
+    # here, not at the top: the study needs zarr and dask, which the callers skip without
+    from tumbler_ode import study
+
+    params = study.study_params(**TINY_STUDY) if params is None else params
+    return study.run_study(path, params, scheduler="none", progress=False)
+
+
+def file_tree(d: Path) -> set[str]:
+    """Every path below the folder `d`, relative to it (a refused command leaves it as it
+    was)."""
+    return {str(p.relative_to(d)) for p in Path(d).rglob("*")}

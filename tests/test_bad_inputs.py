@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import file_tree
 
 from tumbler_ode import cli, guard
 from tumbler_ode.analysis import mixing
@@ -133,10 +134,6 @@ CASES = [
 ]
 
 
-def _tree(d: Path) -> set[str]:
-    return {str(p.relative_to(d)) for p in d.rglob("*")}
-
-
 @pytest.fixture
 def case_dir(tmp_path, monkeypatch):
     d = tmp_path / "case"
@@ -158,7 +155,7 @@ def _check(rc, err, needles, before, d):
     assert lines[0].startswith("tumbler-ode: error: "), lines[0]
     for n in needles:
         assert n in lines[0], (n, lines[0])
-    assert _tree(d) == before, _tree(d) ^ before  # nothing created or left behind
+    assert file_tree(d) == before, file_tree(d) ^ before  # nothing created or left behind
 
 
 def test_the_table_is_big_enough():
@@ -170,7 +167,7 @@ def test_the_table_is_big_enough():
                          [c[:3] for c in CASES if c[3] != SUB], ids=[c[0] for c in CASES
                                                                       if c[3] != SUB])
 def test_cli_bad_input_in_process(name, argv, needles, case_dir, capsys):
-    before = _tree(case_dir)
+    before = file_tree(case_dir)
     rc = cli.main(_argv(argv, case_dir))
     out, err = capsys.readouterr()
     # estimates go first to stderr for map/mix (cost before work): drop them
@@ -182,7 +179,7 @@ def test_cli_bad_input_in_process(name, argv, needles, case_dir, capsys):
                          [c[:3] for c in CASES if c[3] == SUB], ids=[c[0] for c in CASES
                                                                       if c[3] == SUB])
 def test_cli_bad_input_subprocess(name, argv, needles, case_dir):
-    before = _tree(case_dir)
+    before = file_tree(case_dir)
     p = subprocess.run([sys.executable, "-m", "tumbler_ode.cli", *_argv(argv, case_dir)],
                        capture_output=True, text=True, cwd=case_dir, timeout=120,
                        env={**os.environ, "JAX_PLATFORMS": "cpu"})

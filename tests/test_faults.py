@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import file_tree
 
 from tumbler_ode import cli, guard
 from tumbler_ode.core import exact, model
@@ -79,10 +80,6 @@ CASES = [
 ]
 
 
-def _tree(d: Path) -> set[str]:
-    return {str(p.relative_to(d)) for p in d.rglob("*")}
-
-
 @pytest.fixture
 def case_dir(tmp_path, monkeypatch):
     d = tmp_path / "case"
@@ -106,7 +103,7 @@ def _one_line(err: str) -> str:
 
 @pytest.mark.parametrize("name, argv, code, needles", CASES, ids=[c[0] for c in CASES])
 def test_fault_table(name, argv, code, needles, case_dir, capsys):
-    before = _tree(case_dir)
+    before = file_tree(case_dir)
     rc = cli.main([a.replace("{tmp}", str(case_dir)) for a in argv])
     _, err = capsys.readouterr()
     line = _one_line(err)
@@ -114,7 +111,7 @@ def test_fault_table(name, argv, code, needles, case_dir, capsys):
     assert line.startswith("tumbler-ode: error: "), line
     for n in needles:
         assert n in line, (n, line)
-    assert _tree(case_dir) == before, _tree(case_dir) ^ before  # nothing created
+    assert file_tree(case_dir) == before, file_tree(case_dir) ^ before  # nothing created
 
 
 def test_the_table_covers_the_issue():

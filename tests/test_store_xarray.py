@@ -7,7 +7,7 @@ import warnings
 
 import numpy as np
 import pytest
-from helpers import TINY_STUDY
+from helpers import TINY_STUDY, tiny_study_store
 
 xr = pytest.importorskip("xarray")
 pytest.importorskip("zarr")
@@ -28,7 +28,7 @@ def params():
 @pytest.fixture(scope="module")
 def complete(tmp_path_factory, params):
     path = tmp_path_factory.mktemp("xr") / "done.zarr"
-    study.run_study(path, params, scheduler="none", progress=False)
+    tiny_study_store(path, params)
     return path
 
 

@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 import pytest
-from helpers import TINY_STUDY
+from helpers import TINY_STUDY, tiny_study_store
 
 xr = pytest.importorskip("xarray")
 pytest.importorskip("zarr")
@@ -54,7 +54,7 @@ def client():
 def reference_store(tmp_path_factory, params):
     """The tiny sweep, uninterrupted, in process (no cluster)."""
     path = tmp_path_factory.mktemp("study") / "ref.zarr"
-    s = study.run_study(path, params, scheduler="none", progress=False)
+    s = tiny_study_store(path, params)
     assert s.complete and s.runs_computed == params.n_runs == 16
     return path
 
