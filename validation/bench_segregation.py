@@ -78,9 +78,7 @@ def run(mode: str, out: Path, **options) -> dict:
     res = dict(rows=rows, **V.machine_info(load0),
                settings=dict(eps=EPS, D=D, dt=DT, peclet_s=PE_S, cells=list(CELLS),
                              points=a.points, periods=a.periods))
-    V.write_json(Path(out) / "bench_segregation.json", res, indent=1)
-    print("load (1, 5, 15 min) before", load0, "after", res["load_after"])
-    return res
+    return V.write_bench(Path(out) / "bench_segregation.json", res)
 
 
 def main(argv=None) -> int:

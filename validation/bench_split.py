@@ -67,12 +67,9 @@ def run(mode: str, out: Path, **options) -> dict:
               f"{row['split_us_per_tracer_period']:.3g} us per tracer-period "
               f"({row['iterations_per_period']:.0f} iterations per period), ratio "
               f"{row['exact_periods_per_tracer_period']:.3g} exact periods", flush=True)
-    res = dict(rows=rows, **V.machine_info(load0),
-               settings=vars(a))
-    V.write_json(Path(out) / ("bench_split_quick.json" if mode == "quick" else
-                              "bench_split.json"), res, indent=1)
-    print("load (1, 5, 15 min) before", load0, "after", res["load_after"])
-    return res
+    res = dict(rows=rows, **V.machine_info(load0), settings=vars(a))
+    name = "bench_split_quick.json" if mode == "quick" else "bench_split.json"
+    return V.write_bench(Path(out) / name, res)
 
 
 def main(argv=None) -> int:

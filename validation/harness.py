@@ -64,6 +64,7 @@ __all__ = [
     "parser",
     "run_main",
     "machine_info",
+    "write_bench",
     "figure_args",
     "committed",
     "save_png",
@@ -832,6 +833,14 @@ def figures_option(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--figures", type=Path,
                     help=f"folder of the figures (default: {committed('figures')}; "
                          "quick mode: --out)")
+
+
+def write_bench(path: Path | str, res: dict) -> dict:
+    """Write a benchmark's result `res` (its `machine_info` included) to `path` and print
+    the load average before and after. **Returns:** `res`."""
+    write_json(path, res, indent=1)
+    print("load (1, 5, 15 min) before", res["load_before"], "after", res["load_after"])
+    return res
 
 
 def figure_args(doc: str, argv=None) -> tuple[str, Path, Path]:
