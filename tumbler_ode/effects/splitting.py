@@ -183,10 +183,17 @@ def _outside(u, y, w):
 
 
 def bulk_jump(o, h, k, n, t_layer):
-    """The grid steps (of `h`) a tracer takes at once, from its orbit state `o`
-    (`exact.orbit_plane`) after `k` of the rotation's `n` steps: 1 in the layer; in the
-    bulk, to the end of its bulk arc (`o.period - o.s` once `o.s` is past the layer passage
-    `t_layer`), at least 1 and at most the `n - k` left."""
+    """The grid steps a tracer takes at once: 1 in the layer; in the bulk, to the end of
+    its bulk arc (`o.period - o.s` once `o.s` is past the layer passage), at least 1 and at
+    most the steps left of the rotation (JAX, traced).
+
+    **Arguments:**
+
+    - `o`: the tracer's orbit state (`exact.orbit_plane`).
+    - `h`: the grid step (radians of rotation); `k`, `n`: the steps taken and the steps of
+      the rotation.
+    - `t_layer`: the time of the layer passage, `eps * pi`.
+    """
     te = jnp.where(o.s >= t_layer, o.period - o.s, 0.0)
     te = jnp.where(jnp.isfinite(te), te, 0.0)
     mb = jnp.floor(te / jnp.where(h > 0, h, 1.0)).astype(k.dtype) + 1
@@ -368,6 +375,11 @@ def grid_steps(theta, dt) -> int:
 
 def rotation_arrays(protocol: Protocol, dt):
     """The two rotations of `protocol` in its order, as the inputs of `scan_rotations`.
+
+    **Arguments:**
+
+    - `protocol`: the blinking protocol (its order, depths and angles).
+    - `dt`: the largest grid step (radians of rotation; `grid_steps`).
 
     **Returns:** `(n_z, n_x, eps_r, theta_r, n_r, is_x)`: the grid steps of the z- and the
     x-rotation (`grid_steps`), then per rotation in the protocol's order its depth, angle,
