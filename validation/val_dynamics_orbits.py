@@ -399,11 +399,9 @@ def fig_islands(sw, out: Path) -> str:
 # --------------------------------------------------------------------------------------
 
 
-def run(mode, out):
-    out = Path(out)
-    cfg = _config(mode)
-    t0 = time.perf_counter()
-    load = os.getloadavg()
+def _timed_parts(cfg, out):
+    """The four parts of the section, each timed: `(cases, orbit_rows, sw, ms, figures,
+    seconds)`."""
     tm = {}
     part = V.steps(4, "val_dynamics_orbits: orbits, continuation, manifolds, figures",
                    unit="part")
@@ -424,8 +422,11 @@ def run(mode, out):
     tm["figures"] = time.perf_counter() - t
     part.update(1)
     part.close()
-    checks, reg = [], {}
-    # 1. periodic orbits
+    return cases, orbit_rows, sw, ms, figures, tm
+
+
+def _orbit_checks(cases, checks, reg) -> None:
+    """Checks and regression numbers of the periodic orbits (appended to `checks`, `reg`)."""
     for name in [c[0] for c in PAPER_CASES]:
         c = cases[name]
         periods = sorted(k for k, v in c["per_period"].items() if v)
@@ -450,7 +451,11 @@ def run(mode, out):
     dets = max(c["max_det_error"] for c in cases.values())
     checks.append(V.check("det of the tangent Jacobian at every periodic orbit", dets < 1e-8,
                           dets, "|det - 1| < 1e-8 (area preservation)"))
-    # 2. continuation
+
+
+def _continuation_checks(sw, cfg, checks, reg) -> dict:
+    """Checks and regression numbers of the period-2 branch, its islands and the bias per
+    eps; **Returns:** the summary per eps."""
     summ = {}
     for eps in EPS_SWEEP:
         r = sw[eps]
@@ -491,7 +496,12 @@ def run(mode, out):
             abs(summ[eps]["bias_peak"] - summ[eps]["island_peak"]) <= 0.051
             and summ[eps]["corr"] > 0.7, summ[eps]["corr"],
             "peaks within one grid step and correlation of bias with island fraction > 0.7"))
-    # 3. manifolds
+    return summ
+
+
+def _manifold_checks(ms, checks, reg):
+    """Checks and regression numbers of the manifolds and the homoclinic point;
+    **Returns:** `(homoclinic point or None, largest spacing)`."""
     homs = ms["homoclinic"]
     h = homs[0] if homs else None
     checks.append(V.check(
@@ -506,8 +516,12 @@ def run(mode, out):
     if h is not None:
         reg["homoclinic|angle"] = V.regression(h.angle, "abs", 0.05)
         reg["homoclinic|gap"] = V.regression(h.gap, "upper", 100.0, 1e-9)
-    wall = time.perf_counter() - t0
-    # markdown
+    return h, spacing
+
+
+def _markdown(cfg, load, wall, tm, orbit_rows, figures, summ, sw, ms, h, spacing) -> list:
+    """The section's text: what was run, the orbits, the continuation table, the answer,
+    the manifolds."""
     md = [
         f"What: the targeted search (Schmelcher-Diakonos stabilisation transforms in the "
         f"Davidchack-Lai form, {cfg['seeds']} seeds x 8 matrices x {len(cfg['betas'])} "
@@ -560,10 +574,10 @@ def run(mode, out):
         "cannot explain the bias peak at Rbar ~ 0.70-0.75. What peaks there is the regular "
         "(low-FTLE) area, the island around that elliptic orbit with it: the peaks of bias "
         "and island fraction coincide within a grid step and bias follows the regular "
-        "fraction closely (correlations above); unmixed islands set the bias. At eps 0.05 "
-        "the island containing the period-2 points jumps at the peak because it joins the "
-        "neighbouring regular region (the connected low-FTLE set then holds nearly all the "
-        "regular area)."
+        "fraction closely (correlations above); unmixed islands set the bias. The island "
+        "is measured by winding (`islands.orbit_island`: the regular cells whose P^2 "
+        "iterates wind about a point of the orbit); it holds about half of the regular "
+        "area on every shell of the table."
         + ("" if not cfg["low"] else " Below Rbar 0.5 the branch meets its 1:3 resonance "
            "and a period-doubling (events above)."),
         "",
@@ -578,6 +592,22 @@ def run(mode, out):
                   f"t_s = {h.t_s:.6f}: |W^u - W^s| = {h.gap:.2e}, angle {h.angle:.3f} rad, "
                   f"back down the branches to {h.forward:.1e} / {h.backward:.1e} of the "
                   "fixed point.")
+    return md
+
+
+def run(mode, out):
+    out = Path(out)
+    cfg = _config(mode)
+    t0 = time.perf_counter()
+    load = os.getloadavg()
+    cases, orbit_rows, sw, ms, figures, tm = _timed_parts(cfg, out)
+    checks, reg = [], {}
+    _orbit_checks(cases, checks, reg)
+    summ = _continuation_checks(sw, cfg, checks, reg)
+    h, spacing = _manifold_checks(ms, checks, reg)
+    homs = ms["homoclinic"]
+    wall = time.perf_counter() - t0
+    md = _markdown(cfg, load, wall, tm, orbit_rows, figures, summ, sw, ms, h, spacing)
     numbers = dict(cases=cases, sweep={str(e): dict(
         trace_range=summ[e]["trace_range"], bias_peak=summ[e]["bias_peak"],
         island_peak=summ[e]["island_peak"], corr=summ[e]["corr"], down=summ[e]["down"],
