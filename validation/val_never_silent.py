@@ -28,8 +28,9 @@ Cost ceilings (`COST_PATTERNS`, argued here, reported as known limitations). The
 batch is that of its slowest point (the batch runs in lockstep), about (segments) x (steps a
 segment): a rotation by theta has up to `2 theta/(eps pi)` segments (orbits near the orbit
 centre have period ~`eps pi`), and at the wall corners a solver's steps shrink to resolve
-the square-root singularity of the field, the more so the tighter the tolerance (an atol
-of 1e-14 or 1e-16 is below the rounding of the O(1) coordinates) and the lower the order.
+the square-root singularity of the field, the more so the tighter the tolerance (the
+controller's atol is at least rtol/100, `diffrax_ivp.ATOL_FLOOR`: below it the error estimate
+of a coordinate near 0 at a corner is float64 rounding) and the lower the order.
 Measured here (one 128-point batch, 2 shared cores, load 1-9): Tsit5 rtol = atol = 1e-8 at
 eps 0.01, theta 100: 0.3 s, rtol 1e-12, atol 1e-16 there: 27 s, Dopri5 at that pair: over
 150 s; Bosh3 rtol 1e-12 at eps 0.01, theta 3: 31 s, at eps 0.5, theta 100: 58 s; Kvaerno5

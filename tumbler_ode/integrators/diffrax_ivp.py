@@ -144,6 +144,23 @@ FIXED_STEP_SOLVERS = tuple(k for k, v in _SOLVER_TABLE.items() if not v.adaptive
 ROOT_RTOL = 1e-14
 ROOT_ATOL = 1e-14
 
+#: The step-size controller's absolute tolerance is at least ATOL_FLOOR * rtol
+#: (`controller_atol`). Why a floor, and why it changes no promise: the solve runs in the
+#: scaled coordinates `(u, y)/L`, of order 1 on every orbit, and the stated bound
+#: `result.error_bound` depends on `max(rtol, atol)` only, so an atol below rtol buys no
+#: accuracy that is promised; it only holds a component that passes through 0 (`y` on the
+#: free surface, where the rtol part of the tolerance vanishes) far tighter than the
+#: others. At the wall corners that component cannot be held so tight in float64: the
+#: layer field `y' = u y / delta` has `delta = eps sqrt(1 - u^2)`, and a rounding of `u`
+#: (1e-16) on an orbit within `a` of the wall changes `y'` by a relative `~1e-16 / a`
+#: (`a ~ 1e-11` on the near-wall and free-surface orbits at rtol 1e-12): the step's error
+#: estimate of `y` is then rounding noise, and a controller asked for atol 1e-16 shrinks
+#: the steps until one segment spends `MAX_STEPS` (code 1; Dopri8 and Kvaerno5 at rtol
+#: 1e-12 / atol 1e-16 and Kvaerno5 at rtol 1e-10 / atol 1e-14, eps >= 0.95 or at the
+#: corners, in `validation/val_never_silent.py`). At rtol/100 they pass in 1-30 thousand
+#: steps. The project's own choice `atol = rtol/100` is left as it is.
+ATOL_FLOOR = 1e-2
+
 #: Invariant checks at every segment end (see "Never silent" in the module docstring).
 #: With `tol = max(rtol, atol)` (1e-2 for fixed-step solvers):
 #: a full layer passage must last `eps*pi` within a relative `t_margin`, any other layer
@@ -274,6 +291,12 @@ def evaluations_per_step(solver: str) -> tuple[int, int] | None:
     _check_solver(solver)
     _, _, per_step, per_start, _, _ = _SOLVER_TABLE[solver]
     return None if per_step is None else (per_step, cast(int, per_start))  # both or neither
+
+
+def controller_atol(rtol, atol, xp=np):
+    """The absolute tolerance the step-size controller is given: `atol`, at least
+    `ATOL_FLOOR * rtol` (see ATOL_FLOOR); `xp` is `numpy` or `jax.numpy`."""
+    return xp.maximum(atol, ATOL_FLOOR * rtol)
 
 
 def invariant_tolerances(tol, xp=np):
@@ -611,7 +634,8 @@ class _Rotation:
 
     def controller(self, fac):
         if self.adaptive:
-            return diffrax.PIDController(rtol=self.rtol * fac, atol=self.atol * fac)
+            return diffrax.PIDController(rtol=self.rtol * fac,
+                                         atol=controller_atol(self.rtol, self.atol, jnp) * fac)
         return diffrax.ConstantStepSize()
 
     def gap(self, s):
@@ -791,12 +815,36 @@ def _segment_start(rot: _Rotation, c: dict) -> dict:
     segment starts on or below the free surface (y -> min(y, 0): the projection onto the
     domain, which moves the point towards the exact entry (-r, -delta(r)) of its near-wall
     orbit); above it the layer field has y' = u y / delta > 0 / ~0 and would throw it
-    down."""
+    down.
+
+    And an entry located near the corner can lie in the bulk, below the boundary by more
+    than the region check's `d_tol`: a bulk circle that the solve ends a hair outside the
+    wall circle meets the continued boundary function's square root there, and the
+    located point's condition is only held under `STEP_LOCATE_FACTOR sqrt(tol)`. The
+    layer field there is not the layer's flow: `y' = u y / delta` with `|y| >> delta`
+    near the corner (`delta -> 0`) throws the point up, above the free surface. Such a
+    layer segment starts instead where its bulk circle enters the layer (`bulk_entry`:
+    the same label `rho`, moved along the orbit by the located crossing's own error; at
+    `rho >= 1` the corner)."""
     if not rot.events:
         return c
-    su = jnp.where(c["layer"], jnp.maximum(c["s"][0], -1.0 + ENTRY_NUDGE), c["s"][0])
-    sy = jnp.where(c["layer"], jnp.minimum(c["s"][1], 0.0), c["s"][1])
+    s = c["s"]
+    below = c["layer"] & c["entered"] & (rot.gap(s) < -rot.d_tol)
+    s = jnp.where(below, bulk_entry(s, rot.eps, jnp), s)
+    su = jnp.where(c["layer"], jnp.maximum(s[0], -1.0 + ENTRY_NUDGE), s[0])
+    sy = jnp.where(c["layer"], jnp.minimum(s[1], 0.0), s[1])
     return dict(c, s=jnp.stack([su, sy]))
+
+
+def bulk_entry(s, eps, xp=np):
+    """The point where the bulk circle through the scaled point `s` (label `rho`) enters
+    the layer: on the entry side `u < 0` at `y = -eps sqrt((1 - rho^2)/(1 - eps^2))`
+    (where the circle `u^2 + y^2 = rho^2` meets the boundary `u^2 + (y/eps)^2 = 1`); the
+    wall corner `(-1, 0)` for `rho >= 1`. `xp`: `numpy` or `jax.numpy`."""
+    rho2 = s[0] * s[0] + s[1] * s[1]
+    yc = -eps * xp.sqrt(xp.maximum(1.0 - rho2, 0.0) / (1.0 - eps * eps))
+    uc = -xp.minimum(xp.sqrt(xp.maximum(rho2 - yc * yc, 0.0)), 1.0)
+    return xp.stack([uc, yc])
 
 
 def _on_boundary(s, eps):

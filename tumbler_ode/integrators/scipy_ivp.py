@@ -14,7 +14,10 @@ point. It follows `tumbler_ode.integrators.diffrax_ivp.rotate_plane_unchecked`:
   wall), offset by its start value where that lies a rounding error on the wrong side;
   the layer ends where `g` falls to `<= 0` (direction -1: the boundary and the wall
   corners belong to the bulk), the bulk where `g` rises through 0 (direction +1);
-- a layer segment starts at `U >= -1 + ENTRY_NUDGE`, `Y <= 0` (see `integrate`).
+- a layer segment starts at `U >= -1 + ENTRY_NUDGE`, `Y <= 0`, and where its entry was
+  located in the bulk by more than the region check's `d_tol`, where its bulk circle enters
+  the layer (`bulk_entry`; see `integrate._segment_start`);
+- the controller's atol is at least `ATOL_FLOOR * rtol` (`controller_atol`).
 
 Never silent: at every segment end the model's invariants are checked with the
 tolerances of `integrate` (a full layer passage lasts `eps*pi`, a bulk arc at most `pi`,
@@ -44,6 +47,8 @@ from tumbler_ode.integrators.diffrax_ivp import (
     FIXED_FRACTION,
     MAX_RETRIES,
     RETRY_FACTOR,
+    bulk_entry,
+    controller_atol,
     invariant_tolerances,
     local_speed,
     orbit_label,
@@ -230,6 +235,15 @@ def _counted_rhs(eps, region, nfev_total):
     return rhs
 
 
+def _layer_start(s, entered, eps, g, d_tol):
+    """A layer segment's start (see `integrate._segment_start`): where an entry was
+    located in the bulk by more than `d_tol` (`g`: its boundary function), where its bulk
+    circle enters the layer (`bulk_entry`); then at `U >= -1 + ENTRY_NUDGE`, `Y <= 0`."""
+    if entered and g < -d_tol:
+        s = np.asarray(bulk_entry(s, eps), dtype=np.float64)
+    return np.array([max(s[0], -1.0 + ENTRY_NUDGE), min(s[1], 0.0)])
+
+
 def _run_segment(rhs, s, span, method, rtol, atol, fac, event):
     """`solve_ivp` of one segment from `s` over `span` (time relative to the segment's
     start: the field is autonomous, so event times stay O(orbit period) however large
@@ -237,7 +251,8 @@ def _run_segment(rhs, s, span, method, rtol, atol, fac, event):
     the message is `""` unless the solve failed."""
     try:
         sol = solve_ivp(rhs, (0.0, span), s, method=method,
-                        rtol=max(rtol * fac, _RTOL_MIN), atol=atol * fac, events=event)
+                        rtol=max(rtol * fac, _RTOL_MIN),
+                        atol=float(controller_atol(rtol, atol)) * fac, events=event)
     except _TooManyEvaluations:
         return None, 0, 0, f"more than {MAX_NFEV} right-hand-side evaluations in one rotation"
     msg = f"solve_ivp: {sol.message}" if sol.status < 0 else ""
@@ -289,8 +304,8 @@ def rotate_point_plane(u, y, w, eps, theta, method="DOP853", rtol=1e-12, atol=1e
     msg = ""
     retry = 0
     while t < theta:
-        if layer:  # see `integrate.rotate_plane_unchecked` (ENTRY_NUDGE, y <= 0)
-            s = np.array([max(s[0], -1.0 + ENTRY_NUDGE), min(s[1], 0.0)])
+        if layer:
+            s = _layer_start(s, entered, eps, gap(s), tols[1])
         event = _segment_event(s, eps, layer)
         sol, steps, nj, msg = _run_segment(rhs_of[layer], s, theta - t, method, rtol, atol,
                                            RETRY_FACTOR ** retry, event)
