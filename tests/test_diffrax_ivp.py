@@ -638,3 +638,70 @@ def test_kvaerno5_long_rotation_near_the_wall_is_not_silent():
                                     atol=1e-8, raise_on_failure=False)
     err = _err(r.points, exact.rotate(p, "z", 0.5, 100.0))
     assert not (r.success & ~(err <= silent_bound(1e-8, 1e-8, 100.0, 0.5))).any(), err
+
+
+def test_a_layer_entry_located_in_the_bulk_starts_on_its_circle():
+    """Dopri5 rtol = atol = 1e-12, eps 0.99, a free-surface point: its bulk arc along the
+    wall circle ends 6e-11 outside it, where the continued boundary function has a square
+    root at the entry corner; the located entry lay 3e-6 inside the bulk, and the layer
+    field there (`y' = u y / delta`, `|y| >> delta`) threw the point above the free surface
+    at the exit corner (code 105 after both retries). The layer segment now starts where
+    the bulk circle enters the layer (`bulk_entry`)."""
+    p = np.array([[-0.13265329796645275, 0.0, -0.9852385477670476]])
+    eps, theta, tol = 0.99, 9.5, 1e-12
+    r = integrate.rotate_with_stats(p, "x", eps, theta, solver="dopri5", rtol=tol, atol=tol,
+                                    raise_on_failure=False)
+    assert r.success.all(), r.messages()
+    err = _err(r.points, exact.rotate(p, "x", eps, theta))
+    assert (err <= silent_bound(tol, tol, theta, eps)).all(), err
+
+
+def test_bulk_entry_is_on_the_circle_and_the_boundary():
+    """`bulk_entry`: the point where a bulk circle enters the layer lies on the circle
+    (same rho) and on the boundary `g = 0`, on the entry side `u < 0`; the corner for a
+    circle on or outside the wall circle."""
+    eps = 0.95
+    for rho in (0.96, 0.999, 1.0 - 1e-11):
+        s = np.array([-rho * np.cos(0.3), -rho * np.sin(0.3)])
+        e = integrate.bulk_entry(s, eps)
+        assert e[0] < 0.0 and abs(np.hypot(e[0], e[1]) - rho) <= 1e-15
+        # on the boundary u^2 + (y/eps)^2 = 1 to rounding (its polynomial form: the
+        # condition g itself is square-root conditioned at the corner)
+        assert abs(1.0 - e[0] ** 2 - (e[1] / eps) ** 2) <= 16 * np.finfo(float).eps
+    for s in ([-1.0, -3e-6], [-1.0 - 6e-11, -1e-7]):
+        np.testing.assert_array_equal(integrate.bulk_entry(np.array(s), eps), [-1.0, 0.0])
+
+
+def test_an_atol_below_the_floor_is_the_floors_solve():
+    """The controller's atol is at least `ATOL_FLOOR * rtol`: atol 1e-16 at rtol 1e-12 is
+    the same solve, bitwise and in cost, as atol 1e-14, on a near-wall point at eps 0.95
+    (an atol under the float64 rounding of the field at the wall corner made Dopri5 take
+    7x the steps here and Dopri8 spend `MAX_STEPS` in one segment, code 1), within the
+    bound, which depends on `max(rtol, atol)` only."""
+    p = np.array([[0.04265171013622404, -0.1446355635069222, -0.9885653167041545]])
+    eps, theta, rtol = 0.95, 3.0, 1e-12
+    kw = dict(solver="dopri5", rtol=rtol, raise_on_failure=False)
+    low = integrate.rotate_with_stats(p, "x", eps, theta, atol=1e-16, **kw)
+    floor = integrate.rotate_with_stats(p, "x", eps, theta, atol=integrate.ATOL_FLOOR * rtol,
+                                        **kw)
+    assert low.success.all() and floor.success.all(), (low.messages(), floor.messages())
+    np.testing.assert_array_equal(low.points, floor.points)
+    np.testing.assert_array_equal(low.nfev, floor.nfev)
+    err = _err(low.points, exact.rotate(p, "x", eps, theta))
+    assert (err <= silent_bound(rtol, 1e-16, theta, eps)).all(), err
+
+
+@pytest.mark.slow
+def test_kvaerno5_tight_atol_on_the_free_surface_succeeds():
+    """Kvaerno5 rtol 1e-10, atol 1e-14 at eps 0.01: free-surface points ran out of steps
+    (code 1, `MAX_STEPS` in one segment) at the corners, where the error estimate of `y`
+    near 0 is float64 rounding at that atol; with the controller's atol floor
+    (`ATOL_FLOOR * rtol`) they succeed within the bound."""
+    p = np.array([[-0.23528176930158584, 0.0, -0.4686701488404011],
+                  [0.9730546749237681, 0.0, -0.04776246184461306]])
+    eps, theta, rtol, atol = 0.01, 3.0, 1e-10, 1e-14
+    r = integrate.rotate_with_stats(p, "x", eps, theta, solver="kvaerno5", rtol=rtol,
+                                    atol=atol, raise_on_failure=False)
+    assert r.success.all(), r.messages()
+    err = _err(r.points, exact.rotate(p, "x", eps, theta))
+    assert (err <= silent_bound(rtol, atol, theta, eps)).all(), err
