@@ -142,8 +142,11 @@ SHORT_THETA_MAX = 3.0
 #: period and the in-loop error estimate's shear term flags the rotation (code 110; before
 #: it these were silent, up to 1.6x the bound); at rtol <= 1e-10 the steps shrink until a
 #: segment's step budget is spent (code 1, `diffrax_ivp.MAX_STEPS`). The explicit solvers
-#: cross the corners in a few steps and are held to 0 failures. Measured in the full run:
-#: 174 of 2160 (0.081); the ceiling is about twice that.
+#: cross the corners in a few steps and are held to 0 failures. Tighter Newton solves do not
+#: help (VeryChord with kappa 1e-4 and 20 iterations, or full Newton: the same code-110
+#: points); the controller's atol floor (`diffrax_ivp.ATOL_FLOOR`) removed the failures at
+#: rtol 1e-10 / atol 1e-14. Measured in the full run: 92 of 2080 (0.044; 149 before the
+#: floor); the ceiling is about three times that.
 KVAERNO5_TIGHT_CEILING = 0.15
 KNOWN_KVAERNO5 = (
     "Kvaerno5 at rtol <= 1e-8 at the wall corners: label drift flagged by the error "
