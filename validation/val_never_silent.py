@@ -28,8 +28,9 @@ Cost ceilings (`COST_PATTERNS`, argued here, reported as known limitations). The
 batch is that of its slowest point (the batch runs in lockstep), about (segments) x (steps a
 segment): a rotation by theta has up to `2 theta/(eps pi)` segments (orbits near the orbit
 centre have period ~`eps pi`), and at the wall corners a solver's steps shrink to resolve
-the square-root singularity of the field, the more so the tighter the tolerance (an atol
-of 1e-14 or 1e-16 is below the rounding of the O(1) coordinates) and the lower the order.
+the square-root singularity of the field, the more so the tighter the tolerance (the
+controller's atol is at least rtol/100, `diffrax_ivp.ATOL_FLOOR`: below it the error estimate
+of a coordinate near 0 at a corner is float64 rounding) and the lower the order.
 Measured here (one 128-point batch, 2 shared cores, load 1-9): Tsit5 rtol = atol = 1e-8 at
 eps 0.01, theta 100: 0.3 s, rtol 1e-12, atol 1e-16 there: 27 s, Dopri5 at that pair: over
 150 s; Bosh3 rtol 1e-12 at eps 0.01, theta 3: 31 s, at eps 0.5, theta 100: 58 s; Kvaerno5
@@ -141,8 +142,11 @@ SHORT_THETA_MAX = 3.0
 #: period and the in-loop error estimate's shear term flags the rotation (code 110; before
 #: it these were silent, up to 1.6x the bound); at rtol <= 1e-10 the steps shrink until a
 #: segment's step budget is spent (code 1, `diffrax_ivp.MAX_STEPS`). The explicit solvers
-#: cross the corners in a few steps and are held to 0 failures. Measured in the full run:
-#: 174 of 2160 (0.081); the ceiling is about twice that.
+#: cross the corners in a few steps and are held to 0 failures. Tighter Newton solves do not
+#: help (VeryChord with kappa 1e-4 and 20 iterations, or full Newton: the same code-110
+#: points); the controller's atol floor (`diffrax_ivp.ATOL_FLOOR`) removed the failures at
+#: rtol 1e-10 / atol 1e-14. Measured in the full run: 92 of 2080 (0.044; 149 before the
+#: floor); the ceiling is about three times that.
 KVAERNO5_TIGHT_CEILING = 0.15
 KNOWN_KVAERNO5 = (
     "Kvaerno5 at rtol <= 1e-8 at the wall corners: label drift flagged by the error "
