@@ -157,7 +157,7 @@ def test_api_bounds():
         (lambda: mixing.intensity_curve(0.5, PR, 5, N=10**5, M=10), "N = 100000"),
         (lambda: dynamics.lyapunov(PTS, PR, 10**12), "guard.allow_large()"),
         (lambda: periodic_orbits.periodic_orbits(0.5, PR, 10**9, seeds=2), "orbit search"),
-        (lambda: periodic_orbits.periodic_orbits(0.5, PR, 2, seeds=10**6), "orbit search"),
+        (lambda: periodic_orbits.periodic_orbits(0.5, PR, 2, seeds=10**8), "orbit search"),
         (lambda: compare.compare(huge[:10**8], PR, 1, method="diffrax"), "compare of"),
         (lambda: model.check_int(1e308, "n"), "too large"),
     ]
